@@ -1,0 +1,50 @@
+"""The ``mocaplab`` command: a dispatcher over subcommands that each layer declares.
+
+Subcommands are entry points in the group ``mocaplab.commands`` (see ``pyproject.toml``). Each is a
+callable ``main(argv: list[str]) -> int`` whose module docstring's first line is its summary. Only the
+subcommand asked for is imported, so no layer is loaded by another one's command.
+"""
+
+from __future__ import annotations
+
+import sys
+from importlib import metadata
+
+from mocaplab import __version__
+
+GROUP = "mocaplab.commands"
+
+
+def _commands() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=GROUP)}
+
+
+def _usage(commands: dict[str, metadata.EntryPoint]) -> str:
+    names = ", ".join(sorted(commands)) or "(none installed)"
+    return (
+        "usage: mocaplab COMMAND [ARGS...]\n"
+        f"commands: {names}\n"
+        "'mocaplab COMMAND --help' describes one command; 'mocaplab --version' prints the version."
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand and return its exit status (2 for bad usage)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    commands = _commands()
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage(commands))
+        return 0 if args else 2
+    if args[0] == "--version":
+        print(f"mocaplab {__version__}")
+        return 0
+    name, rest = args[0], args[1:]
+    entry = commands.get(name)
+    if entry is None:
+        print(f"mocaplab: unknown command {name!r}\n{_usage(commands)}", file=sys.stderr)
+        return 2
+    return int(entry.load()(rest))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

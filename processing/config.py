@@ -1,0 +1,395 @@
+"""Lab configuration: marker sets, rigid bodies, joints and processing settings, read from TOML.
+
+The seed paper's lab ships as ``processing/labs/paper.toml`` and is the default. A lab file that
+defines no ``[bodies]`` keeps the default marker set (bodies, virtual markers, joints, anthropometry)
+and changes only the settings it names; a file that defines bodies must define its joints too. Every
+error names the file and the key at fault.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from processing.errors import ConfigError
+
+CARDAN_SEQUENCES = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
+CONVENTIONS = ("paper",) + tuple(f"cardan:{s}" for s in CARDAN_SEQUENCES)
+COMPONENTS = ("flexion", "abduction", "rotation")
+DERIVATIVE_METHODS = ("spline", "central")
+NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+DEFAULT_LAB = "paper.toml"
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body (marker cluster): its markers and the three that build its technical frame."""
+
+    name: str
+    markers: tuple[str, ...]
+    frame: tuple[str, str, str]
+
+
+@dataclass(frozen=True)
+class Joint:
+    """``moving`` relative to ``reference``; ``signs`` multiply (flexion, abduction, rotation)."""
+
+    name: str
+    reference: str
+    moving: str
+    signs: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Side:
+    """The landmarks of one leg used for the anatomical parameters (docs/kinematics.md section 3)."""
+
+    name: str
+    thigh: str
+    greater_trochanter: str
+    lateral_knee: str
+    medial_knee: str
+    lateral_ankle: str
+    medial_ankle: str
+    hip_offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Anthropometry:
+    static_trial: str = "static"
+    pelvis_width: tuple[str, str] | None = None
+    sides: tuple[Side, ...] = ()
+
+
+@dataclass(frozen=True)
+class Preprocessing:
+    max_gap_s: float = 0.2
+    rigidity_tol_mm: float = 5.0
+    error_points: bool = True
+
+
+@dataclass(frozen=True)
+class Filter:
+    enabled: bool = False
+    cutoff_hz: float = 6.0
+    order: int = 4
+
+
+@dataclass(frozen=True)
+class Derivatives:
+    method: str = "spline"
+
+
+@dataclass(frozen=True)
+class Limits:
+    max_workbook_mb: float = 500.0
+
+
+@dataclass(frozen=True)
+class LabConfig:
+    """A whole lab: what is measured and how it is processed."""
+
+    name: str
+    bodies: tuple[Body, ...]
+    virtual_markers: dict[str, str]
+    joints: tuple[Joint, ...]
+    convention: str = "paper"
+    preprocessing: Preprocessing = field(default_factory=Preprocessing)
+    filter: Filter = field(default_factory=Filter)
+    derivatives: Derivatives = field(default_factory=Derivatives)
+    limits: Limits = field(default_factory=Limits)
+    anthropometry: Anthropometry = field(default_factory=Anthropometry)
+    source: str = "<built-in>"
+
+    @property
+    def body_markers(self) -> tuple[str, ...]:
+        """Markers of the rigid bodies, in configuration order."""
+        return tuple(m for b in self.bodies for m in b.markers)
+
+    @property
+    def marker_names(self) -> tuple[str, ...]:
+        """Every marker a trial may hold: body markers, then virtual markers."""
+        return self.body_markers + tuple(self.virtual_markers)
+
+    def body(self, name: str) -> Body:
+        for b in self.bodies:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+    def carried_markers(self, body: str) -> tuple[str, ...]:
+        """Virtual markers carried by ``body``."""
+        return tuple(v for v, b in self.virtual_markers.items() if b == body)
+
+    def with_convention(self, convention: str) -> "LabConfig":
+        return replace(self, convention=check_convention(convention, "convention"))
+
+
+def check_convention(value: Any, key: str) -> str:
+    if not isinstance(value, str) or value not in CONVENTIONS:
+        raise ConfigError(f"{key}: {value!r} is not a convention; use one of {', '.join(CONVENTIONS)}")
+    return value
+
+
+class _Reader:
+    """Typed access to a TOML table, with errors that name the file and the dotted key."""
+
+    def __init__(self, source: str, table: dict[str, Any], prefix: str = "") -> None:
+        self.source = source
+        self.table = table
+        self.prefix = prefix
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}{name}"
+
+    def fail(self, name: str, reason: str) -> ConfigError:
+        return ConfigError(f"{self.source}: {self.key(name)}: {reason}")
+
+    def get(self, name: str, kind: type | tuple[type, ...], default: Any) -> Any:
+        self.used.add(name)
+        if name not in self.table:
+            return default
+        value = self.table[name]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(value, bool) and kind is not bool:
+            raise self.fail(name, f"expected {getattr(kind, '__name__', kind)}, got a boolean")
+        if not isinstance(value, kind):
+            kname = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise self.fail(name, f"expected {kname}, got {type(value).__name__} {value!r}")
+        return value
+
+    def positive(self, name: str, default: float) -> float:
+        value = self.get(name, float, default)
+        if not value > 0:
+            raise self.fail(name, f"must be positive, got {value!r}")
+        return value
+
+    def sub(self, name: str) -> "_Reader":
+        table = self.get(name, dict, {})
+        return _Reader(self.source, table, f"{self.key(name)}.")
+
+    def names(self, name: str, count: int | None = None, default: Any = None) -> tuple[str, ...]:
+        value = self.get(name, list, default)
+        if value is None:
+            raise self.fail(name, "is required")
+        if count is not None and len(value) != count:
+            raise self.fail(name, f"must list exactly {count} names, got {len(value)}")
+        for v in value:
+            if not isinstance(v, str) or not NAME_RE.match(v):
+                raise self.fail(name, f"{v!r} is not a valid name (letter, then letters, digits, _)")
+        return tuple(value)
+
+    def vector(self, name: str, default: tuple[float, float, float]) -> tuple[float, float, float]:
+        value = self.get(name, list, list(default))
+        if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      for v in value):
+            raise self.fail(name, f"must be three numbers, got {value!r}")
+        return tuple(float(v) for v in value)  # type: ignore[return-value]
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.table) - self.used)
+        if unknown:
+            raise self.fail(unknown[0], "unknown key" + (
+                f" (known: {', '.join(sorted(self.used))})" if self.used else ""))
+
+
+def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
+    pre_r = r.sub("preprocessing")
+    pre = Preprocessing(
+        max_gap_s=pre_r.get("max_gap_s", float, base.preprocessing.max_gap_s),
+        rigidity_tol_mm=pre_r.positive("rigidity_tol_mm", base.preprocessing.rigidity_tol_mm),
+        error_points=pre_r.get("error_points", bool, base.preprocessing.error_points),
+    )
+    if pre.max_gap_s < 0:
+        raise pre_r.fail("max_gap_s", f"must not be negative, got {pre.max_gap_s!r}")
+    pre_r.finish()
+    f_r = r.sub("filter")
+    filt = Filter(
+        enabled=f_r.get("enabled", bool, base.filter.enabled),
+        cutoff_hz=f_r.positive("cutoff_hz", base.filter.cutoff_hz),
+        order=f_r.get("order", int, base.filter.order),
+    )
+    if filt.order < 2 or filt.order % 2:
+        raise f_r.fail("order", f"must be an even number of at least 2 (forward and backward "
+                                f"passes of half that order), got {filt.order!r}")
+    f_r.finish()
+    d_r = r.sub("derivatives")
+    der = Derivatives(method=d_r.get("method", str, base.derivatives.method))
+    if der.method not in DERIVATIVE_METHODS:
+        raise d_r.fail("method", f"{der.method!r} is not one of {', '.join(DERIVATIVE_METHODS)}")
+    d_r.finish()
+    l_r = r.sub("limits")
+    lim = Limits(max_workbook_mb=l_r.positive("max_workbook_mb", base.limits.max_workbook_mb))
+    l_r.finish()
+    convention = r.get("convention", str, base.convention)
+    try:
+        check_convention(convention, "convention")
+    except ConfigError as exc:
+        raise ConfigError(f"{r.source}: {exc}") from None
+    return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim)
+
+
+def _marker_set(r: _Reader) -> dict[str, Any]:
+    bodies_r = r.sub("bodies")
+    bodies: list[Body] = []
+    seen: dict[str, str] = {}
+    for name in list(bodies_r.table):
+        if not NAME_RE.match(name):
+            raise bodies_r.fail(name, "is not a valid body name")
+        b_r = bodies_r.sub(name)
+        markers = b_r.names("markers")
+        if len(markers) < 3:
+            raise b_r.fail("markers", f"a rigid body needs at least 3 markers, got {len(markers)}")
+        frame = b_r.names("frame", count=3, default=list(markers[:3]))
+        for m in frame:
+            if m not in markers:
+                raise b_r.fail("frame", f"{m!r} is not one of the body's markers {list(markers)}")
+        if len(set(frame)) != 3:
+            raise b_r.fail("frame", "origin, x-axis and plane markers must be three different markers")
+        for m in markers:
+            if m in seen:
+                raise b_r.fail("markers", f"marker {m!r} already belongs to body {seen[m]!r}")
+            seen[m] = name
+        b_r.finish()
+        bodies.append(Body(name, markers, frame))  # type: ignore[arg-type]
+    if not bodies:
+        raise r.fail("bodies", "a lab configuration needs at least one rigid body")
+    body_names = {b.name for b in bodies}
+
+    v_r = r.sub("virtual_markers")
+    virtual: dict[str, str] = {}
+    for vname in list(v_r.table):
+        carrier = v_r.get(vname, str, None)
+        if not NAME_RE.match(vname):
+            raise v_r.fail(vname, "is not a valid marker name")
+        if vname in seen:
+            raise v_r.fail(vname, f"already a marker of body {seen[vname]!r}")
+        if carrier not in body_names:
+            raise v_r.fail(vname, f"carrying body {carrier!r} is not defined in [bodies]")
+        virtual[vname] = carrier
+    v_r.finish()
+
+    j_r = r.sub("joints")
+    joints: list[Joint] = []
+    for jname in list(j_r.table):
+        if not NAME_RE.match(jname):
+            raise j_r.fail(jname, "is not a valid joint name")
+        jj = j_r.sub(jname)
+        ref = jj.get("reference", str, None)
+        mov = jj.get("moving", str, None)
+        for key, val in (("reference", ref), ("moving", mov)):
+            if val is None:
+                raise jj.fail(key, "is required")
+            if val not in body_names:
+                raise jj.fail(key, f"body {val!r} is not defined in [bodies]")
+        if ref == mov:
+            raise jj.fail("moving", "must differ from the reference body")
+        signs = jj.vector("signs", (1.0, 1.0, 1.0))
+        if any(s not in (1.0, -1.0) for s in signs):
+            raise jj.fail("signs", f"each sign must be 1 or -1, got {list(signs)}")
+        jj.finish()
+        joints.append(Joint(jname, ref, mov, signs))
+    if not joints:
+        raise r.fail("joints", "a lab configuration with bodies needs at least one joint")
+
+    a_r = r.sub("anthropometry")
+    all_markers = set(seen) | set(virtual)
+
+    def landmark(reader: _Reader, key: str) -> str:
+        value = reader.get(key, str, None)
+        if value is None:
+            raise reader.fail(key, "is required")
+        if value not in all_markers:
+            raise reader.fail(key, f"marker {value!r} is not defined in the lab")
+        return value
+
+    pelvis = None
+    if "pelvis_width" in a_r.table:
+        pelvis = a_r.names("pelvis_width", count=2)
+        for m in pelvis:
+            if m not in all_markers:
+                raise a_r.fail("pelvis_width", f"marker {m!r} is not defined in the lab")
+    sides_r = a_r.sub("sides")
+    sides: list[Side] = []
+    for sname in list(sides_r.table):
+        s_r = sides_r.sub(sname)
+        thigh = s_r.get("thigh", str, None)
+        if thigh not in body_names:
+            raise s_r.fail("thigh", f"body {thigh!r} is not defined in [bodies]")
+        sides.append(Side(
+            name=sname, thigh=thigh,
+            greater_trochanter=landmark(s_r, "greater_trochanter"),
+            lateral_knee=landmark(s_r, "lateral_knee"), medial_knee=landmark(s_r, "medial_knee"),
+            lateral_ankle=landmark(s_r, "lateral_ankle"), medial_ankle=landmark(s_r, "medial_ankle"),
+            hip_offset_mm=s_r.vector("hip_offset_mm", (0.0, 0.0, 0.0)),
+        ))
+        s_r.finish()
+    anthro = Anthropometry(static_trial=a_r.get("static_trial", str, "static"),
+                           pelvis_width=pelvis, sides=tuple(sides))  # type: ignore[arg-type]
+    a_r.finish()
+    return dict(bodies=tuple(bodies), virtual_markers=virtual, joints=tuple(joints),
+                anthropometry=anthro)
+
+
+def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> LabConfig:
+    """Parse a lab configuration from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    source : str
+        What to call it in error messages (usually the file path).
+    base : LabConfig, optional
+        Where settings and, if the text defines no bodies, the marker set come from. Without it the
+        text must define a whole lab.
+    """
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    r = _Reader(source, table)
+    name = r.get("name", str, base.name if base else Path(source).stem)
+    if "bodies" in table or base is None:
+        marker_set = _marker_set(r)
+    else:
+        for key in ("virtual_markers", "joints", "anthropometry"):
+            if key in table:
+                raise r.fail(key, "can only be given together with [bodies] (a whole marker set)")
+        marker_set = dict(bodies=base.bodies, virtual_markers=base.virtual_markers,
+                          joints=base.joints, anthropometry=base.anthropometry)
+    settings_base = base or LabConfig(name=name, bodies=(), virtual_markers={}, joints=())
+    settings = _settings(r, settings_base)
+    r.finish()
+    return LabConfig(name=name, source=source, **marker_set, **settings)
+
+
+def default_config() -> LabConfig:
+    """The seed paper's lab (docs/kinematics.md section 1)."""
+    text = resources.files("processing").joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
+    return parse_config(text, source=f"<built-in {DEFAULT_LAB}>")
+
+
+def default_config_text() -> str:
+    return resources.files("processing").joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
+
+
+def load_config(path: str | Path | None) -> LabConfig:
+    """Read a lab file over the default lab; ``None`` gives the default lab itself."""
+    base = default_config()
+    if path is None:
+        return base
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read lab configuration: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    return parse_config(text, source=str(p), base=base)

@@ -1,0 +1,89 @@
+"""Rigid-body geometry: technical frames from three markers and least-squares rigid fits.
+
+Arrays are time-first: points ``(n_frames, 3)``, clusters ``(n_frames, n_markers, 3)``, rotations
+``(n_frames, 3, 3)`` whose columns are the body axes in lab coordinates. Lengths are millimetres.
+NaN means missing and propagates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        return np.where(n > 1e-12, v / n, np.nan)
+
+
+def technical_frame(origin: np.ndarray, x_point: np.ndarray, plane_point: np.ndarray
+                    ) -> np.ndarray:
+    """Rotation of a body's technical frame (docs/kinematics.md section 4).
+
+    ``x = unit(B - A)``, ``y = unit((C - A) - ((C - A).x) x)``, ``z = x cross y``.
+
+    Parameters
+    ----------
+    origin, x_point, plane_point : ndarray, shape (n, 3)
+        Markers A, B and C in lab coordinates (mm).
+
+    Returns
+    -------
+    ndarray, shape (n, 3, 3)
+        Columns x, y, z; NaN where a marker is missing or the three are collinear.
+    """
+    x = _unit(x_point - origin)
+    v = plane_point - origin
+    y = _unit(v - np.sum(v * x, axis=-1, keepdims=True) * x)
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=-1)
+
+
+def to_local(rotation: np.ndarray, origin: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Lab points ``(n, k, 3)`` into body coordinates ``R^T (p - o)``."""
+    return np.einsum("nji,nkj->nki", rotation, points - origin[:, None, :])
+
+
+def to_lab(rotation: np.ndarray, origin: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Body coordinates ``(k, 3)`` or ``(n, k, 3)`` into lab points ``R g + o``, shape (n, k, 3)."""
+    if local.ndim == 2:
+        return np.einsum("nij,kj->nki", rotation, local) + origin[:, None, :]
+    return np.einsum("nij,nkj->nki", rotation, local) + origin[:, None, :]
+
+
+def rigid_fit(reference: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                     np.ndarray]:
+    """Least-squares rigid transform of ``reference`` onto each frame of ``observed``.
+
+    Kabsch / Soderkvist-Wedin: ``observed[n] ~ R[n] @ reference + t[n]``, proper rotations only.
+
+    Parameters
+    ----------
+    reference : ndarray, shape (k, 3)
+        Marker positions in the body frame, k >= 3, not collinear.
+    observed : ndarray, shape (n, k, 3)
+        The same markers in lab coordinates, all present.
+
+    Returns
+    -------
+    rotation : ndarray, shape (n, 3, 3)
+    translation : ndarray, shape (n, 3)
+    rms_mm : ndarray, shape (n,)
+        Root-mean-square distance between fitted and observed markers.
+    """
+    p_mean = reference.mean(axis=0)
+    q_mean = observed.mean(axis=1)
+    p = reference - p_mean
+    q = observed - q_mean[:, None, :]
+    h = np.einsum("ki,nkj->nij", p, q)
+    u, _, vt = np.linalg.svd(h)
+    v = np.swapaxes(vt, 1, 2)
+    ut = np.swapaxes(u, 1, 2)
+    d = np.sign(np.linalg.det(v @ ut))
+    d[d == 0] = 1.0
+    v[:, :, 2] *= d[:, None]
+    rotation = v @ ut
+    translation = q_mean - np.einsum("nij,j->ni", rotation, p_mean)
+    fitted = np.einsum("nij,kj->nki", rotation, reference) + translation[:, None, :]
+    rms = np.sqrt(np.mean(np.sum((fitted - observed) ** 2, axis=-1), axis=-1))
+    return rotation, translation, rms

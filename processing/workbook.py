@@ -1,0 +1,306 @@
+"""Subject workbooks (docs/workbooks.md): the data model and the readers.
+
+Reading uses python-calamine (measured several times faster than openpyxl's read-only mode, see
+``bench/readers.py``); writing lives in :mod:`processing.xlsx`. A reader never raises anything but
+:class:`~processing.errors.WorkbookError`, whose message names the file, sheet and cell.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from openpyxl.utils import get_column_letter
+from python_calamine import CalamineError, CalamineWorkbook
+
+from processing.errors import TrialError, WorkbookError
+
+SCHEMA_VERSION = 1
+SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+TRIAL_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,30}$")
+SEED_NAME_RE = re.compile(r"^(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)$")
+RESERVED_SHEETS = ("subject", "meta", "landmarks")
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial: frames, times and marker positions in sheet column order.
+
+    ``markers`` is ``(n_frames, n_markers, 3)`` in mm, NaN where the cell was blank.
+    """
+
+    name: str
+    frame: np.ndarray
+    time_s: np.ndarray
+    marker_names: tuple[str, ...]
+    markers: np.ndarray
+
+    @property
+    def trial_type(self) -> str:
+        return trial_type(self.name)
+
+    def select(self, names: tuple[str, ...]) -> np.ndarray:
+        """Markers ``(n, len(names), 3)`` in the order asked, NaN for names the sheet lacks."""
+        out = np.full((len(self.frame), len(names), 3), np.nan)
+        pos = {m: i for i, m in enumerate(self.marker_names)}
+        for j, m in enumerate(names):
+            if m in pos:
+                out[:, j] = self.markers[:, pos[m]]
+        return out
+
+
+@dataclass
+class SubjectRecord:
+    """A subject: its info, capture metadata, landmarks, trials and the trials that failed to read."""
+
+    subject_id: str
+    info: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    landmarks: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)
+    trials: list[Trial] = field(default_factory=list)
+    trial_errors: list[tuple[str, str]] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+
+
+def trial_type(name: str) -> str:
+    """The trial name without its trailing digits (``squat01`` -> ``squat``)."""
+    return name.rstrip("0123456789").rstrip("_-") or name
+
+
+def check_subject_id(subject_id: Any, *, where: str) -> str:
+    """Refuse an id that could become anything but a plain file name."""
+    text = str(subject_id).strip() if subject_id is not None else ""
+    if isinstance(subject_id, float) and subject_id.is_integer():
+        text = str(int(subject_id))
+    if not SUBJECT_ID_RE.match(text):
+        raise WorkbookError(f"subject id {text!r} is not valid (1 to 64 letters, digits, _ or -, "
+                            f"starting with a letter or digit); it could escape the output folder",
+                            path=where)
+    return text
+
+
+def cell_name(row: int, col: int) -> str:
+    """A1-style name of a 0-based (row, column)."""
+    return f"{get_column_letter(col + 1)}{row + 1}"
+
+
+def check_size(path: Path, *, max_mb: float) -> None:
+    """Refuse a file whose content (uncompressed, for xlsx) exceeds ``max_mb``."""
+    try:
+        size = path.stat().st_size
+        if path.suffix.lower() in (".xlsx", ".xlsm") and zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as zf:
+                size = max(size, sum(info.file_size for info in zf.infolist()))
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise WorkbookError(f"cannot read: {exc}", path=str(path)) from None
+    if size > max_mb * 1e6:
+        raise WorkbookError(f"workbook content is {size / 1e6:.0f} MB, above the limit of "
+                            f"{max_mb:g} MB (limits.max_workbook_mb)", path=str(path))
+
+
+def _open(path: Path) -> CalamineWorkbook:
+    try:
+        return CalamineWorkbook.from_path(str(path))
+    except (CalamineError, OSError, ValueError) as exc:
+        raise WorkbookError(f"not a readable Excel workbook ({exc})", path=str(path)) from None
+    except Exception as exc:  # calamine's zip and xml errors have no common base
+        raise WorkbookError(f"not a readable Excel workbook ({type(exc).__name__}: {exc})",
+                            path=str(path)) from None
+
+
+def _rows(wb: CalamineWorkbook, sheet: str, path: Path) -> list[list[Any]]:
+    try:
+        return wb.get_sheet_by_name(sheet).to_python(skip_empty_area=False)
+    except Exception as exc:
+        raise WorkbookError(f"cannot read sheet ({type(exc).__name__}: {exc})", path=str(path),
+                            sheet=sheet) from None
+
+
+def _key_values(rows: list[list[Any]], *, path: Path, sheet: str) -> dict[str, Any]:
+    if not rows or [str(c).strip().lower() for c in rows[0][:2]] != ["key", "value"]:
+        raise WorkbookError("first row must be the header 'key', 'value'", path=str(path),
+                            sheet=sheet, cell="A1")
+    out: dict[str, Any] = {}
+    for r, row in enumerate(rows[1:], start=1):
+        if not row or row[0] in ("", None):
+            continue
+        key = str(row[0]).strip()
+        out[key] = row[1] if len(row) > 1 else ""
+    return out
+
+
+def parse_trial(name: str, rows: list[list[Any]], *, path: str) -> Trial:
+    """A trial from its sheet rows (header, then one row a frame). Raises :class:`TrialError`."""
+    if not TRIAL_NAME_RE.match(name):
+        raise TrialError("sheet name is not a trial name (a letter, then letters, digits, _ or -, "
+                         "at most 31 characters)", path=path, sheet=name)
+    if not rows:
+        raise TrialError("sheet is empty", path=path, sheet=name)
+    header = [str(h).strip() if h is not None else "" for h in rows[0]]
+    while header and header[-1] == "":
+        header.pop()
+    seen: dict[str, int] = {}
+    for c, h in enumerate(header):
+        if h in seen and h:
+            raise TrialError(f"column {h!r} appears twice ({cell_name(0, seen[h])} and "
+                             f"{cell_name(0, c)})", path=path, sheet=name, cell=cell_name(0, c))
+        seen[h] = c
+    for required in ("frame", "time_s"):
+        if required not in seen:
+            raise TrialError(f"header has no {required!r} column", path=path, sheet=name, cell="1:1")
+    markers: list[str] = []
+    for h in header:
+        if h[-2:] in ("_x", "_y", "_z") and len(h) > 2 and h[:-2] not in markers:
+            markers.append(h[:-2])
+    for m in markers:
+        for ax in AXES:
+            if f"{m}_{ax}" not in seen:
+                raise TrialError(f"marker {m!r} has no {m}_{ax} column", path=path, sheet=name)
+    body = rows[1:]
+    while body and all(v in ("", None) for v in body[-1]):
+        body.pop()
+    width = len(header)
+    n = len(body)
+    if n == 0:
+        raise TrialError("sheet has a header but no frames", path=path, sheet=name)
+    grid = np.empty((n, width), dtype=object)
+    for r, row in enumerate(body):
+        row = list(row[:width]) + [""] * (width - len(row))
+        grid[r] = row
+    blank = (grid == "") | np.equal(grid, None)
+    grid[blank] = np.nan
+    try:
+        values = grid.astype(float)
+    except (ValueError, TypeError):
+        values = np.full((n, width), np.nan)
+        for r in range(n):
+            for c in range(width):
+                v = grid[r, c]
+                try:
+                    values[r, c] = float(v)
+                except (ValueError, TypeError):
+                    raise TrialError(f"{v!r} in column {header[c]!r} is not a number",
+                                     path=path, sheet=name, cell=cell_name(r + 1, c)) from None
+    fc, tc = seen["frame"], seen["time_s"]
+    for col, label in ((fc, "frame number"), (tc, "time")):
+        bad = np.flatnonzero(~np.isfinite(values[:, col]))
+        if bad.size:
+            raise TrialError(f"{label} is missing", path=path, sheet=name,
+                             cell=cell_name(int(bad[0]) + 1, col))
+    frames = values[:, fc]
+    if not np.all(frames == np.round(frames)):
+        r = int(np.flatnonzero(frames != np.round(frames))[0])
+        raise TrialError(f"frame number {frames[r]!r} is not an integer", path=path, sheet=name,
+                         cell=cell_name(r + 1, fc))
+    t = values[:, tc]
+    step = np.diff(t)
+    if np.any(step <= 0):
+        r = int(np.flatnonzero(step <= 0)[0]) + 1
+        what = "repeats" if step[r - 1] == 0 else "goes back from"
+        raise TrialError(f"time {what} the previous row ({t[r - 1]!r} then {t[r]!r}); times must "
+                         f"increase", path=path, sheet=name, cell=cell_name(r + 1, tc))
+    cols = [[seen[f"{m}_{ax}"] for ax in AXES] for m in markers]
+    data = values[:, np.asarray(cols, dtype=int)] if markers else np.empty((n, 0, 3))
+    return Trial(name=name, frame=frames.astype(np.int64), time_s=t, marker_names=tuple(markers),
+                 markers=data)
+
+
+def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.ndarray]]:
+    header = [str(h).strip() for h in rows[0]] if rows else []
+    need = ["landmark", "body", "x_mm", "y_mm", "z_mm"]
+    if any(h not in header for h in need):
+        raise WorkbookError(f"header must hold {', '.join(need)}", path=str(path),
+                            sheet="landmarks", cell="1:1")
+    col = {h: header.index(h) for h in need}
+    out: dict[str, tuple[str, np.ndarray]] = {}
+    for r, row in enumerate(rows[1:], start=1):
+        if not row or row[col["landmark"]] in ("", None):
+            continue
+        try:
+            xyz = np.array([float(row[col[k]]) for k in ("x_mm", "y_mm", "z_mm")])
+        except (ValueError, TypeError, IndexError):
+            raise WorkbookError("landmark coordinates must be numbers", path=str(path),
+                                sheet="landmarks", cell=f"C{r + 1}:E{r + 1}") from None
+        out[str(row[col["landmark"]]).strip()] = (str(row[col["body"]]).strip(), xyz)
+    return out
+
+
+def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0) -> SubjectRecord:
+    """Read a subject workbook. Trials that cannot be read are listed in ``trial_errors``; a problem
+    with the workbook as a whole raises :class:`WorkbookError`."""
+    path = Path(path)
+    check_size(path, max_mb=max_mb)
+    wb = _open(path)
+    names = list(wb.sheet_names)
+    if "meta" not in names:
+        raise WorkbookError("no 'meta' sheet; a subject workbook needs one with schema_version",
+                            path=str(path))
+    meta = _key_values(_rows(wb, "meta", path), path=path, sheet="meta")
+    version = meta.get("schema_version")
+    try:
+        version_num = float(version)
+    except (TypeError, ValueError):
+        version_num = float("nan")
+    if version_num != SCHEMA_VERSION:
+        raise WorkbookError(f"schema_version {version!r} is not known to this reader (it reads "
+                            f"version {SCHEMA_VERSION})", path=str(path), sheet="meta")
+    info = _key_values(_rows(wb, "subject", path), path=path, sheet="subject") \
+        if "subject" in names else {}
+    sid = check_subject_id(info.get("id", path.stem), where=str(path))
+    record = SubjectRecord(subject_id=sid, info=info, meta=meta, sources=[str(path)])
+    if "landmarks" in names:
+        record.landmarks = _landmarks(_rows(wb, "landmarks", path), path=path)
+    for sheet in names:
+        if sheet in RESERVED_SHEETS:
+            continue
+        try:
+            record.trials.append(parse_trial(sheet, _rows(wb, sheet, path), path=str(path)))
+        except TrialError as exc:
+            record.trial_errors.append((sheet, str(exc)))
+    if not record.trials and not record.trial_errors:
+        raise WorkbookError("workbook holds no trial sheet", path=str(path))
+    return record
+
+
+def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Trial]:
+    """Read one of the seed's per-activity files (``gait001.xls``, ``.xlsx`` or ``.csv``).
+
+    Returns the subject id and the trial, named after the activity. Raises :class:`WorkbookError`.
+    """
+    path = Path(path)
+    m = SEED_NAME_RE.match(path.stem)
+    if not m:
+        raise WorkbookError("file name is not <activity><subject> (e.g. gait001.xls)",
+                            path=str(path))
+    sid = check_subject_id(m.group("subject"), where=str(path))
+    activity = m.group("activity").rstrip("_-")
+    check_size(path, max_mb=max_mb)
+    if path.suffix.lower() == ".csv":
+        try:
+            with path.open(newline="", encoding="utf-8-sig") as fh:
+                rows: list[list[Any]] = [row for row in csv.reader(fh)]
+        except (OSError, UnicodeDecodeError) as exc:
+            raise WorkbookError(f"cannot read CSV ({exc})", path=str(path)) from None
+        sheet = activity
+    else:
+        wb = _open(path)
+        if not wb.sheet_names:
+            raise WorkbookError("workbook has no sheet", path=str(path))
+        sheet = wb.sheet_names[0]
+        rows = _rows(wb, sheet, path)
+    try:
+        trial = parse_trial(activity, rows, path=str(path))
+    except TrialError as exc:
+        raise TrialError(exc.reason, path=str(path), sheet=sheet, cell=exc.cell) from None
+    return sid, trial
+
+
+def sheet_names(path: str | Path) -> list[str]:
+    """The sheet names of a workbook (cheap: no sheet is parsed)."""
+    return list(_open(Path(path)).sheet_names)

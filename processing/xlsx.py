@@ -1,0 +1,113 @@
+"""Writing workbooks and CSV safely: atomic replacement and no text that a spreadsheet would run.
+
+openpyxl's write-only mode streams rows; every file is written to a temporary name in the target
+folder and moved over the target only when complete, so a crash never leaves half a workbook.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from openpyxl import Workbook
+
+from processing.workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial
+
+FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r", "\n")
+
+
+def safe_text(value: str) -> str:
+    """Text that no spreadsheet reads as a formula: a leading ``= + - @`` or control character is
+    escaped with an apostrophe (OWASP's advice for CSV and spreadsheet injection)."""
+    if value and value.startswith(FORMULA_PREFIXES):
+        return "'" + value
+    return value
+
+
+def cell(value: Any) -> Any:
+    """A value as written to a cell: NaN and None blank, numpy scalars as Python, text made safe."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return safe_text(value)
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return None if math.isnan(f) or math.isinf(f) else f
+    return safe_text(str(value))
+
+
+@contextmanager
+def atomic_path(target: str | Path, suffix: str) -> Iterator[Path]:
+    """A temporary path beside ``target`` that replaces it on success and vanishes on failure."""
+    target = Path(target)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=suffix, dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+class SheetWriter:
+    """Rows appended to a write-only workbook, every value passed through :func:`cell`."""
+
+    def __init__(self) -> None:
+        self.workbook = Workbook(write_only=True)
+
+    def sheet(self, title: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
+        ws = self.workbook.create_sheet(title=title)
+        ws.append([cell(h) for h in header])
+        for row in rows:
+            ws.append([cell(v) for v in row])
+
+    def numeric_sheet(self, title: str, header: Sequence[str], data: np.ndarray) -> None:
+        """A sheet of numbers ``(n_rows, n_cols)``; NaN cells are left blank."""
+        ws = self.workbook.create_sheet(title=title)
+        ws.append([cell(h) for h in header])
+        arr = np.asarray(data, dtype=float)
+        obj = arr.astype(object)
+        obj[~np.isfinite(arr)] = None
+        for row in obj.tolist():
+            ws.append(row)
+
+    def save(self, path: str | Path) -> None:
+        with atomic_path(path, ".xlsx") as tmp:
+            self.workbook.save(tmp)
+
+
+def trial_table(trial: Trial) -> tuple[list[str], np.ndarray]:
+    """Header and numbers of a trial sheet (docs/workbooks.md)."""
+    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in AXES]
+    data = np.column_stack([trial.frame.astype(float), trial.time_s,
+                            trial.markers.reshape(len(trial.frame), -1)])
+    return header, data
+
+
+def write_subject_workbook(path: str | Path, record: SubjectRecord) -> None:
+    """Write a subject workbook (schema version 1) atomically."""
+    w = SheetWriter()
+    info = {"id": record.subject_id, **{k: v for k, v in record.info.items() if k != "id"}}
+    w.sheet("subject", ["key", "value"], info.items())
+    meta = {"schema_version": SCHEMA_VERSION,
+            **{k: v for k, v in record.meta.items() if k != "schema_version"}}
+    w.sheet("meta", ["key", "value"], meta.items())
+    if record.landmarks:
+        w.sheet("landmarks", ["landmark", "body", "x_mm", "y_mm", "z_mm"],
+                ([name, body, *xyz.tolist()] for name, (body, xyz) in record.landmarks.items()))
+    for trial in record.trials:
+        header, data = trial_table(trial)
+        w.numeric_sheet(trial.name, header, data)
+    w.save(path)
