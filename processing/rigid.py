@@ -10,10 +10,13 @@ from __future__ import annotations
 import numpy as np
 
 
+MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         n = np.linalg.norm(v, axis=-1, keepdims=True)
-        return np.where(n > 1e-12, v / n, np.nan)
+        return np.where(n > MIN_LENGTH_MM, v / n, np.nan)
 
 
 def technical_frame(origin: np.ndarray, x_point: np.ndarray, plane_point: np.ndarray
@@ -36,7 +39,9 @@ def technical_frame(origin: np.ndarray, x_point: np.ndarray, plane_point: np.nda
     v = plane_point - origin
     y = _unit(v - np.sum(v * x, axis=-1, keepdims=True) * x)
     z = np.cross(x, y)
-    return np.stack([x, y, z], axis=-1)
+    rot = np.stack([x, y, z], axis=-1)
+    rot[np.isnan(rot).any(axis=(-2, -1))] = np.nan
+    return rot
 
 
 def to_local(rotation: np.ndarray, origin: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -22,6 +22,12 @@ from processing.workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r", "\n")
 
 
+def _file_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def safe_text(value: str) -> str:
     """Text that no spreadsheet reads as a formula: a leading ``= + - @`` or control character is
     escaped with an apostrophe (OWASP's advice for CSV and spreadsheet injection)."""
@@ -55,6 +61,7 @@ def atomic_path(target: str | Path, suffix: str) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, _file_mode())  # mkstemp makes 0600; results are ordinary files
         os.replace(tmp_path, target)
     finally:
         if tmp_path.exists():

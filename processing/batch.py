@@ -1,0 +1,289 @@
+"""The batch runner: a folder of subjects in, kinematics, statistics and plots out.
+
+Subjects are processed one per worker process. A subject that fails is listed with its reason and
+never stops the others; a worker that dies is replaced and only its subject is marked failed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from processing.config import LabConfig
+from processing.errors import MocapError, WorkbookError
+from processing.pipeline import process_subject
+from processing.results import join_csv, write_csv_part, write_kinematics_workbook, write_population
+from processing.stats import SubjectStats, population, subject_stats
+from processing.workbook import (SEED_NAME_RE, SubjectRecord, check_subject_id, read_seed_file,
+                                 read_subject_workbook, sheet_names)
+
+log = logging.getLogger(__name__)
+
+WORKBOOK_SUFFIXES = (".xlsx", ".xlsm")
+SEED_SUFFIXES = (".xls", ".xlsx", ".csv")
+RESULT_NAMES = ("population.xlsx", "results.csv")
+
+
+@dataclass(frozen=True)
+class SubjectJob:
+    """What one worker reads: a subject workbook, or the seed-style files of one subject."""
+
+    label: str
+    kind: str  # "workbook", "seed" or "invalid"
+    paths: tuple[str, ...]
+    reason: str = ""
+
+
+@dataclass
+class SubjectOutcome:
+    label: str
+    subject_id: str | None
+    ok_trials: int = 0
+    frames: int = 0
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    stats: SubjectStats | None = None
+    info: dict = field(default_factory=dict)
+    csv_part: str | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
+    fatal: str | None = None
+
+    @property
+    def failed(self) -> bool:
+        return self.fatal is not None or bool(self.failures)
+
+
+def discover(in_dir: Path) -> list[SubjectJob]:
+    """Find the subjects of a folder (not recursive): subject workbooks (an ``.xlsx`` with a
+    ``meta`` sheet) and the seed's per-activity files (``gait001.xls``) grouped by subject.
+    Hidden files, Office lock files and result files are passed over."""
+    jobs: list[SubjectJob] = []
+    seed: dict[str, list[str]] = {}
+    for p in sorted(in_dir.iterdir()):
+        name = p.name
+        if name.startswith((".", "~$")) or not p.is_file():
+            continue
+        if name.endswith("_kinematics.xlsx") or name in RESULT_NAMES:
+            continue
+        suffix = p.suffix.lower()
+        if suffix not in WORKBOOK_SUFFIXES + SEED_SUFFIXES:
+            continue
+        if suffix in WORKBOOK_SUFFIXES:
+            try:
+                names = sheet_names(p)
+            except WorkbookError:
+                jobs.append(SubjectJob(p.stem, "workbook", (str(p),)))  # the worker reports why
+                continue
+            if "meta" in names or "subject" in names:
+                jobs.append(SubjectJob(p.stem, "workbook", (str(p),)))
+                continue
+        m = SEED_NAME_RE.match(p.stem)
+        if not m:
+            jobs.append(SubjectJob(p.stem, "invalid", (str(p),),
+                                   f"{p}: neither a subject workbook (no 'meta' sheet) nor a "
+                                   f"per-activity file named <activity><subject> (e.g. gait001)"))
+            continue
+        seed.setdefault(m.group("subject"), []).append(str(p))
+    jobs += [SubjectJob(sid, "seed", tuple(paths)) for sid, paths in sorted(seed.items())]
+    return jobs
+
+
+def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
+    """The subject record of a job; raises :class:`WorkbookError`."""
+    limit = config.limits.max_workbook_mb
+    if job.kind == "invalid":
+        raise WorkbookError(job.reason)
+    if job.kind == "workbook":
+        return read_subject_workbook(job.paths[0], max_mb=limit)
+    sid = check_subject_id(job.label, where=job.paths[0])
+    record = SubjectRecord(subject_id=sid, meta={"schema_version": 1, "source": "seed files"},
+                           info={"id": sid}, sources=list(job.paths))
+    for path in job.paths:
+        try:
+            _, trial = read_seed_file(path, max_mb=limit)
+        except WorkbookError as exc:
+            record.trial_errors.append((Path(path).stem, str(exc)))
+            continue
+        if any(t.name == trial.name for t in record.trials):
+            record.trial_errors.append((trial.name, f"{path}: a second file for activity "
+                                                    f"{trial.name!r} of subject {sid}; ignored"))
+            continue
+        record.trials.append(trial)
+    return record
+
+
+def _claim(out_dir: Path, subject_id: str, source: str) -> None:
+    """Reserve a subject id for this run, so two inputs never write the same outputs."""
+    claims = out_dir / ".claims"
+    claims.mkdir(exist_ok=True)
+    try:
+        fd = os.open(claims / subject_id, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        other = (claims / subject_id).read_text(encoding="utf-8", errors="replace")
+        raise WorkbookError(f"subject id {subject_id!r} is also the subject of {other}; "
+                            f"each subject must come from one input", path=source) from None
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(source)
+
+
+def run_subject(job: SubjectJob, config: LabConfig, out_dir: str, version: str) -> SubjectOutcome:
+    """Read, compute and write one subject. Never raises: every problem becomes the outcome."""
+    out = Path(out_dir)
+    outcome = SubjectOutcome(job.label, None)
+    source = job.paths[0] if len(job.paths) == 1 else f"{len(job.paths)} files of subject " \
+                                                       f"{job.label}"
+    try:
+        t0 = time.perf_counter()
+        record = read_job(job, config)
+        outcome.subject_id = record.subject_id
+        outcome.info = {"id": record.subject_id, **{k: v for k, v in record.info.items()
+                                                    if k != "id"}}
+        _claim(out, record.subject_id, source)
+        t1 = time.perf_counter()
+        result = process_subject(record, config, path=source)
+        t2 = time.perf_counter()
+        outcome.failures = result.failures
+        outcome.warnings = result.warnings
+        outcome.ok_trials = len(result.trials)
+        outcome.frames = sum(len(tr.time_s) for tr in result.trials)
+        if result.trials:
+            write_kinematics_workbook(out / f"{record.subject_id}_kinematics.xlsx", result, config,
+                                      version)
+            part = out / ".parts" / f"{record.subject_id}.csv"
+            part.parent.mkdir(exist_ok=True)
+            write_csv_part(part, result)
+            outcome.csv_part = str(part)
+            outcome.stats = subject_stats(result)
+        t3 = time.perf_counter()
+        outcome.seconds = {"read": t1 - t0, "compute": t2 - t1, "write": t3 - t2}
+    except MocapError as exc:
+        outcome.fatal = str(exc)
+    except MemoryError:
+        outcome.fatal = f"{source}: out of memory while processing this subject"
+    except Exception as exc:  # one subject must never stop a batch; the traceback goes to the log
+        outcome.fatal = f"{source}: internal error {type(exc).__name__}: {exc}"
+        outcome.warnings.append(traceback.format_exc())
+    return outcome
+
+
+@dataclass
+class BatchReport:
+    outcomes: list[SubjectOutcome]
+    out_dir: Path
+    files: list[Path]
+    seconds: float
+
+    @property
+    def failures(self) -> list[tuple[str, str, str]]:
+        rows = []
+        for o in self.outcomes:
+            sid = o.subject_id or o.label
+            if o.fatal:
+                rows.append((sid, "", o.fatal))
+            rows += [(sid, trial, msg) for trial, msg in o.failures]
+        return rows
+
+    @property
+    def exit_status(self) -> int:
+        return 1 if any(o.failed for o in self.outcomes) else 0
+
+
+def _pool_run(jobs: list[SubjectJob], config: LabConfig, out_dir: Path, version: str,
+              workers: int) -> Iterator[SubjectOutcome]:
+    """Outcomes as they complete; a pool broken by a dying worker is rebuilt for what is left."""
+    pending = list(jobs)
+    while pending:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures: dict[Future, SubjectJob] = {
+                pool.submit(run_subject, j, config, str(out_dir), version): j for j in pending}
+            pending = []
+            remaining = set(futures)
+            broken = False
+            while remaining:
+                done, remaining = wait(remaining, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    job = futures[fut]
+                    try:
+                        yield fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        pending.append(job)
+            if broken:
+                # Every job in flight when the pool broke is retried alone, so the one that kills
+                # its worker is identified and only that subject is lost.
+                for job in pending:
+                    yield from _isolated(job, config, out_dir, version)
+                pending = []
+
+
+def _isolated(job: SubjectJob, config: LabConfig, out_dir: Path, version: str
+              ) -> Iterator[SubjectOutcome]:
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        try:
+            yield pool.submit(run_subject, job, config, str(out_dir), version).result()
+        except BrokenProcessPool:
+            yield SubjectOutcome(job.label, None,
+                                 fatal=f"{job.paths[0]}: the worker process died while processing "
+                                       f"this subject (out of memory or a crash)")
+
+
+def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, jobs: int = 1,
+              version: str = "", plots: bool = True,
+              progress: Callable[[SubjectOutcome, int, int], None] | None = None) -> BatchReport:
+    """Process every subject of ``in_dir`` into ``out_dir``.
+
+    Raises :class:`WorkbookError` when ``in_dir`` is not a folder or holds no subject.
+    """
+    t0 = time.perf_counter()
+    src, out = Path(in_dir), Path(out_dir)
+    if not src.is_dir():
+        raise WorkbookError("input folder does not exist or is not a folder", path=str(src))
+    out.mkdir(parents=True, exist_ok=True)
+    found = discover(src)
+    if not found:
+        raise WorkbookError("no subject workbooks (.xlsx with a 'meta' sheet) or per-activity "
+                            "files (.xls, .xlsx, .csv) in this folder", path=str(src))
+    for stale in (out / ".claims").glob("*") if (out / ".claims").is_dir() else ():
+        stale.unlink()
+    outcomes: list[SubjectOutcome] = []
+    if jobs <= 1 or len(found) == 1:
+        stream: Iterator[SubjectOutcome] = (run_subject(j, config, str(out), version)
+                                            for j in found)
+    else:
+        stream = _pool_run(found, config, out, version, min(jobs, len(found)))
+    for outcome in stream:
+        outcomes.append(outcome)
+        for w in outcome.warnings:
+            log.warning("%s: %s", outcome.subject_id or outcome.label, w)
+        if progress:
+            progress(outcome, len(outcomes), len(found))
+    outcomes.sort(key=lambda o: o.subject_id or o.label)
+    report = BatchReport(outcomes, out, [], 0.0)
+    stats = [o.stats for o in outcomes if o.stats is not None]
+    pop = population(stats)
+    write_population(out / "population.xlsx", pop, report.failures,
+                     [o.info for o in outcomes if o.info], config, version)
+    parts = [Path(o.csv_part) for o in outcomes if o.csv_part]
+    join_csv(out / "results.csv", parts)
+    for p in parts:
+        p.unlink()
+    for d in (out / ".parts", out / ".claims"):
+        if d.is_dir():
+            for f in d.iterdir():
+                f.unlink()
+            d.rmdir()
+    report.files = [out / "population.xlsx", out / "results.csv"]
+    report.files += [out / f"{o.subject_id}_kinematics.xlsx" for o in outcomes if o.csv_part]
+    if plots and stats:
+        from processing.plots import plot_population
+
+        report.files += plot_population(pop, out / "plots")
+    report.seconds = time.perf_counter() - t0
+    return report

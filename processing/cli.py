@@ -1,0 +1,229 @@
+"""Command-line entry points of the processing layer: ``batch``, ``sample`` and ``lab``.
+
+Each is ``main(argv) -> int``: 0 success, 1 when some subjects failed (the others are written in
+full), 2 for bad usage or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from processing.config import CONVENTIONS, check_convention, default_config_text, load_config
+from processing.errors import ConfigError, MocapError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as exit status 2 without raising SystemExit upwards."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        raise _UsageError(f"{self.prog}: {message}")
+
+
+class _UsageError(Exception):
+    pass
+
+
+def _version() -> str:
+    from mocaplab import __version__
+
+    return __version__
+
+
+def _jobs(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError("must be at least 1")
+    return n
+
+
+def _run(parser: _Parser, argv: list[str] | None, body) -> int:
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    try:
+        return body(args)
+    except ConfigError as exc:
+        print(f"mocaplab: configuration error: {exc}", file=sys.stderr)
+        return 2
+    except MocapError as exc:
+        print(f"mocaplab: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mocaplab: interrupted", file=sys.stderr)
+        return 130
+
+
+def batch_command(argv: list[str] | None = None) -> int:
+    """Run the paper's batch kinematics over a folder of subjects."""
+    p = _Parser(prog="mocaplab batch", description=(
+        "Joint kinematics and population statistics for every subject of IN_DIR: subject "
+        "workbooks (<id>.xlsx) or the seed's per-activity files (gait001.xls, .xlsx, .csv)."))
+    p.add_argument("in_dir", metavar="IN_DIR", type=Path)
+    p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR",
+                   help="folder for the results (created if needed)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration (default: the paper's lab; see 'mocaplab lab')")
+    p.add_argument("--convention", metavar="NAME",
+                   help=f"angle convention, overriding the lab file: {', '.join(CONVENTIONS)}")
+    p.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N",
+                   help="worker processes, one subject each (default: all cores)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+
+    def body(args: argparse.Namespace) -> int:
+        from processing.batch import run_batch
+
+        config = load_config(args.config)
+        if args.convention:
+            config = config.with_convention(check_convention(args.convention, "--convention"))
+        args.out.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(args.out / "batch.log", mode="w", encoding="utf-8")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        logger = logging.getLogger("processing")
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+        logger.info("lab %s from %s, convention %s, jobs %d", config.name, config.source,
+                    config.convention, args.jobs)
+        try:
+            return _batch(args, config, run_batch)
+        finally:
+            logger.removeHandler(handler)
+            handler.close()
+
+    return _run(p, argv, body)
+
+
+def _batch(args: argparse.Namespace, config, run_batch) -> int:
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.table import Table
+
+    console = Console(stderr=True, quiet=args.quiet)
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TextColumn("subjects"), TimeElapsedColumn(), TextColumn("left"),
+                        TimeRemainingColumn(), console=console, transient=False)
+    with progress:
+        task = progress.add_task("batch", total=None)
+
+        def tick(outcome, done: int, total: int) -> None:
+            mark = "failed" if outcome.failed else "ok"
+            progress.update(task, total=total, completed=done,
+                            description=f"{outcome.subject_id or outcome.label} {mark}")
+
+        report = run_batch(args.in_dir, args.out, config, jobs=args.jobs, version=_version(),
+                           plots=not args.no_plots, progress=tick)
+    ok = [o for o in report.outcomes if not o.failed]
+    frames = sum(o.frames for o in report.outcomes)
+    console.print(f"{len(report.outcomes)} subject(s): {len(ok)} succeeded, "
+                  f"{len(report.outcomes) - len(ok)} with failures; {frames} frames in "
+                  f"{report.seconds:.1f} s")
+    failures = report.failures
+    if failures:
+        table = Table(title="failures", show_lines=False)
+        for col in ("subject", "trial", "error"):
+            table.add_column(col, overflow="fold")
+        for row in failures:
+            table.add_row(*row)
+        console.print(table)
+    print(f"results: {report.out_dir.resolve()}")
+    print(f"  population statistics: {(report.out_dir / 'population.xlsx').resolve()}")
+    print(f"  tidy table: {(report.out_dir / 'results.csv').resolve()}")
+    if not args.no_plots:
+        print(f"  plots: {(report.out_dir / 'plots').resolve()}")
+    return report.exit_status
+
+
+def _write_sample(args: tuple) -> str:
+    from processing.seedfiles import write_seed_files
+    from processing.synthetic import make_subject
+    from processing.xlsx import write_subject_workbook
+
+    sid, seed, out, kw, fmt = args
+    subject = make_subject(sid, seed=seed, **kw)
+    if fmt == "seed":
+        write_seed_files(Path(out), subject.record)
+    else:
+        write_subject_workbook(Path(out) / f"{sid}.xlsx", subject.record)
+    return sid
+
+
+def sample_command(argv: list[str] | None = None) -> int:
+    """Generate a cohort of synthetic subjects with known joint motion."""
+    p = _Parser(prog="mocaplab sample", description=(
+        "Write synthetic subject workbooks (a static trial and squat, stairs and gait trials with "
+        "marker noise and occlusion gaps) for trying the batch stage without a lab."))
+    p.add_argument("out_dir", metavar="OUT_DIR", type=Path)
+    p.add_argument("--subjects", type=_jobs, default=10, metavar="N")
+    p.add_argument("--seed", type=int, default=1, help="random seed (the cohort is repeatable)")
+    p.add_argument("--duration", type=float, default=8.0, metavar="S", help="seconds per trial")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
+    p.add_argument("--repetitions", type=_jobs, default=1, metavar="N",
+                   help="trials per activity")
+    p.add_argument("--activities", default="squat,stairs,gait",
+                   help="comma-separated: squat, stairs, gait")
+    p.add_argument("--noise", type=float, default=0.3, metavar="MM", help="marker noise SD")
+    p.add_argument("--no-gaps", action="store_true", help="no occlusions or error points")
+    p.add_argument("--format", choices=("workbook", "seed"), default="workbook",
+                   help="subject workbooks, or the seed's per-activity CSV files")
+    p.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N")
+
+    def body(args: argparse.Namespace) -> int:
+        from processing.synthetic import ACTIVITIES
+
+        acts = tuple(a.strip() for a in args.activities.split(",") if a.strip())
+        bad = [a for a in acts if a not in ACTIVITIES]
+        if bad or not acts:
+            raise ConfigError(f"--activities: {', '.join(bad) or '(none)'} not among "
+                              f"{', '.join(ACTIVITIES)}")
+        if not (args.duration > 0 and args.rate > 0 and args.noise >= 0):
+            raise ConfigError("--duration and --rate must be positive, --noise not negative")
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+        kw = dict(activities=acts, repetitions=args.repetitions, duration_s=args.duration,
+                  rate_hz=args.rate, noise_mm=args.noise, gaps=not args.no_gaps)
+        prefix = "" if args.format == "seed" else "S"
+        tasks = [(f"{prefix}{i + 1:03d}", args.seed * 100003 + i, str(args.out_dir), kw, args.format)
+                 for i in range(args.subjects)]
+        if args.jobs > 1 and len(tasks) > 1:
+            with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks))) as pool:
+                list(pool.map(_write_sample, tasks))
+        else:
+            for t in tasks:
+                _write_sample(t)
+        print(f"{len(tasks)} synthetic subject(s) in {args.out_dir.resolve()}")
+        return 0
+
+    return _run(p, argv, body)
+
+
+def lab_command(argv: list[str] | None = None) -> int:
+    """Print the default lab configuration, or check a lab file."""
+    p = _Parser(prog="mocaplab lab", description=(
+        "Without arguments, print the default lab configuration (the paper's lab) as TOML to "
+        "start another lab's file from. With --check FILE, validate a lab file."))
+    p.add_argument("--check", type=Path, metavar="LAB.toml")
+
+    def body(args: argparse.Namespace) -> int:
+        if args.check is None:
+            sys.stdout.write(default_config_text())
+            return 0
+        cfg = load_config(args.check)
+        print(f"{args.check}: lab {cfg.name!r}: {len(cfg.bodies)} bodies, "
+              f"{len(cfg.virtual_markers)} virtual markers, {len(cfg.joints)} joints, "
+              f"convention {cfg.convention}")
+        return 0
+
+    return _run(p, argv, body)

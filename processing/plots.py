@@ -1,0 +1,113 @@
+"""PNG figures like the paper's Figs. 5 to 7, drawn headless with matplotlib's Agg backend.
+
+- ``flexion_<type>.png``: every subject's flexion curve per joint over 0-100 % of the trial
+  (Figs. 5 and 6, one thin line a subject);
+- ``peak_flexion.png``: mean peak flexion with SD per joint and trial type (Fig. 7);
+- ``bands_<type>.png``: mean +- SD of every component per joint.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from processing.config import COMPONENTS
+from processing.stats import Population, percent_axis
+from processing.xlsx import atomic_path
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _grid(n: int) -> tuple[int, int]:
+    cols = 3 if n % 3 == 0 or n > 4 else n
+    return int(np.ceil(n / cols)), cols
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+
+
+def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
+    """Draw every figure of a population into ``out_dir``; returns the files written."""
+    plt = _pyplot()
+    from matplotlib.collections import LineCollection
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    x = percent_axis()
+    nj = len(pop.joints)
+    rows, cols = _grid(nj)
+    for t in pop.trial_types:
+        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
+                                 sharex=True, constrained_layout=True)
+        curves = pop.subject_curves[t]
+        for j, joint in enumerate(pop.joints):
+            ax = axes.flat[j]
+            segs = [np.column_stack([x, c[:, j, 0]]) for c in curves.values()]
+            ax.add_collection(LineCollection(segs, linewidths=0.8, alpha=0.6))
+            ax.plot(x, pop.curves_mean[t][:, j, 0], color="k", lw=2, label="mean")
+            ax.autoscale()
+            ax.set_title(f"{joint} flexion")
+            ax.set_xlabel("% of trial")
+            ax.set_ylabel("degrees")
+        for ax in list(axes.flat)[nj:]:
+            ax.set_visible(False)
+        fig.suptitle(f"{t}: flexion/extension of {len(curves)} subject(s)")
+        path = out / f"flexion_{t}.png"
+        _save(fig, path)
+        plt.close(fig)
+        written.append(path)
+
+        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
+                                 sharex=True, constrained_layout=True)
+        for j, joint in enumerate(pop.joints):
+            ax = axes.flat[j]
+            for c, comp in enumerate(COMPONENTS):
+                m, s = pop.curves_mean[t][:, j, c], pop.curves_sd[t][:, j, c]
+                ax.plot(x, m, label=comp)
+                ax.fill_between(x, m - s, m + s, alpha=0.25)
+            ax.set_title(joint)
+            ax.set_xlabel("% of trial")
+            ax.set_ylabel("degrees")
+        axes.flat[0].legend(fontsize="small")
+        for ax in list(axes.flat)[nj:]:
+            ax.set_visible(False)
+        fig.suptitle(f"{t}: mean +- SD over {len(curves)} subject(s)")
+        path = out / f"bands_{t}.png"
+        _save(fig, path)
+        plt.close(fig)
+        written.append(path)
+
+    if pop.trial_types:
+        fig, ax = plt.subplots(figsize=(min(14, max(6, 2 + 0.45 * nj * len(pop.trial_types))), 4.5),
+                               constrained_layout=True)
+        width = 0.8 / len(pop.trial_types)
+        idx = np.arange(nj)
+        by_type: dict[str, dict[str, tuple]] = {}
+        for t, joint, mean, sd, n in pop.peak_flexion:
+            by_type.setdefault(t, {})[joint] = (mean, sd, n)
+        for k, t in enumerate(pop.trial_types):
+            vals = [by_type[t].get(joint, (np.nan, np.nan, 0)) for joint in pop.joints]
+            means = [v[0] for v in vals]
+            sds = [0.0 if not np.isfinite(v[1]) else v[1] for v in vals]
+            ax.bar(idx + k * width, means, width, yerr=sds, capsize=3,
+                   label=f"{t} (n={max(v[2] for v in vals)})")
+        ax.set_xticks(idx + width * (len(pop.trial_types) - 1) / 2, pop.joints)
+        ax.set_ylabel("peak flexion (degrees)")
+        ax.set_title("Peak flexion, mean and SD across subjects")
+        ax.legend(fontsize="small")
+        path = out / "peak_flexion.png"
+        _save(fig, path)
+        plt.close(fig)
+        written.append(path)
+    return written

@@ -1,0 +1,125 @@
+"""Missing samples, error points, spare-marker rigid fit and spline fill (section 2)."""
+
+import numpy as np
+import pytest
+
+from processing.preprocess import (MEASURED, MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs,
+                                   missing_mask, preprocess)
+from processing.rigid import to_lab
+from scipy.spatial.transform import Rotation
+
+PLATE = np.array([[0, 0, 0], [100, 0, 0], [0, 80, 0], [100, 80, 0.0], [50, 40, 120.0]])
+BODY = BodyIndex("B", (0, 1, 2, 3), (0, 1, 2), (4,))
+
+
+def moving_plate(n=300, rate=100.0):
+    """A plate and a carried virtual marker on a smooth rigid motion (known exactly)."""
+    t = np.arange(n) / rate
+    rotvec = np.column_stack([0.6 * np.sin(2 * np.pi * 0.5 * t), 0.3 * np.cos(2 * np.pi * 0.3 * t),
+                              0.2 * t])
+    rot = Rotation.from_rotvec(rotvec).as_matrix()
+    origin = np.column_stack([300 * np.sin(t), 100 * t, -2000 + 50 * np.cos(2 * t)])
+    return t, to_lab(rot, origin, PLATE)
+
+
+def test_sentinel_blank_and_nonfinite_are_missing():
+    m = np.zeros((4, 2, 3))
+    m[0, 0, 1] = -3.697314e28
+    m[1, 1] = np.nan
+    m[2, 0, 2] = np.inf
+    assert missing_mask(m).tolist() == [[True, False], [False, True], [True, False], [False, False]]
+
+
+def test_input_is_not_modified():
+    t, m = moving_plate()
+    m[50:60, 0] = np.nan
+    before = m.copy()
+    preprocess(m, t, [BODY])
+    np.testing.assert_array_equal(np.isnan(m), np.isnan(before))
+
+
+def test_long_gap_on_frame_marker_rebuilt_exactly_by_rigid_fit():
+    t, truth = moving_plate()
+    m = truth.copy()
+    m[20:280, 0] = np.nan          # 2.6 s gap on the origin marker, far beyond max_gap_s
+    m[20:280, 4] = np.nan          # the virtual marker vanishes with it
+    out = preprocess(m, t, [BODY])
+    np.testing.assert_allclose(out.markers, truth, atol=1e-9)
+    assert (out.method[20:280, 0] == RIGID_FIT).all()
+    assert (out.method[:20] == MEASURED).all()
+
+
+def test_error_point_detected_and_rebuilt():
+    t, truth = moving_plate()
+    m = truth.copy()
+    # A reflection 25 mm off the rigid geometry, away from the origin marker. (Distances are the
+    # criterion of docs/kinematics.md: an offset normal to a flat plate changes them only a little.)
+    away = (truth[100, 2] - truth[100, 0]) / np.linalg.norm(truth[100, 2] - truth[100, 0])
+    m[100, 2] += 25.0 * away
+    out = preprocess(m, t, [BODY], rigidity_tol_mm=5.0)
+    assert out.error_point[100, 2] and out.error_point.sum() == 1
+    np.testing.assert_allclose(out.markers[100, 2], truth[100, 2], atol=1e-9)
+
+
+def test_spline_fill_is_exact_for_cubic_motion_and_not_a_knot():
+    # Two markers of a body missing at once leave fewer than three: the spline fills the gap.
+    t = np.arange(100) * 0.01
+    cubic = np.column_stack([t**3 - 2 * t, 3 * t**2, 5 - t**3])
+    m = np.stack([cubic + k * 100.0 for k in range(4)], axis=1)  # translating plate
+    m[:, 1, 0] += 100
+    m[:, 2, 1] += 80
+    m[40:50, 0] = np.nan
+    m[40:50, 1] = np.nan
+    body = BodyIndex("B", (0, 1, 2, 3), (0, 1, 2))
+    out = preprocess(m, t, [body], max_gap_s=0.2)
+    assert (out.method[40:50, :2] == SPLINE).all()
+    np.testing.assert_allclose(out.markers[40:50, 0], cubic[40:50], atol=1e-9)
+
+
+def test_long_gap_left_missing_and_no_extrapolation():
+    t = np.arange(200) * 0.01
+    m = np.stack([np.column_stack([t, t, t]) + k for k in range(3)], axis=1)
+    m[:, 1, 0] += 50
+    m[:, 2, 1] += 50
+    m[:5, 0] = np.nan              # leading gap
+    m[195:, 1] = np.nan            # trailing gap
+    m[50:80, 2] = np.nan           # 0.3 s interior gap > 0.2 s
+    m[100:110, 2] = np.nan         # 0.1 s interior gap: filled
+    body = BodyIndex("B", (0, 1, 2), (0, 1, 2))
+    out = preprocess(m, t, [body], max_gap_s=0.2)
+    assert (out.method[:5, 0] == MISSING).all() and np.isnan(out.markers[:5, 0]).all()
+    assert (out.method[195:, 1] == MISSING).all()
+    assert (out.method[50:80, 2] == MISSING).all()
+    assert (out.method[100:110, 2] == SPLINE).all()
+    runs = fill_runs(out.method, out.error_point, np.arange(200))
+    assert (2, "spline", 100, 109) in runs and (2, "left_missing", 50, 79) in runs
+    assert (0, "left_missing", 0, 4) in runs
+
+
+def test_gap_limit_counts_samples():
+    t = np.arange(100) * 0.01
+    m = np.stack([np.column_stack([t, t**2, t]) + k for k in range(3)], axis=1)
+    m[:, 1, 0] += 50
+    m[:, 2, 1] += 50
+    m[30:50, 0] = np.nan           # 20 samples = 0.2 s: filled
+    m[60:81, 1] = np.nan           # 21 samples: not filled
+    out = preprocess(m, t, [BodyIndex("B", (0, 1, 2), (0, 1, 2))], max_gap_s=0.2)
+    assert (out.method[30:50, 0] == SPLINE).all()
+    assert (out.method[60:81, 1] == MISSING).all()
+
+
+def test_landmark_geometry_gives_virtual_marker_never_reported():
+    t, truth = moving_plate()
+    m = truth.copy()
+    m[:, 4] = np.nan               # the tracker never reported it; the landmark sheet knows it
+    out = preprocess(m, t, [BODY], known_local={4: PLATE[4]})
+    np.testing.assert_allclose(out.markers[:, 4], truth[:, 4], atol=1e-9)
+
+
+def test_noisy_fit_residual_reported():
+    t, truth = moving_plate()
+    m = truth + np.random.default_rng(0).normal(0, 0.3, truth.shape)
+    m[100:150, 1] = np.nan
+    out = preprocess(m, t, [BODY])
+    assert np.nanmax(out.fit_rms_mm[100:150, 0]) < 1.0
+    assert np.max(np.abs(out.markers[100:150, 1] - truth[100:150, 1])) < 2.0

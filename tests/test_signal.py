@@ -1,0 +1,63 @@
+"""Derivatives, filter and unwrapping against analytic results (docs/kinematics.md section 6)."""
+
+import numpy as np
+import pytest
+
+from processing.signal import derivatives, lowpass, unwrap_deg
+
+
+@pytest.mark.parametrize("method", ["spline", "central"])
+def test_sinusoid_derivative_accuracy(method):
+    t = np.arange(0, 3, 0.01)
+    w = 2 * np.pi
+    x = 40 * np.sin(w * t)
+    v, a = derivatives(x[:, None], t, method=method)
+    inner = slice(5, -5)
+    v_true, a_true = 40 * w * np.cos(w * t), -40 * w**2 * np.sin(w * t)
+    assert np.max(np.abs(v[inner, 0] - v_true[inner])) < 0.005 * 40 * w
+    assert np.max(np.abs(a[inner, 0] - a_true[inner])) < 0.02 * 40 * w**2
+
+
+def test_spline_derivative_exact_on_cubic():
+    t = np.linspace(0, 2, 50) ** 1.3  # uneven sampling
+    x = 2 * t**3 - t**2 + 4 * t - 1
+    v, a = derivatives(x[:, None], t)
+    np.testing.assert_allclose(v[:, 0], 6 * t**2 - 2 * t + 4, atol=1e-9)
+    np.testing.assert_allclose(a[:, 0], 12 * t - 2, atol=1e-8)
+
+
+def test_derivatives_respect_gaps():
+    t = np.arange(20) * 0.01
+    x = np.sin(t)[:, None].copy()
+    x[8:10] = np.nan
+    x[15:17] = np.nan       # leaves a run of 5 (10..14) and a run of 3 (17..19)
+    v, a = derivatives(x, t)
+    assert np.isnan(v[8:10]).all() and np.isfinite(v[:8]).all() and np.isfinite(v[10:15]).all()
+    assert np.isnan(v[17:]).all()  # a run shorter than four samples has no spline
+
+
+def test_lowpass_is_minus_3db_at_cutoff_and_zero_lag():
+    fs, fc = 100.0, 6.0
+    t = np.arange(0, 20, 1 / fs)
+    x = np.sin(2 * np.pi * fc * t)
+    y = lowpass(x[:, None], fs, cutoff_hz=fc, order=4)[:, 0]
+    mid = slice(500, -500)
+    gain = np.max(np.abs(y[mid])) / np.max(np.abs(x[mid]))
+    assert gain == pytest.approx(1 / np.sqrt(2), abs=2e-3)
+    # zero lag: the filtered wave is in phase with the input
+    assert np.corrcoef(y[mid], x[mid])[0, 1] > 0.9999
+
+
+def test_lowpass_passes_slow_motion_and_keeps_nan():
+    fs = 100.0
+    t = np.arange(0, 10, 1 / fs)
+    x = np.column_stack([np.sin(2 * np.pi * 0.5 * t)])
+    x[400:410] = np.nan
+    y = lowpass(x, fs, cutoff_hz=6.0)
+    assert np.isnan(y[400:410]).all()
+    assert np.nanmax(np.abs(y[50:350] - x[50:350])) < 1e-3
+
+
+def test_unwrap_across_crossing_and_gap():
+    x = np.array([170.0, 178.0, -176.0, np.nan, -170.0, 175.0])
+    np.testing.assert_allclose(unwrap_deg(x), [170, 178, 184, np.nan, 190, 175], equal_nan=True)
