@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -51,7 +52,9 @@ class SubjectOutcome:
     warnings: list[str] = field(default_factory=list)
     stats: SubjectStats | None = None
     info: dict = field(default_factory=dict)
+    workbook: str | None = None
     csv_part: str | None = None
+    source: str = ""
     seconds: dict[str, float] = field(default_factory=dict)
     fatal: str | None = None
 
@@ -119,33 +122,22 @@ def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
     return record
 
 
-def _claim(out_dir: Path, subject_id: str, source: str) -> None:
-    """Reserve a subject id for this run, so two inputs never write the same outputs."""
-    claims = out_dir / ".claims"
-    claims.mkdir(exist_ok=True)
-    try:
-        fd = os.open(claims / subject_id, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-    except FileExistsError:
-        other = (claims / subject_id).read_text(encoding="utf-8", errors="replace")
-        raise WorkbookError(f"subject id {subject_id!r} is also the subject of {other}; "
-                            f"each subject must come from one input", path=source) from None
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(source)
-
-
-def run_subject(job: SubjectJob, config: LabConfig, out_dir: str, version: str) -> SubjectOutcome:
-    """Read, compute and write one subject. Never raises: every problem becomes the outcome."""
-    out = Path(out_dir)
+def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
+                ) -> SubjectOutcome:
+    """Read, compute and write one subject into ``stage_dir``. Never raises: every problem
+    becomes the outcome."""
+    out = Path(stage_dir)
+    out.mkdir(parents=True, exist_ok=True)
     outcome = SubjectOutcome(job.label, None)
     source = job.paths[0] if len(job.paths) == 1 else f"{len(job.paths)} files of subject " \
                                                        f"{job.label}"
+    outcome.source = source
     try:
         t0 = time.perf_counter()
         record = read_job(job, config)
         outcome.subject_id = record.subject_id
         outcome.info = {"id": record.subject_id, **{k: v for k, v in record.info.items()
                                                     if k != "id"}}
-        _claim(out, record.subject_id, source)
         t1 = time.perf_counter()
         result = process_subject(record, config, path=source)
         t2 = time.perf_counter()
@@ -154,12 +146,11 @@ def run_subject(job: SubjectJob, config: LabConfig, out_dir: str, version: str) 
         outcome.ok_trials = len(result.trials)
         outcome.frames = sum(len(tr.time_s) for tr in result.trials)
         if result.trials:
-            write_kinematics_workbook(out / f"{record.subject_id}_kinematics.xlsx", result, config,
-                                      version)
-            part = out / ".parts" / f"{record.subject_id}.csv"
-            part.parent.mkdir(exist_ok=True)
+            workbook = out / f"{record.subject_id}_kinematics.xlsx"
+            write_kinematics_workbook(workbook, result, config, version)
+            part = out / f"{record.subject_id}.csv"
             write_csv_part(part, result)
-            outcome.csv_part = str(part)
+            outcome.workbook, outcome.csv_part = str(workbook), str(part)
             outcome.stats = subject_stats(result)
         t3 = time.perf_counter()
         outcome.seconds = {"read": t1 - t0, "compute": t2 - t1, "write": t3 - t2}
@@ -195,43 +186,63 @@ class BatchReport:
         return 1 if any(o.failed for o in self.outcomes) else 0
 
 
-def _pool_run(jobs: list[SubjectJob], config: LabConfig, out_dir: Path, version: str,
-              workers: int) -> Iterator[SubjectOutcome]:
-    """Outcomes as they complete; a pool broken by a dying worker is rebuilt for what is left."""
-    pending = list(jobs)
-    while pending:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures: dict[Future, SubjectJob] = {
-                pool.submit(run_subject, j, config, str(out_dir), version): j for j in pending}
-            pending = []
-            remaining = set(futures)
-            broken = False
-            while remaining:
-                done, remaining = wait(remaining, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    job = futures[fut]
-                    try:
-                        yield fut.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        pending.append(job)
-            if broken:
-                # Every job in flight when the pool broke is retried alone, so the one that kills
-                # its worker is identified and only that subject is lost.
-                for job in pending:
-                    yield from _isolated(job, config, out_dir, version)
-                pending = []
+Task = tuple[SubjectJob, str]  # a job and the folder its worker writes into
 
 
-def _isolated(job: SubjectJob, config: LabConfig, out_dir: Path, version: str
+def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int
               ) -> Iterator[SubjectOutcome]:
+    """Outcomes as they complete; a pool broken by a dying worker is rebuilt for what is left."""
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures: dict[Future, Task] = {
+            pool.submit(run_subject, job, config, stage, version): (job, stage)
+            for job, stage in tasks}
+        remaining = set(futures)
+        lost: list[Task] = []
+        while remaining:
+            done, remaining = wait(remaining, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    yield fut.result()
+                except BrokenProcessPool:
+                    lost.append(futures[fut])
+    # Every job in flight when the pool broke is retried alone, so the one that kills its
+    # worker is identified and only that subject is lost.
+    for job, stage in lost:
+        yield _isolated(job, stage, config, version)
+
+
+def _isolated(job: SubjectJob, stage: str, config: LabConfig, version: str) -> SubjectOutcome:
     with ProcessPoolExecutor(max_workers=1) as pool:
         try:
-            yield pool.submit(run_subject, job, config, str(out_dir), version).result()
+            return pool.submit(run_subject, job, config, stage, version).result()
         except BrokenProcessPool:
-            yield SubjectOutcome(job.label, None,
-                                 fatal=f"{job.paths[0]}: the worker process died while processing "
-                                       f"this subject (out of memory or a crash)")
+            return SubjectOutcome(job.label, None, source=job.paths[0],
+                                  fatal=f"{job.paths[0]}: the worker process died while "
+                                        f"processing this subject (out of memory or a crash)")
+
+
+def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
+    """Move each subject's staged files into place. Where two inputs name the same subject, the
+    file named after the id wins, else the first by path; the other is a failure."""
+    owner: dict[str, SubjectOutcome] = {}
+    ranked = sorted(outcomes, key=lambda o: (Path(o.source).stem != o.subject_id, o.source))
+    for o in ranked:
+        if o.subject_id is None or o.fatal:
+            continue
+        first = owner.setdefault(o.subject_id, o)
+        if first is not o:
+            o.fatal = (f"{o.source}: subject id {o.subject_id!r} is also the subject of "
+                       f"{first.source}; each subject must come from one input (this one is "
+                       f"left out)")
+            o.stats, o.info = None, {}
+            for f in (o.workbook, o.csv_part):
+                if f:
+                    Path(f).unlink(missing_ok=True)
+            o.workbook = o.csv_part = None
+        elif o.workbook:
+            target = out / Path(o.workbook).name
+            os.replace(o.workbook, target)
+            o.workbook = str(target)
 
 
 def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, jobs: int = 1,
@@ -250,37 +261,33 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
     if not found:
         raise WorkbookError("no subject workbooks (.xlsx with a 'meta' sheet) or per-activity "
                             "files (.xls, .xlsx, .csv) in this folder", path=str(src))
-    for stale in (out / ".claims").glob("*") if (out / ".claims").is_dir() else ():
-        stale.unlink()
+    staging = out / ".staging"
+    shutil.rmtree(staging, ignore_errors=True)
+    tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]
     outcomes: list[SubjectOutcome] = []
     if jobs <= 1 or len(found) == 1:
-        stream: Iterator[SubjectOutcome] = (run_subject(j, config, str(out), version)
-                                            for j in found)
+        stream: Iterator[SubjectOutcome] = (run_subject(j, config, st, version) for j, st in tasks)
     else:
-        stream = _pool_run(found, config, out, version, min(jobs, len(found)))
-    for outcome in stream:
-        outcomes.append(outcome)
-        for w in outcome.warnings:
-            log.warning("%s: %s", outcome.subject_id or outcome.label, w)
-        if progress:
-            progress(outcome, len(outcomes), len(found))
-    outcomes.sort(key=lambda o: o.subject_id or o.label)
-    report = BatchReport(outcomes, out, [], 0.0)
-    stats = [o.stats for o in outcomes if o.stats is not None]
-    pop = population(stats)
-    write_population(out / "population.xlsx", pop, report.failures,
-                     [o.info for o in outcomes if o.info], config, version)
-    parts = [Path(o.csv_part) for o in outcomes if o.csv_part]
-    join_csv(out / "results.csv", parts)
-    for p in parts:
-        p.unlink()
-    for d in (out / ".parts", out / ".claims"):
-        if d.is_dir():
-            for f in d.iterdir():
-                f.unlink()
-            d.rmdir()
+        stream = _pool_run(tasks, config, version, min(jobs, len(found)))
+    try:
+        for outcome in stream:
+            outcomes.append(outcome)
+            for w in outcome.warnings:
+                log.warning("%s: %s", outcome.subject_id or outcome.label, w)
+            if progress:
+                progress(outcome, len(outcomes), len(found))
+        _settle(outcomes, out)
+        outcomes.sort(key=lambda o: (o.subject_id or o.label, o.source))
+        report = BatchReport(outcomes, out, [], 0.0)
+        stats = [o.stats for o in outcomes if o.stats is not None]
+        pop = population(stats)
+        write_population(out / "population.xlsx", pop, report.failures,
+                         [o.info for o in outcomes if o.info], config, version)
+        join_csv(out / "results.csv", [Path(o.csv_part) for o in outcomes if o.csv_part])
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     report.files = [out / "population.xlsx", out / "results.csv"]
-    report.files += [out / f"{o.subject_id}_kinematics.xlsx" for o in outcomes if o.csv_part]
+    report.files += [Path(o.workbook) for o in outcomes if o.workbook]
     if plots and stats:
         from processing.plots import plot_population
 

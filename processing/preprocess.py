@@ -7,6 +7,7 @@ change is recorded in a per-sample method code, so a user can see what was inven
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +65,13 @@ class Preprocessed:
     fit_rms_mm: np.ndarray
 
 
+def _nanmedian0(a: np.ndarray) -> np.ndarray:
+    """Median over axis 0 ignoring NaN; NaN (without a warning) where nothing is left."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(a, axis=0)
+
+
 def missing_mask(markers: np.ndarray) -> np.ndarray:
     """Missing samples ``(n, k)``: any coordinate non-finite or beyond NDI's sentinel magnitude."""
     with np.errstate(invalid="ignore"):
@@ -84,8 +92,7 @@ def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex,
     diff = pts[:, :, None, :] - pts[:, None, :, :]
     dist = np.sqrt(np.sum(diff * diff, axis=-1))
     both = ok[:, :, None] & ok[:, None, :]
-    with np.errstate(invalid="ignore"):
-        ref = np.nanmedian(np.where(both, dist, np.nan), axis=0)
+    ref = _nanmedian0(np.where(both, dist, np.nan))
     excess = np.abs(dist - ref) - tol_mm
     removed = np.zeros_like(ok)
     m = len(idx)
@@ -129,9 +136,8 @@ def reference_geometry(markers: np.ndarray, present: np.ndarray, body: BodyIndex
         rot = technical_frame(sub[:, a], sub[:, b], sub[:, c])
         local = to_local(rot, sub[:, a], sub[:, idx])
         local[~present[rows][:, idx]] = np.nan
-        with np.errstate(invalid="ignore"):
-            counts = np.sum(~np.isnan(local[:, :, 0]), axis=0)
-            geom[counts > 0] = np.nanmedian(local[:, counts > 0], axis=0)
+        counts = np.sum(~np.isnan(local[:, :, 0]), axis=0)
+        geom[counts > 0] = _nanmedian0(local[:, counts > 0])
     for k, pos in (known_local or {}).items():
         if k not in idx:
             continue

@@ -248,6 +248,8 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0) -> Subject
     except (TypeError, ValueError):
         version_num = float("nan")
     if version_num != SCHEMA_VERSION:
+        if isinstance(version, float) and version.is_integer():
+            version = int(version)
         raise WorkbookError(f"schema_version {version!r} is not known to this reader (it reads "
                             f"version {SCHEMA_VERSION})", path=str(path), sheet="meta")
     info = _key_values(_rows(wb, "subject", path), path=path, sheet="subject") \

@@ -1,0 +1,19 @@
+"""Small builders of workbooks for the tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from openpyxl import Workbook
+
+
+def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
+    """A workbook with the given sheets of raw rows (anything openpyxl accepts)."""
+    wb = Workbook()
+    wb.remove(wb.active)
+    for name, rows in sheets.items():
+        ws = wb.create_sheet(name)
+        for row in rows:
+            ws.append(row)
+    wb.save(path)
+    return path

@@ -1,0 +1,76 @@
+"""Lab configuration files: the default lab, overrides, and errors that name the key."""
+
+import pytest
+
+from processing.config import ConfigError, default_config, load_config, parse_config
+
+
+def test_default_lab_is_the_papers(lab):
+    assert [b.name for b in lab.bodies] == ["Pelvis", "RThigh", "RShank", "RFoot", "LThigh",
+                                            "LShank", "LFoot"]
+    assert lab.body("Pelvis").markers == ("PA", "PB", "PC", "PD")
+    assert lab.body("Pelvis").frame == ("PA", "PB", "PC")
+    assert len(lab.virtual_markers) == 12 and lab.virtual_markers["VRLAnkle"] == "RShank"
+    assert [(j.name, j.reference, j.moving) for j in lab.joints][:3] == [
+        ("RHip", "Pelvis", "RThigh"), ("RKnee", "RThigh", "RShank"), ("RAnkle", "RShank", "RFoot")]
+    assert lab.convention == "paper" and lab.preprocessing.max_gap_s == 0.2
+    assert lab.anthropometry.sides[0].hip_offset_mm == (0.0, 0.0, 0.0)
+
+
+def test_settings_only_file_keeps_the_marker_set(tmp_path):
+    path = tmp_path / "tuned.toml"
+    path.write_text('convention = "cardan:xzy"\n[preprocessing]\nmax_gap_s = 0.1\n'
+                    '[filter]\nenabled = true\ncutoff_hz = 8\n')
+    cfg = load_config(path)
+    assert cfg.convention == "cardan:xzy" and cfg.preprocessing.max_gap_s == 0.1
+    assert cfg.filter.enabled and cfg.filter.cutoff_hz == 8.0
+    assert cfg.bodies == default_config().bodies
+
+
+@pytest.mark.parametrize("text,key,reason", [
+    ("[preprocessing]\nmax_gap = 0.1\n", "preprocessing.max_gap", "unknown key"),
+    ("[preprocessing]\nmax_gap_s = 'long'\n", "preprocessing.max_gap_s", "expected float"),
+    ("[preprocessing]\nrigidity_tol_mm = -1\n", "preprocessing.rigidity_tol_mm", "positive"),
+    ("[filter]\norder = 3\n", "filter.order", "even"),
+    ("[derivatives]\nmethod = 'magic'\n", "derivatives.method", "not one of"),
+    ("convention = 'euler'\n", "convention", "not a convention"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\nframe = ['a1', 'a2', 'zz']\n",
+     "bodies.A.frame", "'zz' is not one of the body's markers"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2']\n", "bodies.A.markers", "at least 3"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\n[bodies.B]\nmarkers = ['a1', 'b2', 'b3']\n",
+     "bodies.B.markers", "already belongs to body 'A'"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\n[joints.J]\nreference = 'A'\nmoving = 'Q'\n",
+     "joints.J.moving", "'Q' is not defined"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\n[joints.J]\nreference = 'A'\nmoving = 'A'\n",
+     "joints.J.moving", "must differ"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\n", "joints", "at least one joint"),
+    ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\n[bodies.B]\nmarkers = ['b1', 'b2', 'b3']\n"
+     "[joints.J]\nreference = 'A'\nmoving = 'B'\nsigns = [1, 2, 1]\n", "joints.J.signs", "1 or -1"),
+    ("[bodies.A]\nmarkers = ['a1', 'a 2', 'a3']\n", "bodies.A.markers", "not a valid name"),
+    ("[joints.J]\nreference = 'Pelvis'\nmoving = 'RThigh'\n", "joints",
+     "only be given together with [bodies]"),
+])
+def test_bad_file_names_the_key(tmp_path, text, key, reason):
+    path = tmp_path / "lab.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    msg = str(info.value)
+    assert msg.startswith(str(path)) and key in msg and reason in msg, msg
+
+
+def test_invalid_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("convention = \n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "absent.toml")
+
+
+def test_whole_lab_without_base():
+    cfg = parse_config("[bodies.A]\nmarkers = ['a1','a2','a3','a4']\n[bodies.B]\n"
+                       "markers = ['b1','b2','b3']\n[joints.J]\nreference = 'A'\nmoving = 'B'\n",
+                       source="x.toml")
+    assert cfg.marker_names == ("a1", "a2", "a3", "a4", "b1", "b2", "b3")
+    assert cfg.body("A").frame == ("a1", "a2", "a3")

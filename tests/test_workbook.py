@@ -1,0 +1,223 @@
+"""Subject workbooks and seed files: round trips, and every bad input named precisely."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from openpyxl import load_workbook
+
+from processing.errors import TrialError, WorkbookError
+from processing.pipeline import process_subject
+from processing.seedfiles import NDI_SENTINEL, write_seed_files
+from processing.workbook import (parse_trial, read_seed_file, read_subject_workbook,
+                                 check_subject_id, trial_type)
+from processing.xlsx import safe_text, trial_table, write_subject_workbook
+from tests.helpers import write_rows_workbook
+
+HEADER = ["frame", "time_s", "PA_x", "PA_y", "PA_z"]
+
+
+def rows(n=6):
+    return [HEADER] + [[i, i * 0.01, 1.0 + i, 2.0, 3.0] for i in range(n)]
+
+
+def test_round_trip(tmp_path, gappy_subject):
+    path = tmp_path / "S02.xlsx"
+    write_subject_workbook(path, gappy_subject.record)
+    back = read_subject_workbook(path)
+    assert back.subject_id == "S02"
+    assert back.info["sex"] == gappy_subject.record.info["sex"]
+    assert [t.name for t in back.trials] == [t.name for t in gappy_subject.record.trials]
+    for a, b in zip(back.trials, gappy_subject.record.trials):
+        assert a.marker_names == b.marker_names
+        np.testing.assert_array_equal(a.frame, b.frame)
+        np.testing.assert_allclose(a.markers, b.markers, rtol=0, atol=1e-9, equal_nan=True)
+        assert np.array_equal(np.isnan(a.markers), np.isnan(b.markers))
+    assert set(back.landmarks) == set(gappy_subject.record.landmarks)
+
+
+def test_column_order_is_free():
+    shuffled = [["PA_z", "time_s", "PA_x", "frame", "PA_y"], [3.0, 0.0, 1.0, 0, 2.0],
+                [3.0, 0.01, 1.5, 1, 2.0]]
+    trial = parse_trial("t1", shuffled, path="f.xlsx")
+    np.testing.assert_allclose(trial.markers[:, 0], [[1, 2, 3], [1.5, 2, 3]])
+
+
+def test_trial_type():
+    assert trial_type("squat01") == "squat" and trial_type("stairs_2") == "stairs"
+    assert trial_type("static") == "static"
+
+
+@pytest.mark.parametrize("bad,match,cell", [
+    ([HEADER] + [[0, 0.0, "abc", 2, 3]], "'abc' in column 'PA_x' is not a number", "C2"),
+    ([HEADER] + [[0, 0.0, 1, 2, 3], [1, 0.0, 1, 2, 3]], "time repeats", "B3"),
+    ([HEADER] + [[0, 0.1, 1, 2, 3], [1, 0.05, 1, 2, 3]], "time goes back", "B3"),
+    ([HEADER] + [[0, "", 1, 2, 3]], "time is missing", "B2"),
+    ([["frame", "PA_x", "PA_y", "PA_z"], [0, 1, 2, 3]], "no 'time_s' column", "1:1"),
+    ([["frame", "time_s", "PA_x", "PA_y"], [0, 0, 1, 2]], "no PA_z column", None),
+    ([HEADER + ["PA_x"], [0, 0, 1, 2, 3, 4]], "appears twice", "F1"),
+    ([HEADER + ["x"], [0.5, 0, 1, 2, 3, 4]], "not an integer", "A2"),
+])
+def test_bad_trial_cells_are_named(bad, match, cell):
+    with pytest.raises(TrialError, match=match) as info:
+        parse_trial("t1", bad, path="f.xlsx")
+    assert "f.xlsx" in str(info.value) and "sheet 't1'" in str(info.value)
+    if cell:
+        assert info.value.cell == cell
+
+
+def test_sheet_name_that_is_not_a_trial(tmp_path):
+    path = write_rows_workbook(tmp_path / "A1.xlsx", {
+        "meta": [["key", "value"], ["schema_version", 1]], "subject": [["key", "value"], ["id", "A1"]],
+        "My notes": [["hello"]], "squat01": rows()})
+    rec = read_subject_workbook(path)
+    assert [t.name for t in rec.trials] == ["squat01"]
+    (name, msg), = rec.trial_errors
+    assert name == "My notes" and "not a trial name" in msg and "A1.xlsx" in msg
+
+
+def test_unknown_schema_version(tmp_path):
+    path = write_rows_workbook(tmp_path / "A1.xlsx", {
+        "meta": [["key", "value"], ["schema_version", 2]], "t": rows()})
+    with pytest.raises(WorkbookError, match="schema_version 2 is not known.*version 1"):
+        read_subject_workbook(path)
+
+
+def test_no_meta_sheet(tmp_path):
+    path = write_rows_workbook(tmp_path / "A1.xlsx", {"t": rows()})
+    with pytest.raises(WorkbookError, match="no 'meta' sheet"):
+        read_subject_workbook(path)
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 this is not a zip", b"hello, world\n" * 10])
+def test_corrupt_or_non_excel_file(tmp_path, content):
+    path = tmp_path / "X1.xlsx"
+    path.write_bytes(content)
+    with pytest.raises(WorkbookError, match="X1.xlsx") as info:
+        read_subject_workbook(path)
+    assert "not a readable Excel workbook" in str(info.value) or "cannot read" in str(info.value)
+
+
+@pytest.mark.parametrize("sid", ["../evil", "a/b", "..", "", " ", "x" * 65, "C:\\x", "-rf", "=1+1"])
+def test_subject_id_that_would_escape(sid):
+    with pytest.raises(WorkbookError, match="not valid"):
+        check_subject_id(sid, where="f.xlsx")
+
+
+def test_subject_id_from_workbook_is_checked(tmp_path):
+    path = write_rows_workbook(tmp_path / "ok.xlsx", {
+        "subject": [["key", "value"], ["id", "../../etc/x"]],
+        "meta": [["key", "value"], ["schema_version", 1]], "t": rows()})
+    with pytest.raises(WorkbookError, match="could escape the output folder"):
+        read_subject_workbook(path)
+
+
+def test_workbook_too_large_is_refused(tmp_path, gappy_subject):
+    path = tmp_path / "S02.xlsx"
+    write_subject_workbook(path, gappy_subject.record)
+    with pytest.raises(WorkbookError, match="above the limit of 1 MB"):
+        read_subject_workbook(path, max_mb=1)
+
+
+def test_missing_marker_column_names_marker_sheet_file(tmp_path, clean_subject, lab):
+    trial = clean_subject.record.trials[1]
+    keep = [i for i, m in enumerate(trial.marker_names) if m != "RSB"]
+    bad = replace(trial, marker_names=tuple(trial.marker_names[i] for i in keep),
+                  markers=trial.markers[:, keep])
+    rec = replace(clean_subject.record, trials=[clean_subject.record.trials[0], bad],
+                  trial_errors=[])
+    result = process_subject(rec, lab, path="S01.xlsx")
+    (name, msg), = result.failures
+    assert name == bad.name and "RSB" in msg and "S01.xlsx" in msg and bad.name in msg
+    assert [t.name for t in result.trials] == ["static"]
+
+
+def test_all_empty_frame_marker(clean_subject, lab):
+    trial = clean_subject.record.trials[1]
+    m = trial.markers.copy()
+    m[:, trial.marker_names.index("LFB")] = np.nan
+    rec = replace(clean_subject.record, trials=[replace(trial, markers=m)], trial_errors=[])
+    (name, msg), = process_subject(rec, lab, path="S01.xlsx").failures
+    assert "'LFB'" in msg and "no valid sample" in msg
+
+
+def test_all_empty_spare_marker_is_no_failure(clean_subject, lab):
+    trial = clean_subject.record.trials[1]
+    m = trial.markers.copy()
+    m[:, trial.marker_names.index("LFD")] = np.nan
+    rec = replace(clean_subject.record, trials=[replace(trial, markers=m)], trial_errors=[])
+    result = process_subject(rec, lab, path="S01.xlsx")
+    assert not result.failures
+    err = np.abs(result.trials[0].angles - clean_subject.truth[trial.name])
+    assert np.nanmax(err) < 1e-6
+
+
+def test_fewer_than_four_frames(clean_subject, lab):
+    trial = clean_subject.record.trials[1]
+    short = replace(trial, frame=trial.frame[:3], time_s=trial.time_s[:3], markers=trial.markers[:3])
+    rec = replace(clean_subject.record, trials=[short], trial_errors=[])
+    (name, msg), = process_subject(rec, lab, path="S01.xlsx").failures
+    assert "at least 4" in msg
+
+
+def test_fewer_than_four_valid_frames(clean_subject, lab):
+    trial = clean_subject.record.trials[1]
+    m = trial.markers.copy()
+    m[3:, :] = np.nan            # every marker gone after three frames
+    rec = replace(clean_subject.record, trials=[replace(trial, markers=m)], trial_errors=[])
+    (name, msg), = process_subject(rec, lab, path="S01.xlsx").failures
+    assert "fewer than 4 valid frames" in msg
+
+
+def test_seed_files_csv_xlsx_and_xls(tmp_path, gappy_subject, lab):
+    rec = replace(gappy_subject.record, subject_id="007")
+    paths = write_seed_files(tmp_path, rec)
+    assert sorted(p.name for p in paths) == ["gait007.csv", "squat007.csv", "stairs007.csv",
+                                             "static007.csv"]
+    text = (tmp_path / "squat007.csv").read_text()
+    assert "-3.69731e+28" in text   # the NDI sentinel marks missing samples
+    sid, trial = read_seed_file(tmp_path / "squat007.csv")
+    assert sid == "007" and trial.name == "squat"
+    original = rec.trials[1].markers
+    np.testing.assert_allclose(trial.markers[np.isfinite(original)], original[np.isfinite(original)],
+                               rtol=1e-5)
+    assert (np.abs(trial.markers[np.isnan(original)]) > 1e10).all()
+
+    # the same trial as legacy .xls (written with xlwt) and as .xlsx
+    import xlwt
+
+    header, data = trial_table(rec.trials[1])
+    data = np.where(np.isnan(data), NDI_SENTINEL, data)
+    book = xlwt.Workbook()
+    sheet = book.add_sheet("Sheet1")
+    for c, h in enumerate(header):
+        sheet.write(0, c, h)
+    for r, row in enumerate(data[:200].tolist(), start=1):
+        for c, v in enumerate(row):
+            sheet.write(r, c, v)
+    book.save(str(tmp_path / "squat008.xls"))
+    sid, xls_trial = read_seed_file(tmp_path / "squat008.xls")
+    assert sid == "008" and xls_trial.markers.shape == (200, 40, 3)
+    write_rows_workbook(tmp_path / "gait009.xlsx", {"Sheet1": [header] + data[:50].tolist()})
+    sid, x_trial = read_seed_file(tmp_path / "gait009.xlsx")
+    assert sid == "009" and x_trial.name == "gait"
+
+
+def test_seed_file_name_must_name_activity_and_subject(tmp_path):
+    (tmp_path / "gait.csv").write_text(",".join(HEADER) + "\n0,0,1,2,3\n")
+    with pytest.raises(WorkbookError, match="<activity><subject>"):
+        read_seed_file(tmp_path / "gait.csv")
+
+
+def test_recorded_text_never_becomes_a_formula(tmp_path, clean_subject):
+    rec = replace(clean_subject.record, info={**clean_subject.record.info,
+                                              "note": "=HYPERLINK(\"http://x\",\"y\")",
+                                              "cmd": "@SUM(1)", "neg": "-2+3"})
+    path = tmp_path / "S01.xlsx"
+    write_subject_workbook(path, rec)
+    ws = load_workbook(path)["subject"]
+    values = {r[0].value: r[1] for r in ws.iter_rows(min_row=2)}
+    for key in ("note", "cmd", "neg"):
+        assert values[key].data_type == "s"
+        assert values[key].value.startswith("'")
+    assert safe_text("plain") == "plain"
