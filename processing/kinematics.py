@@ -1,7 +1,8 @@
 """From clean markers to joint angles, angular velocities and accelerations (sections 4 to 6).
 
 Pure numpy: markers ``(n, k, 3)`` in mm, times ``(n,)`` in s; angles ``(n, n_joints, 3)`` in degrees
-with components (flexion, abduction, rotation).
+with components (flexion, abduction, rotation). Inside, frame axes are held component-major
+(``(3, n_bodies, n)``), which keeps every operation on long contiguous rows.
 """
 
 from __future__ import annotations
@@ -10,10 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from processing.angles import joint_angles, joint_rotation
+from processing.angles import angles_from_axes
 from processing.preprocess import BodyIndex
-from processing.rigid import technical_frame
+from processing.rigid import technical_axes
 from processing.signal import derivatives, unwrap_deg
+
+Axes = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -33,33 +36,74 @@ class Kinematics:
     acceleration_dps2: np.ndarray
 
 
+def body_axes(markers: np.ndarray, bodies: list[BodyIndex]) -> Axes:
+    """Technical frame axes x, y, z of every body, each ``(3, n_bodies, n)`` (coordinate first,
+    frames along the last, contiguous axis)."""
+    idx = np.array([b.frame for b in bodies], dtype=np.intp)
+    comp = np.take(markers, idx.ravel(), axis=1).transpose(2, 1, 0).copy()  # (3, 3 B, n)
+    return technical_axes(comp[:, 0::3], comp[:, 1::3], comp[:, 2::3])
+
+
 def body_frames(markers: np.ndarray, bodies: list[BodyIndex]) -> tuple[np.ndarray, np.ndarray]:
     """Technical frames of every body: rotations ``(n, B, 3, 3)`` and origins ``(n, B, 3)``."""
-    rot = np.stack([technical_frame(markers[:, b.frame[0]], markers[:, b.frame[1]],
-                                    markers[:, b.frame[2]]) for b in bodies], axis=1)
-    origin = np.stack([markers[:, b.frame[0]] for b in bodies], axis=1)
+    axes = body_axes(markers, bodies)
+    rot = np.stack([np.moveaxis(a, 0, -1) for a in axes], axis=-1).transpose(1, 0, 2, 3)
+    origin = markers[:, [b.frame[0] for b in bodies]]
     return rot, origin
+
+
+CHUNK_FRAMES = 2048  # frames per block: temporaries stay in the L2 cache (measured best of 1k-32k)
+
+
+def _axes_of(rotations: np.ndarray) -> Axes:
+    """Axes ``(3, B, n)`` (coordinate first) of time-first rotations ``(n, B, 3, 3)``."""
+    return tuple(rotations[..., k].transpose(2, 1, 0) for k in range(3))  # type: ignore
+
+
+def _angles_block(axes: Axes, joints: list[JointIndex], convention: str, out: np.ndarray) -> None:
+    """Signed joint angles of one block of frames into ``out`` ``(J, 3, m)``."""
+    ref = np.array([j.reference for j in joints], dtype=np.intp)
+    mov = np.array([j.moving for j in joints], dtype=np.intp)
+    angles = angles_from_axes(tuple(a[:, ref] for a in axes),  # type: ignore[arg-type]
+                              tuple(a[:, mov] for a in axes), convention)
+    signs = np.array([j.signs for j in joints])
+    for c in range(3):
+        np.multiply(angles[c], signs[:, c:c + 1], out=out[:, c])
+
+
+def _unwrap_cardan(out: np.ndarray, convention: str) -> np.ndarray:
+    """Cardan first and third angles unwrapped along time, so a crossing of +-180 degrees stays
+    continuous (the paper's angles never need it)."""
+    if convention.startswith("cardan:"):
+        for c in (0, 2):
+            out[:, c] = unwrap_deg(out[:, c].T).T
+    return out
+
+
+def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[JointIndex], *,
+                    convention: str) -> np.ndarray:
+    """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, block by block."""
+    n = markers.shape[0]
+    out = np.empty((len(joints), 3, n))
+    for s in range(0, n, CHUNK_FRAMES):
+        e = min(n, s + CHUNK_FRAMES)
+        _angles_block(body_axes(markers[s:e], bodies), joints, convention, out[:, :, s:e])
+    return _unwrap_cardan(out, convention)
 
 
 def angles_from_frames(rotations: np.ndarray, joints: list[JointIndex], *, convention: str
                        ) -> np.ndarray:
-    """Joint angles ``(n, J, 3)`` from body rotations ``(n, B, 3, 3)``; Cardan first and third
-    angles are unwrapped along time so that a crossing of +-180 degrees stays continuous."""
-    out = np.empty((rotations.shape[0], len(joints), 3))
-    for j, joint in enumerate(joints):
-        a = joint_rotation(rotations[:, joint.reference], rotations[:, joint.moving])
-        out[:, j] = joint_angles(a, convention) * np.asarray(joint.signs)
-    if convention.startswith("cardan:"):
-        out[:, :, 0] = unwrap_deg(out[:, :, 0])
-        out[:, :, 2] = unwrap_deg(out[:, :, 2])
-    return out
+    """Joint angles ``(n, J, 3)`` from body rotations ``(n, B, 3, 3)``."""
+    out = np.empty((len(joints), 3, rotations.shape[0]))
+    _angles_block(_axes_of(rotations), joints, convention, out)
+    return _unwrap_cardan(out, convention).transpose(2, 0, 1)
 
 
 def joint_kinematics(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
                      joints: list[JointIndex], *, convention: str = "paper",
                      derivative_method: str = "spline") -> Kinematics:
-    """Angles and their first two time derivatives for every joint of a trial."""
-    rot, _ = body_frames(markers, bodies)
-    ang = angles_from_frames(rot, joints, convention=convention)
-    vel, acc = derivatives(ang, time_s, method=derivative_method)
-    return Kinematics(ang, vel, acc)
+    """Angles and their first two time derivatives for every joint of a trial, ``(n, J, 3)``."""
+    ang = joint_angles_cm(markers, bodies, joints, convention=convention)
+    time_first = ang.transpose(2, 0, 1)                       # a view: (n, J, 3)
+    vel, acc = derivatives(time_first, time_s, method=derivative_method)
+    return Kinematics(time_first, vel, acc)

@@ -13,10 +13,43 @@ import numpy as np
 MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.linalg.norm(v, axis=-1, keepdims=True)
-        return np.where(n > MIN_LENGTH_MM, v / n, np.nan)
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Dot products along axis 0 (the three coordinates), in one pass."""
+    return np.einsum("i...,i...->...", u, v)
+
+
+def _normalise(v: np.ndarray) -> np.ndarray:
+    """``v`` made unit along axis 0 in place; NaN where too short to have a direction.
+    Returns the mask of those too-short vectors."""
+    n = np.sqrt(_dot(v, v))
+    short = ~(n > MIN_LENGTH_MM)
+    n[short] = np.nan
+    v /= n
+    return short
+
+
+def technical_axes(origin: np.ndarray, x_point: np.ndarray, plane_point: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axes x, y, z of technical frames, component-major.
+
+    The arrays hold the three coordinates on axis 0 (shape ``(3, ...)``); :func:`technical_frame`
+    is the time-first form. Returns new arrays of the same shape.
+    """
+    x = x_point - origin
+    _normalise(x)
+    y = plane_point - origin
+    y -= _dot(y, x) * x
+    flat = _normalise(y)
+    if flat.any():  # collinear markers: no plane, so no frame at all
+        x[:, flat] = np.nan
+    z = np.empty_like(x)
+    np.multiply(x[1], y[2], out=z[0])
+    z[0] -= x[2] * y[1]
+    np.multiply(x[2], y[0], out=z[1])
+    z[1] -= x[0] * y[2]
+    np.multiply(x[0], y[1], out=z[2])
+    z[2] -= x[1] * y[0]
+    return x, y, z
 
 
 def technical_frame(origin: np.ndarray, x_point: np.ndarray, plane_point: np.ndarray
@@ -27,21 +60,16 @@ def technical_frame(origin: np.ndarray, x_point: np.ndarray, plane_point: np.nda
 
     Parameters
     ----------
-    origin, x_point, plane_point : ndarray, shape (n, 3)
+    origin, x_point, plane_point : ndarray, shape (..., 3)
         Markers A, B and C in lab coordinates (mm).
 
     Returns
     -------
-    ndarray, shape (n, 3, 3)
+    ndarray, shape (..., 3, 3)
         Columns x, y, z; NaN where a marker is missing or the three are collinear.
     """
-    x = _unit(x_point - origin)
-    v = plane_point - origin
-    y = _unit(v - np.sum(v * x, axis=-1, keepdims=True) * x)
-    z = np.cross(x, y)
-    rot = np.stack([x, y, z], axis=-1)
-    rot[np.isnan(rot).any(axis=(-2, -1))] = np.nan
-    return rot
+    axes = technical_axes(*(np.moveaxis(p, -1, 0) for p in (origin, x_point, plane_point)))
+    return np.stack([np.moveaxis(a, 0, -1) for a in axes], axis=-1)
 
 
 def to_local(rotation: np.ndarray, origin: np.ndarray, points: np.ndarray) -> np.ndarray:

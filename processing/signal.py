@@ -7,7 +7,7 @@ samples on its own, so no value is invented across a gap.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.linalg import solve_banded
 from scipy.signal import butter, sosfiltfilt
 
 
@@ -21,11 +21,16 @@ def _columns(x: np.ndarray) -> np.ndarray:
 
 
 def _by_mask(x2: np.ndarray):
-    """Group the columns of a 2-D array by their pattern of finite samples."""
+    """Group the columns of a 2-D array by their pattern of finite samples: (columns, pattern)."""
     finite = np.isfinite(x2)
-    patterns, inverse = np.unique(finite.T, axis=0, return_inverse=True)
-    for p, pattern in enumerate(patterns):
-        yield np.flatnonzero(inverse.ravel() == p), pattern
+    if finite.all():
+        yield slice(None), finite[:, 0]
+        return
+    groups: dict[bytes, list[int]] = {}
+    for c in range(finite.shape[1]):
+        groups.setdefault(np.packbits(finite[:, c]).tobytes(), []).append(c)
+    for cols in groups.values():
+        yield np.asarray(cols), finite[:, cols[0]]
 
 
 def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int = 4) -> np.ndarray:
@@ -83,27 +88,27 @@ def derivatives(x: np.ndarray, time_s: np.ndarray, *, method: str = "spline"
     x = np.asarray(x, dtype=float)
     if x.shape[0] != t.shape[0]:
         raise ValueError(f"{x.shape[0]} samples but {t.shape[0]} times")
-    v = np.full_like(x, np.nan)
-    acc = np.full_like(x, np.nan)
-    x2, v2, a2 = _columns(x), _columns(v), _columns(acc)
+    n = x.shape[0]
+    x2 = x.reshape(n, -1)
+    v2 = np.full(x2.shape, np.nan, order="F")
+    a2 = np.full(x2.shape, np.nan, order="F")
     if method not in ("spline", "central"):
         raise ValueError(f"unknown derivative method {method!r}")
     for cols, pattern in _by_mask(x2):
         for a, b in _finite_runs(pattern):
-            seg_t, seg = t[a:b], x2[a:b][:, cols]
+            seg_t, seg = t[a:b], x2[a:b, cols]
             if method == "spline":
                 if b - a < 4:
                     continue
-                spline = CubicSpline(seg_t, seg, axis=0, bc_type="not-a-knot")
-                v2[a:b, cols] = spline(seg_t, 1)
-                a2[a:b, cols] = spline(seg_t, 2)
+                d1, d2 = spline_derivatives(seg_t, seg)
             else:
                 if b - a < 3:
                     continue
                 d1 = np.gradient(seg, seg_t, axis=0, edge_order=2)
-                v2[a:b, cols] = d1
-                a2[a:b, cols] = _second_difference(seg, seg_t)
-    return v, acc
+                d2 = _second_difference(seg, seg_t)
+            v2[a:b, cols] = d1
+            a2[a:b, cols] = d2
+    return v2.reshape(x.shape), a2.reshape(x.shape)
 
 
 def _second_difference(y: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -112,3 +117,47 @@ def _second_difference(y: np.ndarray, t: np.ndarray) -> np.ndarray:
     h2 = (t[2:] - t[1:-1])[:, None]
     inner = 2.0 * (h1 * y[2:] - (h1 + h2) * y[1:-1] + h2 * y[:-2]) / (h1 * h2 * (h1 + h2))
     return np.concatenate([inner[:1], inner, inner[-1:]], axis=0)
+
+
+def spline_derivatives(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First and second derivatives, at the knots, of the not-a-knot cubic spline through
+    ``(t, y)``: the same curve as ``scipy.interpolate.CubicSpline(t, y, bc_type="not-a-knot")``.
+
+    Evaluating only at the knots, the slopes come straight from the spline's tridiagonal system and
+    the second derivatives from each interval's Hermite cubic, with no piecewise polynomial built
+    or evaluated, which makes this several times faster than ``CubicSpline`` for long series.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Strictly increasing, n >= 4.
+    y : ndarray, shape (n, c)
+        Finite values.
+    """
+    n = len(t)
+    if n < 4:
+        raise ValueError(f"a not-a-knot cubic spline needs at least 4 samples, got {n}")
+    y = np.asfortranarray(y)  # columns contiguous, as the banded solver wants them
+    h = np.diff(t)
+    m = np.diff(y, axis=0) / h[:, None]
+    ab = np.empty((3, n))
+    rhs = np.empty((n, y.shape[1]), order="F")
+    # interior rows: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1} = 3 (h_i m_{i-1} + h_{i-1} m_i)
+    ab[0, 2:] = h[:-1]
+    ab[1, 1:-1] = 2.0 * (h[:-1] + h[1:])
+    ab[2, :-2] = h[1:]
+    rhs[1:-1] = 3.0 * (h[1:, None] * m[:-1] + h[:-1, None] * m[1:])
+    # not-a-knot: the third derivative is continuous at the second and the last-but-one knots
+    h0, h1 = h[0], h[1]
+    ab[1, 0], ab[0, 1] = h1, h0 + h1
+    rhs[0] = ((h0 + 2.0 * (h0 + h1)) * h1 * m[0] + h0 ** 2 * m[1]) / (h0 + h1)
+    hl, hp = h[-1], h[-2]
+    ab[1, -1], ab[2, -2] = hp, hl + hp
+    rhs[-1] = (hl ** 2 * m[-2] + (2.0 * (hp + hl) + hl) * hp * m[-1]) / (hp + hl)
+    ab[0, 0] = ab[2, -1] = 0.0
+    slope = solve_banded((1, 1), ab, rhs, overwrite_b=True, check_finite=False)
+    second = np.empty_like(slope)
+    hh = h[:, None]
+    second[:-1] = (6.0 * m - 4.0 * slope[:-1] - 2.0 * slope[1:]) / hh
+    second[-1] = (-6.0 * m[-1] + 2.0 * slope[-2] + 4.0 * slope[-1]) / h[-1]
+    return slope, second

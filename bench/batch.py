@@ -1,0 +1,211 @@
+"""Batch kinematics benchmark (issue #2).
+
+Generates a cohort (default 55 subjects, a static trial and three 10-second 100 Hz trials each),
+then prints:
+
+- the numeric core's throughput in frames per second on one core: body frames, joint angles and
+  derivatives of all six joints (and, separately, with the preprocessing too);
+- the ratio of the vectorised angles against a plain per-frame Python loop computing the same
+  angles;
+- end-to-end seconds of the batch with ``--jobs 1`` and with all cores;
+- the share of the time spent reading and writing workbooks, and the ratio of end-to-end time to
+  the time it takes only to read the inputs and write the same outputs with the same libraries.
+
+    python bench/batch.py [--subjects 55] [--duration 10] [--cohort DIR]
+
+Targets: core >= 500,000 frames/s on one core and >= 50 times the loop; end-to-end <= 1.5 times
+read + write.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core for the numeric-core figures
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from processing.batch import discover, read_job, run_batch  # noqa: E402
+from processing.config import default_config  # noqa: E402
+from processing.kinematics import (angles_from_frames, body_frames, joint_angles_cm,  # noqa: E402
+                                  joint_kinematics)
+from processing.pipeline import Layout, process_subject  # noqa: E402
+from processing.plots import plot_population  # noqa: E402
+from processing.preprocess import preprocess  # noqa: E402
+from processing.results import (join_csv, write_csv_part, write_kinematics_workbook,  # noqa: E402
+                                write_population)
+from processing.stats import population, subject_stats  # noqa: E402
+from processing.synthetic import make_subject  # noqa: E402
+from processing.xlsx import write_subject_workbook  # noqa: E402
+
+
+def _write(args: tuple) -> None:
+    sid, seed, out, duration = args
+    s = make_subject(sid, seed=seed, duration_s=duration)
+    write_subject_workbook(Path(out) / f"{sid}.xlsx", s.record)
+
+
+def make_cohort(folder: Path, subjects: int, duration: float) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    have = {p.stem for p in folder.glob("B*.xlsx")}
+    tasks = [(f"B{i:03d}", 1000 + i, str(folder), duration) for i in range(subjects)
+             if f"B{i:03d}" not in have]
+    if tasks:
+        with ProcessPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+            list(pool.map(_write, tasks))
+
+
+def per_frame_loop(markers: np.ndarray, layout: Layout) -> np.ndarray:
+    """The same paper angles, one frame at a time, as a direct port of a MATLAB loop would."""
+    n = markers.shape[0]
+    out = np.empty((n, len(layout.joints), 3))
+    for f in range(n):
+        frames = []
+        for b in layout.bodies:
+            a, bb, c = (markers[f, i] for i in b.frame)
+            x = bb - a
+            x = x / math.sqrt(x @ x)
+            v = c - a
+            y = v - (v @ x) * x
+            y = y / math.sqrt(y @ y)
+            z = np.cross(x, y)
+            frames.append(np.column_stack([x, y, z]))
+        for j, joint in enumerate(layout.joints):
+            a = frames[joint.reference].T @ frames[joint.moving]
+            den = math.sqrt(2.0 * (1.0 + a[2, 2]))
+            flex = 2.0 * math.asin(max(-1.0, min(1.0, a[2, 1] / den)))
+            rot = 2.0 * math.asin(max(-1.0, min(1.0, a[2, 0] / den)))
+            abd = math.atan2(-a[0, 1], a[1, 1])
+            if abd > math.pi / 2:
+                abd -= math.pi
+            elif abd <= -math.pi / 2:
+                abd += math.pi
+            out[f, j] = (math.degrees(flex) * joint.signs[0], math.degrees(abd) * joint.signs[1],
+                         math.degrees(rot) * joint.signs[2])
+    return out
+
+
+def best_of(fn, repeat: int = 3) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def numeric_core(config, cohort: Path) -> None:
+    layout = Layout.from_config(config)
+    job = discover(cohort)[0]
+    record = read_job(job, config)
+    trial = record.trials[1]
+    raw = trial.select(layout.names)
+    clean = preprocess(raw, trial.time_s, layout.bodies).markers
+    reps = max(1, 200_000 // len(trial.time_s))
+    big = np.concatenate([clean] * reps)
+    t = np.arange(big.shape[0]) / 100.0
+    n = big.shape[0]
+    kin = best_of(lambda: joint_kinematics(big, t, layout.bodies, layout.joints), repeat=5)
+    ang = best_of(lambda: joint_angles_cm(big, layout.bodies, layout.joints, convention="paper"))
+    raw_big = np.concatenate([raw] * reps)
+    pre = best_of(lambda: preprocess(raw_big, t, layout.bodies), repeat=1)
+    print(f"numeric core, one core, {n} frames of 7 bodies and 6 joints:")
+    print(f"  frames + angles + derivatives: {n / kin:12,.0f} frames/s  (target >= 500,000)")
+    print(f"  frames + angles only:          {n / ang:12,.0f} frames/s")
+    print(f"  with preprocessing as well:    {n / (kin + pre):12,.0f} frames/s "
+          f"(preprocessing alone {n / pre:,.0f} frames/s)")
+    m = 3000
+    loop = best_of(lambda: per_frame_loop(clean[:m], layout), repeat=1)
+    ref = angles_from_frames(body_frames(clean[:m], layout.bodies)[0], layout.joints,
+                             convention="paper")
+    assert np.allclose(per_frame_loop(clean[:200], layout), ref[:200], atol=1e-9, equal_nan=True)
+    loop_fps = m / loop
+    print(f"  per-frame Python loop (same angles): {loop_fps:,.0f} frames/s; vectorised angles are "
+          f"{(n / ang) / loop_fps:,.0f} times faster, with derivatives {(n / kin) / loop_fps:,.0f} "
+          f"times (target >= 50)")
+
+
+def io_baseline(config, cohort: Path, out: Path) -> tuple[float, float, float]:
+    """Read every input and write the same outputs, computing nothing in the timed part."""
+    jobs = discover(cohort)
+    results = [process_subject(read_job(j, config), config, path=j.paths[0]) for j in jobs]
+    stats = [subject_stats(r) for r in results]
+    pop = population(stats)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for j in jobs:
+        read_job(j, config)
+    t_read = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    parts = []
+    for r in results:
+        write_kinematics_workbook(out / f"{r.subject_id}_kinematics.xlsx", r, config, "bench")
+        part = out / f"{r.subject_id}.csv"
+        write_csv_part(part, r)
+        parts.append(part)
+    write_population(out / "population.xlsx", pop, [], [r.info for r in results], config, "bench")
+    join_csv(out / "results.csv", parts)
+    t_write = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    plot_population(pop, out / "plots")
+    t_plot = time.perf_counter() - t0
+    return t_read, t_write, t_plot
+
+
+def end_to_end(config, cohort: Path, out: Path, jobs: int) -> tuple[float, dict]:
+    shutil.rmtree(out, ignore_errors=True)
+    t0 = time.perf_counter()
+    report = run_batch(cohort, out, config, jobs=jobs, version="bench")
+    dt = time.perf_counter() - t0
+    if report.exit_status:
+        sys.exit(f"batch failed: {report.failures[:3]}")
+    sums: dict[str, float] = {}
+    for o in report.outcomes:
+        for k, v in o.seconds.items():
+            sums[k] = sums.get(k, 0.0) + v
+    return dt, sums
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--subjects", type=int, default=55)
+    p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--cohort", type=Path, default=Path(__file__).parent / "out" / "cohort",
+                   help="where the generated cohort is kept between runs")
+    args = p.parse_args()
+    config = default_config()
+    t0 = time.perf_counter()
+    make_cohort(args.cohort, args.subjects, args.duration)
+    print(f"cohort: {args.subjects} subjects x (static + 3 x {args.duration:g} s at 100 Hz) in "
+          f"{args.cohort} ({time.perf_counter() - t0:.1f} s to generate or find)")
+    numeric_core(config, args.cohort)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        t_read, t_write, t_plot = io_baseline(config, args.cohort, tmp_path / "io")
+        e1, sums = end_to_end(config, args.cohort, tmp_path / "e1", 1)
+        cores = os.cpu_count() or 1
+        en, _ = end_to_end(config, args.cohort, tmp_path / "en", cores)
+    io_total = t_read + t_write + t_plot
+    print("end to end (mocaplab batch, plots included):")
+    print(f"  --jobs 1: {e1:7.1f} s   --jobs {cores}: {en:7.1f} s   (speed-up {e1 / en:.2f})")
+    rw = sums.get("read", 0) + sums.get("write", 0)
+    print(f"  with --jobs 1, per-subject reading {sums.get('read', 0):.1f} s, computing "
+          f"{sums.get('compute', 0):.1f} s, writing {sums.get('write', 0):.1f} s: reading and "
+          f"writing workbooks take {rw / e1:.0%} of the end-to-end time")
+    print(f"  reading and writing only (same libraries, no computing): read {t_read:.1f} s + "
+          f"write {t_write:.1f} s + plots {t_plot:.1f} s = {io_total:.1f} s")
+    print(f"  end to end / read+write = {e1 / io_total:.2f}  (target <= 1.5)")
+
+
+if __name__ == "__main__":
+    main()
