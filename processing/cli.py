@@ -17,6 +17,9 @@ from processing.config import CONVENTIONS, check_convention, default_config_text
 from processing.errors import ConfigError, MocapError
 
 
+TABLE_ALL_SUBJECTS = 40  # above this many subjects the final table lists only the failures
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports usage errors as exit status 2 without raising SystemExit upwards."""
 
@@ -128,17 +131,26 @@ def _batch(args: argparse.Namespace, config, run_batch) -> int:
                            plots=not args.no_plots, progress=tick)
     ok = [o for o in report.outcomes if not o.failed]
     frames = sum(o.frames for o in report.outcomes)
-    console.print(f"{len(report.outcomes)} subject(s): {len(ok)} succeeded, "
-                  f"{len(report.outcomes) - len(ok)} with failures; {frames} frames in "
-                  f"{report.seconds:.1f} s")
+    if len(report.outcomes) <= TABLE_ALL_SUBJECTS:
+        table = Table(title="subjects")
+        for col in ("subject", "trials done", "trials failed", "frames", "status"):
+            table.add_column(col, overflow="fold")
+        for o in report.outcomes:
+            table.add_row(o.subject_id or o.label, str(o.ok_trials), str(len(o.failures)),
+                          str(o.frames), "failed" if o.fatal else "partly failed" if o.failures
+                          else "ok")
+        console.print(table)
     failures = report.failures
     if failures:
-        table = Table(title="failures", show_lines=False)
+        table = Table(title="failures")
         for col in ("subject", "trial", "error"):
             table.add_column(col, overflow="fold")
         for row in failures:
             table.add_row(*row)
         console.print(table)
+    console.print(f"{len(report.outcomes)} subject(s): {len(ok)} succeeded, "
+                  f"{len(report.outcomes) - len(ok)} with failures; {frames} frames in "
+                  f"{report.seconds:.1f} s")
     print(f"results: {report.out_dir.resolve()}")
     print(f"  population statistics: {(report.out_dir / 'population.xlsx').resolve()}")
     print(f"  tidy table: {(report.out_dir / 'results.csv').resolve()}")

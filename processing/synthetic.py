@@ -151,6 +151,25 @@ def _neutral(joint: str, convention: str) -> np.ndarray:
     return np.eye(3)
 
 
+def _joint_rotation(angles: np.ndarray, convention: str) -> np.ndarray:
+    """Joint rotations ``(n, 3, 3)`` with the given angles that also move continuously in time.
+
+    The paper's angles fix a rotation only up to a half turn about the reference z axis (abduction
+    is defined modulo 180 degrees), and the pointwise inverse jumps between the two wherever
+    flexion crosses zero with some rotation. Each frame takes the one nearer the previous frame's,
+    so markers never jump; the angles are the same either way.
+    """
+    rot = rotation_from_angles(angles, convention)
+    if convention != "paper" or len(rot) < 2:
+        return rot
+    half = elementary("z", np.array(180.0))
+    same = np.sum((rot[1:] - rot[:-1]) ** 2, axis=(1, 2))
+    flipped = np.sum((half @ rot[1:] - rot[:-1]) ** 2, axis=(1, 2))
+    parity = np.concatenate([[0], np.cumsum(flipped < same) % 2]).astype(bool)
+    rot[parity] = half @ rot[parity]
+    return rot
+
+
 def pose_chain(motion: Motion, body: Body, *, convention: str = "paper",
                lab_rotation: np.ndarray | None = None, lab_offset_mm: np.ndarray | None = None
                ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, np.ndarray]]:
@@ -168,14 +187,14 @@ def pose_chain(motion: Motion, body: Body, *, convention: str = "paper",
     virt["VLASIS"] = at(rp, op, centre + [-120, 10, -150])
     for side, lat in (("R", 1.0), ("L", -1.0)):
         hip = at(rp, op, centre + [lat * 85, -90, -100])
-        r_t = rp @ _neutral(f"{side}Hip", convention) @ rotation_from_angles(
+        r_t = rp @ _neutral(f"{side}Hip", convention) @ _joint_rotation(
             motion.angles[f"{side}Hip"], convention)
         poses[f"{side}Thigh"] = (r_t, at(r_t, hip, [-35, -220, -75]))
         knee = at(r_t, hip, [0, -body.femur, 0])
         virt[f"V{side}gtrochanter"] = at(r_t, hip, [lat * 75, 10, 0])
         virt[f"V{side}LKnee"] = at(r_t, knee, [lat * 45, 0, 0])
         virt[f"V{side}MKnee"] = at(r_t, knee, [-lat * 45, 0, 0])
-        r_s = r_t @ _neutral(f"{side}Knee", convention) @ rotation_from_angles(
+        r_s = r_t @ _neutral(f"{side}Knee", convention) @ _joint_rotation(
             motion.angles[f"{side}Knee"], convention)
         # The shank plate's y runs down the shank (see the module docstring).
         down = 1.0 if convention == "paper" else -1.0
@@ -184,7 +203,7 @@ def pose_chain(motion: Motion, body: Body, *, convention: str = "paper",
         ankle = at(r_s, knee, [0, down * body.tibia, 0])
         virt[f"V{side}LAnkle"] = at(r_s, ankle, [xs * lat * 34, 0, 0])
         virt[f"V{side}MAnkle"] = at(r_s, ankle, [-xs * lat * 34, 0, 0])
-        r_f = r_s @ _neutral(f"{side}Ankle", convention) @ rotation_from_angles(
+        r_f = r_s @ _neutral(f"{side}Ankle", convention) @ _joint_rotation(
             motion.angles[f"{side}Ankle"], convention)
         poses[f"{side}Foot"] = (r_f, at(r_f, ankle, [-25, -30, -70]))
     return poses, virt

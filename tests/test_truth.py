@@ -159,3 +159,22 @@ def test_another_labs_marker_set_by_file_only(lab):
     assert result.joints == ("Knee",)
     expected = subject.truth["gait01"][:, 1] * [-1, 1, 1]     # RKnee, with the flexion sign flipped
     np.testing.assert_allclose(result.trials[0].angles[:, 0], expected, atol=1e-6)
+
+
+def test_lowpass_filter_option_reduces_noise(lab):
+    noisy = make_subject("F1", seed=9, noise_mm=1.0, gaps=False, duration_s=4.0, activities=("gait",))
+    plain = process_subject(noisy.record, lab).trials[1]
+    cfg = replace(lab, filter=replace(lab.filter, enabled=True, cutoff_hz=6.0))
+    filtered = process_subject(noisy.record, cfg).trials[1]
+    truth = noisy.truth["gait01"][20:-20]
+    rms = lambda a: float(np.sqrt(np.nanmean((a[20:-20] - truth) ** 2)))  # noqa: E731
+    assert rms(filtered.angles) < 0.5 * rms(plain.angles)
+
+
+def test_synthetic_markers_move_continuously():
+    # The paper's angles fix a rotation only up to a half turn about z; the generator must pick
+    # the continuous one, or markers jump by a leg's length between frames.
+    s = make_subject("J1", seed=9, noise_mm=0.0, gaps=False, duration_s=6.0)
+    for trial in s.record.trials:
+        step = np.linalg.norm(np.diff(trial.markers, axis=0), axis=-1)
+        assert step.max() < 80.0, trial.name   # mm per 10 ms: under 8 m/s
