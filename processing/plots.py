@@ -31,9 +31,24 @@ def _grid(n: int) -> tuple[int, int]:
     return int(np.ceil(n / cols)), cols
 
 
-def _save(fig, path: Path) -> None:
+def _save(plt, fig, path: Path) -> Path:
     with atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return path
+
+
+def _joint_grid(plt, n_joints: int):
+    """A figure with one axes per joint, the spare axes hidden."""
+    rows, cols = _grid(n_joints)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
+                             sharex=True, constrained_layout=True)
+    for ax in list(axes.flat)[n_joints:]:
+        ax.set_visible(False)
+    for ax in list(axes.flat)[:n_joints]:
+        ax.set_xlabel("% of trial")
+        ax.set_ylabel("degrees")
+    return fig, list(axes.flat)
 
 
 def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
@@ -46,47 +61,29 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
     written: list[Path] = []
     x = percent_axis()
     nj = len(pop.joints)
-    rows, cols = _grid(nj)
     for t in pop.trial_types:
-        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
-                                 sharex=True, constrained_layout=True)
         curves = pop.subject_curves[t]
+        fig, axes = _joint_grid(plt, nj)
         for j, joint in enumerate(pop.joints):
-            ax = axes.flat[j]
+            ax = axes[j]
             segs = [np.column_stack([x, c[:, j, 0]]) for c in curves.values()]
             ax.add_collection(LineCollection(segs, linewidths=0.8, alpha=0.6))
             ax.plot(x, pop.curves_mean[t][:, j, 0], color="k", lw=2, label="mean")
             ax.autoscale()
             ax.set_title(f"{joint} flexion")
-            ax.set_xlabel("% of trial")
-            ax.set_ylabel("degrees")
-        for ax in list(axes.flat)[nj:]:
-            ax.set_visible(False)
         fig.suptitle(f"{t}: flexion/extension of {len(curves)} subject(s)")
-        path = out / f"flexion_{t}.png"
-        _save(fig, path)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, out / f"flexion_{t}.png"))
 
-        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
-                                 sharex=True, constrained_layout=True)
+        fig, axes = _joint_grid(plt, nj)
         for j, joint in enumerate(pop.joints):
-            ax = axes.flat[j]
             for c, comp in enumerate(COMPONENTS):
                 m, s = pop.curves_mean[t][:, j, c], pop.curves_sd[t][:, j, c]
-                ax.plot(x, m, label=comp)
-                ax.fill_between(x, m - s, m + s, alpha=0.25)
-            ax.set_title(joint)
-            ax.set_xlabel("% of trial")
-            ax.set_ylabel("degrees")
-        axes.flat[0].legend(fontsize="small")
-        for ax in list(axes.flat)[nj:]:
-            ax.set_visible(False)
+                axes[j].plot(x, m, label=comp)
+                axes[j].fill_between(x, m - s, m + s, alpha=0.25)
+            axes[j].set_title(joint)
+        axes[0].legend(fontsize="small")
         fig.suptitle(f"{t}: mean +- SD over {len(curves)} subject(s)")
-        path = out / f"bands_{t}.png"
-        _save(fig, path)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, out / f"bands_{t}.png"))
 
     if pop.trial_types:
         fig, ax = plt.subplots(figsize=(min(14, max(6, 2 + 0.45 * nj * len(pop.trial_types))), 4.5),
@@ -106,8 +103,5 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
         ax.set_ylabel("peak flexion (degrees)")
         ax.set_title("Peak flexion, mean and SD across subjects")
         ax.legend(fontsize="small")
-        path = out / "peak_flexion.png"
-        _save(fig, path)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, out / "peak_flexion.png"))
     return written
