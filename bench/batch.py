@@ -182,6 +182,7 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=10.0)
     p.add_argument("--cohort", type=Path, default=Path(__file__).parent / "out" / "cohort",
                    help="where the generated cohort is kept between runs")
+    p.add_argument("--core-only", action="store_true", help="only the numeric-core figures")
     args = p.parse_args()
     config = default_config()
     t0 = time.perf_counter()
@@ -189,6 +190,8 @@ def main() -> None:
     print(f"cohort: {args.subjects} subjects x (static + 3 x {args.duration:g} s at 100 Hz) in "
           f"{args.cohort} ({time.perf_counter() - t0:.1f} s to generate or find)")
     numeric_core(config, args.cohort)
+    if args.core_only:
+        return
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         t_read, t_write, t_plot = io_baseline(config, args.cohort, tmp_path / "io")

@@ -90,10 +90,13 @@ def derivatives(x: np.ndarray, time_s: np.ndarray, *, method: str = "spline"
         raise ValueError(f"{x.shape[0]} samples but {t.shape[0]} times")
     n = x.shape[0]
     x2 = x.reshape(n, -1)
-    v2 = np.full(x2.shape, np.nan, order="F")
-    a2 = np.full(x2.shape, np.nan, order="F")
     if method not in ("spline", "central"):
         raise ValueError(f"unknown derivative method {method!r}")
+    if method == "spline" and n >= 4 and np.isfinite(x2).all():  # the common case, in one go
+        d1, d2 = spline_derivatives(t, x2)
+        return d1.reshape(x.shape), d2.reshape(x.shape)
+    v2 = np.full(x2.shape, np.nan, order="F")
+    a2 = np.full(x2.shape, np.nan, order="F")
     for cols, pattern in _by_mask(x2):
         for a, b in _finite_runs(pattern):
             seg_t, seg = t[a:b], x2[a:b, cols]
@@ -139,14 +142,19 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
         raise ValueError(f"a not-a-knot cubic spline needs at least 4 samples, got {n}")
     y = np.asfortranarray(y)  # columns contiguous, as the banded solver wants them
     h = np.diff(t)
-    m = np.diff(y, axis=0) / h[:, None]
+    hc = h[:, None]
+    m = np.diff(y, axis=0)
+    m /= hc
     ab = np.empty((3, n))
     rhs = np.empty((n, y.shape[1]), order="F")
     # interior rows: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1} = 3 (h_i m_{i-1} + h_{i-1} m_i)
     ab[0, 2:] = h[:-1]
     ab[1, 1:-1] = 2.0 * (h[:-1] + h[1:])
     ab[2, :-2] = h[1:]
-    rhs[1:-1] = 3.0 * (h[1:, None] * m[:-1] + h[:-1, None] * m[1:])
+    inner = rhs[1:-1]
+    np.multiply(m[:-1], hc[1:], out=inner)
+    inner += m[1:] * hc[:-1]
+    inner *= 3.0
     # not-a-knot: the third derivative is continuous at the second and the last-but-one knots
     h0, h1 = h[0], h[1]
     ab[1, 0], ab[0, 1] = h1, h0 + h1
@@ -156,8 +164,15 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     rhs[-1] = (hl ** 2 * m[-2] + (2.0 * (hp + hl) + hl) * hp * m[-1]) / (hp + hl)
     ab[0, 0] = ab[2, -1] = 0.0
     slope = solve_banded((1, 1), ab, rhs, overwrite_b=True, check_finite=False)
+    # second derivative at the left end of each interval: (6 m_i - 4 s_i - 2 s_{i+1}) / h_i,
+    # and at the last knot from the right end of the last interval
     second = np.empty_like(slope)
-    hh = h[:, None]
-    second[:-1] = (6.0 * m - 4.0 * slope[:-1] - 2.0 * slope[1:]) / hh
+    left = second[:-1]
+    np.multiply(m, 3.0, out=left)
+    left -= slope[:-1]
+    left -= slope[:-1]
+    left -= slope[1:]
+    left *= 2.0
+    left /= hc
     second[-1] = (-6.0 * m[-1] + 2.0 * slope[-2] + 4.0 * slope[-1]) / h[-1]
     return slope, second

@@ -61,3 +61,18 @@ def test_lowpass_passes_slow_motion_and_keeps_nan():
 def test_unwrap_across_crossing_and_gap():
     x = np.array([170.0, 178.0, -176.0, np.nan, -170.0, 175.0])
     np.testing.assert_allclose(unwrap_deg(x), [170, 178, 184, np.nan, 190, 175], equal_nan=True)
+
+
+@pytest.mark.parametrize("n", [4, 5, 7, 200])
+def test_knot_derivatives_equal_scipy_cubicspline(n):
+    from scipy.interpolate import CubicSpline
+
+    from processing.signal import spline_derivatives
+
+    rng = np.random.default_rng(n)
+    t = np.cumsum(rng.uniform(0.5, 1.5, n))
+    y = rng.normal(size=(n, 3))
+    ref = CubicSpline(t, y, bc_type="not-a-knot")
+    d1, d2 = spline_derivatives(t, y)
+    np.testing.assert_allclose(d1, ref(t, 1), atol=1e-9)
+    np.testing.assert_allclose(d2, ref(t, 2), atol=1e-9)
