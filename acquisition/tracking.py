@@ -1,0 +1,386 @@
+"""Tracking replies, BX (binary) and TX (ASCII), parsed and encoded
+(../shared/docs/ndi-protocol.md sections 5.1 to 5.3).
+
+Both give the same :class:`TrackingReply`. The device side (the simulator) encodes with the same
+functions, so the two ends cannot drift apart. Every parse error is a
+:class:`~acquisition.errors.ProtocolError` naming the byte offset in the reply body.
+
+The order of markers inside the out-of-volume bit fields and the marker-information nibbles is
+not pinned down by public sources: ``bit_order="first"`` (marker 1 in the first byte's low bits,
+the default) or ``"last"`` (marker 1 in the last byte's low bits).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from acquisition.errors import ProtocolError
+
+OPT_TRANSFORM = 0x0001
+OPT_TOOL_INFO = 0x0002
+OPT_SINGLE_STRAY = 0x0004
+OPT_MARKERS = 0x0008
+OPT_OUT_OF_VOLUME = 0x0800
+OPT_STRAYS = 0x1000
+OPT_STRAYS_EXT = 0x2000
+KNOWN_OPTIONS = (OPT_TRANSFORM | OPT_TOOL_INFO | OPT_SINGLE_STRAY | OPT_MARKERS
+                 | OPT_OUT_OF_VOLUME | OPT_STRAYS | OPT_STRAYS_EXT)
+
+VALID = 0x01
+MISSING = 0x02
+DISABLED = 0x04
+
+STRAY_NONE = 0x00
+STRAY_VALID = 0x01
+STRAY_MISSING = 0x02
+STRAY_OUT_OF_VOLUME = 0x08
+
+MAX_HANDLES = 255
+MAX_MARKERS = 255
+MAX_STRAYS = 255
+
+_F8 = struct.Struct("<8f")
+_II = struct.Struct("<II")
+_F3 = struct.Struct("<3f")
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ToolData:
+    """One port handle's part of a tracking reply; fields absent from the reply are None."""
+
+    handle: int
+    status: int
+    quaternion: tuple[float, float, float, float] | None = None   # q0, qx, qy, qz
+    translation_mm: Vec3 | None = None
+    rms_error_mm: float | None = None
+    port_status: int | None = None
+    frame_number: int | None = None
+    tool_info: int | None = None
+    marker_info: tuple[int, ...] | None = None                    # 20 nibbles, markers A-T
+    stray_status: int | None = None
+    stray_mm: Vec3 | None = None
+    markers_mm: tuple[Vec3, ...] | None = None
+    markers_out_of_volume: tuple[bool, ...] | None = None
+
+
+@dataclass(frozen=True)
+class TrackingReply:
+    tools: tuple[ToolData, ...]
+    system_status: int = 0
+    strays_mm: tuple[Vec3, ...] | None = None
+    strays_out_of_volume: tuple[bool, ...] | None = None
+    strays_extended: tuple[int, ...] | None = None
+
+
+def check_options(options: int) -> None:
+    if options & ~KNOWN_OPTIONS:
+        raise ProtocolError(f"unknown reply option bits 0x{options & ~KNOWN_OPTIONS:04X}")
+    if options & OPT_STRAYS_EXT and not options & OPT_STRAYS:
+        raise ProtocolError("option 0x2000 needs 0x1000")
+
+
+def _bits(data: bytes, n: int, order: str) -> tuple[bool, ...]:
+    nb = len(data)
+    if order == "first":
+        return tuple(bool(data[i >> 3] >> (i & 7) & 1) for i in range(n))
+    return tuple(bool(data[nb - 1 - (i >> 3)] >> (i & 7) & 1) for i in range(n))
+
+
+def _pack_bits(flags: tuple[bool, ...], order: str) -> bytes:
+    nb = (len(flags) + 7) // 8
+    out = bytearray(nb)
+    for i, f in enumerate(flags):
+        if f:
+            out[(i >> 3) if order == "first" else nb - 1 - (i >> 3)] |= 1 << (i & 7)
+    return bytes(out)
+
+
+def _nibbles(data: bytes, n: int, order: str) -> tuple[int, ...]:
+    nb = len(data)
+    pick = (lambda i: data[i >> 1]) if order == "first" else (lambda i: data[nb - 1 - (i >> 1)])
+    return tuple((pick(i) >> (4 * (i & 1))) & 0xF for i in range(n))
+
+
+def _pack_nibbles(values: tuple[int, ...], nbytes: int, order: str) -> bytes:
+    out = bytearray(nbytes)
+    for i, v in enumerate(values):
+        j = (i >> 1) if order == "first" else nbytes - 1 - (i >> 1)
+        out[j] |= (v & 0xF) << (4 * (i & 1))
+    return bytes(out)
+
+
+class _Cursor:
+    __slots__ = ("data", "pos")
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.pos = 0
+
+    def need(self, n: int, what: str) -> int:
+        p = self.pos
+        if p + n > len(self.data):
+            raise ProtocolError(f"reply ends inside {what} ({len(self.data) - p} of {n} bytes)",
+                                offset=p)
+        self.pos = p + n
+        return p
+
+
+def parse_bx(body: bytes, options: int, *, bit_order: str = "first") -> TrackingReply:
+    """The body of a BX reply (after the 6-byte header, without the body CRC)."""
+    check_options(options)
+    c = _Cursor(body)
+    data = body
+    n_handles = data[c.need(1, "the handle count")]
+    tools = []
+    for _ in range(n_handles):
+        p = c.need(2, "a handle header")
+        handle, status = data[p], data[p + 1]
+        if status not in (VALID, MISSING, DISABLED):
+            raise ProtocolError(f"handle {handle:02X} status 0x{status:02X} is not valid (01), "
+                                f"missing (02) or disabled (04)", offset=p + 1)
+        if status == DISABLED:
+            tools.append(ToolData(handle, status))
+            continue
+        fields: dict = {}
+        if options & OPT_TRANSFORM:
+            if status == VALID:
+                q0, qx, qy, qz, tx, ty, tz, err = _F8.unpack_from(data, c.need(32, "a transform"))
+                fields.update(quaternion=(q0, qx, qy, qz), translation_mm=(tx, ty, tz),
+                              rms_error_mm=err)
+            ps, fn = _II.unpack_from(data, c.need(8, "port status and frame number"))
+            fields.update(port_status=ps, frame_number=fn)
+        if options & OPT_TOOL_INFO:
+            p = c.need(11, "tool and marker information")
+            fields.update(tool_info=data[p], marker_info=_nibbles(data[p + 1:p + 11], 20,
+                                                                   bit_order))
+        if options & OPT_SINGLE_STRAY:
+            p = c.need(1, "the single stray status")
+            st = data[p]
+            fields["stray_status"] = st
+            if st == STRAY_VALID or (st & STRAY_OUT_OF_VOLUME and options & OPT_OUT_OF_VOLUME):
+                fields["stray_mm"] = _F3.unpack_from(data, c.need(12, "the single stray"))
+        if options & OPT_MARKERS:
+            n = data[c.need(1, "the marker count")]
+            nb = (n + 7) // 8
+            p = c.need(nb, "marker out-of-volume bits")
+            oov = _bits(data[p:p + nb], n, bit_order)
+            p = c.need(12 * n, f"{n} marker positions")
+            fields.update(markers_out_of_volume=oov,
+                          markers_mm=tuple(_F3.unpack_from(data, p + 12 * k) for k in range(n)))
+        tools.append(ToolData(handle, status, **fields))
+    extra: dict = {}
+    if options & OPT_STRAYS:
+        n = data[c.need(1, "the stray count")]
+        nb = (n + 7) // 8
+        p = c.need(nb, "stray out-of-volume bits")
+        oov = _bits(data[p:p + nb], n, bit_order)
+        p = c.need(12 * n, f"{n} stray positions")
+        extra.update(strays_out_of_volume=oov,
+                     strays_mm=tuple(_F3.unpack_from(data, p + 12 * k) for k in range(n)))
+        if options & OPT_STRAYS_EXT:
+            ne = (n + 1) // 2
+            p = c.need(ne, "extended stray status")
+            extra["strays_extended"] = _nibbles(data[p:p + ne], n, bit_order)
+    p = c.need(2, "the system status")
+    (system,) = struct.unpack_from("<H", data, p)
+    if c.pos != len(data):
+        raise ProtocolError(f"{len(data) - c.pos} byte(s) after the system status: the handle "
+                            f"count or options do not match the reply", offset=c.pos)
+    return TrackingReply(tuple(tools), system, **extra)
+
+
+def encode_bx(reply: TrackingReply, options: int, *, bit_order: str = "first") -> bytes:
+    """The BX body for ``reply`` under ``options`` (what a device sends inside ``C4 A5``)."""
+    check_options(options)
+    out = bytearray([len(reply.tools)])
+    for t in reply.tools:
+        out += bytes([t.handle, t.status])
+        if t.status == DISABLED:
+            continue
+        if options & OPT_TRANSFORM:
+            if t.status == VALID:
+                out += _F8.pack(*(t.quaternion or (1, 0, 0, 0)), *(t.translation_mm or (0, 0, 0)),
+                                t.rms_error_mm or 0.0)
+            out += _II.pack(t.port_status or 0, t.frame_number or 0)
+        if options & OPT_TOOL_INFO:
+            out.append(t.tool_info or 0)
+            out += _pack_nibbles(t.marker_info or (), 10, bit_order)
+        if options & OPT_SINGLE_STRAY:
+            st = t.stray_status or STRAY_NONE
+            out.append(st)
+            if st == STRAY_VALID or (st & STRAY_OUT_OF_VOLUME and options & OPT_OUT_OF_VOLUME):
+                out += _F3.pack(*(t.stray_mm or (0, 0, 0)))
+        if options & OPT_MARKERS:
+            markers = t.markers_mm or ()
+            out.append(len(markers))
+            oov = t.markers_out_of_volume or (False,) * len(markers)
+            out += _pack_bits(tuple(oov), bit_order)
+            for m in markers:
+                out += _F3.pack(*m)
+    if options & OPT_STRAYS:
+        strays = reply.strays_mm or ()
+        out.append(len(strays))
+        out += _pack_bits(tuple(reply.strays_out_of_volume or (False,) * len(strays)), bit_order)
+        for s in strays:
+            out += _F3.pack(*s)
+        if options & OPT_STRAYS_EXT:
+            out += _pack_nibbles(tuple(reply.strays_extended or (0,) * len(strays)),
+                                 (len(strays) + 1) // 2, bit_order)
+    out += struct.pack("<H", reply.system_status)
+    return bytes(out)
+
+
+# --- TX (ASCII) ------------------------------------------------------------------------------
+
+def _sfield(text: str, pos: int, width: int, scale: float, what: str) -> float:
+    """A signed fixed-width decimal with an implied decimal point (``+10000`` / 10000 = 1)."""
+    f = text[pos:pos + width]
+    if len(f) != width or f[0] not in "+-" or not f[1:].isdigit():
+        raise ProtocolError(f"{what} {f!r} is not a sign and {width - 1} digits", offset=pos)
+    return int(f) / scale
+
+
+def _hex(text: str, pos: int, width: int, what: str) -> int:
+    f = text[pos:pos + width]
+    if len(f) != width or any(ch not in "0123456789ABCDEFabcdef" for ch in f):
+        raise ProtocolError(f"{what} {f!r} is not {width} hex digits", offset=pos)
+    return int(f, 16)
+
+
+def _fmt(value: float, width: int, scale: float) -> str:
+    limit = 10 ** (width - 1) - 1
+    v = int(round(value * scale))
+    v = max(-limit, min(limit, v))
+    return f"{'+' if v >= 0 else '-'}{abs(v):0{width - 1}d}"
+
+
+def _xyz(text: str, pos: int, what: str) -> Vec3:
+    return tuple(_sfield(text, pos + 7 * k, 7, 100.0, what) for k in range(3))  # type: ignore
+
+
+def parse_tx(payload: str, options: int) -> TrackingReply:
+    """The payload of a TX reply (without CRC and CR). Offsets in errors are into the payload."""
+    check_options(options)
+    n = _hex(payload, 0, 2, "handle count")
+    pos = 2
+    tools = []
+    for _ in range(n):
+        handle = _hex(payload, pos, 2, "handle")
+        pos += 2
+        fields: dict = {}
+        status = VALID
+        if payload.startswith("UNOCCUPIED", pos):
+            pos += len("UNOCCUPIED")
+            status = DISABLED
+        elif payload.startswith("DISABLED", pos):
+            pos += len("DISABLED")
+            status = DISABLED
+            if payload[pos:pos + 1] not in ("\n", ""):
+                fields.update(port_status=_hex(payload, pos, 8, "port status"),
+                              frame_number=_hex(payload, pos + 8, 8, "frame number"))
+                pos += 16
+        else:
+            if options & OPT_TRANSFORM:
+                if payload.startswith("MISSING", pos):
+                    pos += len("MISSING")
+                    status = MISSING
+                else:
+                    q = tuple(_sfield(payload, pos + 6 * k, 6, 10000.0, "quaternion")
+                              for k in range(4))
+                    t = _xyz(payload, pos + 24, "translation")
+                    err = _sfield(payload, pos + 45, 6, 10000.0, "RMS error")
+                    fields.update(quaternion=q, translation_mm=t, rms_error_mm=err)
+                    pos += 51
+                fields.update(port_status=_hex(payload, pos, 8, "port status"),
+                              frame_number=_hex(payload, pos + 8, 8, "frame number"))
+                pos += 16
+            if options & OPT_TOOL_INFO:
+                fields["tool_info"] = _hex(payload, pos, 2, "tool info")
+                info = payload[pos + 2:pos + 22]
+                if len(info) != 20 or any(ch not in "0123456789ABCDEFabcdef" for ch in info):
+                    raise ProtocolError(f"marker info {info!r} is not 20 hex digits", offset=pos + 2)
+                fields["marker_info"] = tuple(int(ch, 16) for ch in info)
+                pos += 22
+            if options & OPT_SINGLE_STRAY:
+                if payload.startswith("MISSING", pos):
+                    fields["stray_status"] = STRAY_MISSING
+                    pos += len("MISSING")
+                elif payload.startswith("DISABLED", pos):
+                    fields["stray_status"] = STRAY_NONE
+                    pos += len("DISABLED")
+                else:
+                    fields.update(stray_status=STRAY_VALID,
+                                  stray_mm=_xyz(payload, pos, "stray position"))
+                    pos += 21
+        if payload[pos:pos + 1] != "\n":
+            raise ProtocolError(f"expected a line feed after handle {handle:02X}, found "
+                                f"{payload[pos:pos + 1]!r}", offset=pos)
+        pos += 1
+        tools.append(ToolData(handle, status, **fields))
+    extra: dict = {}
+    if options & OPT_STRAYS:
+        ns = _hex(payload, pos, 2, "stray count")
+        nh = (ns + 3) // 4
+        bits = _hex(payload, pos + 2, nh, "stray out-of-volume bits") if nh else 0
+        pos += 2 + nh
+        pad = 4 * nh - ns
+        oov = tuple(bool(bits >> (4 * nh - 1 - pad - i) & 1) for i in range(ns))
+        strays = tuple(_xyz(payload, pos + 21 * k, "stray position") for k in range(ns))
+        pos += 21 * ns
+        extra.update(strays_mm=strays, strays_out_of_volume=oov)
+    system = _hex(payload, pos, 4, "system status")
+    pos += 4
+    if pos != len(payload):
+        raise ProtocolError(f"{len(payload) - pos} character(s) after the system status",
+                            offset=pos)
+    return TrackingReply(tuple(tools), system, **extra)
+
+
+def encode_tx(reply: TrackingReply, options: int) -> str:
+    """The TX payload for ``reply`` under ``options`` (before the CRC)."""
+    check_options(options)
+    parts = [f"{len(reply.tools):02X}"]
+    for t in reply.tools:
+        parts.append(f"{t.handle:02X}")
+        if t.status == DISABLED:
+            parts.append("DISABLED\n")
+            continue
+        if options & OPT_TRANSFORM:
+            if t.status == VALID:
+                q = t.quaternion or (1.0, 0.0, 0.0, 0.0)
+                tr = t.translation_mm or (0.0, 0.0, 0.0)
+                parts.append("".join(_fmt(v, 6, 10000.0) for v in q)
+                             + "".join(_fmt(v, 7, 100.0) for v in tr)
+                             + _fmt(t.rms_error_mm or 0.0, 6, 10000.0))
+            else:
+                parts.append("MISSING")
+            parts.append(f"{t.port_status or 0:08X}{t.frame_number or 0:08X}")
+        if options & OPT_TOOL_INFO:
+            info = (tuple(t.marker_info or ()) + (0,) * 20)[:20]
+            parts.append(f"{t.tool_info or 0:02X}" + "".join(f"{v:X}" for v in info))
+        if options & OPT_SINGLE_STRAY:
+            if t.stray_status == STRAY_VALID and t.stray_mm is not None:
+                parts.append("".join(_fmt(v, 7, 100.0) for v in t.stray_mm))
+            else:
+                parts.append("MISSING" if t.stray_status == STRAY_MISSING else "DISABLED")
+        parts.append("\n")
+    if options & OPT_STRAYS:
+        strays = reply.strays_mm or ()
+        ns = len(strays)
+        nh = (ns + 3) // 4
+        oov = reply.strays_out_of_volume or (False,) * ns
+        bits = 0
+        for i, f in enumerate(oov):
+            if f:
+                bits |= 1 << (4 * nh - 1 - (4 * nh - ns) - i)
+        parts.append(f"{ns:02X}" + (f"{bits:0{nh}X}" if nh else ""))
+        parts += ["".join(_fmt(v, 7, 100.0) for v in s) for s in strays]
+    parts.append(f"{reply.system_status:04X}")
+    return "".join(parts)
+
+
+def quaternion_is_finite(q: tuple[float, ...] | None) -> bool:
+    return q is not None and all(math.isfinite(v) for v in q)
