@@ -230,6 +230,10 @@ class ReplyDecoder:
         self._offset += n
 
     def feed(self, data: bytes) -> list[Reply | ProtocolError]:
+        if not self._buf and self._stream is None:
+            whole = self._whole_binary(data)
+            if whole is not None:
+                return [whole]
         self._buf += data
         out: list[Reply | ProtocolError] = []
         while self._buf:
@@ -245,6 +249,20 @@ class ReplyDecoder:
             else:
                 out.append(item)
         return out
+
+    def _whole_binary(self, data: bytes) -> BinaryReply | None:
+        """The common case on the hot path: one read holding exactly one good BX reply, decoded
+        without copying it through the buffer. Anything else takes the general path."""
+        if len(data) < 8 or data[:2] != SHORT_START:
+            return None
+        length, head_crc = struct.unpack_from("<HH", data, 2)
+        if len(data) != 8 + length or length > MAX_SHORT_BODY or head_crc != crc16(data[:4]):
+            return None
+        body = data[6:6 + length]
+        if struct.unpack_from("<H", data, 6 + length)[0] != crc16(body):
+            return None
+        self._offset += len(data)
+        return BinaryReply(bytes(body))
 
     def _error(self, message: str, at: int, skip: int) -> ProtocolError:
         """A protocol error at buffer position ``at``; drop ``skip`` bytes to resynchronise."""

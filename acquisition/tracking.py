@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from acquisition.errors import ProtocolError
 
@@ -47,9 +47,9 @@ _F3 = struct.Struct("<3f")
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True)
-class ToolData:
-    """One port handle's part of a tracking reply; fields absent from the reply are None."""
+class ToolData(NamedTuple):
+    """One port handle's part of a tracking reply; fields absent from the reply are None.
+    (A named tuple: thousands are built per second on the receive path.)"""
 
     handle: int
     status: int
@@ -66,8 +66,7 @@ class ToolData:
     markers_out_of_volume: tuple[bool, ...] | None = None
 
 
-@dataclass(frozen=True)
-class TrackingReply:
+class TrackingReply(NamedTuple):
     tools: tuple[ToolData, ...]
     system_status: int = 0
     strays_mm: tuple[Vec3, ...] | None = None
@@ -82,11 +81,19 @@ def check_options(options: int) -> None:
         raise ProtocolError("option 0x2000 needs 0x1000")
 
 
+_XYZ = tuple(struct.Struct(f"<{3 * n}f") for n in range(256))  # n points, by count
+_BYTE_BITS = tuple(tuple(bool(b >> i & 1) for i in range(8)) for b in range(256))
+
+
 def _bits(data: bytes, n: int, order: str) -> tuple[bool, ...]:
-    nb = len(data)
-    if order == "first":
-        return tuple(bool(data[i >> 3] >> (i & 7) & 1) for i in range(n))
-    return tuple(bool(data[nb - 1 - (i >> 3)] >> (i & 7) & 1) for i in range(n))
+    if order != "first":
+        data = data[::-1]
+    if len(data) == 1:
+        return _BYTE_BITS[data[0]][:n]
+    out: tuple[bool, ...] = ()
+    for b in data:
+        out += _BYTE_BITS[b]
+    return out[:n]
 
 
 def _pack_bits(flags: tuple[bool, ...], order: str) -> bytes:
@@ -112,84 +119,108 @@ def _pack_nibbles(values: tuple[int, ...], nbytes: int, order: str) -> bytes:
     return bytes(out)
 
 
-class _Cursor:
-    __slots__ = ("data", "pos")
-
-    def __init__(self, data: bytes) -> None:
-        self.data = data
-        self.pos = 0
-
-    def need(self, n: int, what: str) -> int:
-        p = self.pos
-        if p + n > len(self.data):
-            raise ProtocolError(f"reply ends inside {what} ({len(self.data) - p} of {n} bytes)",
-                                offset=p)
-        self.pos = p + n
-        return p
+def _short(what: str, pos: int, need: int, have: int) -> ProtocolError:
+    return ProtocolError(f"reply ends inside {what} ({max(0, have - pos)} of {need} bytes)",
+                         offset=pos)
 
 
 def parse_bx(body: bytes, options: int, *, bit_order: str = "first") -> TrackingReply:
     """The body of a BX reply (after the 6-byte header, without the body CRC)."""
     check_options(options)
-    c = _Cursor(body)
     data = body
-    n_handles = data[c.need(1, "the handle count")]
+    size = len(data)
+    if size < 1:
+        raise _short("the handle count", 0, 1, size)
+    n_handles = data[0]
+    pos = 1
+    want_t = options & OPT_TRANSFORM
+    want_info = options & OPT_TOOL_INFO
+    want_stray = options & OPT_SINGLE_STRAY
+    want_markers = options & OPT_MARKERS
+    oov_option = options & OPT_OUT_OF_VOLUME
+    f8, ii, f3 = _F8.unpack_from, _II.unpack_from, _F3.unpack_from
     tools = []
     for _ in range(n_handles):
-        p = c.need(2, "a handle header")
-        handle, status = data[p], data[p + 1]
+        if pos + 2 > size:
+            raise _short("a handle header", pos, 2, size)
+        handle, status = data[pos], data[pos + 1]
         if status not in (VALID, MISSING, DISABLED):
             raise ProtocolError(f"handle {handle:02X} status 0x{status:02X} is not valid (01), "
-                                f"missing (02) or disabled (04)", offset=p + 1)
+                                f"missing (02) or disabled (04)", offset=pos + 1)
+        pos += 2
         if status == DISABLED:
             tools.append(ToolData(handle, status))
             continue
-        fields: dict = {}
-        if options & OPT_TRANSFORM:
+        q = t = err = ps = fn = info = minfo = sst = smm = mm = moov = None
+        if want_t:
             if status == VALID:
-                q0, qx, qy, qz, tx, ty, tz, err = _F8.unpack_from(data, c.need(32, "a transform"))
-                fields.update(quaternion=(q0, qx, qy, qz), translation_mm=(tx, ty, tz),
-                              rms_error_mm=err)
-            ps, fn = _II.unpack_from(data, c.need(8, "port status and frame number"))
-            fields.update(port_status=ps, frame_number=fn)
-        if options & OPT_TOOL_INFO:
-            p = c.need(11, "tool and marker information")
-            fields.update(tool_info=data[p], marker_info=_nibbles(data[p + 1:p + 11], 20,
-                                                                   bit_order))
-        if options & OPT_SINGLE_STRAY:
-            p = c.need(1, "the single stray status")
-            st = data[p]
-            fields["stray_status"] = st
-            if st == STRAY_VALID or (st & STRAY_OUT_OF_VOLUME and options & OPT_OUT_OF_VOLUME):
-                fields["stray_mm"] = _F3.unpack_from(data, c.need(12, "the single stray"))
-        if options & OPT_MARKERS:
-            n = data[c.need(1, "the marker count")]
-            nb = (n + 7) // 8
-            p = c.need(nb, "marker out-of-volume bits")
-            oov = _bits(data[p:p + nb], n, bit_order)
-            p = c.need(12 * n, f"{n} marker positions")
-            fields.update(markers_out_of_volume=oov,
-                          markers_mm=tuple(_F3.unpack_from(data, p + 12 * k) for k in range(n)))
-        tools.append(ToolData(handle, status, **fields))
-    extra: dict = {}
+                if pos + 32 > size:
+                    raise _short("a transform", pos, 32, size)
+                v = f8(data, pos)
+                q, t, err = v[:4], v[4:7], v[7]
+                pos += 32
+            if pos + 8 > size:
+                raise _short("port status and frame number", pos, 8, size)
+            ps, fn = ii(data, pos)
+            pos += 8
+        if want_info:
+            if pos + 11 > size:
+                raise _short("tool and marker information", pos, 11, size)
+            info = data[pos]
+            minfo = _nibbles(data[pos + 1:pos + 11], 20, bit_order)
+            pos += 11
+        if want_stray:
+            if pos + 1 > size:
+                raise _short("the single stray status", pos, 1, size)
+            sst = data[pos]
+            pos += 1
+            if sst == STRAY_VALID or (sst & STRAY_OUT_OF_VOLUME and oov_option):
+                if pos + 12 > size:
+                    raise _short("the single stray", pos, 12, size)
+                smm = f3(data, pos)
+                pos += 12
+        if want_markers:
+            if pos + 1 > size:
+                raise _short("the marker count", pos, 1, size)
+            n = data[pos]
+            nb = (n + 7) >> 3
+            pos += 1
+            if pos + nb + 12 * n > size:
+                raise _short(f"{n} markers", pos, nb + 12 * n, size)
+            moov = _bits(data[pos:pos + nb], n, bit_order)
+            pos += nb
+            flat = _XYZ[n].unpack_from(data, pos)
+            mm = tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
+            pos += 12 * n
+        tools.append(ToolData(handle, status, q, t, err, ps, fn, info, minfo, sst, smm, mm, moov))
+    strays = strays_oov = strays_ext = None
     if options & OPT_STRAYS:
-        n = data[c.need(1, "the stray count")]
-        nb = (n + 7) // 8
-        p = c.need(nb, "stray out-of-volume bits")
-        oov = _bits(data[p:p + nb], n, bit_order)
-        p = c.need(12 * n, f"{n} stray positions")
-        extra.update(strays_out_of_volume=oov,
-                     strays_mm=tuple(_F3.unpack_from(data, p + 12 * k) for k in range(n)))
+        if pos + 1 > size:
+            raise _short("the stray count", pos, 1, size)
+        n = data[pos]
+        nb = (n + 7) >> 3
+        pos += 1
+        if pos + nb + 12 * n > size:
+            raise _short(f"{n} strays", pos, nb + 12 * n, size)
+        strays_oov = _bits(data[pos:pos + nb], n, bit_order)
+        pos += nb
+        flat = _XYZ[n].unpack_from(data, pos)
+        strays = tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
+        pos += 12 * n
         if options & OPT_STRAYS_EXT:
-            ne = (n + 1) // 2
-            p = c.need(ne, "extended stray status")
-            extra["strays_extended"] = _nibbles(data[p:p + ne], n, bit_order)
-    p = c.need(2, "the system status")
-    (system,) = struct.unpack_from("<H", data, p)
-    if c.pos != len(data):
-        raise ProtocolError(f"{len(data) - c.pos} byte(s) after the system status: the handle "
-                            f"count or options do not match the reply", offset=c.pos)
-    return TrackingReply(tuple(tools), system, **extra)
+            ne = (n + 1) >> 1
+            if pos + ne > size:
+                raise _short("extended stray status", pos, ne, size)
+            strays_ext = _nibbles(data[pos:pos + ne], n, bit_order)
+            pos += ne
+    if pos + 2 > size:
+        raise _short("the system status", pos, 2, size)
+    (system,) = struct.unpack_from("<H", data, pos)
+    pos += 2
+    if pos != size:
+        raise ProtocolError(f"{size - pos} byte(s) after the system status: the handle "
+                            f"count or options do not match the reply", offset=pos)
+    return TrackingReply(tuple(tools), system, strays, strays_oov, strays_ext)
 
 
 def encode_bx(reply: TrackingReply, options: int, *, bit_order: str = "first") -> bytes:

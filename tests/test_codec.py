@@ -208,3 +208,12 @@ def test_garbage_never_raises(blob):
         assert isinstance(item, (AsciiReply, BinaryReply, StreamedReply, ProtocolError))
     for item in CommandDecoder().feed(blob):
         assert isinstance(item, (Command, ProtocolError))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=600))
+def test_fast_crc_equals_bitwise_definition(blob):
+    from acquisition.crc import crc16_reference
+
+    assert crc16(blob) == crc16_reference(blob)
+    assert crc16(bytearray(blob)) == crc16_reference(blob)

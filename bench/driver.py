@@ -1,0 +1,59 @@
+"""Driver benchmark (issue #3): BX replies parsed per second, 7 tools with 4 markers each.
+
+The reply carries option 0x0809 (transforms, marker positions, out-of-volume data reported), as a
+client that records markers asks for. Each iteration decodes the framed reply (header and body
+CRCs) and parses the body into a TrackingReply, as the driver's receive path does.
+
+    python bench/driver.py [--seconds 3]
+
+Target: at least 50,000 replies per second. (The frame rate over TCP against the simulator is
+measured once the driver and simulator exist.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from acquisition.codec import ReplyDecoder, encode_binary_reply
+from acquisition.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
+
+OPTIONS = 0x0809
+
+
+def seven_tool_reply(rng: np.random.Generator, frame: int) -> TrackingReply:
+    tools = []
+    for h in range(1, 8):
+        x, y, z, w = Rotation.random(random_state=h).as_quat()
+        markers = tuple(tuple(float(v) for v in rng.uniform(-1000, 1000, 3)) for _ in range(4))
+        tools.append(ToolData(h, VALID, (w, x, y, z), tuple(rng.uniform(-500, 500, 3).tolist()),
+                              0.2, 0x31, frame, markers_mm=markers,
+                              markers_out_of_volume=(False,) * 4))
+    return TrackingReply(tuple(tools), 0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=3.0)
+    args = p.parse_args()
+    wire = encode_binary_reply(encode_bx(seven_tool_reply(np.random.default_rng(0), 1), OPTIONS))
+    decoder = ReplyDecoder()
+    best = 0.0
+    for _ in range(3):
+        n = 0
+        t0 = time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < args.seconds / 3:
+            for _ in range(1000):
+                (reply,) = decoder.feed(wire)
+                parse_bx(reply.body, OPTIONS)
+            n += 1000
+        best = max(best, n / elapsed)
+    print(f"BX 0x{OPTIONS:04X}, 7 tools x 4 markers, {len(wire)} bytes a reply: "
+          f"{best:,.0f} replies/s decoded and parsed (target >= 50,000)")
+
+
+if __name__ == "__main__":
+    main()
