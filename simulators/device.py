@@ -1,0 +1,444 @@
+"""A Polaris-Vega-like device: the Combined API state machine behind the simulator's servers.
+
+It takes decoded commands and returns encoded replies, with the same error codes a device gives
+(../shared/docs/ndi-protocol.md sections 4 and 6). It does no I/O and reads time only from the
+``clock`` it is given, so tests drive it at full speed. Its tracking data is a :class:`Scene`
+replayed at the scene's rate (times ``speed``, looping if asked), so a BX poll returns the frame
+current at that moment: repeats when polled fast, skips when polled slowly.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from acquisition.codec import Command, encode_ascii_reply, encode_binary_reply
+from acquisition.replies import (PORT_ENABLED, PORT_INITIALIZED, PORT_OCCUPIED, ToolInfo,
+                                 encode_get, encode_phinf, encode_phsr)
+from acquisition.tracking import (DISABLED, KNOWN_OPTIONS, MISSING, VALID,
+                                  ToolData, TrackingReply, encode_bx, encode_tx)
+from simulators.scene import Scene
+from simulators.tools import check_rom, rom_geometry, rom_name
+
+ROM_CAPACITY = 1024
+MAX_HANDLES = 32
+
+# The error codes used here (section 6).
+E_INVALID = 0x01
+E_TOO_LONG = 0x02
+E_CRC = 0x04
+E_PARAMS = 0x07
+E_HANDLE = 0x08
+E_PRIORITY = 0x09
+E_MODE = 0x0C
+E_NO_TOOL = 0x0D
+E_NOT_INITIALIZED = 0x0E
+E_NOT_ENABLED = 0x0F
+E_SYSTEM_NOT_INITIALIZED = 0x10
+E_RANGE = 0x23
+E_NO_PARAMETER = 0x34
+E_READ_ONLY = 0x39
+E_ROM = 0x40
+
+
+class _Error(Exception):
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+@dataclass
+class Port:
+    handle: int
+    rom: bytearray = field(default_factory=lambda: bytearray(ROM_CAPACITY))
+    written: int = 0
+    initialized: bool = False
+    enabled: bool = False
+    priority: str = "D"
+    body: int | None = None
+
+    @property
+    def status(self) -> int:
+        s = PORT_OCCUPIED if self.written else 0
+        if self.initialized:
+            s |= PORT_INITIALIZED
+        if self.enabled:
+            s |= PORT_ENABLED
+        return s
+
+
+@dataclass
+class DeviceSettings:
+    api_revision: str = "G.003.004"
+    serial_number: str = "P9-SIM01"
+    model: str = "Polaris Vega"
+    firmware: str = "008.000.012"
+    speed: float = 1.0
+    loop: bool = True
+    bit_order: str = "first"
+
+
+class Device:
+    """The device state machine. ``handle(command)`` returns the encoded reply bytes."""
+
+    def __init__(self, scene: Scene, *, settings: DeviceSettings | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.scene = scene
+        self.settings = settings or DeviceSettings()
+        self.clock = clock
+        self.rate_hz = scene.rate_hz
+        self.streams: dict[str, tuple[Command, int]] = {}
+        self._power_on()
+
+    # --- state ------------------------------------------------------------------------------
+
+    def _power_on(self) -> None:
+        self.initialized = False
+        self.tracking = False
+        self.ports: dict[int, Port] = {}
+        self.next_handle = 1
+        self.t0 = self.clock()
+        self.frame_offset = 0
+        self.streams.clear()
+        self.assigned: set[int] = set()
+
+    def reset(self) -> bytes:
+        """A serial break or ``RESET``: back to power-up state; the device says ``RESET``."""
+        self._power_on()
+        return encode_ascii_reply("RESET")
+
+    def frame_index(self) -> int | None:
+        """The scene frame current now, or None past the end of a trial that does not loop."""
+        k = int(math.floor((self.clock() - self.t0) * self.rate_hz * self.settings.speed))
+        if self.settings.loop:
+            return k % self.scene.n_frames
+        return k if k < self.scene.n_frames else None
+
+    def frame_number(self) -> int:
+        """The device's frame counter: it counts frames at the tracking rate since power-up."""
+        k = int(math.floor((self.clock() - self.t0) * self.rate_hz * self.settings.speed))
+        return k & 0xFFFFFFFF
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def handle(self, cmd: Command) -> bytes:
+        method = getattr(self, f"_cmd_{cmd.name.lower()}", None)
+        try:
+            if method is None:
+                raise _Error(E_INVALID)
+            if not self.initialized and cmd.name not in ("INIT", "COMM", "VER", "APIREV",
+                                                         "GET", "GETINFO", "RESET", "BEEP"):
+                raise _Error(E_SYSTEM_NOT_INITIALIZED)
+            reply = method(cmd.params)
+        except _Error as err:
+            return encode_ascii_reply(f"ERROR{err.code:02X}")
+        if isinstance(reply, bytes):
+            return reply
+        return encode_ascii_reply(reply)
+
+    def _setup_only(self) -> None:
+        if self.tracking:
+            raise _Error(E_MODE)
+
+    def _port(self, text: str) -> Port:
+        if not re.fullmatch(r"[0-9A-Fa-f]{2}", text[:2] or "x"):
+            raise _Error(E_PARAMS)
+        port = self.ports.get(int(text[:2], 16))
+        if port is None:
+            raise _Error(E_HANDLE)
+        return port
+
+    def _cmd_init(self, params: str) -> str:
+        if params:
+            raise _Error(E_PARAMS)
+        self._setup_only()
+        self.initialized = True
+        return "OKAY"
+
+    def _cmd_reset(self, params: str) -> bytes:
+        return self.reset()
+
+    def _cmd_comm(self, params: str) -> str:
+        if not re.fullmatch(r"[0-7A][01][012][01][01]", params):
+            raise _Error(E_PARAMS)
+        return "OKAY"
+
+    def _cmd_beep(self, params: str) -> str:
+        if not re.fullmatch(r"[1-9]", params):
+            raise _Error(E_PARAMS)
+        return "1"
+
+    def _cmd_ver(self, params: str) -> str:
+        s = self.settings
+        if params == "5":
+            return "024"
+        if params not in ("0", "4"):
+            raise _Error(E_RANGE)
+        return (f"{s.model} Control Firmware\nNDI S/N: {s.serial_number}\n"
+                f"Characterization Date: 2026-01-01\nFreeze Tag: {s.model} {s.firmware}\n"
+                f"Freeze Date: 2026-01-01\n(C) mocaplab simulator")
+
+    def _cmd_apirev(self, params: str) -> str:
+        return self.settings.api_revision
+
+    def parameters(self) -> dict[str, str]:
+        s = self.settings
+        return {
+            "Param.Tracking.Frame Frequency": f"{self.rate_hz:g}",
+            "Param.Tracking.Track Frequency": "2",
+            "Param.Tracking.Selected Volume": "1",
+            "Param.System Beeper": "1",
+            "Features.Firmware.Version": s.firmware,
+            "Features.Hardware.Serial Number": s.serial_number,
+            "Features.Hardware.Model": s.model,
+            "Features.Tools.Enabled Tools": str(MAX_HANDLES),
+            "Info.Status.System Mode": "Tracking" if self.tracking else
+            ("Initialized" if self.initialized else "Reset"),
+        }
+
+    WRITABLE = {"Param.Tracking.Frame Frequency": (1.0, 1000.0),
+                "Param.Tracking.Track Frequency": (0.0, 2.0),
+                "Param.Tracking.Selected Volume": (1.0, 1.0),
+                "Param.System Beeper": (0.0, 1.0)}
+
+    def _select(self, pattern: str) -> dict[str, str]:
+        params = self.parameters()
+        if pattern.endswith("*"):
+            prefix = pattern[:-1]
+            found = {k: v for k, v in params.items() if k.startswith(prefix)}
+        else:
+            found = {pattern: params[pattern]} if pattern in params else {}
+        if not found:
+            raise _Error(E_NO_PARAMETER)
+        return found
+
+    def _cmd_get(self, params: str) -> str:
+        return encode_get(self._select(params))
+
+    def _cmd_getinfo(self, params: str) -> str:
+        lines = []
+        for k, v in self._select(params).items():
+            lo, hi = self.WRITABLE.get(k, ("", ""))
+            kind = "Int" if k in self.WRITABLE else "String"
+            access = "RW" if k in self.WRITABLE else "RO"
+            lines.append(f"{k}={v};{kind};{access};{lo};{hi};;{k.rsplit('.', 1)[-1]}")
+        return "\n".join(lines)
+
+    def _cmd_set(self, params: str) -> str:
+        if "=" not in params:
+            raise _Error(E_PARAMS)
+        name, value = params.split("=", 1)
+        if name not in self.parameters():
+            raise _Error(E_NO_PARAMETER)
+        if name not in self.WRITABLE:
+            raise _Error(E_READ_ONLY)
+        try:
+            v = float(value)
+        except ValueError:
+            raise _Error(0x35) from None
+        lo, hi = self.WRITABLE[name]
+        if not lo <= v <= hi:
+            raise _Error(0x36)
+        if name == "Param.Tracking.Frame Frequency":
+            self._setup_only()
+            self.rate_hz = v
+        return "OKAY"
+
+    def _cmd_sflist(self, params: str) -> str:
+        if params == "00":
+            return "00000002"
+        if params in ("01", "04"):
+            return "0"
+        if params == "02":
+            return f"{MAX_HANDLES:X}"
+        if params == "03":
+            return "1" + "5" + "+000000" * 10 + "1" + "0" + " "
+        raise _Error(E_RANGE)
+
+    def _cmd_phsr(self, params: str) -> str:
+        which = params or "00"
+        if which not in ("00", "01", "02", "03", "04"):
+            raise _Error(E_RANGE)
+        sel = []
+        for h, p in sorted(self.ports.items()):
+            if (which == "00" or (which == "01" and not p.written)
+                    or (which == "02" and p.written and not p.initialized)
+                    or (which == "03" and p.initialized and not p.enabled)
+                    or (which == "04" and p.enabled)):
+                sel.append((h, p.status))
+        return encode_phsr(sel)
+
+    def _cmd_phrq(self, params: str) -> str:
+        self._setup_only()
+        if len(params) != 14:
+            raise _Error(E_PARAMS)
+        if len(self.ports) >= MAX_HANDLES:
+            raise _Error(0x2D)
+        h = self.next_handle
+        self.next_handle += 1
+        self.ports[h] = Port(h)
+        return f"{h:02X}"
+
+    def _cmd_phf(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if port.body is not None:
+            self.assigned.discard(port.body)
+        del self.ports[port.handle]
+        return "OKAY"
+
+    def _cmd_pvwr(self, params: str) -> str:
+        self._setup_only()
+        if len(params) != 2 + 4 + 128:
+            raise _Error(E_PARAMS)
+        port = self._port(params)
+        try:
+            addr = int(params[2:6], 16)
+            chunk = bytes.fromhex(params[6:])
+        except ValueError:
+            raise _Error(E_PARAMS) from None
+        if addr % 64 or addr + 64 > ROM_CAPACITY:
+            raise _Error(E_RANGE)
+        port.rom[addr:addr + 64] = chunk
+        port.written = max(port.written, addr + 64)
+        port.initialized = port.enabled = False
+        return "OKAY"
+
+    def _cmd_pinit(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if not port.written:
+            raise _Error(E_NO_TOOL)
+        if check_rom(bytes(port.rom)) is not None:
+            raise _Error(E_ROM)
+        port.body = self._match_body(bytes(port.rom), port)
+        port.initialized = True
+        return "OKAY"
+
+    def _match_body(self, rom: bytes, port: Port) -> int | None:
+        """The scene body a loaded tool file describes: by name, else the next unassigned one."""
+        if port.body is not None:
+            return port.body
+        name = rom_name(rom)
+        geom = rom_geometry(rom)
+        for i, body in enumerate(self.scene.names):
+            if body == name and i not in self.assigned and (
+                    geom is None or len(geom) == len(self.scene.geometry[i])):
+                self.assigned.add(i)
+                return i
+        for i in range(len(self.scene.names)):
+            if i not in self.assigned:
+                self.assigned.add(i)
+                return i
+        return None
+
+    def _cmd_phinf(self, params: str) -> str:
+        port = self._port(params)
+        if len(params) != 6:
+            raise _Error(E_PARAMS)
+        mode = int(params[2:], 16)
+        if not port.written:
+            return "UNOCCUPIED"
+        info = ToolInfo("04", 0, 0, "00", "NDI", "001", f"{0x4D4C0000 + port.handle:08X}",
+                        port.status, rom_name(bytes(port.rom)), 0x28)
+        return encode_phinf(info, mode)
+
+    def _cmd_pena(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if len(params) != 3:
+            raise _Error(E_PARAMS)
+        if params[2] not in "SDB":
+            raise _Error(E_PRIORITY)
+        if not port.initialized:
+            raise _Error(E_NOT_INITIALIZED)
+        port.enabled, port.priority = True, params[2]
+        return "OKAY"
+
+    def _cmd_pdis(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if not port.enabled:
+            raise _Error(E_NOT_ENABLED)
+        port.enabled = False
+        return "OKAY"
+
+    def _cmd_tstart(self, params: str) -> str:
+        if params not in ("", "80"):
+            raise _Error(E_PARAMS)
+        self._setup_only()
+        self.tracking = True
+        return "OKAY"
+
+    def _cmd_tstop(self, params: str) -> str:
+        if not self.tracking:
+            raise _Error(E_MODE)
+        self.tracking = False
+        self.streams.clear()
+        return "OKAY"
+
+    # --- tracking ---------------------------------------------------------------------------
+
+    def _options(self, params: str) -> int:
+        if not re.fullmatch(r"[0-9A-Fa-f]{4}", params or "0001"):
+            raise _Error(E_PARAMS)
+        options = int(params or "0001", 16)
+        if options & ~KNOWN_OPTIONS:
+            raise _Error(E_RANGE)
+        if not self.tracking:
+            raise _Error(E_MODE)
+        return options
+
+    def tracking_reply(self, options: int) -> TrackingReply:
+        """The current frame as a tracking reply over every loaded handle."""
+        k = self.frame_index()
+        number = self.frame_number()
+        tools = []
+        sc = self.scene
+        for h, port in sorted(self.ports.items()):
+            if not port.written:
+                continue
+            if not port.enabled or port.body is None:
+                tools.append(ToolData(h, DISABLED))
+                continue
+            b = port.body
+            status = port.status
+            if k is None or not sc.visible(k, b):
+                markers = () if k is None else self._markers(k, b)
+                tools.append(ToolData(h, MISSING, port_status=status, frame_number=number,
+                                      tool_info=0x02, marker_info=self._marker_info(k, b),
+                                      markers_mm=markers,
+                                      markers_out_of_volume=(False,) * len(markers)))
+                continue
+            q = tuple(float(v) for v in sc.quaternion[k, b])
+            t = tuple(float(v) for v in sc.translation_mm[k, b])
+            markers = self._markers(k, b)
+            tools.append(ToolData(h, VALID, q, t, float(sc.rms_mm[k, b]), status, number,
+                                  0x00, self._marker_info(k, b), None, None, markers,
+                                  (False,) * len(markers)))
+        return TrackingReply(tuple(tools), 0, (), (), ())
+
+    def _markers(self, k: int, b: int) -> tuple[tuple[float, float, float], ...]:
+        m = self.scene.markers_mm[b][k]
+        return tuple(tuple(float(v) for v in row) for row in m if np.isfinite(row).all())
+
+    def _marker_info(self, k: int | None, b: int) -> tuple[int, ...]:
+        n = len(self.scene.geometry[b])
+        if k is None:
+            return (0,) * n
+        seen = np.isfinite(self.scene.markers_mm[b][k, :, 0])
+        return tuple(3 if s else 0 for s in seen)
+
+    def _cmd_bx(self, params: str) -> bytes:
+        options = self._options(params)
+        body = encode_bx(self.tracking_reply(options), options, bit_order=self.settings.bit_order)
+        return encode_binary_reply(body)
+
+    def _cmd_tx(self, params: str) -> str:
+        options = self._options(params)
+        return encode_tx(self.tracking_reply(options), options)
