@@ -77,7 +77,7 @@ class DeviceSettings:
     api_revision: str = "G.003.004"
     serial_number: str = "P9-SIM01"
     model: str = "Polaris Vega"
-    firmware: str = "008.000.012"
+    firmware: str = "009.000.003"  # not a freeze tag that makes public clients poll TX
     speed: float = 1.0
     loop: bool = True
     bit_order: str = "first"

@@ -1,0 +1,346 @@
+"""The tracker driver: the Combined API tracking sequence over any transport, yielding frames.
+
+Sequence (../shared/docs/ndi-protocol.md section 4): reset (a serial break, or nothing over TCP),
+INIT, COMM (serial only), VER, APIREV, frame rate; free stale handles (PHSR 01, PHF); load tool
+files (PHRQ, PVWR in 64-byte chunks); PINIT what needs it (PHSR 02), PENA what is initialised
+(PHSR 03); TSTART; poll BX (TX where firmware needs it); TSTOP; COMM back to 9600 on close.
+
+Markers on tools come from BX option 0x0008 together with 0x0002: the marker-information nibbles
+say which of the tool's markers were seen, and the positions are those markers in order.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from acquisition.codec import AsciiReply, BinaryReply, Reply, ReplyDecoder, encode_command
+from acquisition.errors import (DeviceError, DeviceReset, ProtocolError, TransportError,
+                                TransportTimeout)
+from acquisition.frame import DISABLED as BODY_DISABLED
+from acquisition.frame import MISSING as BODY_MISSING
+from acquisition.frame import VISIBLE, BodyState, Frame
+from acquisition.replies import (ApiRevision, check_reply, parse_apirev, parse_get, parse_phinf,
+                                 parse_phrq, parse_phsr, parse_ver)
+from acquisition.tracking import (DISABLED, VALID, TrackingReply, ToolData, parse_bx, parse_tx)
+
+log = logging.getLogger(__name__)
+
+DEFAULT_OPTIONS = 0x080B          # transforms, tool and marker info, markers, out-of-volume data
+TX_OPTIONS = 0x0801
+BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5",
+              921600: "6", 1228739: "7"}
+# Firmware whose BX misbehaves with several tools; public clients poll TX there (section 5.4).
+TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
+               " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
+ROM_CHUNK = 64
+
+
+@dataclass
+class TrackerStats:
+    """Counters of what happened on the link."""
+
+    commands: int = 0
+    frames: int = 0
+    repeated: int = 0
+    skipped: int = 0
+    crc_errors: int = 0
+    timeouts: int = 0
+    retries: int = 0
+    reconnects: int = 0
+
+
+@dataclass(frozen=True)
+class ToolSlot:
+    """A port handle as the driver knows it: the body it is, and its marker count if known."""
+
+    handle: int
+    name: str
+    n_markers: int | None = None
+
+
+@dataclass
+class TrackerSettings:
+    tools: Sequence[str | Path] = ()          # tool definition files to load
+    names: Sequence[str] = ()                 # body names for the tools, in order
+    serials: dict[str, str] = field(default_factory=dict)  # tool serial number -> body name
+    marker_counts: dict[str, int] = field(default_factory=dict)
+    baudrate: int = 115200
+    reply_options: int = DEFAULT_OPTIONS
+    priority: str = "D"
+    timeout_s: float = 5.0
+    retries: int = 3
+    use_tx: bool | None = None                # None: decide from the firmware's freeze tag
+
+
+class Tracker:
+    """One tracker over one transport. Not thread-safe: one thread owns it."""
+
+    def __init__(self, transport, settings: TrackerSettings | None = None, *,
+                 monotonic_ns: Callable[[], int] = time.monotonic_ns,
+                 wall_ns: Callable[[], int] = time.time_ns,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.transport = transport
+        self.settings = settings or TrackerSettings()
+        self.monotonic_ns = monotonic_ns
+        self.wall_ns = wall_ns
+        self.sleep = sleep
+        self.decoder = ReplyDecoder()
+        self.stats = TrackerStats()
+        self.slots: dict[int, ToolSlot] = {}
+        self.rate_hz = 60.0
+        self.api: ApiRevision | None = None
+        self.version: dict[str, str] = {}
+        self.tracking = False
+        self.use_tx = bool(self.settings.use_tx)
+        self._queue: list[Reply] = []
+        self._last_frame: int | None = None
+        self._gap = False
+
+    # --- one command ------------------------------------------------------------------------
+
+    def _receive(self, timeout_s: float) -> Reply:
+        if self._queue:
+            return self._queue.pop(0)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TransportTimeout(f"no reply within {timeout_s:g} s")
+            items = self.decoder.feed(self.transport.read(remaining))
+            if not items:
+                continue
+            first, rest = items[0], items[1:]
+            self._queue += [i for i in rest if not isinstance(i, ProtocolError)]
+            if isinstance(first, ProtocolError):
+                raise first
+            return first
+
+    def command(self, name: str, params: str = "", *, timeout_s: float | None = None) -> Reply:
+        """Send a command and return its reply; garbled replies and timeouts are retried.
+
+        Raises :class:`DeviceError` for ``ERRORxx``, :class:`DeviceReset` when the device answers
+        ``RESET`` (it rebooted), :class:`TransportTimeout` or :class:`ProtocolError` when the
+        retries run out.
+        """
+        wire = encode_command(name, params)
+        timeout = self.settings.timeout_s if timeout_s is None else timeout_s
+        last: Exception | None = None
+        for attempt in range(self.settings.retries + 1):
+            if attempt:
+                self.stats.retries += 1
+            self.stats.commands += 1
+            self.transport.write(wire)
+            try:
+                reply = self._receive(timeout)
+            except ProtocolError as exc:
+                self.stats.crc_errors += 1
+                log.warning("%s %s: garbled reply (%s); retrying", name, params, exc)
+                last = exc
+                self._resync()
+                continue
+            except TransportTimeout as exc:
+                self.stats.timeouts += 1
+                log.warning("%s %s: %s; retrying", name, params, exc)
+                last = exc
+                self._resync()
+                continue
+            if isinstance(reply, AsciiReply):
+                text = reply.text
+                if text == "RESET":
+                    raise DeviceReset(f"the tracker answered {name} with RESET: it was reset")
+                check_reply(text, f"{name} {params}".strip())
+            return reply
+        assert last is not None
+        raise last
+
+    def _resync(self) -> None:
+        self.transport.flush_input()
+        self.decoder.reset()
+        self._queue.clear()
+
+    def text(self, name: str, params: str = "", **kw) -> str:
+        reply = self.command(name, params, **kw)
+        if not isinstance(reply, AsciiReply):
+            raise ProtocolError(f"{name}: expected an ASCII reply, got a binary one")
+        return reply.text
+
+    # --- the tracking sequence --------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Reset, initialise and identify the tracker."""
+        t = self.transport
+        if t.is_serial:
+            t.set_baudrate(9600)
+            self._resync()
+            t.send_break(0.3)
+            try:
+                reply = self._receive(7.0)
+                if not (isinstance(reply, AsciiReply) and reply.text == "RESET"):
+                    log.warning("no RESET after the serial break, got %r", reply)
+            except (TransportTimeout, ProtocolError):
+                log.warning("no RESET after the serial break; trying INIT anyway")
+            self._resync()
+        self.text("INIT", timeout_s=max(self.settings.timeout_s, 5.0))
+        if t.is_serial and self.settings.baudrate != 9600:
+            code = BAUD_CODES.get(self.settings.baudrate)
+            if code is None:
+                raise ValueError(f"baud rate {self.settings.baudrate} is not one the Combined "
+                                 f"API offers: {sorted(BAUD_CODES)}")
+            self.text("COMM", f"{code}0000")
+            self.sleep(0.1)
+            t.set_baudrate(self.settings.baudrate)
+        self.version = parse_ver(self.text("VER", "4"))
+        try:
+            self.api = parse_apirev(self.text("APIREV"))
+        except DeviceError:
+            self.api = None
+        try:
+            values = parse_get(self.text("GET", "Param.Tracking.Frame Frequency"))
+            self.rate_hz = float(values["Param.Tracking.Frame Frequency"])
+        except (DeviceError, KeyError, ValueError):
+            self.rate_hz = 60.0  # the Polaris frame counter's documented rate
+        if self.settings.use_tx is None:
+            tag = self.version.get("Freeze Tag", "")
+            self.use_tx = any(tag.startswith(p.strip()) for p in TX_FIRMWARE)
+
+    def _handles(self, which: str) -> list[tuple[int, int]]:
+        return parse_phsr(self.text("PHSR", which))
+
+    def load_tools(self) -> None:
+        """Free stale handles, upload the tool files, initialise and enable every tool."""
+        for handle, _ in self._handles("01"):
+            self.text("PHF", f"{handle:02X}")
+        names = list(self.settings.names)
+        loaded: dict[int, str] = {}
+        for i, path in enumerate(self.settings.tools):
+            rom = Path(path).read_bytes()
+            handle = parse_phrq(self.text("PHRQ", "*********1****"))
+            padded = rom + b"\x00" * (-len(rom) % ROM_CHUNK)
+            for addr in range(0, len(padded), ROM_CHUNK):
+                self.text("PVWR", f"{handle:02X}{addr:04X}"
+                                  f"{padded[addr:addr + ROM_CHUNK].hex().upper()}")
+            loaded[handle] = names[i] if i < len(names) else Path(path).stem
+        for _ in range(4):  # some tools appear only after others are initialised
+            pending = self._handles("02")
+            if not pending:
+                break
+            for handle, _ in pending:
+                self.text("PINIT", f"{handle:02X}")
+        for handle, _ in self._handles("03"):
+            self.text("PENA", f"{handle:02X}{self.settings.priority}")
+        enabled = [h for h, _ in self._handles("04")]
+        self.slots = {}
+        unnamed = [n for n in names if n not in loaded.values()]
+        for handle in enabled:
+            name = loaded.get(handle)
+            if name is None and self.settings.serials:
+                info = parse_phinf(self.text("PHINF", f"{handle:02X}0001"), 0x0001)
+                name = self.settings.serials.get(info.serial_number) if info else None
+            if name is None:
+                name = unnamed.pop(0) if unnamed else f"tool{handle:02X}"
+            self.slots[handle] = ToolSlot(handle, name, self.settings.marker_counts.get(name))
+        log.info("tools: %s", ", ".join(f"{s.handle:02X}={s.name}" for s in self.slots.values()))
+
+    def start(self) -> None:
+        self.text("TSTART")
+        self.tracking = True
+        self._last_frame = None
+
+    def stop(self) -> None:
+        if self.tracking:
+            self.tracking = False
+            self.text("TSTOP")
+
+    def close(self) -> None:
+        """Stop tracking, return a serial link to 9600 baud, close the transport."""
+        try:
+            self.stop()
+            if self.transport.is_serial and self.settings.baudrate != 9600:
+                self.text("COMM", "00000")
+        except (DeviceError, TransportError, ProtocolError, DeviceReset) as exc:
+            log.warning("closing: %s", exc)
+        finally:
+            self.transport.close()
+
+    # --- frames -----------------------------------------------------------------------------
+
+    def poll(self) -> TrackingReply:
+        """One BX (or TX) poll, parsed."""
+        if self.use_tx:
+            return parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
+        options = self.settings.reply_options
+        reply = self.command("BX", f"{options:04X}")
+        if not isinstance(reply, BinaryReply):
+            raise ProtocolError("BX answered with an ASCII reply")
+        return parse_bx(reply.body, options)
+
+    def read_frame(self, *, timeout_s: float | None = None) -> Frame:
+        """The next new frame: polls faster than the frame rate, drops repeated frame numbers
+        and counts skipped ones."""
+        deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
+        while True:
+            reply = self.poll()
+            number = _frame_number(reply)
+            if number is not None and number == self._last_frame:
+                self.stats.repeated += 1
+                if time.monotonic() > deadline:
+                    raise TransportTimeout(f"frame {number} repeated for longer than the timeout")
+                self.sleep(0.25 / self.rate_hz)
+                continue
+            if number is not None and self._last_frame is not None and number > self._last_frame:
+                self.stats.skipped += number - self._last_frame - 1
+            if number is not None:
+                self._last_frame = number
+            self.stats.frames += 1
+            return self.to_frame(reply)
+
+    def frames(self, count: int | None = None) -> Iterator[Frame]:
+        n = 0
+        while count is None or n < count:
+            yield self.read_frame()
+            n += 1
+
+    def to_frame(self, reply: TrackingReply) -> Frame:
+        t_host, t_wall = self.monotonic_ns(), self.wall_ns()
+        number = _frame_number(reply) or 0
+        bodies = tuple(self._body(t) for t in reply.tools)
+        strays = np.array(reply.strays_mm, dtype=float).reshape(-1, 3) if reply.strays_mm \
+            else np.empty((0, 3))
+        gap, self._gap = self._gap, False
+        return Frame(number, number / self.rate_hz, t_host, t_wall, bodies, strays,
+                     reply.system_status, gap)
+
+    def _body(self, t: ToolData) -> BodyState:
+        slot = self.slots.get(t.handle, ToolSlot(t.handle, f"tool{t.handle:02X}"))
+        n = slot.n_markers
+        seen = [i for i, v in enumerate(t.marker_info or ()) if v != 0]
+        positions = t.markers_mm or ()
+        if n is None:
+            n = max(len(positions), (max(seen) + 1) if seen else 0)
+        markers = np.full((n, 3), np.nan)
+        slots = seen if t.marker_info is not None else list(range(len(positions)))
+        for k, pos in zip(slots, positions):
+            if k < n:
+                markers[k] = pos
+        if t.status == VALID:
+            status, q = VISIBLE, np.array(t.quaternion, dtype=float)
+            tr, err = np.array(t.translation_mm, dtype=float), float(t.rms_error_mm)
+        else:
+            status = BODY_DISABLED if t.status == DISABLED else BODY_MISSING
+            q, tr, err = np.full(4, np.nan), np.full(3, np.nan), float("nan")
+        oov = bool((t.port_status or 0) & 0x40)
+        return BodyState(slot.name, t.handle, status, q, tr, err, t.port_status or 0, markers,
+                         oov)
+
+
+def _frame_number(reply: TrackingReply) -> int | None:
+    for t in reply.tools:
+        if t.frame_number is not None:
+            return t.frame_number
+    return None

@@ -1,0 +1,39 @@
+"""One client's conversation with the device: bytes in, reply bytes out.
+
+Framing errors get the answers a device gives: a bad CRC ``ERROR04``, an over-long command
+``ERROR02``, anything else unparseable ``ERROR01``. The same session serves the TCP server, the
+pseudo-terminal and in-memory tests (it is a ``loop://`` peer).
+"""
+
+from __future__ import annotations
+
+from acquisition.codec import MAX_COMMAND, CommandDecoder, encode_ascii_reply
+from acquisition.errors import ProtocolError
+from simulators.device import E_CRC, E_INVALID, E_TOO_LONG, Device
+
+
+def _framing_error(err: ProtocolError) -> bytes:
+    reason = err.reason
+    code = E_CRC if "CRC" in reason else E_TOO_LONG if "longer than" in reason else E_INVALID
+    return encode_ascii_reply(f"ERROR{code:02X}")
+
+
+class Session:
+    def __init__(self, device: Device, *, max_command: int = MAX_COMMAND) -> None:
+        self.device = device
+        self.decoder = CommandDecoder(max_length=max_command)
+        self.commands = 0
+
+    def receive(self, data: bytes) -> bytes:
+        out = bytearray()
+        for item in self.decoder.feed(data):
+            if isinstance(item, ProtocolError):
+                out += _framing_error(item)
+            else:
+                self.commands += 1
+                out += self.device.handle(item)
+        return bytes(out)
+
+    def serial_break(self) -> bytes:
+        self.decoder.reset()
+        return self.device.reset()

@@ -1,0 +1,172 @@
+"""The driver against the simulator's device, over loop:// (in memory), TCP on loopback and a
+serial pseudo-terminal: the same contract on every transport."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acquisition.driver import Tracker, TrackerSettings
+from acquisition.errors import DeviceError, ProtocolError
+from acquisition.transport import LoopTransport
+from processing.config import default_config
+from processing.synthetic import make_subject
+from simulators.device import Device
+from simulators.scene import scene_from_markers
+from simulators.session import Session
+from simulators.tools import make_rom
+
+
+class FakeClock:
+    """Device time that moves only when the driver sleeps (or a test says so)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += dt
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cfg = default_config()
+    s = make_subject("D1", seed=21, duration_s=2.0, activities=("gait",))
+    trial = s.record.trials[1]
+    return scene_from_markers(trial.select(cfg.marker_names), cfg, rate_hz=100.0)
+
+
+@pytest.fixture(scope="module")
+def roms(scene, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("roms")
+    paths = []
+    for name, geom in zip(scene.names, scene.geometry):
+        p = folder / f"{name}.rom"
+        p.write_bytes(make_rom(name, geom))
+        paths.append(p)
+    return paths
+
+
+def loop_tracker(scene, roms, *, split=None, **settings):
+    clock = FakeClock()
+    device = Device(scene, clock=clock)
+    transport = LoopTransport(Session(device), split=split)
+    counts = {n: len(g) for n, g in zip(scene.names, scene.geometry)}
+    tracker = Tracker(transport, TrackerSettings(tools=roms, marker_counts=counts, **settings),
+                      sleep=clock.sleep)
+    return tracker, device, clock
+
+
+def check_frame_against_scene(frame, scene, device):
+    k = frame.frame_number % scene.n_frames
+    for body in frame.bodies:
+        b = scene.names.index(body.name)
+        recorded = scene.markers_mm[b][k]
+        np.testing.assert_allclose(body.markers_mm, recorded, atol=1e-3, equal_nan=True)
+        if scene.visible(k, b):
+            assert body.visible
+            np.testing.assert_allclose(body.translation_mm, scene.translation_mm[k, b], atol=1e-3)
+            np.testing.assert_allclose(body.quaternion, scene.quaternion[k, b], atol=1e-6)
+        else:
+            assert body.status == "missing"
+
+
+def test_tracking_sequence_and_frames_over_loop(scene, roms):
+    tracker, device, clock = loop_tracker(scene, roms)
+    tracker.connect()
+    assert tracker.api is not None and tracker.api.supports_stream
+    assert tracker.rate_hz == 100.0
+    tracker.load_tools()
+    assert [s.name for s in tracker.slots.values()] == list(scene.names)
+    tracker.start()
+    numbers = []
+    for frame in tracker.frames(30):
+        numbers.append(frame.frame_number)
+        check_frame_against_scene(frame, scene, device)
+        assert frame.t_device_s == pytest.approx(frame.frame_number / 100.0)
+    assert numbers == sorted(set(numbers))        # repeats dropped, order kept
+    assert tracker.stats.repeated > 0              # it polled faster than the frame rate
+    tracker.close()
+
+
+def test_skipped_frames_are_counted(scene, roms):
+    tracker, device, clock = loop_tracker(scene, roms)
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    a = tracker.read_frame()
+    clock.t += 0.05                                # the host was busy for five frames
+    b = tracker.read_frame()
+    assert b.frame_number - a.frame_number == 5 and tracker.stats.skipped == 4
+
+
+def test_device_errors_carry_code_and_meaning(scene, roms):
+    tracker, device, clock = loop_tracker(scene, roms)
+    tracker.connect()
+    with pytest.raises(DeviceError) as err:
+        tracker.command("BX", "0801")                # before TSTART
+    assert err.value.code == 0x0C and "current mode" in str(err.value)
+    with pytest.raises(DeviceError) as err:
+        tracker.command("PENA", "09D")               # no such handle
+    assert err.value.code == 0x08
+
+
+def test_skipping_pinit_and_pena_shows_disabled(scene, roms):
+    tracker, device, clock = loop_tracker(scene, roms)
+    tracker.connect()
+    handle = int(tracker.text("PHRQ", "*********1****"), 16)
+    rom = roms[0].read_bytes()
+    for addr in range(0, len(rom), 64):
+        tracker.text("PVWR", f"{handle:02X}{addr:04X}{rom[addr:addr + 64].ljust(64, bytes(1)).hex()}")
+    tracker.start()
+    frame = tracker.read_frame()
+    assert [b.status for b in frame.bodies] == ["disabled"]
+
+
+def test_garbled_reply_is_retried(scene, roms):
+    state = {"n": 0}
+
+    def corrupt_fifth(answer: bytes) -> list[bytes]:
+        state["n"] += 1
+        if state["n"] == 5:
+            return [answer[:-3] + b"XX\r"]
+        return [answer]
+
+    tracker, device, clock = loop_tracker(scene, roms, split=corrupt_fifth)
+    tracker.connect()
+    tracker.load_tools()
+    assert tracker.stats.crc_errors == 1 and tracker.stats.retries == 1
+
+
+def test_bad_rom_is_refused(scene, roms, tmp_path):
+    bad = tmp_path / "bad.rom"
+    data = bytearray(roms[0].read_bytes())
+    data[100] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    tracker, device, clock = loop_tracker(scene, [bad])
+    tracker.connect()
+    with pytest.raises(DeviceError) as err:
+        tracker.load_tools()
+    assert err.value.code == 0x40
+
+
+def test_tx_fallback_gives_the_same_poses(scene, roms):
+    tracker, device, clock = loop_tracker(scene, roms, use_tx=True)
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    frame = tracker.read_frame()
+    k = frame.frame_number % scene.n_frames
+    for body in frame.bodies:
+        b = scene.names.index(body.name)
+        if scene.visible(k, b):
+            np.testing.assert_allclose(body.translation_mm, scene.translation_mm[k, b], atol=0.006)
+
+
+def test_unknown_options_refused_by_codec():
+    from acquisition.tracking import parse_bx
+
+    with pytest.raises(ProtocolError):
+        parse_bx(b"\x00\x00\x00", 0x8000)
