@@ -76,6 +76,7 @@ class TrackerSettings:
     timeout_s: float = 5.0
     retries: int = 3
     use_tx: bool | None = None                # None: decide from the firmware's freeze tag
+    break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
 
 
 class Tracker:
@@ -180,7 +181,7 @@ class Tracker:
             self._resync()
             t.send_break(0.3)
             try:
-                reply = self._receive(7.0)
+                reply = self._receive(self.settings.break_reply_s)
                 if not (isinstance(reply, AsciiReply) and reply.text == "RESET"):
                     log.warning("no RESET after the serial break, got %r", reply)
             except (TransportTimeout, ProtocolError):

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from acquisition.codec import Command, encode_ascii_reply, encode_binary_reply
+from acquisition.codec import Command, encode_ascii_reply, encode_binary_reply, encode_stream
 from acquisition.replies import (PORT_ENABLED, PORT_INITIALIZED, PORT_OCCUPIED, ToolInfo,
-                                 encode_get, encode_phinf, encode_phsr)
+                                 encode_get, encode_phinf, encode_phsr, parse_apirev)
 from acquisition.tracking import (DISABLED, KNOWN_OPTIONS, MISSING, VALID,
                                   ToolData, TrackingReply, encode_bx, encode_tx)
 from simulators.scene import Scene
@@ -442,3 +442,52 @@ class Device:
     def _cmd_tx(self, params: str) -> str:
         options = self._options(params)
         return encode_tx(self.tracking_reply(options), options)
+
+    # --- streaming (API G.003+) -------------------------------------------------------------
+
+    def _cmd_stream(self, params: str) -> str:
+        """``STREAM [--interval=N] --id=<id> <command>``: push the command's reply every N
+        frames until ``USTREAM --id=<id>``."""
+        if not parse_apirev(self.settings.api_revision).supports_stream:
+            raise _Error(E_INVALID)
+        m = re.fullmatch(r"((?:--(?:interval|id)=\S+\s+)+)([A-Z][A-Z0-9]*)(?:[ :](.*))?",
+                         params.strip())
+        if not m:
+            raise _Error(E_PARAMS)
+        opts = dict(re.findall(r"--(interval|id)=(\S+)", m.group(1)))
+        if "id" not in opts or m.group(2) not in ("BX", "TX"):
+            raise _Error(E_PARAMS)
+        try:
+            interval = int(opts.get("interval", "1"))
+        except ValueError:
+            raise _Error(E_PARAMS) from None
+        if interval < 1:
+            raise _Error(E_RANGE)
+        inner = Command(m.group(2), (m.group(3) or "").strip())
+        self._options(inner.params)  # the same checks as a poll: mode, option bits
+        self.streams[opts["id"]] = (inner, interval)
+        return "OKAY"
+
+    def _cmd_ustream(self, params: str) -> str:
+        m = re.fullmatch(r"--id=(\S+)", params.strip())
+        if not m or m.group(1) not in self.streams:
+            raise _Error(E_PARAMS)
+        del self.streams[m.group(1)]
+        return "OKAY"
+
+    def pushes(self, since_frame: int | None) -> tuple[list[bytes], int]:
+        """Streamed packets for every frame after ``since_frame`` up to now (at most one frame's
+        worth: the current one), and the current frame number."""
+        number = self.frame_number()
+        out: list[bytes] = []
+        if self.tracking and self.streams and number != since_frame:
+            for ident, (cmd, interval) in list(self.streams.items()):
+                if number % interval == 0:
+                    out.append(encode_stream(ident, self.handle(cmd)))
+        return out, number
+
+    def next_frame_time(self) -> float:
+        """Clock time at which the frame counter next advances."""
+        period = 1.0 / (self.rate_hz * self.settings.speed)
+        k = math.floor((self.clock() - self.t0) / period)
+        return self.t0 + (k + 1) * period

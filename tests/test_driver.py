@@ -170,3 +170,67 @@ def test_unknown_options_refused_by_codec():
 
     with pytest.raises(ProtocolError):
         parse_bx(b"\x00\x00\x00", 0x8000)
+
+
+@pytest.fixture
+def tcp_device(scene):
+    from simulators.server import TcpServer
+
+    server = TcpServer(Device(scene), "127.0.0.1", 0).start()
+    yield server
+    server.stop()
+
+
+def real_settings(scene, roms, **kw):
+    counts = {n: len(g) for n, g in zip(scene.names, scene.geometry)}
+    return TrackerSettings(tools=roms, marker_counts=counts, timeout_s=2.0, **kw)
+
+
+def test_contract_over_tcp(scene, roms, tcp_device):
+    from acquisition.transport import open_transport
+
+    tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    frames = list(tracker.frames(10))
+    numbers = [f.frame_number for f in frames]
+    assert numbers == sorted(set(numbers))
+    for f in frames:
+        check_frame_against_scene(f, scene, None)
+    tracker.close()
+
+
+def test_second_tcp_client_is_refused(scene, roms, tcp_device):
+    from acquisition.transport import open_transport
+
+    first = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
+    first.connect()
+    second = Tracker(open_transport(tcp_device.url), real_settings(scene, roms, retries=0))
+    with pytest.raises(DeviceError) as err:
+        second.connect()
+    assert err.value.code == 0x39
+    second.close()
+    first.close()
+    # the device is ready for the next client once the first has left
+    third = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
+    third.connect()
+    third.close()
+
+
+def test_contract_over_pty(scene, roms):
+    from acquisition.transport import open_transport
+    from simulators.server import PtyServer
+
+    server = PtyServer(Device(scene)).start()
+    try:
+        tracker = Tracker(open_transport(server.path),
+                          real_settings(scene, roms, break_reply_s=0.2, baudrate=115200))
+        tracker.connect()
+        tracker.load_tools()
+        tracker.start()
+        for f in tracker.frames(5):
+            check_frame_against_scene(f, scene, None)
+        tracker.close()
+    finally:
+        server.stop()

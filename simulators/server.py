@@ -1,0 +1,212 @@
+"""The simulator's servers: TCP (default 127.0.0.1:8765) and a serial pseudo-terminal.
+
+One controlling client at a time: a second TCP client is told ``ERROR39`` (permission denied,
+as a monitor connection is) to every command, and the first client's leaving resets the device to
+its power-up state, ready for the next. Each client has its own thread; the device is shared
+under a lock. Streamed replies (STREAM) are pushed at every frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import socket
+import threading
+import time
+import tty
+from collections.abc import Callable
+
+from acquisition.codec import CommandDecoder, encode_ascii_reply
+from simulators.device import Device
+from simulators.session import Session
+
+log = logging.getLogger(__name__)
+
+REFUSAL = encode_ascii_reply("ERROR39")
+
+
+class _Served:
+    """The device plus the lock and the notion of who controls it."""
+
+    def __init__(self, device: Device, announce: Callable[[str], None]) -> None:
+        self.device = device
+        self.lock = threading.Lock()
+        self.controller: object | None = None
+        self.announce = announce
+
+    def claim(self, who: object) -> bool:
+        with self.lock:
+            if self.controller is None:
+                self.controller = who
+                return True
+            return False
+
+    def release(self, who: object) -> None:
+        with self.lock:
+            if self.controller is who:
+                self.controller = None
+                self.device.reset()
+
+
+def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Callable[[bytes], None],
+                  wait: Callable[[float], bool], stop: threading.Event, who: object) -> None:
+    """The conversation loop shared by TCP and the pseudo-terminal."""
+    session = Session(served.device)
+    last_push: int | None = None
+    while not stop.is_set():
+        with served.lock:
+            deadline = served.device.next_frame_time() if served.device.streams else None
+            now = served.device.clock()
+        timeout = 0.05 if deadline is None else max(0.0, min(0.05, deadline - now))
+        if wait(timeout):
+            data = fd_read()
+            if not data:
+                return
+            with served.lock:
+                reply = session.receive(data)
+            if reply:
+                fd_write(reply)
+        with served.lock:
+            packets, last_push = served.device.pushes(last_push)
+        for p in packets:
+            fd_write(p)
+
+
+class TcpServer:
+    """Serve ``device`` on ``host:port`` (port 0 picks a free one; see :attr:`address`)."""
+
+    def __init__(self, device: Device, host: str = "127.0.0.1", port: int = 8765, *,
+                 announce: Callable[[str], None] = log.info) -> None:
+        self.served = _Served(device, announce)
+        self.sock = socket.create_server((host, port), reuse_port=False)
+        self.address = self.sock.getsockname()[:2]
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._accept = threading.Thread(target=self._accept_loop, name="sim-accept", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"tcp://{self.address[0]}:{self.address[1]}"
+
+    def start(self) -> "TcpServer":
+        self._accept.start()
+        return self
+
+    def _accept_loop(self) -> None:
+        self.sock.settimeout(0.1)
+        while not self._stop.is_set():
+            try:
+                conn, peer = self.sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            t = threading.Thread(target=self._client, args=(conn, peer), daemon=True,
+                                 name=f"sim-client-{peer[1]}")
+            self._threads = [x for x in self._threads if x.is_alive()] + [t]
+            t.start()
+
+    def _client(self, conn: socket.socket, peer) -> None:
+        who = object()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        controls = self.served.claim(who)
+        self.served.announce(f"client {peer[0]}:{peer[1]} connected"
+                             + ("" if controls else ", refused: another client controls the device"))
+
+        def read() -> bytes:
+            try:
+                return conn.recv(65536)
+            except OSError:
+                return b""
+
+        def write(data: bytes) -> None:
+            try:
+                conn.sendall(data)
+            except OSError:
+                pass
+
+        def wait(timeout: float) -> bool:
+            try:
+                return bool(select.select([conn], [], [], timeout)[0])
+            except (OSError, ValueError):
+                return True
+
+        try:
+            if controls:
+                _serve_stream(self.served, read, write, wait, self._stop, who)
+            else:
+                decoder = CommandDecoder()
+                while not self._stop.is_set():
+                    if wait(0.1):
+                        data = read()
+                        if not data:
+                            break
+                        write(REFUSAL * len(decoder.feed(data)))
+        finally:
+            conn.close()
+            self.served.release(who)
+            self.served.announce(f"client {peer[0]}:{peer[1]} left")
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        self._accept.join(timeout=2)
+        for t in self._threads:
+            t.join(timeout=2)
+
+
+class PtyServer:
+    """Serve ``device`` on a pseudo-terminal; :attr:`path` is the serial device to open.
+
+    The server keeps the terminal's slave side open itself, so clients may come and go; as on a
+    real serial line there is no disconnection to notice, and the device keeps its state until a
+    client resets it. A pseudo-terminal carries no serial break: clients that send one get no
+    ``RESET`` and go on with INIT (the driver waits ``break_reply_s`` for it)."""
+
+    def __init__(self, device: Device, *, announce: Callable[[str], None] = log.info) -> None:
+        self.served = _Served(device, announce)
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        self.path = os.ttyname(self._slave)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-pty", daemon=True)
+
+    def start(self) -> "PtyServer":
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        who = object()
+        self.served.claim(who)
+
+        def read() -> bytes:
+            try:
+                return os.read(self.master, 65536)
+            except OSError:
+                time.sleep(0.05)
+                return b""
+
+        def write(data: bytes) -> None:
+            try:
+                os.write(self.master, data)
+            except OSError:
+                pass
+
+        def wait(timeout: float) -> bool:
+            return bool(select.select([self.master], [], [], timeout)[0])
+
+        while not self._stop.is_set():
+            _serve_stream(self.served, read, write, wait, self._stop, who)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
