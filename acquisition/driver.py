@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.codec import AsciiReply, BinaryReply, Reply, ReplyDecoder, encode_command
+from acquisition.codec import (AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply,
+                               encode_command)
 from acquisition.errors import (DeviceError, DeviceReset, ProtocolError, TransportError,
                                 TransportTimeout)
 from acquisition.frame import DISABLED as BODY_DISABLED
@@ -39,6 +40,7 @@ BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200:
 TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64
+STREAM_ID = "mocaplab"
 
 
 @dataclass
@@ -77,6 +79,7 @@ class TrackerSettings:
     retries: int = 3
     use_tx: bool | None = None                # None: decide from the firmware's freeze tag
     break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
+    stream: bool | None = None                # None: STREAM where the API offers it (G.003+)
 
 
 class Tracker:
@@ -100,27 +103,34 @@ class Tracker:
         self.tracking = False
         self.use_tx = bool(self.settings.use_tx)
         self._queue: list[Reply] = []
+        self._streamed: list[StreamedReply] = []
+        self.streaming = False
         self._last_frame: int | None = None
         self._gap = False
 
     # --- one command ------------------------------------------------------------------------
 
-    def _receive(self, timeout_s: float) -> Reply:
-        if self._queue:
-            return self._queue.pop(0)
+    def _receive(self, timeout_s: float, *, streamed: bool = False) -> Reply:
+        """The next command reply (or, with ``streamed``, the next pushed reply); pushed
+        replies that arrive while waiting for a command's are kept for :meth:`read_frame`."""
+        queue = self._streamed if streamed else self._queue
         deadline = time.monotonic() + timeout_s
-        while True:
+        while not queue:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise TransportTimeout(f"no reply within {timeout_s:g} s")
-            items = self.decoder.feed(self.transport.read(remaining))
-            if not items:
-                continue
-            first, rest = items[0], items[1:]
-            self._queue += [i for i in rest if not isinstance(i, ProtocolError)]
-            if isinstance(first, ProtocolError):
-                raise first
-            return first
+                raise TransportTimeout(f"no {'streamed ' if streamed else ''}reply within "
+                                       f"{timeout_s:g} s")
+            error = None
+            for item in self.decoder.feed(self.transport.read(remaining)):
+                if isinstance(item, StreamedReply):
+                    self._streamed.append(item)
+                elif isinstance(item, ProtocolError):
+                    error = error or item
+                else:
+                    self._queue.append(item)
+            if error is not None and not queue:
+                raise error
+        return queue.pop(0)
 
     def command(self, name: str, params: str = "", *, timeout_s: float | None = None) -> Reply:
         """Send a command and return its reply; garbled replies and timeouts are retried.
@@ -164,6 +174,7 @@ class Tracker:
         self.transport.flush_input()
         self.decoder.reset()
         self._queue.clear()
+        self._streamed.clear()
 
     def text(self, name: str, params: str = "", **kw) -> str:
         reply = self.command(name, params, **kw)
@@ -249,11 +260,21 @@ class Tracker:
         log.info("tools: %s", ", ".join(f"{s.handle:02X}={s.name}" for s in self.slots.values()))
 
     def start(self) -> None:
+        """TSTART, then ask for pushed replies where the device offers STREAM."""
         self.text("TSTART")
         self.tracking = True
         self._last_frame = None
+        want = self.settings.stream
+        if want is None:
+            want = bool(self.api and self.api.supports_stream) and not self.use_tx
+        if want:
+            self.text("STREAM", f"--id={STREAM_ID} BX {self.settings.reply_options:04X}")
+            self.streaming = True
 
     def stop(self) -> None:
+        if self.streaming:
+            self.streaming = False
+            self.text("USTREAM", f"--id={STREAM_ID}")
         if self.tracking:
             self.tracking = False
             self.text("TSTOP")
@@ -272,7 +293,12 @@ class Tracker:
     # --- frames -----------------------------------------------------------------------------
 
     def poll(self) -> TrackingReply:
-        """One BX (or TX) poll, parsed."""
+        """One BX (or TX) poll, parsed; while streaming, the next pushed reply."""
+        if self.streaming:
+            pushed = self._receive(self.settings.timeout_s, streamed=True)
+            if not isinstance(pushed.reply, BinaryReply):
+                raise ProtocolError("a streamed BX reply was ASCII")
+            return parse_bx(pushed.reply.body, self.settings.reply_options)
         if self.use_tx:
             return parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
         options = self.settings.reply_options

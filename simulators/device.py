@@ -112,9 +112,10 @@ class Device:
         self._power_on()
         return encode_ascii_reply("RESET")
 
-    def frame_index(self) -> int | None:
-        """The scene frame current now, or None past the end of a trial that does not loop."""
-        k = int(math.floor((self.clock() - self.t0) * self.rate_hz * self.settings.speed))
+    def frame_index(self, number: int | None = None) -> int | None:
+        """The scene frame shown at frame counter ``number`` (default: now), or None past the end
+        of a trial that does not loop."""
+        k = self.frame_number() if number is None else number
         if self.settings.loop:
             return k % self.scene.n_frames
         return k if k < self.scene.n_frames else None
@@ -394,10 +395,11 @@ class Device:
             raise _Error(E_MODE)
         return options
 
-    def tracking_reply(self, options: int) -> TrackingReply:
-        """The current frame as a tracking reply over every loaded handle."""
-        k = self.frame_index()
-        number = self.frame_number()
+    def tracking_reply(self, options: int, number: int | None = None) -> TrackingReply:
+        """Frame ``number`` (default: the current one) as a tracking reply over every loaded
+        handle."""
+        number = self.frame_number() if number is None else number
+        k = self.frame_index(number)
         tools = []
         sc = self.scene
         for h, port in sorted(self.ports.items()):
@@ -434,14 +436,15 @@ class Device:
         seen = np.isfinite(self.scene.markers_mm[b][k, :, 0])
         return tuple(3 if s else 0 for s in seen)
 
-    def _cmd_bx(self, params: str) -> bytes:
+    def _cmd_bx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)
-        body = encode_bx(self.tracking_reply(options), options, bit_order=self.settings.bit_order)
+        body = encode_bx(self.tracking_reply(options, number), options,
+                         bit_order=self.settings.bit_order)
         return encode_binary_reply(body)
 
-    def _cmd_tx(self, params: str) -> str:
+    def _cmd_tx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)
-        return encode_tx(self.tracking_reply(options), options)
+        return encode_ascii_reply(encode_tx(self.tracking_reply(options, number), options))
 
     # --- streaming (API G.003+) -------------------------------------------------------------
 
@@ -475,16 +478,27 @@ class Device:
         del self.streams[m.group(1)]
         return "OKAY"
 
+    MAX_CATCH_UP_S = 1.0
+
     def pushes(self, since_frame: int | None) -> tuple[list[bytes], int]:
-        """Streamed packets for every frame after ``since_frame`` up to now (at most one frame's
-        worth: the current one), and the current frame number."""
-        number = self.frame_number()
+        """Streamed packets for every frame after ``since_frame`` up to now, so a server that
+        wakes late still sends every frame (at most a second's worth), and the current frame
+        number."""
+        now = self.frame_number()
         out: list[bytes] = []
-        if self.tracking and self.streams and number != since_frame:
+        if not (self.tracking and self.streams):
+            return out, now
+        first = now if since_frame is None else since_frame + 1
+        first = max(first, now - int(self.MAX_CATCH_UP_S * self.rate_hz * self.settings.speed))
+        for number in range(first, now + 1):
             for ident, (cmd, interval) in list(self.streams.items()):
                 if number % interval == 0:
-                    out.append(encode_stream(ident, self.handle(cmd)))
-        return out, number
+                    try:
+                        reply = getattr(self, f"_cmd_{cmd.name.lower()}")(cmd.params, number)
+                    except _Error as err:
+                        reply = encode_ascii_reply(f"ERROR{err.code:02X}")
+                    out.append(encode_stream(ident, reply))
+        return out, now
 
     def next_frame_time(self) -> float:
         """Clock time at which the frame counter next advances."""

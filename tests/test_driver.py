@@ -54,6 +54,7 @@ def loop_tracker(scene, roms, *, split=None, **settings):
     device = Device(scene, clock=clock)
     transport = LoopTransport(Session(device), split=split)
     counts = {n: len(g) for n, g in zip(scene.names, scene.geometry)}
+    settings.setdefault("stream", False)  # pushes come from the servers, not from loop://
     tracker = Tracker(transport, TrackerSettings(tools=roms, marker_counts=counts, **settings),
                       sleep=clock.sleep)
     return tracker, device, clock
@@ -234,3 +235,32 @@ def test_contract_over_pty(scene, roms):
         tracker.close()
     finally:
         server.stop()
+
+
+def test_stream_pushes_every_frame_over_tcp(scene, roms, tcp_device):
+    from acquisition.transport import open_transport
+
+    tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    assert tracker.streaming
+    frames = list(tracker.frames(20))
+    numbers = [f.frame_number for f in frames]
+    assert numbers == list(range(numbers[0], numbers[0] + 20))   # no frame skipped
+    assert tracker.stats.repeated == 0 and tracker.stats.skipped == 0
+    for f in frames:
+        check_frame_against_scene(f, scene, None)
+    tracker.close()                                   # USTREAM, TSTOP amid pushed packets
+
+
+def test_polling_when_stream_is_declined(scene, roms, tcp_device):
+    from acquisition.transport import open_transport
+
+    tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms, stream=False))
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    assert not tracker.streaming
+    assert len(list(tracker.frames(3))) == 3
+    tracker.close()
