@@ -32,6 +32,7 @@ class _Served:
     def __init__(self, device: Device, announce: Callable[[str], None]) -> None:
         self.device = device
         self.lock = threading.Lock()
+        self.idle = threading.Condition(self.lock)
         self.controller: object | None = None
         self.announce = announce
 
@@ -47,13 +48,22 @@ class _Served:
             if self.controller is who:
                 self.controller = None
                 self.device.reset()
+                self.idle.notify_all()
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        with self.lock:
+            return self.idle.wait_for(lambda: self.controller is None, timeout_s)
 
 
 def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Callable[[bytes], None],
-                  wait: Callable[[float], bool], stop: threading.Event, who: object) -> None:
+                  wait: Callable[[float], bool], stop: threading.Event, who: object,
+                  first: bytes = b"") -> None:
     """The conversation loop shared by TCP and the pseudo-terminal."""
     session = Session(served.device)
     last_push: int | None = None
+    if first:
+        with served.lock:
+            fd_write(session.receive(first))
     while not stop.is_set():
         with served.lock:
             deadline = served.device.next_frame_time() if served.device.streams else None
@@ -88,6 +98,10 @@ class TcpServer:
     @property
     def url(self) -> str:
         return f"tcp://{self.address[0]}:{self.address[1]}"
+
+    def wait_idle(self, timeout_s: float = 5.0) -> bool:
+        """Wait until no client controls the device (True) or the timeout passes (False)."""
+        return self.served.wait_idle(timeout_s)
 
     def start(self) -> "TcpServer":
         self._accept.start()
@@ -132,17 +146,22 @@ class TcpServer:
             except (OSError, ValueError):
                 return True
 
+        first = b""
         try:
-            if controls:
-                _serve_stream(self.served, read, write, wait, self._stop, who)
-            else:
+            if not controls:
                 decoder = CommandDecoder()
                 while not self._stop.is_set():
                     if wait(0.1):
                         data = read()
                         if not data:
+                            return
+                        if self.served.claim(who):  # the controller left meanwhile
+                            self.served.announce(f"client {peer[0]}:{peer[1]} now controls "
+                                                 f"the device")
+                            first = data
                             break
                         write(REFUSAL * len(decoder.feed(data)))
+            _serve_stream(self.served, read, write, wait, self._stop, who, first)
         finally:
             conn.close()
             self.served.release(who)

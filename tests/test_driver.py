@@ -214,6 +214,7 @@ def test_second_tcp_client_is_refused(scene, roms, tcp_device):
     second.close()
     first.close()
     # the device is ready for the next client once the first has left
+    assert tcp_device.wait_idle(5.0)
     third = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     third.connect()
     third.close()
