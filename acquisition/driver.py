@@ -80,16 +80,20 @@ class TrackerSettings:
     use_tx: bool | None = None                # None: decide from the firmware's freeze tag
     break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
     stream: bool | None = None                # None: STREAM where the API offers it (G.003+)
+    reconnect_s: float = 30.0                 # how long to keep trying to recover a lost tracker
+    backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
 
 
 class Tracker:
     """One tracker over one transport. Not thread-safe: one thread owns it."""
 
     def __init__(self, transport, settings: TrackerSettings | None = None, *,
+                 opener: Callable[[], object] | None = None,
                  monotonic_ns: Callable[[], int] = time.monotonic_ns,
                  wall_ns: Callable[[], int] = time.time_ns,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.transport = transport
+        self.opener = opener
         self.settings = settings or TrackerSettings()
         self.monotonic_ns = monotonic_ns
         self.wall_ns = wall_ns
@@ -107,6 +111,13 @@ class Tracker:
         self.streaming = False
         self._last_frame: int | None = None
         self._gap = False
+
+    @classmethod
+    def open(cls, url: str, settings: TrackerSettings | None = None, **kw) -> "Tracker":
+        """A tracker on the transport ``url`` names, able to reopen it after a lost link."""
+        from acquisition.transport import open_transport
+
+        return cls(open_transport(url), settings, opener=lambda: open_transport(url), **kw)
 
     # --- one command ------------------------------------------------------------------------
 
@@ -307,9 +318,52 @@ class Tracker:
             raise ProtocolError("BX answered with an ASCII reply")
         return parse_bx(reply.body, options)
 
+    def recover(self, reason: str) -> None:
+        """Rebuild the link and the tracking sequence after a lost link or a device reset:
+        reopen the transport with back-off, reconnect, reload the tools, restart tracking. The
+        next frame carries the gap flag. Raises :class:`TransportError` when it keeps failing
+        for ``reconnect_s``."""
+        log.warning("tracker lost (%s); recovering", reason)
+        deadline = time.monotonic() + self.settings.reconnect_s
+        wait, longest = self.settings.backoff_s
+        while True:
+            try:
+                if self.opener is not None:
+                    self.transport.close()
+                    self.transport = self.opener()
+                self._resync()
+                self.tracking = self.streaming = False
+                self.connect()
+                self.load_tools()
+                self.start()
+                break
+            except (TransportError, DeviceError, DeviceReset, ProtocolError) as exc:
+                if time.monotonic() + wait > deadline:
+                    raise TransportError(f"tracker not recovered within "
+                                         f"{self.settings.reconnect_s:g} s: {exc}") from exc
+                log.warning("recovery attempt failed (%s); next in %.1f s", exc, wait)
+                self.sleep(wait)
+                wait = min(longest, wait * 2)
+        self.stats.reconnects += 1
+        self._gap = True
+        log.warning("tracker recovered (%d reconnects so far)", self.stats.reconnects)
+
     def read_frame(self, *, timeout_s: float | None = None) -> Frame:
         """The next new frame: polls faster than the frame rate, drops repeated frame numbers
-        and counts skipped ones."""
+        and counts skipped ones; a lost link or a reset device is recovered on the way."""
+        while True:
+            try:
+                return self._read_frame(timeout_s)
+            except DeviceReset as exc:
+                self.recover(str(exc))
+            except DeviceError as exc:
+                if exc.code != 0x10:  # "system not initialized" while tracking: a reboot
+                    raise
+                self.recover(str(exc))
+            except (TransportError, ProtocolError) as exc:
+                self.recover(str(exc))
+
+    def _read_frame(self, timeout_s: float | None) -> Frame:
         deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
         while True:
             reply = self.poll()

@@ -265,3 +265,48 @@ def test_polling_when_stream_is_declined(scene, roms, tcp_device):
     assert not tracker.streaming
     assert len(list(tracker.frames(3))) == 3
     tracker.close()
+
+
+def test_device_reboot_is_recovered_with_a_gap(scene, roms):
+    tracker, device, clock = loop_tracker(scene, roms)
+    transport = tracker.transport
+
+    def reopen():                               # the same in-memory link, reopened
+        transport.closed = False
+        return transport
+
+    tracker.opener = reopen
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    before = tracker.read_frame()
+    transport._pending.append(device.reset())   # an unsolicited RESET: the device rebooted
+    after = tracker.read_frame()
+    assert tracker.stats.reconnects == 1 and after.gap and not before.gap
+    assert [b.name for b in after.bodies] == list(scene.names)   # tools reloaded
+    assert not tracker.read_frame().gap
+
+
+def test_lost_tcp_link_is_recovered(scene, roms):
+    from simulators.server import TcpServer
+
+    server = TcpServer(Device(scene), "127.0.0.1", 0).start()
+    host, port = server.address
+    tracker = Tracker.open(f"tcp://{host}:{port}", real_settings(scene, roms, reconnect_s=10.0))
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    tracker.read_frame()
+    server.stop()                                # the tracker vanishes...
+    replacement = TcpServer(Device(scene), host, port).start()   # ...and comes back
+    try:
+        # frames already received are delivered first; then the gap
+        for _ in range(200):
+            frame = tracker.read_frame()
+            if frame.gap:
+                break
+        assert frame.gap and tracker.stats.reconnects == 1
+        assert all(b.visible or b.status == "missing" for b in frame.bodies)
+        tracker.close()
+    finally:
+        replacement.stop()
