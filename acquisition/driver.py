@@ -76,6 +76,7 @@ class TrackerSettings:
     reply_options: int = DEFAULT_OPTIONS
     priority: str = "D"
     timeout_s: float = 5.0
+    init_timeout_s: float = 5.0               # a Vega's first INIT may take ~5 s (Plus)
     retries: int = 3
     use_tx: bool | None = None                # None: decide from the firmware's freeze tag
     break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
@@ -209,7 +210,7 @@ class Tracker:
             except (TransportTimeout, ProtocolError):
                 log.warning("no RESET after the serial break; trying INIT anyway")
             self._resync()
-        self.text("INIT", timeout_s=max(self.settings.timeout_s, 5.0))
+        self.text("INIT", timeout_s=self.settings.init_timeout_s)
         if t.is_serial and self.settings.baudrate != 9600:
             code = BAUD_CODES.get(self.settings.baudrate)
             if code is None:
@@ -260,13 +261,20 @@ class Tracker:
         enabled = [h for h, _ in self._handles("04")]
         self.slots = {}
         unnamed = [n for n in names if n not in loaded.values()]
+        # Tools already in ports are named by order (names), by serial number (serials) or by
+        # their part number; loaded tool files by their position in ``tools``.
         for handle in enabled:
             name = loaded.get(handle)
-            if name is None and self.settings.serials:
-                info = parse_phinf(self.text("PHINF", f"{handle:02X}0001"), 0x0001)
-                name = self.settings.serials.get(info.serial_number) if info else None
+            if name is None and unnamed and not self.settings.serials:
+                name = unnamed.pop(0)                      # by order
             if name is None:
-                name = unnamed.pop(0) if unnamed else f"tool{handle:02X}"
+                info = parse_phinf(self.text("PHINF", f"{handle:02X}0005"), 0x0005)
+                if info and self.settings.serials:
+                    name = self.settings.serials.get(info.serial_number)
+                if name is None and info and info.part_number and not self.settings.serials:
+                    name = info.part_number                # the tool's own part number
+            if name is None:
+                name = f"tool{handle:02X}"
             self.slots[handle] = ToolSlot(handle, name, self.settings.marker_counts.get(name))
         log.info("tools: %s", ", ".join(f"{s.handle:02X}={s.name}" for s in self.slots.values()))
 

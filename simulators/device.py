@@ -81,6 +81,7 @@ class DeviceSettings:
     speed: float = 1.0
     loop: bool = True
     bit_order: str = "first"
+    preloaded: bool = False   # every body's tool already in a port at power-up (wired tools)
 
 
 class Device:
@@ -106,6 +107,18 @@ class Device:
         self.frame_offset = 0
         self.streams.clear()
         self.assigned: set[int] = set()
+        if self.settings.preloaded:
+            from simulators.tools import make_rom
+
+            for i, (name, geom) in enumerate(zip(self.scene.names, self.scene.geometry)):
+                port = Port(self.next_handle)
+                rom = make_rom(name, geom)
+                port.rom[:len(rom)] = rom
+                port.written = len(rom)
+                port.body = i
+                self.assigned.add(i)
+                self.ports[port.handle] = port
+                self.next_handle += 1
 
     def reset(self) -> bytes:
         """A serial break or ``RESET``: back to power-up state; the device says ``RESET``."""

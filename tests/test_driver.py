@@ -310,3 +310,35 @@ def test_lost_tcp_link_is_recovered(scene, roms):
         tracker.close()
     finally:
         replacement.stop()
+
+
+def test_tools_already_in_ports_are_used_and_named(scene):
+    from simulators.device import DeviceSettings
+
+    clock = FakeClock()
+    device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True))
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
+                      sleep=clock.sleep)
+    tracker.connect()
+    tracker.load_tools()
+    assert [s.name for s in tracker.slots.values()] == list(scene.names)   # part numbers
+    tracker.start()
+    frame = tracker.read_frame()
+    assert {b.name for b in frame.bodies} == set(scene.names)
+
+
+def test_silence_times_out_after_retries(scene):
+    class Silent:
+        def receive(self, data):
+            return b""
+
+        def serial_break(self):
+            return b""
+
+    tracker = Tracker(LoopTransport(Silent()), TrackerSettings(
+        timeout_s=0.05, init_timeout_s=0.05, retries=2, break_reply_s=0.05))
+    from acquisition.errors import TransportTimeout
+
+    with pytest.raises(TransportTimeout):
+        tracker.connect()
+    assert tracker.stats.timeouts == 3 and tracker.stats.retries == 2
