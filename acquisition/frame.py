@@ -88,3 +88,20 @@ class Frame:
             if b.name == name:
                 return b
         raise KeyError(name)
+
+    def to_record(self) -> dict:
+        """A JSON-ready view (NaN becomes None): what ``mocaplab track --json`` prints."""
+
+        def arr(a: np.ndarray):
+            return [None if not np.isfinite(v) else round(float(v), 4) for v in np.ravel(a)] \
+                if a.ndim == 1 else [arr(row) for row in a]
+
+        return {
+            "frame": self.frame_number, "t_device_s": self.t_device_s, "gap": self.gap,
+            "system_status": self.system_status,
+            "bodies": [{"name": b.name, "status": b.status, "quaternion": arr(b.quaternion),
+                        "translation_mm": arr(b.translation_mm),
+                        "error_mm": None if not np.isfinite(b.fit_error_mm)
+                        else round(b.fit_error_mm, 4),
+                        "markers_mm": arr(b.markers_mm)} for b in self.bodies],
+        }

@@ -1,0 +1,149 @@
+"""``mocaplab simulate``: a software tracker on TCP and/or a pseudo-terminal."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from processing.errors import MocapError
+
+
+def _listen(value: str) -> tuple[str, int]:
+    host, sep, port = value.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"{value!r} is not HOST:PORT")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port {port!r} is not a number") from None
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"port {number} is out of range")
+    return host.strip("[]"), number
+
+
+def _positive(value: str) -> float:
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError("must be positive")
+    return v
+
+
+def build_scene(workbook: Path | None, trial: str | None, config_path: Path | None,
+                rate_hz: float | None):
+    """The scene to replay: a workbook's trial, or a built-in synthetic gait trial."""
+    from processing.config import load_config
+    from simulators.scene import scene_from_markers
+
+    config = load_config(config_path)
+    if workbook is None:
+        from processing.synthetic import make_subject
+
+        subject = make_subject("SIM", seed=1, activities=("gait",), duration_s=10.0)
+        chosen = subject.record.trials[1]
+        source = "built-in synthetic gait trial"
+    else:
+        from processing.workbook import read_subject_workbook
+
+        record = read_subject_workbook(workbook, max_mb=config.limits.max_workbook_mb)
+        names = [t.name for t in record.trials]
+        if not names:
+            raise MocapError(f"{workbook}: no readable trial")
+        wanted = trial or next((n for n in names if n != "static"), names[0])
+        if wanted not in names:
+            raise MocapError(f"{workbook}: no trial {wanted!r} (trials: {', '.join(names)})")
+        chosen = record.trials[names.index(wanted)]
+        source = f"trial {wanted!r} of {workbook}"
+    rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
+                                                  / max(1, len(chosen.time_s) - 1))))
+    try:
+        scene = scene_from_markers(chosen.select(config.marker_names), config, rate_hz=rate)
+    except ValueError as exc:
+        raise MocapError(f"{source}: {exc}") from None
+    return scene, source
+
+
+def simulate_command(argv: list[str] | None = None) -> int:
+    """Serve a replayed trial behind the Combined API."""
+    p = argparse.ArgumentParser(prog="mocaplab simulate", description=(
+        "A software NDI-style tracker replaying a recorded trial (or a built-in synthetic one) "
+        "over TCP and/or a serial pseudo-terminal. Ctrl-C stops."))
+    p.add_argument("--workbook", type=Path, metavar="FILE", help="subject workbook to replay")
+    p.add_argument("--trial", metavar="NAME", help="trial of the workbook (default: first "
+                                                    "non-static)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
+    p.add_argument("--listen", type=_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
+                   help="TCP address (default 127.0.0.1:8765)")
+    p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
+    p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")
+    p.add_argument("--rate", type=_positive, metavar="HZ", help="frame rate (default: trial's)")
+    p.add_argument("--speed", type=_positive, default=1.0, help="replay speed factor")
+    p.add_argument("--no-loop", action="store_true", help="stop at the end of the trial")
+    p.add_argument("--preload", action="store_true",
+                   help="tools already in ports (no tool files needed by clients)")
+    p.add_argument("--tools-out", type=Path, metavar="DIR",
+                   help="write a tool definition file per body into DIR")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+    if args.no_tcp and not args.pty:
+        print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
+        return 2
+    from simulators.device import Device, DeviceSettings
+    from simulators.server import PtyServer, TcpServer
+    from simulators.tools import make_rom
+
+    try:
+        scene, source = build_scene(args.workbook, args.trial, args.config, args.rate)
+    except MocapError as exc:
+        print(f"mocaplab simulate: {exc}", file=sys.stderr)
+        return 2
+    if args.tools_out:
+        args.tools_out.mkdir(parents=True, exist_ok=True)
+        for name, geom in zip(scene.names, scene.geometry):
+            (args.tools_out / f"{name}.rom").write_bytes(make_rom(name, geom))
+    device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
+                                                   preloaded=args.preload))
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+
+    servers = []
+    try:
+        if not args.no_tcp:
+            host, port = args.listen
+            if host not in ("127.0.0.1", "localhost", "::1"):
+                say(f"warning: listening on {host}, not loopback: anyone on that network can "
+                    f"drive this simulator")
+            servers.append(TcpServer(device, host, port, announce=say).start())
+        if args.pty:
+            servers.append(PtyServer(device, announce=say).start())
+    except OSError as exc:
+        print(f"mocaplab simulate: cannot listen: {exc.strerror or exc}", file=sys.stderr)
+        for s in servers:
+            s.stop()
+        return 2
+    say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
+        f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
+    for s in servers:
+        say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
+    if args.tools_out:
+        say(f"tool files in {args.tools_out.resolve()}")
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        stop.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for s in servers:
+            s.stop()
+        say("simulator stopped")
+    return 0
