@@ -6,13 +6,21 @@ CRCs) and parses the body into a TrackingReply, as the driver's receive path doe
 
     python bench/driver.py [--seconds 3]
 
-Target: at least 50,000 replies per second. (The frame rate over TCP against the simulator is
-measured once the driver and simulator exist.)
+Then the frame rate the driver sustains over TCP loopback against the simulator, run as a
+separate process (``mocaplab simulate --preload --speed X``) serving 7 tools at 100 Hz x speed:
+the driver streams (STREAM) and turns every reply into a Frame; the figure is frames received per
+second with the number skipped.
+
+Targets: at least 50,000 replies per second parsed; at least 2,000 frames per second over TCP.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -38,6 +46,8 @@ def seven_tool_reply(rng: np.random.Generator, frame: int) -> TrackingReply:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=3.0)
+    p.add_argument("--speeds", type=float, nargs="*", default=[25.0, 40.0],
+                   help="replay speed factors of the 100 Hz trial for the TCP runs")
     args = p.parse_args()
     wire = encode_binary_reply(encode_bx(seven_tool_reply(np.random.default_rng(0), 1), OPTIONS))
     decoder = ReplyDecoder()
@@ -53,6 +63,47 @@ def main() -> None:
         best = max(best, n / elapsed)
     print(f"BX 0x{OPTIONS:04X}, 7 tools x 4 markers, {len(wire)} bytes a reply: "
           f"{best:,.0f} replies/s decoded and parsed (target >= 50,000)")
+    for speed in args.speeds:
+        tcp_rate(speed, args.seconds)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def tcp_rate(speed: float, seconds: float) -> None:
+    from acquisition.driver import Tracker, TrackerSettings
+
+    port = _free_port()
+    sim = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",
+                            "--speed", str(speed), "--listen", f"127.0.0.1:{port}"],
+                           stdout=subprocess.PIPE, text=True, env=os.environ.copy())
+    try:
+        assert sim.stdout is not None
+        for line in sim.stdout:
+            if line.startswith("serving on"):
+                break
+        tracker = Tracker.open(f"tcp://127.0.0.1:{port}", TrackerSettings(timeout_s=5.0))
+        tracker.connect()
+        tracker.load_tools()
+        tracker.start()
+        tracker.read_frame()
+        first = tracker.stats.frames
+        skipped0 = tracker.stats.skipped
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            tracker.read_frame()
+        dt = time.perf_counter() - t0
+        n = tracker.stats.frames - first
+        print(f"TCP loopback, simulator at {100 * speed:,.0f} Hz (7 tools, streaming): "
+              f"{n / dt:,.0f} frames/s received as Frames, {tracker.stats.skipped - skipped0} "
+              f"skipped (target >= 2,000)")
+        tracker.close()
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
 
 
 if __name__ == "__main__":
