@@ -81,6 +81,8 @@ class TrackerSettings:
     use_tx: bool | None = None                # None: decide from the firmware's freeze tag
     break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
     stream: bool | None = None                # None: STREAM where the API offers it (G.003+)
+    landmarks: dict[str, tuple[str, Sequence[float]]] = field(default_factory=dict)
+    # virtual marker -> (carrying body, position in the body's frame, mm): reported every frame
     reconnect_s: float = 30.0                 # how long to keep trying to recover a lost tracker
     backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
 
@@ -403,7 +405,21 @@ class Tracker:
             else np.empty((0, 3))
         gap, self._gap = self._gap, False
         return Frame(number, number / self.rate_hz, t_host, t_wall, bodies, strays,
-                     reply.system_status, gap)
+                     reply.system_status, gap, self._virtual(bodies))
+
+    def _virtual(self, bodies: tuple[BodyState, ...]) -> dict[str, np.ndarray]:
+        """Digitised landmarks carried by their body's pose (NaN while it is not visible)."""
+        if not self.settings.landmarks:
+            return {}
+        by_name = {b.name: b for b in bodies}
+        out = {}
+        for name, (body, local) in self.settings.landmarks.items():
+            b = by_name.get(body)
+            if b is None or not b.visible:
+                out[name] = np.full(3, np.nan)
+            else:
+                out[name] = b.rotation @ np.asarray(local, dtype=float) + b.translation_mm
+        return out
 
     def _body(self, t: ToolData) -> BodyState:
         slot = self.slots.get(t.handle, ToolSlot(t.handle, f"tool{t.handle:02X}"))

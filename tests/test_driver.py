@@ -342,3 +342,26 @@ def test_silence_times_out_after_retries(scene):
     with pytest.raises(TransportTimeout):
         tracker.connect()
     assert tracker.stats.timeouts == 3 and tracker.stats.retries == 2
+
+
+def test_virtual_markers_follow_their_body(scene, roms):
+    from processing.rigid import technical_frame
+
+    # A landmark 100 mm along the first body's x axis and 50 mm along z, in its frame.
+    local = (100.0, 0.0, 50.0)
+    tracker, device, clock = loop_tracker(scene, roms,
+                                          landmarks={"VTest": (scene.names[0], local)})
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    frame = tracker.read_frame()
+    k = frame.frame_number % scene.n_frames
+    from scipy.spatial.transform import Rotation
+
+    q0, qx, qy, qz = scene.quaternion[k, 0]        # the pose the device reported
+    expected = Rotation.from_quat([qx, qy, qz, q0]).apply(local) + scene.translation_mm[k, 0]
+    np.testing.assert_allclose(frame.virtual_mm["VTest"], expected, atol=1e-3)
+    # ...which agrees with the technical frame of the recorded markers within their noise
+    m = scene.markers_mm[0][k]
+    rot = technical_frame(m[None, 0], m[None, 1], m[None, 2])[0]
+    np.testing.assert_allclose(frame.virtual_mm["VTest"], m[0] + rot @ np.array(local), atol=1.0)
