@@ -35,8 +35,9 @@ def _positive(value: str) -> float:
 
 
 def build_scene(workbook: Path | None, trial: str | None, config_path: Path | None,
-                rate_hz: float | None):
-    """The scene to replay: a workbook's trial, or a built-in synthetic gait trial."""
+                rate_hz: float | None, faults=None):
+    """The scene to replay: a workbook's trial, or a built-in synthetic gait trial; marker
+    faults (extra occlusion and noise) are applied before the tool poses are fitted."""
     from processing.config import load_config
     from simulators.scene import scene_from_markers
 
@@ -61,8 +62,13 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
         source = f"trial {wanted!r} of {workbook}"
     rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
                                                   / max(1, len(chosen.time_s) - 1))))
+    markers = chosen.select(config.marker_names)
+    if faults is not None and (faults.noise or faults.occlusion):
+        from simulators.faults import FaultState
+
+        markers = FaultState(faults).damage_markers(markers)
     try:
-        scene = scene_from_markers(chosen.select(config.marker_names), config, rate_hz=rate)
+        scene = scene_from_markers(markers, config, rate_hz=rate)
     except ValueError as exc:
         raise MocapError(f"{source}: {exc}") from None
     return scene, source
@@ -88,6 +94,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
                    help="tools already in ports (no tool files needed by clients)")
     p.add_argument("--tools-out", type=Path, metavar="DIR",
                    help="write a tool definition file per body into DIR")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE",
+                   help="inject a fault (repeatable): delay=S, jitter=S, corrupt=N, drop=N, "
+                        "truncate=N, disconnect=N, accept_after=S, reboot=N, occlusion=P, "
+                        "noise=MM, seed=K (see simulators/faults.py)")
     try:
         args = p.parse_args(argv)
     except SystemExit as exc:
@@ -96,11 +106,17 @@ def simulate_command(argv: list[str] | None = None) -> int:
         print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
         return 2
     from simulators.device import Device, DeviceSettings
+    from simulators.faults import Faults
     from simulators.server import PtyServer, TcpServer
     from simulators.tools import make_rom
 
     try:
-        scene, source = build_scene(args.workbook, args.trial, args.config, args.rate)
+        faults = Faults.parse(args.fault)
+    except ValueError as exc:
+        print(f"mocaplab simulate: {exc}", file=sys.stderr)
+        return 2
+    try:
+        scene, source = build_scene(args.workbook, args.trial, args.config, args.rate, faults)
     except MocapError as exc:
         print(f"mocaplab simulate: {exc}", file=sys.stderr)
         return 2
@@ -121,9 +137,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
             if host not in ("127.0.0.1", "localhost", "::1"):
                 say(f"warning: listening on {host}, not loopback: anyone on that network can "
                     f"drive this simulator")
-            servers.append(TcpServer(device, host, port, announce=say).start())
+            servers.append(TcpServer(device, host, port, announce=say, faults=faults).start())
         if args.pty:
-            servers.append(PtyServer(device, announce=say).start())
+            servers.append(PtyServer(device, announce=say, faults=faults).start())
     except OSError as exc:
         print(f"mocaplab simulate: cannot listen: {exc.strerror or exc}", file=sys.stderr)
         for s in servers:
@@ -131,6 +147,8 @@ def simulate_command(argv: list[str] | None = None) -> int:
         return 2
     say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
         f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
+    if faults != Faults():
+        say(f"faults: {', '.join(f'{k}={v}' for k, v in vars(faults).items() if v)}")
     for s in servers:
         say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
     if args.tools_out:

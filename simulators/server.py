@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 from acquisition.codec import CommandDecoder, encode_ascii_reply
 from simulators.device import Device
+from simulators.faults import Faults, FaultState
 from simulators.session import Session
 
 log = logging.getLogger(__name__)
@@ -29,12 +30,17 @@ REFUSAL = encode_ascii_reply("ERROR39")
 class _Served:
     """The device plus the lock and the notion of who controls it."""
 
-    def __init__(self, device: Device, announce: Callable[[str], None]) -> None:
+    def __init__(self, device: Device, announce: Callable[[str], None],
+                 faults: Faults | None = None, sleep: Callable[[float], None] = time.sleep
+                 ) -> None:
         self.device = device
         self.lock = threading.Lock()
         self.idle = threading.Condition(self.lock)
         self.controller: object | None = None
         self.announce = announce
+        self.faults = FaultState(faults or Faults())
+        self.sleep = sleep
+        self.refuse_until = 0.0
 
     def claim(self, who: object) -> bool:
         with self.lock:
@@ -55,40 +61,70 @@ class _Served:
             return self.idle.wait_for(lambda: self.controller is None, timeout_s)
 
 
+class _Disconnect(Exception):
+    """The disconnect fault fired."""
+
+
+TRACKING = ("BX", "TX", "BX2")
+
+
 def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Callable[[bytes], None],
                   wait: Callable[[float], bool], stop: threading.Event, who: object,
                   first: bytes = b"") -> None:
-    """The conversation loop shared by TCP and the pseudo-terminal."""
+    """The conversation loop shared by TCP and the pseudo-terminal, faults included."""
     session = Session(served.device)
+    state = served.faults
     last_push: int | None = None
-    if first:
-        with served.lock:
-            fd_write(session.receive(first))
-    while not stop.is_set():
-        with served.lock:
-            deadline = served.device.next_frame_time() if served.device.streams else None
-            now = served.device.clock()
-        timeout = 0.05 if deadline is None else max(0.0, min(0.05, deadline - now))
-        if wait(timeout):
-            data = fd_read()
-            if not data:
-                return
+
+    def send(reply: bytes, tracking: bool) -> None:
+        payload, late = state.reply(reply)
+        if late:
+            served.sleep(late)
+        if payload:
+            fd_write(payload)
+        if tracking:
+            disconnect, reboot = state.frame_served()
+            if reboot:
+                with served.lock:
+                    fd_write(served.device.reset())   # an unsolicited RESET: it rebooted
+                served.announce("fault: device rebooted")
+            if disconnect:
+                served.refuse_until = time.monotonic() + state.faults.accept_after
+                served.announce("fault: connection dropped")
+                raise _Disconnect
+
+    try:
+        pending = first
+        while not stop.is_set():
+            if pending:
+                with served.lock:
+                    replies = session.replies(pending)
+                pending = b""
+                for name, reply in replies:
+                    send(reply, name in TRACKING)
             with served.lock:
-                reply = session.receive(data)
-            if reply:
-                fd_write(reply)
-        with served.lock:
-            packets, last_push = served.device.pushes(last_push)
-        for p in packets:
-            fd_write(p)
+                deadline = served.device.next_frame_time() if served.device.streams else None
+                now = served.device.clock()
+            timeout = 0.05 if deadline is None else max(0.0, min(0.05, deadline - now))
+            if wait(timeout):
+                pending = fd_read()
+                if not pending:
+                    return
+            with served.lock:
+                packets, last_push = served.device.pushes(last_push)
+            for p in packets:
+                send(p, True)
+    except _Disconnect:
+        return
 
 
 class TcpServer:
     """Serve ``device`` on ``host:port`` (port 0 picks a free one; see :attr:`address`)."""
 
     def __init__(self, device: Device, host: str = "127.0.0.1", port: int = 8765, *,
-                 announce: Callable[[str], None] = log.info) -> None:
-        self.served = _Served(device, announce)
+                 announce: Callable[[str], None] = log.info, faults: Faults | None = None
+                 ) -> None:
+        self.served = _Served(device, announce, faults)
         self.sock = socket.create_server((host, port), reuse_port=False)
         self.address = self.sock.getsockname()[:2]
         self._stop = threading.Event()
@@ -116,6 +152,9 @@ class TcpServer:
                 continue
             except OSError:
                 return
+            if time.monotonic() < self.served.refuse_until:
+                conn.close()   # the accept_after fault: the tracker is still away
+                continue
             t = threading.Thread(target=self._client, args=(conn, peer), daemon=True,
                                  name=f"sim-client-{peer[1]}")
             self._threads = [x for x in self._threads if x.is_alive()] + [t]
@@ -186,8 +225,9 @@ class PtyServer:
     client resets it. A pseudo-terminal carries no serial break: clients that send one get no
     ``RESET`` and go on with INIT (the driver waits ``break_reply_s`` for it)."""
 
-    def __init__(self, device: Device, *, announce: Callable[[str], None] = log.info) -> None:
-        self.served = _Served(device, announce)
+    def __init__(self, device: Device, *, announce: Callable[[str], None] = log.info,
+                 faults: Faults | None = None) -> None:
+        self.served = _Served(device, announce, faults)
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         self.path = os.ttyname(self._slave)

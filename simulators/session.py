@@ -24,15 +24,21 @@ class Session:
         self.decoder = CommandDecoder(max_length=max_command)
         self.commands = 0
 
-    def receive(self, data: bytes) -> bytes:
-        out = bytearray()
+    def replies(self, data: bytes) -> list[tuple[str, bytes]]:
+        """``(command name, reply bytes)`` for every command completed by ``data``
+        (name "" for a framing error)."""
+        out: list[tuple[str, bytes]] = []
         for item in self.decoder.feed(data):
             if isinstance(item, ProtocolError):
-                out += _framing_error(item)
+                out.append(("", _framing_error(item)))
             else:
                 self.commands += 1
-                out += self.device.handle(item)
-        return bytes(out)
+                out.append((item.name, self.device.handle(item)))
+        return out
+
+    def receive(self, data: bytes) -> bytes:
+        """All replies to ``data``, as one block (what a ``loop://`` peer answers)."""
+        return b"".join(reply for _, reply in self.replies(data))
 
     def serial_break(self) -> bytes:
         self.decoder.reset()
