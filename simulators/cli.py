@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -126,6 +127,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
             (args.tools_out / f"{name}.rom").write_bytes(make_rom(name, geom))
     device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
                                                    preloaded=args.preload))
+    # Everything built so far lives as long as the process: keep it out of the garbage
+    # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
+    gc.collect()
+    gc.freeze()
 
     def say(line: str) -> None:
         print(line, flush=True)

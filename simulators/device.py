@@ -94,7 +94,27 @@ class Device:
         self.clock = clock
         self.rate_hz = scene.rate_hz
         self.streams: dict[str, tuple[Command, int]] = {}
+        self._frames = self._native_frames()
         self._power_on()
+
+    def _native_frames(self) -> list[list[tuple]]:
+        """Per scene frame and body, the reply's content as Python values, computed once:
+        converting numpy values on every poll cost more than the rest of a BX reply."""
+        sc = self.scene
+        quat, trans, rms = sc.quaternion.tolist(), sc.translation_mm.tolist(), sc.rms_mm.tolist()
+        out = []
+        for k in range(sc.n_frames):
+            row = []
+            for b in range(len(sc.names)):
+                m = sc.markers_mm[b][k]
+                seen = np.isfinite(m).all(axis=1)
+                markers = tuple(tuple(v) for v in m[seen].tolist())
+                info = tuple(3 if x else 0 for x in seen.tolist())
+                visible = bool(np.isfinite(sc.quaternion[k, b, 0]))
+                row.append((visible, tuple(quat[k][b]), tuple(trans[k][b]), rms[k][b], markers,
+                            info))
+            out.append(row)
+        return out
 
     # --- state ------------------------------------------------------------------------------
 
@@ -413,41 +433,30 @@ class Device:
         handle."""
         number = self.frame_number() if number is None else number
         k = self.frame_index(number)
+        row = self._frames[k] if k is not None else None
         tools = []
-        sc = self.scene
         for h, port in sorted(self.ports.items()):
             if not port.written:
                 continue
             if not port.enabled or port.body is None:
                 tools.append(ToolData(h, DISABLED))
                 continue
-            b = port.body
             status = port.status
-            if k is None or not sc.visible(k, b):
-                markers = () if k is None else self._markers(k, b)
+            if row is None:
+                n = len(self.scene.geometry[port.body])
                 tools.append(ToolData(h, MISSING, port_status=status, frame_number=number,
-                                      tool_info=0x02, marker_info=self._marker_info(k, b),
-                                      markers_mm=markers,
-                                      markers_out_of_volume=(False,) * len(markers)))
+                                      tool_info=0x02, marker_info=(0,) * n, markers_mm=(),
+                                      markers_out_of_volume=()))
                 continue
-            q = tuple(float(v) for v in sc.quaternion[k, b])
-            t = tuple(float(v) for v in sc.translation_mm[k, b])
-            markers = self._markers(k, b)
-            tools.append(ToolData(h, VALID, q, t, float(sc.rms_mm[k, b]), status, number,
-                                  0x00, self._marker_info(k, b), None, None, markers,
-                                  (False,) * len(markers)))
+            visible, q, t, rms, markers, info = row[port.body]
+            oov = (False,) * len(markers)
+            if visible:
+                tools.append(ToolData(h, VALID, q, t, rms, status, number, 0x00, info, None,
+                                      None, markers, oov))
+            else:
+                tools.append(ToolData(h, MISSING, None, None, None, status, number, 0x02, info,
+                                      None, None, markers, oov))
         return TrackingReply(tuple(tools), 0, (), (), ())
-
-    def _markers(self, k: int, b: int) -> tuple[tuple[float, float, float], ...]:
-        m = self.scene.markers_mm[b][k]
-        return tuple(tuple(float(v) for v in row) for row in m if np.isfinite(row).all())
-
-    def _marker_info(self, k: int | None, b: int) -> tuple[int, ...]:
-        n = len(self.scene.geometry[b])
-        if k is None:
-            return (0,) * n
-        seen = np.isfinite(self.scene.markers_mm[b][k, :, 0])
-        return tuple(3 if s else 0 for s in seen)
 
     def _cmd_bx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)

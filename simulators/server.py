@@ -194,7 +194,10 @@ class TcpServer:
                         data = read()
                         if not data:
                             return
-                        if self.served.claim(who):  # the controller left meanwhile
+                        # A controller that has just left is noticed within a poll period:
+                        # give it that long before refusing a client that reconnects quickly.
+                        if self.served.claim(who) or (self.served.wait_idle(0.5)
+                                                      and self.served.claim(who)):
                             self.served.announce(f"client {peer[0]}:{peer[1]} now controls "
                                                  f"the device")
                             first = data

@@ -365,3 +365,58 @@ def test_virtual_markers_follow_their_body(scene, roms):
     m = scene.markers_mm[0][k]
     rot = technical_frame(m[None, 0], m[None, 1], m[None, 2])[0]
     np.testing.assert_allclose(frame.virtual_mm["VTest"], m[0] + rot @ np.array(local), atol=1.0)
+
+
+def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
+    """A pyserial URL (socket://) reaches the simulator like a serial line; tools already in
+    ports are named by their serial numbers."""
+    from simulators.device import DeviceSettings
+    from simulators.server import TcpServer
+
+    server = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
+                       0).start()
+    host, port = server.address
+    serials = {f"{0x4D4C0000 + i + 1:08X}": f"body{i}" for i in range(len(scene.names))}
+    try:
+        tracker = Tracker.open(f"socket://{host}:{port}",
+                               TrackerSettings(serials=serials, break_reply_s=0.2, timeout_s=2.0,
+                                               stream=False))
+        tracker.connect()
+        tracker.load_tools()
+        assert [s.name for s in tracker.slots.values()] == [f"body{i}" for i in
+                                                            range(len(scene.names))]
+        tracker.start()
+        assert len(list(tracker.frames(3))) == 3
+        tracker.close()
+    finally:
+        server.stop()
+
+
+def test_replay_equals_the_workbook(tmp_path, roms):
+    """A trial written to a subject workbook, replayed by the simulator and read by the driver,
+    comes back with the workbook's marker positions (BX float precision) and its gaps."""
+    from processing.workbook import read_subject_workbook
+    from processing.xlsx import write_subject_workbook
+    from simulators.cli import build_scene
+
+    cfg = default_config()
+    s = make_subject("R1", seed=33, duration_s=2.0, activities=("gait",))
+    path = tmp_path / "R1.xlsx"
+    write_subject_workbook(path, s.record)
+    scene, _ = build_scene(path, "gait01", None, None)
+    trial = read_subject_workbook(path).trials[1]
+    recorded = trial.select(cfg.marker_names)
+    tracker, device, clock = loop_tracker(scene, roms)
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    pos = {m: i for i, m in enumerate(cfg.marker_names)}
+    missing_seen = 0
+    for frame in tracker.frames(60):
+        k = frame.frame_number % scene.n_frames
+        for body in frame.bodies:
+            cols = [pos[m] for m in cfg.body(body.name).markers]
+            np.testing.assert_allclose(body.markers_mm, recorded[k, cols], atol=1e-3,
+                                       equal_nan=True)
+            missing_seen += int(np.isnan(body.markers_mm[:, 0]).sum())
+    assert missing_seen > 0          # the workbook's gaps are still gaps

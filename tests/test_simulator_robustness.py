@@ -1,0 +1,80 @@
+"""Bad input never crashes the simulator or stops it serving."""
+
+import socket
+import time
+
+import pytest
+
+from acquisition.codec import AsciiReply, ReplyDecoder, encode_command
+from simulators.cli import build_scene
+from simulators.device import Device, DeviceSettings
+from simulators.server import TcpServer
+
+
+@pytest.fixture
+def server():
+    scene = build_scene(None, None, None, None)[0]
+    srv = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
+                    0).start()
+    yield srv
+    srv.stop()
+
+
+def talk(sock, data, want=1, timeout=2.0):
+    sock.sendall(data)
+    d = ReplyDecoder()
+    out, deadline = [], time.monotonic() + timeout
+    sock.settimeout(0.1)
+    while len(out) < want and time.monotonic() < deadline:
+        try:
+            chunk = sock.recv(65536)
+        except TimeoutError:
+            continue
+        if not chunk:
+            break
+        out += d.feed(chunk)
+    return out
+
+
+def still_serving(srv):
+    assert srv.wait_idle(5.0)
+    with socket.create_connection(srv.address, timeout=2) as s:
+        (reply,) = talk(s, encode_command("APIREV"))
+        assert reply == AsciiReply(b"G.003.004")
+
+
+def test_garbage_and_overlong_commands_get_errors(server):
+    with socket.create_connection(server.address, timeout=2) as s:
+        replies = talk(s, b"\x00\xff\xfe garbage\r" + b"A" * 5000 + b"\r" + b"INIT:0000\r",
+                       want=3)
+        texts = [r.text for r in replies]
+        assert texts == ["ERROR01", "ERROR02", "ERROR04"]
+        assert talk(s, encode_command("INIT")) == [AsciiReply(b"OKAY")]
+    still_serving(server)
+
+
+def test_command_split_across_many_writes(server):
+    with socket.create_connection(server.address, timeout=2) as s:
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        for byte in encode_command("APIREV")[:-1]:
+            s.sendall(bytes([byte]))
+            time.sleep(0.001)
+        assert talk(s, b"\r") == [AsciiReply(b"G.003.004")]
+    still_serving(server)
+
+
+def test_half_a_command_then_silence_then_leaving(server):
+    with socket.create_connection(server.address, timeout=2) as s:
+        s.sendall(b"APIR")
+        time.sleep(0.2)
+    still_serving(server)
+
+
+def test_client_vanishing_mid_reply(server):
+    s = socket.create_connection(server.address, timeout=2)
+    s.sendall(encode_command("INIT") + encode_command("TSTART")
+              + encode_command("STREAM", "--id=x BX 0809"))
+    time.sleep(0.3)                       # the server is pushing frames now
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
+    s.close()                              # reset mid-stream
+    still_serving(server)
