@@ -64,12 +64,14 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
     rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
                                                   / max(1, len(chosen.time_s) - 1))))
     markers = chosen.select(config.marker_names)
+    extra = tuple(m for m in chosen.marker_names if m not in config.marker_names)
+    strays = chosen.select(extra) if extra else None
     if faults is not None and (faults.noise or faults.occlusion):
         from simulators.faults import FaultState
 
         markers = FaultState(faults).damage_markers(markers)
     try:
-        scene = scene_from_markers(markers, config, rate_hz=rate)
+        scene = scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays)
     except ValueError as exc:
         raise MocapError(f"{source}: {exc}") from None
     return scene, source

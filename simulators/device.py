@@ -113,6 +113,8 @@ class Device:
                 visible = bool(np.isfinite(sc.quaternion[k, b, 0]))
                 row.append((visible, tuple(quat[k][b]), tuple(trans[k][b]), rms[k][b], markers,
                             info))
+            st = sc.strays_mm[k] if sc.strays_mm.size else np.empty((0, 3))
+            row.append(tuple(tuple(v) for v in st[np.isfinite(st).all(axis=1)].tolist()))
             out.append(row)
         return out
 
@@ -456,7 +458,8 @@ class Device:
             else:
                 tools.append(ToolData(h, MISSING, None, None, None, status, number, 0x02, info,
                                       None, None, markers, oov))
-        return TrackingReply(tuple(tools), 0, (), (), ())
+        strays = row[-1] if row is not None else ()
+        return TrackingReply(tuple(tools), 0, strays, (False,) * len(strays), (0,) * len(strays))
 
     def _cmd_bx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)

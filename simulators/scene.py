@@ -8,7 +8,7 @@ is missing, as a tracker reports it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,6 +44,8 @@ class Scene:
     rms_mm : ndarray (n_frames, n_bodies)
     markers_mm : tuple of ndarray
         Per body ``(n_frames, n_markers, 3)``, NaN where a marker was not seen.
+    strays_mm : ndarray (n_frames, n_strays, 3)
+        Recorded markers that belong to no body (reported as stray markers), NaN when not seen.
     """
 
     names: tuple[str, ...]
@@ -53,6 +55,7 @@ class Scene:
     translation_mm: np.ndarray
     rms_mm: np.ndarray
     markers_mm: tuple[np.ndarray, ...]
+    strays_mm: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 3)))
 
     @property
     def n_frames(self) -> int:
@@ -62,8 +65,10 @@ class Scene:
         return bool(np.isfinite(self.quaternion[frame, body, 0]))
 
 
-def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float) -> Scene:
-    """A scene from recorded markers ``(n, k, 3)`` in ``config.marker_names`` order."""
+def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float,
+                       strays_mm: np.ndarray | None = None) -> Scene:
+    """A scene from recorded markers ``(n, k, 3)`` in ``config.marker_names`` order, and
+    optionally markers of no body ``(n, s, 3)``, replayed as strays."""
     names = config.marker_names
     pos = {m: i for i, m in enumerate(names)}
     markers = np.array(markers, dtype=float)
@@ -96,5 +101,7 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
             quat[fr, b_i] = _quaternions(r)
             trans[fr, b_i] = t
             rms[fr, b_i] = e
+    strays = np.empty((n, 0, 3)) if strays_mm is None else np.array(strays_mm, dtype=float)
+    strays[missing_mask(strays)] = np.nan
     return Scene(tuple(b.name for b in config.bodies), float(rate_hz), tuple(geoms), quat, trans,
-                 rms, tuple(per_body))
+                 rms, tuple(per_body), strays)

@@ -420,3 +420,32 @@ def test_replay_equals_the_workbook(tmp_path, roms):
                                        equal_nan=True)
             missing_seen += int(np.isnan(body.markers_mm[:, 0]).sum())
     assert missing_seen > 0          # the workbook's gaps are still gaps
+
+
+def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
+    from dataclasses import replace
+
+    from processing.xlsx import write_subject_workbook
+    from simulators.cli import build_scene
+
+    s = make_subject("S9", seed=4, duration_s=1.0, activities=("gait",))
+    gait = s.record.trials[1]
+    loose = np.tile([[100.0, 200.0, -2000.0]], (len(gait.frame), 1))
+    loose[10:20] = np.nan
+    trial = replace(gait, marker_names=gait.marker_names + ("Loose",),
+                    markers=np.concatenate([gait.markers, loose[:, None]], axis=1))
+    rec = replace(s.record, trials=[s.record.trials[0], trial])
+    write_subject_workbook(tmp_path / "S9.xlsx", rec)
+    scene, _ = build_scene(tmp_path / "S9.xlsx", "gait01", None, None)
+    tracker, device, clock = loop_tracker(scene, roms, reply_options=0x180B)
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    seen = {}
+    for frame in tracker.frames(40):
+        seen[frame.frame_number % scene.n_frames] = frame.strays_mm
+    for k, strays in seen.items():
+        if 10 <= k < 20:
+            assert strays.shape == (0, 3)
+        else:
+            np.testing.assert_allclose(strays, [[100.0, 200.0, -2000.0]], atol=1e-3)
