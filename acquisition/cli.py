@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from processing.cli import positive_int
 from processing.errors import MocapError
 
 
@@ -24,16 +25,6 @@ def _baud(value: str) -> int:
     if b not in BAUD_CODES:
         raise argparse.ArgumentTypeError(f"{b} is not one of {sorted(BAUD_CODES)}")
     return b
-
-
-def _positive_int(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError("must be at least 1")
-    return n
 
 
 def _table(frame, rate_hz: float, stats):
@@ -59,7 +50,7 @@ def track_command(argv: list[str] | None = None) -> int:
         "files if given, start tracking and show every body live: visible or not, position, "
         "fit error and the frame rate achieved. Ctrl-C stops."))
     p.add_argument("url", metavar="URL")
-    p.add_argument("--frames", type=_positive_int, metavar="N", help="stop after N frames")
+    p.add_argument("--frames", type=positive_int, metavar="N", help="stop after N frames")
     p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom",
                    help="tool definition files to load")
     p.add_argument("--names", default="", help="comma-separated body names for the tools")

@@ -163,14 +163,11 @@ class Tracker:
             self.transport.write(wire)
             try:
                 reply = self._receive(timeout)
-            except ProtocolError as exc:
-                self.stats.crc_errors += 1
-                log.warning("%s %s: garbled reply (%s); retrying", name, params, exc)
-                last = exc
-                self._resync()
-                continue
-            except TransportTimeout as exc:
-                self.stats.timeouts += 1
+            except (ProtocolError, TransportTimeout) as exc:
+                if isinstance(exc, ProtocolError):
+                    self.stats.crc_errors += 1
+                else:
+                    self.stats.timeouts += 1
                 log.warning("%s %s: %s; retrying", name, params, exc)
                 last = exc
                 self._resync()

@@ -124,6 +124,24 @@ def _short(what: str, pos: int, need: int, have: int) -> ProtocolError:
                          offset=pos)
 
 
+def _points(data: bytes, pos: int, size: int, what: str, bit_order: str
+            ) -> tuple[tuple[bool, ...], tuple[Vec3, ...], int]:
+    """A count, its out-of-volume bits and that many 3-D points: (bits, points, next offset)."""
+    if pos + 1 > size:
+        raise _short(f"the {what} count", pos, 1, size)
+    n = data[pos]
+    nb = (n + 7) >> 3
+    pos += 1
+    if pos + nb + 12 * n > size:
+        raise _short(f"{n} {what}s", pos, nb + 12 * n, size)
+    if nb == 1 and bit_order == "first":
+        oov = _BYTE_BITS[data[pos]][:n]
+    else:
+        oov = _bits(data[pos:pos + nb], n, bit_order)
+    flat = _XYZ[n].unpack_from(data, pos + nb)
+    return oov, tuple([flat[i:i + 3] for i in range(0, 3 * n, 3)]), pos + nb + 12 * n
+
+
 def parse_bx(body: bytes, options: int, *, bit_order: str = "first") -> TrackingReply:
     """The body of a BX reply (after the 6-byte header, without the body CRC)."""
     check_options(options)
@@ -180,33 +198,12 @@ def parse_bx(body: bytes, options: int, *, bit_order: str = "first") -> Tracking
                 smm = f3(data, pos)
                 pos += 12
         if want_markers:
-            if pos + 1 > size:
-                raise _short("the marker count", pos, 1, size)
-            n = data[pos]
-            nb = (n + 7) >> 3
-            pos += 1
-            if pos + nb + 12 * n > size:
-                raise _short(f"{n} markers", pos, nb + 12 * n, size)
-            moov = _bits(data[pos:pos + nb], n, bit_order)
-            pos += nb
-            flat = _XYZ[n].unpack_from(data, pos)
-            mm = tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
-            pos += 12 * n
+            moov, mm, pos = _points(data, pos, size, "marker", bit_order)
         tools.append(ToolData(handle, status, q, t, err, ps, fn, info, minfo, sst, smm, mm, moov))
     strays = strays_oov = strays_ext = None
     if options & OPT_STRAYS:
-        if pos + 1 > size:
-            raise _short("the stray count", pos, 1, size)
-        n = data[pos]
-        nb = (n + 7) >> 3
-        pos += 1
-        if pos + nb + 12 * n > size:
-            raise _short(f"{n} strays", pos, nb + 12 * n, size)
-        strays_oov = _bits(data[pos:pos + nb], n, bit_order)
-        pos += nb
-        flat = _XYZ[n].unpack_from(data, pos)
-        strays = tuple(zip(flat[0::3], flat[1::3], flat[2::3]))
-        pos += 12 * n
+        strays_oov, strays, pos = _points(data, pos, size, "stray", bit_order)
+        n = len(strays)
         if options & OPT_STRAYS_EXT:
             ne = (n + 1) >> 1
             if pos + ne > size:

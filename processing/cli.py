@@ -38,7 +38,8 @@ def _version() -> str:
     return __version__
 
 
-def _jobs(value: str) -> int:
+def positive_int(value: str) -> int:
+    """argparse type: a whole number of at least 1."""
     try:
         n = int(value)
     except ValueError:
@@ -81,7 +82,7 @@ def batch_command(argv: list[str] | None = None) -> int:
                    help="lab configuration (default: the paper's lab; see 'mocaplab lab')")
     p.add_argument("--convention", metavar="NAME",
                    help=f"angle convention, overriding the lab file: {', '.join(CONVENTIONS)}")
-    p.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N",
+    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N",
                    help="worker processes, one subject each (default: all cores)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
@@ -179,11 +180,11 @@ def sample_command(argv: list[str] | None = None) -> int:
         "Write synthetic subject workbooks (a static trial and squat, stairs and gait trials with "
         "marker noise and occlusion gaps) for trying the batch stage without a lab."))
     p.add_argument("out_dir", metavar="OUT_DIR", type=Path)
-    p.add_argument("--subjects", type=_jobs, default=10, metavar="N")
+    p.add_argument("--subjects", type=positive_int, default=10, metavar="N")
     p.add_argument("--seed", type=int, default=1, help="random seed (the cohort is repeatable)")
     p.add_argument("--duration", type=float, default=8.0, metavar="S", help="seconds per trial")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
-    p.add_argument("--repetitions", type=_jobs, default=1, metavar="N",
+    p.add_argument("--repetitions", type=positive_int, default=1, metavar="N",
                    help="trials per activity")
     p.add_argument("--activities", default="squat,stairs,gait",
                    help="comma-separated: squat, stairs, gait")
@@ -191,7 +192,7 @@ def sample_command(argv: list[str] | None = None) -> int:
     p.add_argument("--no-gaps", action="store_true", help="no occlusions or error points")
     p.add_argument("--format", choices=("workbook", "seed"), default="workbook",
                    help="subject workbooks, or the seed's per-activity CSV files")
-    p.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N")
+    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N")
 
     def body(args: argparse.Namespace) -> int:
         from processing.synthetic import ACTIVITIES
