@@ -110,3 +110,28 @@ def _live(tracker, count: int | None) -> None:
             if now - last_draw > 0.1 or count is not None and tracker.stats.frames >= count:
                 live.update(_table(frame, rate, tracker.stats))
                 last_draw = now
+
+
+def keys_command(argv: list[str] | None = None) -> int:
+    """Make CURVE key pairs for the frame bus and the control socket."""
+    p = argparse.ArgumentParser(prog="mocaplab keys", description=(
+        "Write a server and a client CURVE key pair (server.key, server.key_secret, client.key, "
+        "client.key_secret) into DIR, for binding the bus or the control socket to an address "
+        "other than loopback. Secret files are readable by their owner only."))
+    p.add_argument("folder", type=Path, metavar="DIR")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+    from acquisition.bus import make_keys
+
+    existing = [f for f in ("server.key_secret", "client.key_secret")
+                if (args.folder / f).exists()]
+    if existing:
+        print(f"mocaplab keys: {args.folder} already holds {', '.join(existing)}; "
+              f"not overwriting keys", file=sys.stderr)
+        return 2
+    server, client = make_keys(args.folder)
+    print(f"server keys: {server.with_suffix('.key')} (public), {server} (secret)")
+    print(f"client keys: {client.with_suffix('.key')} (public), {client} (secret)")
+    return 0

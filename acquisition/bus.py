@@ -1,0 +1,303 @@
+"""The frame bus: ZeroMQ PUB/SUB with multipart messages, no pickle (schema in docs/bus.md).
+
+A message is ``[topic, header, *buffers]``: the topic with its terminating dot (``frame.``,
+``status.``, ``angles.``, ``event.``), a small versioned JSON header, then raw little-endian
+float64 arrays described by the header. Publishing never blocks: a subscriber that cannot keep up
+loses messages at its high-water mark, and sees the loss as a jump in ``seq``.
+
+Every socket binds to loopback unless told otherwise; another address needs CURVE keys (made by
+``mocaplab keys``) or an explicit ``insecure=True``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import numpy as np
+import zmq
+
+from acquisition.errors import BusError
+from acquisition.frame import BodyState, Frame
+
+log = logging.getLogger(__name__)
+
+SCHEMA = 1
+TOPIC_FRAME = b"frame."
+TOPIC_STATUS = b"status."
+TOPIC_ANGLES = b"angles."
+TOPIC_EVENT = b"event."
+TOPICS = (TOPIC_FRAME, TOPIC_STATUS, TOPIC_ANGLES, TOPIC_EVENT)
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
+SEND_HWM = 10_000
+_F8 = np.dtype("<f8")
+
+
+# --- encoding ----------------------------------------------------------------------------------
+
+def encode_frame(frame: Frame, seq: int) -> list[bytes]:
+    """``frame.`` message parts for ``frame`` with sequence number ``seq``."""
+    bodies = frame.bodies
+    pose = np.empty((len(bodies), 7), dtype=_F8)
+    for i, b in enumerate(bodies):
+        pose[i, :4] = b.quaternion
+        pose[i, 4:] = b.translation_mm
+    markers = np.concatenate([b.markers_mm for b in bodies]).astype(_F8) if bodies \
+        else np.empty((0, 3), dtype=_F8)
+    virtual_names = list(frame.virtual_mm)
+    virtual = np.array([frame.virtual_mm[n] for n in virtual_names], dtype=_F8).reshape(-1, 3)
+    strays = np.asarray(frame.strays_mm, dtype=_F8).reshape(-1, 3)
+    header = {
+        "v": SCHEMA, "seq": seq, "frame": frame.frame_number, "t_device_s": frame.t_device_s,
+        "t_host_ns": frame.t_host_ns, "t_wall_ns": frame.t_wall_ns, "gap": frame.gap,
+        "system_status": frame.system_status,
+        "bodies": [{"name": b.name, "handle": b.handle, "status": b.status,
+                    "port_status": b.port_status, "error_mm": _json_float(b.fit_error_mm),
+                    "n_markers": len(b.markers_mm), "out_of_volume": b.out_of_volume}
+                   for b in bodies],
+        "virtual": virtual_names, "n_strays": len(strays),
+    }
+    return [TOPIC_FRAME, json.dumps(header, separators=(",", ":")).encode(),
+            pose.tobytes(), markers.tobytes(), virtual.tobytes(), strays.tobytes()]
+
+
+def _json_float(v: float) -> float | None:
+    return None if not np.isfinite(v) else float(v)
+
+
+def _array(buf: bytes, rows: int, cols: int, what: str) -> np.ndarray:
+    if len(buf) != rows * cols * 8:
+        raise BusError(f"{what} buffer holds {len(buf)} bytes, the header says "
+                       f"{rows} x {cols} float64")
+    return np.frombuffer(buf, dtype=_F8).reshape(rows, cols)
+
+
+def header_of(parts: list[bytes]) -> dict:
+    """The decoded header of a message; raises :class:`BusError` for a wrong topic or schema."""
+    if len(parts) < 2 or parts[0] not in TOPICS:
+        raise BusError(f"not a mocaplab bus message (topic {parts[0][:16] if parts else b''!r})")
+    try:
+        header = json.loads(parts[1])
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise BusError(f"{parts[0].decode()} header is not JSON: {exc}") from None
+    version = header.get("v") if isinstance(header, dict) else None
+    if version != SCHEMA:
+        raise BusError(f"{parts[0].decode()} header schema {version!r} is not {SCHEMA}")
+    return header
+
+
+def decode_frame(parts: list[bytes]) -> tuple[int, Frame]:
+    """``(seq, Frame)`` from ``frame.`` message parts."""
+    header = header_of(parts)
+    if parts[0] != TOPIC_FRAME or len(parts) != 6:
+        raise BusError(f"a frame message has 6 parts, got {len(parts)} on {parts[0]!r}")
+    specs = header["bodies"]
+    pose = _array(parts[2], len(specs), 7, "pose")
+    total = sum(int(s["n_markers"]) for s in specs)
+    markers = _array(parts[3], total, 3, "markers")
+    virtual = _array(parts[4], len(header["virtual"]), 3, "virtual marker")
+    strays = _array(parts[5], int(header["n_strays"]), 3, "stray")
+    bodies = []
+    at = 0
+    for i, s in enumerate(specs):
+        n = int(s["n_markers"])
+        err = s["error_mm"]
+        bodies.append(BodyState(s["name"], int(s["handle"]), s["status"], pose[i, :4].copy(),
+                                pose[i, 4:].copy(), float("nan") if err is None else float(err),
+                                int(s["port_status"]), markers[at:at + n].copy(),
+                                bool(s["out_of_volume"])))
+        at += n
+    frame = Frame(int(header["frame"]), float(header["t_device_s"]), int(header["t_host_ns"]),
+                  int(header["t_wall_ns"]), tuple(bodies), strays.copy(),
+                  int(header["system_status"]), bool(header["gap"]),
+                  {name: virtual[i].copy() for i, name in enumerate(header["virtual"])})
+    return int(header["seq"]), frame
+
+
+def encode_json(topic: bytes, seq: int, payload: dict) -> list[bytes]:
+    """A ``status.`` or ``event.`` message: the header carries the payload."""
+    return [topic, json.dumps({"v": SCHEMA, "seq": seq, **payload},
+                              separators=(",", ":")).encode()]
+
+
+# --- security ----------------------------------------------------------------------------------
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a ``tcp://host:port`` endpoint (or ``ipc://``/``inproc://``) stays on this host."""
+    parts = urlsplit(endpoint)
+    if parts.scheme in ("ipc", "inproc"):
+        return True
+    host = parts.hostname or ""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class Curve:
+    """CURVE keys: this side's key pair and, for a client, the server's public key."""
+
+    public: bytes
+    secret: bytes
+    server_public: bytes | None = None
+
+    @classmethod
+    def load(cls, secret_file: Path, server_public_file: Path | None = None) -> "Curve":
+        import zmq.auth
+
+        try:
+            public, secret = zmq.auth.load_certificate(str(secret_file))
+            server = zmq.auth.load_certificate(str(server_public_file))[0] \
+                if server_public_file else None
+        except (OSError, ValueError) as exc:
+            raise BusError(f"cannot load CURVE keys: {exc}") from None
+        if secret is None:
+            raise BusError(f"{secret_file}: holds no secret key")
+        return cls(public, secret, server)
+
+
+def make_keys(folder: Path) -> tuple[Path, Path]:
+    """A server and a client key pair (``*.key`` public, ``*.key_secret`` secret) in ``folder``."""
+    import zmq.auth
+
+    folder.mkdir(parents=True, exist_ok=True)
+    server = Path(zmq.auth.create_certificates(str(folder), "server")[1])
+    client = Path(zmq.auth.create_certificates(str(folder), "client")[1])
+    for secret in (server, client):
+        secret.chmod(0o600)
+    return server, client
+
+
+def _secure(sock: zmq.Socket, endpoint: str, curve: Curve | None, insecure: bool,
+            server: bool) -> None:
+    if curve is not None:
+        sock.curve_secretkey = curve.secret
+        sock.curve_publickey = curve.public
+        if server:
+            sock.curve_server = True
+        else:
+            if curve.server_public is None:
+                raise BusError("a CURVE client needs the server's public key")
+            sock.curve_serverkey = curve.server_public
+    elif not is_loopback(endpoint):
+        if not insecure:
+            raise BusError(f"{endpoint} is not a loopback address: use CURVE keys "
+                           f"(mocaplab keys) or, knowingly, --insecure")
+        log.warning("%s: frames travel unencrypted to anyone on that network (--insecure)",
+                    endpoint)
+
+
+# --- sockets -----------------------------------------------------------------------------------
+
+class Publisher:
+    """Binds a PUB socket; :attr:`endpoint` is the address actually bound (port 0 allowed as
+    ``tcp://127.0.0.1:*``)."""
+
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, context: zmq.Context | None = None,
+                 curve: Curve | None = None, insecure: bool = False, hwm: int = SEND_HWM) -> None:
+        self._own = context is None
+        self.context = context or zmq.Context()
+        self.sock = self.context.socket(zmq.PUB)
+        self.sock.sndhwm = hwm
+        self.sock.linger = 0
+        try:
+            _secure(self.sock, endpoint, curve, insecure, server=True)
+            self.sock.bind(endpoint)
+        except (zmq.ZMQError, BusError) as exc:
+            self.close()
+            raise BusError(f"cannot bind {endpoint}: {exc}") from None
+        self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.seq: dict[bytes, int] = {t: 0 for t in TOPICS}
+        self.dropped = 0
+
+    def _send(self, parts: list[bytes]) -> bool:
+        try:
+            self.sock.send_multipart(parts, flags=zmq.NOBLOCK, copy=False)
+            return True
+        except zmq.Again:
+            self.dropped += 1
+            return False
+
+    def _next(self, topic: bytes) -> int:
+        self.seq[topic] += 1
+        return self.seq[topic]
+
+    def frame(self, frame: Frame) -> bool:
+        return self._send(encode_frame(frame, self._next(TOPIC_FRAME)))
+
+    def status(self, payload: dict) -> bool:
+        return self._send(encode_json(TOPIC_STATUS, self._next(TOPIC_STATUS), payload))
+
+    def event(self, payload: dict) -> bool:
+        return self._send(encode_json(TOPIC_EVENT, self._next(TOPIC_EVENT), payload))
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own:
+            self.context.term()
+
+
+@dataclass
+class Received:
+    """One message as a subscriber sees it, with the messages it lost before it on that topic."""
+
+    topic: bytes
+    seq: int
+    header: dict
+    frame: Frame | None = None
+    lost: int = 0
+    parts: list[bytes] = field(default_factory=list)
+
+
+class Subscriber:
+    """Connects a SUB socket to a publisher; iterate to receive decoded messages."""
+
+    def __init__(self, endpoint: str, topics: tuple[bytes, ...] = (TOPIC_FRAME,), *,
+                 context: zmq.Context | None = None, curve: Curve | None = None,
+                 insecure: bool = False, hwm: int = 1000) -> None:
+        self._own = context is None
+        self.context = context or zmq.Context()
+        self.sock = self.context.socket(zmq.SUB)
+        self.sock.rcvhwm = hwm
+        self.sock.linger = 0
+        _secure(self.sock, endpoint, curve, insecure, server=False)
+        for t in topics:
+            self.sock.setsockopt(zmq.SUBSCRIBE, t)
+        self.sock.connect(endpoint)
+        self.last: dict[bytes, int] = {}
+        self.lost = 0
+
+    def receive(self, timeout_s: float | None = None) -> Received | None:
+        """The next message, or None after ``timeout_s``."""
+        if timeout_s is not None and not self.sock.poll(int(timeout_s * 1000)):
+            return None
+        parts = self.sock.recv_multipart()
+        header = header_of(parts)
+        topic, seq = parts[0], int(header["seq"])
+        lost = 0
+        prev = self.last.get(topic)
+        if prev is not None and seq > prev + 1:
+            lost = seq - prev - 1
+            self.lost += lost
+        self.last[topic] = seq
+        frame = decode_frame(parts)[1] if topic == TOPIC_FRAME else None
+        return Received(topic, seq, header, frame, lost, parts)
+
+    def __iter__(self) -> Iterator[Received]:
+        while True:
+            msg = self.receive()
+            if msg is not None:
+                yield msg
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own:
+            self.context.term()

@@ -1,0 +1,146 @@
+"""The frame bus: lossless encoding, non-blocking publishing, visible gaps, loopback by default."""
+
+import time
+
+import numpy as np
+import pytest
+import zmq
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from acquisition.bus import (TOPIC_FRAME, TOPIC_STATUS, Curve, Publisher, Subscriber,
+                             decode_frame, encode_frame, is_loopback, make_keys)
+from acquisition.errors import BusError
+from acquisition.frame import BodyState, Frame
+
+
+def sample_frame(rng, number=7, n_bodies=3, gap=False):
+    bodies = []
+    for i in range(n_bodies):
+        visible = i != 1
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        markers = rng.uniform(-1000, 1000, (4, 3))
+        markers[rng.random(4) < 0.3] = np.nan
+        bodies.append(BodyState(f"B{i}", i + 1, "visible" if visible else "missing",
+                                q if visible else np.full(4, np.nan),
+                                rng.uniform(-500, 500, 3) if visible else np.full(3, np.nan),
+                                0.2 if visible else float("nan"), 0x31, markers))
+    return Frame(number, number / 100.0, 123456789, 1_700_000_000_000_000_000, tuple(bodies),
+                 rng.uniform(-1, 1, (2, 3)), 0x40, gap, {"VX": rng.uniform(-1, 1, 3)})
+
+
+def same_frame(a, b):
+    assert (a.frame_number, a.t_device_s, a.t_host_ns, a.t_wall_ns, a.gap, a.system_status) == \
+        (b.frame_number, b.t_device_s, b.t_host_ns, b.t_wall_ns, b.gap, b.system_status)
+    for x, y in zip(a.bodies, b.bodies, strict=True):
+        assert (x.name, x.handle, x.status, x.port_status) == (y.name, y.handle, y.status,
+                                                               y.port_status)
+        for f in ("quaternion", "translation_mm", "markers_mm"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+        assert x.fit_error_mm == y.fit_error_mm or (np.isnan(x.fit_error_mm)
+                                                    and np.isnan(y.fit_error_mm))
+    np.testing.assert_array_equal(a.strays_mm, b.strays_mm)
+    assert a.virtual_mm.keys() == b.virtual_mm.keys()
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 6), st.booleans())
+def test_encode_decode_round_trip(seed, n_bodies, gap):
+    frame = sample_frame(np.random.default_rng(seed), seed % 1000, n_bodies, gap)
+    parts = encode_frame(frame, seq=seed)
+    assert parts[0] == TOPIC_FRAME and all(isinstance(p, bytes) for p in parts)
+    seq, back = decode_frame(parts)
+    assert seq == seed
+    same_frame(frame, back)
+
+
+def test_malformed_messages():
+    frame = sample_frame(np.random.default_rng(0))
+    parts = encode_frame(frame, 1)
+    with pytest.raises(BusError, match="buffer holds"):
+        decode_frame(parts[:3] + [parts[3][:-8]] + parts[4:])
+    with pytest.raises(BusError, match="schema"):
+        decode_frame([parts[0], b'{"v": 99}'] + parts[2:])
+    with pytest.raises(BusError, match="not a mocaplab bus message"):
+        decode_frame([b"other", b"{}"])
+
+
+def test_publish_subscribe_in_order():
+    pub = Publisher("tcp://127.0.0.1:*")
+    sub = Subscriber(pub.endpoint, (TOPIC_FRAME, TOPIC_STATUS), context=pub.context)
+    try:
+        rng = np.random.default_rng(1)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:       # the slow-joiner handshake
+            pub.status({"link": "up"})
+            if sub.receive(timeout_s=0.05) is not None:
+                break
+        frames = [sample_frame(rng, n) for n in range(20)]
+        for f in frames:
+            assert pub.frame(f)
+        got = []
+        while len(got) < 20:
+            msg = sub.receive(timeout_s=2)
+            assert msg is not None
+            if msg.topic == TOPIC_FRAME:
+                got.append(msg)
+        assert [m.seq for m in got] == list(range(1, 21)) and sub.lost == 0
+        for f, m in zip(frames, got):
+            same_frame(f, m.frame)
+    finally:
+        sub.close()
+        pub.close()
+
+
+def test_stuck_subscriber_never_slows_the_publisher_and_sees_the_gap():
+    pub = Publisher("tcp://127.0.0.1:*", hwm=100)
+    sub = Subscriber(pub.endpoint, context=pub.context, hwm=100)
+    try:
+        frame = sample_frame(np.random.default_rng(2), n_bodies=7)
+        time.sleep(0.2)  # let the subscription reach the publisher
+        t0 = time.perf_counter()
+        for _ in range(20_000):                      # nobody reads meanwhile
+            pub.frame(frame)
+        elapsed = time.perf_counter() - t0
+        assert elapsed < 10.0                        # never blocked on the subscriber
+        seqs = []
+        while (msg := sub.receive(timeout_s=0.5)) is not None:
+            seqs.append(msg.seq)
+        assert seqs and seqs[-1] <= 20_000 and len(seqs) < 20_000
+        assert sub.lost > 0 or pub.dropped > 0       # what was lost is visible
+    finally:
+        sub.close()
+        pub.close()
+
+
+def test_loopback_by_default_and_curve_elsewhere(tmp_path):
+    assert is_loopback("tcp://127.0.0.1:5555") and is_loopback("tcp://[::1]:5555")
+    assert not is_loopback("tcp://0.0.0.0:5555") and not is_loopback("tcp://192.168.1.5:1")
+    with pytest.raises(BusError, match="not a loopback address"):
+        Publisher("tcp://0.0.0.0:*")
+    server_secret, client_secret = make_keys(tmp_path / "keys")
+    server_curve = Curve.load(server_secret)
+    client_curve = Curve.load(client_secret, server_secret.with_suffix(".key"))
+    pub = Publisher("tcp://127.0.0.1:*", curve=server_curve)
+    sub = Subscriber(pub.endpoint, (TOPIC_STATUS,), context=pub.context, curve=client_curve)
+    try:
+        deadline = time.monotonic() + 5
+        msg = None
+        while msg is None and time.monotonic() < deadline:
+            pub.status({"link": "up"})
+            msg = sub.receive(timeout_s=0.05)
+        assert msg is not None and msg.header["link"] == "up"
+    finally:
+        sub.close()
+        pub.close()
+    assert (tmp_path / "keys" / "server.key_secret").stat().st_mode & 0o077 == 0
+
+
+def test_keys_command(tmp_path, capsys):
+    from acquisition.cli import keys_command
+
+    assert keys_command([str(tmp_path / "k")]) == 0
+    assert (tmp_path / "k" / "client.key").is_file()
+    assert keys_command([str(tmp_path / "k")]) == 2      # never overwrites keys
+    assert "not overwriting" in capsys.readouterr().err
