@@ -1,10 +1,9 @@
 """Links to a tracker, chosen by URL.
 
-| URL | transport |
-| --- | --- |
-| ``tcp://host:port`` | a TCP socket (Polaris Vega, Lyra; the simulator) |
-| ``loop://`` | an in-memory null modem to a peer object given by the caller (tests) |
-| anything else | pyserial's ``serial_for_url``: a device path (``/dev/ttyUSB0``, a pseudo-terminal) or a pyserial URL (``rfc2217://``, ``socket://``) |
+- ``tcp://host:port``: a TCP socket (Polaris Vega, Lyra; the simulator);
+- ``loop://``: an in-memory null modem to a peer object given by the caller (tests);
+- anything else: pyserial's ``serial_for_url``, i.e. a device path (``/dev/ttyUSB0``, a
+  pseudo-terminal) or a pyserial URL (``rfc2217://``, ``socket://``).
 
 A transport moves bytes only; framing is the codec's, the command sequence the driver's.
 Timeouts are seconds. Every failure is a :class:`~acquisition.errors.TransportError`.

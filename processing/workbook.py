@@ -127,7 +127,7 @@ def _key_values(rows: list[list[Any]], *, path: Path, sheet: str) -> dict[str, A
         raise WorkbookError("first row must be the header 'key', 'value'", path=str(path),
                             sheet=sheet, cell="A1")
     out: dict[str, Any] = {}
-    for r, row in enumerate(rows[1:], start=1):
+    for row in rows[1:]:
         if not row or row[0] in ("", None):
             continue
         key = str(row[0]).strip()

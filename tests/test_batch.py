@@ -4,8 +4,6 @@ independently from the tidy table."""
 import csv
 import statistics
 from collections import defaultdict
-from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """Missing samples, error points, spare-marker rigid fit and spline fill (section 2)."""
 
 import numpy as np
-import pytest
 
 from processing.preprocess import (MEASURED, MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs,
                                    missing_mask, preprocess)

@@ -15,7 +15,7 @@ from acquisition.frame import matrix_to_quaternion, quaternion_to_matrix
 from acquisition.replies import (ToolInfo, check_reply, encode_phinf, encode_phsr, parse_apirev,
                                  parse_get, parse_getinfo, parse_phinf, parse_phrq, parse_phsr,
                                  parse_sflist, parse_ver, warning_code)
-from acquisition.tracking import (DISABLED, MISSING, STRAY_MISSING, STRAY_VALID, VALID, ToolData,
+from acquisition.tracking import (DISABLED, MISSING, STRAY_MISSING, VALID, ToolData,
                                   TrackingReply, encode_bx, encode_tx, parse_bx, parse_tx)
 
 GOLDEN_BX_BODY = bytes.fromhex("0101010000803f000000000000000000000000000020410000a04100007ac4cd"

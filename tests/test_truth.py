@@ -9,7 +9,6 @@ from scipy.spatial.transform import Rotation
 from processing.config import parse_config
 from processing.kinematics import body_frames
 from processing.pipeline import Layout, process_subject
-from processing.preprocess import BodyIndex
 from processing.synthetic import (JOINT_SEGMENTS, Body, Motion, activity_motion, make_subject,
                                   markers_for, pose_chain)
 from processing.workbook import SubjectRecord, Trial
