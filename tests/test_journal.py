@@ -1,0 +1,100 @@
+"""The frame journal survives a crash: whole records are kept, a torn tail is reported."""
+
+import os
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from acquisition.bus import decode_frame, encode_frame
+from acquisition.journal import JournalTail, JournalWriter, read_journal
+from tests.test_bus import sample_frame, same_frame
+
+
+def test_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = [sample_frame(rng, n) for n in range(50)]
+    w = JournalWriter(tmp_path / "j.journal", chunk_records=7)
+    for i, f in enumerate(frames):
+        w.append(encode_frame(f, i + 1))
+    w.close()
+    got = [decode_frame(parts) for parts in read_journal(tmp_path / "j.journal")]
+    assert [s for s, _ in got] == list(range(1, 51))
+    for f, (_, g) in zip(frames, got):
+        same_frame(f, g)
+    # appending to an existing journal keeps what it had
+    w = JournalWriter(tmp_path / "j.journal")
+    w.append(encode_frame(frames[0], 51))
+    w.close()
+    assert len(list(read_journal(tmp_path / "j.journal"))) == 51
+
+
+@pytest.mark.parametrize("cut", [1, 5, 9, 30])
+def test_torn_tail(tmp_path, cut):
+    rng = np.random.default_rng(1)
+    w = JournalWriter(tmp_path / "j.journal")
+    for i in range(10):
+        w.append(encode_frame(sample_frame(rng, i), i + 1))
+    w.close()
+    data = (tmp_path / "j.journal").read_bytes()
+    (tmp_path / "j.journal").write_bytes(data[:-cut])
+    tail = JournalTail()
+    got = list(read_journal(tmp_path / "j.journal", tail))
+    assert len(got) == 9 and tail.bytes_left > 0 and "incomplete" in tail.reason
+
+
+def test_damaged_record_stops_the_reader(tmp_path):
+    rng = np.random.default_rng(2)
+    w = JournalWriter(tmp_path / "j.journal")
+    sizes = []
+    for i in range(5):
+        w.append(encode_frame(sample_frame(rng, i), i + 1))
+        w.flush()
+        sizes.append((tmp_path / "j.journal").stat().st_size)
+    w.close()
+    data = bytearray((tmp_path / "j.journal").read_bytes())
+    data[sizes[2] + 20] ^= 0xFF                      # inside the fourth record
+    (tmp_path / "j.journal").write_bytes(bytes(data))
+    tail = JournalTail()
+    assert len(list(read_journal(tmp_path / "j.journal", tail))) == 3
+    assert "CRC" in tail.reason
+
+
+def test_not_a_journal(tmp_path):
+    (tmp_path / "x").write_bytes(b"hello")
+    with pytest.raises(ValueError, match="not a mocaplab journal"):
+        list(read_journal(tmp_path / "x"))
+
+
+WRITER = r"""
+import sys, numpy as np
+from acquisition.bus import encode_frame
+from acquisition.journal import JournalWriter
+from tests.test_bus import sample_frame
+w = JournalWriter(sys.argv[1], chunk_records=10, chunk_s=10.0)
+rng = np.random.default_rng(3)
+i = 0
+while True:
+    i += 1
+    w.append(encode_frame(sample_frame(rng, i), i))
+    if i % 10 == 0:
+        print(i, flush=True)
+"""
+
+
+def test_sigkill_mid_writing_keeps_every_flushed_chunk(tmp_path):
+    path = tmp_path / "j.journal"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE,
+                            text=True, cwd=os.getcwd())
+    flushed = 0
+    for line in proc.stdout:
+        flushed = int(line)
+        if flushed >= 500:
+            break
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    seqs = [decode_frame(parts)[0] for parts in read_journal(path)]
+    assert seqs == list(range(1, len(seqs) + 1))      # in order, nothing damaged
+    assert len(seqs) >= flushed                       # every chunk reported flushed is there
