@@ -176,8 +176,15 @@ def make_keys(folder: Path) -> tuple[Path, Path]:
     return server, client
 
 
-def _secure(sock: zmq.Socket, endpoint: str, curve: Curve | None, insecure: bool,
-            server: bool) -> None:
+def check_endpoint(endpoint: str, curve: Curve | None, insecure: bool) -> None:
+    """Refuse an address off this host unless CURVE keys or an explicit insecure flag allow it."""
+    if curve is None and not is_loopback(endpoint) and not insecure:
+        raise BusError(f"{endpoint} is not a loopback address: use CURVE keys "
+                       f"(mocaplab keys) or, knowingly, --insecure")
+
+
+def secure(sock: zmq.Socket, endpoint: str, curve: Curve | None, insecure: bool,
+           server: bool) -> None:
     if curve is not None:
         sock.curve_secretkey = curve.secret
         sock.curve_publickey = curve.public
@@ -188,9 +195,7 @@ def _secure(sock: zmq.Socket, endpoint: str, curve: Curve | None, insecure: bool
                 raise BusError("a CURVE client needs the server's public key")
             sock.curve_serverkey = curve.server_public
     elif not is_loopback(endpoint):
-        if not insecure:
-            raise BusError(f"{endpoint} is not a loopback address: use CURVE keys "
-                           f"(mocaplab keys) or, knowingly, --insecure")
+        check_endpoint(endpoint, curve, insecure)
         log.warning("%s: frames travel unencrypted to anyone on that network (--insecure)",
                     endpoint)
 
@@ -209,7 +214,7 @@ class Publisher:
         self.sock.sndhwm = hwm
         self.sock.linger = 0
         try:
-            _secure(self.sock, endpoint, curve, insecure, server=True)
+            secure(self.sock, endpoint, curve, insecure, server=True)
             self.sock.bind(endpoint)
         except (zmq.ZMQError, BusError) as exc:
             self.close()
@@ -218,7 +223,8 @@ class Publisher:
         self.seq: dict[bytes, int] = {t: 0 for t in TOPICS}
         self.dropped = 0
 
-    def _send(self, parts: list[bytes]) -> bool:
+    def send(self, parts: list[bytes]) -> bool:
+        """Queue a message without blocking; False (and counted) when the queue is full."""
         try:
             self.sock.send_multipart(parts, flags=zmq.NOBLOCK, copy=False)
             return True
@@ -226,18 +232,18 @@ class Publisher:
             self.dropped += 1
             return False
 
-    def _next(self, topic: bytes) -> int:
+    def next_seq(self, topic: bytes) -> int:
         self.seq[topic] += 1
         return self.seq[topic]
 
     def frame(self, frame: Frame) -> bool:
-        return self._send(encode_frame(frame, self._next(TOPIC_FRAME)))
+        return self.send(encode_frame(frame, self.next_seq(TOPIC_FRAME)))
 
     def status(self, payload: dict) -> bool:
-        return self._send(encode_json(TOPIC_STATUS, self._next(TOPIC_STATUS), payload))
+        return self.send(encode_json(TOPIC_STATUS, self.next_seq(TOPIC_STATUS), payload))
 
     def event(self, payload: dict) -> bool:
-        return self._send(encode_json(TOPIC_EVENT, self._next(TOPIC_EVENT), payload))
+        return self.send(encode_json(TOPIC_EVENT, self.next_seq(TOPIC_EVENT), payload))
 
     def close(self) -> None:
         self.sock.close(linger=0)
@@ -268,7 +274,7 @@ class Subscriber:
         self.sock = self.context.socket(zmq.SUB)
         self.sock.rcvhwm = hwm
         self.sock.linger = 0
-        _secure(self.sock, endpoint, curve, insecure, server=False)
+        secure(self.sock, endpoint, curve, insecure, server=False)
         for t in topics:
             self.sock.setsockopt(zmq.SUBSCRIBE, t)
         self.sock.connect(endpoint)

@@ -135,3 +135,64 @@ def keys_command(argv: list[str] | None = None) -> int:
     print(f"server keys: {server.with_suffix('.key')} (public), {server} (secret)")
     print(f"client keys: {client.with_suffix('.key')} (public), {client} (secret)")
     return 0
+
+
+def acquire_command(argv: list[str] | None = None) -> int:
+    """Run the acquisition daemon."""
+    p = argparse.ArgumentParser(prog="mocaplab acquire", description=(
+        "Track continuously: publish every frame on the ZeroMQ bus (docs/bus.md), journal it to "
+        "disk, and take trial start/stop requests on the control socket. SIGINT or SIGTERM "
+        "stops tracking and closes cleanly."))
+    p.add_argument("--tracker", required=True, metavar="URL",
+                   help="serial device, pyserial URL or tcp://host:8765")
+    p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom")
+    p.add_argument("--names", default="", help="comma-separated body names for the tools")
+    p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
+    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT")
+    p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR")
+    p.add_argument("--keys", type=Path, metavar="DIR",
+                   help="CURVE keys from 'mocaplab keys' (needed off loopback)")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow binding off loopback without encryption (prints a warning)")
+    p.add_argument("--baud", type=_baud, default=115200)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+    import signal
+    import threading
+
+    from acquisition.bus import Curve, check_endpoint
+    from acquisition.daemon import Daemon, DaemonSettings
+    from acquisition.driver import Tracker, TrackerSettings
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    curve = None
+    try:
+        if args.keys is not None:
+            curve = Curve.load(args.keys / "server.key_secret")
+        for endpoint in (args.bus, args.control):   # configuration first, hardware after
+            check_endpoint(endpoint, curve, args.insecure)
+        tracker = Tracker.open(args.tracker, TrackerSettings(
+            tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud))
+        daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
+                                                journal_dir=args.journal, insecure=args.insecure,
+                                                curve=curve)).start()
+    except MocapError as exc:
+        print(f"mocaplab acquire: {exc}", file=sys.stderr)
+        return 2
+    print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
+          f"journal {daemon.journal_path}", flush=True)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop.is_set() and not daemon.stopping.is_set():
+            stop.wait(0.2)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        daemon.stop()
+        print("acquisition stopped", flush=True)
+    return 0

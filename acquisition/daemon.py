@@ -1,0 +1,238 @@
+"""The acquisition daemon: tracker frames onto the bus and into the journal, trials on request.
+
+Three threads, each owning its own resources:
+
+- the reader owns the tracker: it only reads frames and hands them to a bounded queue (what does
+  not fit is counted as dropped, never waited for);
+- the writer owns the publisher and the journal: every frame and event is journaled, then
+  published, in one order; it publishes a status message at least once a second;
+- the control thread owns the request/reply socket (docs in :mod:`acquisition.control`).
+
+Trial start and stop are events on the bus and in the journal, in sequence with the frames.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import shutil
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zmq
+
+from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
+from acquisition.control import (RequestError, TrialState, error_reply, parse_request, reply,
+                                 start_trial, stop_trial)
+from acquisition.driver import Tracker
+from acquisition.errors import BusError, MocapError
+from acquisition.journal import JournalWriter
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DaemonSettings:
+    bus: str = "tcp://127.0.0.1:5555"
+    control: str = "tcp://127.0.0.1:5556"
+    journal_dir: Path = Path("journal")
+    insecure: bool = False
+    curve: Curve | None = None
+    queue_frames: int = 100_000
+    status_period_s: float = 1.0
+    min_free_mb: float = 100.0           # refuse new trials below this much free disk
+    extra: dict = field(default_factory=dict)
+
+
+class Daemon:
+    """Run with :meth:`start`; :meth:`stop` (or a ``shutdown`` request) ends it cleanly."""
+
+    def __init__(self, tracker: Tracker, settings: DaemonSettings | None = None) -> None:
+        self.tracker = tracker
+        self.settings = settings or DaemonSettings()
+        self.context = zmq.Context()
+        self.frames: queue.Queue = queue.Queue(maxsize=self.settings.queue_frames)
+        self.events: collections.deque = collections.deque()
+        self.trials = TrialState()
+        self.stopping = threading.Event()
+        self.counters = {"frames": 0, "dropped_queue": 0, "journal_errors": 0}
+        self.link = "connecting"
+        self.last_frame: int | None = None
+        self.publisher: Publisher | None = None
+        self.journal: JournalWriter | None = None
+        self.journal_path: Path | None = None
+        self.control_endpoint = ""
+        self._threads: list[threading.Thread] = []
+        self._ready = threading.Event()
+        self._closed = False
+
+    # --- life cycle -------------------------------------------------------------------------
+
+    def start(self) -> "Daemon":
+        s = self.settings
+        s.journal_dir.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        self.journal_path = s.journal_dir / f"{stamp}-{time.time_ns() % 1_000_000:06d}.journal"
+        self.journal = JournalWriter(self.journal_path)
+        self.publisher = Publisher(s.bus, context=self.context, curve=s.curve,
+                                   insecure=s.insecure)
+        control = self.context.socket(zmq.REP)
+        control.linger = 0
+        try:
+            secure(control, s.control, s.curve, s.insecure, server=True)
+            control.bind(s.control)
+        except (zmq.ZMQError, BusError) as exc:
+            control.close()
+            self.publisher.close()
+            self.journal.close()
+            raise BusError(f"cannot bind the control socket {s.control}: {exc}") from None
+        self.control_endpoint = control.getsockopt_string(zmq.LAST_ENDPOINT)
+        for target, name, args in ((self._read, "daemon-reader", ()),
+                                   (self._write, "daemon-writer", ()),
+                                   (self._control, "daemon-control", (control,))):
+            t = threading.Thread(target=target, name=name, args=args, daemon=True)
+            self._threads.append(t)
+            t.start()
+        log.info("bus %s, control %s, journal %s", self.publisher.endpoint,
+                 self.control_endpoint, self.journal_path)
+        return self
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """True once the tracker delivers frames."""
+        return self._ready.wait(timeout_s)
+
+    def stop(self) -> None:
+        """Stop tracking and close everything; safe to call more than once."""
+        self.stopping.set()
+        for t in self._threads:
+            t.join(timeout=10)
+        if self._closed:
+            return
+        self._closed = True
+        self.tracker.close()
+        if self.publisher is not None:
+            self.publisher.close()
+        self.context.term()
+
+    # --- threads ----------------------------------------------------------------------------
+
+    def _read(self) -> None:
+        while not self.stopping.is_set():
+            try:
+                if self.link != "up":
+                    self.tracker.connect()
+                    self.tracker.load_tools()
+                    self.tracker.start()
+                    self.link = "up"
+                frame = self.tracker.read_frame()
+            except MocapError as exc:
+                self.link = "down"
+                log.error("tracker: %s; trying again", exc)
+                self.stopping.wait(1.0)
+                continue
+            self._ready.set()
+            try:
+                self.frames.put_nowait(frame)
+            except queue.Full:
+                self.counters["dropped_queue"] += 1
+
+    def _emit(self, parts: list[bytes]) -> None:
+        """Journal, then publish: nothing published is missing from the journal."""
+        assert self.journal is not None and self.publisher is not None
+        try:
+            self.journal.append(parts)
+        except OSError as exc:
+            self.counters["journal_errors"] += 1
+            self.trials.refusing = f"cannot write the journal {self.journal_path}: {exc}"
+            log.error("%s", self.trials.refusing)
+        self.publisher.send(parts)
+
+    def _write(self) -> None:
+        pub = self.publisher
+        assert pub is not None
+        next_status = time.monotonic()
+        while not self.stopping.is_set() or not self.frames.empty():
+            while self.events:
+                self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), self.events.popleft()))
+            try:
+                frame = self.frames.get(timeout=0.05)
+            except queue.Empty:
+                frame = None
+            if frame is not None:
+                self.counters["frames"] += 1
+                self.last_frame = frame.frame_number
+                current = self.trials.current
+                if current is not None and current.first_frame is None:
+                    current.first_frame = frame.frame_number
+                self._emit(encode_frame(frame, pub.next_seq(TOPIC_FRAME)))
+            if time.monotonic() >= next_status:
+                pub.status(self.status())
+                next_status = time.monotonic() + self.settings.status_period_s
+        while self.events:
+            self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), self.events.popleft()))
+        assert self.journal is not None
+        self.journal.close()
+
+    def status(self) -> dict:
+        st = self.tracker.stats
+        trial = self.trials.current
+        return {
+            "link": self.link, "rate_hz": self.tracker.rate_hz, "frames": self.counters["frames"],
+            "last_frame": self.last_frame, "skipped": st.skipped, "repeated": st.repeated,
+            "crc_errors": st.crc_errors, "timeouts": st.timeouts, "reconnects": st.reconnects,
+            "dropped": {"queue": self.counters["dropped_queue"],
+                        "publisher": self.publisher.dropped if self.publisher else 0},
+            "journal": str(self.journal_path), "refusing": self.trials.refusing,
+            "trial": None if trial is None else {"subject": trial.subject, "trial": trial.name},
+        }
+
+    def _control(self, sock: zmq.Socket) -> None:
+        try:
+            while not self.stopping.is_set():
+                if not sock.poll(100):
+                    continue
+                raw = sock.recv()
+                try:
+                    answer = self.handle(raw)
+                except RequestError as exc:
+                    answer = error_reply(str(exc))
+                sock.send(answer)
+        finally:
+            sock.close(linger=0)
+
+    def _check_disk(self) -> None:
+        free_mb = shutil.disk_usage(self.settings.journal_dir).free / 1e6
+        if free_mb < self.settings.min_free_mb:
+            self.trials.refusing = (f"only {free_mb:.0f} MB free for the journal in "
+                                    f"{self.settings.journal_dir} (needs "
+                                    f"{self.settings.min_free_mb:g} MB)")
+        elif self.trials.refusing.startswith("only "):
+            self.trials.refusing = ""
+
+    def handle(self, raw: bytes) -> bytes:
+        """One control request to its reply (raises :class:`RequestError`)."""
+        req = parse_request(raw)
+        cmd = req["cmd"]
+        if cmd == "status":
+            return reply(**self.status())
+        if cmd == "start_trial":
+            self._check_disk()
+            trial = start_trial(self.trials, req, wall_ns=time.time_ns())
+            self.events.append({"event": "trial_start", "subject": trial.subject,
+                                "trial": trial.name, "after_frame": self.last_frame,
+                                "t_wall_ns": trial.started_wall_ns})
+            return reply(subject=trial.subject, trial=trial.name)
+        if cmd == "stop_trial":
+            trial = stop_trial(self.trials)
+            self.events.append({"event": "trial_stop", "subject": trial.subject,
+                                "trial": trial.name, "after_frame": self.last_frame,
+                                "first_frame": trial.first_frame, "t_wall_ns": time.time_ns()})
+            return reply(subject=trial.subject, trial=trial.name, first_frame=trial.first_frame,
+                         last_frame=self.last_frame)
+        if cmd == "shutdown":
+            self.stopping.set()
+            return reply(stopping=True)
+        raise RequestError(f"{cmd!r} is not available yet in this daemon")

@@ -1,0 +1,151 @@
+"""The acquisition daemon against the simulator's device: frames on the bus and in the journal,
+trials as events, every control mistake refused with a reason."""
+
+import json
+import time
+
+import pytest
+import zmq
+
+from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
+from acquisition.daemon import Daemon, DaemonSettings
+from acquisition.driver import Tracker, TrackerSettings
+from acquisition.journal import read_journal
+from acquisition.transport import LoopTransport
+from simulators.cli import build_scene
+from simulators.device import Device, DeviceSettings
+from simulators.session import Session
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    scene = build_scene(None, None, None, None)[0]
+    device = Device(scene, settings=DeviceSettings(preloaded=True))
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
+    d = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
+                                       journal_dir=tmp_path / "journal")).start()
+    assert d.wait_ready(10)
+    yield d
+    d.stop()
+
+
+def request(d, payload):
+    sock = d.context.socket(zmq.REQ)
+    sock.linger = 0
+    sock.connect(d.control_endpoint)
+    try:
+        sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
+        assert sock.poll(5000), "no reply from the control socket"
+        return json.loads(sock.recv())
+    finally:
+        sock.close()
+
+
+def test_trial_recorded_on_bus_and_in_journal(daemon):
+    sub = Subscriber(daemon.publisher.endpoint, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
+                     context=daemon.context)
+    try:
+        deadline = time.monotonic() + 5
+        while sub.receive(timeout_s=0.1) is None and time.monotonic() < deadline:
+            pass
+        assert request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "gait01"})["ok"]
+        time.sleep(0.3)
+        stop = request(daemon, {"cmd": "stop_trial"})
+        assert stop["ok"] and stop["first_frame"] is not None
+        seen = {TOPIC_FRAME: 0, TOPIC_EVENT: [], TOPIC_STATUS: 0}
+        deadline = time.monotonic() + 5
+        while len(seen[TOPIC_EVENT]) < 2 and time.monotonic() < deadline:
+            msg = sub.receive(timeout_s=0.2)
+            if msg is None:
+                continue
+            if msg.topic == TOPIC_EVENT:
+                seen[TOPIC_EVENT].append(msg.header["event"])
+            elif msg.topic == TOPIC_FRAME:
+                seen[TOPIC_FRAME] += 1
+            else:
+                seen[TOPIC_STATUS] += 1
+        assert seen[TOPIC_EVENT] == ["trial_start", "trial_stop"] and seen[TOPIC_FRAME] > 5
+    finally:
+        sub.close()
+    status = request(daemon, {"cmd": "status"})
+    assert status["ok"] and status["link"] == "up" and status["frames"] > 0
+    daemon.stop()
+    topics = [parts[0] for parts in read_journal(daemon.journal_path)]
+    assert topics.count(TOPIC_EVENT) == 2
+    assert topics.count(TOPIC_FRAME) >= status["frames"]   # every frame published is journaled
+    start = topics.index(TOPIC_EVENT)
+    assert TOPIC_FRAME in topics[start:]                 # frames recorded inside the trial
+    numbers = [decode_frame(p)[1].frame_number for p in read_journal(daemon.journal_path)
+               if p[0] == TOPIC_FRAME]
+    assert numbers == sorted(numbers)
+
+
+@pytest.mark.parametrize("payload,match", [
+    (b"rubbish", "not JSON"),
+    ({"cmd": "explode"}, "unknown command"),
+    ({"cmd": "stop_trial"}, "no trial is recording"),
+    ({"cmd": "start_trial", "subject": "../../etc", "trial": "gait01"}, "not a valid subject"),
+])
+def test_bad_requests_are_refused(daemon, payload, match):
+    r = request(daemon, payload)
+    assert not r["ok"] and match in r["error"]
+
+
+def test_trial_started_twice_and_full_disk(daemon):
+    assert request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "a01"})["ok"]
+    r = request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "a02"})
+    assert not r["ok"] and "still recording" in r["error"]
+    assert request(daemon, {"cmd": "stop_trial"})["ok"]
+    daemon.settings.min_free_mb = 1e12                  # the disk is now "full"
+    r = request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "a03"})
+    assert not r["ok"] and "MB free" in r["error"]
+    assert daemon.journal_path.exists()                   # the journal it has is kept
+
+
+def test_shutdown_request(daemon):
+    assert request(daemon, {"cmd": "shutdown"})["ok"]
+    assert daemon.stopping.wait(2)
+
+
+def test_acquire_command_as_separate_processes(tmp_path):
+    """Simulator and daemon as separate processes on ephemeral loopback ports; SIGTERM stops the
+    daemon cleanly and its journal holds the frames."""
+    import signal
+    import subprocess
+    import sys
+
+    sim = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",
+                            "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
+    daemon = None
+    try:
+        url = next(line.split()[-1] for line in sim.stdout if line.startswith("serving on"))
+        daemon = subprocess.Popen([sys.executable, "-m", "mocaplab", "acquire", "--tracker", url,
+                                   "--bus", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
+                                   "--journal", str(tmp_path / "j")],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        first = daemon.stdout.readline().split()
+        bus = first[1].rstrip(",")
+        sub = Subscriber(bus, (TOPIC_FRAME,))
+        try:
+            msg = sub.receive(timeout_s=10)
+            assert msg is not None and len(msg.frame.bodies) == 7
+        finally:
+            sub.close()
+        daemon.send_signal(signal.SIGTERM)
+        assert daemon.wait(timeout=20) == 0
+        assert "acquisition stopped" in daemon.stdout.read()
+        journal = next((tmp_path / "j").glob("*.journal"))
+        assert sum(1 for p in read_journal(journal) if p[0] == TOPIC_FRAME) > 0
+    finally:
+        for proc in (daemon, sim):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+def test_acquire_refuses_an_open_bus_without_keys(tmp_path, capsys):
+    from acquisition.cli import acquire_command
+
+    assert acquire_command(["--tracker", "tcp://127.0.0.1:1", "--bus", "tcp://0.0.0.0:*",
+                            "--journal", str(tmp_path)]) == 2
+    assert "not a loopback address" in capsys.readouterr().err
