@@ -3,7 +3,8 @@
 A message is ``[topic, header, *buffers]``: the topic with its terminating dot (``frame.``,
 ``status.``, ``angles.``, ``event.``), a small versioned JSON header, then raw little-endian
 float64 arrays described by the header. Publishing never blocks: a subscriber that cannot keep up
-loses messages at its high-water mark, and sees the loss as a jump in ``seq``.
+loses messages at its high-water mark (a PUB socket drops them silently, for that subscriber
+only), and sees the loss as a jump in ``seq`` on the next message it gets.
 
 Every socket binds to loopback unless told otherwise; another address needs CURVE keys (made by
 ``mocaplab keys``) or an explicit ``insecure=True``.

@@ -106,8 +106,11 @@ def test_stuck_subscriber_never_slows_the_publisher_and_sees_the_gap():
         seqs = []
         while (msg := sub.receive(timeout_s=0.5)) is not None:
             seqs.append(msg.seq)
-        assert seqs and seqs[-1] <= 20_000 and len(seqs) < 20_000
-        assert sub.lost > 0 or pub.dropped > 0       # what was lost is visible
+        assert seqs and len(seqs) < 20_000            # the stuck subscriber lost messages...
+        pub.frame(frame)                              # ...which the next message it gets shows
+        msg = sub.receive(timeout_s=2)
+        assert msg is not None and msg.seq == 20_001
+        assert msg.lost == 20_000 - seqs[-1] and sub.lost >= msg.lost
     finally:
         sub.close()
         pub.close()
