@@ -196,3 +196,47 @@ def acquire_command(argv: list[str] | None = None) -> int:
         daemon.stop()
         print("acquisition stopped", flush=True)
     return 0
+
+
+def record_command(argv: list[str] | None = None) -> int:
+    """Record trials from the bus into subject workbooks."""
+    p = argparse.ArgumentParser(prog="mocaplab record", description=(
+        "Subscribe to the acquisition daemon's bus and write each trial, when it stops, into "
+        "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "
+        "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
+    p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--no-kinematics", action="store_true")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+    import signal
+    import threading
+
+    from acquisition.recorder import Recorder
+    from mocaplab import __version__
+    from processing.config import load_config
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    try:
+        config = load_config(args.config)
+        recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
+                            version=__version__)
+    except (MocapError, OSError) as exc:
+        print(f"mocaplab record: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
+    try:
+        recorder.run(stop)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        recorder.close()
+    print(f"recorder stopped; {len(recorder.saved)} trial(s) saved", flush=True)
+    return 0

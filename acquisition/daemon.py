@@ -155,8 +155,7 @@ class Daemon:
         assert pub is not None
         next_status = time.monotonic()
         while not self.stopping.is_set() or not self.frames.empty():
-            while self.events:
-                self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), self.events.popleft()))
+            self._emit_events()
             try:
                 frame = self.frames.get(timeout=0.05)
             except queue.Empty:
@@ -171,10 +170,28 @@ class Daemon:
             if time.monotonic() >= next_status:
                 pub.status(self.status())
                 next_status = time.monotonic() + self.settings.status_period_s
-        while self.events:
-            self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), self.events.popleft()))
+        self._emit_events()
         assert self.journal is not None
         self.journal.close()
+
+    def _emit_events(self) -> None:
+        """Events go out in sequence with the frames: each names the last frame published
+        before it (``frame_seq``) and the journal that holds them."""
+        pub = self.publisher
+        assert pub is not None
+        while self.events:
+            event = {**self.events.popleft(), "frame_seq": pub.seq[TOPIC_FRAME],
+                     "journal": str(self.journal_path)}
+            parts = encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event)
+            assert self.journal is not None
+            try:
+                self.journal.append(parts)
+                self.journal.flush()  # a trial's frames are on disk before anyone hears of it
+            except OSError as exc:
+                self.counters["journal_errors"] += 1
+                self.trials.refusing = f"cannot write the journal {self.journal_path}: {exc}"
+                log.error("%s", self.trials.refusing)
+            pub.send(parts)
 
     def status(self) -> dict:
         st = self.tracker.stats

@@ -29,6 +29,26 @@ def gappy_subject():
 
 
 @pytest.fixture
+def daemon(tmp_path):
+    """An acquisition daemon tracking the simulator's device over loop://, on ephemeral ports."""
+    from acquisition.daemon import Daemon, DaemonSettings
+    from acquisition.driver import Tracker, TrackerSettings
+    from acquisition.transport import LoopTransport
+    from simulators.cli import build_scene
+    from simulators.device import Device, DeviceSettings
+    from simulators.session import Session
+
+    scene = build_scene(None, None, None, None)[0]
+    device = Device(scene, settings=DeviceSettings(preloaded=True))
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
+    d = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
+                                       journal_dir=tmp_path / "journal")).start()
+    assert d.wait_ready(10)
+    yield d
+    d.stop()
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(1234)
 

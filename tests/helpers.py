@@ -17,3 +17,20 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
             ws.append(row)
     wb.save(path)
     return path
+
+
+def control_request(daemon, payload) -> dict:
+    """One request to a running daemon's control socket, and its decoded reply."""
+    import json
+
+    import zmq
+
+    sock = daemon.context.socket(zmq.REQ)
+    sock.linger = 0
+    sock.connect(daemon.control_endpoint)
+    try:
+        sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
+        assert sock.poll(5000), "no reply from the control socket"
+        return json.loads(sock.recv())
+    finally:
+        sock.close()

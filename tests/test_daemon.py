@@ -1,44 +1,13 @@
 """The acquisition daemon against the simulator's device: frames on the bus and in the journal,
 trials as events, every control mistake refused with a reason."""
 
-import json
 import time
 
 import pytest
-import zmq
 
 from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
-from acquisition.daemon import Daemon, DaemonSettings
-from acquisition.driver import Tracker, TrackerSettings
 from acquisition.journal import read_journal
-from acquisition.transport import LoopTransport
-from simulators.cli import build_scene
-from simulators.device import Device, DeviceSettings
-from simulators.session import Session
-
-
-@pytest.fixture
-def daemon(tmp_path):
-    scene = build_scene(None, None, None, None)[0]
-    device = Device(scene, settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
-    d = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
-                                       journal_dir=tmp_path / "journal")).start()
-    assert d.wait_ready(10)
-    yield d
-    d.stop()
-
-
-def request(d, payload):
-    sock = d.context.socket(zmq.REQ)
-    sock.linger = 0
-    sock.connect(d.control_endpoint)
-    try:
-        sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
-        assert sock.poll(5000), "no reply from the control socket"
-        return json.loads(sock.recv())
-    finally:
-        sock.close()
+from tests.helpers import control_request as request
 
 
 def test_trial_recorded_on_bus_and_in_journal(daemon):

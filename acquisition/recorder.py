@@ -1,0 +1,178 @@
+"""The recorder: trials from the bus into subject workbooks, every frame the tracker delivered.
+
+It collects the frames published between a trial's start and stop events (the events name the last
+frame sequence number before each, and the daemon's journal). Frames the bus lost are taken from
+the journal, so the sheet holds every frame the daemon received. The trial's sheet is then written
+into ``<subject>.xlsx`` atomically (a crash mid-write never damages trials already saved), and the
+subject's kinematics are computed with the batch stage's own code.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
+from acquisition.frame import Frame
+from acquisition.journal import read_journal
+from processing.config import LabConfig
+from processing.errors import MocapError
+from processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class OpenTrial:
+    subject: str
+    name: str
+    after_seq: int                    # frames with a larger seq belong to the trial
+    journal: str | None
+    t_wall_ns: int
+    frames: dict[int, Frame] = field(default_factory=dict)
+
+
+def trial_from_frames(name: str, frames: list[Frame], config: LabConfig) -> Trial:
+    """A workbook trial: the lab's body and virtual markers, NaN where not seen.
+
+    ``frame`` holds the device's frame numbers; ``time_s`` runs from the first frame on the device
+    clock, bridged by the host clock where the device clock restarted (a reboot mid-trial).
+    """
+    names = config.marker_names
+    markers = np.full((len(frames), len(names), 3), np.nan)
+    col = {m: i for i, m in enumerate(names)}
+    for k, f in enumerate(frames):
+        for body in f.bodies:
+            try:
+                spec = config.body(body.name)
+            except KeyError:
+                continue
+            for m, xyz in zip(spec.markers, body.markers_mm):
+                markers[k, col[m]] = xyz
+        for v, xyz in f.virtual_mm.items():
+            if v in col:
+                markers[k, col[v]] = xyz
+    times = []
+    offset = -frames[0].t_device_s
+    for k, f in enumerate(frames):
+        t = f.t_device_s + offset
+        if times and t <= times[-1]:
+            offset = times[-1] + (f.t_host_ns - frames[k - 1].t_host_ns) / 1e9 - f.t_device_s
+            t = f.t_device_s + offset
+        times.append(t)
+    return Trial(name, np.array([f.frame_number for f in frames], dtype=np.int64),
+                 np.array(times), names, markers)
+
+
+class Recorder:
+    def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
+                 kinematics: bool = True, version: str = "", context=None) -> None:
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.config = config
+        self.kinematics = kinematics
+        self.version = version
+        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=context)
+        self.trial: OpenTrial | None = None
+        self.saved: list[Path] = []
+        self.from_journal = 0
+
+    def handle(self, msg: Received) -> Path | None:
+        """Take one bus message; returns the workbook written when a trial ends."""
+        if msg.topic == TOPIC_FRAME:
+            if self.trial is not None and msg.seq > self.trial.after_seq and msg.frame:
+                self.trial.frames[msg.seq] = msg.frame
+            return None
+        event = msg.header.get("event")
+        if event == "trial_start":
+            subject = check_subject_id(msg.header.get("subject"), where="trial_start event")
+            self.trial = OpenTrial(subject, str(msg.header.get("trial")),
+                                   int(msg.header["frame_seq"]), msg.header.get("journal"),
+                                   int(msg.header.get("t_wall_ns", time.time_ns())))
+            log.info("recording %s of %s", self.trial.name, subject)
+        elif event == "trial_stop" and self.trial is not None:
+            trial, self.trial = self.trial, None
+            return self.finish(trial, int(msg.header["frame_seq"]))
+        return None
+
+    def _fill_from_journal(self, trial: OpenTrial, last_seq: int) -> None:
+        missing = set(range(trial.after_seq + 1, last_seq + 1)) - set(trial.frames)
+        if not missing or not trial.journal:
+            return
+        try:
+            for parts in read_journal(trial.journal):
+                if parts[0] == TOPIC_FRAME and header_of(parts)["seq"] in missing:
+                    seq, frame = decode_frame(parts)
+                    trial.frames[seq] = frame
+                    self.from_journal += 1
+        except (OSError, ValueError, MocapError) as exc:
+            log.error("cannot read the journal %s: %s", trial.journal, exc)
+        still = missing - set(trial.frames)
+        if still:
+            log.error("%s of %s: %d frame(s) neither on the bus nor in the journal", trial.name,
+                      trial.subject, len(still))
+
+    def finish(self, trial: OpenTrial, last_seq: int) -> Path | None:
+        for seq in [s for s in trial.frames if s > last_seq]:
+            del trial.frames[seq]
+        self._fill_from_journal(trial, last_seq)
+        if not trial.frames:
+            log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
+            return None
+        frames = [trial.frames[s] for s in sorted(trial.frames)]
+        sheet = trial_from_frames(trial.name, frames, self.config)
+        path = self.out_dir / f"{trial.subject}.xlsx"
+        record = self._record(path, trial)
+        record.trials = [t for t in record.trials if t.name != sheet.name] + [sheet]
+        record.meta[f"start_{trial.name}"] = time.strftime(
+            "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
+        from processing.xlsx import write_subject_workbook
+
+        write_subject_workbook(path, record)
+        self.saved.append(path)
+        log.info("saved %s of %s: %d frames (%d from the journal) in %s", trial.name,
+                 trial.subject, len(frames), self.from_journal, path)
+        if self.kinematics:
+            self._kinematics(record)
+        return path
+
+    def _record(self, path: Path, trial: OpenTrial) -> SubjectRecord:
+        if path.exists():
+            try:
+                return read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb)
+            except MocapError as exc:
+                raise MocapError(f"{path}: cannot add trial {trial.name!r}: {exc}") from None
+        return SubjectRecord(trial.subject, info={"id": trial.subject},
+                             meta={"schema_version": 1, "lab": self.config.name,
+                                   "software": f"mocaplab {self.version}".strip()})
+
+    def _kinematics(self, record: SubjectRecord) -> None:
+        from processing.pipeline import process_subject
+        from processing.results import write_kinematics_workbook
+
+        try:
+            result = process_subject(record, self.config, path=str(self.out_dir))
+            if result.trials:
+                write_kinematics_workbook(self.out_dir / f"{record.subject_id}_kinematics.xlsx",
+                                          result, self.config, self.version)
+            for trial, why in result.failures:
+                log.error("kinematics of %s, trial %s: %s", record.subject_id, trial, why)
+        except MocapError as exc:
+            log.error("kinematics of %s: %s", record.subject_id, exc)
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            msg = self.subscriber.receive(timeout_s=0.1)
+            if msg is not None:
+                try:
+                    self.handle(msg)
+                except MocapError as exc:
+                    log.error("%s", exc)
+
+    def close(self) -> None:
+        self.subscriber.close()

@@ -1,0 +1,77 @@
+"""The recorder writes every frame the daemon delivered into the subject workbook, filling bus
+losses from the journal, and runs the batch kinematics for the subject."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from acquisition.bus import TOPIC_FRAME, decode_frame, header_of
+from acquisition.journal import read_journal
+from acquisition.recorder import Recorder
+from processing.config import default_config
+from processing.workbook import read_subject_workbook
+from tests.helpers import control_request as request
+
+
+class LossyRecorder(Recorder):
+    """A recorder whose bus connection loses every third frame."""
+
+    def handle(self, msg):
+        if msg.topic == TOPIC_FRAME and msg.seq % 3 == 0:
+            return None
+        return super().handle(msg)
+
+
+def record_one_trial(daemon, recorder_cls, tmp_path, name="gait01"):
+    rec = recorder_cls(daemon.publisher.endpoint, tmp_path / "out", default_config(),
+                       context=daemon.context)
+    stop = threading.Event()
+    t = threading.Thread(target=rec.run, args=(stop,))
+    t.start()
+    try:
+        time.sleep(0.5)   # the subscription reaches the publisher
+        assert request(daemon, {"cmd": "start_trial", "subject": "S07", "trial": name})["ok"]
+        time.sleep(0.6)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        deadline = time.monotonic() + 20
+        while not rec.saved and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        stop.set()
+        t.join(timeout=30)
+        rec.subscriber.sock.close(linger=0)
+    assert rec.saved, "no workbook written"
+    return rec
+
+
+def journal_frames_of_trial(daemon, subject="S07"):
+    """The frames the daemon journaled between the trial's events (the ground truth)."""
+    events, frames = [], {}
+    for parts in read_journal(daemon.journal_path):
+        h = header_of(parts)
+        if parts[0] == TOPIC_FRAME:
+            frames[h["seq"]] = decode_frame(parts)[1]
+        elif h.get("event") in ("trial_start", "trial_stop") and h.get("subject") == subject:
+            events.append(h["frame_seq"])
+    first, last = events[0], events[1]
+    return [frames[s] for s in range(first + 1, last + 1)]
+
+
+@pytest.mark.parametrize("recorder_cls", [Recorder, LossyRecorder])
+def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_cls):
+    rec = record_one_trial(daemon, recorder_cls, tmp_path)
+    daemon.journal.flush()
+    expected = journal_frames_of_trial(daemon)
+    book = read_subject_workbook(tmp_path / "out" / "S07.xlsx")
+    (trial,) = [t for t in book.trials if t.name == "gait01"]
+    assert list(trial.frame) == [f.frame_number for f in expected]
+    cfg = default_config()
+    pelvis = cfg.body("Pelvis").markers
+    cols = [trial.marker_names.index(m) for m in pelvis]
+    body = [f.body("Pelvis").markers_mm for f in expected]
+    np.testing.assert_allclose(trial.markers[:, cols], np.array(body), atol=1e-9, equal_nan=True)
+    if recorder_cls is LossyRecorder:
+        assert rec.from_journal > 0
+    assert (tmp_path / "out" / "S07_kinematics.xlsx").is_file()
