@@ -240,3 +240,46 @@ def record_command(argv: list[str] | None = None) -> int:
         recorder.close()
     print(f"recorder stopped; {len(recorder.saved)} trial(s) saved", flush=True)
     return 0
+
+
+def monitor_command(argv: list[str] | None = None) -> int:
+    """Show (and publish) live joint angles."""
+    p = argparse.ArgumentParser(prog="mocaplab monitor", description=(
+        "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
+        "functions and lab configuration, publish them on the angles. topic and show them live. "
+        "Ctrl-C stops."))
+    p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
+    p.add_argument("--publish", default="tcp://127.0.0.1:5557", metavar="ENDPOINT",
+                   help="where to publish angles. messages ('none' to publish nothing)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
+    p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+    import signal
+    import threading
+
+    from acquisition.monitor import Monitor
+    from processing.config import load_config
+
+    try:
+        config = load_config(args.config)
+        if args.convention:
+            config = config.with_convention(args.convention)
+        monitor = Monitor(args.bus, config,
+                          publish=None if args.publish == "none" else args.publish)
+    except MocapError as exc:
+        print(f"mocaplab monitor: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        monitor.run(stop, live=not args.no_view)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        monitor.close()
+    return 0

@@ -1,0 +1,132 @@
+"""The live monitor: joint angles of every frame, with the batch stage's own functions.
+
+Each frame's markers go through :func:`processing.kinematics.joint_angles_cm` with the same lab
+configuration as ``mocaplab batch``, so on frames with complete data the live angles are the batch
+angles. They are published as ``angles.`` messages (header: ``v``, ``seq``, ``frame``,
+``t_device_s``, ``t_host_ns``, ``joints``, ``components``; one buffer of float64 ``(joints, 3)``
+degrees, NaN where a joint cannot be computed) and shown in a terminal view.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from acquisition.bus import (TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received,
+                             Subscriber)
+from acquisition.frame import Frame
+from processing.config import COMPONENTS, LabConfig
+from processing.kinematics import joint_angles_cm
+from processing.pipeline import Layout
+
+
+class Monitor:
+    def __init__(self, bus: str, config: LabConfig, *, publish: str | None = None,
+                 context=None) -> None:
+        self.config = config
+        self.layout = Layout.from_config(config)
+        self._col = {m: i for i, m in enumerate(self.layout.names)}
+        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context)
+        self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
+        self.last: tuple[Frame, np.ndarray] | None = None
+        self.status: dict = {}
+        self.arrivals: deque[float] = deque(maxlen=200)
+        self.warnings: deque[str] = deque(maxlen=5)
+
+    def markers(self, frame: Frame) -> np.ndarray:
+        """The frame's markers ``(1, k, 3)`` in the lab's marker order, NaN where not seen."""
+        out = np.full((1, len(self.layout.names), 3), np.nan)
+        for body in frame.bodies:
+            try:
+                spec = self.config.body(body.name)
+            except KeyError:
+                continue
+            for m, xyz in zip(spec.markers, body.markers_mm):
+                out[0, self._col[m]] = xyz
+        for v, xyz in frame.virtual_mm.items():
+            if v in self._col:
+                out[0, self._col[v]] = xyz
+        return out
+
+    def angles(self, frame: Frame) -> np.ndarray:
+        """Joint angles ``(joints, 3)`` in degrees of one frame."""
+        cm = joint_angles_cm(self.markers(frame), self.layout.bodies, self.layout.joints,
+                             convention=self.config.convention)
+        return cm[:, :, 0]
+
+    def handle(self, msg: Received) -> np.ndarray | None:
+        if msg.topic == TOPIC_STATUS:
+            self.status = msg.header
+            return None
+        if msg.frame is None:
+            return None
+        if msg.lost:
+            self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame "
+                                 f"{msg.frame.frame_number}")
+        ang = self.angles(msg.frame)
+        self.last = (msg.frame, ang)
+        self.arrivals.append(time.monotonic())
+        if self.publisher is not None:
+            seq = self.publisher.next_seq(TOPIC_ANGLES)
+            header = {"v": 1, "seq": seq, "frame": msg.frame.frame_number,
+                      "t_device_s": msg.frame.t_device_s, "t_host_ns": msg.frame.t_host_ns,
+                      "joints": [j.name for j in self.layout.joints],
+                      "components": list(COMPONENTS)}
+            self.publisher.send([TOPIC_ANGLES, json.dumps(header).encode(),
+                                 np.ascontiguousarray(ang, dtype="<f8").tobytes()])
+        return ang
+
+    def rate_hz(self) -> float:
+        a = self.arrivals
+        return (len(a) - 1) / (a[-1] - a[0]) if len(a) > 1 and a[-1] > a[0] else 0.0
+
+    def view(self):
+        """The terminal view: one row per joint, big enough to read across the room."""
+        from rich.console import Group
+        from rich.table import Table
+        from rich.text import Text
+
+        link = self.status.get("link", "?")
+        head = Text(f"link {link}   {self.rate_hz():6.1f} Hz   "
+                    f"frame {self.last[0].frame_number if self.last else '-'}",
+                    style="bold green" if link == "up" else "bold red")
+        table = Table(expand=True)
+        table.add_column("joint", style="bold")
+        for c in COMPONENTS:
+            table.add_column(f"{c} (deg)", justify="right")
+        if self.last is not None:
+            for j, joint in enumerate(self.layout.joints):
+                vals = self.last[1][j]
+                table.add_row(joint.name, *("   -" if not np.isfinite(v) else f"{v:8.1f}"
+                                            for v in vals))
+        parts = [head, table]
+        parts += [Text(w, style="yellow") for w in self.warnings]
+        return Group(*parts)
+
+    def run(self, stop: threading.Event, *, live: bool = False) -> None:
+        if not live:
+            while not stop.is_set():
+                msg = self.subscriber.receive(timeout_s=0.1)
+                if msg is not None:
+                    self.handle(msg)
+            return
+        from rich.live import Live
+
+        with Live(self.view(), refresh_per_second=10, screen=False) as screen:
+            last_draw = 0.0
+            while not stop.is_set():
+                msg = self.subscriber.receive(timeout_s=0.1)
+                if msg is not None:
+                    self.handle(msg)
+                if time.monotonic() - last_draw > 0.1:
+                    screen.update(self.view())
+                    last_draw = time.monotonic()
+
+    def close(self) -> None:
+        if self.publisher is not None:
+            self.publisher.sock.close(linger=0)
+        self.subscriber.close()

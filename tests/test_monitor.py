@@ -1,0 +1,73 @@
+"""Live angles equal the batch angles of the same frames, and go out on the angles. topic."""
+
+import json
+import threading
+import time
+
+import numpy as np
+
+from acquisition.bus import TOPIC_ANGLES, Subscriber
+from acquisition.monitor import Monitor
+from acquisition.recorder import Recorder
+from processing.config import default_config
+from processing.pipeline import process_subject
+from processing.workbook import read_subject_workbook
+from tests.helpers import control_request as request
+
+
+class CollectingMonitor(Monitor):
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.by_frame = {}
+
+    def handle(self, msg):
+        ang = super().handle(msg)
+        if ang is not None:
+            self.by_frame[msg.frame.frame_number] = ang
+        return ang
+
+
+def test_live_angles_equal_batch_angles(daemon, tmp_path):
+    cfg = default_config()
+    rec = Recorder(daemon.publisher.endpoint, tmp_path / "out", cfg, context=daemon.context,
+                   kinematics=False)
+    mon = CollectingMonitor(daemon.publisher.endpoint, cfg, publish="tcp://127.0.0.1:*")
+    angles_sub = Subscriber(mon.publisher.endpoint, (TOPIC_ANGLES,))
+    stop = threading.Event()
+    threads = [threading.Thread(target=rec.run, args=(stop,)),
+               threading.Thread(target=mon.run, args=(stop,))]
+    for t in threads:
+        t.start()
+    try:
+        time.sleep(0.5)
+        assert request(daemon, {"cmd": "start_trial", "subject": "S08", "trial": "gait01"})["ok"]
+        time.sleep(0.8)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        deadline = time.monotonic() + 20
+        while not rec.saved and time.monotonic() < deadline:
+            time.sleep(0.05)
+        published = angles_sub.receive(timeout_s=5)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=30)
+        angles_sub.close()
+        mon.close()
+        rec.subscriber.sock.close(linger=0)
+    assert published is not None
+    assert published.header["joints"] == [j.name for j in cfg.joints]
+    assert np.frombuffer(published.parts[2], "<f8").shape == (len(cfg.joints) * 3,)
+    assert json.loads(published.parts[1])["v"] == 1
+
+    record = read_subject_workbook(tmp_path / "out" / "S08.xlsx")
+    trial = [t for t in record.trials if t.name == "gait01"][0]
+    batch = [t for t in process_subject(record, cfg).trials if t.name == "gait01"][0]
+    body_cols = [trial.marker_names.index(m) for m in cfg.body_markers]
+    complete = np.isfinite(trial.markers[:, body_cols]).all(axis=(1, 2))
+    compared = 0
+    for k, number in enumerate(trial.frame):
+        if complete[k] and int(number) in mon.by_frame:
+            np.testing.assert_allclose(mon.by_frame[int(number)], batch.angles[k], atol=1e-9,
+                                       rtol=0)
+            compared += 1
+    assert compared > 20
