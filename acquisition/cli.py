@@ -207,6 +207,9 @@ def record_command(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
     p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT",
+                   help="the daemon's control socket, asked at start whether a trial is already "
+                        "recording (then rebuilt from the journal); 'none' to skip")
     p.add_argument("--no-kinematics", action="store_true")
     try:
         args = p.parse_args(argv)
@@ -224,7 +227,8 @@ def record_command(argv: list[str] | None = None) -> int:
     try:
         config = load_config(args.config)
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
-                            version=__version__)
+                            version=__version__,
+                            control=None if args.control == "none" else args.control)
     except (MocapError, OSError) as exc:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2

@@ -70,8 +70,12 @@ def trial_from_frames(name: str, frames: list[Frame], config: LabConfig) -> Tria
 
 
 class Recorder:
+    """Pass ``control`` (the daemon's control endpoint) to rebuild, at start, a trial that was
+    already recording: from the journal, up to the frames the bus then brings."""
+
     def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
-                 kinematics: bool = True, version: str = "", context=None) -> None:
+                 kinematics: bool = True, version: str = "", context=None,
+                 control: str | None = None) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
@@ -81,6 +85,46 @@ class Recorder:
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
         self.from_journal = 0
+        if control:
+            self.resume(control)
+
+    def resume(self, control: str, timeout_s: float = 5.0) -> bool:
+        """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
+        (its start event and every frame after it). Returns whether a trial was resumed."""
+        import json
+
+        import zmq
+
+        sock = self.subscriber.context.socket(zmq.REQ)
+        sock.linger = 0
+        try:
+            sock.connect(control)
+            sock.send(b'{"cmd": "status"}')
+            if not sock.poll(int(timeout_s * 1000)):
+                log.error("the daemon at %s did not answer; nothing to resume", control)
+                return False
+            status = json.loads(sock.recv())
+        finally:
+            sock.close()
+        current, journal = status.get("trial"), status.get("journal")
+        if not current or not journal:
+            return False
+        opened: OpenTrial | None = None
+        for parts in read_journal(journal):
+            h = header_of(parts)
+            if parts[0] == TOPIC_EVENT and h.get("event") == "trial_start" and \
+                    h.get("subject") == current["subject"] and h.get("trial") == current["trial"]:
+                opened = OpenTrial(h["subject"], h["trial"], int(h["frame_seq"]), journal,
+                                   int(h.get("t_wall_ns", 0)))
+            elif parts[0] == TOPIC_FRAME and opened is not None and h["seq"] > opened.after_seq:
+                seq, frame = decode_frame(parts)
+                opened.frames[seq] = frame
+        if opened is None:
+            return False
+        self.trial = opened
+        log.info("resumed %s of %s from the journal: %d frames so far", opened.name,
+                 opened.subject, len(opened.frames))
+        return True
 
     def handle(self, msg: Received) -> Path | None:
         """Take one bus message; returns the workbook written when a trial ends."""

@@ -75,3 +75,42 @@ def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_c
     if recorder_cls is LossyRecorder:
         assert rec.from_journal > 0
     assert (tmp_path / "out" / "S07_kinematics.xlsx").is_file()
+
+
+def test_recorder_killed_mid_trial_rebuilds_from_the_journal(daemon, tmp_path):
+    """A recorder process SIGKILLed mid-trial; a new one resumes from the journal and the
+    workbook holds every frame of the trial."""
+    import signal
+    import subprocess
+    import sys
+
+    def start_recorder():
+        return subprocess.Popen([sys.executable, "-m", "mocaplab", "record", "--out",
+                                 str(tmp_path / "out"), "--bus", daemon.publisher.endpoint,
+                                 "--control", daemon.control_endpoint, "--no-kinematics"],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+    first = start_recorder()
+    first.stdout.readline()                      # "recording from ..."
+    time.sleep(0.5)
+    assert request(daemon, {"cmd": "start_trial", "subject": "S09", "trial": "gait01"})["ok"]
+    time.sleep(0.4)
+    first.send_signal(signal.SIGKILL)
+    first.wait()
+    time.sleep(0.3)                              # frames go by with no recorder at all
+    second = start_recorder()
+    try:
+        second.stdout.readline()
+        time.sleep(0.5)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "out" / "S09.xlsx").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        second.send_signal(signal.SIGTERM)
+        second.wait(timeout=20)
+    daemon.journal.flush()
+    expected = journal_frames_of_trial(daemon, subject="S09")
+    trial = [t for t in read_subject_workbook(tmp_path / "out" / "S09.xlsx").trials
+             if t.name == "gait01"][0]
+    assert list(trial.frame) == [f.frame_number for f in expected]
