@@ -118,3 +118,18 @@ def test_acquire_refuses_an_open_bus_without_keys(tmp_path, capsys):
     assert acquire_command(["--tracker", "tcp://127.0.0.1:1", "--bus", "tcp://0.0.0.0:*",
                             "--journal", str(tmp_path)]) == 2
     assert "not a loopback address" in capsys.readouterr().err
+
+
+def test_a_subscriber_reading_one_message_a_second_slows_nothing(daemon):
+    slow = Subscriber(daemon.publisher.endpoint, (TOPIC_FRAME,), context=daemon.context, hwm=10)
+    try:
+        before = daemon.counters["frames"]
+        t0 = time.monotonic()
+        for _ in range(3):
+            slow.receive(timeout_s=1.0)
+            time.sleep(1.0)
+        rate = (daemon.counters["frames"] - before) / (time.monotonic() - t0)
+        assert rate > 80                                  # the 100 Hz tracker kept its pace
+        assert daemon.counters["dropped_queue"] == 0
+    finally:
+        slow.close()
