@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.cli import positive_int
+from processing.cli import parse_or_status, positive_int, stop_on_signals
 from processing.errors import MocapError
 
 
@@ -59,10 +59,9 @@ def track_command(argv: list[str] | None = None) -> int:
     p.add_argument("--tx", action="store_true", help="poll TX instead of BX")
     p.add_argument("--no-stream", action="store_true", help="poll even where STREAM exists")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
     from acquisition.driver import Tracker, TrackerSettings
 
     for f in args.tools:
@@ -119,10 +118,9 @@ def keys_command(argv: list[str] | None = None) -> int:
         "client.key_secret) into DIR, for binding the bus or the control socket to an address "
         "other than loopback. Secret files are readable by their owner only."))
     p.add_argument("folder", type=Path, metavar="DIR")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
     from acquisition.bus import make_keys
 
     existing = [f for f in ("server.key_secret", "client.key_secret")
@@ -155,13 +153,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--insecure", action="store_true",
                    help="allow binding off loopback without encryption (prints a warning)")
     p.add_argument("--baud", type=_baud, default=115200)
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-    import signal
-    import threading
-
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
     from acquisition.bus import Curve, check_endpoint
     from acquisition.daemon import Daemon, DaemonSettings
     from acquisition.driver import Tracker, TrackerSettings
@@ -184,15 +178,11 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return 2
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not stop.is_set() and not daemon.stopping.is_set():
-            stop.wait(0.2)
+        with stop_on_signals() as stop:
+            while not stop.is_set() and not daemon.stopping.is_set():
+                stop.wait(0.2)
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         daemon.stop()
         print("acquisition stopped", flush=True)
     return 0
@@ -211,13 +201,9 @@ def record_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, asked at start whether a trial is already "
                         "recording (then rebuilt from the journal); 'none' to skip")
     p.add_argument("--no-kinematics", action="store_true")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-    import signal
-    import threading
-
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
     from acquisition.recorder import Recorder
     from mocaplab import __version__
     from processing.config import load_config
@@ -232,15 +218,11 @@ def record_command(argv: list[str] | None = None) -> int:
     except (MocapError, OSError) as exc:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
     try:
-        recorder.run(stop)
+        with stop_on_signals() as stop:
+            recorder.run(stop)
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         recorder.close()
     print(f"recorder stopped; {len(recorder.saved)} trial(s) saved", flush=True)
     return 0
@@ -258,13 +240,9 @@ def monitor_command(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, metavar="LAB.toml")
     p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-    import signal
-    import threading
-
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
     from acquisition.monitor import Monitor
     from processing.config import load_config
 
@@ -277,13 +255,9 @@ def monitor_command(argv: list[str] | None = None) -> int:
     except MocapError as exc:
         print(f"mocaplab monitor: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        monitor.run(stop, live=not args.no_view)
+        with stop_on_signals() as stop:
+            monitor.run(stop, live=not args.no_view)
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         monitor.close()
     return 0

@@ -9,8 +9,12 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 from processing.config import CONVENTIONS, check_convention, default_config_text, load_config
@@ -36,6 +40,28 @@ def _version() -> str:
     from mocaplab import __version__
 
     return __version__
+
+
+def parse_or_status(parser: argparse.ArgumentParser, argv: list[str] | None
+                    ) -> argparse.Namespace | int:
+    """Parsed arguments, or the exit status to return: 0 after --help, 2 for bad usage."""
+    try:
+        return parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event that SIGINT and SIGTERM set while the block runs (handlers restored after)."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def positive_int(value: str) -> int:

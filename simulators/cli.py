@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import gc
-import signal
 import sys
-import threading
 from pathlib import Path
 
+from processing.cli import parse_or_status, stop_on_signals
 from processing.errors import MocapError
 
 
@@ -101,10 +100,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
                    help="inject a fault (repeatable): delay=S, jitter=S, corrupt=N, drop=N, "
                         "truncate=N, disconnect=N, accept_after=S, reboot=N, occlusion=P, "
                         "noise=MM, seed=K (see simulators/faults.py)")
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
     if args.no_tcp and not args.pty:
         print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
         return 2
@@ -160,14 +158,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
         say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
     if args.tools_out:
         say(f"tool files in {args.tools_out.resolve()}")
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        stop.wait()
+        with stop_on_signals() as stop:
+            stop.wait()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         for s in servers:
             s.stop()
         say("simulator stopped")
