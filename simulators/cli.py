@@ -154,6 +154,8 @@ def simulate_command(argv: list[str] | None = None) -> int:
         f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
     if faults != Faults():
         say(f"faults: {', '.join(f'{k}={v}' for k, v in vars(faults).items() if v)}")
+    say(f"device clock origin: monotonic_ns={int(device.t0 * 1e9)} (frame n at origin + "
+        f"n / {scene.rate_hz * args.speed:g} s)")
     for s in servers:
         say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
     if args.tools_out:

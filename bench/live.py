@@ -1,0 +1,171 @@
+"""Live chain benchmark (issue #5): simulator, daemon, recorder and monitor as separate processes.
+
+1. For each rate (Hz): the simulator serves 7 tools x 4 markers at that rate; a trial is recorded
+   for ``--seconds``; the chain sustains the rate when the trial's workbook holds every frame the
+   tracker produced in it (consecutive device frame numbers, none skipped) and the daemon dropped
+   nothing.
+2. At 400 Hz: latency from the simulator's frame time (the device clock's origin, printed by
+   ``mocaplab simulate``, plus frame / rate, on the shared monotonic clock) to the arrival of the
+   monitor's ``angles.`` message for that frame.
+
+    python bench/live.py [--seconds 60] [--rates 400 1000 1500 2000]
+
+Targets: at least 1,000 Hz sustained for 60 s with no frame missing; at 400 Hz latency p50 under
+2 ms and p99 under 10 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zmq
+
+from acquisition.bus import TOPIC_ANGLES, Subscriber
+from processing.workbook import read_subject_workbook
+
+
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mocaplab", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True, env=os.environ.copy())
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Chain:
+    def __init__(self, rate_hz: float, folder: Path) -> None:
+        self.rate = rate_hz
+        self.procs: list[subprocess.Popen] = []
+        sim = _spawn("simulate", "--preload", "--speed", str(rate_hz / 100.0),
+                     "--listen", "127.0.0.1:0")
+        self.procs.append(sim)
+        self.t0_ns = None
+        for line in sim.stdout:
+            m = re.search(r"monotonic_ns=(\d+)", line)
+            if m:
+                self.t0_ns = int(m.group(1))
+            if line.startswith("serving on"):
+                url = line.split()[-1]
+                break
+        self.bus = f"tcp://127.0.0.1:{_free_port()}"
+        self.control = f"tcp://127.0.0.1:{_free_port()}"
+        self.angles = f"tcp://127.0.0.1:{_free_port()}"
+        daemon = _spawn("acquire", "--tracker", url, "--bus", self.bus, "--control",
+                        self.control, "--journal", str(folder / "journal"))
+        self.procs.append(daemon)
+        daemon.stdout.readline()
+        self.out = folder / "out"
+        rec = _spawn("record", "--out", str(self.out), "--bus", self.bus, "--control",
+                     self.control, "--no-kinematics")
+        self.procs.append(rec)
+        rec.stdout.readline()
+        self.procs.append(_spawn("monitor", "--bus", self.bus, "--publish", self.angles,
+                                 "--no-view"))
+        self.ctx = zmq.Context()
+        time.sleep(1.5)                      # subscriptions settle
+
+    def request(self, payload: dict) -> dict:
+        sock = self.ctx.socket(zmq.REQ)
+        sock.linger = 0
+        sock.connect(self.control)
+        try:
+            sock.send(json.dumps(payload).encode())
+            if not sock.poll(10_000):
+                raise SystemExit("the daemon does not answer")
+            return json.loads(sock.recv())
+        finally:
+            sock.close()
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.ctx.term()
+
+
+def sustain(rate: float, seconds: float) -> bool:
+    with tempfile.TemporaryDirectory() as tmp:
+        chain = Chain(rate, Path(tmp))
+        try:
+            before = chain.request({"cmd": "status"})
+            chain.request({"cmd": "start_trial", "subject": "L1", "trial": "run01"})
+            time.sleep(seconds)
+            stop = chain.request({"cmd": "stop_trial"})
+            after = chain.request({"cmd": "status"})
+            path = chain.out / "L1.xlsx"
+            deadline = time.monotonic() + 120 + seconds
+            while not path.exists() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            time.sleep(1.0)
+            trial = read_subject_workbook(path).trials[0]
+        finally:
+            chain.close()
+    frames = np.asarray(trial.frame)
+    consecutive = bool(np.all(np.diff(frames) == 1))
+    skipped = after["skipped"] - before["skipped"]
+    dropped = after["dropped"]["queue"]
+    ok = consecutive and skipped == 0 and dropped == 0 and stop.get("ok", False)
+    print(f"{rate:6.0f} Hz for {seconds:g} s: {len(frames)} frames in the workbook "
+          f"({len(frames) / seconds:,.0f}/s), consecutive {consecutive}, skipped by the driver "
+          f"{skipped}, dropped by the daemon {dropped}: {'sustained' if ok else 'NOT sustained'}")
+    return ok
+
+
+def latency(rate: float, seconds: float) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        chain = Chain(rate, Path(tmp))
+        sub = Subscriber(chain.angles, (TOPIC_ANGLES,), context=chain.ctx)
+        lat = []
+        try:
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                msg = sub.receive(timeout_s=1.0)
+                now = time.monotonic_ns()
+                if msg is None:
+                    continue
+                frame_time = chain.t0_ns + msg.header["frame"] / rate * 1e9
+                lat.append((now - frame_time) / 1e6)
+        finally:
+            sub.sock.close(linger=0)
+            chain.close()
+    skip = int(rate)  # the first second settles
+    a = np.array(lat[skip:] if len(lat) > skip else lat)
+    print(f"latency at {rate:g} Hz, simulator frame time to monitor angles ({len(a)} frames): "
+          f"p50 {np.percentile(a, 50):.2f} ms, p99 {np.percentile(a, 99):.2f} ms, "
+          f"max {a.max():.2f} ms (targets p50 < 2 ms, p99 < 10 ms)")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--rates", type=float, nargs="+", default=[400, 1000, 1500, 2000])
+    p.add_argument("--latency-seconds", type=float, default=20.0)
+    args = p.parse_args()
+    best = 0.0
+    for r in args.rates:
+        if sustain(r, args.seconds):
+            best = max(best, r)
+    print(f"highest rate sustained with no frame missing: {best:,.0f} Hz (target >= 1,000)")
+    latency(400, args.latency_seconds)
+
+
+if __name__ == "__main__":
+    main()
