@@ -12,7 +12,6 @@ the default) or ``"last"`` (marker 1 in the last byte's low bits).
 
 from __future__ import annotations
 
-import math
 import struct
 from typing import NamedTuple
 
@@ -408,7 +407,3 @@ def encode_tx(reply: TrackingReply, options: int) -> str:
         parts += ["".join(_fmt(v, 7, 100.0) for v in s) for s in strays]
     parts.append(f"{reply.system_status:04X}")
     return "".join(parts)
-
-
-def quaternion_is_finite(q: tuple[float, ...] | None) -> bool:
-    return q is not None and all(math.isfinite(v) for v in q)

@@ -126,7 +126,6 @@ class Device:
         self.ports: dict[int, Port] = {}
         self.next_handle = 1
         self.t0 = self.clock()
-        self.frame_offset = 0
         self.streams.clear()
         self.assigned: set[int] = set()
         if self.settings.preloaded:
