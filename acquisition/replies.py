@@ -165,18 +165,21 @@ def parse_ver(text: str) -> dict[str, str]:
     return out
 
 
-def parse_get(text: str) -> dict[str, str]:
-    """GET lines ``name=value``."""
-    out: dict[str, str] = {}
+def _assignments(text: str, what: str):
+    """``(name, value, offset)`` of each non-empty ``name=value`` line."""
     pos = 0
     for line in text.split("\n"):
         if line:
             if "=" not in line:
-                raise ProtocolError(f"GET line {line[:40]!r} has no '='", offset=pos)
+                raise ProtocolError(f"{what} line {line[:40]!r} has no '='", offset=pos)
             name, value = line.split("=", 1)
-            out[name] = value
+            yield name, value, pos
         pos += len(line) + 1
-    return out
+
+
+def parse_get(text: str) -> dict[str, str]:
+    """GET lines ``name=value``."""
+    return {name: value for name, value, _ in _assignments(text, "GET")}
 
 
 def encode_get(values: dict[str, str]) -> str:
@@ -202,18 +205,12 @@ class ParameterInfo:
 
 def parse_getinfo(text: str) -> dict[str, ParameterInfo]:
     out: dict[str, ParameterInfo] = {}
-    pos = 0
-    for line in text.split("\n"):
-        if line:
-            if "=" not in line:
-                raise ProtocolError(f"GETINFO line {line[:40]!r} has no '='", offset=pos)
-            name, rest = line.split("=", 1)
-            parts = rest.split(";", 6)
-            if len(parts) != 7:
-                raise ProtocolError(f"GETINFO line for {name!r} has {len(parts)} of 7 fields",
-                                    offset=pos)
-            out[name] = ParameterInfo(*parts)
-        pos += len(line) + 1
+    for name, rest, pos in _assignments(text, "GETINFO"):
+        parts = rest.split(";", 6)
+        if len(parts) != 7:
+            raise ProtocolError(f"GETINFO line for {name!r} has {len(parts)} of 7 fields",
+                                offset=pos)
+        out[name] = ParameterInfo(*parts)
     return out
 
 

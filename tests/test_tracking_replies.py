@@ -194,3 +194,11 @@ def test_quaternion_matrix_round_trip():
     assert (q[:, 0] >= 0).all()
     np.testing.assert_allclose(quaternion_to_matrix(2.0 * q), mats, atol=1e-12)  # not normalised
     assert np.isnan(quaternion_to_matrix(np.full(4, np.nan))).all()
+
+
+def test_get_and_getinfo_errors_name_the_line():
+    with pytest.raises(ProtocolError, match="GET line 'broken' has no '='") as err:
+        parse_get("a=1\nbroken")
+    assert err.value.offset == 4
+    with pytest.raises(ProtocolError, match="3 of 7 fields"):
+        parse_getinfo("x=1;Int;RW")
