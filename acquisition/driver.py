@@ -40,6 +40,8 @@ BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200:
 TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64
+# A retried command whose first attempt took effect (its reply lost) meets this answer.
+ALREADY_DONE = {"TSTART": "ERROR0C", "TSTOP": "ERROR0C"}
 STREAM_ID = "mocaplab"
 
 
@@ -176,6 +178,10 @@ class Tracker:
                 text = reply.text
                 if text == "RESET":
                     raise DeviceReset(f"the tracker answered {name} with RESET: it was reset")
+                if attempt and text == ALREADY_DONE.get(name):
+                    # The first attempt took effect and only its reply was lost.
+                    log.warning("%s: the retry found it already done", name)
+                    return AsciiReply(b"OKAY")
                 check_reply(text, f"{name} {params}".strip())
             return reply
         assert last is not None

@@ -90,6 +90,17 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class Pointer:
+    """The digitising pointer: its tool name, its tip in the tool's frame (mm), and the still
+    window a capture is averaged over, refused if the tip moves more than the tolerance."""
+
+    name: str = "Pointer"
+    tip_mm: tuple[float, float, float] = (0.0, -150.0, 0.0)
+    still_s: float = 0.5
+    tolerance_mm: float = 1.0
+
+
+@dataclass(frozen=True)
 class LabConfig:
     """A whole lab: what is measured and how it is processed."""
 
@@ -103,6 +114,7 @@ class LabConfig:
     derivatives: Derivatives = field(default_factory=Derivatives)
     limits: Limits = field(default_factory=Limits)
     anthropometry: Anthropometry = field(default_factory=Anthropometry)
+    pointer: Pointer = field(default_factory=Pointer)
     source: str = "<built-in>"
 
     @property
@@ -232,7 +244,16 @@ def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
         check_convention(convention, "convention")
     except ConfigError as exc:
         raise ConfigError(f"{r.source}: {exc}") from None
-    return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim)
+    p_r = r.sub("pointer")
+    name = p_r.get("name", str, base.pointer.name)
+    if not NAME_RE.match(name):
+        raise p_r.fail("name", f"{name!r} is not a valid tool name")
+    ptr = Pointer(name=name, tip_mm=p_r.vector("tip_mm", base.pointer.tip_mm),
+                  still_s=p_r.positive("still_s", base.pointer.still_s),
+                  tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm))
+    p_r.finish()
+    return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
+                pointer=ptr)
 
 
 def _marker_set(r: _Reader) -> dict[str, Any]:

@@ -47,6 +47,7 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
 
         subject = make_subject("SIM", seed=1, activities=("gait",), duration_s=10.0)
         chosen = subject.record.trials[1]
+        landmarks = subject.record.landmarks
         source = "built-in synthetic gait trial"
     else:
         from processing.workbook import read_subject_workbook
@@ -59,6 +60,7 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
         if wanted not in names:
             raise MocapError(f"{workbook}: no trial {wanted!r} (trials: {', '.join(names)})")
         chosen = record.trials[names.index(wanted)]
+        landmarks = record.landmarks
         source = f"trial {wanted!r} of {workbook}"
     rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
                                                   / max(1, len(chosen.time_s) - 1))))
@@ -70,7 +72,8 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
 
         markers = FaultState(faults).damage_markers(markers)
     try:
-        scene = scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays)
+        scene = scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays,
+                                   landmarks=landmarks)
     except ValueError as exc:
         raise MocapError(f"{source}: {exc}") from None
     return scene, source
@@ -125,8 +128,13 @@ def simulate_command(argv: list[str] | None = None) -> int:
         args.tools_out.mkdir(parents=True, exist_ok=True)
         for name, geom in zip(scene.names, scene.geometry):
             (args.tools_out / f"{name}.rom").write_bytes(make_rom(name, geom))
+    from processing.config import load_config
+
+    pointer = load_config(args.config).pointer
     device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
-                                                   preloaded=args.preload))
+                                                   preloaded=args.preload,
+                                                   pointer_name=pointer.name,
+                                                   pointer_tip_mm=pointer.tip_mm))
     # Everything built so far lives as long as the process: keep it out of the garbage
     # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
     gc.collect()

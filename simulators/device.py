@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from acquisition.codec import Command, encode_ascii_reply, encode_binary_reply, encode_stream
+from acquisition.frame import quaternion_to_matrix
 from acquisition.replies import (PORT_ENABLED, PORT_INITIALIZED, PORT_OCCUPIED, ToolInfo,
                                  encode_get, encode_phinf, encode_phsr, parse_apirev)
 from acquisition.tracking import (DISABLED, KNOWN_OPTIONS, MISSING, VALID,
@@ -82,6 +83,12 @@ class DeviceSettings:
     loop: bool = True
     bit_order: str = "first"
     preloaded: bool = False   # every body's tool already in a port at power-up (wired tools)
+    pointer_name: str = "Pointer"                  # the digitising pointer's tool name
+    pointer_tip_mm: tuple[float, float, float] = (0.0, -150.0, 0.0)
+
+
+POINTER_PLATE = np.array([[0, 0, 0], [60, 0, 0], [0, 40, 0], [60, 40, 0]], dtype=float)
+POINTER_TARGET = "Sim.Pointer.Target"
 
 
 class Device:
@@ -95,6 +102,8 @@ class Device:
         self.rate_hz = scene.rate_hz
         self.streams: dict[str, tuple[Command, int]] = {}
         self._frames = self._native_frames()
+        self.pointer = len(scene.names)       # the pointer's body index, after the scene's
+        self.pointer_target: str | None = None
         self._power_on()
 
     def _native_frames(self) -> list[list[tuple]]:
@@ -131,7 +140,9 @@ class Device:
         if self.settings.preloaded:
             from simulators.tools import make_rom
 
-            for i, (name, geom) in enumerate(zip(self.scene.names, self.scene.geometry)):
+            tools = list(zip(self.scene.names, self.scene.geometry))
+            tools.append((self.settings.pointer_name, POINTER_PLATE))
+            for i, (name, geom) in enumerate(tools):
                 port = Port(self.next_handle)
                 rom = make_rom(name, geom)
                 port.rom[:len(rom)] = rom
@@ -234,6 +245,7 @@ class Device:
             "Features.Tools.Enabled Tools": str(MAX_HANDLES),
             "Info.Status.System Mode": "Tracking" if self.tracking else
             ("Initialized" if self.initialized else "Reset"),
+            POINTER_TARGET: self.pointer_target or "none",
         }
 
     WRITABLE = {"Param.Tracking.Frame Frequency": (1.0, 1000.0),
@@ -270,6 +282,12 @@ class Device:
         name, value = params.split("=", 1)
         if name not in self.parameters():
             raise _Error(E_NO_PARAMETER)
+        if name == POINTER_TARGET:
+            # The simulator's own parameter: the pointer goes to a landmark and holds still there.
+            if value != "none" and value not in self.scene.landmarks:
+                raise _Error(0x36)
+            self.pointer_target = None if value == "none" else value
+            return "OKAY"
         if name not in self.WRITABLE:
             raise _Error(E_READ_ONLY)
         try:
@@ -361,6 +379,8 @@ class Device:
             return port.body
         name = rom_name(rom)
         geom = rom_geometry(rom)
+        if name == self.settings.pointer_name:
+            return self.pointer
         for i, body in enumerate(self.scene.names):
             if body == name and i not in self.assigned and (
                     geom is None or len(geom) == len(self.scene.geometry[i])):
@@ -443,6 +463,9 @@ class Device:
                 tools.append(ToolData(h, DISABLED))
                 continue
             status = port.status
+            if port.body == self.pointer:
+                tools.append(self._pointer_tool(h, status, number, k))
+                continue
             if row is None:
                 n = len(self.scene.geometry[port.body])
                 tools.append(ToolData(h, MISSING, port_status=status, frame_number=number,
@@ -459,6 +482,24 @@ class Device:
                                       None, None, markers, oov))
         strays = row[-1] if row is not None else ()
         return TrackingReply(tuple(tools), 0, strays, (False,) * len(strays), (0,) * len(strays))
+
+    def _pointer_tool(self, handle: int, status: int, number: int, k: int | None) -> ToolData:
+        """The pointer, held with its tip on the requested landmark (aligned with the landmark's
+        body), or out of view when there is no request or that body is not visible."""
+        target = self.scene.landmarks.get(self.pointer_target or "")
+        n = len(POINTER_PLATE)
+        if target is None or k is None or not self.scene.visible(k, target[0]):
+            return ToolData(handle, MISSING, port_status=status, frame_number=number,
+                            tool_info=0x02, marker_info=(0,) * n, markers_mm=(),
+                            markers_out_of_volume=())
+        body, local = target
+        q = self.scene.quaternion[k, body]
+        rot = quaternion_to_matrix(q)
+        tip = rot @ local + self.scene.translation_mm[k, body]
+        origin = tip - rot @ np.asarray(self.settings.pointer_tip_mm, dtype=float)
+        markers = tuple(tuple(v) for v in (POINTER_PLATE @ rot.T + origin).tolist())
+        return ToolData(handle, VALID, tuple(q.tolist()), tuple(origin.tolist()), 0.0, status,
+                        number, 0x00, (3,) * n, None, None, markers, (False,) * n)
 
     def _cmd_bx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)

@@ -56,6 +56,9 @@ class Scene:
     rms_mm: np.ndarray
     markers_mm: tuple[np.ndarray, ...]
     strays_mm: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 3)))
+    landmarks: dict[str, tuple[int, np.ndarray]] = field(default_factory=dict)
+    # digitised landmarks: name -> (carrying body, position in its frame, mm); the pointer
+    # visits them on request
 
     @property
     def n_frames(self) -> int:
@@ -66,7 +69,8 @@ class Scene:
 
 
 def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float,
-                       strays_mm: np.ndarray | None = None) -> Scene:
+                       strays_mm: np.ndarray | None = None,
+                       landmarks: dict[str, tuple[str, np.ndarray]] | None = None) -> Scene:
     """A scene from recorded markers ``(n, k, 3)`` in ``config.marker_names`` order, and
     optionally markers of no body ``(n, s, 3)``, replayed as strays."""
     names = config.marker_names
@@ -103,5 +107,8 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
             rms[fr, b_i] = e
     strays = np.empty((n, 0, 3)) if strays_mm is None else np.array(strays_mm, dtype=float)
     strays[missing_mask(strays)] = np.nan
-    return Scene(tuple(b.name for b in config.bodies), float(rate_hz), tuple(geoms), quat, trans,
-                 rms, tuple(per_body), strays)
+    names = tuple(b.name for b in config.bodies)
+    marks = {name: (names.index(body), np.asarray(xyz, dtype=float))
+             for name, (body, xyz) in (landmarks or {}).items() if body in names}
+    return Scene(names, float(rate_hz), tuple(geoms), quat, trans, rms, tuple(per_body), strays,
+                 marks)

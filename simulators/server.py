@@ -1,8 +1,9 @@
 """The simulator's servers: TCP (default 127.0.0.1:8765) and a serial pseudo-terminal.
 
-One controlling client at a time: a second TCP client is told ``ERROR39`` (permission denied,
-as a monitor connection is) to every command, and the first client's leaving resets the device to
-its power-up state, ready for the next. Each client has its own thread; the device is shared
+One controlling client at a time: a second TCP client may read (APIREV, VER, GET, GETINFO) and set
+the simulator's ``Sim.*`` parameters, as a monitor connection would, and is told ``ERROR39``
+(permission denied) to anything else; the first client's leaving resets the device to its power-up
+state, ready for the next. Each client has its own thread; the device is shared
 under a lock. Streamed replies (STREAM) are pushed at every frame.
 """
 
@@ -17,7 +18,7 @@ import time
 import tty
 from collections.abc import Callable
 
-from acquisition.codec import CommandDecoder, encode_ascii_reply
+from acquisition.codec import Command, CommandDecoder, encode_ascii_reply
 from simulators.device import Device
 from simulators.faults import Faults, FaultState
 from simulators.session import Session
@@ -186,6 +187,7 @@ class TcpServer:
                 return True
 
         first = b""
+        patience = 0.5
         try:
             if not controls:
                 decoder = CommandDecoder()
@@ -195,19 +197,38 @@ class TcpServer:
                         if not data:
                             return
                         # A controller that has just left is noticed within a poll period:
-                        # give it that long before refusing a client that reconnects quickly.
-                        if self.served.claim(who) or (self.served.wait_idle(0.5)
+                        # give it that long, once, before treating this client as a monitor.
+                        grace, patience = patience, 0.0
+                        if self.served.claim(who) or (grace and self.served.wait_idle(grace)
                                                       and self.served.claim(who)):
                             self.served.announce(f"client {peer[0]}:{peer[1]} now controls "
                                                  f"the device")
                             first = data
                             break
-                        write(REFUSAL * len(decoder.feed(data)))
+                        write(self._monitor_replies(decoder.feed(data)))
             _serve_stream(self.served, read, write, wait, self._stop, who, first)
         finally:
             conn.close()
             self.served.release(who)
             self.served.announce(f"client {peer[0]}:{peer[1]} left")
+
+    MONITOR_COMMANDS = ("APIREV", "VER", "GET", "GETINFO")
+
+    def _monitor_replies(self, items) -> bytes:
+        """What a client that does not control the device may do, as on a Vega's monitor
+        connection: read (APIREV, VER, GET, GETINFO) and set the simulator's own ``Sim.*``
+        parameters (the pointer's target, say); anything else is refused with ERROR39."""
+        out = bytearray()
+        for cmd in items:
+            allowed = isinstance(cmd, Command) and (
+                cmd.name in self.MONITOR_COMMANDS
+                or (cmd.name == "SET" and cmd.params.startswith("Sim.")))
+            if allowed:
+                with self.served.lock:
+                    out += self.served.device.handle(cmd)
+            else:
+                out += REFUSAL
+        return bytes(out)
 
     def stop(self) -> None:
         self._stop.set()

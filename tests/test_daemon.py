@@ -97,7 +97,7 @@ def test_acquire_command_as_separate_processes(tmp_path):
         sub = Subscriber(bus, (TOPIC_FRAME,))
         try:
             msg = sub.receive(timeout_s=10)
-            assert msg is not None and len(msg.frame.bodies) == 7
+            assert msg is not None and len(msg.frame.bodies) == 8   # 7 bodies and the pointer
         finally:
             sub.close()
         daemon.send_signal(signal.SIGTERM)

@@ -321,10 +321,11 @@ def test_tools_already_in_ports_are_used_and_named(scene):
                       sleep=clock.sleep)
     tracker.connect()
     tracker.load_tools()
-    assert [s.name for s in tracker.slots.values()] == list(scene.names)   # part numbers
+    # named by their part numbers; the simulator's pointer tool comes last
+    assert [s.name for s in tracker.slots.values()] == list(scene.names) + ["Pointer"]
     tracker.start()
     frame = tracker.read_frame()
-    assert {b.name for b in frame.bodies} == set(scene.names)
+    assert {b.name for b in frame.bodies} == set(scene.names) | {"Pointer"}
 
 
 def test_silence_times_out_after_retries(scene):
@@ -376,7 +377,7 @@ def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
     server = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
                        0).start()
     host, port = server.address
-    serials = {f"{0x4D4C0000 + i + 1:08X}": f"body{i}" for i in range(len(scene.names))}
+    serials = {f"{0x4D4C0000 + i + 1:08X}": f"body{i}" for i in range(len(scene.names) + 1)}
     try:
         tracker = Tracker.open(f"socket://{host}:{port}",
                                TrackerSettings(serials=serials, break_reply_s=0.2, timeout_s=2.0,
@@ -384,7 +385,7 @@ def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
         tracker.connect()
         tracker.load_tools()
         assert [s.name for s in tracker.slots.values()] == [f"body{i}" for i in
-                                                            range(len(scene.names))]
+                                                            range(len(scene.names) + 1)]
         tracker.start()
         assert len(list(tracker.frames(3))) == 3
         tracker.close()
@@ -449,3 +450,59 @@ def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
             assert strays.shape == (0, 3)
         else:
             np.testing.assert_allclose(strays, [[100.0, 200.0, -2000.0]], atol=1e-3)
+
+
+def test_pointer_visits_a_landmark_on_request():
+    """The simulator's pointer holds its tip on a landmark asked for with SET Sim.Pointer.Target."""
+    from scipy.spatial.transform import Rotation
+
+    from processing.config import default_config
+    from simulators.cli import build_scene
+    from simulators.device import DeviceSettings
+
+    scene = build_scene(None, None, None, None)[0]      # the built-in subject has landmarks
+    tip = default_config().pointer.tip_mm
+    clock = FakeClock()
+    device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True))
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
+                      sleep=clock.sleep)
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    assert tracker.read_frame().body("Pointer").status == "missing"   # nobody asked yet
+    name = "VRLKnee"
+    body_index, local = scene.landmarks[name]
+    tracker.text("SET", f"Sim.Pointer.Target={name}")
+    for _ in range(5):
+        frame = tracker.read_frame()
+        k = frame.frame_number % scene.n_frames
+        if not scene.visible(k, body_index):
+            continue
+        p = frame.body("Pointer")
+        assert p.visible
+        tip_world = p.rotation @ np.array(tip) + p.translation_mm
+        q0, qx, qy, qz = scene.quaternion[k, body_index]
+        expected = Rotation.from_quat([qx, qy, qz, q0]).apply(local) + scene.translation_mm[
+            k, body_index]
+        np.testing.assert_allclose(tip_world, expected, atol=1e-3)
+    with pytest.raises(DeviceError) as err:
+        tracker.text("SET", "Sim.Pointer.Target=NoSuchLandmark")
+    assert err.value.code == 0x36
+
+
+def test_retried_tstart_whose_reply_was_lost(scene, roms):
+    state = {"drop_next_okay": False}
+
+    def lose_tstart_reply(answer: bytes) -> list[bytes]:
+        if state["drop_next_okay"]:
+            state["drop_next_okay"] = False
+            return []                              # the device did it; the reply is lost
+        return [answer]
+
+    tracker, device, clock = loop_tracker(scene, roms, split=lose_tstart_reply, timeout_s=0.05)
+    tracker.connect()
+    tracker.load_tools()
+    state["drop_next_okay"] = True
+    tracker.start()                                # retried, meets ERROR0C, which means done
+    assert device.tracking and tracker.stats.timeouts == 1
+    assert tracker.read_frame().frame_number >= 0

@@ -78,3 +78,17 @@ def test_client_vanishing_mid_reply(server):
     s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
     s.close()                              # reset mid-stream
     still_serving(server)
+
+
+def test_a_second_client_may_read_and_move_the_pointer(server):
+    with socket.create_connection(server.address, timeout=2) as first:
+        assert talk(first, encode_command("INIT")) == [AsciiReply(b"OKAY")]
+        with socket.create_connection(server.address, timeout=2) as second:
+            assert talk(second, encode_command("APIREV")) == [AsciiReply(b"G.003.004")]
+            assert talk(second, encode_command("SET", "Sim.Pointer.Target=VRASIS")) == [
+                AsciiReply(b"OKAY")]
+            assert talk(second, encode_command("INIT")) == [AsciiReply(b"ERROR39")]
+            assert talk(second, encode_command("SET", "Param.System Beeper=0")) == [
+                AsciiReply(b"ERROR39")]
+        (reply,) = talk(first, encode_command("GET", "Sim.Pointer.Target"))
+        assert reply.text == "Sim.Pointer.Target=VRASIS"
