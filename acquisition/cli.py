@@ -261,3 +261,65 @@ def monitor_command(argv: list[str] | None = None) -> int:
     finally:
         monitor.close()
     return 0
+
+
+def digitize_command(argv: list[str] | None = None) -> int:
+    """Digitise a landmark with the pointer (through the running daemon)."""
+    p = argparse.ArgumentParser(prog="mocaplab digitize", description=(
+        "Ask the acquisition daemon to capture a landmark: hold the pointer's tip on it, still; "
+        "the tip is averaged over the lab's still window, stored in the carrying body's frame in "
+        "the subject workbook's landmarks sheet (by the recorder) and reported as a virtual "
+        "marker in every frame from then on."))
+    p.add_argument("--subject", required=True)
+    p.add_argument("--landmark", required=True, metavar="NAME")
+    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT")
+    p.add_argument("--simulator", metavar="tcp://HOST:PORT",
+                   help="first move the simulator's pointer onto the landmark (no hardware)")
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
+    import zmq
+
+    from acquisition.codec import ReplyDecoder, encode_command
+    from acquisition.transport import open_transport
+
+    if args.simulator:
+        try:
+            link = open_transport(args.simulator)
+            try:
+                link.write(encode_command("SET", f"Sim.Pointer.Target={args.landmark}"))
+                decoder, items, deadline = ReplyDecoder(), [], time.monotonic() + 5
+                while not items and time.monotonic() < deadline:
+                    items = decoder.feed(link.read(0.2))
+            finally:
+                link.close()
+        except MocapError as exc:
+            print(f"mocaplab digitize: {exc}", file=sys.stderr)
+            return 1
+        answer = getattr(items[0], "text", "") if items else "no answer"
+        if answer != "OKAY":
+            print(f"mocaplab digitize: the simulator refused to move its pointer ({answer})",
+                  file=sys.stderr)
+            return 1
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.REQ)
+    sock.linger = 0
+    try:
+        sock.connect(args.control)
+        sock.send(json.dumps({"cmd": "digitize", "subject": args.subject,
+                              "landmark": args.landmark}).encode())
+        if not sock.poll(15_000):
+            print(f"mocaplab digitize: no answer from the daemon at {args.control}",
+                  file=sys.stderr)
+            return 1
+        answer = json.loads(sock.recv())
+    finally:
+        sock.close()
+        ctx.term()
+    if not answer.get("ok"):
+        print(f"mocaplab digitize: {answer.get('error')}", file=sys.stderr)
+        return 1
+    x, y, z = answer["xyz_mm"]
+    print(f"{args.landmark} of {args.subject}: ({x:.2f}, {y:.2f}, {z:.2f}) mm in the frame of "
+          f"{answer['body']}, {answer['frames']} frames, spread {answer['spread_mm']:.3f} mm")
+    return 0

@@ -19,8 +19,10 @@ import queue
 import shutil
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 import zmq
 
@@ -30,6 +32,7 @@ from acquisition.control import (RequestError, TrialState, error_reply, parse_re
 from acquisition.driver import Tracker
 from acquisition.errors import BusError, MocapError
 from acquisition.journal import JournalWriter
+from processing.config import LabConfig, default_config
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +47,7 @@ class DaemonSettings:
     queue_frames: int = 100_000
     status_period_s: float = 1.0
     min_free_mb: float = 100.0           # refuse new trials below this much free disk
-    extra: dict = field(default_factory=dict)
+    config: LabConfig | None = None      # the lab (pointer, landmarks' bodies); default lab if None
 
 
 class Daemon:
@@ -68,6 +71,8 @@ class Daemon:
         self._threads: list[threading.Thread] = []
         self._ready = threading.Event()
         self._closed = False
+        self.config = self.settings.config or default_config()
+        self.recent: collections.deque = collections.deque(maxlen=8192)  # for digitisation
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -163,6 +168,7 @@ class Daemon:
             if frame is not None:
                 self.counters["frames"] += 1
                 self.last_frame = frame.frame_number
+                self.recent.append(frame)
                 current = self.trials.current
                 if current is not None and current.first_frame is None:
                     current.first_frame = frame.frame_number
@@ -252,4 +258,48 @@ class Daemon:
         if cmd == "shutdown":
             self.stopping.set()
             return reply(stopping=True)
-        raise RequestError(f"{cmd!r} is not available yet in this daemon")
+        if cmd == "digitize":
+            return self._digitize(req)
+        raise RequestError(f"{cmd!r} is not a daemon command")
+
+    def _digitize(self, req: dict) -> bytes:
+        """Capture a landmark: the pointer's tip in its carrying body's frame, averaged over the
+        still window, refused if it moved more than the tolerance relative to that body."""
+        from acquisition.control import check_subject
+
+        subject = check_subject(req.get("subject"))
+        landmark = req.get("landmark")
+        carrier = self.config.virtual_markers.get(landmark) if isinstance(landmark, str) else None
+        if carrier is None:
+            raise RequestError(f"{landmark!r} is not a virtual marker of lab "
+                               f"{self.config.name!r}")
+        ptr = self.config.pointer
+        t_start = time.monotonic_ns()
+        self.stopping.wait(ptr.still_s)
+        window = [f for f in list(self.recent) if f.t_host_ns >= t_start]
+        local = []
+        for f in window:
+            try:
+                p, c = f.body(ptr.name), f.body(carrier)
+            except KeyError:
+                continue
+            if p.visible and c.visible:
+                tip = p.rotation @ np.asarray(ptr.tip_mm) + p.translation_mm
+                local.append(c.rotation.T @ (tip - c.translation_mm))
+        if len(local) < 3:
+            raise RequestError(f"the pointer ({ptr.name}) and {carrier} were not both visible "
+                               f"during the {ptr.still_s:g} s window")
+        pts = np.array(local)
+        spread = float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
+        if spread > ptr.tolerance_mm:
+            raise RequestError(f"the pointer moved {spread:.2f} mm relative to {carrier} during "
+                               f"the capture (tolerance {ptr.tolerance_mm:g} mm); hold it still")
+        xyz = pts.mean(axis=0)
+        landmarks = dict(self.tracker.settings.landmarks)
+        landmarks[landmark] = (carrier, tuple(xyz.tolist()))
+        self.tracker.settings.landmarks = landmarks          # reported in every frame from now
+        self.events.append({"event": "landmark", "subject": subject, "landmark": landmark,
+                            "body": carrier, "xyz_mm": xyz.tolist(), "frames": len(pts),
+                            "spread_mm": spread})
+        return reply(landmark=landmark, body=carrier, xyz_mm=xyz.tolist(), frames=len(pts),
+                     spread_mm=spread)

@@ -142,7 +142,23 @@ class Recorder:
         elif event == "trial_stop" and self.trial is not None:
             trial, self.trial = self.trial, None
             return self.finish(trial, int(msg.header["frame_seq"]))
+        elif event == "landmark":
+            return self.save_landmark(msg.header)
         return None
+
+    def save_landmark(self, event: dict) -> Path:
+        """A digitised landmark into the subject workbook's ``landmarks`` sheet (atomically)."""
+        from processing.xlsx import write_subject_workbook
+
+        subject = check_subject_id(event.get("subject"), where="landmark event")
+        path = self.out_dir / f"{subject}.xlsx"
+        placeholder = OpenTrial(subject, str(event.get("landmark")), 0, None, time.time_ns())
+        record = self._record(path, placeholder)
+        record.landmarks[str(event["landmark"])] = (str(event["body"]),
+                                                     np.asarray(event["xyz_mm"], dtype=float))
+        write_subject_workbook(path, record)
+        log.info("landmark %s of %s saved in %s", event["landmark"], subject, path)
+        return path
 
     def _fill_from_journal(self, trial: OpenTrial, last_seq: int) -> None:
         missing = set(range(trial.after_seq + 1, last_seq + 1)) - set(trial.frames)
@@ -188,7 +204,8 @@ class Recorder:
     def _record(self, path: Path, trial: OpenTrial) -> SubjectRecord:
         if path.exists():
             try:
-                return read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb)
+                return read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb,
+                                             allow_no_trials=True)
             except MocapError as exc:
                 raise MocapError(f"{path}: cannot add trial {trial.name!r}: {exc}") from None
         return SubjectRecord(trial.subject, info={"id": trial.subject},

@@ -231,9 +231,12 @@ def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.
     return out
 
 
-def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0) -> SubjectRecord:
+def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
+                          allow_no_trials: bool = False) -> SubjectRecord:
     """Read a subject workbook. Trials that cannot be read are listed in ``trial_errors``; a problem
-    with the workbook as a whole raises :class:`WorkbookError`."""
+    with the workbook as a whole raises :class:`WorkbookError`, and so does a workbook without any
+    trial sheet unless ``allow_no_trials`` (the recorder's, between digitisation and the first
+    trial)."""
     path = Path(path)
     check_size(path, max_mb=max_mb)
     wb = _open(path)
@@ -265,7 +268,7 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0) -> Subject
             record.trials.append(parse_trial(sheet, _rows(wb, sheet, path), path=str(path)))
         except TrialError as exc:
             record.trial_errors.append((sheet, str(exc)))
-    if not record.trials and not record.trial_errors:
+    if not record.trials and not record.trial_errors and not allow_no_trials:
         raise WorkbookError("workbook holds no trial sheet", path=str(path))
     return record
 

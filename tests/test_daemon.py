@@ -133,3 +133,35 @@ def test_a_subscriber_reading_one_message_a_second_slows_nothing(daemon):
         assert daemon.counters["dropped_queue"] == 0
     finally:
         slow.close()
+
+
+def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from acquisition.cli import digitize_command
+
+    sim = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",
+                            "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
+    daemon = None
+    try:
+        url = next(line.split()[-1] for line in sim.stdout if line.startswith("serving on"))
+        daemon = subprocess.Popen([sys.executable, "-m", "mocaplab", "acquire", "--tracker", url,
+                                   "--bus", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
+                                   "--journal", str(tmp_path / "j")],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        words = daemon.stdout.readline().split()
+        control = words[3].rstrip(",")
+        time.sleep(1.0)
+        assert digitize_command(["--subject", "S01", "--landmark", "VRASIS", "--control",
+                                 control, "--simulator", url]) == 0
+        out = capsys.readouterr().out
+        assert "VRASIS of S01" in out and "in the frame of Pelvis" in out
+        assert digitize_command(["--subject", "../x", "--landmark", "VRASIS", "--control",
+                                 control]) == 1
+        assert "not a valid subject id" in capsys.readouterr().err
+    finally:
+        for proc in (daemon, sim):
+            if proc is not None:
+                proc.terminate()
+                proc.wait(timeout=20)

@@ -114,3 +114,38 @@ def test_recorder_killed_mid_trial_rebuilds_from_the_journal(daemon, tmp_path):
     trial = [t for t in read_subject_workbook(tmp_path / "out" / "S09.xlsx").trials
              if t.name == "gait01"][0]
     assert list(trial.frame) == [f.frame_number for f in expected]
+
+
+def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_path):
+    device = daemon.tracker.transport.peer.device
+    scene = device.scene
+    name = "VRMKnee"
+    body_index, local = scene.landmarks[name]
+    rec = Recorder(daemon.publisher.endpoint, tmp_path / "out", default_config(),
+                   context=daemon.context, kinematics=False)
+    stop = threading.Event()
+    t = threading.Thread(target=rec.run, args=(stop,))
+    t.start()
+    try:
+        time.sleep(0.5)
+        r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
+        assert not r["ok"] and "not both visible" in r["error"]     # the pointer is away
+        device.pointer_target = name                                # the operator points
+        r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
+        assert r["ok"] and r["body"] == scene.names[body_index]
+        np.testing.assert_allclose(r["xyz_mm"], local, atol=1e-2)
+        deadline = time.monotonic() + 10
+        while not (tmp_path / "out" / "S10.xlsx").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        bad = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": "Nowhere"})
+        assert not bad["ok"] and "not a virtual marker" in bad["error"]
+    finally:
+        stop.set()
+        t.join(timeout=30)
+        rec.subscriber.sock.close(linger=0)
+    book = read_subject_workbook(tmp_path / "out" / "S10.xlsx", allow_no_trials=True)
+    body, xyz = book.landmarks[name]
+    assert body == scene.names[body_index]
+    np.testing.assert_allclose(xyz, local, atol=1e-2)
+    frame = daemon.recent[-1]
+    assert name in frame.virtual_mm                  # reported in every frame from then on
