@@ -144,11 +144,14 @@ class Daemon:
             except queue.Full:
                 self.counters["dropped_queue"] += 1
 
-    def _emit(self, parts: list[bytes]) -> None:
-        """Journal, then publish: nothing published is missing from the journal."""
+    def _emit(self, parts: list[bytes], *, flush: bool = False) -> None:
+        """Journal (and with ``flush`` write it to disk), then publish: nothing published is
+        missing from the journal."""
         assert self.journal is not None and self.publisher is not None
         try:
             self.journal.append(parts)
+            if flush:
+                self.journal.flush()
         except OSError as exc:
             self.counters["journal_errors"] += 1
             self.trials.refusing = f"cannot write the journal {self.journal_path}: {exc}"
@@ -188,16 +191,8 @@ class Daemon:
         while self.events:
             event = {**self.events.popleft(), "frame_seq": pub.seq[TOPIC_FRAME],
                      "journal": str(self.journal_path)}
-            parts = encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event)
-            assert self.journal is not None
-            try:
-                self.journal.append(parts)
-                self.journal.flush()  # a trial's frames are on disk before anyone hears of it
-            except OSError as exc:
-                self.counters["journal_errors"] += 1
-                self.trials.refusing = f"cannot write the journal {self.journal_path}: {exc}"
-                log.error("%s", self.trials.refusing)
-            pub.send(parts)
+            # flushed: a trial's frames are on disk before anyone hears of its end
+            self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event), flush=True)
 
     def status(self) -> dict:
         st = self.tracker.stats

@@ -12,19 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from acquisition.frame import matrix_to_quaternion
 from processing.config import LabConfig
 from processing.preprocess import BodyIndex, missing_mask, reference_geometry
 from processing.rigid import rigid_fit
 
 MIN_MARKERS = 3
-
-
-def _quaternions(rot: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    xyzw = Rotation.from_matrix(rot).as_quat()
-    q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
-    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -102,7 +95,7 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
             fr = frames[inverse.ravel() == p]
             cols = np.flatnonzero(pattern)
             r, t, e = rigid_fit(geom[cols], pts[fr][:, cols])
-            quat[fr, b_i] = _quaternions(r)
+            quat[fr, b_i] = matrix_to_quaternion(r)
             trans[fr, b_i] = t
             rms[fr, b_i] = e
     strays = np.empty((n, 0, 3)) if strays_mm is None else np.array(strays_mm, dtype=float)
