@@ -18,7 +18,7 @@ import numpy as np
 
 from acquisition.bus import (TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received,
                              Subscriber)
-from acquisition.frame import Frame
+from acquisition.frame import Frame, lab_markers
 from processing.config import COMPONENTS, LabConfig
 from processing.kinematics import joint_angles_cm
 from processing.pipeline import Layout
@@ -29,7 +29,6 @@ class Monitor:
                  context=None) -> None:
         self.config = config
         self.layout = Layout.from_config(config)
-        self._col = {m: i for i, m in enumerate(self.layout.names)}
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context)
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
         self.last: tuple[Frame, np.ndarray] | None = None
@@ -37,25 +36,10 @@ class Monitor:
         self.arrivals: deque[float] = deque(maxlen=200)
         self.warnings: deque[str] = deque(maxlen=5)
 
-    def markers(self, frame: Frame) -> np.ndarray:
-        """The frame's markers ``(1, k, 3)`` in the lab's marker order, NaN where not seen."""
-        out = np.full((1, len(self.layout.names), 3), np.nan)
-        for body in frame.bodies:
-            try:
-                spec = self.config.body(body.name)
-            except KeyError:
-                continue
-            for m, xyz in zip(spec.markers, body.markers_mm):
-                out[0, self._col[m]] = xyz
-        for v, xyz in frame.virtual_mm.items():
-            if v in self._col:
-                out[0, self._col[v]] = xyz
-        return out
-
     def angles(self, frame: Frame) -> np.ndarray:
         """Joint angles ``(joints, 3)`` in degrees of one frame."""
-        cm = joint_angles_cm(self.markers(frame), self.layout.bodies, self.layout.joints,
-                             convention=self.config.convention)
+        cm = joint_angles_cm(lab_markers([frame], self.config), self.layout.bodies,
+                             self.layout.joints, convention=self.config.convention)
         return cm[:, :, 0]
 
     def handle(self, msg: Received) -> np.ndarray | None:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
-from acquisition.frame import Frame
+from acquisition.frame import Frame, lab_markers
 from acquisition.journal import read_journal
 from processing.config import LabConfig
 from processing.errors import MocapError
@@ -43,20 +43,7 @@ def trial_from_frames(name: str, frames: list[Frame], config: LabConfig) -> Tria
     ``frame`` holds the device's frame numbers; ``time_s`` runs from the first frame on the device
     clock, bridged by the host clock where the device clock restarted (a reboot mid-trial).
     """
-    names = config.marker_names
-    markers = np.full((len(frames), len(names), 3), np.nan)
-    col = {m: i for i, m in enumerate(names)}
-    for k, f in enumerate(frames):
-        for body in f.bodies:
-            try:
-                spec = config.body(body.name)
-            except KeyError:
-                continue
-            for m, xyz in zip(spec.markers, body.markers_mm):
-                markers[k, col[m]] = xyz
-        for v, xyz in f.virtual_mm.items():
-            if v in col:
-                markers[k, col[v]] = xyz
+    markers = lab_markers(frames, config)
     times = []
     offset = -frames[0].t_device_s
     for k, f in enumerate(frames):
@@ -66,7 +53,7 @@ def trial_from_frames(name: str, frames: list[Frame], config: LabConfig) -> Tria
             t = f.t_device_s + offset
         times.append(t)
     return Trial(name, np.array([f.frame_number for f in frames], dtype=np.int64),
-                 np.array(times), names, markers)
+                 np.array(times), config.marker_names, markers)
 
 
 class Recorder:
