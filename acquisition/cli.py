@@ -301,20 +301,16 @@ def digitize_command(argv: list[str] | None = None) -> int:
             print(f"mocaplab digitize: the simulator refused to move its pointer ({answer})",
                   file=sys.stderr)
             return 1
+    from acquisition.control import request
+
     ctx = zmq.Context()
-    sock = ctx.socket(zmq.REQ)
-    sock.linger = 0
     try:
-        sock.connect(args.control)
-        sock.send(json.dumps({"cmd": "digitize", "subject": args.subject,
-                              "landmark": args.landmark}).encode())
-        if not sock.poll(15_000):
-            print(f"mocaplab digitize: no answer from the daemon at {args.control}",
-                  file=sys.stderr)
-            return 1
-        answer = json.loads(sock.recv())
+        answer = request(ctx, args.control, {"cmd": "digitize", "subject": args.subject,
+                                             "landmark": args.landmark}, timeout_s=15.0)
+    except MocapError as exc:
+        print(f"mocaplab digitize: {exc}", file=sys.stderr)
+        return 1
     finally:
-        sock.close()
         ctx.term()
     if not answer.get("ok"):
         print(f"mocaplab digitize: {answer.get('error')}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""The daemon's control protocol (request/reply, JSON) and its trial state, without any I/O.
+"""The daemon's control protocol (request/reply, JSON), its trial state, and the client call.
 
 A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
 ``{"ok": false, "error": "..."}`` naming what was wrong. Commands:
@@ -105,3 +105,26 @@ def stop_trial(state: TrialState) -> Trial:
     trial, state.current = state.current, None
     state.done.append(trial)
     return trial
+
+
+def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0) -> dict:
+    """Send one request to a daemon's control socket and return its decoded reply.
+
+    ``context`` is a ``zmq.Context``. Raises :class:`~acquisition.errors.TransportTimeout` when
+    no reply comes within ``timeout_s``.
+    """
+    import zmq
+
+    from acquisition.errors import TransportTimeout
+
+    sock = context.socket(zmq.REQ)
+    sock.linger = 0
+    try:
+        sock.connect(endpoint)
+        sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
+        if not sock.poll(int(timeout_s * 1000)):
+            raise TransportTimeout(f"no reply from the daemon at {endpoint} within "
+                                   f"{timeout_s:g} s")
+        return json.loads(sock.recv())
+    finally:
+        sock.close()

@@ -78,21 +78,15 @@ class Recorder:
     def resume(self, control: str, timeout_s: float = 5.0) -> bool:
         """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
         (its start event and every frame after it). Returns whether a trial was resumed."""
-        import json
+        from acquisition.control import request
+        from acquisition.errors import TransportTimeout
 
-        import zmq
-
-        sock = self.subscriber.context.socket(zmq.REQ)
-        sock.linger = 0
         try:
-            sock.connect(control)
-            sock.send(b'{"cmd": "status"}')
-            if not sock.poll(int(timeout_s * 1000)):
-                log.error("the daemon at %s did not answer; nothing to resume", control)
-                return False
-            status = json.loads(sock.recv())
-        finally:
-            sock.close()
+            status = request(self.subscriber.context, control, {"cmd": "status"},
+                             timeout_s=timeout_s)
+        except TransportTimeout as exc:
+            log.error("%s; nothing to resume", exc)
+            return False
         current, journal = status.get("trial"), status.get("journal")
         if not current or not journal:
             return False

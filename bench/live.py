@@ -17,7 +17,6 @@ Targets: at least 1,000 Hz sustained for 60 s with no frame missing; at 400 Hz l
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import subprocess
@@ -30,6 +29,7 @@ import numpy as np
 import zmq
 
 from acquisition.bus import TOPIC_ANGLES, Subscriber
+from acquisition.control import request
 from processing.workbook import read_subject_workbook
 
 
@@ -79,16 +79,7 @@ class Chain:
         time.sleep(1.5)                      # subscriptions settle
 
     def request(self, payload: dict) -> dict:
-        sock = self.ctx.socket(zmq.REQ)
-        sock.linger = 0
-        sock.connect(self.control)
-        try:
-            sock.send(json.dumps(payload).encode())
-            if not sock.poll(10_000):
-                raise SystemExit("the daemon does not answer")
-            return json.loads(sock.recv())
-        finally:
-            sock.close()
+        return request(self.ctx, self.control, payload, timeout_s=10.0)
 
     def close(self) -> None:
         for p in reversed(self.procs):

@@ -21,16 +21,6 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
 
 def control_request(daemon, payload) -> dict:
     """One request to a running daemon's control socket, and its decoded reply."""
-    import json
+    from acquisition.control import request
 
-    import zmq
-
-    sock = daemon.context.socket(zmq.REQ)
-    sock.linger = 0
-    sock.connect(daemon.control_endpoint)
-    try:
-        sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
-        assert sock.poll(5000), "no reply from the control socket"
-        return json.loads(sock.recv())
-    finally:
-        sock.close()
+    return request(daemon.context, daemon.control_endpoint, payload)
