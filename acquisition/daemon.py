@@ -27,8 +27,8 @@ import numpy as np
 import zmq
 
 from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
-from acquisition.control import (RequestError, TrialState, error_reply, parse_request, reply,
-                                 start_trial, stop_trial)
+from acquisition.control import (RequestError, TrialState, check_subject, error_reply,
+                                 parse_request, reply, start_trial, stop_trial)
 from acquisition.driver import Tracker
 from acquisition.errors import BusError, MocapError
 from acquisition.journal import JournalWriter
@@ -260,8 +260,6 @@ class Daemon:
     def _digitize(self, req: dict) -> bytes:
         """Capture a landmark: the pointer's tip in its carrying body's frame, averaged over the
         still window, refused if it moved more than the tolerance relative to that body."""
-        from acquisition.control import check_subject
-
         subject = check_subject(req.get("subject"))
         landmark = req.get("landmark")
         carrier = self.config.virtual_markers.get(landmark) if isinstance(landmark, str) else None
