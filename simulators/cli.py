@@ -34,12 +34,31 @@ def _positive(value: str) -> float:
     return v
 
 
+def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, source: str):
+    """The scene of one recorded trial; marker faults (extra occlusion and noise) are applied
+    before the tool poses are fitted."""
+    from simulators.scene import scene_from_markers
+
+    rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
+                                                  / max(1, len(chosen.time_s) - 1))))
+    markers = chosen.select(config.marker_names)
+    extra = tuple(m for m in chosen.marker_names if m not in config.marker_names)
+    strays = chosen.select(extra) if extra else None
+    if faults is not None and (faults.noise or faults.occlusion):
+        from simulators.faults import FaultState
+
+        markers = FaultState(faults).damage_markers(markers)
+    try:
+        return scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays,
+                                  landmarks=landmarks)
+    except ValueError as exc:
+        raise MocapError(f"{source}: {exc}") from None
+
+
 def build_scene(workbook: Path | None, trial: str | None, config_path: Path | None,
                 rate_hz: float | None, faults=None):
-    """The scene to replay: a workbook's trial, or a built-in synthetic gait trial; marker
-    faults (extra occlusion and noise) are applied before the tool poses are fitted."""
+    """The scene to replay: a workbook's trial, or a built-in synthetic gait trial."""
     from processing.config import load_config
-    from simulators.scene import scene_from_markers
 
     config = load_config(config_path)
     if workbook is None:
@@ -62,21 +81,36 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
         chosen = record.trials[names.index(wanted)]
         landmarks = record.landmarks
         source = f"trial {wanted!r} of {workbook}"
-    rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
-                                                  / max(1, len(chosen.time_s) - 1))))
-    markers = chosen.select(config.marker_names)
-    extra = tuple(m for m in chosen.marker_names if m not in config.marker_names)
-    strays = chosen.select(extra) if extra else None
-    if faults is not None and (faults.noise or faults.occlusion):
-        from simulators.faults import FaultState
+    return _trial_scene(chosen, landmarks, config, rate_hz, faults, source), source
 
-        markers = FaultState(faults).damage_markers(markers)
-    try:
-        scene = scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays,
-                                   landmarks=landmarks)
-    except ValueError as exc:
-        raise MocapError(f"{source}: {exc}") from None
-    return scene, source
+
+def build_library(folder: Path, config_path: Path | None, rate_hz: float | None, faults=None,
+                  warn=None) -> dict:
+    """Every trial of every subject workbook in ``folder``, as scenes named
+    ``"<subject>/<trial>"`` (subjects in file order, trials in sheet order). A subject that cannot
+    be read is passed over with a warning (``warn(text)``), as the batch does."""
+    from processing.batch import discover, read_job
+    from processing.config import load_config
+
+    config = load_config(config_path)
+    if not folder.is_dir():
+        raise MocapError(f"{folder}: not a folder of subject workbooks")
+    library = {}
+    for job in discover(folder):
+        if job.kind != "workbook":
+            continue
+        try:
+            record = read_job(job, config)
+            for t in record.trials:
+                library[f"{record.subject_id}/{t.name}"] = _trial_scene(
+                    t, record.landmarks, config, rate_hz, faults,
+                    f"trial {t.name!r} of {job.paths[0]}")
+        except MocapError as exc:
+            if warn is not None:
+                warn(f"warning: subject {job.label} passed over: {exc}")
+    if not library:
+        raise MocapError(f"{folder}: no subject workbook with a readable trial")
+    return library
 
 
 def simulate_command(argv: list[str] | None = None) -> int:
@@ -87,6 +121,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
     p.add_argument("--workbook", type=Path, metavar="FILE", help="subject workbook to replay")
     p.add_argument("--trial", metavar="NAME", help="trial of the workbook (default: first "
                                                     "non-static)")
+    p.add_argument("--cohort", type=Path, metavar="DIR",
+                   help="every trial of every subject workbook in DIR, switched with "
+                        "SET Sim.Trial=<subject>/<trial> (starts on the first)")
     p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
     p.add_argument("--listen", type=_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
                    help="TCP address (default 127.0.0.1:8765)")
@@ -119,8 +156,21 @@ def simulate_command(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"mocaplab simulate: {exc}", file=sys.stderr)
         return 2
+    if args.cohort and args.workbook:
+        print("mocaplab simulate: --cohort and --workbook exclude each other", file=sys.stderr)
+        return 2
+    library = None
     try:
-        scene, source = build_scene(args.workbook, args.trial, args.config, args.rate, faults)
+        if args.cohort:
+            library = build_library(args.cohort, args.config, args.rate, faults,
+                                    warn=lambda text: print(text, flush=True))
+            first = next(iter(library))
+            scene = library[first]
+            source = f"{len(library)} trials of {args.cohort} ({first} first)"
+        else:
+            scene, source = build_scene(args.workbook, args.trial, args.config, args.rate,
+                                        faults)
+            first = args.trial or "default"
     except MocapError as exc:
         print(f"mocaplab simulate: {exc}", file=sys.stderr)
         return 2
@@ -131,10 +181,15 @@ def simulate_command(argv: list[str] | None = None) -> int:
     from processing.config import load_config
 
     pointer = load_config(args.config).pointer
-    device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
-                                                   preloaded=args.preload,
-                                                   pointer_name=pointer.name,
-                                                   pointer_tip_mm=pointer.tip_mm))
+    try:
+        device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
+                                                       preloaded=args.preload,
+                                                       pointer_name=pointer.name,
+                                                       pointer_tip_mm=pointer.tip_mm),
+                        library=library, trial=first)
+    except ValueError as exc:
+        print(f"mocaplab simulate: {exc}", file=sys.stderr)
+        return 2
     # Everything built so far lives as long as the process: keep it out of the garbage
     # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
     gc.collect()
@@ -160,6 +215,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
         return 2
     say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
         f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
+    if library is not None:
+        names = list(library)
+        say(f"trials (SET Sim.Trial=<name>): {', '.join(names[:40])}"
+            + (f" and {len(names) - 40} more" if len(names) > 40 else ""))
     if faults != Faults():
         say(f"faults: {', '.join(f'{k}={v}' for k, v in vars(faults).items() if v)}")
     say(f"device clock origin: monotonic_ns={int(device.t0 * 1e9)} (frame n at origin + "

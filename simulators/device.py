@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,22 +89,54 @@ class DeviceSettings:
 
 POINTER_PLATE = np.array([[0, 0, 0], [60, 0, 0], [0, 40, 0], [60, 40, 0]], dtype=float)
 POINTER_TARGET = "Sim.Pointer.Target"
+TRIAL = "Sim.Trial"
 
 
 class Device:
-    """The device state machine. ``handle(command)`` returns the encoded reply bytes."""
+    """The device state machine. ``handle(command)`` returns the encoded reply bytes.
+
+    ``library`` names further scenes of the same bodies (``"subject/trial"``, say: a whole
+    cohort); ``SET Sim.Trial=<name>`` switches the replay to one of them, from its first frame,
+    without touching the frame counter or the loaded tools, as a subject stepping into the volume.
+    """
 
     def __init__(self, scene: Scene, *, settings: DeviceSettings | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.scene = scene
+                 clock: Callable[[], float] = time.monotonic,
+                 library: Mapping[str, Scene] | None = None, trial: str = "default") -> None:
         self.settings = settings or DeviceSettings()
         self.clock = clock
         self.rate_hz = scene.rate_hz
+        self.library = dict(library or {})
+        self.library.setdefault(trial, scene)
+        for name, other in self.library.items():
+            if other.names != scene.names or [len(g) for g in other.geometry] != \
+                    [len(g) for g in scene.geometry]:
+                raise ValueError(f"trial {name!r} has other bodies ({', '.join(other.names)}) "
+                                 f"than {trial!r} ({', '.join(scene.names)})")
+            if other.rate_hz != scene.rate_hz:
+                raise ValueError(f"trial {name!r} runs at {other.rate_hz:g} Hz, {trial!r} at "
+                                 f"{scene.rate_hz:g} Hz: give one --rate")
         self.streams: dict[str, tuple[Command, int]] = {}
-        self._frames = self._native_frames()
+        self._native: dict[str, list[list[tuple]]] = {}
         self.pointer = len(scene.names)       # the pointer's body index, after the scene's
-        self.pointer_target: str | None = None
+        self.scene = scene
         self._power_on()
+        self.switch(trial)
+        self.origin = 0                       # the first scene starts with the frame counter
+
+    def switch(self, trial: str) -> None:
+        """Replay ``trial`` of the library from its first frame at the next frame counter."""
+        self.scene = self.library[trial]
+        self.trial = trial
+        if trial not in self._native:
+            if len(self._native) >= self.NATIVE_CACHE:
+                self._native.pop(next(iter(self._native)))
+            self._native[trial] = self._native_frames()
+        self._frames = self._native[trial]
+        self.origin = self._count()
+        self.pointer_target: str | None = None
+
+    NATIVE_CACHE = 16
 
     def _native_frames(self) -> list[list[tuple]]:
         """Per scene frame and body, the reply's content as Python values, computed once:
@@ -135,6 +167,7 @@ class Device:
         self.ports: dict[int, Port] = {}
         self.next_handle = 1
         self.t0 = self.clock()
+        self.origin = 0
         self.streams.clear()
         self.assigned: set[int] = set()
         if self.settings.preloaded:
@@ -160,15 +193,17 @@ class Device:
     def frame_index(self, number: int | None = None) -> int | None:
         """The scene frame shown at frame counter ``number`` (default: now), or None past the end
         of a trial that does not loop."""
-        k = self.frame_number() if number is None else number
+        k = ((self.frame_number() if number is None else number) - self.origin) & 0xFFFFFFFF
         if self.settings.loop:
             return k % self.scene.n_frames
         return k if k < self.scene.n_frames else None
 
+    def _count(self) -> int:
+        return int(math.floor((self.clock() - self.t0) * self.rate_hz * self.settings.speed))
+
     def frame_number(self) -> int:
         """The device's frame counter: it counts frames at the tracking rate since power-up."""
-        k = int(math.floor((self.clock() - self.t0) * self.rate_hz * self.settings.speed))
-        return k & 0xFFFFFFFF
+        return self._count() & 0xFFFFFFFF
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -246,6 +281,7 @@ class Device:
             "Info.Status.System Mode": "Tracking" if self.tracking else
             ("Initialized" if self.initialized else "Reset"),
             POINTER_TARGET: self.pointer_target or "none",
+            TRIAL: self.trial,
         }
 
     WRITABLE = {"Param.Tracking.Frame Frequency": (1.0, 1000.0),
@@ -287,6 +323,11 @@ class Device:
             if value != "none" and value not in self.scene.landmarks:
                 raise _Error(0x36)
             self.pointer_target = None if value == "none" else value
+            return "OKAY"
+        if name == TRIAL:
+            if value not in self.library:
+                raise _Error(0x36)
+            self.switch(value)
             return "OKAY"
         if name not in self.WRITABLE:
             raise _Error(E_READ_ONLY)

@@ -506,3 +506,50 @@ def test_retried_tstart_whose_reply_was_lost(scene, roms):
     tracker.start()                                # retried, meets ERROR0C, which means done
     assert device.tracking and tracker.stats.timeouts == 1
     assert tracker.read_frame().frame_number >= 0
+
+
+def test_cohort_trials_switch_on_request(tmp_path):
+    """SET Sim.Trial=<subject>/<trial> replays that trial from its first frame, the frame
+    counter running on; a trial the cohort lacks is refused with ERROR36."""
+    from processing.xlsx import write_subject_workbook
+    from simulators.cli import build_library
+    from simulators.device import DeviceSettings
+
+    for sid, seed in (("A1", 3), ("B2", 4)):
+        write_subject_workbook(tmp_path / f"{sid}.xlsx", make_subject(
+            sid, seed=seed, activities=("squat",), duration_s=1.0, static_s=0.5).record)
+    (tmp_path / "broken.xlsx").write_bytes(b"not a workbook")
+    warnings = []
+    library = build_library(tmp_path, None, None, warn=warnings.append)
+    assert list(library) == ["A1/static", "A1/squat01", "B2/static", "B2/squat01"]
+    assert len(warnings) == 1 and "broken" in warnings[0]
+    clock = FakeClock()
+    device = Device(library["A1/static"], clock=clock, library=library, trial="A1/static",
+                    settings=DeviceSettings(preloaded=True))
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
+                      sleep=clock.sleep)
+    tracker.connect()
+    tracker.load_tools()
+    tracker.start()
+    before = tracker.read_frame().frame_number
+    clock.t += 0.123                           # somewhere in the middle of the static trial
+    assert tracker.text("GET", "Sim.Trial") == "Sim.Trial=A1/static"
+    tracker.text("SET", "Sim.Trial=B2/squat01")
+    squat = library["B2/squat01"]
+    for k in range(5):
+        frame = tracker.read_frame()
+        assert frame.frame_number > before
+        shown = (frame.frame_number - device.origin) % squat.n_frames
+        assert shown == k                                          # from the first frame on
+        pelvis = frame.body("Pelvis")
+        np.testing.assert_allclose(pelvis.translation_mm, squat.translation_mm[k, 0], atol=1e-3)
+        clock.t += 0.01
+    with pytest.raises(DeviceError) as err:
+        tracker.text("SET", "Sim.Trial=C3/static")
+    assert err.value.code == 0x36
+    other = make_subject("X", seed=1, activities=("gait",), duration_s=0.5)
+    cfg = default_config()
+    narrow = scene_from_markers(other.record.trials[1].select(cfg.marker_names), cfg,
+                                rate_hz=50.0)
+    with pytest.raises(ValueError, match="50 Hz"):
+        Device(squat, library={"odd": narrow}, trial="squat")
