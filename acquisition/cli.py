@@ -148,6 +148,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
     p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT")
     p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR")
+    p.add_argument("--subjects", type=Path, metavar="DIR",
+                   help="subject workbooks (the recorder's --out): a subject's landmarks come "
+                        "from its landmarks sheet when not digitised in this session")
     p.add_argument("--keys", type=Path, metavar="DIR",
                    help="CURVE keys from 'mocaplab keys' (needed off loopback)")
     p.add_argument("--insecure", action="store_true",
@@ -172,7 +175,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
             tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud))
         daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
                                                 journal_dir=args.journal, insecure=args.insecure,
-                                                curve=curve)).start()
+                                                curve=curve, subjects_dir=args.subjects)).start()
     except MocapError as exc:
         print(f"mocaplab acquire: {exc}", file=sys.stderr)
         return 2

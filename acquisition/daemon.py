@@ -48,6 +48,8 @@ class DaemonSettings:
     status_period_s: float = 1.0
     min_free_mb: float = 100.0           # refuse new trials below this much free disk
     config: LabConfig | None = None      # the lab (pointer, landmarks' bodies); default lab if None
+    subjects_dir: Path | None = None     # subject workbooks (the recorder's folder), whose
+    # landmarks sheets give a subject's landmarks when this session has digitised none
 
 
 class Daemon:
@@ -73,6 +75,8 @@ class Daemon:
         self._closed = False
         self.config = self.settings.config or default_config()
         self.recent: collections.deque = collections.deque(maxlen=8192)  # for digitisation
+        self.landmarks: dict[str, dict[str, tuple[str, tuple[float, ...]]]] = {}  # per subject
+        self.landmark_subject: str | None = None   # whose landmarks the frames carry
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -239,10 +243,11 @@ class Daemon:
         if cmd == "start_trial":
             self._check_disk()
             trial = start_trial(self.trials, req, wall_ns=time.time_ns())
+            marks = self._use_landmarks(trial.subject)
             self.events.append({"event": "trial_start", "subject": trial.subject,
                                 "trial": trial.name, "after_frame": self.last_frame,
                                 "t_wall_ns": trial.started_wall_ns})
-            return reply(subject=trial.subject, trial=trial.name)
+            return reply(subject=trial.subject, trial=trial.name, landmarks=sorted(marks))
         if cmd == "stop_trial":
             trial = stop_trial(self.trials)
             self.events.append({"event": "trial_stop", "subject": trial.subject,
@@ -257,6 +262,36 @@ class Daemon:
             return self._digitize(req)
         raise RequestError(f"{cmd!r} is not a daemon command")
 
+    def _use_landmarks(self, subject: str) -> dict:
+        """Make the frames carry ``subject``'s landmarks: those digitised in this session, else
+        those of the landmarks sheet of its workbook in ``subjects_dir``, else none (a subject's
+        virtual markers never come from another subject)."""
+        if subject != self.landmark_subject:
+            if subject not in self.landmarks:
+                self.landmarks[subject] = self._saved_landmarks(subject)
+            self.tracker.settings.landmarks = dict(self.landmarks[subject])
+            self.landmark_subject = subject
+        return self.landmarks[subject]
+
+    def _saved_landmarks(self, subject: str) -> dict:
+        folder = self.settings.subjects_dir
+        path = None if folder is None else folder / f"{subject}.xlsx"
+        if path is None or not path.is_file():
+            return {}
+        from processing.workbook import read_subject_workbook
+
+        try:
+            record = read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb,
+                                           allow_no_trials=True)
+        except MocapError as exc:
+            log.warning("landmarks of %s not loaded: %s", subject, exc)
+            return {}
+        marks = {name: (body, tuple(float(v) for v in xyz))
+                 for name, (body, xyz) in record.landmarks.items()
+                 if self.config.virtual_markers.get(name) == body}
+        log.info("landmarks of %s from %s: %s", subject, path, ", ".join(sorted(marks)) or "none")
+        return marks
+
     def _digitize(self, req: dict) -> bytes:
         """Capture a landmark: the pointer's tip in its carrying body's frame, averaged over the
         still window, refused if it moved more than the tolerance relative to that body."""
@@ -266,6 +301,10 @@ class Daemon:
         if carrier is None:
             raise RequestError(f"{landmark!r} is not a virtual marker of lab "
                                f"{self.config.name!r}")
+        current = self.trials.current
+        if current is not None and current.subject != subject:
+            raise RequestError(f"trial {current.name!r} of {current.subject} is recording; "
+                               f"digitise {subject}'s landmarks after it stops")
         ptr = self.config.pointer
         t_start = time.monotonic_ns()
         self.stopping.wait(ptr.still_s)
@@ -288,9 +327,9 @@ class Daemon:
             raise RequestError(f"the pointer moved {spread:.2f} mm relative to {carrier} during "
                                f"the capture (tolerance {ptr.tolerance_mm:g} mm); hold it still")
         xyz = pts.mean(axis=0)
-        landmarks = dict(self.tracker.settings.landmarks)
-        landmarks[landmark] = (carrier, tuple(xyz.tolist()))
-        self.tracker.settings.landmarks = landmarks          # reported in every frame from now
+        self._use_landmarks(subject)
+        self.landmarks[subject][landmark] = (carrier, tuple(xyz.tolist()))
+        self.tracker.settings.landmarks = dict(self.landmarks[subject])  # in every frame from now
         self.events.append({"event": "landmark", "subject": subject, "landmark": landmark,
                             "body": carrier, "xyz_mm": xyz.tolist(), "frames": len(pts),
                             "spread_mm": spread})

@@ -158,3 +158,49 @@ def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsy
         assert digitize_command(["--subject", "../x", "--landmark", "VRASIS", "--control",
                                  control]) == 1
         assert "not a valid subject id" in capsys.readouterr().err
+
+
+def _next_frame(daemon, after_ns):
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        if daemon.recent and daemon.recent[-1].t_host_ns > after_ns:
+            return daemon.recent[-1]
+        time.sleep(0.02)
+    raise AssertionError("no frame")
+
+
+def test_landmarks_belong_to_their_subject(daemon, tmp_path):
+    """Frames carry the recording subject's landmarks: digitised in this session, else read from
+    the subject's workbook; never another subject's."""
+    import numpy as np
+
+    from processing.workbook import SubjectRecord
+    from processing.xlsx import write_subject_workbook
+
+    device = daemon.tracker.transport.peer.device
+    device.pointer_target = "VRMKnee"
+    assert request(daemon, {"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})["ok"]
+    assert "VRMKnee" in _next_frame(daemon, time.monotonic_ns()).virtual_mm
+    start = request(daemon, {"cmd": "start_trial", "subject": "S2", "trial": "gait01"})
+    assert start["ok"] and start["landmarks"] == []
+    assert _next_frame(daemon, time.monotonic_ns()).virtual_mm == {}
+    during = request(daemon, {"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})
+    assert not during["ok"] and "S2 is recording" in during["error"]
+    assert request(daemon, {"cmd": "stop_trial"})["ok"]
+
+    local = (12.5, -40.0, 7.25)
+    write_subject_workbook(tmp_path / "S3.xlsx", SubjectRecord(
+        "S3", info={"id": "S3"}, meta={"schema_version": 1},
+        landmarks={"VLLKnee": ("LThigh", np.array(local)),
+                   "VRASIS": ("LFoot", np.array(local))}))    # carried by the wrong body
+    daemon.settings.subjects_dir = tmp_path
+    start = request(daemon, {"cmd": "start_trial", "subject": "S3", "trial": "gait01"})
+    assert start["ok"] and start["landmarks"] == ["VLLKnee"]
+    frame = _next_frame(daemon, time.monotonic_ns())
+    thigh = frame.body("LThigh")
+    expected = thigh.rotation @ np.array(local) + thigh.translation_mm
+    np.testing.assert_allclose(frame.virtual_mm["VLLKnee"], expected, atol=1e-9)
+    assert request(daemon, {"cmd": "stop_trial"})["ok"]
+    start = request(daemon, {"cmd": "start_trial", "subject": "S1", "trial": "gait02"})
+    assert start["landmarks"] == ["VRMKnee"]
+    assert request(daemon, {"cmd": "stop_trial"})["ok"]
