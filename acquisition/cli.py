@@ -217,7 +217,10 @@ def record_command(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
                             version=__version__,
-                            control=None if args.control == "none" else args.control)
+                            control=None if args.control == "none" else args.control,
+                            on_saved=lambda subject, trial, frames, path: print(
+                                f"saved {trial} of {subject}: {frames} frames in {path}",
+                                flush=True))
     except (MocapError, OSError) as exc:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2
@@ -258,6 +261,8 @@ def monitor_command(argv: list[str] | None = None) -> int:
     except MocapError as exc:
         print(f"mocaplab monitor: {exc}", file=sys.stderr)
         return 2
+    if monitor.publisher is not None:
+        print(f"angles on {monitor.publisher.endpoint}", flush=True)
     try:
         with stop_on_signals() as stop:
             monitor.run(stop, live=not args.no_view)
@@ -283,25 +288,13 @@ def digitize_command(argv: list[str] | None = None) -> int:
         return args
     import zmq
 
-    from acquisition.codec import ReplyDecoder, encode_command
-    from acquisition.transport import open_transport
+    from acquisition.driver import Tracker
 
     if args.simulator:
         try:
-            link = open_transport(args.simulator)
-            try:
-                link.write(encode_command("SET", f"Sim.Pointer.Target={args.landmark}"))
-                decoder, items, deadline = ReplyDecoder(), [], time.monotonic() + 5
-                while not items and time.monotonic() < deadline:
-                    items = decoder.feed(link.read(0.2))
-            finally:
-                link.close()
+            Tracker.one_command(args.simulator, "SET", f"Sim.Pointer.Target={args.landmark}")
         except MocapError as exc:
-            print(f"mocaplab digitize: {exc}", file=sys.stderr)
-            return 1
-        answer = getattr(items[0], "text", "") if items else "no answer"
-        if answer != "OKAY":
-            print(f"mocaplab digitize: the simulator refused to move its pointer ({answer})",
+            print(f"mocaplab digitize: the simulator did not move its pointer: {exc}",
                   file=sys.stderr)
             return 1
     from acquisition.control import request

@@ -126,6 +126,20 @@ class Tracker:
 
     # --- one command ------------------------------------------------------------------------
 
+    @classmethod
+    def one_command(cls, url: str, name: str, params: str = "", *,
+                    timeout_s: float = 5.0) -> str:
+        """``name params`` over a fresh connection to ``url`` (a Vega's monitor connection: it
+        may read, and set the simulator's ``Sim.*`` parameters), and its ASCII reply; raises
+        :class:`DeviceError` for ``ERRORxx``."""
+        from acquisition.transport import open_transport
+
+        transport = open_transport(url)
+        try:
+            return cls(transport, TrackerSettings(timeout_s=timeout_s)).text(name, params)
+        finally:
+            transport.close()
+
     def _receive(self, timeout_s: float, *, streamed: bool = False) -> Reply:
         """The next command reply (or, with ``streamed``, the next pushed reply); pushed
         replies that arrive while waiting for a command's are kept for :meth:`read_frame`."""

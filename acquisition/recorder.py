@@ -62,7 +62,7 @@ class Recorder:
 
     def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
                  kinematics: bool = True, version: str = "", context=None,
-                 control: str | None = None) -> None:
+                 control: str | None = None, on_saved=None) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
@@ -71,6 +71,7 @@ class Recorder:
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=context)
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
+        self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
         self.from_journal = 0
         if control:
             self.resume(control)
@@ -179,7 +180,16 @@ class Recorder:
         log.info("saved %s of %s: %d frames (%d from the journal) in %s", trial.name,
                  trial.subject, len(frames), self.from_journal, path)
         if self.kinematics:
-            self._kinematics(record)
+            # From the workbook as saved, exactly what `mocaplab batch` reads (the in-memory
+            # arrays' layout alone can change the last bits of the derivatives).
+            try:
+                saved = read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb)
+            except MocapError as exc:
+                log.error("kinematics of %s: cannot read back %s: %s", trial.subject, path, exc)
+            else:
+                self._kinematics(saved)
+        if self.on_saved is not None:
+            self.on_saved(trial.subject, trial.name, len(frames), path)
         return path
 
     def _record(self, path: Path, trial: OpenTrial) -> SubjectRecord:

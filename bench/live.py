@@ -17,10 +17,6 @@ Targets: at least 1,000 Hz sustained for 60 s with no frame missing; at 400 Hz l
 from __future__ import annotations
 
 import argparse
-import os
-import re
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -30,78 +26,41 @@ import zmq
 
 from acquisition.bus import TOPIC_ANGLES, Subscriber
 from acquisition.control import request
+from mocaplab.chain import Chain
 from processing.workbook import read_subject_workbook
 
 
-def _spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "mocaplab", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True, env=os.environ.copy())
+class LiveChain(Chain):
+    """The chain with the simulator at ``rate_hz`` (the built-in 100 Hz trial replayed faster)
+    and the recorder writing sheets only."""
 
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Chain:
     def __init__(self, rate_hz: float, folder: Path) -> None:
+        super().__init__(folder, args={"simulate": ["--speed", str(rate_hz / 100.0)],
+                                       "record": ["--no-kinematics"]})
         self.rate = rate_hz
-        self.procs: list[subprocess.Popen] = []
-        sim = _spawn("simulate", "--preload", "--speed", str(rate_hz / 100.0),
-                     "--listen", "127.0.0.1:0")
-        self.procs.append(sim)
-        self.t0_ns = None
-        for line in sim.stdout:
-            m = re.search(r"monotonic_ns=(\d+)", line)
-            if m:
-                self.t0_ns = int(m.group(1))
-            if line.startswith("serving on"):
-                url = line.split()[-1]
-                break
-        self.bus = f"tcp://127.0.0.1:{_free_port()}"
-        self.control = f"tcp://127.0.0.1:{_free_port()}"
-        self.angles = f"tcp://127.0.0.1:{_free_port()}"
-        daemon = _spawn("acquire", "--tracker", url, "--bus", self.bus, "--control",
-                        self.control, "--journal", str(folder / "journal"))
-        self.procs.append(daemon)
-        daemon.stdout.readline()
-        self.out = folder / "out"
-        rec = _spawn("record", "--out", str(self.out), "--bus", self.bus, "--control",
-                     self.control, "--no-kinematics")
-        self.procs.append(rec)
-        rec.stdout.readline()
-        self.procs.append(_spawn("monitor", "--bus", self.bus, "--publish", self.angles,
-                                 "--no-view"))
         self.ctx = zmq.Context()
+        self.start()
+        self.t0_ns = self.device_t0_ns
         time.sleep(1.5)                      # subscriptions settle
 
     def request(self, payload: dict) -> dict:
         return request(self.ctx, self.control, payload, timeout_s=10.0)
 
     def close(self) -> None:
-        for p in reversed(self.procs):
-            p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        self.stop()
         self.ctx.term()
 
 
 def sustain(rate: float, seconds: float) -> bool:
     with tempfile.TemporaryDirectory() as tmp:
-        chain = Chain(rate, Path(tmp))
+        chain = LiveChain(rate, Path(tmp))
         try:
             before = chain.request({"cmd": "status"})
             chain.request({"cmd": "start_trial", "subject": "L1", "trial": "run01"})
             time.sleep(seconds)
             stop = chain.request({"cmd": "stop_trial"})
             after = chain.request({"cmd": "status"})
-            path = chain.out / "L1.xlsx"
+            path = chain.recordings / "L1.xlsx"
             deadline = time.monotonic() + 120 + seconds
             while not path.exists() and time.monotonic() < deadline:
                 time.sleep(0.2)
@@ -122,7 +81,7 @@ def sustain(rate: float, seconds: float) -> bool:
 
 def latency(rate: float, seconds: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        chain = Chain(rate, Path(tmp))
+        chain = LiveChain(rate, Path(tmp))
         sub = Subscriber(chain.angles, (TOPIC_ANGLES,), context=chain.ctx)
         lat = []
         try:

@@ -1,43 +1,19 @@
 """The acquisition daemon against the simulator's device: frames on the bus and in the journal,
 trials as events, every control mistake refused with a reason."""
 
-import contextlib
-import signal
-import subprocess
-import sys
 import time
 
 import pytest
 
 from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
 from acquisition.journal import read_journal
+from mocaplab.chain import Chain
 from tests.helpers import control_request as request
 
 
-@contextlib.contextmanager
 def simulator_and_daemon(tmp_path):
-    """``mocaplab simulate`` and ``mocaplab acquire`` as processes on ephemeral loopback ports;
-    yields (tracker URL, bus endpoint, control endpoint, daemon process)."""
-    sim = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",
-                            "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True)
-    daemon = None
-    try:
-        url = next(line.split()[-1] for line in sim.stdout if line.startswith("serving on"))
-        daemon = subprocess.Popen([sys.executable, "-m", "mocaplab", "acquire", "--tracker", url,
-                                   "--bus", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*",
-                                   "--journal", str(tmp_path / "j")],
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        words = daemon.stdout.readline().split()     # "bus E, control E, journal P"
-        yield url, words[1].rstrip(","), words[3].rstrip(","), daemon
-    finally:
-        for proc in (daemon, sim):
-            if proc is not None and proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+    """``mocaplab simulate`` and ``mocaplab acquire`` as processes on ephemeral loopback ports."""
+    return Chain(tmp_path, parts=("simulate", "acquire"))
 
 
 def test_trial_recorded_on_bus_and_in_journal(daemon):
@@ -109,17 +85,17 @@ def test_shutdown_request(daemon):
 def test_acquire_command_as_separate_processes(tmp_path):
     """Simulator and daemon as separate processes on ephemeral loopback ports; SIGTERM stops the
     daemon cleanly and its journal holds the frames."""
-    with simulator_and_daemon(tmp_path) as (_, bus, _, daemon):
-        sub = Subscriber(bus, (TOPIC_FRAME,))
+    with simulator_and_daemon(tmp_path) as chain:
+        sub = Subscriber(chain.bus, (TOPIC_FRAME,))
         try:
             msg = sub.receive(timeout_s=10)
             assert msg is not None and len(msg.frame.bodies) == 8   # 7 bodies and the pointer
         finally:
             sub.close()
-        daemon.send_signal(signal.SIGTERM)
-        assert daemon.wait(timeout=20) == 0
-        assert "acquisition stopped" in daemon.stdout.read()
-    journal = next((tmp_path / "j").glob("*.journal"))
+        daemon = chain.children["acquire"]
+        assert daemon.stop(timeout_s=20) == 0                       # SIGTERM, then clean exit
+        assert "acquisition stopped" in daemon.lines
+    journal = next(chain.journal_dir.glob("*.journal"))
     assert sum(1 for p in read_journal(journal) if p[0] == TOPIC_FRAME) > 0
 
 
@@ -149,14 +125,14 @@ def test_a_subscriber_reading_one_message_a_second_slows_nothing(daemon):
 def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
     from acquisition.cli import digitize_command
 
-    with simulator_and_daemon(tmp_path) as (url, _, control, _):
+    with simulator_and_daemon(tmp_path) as chain:
         time.sleep(1.0)
         assert digitize_command(["--subject", "S01", "--landmark", "VRASIS", "--control",
-                                 control, "--simulator", url]) == 0
+                                 chain.control, "--simulator", chain.tracker_url]) == 0
         out = capsys.readouterr().out
         assert "VRASIS of S01" in out and "in the frame of Pelvis" in out
         assert digitize_command(["--subject", "../x", "--landmark", "VRASIS", "--control",
-                                 control]) == 1
+                                 chain.control]) == 1
         assert "not a valid subject id" in capsys.readouterr().err
 
 

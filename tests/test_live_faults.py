@@ -1,6 +1,5 @@
 """Faults along the live chain: nothing already captured is lost."""
 
-import threading
 import time
 
 import numpy as np
@@ -8,14 +7,13 @@ import pytest
 
 from acquisition.daemon import Daemon, DaemonSettings
 from acquisition.driver import Tracker, TrackerSettings
-from acquisition.recorder import Recorder
-from processing.config import default_config
 from processing.workbook import read_subject_workbook
 from simulators.cli import build_scene
 from simulators.device import Device, DeviceSettings
 from simulators.faults import Faults
 from simulators.server import TcpServer
 from tests.helpers import control_request as request
+from tests.helpers import running_recorder, wait_until
 from tests.test_recorder import journal_frames_of_trial
 
 
@@ -30,32 +28,17 @@ def test_trial_survives_tracker_faults(tmp_path, fault):
                                                                    reconnect_s=20.0))
     daemon = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
                                             journal_dir=tmp_path / "j")).start()
-    rec = None
-    stop = threading.Event()
-    t = None
     try:
         assert daemon.wait_ready(10)
-        rec = Recorder(daemon.publisher.endpoint, tmp_path / "out", default_config(),
-                       context=daemon.context, kinematics=True)
-        t = threading.Thread(target=rec.run, args=(stop,))
-        t.start()
-        time.sleep(0.5)
-        assert request(daemon, {"cmd": "start_trial", "subject": "F1", "trial": "gait01"})["ok"]
-        deadline = time.monotonic() + 15
-        while tracker.stats.reconnects == 0 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert tracker.stats.reconnects >= 1, "the fault did not happen"
-        time.sleep(0.5)                                   # frames again after the recovery
-        assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        deadline = time.monotonic() + 20
-        while not rec.saved and time.monotonic() < deadline:
-            time.sleep(0.05)
+        with running_recorder(daemon, tmp_path / "out", kinematics=True) as rec:
+            time.sleep(0.5)
+            assert request(daemon, {"cmd": "start_trial", "subject": "F1",
+                                    "trial": "gait01"})["ok"]
+            assert wait_until(lambda: tracker.stats.reconnects >= 1, 15), "the fault did not happen"
+            time.sleep(0.5)                               # frames again after the recovery
+            assert request(daemon, {"cmd": "stop_trial"})["ok"]
+            wait_until(lambda: rec.saved, 20)
     finally:
-        stop.set()
-        if t is not None:
-            t.join(timeout=30)
-        if rec is not None:
-            rec.subscriber.sock.close(linger=0)
         daemon.stop()
         server.stop()
     expected = journal_frames_of_trial(daemon, subject="F1")

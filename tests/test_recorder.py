@@ -1,7 +1,6 @@
 """The recorder writes every frame the daemon delivered into the subject workbook, filling bus
 losses from the journal, and runs the batch kinematics for the subject."""
 
-import threading
 import time
 
 import numpy as np
@@ -13,6 +12,7 @@ from acquisition.recorder import Recorder
 from processing.config import default_config
 from processing.workbook import read_subject_workbook
 from tests.helpers import control_request as request
+from tests.helpers import running_recorder, wait_until
 
 
 class LossyRecorder(Recorder):
@@ -25,24 +25,12 @@ class LossyRecorder(Recorder):
 
 
 def record_one_trial(daemon, recorder_cls, tmp_path, name="gait01"):
-    rec = recorder_cls(daemon.publisher.endpoint, tmp_path / "out", default_config(),
-                       context=daemon.context)
-    stop = threading.Event()
-    t = threading.Thread(target=rec.run, args=(stop,))
-    t.start()
-    try:
+    with running_recorder(daemon, tmp_path / "out", recorder_cls) as rec:
         time.sleep(0.5)   # the subscription reaches the publisher
         assert request(daemon, {"cmd": "start_trial", "subject": "S07", "trial": name})["ok"]
         time.sleep(0.6)
         assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        deadline = time.monotonic() + 20
-        while not rec.saved and time.monotonic() < deadline:
-            time.sleep(0.05)
-    finally:
-        stop.set()
-        t.join(timeout=30)
-        rec.subscriber.sock.close(linger=0)
-    assert rec.saved, "no workbook written"
+        assert wait_until(lambda: rec.saved, 20), "no workbook written"
     return rec
 
 
@@ -81,37 +69,28 @@ def test_recorder_killed_mid_trial_rebuilds_from_the_journal(daemon, tmp_path):
     """A recorder process SIGKILLed mid-trial; a new one resumes from the journal and the
     workbook holds every frame of the trial."""
     import signal
-    import subprocess
-    import sys
 
-    def start_recorder():
-        return subprocess.Popen([sys.executable, "-m", "mocaplab", "record", "--out",
-                                 str(tmp_path / "out"), "--bus", daemon.publisher.endpoint,
-                                 "--control", daemon.control_endpoint, "--no-kinematics"],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    from mocaplab.chain import Chain
 
-    first = start_recorder()
-    first.stdout.readline()                      # "recording from ..."
-    time.sleep(0.5)
-    assert request(daemon, {"cmd": "start_trial", "subject": "S09", "trial": "gait01"})["ok"]
-    time.sleep(0.4)
-    first.send_signal(signal.SIGKILL)
-    first.wait()
-    time.sleep(0.3)                              # frames go by with no recorder at all
-    second = start_recorder()
+    chain = Chain(tmp_path, parts=(), bus=daemon.publisher.endpoint,
+                  control=daemon.control_endpoint)
     try:
-        second.stdout.readline()
+        first = chain.start_recorder("--no-kinematics")
+        time.sleep(0.5)
+        assert request(daemon, {"cmd": "start_trial", "subject": "S09", "trial": "gait01"})["ok"]
+        time.sleep(0.4)
+        first.proc.send_signal(signal.SIGKILL)
+        first.proc.wait()
+        time.sleep(0.3)                              # frames go by with no recorder at all
+        chain.start_recorder("--no-kinematics")
         time.sleep(0.5)
         assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        deadline = time.monotonic() + 20
-        while not (tmp_path / "out" / "S09.xlsx").exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
+        chain.children["record"].wait_for(r"^saved gait01 of S09", 20)
     finally:
-        second.send_signal(signal.SIGTERM)
-        second.wait(timeout=20)
+        chain.stop()
     daemon.journal.flush()
     expected = journal_frames_of_trial(daemon, subject="S09")
-    trial = [t for t in read_subject_workbook(tmp_path / "out" / "S09.xlsx").trials
+    trial = [t for t in read_subject_workbook(chain.recordings / "S09.xlsx").trials
              if t.name == "gait01"][0]
     assert list(trial.frame) == [f.frame_number for f in expected]
 
@@ -121,12 +100,7 @@ def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_pat
     scene = device.scene
     name = "VRMKnee"
     body_index, local = scene.landmarks[name]
-    rec = Recorder(daemon.publisher.endpoint, tmp_path / "out", default_config(),
-                   context=daemon.context, kinematics=False)
-    stop = threading.Event()
-    t = threading.Thread(target=rec.run, args=(stop,))
-    t.start()
-    try:
+    with running_recorder(daemon, tmp_path / "out", kinematics=False):
         time.sleep(0.5)
         r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
         assert not r["ok"] and "not both visible" in r["error"]     # the pointer is away
@@ -134,15 +108,9 @@ def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_pat
         r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
         assert r["ok"] and r["body"] == scene.names[body_index]
         np.testing.assert_allclose(r["xyz_mm"], local, atol=1e-2)
-        deadline = time.monotonic() + 10
-        while not (tmp_path / "out" / "S10.xlsx").exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_until(lambda: (tmp_path / "out" / "S10.xlsx").exists(), 10)
         bad = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": "Nowhere"})
         assert not bad["ok"] and "not a virtual marker" in bad["error"]
-    finally:
-        stop.set()
-        t.join(timeout=30)
-        rec.subscriber.sock.close(linger=0)
     book = read_subject_workbook(tmp_path / "out" / "S10.xlsx", allow_no_trials=True)
     body, xyz = book.landmarks[name]
     assert body == scene.names[body_index]

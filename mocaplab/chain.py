@@ -1,0 +1,188 @@
+"""The live chain as separate processes: simulator, daemon, recorder and monitor on ephemeral
+loopback ports, started in order, each waited for until it says where it listens, and stopped
+with SIGTERM (a kill only if one ignores it for ``stop_timeout_s``).
+
+The demo, the end-to-end tests and ``bench/live.py`` all start the chain through :class:`Chain`.
+Each process's stdout is read by a thread into a list of lines (waited on with
+:meth:`Child.wait_for`); its stderr (the log) goes to ``<folder>/logs/<name>.log``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from processing.errors import MocapError
+
+LOOPBACK_ANY = "tcp://127.0.0.1:*"
+
+
+def _die_with_parent() -> None:            # pragma: no cover - runs in the child
+    """Linux: the child gets SIGTERM when the process that started it dies, even by SIGKILL,
+    so a killed demo leaves no tracker simulator or daemon behind."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class Child:
+    """One ``mocaplab`` subcommand in its own process."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path) -> None:
+        self.name = name
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_path = log_dir / f"{name}.log"
+        self._log = open(self.log_path, "ab")
+        self.lines: list[str] = []
+        self._changed = threading.Condition()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "mocaplab", *args], stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE, stderr=self._log, text=True, env=os.environ.copy(),
+            start_new_session=True,         # a Ctrl-C reaches the parent, which stops them in order
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
+        self._reader.start()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._changed:
+                self.lines.append(line.rstrip("\n"))
+                self._changed.notify_all()
+        with self._changed:
+            self._changed.notify_all()
+
+    def wait_for(self, pattern: str, timeout_s: float, *, start: int = 0) -> re.Match:
+        """The first stdout line from index ``start`` on matching ``pattern``; raises
+        :class:`MocapError` (with the end of the log) if the process exits or time runs out."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        seen = start
+        with self._changed:
+            while True:
+                for line in self.lines[seen:]:
+                    m = regex.search(line)
+                    if m:
+                        return m
+                seen = len(self.lines)
+                left = deadline - time.monotonic()
+                if self.proc.poll() is not None and not self._reader.is_alive():
+                    raise MocapError(f"{self.name} exited (status {self.proc.returncode}) before "
+                                     f"saying {pattern!r}{self._log_tail()}")
+                if left <= 0:
+                    raise MocapError(f"{self.name} did not say {pattern!r} within "
+                                     f"{timeout_s:g} s{self._log_tail()}")
+                self._changed.wait(min(left, 0.2))
+
+    def _log_tail(self) -> str:
+        try:
+            tail = self.log_path.read_text(errors="replace").strip().splitlines()[-5:]
+        except OSError:
+            return ""
+        return ("; its log " + str(self.log_path) + " ends:\n  " + "\n  ".join(tail)) if tail \
+            else ""
+
+    def stop(self, timeout_s: float) -> int:
+        """SIGTERM, then SIGKILL after ``timeout_s``; the exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(timeout=5)
+        self._log.close()
+        return self.proc.returncode
+
+
+class Chain:
+    """Start with :meth:`start`; use as a context manager to be sure everything stops.
+
+    ``parts`` chooses which of ``simulate``, ``acquire``, ``record``, ``monitor`` run; the extra
+    arguments of each come from ``args`` (a dict from part to a list of strings).
+    """
+
+    PARTS = ("simulate", "acquire", "record", "monitor")
+
+    def __init__(self, folder: str | Path, *, parts: tuple[str, ...] = PARTS,
+                 args: dict[str, list[str]] | None = None, start_timeout_s: float = 90.0,
+                 stop_timeout_s: float = 30.0, bus: str = "", control: str = "") -> None:
+        self.folder = Path(folder)
+        self.parts = parts
+        self.args = args or {}
+        self.start_timeout_s = start_timeout_s
+        self.stop_timeout_s = stop_timeout_s
+        self.children: dict[str, Child] = {}
+        self.tracker_url = self.angles = ""
+        self.bus, self.control = bus, control         # a daemon already running, if given
+        self.device_t0_ns: int | None = None
+        self.recordings = self.folder / "recordings"
+        self.journal_dir = self.folder / "journal"
+        self.log_dir = self.folder / "logs"
+
+    def _spawn(self, part: str, args: list[str]) -> Child:
+        if part in self.children:                 # a restart: the old one is done with
+            self.children[part].stop(self.stop_timeout_s)
+        child = Child(part, [part, *args, *self.args.get(part, [])], self.log_dir)
+        self.children[part] = child
+        return child
+
+    def start(self) -> "Chain":
+        t = self.start_timeout_s
+        try:
+            if "simulate" in self.parts:
+                sim = self._spawn("simulate", ["--preload", "--listen", "127.0.0.1:0"])
+                self.tracker_url = sim.wait_for(r"^serving on (tcp://\S+)", t).group(1)
+                self.device_t0_ns = int(sim.wait_for(r"monotonic_ns=(\d+)", t).group(1))
+            if "acquire" in self.parts:
+                acq = self._spawn("acquire", [
+                    "--tracker", self.tracker_url, "--bus", LOOPBACK_ANY, "--control",
+                    LOOPBACK_ANY, "--journal", str(self.journal_dir), "--subjects",
+                    str(self.recordings)])
+                m = acq.wait_for(r"^bus (\S+), control (\S+), journal (.+)$", t)
+                self.bus, self.control = m.group(1), m.group(2)
+            if "record" in self.parts:
+                self.start_recorder()
+            if "monitor" in self.parts:
+                mon = self._spawn("monitor", ["--bus", self.bus, "--publish", LOOPBACK_ANY,
+                                              "--no-view"])
+                self.angles = mon.wait_for(r"^angles on (\S+)", t).group(1)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def start_recorder(self, *extra: str) -> Child:
+        """Start the recorder (again, as after a crash), once it listens."""
+        rec = self._spawn("record", ["--out", str(self.recordings), "--bus", self.bus,
+                                     "--control", self.control, *extra])
+        rec.wait_for(r"^recording from", self.start_timeout_s)
+        return rec
+
+    def stop(self) -> dict[str, int]:
+        """Stop the children, consumers first (so none misses the end of the stream); their exit
+        statuses by part."""
+        statuses = {}
+        for part in reversed(list(self.children)):
+            statuses[part] = self.children[part].stop(self.stop_timeout_s)
+        return statuses
+
+    def __enter__(self) -> "Chain":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,266 @@
+"""``mocaplab demo``: a whole lab session on the simulator, from landmarks to population statistics.
+
+It writes a cohort of synthetic subjects (``OUT/source``), serves them from the simulator
+(``mocaplab simulate --cohort``), starts the daemon, the recorder and the monitor as separate
+processes on ephemeral loopback ports, and then does what an operator does for each subject:
+puts the subject in the volume (``SET Sim.Trial``), digitises every landmark of the lab file with
+the pointer, records the static trial and the motion trials while watching the live angles, and
+waits for the recorder to save them. Finally it stops every process (checking each exits cleanly)
+and runs ``mocaplab batch`` over the recordings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from processing.cli import parse_or_status, positive_int, stop_on_signals
+from processing.errors import MocapError
+
+MARKER = ".mocaplab-demo"
+PARTS = ("source", "recordings", "results", "journal", "logs")
+
+
+def _prepare(out: Path) -> None:
+    """A fresh demo folder; a folder that holds anything but an earlier demo is never touched."""
+    if out.exists() and any(out.iterdir()) and not (out / MARKER).exists():
+        raise MocapError(f"{out} exists and is not a demo folder; choose another --out")
+    for part in PARTS:
+        shutil.rmtree(out / part, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("written by mocaplab demo; its subfolders are replaced by the next\n")
+
+
+class AngleWatch:
+    """The monitor's ``angles.`` messages, kept by frame number, read in a thread."""
+
+    def __init__(self, endpoint: str) -> None:
+        from acquisition.bus import TOPIC_ANGLES, Subscriber
+
+        self.subscriber = Subscriber(endpoint, (TOPIC_ANGLES,), hwm=100_000)
+        self.by_frame: dict[int, np.ndarray] = {}
+        self.joints: list[str] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="demo-angles", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            msg = self.subscriber.receive(timeout_s=0.1)
+            if msg is None:
+                continue
+            self.joints = msg.header["joints"]
+            self.by_frame[int(msg.header["frame"])] = np.frombuffer(
+                msg.parts[2], dtype=np.float64).reshape(len(self.joints), 3)
+
+    def peaks(self, first: int, last: int) -> tuple[int, dict[str, float]]:
+        """How many frames of ``first..last`` had angles, and each joint's peak flexion there."""
+        rows = [a for k, a in list(self.by_frame.items()) if first <= k <= last]
+        if not rows:
+            return 0, {}
+        flexion = np.array(rows)[:, :, 0]
+        with np.errstate(all="ignore"):
+            peak = np.nanmax(np.where(np.isfinite(flexion), flexion, -np.inf), axis=0)
+        return len(rows), {j: float(p) for j, p in zip(self.joints, peak) if np.isfinite(p)}
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.subscriber.close()
+
+
+class Session:
+    """The operator's side: the simulator (one monitor connection), the daemon's control socket."""
+
+    def __init__(self, chain, config, *, speed: float, say) -> None:
+        import zmq
+
+        from acquisition.driver import Tracker, TrackerSettings
+        from acquisition.transport import open_transport
+
+        self.chain, self.config, self.speed, self.say = chain, config, speed, say
+        self.context = zmq.Context()
+        self.simulator = Tracker(open_transport(chain.tracker_url),
+                                 TrackerSettings(timeout_s=5.0))
+        self.recorded: list[tuple[str, str]] = []
+
+    def request(self, payload: dict, timeout_s: float = 15.0) -> dict:
+        from acquisition.control import request
+
+        answer = request(self.context, self.chain.control, payload, timeout_s=timeout_s)
+        if not answer.get("ok"):
+            raise MocapError(f"the daemon refused {payload['cmd']}: {answer.get('error')}")
+        return answer
+
+    def sim(self, name: str, value: str) -> None:
+        self.simulator.text("SET", f"{name}={value}")
+
+    SETTLE_S = 0.1        # the frames already on their way still show the pointer moving
+    ATTEMPTS = 3
+
+    def digitise(self, subject: str) -> int:
+        """Every landmark of the lab file, as an operator does it: point, hold still, capture,
+        and capture again if the daemon saw the pointer move."""
+        done = 0
+        for landmark in self.config.virtual_markers:
+            self.sim("Sim.Pointer.Target", landmark)
+            for attempt in range(1, self.ATTEMPTS + 1):
+                time.sleep(self.SETTLE_S)
+                try:
+                    self.request({"cmd": "digitize", "subject": subject, "landmark": landmark})
+                    done += 1
+                    break
+                except MocapError as exc:
+                    if attempt == self.ATTEMPTS:
+                        self.say(f"    {landmark} not digitised: {exc}")
+        self.sim("Sim.Pointer.Target", "none")
+        return done
+
+    def record(self, subject: str, trial: str, n_frames: int, rate_hz: float,
+               angles: AngleWatch) -> None:
+        """Switch the simulator to the trial and record one pass of it (stopping a little before
+        its end, so the loop never wraps inside the recording)."""
+        self.sim("Sim.Trial", f"{subject}/{trial}")
+        t_switch = time.monotonic()
+        self.request({"cmd": "start_trial", "subject": subject, "trial": trial})
+        time.sleep(max(0.2, t_switch + n_frames / (rate_hz * self.speed) - 0.1
+                       - time.monotonic()))
+        stop = self.request({"cmd": "stop_trial"})
+        time.sleep(0.1)                                     # the last angles arrive
+        first, last = stop.get("first_frame"), stop.get("last_frame")
+        count, peaks = angles.peaks(first, last) if first is not None else (0, {})
+        shown = ", ".join(f"{j} {v:.0f}" for j, v in peaks.items())
+        self.say(f"    {trial}: frames {first}-{last}, live angles on {count} of them; peak "
+                 f"flexion (deg) {shown or 'none'}")
+        self.recorded.append((subject, trial))
+
+    def close(self) -> None:
+        self.simulator.transport.close()
+        self.context.term()
+
+
+def _write_cohort(folder: Path, count: int, activities: tuple[str, ...], seconds: float,
+                  seed: int, config) -> list:
+    from processing.synthetic import make_subject
+    from processing.xlsx import write_subject_workbook
+
+    folder.mkdir(parents=True, exist_ok=True)
+    records = []
+    for i in range(count):
+        subject = make_subject(f"S{i + 1:02d}", seed=seed + i, activities=activities,
+                               duration_s=seconds, static_s=2.0, config=config)
+        write_subject_workbook(folder / f"{subject.record.subject_id}.xlsx", subject.record)
+        records.append(subject.record)
+    return records
+
+
+def demo_command(argv: list[str] | None = None) -> int:
+    """A whole session on the simulator: landmarks, trials, live angles, batch statistics."""
+    from processing.synthetic import ACTIVITIES
+
+    p = argparse.ArgumentParser(prog="mocaplab demo", description=__doc__.split("\n\n")[1])
+    p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR",
+                   help="where everything goes (default ./demo; replaced on the next run)")
+    p.add_argument("--subjects", type=positive_int, default=3, metavar="N")
+    p.add_argument("--activities", default="squat,gait",
+                   help=f"motion trials per subject, from {','.join(ACTIVITIES)}")
+    p.add_argument("--seconds", type=float, default=4.0, help="length of each motion trial")
+    p.add_argument("--speed", type=float, default=2.0,
+                   help="replay speed (2: twice real time; the recorded times are the trial's)")
+    p.add_argument("--seed", type=int, default=1)
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
+    activities = tuple(a for a in args.activities.split(",") if a)
+    bad = [a for a in activities if a not in ACTIVITIES]
+    if bad or not activities or args.subjects > 50 or not 1 <= args.seconds <= 60 \
+            or not 0.25 <= args.speed <= 10:
+        print("mocaplab demo: --activities from " + ",".join(ACTIVITIES) + ", --subjects up to "
+              "50, --seconds 1-60, --speed 0.25-10", file=sys.stderr)
+        return 2
+    try:
+        _prepare(args.out)
+    except (MocapError, OSError) as exc:
+        print(f"mocaplab demo: {exc}", file=sys.stderr)
+        return 2
+    with stop_on_signals() as interrupted:
+        return _run(args, activities, interrupted)
+
+
+def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int:
+    from mocaplab.chain import Chain
+    from processing.cli import batch_command
+    from processing.config import default_config
+
+    t0 = time.monotonic()
+    out = args.out.resolve()
+
+    def say(line: str) -> None:
+        print(f"[{time.monotonic() - t0:5.1f} s] {line}", flush=True)
+
+    config = default_config()
+    records = _write_cohort(out / "source", args.subjects, activities, args.seconds, args.seed,
+                            config)
+    say(f"{len(records)} synthetic subjects written to {out / 'source'}")
+    chain = Chain(out, args={"simulate": ["--cohort", str(out / "source"),
+                                          "--speed", f"{args.speed:g}"]})
+    status, session, angles = 1, None, None
+    try:
+        chain.start()
+        say("simulator, daemon, recorder and monitor running: "
+            + ", ".join(f"{part} pid {c.pid}" for part, c in chain.children.items()))
+        say(f"tracker {chain.tracker_url}, bus {chain.bus}, control {chain.control}, angles "
+            f"{chain.angles}")
+        angles = AngleWatch(chain.angles)
+        session = Session(chain, config, speed=args.speed, say=say)
+        time.sleep(0.5)                                    # subscriptions settle
+        for record in records:
+            if interrupted.is_set():
+                break
+            sid = record.subject_id
+            session.sim("Sim.Trial", f"{sid}/static")
+            got = session.digitise(sid)
+            say(f"{sid}: {got} of {len(config.virtual_markers)} landmarks digitised")
+            for trial in record.trials:
+                if interrupted.is_set():
+                    break
+                rate = 1.0 / float(np.median(np.diff(trial.time_s)))
+                session.record(sid, trial.name, len(trial.frame), rate, angles)
+        recorder = chain.children["record"]
+        for sid, trial in session.recorded:
+            recorder.wait_for(rf"^saved {trial} of {sid}: ", 120)
+        say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics")
+        status = 0 if not interrupted.is_set() else 130
+    except MocapError as exc:
+        say(f"demo failed: {exc}")
+    finally:
+        if angles is not None:
+            angles.close()
+        if session is not None:
+            session.close()
+        exits = chain.stop()
+    left = [f"{part} (pid {c.pid})" for part, c in chain.children.items() if c.proc.poll() is None]
+    unclean = {part: code for part, code in exits.items() if code != 0}
+    say("every process stopped" + (f"; not cleanly: {unclean}" if unclean else " cleanly")
+        + (f"; STILL RUNNING: {', '.join(left)}" if left else ""))
+    if status != 0 or left:
+        say(f"logs in {out / 'logs'}")
+        return status or 1
+    say("batch kinematics over the recordings:")
+    batch = batch_command([str(out / "recordings"), "--out", str(out / "results"),
+                           "--jobs", "2"])
+    say(f"done in {time.monotonic() - t0:.0f} s")
+    print(f"\nrecorded workbooks:   {out / 'recordings'}/<subject>.xlsx\n"
+          f"live kinematics:      {out / 'recordings'}/<subject>_kinematics.xlsx\n"
+          f"population results:   {out / 'results' / 'population.xlsx'}, "
+          f"{out / 'results' / 'results.csv'}\n"
+          f"plots:                {out / 'results' / 'plots'}\n"
+          f"journal and logs:     {out / 'journal'}, {out / 'logs'}\n"
+          f"synthetic source:     {out / 'source'}")
+    return 1 if batch or unclean else 0

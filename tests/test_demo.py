@@ -1,0 +1,91 @@
+"""``mocaplab demo`` end to end: simulator, daemon, recorder and monitor as separate processes.
+
+The recorded trial must come back equal to the synthetic original that the simulator replayed
+(same markers within BX float precision, missing samples still missing), the digitised landmarks
+equal the synthetic ones, the recorder's kinematics workbook equal ``mocaplab batch`` on the same
+workbook, and no process may be left behind.
+"""
+
+import os
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from python_calamine import CalamineWorkbook
+
+from processing.config import default_config
+from processing.workbook import read_subject_workbook
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "run"
+    proc = subprocess.run([sys.executable, "-m", "mocaplab", "demo", "--out", str(out),
+                           "--subjects", "1", "--activities", "squat", "--seconds", "2.5"],
+                          capture_output=True, text=True, timeout=240)
+    return out, proc
+
+
+def test_demo_runs_and_leaves_no_process(demo):
+    out, proc = demo
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "every process stopped cleanly" in proc.stdout
+    pids = [int(p) for p in re.findall(r"pid (\d+)", proc.stdout)]
+    assert len(pids) == 4
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert "12 of 12 landmarks digitised" in proc.stdout
+    for path in ("results/population.xlsx", "results/results.csv", "results/plots",
+                 "recordings/S01.xlsx", "recordings/S01_kinematics.xlsx"):
+        assert (out / path).exists(), path
+
+
+def test_recorded_trial_equals_the_replayed_original(demo):
+    out, _ = demo
+    cfg = default_config()
+    source = read_subject_workbook(out / "source" / "S01.xlsx")
+    recorded = read_subject_workbook(out / "recordings" / "S01.xlsx")
+    assert [t.name for t in recorded.trials] == ["static", "squat01"]
+    for name, (body, xyz) in source.landmarks.items():
+        got_body, got = recorded.landmarks[name]
+        assert got_body == body
+        np.testing.assert_allclose(got, xyz, atol=0.05)       # fitted from noisy markers
+    original = source.trials[1].select(cfg.body_markers)
+    trial = recorded.trials[1]
+    assert np.all(np.diff(trial.frame) == 1)                   # no frame lost on the way
+    markers = trial.select(cfg.body_markers)
+    # The simulator started the trial at some frame k0 of the original: find it on the first
+    # recorded frame, then every later frame must follow it.
+    first = markers[0]
+    seen = np.isfinite(first[:, 0])
+    k0 = int(np.argmin(np.nansum(np.abs(original[:, seen] - first[seen]), axis=(1, 2))))
+    assert k0 < 10                                             # recording began at its start
+    expected = original[k0:k0 + len(markers)]
+    assert len(expected) == len(markers)
+    np.testing.assert_array_equal(np.isnan(markers), np.isnan(expected))  # still missing
+    np.testing.assert_allclose(markers, expected, atol=1e-3, equal_nan=True)  # float32 of BX
+    np.testing.assert_allclose(trial.time_s - trial.time_s[0],
+                               np.arange(len(trial.frame)) / 100.0, atol=1e-9)
+
+
+def test_live_kinematics_equal_the_batch(demo):
+    out, _ = demo
+    live = CalamineWorkbook.from_path(str(out / "recordings" / "S01_kinematics.xlsx"))
+    batch = CalamineWorkbook.from_path(str(out / "results" / "S01_kinematics.xlsx"))
+    assert live.sheet_names == batch.sheet_names
+    assert "squat01" in live.sheet_names
+    for name in live.sheet_names:
+        assert live.get_sheet_by_name(name).to_python() == \
+            batch.get_sheet_by_name(name).to_python(), name
+
+
+def test_demo_never_clears_a_folder_it_did_not_write(tmp_path, capsys):
+    from mocaplab.demo import demo_command
+
+    (tmp_path / "thesis.docx").write_text("precious")
+    assert demo_command(["--out", str(tmp_path)]) == 2
+    assert "not a demo folder" in capsys.readouterr().err
+    assert (tmp_path / "thesis.docx").read_text() == "precious"
