@@ -281,6 +281,7 @@ class Subscriber:
         self.sock.connect(endpoint)
         self.last: dict[bytes, int] = {}
         self.lost = 0
+        self.received = 0
 
     def receive(self, timeout_s: float | None = None) -> Received | None:
         """The next message, or None after ``timeout_s``."""
@@ -289,6 +290,7 @@ class Subscriber:
         parts = self.sock.recv_multipart()
         header = header_of(parts)
         topic, seq = parts[0], int(header["seq"])
+        self.received += 1
         lost = 0
         prev = self.last.get(topic)
         if prev is not None and seq > prev + 1:

@@ -245,6 +245,9 @@ def monitor_command(argv: list[str] | None = None) -> int:
                    help="where to publish angles. messages ('none' to publish nothing)")
     p.add_argument("--config", type=Path, metavar="LAB.toml")
     p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
+    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT",
+                   help="the daemon's control socket, told once a second what this monitor "
+                        "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
@@ -257,7 +260,8 @@ def monitor_command(argv: list[str] | None = None) -> int:
         if args.convention:
             config = config.with_convention(args.convention)
         monitor = Monitor(args.bus, config,
-                          publish=None if args.publish == "none" else args.publish)
+                          publish=None if args.publish == "none" else args.publish,
+                          control=None if args.control == "none" else args.control)
     except MocapError as exc:
         print(f"mocaplab monitor: {exc}", file=sys.stderr)
         return 2

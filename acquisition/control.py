@@ -8,7 +8,12 @@ A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
   recording, or while the daemon refuses new trials (a full disk, say);
 - ``stop_trial``: ends the trial being recorded;
 - ``digitize`` with ``subject`` and ``landmark``: asks for a landmark capture;
-- ``shutdown``: stops the daemon.
+- ``shutdown``: stops the daemon;
+- ``report`` with ``class`` (``recorder``, ``monitor``, any short lower-case name), ``id``,
+  ``received`` and ``lost``: a subscriber's own count of the bus messages it received and of
+  those it never saw (sequence gaps). A PUB socket drops silently for a subscriber that falls
+  behind; these reports are how ``status`` can say who lost what (``dropped.subscribers``). A
+  :class:`Reporter` sends them without ever waiting for the daemon.
 
 Subject ids and trial names are checked against the workbook rules (docs in
 ../shared/docs/workbooks.md) before they can reach a path or a cell.
@@ -17,11 +22,16 @@ Subject ids and trial names are checked against the workbook rules (docs in
 from __future__ import annotations
 
 import json
+import os
+import re
+import socket
+import time
 from dataclasses import dataclass, field
 
 from processing.workbook import RESERVED_SHEETS, SUBJECT_ID_RE, TRIAL_NAME_RE
 
-COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown")
+COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report")
+CLASS_RE = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
 MAX_REQUEST = 64 * 1024
 
 
@@ -105,6 +115,62 @@ def stop_trial(state: TrialState) -> Trial:
     trial, state.current = state.current, None
     state.done.append(trial)
     return trial
+
+
+def check_report(req: dict) -> tuple[str, str, int, int]:
+    """``(class, id, received, lost)`` of a ``report`` request."""
+    klass, ident = req.get("class"), req.get("id")
+    if not isinstance(klass, str) or not CLASS_RE.match(klass):
+        raise RequestError(f"report class {klass!r} is not a short lower-case name")
+    if not isinstance(ident, str) or not 0 < len(ident) <= 64:
+        raise RequestError(f"report id {ident!r} is not a string of 1 to 64 characters")
+    counts = []
+    for key in ("received", "lost"):
+        v = req.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise RequestError(f"report {key} {v!r} is not a non-negative integer")
+        counts.append(v)
+    return klass, ident, counts[0], counts[1]
+
+
+class Reporter:
+    """Tells the daemon, once a ``period_s``, what a subscriber received and lost; it never
+    waits: the request goes out on a DEALER socket without blocking (dropped if the daemon is
+    not there to take it) and replies are drained as they come."""
+
+    def __init__(self, context, endpoint: str, klass: str, *, period_s: float = 1.0) -> None:
+        import zmq
+
+        self.zmq = zmq
+        self.klass = klass
+        self.ident = f"{socket.gethostname()}:{os.getpid()}:{id(self):x}"[-64:]
+        self.period_s = period_s
+        self.sock = context.socket(zmq.DEALER)
+        self.sock.linger = 0
+        self.sock.sndhwm = 4
+        self.sock.connect(endpoint)
+        self.last = 0.0
+        self.sent = 0
+
+    def tick(self, subscriber) -> None:
+        """Report ``subscriber``'s counts if a period has passed since the last report."""
+        zmq = self.zmq
+        now = time.monotonic()
+        try:
+            while self.sock.poll(0):
+                self.sock.recv_multipart(zmq.DONTWAIT)
+            if now - self.last < self.period_s:
+                return
+            self.last = now
+            payload = {"cmd": "report", "class": self.klass, "id": self.ident,
+                       "received": subscriber.received, "lost": subscriber.lost}
+            self.sock.send_multipart([b"", json.dumps(payload).encode()], zmq.DONTWAIT)
+            self.sent += 1
+        except zmq.Again:
+            pass
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
 
 
 def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0) -> dict:

@@ -27,8 +27,8 @@ import numpy as np
 import zmq
 
 from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
-from acquisition.control import (RequestError, TrialState, check_subject, error_reply,
-                                 parse_request, reply, start_trial, stop_trial)
+from acquisition.control import (RequestError, TrialState, check_report, check_subject,
+                                 error_reply, parse_request, reply, start_trial, stop_trial)
 from acquisition.driver import Tracker
 from acquisition.errors import BusError, MocapError
 from acquisition.journal import JournalWriter
@@ -77,6 +77,7 @@ class Daemon:
         self.recent: collections.deque = collections.deque(maxlen=8192)  # for digitisation
         self.landmarks: dict[str, dict[str, tuple[str, tuple[float, ...]]]] = {}  # per subject
         self.landmark_subject: str | None = None   # whose landmarks the frames carry
+        self.reports: dict[tuple[str, str], tuple[int, int]] = {}  # (class, id) -> received, lost
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -206,10 +207,23 @@ class Daemon:
             "last_frame": self.last_frame, "skipped": st.skipped, "repeated": st.repeated,
             "crc_errors": st.crc_errors, "timeouts": st.timeouts, "reconnects": st.reconnects,
             "dropped": {"queue": self.counters["dropped_queue"],
-                        "publisher": self.publisher.dropped if self.publisher else 0},
+                        "publisher": self.publisher.dropped if self.publisher else 0,
+                        "subscribers": self._dropped_by_class()},
             "journal": str(self.journal_path), "refusing": self.trials.refusing,
             "trial": None if trial is None else {"subject": trial.subject, "trial": trial.name},
         }
+
+    MAX_REPORTERS = 256
+
+    def _dropped_by_class(self) -> dict[str, dict[str, int]]:
+        """Per subscriber class: how many report, and the messages they received and lost."""
+        out: dict[str, dict[str, int]] = {}
+        for (klass, _), (received, lost) in list(self.reports.items()):
+            c = out.setdefault(klass, {"subscribers": 0, "received": 0, "lost": 0})
+            c["subscribers"] += 1
+            c["received"] += received
+            c["lost"] += lost
+        return out
 
     def _control(self, sock: zmq.Socket) -> None:
         try:
@@ -260,6 +274,12 @@ class Daemon:
             return reply(stopping=True)
         if cmd == "digitize":
             return self._digitize(req)
+        if cmd == "report":
+            klass, ident, received, lost = check_report(req)
+            if (klass, ident) not in self.reports and len(self.reports) >= self.MAX_REPORTERS:
+                raise RequestError(f"more than {self.MAX_REPORTERS} subscribers reporting")
+            self.reports[(klass, ident)] = (received, lost)
+            return reply()
         raise RequestError(f"{cmd!r} is not a daemon command")
 
     def _use_landmarks(self, subject: str) -> dict:

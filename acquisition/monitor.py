@@ -26,7 +26,7 @@ from processing.pipeline import Layout
 
 class Monitor:
     def __init__(self, bus: str, config: LabConfig, *, publish: str | None = None,
-                 context=None) -> None:
+                 context=None, control: str | None = None) -> None:
         self.config = config
         self.layout = Layout.from_config(config)
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context)
@@ -35,6 +35,11 @@ class Monitor:
         self.status: dict = {}
         self.arrivals: deque[float] = deque(maxlen=200)
         self.warnings: deque[str] = deque(maxlen=5)
+        self.reporter = None
+        if control:
+            from acquisition.control import Reporter
+
+            self.reporter = Reporter(self.subscriber.context, control, "monitor")
 
     def angles(self, frame: Frame) -> np.ndarray:
         """Joint angles ``(joints, 3)`` in degrees of one frame."""
@@ -97,6 +102,8 @@ class Monitor:
                 msg = self.subscriber.receive(timeout_s=0.1)
                 if msg is not None:
                     self.handle(msg)
+                if self.reporter is not None:
+                    self.reporter.tick(self.subscriber)
             return
         from rich.live import Live
 
@@ -106,11 +113,15 @@ class Monitor:
                 msg = self.subscriber.receive(timeout_s=0.1)
                 if msg is not None:
                     self.handle(msg)
+                if self.reporter is not None:
+                    self.reporter.tick(self.subscriber)
                 if time.monotonic() - last_draw > 0.1:
                     screen.update(self.view())
                     last_draw = time.monotonic()
 
     def close(self) -> None:
+        if self.reporter is not None:
+            self.reporter.close()
         if self.publisher is not None:
             self.publisher.sock.close(linger=0)
         self.subscriber.close()

@@ -73,8 +73,12 @@ class Recorder:
         self.saved: list[Path] = []
         self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
         self.from_journal = 0
+        self.reporter = None
         if control:
+            from acquisition.control import Reporter
+
             self.resume(control)
+            self.reporter = Reporter(self.subscriber.context, control, "recorder")
 
     def resume(self, control: str, timeout_s: float = 5.0) -> bool:
         """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
@@ -225,6 +229,10 @@ class Recorder:
                     self.handle(msg)
                 except MocapError as exc:
                     log.error("%s", exc)
+            if self.reporter is not None:
+                self.reporter.tick(self.subscriber)
 
     def close(self) -> None:
+        if self.reporter is not None:
+            self.reporter.close()
         self.subscriber.close()

@@ -159,7 +159,7 @@ class Chain:
                 self.start_recorder()
             if "monitor" in self.parts:
                 mon = self._spawn("monitor", ["--bus", self.bus, "--publish", LOOPBACK_ANY,
-                                              "--no-view"])
+                                              "--control", self.control, "--no-view"])
                 self.angles = mon.wait_for(r"^angles on (\S+)", t).group(1)
         except BaseException:
             self.stop()

@@ -236,6 +236,12 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
         for sid, trial in session.recorded:
             recorder.wait_for(rf"^saved {trial} of {sid}: ", 120)
         say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics")
+        time.sleep(1.1)                                   # the subscribers' last loss reports
+        st = session.request({"cmd": "status"})
+        lost = ", ".join(f"{k} {v['lost']} of {v['received'] + v['lost']}"
+                         for k, v in sorted(st["dropped"]["subscribers"].items()))
+        say(f"daemon: {st['frames']} frames, {st['skipped']} skipped, {st['reconnects']} "
+            f"reconnects; bus messages lost by {lost or 'no subscriber reporting'}")
         status = 0 if not interrupted.is_set() else 130
     except MocapError as exc:
         say(f"demo failed: {exc}")

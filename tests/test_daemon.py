@@ -122,6 +122,38 @@ def test_a_subscriber_reading_one_message_a_second_slows_nothing(daemon):
         slow.close()
 
 
+def test_status_says_what_each_subscriber_class_lost(daemon):
+    """A PUB socket drops silently; subscribers count their sequence gaps and report them, and
+    the status sums them per class."""
+    from acquisition.control import Reporter
+
+    endpoint = daemon.publisher.endpoint
+    sub = Subscriber(endpoint, (TOPIC_FRAME,), context=daemon.context)
+    reporter = Reporter(daemon.context, daemon.control_endpoint, "slowpoke", period_s=0.0)
+    try:
+        assert sub.receive(timeout_s=5) is not None
+        sub.sock.disconnect(endpoint)            # everything published meanwhile is lost to it
+        time.sleep(0.3)
+        sub.sock.connect(endpoint)
+        while sub.lost == 0:
+            assert sub.receive(timeout_s=5) is not None
+        reporter.tick(sub)
+        got = {}
+        deadline = time.monotonic() + 5
+        while "slowpoke" not in got and time.monotonic() < deadline:
+            got = request(daemon, {"cmd": "status"})["dropped"]["subscribers"]
+        assert got["slowpoke"] == {"subscribers": 1, "received": sub.received, "lost": sub.lost}
+        assert sub.lost >= 15                    # 0.3 s of a 100 Hz stream, at least half
+    finally:
+        reporter.close()
+        sub.close()
+    bad = request(daemon, {"cmd": "report", "class": "Bad Class", "id": "x", "received": 1,
+                           "lost": 0})
+    assert not bad["ok"] and "class" in bad["error"]
+    bad = request(daemon, {"cmd": "report", "class": "ok", "id": "x", "received": -1, "lost": 0})
+    assert not bad["ok"] and "received" in bad["error"]
+
+
 def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
     from acquisition.cli import digitize_command
 

@@ -38,6 +38,8 @@ def test_demo_runs_and_leaves_no_process(demo):
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
     assert "12 of 12 landmarks digitised" in proc.stdout
+    # both subscriber classes reported to the daemon, and neither lost a bus message
+    assert re.search(r"lost by monitor 0 of [1-9]\d*, recorder 0 of [1-9]\d*", proc.stdout)
     for path in ("results/population.xlsx", "results/results.csv", "results/plots",
                  "recordings/S01.xlsx", "recordings/S01_kinematics.xlsx"):
         assert (out / path).exists(), path
