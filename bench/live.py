@@ -11,7 +11,9 @@
     python bench/live.py [--seconds 60] [--rates 400 1000 1500 2000]
 
 Targets: at least 1,000 Hz sustained for 60 s with no frame missing; at 400 Hz latency p50 under
-2 ms and p99 under 10 ms.
+2 ms and p99 under 10 ms. The latency is printed with its two halves (simulator to driver, driver
+to the monitor's angles) and next to the machine's floor, measured before and after: how late a
+bare Python loop sleeping until each frame time wakes up on this machine.
 """
 
 from __future__ import annotations
@@ -83,7 +85,7 @@ def latency(rate: float, seconds: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         chain = LiveChain(rate, Path(tmp))
         sub = Subscriber(chain.angles, (TOPIC_ANGLES,), context=chain.ctx)
-        lat = []
+        lat = []                  # (frame time -> driver read, driver read -> angles here)
         try:
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
@@ -92,29 +94,59 @@ def latency(rate: float, seconds: float) -> None:
                 if msg is None:
                     continue
                 frame_time = chain.t0_ns + msg.header["frame"] / rate * 1e9
-                lat.append((now - frame_time) / 1e6)
+                read = msg.header["t_host_ns"]
+                lat.append(((read - frame_time) / 1e6, (now - read) / 1e6))
         finally:
             sub.sock.close(linger=0)
             chain.close()
     skip = int(rate)  # the first second settles
-    a = np.array(lat[skip:] if len(lat) > skip else lat)
+    parts = np.array(lat[skip:] if len(lat) > skip else lat)
+    a = parts.sum(axis=1)
+
+    def pct(x: np.ndarray) -> str:
+        return (f"p50 {np.percentile(x, 50):.2f} ms, p99 {np.percentile(x, 99):.2f} ms, "
+                f"max {x.max():.2f} ms")
+
     print(f"latency at {rate:g} Hz, simulator frame time to monitor angles ({len(a)} frames): "
+          f"{pct(a)} (targets p50 < 2 ms, p99 < 10 ms)")
+    print(f"  of which simulator to driver (TCP, the simulator's pacing): {pct(parts[:, 0])}")
+    print(f"  of which driver to monitor's angles (daemon, bus, monitor): {pct(parts[:, 1])}")
+
+
+def machine_floor(rate: float, seconds: float) -> None:
+    """How late this machine wakes a thread that sleeps until each frame time: no latency along
+    the chain can be below it, since the simulator sends each frame from such a sleep."""
+    late = []
+    nxt = time.monotonic()
+    t_end = nxt + seconds
+    while time.monotonic() < t_end:
+        nxt += 1.0 / rate
+        delay = nxt - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        late.append((time.monotonic() - nxt) * 1e3)
+    a = np.array(late)
+    print(f"machine floor at {rate:g} Hz, a bare sleep-until-frame loop wakes late by: "
           f"p50 {np.percentile(a, 50):.2f} ms, p99 {np.percentile(a, 99):.2f} ms, "
-          f"max {a.max():.2f} ms (targets p50 < 2 ms, p99 < 10 ms)")
+          f"max {a.max():.2f} ms")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
-    p.add_argument("--rates", type=float, nargs="+", default=[400, 1000, 1500, 2000])
+    p.add_argument("--rates", type=float, nargs="*", default=[400, 1000, 1500, 2000],
+                   help="rates to sustain (none: latency only)")
     p.add_argument("--latency-seconds", type=float, default=20.0)
     args = p.parse_args()
     best = 0.0
     for r in args.rates:
         if sustain(r, args.seconds):
             best = max(best, r)
-    print(f"highest rate sustained with no frame missing: {best:,.0f} Hz (target >= 1,000)")
+    if args.rates:
+        print(f"highest rate sustained with no frame missing: {best:,.0f} Hz (target >= 1,000)")
+    machine_floor(400, args.latency_seconds)
     latency(400, args.latency_seconds)
+    machine_floor(400, args.latency_seconds)
 
 
 if __name__ == "__main__":
