@@ -122,15 +122,21 @@ class Session:
         self.sim("Sim.Pointer.Target", "none")
         return done
 
+    LEAD_IN_S = 0.1       # standing still in the first pose, recorded, before the motion
+
     def record(self, subject: str, trial: str, n_frames: int, rate_hz: float,
                angles: AngleWatch) -> None:
-        """Switch the simulator to the trial and record one pass of it (stopping a little before
-        its end, so the loop never wraps inside the recording)."""
+        """Record one pass of the trial as a lab does: the subject stands still in the first
+        pose (``Sim.Hold``), recording starts, then the subject goes; recording stops a little
+        before the trial's end, so the replay never wraps inside the recording. However late
+        the daemon takes the request, no frame of the motion precedes the recording."""
+        self.sim("Sim.Hold", "1")
         self.sim("Sim.Trial", f"{subject}/{trial}")
-        t_switch = time.monotonic()
         self.request({"cmd": "start_trial", "subject": subject, "trial": trial})
-        time.sleep(max(0.2, t_switch + n_frames / (rate_hz * self.speed) - 0.1
-                       - time.monotonic()))
+        time.sleep(self.LEAD_IN_S)
+        self.sim("Sim.Hold", "0")
+        t_go = time.monotonic()
+        time.sleep(max(0.2, t_go + n_frames / (rate_hz * self.speed) - 0.1 - time.monotonic()))
         stop = self.request({"cmd": "stop_trial"})
         time.sleep(0.1)                                     # the last angles arrive
         first, last = stop.get("first_frame"), stop.get("last_frame")

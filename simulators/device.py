@@ -90,6 +90,7 @@ class DeviceSettings:
 POINTER_PLATE = np.array([[0, 0, 0], [60, 0, 0], [0, 40, 0], [60, 40, 0]], dtype=float)
 POINTER_TARGET = "Sim.Pointer.Target"
 TRIAL = "Sim.Trial"
+HOLD = "Sim.Hold"
 
 
 class Device:
@@ -98,6 +99,9 @@ class Device:
     ``library`` names further scenes of the same bodies (``"subject/trial"``, say: a whole
     cohort); ``SET Sim.Trial=<name>`` switches the replay to one of them, from its first frame,
     without touching the frame counter or the loaded tools, as a subject stepping into the volume.
+    ``SET Sim.Hold=1`` freezes the replay on the frame shown (the subject stands still: frames
+    go on, with the same poses), a switch while held shows the new trial's first frame, and
+    ``SET Sim.Hold=0`` plays on from the frame held: "start recording, then go".
     """
 
     def __init__(self, scene: Scene, *, settings: DeviceSettings | None = None,
@@ -120,6 +124,7 @@ class Device:
         self._native: dict[str, list[list[tuple]]] = {}
         self.pointer = len(scene.names)       # the pointer's body index, after the scene's
         self.scene = scene
+        self.held: int | None = None          # the scene frame shown while held
         self._power_on()
         self.switch(trial)
         self.origin = 0                       # the first scene starts with the frame counter
@@ -134,6 +139,7 @@ class Device:
             self._native[trial] = self._native_frames()
         self._frames = self._native[trial]
         self.origin = self._count()
+        self.held = 0 if self.held is not None else None
         self.pointer_target: str | None = None
 
     NATIVE_CACHE = 16
@@ -193,6 +199,8 @@ class Device:
     def frame_index(self, number: int | None = None) -> int | None:
         """The scene frame shown at frame counter ``number`` (default: now), or None past the end
         of a trial that does not loop."""
+        if self.held is not None:
+            return self.held
         k = ((self.frame_number() if number is None else number) - self.origin) & 0xFFFFFFFF
         if self.settings.loop:
             return k % self.scene.n_frames
@@ -282,6 +290,7 @@ class Device:
             ("Initialized" if self.initialized else "Reset"),
             POINTER_TARGET: self.pointer_target or "none",
             TRIAL: self.trial,
+            HOLD: "0" if self.held is None else "1",
         }
 
     WRITABLE = {"Param.Tracking.Frame Frequency": (1.0, 1000.0),
@@ -328,6 +337,17 @@ class Device:
             if value not in self.library:
                 raise _Error(0x36)
             self.switch(value)
+            return "OKAY"
+        if name == HOLD:
+            if value not in ("0", "1"):
+                raise _Error(0x36)
+            if value == "1" and self.held is None:
+                self.held = self.frame_index()
+                if self.held is None:              # past the end of a trial that does not loop
+                    self.held = self.scene.n_frames - 1
+            elif value == "0" and self.held is not None:
+                self.origin = self._count() - self.held
+                self.held = None
             return "OKAY"
         if name not in self.WRITABLE:
             raise _Error(E_READ_ONLY)

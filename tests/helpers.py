@@ -54,3 +54,20 @@ def wait_until(condition, timeout_s: float, step_s: float = 0.05) -> bool:
     while not condition() and time.monotonic() < deadline:
         time.sleep(step_s)
     return bool(condition())
+
+
+def journal_frames_of_trial(journal: Path, subject: str) -> list:
+    """The frames a daemon journaled between the start and stop events of ``subject``'s trial
+    (the ground truth of what the tracker delivered)."""
+    from acquisition.bus import TOPIC_FRAME, decode_frame, header_of
+    from acquisition.journal import read_journal
+
+    events, frames = [], {}
+    for parts in read_journal(journal):
+        h = header_of(parts)
+        if parts[0] == TOPIC_FRAME:
+            frames[h["seq"]] = decode_frame(parts)[1]
+        elif h.get("event") in ("trial_start", "trial_stop") and h.get("subject") == subject:
+            events.append(h["frame_seq"])
+    first, last = events[0], events[1]
+    return [frames[s] for s in range(first + 1, last + 1)]

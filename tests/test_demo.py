@@ -59,16 +59,18 @@ def test_recorded_trial_equals_the_replayed_original(demo):
     trial = recorded.trials[1]
     assert np.all(np.diff(trial.frame) == 1)                   # no frame lost on the way
     markers = trial.select(cfg.body_markers)
-    # The simulator started the trial at some frame k0 of the original: find it on the first
-    # recorded frame, then every later frame must follow it.
-    first = markers[0]
-    seen = np.isfinite(first[:, 0])
-    k0 = int(np.argmin(np.nansum(np.abs(original[:, seen] - first[seen]), axis=(1, 2))))
-    assert k0 < 10                                             # recording began at its start
-    expected = original[k0:k0 + len(markers)]
-    assert len(expected) == len(markers)
-    np.testing.assert_array_equal(np.isnan(markers), np.isnan(expected))  # still missing
-    np.testing.assert_allclose(markers, expected, atol=1e-3, equal_nan=True)  # float32 of BX
+    # The subject stood still on the first frame while recording started, then moved: the
+    # recording is that frame repeated, then the original from its next frame on.
+    step = np.nanmax(np.abs(markers - original[0]), axis=(1, 2))
+    held = int(np.argmax(step > 1e-3))
+    assert held >= 1
+    np.testing.assert_allclose(markers[:held], np.broadcast_to(original[0], markers[:held].shape),
+                               atol=1e-3, equal_nan=True)
+    expected = original[1:1 + len(markers) - held]
+    assert len(expected) == len(markers) - held > 0.9 * (len(original) - 1) - 30
+    moving = markers[held:]
+    np.testing.assert_array_equal(np.isnan(moving), np.isnan(expected))   # still missing
+    np.testing.assert_allclose(moving, expected, atol=1e-3, equal_nan=True)  # float32 of BX
     np.testing.assert_allclose(trial.time_s - trial.time_s[0],
                                np.arange(len(trial.frame)) / 100.0, atol=1e-9)
 

@@ -547,6 +547,28 @@ def test_cohort_trials_switch_on_request(tmp_path):
     with pytest.raises(DeviceError) as err:
         tracker.text("SET", "Sim.Trial=C3/static")
     assert err.value.code == 0x36
+    # Held: the subject stands still on the new trial's first frame while the frames go on,
+    # then plays on from there.
+    tracker.text("SET", "Sim.Hold=1")
+    tracker.text("SET", "Sim.Trial=A1/squat01")
+    assert tracker.text("GET", "Sim.Hold") == "Sim.Hold=1"
+    squat = library["A1/squat01"]
+    numbers = []
+    for _ in range(4):
+        clock.t += 0.01
+        frame = tracker.read_frame()
+        numbers.append(frame.frame_number)
+        np.testing.assert_allclose(frame.body("Pelvis").translation_mm,
+                                   squat.translation_mm[0, 0], atol=1e-3)
+    assert numbers == sorted(set(numbers))                 # new frames, the same pose
+    tracker.text("SET", "Sim.Hold=0")                     # at frame numbers[-1], showing 0
+    for _ in range(3):
+        frame = tracker.read_frame()
+        k = frame.frame_number - numbers[-1]
+        assert 1 <= k <= 5
+        np.testing.assert_allclose(frame.body("Pelvis").translation_mm,
+                                   squat.translation_mm[k, 0], atol=1e-3)
+        clock.t += 0.01
     other = make_subject("X", seed=1, activities=("gait",), duration_s=0.5)
     cfg = default_config()
     narrow = scene_from_markers(other.record.trials[1].select(cfg.marker_names), cfg,

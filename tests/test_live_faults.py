@@ -1,50 +1,51 @@
-"""Faults along the live chain: nothing already captured is lost."""
+"""Faults along the live chain, with the simulator, the daemon, the recorder and the monitor as
+separate processes: nothing already captured is lost."""
 
 import time
 
 import numpy as np
 import pytest
+import zmq
 
-from acquisition.daemon import Daemon, DaemonSettings
-from acquisition.driver import Tracker, TrackerSettings
+from acquisition.bus import TOPIC_ANGLES, Subscriber
+from acquisition.control import request
+from mocaplab.chain import Chain
 from processing.workbook import read_subject_workbook
-from simulators.cli import build_scene
-from simulators.device import Device, DeviceSettings
-from simulators.faults import Faults
-from simulators.server import TcpServer
-from tests.helpers import control_request as request
-from tests.helpers import running_recorder, wait_until
-from tests.test_recorder import journal_frames_of_trial
+from tests.helpers import journal_frames_of_trial, wait_until
 
 
-@pytest.mark.parametrize("fault", [dict(disconnect=150, accept_after=2.0), dict(reboot=150)],
+@pytest.mark.parametrize("fault", [["disconnect=150", "accept_after=2.0"], ["reboot=150"]],
                          ids=["tracker vanishes for 2 s", "tracker reboots"])
 def test_trial_survives_tracker_faults(tmp_path, fault):
-    scene = build_scene(None, None, None, None)[0]
-    server = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1", 0,
-                       faults=Faults(**fault)).start()
-    host, port = server.address
-    tracker = Tracker.open(f"tcp://{host}:{port}", TrackerSettings(timeout_s=1.0,
-                                                                   reconnect_s=20.0))
-    daemon = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
-                                            journal_dir=tmp_path / "j")).start()
+    ctx = zmq.Context()
+    faults = [arg for f in fault for arg in ("--fault", f)]
     try:
-        assert daemon.wait_ready(10)
-        with running_recorder(daemon, tmp_path / "out", kinematics=True) as rec:
+        with Chain(tmp_path, args={"simulate": faults}) as chain:
+            def ask(payload):
+                return request(ctx, chain.control, payload, timeout_s=10)
+
             time.sleep(0.5)
-            assert request(daemon, {"cmd": "start_trial", "subject": "F1",
-                                    "trial": "gait01"})["ok"]
-            assert wait_until(lambda: tracker.stats.reconnects >= 1, 15), "the fault did not happen"
-            time.sleep(0.5)                               # frames again after the recovery
-            assert request(daemon, {"cmd": "stop_trial"})["ok"]
-            wait_until(lambda: rec.saved, 20)
+            assert ask({"cmd": "start_trial", "subject": "F1", "trial": "gait01"})["ok"]
+            assert wait_until(lambda: ask({"cmd": "status"})["reconnects"] >= 1, 20), \
+                "the fault did not happen"
+            assert wait_until(lambda: ask({"cmd": "status"})["link"] == "up", 20)
+            time.sleep(0.5)                                # frames again after the recovery
+            assert ask({"cmd": "stop_trial"})["ok"]
+            chain.children["record"].wait_for(r"^saved gait01 of F1: ", 60)
+            angles = Subscriber(chain.angles, (TOPIC_ANGLES,), context=ctx)
+            try:                                           # the monitor lived through it too
+                assert angles.receive(timeout_s=5) is not None
+            finally:
+                angles.close()
+            statuses = chain.stop()
     finally:
-        daemon.stop()
-        server.stop()
-    expected = journal_frames_of_trial(daemon, subject="F1")
+        ctx.term()
+    assert statuses == {"monitor": 0, "record": 0, "acquire": 0, "simulate": 0}
+    journal = next(chain.journal_dir.glob("*.journal"))
+    expected = journal_frames_of_trial(journal, "F1")
     assert any(f.gap for f in expected)                   # the gap is marked in the stream
-    trial = [x for x in read_subject_workbook(tmp_path / "out" / "F1.xlsx").trials
+    trial = [x for x in read_subject_workbook(chain.recordings / "F1.xlsx").trials
              if x.name == "gait01"][0]
     assert list(trial.frame) == [f.frame_number for f in expected]
     assert np.all(np.diff(trial.time_s) > 0)              # a clock restart is bridged
-    assert (tmp_path / "out" / "F1_kinematics.xlsx").is_file()
+    assert (chain.recordings / "F1_kinematics.xlsx").is_file()

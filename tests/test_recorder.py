@@ -6,13 +6,12 @@ import time
 import numpy as np
 import pytest
 
-from acquisition.bus import TOPIC_FRAME, decode_frame, header_of
-from acquisition.journal import read_journal
+from acquisition.bus import TOPIC_FRAME
 from acquisition.recorder import Recorder
 from processing.config import default_config
 from processing.workbook import read_subject_workbook
 from tests.helpers import control_request as request
-from tests.helpers import running_recorder, wait_until
+from tests.helpers import journal_frames_of_trial, running_recorder, wait_until
 
 
 class LossyRecorder(Recorder):
@@ -34,24 +33,11 @@ def record_one_trial(daemon, recorder_cls, tmp_path, name="gait01"):
     return rec
 
 
-def journal_frames_of_trial(daemon, subject="S07"):
-    """The frames the daemon journaled between the trial's events (the ground truth)."""
-    events, frames = [], {}
-    for parts in read_journal(daemon.journal_path):
-        h = header_of(parts)
-        if parts[0] == TOPIC_FRAME:
-            frames[h["seq"]] = decode_frame(parts)[1]
-        elif h.get("event") in ("trial_start", "trial_stop") and h.get("subject") == subject:
-            events.append(h["frame_seq"])
-    first, last = events[0], events[1]
-    return [frames[s] for s in range(first + 1, last + 1)]
-
-
 @pytest.mark.parametrize("recorder_cls", [Recorder, LossyRecorder])
 def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_cls):
     rec = record_one_trial(daemon, recorder_cls, tmp_path)
     daemon.journal.flush()
-    expected = journal_frames_of_trial(daemon)
+    expected = journal_frames_of_trial(daemon.journal_path, "S07")
     book = read_subject_workbook(tmp_path / "out" / "S07.xlsx")
     (trial,) = [t for t in book.trials if t.name == "gait01"]
     assert list(trial.frame) == [f.frame_number for f in expected]
@@ -89,7 +75,7 @@ def test_recorder_killed_mid_trial_rebuilds_from_the_journal(daemon, tmp_path):
     finally:
         chain.stop()
     daemon.journal.flush()
-    expected = journal_frames_of_trial(daemon, subject="S09")
+    expected = journal_frames_of_trial(daemon.journal_path, "S09")
     trial = [t for t in read_subject_workbook(chain.recordings / "S09.xlsx").trials
              if t.name == "gait01"][0]
     assert list(trial.frame) == [f.frame_number for f in expected]
