@@ -96,25 +96,25 @@ class Monitor:
         parts += [Text(w, style="yellow") for w in self.warnings]
         return Group(*parts)
 
+    def step(self) -> None:
+        """Take the next bus message (waiting at most 0.1 s) and report losses when due."""
+        msg = self.subscriber.receive(timeout_s=0.1)
+        if msg is not None:
+            self.handle(msg)
+        if self.reporter is not None:
+            self.reporter.tick(self.subscriber)
+
     def run(self, stop: threading.Event, *, live: bool = False) -> None:
         if not live:
             while not stop.is_set():
-                msg = self.subscriber.receive(timeout_s=0.1)
-                if msg is not None:
-                    self.handle(msg)
-                if self.reporter is not None:
-                    self.reporter.tick(self.subscriber)
+                self.step()
             return
         from rich.live import Live
 
         with Live(self.view(), refresh_per_second=10, screen=False) as screen:
             last_draw = 0.0
             while not stop.is_set():
-                msg = self.subscriber.receive(timeout_s=0.1)
-                if msg is not None:
-                    self.handle(msg)
-                if self.reporter is not None:
-                    self.reporter.tick(self.subscriber)
+                self.step()
                 if time.monotonic() - last_draw > 0.1:
                     screen.update(self.view())
                     last_draw = time.monotonic()

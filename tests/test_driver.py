@@ -49,6 +49,20 @@ def roms(scene, tmp_path_factory):
     return paths
 
 
+def preloaded_tracker(scene, **device_kw):
+    """A tracker over loop:// to a device whose tools are already in its ports (no tool files),
+    on a fake clock, connected and with its tools loaded (not yet tracking)."""
+    from simulators.device import DeviceSettings
+
+    clock = FakeClock()
+    device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True), **device_kw)
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
+                      sleep=clock.sleep)
+    tracker.connect()
+    tracker.load_tools()
+    return tracker, device, clock
+
+
 def loop_tracker(scene, roms, *, split=None, **settings):
     clock = FakeClock()
     device = Device(scene, clock=clock)
@@ -313,14 +327,7 @@ def test_lost_tcp_link_is_recovered(scene, roms):
 
 
 def test_tools_already_in_ports_are_used_and_named(scene):
-    from simulators.device import DeviceSettings
-
-    clock = FakeClock()
-    device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
-                      sleep=clock.sleep)
-    tracker.connect()
-    tracker.load_tools()
+    tracker, _, _ = preloaded_tracker(scene)
     # named by their part numbers; the simulator's pointer tool comes last
     assert [s.name for s in tracker.slots.values()] == list(scene.names) + ["Pointer"]
     tracker.start()
@@ -458,16 +465,9 @@ def test_pointer_visits_a_landmark_on_request():
 
     from processing.config import default_config
     from simulators.cli import build_scene
-    from simulators.device import DeviceSettings
-
     scene = build_scene(None, None, None, None)[0]      # the built-in subject has landmarks
     tip = default_config().pointer.tip_mm
-    clock = FakeClock()
-    device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
-                      sleep=clock.sleep)
-    tracker.connect()
-    tracker.load_tools()
+    tracker, _, _ = preloaded_tracker(scene)
     tracker.start()
     assert tracker.read_frame().body("Pointer").status == "missing"   # nobody asked yet
     name = "VRLKnee"
@@ -513,7 +513,6 @@ def test_cohort_trials_switch_on_request(tmp_path):
     counter running on; a trial the cohort lacks is refused with ERROR36."""
     from processing.xlsx import write_subject_workbook
     from simulators.cli import build_library
-    from simulators.device import DeviceSettings
 
     for sid, seed in (("A1", 3), ("B2", 4)):
         write_subject_workbook(tmp_path / f"{sid}.xlsx", make_subject(
@@ -523,13 +522,8 @@ def test_cohort_trials_switch_on_request(tmp_path):
     library = build_library(tmp_path, None, None, warn=warnings.append)
     assert list(library) == ["A1/static", "A1/squat01", "B2/static", "B2/squat01"]
     assert len(warnings) == 1 and "broken" in warnings[0]
-    clock = FakeClock()
-    device = Device(library["A1/static"], clock=clock, library=library, trial="A1/static",
-                    settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
-                      sleep=clock.sleep)
-    tracker.connect()
-    tracker.load_tools()
+    tracker, device, clock = preloaded_tracker(library["A1/static"], library=library,
+                                               trial="A1/static")
     tracker.start()
     before = tracker.read_frame().frame_number
     clock.t += 0.123                           # somewhere in the middle of the static trial
