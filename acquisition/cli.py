@@ -148,6 +148,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
     p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT")
     p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR")
+    p.add_argument("--min-free-mb", type=float, default=100.0, metavar="MB",
+                   help="refuse new trials while the journal's disk has less free (default 100)")
     p.add_argument("--subjects", type=Path, metavar="DIR",
                    help="subject workbooks (the recorder's --out): a subject's landmarks come "
                         "from its landmarks sheet when not digitised in this session")
@@ -175,7 +177,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
             tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud))
         daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
                                                 journal_dir=args.journal, insecure=args.insecure,
-                                                curve=curve, subjects_dir=args.subjects)).start()
+                                                curve=curve, subjects_dir=args.subjects,
+                                                min_free_mb=args.min_free_mb)).start()
     except MocapError as exc:
         print(f"mocaplab acquire: {exc}", file=sys.stderr)
         return 2

@@ -49,3 +49,76 @@ def test_trial_survives_tracker_faults(tmp_path, fault):
     assert list(trial.frame) == [f.frame_number for f in expected]
     assert np.all(np.diff(trial.time_s) > 0)              # a clock restart is bridged
     assert (chain.recordings / "F1_kinematics.xlsx").is_file()
+
+
+def test_mistakes_and_a_killed_recorder_along_the_chain(tmp_path):
+    """The four processes: every control mistake is refused with a reason and changes nothing;
+    a subscriber reading one message a second slows nothing; the recorder SIGKILLed mid-trial
+    and started again still writes every frame of the trial."""
+    import signal
+
+    ctx = zmq.Context()
+    try:
+        with Chain(tmp_path) as chain:
+            def ask(payload):
+                return request(ctx, chain.control, payload, timeout_s=10)
+
+            for payload, why in (({"cmd": "explode"}, "unknown command"),
+                                 ({"cmd": "stop_trial"}, "no trial is recording"),
+                                 ({"cmd": "start_trial", "subject": "../etc", "trial": "t1"},
+                                  "not a valid subject id"),
+                                 ({"cmd": "start_trial", "subject": "K1", "trial": "=cmd()"},
+                                  "not a valid trial name")):
+                answer = ask(payload)
+                assert not answer["ok"] and why in answer["error"], (payload, answer)
+            slow = Subscriber(chain.bus, (b"frame.",), context=ctx, hwm=10)
+            try:
+                before, t0 = ask({"cmd": "status"})["frames"], time.monotonic()
+                assert ask({"cmd": "start_trial", "subject": "K1", "trial": "gait01"})["ok"]
+                again = ask({"cmd": "start_trial", "subject": "K1", "trial": "gait02"})
+                assert not again["ok"] and "still recording" in again["error"]
+                for _ in range(2):
+                    slow.receive(timeout_s=1.0)
+                    time.sleep(1.0)
+                rate = (ask({"cmd": "status"})["frames"] - before) / (time.monotonic() - t0)
+                assert rate > 80                           # the 100 Hz tracker kept its pace
+            finally:
+                slow.close()
+            first = chain.children["record"]
+            first.proc.send_signal(signal.SIGKILL)
+            first.proc.wait()
+            time.sleep(0.5)                                # frames go by with no recorder
+            chain.start_recorder()
+            time.sleep(0.5)
+            assert ask({"cmd": "stop_trial"})["ok"]
+            chain.children["record"].wait_for(r"^saved gait01 of K1: ", 60)
+            status = ask({"cmd": "status"})
+            statuses = chain.stop()
+    finally:
+        ctx.term()
+    assert statuses["acquire"] == statuses["monitor"] == statuses["simulate"] == 0
+    assert status["dropped"]["queue"] == 0 and status["dropped"]["publisher"] == 0
+    expected = journal_frames_of_trial(next(chain.journal_dir.glob("*.journal")), "K1")
+    trial = read_subject_workbook(chain.recordings / "K1.xlsx").trials[0]
+    assert list(trial.frame) == [f.frame_number for f in expected]
+    assert len(expected) > 200                             # about 3.5 s at 100 Hz
+
+
+def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
+    ctx = zmq.Context()
+    try:
+        with Chain(tmp_path, parts=("simulate", "acquire"),
+                   args={"acquire": ["--min-free-mb", "1e12"]}) as chain:
+            answer = request(ctx, chain.control, {"cmd": "start_trial", "subject": "D1",
+                                                  "trial": "gait01"}, timeout_s=10)
+            assert not answer["ok"] and "MB free" in answer["error"]
+            assert wait_until(lambda: request(ctx, chain.control, {"cmd": "status"})["frames"]
+                              > 10, 10)                    # tracking goes on meanwhile
+            statuses = chain.stop()
+    finally:
+        ctx.term()
+    assert statuses == {"acquire": 0, "simulate": 0}
+    journal = next(chain.journal_dir.glob("*.journal"))
+    from acquisition.journal import read_journal
+
+    assert sum(1 for p in read_journal(journal) if p[0] == b"frame.") > 10

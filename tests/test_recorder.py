@@ -51,36 +51,6 @@ def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_c
     assert (tmp_path / "out" / "S07_kinematics.xlsx").is_file()
 
 
-def test_recorder_killed_mid_trial_rebuilds_from_the_journal(daemon, tmp_path):
-    """A recorder process SIGKILLed mid-trial; a new one resumes from the journal and the
-    workbook holds every frame of the trial."""
-    import signal
-
-    from mocaplab.chain import Chain
-
-    chain = Chain(tmp_path, parts=(), bus=daemon.publisher.endpoint,
-                  control=daemon.control_endpoint)
-    try:
-        first = chain.start_recorder("--no-kinematics")
-        time.sleep(0.5)
-        assert request(daemon, {"cmd": "start_trial", "subject": "S09", "trial": "gait01"})["ok"]
-        time.sleep(0.4)
-        first.proc.send_signal(signal.SIGKILL)
-        first.proc.wait()
-        time.sleep(0.3)                              # frames go by with no recorder at all
-        chain.start_recorder("--no-kinematics")
-        time.sleep(0.5)
-        assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        chain.children["record"].wait_for(r"^saved gait01 of S09", 20)
-    finally:
-        chain.stop()
-    daemon.journal.flush()
-    expected = journal_frames_of_trial(daemon.journal_path, "S09")
-    trial = [t for t in read_subject_workbook(chain.recordings / "S09.xlsx").trials
-             if t.name == "gait01"][0]
-    assert list(trial.frame) == [f.frame_number for f in expected]
-
-
 def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_path):
     device = daemon.tracker.transport.peer.device
     scene = device.scene
