@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.cli import parse_or_status, positive_int, stop_on_signals
+from processing.cli import parse_or_status, positive_int, settle_gc, stop_on_signals
 from processing.errors import MocapError
 
 
@@ -184,6 +184,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return 2
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
+    settle_gc()
     try:
         with stop_on_signals() as stop:
             while not stop.is_set() and not daemon.stopping.is_set():
@@ -228,6 +229,7 @@ def record_command(argv: list[str] | None = None) -> int:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
+    settle_gc()
     try:
         with stop_on_signals() as stop:
             recorder.run(stop)
@@ -270,6 +272,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
         return 2
     if monitor.publisher is not None:
         print(f"angles on {monitor.publisher.endpoint}", flush=True)
+    settle_gc()
     try:
         with stop_on_signals() as stop:
             monitor.run(stop, live=not args.no_view)

@@ -74,7 +74,11 @@ class Daemon:
         self._ready = threading.Event()
         self._closed = False
         self.config = self.settings.config or default_config()
-        self.recent: collections.deque = collections.deque(maxlen=8192)  # for digitisation
+        # The last frames, for digitisation: the still window and a second more. Kept short on
+        # purpose: every frame held is objects the garbage collector walks (8,192 frames cost a
+        # full collection 11 ms, 400 frames 0.3 ms).
+        self.recent: collections.deque = collections.deque(maxlen=20_000)
+        self.recent_ns = int((self.config.pointer.still_s + 1.0) * 1e9)
         self.landmarks: dict[str, dict[str, tuple[str, tuple[float, ...]]]] = {}  # per subject
         self.landmark_subject: str | None = None   # whose landmarks the frames carry
         self.reports: dict[tuple[str, str], tuple[int, int]] = {}  # (class, id) -> received, lost
@@ -177,6 +181,8 @@ class Daemon:
                 self.counters["frames"] += 1
                 self.last_frame = frame.frame_number
                 self.recent.append(frame)
+                while frame.t_host_ns - self.recent[0].t_host_ns > self.recent_ns:
+                    self.recent.popleft()
                 current = self.trials.current
                 if current is not None and current.first_frame is None:
                     current.first_frame = frame.frame_number

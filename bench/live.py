@@ -12,13 +12,15 @@
 
 Targets: at least 1,000 Hz sustained for 60 s with no frame missing; at 400 Hz latency p50 under
 2 ms and p99 under 10 ms. The latency is printed with its two halves (simulator to driver, driver
-to the monitor's angles) and next to the machine's floor, measured before and after: how late a
-bare Python loop sleeping until each frame time wakes up on this machine.
+to the monitor's angles) and next to the machine's floor, measured at the same time in a process
+of its own: how late a bare Python loop sleeping until each frame time wakes up on this machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -86,6 +88,8 @@ def latency(rate: float, seconds: float) -> None:
         chain = LiveChain(rate, Path(tmp))
         sub = Subscriber(chain.angles, (TOPIC_ANGLES,), context=chain.ctx)
         lat = []                  # (frame time -> driver read, driver read -> angles here)
+        # the machine's floor measured meanwhile, in a process of its own
+        floor = subprocess.Popen([sys.executable, __file__, "--floor", str(rate), str(seconds)])
         try:
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
@@ -97,6 +101,7 @@ def latency(rate: float, seconds: float) -> None:
                 read = msg.header["t_host_ns"]
                 lat.append(((read - frame_time) / 1e6, (now - read) / 1e6))
         finally:
+            floor.wait()
             sub.sock.close(linger=0)
             chain.close()
     skip = int(rate)  # the first second settles
@@ -126,12 +131,15 @@ def machine_floor(rate: float, seconds: float) -> None:
             time.sleep(delay)
         late.append((time.monotonic() - nxt) * 1e3)
     a = np.array(late)
-    print(f"machine floor at {rate:g} Hz, a bare sleep-until-frame loop wakes late by: "
+    print(f"  machine floor at {rate:g} Hz, a bare sleep-until-frame loop wakes late by: "
           f"p50 {np.percentile(a, 50):.2f} ms, p99 {np.percentile(a, 99):.2f} ms, "
           f"max {a.max():.2f} ms")
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--floor"]:
+        machine_floor(float(sys.argv[2]), float(sys.argv[3]))
+        return
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--rates", type=float, nargs="*", default=[400, 1000, 1500, 2000],
@@ -144,9 +152,7 @@ def main() -> None:
             best = max(best, r)
     if args.rates:
         print(f"highest rate sustained with no frame missing: {best:,.0f} Hz (target >= 1,000)")
-    machine_floor(400, args.latency_seconds)
     latency(400, args.latency_seconds)
-    machine_floor(400, args.latency_seconds)
 
 
 if __name__ == "__main__":

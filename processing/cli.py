@@ -7,6 +7,7 @@ full), 2 for bad usage or configuration.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import signal
@@ -62,6 +63,17 @@ def stop_on_signals() -> Iterator[threading.Event]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def settle_gc() -> None:
+    """For a long-running live process, once it is set up: what start-up built is frozen out of
+    the garbage collector, and full collections (a pass over every object, such as a daemon's
+    thousands of recent frames) come a hundred times less often. Frames, bus messages and
+    angles make no reference cycles, so nothing piles up; the stream loses its GC stalls."""
+    gc.collect()
+    gc.freeze()
+    first, second, _ = gc.get_threshold()
+    gc.set_threshold(first, second, 1000)
 
 
 def positive_int(value: str) -> int:

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 from pathlib import Path
 
-from processing.cli import parse_or_status, stop_on_signals
+from processing.cli import parse_or_status, settle_gc, stop_on_signals
 from processing.errors import MocapError
 
 
@@ -192,8 +191,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
         return 2
     # Everything built so far lives as long as the process: keep it out of the garbage
     # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
-    gc.collect()
-    gc.freeze()
+    settle_gc()
 
     def say(line: str) -> None:
         print(line, flush=True)
