@@ -33,6 +33,7 @@ class Monitor:
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
         self.last: tuple[Frame, np.ndarray] | None = None
         self.status: dict = {}
+        self.status_at: float | None = None      # when the last status came (monotonic s)
         self.arrivals: deque[float] = deque(maxlen=200)
         self.warnings: deque[str] = deque(maxlen=5)
         self.reporter = None
@@ -50,6 +51,7 @@ class Monitor:
     def handle(self, msg: Received) -> np.ndarray | None:
         if msg.topic == TOPIC_STATUS:
             self.status = msg.header
+            self.status_at = time.monotonic()
             return None
         if msg.frame is None:
             return None
@@ -73,6 +75,8 @@ class Monitor:
         a = self.arrivals
         return (len(a) - 1) / (a[-1] - a[0]) if len(a) > 1 and a[-1] > a[0] else 0.0
 
+    SILENT_S = 3.0        # the daemon sends a status every second; this long without one is news
+
     def view(self):
         """The terminal view: one row per joint, big enough to read across the room."""
         from rich.console import Group
@@ -80,6 +84,9 @@ class Monitor:
         from rich.text import Text
 
         link = self.status.get("link", "?")
+        silent = None if self.status_at is None else time.monotonic() - self.status_at
+        if silent is not None and silent > self.SILENT_S:
+            link = f"unknown: no word from the daemon for {silent:.0f} s"
         head = Text(f"link {link}   {self.rate_hz():6.1f} Hz   "
                     f"frame {self.last[0].frame_number if self.last else '-'}",
                     style="bold green" if link == "up" else "bold red")

@@ -71,3 +71,41 @@ def test_live_angles_equal_batch_angles(daemon, tmp_path):
                                        rtol=0)
             compared += 1
     assert compared > 20
+
+
+def test_terminal_view_shows_link_angles_and_warnings(daemon):
+    """The view an operator reads: link and rate on top, a row per joint with one decimal, a
+    dash where an angle is unknown, the warnings below; a silent daemon is said to be silent."""
+    from rich.console import Console
+
+    from acquisition.bus import Received
+
+    cfg = default_config()
+    mon = Monitor(daemon.publisher.endpoint, cfg)
+    try:
+        frame = daemon.recent[-1]
+        angles = np.arange(len(cfg.joints) * 3, dtype=float).reshape(-1, 3) * 1.25 - 7.0
+        angles[1, 2] = np.nan
+        mon.handle(Received(b"status.", 1, {"link": "up"}))
+        mon.last = (frame, angles)
+        mon.warnings.append("3 frame(s) lost on the bus before frame 99")
+
+        def render():
+            console = Console(record=True, width=120, color_system=None)
+            console.print(mon.view())
+            return console.export_text()
+
+        text = render()
+        assert text.splitlines()[0].startswith("link up")
+        assert f"frame {frame.frame_number}" in text
+        cells = [[c.strip() for c in line.split("│")[1:-1]] for line in text.splitlines()
+                 if line.startswith("│")]
+        rows = {c[0]: c[1:] for c in cells if c and c[0] in {j.name for j in cfg.joints}}
+        assert list(rows) == [j.name for j in cfg.joints]
+        assert rows[cfg.joints[0].name] == ["-7.0", "-5.8", "-4.5"]       # -5.75: half to even
+        assert rows[cfg.joints[1].name] == ["-3.2", "-2.0", "-"]
+        assert "3 frame(s) lost on the bus before frame 99" in text
+        mon.status_at -= 10
+        assert "no word from the daemon for 10 s" in render()
+    finally:
+        mon.close()
