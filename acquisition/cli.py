@@ -208,6 +208,9 @@ def record_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, asked at start whether a trial is already "
                         "recording (then rebuilt from the journal); 'none' to skip")
     p.add_argument("--no-kinematics", action="store_true")
+    p.add_argument("--from-journal", type=Path, metavar="FILE",
+                   help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
+                        "(after a recorder was lost or its disk was full), then exit")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -217,17 +220,31 @@ def record_command(argv: list[str] | None = None) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
                         stream=sys.stderr)
+    if args.from_journal is not None and not args.from_journal.is_file():
+        print(f"mocaplab record: {args.from_journal}: no such journal file", file=sys.stderr)
+        return 2
+    live = args.from_journal is None
     try:
         config = load_config(args.config)
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
                             version=__version__,
-                            control=None if args.control == "none" else args.control,
+                            control=None if args.control == "none" or not live else args.control,
                             on_saved=lambda subject, trial, frames, path: print(
                                 f"saved {trial} of {subject}: {frames} frames in {path}",
                                 flush=True))
     except (MocapError, OSError) as exc:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2
+    if not live:
+        try:
+            written = recorder.replay(args.from_journal)
+        except (MocapError, OSError, ValueError) as exc:
+            print(f"mocaplab record: {args.from_journal}: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            recorder.close()
+        print(f"{len(written)} trial(s) rebuilt from {args.from_journal}", flush=True)
+        return 0 if written else 1
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
     settle_gc()
     try:

@@ -25,6 +25,7 @@ from processing.errors import MocapError
 from processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
 
 log = logging.getLogger(__name__)
+RECOVERED = "recovered"   # trials whose subject workbook could not be read go here, alone
 
 
 @dataclass
@@ -173,13 +174,27 @@ class Recorder:
         frames = [trial.frames[s] for s in sorted(trial.frames)]
         sheet = trial_from_frames(trial.name, frames, self.config)
         path = self.out_dir / f"{trial.subject}.xlsx"
-        record = self._record(path, trial)
+        try:
+            record = self._record(path, trial)
+        except MocapError as exc:
+            # The subject's workbook cannot be read: never touch it, never lose the trial.
+            stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(trial.t_wall_ns / 1e9))
+            path = self.out_dir / RECOVERED / f"{trial.subject}-{trial.name}-{stamp}.xlsx"
+            path.parent.mkdir(exist_ok=True)
+            log.error("%s; the trial is saved alone in %s", exc, path)
+            record = self._record(path, trial)
         record.trials = [t for t in record.trials if t.name != sheet.name] + [sheet]
         record.meta[f"start_{trial.name}"] = time.strftime(
             "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
         from processing.xlsx import write_subject_workbook
 
-        write_subject_workbook(path, record)
+        try:
+            write_subject_workbook(path, record)
+        except OSError as exc:
+            log.error("cannot write %s of %s to %s: %s; its frames are in the journal %s "
+                      "(mocaplab record --from-journal rebuilds it)", trial.name, trial.subject,
+                      path, exc.strerror or exc, trial.journal)
+            return None
         self.saved.append(path)
         log.info("saved %s of %s: %d frames (%d from the journal) in %s", trial.name,
                  trial.subject, len(frames), self.from_journal, path)
@@ -221,13 +236,46 @@ class Recorder:
         except MocapError as exc:
             log.error("kinematics of %s: %s", record.subject_id, exc)
 
+    def replay(self, journal: str | Path) -> list[Path]:
+        """Rebuild every trial of a daemon's journal (after a lost recorder or a disk that was
+        full): each is written as when it was recorded. A trial the journal ends inside (the
+        daemon died) is saved with the frames it has."""
+        from acquisition.bus import header_of
+
+        from acquisition.journal import JournalTail
+
+        written: list[Path] = []
+        last_seq = 0
+        tail = JournalTail()
+        for parts in read_journal(journal, tail):
+            header = header_of(parts)
+            seq = int(header["seq"])
+            frame = None
+            if parts[0] == TOPIC_FRAME:
+                frame = decode_frame(parts)[1]
+                last_seq = seq
+            path = self.handle(Received(parts[0], seq, header, frame, 0, parts))
+            if path is not None and path.suffix == ".xlsx" and header.get("event") == "trial_stop":
+                written.append(path)
+        if tail.bytes_left:
+            log.warning("%s: the last %d bytes were left (%s): the torn tail of a crash",
+                        journal, tail.bytes_left, tail.reason)
+        if self.trial is not None:
+            trial, self.trial = self.trial, None
+            log.warning("the journal ends inside %s of %s; saving the %d frames it has",
+                        trial.name, trial.subject, len(trial.frames))
+            path = self.finish(trial, last_seq)
+            if path is not None:
+                written.append(path)
+        return written
+
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
             msg = self.subscriber.receive(timeout_s=0.1)
             if msg is not None:
                 try:
                     self.handle(msg)
-                except MocapError as exc:
+                except (MocapError, OSError) as exc:      # never lose the recorder itself
                     log.error("%s", exc)
             if self.reporter is not None:
                 self.reporter.tick(self.subscriber)

@@ -73,3 +73,40 @@ def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_pat
     np.testing.assert_allclose(xyz, local, atol=1e-2)
     frame = daemon.recent[-1]
     assert name in frame.virtual_mm                  # reported in every frame from then on
+
+
+def test_unreadable_workbook_is_left_alone_and_journal_rebuilds_everything(daemon, tmp_path,
+                                                                           capsys):
+    """A subject workbook the recorder cannot read is never touched: the trial is saved alone
+    under recovered/. `mocaplab record --from-journal` rebuilds every trial of the journal, the
+    one the daemon died inside included."""
+    from acquisition.cli import record_command
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "S11.xlsx").write_bytes(b"not a workbook at all")
+    with running_recorder(daemon, out, kinematics=False) as rec:
+        time.sleep(0.5)
+        assert request(daemon, {"cmd": "start_trial", "subject": "S11", "trial": "gait01"})["ok"]
+        time.sleep(0.5)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        assert wait_until(lambda: rec.saved, 20)
+    assert (out / "S11.xlsx").read_bytes() == b"not a workbook at all"
+    (alone,) = (out / "recovered").glob("S11-gait01-*.xlsx")
+    assert rec.saved == [alone]
+    assert request(daemon, {"cmd": "start_trial", "subject": "S12", "trial": "gait01"})["ok"]
+    time.sleep(0.4)
+    daemon.stop()                                    # dies inside S12's trial
+    rebuilt = tmp_path / "rebuilt"
+    assert record_command(["--from-journal", str(daemon.journal_path), "--out", str(rebuilt),
+                           "--no-kinematics"]) == 0
+    assert "2 trial(s) rebuilt" in capsys.readouterr().out
+    expected = journal_frames_of_trial(daemon.journal_path, "S11")
+    trial = read_subject_workbook(rebuilt / "S11.xlsx").trials[0]
+    assert list(trial.frame) == [f.frame_number for f in expected]
+    assert read_subject_workbook(alone).trials[0].frame.tolist() == trial.frame.tolist()
+    unfinished = read_subject_workbook(rebuilt / "S12.xlsx").trials[0]
+    assert len(unfinished.frame) > 20 and np.all(np.diff(unfinished.frame) > 0)
+    assert record_command(["--from-journal", str(tmp_path / "nope.journal"), "--out",
+                           str(rebuilt)]) == 2
+    assert "no such journal file" in capsys.readouterr().err
