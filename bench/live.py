@@ -69,7 +69,7 @@ def sustain(rate: float, seconds: float) -> bool:
             while not path.exists() and time.monotonic() < deadline:
                 time.sleep(0.2)
             time.sleep(1.0)
-            trial = read_subject_workbook(path).trials[0]
+            trial = read_subject_workbook(path, max_mb=100_000).trials[0]   # long, fast trials
         finally:
             chain.close()
     frames = np.asarray(trial.frame)
