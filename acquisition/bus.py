@@ -23,8 +23,8 @@ from urllib.parse import urlsplit
 import numpy as np
 import zmq
 
-from acquisition.errors import BusError
-from acquisition.frame import BodyState, Frame
+from .errors import BusError
+from .frame import BodyState, Frame
 
 log = logging.getLogger(__name__)
 

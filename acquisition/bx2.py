@@ -11,7 +11,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-from acquisition.errors import ProtocolError
+from .errors import ProtocolError
 
 TYPE_FRAME = 0x0001
 TYPE_6D = 0x0002

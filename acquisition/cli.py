@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.cli import parse_or_status, positive_int, settle_gc, stop_on_signals
-from processing.errors import MocapError
+from mocaplab.common import parse_or_status, positive_int, settle_gc, stop_on_signals
+from mocaplab.common import MocapError
 
 
 def _baud(value: str) -> int:
-    from acquisition.driver import BAUD_CODES
+    from .driver import BAUD_CODES
 
     try:
         b = int(value)
@@ -62,7 +62,7 @@ def track_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from acquisition.driver import Tracker, TrackerSettings
+    from .driver import Tracker, TrackerSettings
 
     for f in args.tools:
         if not f.is_file():
@@ -121,7 +121,7 @@ def keys_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from acquisition.bus import make_keys
+    from .bus import make_keys
 
     existing = [f for f in ("server.key_secret", "client.key_secret")
                 if (args.folder / f).exists()]
@@ -161,9 +161,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from acquisition.bus import Curve, check_endpoint
-    from acquisition.daemon import Daemon, DaemonSettings
-    from acquisition.driver import Tracker, TrackerSettings
+    from .bus import Curve, check_endpoint
+    from .daemon import Daemon, DaemonSettings
+    from .driver import Tracker, TrackerSettings
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -214,9 +214,9 @@ def record_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from acquisition.recorder import Recorder
+    from .recorder import Recorder
     from mocaplab import __version__
-    from processing.config import load_config
+    from mocaplab.processing.config import load_config
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -274,8 +274,8 @@ def monitor_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from acquisition.monitor import Monitor
-    from processing.config import load_config
+    from .monitor import Monitor
+    from mocaplab.processing.config import load_config
 
     try:
         config = load_config(args.config)
@@ -315,7 +315,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
         return args
     import zmq
 
-    from acquisition.driver import Tracker
+    from .driver import Tracker
 
     if args.simulator:
         try:
@@ -324,7 +324,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
             print(f"mocaplab digitize: the simulator did not move its pointer: {exc}",
                   file=sys.stderr)
             return 1
-    from acquisition.control import request
+    from .control import request
 
     ctx = zmq.Context()
     try:

@@ -28,10 +28,10 @@ import socket
 import time
 from dataclasses import dataclass, field
 
-from processing.workbook import RESERVED_SHEETS, SUBJECT_ID_RE, TRIAL_NAME_RE
+from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, is_subject_id, is_trial_name
 
 COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report")
-CLASS_RE = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
+CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
 MAX_REQUEST = 64 * 1024
 
 
@@ -57,17 +57,15 @@ class TrialState:
 
 
 def check_subject(value: object) -> str:
-    if not isinstance(value, str) or not SUBJECT_ID_RE.match(value):
-        raise RequestError(f"subject {value!r} is not a valid subject id (1 to 64 letters, digits, "
-                           f"_ or -, starting with a letter or digit)")
+    if not is_subject_id(value):
+        raise RequestError(f"subject {value!r} is not a valid subject id ({SUBJECT_ID_RULE})")
     return value
 
 
 def check_trial(value: object) -> str:
-    if not isinstance(value, str) or not TRIAL_NAME_RE.match(value) or value in RESERVED_SHEETS:
-        raise RequestError(f"trial {value!r} is not a valid trial name (a letter, then letters, "
-                           f"digits, _ or -, at most 31 characters; not subject, meta or "
-                           f"landmarks)")
+    if not is_trial_name(value):
+        raise RequestError(f"trial {value!r} is not a valid trial name ({TRIAL_NAME_RULE}; not "
+                           f"subject, meta or landmarks)")
     return value
 
 
@@ -120,7 +118,7 @@ def stop_trial(state: TrialState) -> Trial:
 def check_report(req: dict) -> tuple[str, str, int, int]:
     """``(class, id, received, lost)`` of a ``report`` request."""
     klass, ident = req.get("class"), req.get("id")
-    if not isinstance(klass, str) or not CLASS_RE.match(klass):
+    if not isinstance(klass, str) or not CLASS_RE.fullmatch(klass):
         raise RequestError(f"report class {klass!r} is not a short lower-case name")
     if not isinstance(ident, str) or not 0 < len(ident) <= 64:
         raise RequestError(f"report id {ident!r} is not a string of 1 to 64 characters")
@@ -181,7 +179,7 @@ def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float =
     """
     import zmq
 
-    from acquisition.errors import TransportTimeout
+    from .errors import TransportTimeout
 
     sock = context.socket(zmq.REQ)
     sock.linger = 0

@@ -26,13 +26,13 @@ import numpy as np
 
 import zmq
 
-from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
-from acquisition.control import (RequestError, TrialState, check_report, check_subject,
+from .bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
+from .control import (RequestError, TrialState, check_report, check_subject,
                                  error_reply, parse_request, reply, start_trial, stop_trial)
-from acquisition.driver import Tracker
-from acquisition.errors import BusError, MocapError
-from acquisition.journal import JournalWriter
-from processing.config import LabConfig, default_config
+from .driver import Tracker
+from .errors import BusError, MocapError
+from .journal import JournalWriter
+from mocaplab.processing.config import LabConfig, default_config
 
 log = logging.getLogger(__name__)
 
@@ -304,7 +304,7 @@ class Daemon:
         path = None if folder is None else folder / f"{subject}.xlsx"
         if path is None or not path.is_file():
             return {}
-        from processing.workbook import read_subject_workbook
+        from mocaplab.processing.workbook import read_subject_workbook
 
         try:
             record = read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb,

@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.codec import (AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply,
+from .codec import (AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply,
                                encode_command)
-from acquisition.errors import (DeviceError, DeviceReset, ProtocolError, TransportError,
+from .errors import (DeviceError, DeviceReset, ProtocolError, TransportError,
                                 TransportTimeout)
-from acquisition.frame import DISABLED as BODY_DISABLED
-from acquisition.frame import MISSING as BODY_MISSING
-from acquisition.frame import VISIBLE, BodyState, Frame
-from acquisition.replies import (ApiRevision, check_reply, parse_apirev, parse_get, parse_phinf,
+from .frame import DISABLED as BODY_DISABLED
+from .frame import MISSING as BODY_MISSING
+from .frame import VISIBLE, BodyState, Frame
+from .replies import (ApiRevision, check_reply, parse_apirev, parse_get, parse_phinf,
                                  parse_phrq, parse_phsr, parse_ver)
-from acquisition.tracking import (DISABLED, VALID, TrackingReply, ToolData, parse_bx, parse_tx)
+from .tracking import (DISABLED, VALID, TrackingReply, ToolData, parse_bx, parse_tx)
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ class Tracker:
     @classmethod
     def open(cls, url: str, settings: TrackerSettings | None = None, **kw) -> "Tracker":
         """A tracker on the transport ``url`` names, able to reopen it after a lost link."""
-        from acquisition.transport import open_transport
+        from .transport import open_transport
 
         return cls(open_transport(url), settings, opener=lambda: open_transport(url), **kw)
 
@@ -132,7 +132,7 @@ class Tracker:
         """``name params`` over a fresh connection to ``url`` (a Vega's monitor connection: it
         may read, and set the simulator's ``Sim.*`` parameters), and its ASCII reply; raises
         :class:`DeviceError` for ``ERRORxx``."""
-        from acquisition.transport import open_transport
+        from .transport import open_transport
 
         transport = open_transport(url)
         try:

@@ -1,8 +1,8 @@
-"""Errors of the live side, under the project's one base :class:`processing.errors.MocapError`."""
+"""Errors of the live side, under the project's one base :class:`mocaplab.common.MocapError`."""
 
 from __future__ import annotations
 
-from processing.errors import MocapError
+from mocaplab.common import MocapError
 
 # Device error codes (ERRORxx, hex) and their meanings: ../shared/docs/ndi-protocol.md section 6.
 DEVICE_ERRORS: dict[int, str] = {

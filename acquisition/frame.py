@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 if TYPE_CHECKING:
-    from processing.config import LabConfig
+    from mocaplab.processing.config import LabConfig
 
 VISIBLE = "visible"
 MISSING = "missing"

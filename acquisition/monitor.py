@@ -16,12 +16,12 @@ from collections import deque
 
 import numpy as np
 
-from acquisition.bus import (TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received,
+from .bus import (TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received,
                              Subscriber)
-from acquisition.frame import Frame, lab_markers
-from processing.config import COMPONENTS, LabConfig
-from processing.kinematics import joint_angles_cm
-from processing.pipeline import Layout
+from .frame import Frame, lab_markers
+from mocaplab.processing.config import COMPONENTS, LabConfig
+from mocaplab.processing.kinematics import joint_angles_cm
+from mocaplab.processing.pipeline import Layout
 
 
 class Monitor:
@@ -38,7 +38,7 @@ class Monitor:
         self.warnings: deque[str] = deque(maxlen=5)
         self.reporter = None
         if control:
-            from acquisition.control import Reporter
+            from .control import Reporter
 
             self.reporter = Reporter(self.subscriber.context, control, "monitor")
 

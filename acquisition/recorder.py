@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
-from acquisition.frame import Frame, lab_markers
-from acquisition.journal import read_journal
-from processing.config import LabConfig
-from processing.errors import MocapError
-from processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
+from .bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
+from .frame import Frame, lab_markers
+from .journal import read_journal
+from mocaplab.processing.config import LabConfig
+from mocaplab.common import MocapError
+from mocaplab.processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
 
 log = logging.getLogger(__name__)
 RECOVERED = "recovered"   # trials whose subject workbook could not be read go here, alone
@@ -76,7 +76,7 @@ class Recorder:
         self.from_journal = 0
         self.reporter = None
         if control:
-            from acquisition.control import Reporter
+            from .control import Reporter
 
             self.resume(control)
             self.reporter = Reporter(self.subscriber.context, control, "recorder")
@@ -84,8 +84,8 @@ class Recorder:
     def resume(self, control: str, timeout_s: float = 5.0) -> bool:
         """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
         (its start event and every frame after it). Returns whether a trial was resumed."""
-        from acquisition.control import request
-        from acquisition.errors import TransportTimeout
+        from .control import request
+        from .errors import TransportTimeout
 
         try:
             status = request(self.subscriber.context, control, {"cmd": "status"},
@@ -135,7 +135,7 @@ class Recorder:
 
     def save_landmark(self, event: dict) -> Path:
         """A digitised landmark into the subject workbook's ``landmarks`` sheet (atomically)."""
-        from processing.xlsx import write_subject_workbook
+        from mocaplab.processing.xlsx import write_subject_workbook
 
         subject = check_subject_id(event.get("subject"), where="landmark event")
         path = self.out_dir / f"{subject}.xlsx"
@@ -186,7 +186,7 @@ class Recorder:
         record.trials = [t for t in record.trials if t.name != sheet.name] + [sheet]
         record.meta[f"start_{trial.name}"] = time.strftime(
             "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
-        from processing.xlsx import write_subject_workbook
+        from mocaplab.processing.xlsx import write_subject_workbook
 
         try:
             write_subject_workbook(path, record)
@@ -223,8 +223,8 @@ class Recorder:
                                    "software": f"mocaplab {self.version}".strip()})
 
     def _kinematics(self, record: SubjectRecord) -> None:
-        from processing.pipeline import process_subject
-        from processing.results import write_kinematics_workbook
+        from mocaplab.processing.pipeline import process_subject
+        from mocaplab.processing.results import write_kinematics_workbook
 
         try:
             result = process_subject(record, self.config, path=str(self.out_dir))
@@ -240,9 +240,9 @@ class Recorder:
         """Rebuild every trial of a daemon's journal (after a lost recorder or a disk that was
         full): each is written as when it was recorded. A trial the journal ends inside (the
         daemon died) is saved with the frames it has."""
-        from acquisition.bus import header_of
+        from .bus import header_of
 
-        from acquisition.journal import JournalTail
+        from .journal import JournalTail
 
         written: list[Path] = []
         last_seq = 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from acquisition.errors import DeviceError, ProtocolError
+from .errors import DeviceError, ProtocolError
 
 HEX = "0123456789ABCDEFabcdef"
 

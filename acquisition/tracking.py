@@ -15,7 +15,7 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
-from acquisition.errors import ProtocolError
+from .errors import ProtocolError
 
 OPT_TRANSFORM = 0x0001
 OPT_TOOL_INFO = 0x0002

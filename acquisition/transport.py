@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import Protocol
 from urllib.parse import urlsplit
 
-from acquisition.errors import TransportError
+from .errors import TransportError
 
 DEFAULT_TCP_PORT = 8765
 

@@ -26,8 +26,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from acquisition.codec import ReplyDecoder, encode_binary_reply
-from acquisition.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
+from mocaplab.acquisition.codec import ReplyDecoder, encode_binary_reply
+from mocaplab.acquisition.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
 
 OPTIONS = 0x0809
 
@@ -74,7 +74,7 @@ def _free_port() -> int:
 
 
 def tcp_rate(speed: float, seconds: float) -> None:
-    from acquisition.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.driver import Tracker, TrackerSettings
 
     port = _free_port()
     sim = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",

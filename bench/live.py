@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from acquisition.bus import TOPIC_ANGLES, Subscriber
-from acquisition.control import request
+from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.control import request
 from mocaplab.chain import Chain
-from processing.workbook import read_subject_workbook
+from mocaplab.processing.workbook import read_subject_workbook
 
 
 class LiveChain(Chain):

@@ -20,9 +20,9 @@ import time
 
 import numpy as np
 
-from acquisition.codec import BinaryReply, ReplyDecoder, StreamedReply, encode_command
-from acquisition.driver import Tracker, TrackerSettings
-from acquisition.tracking import parse_bx
+from mocaplab.acquisition.codec import BinaryReply, ReplyDecoder, StreamedReply, encode_command
+from mocaplab.acquisition.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracking import parse_bx
 
 
 def start_simulator() -> tuple[subprocess.Popen, str, int]:

@@ -1,12 +1,11 @@
 """mocaplab: motion-capture acquisition, tracker simulation and batch joint kinematics.
 
-The distribution holds three layers (``processing``, ``acquisition``, ``simulators``); this small
-package only carries the version and the ``mocaplab`` command dispatcher.
+One import root with three layers: ``mocaplab.processing`` (the batch kinematics, pure numpy),
+``mocaplab.acquisition`` (the tracker driver and the live chain) and ``mocaplab.simulators`` (a
+software tracker). ``mocaplab.common`` holds what they all share; ``mocaplab.chain`` and
+``mocaplab.demo`` sit above them, and ``python -m mocaplab`` is the command dispatcher.
 """
 
-from importlib import metadata as _metadata
+from .common import __version__
 
-try:
-    __version__ = _metadata.version("mocaplab")
-except _metadata.PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0.0.0+unknown"
+__all__ = ["__version__"]

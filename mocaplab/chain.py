@@ -18,7 +18,7 @@ import threading
 import time
 from pathlib import Path
 
-from processing.errors import MocapError
+from mocaplab.common import MocapError
 
 LOOPBACK_ANY = "tcp://127.0.0.1:*"
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.cli import parse_or_status, positive_int, stop_on_signals
-from processing.errors import MocapError
+from mocaplab.common import MocapError, parse_or_status, positive_int, stop_on_signals
+from mocaplab.processing.signal import sample_rate_hz
 
 MARKER = ".mocaplab-demo"
 PARTS = ("source", "recordings", "results", "journal", "logs")
@@ -41,7 +41,7 @@ class AngleWatch:
     """The monitor's ``angles.`` messages, kept by frame number, read in a thread."""
 
     def __init__(self, endpoint: str) -> None:
-        from acquisition.bus import TOPIC_ANGLES, Subscriber
+        from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
 
         self.subscriber = Subscriber(endpoint, (TOPIC_ANGLES,), hwm=100_000)
         self.by_frame: dict[int, np.ndarray] = {}
@@ -81,8 +81,8 @@ class Session:
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
-        from acquisition.driver import Tracker, TrackerSettings
-        from acquisition.transport import open_transport
+        from mocaplab.acquisition.driver import Tracker, TrackerSettings
+        from mocaplab.acquisition.transport import open_transport
 
         self.chain, self.config, self.speed, self.say = chain, config, speed, say
         self.context = zmq.Context()
@@ -91,7 +91,7 @@ class Session:
         self.recorded: list[tuple[str, str]] = []
 
     def request(self, payload: dict, timeout_s: float = 15.0) -> dict:
-        from acquisition.control import request
+        from mocaplab.acquisition.control import request
 
         answer = request(self.context, self.chain.control, payload, timeout_s=timeout_s)
         if not answer.get("ok"):
@@ -153,8 +153,8 @@ class Session:
 
 def _write_cohort(folder: Path, count: int, activities: tuple[str, ...], seconds: float,
                   seed: int, config) -> list:
-    from processing.synthetic import make_subject
-    from processing.xlsx import write_subject_workbook
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.processing.xlsx import write_subject_workbook
 
     folder.mkdir(parents=True, exist_ok=True)
     records = []
@@ -168,7 +168,7 @@ def _write_cohort(folder: Path, count: int, activities: tuple[str, ...], seconds
 
 def demo_command(argv: list[str] | None = None) -> int:
     """A whole session on the simulator: landmarks, trials, live angles, batch statistics."""
-    from processing.synthetic import ACTIVITIES
+    from mocaplab.processing.synthetic import ACTIVITIES
 
     p = argparse.ArgumentParser(prog="mocaplab demo", description=__doc__.split("\n\n")[1])
     p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR",
@@ -201,8 +201,8 @@ def demo_command(argv: list[str] | None = None) -> int:
 
 def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int:
     from mocaplab.chain import Chain
-    from processing.cli import batch_command
-    from processing.config import default_config
+    from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.config import default_config
 
     t0 = time.monotonic()
     out = args.out.resolve()
@@ -236,7 +236,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
             for trial in record.trials:
                 if interrupted.is_set():
                     break
-                rate = 1.0 / float(np.median(np.diff(trial.time_s)))
+                rate = sample_rate_hz(trial.time_s)
                 session.record(sid, trial.name, len(trial.frame), rate, angles)
         recorder = chain.children["record"]
         for sid, trial in session.recorded:

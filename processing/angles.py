@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from processing.config import CARDAN_SEQUENCES, check_convention
+from .config import CARDAN_SEQUENCES, check_convention
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from processing.rigid import technical_frame
+from .rigid import technical_frame
 
 
 @dataclass(frozen=True)

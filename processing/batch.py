@@ -17,12 +17,12 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from processing.config import LabConfig
-from processing.errors import MocapError, WorkbookError
-from processing.pipeline import process_subject
-from processing.results import join_csv, write_csv_part, write_kinematics_workbook, write_population
-from processing.stats import SubjectStats, population, subject_stats
-from processing.workbook import (SEED_NAME_RE, SubjectRecord, check_subject_id, read_seed_file,
+from .config import LabConfig
+from .errors import MocapError, WorkbookError
+from .pipeline import process_subject
+from .results import join_csv, write_csv_part, write_kinematics_workbook, write_population
+from .stats import SubjectStats, population, subject_stats
+from .workbook import (SEED_NAME_RE, SubjectRecord, check_subject_id, read_seed_file,
                                  read_subject_workbook, sheet_names)
 
 log = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ def discover(in_dir: Path) -> list[SubjectJob]:
             if "meta" in names or "subject" in names:
                 jobs.append(SubjectJob(p.stem, "workbook", (str(p),)))
                 continue
-        m = SEED_NAME_RE.match(p.stem)
+        m = SEED_NAME_RE.fullmatch(p.stem)
         if not m:
             jobs.append(SubjectJob(p.stem, "invalid", (str(p),),
                                    f"{p}: neither a subject workbook (no 'meta' sheet) nor a "
@@ -289,7 +289,7 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
     report.files = [out / "population.xlsx", out / "results.csv"]
     report.files += [Path(o.workbook) for o in outcomes if o.workbook]
     if plots and stats:
-        from processing.plots import plot_population
+        from .plots import plot_population
 
         report.files += plot_population(pop, out / "plots")
     report.seconds = time.perf_counter() - t0

@@ -7,110 +7,29 @@ full), 2 for bad usage or configuration.
 from __future__ import annotations
 
 import argparse
-import gc
 import logging
 import os
-import signal
 import sys
-import threading
-from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
 from pathlib import Path
 
-from processing.config import CONVENTIONS, check_convention, default_config_text, load_config
-from processing.errors import ConfigError, MocapError
+from mocaplab.common import ConfigError, __version__, parse_or_status, positive_int, run_command
 
+from .config import CONVENTIONS, check_convention, default_config_text, load_config
 
 TABLE_ALL_SUBJECTS = 40  # above this many subjects the final table lists only the failures
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as exit status 2 without raising SystemExit upwards."""
-
-    def error(self, message: str):  # type: ignore[override]
-        self.print_usage(sys.stderr)
-        raise _UsageError(f"{self.prog}: {message}")
-
-
-class _UsageError(Exception):
-    pass
-
-
-def _version() -> str:
-    from mocaplab import __version__
-
-    return __version__
-
-
-def parse_or_status(parser: argparse.ArgumentParser, argv: list[str] | None
-                    ) -> argparse.Namespace | int:
-    """Parsed arguments, or the exit status to return: 0 after --help, 2 for bad usage."""
-    try:
-        return parser.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0) if exc.code in (0, None) else 2
-
-
-@contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An event that SIGINT and SIGTERM set while the block runs (handlers restored after)."""
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
-def settle_gc() -> None:
-    """For a long-running live process, once it is set up: what start-up built is frozen out of
-    the garbage collector, and full collections (a pass over every object, such as a daemon's
-    thousands of recent frames) come a hundred times less often. Frames, bus messages and
-    angles make no reference cycles, so nothing piles up; the stream loses its GC stalls."""
-    gc.collect()
-    gc.freeze()
-    first, second, _ = gc.get_threshold()
-    gc.set_threshold(first, second, 1000)
-
-
-def positive_int(value: str) -> int:
-    """argparse type: a whole number of at least 1."""
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError("must be at least 1")
-    return n
-
-
-def _run(parser: _Parser, argv: list[str] | None, body) -> int:
-    try:
-        args = parser.parse_args(argv)
-    except _UsageError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    try:
-        return body(args)
-    except ConfigError as exc:
-        print(f"mocaplab: configuration error: {exc}", file=sys.stderr)
-        return 2
-    except MocapError as exc:
-        print(f"mocaplab: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mocaplab: interrupted", file=sys.stderr)
-        return 130
+def _run(parser: argparse.ArgumentParser, argv: list[str] | None, body) -> int:
+    args = parse_or_status(parser, argv)
+    if isinstance(args, int):
+        return args
+    return run_command(parser.prog, lambda: body(args))
 
 
 def batch_command(argv: list[str] | None = None) -> int:
     """Run the paper's batch kinematics over a folder of subjects."""
-    p = _Parser(prog="mocaplab batch", description=(
+    p = argparse.ArgumentParser(prog="mocaplab batch", description=(
         "Joint kinematics and population statistics for every subject of IN_DIR: subject "
         "workbooks (<id>.xlsx) or the seed's per-activity files (gait001.xls, .xlsx, .csv)."))
     p.add_argument("in_dir", metavar="IN_DIR", type=Path)
@@ -126,7 +45,7 @@ def batch_command(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
 
     def body(args: argparse.Namespace) -> int:
-        from processing.batch import run_batch
+        from .batch import run_batch
 
         config = load_config(args.config)
         if args.convention:
@@ -134,7 +53,7 @@ def batch_command(argv: list[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(args.out / "batch.log", mode="w", encoding="utf-8")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-        logger = logging.getLogger("processing")
+        logger = logging.getLogger("mocaplab.processing")
         logger.addHandler(handler)
         logger.setLevel(logging.INFO)
         logger.info("lab %s from %s, convention %s, jobs %d", config.name, config.source,
@@ -166,7 +85,7 @@ def _batch(args: argparse.Namespace, config, run_batch) -> int:
             progress.update(task, total=total, completed=done,
                             description=f"{outcome.subject_id or outcome.label} {mark}")
 
-        report = run_batch(args.in_dir, args.out, config, jobs=args.jobs, version=_version(),
+        report = run_batch(args.in_dir, args.out, config, jobs=args.jobs, version=__version__,
                            plots=not args.no_plots, progress=tick)
     ok = [o for o in report.outcomes if not o.failed]
     frames = sum(o.frames for o in report.outcomes)
@@ -199,9 +118,9 @@ def _batch(args: argparse.Namespace, config, run_batch) -> int:
 
 
 def _write_sample(args: tuple) -> str:
-    from processing.seedfiles import write_seed_files
-    from processing.synthetic import make_subject
-    from processing.xlsx import write_subject_workbook
+    from .seedfiles import write_seed_files
+    from .synthetic import make_subject
+    from .xlsx import write_subject_workbook
 
     sid, seed, out, kw, fmt = args
     subject = make_subject(sid, seed=seed, **kw)
@@ -214,7 +133,7 @@ def _write_sample(args: tuple) -> str:
 
 def sample_command(argv: list[str] | None = None) -> int:
     """Generate a cohort of synthetic subjects with known joint motion."""
-    p = _Parser(prog="mocaplab sample", description=(
+    p = argparse.ArgumentParser(prog="mocaplab sample", description=(
         "Write synthetic subject workbooks (a static trial and squat, stairs and gait trials with "
         "marker noise and occlusion gaps) for trying the batch stage without a lab."))
     p.add_argument("out_dir", metavar="OUT_DIR", type=Path)
@@ -233,7 +152,7 @@ def sample_command(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N")
 
     def body(args: argparse.Namespace) -> int:
-        from processing.synthetic import ACTIVITIES
+        from .synthetic import ACTIVITIES
 
         acts = tuple(a.strip() for a in args.activities.split(",") if a.strip())
         bad = [a for a in acts if a not in ACTIVITIES]
@@ -262,7 +181,7 @@ def sample_command(argv: list[str] | None = None) -> int:
 
 def lab_command(argv: list[str] | None = None) -> int:
     """Print the default lab configuration, or check a lab file."""
-    p = _Parser(prog="mocaplab lab", description=(
+    p = argparse.ArgumentParser(prog="mocaplab lab", description=(
         "Without arguments, print the default lab configuration (the paper's lab) as TOML to "
         "start another lab's file from. With --check FILE, validate a lab file."))
     p.add_argument("--check", type=Path, metavar="LAB.toml")

@@ -15,13 +15,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from processing.errors import ConfigError
+from .errors import ConfigError
 
 CARDAN_SEQUENCES = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
 CONVENTIONS = ("paper",) + tuple(f"cardan:{s}" for s in CARDAN_SEQUENCES)
 COMPONENTS = ("flexion", "abduction", "rotation")
 DERIVATIVE_METHODS = ("spline", "central")
-NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
 DEFAULT_LAB = "paper.toml"
 
 
@@ -193,7 +193,7 @@ class _Reader:
         if count is not None and len(value) != count:
             raise self.fail(name, f"must list exactly {count} names, got {len(value)}")
         for v in value:
-            if not isinstance(v, str) or not NAME_RE.match(v):
+            if not isinstance(v, str) or not NAME_RE.fullmatch(v):
                 raise self.fail(name, f"{v!r} is not a valid name (letter, then letters, digits, _)")
         return tuple(value)
 
@@ -246,7 +246,7 @@ def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
         raise ConfigError(f"{r.source}: {exc}") from None
     p_r = r.sub("pointer")
     name = p_r.get("name", str, base.pointer.name)
-    if not NAME_RE.match(name):
+    if not NAME_RE.fullmatch(name):
         raise p_r.fail("name", f"{name!r} is not a valid tool name")
     ptr = Pointer(name=name, tip_mm=p_r.vector("tip_mm", base.pointer.tip_mm),
                   still_s=p_r.positive("still_s", base.pointer.still_s),
@@ -261,7 +261,7 @@ def _marker_set(r: _Reader) -> dict[str, Any]:
     bodies: list[Body] = []
     seen: dict[str, str] = {}
     for name in list(bodies_r.table):
-        if not NAME_RE.match(name):
+        if not NAME_RE.fullmatch(name):
             raise bodies_r.fail(name, "is not a valid body name")
         b_r = bodies_r.sub(name)
         markers = b_r.names("markers")
@@ -287,7 +287,7 @@ def _marker_set(r: _Reader) -> dict[str, Any]:
     virtual: dict[str, str] = {}
     for vname in list(v_r.table):
         carrier = v_r.get(vname, str, None)
-        if not NAME_RE.match(vname):
+        if not NAME_RE.fullmatch(vname):
             raise v_r.fail(vname, "is not a valid marker name")
         if vname in seen:
             raise v_r.fail(vname, f"already a marker of body {seen[vname]!r}")
@@ -299,7 +299,7 @@ def _marker_set(r: _Reader) -> dict[str, Any]:
     j_r = r.sub("joints")
     joints: list[Joint] = []
     for jname in list(j_r.table):
-        if not NAME_RE.match(jname):
+        if not NAME_RE.fullmatch(jname):
             raise j_r.fail(jname, "is not a valid joint name")
         jj = j_r.sub(jname)
         ref = jj.get("reference", str, None)
@@ -393,12 +393,12 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
 
 def default_config() -> LabConfig:
     """The seed paper's lab (docs/kinematics.md section 1)."""
-    text = resources.files("processing").joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
+    text = resources.files(__package__).joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
     return parse_config(text, source=f"<built-in {DEFAULT_LAB}>")
 
 
 def default_config_text() -> str:
-    return resources.files("processing").joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
+    return resources.files(__package__).joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
 
 
 def load_config(path: str | Path | None) -> LabConfig:

@@ -1,18 +1,15 @@
-"""The exception tree shared by every layer of mocaplab.
+"""The processing layer's errors: workbooks, trials and kinematics.
 
-``processing`` is the lowest layer, so the base class lives here; ``acquisition`` adds its transport,
-protocol, device and bus errors under the same base. Bad argument values raise plain ``ValueError``.
+The root of the tree (:class:`~mocaplab.common.MocapError`) and :class:`ConfigError` live in
+:mod:`mocaplab.common`, shared by every layer; they are imported here so that processing code names
+all of its errors from one module. Bad argument values raise plain ``ValueError``.
 """
 
 from __future__ import annotations
 
+from mocaplab.common import ConfigError, MocapError
 
-class MocapError(Exception):
-    """Base of every error mocaplab raises on purpose."""
-
-
-class ConfigError(MocapError):
-    """A lab configuration file (or a command-line setting) is wrong; the message names the key."""
+__all__ = ["ConfigError", "KinematicsError", "MocapError", "TrialError", "WorkbookError"]
 
 
 class WorkbookError(MocapError):

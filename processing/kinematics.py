@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from processing.angles import angles_from_axes
-from processing.preprocess import BodyIndex
-from processing.rigid import technical_axes
-from processing.signal import derivatives, unwrap_deg
+from .angles import angles_from_axes
+from .preprocess import BodyIndex
+from .rigid import technical_axes
+from .signal import derivatives, unwrap_deg
 
 Axes = tuple[np.ndarray, np.ndarray, np.ndarray]
 

@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from processing.anthropometry import SideIndex, anthropometry
-from processing.config import COMPONENTS, LabConfig
-from processing.errors import MocapError, TrialError
-from processing.kinematics import JointIndex, joint_kinematics
-from processing.preprocess import (MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs, preprocess)
-from processing.workbook import SubjectRecord, Trial, trial_type
+from .anthropometry import SideIndex, anthropometry
+from .config import COMPONENTS, LabConfig
+from .errors import MocapError, TrialError
+from .kinematics import JointIndex, joint_kinematics
+from .preprocess import (MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs, preprocess)
+from .workbook import SubjectRecord, Trial, trial_type
 
 CURVE_POINTS = 101
 MIN_FRAMES = 4

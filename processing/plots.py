@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.config import COMPONENTS
-from processing.stats import Population, percent_axis
-from processing.xlsx import atomic_path
+from .config import COMPONENTS
+from .stats import Population, percent_axis
+from .xlsx import atomic_path
 
 
 def _pyplot():

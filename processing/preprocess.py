@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from processing.rigid import rigid_fit, technical_frame, to_lab, to_local
-from processing.signal import lowpass
+from .rigid import rigid_fit, technical_frame, to_lab, to_local
+from .signal import lowpass, sample_interval_s
 
 SENTINEL_ABS = 1e10
 
@@ -256,7 +256,7 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
     for col, (body, geom) in enumerate(zip(bodies, geoms)):
         _rigid_fill(out, present, method, body, geom, tol_mm=rigidity_tol_mm, rms_out=rms,
                     body_col=col)
-    dt = float(np.median(np.diff(time_s))) if len(time_s) > 1 else 1.0
+    dt = sample_interval_s(time_s)
     max_gap_samples = int(np.floor(max_gap_s / dt + 1e-9))
     if max_gap_samples > 0:
         _spline_fill(out, present, method, time_s, max_gap_samples=max_gap_samples)

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.config import COMPONENTS, LabConfig
-from processing.pipeline import SubjectResult, TrialResult, trial_summary
-from processing.stats import Population, percent_axis
-from processing.xlsx import SheetWriter, atomic_path
+from .config import COMPONENTS, LabConfig
+from .pipeline import SubjectResult, TrialResult, trial_summary
+from .stats import Population, percent_axis
+from .xlsx import SheetWriter, atomic_path
 
 CSV_HEADER = "subject,trial,frame,time_s,joint,component,angle,velocity,acceleration\n"
 _NAN_FIELD = re.compile(r"(?<=,)nan(?=[,\n])")

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.errors import WorkbookError
-from processing.workbook import SubjectRecord, trial_type
-from processing.xlsx import atomic_path, trial_table
+from .errors import WorkbookError
+from .workbook import SubjectRecord, trial_type
+from .xlsx import atomic_path, trial_table
 
 NDI_SENTINEL = -3.697314e28
 

@@ -33,6 +33,24 @@ def _by_mask(x2: np.ndarray):
         yield np.asarray(cols), finite[:, cols[0]]
 
 
+def sample_interval_s(time_s: np.ndarray) -> float:
+    """The sampling interval of a time column (s): the median step, so a dropped frame or a
+    repeated time stamp does not change it. 1.0 for fewer than two samples."""
+    t = np.asarray(time_s, dtype=float)
+    if t.size < 2:
+        return 1.0
+    return float(np.median(np.diff(t)))
+
+
+def sample_rate_hz(time_s: np.ndarray) -> float:
+    """The sample rate of a time column (Hz), from :func:`sample_interval_s`; raises
+    ``ValueError`` when the time stamps do not advance."""
+    dt = sample_interval_s(time_s)
+    if not dt > 0:
+        raise ValueError(f"time stamps do not advance (median step {dt} s)")
+    return 1.0 / dt
+
+
 def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int = 4) -> np.ndarray:
     """Zero-lag Butterworth low-pass along axis 0.
 

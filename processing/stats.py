@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from processing.config import COMPONENTS
-from processing.pipeline import CURVE_POINTS, SubjectResult
+from .config import COMPONENTS
+from .pipeline import CURVE_POINTS, SubjectResult
 
 MEASURES = ("peak", "min", "rom")
 

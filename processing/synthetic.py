@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from processing.angles import elementary, rotation_from_angles
-from processing.config import LabConfig, default_config
-from processing.workbook import SubjectRecord, Trial
+from .angles import elementary, rotation_from_angles
+from .config import LabConfig, default_config
+from .workbook import SubjectRecord, Trial
 
 ACTIVITIES = ("squat", "stairs", "gait")
 JOINT_SEGMENTS = (("RHip", "Pelvis", "RThigh"), ("RKnee", "RThigh", "RShank"),

@@ -18,13 +18,13 @@ import numpy as np
 from openpyxl.utils import get_column_letter
 from python_calamine import CalamineError, CalamineWorkbook
 
-from processing.errors import TrialError, WorkbookError
+from mocaplab.common import (RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE,
+                             is_subject_id)
+
+from .errors import TrialError, WorkbookError
 
 SCHEMA_VERSION = 1
-SUBJECT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
-TRIAL_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,30}$")
-SEED_NAME_RE = re.compile(r"^(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)$")
-RESERVED_SHEETS = ("subject", "meta", "landmarks")
+SEED_NAME_RE = re.compile(r"(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)")
 AXES = ("x", "y", "z")
 
 
@@ -78,10 +78,9 @@ def check_subject_id(subject_id: Any, *, where: str) -> str:
     text = str(subject_id).strip() if subject_id is not None else ""
     if isinstance(subject_id, float) and subject_id.is_integer():
         text = str(int(subject_id))
-    if not SUBJECT_ID_RE.match(text):
-        raise WorkbookError(f"subject id {text!r} is not valid (1 to 64 letters, digits, _ or -, "
-                            f"starting with a letter or digit); it could escape the output folder",
-                            path=where)
+    if not is_subject_id(text):
+        raise WorkbookError(f"subject id {text!r} is not valid ({SUBJECT_ID_RULE}); it could "
+                            f"escape the output folder", path=where)
     return text
 
 
@@ -137,9 +136,9 @@ def _key_values(rows: list[list[Any]], *, path: Path, sheet: str) -> dict[str, A
 
 def parse_trial(name: str, rows: list[list[Any]], *, path: str) -> Trial:
     """A trial from its sheet rows (header, then one row a frame). Raises :class:`TrialError`."""
-    if not TRIAL_NAME_RE.match(name):
-        raise TrialError("sheet name is not a trial name (a letter, then letters, digits, _ or -, "
-                         "at most 31 characters)", path=path, sheet=name)
+    if TRIAL_NAME_RE.fullmatch(name) is None:
+        raise TrialError(f"sheet name is not a trial name ({TRIAL_NAME_RULE})", path=path,
+                         sheet=name)
     if not rows:
         raise TrialError("sheet is empty", path=path, sheet=name)
     header = [str(h).strip() if h is not None else "" for h in rows[0]]
@@ -279,7 +278,7 @@ def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Tri
     Returns the subject id and the trial, named after the activity. Raises :class:`WorkbookError`.
     """
     path = Path(path)
-    m = SEED_NAME_RE.match(path.stem)
+    m = SEED_NAME_RE.fullmatch(path.stem)
     if not m:
         raise WorkbookError("file name is not <activity><subject> (e.g. gait001.xls)",
                             path=str(path))

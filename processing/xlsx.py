@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from openpyxl import Workbook
 
-from processing.workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial
+from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial
 
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r", "\n")
 

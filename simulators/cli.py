@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from processing.cli import parse_or_status, settle_gc, stop_on_signals
-from processing.errors import MocapError
+from mocaplab.common import parse_or_status, positive_float, settle_gc, stop_on_signals
+from mocaplab.common import MocapError
 
 
 def _listen(value: str) -> tuple[str, int]:
@@ -23,28 +23,22 @@ def _listen(value: str) -> tuple[str, int]:
     return host.strip("[]"), number
 
 
-def _positive(value: str) -> float:
-    try:
-        v = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError("must be positive")
-    return v
-
-
 def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, source: str):
     """The scene of one recorded trial; marker faults (extra occlusion and noise) are applied
     before the tool poses are fitted."""
-    from simulators.scene import scene_from_markers
+    from .scene import scene_from_markers
 
-    rate = rate_hz or float(1.0 / max(1e-9, float((chosen.time_s[-1] - chosen.time_s[0])
-                                                  / max(1, len(chosen.time_s) - 1))))
+    from mocaplab.processing.signal import sample_rate_hz
+
+    try:
+        rate = rate_hz or sample_rate_hz(chosen.time_s)
+    except ValueError as exc:
+        raise MocapError(f"{source}: {exc}") from None
     markers = chosen.select(config.marker_names)
     extra = tuple(m for m in chosen.marker_names if m not in config.marker_names)
     strays = chosen.select(extra) if extra else None
     if faults is not None and (faults.noise or faults.occlusion):
-        from simulators.faults import FaultState
+        from .faults import FaultState
 
         markers = FaultState(faults).damage_markers(markers)
     try:
@@ -57,18 +51,18 @@ def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, sourc
 def build_scene(workbook: Path | None, trial: str | None, config_path: Path | None,
                 rate_hz: float | None, faults=None):
     """The scene to replay: a workbook's trial, or a built-in synthetic gait trial."""
-    from processing.config import load_config
+    from mocaplab.processing.config import load_config
 
     config = load_config(config_path)
     if workbook is None:
-        from processing.synthetic import make_subject
+        from mocaplab.processing.synthetic import make_subject
 
         subject = make_subject("SIM", seed=1, activities=("gait",), duration_s=10.0)
         chosen = subject.record.trials[1]
         landmarks = subject.record.landmarks
         source = "built-in synthetic gait trial"
     else:
-        from processing.workbook import read_subject_workbook
+        from mocaplab.processing.workbook import read_subject_workbook
 
         record = read_subject_workbook(workbook, max_mb=config.limits.max_workbook_mb)
         names = [t.name for t in record.trials]
@@ -88,8 +82,8 @@ def build_library(folder: Path, config_path: Path | None, rate_hz: float | None,
     """Every trial of every subject workbook in ``folder``, as scenes named
     ``"<subject>/<trial>"`` (subjects in file order, trials in sheet order). A subject that cannot
     be read is passed over with a warning (``warn(text)``), as the batch does."""
-    from processing.batch import discover, read_job
-    from processing.config import load_config
+    from mocaplab.processing.batch import discover, read_job
+    from mocaplab.processing.config import load_config
 
     config = load_config(config_path)
     if not folder.is_dir():
@@ -128,8 +122,8 @@ def simulate_command(argv: list[str] | None = None) -> int:
                    help="TCP address (default 127.0.0.1:8765)")
     p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
     p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")
-    p.add_argument("--rate", type=_positive, metavar="HZ", help="frame rate (default: trial's)")
-    p.add_argument("--speed", type=_positive, default=1.0, help="replay speed factor")
+    p.add_argument("--rate", type=positive_float, metavar="HZ", help="frame rate (default: trial's)")
+    p.add_argument("--speed", type=positive_float, default=1.0, help="replay speed factor")
     p.add_argument("--no-loop", action="store_true", help="stop at the end of the trial")
     p.add_argument("--preload", action="store_true",
                    help="tools already in ports (no tool files needed by clients)")
@@ -145,10 +139,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
     if args.no_tcp and not args.pty:
         print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
         return 2
-    from simulators.device import Device, DeviceSettings
-    from simulators.faults import Faults
-    from simulators.server import PtyServer, TcpServer
-    from simulators.tools import make_rom
+    from .device import Device, DeviceSettings
+    from .faults import Faults
+    from .server import PtyServer, TcpServer
+    from .tools import make_rom
 
     try:
         faults = Faults.parse(args.fault)
@@ -177,7 +171,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
         args.tools_out.mkdir(parents=True, exist_ok=True)
         for name, geom in zip(scene.names, scene.geometry):
             (args.tools_out / f"{name}.rom").write_bytes(make_rom(name, geom))
-    from processing.config import load_config
+    from mocaplab.processing.config import load_config
 
     pointer = load_config(args.config).pointer
     try:

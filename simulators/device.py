@@ -17,14 +17,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from acquisition.codec import Command, encode_ascii_reply, encode_binary_reply, encode_stream
-from acquisition.frame import quaternion_to_matrix
-from acquisition.replies import (PORT_ENABLED, PORT_INITIALIZED, PORT_OCCUPIED, ToolInfo,
+from mocaplab.acquisition.codec import Command, encode_ascii_reply, encode_binary_reply, encode_stream
+from mocaplab.acquisition.frame import quaternion_to_matrix
+from mocaplab.acquisition.replies import (PORT_ENABLED, PORT_INITIALIZED, PORT_OCCUPIED, ToolInfo,
                                  encode_get, encode_phinf, encode_phsr, parse_apirev)
-from acquisition.tracking import (DISABLED, KNOWN_OPTIONS, MISSING, VALID,
+from mocaplab.acquisition.tracking import (DISABLED, KNOWN_OPTIONS, MISSING, VALID,
                                   ToolData, TrackingReply, encode_bx, encode_tx)
-from simulators.scene import Scene
-from simulators.tools import check_rom, rom_geometry, rom_name
+from .scene import Scene
+from .tools import check_rom, rom_geometry, rom_name
 
 ROM_CAPACITY = 1024
 MAX_HANDLES = 32
@@ -177,7 +177,7 @@ class Device:
         self.streams.clear()
         self.assigned: set[int] = set()
         if self.settings.preloaded:
-            from simulators.tools import make_rom
+            from .tools import make_rom
 
             tools = list(zip(self.scene.names, self.scene.geometry))
             tools.append((self.settings.pointer_name, POINTER_PLATE))

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from acquisition.frame import matrix_to_quaternion
-from processing.config import LabConfig
-from processing.preprocess import BodyIndex, missing_mask, reference_geometry
-from processing.rigid import rigid_fit
+from mocaplab.acquisition.frame import matrix_to_quaternion
+from mocaplab.processing.config import LabConfig
+from mocaplab.processing.preprocess import BodyIndex, missing_mask, reference_geometry
+from mocaplab.processing.rigid import rigid_fit
 
 MIN_MARKERS = 3
 

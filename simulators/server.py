@@ -18,10 +18,10 @@ import time
 import tty
 from collections.abc import Callable
 
-from acquisition.codec import Command, CommandDecoder, encode_ascii_reply
-from simulators.device import Device
-from simulators.faults import Faults, FaultState
-from simulators.session import Session
+from mocaplab.acquisition.codec import Command, CommandDecoder, encode_ascii_reply
+from .device import Device
+from .faults import Faults, FaultState
+from .session import Session
 
 log = logging.getLogger(__name__)
 

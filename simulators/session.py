@@ -7,9 +7,9 @@ pseudo-terminal and in-memory tests (it is a ``loop://`` peer).
 
 from __future__ import annotations
 
-from acquisition.codec import MAX_COMMAND, CommandDecoder, encode_ascii_reply
-from acquisition.errors import ProtocolError
-from simulators.device import E_CRC, E_INVALID, E_TOO_LONG, Device
+from mocaplab.acquisition.codec import MAX_COMMAND, CommandDecoder, encode_ascii_reply
+from mocaplab.acquisition.errors import ProtocolError
+from .device import E_CRC, E_INVALID, E_TOO_LONG, Device
 
 
 def _framing_error(err: ProtocolError) -> bytes:

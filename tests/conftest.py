@@ -7,8 +7,8 @@ import threading
 import numpy as np
 import pytest
 
-from processing.config import default_config
-from processing.synthetic import make_subject
+from mocaplab.processing.config import default_config
+from mocaplab.processing.synthetic import make_subject
 
 
 @pytest.fixture(scope="session")
@@ -31,12 +31,12 @@ def gappy_subject():
 @pytest.fixture
 def daemon(tmp_path):
     """An acquisition daemon tracking the simulator's device over loop://, on ephemeral ports."""
-    from acquisition.daemon import Daemon, DaemonSettings
-    from acquisition.driver import Tracker, TrackerSettings
-    from acquisition.transport import LoopTransport
-    from simulators.cli import build_scene
-    from simulators.device import Device, DeviceSettings
-    from simulators.session import Session
+    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.transport import LoopTransport
+    from mocaplab.simulators.cli import build_scene
+    from mocaplab.simulators.device import Device, DeviceSettings
+    from mocaplab.simulators.session import Session
 
     scene = build_scene(None, None, None, None)[0]
     device = Device(scene, settings=DeviceSettings(preloaded=True))

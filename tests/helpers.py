@@ -24,7 +24,7 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
 
 def control_request(daemon, payload) -> dict:
     """One request to a running daemon's control socket, and its decoded reply."""
-    from acquisition.control import request
+    from mocaplab.acquisition.control import request
 
     return request(daemon.context, daemon.control_endpoint, payload)
 
@@ -32,8 +32,8 @@ def control_request(daemon, payload) -> dict:
 @contextlib.contextmanager
 def running_recorder(daemon, out_dir: Path, recorder_cls=None, **kw):
     """A recorder of ``daemon``'s bus running in a thread of this process; stopped on exit."""
-    from acquisition.recorder import Recorder
-    from processing.config import default_config
+    from mocaplab.acquisition.recorder import Recorder
+    from mocaplab.processing.config import default_config
 
     rec = (recorder_cls or Recorder)(daemon.publisher.endpoint, out_dir, default_config(),
                                      context=daemon.context, **kw)
@@ -59,8 +59,8 @@ def wait_until(condition, timeout_s: float, step_s: float = 0.05) -> bool:
 def journal_frames_of_trial(journal: Path, subject: str) -> list:
     """The frames a daemon journaled between the start and stop events of ``subject``'s trial
     (the ground truth of what the tracker delivered)."""
-    from acquisition.bus import TOPIC_FRAME, decode_frame, header_of
-    from acquisition.journal import read_journal
+    from mocaplab.acquisition.bus import TOPIC_FRAME, decode_frame, header_of
+    from mocaplab.acquisition.journal import read_journal
 
     events, frames = [], {}
     for parts in read_journal(journal):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from processing.angles import (cardan_angles, elementary, joint_angles, joint_rotation,
+from mocaplab.processing.angles import (cardan_angles, elementary, joint_angles, joint_rotation,
                                paper_angles, paper_rotation, rotation_from_angles)
-from processing.config import CARDAN_SEQUENCES
+from mocaplab.processing.config import CARDAN_SEQUENCES
 
 
 def test_pure_flexion_abduction_rotation_paper():

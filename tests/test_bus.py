@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acquisition.bus import (TOPIC_FRAME, TOPIC_STATUS, Curve, Publisher, Subscriber,
+from mocaplab.acquisition.bus import (TOPIC_FRAME, TOPIC_STATUS, Curve, Publisher, Subscriber,
                              decode_frame, encode_frame, is_loopback, make_keys)
-from acquisition.errors import BusError
-from acquisition.frame import BodyState, Frame
+from mocaplab.acquisition.errors import BusError
+from mocaplab.acquisition.frame import BodyState, Frame
 
 
 def sample_frame(rng, number=7, n_bodies=3, gap=False):
@@ -140,7 +140,7 @@ def test_loopback_by_default_and_curve_elsewhere(tmp_path):
 
 
 def test_keys_command(tmp_path, capsys):
-    from acquisition.cli import keys_command
+    from mocaplab.acquisition.cli import keys_command
 
     assert keys_command([str(tmp_path / "k")]) == 0
     assert (tmp_path / "k" / "client.key").is_file()

@@ -7,12 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from acquisition.codec import (MAX_SHORT_BODY, AsciiReply, BinaryReply, Command, CommandDecoder,
+from mocaplab.acquisition.codec import (MAX_SHORT_BODY, AsciiReply, BinaryReply, Command, CommandDecoder,
                                ReplyDecoder, StreamedReply, encode_ascii_reply,
                                encode_binary_reply, encode_command, encode_long_reply,
                                encode_stream, parse_command)
-from acquisition.crc import crc16
-from acquisition.errors import ProtocolError
+from mocaplab.acquisition.crc import crc16
+from mocaplab.acquisition.errors import ProtocolError
 
 # ../shared/docs/ndi-protocol.md section 2.1: quoted in public sources, and derived.
 QUOTED = {
@@ -213,7 +213,7 @@ def test_garbage_never_raises(blob):
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=600))
 def test_fast_crc_equals_bitwise_definition(blob):
-    from acquisition.crc import crc16_reference
+    from mocaplab.acquisition.crc import crc16_reference
 
     assert crc16(blob) == crc16_reference(blob)
     assert crc16(bytearray(blob)) == crc16_reference(blob)

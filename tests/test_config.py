@@ -2,7 +2,7 @@
 
 import pytest
 
-from processing.config import ConfigError, default_config, load_config, parse_config
+from mocaplab.processing.config import ConfigError, default_config, load_config, parse_config
 
 
 def test_default_lab_is_the_papers(lab):

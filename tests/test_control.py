@@ -2,7 +2,7 @@
 
 import pytest
 
-from acquisition.control import (RequestError, TrialState, parse_request, start_trial,
+from mocaplab.acquisition.control import (RequestError, TrialState, parse_request, start_trial,
                                  stop_trial)
 
 

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
-from acquisition.journal import read_journal
+from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
+from mocaplab.acquisition.journal import read_journal
 from mocaplab.chain import Chain
 from tests.helpers import control_request as request
 
@@ -100,7 +100,7 @@ def test_acquire_command_as_separate_processes(tmp_path):
 
 
 def test_acquire_refuses_an_open_bus_without_keys(tmp_path, capsys):
-    from acquisition.cli import acquire_command
+    from mocaplab.acquisition.cli import acquire_command
 
     assert acquire_command(["--tracker", "tcp://127.0.0.1:1", "--bus", "tcp://0.0.0.0:*",
                             "--journal", str(tmp_path)]) == 2
@@ -125,7 +125,7 @@ def test_a_subscriber_reading_one_message_a_second_slows_nothing(daemon):
 def test_status_says_what_each_subscriber_class_lost(daemon):
     """A PUB socket drops silently; subscribers count their sequence gaps and report them, and
     the status sums them per class."""
-    from acquisition.control import Reporter
+    from mocaplab.acquisition.control import Reporter
 
     endpoint = daemon.publisher.endpoint
     sub = Subscriber(endpoint, (TOPIC_FRAME,), context=daemon.context)
@@ -155,7 +155,7 @@ def test_status_says_what_each_subscriber_class_lost(daemon):
 
 
 def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
-    from acquisition.cli import digitize_command
+    from mocaplab.acquisition.cli import digitize_command
 
     with simulator_and_daemon(tmp_path) as chain:
         time.sleep(1.0)
@@ -182,8 +182,8 @@ def test_landmarks_belong_to_their_subject(daemon, tmp_path):
     the subject's workbook; never another subject's."""
     import numpy as np
 
-    from processing.workbook import SubjectRecord
-    from processing.xlsx import write_subject_workbook
+    from mocaplab.processing.workbook import SubjectRecord
+    from mocaplab.processing.xlsx import write_subject_workbook
 
     device = daemon.tracker.transport.peer.device
     device.pointer_target = "VRMKnee"

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from python_calamine import CalamineWorkbook
 
-from processing.config import default_config
-from processing.workbook import read_subject_workbook
+from mocaplab.processing.config import default_config
+from mocaplab.processing.workbook import read_subject_workbook
 
 
 @pytest.fixture(scope="module")

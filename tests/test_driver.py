@@ -6,15 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acquisition.driver import Tracker, TrackerSettings
-from acquisition.errors import DeviceError, ProtocolError
-from acquisition.transport import LoopTransport
-from processing.config import default_config
-from processing.synthetic import make_subject
-from simulators.device import Device
-from simulators.scene import scene_from_markers
-from simulators.session import Session
-from simulators.tools import make_rom
+from mocaplab.acquisition.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.errors import DeviceError, ProtocolError
+from mocaplab.acquisition.transport import LoopTransport
+from mocaplab.processing.config import default_config
+from mocaplab.processing.synthetic import make_subject
+from mocaplab.simulators.device import Device
+from mocaplab.simulators.scene import scene_from_markers
+from mocaplab.simulators.session import Session
+from mocaplab.simulators.tools import make_rom
 
 
 class FakeClock:
@@ -52,7 +52,7 @@ def roms(scene, tmp_path_factory):
 def preloaded_tracker(scene, **device_kw):
     """A tracker over loop:// to a device whose tools are already in its ports (no tool files),
     on a fake clock, connected and with its tools loaded (not yet tracking)."""
-    from simulators.device import DeviceSettings
+    from mocaplab.simulators.device import DeviceSettings
 
     clock = FakeClock()
     device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True), **device_kw)
@@ -181,7 +181,7 @@ def test_tx_fallback_gives_the_same_poses(scene, roms):
 
 
 def test_unknown_options_refused_by_codec():
-    from acquisition.tracking import parse_bx
+    from mocaplab.acquisition.tracking import parse_bx
 
     with pytest.raises(ProtocolError):
         parse_bx(b"\x00\x00\x00", 0x8000)
@@ -189,7 +189,7 @@ def test_unknown_options_refused_by_codec():
 
 @pytest.fixture
 def tcp_device(scene):
-    from simulators.server import TcpServer
+    from mocaplab.simulators.server import TcpServer
 
     server = TcpServer(Device(scene), "127.0.0.1", 0).start()
     yield server
@@ -202,7 +202,7 @@ def real_settings(scene, roms, **kw):
 
 
 def test_contract_over_tcp(scene, roms, tcp_device):
-    from acquisition.transport import open_transport
+    from mocaplab.acquisition.transport import open_transport
 
     tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     tracker.connect()
@@ -217,7 +217,7 @@ def test_contract_over_tcp(scene, roms, tcp_device):
 
 
 def test_second_tcp_client_is_refused(scene, roms, tcp_device):
-    from acquisition.transport import open_transport
+    from mocaplab.acquisition.transport import open_transport
 
     first = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     first.connect()
@@ -235,8 +235,8 @@ def test_second_tcp_client_is_refused(scene, roms, tcp_device):
 
 
 def test_contract_over_pty(scene, roms):
-    from acquisition.transport import open_transport
-    from simulators.server import PtyServer
+    from mocaplab.acquisition.transport import open_transport
+    from mocaplab.simulators.server import PtyServer
 
     server = PtyServer(Device(scene)).start()
     try:
@@ -253,7 +253,7 @@ def test_contract_over_pty(scene, roms):
 
 
 def test_stream_pushes_every_frame_over_tcp(scene, roms, tcp_device):
-    from acquisition.transport import open_transport
+    from mocaplab.acquisition.transport import open_transport
 
     tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     tracker.connect()
@@ -270,7 +270,7 @@ def test_stream_pushes_every_frame_over_tcp(scene, roms, tcp_device):
 
 
 def test_polling_when_stream_is_declined(scene, roms, tcp_device):
-    from acquisition.transport import open_transport
+    from mocaplab.acquisition.transport import open_transport
 
     tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms, stream=False))
     tracker.connect()
@@ -302,7 +302,7 @@ def test_device_reboot_is_recovered_with_a_gap(scene, roms):
 
 
 def test_lost_tcp_link_is_recovered(scene, roms):
-    from simulators.server import TcpServer
+    from mocaplab.simulators.server import TcpServer
 
     server = TcpServer(Device(scene), "127.0.0.1", 0).start()
     host, port = server.address
@@ -345,7 +345,7 @@ def test_silence_times_out_after_retries(scene):
 
     tracker = Tracker(LoopTransport(Silent()), TrackerSettings(
         timeout_s=0.05, init_timeout_s=0.05, retries=2, break_reply_s=0.05))
-    from acquisition.errors import TransportTimeout
+    from mocaplab.acquisition.errors import TransportTimeout
 
     with pytest.raises(TransportTimeout):
         tracker.connect()
@@ -353,7 +353,7 @@ def test_silence_times_out_after_retries(scene):
 
 
 def test_virtual_markers_follow_their_body(scene, roms):
-    from processing.rigid import technical_frame
+    from mocaplab.processing.rigid import technical_frame
 
     # A landmark 100 mm along the first body's x axis and 50 mm along z, in its frame.
     local = (100.0, 0.0, 50.0)
@@ -378,8 +378,8 @@ def test_virtual_markers_follow_their_body(scene, roms):
 def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
     """A pyserial URL (socket://) reaches the simulator like a serial line; tools already in
     ports are named by their serial numbers."""
-    from simulators.device import DeviceSettings
-    from simulators.server import TcpServer
+    from mocaplab.simulators.device import DeviceSettings
+    from mocaplab.simulators.server import TcpServer
 
     server = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
                        0).start()
@@ -403,9 +403,9 @@ def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
 def test_replay_equals_the_workbook(tmp_path, roms):
     """A trial written to a subject workbook, replayed by the simulator and read by the driver,
     comes back with the workbook's marker positions (BX float precision) and its gaps."""
-    from processing.workbook import read_subject_workbook
-    from processing.xlsx import write_subject_workbook
-    from simulators.cli import build_scene
+    from mocaplab.processing.workbook import read_subject_workbook
+    from mocaplab.processing.xlsx import write_subject_workbook
+    from mocaplab.simulators.cli import build_scene
 
     cfg = default_config()
     s = make_subject("R1", seed=33, duration_s=2.0, activities=("gait",))
@@ -433,8 +433,8 @@ def test_replay_equals_the_workbook(tmp_path, roms):
 def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
     from dataclasses import replace
 
-    from processing.xlsx import write_subject_workbook
-    from simulators.cli import build_scene
+    from mocaplab.processing.xlsx import write_subject_workbook
+    from mocaplab.simulators.cli import build_scene
 
     s = make_subject("S9", seed=4, duration_s=1.0, activities=("gait",))
     gait = s.record.trials[1]
@@ -463,8 +463,8 @@ def test_pointer_visits_a_landmark_on_request():
     """The simulator's pointer holds its tip on a landmark asked for with SET Sim.Pointer.Target."""
     from scipy.spatial.transform import Rotation
 
-    from processing.config import default_config
-    from simulators.cli import build_scene
+    from mocaplab.processing.config import default_config
+    from mocaplab.simulators.cli import build_scene
     scene = build_scene(None, None, None, None)[0]      # the built-in subject has landmarks
     tip = default_config().pointer.tip_mm
     tracker, _, _ = preloaded_tracker(scene)
@@ -511,8 +511,8 @@ def test_retried_tstart_whose_reply_was_lost(scene, roms):
 def test_cohort_trials_switch_on_request(tmp_path):
     """SET Sim.Trial=<subject>/<trial> replays that trial from its first frame, the frame
     counter running on; a trial the cohort lacks is refused with ERROR36."""
-    from processing.xlsx import write_subject_workbook
-    from simulators.cli import build_library
+    from mocaplab.processing.xlsx import write_subject_workbook
+    from mocaplab.simulators.cli import build_library
 
     for sid, seed in (("A1", 3), ("B2", 4)):
         write_subject_workbook(tmp_path / f"{sid}.xlsx", make_subject(

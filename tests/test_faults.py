@@ -5,14 +5,14 @@ import time
 import numpy as np
 import pytest
 
-from acquisition.codec import ReplyDecoder, encode_command
-from acquisition.driver import Tracker, TrackerSettings
-from acquisition.errors import ProtocolError
-from acquisition.transport import TcpTransport
-from simulators.cli import build_scene
-from simulators.device import Device, DeviceSettings
-from simulators.faults import Faults
-from simulators.server import TcpServer
+from mocaplab.acquisition.codec import ReplyDecoder, encode_command
+from mocaplab.acquisition.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.errors import ProtocolError
+from mocaplab.acquisition.transport import TcpTransport
+from mocaplab.simulators.cli import build_scene
+from mocaplab.simulators.device import Device, DeviceSettings
+from mocaplab.simulators.faults import Faults
+from mocaplab.simulators.server import TcpServer
 
 
 @pytest.fixture(scope="module")

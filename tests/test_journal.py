@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from acquisition.bus import decode_frame, encode_frame
-from acquisition.journal import JournalTail, JournalWriter, read_journal
+from mocaplab.acquisition.bus import decode_frame, encode_frame
+from mocaplab.acquisition.journal import JournalTail, JournalWriter, read_journal
 from tests.test_bus import sample_frame, same_frame
 
 
@@ -70,8 +70,8 @@ def test_not_a_journal(tmp_path):
 
 WRITER = r"""
 import sys, numpy as np
-from acquisition.bus import encode_frame
-from acquisition.journal import JournalWriter
+from mocaplab.acquisition.bus import encode_frame
+from mocaplab.acquisition.journal import JournalWriter
 from tests.test_bus import sample_frame
 w = JournalWriter(sys.argv[1], chunk_records=10, chunk_s=10.0)
 rng = np.random.default_rng(3)

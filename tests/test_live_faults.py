@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import zmq
 
-from acquisition.bus import TOPIC_ANGLES, Subscriber
-from acquisition.control import request
+from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.control import request
 from mocaplab.chain import Chain
-from processing.workbook import read_subject_workbook
+from mocaplab.processing.workbook import read_subject_workbook
 from tests.helpers import journal_frames_of_trial, wait_until
 
 
@@ -119,6 +119,6 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
         ctx.term()
     assert statuses == {"acquire": 0, "simulate": 0}
     journal = next(chain.journal_dir.glob("*.journal"))
-    from acquisition.journal import read_journal
+    from mocaplab.acquisition.journal import read_journal
 
     assert sum(1 for p in read_journal(journal) if p[0] == b"frame.") > 10

@@ -6,12 +6,12 @@ import time
 
 import numpy as np
 
-from acquisition.bus import TOPIC_ANGLES, Subscriber
-from acquisition.monitor import Monitor
-from acquisition.recorder import Recorder
-from processing.config import default_config
-from processing.pipeline import process_subject
-from processing.workbook import read_subject_workbook
+from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.monitor import Monitor
+from mocaplab.acquisition.recorder import Recorder
+from mocaplab.processing.config import default_config
+from mocaplab.processing.pipeline import process_subject
+from mocaplab.processing.workbook import read_subject_workbook
 from tests.helpers import control_request as request
 
 
@@ -78,7 +78,7 @@ def test_terminal_view_shows_link_angles_and_warnings(daemon):
     dash where an angle is unknown, the warnings below; a silent daemon is said to be silent."""
     from rich.console import Console
 
-    from acquisition.bus import Received
+    from mocaplab.acquisition.bus import Received
 
     cfg = default_config()
     mon = Monitor(daemon.publisher.endpoint, cfg)

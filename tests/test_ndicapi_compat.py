@@ -13,7 +13,7 @@ import pytest
 
 import ndicapy
 
-from simulators.cli import build_scene
+from mocaplab.simulators.cli import build_scene
 
 
 @pytest.fixture(scope="module")

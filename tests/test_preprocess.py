@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from processing.preprocess import (MEASURED, MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs,
+from mocaplab.processing.preprocess import (MEASURED, MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs,
                                    missing_mask, preprocess)
-from processing.rigid import to_lab
+from mocaplab.processing.rigid import to_lab
 from scipy.spatial.transform import Rotation
 
 PLATE = np.array([[0, 0, 0], [100, 0, 0], [0, 80, 0], [100, 80, 0.0], [50, 40, 120.0]])

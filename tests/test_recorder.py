@@ -6,10 +6,10 @@ import time
 import numpy as np
 import pytest
 
-from acquisition.bus import TOPIC_FRAME
-from acquisition.recorder import Recorder
-from processing.config import default_config
-from processing.workbook import read_subject_workbook
+from mocaplab.acquisition.bus import TOPIC_FRAME
+from mocaplab.acquisition.recorder import Recorder
+from mocaplab.processing.config import default_config
+from mocaplab.processing.workbook import read_subject_workbook
 from tests.helpers import control_request as request
 from tests.helpers import journal_frames_of_trial, running_recorder, wait_until
 
@@ -80,7 +80,7 @@ def test_unreadable_workbook_is_left_alone_and_journal_rebuilds_everything(daemo
     """A subject workbook the recorder cannot read is never touched: the trial is saved alone
     under recovered/. `mocaplab record --from-journal` rebuilds every trial of the journal, the
     one the daemon died inside included."""
-    from acquisition.cli import record_command
+    from mocaplab.acquisition.cli import record_command
 
     out = tmp_path / "out"
     out.mkdir()

@@ -5,10 +5,10 @@ import time
 
 import pytest
 
-from acquisition.codec import AsciiReply, ReplyDecoder, encode_command
-from simulators.cli import build_scene
-from simulators.device import Device, DeviceSettings
-from simulators.server import TcpServer
+from mocaplab.acquisition.codec import AsciiReply, ReplyDecoder, encode_command
+from mocaplab.simulators.cli import build_scene
+from mocaplab.simulators.device import Device, DeviceSettings
+from mocaplab.simulators.server import TcpServer
 
 
 @pytest.fixture

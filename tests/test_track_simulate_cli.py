@@ -4,10 +4,10 @@ import json
 
 import pytest
 
-from acquisition.cli import track_command
-from simulators.cli import build_scene, simulate_command
-from simulators.device import Device, DeviceSettings
-from simulators.server import TcpServer
+from mocaplab.acquisition.cli import track_command
+from mocaplab.simulators.cli import build_scene, simulate_command
+from mocaplab.simulators.device import Device, DeviceSettings
+from mocaplab.simulators.server import TcpServer
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +49,8 @@ def test_simulate_usage_errors(tmp_path, capsys):
 
 
 def test_scene_from_workbook_trial(tmp_path):
-    from processing.synthetic import make_subject
-    from processing.xlsx import write_subject_workbook
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.processing.xlsx import write_subject_workbook
 
     s = make_subject("W1", seed=3, duration_s=2.0, activities=("squat",))
     write_subject_workbook(tmp_path / "W1.xlsx", s.record)

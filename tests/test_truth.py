@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from processing.config import parse_config
-from processing.kinematics import body_frames
-from processing.pipeline import Layout, process_subject
-from processing.synthetic import (JOINT_SEGMENTS, Body, Motion, activity_motion, make_subject,
+from mocaplab.processing.config import parse_config
+from mocaplab.processing.kinematics import body_frames
+from mocaplab.processing.pipeline import Layout, process_subject
+from mocaplab.processing.synthetic import (JOINT_SEGMENTS, Body, Motion, activity_motion, make_subject,
                                   markers_for, pose_chain)
-from processing.workbook import SubjectRecord, Trial
+from mocaplab.processing.workbook import SubjectRecord, Trial
 
 
 def _errors(result, subject):

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 
-from processing.errors import TrialError, WorkbookError
-from processing.pipeline import process_subject
-from processing.seedfiles import NDI_SENTINEL, write_seed_files
-from processing.workbook import (parse_trial, read_seed_file, read_subject_workbook,
+from mocaplab.processing.errors import TrialError, WorkbookError
+from mocaplab.processing.pipeline import process_subject
+from mocaplab.processing.seedfiles import NDI_SENTINEL, write_seed_files
+from mocaplab.processing.workbook import (parse_trial, read_seed_file, read_subject_workbook,
                                  check_subject_id, trial_type)
-from processing.xlsx import safe_text, trial_table, write_subject_workbook
+from mocaplab.processing.xlsx import safe_text, trial_table, write_subject_workbook
 from tests.helpers import write_rows_workbook
 
 HEADER = ["frame", "time_s", "PA_x", "PA_y", "PA_z"]

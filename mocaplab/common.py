@@ -1,0 +1,140 @@
+"""What every layer of mocaplab shares, in one leaf module that imports nothing of the project.
+
+- the version (:data:`__version__`);
+- the root of the exception tree (:class:`MocapError`) and the configuration error every layer's
+  commands report the same way (:class:`ConfigError`);
+- the rules for the names that become file names, sheet names and cells (subject ids and trial
+  names), so the batch, the recorder, the daemon and the simulator refuse exactly the same names;
+- the command-line helpers: argument types, parsing to an exit status, signals that stop a loop, the
+  garbage-collector settings of a long-running live process, and :func:`run_command`, which turns a
+  :class:`MocapError` into a one-line message and an exit status.
+
+``processing``, ``acquisition`` and ``simulators`` may all import this module; it imports none of
+them, nor anything above them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import re
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from importlib import metadata as _metadata
+
+try:
+    __version__ = _metadata.version("mocaplab")
+except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that was never installed
+    __version__ = "0.0.0+unknown"
+
+
+# -- errors ----------------------------------------------------------------------------------------
+
+class MocapError(Exception):
+    """Base of every error mocaplab raises on purpose. Bad argument values raise ``ValueError``."""
+
+
+class ConfigError(MocapError):
+    """A lab configuration file (or a command-line setting) is wrong; the message names the key."""
+
+
+# -- names that become paths, sheets and cells -----------------------------------------------------
+
+SUBJECT_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+SUBJECT_ID_RULE = "1 to 64 letters, digits, _ or -, starting with a letter or digit"
+TRIAL_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,30}")
+TRIAL_NAME_RULE = "a letter, then letters, digits, _ or -, at most 31 characters"
+RESERVED_SHEETS = ("subject", "meta", "landmarks")   # sheets of a subject workbook that are no trial
+
+
+def is_subject_id(value: object) -> bool:
+    """Whether ``value`` is a subject id: a plain file name and nothing else (``fullmatch``, so a
+    trailing newline does not pass)."""
+    return isinstance(value, str) and SUBJECT_ID_RE.fullmatch(value) is not None
+
+
+def is_trial_name(value: object) -> bool:
+    """Whether ``value`` can name a trial sheet (Excel's 31 characters, no reserved sheet)."""
+    return (isinstance(value, str) and TRIAL_NAME_RE.fullmatch(value) is not None
+            and value not in RESERVED_SHEETS)
+
+
+# -- command-line helpers --------------------------------------------------------------------------
+
+def parse_or_status(parser: argparse.ArgumentParser, argv: list[str] | None
+                    ) -> argparse.Namespace | int:
+    """Parsed arguments, or the exit status to return: 0 after --help, 2 for bad usage."""
+    try:
+        return parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else 2
+
+
+def positive_int(value: str) -> int:
+    """argparse type: a whole number of at least 1."""
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError("must be at least 1")
+    return n
+
+
+def positive_float(value: str) -> float:
+    """argparse type: a finite number above 0."""
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not 0 < v < float("inf"):
+        raise argparse.ArgumentTypeError("must be a positive finite number")
+    return v
+
+
+def fail(prog: str, exc: BaseException, status: int) -> int:
+    """Print ``exc`` as one line on stderr under the command's name and return ``status``."""
+    if isinstance(exc, ConfigError):
+        print(f"{prog}: configuration error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{prog}: {exc}", file=sys.stderr)
+    return status
+
+
+def run_command(prog: str, body: Callable[[], int], *, status: int = 2) -> int:
+    """``body()``'s exit status; a :class:`MocapError` becomes a one-line message and ``status``
+    (a :class:`ConfigError` always 2), Ctrl-C a word and 130. No traceback reaches the user."""
+    try:
+        return body()
+    except MocapError as exc:
+        return fail(prog, exc, status)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event that SIGINT and SIGTERM set while the block runs (handlers restored after)."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def settle_gc() -> None:
+    """For a long-running live process, once it is set up: what start-up built is frozen out of
+    the garbage collector, and full collections (a pass over every object, such as a daemon's
+    thousands of recent frames) come a hundred times less often. Frames, bus messages and
+    angles make no reference cycles, so nothing piles up; the stream loses its GC stalls."""
+    gc.collect()
+    gc.freeze()
+    first, second, _ = gc.get_threshold()
+    gc.set_threshold(first, second, 1000)
