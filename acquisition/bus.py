@@ -23,6 +23,8 @@ from urllib.parse import urlsplit
 import numpy as np
 import zmq
 
+from mocaplab.common import BUS_ENDPOINT
+
 from .errors import BusError
 from .frame import BodyState, Frame
 
@@ -34,7 +36,7 @@ TOPIC_STATUS = b"status."
 TOPIC_ANGLES = b"angles."
 TOPIC_EVENT = b"event."
 TOPICS = (TOPIC_FRAME, TOPIC_STATUS, TOPIC_ANGLES, TOPIC_EVENT)
-DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
+DEFAULT_ENDPOINT = BUS_ENDPOINT
 SEND_HWM = 10_000
 _F8 = np.dtype("<f8")
 

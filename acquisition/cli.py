@@ -11,8 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import parse_or_status, positive_int, settle_gc, stop_on_signals
-from mocaplab.common import MocapError
+from mocaplab.common import (
+    ANGLES_ENDPOINT,
+    BUS_ENDPOINT,
+    CONTROL_ENDPOINT,
+    MocapError,
+    parse_or_status,
+    positive_int,
+    settle_gc,
+    stop_on_signals,
+)
 
 
 def _baud(value: str) -> int:
@@ -145,8 +153,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
                    help="serial device, pyserial URL or tcp://host:8765")
     p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom")
     p.add_argument("--names", default="", help="comma-separated body names for the tools")
-    p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
-    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR")
     p.add_argument("--min-free-mb", type=float, default=100.0, metavar="MB",
                    help="refuse new trials while the journal's disk has less free (default 100)")
@@ -202,9 +210,9 @@ def record_command(argv: list[str] | None = None) -> int:
         "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "
         "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
-    p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--config", type=Path, metavar="LAB.toml")
-    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
                    help="the daemon's control socket, asked at start whether a trial is already "
                         "recording (then rebuilt from the journal); 'none' to skip")
     p.add_argument("--no-kinematics", action="store_true")
@@ -214,9 +222,10 @@ def record_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from .recorder import Recorder
     from mocaplab import __version__
     from mocaplab.processing.config import load_config
+
+    from .recorder import Recorder
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -262,20 +271,21 @@ def monitor_command(argv: list[str] | None = None) -> int:
         "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
         "functions and lab configuration, publish them on the angles. topic and show them live. "
         "Ctrl-C stops."))
-    p.add_argument("--bus", default="tcp://127.0.0.1:5555", metavar="ENDPOINT")
-    p.add_argument("--publish", default="tcp://127.0.0.1:5557", metavar="ENDPOINT",
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--publish", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
                    help="where to publish angles. messages ('none' to publish nothing)")
     p.add_argument("--config", type=Path, metavar="LAB.toml")
     p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
-    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
                    help="the daemon's control socket, told once a second what this monitor "
                         "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from .monitor import Monitor
     from mocaplab.processing.config import load_config
+
+    from .monitor import Monitor
 
     try:
         config = load_config(args.config)
@@ -307,7 +317,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
         "marker in every frame from then on."))
     p.add_argument("--subject", required=True)
     p.add_argument("--landmark", required=True, metavar="NAME")
-    p.add_argument("--control", default="tcp://127.0.0.1:5556", metavar="ENDPOINT")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--simulator", metavar="tcp://HOST:PORT",
                    help="first move the simulator's pointer onto the landmark (no hardware)")
     args = parse_or_status(p, argv)

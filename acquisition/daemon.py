@@ -23,24 +23,34 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 import zmq
 
+from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.processing.config import LabConfig, default_config
+
 from .bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
-from .control import (RequestError, TrialState, check_report, check_subject,
-                                 error_reply, parse_request, reply, start_trial, stop_trial)
+from .control import (
+    RequestError,
+    TrialState,
+    check_report,
+    check_subject,
+    error_reply,
+    parse_request,
+    reply,
+    start_trial,
+    stop_trial,
+)
 from .driver import Tracker
 from .errors import BusError, MocapError
 from .journal import JournalWriter
-from mocaplab.processing.config import LabConfig, default_config
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class DaemonSettings:
-    bus: str = "tcp://127.0.0.1:5555"
-    control: str = "tcp://127.0.0.1:5556"
+    bus: str = BUS_ENDPOINT
+    control: str = CONTROL_ENDPOINT
     journal_dir: Path = Path("journal")
     insecure: bool = False
     curve: Curve | None = None

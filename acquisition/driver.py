@@ -19,16 +19,30 @@ from pathlib import Path
 
 import numpy as np
 
-from .codec import (AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply,
-                               encode_command)
-from .errors import (DeviceError, DeviceReset, ProtocolError, TransportError,
-                                TransportTimeout)
+from .codec import AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply, encode_command
+from .errors import (
+    Code,
+    DeviceError,
+    DeviceReset,
+    ProtocolError,
+    TransportError,
+    TransportTimeout,
+    error_reply,
+)
 from .frame import DISABLED as BODY_DISABLED
 from .frame import MISSING as BODY_MISSING
 from .frame import VISIBLE, BodyState, Frame
-from .replies import (ApiRevision, check_reply, parse_apirev, parse_get, parse_phinf,
-                                 parse_phrq, parse_phsr, parse_ver)
-from .tracking import (DISABLED, VALID, TrackingReply, ToolData, parse_bx, parse_tx)
+from .replies import (
+    ApiRevision,
+    check_reply,
+    parse_apirev,
+    parse_get,
+    parse_phinf,
+    parse_phrq,
+    parse_phsr,
+    parse_ver,
+)
+from .tracking import DISABLED, VALID, ToolData, TrackingReply, parse_bx, parse_tx
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +55,7 @@ TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64
 # A retried command whose first attempt took effect (its reply lost) meets this answer.
-ALREADY_DONE = {"TSTART": "ERROR0C", "TSTOP": "ERROR0C"}
+ALREADY_DONE = dict.fromkeys(("TSTART", "TSTOP"), error_reply(Code.INVALID_MODE))
 STREAM_ID = "mocaplab"
 
 
@@ -384,7 +398,7 @@ class Tracker:
             except DeviceReset as exc:
                 self.recover(str(exc))
             except DeviceError as exc:
-                if exc.code != 0x10:  # "system not initialized" while tracking: a reboot
+                if exc.code != Code.SYSTEM_NOT_INITIALIZED:  # while tracking: a reboot
                     raise
                 self.recover(str(exc))
             except (TransportError, ProtocolError) as exc:

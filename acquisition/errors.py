@@ -2,9 +2,42 @@
 
 from __future__ import annotations
 
+from enum import IntEnum
+
 from mocaplab.common import MocapError
 
-# Device error codes (ERRORxx, hex) and their meanings: ../shared/docs/ndi-protocol.md section 6.
+
+
+class Code(IntEnum):
+    """The device error codes that the driver and the simulator act on, by name (the full table
+    with every code's meaning is :data:`DEVICE_ERRORS`; docs/protocol.md, "Error codes")."""
+
+    INVALID_COMMAND = 0x01
+    COMMAND_TOO_LONG = 0x02
+    BAD_CRC = 0x04
+    BAD_PARAMETERS = 0x07
+    INVALID_HANDLE = 0x08
+    INVALID_PRIORITY = 0x09
+    INVALID_MODE = 0x0C
+    NO_TOOL = 0x0D
+    HANDLE_NOT_INITIALIZED = 0x0E
+    HANDLE_NOT_ENABLED = 0x0F
+    SYSTEM_NOT_INITIALIZED = 0x10
+    OUT_OF_RANGE = 0x23
+    HANDLES_EXHAUSTED = 0x2D
+    NO_SUCH_PARAMETER = 0x34
+    INVALID_VALUE_TYPE = 0x35
+    VALUE_OUT_OF_RANGE = 0x36
+    PERMISSION_DENIED = 0x39
+    TOOL_FILE_ERROR = 0x40
+
+
+def error_reply(code: int) -> str:
+    """The device's text reply for an error code (``ERROR0C``)."""
+    return f"ERROR{int(code):02X}"
+
+
+# Device error codes (ERRORxx, hex) and their meanings (docs/protocol.md, "Error codes").
 DEVICE_ERRORS: dict[int, str] = {
     0x01: "invalid command",
     0x02: "command too long",

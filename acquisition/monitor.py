@@ -16,12 +16,12 @@ from collections import deque
 
 import numpy as np
 
-from .bus import (TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received,
-                             Subscriber)
-from .frame import Frame, lab_markers
 from mocaplab.processing.config import COMPONENTS, LabConfig
 from mocaplab.processing.kinematics import joint_angles_cm
 from mocaplab.processing.pipeline import Layout
+
+from .bus import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received, Subscriber
+from .frame import Frame, lab_markers
 
 
 class Monitor:

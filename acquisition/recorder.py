@@ -17,12 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from mocaplab.common import MocapError
+from mocaplab.processing.config import LabConfig
+from mocaplab.processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
+
 from .bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
 from .frame import Frame, lab_markers
 from .journal import read_journal
-from mocaplab.processing.config import LabConfig
-from mocaplab.common import MocapError
-from mocaplab.processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
 
 log = logging.getLogger(__name__)
 RECOVERED = "recovered"   # trials whose subject workbook could not be read go here, alone
@@ -241,7 +242,6 @@ class Recorder:
         full): each is written as when it was recorded. A trial the journal ends inside (the
         daemon died) is saved with the frames it has."""
         from .bus import header_of
-
         from .journal import JournalTail
 
         written: list[Path] = []

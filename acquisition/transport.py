@@ -18,9 +18,11 @@ from collections.abc import Callable
 from typing import Protocol
 from urllib.parse import urlsplit
 
+from mocaplab.common import TRACKER_PORT
+
 from .errors import TransportError
 
-DEFAULT_TCP_PORT = 8765
+DEFAULT_TCP_PORT = TRACKER_PORT
 
 
 class Transport(Protocol):

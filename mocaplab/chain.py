@@ -18,9 +18,7 @@ import threading
 import time
 from pathlib import Path
 
-from mocaplab.common import MocapError
-
-LOOPBACK_ANY = "tcp://127.0.0.1:*"
+from mocaplab.common import LOOPBACK_ANY, MocapError
 
 
 def _die_with_parent() -> None:            # pragma: no cover - runs in the child

@@ -3,6 +3,7 @@
 - the version (:data:`__version__`);
 - the root of the exception tree (:class:`MocapError`) and the configuration error every layer's
   commands report the same way (:class:`ConfigError`);
+- the default addresses: everything listens on loopback unless told otherwise;
 - the rules for the names that become file names, sheet names and cells (subject ids and trial
   names), so the batch, the recorder, the daemon and the simulator refuse exactly the same names;
 - the command-line helpers: argument types, parsing to an exit status, signals that stop a loop, the
@@ -39,6 +40,16 @@ class MocapError(Exception):
 
 class ConfigError(MocapError):
     """A lab configuration file (or a command-line setting) is wrong; the message names the key."""
+
+
+# -- default addresses ---------------------------------------------------------------------------
+
+LOOPBACK = "127.0.0.1"
+TRACKER_PORT = 8765                           # the simulator's TCP port, and tcp:// trackers' default
+BUS_ENDPOINT = f"tcp://{LOOPBACK}:5555"       # the daemon's frames, status and events (PUB)
+CONTROL_ENDPOINT = f"tcp://{LOOPBACK}:5556"   # the daemon's control requests (REP)
+ANGLES_ENDPOINT = f"tcp://{LOOPBACK}:5557"    # the monitor's joint angles (PUB)
+LOOPBACK_ANY = f"tcp://{LOOPBACK}:*"          # an ephemeral loopback port (tests, the demo's chain)
 
 
 # -- names that become paths, sheets and cells -----------------------------------------------------

@@ -22,8 +22,14 @@ from .errors import MocapError, WorkbookError
 from .pipeline import process_subject
 from .results import join_csv, write_csv_part, write_kinematics_workbook, write_population
 from .stats import SubjectStats, population, subject_stats
-from .workbook import (SEED_NAME_RE, SubjectRecord, check_subject_id, read_seed_file,
-                                 read_subject_workbook, sheet_names)
+from .workbook import (
+    SEED_NAME_RE,
+    SubjectRecord,
+    check_subject_id,
+    read_seed_file,
+    read_subject_workbook,
+    sheet_names,
+)
 
 log = logging.getLogger(__name__)
 

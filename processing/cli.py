@@ -69,8 +69,14 @@ def batch_command(argv: list[str] | None = None) -> int:
 
 def _batch(args: argparse.Namespace, config, run_batch) -> int:
     from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
     from rich.table import Table
 
     console = Console(stderr=True, quiet=args.quiet)

@@ -13,7 +13,7 @@ from .anthropometry import SideIndex, anthropometry
 from .config import COMPONENTS, LabConfig
 from .errors import MocapError, TrialError
 from .kinematics import JointIndex, joint_kinematics
-from .preprocess import (MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs, preprocess)
+from .preprocess import MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs, preprocess
 from .workbook import SubjectRecord, Trial, trial_type
 
 CURVE_POINTS = 101

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
 
 

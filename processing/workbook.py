@@ -18,8 +18,7 @@ import numpy as np
 from openpyxl.utils import get_column_letter
 from python_calamine import CalamineError, CalamineWorkbook
 
-from mocaplab.common import (RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE,
-                             is_subject_id)
+from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE, is_subject_id
 
 from .errors import TrialError, WorkbookError
 

@@ -6,8 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from mocaplab.common import parse_or_status, positive_float, settle_gc, stop_on_signals
-from mocaplab.common import MocapError
+from mocaplab.common import (
+    LOOPBACK,
+    TRACKER_PORT,
+    MocapError,
+    parse_or_status,
+    positive_float,
+    settle_gc,
+    stop_on_signals,
+)
 
 
 def _listen(value: str) -> tuple[str, int]:
@@ -26,9 +33,9 @@ def _listen(value: str) -> tuple[str, int]:
 def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, source: str):
     """The scene of one recorded trial; marker faults (extra occlusion and noise) are applied
     before the tool poses are fitted."""
-    from .scene import scene_from_markers
-
     from mocaplab.processing.signal import sample_rate_hz
+
+    from .scene import scene_from_markers
 
     try:
         rate = rate_hz or sample_rate_hz(chosen.time_s)
@@ -118,7 +125,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
                    help="every trial of every subject workbook in DIR, switched with "
                         "SET Sim.Trial=<subject>/<trial> (starts on the first)")
     p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
-    p.add_argument("--listen", type=_listen, default=("127.0.0.1", 8765), metavar="HOST:PORT",
+    p.add_argument("--listen", type=_listen, default=(LOOPBACK, TRACKER_PORT), metavar="HOST:PORT",
                    help="TCP address (default 127.0.0.1:8765)")
     p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
     p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")
@@ -177,8 +184,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     try:
         device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
                                                        preloaded=args.preload,
-                                                       pointer_name=pointer.name,
-                                                       pointer_tip_mm=pointer.tip_mm),
+                                                       pointer=pointer),
                         library=library, trial=first)
     except ValueError as exc:
         print(f"mocaplab simulate: {exc}", file=sys.stderr)

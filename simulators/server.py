@@ -18,14 +18,17 @@ import time
 import tty
 from collections.abc import Callable
 
-from mocaplab.acquisition.codec import Command, CommandDecoder, encode_ascii_reply
+from mocaplab.acquisition.codec import Command, CommandDecoder
+from mocaplab.common import LOOPBACK, TRACKER_PORT
+
 from .device import Device
+from .device.codes import Code, refusal
 from .faults import Faults, FaultState
 from .session import Session
 
 log = logging.getLogger(__name__)
 
-REFUSAL = encode_ascii_reply("ERROR39")
+REFUSAL = refusal(Code.PERMISSION_DENIED)
 
 
 class _Served:
@@ -122,7 +125,7 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
 class TcpServer:
     """Serve ``device`` on ``host:port`` (port 0 picks a free one; see :attr:`address`)."""
 
-    def __init__(self, device: Device, host: str = "127.0.0.1", port: int = 8765, *,
+    def __init__(self, device: Device, host: str = LOOPBACK, port: int = TRACKER_PORT, *,
                  announce: Callable[[str], None] = log.info, faults: Faults | None = None
                  ) -> None:
         self.served = _Served(device, announce, faults)

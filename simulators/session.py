@@ -7,15 +7,18 @@ pseudo-terminal and in-memory tests (it is a ``loop://`` peer).
 
 from __future__ import annotations
 
-from mocaplab.acquisition.codec import MAX_COMMAND, CommandDecoder, encode_ascii_reply
+from mocaplab.acquisition.codec import MAX_COMMAND, CommandDecoder
 from mocaplab.acquisition.errors import ProtocolError
-from .device import E_CRC, E_INVALID, E_TOO_LONG, Device
+
+from .device import Device
+from .device.codes import Code, refusal
 
 
 def _framing_error(err: ProtocolError) -> bytes:
     reason = err.reason
-    code = E_CRC if "CRC" in reason else E_TOO_LONG if "longer than" in reason else E_INVALID
-    return encode_ascii_reply(f"ERROR{code:02X}")
+    code = (Code.BAD_CRC if "CRC" in reason else Code.COMMAND_TOO_LONG if "longer than" in reason
+            else Code.INVALID_COMMAND)
+    return refusal(code)
 
 
 class Session:

@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mocaplab.processing.angles import (cardan_angles, elementary, joint_angles, joint_rotation,
-                               paper_angles, paper_rotation, rotation_from_angles)
+from mocaplab.processing.angles import (
+    cardan_angles,
+    elementary,
+    joint_angles,
+    joint_rotation,
+    paper_angles,
+    paper_rotation,
+    rotation_from_angles,
+)
 from mocaplab.processing.config import CARDAN_SEQUENCES
 
 

@@ -7,8 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocaplab.acquisition.bus import (TOPIC_FRAME, TOPIC_STATUS, Curve, Publisher, Subscriber,
-                             decode_frame, encode_frame, is_loopback, make_keys)
+from mocaplab.acquisition.bus import (
+    TOPIC_FRAME,
+    TOPIC_STATUS,
+    Curve,
+    Publisher,
+    Subscriber,
+    decode_frame,
+    encode_frame,
+    is_loopback,
+    make_keys,
+)
 from mocaplab.acquisition.errors import BusError
 from mocaplab.acquisition.frame import BodyState, Frame
 

@@ -7,10 +7,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocaplab.acquisition.codec import (MAX_SHORT_BODY, AsciiReply, BinaryReply, Command, CommandDecoder,
-                               ReplyDecoder, StreamedReply, encode_ascii_reply,
-                               encode_binary_reply, encode_command, encode_long_reply,
-                               encode_stream, parse_command)
+from mocaplab.acquisition.codec import (
+    MAX_SHORT_BODY,
+    AsciiReply,
+    BinaryReply,
+    Command,
+    CommandDecoder,
+    ReplyDecoder,
+    StreamedReply,
+    encode_ascii_reply,
+    encode_binary_reply,
+    encode_command,
+    encode_long_reply,
+    encode_stream,
+    parse_command,
+)
 from mocaplab.acquisition.crc import crc16
 from mocaplab.acquisition.errors import ProtocolError
 

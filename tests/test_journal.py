@@ -10,7 +10,7 @@ import pytest
 
 from mocaplab.acquisition.bus import decode_frame, encode_frame
 from mocaplab.acquisition.journal import JournalTail, JournalWriter, read_journal
-from tests.test_bus import sample_frame, same_frame
+from tests.test_bus import same_frame, sample_frame
 
 
 def test_round_trip(tmp_path):

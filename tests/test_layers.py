@@ -76,7 +76,7 @@ def test_layer_imports(package):
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
 def test_imports_inside_a_layer_are_relative(package):
-    for module, f in module_files(package).items():
+    for f in module_files(package).values():
         for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
             if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 assert not node.module.startswith(package), f"{f}: absolute import of {node.module}"

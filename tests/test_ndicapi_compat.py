@@ -8,10 +8,9 @@ calls block without releasing the GIL, so a server thread in the test process wo
 import subprocess
 import sys
 
+import ndicapy
 import numpy as np
 import pytest
-
-import ndicapy
 
 from mocaplab.simulators.cli import build_scene
 

@@ -1,11 +1,19 @@
 """Missing samples, error points, spare-marker rigid fit and spline fill (section 2)."""
 
 import numpy as np
-
-from mocaplab.processing.preprocess import (MEASURED, MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs,
-                                   missing_mask, preprocess)
-from mocaplab.processing.rigid import to_lab
 from scipy.spatial.transform import Rotation
+
+from mocaplab.processing.preprocess import (
+    MEASURED,
+    MISSING,
+    RIGID_FIT,
+    SPLINE,
+    BodyIndex,
+    fill_runs,
+    missing_mask,
+    preprocess,
+)
+from mocaplab.processing.rigid import to_lab
 
 PLATE = np.array([[0, 0, 0], [100, 0, 0], [0, 80, 0], [100, 80, 0.0], [50, 40, 120.0]])
 BODY = BodyIndex("B", (0, 1, 2, 3), (0, 1, 2), (4,))

@@ -12,11 +12,33 @@ from mocaplab.acquisition.bx2 import Frame2, Marker3D, Tool6D, encode_bx2, parse
 from mocaplab.acquisition.crc import crc16
 from mocaplab.acquisition.errors import DeviceError, ProtocolError
 from mocaplab.acquisition.frame import matrix_to_quaternion, quaternion_to_matrix
-from mocaplab.acquisition.replies import (ToolInfo, check_reply, encode_phinf, encode_phsr, parse_apirev,
-                                 parse_get, parse_getinfo, parse_phinf, parse_phrq, parse_phsr,
-                                 parse_sflist, parse_ver, warning_code)
-from mocaplab.acquisition.tracking import (DISABLED, MISSING, STRAY_MISSING, VALID, ToolData,
-                                  TrackingReply, encode_bx, encode_tx, parse_bx, parse_tx)
+from mocaplab.acquisition.replies import (
+    ToolInfo,
+    check_reply,
+    encode_phinf,
+    encode_phsr,
+    parse_apirev,
+    parse_get,
+    parse_getinfo,
+    parse_phinf,
+    parse_phrq,
+    parse_phsr,
+    parse_sflist,
+    parse_ver,
+    warning_code,
+)
+from mocaplab.acquisition.tracking import (
+    DISABLED,
+    MISSING,
+    STRAY_MISSING,
+    VALID,
+    ToolData,
+    TrackingReply,
+    encode_bx,
+    encode_tx,
+    parse_bx,
+    parse_tx,
+)
 
 GOLDEN_BX_BODY = bytes.fromhex("0101010000803f000000000000000000000000000020410000a04100007ac4cd"
                                "cccc3d31000000d20400000000")

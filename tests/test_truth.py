@@ -9,8 +9,15 @@ from scipy.spatial.transform import Rotation
 from mocaplab.processing.config import parse_config
 from mocaplab.processing.kinematics import body_frames
 from mocaplab.processing.pipeline import Layout, process_subject
-from mocaplab.processing.synthetic import (JOINT_SEGMENTS, Body, Motion, activity_motion, make_subject,
-                                  markers_for, pose_chain)
+from mocaplab.processing.synthetic import (
+    JOINT_SEGMENTS,
+    Body,
+    Motion,
+    activity_motion,
+    make_subject,
+    markers_for,
+    pose_chain,
+)
 from mocaplab.processing.workbook import SubjectRecord, Trial
 
 

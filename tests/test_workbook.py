@@ -9,8 +9,13 @@ from openpyxl import load_workbook
 from mocaplab.processing.errors import TrialError, WorkbookError
 from mocaplab.processing.pipeline import process_subject
 from mocaplab.processing.seedfiles import NDI_SENTINEL, write_seed_files
-from mocaplab.processing.workbook import (parse_trial, read_seed_file, read_subject_workbook,
-                                 check_subject_id, trial_type)
+from mocaplab.processing.workbook import (
+    check_subject_id,
+    parse_trial,
+    read_seed_file,
+    read_subject_workbook,
+    trial_type,
+)
 from mocaplab.processing.xlsx import safe_text, trial_table, write_subject_workbook
 from tests.helpers import write_rows_workbook
 

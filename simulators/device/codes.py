@@ -1,0 +1,23 @@
+"""How the simulated device refuses a command: :class:`Refused` carries the error code it answers
+with (``ERRORxx``). The codes are the protocol's, named once in :mod:`mocaplab.acquisition.errors`.
+"""
+
+from __future__ import annotations
+
+from mocaplab.acquisition.codec import encode_ascii_reply
+from mocaplab.acquisition.errors import Code, error_reply
+
+__all__ = ["Code", "Refused", "refusal"]
+
+
+class Refused(Exception):
+    """A command the device answers with ``ERROR<code>``."""
+
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+def refusal(code: int) -> bytes:
+    """The encoded ``ERRORxx`` reply."""
+    return encode_ascii_reply(error_reply(code))

@@ -1,0 +1,189 @@
+"""Port handles and tool definitions: PHRQ, PVWR, PINIT, PENA, PDIS, PHF, PHSR and PHINF.
+
+:class:`PortCommands` is one part of the :class:`~mocaplab.simulators.device.Device`; it keeps
+``ports`` (handle -> :class:`Port`), ``next_handle`` and ``assigned`` (the scene bodies that a
+loaded tool already stands for). A loaded tool file is matched to the scene body of its name, else
+to the next body not yet assigned; the pointer's file to the pointer.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+from mocaplab.acquisition.replies import (
+    PORT_ENABLED,
+    PORT_INITIALIZED,
+    PORT_OCCUPIED,
+    ToolInfo,
+    encode_phinf,
+    encode_phsr,
+)
+
+from ..tools import check_rom, make_rom, rom_geometry, rom_name
+from .codes import Code, Refused
+from .pointer import POINTER_PLATE
+
+ROM_CAPACITY = 1024
+MAX_HANDLES = 32
+
+
+@dataclass
+class Port:
+    handle: int
+    rom: bytearray = field(default_factory=lambda: bytearray(ROM_CAPACITY))
+    written: int = 0
+    initialized: bool = False
+    enabled: bool = False
+    priority: str = "D"
+    body: int | None = None
+
+    @property
+    def status(self) -> int:
+        s = PORT_OCCUPIED if self.written else 0
+        if self.initialized:
+            s |= PORT_INITIALIZED
+        if self.enabled:
+            s |= PORT_ENABLED
+        return s
+
+
+class PortCommands:
+    """The port-handle commands of the device (a mixin: the device owns the state)."""
+
+    def _clear_ports(self) -> None:
+        """Power-up: no handles, or (``preloaded``) one per body and the pointer, as wired tools."""
+        self.ports: dict[int, Port] = {}
+        self.next_handle = 1
+        self.assigned: set[int] = set()
+        if not self.settings.preloaded:
+            return
+        tools = list(zip(self.scene.names, self.scene.geometry))
+        tools.append((self.settings.pointer.name, POINTER_PLATE))
+        for i, (name, geom) in enumerate(tools):
+            port = Port(self.next_handle)
+            rom = make_rom(name, geom)
+            port.rom[:len(rom)] = rom
+            port.written = len(rom)
+            port.body = i
+            self.assigned.add(i)
+            self.ports[port.handle] = port
+            self.next_handle += 1
+
+    def _port(self, text: str) -> Port:
+        if not re.fullmatch(r"[0-9A-Fa-f]{2}", text[:2] or "x"):
+            raise Refused(Code.BAD_PARAMETERS)
+        port = self.ports.get(int(text[:2], 16))
+        if port is None:
+            raise Refused(Code.INVALID_HANDLE)
+        return port
+
+    def _cmd_phsr(self, params: str) -> str:
+        which = params or "00"
+        if which not in ("00", "01", "02", "03", "04"):
+            raise Refused(Code.OUT_OF_RANGE)
+        sel = []
+        for h, p in sorted(self.ports.items()):
+            if (which == "00" or (which == "01" and not p.written)
+                    or (which == "02" and p.written and not p.initialized)
+                    or (which == "03" and p.initialized and not p.enabled)
+                    or (which == "04" and p.enabled)):
+                sel.append((h, p.status))
+        return encode_phsr(sel)
+
+    def _cmd_phrq(self, params: str) -> str:
+        self._setup_only()
+        if len(params) != 14:
+            raise Refused(Code.BAD_PARAMETERS)
+        if len(self.ports) >= MAX_HANDLES:
+            raise Refused(Code.HANDLES_EXHAUSTED)
+        h = self.next_handle
+        self.next_handle += 1
+        self.ports[h] = Port(h)
+        return f"{h:02X}"
+
+    def _cmd_phf(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if port.body is not None:
+            self.assigned.discard(port.body)
+        del self.ports[port.handle]
+        return "OKAY"
+
+    def _cmd_pvwr(self, params: str) -> str:
+        self._setup_only()
+        if len(params) != 2 + 4 + 128:
+            raise Refused(Code.BAD_PARAMETERS)
+        port = self._port(params)
+        try:
+            addr = int(params[2:6], 16)
+            chunk = bytes.fromhex(params[6:])
+        except ValueError:
+            raise Refused(Code.BAD_PARAMETERS) from None
+        if addr % 64 or addr + 64 > ROM_CAPACITY:
+            raise Refused(Code.OUT_OF_RANGE)
+        port.rom[addr:addr + 64] = chunk
+        port.written = max(port.written, addr + 64)
+        port.initialized = port.enabled = False
+        return "OKAY"
+
+    def _cmd_pinit(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if not port.written:
+            raise Refused(Code.NO_TOOL)
+        if check_rom(bytes(port.rom)) is not None:
+            raise Refused(Code.TOOL_FILE_ERROR)
+        port.body = self._match_body(bytes(port.rom), port)
+        port.initialized = True
+        return "OKAY"
+
+    def _match_body(self, rom: bytes, port: Port) -> int | None:
+        """The scene body a loaded tool file describes: by name, else the next unassigned one."""
+        if port.body is not None:
+            return port.body
+        name = rom_name(rom)
+        geom = rom_geometry(rom)
+        if name == self.settings.pointer.name:
+            return self.pointer
+        for i, body in enumerate(self.scene.names):
+            if body == name and i not in self.assigned and (
+                    geom is None or len(geom) == len(self.scene.geometry[i])):
+                self.assigned.add(i)
+                return i
+        for i in range(len(self.scene.names)):
+            if i not in self.assigned:
+                self.assigned.add(i)
+                return i
+        return None
+
+    def _cmd_phinf(self, params: str) -> str:
+        port = self._port(params)
+        if len(params) != 6:
+            raise Refused(Code.BAD_PARAMETERS)
+        mode = int(params[2:], 16)
+        if not port.written:
+            return "UNOCCUPIED"
+        info = ToolInfo("04", 0, 0, "00", "NDI", "001", f"{0x4D4C0000 + port.handle:08X}",
+                        port.status, rom_name(bytes(port.rom)), 0x28)
+        return encode_phinf(info, mode)
+
+    def _cmd_pena(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if len(params) != 3:
+            raise Refused(Code.BAD_PARAMETERS)
+        if params[2] not in "SDB":
+            raise Refused(Code.INVALID_PRIORITY)
+        if not port.initialized:
+            raise Refused(Code.HANDLE_NOT_INITIALIZED)
+        port.enabled, port.priority = True, params[2]
+        return "OKAY"
+
+    def _cmd_pdis(self, params: str) -> str:
+        self._setup_only()
+        port = self._port(params)
+        if not port.enabled:
+            raise Refused(Code.HANDLE_NOT_ENABLED)
+        port.enabled = False
+        return "OKAY"
