@@ -7,7 +7,6 @@ from enum import IntEnum
 from mocaplab.common import MocapError
 
 
-
 class Code(IntEnum):
     """The device error codes that the driver and the simulator act on, by name (the full table
     with every code's meaning is :data:`DEVICE_ERRORS`; docs/protocol.md, "Error codes")."""

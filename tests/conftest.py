@@ -34,8 +34,8 @@ def daemon(tmp_path):
     from mocaplab.acquisition.daemon import Daemon, DaemonSettings
     from mocaplab.acquisition.driver import Tracker, TrackerSettings
     from mocaplab.acquisition.transport import LoopTransport
-    from mocaplab.simulators.cli import build_scene
     from mocaplab.simulators.device import Device, DeviceSettings
+    from mocaplab.simulators.library import build_scene
     from mocaplab.simulators.session import Session
 
     scene = build_scene(None, None, None, None)[0]

@@ -405,7 +405,7 @@ def test_replay_equals_the_workbook(tmp_path, roms):
     comes back with the workbook's marker positions (BX float precision) and its gaps."""
     from mocaplab.processing.workbook import read_subject_workbook
     from mocaplab.processing.xlsx import write_subject_workbook
-    from mocaplab.simulators.cli import build_scene
+    from mocaplab.simulators.library import build_scene
 
     cfg = default_config()
     s = make_subject("R1", seed=33, duration_s=2.0, activities=("gait",))
@@ -434,7 +434,7 @@ def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
     from dataclasses import replace
 
     from mocaplab.processing.xlsx import write_subject_workbook
-    from mocaplab.simulators.cli import build_scene
+    from mocaplab.simulators.library import build_scene
 
     s = make_subject("S9", seed=4, duration_s=1.0, activities=("gait",))
     gait = s.record.trials[1]
@@ -464,7 +464,7 @@ def test_pointer_visits_a_landmark_on_request():
     from scipy.spatial.transform import Rotation
 
     from mocaplab.processing.config import default_config
-    from mocaplab.simulators.cli import build_scene
+    from mocaplab.simulators.library import build_scene
     scene = build_scene(None, None, None, None)[0]      # the built-in subject has landmarks
     tip = default_config().pointer.tip_mm
     tracker, _, _ = preloaded_tracker(scene)
@@ -512,7 +512,7 @@ def test_cohort_trials_switch_on_request(tmp_path):
     """SET Sim.Trial=<subject>/<trial> replays that trial from its first frame, the frame
     counter running on; a trial the cohort lacks is refused with ERROR36."""
     from mocaplab.processing.xlsx import write_subject_workbook
-    from mocaplab.simulators.cli import build_library
+    from mocaplab.simulators.library import build_library
 
     for sid, seed in (("A1", 3), ("B2", 4)):
         write_subject_workbook(tmp_path / f"{sid}.xlsx", make_subject(

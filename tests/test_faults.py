@@ -9,9 +9,9 @@ from mocaplab.acquisition.codec import ReplyDecoder, encode_command
 from mocaplab.acquisition.driver import Tracker, TrackerSettings
 from mocaplab.acquisition.errors import ProtocolError
 from mocaplab.acquisition.transport import TcpTransport
-from mocaplab.simulators.cli import build_scene
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.faults import Faults
+from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer
 
 

@@ -12,7 +12,7 @@ import ndicapy
 import numpy as np
 import pytest
 
-from mocaplab.simulators.cli import build_scene
+from mocaplab.simulators.library import build_scene
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import time
 import pytest
 
 from mocaplab.acquisition.codec import AsciiReply, ReplyDecoder, encode_command
-from mocaplab.simulators.cli import build_scene
 from mocaplab.simulators.device import Device, DeviceSettings
+from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer
 
 

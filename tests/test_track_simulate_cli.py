@@ -5,8 +5,9 @@ import json
 import pytest
 
 from mocaplab.acquisition.cli import track_command
-from mocaplab.simulators.cli import build_scene, simulate_command
+from mocaplab.simulators.cli import simulate_command
 from mocaplab.simulators.device import Device, DeviceSettings
+from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer
 
 
