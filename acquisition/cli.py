@@ -16,6 +16,8 @@ from mocaplab.common import (
     BUS_ENDPOINT,
     CONTROL_ENDPOINT,
     MocapError,
+    add_json_events,
+    announce,
     parse_or_status,
     positive_int,
     settle_gc,
@@ -166,6 +168,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--insecure", action="store_true",
                    help="allow binding off loopback without encryption (prints a warning)")
     p.add_argument("--baud", type=_baud, default=115200)
+    add_json_events(p)
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -192,6 +195,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return 2
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
+    announce(args.json_events, "ready", command="acquire", bus=daemon.publisher.endpoint,
+             control=daemon.control_endpoint, journal=str(daemon.journal_path))
     settle_gc()
     try:
         with stop_on_signals() as stop:
@@ -219,6 +224,7 @@ def record_command(argv: list[str] | None = None) -> int:
     p.add_argument("--from-journal", type=Path, metavar="FILE",
                    help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
                         "(after a recorder was lost or its disk was full), then exit")
+    add_json_events(p)
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -238,9 +244,8 @@ def record_command(argv: list[str] | None = None) -> int:
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
                             version=__version__,
                             control=None if args.control == "none" or not live else args.control,
-                            on_saved=lambda subject, trial, frames, path: print(
-                                f"saved {trial} of {subject}: {frames} frames in {path}",
-                                flush=True))
+                            on_saved=lambda subject, trial, frames, path: _saved(
+                                args.json_events, subject, trial, frames, path))
     except (MocapError, OSError) as exc:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2
@@ -255,6 +260,7 @@ def record_command(argv: list[str] | None = None) -> int:
         print(f"{len(written)} trial(s) rebuilt from {args.from_journal}", flush=True)
         return 0 if written else 1
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
+    announce(args.json_events, "ready", command="record", bus=args.bus, out=str(args.out.resolve()))
     settle_gc()
     try:
         with stop_on_signals() as stop:
@@ -263,6 +269,11 @@ def record_command(argv: list[str] | None = None) -> int:
         recorder.close()
     print(f"recorder stopped; {len(recorder.saved)} trial(s) saved", flush=True)
     return 0
+
+
+def _saved(json_events: bool, subject: str, trial: str, frames: int, path) -> None:
+    print(f"saved {trial} of {subject}: {frames} frames in {path}", flush=True)
+    announce(json_events, "saved", subject=subject, trial=trial, frames=frames, path=str(path))
 
 
 def monitor_command(argv: list[str] | None = None) -> int:
@@ -280,6 +291,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, told once a second what this monitor "
                         "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
+    add_json_events(p)
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -299,6 +311,8 @@ def monitor_command(argv: list[str] | None = None) -> int:
         return 2
     if monitor.publisher is not None:
         print(f"angles on {monitor.publisher.endpoint}", flush=True)
+    announce(args.json_events, "ready", command="monitor", bus=args.bus,
+             angles=monitor.publisher.endpoint if monitor.publisher is not None else None)
     settle_gc()
     try:
         with stop_on_signals() as stop:

@@ -17,17 +17,16 @@ Targets: at least 50,000 replies per second parsed; at least 2,000 frames per se
 from __future__ import annotations
 
 import argparse
-import os
-import socket
-import subprocess
-import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mocaplab.acquisition.codec import ReplyDecoder, encode_binary_reply
 from mocaplab.acquisition.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
+from mocaplab.chain import Child
 
 OPTIONS = 0x0809
 
@@ -67,25 +66,14 @@ def main() -> None:
         tcp_rate(speed, args.seconds)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def tcp_rate(speed: float, seconds: float) -> None:
     from mocaplab.acquisition.driver import Tracker, TrackerSettings
 
-    port = _free_port()
-    sim = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",
-                            "--speed", str(speed), "--listen", f"127.0.0.1:{port}"],
-                           stdout=subprocess.PIPE, text=True, env=os.environ.copy())
+    sim = Child("simulate", ["simulate", "--preload", "--speed", str(speed), "--listen",
+                             "127.0.0.1:0"], Path(tempfile.mkdtemp(prefix="mocaplab-bench-")))
     try:
-        assert sim.stdout is not None
-        for line in sim.stdout:
-            if line.startswith("serving on"):
-                break
-        tracker = Tracker.open(f"tcp://127.0.0.1:{port}", TrackerSettings(timeout_s=5.0))
+        url = sim.wait_event("ready", 60)["tracker"]
+        tracker = Tracker.open(url, TrackerSettings(timeout_s=5.0))
         tracker.connect()
         tracker.load_tools()
         tracker.start()
@@ -102,8 +90,7 @@ def tcp_rate(speed: float, seconds: float) -> None:
               f"skipped (target >= 2,000)")
         tracker.close()
     finally:
-        sim.terminate()
-        sim.wait(timeout=10)
+        sim.stop(10)
 
 
 if __name__ == "__main__":

@@ -12,29 +12,25 @@
 from __future__ import annotations
 
 import argparse
-import os
 import socket
-import subprocess
-import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from mocaplab.acquisition.codec import BinaryReply, ReplyDecoder, StreamedReply, encode_command
 from mocaplab.acquisition.driver import Tracker, TrackerSettings
 from mocaplab.acquisition.tracking import parse_bx
+from mocaplab.chain import Child
 
 
-def start_simulator() -> tuple[subprocess.Popen, str, int]:
-    proc = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--preload",
-                             "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE, text=True,
-                            env=os.environ.copy())
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        if line.startswith("serving on tcp://"):
-            host, port = line.split("tcp://", 1)[1].strip().rsplit(":", 1)
-            return proc, host, int(port)
-    raise SystemExit("the simulator did not start")
+def start_simulator() -> tuple[Child, str, int]:
+    sim = Child("simulate", ["simulate", "--preload", "--listen", "127.0.0.1:0"],
+                Path(tempfile.mkdtemp(prefix="mocaplab-bench-")))
+    url = sim.wait_event("ready", 60)["tracker"]
+    host, port = url.removeprefix("tcp://").rsplit(":", 1)
+    return sim, host, int(port)
 
 
 def setup(host: str, port: int) -> Tracker:
@@ -127,8 +123,7 @@ def main() -> None:
         pacing(host, port, args.seconds)
         machine_floor(args.seconds)
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        proc.stop(10)
 
 
 if __name__ == "__main__":

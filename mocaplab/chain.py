@@ -3,14 +3,16 @@ loopback ports, started in order, each waited for until it says where it listens
 with SIGTERM (a kill only if one ignores it for ``stop_timeout_s``).
 
 The demo, the end-to-end tests and ``bench/live.py`` all start the chain through :class:`Chain`.
-Each process's stdout is read by a thread into a list of lines (waited on with
-:meth:`Child.wait_for`); its stderr (the log) goes to ``<folder>/logs/<name>.log``.
+Every child runs with ``--json-events``: besides its sentences for people it prints one JSON
+object per line for each event (``ready`` with the addresses it bound, the recorder's ``saved``),
+which a thread reads into :attr:`Child.events`, waited on with :meth:`Child.wait_event`. A
+child's stderr (the log) goes to ``<folder>/logs/<name>.log``.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -41,9 +43,10 @@ class Child:
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "ab")
         self.lines: list[str] = []
+        self.events: list[dict] = []
         self._changed = threading.Condition()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "mocaplab", *args], stdin=subprocess.DEVNULL,
+            [sys.executable, "-m", "mocaplab", *args, "--json-events"], stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=self._log, text=True, env=os.environ.copy(),
             start_new_session=True,         # a Ctrl-C reaches the parent, which stops them in order
             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
@@ -57,31 +60,37 @@ class Child:
     def _read(self) -> None:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
+            text = line.rstrip("\n")
+            event = None
+            if text.startswith("{"):
+                try:
+                    event = json.loads(text)
+                except ValueError:
+                    event = None
             with self._changed:
-                self.lines.append(line.rstrip("\n"))
+                self.lines.append(text)
+                if isinstance(event, dict) and "event" in event:
+                    self.events.append(event)
                 self._changed.notify_all()
         with self._changed:
             self._changed.notify_all()
 
-    def wait_for(self, pattern: str, timeout_s: float, *, start: int = 0) -> re.Match:
-        """The first stdout line from index ``start`` on matching ``pattern``; raises
+    def wait_event(self, event: str, timeout_s: float, **match: object) -> dict:
+        """The first JSON event named ``event`` whose fields equal ``match``; raises
         :class:`MocapError` (with the end of the log) if the process exits or time runs out."""
-        regex = re.compile(pattern)
         deadline = time.monotonic() + timeout_s
-        seen = start
+        want = f"{event!r}" + (f" with {match}" if match else "")
         with self._changed:
             while True:
-                for line in self.lines[seen:]:
-                    m = regex.search(line)
-                    if m:
-                        return m
-                seen = len(self.lines)
+                for e in self.events:
+                    if e.get("event") == event and all(e.get(k) == v for k, v in match.items()):
+                        return e
                 left = deadline - time.monotonic()
                 if self.proc.poll() is not None and not self._reader.is_alive():
                     raise MocapError(f"{self.name} exited (status {self.proc.returncode}) before "
-                                     f"saying {pattern!r}{self._log_tail()}")
+                                     f"the event {want}{self._log_tail()}")
                 if left <= 0:
-                    raise MocapError(f"{self.name} did not say {pattern!r} within "
+                    raise MocapError(f"{self.name} did not announce {want} within "
                                      f"{timeout_s:g} s{self._log_tail()}")
                 self._changed.wait(min(left, 0.2))
 
@@ -144,21 +153,21 @@ class Chain:
         try:
             if "simulate" in self.parts:
                 sim = self._spawn("simulate", ["--preload", "--listen", "127.0.0.1:0"])
-                self.tracker_url = sim.wait_for(r"^serving on (tcp://\S+)", t).group(1)
-                self.device_t0_ns = int(sim.wait_for(r"monotonic_ns=(\d+)", t).group(1))
+                ready = sim.wait_event("ready", t)
+                self.tracker_url, self.device_t0_ns = ready["tracker"], int(ready["device_t0_ns"])
             if "acquire" in self.parts:
                 acq = self._spawn("acquire", [
                     "--tracker", self.tracker_url, "--bus", LOOPBACK_ANY, "--control",
                     LOOPBACK_ANY, "--journal", str(self.journal_dir), "--subjects",
                     str(self.recordings)])
-                m = acq.wait_for(r"^bus (\S+), control (\S+), journal (.+)$", t)
-                self.bus, self.control = m.group(1), m.group(2)
+                ready = acq.wait_event("ready", t)
+                self.bus, self.control = ready["bus"], ready["control"]
             if "record" in self.parts:
                 self.start_recorder()
             if "monitor" in self.parts:
                 mon = self._spawn("monitor", ["--bus", self.bus, "--publish", LOOPBACK_ANY,
                                               "--control", self.control, "--no-view"])
-                self.angles = mon.wait_for(r"^angles on (\S+)", t).group(1)
+                self.angles = mon.wait_event("ready", t)["angles"]
         except BaseException:
             self.stop()
             raise
@@ -168,7 +177,7 @@ class Chain:
         """Start the recorder (again, as after a crash), once it listens."""
         rec = self._spawn("record", ["--out", str(self.recordings), "--bus", self.bus,
                                      "--control", self.control, *extra])
-        rec.wait_for(r"^recording from", self.start_timeout_s)
+        rec.wait_event("ready", self.start_timeout_s)
         return rec
 
     def stop(self) -> dict[str, int]:

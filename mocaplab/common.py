@@ -6,9 +6,10 @@
 - the default addresses: everything listens on loopback unless told otherwise;
 - the rules for the names that become file names, sheet names and cells (subject ids and trial
   names), so the batch, the recorder, the daemon and the simulator refuse exactly the same names;
-- the command-line helpers: argument types, parsing to an exit status, signals that stop a loop, the
-  garbage-collector settings of a long-running live process, and :func:`run_command`, which turns a
-  :class:`MocapError` into a one-line message and an exit status.
+- the command-line helpers: argument types, parsing to an exit status, the ``--json-events``
+  ready line, signals that stop a loop, the garbage-collector settings of a long-running live
+  process, and :func:`run_command`, which turns a :class:`MocapError` into a one-line message and
+  an exit status.
 
 ``processing``, ``acquisition`` and ``simulators`` may all import this module; it imports none of
 them, nor anything above them.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import re
 import signal
 import sys
@@ -125,6 +127,22 @@ def run_command(prog: str, body: Callable[[], int], *, status: int = 2) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def add_json_events(parser: argparse.ArgumentParser) -> None:
+    """The ``--json-events`` option of a long-running command (see :func:`announce`)."""
+    parser.add_argument("--json-events", action="store_true",
+                        help="also print machine-readable lines on stdout: one JSON object per "
+                             "line, 'ready' with the bound addresses, then one per event")
+
+
+def announce(enabled: bool, event: str, **fields: object) -> None:
+    """With ``--json-events``, one JSON object line on stdout, ``{"event": event, **fields}``:
+    what a launcher (the demo's chain, a lab's own script) reads to learn, for example, which
+    ephemeral port a process bound, instead of parsing sentences meant for people. Every other
+    stdout line of a command is plain text and never starts with ``{``."""
+    if enabled:
+        print(json.dumps({"event": event, **fields}, separators=(",", ":")), flush=True)
 
 
 @contextmanager

@@ -240,7 +240,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
                 session.record(sid, trial.name, len(trial.frame), rate, angles)
         recorder = chain.children["record"]
         for sid, trial in session.recorded:
-            recorder.wait_for(rf"^saved {trial} of {sid}: ", 120)
+            recorder.wait_event("saved", 120, subject=sid, trial=trial)
         say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics")
         time.sleep(1.1)                                   # the subscribers' last loss reports
         st = session.request({"cmd": "status"})

@@ -10,6 +10,8 @@ from mocaplab.common import (
     LOOPBACK,
     TRACKER_PORT,
     MocapError,
+    add_json_events,
+    announce,
     parse_or_status,
     positive_float,
     settle_gc,
@@ -59,6 +61,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
                    help="inject a fault (repeatable): delay=S, jitter=S, corrupt=N, drop=N, "
                         "truncate=N, disconnect=N, accept_after=S, reboot=N, occlusion=P, "
                         "noise=MM, seed=K (see simulators/faults.py)")
+    add_json_events(p)
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -144,6 +147,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
         say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
     if args.tools_out:
         say(f"tool files in {args.tools_out.resolve()}")
+    tcp = next((s.url for s in servers if isinstance(s, TcpServer)), None)
+    pty = next((str(s.path) for s in servers if isinstance(s, PtyServer)), None)
+    announce(args.json_events, "ready", command="simulate", tracker=tcp, pty=pty,
+             device_t0_ns=int(device.t0 * 1e9), rate_hz=scene.rate_hz, speed=args.speed)
     try:
         with stop_on_signals() as stop:
             stop.wait()

@@ -31,7 +31,7 @@ def test_trial_survives_tracker_faults(tmp_path, fault):
             assert wait_until(lambda: ask({"cmd": "status"})["link"] == "up", 20)
             time.sleep(0.5)                                # frames again after the recovery
             assert ask({"cmd": "stop_trial"})["ok"]
-            chain.children["record"].wait_for(r"^saved gait01 of F1: ", 60)
+            chain.children["record"].wait_event("saved", 60, subject="F1", trial="gait01")
             angles = Subscriber(chain.angles, (TOPIC_ANGLES,), context=ctx)
             try:                                           # the monitor lived through it too
                 assert angles.receive(timeout_s=5) is not None
@@ -91,7 +91,7 @@ def test_mistakes_and_a_killed_recorder_along_the_chain(tmp_path):
             chain.start_recorder()
             time.sleep(0.5)
             assert ask({"cmd": "stop_trial"})["ok"]
-            chain.children["record"].wait_for(r"^saved gait01 of K1: ", 60)
+            chain.children["record"].wait_event("saved", 60, subject="K1", trial="gait01")
             status = ask({"cmd": "status"})
             statuses = chain.stop()
     finally:

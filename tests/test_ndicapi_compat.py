@@ -5,13 +5,11 @@ The simulator runs as its own process (``mocaplab simulate``), as a tracker woul
 calls block without releasing the GIL, so a server thread in the test process would starve.
 """
 
-import subprocess
-import sys
-
 import ndicapy
 import numpy as np
 import pytest
 
+from mocaplab.chain import Child
 from mocaplab.simulators.library import build_scene
 
 
@@ -19,21 +17,15 @@ from mocaplab.simulators.library import build_scene
 def served(tmp_path_factory):
     scene, _ = build_scene(None, None, None, None)   # the same built-in trial the process serves
     folder = tmp_path_factory.mktemp("roms")
-    proc = subprocess.Popen([sys.executable, "-m", "mocaplab", "simulate", "--listen",
-                             "127.0.0.1:0", "--tools-out", str(folder)],
-                            stdout=subprocess.PIPE, text=True)
-    url = None
-    for line in proc.stdout:
-        if line.startswith("serving on tcp://"):
-            url = line.split("tcp://", 1)[1].strip()
-        if line.startswith("tool files in"):
-            break
-    assert url, "the simulator did not say where it serves"
-    host, port = url.rsplit(":", 1)
-    roms = [str(folder / f"{name}.rom") for name in scene.names]
-    yield (host, int(port)), scene, roms
-    proc.terminate()
-    proc.wait(timeout=10)
+    sim = Child("simulate", ["simulate", "--listen", "127.0.0.1:0", "--tools-out", str(folder)],
+                folder / "logs")
+    try:
+        url = sim.wait_event("ready", 60)["tracker"]     # written after the tool files
+        host, port = url.removeprefix("tcp://").rsplit(":", 1)
+        roms = [str(folder / f"{name}.rom") for name in scene.names]
+        yield (host, int(port)), scene, roms
+    finally:
+        assert sim.stop(10) == 0
 
 
 def test_ndicapy_tracks_the_replayed_trial(served):
