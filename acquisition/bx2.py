@@ -1,4 +1,4 @@
-"""BX2 replies in NDI's General Binary Format (../shared/docs/ndi-protocol.md section 5.5): the
+"""BX2 replies in NDI's General Binary Format (docs/combined-api.md section 5.5): the
 frame, 6D and 3D components, parsed and encoded; other components are passed over by size.
 
 GBF: u16 version, u16 component count, then components with a 12-byte header (u16 type,

@@ -1,4 +1,4 @@
-"""Framing of the NDI Combined API (../shared/docs/ndi-protocol.md sections 2 and 3), both ways.
+"""Framing of the NDI Combined API (docs/combined-api.md sections 2 and 3), both ways.
 
 Pure and incremental: no I/O and no clock. :class:`ReplyDecoder` (host side) and
 :class:`CommandDecoder` (device side) take bytes in any chunks and hand back complete messages;

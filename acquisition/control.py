@@ -15,8 +15,8 @@ A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
   behind; these reports are how ``status`` can say who lost what (``dropped.subscribers``). A
   :class:`Reporter` sends them without ever waiting for the daemon.
 
-Subject ids and trial names are checked against the workbook rules (docs in
-../shared/docs/workbooks.md) before they can reach a path or a cell.
+Subject ids and trial names are checked against the workbook rules (docs/workbooks.md, "Names";
+one copy in :mod:`mocaplab.common`) before they can reach a path or a cell.
 """
 
 from __future__ import annotations

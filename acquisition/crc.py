@@ -1,7 +1,7 @@
 """CRC-16 of the NDI Combined API: CRC-16/ARC (poly 0x8005 reflected, init 0, no final XOR).
 
 Check value: ``crc16(b"123456789") == 0xBB3D``; ``crc16(b"INIT:") == 0xE3A5``
-(../shared/docs/ndi-protocol.md section 2.1). The computation is fastcrc's (Rust): a pure-Python
+(docs/combined-api.md section 2.1). The computation is fastcrc's (Rust): a pure-Python
 table loop managed only 44,000 CRCs of a 7-tool BX reply per second, which capped the BX parse
 rate; :func:`crc16_reference` keeps the bitwise definition for the tests.
 """

@@ -1,6 +1,6 @@
 """The tracker driver: the Combined API tracking sequence over any transport, yielding frames.
 
-Sequence (../shared/docs/ndi-protocol.md section 4): reset (a serial break, or nothing over TCP),
+Sequence (docs/combined-api.md section 4): reset (a serial break, or nothing over TCP),
 INIT, COMM (serial only), VER, APIREV, frame rate; free stale handles (PHSR 01, PHF); load tool
 files (PHRQ, PVWR in 64-byte chunks); PINIT what needs it (PHSR 02), PENA what is initialised
 (PHSR 03); TSTART; poll BX (TX where firmware needs it); TSTOP; COMM back to 9600 on close.
@@ -50,7 +50,7 @@ DEFAULT_OPTIONS = 0x080B          # transforms, tool and marker info, markers, o
 TX_OPTIONS = 0x0801
 BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5",
               921600: "6", 1228739: "7"}
-# Firmware whose BX misbehaves with several tools; public clients poll TX there (section 5.4).
+# Firmware whose BX misbehaves with several tools; public clients poll TX there (docs/combined-api.md section 5.4).
 TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64

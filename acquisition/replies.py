@@ -1,4 +1,4 @@
-"""Replies of the set-up commands (../shared/docs/ndi-protocol.md section 4): PHSR, PHINF, PHRQ,
+"""Replies of the set-up commands (docs/combined-api.md section 4): PHSR, PHINF, PHRQ,
 VER, APIREV, GET, GETINFO and SFLIST, parsed and (for the simulator) encoded.
 
 Every parser raises :class:`~acquisition.errors.ProtocolError` naming the character offset.

@@ -1,5 +1,5 @@
 """Tracking replies, BX (binary) and TX (ASCII), parsed and encoded
-(../shared/docs/ndi-protocol.md sections 5.1 to 5.3).
+(docs/combined-api.md sections 5.1 to 5.3).
 
 Both give the same :class:`TrackingReply`. The device side (the simulator) encodes with the same
 functions, so the two ends cannot drift apart. Every parse error is a

@@ -1,4 +1,4 @@
-"""Batch kinematics benchmark (issue #2).
+"""Batch kinematics benchmark.
 
 Generates a cohort (default 55 subjects, a static trial and three 10-second 100 Hz trials each),
 then prints:

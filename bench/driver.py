@@ -1,4 +1,4 @@
-"""Driver benchmark (issue #3): BX replies parsed per second, 7 tools with 4 markers each.
+"""Driver benchmark: BX replies parsed per second, 7 tools with 4 markers each.
 
 The reply carries option 0x0809 (transforms, marker positions, out-of-volume data reported), as a
 client that records markers asks for. Each iteration decodes the framed reply (header and body

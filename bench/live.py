@@ -1,4 +1,4 @@
-"""Live chain benchmark (issue #5): simulator, daemon, recorder and monitor as separate processes.
+"""Live chain benchmark: simulator, daemon, recorder and monitor as separate processes.
 
 1. For each rate (Hz): the simulator serves 7 tools x 4 markers at that rate; a trial is recorded
    for ``--seconds``; the chain sustains the rate when the trial's workbook holds every frame the

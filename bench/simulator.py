@@ -1,4 +1,4 @@
-"""Simulator benchmark (issue #4), the simulator in its own process as a tracker would be.
+"""Simulator benchmark, the simulator in its own process as a tracker would be.
 
 1. BX replies per second served to one client over TCP loopback, 7 tools with 4 markers each
    (option 0x0809, polled back to back). Target: at least 5,000.

@@ -5,7 +5,7 @@ Angles are degrees, columns ``(flexion, abduction, rotation)``; rotations ``(n, 
 Conventions
 -----------
 ``paper``
-    The seed's z-x-z route ``A = Rz(psi) Rx(theta) Rz(phi)`` evaluated through closed forms of A, so
+    The paper's z-x-z route ``A = Rz(psi) Rx(theta) Rz(phi)`` evaluated through closed forms of A, so
     the neutral posture (theta = 0) is no singularity: flexion ``2 asin(A32 / sqrt(2 (1 + A33)))``,
     rotation ``2 asin(A31 / sqrt(2 (1 + A33)))``, abduction ``atan(-A12 / A22)`` in (-90, 90].
     Note the paper's rotation is positive for a right-handed turn about the *negative* y axis (a

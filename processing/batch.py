@@ -40,7 +40,7 @@ RESULT_NAMES = ("population.xlsx", "results.csv")
 
 @dataclass(frozen=True)
 class SubjectJob:
-    """What one worker reads: a subject workbook, or the seed-style files of one subject."""
+    """What one worker reads: a subject workbook, or the paper-style files of one subject."""
 
     label: str
     kind: str  # "workbook", "seed" or "invalid"
@@ -71,7 +71,7 @@ class SubjectOutcome:
 
 def discover(in_dir: Path) -> list[SubjectJob]:
     """Find the subjects of a folder (not recursive): subject workbooks (an ``.xlsx`` with a
-    ``meta`` sheet) and the seed's per-activity files (``gait001.xls``) grouped by subject.
+    ``meta`` sheet) and the paper's per-activity files (``gait001.xls``) grouped by subject.
     Hidden files, Office lock files and result files are passed over."""
     jobs: list[SubjectJob] = []
     seed: dict[str, list[str]] = {}

@@ -31,7 +31,7 @@ def batch_command(argv: list[str] | None = None) -> int:
     """Run the paper's batch kinematics over a folder of subjects."""
     p = argparse.ArgumentParser(prog="mocaplab batch", description=(
         "Joint kinematics and population statistics for every subject of IN_DIR: subject "
-        "workbooks (<id>.xlsx) or the seed's per-activity files (gait001.xls, .xlsx, .csv)."))
+        "workbooks (<id>.xlsx) or the paper's per-activity files (gait001.xls, .xlsx, .csv)."))
     p.add_argument("in_dir", metavar="IN_DIR", type=Path)
     p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR",
                    help="folder for the results (created if needed)")
@@ -154,7 +154,7 @@ def sample_command(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", type=float, default=0.3, metavar="MM", help="marker noise SD")
     p.add_argument("--no-gaps", action="store_true", help="no occlusions or error points")
     p.add_argument("--format", choices=("workbook", "seed"), default="workbook",
-                   help="subject workbooks, or the seed's per-activity CSV files")
+                   help="subject workbooks, or the paper's per-activity CSV files")
     p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N")
 
     def body(args: argparse.Namespace) -> int:

@@ -1,6 +1,6 @@
 """Lab configuration: marker sets, rigid bodies, joints and processing settings, read from TOML.
 
-The seed paper's lab ships as ``processing/labs/paper.toml`` and is the default. A lab file that
+The paper's lab ships as ``processing/labs/paper.toml`` and is the default. A lab file that
 defines no ``[bodies]`` keeps the default marker set (bodies, virtual markers, joints, anthropometry)
 and changes only the settings it names; a file that defines bodies must define its joints too. Every
 error names the file and the key at fault.
@@ -392,7 +392,7 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
 
 
 def default_config() -> LabConfig:
-    """The seed paper's lab (docs/kinematics.md section 1)."""
+    """The paper's lab (docs/kinematics.md section 1)."""
     text = resources.files(__package__).joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
     return parse_config(text, source=f"<built-in {DEFAULT_LAB}>")
 

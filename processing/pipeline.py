@@ -1,4 +1,4 @@
-"""One subject from its record to its kinematics: the seed's method applied trial by trial.
+"""One subject from its record to its kinematics: the paper's method applied trial by trial.
 
 A trial that cannot be processed is listed in ``failures`` and the subject's other trials go on.
 """
@@ -171,7 +171,7 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
 
 
 def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "") -> SubjectResult:
-    """Every trial of a subject, then its anatomical parameters (section 3)."""
+    """Every trial of a subject, then its anatomical parameters (docs/kinematics.md section 3)."""
     layout = Layout.from_config(config)
     result = SubjectResult(record.subject_id, dict(record.info), tuple(j.name for j in config.joints),
                            failures=list(record.trial_errors))

@@ -1,4 +1,4 @@
-"""Writing the seed paper's per-activity files (``gait001.csv``): one file per subject and activity,
+"""Writing the paper's per-activity files (``gait001.csv``): one file per subject and activity,
 the trial sheet's columns, and NDI's missing-marker sentinel in place of blanks, as the tracker's
 export tools write them. The batch stage reads these as well as subject workbooks."""
 
@@ -17,7 +17,7 @@ NDI_SENTINEL = -3.697314e28
 
 def write_seed_files(out_dir: Path, record: SubjectRecord) -> list[Path]:
     """One ``<activity><subject>.csv`` per trial. The subject id must be digits and each activity
-    appear once, as the seed's naming (``gait001``) allows nothing else."""
+    appear once, as the paper's naming (``gait001``) allows nothing else."""
     if not record.subject_id.isdigit():
         raise WorkbookError(f"subject id {record.subject_id!r} must be digits for seed-style "
                             f"files (<activity><subject>, e.g. gait001)")
@@ -26,7 +26,7 @@ def write_seed_files(out_dir: Path, record: SubjectRecord) -> list[Path]:
         activity = trial_type(trial.name)
         path = Path(out_dir) / f"{activity}{record.subject_id}.csv"
         if path in written:
-            raise WorkbookError(f"activity {activity!r} appears twice; seed-style files hold one "
+            raise WorkbookError(f"activity {activity!r} appears twice; paper-style files hold one "
                                 f"trial per activity", path=str(path))
         header, data = trial_table(trial)
         data = np.where(np.isnan(data), NDI_SENTINEL, data)

@@ -272,7 +272,7 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
 
 
 def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Trial]:
-    """Read one of the seed's per-activity files (``gait001.xls``, ``.xlsx`` or ``.csv``).
+    """Read one of the paper's per-activity files (``gait001.xls``, ``.xlsx`` or ``.csv``).
 
     Returns the subject id and the trial, named after the activity. Raises :class:`WorkbookError`.
     """

@@ -1,7 +1,7 @@
 """Tool definition files (``.rom``) as the simulator understands them.
 
 The layout of NDI's tool definition files is not public beyond what
-../shared/docs/ndi-protocol.md section 4.4 derives: ``NDI\\0``, a little-endian 16-bit checksum at
+docs/combined-api.md section 4.4 derives: ``NDI\\0``, a little-endian 16-bit checksum at
 bytes 4-5 equal to the byte sum of offsets 8 to the end, bytes 6-7 zero, ``NDI`` at 0x244 and the
 part number at 0x250. mocaplab's tool files keep those rules and add, in bytes that real files
 use for their own geometry, the body's marker geometry, so the simulator can tell which body a

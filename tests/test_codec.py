@@ -25,7 +25,7 @@ from mocaplab.acquisition.codec import (
 from mocaplab.acquisition.crc import crc16
 from mocaplab.acquisition.errors import ProtocolError
 
-# ../shared/docs/ndi-protocol.md section 2.1: quoted in public sources, and derived.
+# docs/combined-api.md section 2.1: quoted in public sources, and derived.
 QUOTED = {
     "INIT:": 0xE3A5, "OKAY": 0xA896, "RESET": 0xBE6F, "VER:0": 0x65EE,
     "GETINFO:Features.Firmware.Version": 0x0492, "TSTART:": 0x5423, "TSTOP:": 0x2C14,
