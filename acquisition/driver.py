@@ -50,7 +50,8 @@ DEFAULT_OPTIONS = 0x080B          # transforms, tool and marker info, markers, o
 TX_OPTIONS = 0x0801
 BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5",
               921600: "6", 1228739: "7"}
-# Firmware whose BX misbehaves with several tools; public clients poll TX there (docs/combined-api.md section 5.4).
+# Firmware whose BX misbehaves with several tools; public clients poll TX there
+# (docs/combined-api.md section 5.4).
 TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64

@@ -1,4 +1,5 @@
-"""From clean markers to joint angles, angular velocities and accelerations (docs/kinematics.md sections 4 to 6).
+"""From clean markers to joint angles, angular velocities and accelerations
+(docs/kinematics.md sections 4 to 6).
 
 Pure numpy: markers ``(n, k, 3)`` in mm, times ``(n,)`` in s; angles ``(n, n_joints, 3)`` in degrees
 with components (flexion, abduction, rotation). Inside, frame axes are held component-major
