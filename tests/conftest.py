@@ -1,14 +1,30 @@
-"""Shared fixtures: the default lab, synthetic subjects with known motion, and a leak check."""
+"""Shared fixtures: the default lab, synthetic subjects with known motion, and a leak check.
+
+The tests import the installed ``mocaplab`` (a plain or an editable install), never the checkout
+through ``sys.path``: the repository root is taken off ``sys.path`` here, before anything of the
+project is imported (``python -m pytest`` puts it there, plain ``pytest`` does not), so a test run
+from the root sees what a user who installed the package sees.
+"""
 
 from __future__ import annotations
 
+import multiprocessing.util
+import os
+import subprocess
+import sys
 import threading
+import weakref
+from pathlib import Path
 
-import numpy as np
-import pytest
+_ROOT = Path(__file__).resolve().parents[1]
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _ROOT]
 
-from mocaplab.processing.config import default_config
-from mocaplab.processing.synthetic import make_subject
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import zmq  # noqa: E402
+
+from mocaplab.processing.config import default_config  # noqa: E402
+from mocaplab.processing.synthetic import make_subject  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -53,11 +69,60 @@ def rng():
     return np.random.default_rng(1234)
 
 
+# Every ZeroMQ context made while the tests run, so that a test leaving one open is caught.
+_CONTEXTS: weakref.WeakSet = weakref.WeakSet()
+_context_init = zmq.Context.__init__
+
+
+def _tracked_init(self, *args, **kwargs):
+    _context_init(self, *args, **kwargs)
+    _CONTEXTS.add(self)
+
+
+zmq.Context.__init__ = _tracked_init
+LEAK_GRACE_S = 5.0    # a thread that is ending is given this long to end
+
+
+def _open_sockets() -> set:
+    return {s for c in list(_CONTEXTS) if not c.closed for s in list(c._sockets) if not s.closed}
+
+
 @pytest.fixture(autouse=True)
-def no_leaked_threads():
-    """A test must not leave threads running."""
-    before = set(threading.enumerate())
+def no_leaks():
+    """A test must leave no thread running (daemon or not) and no ZeroMQ context or socket
+    open."""
+    threads_before = set(threading.enumerate())
+    contexts_before = {c for c in _CONTEXTS if not c.closed}
+    sockets_before = _open_sockets()
     yield
-    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()
-              and not t.daemon]
+    new_threads = [t for t in threading.enumerate() if t not in threads_before]
+    for t in new_threads:
+        t.join(LEAK_GRACE_S)          # waits on the thread's end, returns at once if it ended
+    leaked = [t for t in new_threads if t.is_alive()]
     assert not leaked, f"test leaked threads: {leaked}"
+    contexts = [c for c in _CONTEXTS if not c.closed and c not in contexts_before]
+    assert not contexts, f"test left {len(contexts)} ZeroMQ context(s) open"
+    sockets = _open_sockets() - sockets_before
+    assert not sockets, f"test left ZeroMQ sockets open: {[s.type for s in sockets]}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """A test that starts a process, itself or through a fixture it sets up, must be marked
+    ``processes``, so that ``-m 'not processes'`` runs exactly the fast, in-process tests."""
+    if item.get_closest_marker("processes") is not None:
+        yield
+        return
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"{item.nodeid} starts a process: mark it @pytest.mark.processes")
+
+    patched = [(subprocess.Popen, "__init__"), (os, "fork"), (multiprocessing.util, "spawnv_passfds")]
+    saved = [getattr(owner, name) for owner, name in patched]
+    for owner, name in patched:
+        setattr(owner, name, refuse)
+    try:
+        yield
+    finally:
+        for (owner, name), value in zip(patched, saved):
+            setattr(owner, name, value)

@@ -13,7 +13,11 @@ from mocaplab.processing.cli import batch_command, lab_command, sample_command
 from mocaplab.processing.seedfiles import write_seed_files
 from mocaplab.processing.synthetic import make_subject
 from mocaplab.processing.xlsx import write_subject_workbook
-from tests.helpers import write_rows_workbook
+
+from helpers import write_rows_workbook
+
+# The cohort runs with two worker processes, and the commands start pools.
+pytestmark = pytest.mark.processes
 
 
 def sheet_rows(path, sheet):

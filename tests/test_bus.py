@@ -19,37 +19,8 @@ from mocaplab.acquisition.bus import (
     make_keys,
 )
 from mocaplab.acquisition.errors import BusError
-from mocaplab.acquisition.frame import BodyState, Frame
 
-
-def sample_frame(rng, number=7, n_bodies=3, gap=False):
-    bodies = []
-    for i in range(n_bodies):
-        visible = i != 1
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        markers = rng.uniform(-1000, 1000, (4, 3))
-        markers[rng.random(4) < 0.3] = np.nan
-        bodies.append(BodyState(f"B{i}", i + 1, "visible" if visible else "missing",
-                                q if visible else np.full(4, np.nan),
-                                rng.uniform(-500, 500, 3) if visible else np.full(3, np.nan),
-                                0.2 if visible else float("nan"), 0x31, markers))
-    return Frame(number, number / 100.0, 123456789, 1_700_000_000_000_000_000, tuple(bodies),
-                 rng.uniform(-1, 1, (2, 3)), 0x40, gap, {"VX": rng.uniform(-1, 1, 3)})
-
-
-def same_frame(a, b):
-    assert (a.frame_number, a.t_device_s, a.t_host_ns, a.t_wall_ns, a.gap, a.system_status) == \
-        (b.frame_number, b.t_device_s, b.t_host_ns, b.t_wall_ns, b.gap, b.system_status)
-    for x, y in zip(a.bodies, b.bodies, strict=True):
-        assert (x.name, x.handle, x.status, x.port_status) == (y.name, y.handle, y.status,
-                                                               y.port_status)
-        for f in ("quaternion", "translation_mm", "markers_mm"):
-            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
-        assert x.fit_error_mm == y.fit_error_mm or (np.isnan(x.fit_error_mm)
-                                                    and np.isnan(y.fit_error_mm))
-    np.testing.assert_array_equal(a.strays_mm, b.strays_mm)
-    assert a.virtual_mm.keys() == b.virtual_mm.keys()
+from helpers import same_frame, sample_frame
 
 
 @settings(max_examples=50, deadline=None)

@@ -8,7 +8,8 @@ import pytest
 from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
 from mocaplab.acquisition.journal import read_journal
 from mocaplab.chain import Chain
-from tests.helpers import control_request as request
+
+from helpers import control_request as request
 
 
 def simulator_and_daemon(tmp_path):
@@ -82,6 +83,7 @@ def test_shutdown_request(daemon):
     assert daemon.stopping.wait(2)
 
 
+@pytest.mark.processes
 def test_acquire_command_as_separate_processes(tmp_path):
     """Simulator and daemon as separate processes on ephemeral loopback ports; SIGTERM stops the
     daemon cleanly and its journal holds the frames."""
@@ -154,6 +156,7 @@ def test_status_says_what_each_subscriber_class_lost(daemon):
     assert not bad["ok"] and "received" in bad["error"]
 
 
+@pytest.mark.processes
 def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
     from mocaplab.acquisition.cli import digitize_command
 

@@ -18,6 +18,8 @@ from python_calamine import CalamineWorkbook
 from mocaplab.processing.config import default_config
 from mocaplab.processing.workbook import read_subject_workbook
 
+pytestmark = pytest.mark.processes
+
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):

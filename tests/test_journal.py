@@ -4,13 +4,15 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mocaplab.acquisition.bus import decode_frame, encode_frame
 from mocaplab.acquisition.journal import JournalTail, JournalWriter, read_journal
-from tests.test_bus import same_frame, sample_frame
+
+from helpers import same_frame, sample_frame
 
 
 def test_round_trip(tmp_path):
@@ -72,7 +74,7 @@ WRITER = r"""
 import sys, numpy as np
 from mocaplab.acquisition.bus import encode_frame
 from mocaplab.acquisition.journal import JournalWriter
-from tests.test_bus import sample_frame
+from helpers import sample_frame
 w = JournalWriter(sys.argv[1], chunk_records=10, chunk_s=10.0)
 rng = np.random.default_rng(3)
 i = 0
@@ -84,10 +86,11 @@ while True:
 """
 
 
+@pytest.mark.processes
 def test_sigkill_mid_writing_keeps_every_flushed_chunk(tmp_path):
     path = tmp_path / "j.journal"
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE,
-                            text=True, cwd=os.getcwd())
+                            text=True, cwd=Path(__file__).parent)
     flushed = 0
     for line in proc.stdout:
         flushed = int(line)

@@ -11,7 +11,10 @@ from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
 from mocaplab.acquisition.control import request
 from mocaplab.chain import Chain
 from mocaplab.processing.workbook import read_subject_workbook
-from tests.helpers import journal_frames_of_trial, wait_until
+
+from helpers import journal_frames_of_trial, wait_until
+
+pytestmark = pytest.mark.processes
 
 
 @pytest.mark.parametrize("fault", [["disconnect=150", "accept_after=2.0"], ["reboot=150"]],

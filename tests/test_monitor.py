@@ -12,7 +12,8 @@ from mocaplab.acquisition.recorder import Recorder
 from mocaplab.processing.config import default_config
 from mocaplab.processing.pipeline import process_subject
 from mocaplab.processing.workbook import read_subject_workbook
-from tests.helpers import control_request as request
+
+from helpers import control_request as request
 
 
 class CollectingMonitor(Monitor):

@@ -12,6 +12,8 @@ import pytest
 from mocaplab.chain import Child
 from mocaplab.simulators.library import build_scene
 
+pytestmark = pytest.mark.processes
+
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):

@@ -10,8 +10,9 @@ from mocaplab.acquisition.bus import TOPIC_FRAME
 from mocaplab.acquisition.recorder import Recorder
 from mocaplab.processing.config import default_config
 from mocaplab.processing.workbook import read_subject_workbook
-from tests.helpers import control_request as request
-from tests.helpers import journal_frames_of_trial, running_recorder, wait_until
+
+from helpers import control_request as request
+from helpers import journal_frames_of_trial, running_recorder, wait_until
 
 
 class LossyRecorder(Recorder):

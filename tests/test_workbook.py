@@ -17,7 +17,8 @@ from mocaplab.processing.workbook import (
     trial_type,
 )
 from mocaplab.processing.xlsx import safe_text, trial_table, write_subject_workbook
-from tests.helpers import write_rows_workbook
+
+from helpers import write_rows_workbook
 
 HEADER = ["frame", "time_s", "PA_x", "PA_y", "PA_z"]
 
