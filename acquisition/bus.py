@@ -15,6 +15,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -267,7 +268,12 @@ class Received:
 
 
 class Subscriber:
-    """Connects a SUB socket to a publisher; iterate to receive decoded messages."""
+    """Connects a SUB socket to a publisher; iterate to receive decoded messages.
+
+    ZeroMQ gives no word when a subscription reaches the publisher: what is published before
+    that is not delivered. :attr:`joined` is set when the first message arrives, so another
+    thread (a test, a launcher) can wait until this subscriber is really receiving.
+    """
 
     def __init__(self, endpoint: str, topics: tuple[bytes, ...] = (TOPIC_FRAME,), *,
                  context: zmq.Context | None = None, curve: Curve | None = None,
@@ -284,6 +290,7 @@ class Subscriber:
         self.last: dict[bytes, int] = {}
         self.lost = 0
         self.received = 0
+        self.joined = threading.Event()
 
     def receive(self, timeout_s: float | None = None) -> Received | None:
         """The next message, or None after ``timeout_s``."""
@@ -293,6 +300,7 @@ class Subscriber:
         header = header_of(parts)
         topic, seq = parts[0], int(header["seq"])
         self.received += 1
+        self.joined.set()
         lost = 0
         prev = self.last.get(topic)
         if prev is not None and seq > prev + 1:

@@ -245,7 +245,9 @@ def record_command(argv: list[str] | None = None) -> int:
                             version=__version__,
                             control=None if args.control == "none" or not live else args.control,
                             on_saved=lambda subject, trial, frames, path: _saved(
-                                args.json_events, subject, trial, frames, path))
+                                args.json_events, subject, trial, frames, path),
+                            on_landmark=lambda subject, landmark, path: _landmark(
+                                args.json_events, subject, landmark, path))
     except (MocapError, OSError) as exc:
         print(f"mocaplab record: {exc}", file=sys.stderr)
         return 2
@@ -274,6 +276,11 @@ def record_command(argv: list[str] | None = None) -> int:
 def _saved(json_events: bool, subject: str, trial: str, frames: int, path) -> None:
     print(f"saved {trial} of {subject}: {frames} frames in {path}", flush=True)
     announce(json_events, "saved", subject=subject, trial=trial, frames=frames, path=str(path))
+
+
+def _landmark(json_events: bool, subject: str, landmark: str, path) -> None:
+    print(f"saved landmark {landmark} of {subject} in {path}", flush=True)
+    announce(json_events, "landmark_saved", subject=subject, landmark=landmark, path=str(path))
 
 
 def monitor_command(argv: list[str] | None = None) -> int:

@@ -64,7 +64,7 @@ class Recorder:
 
     def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
                  kinematics: bool = True, version: str = "", context=None,
-                 control: str | None = None, on_saved=None) -> None:
+                 control: str | None = None, on_saved=None, on_landmark=None) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
@@ -74,6 +74,7 @@ class Recorder:
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
         self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
+        self.on_landmark = on_landmark  # called (subject, landmark, path) once a landmark is saved
         self.from_journal = 0
         self.reporter = None
         if control:
@@ -146,6 +147,8 @@ class Recorder:
                                                      np.asarray(event["xyz_mm"], dtype=float))
         write_subject_workbook(path, record)
         log.info("landmark %s of %s saved in %s", event["landmark"], subject, path)
+        if self.on_landmark is not None:
+            self.on_landmark(subject, str(event["landmark"]), path)
         return path
 
     def _fill_from_journal(self, trial: OpenTrial, last_seq: int) -> None:

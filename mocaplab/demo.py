@@ -46,6 +46,8 @@ class AngleWatch:
         self.subscriber = Subscriber(endpoint, (TOPIC_ANGLES,), hwm=100_000)
         self.by_frame: dict[int, np.ndarray] = {}
         self.joints: list[str] = []
+        self.newest = -1
+        self.changed = threading.Condition()
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, name="demo-angles", daemon=True)
         self.thread.start()
@@ -56,8 +58,17 @@ class AngleWatch:
             if msg is None:
                 continue
             self.joints = msg.header["joints"]
-            self.by_frame[int(msg.header["frame"])] = np.frombuffer(
+            number = int(msg.header["frame"])
+            self.by_frame[number] = np.frombuffer(
                 msg.parts[2], dtype=np.float64).reshape(len(self.joints), 3)
+            with self.changed:
+                self.newest = max(self.newest, number)
+                self.changed.notify_all()
+
+    def wait_for(self, number: int, timeout_s: float = 10.0) -> bool:
+        """Wait until the angles of frame ``number`` (or a later one) have arrived."""
+        with self.changed:
+            return self.changed.wait_for(lambda: self.newest >= number, timeout_s)
 
     def peaks(self, first: int, last: int) -> tuple[int, dict[str, float]]:
         """How many frames of ``first..last`` had angles, and each joint's peak flexion there."""
@@ -81,6 +92,7 @@ class Session:
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
+        from mocaplab.acquisition.bus import TOPIC_FRAME, TOPIC_STATUS, Subscriber
         from mocaplab.acquisition.driver import Tracker, TrackerSettings
         from mocaplab.acquisition.transport import open_transport
 
@@ -88,7 +100,33 @@ class Session:
         self.context = zmq.Context()
         self.simulator = Tracker(open_transport(chain.tracker_url),
                                  TrackerSettings(timeout_s=5.0))
+        self.bus = Subscriber(chain.bus, (TOPIC_FRAME, TOPIC_STATUS), context=self.context,
+                              hwm=100_000)
         self.recorded: list[tuple[str, str]] = []
+
+    def wait(self, condition, what: str, timeout_s: float = 30.0):
+        """The first bus message (a frame or a status tick) for which ``condition`` holds:
+        everything the session waits for, it waits for on the stream itself."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.bus.receive(timeout_s=left)
+            if msg is not None and condition(msg):
+                return msg
+        raise MocapError(f"no {what} on the bus within {timeout_s:g} s")
+
+    def frames_after(self, t_host_ns: int, count: int = 1):
+        """Wait for ``count`` frames the daemon received after ``t_host_ns``; the last of them."""
+        seen = []
+        return self.wait(lambda m: m.frame is not None and m.frame.t_host_ns > t_host_ns
+                         and (seen.append(m) or len(seen) >= count), f"{count} new frames").frame
+
+    def settled(self) -> dict:
+        """Wait for a fresh status tick in which the recorder and the monitor both report (each
+        subscriber reports its losses once a second): the chain is receiving end to end."""
+        self.frames_after(time.monotonic_ns())        # what the bus still held is behind us
+        return self.wait(lambda m: m.frame is None and {"recorder", "monitor"}
+                         <= set(m.header["dropped"]["subscribers"]), "report of both "
+                         "subscribers").header
 
     def request(self, payload: dict, timeout_s: float = 15.0) -> dict:
         from mocaplab.acquisition.control import request
@@ -101,7 +139,7 @@ class Session:
     def sim(self, name: str, value: str) -> None:
         self.simulator.text("SET", f"{name}={value}")
 
-    SETTLE_S = 0.1        # the frames already on their way still show the pointer moving
+    SETTLE_FRAMES = 3     # frames already on their way may still show the pointer moving
     ATTEMPTS = 3
 
     def digitise(self, subject: str) -> int:
@@ -110,8 +148,9 @@ class Session:
         done = 0
         for landmark in self.config.virtual_markers:
             self.sim("Sim.Pointer.Target", landmark)
+            moved = time.monotonic_ns()
             for attempt in range(1, self.ATTEMPTS + 1):
-                time.sleep(self.SETTLE_S)
+                self.frames_after(moved, self.SETTLE_FRAMES)   # the pointer is on it
                 try:
                     self.request({"cmd": "digitize", "subject": subject, "landmark": landmark})
                     done += 1
@@ -123,6 +162,7 @@ class Session:
         return done
 
     LEAD_IN_S = 0.1       # standing still in the first pose, recorded, before the motion
+    END_MARGIN_S = 0.1    # recording stops this much (of the trial's time) before its end
 
     def record(self, subject: str, trial: str, n_frames: int, rate_hz: float,
                angles: AngleWatch) -> None:
@@ -133,13 +173,19 @@ class Session:
         self.sim("Sim.Hold", "1")
         self.sim("Sim.Trial", f"{subject}/{trial}")
         self.request({"cmd": "start_trial", "subject": subject, "trial": trial})
-        time.sleep(self.LEAD_IN_S)
+        self.frames_after(time.monotonic_ns(), max(1, round(self.LEAD_IN_S * rate_hz)))
         self.sim("Sim.Hold", "0")
-        t_go = time.monotonic()
-        time.sleep(max(0.2, t_go + n_frames / (rate_hz * self.speed) - 0.1 - time.monotonic()))
+        # The motion's first frame is the first the device makes after the release; the last
+        # one recorded is END_MARGIN_S of the trial before its end. Counted in device frames,
+        # so a loaded machine changes nothing.
+        go = self.frames_after(time.monotonic_ns()).frame_number
+        end = go + n_frames - 1 - round(self.END_MARGIN_S * rate_hz)
+        self.wait(lambda m: m.frame is not None and m.frame.frame_number >= end,
+                  f"frame {end}", timeout_s=30 + n_frames / (rate_hz * self.speed))
         stop = self.request({"cmd": "stop_trial"})
-        time.sleep(0.1)                                     # the last angles arrive
         first, last = stop.get("first_frame"), stop.get("last_frame")
+        if last is not None:
+            angles.wait_for(last)                           # the last angles arrive
         count, peaks = angles.peaks(first, last) if first is not None else (0, {})
         shown = ", ".join(f"{j} {v:.0f}" for j, v in peaks.items())
         self.say(f"    {trial}: frames {first}-{last}, live angles on {count} of them; peak "
@@ -148,6 +194,7 @@ class Session:
 
     def close(self) -> None:
         self.simulator.transport.close()
+        self.bus.close()
         self.context.term()
 
 
@@ -225,7 +272,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
             f"{chain.angles}")
         angles = AngleWatch(chain.angles)
         session = Session(chain, config, speed=args.speed, say=say)
-        time.sleep(0.5)                                    # subscriptions settle
+        session.settled()
         for record in records:
             if interrupted.is_set():
                 break
@@ -242,8 +289,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
         for sid, trial in session.recorded:
             recorder.wait_event("saved", 120, subject=sid, trial=trial)
         say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics")
-        time.sleep(1.1)                                   # the subscribers' last loss reports
-        st = session.request({"cmd": "status"})
+        st = session.settled()                            # their last loss reports
         lost = ", ".join(f"{k} {v['lost']} of {v['received'] + v['lost']}"
                          for k, v in sorted(st["dropped"]["subscribers"].items()))
         say(f"daemon: {st['frames']} frames, {st['skipped']} skipped, {st['reconnects']} "

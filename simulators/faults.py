@@ -14,6 +14,10 @@
 | ``occlusion=P`` | each marker sample is additionally lost with probability P |
 | ``noise=MM`` | Gaussian noise of that SD is added to every marker coordinate |
 | ``seed=K`` | the seed of all of the above |
+
+A disconnection or a reboot can also be asked for at a moment of the client's choosing:
+``SET Sim.Fault=disconnect`` (or ``reboot``), from any connection, fires after the next tracking
+frame served (``accept_after`` applies as above).
 """
 
 from __future__ import annotations

@@ -88,6 +88,9 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
             fd_write(payload)
         if tracking:
             disconnect, reboot = state.frame_served()
+            with served.lock:
+                asked = served.device.take_fault()        # SET Sim.Fault, on demand
+            disconnect, reboot = disconnect or asked == "disconnect", reboot or asked == "reboot"
             if reboot:
                 with served.lock:
                     fd_write(served.device.reset())   # an unsolicited RESET: it rebooted

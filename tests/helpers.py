@@ -35,29 +35,87 @@ def control_request(daemon, payload) -> dict:
 
 @contextlib.contextmanager
 def running_recorder(daemon, out_dir: Path, recorder_cls=None, **kw):
-    """A recorder of ``daemon``'s bus running in a thread of this process; stopped on exit."""
+    """A recorder of ``daemon``'s bus running in a thread of this process, yielded once its
+    subscription receives; stopped on exit. ``rec.saved_count(n)`` waits until ``n`` trials are
+    saved, ``rec.landmark_saved`` is set when a landmark is."""
     from mocaplab.acquisition.recorder import Recorder
     from mocaplab.processing.config import default_config
 
+    saved = threading.Condition()
+    landmark = threading.Event()
+
+    def on_saved(*_):
+        with saved:
+            saved.notify_all()
+
     rec = (recorder_cls or Recorder)(daemon.publisher.endpoint, out_dir, default_config(),
-                                     context=daemon.context, **kw)
+                                     context=daemon.context, on_saved=on_saved,
+                                     on_landmark=lambda *_: landmark.set(), **kw)
+
+    def saved_count(n: int, timeout_s: float = 30.0) -> None:
+        with saved:
+            assert saved.wait_for(lambda: len(rec.saved) >= n, timeout_s), \
+                f"{len(rec.saved)} trial(s) saved within {timeout_s:g} s, {n} expected"
+
+    rec.saved_count, rec.landmark_saved = saved_count, landmark
     stop = threading.Event()
     t = threading.Thread(target=rec.run, args=(stop,))
     t.start()
     try:
+        assert rec.subscriber.joined.wait(10), "the recorder received nothing from the bus"
         yield rec
     finally:
         stop.set()
         t.join(timeout=30)
+        assert not t.is_alive(), "the recorder thread did not stop"
         rec.subscriber.sock.close(linger=0)
 
 
-def wait_until(condition, timeout_s: float, step_s: float = 0.05) -> bool:
-    """Poll ``condition()`` until it is true or ``timeout_s`` passes; its last value."""
+def receive(endpoint: str, *, context, topics=(b"frame.",), until=None, count: int = 1,
+            timeout_s: float = 20.0) -> list:
+    """Subscribe to ``endpoint`` and return the first ``count`` messages (of ``topics``) for
+    which ``until(msg)`` holds: waiting on the stream itself, never on the clock."""
+    from mocaplab.acquisition.bus import Subscriber
+
+    sub = Subscriber(endpoint, tuple(topics), context=context)
+    got: list = []
     deadline = time.monotonic() + timeout_s
-    while not condition() and time.monotonic() < deadline:
-        time.sleep(step_s)
-    return bool(condition())
+    try:
+        while len(got) < count:
+            left = deadline - time.monotonic()
+            msg = sub.receive(timeout_s=max(0.0, left))
+            assert msg is not None, (f"{len(got)} of {count} messages from {endpoint} within "
+                                     f"{timeout_s:g} s")
+            if until is None or until(msg):
+                got.append(msg)
+    finally:
+        sub.close()
+    return got
+
+
+def subscribed(publisher, subscriber, timeout_s: float = 10.0):
+    """The handshake ZeroMQ leaves to its users: publish ``status`` probes until ``subscriber``
+    receives one (its subscription has reached the publisher); the probe received. Probes are
+    status messages, so frame sequence numbers are untouched."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        publisher.status({"link": "up", "probe": True})
+        msg = subscriber.receive(timeout_s=0.05)
+        if msg is not None:
+            return msg
+    raise AssertionError(f"the subscription did not reach the publisher within {timeout_s:g} s")
+
+
+def frames(endpoint: str, count: int, *, context, timeout_s: float = 20.0) -> list:
+    """The next ``count`` frames published on ``endpoint``."""
+    return [m.frame for m in receive(endpoint, context=context, count=count, timeout_s=timeout_s)]
+
+
+def status_where(endpoint: str, condition, *, context, timeout_s: float = 30.0) -> dict:
+    """The first status tick (published at least once a second) whose header satisfies
+    ``condition``."""
+    return receive(endpoint, context=context, topics=(b"status.",),
+                   until=lambda m: condition(m.header), timeout_s=timeout_s)[0].header
 
 
 def journal_frames_of_trial(journal: Path, subject: str) -> list:

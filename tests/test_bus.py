@@ -20,7 +20,7 @@ from mocaplab.acquisition.bus import (
 )
 from mocaplab.acquisition.errors import BusError
 
-from helpers import same_frame, sample_frame
+from helpers import same_frame, sample_frame, subscribed
 
 
 @settings(max_examples=50, deadline=None)
@@ -50,11 +50,7 @@ def test_publish_subscribe_in_order():
     sub = Subscriber(pub.endpoint, (TOPIC_FRAME, TOPIC_STATUS), context=pub.context)
     try:
         rng = np.random.default_rng(1)
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:       # the slow-joiner handshake
-            pub.status({"link": "up"})
-            if sub.receive(timeout_s=0.05) is not None:
-                break
+        subscribed(pub, sub)                     # the slow-joiner handshake
         frames = [sample_frame(rng, n) for n in range(20)]
         for f in frames:
             assert pub.frame(f)
@@ -74,10 +70,10 @@ def test_publish_subscribe_in_order():
 
 def test_stuck_subscriber_never_slows_the_publisher_and_sees_the_gap():
     pub = Publisher("tcp://127.0.0.1:*", hwm=100)
-    sub = Subscriber(pub.endpoint, context=pub.context, hwm=100)
+    sub = Subscriber(pub.endpoint, (TOPIC_FRAME, TOPIC_STATUS), context=pub.context, hwm=100)
     try:
         frame = sample_frame(np.random.default_rng(2), n_bodies=7)
-        time.sleep(0.2)  # let the subscription reach the publisher
+        subscribed(pub, sub)
         t0 = time.perf_counter()
         for _ in range(20_000):                      # nobody reads meanwhile
             pub.frame(frame)
@@ -85,7 +81,8 @@ def test_stuck_subscriber_never_slows_the_publisher_and_sees_the_gap():
         assert elapsed < 10.0                        # never blocked on the subscriber
         seqs = []
         while (msg := sub.receive(timeout_s=0.5)) is not None:
-            seqs.append(msg.seq)
+            if msg.topic == TOPIC_FRAME:                 # (a late handshake probe aside)
+                seqs.append(msg.seq)
         assert seqs and len(seqs) < 20_000            # the stuck subscriber lost messages...
         pub.frame(frame)                              # ...which the next message it gets shows
         msg = sub.receive(timeout_s=2)
@@ -107,12 +104,7 @@ def test_loopback_by_default_and_curve_elsewhere(tmp_path):
     pub = Publisher("tcp://127.0.0.1:*", curve=server_curve)
     sub = Subscriber(pub.endpoint, (TOPIC_STATUS,), context=pub.context, curve=client_curve)
     try:
-        deadline = time.monotonic() + 5
-        msg = None
-        while msg is None and time.monotonic() < deadline:
-            pub.status({"link": "up"})
-            msg = sub.receive(timeout_s=0.05)
-        assert msg is not None and msg.header["link"] == "up"
+        assert subscribed(pub, sub).header["link"] == "up"
     finally:
         sub.close()
         pub.close()

@@ -4,12 +4,14 @@ trials as events, every control mistake refused with a reason."""
 import time
 
 import pytest
+import zmq
 
 from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
 from mocaplab.acquisition.journal import read_journal
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
+from helpers import frames, receive
 
 
 def simulator_and_daemon(tmp_path):
@@ -25,10 +27,13 @@ def test_trial_recorded_on_bus_and_in_journal(daemon):
         while sub.receive(timeout_s=0.1) is None and time.monotonic() < deadline:
             pass
         assert request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "gait01"})["ok"]
-        time.sleep(0.3)
+        while sub.receive(timeout_s=5).topic != TOPIC_EVENT:     # frames before the start
+            pass
+        for _ in range(30):                                      # frames of the trial
+            assert sub.receive(timeout_s=5) is not None
         stop = request(daemon, {"cmd": "stop_trial"})
         assert stop["ok"] and stop["first_frame"] is not None
-        seen = {TOPIC_FRAME: 0, TOPIC_EVENT: [], TOPIC_STATUS: 0}
+        seen = {TOPIC_FRAME: 30, TOPIC_EVENT: ["trial_start"], TOPIC_STATUS: 0}
         deadline = time.monotonic() + 5
         while len(seen[TOPIC_EVENT]) < 2 and time.monotonic() < deadline:
             msg = sub.receive(timeout_s=0.2)
@@ -109,16 +114,18 @@ def test_acquire_refuses_an_open_bus_without_keys(tmp_path, capsys):
     assert "not a loopback address" in capsys.readouterr().err
 
 
-def test_a_subscriber_reading_one_message_a_second_slows_nothing(daemon):
+def test_a_subscriber_that_stops_reading_slows_nothing(daemon):
+    """A subscriber that reads one message and then nothing (its queue of 10 fills) while 300
+    frames go by: every one of them reaches a subscriber that keeps up, none lost on the way, and
+    the daemon's own queue drops nothing."""
     slow = Subscriber(daemon.publisher.endpoint, (TOPIC_FRAME,), context=daemon.context, hwm=10)
     try:
-        before = daemon.counters["frames"]
-        t0 = time.monotonic()
-        for _ in range(3):
-            slow.receive(timeout_s=1.0)
-            time.sleep(1.0)
-        rate = (daemon.counters["frames"] - before) / (time.monotonic() - t0)
-        assert rate > 80                                  # the 100 Hz tracker kept its pace
+        assert slow.receive(timeout_s=10) is not None
+        seen = receive(daemon.publisher.endpoint, context=daemon.context, count=300)
+        seqs = [m.seq for m in seen]
+        assert seqs == list(range(seqs[0], seqs[0] + 300))
+        numbers = [m.frame.frame_number for m in seen]
+        assert numbers == sorted(set(numbers))
         assert daemon.counters["dropped_queue"] == 0
     finally:
         slow.close()
@@ -135,7 +142,7 @@ def test_status_says_what_each_subscriber_class_lost(daemon):
     try:
         assert sub.receive(timeout_s=5) is not None
         sub.sock.disconnect(endpoint)            # everything published meanwhile is lost to it
-        time.sleep(0.3)
+        frames(endpoint, 30, context=daemon.context)
         sub.sock.connect(endpoint)
         while sub.lost == 0:
             assert sub.receive(timeout_s=5) is not None
@@ -145,7 +152,7 @@ def test_status_says_what_each_subscriber_class_lost(daemon):
         while "slowpoke" not in got and time.monotonic() < deadline:
             got = request(daemon, {"cmd": "status"})["dropped"]["subscribers"]
         assert got["slowpoke"] == {"subscribers": 1, "received": sub.received, "lost": sub.lost}
-        assert sub.lost >= 15                    # 0.3 s of a 100 Hz stream, at least half
+        assert sub.lost >= 30                    # the frames published while it was away
     finally:
         reporter.close()
         sub.close()
@@ -160,8 +167,8 @@ def test_status_says_what_each_subscriber_class_lost(daemon):
 def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
     from mocaplab.acquisition.cli import digitize_command
 
-    with simulator_and_daemon(tmp_path) as chain:
-        time.sleep(1.0)
+    with simulator_and_daemon(tmp_path) as chain, zmq.Context() as ctx:
+        frames(chain.bus, 1, context=ctx)        # tracking
         assert digitize_command(["--subject", "S01", "--landmark", "VRASIS", "--control",
                                  chain.control, "--simulator", chain.tracker_url]) == 0
         out = capsys.readouterr().out
@@ -172,12 +179,9 @@ def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsy
 
 
 def _next_frame(daemon, after_ns):
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline:
-        if daemon.recent and daemon.recent[-1].t_host_ns > after_ns:
-            return daemon.recent[-1]
-        time.sleep(0.02)
-    raise AssertionError("no frame")
+    """The first frame the tracker delivered after ``after_ns`` (host clock)."""
+    return receive(daemon.publisher.endpoint, context=daemon.context,
+                   until=lambda m: m.frame.t_host_ns > after_ns)[0].frame
 
 
 def test_landmarks_belong_to_their_subject(daemon, tmp_path):

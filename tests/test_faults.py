@@ -149,6 +149,28 @@ def test_reboot_is_an_unsolicited_reset(scene):
     assert any(gaps) and tracker.stats.reconnects >= 1
 
 
+@pytest.mark.parametrize("fault", ["disconnect", "reboot"])
+def test_a_fault_on_demand_fires_after_the_next_frame(scene, fault):
+    """``SET Sim.Fault=...`` from a second connection: no fault before it, the fault right after
+    the next frame served to the controlling client, and then it is spent."""
+    server = serve(scene)
+    try:
+        tracker = tracker_for(server, reconnect_s=10.0)
+        tracker.connect()
+        tracker.load_tools()
+        tracker.start()
+        assert not any(f.gap for f in tracker.frames(20)) and tracker.stats.reconnects == 0
+        url = f"tcp://{server.address[0]}:{server.address[1]}"
+        assert Tracker.one_command(url, "GET", "Sim.Fault") == "Sim.Fault=none"
+        Tracker.one_command(url, "SET", f"Sim.Fault={fault}")
+        gaps = [f.gap for f in tracker.frames(200)]   # those in flight first, then the fault
+        tracker.close()
+        assert Tracker.one_command(url, "GET", "Sim.Fault") == "Sim.Fault=none"
+    finally:
+        server.stop()
+    assert gaps.count(True) == 1 and tracker.stats.reconnects == 1
+
+
 def test_occlusion_and_noise_change_the_markers():
     clean = build_scene(None, None, None, None)[0]
     damaged = build_scene(None, None, None, None, Faults(occlusion=0.2, noise=1.0, seed=1))[0]

@@ -1,7 +1,6 @@
 """Faults along the live chain, with the simulator, the daemon, the recorder and the monitor as
 separate processes: nothing already captured is lost."""
 
-import time
 
 import numpy as np
 import pytest
@@ -9,30 +8,32 @@ import zmq
 
 from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
 from mocaplab.acquisition.control import request
+from mocaplab.acquisition.driver import Tracker
 from mocaplab.chain import Chain
 from mocaplab.processing.workbook import read_subject_workbook
 
-from helpers import journal_frames_of_trial, wait_until
+from helpers import frames, journal_frames_of_trial, receive, status_where
 
 pytestmark = pytest.mark.processes
 
 
-@pytest.mark.parametrize("fault", [["disconnect=150", "accept_after=2.0"], ["reboot=150"]],
+@pytest.mark.parametrize("fault,options", [("disconnect", ["--fault", "accept_after=2.0"]),
+                                           ("reboot", [])],
                          ids=["tracker vanishes for 2 s", "tracker reboots"])
-def test_trial_survives_tracker_faults(tmp_path, fault):
+def test_trial_survives_tracker_faults(tmp_path, fault, options):
     ctx = zmq.Context()
-    faults = [arg for f in fault for arg in ("--fault", f)]
     try:
-        with Chain(tmp_path, args={"simulate": faults}) as chain:
+        with Chain(tmp_path, args={"simulate": options}) as chain:
             def ask(payload):
                 return request(ctx, chain.control, payload, timeout_s=10)
 
-            time.sleep(0.5)
+            frames(chain.bus, 20, context=ctx)             # tracking
             assert ask({"cmd": "start_trial", "subject": "F1", "trial": "gait01"})["ok"]
-            assert wait_until(lambda: ask({"cmd": "status"})["reconnects"] >= 1, 20), \
-                "the fault did not happen"
-            assert wait_until(lambda: ask({"cmd": "status"})["link"] == "up", 20)
-            time.sleep(0.5)                                # frames again after the recovery
+            frames(chain.bus, 50, context=ctx)             # inside the trial, then the fault
+            Tracker.one_command(chain.tracker_url, "SET", f"Sim.Fault={fault}")
+            status_where(chain.bus, lambda s: s["reconnects"] >= 1 and s["link"] == "up",
+                         context=ctx, timeout_s=60)        # the fault happened, and is over
+            frames(chain.bus, 30, context=ctx)             # frames again after the recovery
             assert ask({"cmd": "stop_trial"})["ok"]
             chain.children["record"].wait_event("saved", 60, subject="F1", trial="gait01")
             angles = Subscriber(chain.angles, (TOPIC_ANGLES,), context=ctx)
@@ -76,23 +77,21 @@ def test_mistakes_and_a_killed_recorder_along_the_chain(tmp_path):
                 assert not answer["ok"] and why in answer["error"], (payload, answer)
             slow = Subscriber(chain.bus, (b"frame.",), context=ctx, hwm=10)
             try:
-                before, t0 = ask({"cmd": "status"})["frames"], time.monotonic()
+                assert slow.receive(timeout_s=20) is not None   # then it reads nothing more
                 assert ask({"cmd": "start_trial", "subject": "K1", "trial": "gait01"})["ok"]
                 again = ask({"cmd": "start_trial", "subject": "K1", "trial": "gait02"})
                 assert not again["ok"] and "still recording" in again["error"]
-                for _ in range(2):
-                    slow.receive(timeout_s=1.0)
-                    time.sleep(1.0)
-                rate = (ask({"cmd": "status"})["frames"] - before) / (time.monotonic() - t0)
-                assert rate > 80                           # the 100 Hz tracker kept its pace
+                seen = receive(chain.bus, context=ctx, count=200)
+                seqs = [m.seq for m in seen]                # a reader that keeps up lost nothing
+                assert seqs == list(range(seqs[0], seqs[0] + 200))
             finally:
                 slow.close()
             first = chain.children["record"]
             first.proc.send_signal(signal.SIGKILL)
             first.proc.wait()
-            time.sleep(0.5)                                # frames go by with no recorder
+            frames(chain.bus, 50, context=ctx)             # frames go by with no recorder
             chain.start_recorder()
-            time.sleep(0.5)
+            frames(chain.bus, 50, context=ctx)
             assert ask({"cmd": "stop_trial"})["ok"]
             chain.children["record"].wait_event("saved", 60, subject="K1", trial="gait01")
             status = ask({"cmd": "status"})
@@ -104,7 +103,7 @@ def test_mistakes_and_a_killed_recorder_along_the_chain(tmp_path):
     expected = journal_frames_of_trial(next(chain.journal_dir.glob("*.journal")), "K1")
     trial = read_subject_workbook(chain.recordings / "K1.xlsx").trials[0]
     assert list(trial.frame) == [f.frame_number for f in expected]
-    assert len(expected) > 200                             # about 3.5 s at 100 Hz
+    assert len(expected) > 300                             # 200 + 50 + 50 frames at least
 
 
 def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
@@ -115,8 +114,7 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
             answer = request(ctx, chain.control, {"cmd": "start_trial", "subject": "D1",
                                                   "trial": "gait01"}, timeout_s=10)
             assert not answer["ok"] and "MB free" in answer["error"]
-            assert wait_until(lambda: request(ctx, chain.control, {"cmd": "status"})["frames"]
-                              > 10, 10)                    # tracking goes on meanwhile
+            frames(chain.bus, 10, context=ctx)            # tracking goes on meanwhile
             statuses = chain.stop()
     finally:
         ctx.term()

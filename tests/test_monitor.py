@@ -2,7 +2,6 @@
 
 import json
 import threading
-import time
 
 import numpy as np
 
@@ -14,6 +13,7 @@ from mocaplab.processing.pipeline import process_subject
 from mocaplab.processing.workbook import read_subject_workbook
 
 from helpers import control_request as request
+from helpers import frames
 
 
 class CollectingMonitor(Monitor):
@@ -30,8 +30,9 @@ class CollectingMonitor(Monitor):
 
 def test_live_angles_equal_batch_angles(daemon, tmp_path):
     cfg = default_config()
+    saved = threading.Event()
     rec = Recorder(daemon.publisher.endpoint, tmp_path / "out", cfg, context=daemon.context,
-                   kinematics=False)
+                   kinematics=False, on_saved=lambda *_: saved.set())
     mon = CollectingMonitor(daemon.publisher.endpoint, cfg, publish="tcp://127.0.0.1:*")
     angles_sub = Subscriber(mon.publisher.endpoint, (TOPIC_ANGLES,))
     stop = threading.Event()
@@ -40,18 +41,18 @@ def test_live_angles_equal_batch_angles(daemon, tmp_path):
     for t in threads:
         t.start()
     try:
-        time.sleep(0.5)
+        for sub in (rec.subscriber, mon.subscriber):      # both subscriptions are live
+            assert sub.joined.wait(10)
         assert request(daemon, {"cmd": "start_trial", "subject": "S08", "trial": "gait01"})["ok"]
-        time.sleep(0.8)
+        frames(daemon.publisher.endpoint, 80, context=daemon.context)
         assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        deadline = time.monotonic() + 20
-        while not rec.saved and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert saved.wait(30), "the recorder did not save the trial"
         published = angles_sub.receive(timeout_s=5)
     finally:
         stop.set()
         for t in threads:
             t.join(timeout=30)
+            assert not t.is_alive()
         angles_sub.close()
         mon.close()
         rec.subscriber.sock.close(linger=0)
@@ -65,9 +66,14 @@ def test_live_angles_equal_batch_angles(daemon, tmp_path):
     batch = [t for t in process_subject(record, cfg).trials if t.name == "gait01"][0]
     body_cols = [trial.marker_names.index(m) for m in cfg.body_markers]
     complete = np.isfinite(trial.markers[:, body_cols]).all(axis=(1, 2))
+    # Frames the batch changed (an error point removed and rebuilt, a gap filled) differ from
+    # the raw frames the monitor sees by design; every other complete frame must agree.
+    body_markers = set(cfg.body_markers)
+    touched = {n for marker, _, first, last in batch.runs if marker in body_markers
+               for n in range(first, last + 1)}
     compared = 0
     for k, number in enumerate(trial.frame):
-        if complete[k] and int(number) in mon.by_frame:
+        if complete[k] and int(number) in mon.by_frame and int(number) not in touched:
             np.testing.assert_allclose(mon.by_frame[int(number)], batch.angles[k], atol=1e-9,
                                        rtol=0)
             compared += 1

@@ -1,7 +1,6 @@
 """The recorder writes every frame the daemon delivered into the subject workbook, filling bus
 losses from the journal, and runs the batch kinematics for the subject."""
 
-import time
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ from mocaplab.processing.config import default_config
 from mocaplab.processing.workbook import read_subject_workbook
 
 from helpers import control_request as request
-from helpers import journal_frames_of_trial, running_recorder, wait_until
+from helpers import frames, journal_frames_of_trial, running_recorder
 
 
 class LossyRecorder(Recorder):
@@ -26,11 +25,10 @@ class LossyRecorder(Recorder):
 
 def record_one_trial(daemon, recorder_cls, tmp_path, name="gait01"):
     with running_recorder(daemon, tmp_path / "out", recorder_cls) as rec:
-        time.sleep(0.5)   # the subscription reaches the publisher
         assert request(daemon, {"cmd": "start_trial", "subject": "S07", "trial": name})["ok"]
-        time.sleep(0.6)
+        frames(daemon.publisher.endpoint, 60, context=daemon.context)   # the trial holds them
         assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        assert wait_until(lambda: rec.saved, 20), "no workbook written"
+        rec.saved_count(1)
     return rec
 
 
@@ -57,15 +55,14 @@ def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_pat
     scene = device.scene
     name = "VRMKnee"
     body_index, local = scene.landmarks[name]
-    with running_recorder(daemon, tmp_path / "out", kinematics=False):
-        time.sleep(0.5)
+    with running_recorder(daemon, tmp_path / "out", kinematics=False) as rec:
         r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
         assert not r["ok"] and "not both visible" in r["error"]     # the pointer is away
         device.pointer_target = name                                # the operator points
         r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
         assert r["ok"] and r["body"] == scene.names[body_index]
         np.testing.assert_allclose(r["xyz_mm"], local, atol=1e-2)
-        wait_until(lambda: (tmp_path / "out" / "S10.xlsx").exists(), 10)
+        assert rec.landmark_saved.wait(20), "the recorder did not save the landmark"
         bad = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": "Nowhere"})
         assert not bad["ok"] and "not a virtual marker" in bad["error"]
     book = read_subject_workbook(tmp_path / "out" / "S10.xlsx", allow_no_trials=True)
@@ -87,16 +84,15 @@ def test_unreadable_workbook_is_left_alone_and_journal_rebuilds_everything(daemo
     out.mkdir()
     (out / "S11.xlsx").write_bytes(b"not a workbook at all")
     with running_recorder(daemon, out, kinematics=False) as rec:
-        time.sleep(0.5)
         assert request(daemon, {"cmd": "start_trial", "subject": "S11", "trial": "gait01"})["ok"]
-        time.sleep(0.5)
+        frames(daemon.publisher.endpoint, 50, context=daemon.context)
         assert request(daemon, {"cmd": "stop_trial"})["ok"]
-        assert wait_until(lambda: rec.saved, 20)
+        rec.saved_count(1)
     assert (out / "S11.xlsx").read_bytes() == b"not a workbook at all"
     (alone,) = (out / "recovered").glob("S11-gait01-*.xlsx")
     assert rec.saved == [alone]
     assert request(daemon, {"cmd": "start_trial", "subject": "S12", "trial": "gait01"})["ok"]
-    time.sleep(0.4)
+    frames(daemon.publisher.endpoint, 30, context=daemon.context)
     daemon.stop()                                    # dies inside S12's trial
     rebuilt = tmp_path / "rebuilt"
     assert record_command(["--from-journal", str(daemon.journal_path), "--out", str(rebuilt),

@@ -74,7 +74,11 @@ def test_client_vanishing_mid_reply(server):
     s = socket.create_connection(server.address, timeout=2)
     s.sendall(encode_command("INIT") + encode_command("TSTART")
               + encode_command("STREAM", "--id=x BX 0809"))
-    time.sleep(0.3)                       # the server is pushing frames now
+    seen = b""
+    while b"\xd4\xb5" not in seen:          # the server is pushing frames now
+        chunk = s.recv(65536)
+        assert chunk, "the server closed the connection"
+        seen += chunk
     s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
     s.close()                              # reset mid-stream
     still_serving(server)

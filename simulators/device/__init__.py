@@ -81,6 +81,7 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
         self.pointer = len(scene.names)       # the pointer's body index, after the scene's
         self.scene = scene
         self.held: int | None = None          # the scene frame shown while held
+        self.fault_request: str | None = None  # SET Sim.Fault, fired by the server
         self._power_on()
         self.switch(trial)
         self.origin = 0                       # the first scene starts with the frame counter

@@ -2,8 +2,9 @@
 
 :class:`ParameterCommands` is one part of the :class:`~mocaplab.simulators.device.Device`. Besides
 the tracker's own parameters it serves the simulator's ``Sim.*`` parameters: ``Sim.Trial`` (the
-trial replayed), ``Sim.Hold`` (the subject holds still) and ``Sim.Pointer.Target`` (the landmark
-the pointer's tip rests on).
+trial replayed), ``Sim.Hold`` (the subject holds still), ``Sim.Pointer.Target`` (the landmark
+the pointer's tip rests on) and ``Sim.Fault`` (``disconnect`` or ``reboot``: the fault fires after
+the next tracking frame served, so a test can make it happen at a known moment).
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from .ports import MAX_HANDLES
 
 TRIAL = "Sim.Trial"
 HOLD = "Sim.Hold"
-SIM_PARAMETERS = (POINTER_TARGET, TRIAL, HOLD)
+FAULT = "Sim.Fault"
+FAULTS_ON_DEMAND = ("disconnect", "reboot")
+SIM_PARAMETERS = (POINTER_TARGET, TRIAL, HOLD, FAULT)
 
 
 class ParameterCommands:
@@ -67,7 +70,13 @@ class ParameterCommands:
             POINTER_TARGET: self.pointer_target or "none",
             TRIAL: self.trial,
             HOLD: "0" if self.held is None else "1",
+            FAULT: self.fault_request or "none",
         }
+
+    def take_fault(self) -> str | None:
+        """The fault asked for with ``SET Sim.Fault``, once (the server fires it)."""
+        fault, self.fault_request = self.fault_request, None
+        return fault
 
     def _select(self, pattern: str) -> dict[str, str]:
         params = self.parameters()
@@ -125,6 +134,10 @@ class ParameterCommands:
             if value not in self.library:
                 raise Refused(Code.VALUE_OUT_OF_RANGE)
             self.switch(value)
+        elif name == FAULT:
+            if value != "none" and value not in FAULTS_ON_DEMAND:
+                raise Refused(Code.VALUE_OUT_OF_RANGE)
+            self.fault_request = None if value == "none" else value
         else:
             if value not in ("0", "1"):
                 raise Refused(Code.VALUE_OUT_OF_RANGE)
