@@ -3,6 +3,8 @@ serial pseudo-terminal: the same contract on every transport."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -201,19 +203,57 @@ def real_settings(scene, roms, **kw):
     return TrackerSettings(tools=roms, marker_counts=counts, timeout_s=2.0, **kw)
 
 
-def test_contract_over_tcp(scene, roms, tcp_device):
+@pytest.fixture(params=["loop", "tcp", "pty", "socket"])
+def link(request, scene):
+    """One simulated device behind each transport the driver speaks: ``loop://`` (in memory, on a
+    fake clock), ``tcp://``, a serial pseudo-terminal and pyserial's ``socket://``. Yields a
+    function opening the transport, the tracker settings that transport needs, and the sleep
+    the tracker must use."""
     from mocaplab.acquisition.transport import open_transport
+    from mocaplab.simulators.server import PtyServer, TcpServer
 
-    tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
-    tracker.connect()
-    tracker.load_tools()
-    tracker.start()
-    frames = list(tracker.frames(10))
-    numbers = [f.frame_number for f in frames]
-    assert numbers == sorted(set(numbers))
-    for f in frames:
-        check_frame_against_scene(f, scene, None)
-    tracker.close()
+    kind = request.param
+    if kind == "loop":
+        clock = FakeClock()
+        device = Device(scene, clock=clock)
+        yield (lambda: LoopTransport(Session(device))), {"stream": False}, clock.sleep
+        return
+    server = PtyServer(Device(scene)) if kind == "pty" else TcpServer(Device(scene), "127.0.0.1", 0)
+    server.start()
+    try:
+        if kind == "tcp":
+            yield (lambda: open_transport(server.url)), {}, time.sleep
+        elif kind == "pty":
+            yield (lambda: open_transport(server.path)), {"break_reply_s": 0.2,
+                                                          "baudrate": 115200}, time.sleep
+        else:
+            host, port = server.address
+            yield (lambda: open_transport(f"socket://{host}:{port}")), {"break_reply_s": 0.2}, \
+                time.sleep
+    finally:
+        server.stop()
+
+
+def test_contract_over_every_transport(link, scene, roms):
+    """The same conversation, whatever carries it: the tracking sequence, the tools loaded from
+    their files and named after them, and frames in order whose poses and markers are the
+    replayed trial's."""
+    opener, extra, sleep = link
+    tracker = Tracker(opener(), real_settings(scene, roms, **extra), sleep=sleep)
+    try:
+        tracker.connect()
+        assert tracker.api is not None and tracker.api.supports_stream
+        assert tracker.rate_hz == 100.0
+        tracker.load_tools()
+        assert [s.name for s in tracker.slots.values()] == list(scene.names)
+        tracker.start()
+        frames = list(tracker.frames(10))
+        numbers = [f.frame_number for f in frames]
+        assert numbers == sorted(set(numbers))
+        for f in frames:
+            check_frame_against_scene(f, scene, None)
+    finally:
+        tracker.close()
 
 
 def test_second_tcp_client_is_refused(scene, roms, tcp_device):
@@ -232,24 +272,6 @@ def test_second_tcp_client_is_refused(scene, roms, tcp_device):
     third = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     third.connect()
     third.close()
-
-
-def test_contract_over_pty(scene, roms):
-    from mocaplab.acquisition.transport import open_transport
-    from mocaplab.simulators.server import PtyServer
-
-    server = PtyServer(Device(scene)).start()
-    try:
-        tracker = Tracker(open_transport(server.path),
-                          real_settings(scene, roms, break_reply_s=0.2, baudrate=115200))
-        tracker.connect()
-        tracker.load_tools()
-        tracker.start()
-        for f in tracker.frames(5):
-            check_frame_against_scene(f, scene, None)
-        tracker.close()
-    finally:
-        server.stop()
 
 
 def test_stream_pushes_every_frame_over_tcp(scene, roms, tcp_device):
