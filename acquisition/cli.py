@@ -18,6 +18,7 @@ from mocaplab.common import (
     MocapError,
     add_json_events,
     announce,
+    fail,
     parse_or_status,
     positive_int,
     settle_gc,
@@ -99,8 +100,7 @@ def track_command(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 0
     except MocapError as exc:
-        print(f"mocaplab track: {exc}", file=sys.stderr)
-        return 1
+        return fail("mocaplab track", exc, 1)
     finally:
         if tracker is not None:
             tracker.close()
@@ -119,6 +119,17 @@ def _live(tracker, count: int | None) -> None:
             if now - last_draw > 0.1 or count is not None and tracker.stats.frames >= count:
                 live.update(_table(frame, rate, tracker.stats))
                 last_draw = now
+
+
+def _live_args(parser: argparse.ArgumentParser, argv: list[str] | None):
+    """A long-running live command's arguments (with ``--json-events``) or its exit status;
+    its log, time-stamped, goes to stderr."""
+    add_json_events(parser)
+    args = parse_or_status(parser, argv)
+    if not isinstance(args, int):
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                            stream=sys.stderr)
+    return args
 
 
 def keys_command(argv: list[str] | None = None) -> int:
@@ -168,16 +179,13 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--insecure", action="store_true",
                    help="allow binding off loopback without encryption (prints a warning)")
     p.add_argument("--baud", type=_baud, default=115200)
-    add_json_events(p)
-    args = parse_or_status(p, argv)
+    args = _live_args(p, argv)
     if isinstance(args, int):
         return args
     from .bus import Curve, check_endpoint
     from .daemon import Daemon, DaemonSettings
     from .driver import Tracker, TrackerSettings
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
     curve = None
     try:
         if args.keys is not None:
@@ -191,8 +199,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
                                                 curve=curve, subjects_dir=args.subjects,
                                                 min_free_mb=args.min_free_mb)).start()
     except MocapError as exc:
-        print(f"mocaplab acquire: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab acquire", exc, 2)
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
     announce(args.json_events, "ready", command="acquire", bus=daemon.publisher.endpoint,
@@ -224,8 +231,7 @@ def record_command(argv: list[str] | None = None) -> int:
     p.add_argument("--from-journal", type=Path, metavar="FILE",
                    help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
                         "(after a recorder was lost or its disk was full), then exit")
-    add_json_events(p)
-    args = parse_or_status(p, argv)
+    args = _live_args(p, argv)
     if isinstance(args, int):
         return args
     from mocaplab import __version__
@@ -233,8 +239,6 @@ def record_command(argv: list[str] | None = None) -> int:
 
     from .recorder import Recorder
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
     if args.from_journal is not None and not args.from_journal.is_file():
         print(f"mocaplab record: {args.from_journal}: no such journal file", file=sys.stderr)
         return 2
@@ -249,8 +253,7 @@ def record_command(argv: list[str] | None = None) -> int:
                             on_landmark=lambda subject, landmark, path: _landmark(
                                 args.json_events, subject, landmark, path))
     except (MocapError, OSError) as exc:
-        print(f"mocaplab record: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab record", exc, 2)
     if not live:
         try:
             written = recorder.replay(args.from_journal)
@@ -314,8 +317,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
                           publish=None if args.publish == "none" else args.publish,
                           control=None if args.control == "none" else args.control)
     except MocapError as exc:
-        print(f"mocaplab monitor: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab monitor", exc, 2)
     if monitor.publisher is not None:
         print(f"angles on {monitor.publisher.endpoint}", flush=True)
     announce(args.json_events, "ready", command="monitor", bus=args.bus,
@@ -362,8 +364,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
         answer = request(ctx, args.control, {"cmd": "digitize", "subject": args.subject,
                                              "landmark": args.landmark}, timeout_s=15.0)
     except MocapError as exc:
-        print(f"mocaplab digitize: {exc}", file=sys.stderr)
-        return 1
+        return fail("mocaplab digitize", exc, 1)
     finally:
         ctx.term()
     if not answer.get("ok"):

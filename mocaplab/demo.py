@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import MocapError, parse_or_status, positive_int, stop_on_signals
+from mocaplab.common import MocapError, fail, parse_or_status, positive_int, stop_on_signals
 from mocaplab.processing.signal import sample_rate_hz
 
 MARKER = ".mocaplab-demo"
@@ -240,8 +240,7 @@ def demo_command(argv: list[str] | None = None) -> int:
     try:
         _prepare(args.out)
     except (MocapError, OSError) as exc:
-        print(f"mocaplab demo: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab demo", exc, 2)
     with stop_on_signals() as interrupted:
         return _run(args, activities, interrupted)
 

@@ -12,6 +12,7 @@ from mocaplab.common import (
     MocapError,
     add_json_events,
     announce,
+    fail,
     parse_or_status,
     positive_float,
     settle_gc,
@@ -76,8 +77,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     try:
         faults = Faults.parse(args.fault)
     except ValueError as exc:
-        print(f"mocaplab simulate: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab simulate", exc, 2)
     if args.cohort and args.workbook:
         print("mocaplab simulate: --cohort and --workbook exclude each other", file=sys.stderr)
         return 2
@@ -94,8 +94,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
                                         faults)
             first = args.trial or "default"
     except MocapError as exc:
-        print(f"mocaplab simulate: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab simulate", exc, 2)
     if args.tools_out:
         args.tools_out.mkdir(parents=True, exist_ok=True)
         for name, geom in zip(scene.names, scene.geometry):
@@ -109,8 +108,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
                                                        pointer=pointer),
                         library=library, trial=first)
     except ValueError as exc:
-        print(f"mocaplab simulate: {exc}", file=sys.stderr)
-        return 2
+        return fail("mocaplab simulate", exc, 2)
     # Everything built so far lives as long as the process: keep it out of the garbage
     # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
     settle_gc()

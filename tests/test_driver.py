@@ -90,14 +90,12 @@ def check_frame_against_scene(frame, scene, device):
             assert body.status == "missing"
 
 
-def test_tracking_sequence_and_frames_over_loop(scene, roms):
+def test_polling_drops_repeats_and_times_frames_by_the_device(scene, roms):
+    """Polled over loop:// on a fake clock (the tracking sequence itself is the contract suite's
+    below): faster than the frame rate, so repeats are dropped; times come from frame numbers."""
     tracker, device, clock = loop_tracker(scene, roms)
-    tracker.connect()
-    assert tracker.api is not None and tracker.api.supports_stream
-    assert tracker.rate_hz == 100.0
-    tracker.load_tools()
-    assert [s.name for s in tracker.slots.values()] == list(scene.names)
-    tracker.start()
+    for step in (tracker.connect, tracker.load_tools, tracker.start):
+        step()
     numbers = []
     for frame in tracker.frames(30):
         numbers.append(frame.frame_number)
