@@ -129,7 +129,8 @@ class Tracker:
         self._queue: list[Reply] = []
         self._streamed: list[StreamedReply] = []
         self.streaming = False
-        self._last_frame: int | None = None
+        self._last_frame: int | None = None    # the last frame number delivered
+        self._recovered = False                # a recovery since the last frame delivered
         self._gap = False
 
     @classmethod
@@ -316,7 +317,6 @@ class Tracker:
         """TSTART, then ask for pushed replies where the device offers STREAM."""
         self.text("TSTART")
         self.tracking = True
-        self._last_frame = None
         want = self.settings.stream
         if want is None:
             want = bool(self.api and self.api.supports_stream) and not self.use_tx
@@ -388,6 +388,7 @@ class Tracker:
                 wait = min(longest, wait * 2)
         self.stats.reconnects += 1
         self._gap = True
+        self._recovered = True
         log.warning("tracker recovered (%d reconnects so far)", self.stats.reconnects)
 
     def read_frame(self, *, timeout_s: float | None = None) -> Frame:
@@ -406,20 +407,31 @@ class Tracker:
                 self.recover(str(exc))
 
     def _read_frame(self, timeout_s: float | None) -> Frame:
+        """The next frame never delivered before. The last frame number delivered is kept across a
+        recovery: a device whose link dropped counts on, and its first frame on the new link may
+        be the one delivered last on the old. A number below the last one is a counter that
+        started again (the device rebooted, or the 32-bit counter wrapped) and is delivered."""
         deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
         while True:
             reply = self.poll()
             number = _frame_number(reply)
-            if number is not None and number == self._last_frame:
+            last = self._last_frame
+            if number is not None and number == last:
                 self.stats.repeated += 1
                 if time.monotonic() > deadline:
                     raise TransportTimeout(f"frame {number} repeated for longer than the timeout")
-                self.sleep(0.25 / self.rate_hz)
+                if not self.streaming:
+                    self.sleep(0.25 / self.rate_hz)
                 continue
-            if number is not None and self._last_frame is not None and number > self._last_frame:
-                self.stats.skipped += number - self._last_frame - 1
+            if number is not None and last is not None:
+                if number > last:
+                    self.stats.skipped += number - last - 1
+                else:
+                    log.warning("frame counter went from %d to %d%s: a new count", last, number,
+                                " after the recovery" if self._recovered else "")
             if number is not None:
                 self._last_frame = number
+            self._recovered = False
             self.stats.frames += 1
             return self.to_frame(reply)
 

@@ -2,8 +2,9 @@
 
 One controlling client at a time: a second TCP client may read (APIREV, VER, GET, GETINFO) and set
 the simulator's ``Sim.*`` parameters, as a monitor connection would, and is told ``ERROR39``
-(permission denied) to anything else; the first client's leaving resets the device to its power-up
-state, ready for the next. Each client has its own thread; the device is shared
+(permission denied) to anything else; when the controlling client leaves, tracking stops and the
+device is ready for the next client as after power-up, except that its frame counter runs on (a
+tracker is not powered down when a client's link drops). Each client has its own thread; the device is shared
 under a lock. Streamed replies (STREAM) are pushed at every frame.
 """
 
@@ -57,7 +58,7 @@ class _Served:
         with self.lock:
             if self.controller is who:
                 self.controller = None
-                self.device.reset()
+                self.device.release()
                 self.idle.notify_all()
 
     def wait_idle(self, timeout_s: float) -> bool:
@@ -109,6 +110,13 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
                 pending = b""
                 for name, reply in replies:
                     send(reply, name in TRACKING)
+                if any(name == "STREAM" for name, _ in replies):
+                    # The first streamed reply comes at once, with the frame current now: a
+                    # client back after a dropped link may be sent a frame it already has.
+                    with served.lock:
+                        packets, last_push = served.device.pushes(None)
+                    for p in packets:
+                        send(p, True)
             with served.lock:
                 deadline = served.device.next_frame_time() if served.device.streams else None
                 now = served.device.clock()

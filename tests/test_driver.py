@@ -14,6 +14,7 @@ from mocaplab.acquisition.transport import LoopTransport
 from mocaplab.processing.config import default_config
 from mocaplab.processing.synthetic import make_subject
 from mocaplab.simulators.device import Device
+from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.scene import scene_from_markers
 from mocaplab.simulators.session import Session
 from mocaplab.simulators.tools import make_rom
@@ -319,6 +320,48 @@ def test_device_reboot_is_recovered_with_a_gap(scene, roms):
     assert tracker.stats.reconnects == 1 and after.gap and not before.gap
     assert [b.name for b in after.bodies] == list(scene.names)   # tools reloaded
     assert not tracker.read_frame().gap
+
+
+@pytest.mark.parametrize("stream", [True, False], ids=["streaming", "polling"])
+def test_no_frame_twice_across_dropped_links(stream):
+    """The TCP link drops right after a frame is served (``Sim.Fault=disconnect``) while the
+    device counts on, three times. At 5 Hz the recovery takes far less than the 200 ms to the next
+    frame, so the first frame on the new link is the one delivered last on the old: it must not
+    be delivered again. Frame numbers strictly increase and every pose is the replayed one."""
+    from mocaplab.simulators.device import DeviceSettings
+    from mocaplab.simulators.server import TcpServer
+
+    slow = build_scene(None, None, None, 5.0)[0]
+    server = TcpServer(Device(slow, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
+                       0).start()
+    tracker = Tracker.open(server.url, TrackerSettings(timeout_s=2.0, reconnect_s=10.0,
+                                                       stream=stream))
+    try:
+        tracker.connect()
+        tracker.load_tools()
+        tracker.start()
+        assert tracker.streaming == stream
+        delivered = list(tracker.frames(2))
+        for _ in range(3):
+            Tracker.one_command(server.url, "SET", "Sim.Fault=disconnect")
+            reconnects = tracker.stats.reconnects
+            while tracker.stats.reconnects == reconnects:
+                delivered.append(tracker.read_frame())
+            delivered += list(tracker.frames(2))
+        numbers = [f.frame_number for f in delivered]
+        assert tracker.stats.reconnects == 3 and sum(f.gap for f in delivered) == 3
+        assert all(b > a for a, b in zip(numbers, numbers[1:])), numbers
+        for f in delivered:
+            k = f.frame_number % slow.n_frames
+            for body in f.bodies:
+                if body.name in slow.names and body.visible:
+                    b = slow.names.index(body.name)
+                    np.testing.assert_allclose(body.translation_mm, slow.translation_mm[k, b],
+                                               atol=1e-3)
+                    np.testing.assert_allclose(body.quaternion, slow.quaternion[k, b], atol=1e-6)
+    finally:
+        tracker.close()
+        server.stop()
 
 
 def test_lost_tcp_link_is_recovered(scene, roms):

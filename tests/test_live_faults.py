@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber, decode_frame
 from mocaplab.acquisition.control import request
 from mocaplab.acquisition.driver import Tracker
 from mocaplab.chain import Chain
@@ -114,7 +114,7 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
             answer = request(ctx, chain.control, {"cmd": "start_trial", "subject": "D1",
                                                   "trial": "gait01"}, timeout_s=10)
             assert not answer["ok"] and "MB free" in answer["error"]
-            frames(chain.bus, 10, context=ctx)            # tracking goes on meanwhile
+            seen = frames(chain.bus, 20, context=ctx)     # tracking goes on meanwhile
             statuses = chain.stop()
     finally:
         ctx.term()
@@ -122,4 +122,6 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
     journal = next(chain.journal_dir.glob("*.journal"))
     from mocaplab.acquisition.journal import read_journal
 
-    assert sum(1 for p in read_journal(journal) if p[0] == b"frame.") > 10
+    journaled = {decode_frame(p)[1].frame_number for p in read_journal(journal)
+                 if p[0] == b"frame."}
+    assert {f.frame_number for f in seen} <= journaled     # what was published was journaled

@@ -89,17 +89,27 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
     # --- state ------------------------------------------------------------------------------
 
     def _power_on(self) -> None:
-        self.initialized = False
-        self.tracking = False
         self.t0 = self.clock()
         self.origin = 0
+        self._idle()
+
+    def _idle(self) -> None:
+        self.initialized = False
+        self.tracking = False
         self.streams.clear()
         self._clear_ports()
 
     def reset(self) -> bytes:
-        """A serial break or ``RESET``: back to power-up state; the device says ``RESET``."""
+        """A serial break, ``RESET`` or a reboot: back to power-up state, the frame counter from
+        zero; the device says ``RESET``."""
         self._power_on()
         return encode_ascii_reply("RESET")
+
+    def release(self) -> None:
+        """The controlling client left (a dropped TCP link, say): tracking stops and the next
+        client starts again with ``INIT`` and its tools, but the device was not powered down, so
+        its frame counter runs on, as a tracker's counts from power-up."""
+        self._idle()
 
     def _setup_only(self) -> None:
         if self.tracking:
