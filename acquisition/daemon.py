@@ -70,8 +70,12 @@ class Daemon:
         self.settings = settings or DaemonSettings()
         self.context = zmq.Context()
         self.frames: queue.Queue = queue.Queue(maxsize=self.settings.queue_frames)
+        # (event, emitted): events for the writer thread to publish in stream order; ``emitted``
+        # is set once it has, with the frames the trial holds filled in.
         self.events: collections.deque = collections.deque()
         self.trials = TrialState()
+        self._trial_open = False               # writer thread: between trial_start and stop
+        self._trial_first: int | None = None   # writer thread: the open trial's first frame
         self.stopping = threading.Event()
         self.counters = {"frames": 0, "dropped_queue": 0, "journal_errors": 0}
         self.link = "connecting"
@@ -193,9 +197,8 @@ class Daemon:
                 self.recent.append(frame)
                 while frame.t_host_ns - self.recent[0].t_host_ns > self.recent_ns:
                     self.recent.popleft()
-                current = self.trials.current
-                if current is not None and current.first_frame is None:
-                    current.first_frame = frame.frame_number
+                if self._trial_open and self._trial_first is None:
+                    self._trial_first = frame.frame_number
                 self._emit(encode_frame(frame, pub.next_seq(TOPIC_FRAME)))
             if time.monotonic() >= next_status:
                 pub.status(self.status())
@@ -206,14 +209,37 @@ class Daemon:
 
     def _emit_events(self) -> None:
         """Events go out in sequence with the frames: each names the last frame published
-        before it (``frame_seq``) and the journal that holds them."""
+        before it (``frame_seq``, ``after_frame``) and the journal that holds them. A trial holds
+        exactly the frames published between its start and stop events, so its boundaries are
+        decided here, in stream order: ``trial_stop`` carries the trial's ``first_frame`` and
+        ``last_frame`` (None when it holds no frame), and so does the reply to ``stop_trial``."""
         pub = self.publisher
         assert pub is not None
         while self.events:
-            event = {**self.events.popleft(), "frame_seq": pub.seq[TOPIC_FRAME],
+            payload, emitted = self.events.popleft()
+            event = {**payload, "frame_seq": pub.seq[TOPIC_FRAME], "after_frame": self.last_frame,
                      "journal": str(self.journal_path)}
+            if event["event"] == "trial_start":
+                self._trial_open, self._trial_first = True, None
+            elif event["event"] == "trial_stop":
+                held = self._trial_first is not None
+                event["first_frame"] = self._trial_first
+                event["last_frame"] = self.last_frame if held else None
+                self._trial_open, self._trial_first = False, None
             # flushed: a trial's frames are on disk before anyone hears of its end
             self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event), flush=True)
+            if emitted is not None:
+                emitted.update(event)
+                emitted["done"].set()
+
+    def _post(self, payload: dict, *, wait_s: float = 0.0) -> dict:
+        """Hand an event to the writer thread; with ``wait_s``, wait until it is published and
+        return it as published (``{}`` if the writer did not get to it in time)."""
+        emitted = {"done": threading.Event()} if wait_s else None
+        self.events.append((payload, emitted))
+        if emitted is None or not emitted["done"].wait(wait_s):
+            return {}
+        return emitted
 
     def status(self) -> dict:
         st = self.tracker.stats
@@ -264,6 +290,8 @@ class Daemon:
         elif self.trials.refusing.startswith("only "):
             self.trials.refusing = ""
 
+    STOP_REPLY_S = 5.0   # how long stop_trial waits for the writer to publish its event
+
     def handle(self, raw: bytes) -> bytes:
         """One control request to its reply (raises :class:`RequestError`)."""
         req = parse_request(raw)
@@ -274,17 +302,17 @@ class Daemon:
             self._check_disk()
             trial = start_trial(self.trials, req, wall_ns=time.time_ns())
             marks = self._use_landmarks(trial.subject)
-            self.events.append({"event": "trial_start", "subject": trial.subject,
-                                "trial": trial.name, "after_frame": self.last_frame,
-                                "t_wall_ns": trial.started_wall_ns})
+            self._post({"event": "trial_start", "subject": trial.subject, "trial": trial.name,
+                        "t_wall_ns": trial.started_wall_ns})
             return reply(subject=trial.subject, trial=trial.name, landmarks=sorted(marks))
         if cmd == "stop_trial":
             trial = stop_trial(self.trials)
-            self.events.append({"event": "trial_stop", "subject": trial.subject,
-                                "trial": trial.name, "after_frame": self.last_frame,
-                                "first_frame": trial.first_frame, "t_wall_ns": time.time_ns()})
+            emitted = self._post({"event": "trial_stop", "subject": trial.subject,
+                                  "trial": trial.name, "t_wall_ns": time.time_ns()},
+                                 wait_s=self.STOP_REPLY_S)
+            trial.first_frame = emitted.get("first_frame")
             return reply(subject=trial.subject, trial=trial.name, first_frame=trial.first_frame,
-                         last_frame=self.last_frame)
+                         last_frame=emitted.get("last_frame"))
         if cmd == "shutdown":
             self.stopping.set()
             return reply(stopping=True)
@@ -366,8 +394,8 @@ class Daemon:
         self._use_landmarks(subject)
         self.landmarks[subject][landmark] = (carrier, tuple(xyz.tolist()))
         self.tracker.settings.landmarks = dict(self.landmarks[subject])  # in every frame from now
-        self.events.append({"event": "landmark", "subject": subject, "landmark": landmark,
-                            "body": carrier, "xyz_mm": xyz.tolist(), "frames": len(pts),
-                            "spread_mm": spread})
+        self._post({"event": "landmark", "subject": subject, "landmark": landmark,
+                    "body": carrier, "xyz_mm": xyz.tolist(), "frames": len(pts),
+                    "spread_mm": spread})
         return reply(landmark=landmark, body=carrier, xyz_mm=xyz.tolist(), frames=len(pts),
                      spread_mm=spread)

@@ -27,7 +27,8 @@ def record_one_trial(daemon, recorder_cls, tmp_path, name="gait01"):
     with running_recorder(daemon, tmp_path / "out", recorder_cls) as rec:
         assert request(daemon, {"cmd": "start_trial", "subject": "S07", "trial": name})["ok"]
         frames(daemon.publisher.endpoint, 60, context=daemon.context)   # the trial holds them
-        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        rec.stop_reply = request(daemon, {"cmd": "stop_trial"})
+        assert rec.stop_reply["ok"]
         rec.saved_count(1)
     return rec
 
@@ -40,6 +41,9 @@ def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_c
     book = read_subject_workbook(tmp_path / "out" / "S07.xlsx")
     (trial,) = [t for t in book.trials if t.name == "gait01"]
     assert list(trial.frame) == [f.frame_number for f in expected]
+    # the reply to stop_trial names exactly the first and last rows of the sheet
+    assert (rec.stop_reply["first_frame"], rec.stop_reply["last_frame"]) == \
+        (trial.frame[0], trial.frame[-1])
     cfg = default_config()
     pelvis = cfg.body("Pelvis").markers
     cols = [trial.marker_names.index(m) for m in pelvis]
