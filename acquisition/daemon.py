@@ -121,7 +121,7 @@ class Daemon:
         for target, name, args in ((self._read, "daemon-reader", ()),
                                    (self._write, "daemon-writer", ()),
                                    (self._control, "daemon-control", (control,))):
-            t = threading.Thread(target=target, name=name, args=args, daemon=True)
+            t = threading.Thread(target=target, name=name, args=args)
             self._threads.append(t)
             t.start()
         log.info("bus %s, control %s, journal %s", self.publisher.endpoint,
@@ -132,18 +132,39 @@ class Daemon:
         """True once the tracker delivers frames."""
         return self._ready.wait(timeout_s)
 
+    STOP_JOIN_S = 1.5    # each thread is given this long to end once asked to
+
     def stop(self) -> None:
-        """Stop tracking and close everything; safe to call more than once."""
-        self.stopping.set()
-        for t in self._threads:
-            t.join(timeout=10)
+        """Stop tracking and close everything, whatever the state (tracking, recovering a lost
+        tracker, refusing trials, a trial open): a trial still open is closed with a
+        ``trial_stop`` that gives the reason; the reader is interrupted (a recovery in progress
+        ends); the writer publishes and journals what it holds and closes the journal, flushed;
+        the tracker is closed once its reader has exited. Safe to call more than once."""
         if self._closed:
             return
         self._closed = True
-        self.tracker.close()
+        writer_alive = any(t.name == "daemon-writer" and t.is_alive() for t in self._threads)
+        if self.trials.current is not None and writer_alive:
+            trial = stop_trial(self.trials)
+            self._post({"event": "trial_stop", "subject": trial.subject, "trial": trial.name,
+                        "t_wall_ns": time.time_ns(), "reason": "the acquisition daemon stopped"})
+        self.stopping.set()
+        self.tracker.interrupt()
+        stuck = []
+        for t in self._threads:
+            t.join(self.STOP_JOIN_S)
+            if t.is_alive():
+                stuck.append(t.name)
+        if stuck:
+            log.error("threads still running at shutdown: %s", ", ".join(stuck))
+        if not any(t.name == "daemon-reader" for t in self._threads if t.is_alive()):
+            self.tracker.close()                 # never under the feet of its reader
         if self.publisher is not None:
             self.publisher.close()
-        self.context.term()
+        if stuck:
+            self.context.destroy(linger=0)
+        else:
+            self.context.term()
 
     # --- threads ----------------------------------------------------------------------------
 
@@ -237,8 +258,14 @@ class Daemon:
         return it as published (``{}`` if the writer did not get to it in time)."""
         emitted = {"done": threading.Event()} if wait_s else None
         self.events.append((payload, emitted))
-        if emitted is None or not emitted["done"].wait(wait_s):
+        if emitted is None:
             return {}
+        deadline = time.monotonic() + wait_s
+        while not emitted["done"].wait(0.05):
+            writer_gone = self.stopping.is_set() and not any(
+                t.name == "daemon-writer" and t.is_alive() for t in self._threads)
+            if writer_gone or time.monotonic() > deadline:
+                return {}
         return emitted
 
     def status(self) -> dict:

@@ -12,6 +12,7 @@ say which of the tool's markers were seen, and the positions are those markers i
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -105,7 +106,11 @@ class TrackerSettings:
 
 
 class Tracker:
-    """One tracker over one transport. Not thread-safe: one thread owns it."""
+    """One tracker over one transport. Not thread-safe: one thread owns it, except that
+    :meth:`interrupt` may be called from any thread."""
+
+    INTERRUPT_SLICE_S = 0.1   # the longest a wait goes on unaware of interrupt()
+    CLOSE_TIMEOUT_S = 0.3     # each goodbye command of close() waits no longer
 
     def __init__(self, transport, settings: TrackerSettings | None = None, *,
                  opener: Callable[[], object] | None = None,
@@ -129,6 +134,8 @@ class Tracker:
         self._queue: list[Reply] = []
         self._streamed: list[StreamedReply] = []
         self.streaming = False
+        self._cancel = threading.Event()       # interrupt(): give up waiting, now
+        self._closing = False                  # close(): one short try per goodbye command
         self._last_frame: int | None = None    # the last frame number delivered
         self._recovered = False                # a recovery since the last frame delivered
         self._gap = False
@@ -162,12 +169,16 @@ class Tracker:
         queue = self._streamed if streamed else self._queue
         deadline = time.monotonic() + timeout_s
         while not queue:
+            if self._cancel.is_set() and not self._closing:
+                raise TransportError("interrupted: the tracker is being closed")
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise TransportTimeout(f"no {'streamed ' if streamed else ''}reply within "
                                        f"{timeout_s:g} s")
             error = None
-            for item in self.decoder.feed(self.transport.read(remaining)):
+            # short slices, so that interrupt() is noticed within one
+            for item in self.decoder.feed(self.transport.read(min(remaining,
+                                                                  self.INTERRUPT_SLICE_S))):
                 if isinstance(item, StreamedReply):
                     self._streamed.append(item)
                 elif isinstance(item, ProtocolError):
@@ -187,8 +198,11 @@ class Tracker:
         """
         wire = encode_command(name, params)
         timeout = self.settings.timeout_s if timeout_s is None else timeout_s
+        attempts = self.settings.retries + 1
+        if self._closing:                       # goodbye commands: one short try each
+            timeout, attempts = min(timeout, self.CLOSE_TIMEOUT_S), 1
         last: Exception | None = None
-        for attempt in range(self.settings.retries + 1):
+        for attempt in range(attempts):
             if attempt:
                 self.stats.retries += 1
             self.stats.commands += 1
@@ -332,8 +346,16 @@ class Tracker:
             self.tracking = False
             self.text("TSTOP")
 
+    def interrupt(self) -> None:
+        """From another thread: whatever the tracker's thread is waiting for (a reply, a frame,
+        a recovery's back-off) ends within :attr:`INTERRUPT_SLICE_S` with a
+        :class:`TransportError`, so that thread can exit; then :meth:`close` from any thread."""
+        self._cancel.set()
+
     def close(self) -> None:
-        """Stop tracking, return a serial link to 9600 baud, close the transport."""
+        """Stop tracking, return a serial link to 9600 baud, close the transport. Each goodbye
+        command gets one try of at most :attr:`CLOSE_TIMEOUT_S`, so a dead link closes fast."""
+        self._closing = True
         try:
             self.stop()
             if self.transport.is_serial and self.settings.baudrate != 9600:
@@ -342,6 +364,7 @@ class Tracker:
             log.warning("closing: %s", exc)
         finally:
             self.transport.close()
+            self._closing = False
 
     # --- frames -----------------------------------------------------------------------------
 
@@ -369,6 +392,8 @@ class Tracker:
         deadline = time.monotonic() + self.settings.reconnect_s
         wait, longest = self.settings.backoff_s
         while True:
+            if self._cancel.is_set():
+                raise TransportError(f"recovery interrupted ({reason})")
             try:
                 if self.opener is not None:
                     self.transport.close()
@@ -384,7 +409,10 @@ class Tracker:
                     raise TransportError(f"tracker not recovered within "
                                          f"{self.settings.reconnect_s:g} s: {exc}") from exc
                 log.warning("recovery attempt failed (%s); next in %.1f s", exc, wait)
-                self.sleep(wait)
+                if self.sleep is time.sleep:
+                    self._cancel.wait(wait)         # interrupt() ends the back-off at once
+                else:
+                    self.sleep(wait)
                 wait = min(longest, wait * 2)
         self.stats.reconnects += 1
         self._gap = True

@@ -6,12 +6,20 @@ import time
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber, decode_frame
+from mocaplab.acquisition.bus import (
+    TOPIC_EVENT,
+    TOPIC_FRAME,
+    TOPIC_STATUS,
+    Subscriber,
+    decode_frame,
+    header_of,
+)
+from mocaplab.acquisition.control import request as request_to
 from mocaplab.acquisition.journal import read_journal
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
-from helpers import frames, receive
+from helpers import frames, receive, status_where
 
 
 def simulator_and_daemon(tmp_path):
@@ -219,3 +227,47 @@ def test_landmarks_belong_to_their_subject(daemon, tmp_path):
     start = request(daemon, {"cmd": "start_trial", "subject": "S1", "trial": "gait02"})
     assert start["landmarks"] == ["VRMKnee"]
     assert request(daemon, {"cmd": "stop_trial"})["ok"]
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("state", ["tracking", "recovering", "refusing trials", "trial open"])
+def test_sigint_stops_the_daemon_cleanly_in_every_state(tmp_path, state):
+    """SIGINT ends ``mocaplab acquire`` with status 0 and a whole journal, whatever it is doing:
+    a recovery in progress (the tracker gone, refusing reconnections for a minute) is
+    interrupted, and a trial still open is closed with the reason. (The daemon gives each thread
+    1.5 s; the bound here is generous for a loaded machine, and far below the 30 s a recovery
+    would otherwise take.)"""
+    import signal
+
+    from mocaplab.acquisition.driver import Tracker
+
+    sim_args = ["--fault", "accept_after=60"] if state == "recovering" else []
+    acq_args = ["--min-free-mb", "1e12"] if state == "refusing trials" else []
+    with Chain(tmp_path, parts=("simulate", "acquire"),
+               args={"simulate": sim_args, "acquire": acq_args}) as chain, \
+            zmq.Context() as ctx:
+        frames(chain.bus, 5, context=ctx)
+        ask = {"cmd": "start_trial", "subject": "Q1", "trial": "gait01"}
+        if state == "trial open":
+            assert request_to(ctx, chain.control, ask)["ok"]
+            frames(chain.bus, 20, context=ctx)
+        elif state == "refusing trials":
+            assert not request_to(ctx, chain.control, ask)["ok"]
+        elif state == "recovering":
+            Tracker.one_command(chain.tracker_url, "SET", "Sim.Fault=disconnect")
+            status_where(chain.bus, lambda s: s["link"] != "up" or s["reconnects"] > 0,
+                         context=ctx)
+        acquire = chain.children["acquire"]
+        t0 = time.monotonic()
+        acquire.proc.send_signal(signal.SIGINT)
+        assert acquire.proc.wait(timeout=10) == 0
+        took = time.monotonic() - t0
+        assert "acquisition stopped" in acquire.lines
+    journal = next(chain.journal_dir.glob("*.journal"))
+    records = list(read_journal(journal))                 # whole: no torn tail
+    events = [header_of(p) for p in records if p[0] == TOPIC_EVENT]
+    if state == "trial open":
+        assert [e["event"] for e in events] == ["trial_start", "trial_stop"]
+        assert events[1]["reason"] == "the acquisition daemon stopped"
+        assert events[1]["last_frame"] >= events[1]["first_frame"]
+    assert took < 10
