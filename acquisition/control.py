@@ -6,7 +6,10 @@ A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
 - ``status``: the state (link, trial, counters);
 - ``start_trial`` with ``subject`` and ``trial``: begins recording a trial; refused while one is
   recording, or while the daemon refuses new trials (a full disk, say);
-- ``stop_trial``: ends the trial being recorded;
+- ``stop_trial``: ends the trial being recorded; with ``at_frame`` (a device frame number), the
+  trial ends with the last frame numbered at most that, however late the request or the
+  machine (the reply says ``scheduled``; the ``trial_stop`` event on the bus follows when that
+  frame has passed; a frame already past ends it at once, a plain ``stop_trial`` at any time);
 - ``digitize`` with ``subject`` and ``landmark``: asks for a landmark capture;
 - ``shutdown``: stops the daemon;
 - ``report`` with ``class`` (``recorder``, ``monitor``, any short lower-case name), ``id``,
@@ -113,6 +116,14 @@ def stop_trial(state: TrialState) -> Trial:
     trial, state.current = state.current, None
     state.done.append(trial)
     return trial
+
+
+def check_frame_number(value: object, key: str) -> int:
+    """A device frame number (an unsigned 32-bit counter)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**32:
+        raise RequestError(f"{key} {value!r} is not a frame number (a whole number from 0 to "
+                           f"2**32 - 1)")
+    return value
 
 
 def check_report(req: dict) -> tuple[str, str, int, int]:

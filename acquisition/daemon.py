@@ -32,6 +32,7 @@ from .bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encod
 from .control import (
     RequestError,
     TrialState,
+    check_frame_number,
     check_report,
     check_subject,
     error_reply,
@@ -76,6 +77,8 @@ class Daemon:
         self.trials = TrialState()
         self._trial_open = False               # writer thread: between trial_start and stop
         self._trial_first: int | None = None   # writer thread: the open trial's first frame
+        self._stop_at: int | None = None       # stop_trial at_frame: the last frame it holds
+        self._trial_lock = threading.Lock()    # trials.current and _stop_at, between threads
         self.stopping = threading.Event()
         self.counters = {"frames": 0, "dropped_queue": 0, "journal_errors": 0}
         self.link = "connecting"
@@ -144,10 +147,11 @@ class Daemon:
             return
         self._closed = True
         writer_alive = any(t.name == "daemon-writer" and t.is_alive() for t in self._threads)
-        if self.trials.current is not None and writer_alive:
-            trial = stop_trial(self.trials)
-            self._post({"event": "trial_stop", "subject": trial.subject, "trial": trial.name,
-                        "t_wall_ns": time.time_ns(), "reason": "the acquisition daemon stopped"})
+        with self._trial_lock:
+            trial = stop_trial(self.trials) if self.trials.current is not None else None
+            self._stop_at = None
+        if trial is not None and writer_alive:
+            self._post(self._stop_payload(trial, "the acquisition daemon stopped"))
         self.stopping.set()
         self.tracker.interrupt()
         stuck = []
@@ -213,6 +217,15 @@ class Daemon:
             except queue.Empty:
                 frame = None
             if frame is not None:
+                if self._stop_at is not None and self._trial_open:
+                    trial = None
+                    with self._trial_lock:               # the scheduled stop: before this frame
+                        if (self._stop_at is not None and frame.frame_number > self._stop_at
+                                and self.trials.current is not None):
+                            self._stop_at = None
+                            trial = stop_trial(self.trials)
+                    if trial is not None:
+                        self._emit_event(self._stop_payload(trial), None)
                 self.counters["frames"] += 1
                 self.last_frame = frame.frame_number
                 self.recent.append(frame)
@@ -234,24 +247,34 @@ class Daemon:
         exactly the frames published between its start and stop events, so its boundaries are
         decided here, in stream order: ``trial_stop`` carries the trial's ``first_frame`` and
         ``last_frame`` (None when it holds no frame), and so does the reply to ``stop_trial``."""
+        while self.events:
+            self._emit_event(*self.events.popleft())
+
+    def _emit_event(self, payload: dict, emitted: dict | None) -> None:
         pub = self.publisher
         assert pub is not None
-        while self.events:
-            payload, emitted = self.events.popleft()
-            event = {**payload, "frame_seq": pub.seq[TOPIC_FRAME], "after_frame": self.last_frame,
-                     "journal": str(self.journal_path)}
-            if event["event"] == "trial_start":
-                self._trial_open, self._trial_first = True, None
-            elif event["event"] == "trial_stop":
-                held = self._trial_first is not None
-                event["first_frame"] = self._trial_first
-                event["last_frame"] = self.last_frame if held else None
-                self._trial_open, self._trial_first = False, None
-            # flushed: a trial's frames are on disk before anyone hears of its end
-            self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event), flush=True)
-            if emitted is not None:
-                emitted.update(event)
-                emitted["done"].set()
+        event = {**payload, "frame_seq": pub.seq[TOPIC_FRAME], "after_frame": self.last_frame,
+                 "journal": str(self.journal_path)}
+        if event["event"] == "trial_start":
+            self._trial_open, self._trial_first = True, None
+        elif event["event"] == "trial_stop":
+            held = self._trial_first is not None
+            event["first_frame"] = self._trial_first
+            event["last_frame"] = self.last_frame if held else None
+            self._trial_open, self._trial_first = False, None
+        # flushed: a trial's frames are on disk before anyone hears of its end
+        self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event), flush=True)
+        if emitted is not None:
+            emitted.update(event)
+            emitted["done"].set()
+
+    @staticmethod
+    def _stop_payload(trial, reason: str | None = None) -> dict:
+        payload = {"event": "trial_stop", "subject": trial.subject, "trial": trial.name,
+                   "t_wall_ns": time.time_ns()}
+        if reason:
+            payload["reason"] = reason
+        return payload
 
     def _post(self, payload: dict, *, wait_s: float = 0.0) -> dict:
         """Hand an event to the writer thread; with ``wait_s``, wait until it is published and
@@ -272,7 +295,7 @@ class Daemon:
         st = self.tracker.stats
         trial = self.trials.current
         return {
-            "link": self.link, "rate_hz": self.tracker.rate_hz, "frames": self.counters["frames"],
+            "link": "recovering" if self.tracker.recovering else self.link, "rate_hz": self.tracker.rate_hz, "frames": self.counters["frames"],
             "last_frame": self.last_frame, "skipped": st.skipped, "repeated": st.repeated,
             "crc_errors": st.crc_errors, "timeouts": st.timeouts, "reconnects": st.reconnects,
             "dropped": {"queue": self.counters["dropped_queue"],
@@ -327,16 +350,26 @@ class Daemon:
             return reply(**self.status())
         if cmd == "start_trial":
             self._check_disk()
-            trial = start_trial(self.trials, req, wall_ns=time.time_ns())
+            with self._trial_lock:
+                trial = start_trial(self.trials, req, wall_ns=time.time_ns())
+                self._stop_at = None
             marks = self._use_landmarks(trial.subject)
             self._post({"event": "trial_start", "subject": trial.subject, "trial": trial.name,
                         "t_wall_ns": trial.started_wall_ns})
             return reply(subject=trial.subject, trial=trial.name, landmarks=sorted(marks))
         if cmd == "stop_trial":
-            trial = stop_trial(self.trials)
-            emitted = self._post({"event": "trial_stop", "subject": trial.subject,
-                                  "trial": trial.name, "t_wall_ns": time.time_ns()},
-                                 wait_s=self.STOP_REPLY_S)
+            at = check_frame_number(req["at_frame"], "at_frame") if "at_frame" in req else None
+            with self._trial_lock:
+                current = self.trials.current
+                if current is None:
+                    raise RequestError("no trial is recording")
+                if at is not None and (self.last_frame is None or self.last_frame < at):
+                    self._stop_at = at
+                    return reply(subject=current.subject, trial=current.name, scheduled=True,
+                                 at_frame=at)
+                self._stop_at = None
+                trial = stop_trial(self.trials)
+            emitted = self._post(self._stop_payload(trial), wait_s=self.STOP_REPLY_S)
             trial.first_frame = emitted.get("first_frame")
             return reply(subject=trial.subject, trial=trial.name, first_frame=trial.first_frame,
                          last_frame=emitted.get("last_frame"))

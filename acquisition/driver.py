@@ -135,6 +135,7 @@ class Tracker:
         self._streamed: list[StreamedReply] = []
         self.streaming = False
         self._cancel = threading.Event()       # interrupt(): give up waiting, now
+        self.recovering = False                # inside recover(): the link is being rebuilt
         self._closing = False                  # close(): one short try per goodbye command
         self._last_frame: int | None = None    # the last frame number delivered
         self._recovered = False                # a recovery since the last frame delivered
@@ -389,6 +390,13 @@ class Tracker:
         next frame carries the gap flag. Raises :class:`TransportError` when it keeps failing
         for ``reconnect_s``."""
         log.warning("tracker lost (%s); recovering", reason)
+        self.recovering = True
+        try:
+            self._recover(reason)
+        finally:
+            self.recovering = False
+
+    def _recover(self, reason: str) -> None:
         deadline = time.monotonic() + self.settings.reconnect_s
         wait, longest = self.settings.backoff_s
         while True:

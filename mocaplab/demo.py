@@ -92,7 +92,7 @@ class Session:
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
-        from mocaplab.acquisition.bus import TOPIC_FRAME, TOPIC_STATUS, Subscriber
+        from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber
         from mocaplab.acquisition.driver import Tracker, TrackerSettings
         from mocaplab.acquisition.transport import open_transport
 
@@ -100,8 +100,8 @@ class Session:
         self.context = zmq.Context()
         self.simulator = Tracker(open_transport(chain.tracker_url),
                                  TrackerSettings(timeout_s=5.0))
-        self.bus = Subscriber(chain.bus, (TOPIC_FRAME, TOPIC_STATUS), context=self.context,
-                              hwm=100_000)
+        self.bus = Subscriber(chain.bus, (TOPIC_FRAME, TOPIC_STATUS, TOPIC_EVENT),
+                              context=self.context, hwm=100_000)
         self.recorded: list[tuple[str, str]] = []
 
     def wait(self, condition, what: str, timeout_s: float = 30.0):
@@ -124,7 +124,7 @@ class Session:
         """Wait for a fresh status tick in which the recorder and the monitor both report (each
         subscriber reports its losses once a second): the chain is receiving end to end."""
         self.frames_after(time.monotonic_ns())        # what the bus still held is behind us
-        return self.wait(lambda m: m.frame is None and {"recorder", "monitor"}
+        return self.wait(lambda m: m.topic == b"status." and {"recorder", "monitor"}
                          <= set(m.header["dropped"]["subscribers"]), "report of both "
                          "subscribers").header
 
@@ -178,11 +178,14 @@ class Session:
         # The motion's first frame is the first the device makes after the release; the last
         # one recorded is END_MARGIN_S of the trial before its end. Counted in device frames,
         # so a loaded machine changes nothing.
+        # The daemon ends the trial after exactly that frame, however late anything runs.
         go = self.frames_after(time.monotonic_ns()).frame_number
         end = go + n_frames - 1 - round(self.END_MARGIN_S * rate_hz)
-        self.wait(lambda m: m.frame is not None and m.frame.frame_number >= end,
-                  f"frame {end}", timeout_s=30 + n_frames / (rate_hz * self.speed))
-        stop = self.request({"cmd": "stop_trial"})
+        self.request({"cmd": "stop_trial", "at_frame": end})
+        stop = self.wait(lambda m: m.topic == b"event." and m.header.get("event") == "trial_stop"
+                         and m.header.get("trial") == trial
+                         and m.header.get("subject") == subject, f"the end of {trial}",
+                         timeout_s=30 + n_frames / (rate_hz * self.speed)).header
         first, last = stop.get("first_frame"), stop.get("last_frame")
         if last is not None:
             angles.wait_for(last)                           # the last angles arrive

@@ -83,7 +83,7 @@ def receive(endpoint: str, *, context, topics=(b"frame.",), until=None, count: i
     try:
         while len(got) < count:
             left = deadline - time.monotonic()
-            msg = sub.receive(timeout_s=max(0.0, left))
+            msg = sub.receive(timeout_s=max(0.0, left)) if left > 0 else None
             assert msg is not None, (f"{len(got)} of {count} messages from {endpoint} within "
                                      f"{timeout_s:g} s")
             if until is None or until(msg):

@@ -255,8 +255,7 @@ def test_sigint_stops_the_daemon_cleanly_in_every_state(tmp_path, state):
             assert not request_to(ctx, chain.control, ask)["ok"]
         elif state == "recovering":
             Tracker.one_command(chain.tracker_url, "SET", "Sim.Fault=disconnect")
-            status_where(chain.bus, lambda s: s["link"] != "up" or s["reconnects"] > 0,
-                         context=ctx)
+            status_where(chain.bus, lambda s: s["link"] == "recovering", context=ctx)
         acquire = chain.children["acquire"]
         t0 = time.monotonic()
         acquire.proc.send_signal(signal.SIGINT)
@@ -271,3 +270,40 @@ def test_sigint_stops_the_daemon_cleanly_in_every_state(tmp_path, state):
         assert events[1]["reason"] == "the acquisition daemon stopped"
         assert events[1]["last_frame"] >= events[1]["first_frame"]
     assert took < 10
+
+
+def test_a_stop_at_a_frame_ends_the_trial_exactly_there(daemon):
+    """``stop_trial`` with ``at_frame``: the trial holds every frame up to that number and none
+    after it, however late the request is answered; a frame already past stops at once; a bad
+    number is refused."""
+    bus = daemon.publisher.endpoint
+    assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait01"})["ok"]
+    now = frames(bus, 1, context=daemon.context)[0].frame_number
+    at = now + 40
+    sub = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=daemon.context)
+    try:
+        answer = request(daemon, {"cmd": "stop_trial", "at_frame": at})
+        assert answer["ok"] and answer["scheduled"] and answer["at_frame"] == at
+        again = request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait02"})
+        assert not again["ok"] and "still recording" in again["error"]
+        before, stop = [], None
+        while stop is None:
+            msg = sub.receive(timeout_s=10)
+            assert msg is not None
+            if msg.topic == TOPIC_EVENT:
+                stop = msg.header if msg.header["event"] == "trial_stop" else None
+            else:
+                before.append(msg.frame.frame_number)
+        after = sub.receive(timeout_s=10)
+        assert after.topic == TOPIC_FRAME and after.frame.frame_number > at
+    finally:
+        sub.close()
+    assert stop["event"] == "trial_stop" and stop["last_frame"] <= at
+    assert before[-1] == stop["last_frame"] and all(n <= at for n in before)
+    for bad in (-1, 2**32, "12", True, 1.5):
+        refused = request(daemon, {"cmd": "stop_trial", "at_frame": bad})
+        assert not refused["ok"]
+    assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait03"})["ok"]
+    frames(bus, 5, context=daemon.context)
+    past = request(daemon, {"cmd": "stop_trial", "at_frame": 0})     # long past: now
+    assert past["ok"] and "scheduled" not in past and past["last_frame"] is not None
