@@ -295,7 +295,8 @@ class Daemon:
         st = self.tracker.stats
         trial = self.trials.current
         return {
-            "link": "recovering" if self.tracker.recovering else self.link, "rate_hz": self.tracker.rate_hz, "frames": self.counters["frames"],
+            "link": "recovering" if self.tracker.recovering else self.link,
+            "rate_hz": self.tracker.rate_hz, "frames": self.counters["frames"],
             "last_frame": self.last_frame, "skipped": st.skipped, "repeated": st.repeated,
             "crc_errors": st.crc_errors, "timeouts": st.timeouts, "reconnects": st.reconnects,
             "dropped": {"queue": self.counters["dropped_queue"],
