@@ -1,24 +1,26 @@
 """Live chain benchmark: simulator, daemon, recorder and monitor as separate processes.
 
-1. For each rate (Hz): the simulator serves 7 tools x 4 markers at that rate; a trial is recorded
-   for ``--seconds``; the chain sustains the rate when the trial's workbook holds every frame the
-   tracker produced in it (consecutive device frame numbers, none skipped) and the daemon dropped
-   nothing.
-2. At 400 Hz: latency from the simulator's frame time (the device clock's origin, printed by
+1. For each rate (Hz), lowest first: the simulator serves 7 tools x 4 markers at that rate; a
+   trial of exactly rate x ``--seconds`` device frames is recorded (``stop_trial`` at its last
+   frame). The rate counts as sustained only when the workbook holds every one of those frames,
+   in order, none skipped by the driver or dropped by the daemon, and they arrived at the rate
+   asked for (within 1 %: the simulator's achieved rate is printed beside the requested one).
+   The climb stops at the first rate that is not sustained.
+2. At 400 Hz: latency from the simulator's frame time (the device clock's origin, announced by
    ``mocaplab simulate``, plus frame / rate, on the shared monotonic clock) to the arrival of the
-   monitor's ``angles.`` message for that frame.
+   monitor's ``angles.`` message for that frame, in stages.
 
     python bench/live.py [--seconds 60] [--rates 400 1000 1500 2000]
 
-Targets: at least 1,000 Hz sustained for 60 s with no frame missing; at 400 Hz latency p50 under
-2 ms and p99 under 10 ms. The latency is printed with its two halves (simulator to driver, driver
-to the monitor's angles) and next to the machine's floor, measured at the same time in a process
-of its own: how late a bare Python loop sleeping until each frame time wakes up on this machine.
+Targets: at least 1,000 Hz sustained for 60 s; at 400 Hz latency p50 under 1.5 ms and p99 within
+2 ms of the machine's floor, measured at the same time in a process of its own: how late a bare
+Python loop sleeping until each frame time wakes up on this machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import tempfile
@@ -28,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.bus import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber
 from mocaplab.acquisition.control import request
 from mocaplab.chain import Chain
 from mocaplab.processing.workbook import read_subject_workbook
@@ -45,77 +47,125 @@ class LiveChain(Chain):
         self.ctx = zmq.Context()
         self.start()
         self.t0_ns = self.device_t0_ns
-        time.sleep(1.5)                      # subscriptions settle
+        self.bus_sub = Subscriber(self.bus, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
+                                  context=self.ctx, hwm=1_000_000)
+        self.next_message(lambda m: m.topic == TOPIC_FRAME, "a first frame")
+
+    def next_message(self, condition, what: str, timeout_s: float = 60.0):
+        """The next bus message satisfying ``condition`` (the bench waits on the stream)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.bus_sub.receive(timeout_s=1.0)
+            if msg is not None and condition(msg):
+                return msg
+        raise SystemExit(f"no {what} on the bus within {timeout_s:g} s")
 
     def request(self, payload: dict) -> dict:
         return request(self.ctx, self.control, payload, timeout_s=10.0)
 
     def close(self) -> None:
+        self.bus_sub.close()
         self.stop()
         self.ctx.term()
 
 
 def sustain(rate: float, seconds: float) -> bool:
+    """Record a trial of exactly ``rate x seconds`` device frames (``stop_trial`` at that frame)
+    and say whether the chain kept up: every one of those frames in the workbook, in order,
+    none skipped or dropped, and the frames arriving at the rate asked for (within 1 %)."""
+    wanted = int(round(rate * seconds))
     with tempfile.TemporaryDirectory() as tmp:
         chain = LiveChain(rate, Path(tmp))
         try:
             before = chain.request({"cmd": "status"})
             chain.request({"cmd": "start_trial", "subject": "L1", "trial": "run01"})
-            time.sleep(seconds)
-            stop = chain.request({"cmd": "stop_trial"})
+            first = chain.next_message(lambda m: m.topic == TOPIC_FRAME, "a frame").frame
+            at = first.frame_number + wanted - 1
+            chain.request({"cmd": "stop_trial", "at_frame": at})
+            stop = chain.next_message(lambda m: m.topic == TOPIC_EVENT
+                                      and m.header["event"] == "trial_stop", "the trial's end",
+                                      timeout_s=60 + 10 * seconds)
+            t_end = time.monotonic_ns()
             after = chain.request({"cmd": "status"})
+            chain.children["record"].wait_event("saved", 300 + seconds, subject="L1",
+                                                trial="run01")
             path = chain.recordings / "L1.xlsx"
-            deadline = time.monotonic() + 120 + seconds
-            while not path.exists() and time.monotonic() < deadline:
-                time.sleep(0.2)
-            time.sleep(1.0)
             trial = read_subject_workbook(path, max_mb=100_000).trials[0]   # long, fast trials
         finally:
             chain.close()
     frames = np.asarray(trial.frame)
-    consecutive = bool(np.all(np.diff(frames) == 1))
+    expected = at - int(frames[0]) + 1 if len(frames) else wanted
+    wall_s = (t_end - first.t_host_ns) / 1e9
+    achieved = (at - first.frame_number + 1) / wall_s if wall_s > 0 else 0.0
+    consecutive = bool(len(frames) and np.all(np.diff(frames) == 1))
     skipped = after["skipped"] - before["skipped"]
-    dropped = after["dropped"]["queue"]
-    ok = consecutive and skipped == 0 and dropped == 0 and stop.get("ok", False)
-    print(f"{rate:6.0f} Hz for {seconds:g} s: {len(frames)} frames in the workbook "
-          f"({len(frames) / seconds:,.0f}/s), consecutive {consecutive}, skipped by the driver "
+    dropped = after["dropped"]["queue"] - before["dropped"]["queue"]
+    complete = len(frames) == expected and stop.header["last_frame"] == at
+    on_rate = abs(achieved / rate - 1.0) <= 0.01
+    ok = complete and consecutive and skipped == 0 and dropped == 0 and on_rate
+    print(f"{rate:6.0f} Hz requested for {seconds:g} s ({wanted} frames): achieved "
+          f"{achieved:,.0f} Hz by the simulator and the chain; {len(frames)} of {expected} "
+          f"frames in the workbook, consecutive {consecutive}, skipped by the driver "
           f"{skipped}, dropped by the daemon {dropped}: {'sustained' if ok else 'NOT sustained'}")
     return ok
 
 
 def latency(rate: float, seconds: float) -> None:
+    """Latency from each frame's device time to the monitor's angles for it, in three stages
+    seen from this process: device time to the driver's reception (``t_host_ns``: the
+    simulator's pacing, TCP, parsing), reception to the frame's arrival here on the bus (the
+    daemon's queue, journal and publishing, ZeroMQ), and the frame's arrival to its angles'
+    arrival (the monitor: receiving, computing, publishing)."""
     with tempfile.TemporaryDirectory() as tmp:
         chain = LiveChain(rate, Path(tmp))
-        sub = Subscriber(chain.angles, (TOPIC_ANGLES,), context=chain.ctx)
-        lat = []                  # (frame time -> driver read, driver read -> angles here)
+        sub = Subscriber(chain.angles, (TOPIC_ANGLES,), context=chain.ctx, hwm=1_000_000)
+        poller = zmq.Poller()
+        poller.register(sub.sock, zmq.POLLIN)
+        poller.register(chain.bus_sub.sock, zmq.POLLIN)
+        frame_at: dict[int, tuple[float, int]] = {}    # frame -> (device time ns, t_host_ns)
+        bus_at: dict[int, int] = {}                    # frame -> arrival here of its frame
+        stages = []
         # the machine's floor measured meanwhile, in a process of its own
         floor = subprocess.Popen([sys.executable, __file__, "--floor", str(rate), str(seconds)])
         try:
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
-                msg = sub.receive(timeout_s=1.0)
-                now = time.monotonic_ns()
-                if msg is None:
-                    continue
-                frame_time = chain.t0_ns + msg.header["frame"] / rate * 1e9
-                read = msg.header["t_host_ns"]
-                lat.append(((read - frame_time) / 1e6, (now - read) / 1e6))
+                ready = dict(poller.poll(1000))
+                # raw receive, stamped before anything is decoded: the bench's own cost stays out
+                if chain.bus_sub.sock in ready:
+                    parts = chain.bus_sub.sock.recv_multipart()
+                    now = time.monotonic_ns()
+                    if parts[0] == TOPIC_FRAME:
+                        header = json.loads(parts[1])
+                        n = header["frame"]
+                        frame_at[n] = (chain.t0_ns + n / rate * 1e9, header["t_host_ns"])
+                        bus_at[n] = now
+                if sub.sock in ready:
+                    parts = sub.sock.recv_multipart()
+                    now = time.monotonic_ns()
+                    n = json.loads(parts[1])["frame"]
+                    if n in frame_at and n in bus_at:
+                        device, read = frame_at.pop(n)
+                        stages.append(((read - device) / 1e6, (bus_at.pop(n) - read) / 1e6,
+                                       (now - read) / 1e6))
         finally:
             floor.wait()
             sub.sock.close(linger=0)
             chain.close()
     skip = int(rate)  # the first second settles
-    parts = np.array(lat[skip:] if len(lat) > skip else lat)
-    a = parts.sum(axis=1)
+    s = np.array(stages[skip:] if len(stages) > skip else stages)
+    total = s[:, 0] + s[:, 2]
+    monitor = s[:, 2] - s[:, 1]
 
     def pct(x: np.ndarray) -> str:
         return (f"p50 {np.percentile(x, 50):.2f} ms, p99 {np.percentile(x, 99):.2f} ms, "
                 f"max {x.max():.2f} ms")
 
-    print(f"latency at {rate:g} Hz, simulator frame time to monitor angles ({len(a)} frames): "
-          f"{pct(a)} (targets p50 < 2 ms, p99 < 10 ms)")
-    print(f"  of which simulator to driver (TCP, the simulator's pacing): {pct(parts[:, 0])}")
-    print(f"  of which driver to monitor's angles (daemon, bus, monitor): {pct(parts[:, 1])}")
+    print(f"latency at {rate:g} Hz, device frame time to the monitor's angles ({len(total)} "
+          f"frames): {pct(total)} (targets: p50 < 1.5 ms, p99 within 2 ms of the floor)")
+    print(f"  simulator pacing, TCP, driver parse:    {pct(s[:, 0])}")
+    print(f"  daemon queue, journal, publish, bus:    {pct(s[:, 1])}")
+    print(f"  monitor receive, compute, publish, bus: {pct(monitor)}")
 
 
 def machine_floor(rate: float, seconds: float) -> None:
@@ -147,11 +197,13 @@ def main() -> None:
     p.add_argument("--latency-seconds", type=float, default=20.0)
     args = p.parse_args()
     best = 0.0
-    for r in args.rates:
-        if sustain(r, args.seconds):
-            best = max(best, r)
+    for r in sorted(args.rates):
+        if not sustain(r, args.seconds):
+            break                          # the first rate it cannot reach ends the climb
+        best = r
     if args.rates:
-        print(f"highest rate sustained with no frame missing: {best:,.0f} Hz (target >= 1,000)")
+        print(f"highest rate sustained (every frame, at the rate asked for): {best:,.0f} Hz "
+              f"(target >= 1,000)")
     latency(400, args.latency_seconds)
 
 

@@ -158,6 +158,9 @@ def stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
+SWITCH_INTERVAL_S = 0.0005   # a live process's threads hand the GIL on within this (5 ms default)
+
+
 def settle_gc() -> None:
     """For a long-running live process, once it is set up: what start-up built is frozen out of
     the garbage collector, and full collections (a pass over every object, such as a daemon's
@@ -167,3 +170,4 @@ def settle_gc() -> None:
     gc.freeze()
     first, second, _ = gc.get_threshold()
     gc.set_threshold(first, second, 1000)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
