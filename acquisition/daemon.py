@@ -193,8 +193,9 @@ class Daemon:
                 self.counters["dropped_queue"] += 1
 
     def _emit(self, parts: list[bytes], *, flush: bool = False) -> None:
-        """Journal (and with ``flush`` write it to disk), then publish: nothing published is
-        missing from the journal."""
+        """Journal (and with ``flush`` write it to disk), then publish. The journal reaches the
+        disk in fsynced chunks, so a SIGKILL can lose the last chunk (at most 200 records or
+        0.25 s) after subscribers saw it; with ``flush`` (events) nothing published is lost."""
         assert self.journal is not None and self.publisher is not None
         try:
             self.journal.append(parts)
