@@ -80,6 +80,8 @@ def parse_request(raw: bytes) -> dict:
         req = json.loads(raw)
     except (ValueError, UnicodeDecodeError) as exc:
         raise RequestError(f"request is not JSON: {exc}") from None
+    except RecursionError:
+        raise RequestError("request is nested too deeply") from None
     if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
         raise RequestError('request must be a JSON object with a "cmd" string')
     if req["cmd"] not in COMMANDS:
@@ -185,7 +187,7 @@ class Reporter:
 def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0) -> dict:
     """Send one request to a daemon's control socket and return its decoded reply.
 
-    ``context`` is a ``zmq.Context``. Raises :class:`~acquisition.errors.TransportTimeout` when
+    ``context`` is a ``zmq.Context``. Raises :class:`~mocaplab.acquisition.errors.TransportTimeout` when
     no reply comes within ``timeout_s``.
     """
     import zmq

@@ -182,6 +182,8 @@ class Daemon:
                     self.link = "up"
                 frame = self.tracker.read_frame()
             except MocapError as exc:
+                if self.stopping.is_set():
+                    break                        # interrupted by stop(): not a failure
                 self.link = "down"
                 log.error("tracker: %s; trying again", exc)
                 self.stopping.wait(1.0)
@@ -320,16 +322,28 @@ class Daemon:
         return out
 
     def _control(self, sock: zmq.Socket) -> None:
+        """Every request, whatever its bytes or framing, gets one reply: a refusal names what was
+        wrong. An unexpected error inside a request is logged and refused, never fatal; should
+        this thread end anyway, the daemon says so and stops cleanly."""
         try:
             while not self.stopping.is_set():
                 if not sock.poll(100):
                     continue
-                raw = sock.recv()
+                parts = sock.recv_multipart()
                 try:
-                    answer = self.handle(raw)
+                    if len(parts) != 1:
+                        raise RequestError(f"a request is one message part, not {len(parts)}")
+                    answer = self.handle(parts[0])
                 except RequestError as exc:
                     answer = error_reply(str(exc))
+                except Exception as exc:                   # noqa: BLE001 - never fatal
+                    log.exception("control request failed")
+                    answer = error_reply(f"internal error ({type(exc).__name__}); the daemon "
+                                         f"goes on, see its log")
                 sock.send(answer)
+        except Exception:                                  # noqa: BLE001
+            log.exception("the control thread failed; stopping the daemon cleanly")
+            self.stopping.set()
         finally:
             sock.close(linger=0)
 

@@ -358,6 +358,8 @@ class Tracker:
         command gets one try of at most :attr:`CLOSE_TIMEOUT_S`, so a dead link closes fast."""
         self._closing = True
         try:
+            if self._cancel.is_set():
+                self._resync()      # an interrupted wait may have left a reply half read
             self.stop()
             if self.transport.is_serial and self.settings.baudrate != 9600:
                 self.text("COMM", "00000")
@@ -440,6 +442,8 @@ class Tracker:
                     raise
                 self.recover(str(exc))
             except (TransportError, ProtocolError) as exc:
+                if self._cancel.is_set():
+                    raise
                 self.recover(str(exc))
 
     def _read_frame(self, timeout_s: float | None) -> Frame:

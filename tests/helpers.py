@@ -4,6 +4,7 @@ waiting on events."""
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import time
 from pathlib import Path
@@ -163,3 +164,39 @@ def same_frame(a, b):
                                                     and np.isnan(y.fit_error_mm))
     np.testing.assert_array_equal(a.strays_mm, b.strays_mm)
     assert a.virtual_mm.keys() == b.virtual_mm.keys()
+
+
+def fuzz_json(rng, depth: int = 0):
+    """A random JSON value, leaning to the control protocol's own keys and commands."""
+    kind = rng.randrange(7 if depth < 4 else 4)
+    if kind == 0:
+        return rng.choice([None, True, False, 0, -1, 2**70, 1e308, "", "cmd"])
+    if kind == 1:
+        return rng.uniform(-1e9, 1e9)
+    if kind == 2:
+        return "".join(chr(rng.randrange(1, 0x2FFF)) for _ in range(rng.randrange(20)))
+    if kind == 3:
+        return rng.choice(["status", "start_trial", "stop_trial", "digitize", "report"])
+    if kind == 4:
+        return [fuzz_json(rng, depth + 1) for _ in range(rng.randrange(4))]
+    keys = ["cmd", "subject", "trial", "at_frame", "class", "id", "received", "lost",
+            "landmark", "x"]
+    return {rng.choice(keys): fuzz_json(rng, depth + 1) for _ in range(rng.randrange(5))}
+
+
+def fuzz_request(rng, i: int) -> list[bytes]:
+    """The ``i``-th fuzzed control request, as message parts: random bytes, random framing,
+    random JSON, deep nesting, or a request around the size limit, in turn."""
+    from mocaplab.acquisition.control import MAX_REQUEST
+
+    kind = i % 5
+    if kind == 0:
+        return [rng.randbytes(rng.randrange(1, 2000))]
+    if kind == 1:
+        return [rng.randbytes(rng.randrange(0, 50)) for _ in range(rng.randrange(2, 5))]
+    if kind == 2:
+        return [json.dumps(fuzz_json(rng)).encode()]
+    if kind == 3:
+        return [rng.choice([b"[", b'{"a":']) * rng.randrange(100, 20_000)]
+    size = rng.randrange(MAX_REQUEST - 40, MAX_REQUEST + 40)
+    return [b'{"cmd": "status", "pad": "' + b"x" * size + b'"}']

@@ -1,6 +1,7 @@
 """The acquisition daemon against the simulator's device: frames on the bus and in the journal,
 trials as events, every control mistake refused with a reason."""
 
+import json
 import time
 
 import pytest
@@ -19,7 +20,7 @@ from mocaplab.acquisition.journal import read_journal
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
-from helpers import frames, receive, status_where
+from helpers import frames, fuzz_request, receive, status_where
 
 
 def simulator_and_daemon(tmp_path):
@@ -307,3 +308,46 @@ def test_a_stop_at_a_frame_ends_the_trial_exactly_there(daemon):
     frames(bus, 5, context=daemon.context)
     past = request(daemon, {"cmd": "stop_trial", "at_frame": 0})     # long past: now
     assert past["ok"] and "scheduled" not in past and past["last_frame"] is not None
+
+
+def _raw_request(daemon, parts: list[bytes]) -> dict:
+    """Send ``parts`` (any framing) on a REQ socket; the daemon's one reply, decoded."""
+    sock = daemon.context.socket(zmq.REQ)
+    sock.linger = 0
+    try:
+        sock.connect(daemon.control_endpoint)
+        sock.send_multipart(parts)
+        assert sock.poll(10_000), "the daemon did not answer"
+        return json.loads(sock.recv())
+    finally:
+        sock.close()
+
+
+def test_no_request_kills_the_control_thread(daemon):
+    """Deeply nested JSON (a RecursionError in the parser) and a two-part message (once fatal to
+    the control thread) get one-line refusals; status, start and stop still work after them."""
+    nested = _raw_request(daemon, [b"[" * 30_000 + b"]" * 30_000])
+    assert not nested["ok"] and "nested too deeply" in nested["error"]
+    two = _raw_request(daemon, [b'{"cmd": "status"}', b"more"])
+    assert not two["ok"] and "one message part" in two["error"]
+    assert request(daemon, {"cmd": "status"})["ok"]
+    assert request(daemon, {"cmd": "start_trial", "subject": "Z1", "trial": "gait01"})["ok"]
+    assert request(daemon, {"cmd": "stop_trial"})["ok"]
+
+
+def test_control_socket_fuzz(daemon):
+    """A bounded fuzz: random bytes, random framing, random JSON up to the size limit and nested
+    structures; the daemon answers every one, and answers status after each (a longer run:
+    ``python bench/control_fuzz.py``)."""
+    import random
+
+    rng = random.Random(17)
+    for i in range(150):
+        parts = fuzz_request(rng, i)
+        answer = _raw_request(daemon, parts)
+        assert isinstance(answer, dict) and "ok" in answer
+        if not answer["ok"]:
+            assert isinstance(answer["error"], str) and "\n" not in answer["error"]
+        if daemon.trials.current is not None:         # a fuzzed start_trial may have opened one
+            request(daemon, {"cmd": "stop_trial"})
+        assert request(daemon, {"cmd": "status"})["ok"], parts
