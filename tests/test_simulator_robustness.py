@@ -96,3 +96,52 @@ def test_a_second_client_may_read_and_move_the_pointer(server):
                 AsciiReply(b"ERROR39")]
         (reply,) = talk(first, encode_command("GET", "Sim.Pointer.Target"))
         assert reply.text == "Sim.Pointer.Target=VRASIS"
+
+
+@pytest.mark.parametrize("name,params", [
+    ("PHINF", "01ZZZZ"),                 # once an uncaught ValueError: the session was dropped
+    ("PHINF", "01 001"),
+    ("PVWR", "01-040" + "00" * 64),      # a signed address once grew the ROM
+    ("PVWR", "01 040" + "00" * 64),
+    ("PVWR", "010040" + "0 " * 64),      # spaces that bytes.fromhex would have skipped
+    ("PENA", "ZZD"),
+])
+def test_malformed_parameters_get_the_device_error(server, name, params):
+    with socket.create_connection(server.address, timeout=2) as s:
+        assert talk(s, encode_command("INIT")) == [AsciiReply(b"OKAY")]
+        (reply,) = talk(s, encode_command(name, params))
+        assert reply == AsciiReply(b"ERROR07")
+        (reply,) = talk(s, encode_command("PHINF", "010001"))     # the session goes on
+        assert reply.text.startswith("04")
+    still_serving(server)
+
+
+def test_malformed_parameters_over_the_pseudo_terminal():
+    """The pseudo-terminal's server thread once died on a malformed parameter and never answered
+    again while the process stayed up."""
+    import os
+
+    from mocaplab.simulators.server import PtyServer
+
+    scene = build_scene(None, None, None, None)[0]
+    srv = PtyServer(Device(scene, settings=DeviceSettings(preloaded=True))).start()
+    fd = os.open(srv.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        d = ReplyDecoder()
+
+        def ask(cmd, params=""):
+            os.write(fd, encode_command(cmd, params))
+            out, deadline = [], time.monotonic() + 5
+            while not out and time.monotonic() < deadline:
+                import select
+
+                if select.select([fd], [], [], 0.1)[0]:
+                    out = d.feed(os.read(fd, 65536))
+            return out
+
+        assert ask("INIT") == [AsciiReply(b"OKAY")]
+        assert ask("PHINF", "01ZZZZ") == [AsciiReply(b"ERROR07")]
+        assert ask("APIREV") == [AsciiReply(b"G.003.004")]
+    finally:
+        os.close(fd)
+        srv.stop()

@@ -14,6 +14,7 @@ and the dispatch of a command to its handler.
 
 from __future__ import annotations
 
+import logging
 import re
 import time
 from collections.abc import Callable, Mapping
@@ -31,6 +32,8 @@ from .replay import ReplayCommands
 
 __all__ = ["HOLD", "MAX_HANDLES", "POINTER_PLATE", "POINTER_TARGET", "ROM_CAPACITY", "TRIAL",
            "Device", "DeviceSettings", "Port"]
+
+log = logging.getLogger(__name__)
 
 # Commands a device answers before INIT.
 BEFORE_INIT = ("INIT", "COMM", "VER", "APIREV", "GET", "GETINFO", "RESET", "BEEP")
@@ -127,6 +130,9 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
             reply = method(cmd.params)
         except Refused as err:
             return refusal(err.code)
+        except Exception:                       # noqa: BLE001 - a device answers, whatever came
+            log.exception("%s %s: unexpected error; answered ERROR01", cmd.name, cmd.params[:80])
+            return refusal(Code.INVALID_COMMAND)
         if isinstance(reply, bytes):
             return reply
         return encode_ascii_reply(reply)

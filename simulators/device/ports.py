@@ -21,7 +21,7 @@ from mocaplab.acquisition.replies import (
 )
 
 from ..tools import check_rom, make_rom, rom_geometry, rom_name
-from .codes import Code, Refused
+from .codes import Code, Refused, hex_field
 from .pointer import POINTER_PLATE
 
 ROM_CAPACITY = 1024
@@ -115,11 +115,9 @@ class PortCommands:
         if len(params) != 2 + 4 + 128:
             raise Refused(Code.BAD_PARAMETERS)
         port = self._port(params)
-        try:
-            addr = int(params[2:6], 16)
-            chunk = bytes.fromhex(params[6:])
-        except ValueError:
-            raise Refused(Code.BAD_PARAMETERS) from None
+        addr = hex_field(params[2:6], 4)
+        hex_field(params[6:], 128)             # 64 bytes, every character a hex digit
+        chunk = bytes.fromhex(params[6:])
         if addr % 64 or addr + 64 > ROM_CAPACITY:
             raise Refused(Code.OUT_OF_RANGE)
         port.rom[addr:addr + 64] = chunk
@@ -161,7 +159,7 @@ class PortCommands:
         port = self._port(params)
         if len(params) != 6:
             raise Refused(Code.BAD_PARAMETERS)
-        mode = int(params[2:], 16)
+        mode = hex_field(params[2:], 4)
         if not port.written:
             return "UNOCCUPIED"
         info = ToolInfo("04", 0, 0, "00", "NDI", "001", f"{0x4D4C0000 + port.handle:08X}",
