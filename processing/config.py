@@ -8,6 +8,7 @@ error names the file and the key at fault.
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -21,6 +22,8 @@ CARDAN_SEQUENCES = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
 CONVENTIONS = ("paper",) + tuple(f"cardan:{s}" for s in CARDAN_SEQUENCES)
 COMPONENTS = ("flexion", "abduction", "rotation")
 DERIVATIVE_METHODS = ("spline", "central")
+MAX_GAP_S = 60.0          # preprocessing.max_gap_s: from 0 (no spline fill) to a minute
+MAX_FILTER_ORDER = 12     # filter.order: even, 2 to 12 (beyond, the filter pads more than trials hold)
 NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
 DEFAULT_LAB = "paper.toml"
 
@@ -176,11 +179,20 @@ class _Reader:
             raise self.fail(name, f"expected {kname}, got {type(value).__name__} {value!r}")
         return value
 
-    def positive(self, name: str, default: float) -> float:
+    def number(self, name: str, default: float, low: float, high: float, *,
+               low_open: bool = False) -> float:
+        """A finite number in ``[low, high]`` (``(low, high]`` with ``low_open``): every number of
+        a lab file has a documented range, and ``inf``, ``nan`` or a huge value is refused here,
+        naming the key, rather than failing deep inside a batch."""
         value = self.get(name, float, default)
-        if not value > 0:
-            raise self.fail(name, f"must be positive, got {value!r}")
+        low_ok = value > low if low_open else value >= low
+        if not (math.isfinite(value) and low_ok and value <= high):
+            interval = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+            raise self.fail(name, f"must be a finite number in {interval}, got {value!r}")
         return value
+
+    def positive(self, name: str, default: float, high: float) -> float:
+        return self.number(name, default, 0.0, high, low_open=True)
 
     def sub(self, name: str) -> "_Reader":
         table = self.get(name, dict, {})
@@ -197,11 +209,13 @@ class _Reader:
                 raise self.fail(name, f"{v!r} is not a valid name (letter, then letters, digits, _)")
         return tuple(value)
 
-    def vector(self, name: str, default: tuple[float, float, float]) -> tuple[float, float, float]:
+    def vector(self, name: str, default: tuple[float, float, float], *,
+               bound: float = 1000.0) -> tuple[float, float, float]:
         value = self.get(name, list, list(default))
         if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      for v in value):
-            raise self.fail(name, f"must be three numbers, got {value!r}")
+                                      and math.isfinite(v) and abs(v) <= bound for v in value):
+            raise self.fail(name, f"must be three finite numbers within +-{bound:g}, got "
+                                  f"{value!r}")
         return tuple(float(v) for v in value)  # type: ignore[return-value]
 
     def finish(self) -> None:
@@ -214,22 +228,21 @@ class _Reader:
 def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
     pre_r = r.sub("preprocessing")
     pre = Preprocessing(
-        max_gap_s=pre_r.get("max_gap_s", float, base.preprocessing.max_gap_s),
-        rigidity_tol_mm=pre_r.positive("rigidity_tol_mm", base.preprocessing.rigidity_tol_mm),
+        max_gap_s=pre_r.number("max_gap_s", base.preprocessing.max_gap_s, 0.0, MAX_GAP_S),
+        rigidity_tol_mm=pre_r.positive("rigidity_tol_mm", base.preprocessing.rigidity_tol_mm,
+                                       1000.0),
         error_points=pre_r.get("error_points", bool, base.preprocessing.error_points),
     )
-    if pre.max_gap_s < 0:
-        raise pre_r.fail("max_gap_s", f"must not be negative, got {pre.max_gap_s!r}")
     pre_r.finish()
     f_r = r.sub("filter")
     filt = Filter(
         enabled=f_r.get("enabled", bool, base.filter.enabled),
-        cutoff_hz=f_r.positive("cutoff_hz", base.filter.cutoff_hz),
+        cutoff_hz=f_r.positive("cutoff_hz", base.filter.cutoff_hz, 1000.0),
         order=f_r.get("order", int, base.filter.order),
     )
-    if filt.order < 2 or filt.order % 2:
-        raise f_r.fail("order", f"must be an even number of at least 2 (forward and backward "
-                                f"passes of half that order), got {filt.order!r}")
+    if not (2 <= filt.order <= MAX_FILTER_ORDER and filt.order % 2 == 0):
+        raise f_r.fail("order", f"must be an even number from 2 to {MAX_FILTER_ORDER} (forward "
+                                f"and backward passes of half that order), got {filt.order!r}")
     f_r.finish()
     d_r = r.sub("derivatives")
     der = Derivatives(method=d_r.get("method", str, base.derivatives.method))
@@ -237,7 +250,8 @@ def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
         raise d_r.fail("method", f"{der.method!r} is not one of {', '.join(DERIVATIVE_METHODS)}")
     d_r.finish()
     l_r = r.sub("limits")
-    lim = Limits(max_workbook_mb=l_r.positive("max_workbook_mb", base.limits.max_workbook_mb))
+    lim = Limits(max_workbook_mb=l_r.positive("max_workbook_mb", base.limits.max_workbook_mb,
+                                              100_000.0))
     l_r.finish()
     convention = r.get("convention", str, base.convention)
     try:
@@ -249,8 +263,8 @@ def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
     if not NAME_RE.fullmatch(name):
         raise p_r.fail("name", f"{name!r} is not a valid tool name")
     ptr = Pointer(name=name, tip_mm=p_r.vector("tip_mm", base.pointer.tip_mm),
-                  still_s=p_r.positive("still_s", base.pointer.still_s),
-                  tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm))
+                  still_s=p_r.positive("still_s", base.pointer.still_s, 10.0),
+                  tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm, 100.0))
     p_r.finish()
     return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
                 pointer=ptr)
@@ -373,6 +387,8 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
     """
     try:
         table = tomllib.loads(text)
+    except RecursionError:
+        raise ConfigError(f"{source}: nested too deeply to be a lab file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     r = _Reader(source, table)

@@ -30,7 +30,17 @@ def test_settings_only_file_keeps_the_marker_set(tmp_path):
 @pytest.mark.parametrize("text,key,reason", [
     ("[preprocessing]\nmax_gap = 0.1\n", "preprocessing.max_gap", "unknown key"),
     ("[preprocessing]\nmax_gap_s = 'long'\n", "preprocessing.max_gap_s", "expected float"),
-    ("[preprocessing]\nrigidity_tol_mm = -1\n", "preprocessing.rigidity_tol_mm", "positive"),
+    ("[preprocessing]\nrigidity_tol_mm = -1\n", "preprocessing.rigidity_tol_mm", "(0, 1000]"),
+    # numbers that once crashed a batch, hung it or lied (every one refused, naming the key)
+    ("[preprocessing]\nmax_gap_s = inf\n", "preprocessing.max_gap_s", "finite number in [0, 60]"),
+    ("[preprocessing]\nmax_gap_s = nan\n", "preprocessing.max_gap_s", "finite number"),
+    ("[preprocessing]\nmax_gap_s = -0.1\n", "preprocessing.max_gap_s", "[0, 60]"),
+    ("[filter]\norder = 100000000\n", "filter.order", "from 2 to 12"),
+    ("[filter]\norder = 400\n", "filter.order", "from 2 to 12"),
+    ("[filter]\ncutoff_hz = inf\n", "filter.cutoff_hz", "finite number"),
+    ("[limits]\nmax_workbook_mb = nan\n", "limits.max_workbook_mb", "finite number"),
+    ("[pointer]\ntip_mm = [0, nan, 0]\n", "pointer.tip_mm", "three finite numbers"),
+    ("[pointer]\nstill_s = 1e9\n", "pointer.still_s", "(0, 10]"),
     ("[filter]\norder = 3\n", "filter.order", "even"),
     ("[derivatives]\nmethod = 'magic'\n", "derivatives.method", "not one of"),
     ("convention = 'euler'\n", "convention", "not a convention"),
@@ -74,3 +84,10 @@ def test_whole_lab_without_base():
                        source="x.toml")
     assert cfg.marker_names == ("a1", "a2", "a3", "a4", "b1", "b2", "b3")
     assert cfg.body("A").frame == ("a1", "a2", "a3")
+
+
+def test_a_deeply_nested_lab_file_is_a_one_line_error(tmp_path):
+    path = tmp_path / "deep.toml"
+    path.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_config(path)
