@@ -262,7 +262,14 @@ def record_command(argv: list[str] | None = None) -> int:
             return 1
         finally:
             recorder.close()
+        damage = recorder.journal_damage
         print(f"{len(written)} trial(s) rebuilt from {args.from_journal}", flush=True)
+        if damage.damaged:
+            print(f"mocaplab record: {args.from_journal} is damaged: "
+                  f"{len(damage.skipped)} range(s) passed over (bytes "
+                  f"{', '.join(f'{a}-{b}' for a, b, _ in damage.skipped)}); frames were lost, "
+                  f"see the log", file=sys.stderr)
+            return 1
         return 0 if written else 1
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
     announce(args.json_events, "ready", command="record", bus=args.bus, out=str(args.out.resolve()))

@@ -5,8 +5,10 @@ File layout: the line ``MOCAPLAB-JOURNAL 1\\n``, then records, each
 message: ``u8 part count`` then ``u32 length | bytes`` per part. Records are only ever appended;
 they are written to the file in chunks (at most ``chunk_records`` records or ``chunk_s`` seconds of
 frames held in memory) and each chunk is fsynced, so a crash loses at most the last chunk and never
-damages an earlier one. A reader stops at the first incomplete or damaged record (the torn tail of a
-crash) and says how many bytes it left.
+damages an earlier one. A reader that meets a damaged record (a flipped byte, a bad sector) looks
+for the next whole record whose CRC is right and goes on from there, reporting every range it
+skipped with its byte offsets; damage that runs to the end of the file with no whole record after
+it is the torn tail of a crash.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import struct
 import time
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 MAGIC = b"MOCAPLAB-JOURNAL 1\n"
@@ -94,38 +96,70 @@ class JournalWriter:
 
 @dataclass
 class JournalTail:
-    """What a reader left: bytes after the last whole record, and why."""
+    """What a reader passed over: ``skipped`` byte ranges ``(start, end, reason)`` inside the
+    journal (damage with whole records after it) and the torn tail (``bytes_left`` at the end,
+    with ``reason``), the usual end of a journal whose writer was killed."""
 
     bytes_left: int = 0
     reason: str = ""
+    skipped: list[tuple[int, int, str]] = field(default_factory=list)
+
+    @property
+    def damaged(self) -> bool:
+        """Whether anything but a torn tail was passed over."""
+        return bool(self.skipped)
+
+
+_TOPICS = (b"frame.", b"status.", b"event.", b"angles.")
+
+
+def _record_at(data: bytes, pos: int) -> tuple[list[bytes] | None, int, str]:
+    """The record at ``pos``: its parts and size, or None with the reason it is not one."""
+    if pos + 8 > len(data):
+        return None, 0, "incomplete record header"
+    size, crc = _REC.unpack_from(data, pos)
+    if size > MAX_RECORD or pos + 8 + size > len(data):
+        return None, 0, "incomplete record"
+    payload = data[pos + 8:pos + 8 + size]
+    if zlib.crc32(payload) != crc:
+        return None, 0, "record CRC mismatch"
+    try:
+        return unpack_message(payload), size, ""
+    except (ValueError, struct.error, IndexError):
+        return None, 0, "malformed record"
+
+
+def _plausible(data: bytes, pos: int) -> bool:
+    """A cheap test before a CRC: a record header whose payload starts a bus message."""
+    if pos + 18 > len(data):
+        return False
+    size = _REC.unpack_from(data, pos)[0]
+    if not 5 <= size <= MAX_RECORD or pos + 8 + size > len(data) or not 1 <= data[pos + 8] <= 32:
+        return False
+    first = _LEN.unpack_from(data, pos + 9)[0]
+    return any(data.startswith(t, pos + 13) for t in _TOPICS if first == len(t))
 
 
 def read_journal(path: str | Path, tail: JournalTail | None = None) -> Iterator[list[bytes]]:
-    """The messages of a journal, in order, up to the first incomplete or damaged record."""
+    """The messages of a journal, in order. Damaged records are passed over: the reader goes on
+    from the next whole record whose CRC is right; ``tail`` (if given) receives every range it
+    skipped and the torn tail."""
     data = Path(path).read_bytes()
     if not data.startswith(MAGIC):
         raise ValueError(f"{path}: not a mocaplab journal (no {MAGIC.strip().decode()} header)")
     pos = len(MAGIC)
     while pos < len(data):
-        reason = ""
-        if pos + 8 > len(data):
-            reason = "incomplete record header"
-        else:
-            size, crc = _REC.unpack_from(data, pos)
-            if size > MAX_RECORD or pos + 8 + size > len(data):
-                reason = "incomplete record"
-            else:
-                payload = data[pos + 8:pos + 8 + size]
-                if zlib.crc32(payload) != crc:
-                    reason = "record CRC mismatch"
-                else:
-                    try:
-                        parts = unpack_message(payload)
-                    except (ValueError, struct.error, IndexError):
-                        reason = "malformed record"
-        if reason:
+        parts, size, reason = _record_at(data, pos)
+        if parts is None:
+            resume = next((q for q in range(pos + 1, len(data))
+                           if _plausible(data, q) and _record_at(data, q)[0] is not None), None)
+            if resume is None:                   # nothing whole after it: the torn tail
+                if tail is not None:
+                    tail.bytes_left, tail.reason = len(data) - pos, f"byte {pos}: {reason}"
+                return
             if tail is not None:
-                tail.bytes_left, tail.reason = len(data) - pos, f"byte {pos}: {reason}"
-            return
+                tail.skipped.append((pos, resume, reason))
+            pos = resume
+            continue
         yield parts
         pos += 8 + size

@@ -23,7 +23,7 @@ from mocaplab.processing.workbook import SubjectRecord, Trial, check_subject_id,
 
 from .bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
 from .frame import Frame, lab_markers
-from .journal import read_journal
+from .journal import JournalTail, read_journal
 
 log = logging.getLogger(__name__)
 RECOVERED = "recovered"   # trials whose subject workbook could not be read go here, alone
@@ -66,6 +66,7 @@ class Recorder:
                  kinematics: bool = True, version: str = "", context=None,
                  control: str | None = None, on_saved=None, on_landmark=None) -> None:
         self.out_dir = Path(out_dir)
+        self.journal_damage = JournalTail()   # what replay() passed over in a damaged journal
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
         self.kinematics = kinematics
@@ -245,21 +246,31 @@ class Recorder:
         full): each is written as when it was recorded. A trial the journal ends inside (the
         daemon died) is saved with the frames it has."""
         from .bus import header_of
-        from .journal import JournalTail
 
         written: list[Path] = []
         last_seq = 0
-        tail = JournalTail()
+        tail = self.journal_damage = JournalTail()
+        reported = 0                 # skipped ranges already reported
         for parts in read_journal(journal, tail):
             header = header_of(parts)
             seq = int(header["seq"])
             frame = None
             if parts[0] == TOPIC_FRAME:
                 frame = decode_frame(parts)[1]
+                if reported < len(tail.skipped):     # damage since the last frame
+                    ranges = ", ".join(f"bytes {a}-{b} ({why})"
+                                       for a, b, why in tail.skipped[reported:])
+                    log.error("%s: damaged, passed over %s: %d frame(s) lost (frames %d to %d "
+                              "of the bus sequence)", journal, ranges, seq - last_seq - 1,
+                              last_seq + 1, seq - 1)
+                    reported = len(tail.skipped)
                 last_seq = seq
             path = self.handle(Received(parts[0], seq, header, frame, 0, parts))
             if path is not None and path.suffix == ".xlsx" and header.get("event") == "trial_stop":
                 written.append(path)
+        if reported < len(tail.skipped):
+            ranges = ", ".join(f"bytes {a}-{b} ({why})" for a, b, why in tail.skipped[reported:])
+            log.error("%s: damaged, passed over %s after the last frame", journal, ranges)
         if tail.bytes_left:
             log.warning("%s: the last %d bytes were left (%s): the torn tail of a crash",
                         journal, tail.bytes_left, tail.reason)

@@ -47,21 +47,40 @@ def test_torn_tail(tmp_path, cut):
     assert len(got) == 9 and tail.bytes_left > 0 and "incomplete" in tail.reason
 
 
-def test_damaged_record_stops_the_reader(tmp_path):
+def test_a_damaged_record_is_passed_over_and_reported(tmp_path):
+    """One flipped byte inside the fourth of five records: the reader passes over exactly that
+    record, says where (its byte range), and reads the fifth; there is no torn tail."""
     rng = np.random.default_rng(2)
     w = JournalWriter(tmp_path / "j.journal")
-    sizes = []
+    sizes = [len(b"MOCAPLAB-JOURNAL 1\n")]
     for i in range(5):
         w.append(encode_frame(sample_frame(rng, i), i + 1))
         w.flush()
         sizes.append((tmp_path / "j.journal").stat().st_size)
     w.close()
     data = bytearray((tmp_path / "j.journal").read_bytes())
-    data[sizes[2] + 20] ^= 0xFF                      # inside the fourth record
+    data[sizes[3] + 20] ^= 0xFF                      # inside the fourth record
     (tmp_path / "j.journal").write_bytes(bytes(data))
     tail = JournalTail()
-    assert len(list(read_journal(tmp_path / "j.journal", tail))) == 3
-    assert "CRC" in tail.reason
+    seqs = [decode_frame(p)[0] for p in read_journal(tmp_path / "j.journal", tail)]
+    assert seqs == [1, 2, 3, 5]
+    assert tail.skipped == [(sizes[3], sizes[4], "record CRC mismatch")] and tail.damaged
+    assert tail.bytes_left == 0
+
+
+def test_damage_then_a_torn_tail(tmp_path):
+    rng = np.random.default_rng(3)
+    w = JournalWriter(tmp_path / "j.journal")
+    for i in range(6):
+        w.append(encode_frame(sample_frame(rng, i), i + 1))
+    w.close()
+    data = bytearray((tmp_path / "j.journal").read_bytes())
+    data[60] ^= 0x55                                  # the first record
+    data = data[:-30]                                 # and a crash mid-record at the end
+    (tmp_path / "j.journal").write_bytes(bytes(data))
+    tail = JournalTail()
+    seqs = [decode_frame(p)[0] for p in read_journal(tmp_path / "j.journal", tail)]
+    assert seqs == [2, 3, 4, 5] and len(tail.skipped) == 1 and tail.bytes_left > 0
 
 
 def test_not_a_journal(tmp_path):

@@ -111,3 +111,37 @@ def test_unreadable_workbook_is_left_alone_and_journal_rebuilds_everything(daemo
     assert record_command(["--from-journal", str(tmp_path / "nope.journal"), "--out",
                            str(rebuilt)]) == 2
     assert "no such journal file" in capsys.readouterr().err
+
+
+def test_a_damaged_journal_rebuilds_every_trial_and_says_what_was_lost(daemon, tmp_path, capsys):
+    """One flipped byte a third of the way into a journal of three trials once stopped the
+    rebuild there, called it a torn tail, rebuilt one trial and exited 0. Now the reader passes
+    over the damaged record, every trial is rebuilt, the range and the frames lost are named, and
+    the exit status says the journal was damaged."""
+    from mocaplab.acquisition.cli import record_command
+
+    bus = daemon.publisher.endpoint
+    for name in ("gait01", "gait02", "gait03"):
+        assert request(daemon, {"cmd": "start_trial", "subject": "J1", "trial": name})["ok"]
+        frames(bus, 30, context=daemon.context)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+    daemon.stop()
+    journal = daemon.journal_path
+    data = bytearray(journal.read_bytes())
+    frames_at, pos = [], len(b"MOCAPLAB-JOURNAL 1\n")     # where each frame record starts
+    while pos < len(data):
+        size = int.from_bytes(data[pos:pos + 4], "little")
+        if data[pos + 13:pos + 19] == b"frame.":
+            frames_at.append(pos)
+        pos += 8 + size
+    target = next(q for q in frames_at if q >= len(data) // 3)   # a frame a third of the way
+    data[target + 40] ^= 0xFF
+    journal.write_bytes(bytes(data))
+    out = tmp_path / "rebuilt"
+    assert record_command(["--from-journal", str(journal), "--out", str(out),
+                           "--no-kinematics"]) == 1
+    captured = capsys.readouterr()
+    assert "3 trial(s) rebuilt" in captured.out
+    assert "is damaged: 1 range(s) passed over (bytes " in captured.err
+    book = read_subject_workbook(out / "J1.xlsx")
+    assert [t.name for t in book.trials] == ["gait01", "gait02", "gait03"]
