@@ -35,6 +35,7 @@ from .control import (
     check_frame_number,
     check_report,
     check_subject,
+    check_trial,
     error_reply,
     parse_request,
     reply,
@@ -366,6 +367,7 @@ class Daemon:
             return reply(**self.status())
         if cmd == "start_trial":
             self._check_disk()
+            self._check_not_recorded(req)
             with self._trial_lock:
                 trial = start_trial(self.trials, req, wall_ns=time.time_ns())
                 self._stop_at = None
@@ -412,6 +414,26 @@ class Daemon:
             self.tracker.settings.landmarks = dict(self.landmarks[subject])
             self.landmark_subject = subject
         return self.landmarks[subject]
+
+    def _check_not_recorded(self, req: dict) -> None:
+        """Refuse a trial name the subject's workbook in ``subjects_dir`` already holds: a
+        recorded trial is never overwritten (the recorder refuses it too)."""
+        folder = self.settings.subjects_dir
+        subject, name = check_subject(req.get("subject")), check_trial(req.get("trial"))
+        path = None if folder is None else folder / f"{subject}.xlsx"
+        if path is None or not path.is_file():
+            return
+        from python_calamine import CalamineWorkbook
+
+        try:
+            sheets = CalamineWorkbook.from_path(str(path)).sheet_names   # names only, no cells
+        except Exception as exc:                                         # noqa: BLE001
+            log.warning("%s: sheet names not readable (%s); the recorder will keep the trial "
+                        "apart if it cannot add it", path, exc)
+            return
+        if name in sheets:
+            raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded in "
+                               f"{path}; choose another name")
 
     def _saved_landmarks(self, subject: str) -> dict:
         folder = self.settings.subjects_dir

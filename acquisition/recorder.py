@@ -181,11 +181,17 @@ class Recorder:
         path = self.out_dir / f"{trial.subject}.xlsx"
         try:
             record = self._record(path, trial)
+            if any(t.name == trial.name for t in record.trials) or \
+                    any(name == trial.name for name, _ in record.trial_errors):
+                raise MocapError(f"{path} already holds a trial {trial.name!r}; a recorded trial "
+                                 f"is never overwritten")
+            if record.trial_errors:
+                raise MocapError(f"{path} has sheets that cannot be read "
+                                 f"({', '.join(name for name, _ in record.trial_errors)}); "
+                                 f"rewriting it would lose them")
         except MocapError as exc:
-            # The subject's workbook cannot be read: never touch it, never lose the trial.
-            stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(trial.t_wall_ns / 1e9))
-            path = self.out_dir / RECOVERED / f"{trial.subject}-{trial.name}-{stamp}.xlsx"
-            path.parent.mkdir(exist_ok=True)
+            # Never touch a workbook that cannot take the trial whole; never lose the trial.
+            path = self._recovered_path(trial)
             log.error("%s; the trial is saved alone in %s", exc, path)
             record = self._record(path, trial)
         record.trials = [t for t in record.trials if t.name != sheet.name] + [sheet]
@@ -214,6 +220,16 @@ class Recorder:
                 self._kinematics(saved)
         if self.on_saved is not None:
             self.on_saved(trial.subject, trial.name, len(frames), path)
+        return path
+
+    def _recovered_path(self, trial: OpenTrial) -> Path:
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(trial.t_wall_ns / 1e9))
+        path = self.out_dir / RECOVERED / f"{trial.subject}-{trial.name}-{stamp}.xlsx"
+        n = 1
+        while path.exists():                       # never over an earlier recovered trial
+            n += 1
+            path = path.with_name(f"{trial.subject}-{trial.name}-{stamp}-{n}.xlsx")
+        path.parent.mkdir(exist_ok=True)
         return path
 
     def _record(self, path: Path, trial: OpenTrial) -> SubjectRecord:

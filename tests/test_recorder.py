@@ -145,3 +145,34 @@ def test_a_damaged_journal_rebuilds_every_trial_and_says_what_was_lost(daemon, t
     assert "is damaged: 1 range(s) passed over (bytes " in captured.err
     book = read_subject_workbook(out / "J1.xlsx")
     assert [t.name for t in book.trials] == ["gait01", "gait02", "gait03"]
+
+
+def test_a_recorded_trial_is_never_overwritten(daemon, tmp_path):
+    """``S01\\n`` once passed the id check (``$`` matches before a final newline) and replaced
+    S01's recorded gait01. Now the name is refused; a name the subject's workbook already holds
+    is refused at start_trial; and a recorder that is sent such a trial anyway (a journal
+    replayed into the folder) keeps the workbook as it was and saves the newcomer apart."""
+    from mocaplab.acquisition.cli import record_command
+
+    out = tmp_path / "out"
+    with running_recorder(daemon, out, kinematics=False) as rec:
+        assert request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "gait01"})["ok"]
+        frames(daemon.publisher.endpoint, 40, context=daemon.context)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        rec.saved_count(1)
+    original = read_subject_workbook(out / "S01.xlsx").trials[0]
+    for subject in ("S01\n", "S01\r\n", " S01", "S01 "):
+        bad = request(daemon, {"cmd": "start_trial", "subject": subject, "trial": "gait09"})
+        assert not bad["ok"] and "not a valid subject id" in bad["error"], subject
+    daemon.settings.subjects_dir = out
+    again = request(daemon, {"cmd": "start_trial", "subject": "S01", "trial": "gait01"})
+    assert not again["ok"] and "already recorded" in again["error"]
+    daemon.stop()
+    # The same journal replayed into the same folder: gait01 is there already.
+    assert record_command(["--from-journal", str(daemon.journal_path), "--out", str(out),
+                           "--no-kinematics"]) == 0
+    kept = read_subject_workbook(out / "S01.xlsx").trials
+    assert [t.name for t in kept] == ["gait01"]
+    assert kept[0].frame.tolist() == original.frame.tolist()
+    (apart,) = (out / "recovered").glob("S01-gait01-*.xlsx")
+    assert read_subject_workbook(apart).trials[0].frame.tolist() == original.frame.tolist()
