@@ -423,11 +423,11 @@ class Daemon:
         path = None if folder is None else folder / f"{subject}.xlsx"
         if path is None or not path.is_file():
             return
-        from python_calamine import CalamineWorkbook
+        from mocaplab.processing.workbook import sheet_names
 
         try:
-            sheets = CalamineWorkbook.from_path(str(path)).sheet_names   # names only, no cells
-        except Exception as exc:                                         # noqa: BLE001
+            sheets = sheet_names(path, max_mb=self.config.limits.max_workbook_mb)  # no cells read
+        except MocapError as exc:
             log.warning("%s: sheet names not readable (%s); the recorder will keep the trial "
                         "apart if it cannot add it", path, exc)
             return

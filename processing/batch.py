@@ -69,10 +69,11 @@ class SubjectOutcome:
         return self.fatal is not None or bool(self.failures)
 
 
-def discover(in_dir: Path) -> list[SubjectJob]:
+def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
     """Find the subjects of a folder (not recursive): subject workbooks (an ``.xlsx`` with a
     ``meta`` sheet) and the paper's per-activity files (``gait001.xls``) grouped by subject.
-    Hidden files, Office lock files and result files are passed over."""
+    Hidden files, Office lock files and result files are passed over. A workbook over the size
+    limit (``max_mb``, checked before it is opened) becomes a job its worker refuses."""
     jobs: list[SubjectJob] = []
     seed: dict[str, list[str]] = {}
     for p in sorted(in_dir.iterdir()):
@@ -86,7 +87,7 @@ def discover(in_dir: Path) -> list[SubjectJob]:
             continue
         if suffix in WORKBOOK_SUFFIXES:
             try:
-                names = sheet_names(p)
+                names = sheet_names(p, max_mb=max_mb)
             except WorkbookError:
                 jobs.append(SubjectJob(p.stem, "workbook", (str(p),)))  # the worker reports why
                 continue
@@ -263,7 +264,7 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
     if not src.is_dir():
         raise WorkbookError("input folder does not exist or is not a folder", path=str(src))
     out.mkdir(parents=True, exist_ok=True)
-    found = discover(src)
+    found = discover(src, max_mb=config.limits.max_workbook_mb)
     if not found:
         raise WorkbookError("no subject workbooks (.xlsx with a 'meta' sheet) or per-activity "
                             "files (.xls, .xlsx, .csv) in this folder", path=str(src))

@@ -21,6 +21,7 @@ from python_calamine import CalamineError, CalamineWorkbook
 from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE, is_subject_id
 
 from .errors import TrialError, WorkbookError
+from .xlsxguard import SheetGuard, check_zip
 
 SCHEMA_VERSION = 1
 SEED_NAME_RE = re.compile(r"(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)")
@@ -89,14 +90,16 @@ def cell_name(row: int, col: int) -> str:
 
 
 def check_size(path: Path, *, max_mb: float) -> None:
-    """Refuse a file whose content (uncompressed, for xlsx) exceeds ``max_mb``."""
+    """Refuse a file whose content exceeds ``max_mb``: for an ``.xlsx`` the parts' uncompressed
+    sizes and their compression ratios, checked before anything is parsed
+    (:mod:`.xlsxguard`)."""
     try:
         size = path.stat().st_size
-        if path.suffix.lower() in (".xlsx", ".xlsm") and zipfile.is_zipfile(path):
-            with zipfile.ZipFile(path) as zf:
-                size = max(size, sum(info.file_size for info in zf.infolist()))
-    except (OSError, zipfile.BadZipFile) as exc:
+        is_zip = path.suffix.lower() in (".xlsx", ".xlsm") and zipfile.is_zipfile(path)
+    except OSError as exc:
         raise WorkbookError(f"cannot read: {exc}", path=str(path)) from None
+    if is_zip:
+        check_zip(path, max_mb=max_mb)
     if size > max_mb * 1e6:
         raise WorkbookError(f"workbook content is {size / 1e6:.0f} MB, above the limit of "
                             f"{max_mb:g} MB (limits.max_workbook_mb)", path=str(path))
@@ -112,7 +115,8 @@ def _open(path: Path) -> CalamineWorkbook:
                             path=str(path)) from None
 
 
-def _rows(wb: CalamineWorkbook, sheet: str, path: Path) -> list[list[Any]]:
+def _rows(wb: CalamineWorkbook, sheet: str, path: Path, guard: SheetGuard) -> list[list[Any]]:
+    guard.check(sheet)        # before the reader builds the sheet as a dense grid
     try:
         return wb.get_sheet_by_name(sheet).to_python(skip_empty_area=False)
     except Exception as exc:
@@ -237,12 +241,13 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
     trial)."""
     path = Path(path)
     check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
     wb = _open(path)
     names = list(wb.sheet_names)
     if "meta" not in names:
         raise WorkbookError("no 'meta' sheet; a subject workbook needs one with schema_version",
                             path=str(path))
-    meta = _key_values(_rows(wb, "meta", path), path=path, sheet="meta")
+    meta = _key_values(_rows(wb, "meta", path, guard), path=path, sheet="meta")
     version = meta.get("schema_version")
     try:
         version_num = float(version)
@@ -253,17 +258,17 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
             version = int(version)
         raise WorkbookError(f"schema_version {version!r} is not known to this reader (it reads "
                             f"version {SCHEMA_VERSION})", path=str(path), sheet="meta")
-    info = _key_values(_rows(wb, "subject", path), path=path, sheet="subject") \
+    info = _key_values(_rows(wb, "subject", path, guard), path=path, sheet="subject") \
         if "subject" in names else {}
     sid = check_subject_id(info.get("id", path.stem), where=str(path))
     record = SubjectRecord(subject_id=sid, info=info, meta=meta, sources=[str(path)])
     if "landmarks" in names:
-        record.landmarks = _landmarks(_rows(wb, "landmarks", path), path=path)
+        record.landmarks = _landmarks(_rows(wb, "landmarks", path, guard), path=path)
     for sheet in names:
         if sheet in RESERVED_SHEETS:
             continue
         try:
-            record.trials.append(parse_trial(sheet, _rows(wb, sheet, path), path=str(path)))
+            record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path)))
         except TrialError as exc:
             record.trial_errors.append((sheet, str(exc)))
     if not record.trials and not record.trial_errors and not allow_no_trials:
@@ -292,11 +297,12 @@ def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Tri
             raise WorkbookError(f"cannot read CSV ({exc})", path=str(path)) from None
         sheet = activity
     else:
+        guard = SheetGuard(path, max_mb=max_mb)
         wb = _open(path)
         if not wb.sheet_names:
             raise WorkbookError("workbook has no sheet", path=str(path))
         sheet = wb.sheet_names[0]
-        rows = _rows(wb, sheet, path)
+        rows = _rows(wb, sheet, path, guard)
     try:
         trial = parse_trial(activity, rows, path=str(path))
     except TrialError as exc:
@@ -304,6 +310,8 @@ def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Tri
     return sid, trial
 
 
-def sheet_names(path: str | Path) -> list[str]:
-    """The sheet names of a workbook (cheap: no sheet is parsed)."""
+def sheet_names(path: str | Path, *, max_mb: float = 500.0) -> list[str]:
+    """The sheet names of a workbook (cheap: no sheet is parsed, and the file's size is checked
+    before the reader opens it, since opening inflates its shared strings)."""
+    check_size(Path(path), max_mb=max_mb)
     return list(_open(Path(path)).sheet_names)

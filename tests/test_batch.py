@@ -165,3 +165,26 @@ def test_sample_and_lab_commands(tmp_path, capsys):
     (tmp_path / "lab.toml").write_text(text)
     assert lab_command(["--check", str(tmp_path / "lab.toml")]) == 0
     assert "7 bodies" in capsys.readouterr().out
+
+
+def test_a_far_cell_costs_one_trial_not_the_batch(tmp_path):
+    """--jobs 1 (the subject read in the batch's own process): one stray value at XFD1048576 once
+    aborted the whole process (exit 134, no outputs, .staging left behind)."""
+    from openpyxl import load_workbook as open_book
+
+    src = tmp_path / "in"
+    src.mkdir()
+    for sid, seed in (("G1", 1), ("F9", 3)):
+        write_subject_workbook(src / f"{sid}.xlsx", make_subject(
+            sid, seed=seed, activities=("squat",), duration_s=1.0).record)
+    wb = open_book(src / "F9.xlsx")
+    wb["squat01"]["XFD1048576"] = 5
+    wb.save(src / "F9.xlsx")
+    out = tmp_path / "out"
+    assert batch_command([str(src), "--out", str(out), "--jobs", "1", "--quiet",
+                          "--no-plots"]) == 1
+    assert (out / "G1_kinematics.xlsx").is_file() and (out / "F9_kinematics.xlsx").is_file()
+    assert not (out / ".staging").exists()
+    failures = load_workbook(out / "population.xlsx", read_only=True)["failures"]
+    rows = [r for r in failures.iter_rows(values_only=True)][1:]
+    assert [(r[0], r[1]) for r in rows] == [("F9", "squat01")] and "stray cell" in rows[0][2]

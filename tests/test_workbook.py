@@ -9,6 +9,7 @@ from openpyxl import load_workbook
 from mocaplab.processing.errors import TrialError, WorkbookError
 from mocaplab.processing.pipeline import process_subject
 from mocaplab.processing.seedfiles import NDI_SENTINEL, write_seed_files
+from mocaplab.processing.synthetic import make_subject
 from mocaplab.processing.workbook import (
     check_subject_id,
     parse_trial,
@@ -227,3 +228,45 @@ def test_recorded_text_never_becomes_a_formula(tmp_path, clean_subject):
         assert values[key].data_type == "s"
         assert values[key].value.startswith("'")
     assert safe_text("plain") == "plain"
+
+
+def _far_cell_workbook(path):
+    """A subject workbook whose trial sheet has one stray value at XFD1048576: read whole, it
+    would be a grid of some 17 billion cells."""
+    from openpyxl import load_workbook
+
+    rec = make_subject("F9", seed=3, activities=("squat",), duration_s=1.0).record
+    write_subject_workbook(path, rec)
+    wb = load_workbook(path)
+    wb[rec.trials[1].name]["XFD1048576"] = 5
+    wb.save(path)
+    return rec.trials[1].name
+
+
+def test_a_far_cell_is_refused_before_the_reader_builds_the_sheet(tmp_path):
+    """One value at XFD1048576 once made python-calamine allocate about 550 GB and abort the
+    process that read the workbook (the batch, the recorder, the daemon)."""
+    name = _far_cell_workbook(tmp_path / "F9.xlsx")
+    record = read_subject_workbook(tmp_path / "F9.xlsx")
+    (trial_name, error), = record.trial_errors
+    assert trial_name == name
+    assert "1,048,576 rows by 16,384 columns" in error and "F9.xlsx" in error
+    assert [t.name for t in record.trials] == ["static"]      # the other sheets read as ever
+
+
+def test_a_zip_bomb_is_refused_before_it_is_parsed(tmp_path):
+    import zipfile
+
+    from mocaplab.processing.batch import discover
+
+    bomb = tmp_path / "B1.xlsx"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("xl/sharedStrings.xml", b"\0" * 60_000_000)   # ~60 kB on disk
+        zf.writestr("xl/workbook.xml", b"<workbook/>")
+    assert bomb.stat().st_size < 200_000
+    with pytest.raises(WorkbookError, match="zip bomb"):
+        read_subject_workbook(bomb)
+    with pytest.raises(WorkbookError, match="above the limit of 50 MB"):
+        read_subject_workbook(bomb, max_mb=50)
+    (job,) = discover(tmp_path)                # never opened: the worker gives the reason
+    assert job.kind == "workbook"
