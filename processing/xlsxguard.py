@@ -29,6 +29,11 @@ RATIO_FROM_BYTES = 10_000_000
 MAX_PARTS = 10_000
 CELLS_PER_MB = 60_000     # 500 MB allows 30 million cells (a 10-minute, 400 Hz, 80-column trial)
 _CELL_REF = re.compile(rb'<(?:\w+:)?c\b[^>]*?\br="([A-Z]{1,3})([0-9]{1,7})"')
+# A cell reference beyond column JZ (270) or a cell or row reference beyond row 99,999: none in
+# an ordinary sheet, so one pass that finds nothing bounds the sheet by 99,999 x 270 cells
+# without reading every reference; only a sheet with one is read reference by reference.
+_FAR_REF = re.compile(rb'r="(?:(?:[K-Z][A-Z]|[A-Z]{3})[0-9]|[A-Z]{0,3}[0-9]{6})')
+_NEAR_ROWS, _NEAR_COLS = 99_999, 270
 _ROW_REF = re.compile(rb'<(?:\w+:)?row\b[^>]*?\br="([0-9]{1,7})"')
 _NS_REL = "{http://schemas.openxmlformats.org/officeDocument/2006/relationships}id"
 _CHUNK = 1 << 20
@@ -92,11 +97,9 @@ class SheetGuard:
         except (OSError, zipfile.BadZipFile, ValueError):
             self.parts = {}           # not a zip (a legacy .xls): its format caps the extent
 
-    def check(self, sheet: str) -> None:
-        """Refuse ``sheet`` when its last row times its last column exceeds the allowance."""
-        part = self.parts.get(sheet)
-        if part is None:
-            return
+    def _scan(self, sheet: str, part: str, *, exact: bool):
+        """Stream the sheet's XML: with ``exact``, its last row and column ``(rows, cols)``;
+        else whether any reference lies far (``True``/``False``)."""
         rows = cols = 0
         read = 0
         tail = b""
@@ -108,18 +111,31 @@ class SheetGuard:
                         raise WorkbookError("sheet inflates past limits.max_workbook_mb",
                                             path=str(self.path), sheet=sheet)
                     data = tail + chunk
-                    for m in _CELL_REF.finditer(data):
-                        cols = max(cols, _column_number(m.group(1)))
-                        rows = max(rows, int(m.group(2)))
-                    for m in _ROW_REF.finditer(data):
-                        rows = max(rows, int(m.group(1)))
+                    if not exact:
+                        if _FAR_REF.search(data):
+                            return True
+                    else:
+                        for m in _CELL_REF.finditer(data):
+                            cols = max(cols, _column_number(m.group(1)))
+                            rows = max(rows, int(m.group(2)))
+                        for m in _ROW_REF.finditer(data):
+                            rows = max(rows, int(m.group(1)))
                     tail = data[-256:]
         except (KeyError, OSError, zipfile.BadZipFile, ValueError) as exc:
             raise WorkbookError(f"cannot read sheet ({exc})", path=str(self.path),
                                 sheet=sheet) from None
+        return (rows, cols) if exact else False
+
+    def check(self, sheet: str) -> None:
+        """Refuse ``sheet`` when its last row times its last column exceeds the allowance."""
+        part = self.parts.get(sheet)
+        if part is None:
+            return
+        if _NEAR_ROWS * _NEAR_COLS <= self.max_cells and not self._scan(sheet, part, exact=False):
+            return                             # nothing far: within 99,999 x 270 cells
+        rows, cols = self._scan(sheet, part, exact=True)
         if rows * cols > self.max_cells:
             raise TrialError(f"sheet spans {rows:,} rows by {cols:,} columns "
-                                f"({rows * cols:,} cells), more than the "
-                                f"{self.max_cells:,} cells limits.max_workbook_mb allows; a value "
-                                f"far from the data (a stray cell) does this",
-                                path=str(self.path), sheet=sheet)
+                             f"({rows * cols:,} cells), more than the {self.max_cells:,} cells "
+                             f"limits.max_workbook_mb allows; a value far from the data (a stray "
+                             f"cell) does this", path=str(self.path), sheet=sheet)

@@ -270,3 +270,16 @@ def test_a_zip_bomb_is_refused_before_it_is_parsed(tmp_path):
         read_subject_workbook(bomb, max_mb=50)
     (job,) = discover(tmp_path)                # never opened: the worker gives the reason
     assert job.kind == "workbook"
+
+
+def test_the_extent_check_finds_every_far_reference():
+    """The fast pass of the extent check: a far column, a far row in a cell or in a row element
+    send the sheet to the exact count; the references of an ordinary trial sheet do not."""
+    from mocaplab.processing.xlsxguard import _FAR_REF
+
+    for far in (b'<c r="XFD1">', b'<c r="KA3">', b'<c r="A100000">', b'<row r="1048576">',
+                b'<c r="AB1048576" t="n">'):
+        assert _FAR_REF.search(far), far
+    for near in (b'<c r="A1">', b'<c r="DR99999">', b'<row r="99999" spans="1:122">',
+                 b'<c r="JZ42">'):
+        assert not _FAR_REF.search(near), near
