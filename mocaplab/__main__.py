@@ -7,6 +7,7 @@ subcommand asked for is imported, so no layer is loaded by another one's command
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib import metadata
 
@@ -29,7 +30,12 @@ def _usage(commands: dict[str, metadata.EntryPoint]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one subcommand and return its exit status (2 for bad usage)."""
+    """Run one subcommand and return its exit status (2 for bad usage).
+
+    No traceback or backtrace reaches a user: every command turns its errors into one line, and
+    the Rust code inside the workbook reader (and any process a command starts) is told not to
+    print backtraces, whatever the environment says."""
+    os.environ["RUST_BACKTRACE"] = "0"
     args = list(sys.argv[1:] if argv is None else argv)
     commands = _commands()
     if not args or args[0] in ("-h", "--help"):

@@ -105,6 +105,12 @@ def check_size(path: Path, *, max_mb: float) -> None:
                             f"{max_mb:g} MB (limits.max_workbook_mb)", path=str(path))
 
 
+def _reader_panicked(exc: BaseException) -> bool:
+    """A panic inside the reader's Rust code reaches Python as pyo3's ``PanicException``, which
+    derives from ``BaseException``: one bad file, not a reason to stop."""
+    return type(exc).__name__ == "PanicException"
+
+
 def _open(path: Path) -> CalamineWorkbook:
     try:
         return CalamineWorkbook.from_path(str(path))
@@ -113,6 +119,10 @@ def _open(path: Path) -> CalamineWorkbook:
     except Exception as exc:  # calamine's zip and xml errors have no common base
         raise WorkbookError(f"not a readable Excel workbook ({type(exc).__name__}: {exc})",
                             path=str(path)) from None
+    except BaseException as exc:
+        if not _reader_panicked(exc):
+            raise
+        raise WorkbookError(f"the workbook reader failed on it ({exc})", path=str(path)) from None
 
 
 def _rows(wb: CalamineWorkbook, sheet: str, path: Path, guard: SheetGuard) -> list[list[Any]]:
@@ -121,6 +131,11 @@ def _rows(wb: CalamineWorkbook, sheet: str, path: Path, guard: SheetGuard) -> li
         return wb.get_sheet_by_name(sheet).to_python(skip_empty_area=False)
     except Exception as exc:
         raise WorkbookError(f"cannot read sheet ({type(exc).__name__}: {exc})", path=str(path),
+                            sheet=sheet) from None
+    except BaseException as exc:
+        if not _reader_panicked(exc):
+            raise
+        raise WorkbookError(f"the workbook reader failed on this sheet ({exc})", path=str(path),
                             sheet=sheet) from None
 
 
