@@ -178,6 +178,7 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
     known = _known_local(record, config, layout, result.warnings)
     clean: dict[str, np.ndarray] = {}
     for trial in record.trials:
+        result.warnings.extend(trial.notes)
         try:
             tr, markers = process_trial(trial, config, layout, path=path, known_local=known)
         except MocapError as exc:

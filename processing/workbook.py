@@ -40,6 +40,7 @@ class Trial:
     time_s: np.ndarray
     marker_names: tuple[str, ...]
     markers: np.ndarray
+    notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
 
     @property
     def trial_type(self) -> str:
@@ -152,8 +153,13 @@ def _key_values(rows: list[list[Any]], *, path: Path, sheet: str) -> dict[str, A
     return out
 
 
-def parse_trial(name: str, rows: list[list[Any]], *, path: str) -> Trial:
-    """A trial from its sheet rows (header, then one row a frame). Raises :class:`TrialError`."""
+def parse_trial(name: str, rows: list[list[Any]], *, path: str,
+                formulas: dict[tuple[int, int], str] | None = None) -> Trial:
+    """A trial from its sheet rows (header, then one row a frame). Raises :class:`TrialError`.
+
+    ``formulas`` are the sheet's formula cells (0-based row and column -> text): one in a frame
+    or time cell is refused, one in a marker cell is read as missing and named in the trial's
+    ``notes`` (a recorded value is never a formula, whatever value a spreadsheet cached)."""
     if TRIAL_NAME_RE.fullmatch(name) is None:
         raise TrialError(f"sheet name is not a trial name ({TRIAL_NAME_RULE})", path=path,
                          sheet=name)
@@ -205,6 +211,18 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str) -> Trial:
                     raise TrialError(f"{v!r} in column {header[c]!r} is not a number",
                                      path=path, sheet=name, cell=cell_name(r + 1, c)) from None
     fc, tc = seen["frame"], seen["time_s"]
+    notes: list[str] = []
+    for (r, c), text in sorted((formulas or {}).items()):
+        if not 1 <= r <= n or c >= width:
+            continue
+        shown = f"={text}" if text else "a shared formula"
+        if c in (fc, tc):
+            label = "frame number" if c == fc else "time"
+            raise TrialError(f"the cell holds a formula ({shown}), not a {label}", path=path,
+                             sheet=name, cell=cell_name(r, c))
+        values[r - 1, c] = np.nan
+        notes.append(f"{path}, sheet {name!r}, cell {cell_name(r, c)}: holds a formula "
+                     f"({shown}); read as a missing sample")
     for col, label in ((fc, "frame number"), (tc, "time")):
         bad = np.flatnonzero(~np.isfinite(values[:, col]))
         if bad.size:
@@ -225,7 +243,7 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str) -> Trial:
     cols = [[seen[f"{m}_{ax}"] for ax in AXES] for m in markers]
     data = values[:, np.asarray(cols, dtype=int)] if markers else np.empty((n, 0, 3))
     return Trial(name=name, frame=frames.astype(np.int64), time_s=t, marker_names=tuple(markers),
-                 markers=data)
+                 markers=data, notes=tuple(notes))
 
 
 def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.ndarray]]:
@@ -283,7 +301,8 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
         if sheet in RESERVED_SHEETS:
             continue
         try:
-            record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path)))
+            record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path),
+                                             formulas=guard.formulas(sheet)))
         except TrialError as exc:
             record.trial_errors.append((sheet, str(exc)))
     if not record.trials and not record.trial_errors and not allow_no_trials:
@@ -310,7 +329,7 @@ def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Tri
                 rows: list[list[Any]] = [row for row in csv.reader(fh)]
         except (OSError, UnicodeDecodeError) as exc:
             raise WorkbookError(f"cannot read CSV ({exc})", path=str(path)) from None
-        sheet = activity
+        sheet, formulas = activity, {}
     else:
         guard = SheetGuard(path, max_mb=max_mb)
         wb = _open(path)
@@ -318,8 +337,9 @@ def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Tri
             raise WorkbookError("workbook has no sheet", path=str(path))
         sheet = wb.sheet_names[0]
         rows = _rows(wb, sheet, path, guard)
+        formulas = guard.formulas(sheet)
     try:
-        trial = parse_trial(activity, rows, path=str(path))
+        trial = parse_trial(activity, rows, path=str(path), formulas=formulas)
     except TrialError as exc:
         raise TrialError(exc.reason, path=str(path), sheet=sheet, cell=exc.cell) from None
     return sid, trial

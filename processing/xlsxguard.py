@@ -35,6 +35,8 @@ _CELL_REF = re.compile(rb'<(?:\w+:)?c\b[^>]*?\br="([A-Z]{1,3})([0-9]{1,7})"')
 _FAR_REF = re.compile(rb'r="(?:(?:[K-Z][A-Z]|[A-Z]{3})[0-9]|[A-Z]{0,3}[0-9]{6})')
 _NEAR_ROWS, _NEAR_COLS = 99_999, 270
 _ROW_REF = re.compile(rb'<(?:\w+:)?row\b[^>]*?\br="([0-9]{1,7})"')
+_FORMULA = re.compile(rb'<(?:\w+:)?c\b[^>]*?\br="([A-Z]{1,3})([0-9]{1,7})"[^>]*>\s*'
+                      rb'<(?:\w+:)?f\b[^>]*?(?:/>|>([^<]*)<)')
 _NS_REL = "{http://schemas.openxmlformats.org/officeDocument/2006/relationships}id"
 _CHUNK = 1 << 20
 
@@ -125,6 +127,28 @@ class SheetGuard:
             raise WorkbookError(f"cannot read sheet ({exc})", path=str(self.path),
                                 sheet=sheet) from None
         return (rows, cols) if exact else False
+
+    def formulas(self, sheet: str) -> dict[tuple[int, int], str]:
+        """The sheet's formula cells, ``(row, column)`` 0-based -> the formula's text (empty for
+        a shared formula's followers): a recorded sheet holds values, and a formula is either a
+        mistake or an attempt to make a spreadsheet run something."""
+        part = self.parts.get(sheet)
+        if part is None:
+            return {}
+        found: dict[tuple[int, int], str] = {}
+        try:
+            with zipfile.ZipFile(self.path) as zf, zf.open(part) as fh:
+                tail = b""
+                while chunk := fh.read(_CHUNK):
+                    data = tail + chunk
+                    if b"<f" in data:
+                        for m in _FORMULA.finditer(data):
+                            key = (int(m.group(2)) - 1, _column_number(m.group(1)) - 1)
+                            found[key] = (m.group(3) or b"").decode("utf-8", "replace")
+                    tail = data[-512:]
+        except (KeyError, OSError, zipfile.BadZipFile, ValueError):
+            return {}
+        return found
 
     def check(self, sheet: str) -> None:
         """Refuse ``sheet`` when its last row times its last column exceeds the allowance."""

@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 
+from mocaplab.processing.config import default_config
 from mocaplab.processing.errors import TrialError, WorkbookError
 from mocaplab.processing.pipeline import process_subject
 from mocaplab.processing.seedfiles import NDI_SENTINEL, write_seed_files
 from mocaplab.processing.synthetic import make_subject
 from mocaplab.processing.workbook import (
+    cell_name,
     check_subject_id,
     parse_trial,
     read_seed_file,
@@ -283,3 +285,29 @@ def test_the_extent_check_finds_every_far_reference():
     for near in (b'<c r="A1">', b'<c r="DR99999">', b'<row r="99999" spans="1:122">',
                  b'<c r="JZ42">'):
         assert not _FAR_REF.search(near), near
+
+
+def test_formula_cells_are_named_never_read_as_data(tmp_path):
+    """``=1+1`` in a marker cell was read as a blank and filled without a word; a formula in a
+    frame or time cell gave "frame number is missing". A marker formula is now a missing sample
+    the warnings name; a frame or time formula refuses the trial, naming the cell."""
+    from openpyxl import load_workbook as open_book
+
+    rec = make_subject("X1", seed=4, activities=("squat",), duration_s=1.0).record
+    write_subject_workbook(tmp_path / "X1.xlsx", rec)
+    wb = open_book(tmp_path / "X1.xlsx")
+    squat = wb["squat01"]
+    header = [c.value for c in squat[1]]
+    col = header.index("PA_x") + 1
+    squat.cell(row=5, column=col, value="=1+1")
+    wb["static"]["A7"] = "=A6+1"                    # the frame column of the static trial
+    wb.save(tmp_path / "X1.xlsx")
+    record = read_subject_workbook(tmp_path / "X1.xlsx")
+    (name, error), = record.trial_errors
+    assert name == "static" and "cell A7" in error and "formula (=A6+1)" in error
+    (squat_trial,) = record.trials
+    assert np.isnan(squat_trial.select(("PA",))[3, 0, 0])          # row 5 = the fourth frame
+    (note,) = squat_trial.notes
+    assert f"cell {cell_name(4, col - 1)}" in note and "=1+1" in note
+    result = process_subject(record, default_config())
+    assert any("=1+1" in w for w in result.warnings)
