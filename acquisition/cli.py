@@ -133,27 +133,68 @@ def _live_args(parser: argparse.ArgumentParser, argv: list[str] | None):
 
 
 def keys_command(argv: list[str] | None = None) -> int:
-    """Make CURVE key pairs for the frame bus and the control socket."""
+    """Make and manage the CURVE keys of the frame bus and the control socket."""
     p = argparse.ArgumentParser(prog="mocaplab keys", description=(
-        "Write a server and a client CURVE key pair (server.key, server.key_secret, client.key, "
-        "client.key_secret) into DIR, for binding the bus or the control socket to an address "
-        "other than loopback. Secret files are readable by their owner only."))
+        "Without options: write a server and a client CURVE key pair (server.key, "
+        "server.key_secret, client.key, client.key_secret) into DIR and admit the client "
+        "(DIR/authorized/client.key). A daemon started with --keys DIR admits exactly the "
+        "clients in DIR/authorized; every other key is refused. Secret files are readable by "
+        "their owner only; hand each client its own NAME.key_secret and server.key."))
     p.add_argument("folder", type=Path, metavar="DIR")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--add-client", metavar="NAME", help="a new client key pair, admitted")
+    group.add_argument("--revoke", metavar="NAME",
+                       help="stop admitting a client (a running daemon notices within a second)")
+    group.add_argument("--list", action="store_true", help="the clients admitted")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from .bus import make_keys
+    from .bus import add_client, admitted_clients, make_keys, revoke_client
 
-    existing = [f for f in ("server.key_secret", "client.key_secret")
-                if (args.folder / f).exists()]
-    if existing:
-        print(f"mocaplab keys: {args.folder} already holds {', '.join(existing)}; "
-              f"not overwriting keys", file=sys.stderr)
-        return 2
-    server, client = make_keys(args.folder)
+    try:
+        if args.list:
+            names = admitted_clients(args.folder)
+            print("\n".join(names) if names else f"no client is admitted in {args.folder}")
+            return 0
+        if args.revoke:
+            revoke_client(args.folder, args.revoke)
+            print(f"client {args.revoke} is no longer admitted")
+            return 0
+        if args.add_client:
+            if not (args.folder / "server.key_secret").exists():
+                print(f"mocaplab keys: {args.folder} holds no server keys; run "
+                      f"'mocaplab keys {args.folder}' first", file=sys.stderr)
+                return 2
+            secret = add_client(args.folder, args.add_client)
+            print(f"client keys: {secret.with_suffix('.key')} (public), {secret} (secret); "
+                  f"admitted")
+            return 0
+        existing = [f for f in ("server.key_secret", "client.key_secret")
+                    if (args.folder / f).exists()]
+        if existing:
+            print(f"mocaplab keys: {args.folder} already holds {', '.join(existing)}; "
+                  f"not overwriting keys", file=sys.stderr)
+            return 2
+        server, client = make_keys(args.folder)
+    except MocapError as exc:
+        return fail("mocaplab keys", exc, 2)
     print(f"server keys: {server.with_suffix('.key')} (public), {server} (secret)")
-    print(f"client keys: {client.with_suffix('.key')} (public), {client} (secret)")
+    print(f"client keys: {client.with_suffix('.key')} (public), {client} (secret); admitted")
     return 0
+
+
+def _client_keys(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--keys", type=Path, metavar="DIR",
+                   help="CURVE keys of a keyed daemon: DIR holds server.key and this client's "
+                        "NAME.key_secret (from 'mocaplab keys')")
+    p.add_argument("--client", default="client", metavar="NAME",
+                   help="this client's name in --keys (default: client)")
+
+
+def _client_curve(args):
+    from .bus import Curve
+
+    return None if args.keys is None else Curve.client(args.keys, args.client)
 
 
 def acquire_command(argv: list[str] | None = None) -> int:
@@ -189,7 +230,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
     curve = None
     try:
         if args.keys is not None:
-            curve = Curve.load(args.keys / "server.key_secret")
+            curve = Curve.server(args.keys)
         for endpoint in (args.bus, args.control):   # configuration first, hardware after
             check_endpoint(endpoint, curve, args.insecure)
         tracker = Tracker.open(args.tracker, TrackerSettings(
@@ -231,6 +272,7 @@ def record_command(argv: list[str] | None = None) -> int:
     p.add_argument("--from-journal", type=Path, metavar="FILE",
                    help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
                         "(after a recorder was lost or its disk was full), then exit")
+    _client_keys(p)
     args = _live_args(p, argv)
     if isinstance(args, int):
         return args
@@ -245,7 +287,9 @@ def record_command(argv: list[str] | None = None) -> int:
     live = args.from_journal is None
     try:
         config = load_config(args.config)
+        curve = _client_curve(args)
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
+                            curve=curve,
                             version=__version__,
                             control=None if args.control == "none" or not live else args.control,
                             on_saved=lambda subject, trial, frames, path: _saved(
@@ -308,6 +352,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, told once a second what this monitor "
                         "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
+    _client_keys(p)
     add_json_events(p)
     args = parse_or_status(p, argv)
     if isinstance(args, int):
@@ -322,7 +367,8 @@ def monitor_command(argv: list[str] | None = None) -> int:
             config = config.with_convention(args.convention)
         monitor = Monitor(args.bus, config,
                           publish=None if args.publish == "none" else args.publish,
-                          control=None if args.control == "none" else args.control)
+                          control=None if args.control == "none" else args.control,
+                          curve=_client_curve(args))
     except MocapError as exc:
         return fail("mocaplab monitor", exc, 2)
     if monitor.publisher is not None:
@@ -350,6 +396,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
     p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--simulator", metavar="tcp://HOST:PORT",
                    help="first move the simulator's pointer onto the landmark (no hardware)")
+    _client_keys(p)
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -369,7 +416,8 @@ def digitize_command(argv: list[str] | None = None) -> int:
     ctx = zmq.Context()
     try:
         answer = request(ctx, args.control, {"cmd": "digitize", "subject": args.subject,
-                                             "landmark": args.landmark}, timeout_s=15.0)
+                                             "landmark": args.landmark}, timeout_s=15.0,
+                         curve=_client_curve(args))
     except MocapError as exc:
         return fail("mocaplab digitize", exc, 1)
     finally:

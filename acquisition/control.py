@@ -149,8 +149,11 @@ class Reporter:
     waits: the request goes out on a DEALER socket without blocking (dropped if the daemon is
     not there to take it) and replies are drained as they come."""
 
-    def __init__(self, context, endpoint: str, klass: str, *, period_s: float = 1.0) -> None:
+    def __init__(self, context, endpoint: str, klass: str, *, period_s: float = 1.0,
+                 curve=None) -> None:
         import zmq
+
+        from .bus import secure
 
         self.zmq = zmq
         self.klass = klass
@@ -159,6 +162,8 @@ class Reporter:
         self.sock = context.socket(zmq.DEALER)
         self.sock.linger = 0
         self.sock.sndhwm = 4
+        if curve is not None:
+            secure(self.sock, endpoint, curve, False, server=False)
         self.sock.connect(endpoint)
         self.last = 0.0
         self.sent = 0
@@ -184,7 +189,8 @@ class Reporter:
         self.sock.close(linger=0)
 
 
-def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0) -> dict:
+def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0,
+            curve=None) -> dict:
     """Send one request to a daemon's control socket and return its decoded reply.
 
     ``context`` is a ``zmq.Context``. Raises :class:`~mocaplab.acquisition.errors.TransportTimeout` when
@@ -197,6 +203,10 @@ def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float =
     sock = context.socket(zmq.REQ)
     sock.linger = 0
     try:
+        if curve is not None:                  # a keyed daemon: this client's CURVE keys
+            from .bus import secure
+
+            secure(sock, endpoint, curve, False, server=False)
         sock.connect(endpoint)
         sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
         if not sock.poll(int(timeout_s * 1000)):

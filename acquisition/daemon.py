@@ -28,7 +28,16 @@ import zmq
 from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT
 from mocaplab.processing.config import LabConfig, default_config
 
-from .bus import TOPIC_EVENT, TOPIC_FRAME, Curve, Publisher, encode_frame, encode_json, secure
+from .bus import (
+    TOPIC_EVENT,
+    TOPIC_FRAME,
+    Authenticator,
+    Curve,
+    Publisher,
+    encode_frame,
+    encode_json,
+    secure,
+)
 from .control import (
     RequestError,
     TrialState,
@@ -88,6 +97,7 @@ class Daemon:
         self.journal: JournalWriter | None = None
         self.journal_path: Path | None = None
         self.control_endpoint = ""
+        self.authenticator: Authenticator | None = None
         self._threads: list[threading.Thread] = []
         self._ready = threading.Event()
         self._closed = False
@@ -109,6 +119,8 @@ class Daemon:
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
         self.journal_path = s.journal_dir / f"{stamp}-{time.time_ns() % 1_000_000:06d}.journal"
         self.journal = JournalWriter(self.journal_path)
+        if s.curve is not None and s.curve.authorized is not None:
+            self.authenticator = Authenticator(self.context, s.curve)   # before any bind
         self.publisher = Publisher(s.bus, context=self.context, curve=s.curve,
                                    insecure=s.insecure)
         control = self.context.socket(zmq.REP)
@@ -120,6 +132,8 @@ class Daemon:
             control.close()
             self.publisher.close()
             self.journal.close()
+            if self.authenticator is not None:
+                self.authenticator.stop()
             raise BusError(f"cannot bind the control socket {s.control}: {exc}") from None
         self.control_endpoint = control.getsockopt_string(zmq.LAST_ENDPOINT)
         for target, name, args in ((self._read, "daemon-reader", ()),
@@ -166,6 +180,8 @@ class Daemon:
             self.tracker.close()                 # never under the feet of its reader
         if self.publisher is not None:
             self.publisher.close()
+        if self.authenticator is not None:
+            self.authenticator.stop()
         if stuck:
             self.context.destroy(linger=0)
         else:

@@ -26,10 +26,11 @@ from .frame import Frame, lab_markers
 
 class Monitor:
     def __init__(self, bus: str, config: LabConfig, *, publish: str | None = None,
-                 context=None, control: str | None = None) -> None:
+                 context=None, control: str | None = None, curve=None) -> None:
         self.config = config
         self.layout = Layout.from_config(config)
-        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context)
+        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context,
+                                     curve=curve)      # this client's keys, for a keyed daemon
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
         self.last: tuple[Frame, np.ndarray] | None = None
         self.status: dict = {}
@@ -40,7 +41,7 @@ class Monitor:
         if control:
             from .control import Reporter
 
-            self.reporter = Reporter(self.subscriber.context, control, "monitor")
+            self.reporter = Reporter(self.subscriber.context, control, "monitor", curve=curve)
 
     def angles(self, frame: Frame) -> np.ndarray:
         """Joint angles ``(joints, 3)`` in degrees of one frame."""

@@ -64,14 +64,16 @@ class Recorder:
 
     def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
                  kinematics: bool = True, version: str = "", context=None,
-                 control: str | None = None, on_saved=None, on_landmark=None) -> None:
+                 control: str | None = None, on_saved=None, on_landmark=None,
+                 curve=None) -> None:
         self.out_dir = Path(out_dir)
         self.journal_damage = JournalTail()   # what replay() passed over in a damaged journal
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
         self.kinematics = kinematics
         self.version = version
-        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=context)
+        self.curve = curve              # this client's CURVE keys, for a keyed daemon
+        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=context, curve=curve)
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
         self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
@@ -82,7 +84,7 @@ class Recorder:
             from .control import Reporter
 
             self.resume(control)
-            self.reporter = Reporter(self.subscriber.context, control, "recorder")
+            self.reporter = Reporter(self.subscriber.context, control, "recorder", curve=curve)
 
     def resume(self, control: str, timeout_s: float = 5.0) -> bool:
         """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
@@ -92,7 +94,7 @@ class Recorder:
 
         try:
             status = request(self.subscriber.context, control, {"cmd": "status"},
-                             timeout_s=timeout_s)
+                             timeout_s=timeout_s, curve=self.curve)
         except TransportTimeout as exc:
             log.error("%s; nothing to resume", exc)
             return False

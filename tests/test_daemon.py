@@ -351,3 +351,71 @@ def test_control_socket_fuzz(daemon):
         if daemon.trials.current is not None:         # a fuzzed start_trial may have opened one
             request(daemon, {"cmd": "stop_trial"})
         assert request(daemon, {"cmd": "status"})["ok"], parts
+
+
+def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
+    """A keyed daemon once served anyone holding the public server.key: a client with a fresh
+    random key pair received frames and had start_trial accepted. Now only the client keys in
+    keys/authorized are admitted; one added later is admitted within a second, a revoked one is
+    refused; the recorder records against a keyed daemon with its own keys."""
+    from mocaplab.acquisition.bus import Curve, add_client, make_keys, revoke_client
+    from mocaplab.acquisition.control import request as ask
+    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.errors import TransportTimeout
+    from mocaplab.acquisition.transport import LoopTransport
+    from mocaplab.simulators.device import Device, DeviceSettings
+    from mocaplab.simulators.library import build_scene
+    from mocaplab.simulators.session import Session
+
+    from helpers import running_recorder
+
+    keys = tmp_path / "keys"
+    make_keys(keys)
+    scene = build_scene(None, None, None, None)[0]
+    tracker = Tracker(LoopTransport(Session(Device(scene, settings=DeviceSettings(
+        preloaded=True)))), TrackerSettings(stream=False))
+    d = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
+                                       journal_dir=tmp_path / "journal",
+                                       curve=Curve.server(keys))).start()
+    try:
+        assert d.wait_ready(10)
+        lab = Curve.client(keys)
+        public, secret = zmq.curve_keypair()
+        intruder = Curve(public, secret, Curve.server(keys).public)
+
+        def first_frame(curve, timeout_s):
+            sub = Subscriber(d.publisher.endpoint, (TOPIC_FRAME,), context=d.context, curve=curve)
+            try:
+                return sub.receive(timeout_s=timeout_s)
+            finally:
+                sub.close()
+
+        assert first_frame(lab, 10) is not None
+        assert ask(d.context, d.control_endpoint, {"cmd": "status"}, curve=lab)["ok"]
+        assert first_frame(intruder, 2) is None                 # refused at the handshake
+        with pytest.raises(TransportTimeout):
+            ask(d.context, d.control_endpoint, {"cmd": "start_trial", "subject": "X1",
+                                                "trial": "gait01"}, timeout_s=2, curve=intruder)
+        assert d.trials.current is None
+        add_client(keys, "lab2")                                # admitted while running
+        d.authenticator.reload()                                # (it also does so every second)
+        assert first_frame(Curve.client(keys, "lab2"), 10) is not None
+        revoke_client(keys, "lab2")
+        d.authenticator.reload()                                # (it also does so every second)
+        assert first_frame(Curve.client(keys, "lab2"), 2) is None
+        with running_recorder(d, tmp_path / "out", kinematics=False, curve=lab) as rec:
+            assert ask(d.context, d.control_endpoint, {"cmd": "start_trial", "subject": "K1",
+                                                       "trial": "gait01"}, curve=lab)["ok"]
+            sub = Subscriber(d.publisher.endpoint, (TOPIC_FRAME,), context=d.context, curve=lab)
+            try:
+                for _ in range(30):
+                    assert sub.receive(timeout_s=10) is not None
+            finally:
+                sub.close()
+            assert ask(d.context, d.control_endpoint, {"cmd": "stop_trial"}, curve=lab)["ok"]
+            rec.saved_count(1)
+    finally:
+        d.stop()
+    assert (keys / "authorized" / "client.key").stat().st_mode & 0o777 == 0o644
+    assert (keys / "client.key_secret").stat().st_mode & 0o077 == 0
