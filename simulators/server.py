@@ -36,7 +36,8 @@ class _Served:
     """The device plus the lock and the notion of who controls it."""
 
     def __init__(self, device: Device, announce: Callable[[str], None],
-                 faults: Faults | None = None, sleep: Callable[[float], None] = time.sleep
+                 faults: Faults | None = None, sleep: Callable[[float], None] = time.sleep,
+                 idle_takeover_s: float = 60.0, clock: Callable[[], float] = time.monotonic
                  ) -> None:
         self.device = device
         self.lock = threading.Lock()
@@ -46,13 +47,35 @@ class _Served:
         self.faults = FaultState(faults or Faults())
         self.sleep = sleep
         self.refuse_until = 0.0
+        self.idle_takeover_s = idle_takeover_s
+        self.clock = clock
+        self.last_command = clock()          # when the controller last sent a command
 
     def claim(self, who: object) -> bool:
         with self.lock:
             if self.controller is None:
                 self.controller = who
+                self.last_command = self.clock()
                 return True
             return False
+
+    def active(self, who: object) -> None:
+        """The controller sent a command."""
+        if self.controller is who:
+            self.last_command = self.clock()
+
+    def take_over(self, who: object) -> bool:
+        """Give control to ``who`` when the controller has sent no command for
+        ``idle_takeover_s`` and streams nothing: a client left holding control (a crashed
+        script, say) does not lock the device for ever. A streaming or polling client keeps it."""
+        with self.lock:
+            idle = self.clock() - self.last_command >= self.idle_takeover_s
+            if self.controller is None or not idle or self.device.streams:
+                return False
+            self.controller = who
+            self.last_command = self.clock()
+            self.device.release()
+            return True
 
     def release(self, who: object) -> None:
         with self.lock:
@@ -104,8 +127,11 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
     try:
         pending = first
         while not stop.is_set():
+            if served.controller is not who:
+                return                          # control was taken over: this client is idle
             if pending:
                 with served.lock:
+                    served.active(who)
                     replies = session.replies(pending)
                 pending = b""
                 for name, reply in replies:
@@ -137,9 +163,11 @@ class TcpServer:
     """Serve ``device`` on ``host:port`` (port 0 picks a free one; see :attr:`address`)."""
 
     def __init__(self, device: Device, host: str = LOOPBACK, port: int = TRACKER_PORT, *,
-                 announce: Callable[[str], None] = log.info, faults: Faults | None = None
+                 announce: Callable[[str], None] = log.info, faults: Faults | None = None,
+                 idle_takeover_s: float = 60.0, clock: Callable[[], float] = time.monotonic
                  ) -> None:
-        self.served = _Served(device, announce, faults)
+        self.served = _Served(device, announce, faults, idle_takeover_s=idle_takeover_s,
+                              clock=clock)
         self.sock = socket.create_server((host, port), reuse_port=False)
         self.address = self.sock.getsockname()[:2]
         self._stop = threading.Event()
@@ -214,7 +242,8 @@ class TcpServer:
                         # give it that long, once, before treating this client as a monitor.
                         grace, patience = patience, 0.0
                         if self.served.claim(who) or (grace and self.served.wait_idle(grace)
-                                                      and self.served.claim(who)):
+                                                      and self.served.claim(who)) \
+                                or self.served.take_over(who):
                             self.served.announce(f"client {peer[0]}:{peer[1]} now controls "
                                                  f"the device")
                             first = data

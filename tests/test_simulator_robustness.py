@@ -145,3 +145,27 @@ def test_malformed_parameters_over_the_pseudo_terminal():
     finally:
         os.close(fd)
         srv.stop()
+
+
+def test_an_idle_controller_loses_control_to_a_client_that_asks():
+    """A client that holds control and sends nothing (a crashed script) once locked the device
+    for ever. After ``idle_takeover_s`` without a command, and with nothing streaming, the next
+    client to ask takes control; before that it is a monitor connection (ERROR39)."""
+    now = [0.0]
+    scene = build_scene(None, None, None, None)[0]
+    srv = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1", 0,
+                    idle_takeover_s=60.0, clock=lambda: now[0]).start()
+    try:
+        with socket.create_connection(srv.address, timeout=2) as idle:
+            assert talk(idle, encode_command("INIT")) == [AsciiReply(b"OKAY")]
+            now[0] += 59.0
+            with socket.create_connection(srv.address, timeout=2) as second:
+                assert talk(second, encode_command("INIT")) == [AsciiReply(b"ERROR39")]
+            now[0] += 2.0                                   # 61 s without a command
+            with socket.create_connection(srv.address, timeout=2) as third:
+                assert talk(third, encode_command("INIT")) == [AsciiReply(b"OKAY")]
+                assert talk(third, encode_command("APIREV")) == [AsciiReply(b"G.003.004")]
+                idle.settimeout(5)
+                assert idle.recv(100) == b""                # the idle one was let go
+    finally:
+        srv.stop()
