@@ -6,6 +6,17 @@ software tracker). ``mocaplab.common`` holds what they all share; ``mocaplab.cha
 ``mocaplab.demo`` sit above them, and ``python -m mocaplab`` is the command dispatcher.
 """
 
-from .common import __version__
+from pathlib import Path as _Path
+
+# A source checkout run in place (``python -m mocaplab`` from the repository root puts the root on
+# sys.path, so this folder is found before any installed copy): the layer folders sit beside this
+# one there, not inside it, so they are added to the package's search path. An installed package
+# holds its layers inside and is left as it is.
+_here = _Path(__file__).resolve().parent
+if not (_here / "processing").is_dir() and (_here.parent / "pyproject.toml").is_file() \
+        and (_here.parent / "processing" / "__init__.py").is_file():
+    __path__.append(str(_here.parent))  # noqa: F821 - a package's own __path__
+
+from .common import __version__  # noqa: E402
 
 __all__ = ["__version__"]

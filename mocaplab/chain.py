@@ -46,7 +46,10 @@ class Child:
         self.events: list[dict] = []
         self._changed = threading.Condition()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "mocaplab", *args, "--json-events"], stdin=subprocess.DEVNULL,
+            # -P: the child imports the same installed mocaplab as this process, never a
+            # checkout that happens to be the working directory
+            [sys.executable, "-P", "-m", "mocaplab", *args, "--json-events"],
+            stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=self._log, text=True, env=os.environ.copy(),
             start_new_session=True,         # a Ctrl-C reaches the parent, which stops them in order
             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)

@@ -36,13 +36,20 @@ print(json.dumps(out))
 
 
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory) -> Path:
-    """A wheel built from a copy of the source tree (the checkout is left as it is)."""
-    work = tmp_path_factory.mktemp("build")
-    src = work / "src"
+def source(tmp_path_factory) -> Path:
+    """A copy of the source tree (the checkout is left as it is)."""
+    src = tmp_path_factory.mktemp("tree") / "src"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
         ".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache",
         ".hypothesis", "demo", "results", "sample-data"))
+    return src
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory, source) -> Path:
+    """A wheel built from the copy of the source tree."""
+    work = tmp_path_factory.mktemp("build")
+    src = source
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
                            "--no-index", "-q", "-w", str(work / "dist"), str(src)],
                           capture_output=True, text=True, timeout=300)
@@ -61,12 +68,18 @@ def test_the_wheel_holds_one_top_level_package(wheel):
     assert "mocaplab/simulators/device/replay.py" in names
 
 
-def test_installed_package_imports_from_another_folder(wheel, tmp_path):
-    site = tmp_path / "site"
+@pytest.fixture(scope="module")
+def site(wheel, tmp_path_factory) -> Path:
+    """The wheel installed into an empty folder."""
+    site = tmp_path_factory.mktemp("installed") / "site"
     proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
                            "--target", str(site), str(wheel)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
+    return site
+
+
+def test_installed_package_imports_from_another_folder(site, tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {**os.environ, "PYTHONPATH": str(site)}
@@ -80,3 +93,22 @@ def test_installed_package_imports_from_another_folder(wheel, tmp_path):
     assert out["processing"] is out["acquisition"] is out["simulators"] is None
     assert out["lab"] == "paper"
     assert "mocaplab.processing.cli:batch_command" in out["commands"]
+
+
+def test_commands_work_from_the_repository_root_after_a_plain_install(site, source):
+    """From the root of a checkout, ``python -m mocaplab`` finds the checkout's ``mocaplab/``
+    folder before the installed package; its layers sit beside it, not in it. The README's demo
+    failed that way after ``pip install .`` (the simulator it starts could not import
+    ``mocaplab.simulators``). Both the checkout run in place and ``-P`` (the installed package,
+    what the chain launcher uses for the processes it starts) must work there."""
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    for flags, where in (([], source), (["-P"], site)):
+        proc = subprocess.run([sys.executable, *flags, "-c",
+                               "import mocaplab.simulators.device as d, mocaplab.processing as p; "
+                               "print(d.__file__); print(p.__file__)"],
+                              cwd=source, env=env, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert all(Path(line).is_relative_to(where) for line in proc.stdout.split()), proc.stdout
+        proc = subprocess.run([sys.executable, *flags, "-m", "mocaplab", "simulate", "--help"],
+                              cwd=source, env=env, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0 and "usage: mocaplab simulate" in proc.stdout, proc.stderr
