@@ -93,6 +93,7 @@ class SheetGuard:
         self.path = path
         self.max_cells = int(max_mb * CELLS_PER_MB)
         self.max_bytes = int(max_mb * 1e6)
+        self._formulas: dict[str, dict[tuple[int, int], str]] = {}
         try:
             with zipfile.ZipFile(path) as zf:
                 self.parts = _sheet_parts(zf)
@@ -100,9 +101,12 @@ class SheetGuard:
             self.parts = {}           # not a zip (a legacy .xls): its format caps the extent
 
     def _scan(self, sheet: str, part: str, *, exact: bool):
-        """Stream the sheet's XML: with ``exact``, its last row and column ``(rows, cols)``;
-        else whether any reference lies far (``True``/``False``)."""
+        """Stream the sheet's XML once: ``(far, rows, cols, formulas)``. ``formulas`` are its
+        formula cells; with ``exact``, ``rows`` and ``cols`` are its last row and column; else
+        ``far`` says whether any reference lies beyond 99,999 x 270."""
         rows = cols = 0
+        far = False
+        formulas: dict[tuple[int, int], str] = {}
         read = 0
         tail = b""
         try:
@@ -113,53 +117,47 @@ class SheetGuard:
                         raise WorkbookError("sheet inflates past limits.max_workbook_mb",
                                             path=str(self.path), sheet=sheet)
                     data = tail + chunk
-                    if not exact:
-                        if _FAR_REF.search(data):
-                            return True
-                    else:
+                    if b"<f" in data:
+                        for m in _FORMULA.finditer(data):
+                            key = (int(m.group(2)) - 1, _column_number(m.group(1)) - 1)
+                            formulas[key] = (m.group(3) or b"").decode("utf-8", "replace")
+                    if exact:
                         for m in _CELL_REF.finditer(data):
                             cols = max(cols, _column_number(m.group(1)))
                             rows = max(rows, int(m.group(2)))
                         for m in _ROW_REF.finditer(data):
                             rows = max(rows, int(m.group(1)))
-                    tail = data[-256:]
+                    elif not far:
+                        far = _FAR_REF.search(data) is not None
+                    tail = data[-512:]
         except (KeyError, OSError, zipfile.BadZipFile, ValueError) as exc:
             raise WorkbookError(f"cannot read sheet ({exc})", path=str(self.path),
                                 sheet=sheet) from None
-        return (rows, cols) if exact else False
-
-    def formulas(self, sheet: str) -> dict[tuple[int, int], str]:
-        """The sheet's formula cells, ``(row, column)`` 0-based -> the formula's text (empty for
-        a shared formula's followers): a recorded sheet holds values, and a formula is either a
-        mistake or an attempt to make a spreadsheet run something."""
-        part = self.parts.get(sheet)
-        if part is None:
-            return {}
-        found: dict[tuple[int, int], str] = {}
-        try:
-            with zipfile.ZipFile(self.path) as zf, zf.open(part) as fh:
-                tail = b""
-                while chunk := fh.read(_CHUNK):
-                    data = tail + chunk
-                    if b"<f" in data:
-                        for m in _FORMULA.finditer(data):
-                            key = (int(m.group(2)) - 1, _column_number(m.group(1)) - 1)
-                            found[key] = (m.group(3) or b"").decode("utf-8", "replace")
-                    tail = data[-512:]
-        except (KeyError, OSError, zipfile.BadZipFile, ValueError):
-            return {}
-        return found
+        return far, rows, cols, formulas
 
     def check(self, sheet: str) -> None:
-        """Refuse ``sheet`` when its last row times its last column exceeds the allowance."""
+        """Refuse ``sheet`` when its last row times its last column exceeds the allowance; note
+        its formula cells for :meth:`formulas` on the way (one pass over the XML)."""
         part = self.parts.get(sheet)
         if part is None:
             return
-        if _NEAR_ROWS * _NEAR_COLS <= self.max_cells and not self._scan(sheet, part, exact=False):
+        quick = _NEAR_ROWS * _NEAR_COLS <= self.max_cells
+        far, rows, cols, self._formulas[sheet] = self._scan(sheet, part, exact=not quick)
+        if quick and not far:
             return                             # nothing far: within 99,999 x 270 cells
-        rows, cols = self._scan(sheet, part, exact=True)
+        if quick:
+            _, rows, cols, _ = self._scan(sheet, part, exact=True)
         if rows * cols > self.max_cells:
             raise TrialError(f"sheet spans {rows:,} rows by {cols:,} columns "
                              f"({rows * cols:,} cells), more than the {self.max_cells:,} cells "
                              f"limits.max_workbook_mb allows; a value far from the data (a stray "
                              f"cell) does this", path=str(self.path), sheet=sheet)
+
+    def formulas(self, sheet: str) -> dict[tuple[int, int], str]:
+        """The sheet's formula cells, ``(row, column)`` 0-based -> the formula's text (empty for
+        a shared formula's followers), as :meth:`check` found them: a recorded sheet holds
+        values, and a formula is either a mistake or an attempt to make a spreadsheet run
+        something."""
+        if sheet in self.parts and sheet not in self._formulas:
+            self.check(sheet)
+        return self._formulas.get(sheet, {})
