@@ -310,9 +310,8 @@ def record_command(argv: list[str] | None = None) -> int:
         print(f"{len(written)} trial(s) rebuilt from {args.from_journal}", flush=True)
         if damage.damaged:
             print(f"mocaplab record: {args.from_journal} is damaged: "
-                  f"{len(damage.skipped)} range(s) passed over (bytes "
-                  f"{', '.join(f'{a}-{b}' for a, b, _ in damage.skipped)}); frames were lost, "
-                  f"see the log", file=sys.stderr)
+                  f"{len(damage.skipped)} range(s) passed over ({damage.describe()}); frames "
+                  f"were lost, see the log", file=sys.stderr)
             return 1
         return 0 if written else 1
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)

@@ -46,7 +46,6 @@ class RequestError(ValueError):
 class Trial:
     subject: str
     name: str
-    first_frame: int | None = None
     started_wall_ns: int = 0
 
 
@@ -108,7 +107,7 @@ def start_trial(state: TrialState, req: dict, *, wall_ns: int) -> Trial:
     if any(t.subject == subject and t.name == name for t in state.done):
         raise RequestError(f"trial {name!r} of subject {subject!r} was already recorded in this "
                            f"session; choose another name")
-    state.current = Trial(subject, name, None, wall_ns)
+    state.current = Trial(subject, name, wall_ns)
     return state.current
 
 

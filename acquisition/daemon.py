@@ -161,22 +161,19 @@ class Daemon:
         if self._closed:
             return
         self._closed = True
-        writer_alive = any(t.name == "daemon-writer" and t.is_alive() for t in self._threads)
         with self._trial_lock:
             trial = stop_trial(self.trials) if self.trials.current is not None else None
             self._stop_at = None
-        if trial is not None and writer_alive:
+        if trial is not None and self._alive("daemon-writer"):
             self._post(self._stop_payload(trial, "the acquisition daemon stopped"))
         self.stopping.set()
         self.tracker.interrupt()
-        stuck = []
         for t in self._threads:
             t.join(self.STOP_JOIN_S)
-            if t.is_alive():
-                stuck.append(t.name)
+        stuck = [t.name for t in self._threads if t.is_alive()]
         if stuck:
             log.error("threads still running at shutdown: %s", ", ".join(stuck))
-        if not any(t.name == "daemon-reader" for t in self._threads if t.is_alive()):
+        if "daemon-reader" not in stuck:
             self.tracker.close()                 # never under the feet of its reader
         if self.publisher is not None:
             self.publisher.close()
@@ -305,11 +302,14 @@ class Daemon:
             return {}
         deadline = time.monotonic() + wait_s
         while not emitted["done"].wait(0.05):
-            writer_gone = self.stopping.is_set() and not any(
-                t.name == "daemon-writer" and t.is_alive() for t in self._threads)
+            writer_gone = self.stopping.is_set() and not self._alive("daemon-writer")
             if writer_gone or time.monotonic() > deadline:
                 return {}
         return emitted
+
+    def _alive(self, name: str) -> bool:
+        """Whether the daemon's thread ``name`` is running."""
+        return any(t.name == name and t.is_alive() for t in self._threads)
 
     def status(self) -> dict:
         st = self.tracker.stats
@@ -404,8 +404,8 @@ class Daemon:
                 self._stop_at = None
                 trial = stop_trial(self.trials)
             emitted = self._post(self._stop_payload(trial), wait_s=self.STOP_REPLY_S)
-            trial.first_frame = emitted.get("first_frame")
-            return reply(subject=trial.subject, trial=trial.name, first_frame=trial.first_frame,
+            return reply(subject=trial.subject, trial=trial.name,
+                         first_frame=emitted.get("first_frame"),
                          last_frame=emitted.get("last_frame"))
         if cmd == "shutdown":
             self.stopping.set()
@@ -434,10 +434,9 @@ class Daemon:
     def _check_not_recorded(self, req: dict) -> None:
         """Refuse a trial name the subject's workbook in ``subjects_dir`` already holds: a
         recorded trial is never overwritten (the recorder refuses it too)."""
-        folder = self.settings.subjects_dir
         subject, name = check_subject(req.get("subject")), check_trial(req.get("trial"))
-        path = None if folder is None else folder / f"{subject}.xlsx"
-        if path is None or not path.is_file():
+        path = self._subject_workbook(subject)
+        if path is None:
             return
         from mocaplab.processing.workbook import sheet_names
 
@@ -451,10 +450,15 @@ class Daemon:
             raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded in "
                                f"{path}; choose another name")
 
-    def _saved_landmarks(self, subject: str) -> dict:
+    def _subject_workbook(self, subject: str) -> Path | None:
+        """``subject``'s workbook in ``subjects_dir``, if there is one."""
         folder = self.settings.subjects_dir
         path = None if folder is None else folder / f"{subject}.xlsx"
-        if path is None or not path.is_file():
+        return path if path is not None and path.is_file() else None
+
+    def _saved_landmarks(self, subject: str) -> dict:
+        path = self._subject_workbook(subject)
+        if path is None:
             return {}
         from mocaplab.processing.workbook import read_subject_workbook
 

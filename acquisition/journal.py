@@ -109,6 +109,10 @@ class JournalTail:
         """Whether anything but a torn tail was passed over."""
         return bool(self.skipped)
 
+    def describe(self, since: int = 0) -> str:
+        """The skipped ranges from the ``since``-th on, as ``bytes A-B (reason), ...``."""
+        return ", ".join(f"bytes {a}-{b} ({why})" for a, b, why in self.skipped[since:])
+
 
 _TOPICS = (b"frame.", b"status.", b"event.", b"angles.")
 

@@ -196,7 +196,7 @@ class Recorder:
             path = self._recovered_path(trial)
             log.error("%s; the trial is saved alone in %s", exc, path)
             record = self._record(path, trial)
-        record.trials = [t for t in record.trials if t.name != sheet.name] + [sheet]
+        record.trials.append(sheet)     # never a name it holds: refused above, else apart
         record.meta[f"start_{trial.name}"] = time.strftime(
             "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
         from mocaplab.processing.xlsx import write_subject_workbook
@@ -276,19 +276,17 @@ class Recorder:
             if parts[0] == TOPIC_FRAME:
                 frame = decode_frame(parts)[1]
                 if reported < len(tail.skipped):     # damage since the last frame
-                    ranges = ", ".join(f"bytes {a}-{b} ({why})"
-                                       for a, b, why in tail.skipped[reported:])
                     log.error("%s: damaged, passed over %s: %d frame(s) lost (frames %d to %d "
-                              "of the bus sequence)", journal, ranges, seq - last_seq - 1,
-                              last_seq + 1, seq - 1)
+                              "of the bus sequence)", journal, tail.describe(reported),
+                              seq - last_seq - 1, last_seq + 1, seq - 1)
                     reported = len(tail.skipped)
                 last_seq = seq
             path = self.handle(Received(parts[0], seq, header, frame, 0, parts))
             if path is not None and path.suffix == ".xlsx" and header.get("event") == "trial_stop":
                 written.append(path)
         if reported < len(tail.skipped):
-            ranges = ", ".join(f"bytes {a}-{b} ({why})" for a, b, why in tail.skipped[reported:])
-            log.error("%s: damaged, passed over %s after the last frame", journal, ranges)
+            log.error("%s: damaged, passed over %s after the last frame", journal,
+                      tail.describe(reported))
         if tail.bytes_left:
             log.warning("%s: the last %d bytes were left (%s): the torn tail of a crash",
                         journal, tail.bytes_left, tail.reason)
