@@ -124,6 +124,14 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
                 served.announce("fault: connection dropped")
                 raise _Disconnect
 
+    def push(since: int | None) -> int:
+        """Send the streamed packets of every frame after ``since`` up to now; the frame now."""
+        with served.lock:
+            packets, now = served.device.pushes(since)
+        for p in packets:
+            send(p, True)
+        return now
+
     try:
         pending = first
         while not stop.is_set():
@@ -139,10 +147,7 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
                 if any(name == "STREAM" for name, _ in replies):
                     # The first streamed reply comes at once, with the frame current now: a
                     # client back after a dropped link may be sent a frame it already has.
-                    with served.lock:
-                        packets, last_push = served.device.pushes(None)
-                    for p in packets:
-                        send(p, True)
+                    last_push = push(None)
             with served.lock:
                 deadline = served.device.next_frame_time() if served.device.streams else None
                 now = served.device.clock()
@@ -151,10 +156,7 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
                 pending = fd_read()
                 if not pending:
                     return
-            with served.lock:
-                packets, last_push = served.device.pushes(last_push)
-            for p in packets:
-                send(p, True)
+            last_push = push(last_push)
     except _Disconnect:
         return
 
