@@ -18,15 +18,9 @@ from pathlib import Path
 import zmq
 
 from mocaplab.acquisition.control import request
-from mocaplab.acquisition.daemon import Daemon, DaemonSettings
-from mocaplab.acquisition.driver import Tracker, TrackerSettings
-from mocaplab.acquisition.transport import LoopTransport
-from mocaplab.simulators.device import Device, DeviceSettings
-from mocaplab.simulators.library import build_scene
-from mocaplab.simulators.session import Session
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from helpers import fuzz_request  # noqa: E402
+from helpers import fuzz_request, loop_daemon  # noqa: E402
 
 
 def main() -> None:
@@ -34,13 +28,8 @@ def main() -> None:
     p.add_argument("--count", type=int, default=5000)
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args()
-    scene = build_scene(None, None, None, None)[0]
-    device = Device(scene, settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
     with tempfile.TemporaryDirectory() as tmp:
-        daemon = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*",
-                                                control="tcp://127.0.0.1:*",
-                                                journal_dir=Path(tmp))).start()
+        daemon = loop_daemon(Path(tmp))
         try:
             assert daemon.wait_ready(10)
             rng = random.Random(args.seed)

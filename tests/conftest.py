@@ -47,18 +47,9 @@ def gappy_subject():
 @pytest.fixture
 def daemon(tmp_path):
     """An acquisition daemon tracking the simulator's device over loop://, on ephemeral ports."""
-    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.driver import Tracker, TrackerSettings
-    from mocaplab.acquisition.transport import LoopTransport
-    from mocaplab.simulators.device import Device, DeviceSettings
-    from mocaplab.simulators.library import build_scene
-    from mocaplab.simulators.session import Session
+    from helpers import loop_daemon
 
-    scene = build_scene(None, None, None, None)[0]
-    device = Device(scene, settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
-    d = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
-                                       journal_dir=tmp_path / "journal")).start()
+    d = loop_daemon(tmp_path / "journal")
     assert d.wait_ready(10)
     yield d
     d.stop()

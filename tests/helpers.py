@@ -27,6 +27,23 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
     return path
 
 
+def loop_daemon(journal_dir: Path, **settings):
+    """An acquisition daemon tracking the simulator's device (its tools preloaded) over loop://,
+    polling, on ephemeral loopback ports; started, not yet waited for."""
+    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.transport import LoopTransport
+    from mocaplab.simulators.device import Device, DeviceSettings
+    from mocaplab.simulators.library import build_scene
+    from mocaplab.simulators.session import Session
+
+    scene = build_scene(None, None, None, None)[0]
+    device = Device(scene, settings=DeviceSettings(preloaded=True))
+    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
+    return Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
+                                          journal_dir=journal_dir, **settings)).start()
+
+
 def control_request(daemon, payload) -> dict:
     """One request to a running daemon's control socket, and its decoded reply."""
     from mocaplab.acquisition.control import request

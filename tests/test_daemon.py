@@ -360,24 +360,13 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
     refused; the recorder records against a keyed daemon with its own keys."""
     from mocaplab.acquisition.bus import Curve, add_client, make_keys, revoke_client
     from mocaplab.acquisition.control import request as ask
-    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.driver import Tracker, TrackerSettings
     from mocaplab.acquisition.errors import TransportTimeout
-    from mocaplab.acquisition.transport import LoopTransport
-    from mocaplab.simulators.device import Device, DeviceSettings
-    from mocaplab.simulators.library import build_scene
-    from mocaplab.simulators.session import Session
 
-    from helpers import running_recorder
+    from helpers import loop_daemon, running_recorder
 
     keys = tmp_path / "keys"
     make_keys(keys)
-    scene = build_scene(None, None, None, None)[0]
-    tracker = Tracker(LoopTransport(Session(Device(scene, settings=DeviceSettings(
-        preloaded=True)))), TrackerSettings(stream=False))
-    d = Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
-                                       journal_dir=tmp_path / "journal",
-                                       curve=Curve.server(keys))).start()
+    d = loop_daemon(tmp_path / "journal", curve=Curve.server(keys))
     try:
         assert d.wait_ready(10)
         lab = Curve.client(keys)
