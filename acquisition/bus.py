@@ -17,6 +17,7 @@ import json
 import logging
 import re
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -409,6 +410,16 @@ class Subscriber:
         self.last[topic] = seq
         frame = decode_frame(parts)[1] if topic == TOPIC_FRAME else None
         return Received(topic, seq, header, frame, lost, parts)
+
+    def receive_until(self, condition, timeout_s: float) -> Received | None:
+        """The first message for which ``condition(msg)`` holds (others are read and passed
+        over), or None once ``timeout_s`` has passed: waiting on the stream, not the clock."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.receive(timeout_s=left)
+            if msg is not None and condition(msg):
+                return msg
+        return None
 
     def __iter__(self) -> Iterator[Received]:
         while True:

@@ -53,12 +53,10 @@ class LiveChain(Chain):
 
     def next_message(self, condition, what: str, timeout_s: float = 60.0):
         """The next bus message satisfying ``condition`` (the bench waits on the stream)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            msg = self.bus_sub.receive(timeout_s=1.0)
-            if msg is not None and condition(msg):
-                return msg
-        raise SystemExit(f"no {what} on the bus within {timeout_s:g} s")
+        msg = self.bus_sub.receive_until(condition, timeout_s)
+        if msg is None:
+            raise SystemExit(f"no {what} on the bus within {timeout_s:g} s")
+        return msg
 
     def request(self, payload: dict) -> dict:
         return request(self.ctx, self.control, payload, timeout_s=10.0)

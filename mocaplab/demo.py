@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_STATUS
 from mocaplab.common import MocapError, fail, parse_or_status, positive_int, stop_on_signals
 from mocaplab.processing.signal import sample_rate_hz
 
@@ -92,7 +93,7 @@ class Session:
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
-        from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber
+        from mocaplab.acquisition.bus import TOPIC_FRAME, Subscriber
         from mocaplab.acquisition.driver import Tracker, TrackerSettings
         from mocaplab.acquisition.transport import open_transport
 
@@ -107,12 +108,10 @@ class Session:
     def wait(self, condition, what: str, timeout_s: float = 30.0):
         """The first bus message (a frame or a status tick) for which ``condition`` holds:
         everything the session waits for, it waits for on the stream itself."""
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            msg = self.bus.receive(timeout_s=left)
-            if msg is not None and condition(msg):
-                return msg
-        raise MocapError(f"no {what} on the bus within {timeout_s:g} s")
+        msg = self.bus.receive_until(condition, timeout_s)
+        if msg is None:
+            raise MocapError(f"no {what} on the bus within {timeout_s:g} s")
+        return msg
 
     def frames_after(self, t_host_ns: int, count: int = 1):
         """Wait for ``count`` frames the daemon received after ``t_host_ns``; the last of them."""
@@ -124,7 +123,7 @@ class Session:
         """Wait for a fresh status tick in which the recorder and the monitor both report (each
         subscriber reports its losses once a second): the chain is receiving end to end."""
         self.frames_after(time.monotonic_ns())        # what the bus still held is behind us
-        return self.wait(lambda m: m.topic == b"status." and {"recorder", "monitor"}
+        return self.wait(lambda m: m.topic == TOPIC_STATUS and {"recorder", "monitor"}
                          <= set(m.header["dropped"]["subscribers"]), "report of both "
                          "subscribers").header
 
@@ -182,7 +181,7 @@ class Session:
         go = self.frames_after(time.monotonic_ns()).frame_number
         end = go + n_frames - 1 - round(self.END_MARGIN_S * rate_hz)
         self.request({"cmd": "stop_trial", "at_frame": end})
-        stop = self.wait(lambda m: m.topic == b"event." and m.header.get("event") == "trial_stop"
+        stop = self.wait(lambda m: m.topic == TOPIC_EVENT and m.header.get("event") == "trial_stop"
                          and m.header.get("trial") == trial
                          and m.header.get("subject") == subject, f"the end of {trial}",
                          timeout_s=30 + n_frames / (rate_hz * self.speed)).header

@@ -100,12 +100,10 @@ def receive(endpoint: str, *, context, topics=(b"frame.",), until=None, count: i
     deadline = time.monotonic() + timeout_s
     try:
         while len(got) < count:
-            left = deadline - time.monotonic()
-            msg = sub.receive(timeout_s=max(0.0, left)) if left > 0 else None
+            msg = sub.receive_until(until or (lambda m: True), deadline - time.monotonic())
             assert msg is not None, (f"{len(got)} of {count} messages from {endpoint} within "
                                      f"{timeout_s:g} s")
-            if until is None or until(msg):
-                got.append(msg)
+            got.append(msg)
     finally:
         sub.close()
     return got
