@@ -116,13 +116,16 @@ class Tracker:
                  opener: Callable[[], object] | None = None,
                  monotonic_ns: Callable[[], int] = time.monotonic_ns,
                  wall_ns: Callable[[], int] = time.time_ns,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] | None = None) -> None:
         self.transport = transport
         self.opener = opener
         self.settings = settings or TrackerSettings()
         self.monotonic_ns = monotonic_ns
         self.wall_ns = wall_ns
-        self.sleep = sleep
+        self._cancel = threading.Event()       # interrupt(): give up waiting, now
+        # Every pause the tracker takes (after INIT, between polls, a recovery's back-off) ends
+        # at once on interrupt(); tests inject a fake clock's sleep instead.
+        self.sleep = sleep or self._cancel.wait
         self.decoder = ReplyDecoder()
         self.stats = TrackerStats()
         self.slots: dict[int, ToolSlot] = {}
@@ -134,7 +137,6 @@ class Tracker:
         self._queue: list[Reply] = []
         self._streamed: list[StreamedReply] = []
         self.streaming = False
-        self._cancel = threading.Event()       # interrupt(): give up waiting, now
         self.recovering = False                # inside recover(): the link is being rebuilt
         self._closing = False                  # close(): one short try per goodbye command
         self._last_frame: int | None = None    # the last frame number delivered
@@ -419,10 +421,7 @@ class Tracker:
                     raise TransportError(f"tracker not recovered within "
                                          f"{self.settings.reconnect_s:g} s: {exc}") from exc
                 log.warning("recovery attempt failed (%s); next in %.1f s", exc, wait)
-                if self.sleep is time.sleep:
-                    self._cancel.wait(wait)         # interrupt() ends the back-off at once
-                else:
-                    self.sleep(wait)
+                self.sleep(wait)
                 wait = min(longest, wait * 2)
         self.stats.reconnects += 1
         self._gap = True
