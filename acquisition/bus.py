@@ -97,31 +97,33 @@ def header_of(parts: list[bytes]) -> dict:
     return header
 
 
-def decode_frame(parts: list[bytes]) -> tuple[int, Frame]:
-    """``(seq, Frame)`` from ``frame.`` message parts."""
-    header = header_of(parts)
+def decode_frame(parts: list[bytes], header: dict | None = None) -> tuple[int, Frame]:
+    """``(seq, Frame)`` from ``frame.`` message parts (``header``: theirs, already decoded)."""
+    if header is None:
+        header = header_of(parts)
     if parts[0] != TOPIC_FRAME or len(parts) != 6:
         raise BusError(f"a frame message has 6 parts, got {len(parts)} on {parts[0]!r}")
     specs = header["bodies"]
-    pose = _array(parts[2], len(specs), 7, "pose")
+    # one writable copy per buffer; bodies and virtual markers are views into it
+    pose = _array(parts[2], len(specs), 7, "pose").copy()
     total = sum(int(s["n_markers"]) for s in specs)
-    markers = _array(parts[3], total, 3, "markers")
-    virtual = _array(parts[4], len(header["virtual"]), 3, "virtual marker")
-    strays = _array(parts[5], int(header["n_strays"]), 3, "stray")
+    markers = _array(parts[3], total, 3, "markers").copy()
+    virtual = _array(parts[4], len(header["virtual"]), 3, "virtual marker").copy()
+    strays = _array(parts[5], int(header["n_strays"]), 3, "stray").copy()
     bodies = []
     at = 0
     for i, s in enumerate(specs):
         n = int(s["n_markers"])
         err = s["error_mm"]
-        bodies.append(BodyState(s["name"], int(s["handle"]), s["status"], pose[i, :4].copy(),
-                                pose[i, 4:].copy(), float("nan") if err is None else float(err),
-                                int(s["port_status"]), markers[at:at + n].copy(),
+        bodies.append(BodyState(s["name"], int(s["handle"]), s["status"], pose[i, :4],
+                                pose[i, 4:], float("nan") if err is None else float(err),
+                                int(s["port_status"]), markers[at:at + n],
                                 bool(s["out_of_volume"])))
         at += n
     frame = Frame(int(header["frame"]), float(header["t_device_s"]), int(header["t_host_ns"]),
-                  int(header["t_wall_ns"]), tuple(bodies), strays.copy(),
+                  int(header["t_wall_ns"]), tuple(bodies), strays,
                   int(header["system_status"]), bool(header["gap"]),
-                  {name: virtual[i].copy() for i, name in enumerate(header["virtual"])})
+                  dict(zip(header["virtual"], virtual)))
     return int(header["seq"]), frame
 
 
@@ -408,7 +410,7 @@ class Subscriber:
             lost = seq - prev - 1
             self.lost += lost
         self.last[topic] = seq
-        frame = decode_frame(parts)[1] if topic == TOPIC_FRAME else None
+        frame = decode_frame(parts, header)[1] if topic == TOPIC_FRAME else None
         return Received(topic, seq, header, frame, lost, parts)
 
     def receive_until(self, condition, timeout_s: float) -> Received | None:

@@ -5,7 +5,8 @@ Three threads, each owning its own resources:
 - the reader owns the tracker: it only reads frames and hands them to a bounded queue (what does
   not fit is counted as dropped, never waited for);
 - the writer owns the publisher and the journal: every frame and event is journaled, then
-  published, in one order; it publishes a status message at least once a second;
+  published, in one order; it publishes a status message at least once a second (the journal's
+  own thread writes and fsyncs its chunks, so the stream never waits for the disk);
 - the control thread owns the request/reply socket (docs in :mod:`acquisition.control`).
 
 Trial start and stop are events on the bus and in the journal, in sequence with the frames.
@@ -118,7 +119,7 @@ class Daemon:
         s.journal_dir.mkdir(parents=True, exist_ok=True)
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
         self.journal_path = s.journal_dir / f"{stamp}-{time.time_ns() % 1_000_000:06d}.journal"
-        self.journal = JournalWriter(self.journal_path)
+        self.journal = JournalWriter(self.journal_path, background=True)  # fsync off the stream
         if s.curve is not None and s.curve.authorized is not None:
             self.authenticator = Authenticator(self.context, s.curve)   # before any bind
         self.publisher = Publisher(s.bus, context=self.context, curve=s.curve,
@@ -210,8 +211,10 @@ class Daemon:
 
     def _emit(self, parts: list[bytes], *, flush: bool = False) -> None:
         """Journal (and with ``flush`` write it to disk), then publish. The journal reaches the
-        disk in fsynced chunks, so a SIGKILL can lose the last chunk (at most 200 records or
-        0.25 s) after subscribers saw it; with ``flush`` (events) nothing published is lost."""
+        disk in fsynced chunks, written by the journal's own thread so that the stream never
+        waits for the disk; a SIGKILL can lose the chunks not yet on disk (at most 200 records
+        or 0.25 s each, normally the last one) after subscribers saw them; with ``flush``
+        (events) nothing published before is lost."""
         assert self.journal is not None and self.publisher is not None
         try:
             self.journal.append(parts)
@@ -224,6 +227,13 @@ class Daemon:
         self.publisher.send(parts)
 
     def _write(self) -> None:
+        try:
+            self._stream()
+        finally:
+            assert self.journal is not None
+            self.journal.close()
+
+    def _stream(self) -> None:
         pub = self.publisher
         assert pub is not None
         next_status = time.monotonic()
@@ -255,8 +265,6 @@ class Daemon:
                 pub.status(self.status())
                 next_status = time.monotonic() + self.settings.status_period_s
         self._emit_events()
-        assert self.journal is not None
-        self.journal.close()
 
     def _emit_events(self) -> None:
         """Events go out in sequence with the frames: each names the last frame published

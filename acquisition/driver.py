@@ -504,27 +504,37 @@ class Tracker:
                 out[name] = b.rotation @ np.asarray(local, dtype=float) + b.translation_mm
         return out
 
+    _NO_POSE = (float("nan"),) * 4
+
     def _body(self, t: ToolData) -> BodyState:
-        slot = self.slots.get(t.handle, ToolSlot(t.handle, f"tool{t.handle:02X}"))
+        slot = self.slots.get(t.handle) or ToolSlot(t.handle, f"tool{t.handle:02X}")
         n = slot.n_markers
-        seen = [i for i, v in enumerate(t.marker_info or ()) if v != 0]
         positions = t.markers_mm or ()
-        if n is None:
-            n = max(len(positions), (max(seen) + 1) if seen else 0)
-        markers = np.full((n, 3), np.nan)
-        slots = seen if t.marker_info is not None else list(range(len(positions)))
-        for k, pos in zip(slots, positions):
-            if k < n:
-                markers[k] = pos
+        info = t.marker_info
+        if info is None:                         # positions in marker order
+            if n is None or n == len(positions):
+                markers = np.array(positions, dtype=float).reshape(-1, 3)
+            else:
+                markers = np.full((n, 3), np.nan)
+                k = min(n, len(positions))
+                if k:
+                    markers[:k] = positions[:k]
+        else:                                    # positions of the markers marked seen
+            seen = [i for i, v in enumerate(info) if v != 0]
+            if n is None:
+                n = max(len(positions), (seen[-1] + 1) if seen else 0)
+            markers = np.full((n, 3), np.nan)
+            for k, pos in zip(seen, positions):
+                if k < n:
+                    markers[k] = pos
         if t.status == VALID:
             status, q = VISIBLE, np.array(t.quaternion, dtype=float)
             tr, err = np.array(t.translation_mm, dtype=float), float(t.rms_error_mm)
         else:
             status = BODY_DISABLED if t.status == DISABLED else BODY_MISSING
-            q, tr, err = np.full(4, np.nan), np.full(3, np.nan), float("nan")
-        oov = bool((t.port_status or 0) & 0x40)
-        return BodyState(slot.name, t.handle, status, q, tr, err, t.port_status or 0, markers,
-                         oov)
+            q, tr, err = np.array(self._NO_POSE), np.array(self._NO_POSE[:3]), float("nan")
+        ps = t.port_status or 0
+        return BodyState(slot.name, t.handle, status, q, tr, err, ps, markers, bool(ps & 0x40))
 
 
 def _frame_number(reply: TrackingReply) -> int | None:

@@ -13,8 +13,10 @@ it is the torn tail of a crash.
 
 from __future__ import annotations
 
+import collections
 import os
 import struct
+import threading
 import time
 import zlib
 from collections.abc import Iterator
@@ -51,10 +53,16 @@ def unpack_message(payload: bytes) -> list[bytes]:
 
 
 class JournalWriter:
-    """Appends bus messages to a journal file, in fsynced chunks."""
+    """Appends bus messages to a journal file, in fsynced chunks.
+
+    With ``background`` the chunks are written and fsynced by a thread of the writer's own, so
+    an append never waits for the disk (a live stream's latency stays off the fsync); ``records``
+    counts the records on disk either way, and :meth:`flush` returns once everything appended is.
+    A failed write (e.g. ENOSPC) keeps what it did not write, in order, for the next attempt, and
+    raises ``OSError`` from the call that hands over the next chunk (or from :meth:`flush`)."""
 
     def __init__(self, path: str | Path, *, chunk_records: int = 200, chunk_s: float = 0.25,
-                 clock=time.monotonic) -> None:
+                 clock=time.monotonic, background: bool = False) -> None:
         self.path = Path(path)
         new = not self.path.exists() or self.path.stat().st_size == 0
         self._fh = open(self.path, "ab", buffering=0)
@@ -67,6 +75,18 @@ class JournalWriter:
         self._pending: list[bytes] = []
         self._since = clock()
         self.records = 0
+        # what is handed over and not yet on disk, oldest first: (bytes, records it completes)
+        self._chunks: collections.deque[tuple[bytes, int]] = collections.deque()
+        self._cond = threading.Condition()
+        self._busy = False                     # the flusher is writing a chunk
+        self._error: OSError | None = None     # the last failed write, for the caller
+        self._closing = False
+        self._thread: threading.Thread | None = None
+        if background:
+            # a daemon thread: a writer that is never closed must not keep its process alive
+            self._thread = threading.Thread(target=self._flush_chunks, name="journal-flusher",
+                                            daemon=True)
+            self._thread.start()
 
     def append(self, parts: list[bytes]) -> None:
         """Queue one message; writes and fsyncs a chunk when it is full or old enough.
@@ -74,22 +94,98 @@ class JournalWriter:
         payload = pack_message(parts)
         self._pending.append(_REC.pack(len(payload), zlib.crc32(payload)) + payload)
         if len(self._pending) >= self.chunk_records or self.clock() - self._since >= self.chunk_s:
-            self.flush()
+            if self._thread is None:
+                self.flush()
+            else:
+                self._hand_over()
+
+    def _hand_over(self) -> None:
+        """Give the pending records to the flusher; raise what its last failed write raised."""
+        with self._cond:
+            if self._pending:
+                self._chunks.append((b"".join(self._pending), len(self._pending)))
+                self._pending = []
+            error, self._error = self._error, None
+            self._cond.notify_all()
+        self._since = self.clock()
+        if error is not None:
+            raise error
 
     def flush(self) -> None:
-        if not self._pending:
-            self._since = self.clock()
+        """Everything appended so far to disk, fsynced, before returning."""
+        if self._thread is not None:
+            self._hand_over()
+            with self._cond:
+                while (self._chunks or self._busy) and self._error is None:
+                    self._cond.wait()
+                error, self._error = self._error, None
+            if error is not None:
+                raise error
             return
-        data = b"".join(self._pending)
-        self._fh.write(data)
-        os.fsync(self._fh.fileno())
-        self.records += len(self._pending)
-        self._pending.clear()
+        if self._pending:
+            self._chunks.append((b"".join(self._pending), len(self._pending)))
+            self._pending = []
         self._since = self.clock()
+        while self._chunks:
+            self._write_first()
+
+    def _write_first(self) -> None:
+        """Write and fsync the oldest chunk; on failure keep the part not written, in front."""
+        data, records = self._chunks.popleft()
+        view, done = memoryview(data), 0
+        try:
+            while done < len(data):
+                done += self._fh.write(view[done:])
+            os.fsync(self._fh.fileno())
+        except OSError:
+            self._chunks.appendleft((data[done:], records))
+            raise
+        self.records += records
+
+    def _flush_chunks(self) -> None:
+        """The flusher thread: writes chunks as they come; after a failed write it waits for
+        the next hand-over (or close) before trying again."""
+        with self._cond:
+            while True:
+                while not self._chunks and not self._closing:
+                    self._cond.wait()
+                if not self._chunks:
+                    return
+                self._busy = True
+                self._cond.release()
+                failed: OSError | None = None
+                try:
+                    self._write_first()
+                except OSError as exc:
+                    failed = exc
+                finally:
+                    self._cond.acquire()
+                    self._busy = False
+                if failed is not None:
+                    self._error = failed
+                    self._cond.notify_all()
+                    if self._closing:
+                        return                     # close() raises it
+                    self._cond.wait()              # the next hand-over tries again
+                else:
+                    self._cond.notify_all()
 
     def close(self) -> None:
+        """Flush what is held, end the flusher, close the file (raises a last failed write)."""
         try:
-            self.flush()
+            if self._thread is not None:
+                with self._cond:
+                    if self._pending:
+                        self._chunks.append((b"".join(self._pending), len(self._pending)))
+                        self._pending = []
+                    self._closing = True
+                    self._cond.notify_all()
+                self._thread.join()
+                error, self._error = self._error, None
+                if error is not None:
+                    raise error
+            else:
+                self.flush()
         finally:
             self._fh.close()
 

@@ -33,6 +33,71 @@ def test_round_trip(tmp_path):
     assert len(list(read_journal(tmp_path / "j.journal"))) == 51
 
 
+
+class FlakyFile:
+    """A journal file that fills up once: a write of more than ``fail_after`` bytes is cut
+    short there (as write(2) does at a full disk), the next write fails with ENOSPC, and then
+    the disk has room again."""
+
+    def __init__(self, fh, fail_after: int) -> None:
+        self.fh, self.fail_after, self.state = fh, fail_after, "room"
+
+    def write(self, data) -> int:
+        if self.state == "room" and len(data) > self.fail_after:
+            self.state = "full"
+            return self.fh.write(bytes(data[:self.fail_after]))
+        if self.state == "full":
+            self.state = "cleared"
+            raise OSError(28, "No space left on device")
+        return self.fh.write(data)
+
+    def fileno(self) -> int:
+        return self.fh.fileno()
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_a_failed_write_loses_nothing_and_damages_nothing(tmp_path, background):
+    rng = np.random.default_rng(5)
+    frames = [sample_frame(rng, n) for n in range(40)]
+    w = JournalWriter(tmp_path / "j.journal", chunk_records=10, chunk_s=1e9,
+                      background=background)
+    w._fh = FlakyFile(w._fh, fail_after=700)       # part of the first chunk, then ENOSPC
+    errors = 0
+    for i, f in enumerate(frames):
+        try:
+            w.append(encode_frame(f, i + 1))
+        except OSError:
+            errors += 1
+    for _ in range(2):        # in the background the failure may come after the last append
+        try:
+            w.flush()
+            break
+        except OSError:
+            errors += 1
+    assert errors == 1 and w.records == 40          # said once; then the disk had room again
+    w.close()
+    tail = JournalTail()
+    got = [decode_frame(parts) for parts in read_journal(tmp_path / "j.journal", tail)]
+    assert [s for s, _ in got] == list(range(1, 41)) and not tail.damaged and not tail.bytes_left
+    for f, (_, g) in zip(frames, got):
+        same_frame(f, g)
+
+
+def test_background_flush_returns_once_everything_is_on_disk(tmp_path):
+    rng = np.random.default_rng(6)
+    path = tmp_path / "j.journal"
+    w = JournalWriter(path, chunk_records=3, chunk_s=1e9, background=True)
+    for i in range(11):
+        w.append(encode_frame(sample_frame(rng, i), i + 1))
+    w.flush()
+    assert w.records == 11 and len(list(read_journal(path))) == 11   # read while still open
+    w.close()
+    assert not w._thread.is_alive()
+
+
 @pytest.mark.parametrize("cut", [1, 5, 9, 30])
 def test_torn_tail(tmp_path, cut):
     rng = np.random.default_rng(1)
