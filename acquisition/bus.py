@@ -380,8 +380,9 @@ class Subscriber:
 
     def __init__(self, endpoint: str, topics: tuple[bytes, ...] = (TOPIC_FRAME,), *,
                  context: zmq.Context | None = None, curve: Curve | None = None,
-                 insecure: bool = False, hwm: int = 1000) -> None:
+                 insecure: bool = False, hwm: int = 1000, decode_frames: bool = True) -> None:
         self._own = context is None
+        self.decode_frames = decode_frames   # False: frames stay as their parts (msg.parts)
         self.context = context or zmq.Context()
         self.sock = self.context.socket(zmq.SUB)
         self.sock.rcvhwm = hwm
@@ -410,7 +411,8 @@ class Subscriber:
             lost = seq - prev - 1
             self.lost += lost
         self.last[topic] = seq
-        frame = decode_frame(parts, header)[1] if topic == TOPIC_FRAME else None
+        frame = decode_frame(parts, header)[1] if topic == TOPIC_FRAME and self.decode_frames \
+            else None
         return Received(topic, seq, header, frame, lost, parts)
 
     def receive_until(self, condition, timeout_s: float) -> Received | None:

@@ -16,7 +16,11 @@ A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
   ``received`` and ``lost``: a subscriber's own count of the bus messages it received and of
   those it never saw (sequence gaps). A PUB socket drops silently for a subscriber that falls
   behind; these reports are how ``status`` can say who lost what (``dropped.subscribers``). A
-  :class:`Reporter` sends them without ever waiting for the daemon.
+  :class:`Reporter` sends them without ever waiting for the daemon;
+- ``events`` with ``after`` (an event sequence number): the events published after it, as they
+  were published (at most 1,000 a reply; ``last`` is the newest event's number, ``first_kept``
+  the oldest the daemon still holds). ``status`` carries ``event_seq``, so a subscriber that
+  lost an event (a trial's start, say) learns it within a second and asks for it here.
 
 Subject ids and trial names are checked against the workbook rules (docs/workbooks.md, "Names";
 one copy in :mod:`mocaplab.common`) before they can reach a path or a cell.
@@ -33,7 +37,7 @@ from dataclasses import dataclass, field
 
 from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, is_subject_id, is_trial_name
 
-COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report")
+COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events")
 CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
 MAX_REQUEST = 64 * 1024
 
@@ -124,6 +128,13 @@ def check_frame_number(value: object, key: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**32:
         raise RequestError(f"{key} {value!r} is not a frame number (a whole number from 0 to "
                            f"2**32 - 1)")
+    return value
+
+
+def check_sequence_number(value: object, key: str) -> int:
+    """A bus sequence number (a whole number from 0)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**63:
+        raise RequestError(f"{key} {value!r} is not a sequence number (a whole number from 0)")
     return value
 
 

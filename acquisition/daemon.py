@@ -44,6 +44,7 @@ from .control import (
     TrialState,
     check_frame_number,
     check_report,
+    check_sequence_number,
     check_subject,
     check_trial,
     error_reply,
@@ -76,6 +77,9 @@ class DaemonSettings:
 
 class Daemon:
     """Run with :meth:`start`; :meth:`stop` (or a ``shutdown`` request) ends it cleanly."""
+
+    EVENT_LOG = 100_000     # events kept for ``events`` requests (a session has hundreds)
+    EVENTS_PER_REPLY = 1_000
 
     def __init__(self, tracker: Tracker, settings: DaemonSettings | None = None) -> None:
         self.tracker = tracker
@@ -111,6 +115,9 @@ class Daemon:
         self.landmarks: dict[str, dict[str, tuple[str, tuple[float, ...]]]] = {}  # per subject
         self.landmark_subject: str | None = None   # whose landmarks the frames carry
         self.reports: dict[tuple[str, str], tuple[int, int]] = {}  # (class, id) -> received, lost
+        # every event published, as published: a subscriber that lost one asks for it again
+        # (``events``), so a trial boundary never rests on one PUB message alone
+        self.event_log: collections.deque = collections.deque(maxlen=self.EVENT_LOG)
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -278,8 +285,9 @@ class Daemon:
     def _emit_event(self, payload: dict, emitted: dict | None) -> None:
         pub = self.publisher
         assert pub is not None
+        assert self.journal is not None
         event = {**payload, "frame_seq": pub.seq[TOPIC_FRAME], "after_frame": self.last_frame,
-                 "journal": str(self.journal_path)}
+                 "journal": str(self.journal_path), "journal_offset": self.journal.size}
         if event["event"] == "trial_start":
             self._trial_open, self._trial_first = True, None
         elif event["event"] == "trial_stop":
@@ -288,7 +296,9 @@ class Daemon:
             event["last_frame"] = self.last_frame if held else None
             self._trial_open, self._trial_first = False, None
         # flushed: a trial's frames are on disk before anyone hears of its end
-        self._emit(encode_json(TOPIC_EVENT, pub.next_seq(TOPIC_EVENT), event), flush=True)
+        seq = pub.next_seq(TOPIC_EVENT)
+        self._emit(encode_json(TOPIC_EVENT, seq, event), flush=True)
+        self.event_log.append({"v": 1, "seq": seq, **event})
         if emitted is not None:
             emitted.update(event)
             emitted["done"].set()
@@ -331,6 +341,7 @@ class Daemon:
                         "publisher": self.publisher.dropped if self.publisher else 0,
                         "subscribers": self._dropped_by_class()},
             "journal": str(self.journal_path), "refusing": self.trials.refusing,
+            "event_seq": self.publisher.seq[TOPIC_EVENT] if self.publisher else 0,
             "trial": None if trial is None else {"subject": trial.subject, "trial": trial.name},
         }
 
@@ -420,6 +431,13 @@ class Daemon:
             return reply(stopping=True)
         if cmd == "digitize":
             return self._digitize(req)
+        if cmd == "events":
+            after = check_sequence_number(req.get("after", 0), "after")
+            log_ = list(self.event_log)
+            kept_from = log_[0]["seq"] if log_ else None
+            found = [e for e in log_ if e["seq"] > after][:self.EVENTS_PER_REPLY]
+            return reply(events=found, first_kept=kept_from,
+                         last=self.publisher.seq[TOPIC_EVENT] if self.publisher else 0)
         if cmd == "report":
             klass, ident, received, lost = check_report(req)
             if (klass, ident) not in self.reports and len(self.reports) >= self.MAX_REPORTERS:

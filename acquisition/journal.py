@@ -69,6 +69,8 @@ class JournalWriter:
         if new:
             self._fh.write(MAGIC)
             os.fsync(self._fh.fileno())
+        self.size = self.path.stat().st_size   # where the next record begins (appended, not
+        # necessarily on disk yet): events name it, so a reader can start there
         self.chunk_records = chunk_records
         self.chunk_s = chunk_s
         self.clock = clock
@@ -93,6 +95,7 @@ class JournalWriter:
         Raises ``OSError`` (e.g. ENOSPC) from the write; what was queued stays queued."""
         payload = pack_message(parts)
         self._pending.append(_REC.pack(len(payload), zlib.crc32(payload)) + payload)
+        self.size += 8 + len(payload)
         if len(self._pending) >= self.chunk_records or self.clock() - self._since >= self.chunk_s:
             if self._thread is None:
                 self.flush()
@@ -240,14 +243,20 @@ def _plausible(data: bytes, pos: int) -> bool:
     return any(data.startswith(t, pos + 13) for t in _TOPICS if first == len(t))
 
 
-def read_journal(path: str | Path, tail: JournalTail | None = None) -> Iterator[list[bytes]]:
-    """The messages of a journal, in order. Damaged records are passed over: the reader goes on
-    from the next whole record whose CRC is right; ``tail`` (if given) receives every range it
-    skipped and the torn tail."""
-    data = Path(path).read_bytes()
-    if not data.startswith(MAGIC):
-        raise ValueError(f"{path}: not a mocaplab journal (no {MAGIC.strip().decode()} header)")
-    pos = len(MAGIC)
+def read_journal(path: str | Path, tail: JournalTail | None = None, *, start: int = 0
+                 ) -> Iterator[list[bytes]]:
+    """The messages of a journal, in order, from byte ``start`` (a record's offset, as events
+    name it; 0 for the whole journal). Damaged records are passed over: the reader goes on from
+    the next whole record whose CRC is right; ``tail`` (if given) receives every range it
+    skipped and the torn tail (byte offsets in the file)."""
+    with open(path, "rb") as fh:
+        if fh.read(len(MAGIC)) != MAGIC:
+            raise ValueError(f"{path}: not a mocaplab journal (no {MAGIC.strip().decode()} "
+                             f"header)")
+        start = max(start, len(MAGIC))
+        fh.seek(start)
+        data = fh.read()
+    pos = 0
     while pos < len(data):
         parts, size, reason = _record_at(data, pos)
         if parts is None:
@@ -255,10 +264,11 @@ def read_journal(path: str | Path, tail: JournalTail | None = None) -> Iterator[
                            if _plausible(data, q) and _record_at(data, q)[0] is not None), None)
             if resume is None:                   # nothing whole after it: the torn tail
                 if tail is not None:
-                    tail.bytes_left, tail.reason = len(data) - pos, f"byte {pos}: {reason}"
+                    tail.bytes_left = len(data) - pos
+                    tail.reason = f"byte {start + pos}: {reason}"
                 return
             if tail is not None:
-                tail.skipped.append((pos, resume, reason))
+                tail.skipped.append((start + pos, start + resume, reason))
             pos = resume
             continue
         yield parts

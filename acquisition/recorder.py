@@ -1,15 +1,30 @@
 """The recorder: trials from the bus into subject workbooks, every frame the tracker delivered.
 
-It collects the frames published between a trial's start and stop events (the events name the last
-frame sequence number before each, and the daemon's journal). Frames the bus lost are taken from
-the journal, so the sheet holds every frame the daemon received. The trial's sheet is then written
-into ``<subject>.xlsx`` atomically (a crash mid-write never damages trials already saved), and the
-subject's kinematics are computed with the batch stage's own code.
+Receiving and saving are apart. The receiving loop (:meth:`Recorder.run`) only turns each frame
+message of an open trial into one row of that trial's arrays (float64 chunks, nothing per frame
+but the numbers); a trial that ends goes to the saver thread, so frames keep arriving while an
+earlier trial is written, and the subscription never overflows behind a save.
+
+A trial holds the frames published between its start and stop events (the events name the last
+frame sequence number before each, the daemon's journal and the offset in it where they stand).
+Frames the bus lost are read from the journal from that offset, so the sheet holds every frame
+the daemon received. Boundaries never rest on one PUB message: events carry their own sequence
+numbers and ``status`` (once a second) the last one, so a lost ``trial_start`` or ``trial_stop``
+is noticed at the next event or status and asked of the daemon (``events``), or read from the
+journal when there is no control socket. A trial whose daemon goes silent (no status for
+:data:`DAEMON_SILENT_S`), restarts (a new journal) or whose recorder stops is saved with what it
+has, and the reason goes into the workbook's ``meta`` (``stop_reason_<trial>``) and the log.
+
+Saving adds the trial to ``<subject>.xlsx`` and its kinematics to ``<subject>_kinematics.xlsx``
+without rewriting earlier trials (:mod:`processing.append`), so a save costs the same at trial 30
+as at trial 1. A workbook that cannot take the trial (unreadable, a name it already holds, the
+size limit) is never touched: the trial goes alone into ``recovered/``.
 """
 
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,14 +34,112 @@ import numpy as np
 
 from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
-from mocaplab.processing.workbook import SubjectRecord, Trial, check_subject_id, read_subject_workbook
+from mocaplab.processing.workbook import Trial, check_subject_id
 
-from .bus import TOPIC_EVENT, TOPIC_FRAME, Received, Subscriber, decode_frame, header_of
-from .frame import Frame, lab_markers
+from .bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Received, Subscriber, header_of
+from .errors import BusError
 from .journal import JournalTail, read_journal
 
 log = logging.getLogger(__name__)
-RECOVERED = "recovered"   # trials whose subject workbook could not be read go here, alone
+RECOVERED = "recovered"   # trials whose subject workbook could not take them go here, alone
+DAEMON_SILENT_S = 5.0     # the daemon sends a status every second; this long without one, it is gone
+RECEIVE_HWM = 200_000     # bus messages the subscription holds (500 s of frames at 400 Hz)
+
+
+class FrameRows:
+    """Frame messages to rows of the lab's markers (``config.marker_names``, x y z each), NaN
+    where not seen: each body's markers by the lab's body of that name, virtual markers by name.
+    The mapping is worked out once per layout of bodies in the messages."""
+
+    def __init__(self, config: LabConfig) -> None:
+        self.config = config
+        self.col = {m: i for i, m in enumerate(config.marker_names)}
+        self.width = 3 * len(self.col)
+        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
+
+    def _plan(self, header: dict) -> tuple[np.ndarray, np.ndarray, int]:
+        key = (tuple((str(s["name"]), int(s["n_markers"])) for s in header["bodies"]),
+               tuple(str(v) for v in header["virtual"]))
+        plan = self._plans.get(key)
+        if plan is None:
+            src: list[int] = []
+            dst: list[int] = []
+            at = 0
+            for name, n in key[0]:
+                try:
+                    markers = self.config.body(name).markers[:n]
+                except KeyError:
+                    markers = ()
+                for i, m in enumerate(markers):
+                    src += [3 * (at + i) + a for a in range(3)]
+                    dst += [3 * self.col[m] + a for a in range(3)]
+                at += n
+            for i, v in enumerate(key[1]):
+                if v in self.col:
+                    src += [3 * (at + i) + a for a in range(3)]
+                    dst += [3 * self.col[v] + a for a in range(3)]
+            if len(self._plans) > 64:
+                self._plans.clear()
+            plan = self._plans[key] = (np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp),
+                                       3 * (at + len(key[1])))
+        return plan
+
+    def row(self, header: dict, parts: list[bytes]) -> np.ndarray:
+        """The row of one ``frame.`` message (raises :class:`BusError` if it is malformed)."""
+        try:
+            src, dst, size = self._plan(header)
+            flat = np.frombuffer(parts[3] + parts[4], dtype="<f8")
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise BusError(f"frame message {header.get('seq')!r} is malformed "
+                           f"({type(exc).__name__}: {exc})") from None
+        if len(flat) != size:
+            raise BusError(f"frame message {header.get('seq')!r}: {len(flat)} marker values, "
+                           f"its header says {size}")
+        out = np.full(self.width, np.nan)
+        out[dst] = flat[src]
+        return out
+
+
+class TrialBuffer:
+    """A trial's frames as arrays, grown in chunks: ``(seq, frame, t_host_ns)`` int64 and
+    ``(t_device_s, markers...)`` float64 per row. Memory is the trial's size in numbers."""
+
+    CHUNK = 4096
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self._ints: list[np.ndarray] = []
+        self._floats: list[np.ndarray] = []
+        self._fill = self.CHUNK
+        self.last_seq = 0
+
+    def __len__(self) -> int:
+        return (len(self._ints) - 1) * self.CHUNK + self._fill if self._ints else 0
+
+    def append(self, seq: int, frame: int, t_host_ns: int, t_device_s: float,
+               row: np.ndarray) -> None:
+        if self._fill == self.CHUNK:
+            self._ints.append(np.empty((self.CHUNK, 3), dtype=np.int64))
+            self._floats.append(np.empty((self.CHUNK, 1 + self.width)))
+            self._fill = 0
+        k = self._fill
+        self._ints[-1][k] = (seq, frame, t_host_ns)
+        self._floats[-1][k, 0] = t_device_s
+        self._floats[-1][k, 1:] = row
+        self._fill += 1
+        self.last_seq = max(self.last_seq, seq)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every row, in sequence order, each sequence number once."""
+        if not self._ints:
+            return np.empty((0, 3), dtype=np.int64), np.empty((0, 1 + self.width))
+        ints = np.concatenate(self._ints)[:len(self)]
+        floats = np.concatenate(self._floats)[:len(self)]
+        _, first = np.unique(ints[:, 0], return_index=True)   # sorted by seq
+        return ints[first], floats[first]
+
+    def seqs(self) -> np.ndarray:
+        return self.arrays()[0][:, 0]
 
 
 @dataclass
@@ -36,31 +149,29 @@ class OpenTrial:
     after_seq: int                    # frames with a larger seq belong to the trial
     journal: str | None
     t_wall_ns: int
-    frames: dict[int, Frame] = field(default_factory=dict)
+    width: int
+    journal_offset: int = 0           # where its start event stands in the journal
+    buffer: TrialBuffer = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.buffer = TrialBuffer(self.width)
 
 
-def trial_from_frames(name: str, frames: list[Frame], config: LabConfig) -> Trial:
-    """A workbook trial: the lab's body and virtual markers, NaN where not seen.
-
-    ``frame`` holds the device's frame numbers; ``time_s`` runs from the first frame on the device
-    clock, bridged by the host clock where the device clock restarted (a reboot mid-trial).
-    """
-    markers = lab_markers(frames, config)
-    times = []
-    offset = -frames[0].t_device_s
-    for k, f in enumerate(frames):
-        t = f.t_device_s + offset
-        if times and t <= times[-1]:
-            offset = times[-1] + (f.t_host_ns - frames[k - 1].t_host_ns) / 1e9 - f.t_device_s
-            t = f.t_device_s + offset
-        times.append(t)
-    return Trial(name, np.array([f.frame_number for f in frames], dtype=np.int64),
-                 np.array(times), config.marker_names, markers)
+def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:
+    """Seconds from the first frame on the device clock, bridged by the host clock where the
+    device clock restarted (a reboot mid-trial: the device time does not increase)."""
+    t = np.asarray(t_device_s, dtype=float) - (t_device_s[0] if len(t_device_s) else 0.0)
+    breaks = np.flatnonzero(np.diff(t) <= 0) + 1
+    for k in breaks:        # each restart: carry on from the frame before, by the host clock
+        shift = t[k - 1] + (t_host_ns[k] - t_host_ns[k - 1]) / 1e9 - t[k]
+        t[k:] += shift
+    return t
 
 
 class Recorder:
     """Pass ``control`` (the daemon's control endpoint) to rebuild, at start, a trial that was
-    already recording: from the journal, up to the frames the bus then brings."""
+    already recording (from the journal, up to the frames the bus then brings) and to ask the
+    daemon for events the bus lost."""
 
     def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
                  kinematics: bool = True, version: str = "", context=None,
@@ -73,12 +184,23 @@ class Recorder:
         self.kinematics = kinematics
         self.version = version
         self.curve = curve              # this client's CURVE keys, for a keyed daemon
-        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=context, curve=curve)
+        self.rows = FrameRows(config)
+        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
+                                     context=context, curve=curve, hwm=RECEIVE_HWM,
+                                     decode_frames=False)
+        self.control = control
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
         self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
         self.on_landmark = on_landmark  # called (subject, landmark, path) once a landmark is saved
         self.from_journal = 0
+        self.bad_frames = 0
+        self.event_seq: int | None = None   # the last event handled
+        self.event_offset = 0               # its place in the journal
+        self.daemon_journal: str | None = None
+        self.status_at: float | None = None
+        self._jobs: queue.Queue | None = None   # the saver's, while run() runs
+        self._saver: threading.Thread | None = None
         self.reporter = None
         if control:
             from .control import Reporter
@@ -86,143 +208,292 @@ class Recorder:
             self.resume(control)
             self.reporter = Reporter(self.subscriber.context, control, "recorder", curve=curve)
 
-    def resume(self, control: str, timeout_s: float = 5.0) -> bool:
-        """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
-        (its start event and every frame after it). Returns whether a trial was resumed."""
+    # --- what the daemon says ---------------------------------------------------------------
+
+    def _request(self, payload: dict, timeout_s: float = 5.0) -> dict | None:
         from .control import request
         from .errors import TransportTimeout
 
+        if not self.control:
+            return None
         try:
-            status = request(self.subscriber.context, control, {"cmd": "status"},
+            answer = request(self.subscriber.context, self.control, payload,
                              timeout_s=timeout_s, curve=self.curve)
         except TransportTimeout as exc:
-            log.error("%s; nothing to resume", exc)
+            log.error("%s", exc)
+            return None
+        return answer if answer.get("ok") else None
+
+    def resume(self, control: str, timeout_s: float = 5.0) -> bool:
+        """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
+        (its start event and every frame after it). Returns whether a trial was resumed."""
+        self.control = control
+        status = self._request({"cmd": "status"}, timeout_s)
+        if status is None:
+            log.error("no status from the daemon at %s; nothing to resume", control)
             return False
+        self.event_seq = status.get("event_seq") if isinstance(status.get("event_seq"), int) \
+            else None
+        self.daemon_journal = status.get("journal")
         current, journal = status.get("trial"), status.get("journal")
         if not current or not journal:
             return False
+        start = None
+        events = self._request({"cmd": "events", "after": 0}, timeout_s)
+        for h in (events or {}).get("events", []):
+            if h.get("event") == "trial_start" and h.get("subject") == current["subject"] and \
+                    h.get("trial") == current["trial"]:
+                start = h
+        offset = int(start.get("journal_offset", 0)) if start else 0
         opened: OpenTrial | None = None
-        for parts in read_journal(journal):
+        for parts in read_journal(journal, start=offset):
             h = header_of(parts)
             if parts[0] == TOPIC_EVENT and h.get("event") == "trial_start" and \
                     h.get("subject") == current["subject"] and h.get("trial") == current["trial"]:
-                opened = OpenTrial(h["subject"], h["trial"], int(h["frame_seq"]), journal,
-                                   int(h.get("t_wall_ns", 0)))
+                opened = self._open(h)
             elif parts[0] == TOPIC_FRAME and opened is not None and h["seq"] > opened.after_seq:
-                seq, frame = decode_frame(parts)
-                opened.frames[seq] = frame
+                self._add_frame(opened, h, parts)
         if opened is None:
             return False
         self.trial = opened
         log.info("resumed %s of %s from the journal: %d frames so far", opened.name,
-                 opened.subject, len(opened.frames))
+                 opened.subject, len(opened.buffer))
         return True
 
+    def _fetch_events(self, after: int, upto: int) -> list[dict]:
+        """The events numbered ``after + 1`` to ``upto``: asked of the daemon, else read from
+        the journal from the last event's place."""
+        found: list[dict] = []
+        if self.control:
+            while after < upto:
+                answer = self._request({"cmd": "events", "after": after})
+                got = [e for e in (answer or {}).get("events", []) if e.get("seq", 0) <= upto]
+                if not got:
+                    break
+                found += got
+                after = got[-1]["seq"]
+            return found
+        if self.daemon_journal:
+            try:
+                for parts in read_journal(self.daemon_journal, start=self.event_offset):
+                    if parts[0] == TOPIC_EVENT:
+                        h = header_of(parts)
+                        if after < h["seq"] <= upto:
+                            found.append(h)
+            except (OSError, ValueError, MocapError) as exc:
+                log.error("cannot read the journal %s: %s", self.daemon_journal, exc)
+        return found
+
+    def _catch_up(self, upto: int) -> None:
+        """Handle the events up to ``upto`` that the bus lost."""
+        if self.event_seq is None or upto <= self.event_seq:
+            return
+        missed = self._fetch_events(self.event_seq, upto)
+        for h in missed:
+            self._event(h)
+        if self.event_seq < upto:
+            log.error("events %d to %d were lost on the bus and cannot be had from the daemon "
+                      "or its journal", self.event_seq + 1, upto)
+            self.event_seq = upto
+        elif missed:
+            log.warning("%d event(s) lost on the bus were taken from the daemon", len(missed))
+
+    # --- receiving --------------------------------------------------------------------------
+
+    def _open(self, h: dict) -> OpenTrial:
+        subject = check_subject_id(h.get("subject"), where="trial_start event")
+        return OpenTrial(subject, str(h.get("trial")), int(h["frame_seq"]), h.get("journal"),
+                         int(h.get("t_wall_ns", time.time_ns())), self.rows.width,
+                         int(h.get("journal_offset", 0)))
+
+    def _add_frame(self, trial: OpenTrial, h: dict, parts: list[bytes]) -> None:
+        try:
+            row = self.rows.row(h, parts)
+            trial.buffer.append(int(h["seq"]), int(h["frame"]), int(h["t_host_ns"]),
+                                float(h["t_device_s"]), row)
+        except (BusError, KeyError, TypeError, ValueError) as exc:
+            self.bad_frames += 1
+            log.error("%s; left out of %s", exc, trial.name)
+
     def handle(self, msg: Received) -> Path | None:
-        """Take one bus message; returns the workbook written when a trial ends."""
+        """Take one bus message; returns the workbook written when a trial ends (when saving is
+        not in the background, i.e. outside :meth:`run`)."""
         if msg.topic == TOPIC_FRAME:
-            if self.trial is not None and msg.seq > self.trial.after_seq and msg.frame:
-                self.trial.frames[msg.seq] = msg.frame
+            if self.trial is not None and msg.seq > self.trial.after_seq:
+                self._add_frame(self.trial, msg.header, msg.parts)
             return None
-        event = msg.header.get("event")
+        if msg.topic == TOPIC_STATUS:
+            self._status(msg.header)
+            return None
+        before = len(self.saved)
+        self._catch_up(msg.seq - 1)
+        path = self._event(msg.header)
+        return path if path is not None or len(self.saved) == before else self.saved[-1]
+
+    def _status(self, h: dict) -> None:
+        self.status_at = time.monotonic()
+        journal = h.get("journal")
+        if isinstance(journal, str) and self.daemon_journal and journal != self.daemon_journal:
+            if self.trial is not None:
+                self._end(self.trial, self.trial.buffer.last_seq,
+                          f"the acquisition daemon restarted (its journal is now {journal}); "
+                          f"the trial ends with the frames it had")
+            self.event_seq = None                    # a new daemon counts afresh
+        if isinstance(journal, str):
+            self.daemon_journal = journal
+        seq = h.get("event_seq")
+        if isinstance(seq, int) and not isinstance(seq, bool):
+            if self.event_seq is None:
+                self.event_seq = seq
+            else:
+                self._catch_up(seq)
+
+    def _event(self, h: dict) -> Path | None:
+        seq = h.get("seq")
+        if isinstance(seq, int):
+            if self.event_seq is not None and seq <= self.event_seq:
+                return None                          # handled already (asked for, then came)
+            self.event_seq = seq
+        if isinstance(h.get("journal_offset"), int):
+            self.event_offset = h["journal_offset"]
+        event = h.get("event")
         if event == "trial_start":
-            subject = check_subject_id(msg.header.get("subject"), where="trial_start event")
-            self.trial = OpenTrial(subject, str(msg.header.get("trial")),
-                                   int(msg.header["frame_seq"]), msg.header.get("journal"),
-                                   int(msg.header.get("t_wall_ns", time.time_ns())))
-            log.info("recording %s of %s", self.trial.name, subject)
-        elif event == "trial_stop" and self.trial is not None:
+            out = None
+            if self.trial is not None:
+                out = self._end(self.trial, int(h["frame_seq"]),
+                                f"its trial_stop never reached the recorder; ended at the start "
+                                f"of {h.get('trial')!r}")
+            self.trial = self._open(h)
+            log.info("recording %s of %s", self.trial.name, self.trial.subject)
+            return out
+        if event == "trial_stop":
+            if self.trial is None or self.trial.name != h.get("trial") or \
+                    self.trial.subject != h.get("subject"):
+                log.warning("trial_stop of %s %s, which this recorder has not open", h.get("subject"),
+                            h.get("trial"))
+                return None
             trial, self.trial = self.trial, None
-            return self.finish(trial, int(msg.header["frame_seq"]))
-        elif event == "landmark":
-            return self.save_landmark(msg.header)
+            return self._end(trial, int(h["frame_seq"]), h.get("reason"))
+        if event == "landmark":
+            return self._job(("landmark", dict(h)))
         return None
+
+    def _end(self, trial: OpenTrial, last_seq: int, reason: str | None) -> Path | None:
+        if self.trial is trial:
+            self.trial = None
+        if reason:
+            log.warning("%s of %s ends: %s", trial.name, trial.subject, reason)
+        return self._job(("trial", trial, last_seq, reason))
+
+    def _job(self, job: tuple) -> Path | None:
+        if self._jobs is not None:
+            self._jobs.put(job)
+            return None
+        return self._do(job)
+
+    def _do(self, job: tuple) -> Path | None:
+        try:
+            if job[0] == "landmark":
+                return self.save_landmark(job[1])
+            return self.finish(*job[1:])
+        except (MocapError, OSError) as exc:              # never lose the recorder itself
+            log.error("%s", exc)
+            return None
+
+    def _saving(self) -> None:
+        assert self._jobs is not None
+        while (job := self._jobs.get()) is not None:
+            self._do(job)
+
+    # --- saving -----------------------------------------------------------------------------
 
     def save_landmark(self, event: dict) -> Path:
         """A digitised landmark into the subject workbook's ``landmarks`` sheet (atomically)."""
-        from mocaplab.processing.xlsx import write_subject_workbook
+        from mocaplab.processing.books import set_landmark
 
         subject = check_subject_id(event.get("subject"), where="landmark event")
         path = self.out_dir / f"{subject}.xlsx"
-        placeholder = OpenTrial(subject, str(event.get("landmark")), 0, None, time.time_ns())
-        record = self._record(path, placeholder)
-        record.landmarks[str(event["landmark"])] = (str(event["body"]),
-                                                     np.asarray(event["xyz_mm"], dtype=float))
-        write_subject_workbook(path, record)
+        set_landmark(path, str(event["landmark"]), str(event["body"]),
+                     np.asarray(event["xyz_mm"], dtype=float), subject={"id": subject},
+                     meta=self._meta(), max_mb=self.config.limits.max_workbook_mb)
         log.info("landmark %s of %s saved in %s", event["landmark"], subject, path)
         if self.on_landmark is not None:
             self.on_landmark(subject, str(event["landmark"]), path)
         return path
 
+    def _meta(self) -> dict:
+        return {"lab": self.config.name, "software": f"mocaplab {self.version}".strip()}
+
     def _fill_from_journal(self, trial: OpenTrial, last_seq: int) -> None:
-        missing = set(range(trial.after_seq + 1, last_seq + 1)) - set(trial.frames)
+        have = set(trial.buffer.seqs().tolist())
+        missing = set(range(trial.after_seq + 1, last_seq + 1)) - have
         if not missing or not trial.journal:
             return
         try:
-            for parts in read_journal(trial.journal):
-                if parts[0] == TOPIC_FRAME and header_of(parts)["seq"] in missing:
-                    seq, frame = decode_frame(parts)
-                    trial.frames[seq] = frame
-                    self.from_journal += 1
+            for parts in read_journal(trial.journal, start=trial.journal_offset):
+                if parts[0] == TOPIC_FRAME:
+                    h = header_of(parts)
+                    if h["seq"] in missing:
+                        self._add_frame(trial, h, parts)
+                        missing.discard(h["seq"])
+                        self.from_journal += 1
+                        if not missing:
+                            break
         except (OSError, ValueError, MocapError) as exc:
             log.error("cannot read the journal %s: %s", trial.journal, exc)
-        still = missing - set(trial.frames)
-        if still:
+        if missing:
             log.error("%s of %s: %d frame(s) neither on the bus nor in the journal", trial.name,
-                      trial.subject, len(still))
+                      trial.subject, len(missing))
 
-    def finish(self, trial: OpenTrial, last_seq: int) -> Path | None:
-        for seq in [s for s in trial.frames if s > last_seq]:
-            del trial.frames[seq]
+    def finish(self, trial: OpenTrial, last_seq: int, reason: str | None = None) -> Path | None:
+        """Save a trial that ended: its frames up to ``last_seq`` (those the bus lost from the
+        journal) into the subject workbook, then its kinematics."""
+        from mocaplab.processing.books import add_trial
+
         self._fill_from_journal(trial, last_seq)
-        if not trial.frames:
+        ints, floats = trial.buffer.arrays()
+        keep = ints[:, 0] <= last_seq
+        ints, floats = ints[keep], floats[keep]
+        if not len(ints):
             log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
             return None
-        frames = [trial.frames[s] for s in sorted(trial.frames)]
-        sheet = trial_from_frames(trial.name, frames, self.config)
+        n = len(ints)
+        sheet = Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
+                      self.config.marker_names, floats[:, 1:].reshape(n, -1, 3))
+        meta = {**self._meta(), f"start_{trial.name}": time.strftime(
+            "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))}
+        if reason:
+            meta[f"stop_reason_{trial.name}"] = reason
+        limit = self.config.limits.max_workbook_mb
         path = self.out_dir / f"{trial.subject}.xlsx"
         try:
-            record = self._record(path, trial)
-            if any(t.name == trial.name for t in record.trials) or \
-                    any(name == trial.name for name, _ in record.trial_errors):
-                raise MocapError(f"{path} already holds a trial {trial.name!r}; a recorded trial "
-                                 f"is never overwritten")
-            if record.trial_errors:
-                raise MocapError(f"{path} has sheets that cannot be read "
-                                 f"({', '.join(name for name, _ in record.trial_errors)}); "
-                                 f"rewriting it would lose them")
+            add_trial(path, sheet, subject={"id": trial.subject}, meta=meta, max_mb=limit)
         except MocapError as exc:
             # Never touch a workbook that cannot take the trial whole; never lose the trial.
-            path = self._recovered_path(trial)
-            log.error("%s; the trial is saved alone in %s", exc, path)
-            record = self._record(path, trial)
-        record.trials.append(sheet)     # never a name it holds: refused above, else apart
-        record.meta[f"start_{trial.name}"] = time.strftime(
-            "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
-        from mocaplab.processing.xlsx import write_subject_workbook
-
-        try:
-            write_subject_workbook(path, record)
+            alone = self._recovered_path(trial)
+            log.error("%s: cannot add trial %r: %s; the trial is saved alone in %s", path,
+                      trial.name, exc, alone)
+            path = alone
+            try:
+                add_trial(path, sheet, subject={"id": trial.subject}, meta=meta, max_mb=limit)
+            except OSError as err:
+                return self._unsaved(trial, path, err)
         except OSError as exc:
-            log.error("cannot write %s of %s to %s: %s; its frames are in the journal %s "
-                      "(mocaplab record --from-journal rebuilds it)", trial.name, trial.subject,
-                      path, exc.strerror or exc, trial.journal)
-            return None
+            return self._unsaved(trial, path, exc)
         self.saved.append(path)
         log.info("saved %s of %s: %d frames (%d from the journal) in %s", trial.name,
-                 trial.subject, len(frames), self.from_journal, path)
-        if self.kinematics:
-            # From the workbook as saved, exactly what `mocaplab batch` reads (the in-memory
-            # arrays' layout alone can change the last bits of the derivatives).
-            try:
-                saved = read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb)
-            except MocapError as exc:
-                log.error("kinematics of %s: cannot read back %s: %s", trial.subject, path, exc)
-            else:
-                self._kinematics(saved)
+                 trial.subject, n, self.from_journal, path)
+        if self.kinematics and path.parent == self.out_dir:
+            self._kinematics(path, trial)
         if self.on_saved is not None:
-            self.on_saved(trial.subject, trial.name, len(frames), path)
+            self.on_saved(trial.subject, trial.name, n, path)
         return path
+
+    def _unsaved(self, trial: OpenTrial, path: Path, exc: OSError) -> None:
+        log.error("cannot write %s of %s to %s: %s; its frames are in the journal %s "
+                  "(mocaplab record --from-journal rebuilds it)", trial.name, trial.subject,
+                  path, exc.strerror or exc, trial.journal)
+        return None
 
     def _recovered_path(self, trial: OpenTrial) -> Path:
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(trial.t_wall_ns / 1e9))
@@ -234,56 +505,92 @@ class Recorder:
         path.parent.mkdir(exist_ok=True)
         return path
 
-    def _record(self, path: Path, trial: OpenTrial) -> SubjectRecord:
-        if path.exists():
-            try:
-                return read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb,
-                                             allow_no_trials=True)
-            except MocapError as exc:
-                raise MocapError(f"{path}: cannot add trial {trial.name!r}: {exc}") from None
-        return SubjectRecord(trial.subject, info={"id": trial.subject},
-                             meta={"schema_version": 1, "lab": self.config.name,
-                                   "software": f"mocaplab {self.version}".strip()})
+    def _kinematics(self, path: Path, trial: OpenTrial) -> None:
+        """The new trial's kinematics into the kinematics workbook: from its sheet as saved,
+        exactly what ``mocaplab batch`` reads, with the subject's landmarks."""
+        from mocaplab.processing.anthropometry import anthropometry
+        from mocaplab.processing.books import add_trial_kinematics
+        from mocaplab.processing.pipeline import Layout, _known_local, process_trial
+        from mocaplab.processing.workbook import (
+            SubjectRecord,
+            landmarks_of,
+            read_sheet_rows,
+            read_trial,
+        )
 
-    def _kinematics(self, record: SubjectRecord) -> None:
-        from mocaplab.processing.pipeline import process_subject
-        from mocaplab.processing.results import write_kinematics_workbook
-
+        limit = self.config.limits.max_workbook_mb
+        out = self.out_dir / f"{trial.subject}_kinematics.xlsx"
         try:
-            result = process_subject(record, self.config, path=str(self.out_dir))
-            if result.trials:
-                write_kinematics_workbook(self.out_dir / f"{record.subject_id}_kinematics.xlsx",
-                                          result, self.config, self.version)
-            for trial, why in result.failures:
-                log.error("kinematics of %s, trial %s: %s", record.subject_id, trial, why)
+            saved = read_trial(path, trial.name, max_mb=limit)
+            rows = read_sheet_rows(path, ["landmarks"], max_mb=limit)
+            record = SubjectRecord(trial.subject)
+            if "landmarks" in rows:
+                record.landmarks = landmarks_of(rows["landmarks"], path=path)
+            layout = Layout.from_config(self.config)
+            warnings = list(saved.notes)
+            known = _known_local(record, self.config, layout, warnings)
+            result, clean = process_trial(saved, self.config, layout, path=str(path),
+                                          known_local=known)
+            anthro, source = None, ""
+            static = self.config.anthropometry.static_trial
+            if trial.name == static or not self._has_anthropometry(out):
+                anthro, source = anthropometry(clean, layout.sides, layout.pelvis_width), \
+                    trial.name
+                lacking = sorted({p for p, _, v, _ in anthro if not np.isfinite(v)})
+                if lacking:
+                    warnings.append(f"trial {trial.name!r} lacks the landmarks for "
+                                    f"{', '.join(lacking)}")
+            add_trial_kinematics(out, result, joints=tuple(j.name for j in self.config.joints),
+                                 config=self.config, version=self.version, warnings=warnings,
+                                 anthropometry=anthro, anthropometry_trial=source, max_mb=limit)
         except MocapError as exc:
-            log.error("kinematics of %s: %s", record.subject_id, exc)
+            log.error("kinematics of %s, trial %s: %s", trial.subject, trial.name, exc)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            log.error("kinematics of %s, trial %s: cannot compute kinematics (%s)",
+                      trial.subject, trial.name, exc)
+        except OSError as exc:
+            log.error("kinematics of %s, trial %s: cannot write %s: %s", trial.subject,
+                      trial.name, out, exc)
+
+    def _has_anthropometry(self, out: Path) -> bool:
+        """Whether the kinematics workbook has its anthropometry, from a trial that is the
+        lab's static trial (then it is final) or any (until the static trial comes)."""
+        from mocaplab.processing.workbook import read_sheet_rows
+
+        if not out.exists():
+            return False
+        try:
+            rows = read_sheet_rows(out, ["anthropometry"],
+                                   max_mb=self.config.limits.max_workbook_mb).get("anthropometry")
+        except MocapError:
+            return False
+        return bool(rows and len(rows) > 1)
+
+    # --- journal and loop -------------------------------------------------------------------
 
     def replay(self, journal: str | Path) -> list[Path]:
         """Rebuild every trial of a daemon's journal (after a lost recorder or a disk that was
         full): each is written as when it was recorded. A trial the journal ends inside (the
         daemon died) is saved with the frames it has."""
-        from .bus import header_of
-
-        written: list[Path] = []
+        before = len(self.saved)
         last_seq = 0
         tail = self.journal_damage = JournalTail()
         reported = 0                 # skipped ranges already reported
         for parts in read_journal(journal, tail):
             header = header_of(parts)
             seq = int(header["seq"])
-            frame = None
             if parts[0] == TOPIC_FRAME:
-                frame = decode_frame(parts)[1]
                 if reported < len(tail.skipped):     # damage since the last frame
                     log.error("%s: damaged, passed over %s: %d frame(s) lost (frames %d to %d "
                               "of the bus sequence)", journal, tail.describe(reported),
                               seq - last_seq - 1, last_seq + 1, seq - 1)
                     reported = len(tail.skipped)
                 last_seq = seq
-            path = self.handle(Received(parts[0], seq, header, frame, 0, parts))
-            if path is not None and path.suffix == ".xlsx" and header.get("event") == "trial_stop":
-                written.append(path)
+            if parts[0] == TOPIC_EVENT:
+                self._event(header)
+            elif parts[0] == TOPIC_FRAME and self.trial is not None and \
+                    seq > self.trial.after_seq:
+                self._add_frame(self.trial, header, parts)
         if reported < len(tail.skipped):
             log.error("%s: damaged, passed over %s after the last frame", journal,
                       tail.describe(reported))
@@ -291,24 +598,52 @@ class Recorder:
             log.warning("%s: the last %d bytes were left (%s): the torn tail of a crash",
                         journal, tail.bytes_left, tail.reason)
         if self.trial is not None:
-            trial, self.trial = self.trial, None
+            trial = self.trial
             log.warning("the journal ends inside %s of %s; saving the %d frames it has",
-                        trial.name, trial.subject, len(trial.frames))
-            path = self.finish(trial, last_seq)
-            if path is not None:
-                written.append(path)
-        return written
+                        trial.name, trial.subject, len(trial.buffer))
+            self._end(trial, last_seq, "the journal ends inside the trial (the daemon stopped "
+                                       "without closing it)")
+        return [p for p in self.saved[before:] if p.suffix == ".xlsx"]
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            msg = self.subscriber.receive(timeout_s=0.1)
-            if msg is not None:
+        """Receive until ``stop``; trials are saved by a thread of their own meanwhile. On the
+        way out, a trial still open is saved with what it has, and every save is finished."""
+        self._jobs = queue.Queue()
+        self._saver = threading.Thread(target=self._saving, name="recorder-saver")
+        self._saver.start()
+        try:
+            while not stop.is_set():
+                msg = None
                 try:
-                    self.handle(msg)
-                except (MocapError, OSError) as exc:      # never lose the recorder itself
-                    log.error("%s", exc)
-            if self.reporter is not None:
-                self.reporter.tick(self.subscriber)
+                    msg = self.subscriber.receive(timeout_s=0.1)
+                except (MocapError, ValueError) as exc:
+                    log.error("a bus message the recorder cannot read: %s", exc)
+                if msg is not None:
+                    try:
+                        self.handle(msg)
+                    except (MocapError, OSError, KeyError, TypeError, ValueError) as exc:
+                        log.error("%s", exc)       # never lose the recorder itself
+                self._check_daemon()
+                if self.reporter is not None:
+                    self.reporter.tick(self.subscriber)
+            if self.trial is not None:
+                self._end(self.trial, self.trial.buffer.last_seq,
+                          "the recorder stopped while the trial was recording")
+        finally:
+            self._jobs.put(None)
+            self._saver.join()
+            self._jobs = None
+
+    def _check_daemon(self) -> None:
+        """A trial whose daemon went silent is saved with what it has."""
+        if self.trial is None or self.status_at is None:
+            return
+        silent = time.monotonic() - self.status_at
+        if silent > DAEMON_SILENT_S:
+            self._end(self.trial, self.trial.buffer.last_seq,
+                      f"no word from the acquisition daemon for {silent:.0f} s (it stopped, or "
+                      f"the link to it was lost); the trial ends with the frames it had")
+            self.status_at = None
 
     def close(self) -> None:
         if self.reporter is not None:

@@ -36,15 +36,15 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mocaplab.processing.batch import discover, read_job, run_batch  # noqa: E402
+from mocaplab.processing.books import write_kinematics_workbook, write_subject_workbook  # noqa: E402
 from mocaplab.processing.config import default_config  # noqa: E402
 from mocaplab.processing.kinematics import angles_from_frames, body_frames, joint_angles_cm, joint_kinematics  # noqa: E402
 from mocaplab.processing.pipeline import Layout, process_subject  # noqa: E402
 from mocaplab.processing.plots import plot_population  # noqa: E402
 from mocaplab.processing.preprocess import preprocess  # noqa: E402
-from mocaplab.processing.results import join_csv, write_csv_part, write_kinematics_workbook, write_population  # noqa: E402
+from mocaplab.processing.results import join_csv, write_csv_part, write_population  # noqa: E402
 from mocaplab.processing.stats import population, subject_stats  # noqa: E402
 from mocaplab.processing.synthetic import make_subject  # noqa: E402
-from mocaplab.processing.xlsx import write_subject_workbook  # noqa: E402
 
 
 def _write(args: tuple) -> None:

@@ -16,8 +16,8 @@ from pathlib import Path
 from openpyxl import load_workbook
 from python_calamine import CalamineWorkbook
 
+from mocaplab.processing.books import write_subject_workbook
 from mocaplab.processing.synthetic import make_subject
-from mocaplab.processing.xlsx import write_subject_workbook
 
 
 def read_calamine(path: Path) -> int:

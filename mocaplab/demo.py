@@ -202,8 +202,8 @@ class Session:
 
 def _write_cohort(folder: Path, count: int, activities: tuple[str, ...], seconds: float,
                   seed: int, config) -> list:
+    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
-    from mocaplab.processing.xlsx import write_subject_workbook
 
     folder.mkdir(parents=True, exist_ok=True)
     records = []

@@ -17,10 +17,11 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .books import write_kinematics_workbook
 from .config import LabConfig
 from .errors import MocapError, WorkbookError
 from .pipeline import process_subject
-from .results import join_csv, write_csv_part, write_kinematics_workbook, write_population
+from .results import join_csv, write_csv_part, write_population
 from .stats import SubjectStats, population, subject_stats
 from .workbook import (
     SEED_NAME_RE,

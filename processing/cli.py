@@ -124,9 +124,9 @@ def _batch(args: argparse.Namespace, config, run_batch) -> int:
 
 
 def _write_sample(args: tuple) -> str:
+    from .books import write_subject_workbook
     from .seedfiles import write_seed_files
     from .synthetic import make_subject
-    from .xlsx import write_subject_workbook
 
     sid, seed, out, kw, fmt = args
     subject = make_subject(sid, seed=seed, **kw)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import COMPONENTS, LabConfig
-from .pipeline import SubjectResult, TrialResult, trial_summary
+from .pipeline import SubjectResult, TrialResult
 from .stats import Population, percent_axis
 from .xlsx import SheetWriter, atomic_path
 
@@ -52,30 +52,6 @@ def trial_matrix(tr: TrialResult) -> np.ndarray:
     n = len(tr.time_s)
     stacked = np.stack([tr.angles, tr.velocity, tr.acceleration], axis=-1)  # (n, J, 3, 3)
     return np.column_stack([tr.time_s, stacked.reshape(n, -1)])
-
-
-def write_kinematics_workbook(path: str | Path, result: SubjectResult, config: LabConfig,
-                              version: str) -> None:
-    """``<subject>_kinematics.xlsx``: one sheet per trial, then summary, anthropometry, quality,
-    fills (every invented or removed run of samples), settings and any warnings."""
-    w = SheetWriter()
-    header = trial_columns(result.joints)
-    for tr in result.trials:
-        w.numeric_sheet(tr.name, header, trial_matrix(tr))
-    w.sheet("summary", ["trial", "joint", "component", "peak_deg", "min_deg", "rom_deg",
-                        "time_of_peak_s"],
-            (row for tr in result.trials for row in trial_summary(tr, result.joints)))
-    w.sheet("anthropometry", ["parameter", "side", "value", "unit", "trial"],
-            (row + (result.anthropometry_trial,) for row in result.anthropometry))
-    w.sheet("quality", ["trial", "marker", "missing", "error_points", "rigid_fit", "spline",
-                        "left_missing"],
-            ((tr.name, *q) for tr in result.trials for q in tr.quality))
-    w.sheet("fills", ["trial", "marker", "method", "first_frame", "last_frame"],
-            ((tr.name, *r) for tr in result.trials for r in tr.runs))
-    w.sheet("settings", ["key", "value"], settings_rows(config, version))
-    if result.warnings:
-        w.sheet("warnings", ["warning"], ((m,) for m in result.warnings))
-    w.save(path)
 
 
 def csv_rows(result: SubjectResult) -> str:

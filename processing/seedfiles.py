@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .books import trial_table
 from .errors import WorkbookError
 from .workbook import SubjectRecord, trial_type
-from .xlsx import atomic_path, trial_table
+from .xlsx import atomic_path
 
 NDI_SENTINEL = -3.697314e28
 

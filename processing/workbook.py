@@ -350,3 +350,38 @@ def sheet_names(path: str | Path, *, max_mb: float = 500.0) -> list[str]:
     before the reader opens it, since opening inflates its shared strings)."""
     check_size(Path(path), max_mb=max_mb)
     return list(_open(Path(path)).sheet_names)
+
+
+def read_sheet_rows(path: str | Path, sheets: list[str], *, max_mb: float = 500.0
+                    ) -> dict[str, list[list[Any]]]:
+    """The rows of the named sheets that the workbook has (the others are not parsed): what
+    adding a trial to a workbook needs to know of it, at a cost that does not grow with the
+    trials it already holds."""
+    path = Path(path)
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    names = set(wb.sheet_names)
+    return {s: _rows(wb, s, path, guard) for s in sheets if s in names}
+
+
+def read_trial(path: str | Path, name: str, *, max_mb: float = 500.0) -> Trial:
+    """One trial sheet of a workbook, read as :func:`read_subject_workbook` reads it."""
+    path = Path(path)
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    if name not in wb.sheet_names:
+        raise WorkbookError(f"no sheet {name!r}", path=str(path))
+    return parse_trial(name, _rows(wb, name, path, guard), path=str(path),
+                       formulas=guard.formulas(name))
+
+
+def key_values(rows: list[list[Any]], *, path: str | Path, sheet: str) -> dict[str, Any]:
+    """A ``key``/``value`` sheet's rows as a dict (raises :class:`WorkbookError`)."""
+    return _key_values(rows, path=Path(path), sheet=sheet)
+
+
+def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[str, np.ndarray]]:
+    """A ``landmarks`` sheet's rows as ``name -> (body, xyz)`` (raises :class:`WorkbookError`)."""
+    return _landmarks(rows, path=Path(path))

@@ -17,8 +17,6 @@ from typing import Any
 import numpy as np
 from openpyxl import Workbook
 
-from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial
-
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r", "\n")
 
 
@@ -93,28 +91,3 @@ class SheetWriter:
     def save(self, path: str | Path) -> None:
         with atomic_path(path, ".xlsx") as tmp:
             self.workbook.save(tmp)
-
-
-def trial_table(trial: Trial) -> tuple[list[str], np.ndarray]:
-    """Header and numbers of a trial sheet (docs/workbooks.md)."""
-    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in AXES]
-    data = np.column_stack([trial.frame.astype(float), trial.time_s,
-                            trial.markers.reshape(len(trial.frame), -1)])
-    return header, data
-
-
-def write_subject_workbook(path: str | Path, record: SubjectRecord) -> None:
-    """Write a subject workbook (schema version 1) atomically."""
-    w = SheetWriter()
-    info = {"id": record.subject_id, **{k: v for k, v in record.info.items() if k != "id"}}
-    w.sheet("subject", ["key", "value"], info.items())
-    meta = {"schema_version": SCHEMA_VERSION,
-            **{k: v for k, v in record.meta.items() if k != "schema_version"}}
-    w.sheet("meta", ["key", "value"], meta.items())
-    if record.landmarks:
-        w.sheet("landmarks", ["landmark", "body", "x_mm", "y_mm", "z_mm"],
-                ([name, body, *xyz.tolist()] for name, (body, xyz) in record.landmarks.items()))
-    for trial in record.trials:
-        header, data = trial_table(trial)
-        w.numeric_sheet(trial.name, header, data)
-    w.save(path)

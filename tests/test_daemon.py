@@ -198,8 +198,8 @@ def test_landmarks_belong_to_their_subject(daemon, tmp_path):
     the subject's workbook; never another subject's."""
     import numpy as np
 
+    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.workbook import SubjectRecord
-    from mocaplab.processing.xlsx import write_subject_workbook
 
     device = daemon.tracker.transport.peer.device
     device.pointer_target = "VRMKnee"

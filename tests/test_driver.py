@@ -466,8 +466,8 @@ def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
 def test_replay_equals_the_workbook(tmp_path, roms):
     """A trial written to a subject workbook, replayed by the simulator and read by the driver,
     comes back with the workbook's marker positions (BX float precision) and its gaps."""
+    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.workbook import read_subject_workbook
-    from mocaplab.processing.xlsx import write_subject_workbook
     from mocaplab.simulators.library import build_scene
 
     cfg = default_config()
@@ -496,7 +496,7 @@ def test_replay_equals_the_workbook(tmp_path, roms):
 def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
     from dataclasses import replace
 
-    from mocaplab.processing.xlsx import write_subject_workbook
+    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.simulators.library import build_scene
 
     s = make_subject("S9", seed=4, duration_s=1.0, activities=("gait",))
@@ -574,7 +574,7 @@ def test_retried_tstart_whose_reply_was_lost(scene, roms):
 def test_cohort_trials_switch_on_request(tmp_path):
     """SET Sim.Trial=<subject>/<trial> replays that trial from its first frame, the frame
     counter running on; a trial the cohort lacks is refused with ERROR36."""
-    from mocaplab.processing.xlsx import write_subject_workbook
+    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.simulators.library import build_library
 
     for sid, seed in (("A1", 3), ("B2", 4)):

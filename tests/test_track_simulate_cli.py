@@ -50,8 +50,8 @@ def test_simulate_usage_errors(tmp_path, capsys):
 
 
 def test_scene_from_workbook_trial(tmp_path):
+    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
-    from mocaplab.processing.xlsx import write_subject_workbook
 
     s = make_subject("W1", seed=3, duration_s=2.0, activities=("squat",))
     write_subject_workbook(tmp_path / "W1.xlsx", s.record)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 
+from mocaplab.processing.books import trial_table, write_subject_workbook
 from mocaplab.processing.config import default_config
 from mocaplab.processing.errors import TrialError, WorkbookError
 from mocaplab.processing.pipeline import process_subject
@@ -19,7 +20,7 @@ from mocaplab.processing.workbook import (
     read_subject_workbook,
     trial_type,
 )
-from mocaplab.processing.xlsx import safe_text, trial_table, write_subject_workbook
+from mocaplab.processing.xlsx import safe_text
 
 from helpers import write_rows_workbook
 

@@ -1,0 +1,222 @@
+"""The subject and kinematics workbooks: written whole (the batch, the sample data) or one trial
+at a time (the recorder), their sheets of numbers made by :mod:`.xlsxpatch`, so a value read back
+is exactly the float64 written, whichever way the workbook was made.
+
+One trial is added at a cost that does not grow with the trials already there (the recorder's
+save):
+
+- The subject workbook gets the trial's sheet and a new ``meta`` sheet; every other sheet is
+  copied as it is, compressed (:mod:`.xlsxpatch`). Only ``meta`` is read.
+- The kinematics workbook gets the trial's sheet, and its small per-trial tables (``summary``,
+  ``quality``, ``fills``, ``warnings``) get the trial's rows; ``anthropometry`` is computed once,
+  from the lab's static trial (or, until there is one, the first trial), as ``mocaplab batch``
+  chooses it. A trial's kinematics do not depend on the other trials, so the sheets are those the
+  batch writes for the same workbook.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import LabConfig
+from .errors import WorkbookError
+from .pipeline import SubjectResult, TrialResult, trial_summary
+from .results import settings_rows, trial_columns, trial_matrix
+from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial, key_values, read_sheet_rows, sheet_names
+from .xlsxpatch import (
+    key_value_rows,
+    numeric_sheet_xml,
+    rows_sheet_xml,
+    set_sheets,
+    text_sheet,
+    write_workbook,
+)
+
+BYTES_PER_CELL = 34           # a number cell as written (<c r="AB1234"><v>-123.45600128173828</v></c>)
+ANTHROPOMETRY_HEADER = ["parameter", "side", "value", "unit", "trial"]
+LANDMARK_HEADER = ["landmark", "body", "x_mm", "y_mm", "z_mm"]
+KINEMATICS_TABLES = {
+    "summary": ["trial", "joint", "component", "peak_deg", "min_deg", "rom_deg", "time_of_peak_s"],
+    "quality": ["trial", "marker", "missing", "error_points", "rigid_fit", "spline",
+                "left_missing"],
+    "fills": ["trial", "marker", "method", "first_frame", "last_frame"],
+}
+
+
+def content_mb(path: Path) -> float:
+    """The workbook's uncompressed size in MB, as the readers' limit counts it."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return sum(i.file_size for i in zf.infolist()) / 1e6
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise WorkbookError(f"not a readable workbook archive ({exc})", path=str(path)) from None
+
+
+def _check_room(path: Path | None, n_rows: int, n_cols: int, max_mb: float, what: str) -> None:
+    """Refuse what would make the workbook larger than the readers' limit will accept."""
+    now = content_mb(path) if path is not None and path.exists() else 0.0
+    adds = n_rows * n_cols * BYTES_PER_CELL / 1e6
+    if now + adds > max_mb:
+        raise WorkbookError(f"{what} ({adds:.0f} MB of sheet) would take the workbook to "
+                            f"{now + adds:.0f} MB, past limits.max_workbook_mb ({max_mb:g} MB) "
+                            f"that every reader applies", path=str(path) if path else None)
+
+
+def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: dict[str, Any],
+              max_mb: float) -> None:
+    """Add ``trial`` to the subject workbook ``path``, with ``meta`` keys added to (or updating)
+    its ``meta`` sheet; a workbook that does not exist is made with the ``subject`` sheet and
+    ``meta``. Refuses (:class:`WorkbookError`) a trial name the workbook holds, a workbook that is
+    not one, and a trial that would take it past ``max_mb``."""
+    path = Path(path)
+    header, data = trial_table(trial)
+    _check_room(path, len(data) + 1, len(header), max_mb, f"trial {trial.name!r}")
+    sheet = numeric_sheet_xml(trial.name, header, data, integer_columns=(0,))
+    if not path.exists():
+        write_workbook(path, [
+            text_sheet("subject", ["key", "value"], key_value_rows(subject)),
+            text_sheet("meta", ["key", "value"], key_value_rows({"schema_version": SCHEMA_VERSION,
+                                                                 **meta})),
+            (trial.name, sheet)])
+        return
+    if trial.name in sheet_names(path, max_mb=max_mb):
+        raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is never "
+                            f"overwritten", path=str(path))
+    rows = read_sheet_rows(path, ["meta"], max_mb=max_mb)
+    if "meta" not in rows:
+        raise WorkbookError("no 'meta' sheet; not a subject workbook", path=str(path))
+    values = key_values(rows["meta"], path=path, sheet="meta")
+    values.update(meta)
+    set_sheets(path, {trial.name: sheet,
+                      "meta": rows_sheet_xml("meta", ["key", "value"], key_value_rows(values))})
+
+
+def _table_rows(rows: list[list[Any]] | None, width: int) -> list[list[Any]]:
+    """A table's data rows as read back (blank cells None), the header left out."""
+    out = []
+    for row in (rows or [])[1:]:
+        row = [None if v == "" else v for v in list(row)[:width]]
+        if any(v is not None for v in row):
+            out.append(row + [None] * (width - len(row)))
+    return out
+
+
+def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str, ...],
+                         config: LabConfig, version: str, warnings: list[str],
+                         anthropometry: list[tuple[str, str, float, str]] | None,
+                         anthropometry_trial: str, max_mb: float) -> None:
+    """Add a trial's kinematics to ``<subject>_kinematics.xlsx`` (made if absent): its sheet,
+    its rows of the per-trial tables and ``warnings``; ``anthropometry`` (when given) replaces
+    that sheet, computed from ``anthropometry_trial``."""
+    path = Path(path)
+    matrix = trial_matrix(tr)
+    header = trial_columns(joints)
+    _check_room(path, len(matrix) + 1, len(header), max_mb, f"kinematics of {tr.name!r}")
+    new_rows = {
+        "summary": [list(r) for r in trial_summary(tr, joints)],
+        "quality": [[tr.name, *q] for q in tr.quality],
+        "fills": [[tr.name, *r] for r in tr.runs],
+    }
+    anthro = None if anthropometry is None else \
+        [[*row, anthropometry_trial] for row in anthropometry]
+    if path.exists():
+        old = read_sheet_rows(path, [*KINEMATICS_TABLES, "warnings"], max_mb=max_mb)
+        if tr.name in sheet_names(path, max_mb=max_mb):
+            raise WorkbookError(f"already holds the kinematics of {tr.name!r}", path=str(path))
+        tables = {name: _table_rows(old.get(name), len(h)) + new_rows[name]
+                  for name, h in KINEMATICS_TABLES.items()}
+        said = [r[0] for r in _table_rows(old.get("warnings"), 1)]
+        sheets: dict[str, Any] = {tr.name: numeric_sheet_xml(tr.name, header, matrix)}
+        # trial sheets first, then the tables, as the batch orders them
+        sheets.update({name: rows_sheet_xml(name, KINEMATICS_TABLES[name], rows)
+                       for name, rows in tables.items()})
+        if anthro is not None:
+            sheets["anthropometry"] = rows_sheet_xml("anthropometry", ANTHROPOMETRY_HEADER, anthro)
+        if warnings:
+            sheets["warnings"] = rows_sheet_xml("warnings", ["warning"],
+                                                [[m] for m in said + warnings])
+        set_sheets(path, sheets, before="summary")
+        return
+    first = SubjectResult(tr.name, {}, joints, trials=[tr], anthropometry=anthropometry or [],
+                          anthropometry_trial=anthropometry_trial, warnings=list(warnings))
+    write_workbook(path, [(tr.name, numeric_sheet_xml(tr.name, header, matrix)),
+                          *(text_sheet(*t) for t in kinematics_tables(first, config, version))])
+
+
+
+def set_landmark(path: str | Path, name: str, body: str, xyz, *, subject: dict[str, Any],
+                 meta: dict[str, Any], max_mb: float) -> None:
+    """Add (or replace) a digitised landmark in the subject workbook's ``landmarks`` sheet; a
+    workbook that does not exist is made with the ``subject`` and ``meta`` sheets."""
+    path = Path(path)
+    row = [name, body, *(float(v) for v in xyz)]
+    if not path.exists():
+        write_workbook(path, [
+            text_sheet("subject", ["key", "value"], key_value_rows(subject)),
+            text_sheet("meta", ["key", "value"], key_value_rows({"schema_version": SCHEMA_VERSION,
+                                                                 **meta})),
+            text_sheet("landmarks", LANDMARK_HEADER, [row])])
+        return
+    old = read_sheet_rows(path, ["meta", "landmarks"], max_mb=max_mb)
+    if "meta" not in old:
+        raise WorkbookError("no 'meta' sheet; not a subject workbook", path=str(path))
+    rows = [r for r in _table_rows(old.get("landmarks"), len(LANDMARK_HEADER)) if r[0] != name]
+    set_sheets(path, {"landmarks": rows_sheet_xml("landmarks", LANDMARK_HEADER, rows + [row])})
+
+
+def trial_table(trial: Trial) -> tuple[list[str], np.ndarray]:
+    """Header and numbers of a trial sheet (docs/workbooks.md)."""
+    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in AXES]
+    data = np.column_stack([trial.frame.astype(float), trial.time_s,
+                            trial.markers.reshape(len(trial.frame), -1)])
+    return header, data
+
+
+def write_subject_workbook(path: str | Path, record: SubjectRecord) -> None:
+    """Write a subject workbook (schema version 1) atomically."""
+    info = {"id": record.subject_id, **{k: v for k, v in record.info.items() if k != "id"}}
+    meta = {"schema_version": SCHEMA_VERSION,
+            **{k: v for k, v in record.meta.items() if k != "schema_version"}}
+    sheets = [text_sheet("subject", ["key", "value"], key_value_rows(info)),
+              text_sheet("meta", ["key", "value"], key_value_rows(meta))]
+    if record.landmarks:
+        sheets.append(text_sheet("landmarks", LANDMARK_HEADER,
+                                 [[name, body, *np.asarray(xyz, dtype=float).tolist()]
+                                  for name, (body, xyz) in record.landmarks.items()]))
+    for trial in record.trials:
+        header, data = trial_table(trial)
+        sheets.append((trial.name, numeric_sheet_xml(trial.name, header, data,
+                                                     integer_columns=(0,))))
+    write_workbook(path, sheets)
+
+
+def kinematics_tables(result: SubjectResult, config: LabConfig, version: str
+                      ) -> list[tuple[str, list[str], list]]:
+    """The kinematics workbook's tables after its trial sheets, in their order."""
+    return [
+        ("summary", KINEMATICS_TABLES["summary"],
+         [row for tr in result.trials for row in trial_summary(tr, result.joints)]),
+        ("anthropometry", ANTHROPOMETRY_HEADER,
+         [row + (result.anthropometry_trial,) for row in result.anthropometry]),
+        ("quality", KINEMATICS_TABLES["quality"],
+         [(tr.name, *q) for tr in result.trials for q in tr.quality]),
+        ("fills", KINEMATICS_TABLES["fills"],
+         [(tr.name, *r) for tr in result.trials for r in tr.runs]),
+        ("settings", ["key", "value"], settings_rows(config, version)),
+        *((("warnings", ["warning"], [(m,) for m in result.warnings]),)
+          if result.warnings else ()),
+    ]
+
+
+def write_kinematics_workbook(path: str | Path, result: SubjectResult, config: LabConfig,
+                              version: str) -> None:
+    """``<subject>_kinematics.xlsx``: one sheet per trial, then summary, anthropometry, quality,
+    fills (every invented or removed run of samples), settings and any warnings."""
+    header = trial_columns(result.joints)
+    write_workbook(path, [*((tr.name, numeric_sheet_xml(tr.name, header, trial_matrix(tr)))
+                            for tr in result.trials),
+                          *(text_sheet(*t) for t in kinematics_tables(result, config, version))])
