@@ -328,7 +328,8 @@ def record_command(argv: list[str] | None = None) -> int:
 
 def _saved(json_events: bool, subject: str, trial: str, frames: int, path) -> None:
     print(f"saved {trial} of {subject}: {frames} frames in {path}", flush=True)
-    announce(json_events, "saved", subject=subject, trial=trial, frames=frames, path=str(path))
+    announce(json_events, "saved", subject=subject, trial=trial, frames=frames, path=str(path),
+             t_wall_ns=time.time_ns())
 
 
 def _landmark(json_events: bool, subject: str, landmark: str, path) -> None:

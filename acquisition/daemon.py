@@ -464,17 +464,19 @@ class Daemon:
         path = self._subject_workbook(subject)
         if path is None:
             return
+        from mocaplab.processing.books import parts_of
         from mocaplab.processing.workbook import sheet_names
 
-        try:
-            sheets = sheet_names(path, max_mb=self.config.limits.max_workbook_mb)  # no cells read
-        except MocapError as exc:
-            log.warning("%s: sheet names not readable (%s); the recorder will keep the trial "
-                        "apart if it cannot add it", path, exc)
-            return
-        if name in sheets:
-            raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded in "
-                               f"{path}; choose another name")
+        for part in parts_of(path):           # S01.xlsx and its continuations
+            try:
+                sheets = sheet_names(part, max_mb=self.config.limits.max_workbook_mb)
+            except MocapError as exc:         # no cells read, only the names
+                log.warning("%s: sheet names not readable (%s); the recorder will keep the "
+                            "trial apart if it cannot add it", part, exc)
+                continue
+            if name in sheets:
+                raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded "
+                                   f"in {part}; choose another name")
 
     def _subject_workbook(self, subject: str) -> Path | None:
         """``subject``'s workbook in ``subjects_dir``, if there is one."""

@@ -11,7 +11,7 @@ Frames the bus lost are read from the journal from that offset, so the sheet hol
 the daemon received. Boundaries never rest on one PUB message: events carry their own sequence
 numbers and ``status`` (once a second) the last one, so a lost ``trial_start`` or ``trial_stop``
 is noticed at the next event or status and asked of the daemon (``events``), or read from the
-journal when there is no control socket. A trial whose daemon goes silent (no status for
+journal when there is no control socket. A trial whose daemon goes silent (no message for
 :data:`DAEMON_SILENT_S`), restarts (a new journal) or whose recorder stops is saved with what it
 has, and the reason goes into the workbook's ``meta`` (``stop_reason_<trial>``) and the log.
 
@@ -27,7 +27,6 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +36,7 @@ from mocaplab.processing.config import LabConfig
 from mocaplab.processing.workbook import Trial, check_subject_id
 
 from .bus import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Received, Subscriber, header_of
+from .capture import FrameRows, OpenTrial, trial_times
 from .errors import BusError
 from .journal import JournalTail, read_journal
 
@@ -44,128 +44,6 @@ log = logging.getLogger(__name__)
 RECOVERED = "recovered"   # trials whose subject workbook could not take them go here, alone
 DAEMON_SILENT_S = 5.0     # the daemon sends a status every second; this long without one, it is gone
 RECEIVE_HWM = 200_000     # bus messages the subscription holds (500 s of frames at 400 Hz)
-
-
-class FrameRows:
-    """Frame messages to rows of the lab's markers (``config.marker_names``, x y z each), NaN
-    where not seen: each body's markers by the lab's body of that name, virtual markers by name.
-    The mapping is worked out once per layout of bodies in the messages."""
-
-    def __init__(self, config: LabConfig) -> None:
-        self.config = config
-        self.col = {m: i for i, m in enumerate(config.marker_names)}
-        self.width = 3 * len(self.col)
-        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
-
-    def _plan(self, header: dict) -> tuple[np.ndarray, np.ndarray, int]:
-        key = (tuple((str(s["name"]), int(s["n_markers"])) for s in header["bodies"]),
-               tuple(str(v) for v in header["virtual"]))
-        plan = self._plans.get(key)
-        if plan is None:
-            src: list[int] = []
-            dst: list[int] = []
-            at = 0
-            for name, n in key[0]:
-                try:
-                    markers = self.config.body(name).markers[:n]
-                except KeyError:
-                    markers = ()
-                for i, m in enumerate(markers):
-                    src += [3 * (at + i) + a for a in range(3)]
-                    dst += [3 * self.col[m] + a for a in range(3)]
-                at += n
-            for i, v in enumerate(key[1]):
-                if v in self.col:
-                    src += [3 * (at + i) + a for a in range(3)]
-                    dst += [3 * self.col[v] + a for a in range(3)]
-            if len(self._plans) > 64:
-                self._plans.clear()
-            plan = self._plans[key] = (np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp),
-                                       3 * (at + len(key[1])))
-        return plan
-
-    def row(self, header: dict, parts: list[bytes]) -> np.ndarray:
-        """The row of one ``frame.`` message (raises :class:`BusError` if it is malformed)."""
-        try:
-            src, dst, size = self._plan(header)
-            flat = np.frombuffer(parts[3] + parts[4], dtype="<f8")
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise BusError(f"frame message {header.get('seq')!r} is malformed "
-                           f"({type(exc).__name__}: {exc})") from None
-        if len(flat) != size:
-            raise BusError(f"frame message {header.get('seq')!r}: {len(flat)} marker values, "
-                           f"its header says {size}")
-        out = np.full(self.width, np.nan)
-        out[dst] = flat[src]
-        return out
-
-
-class TrialBuffer:
-    """A trial's frames as arrays, grown in chunks: ``(seq, frame, t_host_ns)`` int64 and
-    ``(t_device_s, markers...)`` float64 per row. Memory is the trial's size in numbers."""
-
-    CHUNK = 4096
-
-    def __init__(self, width: int) -> None:
-        self.width = width
-        self._ints: list[np.ndarray] = []
-        self._floats: list[np.ndarray] = []
-        self._fill = self.CHUNK
-        self.last_seq = 0
-
-    def __len__(self) -> int:
-        return (len(self._ints) - 1) * self.CHUNK + self._fill if self._ints else 0
-
-    def append(self, seq: int, frame: int, t_host_ns: int, t_device_s: float,
-               row: np.ndarray) -> None:
-        if self._fill == self.CHUNK:
-            self._ints.append(np.empty((self.CHUNK, 3), dtype=np.int64))
-            self._floats.append(np.empty((self.CHUNK, 1 + self.width)))
-            self._fill = 0
-        k = self._fill
-        self._ints[-1][k] = (seq, frame, t_host_ns)
-        self._floats[-1][k, 0] = t_device_s
-        self._floats[-1][k, 1:] = row
-        self._fill += 1
-        self.last_seq = max(self.last_seq, seq)
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every row, in sequence order, each sequence number once."""
-        if not self._ints:
-            return np.empty((0, 3), dtype=np.int64), np.empty((0, 1 + self.width))
-        ints = np.concatenate(self._ints)[:len(self)]
-        floats = np.concatenate(self._floats)[:len(self)]
-        _, first = np.unique(ints[:, 0], return_index=True)   # sorted by seq
-        return ints[first], floats[first]
-
-    def seqs(self) -> np.ndarray:
-        return self.arrays()[0][:, 0]
-
-
-@dataclass
-class OpenTrial:
-    subject: str
-    name: str
-    after_seq: int                    # frames with a larger seq belong to the trial
-    journal: str | None
-    t_wall_ns: int
-    width: int
-    journal_offset: int = 0           # where its start event stands in the journal
-    buffer: TrialBuffer = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.buffer = TrialBuffer(self.width)
-
-
-def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:
-    """Seconds from the first frame on the device clock, bridged by the host clock where the
-    device clock restarted (a reboot mid-trial: the device time does not increase)."""
-    t = np.asarray(t_device_s, dtype=float) - (t_device_s[0] if len(t_device_s) else 0.0)
-    breaks = np.flatnonzero(np.diff(t) <= 0) + 1
-    for k in breaks:        # each restart: carry on from the frame before, by the host clock
-        shift = t[k - 1] + (t_host_ns[k] - t_host_ns[k - 1]) / 1e9 - t[k]
-        t[k:] += shift
-    return t
 
 
 class Recorder:
@@ -198,7 +76,7 @@ class Recorder:
         self.event_seq: int | None = None   # the last event handled
         self.event_offset = 0               # its place in the journal
         self.daemon_journal: str | None = None
-        self.status_at: float | None = None
+        self.heard_at: float | None = None   # the last message from the daemon (monotonic s)
         self._jobs: queue.Queue | None = None   # the saver's, while run() runs
         self._saver: threading.Thread | None = None
         self.reporter = None
@@ -331,7 +209,6 @@ class Recorder:
         return path if path is not None or len(self.saved) == before else self.saved[-1]
 
     def _status(self, h: dict) -> None:
-        self.status_at = time.monotonic()
         journal = h.get("journal")
         if isinstance(journal, str) and self.daemon_journal and journal != self.daemon_journal:
             if self.trial is not None:
@@ -448,7 +325,7 @@ class Recorder:
     def finish(self, trial: OpenTrial, last_seq: int, reason: str | None = None) -> Path | None:
         """Save a trial that ended: its frames up to ``last_seq`` (those the bus lost from the
         journal) into the subject workbook, then its kinematics."""
-        from mocaplab.processing.books import add_trial
+        from mocaplab.processing.books import add_trial, add_trial_to_series
 
         self._fill_from_journal(trial, last_seq)
         ints, floats = trial.buffer.arrays()
@@ -467,7 +344,8 @@ class Recorder:
         limit = self.config.limits.max_workbook_mb
         path = self.out_dir / f"{trial.subject}.xlsx"
         try:
-            add_trial(path, sheet, subject={"id": trial.subject}, meta=meta, max_mb=limit)
+            path = add_trial_to_series(path, sheet, subject={"id": trial.subject}, meta=meta,
+                                       max_mb=limit)
         except MocapError as exc:
             # Never touch a workbook that cannot take the trial whole; never lose the trial.
             alone = self._recovered_path(trial)
@@ -484,7 +362,7 @@ class Recorder:
         log.info("saved %s of %s: %d frames (%d from the journal) in %s", trial.name,
                  trial.subject, n, self.from_journal, path)
         if self.kinematics and path.parent == self.out_dir:
-            self._kinematics(path, trial)
+            self._kinematics(path, trial, n)
         if self.on_saved is not None:
             self.on_saved(trial.subject, trial.name, n, path)
         return path
@@ -505,12 +383,13 @@ class Recorder:
         path.parent.mkdir(exist_ok=True)
         return path
 
-    def _kinematics(self, path: Path, trial: OpenTrial) -> None:
+    def _kinematics(self, path: Path, trial: OpenTrial, n_frames: int) -> None:
         """The new trial's kinematics into the kinematics workbook: from its sheet as saved,
         exactly what ``mocaplab batch`` reads, with the subject's landmarks."""
         from mocaplab.processing.anthropometry import anthropometry
-        from mocaplab.processing.books import add_trial_kinematics
+        from mocaplab.processing.books import add_trial_kinematics, part_for
         from mocaplab.processing.pipeline import Layout, _known_local, process_trial
+        from mocaplab.processing.results import trial_columns
         from mocaplab.processing.workbook import (
             SubjectRecord,
             landmarks_of,
@@ -519,8 +398,11 @@ class Recorder:
         )
 
         limit = self.config.limits.max_workbook_mb
-        out = self.out_dir / f"{trial.subject}_kinematics.xlsx"
+        first = self.out_dir / f"{trial.subject}_kinematics.xlsx"
+        joints = tuple(j.name for j in self.config.joints)
+        out = first
         try:
+            out = part_for(first, n_frames + 1, len(trial_columns(joints)), limit)
             saved = read_trial(path, trial.name, max_mb=limit)
             rows = read_sheet_rows(path, ["landmarks"], max_mb=limit)
             record = SubjectRecord(trial.subject)
@@ -533,14 +415,14 @@ class Recorder:
                                           known_local=known)
             anthro, source = None, ""
             static = self.config.anthropometry.static_trial
-            if trial.name == static or not self._has_anthropometry(out):
+            if trial.name == static or not self._has_anthropometry(first):
                 anthro, source = anthropometry(clean, layout.sides, layout.pelvis_width), \
                     trial.name
                 lacking = sorted({p for p, _, v, _ in anthro if not np.isfinite(v)})
                 if lacking:
                     warnings.append(f"trial {trial.name!r} lacks the landmarks for "
                                     f"{', '.join(lacking)}")
-            add_trial_kinematics(out, result, joints=tuple(j.name for j in self.config.joints),
+            add_trial_kinematics(out, result, joints=joints,
                                  config=self.config, version=self.version, warnings=warnings,
                                  anthropometry=anthro, anthropometry_trial=source, max_mb=limit)
         except MocapError as exc:
@@ -619,6 +501,7 @@ class Recorder:
                 except (MocapError, ValueError) as exc:
                     log.error("a bus message the recorder cannot read: %s", exc)
                 if msg is not None:
+                    self.heard_at = time.monotonic()
                     try:
                         self.handle(msg)
                     except (MocapError, OSError, KeyError, TypeError, ValueError) as exc:
@@ -635,15 +518,15 @@ class Recorder:
             self._jobs = None
 
     def _check_daemon(self) -> None:
-        """A trial whose daemon went silent is saved with what it has."""
-        if self.trial is None or self.status_at is None:
+        """A trial whose daemon went silent (no message at all, not even the status it sends
+        every second) is saved with what it has."""
+        if self.trial is None or self.heard_at is None:
             return
-        silent = time.monotonic() - self.status_at
+        silent = time.monotonic() - self.heard_at
         if silent > DAEMON_SILENT_S:
             self._end(self.trial, self.trial.buffer.last_seq,
                       f"no word from the acquisition daemon for {silent:.0f} s (it stopped, or "
                       f"the link to it was lost); the trial ends with the frames it had")
-            self.status_at = None
 
     def close(self) -> None:
         if self.reporter is not None:

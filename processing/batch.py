@@ -17,7 +17,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .books import write_kinematics_workbook
+from .books import PART_RE, write_kinematics_workbook
 from .config import LabConfig
 from .errors import MocapError, WorkbookError
 from .pipeline import process_subject
@@ -77,11 +77,18 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
     limit (``max_mb``, checked before it is opened) becomes a job its worker refuses."""
     jobs: list[SubjectJob] = []
     seed: dict[str, list[str]] = {}
+    parts: dict[str, list[Path]] = {}       # a subject workbook's continuations, S01.2.xlsx...
     for p in sorted(in_dir.iterdir()):
         name = p.name
         if name.startswith((".", "~$")) or not p.is_file():
             continue
-        if name.endswith("_kinematics.xlsx") or name in RESULT_NAMES:
+        part = PART_RE.fullmatch(p.stem)
+        if name.endswith("_kinematics.xlsx") or name in RESULT_NAMES or \
+                (part and part["base"].endswith("_kinematics")):
+            continue
+        if part and p.suffix.lower() in WORKBOOK_SUFFIXES and \
+                (in_dir / f"{part['base']}{p.suffix}").is_file():
+            parts.setdefault(f"{part['base']}{p.suffix}", []).append(p)   # S01.2.xlsx: S01's
             continue
         suffix = p.suffix.lower()
         if suffix not in WORKBOOK_SUFFIXES + SEED_SUFFIXES:
@@ -103,6 +110,11 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
             continue
         seed.setdefault(m.group("subject"), []).append(str(p))
     jobs += [SubjectJob(sid, "seed", tuple(paths)) for sid, paths in sorted(seed.items())]
+    for i, job in enumerate(jobs):
+        more = parts.get(Path(job.paths[0]).name) if job.kind == "workbook" else None
+        if more:
+            more.sort(key=lambda q: int(PART_RE.fullmatch(q.stem)["part"]))
+            jobs[i] = SubjectJob(job.label, job.kind, job.paths + tuple(str(q) for q in more))
     return jobs
 
 
@@ -112,7 +124,10 @@ def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
     if job.kind == "invalid":
         raise WorkbookError(job.reason)
     if job.kind == "workbook":
-        return read_subject_workbook(job.paths[0], max_mb=limit)
+        record = read_subject_workbook(job.paths[0], max_mb=limit)
+        for path in job.paths[1:]:          # the continuations of a long session, in order
+            _merge_part(record, path, limit)
+        return record
     sid = check_subject_id(job.label, where=job.paths[0])
     record = SubjectRecord(subject_id=sid, meta={"schema_version": 1, "source": "seed files"},
                            info={"id": sid}, sources=list(job.paths))
@@ -128,6 +143,33 @@ def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
             continue
         record.trials.append(trial)
     return record
+
+
+def _merge_part(record: SubjectRecord, path: str, limit: float) -> None:
+    """A continuation workbook's trials (and landmarks the first lacks) into ``record``; one
+    that cannot be read, or that names another subject, is a failure of its own."""
+    try:
+        part = read_subject_workbook(path, max_mb=limit, allow_no_trials=True)
+    except WorkbookError as exc:
+        record.trial_errors.append((Path(path).name, str(exc)))
+        return
+    if part.subject_id != record.subject_id:
+        record.trial_errors.append((Path(path).name, f"{path}: a continuation of "
+                                    f"{record.subject_id}'s workbook naming subject "
+                                    f"{part.subject_id}; ignored"))
+        return
+    held = {t.name for t in record.trials} | {n for n, _ in record.trial_errors}
+    for t in part.trials:
+        if t.name in held:
+            record.trial_errors.append((t.name, f"{path}: sheet {t.name!r}: a trial of that name "
+                                                f"is in an earlier workbook of the subject; "
+                                                f"ignored"))
+        else:
+            record.trials.append(t)
+    record.trial_errors.extend(part.trial_errors)
+    for name, mark in part.landmarks.items():
+        record.landmarks.setdefault(name, mark)
+    record.sources.append(str(path))
 
 
 def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str

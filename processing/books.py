@@ -16,6 +16,7 @@ save):
 
 from __future__ import annotations
 
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,8 @@ from .xlsxpatch import (
     write_workbook,
 )
 
-BYTES_PER_CELL = 34           # a number cell as written (<c r="AB1234"><v>-123.45600128173828</v></c>)
+BYTES_PER_CELL = 48   # at most, a number cell as written: <c r="CU123456"><v>-123.45600128173828</v></c>
+PART_RE = re.compile(r"(?P<base>.+)\.(?P<part>[2-9]|[1-9][0-9]{1,3})")   # <stem>.<k>, k = 2..9999
 ANTHROPOMETRY_HEADER = ["parameter", "side", "value", "unit", "trial"]
 LANDMARK_HEADER = ["landmark", "body", "x_mm", "y_mm", "z_mm"]
 KINEMATICS_TABLES = {
@@ -54,6 +56,42 @@ def content_mb(path: Path) -> float:
             return sum(i.file_size for i in zf.infolist()) / 1e6
     except (OSError, zipfile.BadZipFile) as exc:
         raise WorkbookError(f"not a readable workbook archive ({exc})", path=str(path)) from None
+
+
+def part_path(path: Path, k: int) -> Path:
+    """The ``k``-th workbook of a series: ``S01.xlsx``, then ``S01.2.xlsx``, ``S01.3.xlsx``..."""
+    return path if k == 1 else path.with_name(f"{path.stem}.{k}{path.suffix}")
+
+
+def parts_of(path: Path) -> list[Path]:
+    """The workbooks of ``path``'s series that exist, in order."""
+    out = []
+    k = 1
+    while (p := part_path(path, k)).exists() or k == 1:
+        if p.exists():
+            out.append(p)
+        k += 1
+    return out
+
+
+def part_for(path: Path, n_rows: int, n_cols: int, max_mb: float) -> Path:
+    """The workbook of ``path``'s series that a sheet of ``n_rows`` x ``n_cols`` goes into: the
+    last one if it has room under ``max_mb``, else the next (a session larger than one
+    workbook the readers accept continues in ``S01.2.xlsx``; ``mocaplab batch`` reads the series
+    as one subject). Raises :class:`WorkbookError` for a sheet no workbook can take."""
+    adds = n_rows * n_cols * BYTES_PER_CELL / 1e6
+    if adds > max_mb:
+        raise WorkbookError(f"a sheet of {n_rows:,} rows by {n_cols} columns ({adds:.0f} MB) is "
+                            f"larger than any workbook limits.max_workbook_mb ({max_mb:g} MB) "
+                            f"lets the readers open", path=str(path))
+    existing = parts_of(path)
+    if not existing:
+        return path
+    last = existing[-1]
+    if content_mb(last) + adds <= max_mb:
+        return last
+    k = 2 if last == path else int(PART_RE.fullmatch(last.stem)["part"]) + 1
+    return part_path(path, k)
 
 
 def _check_room(path: Path | None, n_rows: int, n_cols: int, max_mb: float, what: str) -> None:
@@ -93,6 +131,20 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
     values.update(meta)
     set_sheets(path, {trial.name: sheet,
                       "meta": rows_sheet_xml("meta", ["key", "value"], key_value_rows(values))})
+
+
+def add_trial_to_series(path: str | Path, trial: Trial, *, subject: dict[str, Any],
+                        meta: dict[str, Any], max_mb: float) -> Path:
+    """:func:`add_trial` into the workbook of ``path``'s series that has room (:func:`part_for`),
+    refusing a trial name any workbook of the series holds. Returns the workbook written."""
+    path = Path(path)
+    for part in parts_of(path):
+        if trial.name in sheet_names(part, max_mb=max_mb):
+            raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is "
+                                f"never overwritten", path=str(part))
+    target = part_for(path, len(trial.frame) + 1, 2 + 3 * len(trial.marker_names), max_mb)
+    add_trial(target, trial, subject=subject, meta=meta, max_mb=max_mb)
+    return target
 
 
 def _table_rows(rows: list[list[Any]] | None, width: int) -> list[list[Any]]:

@@ -86,7 +86,7 @@ def running_recorder(daemon, out_dir: Path, recorder_cls=None, **kw):
         stop.set()
         t.join(timeout=30)
         assert not t.is_alive(), "the recorder thread did not stop"
-        rec.subscriber.sock.close(linger=0)
+        rec.close()
 
 
 def receive(endpoint: str, *, context, topics=(b"frame.",), until=None, count: int = 1,

@@ -1,0 +1,140 @@
+"""Sessions as a lab records them: trials one after another, a recorder busy saving, bus messages
+lost, a daemon that dies mid-trial. No trial is ever lost, and every one holds its frames."""
+
+import dataclasses
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+import zmq
+
+from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, decode_frame, header_of
+from mocaplab.acquisition.control import request as control_request
+from mocaplab.acquisition.journal import read_journal
+from mocaplab.acquisition.recorder import Recorder
+from mocaplab.chain import Chain
+from mocaplab.processing.workbook import read_subject_workbook
+
+from helpers import control_request as request
+from helpers import frames, running_recorder
+
+
+class OverflowingRecorder(Recorder):
+    """A recorder whose subscription loses what an overflowing one loses: every trial_start
+    event, the trial_stop of every other trial and every third frame; and whose first save
+    takes until ``release`` is set (a slow disk, a long trial), while trials go on."""
+
+    release = threading.Event()
+
+    def handle(self, msg):
+        if msg.topic == TOPIC_EVENT:
+            event = msg.header.get("event")
+            if event == "trial_start" or (event == "trial_stop" and
+                                          msg.header["trial"].endswith(("1", "3"))):
+                return None
+        if msg.topic == TOPIC_FRAME and msg.seq % 3 == 0:
+            return None
+        return super().handle(msg)
+
+    def finish(self, trial, last_seq, reason=None):
+        assert self.release.wait(60), "the test never released the saver"
+        return super().finish(trial, last_seq, reason)
+
+
+def journal_trials(journal) -> dict[str, list[int]]:
+    """Device frame numbers of each trial, as the daemon journaled them (ground truth)."""
+    frame_of, bounds = {}, {}
+    for parts in read_journal(journal):
+        h = header_of(parts)
+        if parts[0] == TOPIC_FRAME:
+            frame_of[h["seq"]] = decode_frame(parts)[1].frame_number
+        elif h.get("event") in ("trial_start", "trial_stop"):
+            bounds.setdefault(h["trial"], []).append(h["frame_seq"])
+    return {name: [frame_of[s] for s in range(a + 1, b + 1)] for name, (a, b) in bounds.items()}
+
+
+def test_lost_events_and_a_busy_saver_lose_no_trial(daemon, tmp_path):
+    OverflowingRecorder.release.clear()
+    names = [f"walk0{k}" for k in range(1, 5)]
+    with running_recorder(daemon, tmp_path / "out", OverflowingRecorder,
+                          control=daemon.control_endpoint) as rec:
+        replies = {}
+        for name in names:
+            assert request(daemon, {"cmd": "start_trial", "subject": "B1", "trial": name})["ok"]
+            frames(daemon.publisher.endpoint, 25, context=daemon.context)
+            replies[name] = request(daemon, {"cmd": "stop_trial"})
+            assert replies[name]["ok"]
+        assert rec.saved == []                      # the first save is still waiting
+        OverflowingRecorder.release.set()
+        rec.saved_count(len(names), timeout_s=60)
+    daemon.journal.flush()
+    truth = journal_trials(daemon.journal_path)
+    book = read_subject_workbook(tmp_path / "out" / "B1.xlsx")
+    assert [t.name for t in book.trials] == names   # every trial, in the order recorded
+    for t in book.trials:
+        assert list(t.frame) == truth[t.name], t.name
+        assert (t.frame[0], t.frame[-1]) == (replies[t.name]["first_frame"],
+                                             replies[t.name]["last_frame"])
+        assert f"stop_reason_{t.name}" not in book.meta      # each ended by its own stop
+    assert rec.from_journal > 0
+    kinematics = tmp_path / "out" / "B1_kinematics.xlsx"
+    from python_calamine import CalamineWorkbook
+
+    assert CalamineWorkbook.from_path(str(kinematics)).sheet_names[:4] == names
+
+
+@pytest.mark.processes
+def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_path):
+    ctx = zmq.Context()
+    try:
+        with Chain(tmp_path, parts=("simulate", "acquire", "record")) as chain:
+            answer = control_request(ctx, chain.control, {"cmd": "start_trial", "subject": "K9",
+                                                          "trial": "run01"}, timeout_s=10)
+            assert answer["ok"]
+            seen = frames(chain.bus, 60, context=ctx)
+            os.kill(chain.children["acquire"].pid, signal.SIGKILL)
+            saved = chain.children["record"].wait_event("saved", 60, subject="K9",
+                                                        trial="run01")
+    finally:
+        ctx.term()
+    book = read_subject_workbook(saved["path"])
+    (trial,) = book.trials
+    reason = book.meta["stop_reason_run01"]
+    assert "no word from the acquisition daemon" in reason
+    numbers = list(trial.frame)
+    assert numbers == sorted(set(numbers))                   # in order, none twice
+    assert {f.frame_number for f in seen[10:]} <= set(numbers)   # all it saw inside the trial
+
+
+def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_it_whole(tmp_path):
+    from mocaplab.processing.batch import discover, read_job
+    from mocaplab.processing.books import add_trial_to_series, content_mb
+    from mocaplab.processing.config import default_config
+    from mocaplab.processing.workbook import Trial
+
+    rng = np.random.default_rng(12)
+    limit = 0.5
+    names = ("M1", "M2", "M3", "M4")
+    trials = []
+    for k in range(6):
+        markers = rng.uniform(-900, 900, (300, len(names), 3))
+        markers[rng.random(markers.shape[:2]) < 0.05] = np.nan
+        trials.append(Trial(f"walk{k:02d}", np.arange(300) + 1000 * k, np.arange(300) / 100,
+                            names, markers))
+    written = [add_trial_to_series(tmp_path / "P1.xlsx", t, subject={"id": "P1"},
+                                   meta={"lab": "test"}, max_mb=limit) for t in trials]
+    assert written[0] == tmp_path / "P1.xlsx" and len(set(written)) >= 2
+    assert [p.name for p in sorted(set(written))][-1].startswith("P1.")
+    for path in set(written):
+        assert content_mb(path) <= limit            # every workbook opens within the limit
+    (job,) = discover(tmp_path, max_mb=limit)
+    cfg = default_config()
+    cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, max_workbook_mb=limit))
+    record = read_job(job, cfg)
+    assert [t.name for t in record.trials] == [t.name for t in trials]
+    assert not record.trial_errors
+    for got, want in zip(record.trials, trials):
+        np.testing.assert_array_equal(got.markers, want.markers)   # exactly, NaN as NaN
+        np.testing.assert_array_equal(got.frame, want.frame)
