@@ -9,12 +9,15 @@ then prints:
   angles;
 - end-to-end seconds of the batch with ``--jobs 1`` and with all cores;
 - the share of the time spent reading and writing workbooks, and the ratio of end-to-end time to
-  the time it takes only to read the inputs and write the same outputs with the same libraries.
+  the time it takes only to read the inputs and write the same outputs with the same libraries;
+- the ratio of end-to-end time to plain openpyxl only reading the inputs and writing the same
+  outputs (read-only and write-only modes, one process).
 
     python bench/batch.py [--subjects 55] [--duration 10] [--cohort DIR]
 
-Targets: core >= 500,000 frames/s on one core and >= 50 times the loop; end-to-end <= 1.5 times
-read + write.
+Targets: core >= 500,000 frames/s on one core and >= 50 times the loop; preprocessing >= 1,000,000
+frames/s; end-to-end <= 1.5 times read + write, and with ``--jobs 1`` <= 0.5 times plain openpyxl's
+reading and writing.
 """
 
 from __future__ import annotations
@@ -160,6 +163,44 @@ def io_baseline(config, cohort: Path, out: Path) -> tuple[float, float, float]:
     return t_read, t_write, t_plot
 
 
+def openpyxl_floor(config, cohort: Path, out: Path) -> float:
+    """Plain openpyxl, in one process, only reading every input sheet (read-only mode) and
+    writing the same output workbooks (write-only mode) and CSV: the figure the batch is held
+    against."""
+    from openpyxl import load_workbook
+
+    from mocaplab.processing.books import kinematics_tables
+    from mocaplab.processing.results import trial_columns, trial_matrix
+    from mocaplab.processing.xlsx import SheetWriter
+
+    jobs = discover(cohort)
+    results = [process_subject(read_job(j, config), config, path=j.paths[0]) for j in jobs]
+    pop = population([subject_stats(r) for r in results])
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for j in jobs:
+        for path in j.paths:
+            wb = load_workbook(path, read_only=True)
+            for ws in wb.worksheets:
+                for _ in ws.iter_rows(values_only=True):
+                    pass
+            wb.close()
+    parts = []
+    for r in results:
+        w = SheetWriter()
+        for tr in r.trials:
+            w.numeric_sheet(tr.name, trial_columns(r.joints), trial_matrix(tr))
+        for title, header, rows in kinematics_tables(r, config, "bench"):
+            w.sheet(title, header, rows)
+        w.save(out / f"{r.subject_id}_kinematics.xlsx")
+        part = out / f"{r.subject_id}.csv"
+        write_csv_part(part, r)
+        parts.append(part)
+    write_population(out / "population.xlsx", pop, [], [r.info for r in results], config, "bench")
+    join_csv(out / "results.csv", parts)
+    return time.perf_counter() - t0
+
+
 def end_to_end(config, cohort: Path, out: Path, jobs: int) -> tuple[float, dict]:
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
@@ -193,6 +234,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         t_read, t_write, t_plot = io_baseline(config, args.cohort, tmp_path / "io")
+        t_openpyxl = openpyxl_floor(config, args.cohort, tmp_path / "openpyxl")
         e1, sums = end_to_end(config, args.cohort, tmp_path / "e1", 1)
         cores = os.cpu_count() or 1
         en, _ = end_to_end(config, args.cohort, tmp_path / "en", cores)
@@ -206,6 +248,10 @@ def main() -> None:
     print(f"  reading and writing only (same libraries, no computing): read {t_read:.1f} s + "
           f"write {t_write:.1f} s + plots {t_plot:.1f} s = {io_total:.1f} s")
     print(f"  end to end / read+write = {e1 / io_total:.2f}  (target <= 1.5)")
+    print(f"  plain openpyxl reading the inputs and writing the same outputs (no computing, no "
+          f"plots): {t_openpyxl:.1f} s; the whole batch with --jobs 1 takes "
+          f"{e1 / t_openpyxl:.2f} times that, with --jobs {cores} {en / t_openpyxl:.2f} "
+          f"(target <= 0.5)")
 
 
 if __name__ == "__main__":
