@@ -1,7 +1,8 @@
 """The live monitor: joint angles of every frame, with the batch stage's own functions.
 
-Each frame's markers go through :func:`processing.kinematics.joint_angles_cm` with the same lab
-configuration as ``mocaplab batch``, so on frames with complete data the live angles are the batch
+Each frame's markers (the lab's marker row, read straight from the message's buffers) go through
+:func:`processing.kinematics.joint_angles_cm` with the same lab configuration as
+``mocaplab batch``, so on frames with complete data the live angles are the batch
 angles. They are published as ``angles.`` messages (header: ``v``, ``seq``, ``frame``,
 ``t_device_s``, ``t_host_ns``, ``joints``, ``components``; one buffer of float64 ``(joints, 3)``
 degrees, NaN where a joint cannot be computed) and shown in a terminal view.
@@ -21,7 +22,8 @@ from mocaplab.processing.kinematics import joint_angles_cm
 from mocaplab.processing.pipeline import Layout
 
 from .bus import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received, Subscriber
-from .frame import Frame, lab_markers
+from .capture import FrameRows
+from .errors import BusError
 
 
 class Monitor:
@@ -29,10 +31,14 @@ class Monitor:
                  context=None, control: str | None = None, curve=None) -> None:
         self.config = config
         self.layout = Layout.from_config(config)
+        self.joint_names = [j.name for j in self.layout.joints]
+        self.components = list(COMPONENTS)
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context,
-                                     curve=curve)      # this client's keys, for a keyed daemon
+                                     curve=curve,      # this client's keys, for a keyed daemon
+                                     decode_frames=False)
+        self.rows = FrameRows(config)   # a frame message straight to the lab's marker row
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
-        self.last: tuple[Frame, np.ndarray] | None = None
+        self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
         self.status: dict = {}
         self.status_at: float | None = None      # when the last status came (monotonic s)
         self.arrivals: deque[float] = deque(maxlen=200)
@@ -43,10 +49,10 @@ class Monitor:
 
             self.reporter = Reporter(self.subscriber.context, control, "monitor", curve=curve)
 
-    def angles(self, frame: Frame) -> np.ndarray:
-        """Joint angles ``(joints, 3)`` in degrees of one frame."""
-        cm = joint_angles_cm(lab_markers([frame], self.config), self.layout.bodies,
-                             self.layout.joints, convention=self.config.convention)
+    def angles(self, markers: np.ndarray) -> np.ndarray:
+        """Joint angles ``(joints, 3)`` in degrees of one frame's lab markers ``(k, 3)``."""
+        cm = joint_angles_cm(markers.reshape(1, -1, 3), self.layout.bodies, self.layout.joints,
+                             convention=self.config.convention)
         return cm[:, :, 0]
 
     def handle(self, msg: Received) -> np.ndarray | None:
@@ -54,20 +60,20 @@ class Monitor:
             self.status = msg.header
             self.status_at = time.monotonic()
             return None
-        if msg.frame is None:
+        if msg.topic != TOPIC_FRAME:
             return None
+        h = msg.header
+        number = int(h["frame"])
         if msg.lost:
-            self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame "
-                                 f"{msg.frame.frame_number}")
-        ang = self.angles(msg.frame)
-        self.last = (msg.frame, ang)
+            self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame {number}")
+        ang = self.angles(self.rows.row(h, msg.parts))
+        self.last = (number, ang)
         self.arrivals.append(time.monotonic())
         if self.publisher is not None:
             seq = self.publisher.next_seq(TOPIC_ANGLES)
-            header = {"v": 1, "seq": seq, "frame": msg.frame.frame_number,
-                      "t_device_s": msg.frame.t_device_s, "t_host_ns": msg.frame.t_host_ns,
-                      "joints": [j.name for j in self.layout.joints],
-                      "components": list(COMPONENTS)}
+            header = {"v": 1, "seq": seq, "frame": number, "t_device_s": h["t_device_s"],
+                      "t_host_ns": h["t_host_ns"], "joints": self.joint_names,
+                      "components": self.components}
             self.publisher.send([TOPIC_ANGLES, json.dumps(header).encode(),
                                  np.ascontiguousarray(ang, dtype="<f8").tobytes()])
         return ang
@@ -89,7 +95,7 @@ class Monitor:
         if silent is not None and silent > self.SILENT_S:
             link = f"unknown: no word from the daemon for {silent:.0f} s"
         head = Text(f"link {link}   {self.rate_hz():6.1f} Hz   "
-                    f"frame {self.last[0].frame_number if self.last else '-'}",
+                    f"frame {self.last[0] if self.last else '-'}",
                     style="bold green" if link == "up" else "bold red")
         table = Table(expand=True)
         table.add_column("joint", style="bold")
@@ -108,7 +114,10 @@ class Monitor:
         """Take the next bus message (waiting at most 0.1 s) and report losses when due."""
         msg = self.subscriber.receive(timeout_s=0.1)
         if msg is not None:
-            self.handle(msg)
+            try:
+                self.handle(msg)
+            except (BusError, KeyError, TypeError, ValueError) as exc:   # one bad message
+                self.warnings.append(f"a frame message could not be read: {exc}")
         if self.reporter is not None:
             self.reporter.tick(self.subscriber)
 

@@ -7,13 +7,12 @@ change is recorded in a per-sample method code, so a user can see what was inven
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .rigid import rigid_fit, technical_frame, to_lab, to_local
+from .rigid import rigid_fit, technical_frame, to_lab
 from .signal import lowpass, sample_interval_s
 
 SENTINEL_ABS = 1e10
@@ -65,17 +64,20 @@ class Preprocessed:
     fit_rms_mm: np.ndarray
 
 
-def _nanmedian0(a: np.ndarray) -> np.ndarray:
-    """Median over axis 0 ignoring NaN; NaN (without a warning) where nothing is left."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(a, axis=0)
-
-
 def missing_mask(markers: np.ndarray) -> np.ndarray:
-    """Missing samples ``(n, k)``: any coordinate non-finite or beyond NDI's sentinel magnitude."""
+    """Missing samples ``(n, k)``: any coordinate non-finite or beyond NDI's sentinel magnitude
+    (a NaN compares false, so one test per coordinate covers both)."""
     with np.errstate(invalid="ignore"):
-        return ~np.all(np.isfinite(markers) & (np.abs(markers) < SENTINEL_ABS), axis=-1)
+        inside = np.abs(markers) < SENTINEL_ABS
+    return ~(inside[..., 0] & inside[..., 1] & inside[..., 2])
+
+
+def _median_where(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median over axis 0 of ``values`` ``(n, ...)`` at the rows where ``valid`` ``(n,)``;
+    NaN when there is none."""
+    if not valid.any():
+        return np.full(values.shape[1:], np.nan)
+    return np.median(values[valid], axis=0)
 
 
 def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex, *, tol_mm: float
@@ -85,23 +87,37 @@ def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex,
     A pair of markers whose distance differs from its median over the trial by more than ``tol_mm``
     is inconsistent; per frame, the marker with the largest total excess is removed until the rest
     agree. Two markers that disagree with nothing else to tell them apart are both removed.
+    Only the frames with an inconsistent pair are iterated over.
     """
     idx = np.asarray(body.markers)
-    pts = markers[:, idx, :]
-    ok = present[:, idx].copy()
-    diff = pts[:, :, None, :] - pts[:, None, :, :]
-    dist = np.sqrt(np.sum(diff * diff, axis=-1))
-    both = ok[:, :, None] & ok[:, None, :]
-    ref = _nanmedian0(np.where(both, dist, np.nan))
-    excess = np.abs(dist - ref) - tol_mm
-    removed = np.zeros_like(ok)
     m = len(idx)
-    eye = np.eye(m, dtype=bool)
+    ok = present[:, idx]
+    pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
+    excess = np.empty((len(ok), len(pairs)))
+    for p, (i, j) in enumerate(pairs):
+        d = markers[:, idx[i]] - markers[:, idx[j]]
+        dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        ref = _median_where(dist, ok[:, i] & ok[:, j])
+        excess[:, p] = np.abs(dist - ref) - tol_mm
+    with np.errstate(invalid="ignore"):
+        over = excess > 0
+    pi = np.array([i for i, _ in pairs], dtype=np.intp)
+    pj = np.array([j for _, j in pairs], dtype=np.intp)
+    rows = np.flatnonzero((over & ok[:, pi] & ok[:, pj]).any(axis=1))
+    out = np.zeros(present.shape, dtype=bool)
+    if rows.size == 0:
+        return out
+    ok = ok[rows].copy()
+    excess, over = excess[rows], over[rows]
+    removed = np.zeros_like(ok)
     for _ in range(m):
-        both = ok[:, :, None] & ok[:, None, :] & ~eye
-        with np.errstate(invalid="ignore"):
-            bad = both & (excess > 0)
-        score = np.where(bad, excess, 0.0).sum(axis=2)
+        bad = over & ok[:, pi] & ok[:, pj]
+        part = np.where(bad, excess, 0.0)
+        score = np.zeros(ok.shape)
+        for i in range(m):                 # each marker's excess summed over its partners in order
+            for p, (a, b) in enumerate(pairs):
+                if i in (a, b):
+                    score[:, i] += part[:, p]
         frames = np.flatnonzero(score.max(axis=1) > 0)
         if frames.size == 0:
             break
@@ -113,8 +129,7 @@ def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex,
         two = frames[pair_only]
         removed[two] |= ok[two]
         ok[two] = False
-    out = np.zeros(present.shape, dtype=bool)
-    out[:, idx] = removed
+    out[rows[:, None], idx[None, :]] = removed
     return out
 
 
@@ -129,15 +144,22 @@ def reference_geometry(markers: np.ndarray, present: np.ndarray, body: BodyIndex
     """
     idx = list(body.markers) + list(body.virtual)
     a, b, c = body.frame
-    rows = present[:, a] & present[:, b] & present[:, c]
+    rows = np.flatnonzero(present[:, a] & present[:, b] & present[:, c])
     geom = np.full((len(idx), 3), np.nan)
-    if rows.any():
-        sub = markers[rows]
-        rot = technical_frame(sub[:, a], sub[:, b], sub[:, c])
-        local = to_local(rot, sub[:, a], sub[:, idx])
-        local[~present[rows][:, idx]] = np.nan
-        counts = np.sum(~np.isnan(local[:, :, 0]), axis=0)
-        geom[counts > 0] = _nanmedian0(local[:, counts > 0])
+    if rows.size:
+        origin = markers[rows, a]
+        rot = technical_frame(origin, markers[rows, b], markers[rows, c])
+        seen = present[rows][:, idx]
+        for k, j in enumerate(idx):
+            use = seen[:, k]
+            if not use.any():
+                continue
+            d = markers[rows[use], j] - origin[use]
+            r = rot[use]
+            # R^T d, one coordinate at a time: (d . column i of R)
+            local = np.stack([d[:, 0] * r[:, 0, i] + d[:, 1] * r[:, 1, i] + d[:, 2] * r[:, 2, i]
+                              for i in range(3)], axis=1)
+            geom[k] = _median_where(local, ~np.isnan(local[:, 0]))
     for k, pos in (known_local or {}).items():
         if k not in idx:
             continue

@@ -24,7 +24,7 @@ class CollectingMonitor(Monitor):
     def handle(self, msg):
         ang = super().handle(msg)
         if ang is not None:
-            self.by_frame[msg.frame.frame_number] = ang
+            self.by_frame[msg.header["frame"]] = ang
         return ang
 
 
@@ -94,7 +94,7 @@ def test_terminal_view_shows_link_angles_and_warnings(daemon):
         angles = np.arange(len(cfg.joints) * 3, dtype=float).reshape(-1, 3) * 1.25 - 7.0
         angles[1, 2] = np.nan
         mon.handle(Received(b"status.", 1, {"link": "up"}))
-        mon.last = (frame, angles)
+        mon.last = (frame.frame_number, angles)
         mon.warnings.append("3 frame(s) lost on the bus before frame 99")
 
         def render():
