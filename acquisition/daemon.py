@@ -1,13 +1,16 @@
 """The acquisition daemon: tracker frames onto the bus and into the journal, trials on request.
 
-Three threads, each owning its own resources:
+Three threads:
 
-- the reader owns the tracker: it only reads frames and hands them to a bounded queue (what does
-  not fit is counted as dropped, never waited for);
-- the writer owns the publisher and the journal: every frame and event is journaled, then
-  published, in one order; it publishes a status message at least once a second (the journal's
-  own thread writes and fsyncs its chunks, so the stream never waits for the disk);
+- the reader owns the tracker: it reads each frame and, holding the stream lock, journals and
+  publishes it itself (one thread from the tracker's socket to the bus: no hand-off on the way);
+- the stream keeper publishes, under the same lock, the events posted while no frame comes (a
+  trial stopped during a tracker recovery), and a status message at least once a second; the
+  journal's own thread writes and fsyncs its chunks, so the stream never waits for the disk;
 - the control thread owns the request/reply socket (docs in :mod:`acquisition.control`).
+
+The stream lock keeps the publisher, the journal and the trial boundaries in one order: events
+go out before the next frame, so a trial holds exactly the frames published between its events.
 
 Trial start and stop are events on the bus and in the journal, in sequence with the frames.
 """
@@ -16,7 +19,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import queue
 import shutil
 import threading
 import time
@@ -67,7 +69,6 @@ class DaemonSettings:
     journal_dir: Path = Path("journal")
     insecure: bool = False
     curve: Curve | None = None
-    queue_frames: int = 100_000
     status_period_s: float = 1.0
     min_free_mb: float = 100.0           # refuse new trials below this much free disk
     config: LabConfig | None = None      # the lab (pointer, landmarks' bodies); default lab if None
@@ -85,17 +86,19 @@ class Daemon:
         self.tracker = tracker
         self.settings = settings or DaemonSettings()
         self.context = zmq.Context()
-        self.frames: queue.Queue = queue.Queue(maxsize=self.settings.queue_frames)
-        # (event, emitted): events for the writer thread to publish in stream order; ``emitted``
-        # is set once it has, with the frames the trial holds filled in.
+        self._stream_lock = threading.Lock()   # publisher, journal and boundaries, in order
+        self._posted = threading.Event()       # an event waits for the stream keeper
+        self._stream_closed = False            # the journal is closed: nothing more goes out
+        # (event, emitted): events to publish in stream order, before the next frame; ``emitted``
+        # is set once published, with the frames the trial holds filled in.
         self.events: collections.deque = collections.deque()
         self.trials = TrialState()
-        self._trial_open = False               # writer thread: between trial_start and stop
-        self._trial_first: int | None = None   # writer thread: the open trial's first frame
+        self._trial_open = False               # stream lock: between trial_start and stop
+        self._trial_first: int | None = None   # stream lock: the open trial's first frame
         self._stop_at: int | None = None       # stop_trial at_frame: the last frame it holds
         self._trial_lock = threading.Lock()    # trials.current and _stop_at, between threads
         self.stopping = threading.Event()
-        self.counters = {"frames": 0, "dropped_queue": 0, "journal_errors": 0}
+        self.counters = {"frames": 0, "journal_errors": 0}
         self.link = "connecting"
         self.last_frame: int | None = None
         self.publisher: Publisher | None = None
@@ -145,7 +148,7 @@ class Daemon:
             raise BusError(f"cannot bind the control socket {s.control}: {exc}") from None
         self.control_endpoint = control.getsockopt_string(zmq.LAST_ENDPOINT)
         for target, name, args in ((self._read, "daemon-reader", ()),
-                                   (self._write, "daemon-writer", ()),
+                                   (self._keep_stream, "daemon-stream", ()),
                                    (self._control, "daemon-control", (control,))):
             t = threading.Thread(target=target, name=name, args=args)
             self._threads.append(t)
@@ -164,7 +167,7 @@ class Daemon:
         """Stop tracking and close everything, whatever the state (tracking, recovering a lost
         tracker, refusing trials, a trial open): a trial still open is closed with a
         ``trial_stop`` that gives the reason; the reader is interrupted (a recovery in progress
-        ends); the writer publishes and journals what it holds and closes the journal, flushed;
+        ends); the stream keeper publishes and journals what is left and closes the journal, flushed;
         the tracker is closed once its reader has exited. Safe to call more than once."""
         if self._closed:
             return
@@ -172,7 +175,7 @@ class Daemon:
         with self._trial_lock:
             trial = stop_trial(self.trials) if self.trials.current is not None else None
             self._stop_at = None
-        if trial is not None and self._alive("daemon-writer"):
+        if trial is not None and self._alive("daemon-stream"):
             self._post(self._stop_payload(trial, "the acquisition daemon stopped"))
         self.stopping.set()
         self.tracker.interrupt()
@@ -211,10 +214,11 @@ class Daemon:
                 self.stopping.wait(1.0)
                 continue
             self._ready.set()
-            try:
-                self.frames.put_nowait(frame)
-            except queue.Full:
-                self.counters["dropped_queue"] += 1
+            with self._stream_lock:
+                if self._stream_closed:
+                    break
+                self._emit_events()              # posted before this frame: out before it
+                self._frame(frame)
 
     def _emit(self, parts: list[bytes], *, flush: bool = False) -> None:
         """Journal (and with ``flush`` write it to disk), then publish. The journal reaches the
@@ -233,45 +237,54 @@ class Daemon:
             log.error("%s", self.trials.refusing)
         self.publisher.send(parts)
 
-    def _write(self) -> None:
+    def _keep_stream(self) -> None:
+        """The stream keeper: events posted while no frame comes, a status every period; at
+        the end, once the reader has exited, what is left, and the journal closed, flushed."""
+        pub = self.publisher
+        assert pub is not None and self.journal is not None
         try:
-            self._stream()
+            next_status = time.monotonic()
+            while not self.stopping.is_set():
+                self._posted.wait(max(0.0, min(0.05, next_status - time.monotonic())))
+                self._posted.clear()
+                with self._stream_lock:
+                    self._emit_events()
+                    if time.monotonic() >= next_status:
+                        pub.status(self.status())
+                        next_status = time.monotonic() + self.settings.status_period_s
+            reader = next((t for t in self._threads if t.name == "daemon-reader"), None)
+            if reader is not None:
+                reader.join(self.STOP_JOIN_S)
         finally:
-            assert self.journal is not None
-            self.journal.close()
+            with self._stream_lock:
+                self._stream_closed = True
+                try:
+                    self._emit_events()
+                finally:
+                    self.journal.close()
 
-    def _stream(self) -> None:
+    def _frame(self, frame) -> None:
+        """One frame out (under the stream lock): a scheduled stop before it if it is past the
+        trial's last frame, then journaled and published."""
         pub = self.publisher
         assert pub is not None
-        next_status = time.monotonic()
-        while not self.stopping.is_set() or not self.frames.empty():
-            self._emit_events()
-            try:
-                frame = self.frames.get(timeout=0.05)
-            except queue.Empty:
-                frame = None
-            if frame is not None:
-                if self._stop_at is not None and self._trial_open:
-                    trial = None
-                    with self._trial_lock:               # the scheduled stop: before this frame
-                        if (self._stop_at is not None and frame.frame_number > self._stop_at
-                                and self.trials.current is not None):
-                            self._stop_at = None
-                            trial = stop_trial(self.trials)
-                    if trial is not None:
-                        self._emit_event(self._stop_payload(trial), None)
-                self.counters["frames"] += 1
-                self.last_frame = frame.frame_number
-                self.recent.append(frame)
-                while frame.t_host_ns - self.recent[0].t_host_ns > self.recent_ns:
-                    self.recent.popleft()
-                if self._trial_open and self._trial_first is None:
-                    self._trial_first = frame.frame_number
-                self._emit(encode_frame(frame, pub.next_seq(TOPIC_FRAME)))
-            if time.monotonic() >= next_status:
-                pub.status(self.status())
-                next_status = time.monotonic() + self.settings.status_period_s
-        self._emit_events()
+        if self._stop_at is not None and self._trial_open:
+            trial = None
+            with self._trial_lock:               # the scheduled stop: before this frame
+                if (self._stop_at is not None and frame.frame_number > self._stop_at
+                        and self.trials.current is not None):
+                    self._stop_at = None
+                    trial = stop_trial(self.trials)
+            if trial is not None:
+                self._emit_event(self._stop_payload(trial), None)
+        self.counters["frames"] += 1
+        self.last_frame = frame.frame_number
+        self.recent.append(frame)
+        while frame.t_host_ns - self.recent[0].t_host_ns > self.recent_ns:
+            self.recent.popleft()
+        if self._trial_open and self._trial_first is None:
+            self._trial_first = frame.frame_number
+        self._emit(encode_frame(frame, pub.next_seq(TOPIC_FRAME)))
 
     def _emit_events(self) -> None:
         """Events go out in sequence with the frames: each names the last frame published
@@ -312,16 +325,18 @@ class Daemon:
         return payload
 
     def _post(self, payload: dict, *, wait_s: float = 0.0) -> dict:
-        """Hand an event to the writer thread; with ``wait_s``, wait until it is published and
-        return it as published (``{}`` if the writer did not get to it in time)."""
+        """Hand an event to the stream (published before the next frame, or by the stream keeper
+        if none comes); with ``wait_s``, wait until it is published and return it as published
+        (``{}`` if it was not in time)."""
         emitted = {"done": threading.Event()} if wait_s else None
         self.events.append((payload, emitted))
+        self._posted.set()
         if emitted is None:
             return {}
         deadline = time.monotonic() + wait_s
         while not emitted["done"].wait(0.05):
-            writer_gone = self.stopping.is_set() and not self._alive("daemon-writer")
-            if writer_gone or time.monotonic() > deadline:
+            stream_gone = self.stopping.is_set() and not self._alive("daemon-stream")
+            if stream_gone or time.monotonic() > deadline:
                 return {}
         return emitted
 
@@ -337,8 +352,7 @@ class Daemon:
             "rate_hz": self.tracker.rate_hz, "frames": self.counters["frames"],
             "last_frame": self.last_frame, "skipped": st.skipped, "repeated": st.repeated,
             "crc_errors": st.crc_errors, "timeouts": st.timeouts, "reconnects": st.reconnects,
-            "dropped": {"queue": self.counters["dropped_queue"],
-                        "publisher": self.publisher.dropped if self.publisher else 0,
+            "dropped": {"publisher": self.publisher.dropped if self.publisher else 0,
                         "subscribers": self._dropped_by_class()},
             "journal": str(self.journal_path), "refusing": self.trials.refusing,
             "event_seq": self.publisher.seq[TOPIC_EVENT] if self.publisher else 0,
@@ -392,7 +406,7 @@ class Daemon:
         elif self.trials.refusing.startswith("only "):
             self.trials.refusing = ""
 
-    STOP_REPLY_S = 5.0   # how long stop_trial waits for the writer to publish its event
+    STOP_REPLY_S = 5.0   # how long stop_trial waits for its event to be published
 
     def handle(self, raw: bytes) -> bytes:
         """One control request to its reply (raises :class:`RequestError`)."""

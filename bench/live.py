@@ -3,7 +3,7 @@
 1. For each rate (Hz), lowest first: the simulator serves 7 tools x 4 markers at that rate; a
    trial of exactly rate x ``--seconds`` device frames is recorded (``stop_trial`` at its last
    frame). The rate counts as sustained only when the workbook holds every one of those frames,
-   in order, none skipped by the driver or dropped by the daemon, and they arrived at the rate
+   in order, none skipped by the driver or refused by the daemon's publisher, and they arrived at the rate
    asked for (within 1 %: the simulator's achieved rate is printed beside the requested one).
    The climb stops at the first rate that is not sustained.
 2. At 400 Hz: latency from the simulator's frame time (the device clock's origin, announced by
@@ -97,14 +97,14 @@ def sustain(rate: float, seconds: float) -> bool:
     achieved = (at - first.frame_number + 1) / wall_s if wall_s > 0 else 0.0
     consecutive = bool(len(frames) and np.all(np.diff(frames) == 1))
     skipped = after["skipped"] - before["skipped"]
-    dropped = after["dropped"]["queue"] - before["dropped"]["queue"]
+    dropped = after["dropped"]["publisher"] - before["dropped"]["publisher"]
     complete = len(frames) == expected and stop.header["last_frame"] == at
     on_rate = abs(achieved / rate - 1.0) <= 0.01
     ok = complete and consecutive and skipped == 0 and dropped == 0 and on_rate
     print(f"{rate:6.0f} Hz requested for {seconds:g} s ({wanted} frames): achieved "
           f"{achieved:,.0f} Hz by the simulator and the chain; {len(frames)} of {expected} "
           f"frames in the workbook, consecutive {consecutive}, skipped by the driver "
-          f"{skipped}, dropped by the daemon {dropped}: {'sustained' if ok else 'NOT sustained'}")
+          f"{skipped}, refused by the daemon's publisher {dropped}: {'sustained' if ok else 'NOT sustained'}")
     return ok
 
 
@@ -112,7 +112,7 @@ def latency(rate: float, seconds: float) -> None:
     """Latency from each frame's device time to the monitor's angles for it, in three stages
     seen from this process: device time to the driver's reception (``t_host_ns``: the
     simulator's pacing, TCP, parsing), reception to the frame's arrival here on the bus (the
-    daemon's queue, journal and publishing, ZeroMQ), and the frame's arrival to its angles'
+    daemon's journal and publishing, ZeroMQ), and the frame's arrival to its angles'
     arrival (the monitor: receiving, computing, publishing)."""
     with tempfile.TemporaryDirectory() as tmp:
         chain = LiveChain(rate, Path(tmp))
@@ -162,7 +162,7 @@ def latency(rate: float, seconds: float) -> None:
     print(f"latency at {rate:g} Hz, device frame time to the monitor's angles ({len(total)} "
           f"frames): {pct(total)} (targets: p50 < 1.5 ms, p99 within 2 ms of the floor)")
     print(f"  simulator pacing, TCP, driver parse:    {pct(s[:, 0])}")
-    print(f"  daemon queue, journal, publish, bus:    {pct(s[:, 1])}")
+    print(f"  daemon journal, publish, bus:           {pct(s[:, 1])}")
     print(f"  monitor receive, compute, publish, bus: {pct(monitor)}")
 
 

@@ -126,7 +126,7 @@ def test_acquire_refuses_an_open_bus_without_keys(tmp_path, capsys):
 def test_a_subscriber_that_stops_reading_slows_nothing(daemon):
     """A subscriber that reads one message and then nothing (its queue of 10 fills) while 300
     frames go by: every one of them reaches a subscriber that keeps up, none lost on the way, and
-    the daemon's own queue drops nothing."""
+    the publisher refuses nothing."""
     slow = Subscriber(daemon.publisher.endpoint, (TOPIC_FRAME,), context=daemon.context, hwm=10)
     try:
         assert slow.receive(timeout_s=10) is not None
@@ -135,7 +135,7 @@ def test_a_subscriber_that_stops_reading_slows_nothing(daemon):
         assert seqs == list(range(seqs[0], seqs[0] + 300))
         numbers = [m.frame.frame_number for m in seen]
         assert numbers == sorted(set(numbers))
-        assert daemon.counters["dropped_queue"] == 0
+        assert daemon.publisher.dropped == 0
     finally:
         slow.close()
 

@@ -99,7 +99,7 @@ def test_mistakes_and_a_killed_recorder_along_the_chain(tmp_path):
     finally:
         ctx.term()
     assert statuses["acquire"] == statuses["monitor"] == statuses["simulate"] == 0
-    assert status["dropped"]["queue"] == 0 and status["dropped"]["publisher"] == 0
+    assert status["dropped"]["publisher"] == 0
     expected = journal_frames_of_trial(next(chain.journal_dir.glob("*.journal")), "K1")
     trial = read_subject_workbook(chain.recordings / "K1.xlsx").trials[0]
     assert list(trial.frame) == [f.frame_number for f in expected]
