@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .rigid import rigid_fit, technical_frame, to_lab
+from .rigid import rigid_fit, technical_axes, to_lab
 from .signal import lowpass, sample_interval_s
 
 SENTINEL_ABS = 1e10
@@ -66,10 +66,13 @@ class Preprocessed:
 
 def missing_mask(markers: np.ndarray) -> np.ndarray:
     """Missing samples ``(n, k)``: any coordinate non-finite or beyond NDI's sentinel magnitude
-    (a NaN compares false, so one test per coordinate covers both)."""
+    (a NaN compares false, so one test per coordinate covers both; per coordinate, so no
+    temporary as large as the markers is made)."""
     with np.errstate(invalid="ignore"):
-        inside = np.abs(markers) < SENTINEL_ABS
-    return ~(inside[..., 0] & inside[..., 1] & inside[..., 2])
+        inside = np.abs(markers[..., 0]) < SENTINEL_ABS
+        inside &= np.abs(markers[..., 1]) < SENTINEL_ABS
+        inside &= np.abs(markers[..., 2]) < SENTINEL_ABS
+    return ~inside
 
 
 def _median_where(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -147,19 +150,23 @@ def reference_geometry(markers: np.ndarray, present: np.ndarray, body: BodyIndex
     rows = np.flatnonzero(present[:, a] & present[:, b] & present[:, c])
     geom = np.full((len(idx), 3), np.nan)
     if rows.size:
-        origin = markers[rows, a]
-        rot = technical_frame(origin, markers[rows, b], markers[rows, c])
-        seen = present[rows][:, idx]
-        for k, j in enumerate(idx):
+        cols = np.array([a, b, c] + idx, dtype=np.intp)
+        # the rows and markers needed, coordinate first: every operation below on long rows
+        comp = markers[rows[:, None], cols[None, :]].transpose(2, 1, 0).copy()  # (3, 3 + L, n)
+        origin = comp[:, 0]
+        axes = technical_axes(origin, comp[:, 1], comp[:, 2])
+        seen = present[rows[:, None], cols[None, 3:]]                         # (n, L)
+        for k in range(len(idx)):
             use = seen[:, k]
             if not use.any():
                 continue
-            d = markers[rows[use], j] - origin[use]
-            r = rot[use]
-            # R^T d, one coordinate at a time: (d . column i of R)
-            local = np.stack([d[:, 0] * r[:, 0, i] + d[:, 1] * r[:, 1, i] + d[:, 2] * r[:, 2, i]
-                              for i in range(3)], axis=1)
-            geom[k] = _median_where(local, ~np.isnan(local[:, 0]))
+            d = comp[:, 3 + k] - origin
+            # R^T d: the offset along each technical axis
+            local = np.stack([ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2] for ax in axes])
+            local = local[:, use]
+            ok = ~np.isnan(local[0])
+            if ok.any():
+                geom[k] = np.median(local[:, ok], axis=1)
     for k, pos in (known_local or {}).items():
         if k not in idx:
             continue
