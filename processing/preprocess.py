@@ -64,23 +64,56 @@ class Preprocessed:
     fit_rms_mm: np.ndarray
 
 
-def missing_mask(markers: np.ndarray) -> np.ndarray:
+def missing_mask(markers: np.ndarray, *, block: int = 8192) -> np.ndarray:
     """Missing samples ``(n, k)``: any coordinate non-finite or beyond NDI's sentinel magnitude
-    (a NaN compares false, so one test per coordinate covers both; per coordinate, so no
-    temporary as large as the markers is made)."""
+    (a NaN compares false, so one test per coordinate covers both). Block by block, so every
+    temporary stays small (a fresh array the size of a long trial costs more in page faults
+    than the test itself)."""
+    out = np.empty(markers.shape[:2], dtype=bool)
     with np.errstate(invalid="ignore"):
-        inside = np.abs(markers[..., 0]) < SENTINEL_ABS
-        inside &= np.abs(markers[..., 1]) < SENTINEL_ABS
-        inside &= np.abs(markers[..., 2]) < SENTINEL_ABS
-    return ~inside
+        for s in range(0, len(markers), block):
+            m = markers[s:s + block]
+            inside = np.abs(m[..., 0]) < SENTINEL_ABS
+            inside &= np.abs(m[..., 1]) < SENTINEL_ABS
+            inside &= np.abs(m[..., 2]) < SENTINEL_ABS
+            np.logical_not(inside, out=out[s:s + block])
+    return out
+
+
+def median(values: np.ndarray) -> float:
+    """The median of finite ``values`` ``(n,)``, exactly as :func:`numpy.median` gives it (the
+    mean of the two middle values for an even count), found without sorting them all: bounds
+    taken from a sample are checked by counting, and only the values between them are
+    partitioned (the whole array only when the bounds miss)."""
+    n = len(values)
+    if n < 4096:
+        return float(np.median(values))
+    lo_rank, hi_rank = (n - 1) // 2, n // 2           # the middle order statistics, 0-based
+    sample = np.sort(values[:: max(1, n // 1024)])
+    m = len(sample)
+    lo = sample[max(0, int(m * 0.45) - 1)]
+    hi = sample[min(m - 1, int(m * 0.55) + 1)]
+    below = np.count_nonzero(values < lo)
+    inside = values[(values >= lo) & (values <= hi)]
+    if below <= lo_rank and hi_rank < below + len(inside):
+        k = (lo_rank - below, hi_rank - below)
+        part = np.partition(inside, k)
+        pick = part[list(k)]
+    else:
+        part = np.partition(values, (lo_rank, hi_rank))
+        pick = part[[lo_rank, hi_rank]]
+    return float(np.mean(pick))
 
 
 def _median_where(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Median over axis 0 of ``values`` ``(n, ...)`` at the rows where ``valid`` ``(n,)``;
-    NaN when there is none."""
+    """Median over axis 0 of ``values`` ``(n,)`` or ``(n, c)`` at the rows where ``valid``
+    ``(n,)``; NaN when there is none."""
     if not valid.any():
         return np.full(values.shape[1:], np.nan)
-    return np.median(values[valid], axis=0)
+    kept = values[valid]
+    if kept.ndim == 1:
+        return np.asarray(median(kept))
+    return np.array([median(np.ascontiguousarray(kept[:, j])) for j in range(kept.shape[1])])
 
 
 def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex, *, tol_mm: float
@@ -147,26 +180,24 @@ def reference_geometry(markers: np.ndarray, present: np.ndarray, body: BodyIndex
     """
     idx = list(body.markers) + list(body.virtual)
     a, b, c = body.frame
-    rows = np.flatnonzero(present[:, a] & present[:, b] & present[:, c])
+    frame_ok = present[:, a] & present[:, b] & present[:, c]
     geom = np.full((len(idx), 3), np.nan)
-    if rows.size:
-        cols = np.array([a, b, c] + idx, dtype=np.intp)
-        # the rows and markers needed, coordinate first: every operation below on long rows
-        comp = markers[rows[:, None], cols[None, :]].transpose(2, 1, 0).copy()  # (3, 3 + L, n)
-        origin = comp[:, 0]
-        axes = technical_axes(origin, comp[:, 1], comp[:, 2])
-        seen = present[rows[:, None], cols[None, 3:]]                         # (n, L)
-        for k in range(len(idx)):
-            use = seen[:, k]
+    if frame_ok.any():
+        # coordinate-first views of the frame's markers (no copy of the trial), axes over all
+        # frames: NaN where a frame marker is missing, and such frames are left out below
+        origin = np.moveaxis(markers[:, a], -1, 0)
+        axes = technical_axes(origin, np.moveaxis(markers[:, b], -1, 0),
+                              np.moveaxis(markers[:, c], -1, 0))
+        for k, j in enumerate(idx):
+            use = frame_ok & present[:, j]
             if not use.any():
                 continue
-            d = comp[:, 3 + k] - origin
+            d = np.moveaxis(markers[:, j], -1, 0) - origin
             # R^T d: the offset along each technical axis
-            local = np.stack([ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2] for ax in axes])
-            local = local[:, use]
-            ok = ~np.isnan(local[0])
-            if ok.any():
-                geom[k] = np.median(local[:, ok], axis=1)
+            local = [ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2] for ax in axes]
+            use &= ~np.isnan(local[0])
+            if use.any():
+                geom[k] = [median(v[use]) for v in local]
     for k, pos in (known_local or {}).items():
         if k not in idx:
             continue

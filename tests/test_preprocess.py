@@ -1,6 +1,7 @@
 """Missing samples, error points, spare-marker rigid fit and spline fill (section 2)."""
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from mocaplab.processing.preprocess import (
@@ -130,3 +131,17 @@ def test_noisy_fit_residual_reported():
     out = preprocess(m, t, [BODY])
     assert np.nanmax(out.fit_rms_mm[100:150, 0]) < 1.0
     assert np.max(np.abs(out.markers[100:150, 1] - truth[100:150, 1])) < 2.0
+
+
+@pytest.mark.parametrize("n", [1, 2, 4095, 4096, 4097, 20_000, 100_001])
+def test_median_is_numpys_median_exactly(n):
+    """The bounded median gives numpy's own figure bit for bit: odd and even counts, ties, and
+    a distribution whose middle the sample's bounds miss (the fallback)."""
+    from mocaplab.processing.preprocess import median
+
+    rng = np.random.default_rng(n)
+    cases = [rng.normal(size=n), np.round(rng.normal(size=n), 1),          # many ties
+             np.concatenate([np.zeros(n // 2), rng.uniform(1, 2, n - n // 2)]),
+             np.sort(rng.exponential(size=n))]                            # sorted: biased sample
+    for values in cases:
+        assert median(values) == np.median(values)
