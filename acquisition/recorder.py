@@ -145,9 +145,10 @@ class Recorder:
         if self.control:
             while after < upto:
                 answer = self._request({"cmd": "events", "after": after})
-                got = [e for e in (answer or {}).get("events", []) if e.get("seq", 0) <= upto]
+                got = [e for e in (answer or {}).get("events", []) if isinstance(e, dict)
+                       and isinstance(e.get("seq"), int) and after < e["seq"] <= upto]
                 if not got:
-                    break
+                    break                        # nothing new (or nonsense): no loop on it
                 found += got
                 after = got[-1]["seq"]
             return found
@@ -325,7 +326,7 @@ class Recorder:
     def finish(self, trial: OpenTrial, last_seq: int, reason: str | None = None) -> Path | None:
         """Save a trial that ended: its frames up to ``last_seq`` (those the bus lost from the
         journal) into the subject workbook, then its kinematics."""
-        from mocaplab.processing.books import add_trial, add_trial_to_series
+        from mocaplab.processing.books import segments
 
         self._fill_from_journal(trial, last_seq)
         ints, floats = trial.buffer.arrays()
@@ -335,42 +336,63 @@ class Recorder:
             log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
             return None
         n = len(ints)
-        sheet = Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
+        whole = Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
                       self.config.marker_names, floats[:, 1:].reshape(n, -1, 3))
-        meta = {**self._meta(), f"start_{trial.name}": time.strftime(
-            "%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))}
-        if reason:
-            meta[f"stop_reason_{trial.name}"] = reason
+        start = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
+        parts = segments(whole, self.config.limits.max_workbook_mb)
+        if len(parts) > 1:
+            log.warning("%s of %s: %d frames are more than one workbook takes under "
+                        "limits.max_workbook_mb; saved as %d consecutive trials %s", trial.name,
+                        trial.subject, n, len(parts), ", ".join(p.name for p in parts))
+        written = None
+        for part in parts:
+            meta = {**self._meta(), f"start_{part.name}": start}
+            if reason:
+                meta[f"stop_reason_{part.name}"] = reason
+            if len(parts) > 1:
+                meta[f"segment_{part.name}"] = (f"frames {part.frame[0]} to {part.frame[-1]} of "
+                                                f"trial {trial.name}")
+            path = self._save_sheet(trial, part, meta)
+            if path is None:
+                continue
+            written = written or path
+            self.saved.append(path)
+            log.info("saved %s of %s: %d frames (%d from the journal) in %s", part.name,
+                     trial.subject, len(part.frame), self.from_journal, path)
+            if self.kinematics and path.parent == self.out_dir:
+                self._kinematics(path, trial.subject, part.name, len(part.frame))
+            if self.on_saved is not None:
+                self.on_saved(trial.subject, part.name, len(part.frame), path)
+        return written
+
+    def _save_sheet(self, trial: OpenTrial, sheet: Trial, meta: dict) -> Path | None:
+        """``sheet`` into the subject's series of workbooks, or alone into ``recovered/`` when the
+        series cannot take it; None (logged, the frames in the journal) if nothing could be
+        written."""
+        from mocaplab.processing.books import add_trial, add_trial_to_series
+
         limit = self.config.limits.max_workbook_mb
         path = self.out_dir / f"{trial.subject}.xlsx"
         try:
-            path = add_trial_to_series(path, sheet, subject={"id": trial.subject}, meta=meta,
+            return add_trial_to_series(path, sheet, subject={"id": trial.subject}, meta=meta,
                                        max_mb=limit)
         except MocapError as exc:
             # Never touch a workbook that cannot take the trial whole; never lose the trial.
             alone = self._recovered_path(trial)
             log.error("%s: cannot add trial %r: %s; the trial is saved alone in %s", path,
-                      trial.name, exc, alone)
-            path = alone
+                      sheet.name, exc, alone)
             try:
-                add_trial(path, sheet, subject={"id": trial.subject}, meta=meta, max_mb=limit)
-            except OSError as err:
-                return self._unsaved(trial, path, err)
+                add_trial(alone, sheet, subject={"id": trial.subject}, meta=meta, max_mb=limit)
+                return alone
+            except (OSError, MocapError) as err:
+                return self._unsaved(trial, alone, err)
         except OSError as exc:
             return self._unsaved(trial, path, exc)
-        self.saved.append(path)
-        log.info("saved %s of %s: %d frames (%d from the journal) in %s", trial.name,
-                 trial.subject, n, self.from_journal, path)
-        if self.kinematics and path.parent == self.out_dir:
-            self._kinematics(path, trial, n)
-        if self.on_saved is not None:
-            self.on_saved(trial.subject, trial.name, n, path)
-        return path
 
-    def _unsaved(self, trial: OpenTrial, path: Path, exc: OSError) -> None:
+    def _unsaved(self, trial: OpenTrial, path: Path, exc: Exception) -> None:
         log.error("cannot write %s of %s to %s: %s; its frames are in the journal %s "
                   "(mocaplab record --from-journal rebuilds it)", trial.name, trial.subject,
-                  path, exc.strerror or exc, trial.journal)
+                  path, getattr(exc, "strerror", None) or exc, trial.journal)
         return None
 
     def _recovered_path(self, trial: OpenTrial) -> Path:
@@ -383,7 +405,7 @@ class Recorder:
         path.parent.mkdir(exist_ok=True)
         return path
 
-    def _kinematics(self, path: Path, trial: OpenTrial, n_frames: int) -> None:
+    def _kinematics(self, path: Path, subject: str, name: str, n_frames: int) -> None:
         """The new trial's kinematics into the kinematics workbook: from its sheet as saved,
         exactly what ``mocaplab batch`` reads, with the subject's landmarks."""
         from mocaplab.processing.anthropometry import anthropometry
@@ -398,14 +420,14 @@ class Recorder:
         )
 
         limit = self.config.limits.max_workbook_mb
-        first = self.out_dir / f"{trial.subject}_kinematics.xlsx"
+        first = self.out_dir / f"{subject}_kinematics.xlsx"
         joints = tuple(j.name for j in self.config.joints)
         out = first
         try:
             out = part_for(first, n_frames + 1, len(trial_columns(joints)), limit)
-            saved = read_trial(path, trial.name, max_mb=limit)
+            saved = read_trial(path, name, max_mb=limit)
             rows = read_sheet_rows(path, ["landmarks"], max_mb=limit)
-            record = SubjectRecord(trial.subject)
+            record = SubjectRecord(subject)
             if "landmarks" in rows:
                 record.landmarks = landmarks_of(rows["landmarks"], path=path)
             layout = Layout.from_config(self.config)
@@ -415,24 +437,24 @@ class Recorder:
                                           known_local=known)
             anthro, source = None, ""
             static = self.config.anthropometry.static_trial
-            if trial.name == static or not self._has_anthropometry(first):
+            if name == static or not self._has_anthropometry(first):
                 anthro, source = anthropometry(clean, layout.sides, layout.pelvis_width), \
-                    trial.name
+                    name
                 lacking = sorted({p for p, _, v, _ in anthro if not np.isfinite(v)})
                 if lacking:
-                    warnings.append(f"trial {trial.name!r} lacks the landmarks for "
+                    warnings.append(f"trial {name!r} lacks the landmarks for "
                                     f"{', '.join(lacking)}")
             add_trial_kinematics(out, result, joints=joints,
                                  config=self.config, version=self.version, warnings=warnings,
                                  anthropometry=anthro, anthropometry_trial=source, max_mb=limit)
         except MocapError as exc:
-            log.error("kinematics of %s, trial %s: %s", trial.subject, trial.name, exc)
+            log.error("kinematics of %s, trial %s: %s", subject, name, exc)
         except (ValueError, np.linalg.LinAlgError) as exc:
             log.error("kinematics of %s, trial %s: cannot compute kinematics (%s)",
-                      trial.subject, trial.name, exc)
+                      subject, name, exc)
         except OSError as exc:
-            log.error("kinematics of %s, trial %s: cannot write %s: %s", trial.subject,
-                      trial.name, out, exc)
+            log.error("kinematics of %s, trial %s: cannot write %s: %s", subject,
+                      name, out, exc)
 
     def _has_anthropometry(self, out: Path) -> bool:
         """Whether the kinematics workbook has its anthropometry, from a trial that is the

@@ -29,6 +29,7 @@ from .pipeline import SubjectResult, TrialResult, trial_summary
 from .results import settings_rows, trial_columns, trial_matrix
 from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import (
+    MAX_ROWS,
     key_value_rows,
     numeric_sheet_xml,
     rows_sheet_xml,
@@ -131,6 +132,31 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
     values.update(meta)
     set_sheets(path, {trial.name: sheet,
                       "meta": rows_sheet_xml("meta", ["key", "value"], key_value_rows(values))})
+
+
+def rows_per_workbook(n_cols: int, max_mb: float) -> int:
+    """The most data rows of ``n_cols`` a workbook can take under ``max_mb`` (with room for its
+    small sheets) and Excel's rows per sheet."""
+    fit = int(0.95 * max_mb * 1e6 / (n_cols * BYTES_PER_CELL)) - 1
+    return max(1, min(MAX_ROWS - 1, fit))
+
+
+def segments(trial: Trial, max_mb: float) -> list[Trial]:
+    """``trial`` itself if one workbook can hold it, else its consecutive segments that each
+    can: ``run01``, ``run01-2``, ``run01-3``... (the name cut to keep Excel's 31 characters),
+    their times still counted from the trial's start. A lab whose trials are this long should
+    raise ``limits.max_workbook_mb``; nothing is lost meanwhile."""
+    per = rows_per_workbook(2 + 3 * len(trial.marker_names), max_mb)
+    n = len(trial.frame)
+    if n <= per:
+        return [trial]
+    out = []
+    for k, start in enumerate(range(0, n, per), start=1):
+        suffix = "" if k == 1 else f"-{k}"
+        name = trial.name[:31 - len(suffix)] + suffix
+        out.append(Trial(name, trial.frame[start:start + per], trial.time_s[start:start + per],
+                         trial.marker_names, trial.markers[start:start + per], trial.notes))
+    return out
 
 
 def add_trial_to_series(path: str | Path, trial: Trial, *, subject: dict[str, Any],

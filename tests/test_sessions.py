@@ -15,6 +15,7 @@ from mocaplab.acquisition.control import request as control_request
 from mocaplab.acquisition.journal import read_journal
 from mocaplab.acquisition.recorder import Recorder
 from mocaplab.chain import Chain
+from mocaplab.processing.config import default_config
 from mocaplab.processing.workbook import read_subject_workbook
 
 from helpers import control_request as request
@@ -111,7 +112,6 @@ def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_pa
 def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_it_whole(tmp_path):
     from mocaplab.processing.batch import discover, read_job
     from mocaplab.processing.books import add_trial_to_series, content_mb
-    from mocaplab.processing.config import default_config
     from mocaplab.processing.workbook import Trial
 
     rng = np.random.default_rng(12)
@@ -138,3 +138,39 @@ def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_i
     for got, want in zip(record.trials, trials):
         np.testing.assert_array_equal(got.markers, want.markers)   # exactly, NaN as NaN
         np.testing.assert_array_equal(got.frame, want.frame)
+
+
+def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_path):
+    """Nothing is refused for its length: a trial that no workbook under the lab's limit can
+    hold is saved as consecutive trials, each in a workbook the readers accept, together every
+    frame once."""
+    from mocaplab.acquisition.capture import OpenTrial
+    from mocaplab.processing.books import content_mb, parts_of
+    from mocaplab.processing.workbook import read_subject_workbook as read
+
+    cfg = default_config()
+    limit = 2.0
+    cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, max_workbook_mb=limit))
+    rec = Recorder("tcp://127.0.0.1:1", tmp_path, cfg, kinematics=False)
+    try:
+        trial = OpenTrial("L1", "long01", 0, None, 0, rec.rows.width)
+        rng = np.random.default_rng(3)
+        n = 2500                                   # 2,500 rows x 140 columns: over 2 MB
+        for k in range(n):
+            trial.buffer.append(k + 1, 5000 + k, 10**9 + k * 2_500_000, k / 400.0,
+                                rng.uniform(-900, 900, rec.rows.width))
+        rec.finish(trial, n)
+    finally:
+        rec.close()
+    books = parts_of(tmp_path / "L1.xlsx")        # L1.xlsx, L1.2.xlsx... in order
+    assert len(books) >= 2
+    frames, names = [], []
+    for path in books:
+        assert content_mb(path) <= limit
+        book = read(path, max_mb=limit)
+        for t in book.trials:
+            names.append(t.name)
+            frames += list(t.frame)
+            assert book.meta[f"segment_{t.name}"].endswith("of trial long01")
+    assert names[0] == "long01" and all(m.startswith("long01-") for m in names[1:])
+    assert frames == list(range(5000, 5000 + n))   # every frame once, in order
