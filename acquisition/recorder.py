@@ -361,8 +361,8 @@ class Recorder:
                      trial.subject, len(part.frame), self.from_journal, path)
             if self.kinematics and path.parent == self.out_dir:
                 self._kinematics(path, trial.subject, part.name, len(part.frame))
-            if self.on_saved is not None:
-                self.on_saved(trial.subject, part.name, len(part.frame), path)
+        if written is not None and self.on_saved is not None:   # once the whole trial is in
+            self.on_saved(trial.subject, trial.name, n, written)
         return written
 
     def _save_sheet(self, trial: OpenTrial, sheet: Trial, meta: dict) -> Path | None:

@@ -87,7 +87,15 @@ def main() -> None:
         print(f"trial {k:2d}: in both workbooks {save_s[name]:5.1f} s after its stop")
     complete = []
     for name in names:
-        t = next((t for t in session.trials if t.name == name), None)
+        # a trial longer than one workbook takes is saved in segments: name, name-2, name-3...
+        parts = [t for t in session.trials if t.name == name or
+                 str(session.meta.get(f"segment_{t.name}", "")).endswith(f"of trial {name}")]
+        t = None
+        if parts:
+            t = parts[0]
+            t = type(t)(name, np.concatenate([p.frame for p in parts]),
+                        np.concatenate([p.time_s for p in parts]), t.marker_names,
+                        np.concatenate([p.markers for p in parts]))
         ok = t is not None and len(t.frame) == wanted and bool(np.all(np.diff(t.frame) == 1))
         complete.append(ok)
         if not ok:

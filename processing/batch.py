@@ -169,6 +169,8 @@ def _merge_part(record: SubjectRecord, path: str, limit: float) -> None:
     record.trial_errors.extend(part.trial_errors)
     for name, mark in part.landmarks.items():
         record.landmarks.setdefault(name, mark)
+    for key, value in part.meta.items():        # its trials' start times, segments, reasons
+        record.meta.setdefault(key, value)
     record.sources.append(str(path))
 
 
