@@ -3,7 +3,7 @@ they arrive, with no Python object per frame, so a trial's memory is its size in
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 
@@ -105,7 +105,10 @@ class TrialBuffer:
         return ints[first], floats[first]
 
     def seqs(self) -> np.ndarray:
-        return self.arrays()[0][:, 0]
+        """The sequence numbers held (in arrival order), without copying the rows."""
+        if not self._ints:
+            return np.empty(0, dtype=np.int64)
+        return np.concatenate([c[:, 0] for c in self._ints])[:len(self)]
 
 
 @dataclass
@@ -115,12 +118,12 @@ class OpenTrial:
     after_seq: int                    # frames with a larger seq belong to the trial
     journal: str | None
     t_wall_ns: int
-    width: int
+    width: InitVar[int]               # numbers per row: the buffer's
     journal_offset: int = 0           # where its start event stands in the journal
     buffer: TrialBuffer = field(init=False)
 
-    def __post_init__(self) -> None:
-        self.buffer = TrialBuffer(self.width)
+    def __post_init__(self, width: int) -> None:
+        self.buffer = TrialBuffer(width)
 
 
 def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:

@@ -252,7 +252,7 @@ class Daemon:
                     if time.monotonic() >= next_status:
                         pub.status(self.status())
                         next_status = time.monotonic() + self.settings.status_period_s
-            reader = next((t for t in self._threads if t.name == "daemon-reader"), None)
+            reader = self._thread("daemon-reader")
             if reader is not None:
                 reader.join(self.STOP_JOIN_S)
         finally:
@@ -340,9 +340,13 @@ class Daemon:
                 return {}
         return emitted
 
+    def _thread(self, name: str) -> threading.Thread | None:
+        return next((t for t in self._threads if t.name == name), None)
+
     def _alive(self, name: str) -> bool:
         """Whether the daemon's thread ``name`` is running."""
-        return any(t.name == name and t.is_alive() for t in self._threads)
+        t = self._thread(name)
+        return t is not None and t.is_alive()
 
     def status(self) -> dict:
         st = self.tracker.stats

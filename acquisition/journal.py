@@ -102,12 +102,16 @@ class JournalWriter:
             else:
                 self._hand_over()
 
+    def _seal(self) -> None:
+        """The pending records become the newest chunk to write."""
+        if self._pending:
+            self._chunks.append((b"".join(self._pending), len(self._pending)))
+            self._pending = []
+
     def _hand_over(self) -> None:
         """Give the pending records to the flusher; raise what its last failed write raised."""
         with self._cond:
-            if self._pending:
-                self._chunks.append((b"".join(self._pending), len(self._pending)))
-                self._pending = []
+            self._seal()
             error, self._error = self._error, None
             self._cond.notify_all()
         self._since = self.clock()
@@ -125,9 +129,7 @@ class JournalWriter:
             if error is not None:
                 raise error
             return
-        if self._pending:
-            self._chunks.append((b"".join(self._pending), len(self._pending)))
-            self._pending = []
+        self._seal()
         self._since = self.clock()
         while self._chunks:
             self._write_first()
@@ -178,9 +180,7 @@ class JournalWriter:
         try:
             if self._thread is not None:
                 with self._cond:
-                    if self._pending:
-                        self._chunks.append((b"".join(self._pending), len(self._pending)))
-                        self._pending = []
+                    self._seal()
                     self._closing = True
                     self._cond.notify_all()
                 self._thread.join()

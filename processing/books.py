@@ -30,7 +30,6 @@ from .results import settings_rows, trial_columns, trial_matrix
 from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import (
     MAX_ROWS,
-    key_value_rows,
     numeric_sheet_xml,
     rows_sheet_xml,
     set_sheets,
@@ -48,6 +47,23 @@ KINEMATICS_TABLES = {
                 "left_missing"],
     "fills": ["trial", "marker", "method", "first_frame", "last_frame"],
 }
+
+
+def _sheet_mb(n_rows: int, n_cols: int) -> float:
+    """At most the MB a sheet of numbers of that shape adds to a workbook's content."""
+    return n_rows * n_cols * BYTES_PER_CELL / 1e6
+
+
+def _key_value_sheet(title: str, values: dict[str, Any]) -> tuple[str, bytes]:
+    return text_sheet(title, ["key", "value"], values.items())
+
+
+def _subject_sheets(subject_id: str, info: dict[str, Any], meta: dict[str, Any]) -> list:
+    """A subject workbook's ``subject`` and ``meta`` sheets, ``id`` and ``schema_version`` first."""
+    info = {"id": subject_id, **{k: v for k, v in info.items() if k != "id"}}
+    meta = {"schema_version": SCHEMA_VERSION,
+            **{k: v for k, v in meta.items() if k != "schema_version"}}
+    return [_key_value_sheet("subject", info), _key_value_sheet("meta", meta)]
 
 
 def content_mb(path: Path) -> float:
@@ -80,7 +96,7 @@ def part_for(path: Path, n_rows: int, n_cols: int, max_mb: float) -> Path:
     last one if it has room under ``max_mb``, else the next (a session larger than one
     workbook the readers accept continues in ``S01.2.xlsx``; ``mocaplab batch`` reads the series
     as one subject). Raises :class:`WorkbookError` for a sheet no workbook can take."""
-    adds = n_rows * n_cols * BYTES_PER_CELL / 1e6
+    adds = _sheet_mb(n_rows, n_cols)
     if adds > max_mb:
         raise WorkbookError(f"a sheet of {n_rows:,} rows by {n_cols} columns ({adds:.0f} MB) is "
                             f"larger than any workbook limits.max_workbook_mb ({max_mb:g} MB) "
@@ -98,7 +114,7 @@ def part_for(path: Path, n_rows: int, n_cols: int, max_mb: float) -> Path:
 def _check_room(path: Path | None, n_rows: int, n_cols: int, max_mb: float, what: str) -> None:
     """Refuse what would make the workbook larger than the readers' limit will accept."""
     now = content_mb(path) if path is not None and path.exists() else 0.0
-    adds = n_rows * n_cols * BYTES_PER_CELL / 1e6
+    adds = _sheet_mb(n_rows, n_cols)
     if now + adds > max_mb:
         raise WorkbookError(f"{what} ({adds:.0f} MB of sheet) would take the workbook to "
                             f"{now + adds:.0f} MB, past limits.max_workbook_mb ({max_mb:g} MB) "
@@ -116,11 +132,7 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
     _check_room(path, len(data) + 1, len(header), max_mb, f"trial {trial.name!r}")
     sheet = numeric_sheet_xml(trial.name, header, data, integer_columns=(0,))
     if not path.exists():
-        write_workbook(path, [
-            text_sheet("subject", ["key", "value"], key_value_rows(subject)),
-            text_sheet("meta", ["key", "value"], key_value_rows({"schema_version": SCHEMA_VERSION,
-                                                                 **meta})),
-            (trial.name, sheet)])
+        write_workbook(path, [*_subject_sheets(subject["id"], subject, meta), (trial.name, sheet)])
         return
     if trial.name in sheet_names(path, max_mb=max_mb):
         raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is never "
@@ -130,8 +142,7 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
         raise WorkbookError("no 'meta' sheet; not a subject workbook", path=str(path))
     values = key_values(rows["meta"], path=path, sheet="meta")
     values.update(meta)
-    set_sheets(path, {trial.name: sheet,
-                      "meta": rows_sheet_xml("meta", ["key", "value"], key_value_rows(values))})
+    set_sheets(path, {trial.name: sheet, "meta": _key_value_sheet("meta", values)[1]})
 
 
 def rows_per_workbook(n_cols: int, max_mb: float) -> int:
@@ -164,12 +175,12 @@ def add_trial_to_series(path: str | Path, trial: Trial, *, subject: dict[str, An
     """:func:`add_trial` into the workbook of ``path``'s series that has room (:func:`part_for`),
     refusing a trial name any workbook of the series holds. Returns the workbook written."""
     path = Path(path)
+    target = part_for(path, len(trial.frame) + 1, 2 + 3 * len(trial.marker_names), max_mb)
     for part in parts_of(path):
-        if trial.name in sheet_names(part, max_mb=max_mb):
+        if part != target and trial.name in sheet_names(part, max_mb=max_mb):
             raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is "
                                 f"never overwritten", path=str(part))
-    target = part_for(path, len(trial.frame) + 1, 2 + 3 * len(trial.marker_names), max_mb)
-    add_trial(target, trial, subject=subject, meta=meta, max_mb=max_mb)
+    add_trial(target, trial, subject=subject, meta=meta, max_mb=max_mb)   # checks the target
     return target
 
 
@@ -225,7 +236,6 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
                           *(text_sheet(*t) for t in kinematics_tables(first, config, version))])
 
 
-
 def set_landmark(path: str | Path, name: str, body: str, xyz, *, subject: dict[str, Any],
                  meta: dict[str, Any], max_mb: float) -> None:
     """Add (or replace) a digitised landmark in the subject workbook's ``landmarks`` sheet; a
@@ -233,11 +243,8 @@ def set_landmark(path: str | Path, name: str, body: str, xyz, *, subject: dict[s
     path = Path(path)
     row = [name, body, *(float(v) for v in xyz)]
     if not path.exists():
-        write_workbook(path, [
-            text_sheet("subject", ["key", "value"], key_value_rows(subject)),
-            text_sheet("meta", ["key", "value"], key_value_rows({"schema_version": SCHEMA_VERSION,
-                                                                 **meta})),
-            text_sheet("landmarks", LANDMARK_HEADER, [row])])
+        write_workbook(path, [*_subject_sheets(subject["id"], subject, meta),
+                              text_sheet("landmarks", LANDMARK_HEADER, [row])])
         return
     old = read_sheet_rows(path, ["meta", "landmarks"], max_mb=max_mb)
     if "meta" not in old:
@@ -256,11 +263,7 @@ def trial_table(trial: Trial) -> tuple[list[str], np.ndarray]:
 
 def write_subject_workbook(path: str | Path, record: SubjectRecord) -> None:
     """Write a subject workbook (schema version 1) atomically."""
-    info = {"id": record.subject_id, **{k: v for k, v in record.info.items() if k != "id"}}
-    meta = {"schema_version": SCHEMA_VERSION,
-            **{k: v for k, v in record.meta.items() if k != "schema_version"}}
-    sheets = [text_sheet("subject", ["key", "value"], key_value_rows(info)),
-              text_sheet("meta", ["key", "value"], key_value_rows(meta))]
+    sheets = _subject_sheets(record.subject_id, record.info, record.meta)
     if record.landmarks:
         sheets.append(text_sheet("landmarks", LANDMARK_HEADER,
                                  [[name, body, *np.asarray(xyz, dtype=float).tolist()]

@@ -21,7 +21,6 @@ float64 that was written; NaN and infinities are blank cells; text goes through
 
 from __future__ import annotations
 
-import math
 import re
 import struct
 import time
@@ -42,6 +41,7 @@ from .xlsx import atomic_path, cell
 MAIN_NS = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"
 DOC_REL_NS = "http://schemas.openxmlformats.org/officeDocument/2006/relationships"
 PKG_REL_NS = "http://schemas.openxmlformats.org/package/2006/relationships"
+TYPES_NS = "http://schemas.openxmlformats.org/package/2006/content-types"
 WORKSHEET_REL = DOC_REL_NS + "/worksheet"
 OFFICE_DOCUMENT_REL = DOC_REL_NS + "/officeDocument"
 WORKSHEET_TYPE = "application/vnd.openxmlformats-officedocument.spreadsheetml.worksheet+xml"
@@ -99,7 +99,7 @@ def numeric_sheet_xml(title: str, header: Sequence[str], data: np.ndarray,
     ints = [j for j in integer_columns if j < k]
 
     def pieces() -> Iterator[bytes]:
-        head, tail = _wrap("\0", n + 1, k).split(b"\0")
+        head, tail = _wrap("\0", n + 1, width).split(b"\0")
         yield head + _header_row(header, columns).encode("utf-8")
         for start in range(0, n, block_rows):
             block = arr[start:start + block_rows]
@@ -334,10 +334,10 @@ def set_sheets(path: str | Path, sheets: dict[str, bytes | Iterable[bytes]], *,
         for title, xml in sheets.items():
             if title in existing:
                 continue
-            while f"xl/worksheets/sheet{number}.xml" in names or \
-                    any(p == f"xl/worksheets/sheet{number}.xml" for p, _ in new_parts):
+            while f"xl/worksheets/sheet{number}.xml" in names:
                 number += 1
             part = f"xl/worksheets/sheet{number}.xml"
+            number += 1                              # the next new sheet takes a later one
             while f"rId{rid}" in taken_ids:
                 rid += 1
             taken_ids.add(f"rId{rid}")
@@ -352,8 +352,8 @@ def set_sheets(path: str | Path, sheets: dict[str, bytes | Iterable[bytes]], *,
                 f'Target="{target}"/>', book_rels_name, source)
             types_text = _insert_before_end(
                 types_text, "Types",
-                f'<Override xmlns="http://schemas.openxmlformats.org/package/2006/content-types" '
-                f'PartName="{target}" ContentType="{WORKSHEET_TYPE}"/>', "[Content_Types].xml",
+                f'<Override xmlns="{TYPES_NS}" PartName="{target}" '
+                f'ContentType="{WORKSHEET_TYPE}"/>', "[Content_Types].xml",
                 source)
             new_parts.append((part, xml))
             next_id += 1
@@ -392,7 +392,7 @@ def write_workbook(path: str | Path, sheets: list[tuple[str, bytes | Iterable[by
         raise WorkbookError("two sheets of the same name", path=str(path))
     head = '<?xml version="1.0" encoding="UTF-8" standalone="yes"?>\n'
     n = len(sheets)
-    types = (head + '<Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">'
+    types = (head + f'<Types xmlns="{TYPES_NS}">'
              '<Default Extension="rels" ContentType="application/vnd.openxmlformats-package.'
              'relationships+xml"/><Default Extension="xml" ContentType="application/xml"/>'
              '<Override PartName="/xl/workbook.xml" ContentType="application/vnd.openxmlformats-'
@@ -425,15 +425,3 @@ def write_workbook(path: str | Path, sheets: list[tuple[str, bytes | Iterable[by
 def text_sheet(title: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> tuple[str, bytes]:
     """``(title, XML)`` of a sheet of text and numbers, for :func:`write_workbook`."""
     return title, rows_sheet_xml(title, header, rows)
-
-
-def key_value_rows(values: dict[str, Any]) -> list[tuple[str, Any]]:
-    """A ``key``/``value`` sheet's rows, values a cell can hold (others as text)."""
-    out = []
-    for k, v in values.items():
-        if isinstance(v, float) and not math.isfinite(v):
-            v = None
-        elif not isinstance(v, (str, int, float, bool, type(None))):
-            v = str(v)
-        out.append((k, v))
-    return out
