@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .books import PART_RE, write_kinematics_workbook
+from .c3d import read_c3d_subject
 from .config import LabConfig
 from .errors import MocapError, WorkbookError
 from .pipeline import process_subject
@@ -37,6 +38,16 @@ log = logging.getLogger(__name__)
 WORKBOOK_SUFFIXES = (".xlsx", ".xlsm")
 SEED_SUFFIXES = (".xls", ".xlsx", ".csv")
 RESULT_NAMES = ("population.xlsx", "results.csv")
+C3D_SUFFIX = ".c3d"
+
+
+def c3d_files(folder: Path) -> list[Path]:
+    """The C3D trials of a subject folder, by name (hidden and lock files passed over)."""
+    try:
+        return sorted(q for q in folder.iterdir() if q.suffix.lower() == C3D_SUFFIX
+                      and not q.name.startswith((".", "~$")) and q.is_file())
+    except OSError:
+        return []
 
 
 @dataclass(frozen=True)
@@ -44,7 +55,7 @@ class SubjectJob:
     """What one worker reads: a subject workbook, or the paper-style files of one subject."""
 
     label: str
-    kind: str  # "workbook", "seed" or "invalid"
+    kind: str  # "workbook", "seed", "c3d" (a subject folder) or "invalid"
     paths: tuple[str, ...]
     reason: str = ""
 
@@ -71,8 +82,9 @@ class SubjectOutcome:
 
 
 def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
-    """Find the subjects of a folder (not recursive): subject workbooks (an ``.xlsx`` with a
-    ``meta`` sheet) and the paper's per-activity files (``gait001.xls``) grouped by subject.
+    """Find the subjects of a folder: subject workbooks (an ``.xlsx`` with a ``meta`` sheet), the
+    paper's per-activity files (``gait001.xls``) grouped by subject, and subject folders of C3D
+    trials (``<subject>/<trial>.c3d``, one level down, nothing deeper).
     Hidden files, Office lock files and result files are passed over. A workbook over the size
     limit (``max_mb``, checked before it is opened) becomes a job its worker refuses."""
     jobs: list[SubjectJob] = []
@@ -80,7 +92,19 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
     parts: dict[str, list[Path]] = {}       # a subject workbook's continuations, S01.2.xlsx...
     for p in sorted(in_dir.iterdir()):
         name = p.name
-        if name.startswith((".", "~$")) or not p.is_file():
+        if name.startswith((".", "~$")):
+            continue
+        if p.is_dir():
+            trials = c3d_files(p)
+            if trials:                  # <subject>/<trial>.c3d; other folders are not subjects
+                jobs.append(SubjectJob(name, "c3d", tuple(str(q) for q in trials)))
+            continue
+        if not p.is_file():
+            continue
+        if p.suffix.lower() == C3D_SUFFIX:
+            jobs.append(SubjectJob(p.stem, "invalid", (str(p),),
+                                   f"{p}: a C3D trial belongs in its subject's folder, "
+                                   f"{in_dir}/<subject>/{name}"))
             continue
         part = PART_RE.fullmatch(p.stem)
         if name.endswith("_kinematics.xlsx") or name in RESULT_NAMES or \
@@ -110,6 +134,13 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
             continue
         seed.setdefault(m.group("subject"), []).append(str(p))
     jobs += [SubjectJob(sid, "seed", tuple(paths)) for sid, paths in sorted(seed.items())]
+    books = {j.label for j in jobs if j.kind == "workbook"}
+    for job in [j for j in jobs if j.kind == "c3d" and j.label in books]:
+        # the recorder's --c3d copies beside the subject's workbook: one subject, read once, from
+        # the workbook (exact float64 where a C3D holds float32)
+        log.info("%s: C3D copies of the trials of %s.xlsx; the workbook is read",
+                 Path(job.paths[0]).parent, job.label)
+        jobs.remove(job)
     for i, job in enumerate(jobs):
         more = parts.get(Path(job.paths[0]).name) if job.kind == "workbook" else None
         if more:
@@ -123,6 +154,8 @@ def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
     limit = config.limits.max_workbook_mb
     if job.kind == "invalid":
         raise WorkbookError(job.reason)
+    if job.kind == "c3d":
+        return read_c3d_subject(Path(job.paths[0]).parent, list(job.paths), max_mb=limit)
     if job.kind == "workbook":
         record = read_subject_workbook(job.paths[0], max_mb=limit)
         for path in job.paths[1:]:          # the continuations of a long session, in order
@@ -311,8 +344,9 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
     out.mkdir(parents=True, exist_ok=True)
     found = discover(src, max_mb=config.limits.max_workbook_mb)
     if not found:
-        raise WorkbookError("no subject workbooks (.xlsx with a 'meta' sheet) or per-activity "
-                            "files (.xls, .xlsx, .csv) in this folder", path=str(src))
+        raise WorkbookError("no subject workbooks (.xlsx with a 'meta' sheet), per-activity "
+                            "files (.xls, .xlsx, .csv) or subject folders of C3D trials in this "
+                            "folder", path=str(src))
     staging = out / ".staging"
     shutil.rmtree(staging, ignore_errors=True)
     tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]

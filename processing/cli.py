@@ -203,3 +203,41 @@ def lab_command(argv: list[str] | None = None) -> int:
         return 0
 
     return _run(p, argv, body)
+
+
+def export_command(argv: list[str] | None = None) -> int:
+    """Write a workbook's or a C3D's trials as C3D, TRC or MOT files."""
+    p = argparse.ArgumentParser(prog="mocaplab export", description=(
+        "Export the trials of FILE for other tools: a subject workbook to C3D (markers, subject "
+        "information, events) and OpenSim TRC; a kinematics workbook (<subject>_kinematics.xlsx) "
+        "to OpenSim MOT and to C3D angle points; a C3D trial (<subject>/<trial>.c3d) to TRC. "
+        "Each trial becomes OUT_DIR/<subject>_<trial>.<format>."))
+    p.add_argument("file", metavar="FILE", type=Path)
+    p.add_argument("--to", action="append", required=True, metavar="FORMAT",
+                   help="c3d, trc or mot; repeat it, or separate with commas, for several")
+    p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR",
+                   help="folder for the files (created if needed)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration, for its limits (default: the paper's lab)")
+
+    def body(args: argparse.Namespace) -> int:
+        from .export import FORMATS, export_file
+
+        kinds = []
+        for item in args.to:
+            for k in (s.strip().lower() for s in item.split(",")):
+                if k not in FORMATS:
+                    raise ConfigError(f"--to {k!r}: the formats are {', '.join(FORMATS)}")
+                if k not in kinds:
+                    kinds.append(k)
+        config = load_config(args.config)
+        done = export_file(args.file, kinds, args.out, max_mb=config.limits.max_workbook_mb)
+        for f in done.files:
+            print(f)
+        for note in done.notes:
+            print(f"note: {note}", file=sys.stderr)
+        for failure in done.failures:
+            print(f"mocaplab export: {failure}", file=sys.stderr)
+        return 1 if done.failures else 0
+
+    return _run(p, argv, body)

@@ -29,6 +29,17 @@ AXES = ("x", "y", "z")
 
 
 @dataclass(frozen=True)
+class Event:
+    """A moment a file marks in its trial (a C3D ``EVENT``): ``Foot Strike`` on the ``Left``.
+
+    ``time_s`` is on the trial's own clock, the one its ``time_s`` column uses."""
+
+    label: str
+    context: str
+    time_s: float
+
+
+@dataclass(frozen=True)
 class Trial:
     """One trial: frames, times and marker positions in sheet column order.
 
@@ -41,6 +52,7 @@ class Trial:
     marker_names: tuple[str, ...]
     markers: np.ndarray
     notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
+    events: tuple[Event, ...] = ()  # what the file marks in the trial (C3D files)
 
     @property
     def trial_type(self) -> str:
@@ -385,3 +397,63 @@ def key_values(rows: list[list[Any]], *, path: str | Path, sheet: str) -> dict[s
 def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[str, np.ndarray]]:
     """A ``landmarks`` sheet's rows as ``name -> (body, xyz)`` (raises :class:`WorkbookError`)."""
     return _landmarks(rows, path=Path(path))
+
+
+KINEMATICS_SUFFIX = "_kinematics"
+KINEMATICS_NON_TRIALS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings")
+
+
+@dataclass(frozen=True)
+class KinematicsTrial:
+    """One trial sheet of a kinematics workbook: ``time_s`` and the named columns."""
+
+    name: str
+    time_s: np.ndarray
+    columns: tuple[str, ...]
+    values: np.ndarray
+
+
+def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
+                             ) -> tuple[str, list[KinematicsTrial]]:
+    """The subject id (from the file name, ``<subject>_kinematics.xlsx``) and the trial sheets of
+    a kinematics workbook that ``mocaplab batch`` or the recorder wrote. Raises
+    :class:`WorkbookError`."""
+    path = Path(path)
+    stem = path.stem
+    if not stem.endswith(KINEMATICS_SUFFIX):
+        raise WorkbookError("a kinematics workbook is named <subject>_kinematics.xlsx",
+                            path=str(path))
+    sid = check_subject_id(stem[:-len(KINEMATICS_SUFFIX)], where=str(path))
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    if "settings" not in wb.sheet_names:
+        raise WorkbookError("no 'settings' sheet; not a kinematics workbook", path=str(path))
+    trials = []
+    for sheet in wb.sheet_names:
+        if sheet in KINEMATICS_NON_TRIALS:
+            continue
+        rows = _rows(wb, sheet, path, guard)
+        header = [str(h).strip() for h in rows[0]] if rows else []
+        if not header or header[0] != "time_s":
+            raise WorkbookError("a kinematics trial sheet starts with a 'time_s' column",
+                                path=str(path), sheet=sheet, cell="A1")
+        if guard.formulas(sheet):
+            (r, c), _ = min(guard.formulas(sheet).items())
+            raise WorkbookError("holds a formula; a kinematics sheet holds numbers",
+                                path=str(path), sheet=sheet, cell=cell_name(r, c))
+        body = [list(r[:len(header)]) + [""] * (len(header) - len(r)) for r in rows[1:]
+                if any(v not in ("", None) for v in r)]
+        grid = np.array(body, dtype=object).reshape(len(body), len(header))
+        grid[(grid == "") | np.equal(grid, None)] = np.nan
+        try:
+            values = grid.astype(float)
+        except (TypeError, ValueError):
+            r, c = next((r, c) for r in range(grid.shape[0]) for c in range(grid.shape[1])
+                        if not isinstance(grid[r, c], (int, float)))
+            raise WorkbookError(f"{grid[r, c]!r} is not a number", path=str(path), sheet=sheet,
+                                cell=cell_name(r + 1, c)) from None
+        if len(values) == 0 or not np.isfinite(values[:, 0]).all():
+            raise WorkbookError("time_s must be given in every row", path=str(path), sheet=sheet)
+        trials.append(KinematicsTrial(sheet, values[:, 0], tuple(header[1:]), values[:, 1:]))
+    return sid, trials
