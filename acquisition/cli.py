@@ -269,6 +269,8 @@ def record_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, asked at start whether a trial is already "
                         "recording (then rebuilt from the journal); 'none' to skip")
     p.add_argument("--no-kinematics", action="store_true")
+    p.add_argument("--c3d", action="store_true",
+                   help="also write each trial, as it ends, to OUT/<subject>/<trial>.c3d")
     p.add_argument("--from-journal", type=Path, metavar="FILE",
                    help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
                         "(after a recorder was lost or its disk was full), then exit")
@@ -289,7 +291,7 @@ def record_command(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         curve = _client_curve(args)
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
-                            curve=curve,
+                            curve=curve, c3d=args.c3d,
                             version=__version__,
                             control=None if args.control == "none" or not live else args.control,
                             on_saved=lambda subject, trial, frames, path: _saved(

@@ -54,12 +54,13 @@ class Recorder:
     def __init__(self, bus: str, out_dir: str | Path, config: LabConfig, *,
                  kinematics: bool = True, version: str = "", context=None,
                  control: str | None = None, on_saved=None, on_landmark=None,
-                 curve=None) -> None:
+                 curve=None, c3d: bool = False) -> None:
         self.out_dir = Path(out_dir)
         self.journal_damage = JournalTail()   # what replay() passed over in a damaged journal
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
         self.kinematics = kinematics
+        self.c3d = c3d                  # each trial also to OUT/<subject>/<trial>.c3d
         self.version = version
         self.curve = curve              # this client's CURVE keys, for a keyed daemon
         self.rows = FrameRows(config)
@@ -361,9 +362,34 @@ class Recorder:
                      trial.subject, len(part.frame), self.from_journal, path)
             if self.kinematics and path.parent == self.out_dir:
                 self._kinematics(path, trial.subject, part.name, len(part.frame))
+        if self.c3d:        # the whole trial, however many workbooks it took
+            self._save_c3d(trial, whole)
         if written is not None and self.on_saved is not None:   # once the whole trial is in
             self.on_saved(trial.subject, trial.name, n, written)
         return written
+
+    def _save_c3d(self, trial: OpenTrial, whole: Trial) -> Path | None:
+        """``whole`` as ``OUT/<subject>/<trial>.c3d`` (``recovered/`` if that file exists: a
+        recorded trial is never overwritten); None, logged, when it cannot be written."""
+        from mocaplab.processing.c3d import write_c3d
+
+        path = self.out_dir / trial.subject / f"{trial.name}.c3d"
+        if path.exists():
+            alone = self._recovered_path(trial, ".c3d")
+            log.error("%s exists; trial %s of %s is written to %s", path, trial.name,
+                      trial.subject, alone)
+            path = alone
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            for note in write_c3d(path, whole, info={"id": trial.subject},
+                                  software=f"mocaplab {self.version}".strip()):
+                log.warning("%s: %s", path, note)
+        except (OSError, ValueError, RuntimeError) as exc:
+            log.error("cannot write %s: %s; the trial is in the workbook and the journal %s",
+                      path, exc, trial.journal)
+            return None
+        log.info("saved %s of %s as %s", trial.name, trial.subject, path)
+        return path
 
     def _save_sheet(self, trial: OpenTrial, sheet: Trial, meta: dict) -> Path | None:
         """``sheet`` into the subject's series of workbooks, or alone into ``recovered/`` when the
@@ -395,13 +421,13 @@ class Recorder:
                   path, getattr(exc, "strerror", None) or exc, trial.journal)
         return None
 
-    def _recovered_path(self, trial: OpenTrial) -> Path:
+    def _recovered_path(self, trial: OpenTrial, suffix: str = ".xlsx") -> Path:
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(trial.t_wall_ns / 1e9))
-        path = self.out_dir / RECOVERED / f"{trial.subject}-{trial.name}-{stamp}.xlsx"
+        path = self.out_dir / RECOVERED / f"{trial.subject}-{trial.name}-{stamp}{suffix}"
         n = 1
         while path.exists():                       # never over an earlier recovered trial
             n += 1
-            path = path.with_name(f"{trial.subject}-{trial.name}-{stamp}-{n}.xlsx")
+            path = path.with_name(f"{trial.subject}-{trial.name}-{stamp}-{n}{suffix}")
         path.parent.mkdir(exist_ok=True)
         return path
 

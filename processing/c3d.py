@@ -16,7 +16,15 @@ Two things ezc3d leaves to its caller are done here:
 
 from __future__ import annotations
 
+import atexit
+import json
 import math
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +40,9 @@ WORDS_16 = 65535
 UNIT_MM = {"mm": 1.0, "millimeters": 1.0, "cm": 10.0, "m": 1000.0, "meters": 1000.0}
 NOT_MARKERS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 INTEL, DEC, MIPS = 1, 2, 3
-READ_TIMEOUT_S = 30.0     # plus a second per MB of file
+READ_TIMEOUT_S = 10.0     # plus a second per MB of file (ezc3d reads about 30 MB/s)
+READER_BASE_BYTES = 1 << 30       # the reader's address space: 1 GB, plus
+READER_BYTES_PER_BYTE = 24        # this many bytes per byte of the file read
 
 
 def _ezc3d():
@@ -53,49 +63,131 @@ def _load(path: str) -> dict[str, Any]:
             "residuals": np.asarray(c["data"]["meta_points"]["residuals"])}
 
 
-def _child(conn: Any, path: str) -> None:
-    try:
-        conn.send(("ok", _load(path)))
-    except Exception as exc:  # ezc3d's own refusals travel back as text
-        conn.send(("error", str(exc)))
-    finally:
-        conn.close()
+def _jsonable(value: Any) -> dict[str, Any]:
+    if isinstance(value, np.ndarray):
+        return {"shape": list(value.shape), "numbers": value.ravel(order="C").tolist()}
+    return {"text": [str(v) for v in value]}
+
+
+def _serve() -> None:
+    """The reader process: one JSON line (a path) in, one JSON line out, then the raw bytes of
+    the arrays it names. Nothing but JSON and plain arrays crosses back (never a pickle: a
+    reader that a hostile file took over could make a pickle run code in the parent)."""
+    import resource
+
+    out = sys.stdout.buffer
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    for line in sys.stdin.buffer:
+        try:
+            path = json.loads(line)
+            # what a file of this size needs at most (ezc3d holds about 12 times a file's size,
+            # the arrays sent back 4 times): a few bytes that claim billions of points must
+            # fail here, not take the machine's memory
+            cap = READER_BASE_BYTES + READER_BYTES_PER_BYTE * os.path.getsize(path)
+            resource.setrlimit(resource.RLIMIT_AS, (cap if hard == resource.RLIM_INFINITY
+                                                    else min(cap, hard), hard))
+            c = _load(path)
+        except Exception as exc:  # ezc3d's own refusals travel back as text
+            c = {"error": str(exc) or type(exc).__name__}
+            if isinstance(exc, MemoryError) or "bad_alloc" in c["error"]:
+                c["error"] = "it claims more data than its size can hold"
+        if "error" in c:
+            out.write(json.dumps({"error": c["error"]}).encode() + b"\n")
+            out.flush()
+            continue
+        arrays = [np.ascontiguousarray(c["points"], dtype="<f8"),
+                  np.ascontiguousarray(c["residuals"], dtype="<f8")]
+        head = {"params": {g: {k: {"type": v["type"], **_jsonable(v["value"])}
+                               for k, v in group.items()} for g, group in c["params"].items()},
+                "first_frame": c["first_frame"], "frame_rate": c["frame_rate"],
+                "shapes": [list(a.shape) for a in arrays]}
+        out.write(json.dumps(head).encode() + b"\n")
+        for a in arrays:
+            out.write(a.tobytes())
+        out.flush()
+
+
+class _Reader:
+    """One reader process per process that reads C3D files, started on first use and again
+    after a crash; reads are one at a time."""
+
+    def __init__(self) -> None:
+        self.proc: subprocess.Popen | None = None
+        self.lock = threading.Lock()
+        self.buffer = b""
+
+    def _start(self) -> subprocess.Popen:
+        self.buffer = b""
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        self.proc = subprocess.Popen([sys.executable, "-m", "mocaplab.processing.c3d", "--serve"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, env=env)
+        return self.proc
+
+    def _take(self, n: int | None, deadline: float) -> bytes:
+        """``n`` bytes (or a line when None) from the reader, by ``deadline``."""
+        fd = self.proc.stdout.fileno()
+        while (n is None and b"\n" not in self.buffer) or (n is not None and len(self.buffer) < n):
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise TimeoutError
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                raise EOFError
+            self.buffer += chunk
+        cut = self.buffer.index(b"\n") + 1 if n is None else n
+        got, self.buffer = self.buffer[:cut], self.buffer[cut:]
+        return got
+
+    def stop(self) -> None:
+        proc, self.proc = self.proc, None
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+            for pipe in (proc.stdin, proc.stdout):
+                pipe.close()
+
+    def read(self, path: Path, timeout_s: float) -> dict[str, Any]:
+        with self.lock:
+            proc = self.proc if self.proc is not None and self.proc.poll() is None else self._start()
+            deadline = time.monotonic() + timeout_s
+            try:
+                proc.stdin.write(json.dumps(str(path)).encode() + b"\n")
+                proc.stdin.flush()
+                head = json.loads(self._take(None, deadline))
+                if "error" in head:
+                    return head
+                arrays = [np.frombuffer(self._take(8 * math.prod(shape), deadline), "<f8")
+                          .reshape(shape) for shape in head["shapes"]]
+            except (TimeoutError, EOFError, OSError, ValueError) as exc:
+                self.stop()
+                return {"crash": f"did not finish in {timeout_s:g} s"
+                        if isinstance(exc, TimeoutError) else "crashed on it"}
+        params = {g: {k: {"type": v["type"],
+                          "value": np.asarray(v["numbers"], dtype=float).reshape(v["shape"])
+                          if "numbers" in v else list(v["text"])}
+                      for k, v in group.items()} for g, group in head["params"].items()}
+        return {"params": params, "first_frame": int(head["first_frame"]),
+                "frame_rate": float(head["frame_rate"]), "points": arrays[0],
+                "residuals": arrays[1]}
+
+
+_READER = _Reader()
+atexit.register(_READER.stop)
 
 
 def _load_isolated(path: Path, timeout_s: float) -> dict[str, Any]:
-    """:func:`_load` in a child process: ezc3d (C++) can crash outright on a malformed file
-    (mutated files make ezc3d 1.7 segfault), which must cost a child, never the batch or the
-    recorder. The children fork from a server that has ezc3d loaded, so a read costs
-    milliseconds more. A crash, or a read that hangs past ``timeout_s``, is a refusal naming
-    the file."""
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["mocaplab.processing.c3d"])
-    mine, theirs = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(theirs, str(path)), daemon=True)
-    proc.start()
-    theirs.close()
-    try:
-        if mine.poll(timeout_s):
-            try:
-                kind, value = mine.recv()
-            except (EOFError, OSError):
-                kind, value = "crash", None
-        else:
-            kind, value = "timeout", None
-    finally:
-        mine.close()
-        if kind != "ok" and kind != "error":
-            proc.kill()
-        proc.join()
-    if kind == "ok":
-        return value
-    if kind == "error":
-        reason = value.split(". If you want")[0].replace(": iostream error", "")
+    """:func:`_load` in a reader process of its own: ezc3d (C++) can crash outright on a
+    malformed file (mutated files make ezc3d 1.7 segfault), which must cost the reader, never
+    the batch, the recorder or the simulator. A crash, or a read that hangs past ``timeout_s``,
+    is a refusal naming the file; the next read starts a new reader."""
+    got = _READER.read(path, timeout_s)
+    if "error" in got:
+        reason = got["error"].split(". If you want")[0].replace(": iostream error", "")
         raise _fail(path, f"not a readable C3D file ({reason})")
-    what = "crashed on it" if kind == "crash" else f"did not finish in {timeout_s:.0f} s"
-    raise _fail(path, f"not a readable C3D file (the C3D reader {what})")
+    if "crash" in got:
+        raise _fail(path, f"not a readable C3D file (the C3D reader {got['crash']})")
+    return got
 
 
 def _fail(path: Path, message: str) -> WorkbookError:
@@ -519,3 +611,7 @@ def write_c3d(path: str | Path, trial: Trial, *, rate_hz: float | None = None,
     finally:
         tmp.unlink(missing_ok=True)
     return notes
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--serve"]:
+    _serve()

@@ -43,8 +43,12 @@ def simulate_command(argv: list[str] | None = None) -> int:
     p.add_argument("--workbook", type=Path, metavar="FILE", help="subject workbook to replay")
     p.add_argument("--trial", metavar="NAME", help="trial of the workbook (default: first "
                                                     "non-static)")
+    p.add_argument("--c3d", type=Path, metavar="FILE",
+                   help="C3D trial to replay: the bodies of the lab file (--config), from the "
+                        "file's markers of the same names; the file's rate unless --rate")
     p.add_argument("--cohort", type=Path, metavar="DIR",
-                   help="every trial of every subject workbook in DIR, switched with "
+                   help="every trial of every subject workbook (and subject folder of C3D "
+                        "trials, DIR/<subject>/<trial>.c3d) in DIR, switched with "
                         "SET Sim.Trial=<subject>/<trial> (starts on the first)")
     p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
     p.add_argument("--listen", type=_listen, default=(LOOPBACK, TRACKER_PORT), metavar="HOST:PORT",
@@ -78,8 +82,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
         faults = Faults.parse(args.fault)
     except ValueError as exc:
         return fail("mocaplab simulate", exc, 2)
-    if args.cohort and args.workbook:
-        print("mocaplab simulate: --cohort and --workbook exclude each other", file=sys.stderr)
+    if sum(x is not None for x in (args.cohort, args.workbook, args.c3d)) > 1:
+        print("mocaplab simulate: --cohort, --workbook and --c3d exclude each other",
+              file=sys.stderr)
         return 2
     library = None
     try:
@@ -91,7 +96,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
             source = f"{len(library)} trials of {args.cohort} ({first} first)"
         else:
             scene, source = build_scene(args.workbook, args.trial, args.config, args.rate,
-                                        faults)
+                                        faults, c3d=args.c3d)
             first = args.trial or "default"
     except MocapError as exc:
         return fail("mocaplab simulate", exc, 2)

@@ -1,5 +1,5 @@
-"""The scenes a simulator replays: one trial of a subject workbook (or a built-in synthetic gait
-trial), or every trial of a folder of subjects, each turned into tool poses by
+"""The scenes a simulator replays: one trial of a subject workbook or a C3D file (or a built-in
+synthetic gait trial), or every trial of a folder of subjects, each turned into tool poses by
 :func:`~mocaplab.simulators.scene.scene_from_markers`."""
 
 from __future__ import annotations
@@ -34,11 +34,18 @@ def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, sourc
 
 
 def build_scene(workbook: Path | None, trial: str | None, config_path: Path | None,
-                rate_hz: float | None, faults=None):
-    """The scene to replay: a workbook's trial, or a built-in synthetic gait trial."""
+                rate_hz: float | None, faults=None, c3d: Path | None = None):
+    """The scene to replay: a workbook's trial, a C3D trial (its markers named as the lab
+    file's), or a built-in synthetic gait trial."""
     from mocaplab.processing.config import load_config
 
     config = load_config(config_path)
+    if c3d is not None:
+        from mocaplab.processing.c3d import read_c3d
+
+        _, chosen = read_c3d(c3d, max_mb=config.limits.max_workbook_mb)
+        source = f"C3D trial {c3d}"
+        return _trial_scene(chosen, {}, config, rate_hz, faults, source), source
     if workbook is None:
         from mocaplab.processing.synthetic import make_subject
 
@@ -64,8 +71,9 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
 
 def build_library(folder: Path, config_path: Path | None, rate_hz: float | None, faults=None,
                   warn=None) -> dict:
-    """Every trial of every subject workbook in ``folder``, as scenes named
-    ``"<subject>/<trial>"`` (subjects in file order, trials in sheet order). A subject that cannot
+    """Every trial of every subject workbook and subject folder of C3D trials in ``folder`` (the
+    batch's layouts), as scenes named ``"<subject>/<trial>"`` (subjects in file order, trials in
+    sheet or file-name order). A subject that cannot
     be read is passed over with a warning (``warn(text)``), as the batch does."""
     from mocaplab.processing.batch import discover, read_job
     from mocaplab.processing.config import load_config
@@ -75,7 +83,7 @@ def build_library(folder: Path, config_path: Path | None, rate_hz: float | None,
         raise MocapError(f"{folder}: not a folder of subject workbooks")
     library = {}
     for job in discover(folder):
-        if job.kind != "workbook":
+        if job.kind not in ("workbook", "c3d"):
             continue
         try:
             record = read_job(job, config)
@@ -87,5 +95,5 @@ def build_library(folder: Path, config_path: Path | None, rate_hz: float | None,
             if warn is not None:
                 warn(f"warning: subject {job.label} passed over: {exc}")
     if not library:
-        raise MocapError(f"{folder}: no subject workbook with a readable trial")
+        raise MocapError(f"{folder}: no subject workbook or C3D folder with a readable trial")
     return library

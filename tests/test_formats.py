@@ -14,7 +14,7 @@ import pytest
 from python_calamine import CalamineWorkbook
 
 from mocaplab.processing.books import write_subject_workbook
-from mocaplab.processing.c3d import DEC, MIPS, _floats, read_c3d, write_c3d
+from mocaplab.processing.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
 from mocaplab.processing.cli import batch_command, export_command
 from mocaplab.processing.errors import WorkbookError
 from mocaplab.processing.synthetic import make_subject
@@ -323,7 +323,7 @@ def test_c3d_export_carries_info_and_events(tmp_path, subject):
     np.testing.assert_array_equal(np.isnan(back.markers), np.isnan(trial.markers))
 
 
-def test_a_c3d_that_crashes_ezc3d_is_refused_and_the_process_lives(tmp_path):
+def test_a_c3d_that_crashes_ezc3d_or_eats_memory_is_refused_and_the_process_lives(tmp_path):
     path = foreign_c3d(tmp_path / "base.c3d", labels=["A", "B", "C"], points=np.ones((50, 3, 3)),
                        extra=[lambda c: c.add_event([0, 0.5], "Left", "Foot Strike")])
     raw = bytearray(path.read_bytes())
@@ -338,3 +338,37 @@ def test_a_c3d_that_crashes_ezc3d_is_refused_and_the_process_lives(tmp_path):
     assert str(bad) in str(err.value)
     _, trial = read_c3d(path)          # and the next file reads
     assert trial.markers.shape == (50, 3, 3)
+    raw = bytearray(path.read_bytes())
+    raw[880] = 172                  # a 4 kB file that makes ezc3d ask for 12 GB
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(WorkbookError, match="claims more data than its size can hold"):
+        read_c3d(bad)
+    raw = bytearray(path.read_bytes())
+    raw[609], raw[691] = 12, 149    # two bytes that send ezc3d into a loop that never ends
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(WorkbookError, match=r"the C3D reader did not finish in 1 s"):
+        _load_isolated(bad, timeout_s=1.0)
+    _, trial = read_c3d(path)          # a new reader takes the next file
+    assert trial.markers.shape == (50, 3, 3)
+
+
+def test_mutated_c3d_files_are_read_or_refused_in_one_line(tmp_path):
+    base = foreign_c3d(tmp_path / "base.c3d", labels=["A", "B", "C"], points=np.ones((50, 3, 3)),
+                       extra=[lambda c: c.add_event([0, 0.5], "Left", "Foot Strike")]).read_bytes()
+    rng = np.random.default_rng(2026)
+    path = tmp_path / "walk01.c3d"
+    outcomes = {"read": 0, "refused": 0}
+    for _ in range(60):
+        raw = bytearray(base)
+        for _ in range(int(rng.integers(1, 6))):
+            raw[int(rng.integers(0, 2048))] = int(rng.integers(0, 256))
+        path.write_bytes(bytes(raw))
+        try:
+            _, trial = read_c3d(path)
+        except WorkbookError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
+            outcomes["refused"] += 1
+        else:
+            assert trial.markers.ndim == 3
+            outcomes["read"] += 1
+    assert outcomes["refused"] > 0 and outcomes["read"] > 0

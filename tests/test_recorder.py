@@ -176,3 +176,24 @@ def test_a_recorded_trial_is_never_overwritten(daemon, tmp_path):
     assert kept[0].frame.tolist() == original.frame.tolist()
     (apart,) = (out / "recovered").glob("S01-gait01-*.xlsx")
     assert read_subject_workbook(apart).trials[0].frame.tolist() == original.frame.tolist()
+
+
+@pytest.mark.processes          # the C3D is read back in a reader process
+def test_c3d_written_by_the_recorder_equals_the_recorded_sheet(daemon, tmp_path):
+    from mocaplab.processing.c3d import read_c3d
+
+    with running_recorder(daemon, tmp_path / "out", c3d=True) as rec:
+        assert request(daemon, {"cmd": "start_trial", "subject": "S07", "trial": "walk01"})["ok"]
+        frames(daemon.publisher.endpoint, 80, context=daemon.context)
+        assert request(daemon, {"cmd": "stop_trial"})["ok"]
+        rec.saved_count(1)
+    (sheet,) = read_subject_workbook(tmp_path / "out" / "S07.xlsx").trials
+    info, trial = read_c3d(tmp_path / "out" / "S07" / "walk01.c3d")
+    assert trial.marker_names == sheet.marker_names
+    np.testing.assert_array_equal(trial.frame, sheet.frame)
+    np.testing.assert_array_equal(trial.markers, sheet.markers.astype(np.float32).astype(float))
+    # the C3D's clock counts from the capture's frame 1; the sheet's from the trial's first frame
+    rate = 1.0 / np.median(np.diff(sheet.time_s) / np.diff(sheet.frame))
+    np.testing.assert_allclose(trial.time_s - trial.time_s[0], sheet.time_s - sheet.time_s[0],
+                               rtol=0, atol=1e-9)
+    assert trial.time_s[0] == pytest.approx((sheet.frame[0] - 1) / rate, abs=1e-9)

@@ -59,3 +59,57 @@ def test_scene_from_workbook_trial(tmp_path):
     assert "squat01" in source and scene.rate_hz == pytest.approx(100.0)
     with pytest.raises(Exception, match="no trial 'gait01'"):
         build_scene(tmp_path / "W1.xlsx", "gait01", None, None)
+
+
+@pytest.mark.processes              # the C3D is read in a reader process
+def test_a_c3d_trial_replayed_is_tracked_with_its_poses(tmp_path, capsys):
+    import ezc3d
+    import numpy as np
+
+    from mocaplab.processing.config import default_config
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.simulators.scene import scene_from_markers
+
+    s = make_subject("W2", seed=4, duration_s=2.0, activities=("gait",), noise_mm=0.0, gaps=False)
+    trial = s.record.trials[1]
+    # as another lab's software writes it: metres, subject prefixes, a first frame of 31
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(f"W2:{m}" for m in trial.marker_names)
+    pts = np.ones((4, len(trial.marker_names), len(trial.frame)))
+    pts[:3] = np.moveaxis(trial.markers / 1000.0, (0, 1, 2), (2, 1, 0))
+    c["data"]["points"] = pts
+    c["header"]["points"]["first_frame"] = 30
+    c.add_parameter("POINT", "UNITS", ["m"])
+    c.add_parameter("SUBJECTS", "USES_PREFIXES", 1)
+    path = tmp_path / "gait01.c3d"
+    c.write(str(path))
+    scene, source = build_scene(None, None, None, None, c3d=path)
+    assert str(path) in source and scene.rate_hz == pytest.approx(100.0)
+    truth = scene_from_markers(trial.select(default_config().marker_names), default_config(),
+                               rate_hz=100.0)
+    server = TcpServer(Device(scene, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
+                       0).start()
+    try:
+        assert track_command([server.url, "--frames", "5", "--json"]) == 0
+    finally:
+        server.stop()
+    records = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    assert len(records) == 5
+    for r in records:
+        k = r["frame"] % scene.n_frames
+        bodies = [body for body in r["bodies"] if body["name"] in truth.names]  # not the pointer
+        assert [body["name"] for body in bodies] == list(truth.names)
+        for b, body in enumerate(bodies):
+            # float32 metres in the file: poses within the protocol's resolution (0.01 mm,
+            # 1e-4 of a quaternion component) of the float64 trial's
+            assert body["translation_mm"] == pytest.approx(truth.translation_mm[k, b].tolist(),
+                                                           abs=6e-3)
+            q = np.array(body["quaternion"])
+            assert min(np.abs(q - truth.quaternion[k, b]).max(),
+                       np.abs(q + truth.quaternion[k, b]).max()) < 6e-5
+
+
+def test_simulate_sources_exclude_each_other(tmp_path, capsys):
+    assert simulate_command(["--c3d", str(tmp_path / "a.c3d"), "--cohort", str(tmp_path)]) == 2
+    assert "exclude each other" in capsys.readouterr().err
