@@ -113,3 +113,21 @@ def test_a_c3d_trial_replayed_is_tracked_with_its_poses(tmp_path, capsys):
 def test_simulate_sources_exclude_each_other(tmp_path, capsys):
     assert simulate_command(["--c3d", str(tmp_path / "a.c3d"), "--cohort", str(tmp_path)]) == 2
     assert "exclude each other" in capsys.readouterr().err
+
+
+@pytest.mark.processes              # the C3D is read in a reader process
+def test_a_cohort_takes_c3d_subject_folders_beside_workbooks(tmp_path):
+    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.c3d import write_c3d
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.simulators.library import build_library
+
+    a = make_subject("A1", seed=6, duration_s=1.0, activities=("squat",))
+    write_subject_workbook(tmp_path / "A1.xlsx", a.record)
+    b = make_subject("B2", seed=7, duration_s=1.0, activities=("gait",))
+    (tmp_path / "B2").mkdir()
+    for t in b.record.trials:
+        write_c3d(tmp_path / "B2" / f"{t.name}.c3d", t, rate_hz=100.0)
+    library = build_library(tmp_path, None, None)
+    assert list(library) == ["A1/static", "A1/squat01", "B2/gait01", "B2/static"]
+    assert library["B2/gait01"].n_frames == len(b.record.trials[1].frame)
