@@ -201,10 +201,11 @@ def openpyxl_floor(config, cohort: Path, out: Path) -> float:
     return time.perf_counter() - t0
 
 
-def end_to_end(config, cohort: Path, out: Path, jobs: int) -> tuple[float, dict]:
+def end_to_end(config, cohort: Path, out: Path, jobs: int, scheduler: str | None = None
+               ) -> tuple[float, dict]:
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
-    report = run_batch(cohort, out, config, jobs=jobs, version="bench")
+    report = run_batch(cohort, out, config, jobs=jobs, version="bench", scheduler=scheduler)
     dt = time.perf_counter() - t0
     if report.exit_status:
         sys.exit(f"batch failed: {report.failures[:3]}")
@@ -222,12 +223,24 @@ def main() -> None:
     p.add_argument("--cohort", type=Path, default=Path(__file__).parent / "out" / "cohort",
                    help="where the generated cohort is kept between runs")
     p.add_argument("--core-only", action="store_true", help="only the numeric-core figures")
+    p.add_argument("--scheduler", metavar="local|tcp://HOST:PORT",
+                   help="only the end-to-end time on Dask distributed against the process pool "
+                        "with as many workers (mocaplab[cluster])")
     args = p.parse_args()
     config = default_config()
     t0 = time.perf_counter()
     make_cohort(args.cohort, args.subjects, args.duration)
     print(f"cohort: {args.subjects} subjects x (static + 3 x {args.duration:g} s at 100 Hz) in "
           f"{args.cohort} ({time.perf_counter() - t0:.1f} s to generate or find)")
+    if args.scheduler:
+        cores = os.cpu_count() or 1
+        with tempfile.TemporaryDirectory() as tmp:
+            pool, _ = end_to_end(config, args.cohort, Path(tmp) / "pool", cores)
+            dask, _ = end_to_end(config, args.cohort, Path(tmp) / "dask", cores, args.scheduler)
+        print(f"end to end with {cores} workers: process pool {pool:.1f} s, Dask "
+              f"--scheduler {args.scheduler} {dask:.1f} s ({dask / pool:.2f} times the pool's, "
+              f"the cluster's start and the inputs and outputs sent as bytes included)")
+        return
     numeric_core(config, args.cohort)
     if args.core_only:
         return

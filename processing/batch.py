@@ -332,10 +332,15 @@ def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
 
 def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, jobs: int = 1,
               version: str = "", plots: bool = True,
-              progress: Callable[[SubjectOutcome, int, int], None] | None = None) -> BatchReport:
-    """Process every subject of ``in_dir`` into ``out_dir``.
+              progress: Callable[[SubjectOutcome, int, int], None] | None = None,
+              scheduler: str | None = None) -> BatchReport:
+    """Process every subject of ``in_dir`` into ``out_dir``: in this process (``jobs`` 1), a
+    process pool of ``jobs`` workers, or on Dask distributed (``scheduler`` ``local`` for a
+    local cluster of ``jobs`` workers, or ``tcp://HOST:PORT``, :mod:`.cluster`).
 
-    Raises :class:`WorkbookError` when ``in_dir`` is not a folder or holds no subject.
+    Raises :class:`WorkbookError` when ``in_dir`` is not a folder or holds no subject, and
+    :class:`~.cluster.SchedulerLost` (the subjects finished until then settled into
+    ``out_dir``) when the cluster's scheduler goes away.
     """
     t0 = time.perf_counter()
     src, out = Path(in_dir), Path(out_dir)
@@ -351,17 +356,35 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
     shutil.rmtree(staging, ignore_errors=True)
     tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]
     outcomes: list[SubjectOutcome] = []
-    if jobs <= 1 or len(found) == 1:
-        stream: Iterator[SubjectOutcome] = (run_subject(j, config, st, version) for j, st in tasks)
+    client = cluster = None
+    if scheduler is not None:
+        from .cluster import cluster_run, open_client
+
+        client, cluster = open_client(scheduler, jobs, out / "dask.log")
+        stream: Iterator[SubjectOutcome] = cluster_run(tasks, config, version, client, scheduler)
+    elif jobs <= 1 or len(found) == 1:
+        stream = (run_subject(j, config, st, version) for j, st in tasks)
     else:
         stream = _pool_run(tasks, config, version, min(jobs, len(found)))
     try:
-        for outcome in stream:
-            outcomes.append(outcome)
-            for w in outcome.warnings:
-                log.warning("%s: %s", outcome.subject_id or outcome.label, w)
-            if progress:
-                progress(outcome, len(outcomes), len(found))
+        try:
+            for outcome in stream:
+                outcomes.append(outcome)
+                for w in outcome.warnings:
+                    log.warning("%s: %s", outcome.subject_id or outcome.label, w)
+                if progress:
+                    progress(outcome, len(outcomes), len(found))
+        except MocapError as exc:     # the scheduler is gone: keep what is finished
+            _settle(outcomes, out)
+            kept = sum(1 for o in outcomes if o.workbook)
+            raise type(exc)(f"{exc}; {len(outcomes)} of {len(found)} subjects finished, the "
+                            f"kinematics of {kept} kept in {out}, no population statistics "
+                            f"written") from None
+        finally:
+            if client is not None:
+                from .cluster import close_client
+
+                close_client(client, cluster)
         _settle(outcomes, out)
         outcomes.sort(key=lambda o: (o.subject_id or o.label, o.source))
         report = BatchReport(outcomes, out, [], 0.0)

@@ -43,9 +43,18 @@ def batch_command(argv: list[str] | None = None) -> int:
                    help="worker processes, one subject each (default: all cores)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    p.add_argument("--scheduler", metavar="local|tcp://HOST:PORT",
+                   help="run on Dask distributed: 'local' starts a cluster of --jobs workers on "
+                        "this machine, tcp://HOST:PORT uses a running scheduler (needs "
+                        "mocaplab[cluster]; docs/cluster.md)")
 
     def body(args: argparse.Namespace) -> int:
         from .batch import run_batch
+
+        if args.scheduler is not None:
+            from .cluster import check_scheduler
+
+            check_scheduler(args.scheduler)
 
         config = load_config(args.config)
         if args.convention:
@@ -92,7 +101,7 @@ def _batch(args: argparse.Namespace, config, run_batch) -> int:
                             description=f"{outcome.subject_id or outcome.label} {mark}")
 
         report = run_batch(args.in_dir, args.out, config, jobs=args.jobs, version=__version__,
-                           plots=not args.no_plots, progress=tick)
+                           plots=not args.no_plots, progress=tick, scheduler=args.scheduler)
     ok = [o for o in report.outcomes if not o.failed]
     frames = sum(o.frames for o in report.outcomes)
     if len(report.outcomes) <= TABLE_ALL_SUBJECTS:

@@ -72,6 +72,9 @@ def _tracked_init(self, *args, **kwargs):
 
 zmq.Context.__init__ = _tracked_init
 LEAK_GRACE_S = 5.0    # a thread that is ending is given this long to end
+# Threads a library starts once for the life of the process, not for one piece of work (Dask
+# distributed's offload executor, which its clients use and no client owns).
+PROCESS_THREADS = ("Dask-Offload",)
 
 
 def _open_sockets() -> set:
@@ -86,7 +89,8 @@ def no_leaks():
     contexts_before = {c for c in _CONTEXTS if not c.closed}
     sockets_before = _open_sockets()
     yield
-    new_threads = [t for t in threading.enumerate() if t not in threads_before]
+    new_threads = [t for t in threading.enumerate() if t not in threads_before
+                   and not t.name.startswith(PROCESS_THREADS)]
     for t in new_threads:
         t.join(LEAK_GRACE_S)          # waits on the thread's end, returns at once if it ended
     leaked = [t for t in new_threads if t.is_alive()]
