@@ -220,9 +220,16 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--insecure", action="store_true",
                    help="allow binding off loopback without encryption (prints a warning)")
     p.add_argument("--baud", type=_baud, default=115200)
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration (the pointer, the bodies of the --lsl stream)")
+    p.add_argument("--lsl", nargs="?", const="mocaplab", metavar="NAME",
+                   help="also publish the frames as a Lab Streaming Layer stream of type MoCap "
+                        "(default name mocaplab; needs mocaplab[lsl], docs/lsl.md)")
     args = _live_args(p, argv)
     if isinstance(args, int):
         return args
+    from mocaplab.processing.config import load_config
+
     from .bus import Curve, check_endpoint
     from .daemon import Daemon, DaemonSettings
     from .driver import Tracker, TrackerSettings
@@ -233,12 +240,22 @@ def acquire_command(argv: list[str] | None = None) -> int:
             curve = Curve.server(args.keys)
         for endpoint in (args.bus, args.control):   # configuration first, hardware after
             check_endpoint(endpoint, curve, args.insecure)
+        config = load_config(args.config)
+        sink = None
+        if args.lsl is not None:
+            from .lsl import FrameStream, pylsl
+
+            pylsl()
         tracker = Tracker.open(args.tracker, TrackerSettings(
             tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud))
         daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
                                                 journal_dir=args.journal, insecure=args.insecure,
                                                 curve=curve, subjects_dir=args.subjects,
-                                                min_free_mb=args.min_free_mb)).start()
+                                                min_free_mb=args.min_free_mb, config=config))
+        if args.lsl is not None:
+            sink = FrameStream(args.lsl, config, tracker)
+            daemon.frame_sinks.append(sink)
+        daemon.start()
     except MocapError as exc:
         return fail("mocaplab acquire", exc, 2)
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
@@ -354,6 +371,9 @@ def monitor_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, told once a second what this monitor "
                         "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
+    p.add_argument("--lsl", nargs="?", const="mocaplab-angles", metavar="NAME",
+                   help="also publish the angles as a Lab Streaming Layer stream of type Angles "
+                        "(default name mocaplab-angles; needs mocaplab[lsl], docs/lsl.md)")
     _client_keys(p)
     add_json_events(p)
     args = parse_or_status(p, argv)
@@ -367,10 +387,18 @@ def monitor_command(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         if args.convention:
             config = config.with_convention(args.convention)
+        if args.lsl is not None:
+            from .lsl import pylsl
+
+            pylsl()                   # before any socket: a missing pylsl is one line
         monitor = Monitor(args.bus, config,
                           publish=None if args.publish == "none" else args.publish,
                           control=None if args.control == "none" else args.control,
                           curve=_client_curve(args))
+        if args.lsl is not None:
+            from .lsl import AngleStream
+
+            monitor.lsl = AngleStream(args.lsl, monitor.joint_names, monitor.components)
     except MocapError as exc:
         return fail("mocaplab monitor", exc, 2)
     if monitor.publisher is not None:

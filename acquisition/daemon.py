@@ -99,6 +99,7 @@ class Daemon:
         self._trial_lock = threading.Lock()    # trials.current and _stop_at, between threads
         self.stopping = threading.Event()
         self.counters = {"frames": 0, "journal_errors": 0}
+        self.frame_sinks: list = []            # callables given each frame after it is out
         self.link = "connecting"
         self.last_frame: int | None = None
         self.publisher: Publisher | None = None
@@ -285,6 +286,12 @@ class Daemon:
         if self._trial_open and self._trial_first is None:
             self._trial_first = frame.frame_number
         self._emit(encode_frame(frame, pub.next_seq(TOPIC_FRAME)))
+        for sink in self.frame_sinks:            # LSL: after the bus, never in its way
+            try:
+                sink(frame)
+            except Exception as exc:  # a sink's failure must not stop the stream
+                self.frame_sinks.remove(sink)
+                log.error("frame sink %s failed and is dropped: %s", sink, exc)
 
     def _emit_events(self) -> None:
         """Events go out in sequence with the frames: each names the last frame published

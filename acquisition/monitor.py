@@ -38,6 +38,7 @@ class Monitor:
                                      decode_frames=False)
         self.rows = FrameRows(config)   # a frame message straight to the lab's marker row
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
+        self.lsl = None     # an AngleStream (monitor --lsl), given every frame's angles
         self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
         self.status: dict = {}
         self.status_at: float | None = None      # when the last status came (monotonic s)
@@ -68,6 +69,8 @@ class Monitor:
             self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame {number}")
         ang = self.angles(self.rows.row(h, msg.parts))
         self.last = (number, ang)
+        if self.lsl is not None:
+            self.lsl(number, float(h["t_device_s"]), ang)
         self.arrivals.append(time.monotonic())
         if self.publisher is not None:
             seq = self.publisher.next_seq(TOPIC_ANGLES)
