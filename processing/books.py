@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from .config import LabConfig
+from .config import COMPONENTS, LabConfig
 from .errors import WorkbookError
-from .pipeline import SubjectResult, TrialResult, trial_summary
+from .pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_summary
 from .results import settings_rows, trial_columns, trial_matrix
 from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import (
@@ -47,6 +47,48 @@ KINEMATICS_TABLES = {
                 "left_missing"],
     "fills": ["trial", "marker", "method", "first_frame", "last_frame"],
 }
+
+
+GAIT_TABLES = {
+    "events": ["trial", "side", "event", "frame", "time_s", "source"],
+    "gait_cycles": ["trial", "side", "cycle", "start_s", "end_s", "foot_off_pct", "stride_time_s",
+                    "step_time_s", "stride_length_m", "speed_m_s", "double_support_pct"],
+}
+
+
+def table_headers(config: LabConfig, joints: tuple[str, ...]) -> dict[str, list[str]]:
+    """The per-trial tables of a kinematics workbook and their headers: the gait ones too when
+    the lab analyses gait (docs/gait.md)."""
+    out = dict(KINEMATICS_TABLES)
+    if config.gait is not None:
+        out.update(GAIT_TABLES)
+        out["cycle_curves"] = ["trial", "side", "cycle", "percent"] + [
+            f"{j}_{c}" for j in joints for c in COMPONENTS]
+    return out
+
+
+def trial_rows(tr: TrialResult, joints: tuple[str, ...], config: LabConfig
+               ) -> dict[str, list[list[Any]]]:
+    """A trial's rows of each per-trial table (:func:`table_headers`)."""
+    rows: dict[str, list[list[Any]]] = {
+        "summary": [list(r) for r in trial_summary(tr, joints)],
+        "quality": [[tr.name, *q] for q in tr.quality],
+        "fills": [[tr.name, *r] for r in tr.runs],
+    }
+    if config.gait is None:
+        return rows
+    g = tr.gait
+    rows["events"] = [] if g is None else [
+        [tr.name, e.side, e.event, int(tr.frame[e.index]), e.time_s, e.source] for e in g.events]
+    rows["gait_cycles"] = [] if g is None else [
+        [tr.name, c.side, c.number, c.start_s, c.end_s, c.foot_off_pct, c.stride_time_s,
+         tm.step_time_s, c.stride_length_mm / 1000.0, c.speed_m_s, tm.double_support_pct]
+        for c, tm in zip(g.cycles, g.timings)]
+    percent = np.linspace(0.0, 100.0, CURVE_POINTS)
+    rows["cycle_curves"] = [] if g is None else [
+        [tr.name, c.side, c.number, float(percent[k]), *g.curves[i, k].ravel().tolist()]
+        for i, c in enumerate(g.cycles) for k in range(CURVE_POINTS)]
+    return rows
 
 
 def _sheet_mb(n_rows: int, n_cols: int) -> float:
@@ -205,23 +247,20 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
     matrix = trial_matrix(tr)
     header = trial_columns(joints)
     _check_room(path, len(matrix) + 1, len(header), max_mb, f"kinematics of {tr.name!r}")
-    new_rows = {
-        "summary": [list(r) for r in trial_summary(tr, joints)],
-        "quality": [[tr.name, *q] for q in tr.quality],
-        "fills": [[tr.name, *r] for r in tr.runs],
-    }
+    headers = table_headers(config, joints)
+    new_rows = trial_rows(tr, joints, config)
     anthro = None if anthropometry is None else \
         [[*row, anthropometry_trial] for row in anthropometry]
     if path.exists():
-        old = read_sheet_rows(path, [*KINEMATICS_TABLES, "warnings"], max_mb=max_mb)
+        old = read_sheet_rows(path, [*headers, "warnings"], max_mb=max_mb)
         if tr.name in sheet_names(path, max_mb=max_mb):
             raise WorkbookError(f"already holds the kinematics of {tr.name!r}", path=str(path))
         tables = {name: _table_rows(old.get(name), len(h)) + new_rows[name]
-                  for name, h in KINEMATICS_TABLES.items()}
+                  for name, h in headers.items()}
         said = [r[0] for r in _table_rows(old.get("warnings"), 1)]
         sheets: dict[str, Any] = {tr.name: numeric_sheet_xml(tr.name, header, matrix)}
         # trial sheets first, then the tables, as the batch orders them
-        sheets.update({name: rows_sheet_xml(name, KINEMATICS_TABLES[name], rows)
+        sheets.update({name: rows_sheet_xml(name, headers[name], rows)
                        for name, rows in tables.items()})
         if anthro is not None:
             sheets["anthropometry"] = rows_sheet_xml("anthropometry", ANTHROPOMETRY_HEADER, anthro)
@@ -278,15 +317,21 @@ def write_subject_workbook(path: str | Path, record: SubjectRecord) -> None:
 def kinematics_tables(result: SubjectResult, config: LabConfig, version: str
                       ) -> list[tuple[str, list[str], list]]:
     """The kinematics workbook's tables after its trial sheets, in their order."""
+    headers = table_headers(config, result.joints)
+    per_trial = [trial_rows(tr, result.joints, config) for tr in result.trials]
+
+    def rows(name: str) -> list:
+        return [row for t in per_trial for row in t[name]]
+
+    gait = [(name, headers[name], rows(name)) for name in ("events", "gait_cycles",
+                                                           "cycle_curves") if name in headers]
     return [
-        ("summary", KINEMATICS_TABLES["summary"],
-         [row for tr in result.trials for row in trial_summary(tr, result.joints)]),
+        ("summary", headers["summary"], rows("summary")),
         ("anthropometry", ANTHROPOMETRY_HEADER,
          [row + (result.anthropometry_trial,) for row in result.anthropometry]),
-        ("quality", KINEMATICS_TABLES["quality"],
-         [(tr.name, *q) for tr in result.trials for q in tr.quality]),
-        ("fills", KINEMATICS_TABLES["fills"],
-         [(tr.name, *r) for tr in result.trials for r in tr.runs]),
+        ("quality", headers["quality"], rows("quality")),
+        ("fills", headers["fills"], rows("fills")),
+        *gait,
         ("settings", ["key", "value"], settings_rows(config, version)),
         *((("warnings", ["warning"], [(m,) for m in result.warnings]),)
           if result.warnings else ()),

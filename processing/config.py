@@ -104,6 +104,22 @@ class Pointer:
 
 
 @dataclass(frozen=True)
+class Gait:
+    """The lab file's ``[gait]`` section: which trials are gait, where their events come from,
+    and the points event detection reads (docs/gait.md)."""
+
+    trial_types: tuple[str, ...] = ("gait",)
+    events: str = "file"                         # "file" (the trial's own, else detect) or "detect"
+    heel: tuple[tuple[str, str], ...] = (("L", "LHEE"), ("R", "RHEE"))
+    toe: tuple[tuple[str, str], ...] = (("L", "LTOE"), ("R", "RTOE"))
+    pelvis: tuple[str, ...] = ("LASI", "RASI", "LPSI", "RPSI")   # markers, or one body's name
+
+
+GAIT_EVENTS = ("file", "detect")
+GAIT_SIDES = ("L", "R")
+
+
+@dataclass(frozen=True)
 class LabConfig:
     """A whole lab: what is measured and how it is processed."""
 
@@ -118,6 +134,7 @@ class LabConfig:
     limits: Limits = field(default_factory=Limits)
     anthropometry: Anthropometry = field(default_factory=Anthropometry)
     pointer: Pointer = field(default_factory=Pointer)
+    gait: Gait | None = None                     # None: no gait analysis
     source: str = "<built-in>"
 
     @property
@@ -267,7 +284,48 @@ def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
                   tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm, 100.0))
     p_r.finish()
     return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
-                pointer=ptr)
+                pointer=ptr, gait=_gait(r, base.gait))
+
+
+def _gait(r: _Reader, base: Gait | None) -> Gait | None:
+    """``[gait]``; absent, the base lab's (None: no gait analysis)."""
+    if "gait" not in r.table:
+        r.used.add("gait")
+        return base
+    g_r = r.sub("gait")
+    default = base or Gait()
+    types = g_r.names("trial_types", default=list(default.trial_types))
+    for t in types:
+        if not re.fullmatch(r"[A-Za-z][A-Za-z_-]*", t):
+            raise g_r.fail("trial_types", f"{t!r} is not a trial type (a trial name without its "
+                                          f"number, e.g. gait)")
+    events = g_r.get("events", str, default.events)
+    if events not in GAIT_EVENTS:
+        raise g_r.fail("events", f"{events!r} is not one of {', '.join(GAIT_EVENTS)}")
+
+    def sides(key: str, fallback: tuple[tuple[str, str], ...]) -> tuple[tuple[str, str], ...]:
+        if key not in g_r.table:
+            g_r.used.add(key)
+            return fallback
+        s_r = g_r.sub(key)
+        out = []
+        for side in GAIT_SIDES:
+            name = s_r.get(side, str, None)
+            if name is None:
+                raise s_r.fail(side, "is required (the marker of that side)")
+            if not NAME_RE.fullmatch(name):
+                raise s_r.fail(side, f"{name!r} is not a valid marker name")
+            out.append((side, name))
+        s_r.finish()
+        return tuple(out)
+
+    heel, toe = sides("heel", default.heel), sides("toe", default.toe)
+    raw = g_r.get("pelvis", (list, str), list(default.pelvis))
+    pelvis = (raw,) if isinstance(raw, str) else tuple(raw)
+    if not pelvis or any(not isinstance(m, str) or not NAME_RE.fullmatch(m) for m in pelvis):
+        raise g_r.fail("pelvis", "must be a body's name or a list of marker names")
+    g_r.finish()
+    return Gait(trial_types=tuple(types), events=events, heel=heel, toe=toe, pelvis=pelvis)
 
 
 def _marker_set(r: _Reader) -> dict[str, Any]:

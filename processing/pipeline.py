@@ -12,8 +12,10 @@ import numpy as np
 from .anthropometry import SideIndex, anthropometry
 from .config import COMPONENTS, LabConfig
 from .errors import MocapError, TrialError
+from .gait import GaitError, GaitResult, analyse, file_events
 from .kinematics import JointIndex, joint_kinematics
-from .preprocess import MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_runs, preprocess
+from .preprocess import MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
+from .signal import resample_between
 from .workbook import SubjectRecord, Trial, trial_type
 
 CURVE_POINTS = 101
@@ -32,6 +34,7 @@ class TrialResult:
     acceleration: np.ndarray
     quality: list[tuple[str, int, int, int, int, int]]
     runs: list[tuple[str, str, int, int]]
+    gait: GaitResult | None = None      # a gait trial's events, cycles and per-cycle curves
 
     @property
     def trial_type(self) -> str:
@@ -89,17 +92,7 @@ def normalise_time(time_s: np.ndarray, values: np.ndarray, points: int = CURVE_P
     """Resample ``values`` (time first) at ``points`` instants from the first to the last sample;
     a point falls to NaN where its nearest sample is missing."""
     t = np.asarray(time_s, dtype=float)
-    grid = np.linspace(t[0], t[-1], points)
-    flat = values.reshape(len(t), -1)
-    out = np.full((points, flat.shape[1]), np.nan)
-    nearest = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
-    for c in range(flat.shape[1]):
-        ok = np.isfinite(flat[:, c])
-        if ok.sum() >= 2:
-            col = np.interp(grid, t[ok], flat[ok, c])
-            col[~ok[nearest]] = np.nan
-            out[:, c] = col
-    return out.reshape((points,) + values.shape[1:])
+    return resample_between(t, values, t[0], t[-1], points)
 
 
 def _known_local(record: SubjectRecord, config: LabConfig, layout: Layout,
@@ -170,6 +163,39 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
     return result, pre.markers
 
 
+def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, config: LabConfig,
+            *, path: str) -> GaitResult:
+    """The gait analysis of a trial (docs/gait.md) from the lab's ``[gait]`` points: body and
+    virtual markers as preprocessed, other markers of the trial gap-filled by the same spline.
+    Raises :class:`TrialError` naming the key of a point the trial lacks."""
+    g = config.gait
+    assert g is not None
+    pos = {m: i for i, m in enumerate(layout.names)}
+
+    def point(key: str, marker: str) -> np.ndarray:
+        if marker in pos:
+            return clean[:, pos[marker]]
+        if marker in trial.marker_names:
+            return fill_gaps(trial.select((marker,)), trial.time_s,
+                             max_gap_s=config.preprocessing.max_gap_s)[:, 0]
+        raise TrialError(f"gait.{key}: marker {marker!r} is not in the trial", path=path,
+                         sheet=trial.name)
+
+    bodies = {b.name: b for b in config.bodies}
+    if len(g.pelvis) == 1 and g.pelvis[0] in bodies:
+        members = bodies[g.pelvis[0]].markers
+    else:
+        members = g.pelvis
+    pelvis = np.mean([point("pelvis", m) for m in members], axis=0)
+    heel = {side: point(f"heel.{side}", m) for side, m in g.heel}
+    toe = {side: point(f"toe.{side}", m) for side, m in g.toe}
+    own = file_events(trial.time_s, trial.events) if g.events == "file" else None
+    try:
+        return analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own)
+    except GaitError as exc:
+        raise TrialError(f"gait: {exc}", path=path, sheet=trial.name) from None
+
+
 def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "") -> SubjectResult:
     """Every trial of a subject, then its anatomical parameters (docs/kinematics.md section 3)."""
     layout = Layout.from_config(config)
@@ -190,6 +216,11 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
             continue
         result.trials.append(tr)
         clean[trial.name] = markers
+        if config.gait is not None and trial.trial_type in config.gait.trial_types:
+            try:
+                tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
+            except MocapError as exc:      # the kinematics stand; the gait analysis failed
+                result.failures.append((trial.name, str(exc)))
     if clean:
         wanted = config.anthropometry.static_trial
         source = wanted if wanted in clean else next(iter(clean))

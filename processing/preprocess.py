@@ -273,6 +273,24 @@ def _spline_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, t
         method[fill, j] = SPLINE
 
 
+def fill_gaps(markers: np.ndarray, time_s: np.ndarray, *, max_gap_s: float) -> np.ndarray:
+    """A copy of ``markers`` ``(n, k, 3)`` with missing samples NaN (sentinels too) and interior
+    gaps up to ``max_gap_s`` filled by the same not-a-knot spline as :func:`preprocess` (points
+    of no rigid body, such as the heel and toe markers gait events are found from)."""
+    time_s = np.asarray(time_s, dtype=float)
+    out = np.array(markers, dtype=float, copy=True)
+    missing = missing_mask(out)
+    out[missing] = np.nan
+    if len(time_s) < 2:
+        return out
+    present = ~missing
+    method = np.where(present, MEASURED, MISSING).astype(np.int8)
+    gap = int(np.floor(max_gap_s / sample_interval_s(time_s) + 1e-9))
+    if gap > 0:
+        _spline_fill(out, present, method, time_s, max_gap_samples=gap)
+    return out
+
+
 def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex], *,
                max_gap_s: float = 0.2, rigidity_tol_mm: float = 5.0, error_points: bool = True,
                known_local: dict[int, np.ndarray] | None = None,

@@ -194,3 +194,22 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     left /= hc
     second[-1] = (-6.0 * m[-1] + 2.0 * slope[-2] + 4.0 * slope[-1]) / h[-1]
     return slope, second
+
+
+def resample_between(time_s: np.ndarray, values: np.ndarray, start: float, end: float,
+                     points: int) -> np.ndarray:
+    """``values`` (time first) at ``points`` instants from ``start`` to ``end``: linear between
+    valid samples, NaN where the nearest sample is missing (a gap is never bridged into a
+    curve)."""
+    t = np.asarray(time_s, dtype=float)
+    grid = np.linspace(start, end, points)
+    flat = values.reshape(len(t), -1)
+    out = np.full((points, flat.shape[1]), np.nan)
+    nearest = np.clip(np.searchsorted(t, grid), 0, len(t) - 1)
+    for c in range(flat.shape[1]):
+        ok = np.isfinite(flat[:, c])
+        if ok.sum() >= 2:
+            col = np.interp(grid, t[ok], flat[ok, c])
+            col[~ok[nearest]] = np.nan
+            out[:, c] = col
+    return out.reshape((points,) + values.shape[1:])

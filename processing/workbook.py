@@ -400,7 +400,8 @@ def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[
 
 
 KINEMATICS_SUFFIX = "_kinematics"
-KINEMATICS_NON_TRIALS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings")
+KINEMATICS_NON_TRIALS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings",
+                         "events", "gait_cycles", "cycle_curves")
 
 
 @dataclass(frozen=True)

@@ -190,10 +190,15 @@ def test_c3d_written_by_the_recorder_equals_the_recorded_sheet(daemon, tmp_path)
     (sheet,) = read_subject_workbook(tmp_path / "out" / "S07.xlsx").trials
     info, trial = read_c3d(tmp_path / "out" / "S07" / "walk01.c3d")
     assert trial.marker_names == sheet.marker_names
-    np.testing.assert_array_equal(trial.frame, sheet.frame)
-    np.testing.assert_array_equal(trial.markers, sheet.markers.astype(np.float32).astype(float))
+    # a C3D is a uniform grid: a frame the poll missed (a loaded machine) is a row of nothing
+    rows = sheet.frame - sheet.frame[0]
+    np.testing.assert_array_equal(trial.frame, np.arange(sheet.frame[0], sheet.frame[-1] + 1))
+    np.testing.assert_array_equal(trial.markers[rows],
+                                  sheet.markers.astype(np.float32).astype(float))
+    others = np.setdiff1d(np.arange(len(trial.frame)), rows)
+    assert np.isnan(trial.markers[others]).all()
     # the C3D's clock counts from the capture's frame 1; the sheet's from the trial's first frame
     rate = 1.0 / np.median(np.diff(sheet.time_s) / np.diff(sheet.frame))
-    np.testing.assert_allclose(trial.time_s - trial.time_s[0], sheet.time_s - sheet.time_s[0],
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(trial.time_s[rows] - trial.time_s[0],
+                               sheet.time_s - sheet.time_s[0], rtol=0, atol=1e-9)
     assert trial.time_s[0] == pytest.approx((sheet.frame[0] - 1) / rate, abs=1e-9)

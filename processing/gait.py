@@ -1,0 +1,223 @@
+"""Gait events and cycles from marker trajectories (docs/gait.md).
+
+Event detection is the coordinate-based method of Zeni, Richards and Higginson (2008), *Two
+simple methods for determining gait events during treadmill and overground walking using
+kinematic data*, Gait & Posture 27(4):710-714: along the direction of progression, a foot
+strikes when its heel is furthest ahead of the pelvis centre, and comes off the floor when its
+toe is furthest behind it. The direction of progression is found from the pelvis trajectory
+(its principal direction, signed by where it went), whichever lab axis that is and whichever way
+the subject walks.
+
+An extremum counts only where the signal falls away from it on both sides by a stride's share of
+its range within the same run of valid samples: a partial stride at a trial's edge or beside a
+gap gives no event. Pure numpy and scipy; nothing here reads or writes files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import find_peaks
+
+from .signal import resample_between
+
+FOOT_STRIKE, FOOT_OFF = "foot_strike", "foot_off"
+MIN_TRAVEL_MM = 300.0            # a pelvis that moves less is not walking over ground
+PROMINENCE = 0.3                 # of the signal's 5-95 % range: a stride's excursion, not noise
+MIN_STRIDE_S = 0.5               # two strikes of one foot are at least this far apart
+
+
+class GaitError(ValueError):
+    """The trajectories cannot give gait events (no progression, no data)."""
+
+
+@dataclass(frozen=True)
+class GaitEvent:
+    side: str            # "L" or "R"
+    event: str           # FOOT_STRIKE or FOOT_OFF
+    index: int           # the trial's row
+    time_s: float
+    source: str          # "detected" or "file"
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One complete gait cycle of one side: foot strike to the next foot strike."""
+
+    side: str
+    number: int
+    start: int                   # row of the first foot strike
+    end: int                     # row of the next one
+    start_s: float
+    end_s: float
+    foot_off_pct: float          # the side's foot off, in % of the cycle (NaN if not seen)
+    stride_length_mm: float      # heel travel along the progression between the two strikes
+
+    @property
+    def stride_time_s(self) -> float:
+        return self.end_s - self.start_s
+
+    @property
+    def speed_m_s(self) -> float:
+        return self.stride_length_mm / 1000.0 / self.stride_time_s
+
+
+def progression(pelvis: np.ndarray) -> np.ndarray:
+    """The unit direction of travel ``(3,)`` of a pelvis trajectory ``(n, 3)`` (NaN rows
+    allowed). Raises :class:`GaitError` when the pelvis does not travel."""
+    ok = np.isfinite(pelvis).all(axis=1)
+    if ok.sum() < 2:
+        raise GaitError("the pelvis centre is never seen")
+    p = pelvis[ok]
+    travel = p[-1] - p[0]
+    if np.linalg.norm(travel) < MIN_TRAVEL_MM:
+        raise GaitError(f"the pelvis travels {np.linalg.norm(travel):.0f} mm over the trial, "
+                        f"less than {MIN_TRAVEL_MM:g} mm: no direction of progression (not "
+                        f"walking over ground)")
+    centred = p - p.mean(axis=0)
+    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    return direction if direction @ travel > 0 else -direction
+
+
+def _runs(ok: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each run of True."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def extrema(signal: np.ndarray, rate_hz: float, *, maxima: bool) -> np.ndarray:
+    """Rows of the stride extrema of ``signal`` (maxima, or minima), NaN samples splitting it."""
+    ok = np.isfinite(signal)
+    if ok.sum() < 3:
+        return np.empty(0, dtype=np.int64)
+    lo, hi = np.percentile(signal[ok], [5, 95])
+    prominence = PROMINENCE * (hi - lo)
+    if prominence <= 0:
+        return np.empty(0, dtype=np.int64)
+    out = []
+    s = signal if maxima else -signal
+    for a, b in _runs(ok):
+        if b - a < 3:
+            continue
+        peaks, _ = find_peaks(s[a:b], prominence=prominence,
+                              distance=max(1, int(MIN_STRIDE_S * rate_hz)))
+        out.extend(a + peaks)
+    return np.asarray(out, dtype=np.int64)
+
+
+def detect_events(time_s: np.ndarray, pelvis: np.ndarray, heel: dict[str, np.ndarray],
+                  toe: dict[str, np.ndarray]) -> list[GaitEvent]:
+    """Foot strikes and foot offs of each side (Zeni et al. 2008), in time order. ``pelvis`` is
+    the pelvis centre ``(n, 3)``, ``heel`` and ``toe`` map ``"L"``/``"R"`` to ``(n, 3)``."""
+    t = np.asarray(time_s, dtype=float)
+    if len(t) < 3:
+        return []
+    rate = 1.0 / float(np.median(np.diff(t)))
+    d = progression(pelvis)
+    events = []
+    for side in sorted(heel):
+        ahead = (heel[side] - pelvis) @ d
+        for i in extrema(ahead, rate, maxima=True):
+            events.append(GaitEvent(side, FOOT_STRIKE, int(i), float(t[i]), "detected"))
+        behind = (toe[side] - pelvis) @ d
+        for i in extrema(behind, rate, maxima=False):
+            events.append(GaitEvent(side, FOOT_OFF, int(i), float(t[i]), "detected"))
+    return sorted(events, key=lambda e: (e.time_s, e.side, e.event))
+
+
+def file_events(time_s: np.ndarray, marks) -> list[GaitEvent]:
+    """A trial's own events (a C3D's EVENT group: ``Foot Strike``/``Foot Off`` on ``Left`` or
+    ``Right``) as gait events at the nearest row; others, and those outside the trial, are left
+    out."""
+    t = np.asarray(time_s, dtype=float)
+    kinds = {"foot strike": FOOT_STRIKE, "foot off": FOOT_OFF}
+    sides = {"left": "L", "right": "R"}
+    out = []
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    for e in marks:
+        kind, side = kinds.get(e.label.strip().lower()), sides.get(e.context.strip().lower())
+        if kind is None or side is None or not (t[0] - step / 2 <= e.time_s <= t[-1] + step / 2):
+            continue
+        i = int(np.clip(np.searchsorted(t, e.time_s), 1, len(t) - 1))
+        i = i - 1 if abs(t[i - 1] - e.time_s) <= abs(t[i] - e.time_s) else i
+        out.append(GaitEvent(side, kind, i, float(e.time_s), "file"))
+    return sorted(out, key=lambda e: (e.time_s, e.side, e.event))
+
+
+def cycles(events: list[GaitEvent], heel: dict[str, np.ndarray], direction: np.ndarray
+           ) -> list[Cycle]:
+    """Every complete cycle of each side: a foot strike to the side's next foot strike, with the
+    side's foot off between them."""
+    out = []
+    for side in sorted({e.side for e in events}):
+        strikes = [e for e in events if e.side == side and e.event == FOOT_STRIKE]
+        offs = [e for e in events if e.side == side and e.event == FOOT_OFF]
+        for k, (a, b) in enumerate(zip(strikes, strikes[1:]), start=1):
+            off = next((o for o in offs if a.time_s < o.time_s < b.time_s), None)
+            pct = np.nan if off is None else 100.0 * (off.time_s - a.time_s) / (b.time_s - a.time_s)
+            ha, hb = heel[side][a.index], heel[side][b.index]
+            length = float(abs((hb - ha) @ direction))
+            out.append(Cycle(side, k, a.index, b.index, a.time_s, b.time_s, float(pct), length))
+    return out
+
+
+@dataclass(frozen=True)
+class CycleTiming:
+    """A cycle's step time and double support, from the other side's events within it."""
+
+    step_time_s: float           # the other foot's strike to this one's (the step this strike ends)
+    double_support_pct: float    # both feet on the floor, % of the cycle
+
+
+def timing(cycle: Cycle, events: list[GaitEvent]) -> CycleTiming:
+    """Step time and double support of ``cycle`` (NaN where an event is not seen)."""
+    other = "L" if cycle.side == "R" else "R"
+    strikes = [e.time_s for e in events if e.side == other and e.event == FOOT_STRIKE]
+    offs = [e.time_s for e in events if e.side == other and e.event == FOOT_OFF]
+    own_off = cycle.start_s + cycle.foot_off_pct / 100.0 * cycle.stride_time_s
+    before = [s for s in strikes if s < cycle.start_s]
+    step = cycle.start_s - before[-1] if before else np.nan
+    # initial double support: this strike to the other foot's off; terminal: the other foot's
+    # strike to this foot's off
+    first_off = next((o for o in offs if cycle.start_s < o < own_off), np.nan)
+    mid_strike = next((s for s in strikes if first_off < s < own_off), np.nan)
+    support = (first_off - cycle.start_s) + (own_off - mid_strike)
+    return CycleTiming(float(step), float(100.0 * support / cycle.stride_time_s))
+
+
+def joint_side(joint: str) -> str | None:
+    """The side a joint belongs to by its name (``RKnee`` -> ``R``), or None for both."""
+    return joint[0] if len(joint) > 1 and joint[0] in "LR" and joint[1].isupper() else None
+
+
+@dataclass
+class GaitResult:
+    """A gait trial's events, complete cycles, their timing and the joint curves per cycle
+    ``(cycles, 101, joints, 3)``."""
+
+    events: list[GaitEvent]
+    cycles: list[Cycle]
+    timings: list[CycleTiming]
+    curves: np.ndarray
+    source: str                  # where the events came from: "file" or "detected"
+
+
+def normalise_cycle(time_s: np.ndarray, angles: np.ndarray, cycle: Cycle, points: int = 101
+                    ) -> np.ndarray:
+    """``angles`` ``(n, joints, 3)`` over the cycle, from its foot strike to the next, at
+    ``points`` instants."""
+    return resample_between(time_s, angles, cycle.start_s, cycle.end_s, points)
+
+
+def analyse(time_s: np.ndarray, angles: np.ndarray, pelvis: np.ndarray,
+            heel: dict[str, np.ndarray], toe: dict[str, np.ndarray], *,
+            own_events: list[GaitEvent] | None = None) -> GaitResult:
+    """A gait trial from its pelvis centre, heel and toe points and joint angles: the trial's own
+    events when given (and not empty), else detected ones."""
+    events = own_events if own_events else detect_events(time_s, pelvis, heel, toe)
+    source = "file" if own_events else "detected"
+    found = cycles(events, heel, progression(pelvis))
+    curves = np.stack([normalise_cycle(time_s, angles, c) for c in found]) if found else \
+        np.empty((0, 101) + angles.shape[1:])
+    return GaitResult(events, found, [timing(c, events) for c in found], curves, source)

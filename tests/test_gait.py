@@ -1,0 +1,170 @@
+"""Gait events (Zeni et al. 2008) and cycles from trajectories whose events are known exactly:
+the pelvis travels at a known speed along any lab direction, and each heel's and toe's position
+ahead of it is a cosine whose extremum is the event."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.interpolate import CubicSpline
+
+from mocaplab.processing.gait import (
+    FOOT_OFF,
+    FOOT_STRIKE,
+    GaitError,
+    cycles,
+    detect_events,
+    file_events,
+    progression,
+)
+from mocaplab.processing.workbook import Event
+
+RATE, STRIDE, SPEED = 100.0, 1.1, 1200.0          # Hz, s, mm/s
+OFF_PCT = 62.0
+
+
+def walk(direction, seconds=5.3, first_strike=0.23):
+    """Trajectories and the true events: right foot strikes at ``first_strike + k * STRIDE``,
+    the left half a stride later, each foot off at 62 % of its cycle."""
+    t = np.arange(int(seconds * RATE)) / RATE
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    up = np.array([0.0, 1.0, 0.0])
+    lateral = np.cross(up, d)
+    pelvis = (np.array([300.0, 950.0, -200.0]) + np.outer(SPEED * t, d)
+              + np.outer(15 * np.cos(4 * np.pi * t / STRIDE), up)
+              + np.outer(20 * np.sin(2 * np.pi * t / STRIDE), lateral))
+    heel, toe, truth = {}, {}, []
+    for side, shift, lat in (("R", 0.0, 1.0), ("L", 0.5, -1.0)):
+        fs = first_strike + shift * STRIDE
+        fo = fs + OFF_PCT / 100 * STRIDE
+        ahead = 350 * np.cos(2 * np.pi * (t - fs) / STRIDE)
+        behind = -300 * np.cos(2 * np.pi * (t - fo) / STRIDE)
+        base = pelvis - 880 * up + lat * 90 * lateral
+        heel[side] = base + np.outer(ahead, d)
+        toe[side] = base + np.outer(behind + 150, d) + 30 * up
+        for k in range(-2, 10):
+            for kind, when in ((FOOT_STRIKE, fs + k * STRIDE), (FOOT_OFF, fo + k * STRIDE)):
+                if t[0] <= when <= t[-1]:
+                    truth.append((side, kind, when))
+    return t, pelvis, heel, toe, truth
+
+
+def check(events, truth, t, *, missing=()):
+    """Every detected event is a true one within a frame; every true event away from the edges
+    (a quarter stride) and from ``missing`` spans is detected."""
+    for e in events:
+        near = [w for s, k, w in truth if s == e.side and k == e.event and abs(w - e.time_s) <= 1 / RATE]
+        assert near, f"invented {e}"
+    for side, kind, when in truth:
+        if when - t[0] < STRIDE / 4 or t[-1] - when < STRIDE / 4:
+            continue
+        if any(a <= when <= b for a, b in missing):
+            continue
+        assert any(e.side == side and e.event == kind and abs(e.time_s - when) <= 1 / RATE
+                   for e in events), f"missed {side} {kind} at {when:.3f} s"
+
+
+@pytest.mark.parametrize("direction", [(0, 0, -1), (0, 0, 1), (1, 0, 0), (-1, 0, 1)])
+def test_events_within_a_frame_whichever_way_the_subject_walks(direction):
+    t, pelvis, heel, toe, truth = walk(direction)
+    events = detect_events(t, pelvis, heel, toe)
+    check(events, truth, t)
+    assert {e.source for e in events} == {"detected"}
+    assert len([e for e in events if e.event == FOOT_STRIKE]) >= 6
+
+
+def test_no_event_is_invented_at_a_trials_edges():
+    # the trial starts just after a right strike and ends just before a left one
+    t, pelvis, heel, toe, truth = walk((0, 0, -1), seconds=4.4, first_strike=-0.05)
+    events = detect_events(t, pelvis, heel, toe)
+    check(events, truth, t)
+    assert all(e.time_s > 0.1 and e.time_s < t[-1] - 0.1 for e in events)
+
+
+def test_gaps_left_cost_only_their_events_and_filled_gaps_cost_none():
+    t, pelvis, heel, toe, truth = walk((1, 0, 0))
+    right_strikes = [w for s, k, w in truth if s == "R" and k == FOOT_STRIKE]
+    hole = right_strikes[2]
+    left = {k: v.copy() for k, v in heel.items()}
+    a, b = int((hole - 0.15) * RATE), int((hole + 0.15) * RATE)
+    left["R"][a:b] = np.nan                          # the strike itself is not seen
+    check(detect_events(t, pelvis, left, toe), truth, t, missing=[(t[a] - 0.5, t[b] + 0.5)])
+    filled = {k: v.copy() for k, v in heel.items()}
+    a, b = int((hole - 0.04) * RATE), int((hole + 0.04) * RATE)
+    keep = np.r_[0:a, b:len(t)]
+    filled["R"][a:b] = CubicSpline(t[keep], heel["R"][keep])(t[a:b])   # as preprocessing fills
+    check(detect_events(t, pelvis, filled, toe), truth, t)
+
+
+def test_a_pelvis_that_does_not_travel_is_refused():
+    t, pelvis, heel, toe, _ = walk((0, 0, -1))
+    still = pelvis - np.outer(SPEED * t, [0, 0, -1])        # a treadmill
+    with pytest.raises(GaitError, match="not walking over ground"):
+        detect_events(t, still, heel, toe)
+
+
+def test_progression_is_the_direction_travelled():
+    t, pelvis, *_ = walk((-1, 0, 1))
+    np.testing.assert_allclose(progression(pelvis), np.array([-1, 0, 1]) / np.sqrt(2), atol=2e-3)
+
+
+def test_cycles_give_stride_time_length_speed_and_foot_off():
+    direction = (0, 0, -1)
+    t, pelvis, heel, toe, truth = walk(direction)
+    events = detect_events(t, pelvis, heel, toe)
+    found = cycles(events, heel, progression(pelvis))
+    assert {c.side for c in found} == {"L", "R"} and len(found) >= 6
+    for c in found:
+        assert c.stride_time_s == pytest.approx(STRIDE, abs=2 / RATE)
+        assert c.foot_off_pct == pytest.approx(OFF_PCT, abs=2 / RATE / STRIDE * 100)
+        assert c.stride_length_mm == pytest.approx(SPEED * STRIDE, rel=0.01)
+        assert c.speed_m_s == pytest.approx(SPEED / 1000, rel=0.02)
+
+
+def test_a_trials_own_events_are_taken_at_their_rows():
+    t = np.arange(300) / RATE
+    marks = (Event("Foot Strike", "Left", 0.504), Event("Foot Off", "Right", 1.0),
+             Event("General", "General", 1.2), Event("Foot Strike", "Right", 9.0))
+    events = file_events(t, marks)
+    assert [(e.side, e.event, e.index, e.source) for e in events] == [
+        ("L", FOOT_STRIKE, 50, "file"), ("R", FOOT_OFF, 100, "file")]
+    assert events[0].time_s == 0.504
+
+
+def test_the_gait_section_of_a_lab_file():
+    from mocaplab.processing.config import default_config, parse_config
+    from mocaplab.processing.errors import ConfigError
+
+    base = default_config()
+    assert base.gait is None                         # absent: no gait analysis
+    lab = parse_config('[gait]\ntrial_types = ["gait", "walk"]\nevents = "detect"\n'
+                       'heel = { L = "LHEEL", R = "RHEEL" }\npelvis = "Pelvis"\n',
+                       source="lab.toml", base=base)
+    assert lab.gait.trial_types == ("gait", "walk") and lab.gait.events == "detect"
+    assert dict(lab.gait.heel) == {"L": "LHEEL", "R": "RHEEL"}
+    assert dict(lab.gait.toe) == {"L": "LTOE", "R": "RTOE"} and lab.gait.pelvis == ("Pelvis",)
+    for text, key in (('events = "auto"', "gait.events"), ('heel = { L = "A" }', "gait.heel.R"),
+                      ("pelvis = []", "gait.pelvis"), ('trial_types = ["7"]', "gait.trial_types"),
+                      ("stride = 1", "gait.stride")):
+        with pytest.raises(ConfigError, match=rf"lab.toml: {key}"):
+            parse_config(f"[gait]\n{text}\n", source="lab.toml", base=base)
+
+
+def test_a_missing_gait_point_is_one_line_and_the_kinematics_are_written(tmp_path):
+    from python_calamine import CalamineWorkbook
+
+    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.synthetic import make_subject
+
+    s = make_subject("G1", seed=2, duration_s=3.0, activities=("gait",))
+    (tmp_path / "in").mkdir()
+    write_subject_workbook(tmp_path / "in" / "G1.xlsx", s.record)
+    (tmp_path / "lab.toml").write_text('[gait]\npelvis = "Pelvis"\n')
+    assert batch_command([str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--config",
+                          str(tmp_path / "lab.toml"), "--quiet", "--no-plots", "--jobs", "1"]) == 1
+    wb = CalamineWorkbook.from_path(str(tmp_path / "out" / "G1_kinematics.xlsx"))
+    assert "gait01" in wb.sheet_names and "events" in wb.sheet_names
+    failures = CalamineWorkbook.from_path(str(tmp_path / "out" / "population.xlsx")) \
+        .get_sheet_by_name("failures").to_python()
+    assert failures[1][:2] == ["G1", "gait01"] and "gait.heel.L: marker 'LHEE'" in failures[1][2]
