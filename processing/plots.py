@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import COMPONENTS
+from .gait import joint_side
 from .stats import Population, percent_axis
 from .xlsx import atomic_path
 
@@ -84,6 +85,25 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
         axes[0].legend(fontsize="small")
         fig.suptitle(f"{t}: mean +- SD over {len(curves)} subject(s)")
         written.append(_save(plt, fig, out / f"bands_{t}.png"))
+
+    for t in sorted(pop.cycles_mean):          # gait trials over the gait cycle (docs/gait.md)
+        fig, axes = _joint_grid(plt, nj)
+        n_subjects = int(np.nanmax(pop.cycles_n[t])) if pop.cycles_n[t].size else 0
+        for j, joint in enumerate(pop.joints):
+            for c, comp in enumerate(COMPONENTS):
+                m, s = pop.cycles_mean[t][:, j, c], pop.cycles_sd[t][:, j, c]
+                axes[j].plot(x, m, label=comp)
+                axes[j].fill_between(x, m - s, m + s, alpha=0.25)
+            side = joint_side(joint)
+            offs = pop.foot_off_pct.get(t, {})
+            off = offs.get(side) if side else (np.mean(list(offs.values())) if offs else None)
+            if off is not None and np.isfinite(off):
+                axes[j].axvline(off, color="0.4", ls="--", lw=1, label="foot off")
+            axes[j].set_title(joint)
+            axes[j].set_xlabel("% of gait cycle")
+        axes[0].legend(fontsize="small")
+        fig.suptitle(f"{t}: mean +- SD over the gait cycle, {n_subjects} subject(s)")
+        written.append(_save(plt, fig, out / f"cycles_{t}.png"))
 
     if pop.trial_types:
         fig, ax = plt.subplots(figsize=(min(14, max(6, 2 + 0.45 * nj * len(pop.trial_types))), 4.5),

@@ -105,6 +105,18 @@ def write_population(path: str | Path, pop: Population, failures: list[tuple[str
                 cols += [pop.curves_mean[t][:, j, c], pop.curves_sd[t][:, j, c],
                          pop.curves_n[t][:, j, c]]
         w.numeric_sheet(f"curves_{t}"[:31], header, np.column_stack(cols))
+    for t in sorted(pop.cycles_mean):
+        header = ["percent"]
+        cols = [percent_axis()]
+        for j, joint in enumerate(pop.joints):
+            for c, comp in enumerate(COMPONENTS):
+                header += [f"{joint}_{comp}_mean", f"{joint}_{comp}_sd", f"{joint}_{comp}_n"]
+                cols += [pop.cycles_mean[t][:, j, c], pop.cycles_sd[t][:, j, c],
+                         pop.cycles_n[t][:, j, c]]
+        w.numeric_sheet(f"cycles_{t}"[:31], header, np.column_stack(cols))
+    if pop.spatiotemporal:
+        w.sheet("spatiotemporal", ["trial_type", "parameter", "side", "mean", "sd", "n"],
+                pop.spatiotemporal)
     keys: list[str] = []
     for s in subjects:
         keys += [k for k in s if k not in keys]

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import COMPONENTS
+from .gait import joint_side
 from .pipeline import CURVE_POINTS, SubjectResult
 
 MEASURES = ("peak", "min", "rom")
@@ -30,6 +31,39 @@ class SubjectStats:
     measures: dict[str, np.ndarray] = field(default_factory=dict)
     curves: dict[str, np.ndarray] = field(default_factory=dict)
     repetitions: dict[str, int] = field(default_factory=dict)
+    # gait trials (docs/gait.md): per trial type, the mean curve over the subject's cycles (each
+    # joint over its own side's cycles), and the mean of each spatio-temporal parameter by side
+    cycle_curves: dict[str, np.ndarray] = field(default_factory=dict)
+    spatiotemporal: dict[str, dict[tuple[str, str], float]] = field(default_factory=dict)
+
+
+SPATIOTEMPORAL = ("cadence_steps_per_min", "stride_time_s", "step_time_s", "stride_length_m",
+                  "speed_m_s", "stance_pct", "double_support_pct")
+
+
+def _gait_stats(out: "SubjectStats", ttype: str, trials: list) -> None:
+    gaits = [tr.gait for tr in trials if tr.gait is not None and tr.gait.cycles]
+    if not gaits:
+        return
+    joints = out.joints
+    curves = np.full((101, len(joints), 3), np.nan)
+    for j, joint in enumerate(joints):
+        side = joint_side(joint)
+        stack = [g.curves[i, :, j] for g in gaits for i, c in enumerate(g.cycles)
+                 if side is None or c.side == side]
+        if stack:
+            curves[:, j] = _nanmean(np.stack(stack))
+    out.cycle_curves[ttype] = curves
+    values: dict[tuple[str, str], list[float]] = {}
+    for g in gaits:
+        for c, tm in zip(g.cycles, g.timings):
+            for name, v in zip(SPATIOTEMPORAL, (120.0 / c.stride_time_s, c.stride_time_s,
+                                                tm.step_time_s, c.stride_length_mm / 1000.0,
+                                                c.speed_m_s, c.foot_off_pct,
+                                                tm.double_support_pct)):
+                values.setdefault((name, c.side), []).append(v)
+    out.spatiotemporal[ttype] = {k: float(_nanmean(np.array(v)[:, None])[0])
+                                 for k, v in values.items()}
 
 
 def _nanmean(stack: np.ndarray) -> np.ndarray:
@@ -63,6 +97,7 @@ def subject_stats(result: SubjectResult, *, exclude: tuple[str, ...] = ("static"
         out.measures[ttype] = _nanmean(np.stack(per))
         out.curves[ttype] = _nanmean(np.stack([tr.curves() for tr in trials]))
         out.repetitions[ttype] = len(trials)
+        _gait_stats(out, ttype, trials)
     return out
 
 
@@ -90,6 +125,11 @@ class Population:
     curves_sd: dict[str, np.ndarray]
     curves_n: dict[str, np.ndarray]
     subject_curves: dict[str, dict[str, np.ndarray]]
+    cycles_mean: dict[str, np.ndarray] = field(default_factory=dict)
+    cycles_sd: dict[str, np.ndarray] = field(default_factory=dict)
+    cycles_n: dict[str, np.ndarray] = field(default_factory=dict)
+    foot_off_pct: dict[str, dict[str, float]] = field(default_factory=dict)  # type -> side -> mean
+    spatiotemporal: list[tuple] = field(default_factory=list)
 
 
 def population(stats: list[SubjectStats]) -> Population:
@@ -119,6 +159,18 @@ def population(stats: list[SubjectStats]) -> Population:
         cm, cs, cn = _mean_sd_n(curves)
         pop.curves_mean[t], pop.curves_sd[t], pop.curves_n[t] = cm, cs, cn
         pop.subject_curves[t] = {s.subject_id: s.curves[t] for s in having}
+        walking = [s for s in having if t in s.cycle_curves]
+        if walking:
+            cm, cs, cn = _mean_sd_n(np.stack([s.cycle_curves[t] for s in walking]))
+            pop.cycles_mean[t], pop.cycles_sd[t], pop.cycles_n[t] = cm, cs, cn
+            keys = sorted({k for s in walking for k in s.spatiotemporal[t]},
+                          key=lambda k: (SPATIOTEMPORAL.index(k[0]), k[1]))
+            for name, side in keys:
+                v = np.array([s.spatiotemporal[t].get((name, side), np.nan) for s in walking])
+                mean, sd, n = _mean_sd_n(v[:, None])
+                pop.spatiotemporal.append((t, name, side, float(mean[0]), float(sd[0]), int(n[0])))
+                if name == "stance_pct":
+                    pop.foot_off_pct.setdefault(t, {})[side] = float(mean[0])
     return pop
 
 
