@@ -52,7 +52,7 @@ class Cycle:
     start_s: float
     end_s: float
     foot_off_pct: float          # the side's foot off, in % of the cycle (NaN if not seen)
-    stride_length_mm: float      # heel travel along the progression between the two strikes
+    stride_length_mm: float      # the heel's travel along the progression, landed to landed
 
     @property
     def stride_time_s(self) -> float:
@@ -145,8 +145,18 @@ def file_events(time_s: np.ndarray, marks) -> list[GaitEvent]:
     return sorted(out, key=lambda e: (e.time_s, e.side, e.event))
 
 
-def cycles(events: list[GaitEvent], heel: dict[str, np.ndarray], direction: np.ndarray
-           ) -> list[Cycle]:
+LANDED_S = 0.1                   # a heel's place after a strike: its median over this long
+
+
+def _landed(heel: np.ndarray, strike: GaitEvent, rate_hz: float | None = None) -> np.ndarray:
+    """Where the heel stands after ``strike``: its median position over the first 0.1 s from
+    the strike's row (the row itself may be the last of the swing, the heel still moving)."""
+    n = max(3, int(round(LANDED_S * (rate_hz or 100.0))))
+    return np.nanmedian(heel[strike.index:strike.index + n], axis=0)
+
+
+def cycles(events: list[GaitEvent], heel: dict[str, np.ndarray], direction: np.ndarray,
+           rate_hz: float | None = None) -> list[Cycle]:
     """Every complete cycle of each side: a foot strike to the side's next foot strike, with the
     side's foot off between them."""
     out = []
@@ -156,8 +166,8 @@ def cycles(events: list[GaitEvent], heel: dict[str, np.ndarray], direction: np.n
         for k, (a, b) in enumerate(zip(strikes, strikes[1:]), start=1):
             off = next((o for o in offs if a.time_s < o.time_s < b.time_s), None)
             pct = np.nan if off is None else 100.0 * (off.time_s - a.time_s) / (b.time_s - a.time_s)
-            ha, hb = heel[side][a.index], heel[side][b.index]
-            length = float(abs((hb - ha) @ direction))
+            length = float(abs((_landed(heel[side], b, rate_hz) - _landed(heel[side], a, rate_hz))
+                               @ direction))
             out.append(Cycle(side, k, a.index, b.index, a.time_s, b.time_s, float(pct), length))
     return out
 
@@ -217,7 +227,9 @@ def analyse(time_s: np.ndarray, angles: np.ndarray, pelvis: np.ndarray,
     events when given (and not empty), else detected ones."""
     events = own_events if own_events else detect_events(time_s, pelvis, heel, toe)
     source = "file" if own_events else "detected"
-    found = cycles(events, heel, progression(pelvis))
+    t = np.asarray(time_s, dtype=float)
+    rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else None
+    found = cycles(events, heel, progression(pelvis), rate)
     curves = np.stack([normalise_cycle(time_s, angles, c) for c in found]) if found else \
         np.empty((0, 101) + angles.shape[1:])
     return GaitResult(events, found, [timing(c, events) for c in found], curves, source)

@@ -49,6 +49,7 @@ class SyntheticSubject:
     hip_offset_mm: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     femur_length_mm: float = 0.0
     tibia_length_mm: float = 0.0
+    walks: dict[str, "Walk"] = field(default_factory=dict)   # gait trials' true events
 
 
 def _smooth_cycle(phase: np.ndarray, harmonics: tuple[tuple[float, float, float], ...]
@@ -123,6 +124,102 @@ def activity_motion(activity: str, time_s: np.ndarray, *, rng: np.random.Generat
                                   950.0 + 15 * np.cos(4 * np.pi * t / period), -1300.0 * t])
         return Motion(t, angles, rot, origin)
     raise ValueError(f"unknown activity {activity!r}; known: static, {', '.join(ACTIVITIES)}")
+
+
+GAIT_POINTS = ("LHEE", "RHEE", "LTOE", "RTOE")     # markers of no body: the feet's heel and toe
+HEEL_MM = np.array([0.0, -50.0, 60.0])    # from the ankle centre, standing: below and behind
+TOE_MM = np.array([0.0, -50.0, -150.0])   # below and ahead (the subject faces -Z)
+ANKLE_HEIGHT_MM = 80.0
+REACH = 0.985                             # the stance leg's hip-ankle distance, of its length
+SWING_SHAPE = 1.15                        # Beta(a, a) profile of the swing foot's travel
+SOFTMIN_MM = 15.0                         # how smoothly the hips pass from one leg's reach to the other's
+
+
+@dataclass(frozen=True)
+class Walk:
+    """A walking trial's design: its true events, stride and speed (what detection is tested
+    against)."""
+
+    events: tuple[tuple[str, str, float], ...]     # (side, "foot_strike"/"foot_off", time s)
+    stride_s: float
+    speed_mm_s: float
+    stance: float                                  # foot off, fraction of the cycle
+
+
+def walking_motion(time_s: np.ndarray, body: "Body", *, rng: np.random.Generator,
+                   scale: float = 1.0) -> tuple[Motion, Walk]:
+    """A gait trial that walks (paper convention): the pelvis travels forward (-Z) at a constant
+    speed, each foot stays flat and still on the floor through its stance and swings to its next
+    place, and the hip, knee and ankle angles are what the legs need for that (planar inverse
+    kinematics of thigh and shank). The foot strikes and foot offs are known exactly: a foot
+    lands, and leaves, with its velocity changing at once (a swing travel of Beta(1.15, 1.15)
+    shape), so a heel or toe is furthest ahead of (behind) the pelvis exactly then."""
+    from scipy.special import betainc
+
+    t = np.asarray(time_s, dtype=float)
+    n = len(t)
+    stride = float(rng.uniform(1.0, 1.2))
+    speed = float(rng.uniform(1000.0, 1250.0)) * scale
+    stance = float(rng.uniform(0.60, 0.64))
+    first = float(rng.uniform(0.15, 0.35))
+    lead = speed * stance * stride / 2          # the foot lands this far ahead of the hip
+    l1, l2 = body.femur, body.tibia
+    reach = REACH * (l1 + l2)
+    hip_f = speed * t                           # the hips' forward position (mm)
+    feet: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    events = []
+    for side, shift in (("R", 0.0), ("L", 0.5)):
+        t0 = first + shift * stride
+        k = np.floor((t - t0) / stride).astype(int)
+        strike = t0 + k * stride
+        phase = (t - strike) / stride
+        place = speed * strike + lead           # where the foot stands from this strike
+        swing = phase >= stance
+        s = np.clip((phase - stance) / (1 - stance), 0, 1)
+        f = np.where(swing, place + speed * stride * betainc(SWING_SHAPE, SWING_SHAPE, s), place)
+        h = ANKLE_HEIGHT_MM + np.where(swing, 60.0 * np.sin(np.pi * s), 0.0)
+        feet[side] = (f, h)
+        for j in range(int(np.floor((t[0] - t0) / stride)) - 1, int((t[-1] - t0) / stride) + 2):
+            for kind, when in (("foot_strike", t0 + j * stride),
+                               ("foot_off", t0 + (j + stance) * stride)):
+                if t[0] <= when <= t[-1]:
+                    events.append((side, kind, float(when)))
+    # the hips as high as both legs reach (the stance leg at REACH of its length), by a smooth
+    # minimum (never above the plain one, so both feet are always in reach)
+    tops = np.array([h + np.sqrt(np.maximum(reach ** 2 - (f - hip_f) ** 2, 0.0))
+                     for f, h in feet.values()])
+    low = tops.min(axis=0)
+    height = low - SOFTMIN_MM * np.log(np.exp(-(tops - low) / SOFTMIN_MM).sum(axis=0))
+    angles: dict[str, np.ndarray] = {}
+    for side, (f, h) in feet.items():
+        down, ahead = height - h, f - hip_f
+        d2 = down ** 2 + ahead ** 2
+        knee = np.degrees(np.arccos(np.clip((d2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2), -1, 1)))
+        kr = np.radians(knee)
+        hip = np.degrees(np.arctan2(ahead, down) + np.arctan2(l2 * np.sin(kr), l1 + l2 * np.cos(kr)))
+        zero = np.zeros(n)
+        angles[f"{side}Hip"] = np.column_stack([hip, zero, zero])
+        angles[f"{side}Knee"] = np.column_stack([knee, zero, zero])
+        angles[f"{side}Ankle"] = np.column_stack([knee - hip, zero, zero])   # the foot stays flat
+    # pose_chain puts each hip 50 mm below and 100 mm ahead of the pelvis plate's origin
+    origin = np.column_stack([np.zeros(n), height + 50.0, 100.0 - hip_f])
+    rot = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    motion = Motion(t, angles, rot, origin)
+    return motion, Walk(tuple(sorted(events, key=lambda e: e[2])), stride, speed, stance)
+
+
+def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The heel and toe markers ``(n, 3)`` of each foot (:data:`GAIT_POINTS`), fixed on the
+    foot plate where the standing foot has them below, behind and ahead of its ankle."""
+    out = {}
+    for side in ("L", "R"):
+        r, o = poses[f"{side}Foot"]
+        ankle_in_plate = -np.array([-25.0, -30.0, -70.0])     # pose_chain's plate offset
+        ref = r[0]
+        for name, offset in ((f"{side}HEE", HEEL_MM), (f"{side}TOE", TOE_MM)):
+            local = ankle_in_plate + ref.T @ offset
+            out[name] = o + r @ local
+    return out
 
 
 @dataclass(frozen=True)
@@ -289,14 +386,26 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
     for trial_name, activity, dur in plan:
         n = int(round(dur * rate_hz))
         t = np.arange(n) / rate_hz
-        motion = activity_motion(activity, t, rng=rng, scale=scale)
+        walking = activity == "gait" and convention == "paper"
+        if walking:
+            motion, subject.walks[trial_name] = walking_motion(t, body, rng=rng, scale=scale)
+        else:
+            motion = activity_motion(activity, t, rng=rng, scale=scale)
         poses, virt = pose_chain(motion, body, convention=convention, lab_rotation=g,
                                  lab_offset_mm=lab_offset)
         clean = markers_for(cfg, poses, virt)
         m = clean + rng.normal(0.0, noise_mm, clean.shape) if noise_mm > 0 else clean.copy()
         if gaps and activity != "static":
             m = add_occlusions(m, cfg, rng, rate_hz=rate_hz)
-        record.trials.append(Trial(trial_name, np.arange(n, dtype=np.int64), t, names, m))
+        columns = names
+        if walking:        # the heel and toe markers gait events are found from (no body's)
+            points = foot_points(poses)
+            extra = np.stack([points[p] for p in GAIT_POINTS], axis=1)
+            if noise_mm > 0:
+                extra = extra + rng.normal(0.0, noise_mm, extra.shape)
+            m = np.concatenate([m, extra], axis=1)
+            columns = names + GAIT_POINTS
+        record.trials.append(Trial(trial_name, np.arange(n, dtype=np.int64), t, columns, m))
         subject.truth[trial_name] = np.stack([motion.angles[j] for j, _, _ in JOINT_SEGMENTS],
                                              axis=1)
         record.meta[f"start_{trial_name}"] = "2026-01-01T09:00:00"

@@ -499,7 +499,7 @@ def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
     from mocaplab.processing.books import write_subject_workbook
     from mocaplab.simulators.library import build_scene
 
-    s = make_subject("S9", seed=4, duration_s=1.0, activities=("gait",))
+    s = make_subject("S9", seed=4, duration_s=1.0, activities=("squat",))
     gait = s.record.trials[1]
     loose = np.tile([[100.0, 200.0, -2000.0]], (len(gait.frame), 1))
     loose[10:20] = np.nan
@@ -507,7 +507,7 @@ def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
                     markers=np.concatenate([gait.markers, loose[:, None]], axis=1))
     rec = replace(s.record, trials=[s.record.trials[0], trial])
     write_subject_workbook(tmp_path / "S9.xlsx", rec)
-    scene, _ = build_scene(tmp_path / "S9.xlsx", "gait01", None, None)
+    scene, _ = build_scene(tmp_path / "S9.xlsx", "squat01", None, None)
     tracker, device, clock = loop_tracker(scene, roms, reply_options=0x180B)
     tracker.connect()
     tracker.load_tools()

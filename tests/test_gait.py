@@ -160,11 +160,95 @@ def test_a_missing_gait_point_is_one_line_and_the_kinematics_are_written(tmp_pat
     s = make_subject("G1", seed=2, duration_s=3.0, activities=("gait",))
     (tmp_path / "in").mkdir()
     write_subject_workbook(tmp_path / "in" / "G1.xlsx", s.record)
-    (tmp_path / "lab.toml").write_text('[gait]\npelvis = "Pelvis"\n')
+    (tmp_path / "lab.toml").write_text('[gait]\npelvis = "Pelvis"\nheel = { L = "LHEEL", R = "RHEE" }\n')
     assert batch_command([str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--config",
                           str(tmp_path / "lab.toml"), "--quiet", "--no-plots", "--jobs", "1"]) == 1
     wb = CalamineWorkbook.from_path(str(tmp_path / "out" / "G1_kinematics.xlsx"))
     assert "gait01" in wb.sheet_names and "events" in wb.sheet_names
     failures = CalamineWorkbook.from_path(str(tmp_path / "out" / "population.xlsx")) \
         .get_sheet_by_name("failures").to_python()
-    assert failures[1][:2] == ["G1", "gait01"] and "gait.heel.L: marker 'LHEE'" in failures[1][2]
+    assert failures[1][:2] == ["G1", "gait01"] and "gait.heel.L: marker 'LHEEL'" in failures[1][2]
+
+
+# --- against the synthetic subject that walks -----------------------------------------------
+
+def walking_subject(**kw):
+    from mocaplab.processing.synthetic import make_subject
+
+    return make_subject("W1", seed=kw.pop("seed", 3), duration_s=kw.pop("duration_s", 6.0),
+                        activities=("gait",), **kw)
+
+
+def gait_lab(events="file"):
+    from mocaplab.processing.config import default_config, parse_config
+
+    return parse_config(f'[gait]\nevents = "{events}"\npelvis = "Pelvis"\n', source="lab.toml",
+                        base=default_config())
+
+
+@pytest.mark.parametrize("noise, gaps", [(0.0, False), (0.3, True)])
+def test_the_walking_subjects_events_are_found_within_a_frame(noise, gaps):
+    from mocaplab.processing.pipeline import process_subject
+
+    s = walking_subject(noise_mm=noise, gaps=gaps)
+    walk = s.walks["gait01"]
+    result = process_subject(s.record, gait_lab())
+    assert not result.failures
+    (tr,) = [t for t in result.trials if t.name == "gait01"]
+    assert tr.gait.source == "detected"
+    check(tr.gait.events, list(walk.events), tr.time_s)
+
+
+def test_the_walking_subjects_strides_and_curves():
+    from mocaplab.processing.pipeline import process_subject
+    from mocaplab.processing.signal import resample_between
+
+    s = walking_subject(noise_mm=0.0, gaps=False, duration_s=8.0)
+    walk = s.walks["gait01"]
+    (tr,) = [t for t in process_subject(s.record, gait_lab()).trials if t.name == "gait01"]
+    g = tr.gait
+    for side in ("L", "R"):
+        mine = [c for c in g.cycles if c.side == side]
+        assert len(mine) >= 5
+        stride = (mine[-1].end_s - mine[0].start_s) / len(mine)
+        assert stride == pytest.approx(walk.stride_s, rel=0.01)
+        assert 120 / stride == pytest.approx(120 / walk.stride_s, rel=0.01)      # cadence
+        length = np.mean([c.stride_length_mm for c in mine])
+        assert length == pytest.approx(walk.speed_mm_s * walk.stride_s, rel=0.01)
+        assert np.mean([c.speed_m_s for c in mine]) == pytest.approx(walk.speed_mm_s / 1000,
+                                                                    rel=0.01)
+        assert np.mean([c.foot_off_pct for c in mine]) == pytest.approx(100 * walk.stance, abs=1.0)
+    # the curves are the generator's joint motion over each cycle
+    truth = s.truth["gait01"]
+    for i, c in enumerate(g.cycles):
+        expected = resample_between(tr.time_s, truth, c.start_s, c.end_s, 101)
+        np.testing.assert_allclose(g.curves[i], expected, atol=1e-6)
+    # double support: twice the stance beyond half the cycle
+    ds = np.nanmean([tm.double_support_pct for tm in g.timings])
+    assert ds == pytest.approx(2 * (100 * walk.stance - 50), abs=2.0)
+
+
+@pytest.mark.processes              # the C3D is read in a reader process
+def test_a_trials_own_c3d_events_are_used_with_file_and_passed_over_with_detect(tmp_path):
+    import dataclasses
+
+    from mocaplab.processing.c3d import read_c3d, write_c3d
+    from mocaplab.processing.pipeline import process_subject
+
+    s = walking_subject(noise_mm=0.0, gaps=False)
+    trial = s.record.trials[1]
+    shifted = tuple(Event("Foot Strike" if k == FOOT_STRIKE else "Foot Off",
+                          "Left" if side == "L" else "Right", when + 0.05)
+                    for side, k, when in s.walks["gait01"].events if when + 0.05 < trial.time_s[-1])
+    on_file = dataclasses.replace(trial, frame=trial.frame + 1, events=shifted)
+    write_c3d(tmp_path / "gait01.c3d", on_file, rate_hz=100.0)
+    _, read = read_c3d(tmp_path / "gait01.c3d")
+    s.record.trials[1] = read
+    by_file = process_subject(s.record, gait_lab("file")).trials[1].gait
+    assert by_file.source == "file"
+    assert [round(e.time_s, 6) for e in by_file.events] == [round(e.time_s, 6) for e in read.events]
+    detected = process_subject(s.record, gait_lab("detect")).trials[1].gait
+    assert detected.source == "detected"
+    shift = read.time_s[0] - trial.time_s[0]                 # the C3D's clock starts at frame 1
+    check(detected.events, [(side, k, w + shift) for side, k, w in s.walks["gait01"].events],
+          read.time_s)
