@@ -3,7 +3,7 @@ other tools read (docs/formats.md).
 
 | input | ``c3d`` | ``trc`` | ``mot`` |
 | --- | --- | --- | --- |
-| subject workbook ``<subject>.xlsx`` | markers, subject info, events | markers | - |
+| subject workbook ``<subject>.xlsx`` | markers, subject info, gait events | markers | - |
 | kinematics workbook ``<subject>_kinematics.xlsx`` | angles as angle points | - | angles |
 | C3D trial ``<subject>/<trial>.c3d`` | - | markers | - |
 
@@ -14,6 +14,7 @@ place (an earlier export of the same trial is replaced; an input never is).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,9 +26,11 @@ from .errors import WorkbookError
 from .opensim import write_mot, write_trc
 from .workbook import (
     KINEMATICS_SUFFIX,
+    Event,
     Trial,
     check_subject_id,
     read_kinematics_workbook,
+    read_sheet_rows,
     read_subject_workbook,
 )
 
@@ -126,6 +129,33 @@ def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
     else:
         record = read_subject_workbook(path, max_mb=max_mb)
         done.failures += [msg for _, msg in record.trial_errors]
-        _markers(record.subject_id, record.trials, record.info, _rate(record.meta), kinds, out,
-                 done)
+        trials = record.trials
+        beside = path.with_name(f"{record.subject_id}{KINEMATICS_SUFFIX}.xlsx")
+        if "c3d" in kinds and beside.is_file():
+            marks = gait_events(beside, max_mb=max_mb)
+            trials = [dataclasses.replace(t, events=marks.get(t.name, t.events)) for t in trials]
+        _markers(record.subject_id, trials, record.info, _rate(record.meta), kinds, out, done)
     return done
+
+
+C3D_LABELS = {"foot_strike": "Foot Strike", "foot_off": "Foot Off"}
+C3D_CONTEXTS = {"L": "Left", "R": "Right"}
+
+
+def gait_events(path: Path, *, max_mb: float) -> dict[str, tuple[Event, ...]]:
+    """The gait events of a kinematics workbook's ``events`` sheet (docs/gait.md) by trial, as
+    C3D events (``Foot Strike``/``Foot Off`` on ``Left``/``Right``); none if it has no such
+    sheet or cannot be read (the export goes on without them)."""
+    try:
+        rows = read_sheet_rows(path, ["events"], max_mb=max_mb).get("events") or []
+    except WorkbookError:
+        return {}
+    out: dict[str, list[Event]] = {}
+    for row in rows[1:]:
+        try:
+            trial, side, event, _, time_s = row[:5]
+            mark = Event(C3D_LABELS[event], C3D_CONTEXTS[side], float(time_s))
+        except (KeyError, ValueError, TypeError):
+            continue                       # a row that is not an event of ours
+        out.setdefault(str(trial), []).append(mark)
+    return {k: tuple(v) for k, v in out.items()}

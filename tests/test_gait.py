@@ -252,3 +252,89 @@ def test_a_trials_own_c3d_events_are_used_with_file_and_passed_over_with_detect(
     shift = read.time_s[0] - trial.time_s[0]                 # the C3D's clock starts at frame 1
     check(detected.events, [(side, k, w + shift) for side, k, w in s.walks["gait01"].events],
           read.time_s)
+
+
+@pytest.mark.processes              # a batch of two subjects, and C3D read back
+def test_gait_in_the_batchs_workbooks_population_plots_and_exported_c3d(tmp_path):
+    import shutil
+
+    import ezc3d
+    from python_calamine import CalamineWorkbook
+
+    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.cli import batch_command, export_command
+    from mocaplab.processing.synthetic import make_subject
+
+    src = tmp_path / "in"
+    src.mkdir()
+    subjects = {}
+    for i, sid in enumerate(("W1", "W2")):
+        s = make_subject(sid, seed=20 + i, duration_s=6.0, activities=("gait",))
+        write_subject_workbook(src / f"{sid}.xlsx", s.record)
+        subjects[sid] = s
+    (tmp_path / "lab.toml").write_text('[gait]\npelvis = "Pelvis"\n')
+    out = tmp_path / "out"
+    assert batch_command([str(src), "--out", str(out), "--config", str(tmp_path / "lab.toml"),
+                          "--quiet", "--jobs", "2"]) == 0
+    book = CalamineWorkbook.from_path(str(out / "W1_kinematics.xlsx"))
+    events = book.get_sheet_by_name("events").to_python()
+    assert events[0] == ["trial", "side", "event", "frame", "time_s", "source"]
+    truth = subjects["W1"].walks["gait01"].events
+    for row in events[1:]:
+        assert row[0] == "gait01" and row[5] == "detected"
+        assert any(s == row[1] and k == row[2] and abs(w - row[4]) <= 0.01 for s, k, w in truth)
+    cycles = book.get_sheet_by_name("gait_cycles").to_python()
+    assert cycles[0][:3] == ["trial", "side", "cycle"] and len(cycles) > 8
+    curves = book.get_sheet_by_name("cycle_curves").to_python()
+    assert len(curves) == 1 + 101 * (len(cycles) - 1)
+    pop = CalamineWorkbook.from_path(str(out / "population.xlsx"))
+    rows = pop.get_sheet_by_name("spatiotemporal").to_python()
+    assert rows[0] == ["trial_type", "parameter", "side", "mean", "sd", "n"]
+    table = {(r[1], r[2]): r[3:] for r in rows[1:]}
+    speeds = [subjects[s].walks["gait01"].speed_mm_s / 1000 for s in subjects]
+    for side in ("L", "R"):
+        mean, sd, n = table[("speed_m_s", side)]
+        assert n == 2 and mean == pytest.approx(np.mean(speeds), rel=0.01)
+        assert table[("cadence_steps_per_min", side)][0] == pytest.approx(
+            np.mean([120 / subjects[s].walks["gait01"].stride_s for s in subjects]), rel=0.01)
+    assert {r[1] for r in rows[1:]} == {"cadence_steps_per_min", "stride_time_s", "step_time_s",
+                                        "stride_length_m", "speed_m_s", "stance_pct",
+                                        "double_support_pct"}
+    cyc = pop.get_sheet_by_name("cycles_gait").to_python()
+    assert cyc[0][:4] == ["percent", "RHip_flexion_mean", "RHip_flexion_sd", "RHip_flexion_n"]
+    assert len(cyc) == 102
+    assert (out / "plots" / "cycles_gait.png").stat().st_size > 10_000
+    # the subject workbook beside its kinematics: the exported C3D carries the events
+    shutil.copy(src / "W1.xlsx", out / "W1.xlsx")
+    assert export_command([str(out / "W1.xlsx"), "--to", "c3d", "--out", str(tmp_path / "x")]) == 0
+    c = ezc3d.c3d(str(tmp_path / "x" / "W1_gait01.c3d"))["parameters"]["EVENT"]
+    times = c["TIMES"]["value"]
+    got = sorted(zip(c["CONTEXTS"]["value"], c["LABELS"]["value"],
+                     np.round(60 * times[0] + times[1], 4)))
+    want = sorted(({"L": "Left", "R": "Right"}[r[1]],
+                   {"foot_strike": "Foot Strike", "foot_off": "Foot Off"}[r[2]],
+                   round(r[4], 4)) for r in events[1:])
+    assert got == want
+
+
+def test_the_recorders_kinematics_has_the_batchs_gait_sheets(tmp_path):
+    """The recorder adds a trial's kinematics one trial at a time; with a [gait] lab its gait
+    rows are those the batch writes for the same subject."""
+    from python_calamine import CalamineWorkbook
+
+    from mocaplab.processing.books import add_trial_kinematics, write_kinematics_workbook
+    from mocaplab.processing.pipeline import process_subject
+
+    s = walking_subject(noise_mm=0.3, gaps=True)
+    lab = gait_lab()
+    result = process_subject(s.record, lab)
+    write_kinematics_workbook(tmp_path / "batch.xlsx", result, lab, "v")
+    for tr in result.trials:
+        add_trial_kinematics(tmp_path / "rec.xlsx", tr, joints=result.joints, config=lab,
+                             version="v", warnings=[], anthropometry=result.anthropometry,
+                             anthropometry_trial=result.anthropometry_trial, max_mb=500.0)
+    a = CalamineWorkbook.from_path(str(tmp_path / "batch.xlsx"))
+    b = CalamineWorkbook.from_path(str(tmp_path / "rec.xlsx"))
+    for sheet in ("events", "gait_cycles", "cycle_curves"):
+        assert a.get_sheet_by_name(sheet).to_python() == b.get_sheet_by_name(sheet).to_python()
+        assert len(a.get_sheet_by_name(sheet).to_python()) > 1
