@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -15,10 +16,12 @@ from mocaplab.common import (
     ANGLES_ENDPOINT,
     BUS_ENDPOINT,
     CONTROL_ENDPOINT,
+    LOOPBACK,
     MocapError,
     add_json_events,
     announce,
     fail,
+    host_port,
     parse_or_status,
     positive_int,
     settle_gc,
@@ -459,3 +462,62 @@ def digitize_command(argv: list[str] | None = None) -> int:
     print(f"{args.landmark} of {args.subject}: ({x:.2f}, {y:.2f}, {z:.2f}) mm in the frame of "
           f"{answer['body']}, {answer['frames']} frames, spread {answer['spread_mm']:.3f} mm")
     return 0
+
+
+def dashboard_command(argv: list[str] | None = None) -> int:
+    """Serve the live session to a browser as a WebSocket feed."""
+    p = argparse.ArgumentParser(prog="mocaplab dashboard", description=(
+        "Subscribe to the daemon's bus and the monitor's angles and serve them on a WebSocket at "
+        "ws://HOST:PORT/ws (docs/dashboard.md): the newest joint angles up to 60 times a second, "
+        "the link's status every second, the session's events, and trial controls passed to the "
+        "daemon's control socket. Ctrl-C stops."))
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--angles", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
+                   help="the monitor's angles (its --publish)")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's control socket; 'none' for a view without controls")
+    p.add_argument("--listen", type=host_port, default=(LOOPBACK, 8050), metavar="HOST:PORT",
+                   help="where to serve (default 127.0.0.1:8050; any other address needs the "
+                        "token printed at start)")
+    _client_keys(p)
+    add_json_events(p)
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
+    import asyncio
+
+    from .dashboard import Dashboard
+
+    host, port = args.listen
+    try:
+        dash = Dashboard(bus=args.bus, angles=args.angles,
+                         control=None if args.control == "none" else args.control,
+                         host=host, port=port, curve=_client_curve(args))
+    except MocapError as exc:
+        return fail("mocaplab dashboard", exc, 2)
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        task = asyncio.create_task(dash.serve(stop))
+        ready = asyncio.create_task(dash.ready.wait())
+        await asyncio.wait([task, ready], return_when=asyncio.FIRST_COMPLETED)
+        if task.done():
+            task.result()                          # raises what stopped it (cannot listen)
+        h, bound = dash.address
+        url = f"ws://{h}:{bound}/ws" + (f"?token={dash.token}" if dash.token else "")
+        if not dash.loopback:
+            print(f"warning: serving on {h}, not loopback; the feed needs the token", flush=True)
+        print(f"dashboard feed on {url}", flush=True)
+        announce(args.json_events, "ready", command="dashboard", feed=url)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await task
+        return 0
+
+    try:
+        return asyncio.run(main())
+    except OSError as exc:
+        print(f"mocaplab dashboard: cannot listen on {host}:{port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2

@@ -77,6 +77,20 @@ def is_trial_name(value: object) -> bool:
 
 # -- command-line helpers --------------------------------------------------------------------------
 
+def host_port(value: str) -> tuple[str, int]:
+    """An argument ``HOST:PORT`` (``[::1]:8050`` for IPv6) as ``(host, port)``."""
+    host, sep, port = value.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"{value!r} is not HOST:PORT")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port {port!r} is not a number") from None
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"port {number} is out of range")
+    return host.strip("[]"), number
+
+
 def parse_or_status(parser: argparse.ArgumentParser, argv: list[str] | None
                     ) -> argparse.Namespace | int:
     """Parsed arguments, or the exit status to return: 0 after --help, 2 for bad usage."""

@@ -13,6 +13,7 @@ from mocaplab.common import (
     add_json_events,
     announce,
     fail,
+    host_port,
     parse_or_status,
     positive_float,
     settle_gc,
@@ -20,19 +21,6 @@ from mocaplab.common import (
 )
 
 from .library import build_library, build_scene
-
-
-def _listen(value: str) -> tuple[str, int]:
-    host, sep, port = value.rpartition(":")
-    if not sep or not host:
-        raise argparse.ArgumentTypeError(f"{value!r} is not HOST:PORT")
-    try:
-        number = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"port {port!r} is not a number") from None
-    if not 0 <= number <= 65535:
-        raise argparse.ArgumentTypeError(f"port {number} is out of range")
-    return host.strip("[]"), number
 
 
 def simulate_command(argv: list[str] | None = None) -> int:
@@ -51,7 +39,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
                         "trials, DIR/<subject>/<trial>.c3d) in DIR, switched with "
                         "SET Sim.Trial=<subject>/<trial> (starts on the first)")
     p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
-    p.add_argument("--listen", type=_listen, default=(LOOPBACK, TRACKER_PORT), metavar="HOST:PORT",
+    p.add_argument("--listen", type=host_port, default=(LOOPBACK, TRACKER_PORT), metavar="HOST:PORT",
                    help="TCP address (default 127.0.0.1:8765)")
     p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
     p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")

@@ -1,0 +1,227 @@
+"""The dashboard's feed: the newest angles at a bounded rate with frame numbers that only grow,
+a status every second, the session's events, and controls that reach the daemon with its own
+checks; a hostile browser gets one-line refusals and the feed lives on."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+
+import pytest
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect
+
+from mocaplab.acquisition.dashboard import MAX_RATE_HZ, Dashboard, check_control
+from mocaplab.acquisition.monitor import Monitor
+from mocaplab.processing.config import default_config
+
+from helpers import loop_daemon
+
+
+class Running:
+    """A daemon (over loop://), a monitor publishing angles and a dashboard, in this process."""
+
+    def __init__(self, tmp_path, **dashboard) -> None:
+        self.daemon = loop_daemon(tmp_path / "journal")
+        assert self.daemon.wait_ready(10)
+        self.monitor = Monitor(self.daemon.publisher.endpoint, default_config(),
+                               publish="tcp://127.0.0.1:*", context=self.daemon.context)
+        self.stop_monitor = threading.Event()
+        self.threads = [threading.Thread(target=self.monitor.run, args=(self.stop_monitor,))]
+        self.loop = asyncio.new_event_loop()
+        self.dash = Dashboard(bus=self.daemon.publisher.endpoint,
+                              angles=self.monitor.publisher.endpoint,
+                              control=self.daemon.control_endpoint, port=0, **dashboard)
+        self.stop = asyncio.Event()
+        self.threads.append(threading.Thread(target=self.loop.run_until_complete,
+                                             args=(self.dash.serve(self.stop),)))
+        for t in self.threads:
+            t.start()
+        ready = threading.Event()
+        self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._flag(ready)))
+        assert ready.wait(20), "the dashboard did not start"
+        host, port = self.dash.address
+        self.url = f"ws://{host}:{port}/ws"
+
+    async def _flag(self, ready: threading.Event) -> None:
+        await self.dash.ready.wait()
+        ready.set()
+
+    def close(self) -> None:
+        self.loop.call_soon_threadsafe(self.stop.set)
+        self.stop_monitor.set()
+        for t in self.threads:
+            t.join(30)
+        self.loop.close()
+        self.monitor.close()
+        self.daemon.stop()
+
+
+@pytest.fixture
+def running(tmp_path):
+    r = Running(tmp_path)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def messages(ws, until, timeout_s: float = 20.0) -> list[dict]:
+    """Messages as they come until ``until(received)`` holds."""
+    got: list[dict] = []
+    deadline = time.monotonic() + timeout_s
+    while not until(got):
+        left = deadline - time.monotonic()
+        assert left > 0, f"the condition never held; got {[m['type'] for m in got][-20:]}"
+        got.append(json.loads(ws.recv(timeout=left)))
+    return got
+
+
+def of(kind: str, got: list[dict]) -> list[dict]:
+    return [m for m in got if m["type"] == kind]
+
+
+def test_the_feed_sends_the_newest_angles_at_a_bounded_rate_and_a_status_each_second(running):
+    with connect(running.url) as ws:
+        got = messages(ws, lambda g: len(of("status", g)) >= 4)
+        angles = of("angles", got)
+        frames = [m["frame"] for m in angles]
+        assert frames == sorted(set(frames)), "frame numbers must only grow"
+        stamps = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:          # what arrives in two seconds of the feed
+            m = json.loads(ws.recv(timeout=5))
+            if m["type"] == "angles":
+                stamps.append(time.monotonic())
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        # the simulator runs at 100 Hz: decimated to at most 60 a second, and at least 20
+        assert 20 <= rate <= MAX_RATE_HZ * 1.15, rate
+        last = angles[-1]
+        assert set(last["joints"]) == {j.name for j in default_config().joints}
+        assert all(len(v) == 3 for v in last["joints"].values())
+        status = of("status", got)[-1]
+        assert status["daemon"]["link"] == "up" and status["daemon_silent_s"] < 2.0
+        assert status["monitor_silent_s"] < 2.0
+
+
+def test_controls_reach_the_daemon_with_its_checks_and_events_come_back(running):
+    with connect(running.url) as ws:
+        ws.send(json.dumps({"type": "control", "id": 1,
+                            "request": {"cmd": "start_trial", "subject": "D1", "trial": "gait01"}}))
+        got = messages(ws, lambda g: any(m["type"] == "event" and m.get("event") == "trial_start"
+                                         for m in g) and of("reply", g))
+        (reply,) = of("reply", got)
+        assert reply["id"] == 1 and reply["reply"]["ok"]
+        ws.send(json.dumps({"type": "control", "id": 2, "request": {"cmd": "stop_trial"}}))
+        got = messages(ws, lambda g: any(m["type"] == "event" and m.get("event") == "trial_stop"
+                                         for m in g))
+        # the daemon's own refusal comes back as its reply
+        ws.send(json.dumps({"type": "control", "id": 3, "request": {"cmd": "stop_trial"}}))
+        got = messages(ws, lambda g: [m for m in of("reply", g) if m["id"] == 3])
+        (third,) = [m for m in of("reply", got) if m["id"] == 3]
+        assert third["reply"] == {"ok": False, "error": "no trial is recording"}
+
+
+@pytest.mark.parametrize("raw, says", [
+    ("not json", "JSON object"),
+    ("[1, 2]", "JSON object"),
+    ('{"type": "shout"}', "unknown message type"),
+    ('{"type": "control", "request": {"cmd": "shutdown"}}', "not offered to the browser"),
+    ('{"type": "control", "request": {"cmd": "start_trial", "subject": "../x", "trial": "t1"}}',
+     "not a valid subject id"),
+    ('{"type": "control", "request": {"cmd": "start_trial", "subject": "S1", "trial": "=1+1"}}',
+     "not a valid trial name"),
+    ('{"type": "control", "id": "x", "request": {"cmd": "status"}}', "not a whole number"),
+    ('{"type": "control", "request": {"cmd": "stop_trial", "at_frame": -4}}', "not a frame number"),
+])
+def test_a_hostile_message_gets_one_line_and_the_feed_lives_on(running, raw, says):
+    with connect(running.url) as ws:
+        ws.send(raw)
+        got = messages(ws, lambda g: of("error", g))
+        error = of("error", got)[0]["error"]
+        assert says in error and "\n" not in error
+        ws.send(json.dumps({"type": "control", "id": 9, "request": {"cmd": "status"}}))
+        got = messages(ws, lambda g: of("reply", g) and of("angles", g))
+        assert of("reply", got)[0]["reply"]["ok"]
+
+
+def test_an_oversized_message_closes_that_browser_only(running):
+    with connect(running.url) as ws, connect(running.url) as other:
+        ws.send("x" * (64 * 1024))
+        with pytest.raises(ConnectionClosed) as closed:
+            for _ in range(1000):
+                ws.recv(timeout=10)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009   # too big
+        assert messages(other, lambda g: of("angles", g))
+
+
+def test_another_sites_page_and_a_wrong_path_are_refused(running):
+    host, port = running.dash.address
+    with pytest.raises(InvalidStatus) as err:
+        connect(running.url, origin="http://evil.example:80")
+    assert err.value.response.status_code == 403
+    with pytest.raises(InvalidStatus) as err:
+        connect(running.url.replace("/ws", "/other"))
+    assert err.value.response.status_code == 404
+    with connect(running.url, origin=f"http://{host}:{port}") as ws:   # its own page
+        assert messages(ws, lambda g: of("status", g))
+
+
+def test_off_loopback_a_token_is_needed(tmp_path):
+    r = Running(tmp_path, token="s3cret-token")   # as if bound off loopback: a token is set
+    try:
+        with pytest.raises(InvalidStatus) as err:
+            connect(r.url)
+        assert err.value.response.status_code == 403
+        with pytest.raises(InvalidStatus):
+            connect(r.url + "?token=wrong")
+        with connect(r.url + "?token=s3cret-token") as ws:
+            assert messages(ws, lambda g: of("status", g))
+    finally:
+        r.close()
+
+
+def test_check_control_keeps_only_what_the_daemon_needs():
+    assert check_control({"type": "control", "request": {
+        "cmd": "start_trial", "subject": "S1", "trial": "gait01", "extra": "dropped"}}) == {
+        "cmd": "start_trial", "subject": "S1", "trial": "gait01"}
+    assert check_control({"request": {"cmd": "digitize", "subject": "S1",
+                                      "landmark": "VRMKnee"}})["landmark"] == "VRMKnee"
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("listen", ["127.0.0.1:0", "0.0.0.0:0"])
+def test_the_command_says_where_its_feed_is_and_stops_on_sigint(listen):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cmd = [str(Path(sys.executable).parent / "mocaplab"), "dashboard", "--listen", listen,
+           "--json-events", "--control", "none", "--bus", "tcp://127.0.0.1:9",
+           "--angles", "tcp://127.0.0.1:9"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        while not lines or not lines[-1].startswith("{"):
+            line = proc.stdout.readline()
+            assert line, f"the dashboard ended: {proc.stderr.read()}"
+            lines.append(line)
+        ready = json.loads(lines[-1])
+        assert ready["event"] == "ready"
+        url = ready["feed"].replace("0.0.0.0", "127.0.0.1")
+        if listen.startswith("0.0.0.0"):
+            assert "?token=" in url and any("warning" in line for line in lines)
+        else:
+            assert "token" not in url
+        with connect(url) as ws:
+            status = messages(ws, lambda g: of("status", g))[-1]
+            assert status["daemon_silent_s"] is None          # no daemon there: said so
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
