@@ -479,6 +479,8 @@ def dashboard_command(argv: list[str] | None = None) -> int:
     p.add_argument("--listen", type=host_port, default=(LOOPBACK, 8050), metavar="HOST:PORT",
                    help="where to serve (default 127.0.0.1:8050; any other address needs the "
                         "token printed at start)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration: the joints and landmarks the page shows")
     _client_keys(p)
     add_json_events(p)
     args = parse_or_status(p, argv)
@@ -486,13 +488,16 @@ def dashboard_command(argv: list[str] | None = None) -> int:
         return args
     import asyncio
 
+    from mocaplab.processing.config import load_config
+
     from .dashboard import Dashboard
 
     host, port = args.listen
     try:
         dash = Dashboard(bus=args.bus, angles=args.angles,
                          control=None if args.control == "none" else args.control,
-                         host=host, port=port, curve=_client_curve(args))
+                         host=host, port=port, curve=_client_curve(args),
+                         config=load_config(args.config))
     except MocapError as exc:
         return fail("mocaplab dashboard", exc, 2)
 
@@ -504,11 +509,14 @@ def dashboard_command(argv: list[str] | None = None) -> int:
         if task.done():
             task.result()                          # raises what stopped it (cannot listen)
         h, bound = dash.address
-        url = f"ws://{h}:{bound}/ws" + (f"?token={dash.token}" if dash.token else "")
+        query = f"?token={dash.token}" if dash.token else ""
+        url = f"ws://{h}:{bound}/ws{query}"
+        page = f"http://{h}:{bound}/{query}"
         if not dash.loopback:
-            print(f"warning: serving on {h}, not loopback; the feed needs the token", flush=True)
-        print(f"dashboard feed on {url}", flush=True)
-        announce(args.json_events, "ready", command="dashboard", feed=url)
+            print(f"warning: serving on {h}, not loopback; the page and the feed need the token",
+                  flush=True)
+        print(f"dashboard on {page} (feed {url})", flush=True)
+        announce(args.json_events, "ready", command="dashboard", page=page, feed=url)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)

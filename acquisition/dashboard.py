@@ -44,6 +44,14 @@ MAX_MESSAGE = 16 * 1024              # a browser's message, at most
 CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize")
 CONTROL_TIMEOUT_S = 5.0
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+PAGE_FILES = {           # what the page is made of, shipped in acquisition/static
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/static/dashboard.js": ("dashboard.js", "text/javascript; charset=utf-8"),
+    "/static/dashboard.css": ("dashboard.css", "text/css; charset=utf-8"),
+    "/static/uPlot.iife.min.js": ("uPlot.iife.min.js", "text/javascript; charset=utf-8"),
+    "/static/uPlot.min.css": ("uPlot.min.css", "text/css; charset=utf-8"),
+    "/static/uPlot-LICENSE.txt": ("uPlot-LICENSE.txt", "text/plain; charset=utf-8"),
+}
 
 
 class MessageError(ValueError):
@@ -119,8 +127,15 @@ class Dashboard:
     """Run with :meth:`serve` in an asyncio loop; :attr:`ready` is set once it listens."""
 
     def __init__(self, *, bus: str, angles: str, control: str | None, host: str = LOOPBACK,
-                 port: int = 8050, token: str | None = None, curve=None, context=None) -> None:
+                 port: int = 8050, token: str | None = None, curve=None, context=None,
+                 config=None) -> None:
         import zmq.asyncio
+
+        from mocaplab.processing.config import COMPONENTS, default_config
+
+        lab = config or default_config()
+        self.lab = {"type": "lab", "name": lab.name, "joints": [j.name for j in lab.joints],
+                    "components": list(COMPONENTS), "landmarks": list(lab.virtual_markers)}
 
         self.bus, self.angles_endpoint, self.control = bus, angles, control
         self.host, self.port = host, port
@@ -262,6 +277,7 @@ class Dashboard:
 
     async def _handler(self, ws) -> None:
         queue: asyncio.Queue = asyncio.Queue(maxsize=256)
+        queue.put_nowait(self.lab)           # first: which joints and landmarks to show
         self._queues.add(queue)
         self.clients += 1
         tasks = [asyncio.create_task(c) for c in (self._send_angles(ws), self._send_status(ws),
@@ -276,10 +292,18 @@ class Dashboard:
             self.clients -= 1
 
     def _allowed(self, connection, request):
-        """Refuse, before the handshake, a wrong path, a missing token or a foreign origin."""
+        """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake a
+        missing token or a foreign origin."""
         url = urlparse(request.path)
+        if self.token is not None and url.path in PAGE_FILES:
+            given = parse_qs(url.query).get("token", [""])[0]
+            if url.path == "/" and not hmac.compare_digest(given.encode(), self.token.encode()):
+                return connection.respond(403, "a token is needed (printed when the dashboard "
+                                               "started)\n")
+        if url.path in PAGE_FILES:
+            return self._file(url.path)
         if url.path != "/ws":
-            return connection.respond(404, "the dashboard's feed is at /ws\n")
+            return connection.respond(404, "not here: the page is /, the feed /ws\n")
         if self.token is not None:
             given = parse_qs(url.query).get("token", [""])[0]
             if not hmac.compare_digest(given.encode(), self.token.encode()):
@@ -289,6 +313,25 @@ class Dashboard:
         if origin is not None and urlparse(origin).netloc not in self._origins():
             return connection.respond(403, "a WebSocket from another site is refused\n")
         return None
+
+    def _file(self, path: str):
+        """A file of the page (a fixed list: no path from a request reaches the file system)."""
+        from importlib import resources
+
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        name, kind = PAGE_FILES[path]
+        body = resources.files(__package__).joinpath("static", name).read_bytes()
+        own = " ".join(f"ws://{o}" for o in sorted(self._origins()))
+        headers = Headers({
+            "Content-Type": kind, "Content-Length": str(len(body)),
+            "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
+            "Referrer-Policy": "no-referrer",
+            "Content-Security-Policy": f"default-src 'self'; connect-src 'self' {own}; "
+                                       f"style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
+        })
+        return Response(200, "OK", headers, body)
 
     def _origins(self) -> set[str]:
         """``host:port`` of the pages the dashboard serves itself (the only allowed origins)."""

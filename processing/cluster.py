@@ -70,7 +70,10 @@ class LocalCluster:
     def __init__(self, workers: int, log: Path) -> None:
         self.tmp = Path(tempfile.mkdtemp(prefix="mocaplab-dask-"))
         self.procs: list[subprocess.Popen] = []
+        # one death per task, and one subject per worker at a time (a worker that dies takes
+        # down only the subject it was processing, never one waiting behind it)
         env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1",
+               "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION": "1.0",
                "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
         self.scheduler_file = self.tmp / "scheduler.json"
         dask = [sys.executable, "-m", "distributed.cli.dask_{}"]

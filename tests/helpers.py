@@ -3,6 +3,7 @@ waiting on events."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import threading
@@ -215,3 +216,47 @@ def fuzz_request(rng, i: int) -> list[bytes]:
         return [rng.choice([b"[", b'{"a":']) * rng.randrange(100, 20_000)]
     size = rng.randrange(MAX_REQUEST - 40, MAX_REQUEST + 40)
     return [b'{"cmd": "status", "pad": "' + b"x" * size + b'"}']
+
+
+class DashboardChain:
+    """A daemon (over loop://), a monitor publishing angles and a dashboard, in this process;
+    ``url`` is the feed's address, ``close()`` stops them all."""
+
+    def __init__(self, tmp_path, **dashboard) -> None:
+        self.daemon = loop_daemon(tmp_path / "journal")
+        assert self.daemon.wait_ready(10)
+        from mocaplab.acquisition.dashboard import Dashboard
+        from mocaplab.acquisition.monitor import Monitor
+        from mocaplab.processing.config import default_config
+
+        self.monitor = Monitor(self.daemon.publisher.endpoint, default_config(),
+                               publish="tcp://127.0.0.1:*", context=self.daemon.context)
+        self.stop_monitor = threading.Event()
+        self.threads = [threading.Thread(target=self.monitor.run, args=(self.stop_monitor,))]
+        self.loop = asyncio.new_event_loop()
+        self.dash = Dashboard(bus=self.daemon.publisher.endpoint,
+                              angles=self.monitor.publisher.endpoint,
+                              control=self.daemon.control_endpoint, port=0, **dashboard)
+        self.stop = asyncio.Event()
+        self.threads.append(threading.Thread(target=self.loop.run_until_complete,
+                                             args=(self.dash.serve(self.stop),)))
+        for t in self.threads:
+            t.start()
+        ready = threading.Event()
+        self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._flag(ready)))
+        assert ready.wait(20), "the dashboard did not start"
+        host, port = self.dash.address
+        self.url = f"ws://{host}:{port}/ws"
+
+    async def _flag(self, ready: threading.Event) -> None:
+        await self.dash.ready.wait()
+        ready.set()
+
+    def close(self) -> None:
+        self.loop.call_soon_threadsafe(self.stop.set)
+        self.stop_monitor.set()
+        for t in self.threads:
+            t.join(30)
+        self.loop.close()
+        self.monitor.close()
+        self.daemon.stop()

@@ -78,7 +78,8 @@ class DaskCluster:
     def __init__(self, root: Path) -> None:
         self.root = root
         self.procs: list[subprocess.Popen] = []
-        env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1"}
+        env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1",
+               "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION": "1.0"}
         log = root / "scheduler.log"
         self.scheduler = self._start([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1",
                                       "--port", "0", "--no-dashboard"], log, env)
@@ -196,9 +197,9 @@ def test_a_worker_killed_under_a_subject_is_retried_then_the_subject_fails(dask_
     failures = book(out / "population.xlsx")["failures"]
     rows = [r for r in failures[1:] if r[0] == "Z99"]
     assert len(rows) == 1 and "died while processing this subject, and again on another" \
-        in rows[0][2] and str(src / "Z99.xlsx") in rows[0][2]
+        in rows[0][2] and str(src / "Z99.xlsx") in rows[0][2], failures
     for sid in ("S01", "S02", "S03"):
-        assert (out / f"{sid}_kinematics.xlsx").is_file()
+        assert (out / f"{sid}_kinematics.xlsx").is_file(), failures
     assert not (out / "Z99_kinematics.xlsx").exists()
 
 

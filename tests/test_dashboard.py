@@ -4,59 +4,17 @@ checks; a hostile browser gets one-line refusals and the feed lives on."""
 
 from __future__ import annotations
 
-import asyncio
 import json
-import threading
 import time
 
 import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from mocaplab.acquisition.dashboard import MAX_RATE_HZ, Dashboard, check_control
-from mocaplab.acquisition.monitor import Monitor
+from mocaplab.acquisition.dashboard import MAX_RATE_HZ, check_control
 from mocaplab.processing.config import default_config
 
-from helpers import loop_daemon
-
-
-class Running:
-    """A daemon (over loop://), a monitor publishing angles and a dashboard, in this process."""
-
-    def __init__(self, tmp_path, **dashboard) -> None:
-        self.daemon = loop_daemon(tmp_path / "journal")
-        assert self.daemon.wait_ready(10)
-        self.monitor = Monitor(self.daemon.publisher.endpoint, default_config(),
-                               publish="tcp://127.0.0.1:*", context=self.daemon.context)
-        self.stop_monitor = threading.Event()
-        self.threads = [threading.Thread(target=self.monitor.run, args=(self.stop_monitor,))]
-        self.loop = asyncio.new_event_loop()
-        self.dash = Dashboard(bus=self.daemon.publisher.endpoint,
-                              angles=self.monitor.publisher.endpoint,
-                              control=self.daemon.control_endpoint, port=0, **dashboard)
-        self.stop = asyncio.Event()
-        self.threads.append(threading.Thread(target=self.loop.run_until_complete,
-                                             args=(self.dash.serve(self.stop),)))
-        for t in self.threads:
-            t.start()
-        ready = threading.Event()
-        self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._flag(ready)))
-        assert ready.wait(20), "the dashboard did not start"
-        host, port = self.dash.address
-        self.url = f"ws://{host}:{port}/ws"
-
-    async def _flag(self, ready: threading.Event) -> None:
-        await self.dash.ready.wait()
-        ready.set()
-
-    def close(self) -> None:
-        self.loop.call_soon_threadsafe(self.stop.set)
-        self.stop_monitor.set()
-        for t in self.threads:
-            t.join(30)
-        self.loop.close()
-        self.monitor.close()
-        self.daemon.stop()
+from helpers import DashboardChain as Running
 
 
 @pytest.fixture

@@ -1,0 +1,168 @@
+// mocaplab dashboard page: the WebSocket feed of docs/dashboard.md drawn with uPlot.
+// Text from the feed is only ever set with textContent, never as HTML.
+"use strict";
+(() => {
+  const WINDOW_S = 10;            // seconds of curves shown
+  const STOPPED_S = 1.5;          // no angles for this long: the feed has stopped
+  const COMPONENTS = ["flexion", "abduction", "rotation"];
+  const COLOURS = ["#1f6feb", "#d1242f", "#2da44e"];
+  const $ = (id) => document.getElementById(id);
+  const state = {                 // what the page shows, also read by the tests
+    connected: false, lab: null, frames: 0, lastFrame: null, draws: 0,
+    trial: null, landmarksDone: new Set(), stopped: false, errors: 0,
+  };
+  window.mocaplab = state;
+  const charts = new Map();       // joint -> {plot, t: [], y: [[], [], []]}
+  let lastAngles = performance.now();
+  let dirty = false;
+  let nextId = 1;
+  const params = new URLSearchParams(location.search);
+  const token = params.get("token");
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws` +
+                           (token ? `?token=${encodeURIComponent(token)}` : ""));
+
+  function text(el, value) { el.textContent = value; }
+  function fmt(v) { return v === null || v === undefined ? "-" : v.toFixed(1); }
+
+  function makeCharts(joints) {
+    const box = $("charts");
+    box.replaceChildren();
+    charts.clear();
+    for (const joint of joints) {
+      const div = document.createElement("div");
+      div.className = "chart";
+      div.dataset.joint = joint;
+      const h = document.createElement("h3");
+      text(h, joint);
+      div.append(h);
+      box.append(div);
+      const opts = {
+        width: 380, height: 160, legend: { show: true },
+        scales: { x: { time: false } },
+        axes: [{ label: "s" }, { label: "deg" }],
+        series: [{ label: "t" }, ...COMPONENTS.map((c, i) => ({ label: c, stroke: COLOURS[i], width: 1.5 }))],
+      };
+      const data = { t: [], y: [[], [], []] };
+      data.plot = new uPlot(opts, [data.t, ...data.y], div);
+      charts.set(joint, data);
+    }
+    const body = $("values").tBodies[0];
+    body.replaceChildren();
+    for (const joint of joints) {
+      const tr = document.createElement("tr");
+      tr.dataset.joint = joint;
+      for (let k = 0; k < 4; k++) tr.append(document.createElement("td"));
+      text(tr.cells[0], joint);
+      body.append(tr);
+    }
+  }
+
+  function makeLandmarks(names) {
+    const list = $("landmarks");
+    list.replaceChildren();
+    for (const name of names) {
+      const li = document.createElement("li");
+      li.dataset.landmark = name;
+      const label = document.createElement("span");
+      text(label, name);
+      const button = document.createElement("button");
+      button.type = "button";
+      text(button, "Capture");
+      button.addEventListener("click", () => send({ cmd: "digitize", subject: $("subject").value.trim(), landmark: name }));
+      li.append(label, button);
+      list.append(li);
+    }
+    showLandmarks();
+  }
+
+  function showLandmarks() {
+    const names = state.lab ? state.lab.landmarks : [];
+    for (const li of $("landmarks").children) li.classList.toggle("done", state.landmarksDone.has(li.dataset.landmark));
+    text($("landmark-progress"), names.length ? `${[...state.landmarksDone].filter((n) => names.includes(n)).length} of ${names.length}` : "");
+  }
+
+  function send(request) {
+    if (ws.readyState !== WebSocket.OPEN) return;
+    ws.send(JSON.stringify({ type: "control", id: nextId++, request }));
+  }
+
+  function onAngles(m) {
+    state.frames += 1;
+    state.lastFrame = m.frame;
+    lastAngles = performance.now();
+    for (const [joint, values] of Object.entries(m.joints)) {
+      const c = charts.get(joint);
+      if (!c) continue;
+      c.t.push(m.t_device_s);
+      values.forEach((v, i) => c.y[i].push(v === null ? null : v));
+      while (c.t.length && c.t[0] < m.t_device_s - WINDOW_S) { c.t.shift(); c.y.forEach((y) => y.shift()); }
+      const row = $("values").querySelector(`tr[data-joint="${CSS.escape(joint)}"]`);
+      if (row) values.forEach((v, i) => text(row.cells[i + 1], fmt(v)));
+    }
+    dirty = true;
+  }
+
+  function onStatus(m) {
+    const d = m.daemon || {};
+    const words = [];
+    if (m.daemon_silent_s === null) words.push("no word from the acquisition daemon yet");
+    else if (m.daemon_silent_s > 3) words.push(`the acquisition daemon has been silent for ${m.daemon_silent_s.toFixed(0)} s`);
+    if (d.link && d.link !== "up") words.push(`the tracker link is ${d.link}`);
+    if (d.skipped) words.push(`${d.skipped} frame(s) skipped by the tracker link`);
+    if (d.refusing) words.push(`new trials are refused: ${d.refusing}`);
+    const lost = d.dropped && d.dropped.subscribers ? Object.entries(d.dropped.subscribers) : [];
+    for (const [who, counts] of lost) if (counts && counts.lost) words.push(`the ${who} lost ${counts.lost} message(s) on the bus`);
+    const health = $("health");
+    text(health, d.link ? `tracker ${d.link}, ${fmt(d.rate_hz)} Hz, ${d.frames} frames` : "waiting for the acquisition daemon");
+    health.classList.toggle("bad", words.length > 0);
+    const list = $("warnings");
+    list.replaceChildren(...words.map((w) => { const li = document.createElement("li"); text(li, w); return li; }));
+    state.trial = d.trial || null;
+    const ts = $("trial-state");
+    text(ts, state.trial ? `recording ${state.trial.subject} / ${state.trial.trial}` : "no trial recording");
+    ts.classList.toggle("recording", !!state.trial);
+  }
+
+  function onEvent(m) {
+    if (m.event === "landmark" && m.landmark) { state.landmarksDone.add(m.landmark); showLandmarks(); }
+    if (m.event === "trial_start") state.trial = { subject: m.subject, trial: m.trial };
+    if (m.event === "trial_stop") state.trial = null;
+  }
+
+  function onReply(m) {
+    const el = $("reply");
+    const ok = m.type === "reply" && m.reply && m.reply.ok;
+    el.classList.toggle("refused", !ok);
+    if (m.type === "error") { state.errors += 1; text(el, `refused: ${m.error}`); }
+    else if (!ok) { state.errors += 1; text(el, `refused by the daemon: ${m.reply.error}`); }
+    else text(el, `${m.request.cmd}: done`);
+  }
+
+  ws.addEventListener("open", () => { state.connected = true; });
+  ws.addEventListener("close", () => { state.connected = false; text($("health"), "disconnected from the dashboard"); $("health").classList.add("bad"); });
+  ws.addEventListener("message", (ev) => {
+    let m;
+    try { m = JSON.parse(ev.data); } catch (e) { return; }
+    if (m.type === "lab") { state.lab = m; makeCharts(m.joints); makeLandmarks(m.landmarks); }
+    else if (m.type === "angles") onAngles(m);
+    else if (m.type === "status") onStatus(m);
+    else if (m.type === "event") onEvent(m);
+    else if (m.type === "reply" || m.type === "error") onReply(m);
+  });
+  $("start").addEventListener("click", () => send({ cmd: "start_trial", subject: $("subject").value.trim(), trial: $("trial").value.trim() }));
+  $("stop").addEventListener("click", () => send({ cmd: "stop_trial" }));
+
+  function frame() {                              // one redraw per display frame, at most
+    if (dirty) {
+      dirty = false;
+      for (const c of charts.values()) c.plot.setData([c.t, ...c.y]);
+      state.draws += 1;
+    }
+    const quiet = (performance.now() - lastAngles) / 1000;
+    state.stopped = state.connected ? quiet > STOPPED_S : true;
+    $("stopped").hidden = !state.stopped;
+    text($("stopped-s"), quiet.toFixed(0));
+    requestAnimationFrame(frame);
+  }
+  requestAnimationFrame(frame);
+})();

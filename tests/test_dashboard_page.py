@@ -1,0 +1,129 @@
+"""The dashboard's page in headless Chromium (Debian's ``chromium`` and ``chromium-driver``, which
+``.ci/run`` installs when missing): live curves of every joint of the lab, the current values,
+the session controls that reach the daemon, the landmark list, and a plain banner when the feed
+stops. Text from the feed is shown as text, never run as HTML."""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import pytest
+
+from mocaplab.processing.config import default_config
+
+from helpers import DashboardChain
+
+webdriver = pytest.importorskip("selenium.webdriver")
+pytestmark = pytest.mark.processes              # Chromium and its driver are processes
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+DRIVER = shutil.which("chromedriver")
+if CHROMIUM is None or DRIVER is None:
+    pytest.skip("headless Chromium tests need Debian's chromium and chromium-driver "
+                "(.ci/run installs them)", allow_module_level=True)
+
+
+@pytest.fixture
+def page(tmp_path):
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    chain = DashboardChain(tmp_path)
+    options = Options()
+    options.binary_location = CHROMIUM
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                 "--window-size=1400,1000", f"--user-data-dir={tmp_path / 'chromium'}"):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(DRIVER), options=options)
+    try:
+        host, port = chain.dash.address
+        driver.get(f"http://{host}:{port}/")
+        yield driver, chain
+    finally:
+        driver.quit()
+        chain.close()
+
+
+def until(driver, script: str, what: str, timeout_s: float = 30.0):
+    """Wait on the page's own state (``window.mocaplab``) until ``script`` is truthy."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = driver.execute_script(f"return {script};")
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"{what} within {timeout_s:g} s "
+                         f"(page state {driver.execute_script('return JSON.stringify(window.mocaplab)')})")
+
+
+def test_the_page_draws_every_joint_live(page):
+    driver, _ = page
+    until(driver, "window.mocaplab && window.mocaplab.frames > 60 && window.mocaplab.draws > 10",
+          "angles drawn")
+    joints = [j.name for j in default_config().joints]
+    charts = driver.execute_script(
+        "return [...document.querySelectorAll('.chart')].map(c => c.dataset.joint)")
+    assert charts == joints
+    canvases = driver.execute_script("return document.querySelectorAll('.chart canvas').length")
+    assert canvases == len(joints)
+    cells = driver.execute_script(
+        "return [...document.querySelectorAll('#values tbody tr')].map(r => r.cells[1].textContent)")
+    assert len(cells) == len(joints) and all(c != "-" and float(c) == float(c) for c in cells)
+    first = driver.execute_script("return window.mocaplab.lastFrame")
+    until(driver, f"window.mocaplab.lastFrame > {first}", "the frame number growing")
+    assert "tracker up" in driver.find_element("id", "health").text
+    assert not driver.find_element("id", "stopped").is_displayed()
+
+
+def test_the_session_controls_reach_the_daemon(page):
+    driver, _ = page
+    until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
+          "the feed open")
+    driver.find_element("id", "subject").send_keys("P1")
+    driver.find_element("id", "trial").send_keys("walk01")
+    driver.find_element("id", "start").click()
+    until(driver, "document.getElementById('trial-state').textContent === 'recording P1 / walk01'",
+          "the trial shown recording")
+    driver.find_element("id", "stop").click()
+    until(driver, "document.getElementById('trial-state').textContent === 'no trial recording'",
+          "the trial shown stopped")
+    driver.find_element("id", "stop").click()               # the daemon's refusal, said
+    until(driver, "document.getElementById('reply').textContent.includes('no trial is recording')",
+          "the daemon's refusal shown")
+
+
+def test_a_hostile_name_is_refused_and_shown_as_text(page):
+    driver, _ = page
+    until(driver, "window.mocaplab && window.mocaplab.connected", "the feed open")
+    driver.find_element("id", "subject").send_keys("<img src=x onerror=window.pwned=1>")
+    driver.find_element("id", "trial").send_keys("walk01")
+    driver.find_element("id", "start").click()
+    text = until(driver, "document.getElementById('reply').textContent.includes('refused') && "
+                         "document.getElementById('reply').textContent", "the refusal shown")
+    assert "<img src=x onerror=window.pwned=1>" in text and "not a valid subject id" in text
+    assert driver.execute_script("return document.querySelectorAll('#reply img').length") == 0
+    assert driver.execute_script("return window.pwned === undefined")
+
+
+def test_the_landmark_list_and_its_capture_buttons(page):
+    driver, _ = page
+    until(driver, "window.mocaplab && window.mocaplab.lab", "the lab received")
+    names = driver.execute_script(
+        "return [...document.querySelectorAll('#landmarks li')].map(li => li.dataset.landmark)")
+    assert names == list(default_config().virtual_markers)
+    assert driver.find_element("id", "landmark-progress").text == f"0 of {len(names)}"
+    buttons = driver.find_elements("css selector", "#landmarks li button")
+    assert len(buttons) == len(names)
+    buttons[0].click()                     # no subject typed: refused, said in plain words
+    until(driver, "document.getElementById('reply').textContent.includes('not a valid subject')",
+          "the capture refused without a subject")
+
+
+def test_a_stopped_feed_is_shown_plainly(page):
+    driver, chain = page
+    until(driver, "window.mocaplab && window.mocaplab.frames > 20", "angles arriving")
+    assert not driver.find_element("id", "stopped").is_displayed()
+    chain.stop_monitor.set()                   # the monitor stops: no more angles
+    until(driver, "window.mocaplab.stopped", "the page saying the feed stopped")
+    assert driver.find_element("id", "stopped").is_displayed()
+    assert "The feed has stopped" in driver.find_element("id", "stopped").text
