@@ -44,6 +44,7 @@ MAX_MESSAGE = 16 * 1024              # a browser's message, at most
 CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize")
 CONTROL_TIMEOUT_S = 5.0
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+TOKEN_COOKIE = "mocaplab_token"
 PAGE_FILES = {           # what the page is made of, shipped in acquisition/static
     "/": ("index.html", "text/html; charset=utf-8"),
     "/static/dashboard.js": ("dashboard.js", "text/javascript; charset=utf-8"),
@@ -51,6 +52,7 @@ PAGE_FILES = {           # what the page is made of, shipped in acquisition/stat
     "/static/uPlot.iife.min.js": ("uPlot.iife.min.js", "text/javascript; charset=utf-8"),
     "/static/uPlot.min.css": ("uPlot.min.css", "text/css; charset=utf-8"),
     "/static/uPlot-LICENSE.txt": ("uPlot-LICENSE.txt", "text/plain; charset=utf-8"),
+    "/static/icon.svg": ("icon.svg", "image/svg+xml"),
 }
 
 
@@ -295,24 +297,28 @@ class Dashboard:
         """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake a
         missing token or a foreign origin."""
         url = urlparse(request.path)
-        if self.token is not None and url.path in PAGE_FILES:
-            given = parse_qs(url.query).get("token", [""])[0]
-            if url.path == "/" and not hmac.compare_digest(given.encode(), self.token.encode()):
-                return connection.respond(403, "a token is needed (printed when the dashboard "
-                                               "started)\n")
-        if url.path in PAGE_FILES:
-            return self._file(url.path)
-        if url.path != "/ws":
+        if url.path not in PAGE_FILES and url.path != "/ws":
             return connection.respond(404, "not here: the page is /, the feed /ws\n")
-        if self.token is not None:
-            given = parse_qs(url.query).get("token", [""])[0]
-            if not hmac.compare_digest(given.encode(), self.token.encode()):
-                return connection.respond(403, "a token is needed (printed when the dashboard "
-                                               "started)\n")
         origin = request.headers.get("Origin")
         if origin is not None and urlparse(origin).netloc not in self._origins():
-            return connection.respond(403, "a WebSocket from another site is refused\n")
+            return connection.respond(403, "a request from another site is refused\n")
+        if self.token is not None and not self._has_token(request, url):
+            return connection.respond(403, "a token is needed (printed when the dashboard "
+                                           "started)\n")
+        if url.path in PAGE_FILES:
+            return self._file(url.path)
         return None
+
+    def _has_token(self, request, url) -> bool:
+        """The token in the address (``?token=``) or in the cookie the page was given with it;
+        compared in constant time."""
+        given = parse_qs(url.query).get("token", [""])[0]
+        if not given:
+            for part in request.headers.get("Cookie", "").split(";"):
+                name, _, value = part.strip().partition("=")
+                if name == TOKEN_COOKIE:
+                    given = value
+        return hmac.compare_digest(given.encode(), self.token.encode())
 
     def _file(self, path: str):
         """A file of the page (a fixed list: no path from a request reaches the file system)."""
@@ -323,7 +329,8 @@ class Dashboard:
 
         name, kind = PAGE_FILES[path]
         body = resources.files(__package__).joinpath("static", name).read_bytes()
-        own = " ".join(f"ws://{o}" for o in sorted(self._origins()))
+        # CSP host sources cannot name an IPv6 literal: those origins are 'self' alone
+        own = " ".join(f"ws://{o}" for o in sorted(self._origins()) if not o.startswith("["))
         headers = Headers({
             "Content-Type": kind, "Content-Length": str(len(body)),
             "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
@@ -331,6 +338,9 @@ class Dashboard:
             "Content-Security-Policy": f"default-src 'self'; connect-src 'self' {own}; "
                                        f"style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
         })
+        if self.token is not None and path == "/":     # the page's files and feed carry it
+            headers["Set-Cookie"] = (f"{TOKEN_COOKIE}={self.token}; HttpOnly; SameSite=Strict; "
+                                     f"Path=/")
         return Response(200, "OK", headers, body)
 
     def _origins(self) -> set[str]:

@@ -183,3 +183,52 @@ def test_the_command_says_where_its_feed_is_and_stops_on_sigint(listen):
         if proc.poll() is None:
             proc.kill()
         proc.communicate()
+
+
+def test_the_feeds_angles_are_the_monitors_of_the_same_frames(running):
+    import numpy as np
+    import zmq
+
+    from mocaplab.acquisition.bus import TOPIC_ANGLES
+
+    sub = running.daemon.context.socket(zmq.SUB)
+    sub.connect(running.monitor.publisher.endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, TOPIC_ANGLES)
+    published = {}
+    try:
+        with connect(running.url) as ws:
+            got = messages(ws, lambda g: len(of("angles", g)) >= 40)
+            while sub.poll(0) or len(published) < 10:
+                if not sub.poll(5000):
+                    break
+                _, head, data = sub.recv_multipart()
+                h = json.loads(head)
+                published[h["frame"]] = (h["joints"], np.frombuffer(data, "<f8").reshape(
+                    len(h["joints"]), -1))
+    finally:
+        sub.close(linger=0)
+    shared = [m for m in of("angles", got) if m["frame"] in published]
+    assert shared, "no frame both in the feed and on the monitor's topic"
+    for m in shared:
+        joints, values = published[m["frame"]]
+        for j, joint in enumerate(joints):
+            np.testing.assert_allclose(m["joints"][joint], values[j], atol=6e-4)   # 1e-3 rounding
+
+
+def test_a_stalled_browser_is_sent_the_newest_frame_not_a_backlog(running):
+    with connect(running.url) as ws:
+        messages(ws, lambda g: of("angles", g))
+        time.sleep(3.0)              # the browser does not read for 3 s (a busy tab)
+        newest = running.monitor.last[0]
+        t0 = time.monotonic()
+        before = 0
+        while True:                  # read until the frame that was newest when it woke
+            m = json.loads(ws.recv(timeout=10))
+            if m["type"] != "angles":
+                continue
+            if m["frame"] >= newest:
+                break
+            before += 1
+        # what waited in the pipes is at most the decimated stream of those 3 s, read at once
+        assert before <= 3.0 * MAX_RATE_HZ * 1.2, before
+        assert time.monotonic() - t0 < 2.0

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import shutil
 import time
+from pathlib import Path
 
 import pytest
 
 from mocaplab.processing.config import default_config
 
-from helpers import DashboardChain
+from helpers import DashboardChain, running_recorder
 
 webdriver = pytest.importorskip("selenium.webdriver")
 pytestmark = pytest.mark.processes              # Chromium and its driver are processes
@@ -23,8 +24,13 @@ if CHROMIUM is None or DRIVER is None:
                 "(.ci/run installs them)", allow_module_level=True)
 
 
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "dashboard"
+
+
 @pytest.fixture
-def page(tmp_path):
+def page(tmp_path, request):
+    """The page open in headless Chromium. Afterwards its screenshot is kept in
+    ``test-artifacts/dashboard/<test>.png``, and the browser must have logged no error."""
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
 
@@ -34,11 +40,16 @@ def page(tmp_path):
     for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                  "--window-size=1400,1000", f"--user-data-dir={tmp_path / 'chromium'}"):
         options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(DRIVER), options=options)
     try:
         host, port = chain.dash.address
         driver.get(f"http://{host}:{port}/")
         yield driver, chain
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        driver.save_screenshot(str(ARTIFACTS / f"{request.node.name}.png"))
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, f"the page logged errors: {errors}"
     finally:
         driver.quit()
         chain.close()
@@ -75,18 +86,27 @@ def test_the_page_draws_every_joint_live(page):
     assert not driver.find_element("id", "stopped").is_displayed()
 
 
-def test_the_session_controls_reach_the_daemon(page):
-    driver, _ = page
+def test_a_trial_started_and_stopped_on_the_page_is_saved_by_the_recorder(page, tmp_path):
+    from mocaplab.processing.workbook import read_subject_workbook
+
+    driver, chain = page
     until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
           "the feed open")
-    driver.find_element("id", "subject").send_keys("P1")
-    driver.find_element("id", "trial").send_keys("walk01")
-    driver.find_element("id", "start").click()
-    until(driver, "document.getElementById('trial-state').textContent === 'recording P1 / walk01'",
-          "the trial shown recording")
-    driver.find_element("id", "stop").click()
-    until(driver, "document.getElementById('trial-state').textContent === 'no trial recording'",
-          "the trial shown stopped")
+    with running_recorder(chain.daemon, tmp_path / "recordings") as recorder:
+        driver.find_element("id", "subject").send_keys("P1")
+        driver.find_element("id", "trial").send_keys("walk01")
+        driver.find_element("id", "start").click()
+        until(driver,
+              "document.getElementById('trial-state').textContent === 'recording P1 / walk01'",
+              "the trial shown recording")
+        start = driver.execute_script("return window.mocaplab.lastFrame")
+        until(driver, f"window.mocaplab.lastFrame > {start} + 30", "frames of the trial")
+        driver.find_element("id", "stop").click()
+        until(driver, "document.getElementById('trial-state').textContent === "
+                      "'no trial recording'", "the trial shown stopped")
+        recorder.saved_count(1)
+    (trial,) = read_subject_workbook(tmp_path / "recordings" / "P1.xlsx").trials
+    assert trial.name == "walk01" and len(trial.frame) > 30
     driver.find_element("id", "stop").click()               # the daemon's refusal, said
     until(driver, "document.getElementById('reply').textContent.includes('no trial is recording')",
           "the daemon's refusal shown")
