@@ -122,8 +122,9 @@ class Child:
 class Chain:
     """Start with :meth:`start`; use as a context manager to be sure everything stops.
 
-    ``parts`` chooses which of ``simulate``, ``acquire``, ``record``, ``monitor`` run; the extra
-    arguments of each come from ``args`` (a dict from part to a list of strings).
+    ``parts`` chooses which of ``simulate``, ``acquire``, ``record``, ``monitor`` and
+    ``dashboard`` run; the extra arguments of each come from ``args`` (a dict from part to a list
+    of strings).
     """
 
     PARTS = ("simulate", "acquire", "record", "monitor")
@@ -137,7 +138,7 @@ class Chain:
         self.start_timeout_s = start_timeout_s
         self.stop_timeout_s = stop_timeout_s
         self.children: dict[str, Child] = {}
-        self.tracker_url = self.angles = ""
+        self.tracker_url = self.angles = self.page = self.feed = ""
         self.bus, self.control = bus, control         # a daemon already running, if given
         self.device_t0_ns: int | None = None
         self.recordings = self.folder / "recordings"
@@ -171,6 +172,12 @@ class Chain:
                 mon = self._spawn("monitor", ["--bus", self.bus, "--publish", LOOPBACK_ANY,
                                               "--control", self.control, "--no-view"])
                 self.angles = mon.wait_event("ready", t)["angles"]
+            if "dashboard" in self.parts:
+                dash = self._spawn("dashboard", ["--bus", self.bus, "--angles", self.angles,
+                                                 "--control", self.control,
+                                                 "--listen", "127.0.0.1:0"])
+                ready = dash.wait_event("ready", t)
+                self.page, self.feed = ready["page"], ready["feed"]
         except BaseException:
             self.stop()
             raise

@@ -229,6 +229,9 @@ def demo_command(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=float, default=2.0,
                    help="replay speed (2: twice real time; the recorded times are the trial's)")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--web", action="store_true",
+                   help="also run the dashboard and print its address, to watch the session in "
+                        "a browser (docs/dashboard.md)")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
@@ -263,14 +266,17 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
                             config)
     say(f"{len(records)} synthetic subjects written to {out / 'source'}")
     chain = Chain(out, args={"simulate": ["--cohort", str(out / "source"),
-                                          "--speed", f"{args.speed:g}"]})
+                                          "--speed", f"{args.speed:g}"]},
+                  parts=Chain.PARTS + (("dashboard",) if args.web else ()))
     status, session, angles = 1, None, None
     try:
         chain.start()
-        say("simulator, daemon, recorder and monitor running: "
+        say(f"{', '.join(chain.children)} running: "
             + ", ".join(f"{part} pid {c.pid}" for part, c in chain.children.items()))
         say(f"tracker {chain.tracker_url}, bus {chain.bus}, control {chain.control}, angles "
             f"{chain.angles}")
+        if chain.page:
+            say(f"dashboard on {chain.page}: open it in a browser to watch the session")
         angles = AngleWatch(chain.angles)
         session = Session(chain, config, speed=args.speed, say=say)
         session.settled()

@@ -232,3 +232,52 @@ def test_a_stalled_browser_is_sent_the_newest_frame_not_a_backlog(running):
         # what waited in the pipes is at most the decimated stream of those 3 s, read at once
         assert before <= 3.0 * MAX_RATE_HZ * 1.2, before
         assert time.monotonic() - t0 < 2.0
+
+
+def test_off_loopback_the_page_and_its_files_need_the_token_too(tmp_path):
+    import urllib.error
+    import urllib.request
+
+    r = Running(tmp_path, token="t0ken")
+    try:
+        base = r.url.replace("ws://", "http://").replace("/ws", "")
+
+        def get(path, cookie=None):
+            req = urllib.request.Request(base + path)
+            if cookie:
+                req.add_header("Cookie", cookie)
+            try:
+                with urllib.request.urlopen(req, timeout=10) as resp:
+                    return resp.status, dict(resp.headers), resp.read()
+            except urllib.error.HTTPError as exc:
+                return exc.code, dict(exc.headers), b""
+
+        assert get("/")[0] == 403 and get("/static/dashboard.js")[0] == 403
+        status, headers, body = get("/?token=t0ken")
+        assert status == 200 and b"mocaplab live" in body
+        cookie = headers["Set-Cookie"].split(";")[0]
+        assert cookie == "mocaplab_token=t0ken" and "HttpOnly" in headers["Set-Cookie"]
+        assert "SameSite=Strict" in headers["Set-Cookie"]
+        assert get("/static/dashboard.js", cookie)[0] == 200
+        assert get("/static/dashboard.js", "mocaplab_token=wrong")[0] == 403
+        with connect(r.url, additional_headers={"Cookie": cookie}) as ws:  # as the page connects
+            assert messages(ws, lambda g: of("status", g))
+        assert "default-src 'self'" in headers["Content-Security-Policy"]
+    finally:
+        r.close()
+
+
+@pytest.mark.processes
+def test_the_live_chain_with_its_dashboard_as_processes(tmp_path):
+    from mocaplab.chain import Chain
+
+    chain = Chain(tmp_path, parts=("simulate", "acquire", "monitor", "dashboard"))
+    with chain:
+        assert chain.page.startswith("http://127.0.0.1:") and chain.feed.endswith("/ws")
+        with connect(chain.feed) as ws:
+            got = messages(ws, lambda g: len(of("angles", g)) >= 10 and any(
+                m["daemon"].get("link") for m in of("status", g)))
+        assert [m for m in of("status", got) if m["daemon"]][-1]["daemon"]["link"] == "up"
+        assert of("lab", got)[0]["joints"] == [j.name for j in default_config().joints]
+        statuses = chain.stop()
+    assert statuses and all(status == 0 for status in statuses.values()), statuses
