@@ -481,6 +481,11 @@ def dashboard_command(argv: list[str] | None = None) -> int:
                         "token printed at start)")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
                    help="lab configuration: the joints and landmarks the page shows")
+    p.add_argument("--recordings", type=Path, metavar="DIR",
+                   help="the recorder's --out: a saved trial's curves are shown from its "
+                        "kinematics workbook")
+    p.add_argument("--results", type=Path, metavar="DIR",
+                   help="a batch's --out: the population's bands shown beside a saved trial")
     _client_keys(p)
     add_json_events(p)
     args = parse_or_status(p, argv)
@@ -497,7 +502,8 @@ def dashboard_command(argv: list[str] | None = None) -> int:
         dash = Dashboard(bus=args.bus, angles=args.angles,
                          control=None if args.control == "none" else args.control,
                          host=host, port=port, curve=_client_curve(args),
-                         config=load_config(args.config))
+                         config=load_config(args.config), recordings=args.recordings,
+                         results=args.results)
     except MocapError as exc:
         return fail("mocaplab dashboard", exc, 2)
 

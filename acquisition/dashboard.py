@@ -125,12 +125,60 @@ def angles_message(header: dict, data: bytes) -> dict:
             "joints": {j: _finite(values[i]) for i, j in enumerate(joints)}}
 
 
+SAVED_WAIT_S = 120.0       # how long after a trial's stop its kinematics are looked for
+
+
+def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | None:
+    """The ``trial_curves`` message of a saved trial: its joint angles over 0-100 % of the trial
+    from ``<recordings>/<subject>_kinematics.xlsx``, and the population's mean and SD of its
+    trial type from ``<results>/population.xlsx`` when given; None until the recorder has
+    written the trial's sheet (or when it cannot be read)."""
+    from pathlib import Path
+
+    from mocaplab.processing.errors import MocapError
+    from mocaplab.processing.pipeline import normalise_time
+    from mocaplab.processing.workbook import read_kinematics_workbook, read_sheet_rows, trial_type
+
+    book = Path(recordings) / f"{subject}_kinematics.xlsx"
+    if not book.is_file():
+        return None
+    try:
+        _, trials = read_kinematics_workbook(book)
+    except MocapError:
+        return None
+    found = next((t for t in trials if t.name == trial), None)
+    if found is None:
+        return None
+    angles = [i for i, c in enumerate(found.columns) if c.endswith(("_flexion", "_abduction",
+                                                                      "_rotation"))]
+    curves = normalise_time(found.time_s, found.values[:, angles])
+    message = {"type": "trial_curves", "subject": subject, "trial": trial,
+               "trial_type": trial_type(trial),
+               "curves": {found.columns[i]: _finite(curves[:, k]) for k, i in enumerate(angles)},
+               "bands": None}
+    if results is not None:
+        sheet = f"curves_{trial_type(trial)}"[:31]
+        try:
+            rows = read_sheet_rows(Path(results) / "population.xlsx", [sheet]).get(sheet)
+        except MocapError:
+            rows = None
+        if rows:
+            header = [str(h) for h in rows[0]]
+            table = np.array([[np.nan if v in ("", None) else v for v in r] for r in rows[1:]],
+                             dtype=float)
+            message["bands"] = {
+                name: {"mean": _finite(table[:, header.index(f"{name}_mean")]),
+                       "sd": _finite(table[:, header.index(f"{name}_sd")])}
+                for name in message["curves"] if f"{name}_mean" in header}
+    return message
+
+
 class Dashboard:
     """Run with :meth:`serve` in an asyncio loop; :attr:`ready` is set once it listens."""
 
     def __init__(self, *, bus: str, angles: str, control: str | None, host: str = LOOPBACK,
                  port: int = 8050, token: str | None = None, curve=None, context=None,
-                 config=None) -> None:
+                 config=None, recordings=None, results=None) -> None:
         import zmq.asyncio
 
         from mocaplab.processing.config import COMPONENTS, default_config
@@ -150,6 +198,8 @@ class Dashboard:
         import zmq
 
         self.requests = zmq.Context()        # control requests, one REQ socket each
+        self.recordings = recordings         # the recorder's --out: saved trials' kinematics
+        self.results = results               # a batch's --out: population.xlsx
         self.latest = Latest()
         self.clients = 0
         self.ready = asyncio.Event()
@@ -184,6 +234,8 @@ class Dashboard:
                 self.latest.status = header
             elif parts[0] == TOPIC_EVENT and isinstance(header, dict):
                 self._broadcast({"type": "event", **header})
+                if header.get("event") == "trial_stop" and self.recordings is not None:
+                    self._watch(asyncio.create_task(self._saved_trial(header)))
 
     async def _listen_angles(self, sock) -> None:
         while True:
@@ -198,6 +250,27 @@ class Dashboard:
             self.latest.angles, self.latest.frame = message, message["frame"]
             self.latest.changed.set()
             self.latest.changed = asyncio.Event()
+
+    def _watch(self, task: asyncio.Task) -> None:
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _saved_trial(self, event: dict) -> None:
+        """Once the recorder has saved the stopped trial's kinematics, its curves (and the
+        population's bands of its trial type, with ``--results``) to every browser."""
+        from mocaplab.common import is_subject_id, is_trial_name
+
+        subject, trial = event.get("subject"), event.get("trial")
+        if not (is_subject_id(subject) and is_trial_name(trial)):
+            return                            # a name that cannot be a file is never looked up
+        deadline = time.monotonic() + SAVED_WAIT_S
+        while time.monotonic() < deadline:
+            message = await asyncio.to_thread(saved_curves, self.recordings, subject, trial,
+                                              self.results)
+            if message is not None:
+                self._broadcast(message)
+                return
+            await asyncio.sleep(0.5)
 
     # --- the browsers -----------------------------------------------------------------------
 
@@ -353,6 +426,7 @@ class Dashboard:
         from websockets.asyncio.server import serve
 
         self._queues: set[asyncio.Queue] = set()
+        self._tasks: set[asyncio.Task] = set()
         bus = self._sub(self.bus, (TOPIC_STATUS, TOPIC_EVENT))
         angles = self._sub(self.angles_endpoint, (TOPIC_ANGLES,))
         listeners = [asyncio.create_task(self._listen_bus(bus)),
@@ -366,9 +440,9 @@ class Dashboard:
                 self.ready.set()
                 await stop.wait()
         finally:
-            for t in listeners:
+            for t in [*listeners, *self._tasks]:
                 t.cancel()
-            await asyncio.gather(*listeners, return_exceptions=True)
+            await asyncio.gather(*listeners, *self._tasks, return_exceptions=True)
             bus.close()
             angles.close()
             self.requests.term()

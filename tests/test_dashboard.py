@@ -212,7 +212,8 @@ def test_the_feeds_angles_are_the_monitors_of_the_same_frames(running):
     for m in shared:
         joints, values = published[m["frame"]]
         for j, joint in enumerate(joints):
-            np.testing.assert_allclose(m["joints"][joint], values[j], atol=6e-4)   # 1e-3 rounding
+            fed = np.array([np.nan if v is None else v for v in m["joints"][joint]])  # null: NaN
+            np.testing.assert_allclose(fed, values[j], atol=6e-4, equal_nan=True)  # 1e-3 rounding
 
 
 def test_a_stalled_browser_is_sent_the_newest_frame_not_a_backlog(running):

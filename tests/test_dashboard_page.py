@@ -5,6 +5,7 @@ stops. Text from the feed is shown as text, never run as HTML."""
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import time
 from pathlib import Path
@@ -31,10 +32,16 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "dashboard"
 def page(tmp_path, request):
     """The page open in headless Chromium. Afterwards its screenshot is kept in
     ``test-artifacts/dashboard/<test>.png``, and the browser must have logged no error."""
+    with open_page(tmp_path, request.node.name) as opened:
+        yield opened
+
+
+@contextlib.contextmanager
+def open_page(tmp_path, name: str, **dashboard):
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
 
-    chain = DashboardChain(tmp_path)
+    chain = DashboardChain(tmp_path, **dashboard)
     options = Options()
     options.binary_location = CHROMIUM
     for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
@@ -47,7 +54,7 @@ def page(tmp_path, request):
         driver.get(f"http://{host}:{port}/")
         yield driver, chain
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        driver.save_screenshot(str(ARTIFACTS / f"{request.node.name}.png"))
+        driver.save_screenshot(str(ARTIFACTS / f"{name}.png"))
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         assert not errors, f"the page logged errors: {errors}"
     finally:
@@ -147,3 +154,39 @@ def test_a_stopped_feed_is_shown_plainly(page):
     until(driver, "window.mocaplab.stopped", "the page saying the feed stopped")
     assert driver.find_element("id", "stopped").is_displayed()
     assert "The feed has stopped" in driver.find_element("id", "stopped").text
+
+
+def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
+    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.synthetic import make_subject
+
+    cohort = tmp_path / "cohort"
+    cohort.mkdir()
+    for i in range(2):
+        s = make_subject(f"C{i}", seed=80 + i, duration_s=3.0, activities=("gait",))
+        write_subject_workbook(cohort / f"C{i}.xlsx", s.record)
+    assert batch_command([str(cohort), "--out", str(tmp_path / "results"), "--quiet",
+                          "--no-plots", "--jobs", "1"]) == 0
+    recordings = tmp_path / "recordings"
+    with open_page(tmp_path, "test_a_saved_trial_is_shown_beside_the_populations_band",
+                   recordings=recordings, results=tmp_path / "results") as (driver, chain), \
+            running_recorder(chain.daemon, recordings) as recorder:
+        until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
+              "the feed open")
+        driver.find_element("id", "subject").send_keys("P2")
+        driver.find_element("id", "trial").send_keys("gait01")
+        driver.find_element("id", "start").click()
+        until(driver, "document.getElementById('trial-state').textContent.startsWith('recording')",
+              "the trial recording")
+        start = driver.execute_script("return window.mocaplab.lastFrame")
+        until(driver, f"window.mocaplab.lastFrame > {start} + 60", "frames of the trial")
+        driver.find_element("id", "stop").click()
+        recorder.saved_count(1)
+        until(driver, "window.mocaplab.savedTrial === 'gait01'", "the saved trial shown", 60)
+        joints = driver.execute_script(
+            "return [...document.querySelectorAll('#saved-charts .chart')].map(c => c.dataset.joint)")
+        assert joints == [j.name for j in default_config().joints]
+        assert "population mean +- SD of gait" in driver.find_element("id", "saved-bands").text
+        assert driver.execute_script("return document.querySelectorAll('#saved-charts canvas').length") \
+            == len(joints)

@@ -9,7 +9,7 @@
   const $ = (id) => document.getElementById(id);
   const state = {                 // what the page shows, also read by the tests
     connected: false, lab: null, frames: 0, lastFrame: null, draws: 0,
-    trial: null, landmarksDone: new Set(), stopped: false, errors: 0,
+    trial: null, landmarksDone: new Set(), stopped: false, errors: 0, savedTrial: null,
   };
   window.mocaplab = state;
   const charts = new Map();       // joint -> {plot, t: [], y: [[], [], []]}
@@ -118,6 +118,10 @@
     const list = $("warnings");
     list.replaceChildren(...words.map((w) => { const li = document.createElement("li"); text(li, w); return li; }));
     state.trial = d.trial || null;
+    showTrial();
+  }
+
+  function showTrial() {
     const ts = $("trial-state");
     text(ts, state.trial ? `recording ${state.trial.subject} / ${state.trial.trial}` : "no trial recording");
     ts.classList.toggle("recording", !!state.trial);
@@ -125,8 +129,39 @@
 
   function onEvent(m) {
     if (m.event === "landmark" && m.landmark) { state.landmarksDone.add(m.landmark); showLandmarks(); }
-    if (m.event === "trial_start") state.trial = { subject: m.subject, trial: m.trial };
-    if (m.event === "trial_stop") state.trial = null;
+    if (m.event === "trial_start") { state.trial = { subject: m.subject, trial: m.trial }; showTrial(); }
+    if (m.event === "trial_stop") { state.trial = null; showTrial(); }
+  }
+
+  function onSaved(m) {               // a saved trial's flexion over 0-100 %, with the population's band
+    state.savedTrial = m.trial;
+    $("saved").hidden = false;
+    text($("saved-name"), `${m.subject} / ${m.trial}`);
+    text($("saved-bands"), m.bands ? `(population mean +- SD of ${m.trial_type})` : "(no population results given)");
+    const box = $("saved-charts");
+    box.replaceChildren();
+    const pct = Array.from({ length: 101 }, (_, i) => i);
+    for (const joint of state.lab ? state.lab.joints : []) {
+      const key = `${joint}_flexion`;
+      if (!m.curves[key]) continue;
+      const div = document.createElement("div");
+      div.className = "chart";
+      div.dataset.joint = joint;
+      const h = document.createElement("h3");
+      text(h, `${joint} flexion`);
+      div.append(h);
+      box.append(div);
+      const band = m.bands && m.bands[key];
+      const lo = band ? band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v - band.sd[i]) : [];
+      const hi = band ? band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v + band.sd[i]) : [];
+      const series = [{ label: "%" }, { label: m.trial, stroke: COLOURS[0], width: 2 }];
+      const data = [pct, m.curves[key]];
+      if (band) {
+        series.push({ label: "mean", stroke: "#555", dash: [6, 4] }, { label: "-SD", stroke: "#aaa" }, { label: "+SD", stroke: "#aaa" });
+        data.push(band.mean, lo, hi);
+      }
+      new uPlot({ width: 380, height: 160, scales: { x: { time: false } }, axes: [{ label: "% of trial" }, { label: "deg" }], series }, data, div);
+    }
   }
 
   function onReply(m) {
@@ -148,6 +183,7 @@
     else if (m.type === "status") onStatus(m);
     else if (m.type === "event") onEvent(m);
     else if (m.type === "reply" || m.type === "error") onReply(m);
+    else if (m.type === "trial_curves") onSaved(m);
   });
   $("start").addEventListener("click", () => send({ cmd: "start_trial", subject: $("subject").value.trim(), trial: $("trial").value.trim() }));
   $("stop").addEventListener("click", () => send({ cmd: "stop_trial" }));
