@@ -149,8 +149,7 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
     found = next((t for t in trials if t.name == trial), None)
     if found is None:
         return None
-    angles = [i for i, c in enumerate(found.columns) if c.endswith(("_flexion", "_abduction",
-                                                                      "_rotation"))]
+    angles = found.angle_columns()
     curves = normalise_time(found.time_s, found.values[:, angles])
     message = {"type": "trial_curves", "subject": subject, "trial": trial,
                "trial_type": trial_type(trial),

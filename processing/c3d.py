@@ -501,8 +501,8 @@ def read_c3d_subject(folder: str | Path, paths: list[str], *, max_mb: float = 50
             continue
         for key, value in info.items():
             record.info.setdefault(key, value)
-        record.meta.setdefault("rate_hz", float(1.0 / np.median(np.diff(trial.time_s)))
-                               if len(trial.time_s) > 1 else None)
+        if "rate_hz" not in record.meta and len(trial.time_s) > 1:
+            record.meta["rate_hz"] = float(1.0 / np.median(np.diff(trial.time_s)))
         record.trials.append(trial)
     return record
 

@@ -73,8 +73,7 @@ def _markers(subject: str, trials: list[Trial], info: dict, rate_hz: float | Non
 def _angles(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: float) -> None:
     subject, trials = read_kinematics_workbook(path, max_mb=max_mb)
     for tr in trials:
-        angle_cols = [i for i, c in enumerate(tr.columns) if c.endswith(tuple(
-            f"_{comp}" for comp in COMPONENTS))]
+        angle_cols = tr.angle_columns()
         names = [tr.columns[i] for i in angle_cols]
         values = tr.values[:, angle_cols]
         if "mot" in kinds:

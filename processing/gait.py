@@ -107,14 +107,16 @@ def extrema(signal: np.ndarray, rate_hz: float, *, maxima: bool) -> np.ndarray:
 
 
 def detect_events(time_s: np.ndarray, pelvis: np.ndarray, heel: dict[str, np.ndarray],
-                  toe: dict[str, np.ndarray]) -> list[GaitEvent]:
+                  toe: dict[str, np.ndarray], *, direction: np.ndarray | None = None
+                  ) -> list[GaitEvent]:
     """Foot strikes and foot offs of each side (Zeni et al. 2008), in time order. ``pelvis`` is
-    the pelvis centre ``(n, 3)``, ``heel`` and ``toe`` map ``"L"``/``"R"`` to ``(n, 3)``."""
+    the pelvis centre ``(n, 3)``, ``heel`` and ``toe`` map ``"L"``/``"R"`` to ``(n, 3)``;
+    ``direction`` is the progression when already known (:func:`progression`)."""
     t = np.asarray(time_s, dtype=float)
     if len(t) < 3:
         return []
     rate = 1.0 / float(np.median(np.diff(t)))
-    d = progression(pelvis)
+    d = progression(pelvis) if direction is None else direction
     events = []
     for side in sorted(heel):
         ahead = (heel[side] - pelvis) @ d
@@ -225,11 +227,13 @@ def analyse(time_s: np.ndarray, angles: np.ndarray, pelvis: np.ndarray,
             own_events: list[GaitEvent] | None = None) -> GaitResult:
     """A gait trial from its pelvis centre, heel and toe points and joint angles: the trial's own
     events when given (and not empty), else detected ones."""
-    events = own_events if own_events else detect_events(time_s, pelvis, heel, toe)
+    d = progression(pelvis)
+    events = own_events if own_events else detect_events(time_s, pelvis, heel, toe,
+                                                         direction=d)
     source = "file" if own_events else "detected"
     t = np.asarray(time_s, dtype=float)
     rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else None
-    found = cycles(events, heel, progression(pelvis), rate)
+    found = cycles(events, heel, d, rate)
     curves = np.stack([normalise_cycle(time_s, angles, c) for c in found]) if found else \
         np.empty((0, 101) + angles.shape[1:])
     return GaitResult(events, found, [timing(c, events) for c in found], curves, source)

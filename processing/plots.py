@@ -52,6 +52,13 @@ def _joint_grid(plt, n_joints: int):
     return fig, list(axes.flat)
 
 
+def _bands(ax, x: np.ndarray, mean: np.ndarray, sd: np.ndarray) -> None:
+    """Mean +- SD of each component ``(101, 3)`` of one joint."""
+    for c, comp in enumerate(COMPONENTS):
+        ax.plot(x, mean[:, c], label=comp)
+        ax.fill_between(x, mean[:, c] - sd[:, c], mean[:, c] + sd[:, c], alpha=0.25)
+
+
 def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
     """Draw every figure of a population into ``out_dir``; returns the files written."""
     plt = _pyplot()
@@ -77,10 +84,7 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
 
         fig, axes = _joint_grid(plt, nj)
         for j, joint in enumerate(pop.joints):
-            for c, comp in enumerate(COMPONENTS):
-                m, s = pop.curves_mean[t][:, j, c], pop.curves_sd[t][:, j, c]
-                axes[j].plot(x, m, label=comp)
-                axes[j].fill_between(x, m - s, m + s, alpha=0.25)
+            _bands(axes[j], x, pop.curves_mean[t][:, j], pop.curves_sd[t][:, j])
             axes[j].set_title(joint)
         axes[0].legend(fontsize="small")
         fig.suptitle(f"{t}: mean +- SD over {len(curves)} subject(s)")
@@ -90,10 +94,7 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
         fig, axes = _joint_grid(plt, nj)
         n_subjects = int(np.nanmax(pop.cycles_n[t])) if pop.cycles_n[t].size else 0
         for j, joint in enumerate(pop.joints):
-            for c, comp in enumerate(COMPONENTS):
-                m, s = pop.cycles_mean[t][:, j, c], pop.cycles_sd[t][:, j, c]
-                axes[j].plot(x, m, label=comp)
-                axes[j].fill_between(x, m - s, m + s, alpha=0.25)
+            _bands(axes[j], x, pop.cycles_mean[t][:, j], pop.cycles_sd[t][:, j])
             side = joint_side(joint)
             offs = pop.foot_off_pct.get(t, {})
             off = offs.get(side) if side else (np.mean(list(offs.values())) if offs else None)

@@ -86,6 +86,19 @@ def join_csv(path: str | Path, parts: list[Path]) -> None:
                     out.write(chunk)
 
 
+def _band_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.ndarray,
+                sd: np.ndarray, n: np.ndarray) -> None:
+    """A ``percent`` column, then ``<Joint>_<component>_mean``, ``_sd``, ``_n`` of curves
+    ``(101, joints, 3)``: the sheets of the whole-trial and the gait-cycle curves."""
+    header = ["percent"]
+    cols = [percent_axis()]
+    for j, joint in enumerate(joints):
+        for c, comp in enumerate(COMPONENTS):
+            header += [f"{joint}_{comp}_mean", f"{joint}_{comp}_sd", f"{joint}_{comp}_n"]
+            cols += [mean[:, j, c], sd[:, j, c], n[:, j, c]]
+    w.numeric_sheet(name[:31], header, np.column_stack(cols))
+
+
 def write_population(path: str | Path, pop: Population, failures: list[tuple[str, str, str]],
                      subjects: list[dict], config: LabConfig, version: str) -> None:
     """``population.xlsx``: peak_flexion (Fig. 7), statistics, per_subject, curves_<type>,
@@ -97,23 +110,11 @@ def write_population(path: str | Path, pop: Population, failures: list[tuple[str
     w.sheet("per_subject", ["subject", "trial_type", "joint", "component", "peak_deg", "min_deg",
                             "rom_deg"], pop.per_subject)
     for t in pop.trial_types:
-        header = ["percent"]
-        cols = [percent_axis()]
-        for j, joint in enumerate(pop.joints):
-            for c, comp in enumerate(COMPONENTS):
-                header += [f"{joint}_{comp}_mean", f"{joint}_{comp}_sd", f"{joint}_{comp}_n"]
-                cols += [pop.curves_mean[t][:, j, c], pop.curves_sd[t][:, j, c],
-                         pop.curves_n[t][:, j, c]]
-        w.numeric_sheet(f"curves_{t}"[:31], header, np.column_stack(cols))
+        _band_sheet(w, f"curves_{t}", pop.joints, pop.curves_mean[t], pop.curves_sd[t],
+                    pop.curves_n[t])
     for t in sorted(pop.cycles_mean):
-        header = ["percent"]
-        cols = [percent_axis()]
-        for j, joint in enumerate(pop.joints):
-            for c, comp in enumerate(COMPONENTS):
-                header += [f"{joint}_{comp}_mean", f"{joint}_{comp}_sd", f"{joint}_{comp}_n"]
-                cols += [pop.cycles_mean[t][:, j, c], pop.cycles_sd[t][:, j, c],
-                         pop.cycles_n[t][:, j, c]]
-        w.numeric_sheet(f"cycles_{t}"[:31], header, np.column_stack(cols))
+        _band_sheet(w, f"cycles_{t}", pop.joints, pop.cycles_mean[t], pop.cycles_sd[t],
+                    pop.cycles_n[t])
     if pop.spatiotemporal:
         w.sheet("spatiotemporal", ["trial_type", "parameter", "side", "mean", "sd", "n"],
                 pop.spatiotemporal)

@@ -20,6 +20,7 @@ from python_calamine import CalamineError, CalamineWorkbook
 
 from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE, is_subject_id
 
+from .config import COMPONENTS
 from .errors import TrialError, WorkbookError
 from .xlsxguard import SheetGuard, check_zip
 
@@ -412,6 +413,12 @@ class KinematicsTrial:
     time_s: np.ndarray
     columns: tuple[str, ...]
     values: np.ndarray
+
+    def angle_columns(self) -> list[int]:
+        """The columns that are angles, ``<Joint>_<component>`` (not their velocities or
+        accelerations)."""
+        ends = tuple(f"_{c}" for c in COMPONENTS)
+        return [i for i, c in enumerate(self.columns) if c.endswith(ends)]
 
 
 def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0

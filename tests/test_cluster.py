@@ -203,16 +203,24 @@ def test_a_worker_killed_under_a_subject_is_retried_then_the_subject_fails(dask_
     assert not (out / "Z99_kinematics.xlsx").exists()
 
 
-def test_a_lost_scheduler_stops_the_batch_and_keeps_what_is_finished(dask_cluster, tmp_path):
+def eight_subjects_batch(tmp_path: Path, prefix: str, seed: int, out: Path, *scheduler: str
+                         ) -> subprocess.Popen:
+    """``mocaplab batch`` of eight subjects (6 s of squats and gait each) started as a process,
+    long enough to be interrupted while it runs."""
     src = tmp_path / "in"
     src.mkdir()
     for i in range(8):
-        s = make_subject(f"L{i:02d}", seed=90 + i, duration_s=6.0, activities=("squat", "gait"))
-        write_subject_workbook(src / f"L{i:02d}.xlsx", s.record)
+        s = make_subject(f"{prefix}{i:02d}", seed=seed + i, duration_s=6.0,
+                         activities=("squat", "gait"))
+        write_subject_workbook(src / f"{prefix}{i:02d}.xlsx", s.record)
+    return subprocess.Popen([str(BIN / "mocaplab"), "batch", str(src), "--out", str(out),
+                             "--quiet", "--no-plots", *scheduler],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_a_lost_scheduler_stops_the_batch_and_keeps_what_is_finished(dask_cluster, tmp_path):
     out = tmp_path / "out"
-    batch = subprocess.Popen([str(BIN / "mocaplab"), "batch", str(src), "--out", str(out),
-                              "--quiet", "--no-plots", "--scheduler", dask_cluster.address],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    batch = eight_subjects_batch(tmp_path, "L", 90, out, "--scheduler", dask_cluster.address)
     try:
         wait_for(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         dask_cluster.scheduler.kill()
@@ -246,15 +254,8 @@ def test_scheduler_refusals(tmp_path, capsys, monkeypatch):
 
 
 def test_ctrl_c_stops_a_local_cluster_batch_in_one_line(tmp_path):
-    src = tmp_path / "in"
-    src.mkdir()
-    for i in range(8):
-        s = make_subject(f"C{i:02d}", seed=30 + i, duration_s=6.0, activities=("squat", "gait"))
-        write_subject_workbook(src / f"C{i:02d}.xlsx", s.record)
     out = tmp_path / "out"
-    batch = subprocess.Popen([str(BIN / "mocaplab"), "batch", str(src), "--out", str(out),
-                              "--quiet", "--no-plots", "--scheduler", "local", "--jobs", "2"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    batch = eight_subjects_batch(tmp_path, "C", 30, out, "--scheduler", "local", "--jobs", "2")
     try:
         wait_for(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         batch.send_signal(signal.SIGINT)                  # what Ctrl-C sends the batch
