@@ -7,15 +7,19 @@ change is recorded in a per-sample method code, so a user can see what was inven
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .rigid import rigid_fit, technical_axes, to_lab
+from . import kernels
+from .kernels import SENTINEL_ABS
 from .signal import lowpass, sample_interval_s
 
-SENTINEL_ABS = 1e10
+__all__ = ["SENTINEL_ABS", "BodyIndex", "Preprocessed", "clean", "missing_mask", "median",
+           "find_error_points", "reference_geometries", "reference_geometry", "fill_gaps",
+           "preprocess", "fill_runs"]
 
 # Per-sample method codes.
 MEASURED = 0
@@ -64,87 +68,115 @@ class Preprocessed:
     fit_rms_mm: np.ndarray
 
 
-def missing_mask(markers: np.ndarray, *, block: int = 8192) -> np.ndarray:
-    """Missing samples ``(n, k)``: any coordinate non-finite or beyond NDI's sentinel magnitude
-    (a NaN compares false, so one test per coordinate covers both). Block by block, so every
-    temporary stays small (a fresh array the size of a long trial costs more in page faults
-    than the test itself)."""
-    out = np.empty(markers.shape[:2], dtype=bool)
-    with np.errstate(invalid="ignore"):
-        for s in range(0, len(markers), block):
-            m = markers[s:s + block]
-            inside = np.abs(m[..., 0]) < SENTINEL_ABS
-            inside &= np.abs(m[..., 1]) < SENTINEL_ABS
-            inside &= np.abs(m[..., 2]) < SENTINEL_ABS
-            np.logical_not(inside, out=out[s:s + block])
-    return out
+def _trial_array(markers: np.ndarray) -> np.ndarray:
+    """``markers`` as the C-contiguous float64 ``(n, k, 3)`` the compiled loops take (no copy
+    when it already is one)."""
+    m = np.ascontiguousarray(markers, dtype=np.float64)
+    if m.ndim != 3 or m.shape[2] != 3:
+        raise ValueError(f"markers must be (n_frames, n_markers, 3), not {m.shape}")
+    return m
+
+
+def _clean(markers: np.ndarray, first: np.ndarray, second: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m = _trial_array(markers)
+    out = np.empty(m.shape)
+    missing = np.empty(m.shape[:2], dtype=bool)
+    sq_dist = np.empty((len(first), len(m)))
+    kernels.clean_copy(m, out, missing, first, second, sq_dist)
+    return out, missing, sq_dist
+
+
+def clean(markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A copy of ``markers`` ``(n, k, 3)`` with every missing sample NaN, and the missing mask
+    ``(n, k)``: a sample is missing when any coordinate is non-finite or beyond NDI's sentinel
+    magnitude. One pass; the input is not modified."""
+    none = np.empty(0, dtype=np.intp)
+    out, missing, _ = _clean(markers, none, none)
+    return out, missing
+
+
+def missing_mask(markers: np.ndarray) -> np.ndarray:
+    """Missing samples ``(n, k)`` of ``markers`` ``(n, k, 3)`` (see :func:`clean`)."""
+    return clean(markers)[1]
+
+
+def _middle(values: np.ndarray) -> tuple[float, float]:
+    """The two middle order statistics of finite ``values`` ``(n,)`` (equal for an odd count),
+    from one partition."""
+    hi = len(values) // 2
+    part = np.partition(values, hi)
+    top = float(part[hi])
+    return (top if len(values) % 2 else float(part[:hi].max())), top
 
 
 def median(values: np.ndarray) -> float:
     """The median of finite ``values`` ``(n,)``, exactly as :func:`numpy.median` gives it (the
-    mean of the two middle values for an even count), found without sorting them all: bounds
-    taken from a sample are checked by counting, and only the values between them are
-    partitioned (the whole array only when the bounds miss)."""
-    n = len(values)
-    if n < 4096:
-        return float(np.median(values))
-    lo_rank, hi_rank = (n - 1) // 2, n // 2           # the middle order statistics, 0-based
-    sample = np.sort(values[:: max(1, n // 1024)])
-    m = len(sample)
-    lo = sample[max(0, int(m * 0.45) - 1)]
-    hi = sample[min(m - 1, int(m * 0.55) + 1)]
-    below = np.count_nonzero(values < lo)
-    inside = values[(values >= lo) & (values <= hi)]
-    if below <= lo_rank and hi_rank < below + len(inside):
-        k = (lo_rank - below, hi_rank - below)
-        part = np.partition(inside, k)
-        pick = part[list(k)]
-    else:
-        part = np.partition(values, (lo_rank, hi_rank))
-        pick = part[[lo_rank, hi_rank]]
-    return float(np.mean(pick))
+    mean of the two middle values for an even count), from one partition."""
+    if len(values) == 0:
+        return float("nan")
+    lo, hi = _middle(values)
+    return (lo + hi) / 2  # what numpy's mean of the two gives, bit for bit
 
 
-def _median_where(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Median over axis 0 of ``values`` ``(n,)`` or ``(n, c)`` at the rows where ``valid``
-    ``(n,)``; NaN when there is none."""
-    if not valid.any():
-        return np.full(values.shape[1:], np.nan)
-    kept = values[valid]
-    if kept.ndim == 1:
-        return np.asarray(median(kept))
-    return np.array([median(np.ascontiguousarray(kept[:, j])) for j in range(kept.shape[1])])
+def _finite(row: np.ndarray) -> np.ndarray:
+    """``row`` without its NaNs (the row itself when it has none: its sum is then a number)."""
+    return row if np.isfinite(np.add.reduce(row)) else row[~np.isnan(row)]
 
 
-def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex, *, tol_mm: float
-                      ) -> np.ndarray:
-    """Samples of ``body``'s markers that break its rigidity, shape (n, k) bool.
+def _pairs(m: int) -> list[tuple[int, int]]:
+    return [(i, j) for i in range(m) for j in range(i + 1, m)]
 
-    A pair of markers whose distance differs from its median over the trial by more than ``tol_mm``
-    is inconsistent; per frame, the marker with the largest total excess is removed until the rest
-    agree. Two markers that disagree with nothing else to tell them apart are both removed.
-    Only the frames with an inconsistent pair are iterated over.
+
+def _rigidity_pairs(bodies: list[BodyIndex]) -> tuple[np.ndarray, np.ndarray, list[slice | None]]:
+    """The marker pairs whose distances test each body's rigidity (bodies of three markers or
+    more), as two index arrays, and each body's span in them."""
+    first: list[int] = []
+    second: list[int] = []
+    spans: list[slice | None] = []
+    for body in bodies:
+        if len(body.markers) < 3:
+            spans.append(None)
+            continue
+        start = len(first)
+        for i, j in _pairs(len(body.markers)):
+            first.append(body.markers[i])
+            second.append(body.markers[j])
+        spans.append(slice(start, len(first)))
+    return np.array(first, dtype=np.intp), np.array(second, dtype=np.intp), spans
+
+
+def find_error_points(markers: np.ndarray, sq_dist: np.ndarray, body: BodyIndex, *,
+                      tol_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of ``body``'s markers that break its rigidity, as (frame, marker) index arrays.
+
+    ``markers`` ``(n, k, 3)`` hold NaN where missing and ``sq_dist`` ``(n_pairs, n)`` the squared
+    distances of the body's marker pairs in :func:`_pairs` order (as :func:`preprocess` computes
+    them while cleaning). A pair whose distance differs from its median over the trial by more
+    than ``tol_mm`` is inconsistent; per frame, the marker with the largest total excess is
+    removed until the rest agree. Two markers that disagree with nothing else to tell them apart
+    are both removed. Only the frames with an inconsistent pair are iterated over.
     """
-    idx = np.asarray(body.markers)
+    idx = np.asarray(body.markers, dtype=np.intp)
     m = len(idx)
-    ok = present[:, idx]
-    pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
-    excess = np.empty((len(ok), len(pairs)))
-    for p, (i, j) in enumerate(pairs):
-        d = markers[:, idx[i]] - markers[:, idx[j]]
-        dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
-        ref = _median_where(dist, ok[:, i] & ok[:, j])
-        excess[:, p] = np.abs(dist - ref) - tol_mm
-    with np.errstate(invalid="ignore"):
-        over = excess > 0
+    pairs = _pairs(m)
     pi = np.array([i for i, _ in pairs], dtype=np.intp)
     pj = np.array([j for _, j in pairs], dtype=np.intp)
-    rows = np.flatnonzero((over & ok[:, pi] & ok[:, pj]).any(axis=1))
-    out = np.zeros(present.shape, dtype=bool)
-    if rows.size == 0:
-        return out
-    ok = ok[rows].copy()
-    excess, over = excess[rows], over[rows]
+    ref = np.full(len(pairs), np.nan)
+    for p in range(len(pairs)):
+        valid = _finite(sq_dist[p])
+        if len(valid):
+            # sqrt keeps the order, so the middle distances are the roots of the middle squares
+            lo, hi = _middle(valid)
+            ref[p] = (math.sqrt(lo) + math.sqrt(hi)) / 2
+    flagged = np.empty(sq_dist.shape[1], dtype=bool)
+    if kernels.inconsistent_frames(sq_dist, ref, float(tol_mm), flagged) == 0:
+        return np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp)
+    rows = np.flatnonzero(flagged)
+    with np.errstate(invalid="ignore"):
+        excess = (np.abs(np.sqrt(sq_dist[:, rows]) - ref[:, None]) - tol_mm).T
+        over = excess > 0
+    ok = ~np.isnan(markers[rows][:, idx, 0])
     removed = np.zeros_like(ok)
     for _ in range(m):
         bad = over & ok[:, pi] & ok[:, pj]
@@ -165,86 +197,57 @@ def find_error_points(markers: np.ndarray, present: np.ndarray, body: BodyIndex,
         two = frames[pair_only]
         removed[two] |= ok[two]
         ok[two] = False
-    out[rows[:, None], idx[None, :]] = removed
-    return out
+    r, c = np.nonzero(removed)
+    return rows[r], idx[c]
 
 
-def reference_geometry(markers: np.ndarray, present: np.ndarray, body: BodyIndex,
-                       known_local: dict[int, np.ndarray] | None = None) -> np.ndarray:
-    """Body-frame positions ``(len(markers) + len(virtual), 3)`` of a body's markers.
+def reference_geometries(markers: np.ndarray, bodies: list[BodyIndex], wanted: list[np.ndarray],
+                         known_local: dict[int, np.ndarray] | None = None) -> list[np.ndarray]:
+    """Body-frame positions ``(len(markers) + len(virtual), 3)`` of each body's markers, in one
+    pass over the trial.
 
-    The median over frames where the frame markers are present, taken per marker over the frames
-    where that marker is present; NaN for a marker never seen together with the frame markers.
-    ``known_local`` gives body-frame positions (digitised landmarks) by marker index, used where the
-    trial never reports that marker.
+    ``markers`` ``(n, k, 3)`` hold NaN where missing; ``wanted[b]`` ``(len(idx),)`` bool says
+    which of body ``b``'s markers to place (the others are NaN). A marker's position is the
+    median, per axis, over the frames where it and the frame markers are present (and not
+    collinear); NaN for a marker never seen together with the frame markers. ``known_local``
+    gives body-frame positions (digitised landmarks) by marker index, used where the trial never
+    reports that marker.
     """
-    idx = list(body.markers) + list(body.virtual)
-    a, b, c = body.frame
-    frame_ok = present[:, a] & present[:, b] & present[:, c]
-    geom = np.full((len(idx), 3), np.nan)
-    if frame_ok.any():
-        # coordinate-first views of the frame's markers (no copy of the trial), axes over all
-        # frames: NaN where a frame marker is missing, and such frames are left out below
-        origin = np.moveaxis(markers[:, a], -1, 0)
-        axes = technical_axes(origin, np.moveaxis(markers[:, b], -1, 0),
-                              np.moveaxis(markers[:, c], -1, 0))
-        for k, j in enumerate(idx):
-            use = frame_ok & present[:, j]
-            if not use.any():
-                continue
-            d = np.moveaxis(markers[:, j], -1, 0) - origin
-            # R^T d: the offset along each technical axis
-            local = [ax[0] * d[0] + ax[1] * d[1] + ax[2] * d[2] for ax in axes]
-            use &= ~np.isnan(local[0])
-            if use.any():
-                geom[k] = [median(v[use]) for v in local]
-    for k, pos in (known_local or {}).items():
-        if k not in idx:
-            continue
-        j = idx.index(k)
-        if np.isnan(geom[j]).any():
-            geom[j] = pos
-    return geom
+    markers = _trial_array(markers)
+    idx = [list(b.markers) + list(b.virtual) for b in bodies]
+    targets = [(b, k, j) for b, ids in enumerate(idx) for k, j in enumerate(ids) if wanted[b][k]]
+    local = np.empty((len(targets), 3, len(markers)))
+    counts = np.empty(len(targets), dtype=np.intp)
+    kernels.local_offsets(markers, np.array([b.frame for b in bodies], dtype=np.intp).reshape(-1, 3),
+                          np.array([j for _, _, j in targets], dtype=np.intp),
+                          np.array([b for b, _, _ in targets], dtype=np.intp), local, counts)
+    geoms = [np.full((len(ids), 3), np.nan) for ids in idx]
+    for t, (b, k, _) in enumerate(targets):
+        if counts[t]:
+            geoms[b][k] = [median(local[t, axis, :counts[t]]) for axis in range(3)]
+    for geom, ids in zip(geoms, idx):
+        for j, pos in (known_local or {}).items():
+            if j in ids and np.isnan(geom[ids.index(j)]).any():
+                geom[ids.index(j)] = pos
+    return geoms
+
+
+def reference_geometry(markers: np.ndarray, body: BodyIndex,
+                       known_local: dict[int, np.ndarray] | None = None) -> np.ndarray:
+    """Body-frame positions of all of ``body``'s markers (see :func:`reference_geometries`)."""
+    every = np.ones(len(body.markers) + len(body.virtual), dtype=bool)
+    return reference_geometries(markers, [body], [every], known_local)[0]
 
 
 def _rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, body: BodyIndex,
                 geom: np.ndarray, *, tol_mm: float, rms_out: np.ndarray, body_col: int) -> None:
-    """Rebuild a body's missing markers by rigid fit wherever three physical markers remain."""
-    idx = np.asarray(list(body.markers) + list(body.virtual))
-    n_phys = len(body.markers)
-    usable = ~np.isnan(geom[:, 0])
-    phys_ok = present[:, idx[:n_phys]] & usable[:n_phys]
-    need = (~present[:, idx]) & usable
-    frames = np.flatnonzero((phys_ok.sum(axis=1) >= 3) & need.any(axis=1))
-    if frames.size == 0:
-        return
-    patterns, inverse = np.unique(phys_ok[frames], axis=0, return_inverse=True)
-    for p, pattern in enumerate(patterns):
-        fr = frames[inverse.ravel() == p]
-        cols = np.flatnonzero(pattern)
-        rot, trans, rms = rigid_fit(geom[cols], markers[fr][:, idx[cols]])
-        # A residual beyond the rigidity tolerance means one marker is off: drop the worst, refit.
-        bad = rms > tol_mm
-        if bad.any() and len(cols) > 3:
-            fb = fr[bad]
-            fitted = to_lab(rot[bad], trans[bad], geom[cols])
-            err = np.linalg.norm(fitted - markers[fb][:, idx[cols]], axis=-1)
-            worst = np.argmax(err, axis=1)
-            for w in np.unique(worst):
-                sel = worst == w
-                keep = np.delete(cols, w)
-                r2, t2, rms2 = rigid_fit(geom[keep], markers[fb[sel]][:, idx[keep]])
-                rot[np.flatnonzero(bad)[sel]] = r2
-                trans[np.flatnonzero(bad)[sel]] = t2
-                rms[np.flatnonzero(bad)[sel]] = rms2
-        rms_out[fr, body_col] = rms
-        rebuilt = to_lab(rot, trans, geom)
-        miss = need[fr]
-        for j in np.flatnonzero(miss.any(axis=0)):
-            rows = fr[miss[:, j]]
-            markers[rows, idx[j]] = rebuilt[miss[:, j], j]
-            present[rows, idx[j]] = True
-            method[rows, idx[j]] = RIGID_FIT
+    """Rebuild a body's missing markers by rigid fit wherever three physical markers remain
+    (:func:`kernels.rigid_fill`)."""
+    idx = np.asarray(list(body.markers) + list(body.virtual), dtype=np.intp)
+    rms = np.ascontiguousarray(rms_out[:, body_col])
+    kernels.rigid_fill(markers, present, method, idx, len(body.markers),
+                       np.ascontiguousarray(geom, dtype=np.float64), float(tol_mm), rms, RIGID_FIT)
+    rms_out[:, body_col] = rms
 
 
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -257,7 +260,7 @@ def _spline_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, t
                  *, max_gap_samples: int) -> None:
     """Not-a-knot spline through all valid samples, at interior gaps no longer than the limit."""
     n = len(time_s)
-    for j in range(markers.shape[1]):
+    for j in np.flatnonzero(~present.all(axis=0)):
         ok = present[:, j]
         n_ok = int(ok.sum())
         if n_ok < 4 or n_ok == n:
@@ -278,17 +281,19 @@ def fill_gaps(markers: np.ndarray, time_s: np.ndarray, *, max_gap_s: float) -> n
     gaps up to ``max_gap_s`` filled by the same not-a-knot spline as :func:`preprocess` (points
     of no rigid body, such as the heel and toe markers gait events are found from)."""
     time_s = np.asarray(time_s, dtype=float)
-    out = np.array(markers, dtype=float, copy=True)
-    missing = missing_mask(out)
-    out[missing] = np.nan
+    out, missing = clean(markers)
     if len(time_s) < 2:
         return out
     present = ~missing
-    method = np.where(present, MEASURED, MISSING).astype(np.int8)
+    method = _method_codes(present)
     gap = int(np.floor(max_gap_s / sample_interval_s(time_s) + 1e-9))
     if gap > 0:
         _spline_fill(out, present, method, time_s, max_gap_samples=gap)
     return out
+
+
+def _method_codes(present: np.ndarray) -> np.ndarray:
+    return np.where(present, np.int8(MEASURED), np.int8(MISSING))
 
 
 def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex], *,
@@ -317,30 +322,42 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
         If given, a zero-lag Butterworth low-pass of ``filter_order`` is applied after filling.
     """
     time_s = np.asarray(time_s, dtype=float)
-    out = np.array(markers, dtype=float, copy=True)
-    missing = missing_mask(out)
-    out[missing] = np.nan
+    first, second, spans = _rigidity_pairs(bodies if error_points else [])
+    out, missing, sq_dist = _clean(markers, first, second)
     present = ~missing
     err = np.zeros_like(missing)
-    if error_points:
-        for body in bodies:
-            if len(body.markers) >= 3:
-                err |= find_error_points(out, present, body, tol_mm=rigidity_tol_mm)
-        out[err] = np.nan
-        present &= ~err
-    method = np.where(present, MEASURED, MISSING).astype(np.int8)
+    for body, span in zip(bodies, spans):
+        if span is not None:
+            frames, cols = find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm)
+            err[frames, cols] = True
+            out[frames, cols] = np.nan
+            present[frames, cols] = False
+    del sq_dist
+    method = _method_codes(present)
     rms = np.full((len(time_s), len(bodies)), np.nan)
-    geoms = [reference_geometry(out, present, b, known_local) for b in bodies]
-    for col, (body, geom) in enumerate(zip(bodies, geoms)):
-        _rigid_fill(out, present, method, body, geom, tol_mm=rigidity_tol_mm, rms_out=rms,
-                    body_col=col)
+    # Only a body with a marker absent somewhere has anything to rebuild, and of its virtual
+    # markers only the absent ones need a place: the others' geometry would go unused.
+    complete = present.all(axis=0)
+    rebuild = [i for i, b in enumerate(bodies) if not complete[list(b.markers) + list(b.virtual)].all()]
+    wanted = [np.concatenate([np.ones(len(bodies[i].markers), dtype=bool),
+                              ~complete[list(bodies[i].virtual)]]) for i in rebuild]
+    geoms: list[np.ndarray | None] = [None] * len(bodies)
+    for i, geom in zip(rebuild, reference_geometries(out, [bodies[i] for i in rebuild], wanted,
+                                                     known_local)):
+        geoms[i] = geom
+
+    def rigid_fills() -> None:
+        for col, (body, geom) in enumerate(zip(bodies, geoms)):
+            if geom is not None:
+                _rigid_fill(out, present, method, body, geom, tol_mm=rigidity_tol_mm, rms_out=rms,
+                            body_col=col)
+
+    rigid_fills()
     dt = sample_interval_s(time_s)
     max_gap_samples = int(np.floor(max_gap_s / dt + 1e-9))
     if max_gap_samples > 0:
         _spline_fill(out, present, method, time_s, max_gap_samples=max_gap_samples)
-        for col, (body, geom) in enumerate(zip(bodies, geoms)):
-            _rigid_fill(out, present, method, body, geom, tol_mm=rigidity_tol_mm, rms_out=rms,
-                        body_col=col)
+        rigid_fills()
     if filter_cutoff_hz is not None:
         out = lowpass(out, 1.0 / dt, cutoff_hz=filter_cutoff_hz, order=filter_order)
     return Preprocessed(markers=out, method=method, originally_missing=missing, error_point=err,

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
+from . import kernels
+from .kernels import MIN_LENGTH_MM
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -87,7 +88,8 @@ def rigid_fit(reference: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, 
                                                                      np.ndarray]:
     """Least-squares rigid transform of ``reference`` onto each frame of ``observed``.
 
-    Kabsch / Soderkvist-Wedin: ``observed[n] ~ R[n] @ reference + t[n]``, proper rotations only.
+    Kabsch / Soderkvist-Wedin: ``observed[n] ~ R[n] @ reference + t[n]``, proper rotations only
+    (:func:`kernels.kabsch`). Markers on one line have no rotation: NaN.
 
     Parameters
     ----------
@@ -103,19 +105,11 @@ def rigid_fit(reference: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, 
     rms_mm : ndarray, shape (n,)
         Root-mean-square distance between fitted and observed markers.
     """
-    p_mean = reference.mean(axis=0)
-    q_mean = observed.mean(axis=1)
-    p = reference - p_mean
-    q = observed - q_mean[:, None, :]
-    h = np.einsum("ki,nkj->nij", p, q)
-    u, _, vt = np.linalg.svd(h)
-    v = np.swapaxes(vt, 1, 2)
-    ut = np.swapaxes(u, 1, 2)
-    d = np.sign(np.linalg.det(v @ ut))
-    d[d == 0] = 1.0
-    v[:, :, 2] *= d[:, None]
-    rotation = v @ ut
-    translation = q_mean - np.einsum("nij,j->ni", rotation, p_mean)
-    fitted = np.einsum("nij,kj->nki", rotation, reference) + translation[:, None, :]
-    rms = np.sqrt(np.mean(np.sum((fitted - observed) ** 2, axis=-1), axis=-1))
+    reference = np.ascontiguousarray(reference, dtype=np.float64)
+    observed = np.ascontiguousarray(observed, dtype=np.float64)
+    n = observed.shape[0]
+    rotation = np.empty((n, 3, 3))
+    translation = np.empty((n, 3))
+    rms = np.empty(n)
+    kernels.rigid_fits(reference, observed, rotation, translation, rms)
     return rotation, translation, rms

@@ -14,7 +14,7 @@ import numpy as np
 
 from mocaplab.acquisition.frame import matrix_to_quaternion
 from mocaplab.processing.config import LabConfig
-from mocaplab.processing.preprocess import BodyIndex, missing_mask, reference_geometry
+from mocaplab.processing.preprocess import BodyIndex, clean, reference_geometry
 from mocaplab.processing.rigid import rigid_fit
 
 MIN_MARKERS = 3
@@ -68,9 +68,7 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
     optionally markers of no body ``(n, s, 3)``, replayed as strays."""
     names = config.marker_names
     pos = {m: i for i, m in enumerate(names)}
-    markers = np.array(markers, dtype=float)
-    missing = missing_mask(markers)
-    markers[missing] = np.nan
+    markers, missing = clean(markers)
     n = markers.shape[0]
     nb = len(config.bodies)
     quat = np.full((n, nb, 4), np.nan)
@@ -80,7 +78,7 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
     for b_i, body in enumerate(config.bodies):
         idx = tuple(pos[m] for m in body.markers)
         bi = BodyIndex(body.name, idx, tuple(pos[m] for m in body.frame))  # type: ignore[arg-type]
-        geom = reference_geometry(markers, ~missing, bi)
+        geom = reference_geometry(markers, bi)
         if np.isnan(geom).any():
             raise ValueError(f"body {body.name!r}: some marker is never seen with the frame "
                              f"markers, so its tool geometry is unknown")
@@ -98,8 +96,7 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
             quat[fr, b_i] = matrix_to_quaternion(r)
             trans[fr, b_i] = t
             rms[fr, b_i] = e
-    strays = np.empty((n, 0, 3)) if strays_mm is None else np.array(strays_mm, dtype=float)
-    strays[missing_mask(strays)] = np.nan
+    strays = np.empty((n, 0, 3)) if strays_mm is None else clean(strays_mm)[0]
     names = tuple(b.name for b in config.bodies)
     marks = {name: (names.index(body), np.asarray(xyz, dtype=float))
              for name, (body, xyz) in (landmarks or {}).items() if body in names}

@@ -145,3 +145,53 @@ def test_median_is_numpys_median_exactly(n):
              np.sort(rng.exponential(size=n))]                            # sorted: biased sample
     for values in cases:
         assert median(values) == np.median(values)
+
+
+def test_reference_geometry_is_the_median_of_each_markers_body_frame_offsets():
+    """Against numpy's own nanmedian of the offsets along the technical axes, frames where a
+    frame marker or the marker itself is missing left out."""
+    from mocaplab.processing.preprocess import clean, reference_geometry
+    from mocaplab.processing.rigid import technical_frame, to_local
+
+    t, truth = moving_plate(n=9000)
+    rng = np.random.default_rng(3)
+    m = truth + rng.normal(0, 0.4, truth.shape)
+    m[rng.random(m.shape[:2]) < 0.05] = np.nan
+    m[100:300, 0] = 3.697314e28            # the sentinel on the origin marker
+    cleaned, _ = clean(m)
+    rot = technical_frame(cleaned[:, 0], cleaned[:, 1], cleaned[:, 2])
+    expected = np.nanmedian(to_local(rot, cleaned[:, 0], cleaned), axis=0)
+    np.testing.assert_allclose(reference_geometry(cleaned, BODY), expected, atol=1e-9)
+
+
+def test_rigidity_test_agrees_with_its_definition_at_the_band_edges():
+    """The compiled test skips the square root inside a band; near its edges and beyond, the
+    answer is still |sqrt(d2) - ref| > tol exactly."""
+    from mocaplab.processing import kernels
+
+    rng = np.random.default_rng(5)
+    ref = np.array([100.0, 3.0, 250.0, np.nan])
+    tol = 5.0
+    edges = np.array([r + s * tol + e for r in ref[:3] for s in (-1, 1)
+                      for e in (-1e-9, -1e-12, 0.0, 1e-12, 1e-9)])
+    dist = np.concatenate([edges, rng.uniform(0, 300, 4000)])
+    sq = np.stack([np.abs(dist) ** 2] * 4)
+    sq[:, 7::11] = np.nan
+    out = np.empty(sq.shape[1], dtype=bool)
+    count = kernels.inconsistent_frames(sq, ref, tol, out)
+    with np.errstate(invalid="ignore"):
+        expected = (np.abs(np.sqrt(sq) - ref[:, None]) > tol).any(axis=0)
+    np.testing.assert_array_equal(out, expected)
+    assert count == expected.sum()
+
+
+def test_markers_on_a_line_are_not_rebuilt():
+    """Three markers on a line fix no rotation about it: the fourth stays missing."""
+    t = np.arange(200) * 0.01
+    line = np.array([[0, 0, 0], [100, 0, 0], [200, 0, 0], [50, 60, 0.0]])
+    m = np.repeat(line[None], 200, axis=0) + np.column_stack([t, t, t])[:, None]
+    m[:, 3] += np.array([0, 0, 1.0]) * np.sin(t)[:, None]     # keeps it off the others' line
+    m[50:150, 3] = np.nan
+    body = BodyIndex("B", (0, 1, 2, 3), (0, 1, 3))
+    out = preprocess(m, t, [body], max_gap_s=0.0, error_points=False)
+    assert (out.method[50:150, 3] == MISSING).all() and np.isnan(out.markers[50:150, 3]).all()

@@ -54,3 +54,43 @@ def test_local_lab_round_trip_preserves_distances(seed):
     d_loc = np.linalg.norm(local[0, :, None] - local[0, None], axis=-1)
     np.testing.assert_allclose(d_loc, d_lab, atol=1e-9)
     np.testing.assert_allclose(to_lab(rot, origin, local), pts, atol=1e-9)
+
+
+def _align(ref, obs):
+    """SciPy's own least-squares rotation (Kabsch) of the centred reference onto the centred
+    observation, frame by frame: an independent implementation to compare with."""
+    return np.stack([Rotation.align_vectors(o - o.mean(axis=0), ref - ref.mean(axis=0))[0]
+                     .as_matrix() for o in obs])
+
+
+def test_rigid_fit_matches_scipy_on_noisy_clusters_of_four_and_three():
+    rng = np.random.default_rng(7)
+    ref = np.array([[0, 0, 0], [95, 0, 0], [0, 70, 0], [90, 75, 20.0]])
+    rot = Rotation.random(400, random_state=8).as_matrix()
+    trans = rng.uniform(-2000, 2000, (400, 3))
+    obs = np.einsum("nij,kj->nki", rot, ref) + trans[:, None] + rng.normal(0, 0.5, (400, 4, 3))
+    for cols in ([0, 1, 2, 3], [0, 1, 3], [1, 2, 3]):  # three markers: H of rank two
+        r, t, rms = rigid_fit(ref[cols], obs[:, cols])
+        np.testing.assert_allclose(r, _align(ref[cols], obs[:, cols]), atol=1e-12)
+        fitted = np.einsum("nij,kj->nki", r, ref[cols]) + t[:, None]
+        np.testing.assert_allclose(rms, np.sqrt(((fitted - obs[:, cols]) ** 2).sum(-1).mean(-1)),
+                                   rtol=1e-12)
+        np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-12)
+
+
+def test_rigid_fit_of_smooth_motion_frame_after_frame():
+    """Each fit starts from the last frame's singular vectors; over a long smooth motion the
+    answers stay those of a fit from scratch."""
+    ref = np.array([[0, 0, 0], [100, 0, 0], [0, 80, 0], [100, 80, 5.0]])
+    t = np.linspace(0, 60, 20_000)
+    rot = Rotation.from_rotvec(np.column_stack([np.sin(t), np.cos(0.7 * t), 0.3 * t])).as_matrix()
+    obs = np.einsum("nij,kj->nki", rot, ref) + 500.0
+    r, _, rms = rigid_fit(ref, obs)
+    np.testing.assert_allclose(r, rot, atol=1e-12)
+    assert rms.max() < 1e-9
+
+
+def test_rigid_fit_of_markers_on_a_line_is_nan():
+    ref = np.array([[0, 0, 0], [100, 0, 0], [250, 0, 0.0]])
+    r, t, rms = rigid_fit(ref, ref[None] + 10.0)
+    assert np.isnan(r).all() and np.isnan(t).all() and np.isnan(rms).all()
