@@ -23,16 +23,18 @@ JACOBI_SWEEPS = 10
 
 
 @njit(cache=True, nogil=True)
-def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, first: np.ndarray,
-               second: np.ndarray, sq_dist: np.ndarray) -> None:
+def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent: np.ndarray,
+               first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray) -> None:
     """Copy ``markers`` ``(n, k, 3)`` into ``out`` with every missing sample NaN, mark
-    ``missing`` ``(n, k)``, and write the squared distance between markers ``first[p]`` and
-    ``second[p]`` of each frame into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing).
+    ``missing`` ``(n, k)``, count each marker's missing samples into ``absent`` ``(k,)``, and
+    write the squared distance between markers ``first[p]`` and ``second[p]`` of each frame
+    into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing).
 
     A sample is missing when any coordinate is non-finite or beyond :data:`SENTINEL_ABS` (NaN
     compares false, so one test per coordinate covers both).
     """
     n, k, _ = markers.shape
+    absent[:] = 0
     for f in range(n):
         for j in range(k):
             x = markers[f, j, 0]
@@ -48,6 +50,7 @@ def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, first:
                 out[f, j, 1] = np.nan
                 out[f, j, 2] = np.nan
                 missing[f, j] = True
+                absent[j] += 1
         for p in range(len(first)):
             i = first[p]
             j = second[p]
@@ -352,7 +355,7 @@ def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, tra
 
 @njit(cache=True, nogil=True)
 def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx: np.ndarray,
-               n_phys: int, geom: np.ndarray, tol_mm: float, rms_out: np.ndarray,
+               n_phys: int, geom: np.ndarray, tol_mm: float, rms_out: np.ndarray, column: int,
                code: int) -> None:
     """Rebuild one body's absent markers by rigid fit of ``geom`` ``(len(idx), 3)`` (body-frame
     positions of markers ``idx``, the first ``n_phys`` physical; NaN if unknown) onto the
@@ -360,7 +363,7 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
 
     A fit whose residual exceeds ``tol_mm`` with more than three markers is refitted without the
     marker farthest from its fitted place. Rebuilt samples are written into ``markers`` and
-    marked in ``present`` and ``method`` (as ``code``); ``rms_out`` ``(n,)`` gets the fit's
+    marked in ``present`` and ``method`` (as ``code``); ``rms_out[:, column]`` gets the fit's
     residual in each frame rebuilt. Frames are independent: a frame's fill reads only its own
     present markers.
     """
@@ -415,7 +418,7 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
             warm = rms == rms
         if rms != rms:
             continue
-        rms_out[f] = rms
+        rms_out[f, column] = rms
         for t in range(m):
             j = idx[t]
             if usable[t] and not present[f, j]:

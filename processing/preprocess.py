@@ -78,13 +78,16 @@ def _trial_array(markers: np.ndarray) -> np.ndarray:
 
 
 def _clean(markers: np.ndarray, first: np.ndarray, second: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`clean`, with each marker's count of missing samples and the squared distances of
+    the marker pairs ``first[p]``, ``second[p]`` ``(n_pairs, n)``, from the same pass."""
     m = _trial_array(markers)
     out = np.empty(m.shape)
     missing = np.empty(m.shape[:2], dtype=bool)
+    absent = np.empty(m.shape[1], dtype=np.intp)
     sq_dist = np.empty((len(first), len(m)))
-    kernels.clean_copy(m, out, missing, first, second, sq_dist)
-    return out, missing, sq_dist
+    kernels.clean_copy(m, out, missing, absent, first, second, sq_dist)
+    return out, missing, absent, sq_dist
 
 
 def clean(markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +95,7 @@ def clean(markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``(n, k)``: a sample is missing when any coordinate is non-finite or beyond NDI's sentinel
     magnitude. One pass; the input is not modified."""
     none = np.empty(0, dtype=np.intp)
-    out, missing, _ = _clean(markers, none, none)
+    out, missing, _, _ = _clean(markers, none, none)
     return out, missing
 
 
@@ -244,10 +247,9 @@ def _rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, bo
     """Rebuild a body's missing markers by rigid fit wherever three physical markers remain
     (:func:`kernels.rigid_fill`)."""
     idx = np.asarray(list(body.markers) + list(body.virtual), dtype=np.intp)
-    rms = np.ascontiguousarray(rms_out[:, body_col])
     kernels.rigid_fill(markers, present, method, idx, len(body.markers),
-                       np.ascontiguousarray(geom, dtype=np.float64), float(tol_mm), rms, RIGID_FIT)
-    rms_out[:, body_col] = rms
+                       np.ascontiguousarray(geom, dtype=np.float64), float(tol_mm), rms_out,
+                       body_col, RIGID_FIT)
 
 
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -257,10 +259,13 @@ def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _spline_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, time_s: np.ndarray,
-                 *, max_gap_samples: int) -> None:
-    """Not-a-knot spline through all valid samples, at interior gaps no longer than the limit."""
+                 *, max_gap_samples: int, markers_with_gaps: np.ndarray | None = None) -> None:
+    """Not-a-knot spline through all valid samples, at interior gaps no longer than the limit,
+    of every marker or of ``markers_with_gaps`` (the others have no gap to fill)."""
     n = len(time_s)
-    for j in np.flatnonzero(~present.all(axis=0)):
+    if markers_with_gaps is None:
+        markers_with_gaps = np.flatnonzero(~present.all(axis=0))
+    for j in markers_with_gaps:
         ok = present[:, j]
         n_ok = int(ok.sum())
         if n_ok < 4 or n_ok == n:
@@ -293,7 +298,8 @@ def fill_gaps(markers: np.ndarray, time_s: np.ndarray, *, max_gap_s: float) -> n
 
 
 def _method_codes(present: np.ndarray) -> np.ndarray:
-    return np.where(present, np.int8(MEASURED), np.int8(MISSING))
+    """MEASURED where ``present``, MISSING elsewhere, as int8 (MEASURED is 0)."""
+    return np.multiply(~present, np.int8(MISSING), dtype=np.int8)
 
 
 def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex], *,
@@ -323,22 +329,24 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
     """
     time_s = np.asarray(time_s, dtype=float)
     first, second, spans = _rigidity_pairs(bodies if error_points else [])
-    out, missing, sq_dist = _clean(markers, first, second)
+    out, missing, absent, sq_dist = _clean(markers, first, second)
+    found = [find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm)
+             for body, span in zip(bodies, spans) if span is not None]
+    del sq_dist
     present = ~missing
     err = np.zeros_like(missing)
-    for body, span in zip(bodies, spans):
-        if span is not None:
-            frames, cols = find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm)
-            err[frames, cols] = True
-            out[frames, cols] = np.nan
-            present[frames, cols] = False
-    del sq_dist
+    for frames, cols in found:  # applied once every body is tested, as each was on the same data
+        err[frames, cols] = True
+        out[frames, cols] = np.nan
+        present[frames, cols] = False
+        np.add.at(absent, cols, 1)
     method = _method_codes(present)
     rms = np.full((len(time_s), len(bodies)), np.nan)
     # Only a body with a marker absent somewhere has anything to rebuild, and of its virtual
     # markers only the absent ones need a place: the others' geometry would go unused.
-    complete = present.all(axis=0)
-    rebuild = [i for i, b in enumerate(bodies) if not complete[list(b.markers) + list(b.virtual)].all()]
+    complete = absent == 0
+    rebuild = [i for i, b in enumerate(bodies)
+               if not complete[list(b.markers) + list(b.virtual)].all()]
     wanted = [np.concatenate([np.ones(len(bodies[i].markers), dtype=bool),
                               ~complete[list(bodies[i].virtual)]]) for i in rebuild]
     geoms: list[np.ndarray | None] = [None] * len(bodies)
@@ -356,7 +364,8 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
     dt = sample_interval_s(time_s)
     max_gap_samples = int(np.floor(max_gap_s / dt + 1e-9))
     if max_gap_samples > 0:
-        _spline_fill(out, present, method, time_s, max_gap_samples=max_gap_samples)
+        _spline_fill(out, present, method, time_s, max_gap_samples=max_gap_samples,
+                     markers_with_gaps=np.flatnonzero(~complete))
         rigid_fills()
     if filter_cutoff_hz is not None:
         out = lowpass(out, 1.0 / dt, cutoff_hz=filter_cutoff_hz, order=filter_order)
