@@ -104,21 +104,26 @@ def missing_mask(markers: np.ndarray) -> np.ndarray:
     return clean(markers)[1]
 
 
-def _middle(values: np.ndarray) -> tuple[float, float]:
+def _middle(values: np.ndarray, *, overwrite: bool = False) -> tuple[float, float]:
     """The two middle order statistics of finite ``values`` ``(n,)`` (equal for an odd count),
-    from one partition."""
+    from one partition; with ``overwrite``, of ``values`` itself (its order is lost)."""
     hi = len(values) // 2
-    part = np.partition(values, hi)
+    if overwrite:
+        values.partition(hi)
+        part = values
+    else:
+        part = np.partition(values, hi)
     top = float(part[hi])
     return (top if len(values) % 2 else float(part[:hi].max())), top
 
 
-def median(values: np.ndarray) -> float:
+def median(values: np.ndarray, *, overwrite: bool = False) -> float:
     """The median of finite ``values`` ``(n,)``, exactly as :func:`numpy.median` gives it (the
-    mean of the two middle values for an even count), from one partition."""
+    mean of the two middle values for an even count), from one partition (of ``values`` itself
+    with ``overwrite``)."""
     if len(values) == 0:
         return float("nan")
-    lo, hi = _middle(values)
+    lo, hi = _middle(values, overwrite=overwrite)
     return (lo + hi) / 2  # what numpy's mean of the two gives, bit for bit
 
 
@@ -212,9 +217,11 @@ def reference_geometries(markers: np.ndarray, bodies: list[BodyIndex], wanted: l
     ``markers`` ``(n, k, 3)`` hold NaN where missing; ``wanted[b]`` ``(len(idx),)`` bool says
     which of body ``b``'s markers to place (the others are NaN). A marker's position is the
     median, per axis, over the frames where it and the frame markers are present (and not
-    collinear); NaN for a marker never seen together with the frame markers. ``known_local``
-    gives body-frame positions (digitised landmarks) by marker index, used where the trial never
-    reports that marker.
+    collinear); NaN for a marker never seen together with the frame markers. The frame's own
+    markers lie where the frame puts them: the origin at 0, the x marker on the x axis, the
+    plane marker in the x-y plane, so those coordinates are 0 rather than the median of their
+    rounding errors. ``known_local`` gives body-frame positions (digitised landmarks) by marker
+    index, used where the trial never reports that marker.
     """
     markers = _trial_array(markers)
     idx = [list(b.markers) + list(b.virtual) for b in bodies]
@@ -225,9 +232,13 @@ def reference_geometries(markers: np.ndarray, bodies: list[BodyIndex], wanted: l
                           np.array([j for _, _, j in targets], dtype=np.intp),
                           np.array([b for b, _, _ in targets], dtype=np.intp), local, counts)
     geoms = [np.full((len(ids), 3), np.nan) for ids in idx]
-    for t, (b, k, _) in enumerate(targets):
+    for t, (b, k, j) in enumerate(targets):
         if counts[t]:
-            geoms[b][k] = [median(local[t, axis, :counts[t]]) for axis in range(3)]
+            origin, x_point, plane_point = bodies[b].frame
+            # how many coordinates are not 0 by the frame's construction
+            free = 0 if j == origin else 1 if j == x_point else 2 if j == plane_point else 3
+            geoms[b][k] = [median(local[t, axis, :counts[t]], overwrite=True) if axis < free
+                           else 0.0 for axis in range(3)]
     for geom, ids in zip(geoms, idx):
         for j, pos in (known_local or {}).items():
             if j in ids and np.isnan(geom[ids.index(j)]).any():
