@@ -93,24 +93,31 @@ def inconsistent_frames(sq_dist: np.ndarray, ref: np.ndarray, tol_mm: float,
 
 @njit(cache=True, nogil=True)
 def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
-                  target_body: np.ndarray, out: np.ndarray, counts: np.ndarray) -> None:
+                  target_body: np.ndarray, axes_of: np.ndarray, out: np.ndarray,
+                  counts: np.ndarray) -> None:
     """Offsets of markers along their bodies' technical axes, frame by frame, packed.
 
     ``frames`` ``(B, 3)`` are the bodies' (origin, x, plane) markers, whose axes are those of
     :func:`mocaplab.processing.rigid.technical_axes` (x towards the second, y in the plane of
-    the third, z = x cross y). For target ``t`` (marker ``targets[t]`` of body
-    ``target_body[t]``), the frames where the body's three frame markers and the target are
-    present and the axes defined give ``R^T (p - o)`` into ``out[t, :, 0:counts[t]]`` (``out`` is
-    ``(len(targets), 3, n)``), in frame order.
+    the third, z = x cross y). Target ``t`` is marker ``targets[t]`` of body ``target_body[t]``;
+    in each frame where the body's three frame markers and the target are present and the axes
+    defined, the first ``axes_of[t]`` coordinates of ``R^T (p - o)`` go to the rows of ``out``
+    ``(sum(axes_of), n)`` that follow those of the targets before it, at column ``counts[t]``,
+    which then counts on: the frames in order, packed.
     """
     n = markers.shape[0]
     nb = frames.shape[0]
-    axes = np.empty((nb, 12))   # origin, x, y, z
-    defined = np.empty(nb, dtype=np.bool_)
+    first_row = np.empty(len(targets), dtype=np.intp)
+    row = 0
     for t in range(len(targets)):
         counts[t] = 0
+        first_row[t] = row
+        row += axes_of[t]
+    axes = np.empty((nb, 12))   # origin, x, y, z
+    defined = np.empty(nb, dtype=np.bool_)
     for f in range(n):
         for b in range(nb):
+            defined[b] = False
             o = frames[b, 0]
             ox = markers[f, o, 0]
             oy = markers[f, o, 1]
@@ -119,7 +126,6 @@ def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
             x1 = markers[f, frames[b, 1], 1] - oy
             x2 = markers[f, frames[b, 1], 2] - oz
             norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            defined[b] = False
             if not norm > MIN_LENGTH_MM:
                 continue
             inv = 1.0 / norm
@@ -140,36 +146,34 @@ def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
             y0 *= inv
             y1 *= inv
             y2 *= inv
-            a = axes[b]
-            a[0] = ox
-            a[1] = oy
-            a[2] = oz
-            a[3] = x0
-            a[4] = x1
-            a[5] = x2
-            a[6] = y0
-            a[7] = y1
-            a[8] = y2
-            a[9] = x1 * y2 - x2 * y1
-            a[10] = x2 * y0 - x0 * y2
-            a[11] = x0 * y1 - x1 * y0
+            axes[b, 0] = ox
+            axes[b, 1] = oy
+            axes[b, 2] = oz
+            axes[b, 3] = x0
+            axes[b, 4] = x1
+            axes[b, 5] = x2
+            axes[b, 6] = y0
+            axes[b, 7] = y1
+            axes[b, 8] = y2
+            axes[b, 9] = x1 * y2 - x2 * y1
+            axes[b, 10] = x2 * y0 - x0 * y2
+            axes[b, 11] = x0 * y1 - x1 * y0
             defined[b] = True
         for t in range(len(targets)):
             b = target_body[t]
             if not defined[b]:
                 continue
-            a = axes[b]
             j = targets[t]
-            d0 = markers[f, j, 0] - a[0]
-            d1 = markers[f, j, 1] - a[1]
-            d2 = markers[f, j, 2] - a[2]
-            lx = a[3] * d0 + a[4] * d1 + a[5] * d2
-            if lx != lx:
+            d0 = markers[f, j, 0] - axes[b, 0]
+            d1 = markers[f, j, 1] - axes[b, 1]
+            d2 = markers[f, j, 2] - axes[b, 2]
+            if not (d0 == d0 and d1 == d1 and d2 == d2):
                 continue
             c = counts[t]
-            out[t, 0, c] = lx
-            out[t, 1, c] = a[6] * d0 + a[7] * d1 + a[8] * d2
-            out[t, 2, c] = a[9] * d0 + a[10] * d1 + a[11] * d2
+            r = first_row[t]
+            for a in range(axes_of[t]):
+                out[r + a, c] = (axes[b, 3 + 3 * a] * d0 + axes[b, 4 + 3 * a] * d1
+                                 + axes[b, 5 + 3 * a] * d2)
             counts[t] = c + 1
 
 
@@ -429,3 +433,42 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
                 method[f, j] = code
 
 
+
+
+@njit(cache=True, nogil=True)
+def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach: int
+                  ) -> np.ndarray:
+    """The interior gaps of at most ``max_gap`` samples in the given ``columns`` of ``present``
+    ``(n, k)``, one row each: (column, first frame, end frame, window start, window end). The
+    window holds the ``reach`` present samples either side of the gap (fewer at the trial's
+    ends): the samples its spline fill goes through."""
+    n = present.shape[0]
+    rows = []
+    for j in columns:
+        f = 0
+        while f < n and not present[f, j]:
+            f += 1                                  # a leading gap is never filled
+        while f < n:
+            while f < n and present[f, j]:
+                f += 1
+            start = f
+            while f < n and not present[f, j]:
+                f += 1
+            if f == n or f - start > max_gap:
+                continue
+            lo = start
+            seen = 0
+            while lo > 0 and seen < reach:
+                lo -= 1
+                seen += present[lo, j]
+            hi = f
+            seen = 0
+            while hi < n and seen < reach:
+                seen += present[hi, j]
+                hi += 1
+            rows.append((j, start, f, lo, hi))
+    out = np.empty((len(rows), 5), dtype=np.intp)
+    for r in range(len(rows)):
+        for c in range(5):
+            out[r, c] = rows[r][c]
+    return out

@@ -21,6 +21,8 @@ __all__ = ["SENTINEL_ABS", "BodyIndex", "Preprocessed", "clean", "missing_mask",
            "find_error_points", "reference_geometries", "reference_geometry", "fill_gaps",
            "preprocess", "fill_runs"]
 
+SPLINE_REACH = 100  # valid samples either side of a gap that its spline fill goes through
+
 # Per-sample method codes.
 MEASURED = 0
 RIGID_FIT = 1
@@ -104,17 +106,20 @@ def missing_mask(markers: np.ndarray) -> np.ndarray:
     return clean(markers)[1]
 
 
-def _middle(values: np.ndarray, *, overwrite: bool = False) -> tuple[float, float]:
-    """The two middle order statistics of finite ``values`` ``(n,)`` (equal for an odd count),
-    from one partition; with ``overwrite``, of ``values`` itself (its order is lost)."""
-    hi = len(values) // 2
+def _middle(values: np.ndarray, *, count: int | None = None, overwrite: bool = False
+            ) -> tuple[float, float]:
+    """The two middle order statistics (equal for an odd count) of finite ``values`` ``(n,)``,
+    or of its ``count`` numbers when the rest are NaN (a partition puts NaN last), from one
+    partition; with ``overwrite``, of ``values`` itself (its order is lost)."""
+    n = len(values) if count is None else count
+    hi = n // 2
     if overwrite:
         values.partition(hi)
         part = values
     else:
         part = np.partition(values, hi)
     top = float(part[hi])
-    return (top if len(values) % 2 else float(part[:hi].max())), top
+    return (top if n % 2 else float(part[:hi].max())), top
 
 
 def median(values: np.ndarray, *, overwrite: bool = False) -> float:
@@ -125,11 +130,6 @@ def median(values: np.ndarray, *, overwrite: bool = False) -> float:
         return float("nan")
     lo, hi = _middle(values, overwrite=overwrite)
     return (lo + hi) / 2  # what numpy's mean of the two gives, bit for bit
-
-
-def _finite(row: np.ndarray) -> np.ndarray:
-    """``row`` without its NaNs (the row itself when it has none: its sum is then a number)."""
-    return row if np.isfinite(np.add.reduce(row)) else row[~np.isnan(row)]
 
 
 def _pairs(m: int) -> list[tuple[int, int]]:
@@ -172,10 +172,10 @@ def find_error_points(markers: np.ndarray, sq_dist: np.ndarray, body: BodyIndex,
     pj = np.array([j for _, j in pairs], dtype=np.intp)
     ref = np.full(len(pairs), np.nan)
     for p in range(len(pairs)):
-        valid = _finite(sq_dist[p])
-        if len(valid):
+        count = len(sq_dist[p]) - int(np.count_nonzero(np.isnan(sq_dist[p])))
+        if count:
             # sqrt keeps the order, so the middle distances are the roots of the middle squares
-            lo, hi = _middle(valid)
+            lo, hi = _middle(sq_dist[p], count=count)
             ref[p] = (math.sqrt(lo) + math.sqrt(hi)) / 2
     flagged = np.empty(sq_dist.shape[1], dtype=bool)
     if kernels.inconsistent_frames(sq_dist, ref, float(tol_mm), flagged) == 0:
@@ -225,20 +225,31 @@ def reference_geometries(markers: np.ndarray, bodies: list[BodyIndex], wanted: l
     """
     markers = _trial_array(markers)
     idx = [list(b.markers) + list(b.virtual) for b in bodies]
-    targets = [(b, k, j) for b, ids in enumerate(idx) for k, j in enumerate(ids) if wanted[b][k]]
-    local = np.empty((len(targets), 3, len(markers)))
+    geoms = [np.full((len(ids), 3), np.nan) for ids in idx]
+    # (body, place in its markers, marker, coordinates to find): a frame marker's others are 0
+    # by the frame's construction, and the origin is 0 wherever the frame is defined, which is
+    # wherever the x marker has an offset
+    targets = []
+    for b, (body, ids, want) in enumerate(zip(bodies, idx, wanted)):
+        for k, j in enumerate(ids):
+            free = 0 if j == body.frame[0] else 1 if j == body.frame[1] else \
+                2 if j == body.frame[2] else 3
+            if want[k] and free:
+                targets.append((b, k, j, free))
+    axes_of = np.array([free for *_, free in targets], dtype=np.intp)
+    local = np.empty((int(axes_of.sum()), len(markers)))
     counts = np.empty(len(targets), dtype=np.intp)
     kernels.local_offsets(markers, np.array([b.frame for b in bodies], dtype=np.intp).reshape(-1, 3),
-                          np.array([j for _, _, j in targets], dtype=np.intp),
-                          np.array([b for b, _, _ in targets], dtype=np.intp), local, counts)
-    geoms = [np.full((len(ids), 3), np.nan) for ids in idx]
-    for t, (b, k, j) in enumerate(targets):
-        if counts[t]:
-            origin, x_point, plane_point = bodies[b].frame
-            # how many coordinates are not 0 by the frame's construction
-            free = 0 if j == origin else 1 if j == x_point else 2 if j == plane_point else 3
-            geoms[b][k] = [median(local[t, axis, :counts[t]], overwrite=True) if axis < free
-                           else 0.0 for axis in range(3)]
+                          np.array([j for _, _, j, _ in targets], dtype=np.intp),
+                          np.array([b for b, *_ in targets], dtype=np.intp), axes_of, local, counts)
+    row = 0
+    for (b, k, j, free), used in zip(targets, counts):
+        if used:
+            geoms[b][k] = [median(local[row + a, :used], overwrite=True) if a < free else 0.0
+                           for a in range(3)]
+            if j == bodies[b].frame[1] and bodies[b].frame[0] in idx[b]:
+                geoms[b][idx[b].index(bodies[b].frame[0])] = 0.0
+        row += free
     for geom, ids in zip(geoms, idx):
         for j, pos in (known_local or {}).items():
             if j in ids and np.isnan(geom[ids.index(j)]).any():
@@ -272,24 +283,33 @@ def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _spline_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, time_s: np.ndarray,
                  *, max_gap_samples: int, markers_with_gaps: np.ndarray | None = None) -> None:
     """Not-a-knot spline through all valid samples, at interior gaps no longer than the limit,
-    of every marker or of ``markers_with_gaps`` (the others have no gap to fill)."""
-    n = len(time_s)
+    of every marker or of ``markers_with_gaps`` (the others have no gap to fill).
+
+    A gap is filled from the spline through the :data:`SPLINE_REACH` valid samples either side
+    of it (to the trial's ends where they are nearer), gaps whose samples overlap by one spline:
+    a cubic spline's dependence on a sample decays by at least half per knot, so farther samples
+    change the fill by less than 1e-30 of the data's scale, and a long trial costs no more per
+    gap than a short one.
+    """
     if markers_with_gaps is None:
         markers_with_gaps = np.flatnonzero(~present.all(axis=0))
-    for j in markers_with_gaps:
-        ok = present[:, j]
-        n_ok = int(ok.sum())
-        if n_ok < 4 or n_ok == n:
-            continue
-        starts, ends = _runs(~ok)
-        interior = (starts > 0) & (ends < n) & ((ends - starts) <= max_gap_samples)
-        if not interior.any():
-            continue
-        fill = np.concatenate([np.arange(s, e) for s, e in zip(starts[interior], ends[interior])])
-        spline = CubicSpline(time_s[ok], markers[ok, j], axis=0, bc_type="not-a-knot")
-        markers[fill, j] = spline(time_s[fill])
-        present[fill, j] = True
-        method[fill, j] = SPLINE
+    gaps = kernels.fillable_gaps(present, np.asarray(markers_with_gaps, dtype=np.intp),
+                                 max_gap_samples, SPLINE_REACH)
+    g = 0
+    while g < len(gaps):
+        j, _, _, lo, hi = gaps[g]
+        last = g
+        while last + 1 < len(gaps) and gaps[last + 1, 0] == j and gaps[last + 1, 3] < hi:
+            last += 1
+            hi = max(hi, gaps[last, 4])
+        knots = lo + np.flatnonzero(present[lo:hi, j])
+        if len(knots) >= 4:
+            fill = np.concatenate([np.arange(a, b) for a, b in gaps[g:last + 1, 1:3]])
+            spline = CubicSpline(time_s[knots], markers[knots, j], axis=0, bc_type="not-a-knot")
+            markers[fill, j] = spline(time_s[fill])
+            present[fill, j] = True
+            method[fill, j] = SPLINE
+        g = last + 1
 
 
 def fill_gaps(markers: np.ndarray, time_s: np.ndarray, *, max_gap_s: float) -> np.ndarray:
@@ -375,8 +395,10 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
     dt = sample_interval_s(time_s)
     max_gap_samples = int(np.floor(max_gap_s / dt + 1e-9))
     if max_gap_samples > 0:
+        gappy = np.flatnonzero(~complete)              # of those, the ones rigid fills left gaps in
+        gappy = gappy[~present[:, gappy].all(axis=0)]
         _spline_fill(out, present, method, time_s, max_gap_samples=max_gap_samples,
-                     markers_with_gaps=np.flatnonzero(~complete))
+                     markers_with_gaps=gappy)
         rigid_fills()
     if filter_cutoff_hz is not None:
         out = lowpass(out, 1.0 / dt, cutoff_hz=filter_cutoff_hz, order=filter_order)

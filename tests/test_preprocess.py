@@ -195,3 +195,27 @@ def test_markers_on_a_line_are_not_rebuilt():
     body = BodyIndex("B", (0, 1, 2, 3), (0, 1, 3))
     out = preprocess(m, t, [body], max_gap_s=0.0, error_points=False)
     assert (out.method[50:150, 3] == MISSING).all() and np.isnan(out.markers[50:150, 3]).all()
+
+
+def test_spline_fill_of_a_long_trial_equals_the_spline_through_every_sample():
+    """Each gap's spline goes through the samples near it only; against SciPy's spline through
+    all valid samples of the trial, the fills agree far below 1e-9 mm."""
+    from scipy.interpolate import CubicSpline
+
+    rng = np.random.default_rng(11)
+    n = 30_000
+    t = np.arange(n) / 100.0
+    walk = np.cumsum(rng.normal(0, 1.0, (n, 3)), axis=0) + 500.0   # rough, so far samples matter
+    m = walk[:, None, :].copy()
+    gaps = [(0, 5), (40, 45), (200, 220), (230, 231), (5_000, 5_020), (15_000, 15_003),
+            (29_990, n)]                                  # leading, close pairs, trailing
+    for a, b in gaps:
+        m[a:b, 0] = np.nan
+    body = BodyIndex("B", (0,), (0, 0, 0))
+    out = preprocess(m, t, [body], max_gap_s=0.2, error_points=False)
+    ok = ~np.isnan(m[:, 0, 0])
+    whole = CubicSpline(t[ok], m[ok, 0], axis=0, bc_type="not-a-knot")
+    for a, b in gaps[1:-1]:
+        assert (out.method[a:b, 0] == SPLINE).all()
+        np.testing.assert_allclose(out.markers[a:b, 0], whole(t[a:b]), rtol=0, atol=1e-9)
+    assert (out.method[:5, 0] == MISSING).all() and (out.method[29_990:, 0] == MISSING).all()
