@@ -24,17 +24,20 @@ JACOBI_SWEEPS = 10
 
 @njit(cache=True, nogil=True)
 def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent: np.ndarray,
-               first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray) -> None:
+               first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray,
+               measured: np.ndarray) -> None:
     """Copy ``markers`` ``(n, k, 3)`` into ``out`` with every missing sample NaN, mark
     ``missing`` ``(n, k)``, count each marker's missing samples into ``absent`` ``(k,)``, and
     write the squared distance between markers ``first[p]`` and ``second[p]`` of each frame
-    into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing).
+    into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing), counting the frames with one
+    into ``measured[p]``.
 
     A sample is missing when any coordinate is non-finite or beyond :data:`SENTINEL_ABS` (NaN
     compares false, so one test per coordinate covers both).
     """
     n, k, _ = markers.shape
     absent[:] = 0
+    measured[:] = 0
     for f in range(n):
         for j in range(k):
             x = markers[f, j, 0]
@@ -57,7 +60,9 @@ def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent
             dx = out[f, i, 0] - out[f, j, 0]
             dy = out[f, i, 1] - out[f, j, 1]
             dz = out[f, i, 2] - out[f, j, 2]
-            sq_dist[p, f] = dx * dx + dy * dy + dz * dz
+            v = dx * dx + dy * dy + dz * dz
+            sq_dist[p, f] = v
+            measured[p] += v == v
 
 
 @njit(cache=True, nogil=True)
@@ -360,10 +365,12 @@ def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, tra
 @njit(cache=True, nogil=True)
 def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx: np.ndarray,
                n_phys: int, geom: np.ndarray, tol_mm: float, rms_out: np.ndarray, column: int,
-               code: int) -> None:
+               code: int, frames: np.ndarray) -> np.ndarray:
     """Rebuild one body's absent markers by rigid fit of ``geom`` ``(len(idx), 3)`` (body-frame
     positions of markers ``idx``, the first ``n_phys`` physical; NaN if unknown) onto the
-    present physical markers, in every frame where three or more of them remain.
+    present physical markers, in each of ``frames`` where three or more of them remain.
+    Returns the frames among them that still have a marker to rebuild (too few markers, or on
+    a line): the only ones a later pass need look at.
 
     A fit whose residual exceeds ``tol_mm`` with more than three markers is refitted without the
     marker farthest from its fitted place. Rebuilt samples are written into ``markers`` and
@@ -382,7 +389,9 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
     trans = np.empty(3)
     work = np.empty((3, 3))
     warm = False
-    for f in range(markers.shape[0]):
+    left = np.empty(len(frames), dtype=np.intp)
+    n_left = 0
+    for f in frames:
         needed = False
         for t in range(m):
             if usable[t] and not present[f, idx[t]]:
@@ -396,6 +405,8 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
                 cols[count] = t
                 count += 1
         if count < 3:
+            left[n_left] = f
+            n_left += 1
             continue
         for c in range(count):
             p[c] = geom[cols[c]]
@@ -421,6 +432,8 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
             rms = kabsch(p, q, count, rot, trans, work, warm)
             warm = rms == rms
         if rms != rms:
+            left[n_left] = f
+            n_left += 1
             continue
         rms_out[f, column] = rms
         for t in range(m):
@@ -434,6 +447,7 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
 
 
 
+    return left[:n_left]
 
 @njit(cache=True, nogil=True)
 def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach: int

@@ -80,16 +80,18 @@ def _trial_array(markers: np.ndarray) -> np.ndarray:
 
 
 def _clean(markers: np.ndarray, first: np.ndarray, second: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`clean`, with each marker's count of missing samples and the squared distances of
-    the marker pairs ``first[p]``, ``second[p]`` ``(n_pairs, n)``, from the same pass."""
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`clean`, with each marker's count of missing samples, the squared distances of the
+    marker pairs ``first[p]``, ``second[p]`` ``(n_pairs, n)`` and each pair's count of them,
+    from the same pass."""
     m = _trial_array(markers)
     out = np.empty(m.shape)
     missing = np.empty(m.shape[:2], dtype=bool)
     absent = np.empty(m.shape[1], dtype=np.intp)
     sq_dist = np.empty((len(first), len(m)))
-    kernels.clean_copy(m, out, missing, absent, first, second, sq_dist)
-    return out, missing, absent, sq_dist
+    measured = np.empty(len(first), dtype=np.intp)
+    kernels.clean_copy(m, out, missing, absent, first, second, sq_dist, measured)
+    return out, missing, absent, sq_dist, measured
 
 
 def clean(markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -97,7 +99,7 @@ def clean(markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``(n, k)``: a sample is missing when any coordinate is non-finite or beyond NDI's sentinel
     magnitude. One pass; the input is not modified."""
     none = np.empty(0, dtype=np.intp)
-    out, missing, _, _ = _clean(markers, none, none)
+    out, missing, *_ = _clean(markers, none, none)
     return out, missing
 
 
@@ -155,12 +157,14 @@ def _rigidity_pairs(bodies: list[BodyIndex]) -> tuple[np.ndarray, np.ndarray, li
 
 
 def find_error_points(markers: np.ndarray, sq_dist: np.ndarray, body: BodyIndex, *,
-                      tol_mm: float) -> tuple[np.ndarray, np.ndarray]:
+                      tol_mm: float, measured: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Samples of ``body``'s markers that break its rigidity, as (frame, marker) index arrays.
 
     ``markers`` ``(n, k, 3)`` hold NaN where missing and ``sq_dist`` ``(n_pairs, n)`` the squared
     distances of the body's marker pairs in :func:`_pairs` order (as :func:`preprocess` computes
-    them while cleaning). A pair whose distance differs from its median over the trial by more
+    them while cleaning), NaN where a marker is missing; ``measured`` ``(n_pairs,)``, if given,
+    counts the numbers in each row. A pair whose distance differs from its median over the trial by more
     than ``tol_mm`` is inconsistent; per frame, the marker with the largest total excess is
     removed until the rest agree. Two markers that disagree with nothing else to tell them apart
     are both removed. Only the frames with an inconsistent pair are iterated over.
@@ -172,7 +176,8 @@ def find_error_points(markers: np.ndarray, sq_dist: np.ndarray, body: BodyIndex,
     pj = np.array([j for _, j in pairs], dtype=np.intp)
     ref = np.full(len(pairs), np.nan)
     for p in range(len(pairs)):
-        count = len(sq_dist[p]) - int(np.count_nonzero(np.isnan(sq_dist[p])))
+        count = (len(sq_dist[p]) - int(np.count_nonzero(np.isnan(sq_dist[p]))) if measured is None
+                 else int(measured[p]))
         if count:
             # sqrt keeps the order, so the middle distances are the roots of the middle squares
             lo, hi = _middle(sq_dist[p], count=count)
@@ -265,13 +270,14 @@ def reference_geometry(markers: np.ndarray, body: BodyIndex,
 
 
 def _rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, body: BodyIndex,
-                geom: np.ndarray, *, tol_mm: float, rms_out: np.ndarray, body_col: int) -> None:
-    """Rebuild a body's missing markers by rigid fit wherever three physical markers remain
-    (:func:`kernels.rigid_fill`)."""
+                geom: np.ndarray, *, tol_mm: float, rms_out: np.ndarray, body_col: int,
+                frames: np.ndarray) -> np.ndarray:
+    """Rebuild a body's missing markers by rigid fit wherever three physical markers remain,
+    among ``frames`` (:func:`kernels.rigid_fill`); returns the frames still missing some."""
     idx = np.asarray(list(body.markers) + list(body.virtual), dtype=np.intp)
-    kernels.rigid_fill(markers, present, method, idx, len(body.markers),
-                       np.ascontiguousarray(geom, dtype=np.float64), float(tol_mm), rms_out,
-                       body_col, RIGID_FIT)
+    return kernels.rigid_fill(markers, present, method, idx, len(body.markers),
+                              np.ascontiguousarray(geom, dtype=np.float64), float(tol_mm), rms_out,
+                              body_col, RIGID_FIT, frames)
 
 
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -360,8 +366,9 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
     """
     time_s = np.asarray(time_s, dtype=float)
     first, second, spans = _rigidity_pairs(bodies if error_points else [])
-    out, missing, absent, sq_dist = _clean(markers, first, second)
-    found = [find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm)
+    out, missing, absent, sq_dist, measured = _clean(markers, first, second)
+    found = [find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm,
+                               measured=measured[span])
              for body, span in zip(bodies, spans) if span is not None]
     del sq_dist
     present = ~missing
@@ -385,11 +392,14 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
                                                      known_local)):
         geoms[i] = geom
 
+    # the frames each body still has markers missing in: every frame at first
+    unfilled = [np.arange(len(out)) for _ in bodies]
+
     def rigid_fills() -> None:
         for col, (body, geom) in enumerate(zip(bodies, geoms)):
             if geom is not None:
-                _rigid_fill(out, present, method, body, geom, tol_mm=rigidity_tol_mm, rms_out=rms,
-                            body_col=col)
+                unfilled[col] = _rigid_fill(out, present, method, body, geom, tol_mm=rigidity_tol_mm,
+                                            rms_out=rms, body_col=col, frames=unfilled[col])
 
     rigid_fills()
     dt = sample_interval_s(time_s)
