@@ -54,12 +54,13 @@ def paper_angles(a: np.ndarray) -> np.ndarray:
     return np.stack(_paper(*(a[..., r, c] for r, c in PAPER_ENTRIES)), axis=-1)
 
 
-def _parity(seq: str) -> float:
+def cardan_parity(seq: str) -> float:
+    """+1 for a cyclic sequence (xyz, yzx, zxy), -1 for the others."""
     i, j, k = (_AXIS[c] for c in seq)
     return 1.0 if (j - i) % 3 == 1 else -1.0
 
 
-def _cardan_entries(seq: str) -> tuple[tuple[int, int], ...]:
+def cardan_entries(seq: str) -> tuple[tuple[int, int], ...]:
     """The entries of A that a sequence's angles need: (i,k), (j,k), (k,k), (i,j), (i,i)."""
     if seq not in CARDAN_SEQUENCES:
         raise ValueError(f"{seq!r} is not a Cardan sequence; use one of {CARDAN_SEQUENCES}")
@@ -68,7 +69,7 @@ def _cardan_entries(seq: str) -> tuple[tuple[int, int], ...]:
 
 
 def _cardan(seq: str, aik, ajk, akk, aij, aii) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    e = _parity(seq)
+    e = cardan_parity(seq)
     beta = np.arcsin(np.clip(e * aik, -1.0, 1.0))
     alpha = np.arctan2(-e * ajk, akk)
     gamma = np.arctan2(-e * aij, aii)
@@ -77,7 +78,7 @@ def _cardan(seq: str, aik, ajk, akk, aij, aii) -> tuple[np.ndarray, np.ndarray, 
 
 def cardan_angles(a: np.ndarray, seq: str) -> np.ndarray:
     """Angles of ``A = R_seq[0](alpha) R_seq[1](beta) R_seq[2](gamma)`` in degrees, shape (n, 3)."""
-    return np.stack(_cardan(seq, *(a[..., r, c] for r, c in _cardan_entries(seq))), axis=-1)
+    return np.stack(_cardan(seq, *(a[..., r, c] for r, c in cardan_entries(seq))), axis=-1)
 
 
 def joint_angles(a: np.ndarray, convention: str = "paper") -> np.ndarray:
@@ -101,7 +102,7 @@ def angles_from_axes(reference: tuple[np.ndarray, np.ndarray, np.ndarray],
     """
     check_convention(convention, "convention")
     seq = convention.split(":", 1)[1] if convention != "paper" else ""
-    entries = PAPER_ENTRIES if not seq else _cardan_entries(seq)
+    entries = PAPER_ENTRIES if not seq else cardan_entries(seq)
     vals = [np.einsum("i...,i...->...", reference[i], moving[j]) for i, j in entries]
     return _paper(*vals) if not seq else _cardan(seq, *vals)
 

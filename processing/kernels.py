@@ -486,3 +486,93 @@ def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach:
         for c in range(5):
             out[r, c] = rows[r][c]
     return out
+
+
+@njit(cache=True, nogil=True)
+def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
+                 moving: np.ndarray, entries: np.ndarray, paper: bool, parity: float,
+                 signs: np.ndarray, out: np.ndarray) -> None:
+    """Joint angles of every frame, in degrees, into ``out`` ``(J, 3, n)``.
+
+    Body ``b``'s technical frame comes from markers ``frames[b]`` (origin, x, plane) as in
+    :func:`mocaplab.processing.rigid.technical_axes`; joint ``j`` is body ``moving[j]`` relative
+    to body ``reference[j]``, through the five entries ``A[entries[e]]`` of ``A = R_r^T R_b`` its
+    convention needs (:mod:`mocaplab.processing.angles`): the paper's closed forms (``paper``),
+    or a Cardan sequence of the given ``parity``. Each component is multiplied by
+    ``signs[j]``; NaN where a frame is undefined or the paper's angles have no answer.
+    """
+    nb = frames.shape[0]
+    axes = np.empty((nb, 3, 3))     # axes[b, i] is axis i (x, y, z) of body b, in lab coordinates
+    deg = 180.0 / np.pi
+    half_pi = np.pi / 2
+    for f in range(markers.shape[0]):
+        for b in range(nb):
+            o = frames[b, 0]
+            ox = markers[f, o, 0]
+            oy = markers[f, o, 1]
+            oz = markers[f, o, 2]
+            x0 = markers[f, frames[b, 1], 0] - ox
+            x1 = markers[f, frames[b, 1], 1] - oy
+            x2 = markers[f, frames[b, 1], 2] - oz
+            norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            y0 = markers[f, frames[b, 2], 0] - ox
+            y1 = markers[f, frames[b, 2], 1] - oy
+            y2 = markers[f, frames[b, 2], 2] - oz
+            if norm > MIN_LENGTH_MM:
+                x0 /= norm
+                x1 /= norm
+                x2 /= norm
+                along = y0 * x0 + y1 * x1 + y2 * x2
+                y0 -= along * x0
+                y1 -= along * x1
+                y2 -= along * x2
+                norm = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+            if not norm > MIN_LENGTH_MM:
+                axes[b, :, :] = np.nan
+                continue
+            y0 /= norm
+            y1 /= norm
+            y2 /= norm
+            axes[b, 0, 0] = x0
+            axes[b, 0, 1] = x1
+            axes[b, 0, 2] = x2
+            axes[b, 1, 0] = y0
+            axes[b, 1, 1] = y1
+            axes[b, 1, 2] = y2
+            axes[b, 2, 0] = x1 * y2 - x2 * y1
+            axes[b, 2, 1] = x2 * y0 - x0 * y2
+            axes[b, 2, 2] = x0 * y1 - x1 * y0
+        for j in range(len(reference)):
+            r = axes[reference[j]]
+            m = axes[moving[j]]
+            e0 = r[entries[0, 0], 0] * m[entries[0, 1], 0] + r[entries[0, 0], 1] * m[entries[0, 1], 1] \
+                + r[entries[0, 0], 2] * m[entries[0, 1], 2]
+            e1 = r[entries[1, 0], 0] * m[entries[1, 1], 0] + r[entries[1, 0], 1] * m[entries[1, 1], 1] \
+                + r[entries[1, 0], 2] * m[entries[1, 1], 2]
+            e2 = r[entries[2, 0], 0] * m[entries[2, 1], 0] + r[entries[2, 0], 1] * m[entries[2, 1], 1] \
+                + r[entries[2, 0], 2] * m[entries[2, 1], 2]
+            e3 = r[entries[3, 0], 0] * m[entries[3, 1], 0] + r[entries[3, 0], 1] * m[entries[3, 1], 1] \
+                + r[entries[3, 0], 2] * m[entries[3, 1], 2]
+            e4 = r[entries[4, 0], 0] * m[entries[4, 1], 0] + r[entries[4, 0], 1] * m[entries[4, 1], 1] \
+                + r[entries[4, 0], 2] * m[entries[4, 1], 2]
+            first = np.nan
+            second = np.nan
+            third = np.nan
+            if paper:       # e0..e4 = A31, A32, A33, A12, A22
+                den = np.sqrt(2.0 * (1.0 + e2))
+                if den > 1e-9:
+                    first = 2.0 * np.arcsin(min(max(e1 / den, -1.0), 1.0))
+                    third = 2.0 * np.arcsin(min(max(e0 / den, -1.0), 1.0))
+                    second = np.arctan2(-e3, e4)
+                    if second > half_pi:
+                        second -= np.pi
+                    elif second <= -half_pi:
+                        second += np.pi
+            elif e0 == e0 and e1 == e1 and e2 == e2 and e3 == e3 and e4 == e4:
+                # e0..e4 = A_ik, A_jk, A_kk, A_ij, A_ii of the sequence i, j, k
+                second = np.arcsin(min(max(parity * e0, -1.0), 1.0))
+                first = np.arctan2(-parity * e1, e2)
+                third = np.arctan2(-parity * e3, e4)
+            out[j, 0, f] = first * deg * signs[j, 0]
+            out[j, 1, f] = second * deg * signs[j, 1]
+            out[j, 2, f] = third * deg * signs[j, 2]

@@ -1,18 +1,22 @@
 """From clean markers to joint angles, angular velocities and accelerations
 (docs/kinematics.md sections 4 to 6).
 
-Pure numpy: markers ``(n, k, 3)`` in mm, times ``(n,)`` in s; angles ``(n, n_joints, 3)`` in degrees
-with components (flexion, abduction, rotation). Inside, frame axes are held component-major
+Markers ``(n, k, 3)`` in mm, times ``(n,)`` in s; angles ``(n, n_joints, 3)`` in degrees
+with components (flexion, abduction, rotation). A trial's angles come from one compiled pass over
+its frames (:func:`kernels.joint_angles`); frame axes given as arrays are held component-major
 (``(3, n_bodies, n)``), which keeps every operation on long contiguous rows.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from .angles import angles_from_axes
+from . import kernels
+from .angles import PAPER_ENTRIES, angles_from_axes, cardan_entries, cardan_parity
+from .config import check_convention
 from .preprocess import BodyIndex
 from .rigid import technical_axes
 from .signal import derivatives, unwrap_deg
@@ -53,9 +57,6 @@ def body_frames(markers: np.ndarray, bodies: list[BodyIndex]) -> tuple[np.ndarra
     return rot, origin
 
 
-CHUNK_FRAMES = 2048  # frames per block: temporaries stay in the L2 cache (measured best of 1k-32k)
-
-
 def _axes_of(rotations: np.ndarray) -> Axes:
     """Axes ``(3, B, n)`` (coordinate first) of time-first rotations ``(n, B, 3, 3)``."""
     return tuple(rotations[..., k].transpose(2, 1, 0) for k in range(3))  # type: ignore
@@ -81,14 +82,29 @@ def _unwrap_cardan(out: np.ndarray, convention: str) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=32)
+def _angle_plan(bodies: tuple[BodyIndex, ...], joints: tuple[JointIndex, ...], convention: str
+                ) -> tuple:
+    """The arguments of :func:`kernels.joint_angles` for a layout and convention."""
+    check_convention(convention, "convention")
+    seq = convention.split(":", 1)[1] if convention != "paper" else ""
+    entries = PAPER_ENTRIES if not seq else cardan_entries(seq)
+    return (np.array([b.frame for b in bodies], dtype=np.intp).reshape(-1, 3),
+            np.array([j.reference for j in joints], dtype=np.intp),
+            np.array([j.moving for j in joints], dtype=np.intp),
+            np.array(entries, dtype=np.intp), not seq, cardan_parity(seq) if seq else 1.0,
+            np.array([j.signs for j in joints], dtype=np.float64).reshape(-1, 3))
+
+
 def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[JointIndex], *,
                     convention: str) -> np.ndarray:
-    """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, block by block."""
-    n = markers.shape[0]
-    out = np.empty((len(joints), 3, n))
-    for s in range(0, n, CHUNK_FRAMES):
-        e = min(n, s + CHUNK_FRAMES)
-        _angles_block(body_axes(markers[s:e], bodies), joints, convention, out[:, :, s:e])
+    """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, in one compiled
+    pass over the frames (:func:`kernels.joint_angles`, the formulas of
+    :func:`angles.angles_from_axes`)."""
+    plan = _angle_plan(tuple(bodies), tuple(joints), convention)
+    m = np.ascontiguousarray(markers, dtype=np.float64)
+    out = np.empty((len(joints), 3, m.shape[0]))
+    kernels.joint_angles(m, *plan, out)
     return _unwrap_cardan(out, convention)
 
 

@@ -112,3 +112,30 @@ def test_joint_rotation_is_relative(rng):
 def test_unknown_convention():
     with pytest.raises(Exception, match="not a convention"):
         joint_angles(np.eye(3)[None], "euler:zxz")
+
+
+@pytest.mark.parametrize("convention", ["paper"] + [f"cardan:{s}" for s in CARDAN_SEQUENCES])
+def test_compiled_trial_angles_equal_the_rotation_matrix_route(convention):
+    """A trial's angles (one compiled pass over the markers) against numpy's route through
+    each body's rotation matrix and the convention's formulas, with missing and collinear
+    frame markers and the paper's upside-down case among the frames."""
+    from mocaplab.processing.config import default_config
+    from mocaplab.processing.kinematics import angles_from_frames, body_frames, joint_angles_cm
+    from mocaplab.processing.pipeline import Layout
+    from mocaplab.processing.synthetic import make_subject
+
+    layout = Layout.from_config(default_config())
+    markers = make_subject("S01", seed=4, duration_s=3).record.trials[1].select(layout.names)
+    markers[10:20, layout.bodies[1].frame[0]] = np.nan                  # a frame marker missing
+    a, b, _ = layout.bodies[2].frame
+    markers[30, layout.bodies[2].frame[2]] = 2 * markers[30, b] - markers[30, a]   # collinear
+    flip = markers[40, list(layout.bodies[3].markers)]                   # a foot upside down
+    origin = flip[0]
+    markers[40, list(layout.bodies[3].markers)] = origin + (flip - origin) * [1, -1, -1]
+    rot, _ = body_frames(markers, layout.bodies)
+    expected = angles_from_frames(rot, layout.joints, convention=convention)   # (n, J, 3)
+    got = joint_angles_cm(markers, layout.bodies, layout.joints, convention=convention)
+    got = got.transpose(2, 0, 1)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(expected))
+    np.testing.assert_allclose(got, expected, atol=1e-9, equal_nan=True)
+    assert np.isnan(got[15, 0]).all() and np.isnan(got[30, 1]).all()
