@@ -96,6 +96,54 @@ def inconsistent_frames(sq_dist: np.ndarray, ref: np.ndarray, tol_mm: float,
     return count
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _frame_axes(markers, f, origin, x_point, plane_point):  # noqa: ANN001, ANN202
+    """The origin and the unit axes x, y, z of the technical frame of markers ``origin``,
+    ``x_point``, ``plane_point`` in frame ``f``, as twelve numbers after a flag that is False
+    where a marker is missing or the three are collinear; the axes are those of
+    :func:`mocaplab.processing.rigid.technical_axes` (x towards the second marker, y in the
+    plane of the third, z = x cross y), to an ulp."""
+    ox = markers[f, origin, 0]
+    oy = markers[f, origin, 1]
+    oz = markers[f, origin, 2]
+    x0 = markers[f, x_point, 0] - ox
+    x1 = markers[f, x_point, 1] - oy
+    x2 = markers[f, x_point, 2] - oz
+    y0 = markers[f, plane_point, 0] - ox
+    y1 = markers[f, plane_point, 1] - oy
+    y2 = markers[f, plane_point, 2] - oz
+    norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    ok = norm > MIN_LENGTH_MM
+    if ok:
+        inv = 1.0 / norm    # one division and three products: within an ulp of three divisions
+        x0 *= inv
+        x1 *= inv
+        x2 *= inv
+        along = y0 * x0 + y1 * x1 + y2 * x2
+        y0 -= along * x0
+        y1 -= along * x1
+        y2 -= along * x2
+        norm = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        ok = norm > MIN_LENGTH_MM
+        inv = 1.0 / norm
+        y0 *= inv
+        y1 *= inv
+        y2 *= inv
+    return (ok, ox, oy, oz, x0, x1, x2, y0, y1, y2,
+            x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _store_axes(axes, b, frame):  # noqa: ANN001, ANN202
+    """Row ``b`` of ``axes`` ``(B, 12)`` from a :func:`_frame_axes` result; its flag."""
+    ok, o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = frame
+    axes[b, 0], axes[b, 1], axes[b, 2] = o0, o1, o2
+    axes[b, 3], axes[b, 4], axes[b, 5] = x0, x1, x2
+    axes[b, 6], axes[b, 7], axes[b, 8] = y0, y1, y2
+    axes[b, 9], axes[b, 10], axes[b, 11] = z0, z1, z2
+    return ok
+
+
 @njit(cache=True, nogil=True)
 def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
                   target_body: np.ndarray, axes_of: np.ndarray, out: np.ndarray,
@@ -122,48 +170,8 @@ def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
     defined = np.empty(nb, dtype=np.bool_)
     for f in range(n):
         for b in range(nb):
-            defined[b] = False
-            o = frames[b, 0]
-            ox = markers[f, o, 0]
-            oy = markers[f, o, 1]
-            oz = markers[f, o, 2]
-            x0 = markers[f, frames[b, 1], 0] - ox
-            x1 = markers[f, frames[b, 1], 1] - oy
-            x2 = markers[f, frames[b, 1], 2] - oz
-            norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            if not norm > MIN_LENGTH_MM:
-                continue
-            inv = 1.0 / norm
-            x0 *= inv
-            x1 *= inv
-            x2 *= inv
-            y0 = markers[f, frames[b, 2], 0] - ox
-            y1 = markers[f, frames[b, 2], 1] - oy
-            y2 = markers[f, frames[b, 2], 2] - oz
-            along = y0 * x0 + y1 * x1 + y2 * x2
-            y0 -= along * x0
-            y1 -= along * x1
-            y2 -= along * x2
-            norm = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-            if not norm > MIN_LENGTH_MM:
-                continue
-            inv = 1.0 / norm
-            y0 *= inv
-            y1 *= inv
-            y2 *= inv
-            axes[b, 0] = ox
-            axes[b, 1] = oy
-            axes[b, 2] = oz
-            axes[b, 3] = x0
-            axes[b, 4] = x1
-            axes[b, 5] = x2
-            axes[b, 6] = y0
-            axes[b, 7] = y1
-            axes[b, 8] = y2
-            axes[b, 9] = x1 * y2 - x2 * y1
-            axes[b, 10] = x2 * y0 - x0 * y2
-            axes[b, 11] = x0 * y1 - x1 * y0
-            defined[b] = True
+            defined[b] = _store_axes(axes, b, _frame_axes(markers, f, frames[b, 0], frames[b, 1],
+                                                           frames[b, 2]))
         for t in range(len(targets)):
             b = target_body[t]
             if not defined[b]:
@@ -488,6 +496,13 @@ def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach:
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _axis_dot(r, i, m, j):  # noqa: ANN001, ANN202
+    """``A_ij = e_r,i . e_m,j`` of two rows of :func:`_frame_axes`."""
+    return (r[3 + 3 * i] * m[3 + 3 * j] + r[4 + 3 * i] * m[4 + 3 * j]
+            + r[5 + 3 * i] * m[5 + 3 * j])
+
+
 @njit(cache=True, nogil=True)
 def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
                  moving: np.ndarray, entries: np.ndarray, paper: bool, parity: float,
@@ -502,59 +517,22 @@ def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
     ``signs[j]``; NaN where a frame is undefined or the paper's angles have no answer.
     """
     nb = frames.shape[0]
-    axes = np.empty((nb, 3, 3))     # axes[b, i] is axis i (x, y, z) of body b, in lab coordinates
+    axes = np.empty((nb, 12))   # origin, then axes x, y, z of body b, in lab coordinates
     deg = 180.0 / np.pi
     half_pi = np.pi / 2
     for f in range(markers.shape[0]):
         for b in range(nb):
-            o = frames[b, 0]
-            ox = markers[f, o, 0]
-            oy = markers[f, o, 1]
-            oz = markers[f, o, 2]
-            x0 = markers[f, frames[b, 1], 0] - ox
-            x1 = markers[f, frames[b, 1], 1] - oy
-            x2 = markers[f, frames[b, 1], 2] - oz
-            norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            y0 = markers[f, frames[b, 2], 0] - ox
-            y1 = markers[f, frames[b, 2], 1] - oy
-            y2 = markers[f, frames[b, 2], 2] - oz
-            if norm > MIN_LENGTH_MM:
-                x0 /= norm
-                x1 /= norm
-                x2 /= norm
-                along = y0 * x0 + y1 * x1 + y2 * x2
-                y0 -= along * x0
-                y1 -= along * x1
-                y2 -= along * x2
-                norm = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-            if not norm > MIN_LENGTH_MM:
-                axes[b, :, :] = np.nan
-                continue
-            y0 /= norm
-            y1 /= norm
-            y2 /= norm
-            axes[b, 0, 0] = x0
-            axes[b, 0, 1] = x1
-            axes[b, 0, 2] = x2
-            axes[b, 1, 0] = y0
-            axes[b, 1, 1] = y1
-            axes[b, 1, 2] = y2
-            axes[b, 2, 0] = x1 * y2 - x2 * y1
-            axes[b, 2, 1] = x2 * y0 - x0 * y2
-            axes[b, 2, 2] = x0 * y1 - x1 * y0
+            if not _store_axes(axes, b, _frame_axes(markers, f, frames[b, 0], frames[b, 1],
+                                                    frames[b, 2])):
+                axes[b, 3:] = np.nan
         for j in range(len(reference)):
             r = axes[reference[j]]
             m = axes[moving[j]]
-            e0 = r[entries[0, 0], 0] * m[entries[0, 1], 0] + r[entries[0, 0], 1] * m[entries[0, 1], 1] \
-                + r[entries[0, 0], 2] * m[entries[0, 1], 2]
-            e1 = r[entries[1, 0], 0] * m[entries[1, 1], 0] + r[entries[1, 0], 1] * m[entries[1, 1], 1] \
-                + r[entries[1, 0], 2] * m[entries[1, 1], 2]
-            e2 = r[entries[2, 0], 0] * m[entries[2, 1], 0] + r[entries[2, 0], 1] * m[entries[2, 1], 1] \
-                + r[entries[2, 0], 2] * m[entries[2, 1], 2]
-            e3 = r[entries[3, 0], 0] * m[entries[3, 1], 0] + r[entries[3, 0], 1] * m[entries[3, 1], 1] \
-                + r[entries[3, 0], 2] * m[entries[3, 1], 2]
-            e4 = r[entries[4, 0], 0] * m[entries[4, 1], 0] + r[entries[4, 0], 1] * m[entries[4, 1], 1] \
-                + r[entries[4, 0], 2] * m[entries[4, 1], 2]
+            e0 = _axis_dot(r, entries[0, 0], m, entries[0, 1])
+            e1 = _axis_dot(r, entries[1, 0], m, entries[1, 1])
+            e2 = _axis_dot(r, entries[2, 0], m, entries[2, 1])
+            e3 = _axis_dot(r, entries[3, 0], m, entries[3, 1])
+            e4 = _axis_dot(r, entries[4, 0], m, entries[4, 1])
             first = np.nan
             second = np.nan
             third = np.nan

@@ -106,7 +106,10 @@ def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_pa
     assert "no word from the acquisition daemon" in reason
     numbers = list(trial.frame)
     assert numbers == sorted(set(numbers))                   # in order, none twice
-    assert {f.frame_number for f in seen[10:]} <= set(numbers)   # all it saw inside the trial
+    # All it saw inside the trial, but for what a SIGKILL may take (docs/live.md): the journal's
+    # last chunk, if the recorder had not had those newest frames from the bus either.
+    lost = sorted({f.frame_number for f in seen[10:]} - set(numbers))
+    assert not lost or (lost[0] > numbers[-1] and len(lost) <= 200), lost
 
 
 def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_it_whole(tmp_path):
