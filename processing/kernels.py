@@ -554,3 +554,61 @@ def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
             out[j, 0, f] = first * deg * signs[j, 0]
             out[j, 1, f] = second * deg * signs[j, 1]
             out[j, 2, f] = third * deg * signs[j, 2]
+
+
+@njit(cache=True, nogil=True)
+def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
+                       ) -> None:
+    """First and second derivatives at the knots of the not-a-knot cubic spline through each
+    column of ``y`` ``(n, c)`` at times ``t`` ``(n,)`` (n >= 4, strictly increasing, finite),
+    into ``slope`` and ``second`` ``(n, c)``.
+
+    The slopes solve the spline's tridiagonal system, the same for every column, so it is
+    eliminated once and every column carried along (Thomas' algorithm: the interior rows are
+    diagonally dominant, and the not-a-knot rows leave a pivot of ``h0 + h1``); a knot's second
+    derivative comes from its interval's Hermite cubic.
+    """
+    n, c = y.shape
+    pivot = np.empty(n)
+    # row 0, not-a-knot: h1 s0 + (h0 + h1) s1 = ((h0 + 2 (h0 + h1)) h1 m0 + h0^2 m1) / (h0 + h1)
+    h0 = t[1] - t[0]
+    h1 = t[2] - t[1]
+    pivot[0] = h1
+    for k in range(c):
+        m0 = (y[1, k] - y[0, k]) / h0
+        m1 = (y[2, k] - y[1, k]) / h1
+        slope[0, k] = ((h0 + 2.0 * (h0 + h1)) * h1 * m0 + h0 * h0 * m1) / (h0 + h1)
+    upper = h0 + h1                       # the entry right of the diagonal in the row above
+    for i in range(1, n - 1):
+        hp = t[i] - t[i - 1]
+        hi = t[i + 1] - t[i]
+        w = hi / pivot[i - 1]               # row i: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1}
+        pivot[i] = 2.0 * (hp + hi) - w * upper
+        for k in range(c):
+            rhs = 3.0 * (hi * (y[i, k] - y[i - 1, k]) / hp + hp * (y[i + 1, k] - y[i, k]) / hi)
+            slope[i, k] = rhs - w * slope[i - 1, k]
+        upper = hp
+    # last row, not-a-knot: (hl + hp) s_{n-2} + hp s_{n-1}
+    #                       = (hl^2 m_{n-3} + (2 (hp + hl) + hl) hp m_{n-2}) / (hp + hl)
+    hl = t[n - 1] - t[n - 2]
+    hp = t[n - 2] - t[n - 3]
+    w = (hl + hp) / pivot[n - 2]
+    pivot[n - 1] = hp - w * upper
+    for k in range(c):
+        ma = (y[n - 2, k] - y[n - 3, k]) / hp
+        mb = (y[n - 1, k] - y[n - 2, k]) / hl
+        rhs = (hl * hl * ma + (2.0 * (hp + hl) + hl) * hp * mb) / (hp + hl)
+        slope[n - 1, k] = (rhs - w * slope[n - 2, k]) / pivot[n - 1]
+    # back substitution; the entry right of row i's diagonal is h_{i-1} (h0 + h1 for row 0)
+    for i in range(n - 2, -1, -1):
+        right = (t[1] - t[0]) + (t[2] - t[1]) if i == 0 else t[i] - t[i - 1]
+        for k in range(c):
+            slope[i, k] = (slope[i, k] - right * slope[i + 1, k]) / pivot[i]
+    for i in range(n - 1):
+        h = t[i + 1] - t[i]
+        for k in range(c):
+            m = (y[i + 1, k] - y[i, k]) / h
+            second[i, k] = 2.0 * (3.0 * m - 2.0 * slope[i, k] - slope[i + 1, k]) / h
+    for k in range(c):
+        m = (y[n - 1, k] - y[n - 2, k]) / hl
+        second[n - 1, k] = (-6.0 * m + 2.0 * slope[n - 2, k] + 4.0 * slope[n - 1, k]) / hl

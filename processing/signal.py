@@ -7,8 +7,9 @@ samples on its own, so no value is invented across a gap.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_banded
 from scipy.signal import butter, sosfiltfilt
+
+from . import kernels
 
 
 def _finite_runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -144,9 +145,10 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     """First and second derivatives, at the knots, of the not-a-knot cubic spline through
     ``(t, y)``: the same curve as ``scipy.interpolate.CubicSpline(t, y, bc_type="not-a-knot")``.
 
-    Evaluating only at the knots, the slopes come straight from the spline's tridiagonal system and
-    the second derivatives from each interval's Hermite cubic, with no piecewise polynomial built
-    or evaluated, which makes this several times faster than ``CubicSpline`` for long series.
+    Evaluating only at the knots, the slopes come straight from the spline's tridiagonal system
+    (one elimination for every column, :func:`kernels.spline_derivatives`) and the second
+    derivatives from each interval's Hermite cubic, with no piecewise polynomial built or
+    evaluated, which makes this many times faster than ``CubicSpline`` for long series.
 
     Parameters
     ----------
@@ -158,41 +160,10 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     n = len(t)
     if n < 4:
         raise ValueError(f"a not-a-knot cubic spline needs at least 4 samples, got {n}")
-    y = np.asfortranarray(y)  # columns contiguous, as the banded solver wants them
-    h = np.diff(t)
-    hc = h[:, None]
-    m = np.diff(y, axis=0)
-    m /= hc
-    ab = np.empty((3, n))
-    rhs = np.empty((n, y.shape[1]), order="F")
-    # interior rows: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1} = 3 (h_i m_{i-1} + h_{i-1} m_i)
-    ab[0, 2:] = h[:-1]
-    ab[1, 1:-1] = 2.0 * (h[:-1] + h[1:])
-    ab[2, :-2] = h[1:]
-    inner = rhs[1:-1]
-    np.multiply(m[:-1], hc[1:], out=inner)
-    inner += m[1:] * hc[:-1]
-    inner *= 3.0
-    # not-a-knot: the third derivative is continuous at the second and the last-but-one knots
-    h0, h1 = h[0], h[1]
-    ab[1, 0], ab[0, 1] = h1, h0 + h1
-    rhs[0] = ((h0 + 2.0 * (h0 + h1)) * h1 * m[0] + h0 ** 2 * m[1]) / (h0 + h1)
-    hl, hp = h[-1], h[-2]
-    ab[1, -1], ab[2, -2] = hp, hl + hp
-    rhs[-1] = (hl ** 2 * m[-2] + (2.0 * (hp + hl) + hl) * hp * m[-1]) / (hp + hl)
-    ab[0, 0] = ab[2, -1] = 0.0
-    slope = solve_banded((1, 1), ab, rhs, overwrite_b=True, check_finite=False)
-    # second derivative at the left end of each interval: (6 m_i - 4 s_i - 2 s_{i+1}) / h_i,
-    # and at the last knot from the right end of the last interval
-    second = np.empty_like(slope)
-    left = second[:-1]
-    np.multiply(m, 3.0, out=left)
-    left -= slope[:-1]
-    left -= slope[:-1]
-    left -= slope[1:]
-    left *= 2.0
-    left /= hc
-    second[-1] = (-6.0 * m[-1] + 2.0 * slope[-2] + 4.0 * slope[-1]) / h[-1]
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    slope = np.empty_like(y)
+    second = np.empty_like(y)
+    kernels.spline_derivatives(np.ascontiguousarray(t, dtype=np.float64), y, slope, second)
     return slope, second
 
 

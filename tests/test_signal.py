@@ -76,3 +76,20 @@ def test_knot_derivatives_equal_scipy_cubicspline(n):
     d1, d2 = spline_derivatives(t, y)
     np.testing.assert_allclose(d1, ref(t, 1), atol=1e-9)
     np.testing.assert_allclose(d2, ref(t, 2), atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [4, 5, 7, 64, 3000])
+def test_spline_derivatives_are_scipys_on_uneven_times(n):
+    """The compiled elimination of the spline's system against SciPy's CubicSpline, the curve
+    it claims to differentiate, on uneven sample times and several columns at once."""
+    from scipy.interpolate import CubicSpline
+
+    from mocaplab.processing.signal import spline_derivatives
+
+    rng = np.random.default_rng(n)
+    t = np.cumsum(rng.uniform(0.004, 0.016, n))
+    y = np.cumsum(rng.normal(0, 5.0, (n, 6)), axis=0)
+    slope, second = spline_derivatives(t, y)
+    spline = CubicSpline(t, y, axis=0, bc_type="not-a-knot")
+    np.testing.assert_allclose(slope, spline(t, 1), rtol=1e-10, atol=1e-9 * np.abs(slope).max())
+    np.testing.assert_allclose(second, spline(t, 2), rtol=1e-10, atol=1e-9 * np.abs(second).max())
