@@ -507,7 +507,7 @@ def _axis_dot(r, i, m, j):  # noqa: ANN001, ANN202
 def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
                  moving: np.ndarray, entries: np.ndarray, paper: bool, parity: float,
                  signs: np.ndarray, out: np.ndarray) -> None:
-    """Joint angles of every frame, in degrees, into ``out`` ``(J, 3, n)``.
+    """Joint angles of every frame, in degrees, into ``out`` ``(n, J, 3)``.
 
     Body ``b``'s technical frame comes from markers ``frames[b]`` (origin, x, plane) as in
     :func:`mocaplab.processing.rigid.technical_axes`; joint ``j`` is body ``moving[j]`` relative
@@ -551,9 +551,9 @@ def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
                 second = np.arcsin(min(max(parity * e0, -1.0), 1.0))
                 first = np.arctan2(-parity * e1, e2)
                 third = np.arctan2(-parity * e3, e4)
-            out[j, 0, f] = first * deg * signs[j, 0]
-            out[j, 1, f] = second * deg * signs[j, 1]
-            out[j, 2, f] = third * deg * signs[j, 2]
+            out[f, j, 0] = first * deg * signs[j, 0]
+            out[f, j, 1] = second * deg * signs[j, 1]
+            out[f, j, 2] = third * deg * signs[j, 2]
 
 
 @njit(cache=True, nogil=True)

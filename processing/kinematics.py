@@ -100,12 +100,13 @@ def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[J
                     convention: str) -> np.ndarray:
     """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, in one compiled
     pass over the frames (:func:`kernels.joint_angles`, the formulas of
-    :func:`angles.angles_from_axes`)."""
+    :func:`angles.angles_from_axes`): a view of a time-first array, whose transpose
+    ``(n, J, 3)`` is contiguous."""
     plan = _angle_plan(tuple(bodies), tuple(joints), convention)
     m = np.ascontiguousarray(markers, dtype=np.float64)
-    out = np.empty((len(joints), 3, m.shape[0]))
-    kernels.joint_angles(m, *plan, out)
-    return _unwrap_cardan(out, convention)
+    out = np.empty((m.shape[0], len(joints), 3))       # time first in memory: a view of it
+    kernels.joint_angles(m, *plan, out)                 # is component-major
+    return _unwrap_cardan(out.transpose(1, 2, 0), convention)
 
 
 def angles_from_frames(rotations: np.ndarray, joints: list[JointIndex], *, convention: str
