@@ -107,10 +107,12 @@ def best_of(fn, repeat: int = 3) -> float:
     return best
 
 
-def preprocessing(config, cohort: Path, layout: Layout) -> None:
+def preprocessing(config, cohort: Path, layout: Layout) -> float:
     """Preprocessing alone, one core, 200,000 frames: the default lab's 7 bodies with their 28
     cluster markers only, and with the 12 virtual markers as well (40 columns); the frames one
-    cohort trial repeated (as since the first figure) and 200 different trials back to back."""
+    cohort trial repeated (as since the first figure) and 200 different trials back to back.
+    Returns the seconds of the lab's whole layout on the repeated trial, the frames the numeric
+    core is timed on."""
     from mocaplab.processing.preprocess import BodyIndex
 
     jobs = discover(cohort)
@@ -126,16 +128,19 @@ def preprocessing(config, cohort: Path, layout: Layout) -> None:
     n_cluster = max(max(b.markers) for b in layout.bodies) + 1
     print("preprocessing alone (error points, reference geometry, rigid and spline fills), one "
           "core:")
+    seconds = {}
     for label, raw in (("one trial repeated", repeated), ("200 different trials", different)):
         t = np.arange(raw.shape[0]) / 100.0
         for cols, bodies, columns in (("7 bodies, 28 markers", clusters, slice(0, n_cluster)),
                                       ("with 12 virtual markers", layout.bodies, slice(None))):
             part = np.ascontiguousarray(raw[:, columns])
             preprocess(part[:2000], t[:2000], bodies)          # compiled and cached beforehand
-            dt = best_of(lambda: preprocess(part, t, bodies), repeat=5)  # noqa: B023
+            dt = seconds[label, cols] = best_of(lambda: preprocess(part, t, bodies),  # noqa: B023
+                                                repeat=5)
             print(f"  {raw.shape[0]} frames, {label:21s} {cols:24s} {raw.shape[0] / dt:12,.0f} "
                   f"frames/s")
     print("  (target >= 1,000,000 frames/s for 7 bodies and 28 markers)")
+    return seconds["one trial repeated", "with 12 virtual markers"]
 
 
 def numeric_core(config, cohort: Path) -> None:
@@ -151,12 +156,9 @@ def numeric_core(config, cohort: Path) -> None:
     n = big.shape[0]
     kin = best_of(lambda: joint_kinematics(big, t, layout.bodies, layout.joints), repeat=5)
     ang = best_of(lambda: joint_angles_cm(big, layout.bodies, layout.joints, convention="paper"))
-    raw_big = np.concatenate([raw] * reps)
-    pre = best_of(lambda: preprocess(raw_big, t, layout.bodies), repeat=5)
     print(f"numeric core, one core, {n} frames of 7 bodies and 6 joints:")
     print(f"  frames + angles + derivatives: {n / kin:12,.0f} frames/s  (target >= 500,000)")
     print(f"  frames + angles only:          {n / ang:12,.0f} frames/s")
-    print(f"  with preprocessing as well:    {n / (kin + pre):12,.0f} frames/s")
     m = 3000
     loop = best_of(lambda: per_frame_loop(clean[:m], layout), repeat=1)
     ref = angles_from_frames(body_frames(clean[:m], layout.bodies)[0], layout.joints,
@@ -166,7 +168,8 @@ def numeric_core(config, cohort: Path) -> None:
     print(f"  per-frame Python loop (same angles): {loop_fps:,.0f} frames/s; vectorised angles are "
           f"{(n / ang) / loop_fps:,.0f} times faster, with derivatives {(n / kin) / loop_fps:,.0f} "
           f"times (target >= 50)")
-    preprocessing(config, cohort, layout)
+    pre = preprocessing(config, cohort, layout)
+    print(f"numeric core with preprocessing as well: {n / (kin + pre):12,.0f} frames/s")
 
 
 def io_baseline(config, cohort: Path, out: Path) -> tuple[float, float, float]:

@@ -1,11 +1,12 @@
-"""Compiled per-frame loops of marker preprocessing and rigid fitting.
+"""Compiled per-frame loops: marker preprocessing, rigid fits, joint angles, spline derivatives.
 
 Each function makes one pass over a trial's frames, reading each frame's markers where they lie in
 the time-first ``(n, k, 3)`` array and writing what it finds into long rows. Written as numpy
 expressions, every arithmetic step would be a pass over the whole trial in memory; compiled, a
 frame is read once while it is in cache (docs/batch.md, "Speed", gives the figures). They are plain
 functions of arrays, compiled by numba on first use and cached beside this file, without
-fast-math, so every operation rounds as numpy's would.
+fast-math: every operation rounds as numpy's would, but for a frame's unit axes, scaled by one
+reciprocal instead of three divisions (within an ulp).
 
 Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
 """
@@ -24,20 +25,17 @@ JACOBI_SWEEPS = 10
 
 @njit(cache=True, nogil=True)
 def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent: np.ndarray,
-               first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray,
-               measured: np.ndarray) -> None:
+               first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray) -> None:
     """Copy ``markers`` ``(n, k, 3)`` into ``out`` with every missing sample NaN, mark
     ``missing`` ``(n, k)``, count each marker's missing samples into ``absent`` ``(k,)``, and
     write the squared distance between markers ``first[p]`` and ``second[p]`` of each frame
-    into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing), counting the frames with one
-    into ``measured[p]``.
+    into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing).
 
     A sample is missing when any coordinate is non-finite or beyond :data:`SENTINEL_ABS` (NaN
     compares false, so one test per coordinate covers both).
     """
     n, k, _ = markers.shape
     absent[:] = 0
-    measured[:] = 0
     for f in range(n):
         for j in range(k):
             x = markers[f, j, 0]
@@ -60,9 +58,7 @@ def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent
             dx = out[f, i, 0] - out[f, j, 0]
             dy = out[f, i, 1] - out[f, j, 1]
             dz = out[f, i, 2] - out[f, j, 2]
-            v = dx * dx + dy * dy + dz * dz
-            sq_dist[p, f] = v
-            measured[p] += v == v
+            sq_dist[p, f] = dx * dx + dy * dy + dz * dz
 
 
 @njit(cache=True, nogil=True)
@@ -452,10 +448,8 @@ def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx
                                         + rot[i, 2] * geom[t, 2] + trans[i])
                 present[f, j] = True
                 method[f, j] = code
-
-
-
     return left[:n_left]
+
 
 @njit(cache=True, nogil=True)
 def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach: int

@@ -80,18 +80,16 @@ def _trial_array(markers: np.ndarray) -> np.ndarray:
 
 
 def _clean(markers: np.ndarray, first: np.ndarray, second: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`clean`, with each marker's count of missing samples, the squared distances of the
-    marker pairs ``first[p]``, ``second[p]`` ``(n_pairs, n)`` and each pair's count of them,
-    from the same pass."""
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`clean`, with each marker's count of missing samples and the squared distances of
+    the marker pairs ``first[p]``, ``second[p]`` ``(n_pairs, n)``, from the same pass."""
     m = _trial_array(markers)
     out = np.empty(m.shape)
     missing = np.empty(m.shape[:2], dtype=bool)
     absent = np.empty(m.shape[1], dtype=np.intp)
     sq_dist = np.empty((len(first), len(m)))
-    measured = np.empty(len(first), dtype=np.intp)
-    kernels.clean_copy(m, out, missing, absent, first, second, sq_dist, measured)
-    return out, missing, absent, sq_dist, measured
+    kernels.clean_copy(m, out, missing, absent, first, second, sq_dist)
+    return out, missing, absent, sq_dist
 
 
 def clean(markers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,17 +155,16 @@ def _rigidity_pairs(bodies: list[BodyIndex]) -> tuple[np.ndarray, np.ndarray, li
 
 
 def find_error_points(markers: np.ndarray, sq_dist: np.ndarray, body: BodyIndex, *,
-                      tol_mm: float, measured: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      tol_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples of ``body``'s markers that break its rigidity, as (frame, marker) index arrays.
 
     ``markers`` ``(n, k, 3)`` hold NaN where missing and ``sq_dist`` ``(n_pairs, n)`` the squared
     distances of the body's marker pairs in :func:`_pairs` order (as :func:`preprocess` computes
-    them while cleaning), NaN where a marker is missing; ``measured`` ``(n_pairs,)``, if given,
-    counts the numbers in each row. A pair whose distance differs from its median over the trial by more
-    than ``tol_mm`` is inconsistent; per frame, the marker with the largest total excess is
-    removed until the rest agree. Two markers that disagree with nothing else to tell them apart
-    are both removed. Only the frames with an inconsistent pair are iterated over.
+    them while cleaning), NaN where a marker is missing. A pair whose distance differs from its
+    median over the trial by more than ``tol_mm`` is inconsistent; per frame, the marker with the
+    largest total excess is removed until the rest agree. Two markers that disagree with nothing
+    else to tell them apart are both removed. Only the frames with an inconsistent pair are
+    iterated over.
     """
     idx = np.asarray(body.markers, dtype=np.intp)
     m = len(idx)
@@ -176,8 +173,7 @@ def find_error_points(markers: np.ndarray, sq_dist: np.ndarray, body: BodyIndex,
     pj = np.array([j for _, j in pairs], dtype=np.intp)
     ref = np.full(len(pairs), np.nan)
     for p in range(len(pairs)):
-        count = (len(sq_dist[p]) - int(np.count_nonzero(np.isnan(sq_dist[p]))) if measured is None
-                 else int(measured[p]))
+        count = len(sq_dist[p]) - int(np.count_nonzero(np.isnan(sq_dist[p])))
         if count:
             # sqrt keeps the order, so the middle distances are the roots of the middle squares
             lo, hi = _middle(sq_dist[p], count=count)
@@ -366,9 +362,8 @@ def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
     """
     time_s = np.asarray(time_s, dtype=float)
     first, second, spans = _rigidity_pairs(bodies if error_points else [])
-    out, missing, absent, sq_dist, measured = _clean(markers, first, second)
-    found = [find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm,
-                               measured=measured[span])
+    out, missing, absent, sq_dist = _clean(markers, first, second)
+    found = [find_error_points(out, sq_dist[span], body, tol_mm=rigidity_tol_mm)
              for body, span in zip(bodies, spans) if span is not None]
     del sq_dist
     present = ~missing
