@@ -30,7 +30,7 @@ from mocaplab.common import (
 
 
 def _baud(value: str) -> int:
-    from .driver import BAUD_CODES
+    from .tracker.driver import BAUD_CODES
 
     try:
         b = int(value)
@@ -76,7 +76,7 @@ def track_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from .driver import Tracker, TrackerSettings
+    from .tracker.driver import Tracker, TrackerSettings
 
     for f in args.tools:
         if not f.is_file():
@@ -152,7 +152,7 @@ def keys_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from .bus import add_client, admitted_clients, make_keys, revoke_client
+    from .bus.messages import add_client, admitted_clients, make_keys, revoke_client
 
     try:
         if args.list:
@@ -195,7 +195,7 @@ def _client_keys(p: argparse.ArgumentParser) -> None:
 
 
 def _client_curve(args):
-    from .bus import Curve
+    from .bus.messages import Curve
 
     return None if args.keys is None else Curve.client(args.keys, args.client)
 
@@ -233,9 +233,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return args
     from mocaplab.processing.config import load_config
 
-    from .bus import Curve, check_endpoint
-    from .daemon import Daemon, DaemonSettings
-    from .driver import Tracker, TrackerSettings
+    from .bus.messages import Curve, check_endpoint
+    from .services.daemon import Daemon, DaemonSettings
+    from .tracker.driver import Tracker, TrackerSettings
 
     curve = None
     try:
@@ -246,7 +246,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         sink = None
         if args.lsl is not None:
-            from .lsl import FrameStream, pylsl
+            from .services.lsl import FrameStream, pylsl
 
             pylsl()
         tracker = Tracker.open(args.tracker, TrackerSettings(
@@ -301,7 +301,7 @@ def record_command(argv: list[str] | None = None) -> int:
     from mocaplab import __version__
     from mocaplab.processing.config import load_config
 
-    from .recorder import Recorder
+    from .services.recorder import Recorder
 
     if args.from_journal is not None and not args.from_journal.is_file():
         print(f"mocaplab record: {args.from_journal}: no such journal file", file=sys.stderr)
@@ -384,14 +384,14 @@ def monitor_command(argv: list[str] | None = None) -> int:
         return args
     from mocaplab.processing.config import load_config
 
-    from .monitor import Monitor
+    from .services.monitor import Monitor
 
     try:
         config = load_config(args.config)
         if args.convention:
             config = config.with_convention(args.convention)
         if args.lsl is not None:
-            from .lsl import pylsl
+            from .services.lsl import pylsl
 
             pylsl()                   # before any socket: a missing pylsl is one line
         monitor = Monitor(args.bus, config,
@@ -399,7 +399,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
                           control=None if args.control == "none" else args.control,
                           curve=_client_curve(args))
         if args.lsl is not None:
-            from .lsl import AngleStream
+            from .services.lsl import AngleStream
 
             monitor.lsl = AngleStream(args.lsl, monitor.joint_names, monitor.components)
     except MocapError as exc:
@@ -435,7 +435,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
         return args
     import zmq
 
-    from .driver import Tracker
+    from .tracker.driver import Tracker
 
     if args.simulator:
         try:
@@ -444,7 +444,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
             print(f"mocaplab digitize: the simulator did not move its pointer: {exc}",
                   file=sys.stderr)
             return 1
-    from .control import request
+    from .bus.control import request
 
     ctx = zmq.Context()
     try:
@@ -495,7 +495,7 @@ def dashboard_command(argv: list[str] | None = None) -> int:
 
     from mocaplab.processing.config import load_config
 
-    from .dashboard import Dashboard
+    from .services.dashboard import Dashboard
 
     host, port = args.listen
     try:

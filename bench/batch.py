@@ -40,15 +40,20 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from mocaplab.processing.batch import discover, read_job, run_batch  # noqa: E402
-from mocaplab.processing.books import write_kinematics_workbook, write_subject_workbook  # noqa: E402
+from mocaplab.processing.analysis.pipeline import Layout, process_subject  # noqa: E402
+from mocaplab.processing.analysis.stats import population, subject_stats  # noqa: E402
+from mocaplab.processing.batch.plots import plot_population  # noqa: E402
+from mocaplab.processing.batch.runner import discover, read_job, run_batch  # noqa: E402
 from mocaplab.processing.config import default_config  # noqa: E402
-from mocaplab.processing.kinematics import angles_from_frames, body_frames, joint_angles_cm, joint_kinematics  # noqa: E402
-from mocaplab.processing.pipeline import Layout, process_subject  # noqa: E402
-from mocaplab.processing.plots import plot_population  # noqa: E402
-from mocaplab.processing.preprocess import preprocess  # noqa: E402
-from mocaplab.processing.results import join_csv, write_csv_part, write_population  # noqa: E402
-from mocaplab.processing.stats import population, subject_stats  # noqa: E402
+from mocaplab.processing.formats.books import write_kinematics_workbook, write_subject_workbook  # noqa: E402
+from mocaplab.processing.formats.results import join_csv, write_csv_part, write_population  # noqa: E402
+from mocaplab.processing.numerics.kinematics import (  # noqa: E402
+    angles_from_frames,
+    body_frames,
+    joint_angles_cm,
+    joint_kinematics,
+)
+from mocaplab.processing.numerics.preprocess import preprocess  # noqa: E402
 from mocaplab.processing.synthetic import make_subject  # noqa: E402
 
 
@@ -113,7 +118,7 @@ def preprocessing(config, cohort: Path, layout: Layout) -> float:
     cohort trial repeated (as since the first figure) and 200 different trials back to back.
     Returns the seconds of the lab's whole layout on the repeated trial, the frames the numeric
     core is timed on."""
-    from mocaplab.processing.preprocess import BodyIndex
+    from mocaplab.processing.numerics.preprocess import BodyIndex
 
     jobs = discover(cohort)
     first = read_job(jobs[0], config).trials[1].select(layout.names)
@@ -205,9 +210,9 @@ def openpyxl_floor(config, cohort: Path, out: Path) -> float:
     against."""
     from openpyxl import load_workbook
 
-    from mocaplab.processing.books import kinematics_tables
-    from mocaplab.processing.results import trial_columns, trial_matrix
-    from mocaplab.processing.xlsx import SheetWriter
+    from mocaplab.processing.formats.books import kinematics_tables
+    from mocaplab.processing.formats.results import trial_columns, trial_matrix
+    from mocaplab.processing.formats.xlsx import SheetWriter
 
     jobs = discover(cohort)
     results = [process_subject(read_job(j, config), config, path=j.paths[0]) for j in jobs]

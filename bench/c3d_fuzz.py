@@ -15,8 +15,8 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 
-from mocaplab.processing.c3d import read_c3d
 from mocaplab.processing.errors import WorkbookError
+from mocaplab.processing.formats.c3d import read_c3d
 
 
 def base_file(path: Path) -> bytes:

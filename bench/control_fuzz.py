@@ -17,7 +17,7 @@ from pathlib import Path
 
 import zmq
 
-from mocaplab.acquisition.control import request
+from mocaplab.acquisition.bus.control import request
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from helpers import fuzz_request, loop_daemon  # noqa: E402

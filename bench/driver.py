@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from mocaplab.acquisition.codec import ReplyDecoder, encode_binary_reply
-from mocaplab.acquisition.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
+from mocaplab.acquisition.protocol.codec import ReplyDecoder, encode_binary_reply
+from mocaplab.acquisition.protocol.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
 from mocaplab.chain import Child
 
 OPTIONS = 0x0809
@@ -67,7 +67,7 @@ def main() -> None:
 
 
 def tcp_rate(speed: float, seconds: float) -> None:
-    from mocaplab.acquisition.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
 
     sim = Child("simulate", ["simulate", "--preload", "--speed", str(speed), "--listen",
                              "127.0.0.1:0"], Path(tempfile.mkdtemp(prefix="mocaplab-bench-")))

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.processing.books import write_subject_workbook
-from mocaplab.processing.c3d import read_c3d, write_c3d
-from mocaplab.processing.opensim import write_trc
-from mocaplab.processing.workbook import SubjectRecord, Trial, read_subject_workbook
+from mocaplab.processing.formats.books import write_subject_workbook
+from mocaplab.processing.formats.c3d import read_c3d, write_c3d
+from mocaplab.processing.formats.opensim import write_trc
+from mocaplab.processing.formats.workbook import SubjectRecord, Trial, read_subject_workbook
 
 
 def best(fn, repeat: int) -> float:

@@ -14,8 +14,8 @@ import argparse
 
 import numpy as np
 
+from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config, parse_config
-from mocaplab.processing.pipeline import process_subject
 from mocaplab.processing.synthetic import make_subject
 
 

@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber
-from mocaplab.acquisition.control import request
+from mocaplab.acquisition.bus.control import request
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber
 from mocaplab.chain import Chain
-from mocaplab.processing.workbook import read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
 
 
 class LiveChain(Chain):

@@ -1,5 +1,5 @@
 """The LSL stamps' error against the device's frame times: the clock mapping of ``--lsl``
-(:class:`mocaplab.acquisition.lsl.ClockMap`) applied to a live stream.
+(:class:`mocaplab.acquisition.services.lsl.ClockMap`) applied to a live stream.
 
 The simulator serves over TCP in this process; the daemon's reader takes each frame's arrival
 time on the monotonic clock (LSL's ``local_clock()``), and the mapping turns device times into
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.acquisition.daemon import Daemon, DaemonSettings
-from mocaplab.acquisition.driver import Tracker, TrackerSettings
-from mocaplab.acquisition.lsl import ClockMap
+from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
+from mocaplab.acquisition.services.lsl import ClockMap
+from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer

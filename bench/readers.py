@@ -16,7 +16,7 @@ from pathlib import Path
 from openpyxl import load_workbook
 from python_calamine import CalamineWorkbook
 
-from mocaplab.processing.books import write_subject_workbook
+from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.synthetic import make_subject
 
 

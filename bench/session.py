@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_EVENT, Subscriber
-from mocaplab.acquisition.control import request
+from mocaplab.acquisition.bus.control import request
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT, Subscriber
 from mocaplab.chain import Chain
-from mocaplab.processing.batch import discover, read_job
+from mocaplab.processing.batch.runner import discover, read_job
 from mocaplab.processing.config import default_config
 
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.acquisition.codec import BinaryReply, ReplyDecoder, StreamedReply, encode_command
-from mocaplab.acquisition.driver import Tracker, TrackerSettings
-from mocaplab.acquisition.tracking import parse_bx
+from mocaplab.acquisition.protocol.codec import BinaryReply, ReplyDecoder, StreamedReply, encode_command
+from mocaplab.acquisition.protocol.tracking import parse_bx
+from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
 from mocaplab.chain import Child
 
 

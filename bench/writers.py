@@ -82,7 +82,7 @@ def w_rustpy(path: Path, header, data) -> None:
 
 
 def w_mocaplab(path: Path, header, data) -> None:
-    from mocaplab.processing.xlsxpatch import numeric_sheet_xml, write_workbook
+    from mocaplab.processing.formats.xlsxpatch import numeric_sheet_xml, write_workbook
 
     write_workbook(path, [("trial", numeric_sheet_xml("trial", header, data,
                                                       integer_columns=(0,)))])

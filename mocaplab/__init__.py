@@ -17,6 +17,6 @@ if not (_here / "processing").is_dir() and (_here.parent / "pyproject.toml").is_
         and (_here.parent / "processing" / "__init__.py").is_file():
     __path__.append(str(_here.parent))  # noqa: F821 - a package's own __path__
 
-from .common import __version__  # noqa: E402
+from mocaplab.common import __version__  # noqa: E402
 
 __all__ = ["__version__"]

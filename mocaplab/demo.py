@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_STATUS
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_STATUS
 from mocaplab.common import MocapError, fail, parse_or_status, positive_int, stop_on_signals
-from mocaplab.processing.signal import sample_rate_hz
+from mocaplab.processing.numerics.signal import sample_rate_hz
 
 MARKER = ".mocaplab-demo"
 PARTS = ("source", "recordings", "results", "journal", "logs")
@@ -42,7 +42,7 @@ class AngleWatch:
     """The monitor's ``angles.`` messages, kept by frame number, read in a thread."""
 
     def __init__(self, endpoint: str) -> None:
-        from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
+        from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, Subscriber
 
         self.subscriber = Subscriber(endpoint, (TOPIC_ANGLES,), hwm=100_000)
         self.by_frame: dict[int, np.ndarray] = {}
@@ -93,9 +93,9 @@ class Session:
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
-        from mocaplab.acquisition.bus import TOPIC_FRAME, Subscriber
-        from mocaplab.acquisition.driver import Tracker, TrackerSettings
-        from mocaplab.acquisition.transport import open_transport
+        from mocaplab.acquisition.bus.messages import TOPIC_FRAME, Subscriber
+        from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+        from mocaplab.acquisition.tracker.transport import open_transport
 
         self.chain, self.config, self.speed, self.say = chain, config, speed, say
         self.context = zmq.Context()
@@ -128,7 +128,7 @@ class Session:
                          "subscribers").header
 
     def request(self, payload: dict, timeout_s: float = 15.0) -> dict:
-        from mocaplab.acquisition.control import request
+        from mocaplab.acquisition.bus.control import request
 
         answer = request(self.context, self.chain.control, payload, timeout_s=timeout_s)
         if not answer.get("ok"):
@@ -202,7 +202,7 @@ class Session:
 
 def _write_cohort(folder: Path, count: int, activities: tuple[str, ...], seconds: float,
                   seed: int, config) -> list:
-    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
     folder.mkdir(parents=True, exist_ok=True)

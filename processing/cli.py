@@ -49,10 +49,10 @@ def batch_command(argv: list[str] | None = None) -> int:
                         "mocaplab[cluster]; docs/cluster.md)")
 
     def body(args: argparse.Namespace) -> int:
-        from .batch import run_batch
+        from .batch.runner import run_batch
 
         if args.scheduler is not None:
-            from .cluster import check_scheduler
+            from .batch.cluster import check_scheduler
 
             check_scheduler(args.scheduler)
 
@@ -133,8 +133,8 @@ def _batch(args: argparse.Namespace, config, run_batch) -> int:
 
 
 def _write_sample(args: tuple) -> str:
-    from .books import write_subject_workbook
-    from .seedfiles import write_seed_files
+    from .formats.books import write_subject_workbook
+    from .formats.seedfiles import write_seed_files
     from .synthetic import make_subject
 
     sid, seed, out, kw, fmt = args
@@ -230,7 +230,7 @@ def export_command(argv: list[str] | None = None) -> int:
                    help="lab configuration, for its limits (default: the paper's lab)")
 
     def body(args: argparse.Namespace) -> int:
-        from .export import FORMATS, export_file
+        from .formats.export import FORMATS, export_file
 
         kinds = []
         for item in args.to:

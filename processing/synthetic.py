@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .angles import elementary, rotation_from_angles
 from .config import LabConfig, default_config
-from .workbook import SubjectRecord, Trial
+from .formats.workbook import SubjectRecord, Trial
+from .numerics.angles import elementary, rotation_from_angles
 
 ACTIVITIES = ("squat", "stairs", "gait")
 JOINT_SEGMENTS = (("RHip", "Pelvis", "RThigh"), ("RKnee", "RThigh", "RShank"),

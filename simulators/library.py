@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mocaplab.common import MocapError
-from mocaplab.processing.signal import sample_rate_hz
+from mocaplab.processing.numerics.signal import sample_rate_hz
 
 from .scene import scene_from_markers
 
@@ -41,7 +41,7 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
 
     config = load_config(config_path)
     if c3d is not None:
-        from mocaplab.processing.c3d import read_c3d
+        from mocaplab.processing.formats.c3d import read_c3d
 
         _, chosen = read_c3d(c3d, max_mb=config.limits.max_workbook_mb)
         source = f"C3D trial {c3d}"
@@ -54,7 +54,7 @@ def build_scene(workbook: Path | None, trial: str | None, config_path: Path | No
         landmarks = subject.record.landmarks
         source = "built-in synthetic gait trial"
     else:
-        from mocaplab.processing.workbook import read_subject_workbook
+        from mocaplab.processing.formats.workbook import read_subject_workbook
 
         record = read_subject_workbook(workbook, max_mb=config.limits.max_workbook_mb)
         names = [t.name for t in record.trials]
@@ -75,7 +75,7 @@ def build_library(folder: Path, config_path: Path | None, rate_hz: float | None,
     batch's layouts), as scenes named ``"<subject>/<trial>"`` (subjects in file order, trials in
     sheet or file-name order). A subject that cannot
     be read is passed over with a warning (``warn(text)``), as the batch does."""
-    from mocaplab.processing.batch import discover, read_job
+    from mocaplab.processing.batch.runner import discover, read_job
     from mocaplab.processing.config import load_config
 
     config = load_config(config_path)

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocaplab.acquisition.frame import matrix_to_quaternion
+from mocaplab.acquisition.protocol.frame import matrix_to_quaternion
 from mocaplab.processing.config import LabConfig
-from mocaplab.processing.preprocess import BodyIndex, clean, reference_geometry
-from mocaplab.processing.rigid import rigid_fit
+from mocaplab.processing.numerics.preprocess import BodyIndex, clean, reference_geometry
+from mocaplab.processing.numerics.rigid import rigid_fit
 
 MIN_MARKERS = 3
 

@@ -19,7 +19,7 @@ import time
 import tty
 from collections.abc import Callable
 
-from mocaplab.acquisition.codec import Command, CommandDecoder
+from mocaplab.acquisition.protocol.codec import Command, CommandDecoder
 from mocaplab.common import LOOPBACK, TRACKER_PORT
 
 from .device import Device

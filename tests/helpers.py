@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from openpyxl import Workbook
 
-from mocaplab.acquisition.frame import BodyState, Frame
+from mocaplab.acquisition.protocol.frame import BodyState, Frame
 
 
 def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
@@ -31,9 +31,9 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
 def loop_daemon(journal_dir: Path, **settings):
     """An acquisition daemon tracking the simulator's device (its tools preloaded) over loop://,
     polling, on ephemeral loopback ports; started, not yet waited for."""
-    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.driver import Tracker, TrackerSettings
-    from mocaplab.acquisition.transport import LoopTransport
+    from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.tracker.transport import LoopTransport
     from mocaplab.simulators.device import Device, DeviceSettings
     from mocaplab.simulators.library import build_scene
     from mocaplab.simulators.session import Session
@@ -47,7 +47,7 @@ def loop_daemon(journal_dir: Path, **settings):
 
 def control_request(daemon, payload) -> dict:
     """One request to a running daemon's control socket, and its decoded reply."""
-    from mocaplab.acquisition.control import request
+    from mocaplab.acquisition.bus.control import request
 
     return request(daemon.context, daemon.control_endpoint, payload)
 
@@ -57,7 +57,7 @@ def running_recorder(daemon, out_dir: Path, recorder_cls=None, **kw):
     """A recorder of ``daemon``'s bus running in a thread of this process, yielded once its
     subscription receives; stopped on exit. ``rec.saved_count(n)`` waits until ``n`` trials are
     saved, ``rec.landmark_saved`` is set when a landmark is."""
-    from mocaplab.acquisition.recorder import Recorder
+    from mocaplab.acquisition.services.recorder import Recorder
     from mocaplab.processing.config import default_config
 
     saved = threading.Condition()
@@ -94,7 +94,7 @@ def receive(endpoint: str, *, context, topics=(b"frame.",), until=None, count: i
             timeout_s: float = 20.0) -> list:
     """Subscribe to ``endpoint`` and return the first ``count`` messages (of ``topics``) for
     which ``until(msg)`` holds: waiting on the stream itself, never on the clock."""
-    from mocaplab.acquisition.bus import Subscriber
+    from mocaplab.acquisition.bus.messages import Subscriber
 
     sub = Subscriber(endpoint, tuple(topics), context=context)
     got: list = []
@@ -138,8 +138,8 @@ def status_where(endpoint: str, condition, *, context, timeout_s: float = 30.0) 
 def journal_frames_of_trial(journal: Path, subject: str) -> list:
     """The frames a daemon journaled between the start and stop events of ``subject``'s trial
     (the ground truth of what the tracker delivered)."""
-    from mocaplab.acquisition.bus import TOPIC_FRAME, decode_frame, header_of
-    from mocaplab.acquisition.journal import read_journal
+    from mocaplab.acquisition.bus.messages import TOPIC_FRAME, decode_frame, header_of
+    from mocaplab.acquisition.services.journal import read_journal
 
     events, frames = [], {}
     for parts in read_journal(journal):
@@ -203,7 +203,7 @@ def fuzz_json(rng, depth: int = 0):
 def fuzz_request(rng, i: int) -> list[bytes]:
     """The ``i``-th fuzzed control request, as message parts: random bytes, random framing,
     random JSON, deep nesting, or a request around the size limit, in turn."""
-    from mocaplab.acquisition.control import MAX_REQUEST
+    from mocaplab.acquisition.bus.control import MAX_REQUEST
 
     kind = i % 5
     if kind == 0:
@@ -225,8 +225,8 @@ class DashboardChain:
     def __init__(self, tmp_path, **dashboard) -> None:
         self.daemon = loop_daemon(tmp_path / "journal")
         assert self.daemon.wait_ready(10)
-        from mocaplab.acquisition.dashboard import Dashboard
-        from mocaplab.acquisition.monitor import Monitor
+        from mocaplab.acquisition.services.dashboard import Dashboard
+        from mocaplab.acquisition.services.monitor import Monitor
         from mocaplab.processing.config import default_config
 
         self.monitor = Monitor(self.daemon.publisher.endpoint, default_config(),

@@ -36,11 +36,11 @@ def main() -> None:
     import pylsl
     import zmq
 
-    from mocaplab.acquisition.bus import TOPIC_ANGLES, TOPIC_FRAME, Subscriber
-    from mocaplab.acquisition.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.driver import Tracker, TrackerSettings
-    from mocaplab.acquisition.lsl import AngleStream, FrameStream
-    from mocaplab.acquisition.monitor import Monitor
+    from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_FRAME, Subscriber
+    from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.services.lsl import AngleStream, FrameStream
+    from mocaplab.acquisition.services.monitor import Monitor
+    from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
     from mocaplab.processing.config import default_config
     from mocaplab.simulators.device import Device, DeviceSettings
     from mocaplab.simulators.library import build_scene

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mocaplab.processing.angles import (
+from mocaplab.processing.config import CARDAN_SEQUENCES
+from mocaplab.processing.numerics.angles import (
     cardan_angles,
     elementary,
     joint_angles,
@@ -13,7 +14,6 @@ from mocaplab.processing.angles import (
     paper_rotation,
     rotation_from_angles,
 )
-from mocaplab.processing.config import CARDAN_SEQUENCES
 
 
 def test_pure_flexion_abduction_rotation_paper():
@@ -119,9 +119,9 @@ def test_compiled_trial_angles_equal_the_rotation_matrix_route(convention):
     """A trial's angles (one compiled pass over the markers) against numpy's route through
     each body's rotation matrix and the convention's formulas, with missing and collinear
     frame markers and the paper's upside-down case among the frames."""
+    from mocaplab.processing.analysis.pipeline import Layout
     from mocaplab.processing.config import default_config
-    from mocaplab.processing.kinematics import angles_from_frames, body_frames, joint_angles_cm
-    from mocaplab.processing.pipeline import Layout
+    from mocaplab.processing.numerics.kinematics import angles_from_frames, body_frames, joint_angles_cm
     from mocaplab.processing.synthetic import make_subject
 
     layout = Layout.from_config(default_config())

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 
-from mocaplab.processing.books import write_subject_workbook
 from mocaplab.processing.cli import batch_command, lab_command, sample_command
-from mocaplab.processing.seedfiles import write_seed_files
+from mocaplab.processing.formats.books import write_subject_workbook
+from mocaplab.processing.formats.seedfiles import write_seed_files
 from mocaplab.processing.synthetic import make_subject
 
 from helpers import write_rows_workbook

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocaplab.acquisition.bus import (
+from mocaplab.acquisition.bus.messages import (
     TOPIC_FRAME,
     TOPIC_STATUS,
     Curve,
@@ -18,7 +18,7 @@ from mocaplab.acquisition.bus import (
     is_loopback,
     make_keys,
 )
-from mocaplab.acquisition.errors import BusError
+from mocaplab.acquisition.protocol.errors import BusError
 
 from helpers import same_frame, sample_frame, subscribed
 

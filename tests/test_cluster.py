@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from python_calamine import CalamineWorkbook
 
-from mocaplab.processing.books import write_subject_workbook
 from mocaplab.processing.cli import batch_command
+from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.synthetic import make_subject
 
 distributed = pytest.importorskip("distributed")

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocaplab.acquisition.codec import (
+from mocaplab.acquisition.protocol.codec import (
     MAX_SHORT_BODY,
     AsciiReply,
     BinaryReply,
@@ -22,8 +22,8 @@ from mocaplab.acquisition.codec import (
     encode_stream,
     parse_command,
 )
-from mocaplab.acquisition.crc import crc16
-from mocaplab.acquisition.errors import ProtocolError
+from mocaplab.acquisition.protocol.crc import crc16
+from mocaplab.acquisition.protocol.errors import ProtocolError
 
 # docs/combined-api.md section 2.1: quoted in public sources, and derived.
 QUOTED = {
@@ -224,7 +224,7 @@ def test_garbage_never_raises(blob):
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=600))
 def test_fast_crc_equals_bitwise_definition(blob):
-    from mocaplab.acquisition.crc import crc16_reference
+    from mocaplab.acquisition.protocol.crc import crc16_reference
 
     assert crc16(blob) == crc16_reference(blob)
     assert crc16(bytearray(blob)) == crc16_reference(blob)

@@ -2,7 +2,7 @@
 
 import pytest
 
-from mocaplab.acquisition.control import RequestError, TrialState, parse_request, start_trial, stop_trial
+from mocaplab.acquisition.bus.control import RequestError, TrialState, parse_request, start_trial, stop_trial
 
 
 @pytest.mark.parametrize("raw,match", [

@@ -7,7 +7,8 @@ import time
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus import (
+from mocaplab.acquisition.bus.control import request as request_to
+from mocaplab.acquisition.bus.messages import (
     TOPIC_EVENT,
     TOPIC_FRAME,
     TOPIC_STATUS,
@@ -15,8 +16,7 @@ from mocaplab.acquisition.bus import (
     decode_frame,
     header_of,
 )
-from mocaplab.acquisition.control import request as request_to
-from mocaplab.acquisition.journal import read_journal
+from mocaplab.acquisition.services.journal import read_journal
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
@@ -143,7 +143,7 @@ def test_a_subscriber_that_stops_reading_slows_nothing(daemon):
 def test_status_says_what_each_subscriber_class_lost(daemon):
     """A PUB socket drops silently; subscribers count their sequence gaps and report them, and
     the status sums them per class."""
-    from mocaplab.acquisition.control import Reporter
+    from mocaplab.acquisition.bus.control import Reporter
 
     endpoint = daemon.publisher.endpoint
     sub = Subscriber(endpoint, (TOPIC_FRAME,), context=daemon.context)
@@ -198,8 +198,8 @@ def test_landmarks_belong_to_their_subject(daemon, tmp_path):
     the subject's workbook; never another subject's."""
     import numpy as np
 
-    from mocaplab.processing.books import write_subject_workbook
-    from mocaplab.processing.workbook import SubjectRecord
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.formats.workbook import SubjectRecord
 
     device = daemon.tracker.transport.peer.device
     device.pointer_target = "VRMKnee"
@@ -240,7 +240,7 @@ def test_sigint_stops_the_daemon_cleanly_in_every_state(tmp_path, state):
     would otherwise take.)"""
     import signal
 
-    from mocaplab.acquisition.driver import Tracker
+    from mocaplab.acquisition.tracker.driver import Tracker
 
     sim_args = ["--fault", "accept_after=60"] if state == "recovering" else []
     acq_args = ["--min-free-mb", "1e12"] if state == "refusing trials" else []
@@ -358,9 +358,9 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
     random key pair received frames and had start_trial accepted. Now only the client keys in
     keys/authorized are admitted; one added later is admitted within a second, a revoked one is
     refused; the recorder records against a keyed daemon with its own keys."""
-    from mocaplab.acquisition.bus import Curve, add_client, make_keys, revoke_client
-    from mocaplab.acquisition.control import request as ask
-    from mocaplab.acquisition.errors import TransportTimeout
+    from mocaplab.acquisition.bus.control import request as ask
+    from mocaplab.acquisition.bus.messages import Curve, add_client, make_keys, revoke_client
+    from mocaplab.acquisition.protocol.errors import TransportTimeout
 
     from helpers import loop_daemon, running_recorder
 

@@ -11,7 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from mocaplab.acquisition.dashboard import MAX_RATE_HZ, check_control
+from mocaplab.acquisition.services.dashboard import MAX_RATE_HZ, check_control
 from mocaplab.processing.config import default_config
 
 from helpers import DashboardChain as Running
@@ -189,7 +189,7 @@ def test_the_feeds_angles_are_the_monitors_of_the_same_frames(running):
     import numpy as np
     import zmq
 
-    from mocaplab.acquisition.bus import TOPIC_ANGLES
+    from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
 
     sub = running.daemon.context.socket(zmq.SUB)
     sub.connect(running.monitor.publisher.endpoint)

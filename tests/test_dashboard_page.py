@@ -94,7 +94,7 @@ def test_the_page_draws_every_joint_live(page):
 
 
 def test_a_trial_started_and_stopped_on_the_page_is_saved_by_the_recorder(page, tmp_path):
-    from mocaplab.processing.workbook import read_subject_workbook
+    from mocaplab.processing.formats.workbook import read_subject_workbook
 
     driver, chain = page
     until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
@@ -157,8 +157,8 @@ def test_a_stopped_feed_is_shown_plainly(page):
 
 
 def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
-    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
     cohort = tmp_path / "cohort"

@@ -16,7 +16,7 @@ import pytest
 from python_calamine import CalamineWorkbook
 
 from mocaplab.processing.config import default_config
-from mocaplab.processing.workbook import read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
 
 pytestmark = pytest.mark.processes
 

@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.driver import Tracker, TrackerSettings
-from mocaplab.acquisition.errors import DeviceError, ProtocolError
-from mocaplab.acquisition.transport import LoopTransport
+from mocaplab.acquisition.protocol.errors import DeviceError, ProtocolError
+from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.transport import LoopTransport
 from mocaplab.processing.config import default_config
 from mocaplab.processing.synthetic import make_subject
 from mocaplab.simulators.device import Device
@@ -182,7 +182,7 @@ def test_tx_fallback_gives_the_same_poses(scene, roms):
 
 
 def test_unknown_options_refused_by_codec():
-    from mocaplab.acquisition.tracking import parse_bx
+    from mocaplab.acquisition.protocol.tracking import parse_bx
 
     with pytest.raises(ProtocolError):
         parse_bx(b"\x00\x00\x00", 0x8000)
@@ -208,7 +208,7 @@ def link(request, scene):
     fake clock), ``tcp://``, a serial pseudo-terminal and pyserial's ``socket://``. Yields a
     function opening the transport, the tracker settings that transport needs, and the sleep
     the tracker must use."""
-    from mocaplab.acquisition.transport import open_transport
+    from mocaplab.acquisition.tracker.transport import open_transport
     from mocaplab.simulators.server import PtyServer, TcpServer
 
     kind = request.param
@@ -256,7 +256,7 @@ def test_contract_over_every_transport(link, scene, roms):
 
 
 def test_second_tcp_client_is_refused(scene, roms, tcp_device):
-    from mocaplab.acquisition.transport import open_transport
+    from mocaplab.acquisition.tracker.transport import open_transport
 
     first = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     first.connect()
@@ -274,7 +274,7 @@ def test_second_tcp_client_is_refused(scene, roms, tcp_device):
 
 
 def test_stream_pushes_every_frame_over_tcp(scene, roms, tcp_device):
-    from mocaplab.acquisition.transport import open_transport
+    from mocaplab.acquisition.tracker.transport import open_transport
 
     tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms))
     tracker.connect()
@@ -291,7 +291,7 @@ def test_stream_pushes_every_frame_over_tcp(scene, roms, tcp_device):
 
 
 def test_polling_when_stream_is_declined(scene, roms, tcp_device):
-    from mocaplab.acquisition.transport import open_transport
+    from mocaplab.acquisition.tracker.transport import open_transport
 
     tracker = Tracker(open_transport(tcp_device.url), real_settings(scene, roms, stream=False))
     tracker.connect()
@@ -408,7 +408,7 @@ def test_silence_times_out_after_retries(scene):
 
     tracker = Tracker(LoopTransport(Silent()), TrackerSettings(
         timeout_s=0.05, init_timeout_s=0.05, retries=2, break_reply_s=0.05))
-    from mocaplab.acquisition.errors import TransportTimeout
+    from mocaplab.acquisition.protocol.errors import TransportTimeout
 
     with pytest.raises(TransportTimeout):
         tracker.connect()
@@ -416,7 +416,7 @@ def test_silence_times_out_after_retries(scene):
 
 
 def test_virtual_markers_follow_their_body(scene, roms):
-    from mocaplab.processing.rigid import technical_frame
+    from mocaplab.processing.numerics.rigid import technical_frame
 
     # A landmark 100 mm along the first body's x axis and 50 mm along z, in its frame.
     local = (100.0, 0.0, 50.0)
@@ -466,8 +466,8 @@ def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
 def test_replay_equals_the_workbook(tmp_path, roms):
     """A trial written to a subject workbook, replayed by the simulator and read by the driver,
     comes back with the workbook's marker positions (BX float precision) and its gaps."""
-    from mocaplab.processing.books import write_subject_workbook
-    from mocaplab.processing.workbook import read_subject_workbook
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.formats.workbook import read_subject_workbook
     from mocaplab.simulators.library import build_scene
 
     cfg = default_config()
@@ -496,7 +496,7 @@ def test_replay_equals_the_workbook(tmp_path, roms):
 def test_markers_of_no_body_are_replayed_as_strays(tmp_path, roms):
     from dataclasses import replace
 
-    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.simulators.library import build_scene
 
     s = make_subject("S9", seed=4, duration_s=1.0, activities=("squat",))
@@ -574,7 +574,7 @@ def test_retried_tstart_whose_reply_was_lost(scene, roms):
 def test_cohort_trials_switch_on_request(tmp_path):
     """SET Sim.Trial=<subject>/<trial> replays that trial from its first frame, the frame
     counter running on; a trial the cohort lacks is refused with ERROR36."""
-    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.simulators.library import build_library
 
     for sid, seed in (("A1", 3), ("B2", 4)):

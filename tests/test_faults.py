@@ -5,10 +5,10 @@ import time
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.codec import ReplyDecoder, encode_command
-from mocaplab.acquisition.driver import Tracker, TrackerSettings
-from mocaplab.acquisition.errors import ProtocolError
-from mocaplab.acquisition.transport import TcpTransport
+from mocaplab.acquisition.protocol.codec import ReplyDecoder, encode_command
+from mocaplab.acquisition.protocol.errors import ProtocolError
+from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.transport import TcpTransport
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.faults import Faults
 from mocaplab.simulators.library import build_scene

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from python_calamine import CalamineWorkbook
 
-from mocaplab.processing.books import write_subject_workbook
-from mocaplab.processing.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
 from mocaplab.processing.cli import batch_command, export_command
 from mocaplab.processing.errors import WorkbookError
+from mocaplab.processing.formats.books import write_subject_workbook
+from mocaplab.processing.formats.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
+from mocaplab.processing.formats.workbook import Event, Trial
 from mocaplab.processing.synthetic import make_subject
-from mocaplab.processing.workbook import Event, Trial
 
 opensim = pytest.importorskip("opensim")
 
@@ -257,7 +257,7 @@ def test_trc_read_by_opensim_equals_the_workbook(tmp_path, subject):
 
 
 def test_trc_with_markers_missing_in_the_last_columns(tmp_path, rng):
-    from mocaplab.processing.opensim import write_trc
+    from mocaplab.processing.formats.opensim import write_trc
 
     m = rng.uniform(-500, 500, (6, 3, 3))
     m[2, 2] = np.nan                       # the last marker of a row

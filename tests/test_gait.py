@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 
-from mocaplab.processing.gait import (
+from mocaplab.processing.formats.workbook import Event
+from mocaplab.processing.numerics.gait import (
     FOOT_OFF,
     FOOT_STRIKE,
     GaitError,
@@ -17,7 +18,6 @@ from mocaplab.processing.gait import (
     file_events,
     progression,
 )
-from mocaplab.processing.workbook import Event
 
 RATE, STRIDE, SPEED = 100.0, 1.1, 1200.0          # Hz, s, mm/s
 OFF_PCT = 62.0
@@ -153,8 +153,8 @@ def test_the_gait_section_of_a_lab_file():
 def test_a_missing_gait_point_is_one_line_and_the_kinematics_are_written(tmp_path):
     from python_calamine import CalamineWorkbook
 
-    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
     s = make_subject("G1", seed=2, duration_s=3.0, activities=("gait",))
@@ -188,7 +188,7 @@ def gait_lab(events="file"):
 
 @pytest.mark.parametrize("noise, gaps", [(0.0, False), (0.3, True)])
 def test_the_walking_subjects_events_are_found_within_a_frame(noise, gaps):
-    from mocaplab.processing.pipeline import process_subject
+    from mocaplab.processing.analysis.pipeline import process_subject
 
     s = walking_subject(noise_mm=noise, gaps=gaps)
     walk = s.walks["gait01"]
@@ -200,8 +200,8 @@ def test_the_walking_subjects_events_are_found_within_a_frame(noise, gaps):
 
 
 def test_the_walking_subjects_strides_and_curves():
-    from mocaplab.processing.pipeline import process_subject
-    from mocaplab.processing.signal import resample_between
+    from mocaplab.processing.analysis.pipeline import process_subject
+    from mocaplab.processing.numerics.signal import resample_between
 
     s = walking_subject(noise_mm=0.0, gaps=False, duration_s=8.0)
     walk = s.walks["gait01"]
@@ -232,8 +232,8 @@ def test_the_walking_subjects_strides_and_curves():
 def test_a_trials_own_c3d_events_are_used_with_file_and_passed_over_with_detect(tmp_path):
     import dataclasses
 
-    from mocaplab.processing.c3d import read_c3d, write_c3d
-    from mocaplab.processing.pipeline import process_subject
+    from mocaplab.processing.analysis.pipeline import process_subject
+    from mocaplab.processing.formats.c3d import read_c3d, write_c3d
 
     s = walking_subject(noise_mm=0.0, gaps=False)
     trial = s.record.trials[1]
@@ -261,8 +261,8 @@ def test_gait_in_the_batchs_workbooks_population_plots_and_exported_c3d(tmp_path
     import ezc3d
     from python_calamine import CalamineWorkbook
 
-    from mocaplab.processing.books import write_subject_workbook
     from mocaplab.processing.cli import batch_command, export_command
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
     src = tmp_path / "in"
@@ -322,8 +322,8 @@ def test_the_recorders_kinematics_has_the_batchs_gait_sheets(tmp_path):
     rows are those the batch writes for the same subject."""
     from python_calamine import CalamineWorkbook
 
-    from mocaplab.processing.books import add_trial_kinematics, write_kinematics_workbook
-    from mocaplab.processing.pipeline import process_subject
+    from mocaplab.processing.analysis.pipeline import process_subject
+    from mocaplab.processing.formats.books import add_trial_kinematics, write_kinematics_workbook
 
     s = walking_subject(noise_mm=0.3, gaps=True)
     lab = gait_lab()

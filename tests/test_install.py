@@ -19,7 +19,7 @@ CHECK = r"""
 import importlib, json, sys
 from importlib import metadata
 out = {}
-for name in ("mocaplab.processing", "mocaplab.acquisition.driver", "mocaplab.simulators.device",
+for name in ("mocaplab.processing", "mocaplab.acquisition.tracker.driver", "mocaplab.simulators.device",
              "mocaplab.common"):
     out[name] = importlib.import_module(name).__file__
 for name in ("processing", "acquisition", "simulators"):
@@ -87,7 +87,7 @@ def test_installed_package_imports_from_another_folder(site, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    for name in ("mocaplab.processing", "mocaplab.acquisition.driver",
+    for name in ("mocaplab.processing", "mocaplab.acquisition.tracker.driver",
                  "mocaplab.simulators.device", "mocaplab.common"):
         assert Path(out[name]).is_relative_to(site), (name, out[name])
     assert out["processing"] is out["acquisition"] is out["simulators"] is None

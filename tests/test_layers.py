@@ -21,9 +21,9 @@ FORBIDDEN = {
     "mocaplab.processing": {"mocaplab.acquisition", "mocaplab.simulators", "zmq", "serial"}
     | ABOVE_THE_LAYERS,
     "mocaplab.acquisition": {"mocaplab.simulators"} | ABOVE_THE_LAYERS,
-    "mocaplab.simulators": {"mocaplab.acquisition.driver", "mocaplab.acquisition.daemon",
-                            "mocaplab.acquisition.bus", "mocaplab.acquisition.recorder",
-                            "mocaplab.acquisition.monitor"} | ABOVE_THE_LAYERS,
+    "mocaplab.simulators": {"mocaplab.acquisition.tracker.driver", "mocaplab.acquisition.services.daemon",
+                            "mocaplab.acquisition.bus.messages", "mocaplab.acquisition.services.recorder",
+                            "mocaplab.acquisition.services.monitor"} | ABOVE_THE_LAYERS,
 }
 
 
@@ -84,12 +84,12 @@ def test_imports_inside_a_layer_are_relative(package):
 
 def test_the_resolver_sees_relative_imports():
     """The checks above are only as good as the resolution of ``from .. import``."""
-    f = ROOT / "acquisition" / "recorder.py"
-    names = imports("mocaplab.acquisition.recorder", f)
-    assert "mocaplab.acquisition.bus" in names
+    f = ROOT / "acquisition" / "services" / "recorder.py"
+    names = imports("mocaplab.acquisition.services.recorder", f)
+    assert "mocaplab.acquisition.bus.messages" in names
 
 
 def test_numeric_modules_do_no_io_or_plotting():
-    for mod in ("angles", "rigid", "preprocess", "signal", "kinematics", "anthropometry", "stats"):
-        names = imports(f"mocaplab.processing.{mod}", ROOT / "processing" / f"{mod}.py")
+    for mod in ("angles", "rigid", "preprocess", "signal", "kinematics", "anthropometry", "gait"):
+        names = imports(f"mocaplab.processing.numerics.{mod}", ROOT / "processing" / "numerics" / f"{mod}.py")
         assert not names & {"matplotlib", "openpyxl", "python_calamine", "csv", "os", "io"}, mod

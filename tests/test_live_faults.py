@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber, decode_frame
-from mocaplab.acquisition.control import request
-from mocaplab.acquisition.driver import Tracker
+from mocaplab.acquisition.bus.control import request
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, Subscriber, decode_frame
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Chain
-from mocaplab.processing.workbook import read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import frames, journal_frames_of_trial, receive, status_where
 
@@ -120,7 +120,7 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
         ctx.term()
     assert statuses == {"acquire": 0, "simulate": 0}
     journal = next(chain.journal_dir.glob("*.journal"))
-    from mocaplab.acquisition.journal import read_journal
+    from mocaplab.acquisition.services.journal import read_journal
 
     journaled = {decode_frame(p)[1].frame_number for p in read_journal(journal)
                  if p[0] == b"frame."}

@@ -8,7 +8,7 @@ import builtins
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.lsl import ClockMap, pylsl
+from mocaplab.acquisition.services.lsl import ClockMap, pylsl
 from mocaplab.common import ConfigError
 
 

@@ -5,12 +5,12 @@ import threading
 
 import numpy as np
 
-from mocaplab.acquisition.bus import TOPIC_ANGLES, Subscriber
-from mocaplab.acquisition.monitor import Monitor
-from mocaplab.acquisition.recorder import Recorder
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.services.monitor import Monitor
+from mocaplab.acquisition.services.recorder import Recorder
+from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config
-from mocaplab.processing.pipeline import process_subject
-from mocaplab.processing.workbook import read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import control_request as request
 from helpers import frames
@@ -85,7 +85,7 @@ def test_terminal_view_shows_link_angles_and_warnings(daemon):
     dash where an angle is unknown, the warnings below; a silent daemon is said to be silent."""
     from rich.console import Console
 
-    from mocaplab.acquisition.bus import Received
+    from mocaplab.acquisition.bus.messages import Received
 
     cfg = default_config()
     mon = Monitor(daemon.publisher.endpoint, cfg)

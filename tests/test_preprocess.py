@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mocaplab.processing.preprocess import (
+from mocaplab.processing.numerics.preprocess import (
     MEASURED,
     MISSING,
     RIGID_FIT,
@@ -14,7 +14,7 @@ from mocaplab.processing.preprocess import (
     missing_mask,
     preprocess,
 )
-from mocaplab.processing.rigid import to_lab
+from mocaplab.processing.numerics.rigid import to_lab
 
 PLATE = np.array([[0, 0, 0], [100, 0, 0], [0, 80, 0], [100, 80, 0.0], [50, 40, 120.0]])
 BODY = BodyIndex("B", (0, 1, 2, 3), (0, 1, 2), (4,))
@@ -137,7 +137,7 @@ def test_noisy_fit_residual_reported():
 def test_median_is_numpys_median_exactly(n):
     """The bounded median gives numpy's own figure bit for bit: odd and even counts, ties, and
     a distribution whose middle the sample's bounds miss (the fallback)."""
-    from mocaplab.processing.preprocess import median
+    from mocaplab.processing.numerics.preprocess import median
 
     rng = np.random.default_rng(n)
     cases = [rng.normal(size=n), np.round(rng.normal(size=n), 1),          # many ties
@@ -150,8 +150,8 @@ def test_median_is_numpys_median_exactly(n):
 def test_reference_geometry_is_the_median_of_each_markers_body_frame_offsets():
     """Against numpy's own nanmedian of the offsets along the technical axes, frames where a
     frame marker or the marker itself is missing left out."""
-    from mocaplab.processing.preprocess import clean, reference_geometry
-    from mocaplab.processing.rigid import technical_frame, to_local
+    from mocaplab.processing.numerics.preprocess import clean, reference_geometry
+    from mocaplab.processing.numerics.rigid import technical_frame, to_local
 
     t, truth = moving_plate(n=9000)
     rng = np.random.default_rng(3)
@@ -167,7 +167,7 @@ def test_reference_geometry_is_the_median_of_each_markers_body_frame_offsets():
 def test_rigidity_test_agrees_with_its_definition_at_the_band_edges():
     """The compiled test skips the square root inside a band; near its edges and beyond, the
     answer is still |sqrt(d2) - ref| > tol exactly."""
-    from mocaplab.processing import kernels
+    from mocaplab.processing.numerics import kernels
 
     rng = np.random.default_rng(5)
     ref = np.array([100.0, 3.0, 250.0, np.nan])

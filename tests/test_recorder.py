@@ -5,10 +5,10 @@ losses from the journal, and runs the batch kinematics for the subject."""
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.bus import TOPIC_FRAME
-from mocaplab.acquisition.recorder import Recorder
+from mocaplab.acquisition.bus.messages import TOPIC_FRAME
+from mocaplab.acquisition.services.recorder import Recorder
 from mocaplab.processing.config import default_config
-from mocaplab.processing.workbook import read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import control_request as request
 from helpers import frames, journal_frames_of_trial, running_recorder
@@ -180,7 +180,7 @@ def test_a_recorded_trial_is_never_overwritten(daemon, tmp_path):
 
 @pytest.mark.processes          # the C3D is read back in a reader process
 def test_c3d_written_by_the_recorder_equals_the_recorded_sheet(daemon, tmp_path):
-    from mocaplab.processing.c3d import read_c3d
+    from mocaplab.processing.formats.c3d import read_c3d
 
     with running_recorder(daemon, tmp_path / "out", c3d=True) as rec:
         assert request(daemon, {"cmd": "start_trial", "subject": "S07", "trial": "walk01"})["ok"]

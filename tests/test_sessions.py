@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus import TOPIC_EVENT, TOPIC_FRAME, decode_frame, header_of
-from mocaplab.acquisition.control import request as control_request
-from mocaplab.acquisition.journal import read_journal
-from mocaplab.acquisition.recorder import Recorder
+from mocaplab.acquisition.bus.control import request as control_request
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, decode_frame, header_of
+from mocaplab.acquisition.services.journal import read_journal
+from mocaplab.acquisition.services.recorder import Recorder
 from mocaplab.chain import Chain
 from mocaplab.processing.config import default_config
-from mocaplab.processing.workbook import read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import control_request as request
 from helpers import frames, running_recorder
@@ -113,9 +113,9 @@ def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_pa
 
 
 def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_it_whole(tmp_path):
-    from mocaplab.processing.batch import discover, read_job
-    from mocaplab.processing.books import add_trial_to_series, content_mb
-    from mocaplab.processing.workbook import Trial
+    from mocaplab.processing.batch.runner import discover, read_job
+    from mocaplab.processing.formats.books import add_trial_to_series, content_mb
+    from mocaplab.processing.formats.workbook import Trial
 
     rng = np.random.default_rng(12)
     limit = 0.5
@@ -147,9 +147,9 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
     """Nothing is refused for its length: a trial that no workbook under the lab's limit can
     hold is saved as consecutive trials, each in a workbook the readers accept, together every
     frame once."""
-    from mocaplab.acquisition.capture import OpenTrial
-    from mocaplab.processing.books import content_mb, parts_of
-    from mocaplab.processing.workbook import read_subject_workbook as read
+    from mocaplab.acquisition.services.capture import OpenTrial
+    from mocaplab.processing.formats.books import content_mb, parts_of
+    from mocaplab.processing.formats.workbook import read_subject_workbook as read
 
     cfg = default_config()
     limit = 2.0

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mocaplab.processing.signal import derivatives, lowpass, unwrap_deg
+from mocaplab.processing.numerics.signal import derivatives, lowpass, unwrap_deg
 
 
 @pytest.mark.parametrize("method", ["spline", "central"])
@@ -67,7 +67,7 @@ def test_unwrap_across_crossing_and_gap():
 def test_knot_derivatives_equal_scipy_cubicspline(n):
     from scipy.interpolate import CubicSpline
 
-    from mocaplab.processing.signal import spline_derivatives
+    from mocaplab.processing.numerics.signal import spline_derivatives
 
     rng = np.random.default_rng(n)
     t = np.cumsum(rng.uniform(0.5, 1.5, n))
@@ -84,7 +84,7 @@ def test_spline_derivatives_are_scipys_on_uneven_times(n):
     it claims to differentiate, on uneven sample times and several columns at once."""
     from scipy.interpolate import CubicSpline
 
-    from mocaplab.processing.signal import spline_derivatives
+    from mocaplab.processing.numerics.signal import spline_derivatives
 
     rng = np.random.default_rng(n)
     t = np.cumsum(rng.uniform(0.004, 0.016, n))

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from mocaplab.acquisition.codec import AsciiReply, ReplyDecoder, encode_command
+from mocaplab.acquisition.protocol.codec import AsciiReply, ReplyDecoder, encode_command
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer

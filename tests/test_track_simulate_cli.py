@@ -50,7 +50,7 @@ def test_simulate_usage_errors(tmp_path, capsys):
 
 
 def test_scene_from_workbook_trial(tmp_path):
-    from mocaplab.processing.books import write_subject_workbook
+    from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
     s = make_subject("W1", seed=3, duration_s=2.0, activities=("squat",))
@@ -117,8 +117,8 @@ def test_simulate_sources_exclude_each_other(tmp_path, capsys):
 
 @pytest.mark.processes              # the C3D is read in a reader process
 def test_a_cohort_takes_c3d_subject_folders_beside_workbooks(tmp_path):
-    from mocaplab.processing.books import write_subject_workbook
-    from mocaplab.processing.c3d import write_c3d
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.formats.c3d import write_c3d
     from mocaplab.processing.synthetic import make_subject
     from mocaplab.simulators.library import build_library
 

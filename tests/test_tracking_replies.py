@@ -8,11 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from mocaplab.acquisition.bx2 import Frame2, Marker3D, Tool6D, encode_bx2, parse_bx2
-from mocaplab.acquisition.crc import crc16
-from mocaplab.acquisition.errors import DeviceError, ProtocolError
-from mocaplab.acquisition.frame import matrix_to_quaternion, quaternion_to_matrix
-from mocaplab.acquisition.replies import (
+from mocaplab.acquisition.protocol.bx2 import Frame2, Marker3D, Tool6D, encode_bx2, parse_bx2
+from mocaplab.acquisition.protocol.crc import crc16
+from mocaplab.acquisition.protocol.errors import DeviceError, ProtocolError
+from mocaplab.acquisition.protocol.frame import matrix_to_quaternion, quaternion_to_matrix
+from mocaplab.acquisition.protocol.replies import (
     ToolInfo,
     check_reply,
     encode_phinf,
@@ -27,7 +27,7 @@ from mocaplab.acquisition.replies import (
     parse_ver,
     warning_code,
 )
-from mocaplab.acquisition.tracking import (
+from mocaplab.acquisition.protocol.tracking import (
     DISABLED,
     MISSING,
     STRAY_MISSING,

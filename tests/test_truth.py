@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mocaplab.processing.analysis.pipeline import Layout, process_subject
 from mocaplab.processing.config import parse_config
-from mocaplab.processing.kinematics import body_frames
-from mocaplab.processing.pipeline import Layout, process_subject
+from mocaplab.processing.formats.workbook import SubjectRecord, Trial
+from mocaplab.processing.numerics.kinematics import body_frames
 from mocaplab.processing.synthetic import (
     JOINT_SEGMENTS,
     Body,
@@ -18,7 +19,6 @@ from mocaplab.processing.synthetic import (
     markers_for,
     pose_chain,
 )
-from mocaplab.processing.workbook import SubjectRecord, Trial
 
 
 def _errors(result, subject):

@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 
-from mocaplab.processing.books import trial_table, write_subject_workbook
+from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config
 from mocaplab.processing.errors import TrialError, WorkbookError
-from mocaplab.processing.pipeline import process_subject
-from mocaplab.processing.seedfiles import NDI_SENTINEL, write_seed_files
-from mocaplab.processing.synthetic import make_subject
-from mocaplab.processing.workbook import (
+from mocaplab.processing.formats.books import trial_table, write_subject_workbook
+from mocaplab.processing.formats.seedfiles import NDI_SENTINEL, write_seed_files
+from mocaplab.processing.formats.workbook import (
     cell_name,
     check_subject_id,
     parse_trial,
@@ -20,7 +19,8 @@ from mocaplab.processing.workbook import (
     read_subject_workbook,
     trial_type,
 )
-from mocaplab.processing.xlsx import safe_text
+from mocaplab.processing.formats.xlsx import safe_text
+from mocaplab.processing.synthetic import make_subject
 
 from helpers import write_rows_workbook
 
@@ -260,7 +260,7 @@ def test_a_far_cell_is_refused_before_the_reader_builds_the_sheet(tmp_path):
 def test_a_zip_bomb_is_refused_before_it_is_parsed(tmp_path):
     import zipfile
 
-    from mocaplab.processing.batch import discover
+    from mocaplab.processing.batch.runner import discover
 
     bomb = tmp_path / "B1.xlsx"
     with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -278,7 +278,7 @@ def test_a_zip_bomb_is_refused_before_it_is_parsed(tmp_path):
 def test_the_extent_check_finds_every_far_reference():
     """The fast pass of the extent check: a far column, a far row in a cell or in a row element
     send the sheet to the exact count; the references of an ordinary trial sheet do not."""
-    from mocaplab.processing.xlsxguard import _FAR_REF
+    from mocaplab.processing.formats.xlsxguard import _FAR_REF
 
     for far in (b'<c r="XFD1">', b'<c r="KA3">', b'<c r="A100000">', b'<row r="1048576">',
                 b'<c r="AB1048576" t="n">'):

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from mocaplab.acquisition.codec import Command, encode_ascii_reply
+from mocaplab.acquisition.protocol.codec import Command, encode_ascii_reply
 from mocaplab.processing.config import Pointer
 
 from ..scene import Scene

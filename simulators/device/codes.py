@@ -1,13 +1,13 @@
 """How the simulated device refuses a command: :class:`Refused` carries the error code it answers
-with (``ERRORxx``). The codes are the protocol's, named once in :mod:`mocaplab.acquisition.errors`.
+with (``ERRORxx``). The codes are the protocol's, named once in :mod:`mocaplab.acquisition.protocol.errors`.
 """
 
 from __future__ import annotations
 
 import re
 
-from mocaplab.acquisition.codec import encode_ascii_reply
-from mocaplab.acquisition.errors import Code, error_reply
+from mocaplab.acquisition.protocol.codec import encode_ascii_reply
+from mocaplab.acquisition.protocol.errors import Code, error_reply
 
 __all__ = ["Code", "Refused", "hex_field", "refusal"]
 

@@ -9,7 +9,7 @@ the next tracking frame served, so a test can make it happen at a known moment).
 
 from __future__ import annotations
 
-from mocaplab.acquisition.replies import encode_get
+from mocaplab.acquisition.protocol.replies import encode_get
 
 from .codes import Code, Refused
 from .pointer import POINTER_TARGET

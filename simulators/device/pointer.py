@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocaplab.acquisition.frame import quaternion_to_matrix
-from mocaplab.acquisition.tracking import MISSING, VALID, ToolData
+from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
+from mocaplab.acquisition.protocol.tracking import MISSING, VALID, ToolData
 
 from ..scene import Scene
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from mocaplab.acquisition.replies import (
+from mocaplab.acquisition.protocol.replies import (
     PORT_ENABLED,
     PORT_INITIALIZED,
     PORT_OCCUPIED,

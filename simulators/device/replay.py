@@ -15,14 +15,14 @@ import re
 
 import numpy as np
 
-from mocaplab.acquisition.codec import (
+from mocaplab.acquisition.protocol.codec import (
     Command,
     encode_ascii_reply,
     encode_binary_reply,
     encode_stream,
 )
-from mocaplab.acquisition.replies import parse_apirev
-from mocaplab.acquisition.tracking import (
+from mocaplab.acquisition.protocol.replies import parse_apirev
+from mocaplab.acquisition.protocol.tracking import (
     DISABLED,
     KNOWN_OPTIONS,
     MISSING,

@@ -1,0 +1,227 @@
+"""The daemon's control protocol (request/reply, JSON), its trial state, and the client call.
+
+A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
+``{"ok": false, "error": "..."}`` naming what was wrong. Commands:
+
+- ``status``: the state (link, trial, counters);
+- ``start_trial`` with ``subject`` and ``trial``: begins recording a trial; refused while one is
+  recording, or while the daemon refuses new trials (a full disk, say);
+- ``stop_trial``: ends the trial being recorded; with ``at_frame`` (a device frame number), the
+  trial ends with the last frame numbered at most that, however late the request or the
+  machine (the reply says ``scheduled``; the ``trial_stop`` event on the bus follows when that
+  frame has passed; a frame already past ends it at once, a plain ``stop_trial`` at any time);
+- ``digitize`` with ``subject`` and ``landmark``: asks for a landmark capture;
+- ``shutdown``: stops the daemon;
+- ``report`` with ``class`` (``recorder``, ``monitor``, any short lower-case name), ``id``,
+  ``received`` and ``lost``: a subscriber's own count of the bus messages it received and of
+  those it never saw (sequence gaps). A PUB socket drops silently for a subscriber that falls
+  behind; these reports are how ``status`` can say who lost what (``dropped.subscribers``). A
+  :class:`Reporter` sends them without ever waiting for the daemon;
+- ``events`` with ``after`` (an event sequence number): the events published after it, as they
+  were published (at most 1,000 a reply; ``last`` is the newest event's number, ``first_kept``
+  the oldest the daemon still holds). ``status`` carries ``event_seq``, so a subscriber that
+  lost an event (a trial's start, say) learns it within a second and asks for it here.
+
+Subject ids and trial names are checked against the workbook rules (docs/workbooks.md, "Names";
+one copy in :mod:`mocaplab.common`) before they can reach a path or a cell.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import time
+from dataclasses import dataclass, field
+
+from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, is_subject_id, is_trial_name
+
+COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events")
+CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
+MAX_REQUEST = 64 * 1024
+
+
+class RequestError(ValueError):
+    """A request that cannot be carried out; the message says why."""
+
+
+@dataclass
+class Trial:
+    subject: str
+    name: str
+    started_wall_ns: int = 0
+
+
+@dataclass
+class TrialState:
+    """What the daemon is recording. ``refusing`` holds the reason new trials are refused."""
+
+    current: Trial | None = None
+    done: list[Trial] = field(default_factory=list)
+    refusing: str = ""
+
+
+def check_subject(value: object) -> str:
+    if not is_subject_id(value):
+        raise RequestError(f"subject {value!r} is not a valid subject id ({SUBJECT_ID_RULE})")
+    return value
+
+
+def check_trial(value: object) -> str:
+    if not is_trial_name(value):
+        raise RequestError(f"trial {value!r} is not a valid trial name ({TRIAL_NAME_RULE}; not "
+                           f"subject, meta or landmarks)")
+    return value
+
+
+def parse_request(raw: bytes) -> dict:
+    """The request object; raises :class:`RequestError` for anything malformed."""
+    if len(raw) > MAX_REQUEST:
+        raise RequestError(f"request of {len(raw)} bytes is larger than {MAX_REQUEST}")
+    try:
+        req = json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise RequestError(f"request is not JSON: {exc}") from None
+    except RecursionError:
+        raise RequestError("request is nested too deeply") from None
+    if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
+        raise RequestError('request must be a JSON object with a "cmd" string')
+    if req["cmd"] not in COMMANDS:
+        raise RequestError(f"unknown command {req['cmd']!r}; known: {', '.join(COMMANDS)}")
+    return req
+
+
+def reply(ok: bool = True, **fields) -> bytes:
+    return json.dumps({"ok": ok, **fields}, separators=(",", ":")).encode()
+
+
+def error_reply(message: str) -> bytes:
+    return reply(False, error=message)
+
+
+def start_trial(state: TrialState, req: dict, *, wall_ns: int) -> Trial:
+    if state.refusing:
+        raise RequestError(f"new trials are refused: {state.refusing}")
+    subject, name = check_subject(req.get("subject")), check_trial(req.get("trial"))
+    if state.current is not None:
+        c = state.current
+        raise RequestError(f"trial {c.name!r} of subject {c.subject!r} is still recording; "
+                           f"stop it first")
+    if any(t.subject == subject and t.name == name for t in state.done):
+        raise RequestError(f"trial {name!r} of subject {subject!r} was already recorded in this "
+                           f"session; choose another name")
+    state.current = Trial(subject, name, wall_ns)
+    return state.current
+
+
+def stop_trial(state: TrialState) -> Trial:
+    if state.current is None:
+        raise RequestError("no trial is recording")
+    trial, state.current = state.current, None
+    state.done.append(trial)
+    return trial
+
+
+def check_frame_number(value: object, key: str) -> int:
+    """A device frame number (an unsigned 32-bit counter)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**32:
+        raise RequestError(f"{key} {value!r} is not a frame number (a whole number from 0 to "
+                           f"2**32 - 1)")
+    return value
+
+
+def check_sequence_number(value: object, key: str) -> int:
+    """A bus sequence number (a whole number from 0)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**63:
+        raise RequestError(f"{key} {value!r} is not a sequence number (a whole number from 0)")
+    return value
+
+
+def check_report(req: dict) -> tuple[str, str, int, int]:
+    """``(class, id, received, lost)`` of a ``report`` request."""
+    klass, ident = req.get("class"), req.get("id")
+    if not isinstance(klass, str) or not CLASS_RE.fullmatch(klass):
+        raise RequestError(f"report class {klass!r} is not a short lower-case name")
+    if not isinstance(ident, str) or not 0 < len(ident) <= 64:
+        raise RequestError(f"report id {ident!r} is not a string of 1 to 64 characters")
+    counts = []
+    for key in ("received", "lost"):
+        v = req.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise RequestError(f"report {key} {v!r} is not a non-negative integer")
+        counts.append(v)
+    return klass, ident, counts[0], counts[1]
+
+
+class Reporter:
+    """Tells the daemon, once a ``period_s``, what a subscriber received and lost; it never
+    waits: the request goes out on a DEALER socket without blocking (dropped if the daemon is
+    not there to take it) and replies are drained as they come."""
+
+    def __init__(self, context, endpoint: str, klass: str, *, period_s: float = 1.0,
+                 curve=None) -> None:
+        import zmq
+
+        from .messages import secure
+
+        self.zmq = zmq
+        self.klass = klass
+        self.ident = f"{socket.gethostname()}:{os.getpid()}:{id(self):x}"[-64:]
+        self.period_s = period_s
+        self.sock = context.socket(zmq.DEALER)
+        self.sock.linger = 0
+        self.sock.sndhwm = 4
+        if curve is not None:
+            secure(self.sock, endpoint, curve, False, server=False)
+        self.sock.connect(endpoint)
+        self.last = 0.0
+        self.sent = 0
+
+    def tick(self, subscriber) -> None:
+        """Report ``subscriber``'s counts if a period has passed since the last report."""
+        zmq = self.zmq
+        now = time.monotonic()
+        try:
+            while self.sock.poll(0):
+                self.sock.recv_multipart(zmq.DONTWAIT)
+            if now - self.last < self.period_s:
+                return
+            self.last = now
+            payload = {"cmd": "report", "class": self.klass, "id": self.ident,
+                       "received": subscriber.received, "lost": subscriber.lost}
+            self.sock.send_multipart([b"", json.dumps(payload).encode()], zmq.DONTWAIT)
+            self.sent += 1
+        except zmq.Again:
+            pass
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+
+
+def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0,
+            curve=None) -> dict:
+    """Send one request to a daemon's control socket and return its decoded reply.
+
+    ``context`` is a ``zmq.Context``. Raises :class:`~mocaplab.acquisition.protocol.errors.TransportTimeout` when
+    no reply comes within ``timeout_s``.
+    """
+    import zmq
+
+    from ..protocol.errors import TransportTimeout
+
+    sock = context.socket(zmq.REQ)
+    sock.linger = 0
+    try:
+        if curve is not None:                  # a keyed daemon: this client's CURVE keys
+            from .messages import secure
+
+            secure(sock, endpoint, curve, False, server=False)
+        sock.connect(endpoint)
+        sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
+        if not sock.poll(int(timeout_s * 1000)):
+            raise TransportTimeout(f"no reply from the daemon at {endpoint} within "
+                                   f"{timeout_s:g} s")
+        return json.loads(sock.recv())
+    finally:
+        sock.close()

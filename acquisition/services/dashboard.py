@@ -1,0 +1,449 @@
+"""``mocaplab dashboard``: the live session for a browser, as a WebSocket feed (docs/dashboard.md).
+
+It subscribes to the daemon's bus (``status.``, ``event.``) and the monitor's ``angles.``, and
+serves ``/ws``:
+
+- ``angles``: the newest frame's joint angles, at most 60 messages a second whatever the
+  tracker's rate, frame numbers strictly increasing; a slow browser gets the newest frame when
+  it is ready for one, never a backlog;
+- ``status``: the daemon's last status with how long the daemon and the monitor have been silent,
+  once a second (also when they are silent);
+- ``event``: each trial start and stop, landmark and saved trial, as the daemon published it;
+- ``reply``: the answer to a ``control`` message the browser sent, which the dashboard checks
+  with the daemon's own rules and passes to the daemon's control socket.
+
+Loopback by default. On any other address the dashboard needs a token, printed at start, in
+``/ws?token=``, and a WebSocket is accepted only from the dashboard's own origin. Every browser
+message is checked; a bad one gets a one-line ``error`` and the connection lives on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+import logging
+import math
+import secrets
+import time
+from dataclasses import dataclass, field
+from urllib.parse import parse_qs, urlparse
+
+import numpy as np
+
+from mocaplab.common import LOOPBACK
+
+from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
+from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS
+
+log = logging.getLogger(__name__)
+
+MAX_RATE_HZ = 60.0                   # angles messages a second to one browser, at most
+STATUS_PERIOD_S = 1.0
+MAX_MESSAGE = 16 * 1024              # a browser's message, at most
+CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize")
+CONTROL_TIMEOUT_S = 5.0
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+TOKEN_COOKIE = "mocaplab_token"
+PAGE_FILES = {           # what the page is made of, shipped in acquisition/services/static
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/static/dashboard.js": ("dashboard.js", "text/javascript; charset=utf-8"),
+    "/static/dashboard.css": ("dashboard.css", "text/css; charset=utf-8"),
+    "/static/uPlot.iife.min.js": ("uPlot.iife.min.js", "text/javascript; charset=utf-8"),
+    "/static/uPlot.min.css": ("uPlot.min.css", "text/css; charset=utf-8"),
+    "/static/uPlot-LICENSE.txt": ("uPlot-LICENSE.txt", "text/plain; charset=utf-8"),
+    "/static/icon.svg": ("icon.svg", "image/svg+xml"),
+}
+
+
+class MessageError(ValueError):
+    """A browser message the dashboard refuses; the text says why, in one line."""
+
+
+def check_control(message: object) -> dict:
+    """The daemon request of a browser's ``control`` message, checked with the daemon's rules
+    (subject ids, trial names, frame numbers); raises :class:`MessageError`."""
+    if not isinstance(message, dict):
+        raise MessageError("a message is a JSON object with a \"type\"")
+    req = message.get("request")
+    if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
+        raise MessageError('a control message carries a "request" object with a "cmd"')
+    cmd = req["cmd"]
+    if cmd not in CONTROL_COMMANDS:
+        raise MessageError(f"command {cmd!r} is not offered to the browser (it offers "
+                           f"{', '.join(CONTROL_COMMANDS)})")
+    out: dict = {"cmd": cmd}
+    try:
+        if cmd in ("start_trial", "digitize"):
+            out["subject"] = check_subject(req.get("subject"))
+        if cmd == "start_trial":
+            out["trial"] = check_trial(req.get("trial"))
+        if cmd == "digitize":
+            landmark = req.get("landmark")
+            if not isinstance(landmark, str) or not 0 < len(landmark) <= 64 \
+                    or not landmark.isidentifier():
+                raise RequestError(f"landmark {landmark!r} is not a landmark name")
+            out["landmark"] = landmark
+        if cmd == "stop_trial" and "at_frame" in req:
+            out["at_frame"] = check_frame_number(req["at_frame"], "at_frame")
+    except RequestError as exc:
+        raise MessageError(str(exc)) from None
+    return out
+
+
+def message_id(message: dict) -> int | None:
+    ident = message.get("id")
+    if ident is None:
+        return None
+    if isinstance(ident, bool) or not isinstance(ident, int) or not 0 <= ident < 2**53:
+        raise MessageError(f"id {ident!r} is not a whole number")
+    return ident
+
+
+@dataclass
+class Latest:
+    """What the subscriptions brought last, shared by every browser."""
+
+    angles: dict | None = None           # the newest angles message, ready to send
+    frame: int = -1
+    status: dict = field(default_factory=dict)
+    daemon_at: float | None = None       # monotonic s of the last message from the daemon
+    angles_at: float | None = None       # ... from the monitor
+    changed: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+def _finite(values: np.ndarray) -> list:
+    return [None if not math.isfinite(v) else round(float(v), 3) for v in values]
+
+
+def angles_message(header: dict, data: bytes) -> dict:
+    """A monitor's ``angles.`` message as the feed's ``angles`` message (degrees)."""
+    joints, comps = list(header["joints"]), list(header["components"])
+    values = np.frombuffer(data, "<f8").reshape(len(joints), len(comps))
+    return {"type": "angles", "frame": int(header["frame"]),
+            "t_device_s": float(header["t_device_s"]),
+            "joints": {j: _finite(values[i]) for i, j in enumerate(joints)}}
+
+
+SAVED_WAIT_S = 120.0       # how long after a trial's stop its kinematics are looked for
+
+
+def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | None:
+    """The ``trial_curves`` message of a saved trial: its joint angles over 0-100 % of the trial
+    from ``<recordings>/<subject>_kinematics.xlsx``, and the population's mean and SD of its
+    trial type from ``<results>/population.xlsx`` when given; None until the recorder has
+    written the trial's sheet (or when it cannot be read)."""
+    from pathlib import Path
+
+    from mocaplab.processing.analysis.pipeline import normalise_time
+    from mocaplab.processing.errors import MocapError
+    from mocaplab.processing.formats.workbook import read_kinematics_workbook, read_sheet_rows, trial_type
+
+    book = Path(recordings) / f"{subject}_kinematics.xlsx"
+    if not book.is_file():
+        return None
+    try:
+        _, trials = read_kinematics_workbook(book)
+    except MocapError:
+        return None
+    found = next((t for t in trials if t.name == trial), None)
+    if found is None:
+        return None
+    angles = found.angle_columns()
+    curves = normalise_time(found.time_s, found.values[:, angles])
+    message = {"type": "trial_curves", "subject": subject, "trial": trial,
+               "trial_type": trial_type(trial),
+               "curves": {found.columns[i]: _finite(curves[:, k]) for k, i in enumerate(angles)},
+               "bands": None}
+    if results is not None:
+        sheet = f"curves_{trial_type(trial)}"[:31]
+        try:
+            rows = read_sheet_rows(Path(results) / "population.xlsx", [sheet]).get(sheet)
+        except MocapError:
+            rows = None
+        if rows:
+            header = [str(h) for h in rows[0]]
+            table = np.array([[np.nan if v in ("", None) else v for v in r] for r in rows[1:]],
+                             dtype=float)
+            message["bands"] = {
+                name: {"mean": _finite(table[:, header.index(f"{name}_mean")]),
+                       "sd": _finite(table[:, header.index(f"{name}_sd")])}
+                for name in message["curves"] if f"{name}_mean" in header}
+    return message
+
+
+class Dashboard:
+    """Run with :meth:`serve` in an asyncio loop; :attr:`ready` is set once it listens."""
+
+    def __init__(self, *, bus: str, angles: str, control: str | None, host: str = LOOPBACK,
+                 port: int = 8050, token: str | None = None, curve=None, context=None,
+                 config=None, recordings=None, results=None) -> None:
+        import zmq.asyncio
+
+        from mocaplab.processing.config import COMPONENTS, default_config
+
+        lab = config or default_config()
+        self.lab = {"type": "lab", "name": lab.name, "joints": [j.name for j in lab.joints],
+                    "components": list(COMPONENTS), "landmarks": list(lab.virtual_markers)}
+
+        self.bus, self.angles_endpoint, self.control = bus, angles, control
+        self.host, self.port = host, port
+        self.loopback = host in LOOPBACK_HOSTS
+        self.token = token if token is not None else (None if self.loopback
+                                                       else secrets.token_urlsafe(24))
+        self.curve = curve
+        self.context = context or zmq.asyncio.Context()
+        self._own_context = context is None
+        import zmq
+
+        self.requests = zmq.Context()        # control requests, one REQ socket each
+        self.recordings = recordings         # the recorder's --out: saved trials' kinematics
+        self.results = results               # a batch's --out: population.xlsx
+        self.latest = Latest()
+        self.clients = 0
+        self.ready = asyncio.Event()
+        self.address: tuple[str, int] | None = None
+
+    # --- the subscriptions ------------------------------------------------------------------
+
+    def _sub(self, endpoint: str, topics: tuple[bytes, ...]):
+        import zmq
+
+        sock = self.context.socket(zmq.SUB)
+        sock.linger = 0
+        sock.rcvhwm = 1000
+        if self.curve is not None:
+            from ..bus.messages import secure
+
+            secure(sock, endpoint, self.curve, False, server=False)
+        for t in topics:
+            sock.setsockopt(zmq.SUBSCRIBE, t)
+        sock.connect(endpoint)
+        return sock
+
+    async def _listen_bus(self, sock) -> None:
+        while True:
+            parts = await sock.recv_multipart()
+            self.latest.daemon_at = time.monotonic()
+            try:
+                header = json.loads(parts[1])
+            except (IndexError, ValueError, UnicodeDecodeError):
+                continue
+            if parts[0] == TOPIC_STATUS and isinstance(header, dict):
+                self.latest.status = header
+            elif parts[0] == TOPIC_EVENT and isinstance(header, dict):
+                self._broadcast({"type": "event", **header})
+                if header.get("event") == "trial_stop" and self.recordings is not None:
+                    self._watch(asyncio.create_task(self._saved_trial(header)))
+
+    async def _listen_angles(self, sock) -> None:
+        while True:
+            parts = await sock.recv_multipart()
+            try:
+                message = angles_message(json.loads(parts[1]), parts[2])
+            except (IndexError, KeyError, TypeError, ValueError, UnicodeDecodeError):
+                continue
+            self.latest.angles_at = time.monotonic()
+            if message["frame"] <= self.latest.frame:
+                continue                      # never an older frame after a newer one
+            self.latest.angles, self.latest.frame = message, message["frame"]
+            self.latest.changed.set()
+            self.latest.changed = asyncio.Event()
+
+    def _watch(self, task: asyncio.Task) -> None:
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _saved_trial(self, event: dict) -> None:
+        """Once the recorder has saved the stopped trial's kinematics, its curves (and the
+        population's bands of its trial type, with ``--results``) to every browser."""
+        from mocaplab.common import is_subject_id, is_trial_name
+
+        subject, trial = event.get("subject"), event.get("trial")
+        if not (is_subject_id(subject) and is_trial_name(trial)):
+            return                            # a name that cannot be a file is never looked up
+        deadline = time.monotonic() + SAVED_WAIT_S
+        while time.monotonic() < deadline:
+            message = await asyncio.to_thread(saved_curves, self.recordings, subject, trial,
+                                              self.results)
+            if message is not None:
+                self._broadcast(message)
+                return
+            await asyncio.sleep(0.5)
+
+    # --- the browsers -----------------------------------------------------------------------
+
+    def _broadcast(self, message: dict) -> None:
+        for queue in list(self._queues):
+            if queue.full():                  # a browser that does not read: drop its oldest
+                queue.get_nowait()
+            queue.put_nowait(message)
+
+    def status_message(self) -> dict:
+        now = time.monotonic()
+
+        def silent(at: float | None) -> float | None:
+            return None if at is None else round(now - at, 2)
+
+        return {"type": "status", "daemon": self.latest.status,
+                "daemon_silent_s": silent(self.latest.daemon_at),
+                "monitor_silent_s": silent(self.latest.angles_at), "clients": self.clients}
+
+    async def _send_angles(self, ws) -> None:
+        sent = -1
+        period = 1.0 / MAX_RATE_HZ
+        while True:
+            if self.latest.frame <= sent:
+                await self.latest.changed.wait()
+            message = self.latest.angles
+            if message is not None and message["frame"] > sent:
+                sent = message["frame"]
+                await ws.send(json.dumps(message))     # waits while a slow browser catches up
+            await asyncio.sleep(period)
+
+    async def _send_queue(self, ws, queue: asyncio.Queue) -> None:
+        while True:
+            await ws.send(json.dumps(await queue.get()))
+
+    async def _send_status(self, ws) -> None:
+        while True:
+            await ws.send(json.dumps(self.status_message()))
+            await asyncio.sleep(STATUS_PERIOD_S)
+
+    async def _receive(self, ws) -> None:
+        async for raw in ws:
+            await ws.send(json.dumps(await self.answer(raw)))
+
+    async def answer(self, raw) -> dict:
+        """The reply to one browser message: ``reply`` with the daemon's answer, or ``error``."""
+        ident = None
+        try:
+            if isinstance(raw, bytes):
+                raise MessageError("messages are JSON text, not binary")
+            try:
+                message = json.loads(raw)
+            except (ValueError, RecursionError):
+                raise MessageError("a message is a JSON object with a \"type\"") from None
+            if not isinstance(message, dict):
+                raise MessageError("a message is a JSON object with a \"type\"")
+            ident = message_id(message)
+            if message.get("type") != "control":
+                raise MessageError(f"unknown message type {message.get('type')!r}; the "
+                                   f"dashboard takes \"control\"")
+            req = check_control(message)
+            if self.control is None:
+                raise MessageError("this dashboard has no control socket (--control none)")
+            from ..bus.control import request
+            from ..protocol.errors import TransportTimeout
+
+            try:
+                answer = await asyncio.to_thread(self._request, request, req)
+            except TransportTimeout as exc:
+                raise MessageError(str(exc)) from None
+            return {"type": "reply", "id": ident, "request": req, "reply": answer}
+        except MessageError as exc:
+            return {"type": "error", "id": ident, "error": " ".join(str(exc).split())}
+
+    def _request(self, request, req: dict) -> dict:
+        """One request to the daemon (in a worker thread: the loop never waits on it)."""
+        return request(self.requests, self.control, req, timeout_s=CONTROL_TIMEOUT_S,
+                       curve=self.curve)
+
+    async def _handler(self, ws) -> None:
+        queue: asyncio.Queue = asyncio.Queue(maxsize=256)
+        queue.put_nowait(self.lab)           # first: which joints and landmarks to show
+        self._queues.add(queue)
+        self.clients += 1
+        tasks = [asyncio.create_task(c) for c in (self._send_angles(ws), self._send_status(ws),
+                                                   self._send_queue(ws, queue), self._receive(ws))]
+        try:
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            self._queues.discard(queue)
+            self.clients -= 1
+
+    def _allowed(self, connection, request):
+        """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake a
+        missing token or a foreign origin."""
+        url = urlparse(request.path)
+        if url.path not in PAGE_FILES and url.path != "/ws":
+            return connection.respond(404, "not here: the page is /, the feed /ws\n")
+        origin = request.headers.get("Origin")
+        if origin is not None and urlparse(origin).netloc not in self._origins():
+            return connection.respond(403, "a request from another site is refused\n")
+        if self.token is not None and not self._has_token(request, url):
+            return connection.respond(403, "a token is needed (printed when the dashboard "
+                                           "started)\n")
+        if url.path in PAGE_FILES:
+            return self._file(url.path)
+        return None
+
+    def _has_token(self, request, url) -> bool:
+        """The token in the address (``?token=``) or in the cookie the page was given with it;
+        compared in constant time."""
+        given = parse_qs(url.query).get("token", [""])[0]
+        if not given:
+            for part in request.headers.get("Cookie", "").split(";"):
+                name, _, value = part.strip().partition("=")
+                if name == TOKEN_COOKIE:
+                    given = value
+        return hmac.compare_digest(given.encode(), self.token.encode())
+
+    def _file(self, path: str):
+        """A file of the page (a fixed list: no path from a request reaches the file system)."""
+        from importlib import resources
+
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        name, kind = PAGE_FILES[path]
+        body = resources.files(__package__).joinpath("static", name).read_bytes()
+        # CSP host sources cannot name an IPv6 literal: those origins are 'self' alone
+        own = " ".join(f"ws://{o}" for o in sorted(self._origins()) if not o.startswith("["))
+        headers = Headers({
+            "Content-Type": kind, "Content-Length": str(len(body)),
+            "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
+            "Referrer-Policy": "no-referrer",
+            "Content-Security-Policy": f"default-src 'self'; connect-src 'self' {own}; "
+                                       f"style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
+        })
+        if self.token is not None and path == "/":     # the page's files and feed carry it
+            headers["Set-Cookie"] = (f"{TOKEN_COOKIE}={self.token}; HttpOnly; SameSite=Strict; "
+                                     f"Path=/")
+        return Response(200, "OK", headers, body)
+
+    def _origins(self) -> set[str]:
+        """``host:port`` of the pages the dashboard serves itself (the only allowed origins)."""
+        port = self.address[1] if self.address else self.port
+        hosts = LOOPBACK_HOSTS if self.loopback else (self.host,)
+        return {f"[{h}]:{port}" if ":" in h else f"{h}:{port}" for h in hosts}
+
+    async def serve(self, stop: asyncio.Event) -> None:
+        from websockets.asyncio.server import serve
+
+        self._queues: set[asyncio.Queue] = set()
+        self._tasks: set[asyncio.Task] = set()
+        bus = self._sub(self.bus, (TOPIC_STATUS, TOPIC_EVENT))
+        angles = self._sub(self.angles_endpoint, (TOPIC_ANGLES,))
+        listeners = [asyncio.create_task(self._listen_bus(bus)),
+                     asyncio.create_task(self._listen_angles(angles))]
+        try:
+            async with serve(self._handler, self.host, self.port, max_size=MAX_MESSAGE,
+                             process_request=self._allowed, compression=None,
+                             server_header=None) as server:
+                sock = next(iter(server.sockets))
+                self.address = sock.getsockname()[:2]
+                self.ready.set()
+                await stop.wait()
+        finally:
+            for t in [*listeners, *self._tasks]:
+                t.cancel()
+            await asyncio.gather(*listeners, *self._tasks, return_exceptions=True)
+            bus.close()
+            angles.close()
+            self.requests.term()
+            if self._own_context:
+                self.context.term()

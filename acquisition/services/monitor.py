@@ -1,0 +1,147 @@
+"""The live monitor: joint angles of every frame, with the batch stage's own functions.
+
+Each frame's markers (the lab's marker row, read straight from the message's buffers) go through
+:func:`processing.kinematics.joint_angles_cm` with the same lab configuration as
+``mocaplab batch``, so on frames with complete data the live angles are the batch
+angles. They are published as ``angles.`` messages (header: ``v``, ``seq``, ``frame``,
+``t_device_s``, ``t_host_ns``, ``joints``, ``components``; one buffer of float64 ``(joints, 3)``
+degrees, NaN where a joint cannot be computed) and shown in a terminal view.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from mocaplab.processing.analysis.pipeline import Layout
+from mocaplab.processing.config import COMPONENTS, LabConfig
+from mocaplab.processing.numerics.kinematics import joint_angles_cm
+
+from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received, Subscriber
+from ..protocol.errors import BusError
+from .capture import FrameRows
+
+
+class Monitor:
+    def __init__(self, bus: str, config: LabConfig, *, publish: str | None = None,
+                 context=None, control: str | None = None, curve=None) -> None:
+        self.config = config
+        self.layout = Layout.from_config(config)
+        self.joint_names = [j.name for j in self.layout.joints]
+        self.components = list(COMPONENTS)
+        self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context,
+                                     curve=curve,      # this client's keys, for a keyed daemon
+                                     decode_frames=False)
+        self.rows = FrameRows(config)   # a frame message straight to the lab's marker row
+        self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
+        self.lsl = None     # an AngleStream (monitor --lsl), given every frame's angles
+        self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
+        self.status: dict = {}
+        self.status_at: float | None = None      # when the last status came (monotonic s)
+        self.arrivals: deque[float] = deque(maxlen=200)
+        self.warnings: deque[str] = deque(maxlen=5)
+        self.reporter = None
+        if control:
+            from ..bus.control import Reporter
+
+            self.reporter = Reporter(self.subscriber.context, control, "monitor", curve=curve)
+
+    def angles(self, markers: np.ndarray) -> np.ndarray:
+        """Joint angles ``(joints, 3)`` in degrees of one frame's lab markers ``(k, 3)``."""
+        cm = joint_angles_cm(markers.reshape(1, -1, 3), self.layout.bodies, self.layout.joints,
+                             convention=self.config.convention)
+        return cm[:, :, 0]
+
+    def handle(self, msg: Received) -> np.ndarray | None:
+        if msg.topic == TOPIC_STATUS:
+            self.status = msg.header
+            self.status_at = time.monotonic()
+            return None
+        if msg.topic != TOPIC_FRAME:
+            return None
+        h = msg.header
+        number = int(h["frame"])
+        if msg.lost:
+            self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame {number}")
+        ang = self.angles(self.rows.row(h, msg.parts))
+        self.last = (number, ang)
+        if self.lsl is not None:
+            self.lsl(number, float(h["t_device_s"]), ang)
+        self.arrivals.append(time.monotonic())
+        if self.publisher is not None:
+            seq = self.publisher.next_seq(TOPIC_ANGLES)
+            header = {"v": 1, "seq": seq, "frame": number, "t_device_s": h["t_device_s"],
+                      "t_host_ns": h["t_host_ns"], "joints": self.joint_names,
+                      "components": self.components}
+            self.publisher.send([TOPIC_ANGLES, json.dumps(header).encode(),
+                                 np.ascontiguousarray(ang, dtype="<f8").tobytes()])
+        return ang
+
+    def rate_hz(self) -> float:
+        a = self.arrivals
+        return (len(a) - 1) / (a[-1] - a[0]) if len(a) > 1 and a[-1] > a[0] else 0.0
+
+    SILENT_S = 3.0        # the daemon sends a status every second; this long without one is news
+
+    def view(self):
+        """The terminal view: one row per joint, big enough to read across the room."""
+        from rich.console import Group
+        from rich.table import Table
+        from rich.text import Text
+
+        link = self.status.get("link", "?")
+        silent = None if self.status_at is None else time.monotonic() - self.status_at
+        if silent is not None and silent > self.SILENT_S:
+            link = f"unknown: no word from the daemon for {silent:.0f} s"
+        head = Text(f"link {link}   {self.rate_hz():6.1f} Hz   "
+                    f"frame {self.last[0] if self.last else '-'}",
+                    style="bold green" if link == "up" else "bold red")
+        table = Table(expand=True)
+        table.add_column("joint", style="bold")
+        for c in COMPONENTS:
+            table.add_column(f"{c} (deg)", justify="right")
+        if self.last is not None:
+            for j, joint in enumerate(self.layout.joints):
+                vals = self.last[1][j]
+                table.add_row(joint.name, *("   -" if not np.isfinite(v) else f"{v:8.1f}"
+                                            for v in vals))
+        parts = [head, table]
+        parts += [Text(w, style="yellow") for w in self.warnings]
+        return Group(*parts)
+
+    def step(self) -> None:
+        """Take the next bus message (waiting at most 0.1 s) and report losses when due."""
+        msg = self.subscriber.receive(timeout_s=0.1)
+        if msg is not None:
+            try:
+                self.handle(msg)
+            except (BusError, KeyError, TypeError, ValueError) as exc:   # one bad message
+                self.warnings.append(f"a frame message could not be read: {exc}")
+        if self.reporter is not None:
+            self.reporter.tick(self.subscriber)
+
+    def run(self, stop: threading.Event, *, live: bool = False) -> None:
+        if not live:
+            while not stop.is_set():
+                self.step()
+            return
+        from rich.live import Live
+
+        with Live(self.view(), refresh_per_second=10, screen=False) as screen:
+            last_draw = 0.0
+            while not stop.is_set():
+                self.step()
+                if time.monotonic() - last_draw > 0.1:
+                    screen.update(self.view())
+                    last_draw = time.monotonic()
+
+    def close(self) -> None:
+        if self.reporter is not None:
+            self.reporter.close()
+        if self.publisher is not None:
+            self.publisher.sock.close(linger=0)
+        self.subscriber.close()

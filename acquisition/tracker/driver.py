@@ -1,0 +1,544 @@
+"""The tracker driver: the Combined API tracking sequence over any transport, yielding frames.
+
+Sequence (docs/combined-api.md section 4): reset (a serial break, or nothing over TCP),
+INIT, COMM (serial only), VER, APIREV, frame rate; free stale handles (PHSR 01, PHF); load tool
+files (PHRQ, PVWR in 64-byte chunks); PINIT what needs it (PHSR 02), PENA what is initialised
+(PHSR 03); TSTART; poll BX (TX where firmware needs it); TSTOP; COMM back to 9600 on close.
+
+Markers on tools come from BX option 0x0008 together with 0x0002: the marker-information nibbles
+say which of the tool's markers were seen, and the positions are those markers in order.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..protocol.codec import AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply, encode_command
+from ..protocol.errors import (
+    Code,
+    DeviceError,
+    DeviceReset,
+    ProtocolError,
+    TransportError,
+    TransportTimeout,
+    error_reply,
+)
+from ..protocol.frame import DISABLED as BODY_DISABLED
+from ..protocol.frame import MISSING as BODY_MISSING
+from ..protocol.frame import VISIBLE, BodyState, Frame
+from ..protocol.replies import (
+    ApiRevision,
+    check_reply,
+    parse_apirev,
+    parse_get,
+    parse_phinf,
+    parse_phrq,
+    parse_phsr,
+    parse_ver,
+)
+from ..protocol.tracking import DISABLED, VALID, ToolData, TrackingReply, parse_bx, parse_tx
+
+log = logging.getLogger(__name__)
+
+DEFAULT_OPTIONS = 0x080B          # transforms, tool and marker info, markers, out-of-volume data
+TX_OPTIONS = 0x0801
+BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5",
+              921600: "6", 1228739: "7"}
+# Firmware whose BX misbehaves with several tools; public clients poll TX there
+# (docs/combined-api.md section 5.4).
+TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
+               " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
+ROM_CHUNK = 64
+# A retried command whose first attempt took effect (its reply lost) meets this answer.
+ALREADY_DONE = dict.fromkeys(("TSTART", "TSTOP"), error_reply(Code.INVALID_MODE))
+STREAM_ID = "mocaplab"
+
+
+@dataclass
+class TrackerStats:
+    """Counters of what happened on the link."""
+
+    commands: int = 0
+    frames: int = 0
+    repeated: int = 0
+    skipped: int = 0
+    crc_errors: int = 0
+    timeouts: int = 0
+    retries: int = 0
+    reconnects: int = 0
+
+
+@dataclass(frozen=True)
+class ToolSlot:
+    """A port handle as the driver knows it: the body it is, and its marker count if known."""
+
+    handle: int
+    name: str
+    n_markers: int | None = None
+
+
+@dataclass
+class TrackerSettings:
+    tools: Sequence[str | Path] = ()          # tool definition files to load
+    names: Sequence[str] = ()                 # body names for the tools, in order
+    serials: dict[str, str] = field(default_factory=dict)  # tool serial number -> body name
+    marker_counts: dict[str, int] = field(default_factory=dict)
+    baudrate: int = 115200
+    reply_options: int = DEFAULT_OPTIONS
+    priority: str = "D"
+    timeout_s: float = 5.0
+    init_timeout_s: float = 5.0               # a Vega's first INIT may take ~5 s (Plus)
+    retries: int = 3
+    use_tx: bool | None = None                # None: decide from the firmware's freeze tag
+    break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
+    stream: bool | None = None                # None: STREAM where the API offers it (G.003+)
+    landmarks: dict[str, tuple[str, Sequence[float]]] = field(default_factory=dict)
+    # virtual marker -> (carrying body, position in the body's frame, mm): reported every frame
+    reconnect_s: float = 30.0                 # how long to keep trying to recover a lost tracker
+    backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
+
+
+class Tracker:
+    """One tracker over one transport. Not thread-safe: one thread owns it, except that
+    :meth:`interrupt` may be called from any thread."""
+
+    INTERRUPT_SLICE_S = 0.1   # the longest a wait goes on unaware of interrupt()
+    CLOSE_TIMEOUT_S = 0.3     # each goodbye command of close() waits no longer
+
+    def __init__(self, transport, settings: TrackerSettings | None = None, *,
+                 opener: Callable[[], object] | None = None,
+                 monotonic_ns: Callable[[], int] = time.monotonic_ns,
+                 wall_ns: Callable[[], int] = time.time_ns,
+                 sleep: Callable[[float], None] | None = None) -> None:
+        self.transport = transport
+        self.opener = opener
+        self.settings = settings or TrackerSettings()
+        self.monotonic_ns = monotonic_ns
+        self.wall_ns = wall_ns
+        self._cancel = threading.Event()       # interrupt(): give up waiting, now
+        # Every pause the tracker takes (after INIT, between polls, a recovery's back-off) ends
+        # at once on interrupt(); tests inject a fake clock's sleep instead.
+        self.sleep = sleep or self._cancel.wait
+        self.decoder = ReplyDecoder()
+        self.stats = TrackerStats()
+        self.slots: dict[int, ToolSlot] = {}
+        self.rate_hz = 60.0
+        self.api: ApiRevision | None = None
+        self.version: dict[str, str] = {}
+        self.tracking = False
+        self.use_tx = bool(self.settings.use_tx)
+        self._queue: list[Reply] = []
+        self._streamed: list[StreamedReply] = []
+        self.streaming = False
+        self.recovering = False                # inside recover(): the link is being rebuilt
+        self._closing = False                  # close(): one short try per goodbye command
+        self._last_frame: int | None = None    # the last frame number delivered
+        self._recovered = False                # a recovery since the last frame delivered
+        self._gap = False
+
+    @classmethod
+    def open(cls, url: str, settings: TrackerSettings | None = None, **kw) -> "Tracker":
+        """A tracker on the transport ``url`` names, able to reopen it after a lost link."""
+        from .transport import open_transport
+
+        return cls(open_transport(url), settings, opener=lambda: open_transport(url), **kw)
+
+    # --- one command ------------------------------------------------------------------------
+
+    @classmethod
+    def one_command(cls, url: str, name: str, params: str = "", *,
+                    timeout_s: float = 5.0) -> str:
+        """``name params`` over a fresh connection to ``url`` (a Vega's monitor connection: it
+        may read, and set the simulator's ``Sim.*`` parameters), and its ASCII reply; raises
+        :class:`DeviceError` for ``ERRORxx``."""
+        from .transport import open_transport
+
+        transport = open_transport(url)
+        try:
+            return cls(transport, TrackerSettings(timeout_s=timeout_s)).text(name, params)
+        finally:
+            transport.close()
+
+    def _receive(self, timeout_s: float, *, streamed: bool = False) -> Reply:
+        """The next command reply (or, with ``streamed``, the next pushed reply); pushed
+        replies that arrive while waiting for a command's are kept for :meth:`read_frame`."""
+        queue = self._streamed if streamed else self._queue
+        deadline = time.monotonic() + timeout_s
+        while not queue:
+            if self._cancel.is_set() and not self._closing:
+                raise TransportError("interrupted: the tracker is being closed")
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TransportTimeout(f"no {'streamed ' if streamed else ''}reply within "
+                                       f"{timeout_s:g} s")
+            error = None
+            # short slices, so that interrupt() is noticed within one
+            for item in self.decoder.feed(self.transport.read(min(remaining,
+                                                                  self.INTERRUPT_SLICE_S))):
+                if isinstance(item, StreamedReply):
+                    self._streamed.append(item)
+                elif isinstance(item, ProtocolError):
+                    error = error or item
+                else:
+                    self._queue.append(item)
+            if error is not None and not queue:
+                raise error
+        return queue.pop(0)
+
+    def command(self, name: str, params: str = "", *, timeout_s: float | None = None) -> Reply:
+        """Send a command and return its reply; garbled replies and timeouts are retried.
+
+        Raises :class:`DeviceError` for ``ERRORxx``, :class:`DeviceReset` when the device answers
+        ``RESET`` (it rebooted), :class:`TransportTimeout` or :class:`ProtocolError` when the
+        retries run out.
+        """
+        wire = encode_command(name, params)
+        timeout = self.settings.timeout_s if timeout_s is None else timeout_s
+        attempts = self.settings.retries + 1
+        if self._closing:                       # goodbye commands: one short try each
+            timeout, attempts = min(timeout, self.CLOSE_TIMEOUT_S), 1
+        last: Exception | None = None
+        for attempt in range(attempts):
+            if attempt:
+                self.stats.retries += 1
+            self.stats.commands += 1
+            self.transport.write(wire)
+            try:
+                reply = self._receive(timeout)
+            except (ProtocolError, TransportTimeout) as exc:
+                if isinstance(exc, ProtocolError):
+                    self.stats.crc_errors += 1
+                else:
+                    self.stats.timeouts += 1
+                log.warning("%s %s: %s; retrying", name, params, exc)
+                last = exc
+                self._resync()
+                continue
+            if isinstance(reply, AsciiReply):
+                text = reply.text
+                if text == "RESET":
+                    raise DeviceReset(f"the tracker answered {name} with RESET: it was reset")
+                if attempt and text == ALREADY_DONE.get(name):
+                    # The first attempt took effect and only its reply was lost.
+                    log.warning("%s: the retry found it already done", name)
+                    return AsciiReply(b"OKAY")
+                check_reply(text, f"{name} {params}".strip())
+            return reply
+        assert last is not None
+        raise last
+
+    def _resync(self) -> None:
+        self.transport.flush_input()
+        self.decoder.reset()
+        self._queue.clear()
+        self._streamed.clear()
+
+    def text(self, name: str, params: str = "", **kw) -> str:
+        reply = self.command(name, params, **kw)
+        if not isinstance(reply, AsciiReply):
+            raise ProtocolError(f"{name}: expected an ASCII reply, got a binary one")
+        return reply.text
+
+    # --- the tracking sequence --------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Reset, initialise and identify the tracker."""
+        t = self.transport
+        if t.is_serial:
+            t.set_baudrate(9600)
+            self._resync()
+            t.send_break(0.3)
+            try:
+                reply = self._receive(self.settings.break_reply_s)
+                if not (isinstance(reply, AsciiReply) and reply.text == "RESET"):
+                    log.warning("no RESET after the serial break, got %r", reply)
+            except (TransportTimeout, ProtocolError):
+                log.warning("no RESET after the serial break; trying INIT anyway")
+            self._resync()
+        self.text("INIT", timeout_s=self.settings.init_timeout_s)
+        if t.is_serial and self.settings.baudrate != 9600:
+            code = BAUD_CODES.get(self.settings.baudrate)
+            if code is None:
+                raise ValueError(f"baud rate {self.settings.baudrate} is not one the Combined "
+                                 f"API offers: {sorted(BAUD_CODES)}")
+            self.text("COMM", f"{code}0000")
+            self.sleep(0.1)
+            t.set_baudrate(self.settings.baudrate)
+        self.version = parse_ver(self.text("VER", "4"))
+        try:
+            self.api = parse_apirev(self.text("APIREV"))
+        except DeviceError:
+            self.api = None
+        try:
+            values = parse_get(self.text("GET", "Param.Tracking.Frame Frequency"))
+            self.rate_hz = float(values["Param.Tracking.Frame Frequency"])
+        except (DeviceError, KeyError, ValueError):
+            self.rate_hz = 60.0  # the Polaris frame counter's documented rate
+        if self.settings.use_tx is None:
+            tag = self.version.get("Freeze Tag", "")
+            self.use_tx = any(tag.startswith(p.strip()) for p in TX_FIRMWARE)
+
+    def _handles(self, which: str) -> list[tuple[int, int]]:
+        return parse_phsr(self.text("PHSR", which))
+
+    def load_tools(self) -> None:
+        """Free stale handles, upload the tool files, initialise and enable every tool."""
+        for handle, _ in self._handles("01"):
+            self.text("PHF", f"{handle:02X}")
+        names = list(self.settings.names)
+        loaded: dict[int, str] = {}
+        for i, path in enumerate(self.settings.tools):
+            rom = Path(path).read_bytes()
+            handle = parse_phrq(self.text("PHRQ", "*********1****"))
+            padded = rom + b"\x00" * (-len(rom) % ROM_CHUNK)
+            for addr in range(0, len(padded), ROM_CHUNK):
+                self.text("PVWR", f"{handle:02X}{addr:04X}"
+                                  f"{padded[addr:addr + ROM_CHUNK].hex().upper()}")
+            loaded[handle] = names[i] if i < len(names) else Path(path).stem
+        for _ in range(4):  # some tools appear only after others are initialised
+            pending = self._handles("02")
+            if not pending:
+                break
+            for handle, _ in pending:
+                self.text("PINIT", f"{handle:02X}")
+        for handle, _ in self._handles("03"):
+            self.text("PENA", f"{handle:02X}{self.settings.priority}")
+        enabled = [h for h, _ in self._handles("04")]
+        self.slots = {}
+        unnamed = [n for n in names if n not in loaded.values()]
+        # Tools already in ports are named by order (names), by serial number (serials) or by
+        # their part number; loaded tool files by their position in ``tools``.
+        for handle in enabled:
+            name = loaded.get(handle)
+            if name is None and unnamed and not self.settings.serials:
+                name = unnamed.pop(0)                      # by order
+            if name is None:
+                info = parse_phinf(self.text("PHINF", f"{handle:02X}0005"), 0x0005)
+                if info and self.settings.serials:
+                    name = self.settings.serials.get(info.serial_number)
+                if name is None and info and info.part_number and not self.settings.serials:
+                    name = info.part_number                # the tool's own part number
+            if name is None:
+                name = f"tool{handle:02X}"
+            self.slots[handle] = ToolSlot(handle, name, self.settings.marker_counts.get(name))
+        log.info("tools: %s", ", ".join(f"{s.handle:02X}={s.name}" for s in self.slots.values()))
+
+    def start(self) -> None:
+        """TSTART, then ask for pushed replies where the device offers STREAM."""
+        self.text("TSTART")
+        self.tracking = True
+        want = self.settings.stream
+        if want is None:
+            want = bool(self.api and self.api.supports_stream) and not self.use_tx
+        if want:
+            self.text("STREAM", f"--id={STREAM_ID} BX {self.settings.reply_options:04X}")
+            self.streaming = True
+
+    def stop(self) -> None:
+        if self.streaming:
+            self.streaming = False
+            self.text("USTREAM", f"--id={STREAM_ID}")
+        if self.tracking:
+            self.tracking = False
+            self.text("TSTOP")
+
+    def interrupt(self) -> None:
+        """From another thread: whatever the tracker's thread is waiting for (a reply, a frame,
+        a recovery's back-off) ends within :attr:`INTERRUPT_SLICE_S` with a
+        :class:`TransportError`, so that thread can exit; then :meth:`close` from any thread."""
+        self._cancel.set()
+
+    def close(self) -> None:
+        """Stop tracking, return a serial link to 9600 baud, close the transport. Each goodbye
+        command gets one try of at most :attr:`CLOSE_TIMEOUT_S`, so a dead link closes fast."""
+        self._closing = True
+        try:
+            if self._cancel.is_set():
+                self._resync()      # an interrupted wait may have left a reply half read
+            self.stop()
+            if self.transport.is_serial and self.settings.baudrate != 9600:
+                self.text("COMM", "00000")
+        except (DeviceError, TransportError, ProtocolError, DeviceReset) as exc:
+            log.warning("closing: %s", exc)
+        finally:
+            self.transport.close()
+            self._closing = False
+
+    # --- frames -----------------------------------------------------------------------------
+
+    def poll(self) -> TrackingReply:
+        """One BX (or TX) poll, parsed; while streaming, the next pushed reply."""
+        if self.streaming:
+            pushed = self._receive(self.settings.timeout_s, streamed=True)
+            if not isinstance(pushed.reply, BinaryReply):
+                raise ProtocolError("a streamed BX reply was ASCII")
+            return parse_bx(pushed.reply.body, self.settings.reply_options)
+        if self.use_tx:
+            return parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
+        options = self.settings.reply_options
+        reply = self.command("BX", f"{options:04X}")
+        if not isinstance(reply, BinaryReply):
+            raise ProtocolError("BX answered with an ASCII reply")
+        return parse_bx(reply.body, options)
+
+    def recover(self, reason: str) -> None:
+        """Rebuild the link and the tracking sequence after a lost link or a device reset:
+        reopen the transport with back-off, reconnect, reload the tools, restart tracking. The
+        next frame carries the gap flag. Raises :class:`TransportError` when it keeps failing
+        for ``reconnect_s``."""
+        log.warning("tracker lost (%s); recovering", reason)
+        self.recovering = True
+        try:
+            self._recover(reason)
+        finally:
+            self.recovering = False
+
+    def _recover(self, reason: str) -> None:
+        deadline = time.monotonic() + self.settings.reconnect_s
+        wait, longest = self.settings.backoff_s
+        while True:
+            if self._cancel.is_set():
+                raise TransportError(f"recovery interrupted ({reason})")
+            try:
+                if self.opener is not None:
+                    self.transport.close()
+                    self.transport = self.opener()
+                self._resync()
+                self.tracking = self.streaming = False
+                self.connect()
+                self.load_tools()
+                self.start()
+                break
+            except (TransportError, DeviceError, DeviceReset, ProtocolError) as exc:
+                if time.monotonic() + wait > deadline:
+                    raise TransportError(f"tracker not recovered within "
+                                         f"{self.settings.reconnect_s:g} s: {exc}") from exc
+                log.warning("recovery attempt failed (%s); next in %.1f s", exc, wait)
+                self.sleep(wait)
+                wait = min(longest, wait * 2)
+        self.stats.reconnects += 1
+        self._gap = True
+        self._recovered = True
+        log.warning("tracker recovered (%d reconnects so far)", self.stats.reconnects)
+
+    def read_frame(self, *, timeout_s: float | None = None) -> Frame:
+        """The next new frame: polls faster than the frame rate, drops repeated frame numbers
+        and counts skipped ones; a lost link or a reset device is recovered on the way."""
+        while True:
+            try:
+                return self._read_frame(timeout_s)
+            except DeviceReset as exc:
+                self.recover(str(exc))
+            except DeviceError as exc:
+                if exc.code != Code.SYSTEM_NOT_INITIALIZED:  # while tracking: a reboot
+                    raise
+                self.recover(str(exc))
+            except (TransportError, ProtocolError) as exc:
+                if self._cancel.is_set():
+                    raise
+                self.recover(str(exc))
+
+    def _read_frame(self, timeout_s: float | None) -> Frame:
+        """The next frame never delivered before. The last frame number delivered is kept across a
+        recovery: a device whose link dropped counts on, and its first frame on the new link may
+        be the one delivered last on the old. A number below the last one is a counter that
+        started again (the device rebooted, or the 32-bit counter wrapped) and is delivered."""
+        deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
+        while True:
+            reply = self.poll()
+            number = _frame_number(reply)
+            last = self._last_frame
+            if number is not None and number == last:
+                self.stats.repeated += 1
+                if time.monotonic() > deadline:
+                    raise TransportTimeout(f"frame {number} repeated for longer than the timeout")
+                if not self.streaming:
+                    self.sleep(0.25 / self.rate_hz)
+                continue
+            if number is not None and last is not None:
+                if number > last:
+                    self.stats.skipped += number - last - 1
+                else:
+                    log.warning("frame counter went from %d to %d%s: a new count", last, number,
+                                " after the recovery" if self._recovered else "")
+            if number is not None:
+                self._last_frame = number
+            self._recovered = False
+            self.stats.frames += 1
+            return self.to_frame(reply)
+
+    def frames(self, count: int | None = None) -> Iterator[Frame]:
+        n = 0
+        while count is None or n < count:
+            yield self.read_frame()
+            n += 1
+
+    def to_frame(self, reply: TrackingReply) -> Frame:
+        t_host, t_wall = self.monotonic_ns(), self.wall_ns()
+        number = _frame_number(reply) or 0
+        bodies = tuple(self._body(t) for t in reply.tools)
+        strays = np.array(reply.strays_mm, dtype=float).reshape(-1, 3) if reply.strays_mm \
+            else np.empty((0, 3))
+        gap, self._gap = self._gap, False
+        return Frame(number, number / self.rate_hz, t_host, t_wall, bodies, strays,
+                     reply.system_status, gap, self._virtual(bodies))
+
+    def _virtual(self, bodies: tuple[BodyState, ...]) -> dict[str, np.ndarray]:
+        """Digitised landmarks carried by their body's pose (NaN while it is not visible)."""
+        if not self.settings.landmarks:
+            return {}
+        by_name = {b.name: b for b in bodies}
+        out = {}
+        for name, (body, local) in self.settings.landmarks.items():
+            b = by_name.get(body)
+            if b is None or not b.visible:
+                out[name] = np.full(3, np.nan)
+            else:
+                out[name] = b.rotation @ np.asarray(local, dtype=float) + b.translation_mm
+        return out
+
+    _NO_POSE = (float("nan"),) * 4
+
+    def _body(self, t: ToolData) -> BodyState:
+        slot = self.slots.get(t.handle) or ToolSlot(t.handle, f"tool{t.handle:02X}")
+        n = slot.n_markers
+        positions = t.markers_mm or ()
+        info = t.marker_info
+        if info is None:                         # positions in marker order
+            if n is None or n == len(positions):
+                markers = np.array(positions, dtype=float).reshape(-1, 3)
+            else:
+                markers = np.full((n, 3), np.nan)
+                k = min(n, len(positions))
+                if k:
+                    markers[:k] = positions[:k]
+        else:                                    # positions of the markers marked seen
+            seen = [i for i, v in enumerate(info) if v != 0]
+            if n is None:
+                n = max(len(positions), (seen[-1] + 1) if seen else 0)
+            markers = np.full((n, 3), np.nan)
+            for k, pos in zip(seen, positions):
+                if k < n:
+                    markers[k] = pos
+        if t.status == VALID:
+            status, q = VISIBLE, np.array(t.quaternion, dtype=float)
+            tr, err = np.array(t.translation_mm, dtype=float), float(t.rms_error_mm)
+        else:
+            status = BODY_DISABLED if t.status == DISABLED else BODY_MISSING
+            q, tr, err = np.array(self._NO_POSE), np.array(self._NO_POSE[:3]), float("nan")
+        ps = t.port_status or 0
+        return BodyState(slot.name, t.handle, status, q, tr, err, ps, markers, bool(ps & 0x40))
+
+
+def _frame_number(reply: TrackingReply) -> int | None:
+    for t in reply.tools:
+        if t.frame_number is not None:
+            return t.frame_number
+    return None

@@ -1,0 +1,248 @@
+"""One subject from its record to its kinematics: the paper's method applied trial by trial.
+
+A trial that cannot be processed is listed in ``failures`` and the subject's other trials go on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import COMPONENTS, LabConfig
+from ..errors import MocapError, TrialError
+from ..formats.workbook import SubjectRecord, Trial, trial_type
+from ..numerics.anthropometry import SideIndex, anthropometry
+from ..numerics.gait import GaitError, GaitResult, analyse, file_events
+from ..numerics.kinematics import JointIndex, joint_kinematics
+from ..numerics.preprocess import MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
+from ..numerics.signal import resample_between
+
+CURVE_POINTS = 101
+MIN_FRAMES = 4
+
+
+@dataclass
+class TrialResult:
+    """Kinematics of one trial: arrays ``(n, n_joints, 3)`` in degrees, deg/s and deg/s^2."""
+
+    name: str
+    frame: np.ndarray
+    time_s: np.ndarray
+    angles: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    quality: list[tuple[str, int, int, int, int, int]]
+    runs: list[tuple[str, str, int, int]]
+    gait: GaitResult | None = None      # a gait trial's events, cycles and per-cycle curves
+
+    @property
+    def trial_type(self) -> str:
+        return trial_type(self.name)
+
+    def curves(self) -> np.ndarray:
+        """Time-normalised angles ``(101, n_joints, 3)``, 0 to 100 % of the trial."""
+        return normalise_time(self.time_s, self.angles)
+
+
+@dataclass
+class SubjectResult:
+    subject_id: str
+    info: dict
+    joints: tuple[str, ...]
+    trials: list[TrialResult] = field(default_factory=list)
+    anthropometry: list[tuple[str, str, float, str]] = field(default_factory=list)
+    anthropometry_trial: str = ""
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The lab configuration as indices into the marker array ``config.marker_names``."""
+
+    names: tuple[str, ...]
+    bodies: list[BodyIndex]
+    joints: list[JointIndex]
+    sides: list[SideIndex]
+    pelvis_width: tuple[int, int] | None
+
+    @classmethod
+    def from_config(cls, config: LabConfig) -> "Layout":
+        names = config.marker_names
+        pos = {m: i for i, m in enumerate(names)}
+        bodies = [BodyIndex(b.name, tuple(pos[m] for m in b.markers),
+                            tuple(pos[m] for m in b.frame),  # type: ignore[arg-type]
+                            tuple(pos[v] for v in config.carried_markers(b.name)))
+                  for b in config.bodies]
+        bpos = {b.name: i for i, b in enumerate(config.bodies)}
+        joints = [JointIndex(j.name, bpos[j.reference], bpos[j.moving], j.signs)
+                  for j in config.joints]
+        sides = [SideIndex(s.name, tuple(pos[m] for m in config.body(s.thigh).frame),  # type: ignore
+                           pos[s.greater_trochanter], pos[s.lateral_knee], pos[s.medial_knee],
+                           pos[s.lateral_ankle], pos[s.medial_ankle], s.hip_offset_mm)
+                 for s in config.anthropometry.sides]
+        pw = config.anthropometry.pelvis_width
+        return cls(names, bodies, joints, sides,
+                   (pos[pw[0]], pos[pw[1]]) if pw else None)
+
+
+def normalise_time(time_s: np.ndarray, values: np.ndarray, points: int = CURVE_POINTS
+                   ) -> np.ndarray:
+    """Resample ``values`` (time first) at ``points`` instants from the first to the last sample;
+    a point falls to NaN where its nearest sample is missing."""
+    t = np.asarray(time_s, dtype=float)
+    return resample_between(t, values, t[0], t[-1], points)
+
+
+def _known_local(record: SubjectRecord, config: LabConfig, layout: Layout,
+                 warnings: list[str]) -> dict[int, np.ndarray]:
+    pos = {m: i for i, m in enumerate(layout.names)}
+    out: dict[int, np.ndarray] = {}
+    for name, (body, xyz) in record.landmarks.items():
+        carrier = config.virtual_markers.get(name)
+        if carrier is None:
+            warnings.append(f"landmark {name!r} is not a virtual marker of lab {config.name!r}; "
+                            f"ignored")
+        elif carrier != body:
+            warnings.append(f"landmark {name!r} was digitised on body {body!r} but lab "
+                            f"{config.name!r} has it carried by {carrier!r}; ignored")
+        else:
+            out[pos[name]] = xyz
+    return out
+
+
+def _check_columns(trial: Trial, config: LabConfig, path: str) -> None:
+    present = set(trial.marker_names)
+    lacking = [m for m in config.body_markers if m not in present]
+    if lacking:
+        raise TrialError(f"marker column(s) {', '.join(lacking)} required by lab {config.name!r} "
+                         f"are missing", path=path, sheet=trial.name)
+    if len(trial.frame) < MIN_FRAMES:
+        raise TrialError(f"only {len(trial.frame)} frame(s); at least {MIN_FRAMES} are needed",
+                         path=path, sheet=trial.name)
+
+
+def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
+                  known_local: dict[int, np.ndarray]) -> tuple[TrialResult, np.ndarray]:
+    """Preprocess and compute one trial; returns the result and the clean markers."""
+    _check_columns(trial, config, path)
+    raw = trial.select(layout.names)
+    pre = preprocess(raw, trial.time_s, layout.bodies,
+                     max_gap_s=config.preprocessing.max_gap_s,
+                     rigidity_tol_mm=config.preprocessing.rigidity_tol_mm,
+                     error_points=config.preprocessing.error_points, known_local=known_local,
+                     filter_cutoff_hz=config.filter.cutoff_hz if config.filter.enabled else None,
+                     filter_order=config.filter.order)
+    for b in config.bodies:
+        for m in b.frame:
+            j = layout.names.index(m)
+            if pre.originally_missing[:, j].all():
+                raise TrialError(f"marker {m!r} (frame-defining, body {b.name!r}) has no valid "
+                                 f"sample", path=path, sheet=trial.name, cell=f"column {m}_x")
+    kin = joint_kinematics(pre.markers, trial.time_s, layout.bodies, layout.joints,
+                           convention=config.convention,
+                           derivative_method=config.derivatives.method)
+    valid = np.isfinite(kin.angles_deg[:, :, 0]).sum(axis=0)
+    if valid.max(initial=0) < MIN_FRAMES:
+        raise TrialError(f"fewer than {MIN_FRAMES} valid frames: no joint can be computed in more "
+                         f"than {int(valid.max(initial=0))} frame(s)", path=path, sheet=trial.name)
+    in_sheet = set(trial.marker_names)
+    quality = []
+    for j, m in enumerate(layout.names):
+        if m not in in_sheet and (pre.method[:, j] == MISSING).all():
+            continue
+        quality.append((m, int(pre.originally_missing[:, j].sum()), int(pre.error_point[:, j].sum()),
+                        int((pre.method[:, j] == RIGID_FIT).sum()),
+                        int((pre.method[:, j] == SPLINE).sum()),
+                        int((pre.method[:, j] == MISSING).sum())))
+    runs = [(layout.names[j], method, a, b)
+            for j, method, a, b in fill_runs(pre.method, pre.error_point, trial.frame)]
+    result = TrialResult(trial.name, trial.frame, trial.time_s, kin.angles_deg, kin.velocity_dps,
+                         kin.acceleration_dps2, quality, runs)
+    return result, pre.markers
+
+
+def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, config: LabConfig,
+            *, path: str) -> GaitResult:
+    """The gait analysis of a trial (docs/gait.md) from the lab's ``[gait]`` points: body and
+    virtual markers as preprocessed, other markers of the trial gap-filled by the same spline.
+    Raises :class:`TrialError` naming the key of a point the trial lacks."""
+    g = config.gait
+    assert g is not None
+    pos = {m: i for i, m in enumerate(layout.names)}
+
+    def point(key: str, marker: str) -> np.ndarray:
+        if marker in pos:
+            return clean[:, pos[marker]]
+        if marker in trial.marker_names:
+            return fill_gaps(trial.select((marker,)), trial.time_s,
+                             max_gap_s=config.preprocessing.max_gap_s)[:, 0]
+        raise TrialError(f"gait.{key}: marker {marker!r} is not in the trial", path=path,
+                         sheet=trial.name)
+
+    bodies = {b.name: b for b in config.bodies}
+    if len(g.pelvis) == 1 and g.pelvis[0] in bodies:
+        members = bodies[g.pelvis[0]].markers
+    else:
+        members = g.pelvis
+    pelvis = np.mean([point("pelvis", m) for m in members], axis=0)
+    heel = {side: point(f"heel.{side}", m) for side, m in g.heel}
+    toe = {side: point(f"toe.{side}", m) for side, m in g.toe}
+    own = file_events(trial.time_s, trial.events) if g.events == "file" else None
+    try:
+        return analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own)
+    except GaitError as exc:
+        raise TrialError(f"gait: {exc}", path=path, sheet=trial.name) from None
+
+
+def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "") -> SubjectResult:
+    """Every trial of a subject, then its anatomical parameters (docs/kinematics.md section 3)."""
+    layout = Layout.from_config(config)
+    result = SubjectResult(record.subject_id, dict(record.info), tuple(j.name for j in config.joints),
+                           failures=list(record.trial_errors))
+    known = _known_local(record, config, layout, result.warnings)
+    clean: dict[str, np.ndarray] = {}
+    for trial in record.trials:
+        result.warnings.extend(trial.notes)
+        try:
+            tr, markers = process_trial(trial, config, layout, path=path, known_local=known)
+        except MocapError as exc:
+            result.failures.append((trial.name, str(exc)))
+            continue
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            result.failures.append((trial.name, f"{path}: sheet {trial.name!r}: cannot compute "
+                                                 f"kinematics ({exc})"))
+            continue
+        result.trials.append(tr)
+        clean[trial.name] = markers
+        if config.gait is not None and trial.trial_type in config.gait.trial_types:
+            try:
+                tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
+            except MocapError as exc:      # the kinematics stand; the gait analysis failed
+                result.failures.append((trial.name, str(exc)))
+    if clean:
+        wanted = config.anthropometry.static_trial
+        source = wanted if wanted in clean else next(iter(clean))
+        result.anthropometry_trial = source
+        result.anthropometry = anthropometry(clean[source], layout.sides, layout.pelvis_width)
+        lacking = [p for p, side, v, _ in result.anthropometry if not np.isfinite(v)]
+        if lacking:
+            result.warnings.append(f"trial {source!r} lacks the landmarks for "
+                                   f"{', '.join(sorted(set(lacking)))}")
+    return result
+
+
+def trial_summary(tr: TrialResult, joints: tuple[str, ...]) -> list[tuple]:
+    """Per joint and component: peak, minimum, range and the time of the peak."""
+    rows = []
+    for j, joint in enumerate(joints):
+        for c, comp in enumerate(COMPONENTS):
+            col = tr.angles[:, j, c]
+            if not np.isfinite(col).any():
+                rows.append((tr.name, joint, comp, None, None, None, None))
+                continue
+            k = int(np.nanargmax(col))
+            peak, low = float(col[k]), float(np.nanmin(col))
+            rows.append((tr.name, joint, comp, peak, low, peak - low, float(tr.time_s[k])))
+    return rows

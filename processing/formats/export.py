@@ -1,0 +1,160 @@
+"""``mocaplab export``: a subject workbook, a kinematics workbook or a C3D trial into the files
+other tools read (docs/formats.md).
+
+| input | ``c3d`` | ``trc`` | ``mot`` |
+| --- | --- | --- | --- |
+| subject workbook ``<subject>.xlsx`` | markers, subject info, gait events | markers | - |
+| kinematics workbook ``<subject>_kinematics.xlsx`` | angles as angle points | - | angles |
+| C3D trial ``<subject>/<trial>.c3d`` | - | markers | - |
+
+Every file is ``OUT/<subject>_<trial>.<ext>`` (the angles of a kinematics workbook as
+``<subject>_<trial>_angles.c3d``, beside its markers), written under a temporary name and moved into
+place (an earlier export of the same trial is replaced; an input never is).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import COMPONENTS
+from ..errors import WorkbookError
+from .c3d import read_c3d, trial_rate, write_c3d
+from .opensim import write_mot, write_trc
+from .workbook import (
+    KINEMATICS_SUFFIX,
+    Event,
+    Trial,
+    check_subject_id,
+    read_kinematics_workbook,
+    read_sheet_rows,
+    read_subject_workbook,
+)
+
+FORMATS = ("c3d", "trc", "mot")
+
+
+@dataclass
+class Exported:
+    files: list[Path]
+    notes: list[str]
+    failures: list[str]
+
+
+def _rate(meta: dict) -> float | None:
+    try:
+        rate = float(meta.get("rate_hz"))
+    except (TypeError, ValueError):
+        return None
+    return rate if rate > 0 else None
+
+
+def _markers(subject: str, trials: list[Trial], info: dict, rate_hz: float | None,
+             kinds: list[str], out: Path, done: Exported) -> None:
+    for trial in trials:
+        try:
+            rate = trial_rate(trial, rate_hz)
+        except ValueError as exc:
+            done.failures.append(str(exc))
+            continue
+        if "c3d" in kinds:
+            target = out / f"{subject}_{trial.name}.c3d"
+            done.notes += write_c3d(target, trial, rate_hz=rate, info=info)
+            done.files.append(target)
+        if "trc" in kinds:
+            target = out / f"{subject}_{trial.name}.trc"
+            write_trc(target, trial, rate_hz=rate)
+            done.files.append(target)
+
+
+def _angles(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: float) -> None:
+    subject, trials = read_kinematics_workbook(path, max_mb=max_mb)
+    for tr in trials:
+        angle_cols = tr.angle_columns()
+        names = [tr.columns[i] for i in angle_cols]
+        values = tr.values[:, angle_cols]
+        if "mot" in kinds:
+            target = out / f"{subject}_{tr.name}.mot"
+            write_mot(target, f"{subject}_{tr.name}", tr.time_s, names, values)
+            done.files.append(target)
+        if "c3d" in kinds:
+            joints = [n[:-len("_flexion")] for n in names if n.endswith("_flexion")]
+            col = {n: i for i, n in enumerate(names)}
+            if any(f"{j}_{c}" not in col for j in joints for c in COMPONENTS):
+                done.failures.append(f"{path}, sheet {tr.name!r}: a joint lacks one of its "
+                                     f"{', '.join(COMPONENTS)} columns; no C3D written")
+                continue
+            xyz = np.stack([values[:, [col[f"{j}_{c}"] for c in COMPONENTS]] for j in joints],
+                           axis=1) if joints else np.empty((len(tr.time_s), 0, 3))
+            dt = np.diff(tr.time_s)
+            if len(dt) == 0 or not np.all(dt > 0):
+                done.failures.append(f"{path}, sheet {tr.name!r}: times do not increase; no "
+                                     f"C3D written")
+                continue
+            rate = float(1.0 / np.median(dt))
+            frame = np.rint(tr.time_s * rate).astype(np.int64) + 1
+            carrier = Trial(tr.name, frame, tr.time_s, (), np.empty((len(frame), 0, 3)))
+            target = out / f"{subject}_{tr.name}_angles.c3d"
+            done.notes += write_c3d(target, carrier, rate_hz=rate,
+                                    angles=(tuple(f"{j}Angles" for j in joints), xyz))
+            done.files.append(target)
+
+
+def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
+                max_mb: float = 500.0) -> Exported:
+    """Write ``kinds`` (of :data:`FORMATS`) of the trials of ``path`` into ``out_dir``. Raises
+    :class:`WorkbookError` for an input that cannot be read or cannot give a kind asked for."""
+    path, out = Path(path), Path(out_dir)
+    done = Exported([], [], [])
+    suffix = path.suffix.lower()
+    is_kinematics = suffix == ".xlsx" and path.stem.endswith(KINEMATICS_SUFFIX)
+    offers = ("mot", "c3d") if is_kinematics else ("trc",) if suffix == ".c3d" else ("c3d", "trc")
+    refused = [k for k in kinds if k not in offers]
+    if refused:
+        what = "a kinematics workbook" if is_kinematics else "a C3D trial" \
+            if suffix == ".c3d" else "a subject workbook"
+        raise WorkbookError(f"{', '.join(refused)} cannot be made from {what} (it gives "
+                            f"{', '.join(offers)})", path=str(path))
+    out.mkdir(parents=True, exist_ok=True)
+    if is_kinematics:
+        _angles(path, kinds, out, done, max_mb)
+    elif suffix == ".c3d":
+        info, trial = read_c3d(path, max_mb=max_mb)
+        subject = check_subject_id(path.parent.name, where=str(path))
+        _markers(subject, [trial], info, None, kinds, out, done)
+    else:
+        record = read_subject_workbook(path, max_mb=max_mb)
+        done.failures += [msg for _, msg in record.trial_errors]
+        trials = record.trials
+        beside = path.with_name(f"{record.subject_id}{KINEMATICS_SUFFIX}.xlsx")
+        if "c3d" in kinds and beside.is_file():
+            marks = gait_events(beside, max_mb=max_mb)
+            trials = [dataclasses.replace(t, events=marks.get(t.name, t.events)) for t in trials]
+        _markers(record.subject_id, trials, record.info, _rate(record.meta), kinds, out, done)
+    return done
+
+
+C3D_LABELS = {"foot_strike": "Foot Strike", "foot_off": "Foot Off"}
+C3D_CONTEXTS = {"L": "Left", "R": "Right"}
+
+
+def gait_events(path: Path, *, max_mb: float) -> dict[str, tuple[Event, ...]]:
+    """The gait events of a kinematics workbook's ``events`` sheet (docs/gait.md) by trial, as
+    C3D events (``Foot Strike``/``Foot Off`` on ``Left``/``Right``); none if it has no such
+    sheet or cannot be read (the export goes on without them)."""
+    try:
+        rows = read_sheet_rows(path, ["events"], max_mb=max_mb).get("events") or []
+    except WorkbookError:
+        return {}
+    out: dict[str, list[Event]] = {}
+    for row in rows[1:]:
+        try:
+            trial, side, event, _, time_s = row[:5]
+            mark = Event(C3D_LABELS[event], C3D_CONTEXTS[side], float(time_s))
+        except (KeyError, ValueError, TypeError):
+            continue                       # a row that is not an event of ours
+        out.setdefault(str(trial), []).append(mark)
+    return {k: tuple(v) for k, v in out.items()}

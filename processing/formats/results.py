@@ -1,0 +1,127 @@
+"""The batch stage's result files (docs/workbooks.md, "Results"): per-subject kinematics workbooks,
+``population.xlsx`` and the tidy ``results.csv``."""
+
+from __future__ import annotations
+
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.pipeline import SubjectResult, TrialResult
+from ..analysis.stats import Population, percent_axis
+from ..config import COMPONENTS, LabConfig
+from .xlsx import SheetWriter, atomic_path
+
+CSV_HEADER = "subject,trial,frame,time_s,joint,component,angle,velocity,acceleration\n"
+_NAN_FIELD = re.compile(r"(?<=,)nan(?=[,\n])")
+
+
+def settings_rows(config: LabConfig, version: str) -> list[tuple[str, object]]:
+    """What was used: convention, signs, filter, differentiation, gap limits, lab, version."""
+    f = config.filter
+    rows: list[tuple[str, object]] = [
+        ("convention", config.convention),
+        ("filter", f"butterworth zero-lag order {f.order} cutoff {f.cutoff_hz:g} Hz"
+         if f.enabled else "none"),
+        ("differentiation", config.derivatives.method),
+        ("max_gap_s", config.preprocessing.max_gap_s),
+        ("rigidity_tol_mm", config.preprocessing.rigidity_tol_mm),
+        ("error_points", config.preprocessing.error_points),
+        ("lab", config.name),
+        ("lab_source", config.source),
+        ("software", f"mocaplab {version}"),
+    ]
+    rows += [(f"signs_{j.name}", " ".join(f"{s:+g}" for s in j.signs)) for j in config.joints]
+    rows += [(f"hip_offset_mm_{s.name}", " ".join(f"{v:g}" for v in s.hip_offset_mm))
+             for s in config.anthropometry.sides]
+    return rows
+
+
+def trial_columns(joints: tuple[str, ...]) -> list[str]:
+    cols = ["time_s"]
+    for j in joints:
+        for c in COMPONENTS:
+            cols += [f"{j}_{c}", f"{j}_{c}_vel", f"{j}_{c}_acc"]
+    return cols
+
+
+def trial_matrix(tr: TrialResult) -> np.ndarray:
+    """``time_s`` then angle, velocity and acceleration per joint and component."""
+    n = len(tr.time_s)
+    stacked = np.stack([tr.angles, tr.velocity, tr.acceleration], axis=-1)  # (n, J, 3, 3)
+    return np.column_stack([tr.time_s, stacked.reshape(n, -1)])
+
+
+def csv_rows(result: SubjectResult) -> str:
+    """The subject's part of ``results.csv`` (no header); missing values are empty fields.
+
+    Subject, trial and joint names are validated identifiers, so they need no quoting and cannot
+    start a formula.
+    """
+    buf = io.StringIO()
+    for tr in result.trials:
+        for j, joint in enumerate(result.joints):
+            for c, comp in enumerate(COMPONENTS):
+                block = np.column_stack([tr.frame, tr.time_s, tr.angles[:, j, c],
+                                         tr.velocity[:, j, c], tr.acceleration[:, j, c]])
+                np.savetxt(buf, block, fmt=f"{result.subject_id},{tr.name},%d,%.6f,{joint},{comp},"
+                                           f"%.6f,%.5f,%.4f")
+    return _NAN_FIELD.sub("", buf.getvalue())
+
+
+def write_csv_part(path: str | Path, result: SubjectResult) -> None:
+    with atomic_path(path, ".csv") as tmp:
+        tmp.write_text(csv_rows(result), encoding="utf-8")
+
+
+def join_csv(path: str | Path, parts: list[Path]) -> None:
+    """``results.csv`` from the subjects' parts, in the order given."""
+    with atomic_path(path, ".csv") as tmp, tmp.open("w", encoding="utf-8", newline="") as out:
+        out.write(CSV_HEADER)
+        for p in parts:
+            with p.open("r", encoding="utf-8") as fh:
+                while chunk := fh.read(1 << 20):
+                    out.write(chunk)
+
+
+def _band_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.ndarray,
+                sd: np.ndarray, n: np.ndarray) -> None:
+    """A ``percent`` column, then ``<Joint>_<component>_mean``, ``_sd``, ``_n`` of curves
+    ``(101, joints, 3)``: the sheets of the whole-trial and the gait-cycle curves."""
+    header = ["percent"]
+    cols = [percent_axis()]
+    for j, joint in enumerate(joints):
+        for c, comp in enumerate(COMPONENTS):
+            header += [f"{joint}_{comp}_mean", f"{joint}_{comp}_sd", f"{joint}_{comp}_n"]
+            cols += [mean[:, j, c], sd[:, j, c], n[:, j, c]]
+    w.numeric_sheet(name[:31], header, np.column_stack(cols))
+
+
+def write_population(path: str | Path, pop: Population, failures: list[tuple[str, str, str]],
+                     subjects: list[dict], config: LabConfig, version: str) -> None:
+    """``population.xlsx``: peak_flexion (Fig. 7), statistics, per_subject, curves_<type>,
+    subjects, failures and settings."""
+    w = SheetWriter()
+    w.sheet("peak_flexion", ["trial_type", "joint", "mean_deg", "sd_deg", "n"], pop.peak_flexion)
+    w.sheet("statistics", ["trial_type", "joint", "component", "measure", "mean_deg", "sd_deg",
+                           "n"], pop.statistics)
+    w.sheet("per_subject", ["subject", "trial_type", "joint", "component", "peak_deg", "min_deg",
+                            "rom_deg"], pop.per_subject)
+    for t in pop.trial_types:
+        _band_sheet(w, f"curves_{t}", pop.joints, pop.curves_mean[t], pop.curves_sd[t],
+                    pop.curves_n[t])
+    for t in sorted(pop.cycles_mean):
+        _band_sheet(w, f"cycles_{t}", pop.joints, pop.cycles_mean[t], pop.cycles_sd[t],
+                    pop.cycles_n[t])
+    if pop.spatiotemporal:
+        w.sheet("spatiotemporal", ["trial_type", "parameter", "side", "mean", "sd", "n"],
+                pop.spatiotemporal)
+    keys: list[str] = []
+    for s in subjects:
+        keys += [k for k in s if k not in keys]
+    w.sheet("subjects", keys, ([s.get(k) for k in keys] for s in subjects))
+    w.sheet("failures", ["subject", "trial", "error"], failures)
+    w.sheet("settings", ["key", "value"], settings_rows(config, version))
+    w.save(path)

@@ -1,0 +1,467 @@
+"""Subject workbooks (docs/workbooks.md): the data model and the readers.
+
+Reading uses python-calamine (measured several times faster than openpyxl's read-only mode, see
+``bench/readers.py``); writing lives in :mod:`processing.xlsx`. A reader never raises anything but
+:class:`~processing.errors.WorkbookError`, whose message names the file, sheet and cell.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from openpyxl.utils import get_column_letter
+from python_calamine import CalamineError, CalamineWorkbook
+
+from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE, is_subject_id
+
+from ..config import COMPONENTS
+from ..errors import TrialError, WorkbookError
+from .xlsxguard import SheetGuard, check_zip
+
+SCHEMA_VERSION = 1
+SEED_NAME_RE = re.compile(r"(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)")
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Event:
+    """A moment a file marks in its trial (a C3D ``EVENT``): ``Foot Strike`` on the ``Left``.
+
+    ``time_s`` is on the trial's own clock, the one its ``time_s`` column uses."""
+
+    label: str
+    context: str
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial: frames, times and marker positions in sheet column order.
+
+    ``markers`` is ``(n_frames, n_markers, 3)`` in mm, NaN where the cell was blank.
+    """
+
+    name: str
+    frame: np.ndarray
+    time_s: np.ndarray
+    marker_names: tuple[str, ...]
+    markers: np.ndarray
+    notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
+    events: tuple[Event, ...] = ()  # what the file marks in the trial (C3D files)
+
+    @property
+    def trial_type(self) -> str:
+        return trial_type(self.name)
+
+    def select(self, names: tuple[str, ...]) -> np.ndarray:
+        """Markers ``(n, len(names), 3)`` in the order asked, NaN for names the sheet lacks."""
+        out = np.full((len(self.frame), len(names), 3), np.nan)
+        pos = {m: i for i, m in enumerate(self.marker_names)}
+        for j, m in enumerate(names):
+            if m in pos:
+                out[:, j] = self.markers[:, pos[m]]
+        return out
+
+
+@dataclass
+class SubjectRecord:
+    """A subject: its info, capture metadata, landmarks, trials and the trials that failed to read."""
+
+    subject_id: str
+    info: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    landmarks: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)
+    trials: list[Trial] = field(default_factory=list)
+    trial_errors: list[tuple[str, str]] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+
+
+def trial_type(name: str) -> str:
+    """The trial name without its trailing digits (``squat01`` -> ``squat``)."""
+    return name.rstrip("0123456789").rstrip("_-") or name
+
+
+def check_subject_id(subject_id: Any, *, where: str) -> str:
+    """Refuse an id that could become anything but a plain file name."""
+    text = str(subject_id).strip() if subject_id is not None else ""
+    if isinstance(subject_id, float) and subject_id.is_integer():
+        text = str(int(subject_id))
+    if not is_subject_id(text):
+        raise WorkbookError(f"subject id {text!r} is not valid ({SUBJECT_ID_RULE}); it could "
+                            f"escape the output folder", path=where)
+    return text
+
+
+def cell_name(row: int, col: int) -> str:
+    """A1-style name of a 0-based (row, column)."""
+    return f"{get_column_letter(col + 1)}{row + 1}"
+
+
+def check_size(path: Path, *, max_mb: float) -> None:
+    """Refuse a file whose content exceeds ``max_mb``: for an ``.xlsx`` the parts' uncompressed
+    sizes and their compression ratios, checked before anything is parsed
+    (:mod:`.xlsxguard`)."""
+    try:
+        size = path.stat().st_size
+        is_zip = path.suffix.lower() in (".xlsx", ".xlsm") and zipfile.is_zipfile(path)
+    except OSError as exc:
+        raise WorkbookError(f"cannot read: {exc}", path=str(path)) from None
+    if is_zip:
+        check_zip(path, max_mb=max_mb)
+    if size > max_mb * 1e6:
+        raise WorkbookError(f"workbook content is {size / 1e6:.0f} MB, above the limit of "
+                            f"{max_mb:g} MB (limits.max_workbook_mb)", path=str(path))
+
+
+def _reader_panicked(exc: BaseException) -> bool:
+    """A panic inside the reader's Rust code reaches Python as pyo3's ``PanicException``, which
+    derives from ``BaseException``: one bad file, not a reason to stop."""
+    return type(exc).__name__ == "PanicException"
+
+
+def _open(path: Path) -> CalamineWorkbook:
+    try:
+        return CalamineWorkbook.from_path(str(path))
+    except (CalamineError, OSError, ValueError) as exc:
+        raise WorkbookError(f"not a readable Excel workbook ({exc})", path=str(path)) from None
+    except Exception as exc:  # calamine's zip and xml errors have no common base
+        raise WorkbookError(f"not a readable Excel workbook ({type(exc).__name__}: {exc})",
+                            path=str(path)) from None
+    except BaseException as exc:
+        if not _reader_panicked(exc):
+            raise
+        raise WorkbookError(f"the workbook reader failed on it ({exc})", path=str(path)) from None
+
+
+def _rows(wb: CalamineWorkbook, sheet: str, path: Path, guard: SheetGuard) -> list[list[Any]]:
+    guard.check(sheet)        # before the reader builds the sheet as a dense grid
+    try:
+        return wb.get_sheet_by_name(sheet).to_python(skip_empty_area=False)
+    except Exception as exc:
+        raise WorkbookError(f"cannot read sheet ({type(exc).__name__}: {exc})", path=str(path),
+                            sheet=sheet) from None
+    except BaseException as exc:
+        if not _reader_panicked(exc):
+            raise
+        raise WorkbookError(f"the workbook reader failed on this sheet ({exc})", path=str(path),
+                            sheet=sheet) from None
+
+
+def _key_values(rows: list[list[Any]], *, path: Path, sheet: str) -> dict[str, Any]:
+    if not rows or [str(c).strip().lower() for c in rows[0][:2]] != ["key", "value"]:
+        raise WorkbookError("first row must be the header 'key', 'value'", path=str(path),
+                            sheet=sheet, cell="A1")
+    out: dict[str, Any] = {}
+    for row in rows[1:]:
+        if not row or row[0] in ("", None):
+            continue
+        key = str(row[0]).strip()
+        out[key] = row[1] if len(row) > 1 else ""
+    return out
+
+
+def parse_trial(name: str, rows: list[list[Any]], *, path: str,
+                formulas: dict[tuple[int, int], str] | None = None) -> Trial:
+    """A trial from its sheet rows (header, then one row a frame). Raises :class:`TrialError`.
+
+    ``formulas`` are the sheet's formula cells (0-based row and column -> text): one in a frame
+    or time cell is refused, one in a marker cell is read as missing and named in the trial's
+    ``notes`` (a recorded value is never a formula, whatever value a spreadsheet cached)."""
+    if TRIAL_NAME_RE.fullmatch(name) is None:
+        raise TrialError(f"sheet name is not a trial name ({TRIAL_NAME_RULE})", path=path,
+                         sheet=name)
+    if not rows:
+        raise TrialError("sheet is empty", path=path, sheet=name)
+    header = [str(h).strip() if h is not None else "" for h in rows[0]]
+    while header and header[-1] == "":
+        header.pop()
+    seen: dict[str, int] = {}
+    for c, h in enumerate(header):
+        if h in seen and h:
+            raise TrialError(f"column {h!r} appears twice ({cell_name(0, seen[h])} and "
+                             f"{cell_name(0, c)})", path=path, sheet=name, cell=cell_name(0, c))
+        seen[h] = c
+    for required in ("frame", "time_s"):
+        if required not in seen:
+            raise TrialError(f"header has no {required!r} column", path=path, sheet=name, cell="1:1")
+    markers: list[str] = []
+    for h in header:
+        if h[-2:] in ("_x", "_y", "_z") and len(h) > 2 and h[:-2] not in markers:
+            markers.append(h[:-2])
+    for m in markers:
+        for ax in AXES:
+            if f"{m}_{ax}" not in seen:
+                raise TrialError(f"marker {m!r} has no {m}_{ax} column", path=path, sheet=name)
+    body = rows[1:]
+    while body and all(v in ("", None) for v in body[-1]):
+        body.pop()
+    width = len(header)
+    n = len(body)
+    if n == 0:
+        raise TrialError("sheet has a header but no frames", path=path, sheet=name)
+    grid = np.empty((n, width), dtype=object)
+    for r, row in enumerate(body):
+        row = list(row[:width]) + [""] * (width - len(row))
+        grid[r] = row
+    blank = (grid == "") | np.equal(grid, None)
+    grid[blank] = np.nan
+    try:
+        values = grid.astype(float)
+    except (ValueError, TypeError):
+        values = np.full((n, width), np.nan)
+        for r in range(n):
+            for c in range(width):
+                v = grid[r, c]
+                try:
+                    values[r, c] = float(v)
+                except (ValueError, TypeError):
+                    raise TrialError(f"{v!r} in column {header[c]!r} is not a number",
+                                     path=path, sheet=name, cell=cell_name(r + 1, c)) from None
+    fc, tc = seen["frame"], seen["time_s"]
+    notes: list[str] = []
+    for (r, c), text in sorted((formulas or {}).items()):
+        if not 1 <= r <= n or c >= width:
+            continue
+        shown = f"={text}" if text else "a shared formula"
+        if c in (fc, tc):
+            label = "frame number" if c == fc else "time"
+            raise TrialError(f"the cell holds a formula ({shown}), not a {label}", path=path,
+                             sheet=name, cell=cell_name(r, c))
+        values[r - 1, c] = np.nan
+        notes.append(f"{path}, sheet {name!r}, cell {cell_name(r, c)}: holds a formula "
+                     f"({shown}); read as a missing sample")
+    for col, label in ((fc, "frame number"), (tc, "time")):
+        bad = np.flatnonzero(~np.isfinite(values[:, col]))
+        if bad.size:
+            raise TrialError(f"{label} is missing", path=path, sheet=name,
+                             cell=cell_name(int(bad[0]) + 1, col))
+    frames = values[:, fc]
+    if not np.all(frames == np.round(frames)):
+        r = int(np.flatnonzero(frames != np.round(frames))[0])
+        raise TrialError(f"frame number {frames[r]!r} is not an integer", path=path, sheet=name,
+                         cell=cell_name(r + 1, fc))
+    t = values[:, tc]
+    step = np.diff(t)
+    if np.any(step <= 0):
+        r = int(np.flatnonzero(step <= 0)[0]) + 1
+        what = "repeats" if step[r - 1] == 0 else "goes back from"
+        raise TrialError(f"time {what} the previous row ({t[r - 1]!r} then {t[r]!r}); times must "
+                         f"increase", path=path, sheet=name, cell=cell_name(r + 1, tc))
+    cols = [[seen[f"{m}_{ax}"] for ax in AXES] for m in markers]
+    data = values[:, np.asarray(cols, dtype=int)] if markers else np.empty((n, 0, 3))
+    return Trial(name=name, frame=frames.astype(np.int64), time_s=t, marker_names=tuple(markers),
+                 markers=data, notes=tuple(notes))
+
+
+def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.ndarray]]:
+    header = [str(h).strip() for h in rows[0]] if rows else []
+    need = ["landmark", "body", "x_mm", "y_mm", "z_mm"]
+    if any(h not in header for h in need):
+        raise WorkbookError(f"header must hold {', '.join(need)}", path=str(path),
+                            sheet="landmarks", cell="1:1")
+    col = {h: header.index(h) for h in need}
+    out: dict[str, tuple[str, np.ndarray]] = {}
+    for r, row in enumerate(rows[1:], start=1):
+        if not row or row[col["landmark"]] in ("", None):
+            continue
+        try:
+            xyz = np.array([float(row[col[k]]) for k in ("x_mm", "y_mm", "z_mm")])
+        except (ValueError, TypeError, IndexError):
+            raise WorkbookError("landmark coordinates must be numbers", path=str(path),
+                                sheet="landmarks", cell=f"C{r + 1}:E{r + 1}") from None
+        out[str(row[col["landmark"]]).strip()] = (str(row[col["body"]]).strip(), xyz)
+    return out
+
+
+def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
+                          allow_no_trials: bool = False) -> SubjectRecord:
+    """Read a subject workbook. Trials that cannot be read are listed in ``trial_errors``; a problem
+    with the workbook as a whole raises :class:`WorkbookError`, and so does a workbook without any
+    trial sheet unless ``allow_no_trials`` (the recorder's, between digitisation and the first
+    trial)."""
+    path = Path(path)
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    names = list(wb.sheet_names)
+    if "meta" not in names:
+        raise WorkbookError("no 'meta' sheet; a subject workbook needs one with schema_version",
+                            path=str(path))
+    meta = _key_values(_rows(wb, "meta", path, guard), path=path, sheet="meta")
+    version = meta.get("schema_version")
+    try:
+        version_num = float(version)
+    except (TypeError, ValueError):
+        version_num = float("nan")
+    if version_num != SCHEMA_VERSION:
+        if isinstance(version, float) and version.is_integer():
+            version = int(version)
+        raise WorkbookError(f"schema_version {version!r} is not known to this reader (it reads "
+                            f"version {SCHEMA_VERSION})", path=str(path), sheet="meta")
+    info = _key_values(_rows(wb, "subject", path, guard), path=path, sheet="subject") \
+        if "subject" in names else {}
+    sid = check_subject_id(info.get("id", path.stem), where=str(path))
+    record = SubjectRecord(subject_id=sid, info=info, meta=meta, sources=[str(path)])
+    if "landmarks" in names:
+        record.landmarks = _landmarks(_rows(wb, "landmarks", path, guard), path=path)
+    for sheet in names:
+        if sheet in RESERVED_SHEETS:
+            continue
+        try:
+            record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path),
+                                             formulas=guard.formulas(sheet)))
+        except TrialError as exc:
+            record.trial_errors.append((sheet, str(exc)))
+    if not record.trials and not record.trial_errors and not allow_no_trials:
+        raise WorkbookError("workbook holds no trial sheet", path=str(path))
+    return record
+
+
+def read_seed_file(path: str | Path, *, max_mb: float = 500.0) -> tuple[str, Trial]:
+    """Read one of the paper's per-activity files (``gait001.xls``, ``.xlsx`` or ``.csv``).
+
+    Returns the subject id and the trial, named after the activity. Raises :class:`WorkbookError`.
+    """
+    path = Path(path)
+    m = SEED_NAME_RE.fullmatch(path.stem)
+    if not m:
+        raise WorkbookError("file name is not <activity><subject> (e.g. gait001.xls)",
+                            path=str(path))
+    sid = check_subject_id(m.group("subject"), where=str(path))
+    activity = m.group("activity").rstrip("_-")
+    check_size(path, max_mb=max_mb)
+    if path.suffix.lower() == ".csv":
+        try:
+            with path.open(newline="", encoding="utf-8-sig") as fh:
+                rows: list[list[Any]] = [row for row in csv.reader(fh)]
+        except (OSError, UnicodeDecodeError) as exc:
+            raise WorkbookError(f"cannot read CSV ({exc})", path=str(path)) from None
+        sheet, formulas = activity, {}
+    else:
+        guard = SheetGuard(path, max_mb=max_mb)
+        wb = _open(path)
+        if not wb.sheet_names:
+            raise WorkbookError("workbook has no sheet", path=str(path))
+        sheet = wb.sheet_names[0]
+        rows = _rows(wb, sheet, path, guard)
+        formulas = guard.formulas(sheet)
+    try:
+        trial = parse_trial(activity, rows, path=str(path), formulas=formulas)
+    except TrialError as exc:
+        raise TrialError(exc.reason, path=str(path), sheet=sheet, cell=exc.cell) from None
+    return sid, trial
+
+
+def sheet_names(path: str | Path, *, max_mb: float = 500.0) -> list[str]:
+    """The sheet names of a workbook (cheap: no sheet is parsed, and the file's size is checked
+    before the reader opens it, since opening inflates its shared strings)."""
+    check_size(Path(path), max_mb=max_mb)
+    return list(_open(Path(path)).sheet_names)
+
+
+def read_sheet_rows(path: str | Path, sheets: list[str], *, max_mb: float = 500.0
+                    ) -> dict[str, list[list[Any]]]:
+    """The rows of the named sheets that the workbook has (the others are not parsed): what
+    adding a trial to a workbook needs to know of it, at a cost that does not grow with the
+    trials it already holds."""
+    path = Path(path)
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    names = set(wb.sheet_names)
+    return {s: _rows(wb, s, path, guard) for s in sheets if s in names}
+
+
+def read_trial(path: str | Path, name: str, *, max_mb: float = 500.0) -> Trial:
+    """One trial sheet of a workbook, read as :func:`read_subject_workbook` reads it."""
+    path = Path(path)
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    if name not in wb.sheet_names:
+        raise WorkbookError(f"no sheet {name!r}", path=str(path))
+    return parse_trial(name, _rows(wb, name, path, guard), path=str(path),
+                       formulas=guard.formulas(name))
+
+
+def key_values(rows: list[list[Any]], *, path: str | Path, sheet: str) -> dict[str, Any]:
+    """A ``key``/``value`` sheet's rows as a dict (raises :class:`WorkbookError`)."""
+    return _key_values(rows, path=Path(path), sheet=sheet)
+
+
+def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[str, np.ndarray]]:
+    """A ``landmarks`` sheet's rows as ``name -> (body, xyz)`` (raises :class:`WorkbookError`)."""
+    return _landmarks(rows, path=Path(path))
+
+
+KINEMATICS_SUFFIX = "_kinematics"
+KINEMATICS_NON_TRIALS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings",
+                         "events", "gait_cycles", "cycle_curves")
+
+
+@dataclass(frozen=True)
+class KinematicsTrial:
+    """One trial sheet of a kinematics workbook: ``time_s`` and the named columns."""
+
+    name: str
+    time_s: np.ndarray
+    columns: tuple[str, ...]
+    values: np.ndarray
+
+    def angle_columns(self) -> list[int]:
+        """The columns that are angles, ``<Joint>_<component>`` (not their velocities or
+        accelerations)."""
+        ends = tuple(f"_{c}" for c in COMPONENTS)
+        return [i for i, c in enumerate(self.columns) if c.endswith(ends)]
+
+
+def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
+                             ) -> tuple[str, list[KinematicsTrial]]:
+    """The subject id (from the file name, ``<subject>_kinematics.xlsx``) and the trial sheets of
+    a kinematics workbook that ``mocaplab batch`` or the recorder wrote. Raises
+    :class:`WorkbookError`."""
+    path = Path(path)
+    stem = path.stem
+    if not stem.endswith(KINEMATICS_SUFFIX):
+        raise WorkbookError("a kinematics workbook is named <subject>_kinematics.xlsx",
+                            path=str(path))
+    sid = check_subject_id(stem[:-len(KINEMATICS_SUFFIX)], where=str(path))
+    check_size(path, max_mb=max_mb)
+    guard = SheetGuard(path, max_mb=max_mb)
+    wb = _open(path)
+    if "settings" not in wb.sheet_names:
+        raise WorkbookError("no 'settings' sheet; not a kinematics workbook", path=str(path))
+    trials = []
+    for sheet in wb.sheet_names:
+        if sheet in KINEMATICS_NON_TRIALS:
+            continue
+        rows = _rows(wb, sheet, path, guard)
+        header = [str(h).strip() for h in rows[0]] if rows else []
+        if not header or header[0] != "time_s":
+            raise WorkbookError("a kinematics trial sheet starts with a 'time_s' column",
+                                path=str(path), sheet=sheet, cell="A1")
+        if guard.formulas(sheet):
+            (r, c), _ = min(guard.formulas(sheet).items())
+            raise WorkbookError("holds a formula; a kinematics sheet holds numbers",
+                                path=str(path), sheet=sheet, cell=cell_name(r, c))
+        body = [list(r[:len(header)]) + [""] * (len(header) - len(r)) for r in rows[1:]
+                if any(v not in ("", None) for v in r)]
+        grid = np.array(body, dtype=object).reshape(len(body), len(header))
+        grid[(grid == "") | np.equal(grid, None)] = np.nan
+        try:
+            values = grid.astype(float)
+        except (TypeError, ValueError):
+            r, c = next((r, c) for r in range(grid.shape[0]) for c in range(grid.shape[1])
+                        if not isinstance(grid[r, c], (int, float)))
+            raise WorkbookError(f"{grid[r, c]!r} is not a number", path=str(path), sheet=sheet,
+                                cell=cell_name(r + 1, c)) from None
+        if len(values) == 0 or not np.isfinite(values[:, 0]).all():
+            raise WorkbookError("time_s must be given in every row", path=str(path), sheet=sheet)
+        trials.append(KinematicsTrial(sheet, values[:, 0], tuple(header[1:]), values[:, 1:]))
+    return sid, trials

@@ -1,0 +1,608 @@
+"""Compiled per-frame loops: marker preprocessing, rigid fits, joint angles, spline derivatives.
+
+Each function makes one pass over a trial's frames, reading each frame's markers where they lie in
+the time-first ``(n, k, 3)`` array and writing what it finds into long rows. Written as numpy
+expressions, every arithmetic step would be a pass over the whole trial in memory; compiled, a
+frame is read once while it is in cache (docs/batch.md, "Speed", gives the figures). They are plain
+functions of arrays, compiled by numba on first use and cached beside this file, without
+fast-math: every operation rounds as numpy's would, but for a frame's unit axes, scaled by one
+reciprocal instead of three divisions (within an ulp).
+
+Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
+SENTINEL_ABS = 1e10  # beyond this a coordinate is missing (NDI reports about -3.7e28)
+# Jacobi sweeps of a 3x3 SVD: convergence is quadratic, so a handful reach full precision; the
+# cap stops rotations that only stir the rounding noise of a zero singular value (3 markers).
+JACOBI_SWEEPS = 10
+
+
+@njit(cache=True, nogil=True)
+def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent: np.ndarray,
+               first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray) -> None:
+    """Copy ``markers`` ``(n, k, 3)`` into ``out`` with every missing sample NaN, mark
+    ``missing`` ``(n, k)``, count each marker's missing samples into ``absent`` ``(k,)``, and
+    write the squared distance between markers ``first[p]`` and ``second[p]`` of each frame
+    into ``sq_dist[p]`` ``(n,)`` (NaN where either is missing).
+
+    A sample is missing when any coordinate is non-finite or beyond :data:`SENTINEL_ABS` (NaN
+    compares false, so one test per coordinate covers both).
+    """
+    n, k, _ = markers.shape
+    absent[:] = 0
+    for f in range(n):
+        for j in range(k):
+            x = markers[f, j, 0]
+            y = markers[f, j, 1]
+            z = markers[f, j, 2]
+            if abs(x) < SENTINEL_ABS and abs(y) < SENTINEL_ABS and abs(z) < SENTINEL_ABS:
+                out[f, j, 0] = x
+                out[f, j, 1] = y
+                out[f, j, 2] = z
+                missing[f, j] = False
+            else:
+                out[f, j, 0] = np.nan
+                out[f, j, 1] = np.nan
+                out[f, j, 2] = np.nan
+                missing[f, j] = True
+                absent[j] += 1
+        for p in range(len(first)):
+            i = first[p]
+            j = second[p]
+            dx = out[f, i, 0] - out[f, j, 0]
+            dy = out[f, i, 1] - out[f, j, 1]
+            dz = out[f, i, 2] - out[f, j, 2]
+            sq_dist[p, f] = dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=True, nogil=True)
+def inconsistent_frames(sq_dist: np.ndarray, ref: np.ndarray, tol_mm: float,
+                        out: np.ndarray) -> int:
+    """Mark in ``out`` ``(n,)`` the frames where some pair's distance (``sqrt(sq_dist[p])``)
+    differs from ``ref[p]`` by more than ``tol_mm``; returns how many. A NaN distance or
+    reference is never inconsistent.
+
+    Squared distances inside a band a little narrower than ``(ref - tol)^2 .. (ref + tol)^2``
+    are consistent without a square root; only those near or outside it take the exact test.
+    """
+    n = sq_dist.shape[1]
+    for f in range(n):
+        out[f] = False
+    for p in range(sq_dist.shape[0]):
+        r = ref[p]
+        if r != r:
+            continue
+        inner = max(r - tol_mm, 0.0)
+        low = inner * inner * (1.0 + 1e-9)
+        high = (r + tol_mm) * (r + tol_mm) * (1.0 - 1e-9)
+        row = sq_dist[p]
+        for f in range(n):
+            v = row[f]
+            if (v < low or v > high) and abs(np.sqrt(v) - r) > tol_mm:
+                out[f] = True
+    count = 0
+    for f in range(n):
+        count += out[f]
+    return count
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _frame_axes(markers, f, origin, x_point, plane_point):  # noqa: ANN001, ANN202
+    """The origin and the unit axes x, y, z of the technical frame of markers ``origin``,
+    ``x_point``, ``plane_point`` in frame ``f``, as twelve numbers after a flag that is False
+    where a marker is missing or the three are collinear; the axes are those of
+    :func:`mocaplab.processing.numerics.rigid.technical_axes` (x towards the second marker, y in the
+    plane of the third, z = x cross y), to an ulp."""
+    ox = markers[f, origin, 0]
+    oy = markers[f, origin, 1]
+    oz = markers[f, origin, 2]
+    x0 = markers[f, x_point, 0] - ox
+    x1 = markers[f, x_point, 1] - oy
+    x2 = markers[f, x_point, 2] - oz
+    y0 = markers[f, plane_point, 0] - ox
+    y1 = markers[f, plane_point, 1] - oy
+    y2 = markers[f, plane_point, 2] - oz
+    norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    ok = norm > MIN_LENGTH_MM
+    if ok:
+        inv = 1.0 / norm    # one division and three products: within an ulp of three divisions
+        x0 *= inv
+        x1 *= inv
+        x2 *= inv
+        along = y0 * x0 + y1 * x1 + y2 * x2
+        y0 -= along * x0
+        y1 -= along * x1
+        y2 -= along * x2
+        norm = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        ok = norm > MIN_LENGTH_MM
+        inv = 1.0 / norm
+        y0 *= inv
+        y1 *= inv
+        y2 *= inv
+    return (ok, ox, oy, oz, x0, x1, x2, y0, y1, y2,
+            x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _store_axes(axes, b, frame):  # noqa: ANN001, ANN202
+    """Row ``b`` of ``axes`` ``(B, 12)`` from a :func:`_frame_axes` result; its flag."""
+    ok, o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = frame
+    axes[b, 0], axes[b, 1], axes[b, 2] = o0, o1, o2
+    axes[b, 3], axes[b, 4], axes[b, 5] = x0, x1, x2
+    axes[b, 6], axes[b, 7], axes[b, 8] = y0, y1, y2
+    axes[b, 9], axes[b, 10], axes[b, 11] = z0, z1, z2
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
+                  target_body: np.ndarray, axes_of: np.ndarray, out: np.ndarray,
+                  counts: np.ndarray) -> None:
+    """Offsets of markers along their bodies' technical axes, frame by frame, packed.
+
+    ``frames`` ``(B, 3)`` are the bodies' (origin, x, plane) markers, whose axes are those of
+    :func:`mocaplab.processing.numerics.rigid.technical_axes` (x towards the second, y in the plane of
+    the third, z = x cross y). Target ``t`` is marker ``targets[t]`` of body ``target_body[t]``;
+    in each frame where the body's three frame markers and the target are present and the axes
+    defined, the first ``axes_of[t]`` coordinates of ``R^T (p - o)`` go to the rows of ``out``
+    ``(sum(axes_of), n)`` that follow those of the targets before it, at column ``counts[t]``,
+    which then counts on: the frames in order, packed.
+    """
+    n = markers.shape[0]
+    nb = frames.shape[0]
+    first_row = np.empty(len(targets), dtype=np.intp)
+    row = 0
+    for t in range(len(targets)):
+        counts[t] = 0
+        first_row[t] = row
+        row += axes_of[t]
+    axes = np.empty((nb, 12))   # origin, x, y, z
+    defined = np.empty(nb, dtype=np.bool_)
+    for f in range(n):
+        for b in range(nb):
+            defined[b] = _store_axes(axes, b, _frame_axes(markers, f, frames[b, 0], frames[b, 1],
+                                                           frames[b, 2]))
+        for t in range(len(targets)):
+            b = target_body[t]
+            if not defined[b]:
+                continue
+            j = targets[t]
+            d0 = markers[f, j, 0] - axes[b, 0]
+            d1 = markers[f, j, 1] - axes[b, 1]
+            d2 = markers[f, j, 2] - axes[b, 2]
+            if not (d0 == d0 and d1 == d1 and d2 == d2):
+                continue
+            c = counts[t]
+            r = first_row[t]
+            for a in range(axes_of[t]):
+                out[r + a, c] = (axes[b, 3 + 3 * a] * d0 + axes[b, 4 + 3 * a] * d1
+                                 + axes[b, 5 + 3 * a] * d2)
+            counts[t] = c + 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _jacobi(ai0, ai1, ai2, aj0, aj1, aj2, vi0, vi1, vi2, vj0, vj1, vj2):  # noqa: ANN001, ANN202
+    """One Hestenes rotation making columns ``a_i`` and ``a_j`` orthogonal (the same rotation
+    applied to ``v_i``, ``v_j``); the first element says whether a rotation was needed."""
+    alpha = ai0 * ai0 + ai1 * ai1 + ai2 * ai2
+    beta = aj0 * aj0 + aj1 * aj1 + aj2 * aj2
+    gamma = ai0 * aj0 + ai1 * aj1 + ai2 * aj2
+    # Orthogonal to rounding, or one column null (three markers): a rotation would be < 1e-13.
+    if (not abs(gamma) > 1e-15 * np.sqrt(alpha * beta) or alpha < 1e-26 * beta
+            or beta < 1e-26 * alpha):
+        return False, ai0, ai1, ai2, aj0, aj1, aj2, vi0, vi1, vi2, vj0, vj1, vj2
+    zeta = (beta - alpha) / (2.0 * gamma)
+    t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+    c = 1.0 / np.sqrt(1.0 + t * t)
+    s = c * t
+    return (True, c * ai0 - s * aj0, c * ai1 - s * aj1, c * ai2 - s * aj2,
+            s * ai0 + c * aj0, s * ai1 + c * aj1, s * ai2 + c * aj2,
+            c * vi0 - s * vj0, c * vi1 - s * vj1, c * vi2 - s * vj2,
+            s * vi0 + c * vj0, s * vi1 + c * vj1, s * vi2 + c * vj2)
+
+
+@njit(cache=True, nogil=True)
+def kabsch(p: np.ndarray, q: np.ndarray, count: int, rot: np.ndarray, trans: np.ndarray,
+           v: np.ndarray, warm: bool) -> float:
+    """Least-squares proper rotation and translation taking the first ``count`` rows of ``p``
+    ``(>= count, 3)`` onto those of ``q``: ``q ~ rot @ p + trans``; returns the RMS residual.
+
+    The SVD ``H = U S V^T`` of ``H = P^T Q`` (centred) is found by one-sided Jacobi rotations
+    (Hestenes), and ``rot = v1 u1^T + v2 u2^T + (v1 x v2)(u1 x u2)^T`` from the two largest
+    singular directions, which is Kabsch's ``V diag(1, 1, det(V U^T)) U^T`` and well defined for
+    three markers (``H`` of rank 2). Markers on one line (a second singular value of zero) or a
+    NaN give NaN. ``v`` ``(3, 3)`` keeps ``V``: with ``warm``, the rotations start from the
+    previous call's (the last frame's, nearly the answer for a body moving smoothly).
+    """
+    pm0 = pm1 = pm2 = qm0 = qm1 = qm2 = 0.0
+    for k in range(count):
+        pm0 += p[k, 0]
+        pm1 += p[k, 1]
+        pm2 += p[k, 2]
+        qm0 += q[k, 0]
+        qm1 += q[k, 1]
+        qm2 += q[k, 2]
+    pm0 /= count
+    pm1 /= count
+    pm2 /= count
+    qm0 /= count
+    qm1 /= count
+    qm2 /= count
+    h00 = h01 = h02 = h10 = h11 = h12 = h20 = h21 = h22 = 0.0
+    for k in range(count):
+        x = p[k, 0] - pm0
+        y = p[k, 1] - pm1
+        z = p[k, 2] - pm2
+        u = q[k, 0] - qm0
+        w = q[k, 1] - qm1
+        r = q[k, 2] - qm2
+        h00 += x * u
+        h01 += x * w
+        h02 += x * r
+        h10 += y * u
+        h11 += y * w
+        h12 += y * r
+        h20 += z * u
+        h21 += z * w
+        h22 += z * r
+    if warm:  # re-orthonormalise the kept V, so that rounding cannot build up frame to frame
+        v00, v10, v20 = v[0, 0], v[1, 0], v[2, 0]
+        v01, v11, v21 = v[0, 1], v[1, 1], v[2, 1]
+        n0 = np.sqrt(v00 * v00 + v10 * v10 + v20 * v20)
+        v00 /= n0
+        v10 /= n0
+        v20 /= n0
+        d = v01 * v00 + v11 * v10 + v21 * v20
+        v01 -= d * v00
+        v11 -= d * v10
+        v21 -= d * v20
+        n1 = np.sqrt(v01 * v01 + v11 * v11 + v21 * v21)
+        v01 /= n1
+        v11 /= n1
+        v21 /= n1
+        v02 = v10 * v21 - v20 * v11
+        v12 = v20 * v01 - v00 * v21
+        v22 = v00 * v11 - v10 * v01
+    else:
+        v00, v01, v02, v10, v11, v12, v20, v21, v22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    # a = H V, column by column
+    a00 = h00 * v00 + h01 * v10 + h02 * v20
+    a10 = h10 * v00 + h11 * v10 + h12 * v20
+    a20 = h20 * v00 + h21 * v10 + h22 * v20
+    a01 = h00 * v01 + h01 * v11 + h02 * v21
+    a11 = h10 * v01 + h11 * v11 + h12 * v21
+    a21 = h20 * v01 + h21 * v11 + h22 * v21
+    a02 = h00 * v02 + h01 * v12 + h02 * v22
+    a12 = h10 * v02 + h11 * v12 + h12 * v22
+    a22 = h20 * v02 + h21 * v12 + h22 * v22
+    for _ in range(JACOBI_SWEEPS):
+        r01, a00, a10, a20, a01, a11, a21, v00, v10, v20, v01, v11, v21 = _jacobi(
+            a00, a10, a20, a01, a11, a21, v00, v10, v20, v01, v11, v21)
+        r02, a00, a10, a20, a02, a12, a22, v00, v10, v20, v02, v12, v22 = _jacobi(
+            a00, a10, a20, a02, a12, a22, v00, v10, v20, v02, v12, v22)
+        r12, a01, a11, a21, a02, a12, a22, v01, v11, v21, v02, v12, v22 = _jacobi(
+            a01, a11, a21, a02, a12, a22, v01, v11, v21, v02, v12, v22)
+        if not (r01 or r02 or r12):
+            break
+    v[0, 0], v[1, 0], v[2, 0] = v00, v10, v20
+    v[0, 1], v[1, 1], v[2, 1] = v01, v11, v21
+    v[0, 2], v[1, 2], v[2, 2] = v02, v12, v22
+    s0 = np.sqrt(a00 * a00 + a10 * a10 + a20 * a20)
+    s1 = np.sqrt(a01 * a01 + a11 * a11 + a21 * a21)
+    s2 = np.sqrt(a02 * a02 + a12 * a12 + a22 * a22)
+    # the two largest singular directions, (u1, v1) and (u2, v2)
+    if s0 >= s1 and s0 >= s2:
+        big, u10, u11, u12, w10, w11, w12 = s0, a00, a10, a20, v00, v10, v20
+        if s1 >= s2:
+            sec, u20, u21, u22, w20, w21, w22 = s1, a01, a11, a21, v01, v11, v21
+        else:
+            sec, u20, u21, u22, w20, w21, w22 = s2, a02, a12, a22, v02, v12, v22
+    elif s1 >= s2:
+        big, u10, u11, u12, w10, w11, w12 = s1, a01, a11, a21, v01, v11, v21
+        if s0 >= s2:
+            sec, u20, u21, u22, w20, w21, w22 = s0, a00, a10, a20, v00, v10, v20
+        else:
+            sec, u20, u21, u22, w20, w21, w22 = s2, a02, a12, a22, v02, v12, v22
+    else:
+        big, u10, u11, u12, w10, w11, w12 = s2, a02, a12, a22, v02, v12, v22
+        if s0 >= s1:
+            sec, u20, u21, u22, w20, w21, w22 = s0, a00, a10, a20, v00, v10, v20
+        else:
+            sec, u20, u21, u22, w20, w21, w22 = s1, a01, a11, a21, v01, v11, v21
+    if not sec > 1e-12 * big:
+        for i in range(3):
+            trans[i] = np.nan
+            for j in range(3):
+                rot[i, j] = np.nan
+        return np.nan
+    u10 /= big
+    u11 /= big
+    u12 /= big
+    u20 /= sec
+    u21 /= sec
+    u22 /= sec
+    u30 = u11 * u22 - u12 * u21
+    u31 = u12 * u20 - u10 * u22
+    u32 = u10 * u21 - u11 * u20
+    w30 = w11 * w22 - w12 * w21
+    w31 = w12 * w20 - w10 * w22
+    w32 = w10 * w21 - w11 * w20
+    rot[0, 0] = w10 * u10 + w20 * u20 + w30 * u30
+    rot[0, 1] = w10 * u11 + w20 * u21 + w30 * u31
+    rot[0, 2] = w10 * u12 + w20 * u22 + w30 * u32
+    rot[1, 0] = w11 * u10 + w21 * u20 + w31 * u30
+    rot[1, 1] = w11 * u11 + w21 * u21 + w31 * u31
+    rot[1, 2] = w11 * u12 + w21 * u22 + w31 * u32
+    rot[2, 0] = w12 * u10 + w22 * u20 + w32 * u30
+    rot[2, 1] = w12 * u11 + w22 * u21 + w32 * u31
+    rot[2, 2] = w12 * u12 + w22 * u22 + w32 * u32
+    trans[0] = qm0 - (rot[0, 0] * pm0 + rot[0, 1] * pm1 + rot[0, 2] * pm2)
+    trans[1] = qm1 - (rot[1, 0] * pm0 + rot[1, 1] * pm1 + rot[1, 2] * pm2)
+    trans[2] = qm2 - (rot[2, 0] * pm0 + rot[2, 1] * pm1 + rot[2, 2] * pm2)
+    total = 0.0
+    for k in range(count):
+        for i in range(3):
+            d = rot[i, 0] * p[k, 0] + rot[i, 1] * p[k, 1] + rot[i, 2] * p[k, 2] + trans[i] - q[k, i]
+            total += d * d
+    return np.sqrt(total / count)
+
+
+@njit(cache=True, nogil=True)
+def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, trans: np.ndarray,
+               rms: np.ndarray) -> None:
+    """:func:`kabsch` of ``reference`` ``(m, 3)`` onto every frame of ``observed`` ``(n, m, 3)``,
+    into ``rot`` ``(n, 3, 3)``, ``trans`` ``(n, 3)`` and ``rms`` ``(n,)``."""
+    m = reference.shape[0]
+    work = np.empty((3, 3))
+    warm = False
+    for f in range(observed.shape[0]):
+        rms[f] = kabsch(reference, observed[f], m, rot[f], trans[f], work, warm)
+        warm = rms[f] == rms[f]
+
+
+@njit(cache=True, nogil=True)
+def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx: np.ndarray,
+               n_phys: int, geom: np.ndarray, tol_mm: float, rms_out: np.ndarray, column: int,
+               code: int, frames: np.ndarray) -> np.ndarray:
+    """Rebuild one body's absent markers by rigid fit of ``geom`` ``(len(idx), 3)`` (body-frame
+    positions of markers ``idx``, the first ``n_phys`` physical; NaN if unknown) onto the
+    present physical markers, in each of ``frames`` where three or more of them remain.
+    Returns the frames among them that still have a marker to rebuild (too few markers, or on
+    a line): the only ones a later pass need look at.
+
+    A fit whose residual exceeds ``tol_mm`` with more than three markers is refitted without the
+    marker farthest from its fitted place. Rebuilt samples are written into ``markers`` and
+    marked in ``present`` and ``method`` (as ``code``); ``rms_out[:, column]`` gets the fit's
+    residual in each frame rebuilt. Frames are independent: a frame's fill reads only its own
+    present markers.
+    """
+    m = len(idx)
+    usable = np.empty(m, dtype=np.bool_)
+    for t in range(m):
+        usable[t] = not np.isnan(geom[t, 0])
+    cols = np.empty(n_phys, dtype=np.intp)
+    p = np.empty((n_phys, 3))
+    q = np.empty((n_phys, 3))
+    rot = np.empty((3, 3))
+    trans = np.empty(3)
+    work = np.empty((3, 3))
+    warm = False
+    left = np.empty(len(frames), dtype=np.intp)
+    n_left = 0
+    for f in frames:
+        needed = False
+        for t in range(m):
+            if usable[t] and not present[f, idx[t]]:
+                needed = True
+                break
+        if not needed:
+            continue
+        count = 0
+        for t in range(n_phys):
+            if usable[t] and present[f, idx[t]]:
+                cols[count] = t
+                count += 1
+        if count < 3:
+            left[n_left] = f
+            n_left += 1
+            continue
+        for c in range(count):
+            p[c] = geom[cols[c]]
+            q[c] = markers[f, idx[cols[c]]]
+        rms = kabsch(p, q, count, rot, trans, work, warm)
+        warm = rms == rms
+        if rms > tol_mm and count > 3:
+            worst = 0
+            far = -1.0
+            for c in range(count):
+                e = 0.0
+                for i in range(3):
+                    d = (rot[i, 0] * p[c, 0] + rot[i, 1] * p[c, 1] + rot[i, 2] * p[c, 2]
+                         + trans[i] - q[c, i])
+                    e += d * d
+                if e > far:
+                    far = e
+                    worst = c
+            for c in range(worst, count - 1):
+                p[c] = p[c + 1]
+                q[c] = q[c + 1]
+            count -= 1
+            rms = kabsch(p, q, count, rot, trans, work, warm)
+            warm = rms == rms
+        if rms != rms:
+            left[n_left] = f
+            n_left += 1
+            continue
+        rms_out[f, column] = rms
+        for t in range(m):
+            j = idx[t]
+            if usable[t] and not present[f, j]:
+                for i in range(3):
+                    markers[f, j, i] = (rot[i, 0] * geom[t, 0] + rot[i, 1] * geom[t, 1]
+                                        + rot[i, 2] * geom[t, 2] + trans[i])
+                present[f, j] = True
+                method[f, j] = code
+    return left[:n_left]
+
+
+@njit(cache=True, nogil=True)
+def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach: int
+                  ) -> np.ndarray:
+    """The interior gaps of at most ``max_gap`` samples in the given ``columns`` of ``present``
+    ``(n, k)``, one row each: (column, first frame, end frame, window start, window end). The
+    window holds the ``reach`` present samples either side of the gap (fewer at the trial's
+    ends): the samples its spline fill goes through."""
+    n = present.shape[0]
+    rows = []
+    for j in columns:
+        f = 0
+        while f < n and not present[f, j]:
+            f += 1                                  # a leading gap is never filled
+        while f < n:
+            while f < n and present[f, j]:
+                f += 1
+            start = f
+            while f < n and not present[f, j]:
+                f += 1
+            if f == n or f - start > max_gap:
+                continue
+            lo = start
+            seen = 0
+            while lo > 0 and seen < reach:
+                lo -= 1
+                seen += present[lo, j]
+            hi = f
+            seen = 0
+            while hi < n and seen < reach:
+                seen += present[hi, j]
+                hi += 1
+            rows.append((j, start, f, lo, hi))
+    out = np.empty((len(rows), 5), dtype=np.intp)
+    for r in range(len(rows)):
+        for c in range(5):
+            out[r, c] = rows[r][c]
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _axis_dot(r, i, m, j):  # noqa: ANN001, ANN202
+    """``A_ij = e_r,i . e_m,j`` of two rows of :func:`_frame_axes`."""
+    return (r[3 + 3 * i] * m[3 + 3 * j] + r[4 + 3 * i] * m[4 + 3 * j]
+            + r[5 + 3 * i] * m[5 + 3 * j])
+
+
+@njit(cache=True, nogil=True)
+def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
+                 moving: np.ndarray, entries: np.ndarray, paper: bool, parity: float,
+                 signs: np.ndarray, out: np.ndarray) -> None:
+    """Joint angles of every frame, in degrees, into ``out`` ``(n, J, 3)``.
+
+    Body ``b``'s technical frame comes from markers ``frames[b]`` (origin, x, plane) as in
+    :func:`mocaplab.processing.numerics.rigid.technical_axes`; joint ``j`` is body ``moving[j]`` relative
+    to body ``reference[j]``, through the five entries ``A[entries[e]]`` of ``A = R_r^T R_b`` its
+    convention needs (:mod:`mocaplab.processing.numerics.angles`): the paper's closed forms (``paper``),
+    or a Cardan sequence of the given ``parity``. Each component is multiplied by
+    ``signs[j]``; NaN where a frame is undefined or the paper's angles have no answer.
+    """
+    nb = frames.shape[0]
+    axes = np.empty((nb, 12))   # origin, then axes x, y, z of body b, in lab coordinates
+    deg = 180.0 / np.pi
+    half_pi = np.pi / 2
+    for f in range(markers.shape[0]):
+        for b in range(nb):
+            if not _store_axes(axes, b, _frame_axes(markers, f, frames[b, 0], frames[b, 1],
+                                                    frames[b, 2])):
+                axes[b, 3:] = np.nan
+        for j in range(len(reference)):
+            r = axes[reference[j]]
+            m = axes[moving[j]]
+            e0 = _axis_dot(r, entries[0, 0], m, entries[0, 1])
+            e1 = _axis_dot(r, entries[1, 0], m, entries[1, 1])
+            e2 = _axis_dot(r, entries[2, 0], m, entries[2, 1])
+            e3 = _axis_dot(r, entries[3, 0], m, entries[3, 1])
+            e4 = _axis_dot(r, entries[4, 0], m, entries[4, 1])
+            first = np.nan
+            second = np.nan
+            third = np.nan
+            if paper:       # e0..e4 = A31, A32, A33, A12, A22
+                den = np.sqrt(2.0 * (1.0 + e2))
+                if den > 1e-9:
+                    first = 2.0 * np.arcsin(min(max(e1 / den, -1.0), 1.0))
+                    third = 2.0 * np.arcsin(min(max(e0 / den, -1.0), 1.0))
+                    second = np.arctan2(-e3, e4)
+                    if second > half_pi:
+                        second -= np.pi
+                    elif second <= -half_pi:
+                        second += np.pi
+            elif e0 == e0 and e1 == e1 and e2 == e2 and e3 == e3 and e4 == e4:
+                # e0..e4 = A_ik, A_jk, A_kk, A_ij, A_ii of the sequence i, j, k
+                second = np.arcsin(min(max(parity * e0, -1.0), 1.0))
+                first = np.arctan2(-parity * e1, e2)
+                third = np.arctan2(-parity * e3, e4)
+            out[f, j, 0] = first * deg * signs[j, 0]
+            out[f, j, 1] = second * deg * signs[j, 1]
+            out[f, j, 2] = third * deg * signs[j, 2]
+
+
+@njit(cache=True, nogil=True)
+def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
+                       ) -> None:
+    """First and second derivatives at the knots of the not-a-knot cubic spline through each
+    column of ``y`` ``(n, c)`` at times ``t`` ``(n,)`` (n >= 4, strictly increasing, finite),
+    into ``slope`` and ``second`` ``(n, c)``.
+
+    The slopes solve the spline's tridiagonal system, the same for every column, so it is
+    eliminated once and every column carried along (Thomas' algorithm: the interior rows are
+    diagonally dominant, and the not-a-knot rows leave a pivot of ``h0 + h1``); a knot's second
+    derivative comes from its interval's Hermite cubic.
+    """
+    n, c = y.shape
+    pivot = np.empty(n)
+    # row 0, not-a-knot: h1 s0 + (h0 + h1) s1 = ((h0 + 2 (h0 + h1)) h1 m0 + h0^2 m1) / (h0 + h1)
+    h0 = t[1] - t[0]
+    h1 = t[2] - t[1]
+    pivot[0] = h1
+    for k in range(c):
+        m0 = (y[1, k] - y[0, k]) / h0
+        m1 = (y[2, k] - y[1, k]) / h1
+        slope[0, k] = ((h0 + 2.0 * (h0 + h1)) * h1 * m0 + h0 * h0 * m1) / (h0 + h1)
+    upper = h0 + h1                       # the entry right of the diagonal in the row above
+    for i in range(1, n - 1):
+        hp = t[i] - t[i - 1]
+        hi = t[i + 1] - t[i]
+        w = hi / pivot[i - 1]               # row i: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1}
+        pivot[i] = 2.0 * (hp + hi) - w * upper
+        for k in range(c):
+            rhs = 3.0 * (hi * (y[i, k] - y[i - 1, k]) / hp + hp * (y[i + 1, k] - y[i, k]) / hi)
+            slope[i, k] = rhs - w * slope[i - 1, k]
+        upper = hp
+    # last row, not-a-knot: (hl + hp) s_{n-2} + hp s_{n-1}
+    #                       = (hl^2 m_{n-3} + (2 (hp + hl) + hl) hp m_{n-2}) / (hp + hl)
+    hl = t[n - 1] - t[n - 2]
+    hp = t[n - 2] - t[n - 3]
+    w = (hl + hp) / pivot[n - 2]
+    pivot[n - 1] = hp - w * upper
+    for k in range(c):
+        ma = (y[n - 2, k] - y[n - 3, k]) / hp
+        mb = (y[n - 1, k] - y[n - 2, k]) / hl
+        rhs = (hl * hl * ma + (2.0 * (hp + hl) + hl) * hp * mb) / (hp + hl)
+        slope[n - 1, k] = (rhs - w * slope[n - 2, k]) / pivot[n - 1]
+    # back substitution; the entry right of row i's diagonal is h_{i-1} (h0 + h1 for row 0)
+    for i in range(n - 2, -1, -1):
+        right = (t[1] - t[0]) + (t[2] - t[1]) if i == 0 else t[i] - t[i - 1]
+        for k in range(c):
+            slope[i, k] = (slope[i, k] - right * slope[i + 1, k]) / pivot[i]
+    for i in range(n - 1):
+        h = t[i + 1] - t[i]
+        for k in range(c):
+            m = (y[i + 1, k] - y[i, k]) / h
+            second[i, k] = 2.0 * (3.0 * m - 2.0 * slope[i, k] - slope[i + 1, k]) / h
+    for k in range(c):
+        m = (y[n - 1, k] - y[n - 2, k]) / hl
+        second[n - 1, k] = (-6.0 * m + 2.0 * slope[n - 2, k] + 4.0 * slope[n - 1, k]) / hl

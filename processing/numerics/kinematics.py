@@ -1,0 +1,127 @@
+"""From clean markers to joint angles, angular velocities and accelerations
+(docs/kinematics.md sections 4 to 6).
+
+Markers ``(n, k, 3)`` in mm, times ``(n,)`` in s; angles ``(n, n_joints, 3)`` in degrees
+with components (flexion, abduction, rotation). A trial's angles come from one compiled pass over
+its frames (:func:`kernels.joint_angles`); frame axes given as arrays are held component-major
+(``(3, n_bodies, n)``), which keeps every operation on long contiguous rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ..config import check_convention
+from . import kernels
+from .angles import PAPER_ENTRIES, angles_from_axes, cardan_entries, cardan_parity
+from .preprocess import BodyIndex
+from .rigid import technical_axes
+from .signal import derivatives, unwrap_deg
+
+Axes = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class JointIndex:
+    """A joint as positions in the body list, with its per-component sign flips."""
+
+    name: str
+    reference: int
+    moving: int
+    signs: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    angles_deg: np.ndarray
+    velocity_dps: np.ndarray
+    acceleration_dps2: np.ndarray
+
+
+def body_axes(markers: np.ndarray, bodies: list[BodyIndex]) -> Axes:
+    """Technical frame axes x, y, z of every body, each ``(3, n_bodies, n)`` (coordinate first,
+    frames along the last, contiguous axis)."""
+    idx = np.array([b.frame for b in bodies], dtype=np.intp)
+    comp = np.take(markers, idx.ravel(), axis=1).transpose(2, 1, 0).copy()  # (3, 3 B, n)
+    return technical_axes(comp[:, 0::3], comp[:, 1::3], comp[:, 2::3])
+
+
+def body_frames(markers: np.ndarray, bodies: list[BodyIndex]) -> tuple[np.ndarray, np.ndarray]:
+    """Technical frames of every body: rotations ``(n, B, 3, 3)`` and origins ``(n, B, 3)``."""
+    axes = body_axes(markers, bodies)
+    rot = np.stack([np.moveaxis(a, 0, -1) for a in axes], axis=-1).transpose(1, 0, 2, 3)
+    origin = markers[:, [b.frame[0] for b in bodies]]
+    return rot, origin
+
+
+def _axes_of(rotations: np.ndarray) -> Axes:
+    """Axes ``(3, B, n)`` (coordinate first) of time-first rotations ``(n, B, 3, 3)``."""
+    return tuple(rotations[..., k].transpose(2, 1, 0) for k in range(3))  # type: ignore
+
+
+def _angles_block(axes: Axes, joints: list[JointIndex], convention: str, out: np.ndarray) -> None:
+    """Signed joint angles of one block of frames into ``out`` ``(J, 3, m)``."""
+    ref = np.array([j.reference for j in joints], dtype=np.intp)
+    mov = np.array([j.moving for j in joints], dtype=np.intp)
+    angles = angles_from_axes(tuple(a[:, ref] for a in axes),  # type: ignore[arg-type]
+                              tuple(a[:, mov] for a in axes), convention)
+    signs = np.array([j.signs for j in joints])
+    for c in range(3):
+        np.multiply(angles[c], signs[:, c:c + 1], out=out[:, c])
+
+
+def _unwrap_cardan(out: np.ndarray, convention: str) -> np.ndarray:
+    """Cardan first and third angles unwrapped along time, so a crossing of +-180 degrees stays
+    continuous (the paper's angles never need it)."""
+    if convention.startswith("cardan:"):
+        for c in (0, 2):
+            out[:, c] = unwrap_deg(out[:, c].T).T
+    return out
+
+
+@lru_cache(maxsize=32)
+def _angle_plan(bodies: tuple[BodyIndex, ...], joints: tuple[JointIndex, ...], convention: str
+                ) -> tuple:
+    """The arguments of :func:`kernels.joint_angles` for a layout and convention."""
+    check_convention(convention, "convention")
+    seq = convention.split(":", 1)[1] if convention != "paper" else ""
+    entries = PAPER_ENTRIES if not seq else cardan_entries(seq)
+    return (np.array([b.frame for b in bodies], dtype=np.intp).reshape(-1, 3),
+            np.array([j.reference for j in joints], dtype=np.intp),
+            np.array([j.moving for j in joints], dtype=np.intp),
+            np.array(entries, dtype=np.intp), not seq, cardan_parity(seq) if seq else 1.0,
+            np.array([j.signs for j in joints], dtype=np.float64).reshape(-1, 3))
+
+
+def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[JointIndex], *,
+                    convention: str) -> np.ndarray:
+    """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, in one compiled
+    pass over the frames (:func:`kernels.joint_angles`, the formulas of
+    :func:`angles.angles_from_axes`): a view of a time-first array, whose transpose
+    ``(n, J, 3)`` is contiguous."""
+    plan = _angle_plan(tuple(bodies), tuple(joints), convention)
+    m = np.ascontiguousarray(markers, dtype=np.float64)
+    out = np.empty((m.shape[0], len(joints), 3))       # time first in memory: a view of it
+    kernels.joint_angles(m, *plan, out)                 # is component-major
+    return _unwrap_cardan(out.transpose(1, 2, 0), convention)
+
+
+def angles_from_frames(rotations: np.ndarray, joints: list[JointIndex], *, convention: str
+                       ) -> np.ndarray:
+    """Joint angles ``(n, J, 3)`` from body rotations ``(n, B, 3, 3)``."""
+    out = np.empty((len(joints), 3, rotations.shape[0]))
+    _angles_block(_axes_of(rotations), joints, convention, out)
+    return _unwrap_cardan(out, convention).transpose(2, 0, 1)
+
+
+def joint_kinematics(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
+                     joints: list[JointIndex], *, convention: str = "paper",
+                     derivative_method: str = "spline") -> Kinematics:
+    """Angles and their first two time derivatives for every joint of a trial, ``(n, J, 3)``."""
+    ang = joint_angles_cm(markers, bodies, joints, convention=convention)
+    time_first = ang.transpose(2, 0, 1)                       # a view: (n, J, 3)
+    vel, acc = derivatives(time_first, time_s, method=derivative_method)
+    return Kinematics(time_first, vel, acc)
