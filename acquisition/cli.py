@@ -152,7 +152,7 @@ def keys_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from .bus.messages import add_client, admitted_clients, make_keys, revoke_client
+    from .bus.security import add_client, admitted_clients, make_keys, revoke_client
 
     try:
         if args.list:
@@ -195,7 +195,7 @@ def _client_keys(p: argparse.ArgumentParser) -> None:
 
 
 def _client_curve(args):
-    from .bus.messages import Curve
+    from .bus.security import Curve
 
     return None if args.keys is None else Curve.client(args.keys, args.client)
 
@@ -233,7 +233,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return args
     from mocaplab.processing.config import load_config
 
-    from .bus.messages import Curve, check_endpoint
+    from .bus.security import Curve, check_endpoint
     from .services.daemon import Daemon, DaemonSettings
     from .tracker.driver import Tracker, TrackerSettings
 
@@ -298,7 +298,7 @@ def record_command(argv: list[str] | None = None) -> int:
     args = _live_args(p, argv)
     if isinstance(args, int):
         return args
-    from mocaplab import __version__
+    from mocaplab.common import __version__
     from mocaplab.processing.config import load_config
 
     from .services.recorder import Recorder

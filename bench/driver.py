@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mocaplab.acquisition.protocol.codec import ReplyDecoder, encode_binary_reply
-from mocaplab.acquisition.protocol.tracking import VALID, ToolData, TrackingReply, encode_bx, parse_bx
+from mocaplab.acquisition.protocol.tracking import HANDLE_VALID, ToolData, TrackingReply, encode_bx, parse_bx
 from mocaplab.chain import Child
 
 OPTIONS = 0x0809
@@ -36,7 +36,7 @@ def seven_tool_reply(rng: np.random.Generator, frame: int) -> TrackingReply:
     for h in range(1, 8):
         x, y, z, w = Rotation.random(random_state=h).as_quat()
         markers = tuple(tuple(float(v) for v in rng.uniform(-1000, 1000, 3)) for _ in range(4))
-        tools.append(ToolData(h, VALID, (w, x, y, z), tuple(rng.uniform(-500, 500, 3).tolist()),
+        tools.append(ToolData(h, HANDLE_VALID, (w, x, y, z), tuple(rng.uniform(-500, 500, 3).tolist()),
                               0.2, 0x31, frame, markers_mm=markers,
                               markers_out_of_volume=(False,) * 4))
     return TrackingReply(tuple(tools), 0)

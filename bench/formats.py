@@ -19,7 +19,8 @@ import numpy as np
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.c3d import read_c3d, write_c3d
 from mocaplab.processing.formats.opensim import write_trc
-from mocaplab.processing.formats.workbook import SubjectRecord, Trial, read_subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook
+from mocaplab.processing.records import SubjectRecord, Trial
 
 
 def best(fn, repeat: int) -> float:

@@ -31,7 +31,8 @@ import numpy as np
 import zmq
 
 from mocaplab.acquisition.bus.control import request
-from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Subscriber
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS
+from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
 from mocaplab.processing.formats.workbook import read_subject_workbook
 

@@ -25,7 +25,8 @@ import numpy as np
 import zmq
 
 from mocaplab.acquisition.bus.control import request
-from mocaplab.acquisition.bus.messages import TOPIC_EVENT, Subscriber
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT
+from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
 from mocaplab.processing.batch.runner import discover, read_job
 from mocaplab.processing.config import default_config

@@ -42,7 +42,8 @@ class AngleWatch:
     """The monitor's ``angles.`` messages, kept by frame number, read in a thread."""
 
     def __init__(self, endpoint: str) -> None:
-        from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, Subscriber
+        from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
+        from mocaplab.acquisition.bus.sockets import Subscriber
 
         self.subscriber = Subscriber(endpoint, (TOPIC_ANGLES,), hwm=100_000)
         self.by_frame: dict[int, np.ndarray] = {}
@@ -87,13 +88,14 @@ class AngleWatch:
         self.subscriber.close()
 
 
-class Session:
+class Operator:
     """The operator's side: the simulator (one monitor connection), the daemon's control socket."""
 
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
-        from mocaplab.acquisition.bus.messages import TOPIC_FRAME, Subscriber
+        from mocaplab.acquisition.bus.messages import TOPIC_FRAME
+        from mocaplab.acquisition.bus.sockets import Subscriber
         from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
         from mocaplab.acquisition.tracker.transport import open_transport
 
@@ -278,7 +280,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
         if chain.page:
             say(f"dashboard on {chain.page}: open it in a browser to watch the session")
         angles = AngleWatch(chain.angles)
-        session = Session(chain, config, speed=args.speed, say=say)
+        session = Operator(chain, config, speed=args.speed, say=say)
         session.settled()
         for record in records:
             if interrupted.is_set():

@@ -167,7 +167,7 @@ def check_convention(value: Any, key: str) -> str:
     return value
 
 
-class _Reader:
+class _TableReader:
     """Typed access to a TOML table, with errors that name the file and the dotted key."""
 
     def __init__(self, source: str, table: dict[str, Any], prefix: str = "") -> None:
@@ -211,9 +211,9 @@ class _Reader:
     def positive(self, name: str, default: float, high: float) -> float:
         return self.number(name, default, 0.0, high, low_open=True)
 
-    def sub(self, name: str) -> "_Reader":
+    def sub(self, name: str) -> "_TableReader":
         table = self.get(name, dict, {})
-        return _Reader(self.source, table, f"{self.key(name)}.")
+        return _TableReader(self.source, table, f"{self.key(name)}.")
 
     def names(self, name: str, count: int | None = None, default: Any = None) -> tuple[str, ...]:
         value = self.get(name, list, default)
@@ -242,7 +242,7 @@ class _Reader:
                 f" (known: {', '.join(sorted(self.used))})" if self.used else ""))
 
 
-def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
+def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
     pre_r = r.sub("preprocessing")
     pre = Preprocessing(
         max_gap_s=pre_r.number("max_gap_s", base.preprocessing.max_gap_s, 0.0, MAX_GAP_S),
@@ -287,7 +287,7 @@ def _settings(r: _Reader, base: LabConfig) -> dict[str, Any]:
                 pointer=ptr, gait=_gait(r, base.gait))
 
 
-def _gait(r: _Reader, base: Gait | None) -> Gait | None:
+def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
     """``[gait]``; absent, the base lab's (None: no gait analysis)."""
     if "gait" not in r.table:
         r.used.add("gait")
@@ -328,7 +328,7 @@ def _gait(r: _Reader, base: Gait | None) -> Gait | None:
     return Gait(trial_types=tuple(types), events=events, heel=heel, toe=toe, pelvis=pelvis)
 
 
-def _marker_set(r: _Reader) -> dict[str, Any]:
+def _marker_set(r: _TableReader) -> dict[str, Any]:
     bodies_r = r.sub("bodies")
     bodies: list[Body] = []
     seen: dict[str, str] = {}
@@ -394,7 +394,7 @@ def _marker_set(r: _Reader) -> dict[str, Any]:
     a_r = r.sub("anthropometry")
     all_markers = set(seen) | set(virtual)
 
-    def landmark(reader: _Reader, key: str) -> str:
+    def landmark(reader: _TableReader, key: str) -> str:
         value = reader.get(key, str, None)
         if value is None:
             raise reader.fail(key, "is required")
@@ -449,7 +449,7 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
         raise ConfigError(f"{source}: nested too deeply to be a lab file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    r = _Reader(source, table)
+    r = _TableReader(source, table)
     name = r.get("name", str, base.name if base else Path(source).stem)
     if "bodies" in table or base is None:
         marker_set = _marker_set(r)

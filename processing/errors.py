@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from mocaplab.common import ConfigError, MocapError
 
-__all__ = ["ConfigError", "KinematicsError", "MocapError", "TrialError", "WorkbookError"]
+__all__ = ["ConfigError", "MocapError", "TrialError", "WorkbookError"]
 
 
 class WorkbookError(MocapError):
@@ -34,7 +34,3 @@ class WorkbookError(MocapError):
 
 class TrialError(WorkbookError):
     """One trial of a workbook cannot be processed; the other trials of the subject still are."""
-
-
-class KinematicsError(MocapError):
-    """The data are readable but the kinematics cannot be computed (too few frames, and the like)."""

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import LabConfig, default_config
-from .formats.workbook import SubjectRecord, Trial
 from .numerics.angles import elementary, rotation_from_angles
+from .records import SubjectRecord, Trial
 
 ACTIVITIES = ("squat", "stairs", "gait")
 JOINT_SEGMENTS = (("RHip", "Pelvis", "RThigh"), ("RKnee", "RThigh", "RShank"),
@@ -146,7 +146,7 @@ class Walk:
     stance: float                                  # foot off, fraction of the cycle
 
 
-def walking_motion(time_s: np.ndarray, body: "Body", *, rng: np.random.Generator,
+def walking_motion(time_s: np.ndarray, body: "Segments", *, rng: np.random.Generator,
                    scale: float = 1.0) -> tuple[Motion, Walk]:
     """A gait trial that walks (paper convention): the pelvis travels forward (-Z) at a constant
     speed, each foot stays flat and still on the floor through its stance and swings to its next
@@ -223,14 +223,14 @@ def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np
 
 
 @dataclass(frozen=True)
-class Body:
+class Segments:
     """Segment dimensions of one subject (mm)."""
 
     femur: float
     tibia: float
 
     @classmethod
-    def from_height(cls, height_cm: float) -> "Body":
+    def from_height(cls, height_cm: float) -> "Segments":
         return cls(femur=2.45 * height_cm, tibia=2.46 * height_cm)
 
 
@@ -267,7 +267,7 @@ def _joint_rotation(angles: np.ndarray, convention: str) -> np.ndarray:
     return rot
 
 
-def pose_chain(motion: Motion, body: Body, *, convention: str = "paper",
+def pose_chain(motion: Motion, body: Segments, *, convention: str = "paper",
                lab_rotation: np.ndarray | None = None, lab_offset_mm: np.ndarray | None = None
                ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, np.ndarray]]:
     """Plate poses ``{body: (R (n,3,3), origin (n,3))}`` and virtual markers ``{name: (n,3)}``."""
@@ -368,7 +368,7 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
     sex = "M" if rng.random() < 35 / 55 else "F"
     height = float(np.clip(rng.normal(172 if sex == "M" else 161, 6), 150, 185))
     mass = float(np.clip(rng.normal(21.0, 2.5) * (height / 100) ** 2, 41, 91))
-    body = Body.from_height(height)
+    body = Segments.from_height(height)
     heading = float(rng.uniform(-30, 30))
     g = elementary("y", np.array(heading)) @ elementary("x", np.array(float(rng.uniform(-4, 4))))
     lab_offset = np.array([rng.uniform(-200, 200), -1000.0, -2600.0 + rng.uniform(-100, 100)])

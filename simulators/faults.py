@@ -62,10 +62,6 @@ class Faults:
                 values[name] = value
         return cls(**values)  # type: ignore[arg-type]
 
-    @property
-    def any_reply_fault(self) -> bool:
-        return bool(self.delay or self.jitter or self.corrupt or self.drop or self.truncate)
-
 
 class FaultState:
     """Counters and the random generator of one simulator run."""

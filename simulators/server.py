@@ -93,7 +93,7 @@ class _Disconnect(Exception):
     """The disconnect fault fired."""
 
 
-TRACKING = ("BX", "TX", "BX2")
+TRACKING = ("BX", "TX")
 
 
 def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Callable[[bytes], None],

@@ -94,7 +94,7 @@ def receive(endpoint: str, *, context, topics=(b"frame.",), until=None, count: i
             timeout_s: float = 20.0) -> list:
     """Subscribe to ``endpoint`` and return the first ``count`` messages (of ``topics``) for
     which ``until(msg)`` holds: waiting on the stream itself, never on the clock."""
-    from mocaplab.acquisition.bus.messages import Subscriber
+    from mocaplab.acquisition.bus.sockets import Subscriber
 
     sub = Subscriber(endpoint, tuple(topics), context=context)
     got: list = []

@@ -36,7 +36,8 @@ def main() -> None:
     import pylsl
     import zmq
 
-    from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_FRAME, Subscriber
+    from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_FRAME
+    from mocaplab.acquisition.bus.sockets import Subscriber
     from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
     from mocaplab.acquisition.services.lsl import AngleStream, FrameStream
     from mocaplab.acquisition.services.monitor import Monitor

@@ -7,18 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocaplab.acquisition.bus.messages import (
-    TOPIC_FRAME,
-    TOPIC_STATUS,
-    Curve,
-    Publisher,
-    Subscriber,
-    decode_frame,
-    encode_frame,
-    is_loopback,
-    make_keys,
-)
-from mocaplab.acquisition.protocol.errors import BusError
+from mocaplab.acquisition.bus.messages import TOPIC_FRAME, TOPIC_STATUS, BusError, decode_frame, encode_frame
+from mocaplab.acquisition.bus.security import Curve, is_loopback, make_keys
+from mocaplab.acquisition.bus.sockets import Publisher, Subscriber
 
 from helpers import same_frame, sample_frame, subscribed
 

@@ -8,14 +8,8 @@ import pytest
 import zmq
 
 from mocaplab.acquisition.bus.control import request as request_to
-from mocaplab.acquisition.bus.messages import (
-    TOPIC_EVENT,
-    TOPIC_FRAME,
-    TOPIC_STATUS,
-    Subscriber,
-    decode_frame,
-    header_of,
-)
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, decode_frame, header_of
+from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.services.journal import read_journal
 from mocaplab.chain import Chain
 
@@ -199,7 +193,7 @@ def test_landmarks_belong_to_their_subject(daemon, tmp_path):
     import numpy as np
 
     from mocaplab.processing.formats.books import write_subject_workbook
-    from mocaplab.processing.formats.workbook import SubjectRecord
+    from mocaplab.processing.records import SubjectRecord
 
     device = daemon.tracker.transport.peer.device
     device.pointer_target = "VRMKnee"
@@ -358,9 +352,9 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
     random key pair received frames and had start_trial accepted. Now only the client keys in
     keys/authorized are admitted; one added later is admitted within a second, a revoked one is
     refused; the recorder records against a keyed daemon with its own keys."""
+    from mocaplab.acquisition.bus.control import ControlTimeout
     from mocaplab.acquisition.bus.control import request as ask
-    from mocaplab.acquisition.bus.messages import Curve, add_client, make_keys, revoke_client
-    from mocaplab.acquisition.protocol.errors import TransportTimeout
+    from mocaplab.acquisition.bus.security import Curve, add_client, make_keys, revoke_client
 
     from helpers import loop_daemon, running_recorder
 
@@ -383,7 +377,7 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
         assert first_frame(lab, 10) is not None
         assert ask(d.context, d.control_endpoint, {"cmd": "status"}, curve=lab)["ok"]
         assert first_frame(intruder, 2) is None                 # refused at the handshake
-        with pytest.raises(TransportTimeout):
+        with pytest.raises(ControlTimeout):
             ask(d.context, d.control_endpoint, {"cmd": "start_trial", "subject": "X1",
                                                 "trial": "gait01"}, timeout_s=2, curve=intruder)
         assert d.trials.current is None

@@ -408,7 +408,7 @@ def test_silence_times_out_after_retries(scene):
 
     tracker = Tracker(LoopTransport(Silent()), TrackerSettings(
         timeout_s=0.05, init_timeout_s=0.05, retries=2, break_reply_s=0.05))
-    from mocaplab.acquisition.protocol.errors import TransportTimeout
+    from mocaplab.acquisition.tracker.transport import TransportTimeout
 
     with pytest.raises(TransportTimeout):
         tracker.connect()

@@ -17,7 +17,7 @@ from mocaplab.processing.cli import batch_command, export_command
 from mocaplab.processing.errors import WorkbookError
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
-from mocaplab.processing.formats.workbook import Event, Trial
+from mocaplab.processing.records import Event, Trial
 from mocaplab.processing.synthetic import make_subject
 
 opensim = pytest.importorskip("opensim")

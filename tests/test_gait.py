@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 
-from mocaplab.processing.formats.workbook import Event
 from mocaplab.processing.numerics.gait import (
     FOOT_OFF,
     FOOT_STRIKE,
@@ -18,6 +17,7 @@ from mocaplab.processing.numerics.gait import (
     file_events,
     progression,
 )
+from mocaplab.processing.records import Event
 
 RATE, STRIDE, SPEED = 100.0, 1.1, 1200.0          # Hz, s, mm/s
 OFF_PCT = 62.0

@@ -1,9 +1,17 @@
 """The layer directions, checked on the import statements themselves (relative imports resolved).
 
-``mocaplab.common`` is the leaf every layer may import; ``processing`` is pure and imports no other
-layer; ``acquisition`` may import ``processing``; ``simulators`` may import the codec, frame and error
-modules of ``acquisition`` but never its driver, bus or daemon; no layer imports the demo, the chain
-launcher or the command dispatcher, which sit above all of them.
+Each layer and subpackage states what of mocaplab it *may* import (an allow-list, so a new import
+that breaks the architecture fails here at once), and what outside libraries it must not:
+
+- ``mocaplab.common`` is the leaf every layer may import; it imports nothing of the project;
+- ``processing`` imports no other layer; inside it, ``numerics`` (pure numpy) sits on the lab
+  configuration alone, ``analysis`` on the numerics and the data model (``records``), ``formats``
+  on those, and the ``batch`` runner and the command line on everything of ``processing``;
+- in ``acquisition``, ``protocol`` (the Combined API and the frame type) imports nothing else of the
+  project, the ``tracker`` driver and the ``bus`` only the protocol, the ``services`` anything below
+  them and ``processing``;
+- ``simulators`` may import ``processing`` and, of ``acquisition``, only ``protocol``;
+- no layer imports the demo, the chain launcher or the command dispatcher, which sit above them.
 """
 
 import ast
@@ -15,16 +23,44 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"mocaplab.processing": ROOT / "processing", "mocaplab.acquisition": ROOT / "acquisition",
             "mocaplab.simulators": ROOT / "simulators"}
 ABOVE_THE_LAYERS = {"mocaplab.demo", "mocaplab.chain", "mocaplab.__main__"}
-FORBIDDEN = {
-    "mocaplab.common": {"mocaplab.processing", "mocaplab.acquisition", "mocaplab.simulators",
-                        "zmq", "serial", "numpy"} | ABOVE_THE_LAYERS,
-    "mocaplab.processing": {"mocaplab.acquisition", "mocaplab.simulators", "zmq", "serial"}
-    | ABOVE_THE_LAYERS,
-    "mocaplab.acquisition": {"mocaplab.simulators"} | ABOVE_THE_LAYERS,
-    "mocaplab.simulators": {"mocaplab.acquisition.tracker.driver", "mocaplab.acquisition.services.daemon",
-                            "mocaplab.acquisition.bus.messages", "mocaplab.acquisition.services.recorder",
-                            "mocaplab.acquisition.services.monitor"} | ABOVE_THE_LAYERS,
+
+P = "mocaplab.processing"
+A = "mocaplab.acquisition"
+C = "mocaplab.common"
+# unit -> what of mocaplab its modules may import (a name or anything below it); the unit of a
+# module is the longest key its name starts with
+ALLOWED = {
+    C: set(),
+    P: {C},                                          # the package itself
+    f"{P}.errors": {C},
+    f"{P}.config": {C, f"{P}.errors"},
+    f"{P}.records": {C},
+    f"{P}.numerics": {C, f"{P}.config", f"{P}.errors", f"{P}.numerics"},
+    f"{P}.analysis": {C, f"{P}.config", f"{P}.errors", f"{P}.records", f"{P}.numerics", f"{P}.analysis"},
+    f"{P}.formats": {C, f"{P}.config", f"{P}.errors", f"{P}.records", f"{P}.numerics", f"{P}.analysis",
+                     f"{P}.formats"},
+    f"{P}.synthetic": {C, f"{P}.config", f"{P}.records", f"{P}.numerics"},
+    f"{P}.batch": {C, P},
+    f"{P}.cli": {C, P},
+    A: {C},
+    f"{A}.protocol": {C, f"{A}.protocol"},
+    f"{A}.tracker": {C, f"{A}.protocol", f"{A}.tracker"},
+    f"{A}.bus": {C, f"{A}.protocol", f"{A}.bus"},
+    f"{A}.services": {C, P, f"{A}.protocol", f"{A}.tracker", f"{A}.bus", f"{A}.services"},
+    f"{A}.cli": {C, P, A},
+    "mocaplab.simulators": {C, P, f"{A}.protocol", "mocaplab.simulators"},
 }
+# outside libraries a unit must not import
+FORBIDDEN = {
+    C: {"zmq", "serial", "numpy"},
+    P: {"zmq", "serial"},
+    f"{A}.protocol": {"zmq", "serial", "socket"},
+    f"{P}.numerics": {"matplotlib", "openpyxl", "python_calamine", "csv", "os", "io"},
+}
+
+
+def unit_of(module: str) -> str:
+    return max((u for u in ALLOWED if module == u or module.startswith(u + ".")), key=len)
 
 
 def module_files(package: str) -> dict[str, Path]:
@@ -64,14 +100,35 @@ def test_the_leaf_module_exists():
     assert module_files("mocaplab.common")["mocaplab.common"].is_file()
 
 
-@pytest.mark.parametrize("package", sorted(FORBIDDEN))
-def test_layer_imports(package):
-    files = module_files(package)
-    assert files
-    for module, f in files.items():
-        for name in imports(module, f):
-            for bad in FORBIDDEN[package]:
-                assert not (name == bad or name.startswith(bad + ".")), f"{f} imports {name}"
+def all_modules() -> dict[str, Path]:
+    files = module_files("mocaplab.common")
+    for package in PACKAGES:
+        files |= module_files(package)
+    return files
+
+
+@pytest.mark.parametrize("module", sorted(all_modules()))
+def test_a_module_imports_only_what_its_unit_allows(module):
+    f = all_modules()[module]
+    unit = unit_of(module)
+    may = ALLOWED[unit] | {unit}
+    banned = set().union(*(libs for u, libs in FORBIDDEN.items() if unit == u or unit.startswith(u + ".")))
+    for name in imports(module, f):
+        top = name.split(".")[0]
+        if name.startswith("mocaplab"):
+            assert name not in ABOVE_THE_LAYERS, f"{f} imports {name}, which sits above the layers"
+            assert any(name == m or name.startswith(m + ".") for m in may), \
+                f"{f} ({unit}) imports {name}; it may import {sorted(may)}"
+        assert top not in banned, f"{f} ({unit}) imports {name}"
+
+
+def test_the_allow_list_refuses_what_it_should():
+    """The simulator importing the driver, processing importing the bus: both are refused."""
+    assert unit_of("mocaplab.simulators.device.replay") == "mocaplab.simulators"
+    sim = ALLOWED[unit_of("mocaplab.simulators.server")]
+    assert not any("mocaplab.acquisition.tracker.driver".startswith(m) for m in sim)
+    assert not any("mocaplab.acquisition.bus.messages".startswith(m) for m in ALLOWED[f"{P}.batch"])
+    assert any("mocaplab.acquisition.protocol.codec".startswith(m) for m in sim)
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))

@@ -7,7 +7,8 @@ import pytest
 import zmq
 
 from mocaplab.acquisition.bus.control import request
-from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, Subscriber, decode_frame
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, decode_frame
+from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Chain
 from mocaplab.processing.formats.workbook import read_subject_workbook

@@ -5,7 +5,8 @@ import threading
 
 import numpy as np
 
-from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, Subscriber
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
+from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.services.monitor import Monitor
 from mocaplab.acquisition.services.recorder import Recorder
 from mocaplab.processing.analysis.pipeline import process_subject
@@ -85,7 +86,7 @@ def test_terminal_view_shows_link_angles_and_warnings(daemon):
     dash where an angle is unknown, the warnings below; a silent daemon is said to be silent."""
     from rich.console import Console
 
-    from mocaplab.acquisition.bus.messages import Received
+    from mocaplab.acquisition.bus.sockets import Received
 
     cfg = default_config()
     mon = Monitor(daemon.publisher.endpoint, cfg)

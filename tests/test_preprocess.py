@@ -5,8 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mocaplab.processing.numerics.preprocess import (
+    LEFT_MISSING,
     MEASURED,
-    MISSING,
     RIGID_FIT,
     SPLINE,
     BodyIndex,
@@ -95,9 +95,9 @@ def test_long_gap_left_missing_and_no_extrapolation():
     m[100:110, 2] = np.nan         # 0.1 s interior gap: filled
     body = BodyIndex("B", (0, 1, 2), (0, 1, 2))
     out = preprocess(m, t, [body], max_gap_s=0.2)
-    assert (out.method[:5, 0] == MISSING).all() and np.isnan(out.markers[:5, 0]).all()
-    assert (out.method[195:, 1] == MISSING).all()
-    assert (out.method[50:80, 2] == MISSING).all()
+    assert (out.method[:5, 0] == LEFT_MISSING).all() and np.isnan(out.markers[:5, 0]).all()
+    assert (out.method[195:, 1] == LEFT_MISSING).all()
+    assert (out.method[50:80, 2] == LEFT_MISSING).all()
     assert (out.method[100:110, 2] == SPLINE).all()
     runs = fill_runs(out.method, out.error_point, np.arange(200))
     assert (2, "spline", 100, 109) in runs and (2, "left_missing", 50, 79) in runs
@@ -113,7 +113,7 @@ def test_gap_limit_counts_samples():
     m[60:81, 1] = np.nan           # 21 samples: not filled
     out = preprocess(m, t, [BodyIndex("B", (0, 1, 2), (0, 1, 2))], max_gap_s=0.2)
     assert (out.method[30:50, 0] == SPLINE).all()
-    assert (out.method[60:81, 1] == MISSING).all()
+    assert (out.method[60:81, 1] == LEFT_MISSING).all()
 
 
 def test_landmark_geometry_gives_virtual_marker_never_reported():
@@ -194,7 +194,7 @@ def test_markers_on_a_line_are_not_rebuilt():
     m[50:150, 3] = np.nan
     body = BodyIndex("B", (0, 1, 2, 3), (0, 1, 3))
     out = preprocess(m, t, [body], max_gap_s=0.0, error_points=False)
-    assert (out.method[50:150, 3] == MISSING).all() and np.isnan(out.markers[50:150, 3]).all()
+    assert (out.method[50:150, 3] == LEFT_MISSING).all() and np.isnan(out.markers[50:150, 3]).all()
 
 
 def test_spline_fill_of_a_long_trial_equals_the_spline_through_every_sample():
@@ -218,4 +218,4 @@ def test_spline_fill_of_a_long_trial_equals_the_spline_through_every_sample():
     for a, b in gaps[1:-1]:
         assert (out.method[a:b, 0] == SPLINE).all()
         np.testing.assert_allclose(out.markers[a:b, 0], whole(t[a:b]), rtol=0, atol=1e-9)
-    assert (out.method[:5, 0] == MISSING).all() and (out.method[29_990:, 0] == MISSING).all()
+    assert (out.method[:5, 0] == LEFT_MISSING).all() and (out.method[29_990:, 0] == LEFT_MISSING).all()

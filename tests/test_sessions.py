@@ -115,7 +115,7 @@ def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_pa
 def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_it_whole(tmp_path):
     from mocaplab.processing.batch.runner import discover, read_job
     from mocaplab.processing.formats.books import add_trial_to_series, content_mb
-    from mocaplab.processing.formats.workbook import Trial
+    from mocaplab.processing.records import Trial
 
     rng = np.random.default_rng(12)
     limit = 0.5

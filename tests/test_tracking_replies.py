@@ -1,4 +1,4 @@
-"""BX, TX, BX2 and set-up replies: golden examples, round trips, and malformed bodies."""
+"""BX, TX and set-up replies: golden examples, round trips, and malformed bodies."""
 
 import math
 
@@ -8,7 +8,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from mocaplab.acquisition.protocol.bx2 import Frame2, Marker3D, Tool6D, encode_bx2, parse_bx2
 from mocaplab.acquisition.protocol.crc import crc16
 from mocaplab.acquisition.protocol.errors import DeviceError, ProtocolError
 from mocaplab.acquisition.protocol.frame import matrix_to_quaternion, quaternion_to_matrix
@@ -28,10 +27,10 @@ from mocaplab.acquisition.protocol.replies import (
     warning_code,
 )
 from mocaplab.acquisition.protocol.tracking import (
-    DISABLED,
-    MISSING,
+    HANDLE_DISABLED,
+    HANDLE_MISSING,
+    HANDLE_VALID,
     STRAY_MISSING,
-    VALID,
     ToolData,
     TrackingReply,
     encode_bx,
@@ -48,7 +47,7 @@ GOLDEN_TX = "0101+10000+00000+00000+00000+001000+002000-100000+01000000000310000
 def test_golden_bx():
     r = parse_bx(GOLDEN_BX_BODY, 0x0001)
     (t,) = r.tools
-    assert t.handle == 1 and t.status == VALID and t.quaternion == (1, 0, 0, 0)
+    assert t.handle == 1 and t.status == HANDLE_VALID and t.quaternion == (1, 0, 0, 0)
     assert t.translation_mm == (10, 20, -1000) and t.rms_error_mm == pytest.approx(0.1)
     assert t.port_status == 0x31 and t.frame_number == 1234 and r.system_status == 0
     assert encode_bx(r, 0x0001) == GOLDEN_BX_BODY
@@ -67,16 +66,16 @@ def seven_tools(rng, *, with_markers=True):
     tools = []
     for h in range(1, 8):
         if h == 3:
-            tools.append(ToolData(h, MISSING, port_status=0x31, frame_number=99,
+            tools.append(ToolData(h, HANDLE_MISSING, port_status=0x31, frame_number=99,
                                   markers_mm=(), markers_out_of_volume=()))
             continue
         if h == 7:
-            tools.append(ToolData(h, DISABLED))
+            tools.append(ToolData(h, HANDLE_DISABLED))
             continue
         q = Rotation.random(random_state=h).as_quat()
         markers = tuple(tuple(rng.uniform(-1000, 1000, 3).astype(np.float32).tolist())
                         for _ in range(4)) if with_markers else ()
-        tools.append(ToolData(h, VALID, quaternion=(q[3], q[0], q[1], q[2]),
+        tools.append(ToolData(h, HANDLE_VALID, quaternion=(q[3], q[0], q[1], q[2]),
                               translation_mm=tuple(rng.uniform(-500, 500, 3).tolist()),
                               rms_error_mm=0.25, port_status=0x31, frame_number=100 + h,
                               tool_info=0, marker_info=(3, 3, 3, 0) + (0,) * 16,
@@ -103,9 +102,9 @@ def test_bx_round_trip_seven_tools(options, order):
     assert back.system_status == reply.system_status
     for a, b in zip(back.tools, reply.tools):
         assert a.handle == b.handle and a.status == b.status
-        if options & 0x0001 and b.status == VALID:
+        if options & 0x0001 and b.status == HANDLE_VALID:
             assert _close(a.quaternion, b.quaternion) and _close(a.translation_mm, b.translation_mm)
-        if options & 0x0008 and b.status != DISABLED:
+        if options & 0x0008 and b.status != HANDLE_DISABLED:
             assert _close(a.markers_mm, b.markers_mm)
             assert a.markers_out_of_volume == b.markers_out_of_volume
     if options & 0x1000:
@@ -120,7 +119,7 @@ def test_tx_round_trip(options):
     back = parse_tx(text, options)
     for a, b in zip(back.tools, reply.tools):
         assert a.handle == b.handle and a.status == b.status
-        if b.status == VALID and options & 1:
+        if b.status == HANDLE_VALID and options & 1:
             assert all(abs(x - y) <= 0.5e-4 for x, y in zip(a.quaternion, b.quaternion))
             assert all(abs(x - y) <= 0.005 for x, y in zip(a.translation_mm, b.translation_mm))
     if options & 0x1000:
@@ -167,19 +166,6 @@ def test_bx_parser_never_raises_anything_else(blob, options):
         parse_bx(blob, options)
     except ProtocolError:
         pass
-
-
-def test_bx2_round_trip_and_cut():
-    frame = Frame2(2, 0, 0, 4321, 1_700_000_000, 500,
-                   tools=(Tool6D(1, 0, (1.0, 0.0, 0.0, 0.0), (1.0, 2.0, 3.0), 0.5),
-                          Tool6D(2, 0x0100)),
-                   markers={1: (Marker3D(0, 0, (1.0, 2.0, 3.0)), Marker3D(1, 1, (0.0, 0.0, 0.0))),
-                            0xFFFF: (Marker3D(0, 0, (9.0, 9.0, 9.0)),)})
-    body = encode_bx2([frame])
-    (back,) = parse_bx2(body)
-    assert back == frame
-    with pytest.raises(ProtocolError):
-        parse_bx2(body[:-3])
 
 
 def test_setup_replies():

@@ -8,12 +8,12 @@ from scipy.spatial.transform import Rotation
 
 from mocaplab.processing.analysis.pipeline import Layout, process_subject
 from mocaplab.processing.config import parse_config
-from mocaplab.processing.formats.workbook import SubjectRecord, Trial
 from mocaplab.processing.numerics.kinematics import body_frames
+from mocaplab.processing.records import SubjectRecord, Trial
 from mocaplab.processing.synthetic import (
     JOINT_SEGMENTS,
-    Body,
     Motion,
+    Segments,
     activity_motion,
     make_subject,
     markers_for,
@@ -64,7 +64,7 @@ def _single_joint_subject(lab, flexion, t, convention="paper"):
     rng = np.random.default_rng(0)
     still = activity_motion("static", t, rng=rng)
     motion = Motion(t, angles, still.pelvis_rotation, still.pelvis_origin)
-    poses, virt = pose_chain(motion, Body(400, 390), convention=convention)
+    poses, virt = pose_chain(motion, Segments(400, 390), convention=convention)
     trial = Trial("knee01", np.arange(n), t, lab.marker_names, markers_for(lab, poses, virt))
     return SubjectRecord("K1", meta={"schema_version": 1}, trials=[trial])
 
@@ -96,7 +96,7 @@ def test_pure_components_through_the_whole_chain(lab):
         angles["RHip"][:, comp] = ramp * (0.5 if comp else 1.0)
         still = activity_motion("static", t, rng=np.random.default_rng(0))
         poses, virt = pose_chain(Motion(t, angles, still.pelvis_rotation, still.pelvis_origin),
-                                 Body(400, 390))
+                                 Segments(400, 390))
         trial = Trial("hip01", np.arange(n), t, lab.marker_names, markers_for(lab, poses, virt))
         tr = process_subject(SubjectRecord("H", trials=[trial]), lab).trials[0]
         hip = tr.angles[:, 0]

@@ -17,9 +17,9 @@ from mocaplab.processing.formats.workbook import (
     parse_trial,
     read_seed_file,
     read_subject_workbook,
-    trial_type,
 )
 from mocaplab.processing.formats.xlsx import safe_text
+from mocaplab.processing.records import trial_type
 from mocaplab.processing.synthetic import make_subject
 
 from helpers import write_rows_workbook

@@ -35,19 +35,25 @@ import socket
 import time
 from dataclasses import dataclass, field
 
-from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, is_subject_id, is_trial_name
+from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, MocapError, is_subject_id, is_trial_name
+
+from .messages import BusError
 
 COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events")
 CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
 MAX_REQUEST = 64 * 1024
 
 
-class RequestError(ValueError):
+class RequestError(MocapError, ValueError):
     """A request that cannot be carried out; the message says why."""
 
 
+class ControlTimeout(BusError, TimeoutError):
+    """No reply from the daemon's control socket within the client's timeout."""
+
+
 @dataclass
-class Trial:
+class ActiveTrial:
     subject: str
     name: str
     started_wall_ns: int = 0
@@ -57,8 +63,8 @@ class Trial:
 class TrialState:
     """What the daemon is recording. ``refusing`` holds the reason new trials are refused."""
 
-    current: Trial | None = None
-    done: list[Trial] = field(default_factory=list)
+    current: ActiveTrial | None = None
+    done: list[ActiveTrial] = field(default_factory=list)
     refusing: str = ""
 
 
@@ -96,11 +102,12 @@ def reply(ok: bool = True, **fields) -> bytes:
     return json.dumps({"ok": ok, **fields}, separators=(",", ":")).encode()
 
 
-def error_reply(message: str) -> bytes:
+def rejection(message: str) -> bytes:
+    """The reply refusing a request: ``{"ok": false, "error": message}``."""
     return reply(False, error=message)
 
 
-def start_trial(state: TrialState, req: dict, *, wall_ns: int) -> Trial:
+def start_trial(state: TrialState, req: dict, *, wall_ns: int) -> ActiveTrial:
     if state.refusing:
         raise RequestError(f"new trials are refused: {state.refusing}")
     subject, name = check_subject(req.get("subject")), check_trial(req.get("trial"))
@@ -111,11 +118,11 @@ def start_trial(state: TrialState, req: dict, *, wall_ns: int) -> Trial:
     if any(t.subject == subject and t.name == name for t in state.done):
         raise RequestError(f"trial {name!r} of subject {subject!r} was already recorded in this "
                            f"session; choose another name")
-    state.current = Trial(subject, name, wall_ns)
+    state.current = ActiveTrial(subject, name, wall_ns)
     return state.current
 
 
-def stop_trial(state: TrialState) -> Trial:
+def stop_trial(state: TrialState) -> ActiveTrial:
     if state.current is None:
         raise RequestError("no trial is recording")
     trial, state.current = state.current, None
@@ -163,7 +170,7 @@ class Reporter:
                  curve=None) -> None:
         import zmq
 
-        from .messages import secure
+        from .security import secure
 
         self.zmq = zmq
         self.klass = klass
@@ -203,25 +210,22 @@ def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float =
             curve=None) -> dict:
     """Send one request to a daemon's control socket and return its decoded reply.
 
-    ``context`` is a ``zmq.Context``. Raises :class:`~mocaplab.acquisition.protocol.errors.TransportTimeout` when
-    no reply comes within ``timeout_s``.
+    ``context`` is a ``zmq.Context``. Raises :class:`ControlTimeout` when no reply comes within
+    ``timeout_s``.
     """
     import zmq
-
-    from ..protocol.errors import TransportTimeout
 
     sock = context.socket(zmq.REQ)
     sock.linger = 0
     try:
         if curve is not None:                  # a keyed daemon: this client's CURVE keys
-            from .messages import secure
+            from .security import secure
 
             secure(sock, endpoint, curve, False, server=False)
         sock.connect(endpoint)
         sock.send(payload if isinstance(payload, bytes) else json.dumps(payload).encode())
         if not sock.poll(int(timeout_s * 1000)):
-            raise TransportTimeout(f"no reply from the daemon at {endpoint} within "
-                                   f"{timeout_s:g} s")
+            raise ControlTimeout(f"no reply from the daemon at {endpoint} within {timeout_s:g} s")
         return json.loads(sock.recv())
     finally:
         sock.close()

@@ -1,4 +1,5 @@
-"""Errors of the live side, under the project's one base :class:`mocaplab.common.MocapError`."""
+"""The Combined API's errors: the device's error codes and their meanings, bytes that are no valid
+message, and a device that answers ``ERRORxx`` or resets; under :class:`mocaplab.common.MocapError`."""
 
 from __future__ import annotations
 
@@ -123,18 +124,6 @@ def error_meaning(code: int) -> str:
     return DEVICE_ERRORS.get(code, "unknown error code")
 
 
-def warning_meaning(code: int) -> str:
-    return DEVICE_WARNINGS.get(code, "unknown warning code")
-
-
-class TransportError(MocapError):
-    """The link to the tracker failed (open, read, write, lost connection)."""
-
-
-class TransportTimeout(TransportError, TimeoutError):
-    """No (complete) reply within the timeout."""
-
-
 class ProtocolError(MocapError):
     """Bytes that are not a valid Combined API message; ``offset`` is the byte at fault."""
 
@@ -157,7 +146,3 @@ class DeviceError(MocapError):
 
 class DeviceReset(MocapError):
     """The device sent ``RESET`` in place of a reply: it rebooted or was reset."""
-
-
-class BusError(MocapError):
-    """A frame-bus message that cannot be sent or decoded."""

@@ -8,13 +8,9 @@ both a quaternion ``(q0, qx, qy, qz)`` and its matrix (columns = body axes in tr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-if TYPE_CHECKING:
-    from mocaplab.processing.config import LabConfig
 
 VISIBLE = "visible"
 MISSING = "missing"
@@ -109,22 +105,3 @@ class Frame:
                         else round(b.fit_error_mm, 4),
                         "markers_mm": arr(b.markers_mm)} for b in self.bodies],
         }
-
-
-def lab_markers(frames: list[Frame], config: LabConfig) -> np.ndarray:
-    """The frames' markers ``(n, k, 3)`` in ``config.marker_names`` order: each body's markers
-    from the body of that name, virtual markers from ``virtual_mm``; NaN where not seen."""
-    col = {m: i for i, m in enumerate(config.marker_names)}
-    out = np.full((len(frames), len(col), 3), np.nan)
-    for k, f in enumerate(frames):
-        for body in f.bodies:
-            try:
-                spec = config.body(body.name)
-            except KeyError:
-                continue
-            for m, xyz in zip(spec.markers, body.markers_mm):
-                out[k, col[m]] = xyz
-        for v, xyz in f.virtual_mm.items():
-            if v in col:
-                out[k, col[v]] = xyz
-    return out

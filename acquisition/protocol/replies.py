@@ -138,7 +138,7 @@ class ApiRevision:
 
     @property
     def supports_stream(self) -> bool:
-        """STREAM and BX2 need API G.003 or later (Polaris Vega)."""
+        """STREAM needs API G.003 or later (Polaris Vega)."""
         return self.family == "G" and self.major >= 3
 
     def __str__(self) -> str:

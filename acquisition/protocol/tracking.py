@@ -27,9 +27,9 @@ OPT_STRAYS_EXT = 0x2000
 KNOWN_OPTIONS = (OPT_TRANSFORM | OPT_TOOL_INFO | OPT_SINGLE_STRAY | OPT_MARKERS
                  | OPT_OUT_OF_VOLUME | OPT_STRAYS | OPT_STRAYS_EXT)
 
-VALID = 0x01
-MISSING = 0x02
-DISABLED = 0x04
+HANDLE_VALID = 0x01
+HANDLE_MISSING = 0x02
+HANDLE_DISABLED = 0x04
 
 STRAY_NONE = 0x00
 STRAY_VALID = 0x01
@@ -161,16 +161,16 @@ def parse_bx(body: bytes, options: int, *, bit_order: str = "first") -> Tracking
         if pos + 2 > size:
             raise _short("a handle header", pos, 2, size)
         handle, status = data[pos], data[pos + 1]
-        if status not in (VALID, MISSING, DISABLED):
+        if status not in (HANDLE_VALID, HANDLE_MISSING, HANDLE_DISABLED):
             raise ProtocolError(f"handle {handle:02X} status 0x{status:02X} is not valid (01), "
                                 f"missing (02) or disabled (04)", offset=pos + 1)
         pos += 2
-        if status == DISABLED:
+        if status == HANDLE_DISABLED:
             tools.append(ToolData(handle, status))
             continue
         q = t = err = ps = fn = info = minfo = sst = smm = mm = moov = None
         if want_t:
-            if status == VALID:
+            if status == HANDLE_VALID:
                 if pos + 32 > size:
                     raise _short("a transform", pos, 32, size)
                 v = f8(data, pos)
@@ -225,10 +225,10 @@ def encode_bx(reply: TrackingReply, options: int, *, bit_order: str = "first") -
     out = bytearray([len(reply.tools)])
     for t in reply.tools:
         out += bytes([t.handle, t.status])
-        if t.status == DISABLED:
+        if t.status == HANDLE_DISABLED:
             continue
         if options & OPT_TRANSFORM:
-            if t.status == VALID:
+            if t.status == HANDLE_VALID:
                 out += _F8.pack(*(t.quaternion or (1, 0, 0, 0)), *(t.translation_mm or (0, 0, 0)),
                                 t.rms_error_mm or 0.0)
             out += _II.pack(t.port_status or 0, t.frame_number or 0)
@@ -298,13 +298,13 @@ def parse_tx(payload: str, options: int) -> TrackingReply:
         handle = _hex(payload, pos, 2, "handle")
         pos += 2
         fields: dict = {}
-        status = VALID
+        status = HANDLE_VALID
         if payload.startswith("UNOCCUPIED", pos):
             pos += len("UNOCCUPIED")
-            status = DISABLED
+            status = HANDLE_DISABLED
         elif payload.startswith("DISABLED", pos):
             pos += len("DISABLED")
-            status = DISABLED
+            status = HANDLE_DISABLED
             if payload[pos:pos + 1] not in ("\n", ""):
                 fields.update(port_status=_hex(payload, pos, 8, "port status"),
                               frame_number=_hex(payload, pos + 8, 8, "frame number"))
@@ -313,7 +313,7 @@ def parse_tx(payload: str, options: int) -> TrackingReply:
             if options & OPT_TRANSFORM:
                 if payload.startswith("MISSING", pos):
                     pos += len("MISSING")
-                    status = MISSING
+                    status = HANDLE_MISSING
                 else:
                     q = tuple(_sfield(payload, pos + 6 * k, 6, 10000.0, "quaternion")
                               for k in range(4))
@@ -372,11 +372,11 @@ def encode_tx(reply: TrackingReply, options: int) -> str:
     parts = [f"{len(reply.tools):02X}"]
     for t in reply.tools:
         parts.append(f"{t.handle:02X}")
-        if t.status == DISABLED:
+        if t.status == HANDLE_DISABLED:
             parts.append("DISABLED\n")
             continue
         if options & OPT_TRANSFORM:
-            if t.status == VALID:
+            if t.status == HANDLE_VALID:
                 q = t.quaternion or (1.0, 0.0, 0.0, 0.0)
                 tr = t.translation_mm or (0.0, 0.0, 0.0)
                 parts.append("".join(_fmt(v, 6, 10000.0) for v in q)

@@ -9,7 +9,7 @@ import numpy as np
 
 from mocaplab.processing.config import LabConfig
 
-from ..protocol.errors import BusError
+from ..bus.messages import BusError
 
 
 class FrameRows:

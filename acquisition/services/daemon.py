@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT, MocapError
 from mocaplab.processing.config import LabConfig, default_config
 
 from ..bus.control import (
@@ -39,23 +39,15 @@ from ..bus.control import (
     check_sequence_number,
     check_subject,
     check_trial,
-    error_reply,
     parse_request,
+    rejection,
     reply,
     start_trial,
     stop_trial,
 )
-from ..bus.messages import (
-    TOPIC_EVENT,
-    TOPIC_FRAME,
-    Authenticator,
-    Curve,
-    Publisher,
-    encode_frame,
-    encode_json,
-    secure,
-)
-from ..protocol.errors import BusError, MocapError
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frame, encode_json
+from ..bus.security import Authenticator, Curve, secure
+from ..bus.sockets import Publisher
 from ..tracker.driver import Tracker
 from .journal import JournalWriter
 
@@ -396,10 +388,10 @@ class Daemon:
                         raise RequestError(f"a request is one message part, not {len(parts)}")
                     answer = self.handle(parts[0])
                 except RequestError as exc:
-                    answer = error_reply(str(exc))
+                    answer = rejection(str(exc))
                 except Exception as exc:                   # noqa: BLE001 - never fatal
                     log.exception("control request failed")
-                    answer = error_reply(f"internal error ({type(exc).__name__}); the daemon "
+                    answer = rejection(f"internal error ({type(exc).__name__}); the daemon "
                                          f"goes on, see its log")
                 sock.send(answer)
         except Exception:                                  # noqa: BLE001

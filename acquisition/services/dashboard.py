@@ -137,7 +137,8 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
 
     from mocaplab.processing.analysis.pipeline import normalise_time
     from mocaplab.processing.errors import MocapError
-    from mocaplab.processing.formats.workbook import read_kinematics_workbook, read_sheet_rows, trial_type
+    from mocaplab.processing.formats.workbook import read_kinematics_workbook, read_sheet_rows
+    from mocaplab.processing.records import trial_type
 
     book = Path(recordings) / f"{subject}_kinematics.xlsx"
     if not book.is_file():
@@ -213,7 +214,7 @@ class Dashboard:
         sock.linger = 0
         sock.rcvhwm = 1000
         if self.curve is not None:
-            from ..bus.messages import secure
+            from ..bus.security import secure
 
             secure(sock, endpoint, self.curve, False, server=False)
         for t in topics:
@@ -333,12 +334,11 @@ class Dashboard:
             req = check_control(message)
             if self.control is None:
                 raise MessageError("this dashboard has no control socket (--control none)")
-            from ..bus.control import request
-            from ..protocol.errors import TransportTimeout
+            from ..bus.control import ControlTimeout, request
 
             try:
                 answer = await asyncio.to_thread(self._request, request, req)
-            except TransportTimeout as exc:
+            except ControlTimeout as exc:
                 raise MessageError(str(exc)) from None
             return {"type": "reply", "id": ident, "request": req, "reply": answer}
         except MessageError as exc:

@@ -21,8 +21,8 @@ from mocaplab.processing.analysis.pipeline import Layout
 from mocaplab.processing.config import COMPONENTS, LabConfig
 from mocaplab.processing.numerics.kinematics import joint_angles_cm
 
-from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, Publisher, Received, Subscriber
-from ..protocol.errors import BusError
+from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError
+from ..bus.sockets import Publisher, Received, Subscriber
 from .capture import FrameRows
 
 

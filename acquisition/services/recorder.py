@@ -33,10 +33,11 @@ import numpy as np
 
 from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
-from mocaplab.processing.formats.workbook import Trial, check_subject_id
+from mocaplab.processing.formats.workbook import check_subject_id
+from mocaplab.processing.records import Trial
 
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, Received, Subscriber, header_of
-from ..protocol.errors import BusError
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, header_of
+from ..bus.sockets import Received, Subscriber
 from .capture import FrameRows, OpenTrial, trial_times
 from .journal import JournalTail, read_journal
 
@@ -90,15 +91,14 @@ class Recorder:
     # --- what the daemon says ---------------------------------------------------------------
 
     def _request(self, payload: dict, timeout_s: float = 5.0) -> dict | None:
-        from ..bus.control import request
-        from ..protocol.errors import TransportTimeout
+        from ..bus.control import ControlTimeout, request
 
         if not self.control:
             return None
         try:
             answer = request(self.subscriber.context, self.control, payload,
                              timeout_s=timeout_s, curve=self.curve)
-        except TransportTimeout as exc:
+        except ControlTimeout as exc:
             log.error("%s", exc)
             return None
         return answer if answer.get("ok") else None
@@ -437,13 +437,9 @@ class Recorder:
         from mocaplab.processing.analysis.pipeline import Layout, _known_local, process_trial
         from mocaplab.processing.formats.books import add_trial_kinematics, part_for
         from mocaplab.processing.formats.results import trial_columns
-        from mocaplab.processing.formats.workbook import (
-            SubjectRecord,
-            landmarks_of,
-            read_sheet_rows,
-            read_trial,
-        )
+        from mocaplab.processing.formats.workbook import landmarks_of, read_sheet_rows, read_trial
         from mocaplab.processing.numerics.anthropometry import anthropometry
+        from mocaplab.processing.records import SubjectRecord
 
         limit = self.config.limits.max_workbook_mb
         first = self.out_dir / f"{subject}_kinematics.xlsx"

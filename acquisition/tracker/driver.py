@@ -21,15 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..protocol.codec import AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply, encode_command
-from ..protocol.errors import (
-    Code,
-    DeviceError,
-    DeviceReset,
-    ProtocolError,
-    TransportError,
-    TransportTimeout,
-    error_reply,
-)
+from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError, error_reply
 from ..protocol.frame import DISABLED as BODY_DISABLED
 from ..protocol.frame import MISSING as BODY_MISSING
 from ..protocol.frame import VISIBLE, BodyState, Frame
@@ -43,7 +35,8 @@ from ..protocol.replies import (
     parse_phsr,
     parse_ver,
 )
-from ..protocol.tracking import DISABLED, VALID, ToolData, TrackingReply, parse_bx, parse_tx
+from ..protocol.tracking import HANDLE_DISABLED, HANDLE_VALID, ToolData, TrackingReply, parse_bx, parse_tx
+from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
 
@@ -527,11 +520,11 @@ class Tracker:
             for k, pos in zip(seen, positions):
                 if k < n:
                     markers[k] = pos
-        if t.status == VALID:
+        if t.status == HANDLE_VALID:
             status, q = VISIBLE, np.array(t.quaternion, dtype=float)
             tr, err = np.array(t.translation_mm, dtype=float), float(t.rms_error_mm)
         else:
-            status = BODY_DISABLED if t.status == DISABLED else BODY_MISSING
+            status = BODY_DISABLED if t.status == HANDLE_DISABLED else BODY_MISSING
             q, tr, err = np.array(self._NO_POSE), np.array(self._NO_POSE[:3]), float("nan")
         ps = t.port_status or 0
         return BodyState(slot.name, t.handle, status, q, tr, err, ps, markers, bool(ps & 0x40))

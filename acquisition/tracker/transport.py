@@ -18,11 +18,17 @@ from collections.abc import Callable
 from typing import Protocol
 from urllib.parse import urlsplit
 
-from mocaplab.common import TRACKER_PORT
-
-from ..protocol.errors import TransportError
+from mocaplab.common import TRACKER_PORT, MocapError
 
 DEFAULT_TCP_PORT = TRACKER_PORT
+
+
+class TransportError(MocapError):
+    """The link to the tracker failed (open, read, write, lost connection)."""
+
+
+class TransportTimeout(TransportError, TimeoutError):
+    """No (complete) reply within the timeout."""
 
 
 class Transport(Protocol):

@@ -11,12 +11,12 @@ import numpy as np
 
 from ..config import COMPONENTS, LabConfig
 from ..errors import MocapError, TrialError
-from ..formats.workbook import SubjectRecord, Trial, trial_type
 from ..numerics.anthropometry import SideIndex, anthropometry
 from ..numerics.gait import GaitError, GaitResult, analyse, file_events
 from ..numerics.kinematics import JointIndex, joint_kinematics
-from ..numerics.preprocess import MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
+from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
 from ..numerics.signal import resample_between
+from ..records import SubjectRecord, Trial, trial_type
 
 CURVE_POINTS = 101
 MIN_FRAMES = 4
@@ -150,12 +150,12 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
     in_sheet = set(trial.marker_names)
     quality = []
     for j, m in enumerate(layout.names):
-        if m not in in_sheet and (pre.method[:, j] == MISSING).all():
+        if m not in in_sheet and (pre.method[:, j] == LEFT_MISSING).all():
             continue
         quality.append((m, int(pre.originally_missing[:, j].sum()), int(pre.error_point[:, j].sum()),
                         int((pre.method[:, j] == RIGID_FIT).sum()),
                         int((pre.method[:, j] == SPLINE).sum()),
-                        int((pre.method[:, j] == MISSING).sum())))
+                        int((pre.method[:, j] == LEFT_MISSING).sum())))
     runs = [(layout.names[j], method, a, b)
             for j, method, a, b in fill_runs(pre.method, pre.error_point, trial.frame)]
     result = TrialResult(trial.name, trial.frame, trial.time_s, kin.angles_deg, kin.velocity_dps,

@@ -26,12 +26,12 @@ from ..formats.c3d import read_c3d_subject
 from ..formats.results import join_csv, write_csv_part, write_population
 from ..formats.workbook import (
     SEED_NAME_RE,
-    SubjectRecord,
     check_subject_id,
     read_seed_file,
     read_subject_workbook,
     sheet_names,
 )
+from ..records import SubjectRecord
 
 log = logging.getLogger(__name__)
 

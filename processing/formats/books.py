@@ -26,8 +26,9 @@ import numpy as np
 from ..analysis.pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_summary
 from ..config import COMPONENTS, LabConfig
 from ..errors import WorkbookError
+from ..records import SubjectRecord, Trial
 from .results import settings_rows, trial_columns, trial_matrix
-from .workbook import AXES, SCHEMA_VERSION, SubjectRecord, Trial, key_values, read_sheet_rows, sheet_names
+from .workbook import AXES, SCHEMA_VERSION, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import MAX_ROWS, numeric_sheet_xml, rows_sheet_xml, set_sheets, text_sheet, write_workbook
 
 BYTES_PER_CELL = 48   # at most, a number cell as written: <c r="CU123456"><v>-123.45600128173828</v></c>

@@ -33,7 +33,8 @@ import numpy as np
 from mocaplab.common import TRIAL_NAME_RULE, is_trial_name
 
 from ..errors import TrialError, WorkbookError
-from .workbook import Event, SubjectRecord, Trial, check_subject_id
+from ..records import Event, SubjectRecord, Trial
+from .workbook import check_subject_id
 
 C3D_MAGIC = 0x50
 WORDS_16 = 65535
@@ -107,7 +108,7 @@ def _serve() -> None:
         out.flush()
 
 
-class _Reader:
+class _ReaderProcess:
     """One reader process per process that reads C3D files, started on first use and again
     after a crash; reads are one at a time."""
 
@@ -172,7 +173,7 @@ class _Reader:
                 "residuals": arrays[1]}
 
 
-_READER = _Reader()
+_READER = _ReaderProcess()
 atexit.register(_READER.stop)
 
 

@@ -22,12 +22,11 @@ import numpy as np
 
 from ..config import COMPONENTS
 from ..errors import WorkbookError
+from ..records import Event, Trial
 from .c3d import read_c3d, trial_rate, write_c3d
 from .opensim import write_mot, write_trc
 from .workbook import (
     KINEMATICS_SUFFIX,
-    Event,
-    Trial,
     check_subject_id,
     read_kinematics_workbook,
     read_sheet_rows,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .workbook import Trial
+from ..records import Trial
 
 TRC_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate",
             "OrigDataStartFrame", "OrigNumFrames")

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import WorkbookError
+from ..records import SubjectRecord, trial_type
 from .books import trial_table
-from .workbook import SubjectRecord, trial_type
 from .xlsx import atomic_path
 
 NDI_SENTINEL = -3.697314e28

@@ -1,4 +1,4 @@
-"""Subject workbooks (docs/workbooks.md): the data model and the readers.
+"""Subject workbooks (docs/workbooks.md): the readers (the data model is :mod:`..records`).
 
 Reading uses python-calamine (measured several times faster than openpyxl's read-only mode, see
 ``bench/readers.py``); writing lives in :mod:`processing.xlsx`. A reader never raises anything but
@@ -10,7 +10,7 @@ from __future__ import annotations
 import csv
 import re
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,69 +22,12 @@ from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRI
 
 from ..config import COMPONENTS
 from ..errors import TrialError, WorkbookError
+from ..records import SubjectRecord, Trial
 from .xlsxguard import SheetGuard, check_zip
 
 SCHEMA_VERSION = 1
 SEED_NAME_RE = re.compile(r"(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)")
 AXES = ("x", "y", "z")
-
-
-@dataclass(frozen=True)
-class Event:
-    """A moment a file marks in its trial (a C3D ``EVENT``): ``Foot Strike`` on the ``Left``.
-
-    ``time_s`` is on the trial's own clock, the one its ``time_s`` column uses."""
-
-    label: str
-    context: str
-    time_s: float
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One trial: frames, times and marker positions in sheet column order.
-
-    ``markers`` is ``(n_frames, n_markers, 3)`` in mm, NaN where the cell was blank.
-    """
-
-    name: str
-    frame: np.ndarray
-    time_s: np.ndarray
-    marker_names: tuple[str, ...]
-    markers: np.ndarray
-    notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
-    events: tuple[Event, ...] = ()  # what the file marks in the trial (C3D files)
-
-    @property
-    def trial_type(self) -> str:
-        return trial_type(self.name)
-
-    def select(self, names: tuple[str, ...]) -> np.ndarray:
-        """Markers ``(n, len(names), 3)`` in the order asked, NaN for names the sheet lacks."""
-        out = np.full((len(self.frame), len(names), 3), np.nan)
-        pos = {m: i for i, m in enumerate(self.marker_names)}
-        for j, m in enumerate(names):
-            if m in pos:
-                out[:, j] = self.markers[:, pos[m]]
-        return out
-
-
-@dataclass
-class SubjectRecord:
-    """A subject: its info, capture metadata, landmarks, trials and the trials that failed to read."""
-
-    subject_id: str
-    info: dict[str, Any] = field(default_factory=dict)
-    meta: dict[str, Any] = field(default_factory=dict)
-    landmarks: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)
-    trials: list[Trial] = field(default_factory=list)
-    trial_errors: list[tuple[str, str]] = field(default_factory=list)
-    sources: list[str] = field(default_factory=list)
-
-
-def trial_type(name: str) -> str:
-    """The trial name without its trailing digits (``squat01`` -> ``squat``)."""
-    return name.rstrip("0123456789").rstrip("_-") or name
 
 
 def check_subject_id(subject_id: Any, *, where: str) -> str:

@@ -27,8 +27,8 @@ SPLINE_REACH = 100  # valid samples either side of a gap that its spline fill go
 MEASURED = 0
 RIGID_FIT = 1
 SPLINE = 2
-MISSING = 3
-METHOD_NAMES = {RIGID_FIT: "rigid_fit", SPLINE: "spline", MISSING: "left_missing"}
+LEFT_MISSING = 3
+METHOD_NAMES = {RIGID_FIT: "rigid_fit", SPLINE: "spline", LEFT_MISSING: "left_missing"}
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class Preprocessed:
     markers : ndarray (n, k, 3)
         Filled marker positions, NaN where still missing.
     method : ndarray (n, k) int8
-        MEASURED, RIGID_FIT, SPLINE or MISSING per sample.
+        MEASURED, RIGID_FIT, SPLINE or LEFT_MISSING per sample.
     originally_missing : ndarray (n, k) bool
         Missing in the input (blank, non-finite or sentinel).
     error_point : ndarray (n, k) bool
@@ -331,8 +331,8 @@ def fill_gaps(markers: np.ndarray, time_s: np.ndarray, *, max_gap_s: float) -> n
 
 
 def _method_codes(present: np.ndarray) -> np.ndarray:
-    """MEASURED where ``present``, MISSING elsewhere, as int8 (MEASURED is 0)."""
-    return np.multiply(~present, np.int8(MISSING), dtype=np.int8)
+    """MEASURED where ``present``, LEFT_MISSING elsewhere, as int8 (MEASURED is 0)."""
+    return np.multiply(~present, np.int8(LEFT_MISSING), dtype=np.int8)
 
 
 def preprocess(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex], *,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
-from mocaplab.acquisition.protocol.tracking import MISSING, VALID, ToolData
+from mocaplab.acquisition.protocol.tracking import HANDLE_MISSING, HANDLE_VALID, ToolData
 
 from ..scene import Scene
 
@@ -22,7 +22,7 @@ def pointer_tool(scene: Scene, target: str | None, tip_mm, handle: int, status: 
     found = scene.landmarks.get(target or "")
     n = len(POINTER_PLATE)
     if found is None or k is None or not scene.visible(k, found[0]):
-        return ToolData(handle, MISSING, port_status=status, frame_number=number,
+        return ToolData(handle, HANDLE_MISSING, port_status=status, frame_number=number,
                         tool_info=0x02, marker_info=(0,) * n, markers_mm=(),
                         markers_out_of_volume=())
     body, local = found
@@ -31,5 +31,5 @@ def pointer_tool(scene: Scene, target: str | None, tip_mm, handle: int, status: 
     tip = rot @ local + scene.translation_mm[k, body]
     origin = tip - rot @ np.asarray(tip_mm, dtype=float)
     markers = tuple(tuple(v) for v in (POINTER_PLATE @ rot.T + origin).tolist())
-    return ToolData(handle, VALID, tuple(q.tolist()), tuple(origin.tolist()), 0.0, status,
+    return ToolData(handle, HANDLE_VALID, tuple(q.tolist()), tuple(origin.tolist()), 0.0, status,
                     number, 0x00, (3,) * n, None, None, markers, (False,) * n)

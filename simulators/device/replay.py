@@ -23,10 +23,10 @@ from mocaplab.acquisition.protocol.codec import (
 )
 from mocaplab.acquisition.protocol.replies import parse_apirev
 from mocaplab.acquisition.protocol.tracking import (
-    DISABLED,
+    HANDLE_DISABLED,
+    HANDLE_MISSING,
+    HANDLE_VALID,
     KNOWN_OPTIONS,
-    MISSING,
-    VALID,
     ToolData,
     TrackingReply,
     encode_bx,
@@ -136,7 +136,7 @@ class ReplayCommands:
             if not port.written:
                 continue
             if not port.enabled or port.body is None:
-                tools.append(ToolData(h, DISABLED))
+                tools.append(ToolData(h, HANDLE_DISABLED))
                 continue
             status = port.status
             if port.body == self.pointer:
@@ -145,17 +145,17 @@ class ReplayCommands:
                 continue
             if row is None:
                 n = len(self.scene.geometry[port.body])
-                tools.append(ToolData(h, MISSING, port_status=status, frame_number=number,
+                tools.append(ToolData(h, HANDLE_MISSING, port_status=status, frame_number=number,
                                       tool_info=0x02, marker_info=(0,) * n, markers_mm=(),
                                       markers_out_of_volume=()))
                 continue
             visible, q, t, rms, markers, info = row[port.body]
             oov = (False,) * len(markers)
             if visible:
-                tools.append(ToolData(h, VALID, q, t, rms, status, number, 0x00, info, None,
+                tools.append(ToolData(h, HANDLE_VALID, q, t, rms, status, number, 0x00, info, None,
                                       None, markers, oov))
             else:
-                tools.append(ToolData(h, MISSING, None, None, None, status, number, 0x02, info,
+                tools.append(ToolData(h, HANDLE_MISSING, None, None, None, status, number, 0x02, info,
                                       None, None, markers, oov))
         strays = row[-1] if row is not None else ()
         return TrackingReply(tuple(tools), 0, strays, (False,) * len(strays), (0,) * len(strays))

@@ -1,0 +1,163 @@
+"""The bus's sockets: ZeroMQ PUB/SUB carrying the messages of :mod:`.messages`.
+
+Publishing never blocks: a subscriber that cannot keep up loses messages at its high-water mark
+(a PUB socket drops them silently, for that subscriber only), and sees the loss as a jump in
+``seq`` on the next message it gets. Every socket binds to loopback unless told otherwise
+(:mod:`.security`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import zmq
+
+from mocaplab.common import BUS_ENDPOINT
+
+from ..protocol.frame import Frame
+from .messages import (
+    TOPIC_EVENT,
+    TOPIC_FRAME,
+    TOPIC_STATUS,
+    TOPICS,
+    BusError,
+    decode_frame,
+    encode_frame,
+    encode_json,
+    header_of,
+)
+from .security import Curve, secure
+
+DEFAULT_ENDPOINT = BUS_ENDPOINT
+SEND_HWM = 10_000
+
+
+class Publisher:
+    """Binds a PUB socket; :attr:`endpoint` is the address actually bound (port 0 allowed as
+    ``tcp://127.0.0.1:*``)."""
+
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, context: zmq.Context | None = None,
+                 curve: Curve | None = None, insecure: bool = False, hwm: int = SEND_HWM) -> None:
+        self._own = context is None
+        self.context = context or zmq.Context()
+        self.sock = self.context.socket(zmq.PUB)
+        self.sock.sndhwm = hwm
+        self.sock.linger = 0
+        try:
+            secure(self.sock, endpoint, curve, insecure, server=True)
+            self.sock.bind(endpoint)
+        except (zmq.ZMQError, BusError) as exc:
+            self.close()
+            raise BusError(f"cannot bind {endpoint}: {exc}") from None
+        self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.seq: dict[bytes, int] = {t: 0 for t in TOPICS}
+        self.dropped = 0
+
+    def send(self, parts: list[bytes]) -> bool:
+        """Queue a message without blocking; False (and counted) when the queue is full."""
+        try:
+            self.sock.send_multipart(parts, flags=zmq.NOBLOCK, copy=False)
+            return True
+        except zmq.Again:
+            self.dropped += 1
+            return False
+
+    def next_seq(self, topic: bytes) -> int:
+        self.seq[topic] += 1
+        return self.seq[topic]
+
+    def frame(self, frame: Frame) -> bool:
+        return self.send(encode_frame(frame, self.next_seq(TOPIC_FRAME)))
+
+    def status(self, payload: dict) -> bool:
+        return self.send(encode_json(TOPIC_STATUS, self.next_seq(TOPIC_STATUS), payload))
+
+    def event(self, payload: dict) -> bool:
+        return self.send(encode_json(TOPIC_EVENT, self.next_seq(TOPIC_EVENT), payload))
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own:
+            self.context.term()
+
+
+@dataclass
+class Received:
+    """One message as a subscriber sees it, with the messages it lost before it on that topic."""
+
+    topic: bytes
+    seq: int
+    header: dict
+    frame: Frame | None = None
+    lost: int = 0
+    parts: list[bytes] = field(default_factory=list)
+
+
+class Subscriber:
+    """Connects a SUB socket to a publisher; iterate to receive decoded messages.
+
+    ZeroMQ gives no word when a subscription reaches the publisher: what is published before
+    that is not delivered. :attr:`joined` is set when the first message arrives, so another
+    thread (a test, a launcher) can wait until this subscriber is really receiving.
+    """
+
+    def __init__(self, endpoint: str, topics: tuple[bytes, ...] = (TOPIC_FRAME,), *,
+                 context: zmq.Context | None = None, curve: Curve | None = None,
+                 insecure: bool = False, hwm: int = 1000, decode_frames: bool = True) -> None:
+        self._own = context is None
+        self.decode_frames = decode_frames   # False: frames stay as their parts (msg.parts)
+        self.context = context or zmq.Context()
+        self.sock = self.context.socket(zmq.SUB)
+        self.sock.rcvhwm = hwm
+        self.sock.linger = 0
+        secure(self.sock, endpoint, curve, insecure, server=False)
+        for t in topics:
+            self.sock.setsockopt(zmq.SUBSCRIBE, t)
+        self.sock.connect(endpoint)
+        self.last: dict[bytes, int] = {}
+        self.lost = 0
+        self.received = 0
+        self.joined = threading.Event()
+
+    def receive(self, timeout_s: float | None = None) -> Received | None:
+        """The next message, or None after ``timeout_s``."""
+        if timeout_s is not None and not self.sock.poll(int(timeout_s * 1000)):
+            return None
+        parts = self.sock.recv_multipart()
+        header = header_of(parts)
+        topic, seq = parts[0], int(header["seq"])
+        self.received += 1
+        self.joined.set()
+        lost = 0
+        prev = self.last.get(topic)
+        if prev is not None and seq > prev + 1:
+            lost = seq - prev - 1
+            self.lost += lost
+        self.last[topic] = seq
+        frame = decode_frame(parts, header)[1] if topic == TOPIC_FRAME and self.decode_frames \
+            else None
+        return Received(topic, seq, header, frame, lost, parts)
+
+    def receive_until(self, condition, timeout_s: float) -> Received | None:
+        """The first message for which ``condition(msg)`` holds (others are read and passed
+        over), or None once ``timeout_s`` has passed: waiting on the stream, not the clock."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.receive(timeout_s=left)
+            if msg is not None and condition(msg):
+                return msg
+        return None
+
+    def __iter__(self) -> Iterator[Received]:
+        while True:
+            msg = self.receive()
+            if msg is not None:
+                yield msg
+
+    def close(self) -> None:
+        self.sock.close(linger=0)
+        if self._own:
+            self.context.term()

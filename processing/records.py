@@ -1,0 +1,69 @@
+"""The data model of a recorded subject, shared by every reader, the numerics and the writers:
+a subject's info, metadata and landmarks, its trials (frames, times and markers) and the events a
+file marks in a trial. Readers make these (:mod:`.formats`), :mod:`.analysis` computes on them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Event:
+    """A moment a file marks in its trial (a C3D ``EVENT``): ``Foot Strike`` on the ``Left``.
+
+    ``time_s`` is on the trial's own clock, the one its ``time_s`` column uses."""
+
+    label: str
+    context: str
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial: frames, times and marker positions in sheet column order.
+
+    ``markers`` is ``(n_frames, n_markers, 3)`` in mm, NaN where the cell was blank.
+    """
+
+    name: str
+    frame: np.ndarray
+    time_s: np.ndarray
+    marker_names: tuple[str, ...]
+    markers: np.ndarray
+    notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
+    events: tuple[Event, ...] = ()  # what the file marks in the trial (C3D files)
+
+    @property
+    def trial_type(self) -> str:
+        return trial_type(self.name)
+
+    def select(self, names: tuple[str, ...]) -> np.ndarray:
+        """Markers ``(n, len(names), 3)`` in the order asked, NaN for names the sheet lacks."""
+        out = np.full((len(self.frame), len(names), 3), np.nan)
+        pos = {m: i for i, m in enumerate(self.marker_names)}
+        for j, m in enumerate(names):
+            if m in pos:
+                out[:, j] = self.markers[:, pos[m]]
+        return out
+
+
+@dataclass
+class SubjectRecord:
+    """A subject: its info, capture metadata, landmarks, trials and the trials that failed to read."""
+
+    subject_id: str
+    info: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    landmarks: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)
+    trials: list[Trial] = field(default_factory=list)
+    trial_errors: list[tuple[str, str]] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+
+
+def trial_type(name: str) -> str:
+    """The trial name without its trailing digits (``squat01`` -> ``squat``)."""
+    return name.rstrip("0123456789").rstrip("_-") or name
