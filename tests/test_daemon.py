@@ -402,3 +402,54 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
         d.stop()
     assert (keys / "authorized" / "client.key").stat().st_mode & 0o777 == 0o644
     assert (keys / "client.key_secret").stat().st_mode & 0o077 == 0
+
+
+def test_a_failing_frame_sink_does_not_make_the_next_sink_miss_a_frame(daemon):
+    """A sink that fails is dropped; the sink after it once missed that frame, because the
+    failing one was removed from the list being iterated."""
+    seen_bad, seen_good = [], []
+    got = __import__("threading").Event()
+
+    def bad(frame):
+        seen_bad.append(frame.frame_number)
+        raise RuntimeError("this sink fails")
+
+    def good(frame):
+        seen_good.append(frame.frame_number)
+        if len(seen_good) >= 3:
+            got.set()
+
+    daemon.frame_sinks.extend([bad, good])
+    assert got.wait(10)
+    assert seen_bad and seen_bad[0] in seen_good             # the frame the bad sink failed on
+    assert daemon.frame_sinks == [good]
+
+
+def test_a_landmark_capture_does_not_hold_the_control_socket(tmp_path):
+    """A capture waits for the pointer's still window; it once held the single control thread
+    for that long, so every other client (status, the recorder, a stop) waited behind it. Now
+    the status asked during a capture is answered while the capture is still going on."""
+    from mocaplab.processing.config import default_config, parse_config
+
+    from helpers import loop_daemon
+
+    config = parse_config("[pointer]\nstill_s = 4.0\n", source="test", base=default_config())
+    d = loop_daemon(tmp_path / "journal", config=config)
+    slow = d.context.socket(zmq.REQ)
+    slow.linger = 0
+    try:
+        assert d.wait_ready(10)
+        d.tracker.transport.peer.device.pointer_target = "VRMKnee"
+        slow.connect(d.control_endpoint)
+        slow.send_json({"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})
+        assert request(d, {"cmd": "status"})["ok"]
+        assert not slow.poll(0), "the capture had ended before the status was answered"
+        again = request(d, {"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})
+        assert not again["ok"] and "in progress" in again["error"]
+        assert slow.poll(20_000)
+        captured = json.loads(slow.recv())
+        assert captured["ok"] and captured["landmark"] == "VRMKnee" and captured["frames"] >= 3
+        assert "VRMKnee" in _next_frame(d, time.monotonic_ns()).virtual_mm
+    finally:
+        slow.close()
+        d.stop()

@@ -632,3 +632,29 @@ def test_cohort_trials_switch_on_request(tmp_path):
                                 rate_hz=50.0)
     with pytest.raises(ValueError, match="50 Hz"):
         Device(squat, library={"odd": narrow}, trial="squat")
+
+
+def test_a_frame_carries_one_set_of_landmarks_when_they_are_swapped_mid_frame():
+    """The daemon's control thread hands the tracker new landmarks while its reader is making a
+    frame; the reader once read them twice (is there any, then each), so a swap between the two
+    reads gave a frame the other set. One read now: the frame has the set it started with."""
+    from mocaplab.acquisition.protocol.frame import BodyState
+
+    tracker = Tracker(LoopTransport(Session(Device(build_scene(None, None, None, None)[0]))),
+                      TrackerSettings(stream=False))
+    swapped = []
+
+    class SwappedOnFirstLook(dict):
+        def __len__(self):
+            if not swapped:                            # the control thread, between the reads
+                swapped.append(True)
+                tracker.set_landmarks({})
+            return super().__len__()
+
+    tracker.settings.landmarks = SwappedOnFirstLook({"VRMKnee": ("RThigh", (1.0, 2.0, 3.0))})
+    body = BodyState("RThigh", 1, "visible", np.array([1.0, 0, 0, 0]), np.array([10.0, 20, 30]),
+                     0.1, 0x31, np.full((4, 3), np.nan))
+    virtual = tracker._virtual((body,))
+    assert swapped and list(virtual) == ["VRMKnee"]
+    np.testing.assert_allclose(virtual["VRMKnee"], [11.0, 22.0, 33.0])
+    assert tracker._virtual((body,)) == {}             # the next frame has the new set

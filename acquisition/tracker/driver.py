@@ -14,9 +14,10 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -92,7 +93,7 @@ class TrackerSettings:
     use_tx: bool | None = None                # None: decide from the firmware's freeze tag
     break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
     stream: bool | None = None                # None: STREAM where the API offers it (G.003+)
-    landmarks: dict[str, tuple[str, Sequence[float]]] = field(default_factory=dict)
+    landmarks: Mapping[str, tuple[str, Sequence[float]]] = field(default_factory=dict)
     # virtual marker -> (carrying body, position in the body's frame, mm): reported every frame
     reconnect_s: float = 30.0                 # how long to keep trying to recover a lost tracker
     backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
@@ -483,13 +484,19 @@ class Tracker:
         return Frame(number, number / self.rate_hz, t_host, t_wall, bodies, strays,
                      reply.system_status, gap, self._virtual(bodies))
 
+    def set_landmarks(self, marks: Mapping[str, tuple[str, Sequence[float]]]) -> None:
+        """The landmarks every frame carries from now on; from any thread (the daemon's control
+        thread hands them over while the reader makes frames): a read-only copy, swapped whole."""
+        self.settings.landmarks = MappingProxyType(dict(marks))
+
     def _virtual(self, bodies: tuple[BodyState, ...]) -> dict[str, np.ndarray]:
         """Digitised landmarks carried by their body's pose (NaN while it is not visible)."""
-        if not self.settings.landmarks:
+        marks = self.settings.landmarks           # read once: one frame, one set of landmarks
+        if not marks:
             return {}
         by_name = {b.name: b for b in bodies}
         out = {}
-        for name, (body, local) in self.settings.landmarks.items():
+        for name, (body, local) in marks.items():
             b = by_name.get(body)
             if b is None or not b.visible:
                 out[name] = np.full(3, np.nan)

@@ -1,0 +1,163 @@
+"""Landmarks for the daemon: the pointer's capture of one, and the landmarks and trial names a
+subject's workbook already holds.
+
+A capture is the pointer's tip expressed in its carrying body's frame, averaged over the still
+window; it is refused when the two bodies were not both seen in at least three frames, or when
+the tip moved relative to the body by more than the lab's tolerance (docs/live.md).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mocaplab.common import MocapError
+from mocaplab.processing.config import LabConfig, Pointer
+
+from ..bus.control import RequestError
+from ..protocol.frame import Frame
+
+log = logging.getLogger(__name__)
+
+Landmarks = dict[str, tuple[str, tuple[float, ...]]]   # landmark -> (carrying body, xyz in its frame, mm)
+
+
+@dataclass(frozen=True)
+class Capture:
+    """A captured landmark: its position in the carrying body's frame, from how many frames,
+    and how far the tip strayed from their mean (mm)."""
+
+    landmark: str
+    body: str
+    xyz_mm: tuple[float, float, float]
+    frames: int
+    spread_mm: float
+
+
+def carrier_of(config: LabConfig, landmark: object) -> str:
+    """The body that carries ``landmark``, or a refusal naming the lab's landmarks."""
+    carrier = config.virtual_markers.get(landmark) if isinstance(landmark, str) else None
+    if carrier is None:
+        raise RequestError(f"{landmark!r} is not a virtual marker of lab {config.name!r}")
+    return carrier
+
+
+def capture(window: Iterable[Frame], pointer: Pointer, landmark: str, carrier: str) -> Capture:
+    """The landmark's capture from the frames of the still window (raises
+    :class:`RequestError` when the window cannot give one)."""
+    tip_local = np.asarray(pointer.tip_mm, dtype=float)
+    local = []
+    for f in window:
+        try:
+            p, c = f.body(pointer.name), f.body(carrier)
+        except KeyError:
+            continue
+        if p.visible and c.visible:
+            tip = p.rotation @ tip_local + p.translation_mm
+            local.append(c.rotation.T @ (tip - c.translation_mm))
+    if len(local) < 3:
+        raise RequestError(f"the pointer ({pointer.name}) and {carrier} were not both visible "
+                           f"during the {pointer.still_s:g} s window")
+    pts = np.array(local)
+    spread = float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
+    if spread > pointer.tolerance_mm:
+        raise RequestError(f"the pointer moved {spread:.2f} mm relative to {carrier} during "
+                           f"the capture (tolerance {pointer.tolerance_mm:g} mm); hold it still")
+    xyz = pts.mean(axis=0)
+    return Capture(landmark, carrier, tuple(float(v) for v in xyz), len(pts), spread)
+
+
+class SubjectBooks:
+    """The subject workbooks of a recordings folder, as the daemon consults them: the trial
+    names already recorded (never recorded over) and the landmarks of a subject's
+    ``landmarks`` sheet. The folder is ``settings.subjects_dir`` as it is when asked (None:
+    there are none)."""
+
+    def __init__(self, settings, config: LabConfig) -> None:
+        self.settings = settings
+        self.config = config
+
+    def workbook(self, subject: str) -> Path | None:
+        """``subject``'s workbook, if there is one."""
+        folder = self.settings.subjects_dir
+        path = None if folder is None else folder / f"{subject}.xlsx"
+        return path if path is not None and path.is_file() else None
+
+    def check_not_recorded(self, subject: str, name: str) -> None:
+        """Refuse a trial name the subject's workbook (or a continuation of it) already holds:
+        a recorded trial is never overwritten (the recorder refuses it too)."""
+        path = self.workbook(subject)
+        if path is None:
+            return
+        from mocaplab.processing.formats.books import parts_of
+        from mocaplab.processing.formats.workbook import sheet_names
+
+        for part in parts_of(path):           # S01.xlsx and its continuations
+            try:
+                sheets = sheet_names(part, max_mb=self.config.limits.max_workbook_mb)
+            except MocapError as exc:         # no cells read, only the names
+                log.warning("%s: sheet names not readable (%s); the recorder will keep the "
+                            "trial apart if it cannot add it", part, exc)
+                continue
+            if name in sheets:
+                raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded "
+                                   f"in {part}; choose another name")
+
+    def saved_landmarks(self, subject: str) -> Landmarks:
+        """The landmarks of the subject's ``landmarks`` sheet that this lab's virtual markers
+        name on the same body; none when there is no workbook or it cannot be read."""
+        path = self.workbook(subject)
+        if path is None:
+            return {}
+        from mocaplab.processing.formats.workbook import read_subject_workbook
+
+        try:
+            record = read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb,
+                                           allow_no_trials=True)
+        except MocapError as exc:
+            log.warning("landmarks of %s not loaded: %s", subject, exc)
+            return {}
+        marks = {name: (body, tuple(float(v) for v in xyz))
+                 for name, (body, xyz) in record.landmarks.items()
+                 if self.config.virtual_markers.get(name) == body}
+        log.info("landmarks of %s from %s: %s", subject, path, ", ".join(sorted(marks)) or "none")
+        return marks
+
+
+class SessionLandmarks:
+    """The landmarks of this session, per subject, and whose the frames carry: those digitised
+    in this session, else those of the subject's workbook, else none (a subject's virtual
+    markers never come from another subject). The control thread and a capture's worker both
+    change them, under one lock; the tracker is handed a fresh read-only copy each time."""
+
+    def __init__(self, books: SubjectBooks, hand_to_tracker) -> None:
+        self.books = books
+        self._hand = hand_to_tracker          # callable(Landmarks): what the frames carry
+        self._lock = threading.Lock()
+        self.by_subject: dict[str, Landmarks] = {}
+        self.subject: str | None = None       # whose landmarks the frames carry
+
+    def use(self, subject: str) -> Landmarks:
+        """Make the frames carry ``subject``'s landmarks; returns them."""
+        with self._lock:
+            return dict(self._use(subject))
+
+    def _use(self, subject: str) -> Landmarks:
+        if subject != self.subject:
+            if subject not in self.by_subject:
+                self.by_subject[subject] = self.books.saved_landmarks(subject)
+            self._hand(dict(self.by_subject[subject]))
+            self.subject = subject
+        return self.by_subject[subject]
+
+    def add(self, subject: str, captured: Capture) -> None:
+        """A new capture of ``subject``: kept, and carried by every frame from now on."""
+        with self._lock:
+            marks = self._use(subject)
+            marks[captured.landmark] = (captured.body, captured.xyz_mm)
+            self._hand(dict(marks))
