@@ -338,3 +338,28 @@ def test_the_recorders_kinematics_has_the_batchs_gait_sheets(tmp_path):
     for sheet in ("events", "gait_cycles", "cycle_curves"):
         assert a.get_sheet_by_name(sheet).to_python() == b.get_sheet_by_name(sheet).to_python()
         assert len(a.get_sheet_by_name(sheet).to_python()) > 1
+
+
+def test_the_recorder_computes_a_gait_trial_as_the_batch_does(tmp_path):
+    """The recorder's kinematics of a saved trial come from the batch's own function: with a
+    [gait] lab, its events, cycles and cycle curves are the batch's for the same workbook (the
+    recorder once had a copy of the batch's pipeline that left the gait analysis out)."""
+    from python_calamine import CalamineWorkbook
+
+    from mocaplab.acquisition.services.capture import OpenTrial
+    from mocaplab.acquisition.services.saving import TrialFiles
+    from mocaplab.processing.batch.runner import run_batch
+
+    s = walking_subject(noise_mm=0.3, gaps=True)
+    lab = gait_lab("detect")
+    (trial,) = [t for t in s.record.trials if t.name == "gait01"]
+    rec = tmp_path / "recordings"
+    rec.mkdir()
+    files = TrialFiles(rec, lab, version="v", kinematics=True, c3d=False)
+    assert files.save_trial(OpenTrial("W1", "gait01", 0, None, 0, 3), trial, None) == [rec / "W1.xlsx"]
+    run_batch(rec, tmp_path / "batch", lab, jobs=1, plots=False)
+    a = CalamineWorkbook.from_path(str(tmp_path / "batch" / "W1_kinematics.xlsx"))
+    b = CalamineWorkbook.from_path(str(rec / "W1_kinematics.xlsx"))
+    for sheet in ("gait01", "events", "gait_cycles", "cycle_curves"):
+        assert len(b.get_sheet_by_name(sheet).to_python()) > 1, sheet
+        assert a.get_sheet_by_name(sheet).to_python() == b.get_sheet_by_name(sheet).to_python()

@@ -29,6 +29,7 @@ one copy in :mod:`mocaplab.common`) before they can reach a path or a cell.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import socket
@@ -42,6 +43,7 @@ from .messages import BusError
 COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events")
 CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
 MAX_REQUEST = 64 * 1024
+log = logging.getLogger(__name__)
 
 
 class RequestError(MocapError, ValueError):
@@ -229,3 +231,36 @@ def request(context, endpoint: str, payload: dict | bytes, *, timeout_s: float =
         return json.loads(sock.recv())
     finally:
         sock.close()
+
+
+class ControlClient:
+    """A subscriber's questions to the daemon (the recorder's): one request at a time; a refusal
+    or no reply within the timeout is None, the timeout logged."""
+
+    def __init__(self, context, endpoint: str, *, curve=None) -> None:
+        self.context = context
+        self.endpoint = endpoint
+        self.curve = curve
+
+    def ask(self, payload: dict, timeout_s: float = 5.0) -> dict | None:
+        try:
+            answer = request(self.context, self.endpoint, payload, timeout_s=timeout_s,
+                             curve=self.curve)
+        except ControlTimeout as exc:
+            log.error("%s", exc)
+            return None
+        return answer if answer.get("ok") else None
+
+    def events(self, after: int, upto: int) -> list[dict]:
+        """The events numbered ``after + 1`` to ``upto`` that the daemon still holds, asked
+        for page by page; a reply with nothing new (or nonsense) ends it, so it cannot loop."""
+        found: list[dict] = []
+        while after < upto:
+            answer = self.ask({"cmd": "events", "after": after})
+            got = [e for e in (answer or {}).get("events", []) if isinstance(e, dict)
+                   and isinstance(e.get("seq"), int) and after < e["seq"] <= upto]
+            if not got:
+                break
+            found += got
+            after = got[-1]["seq"]
+        return found

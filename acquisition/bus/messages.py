@@ -111,6 +111,26 @@ def decode_frame(parts: list[bytes], header: dict | None = None) -> tuple[int, F
     return int(header["seq"]), frame
 
 
+def frame_marker_values(parts: list[bytes], header: dict
+                        ) -> tuple[tuple[tuple[str, int], ...], tuple[str, ...], np.ndarray]:
+    """A ``frame.`` message's markers without building a :class:`Frame` (the recorder's rows):
+    the bodies as ``(name, n_markers)``, the virtual markers' names, and every marker's x y z
+    as one flat float64 array, the bodies' markers first, then the virtual ones. Raises
+    :class:`BusError` for a malformed message."""
+    try:
+        bodies = tuple((str(s["name"]), int(s["n_markers"])) for s in header["bodies"])
+        virtual = tuple(str(v) for v in header["virtual"])
+        flat = np.frombuffer(parts[3] + parts[4], dtype=_F8)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise BusError(f"frame message {header.get('seq')!r} is malformed "
+                       f"({type(exc).__name__}: {exc})") from None
+    size = 3 * (sum(n for _, n in bodies) + len(virtual))
+    if len(flat) != size:
+        raise BusError(f"frame message {header.get('seq')!r}: {len(flat)} marker values, "
+                       f"its header says {size}")
+    return bodies, virtual, flat
+
+
 def encode_json(topic: bytes, seq: int, payload: dict) -> list[bytes]:
     """A ``status.`` or ``event.`` message: the header carries the payload."""
     return [topic, json.dumps({"v": SCHEMA, "seq": seq, **payload},

@@ -1,15 +1,24 @@
-"""A trial as the recorder captures it: frame messages turned into rows of float64 arrays as
-they arrive, with no Python object per frame, so a trial's memory is its size in numbers."""
+"""A trial as the recorder captures and assembles it: frame messages turned into rows of
+float64 arrays as they arrive, with no Python object per frame, so a trial's memory is its size
+in numbers; at its end, the frames the bus lost taken from the daemon's journal, and the whole
+trial in sequence order."""
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 
+from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
+from mocaplab.processing.records import Trial
 
-from ..bus.messages import BusError
+from ..bus.messages import TOPIC_FRAME, frame_marker_values, header_of
+from .journal import read_journal
+
+log = logging.getLogger(__name__)
 
 
 class FrameRows:
@@ -21,17 +30,17 @@ class FrameRows:
         self.config = config
         self.col = {m: i for i, m in enumerate(config.marker_names)}
         self.width = 3 * len(self.col)
-        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray, int]] = {}
+        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _plan(self, header: dict) -> tuple[np.ndarray, np.ndarray, int]:
-        key = (tuple((str(s["name"]), int(s["n_markers"])) for s in header["bodies"]),
-               tuple(str(v) for v in header["virtual"]))
+    def _plan(self, bodies: tuple[tuple[str, int], ...], virtual: tuple[str, ...]
+              ) -> tuple[np.ndarray, np.ndarray]:
+        key = (bodies, virtual)
         plan = self._plans.get(key)
         if plan is None:
             src: list[int] = []
             dst: list[int] = []
             at = 0
-            for name, n in key[0]:
+            for name, n in bodies:
                 try:
                     markers = self.config.body(name).markers[:n]
                 except KeyError:
@@ -40,27 +49,19 @@ class FrameRows:
                     src += [3 * (at + i) + a for a in range(3)]
                     dst += [3 * self.col[m] + a for a in range(3)]
                 at += n
-            for i, v in enumerate(key[1]):
+            for i, v in enumerate(virtual):
                 if v in self.col:
                     src += [3 * (at + i) + a for a in range(3)]
                     dst += [3 * self.col[v] + a for a in range(3)]
             if len(self._plans) > 64:
                 self._plans.clear()
-            plan = self._plans[key] = (np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp),
-                                       3 * (at + len(key[1])))
+            plan = self._plans[key] = (np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp))
         return plan
 
     def row(self, header: dict, parts: list[bytes]) -> np.ndarray:
         """The row of one ``frame.`` message (raises :class:`BusError` if it is malformed)."""
-        try:
-            src, dst, size = self._plan(header)
-            flat = np.frombuffer(parts[3] + parts[4], dtype="<f8")
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise BusError(f"frame message {header.get('seq')!r} is malformed "
-                           f"({type(exc).__name__}: {exc})") from None
-        if len(flat) != size:
-            raise BusError(f"frame message {header.get('seq')!r}: {len(flat)} marker values, "
-                           f"its header says {size}")
+        bodies, virtual, flat = frame_marker_values(parts, header)
+        src, dst = self._plan(bodies, virtual)
         out = np.full(self.width, np.nan)
         out[dst] = flat[src]
         return out
@@ -135,3 +136,43 @@ def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:
         shift = t[k - 1] + (t_host_ns[k] - t_host_ns[k - 1]) / 1e9 - t[k]
         t[k:] += shift
     return t
+
+
+def fill_from_journal(trial: OpenTrial, last_seq: int,
+                      add: Callable[[OpenTrial, dict, list[bytes]], None]) -> int:
+    """The trial's frames up to ``last_seq`` that the bus lost, read from the daemon's journal
+    from the trial's start (``add(trial, header, parts)`` takes each); how many were found.
+    Frames neither on the bus nor in the journal are logged."""
+    have = set(trial.buffer.seqs().tolist())
+    missing = set(range(trial.after_seq + 1, last_seq + 1)) - have
+    if not missing or not trial.journal:
+        return 0
+    found = 0
+    try:
+        for parts in read_journal(trial.journal, start=trial.journal_offset):
+            if parts[0] == TOPIC_FRAME:
+                h = header_of(parts)
+                if h["seq"] in missing:
+                    add(trial, h, parts)
+                    missing.discard(h["seq"])
+                    found += 1
+                    if not missing:
+                        break
+    except (OSError, ValueError, MocapError) as exc:
+        log.error("cannot read the journal %s: %s", trial.journal, exc)
+    if missing:
+        log.error("%s of %s: %d frame(s) neither on the bus nor in the journal", trial.name,
+                  trial.subject, len(missing))
+    return found
+
+
+def whole_trial(trial: OpenTrial, last_seq: int, marker_names: tuple[str, ...]) -> Trial | None:
+    """The trial's frames up to ``last_seq``, in sequence order, as a :class:`Trial` with the
+    lab's marker columns; None when it holds no frame."""
+    ints, floats = trial.buffer.arrays()
+    keep = ints[:, 0] <= last_seq
+    ints, floats = ints[keep], floats[keep]
+    if not len(ints):
+        return None
+    return Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
+                 marker_names, floats[:, 1:].reshape(len(ints), -1, 3))

@@ -16,7 +16,7 @@ journal when there is no control socket. A trial whose daemon goes silent (no me
 has, and the reason goes into the workbook's ``meta`` (``stop_reason_<trial>``) and the log.
 
 Saving adds the trial to ``<subject>.xlsx`` and its kinematics to ``<subject>_kinematics.xlsx``
-without rewriting earlier trials (:mod:`processing.append`), so a save costs the same at trial 30
+without rewriting earlier trials (:mod:`.saving`), so a save costs the same at trial 30
 as at trial 1. A workbook that cannot take the trial (unreadable, a name it already holds, the
 size limit) is never touched: the trial goes alone into ``recovered/``.
 """
@@ -24,25 +24,22 @@ size limit) is never touched: the trial goes alone into ``recovered/``.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
 from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
-from mocaplab.processing.records import Trial
 
+from ..bus.control import ControlClient, Reporter
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, header_of
 from ..bus.sockets import Received, Subscriber
-from .capture import FrameRows, OpenTrial, trial_times
+from .capture import FrameRows, OpenTrial, fill_from_journal, whole_trial
 from .journal import JournalTail, read_journal
+from .saving import SaveLandmark, Saver, SaveTrial, TrialFiles
 
 log = logging.getLogger(__name__)
-RECOVERED = "recovered"   # trials whose subject workbook could not take them go here, alone
 DAEMON_SILENT_S = 5.0     # the daemon sends a status every second; this long without one, it is gone
 RECEIVE_HWM = 200_000     # bus messages the subscription holds (500 s of frames at 400 Hz)
 
@@ -60,15 +57,12 @@ class Recorder:
         self.journal_damage = JournalTail()   # what replay() passed over in a damaged journal
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.config = config
-        self.kinematics = kinematics
-        self.c3d = c3d                  # each trial also to OUT/<subject>/<trial>.c3d
-        self.version = version
         self.curve = curve              # this client's CURVE keys, for a keyed daemon
         self.rows = FrameRows(config)
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
                                      context=context, curve=curve, hwm=RECEIVE_HWM,
                                      decode_frames=False)
-        self.control = control
+        self.control: ControlClient | None = None     # set by resume()
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
         self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
@@ -79,35 +73,20 @@ class Recorder:
         self.event_offset = 0               # its place in the journal
         self.daemon_journal: str | None = None
         self.heard_at: float | None = None   # the last message from the daemon (monotonic s)
-        self._jobs: queue.Queue | None = None   # the saver's, while run() runs
-        self._saver: threading.Thread | None = None
+        self.files = TrialFiles(self.out_dir, config, version=version, kinematics=kinematics, c3d=c3d)
+        self.saver = Saver(self._save)           # its own thread while run() runs
         self.reporter = None
         if control:
-            from ..bus.control import Reporter
-
             self.resume(control)
             self.reporter = Reporter(self.subscriber.context, control, "recorder", curve=curve)
 
     # --- what the daemon says ---------------------------------------------------------------
 
-    def _request(self, payload: dict, timeout_s: float = 5.0) -> dict | None:
-        from ..bus.control import ControlTimeout, request
-
-        if not self.control:
-            return None
-        try:
-            answer = request(self.subscriber.context, self.control, payload,
-                             timeout_s=timeout_s, curve=self.curve)
-        except ControlTimeout as exc:
-            log.error("%s", exc)
-            return None
-        return answer if answer.get("ok") else None
-
     def resume(self, control: str, timeout_s: float = 5.0) -> bool:
         """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
         (its start event and every frame after it). Returns whether a trial was resumed."""
-        self.control = control
-        status = self._request({"cmd": "status"}, timeout_s)
+        self.control = ControlClient(self.subscriber.context, control, curve=self.curve)
+        status = self.control.ask({"cmd": "status"}, timeout_s)
         if status is None:
             log.error("no status from the daemon at %s; nothing to resume", control)
             return False
@@ -118,7 +97,7 @@ class Recorder:
         if not current or not journal:
             return False
         start = None
-        events = self._request({"cmd": "events", "after": 0}, timeout_s)
+        events = self.control.ask({"cmd": "events", "after": 0}, timeout_s)
         for h in (events or {}).get("events", []):
             if h.get("event") == "trial_start" and h.get("subject") == current["subject"] and \
                     h.get("trial") == current["trial"]:
@@ -142,17 +121,9 @@ class Recorder:
     def _fetch_events(self, after: int, upto: int) -> list[dict]:
         """The events numbered ``after + 1`` to ``upto``: asked of the daemon, else read from
         the journal from the last event's place."""
+        if self.control is not None:
+            return self.control.events(after, upto)
         found: list[dict] = []
-        if self.control:
-            while after < upto:
-                answer = self._request({"cmd": "events", "after": after})
-                got = [e for e in (answer or {}).get("events", []) if isinstance(e, dict)
-                       and isinstance(e.get("seq"), int) and after < e["seq"] <= upto]
-                if not got:
-                    break                        # nothing new (or nonsense): no loop on it
-                found += got
-                after = got[-1]["seq"]
-            return found
         if self.daemon_journal:
             try:
                 for parts in read_journal(self.daemon_journal, start=self.event_offset):
@@ -254,7 +225,7 @@ class Recorder:
             trial, self.trial = self.trial, None
             return self._end(trial, int(h["frame_seq"]), h.get("reason"))
         if event == "landmark":
-            return self._job(("landmark", dict(h)))
+            return self.saver.submit(SaveLandmark(dict(h)))
         return None
 
     def _end(self, trial: OpenTrial, last_seq: int, reason: str | None) -> Path | None:
@@ -262,235 +233,35 @@ class Recorder:
             self.trial = None
         if reason:
             log.warning("%s of %s ends: %s", trial.name, trial.subject, reason)
-        return self._job(("trial", trial, last_seq, reason))
-
-    def _job(self, job: tuple) -> Path | None:
-        if self._jobs is not None:
-            self._jobs.put(job)
-            return None
-        return self._do(job)
-
-    def _do(self, job: tuple) -> Path | None:
-        try:
-            if job[0] == "landmark":
-                return self.save_landmark(job[1])
-            return self.finish(*job[1:])
-        except (MocapError, OSError) as exc:              # never lose the recorder itself
-            log.error("%s", exc)
-            return None
-
-    def _saving(self) -> None:
-        assert self._jobs is not None
-        while (job := self._jobs.get()) is not None:
-            self._do(job)
+        return self.saver.submit(SaveTrial(trial, last_seq, reason))
 
     # --- saving -----------------------------------------------------------------------------
 
-    def save_landmark(self, event: dict) -> Path:
-        """A digitised landmark into the subject workbook's ``landmarks`` sheet (atomically)."""
-        from mocaplab.processing.formats.books import set_landmark
-
-        subject = check_subject_id(event.get("subject"), where="landmark event")
-        path = self.out_dir / f"{subject}.xlsx"
-        set_landmark(path, str(event["landmark"]), str(event["body"]),
-                     np.asarray(event["xyz_mm"], dtype=float), subject={"id": subject},
-                     meta=self._meta(), max_mb=self.config.limits.max_workbook_mb)
-        log.info("landmark %s of %s saved in %s", event["landmark"], subject, path)
-        if self.on_landmark is not None:
-            self.on_landmark(subject, str(event["landmark"]), path)
-        return path
-
-    def _meta(self) -> dict:
-        return {"lab": self.config.name, "software": f"mocaplab {self.version}".strip()}
-
-    def _fill_from_journal(self, trial: OpenTrial, last_seq: int) -> None:
-        have = set(trial.buffer.seqs().tolist())
-        missing = set(range(trial.after_seq + 1, last_seq + 1)) - have
-        if not missing or not trial.journal:
-            return
-        try:
-            for parts in read_journal(trial.journal, start=trial.journal_offset):
-                if parts[0] == TOPIC_FRAME:
-                    h = header_of(parts)
-                    if h["seq"] in missing:
-                        self._add_frame(trial, h, parts)
-                        missing.discard(h["seq"])
-                        self.from_journal += 1
-                        if not missing:
-                            break
-        except (OSError, ValueError, MocapError) as exc:
-            log.error("cannot read the journal %s: %s", trial.journal, exc)
-        if missing:
-            log.error("%s of %s: %d frame(s) neither on the bus nor in the journal", trial.name,
-                      trial.subject, len(missing))
-
     def finish(self, trial: OpenTrial, last_seq: int, reason: str | None = None) -> Path | None:
         """Save a trial that ended: its frames up to ``last_seq`` (those the bus lost from the
-        journal) into the subject workbook, then its kinematics."""
-        from mocaplab.processing.formats.books import segments
-
-        self._fill_from_journal(trial, last_seq)
-        ints, floats = trial.buffer.arrays()
-        keep = ints[:, 0] <= last_seq
-        ints, floats = ints[keep], floats[keep]
-        if not len(ints):
+        journal) into the subject workbook, then its kinematics (run by the saver thread)."""
+        self.from_journal += fill_from_journal(trial, last_seq, self._add_frame)
+        whole = whole_trial(trial, last_seq, self.config.marker_names)
+        if whole is None:
             log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
             return None
-        n = len(ints)
-        whole = Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
-                      self.config.marker_names, floats[:, 1:].reshape(n, -1, 3))
-        start = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
-        parts = segments(whole, self.config.limits.max_workbook_mb)
-        if len(parts) > 1:
-            log.warning("%s of %s: %d frames are more than one workbook takes under "
-                        "limits.max_workbook_mb; saved as %d consecutive trials %s", trial.name,
-                        trial.subject, n, len(parts), ", ".join(p.name for p in parts))
-        written = None
-        for part in parts:
-            meta = {**self._meta(), f"start_{part.name}": start}
-            if reason:
-                meta[f"stop_reason_{part.name}"] = reason
-            if len(parts) > 1:
-                meta[f"segment_{part.name}"] = (f"frames {part.frame[0]} to {part.frame[-1]} of "
-                                                f"trial {trial.name}")
-            path = self._save_sheet(trial, part, meta)
-            if path is None:
-                continue
-            written = written or path
+        written = self.files.save_trial(trial, whole, reason)
+        for path in written:
             self.saved.append(path)
-            log.info("saved %s of %s: %d frames (%d from the journal) in %s", part.name,
-                     trial.subject, len(part.frame), self.from_journal, path)
-            if self.kinematics and path.parent == self.out_dir:
-                self._kinematics(path, trial.subject, part.name, len(part.frame))
-        if self.c3d:        # the whole trial, however many workbooks it took
-            self._save_c3d(trial, whole)
-        if written is not None and self.on_saved is not None:   # once the whole trial is in
-            self.on_saved(trial.subject, trial.name, n, written)
-        return written
+            log.info("saved %s of %s in %s (%d frames from the journal so far)", trial.name,
+                     trial.subject, path, self.from_journal)
+        if written and self.on_saved is not None:   # once the whole trial is in
+            self.on_saved(trial.subject, trial.name, len(whole.frame), written[0])
+        return written[0] if written else None
 
-    def _save_c3d(self, trial: OpenTrial, whole: Trial) -> Path | None:
-        """``whole`` as ``OUT/<subject>/<trial>.c3d`` (``recovered/`` if that file exists: a
-        recorded trial is never overwritten); None, logged, when it cannot be written."""
-        from mocaplab.processing.formats.c3d import write_c3d
-
-        path = self.out_dir / trial.subject / f"{trial.name}.c3d"
-        if path.exists():
-            alone = self._recovered_path(trial, ".c3d")
-            log.error("%s exists; trial %s of %s is written to %s", path, trial.name,
-                      trial.subject, alone)
-            path = alone
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            for note in write_c3d(path, whole, info={"id": trial.subject},
-                                  software=f"mocaplab {self.version}".strip()):
-                log.warning("%s: %s", path, note)
-        except (OSError, ValueError, RuntimeError) as exc:
-            log.error("cannot write %s: %s; the trial is in the workbook and the journal %s",
-                      path, exc, trial.journal)
-            return None
-        log.info("saved %s of %s as %s", trial.name, trial.subject, path)
-        return path
-
-    def _save_sheet(self, trial: OpenTrial, sheet: Trial, meta: dict) -> Path | None:
-        """``sheet`` into the subject's series of workbooks, or alone into ``recovered/`` when the
-        series cannot take it; None (logged, the frames in the journal) if nothing could be
-        written."""
-        from mocaplab.processing.formats.books import add_trial, add_trial_to_series
-
-        limit = self.config.limits.max_workbook_mb
-        path = self.out_dir / f"{trial.subject}.xlsx"
-        try:
-            return add_trial_to_series(path, sheet, subject={"id": trial.subject}, meta=meta,
-                                       max_mb=limit)
-        except MocapError as exc:
-            # Never touch a workbook that cannot take the trial whole; never lose the trial.
-            alone = self._recovered_path(trial)
-            log.error("%s: cannot add trial %r: %s; the trial is saved alone in %s", path,
-                      sheet.name, exc, alone)
-            try:
-                add_trial(alone, sheet, subject={"id": trial.subject}, meta=meta, max_mb=limit)
-                return alone
-            except (OSError, MocapError) as err:
-                return self._unsaved(trial, alone, err)
-        except OSError as exc:
-            return self._unsaved(trial, path, exc)
-
-    def _unsaved(self, trial: OpenTrial, path: Path, exc: Exception) -> None:
-        log.error("cannot write %s of %s to %s: %s; its frames are in the journal %s "
-                  "(mocaplab record --from-journal rebuilds it)", trial.name, trial.subject,
-                  path, getattr(exc, "strerror", None) or exc, trial.journal)
-        return None
-
-    def _recovered_path(self, trial: OpenTrial, suffix: str = ".xlsx") -> Path:
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(trial.t_wall_ns / 1e9))
-        path = self.out_dir / RECOVERED / f"{trial.subject}-{trial.name}-{stamp}{suffix}"
-        n = 1
-        while path.exists():                       # never over an earlier recovered trial
-            n += 1
-            path = path.with_name(f"{trial.subject}-{trial.name}-{stamp}-{n}{suffix}")
-        path.parent.mkdir(exist_ok=True)
-        return path
-
-    def _kinematics(self, path: Path, subject: str, name: str, n_frames: int) -> None:
-        """The new trial's kinematics into the kinematics workbook: from its sheet as saved,
-        exactly what ``mocaplab batch`` reads, with the subject's landmarks."""
-        from mocaplab.processing.analysis.pipeline import Layout, _known_local, process_trial
-        from mocaplab.processing.formats.books import add_trial_kinematics, part_for
-        from mocaplab.processing.formats.results import trial_columns
-        from mocaplab.processing.formats.workbook import landmarks_of, read_sheet_rows, read_trial
-        from mocaplab.processing.numerics.anthropometry import anthropometry
-        from mocaplab.processing.records import SubjectRecord
-
-        limit = self.config.limits.max_workbook_mb
-        first = self.out_dir / f"{subject}_kinematics.xlsx"
-        joints = tuple(j.name for j in self.config.joints)
-        out = first
-        try:
-            out = part_for(first, n_frames + 1, len(trial_columns(joints)), limit)
-            saved = read_trial(path, name, max_mb=limit)
-            rows = read_sheet_rows(path, ["landmarks"], max_mb=limit)
-            record = SubjectRecord(subject)
-            if "landmarks" in rows:
-                record.landmarks = landmarks_of(rows["landmarks"], path=path)
-            layout = Layout.from_config(self.config)
-            warnings = list(saved.notes)
-            known = _known_local(record, self.config, layout, warnings)
-            result, clean = process_trial(saved, self.config, layout, path=str(path),
-                                          known_local=known)
-            anthro, source = None, ""
-            static = self.config.anthropometry.static_trial
-            if name == static or not self._has_anthropometry(first):
-                anthro, source = anthropometry(clean, layout.sides, layout.pelvis_width), \
-                    name
-                lacking = sorted({p for p, _, v, _ in anthro if not np.isfinite(v)})
-                if lacking:
-                    warnings.append(f"trial {name!r} lacks the landmarks for "
-                                    f"{', '.join(lacking)}")
-            add_trial_kinematics(out, result, joints=joints,
-                                 config=self.config, version=self.version, warnings=warnings,
-                                 anthropometry=anthro, anthropometry_trial=source, max_mb=limit)
-        except MocapError as exc:
-            log.error("kinematics of %s, trial %s: %s", subject, name, exc)
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            log.error("kinematics of %s, trial %s: cannot compute kinematics (%s)",
-                      subject, name, exc)
-        except OSError as exc:
-            log.error("kinematics of %s, trial %s: cannot write %s: %s", subject,
-                      name, out, exc)
-
-    def _has_anthropometry(self, out: Path) -> bool:
-        """Whether the kinematics workbook has its anthropometry, from a trial that is the
-        lab's static trial (then it is final) or any (until the static trial comes)."""
-        from mocaplab.processing.formats.workbook import read_sheet_rows
-
-        if not out.exists():
-            return False
-        try:
-            rows = read_sheet_rows(out, ["anthropometry"],
-                                   max_mb=self.config.limits.max_workbook_mb).get("anthropometry")
-        except MocapError:
-            return False
-        return bool(rows and len(rows) > 1)
+    def _save(self, job: SaveTrial | SaveLandmark) -> Path | None:
+        """One save job, on the saver thread (or at once outside :meth:`run`)."""
+        if isinstance(job, SaveLandmark):
+            subject, landmark, path = self.files.save_landmark(job.event)
+            if self.on_landmark is not None:
+                self.on_landmark(subject, landmark, path)
+            return path
+        return self.finish(job.trial, job.last_seq, job.reason)
 
     # --- journal and loop -------------------------------------------------------------------
 
@@ -534,9 +305,7 @@ class Recorder:
     def run(self, stop: threading.Event) -> None:
         """Receive until ``stop``; trials are saved by a thread of their own meanwhile. On the
         way out, a trial still open is saved with what it has, and every save is finished."""
-        self._jobs = queue.Queue()
-        self._saver = threading.Thread(target=self._saving, name="recorder-saver")
-        self._saver.start()
+        self.saver.start()
         try:
             while not stop.is_set():
                 msg = None
@@ -557,9 +326,7 @@ class Recorder:
                 self._end(self.trial, self.trial.buffer.last_seq,
                           "the recorder stopped while the trial was recording")
         finally:
-            self._jobs.put(None)
-            self._saver.join()
-            self._jobs = None
+            self.saver.stop()
 
     def _check_daemon(self) -> None:
         """A trial whose daemon went silent (no message at all, not even the status it sends

@@ -95,7 +95,7 @@ def normalise_time(time_s: np.ndarray, values: np.ndarray, points: int = CURVE_P
     return resample_between(t, values, t[0], t[-1], points)
 
 
-def _known_local(record: SubjectRecord, config: LabConfig, layout: Layout,
+def known_local(record: SubjectRecord, config: LabConfig, layout: Layout,
                  warnings: list[str]) -> dict[int, np.ndarray]:
     pos = {m: i for i, m in enumerate(layout.names)}
     out: dict[int, np.ndarray] = {}
@@ -201,12 +201,14 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
     layout = Layout.from_config(config)
     result = SubjectResult(record.subject_id, dict(record.info), tuple(j.name for j in config.joints),
                            failures=list(record.trial_errors))
-    known = _known_local(record, config, layout, result.warnings)
+    known = known_local(record, config, layout, result.warnings)
     clean: dict[str, np.ndarray] = {}
+    source: str | None = None
     for trial in record.trials:
         result.warnings.extend(trial.notes)
         try:
-            tr, markers = process_trial(trial, config, layout, path=path, known_local=known)
+            tr, markers, gait_failure = trial_kinematics(trial, config, layout, path=path,
+                                                         known_local=known)
         except MocapError as exc:
             result.failures.append((trial.name, str(exc)))
             continue
@@ -216,21 +218,47 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
             continue
         result.trials.append(tr)
         clean[trial.name] = markers
-        if config.gait is not None and trial.trial_type in config.gait.trial_types:
-            try:
-                tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
-            except MocapError as exc:      # the kinematics stand; the gait analysis failed
-                result.failures.append((trial.name, str(exc)))
-    if clean:
-        wanted = config.anthropometry.static_trial
-        source = wanted if wanted in clean else next(iter(clean))
+        if gait_failure:                   # the kinematics stand; the gait analysis failed
+            result.failures.append((trial.name, gait_failure))
+        if gives_anthropometry(trial.name, config, have_one=source is not None):
+            source = trial.name
+    if source is not None:
         result.anthropometry_trial = source
-        result.anthropometry = anthropometry(clean[source], layout.sides, layout.pelvis_width)
-        lacking = [p for p, side, v, _ in result.anthropometry if not np.isfinite(v)]
-        if lacking:
-            result.warnings.append(f"trial {source!r} lacks the landmarks for "
-                                   f"{', '.join(sorted(set(lacking)))}")
+        result.anthropometry, lacking = anthropometry_of(clean[source], source, layout)
+        result.warnings.extend(lacking)
     return result
+
+
+def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
+                     known_local: dict[int, np.ndarray]
+                     ) -> tuple[TrialResult, np.ndarray, str | None]:
+    """One trial's kinematics as the batch and the recorder both compute it: its angles and
+    derivatives (:func:`process_trial`) and, for a trial type of the lab's ``[gait]`` section,
+    its gait analysis. Returns the result, the clean markers, and the gait analysis's failure
+    (its one-line reason; the kinematics stand) or None."""
+    tr, markers = process_trial(trial, config, layout, path=path, known_local=known_local)
+    if config.gait is not None and trial.trial_type in config.gait.trial_types:
+        try:
+            tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
+        except MocapError as exc:
+            return tr, markers, str(exc)
+    return tr, markers, None
+
+
+def gives_anthropometry(name: str, config: LabConfig, *, have_one: bool) -> bool:
+    """Whether trial ``name`` gives the subject's anatomical parameters (docs/kinematics.md
+    section 3): the lab's static trial does; until it comes, or for a subject without one, the
+    first trial computed does (``have_one``: whether one has given them already). The batch
+    applies it to a subject's trials in order, the recorder to each trial as it is saved."""
+    return name == config.anthropometry.static_trial or not have_one
+
+
+def anthropometry_of(clean: np.ndarray, name: str, layout: Layout) -> tuple[list, list[str]]:
+    """The anatomical parameters from trial ``name``'s clean markers, and the warning naming
+    those its landmarks cannot give."""
+    rows = anthropometry(clean, layout.sides, layout.pelvis_width)
+    lacking = sorted({p for p, _side, v, _unit in rows if not np.isfinite(v)})
+    return rows, [f"trial {name!r} lacks the landmarks for {', '.join(lacking)}"] if lacking else []
 
 
 def trial_summary(tr: TrialResult, joints: tuple[str, ...]) -> list[tuple]:

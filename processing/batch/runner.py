@@ -23,6 +23,14 @@ from ..config import LabConfig
 from ..errors import MocapError, WorkbookError
 from ..formats.books import PART_RE, write_kinematics_workbook
 from ..formats.c3d import read_c3d_subject
+from ..formats.names import (
+    KINEMATICS_SUFFIX,
+    POPULATION,
+    RESULT_NAMES,
+    RESULTS_CSV,
+    kinematics_subject,
+    kinematics_workbook,
+)
 from ..formats.results import join_csv, write_csv_part, write_population
 from ..formats.workbook import (
     SEED_NAME_RE,
@@ -37,7 +45,6 @@ log = logging.getLogger(__name__)
 
 WORKBOOK_SUFFIXES = (".xlsx", ".xlsm")
 SEED_SUFFIXES = (".xls", ".xlsx", ".csv")
-RESULT_NAMES = ("population.xlsx", "results.csv")
 C3D_SUFFIX = ".c3d"
 
 
@@ -107,8 +114,8 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
                                    f"{in_dir}/<subject>/{name}"))
             continue
         part = PART_RE.fullmatch(p.stem)
-        if name.endswith("_kinematics.xlsx") or name in RESULT_NAMES or \
-                (part and part["base"].endswith("_kinematics")):
+        if kinematics_subject(p) is not None or name in RESULT_NAMES or \
+                (part and part["base"].endswith(KINEMATICS_SUFFIX)):
             continue
         if part and p.suffix.lower() in WORKBOOK_SUFFIXES and \
                 (in_dir / f"{part['base']}{p.suffix}").is_file():
@@ -231,7 +238,7 @@ def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
         outcome.ok_trials = len(result.trials)
         outcome.frames = sum(len(tr.time_s) for tr in result.trials)
         if result.trials:
-            workbook = out / f"{record.subject_id}_kinematics.xlsx"
+            workbook = out / kinematics_workbook(record.subject_id)
             write_kinematics_workbook(workbook, result, config, version)
             part = out / f"{record.subject_id}.csv"
             write_csv_part(part, result)
@@ -390,12 +397,12 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
         report = BatchReport(outcomes, out, [], 0.0)
         stats = [o.stats for o in outcomes if o.stats is not None]
         pop = population(stats)
-        write_population(out / "population.xlsx", pop, report.failures,
+        write_population(out / POPULATION, pop, report.failures,
                          [o.info for o in outcomes if o.info], config, version)
-        join_csv(out / "results.csv", [Path(o.csv_part) for o in outcomes if o.csv_part])
+        join_csv(out / RESULTS_CSV, [Path(o.csv_part) for o in outcomes if o.csv_part])
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    report.files = [out / "population.xlsx", out / "results.csv"]
+    report.files = [out / POPULATION, out / RESULTS_CSV]
     report.files += [Path(o.workbook) for o in outcomes if o.workbook]
     if plots and stats:
         from .plots import plot_population

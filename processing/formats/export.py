@@ -24,9 +24,9 @@ from ..config import COMPONENTS
 from ..errors import WorkbookError
 from ..records import Event, Trial
 from .c3d import read_c3d, trial_rate, write_c3d
+from .names import kinematics_subject, kinematics_workbook
 from .opensim import write_mot, write_trc
 from .workbook import (
-    KINEMATICS_SUFFIX,
     check_subject_id,
     read_kinematics_workbook,
     read_sheet_rows,
@@ -109,7 +109,7 @@ def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
     path, out = Path(path), Path(out_dir)
     done = Exported([], [], [])
     suffix = path.suffix.lower()
-    is_kinematics = suffix == ".xlsx" and path.stem.endswith(KINEMATICS_SUFFIX)
+    is_kinematics = kinematics_subject(path) is not None
     offers = ("mot", "c3d") if is_kinematics else ("trc",) if suffix == ".c3d" else ("c3d", "trc")
     refused = [k for k in kinds if k not in offers]
     if refused:
@@ -128,7 +128,7 @@ def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
         record = read_subject_workbook(path, max_mb=max_mb)
         done.failures += [msg for _, msg in record.trial_errors]
         trials = record.trials
-        beside = path.with_name(f"{record.subject_id}{KINEMATICS_SUFFIX}.xlsx")
+        beside = path.with_name(kinematics_workbook(record.subject_id))
         if "c3d" in kinds and beside.is_file():
             marks = gait_events(beside, max_mb=max_mb)
             trials = [dataclasses.replace(t, events=marks.get(t.name, t.events)) for t in trials]

@@ -23,6 +23,7 @@ from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRI
 from ..config import COMPONENTS
 from ..errors import TrialError, WorkbookError
 from ..records import SubjectRecord, Trial
+from .names import KINEMATICS_SUFFIX
 from .xlsxguard import SheetGuard, check_zip
 
 SCHEMA_VERSION = 1
@@ -343,7 +344,6 @@ def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[
     return _landmarks(rows, path=Path(path))
 
 
-KINEMATICS_SUFFIX = "_kinematics"
 KINEMATICS_NON_TRIALS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings",
                          "events", "gait_cycles", "cycle_curves")
 
