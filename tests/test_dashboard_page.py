@@ -171,7 +171,8 @@ def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
     recordings = tmp_path / "recordings"
     with open_page(tmp_path, "test_a_saved_trial_is_shown_beside_the_populations_band",
                    recordings=recordings, results=tmp_path / "results") as (driver, chain), \
-            running_recorder(chain.daemon, recordings) as recorder:
+            running_recorder(chain.daemon, recordings,
+                             control=chain.daemon.control_endpoint) as recorder:
         until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
               "the feed open")
         driver.find_element("id", "subject").send_keys("P2")

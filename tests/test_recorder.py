@@ -202,3 +202,32 @@ def test_c3d_written_by_the_recorder_equals_the_recorded_sheet(daemon, tmp_path)
     np.testing.assert_allclose(trial.time_s[rows] - trial.time_s[0],
                                sheet.time_s - sheet.time_s[0], rtol=0, atol=1e-9)
     assert trial.time_s[0] == pytest.approx((sheet.frame[0] - 1) / rate, abs=1e-9)
+
+
+def test_a_save_is_announced_on_the_bus_once_the_trial_is_in_both_workbooks(daemon, tmp_path):
+    """The recorder tells the daemon each trial it saved, and the daemon publishes it as a
+    trial_saved event (what the dashboard waits for, instead of polling the workbooks): it comes
+    after the trial is in the subject workbook and its kinematics, with the frames saved."""
+    from python_calamine import CalamineWorkbook
+
+    from mocaplab.acquisition.bus.messages import TOPIC_EVENT
+    from mocaplab.acquisition.bus.sockets import Subscriber
+
+    events = Subscriber(daemon.publisher.endpoint, (TOPIC_EVENT, b"status."), context=daemon.context)
+    try:
+        assert events.receive(timeout_s=10) is not None                     # subscribed
+        with running_recorder(daemon, tmp_path / "out", control=daemon.control_endpoint):
+            assert request(daemon, {"cmd": "start_trial", "subject": "S08", "trial": "squat01"})["ok"]
+            frames(daemon.publisher.endpoint, 40, context=daemon.context)
+            assert request(daemon, {"cmd": "stop_trial"})["ok"]
+            saved = events.receive_until(lambda m: m.header.get("event") == "trial_saved", 30)
+            assert saved is not None, "no trial_saved event"
+            (trial,) = read_subject_workbook(tmp_path / "out" / "S08.xlsx").trials
+            kinematics = CalamineWorkbook.from_path(str(tmp_path / "out" / "S08_kinematics.xlsx"))
+            assert "squat01" in kinematics.sheet_names
+            assert (saved.header["subject"], saved.header["trial"], saved.header["frames"]) == \
+                ("S08", "squat01", len(trial.frame))
+    finally:
+        events.close()
+    refused = request(daemon, {"cmd": "saved", "subject": "../x", "trial": "squat01", "frames": 1})
+    assert not refused["ok"] and "subject" in refused["error"]

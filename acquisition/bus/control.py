@@ -20,7 +20,10 @@ A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
 - ``events`` with ``after`` (an event sequence number): the events published after it, as they
   were published (at most 1,000 a reply; ``last`` is the newest event's number, ``first_kept``
   the oldest the daemon still holds). ``status`` carries ``event_seq``, so a subscriber that
-  lost an event (a trial's start, say) learns it within a second and asks for it here.
+  lost an event (a trial's start, say) learns it within a second and asks for it here;
+- ``saved`` with ``subject``, ``trial`` and ``frames``: a recorder's word that the trial is in its
+  workbooks, kinematics included; the daemon publishes it as a ``trial_saved`` event, which is
+  what the dashboard waits for before it reads the trial's kinematics.
 
 Subject ids and trial names are checked against the workbook rules (docs/workbooks.md, "Names";
 one copy in :mod:`mocaplab.common`) before they can reach a path or a cell.
@@ -40,7 +43,8 @@ from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, MocapError, is_sub
 
 from .messages import BusError
 
-COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events")
+COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events",
+            "saved")
 CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
 MAX_REQUEST = 64 * 1024
 log = logging.getLogger(__name__)

@@ -53,7 +53,7 @@ class Commands:
         self.table: dict[str, Handler] = {
             "status": self.status, "start_trial": self.start_trial, "stop_trial": self.stop_trial,
             "digitize": self.digitize, "shutdown": self.shutdown, "report": self.report,
-            "events": self.events,
+            "events": self.events, "saved": self.saved,
         }
         assert tuple(self.table) == COMMANDS, "every command of the protocol has its handler"
         self._capturing = threading.Lock()   # one landmark capture at a time
@@ -183,6 +183,14 @@ class Commands:
                                     f"{d.settings.min_free_mb:g} MB)")
         elif d.trials.refusing.startswith("only "):
             d.trials.refusing = ""
+
+    def saved(self, req: dict) -> bytes:
+        """A recorder saved a trial: told to every subscriber as a ``trial_saved`` event."""
+        subject, trial = check_subject(req.get("subject")), check_trial(req.get("trial"))
+        frames = check_sequence_number(req.get("frames"), "frames")
+        self.daemon.post({"event": "trial_saved", "subject": subject, "trial": trial,
+                          "frames": frames})
+        return reply()
 
     def digitize(self, req: dict) -> Job:
         """Capture a landmark: the pointer's tip in its carrying body's frame, averaged over the

@@ -33,8 +33,9 @@ import numpy as np
 
 from mocaplab.common import LOOPBACK
 
+from ..bus.angles import Angles, decode_angles
 from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
-from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS
+from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
 
 log = logging.getLogger(__name__)
 
@@ -116,16 +117,10 @@ def _finite(values: np.ndarray) -> list:
     return [None if not math.isfinite(v) else round(float(v), 3) for v in values]
 
 
-def angles_message(header: dict, data: bytes) -> dict:
+def angles_message(angles: Angles) -> dict:
     """A monitor's ``angles.`` message as the feed's ``angles`` message (degrees)."""
-    joints, comps = list(header["joints"]), list(header["components"])
-    values = np.frombuffer(data, "<f8").reshape(len(joints), len(comps))
-    return {"type": "angles", "frame": int(header["frame"]),
-            "t_device_s": float(header["t_device_s"]),
-            "joints": {j: _finite(values[i]) for i, j in enumerate(joints)}}
-
-
-SAVED_WAIT_S = 120.0       # how long after a trial's stop its kinematics are looked for
+    return {"type": "angles", "frame": angles.frame, "t_device_s": angles.t_device_s,
+            "joints": {j: _finite(angles.values[i]) for i, j in enumerate(angles.joints)}}
 
 
 def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | None:
@@ -137,10 +132,12 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
 
     from mocaplab.processing.analysis.pipeline import normalise_time
     from mocaplab.processing.errors import MocapError
-    from mocaplab.processing.formats.workbook import read_kinematics_workbook, read_sheet_rows
+    from mocaplab.processing.formats.names import POPULATION, kinematics_workbook
+    from mocaplab.processing.formats.results import curves_sheet, read_bands
+    from mocaplab.processing.formats.workbook import read_kinematics_workbook
     from mocaplab.processing.records import trial_type
 
-    book = Path(recordings) / f"{subject}_kinematics.xlsx"
+    book = Path(recordings) / kinematics_workbook(subject)
     if not book.is_file():
         return None
     try:
@@ -157,19 +154,14 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
                "curves": {found.columns[i]: _finite(curves[:, k]) for k, i in enumerate(angles)},
                "bands": None}
     if results is not None:
-        sheet = f"curves_{trial_type(trial)}"[:31]
         try:
-            rows = read_sheet_rows(Path(results) / "population.xlsx", [sheet]).get(sheet)
+            bands = read_bands(Path(results) / POPULATION, curves_sheet(trial_type(trial)),
+                               list(message["curves"]))
         except MocapError:
-            rows = None
-        if rows:
-            header = [str(h) for h in rows[0]]
-            table = np.array([[np.nan if v in ("", None) else v for v in r] for r in rows[1:]],
-                             dtype=float)
-            message["bands"] = {
-                name: {"mean": _finite(table[:, header.index(f"{name}_mean")]),
-                       "sd": _finite(table[:, header.index(f"{name}_sd")])}
-                for name in message["curves"] if f"{name}_mean" in header}
+            bands = None
+        if bands is not None:
+            message["bands"] = {name: {"mean": _finite(mean), "sd": _finite(sd)}
+                                for name, (mean, sd) in bands.items()}
     return message
 
 
@@ -227,22 +219,22 @@ class Dashboard:
             parts = await sock.recv_multipart()
             self.latest.daemon_at = time.monotonic()
             try:
-                header = json.loads(parts[1])
-            except (IndexError, ValueError, UnicodeDecodeError):
+                header = header_of(parts)
+            except BusError:
                 continue
-            if parts[0] == TOPIC_STATUS and isinstance(header, dict):
+            if parts[0] == TOPIC_STATUS:
                 self.latest.status = header
-            elif parts[0] == TOPIC_EVENT and isinstance(header, dict):
+            elif parts[0] == TOPIC_EVENT:
                 self._broadcast({"type": "event", **header})
-                if header.get("event") == "trial_stop" and self.recordings is not None:
+                if header.get("event") == "trial_saved" and self.recordings is not None:
                     self._watch(asyncio.create_task(self._saved_trial(header)))
 
     async def _listen_angles(self, sock) -> None:
         while True:
             parts = await sock.recv_multipart()
             try:
-                message = angles_message(json.loads(parts[1]), parts[2])
-            except (IndexError, KeyError, TypeError, ValueError, UnicodeDecodeError):
+                message = angles_message(decode_angles(parts))
+            except BusError:
                 continue
             self.latest.angles_at = time.monotonic()
             if message["frame"] <= self.latest.frame:
@@ -256,21 +248,17 @@ class Dashboard:
         task.add_done_callback(self._tasks.discard)
 
     async def _saved_trial(self, event: dict) -> None:
-        """Once the recorder has saved the stopped trial's kinematics, its curves (and the
-        population's bands of its trial type, with ``--results``) to every browser."""
+        """The recorder announced a saved trial (``trial_saved``): its curves (and the
+        population's bands of its trial type, with ``--results``) to every browser, read once."""
         from mocaplab.common import is_subject_id, is_trial_name
 
         subject, trial = event.get("subject"), event.get("trial")
         if not (is_subject_id(subject) and is_trial_name(trial)):
             return                            # a name that cannot be a file is never looked up
-        deadline = time.monotonic() + SAVED_WAIT_S
-        while time.monotonic() < deadline:
-            message = await asyncio.to_thread(saved_curves, self.recordings, subject, trial,
-                                              self.results)
-            if message is not None:
-                self._broadcast(message)
-                return
-            await asyncio.sleep(0.5)
+        message = await asyncio.to_thread(saved_curves, self.recordings, subject, trial,
+                                          self.results)
+        if message is not None:
+            self._broadcast(message)
 
     # --- the browsers -----------------------------------------------------------------------
 

@@ -1,16 +1,13 @@
 """The live monitor: joint angles of every frame, with the batch stage's own functions.
 
 Each frame's markers (the lab's marker row, read straight from the message's buffers) go through
-:func:`processing.kinematics.joint_angles_cm` with the same lab configuration as
-``mocaplab batch``, so on frames with complete data the live angles are the batch
-angles. They are published as ``angles.`` messages (header: ``v``, ``seq``, ``frame``,
-``t_device_s``, ``t_host_ns``, ``joints``, ``components``; one buffer of float64 ``(joints, 3)``
-degrees, NaN where a joint cannot be computed) and shown in a terminal view.
+:func:`mocaplab.processing.numerics.kinematics.joint_angles_cm` with the same lab configuration
+as ``mocaplab batch``, so on frames with complete data the live angles are the batch angles.
+They are published as ``angles.`` messages (:mod:`..bus.angles`) and shown in a terminal view.
 """
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections import deque
@@ -21,6 +18,7 @@ from mocaplab.processing.analysis.pipeline import Layout
 from mocaplab.processing.config import COMPONENTS, LabConfig
 from mocaplab.processing.numerics.kinematics import joint_angles_cm
 
+from ..bus.angles import encode_angles
 from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError
 from ..bus.sockets import Publisher, Received, Subscriber
 from .capture import FrameRows
@@ -73,12 +71,9 @@ class Monitor:
             self.lsl(number, float(h["t_device_s"]), ang)
         self.arrivals.append(time.monotonic())
         if self.publisher is not None:
-            seq = self.publisher.next_seq(TOPIC_ANGLES)
-            header = {"v": 1, "seq": seq, "frame": number, "t_device_s": h["t_device_s"],
-                      "t_host_ns": h["t_host_ns"], "joints": self.joint_names,
-                      "components": self.components}
-            self.publisher.send([TOPIC_ANGLES, json.dumps(header).encode(),
-                                 np.ascontiguousarray(ang, dtype="<f8").tobytes()])
+            self.publisher.send(encode_angles(self.publisher.next_seq(TOPIC_ANGLES), number,
+                                              h["t_device_s"], h["t_host_ns"], self.joint_names,
+                                              self.components, ang))
         return ang
 
     def rate_hz(self) -> float:

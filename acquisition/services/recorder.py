@@ -237,6 +237,8 @@ class Recorder:
 
     # --- saving -----------------------------------------------------------------------------
 
+    ANNOUNCE_TIMEOUT_S = 2.0   # a save is told to the daemon; a daemon that is gone costs this
+
     def finish(self, trial: OpenTrial, last_seq: int, reason: str | None = None) -> Path | None:
         """Save a trial that ended: its frames up to ``last_seq`` (those the bus lost from the
         journal) into the subject workbook, then its kinematics (run by the saver thread)."""
@@ -250,6 +252,9 @@ class Recorder:
             self.saved.append(path)
             log.info("saved %s of %s in %s (%d frames from the journal so far)", trial.name,
                      trial.subject, path, self.from_journal)
+        if written and self.control is not None:    # announced on the bus (trial_saved)
+            self.control.ask({"cmd": "saved", "subject": trial.subject, "trial": trial.name,
+                              "frames": len(whole.frame)}, timeout_s=self.ANNOUNCE_TIMEOUT_S)
         if written and self.on_saved is not None:   # once the whole trial is in
             self.on_saved(trial.subject, trial.name, len(whole.frame), written[0])
         return written[0] if written else None

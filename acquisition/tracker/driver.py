@@ -5,14 +5,12 @@ INIT, COMM (serial only), VER, APIREV, frame rate; free stale handles (PHSR 01, 
 files (PHRQ, PVWR in 64-byte chunks); PINIT what needs it (PHSR 02), PENA what is initialised
 (PHSR 03); TSTART; poll BX (TX where firmware needs it); TSTOP; COMM back to 9600 on close.
 
-Markers on tools come from BX option 0x0008 together with 0x0002: the marker-information nibbles
-say which of the tool's markers were seen, and the positions are those markers in order.
+The command exchange is :mod:`.channel`'s, the making of frames :mod:`.frames`'.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -21,14 +19,11 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ..protocol.codec import AsciiReply, BinaryReply, Reply, ReplyDecoder, StreamedReply, encode_command
-from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError, error_reply
-from ..protocol.frame import DISABLED as BODY_DISABLED
-from ..protocol.frame import MISSING as BODY_MISSING
-from ..protocol.frame import VISIBLE, BodyState, Frame
+from ..protocol.codec import AsciiReply, BinaryReply
+from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError
+from ..protocol.frame import BodyState, Frame
 from ..protocol.replies import (
     ApiRevision,
-    check_reply,
     parse_apirev,
     parse_get,
     parse_phinf,
@@ -36,7 +31,9 @@ from ..protocol.replies import (
     parse_phsr,
     parse_ver,
 )
-from ..protocol.tracking import HANDLE_DISABLED, HANDLE_VALID, ToolData, TrackingReply, parse_bx, parse_tx
+from ..protocol.tracking import TrackingReply, parse_bx, parse_tx
+from .channel import CommandChannel
+from .frames import ToolSlot, body_state, frame_number
 from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
@@ -50,32 +47,7 @@ BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200:
 TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64
-# A retried command whose first attempt took effect (its reply lost) meets this answer.
-ALREADY_DONE = dict.fromkeys(("TSTART", "TSTOP"), error_reply(Code.INVALID_MODE))
 STREAM_ID = "mocaplab"
-
-
-@dataclass
-class TrackerStats:
-    """Counters of what happened on the link."""
-
-    commands: int = 0
-    frames: int = 0
-    repeated: int = 0
-    skipped: int = 0
-    crc_errors: int = 0
-    timeouts: int = 0
-    retries: int = 0
-    reconnects: int = 0
-
-
-@dataclass(frozen=True)
-class ToolSlot:
-    """A port handle as the driver knows it: the body it is, and its marker count if known."""
-
-    handle: int
-    name: str
-    n_markers: int | None = None
 
 
 @dataclass
@@ -99,40 +71,31 @@ class TrackerSettings:
     backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
 
 
-class Tracker:
-    """One tracker over one transport. Not thread-safe: one thread owns it, except that
-    :meth:`interrupt` may be called from any thread."""
-
-    INTERRUPT_SLICE_S = 0.1   # the longest a wait goes on unaware of interrupt()
-    CLOSE_TIMEOUT_S = 0.3     # each goodbye command of close() waits no longer
+class Tracker(CommandChannel):
+    """One tracker over one transport: the tracking sequence, frames, recovery. Not
+    thread-safe: one thread owns it, except that :meth:`interrupt` and :meth:`set_landmarks`
+    may be called from any thread."""
 
     def __init__(self, transport, settings: TrackerSettings | None = None, *,
                  opener: Callable[[], object] | None = None,
                  monotonic_ns: Callable[[], int] = time.monotonic_ns,
                  wall_ns: Callable[[], int] = time.time_ns,
                  sleep: Callable[[float], None] | None = None) -> None:
-        self.transport = transport
+        super().__init__(transport, settings or TrackerSettings())
         self.opener = opener
-        self.settings = settings or TrackerSettings()
         self.monotonic_ns = monotonic_ns
         self.wall_ns = wall_ns
-        self._cancel = threading.Event()       # interrupt(): give up waiting, now
         # Every pause the tracker takes (after INIT, between polls, a recovery's back-off) ends
         # at once on interrupt(); tests inject a fake clock's sleep instead.
         self.sleep = sleep or self._cancel.wait
-        self.decoder = ReplyDecoder()
-        self.stats = TrackerStats()
         self.slots: dict[int, ToolSlot] = {}
         self.rate_hz = 60.0
         self.api: ApiRevision | None = None
         self.version: dict[str, str] = {}
         self.tracking = False
         self.use_tx = bool(self.settings.use_tx)
-        self._queue: list[Reply] = []
-        self._streamed: list[StreamedReply] = []
         self.streaming = False
         self.recovering = False                # inside recover(): the link is being rebuilt
-        self._closing = False                  # close(): one short try per goodbye command
         self._last_frame: int | None = None    # the last frame number delivered
         self._recovered = False                # a recovery since the last frame delivered
         self._gap = False
@@ -143,8 +106,6 @@ class Tracker:
         from .transport import open_transport
 
         return cls(open_transport(url), settings, opener=lambda: open_transport(url), **kw)
-
-    # --- one command ------------------------------------------------------------------------
 
     @classmethod
     def one_command(cls, url: str, name: str, params: str = "", *,
@@ -159,86 +120,6 @@ class Tracker:
             return cls(transport, TrackerSettings(timeout_s=timeout_s)).text(name, params)
         finally:
             transport.close()
-
-    def _receive(self, timeout_s: float, *, streamed: bool = False) -> Reply:
-        """The next command reply (or, with ``streamed``, the next pushed reply); pushed
-        replies that arrive while waiting for a command's are kept for :meth:`read_frame`."""
-        queue = self._streamed if streamed else self._queue
-        deadline = time.monotonic() + timeout_s
-        while not queue:
-            if self._cancel.is_set() and not self._closing:
-                raise TransportError("interrupted: the tracker is being closed")
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise TransportTimeout(f"no {'streamed ' if streamed else ''}reply within "
-                                       f"{timeout_s:g} s")
-            error = None
-            # short slices, so that interrupt() is noticed within one
-            for item in self.decoder.feed(self.transport.read(min(remaining,
-                                                                  self.INTERRUPT_SLICE_S))):
-                if isinstance(item, StreamedReply):
-                    self._streamed.append(item)
-                elif isinstance(item, ProtocolError):
-                    error = error or item
-                else:
-                    self._queue.append(item)
-            if error is not None and not queue:
-                raise error
-        return queue.pop(0)
-
-    def command(self, name: str, params: str = "", *, timeout_s: float | None = None) -> Reply:
-        """Send a command and return its reply; garbled replies and timeouts are retried.
-
-        Raises :class:`DeviceError` for ``ERRORxx``, :class:`DeviceReset` when the device answers
-        ``RESET`` (it rebooted), :class:`TransportTimeout` or :class:`ProtocolError` when the
-        retries run out.
-        """
-        wire = encode_command(name, params)
-        timeout = self.settings.timeout_s if timeout_s is None else timeout_s
-        attempts = self.settings.retries + 1
-        if self._closing:                       # goodbye commands: one short try each
-            timeout, attempts = min(timeout, self.CLOSE_TIMEOUT_S), 1
-        last: Exception | None = None
-        for attempt in range(attempts):
-            if attempt:
-                self.stats.retries += 1
-            self.stats.commands += 1
-            self.transport.write(wire)
-            try:
-                reply = self._receive(timeout)
-            except (ProtocolError, TransportTimeout) as exc:
-                if isinstance(exc, ProtocolError):
-                    self.stats.crc_errors += 1
-                else:
-                    self.stats.timeouts += 1
-                log.warning("%s %s: %s; retrying", name, params, exc)
-                last = exc
-                self._resync()
-                continue
-            if isinstance(reply, AsciiReply):
-                text = reply.text
-                if text == "RESET":
-                    raise DeviceReset(f"the tracker answered {name} with RESET: it was reset")
-                if attempt and text == ALREADY_DONE.get(name):
-                    # The first attempt took effect and only its reply was lost.
-                    log.warning("%s: the retry found it already done", name)
-                    return AsciiReply(b"OKAY")
-                check_reply(text, f"{name} {params}".strip())
-            return reply
-        assert last is not None
-        raise last
-
-    def _resync(self) -> None:
-        self.transport.flush_input()
-        self.decoder.reset()
-        self._queue.clear()
-        self._streamed.clear()
-
-    def text(self, name: str, params: str = "", **kw) -> str:
-        reply = self.command(name, params, **kw)
-        if not isinstance(reply, AsciiReply):
-            raise ProtocolError(f"{name}: expected an ASCII reply, got a binary one")
-        return reply.text
 
     # --- the tracking sequence --------------------------------------------------------------
 
@@ -343,12 +224,6 @@ class Tracker:
             self.tracking = False
             self.text("TSTOP")
 
-    def interrupt(self) -> None:
-        """From another thread: whatever the tracker's thread is waiting for (a reply, a frame,
-        a recovery's back-off) ends within :attr:`INTERRUPT_SLICE_S` with a
-        :class:`TransportError`, so that thread can exit; then :meth:`close` from any thread."""
-        self._cancel.set()
-
     def close(self) -> None:
         """Stop tracking, return a serial link to 9600 baud, close the transport. Each goodbye
         command gets one try of at most :attr:`CLOSE_TIMEOUT_S`, so a dead link closes fast."""
@@ -447,7 +322,7 @@ class Tracker:
         deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
         while True:
             reply = self.poll()
-            number = _frame_number(reply)
+            number = frame_number(reply)
             last = self._last_frame
             if number is not None and number == last:
                 self.stats.repeated += 1
@@ -476,8 +351,8 @@ class Tracker:
 
     def to_frame(self, reply: TrackingReply) -> Frame:
         t_host, t_wall = self.monotonic_ns(), self.wall_ns()
-        number = _frame_number(reply) or 0
-        bodies = tuple(self._body(t) for t in reply.tools)
+        number = frame_number(reply) or 0
+        bodies = tuple(body_state(t, self.slots.get(t.handle)) for t in reply.tools)
         strays = np.array(reply.strays_mm, dtype=float).reshape(-1, 3) if reply.strays_mm \
             else np.empty((0, 3))
         gap, self._gap = self._gap, False
@@ -503,42 +378,3 @@ class Tracker:
             else:
                 out[name] = b.rotation @ np.asarray(local, dtype=float) + b.translation_mm
         return out
-
-    _NO_POSE = (float("nan"),) * 4
-
-    def _body(self, t: ToolData) -> BodyState:
-        slot = self.slots.get(t.handle) or ToolSlot(t.handle, f"tool{t.handle:02X}")
-        n = slot.n_markers
-        positions = t.markers_mm or ()
-        info = t.marker_info
-        if info is None:                         # positions in marker order
-            if n is None or n == len(positions):
-                markers = np.array(positions, dtype=float).reshape(-1, 3)
-            else:
-                markers = np.full((n, 3), np.nan)
-                k = min(n, len(positions))
-                if k:
-                    markers[:k] = positions[:k]
-        else:                                    # positions of the markers marked seen
-            seen = [i for i, v in enumerate(info) if v != 0]
-            if n is None:
-                n = max(len(positions), (seen[-1] + 1) if seen else 0)
-            markers = np.full((n, 3), np.nan)
-            for k, pos in zip(seen, positions):
-                if k < n:
-                    markers[k] = pos
-        if t.status == HANDLE_VALID:
-            status, q = VISIBLE, np.array(t.quaternion, dtype=float)
-            tr, err = np.array(t.translation_mm, dtype=float), float(t.rms_error_mm)
-        else:
-            status = BODY_DISABLED if t.status == HANDLE_DISABLED else BODY_MISSING
-            q, tr, err = np.array(self._NO_POSE), np.array(self._NO_POSE[:3]), float("nan")
-        ps = t.port_status or 0
-        return BodyState(slot.name, t.handle, status, q, tr, err, ps, markers, bool(ps & 0x40))
-
-
-def _frame_number(reply: TrackingReply) -> int | None:
-    for t in reply.tools:
-        if t.frame_number is not None:
-            return t.frame_number
-    return None

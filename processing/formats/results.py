@@ -86,6 +86,21 @@ def join_csv(path: str | Path, parts: list[Path]) -> None:
                     out.write(chunk)
 
 
+def curves_sheet(trial_type: str) -> str:
+    """The ``population.xlsx`` sheet of a trial type's whole-trial curves."""
+    return f"curves_{trial_type}"[:31]
+
+
+def cycles_sheet(trial_type: str) -> str:
+    """The ``population.xlsx`` sheet of a trial type's gait-cycle curves."""
+    return f"cycles_{trial_type}"[:31]
+
+
+def band_columns(curve: str) -> tuple[str, str, str]:
+    """The mean, SD and n columns of one curve (``RKnee_flexion``) in a band sheet."""
+    return f"{curve}_mean", f"{curve}_sd", f"{curve}_n"
+
+
 def _band_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.ndarray,
                 sd: np.ndarray, n: np.ndarray) -> None:
     """A ``percent`` column, then ``<Joint>_<component>_mean``, ``_sd``, ``_n`` of curves
@@ -94,9 +109,30 @@ def _band_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.nda
     cols = [percent_axis()]
     for j, joint in enumerate(joints):
         for c, comp in enumerate(COMPONENTS):
-            header += [f"{joint}_{comp}_mean", f"{joint}_{comp}_sd", f"{joint}_{comp}_n"]
+            header += band_columns(f"{joint}_{comp}")
             cols += [mean[:, j, c], sd[:, j, c], n[:, j, c]]
-    w.numeric_sheet(name[:31], header, np.column_stack(cols))
+    w.numeric_sheet(name, header, np.column_stack(cols))
+
+
+def read_bands(path: str | Path, sheet: str, curves: list[str], *, max_mb: float = 500.0
+               ) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
+    """The mean and SD over the percent axis of each of ``curves`` that a band sheet of
+    ``population.xlsx`` holds; None when the sheet is not there. Raises
+    :class:`~mocaplab.processing.errors.WorkbookError` for a file that cannot be read."""
+    from .workbook import read_sheet_rows
+
+    rows = read_sheet_rows(path, [sheet], max_mb=max_mb).get(sheet)
+    if not rows:
+        return None
+    header = [str(h) for h in rows[0]]
+    table = np.array([[np.nan if v in ("", None) else v for v in r] for r in rows[1:]],
+                     dtype=float)
+    out = {}
+    for curve in curves:
+        mean, sd, _ = band_columns(curve)
+        if mean in header and sd in header:
+            out[curve] = (table[:, header.index(mean)], table[:, header.index(sd)])
+    return out
 
 
 def write_population(path: str | Path, pop: Population, failures: list[tuple[str, str, str]],
@@ -110,10 +146,10 @@ def write_population(path: str | Path, pop: Population, failures: list[tuple[str
     w.sheet("per_subject", ["subject", "trial_type", "joint", "component", "peak_deg", "min_deg",
                             "rom_deg"], pop.per_subject)
     for t in pop.trial_types:
-        _band_sheet(w, f"curves_{t}", pop.joints, pop.curves_mean[t], pop.curves_sd[t],
+        _band_sheet(w, curves_sheet(t), pop.joints, pop.curves_mean[t], pop.curves_sd[t],
                     pop.curves_n[t])
     for t in sorted(pop.cycles_mean):
-        _band_sheet(w, f"cycles_{t}", pop.joints, pop.cycles_mean[t], pop.cycles_sd[t],
+        _band_sheet(w, cycles_sheet(t), pop.joints, pop.cycles_mean[t], pop.cycles_sd[t],
                     pop.cycles_n[t])
     if pop.spatiotemporal:
         w.sheet("spatiotemporal", ["trial_type", "parameter", "side", "mean", "sd", "n"],
