@@ -15,7 +15,7 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 
-from mocaplab.processing.errors import WorkbookError
+from mocaplab.processing.errors import DataFileError
 from mocaplab.processing.formats.c3d import read_c3d
 
 
@@ -53,7 +53,7 @@ def main() -> None:
             try:
                 read_c3d(path)
                 kinds["read"] += 1
-            except WorkbookError as exc:
+            except DataFileError as exc:
                 kinds["refused: " + str(exc).split(": ", 1)[1][:70]] += 1
             slowest = max(slowest, time.perf_counter() - t)
         total = time.perf_counter() - t0

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 from mocaplab.common import ConfigError, MocapError
 
-__all__ = ["ConfigError", "MocapError", "TrialError", "WorkbookError"]
+__all__ = ["C3DError", "ConfigError", "DataFileError", "MocapError", "TrialError", "WorkbookError"]
 
 
-class WorkbookError(MocapError):
-    """A workbook cannot be read or written; the message names the file and, where known, the sheet,
-    column or cell at fault."""
+class DataFileError(MocapError):
+    """A data file cannot be read or written; the message names the file and, where known, the
+    sheet, column or cell at fault."""
 
     def __init__(self, message: str, *, path: str | None = None, sheet: str | None = None,
                  cell: str | None = None) -> None:
@@ -32,5 +32,13 @@ class WorkbookError(MocapError):
         self.reason = message
 
 
-class TrialError(WorkbookError):
+class WorkbookError(DataFileError):
+    """A workbook (``.xlsx``, ``.xls``, the paper's ``.csv``) cannot be read or written."""
+
+
+class C3DError(DataFileError):
+    """A C3D file cannot be read or written."""
+
+
+class TrialError(DataFileError):
     """One trial of a workbook cannot be processed; the other trials of the subject still are."""

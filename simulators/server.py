@@ -20,7 +20,7 @@ import tty
 from collections.abc import Callable
 
 from mocaplab.acquisition.protocol.codec import Command, CommandDecoder
-from mocaplab.common import LOOPBACK, TRACKER_PORT
+from mocaplab.common import LOOPBACK, TRACKER_PORT, MocapError
 
 from .device import Device
 from .device.codes import Code, refusal
@@ -89,7 +89,7 @@ class _Served:
             return self.idle.wait_for(lambda: self.controller is None, timeout_s)
 
 
-class _Disconnect(Exception):
+class _Disconnect(MocapError):
     """The disconnect fault fired."""
 
 

@@ -14,7 +14,7 @@ import pytest
 from python_calamine import CalamineWorkbook
 
 from mocaplab.processing.cli import batch_command, export_command
-from mocaplab.processing.errors import WorkbookError
+from mocaplab.processing.errors import C3DError, DataFileError
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
 from mocaplab.processing.records import Event, Trial
@@ -180,7 +180,7 @@ def test_bad_c3d_is_one_line_naming_the_file(tmp_path, case, message):
     else:
         foreign_c3d(path, labels=["S:LASI", "LASI"], points=pts,
                     extra=[lambda c: c.add_parameter("SUBJECTS", "USES_PREFIXES", 1)])
-    with pytest.raises(WorkbookError) as err:
+    with pytest.raises(C3DError) as err:
         read_c3d(path)
     text = str(err.value)
     assert str(path) in text and message in text and "\n" not in text
@@ -333,7 +333,7 @@ def test_a_c3d_that_crashes_ezc3d_or_eats_memory_is_refused_and_the_process_live
     alone = subprocess.run([sys.executable, "-c", f"import ezc3d; ezc3d.c3d({str(bad)!r})"],
                            capture_output=True, timeout=120)
     assert alone.returncode < 0, "ezc3d read it in a process of its own without crashing"
-    with pytest.raises(WorkbookError, match="the C3D reader crashed on it") as err:
+    with pytest.raises(C3DError, match="the C3D reader crashed on it") as err:
         read_c3d(bad)
     assert str(bad) in str(err.value)
     _, trial = read_c3d(path)          # and the next file reads
@@ -341,12 +341,12 @@ def test_a_c3d_that_crashes_ezc3d_or_eats_memory_is_refused_and_the_process_live
     raw = bytearray(path.read_bytes())
     raw[880] = 172                  # a 4 kB file that makes ezc3d ask for 12 GB
     bad.write_bytes(bytes(raw))
-    with pytest.raises(WorkbookError, match="claims more data than its size can hold"):
+    with pytest.raises(C3DError, match="claims more data than its size can hold"):
         read_c3d(bad)
     raw = bytearray(path.read_bytes())
     raw[609], raw[691] = 12, 149    # two bytes that send ezc3d into a loop that never ends
     bad.write_bytes(bytes(raw))
-    with pytest.raises(WorkbookError, match=r"the C3D reader did not finish in 1 s"):
+    with pytest.raises(C3DError, match=r"the C3D reader did not finish in 1 s"):
         _load_isolated(bad, timeout_s=1.0)
     _, trial = read_c3d(path)          # a new reader takes the next file
     assert trial.markers.shape == (50, 3, 3)
@@ -365,7 +365,7 @@ def test_mutated_c3d_files_are_read_or_refused_in_one_line(tmp_path):
         path.write_bytes(bytes(raw))
         try:
             _, trial = read_c3d(path)
-        except WorkbookError as exc:
+        except DataFileError as exc:
             assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc)
             outcomes["refused"] += 1
         else:

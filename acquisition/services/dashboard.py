@@ -31,7 +31,7 @@ from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
-from mocaplab.common import LOOPBACK
+from mocaplab.common import LOOPBACK, MocapError
 
 from ..bus.angles import Angles, decode_angles
 from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
@@ -57,7 +57,7 @@ PAGE_FILES = {           # what the page is made of, shipped in acquisition/serv
 }
 
 
-class MessageError(ValueError):
+class MessageError(MocapError, ValueError):
     """A browser message the dashboard refuses; the text says why, in one line."""
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, population, subject_stats
 from ..config import LabConfig
-from ..errors import MocapError, WorkbookError
+from ..errors import DataFileError, MocapError, WorkbookError
 from ..formats.books import PART_RE, write_kinematics_workbook
 from ..formats.c3d import read_c3d_subject
 from ..formats.names import (
@@ -127,7 +127,7 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
         if suffix in WORKBOOK_SUFFIXES:
             try:
                 names = sheet_names(p, max_mb=max_mb)
-            except WorkbookError:
+            except DataFileError:
                 jobs.append(SubjectJob(p.stem, "workbook", (str(p),)))  # the worker reports why
                 continue
             if "meta" in names or "subject" in names:
@@ -157,7 +157,7 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
 
 
 def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
-    """The subject record of a job; raises :class:`WorkbookError`."""
+    """The subject record of a job; raises :class:`DataFileError`."""
     limit = config.limits.max_workbook_mb
     if job.kind == "invalid":
         raise WorkbookError(job.reason)
@@ -174,7 +174,7 @@ def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
     for path in job.paths:
         try:
             _, trial = read_seed_file(path, max_mb=limit)
-        except WorkbookError as exc:
+        except DataFileError as exc:
             record.trial_errors.append((Path(path).stem, str(exc)))
             continue
         if any(t.name == trial.name for t in record.trials):
@@ -190,7 +190,7 @@ def _merge_part(record: SubjectRecord, path: str, limit: float) -> None:
     that cannot be read, or that names another subject, is a failure of its own."""
     try:
         part = read_subject_workbook(path, max_mb=limit, allow_no_trials=True)
-    except WorkbookError as exc:
+    except DataFileError as exc:
         record.trial_errors.append((Path(path).name, str(exc)))
         return
     if part.subject_id != record.subject_id:

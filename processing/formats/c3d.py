@@ -32,7 +32,7 @@ import numpy as np
 
 from mocaplab.common import TRIAL_NAME_RULE, is_trial_name
 
-from ..errors import TrialError, WorkbookError
+from ..errors import C3DError, DataFileError, TrialError
 from ..records import Event, SubjectRecord, Trial
 from .workbook import check_subject_id
 
@@ -191,8 +191,8 @@ def _load_isolated(path: Path, timeout_s: float) -> dict[str, Any]:
     return got
 
 
-def _fail(path: Path, message: str) -> WorkbookError:
-    return WorkbookError(message, path=str(path))
+def _fail(path: Path, message: str) -> C3DError:
+    return C3DError(message, path=str(path))
 
 
 def _value(params: Any, group: str, name: str) -> Any:
@@ -441,7 +441,7 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     Markers are in mm (``POINT:UNITS`` converted), NaN where the residual is negative or the
     point is exactly (0, 0, 0); ``frame`` is the capture's frame number and ``time_s`` counts from
     the capture's frame 1 (``(frame - 1) / rate``), the clock of the file's own events. Raises
-    :class:`WorkbookError` (naming the file) for a file that cannot be read as a trial."""
+    :class:`C3DError` (naming the file) for a file that cannot be read as a trial."""
     path = Path(path)
     name = path.stem
     if not is_trial_name(name):
@@ -497,7 +497,7 @@ def read_c3d_subject(folder: str | Path, paths: list[str], *, max_mb: float = 50
     for p in paths:
         try:
             info, trial = read_c3d(p, max_mb=max_mb)
-        except WorkbookError as exc:
+        except DataFileError as exc:
             record.trial_errors.append((Path(p).stem, str(exc)))
             continue
         for key, value in info.items():

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import COMPONENTS
-from ..errors import WorkbookError
+from ..errors import DataFileError, WorkbookError
 from ..records import Event, Trial
 from .c3d import read_c3d, trial_rate, write_c3d
 from .names import kinematics_subject, kinematics_workbook
@@ -105,7 +105,7 @@ def _angles(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: flo
 def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
                 max_mb: float = 500.0) -> Exported:
     """Write ``kinds`` (of :data:`FORMATS`) of the trials of ``path`` into ``out_dir``. Raises
-    :class:`WorkbookError` for an input that cannot be read or cannot give a kind asked for."""
+    :class:`DataFileError` for an input that cannot be read or cannot give a kind asked for."""
     path, out = Path(path), Path(out_dir)
     done = Exported([], [], [])
     suffix = path.suffix.lower()
@@ -146,7 +146,7 @@ def gait_events(path: Path, *, max_mb: float) -> dict[str, tuple[Event, ...]]:
     sheet or cannot be read (the export goes on without them)."""
     try:
         rows = read_sheet_rows(path, ["events"], max_mb=max_mb).get("events") or []
-    except WorkbookError:
+    except DataFileError:
         return {}
     out: dict[str, list[Event]] = {}
     for row in rows[1:]:

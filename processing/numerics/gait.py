@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import find_peaks
 
+from ..errors import MocapError
 from .signal import resample_between
 
 FOOT_STRIKE, FOOT_OFF = "foot_strike", "foot_off"
@@ -28,7 +29,7 @@ PROMINENCE = 0.3                 # of the signal's 5-95 % range: a stride's excu
 MIN_STRIDE_S = 0.5               # two strikes of one foot are at least this far apart
 
 
-class GaitError(ValueError):
+class GaitError(MocapError, ValueError):
     """The trajectories cannot give gait events (no progression, no data)."""
 
 

@@ -8,11 +8,12 @@ import re
 
 from mocaplab.acquisition.protocol.codec import encode_ascii_reply
 from mocaplab.acquisition.protocol.errors import Code, error_reply
+from mocaplab.common import MocapError
 
 __all__ = ["Code", "Refused", "hex_field", "refusal"]
 
 
-class Refused(Exception):
+class Refused(MocapError):
     """A command the device answers with ``ERROR<code>``."""
 
     def __init__(self, code: int) -> None:
