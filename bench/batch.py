@@ -47,14 +47,12 @@ from mocaplab.processing.batch.runner import discover, read_job, run_batch  # no
 from mocaplab.processing.config import default_config  # noqa: E402
 from mocaplab.processing.formats.books import write_kinematics_workbook, write_subject_workbook  # noqa: E402
 from mocaplab.processing.formats.results import join_csv, write_csv_part, write_population  # noqa: E402
-from mocaplab.processing.numerics.kinematics import (  # noqa: E402
-    angles_from_frames,
-    body_frames,
-    joint_angles_cm,
-    joint_kinematics,
-)
+from mocaplab.processing.numerics.kinematics import joint_angles_cm, joint_kinematics  # noqa: E402
 from mocaplab.processing.numerics.preprocess import preprocess  # noqa: E402
 from mocaplab.processing.synthetic import make_subject  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from reference_angles import angles_from_frames, body_frames  # noqa: E402  (the numpy reference)
 
 
 def _write(args: tuple) -> None:

@@ -5,15 +5,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mocaplab.processing.config import CARDAN_SEQUENCES
-from mocaplab.processing.numerics.angles import (
-    cardan_angles,
-    elementary,
-    joint_angles,
-    joint_rotation,
-    paper_angles,
-    paper_rotation,
-    rotation_from_angles,
-)
+from mocaplab.processing.numerics.angles import elementary, paper_rotation, rotation_from_angles
+
+from reference_angles import cardan_angles, joint_angles, joint_rotation, paper_angles
 
 
 def test_pure_flexion_abduction_rotation_paper():
@@ -121,8 +115,10 @@ def test_compiled_trial_angles_equal_the_rotation_matrix_route(convention):
     frame markers and the paper's upside-down case among the frames."""
     from mocaplab.processing.analysis.pipeline import Layout
     from mocaplab.processing.config import default_config
-    from mocaplab.processing.numerics.kinematics import angles_from_frames, body_frames, joint_angles_cm
+    from mocaplab.processing.numerics.kinematics import joint_angles_cm
     from mocaplab.processing.synthetic import make_subject
+
+    from reference_angles import angles_from_frames, body_frames
 
     layout = Layout.from_config(default_config())
     markers = make_subject("S01", seed=4, duration_s=3).record.trials[1].select(layout.names)

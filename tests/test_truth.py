@@ -8,7 +8,6 @@ from scipy.spatial.transform import Rotation
 
 from mocaplab.processing.analysis.pipeline import Layout, process_subject
 from mocaplab.processing.config import parse_config
-from mocaplab.processing.numerics.kinematics import body_frames
 from mocaplab.processing.records import SubjectRecord, Trial
 from mocaplab.processing.synthetic import (
     JOINT_SEGMENTS,
@@ -19,6 +18,8 @@ from mocaplab.processing.synthetic import (
     markers_for,
     pose_chain,
 )
+
+from reference_angles import body_frames
 
 
 def _errors(result, subject):

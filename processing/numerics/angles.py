@@ -1,6 +1,10 @@
-"""Joint rotations and joint angles (docs/kinematics.md sections 4 and 5).
+"""The angle conventions (docs/kinematics.md sections 4 and 5): which entries of the joint
+rotation each needs (the compiled angles of :mod:`.kernels` take them from here), and rotations
+made from angles, to synthesise motion with known joint angles.
 
-Angles are degrees, columns ``(flexion, abduction, rotation)``; rotations ``(n, 3, 3)``.
+Angles are degrees, columns ``(flexion, abduction, rotation)``; rotations ``(n, 3, 3)``. The
+angles from rotations are computed only by the compiled kernels; their numpy reference lives in
+the tests (``tests/reference_angles.py``).
 
 Conventions
 -----------
@@ -25,33 +29,7 @@ from ..config import CARDAN_SEQUENCES, check_convention
 _AXIS = {"x": 0, "y": 1, "z": 2}
 
 
-def joint_rotation(reference: np.ndarray, moving: np.ndarray) -> np.ndarray:
-    """``A = R_r^T R_b`` (eq. 4, ``A_ij = e_r,i . e_b,j``), shape (n, 3, 3)."""
-    return np.einsum("nji,njk->nik", reference, moving)
-
-
 PAPER_ENTRIES = ((2, 0), (2, 1), (2, 2), (0, 1), (1, 1))  # A31, A32, A33, A12, A22 (0-based)
-
-
-def _paper(a31: np.ndarray, a32: np.ndarray, a33: np.ndarray, a12: np.ndarray, a22: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        den = np.sqrt(2.0 * (1.0 + a33))
-        ok = den > 1e-9
-        den = np.where(ok, den, np.nan)
-        flex = 2.0 * np.arcsin(np.clip(a32 / den, -1.0, 1.0))
-        rot = 2.0 * np.arcsin(np.clip(a31 / den, -1.0, 1.0))
-        abd = np.arctan2(-a12, a22)
-    # atan fixes the angle only modulo 180 degrees: report it in (-90, 90].
-    abd = np.where(abd > np.pi / 2, abd - np.pi, abd)
-    abd = np.where(abd <= -np.pi / 2, abd + np.pi, abd)
-    abd = np.where(ok, abd, np.nan)
-    return np.degrees(flex), np.degrees(abd), np.degrees(rot)
-
-
-def paper_angles(a: np.ndarray) -> np.ndarray:
-    """The paper's flexion, abduction and rotation from joint rotations ``(n, 3, 3)``."""
-    return np.stack(_paper(*(a[..., r, c] for r, c in PAPER_ENTRIES)), axis=-1)
 
 
 def cardan_parity(seq: str) -> float:
@@ -66,45 +44,6 @@ def cardan_entries(seq: str) -> tuple[tuple[int, int], ...]:
         raise ValueError(f"{seq!r} is not a Cardan sequence; use one of {CARDAN_SEQUENCES}")
     i, j, k = (_AXIS[c] for c in seq)
     return (i, k), (j, k), (k, k), (i, j), (i, i)
-
-
-def _cardan(seq: str, aik, ajk, akk, aij, aii) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    e = cardan_parity(seq)
-    beta = np.arcsin(np.clip(e * aik, -1.0, 1.0))
-    alpha = np.arctan2(-e * ajk, akk)
-    gamma = np.arctan2(-e * aij, aii)
-    return np.degrees(alpha), np.degrees(beta), np.degrees(gamma)
-
-
-def cardan_angles(a: np.ndarray, seq: str) -> np.ndarray:
-    """Angles of ``A = R_seq[0](alpha) R_seq[1](beta) R_seq[2](gamma)`` in degrees, shape (n, 3)."""
-    return np.stack(_cardan(seq, *(a[..., r, c] for r, c in cardan_entries(seq))), axis=-1)
-
-
-def joint_angles(a: np.ndarray, convention: str = "paper") -> np.ndarray:
-    """Joint angles ``(n, 3)`` in degrees under ``convention`` (``paper`` or ``cardan:<seq>``)."""
-    check_convention(convention, "convention")
-    if convention == "paper":
-        return paper_angles(a)
-    return cardan_angles(a, convention.split(":", 1)[1])
-
-
-def angles_from_axes(reference: tuple[np.ndarray, np.ndarray, np.ndarray],
-                     moving: tuple[np.ndarray, np.ndarray, np.ndarray], convention: str = "paper"
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Joint angles from frame axes held component-major.
-
-    ``reference[i]`` is axis i (x, y, z) of the reference frames with the three lab coordinates on
-    axis 0, shape ``(3, ...)``; likewise ``moving``. Only the five entries of
-    ``A_ij = e_r,i . e_b,j`` that the convention needs are computed. Returns (flexion, abduction,
-    rotation), each of shape ``(...)``, in degrees: the same as
-    ``joint_angles(joint_rotation(R_r, R_b), convention)``.
-    """
-    check_convention(convention, "convention")
-    seq = convention.split(":", 1)[1] if convention != "paper" else ""
-    entries = PAPER_ENTRIES if not seq else cardan_entries(seq)
-    vals = [np.einsum("i...,i...->...", reference[i], moving[j]) for i, j in entries]
-    return _paper(*vals) if not seq else _cardan(seq, *vals)
 
 
 def elementary(axis: str, angle_deg: np.ndarray) -> np.ndarray:
@@ -153,7 +92,8 @@ def cardan_rotation(angles_deg: np.ndarray, seq: str) -> np.ndarray:
 
 
 def rotation_from_angles(angles_deg: np.ndarray, convention: str = "paper") -> np.ndarray:
-    """Inverse of :func:`joint_angles`, used to synthesise motion with known angles."""
+    """The joint rotation whose angles under ``convention`` are ``angles_deg``, used to synthesise
+    motion with known angles."""
     check_convention(convention, "convention")
     if convention == "paper":
         return paper_rotation(angles_deg)

@@ -3,8 +3,7 @@
 
 Markers ``(n, k, 3)`` in mm, times ``(n,)`` in s; angles ``(n, n_joints, 3)`` in degrees
 with components (flexion, abduction, rotation). A trial's angles come from one compiled pass over
-its frames (:func:`kernels.joint_angles`); frame axes given as arrays are held component-major
-(``(3, n_bodies, n)``), which keeps every operation on long contiguous rows.
+its frames (:func:`kernels.joint_angles`); its numpy reference is ``tests/reference_angles.py``.
 """
 
 from __future__ import annotations
@@ -16,12 +15,9 @@ import numpy as np
 
 from ..config import check_convention
 from . import kernels
-from .angles import PAPER_ENTRIES, angles_from_axes, cardan_entries, cardan_parity
+from .angles import PAPER_ENTRIES, cardan_entries, cardan_parity
 from .preprocess import BodyIndex
-from .rigid import technical_axes
 from .signal import derivatives, unwrap_deg
-
-Axes = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -39,38 +35,6 @@ class Kinematics:
     angles_deg: np.ndarray
     velocity_dps: np.ndarray
     acceleration_dps2: np.ndarray
-
-
-def body_axes(markers: np.ndarray, bodies: list[BodyIndex]) -> Axes:
-    """Technical frame axes x, y, z of every body, each ``(3, n_bodies, n)`` (coordinate first,
-    frames along the last, contiguous axis)."""
-    idx = np.array([b.frame for b in bodies], dtype=np.intp)
-    comp = np.take(markers, idx.ravel(), axis=1).transpose(2, 1, 0).copy()  # (3, 3 B, n)
-    return technical_axes(comp[:, 0::3], comp[:, 1::3], comp[:, 2::3])
-
-
-def body_frames(markers: np.ndarray, bodies: list[BodyIndex]) -> tuple[np.ndarray, np.ndarray]:
-    """Technical frames of every body: rotations ``(n, B, 3, 3)`` and origins ``(n, B, 3)``."""
-    axes = body_axes(markers, bodies)
-    rot = np.stack([np.moveaxis(a, 0, -1) for a in axes], axis=-1).transpose(1, 0, 2, 3)
-    origin = markers[:, [b.frame[0] for b in bodies]]
-    return rot, origin
-
-
-def _axes_of(rotations: np.ndarray) -> Axes:
-    """Axes ``(3, B, n)`` (coordinate first) of time-first rotations ``(n, B, 3, 3)``."""
-    return tuple(rotations[..., k].transpose(2, 1, 0) for k in range(3))  # type: ignore
-
-
-def _angles_block(axes: Axes, joints: list[JointIndex], convention: str, out: np.ndarray) -> None:
-    """Signed joint angles of one block of frames into ``out`` ``(J, 3, m)``."""
-    ref = np.array([j.reference for j in joints], dtype=np.intp)
-    mov = np.array([j.moving for j in joints], dtype=np.intp)
-    angles = angles_from_axes(tuple(a[:, ref] for a in axes),  # type: ignore[arg-type]
-                              tuple(a[:, mov] for a in axes), convention)
-    signs = np.array([j.signs for j in joints])
-    for c in range(3):
-        np.multiply(angles[c], signs[:, c:c + 1], out=out[:, c])
 
 
 def _unwrap_cardan(out: np.ndarray, convention: str) -> np.ndarray:
@@ -99,22 +63,14 @@ def _angle_plan(bodies: tuple[BodyIndex, ...], joints: tuple[JointIndex, ...], c
 def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[JointIndex], *,
                     convention: str) -> np.ndarray:
     """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, in one compiled
-    pass over the frames (:func:`kernels.joint_angles`, the formulas of
-    :func:`angles.angles_from_axes`): a view of a time-first array, whose transpose
+    pass over the frames (:func:`kernels.joint_angles`, the formulas of docs/kinematics.md
+    section 5): a view of a time-first array, whose transpose
     ``(n, J, 3)`` is contiguous."""
     plan = _angle_plan(tuple(bodies), tuple(joints), convention)
     m = np.ascontiguousarray(markers, dtype=np.float64)
     out = np.empty((m.shape[0], len(joints), 3))       # time first in memory: a view of it
     kernels.joint_angles(m, *plan, out)                 # is component-major
     return _unwrap_cardan(out.transpose(1, 2, 0), convention)
-
-
-def angles_from_frames(rotations: np.ndarray, joints: list[JointIndex], *, convention: str
-                       ) -> np.ndarray:
-    """Joint angles ``(n, J, 3)`` from body rotations ``(n, B, 3, 3)``."""
-    out = np.empty((len(joints), 3, rotations.shape[0]))
-    _angles_block(_axes_of(rotations), joints, convention, out)
-    return _unwrap_cardan(out, convention).transpose(2, 0, 1)
 
 
 def joint_kinematics(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],
