@@ -165,14 +165,36 @@ class Operator:
     LEAD_IN_S = 0.1       # standing still in the first pose, recorded, before the motion
     END_MARGIN_S = 0.1    # recording stops this much (of the trial's time) before its end
 
+    def shows(self, frame, pose: dict) -> bool:
+        """Whether ``frame`` shows ``pose`` (marker -> its position, mm) to 1e-3 mm wherever
+        both have the marker: the float32 of BX is exact to far less."""
+        import numpy as np
+
+        compared = 0
+        for body in frame.bodies:
+            try:
+                names = self.config.body(body.name).markers
+            except KeyError:
+                continue
+            for name, xyz in zip(names, body.markers_mm):
+                if name in pose and np.isfinite(xyz).all():
+                    if np.max(np.abs(xyz - pose[name])) > 1e-3:
+                        return False
+                    compared += 1
+        return compared > 0
+
     def record(self, subject: str, trial: str, n_frames: int, rate_hz: float,
-               angles: AngleWatch) -> None:
+               angles: AngleWatch, pose: dict) -> None:
         """Record one pass of the trial as a lab does: the subject stands still in the first
         pose (``Sim.Hold``), recording starts, then the subject goes; recording stops a little
         before the trial's end, so the replay never wraps inside the recording. However late
         the daemon takes the request, no frame of the motion precedes the recording."""
         self.sim("Sim.Hold", "1")
         self.sim("Sim.Trial", f"{subject}/{trial}")
+        # Frames the simulator made before the switch may still be on their way: recording
+        # starts once the bus shows the trial's first pose, held.
+        self.wait(lambda m: m.frame is not None and self.shows(m.frame, pose),
+                  f"the first pose of {trial}")
         self.request({"cmd": "start_trial", "subject": subject, "trial": trial})
         self.frames_after(time.monotonic_ns(), max(1, round(self.LEAD_IN_S * rate_hz)))
         self.sim("Sim.Hold", "0")
@@ -293,7 +315,8 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
                 if interrupted.is_set():
                     break
                 rate = sample_rate_hz(trial.time_s)
-                session.record(sid, trial.name, len(trial.frame), rate, angles)
+                pose = {m: trial.markers[0, i] for i, m in enumerate(trial.marker_names)}
+                session.record(sid, trial.name, len(trial.frame), rate, angles, pose)
         recorder = chain.children["record"]
         for sid, trial in session.recorded:
             recorder.wait_event("saved", 120, subject=sid, trial=trial)

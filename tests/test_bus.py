@@ -103,7 +103,7 @@ def test_loopback_by_default_and_curve_elsewhere(tmp_path):
 
 
 def test_keys_command(tmp_path, capsys):
-    from mocaplab.acquisition.cli import keys_command
+    from mocaplab.acquisition.cli.keys import keys_command
 
     assert keys_command([str(tmp_path / "k")]) == 0
     assert (tmp_path / "k" / "client.key").is_file()

@@ -110,7 +110,7 @@ def test_acquire_command_as_separate_processes(tmp_path):
 
 
 def test_acquire_refuses_an_open_bus_without_keys(tmp_path, capsys):
-    from mocaplab.acquisition.cli import acquire_command
+    from mocaplab.acquisition.cli.acquire import acquire_command
 
     assert acquire_command(["--tracker", "tcp://127.0.0.1:1", "--bus", "tcp://0.0.0.0:*",
                             "--journal", str(tmp_path)]) == 2
@@ -168,7 +168,7 @@ def test_status_says_what_each_subscriber_class_lost(daemon):
 
 @pytest.mark.processes
 def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsys):
-    from mocaplab.acquisition.cli import digitize_command
+    from mocaplab.acquisition.cli.digitize import digitize_command
 
     with simulator_and_daemon(tmp_path) as chain, zmq.Context() as ctx:
         frames(chain.bus, 1, context=ctx)        # tracking

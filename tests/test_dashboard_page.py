@@ -84,8 +84,11 @@ def test_the_page_draws_every_joint_live(page):
     assert charts == joints
     canvases = driver.execute_script("return document.querySelectorAll('.chart canvas').length")
     assert canvases == len(joints)
-    cells = driver.execute_script(
-        "return [...document.querySelectorAll('#values tbody tr')].map(r => r.cells[1].textContent)")
+    # The built-in gait trial hides a foot marker for a while each pass, and the live angles of
+    # that joint are then blank ("-"): wait for a frame that shows every joint (not a snapshot).
+    values = "[...document.querySelectorAll('#values tbody tr')].map(r => r.cells[1].textContent)"
+    cells = until(driver, f"(v => v.length === {len(joints)} && v.every(c => c !== '-') && v)({values})",
+                  "a value for every joint")
     assert len(cells) == len(joints) and all(c != "-" and float(c) == float(c) for c in cells)
     first = driver.execute_script("return window.mocaplab.lastFrame")
     until(driver, f"window.mocaplab.lastFrame > {first}", "the frame number growing")

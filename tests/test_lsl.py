@@ -163,7 +163,8 @@ def test_the_angles_stream_equals_the_monitors_angles(probe):
 
 
 def test_without_pylsl_the_commands_say_how_to_get_it(monkeypatch, capsys):
-    from mocaplab.acquisition.cli import acquire_command, monitor_command
+    from mocaplab.acquisition.cli.acquire import acquire_command
+    from mocaplab.acquisition.cli.monitor import monitor_command
 
     monkeypatch.setitem(sys.modules, "pylsl", None)
     assert acquire_command(["--tracker", "tcp://127.0.0.1:1", "--lsl"]) == 2

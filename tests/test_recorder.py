@@ -82,7 +82,7 @@ def test_unreadable_workbook_is_left_alone_and_journal_rebuilds_everything(daemo
     """A subject workbook the recorder cannot read is never touched: the trial is saved alone
     under recovered/. `mocaplab record --from-journal` rebuilds every trial of the journal, the
     one the daemon died inside included."""
-    from mocaplab.acquisition.cli import record_command
+    from mocaplab.acquisition.cli.record import record_command
 
     out = tmp_path / "out"
     out.mkdir()
@@ -118,7 +118,7 @@ def test_a_damaged_journal_rebuilds_every_trial_and_says_what_was_lost(daemon, t
     rebuild there, called it a torn tail, rebuilt one trial and exited 0. Now the reader passes
     over the damaged record, every trial is rebuilt, the range and the frames lost are named, and
     the exit status says the journal was damaged."""
-    from mocaplab.acquisition.cli import record_command
+    from mocaplab.acquisition.cli.record import record_command
 
     bus = daemon.publisher.endpoint
     for name in ("gait01", "gait02", "gait03"):
@@ -152,7 +152,7 @@ def test_a_recorded_trial_is_never_overwritten(daemon, tmp_path):
     S01's recorded gait01. Now the name is refused; a name the subject's workbook already holds
     is refused at start_trial; and a recorder that is sent such a trial anyway (a journal
     replayed into the folder) keeps the workbook as it was and saves the newcomer apart."""
-    from mocaplab.acquisition.cli import record_command
+    from mocaplab.acquisition.cli.record import record_command
 
     out = tmp_path / "out"
     with running_recorder(daemon, out, kinematics=False) as rec:

@@ -148,7 +148,8 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
     hold is saved as consecutive trials, each in a workbook the readers accept, together every
     frame once."""
     from mocaplab.acquisition.services.capture import OpenTrial
-    from mocaplab.processing.formats.books import content_mb, parts_of
+    from mocaplab.processing.formats.books import content_mb
+    from mocaplab.processing.formats.names import parts_of
     from mocaplab.processing.formats.workbook import read_subject_workbook as read
 
     cfg = default_config()

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from mocaplab.acquisition.cli import track_command
+from mocaplab.acquisition.cli.track import track_command
 from mocaplab.simulators.cli import simulate_command
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.library import build_scene

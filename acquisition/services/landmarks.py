@@ -18,6 +18,8 @@ import numpy as np
 
 from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig, Pointer
+from mocaplab.processing.formats.names import parts_of, subject_workbook
+from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
 
 from ..bus.control import RequestError
 from ..protocol.frame import Frame
@@ -85,7 +87,7 @@ class SubjectBooks:
     def workbook(self, subject: str) -> Path | None:
         """``subject``'s workbook, if there is one."""
         folder = self.settings.subjects_dir
-        path = None if folder is None else folder / f"{subject}.xlsx"
+        path = None if folder is None else folder / subject_workbook(subject)
         return path if path is not None and path.is_file() else None
 
     def check_not_recorded(self, subject: str, name: str) -> None:
@@ -94,9 +96,6 @@ class SubjectBooks:
         path = self.workbook(subject)
         if path is None:
             return
-        from mocaplab.processing.formats.books import parts_of
-        from mocaplab.processing.formats.workbook import sheet_names
-
         for part in parts_of(path):           # S01.xlsx and its continuations
             try:
                 sheets = sheet_names(part, max_mb=self.config.limits.max_workbook_mb)
@@ -114,8 +113,6 @@ class SubjectBooks:
         path = self.workbook(subject)
         if path is None:
             return {}
-        from mocaplab.processing.formats.workbook import read_subject_workbook
-
         try:
             record = read_subject_workbook(path, max_mb=self.config.limits.max_workbook_mb,
                                            allow_no_trials=True)

@@ -21,10 +21,11 @@ from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, population, subject_stats
 from ..config import LabConfig
 from ..errors import DataFileError, MocapError, WorkbookError
-from ..formats.books import PART_RE, write_kinematics_workbook
+from ..formats.books import write_kinematics_workbook
 from ..formats.c3d import read_c3d_subject
 from ..formats.names import (
     KINEMATICS_SUFFIX,
+    PART_RE,
     POPULATION,
     RESULT_NAMES,
     RESULTS_CSV,

@@ -16,7 +16,6 @@ save):
 
 from __future__ import annotations
 
-import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -27,12 +26,12 @@ from ..analysis.pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_
 from ..config import COMPONENTS, LabConfig
 from ..errors import WorkbookError
 from ..records import SubjectRecord, Trial
+from .names import PART_RE, part_path, parts_of
 from .results import settings_rows, trial_columns, trial_matrix
 from .workbook import AXES, SCHEMA_VERSION, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import MAX_ROWS, numeric_sheet_xml, rows_sheet_xml, set_sheets, text_sheet, write_workbook
 
 BYTES_PER_CELL = 48   # at most, a number cell as written: <c r="CU123456"><v>-123.45600128173828</v></c>
-PART_RE = re.compile(r"(?P<base>.+)\.(?P<part>[2-9]|[1-9][0-9]{1,3})")   # <stem>.<k>, k = 2..9999
 ANTHROPOMETRY_HEADER = ["parameter", "side", "value", "unit", "trial"]
 LANDMARK_HEADER = ["landmark", "body", "x_mm", "y_mm", "z_mm"]
 KINEMATICS_TABLES = {
@@ -109,22 +108,6 @@ def content_mb(path: Path) -> float:
             return sum(i.file_size for i in zf.infolist()) / 1e6
     except (OSError, zipfile.BadZipFile) as exc:
         raise WorkbookError(f"not a readable workbook archive ({exc})", path=str(path)) from None
-
-
-def part_path(path: Path, k: int) -> Path:
-    """The ``k``-th workbook of a series: ``S01.xlsx``, then ``S01.2.xlsx``, ``S01.3.xlsx``..."""
-    return path if k == 1 else path.with_name(f"{path.stem}.{k}{path.suffix}")
-
-
-def parts_of(path: Path) -> list[Path]:
-    """The workbooks of ``path``'s series that exist, in order."""
-    out = []
-    k = 1
-    while (p := part_path(path, k)).exists() or k == 1:
-        if p.exists():
-            out.append(p)
-        k += 1
-    return out
 
 
 def part_for(path: Path, n_rows: int, n_cols: int, max_mb: float) -> Path:

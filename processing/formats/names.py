@@ -1,13 +1,15 @@
 """The names of mocaplab's own files, in one place: every module that writes one of them or
 looks for one asks here (docs/workbooks.md).
 
-- ``<subject>.xlsx``: a subject workbook (continued in ``<subject>.2.xlsx``...);
+- ``<subject>.xlsx``: a subject workbook (continued in ``<subject>.2.xlsx``... past the size
+  limit: :func:`part_path`, :func:`parts_of`);
 - ``<subject>_kinematics.xlsx``: its kinematics, written by the batch and the recorder;
 - ``population.xlsx``, ``results.csv`` and ``plots/``: the batch's results for a folder.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 KINEMATICS_SUFFIX = "_kinematics"
@@ -15,6 +17,7 @@ POPULATION = "population.xlsx"
 RESULTS_CSV = "results.csv"
 PLOTS = "plots"
 RESULT_NAMES = (POPULATION, RESULTS_CSV)
+PART_RE = re.compile(r"(?P<base>.+)\.(?P<part>[2-9]|[1-9][0-9]{1,3})")   # <stem>.<k>, k = 2..9999
 
 
 def subject_workbook(subject: str) -> str:
@@ -33,3 +36,19 @@ def kinematics_subject(path: str | Path) -> str | None:
     if p.suffix.lower() != ".xlsx" or not p.stem.endswith(KINEMATICS_SUFFIX):
         return None
     return p.stem[:-len(KINEMATICS_SUFFIX)]
+
+
+def part_path(path: Path, k: int) -> Path:
+    """The ``k``-th workbook of a series: ``S01.xlsx``, then ``S01.2.xlsx``, ``S01.3.xlsx``..."""
+    return path if k == 1 else path.with_name(f"{path.stem}.{k}{path.suffix}")
+
+
+def parts_of(path: Path) -> list[Path]:
+    """The workbooks of ``path``'s series that exist, in order."""
+    out = []
+    k = 1
+    while (p := part_path(path, k)).exists() or k == 1:
+        if p.exists():
+            out.append(p)
+        k += 1
+    return out

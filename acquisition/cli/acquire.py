@@ -1,0 +1,94 @@
+"""``mocaplab acquire``: the acquisition daemon."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mocaplab.common import (
+    BUS_ENDPOINT,
+    CONTROL_ENDPOINT,
+    MocapError,
+    announce,
+    fail,
+    settle_gc,
+    stop_on_signals,
+)
+
+from .options import baud, live_args
+
+
+def acquire_command(argv: list[str] | None = None) -> int:
+    """Run the acquisition daemon."""
+    p = argparse.ArgumentParser(prog="mocaplab acquire", description=(
+        "Track continuously: publish every frame on the ZeroMQ bus (docs/bus.md), journal it to "
+        "disk, and take trial start/stop requests on the control socket. SIGINT or SIGTERM "
+        "stops tracking and closes cleanly."))
+    p.add_argument("--tracker", required=True, metavar="URL",
+                   help="serial device, pyserial URL or tcp://host:8765")
+    p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom")
+    p.add_argument("--names", default="", help="comma-separated body names for the tools")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR")
+    p.add_argument("--min-free-mb", type=float, default=100.0, metavar="MB",
+                   help="refuse new trials while the journal's disk has less free (default 100)")
+    p.add_argument("--subjects", type=Path, metavar="DIR",
+                   help="subject workbooks (the recorder's --out): a subject's landmarks come "
+                        "from its landmarks sheet when not digitised in this session")
+    p.add_argument("--keys", type=Path, metavar="DIR",
+                   help="CURVE keys from 'mocaplab keys' (needed off loopback)")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow binding off loopback without encryption (prints a warning)")
+    p.add_argument("--baud", type=baud, default=115200)
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration (the pointer, the bodies of the --lsl stream)")
+    p.add_argument("--lsl", nargs="?", const="mocaplab", metavar="NAME",
+                   help="also publish the frames as a Lab Streaming Layer stream of type MoCap "
+                        "(default name mocaplab; needs mocaplab[lsl], docs/lsl.md)")
+    args = live_args(p, argv)
+    if isinstance(args, int):
+        return args
+    from mocaplab.processing.config import load_config
+
+    from ..bus.security import Curve, check_endpoint
+    from ..services.daemon import Daemon, DaemonSettings
+    from ..tracker.driver import Tracker, TrackerSettings
+
+    curve = None
+    try:
+        if args.keys is not None:
+            curve = Curve.server(args.keys)
+        for endpoint in (args.bus, args.control):   # configuration first, hardware after
+            check_endpoint(endpoint, curve, args.insecure)
+        config = load_config(args.config)
+        sink = None
+        if args.lsl is not None:
+            from ..services.lsl import FrameStream, pylsl
+
+            pylsl()
+        tracker = Tracker.open(args.tracker, TrackerSettings(
+            tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud))
+        daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
+                                                journal_dir=args.journal, insecure=args.insecure,
+                                                curve=curve, subjects_dir=args.subjects,
+                                                min_free_mb=args.min_free_mb, config=config))
+        if args.lsl is not None:
+            sink = FrameStream(args.lsl, config, tracker)
+            daemon.frame_sinks.append(sink)
+        daemon.start()
+    except MocapError as exc:
+        return fail("mocaplab acquire", exc, 2)
+    print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
+          f"journal {daemon.journal_path}", flush=True)
+    announce(args.json_events, "ready", command="acquire", bus=daemon.publisher.endpoint,
+             control=daemon.control_endpoint, journal=str(daemon.journal_path))
+    settle_gc()
+    try:
+        with stop_on_signals() as stop:
+            while not stop.is_set() and not daemon.stopping.is_set():
+                stop.wait(0.2)
+    finally:
+        daemon.stop()
+        print("acquisition stopped", flush=True)
+    return 0

@@ -1,0 +1,96 @@
+"""``mocaplab dashboard``: the live session in a browser."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from mocaplab.common import (
+    ANGLES_ENDPOINT,
+    BUS_ENDPOINT,
+    CONTROL_ENDPOINT,
+    LOOPBACK,
+    MocapError,
+    add_json_events,
+    announce,
+    fail,
+    host_port,
+    parse_or_status,
+)
+
+from .options import client_curve, client_keys_options
+
+
+def dashboard_command(argv: list[str] | None = None) -> int:
+    """Serve the live session to a browser as a WebSocket feed."""
+    p = argparse.ArgumentParser(prog="mocaplab dashboard", description=(
+        "Subscribe to the daemon's bus and the monitor's angles and serve them on a WebSocket at "
+        "ws://HOST:PORT/ws (docs/dashboard.md): the newest joint angles up to 60 times a second, "
+        "the link's status every second, the session's events, and trial controls passed to the "
+        "daemon's control socket. Ctrl-C stops."))
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--angles", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
+                   help="the monitor's angles (its --publish)")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's control socket; 'none' for a view without controls")
+    p.add_argument("--listen", type=host_port, default=(LOOPBACK, 8050), metavar="HOST:PORT",
+                   help="where to serve (default 127.0.0.1:8050; any other address needs the "
+                        "token printed at start)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration: the joints and landmarks the page shows")
+    p.add_argument("--recordings", type=Path, metavar="DIR",
+                   help="the recorder's --out: a saved trial's curves are shown from its "
+                        "kinematics workbook")
+    p.add_argument("--results", type=Path, metavar="DIR",
+                   help="a batch's --out: the population's bands shown beside a saved trial")
+    client_keys_options(p)
+    add_json_events(p)
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
+    import asyncio
+
+    from mocaplab.processing.config import load_config
+
+    from ..services.dashboard import Dashboard
+
+    host, port = args.listen
+    try:
+        dash = Dashboard(bus=args.bus, angles=args.angles,
+                         control=None if args.control == "none" else args.control,
+                         host=host, port=port, curve=client_curve(args),
+                         config=load_config(args.config), recordings=args.recordings,
+                         results=args.results)
+    except MocapError as exc:
+        return fail("mocaplab dashboard", exc, 2)
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        task = asyncio.create_task(dash.serve(stop))
+        ready = asyncio.create_task(dash.ready.wait())
+        await asyncio.wait([task, ready], return_when=asyncio.FIRST_COMPLETED)
+        if task.done():
+            task.result()                          # raises what stopped it (cannot listen)
+        h, bound = dash.address
+        query = f"?token={dash.token}" if dash.token else ""
+        url = f"ws://{h}:{bound}/ws{query}"
+        page = f"http://{h}:{bound}/{query}"
+        if not dash.loopback:
+            print(f"warning: serving on {h}, not loopback; the page and the feed need the token",
+                  flush=True)
+        print(f"dashboard on {page} (feed {url})", flush=True)
+        announce(args.json_events, "ready", command="dashboard", page=page, feed=url)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await task
+        return 0
+
+    try:
+        return asyncio.run(main())
+    except OSError as exc:
+        print(f"mocaplab dashboard: cannot listen on {host}:{port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2

@@ -1,0 +1,79 @@
+"""``mocaplab monitor``: live joint angles of every frame."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mocaplab.common import (
+    ANGLES_ENDPOINT,
+    BUS_ENDPOINT,
+    CONTROL_ENDPOINT,
+    MocapError,
+    add_json_events,
+    announce,
+    fail,
+    parse_or_status,
+    settle_gc,
+    stop_on_signals,
+)
+
+from .options import client_curve, client_keys_options
+
+
+def monitor_command(argv: list[str] | None = None) -> int:
+    """Show (and publish) live joint angles."""
+    p = argparse.ArgumentParser(prog="mocaplab monitor", description=(
+        "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
+        "functions and lab configuration, publish them on the angles. topic and show them live. "
+        "Ctrl-C stops."))
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--publish", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
+                   help="where to publish angles. messages ('none' to publish nothing)")
+    p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's control socket, told once a second what this monitor "
+                        "lost on the bus; 'none' to tell nothing")
+    p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
+    p.add_argument("--lsl", nargs="?", const="mocaplab-angles", metavar="NAME",
+                   help="also publish the angles as a Lab Streaming Layer stream of type Angles "
+                        "(default name mocaplab-angles; needs mocaplab[lsl], docs/lsl.md)")
+    client_keys_options(p)
+    add_json_events(p)
+    args = parse_or_status(p, argv)
+    if isinstance(args, int):
+        return args
+    from mocaplab.processing.config import load_config
+
+    from ..services.monitor import Monitor
+
+    try:
+        config = load_config(args.config)
+        if args.convention:
+            config = config.with_convention(args.convention)
+        if args.lsl is not None:
+            from ..services.lsl import pylsl
+
+            pylsl()                   # before any socket: a missing pylsl is one line
+        monitor = Monitor(args.bus, config,
+                          publish=None if args.publish == "none" else args.publish,
+                          control=None if args.control == "none" else args.control,
+                          curve=client_curve(args))
+        if args.lsl is not None:
+            from ..services.lsl import AngleStream
+
+            monitor.lsl = AngleStream(args.lsl, monitor.joint_names, monitor.components)
+    except MocapError as exc:
+        return fail("mocaplab monitor", exc, 2)
+    if monitor.publisher is not None:
+        print(f"angles on {monitor.publisher.endpoint}", flush=True)
+    announce(args.json_events, "ready", command="monitor", bus=args.bus,
+             angles=monitor.publisher.endpoint if monitor.publisher is not None else None)
+    settle_gc()
+    try:
+        with stop_on_signals() as stop:
+            monitor.run(stop, live=not args.no_view)
+    finally:
+        monitor.close()
+    return 0

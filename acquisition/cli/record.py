@@ -1,0 +1,103 @@
+"""``mocaplab record``: the recorder, live from the bus or rebuilding a journal."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from mocaplab.common import (
+    BUS_ENDPOINT,
+    CONTROL_ENDPOINT,
+    MocapError,
+    announce,
+    fail,
+    settle_gc,
+    stop_on_signals,
+)
+
+from .options import client_curve, client_keys_options, live_args
+
+
+def record_command(argv: list[str] | None = None) -> int:
+    """Record trials from the bus into subject workbooks."""
+    p = argparse.ArgumentParser(prog="mocaplab record", description=(
+        "Subscribe to the acquisition daemon's bus and write each trial, when it stops, into "
+        "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "
+        "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's control socket, asked at start whether a trial is already "
+                        "recording (then rebuilt from the journal); 'none' to skip")
+    p.add_argument("--no-kinematics", action="store_true")
+    p.add_argument("--c3d", action="store_true",
+                   help="also write each trial, as it ends, to OUT/<subject>/<trial>.c3d")
+    p.add_argument("--from-journal", type=Path, metavar="FILE",
+                   help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
+                        "(after a recorder was lost or its disk was full), then exit")
+    client_keys_options(p)
+    args = live_args(p, argv)
+    if isinstance(args, int):
+        return args
+    from mocaplab.common import __version__
+    from mocaplab.processing.config import load_config
+
+    from ..services.recorder import Recorder
+
+    if args.from_journal is not None and not args.from_journal.is_file():
+        print(f"mocaplab record: {args.from_journal}: no such journal file", file=sys.stderr)
+        return 2
+    live = args.from_journal is None
+    try:
+        config = load_config(args.config)
+        curve = client_curve(args)
+        recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
+                            curve=curve, c3d=args.c3d,
+                            version=__version__,
+                            control=None if args.control == "none" or not live else args.control,
+                            on_saved=lambda subject, trial, frames, path: _saved(
+                                args.json_events, subject, trial, frames, path),
+                            on_landmark=lambda subject, landmark, path: _landmark(
+                                args.json_events, subject, landmark, path))
+    except (MocapError, OSError) as exc:
+        return fail("mocaplab record", exc, 2)
+    if not live:
+        try:
+            written = recorder.replay(args.from_journal)
+        except (MocapError, OSError, ValueError) as exc:
+            print(f"mocaplab record: {args.from_journal}: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            recorder.close()
+        damage = recorder.journal_damage
+        print(f"{len(written)} trial(s) rebuilt from {args.from_journal}", flush=True)
+        if damage.damaged:
+            print(f"mocaplab record: {args.from_journal} is damaged: "
+                  f"{len(damage.skipped)} range(s) passed over ({damage.describe()}); frames "
+                  f"were lost, see the log", file=sys.stderr)
+            return 1
+        return 0 if written else 1
+    print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
+    announce(args.json_events, "ready", command="record", bus=args.bus, out=str(args.out.resolve()))
+    settle_gc()
+    try:
+        with stop_on_signals() as stop:
+            recorder.run(stop)
+    finally:
+        recorder.close()
+    print(f"recorder stopped; {len(recorder.saved)} trial(s) saved", flush=True)
+    return 0
+
+
+def _saved(json_events: bool, subject: str, trial: str, frames: int, path) -> None:
+    print(f"saved {trial} of {subject}: {frames} frames in {path}", flush=True)
+    announce(json_events, "saved", subject=subject, trial=trial, frames=frames, path=str(path),
+             t_wall_ns=time.time_ns())
+
+
+def _landmark(json_events: bool, subject: str, landmark: str, path) -> None:
+    print(f"saved landmark {landmark} of {subject} in {path}", flush=True)
+    announce(json_events, "landmark_saved", subject=subject, landmark=landmark, path=str(path))
