@@ -33,7 +33,7 @@ from ..protocol.replies import (
 )
 from ..protocol.tracking import TrackingReply, parse_bx, parse_tx
 from .channel import CommandChannel
-from .frames import ToolSlot, body_state, frame_number
+from .frames import ToolSlot, body_state, frame_number, landmark_positions
 from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
@@ -366,15 +366,4 @@ class Tracker(CommandChannel):
 
     def _virtual(self, bodies: tuple[BodyState, ...]) -> dict[str, np.ndarray]:
         """Digitised landmarks carried by their body's pose (NaN while it is not visible)."""
-        marks = self.settings.landmarks           # read once: one frame, one set of landmarks
-        if not marks:
-            return {}
-        by_name = {b.name: b for b in bodies}
-        out = {}
-        for name, (body, local) in marks.items():
-            b = by_name.get(body)
-            if b is None or not b.visible:
-                out[name] = np.full(3, np.nan)
-            else:
-                out[name] = b.rotation @ np.asarray(local, dtype=float) + b.translation_mm
-        return out
+        return landmark_positions(self.settings.landmarks, bodies)   # read once: one set a frame
