@@ -75,6 +75,9 @@ class Recorder:
         self.heard_at: float | None = None   # the last message from the daemon (monotonic s)
         self.files = TrialFiles(self.out_dir, config, version=version, kinematics=kinematics, c3d=c3d)
         self.saver = Saver(self._save)           # its own thread while run() runs
+        # the daemon's events this recorder acts on (the others it passes over)
+        self._on_event = {"trial_start": self._trial_start, "trial_stop": self._trial_stop,
+                          "landmark": self._landmark}
         self.reporter = None
         if control:
             self.resume(control)
@@ -206,27 +209,30 @@ class Recorder:
             self.event_seq = seq
         if isinstance(h.get("journal_offset"), int):
             self.event_offset = h["journal_offset"]
-        event = h.get("event")
-        if event == "trial_start":
-            out = None
-            if self.trial is not None:
-                out = self._end(self.trial, int(h["frame_seq"]),
-                                f"its trial_stop never reached the recorder; ended at the start "
-                                f"of {h.get('trial')!r}")
-            self.trial = self._open(h)
-            log.info("recording %s of %s", self.trial.name, self.trial.subject)
-            return out
-        if event == "trial_stop":
-            if self.trial is None or self.trial.name != h.get("trial") or \
-                    self.trial.subject != h.get("subject"):
-                log.warning("trial_stop of %s %s, which this recorder has not open", h.get("subject"),
-                            h.get("trial"))
-                return None
-            trial, self.trial = self.trial, None
-            return self._end(trial, int(h["frame_seq"]), h.get("reason"))
-        if event == "landmark":
-            return self.saver.submit(SaveLandmark(dict(h)))
-        return None
+        handler = self._on_event.get(h.get("event"))
+        return handler(h) if handler is not None else None
+
+    def _trial_start(self, h: dict) -> Path | None:
+        out = None
+        if self.trial is not None:
+            out = self._end(self.trial, int(h["frame_seq"]),
+                            f"its trial_stop never reached the recorder; ended at the start "
+                            f"of {h.get('trial')!r}")
+        self.trial = self._open(h)
+        log.info("recording %s of %s", self.trial.name, self.trial.subject)
+        return out
+
+    def _trial_stop(self, h: dict) -> Path | None:
+        if self.trial is None or self.trial.name != h.get("trial") or \
+                self.trial.subject != h.get("subject"):
+            log.warning("trial_stop of %s %s, which this recorder has not open", h.get("subject"),
+                        h.get("trial"))
+            return None
+        trial, self.trial = self.trial, None
+        return self._end(trial, int(h["frame_seq"]), h.get("reason"))
+
+    def _landmark(self, h: dict) -> Path | None:
+        return self.saver.submit(SaveLandmark(dict(h)))
 
     def _end(self, trial: OpenTrial, last_seq: int, reason: str | None) -> Path | None:
         if self.trial is trial:
