@@ -2,7 +2,7 @@
 
 Pure and incremental: no I/O and no clock. :class:`ReplyDecoder` (host side) and
 :class:`CommandDecoder` (device side) take bytes in any chunks and hand back complete messages;
-a malformed message comes back as a :class:`~acquisition.errors.ProtocolError` value in the same
+a malformed message comes back as a :class:`~.errors.ProtocolError` value in the same
 list (naming the offending byte's offset in the stream), after which the decoder resynchronises on
 its own. Nothing is buffered beyond the largest legal message.
 """

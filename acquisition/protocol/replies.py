@@ -1,7 +1,7 @@
 """Replies of the set-up commands (docs/combined-api.md section 4): PHSR, PHINF, PHRQ,
 VER, APIREV, GET, GETINFO and SFLIST, parsed and (for the simulator) encoded.
 
-Every parser raises :class:`~acquisition.errors.ProtocolError` naming the character offset.
+Every parser raises :class:`~.errors.ProtocolError` naming the character offset.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 
 Both give the same :class:`TrackingReply`. The device side (the simulator) encodes with the same
 functions, so the two ends cannot drift apart. Every parse error is a
-:class:`~acquisition.errors.ProtocolError` naming the byte offset in the reply body.
+:class:`~.errors.ProtocolError` naming the byte offset in the reply body.
 
 The order of markers inside the out-of-volume bit fields and the marker-information nibbles is
 not pinned down by public sources: ``bit_order="first"`` (marker 1 in the first byte's low bits,

@@ -6,7 +6,7 @@
   pseudo-terminal) or a pyserial URL (``rfc2217://``, ``socket://``).
 
 A transport moves bytes only; framing is the codec's, the command sequence the driver's.
-Timeouts are seconds. Every failure is a :class:`~acquisition.errors.TransportError`.
+Timeouts are seconds. Every failure is a :class:`TransportError`.
 """
 
 from __future__ import annotations

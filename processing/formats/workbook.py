@@ -1,8 +1,8 @@
 """Subject workbooks (docs/workbooks.md): the readers (the data model is :mod:`..records`).
 
 Reading uses python-calamine (measured several times faster than openpyxl's read-only mode, see
-``bench/readers.py``); writing lives in :mod:`processing.xlsx`. A reader never raises anything but
-:class:`~processing.errors.WorkbookError`, whose message names the file, sheet and cell.
+``bench/readers.py``); writing lives in :mod:`.xlsx`. A reader never raises anything but
+:class:`~mocaplab.processing.errors.WorkbookError`, whose message names the file, sheet and cell.
 """
 
 from __future__ import annotations

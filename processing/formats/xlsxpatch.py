@@ -16,7 +16,7 @@ on the file as the zip archive it is:
 
 Numbers are written with Python's shortest round-trip ``repr``, so a reader gets back exactly the
 float64 that was written; NaN and infinities are blank cells; text goes through
-:func:`processing.xlsx.cell`, so nothing recorded can become a formula.
+:func:`.xlsx.cell`, so nothing recorded can become a formula.
 """
 
 from __future__ import annotations
@@ -122,7 +122,7 @@ def numeric_sheet_xml(title: str, header: Sequence[str], data: np.ndarray,
 
 def rows_sheet_xml(title: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> bytes:
     """A sheet of a header and rows of text, numbers, booleans and blanks (None, NaN), every
-    value through :func:`processing.xlsx.cell`."""
+    value through :func:`.xlsx.cell`."""
     body: list[str] = []
     width = len(header)
     columns = [get_column_letter(j + 1) for j in range(max(width, 1))]
