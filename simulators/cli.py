@@ -109,6 +109,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
     def say(line: str) -> None:
         print(line, flush=True)
 
+    if not args.preload:
+        say("no tools in the ports: a client must load each tool's definition (mocaplab acquire "
+            "--tools FILE.rom; --tools-out DIR writes them), or start with --preload")
     servers = []
     try:
         if not args.no_tcp:

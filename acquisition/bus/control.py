@@ -75,12 +75,16 @@ class TrialState:
 
 
 def check_subject(value: object) -> str:
+    if value is None:
+        raise RequestError('the request names no subject ("subject": a subject id)')
     if not is_subject_id(value):
         raise RequestError(f"subject {value!r} is not a valid subject id ({SUBJECT_ID_RULE})")
     return value
 
 
 def check_trial(value: object) -> str:
+    if value is None:
+        raise RequestError('the request names no trial ("trial": a trial name such as gait01)')
     if not is_trial_name(value):
         raise RequestError(f"trial {value!r} is not a valid trial name ({TRIAL_NAME_RULE}; not "
                            f"subject, meta or landmarks)")

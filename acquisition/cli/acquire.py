@@ -81,11 +81,19 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return fail("mocaplab acquire", exc, 2)
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
-    announce(args.json_events, "ready", command="acquire", bus=daemon.publisher.endpoint,
-             control=daemon.control_endpoint, journal=str(daemon.journal_path))
-    settle_gc()
     try:
         with stop_on_signals() as stop:
+            while not daemon.wait_ready(0.2):            # ready: the tracker delivers frames
+                if stop.is_set() or daemon.stopping.is_set():
+                    return 0
+            if not tracker.slots:
+                print("warning: the tracker reports no tools, so no body is tracked: load each "
+                      "tool's definition with --tools FILE.rom (the simulator: --preload or "
+                      "--tools-out DIR)", flush=True)
+            announce(args.json_events, "ready", command="acquire", bus=daemon.publisher.endpoint,
+                     control=daemon.control_endpoint, journal=str(daemon.journal_path),
+                     tools=[s.name for s in tracker.slots.values()])
+            settle_gc()
             while not stop.is_set() and not daemon.stopping.is_set():
                 stop.wait(0.2)
     finally:

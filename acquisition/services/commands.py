@@ -124,6 +124,10 @@ class Commands:
 
     def start_trial(self, req: dict) -> bytes:
         d = self.daemon
+        link = "recovering" if d.tracker.recovering else d.link
+        if link != "up":
+            raise RequestError(f"the tracker link is {link}: a trial starts once it is tracking "
+                               f"(mocaplab status says link up)")
         self._check_disk()
         subject, name = check_subject(req.get("subject")), check_trial(req.get("trial"))
         d.books.check_not_recorded(subject, name)

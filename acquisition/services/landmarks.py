@@ -45,7 +45,8 @@ def carrier_of(config: LabConfig, landmark: object) -> str:
     """The body that carries ``landmark``, or a refusal naming the lab's landmarks."""
     carrier = config.virtual_markers.get(landmark) if isinstance(landmark, str) else None
     if carrier is None:
-        raise RequestError(f"{landmark!r} is not a virtual marker of lab {config.name!r}")
+        raise RequestError(f"{landmark!r} is not a virtual marker of lab {config.name!r}; its "
+                           f"landmarks are {', '.join(config.virtual_markers)}")
     return carrier
 
 

@@ -37,7 +37,7 @@ from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, hea
 from ..bus.sockets import Received, Subscriber
 from .capture import FrameRows, OpenTrial, fill_from_journal, whole_trial
 from .journal import JournalTail, read_journal
-from .saving import SaveLandmark, Saver, SaveTrial, TrialFiles
+from .saving import FolderLock, SaveLandmark, Saver, SaveTrial, TrialFiles
 
 log = logging.getLogger(__name__)
 DAEMON_SILENT_S = 5.0     # the daemon sends a status every second; this long without one, it is gone
@@ -56,6 +56,7 @@ class Recorder:
         self.out_dir = Path(out_dir)
         self.journal_damage = JournalTail()   # what replay() passed over in a damaged journal
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.lock = FolderLock(self.out_dir)   # one recorder a folder
         self.config = config
         self.curve = curve              # this client's CURVE keys, for a keyed daemon
         self.rows = FrameRows(config)
@@ -354,3 +355,4 @@ class Recorder:
         if self.reporter is not None:
             self.reporter.close()
         self.subscriber.close()
+        self.lock.release()

@@ -12,6 +12,7 @@ cannot be written at all stays in the daemon's journal (``mocaplab record --from
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -31,6 +32,35 @@ from .capture import OpenTrial
 
 log = logging.getLogger(__name__)
 RECOVERED = "recovered"   # trials whose subject workbook could not take them go here, alone
+LOCK = ".mocaplab-recorder.lock"   # held by the recorder writing into a folder
+
+
+class FolderLock:
+    """One recorder a recordings folder: a second one would save clashing trials. The lock is
+    an advisory lock on ``OUT/.mocaplab-recorder.lock`` (the holder's pid written in it), which
+    the system releases when the holder exits, however it ends."""
+
+    def __init__(self, folder: Path) -> None:
+        import fcntl
+
+        self.path = folder / LOCK
+        self._file = open(self.path, "a+")
+        try:
+            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._file.seek(0)
+            holder = self._file.read().strip() or "?"
+            self._file.close()
+            raise MocapError(f"{folder} is being recorded into by another recorder (pid {holder}): "
+                             f"stop it first, or record into another folder") from None
+        self._file.seek(0)
+        self._file.truncate()
+        self._file.write(f"{os.getpid()}\n")
+        self._file.flush()
+
+    def release(self) -> None:
+        if not self._file.closed:
+            self._file.close()
 
 
 # --- the jobs the saver thread carries out, typed ---------------------------------------------

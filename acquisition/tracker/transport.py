@@ -11,6 +11,7 @@ Timeouts are seconds. Every failure is a :class:`TransportError`.
 
 from __future__ import annotations
 
+import re
 import select
 import socket
 import time
@@ -21,6 +22,8 @@ from urllib.parse import urlsplit
 from mocaplab.common import TRACKER_PORT, MocapError
 
 DEFAULT_TCP_PORT = TRACKER_PORT
+# HOST:PORT with no scheme, the usual slip for tcp://HOST:PORT (no serial device is named so)
+HOST_PORT_RE = re.compile(r"(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9][A-Za-z0-9.-]*):[0-9]{1,5}")
 
 
 class TransportError(MocapError):
@@ -228,4 +231,7 @@ def open_transport(url: str, *, peer: Peer | None = None) -> Transport:
         if peer is None:
             raise TransportError("loop:// needs a peer object (it is for tests)")
         return LoopTransport(peer)
+    if HOST_PORT_RE.fullmatch(url):
+        raise TransportError(f"{url} is no tracker address: a network tracker is tcp://{url} "
+                             f"(a serial one is a device path such as /dev/ttyUSB0)")
     return SerialTransport(url)

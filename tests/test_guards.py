@@ -1,0 +1,80 @@
+"""The usual mistakes of a lab operator, each met by a one-line message that names the fix: a
+tracker address without its scheme, a trial started while the link is not tracking, a tracker
+with no tools, a second recorder on a folder, names that are not the lab's."""
+
+import pytest
+
+from mocaplab.chain import Child
+
+from helpers import control_request as request
+from helpers import running_recorder
+
+
+@pytest.mark.parametrize("command", ["acquire", "track"])
+def test_a_tracker_address_without_its_scheme_suggests_tcp(command, capsys, tmp_path):
+    from mocaplab.acquisition.cli.acquire import acquire_command
+    from mocaplab.acquisition.cli.track import track_command
+
+    if command == "acquire":
+        status = acquire_command(["--tracker", "127.0.0.1:8765", "--journal", str(tmp_path),
+                                  "--bus", "tcp://127.0.0.1:*", "--control", "tcp://127.0.0.1:*"])
+    else:
+        status = track_command(["127.0.0.1:8765", "--frames", "1"])
+    err = capsys.readouterr().err.strip()
+    assert status != 0
+    assert "tcp://127.0.0.1:8765" in err and "No such file" not in err and "\n" not in err
+
+
+def test_a_trial_does_not_start_while_the_link_is_recovering(daemon):
+    daemon.tracker.recovering = True          # what the driver says while it rebuilds the link
+    try:
+        refused = request(daemon, {"cmd": "start_trial", "subject": "G1", "trial": "gait01"})
+    finally:
+        daemon.tracker.recovering = False
+    assert not refused["ok"] and "recovering" in refused["error"] and "link up" in refused["error"]
+    assert daemon.trials.current is None
+    assert request(daemon, {"cmd": "start_trial", "subject": "G1", "trial": "gait01"})["ok"]
+    assert request(daemon, {"cmd": "stop_trial"})["ok"]
+
+
+def test_names_that_are_not_the_labs_are_refused_with_the_valid_ones(daemon):
+    from mocaplab.processing.config import default_config
+
+    bad = request(daemon, {"cmd": "digitize", "subject": "G2", "landmark": "VRKnee"})
+    assert not bad["ok"] and all(name in bad["error"] for name in default_config().virtual_markers)
+    no_trial = request(daemon, {"cmd": "start_trial", "subject": "G2"})
+    assert not no_trial["ok"] and "names no trial" in no_trial["error"] and "None" not in no_trial["error"]
+
+
+def test_a_second_recorder_on_a_folder_refuses_to_start(daemon, tmp_path, capsys):
+    from mocaplab.acquisition.cli.record import record_command
+
+    out = tmp_path / "out"
+    with running_recorder(daemon, out):
+        status = record_command(["--out", str(out), "--bus", daemon.publisher.endpoint,
+                                 "--control", "none"])
+        err = capsys.readouterr().err.strip()
+        assert status == 2 and "another recorder" in err and "\n" not in err
+    # once the first has stopped, the folder is free again
+    with running_recorder(daemon, out):
+        pass
+
+
+@pytest.mark.processes
+def test_a_tracker_without_tools_is_reported_by_the_simulator_and_the_daemon(tmp_path):
+    sim = Child("simulate", ["simulate", "--listen", "127.0.0.1:0"], tmp_path / "logs")
+    acq = None
+    try:
+        tracker = sim.wait_event("ready", 60)["tracker"]
+        assert any("no tools in the ports" in line and "--preload" in line for line in sim.lines)
+        acq = Child("acquire", ["acquire", "--tracker", tracker, "--bus", "tcp://127.0.0.1:*",
+                                "--control", "tcp://127.0.0.1:*", "--journal", str(tmp_path / "j")],
+                    tmp_path / "logs")
+        ready = acq.wait_event("ready", 60)
+        assert ready["tools"] == []
+        assert any(line.startswith("warning: the tracker reports no tools") and "--tools" in line
+                   for line in acq.lines)
+    finally:
+        if acq is not None:
+            assert acq.stop(30) == 0
+        assert sim.stop(30) == 0
