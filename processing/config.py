@@ -101,6 +101,27 @@ class Pointer:
     tip_mm: tuple[float, float, float] = (0.0, -150.0, 0.0)
     still_s: float = 0.5
     tolerance_mm: float = 1.0
+    min_separation_mm: float = 10.0    # a capture closer to another landmark of its body is refused
+    max_reach_mm: float = 1000.0       # ... and one farther from its body's origin
+
+
+@dataclass(frozen=True)
+class Session:
+    """The lab file's ``[session]``: the trials a subject goes through, in order, as
+    ``(trial type, count)`` steps (docs/live.md, "Session protocol")."""
+
+    steps: tuple[tuple[str, int], ...] = ()
+
+    def names(self, static_trial: str) -> tuple[str, ...]:
+        """Every trial name of the protocol, in order: a type's trials numbered ``01``,
+        ``02``...; the lab's static trial, once, named as it is (``static``)."""
+        out: list[str] = []
+        for kind, count in self.steps:
+            if kind == static_trial and count == 1:
+                out.append(kind)
+            else:
+                out += [f"{kind}{k:02d}" for k in range(1, count + 1)]
+        return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -135,6 +156,7 @@ class LabConfig:
     anthropometry: Anthropometry = field(default_factory=Anthropometry)
     pointer: Pointer = field(default_factory=Pointer)
     gait: Gait | None = None                     # None: no gait analysis
+    session: Session = field(default_factory=Session)   # no steps: no protocol
     source: str = "<built-in>"
 
     @property
@@ -281,10 +303,47 @@ def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
         raise p_r.fail("name", f"{name!r} is not a valid tool name")
     ptr = Pointer(name=name, tip_mm=p_r.vector("tip_mm", base.pointer.tip_mm),
                   still_s=p_r.positive("still_s", base.pointer.still_s, 10.0),
-                  tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm, 100.0))
+                  tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm, 100.0),
+                  min_separation_mm=p_r.number("min_separation_mm",
+                                               base.pointer.min_separation_mm, 0.0, 1000.0),
+                  max_reach_mm=p_r.positive("max_reach_mm", base.pointer.max_reach_mm, 5000.0))
     p_r.finish()
     return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
-                pointer=ptr, gait=_gait(r, base.gait))
+                pointer=ptr, gait=_gait(r, base.gait), session=_session(r, base.session))
+
+
+MAX_SESSION_COUNT = 99   # a step's trials, numbered 01 to 99
+
+
+def _session(r: _TableReader, base: Session) -> Session:
+    """``[session]``; absent, the base lab's."""
+    if "session" not in r.table:
+        r.used.add("session")
+        return base
+    s_r = r.sub("session")
+    raw = s_r.get("trials", list, None)
+    if raw is None:
+        raise s_r.fail("trials", "is required (a list of {type = ..., count = ...})")
+    steps: list[tuple[str, int]] = []
+    for i, item in enumerate(raw):
+        where = f"trials[{i}]"
+        if not isinstance(item, dict):
+            raise s_r.fail(where, "must be a table such as { type = \"gait\", count = 5 }")
+        t_r = _TableReader(s_r.source, item, f"{s_r.key(where)}.")
+        kind = t_r.get("type", str, None)
+        if kind is None or not re.fullmatch(r"[A-Za-z][A-Za-z_-]{0,28}", kind) or kind[-1] in "_-":
+            raise t_r.fail("type", f"{kind!r} is not a trial type (a trial name without its "
+                                   f"number, at most 29 characters, e.g. gait)")
+        count = t_r.get("count", int, 1)
+        if not 1 <= count <= MAX_SESSION_COUNT:
+            raise t_r.fail("count", f"must be a whole number from 1 to {MAX_SESSION_COUNT}, "
+                                    f"got {count!r}")
+        if any(kind == k for k, _ in steps):
+            raise t_r.fail("type", f"{kind!r} is listed twice; give each trial type once")
+        t_r.finish()
+        steps.append((kind, count))
+    s_r.finish()
+    return Session(tuple(steps))
 
 
 def _gait(r: _TableReader, base: Gait | None) -> Gait | None:

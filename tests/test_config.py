@@ -1,5 +1,7 @@
 """Lab configuration files: the default lab, overrides, and errors that name the key."""
 
+import re
+
 import pytest
 
 from mocaplab.processing.config import ConfigError, default_config, load_config, parse_config
@@ -91,3 +93,23 @@ def test_a_deeply_nested_lab_file_is_a_one_line_error(tmp_path):
     path.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
     with pytest.raises(ConfigError, match="nested too deeply"):
         load_config(path)
+
+
+def test_a_session_protocol_names_its_trials():
+    lab = parse_config('[session]\ntrials = [{ type = "static" }, { type = "gait", count = 5 }]\n',
+                       source="lab.toml", base=default_config())
+    assert lab.session.names(lab.anthropometry.static_trial) == (
+        "static", "gait01", "gait02", "gait03", "gait04", "gait05")
+    assert default_config().session.names("static")[:2] == ("static", "squat01")
+
+
+@pytest.mark.parametrize("trials, key, reason", [
+    ('[{ type = "gait", count = 0 }]', "session.trials[0].count", "from 1 to 99"),
+    ('[{ type = "gait01" }]', "session.trials[0].type", "not a trial type"),
+    ('[{ type = "gait" }, { type = "gait" }]', "session.trials[1].type", "listed twice"),
+    ('[{ type = "gait", n = 2 }]', "session.trials[0].n", "unknown key"),
+    ('["gait"]', "session.trials[0]", "must be a table"),
+])
+def test_a_bad_session_protocol_names_the_key(trials, key, reason):
+    with pytest.raises(ConfigError, match=rf"lab.toml: {re.escape(key)}: .*{reason}"):
+        parse_config(f"[session]\ntrials = {trials}\n", source="lab.toml", base=default_config())

@@ -78,3 +78,27 @@ def test_a_tracker_without_tools_is_reported_by_the_simulator_and_the_daemon(tmp
         if acq is not None:
             assert acq.stop(30) == 0
         assert sim.stop(30) == 0
+
+
+def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon):
+    """The operator captured VRASIS, then VLASIS without moving the pointer: VLASIS was saved at
+    VRASIS's coordinates. Now it is refused with the distance; pointed at, it is taken."""
+    from mocaplab.acquisition.bus.control import RequestError
+    from mocaplab.acquisition.services.landmarks import Capture, check_plausible
+    from mocaplab.processing.config import Pointer
+
+    device = daemon.tracker.transport.peer.device
+    device.pointer_target = "VRASIS"
+    first = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VRASIS"})
+    assert first["ok"], first
+    same = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})
+    assert not same["ok"] and "from VRASIS" in same["error"] and "min_separation_mm" in same["error"]
+    gap = float(same["error"].split(" mm from VRASIS")[0].rsplit(" ", 1)[1])
+    assert gap < 1.0                                    # the same spot, to the pointer's noise
+    again = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VRASIS"})
+    assert again["ok"]                                  # the same landmark again replaces it
+    device.pointer_target = "VLASIS"
+    assert request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})["ok"]
+    far = Capture("VRASIS", "Pelvis", (900.0, 600.0, 0.0), 10, 0.1)
+    with pytest.raises(RequestError, match="1082 mm from the origin of Pelvis"):
+        check_plausible(far, {}, Pointer(max_reach_mm=1000.0))

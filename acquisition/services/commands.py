@@ -30,7 +30,7 @@ from ..bus.control import (
     stop_trial,
 )
 from ..bus.messages import TOPIC_EVENT
-from .landmarks import capture, carrier_of
+from .landmarks import capture, carrier_of, check_plausible
 
 if TYPE_CHECKING:
     from .daemon import Daemon
@@ -217,6 +217,7 @@ class Commands:
                 d.stopping.wait(pointer.still_s)
                 window = [f for f in list(d.recent) if f.t_host_ns >= t_start]
                 got = capture(window, pointer, landmark, carrier)
+                check_plausible(got, d.landmarks.of(subject), pointer)
                 d.landmarks.add(subject, got)
                 d.post({"event": "landmark", "subject": subject, "landmark": landmark,
                         "body": carrier, "xyz_mm": list(got.xyz_mm), "frames": got.frames,

@@ -75,6 +75,28 @@ def capture(window: Iterable[Frame], pointer: Pointer, landmark: str, carrier: s
     return Capture(landmark, carrier, tuple(float(v) for v in xyz), len(pts), spread)
 
 
+def check_plausible(captured: Capture, others: Landmarks, pointer: Pointer) -> None:
+    """Refuse a capture that cannot be the landmark: farther from its body's origin than the
+    pointer's ``max_reach_mm``, or within ``min_separation_mm`` of another landmark of the same
+    body (the pointer was not moved between two captures). Distances are in the body's frame;
+    capturing a landmark again replaces it."""
+    xyz = np.asarray(captured.xyz_mm)
+    reach = float(np.linalg.norm(xyz))
+    if reach > pointer.max_reach_mm:
+        raise RequestError(f"{captured.landmark} lies {reach:.0f} mm from the origin of "
+                           f"{captured.body} (at most {pointer.max_reach_mm:g} mm, "
+                           f"[pointer] max_reach_mm): is the pointer's tip on it?")
+    for name, (body, other) in others.items():
+        if name == captured.landmark or body != captured.body:
+            continue
+        gap = float(np.linalg.norm(xyz - np.asarray(other, dtype=float)))
+        if gap < pointer.min_separation_mm:
+            raise RequestError(f"{captured.landmark} lies {gap:.1f} mm from {name}, digitised "
+                               f"before on {body} (at least {pointer.min_separation_mm:g} mm, "
+                               f"[pointer] min_separation_mm): point at {captured.landmark} and "
+                               f"capture again")
+
+
 class SubjectBooks:
     """The subject workbooks of a recordings folder, as the daemon consults them: the trial
     names already recorded (never recorded over) and the landmarks of a subject's
@@ -139,6 +161,13 @@ class SessionLandmarks:
         self._lock = threading.Lock()
         self.by_subject: dict[str, Landmarks] = {}
         self.subject: str | None = None       # whose landmarks the frames carry
+
+    def of(self, subject: str) -> Landmarks:
+        """``subject``'s landmarks (this session's, else its workbook's), not handed over."""
+        with self._lock:
+            if subject not in self.by_subject:
+                self.by_subject[subject] = self.books.saved_landmarks(subject)
+            return dict(self.by_subject[subject])
 
     def use(self, subject: str) -> Landmarks:
         """Make the frames carry ``subject``'s landmarks; returns them."""
