@@ -106,7 +106,7 @@ class Pointer:
 
 
 @dataclass(frozen=True)
-class Session:
+class TrialProtocol:
     """The lab file's ``[session]``: the trials a subject goes through, in order, as
     ``(trial type, count)`` steps (docs/live.md, "Session protocol")."""
 
@@ -156,7 +156,7 @@ class LabConfig:
     anthropometry: Anthropometry = field(default_factory=Anthropometry)
     pointer: Pointer = field(default_factory=Pointer)
     gait: Gait | None = None                     # None: no gait analysis
-    session: Session = field(default_factory=Session)   # no steps: no protocol
+    session: TrialProtocol = field(default_factory=TrialProtocol)   # no steps: no protocol
     source: str = "<built-in>"
 
     @property
@@ -315,7 +315,7 @@ def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
 MAX_SESSION_COUNT = 99   # a step's trials, numbered 01 to 99
 
 
-def _session(r: _TableReader, base: Session) -> Session:
+def _session(r: _TableReader, base: TrialProtocol) -> TrialProtocol:
     """``[session]``; absent, the base lab's."""
     if "session" not in r.table:
         r.used.add("session")
@@ -343,7 +343,7 @@ def _session(r: _TableReader, base: Session) -> Session:
         t_r.finish()
         steps.append((kind, count))
     s_r.finish()
-    return Session(tuple(steps))
+    return TrialProtocol(tuple(steps))
 
 
 def _gait(r: _TableReader, base: Gait | None) -> Gait | None:

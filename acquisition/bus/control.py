@@ -23,7 +23,11 @@ A request is a JSON object with ``"cmd"``; the reply is ``{"ok": true, ...}`` or
   lost an event (a trial's start, say) learns it within a second and asks for it here;
 - ``saved`` with ``subject``, ``trial`` and ``frames``: a recorder's word that the trial is in its
   workbooks, kinematics included; the daemon publishes it as a ``trial_saved`` event, which is
-  what the dashboard waits for before it reads the trial's kinematics.
+  what the dashboard waits for before it reads the trial's kinematics;
+- ``session`` with ``subject``: the lab's session protocol for that subject, each trial with
+  whether it is done (recorded in the subject's workbooks or in this daemon's run), and the next;
+- ``next_trial`` with ``subject`` (and optionally ``type``): starts the protocol's next trial,
+  named and numbered by the daemon (with ``type``, the next number of that trial type).
 
 Subject ids and trial names are checked against the workbook rules (docs/workbooks.md, "Names";
 one copy in :mod:`mocaplab.common`) before they can reach a path or a cell.
@@ -44,7 +48,7 @@ from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, MocapError, is_sub
 from .messages import BusError
 
 COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "shutdown", "report", "events",
-            "saved")
+            "saved", "session", "next_trial")
 CLASS_RE = re.compile(r"[a-z][a-z0-9_-]{0,31}")
 MAX_REQUEST = 64 * 1024
 log = logging.getLogger(__name__)

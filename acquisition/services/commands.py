@@ -9,6 +9,7 @@ sent when it is done, so the control socket keeps answering everyone else meanwh
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import threading
 import time
@@ -53,7 +54,8 @@ class Commands:
         self.table: dict[str, Handler] = {
             "status": self.status, "start_trial": self.start_trial, "stop_trial": self.stop_trial,
             "digitize": self.digitize, "shutdown": self.shutdown, "report": self.report,
-            "events": self.events, "saved": self.saved,
+            "events": self.events, "saved": self.saved, "session": self.session,
+            "next_trial": self.next_trial,
         }
         assert tuple(self.table) == COMMANDS, "every command of the protocol has its handler"
         self._capturing = threading.Lock()   # one landmark capture at a time
@@ -123,16 +125,20 @@ class Commands:
         return reply(**self.state())
 
     def start_trial(self, req: dict) -> bytes:
+        return self._start(req.get("subject"), req.get("trial"))
+
+    def _start(self, subject: object, name: object) -> bytes:
         d = self.daemon
         link = "recovering" if d.tracker.recovering else d.link
         if link != "up":
             raise RequestError(f"the tracker link is {link}: a trial starts once it is tracking "
                                f"(mocaplab status says link up)")
         self._check_disk()
-        subject, name = check_subject(req.get("subject")), check_trial(req.get("trial"))
+        subject, name = check_subject(subject), check_trial(name)
         d.books.check_not_recorded(subject, name)
         with d.trial_lock:
-            trial = start_trial(d.trials, req, wall_ns=time.time_ns())
+            trial = start_trial(d.trials, {"subject": subject, "trial": name},
+                                wall_ns=time.time_ns())
             d.stop_at = None
         marks = d.landmarks.use(trial.subject)
         d.post({"event": "trial_start", "subject": trial.subject, "trial": trial.name,
@@ -195,6 +201,56 @@ class Commands:
         self.daemon.post({"event": "trial_saved", "subject": subject, "trial": trial,
                           "frames": frames})
         return reply()
+
+    def _done(self, subject: str) -> set[str]:
+        """The subject's trials recorded so far: in its workbooks, or in this daemon's run."""
+        d = self.daemon
+        done = {t.name for t in d.trials.done if t.subject == subject}
+        if d.trials.current is not None and d.trials.current.subject == subject:
+            done.add(d.trials.current.name)
+        return done | d.books.recorded(subject)
+
+    def _protocol(self) -> tuple[str, ...]:
+        config = self.daemon.config
+        return config.session.names(config.anthropometry.static_trial)
+
+    def session(self, req: dict) -> bytes:
+        """The session protocol of a subject: each trial, done or not, and the next."""
+        subject = check_subject(req.get("subject"))
+        done = self._done(subject)
+        protocol = self._protocol()
+        return reply(subject=subject, lab=self.daemon.config.name,
+                     trials=[{"name": n, "done": n in done} for n in protocol],
+                     next=next((n for n in protocol if n not in done), None))
+
+    def next_trial(self, req: dict) -> bytes:
+        """Start the subject's next trial: the protocol's first not done, or with ``type`` the
+        next number of that trial type; nobody types a trial name."""
+        d = self.daemon
+        subject = check_subject(req.get("subject"))
+        kind = req.get("type")
+        done = self._done(subject)
+        if kind is None:
+            protocol = self._protocol()
+            if not protocol:
+                raise RequestError(f"lab {d.config.name!r} lists no session protocol ([session] "
+                                   f"trials); name the trial (start_trial) or give a type")
+            name = next((n for n in protocol if n not in done), None)
+            if name is None:
+                raise RequestError(f"the protocol of {subject} is complete ({', '.join(protocol)} "
+                                   f"recorded); give a type for another trial")
+        else:
+            if not isinstance(kind, str) or not re.fullmatch(r"[A-Za-z][A-Za-z_-]{0,28}", kind) \
+                    or kind[-1] in "_-":
+                raise RequestError(f"type {kind!r} is not a trial type (a trial name without its "
+                                   f"number, such as gait)")
+            static = d.config.anthropometry.static_trial
+            numbered = (f"{kind}{k:02d}" for k in range(1, 100))
+            candidates = ([kind] if kind == static else []) + list(numbered)
+            name = next((n for n in candidates if n not in done), None)
+            if name is None:
+                raise RequestError(f"{subject} has every {kind} trial from 01 to 99")
+        return self._start(subject, name)
 
     def digitize(self, req: dict) -> Job:
         """Capture a landmark: the pointer's tip in its carrying body's frame, averaged over the

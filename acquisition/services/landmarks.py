@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import MocapError
+from mocaplab.common import RESERVED_SHEETS, MocapError
 from mocaplab.processing.config import LabConfig, Pointer
 from mocaplab.processing.formats.names import parts_of, subject_workbook
 from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
@@ -112,6 +112,17 @@ class SubjectBooks:
         folder = self.settings.subjects_dir
         path = None if folder is None else folder / subject_workbook(subject)
         return path if path is not None and path.is_file() else None
+
+    def recorded(self, subject: str) -> set[str]:
+        """The trial names the subject's workbooks hold (those that can be read)."""
+        path = self.workbook(subject)
+        names: set[str] = set()
+        for part in parts_of(path) if path is not None else ():
+            try:
+                names |= set(sheet_names(part, max_mb=self.config.limits.max_workbook_mb))
+            except MocapError as exc:
+                log.warning("%s: sheet names not readable (%s)", part, exc)
+        return names - set(RESERVED_SHEETS)
 
     def check_not_recorded(self, subject: str, name: str) -> None:
         """Refuse a trial name the subject's workbook (or a continuation of it) already holds:

@@ -1,0 +1,87 @@
+"""Trials from the command line and the session protocol: ``mocaplab trial start|stop|next`` and
+``mocaplab status`` against the real processes, and ``next_trial`` continuing a session from
+what the subject's workbook already holds."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mocaplab.chain import Chain
+
+from helpers import control_request as request
+from helpers import loop_daemon
+
+
+def _workbook_with(folder, subject, names):
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.records import SubjectRecord, Trial
+
+    trials = [Trial(n, np.arange(4), np.arange(4) / 100.0, ("PA",), np.zeros((4, 1, 3)))
+              for n in names]
+    write_subject_workbook(folder / f"{subject}.xlsx", SubjectRecord(
+        subject, info={"id": subject}, meta={"schema_version": 1}, trials=trials))
+
+
+def test_the_next_trial_continues_an_interrupted_session(tmp_path):
+    """A session interrupted after static and squat01 (a new daemon, the subject's workbook as
+    recorded) goes on with squat02; nobody types a trial name."""
+    from mocaplab.processing.config import default_config, parse_config
+
+    _workbook_with(tmp_path, "P1", ["static", "squat01"])
+    lab = parse_config('[session]\ntrials = [{ type = "static" }, { type = "squat", count = 2 }]\n',
+                       source="lab.toml", base=default_config())
+    d = loop_daemon(tmp_path / "journal", config=lab, subjects_dir=tmp_path)
+    try:
+        assert d.wait_ready(10)
+        session = request(d, {"cmd": "session", "subject": "P1"})
+        assert [(t["name"], t["done"]) for t in session["trials"]] == [
+            ("static", True), ("squat01", True), ("squat02", False)]
+        assert session["next"] == "squat02"
+        started = request(d, {"cmd": "next_trial", "subject": "P1"})
+        assert started["ok"] and started["trial"] == "squat02"
+        assert request(d, {"cmd": "stop_trial"})["ok"]
+        done = request(d, {"cmd": "next_trial", "subject": "P1"})    # this run's trial counts
+        assert not done["ok"] and "complete" in done["error"]
+        extra = request(d, {"cmd": "next_trial", "subject": "P1", "type": "squat"})
+        assert extra["ok"] and extra["trial"] == "squat03"
+        assert request(d, {"cmd": "stop_trial"})["ok"]
+        first = request(d, {"cmd": "next_trial", "subject": "P2", "type": "gait"})
+        assert first["ok"] and first["trial"] == "gait01"
+        assert request(d, {"cmd": "stop_trial"})["ok"]
+        bad = request(d, {"cmd": "next_trial", "subject": "P2", "type": "gait7"})
+        assert not bad["ok"] and "not a trial type" in bad["error"]
+    finally:
+        d.stop()
+
+
+def _mocaplab(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-P", "-m", "mocaplab", *args], capture_output=True,
+                          text=True, timeout=60)
+
+
+@pytest.mark.processes
+def test_trials_from_the_command_line(tmp_path):
+    with Chain(tmp_path, parts=("simulate", "acquire", "record")) as chain:
+        control = ["--control", chain.control]
+        first = _mocaplab("trial", "next", "S01", *control)
+        assert first.returncode == 0 and first.stdout.strip() == "recording S01 static", first
+        stop = _mocaplab("trial", "stop", *control)
+        assert stop.returncode == 0 and stop.stdout.startswith("stopped S01 static: frames ")
+        chain.children["record"].wait_event("saved", 60, subject="S01", trial="static")
+        second = _mocaplab("trial", "next", "S01", *control)
+        assert second.returncode == 0 and second.stdout.strip() == "recording S01 squat01"
+        status = _mocaplab("status", "--subject", "S01", *control)
+        lines = status.stdout.splitlines()
+        assert status.returncode == 0 and lines[0].startswith("link up at ")
+        assert "recording S01 squat01" in lines[0]
+        assert lines[1] == ("S01: 2 of 10 trials of the protocol done (static, squat01); "
+                            "next squat02")
+        assert _mocaplab("trial", "stop", *control).returncode == 0
+        again = _mocaplab("trial", "start", "S01", "static", *control)
+        assert again.returncode == 1 and "refused" in again.stderr and "already recorded" in again.stderr
+        nothing = _mocaplab("trial", "stop", "--json", *control)
+        assert nothing.returncode == 1 and '"ok": false' in nothing.stdout
+        usage = _mocaplab("trial", "start", "S01", *control)
+        assert usage.returncode == 2
