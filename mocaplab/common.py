@@ -77,6 +77,25 @@ def is_trial_name(value: object) -> bool:
 
 # -- command-line helpers --------------------------------------------------------------------------
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, where it has one that says something (not
+    None, False or empty) and the help does not already name it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (action.option_strings and default not in (None, False, "", [], ())
+                and default is not argparse.SUPPRESS and "default" not in text):
+            text += " (default: %(default)s)"
+        return text
+
+
+def command_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """The argument parser of a ``mocaplab`` subcommand: its help shows every default."""
+    return argparse.ArgumentParser(prog=prog, description=description,
+                                   formatter_class=HelpFormatter)
+
+
 def host_port(value: str) -> tuple[str, int]:
     """An argument ``HOST:PORT`` (``[::1]:8050`` for IPv6) as ``(host, port)``."""
     host, sep, port = value.rpartition(":")

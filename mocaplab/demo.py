@@ -11,7 +11,6 @@ and runs ``mocaplab batch`` over the recordings.
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 import threading
@@ -21,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_STATUS
-from mocaplab.common import MocapError, fail, parse_or_status, positive_int, stop_on_signals
+from mocaplab.common import MocapError, command_parser, fail, parse_or_status, positive_int, stop_on_signals
 from mocaplab.processing.numerics.signal import sample_rate_hz
 
 MARKER = ".mocaplab-demo"
@@ -243,16 +242,22 @@ def demo_command(argv: list[str] | None = None) -> int:
     """A whole session on the simulator: landmarks, trials, live angles, batch statistics."""
     from mocaplab.processing.synthetic import ACTIVITIES
 
-    p = argparse.ArgumentParser(prog="mocaplab demo", description=__doc__.split("\n\n")[1])
+    p = command_parser("mocaplab demo", (
+        "A whole lab session on the simulator, from landmarks to population statistics: a cohort "
+        "of synthetic subjects (OUT/source) served by the simulator, the daemon, the recorder and "
+        "the monitor as separate processes on loopback; for each subject its landmarks digitised "
+        "with the pointer and its static and motion trials recorded while the live angles are "
+        "shown; then every process stopped and mocaplab batch run over the recordings."))
     p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR",
                    help="where everything goes (default ./demo; replaced on the next run)")
-    p.add_argument("--subjects", type=positive_int, default=3, metavar="N")
+    p.add_argument("--subjects", type=positive_int, default=3, metavar="N",
+                   help="synthetic subjects to record")
     p.add_argument("--activities", default="squat,gait",
                    help=f"motion trials per subject, from {','.join(ACTIVITIES)}")
     p.add_argument("--seconds", type=float, default=4.0, help="length of each motion trial")
     p.add_argument("--speed", type=float, default=2.0,
                    help="replay speed (2: twice real time; the recorded times are the trial's)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="random seed of the synthetic subjects")
     p.add_argument("--web", action="store_true",
                    help="also run the dashboard and print its address, to watch the session in "
                         "a browser (docs/dashboard.md)")

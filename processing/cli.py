@@ -13,7 +13,14 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from mocaplab.common import ConfigError, __version__, parse_or_status, positive_int, run_command
+from mocaplab.common import (
+    ConfigError,
+    __version__,
+    command_parser,
+    parse_or_status,
+    positive_int,
+    run_command,
+)
 
 from .config import CONVENTIONS, check_convention, default_config_text, load_config
 
@@ -29,10 +36,17 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, body) -> int:
 
 def batch_command(argv: list[str] | None = None) -> int:
     """Run the paper's batch kinematics over a folder of subjects."""
-    p = argparse.ArgumentParser(prog="mocaplab batch", description=(
+    p = command_parser("mocaplab batch", (
         "Joint kinematics and population statistics for every subject of IN_DIR: subject "
-        "workbooks (<id>.xlsx) or the paper's per-activity files (gait001.xls, .xlsx, .csv)."))
-    p.add_argument("in_dir", metavar="IN_DIR", type=Path)
+        "workbooks (<id>.xlsx and its continuations <id>.2.xlsx...), the paper's per-activity "
+        "files (gait001.xls, .xlsx, .csv) and subject folders of C3D trials "
+        "(IN_DIR/<subject>/<trial>.c3d). Writes OUT_DIR/<subject>_kinematics.xlsx, "
+        "population.xlsx, results.csv and plots/."))
+    p.add_argument("in_dir", metavar="IN_DIR", type=Path,
+                   help="the folder of subjects: subject workbooks (<id>.xlsx, continued in "
+                        "<id>.2.xlsx...), the paper's per-activity files (gait001.xls, .xlsx or "
+                        ".csv) and subject folders of C3D trials (IN_DIR/<subject>/<trial>.c3d), "
+                        "side by side")
     p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR",
                    help="folder for the results (created if needed)")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
@@ -148,14 +162,17 @@ def _write_sample(args: tuple) -> str:
 
 def sample_command(argv: list[str] | None = None) -> int:
     """Generate a cohort of synthetic subjects with known joint motion."""
-    p = argparse.ArgumentParser(prog="mocaplab sample", description=(
+    p = command_parser("mocaplab sample", (
         "Write synthetic subject workbooks (a static trial and squat, stairs and gait trials with "
         "marker noise and occlusion gaps) for trying the batch stage without a lab."))
-    p.add_argument("out_dir", metavar="OUT_DIR", type=Path)
-    p.add_argument("--subjects", type=positive_int, default=10, metavar="N")
+    p.add_argument("out_dir", metavar="OUT_DIR", type=Path,
+                   help="where the subjects are written (a folder that holds none yet)")
+    p.add_argument("--subjects", type=positive_int, default=10, metavar="N",
+                   help="how many subjects")
     p.add_argument("--seed", type=int, default=1, help="random seed (the cohort is repeatable)")
     p.add_argument("--duration", type=float, default=8.0, metavar="S", help="seconds per trial")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="the capture's frame rate")
     p.add_argument("--repetitions", type=positive_int, default=1, metavar="N",
                    help="trials per activity")
     p.add_argument("--activities", default="squat,stairs,gait",
@@ -164,7 +181,8 @@ def sample_command(argv: list[str] | None = None) -> int:
     p.add_argument("--no-gaps", action="store_true", help="no occlusions or error points")
     p.add_argument("--format", choices=("workbook", "seed"), default="workbook",
                    help="subject workbooks, or the paper's per-activity CSV files")
-    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N")
+    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N",
+                   help="processes writing subjects at once (default: the cores)")
 
     def body(args: argparse.Namespace) -> int:
         from .synthetic import ACTIVITIES
@@ -196,10 +214,11 @@ def sample_command(argv: list[str] | None = None) -> int:
 
 def lab_command(argv: list[str] | None = None) -> int:
     """Print the default lab configuration, or check a lab file."""
-    p = argparse.ArgumentParser(prog="mocaplab lab", description=(
+    p = command_parser("mocaplab lab", (
         "Without arguments, print the default lab configuration (the paper's lab) as TOML to "
         "start another lab's file from. With --check FILE, validate a lab file."))
-    p.add_argument("--check", type=Path, metavar="LAB.toml")
+    p.add_argument("--check", type=Path, metavar="LAB.toml",
+                   help="validate this lab file instead of printing the default lab")
 
     def body(args: argparse.Namespace) -> int:
         if args.check is None:
@@ -216,12 +235,14 @@ def lab_command(argv: list[str] | None = None) -> int:
 
 def export_command(argv: list[str] | None = None) -> int:
     """Write a workbook's or a C3D's trials as C3D, TRC or MOT files."""
-    p = argparse.ArgumentParser(prog="mocaplab export", description=(
+    p = command_parser("mocaplab export", (
         "Export the trials of FILE for other tools: a subject workbook to C3D (markers, subject "
         "information, events) and OpenSim TRC; a kinematics workbook (<subject>_kinematics.xlsx) "
         "to OpenSim MOT and to C3D angle points; a C3D trial (<subject>/<trial>.c3d) to TRC. "
         "Each trial becomes OUT_DIR/<subject>_<trial>.<format>."))
-    p.add_argument("file", metavar="FILE", type=Path)
+    p.add_argument("file", metavar="FILE", type=Path,
+                   help="a subject workbook, a kinematics workbook (<subject>_kinematics.xlsx) or a "
+                        "C3D trial (<subject>/<trial>.c3d)")
     p.add_argument("--to", action="append", required=True, metavar="FORMAT",
                    help="c3d, trc or mot; repeat it, or separate with commas, for several")
     p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR",

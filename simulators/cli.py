@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -12,6 +11,7 @@ from mocaplab.common import (
     MocapError,
     add_json_events,
     announce,
+    command_parser,
     fail,
     host_port,
     parse_or_status,
@@ -25,7 +25,7 @@ from .library import build_library, build_scene
 
 def simulate_command(argv: list[str] | None = None) -> int:
     """Serve a replayed trial behind the Combined API."""
-    p = argparse.ArgumentParser(prog="mocaplab simulate", description=(
+    p = command_parser("mocaplab simulate", (
         "A software NDI-style tracker replaying a recorded trial (or a built-in synthetic one) "
         "over TCP and/or a serial pseudo-terminal. Ctrl-C stops."))
     p.add_argument("--workbook", type=Path, metavar="FILE", help="subject workbook to replay")

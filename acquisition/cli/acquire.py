@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from mocaplab.common import (
@@ -10,6 +9,7 @@ from mocaplab.common import (
     CONTROL_ENDPOINT,
     MocapError,
     announce,
+    command_parser,
     fail,
     settle_gc,
     stop_on_signals,
@@ -20,17 +20,22 @@ from .options import baud, live_args
 
 def acquire_command(argv: list[str] | None = None) -> int:
     """Run the acquisition daemon."""
-    p = argparse.ArgumentParser(prog="mocaplab acquire", description=(
+    p = command_parser("mocaplab acquire", (
         "Track continuously: publish every frame on the ZeroMQ bus (docs/bus.md), journal it to "
         "disk, and take trial start/stop requests on the control socket. SIGINT or SIGTERM "
         "stops tracking and closes cleanly."))
     p.add_argument("--tracker", required=True, metavar="URL",
                    help="serial device, pyserial URL or tcp://host:8765")
-    p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom")
+    p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom",
+                   help="tool definition files to load into the tracker (none: tools already in "
+                        "its ports)")
     p.add_argument("--names", default="", help="comma-separated body names for the tools")
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT")
-    p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+                   help="where to publish frames, status and events")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   help="where to take control requests (mocaplab trial, record, dashboard)")
+    p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR",
+                   help="the crash-safe journal of every frame and event, one file per run")
     p.add_argument("--min-free-mb", type=float, default=100.0, metavar="MB",
                    help="refuse new trials while the journal's disk has less free (default 100)")
     p.add_argument("--subjects", type=Path, metavar="DIR",
@@ -40,7 +45,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
                    help="CURVE keys from 'mocaplab keys' (needed off loopback)")
     p.add_argument("--insecure", action="store_true",
                    help="allow binding off loopback without encryption (prints a warning)")
-    p.add_argument("--baud", type=baud, default=115200)
+    p.add_argument("--baud", type=baud, default=115200, help="serial baud rate after COMM")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
                    help="lab configuration (the pointer, the bodies of the --lsl stream)")
     p.add_argument("--lsl", nargs="?", const="mocaplab", metavar="NAME",

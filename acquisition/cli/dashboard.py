@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import signal
 import sys
 from pathlib import Path
@@ -15,6 +14,7 @@ from mocaplab.common import (
     MocapError,
     add_json_events,
     announce,
+    command_parser,
     fail,
     host_port,
     parse_or_status,
@@ -25,12 +25,13 @@ from .options import client_curve, client_keys_options
 
 def dashboard_command(argv: list[str] | None = None) -> int:
     """Serve the live session to a browser as a WebSocket feed."""
-    p = argparse.ArgumentParser(prog="mocaplab dashboard", description=(
+    p = command_parser("mocaplab dashboard", (
         "Subscribe to the daemon's bus and the monitor's angles and serve them on a WebSocket at "
         "ws://HOST:PORT/ws (docs/dashboard.md): the newest joint angles up to 60 times a second, "
         "the link's status every second, the session's events, and trial controls passed to the "
         "daemon's control socket. Ctrl-C stops."))
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's bus (its status and events)")
     p.add_argument("--angles", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
                    help="the monitor's angles (its --publish)")
     p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",

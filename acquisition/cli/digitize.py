@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from mocaplab.common import (
     CONTROL_ENDPOINT,
     MocapError,
+    command_parser,
     fail,
     parse_or_status,
 )
@@ -17,14 +17,16 @@ from .options import client_curve, client_keys_options
 
 def digitize_command(argv: list[str] | None = None) -> int:
     """Digitise a landmark with the pointer (through the running daemon)."""
-    p = argparse.ArgumentParser(prog="mocaplab digitize", description=(
+    p = command_parser("mocaplab digitize", (
         "Ask the acquisition daemon to capture a landmark: hold the pointer's tip on it, still; "
         "the tip is averaged over the lab's still window, stored in the carrying body's frame in "
         "the subject workbook's landmarks sheet (by the recorder) and reported as a virtual "
         "marker in every frame from then on."))
-    p.add_argument("--subject", required=True)
-    p.add_argument("--landmark", required=True, metavar="NAME")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--subject", required=True, help="the subject whose landmark it is")
+    p.add_argument("--landmark", required=True, metavar="NAME",
+                   help="the landmark (a virtual marker of the lab file, such as VRASIS)")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's control socket")
     p.add_argument("--simulator", metavar="tcp://HOST:PORT",
                    help="first move the simulator's pointer onto the landmark (no hardware)")
     client_keys_options(p)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 from mocaplab.common import (
     MocapError,
+    command_parser,
     fail,
     parse_or_status,
 )
@@ -15,13 +15,14 @@ from mocaplab.common import (
 
 def keys_command(argv: list[str] | None = None) -> int:
     """Make and manage the CURVE keys of the frame bus and the control socket."""
-    p = argparse.ArgumentParser(prog="mocaplab keys", description=(
+    p = command_parser("mocaplab keys", (
         "Without options: write a server and a client CURVE key pair (server.key, "
         "server.key_secret, client.key, client.key_secret) into DIR and admit the client "
         "(DIR/authorized/client.key). A daemon started with --keys DIR admits exactly the "
         "clients in DIR/authorized; every other key is refused. Secret files are readable by "
         "their owner only; hand each client its own NAME.key_secret and server.key."))
-    p.add_argument("folder", type=Path, metavar="DIR")
+    p.add_argument("folder", type=Path, metavar="DIR",
+                   help="the keys folder (made with a server and a client key pair if new)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--add-client", metavar="NAME", help="a new client key pair, admitted")
     group.add_argument("--revoke", metavar="NAME",

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from mocaplab.common import (
@@ -12,6 +11,7 @@ from mocaplab.common import (
     MocapError,
     add_json_events,
     announce,
+    command_parser,
     fail,
     parse_or_status,
     settle_gc,
@@ -23,14 +23,16 @@ from .options import client_curve, client_keys_options
 
 def monitor_command(argv: list[str] | None = None) -> int:
     """Show (and publish) live joint angles."""
-    p = argparse.ArgumentParser(prog="mocaplab monitor", description=(
+    p = command_parser("mocaplab monitor", (
         "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
         "functions and lab configuration, publish them on the angles. topic and show them live. "
         "Ctrl-C stops."))
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's bus")
     p.add_argument("--publish", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
                    help="where to publish angles. messages ('none' to publish nothing)")
-    p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration (default: the paper's lab)")
     p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
     p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
                    help="the daemon's control socket, told once a second what this monitor "

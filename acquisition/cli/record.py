@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -12,6 +11,7 @@ from mocaplab.common import (
     CONTROL_ENDPOINT,
     MocapError,
     announce,
+    command_parser,
     fail,
     settle_gc,
     stop_on_signals,
@@ -22,17 +22,21 @@ from .options import client_curve, client_keys_options, live_args
 
 def record_command(argv: list[str] | None = None) -> int:
     """Record trials from the bus into subject workbooks."""
-    p = argparse.ArgumentParser(prog="mocaplab record", description=(
+    p = command_parser("mocaplab record", (
         "Subscribe to the acquisition daemon's bus and write each trial, when it stops, into "
         "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "
         "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
-    p.add_argument("--out", type=Path, required=True, metavar="DIR")
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT")
-    p.add_argument("--config", type=Path, metavar="LAB.toml")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="the recordings folder: <subject>.xlsx, <subject>_kinematics.xlsx")
+    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+                   help="the daemon's bus")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration (default: the paper's lab)")
     p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
                    help="the daemon's control socket, asked at start whether a trial is already "
                         "recording (then rebuilt from the journal); 'none' to skip")
-    p.add_argument("--no-kinematics", action="store_true")
+    p.add_argument("--no-kinematics", action="store_true",
+                   help="save the trials only, not their kinematics")
     p.add_argument("--c3d", action="store_true",
                    help="also write each trial, as it ends, to OUT/<subject>/<trial>.c3d")
     p.add_argument("--from-journal", type=Path, metavar="FILE",

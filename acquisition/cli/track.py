@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -13,6 +12,7 @@ import numpy as np
 
 from mocaplab.common import (
     MocapError,
+    command_parser,
     fail,
     parse_or_status,
     positive_int,
@@ -39,11 +39,13 @@ def _table(frame, rate_hz: float, stats):
 
 def track_command(argv: list[str] | None = None) -> int:
     """Connect to a tracker and show its bodies live (or print JSON lines)."""
-    p = argparse.ArgumentParser(prog="mocaplab track", description=(
+    p = command_parser("mocaplab track", (
         "Connect to a tracker (a serial device or pyserial URL, or tcp://host:8765), load tool "
         "files if given, start tracking and show every body live: visible or not, position, "
         "fit error and the frame rate achieved. Ctrl-C stops."))
-    p.add_argument("url", metavar="URL")
+    p.add_argument("url", metavar="URL",
+                   help="the tracker: tcp://HOST:8765, a serial device (/dev/ttyUSB0) or a "
+                        "pyserial URL")
     p.add_argument("--frames", type=positive_int, metavar="N", help="stop after N frames")
     p.add_argument("--tools", nargs="+", type=Path, default=[], metavar="FILE.rom",
                    help="tool definition files to load")
@@ -52,7 +54,8 @@ def track_command(argv: list[str] | None = None) -> int:
     p.add_argument("--baud", type=baud, default=115200, help="serial baud rate after COMM")
     p.add_argument("--tx", action="store_true", help="poll TX instead of BX")
     p.add_argument("--no-stream", action="store_true", help="poll even where STREAM exists")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="how long to wait for each reply (s)")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args

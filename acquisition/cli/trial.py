@@ -8,7 +8,7 @@ import argparse
 import json
 import sys
 
-from mocaplab.common import CONTROL_ENDPOINT, MocapError, fail, parse_or_status
+from mocaplab.common import CONTROL_ENDPOINT, HelpFormatter, MocapError, command_parser, fail, parse_or_status
 
 from .options import client_curve, client_keys_options
 
@@ -55,18 +55,25 @@ def _frames(answer: dict) -> str:
 
 def trial_command(argv: list[str] | None = None) -> int:
     """Start, stop, or start the next trial of the session protocol."""
-    p = argparse.ArgumentParser(prog="mocaplab trial", description=(
+    p = command_parser("mocaplab trial", (
         "Start and stop trials on a running acquisition daemon (mocaplab acquire). 'next' starts "
         "the next trial of the lab file's [session] protocol for a subject, named and numbered "
         "by the daemon (gait03 after gait02, continuing an interrupted session)."))
     sub = p.add_subparsers(dest="action", required=True, metavar="start|stop|next")
-    start = sub.add_parser("start", help="start a trial: mocaplab trial start SUBJECT TRIAL")
+    start = sub.add_parser("start", formatter_class=HelpFormatter,
+                           help="start a trial: mocaplab trial start SUBJECT TRIAL",
+                           description="Start recording a trial of a subject.")
     start.add_argument("subject", help="the subject id (letters, digits, _ or -)")
     start.add_argument("trial", help="the trial name, such as gait01")
-    stop = sub.add_parser("stop", help="stop the trial being recorded")
+    stop = sub.add_parser("stop", formatter_class=HelpFormatter,
+                          help="stop the trial being recorded",
+                          description="Stop the trial being recorded.")
     stop.add_argument("--at-frame", type=int, metavar="N",
                       help="end the trial with the last frame numbered at most N (default: now)")
-    nxt = sub.add_parser("next", help="start the subject's next trial of the session protocol")
+    nxt = sub.add_parser("next", formatter_class=HelpFormatter,
+                         help="start the subject's next trial of the session protocol",
+                         description="Start the subject's next trial of the lab file's [session] "
+                                     "protocol, named and numbered by the daemon.")
     nxt.add_argument("subject", help="the subject id")
     nxt.add_argument("--type", metavar="TYPE",
                      help="instead, the next number of this trial type (gait: gait04 after gait03)")
@@ -100,7 +107,7 @@ def trial_command(argv: list[str] | None = None) -> int:
 
 def status_command(argv: list[str] | None = None) -> int:
     """One line of the daemon's state: the link, the frames, the trial, the subscribers' losses."""
-    p = argparse.ArgumentParser(prog="mocaplab status", description=(
+    p = command_parser("mocaplab status", (
         "The acquisition daemon's state in one line: the tracker link, frames received and "
         "skipped, the trial recording, and what each subscriber class reported lost. With "
         "--subject, also that subject's session protocol: what is done and what is next."))
