@@ -264,8 +264,11 @@ def export_command(argv: list[str] | None = None) -> int:
         done = export_file(args.file, kinds, args.out, max_mb=config.limits.max_workbook_mb)
         for f in done.files:
             print(f)
-        for note in done.notes:
-            print(f"note: {note}", file=sys.stderr)
+        counts: dict[str, int] = {}
+        for note in done.notes:            # the same note of every trial, said once
+            counts[note] = counts.get(note, 0) + 1
+        for note, n in counts.items():
+            print(f"note: {note}" + (f" ({n} files)" if n > 1 else ""), file=sys.stderr)
         for failure in done.failures:
             print(f"mocaplab export: {failure}", file=sys.stderr)
         return 1 if done.failures else 0

@@ -372,3 +372,23 @@ def test_mutated_c3d_files_are_read_or_refused_in_one_line(tmp_path):
             assert trial.markers.ndim == 3
             outcomes["read"] += 1
     assert outcomes["refused"] > 0 and outcomes["read"] > 0
+
+
+def test_an_exported_c3d_exports_under_its_subjects_name(tmp_path, capsys):
+    """A C3D that mocaplab exported (exports/S07_squat01.c3d) once became
+    exports_S07_squat01.trc, named after its folder; its subject is in the file
+    (SUBJECTS:NAMES), so it is S07_squat01.trc. A subject workbook asked for MOT says where the
+    angles are; a note common to every trial is printed once."""
+    from mocaplab.processing.cli import export_command
+
+    subject = make_subject("S07", seed=3, duration_s=1.0, activities=("squat", "gait"))
+    write_subject_workbook(tmp_path / "S07.xlsx", subject.record)
+    assert export_command([str(tmp_path / "S07.xlsx"), "--to", "c3d", "--out", str(tmp_path / "exports")]) == 0
+    err = capsys.readouterr().err
+    assert all(err.count(line) == 1 for line in err.splitlines() if line.startswith("note: "))
+    assert export_command([str(tmp_path / "exports" / "S07_squat01.c3d"), "--to", "trc", "--out",
+                           str(tmp_path / "again")]) == 0
+    assert [p.name for p in (tmp_path / "again").iterdir()] == ["S07_squat01.trc"]
+    assert export_command([str(tmp_path / "S07.xlsx"), "--to", "mot", "--out", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "S07_kinematics.xlsx --to mot" in err and "\n" not in err

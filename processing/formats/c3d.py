@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import TRIAL_NAME_RULE, is_trial_name
+from mocaplab.common import TRIAL_NAME_RULE, is_subject_id, is_trial_name
 
 from ..errors import C3DError, DataFileError, TrialError
 from ..records import Event, SubjectRecord, Trial
@@ -432,6 +432,9 @@ def subject_info(params: Any) -> dict[str, Any]:
             info[name] = float(str(np.float32(v.ravel()[0])))
     if "Bodymass" in info and info["Bodymass"] > 0:
         info.setdefault("mass_kg", info["Bodymass"])
+    names = [n.strip() for n in _strings(params, "SUBJECTS", "NAMES") if n.strip()]
+    if len(names) == 1 and is_subject_id(names[0]):
+        info["id"] = names[0]              # the one subject the file names (SUBJECTS:NAMES)
     return info
 
 
@@ -600,6 +603,8 @@ def write_c3d(path: str | Path, trial: Trial, *, rate_hz: float | None = None,
                and k not in ("id",) and k.replace("_", "").isalnum() and len(k) <= 31}
     for key, value in numeric.items():
         c.add_parameter("PROCESSING", key, value)
+    if is_subject_id((info or {}).get("id")):
+        c.add_parameter("SUBJECTS", "NAMES", [str(info["id"])])   # who the trial is of
     shift = (first - 1) / rate - (float(trial.time_s[0]) if len(trial.time_s) else 0.0)
     for e in trial.events:          # onto the C3D's clock, on which frame f is at (f - 1) / rate
         t = e.time_s + shift

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mocaplab.common import is_trial_name
+
 from ..config import COMPONENTS
 from ..errors import DataFileError, WorkbookError
 from ..records import Event, Trial
@@ -115,14 +117,22 @@ def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
     if refused:
         what = "a kinematics workbook" if is_kinematics else "a C3D trial" \
             if suffix == ".c3d" else "a subject workbook"
+        hint = ""
+        if "mot" in refused and not is_kinematics and suffix != ".c3d":
+            hint = (f"; the angles are in the kinematics workbook beside it: mocaplab export "
+                    f"{path.with_name(kinematics_workbook(path.stem))} --to mot")
         raise WorkbookError(f"{', '.join(refused)} cannot be made from {what} (it gives "
-                            f"{', '.join(offers)})", path=str(path))
+                            f"{', '.join(offers)}){hint}", path=str(path))
     out.mkdir(parents=True, exist_ok=True)
     if is_kinematics:
         _angles(path, kinds, out, done, max_mb)
     elif suffix == ".c3d":
         info, trial = read_c3d(path, max_mb=max_mb)
-        subject = check_subject_id(path.parent.name, where=str(path))
+        # the subject the file names (mocaplab's own C3D files do), else its folder's
+        subject = info.get("id") or check_subject_id(path.parent.name, where=str(path))
+        prefix = f"{subject}_"
+        if trial.name.startswith(prefix) and is_trial_name(trial.name[len(prefix):]):
+            trial = dataclasses.replace(trial, name=trial.name[len(prefix):])  # an export's
         _markers(subject, [trial], info, None, kinds, out, done)
     else:
         record = read_subject_workbook(path, max_mb=max_mb)
