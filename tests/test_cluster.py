@@ -203,16 +203,20 @@ def test_a_worker_killed_under_a_subject_is_retried_then_the_subject_fails(dask_
     assert not (out / "Z99_kinematics.xlsx").exists()
 
 
-def eight_subjects_batch(tmp_path: Path, prefix: str, seed: int, out: Path, *scheduler: str
-                         ) -> subprocess.Popen:
+def eight_subjects_batch(tmp_path: Path, prefix: str, seed: int, out: Path, *scheduler: str,
+                         long_s: float = 0.0) -> subprocess.Popen:
     """``mocaplab batch`` of eight subjects (6 s of squats and gait each) started as a process,
-    long enough to be interrupted while it runs."""
+    long enough to be interrupted while it runs; with ``long_s``, a ninth subject of that many
+    seconds, which keeps the batch running well after the others have finished."""
     src = tmp_path / "in"
     src.mkdir()
     for i in range(8):
         s = make_subject(f"{prefix}{i:02d}", seed=seed + i, duration_s=6.0,
                          activities=("squat", "gait"))
         write_subject_workbook(src / f"{prefix}{i:02d}.xlsx", s.record)
+    if long_s:
+        s = make_subject(f"{prefix}99", seed=seed + 99, duration_s=long_s, activities=("gait",))
+        write_subject_workbook(src / f"{prefix}99.xlsx", s.record)
     return subprocess.Popen([str(BIN / "mocaplab"), "batch", str(src), "--out", str(out),
                              "--quiet", "--no-plots", *scheduler],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -255,7 +259,10 @@ def test_scheduler_refusals(tmp_path, capsys, monkeypatch):
 
 def test_ctrl_c_stops_a_local_cluster_batch_in_one_line(tmp_path):
     out = tmp_path / "out"
-    batch = eight_subjects_batch(tmp_path, "C", 30, out, "--scheduler", "local", "--jobs", "2")
+    # the long subject keeps the batch busy for many seconds after the first subject is done, so
+    # the Ctrl-C always finds it running (it once finished first on a loaded machine)
+    batch = eight_subjects_batch(tmp_path, "C", 30, out, "--scheduler", "local", "--jobs", "2",
+                                 long_s=300.0)
     try:
         wait_for(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         batch.send_signal(signal.SIGINT)                  # what Ctrl-C sends the batch
