@@ -15,6 +15,7 @@ import pytest
 from mocaplab.processing.config import default_config
 
 from helpers import DashboardChain, running_recorder
+from helpers import control_request as request
 
 webdriver = pytest.importorskip("selenium.webdriver")
 pytestmark = pytest.mark.processes              # Chromium and its driver are processes
@@ -194,3 +195,39 @@ def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
         assert "population mean +- SD of gait" in driver.find_element("id", "saved-bands").text
         assert driver.execute_script("return document.querySelectorAll('#saved-charts canvas').length") \
             == len(joints)
+
+
+def test_the_session_protocol_and_landmarks_come_from_the_daemon(page):
+    """The page shows the subject's protocol as the daemon counts it and starts the next trial
+    with one button; the landmark count is the daemon's (digitised here through the control
+    socket, not on the page); legends show the latest values with the pointer away; the charts
+    fill their panels."""
+    driver, chain = page
+    until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
+          "the feed open")
+    assert driver.find_element("id", "subject").get_attribute("placeholder").startswith("e.g.")
+    driver.find_element("id", "subject").send_keys("P5")
+    until(driver, "window.mocaplab.protocol && window.mocaplab.protocol.subject === 'P5'",
+          "the protocol of P5")
+    items = driver.execute_script("return [...document.querySelectorAll('#protocol li')].map(li => li.dataset.trial)")
+    assert items[:2] == ["static", "squat01"] and len(items) == 10
+    assert "P5: 0 of 10 done, next static" in driver.find_element("id", "protocol-progress").text
+    driver.find_element("id", "next").click()
+    until(driver, "document.getElementById('trial-state').textContent === 'recording P5 / static'",
+          "the protocol's first trial recording")
+    until(driver, "document.getElementById('protocol-progress').textContent.includes('next squat01')",
+          "the protocol moved on")
+    driver.find_element("id", "stop").click()
+    until(driver, "document.getElementById('trial-state').textContent === 'no trial recording'",
+          "the trial stopped")
+    device = chain.daemon.tracker.transport.peer.device
+    device.pointer_target = "VRASIS"
+    assert request(chain.daemon, {"cmd": "digitize", "subject": "P5", "landmark": "VRASIS"})["ok"]
+    until(driver, "document.getElementById('landmark-progress').textContent === '1 of 12 (P5)'",
+          "the daemon's landmark count")
+    legend = driver.execute_script(
+        "return [...document.querySelectorAll('#charts .chart')][0].querySelector('.u-legend .u-series:nth-child(2) .u-value').textContent")
+    assert legend not in ("--", "") and float(legend) == float(legend)
+    widths = driver.execute_script(
+        "return [...document.querySelectorAll('#charts .chart')].map(c => [c.clientWidth, c.querySelector('canvas').clientWidth])")
+    assert all(canvas >= 0.9 * (box - 16) for box, canvas in widths), widths

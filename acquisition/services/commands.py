@@ -106,6 +106,7 @@ class Commands:
             "journal": str(d.journal_path), "refusing": d.trials.refusing,
             "event_seq": d.publisher.seq[TOPIC_EVENT] if d.publisher else 0,
             "trial": None if trial is None else {"subject": trial.subject, "trial": trial.name},
+            "landmarks": d.landmarks.carried(),
         }
 
 

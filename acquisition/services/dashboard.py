@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 MAX_RATE_HZ = 60.0                   # angles messages a second to one browser, at most
 STATUS_PERIOD_S = 1.0
 MAX_MESSAGE = 16 * 1024              # a browser's message, at most
-CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize")
+CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "session", "next_trial")
 CONTROL_TIMEOUT_S = 5.0
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 TOKEN_COOKIE = "mocaplab_token"
@@ -75,7 +75,7 @@ def check_control(message: object) -> dict:
                            f"{', '.join(CONTROL_COMMANDS)})")
     out: dict = {"cmd": cmd}
     try:
-        if cmd in ("start_trial", "digitize"):
+        if cmd in ("start_trial", "digitize", "session", "next_trial"):
             out["subject"] = check_subject(req.get("subject"))
         if cmd == "start_trial":
             out["trial"] = check_trial(req.get("trial"))

@@ -193,6 +193,14 @@ class SessionLandmarks:
             self.subject = subject
         return self.by_subject[subject]
 
+    def carried(self) -> dict | None:
+        """Whose landmarks the frames carry and which: ``{"subject", "names"}`` (None: nobody's
+        yet), what the daemon's status reports."""
+        with self._lock:
+            if self.subject is None:
+                return None
+            return {"subject": self.subject, "names": sorted(self.by_subject.get(self.subject, {}))}
+
     def add(self, subject: str, captured: Capture) -> None:
         """A new capture of ``subject``: kept, and carried by every frame from now on."""
         with self._lock:

@@ -9,7 +9,8 @@
   const $ = (id) => document.getElementById(id);
   const state = {                 // what the page shows, also read by the tests
     connected: false, lab: null, frames: 0, lastFrame: null, draws: 0,
-    trial: null, landmarksDone: new Set(), stopped: false, errors: 0, savedTrial: null,
+    trial: null, landmarksDone: new Set(), landmarksOf: null, stopped: false, errors: 0, savedTrial: null,
+    protocol: null,               // the daemon's session reply for the subject typed in
   };
   window.mocaplab = state;
   const charts = new Map();       // joint -> {plot, t: [], y: [[], [], []]}
@@ -22,6 +23,19 @@
                            (token ? `?token=${encodeURIComponent(token)}` : ""));
 
   function text(el, value) { el.textContent = value; }
+  const CHART_HEIGHT = 160;
+  const sized = new ResizeObserver((entries) => {   // every chart fills its panel's width
+    for (const e of entries) {
+      const plot = e.target.plot;
+      if (plot) plot.setSize({ width: Math.max(200, Math.floor(e.contentRect.width)), height: CHART_HEIGHT });
+    }
+  });
+  function chart(div, opts, data) {
+    const plot = new uPlot({ ...opts, width: Math.max(200, div.clientWidth - 8), height: CHART_HEIGHT }, data, div);
+    div.plot = plot;
+    sized.observe(div);
+    return plot;
+  }
   function fmt(v) { return v === null || v === undefined ? "-" : v.toFixed(1); }
 
   function makeCharts(joints) {
@@ -37,13 +51,13 @@
       div.append(h);
       box.append(div);
       const opts = {
-        width: 380, height: 160, legend: { show: true },
+        legend: { show: true },
         scales: { x: { time: false } },
         axes: [{ label: "s" }, { label: "deg" }],
         series: [{ label: "t" }, ...COMPONENTS.map((c, i) => ({ label: c, stroke: COLOURS[i], width: 1.5 }))],
       };
       const data = { t: [], y: [[], [], []] };
-      data.plot = new uPlot(opts, [data.t, ...data.y], div);
+      data.plot = chart(div, opts, [data.t, ...data.y]);
       charts.set(joint, data);
     }
     const body = $("values").tBodies[0];
@@ -78,7 +92,32 @@
   function showLandmarks() {
     const names = state.lab ? state.lab.landmarks : [];
     for (const li of $("landmarks").children) li.classList.toggle("done", state.landmarksDone.has(li.dataset.landmark));
-    text($("landmark-progress"), names.length ? `${[...state.landmarksDone].filter((n) => names.includes(n)).length} of ${names.length}` : "");
+    const done = [...state.landmarksDone].filter((n) => names.includes(n)).length;
+    text($("landmark-progress"), names.length ? `${done} of ${names.length}` + (state.landmarksOf ? ` (${state.landmarksOf})` : "") : "");
+  }
+
+  function subject() { return $("subject").value.trim(); }
+
+  function askSession() {            // the daemon's protocol for the subject typed in
+    if (/^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$/.test(subject())) send({ cmd: "session", subject: subject() });
+  }
+
+  function showProtocol(reply) {
+    state.protocol = reply;
+    const list = $("protocol");
+    list.replaceChildren(...reply.trials.map((t) => {
+      const li = document.createElement("li");
+      text(li, t.name);
+      li.dataset.trial = t.name;
+      li.classList.toggle("done", t.done);
+      li.classList.toggle("next", t.name === reply.next);
+      return li;
+    }));
+    const done = reply.trials.filter((t) => t.done).length;
+    text($("protocol-progress"), reply.trials.length
+      ? `${reply.subject}: ${done} of ${reply.trials.length} done` + (reply.next ? `, next ${reply.next}` : ", complete")
+      : "the lab lists no protocol");
+    $("next").disabled = !reply.next;
   }
 
   function send(request) {
@@ -119,6 +158,11 @@
     list.replaceChildren(...words.map((w) => { const li = document.createElement("li"); text(li, w); return li; }));
     state.trial = d.trial || null;
     showTrial();
+    if (d.landmarks && (!subject() || subject() === d.landmarks.subject)) {   // the daemon's own count
+      state.landmarksDone = new Set(d.landmarks.names);
+      state.landmarksOf = d.landmarks.subject;
+      showLandmarks();
+    }
   }
 
   function showTrial() {
@@ -131,6 +175,7 @@
     if (m.event === "landmark" && m.landmark) { state.landmarksDone.add(m.landmark); showLandmarks(); }
     if (m.event === "trial_start") { state.trial = { subject: m.subject, trial: m.trial }; showTrial(); }
     if (m.event === "trial_stop") { state.trial = null; showTrial(); }
+    if (["trial_start", "trial_stop", "trial_saved"].includes(m.event) && m.subject === subject()) askSession();
   }
 
   function onSaved(m) {               // a saved trial's flexion over 0-100 %, with the population's band
@@ -160,11 +205,15 @@
         series.push({ label: "mean", stroke: "#555", dash: [6, 4] }, { label: "-SD", stroke: "#aaa" }, { label: "+SD", stroke: "#aaa" });
         data.push(band.mean, lo, hi);
       }
-      new uPlot({ width: 380, height: 160, scales: { x: { time: false } }, axes: [{ label: "% of trial" }, { label: "deg" }], series }, data, div);
+      chart(div, { scales: { x: { time: false } }, axes: [{ label: "% of trial" }, { label: "deg" }], series }, data);
     }
   }
 
   function onReply(m) {
+    if (m.type === "reply" && m.request && m.request.cmd === "session") {   // asked in the background
+      if (m.reply && m.reply.ok) showProtocol(m.reply);
+      return;
+    }
     const el = $("reply");
     const ok = m.type === "reply" && m.reply && m.reply.ok;
     el.classList.toggle("refused", !ok);
@@ -187,11 +236,16 @@
   });
   $("start").addEventListener("click", () => send({ cmd: "start_trial", subject: $("subject").value.trim(), trial: $("trial").value.trim() }));
   $("stop").addEventListener("click", () => send({ cmd: "stop_trial" }));
+  $("next").addEventListener("click", () => send({ cmd: "next_trial", subject: subject() }));
+  $("subject").addEventListener("input", askSession);
 
   function frame() {                              // one redraw per display frame, at most
     if (dirty) {
       dirty = false;
-      for (const c of charts.values()) c.plot.setData([c.t, ...c.y]);
+      for (const c of charts.values()) {
+        c.plot.setData([c.t, ...c.y]);
+        if (c.plot.cursor.left == null || c.plot.cursor.left < 0) c.plot.setLegend({ idx: c.t.length - 1 });  // latest values
+      }
       state.draws += 1;
     }
     const quiet = (performance.now() - lastAngles) / 1000;
