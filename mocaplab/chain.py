@@ -190,12 +190,13 @@ class Chain:
         rec.wait_event("ready", self.start_timeout_s)
         return rec
 
-    def stop(self) -> dict[str, int]:
-        """Stop the children, consumers first (so none misses the end of the stream); their exit
-        statuses by part."""
+    def stop(self, *, keep: tuple[str, ...] = ()) -> dict[str, int]:
+        """Stop the children, consumers first (so none misses the end of the stream), all but
+        the parts in ``keep``; their exit statuses by part."""
         statuses = {}
         for part in reversed(list(self.children)):
-            statuses[part] = self.children[part].stop(self.stop_timeout_s)
+            if part not in keep:
+                statuses[part] = self.children[part].stop(self.stop_timeout_s)
         return statuses
 
     def __enter__(self) -> "Chain":

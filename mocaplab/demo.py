@@ -339,13 +339,16 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
             angles.close()
         if session is not None:
             session.close()
-        exits = chain.stop()
-    left = [f"{part} (pid {c.pid})" for part, c in chain.children.items() if c.proc.poll() is None]
+        keep = ("dashboard",) if args.web and not interrupted.is_set() else ()
+        exits = chain.stop(keep=keep)           # with --web the page stays up (below)
+    left = [f"{part} (pid {c.pid})" for part, c in chain.children.items()
+            if part not in keep and c.proc.poll() is None]
     unclean = {part: code for part, code in exits.items() if code != 0}
     say("every process stopped" + (f"; not cleanly: {unclean}" if unclean else " cleanly")
         + (f"; STILL RUNNING: {', '.join(left)}" if left else ""))
     if status != 0 or left:
         say(f"logs in {out / 'logs'}")
+        _end_dashboard(chain, keep, say)
         return status or 1
     say("batch kinematics over the recordings:")
     batch = batch_command([str(out / "recordings"), "--out", str(out / "results"),
@@ -358,4 +361,15 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
           f"plots:                {out / 'results' / 'plots'}\n"
           f"journal and logs:     {out / 'journal'}, {out / 'logs'}\n"
           f"synthetic source:     {out / 'source'}")
+    if keep:
+        say(f"the dashboard stays up on {chain.page} (the session's last state and saved trials); "
+            f"press Ctrl-C to end it")
+        interrupted.wait()
+        _end_dashboard(chain, keep, say)
     return 1 if batch or unclean else 0
+
+
+def _end_dashboard(chain, keep: tuple[str, ...], say) -> None:
+    for part in keep:
+        code = chain.children[part].stop(chain.stop_timeout_s)
+        say(f"{part} stopped" + ("" if code == 0 else f" (exit status {code})"))

@@ -95,3 +95,34 @@ def test_demo_never_clears_a_folder_it_did_not_write(tmp_path, capsys):
     assert demo_command(["--out", str(tmp_path)]) == 2
     assert "not a demo folder" in capsys.readouterr().err
     assert (tmp_path / "thesis.docx").read_text() == "precious"
+
+
+def test_the_web_demo_keeps_its_dashboard_up_until_ctrl_c(tmp_path):
+    """With --web the page stays up once the session is over (it once vanished with the demo's
+    end), saying so, until the user presses Ctrl-C."""
+    import signal
+    import urllib.request
+
+    proc = subprocess.Popen([sys.executable, "-m", "mocaplab", "demo", "--out", str(tmp_path / "run"),
+                             "--subjects", "1", "--activities", "squat", "--seconds", "1.5",
+                             "--web"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "the dashboard stays up on " in line:
+                break
+        page = re.search(r"stays up on (http://\S+) ", lines[-1]).group(1)
+        assert "press Ctrl-C" in lines[-1]
+        with urllib.request.urlopen(page, timeout=10) as reply:
+            assert reply.status == 200 and b"mocaplab live" in reply.read()
+        proc.send_signal(signal.SIGINT)
+        rest = proc.communicate(timeout=60)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, "".join(lines) + rest
+    assert "dashboard stopped" in rest
+    with pytest.raises(OSError):
+        urllib.request.urlopen(page, timeout=5)
