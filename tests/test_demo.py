@@ -104,8 +104,8 @@ def test_the_web_demo_keeps_its_dashboard_up_until_ctrl_c(tmp_path):
     import urllib.request
 
     proc = subprocess.Popen([sys.executable, "-m", "mocaplab", "demo", "--out", str(tmp_path / "run"),
-                             "--subjects", "1", "--activities", "squat", "--seconds", "1.5",
-                             "--web"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                             "--subjects", "1", "--activities", "squat", "--seconds", "1",
+                             "--speed", "4", "--web"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lines = []
         for line in proc.stdout:
