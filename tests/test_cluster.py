@@ -262,7 +262,7 @@ def test_ctrl_c_stops_a_local_cluster_batch_in_one_line(tmp_path):
     # the long subject keeps the batch busy for many seconds after the first subject is done, so
     # the Ctrl-C always finds it running (it once finished first on a loaded machine)
     batch = eight_subjects_batch(tmp_path, "C", 30, out, "--scheduler", "local", "--jobs", "2",
-                                 long_s=120.0)
+                                 long_s=60.0)
     try:
         wait_for(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         batch.send_signal(signal.SIGINT)                  # what Ctrl-C sends the batch

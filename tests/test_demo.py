@@ -8,8 +8,10 @@ workbook, and no process may be left behind.
 
 import os
 import re
+import signal
 import subprocess
 import sys
+import urllib.request
 
 import numpy as np
 import pytest
@@ -23,10 +25,30 @@ pytestmark = pytest.mark.processes
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
+    """One demo, with --web: once the session is over its page stays up, saying so, until the
+    user presses Ctrl-C (it once vanished with the demo's end); the page is fetched then, and
+    the Ctrl-C sent. ``proc.page_served`` says whether the page answered."""
     out = tmp_path_factory.mktemp("demo") / "run"
-    proc = subprocess.run([sys.executable, "-m", "mocaplab", "demo", "--out", str(out),
-                           "--subjects", "1", "--activities", "squat", "--seconds", "2.5"],
-                          capture_output=True, text=True, timeout=240)
+    popen = subprocess.Popen([sys.executable, "-m", "mocaplab", "demo", "--out", str(out),
+                              "--subjects", "1", "--activities", "squat", "--seconds", "2.5",
+                              "--web"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    head, page, served = [], None, False
+    try:
+        for line in popen.stdout:
+            head.append(line)
+            if "the dashboard stays up on " in line:
+                page = re.search(r"stays up on (http://\S+) ", line).group(1)
+                with urllib.request.urlopen(page, timeout=10) as reply:
+                    served = reply.status == 200 and b"mocaplab live" in reply.read()
+                popen.send_signal(signal.SIGINT)             # what Ctrl-C sends
+                break
+        rest, err = popen.communicate(timeout=240)
+    finally:
+        if popen.poll() is None:
+            popen.kill()
+            popen.communicate()
+    proc = subprocess.CompletedProcess(popen.args, popen.returncode, "".join(head) + rest, err)
+    proc.page, proc.page_served = page, served
     return out, proc
 
 
@@ -35,7 +57,7 @@ def test_demo_runs_and_leaves_no_process(demo):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "every process stopped cleanly" in proc.stdout
     pids = [int(p) for p in re.findall(r"pid (\d+)", proc.stdout)]
-    assert len(pids) == 4
+    assert len(pids) == 5                                      # the four and the dashboard
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
@@ -97,32 +119,11 @@ def test_demo_never_clears_a_folder_it_did_not_write(tmp_path, capsys):
     assert (tmp_path / "thesis.docx").read_text() == "precious"
 
 
-def test_the_web_demo_keeps_its_dashboard_up_until_ctrl_c(tmp_path):
-    """With --web the page stays up once the session is over (it once vanished with the demo's
-    end), saying so, until the user presses Ctrl-C."""
-    import signal
-    import urllib.request
+def test_the_web_demo_keeps_its_dashboard_up_until_ctrl_c(demo):
+    import urllib.error
 
-    proc = subprocess.Popen([sys.executable, "-m", "mocaplab", "demo", "--out", str(tmp_path / "run"),
-                             "--subjects", "1", "--activities", "squat", "--seconds", "1",
-                             "--speed", "4", "--web"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        lines = []
-        for line in proc.stdout:
-            lines.append(line)
-            if "the dashboard stays up on " in line:
-                break
-        page = re.search(r"stays up on (http://\S+) ", lines[-1]).group(1)
-        assert "press Ctrl-C" in lines[-1]
-        with urllib.request.urlopen(page, timeout=10) as reply:
-            assert reply.status == 200 and b"mocaplab live" in reply.read()
-        proc.send_signal(signal.SIGINT)
-        rest = proc.communicate(timeout=60)[0]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 0, "".join(lines) + rest
-    assert "dashboard stopped" in rest
-    with pytest.raises(OSError):
-        urllib.request.urlopen(page, timeout=5)
+    _, proc = demo
+    assert proc.page and proc.page_served, proc.stdout
+    assert "press Ctrl-C" in proc.stdout and "dashboard stopped" in proc.stdout
+    with pytest.raises(urllib.error.URLError):
+        urllib.request.urlopen(proc.page, timeout=5)
