@@ -162,6 +162,7 @@ class Operator:
         return done
 
     LEAD_IN_S = 0.1       # standing still in the first pose, recorded, before the motion
+    MOTION_WAIT_S = 5.0   # how long the release may take to show on the bus
     END_MARGIN_S = 0.1    # recording stops this much (of the trial's time) before its end
 
     def shows(self, frame, pose: dict) -> bool:
@@ -197,11 +198,16 @@ class Operator:
         self.request({"cmd": "start_trial", "subject": subject, "trial": trial})
         self.frames_after(time.monotonic_ns(), max(1, round(self.LEAD_IN_S * rate_hz)))
         self.sim("Sim.Hold", "0")
-        # The motion's first frame is the first the device makes after the release; the last
-        # one recorded is END_MARGIN_S of the trial before its end. Counted in device frames,
-        # so a loaded machine changes nothing.
-        # The daemon ends the trial after exactly that frame, however late anything runs.
-        go = self.frames_after(time.monotonic_ns()).frame_number
+        # The motion's first frame is the first on the bus that no longer shows the held pose
+        # (the trial's second frame); the last one recorded is END_MARGIN_S of the trial before
+        # its end. Counted in device frames from what the frames show, so a daemon whose reader
+        # is behind the simulator changes nothing (taking the first frame received after the
+        # release once cut a trial short by the 80 frames still on their way). A trial that
+        # never moves (no noise, no motion) is timed from the first frame after the release.
+        moving = self.bus.receive_until(
+            lambda m: m.frame is not None and not self.shows(m.frame, pose), self.MOTION_WAIT_S)
+        go = moving.frame.frame_number - 1 if moving is not None \
+            else self.frames_after(time.monotonic_ns()).frame_number
         end = go + n_frames - 1 - round(self.END_MARGIN_S * rate_hz)
         self.request({"cmd": "stop_trial", "at_frame": end})
         stop = self.wait(lambda m: m.topic == TOPIC_EVENT and m.header.get("event") == "trial_stop"
