@@ -63,6 +63,15 @@ TRIAL_NAME_RULE = "a letter, then letters, digits, _ or -, at most 31 characters
 RESERVED_SHEETS = ("subject", "meta", "landmarks")   # sheets of a subject workbook that are no trial
 
 
+TRIAL_TYPE_RE = re.compile(r"[A-Za-z][A-Za-z_-]{0,27}[A-Za-z]|[A-Za-z]")
+TRIAL_TYPE_RULE = "a trial name without its number: letters, _ or -, at most 29, ending in a letter"
+
+
+def is_trial_type(value: object) -> bool:
+    """Whether ``value`` is a trial type that numbered trials (``gait01``) can be made of."""
+    return isinstance(value, str) and TRIAL_TYPE_RE.fullmatch(value) is not None
+
+
 def is_subject_id(value: object) -> bool:
     """Whether ``value`` is a subject id: a plain file name and nothing else (``fullmatch``, so a
     trailing newline does not pass)."""

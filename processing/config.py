@@ -16,6 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from mocaplab.common import is_trial_type
+
 from .errors import ConfigError
 
 CARDAN_SEQUENCES = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
@@ -331,7 +333,7 @@ def _session(r: _TableReader, base: TrialProtocol) -> TrialProtocol:
             raise s_r.fail(where, "must be a table such as { type = \"gait\", count = 5 }")
         t_r = _TableReader(s_r.source, item, f"{s_r.key(where)}.")
         kind = t_r.get("type", str, None)
-        if kind is None or not re.fullmatch(r"[A-Za-z][A-Za-z_-]{0,28}", kind) or kind[-1] in "_-":
+        if not is_trial_type(kind):
             raise t_r.fail("type", f"{kind!r} is not a trial type (a trial name without its "
                                    f"number, at most 29 characters, e.g. gait)")
         count = t_r.get("count", int, 1)

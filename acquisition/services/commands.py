@@ -9,12 +9,13 @@ sent when it is done, so the control socket keeps answering everyone else meanwh
 from __future__ import annotations
 
 import logging
-import re
 import shutil
 import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
+
+from mocaplab.common import is_trial_type
 
 from ..bus.control import (
     COMMANDS,
@@ -97,7 +98,7 @@ class Commands:
         st = d.tracker.stats
         trial = d.trials.current
         return {
-            "link": "recovering" if d.tracker.recovering else d.link,
+            "link": self._link(),
             "rate_hz": d.tracker.rate_hz, "frames": d.counters["frames"],
             "last_frame": d.last_frame, "skipped": st.skipped, "repeated": st.repeated,
             "crc_errors": st.crc_errors, "timeouts": st.timeouts, "reconnects": st.reconnects,
@@ -109,6 +110,11 @@ class Commands:
             "landmarks": d.landmarks.carried(),
         }
 
+
+    def _link(self) -> str:
+        """The tracker link as status says it: up, connecting, down or recovering."""
+        d = self.daemon
+        return "recovering" if d.tracker.recovering else d.link
 
     def _dropped_by_class(self) -> dict[str, dict[str, int]]:
         """Per subscriber class: how many report, and the messages they received and lost."""
@@ -130,7 +136,7 @@ class Commands:
 
     def _start(self, subject: object, name: object) -> bytes:
         d = self.daemon
-        link = "recovering" if d.tracker.recovering else d.link
+        link = self._link()
         if link != "up":
             raise RequestError(f"the tracker link is {link}: a trial starts once it is tracking "
                                f"(mocaplab status says link up)")
@@ -241,8 +247,7 @@ class Commands:
                 raise RequestError(f"the protocol of {subject} is complete ({', '.join(protocol)} "
                                    f"recorded); give a type for another trial")
         else:
-            if not isinstance(kind, str) or not re.fullmatch(r"[A-Za-z][A-Za-z_-]{0,28}", kind) \
-                    or kind[-1] in "_-":
+            if not is_trial_type(kind):
                 raise RequestError(f"type {kind!r} is not a trial type (a trial name without its "
                                    f"number, such as gait)")
             static = d.config.anthropometry.static_trial

@@ -113,30 +113,26 @@ class SubjectBooks:
         path = None if folder is None else folder / subject_workbook(subject)
         return path if path is not None and path.is_file() else None
 
-    def recorded(self, subject: str) -> set[str]:
-        """The trial names the subject's workbooks hold (those that can be read)."""
+    def _sheets(self, subject: str):
+        """Each workbook of the subject's series (``S01.xlsx`` and its continuations) with its
+        sheet names; one that cannot be read is logged and passed over (only names are read)."""
         path = self.workbook(subject)
-        names: set[str] = set()
         for part in parts_of(path) if path is not None else ():
             try:
-                names |= set(sheet_names(part, max_mb=self.config.limits.max_workbook_mb))
+                yield part, sheet_names(part, max_mb=self.config.limits.max_workbook_mb)
             except MocapError as exc:
-                log.warning("%s: sheet names not readable (%s)", part, exc)
+                log.warning("%s: sheet names not readable (%s); the recorder will keep a trial "
+                            "apart if it cannot add it", part, exc)
+
+    def recorded(self, subject: str) -> set[str]:
+        """The trial names the subject's workbooks hold (those that can be read)."""
+        names = {n for _, sheets in self._sheets(subject) for n in sheets}
         return names - set(RESERVED_SHEETS)
 
     def check_not_recorded(self, subject: str, name: str) -> None:
         """Refuse a trial name the subject's workbook (or a continuation of it) already holds:
         a recorded trial is never overwritten (the recorder refuses it too)."""
-        path = self.workbook(subject)
-        if path is None:
-            return
-        for part in parts_of(path):           # S01.xlsx and its continuations
-            try:
-                sheets = sheet_names(part, max_mb=self.config.limits.max_workbook_mb)
-            except MocapError as exc:         # no cells read, only the names
-                log.warning("%s: sheet names not readable (%s); the recorder will keep the "
-                            "trial apart if it cannot add it", part, exc)
-                continue
+        for part, sheets in self._sheets(subject):
             if name in sheets:
                 raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded "
                                    f"in {part}; choose another name")
