@@ -20,11 +20,12 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import logging
 import re
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from importlib import metadata as _metadata
 
@@ -58,13 +59,25 @@ LOOPBACK_ANY = f"tcp://{LOOPBACK}:*"          # an ephemeral loopback port (test
 
 SUBJECT_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 SUBJECT_ID_RULE = "1 to 64 letters, digits, _ or -, starting with a letter or digit"
+SUBJECT_SHEETS = ("subject", "meta", "landmarks")      # a subject workbook's sheets that are no trial
+KINEMATICS_SHEETS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings",
+                     "events", "gait_cycles", "cycle_curves", "scores")   # a kinematics workbook's
+RESERVED_SHEETS = SUBJECT_SHEETS + KINEMATICS_SHEETS   # no trial is named like one, in any case
+TYPE_SHEET_PREFIXES = ("curves_", "cycles_")           # population.xlsx: a sheet per trial type
+MAX_SHEET = 31                                         # Excel's longest sheet name
+MAX_TRIAL_TYPE = MAX_SHEET - max(len(p) for p in TYPE_SHEET_PREFIXES)   # 24
 TRIAL_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,30}")
-TRIAL_NAME_RULE = "a letter, then letters, digits, _ or -, at most 31 characters"
-RESERVED_SHEETS = ("subject", "meta", "landmarks")   # sheets of a subject workbook that are no trial
+TRIAL_NAME_RULE = (f"a letter, then letters, digits, _ or -, at most {MAX_SHEET} characters, "
+                   f"at most {MAX_TRIAL_TYPE} without the trailing number; not one of mocaplab's "
+                   f"own sheets ({', '.join(RESERVED_SHEETS)}) in any case")
+TRIAL_TYPE_RE = re.compile(r"[A-Za-z][A-Za-z_-]{0,%d}[A-Za-z]|[A-Za-z]" % (MAX_TRIAL_TYPE - 2))
+TRIAL_TYPE_RULE = (f"a trial name without its number: letters, _ or -, at most {MAX_TRIAL_TYPE}, "
+                   f"ending in a letter")
 
 
-TRIAL_TYPE_RE = re.compile(r"[A-Za-z][A-Za-z_-]{0,27}[A-Za-z]|[A-Za-z]")
-TRIAL_TYPE_RULE = "a trial name without its number: letters, _ or -, at most 29, ending in a letter"
+def trial_type(name: str) -> str:
+    """The trial name without its trailing digits (``squat01`` -> ``squat``)."""
+    return name.rstrip("0123456789").rstrip("_-") or name
 
 
 def is_trial_type(value: object) -> bool:
@@ -79,9 +92,30 @@ def is_subject_id(value: object) -> bool:
 
 
 def is_trial_name(value: object) -> bool:
-    """Whether ``value`` can name a trial sheet (Excel's 31 characters, no reserved sheet)."""
+    """Whether ``value`` can name a trial: a sheet of the subject's workbooks and a file of its
+    own (Excel's 31 characters; its trial type fits ``population.xlsx``'s ``cycles_<type>``;
+    none of the sheets mocaplab itself writes, whatever the case)."""
     return (isinstance(value, str) and TRIAL_NAME_RE.fullmatch(value) is not None
-            and value not in RESERVED_SHEETS)
+            and value.lower() not in RESERVED_SHEETS
+            and len(trial_type(value)) <= MAX_TRIAL_TYPE)
+
+
+def case_clash(name: str, existing: Iterable[str], *, trials: bool = True) -> str | None:
+    """The name among ``existing`` that ``name`` equals but for case (``GAIT01`` and ``gait01``;
+    spreadsheet programs and some file systems take them for one), or whose trial type it equals
+    but for case (``GAIT02`` beside ``gait01``: one ``population.xlsx`` sheet each); None when
+    there is none (``trials=False``, for subject ids: the names alone). ``name`` itself among
+    ``existing`` is no clash."""
+    folded, kind = name.casefold(), trial_type(name)
+    for other in existing:
+        if other == name:
+            continue
+        if other.casefold() == folded:
+            return other
+        other_kind = trial_type(other)
+        if trials and other_kind != kind and other_kind.casefold() == kind.casefold():
+            return other
+    return None
 
 
 # -- command-line helpers --------------------------------------------------------------------------
@@ -150,22 +184,67 @@ def positive_float(value: str) -> float:
     return v
 
 
+_UNPRINTABLE = re.compile(r"[^\S ]|[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def one_line(text: object) -> str:
+    """``text`` on one line: line breaks, tabs and other control characters as their Python
+    escapes (a folder named ``S01\\nX`` is shown as ``S01\\nX``, not as two lines of a log)."""
+    return _UNPRINTABLE.sub(lambda m: repr(m.group())[1:-1], str(text))
+
+
+class OneLineFormatter(logging.Formatter):
+    """A log formatter whose every record is one line (:func:`one_line`)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return one_line(super().format(record))
+
+
+def log_to_stderr(level: int, fmt: str = "%(asctime)s %(levelname)s %(message)s") -> None:
+    """A command's log on stderr, one line a record."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(OneLineFormatter(fmt))
+    logging.basicConfig(level=level, handlers=[handler])
+
+
 def fail(prog: str, exc: BaseException, status: int) -> int:
     """Print ``exc`` as one line on stderr under the command's name and return ``status``."""
     if isinstance(exc, ConfigError):
-        print(f"{prog}: configuration error: {exc}", file=sys.stderr)
+        print(f"{prog}: configuration error: {one_line(exc)}", file=sys.stderr)
         return 2
-    print(f"{prog}: {exc}", file=sys.stderr)
+    print(f"{prog}: {one_line(exc)}", file=sys.stderr)
     return status
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM inside :func:`sigterm_interrupts`: unwinds like Ctrl-C, so the same clean-up runs
+    (child processes killed, scratch folders removed)."""
+
+
+@contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """While the block runs (in the main thread), SIGTERM raises :class:`Terminated`."""
+    def handler(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_command(prog: str, body: Callable[[], int], *, status: int = 2) -> int:
     """``body()``'s exit status; a :class:`MocapError` becomes a one-line message and ``status``
-    (a :class:`ConfigError` always 2), Ctrl-C a word and 130. No traceback reaches the user."""
+    (a :class:`ConfigError` always 2), Ctrl-C a word and 130, SIGTERM (see
+    :func:`sigterm_interrupts`) a word and 143. No traceback reaches the user."""
     try:
         return body()
     except MocapError as exc:
         return fail(prog, exc, status)
+    except Terminated:
+        print(f"{prog}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130

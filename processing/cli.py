@@ -15,11 +15,14 @@ from pathlib import Path
 
 from mocaplab.common import (
     ConfigError,
+    MocapError,
+    OneLineFormatter,
     __version__,
     command_parser,
     parse_or_status,
     positive_int,
     run_command,
+    sigterm_interrupts,
 )
 
 from .config import CONVENTIONS, check_convention, default_config_text, load_config
@@ -75,14 +78,15 @@ def batch_command(argv: list[str] | None = None) -> int:
             config = config.with_convention(check_convention(args.convention, "--convention"))
         args.out.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(args.out / "batch.log", mode="w", encoding="utf-8")
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        handler.setFormatter(OneLineFormatter("%(asctime)s %(levelname)s %(message)s"))
         logger = logging.getLogger("mocaplab.processing")
         logger.addHandler(handler)
         logger.setLevel(logging.INFO)
         logger.info("lab %s from %s, convention %s, jobs %d", config.name, config.source,
                     config.convention, args.jobs)
         try:
-            return _batch(args, config, run_batch)
+            with sigterm_interrupts():
+                return _batch(args, config, run_batch)
         finally:
             logger.removeHandler(handler)
             handler.close()
@@ -160,6 +164,25 @@ def _write_sample(args: tuple) -> str:
     return sid
 
 
+SUBJECT_FILES = (".xlsx", ".xls", ".csv", ".c3d")
+
+
+def _check_fresh(out: Path) -> None:
+    """Refuse a folder that already holds subject files (a recordings folder, an earlier
+    cohort): ``sample`` never writes over a file it did not make in this run."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise MocapError(f"{out} is not a folder")
+    held = sorted(p.name for p in out.iterdir()
+                  if p.suffix.lower() in SUBJECT_FILES or (p.is_dir() and any(
+                      q.suffix.lower() == ".c3d" for q in p.iterdir())))
+    if held:
+        more = f" and {len(held) - 3} more" if len(held) > 3 else ""
+        raise MocapError(f"{out} already holds subject files ({', '.join(held[:3])}{more}); "
+                         f"sample writes only into a folder without any: choose another")
+
+
 def sample_command(argv: list[str] | None = None) -> int:
     """Generate a cohort of synthetic subjects with known joint motion."""
     p = command_parser("mocaplab sample", (
@@ -194,6 +217,7 @@ def sample_command(argv: list[str] | None = None) -> int:
                               f"{', '.join(ACTIVITIES)}")
         if not (args.duration > 0 and args.rate > 0 and args.noise >= 0):
             raise ConfigError("--duration and --rate must be positive, --noise not negative")
+        _check_fresh(args.out_dir)
         args.out_dir.mkdir(parents=True, exist_ok=True)
         kw = dict(activities=acts, repetitions=args.repetitions, duration_s=args.duration,
                   rate_hz=args.rate, noise_mm=args.noise, gaps=not args.no_gaps)

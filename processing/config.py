@@ -30,6 +30,10 @@ NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
 DEFAULT_LAB = "paper.toml"
 
 
+MIN_CUTOFF_HZ = 0.01   # a filter's lowest cut-off: a 100 s period, far below any movement
+MAX_LAB_NAME = 64
+
+
 @dataclass(frozen=True)
 class Body:
     """A rigid body (marker cluster): its markers and the three that build its technical frame."""
@@ -232,9 +236,6 @@ class _TableReader:
             raise self.fail(name, f"must be a finite number in {interval}, got {value!r}")
         return value
 
-    def positive(self, name: str, default: float, high: float) -> float:
-        return self.number(name, default, 0.0, high, low_open=True)
-
     def sub(self, name: str) -> "_TableReader":
         table = self.get(name, dict, {})
         return _TableReader(self.source, table, f"{self.key(name)}.")
@@ -270,15 +271,15 @@ def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
     pre_r = r.sub("preprocessing")
     pre = Preprocessing(
         max_gap_s=pre_r.number("max_gap_s", base.preprocessing.max_gap_s, 0.0, MAX_GAP_S),
-        rigidity_tol_mm=pre_r.positive("rigidity_tol_mm", base.preprocessing.rigidity_tol_mm,
-                                       1000.0),
+        rigidity_tol_mm=pre_r.number("rigidity_tol_mm", base.preprocessing.rigidity_tol_mm,
+                                     0.001, 1000.0),
         error_points=pre_r.get("error_points", bool, base.preprocessing.error_points),
     )
     pre_r.finish()
     f_r = r.sub("filter")
     filt = Filter(
         enabled=f_r.get("enabled", bool, base.filter.enabled),
-        cutoff_hz=f_r.positive("cutoff_hz", base.filter.cutoff_hz, 1000.0),
+        cutoff_hz=f_r.number("cutoff_hz", base.filter.cutoff_hz, MIN_CUTOFF_HZ, 1000.0),
         order=f_r.get("order", int, base.filter.order),
     )
     if not (2 <= filt.order <= MAX_FILTER_ORDER and filt.order % 2 == 0):
@@ -291,8 +292,8 @@ def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
         raise d_r.fail("method", f"{der.method!r} is not one of {', '.join(DERIVATIVE_METHODS)}")
     d_r.finish()
     l_r = r.sub("limits")
-    lim = Limits(max_workbook_mb=l_r.positive("max_workbook_mb", base.limits.max_workbook_mb,
-                                              100_000.0))
+    lim = Limits(max_workbook_mb=l_r.number("max_workbook_mb", base.limits.max_workbook_mb,
+                                            1.0, 100_000.0))
     l_r.finish()
     convention = r.get("convention", str, base.convention)
     try:
@@ -304,11 +305,11 @@ def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
     if not NAME_RE.fullmatch(name):
         raise p_r.fail("name", f"{name!r} is not a valid tool name")
     ptr = Pointer(name=name, tip_mm=p_r.vector("tip_mm", base.pointer.tip_mm),
-                  still_s=p_r.positive("still_s", base.pointer.still_s, 10.0),
-                  tolerance_mm=p_r.positive("tolerance_mm", base.pointer.tolerance_mm, 100.0),
+                  still_s=p_r.number("still_s", base.pointer.still_s, 0.01, 10.0),
+                  tolerance_mm=p_r.number("tolerance_mm", base.pointer.tolerance_mm, 0.001, 100.0),
                   min_separation_mm=p_r.number("min_separation_mm",
                                                base.pointer.min_separation_mm, 0.0, 1000.0),
-                  max_reach_mm=p_r.positive("max_reach_mm", base.pointer.max_reach_mm, 5000.0))
+                  max_reach_mm=p_r.number("max_reach_mm", base.pointer.max_reach_mm, 1.0, 5000.0))
     p_r.finish()
     return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
                 pointer=ptr, gait=_gait(r, base.gait), session=_session(r, base.session))
@@ -512,6 +513,9 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     r = _TableReader(source, table)
     name = r.get("name", str, base.name if base else Path(source).stem)
+    if not 1 <= len(name) <= MAX_LAB_NAME or not name.isprintable() or name != name.strip():
+        raise r.fail("name", f"must be 1 to {MAX_LAB_NAME} printable characters without "
+                             f"leading or trailing space, got {name!r}")
     if "bodies" in table or base is None:
         marker_set = _marker_set(r)
     else:

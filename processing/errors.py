@@ -7,7 +7,7 @@ all of its errors from one module. Bad argument values raise plain ``ValueError`
 
 from __future__ import annotations
 
-from mocaplab.common import ConfigError, MocapError
+from mocaplab.common import ConfigError, MocapError, one_line
 
 __all__ = ["C3DError", "ConfigError", "DataFileError", "MocapError", "TrialError", "WorkbookError"]
 
@@ -20,7 +20,7 @@ class DataFileError(MocapError):
                  cell: str | None = None) -> None:
         where = ", ".join(
             part for part in (
-                path and f"{path}",
+                path and one_line(path),
                 sheet and f"sheet {sheet!r}",
                 cell and f"cell {cell}",
             ) if part

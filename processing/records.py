@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.common import trial_type
+
 
 @dataclass(frozen=True)
 class Event:
@@ -64,6 +66,3 @@ class SubjectRecord:
     sources: list[str] = field(default_factory=list)
 
 
-def trial_type(name: str) -> str:
-    """The trial name without its trailing digits (``squat01`` -> ``squat``)."""
-    return name.rstrip("0123456789").rstrip("_-") or name

@@ -32,7 +32,7 @@ def test_settings_only_file_keeps_the_marker_set(tmp_path):
 @pytest.mark.parametrize("text,key,reason", [
     ("[preprocessing]\nmax_gap = 0.1\n", "preprocessing.max_gap", "unknown key"),
     ("[preprocessing]\nmax_gap_s = 'long'\n", "preprocessing.max_gap_s", "expected float"),
-    ("[preprocessing]\nrigidity_tol_mm = -1\n", "preprocessing.rigidity_tol_mm", "(0, 1000]"),
+    ("[preprocessing]\nrigidity_tol_mm = -1\n", "preprocessing.rigidity_tol_mm", "[0.001, 1000]"),
     # numbers that once crashed a batch, hung it or lied (every one refused, naming the key)
     ("[preprocessing]\nmax_gap_s = inf\n", "preprocessing.max_gap_s", "finite number in [0, 60]"),
     ("[preprocessing]\nmax_gap_s = nan\n", "preprocessing.max_gap_s", "finite number"),
@@ -42,8 +42,13 @@ def test_settings_only_file_keeps_the_marker_set(tmp_path):
     ("[filter]\ncutoff_hz = inf\n", "filter.cutoff_hz", "finite number"),
     ("[limits]\nmax_workbook_mb = nan\n", "limits.max_workbook_mb", "finite number"),
     ("[pointer]\ntip_mm = [0, nan, 0]\n", "pointer.tip_mm", "three finite numbers"),
-    ("[pointer]\nstill_s = 1e9\n", "pointer.still_s", "(0, 10]"),
+    ("[pointer]\nstill_s = 1e9\n", "pointer.still_s", "[0.01, 10]"),
     ("[filter]\norder = 3\n", "filter.order", "even"),
+    # issue 28: a vanishing cut-off passed lab --check; a control character in the name cost
+    # every subject's population.xlsx
+    ("[filter]\ncutoff_hz = 1e-300\n", "filter.cutoff_hz", "[0.01, 1000]"),
+    ('name = "lab\\u0001x"\n', "name", "printable"),
+    ('name = "two\\nlines"\n', "name", "printable"),
     ("[derivatives]\nmethod = 'magic'\n", "derivatives.method", "not one of"),
     ("convention = 'euler'\n", "convention", "not a convention"),
     ("[bodies.A]\nmarkers = ['a1', 'a2', 'a3']\nframe = ['a1', 'a2', 'zz']\n",

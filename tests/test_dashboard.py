@@ -235,37 +235,97 @@ def test_a_stalled_browser_is_sent_the_newest_frame_not_a_backlog(running):
         assert time.monotonic() - t0 < 2.0
 
 
-def test_off_loopback_the_page_and_its_files_need_the_token_too(tmp_path):
-    import urllib.error
-    import urllib.request
+def _http(port: int, method: str, path: str, **headers: str) -> tuple[int, dict, bytes]:
+    """One raw HTTP request to the dashboard (http.client sends what it is told, malformed
+    headers included)."""
+    import http.client
 
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        conn.putrequest(method, path, skip_host="Host" in headers)
+        for k, v in headers.items():
+            conn.putheader(k, v)
+        conn.endheaders()
+        resp = conn.getresponse()
+        return resp.status, dict(resp.getheaders()), resp.read()
+    finally:
+        conn.close()
+
+
+def test_off_loopback_the_page_and_its_files_need_the_token_too(tmp_path):
     r = Running(tmp_path, token="t0ken")
     try:
-        base = r.url.replace("ws://", "http://").replace("/ws", "")
-
-        def get(path, cookie=None):
-            req = urllib.request.Request(base + path)
-            if cookie:
-                req.add_header("Cookie", cookie)
-            try:
-                with urllib.request.urlopen(req, timeout=10) as resp:
-                    return resp.status, dict(resp.headers), resp.read()
-            except urllib.error.HTTPError as exc:
-                return exc.code, dict(exc.headers), b""
-
-        assert get("/")[0] == 403 and get("/static/dashboard.js")[0] == 403
-        status, headers, body = get("/?token=t0ken")
+        port = r.dash.address[1]
+        assert _http(port, "GET", "/")[0] == 403
+        assert _http(port, "GET", "/static/dashboard.js")[0] == 403
+        status, headers, body = _http(port, "GET", "/?token=t0ken")
         assert status == 200 and b"mocaplab live" in body
-        cookie = headers["Set-Cookie"].split(";")[0]
-        assert cookie == "mocaplab_token=t0ken" and "HttpOnly" in headers["Set-Cookie"]
-        assert "SameSite=Strict" in headers["Set-Cookie"]
-        assert get("/static/dashboard.js", cookie)[0] == 200
-        assert get("/static/dashboard.js", "mocaplab_token=wrong")[0] == 403
-        with connect(r.url, additional_headers={"Cookie": cookie}) as ws:  # as the page connects
+        # no cookie (a cookie would go to every service of the host): the page's own
+        # references carry the token, as its feed's address does
+        assert "Set-Cookie" not in headers
+        assert b'src="/static/dashboard.js?token=t0ken"' in body
+        assert b'href="/static/dashboard.css?token=t0ken"' in body
+        assert _http(port, "GET", "/static/dashboard.js?token=t0ken")[0] == 200
+        assert _http(port, "GET", "/static/dashboard.js?token=wrong")[0] == 403
+        with connect(r.url + "?token=t0ken") as ws:         # as the page connects
             assert messages(ws, lambda g: of("status", g))
         assert "default-src 'self'" in headers["Content-Security-Policy"]
     finally:
         r.close()
+
+
+def test_requests_are_refused_before_anything_that_can_fail(tmp_path, caplog):
+    """Issue 28: a malformed Origin or path was a 500 and a traceback before the token check;
+    POST, DELETE and TRACE returned the page and HEAD a body."""
+    r = Running(tmp_path, token="t0ken")
+    try:
+        port = r.dash.address[1]
+        good = f"127.0.0.1:{port}"
+        for method in ("POST", "DELETE", "TRACE", "PUT", "OPTIONS"):
+            status, headers, body = _http(port, method, "/?token=t0ken")
+            assert status == 405 and headers["Allow"] == "GET, HEAD" and b"mocaplab" not in body
+        status, headers, body = _http(port, "HEAD", "/static/dashboard.js?token=t0ken")
+        assert status == 200 and body == b"" and int(headers["Content-Length"]) > 1000
+        # malformed Origins and paths: one refusal each, token first, never a 500
+        assert _http(port, "GET", "/", Origin="http://[::1")[0] == 403
+        assert _http(port, "GET", "//[x/?token=t0ken")[0] == 404
+        assert _http(port, "GET", "/?token=t0ken", Origin="http://[::1")[0] == 403
+        assert _http(port, "GET", "/?token=t0ken", Origin="http://evil.example")[0] == 403
+        assert _http(port, "GET", "/?token=t0ken", Origin=f"http://{good}")[0] == 200
+        # a page of another name that resolves to loopback (DNS rebinding) is refused
+        assert _http(port, "GET", "/?token=t0ken", Host=f"evil.example:{port}")[0] == 403
+        assert _http(port, "GET", "/?" + "&".join(["a=1"] * 300) + "&token=t0ken")[0] == 403
+    finally:
+        r.close()
+    assert "Traceback" not in caplog.text and "500" not in caplog.text
+
+
+def test_listening_on_every_address_accepts_the_address_the_browser_used(tmp_path):
+    """Issue 28: with --listen 0.0.0.0:P a browser using the machine's address got the page but
+    its feed was refused."""
+    r = Running(tmp_path, host="0.0.0.0")
+    try:
+        port, token = r.dash.address[1], r.dash.token
+        assert token and not r.dash.loopback
+        url = f"ws://127.0.0.1:{port}/ws?token={token}"
+        with connect(url, origin=f"http://127.0.0.1:{port}") as ws:
+            assert messages(ws, lambda g: of("status", g))
+        with pytest.raises(InvalidStatus):
+            connect(url, origin=f"http://evil.example:{port}").close()
+        assert _http(port, "GET", f"/?token={token}", Origin=f"http://127.0.0.1:{port}")[0] == 200
+    finally:
+        r.close()
+
+
+def test_bad_endpoints_are_refused_at_start(capsys):
+    """Issue 28: --control garbage started and dropped every control message; --bus garbage was
+    a traceback."""
+    from mocaplab.acquisition.cli.dashboard import dashboard_command
+
+    for option in ("--control", "--bus", "--angles"):
+        assert dashboard_command([option, "garbage"]) == 2
+        err = capsys.readouterr().err
+        assert f"{option}: 'garbage' is not a bus address" in err and "Traceback" not in err
 
 
 @pytest.mark.processes

@@ -41,9 +41,17 @@ import os
 import re
 import socket
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from mocaplab.common import SUBJECT_ID_RULE, TRIAL_NAME_RULE, MocapError, is_subject_id, is_trial_name
+from mocaplab.common import (
+    SUBJECT_ID_RULE,
+    TRIAL_NAME_RULE,
+    MocapError,
+    case_clash,
+    is_subject_id,
+    is_trial_name,
+)
 
 from .messages import BusError
 
@@ -90,9 +98,17 @@ def check_trial(value: object) -> str:
     if value is None:
         raise RequestError('the request names no trial ("trial": a trial name such as gait01)')
     if not is_trial_name(value):
-        raise RequestError(f"trial {value!r} is not a valid trial name ({TRIAL_NAME_RULE}; not "
-                           f"subject, meta or landmarks)")
+        raise RequestError(f"trial {value!r} is not a valid trial name ({TRIAL_NAME_RULE})")
     return value
+
+
+def check_no_clash(name: str, existing: Iterable[str], subject: str, where: str) -> None:
+    """Refuse a trial name that differs only in case from one of the subject's trials (or whose
+    trial type does): one workbook sheet, and one population sheet, for spreadsheet programs."""
+    other = case_clash(name, existing)
+    if other is not None:
+        raise RequestError(f"trial {name!r} of subject {subject!r} differs only in case from "
+                           f"{other!r} recorded {where}; spreadsheets take them for one name")
 
 
 def parse_request(raw: bytes) -> dict:
@@ -132,6 +148,8 @@ def start_trial(state: TrialState, req: dict, *, wall_ns: int) -> ActiveTrial:
     if any(t.subject == subject and t.name == name for t in state.done):
         raise RequestError(f"trial {name!r} of subject {subject!r} was already recorded in this "
                            f"session; choose another name")
+    check_no_clash(name, (t.name for t in state.done if t.subject == subject), subject,
+                   "in this session")
     state.current = ActiveTrial(subject, name, wall_ns)
     return state.current
 

@@ -10,6 +10,7 @@ the JSON-only ``status.`` and ``event.`` messages, and checks every header's top
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -67,8 +68,24 @@ def _array(buf: bytes, rows: int, cols: int, what: str) -> np.ndarray:
     return np.frombuffer(buf, dtype=_F8).reshape(rows, cols)
 
 
+MAX_WHOLE = 2**63 - 1      # sequence numbers, frame numbers and clocks in ns fit an int64
+_STAMPS = {TOPIC_FRAME: ("frame", "t_host_ns", "t_wall_ns"), TOPIC_ANGLES: ("frame", "t_host_ns")}
+
+
+def event_int(header: dict, key: str, default: int | None = None) -> int:
+    """A whole number of a message's header (``default`` when the key is absent, if given);
+    raises :class:`BusError` naming the message and key for anything but 0 to 2**63 - 1 (a
+    forged ``t_wall_ns = 1e30`` never reaches a clock conversion)."""
+    value = header.get(key, default)
+    if type(value) is not int or not 0 <= value <= MAX_WHOLE:
+        raise BusError(f"message {header.get('seq')!r}: {key} {value!r} is not a whole number "
+                       f"from 0 to 2**63-1")
+    return value
+
+
 def header_of(parts: list[bytes]) -> dict:
-    """The decoded header of a message; raises :class:`BusError` for a wrong topic or schema."""
+    """The decoded header of a message; raises :class:`BusError` for a wrong topic or schema,
+    or a sequence number, frame number or time stamp that is missing or out of range."""
     if len(parts) < 2 or parts[0] not in TOPICS:
         raise BusError(f"not a mocaplab bus message (topic {parts[0][:16] if parts else b''!r})")
     try:
@@ -78,6 +95,14 @@ def header_of(parts: list[bytes]) -> dict:
     version = header.get("v") if isinstance(header, dict) else None
     if version != SCHEMA:
         raise BusError(f"{parts[0].decode()} header schema {version!r} is not {SCHEMA}")
+    event_int(header, "seq")
+    stamps = _STAMPS.get(parts[0])
+    if stamps is not None:
+        for key in stamps:
+            event_int(header, key)
+        t = header.get("t_device_s")
+        if type(t) not in (int, float) or not math.isfinite(t):
+            raise BusError(f"message {header['seq']}: t_device_s {t!r} is not a finite number")
     return header
 
 

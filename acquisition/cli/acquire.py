@@ -15,7 +15,7 @@ from mocaplab.common import (
     stop_on_signals,
 )
 
-from .options import baud, live_args
+from .options import baud, bind_endpoint, live_args
 
 
 def acquire_command(argv: list[str] | None = None) -> int:
@@ -30,9 +30,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
                    help="tool definition files to load into the tracker (none: tools already in "
                         "its ports)")
     p.add_argument("--names", default="", help="comma-separated body names for the tools")
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--bus", default=BUS_ENDPOINT, type=bind_endpoint, metavar="ENDPOINT",
                    help="where to publish frames, status and events")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=bind_endpoint, metavar="ENDPOINT",
                    help="where to take control requests (mocaplab trial, record, dashboard)")
     p.add_argument("--journal", type=Path, default=Path("journal"), metavar="DIR",
                    help="the crash-safe journal of every frame and event, one file per run")

@@ -20,7 +20,7 @@ from mocaplab.common import (
     parse_or_status,
 )
 
-from .options import client_curve, client_keys_options
+from .options import client_curve, client_keys_options, endpoint, endpoint_or_none
 
 
 def dashboard_command(argv: list[str] | None = None) -> int:
@@ -30,11 +30,12 @@ def dashboard_command(argv: list[str] | None = None) -> int:
         "ws://HOST:PORT/ws (docs/dashboard.md): the newest joint angles up to 60 times a second, "
         "the link's status every second, the session's events, and trial controls passed to the "
         "daemon's control socket. Ctrl-C stops."))
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
                    help="the daemon's bus (its status and events)")
-    p.add_argument("--angles", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--angles", default=ANGLES_ENDPOINT, type=endpoint, metavar="ENDPOINT",
                    help="the monitor's angles (its --publish)")
     p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+                   type=endpoint_or_none,
                    help="the daemon's control socket; 'none' for a view without controls")
     p.add_argument("--listen", type=host_port, default=(LOOPBACK, 8050), metavar="HOST:PORT",
                    help="where to serve (default 127.0.0.1:8050; any other address needs the "
@@ -55,7 +56,7 @@ def dashboard_command(argv: list[str] | None = None) -> int:
 
     from mocaplab.processing.config import load_config
 
-    from ..services.dashboard import Dashboard
+    from ..services.dashboard import WILDCARD_HOSTS, Dashboard, url_host
 
     host, port = args.listen
     try:
@@ -76,11 +77,13 @@ def dashboard_command(argv: list[str] | None = None) -> int:
             task.result()                          # raises what stopped it (cannot listen)
         h, bound = dash.address
         query = f"?token={dash.token}" if dash.token else ""
-        url = f"ws://{h}:{bound}/ws{query}"
-        page = f"http://{h}:{bound}/{query}"
+        url = f"ws://{url_host(h)}:{bound}/ws{query}"
+        page = f"http://{url_host(h)}:{bound}/{query}"
         if not dash.loopback:
-            print(f"warning: serving on {h}, not loopback; the page and the feed need the token",
-                  flush=True)
+            every = " (every address of this machine: open the page by one of them)" \
+                if h in WILDCARD_HOSTS else ""
+            print(f"warning: serving on {h}{every}, not loopback; the page and the feed need the "
+                  f"token", flush=True)
         print(f"dashboard on {page} (feed {url})", flush=True)
         announce(args.json_events, "ready", command="dashboard", page=page, feed=url)
         loop = asyncio.get_running_loop()

@@ -12,7 +12,7 @@ from mocaplab.common import (
     parse_or_status,
 )
 
-from .options import client_curve, client_keys_options
+from .options import client_curve, client_keys_options, endpoint
 
 
 def digitize_command(argv: list[str] | None = None) -> int:
@@ -25,7 +25,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
     p.add_argument("--subject", required=True, help="the subject whose landmark it is")
     p.add_argument("--landmark", required=True, metavar="NAME",
                    help="the landmark (a virtual marker of the lab file, such as VRASIS)")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint, metavar="ENDPOINT",
                    help="the daemon's control socket")
     p.add_argument("--simulator", metavar="tcp://HOST:PORT",
                    help="first move the simulator's pointer onto the landmark (no hardware)")

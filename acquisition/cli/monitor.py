@@ -18,7 +18,13 @@ from mocaplab.common import (
     stop_on_signals,
 )
 
-from .options import client_curve, client_keys_options
+from .options import (
+    bind_endpoint_or_none,
+    client_curve,
+    client_keys_options,
+    endpoint,
+    endpoint_or_none,
+)
 
 
 def monitor_command(argv: list[str] | None = None) -> int:
@@ -27,14 +33,14 @@ def monitor_command(argv: list[str] | None = None) -> int:
         "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
         "functions and lab configuration, publish them on the angles. topic and show them live. "
         "Ctrl-C stops."))
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
                    help="the daemon's bus")
-    p.add_argument("--publish", default=ANGLES_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--publish", default=ANGLES_ENDPOINT, type=bind_endpoint_or_none, metavar="ENDPOINT",
                    help="where to publish angles. messages ('none' to publish nothing)")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
                    help="lab configuration (default: the paper's lab)")
     p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint_or_none, metavar="ENDPOINT",
                    help="the daemon's control socket, told once a second what this monitor "
                         "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
+import re
 from pathlib import Path
 
 from mocaplab.common import (
     add_json_events,
+    log_to_stderr,
     parse_or_status,
 )
 
@@ -19,8 +20,7 @@ def live_args(parser: argparse.ArgumentParser, argv: list[str] | None):
     add_json_events(parser)
     args = parse_or_status(parser, argv)
     if not isinstance(args, int):
-        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
-                            stream=sys.stderr)
+        log_to_stderr(logging.INFO)
     return args
 
 
@@ -36,6 +36,44 @@ def client_curve(args):
     from ..bus.security import Curve
 
     return None if args.keys is None else Curve.client(args.keys, args.client)
+
+
+_TCP = re.compile(r"tcp://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}):(?P<port>[0-9]{1,5}|\*)")
+_IPC = re.compile(r"ipc://[^\x00-\x1f]{1,100}")
+
+
+def _endpoint(value: str, *, bind: bool) -> str:
+    m = _TCP.fullmatch(value)
+    if m is not None:
+        port = m.group("port")
+        if port == "*" and bind or port != "*" and 1 <= int(port) <= 65535:
+            return value
+    elif _IPC.fullmatch(value):
+        return value
+    raise argparse.ArgumentTypeError(
+        f"{value!r} is not a bus address: tcp://HOST:PORT{' (PORT * for any)' if bind else ''} "
+        f"or ipc://PATH")
+
+
+def endpoint(value: str) -> str:
+    """argparse type: a bus address to connect to (``tcp://HOST:PORT``, ``ipc://PATH``),
+    checked at start, not when the first message is lost."""
+    return _endpoint(value, bind=False)
+
+
+def bind_endpoint(value: str) -> str:
+    """argparse type: a bus address to listen on (``tcp://HOST:*`` for an ephemeral port)."""
+    return _endpoint(value, bind=True)
+
+
+def endpoint_or_none(value: str) -> str:
+    """:func:`endpoint`, or ``none`` (the command goes without it)."""
+    return value if value == "none" else endpoint(value)
+
+
+def bind_endpoint_or_none(value: str) -> str:
+    """:func:`bind_endpoint`, or ``none``."""
+    return value if value == "none" else bind_endpoint(value)
 
 
 def baud(value: str) -> int:

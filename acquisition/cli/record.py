@@ -17,7 +17,7 @@ from mocaplab.common import (
     stop_on_signals,
 )
 
-from .options import client_curve, client_keys_options, live_args
+from .options import client_curve, client_keys_options, endpoint, endpoint_or_none, live_args
 
 
 def record_command(argv: list[str] | None = None) -> int:
@@ -28,11 +28,11 @@ def record_command(argv: list[str] | None = None) -> int:
         "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="the recordings folder: <subject>.xlsx, <subject>_kinematics.xlsx")
-    p.add_argument("--bus", default=BUS_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
                    help="the daemon's bus")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
                    help="lab configuration (default: the paper's lab)")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint_or_none, metavar="ENDPOINT",
                    help="the daemon's control socket, asked at start whether a trial is already "
                         "recording (then rebuilt from the journal); 'none' to skip")
     p.add_argument("--no-kinematics", action="store_true",

@@ -14,6 +14,7 @@ from mocaplab.common import (
     MocapError,
     command_parser,
     fail,
+    log_to_stderr,
     parse_or_status,
     positive_int,
 )
@@ -65,8 +66,7 @@ def track_command(argv: list[str] | None = None) -> int:
         if not f.is_file():
             print(f"mocaplab track: {f}: no such tool file", file=sys.stderr)
             return 2
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s",
-                        stream=sys.stderr)
+    log_to_stderr(logging.WARNING, "%(levelname)s %(message)s")
     settings = TrackerSettings(tools=args.tools, names=[n for n in args.names.split(",") if n],
                                baudrate=args.baud, use_tx=True if args.tx else None,
                                stream=False if args.no_stream else None,

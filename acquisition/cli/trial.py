@@ -10,13 +10,13 @@ import sys
 
 from mocaplab.common import CONTROL_ENDPOINT, HelpFormatter, MocapError, command_parser, fail, parse_or_status
 
-from .options import client_curve, client_keys_options
+from .options import client_curve, client_keys_options, endpoint
 
 TIMEOUT_S = 10.0     # a start or stop is answered in milliseconds; a stop waits for its event
 
 
 def _client_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--control", default=CONTROL_ENDPOINT, metavar="ENDPOINT",
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint, metavar="ENDPOINT",
                    help=f"the daemon's control socket (default: {CONTROL_ENDPOINT})")
     client_keys_options(p)
     p.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")

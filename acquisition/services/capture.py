@@ -15,8 +15,8 @@ from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
 
-from ..bus.messages import TOPIC_FRAME, frame_marker_values, header_of
-from .journal import read_journal
+from ..bus.messages import TOPIC_FRAME, frame_marker_values
+from .journal import read_messages
 
 log = logging.getLogger(__name__)
 
@@ -149,9 +149,8 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
         return 0
     found = 0
     try:
-        for parts in read_journal(trial.journal, start=trial.journal_offset):
+        for parts, h in read_messages(trial.journal, start=trial.journal_offset):
             if parts[0] == TOPIC_FRAME:
-                h = header_of(parts)
                 if h["seq"] in missing:
                     add(trial, h, parts)
                     missing.discard(h["seq"])

@@ -24,10 +24,11 @@ import hmac
 import json
 import logging
 import math
+import re
 import secrets
 import time
 from dataclasses import dataclass, field
-from urllib.parse import parse_qs, urlparse
+from urllib.parse import parse_qs
 
 import numpy as np
 
@@ -45,7 +46,14 @@ MAX_MESSAGE = 16 * 1024              # a browser's message, at most
 CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "session", "next_trial")
 CONTROL_TIMEOUT_S = 5.0
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-TOKEN_COOKIE = "mocaplab_token"
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
+_HOST_NAME = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}")
+_PAGE_REF = re.compile(rb'(="/static/[A-Za-z0-9_.-]+)"')
+
+
+def url_host(host: str) -> str:
+    """A host as it stands in a URL: an IPv6 address in brackets."""
+    return f"[{host}]" if ":" in host else host
 PAGE_FILES = {           # what the page is made of, shipped in acquisition/services/static
     "/": ("index.html", "text/html; charset=utf-8"),
     "/static/dashboard.js": ("dashboard.js", "text/javascript; charset=utf-8"),
@@ -354,34 +362,42 @@ class Dashboard:
             self.clients -= 1
 
     def _allowed(self, connection, request):
-        """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake a
-        missing token or a foreign origin."""
-        url = urlparse(request.path)
-        if url.path not in PAGE_FILES and url.path != "/ws":
+        """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake.
+        Refusals come first and parse nothing that can fail: the method (GET, or HEAD for the
+        files), the path (a fixed list), the token (constant-time), then ``Host`` and
+        ``Origin`` compared as strings with what a browser sends for this dashboard."""
+        path, _, query = request.path.partition("?")
+        if request.method not in ("GET", "HEAD") or (request.method == "HEAD" and path == "/ws"):
+            response = connection.respond(405, "only GET (and HEAD for the page's files)\n")
+            response.headers["Allow"] = "GET, HEAD"
+            return response
+        if path not in PAGE_FILES and path != "/ws":
             return connection.respond(404, "not here: the page is /, the feed /ws\n")
-        origin = request.headers.get("Origin")
-        if origin is not None and urlparse(origin).netloc not in self._origins():
-            return connection.respond(403, "a request from another site is refused\n")
-        if self.token is not None and not self._has_token(request, url):
+        if self.token is not None and not self._has_token(query):
             return connection.respond(403, "a token is needed (printed when the dashboard "
                                            "started)\n")
-        if url.path in PAGE_FILES:
-            return self._file(url.path)
+        host = request.headers.get("Host")
+        origins = self._origins(host)
+        if host is None or f"http://{host}" not in origins:
+            return connection.respond(403, "a request for another host name is refused\n")
+        origin = request.headers.get("Origin")
+        if origin is not None and origin not in origins:
+            return connection.respond(403, "a request from another site is refused\n")
+        if path in PAGE_FILES:
+            return self._file(path, head=request.method == "HEAD")
         return None
 
-    def _has_token(self, request, url) -> bool:
-        """The token in the address (``?token=``) or in the cookie the page was given with it;
-        compared in constant time."""
-        given = parse_qs(url.query).get("token", [""])[0]
-        if not given:
-            for part in request.headers.get("Cookie", "").split(";"):
-                name, _, value = part.strip().partition("=")
-                if name == TOKEN_COOKIE:
-                    given = value
+    def _has_token(self, query: str) -> bool:
+        """The token in the address (``?token=``), compared in constant time; parsing a query
+        string cannot fail (a malformed one holds no token)."""
+        given = parse_qs(query, max_num_fields=8).get("token", [""])[0] \
+            if len(query) < 1024 and query.count("&") < 8 else ""
         return hmac.compare_digest(given.encode(), self.token.encode())
 
-    def _file(self, path: str):
-        """A file of the page (a fixed list: no path from a request reaches the file system)."""
+    def _file(self, path: str, *, head: bool = False):
+        """A file of the page (a fixed list: no path from a request reaches the file system);
+        with ``head``, its headers alone. Off loopback the page's own references carry the
+        token, so no cookie is needed (one would be sent to every service of the host)."""
         from importlib import resources
 
         from websockets.datastructures import Headers
@@ -389,8 +405,12 @@ class Dashboard:
 
         name, kind = PAGE_FILES[path]
         body = resources.files(__package__).joinpath("static", name).read_bytes()
+        if self.token is not None and path == "/":
+            body = _PAGE_REF.sub(lambda m: m.group(1) + b"?token=" + self.token.encode() + b'"',
+                                 body)
         # CSP host sources cannot name an IPv6 literal: those origins are 'self' alone
-        own = " ".join(f"ws://{o}" for o in sorted(self._origins()) if not o.startswith("["))
+        own = " ".join(f"ws://{o.removeprefix('http://')}" for o in sorted(self._origins())
+                       if "[" not in o)
         headers = Headers({
             "Content-Type": kind, "Content-Length": str(len(body)),
             "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
@@ -398,16 +418,23 @@ class Dashboard:
             "Content-Security-Policy": f"default-src 'self'; connect-src 'self' {own}; "
                                        f"style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
         })
-        if self.token is not None and path == "/":     # the page's files and feed carry it
-            headers["Set-Cookie"] = (f"{TOKEN_COOKIE}={self.token}; HttpOnly; SameSite=Strict; "
-                                     f"Path=/")
-        return Response(200, "OK", headers, body)
+        return Response(200, "OK", headers, b"" if head else body)
 
-    def _origins(self) -> set[str]:
-        """``host:port`` of the pages the dashboard serves itself (the only allowed origins)."""
+    def _origins(self, host: str | None = None) -> set[str]:
+        """The origins of the pages the dashboard serves itself (``http://HOST:PORT``), the only
+        ones accepted. On loopback, the loopback names (a page of another name that resolves
+        to loopback is refused: DNS rebinding); on one address, that address; listening on
+        every address (``0.0.0.0``, ``::``), the address the browser used (its ``Host``, when
+        that is a host name or address and this port: the token guards the rest)."""
         port = self.address[1] if self.address else self.port
-        hosts = LOOPBACK_HOSTS if self.loopback else (self.host,)
-        return {f"[{h}]:{port}" if ":" in h else f"{h}:{port}" for h in hosts}
+        if self.loopback:
+            hosts: tuple[str, ...] = LOOPBACK_HOSTS
+        elif self.host in WILDCARD_HOSTS:
+            name = host.rpartition(":")[0] if host and host.endswith(f":{port}") else ""
+            hosts = (name.strip("[]"),) if _HOST_NAME.fullmatch(name) else ()
+        else:
+            hosts = (self.host,)
+        return {f"http://{url_host(h)}:{port}" for h in hosts}
 
     async def serve(self, stop: asyncio.Event) -> None:
         from websockets.asyncio.server import serve

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import os
+import re
 import struct
 import threading
 import time
@@ -22,6 +23,8 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from ..bus.messages import BusError, header_of
 
 MAGIC = b"MOCAPLAB-JOURNAL 1\n"
 _REC = struct.Struct("<II")
@@ -214,9 +217,11 @@ class JournalTail:
 
 
 _TOPICS = (b"frame.", b"status.", b"event.", b"angles.")
+_TOPIC_AT = re.compile(b"|".join(re.escape(t) for t in _TOPICS))
+_FIRST_TOPIC = 13               # a record's first topic byte: after u32 size, u32 CRC, u8, u32
 
 
-def _record_at(data: bytes, pos: int) -> tuple[list[bytes] | None, int, str]:
+def _record_at(data: memoryview, pos: int) -> tuple[list[bytes] | None, int, str]:
     """The record at ``pos``: its parts and size, or None with the reason it is not one."""
     if pos + 8 > len(data):
         return None, 0, "incomplete record header"
@@ -227,41 +232,68 @@ def _record_at(data: bytes, pos: int) -> tuple[list[bytes] | None, int, str]:
     if zlib.crc32(payload) != crc:
         return None, 0, "record CRC mismatch"
     try:
-        return unpack_message(payload), size, ""
+        return unpack_message(bytes(payload)), size, ""
     except (ValueError, struct.error, IndexError):
         return None, 0, "malformed record"
 
 
-def _plausible(data: bytes, pos: int) -> bool:
-    """A cheap test before a CRC: a record header whose payload starts a bus message."""
-    if pos + 18 > len(data):
-        return False
+def _plausible(data: memoryview, pos: int) -> int:
+    """A cheap test before a CRC: the size of a record header at ``pos`` whose payload is
+    shaped as a bus message (1 to 32 parts, the first a topic, the part lengths adding up to the
+    size exactly), else 0. Costs at most 32 reads, whatever the size claims."""
+    if pos < 0 or pos + 18 > len(data):
+        return 0
     size = _REC.unpack_from(data, pos)[0]
-    if not 5 <= size <= MAX_RECORD or pos + 8 + size > len(data) or not 1 <= data[pos + 8] <= 32:
-        return False
-    first = _LEN.unpack_from(data, pos + 9)[0]
-    return any(data.startswith(t, pos + 13) for t in _TOPICS if first == len(t))
+    n = data[pos + 8]
+    if not 5 <= size <= MAX_RECORD or pos + 8 + size > len(data) or not 1 <= n <= 32:
+        return 0
+    at, end = pos + 9, pos + 8 + size
+    for k in range(n):
+        if at + 4 > end:
+            return 0
+        length = _LEN.unpack_from(data, at)[0]
+        if k == 0 and (length > 7 or bytes(data[at + 4:at + 4 + length]) not in _TOPICS):
+            return 0
+        at += 4 + length
+    return size if at == end else 0
 
 
-def read_journal(path: str | Path, tail: JournalTail | None = None, *, start: int = 0
-                 ) -> Iterator[list[bytes]]:
-    """The messages of a journal, in order, from byte ``start`` (a record's offset, as events
-    name it; 0 for the whole journal). Damaged records are passed over: the reader goes on from
-    the next whole record whose CRC is right; ``tail`` (if given) receives every range it
-    skipped and the torn tail (byte offsets in the file)."""
+def _resume_at(data: memoryview, pos: int) -> int | None:
+    """Where the next whole record after ``pos`` starts, or None: the first position whose
+    header is plausible and whose CRC is right. Linear in the bytes searched: candidates are
+    found by their topic (a regular-expression scan), and a candidate whose CRC fails takes the
+    candidates inside its claimed payload with it, so no byte is checked twice (a real record
+    never starts inside another record's payload; a forged header claiming the rest of the file
+    costs one CRC, not one per byte)."""
+    skip_to = pos + 1
+    for m in _TOPIC_AT.finditer(data, pos + 1 + _FIRST_TOPIC):
+        q = m.start() - _FIRST_TOPIC
+        if q < skip_to:
+            continue
+        size = _plausible(data, q)
+        if not size:
+            continue
+        if _record_at(data, q)[0] is not None:
+            return q
+        skip_to = q + 8 + size
+    return None
+
+
+def _records(path: str | Path, tail: JournalTail | None, start: int
+             ) -> Iterator[tuple[int, list[bytes]]]:
+    """``(offset, parts)`` of each whole record from byte ``start``, damage passed over."""
     with open(path, "rb") as fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise ValueError(f"{path}: not a mocaplab journal (no {MAGIC.strip().decode()} "
                              f"header)")
         start = max(start, len(MAGIC))
         fh.seek(start)
-        data = fh.read()
+        data = memoryview(fh.read())
     pos = 0
     while pos < len(data):
         parts, size, reason = _record_at(data, pos)
         if parts is None:
-            resume = next((q for q in range(pos + 1, len(data))
-                           if _plausible(data, q) and _record_at(data, q)[0] is not None), None)
+            resume = _resume_at(data, pos)
             if resume is None:                   # nothing whole after it: the torn tail
                 if tail is not None:
                     tail.bytes_left = len(data) - pos
@@ -271,5 +303,32 @@ def read_journal(path: str | Path, tail: JournalTail | None = None, *, start: in
                 tail.skipped.append((start + pos, start + resume, reason))
             pos = resume
             continue
-        yield parts
+        yield start + pos, parts
         pos += 8 + size
+
+
+def read_journal(path: str | Path, tail: JournalTail | None = None, *, start: int = 0
+                 ) -> Iterator[list[bytes]]:
+    """The messages of a journal, in order, from byte ``start`` (a record's offset, as events
+    name it; 0 for the whole journal). Damaged records are passed over: the reader goes on from
+    the next whole record whose CRC is right; ``tail`` (if given) receives every range it
+    skipped and the torn tail (byte offsets in the file)."""
+    for _, parts in _records(path, tail, start):
+        yield parts
+
+
+def read_messages(path: str | Path, tail: JournalTail | None = None, *, start: int = 0
+                  ) -> Iterator[tuple[list[bytes], dict]]:
+    """:func:`read_journal`'s messages with their decoded headers; a whole record that is no
+    bus message mocaplab could have sent (a header without its sequence number, a clock out of
+    range: a forged or buggy writer) is passed over as damage, its byte range and reason in
+    ``tail``, like a record whose CRC is wrong."""
+    for offset, parts in _records(path, tail, start):
+        try:
+            header = header_of(parts)
+        except BusError as exc:
+            if tail is not None:
+                size = 8 + len(pack_message(parts))
+                tail.skipped.append((offset, offset + size, str(exc)))
+            continue
+        yield parts, header

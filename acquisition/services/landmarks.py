@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import RESERVED_SHEETS, MocapError
+from mocaplab.common import SUBJECT_SHEETS, MocapError
 from mocaplab.processing.config import LabConfig, Pointer
 from mocaplab.processing.formats.names import parts_of, subject_workbook
 from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
 
-from ..bus.control import RequestError
+from ..bus.control import RequestError, check_no_clash
 from ..protocol.frame import Frame
 
 log = logging.getLogger(__name__)
@@ -127,7 +127,7 @@ class SubjectBooks:
     def recorded(self, subject: str) -> set[str]:
         """The trial names the subject's workbooks hold (those that can be read)."""
         names = {n for _, sheets in self._sheets(subject) for n in sheets}
-        return names - set(RESERVED_SHEETS)
+        return names - set(SUBJECT_SHEETS)
 
     def check_not_recorded(self, subject: str, name: str) -> None:
         """Refuse a trial name the subject's workbook (or a continuation of it) already holds:
@@ -136,6 +136,7 @@ class SubjectBooks:
             if name in sheets:
                 raise RequestError(f"trial {name!r} of subject {subject!r} is already recorded "
                                    f"in {part}; choose another name")
+            check_no_clash(name, set(sheets) - set(SUBJECT_SHEETS), subject, f"in {part}")
 
     def saved_landmarks(self, subject: str) -> Landmarks:
         """The landmarks of the subject's ``landmarks`` sheet that this lab's virtual markers

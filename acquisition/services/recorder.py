@@ -28,15 +28,15 @@ import threading
 import time
 from pathlib import Path
 
-from mocaplab.common import MocapError
+from mocaplab.common import TRIAL_NAME_RULE, MocapError, is_trial_name
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
 
 from ..bus.control import ControlClient, Reporter
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, header_of
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, event_int
 from ..bus.sockets import Received, Subscriber
 from .capture import FrameRows, OpenTrial, fill_from_journal, whole_trial
-from .journal import JournalTail, read_journal
+from .journal import JournalTail, read_messages
 from .saving import FolderLock, SaveLandmark, Saver, SaveTrial, TrialFiles
 
 log = logging.getLogger(__name__)
@@ -108,8 +108,7 @@ class Recorder:
                 start = h
         offset = int(start.get("journal_offset", 0)) if start else 0
         opened: OpenTrial | None = None
-        for parts in read_journal(journal, start=offset):
-            h = header_of(parts)
+        for parts, h in read_messages(journal, start=offset):
             if parts[0] == TOPIC_EVENT and h.get("event") == "trial_start" and \
                     h.get("subject") == current["subject"] and h.get("trial") == current["trial"]:
                 opened = self._open(h)
@@ -130,9 +129,8 @@ class Recorder:
         found: list[dict] = []
         if self.daemon_journal:
             try:
-                for parts in read_journal(self.daemon_journal, start=self.event_offset):
+                for parts, h in read_messages(self.daemon_journal, start=self.event_offset):
                     if parts[0] == TOPIC_EVENT:
-                        h = header_of(parts)
                         if after < h["seq"] <= upto:
                             found.append(h)
             except (OSError, ValueError, MocapError) as exc:
@@ -156,10 +154,17 @@ class Recorder:
     # --- receiving --------------------------------------------------------------------------
 
     def _open(self, h: dict) -> OpenTrial:
+        """The trial a ``trial_start`` event opens; raises :class:`BusError` for an event whose
+        subject, trial name or numbers could not have come from a daemon (a damaged or forged
+        journal): such a name never becomes a sheet or a file."""
         subject = check_subject_id(h.get("subject"), where="trial_start event")
-        return OpenTrial(subject, str(h.get("trial")), int(h["frame_seq"]), h.get("journal"),
-                         int(h.get("t_wall_ns", time.time_ns())), self.rows.width,
-                         int(h.get("journal_offset", 0)))
+        name = h.get("trial")
+        if not is_trial_name(name):
+            raise BusError(f"trial_start event of {subject}: trial {name!r} is not a trial name "
+                           f"({TRIAL_NAME_RULE}); its frames are left in the journal")
+        return OpenTrial(subject, name, event_int(h, "frame_seq"), h.get("journal"),
+                         event_int(h, "t_wall_ns", time.time_ns()), self.rows.width,
+                         event_int(h, "journal_offset", 0))
 
     def _add_frame(self, trial: OpenTrial, h: dict, parts: list[bytes]) -> None:
         try:
@@ -216,10 +221,14 @@ class Recorder:
     def _trial_start(self, h: dict) -> Path | None:
         out = None
         if self.trial is not None:
-            out = self._end(self.trial, int(h["frame_seq"]),
+            out = self._end(self.trial, event_int(h, "frame_seq"),
                             f"its trial_stop never reached the recorder; ended at the start "
                             f"of {h.get('trial')!r}")
-        self.trial = self._open(h)
+        try:
+            self.trial = self._open(h)
+        except MocapError as exc:
+            log.error("%s", exc)
+            return out
         log.info("recording %s of %s", self.trial.name, self.trial.subject)
         return out
 
@@ -230,7 +239,9 @@ class Recorder:
                         h.get("trial"))
             return None
         trial, self.trial = self.trial, None
-        return self._end(trial, int(h["frame_seq"]), h.get("reason"))
+        reason = h.get("reason")
+        return self._end(trial, event_int(h, "frame_seq", trial.buffer.last_seq),
+                         reason if isinstance(reason, str) else None)
 
     def _landmark(self, h: dict) -> Path | None:
         return self.saver.submit(SaveLandmark(dict(h)))
@@ -285,9 +296,8 @@ class Recorder:
         last_seq = 0
         tail = self.journal_damage = JournalTail()
         reported = 0                 # skipped ranges already reported
-        for parts in read_journal(journal, tail):
-            header = header_of(parts)
-            seq = int(header["seq"])
+        for parts, header in read_messages(journal, tail):
+            seq = header["seq"]
             if parts[0] == TOPIC_FRAME:
                 if reported < len(tail.skipped):     # damage since the last frame
                     log.error("%s: damaged, passed over %s: %d frame(s) lost (frames %d to %d "

@@ -102,8 +102,14 @@ class Saver:
     def _run(self, job: SaveTrial | SaveLandmark) -> Path | None:
         try:
             return self._do(job)
-        except (MocapError, OSError) as exc:              # never lose the recorder itself
+        except (MocapError, OSError) as exc:
             log.error("%s", exc)
+            return None
+        except Exception as exc:      # noqa: BLE001 - one trial's defect never ends the saver
+            what = (f"{job.trial.name} of {job.trial.subject}" if isinstance(job, SaveTrial)
+                    else "a landmark")
+            log.error("saving %s failed (%s: %s); its frames are in the daemon's journal, and "
+                      "the recorder goes on", what, type(exc).__name__, exc)
             return None
 
     def _loop(self) -> None:

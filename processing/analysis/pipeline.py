@@ -237,7 +237,8 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
     its gait analysis. Returns the result, the clean markers, and the gait analysis's failure
     (its one-line reason; the kinematics stand) or None."""
     tr, markers = process_trial(trial, config, layout, path=path, known_local=known_local)
-    if config.gait is not None and trial.trial_type in config.gait.trial_types:
+    if config.gait is not None and trial.trial_type.lower() in {
+            t.lower() for t in config.gait.trial_types}:
         try:
             tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
         except MocapError as exc:

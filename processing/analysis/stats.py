@@ -81,13 +81,17 @@ def _nan_extreme(a: np.ndarray, fn) -> np.ndarray:
 
 
 def subject_stats(result: SubjectResult, *, exclude: tuple[str, ...] = ("static",)) -> SubjectStats:
-    """Per trial type, the repetition-averaged measures and time-normalised curves of a subject."""
+    """Per trial type, the repetition-averaged measures and time-normalised curves of a subject.
+    Trial types are compared without case and named in lower case (``Gait01`` and ``gait02``
+    are two gait trials), as a spreadsheet compares the sheet names they become."""
     out = SubjectStats(result.subject_id, result.joints)
     groups: dict[str, list] = {}
+    skip = {t.lower() for t in exclude}
     for tr in result.trials:
-        if tr.trial_type in exclude:
+        kind = tr.trial_type.lower()
+        if kind in skip:
             continue
-        groups.setdefault(tr.trial_type, []).append(tr)
+        groups.setdefault(kind, []).append(tr)
     for ttype, trials in groups.items():
         per = []
         for tr in trials:

@@ -26,16 +26,18 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
 from mocaplab.common import ConfigError, MocapError, __version__
 
 from ..config import LabConfig
+from .reaper import Reaper
 
 log = logging.getLogger(__name__)
 
-SCHEDULER_RE = re.compile(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}")
+SCHEDULER_RE = re.compile(r"tcp://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}")
 IN_FLIGHT_PER_WORKER = 2      # subjects sent ahead per worker: inputs are read as they are needed
 CONNECT_TIMEOUT_S = 10       # to reach the scheduler, and to reach it again after a drop
 START_TIMEOUT_S = 120        # for a local cluster's scheduler and workers to be up
@@ -46,10 +48,45 @@ class SchedulerLost(MocapError):
 
 
 def check_scheduler(value: str) -> str:
-    """``local`` or a scheduler address ``tcp://HOST:PORT``; anything else is refused."""
+    """``local`` or a scheduler address ``tcp://HOST:PORT``; anything else is refused (``tls://``
+    too: it needs certificates that mocaplab does not configure, docs/cluster.md)."""
     if value == "local" or SCHEDULER_RE.fullmatch(value):
         return value
+    if value.startswith("tls://"):
+        raise ConfigError(f"--scheduler {value!r}: tls:// needs certificates mocaplab does not "
+                          f"configure; use tcp:// on a trusted network, or an SSH tunnel")
     raise ConfigError(f"--scheduler {value!r}: 'local' or a scheduler address tcp://HOST:PORT")
+
+
+def probe_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Ask ``address`` who it is, within ``timeout_s`` in all (Dask's own connect waits for ever
+    on a listener that never answers): raises :class:`ConfigError` in one line when nothing
+    answers, when it is no Dask scheduler, or when it cannot be reached."""
+    import asyncio
+
+    distributed = _distributed()
+
+    async def identity() -> dict:
+        comm = await distributed.comm.connect(address, timeout=timeout_s)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        info = asyncio.run(asyncio.wait_for(identity(), timeout_s))
+    except (asyncio.TimeoutError, TimeoutError):
+        raise ConfigError(f"--scheduler {address}: no Dask scheduler answered within "
+                          f"{timeout_s:g} s (something that is none, or nothing, listens "
+                          f"there)") from None
+    except Exception as exc:        # noqa: BLE001 - whatever a wrong server makes Dask raise
+        raise ConfigError(f"--scheduler {address}: not a Dask scheduler, or unreachable "
+                          f"({type(exc).__name__}: {_one_line(exc)[:200]})") from None
+    if not isinstance(info, dict) or info.get("type") != "Scheduler":
+        kind = info.get("type") if isinstance(info, dict) else type(info).__name__
+        raise ConfigError(f"--scheduler {address}: answers, but as {kind!r}, not as a Dask "
+                          f"scheduler")
 
 
 def _distributed():
@@ -67,9 +104,12 @@ class LocalCluster:
     batch, which cancels its tasks, not the workers), their log lines in ``log``; killed when
     the batch is done. Their log lines go to ``log`` (``OUT_DIR/dask.log``)."""
 
-    def __init__(self, workers: int, log: Path) -> None:
+    def __init__(self, workers: int, log: Path, reaper: Reaper | None = None) -> None:
         self.tmp = Path(tempfile.mkdtemp(prefix="mocaplab-dask-"))
         self.procs: list[subprocess.Popen] = []
+        self.reaper = reaper
+        if reaper is not None:
+            reaper.path(self.tmp)
         # one death per task, and one subject per worker at a time (a worker that dies takes
         # down only the subject it was processing, never one waiting behind it)
         env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1",
@@ -93,8 +133,11 @@ class LocalCluster:
             raise ConfigError(f"--scheduler local: cannot start Dask ({exc})") from None
 
     def _start(self, cmd: list[str], out, env) -> None:
-        self.procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
-                                           stderr=out, env=env, start_new_session=True))
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env,
+                                start_new_session=True)
+        self.procs.append(proc)
+        if self.reaper is not None:       # its session's group: the command and its worker
+            self.reaper.group(proc.pid)
 
     def address(self, timeout_s: float) -> str:
         """The scheduler's address, once it has written it."""
@@ -120,9 +163,10 @@ class LocalCluster:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def open_client(scheduler: str, workers: int, log: Path):
-    """A client of ``scheduler`` (``local``: a :class:`LocalCluster` of ``workers`` processes)
-    and the local cluster to close after it, or None."""
+def open_client(scheduler: str, workers: int, log: Path, reaper: Reaper | None = None):
+    """A client of ``scheduler`` (``local``: a :class:`LocalCluster` of ``workers`` processes,
+    registered with ``reaper``) and the local cluster to close after it, or None. A scheduler
+    address is asked who it is first (:func:`probe_scheduler`)."""
     distributed = _distributed()
     # Dask's own log lines go where the batch's go (batch.log), not onto the terminal
     ours = logging.getLogger("mocaplab.processing")
@@ -131,17 +175,20 @@ def open_client(scheduler: str, workers: int, log: Path):
     theirs.propagate = False
     cluster = None
     if scheduler == "local":
-        cluster = LocalCluster(workers, log)
+        cluster = LocalCluster(workers, log, reaper)
         scheduler = cluster.address(START_TIMEOUT_S)
+    else:
+        probe_scheduler(scheduler)
     try:
         client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
         if cluster is not None:
             client.wait_for_workers(workers, timeout=START_TIMEOUT_S)
         return client, cluster
-    except (OSError, TimeoutError) as exc:
+    except Exception as exc:     # noqa: BLE001 - OSError, TimeoutError, whatever Dask raises
         if cluster is not None:
             cluster.close()
-        raise ConfigError(f"--scheduler {scheduler}: cannot reach the scheduler ({exc})") from None
+        raise ConfigError(f"--scheduler {scheduler}: cannot use the scheduler "
+                          f"({type(exc).__name__}: {_one_line(exc)[:200]})") from None
     except BaseException:
         if cluster is not None:
             cluster.close()
@@ -256,8 +303,13 @@ def cluster_run(tasks, config: LabConfig, version: str, client, scheduler: str
                                             fatal=f"{job.paths[0]}: cannot read: "
                                                   f"{exc.strerror or exc}"))
                 continue
-            fut = client.submit(run_remote, job, files, config, version, __version__,
-                                pure=False, key=f"mocaplab-subject-{len(tasks) - len(pending)}")
+            with warnings.catch_warnings():
+                # a subject's input files travel with its task on purpose (workers need not
+                # see the client's disks); Dask's advice to load data on the workers is moot
+                warnings.filterwarnings("ignore", "Sending large graph", UserWarning)
+                fut = client.submit(run_remote, job, files, config, version, __version__,
+                                    pure=False,
+                                    key=f"mocaplab-subject-{len(tasks) - len(pending)}")
             running[fut] = (job, stage)
             done.add(fut)
         return early

@@ -9,6 +9,8 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -16,6 +18,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from mocaplab.common import case_clash
 
 from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, population, subject_stats
@@ -41,6 +45,7 @@ from ..formats.workbook import (
     sheet_names,
 )
 from ..records import SubjectRecord
+from .reaper import Reaper
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +163,23 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
 
 
 def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
-    """The subject record of a job; raises :class:`DataFileError`."""
+    """The subject record of a job; raises :class:`DataFileError`. A trial whose name (or trial
+    type) differs only in case from an earlier one's is that trial's failure."""
+    record = _read_job(job, config)
+    kept: list = []
+    for trial in record.trials:
+        other = case_clash(trial.name, [t.name for t in kept])
+        if other is None:
+            kept.append(trial)
+        else:
+            record.trial_errors.append((trial.name, f"{record.sources[0]}: trial {trial.name!r} "
+                                                    f"differs only in case from {other!r}; "
+                                                    f"left out"))
+    record.trials = kept
+    return record
+
+
+def _read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
     limit = config.limits.max_workbook_mb
     if job.kind == "invalid":
         raise WorkbookError(job.reason)
@@ -284,8 +305,11 @@ Task = tuple[SubjectJob, str]  # a job and the folder its worker writes into
 
 def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int
               ) -> Iterator[SubjectOutcome]:
-    """Outcomes as they complete; a pool broken by a dying worker is rebuilt for what is left."""
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    """Outcomes as they complete; a pool broken by a dying worker is rebuilt for what is left.
+    Interrupted (Ctrl-C, SIGTERM, an error), the workers are killed at once rather than left to
+    finish the subjects they hold; each dies with the batch too (:func:`_die_with_parent`)."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent)
+    try:
         futures: dict[Future, Task] = {
             pool.submit(run_subject, job, config, stage, version): (job, stage)
             for job, stage in tasks}
@@ -298,6 +322,10 @@ def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int
                     yield fut.result()
                 except BrokenProcessPool:
                     lost.append(futures[fut])
+    except BaseException:
+        _kill_pool(pool)
+        raise
+    pool.shutdown()
     # Every job in flight when the pool broke is retried alone, so the one that kills its
     # worker is identified and only that subject is lost.
     for job, stage in lost:
@@ -305,13 +333,44 @@ def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int
 
 
 def _isolated(job: SubjectJob, stage: str, config: LabConfig, version: str) -> SubjectOutcome:
-    with ProcessPoolExecutor(max_workers=1) as pool:
+    pool = ProcessPoolExecutor(max_workers=1, initializer=_die_with_parent)
+    try:
+        return pool.submit(run_subject, job, config, stage, version).result()
+    except BrokenProcessPool:
+        return SubjectOutcome(job.label, None, source=job.paths[0],
+                              fatal=f"{job.paths[0]}: the worker process died while "
+                                    f"processing this subject (out of memory or a crash)")
+    except BaseException:
+        _kill_pool(pool)
+        raise
+    finally:
+        pool.shutdown()
+
+
+def _die_with_parent() -> None:
+    """A pool worker's start: on Linux, it is killed when the batch dies, even by SIGKILL
+    (``PR_SET_PDEATHSIG``); Ctrl-C at the terminal is the batch's to handle, not the worker's."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        parent = os.getppid()
         try:
-            return pool.submit(run_subject, job, config, stage, version).result()
-        except BrokenProcessPool:
-            return SubjectOutcome(job.label, None, source=job.paths[0],
-                                  fatal=f"{job.paths[0]}: the worker process died while "
-                                        f"processing this subject (out of memory or a crash)")
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent:         # the batch died before the line above
+            os._exit(1)
+
+
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Kill a pool's workers and forget its work (``shutdown`` alone would wait for them)."""
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        try:
+            proc.kill()
+        except (OSError, AttributeError):
+            pass
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
@@ -362,47 +421,14 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
                             "folder", path=str(src))
     staging = out / ".staging"
     shutil.rmtree(staging, ignore_errors=True)
-    tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]
-    outcomes: list[SubjectOutcome] = []
-    client = cluster = None
-    if scheduler is not None:
-        from .cluster import cluster_run, open_client
-
-        client, cluster = open_client(scheduler, jobs, out / "dask.log")
-        stream: Iterator[SubjectOutcome] = cluster_run(tasks, config, version, client, scheduler)
-    elif jobs <= 1 or len(found) == 1:
-        stream = (run_subject(j, config, st, version) for j, st in tasks)
-    else:
-        stream = _pool_run(tasks, config, version, min(jobs, len(found)))
+    reaper = Reaper()              # should the batch be killed: no process, no staging left
+    reaper.path(staging)
     try:
-        try:
-            for outcome in stream:
-                outcomes.append(outcome)
-                for w in outcome.warnings:
-                    log.warning("%s: %s", outcome.subject_id or outcome.label, w)
-                if progress:
-                    progress(outcome, len(outcomes), len(found))
-        except MocapError as exc:     # the scheduler is gone: keep what is finished
-            _settle(outcomes, out)
-            kept = sum(1 for o in outcomes if o.workbook)
-            raise type(exc)(f"{exc}; {len(outcomes)} of {len(found)} subjects finished, the "
-                            f"kinematics of {kept} kept in {out}, no population statistics "
-                            f"written") from None
-        finally:
-            if client is not None:
-                from .cluster import close_client
-
-                close_client(client, cluster)
-        _settle(outcomes, out)
-        outcomes.sort(key=lambda o: (o.subject_id or o.label, o.source))
-        report = BatchReport(outcomes, out, [], 0.0)
-        stats = [o.stats for o in outcomes if o.stats is not None]
-        pop = population(stats)
-        write_population(out / POPULATION, pop, report.failures,
-                         [o.info for o in outcomes if o.info], config, version)
-        join_csv(out / RESULTS_CSV, [Path(o.csv_part) for o in outcomes if o.csv_part])
+        report, stats, pop, outcomes = _run_tasks(found, staging, out, config, version, jobs,
+                                                  progress, scheduler, reaper)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        reaper.done()
     report.files = [out / POPULATION, out / RESULTS_CSV]
     report.files += [Path(o.workbook) for o in outcomes if o.workbook]
     if plots and stats:
@@ -411,3 +437,48 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
         report.files += plot_population(pop, out / "plots")
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _run_tasks(found: list[SubjectJob], staging: Path, out: Path, config: LabConfig,
+               version: str, jobs: int, progress, scheduler: str | None, reaper: Reaper):
+    """The subjects processed and settled into ``out``, ``population.xlsx`` and
+    ``results.csv`` written: ``(report, stats, population, outcomes)``."""
+    tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]
+    outcomes: list[SubjectOutcome] = []
+    client = cluster = None
+    if scheduler is not None:
+        from .cluster import cluster_run, open_client
+
+        client, cluster = open_client(scheduler, jobs, out / "dask.log", reaper)
+        stream: Iterator[SubjectOutcome] = cluster_run(tasks, config, version, client, scheduler)
+    elif jobs <= 1 or len(found) == 1:
+        stream = (run_subject(j, config, st, version) for j, st in tasks)
+    else:
+        stream = _pool_run(tasks, config, version, min(jobs, len(found)))
+    try:
+        for outcome in stream:
+            outcomes.append(outcome)
+            for w in outcome.warnings:
+                log.warning("%s: %s", outcome.subject_id or outcome.label, w)
+            if progress:
+                progress(outcome, len(outcomes), len(found))
+    except MocapError as exc:     # the scheduler is gone: keep what is finished
+        _settle(outcomes, out)
+        kept = sum(1 for o in outcomes if o.workbook)
+        raise type(exc)(f"{exc}; {len(outcomes)} of {len(found)} subjects finished, the "
+                        f"kinematics of {kept} kept in {out}, no population statistics "
+                        f"written") from None
+    finally:
+        if client is not None:
+            from .cluster import close_client
+
+            close_client(client, cluster)
+    _settle(outcomes, out)
+    outcomes.sort(key=lambda o: (o.subject_id or o.label, o.source))
+    report = BatchReport(outcomes, out, [], 0.0)
+    stats = [o.stats for o in outcomes if o.stats is not None]
+    pop = population(stats)
+    write_population(out / POPULATION, pop, report.failures,
+                     [o.info for o in outcomes if o.info], config, version)
+    join_csv(out / RESULTS_CSV, [Path(o.csv_part) for o in outcomes if o.csv_part])
+    return report, stats, pop, outcomes

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.common import SUBJECT_SHEETS, TRIAL_NAME_RULE, case_clash, is_trial_name
+
 from ..analysis.pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_summary
 from ..config import COMPONENTS, LabConfig
 from ..errors import WorkbookError
@@ -147,15 +149,23 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
     ``meta``. Refuses (:class:`WorkbookError`) a trial name the workbook holds, a workbook that is
     not one, and a trial that would take it past ``max_mb``."""
     path = Path(path)
+    if not is_trial_name(trial.name):
+        raise WorkbookError(f"{trial.name!r} is not a trial name ({TRIAL_NAME_RULE})",
+                            path=str(path))
     header, data = trial_table(trial)
     _check_room(path, len(data) + 1, len(header), max_mb, f"trial {trial.name!r}")
     sheet = numeric_sheet_xml(trial.name, header, data, integer_columns=(0,))
     if not path.exists():
         write_workbook(path, [*_subject_sheets(subject["id"], subject, meta), (trial.name, sheet)])
         return
-    if trial.name in sheet_names(path, max_mb=max_mb):
+    held = sheet_names(path, max_mb=max_mb)
+    if trial.name in held:
         raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is never "
                             f"overwritten", path=str(path))
+    other = case_clash(trial.name, [n for n in held if n not in SUBJECT_SHEETS])
+    if other is not None:
+        raise WorkbookError(f"holds a trial {other!r}, which {trial.name!r} equals but for case",
+                            path=str(path))
     rows = read_sheet_rows(path, ["meta"], max_mb=max_mb)
     if "meta" not in rows:
         raise WorkbookError("no 'meta' sheet; not a subject workbook", path=str(path))
@@ -196,9 +206,16 @@ def add_trial_to_series(path: str | Path, trial: Trial, *, subject: dict[str, An
     path = Path(path)
     target = part_for(path, len(trial.frame) + 1, 2 + 3 * len(trial.marker_names), max_mb)
     for part in parts_of(path):
-        if part != target and trial.name in sheet_names(part, max_mb=max_mb):
+        if part == target:
+            continue
+        held = sheet_names(part, max_mb=max_mb)
+        if trial.name in held:
             raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is "
                                 f"never overwritten", path=str(part))
+        other = case_clash(trial.name, [n for n in held if n not in SUBJECT_SHEETS])
+        if other is not None:
+            raise WorkbookError(f"holds a trial {other!r}, which {trial.name!r} equals but for "
+                                f"case", path=str(part))
     add_trial(target, trial, subject=subject, meta=meta, max_mb=max_mb)   # checks the target
     return target
 

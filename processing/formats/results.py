@@ -87,13 +87,14 @@ def join_csv(path: str | Path, parts: list[Path]) -> None:
 
 
 def curves_sheet(trial_type: str) -> str:
-    """The ``population.xlsx`` sheet of a trial type's whole-trial curves."""
-    return f"curves_{trial_type}"[:31]
+    """The ``population.xlsx`` sheet of a trial type's whole-trial curves (types are named in
+    lower case there; a trial type has room for the prefix: ``mocaplab.common.MAX_TRIAL_TYPE``)."""
+    return f"curves_{trial_type.lower()}"
 
 
 def cycles_sheet(trial_type: str) -> str:
     """The ``population.xlsx`` sheet of a trial type's gait-cycle curves."""
-    return f"cycles_{trial_type}"[:31]
+    return f"cycles_{trial_type.lower()}"
 
 
 def band_columns(curve: str) -> tuple[str, str, str]:

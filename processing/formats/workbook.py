@@ -18,7 +18,14 @@ import numpy as np
 from openpyxl.utils import get_column_letter
 from python_calamine import CalamineError, CalamineWorkbook
 
-from mocaplab.common import RESERVED_SHEETS, SUBJECT_ID_RULE, TRIAL_NAME_RE, TRIAL_NAME_RULE, is_subject_id
+from mocaplab.common import (
+    KINEMATICS_SHEETS,
+    SUBJECT_ID_RULE,
+    SUBJECT_SHEETS,
+    TRIAL_NAME_RULE,
+    is_subject_id,
+    is_trial_name,
+)
 
 from ..config import COMPONENTS
 from ..errors import TrialError, WorkbookError
@@ -117,7 +124,7 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str,
     ``formulas`` are the sheet's formula cells (0-based row and column -> text): one in a frame
     or time cell is refused, one in a marker cell is read as missing and named in the trial's
     ``notes`` (a recorded value is never a formula, whatever value a spreadsheet cached)."""
-    if TRIAL_NAME_RE.fullmatch(name) is None:
+    if not is_trial_name(name):
         raise TrialError(f"sheet name is not a trial name ({TRIAL_NAME_RULE})", path=path,
                          sheet=name)
     if not rows:
@@ -255,7 +262,7 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
     if "landmarks" in names:
         record.landmarks = _landmarks(_rows(wb, "landmarks", path, guard), path=path)
     for sheet in names:
-        if sheet in RESERVED_SHEETS:
+        if sheet in SUBJECT_SHEETS:
             continue
         try:
             record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path),
@@ -344,8 +351,7 @@ def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[
     return _landmarks(rows, path=Path(path))
 
 
-KINEMATICS_NON_TRIALS = ("summary", "anthropometry", "quality", "fills", "settings", "warnings",
-                         "events", "gait_cycles", "cycle_curves")
+KINEMATICS_NON_TRIALS = KINEMATICS_SHEETS
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -18,6 +19,14 @@ import numpy as np
 from openpyxl import Workbook
 
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r", "\n")
+ILLEGAL_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ufffe\uffff\ud800-\udfff]")
+
+
+def ooxml_escape(value: str) -> str:
+    """``value`` with each character XML 1.0 cannot hold (control characters, lone surrogates)
+    in the OOXML ``_xHHHH_`` form, which Excel and mocaplab's reader turn back into it: one
+    subject's odd text is kept, and never stops a workbook from being written."""
+    return ILLEGAL_XML.sub(lambda m: f"_x{ord(m.group()):04X}_", value)
 
 
 def _file_mode() -> int:
@@ -29,6 +38,7 @@ def _file_mode() -> int:
 def safe_text(value: str) -> str:
     """Text that no spreadsheet reads as a formula: a leading ``= + - @`` or control character is
     escaped with an apostrophe (OWASP's advice for CSV and spreadsheet injection)."""
+    value = ooxml_escape(value)
     if value and value.startswith(FORMULA_PREFIXES):
         return "'" + value
     return value

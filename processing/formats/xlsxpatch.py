@@ -49,7 +49,6 @@ MAX_ROWS = 1_048_576           # Excel's rows per sheet
 MAX_COLUMNS = 16_384
 MAX_PART = 0xFFFF_FFFF         # no zip64 here: every part and the archive stay below 4 GiB
 COMPRESS_LEVEL = 1             # measured: 3.5 x faster than level 6 for 20 % more bytes
-_ILLEGAL_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ufffe\uffff]")
 _LOCAL = struct.Struct("<4sHHHHHIIIHH")
 _CENTRAL = struct.Struct("<4sHHHHHHIIIHHHHHII")
 _END = struct.Struct("<4sHHHHIIH")
@@ -58,9 +57,9 @@ _END = struct.Struct("<4sHHHHIIH")
 # --- sheet XML ---------------------------------------------------------------------------------
 
 def _text(value: str) -> str:
-    """XML text of a cell string: escaped, with the characters XML 1.0 forbids in the OOXML
-    ``_xHHHH_`` form."""
-    return _ILLEGAL_XML.sub(lambda m: f"_x{ord(m.group()):04X}_", escape(value))
+    """XML text of a cell string that :func:`~.xlsx.cell` made (the characters XML 1.0 forbids
+    already in the OOXML ``_xHHHH_`` form), escaped."""
+    return escape(value)
 
 
 def _header_row(header: Sequence[str], columns: list[str]) -> str:
