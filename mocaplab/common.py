@@ -118,6 +118,24 @@ def case_clash(name: str, existing: Iterable[str], *, trials: bool = True) -> st
     return None
 
 
+# -- frame rates -----------------------------------------------------------------------------------
+
+MIN_RATE_HZ = 0.1          # a frame each 10 s: slower is no motion capture
+MAX_RATE_HZ = 100_000.0    # above any tracker or high-speed camera a lab records with
+
+
+def rate_problem(rate_hz: object) -> str | None:
+    """Why ``rate_hz`` is no frame rate mocaplab takes (``None`` when it is one): a finite number
+    from :data:`MIN_RATE_HZ` to :data:`MAX_RATE_HZ` (a file's ``1e30`` or ``1e-30`` is refused
+    where it is read, not met as a division by zero or a simulator that spins)."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)):
+        return f"{rate_hz!r} is not a number"
+    if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:        # NaN fails this too
+        return (f"{rate_hz:g} Hz is outside the frame rates mocaplab takes "
+                f"({MIN_RATE_HZ:g} to {MAX_RATE_HZ:,.0f} Hz)")
+    return None
+
+
 # -- command-line helpers --------------------------------------------------------------------------
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -171,6 +189,18 @@ def positive_int(value: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError("must be at least 1")
     return n
+
+
+def frame_rate(value: str) -> float:
+    """argparse type: a frame rate (:func:`rate_problem`)."""
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    problem = rate_problem(v)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
+    return v
 
 
 def positive_float(value: str) -> float:

@@ -273,6 +273,9 @@ def export_command(argv: list[str] | None = None) -> int:
                    help="folder for the files (created if needed)")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
                    help="lab configuration, for its limits (default: the paper's lab)")
+    p.add_argument("--replace", action="store_true",
+                   help="replace files of the same names in OUT_DIR (without it, such a file is "
+                        "left as it is and its trial reported)")
 
     def body(args: argparse.Namespace) -> int:
         from .formats.export import FORMATS, export_file
@@ -285,7 +288,8 @@ def export_command(argv: list[str] | None = None) -> int:
                 if k not in kinds:
                     kinds.append(k)
         config = load_config(args.config)
-        done = export_file(args.file, kinds, args.out, max_mb=config.limits.max_workbook_mb)
+        done = export_file(args.file, kinds, args.out, max_mb=config.limits.max_workbook_mb,
+                           replace=args.replace)
         for f in done.files:
             print(f)
         counts: dict[str, int] = {}

@@ -13,6 +13,7 @@ from mocaplab.common import (
     announce,
     command_parser,
     fail,
+    frame_rate,
     host_port,
     parse_or_status,
     positive_float,
@@ -43,7 +44,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
                    help="TCP address (default 127.0.0.1:8765)")
     p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
     p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")
-    p.add_argument("--rate", type=positive_float, metavar="HZ", help="frame rate (default: trial's)")
+    p.add_argument("--rate", type=frame_rate, metavar="HZ", help="frame rate (default: trial's)")
     p.add_argument("--speed", type=positive_float, default=1.0, help="replay speed factor")
     p.add_argument("--no-loop", action="store_true", help="stop at the end of the trial")
     p.add_argument("--preload", action="store_true",

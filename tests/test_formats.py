@@ -145,7 +145,13 @@ def test_dec_and_mips_floats():
     ("no_points", "no points"),
     ("only_modelled", "no marker points"),
     ("unit", "unknown unit 'in'"),
-    ("rate", "rate is 0"),
+    ("rate", "0 Hz is outside the frame rates"),
+    # issue 28: 1e30 was an internal error for the batch and made simulate spin, 1e-30 passed;
+    # frames holding no data with a huge TRIAL:ACTUAL_END_FIELD passed the length check and
+    # were a MemoryError (5.44 TiB) in the parent process
+    ("rate_huge", "1e+30 Hz is outside the frame rates"),
+    ("rate_tiny", "1e-30 Hz is outside the frame rates"),
+    ("no_data_per_frame", "4,294,967,295 frames hold no data"),
     ("twice", "'LASI' is used twice"),
 ])
 def test_bad_c3d_is_one_line_naming_the_file(tmp_path, case, message):
@@ -170,13 +176,21 @@ def test_bad_c3d_is_one_line_naming_the_file(tmp_path, case, message):
                     extra=[lambda c: c.add_parameter("POINT", "ANGLES", ["A", "B"])])
     elif case == "unit":
         foreign_c3d(path, labels=["A", "B"], points=pts, units="in")
-    elif case == "rate":
+    elif case.startswith("rate"):
         # ezc3d refuses to write a rate of 0 (it aborts the process), so patch one in: the header's
         # rate and POINT:RATE hold the float 100.0, nothing else in this file does
         foreign_c3d(path, labels=["A", "B"], points=pts, rate=100.0)
         raw = path.read_bytes()
         assert raw.count(struct.pack("<f", 100.0)) >= 2
-        path.write_bytes(raw.replace(struct.pack("<f", 100.0), struct.pack("<f", 0.0)))
+        bad = {"rate": 0.0, "rate_huge": 1e30, "rate_tiny": 1e-30}[case]
+        path.write_bytes(raw.replace(struct.pack("<f", 100.0), struct.pack("<f", bad)))
+    elif case == "no_data_per_frame":
+        foreign_c3d(path, labels=["A", "B"], points=pts, extra=[
+            lambda c: c.add_parameter("TRIAL", "ACTUAL_START_FIELD", [1, 0]),
+            lambda c: c.add_parameter("TRIAL", "ACTUAL_END_FIELD", [0xFFFF, 0xFFFF])])
+        raw = bytearray(path.read_bytes())
+        raw[2:4] = struct.pack("<H", 0)            # the header: no points in a frame
+        path.write_bytes(bytes(raw))
     else:
         foreign_c3d(path, labels=["S:LASI", "LASI"], points=pts,
                     extra=[lambda c: c.add_parameter("SUBJECTS", "USES_PREFIXES", 1)])

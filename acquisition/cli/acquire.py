@@ -15,7 +15,7 @@ from mocaplab.common import (
     stop_on_signals,
 )
 
-from .options import baud, bind_endpoint, live_args
+from .options import baud, bind_endpoint, live_args, lsl_name
 
 
 def acquire_command(argv: list[str] | None = None) -> int:
@@ -48,7 +48,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
     p.add_argument("--baud", type=baud, default=115200, help="serial baud rate after COMM")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
                    help="lab configuration (the pointer, the bodies of the --lsl stream)")
-    p.add_argument("--lsl", nargs="?", const="mocaplab", metavar="NAME",
+    p.add_argument("--lsl", nargs="?", const="mocaplab", type=lsl_name, metavar="NAME",
                    help="also publish the frames as a Lab Streaming Layer stream of type MoCap "
                         "(default name mocaplab; needs mocaplab[lsl], docs/lsl.md)")
     args = live_args(p, argv)

@@ -24,6 +24,7 @@ from .options import (
     client_keys_options,
     endpoint,
     endpoint_or_none,
+    lsl_name,
 )
 
 
@@ -44,7 +45,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
                    help="the daemon's control socket, told once a second what this monitor "
                         "lost on the bus; 'none' to tell nothing")
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
-    p.add_argument("--lsl", nargs="?", const="mocaplab-angles", metavar="NAME",
+    p.add_argument("--lsl", nargs="?", const="mocaplab-angles", type=lsl_name, metavar="NAME",
                    help="also publish the angles as a Lab Streaming Layer stream of type Angles "
                         "(default name mocaplab-angles; needs mocaplab[lsl], docs/lsl.md)")
     client_keys_options(p)

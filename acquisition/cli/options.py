@@ -76,6 +76,18 @@ def bind_endpoint_or_none(value: str) -> str:
     return value if value == "none" else bind_endpoint(value)
 
 
+LSL_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.-]{0,62}[A-Za-z0-9_.-]|[A-Za-z0-9]")
+
+
+def lsl_name(value: str) -> str:
+    """argparse type: an LSL stream name (1 to 64 letters, digits, ``_ . -`` or inner spaces):
+    an empty or blank name would advertise a stream nobody can resolve by name."""
+    if LSL_NAME_RE.fullmatch(value) is None:
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not a stream name (1 to 64 letters, digits, _ . - or spaces inside)")
+    return value
+
+
 def baud(value: str) -> int:
     from ..tracker.driver import BAUD_CODES
 

@@ -219,9 +219,12 @@ class TrialFiles:
         from mocaplab.processing.formats.c3d import write_c3d
 
         path = self.out_dir / trial.subject / f"{trial.name}.c3d"
-        if path.exists():
+        folder = path.parent
+        taken = [p for p in folder.iterdir() if p.name.casefold() == path.name.casefold()] \
+            if folder.is_dir() else []
+        if taken:        # never over a recorded trial, nor beside one of the same name but case
             alone = self.recovered_path(trial, ".c3d")
-            log.error("%s exists; trial %s of %s is written to %s", path, trial.name,
+            log.error("%s exists; trial %s of %s is written to %s", taken[0], trial.name,
                       trial.subject, alone)
             path = alone
         try:

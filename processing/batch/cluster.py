@@ -58,13 +58,14 @@ def check_scheduler(value: str) -> str:
     raise ConfigError(f"--scheduler {value!r}: 'local' or a scheduler address tcp://HOST:PORT")
 
 
-def probe_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+def probe_scheduler(address: str, timeout_s: float | None = None) -> None:
     """Ask ``address`` who it is, within ``timeout_s`` in all (Dask's own connect waits for ever
     on a listener that never answers): raises :class:`ConfigError` in one line when nothing
     answers, when it is no Dask scheduler, or when it cannot be reached."""
     import asyncio
 
     distributed = _distributed()
+    timeout_s = CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
 
     async def identity() -> dict:
         comm = await distributed.comm.connect(address, timeout=timeout_s)

@@ -421,14 +421,19 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
                             "folder", path=str(src))
     staging = out / ".staging"
     shutil.rmtree(staging, ignore_errors=True)
-    reaper = Reaper()              # should the batch be killed: no process, no staging left
-    reaper.path(staging)
+    # A batch of several processes is watched by a reaper: killed, even by SIGKILL, it leaves
+    # no process and no staging folder (one process alone leaves its staging folder to the next
+    # batch into OUT_DIR, which removes it first).
+    reaper = Reaper() if scheduler is not None or (jobs > 1 and len(found) > 1) else None
+    if reaper is not None:
+        reaper.path(staging)
     try:
         report, stats, pop, outcomes = _run_tasks(found, staging, out, config, version, jobs,
                                                   progress, scheduler, reaper)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-        reaper.done()
+        if reaper is not None:
+            reaper.done()
     report.files = [out / POPULATION, out / RESULTS_CSV]
     report.files += [Path(o.workbook) for o in outcomes if o.workbook]
     if plots and stats:
@@ -440,7 +445,8 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
 
 
 def _run_tasks(found: list[SubjectJob], staging: Path, out: Path, config: LabConfig,
-               version: str, jobs: int, progress, scheduler: str | None, reaper: Reaper):
+               version: str, jobs: int, progress, scheduler: str | None,
+               reaper: Reaper | None):
     """The subjects processed and settled into ``out``, ``population.xlsx`` and
     ``results.csv`` written: ``(report, stats, population, outcomes)``."""
     tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]

@@ -30,11 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import TRIAL_NAME_RULE, is_subject_id, is_trial_name
+from mocaplab.common import TRIAL_NAME_RULE, is_subject_id, is_trial_name, rate_problem
 
 from ..errors import C3DError, DataFileError, TrialError
 from ..records import Event, SubjectRecord, Trial
 from .workbook import check_subject_id
+from .xlsx import regular_file_size
 
 C3D_MAGIC = 0x50
 WORDS_16 = 65535
@@ -293,7 +294,12 @@ class _Layout:
         return (4 * self.points + self.analog_per_frame) * self.word
 
     def check_length(self, n_frames: int) -> None:
+        """Refuse a frame count (the header's, or ``TRIAL:ACTUAL_END_FIELD``'s) that the file
+        cannot hold, before anything the size of that count is made."""
         need = (self.data_start - 1) * 512 + n_frames * self.frame_bytes
+        if self.frame_bytes == 0:
+            raise _fail(self.path, f"its {n_frames:,} frames hold no data (no points and no "
+                                   f"analog samples per frame)")
         if self.data_start < 2:
             raise _fail(self.path, f"not a valid C3D file: its data start at block "
                                    f"{self.data_start} (header word 9)")
@@ -307,11 +313,13 @@ class _Layout:
 
 def _open(path: Path, max_mb: float):
     try:
-        size = path.stat().st_size
+        size = regular_file_size(path)
         with path.open("rb") as fh:
             head = fh.read(512)
     except OSError as exc:
         raise _fail(path, f"cannot read: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise _fail(path, str(exc)) from None
     if size > max_mb * 1e6:
         raise _fail(path, f"file is {size / 1e6:.0f} MB, above the limit of {max_mb:g} MB "
                           f"(limits.max_workbook_mb)")
@@ -454,8 +462,8 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     rate = _scalar(params, "POINT", "RATE")
     if rate is None:
         rate = c["frame_rate"]
-    if not math.isfinite(rate) or rate <= 0:
-        raise _fail(path, f"point rate is {rate:g} (POINT:RATE); a trial needs a rate above 0")
+    if rate_problem(rate):
+        raise _fail(path, f"point rate (POINT:RATE): {rate_problem(rate)}")
     points = c["points"]
     columns, names, notes = _marker_columns(params, points.shape[1], path)
     factor = _unit_factor(params, path)
@@ -515,14 +523,18 @@ def read_c3d_subject(folder: str | Path, paths: list[str], *, max_mb: float = 50
 
 def trial_rate(trial: Trial, rate_hz: float | None = None) -> float:
     """The trial's frame rate: ``rate_hz`` when known, else from its frame numbers and times."""
-    if rate_hz and math.isfinite(rate_hz) and rate_hz > 0:
+    if rate_hz and not rate_problem(rate_hz):
         return float(rate_hz)
     df = np.diff(trial.frame)
     dt = np.diff(trial.time_s)
     ok = (df > 0) & (dt > 0)
     if not ok.any():
         raise ValueError(f"trial {trial.name!r}: its rate cannot be told from one frame")
-    return float(np.median(df[ok] / dt[ok]))
+    rate = float(np.median(df[ok] / dt[ok]))
+    if rate_problem(rate):
+        raise ValueError(f"trial {trial.name!r}: its frames and times give a rate of "
+                         f"{rate_problem(rate)}")
+    return rate
 
 
 def _grid(trial: Trial) -> tuple[int, np.ndarray, list[str]]:

@@ -9,7 +9,9 @@ other tools read (docs/formats.md).
 
 Every file is ``OUT/<subject>_<trial>.<ext>`` (the angles of a kinematics workbook as
 ``<subject>_<trial>_angles.c3d``, beside its markers), written under a temporary name and moved into
-place (an earlier export of the same trial is replaced; an input never is).
+place. A file that is already there is never replaced (it is that trial's failure) unless
+``replace`` says so (``--replace``); an input never is. Subject and trial names are checked by
+their readers, so none becomes a path outside ``OUT``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,16 @@ class Exported:
     files: list[Path]
     notes: list[str]
     failures: list[str]
+    replace: bool = False
+
+    def target(self, out: Path, name: str) -> Path | None:
+        """``out / name`` to write, or None (a failure said) when a file is there already
+        that this export may not replace."""
+        path = out / name
+        if path.exists() and not self.replace and path not in self.files:
+            self.failures.append(f"{path} exists; not replaced (--replace replaces it)")
+            return None
+        return path
 
 
 def _rate(meta: dict) -> float | None:
@@ -61,12 +73,10 @@ def _markers(subject: str, trials: list[Trial], info: dict, rate_hz: float | Non
         except ValueError as exc:
             done.failures.append(str(exc))
             continue
-        if "c3d" in kinds:
-            target = out / f"{subject}_{trial.name}.c3d"
+        if "c3d" in kinds and (target := done.target(out, f"{subject}_{trial.name}.c3d")):
             done.notes += write_c3d(target, trial, rate_hz=rate, info=info)
             done.files.append(target)
-        if "trc" in kinds:
-            target = out / f"{subject}_{trial.name}.trc"
+        if "trc" in kinds and (target := done.target(out, f"{subject}_{trial.name}.trc")):
             write_trc(target, trial, rate_hz=rate)
             done.files.append(target)
 
@@ -77,8 +87,7 @@ def _angles(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: flo
         angle_cols = tr.angle_columns()
         names = [tr.columns[i] for i in angle_cols]
         values = tr.values[:, angle_cols]
-        if "mot" in kinds:
-            target = out / f"{subject}_{tr.name}.mot"
+        if "mot" in kinds and (target := done.target(out, f"{subject}_{tr.name}.mot")):
             write_mot(target, f"{subject}_{tr.name}", tr.time_s, names, values)
             done.files.append(target)
         if "c3d" in kinds:
@@ -98,18 +107,32 @@ def _angles(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: flo
             rate = float(1.0 / np.median(dt))
             frame = np.rint(tr.time_s * rate).astype(np.int64) + 1
             carrier = Trial(tr.name, frame, tr.time_s, (), np.empty((len(frame), 0, 3)))
-            target = out / f"{subject}_{tr.name}_angles.c3d"
+            target = done.target(out, f"{subject}_{tr.name}_angles.c3d")
+            if target is None:
+                continue
             done.notes += write_c3d(target, carrier, rate_hz=rate,
                                     angles=(tuple(f"{j}Angles" for j in joints), xyz))
             done.files.append(target)
 
 
 def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
-                max_mb: float = 500.0) -> Exported:
-    """Write ``kinds`` (of :data:`FORMATS`) of the trials of ``path`` into ``out_dir``. Raises
-    :class:`DataFileError` for an input that cannot be read or cannot give a kind asked for."""
+                max_mb: float = 500.0, replace: bool = False) -> Exported:
+    """Write ``kinds`` (of :data:`FORMATS`) of the trials of ``path`` into ``out_dir`` (files
+    there already replaced only with ``replace``). Raises :class:`DataFileError` for an input
+    that cannot be read or cannot give a kind asked for, or an ``out_dir`` that cannot be
+    written into."""
     path, out = Path(path), Path(out_dir)
-    done = Exported([], [], [])
+    done = Exported([], [], [], replace)
+    try:
+        return _export(path, kinds, out, done, max_mb)
+    except OSError as exc:
+        where = exc.filename or out
+        raise WorkbookError(f"cannot write the export into {out} ({where}: "
+                            f"{exc.strerror or exc})", path=str(path)) from None
+
+
+def _export(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: float
+            ) -> Exported:
     suffix = path.suffix.lower()
     is_kinematics = kinematics_subject(path) is not None
     offers = ("mot", "c3d") if is_kinematics else ("trc",) if suffix == ".c3d" else ("c3d", "trc")

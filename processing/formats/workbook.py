@@ -31,6 +31,7 @@ from ..config import COMPONENTS
 from ..errors import TrialError, WorkbookError
 from ..records import SubjectRecord, Trial
 from .names import KINEMATICS_SUFFIX
+from .xlsx import regular_file_size
 from .xlsxguard import SheetGuard, check_zip
 
 SCHEMA_VERSION = 1
@@ -59,10 +60,12 @@ def check_size(path: Path, *, max_mb: float) -> None:
     sizes and their compression ratios, checked before anything is parsed
     (:mod:`.xlsxguard`)."""
     try:
-        size = path.stat().st_size
+        size = regular_file_size(path)
         is_zip = path.suffix.lower() in (".xlsx", ".xlsm") and zipfile.is_zipfile(path)
     except OSError as exc:
         raise WorkbookError(f"cannot read: {exc}", path=str(path)) from None
+    except ValueError as exc:
+        raise WorkbookError(str(exc), path=str(path)) from None
     if is_zip:
         check_zip(path, max_mb=max_mb)
     if size > max_mb * 1e6:
@@ -390,6 +393,9 @@ def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
     for sheet in wb.sheet_names:
         if sheet in KINEMATICS_NON_TRIALS:
             continue
+        if not is_trial_name(sheet):      # it would become a file name: OUT/<subject>_<sheet>
+            raise WorkbookError(f"a sheet named {sheet!r} is neither a trial ({TRIAL_NAME_RULE}) "
+                                f"nor one of a kinematics workbook's own", path=str(path))
         rows = _rows(wb, sheet, path, guard)
         header = [str(h).strip() for h in rows[0]] if rows else []
         if not header or header[0] != "time_s":

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -58,6 +59,17 @@ def cell(value: Any) -> Any:
         f = float(value)
         return None if math.isnan(f) or math.isinf(f) else f
     return safe_text(str(value))
+
+
+def regular_file_size(path: Path) -> int:
+    """The size of ``path`` if it is a regular file (a link is followed); ``OSError`` if it
+    cannot be seen, ``ValueError`` for a device, a FIFO, a socket or a folder, which a reader
+    would read for ever or wait on (a link to ``/dev/zero`` named ``.xlsx``)."""
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError("not a regular file (a device, a FIFO, a socket or a folder); only "
+                         "files are read")
+    return st.st_size
 
 
 @contextmanager

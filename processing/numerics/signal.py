@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from mocaplab.common import rate_problem
+
 from . import kernels
 
 
@@ -49,6 +51,9 @@ def sample_rate_hz(time_s: np.ndarray) -> float:
     dt = sample_interval_s(time_s)
     if not dt > 0:
         raise ValueError(f"time stamps do not advance (median step {dt} s)")
+    problem = rate_problem(1.0 / dt)
+    if problem:
+        raise ValueError(f"the time stamps give a rate of {problem}")
     return 1.0 / dt
 
 
