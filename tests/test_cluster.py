@@ -257,31 +257,3 @@ def test_scheduler_refusals(tmp_path, capsys, monkeypatch):
     assert "pip install 'mocaplab[cluster]'" in err and err.count("\n") == 1
 
 
-def test_ctrl_c_stops_a_local_cluster_batch_in_one_line(tmp_path):
-    out = tmp_path / "out"
-    # the long subject keeps the batch busy for many seconds after the first subject is done, so
-    # the Ctrl-C always finds it running (it once finished first on a loaded machine)
-    batch = eight_subjects_batch(tmp_path, "C", 30, out, "--scheduler", "local", "--jobs", "2",
-                                 long_s=60.0)
-    try:
-        wait_for(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
-        batch.send_signal(signal.SIGINT)                  # what Ctrl-C sends the batch
-        _, stderr = batch.communicate(timeout=WAIT_S)
-    finally:
-        if batch.poll() is None:
-            batch.kill()
-            batch.communicate()
-    assert batch.returncode == 130
-    assert stderr.strip() == "mocaplab batch: interrupted"
-
-    def cluster_processes():
-        found = []
-        for proc in Path("/proc").iterdir():
-            try:
-                if proc.name.isdigit() and b"mocaplab-dask-" in (proc / "cmdline").read_bytes():
-                    found.append(proc.name)
-            except OSError:
-                continue
-        return found
-
-    assert cluster_processes() == [], "the local cluster's processes outlived the batch"

@@ -412,10 +412,11 @@ def test_a_killed_pool_batch_leaves_no_process_or_scratch_folder(tmp_path, how):
 
 
 @pytest.mark.processes
-@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL, signal.SIGINT],
+                         ids=["SIGTERM", "SIGKILL", "Ctrl-C"])
 def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_path, how):
     """SIGTERM to ``batch --scheduler local`` left the scheduler and both workers running,
-    with their scratch folders."""
+    with their scratch folders; Ctrl-C ends it in one line."""
     pytest.importorskip("distributed")
     before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*"))
     batch, out = _busy_batch(tmp_path, "--scheduler", "local")
@@ -423,11 +424,14 @@ def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_pa
         _wait(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         assert _cluster_processes()
         batch.send_signal(how)
-        batch.communicate(timeout=60)
+        _, err = batch.communicate(timeout=60)
     finally:
         if batch.poll() is None:
             batch.kill()
             batch.communicate()
+    assert batch.returncode == {signal.SIGTERM: 143, signal.SIGKILL: -9, signal.SIGINT: 130}[how]
+    if how == signal.SIGINT:
+        assert err.strip() == "mocaplab batch: interrupted"
     _wait(lambda: not _cluster_processes(), "the cluster's processes to go", 20)
     _wait(lambda: not (out / ".staging").exists(), "the staging folder to go", 10)
     left = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*")) - before

@@ -8,6 +8,7 @@ Publishing never blocks: a subscriber that cannot keep up loses messages at its 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Iterator
@@ -30,6 +31,8 @@ from .messages import (
     header_of,
 )
 from .security import Curve, secure
+
+log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = BUS_ENDPOINT
 SEND_HWM = 10_000
@@ -161,3 +164,26 @@ class Subscriber:
         self.sock.close(linger=0)
         if self._own:
             self.context.term()
+
+
+class PeerWatch:
+    """Says, once, that a process this one listens to has not been heard from yet (a recorder
+    or a monitor started before its daemon waits for it, and says so), and, once, that it is
+    heard from at last. :meth:`tick` in the receiving loop, :meth:`heard` for each message."""
+
+    def __init__(self, what: str, where: str, *, after_s: float = 2.0) -> None:
+        self.what, self.where, self.after_s = what, where, after_s
+        self.started = time.monotonic()
+        self.ever = False
+        self.said = False
+
+    def heard(self) -> None:
+        if not self.ever:
+            self.ever = True
+            if self.said:
+                log.info("%s at %s: heard from", self.what, self.where)
+
+    def tick(self) -> None:
+        if not self.ever and not self.said and time.monotonic() - self.started > self.after_s:
+            self.said = True
+            log.warning("waiting for %s at %s: no word from it yet", self.what, self.where)

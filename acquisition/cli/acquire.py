@@ -73,7 +73,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
 
             pylsl()
         tracker = Tracker.open(args.tracker, TrackerSettings(
-            tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud))
+            tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud),
+            wait=True)
         daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
                                                 journal_dir=args.journal, insecure=args.insecure,
                                                 curve=curve, subjects_dir=args.subjects,
@@ -86,6 +87,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
         return fail("mocaplab acquire", exc, 2)
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
+    if tracker.waiting:
+        print(f"link: waiting for the tracker at {args.tracker} (it does not answer yet); "
+              f"Ctrl-C stops", flush=True)
     try:
         with stop_on_signals() as stop:
             while not daemon.wait_ready(0.2):            # ready: the tracker delivers frames

@@ -112,7 +112,8 @@ class Commands:
 
 
     def _link(self) -> str:
-        """The tracker link as status says it: up, connecting, down or recovering."""
+        """The tracker link as status says it: up, connecting, waiting (for a tracker that was
+        not there at start), down or recovering."""
         d = self.daemon
         return "recovering" if d.tracker.recovering else d.link
 

@@ -181,20 +181,30 @@ class Daemon:
     # --- threads ----------------------------------------------------------------------------
 
     def _read(self) -> None:
+        first, longest = self.tracker.settings.backoff_s
+        wait, failures = first, 0
         while not self.stopping.is_set():
             try:
                 if self.link != "up":
                     self.tracker.connect()
                     self.tracker.load_tools()
                     self.tracker.start()
-                    self.link = "up"
+                    if failures:
+                        log.warning("tracker: answering after %d attempt(s)", failures + 1)
+                    self.link, wait, failures = "up", first, 0
                 frame = self.tracker.read_frame()
             except MocapError as exc:
                 if self.stopping.is_set():
                     break                        # interrupted by stop(): not a failure
-                self.link = "down"
-                log.error("tracker: %s; trying again", exc)
-                self.stopping.wait(1.0)
+                # a tracker not there yet (started after the daemon) is waited for, with the
+                # back-off of a recovery; one that was there and went is down
+                self.link = "waiting" if self.tracker.waiting else "down"
+                if failures == 0 or failures % 30 == 0:
+                    log.error("tracker %s: %s; trying again (every %.1f s at most)",
+                              self.link, exc, longest)
+                failures += 1
+                self.stopping.wait(wait)
+                wait = min(longest, wait * 2)
                 continue
             self._ready.set()
             with self._stream_lock:

@@ -20,7 +20,7 @@ from mocaplab.processing.numerics.kinematics import joint_angles_cm
 
 from ..bus.angles import encode_angles
 from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError
-from ..bus.sockets import Publisher, Received, Subscriber
+from ..bus.sockets import PeerWatch, Publisher, Received, Subscriber
 from .capture import FrameRows
 
 
@@ -40,6 +40,7 @@ class Monitor:
         self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
         self.status: dict = {}
         self.status_at: float | None = None      # when the last status came (monotonic s)
+        self.watch = PeerWatch("the acquisition daemon", bus)
         self.arrivals: deque[float] = deque(maxlen=200)
         self.warnings: deque[str] = deque(maxlen=5)
         self.reporter = None
@@ -88,7 +89,7 @@ class Monitor:
         from rich.table import Table
         from rich.text import Text
 
-        link = self.status.get("link", "?")
+        link = self.status.get("link", "waiting for the acquisition daemon")
         silent = None if self.status_at is None else time.monotonic() - self.status_at
         if silent is not None and silent > self.SILENT_S:
             link = f"unknown: no word from the daemon for {silent:.0f} s"
@@ -111,7 +112,10 @@ class Monitor:
     def step(self) -> None:
         """Take the next bus message (waiting at most 0.1 s) and report losses when due."""
         msg = self.subscriber.receive(timeout_s=0.1)
-        if msg is not None:
+        if msg is None:
+            self.watch.tick()
+        else:
+            self.watch.heard()
             try:
                 self.handle(msg)
             except (BusError, KeyError, TypeError, ValueError) as exc:   # one bad message

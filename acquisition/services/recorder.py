@@ -34,7 +34,7 @@ from mocaplab.processing.formats.workbook import check_subject_id
 
 from ..bus.control import ControlClient, Reporter
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, event_int
-from ..bus.sockets import Received, Subscriber
+from ..bus.sockets import PeerWatch, Received, Subscriber
 from .capture import FrameRows, OpenTrial, fill_from_journal, whole_trial
 from .journal import JournalTail, read_messages
 from .saving import FolderLock, SaveLandmark, Saver, SaveTrial, TrialFiles
@@ -80,20 +80,28 @@ class Recorder:
         self._on_event = {"trial_start": self._trial_start, "trial_stop": self._trial_stop,
                           "landmark": self._landmark}
         self.reporter = None
+        self.watch = PeerWatch("the acquisition daemon", bus)
+        self._control_endpoint = control
+        self._resumed = False
         if control:
-            self.resume(control)
+            self._resumed = self.resume(control, self.FIRST_ASK_S) is not None
             self.reporter = Reporter(self.subscriber.context, control, "recorder", curve=curve)
 
     # --- what the daemon says ---------------------------------------------------------------
 
-    def resume(self, control: str, timeout_s: float = 5.0) -> bool:
+    FIRST_ASK_S = 1.0     # at start, how long the daemon's status is waited for (it may be later)
+
+    def resume(self, control: str, timeout_s: float = 5.0) -> bool | None:
         """Ask the daemon whether a trial is recording and, if so, rebuild it from the journal
-        (its start event and every frame after it). Returns whether a trial was resumed."""
-        self.control = ControlClient(self.subscriber.context, control, curve=self.curve)
+        (its start event and every frame after it). Returns whether a trial was resumed, None
+        when the daemon did not answer (it is asked again when its first status comes)."""
+        if self.control is None:
+            self.control = ControlClient(self.subscriber.context, control, curve=self.curve)
         status = self.control.ask({"cmd": "status"}, timeout_s)
         if status is None:
-            log.error("no status from the daemon at %s; nothing to resume", control)
-            return False
+            log.warning("no answer from the acquisition daemon at %s yet; the recorder waits for "
+                        "it", control)
+            return None
         self.event_seq = status.get("event_seq") if isinstance(status.get("event_seq"), int) \
             else None
         self.daemon_journal = status.get("journal")
@@ -191,6 +199,11 @@ class Recorder:
         return path if path is not None or len(self.saved) == before else self.saved[-1]
 
     def _status(self, h: dict) -> None:
+        if not self._resumed and self._control_endpoint and self.trial is None:
+            # the daemon came after the recorder: a trial it is recording is taken up now
+            self._resumed = self.resume(self._control_endpoint) is not None
+            if self._resumed:
+                return
         journal = h.get("journal")
         if isinstance(journal, str) and self.daemon_journal and journal != self.daemon_journal:
             if self.trial is not None:
@@ -337,6 +350,9 @@ class Recorder:
                     log.error("a bus message the recorder cannot read: %s", exc)
                 if msg is not None:
                     self.heard_at = time.monotonic()
+                    self.watch.heard()
+                else:
+                    self.watch.tick()
                     try:
                         self.handle(msg)
                     except (MocapError, OSError, KeyError, TypeError, ValueError) as exc:

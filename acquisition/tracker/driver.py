@@ -101,11 +101,26 @@ class Tracker(CommandChannel):
         self._gap = False
 
     @classmethod
-    def open(cls, url: str, settings: TrackerSettings | None = None, **kw) -> "Tracker":
-        """A tracker on the transport ``url`` names, able to reopen it after a lost link."""
-        from .transport import open_transport
+    def open(cls, url: str, settings: TrackerSettings | None = None, *, wait: bool = False,
+             **kw) -> "Tracker":
+        """A tracker on the transport ``url`` names, able to reopen it after a lost link. With
+        ``wait``, a tracker that does not answer yet (:class:`ConnectError`) is no error: the
+        transport is opened by the first :meth:`connect` that finds it (:attr:`waiting` until
+        then); a malformed address still is."""
+        from .transport import ConnectError, open_transport
 
-        return cls(open_transport(url), settings, opener=lambda: open_transport(url), **kw)
+        try:
+            transport = open_transport(url)
+        except ConnectError:
+            if not wait:
+                raise
+            transport = None
+        return cls(transport, settings, opener=lambda: open_transport(url), **kw)
+
+    @property
+    def waiting(self) -> bool:
+        """No link to the tracker was ever made: it was not there when this one was opened."""
+        return self.transport is None
 
     @classmethod
     def one_command(cls, url: str, name: str, params: str = "", *,
@@ -124,7 +139,10 @@ class Tracker(CommandChannel):
     # --- the tracking sequence --------------------------------------------------------------
 
     def connect(self) -> None:
-        """Reset, initialise and identify the tracker."""
+        """Reset, initialise and identify the tracker (first opening its transport, if it was
+        not there yet: :meth:`open` with ``wait``)."""
+        if self.transport is None and self.opener is not None:
+            self.transport = self.opener()
         t = self.transport
         if t.is_serial:
             t.set_baudrate(9600)
@@ -227,6 +245,8 @@ class Tracker(CommandChannel):
     def close(self) -> None:
         """Stop tracking, return a serial link to 9600 baud, close the transport. Each goodbye
         command gets one try of at most :attr:`CLOSE_TIMEOUT_S`, so a dead link closes fast."""
+        if self.transport is None:              # never reached: nothing to say goodbye to
+            return
         self._closing = True
         try:
             if self._cancel.is_set():

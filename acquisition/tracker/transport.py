@@ -30,6 +30,11 @@ class TransportError(MocapError):
     """The link to the tracker failed (open, read, write, lost connection)."""
 
 
+class ConnectError(TransportError):
+    """The tracker's address is right but nothing answers there yet (a refused connection, a
+    serial device that is not plugged in): what a daemon started before its tracker waits out."""
+
+
 class TransportTimeout(TransportError, TimeoutError):
     """No (complete) reply within the timeout."""
 
@@ -104,7 +109,7 @@ class TcpTransport:
         try:
             self.sock = socket.create_connection((host, port), timeout=connect_timeout_s)
         except OSError as exc:
-            raise TransportError(f"{self.where}: cannot connect: {exc.strerror or exc}") from None
+            raise ConnectError(f"{self.where}: cannot connect: {exc.strerror or exc}") from None
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.setblocking(False)
 
@@ -163,7 +168,7 @@ class SerialTransport:
             self.port = serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N",
                                               stopbits=1, timeout=0, write_timeout=5.0)
         except (serial.SerialException, ValueError) as exc:
-            raise TransportError(f"{url}: cannot open: {exc}") from None
+            raise ConnectError(f"{url}: cannot open: {exc}") from None
         self._serial = serial
 
     def write(self, data: bytes) -> None:

@@ -21,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 
@@ -78,9 +79,26 @@ def main() -> int:
             os.killpg(group, signal.SIGKILL)
         except OSError:
             pass
+    # the folders go once nothing can write into them any more (a dying worker's last files)
+    deadline = time.monotonic() + 5.0
+    while groups and time.monotonic() < deadline and any(_alive(g) for g in groups):
+        time.sleep(0.05)
     for path in paths:
         shutil.rmtree(path, ignore_errors=True)
+        shutil.rmtree(path, ignore_errors=True)      # what appeared during the first pass
     return 0
+
+
+def _alive(group: int) -> bool:
+    """Whether a process of ``group`` still runs (a zombie, which cannot write, does not)."""
+    for proc in Path("/proc").iterdir() if Path("/proc").is_dir() else ():
+        try:
+            fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if fields[0] != "Z" and int(fields[2]) == group:
+            return True
+    return False
 
 
 if __name__ == "__main__":

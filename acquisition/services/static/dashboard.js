@@ -146,7 +146,8 @@
     const words = [];
     if (m.daemon_silent_s === null) words.push("no word from the acquisition daemon yet");
     else if (m.daemon_silent_s > 3) words.push(`the acquisition daemon has been silent for ${m.daemon_silent_s.toFixed(0)} s`);
-    if (d.link && d.link !== "up") words.push(`the tracker link is ${d.link}`);
+    if (d.link === "waiting") words.push("waiting for the tracker (it does not answer yet)");
+    else if (d.link && d.link !== "up") words.push(`the tracker link is ${d.link}`);
     if (d.skipped) words.push(`${d.skipped} frame(s) skipped by the tracker link`);
     if (d.refusing) words.push(`new trials are refused: ${d.refusing}`);
     const lost = d.dropped && d.dropped.subscribers ? Object.entries(d.dropped.subscribers) : [];
