@@ -60,52 +60,60 @@ def acquire_command(argv: list[str] | None = None) -> int:
     from ..services.daemon import Daemon, DaemonSettings
     from ..tracker.driver import Tracker, TrackerSettings
 
-    curve = None
-    try:
-        if args.keys is not None:
-            curve = Curve.server(args.keys)
-        for endpoint in (args.bus, args.control):   # configuration first, hardware after
-            check_endpoint(endpoint, curve, args.insecure)
-        config = load_config(args.config)
-        sink = None
-        if args.lsl is not None:
-            from ..services.lsl import FrameStream, pylsl
+    with stop_on_signals() as stop:     # from the start: a signal while it starts is kept
+        curve = None
+        try:
+            if args.keys is not None:
+                curve = Curve.server(args.keys)
+            for endpoint in (args.bus, args.control):   # configuration first, hardware after
+                check_endpoint(endpoint, curve, args.insecure)
+            config = load_config(args.config)
+            if args.lsl is not None:
+                from ..services.lsl import pylsl
 
-            pylsl()
-        tracker = Tracker.open(args.tracker, TrackerSettings(
-            tools=args.tools, names=[n for n in args.names.split(",") if n], baudrate=args.baud),
-            wait=True)
-        daemon = Daemon(tracker, DaemonSettings(bus=args.bus, control=args.control,
-                                                journal_dir=args.journal, insecure=args.insecure,
-                                                curve=curve, subjects_dir=args.subjects,
-                                                min_free_mb=args.min_free_mb, config=config))
-        if args.lsl is not None:
-            sink = FrameStream(args.lsl, config, tracker)
-            daemon.frame_sinks.append(sink)
-        daemon.start()
-    except MocapError as exc:
-        return fail("mocaplab acquire", exc, 2)
+                pylsl()
+            names = [n for n in args.names.split(",") if n]
+            tracker = Tracker.open(args.tracker, TrackerSettings(
+                tools=args.tools, names=names, baudrate=args.baud), wait=True)
+            daemon = Daemon(tracker, DaemonSettings(
+                bus=args.bus, control=args.control, journal_dir=args.journal,
+                insecure=args.insecure, curve=curve, subjects_dir=args.subjects,
+                min_free_mb=args.min_free_mb, config=config))
+            if args.lsl is not None:
+                from ..services.lsl import FrameStream
+
+                daemon.frame_sinks.append(FrameStream(args.lsl, config, tracker))
+            daemon.start()
+        except MocapError as exc:
+            return fail("mocaplab acquire", exc, 2)
+        try:
+            _serve(args, daemon, tracker, stop)
+        finally:
+            daemon.stop()
+            print("acquisition stopped", flush=True)
+    return 0
+
+
+def _serve(args, daemon, tracker, stop) -> None:
+    """Say where the daemon is, wait for its tracker's first frames (saying that it waits, if
+    the tracker was not there), announce ready, then run until ``stop``."""
     print(f"bus {daemon.publisher.endpoint}, control {daemon.control_endpoint}, "
           f"journal {daemon.journal_path}", flush=True)
+    where = dict(bus=daemon.publisher.endpoint, control=daemon.control_endpoint,
+                 journal=str(daemon.journal_path))
     if tracker.waiting:
         print(f"link: waiting for the tracker at {args.tracker} (it does not answer yet); "
               f"Ctrl-C stops", flush=True)
-    try:
-        with stop_on_signals() as stop:
-            while not daemon.wait_ready(0.2):            # ready: the tracker delivers frames
-                if stop.is_set() or daemon.stopping.is_set():
-                    return 0
-            if not tracker.slots:
-                print("warning: the tracker reports no tools, so no body is tracked: load each "
-                      "tool's definition with --tools FILE.rom (the simulator: --preload or "
-                      "--tools-out DIR)", flush=True)
-            announce(args.json_events, "ready", command="acquire", bus=daemon.publisher.endpoint,
-                     control=daemon.control_endpoint, journal=str(daemon.journal_path),
-                     tools=[s.name for s in tracker.slots.values()])
-            settle_gc()
-            while not stop.is_set() and not daemon.stopping.is_set():
-                stop.wait(0.2)
-    finally:
-        daemon.stop()
-        print("acquisition stopped", flush=True)
-    return 0
+        announce(args.json_events, "waiting", command="acquire", tracker=args.tracker, **where)
+    while not daemon.wait_ready(0.2):            # ready: the tracker delivers frames
+        if stop.is_set() or daemon.stopping.is_set():
+            return
+    if not tracker.slots:
+        print("warning: the tracker reports no tools, so no body is tracked: load each "
+              "tool's definition with --tools FILE.rom (the simulator: --preload or "
+              "--tools-out DIR)", flush=True)
+    announce(args.json_events, "ready", command="acquire", **where,
+             tools=[s.name for s in tracker.slots.values()])
+    settle_gc()
+    while not stop.is_set() and not daemon.stopping.is_set():
+        stop.wait(0.2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 from mocaplab.common import (
@@ -13,6 +14,7 @@ from mocaplab.common import (
     announce,
     command_parser,
     fail,
+    log_to_stderr,
     parse_or_status,
     settle_gc,
     stop_on_signals,
@@ -53,6 +55,8 @@ def monitor_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
+    # without the terminal view the log is the monitor's voice; with it, only what goes wrong
+    log_to_stderr(logging.INFO if args.no_view else logging.WARNING)
     from mocaplab.processing.config import load_config
 
     from ..services.monitor import Monitor

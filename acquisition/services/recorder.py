@@ -348,11 +348,11 @@ class Recorder:
                     msg = self.subscriber.receive(timeout_s=0.1)
                 except (MocapError, ValueError) as exc:
                     log.error("a bus message the recorder cannot read: %s", exc)
-                if msg is not None:
+                if msg is None:
+                    self.watch.tick()
+                else:
                     self.heard_at = time.monotonic()
                     self.watch.heard()
-                else:
-                    self.watch.tick()
                     try:
                         self.handle(msg)
                     except (MocapError, OSError, KeyError, TypeError, ValueError) as exc:
