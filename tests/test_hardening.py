@@ -171,6 +171,33 @@ def test_a_control_character_in_one_subjects_text_costs_nobody_the_statistics(tm
     assert (out / "results.csv").stat().st_size > 0
 
 
+@pytest.mark.processes
+def test_a_control_character_in_a_c3d_processing_name_costs_nobody_the_statistics(tmp_path):
+    """The same through a C3D's PROCESSING parameter name (it becomes a subject info key)."""
+    import ezc3d
+
+    from mocaplab.processing.formats.c3d import write_c3d
+
+    src = tmp_path / "in"
+    for sid in ("S01", "S02"):
+        s = make_subject(sid, seed=int(sid[-1]), duration_s=1.0, activities=("squat",))
+        for trial in s.record.trials:
+            path = src / sid / f"{trial.name}.c3d"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_c3d(path, trial, rate_hz=100.0, info={"id": sid})
+            if sid == "S02":
+                c = ezc3d.c3d(str(path))
+                c.add_parameter("PROCESSING", "Bo\x01dy", [70.0])
+                c.write(str(path))
+    out = tmp_path / "out"
+    assert batch_command([str(src), "--out", str(out), "--quiet", "--no-plots", "--jobs",
+                          "1"]) == 0
+    rows = CalamineWorkbook.from_path(str(out / "population.xlsx")).get_sheet_by_name(
+        "subjects").to_python()
+    assert "Bo\x01dy" in rows[0] and len(rows) == 3
+    assert (out / "results.csv").stat().st_size > 0
+
+
 def test_a_name_with_a_line_break_stays_on_one_line(tmp_path, capsys):
     """A folder ``S01\\nX`` made a two-line message."""
     assert one_line("S01\nX\tY\x1b") == "S01\\nX\\tY\\x1b"
