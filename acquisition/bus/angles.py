@@ -1,8 +1,10 @@
 """The ``angles.`` message: the live monitor's joint angles of one frame (schema in docs/bus.md).
 
 ``[b"angles.", header, values]``: the header carries ``v`` (the bus schema), ``seq``, ``frame``,
-``t_device_s``, ``t_host_ns``, ``joints`` and ``components``; ``values`` is float64 little-endian
-``(joints, components)`` degrees, NaN where a joint cannot be computed. The monitor writes it
+``t_device_s``, ``t_host_ns``, ``joints``, ``components`` and ``reduced`` (the bodies posed from
+fewer markers than they have, their missing ones rebuilt by rigid fit; absent in messages of
+earlier versions: none); ``values`` is float64 little-endian ``(joints, components)`` degrees, NaN
+where a joint cannot be computed. The monitor writes it
 with :func:`encode_angles`, the dashboard (and anyone) reads it with :func:`decode_angles`.
 """
 
@@ -29,14 +31,16 @@ class Angles:
     joints: tuple[str, ...]
     components: tuple[str, ...]
     values: np.ndarray          # (joints, components) degrees, NaN where not computed
+    reduced: tuple[str, ...] = ()   # bodies posed from fewer markers than they have
 
 
 def encode_angles(seq: int, frame: int, t_device_s: float, t_host_ns: int,
                   joints: list[str] | tuple[str, ...], components: list[str] | tuple[str, ...],
-                  values: np.ndarray) -> list[bytes]:
+                  values: np.ndarray, reduced: tuple[str, ...] = ()) -> list[bytes]:
     """The message parts of one frame's angles ``values`` ``(joints, components)``."""
     header = {"v": SCHEMA, "seq": seq, "frame": frame, "t_device_s": t_device_s,
-              "t_host_ns": t_host_ns, "joints": list(joints), "components": list(components)}
+              "t_host_ns": t_host_ns, "joints": list(joints), "components": list(components),
+              "reduced": list(reduced)}
     return [TOPIC_ANGLES, json.dumps(header, separators=(",", ":")).encode(),
             np.ascontiguousarray(values, dtype=_F8).tobytes()]
 
@@ -50,6 +54,10 @@ def decode_angles(parts: list[bytes]) -> Angles:
     try:
         joints = tuple(str(j) for j in header["joints"])
         comps = tuple(str(c) for c in header["components"])
+        reduced = header.get("reduced", [])
+        if not isinstance(reduced, list):
+            raise TypeError(f"reduced is {type(reduced).__name__}, not a list")
+        reduced = tuple(str(b) for b in reduced)
         angles = Angles(int(header["seq"]), int(header["frame"]), float(header["t_device_s"]),
                         int(header["t_host_ns"]), joints, comps, np.empty(0))
     except (KeyError, TypeError, ValueError) as exc:
@@ -59,4 +67,4 @@ def decode_angles(parts: list[bytes]) -> Angles:
                        f"{len(joints)} x {len(comps)} float64")
     values = np.frombuffer(parts[2], dtype=_F8).reshape(len(joints), len(comps))
     return Angles(angles.seq, angles.frame, angles.t_device_s, angles.t_host_ns, joints, comps,
-                  values)
+                  values, reduced)

@@ -1,8 +1,10 @@
 """The live monitor: joint angles of every frame, with the batch stage's own functions.
 
-Each frame's markers (the lab's marker row, read straight from the message's buffers) go through
-:func:`mocaplab.processing.numerics.kinematics.joint_angles_cm` with the same lab configuration
-as ``mocaplab batch``, so on frames with complete data the live angles are the batch angles.
+Each frame's markers (the lab's marker row, read straight from the message's buffers) have a
+body's missing markers rebuilt where three remain (:mod:`.posing`, the batch's rigid fit), then go
+through :func:`mocaplab.processing.numerics.kinematics.joint_angles_cm` with the same lab
+configuration as ``mocaplab batch``, so on frames with complete data the live angles are the batch
+angles, and an occluded marker does not blank them.
 They are published as ``angles.`` messages (:mod:`..bus.angles`) and shown in a terminal view.
 """
 
@@ -22,6 +24,7 @@ from ..bus.angles import encode_angles
 from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError
 from ..bus.sockets import PeerWatch, Publisher, Received, Subscriber
 from .capture import FrameRows
+from .posing import LivePosing
 
 
 class Monitor:
@@ -35,6 +38,9 @@ class Monitor:
                                      curve=curve,      # this client's keys, for a keyed daemon
                                      decode_frames=False)
         self.rows = FrameRows(config)   # a frame message straight to the lab's marker row
+        # bodies posed from any three of their markers, as the tracker poses a tool
+        self.posing = LivePosing(self.layout, tol_mm=config.preprocessing.rigidity_tol_mm)
+        self.reduced: tuple[str, ...] = ()      # the last frame's bodies posed from fewer
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
         self.lsl = None     # an AngleStream (monitor --lsl), given every frame's angles
         self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
@@ -66,7 +72,8 @@ class Monitor:
         number = int(h["frame"])
         if msg.lost:
             self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame {number}")
-        ang = self.angles(self.rows.row(h, msg.parts))
+        markers, self.reduced = self.posing(self.rows.row(h, msg.parts).reshape(-1, 3))
+        ang = self.angles(markers)
         self.last = (number, ang)
         if self.lsl is not None:
             self.lsl(number, float(h["t_device_s"]), ang)
@@ -74,7 +81,7 @@ class Monitor:
         if self.publisher is not None:
             self.publisher.send(encode_angles(self.publisher.next_seq(TOPIC_ANGLES), number,
                                               h["t_device_s"], h["t_host_ns"], self.joint_names,
-                                              self.components, ang))
+                                              self.components, ang, self.reduced))
         return ang
 
     def rate_hz(self) -> float:
@@ -106,6 +113,9 @@ class Monitor:
                 table.add_row(joint.name, *("   -" if not np.isfinite(v) else f"{v:8.1f}"
                                             for v in vals))
         parts = [head, table]
+        if self.reduced:
+            parts.append(Text(f"posed from fewer markers than they have: "
+                              f"{', '.join(self.reduced)}", style="yellow"))
         parts += [Text(w, style="yellow") for w in self.warnings]
         return Group(*parts)
 

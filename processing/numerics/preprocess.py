@@ -276,6 +276,38 @@ def _rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, bo
                               body_col, RIGID_FIT, frames)
 
 
+def pose_from_three(markers: np.ndarray, bodies: list[BodyIndex],
+                    geoms: list[np.ndarray | None], *, tol_mm: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Each body's missing physical markers rebuilt by rigid fit of its known geometry onto the
+    three or more of its markers that are present, in every frame: how a tracker poses a tool
+    from any three of its markers, and the batch's own rigid fill (:func:`preprocess`), with
+    the geometry known beforehand (``geoms[b]``, body-frame positions of body ``b``'s physical
+    markers as :func:`reference_geometries` gives them; None: not known yet, left as it is).
+
+    ``markers`` ``(n, k, 3)`` (NaN where missing) is not modified. Returns the filled markers
+    and ``reduced`` ``(n, len(bodies))``: where a body was posed from fewer markers than it has.
+    """
+    out = np.array(markers, dtype=np.float64, copy=True)
+    present = np.isfinite(out).all(axis=2)
+    reduced = np.zeros((len(out), len(bodies)), dtype=bool)
+    method = _method_codes(present)
+    rms = np.full((len(out), len(bodies)), np.nan)
+    for col, (body, geom) in enumerate(zip(bodies, geoms)):
+        phys = list(body.markers)
+        lacking = ~present[:, phys].all(axis=1)
+        if geom is None or not lacking.any():
+            continue
+        frames = np.flatnonzero(lacking)
+        idx = np.asarray(phys, dtype=np.intp)
+        left = kernels.rigid_fill(out, present, method, idx, len(phys),
+                                  np.ascontiguousarray(geom[:len(phys)], dtype=np.float64),
+                                  float(tol_mm), rms, col, RIGID_FIT, frames)
+        reduced[frames, col] = True
+        reduced[left, col] = False
+    return out, reduced
+
+
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start and end (exclusive) of the runs of True in a 1-D bool array."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))

@@ -1,0 +1,59 @@
+"""Live posing from any three markers: each body of the lab is posed, frame by frame, from three
+or more of its markers, as the tracker poses a tool, so an occluded marker does not blank the
+live angles (docs/live.md).
+
+Each body's cluster geometry is learnt from the first frames that show all of its markers (the
+median body-frame positions over :attr:`LivePosing.LEARN_FRAMES` of them, the batch's own
+:func:`~mocaplab.processing.numerics.preprocess.reference_geometries`); from then on a frame that
+lacks some of a body's markers gets them by the batch's rigid fit
+(:func:`~mocaplab.processing.numerics.preprocess.pose_from_three`) wherever three remain. A body
+never seen whole is left as it comes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocaplab.processing.analysis.pipeline import Layout
+from mocaplab.processing.numerics.preprocess import pose_from_three, reference_geometries
+
+
+class LivePosing:
+    """Call with one frame's lab markers ``(k, 3)``: the markers with each body's missing ones
+    rebuilt where three remain, and the names of the bodies posed from fewer markers than they
+    have."""
+
+    LEARN_FRAMES = 50       # whole frames of a body before its geometry is taken as known
+
+    def __init__(self, layout: Layout, *, tol_mm: float) -> None:
+        self.bodies = list(layout.bodies)
+        self.tol_mm = tol_mm
+        self.geoms: list[np.ndarray | None] = [None] * len(self.bodies)
+        self._seen: list[list[np.ndarray]] = [[] for _ in self.bodies]
+        self._phys = [np.asarray(b.markers, dtype=np.intp) for b in self.bodies]
+        self._all = np.unique(np.concatenate(self._phys)) if self.bodies else np.empty(0, int)
+
+    def known(self) -> list[str]:
+        """The bodies whose geometry is known."""
+        return [b.name for b, g in zip(self.bodies, self.geoms) if g is not None]
+
+    def _learn(self, markers: np.ndarray, present: np.ndarray) -> None:
+        for b, (body, phys) in enumerate(zip(self.bodies, self._phys)):
+            if self.geoms[b] is None and present[phys].all():
+                self._seen[b].append(markers.copy())
+                if len(self._seen[b]) >= self.LEARN_FRAMES:
+                    wanted = np.concatenate([np.ones(len(phys), dtype=bool),
+                                             np.zeros(len(body.virtual), dtype=bool)])
+                    geom = reference_geometries(np.stack(self._seen[b]), [body], [wanted])[0]
+                    self.geoms[b] = geom if np.isfinite(geom[:len(phys)]).all() else None
+                    self._seen[b] = []
+
+    def __call__(self, markers: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+        present = np.isfinite(markers).all(axis=1)
+        if not all(g is not None for g in self.geoms):
+            self._learn(markers, present)
+        if present[self._all].all():
+            return markers, ()
+        filled, reduced = pose_from_three(markers[None], self.bodies, self.geoms,
+                                          tol_mm=self.tol_mm)
+        return filled[0], tuple(b.name for b, r in zip(self.bodies, reduced[0]) if r)
