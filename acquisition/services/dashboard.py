@@ -128,7 +128,8 @@ def _finite(values: np.ndarray) -> list:
 def angles_message(angles: Angles) -> dict:
     """A monitor's ``angles.`` message as the feed's ``angles`` message (degrees)."""
     return {"type": "angles", "frame": angles.frame, "t_device_s": angles.t_device_s,
-            "joints": {j: _finite(angles.values[i]) for i, j in enumerate(angles.joints)}}
+            "joints": {j: _finite(angles.values[i]) for i, j in enumerate(angles.joints)},
+            "reduced": list(angles.reduced)}
 
 
 def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | None:

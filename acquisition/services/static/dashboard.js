@@ -128,6 +128,7 @@
   function onAngles(m) {
     state.frames += 1;
     state.lastFrame = m.frame;
+    state.reduced = m.reduced || [];     // bodies posed from fewer markers than they have
     lastAngles = performance.now();
     for (const [joint, values] of Object.entries(m.joints)) {
       const c = charts.get(joint);
@@ -149,6 +150,7 @@
     if (d.link === "waiting") words.push("waiting for the tracker (it does not answer yet)");
     else if (d.link && d.link !== "up") words.push(`the tracker link is ${d.link}`);
     if (d.skipped) words.push(`${d.skipped} frame(s) skipped by the tracker link`);
+    if (state.reduced && state.reduced.length) words.push(`posed from fewer markers: ${state.reduced.join(", ")}`);
     if (d.refusing) words.push(`new trials are refused: ${d.refusing}`);
     const lost = d.dropped && d.dropped.subscribers ? Object.entries(d.dropped.subscribers) : [];
     for (const [who, counts] of lost) if (counts && counts.lost) words.push(`the ${who} lost ${counts.lost} message(s) on the bus`);
