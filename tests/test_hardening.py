@@ -390,18 +390,37 @@ def _children_of(pid: int) -> list[int]:
     return out
 
 
-def _busy_batch(tmp_path: Path, *options: str) -> tuple[subprocess.Popen, Path]:
-    src = tmp_path / "in"
-    src.mkdir()
+@pytest.fixture(scope="module")
+def busy_cohort(tmp_path_factory) -> Path:
+    """A short subject that finishes first, then three long ones that keep a batch busy."""
+    src = tmp_path_factory.mktemp("busy")
     for i in range(4):
         s = make_subject(f"S{i:02d}", seed=i, duration_s=3.0 if i == 0 else 40.0,
                          activities=("gait",))
         write_subject_workbook(src / f"S{i:02d}.xlsx", s.record)
+    return src
+
+
+def _busy_batch(tmp_path: Path, cohort: Path, *options: str) -> tuple[subprocess.Popen, Path]:
+    import shutil
+
+    src = tmp_path / "in"
+    shutil.copytree(cohort, src)
     out = tmp_path / "out"
     batch = subprocess.Popen([str(BIN / "mocaplab"), "batch", str(src), "--out", str(out),
                               "--quiet", "--no-plots", "--jobs", "2", *options],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=_as_from_a_terminal)
     return batch, out
+
+
+def _as_from_a_terminal() -> None:
+    """The signal dispositions a batch started at a terminal has, whatever this test process
+    inherited or set (a child inherits an ignored or blocked SIGINT, and Python then never
+    installs its Ctrl-C handler: the batch would run to its end)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT, signal.SIGTERM])
 
 
 def _wait(condition, what: str, timeout_s: float = 120.0) -> None:
@@ -414,9 +433,9 @@ def _wait(condition, what: str, timeout_s: float = 120.0) -> None:
 @pytest.mark.processes
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL, signal.SIGINT],
                          ids=["SIGTERM", "SIGKILL", "Ctrl-C"])
-def test_a_killed_pool_batch_leaves_no_process_or_scratch_folder(tmp_path, how):
+def test_a_killed_pool_batch_leaves_no_process_or_scratch_folder(tmp_path, busy_cohort, how):
     """SIGTERM to a pool batch left its workers; Ctrl-C took 24 s."""
-    batch, out = _busy_batch(tmp_path)
+    batch, out = _busy_batch(tmp_path, busy_cohort)
     try:
         _wait(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         workers = _children_of(batch.pid)
@@ -439,14 +458,15 @@ def test_a_killed_pool_batch_leaves_no_process_or_scratch_folder(tmp_path, how):
 
 
 @pytest.mark.processes
-@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL, signal.SIGINT],
-                         ids=["SIGTERM", "SIGKILL", "Ctrl-C"])
-def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_path, how):
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
+def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_path, busy_cohort,
+                                                                          how):
     """SIGTERM to ``batch --scheduler local`` left the scheduler and both workers running,
-    with their scratch folders; Ctrl-C ends it in one line."""
+    with their scratch folders; Ctrl-C ends it in one line. (SIGTERM takes Ctrl-C's path, as
+    :class:`~mocaplab.common.Terminated`, which the pool's test shows; SIGKILL the reaper's.)"""
     pytest.importorskip("distributed")
     before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*"))
-    batch, out = _busy_batch(tmp_path, "--scheduler", "local")
+    batch, out = _busy_batch(tmp_path, busy_cohort, "--scheduler", "local")
     try:
         _wait(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
         assert _cluster_processes()

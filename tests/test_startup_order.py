@@ -110,7 +110,7 @@ def test_a_recorder_and_a_monitor_started_before_their_daemon_wait_and_say_so(tm
                                     control, "--journal", str(tmp_path / "journal")], logs)
         children.insert(1, acquire)
         acquire.wait_event("ready", WAIT_S)
-        wait_for_log(recorder, "the acquisition daemon at")
+        wait_for_log(recorder, "heard from")
         wait_for_log(monitor, "heard from")
         saved = record_a_trial(control, recorder, "squat01")
         assert saved["frames"] >= 50

@@ -123,6 +123,12 @@ class Recorder:
             elif parts[0] == TOPIC_FRAME and opened is not None and h["seq"] > opened.after_seq:
                 self._add_frame(opened, h, parts)
         if opened is None:
+            # The trial began so lately that its start is not on disk yet (the journal is
+            # written in chunks): it is taken from the bus instead, where it waits or is asked
+            # for again, so its start event must not count as handled.
+            seq = start.get("seq") if start else None
+            if isinstance(seq, int) and self.event_seq is not None:
+                self.event_seq = min(self.event_seq, seq - 1)
             return False
         self.trial = opened
         log.info("resumed %s of %s from the journal: %d frames so far", opened.name,
