@@ -1,11 +1,13 @@
 """The ``angles.`` message: the live monitor's joint angles of one frame (schema in docs/bus.md).
 
 ``[b"angles.", header, values]``: the header carries ``v`` (the bus schema), ``seq``, ``frame``,
-``t_device_s``, ``t_host_ns``, ``joints``, ``components`` and ``reduced`` (the bodies posed from
-fewer markers than they have, their missing ones rebuilt by rigid fit; absent in messages of
-earlier versions: none); ``values`` is float64 little-endian ``(joints, components)`` degrees, NaN
-where a joint cannot be computed. The monitor writes it
-with :func:`encode_angles`, the dashboard (and anyone) reads it with :func:`decode_angles`.
+``t_device_s``, ``t_host_ns``, ``joints``, ``components``, ``reduced`` (the bodies posed from
+fewer markers than they have, their missing ones rebuilt by rigid fit) and ``strikes`` (the foot
+strikes confirmed at this frame, each ``{"side", "frame", "t_device_s"}`` of the heel's furthest
+lead); the last two are absent in messages of earlier versions (read as none). ``values`` is
+float64 little-endian ``(joints, components)`` degrees, NaN where a joint cannot be computed.
+The monitor writes it with :func:`encode_angles`, the dashboard (and anyone) reads it with
+:func:`decode_angles`.
 """
 
 from __future__ import annotations
@@ -32,15 +34,18 @@ class Angles:
     components: tuple[str, ...]
     values: np.ndarray          # (joints, components) degrees, NaN where not computed
     reduced: tuple[str, ...] = ()   # bodies posed from fewer markers than they have
+    strikes: tuple[tuple[str, int, float], ...] = ()   # (side, frame, t_device_s) confirmed now
 
 
 def encode_angles(seq: int, frame: int, t_device_s: float, t_host_ns: int,
                   joints: list[str] | tuple[str, ...], components: list[str] | tuple[str, ...],
-                  values: np.ndarray, reduced: tuple[str, ...] = ()) -> list[bytes]:
+                  values: np.ndarray, reduced: tuple[str, ...] = (),
+                  strikes: tuple[tuple[str, int, float], ...] = ()) -> list[bytes]:
     """The message parts of one frame's angles ``values`` ``(joints, components)``."""
     header = {"v": SCHEMA, "seq": seq, "frame": frame, "t_device_s": t_device_s,
               "t_host_ns": t_host_ns, "joints": list(joints), "components": list(components),
-              "reduced": list(reduced)}
+              "reduced": list(reduced),
+              "strikes": [{"side": a, "frame": b, "t_device_s": c} for a, b, c in strikes]}
     return [TOPIC_ANGLES, json.dumps(header, separators=(",", ":")).encode(),
             np.ascontiguousarray(values, dtype=_F8).tobytes()]
 
@@ -58,6 +63,8 @@ def decode_angles(parts: list[bytes]) -> Angles:
         if not isinstance(reduced, list):
             raise TypeError(f"reduced is {type(reduced).__name__}, not a list")
         reduced = tuple(str(b) for b in reduced)
+        strikes = tuple((str(k["side"]), int(k["frame"]), float(k["t_device_s"]))
+                        for k in header.get("strikes", []))
         angles = Angles(int(header["seq"]), int(header["frame"]), float(header["t_device_s"]),
                         int(header["t_host_ns"]), joints, comps, np.empty(0))
     except (KeyError, TypeError, ValueError) as exc:
@@ -67,4 +74,4 @@ def decode_angles(parts: list[bytes]) -> Angles:
                        f"{len(joints)} x {len(comps)} float64")
     values = np.frombuffer(parts[2], dtype=_F8).reshape(len(joints), len(comps))
     return Angles(angles.seq, angles.frame, angles.t_device_s, angles.t_host_ns, joints, comps,
-                  values, reduced)
+                  values, reduced, strikes)

@@ -10,6 +10,7 @@ They are published as ``angles.`` messages (:mod:`..bus.angles`) and shown in a 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import deque
@@ -24,7 +25,28 @@ from ..bus.angles import encode_angles
 from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError
 from ..bus.sockets import PeerWatch, Publisher, Received, Subscriber
 from .capture import FrameRows
+from .gaitlive import LiveStrikes
 from .posing import LivePosing
+
+log = logging.getLogger(__name__)
+
+
+def live_gait(config: LabConfig):
+    """``(LiveStrikes, pelvis marker rows, heel row by side)`` when the lab's ``[gait]`` section
+    names points the live frames carry (the lab's markers or virtual markers), else None."""
+    g = config.gait
+    if g is None:
+        return None
+    pos = {m: i for i, m in enumerate(config.marker_names)}
+    bodies = {b.name: b for b in config.bodies}
+    members = bodies[g.pelvis[0]].markers if len(g.pelvis) == 1 and g.pelvis[0] in bodies \
+        else g.pelvis
+    if not all(m in pos for m in members) or not all(m in pos for _, m in g.heel):
+        log.info("gait: the [gait] points are not all among the lab's markers; no live strikes")
+        return None
+    return (LiveStrikes(tuple(side for side, _ in g.heel)),
+            np.array([pos[m] for m in members], dtype=np.intp),
+            {side: pos[m] for side, m in g.heel})
 
 
 class Monitor:
@@ -41,6 +63,8 @@ class Monitor:
         # bodies posed from any three of their markers, as the tracker poses a tool
         self.posing = LivePosing(self.layout, tol_mm=config.preprocessing.rigidity_tol_mm)
         self.reduced: tuple[str, ...] = ()      # the last frame's bodies posed from fewer
+        self.gait = live_gait(config)           # foot strikes, with a [gait] section
+        self.strikes: deque = deque(maxlen=16)  # the last ones found (side, frame, t_device_s)
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
         self.lsl = None     # an AngleStream (monitor --lsl), given every frame's angles
         self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
@@ -74,6 +98,13 @@ class Monitor:
             self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame {number}")
         markers, self.reduced = self.posing(self.rows.row(h, msg.parts).reshape(-1, 3))
         ang = self.angles(markers)
+        found: tuple = ()
+        if self.gait is not None:
+            strikes, pelvis, heels = self.gait
+            found = tuple((k.side, k.frame, k.t_device_s) for k in strikes(
+                number, float(h["t_device_s"]), markers[pelvis].mean(axis=0),
+                {side: markers[j] for side, j in heels.items()}))
+            self.strikes.extend(found)
         self.last = (number, ang)
         if self.lsl is not None:
             self.lsl(number, float(h["t_device_s"]), ang)
@@ -81,7 +112,7 @@ class Monitor:
         if self.publisher is not None:
             self.publisher.send(encode_angles(self.publisher.next_seq(TOPIC_ANGLES), number,
                                               h["t_device_s"], h["t_host_ns"], self.joint_names,
-                                              self.components, ang, self.reduced))
+                                              self.components, ang, self.reduced, found))
         return ang
 
     def rate_hz(self) -> float:

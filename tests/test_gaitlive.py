@@ -1,0 +1,44 @@
+"""Foot strikes found live (issue 26, part 4, first half): on the synthetic walker, each strike
+the live rule confirms is the batch's event of the same foot within 50 ms (in fact a frame),
+and every batch strike after the first window is found live."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocaplab.acquisition.services.gaitlive import LiveStrikes
+from mocaplab.processing.numerics.gait import FOOT_STRIKE, detect_events
+
+from test_gait import RATE, walk
+
+
+@pytest.mark.parametrize("direction", [(1, 0, 0), (0, 0, -1), (1, 0, 1)])
+def test_live_strikes_are_the_batchs(direction):
+    t, pelvis, heel, toe, truth = walk(direction, seconds=12.0)
+    batch = [e for e in detect_events(t, pelvis, heel, toe) if e.event == FOOT_STRIKE]
+    live = LiveStrikes()
+    found = []
+    for i in range(len(t)):
+        found += live(i, float(t[i]), pelvis[i], {s: heel[s][i] for s in heel})
+    assert len(found) >= 12
+    for s in found:
+        near = [e for e in batch if e.side == s.side and abs(e.time_s - s.t_device_s) <= 0.05]
+        assert near, s
+        assert abs(near[0].time_s - s.t_device_s) <= 1.0 / RATE + 1e-9
+    # every batch strike once the live window is full (3 s) is found live
+    for e in batch:
+        if e.time_s > LiveStrikes.WINDOW_S + 0.5 and e.time_s < t[-1] - 0.5:
+            assert any(s.side == e.side and abs(s.t_device_s - e.time_s) <= 0.05 for s in found), e
+
+
+def test_no_strike_without_walking_or_with_the_heel_unseen():
+    t = np.arange(600) / RATE
+    still = np.tile([0.0, 950.0, 0.0], (len(t), 1))
+    heel = still + np.outer(np.cos(2 * np.pi * t), [300.0, 0, 0])   # a swinging heel, no travel
+    live = LiveStrikes()
+    assert not [s for i in range(len(t)) for s in live(i, t[i], still[i], {"R": heel[i]})]
+    tw, pelvis, heels, _, _ = walk((1, 0, 0), seconds=8.0)
+    live = LiveStrikes()
+    unseen = {"R": np.full(3, np.nan)}
+    assert not [s for i in range(len(tw)) for s in live(i, tw[i], pelvis[i], unseen)]
