@@ -42,3 +42,46 @@ def test_no_strike_without_walking_or_with_the_heel_unseen():
     live = LiveStrikes()
     unseen = {"R": np.full(3, np.nan)}
     assert not [s for i in range(len(tw)) for s in live(i, tw[i], pelvis[i], unseen)]
+
+
+def test_the_monitor_publishes_the_strikes_of_a_walking_subject():
+    """The wiring: a lab whose [gait] points are among its markers (the ankles' virtual markers
+    stand in for heels here); the monitor's strikes are the batch rule's on the same points."""
+    from mocaplab.acquisition.bus.angles import decode_angles
+    from mocaplab.acquisition.bus.sockets import Subscriber
+    from mocaplab.acquisition.services.monitor import Monitor
+    from mocaplab.processing.config import default_config, parse_config
+    from mocaplab.processing.synthetic import make_subject
+
+    from test_posing import frame_message
+
+    lab = parse_config('[gait]\npelvis = "Pelvis"\nheel = { L = "VLLAnkle", R = "VRLAnkle" }\n'
+                       'toe = { L = "VLMAnkle", R = "VRMAnkle" }\n', source="lab.toml",
+                       base=default_config())
+    s = make_subject("W1", seed=3, duration_s=12.0, activities=("gait",), noise_mm=0.0,
+                     gaps=False)
+    walk_trial = s.record.trials[1]
+    col = {m: k for k, m in enumerate(walk_trial.marker_names)}
+    pelvis = walk_trial.markers[:, [col[m] for m in lab.body("Pelvis").markers]].mean(axis=1)
+    heel = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.heel}
+    toe = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.toe}
+    batch = [e for e in detect_events(walk_trial.time_s, pelvis, heel, toe)
+             if e.event == FOOT_STRIKE]
+    mon = Monitor("tcp://127.0.0.1:9", lab, publish="tcp://127.0.0.1:*")
+    sub = Subscriber(mon.publisher.endpoint, ("angles.".encode(),), context=mon.subscriber.context)
+    try:
+        assert mon.gait is not None
+        published = []
+        for i in range(len(walk_trial.frame)):
+            mon.handle(frame_message(walk_trial, i, lab, i + 1))
+        while (got := sub.receive(timeout_s=0.5)) is not None:
+            published += decode_angles(got.parts).strikes
+    finally:
+        sub.close()
+        mon.close()
+    found = set(published) | set(mon.strikes)      # the view keeps the last 16
+    assert len(found) >= 12 and set(mon.strikes) <= found
+    first = min(e.time_s for e in batch)       # the batch leaves out a stride cut by the start
+    for side, _frame, t in found:
+        if t >= first - 0.05:
+            assert any(e.side == side and abs(e.time_s - t) <= 0.05 for e in batch), (side, t)

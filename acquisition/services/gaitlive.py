@@ -9,7 +9,9 @@ batch's prominence (:data:`~mocaplab.processing.numerics.gait.PROMINENCE` of the
 range over the same window), at least a stride's minimum
 (:data:`~mocaplab.processing.numerics.gait.MIN_STRIDE_S`) after the foot's last strike. The strike
 is reported when it is confirmed (a fraction of a stride later) with the time of the maximum
-itself, which is the batch's event.
+itself, which is the batch's event. Nothing is reported before the window holds
+:attr:`LiveStrikes.SPAN_S` of a foot's lead (more than a stride), so that the range it is
+measured against is a stride's.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ class LiveStrikes:
     (3,)``, NaN where unseen): the strikes confirmed at this frame."""
 
     WINDOW_S = 3.0        # of pelvis travel for the direction, of signal for its range
+    SPAN_S = 1.5          # the least of it that says what a stride's range is (over a stride)
     REFRESH_S = 0.1       # how often the direction and the range are worked out again
 
     def __init__(self, sides: tuple[str, ...] = ("L", "R")) -> None:
@@ -61,9 +64,8 @@ class LiveStrikes:
                 d = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)[2][0]
                 self._direction = d if d @ travel > 0 else -d
         for side, values in self._lead.items():
-            v = np.array([a for _, a in values])
-            if len(v) >= 3:
-                lo, hi = np.percentile(v, [5, 95])
+            if len(values) >= 3 and values[-1][0] - values[0][0] >= self.SPAN_S:
+                lo, hi = np.percentile(np.array([a for _, a in values]), [5, 95])
                 self._prominence[side] = PROMINENCE * (hi - lo)
 
     def __call__(self, frame: int, t: float, pelvis: np.ndarray,
