@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
@@ -345,3 +346,39 @@ def test_the_live_chain_with_its_dashboard_as_processes(tmp_path):
         assert of("lab", got)[0]["joints"] == [j.name for j in default_config().joints]
         statuses = chain.stop()
     assert statuses and all(status == 0 for status in statuses.values()), statuses
+
+
+def test_every_strike_is_told_to_the_browsers_though_angles_are_decimated():
+    """The monitor's strikes ride on its angles messages; the dashboard decimates angles to 60
+    a second but tells every strike to every browser, as an event."""
+    import asyncio
+
+    from mocaplab.acquisition.bus.angles import encode_angles
+    from mocaplab.acquisition.services.dashboard import Dashboard
+
+    comps = ["flexion", "abduction", "rotation"]
+    messages = [encode_angles(k, k, k / 100, k, ["RKnee"], comps, np.zeros((1, 3)),
+                              strikes=(("L" if k % 2 else "R", k - 3, (k - 3) / 100),))
+                for k in range(5, 10)]
+
+    class Feed:
+        async def recv_multipart(self):
+            if not messages:
+                await asyncio.sleep(3600)
+            return messages.pop(0)
+
+    async def run():
+        dash = Dashboard(bus="tcp://127.0.0.1:9", angles="tcp://127.0.0.1:9", control=None)
+        queue: asyncio.Queue = asyncio.Queue()
+        dash._queues = {queue}
+        task = asyncio.create_task(dash._listen_angles(Feed()))
+        got = [await asyncio.wait_for(queue.get(), 5) for _ in range(5)]
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        dash.requests.term()
+        dash.context.term()
+        return got
+
+    got = asyncio.run(run())
+    assert [(g["type"], g["side"], g["frame"]) for g in got] == [
+        ("strike", "L" if k % 2 else "R", k - 3) for k in range(5, 10)]

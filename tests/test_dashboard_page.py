@@ -95,6 +95,28 @@ def test_the_page_draws_every_joint_live(page):
     until(driver, f"window.mocaplab.lastFrame > {first}", "the frame number growing")
     assert "tracker up" in driver.find_element("id", "health").text
     assert not driver.find_element("id", "stopped").is_displayed()
+    # one time axis: every chart shows the same last 10 s of the device clock
+    axes = driver.execute_script(
+        "return [...document.querySelectorAll('.chart')].map(c => [c.plot.scales.x.min, "
+        "c.plot.scales.x.max])")
+    assert len({tuple(a) for a in axes}) == 1 and abs(axes[0][1] - axes[0][0] - 10) < 1e-6
+
+
+def test_the_walking_panel_shows_cadence_and_step_time_from_the_strikes(page):
+    """Each strike the monitor finds reaches the page (every one, not decimated like the
+    angles); the page gives the step time and the cadence of the last four steps."""
+    driver, chain = page
+    until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
+          "the feed open")
+    step = 0.55
+    for k, side in enumerate("RLRLR"):
+        chain.loop.call_soon_threadsafe(chain.dash._broadcast, {
+            "type": "strike", "side": side, "frame": 100 + 55 * k, "t_device_s": 1.0 + step * k})
+    until(driver, "window.mocaplab.strikes.length === 5", "the five strikes")
+    assert abs(driver.execute_script("return window.mocaplab.stepTime") - step) < 1e-9
+    assert abs(driver.execute_script("return window.mocaplab.cadence") - 60 / step) < 1e-6
+    assert driver.find_element("id", "walking").text == \
+        "cadence 109 steps/min, last step 0.55 s (5 strikes)"
 
 
 def test_a_trial_started_and_stopped_on_the_page_is_saved_by_the_recorder(page, tmp_path):

@@ -242,10 +242,13 @@ class Dashboard:
         while True:
             parts = await sock.recv_multipart()
             try:
-                message = angles_message(decode_angles(parts))
+                angles = decode_angles(parts)
+                message = angles_message(angles)
             except BusError:
                 continue
             self.latest.angles_at = time.monotonic()
+            for side, frame, t in angles.strikes:     # every one, not decimated like the angles
+                self._broadcast({"type": "strike", "side": side, "frame": frame, "t_device_s": t})
             if message["frame"] <= self.latest.frame:
                 continue                      # never an older frame after a newer one
             self.latest.angles, self.latest.frame = message, message["frame"]

@@ -52,6 +52,7 @@
       box.append(div);
       const opts = {
         legend: { show: true },
+        cursor: { sync: { key: "live" } },     // one cursor across the charts
         scales: { x: { time: false } },
         axes: [{ label: "s" }, { label: "deg" }],
         series: [{ label: "t" }, ...COMPONENTS.map((c, i) => ({ label: c, stroke: COLOURS[i], width: 1.5 }))],
@@ -140,6 +141,25 @@
       if (row) values.forEach((v, i) => text(row.cells[i + 1], fmt(v)));
     }
     dirty = true;
+  }
+
+  // Foot strikes as the monitor finds them: step time is from one foot's strike to the other's,
+  // cadence the steps a minute over the last four steps.
+  state.strikes = [];
+  function onStrike(m) {
+    state.strikes.push({ side: m.side, t: m.t_device_s });
+    if (state.strikes.length > 9) state.strikes.shift();
+    const steps = [];
+    for (let i = 1; i < state.strikes.length; i++) {
+      const a = state.strikes[i - 1], b = state.strikes[i];
+      if (a.side !== b.side && b.t > a.t) steps.push(b.t - a.t);
+    }
+    const last = steps.slice(-4);
+    state.stepTime = last.length ? last[last.length - 1] : null;
+    state.cadence = last.length ? 60 * last.length / last.reduce((x, y) => x + y, 0) : null;
+    text($("walking"), state.cadence === null
+      ? `${m.side === "L" ? "left" : "right"} foot strike at ${m.t_device_s.toFixed(2)} s`
+      : `cadence ${state.cadence.toFixed(0)} steps/min, last step ${state.stepTime.toFixed(2)} s (${state.strikes.length} strikes)`);
   }
 
   function onStatus(m) {
@@ -236,6 +256,7 @@
     else if (m.type === "event") onEvent(m);
     else if (m.type === "reply" || m.type === "error") onReply(m);
     else if (m.type === "trial_curves") onSaved(m);
+    else if (m.type === "strike") onStrike(m);
   });
   $("start").addEventListener("click", () => send({ cmd: "start_trial", subject: $("subject").value.trim(), trial: $("trial").value.trim() }));
   $("stop").addEventListener("click", () => send({ cmd: "stop_trial" }));
@@ -245,8 +266,13 @@
   function frame() {                              // one redraw per display frame, at most
     if (dirty) {
       dirty = false;
+      // one time axis: every chart shows the same last WINDOW_S seconds of the device clock
+      let newest = -Infinity;
+      for (const c of charts.values()) if (c.t.length) newest = Math.max(newest, c.t[c.t.length - 1]);
+      state.axis = Number.isFinite(newest) ? [newest - WINDOW_S, newest] : null;
       for (const c of charts.values()) {
-        c.plot.setData([c.t, ...c.y]);
+        c.plot.setData([c.t, ...c.y], state.axis === null);
+        if (state.axis !== null) c.plot.setScale("x", { min: state.axis[0], max: state.axis[1] });
         if (c.plot.cursor.left == null || c.plot.cursor.left < 0) c.plot.setLegend({ idx: c.t.length - 1 });  // latest values
       }
       state.draws += 1;
