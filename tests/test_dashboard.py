@@ -382,3 +382,34 @@ def test_every_strike_is_told_to_the_browsers_though_angles_are_decimated():
     got = asyncio.run(run())
     assert [(g["type"], g["side"], g["frame"]) for g in got] == [
         ("strike", "L" if k % 2 else "R", k - 3) for k in range(5, 10)]
+
+
+def test_the_cycle_band_of_the_labs_walking_trials_is_sent_when_there_are_results(tmp_path):
+    """With --results and a [gait] lab, a browser is sent the population's mean and SD over the
+    gait cycle (population.xlsx's cycles_<type>) to draw each last cycle against."""
+    from mocaplab.acquisition.services.dashboard import Dashboard
+    from mocaplab.processing.config import parse_config
+    from mocaplab.processing.formats.xlsx import SheetWriter
+
+    lab = parse_config('[gait]\npelvis = "Pelvis"\n', source="lab.toml", base=default_config())
+    pct = np.arange(101.0)
+    mean, sd = 30 + 20 * np.sin(pct / 16), np.full(101, 4.0)
+    w = SheetWriter()
+    w.numeric_sheet("cycles_gait", ["percent", "RKnee_flexion_mean", "RKnee_flexion_sd",
+                                    "RKnee_flexion_n"], np.column_stack([pct, mean, sd,
+                                                                         np.full(101, 5.0)]))
+    w.save(tmp_path / "population.xlsx")
+    kept = {}
+    for results in (tmp_path, tmp_path / "none"):
+        dash = Dashboard(bus="tcp://127.0.0.1:9", angles="tcp://127.0.0.1:9", control=None,
+                         config=lab, results=results)
+        try:
+            kept[results] = dash.cycle_bands()
+        finally:
+            dash.requests.term()
+            dash.context.term()
+    got = kept[tmp_path]
+    assert got["type"] == "cycle_bands" and got["trial_type"] == "gait"
+    assert list(got["bands"]) == ["RKnee_flexion"]
+    np.testing.assert_allclose(got["bands"]["RKnee_flexion"]["mean"], np.round(mean, 3))
+    assert kept[tmp_path / "none"] is None

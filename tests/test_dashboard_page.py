@@ -119,6 +119,37 @@ def test_the_walking_panel_shows_cadence_and_step_time_from_the_strikes(page):
         "cadence 109 steps/min, last step 0.55 s (5 strikes)"
 
 
+
+def test_the_last_cycle_of_a_foot_is_drawn_from_its_two_strikes(page):
+    """At each strike, the foot's last complete cycle (from its previous strike) is drawn: each
+    of that side's joints' flexion at 101 points, interpolated in the curves the page holds."""
+    import numpy as np
+
+    driver, chain = page
+    until(driver, "window.mocaplab && window.mocaplab.axis && "
+                  "window.mocaplab.axis[1] - window.mocaplab.axis[0] === 10 && "
+                  "window.mocaplab.frames > 700", "7 s of curves")
+    newest = driver.execute_script("return window.mocaplab.axis[1]")
+    t0, t1 = newest - 6.0, newest - 4.9
+    for side, t in (("R", t0), ("L", t0 + 0.55), ("R", t1)):
+        chain.loop.call_soon_threadsafe(chain.dash._broadcast, {
+            "type": "strike", "side": side, "frame": 0, "t_device_s": t})
+    cycle = until(driver, "window.mocaplab.cycle && window.mocaplab.cycle.side === 'R' && "
+                          "window.mocaplab.cycle", "the right foot's cycle")
+    assert sorted(cycle["curves"]) == ["RAnkle", "RHip", "RKnee"]
+    t, flexion = driver.execute_script(
+        "const d = document.querySelector('#charts .chart[data-joint=\"RKnee\"]').plot.data;"
+        "return [d[0], d[1]];")
+    t, flexion = np.array(t, float), np.array([np.nan if v is None else v for v in flexion])
+    want = np.interp(t0 + (t1 - t0) * np.arange(101) / 100, t, flexion)
+    got = np.array([np.nan if v is None else v for v in cycle["curves"]["RKnee"]])
+    ok = np.isfinite(got) & np.isfinite(want)
+    assert ok.sum() > 90
+    np.testing.assert_allclose(got[ok], want[ok], atol=1e-9)
+    assert driver.execute_script("return document.querySelectorAll('#cycle-charts canvas').length") == 3
+    assert not driver.find_element("id", "cycle").get_attribute("hidden")
+
+
 def test_a_trial_started_and_stopped_on_the_page_is_saved_by_the_recorder(page, tmp_path):
     from mocaplab.processing.formats.workbook import read_subject_workbook
 

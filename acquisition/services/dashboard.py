@@ -132,6 +132,28 @@ def angles_message(angles: Angles) -> dict:
             "reduced": list(angles.reduced)}
 
 
+def cycle_bands_message(results, trial_type: str, joints: list[str]) -> dict | None:
+    """The ``cycle_bands`` message: the population's mean and SD over the gait cycle of each
+    joint's flexion for ``trial_type`` (``population.xlsx``'s ``cycles_<type>``), or None when
+    there is none."""
+    from pathlib import Path
+
+    from mocaplab.processing.errors import MocapError
+    from mocaplab.processing.formats.names import POPULATION
+    from mocaplab.processing.formats.results import cycles_sheet, read_bands
+
+    try:
+        bands = read_bands(Path(results) / POPULATION, cycles_sheet(trial_type),
+                           [f"{j}_flexion" for j in joints])
+    except MocapError:
+        return None
+    if not bands:
+        return None
+    return {"type": "cycle_bands", "trial_type": trial_type,
+            "bands": {name: {"mean": _finite(mean), "sd": _finite(sd)}
+                      for name, (mean, sd) in bands.items()}}
+
+
 def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | None:
     """The ``trial_curves`` message of a saved trial: its joint angles over 0-100 % of the trial
     from ``<recordings>/<subject>_kinematics.xlsx``, and the population's mean and SD of its
@@ -201,6 +223,9 @@ class Dashboard:
         self.requests = zmq.Context()        # control requests, one REQ socket each
         self.recordings = recordings         # the recorder's --out: saved trials' kinematics
         self.results = results               # a batch's --out: population.xlsx
+        # the walking trials' type, whose cycle band the page draws each last cycle against
+        self.gait_type = lab.gait.trial_types[0] if lab.gait is not None else None
+        self._bands: dict | None = None
         self.latest = Latest()
         self.clients = 0
         self.ready = asyncio.Event()
@@ -273,6 +298,15 @@ class Dashboard:
             self._broadcast(message)
 
     # --- the browsers -----------------------------------------------------------------------
+
+    def cycle_bands(self) -> dict | None:
+        """The population's cycle bands of the lab's walking trials (read once), or None."""
+        if self.results is None or self.gait_type is None:
+            return None
+        if self._bands is None:
+            self._bands = cycle_bands_message(self.results, self.gait_type,
+                                              self.lab["joints"]) or {}
+        return self._bands or None
 
     def _broadcast(self, message: dict) -> None:
         for queue in list(self._queues):
@@ -352,6 +386,9 @@ class Dashboard:
     async def _handler(self, ws) -> None:
         queue: asyncio.Queue = asyncio.Queue(maxsize=256)
         queue.put_nowait(self.lab)           # first: which joints and landmarks to show
+        bands = self.cycle_bands()
+        if bands is not None:
+            queue.put_nowait(bands)
         self._queues.add(queue)
         self.clients += 1
         tasks = [asyncio.create_task(c) for c in (self._send_angles(ws), self._send_status(ws),

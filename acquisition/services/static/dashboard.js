@@ -143,6 +143,58 @@
     dirty = true;
   }
 
+  // The last complete cycle of a foot, from its previous strike to this one: each of that
+  // side's joints' flexion at 0, 1, ... 100 % (linear between the frames shown), drawn over the
+  // population's mean +- SD of the lab's walking trials when the dashboard has --results.
+  function sample(c, t) {
+    let i = 1;
+    while (i < c.t.length && c.t[i] < t) i++;
+    if (i >= c.t.length || c.t[i - 1] > t) return null;
+    const a = c.y[0][i - 1], b = c.y[0][i];
+    if (a === null || b === null) return null;
+    const w = (t - c.t[i - 1]) / (c.t[i] - c.t[i - 1] || 1);
+    return a + w * (b - a);
+  }
+  function lastCycle(side, t1) {
+    const before = state.strikes.slice(0, -1).filter((k) => k.side === side);
+    if (!before.length) return;
+    const t0 = before[before.length - 1].t;
+    const curves = {};
+    for (const [joint, c] of charts.entries()) {
+      const ofSide = joint.length > 1 && joint[0] === side && joint[1] === joint[1].toUpperCase();
+      if (!ofSide || !c.t.length || c.t[0] > t0) continue;
+      curves[joint] = Array.from({ length: 101 }, (_, k) => sample(c, t0 + (t1 - t0) * k / 100));
+    }
+    if (!Object.keys(curves).length) return;
+    state.cycle = { side, t0, t1, curves };
+    $("cycle").hidden = false;
+    text($("cycle-name"), `${side === "L" ? "left" : "right"} foot, ${(t1 - t0).toFixed(2)} s`);
+    const box = $("cycle-charts");
+    box.replaceChildren();
+    const pct = Array.from({ length: 101 }, (_, k) => k);
+    for (const [joint, values] of Object.entries(curves)) {
+      const div = document.createElement("div");
+      div.className = "chart";
+      div.dataset.joint = joint;
+      const h = document.createElement("h3");
+      text(h, `${joint} flexion`);
+      div.append(h);
+      box.append(div);
+      const band = state.bands && state.bands.bands[`${joint}_flexion`];
+      const series = [{ label: "%" }, { label: "this cycle", stroke: COLOURS[0], width: 2 }];
+      const data = [pct, values];
+      if (band) {
+        series.push({ label: "population mean", stroke: "#888", width: 1 },
+                    { label: "- SD", stroke: "#bbb", width: 1, dash: [4, 4] },
+                    { label: "+ SD", stroke: "#bbb", width: 1, dash: [4, 4] });
+        data.push(band.mean, band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v - band.sd[i]),
+                  band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v + band.sd[i]));
+      }
+      chart(div, { scales: { x: { time: false } }, axes: [{ label: "% of cycle" }, { label: "deg" }], series }, data);
+    }
+    text($("cycle-bands"), state.bands ? `beside the ${state.bands.trial_type} population` : "");
+  }
+
   // Foot strikes as the monitor finds them: step time is from one foot's strike to the other's,
   // cadence the steps a minute over the last four steps.
   state.strikes = [];
@@ -157,6 +209,7 @@
     const last = steps.slice(-4);
     state.stepTime = last.length ? last[last.length - 1] : null;
     state.cadence = last.length ? 60 * last.length / last.reduce((x, y) => x + y, 0) : null;
+    lastCycle(m.side, m.t_device_s);
     text($("walking"), state.cadence === null
       ? `${m.side === "L" ? "left" : "right"} foot strike at ${m.t_device_s.toFixed(2)} s`
       : `cadence ${state.cadence.toFixed(0)} steps/min, last step ${state.stepTime.toFixed(2)} s (${state.strikes.length} strikes)`);
@@ -257,6 +310,7 @@
     else if (m.type === "reply" || m.type === "error") onReply(m);
     else if (m.type === "trial_curves") onSaved(m);
     else if (m.type === "strike") onStrike(m);
+    else if (m.type === "cycle_bands") state.bands = m;
   });
   $("start").addEventListener("click", () => send({ cmd: "start_trial", subject: $("subject").value.trim(), trial: $("trial").value.trim() }));
   $("stop").addEventListener("click", () => send({ cmd: "stop_trial" }));
