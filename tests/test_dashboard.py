@@ -316,7 +316,7 @@ def test_listening_on_every_address_accepts_the_address_the_browser_used(tmp_pat
         assert _http(port, "GET", f"/?token={token}", Origin=f"http://127.0.0.1:{port}")[0] == 200
     finally:
         r.close()
-    from mocaplab.acquisition.services.dashboard import url_host
+    from mocaplab.acquisition.services.webgate import url_host
 
     assert url_host("::1") == "[::1]" and url_host("10.0.0.5") == "10.0.0.5"   # printed IPv6
 

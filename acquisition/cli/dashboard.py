@@ -56,7 +56,8 @@ def dashboard_command(argv: list[str] | None = None) -> int:
 
     from mocaplab.processing.config import load_config
 
-    from ..services.dashboard import WILDCARD_HOSTS, Dashboard, url_host
+    from ..services.dashboard import Dashboard
+    from ..services.webgate import WILDCARD_HOSTS, url_host
 
     host, port = args.listen
     try:

@@ -15,7 +15,7 @@ from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
 
-from ..bus.messages import TOPIC_FRAME, frame_marker_values
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_marker_values
 from .journal import read_messages
 
 log = logging.getLogger(__name__)
@@ -163,6 +163,31 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
         log.error("%s of %s: %d frame(s) neither on the bus nor in the journal", trial.name,
                   trial.subject, len(missing))
     return found
+
+
+def trial_in_journal(journal: str, current: dict, events: list, open_trial: Callable,
+                     add: Callable) -> tuple[dict | None, OpenTrial | None]:
+    """The daemon's open trial ``current`` (``{"subject", "trial"}``) rebuilt from its journal:
+    its ``trial_start`` among the daemon's ``events`` (for where it stands in the journal), and
+    the trial opened by ``open_trial(header)`` with every frame after its start given to
+    ``add(trial, header, parts)``; None for the trial if the journal does not hold its start
+    (yet: the journal is written in chunks)."""
+    def is_start(h: dict) -> bool:
+        return h.get("event") == "trial_start" and h.get("subject") == current["subject"] \
+            and h.get("trial") == current["trial"]
+
+    start = None
+    for h in events:
+        if isinstance(h, dict) and is_start(h):
+            start = h
+    offset = start.get("journal_offset", 0) if start else 0
+    opened: OpenTrial | None = None
+    for parts, h in read_messages(journal, start=offset if isinstance(offset, int) else 0):
+        if parts[0] == TOPIC_EVENT and is_start(h):
+            opened = open_trial(h)
+        elif parts[0] == TOPIC_FRAME and opened is not None and h["seq"] > opened.after_seq:
+            add(opened, h, parts)
+    return start, opened
 
 
 def whole_trial(trial: OpenTrial, last_seq: int, marker_names: tuple[str, ...]) -> Trial | None:

@@ -43,6 +43,15 @@ Job = Callable[[], bytes]             # the slow part of a request, run off the 
 Handler = Callable[[dict], "bytes | Job"]
 
 
+def stop_payload(trial, reason: str | None = None) -> dict:
+    """The ``trial_stop`` event of ``trial`` (with why it ended, if not by a stop request)."""
+    payload = {"event": "trial_stop", "subject": trial.subject, "trial": trial.name,
+               "t_wall_ns": time.time_ns()}
+    if reason:
+        payload["reason"] = reason
+    return payload
+
+
 class Commands:
     """The control commands of one daemon."""
 
@@ -166,7 +175,7 @@ class Commands:
                              at_frame=at)
             d.stop_at = None
             trial = stop_trial(d.trials)
-        emitted = d.post(d.stop_payload(trial), wait_s=self.STOP_REPLY_S)
+        emitted = d.post(stop_payload(trial), wait_s=self.STOP_REPLY_S)
         return reply(subject=trial.subject, trial=trial.name,
                      first_frame=emitted.get("first_frame"), last_frame=emitted.get("last_frame"))
 

@@ -35,8 +35,8 @@ from ..bus.control import TrialState, stop_trial
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frame, encode_json
 from ..bus.security import Authenticator, Curve, secure
 from ..bus.sockets import Publisher
-from ..tracker.driver import Tracker
-from .commands import Commands
+from ..tracker.driver import Backoff, Tracker
+from .commands import Commands, stop_payload
 from .journal import JournalWriter
 from .landmarks import SessionLandmarks, SubjectBooks
 
@@ -70,8 +70,7 @@ class Daemon:
         self._stream_lock = threading.Lock()   # publisher, journal and boundaries, in order
         self._posted = threading.Event()       # an event waits for the stream keeper
         self._stream_closed = False            # the journal is closed: nothing more goes out
-        # (event, emitted): events to publish in stream order, before the next frame; ``emitted``
-        # is set once published, with the frames the trial holds filled in.
+        # (event, emitted): events out in stream order, before the next frame; ``emitted`` set then
         self.events: collections.deque = collections.deque()
         self.trials = TrialState()
         self._trial_open = False               # stream lock: between trial_start and stop
@@ -159,7 +158,7 @@ class Daemon:
             trial = stop_trial(self.trials) if self.trials.current is not None else None
             self.stop_at = None
         if trial is not None and self._alive("daemon-stream"):
-            self.post(self.stop_payload(trial, "the acquisition daemon stopped"))
+            self.post(stop_payload(trial, "the acquisition daemon stopped"))
         self.stopping.set()
         self.tracker.interrupt()
         for t in self._threads:
@@ -181,30 +180,26 @@ class Daemon:
     # --- threads ----------------------------------------------------------------------------
 
     def _read(self) -> None:
-        first, longest = self.tracker.settings.backoff_s
-        wait, failures = first, 0
+        backoff = Backoff(*self.tracker.settings.backoff_s)
         while not self.stopping.is_set():
             try:
                 if self.link != "up":
                     self.tracker.connect()
                     self.tracker.load_tools()
                     self.tracker.start()
-                    if failures:
-                        log.warning("tracker: answering after %d attempt(s)", failures + 1)
-                    self.link, wait, failures = "up", first, 0
+                    if backoff.succeeded():
+                        log.warning("tracker: answering")
+                    self.link = "up"
                 frame = self.tracker.read_frame()
             except MocapError as exc:
                 if self.stopping.is_set():
                     break                        # interrupted by stop(): not a failure
-                # a tracker not there yet (started after the daemon) is waited for, with the
-                # back-off of a recovery; one that was there and went is down
+                # a tracker never reached is waited for; one that was there and went is down
                 self.link = "waiting" if self.tracker.waiting else "down"
-                if failures == 0 or failures % 30 == 0:
+                if backoff.failures % 30 == 0:
                     log.error("tracker %s: %s; trying again (every %.1f s at most)",
-                              self.link, exc, longest)
-                failures += 1
-                self.stopping.wait(wait)
-                wait = min(longest, wait * 2)
+                              self.link, exc, backoff.longest)
+                self.stopping.wait(backoff.failed())
                 continue
             self._ready.set()
             with self._stream_lock:
@@ -269,7 +264,7 @@ class Daemon:
                     self.stop_at = None
                     trial = stop_trial(self.trials)
             if trial is not None:
-                self._emit_event(self.stop_payload(trial), None)
+                self._emit_event(stop_payload(trial), None)
         self.counters["frames"] += 1
         self.last_frame = frame.frame_number
         self.recent.append(frame)
@@ -315,14 +310,6 @@ class Daemon:
             emitted.update(event)
             emitted["done"].set()
 
-    @staticmethod
-    def stop_payload(trial, reason: str | None = None) -> dict:
-        payload = {"event": "trial_stop", "subject": trial.subject, "trial": trial.name,
-                   "t_wall_ns": time.time_ns()}
-        if reason:
-            payload["reason"] = reason
-        return payload
-
     def post(self, payload: dict, *, wait_s: float = 0.0) -> dict:
         """Hand an event to the stream (published before the next frame, or by the stream keeper
         if none comes); with ``wait_s``, wait until it is published and return it as published
@@ -343,9 +330,7 @@ class Daemon:
         return next((t for t in self._threads if t.name == name), None)
 
     def _alive(self, name: str) -> bool:
-        """Whether the daemon's thread ``name`` is running."""
-        t = self._thread(name)
-        return t is not None and t.is_alive()
+        return (t := self._thread(name)) is not None and t.is_alive()
 
     def _control(self, sock: zmq.Socket) -> None:
         """The control socket's thread: every request gets one reply, in the order its work is

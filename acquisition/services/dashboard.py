@@ -20,15 +20,12 @@ message is checked; a bad one gets a one-line ``error`` and the connection lives
 from __future__ import annotations
 
 import asyncio
-import hmac
 import json
 import logging
 import math
-import re
 import secrets
 import time
 from dataclasses import dataclass, field
-from urllib.parse import parse_qs
 
 import numpy as np
 
@@ -37,6 +34,7 @@ from mocaplab.common import LOOPBACK, MocapError
 from ..bus.angles import Angles, decode_angles
 from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
 from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
+from .webgate import LOOPBACK_HOSTS, PageGate
 
 log = logging.getLogger(__name__)
 
@@ -45,24 +43,6 @@ STATUS_PERIOD_S = 1.0
 MAX_MESSAGE = 16 * 1024              # a browser's message, at most
 CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "session", "next_trial")
 CONTROL_TIMEOUT_S = 5.0
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-WILDCARD_HOSTS = ("0.0.0.0", "::", "")
-_HOST_NAME = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}")
-_PAGE_REF = re.compile(rb'(="/static/[A-Za-z0-9_.-]+)"')
-
-
-def url_host(host: str) -> str:
-    """A host as it stands in a URL: an IPv6 address in brackets."""
-    return f"[{host}]" if ":" in host else host
-PAGE_FILES = {           # what the page is made of, shipped in acquisition/services/static
-    "/": ("index.html", "text/html; charset=utf-8"),
-    "/static/dashboard.js": ("dashboard.js", "text/javascript; charset=utf-8"),
-    "/static/dashboard.css": ("dashboard.css", "text/css; charset=utf-8"),
-    "/static/uPlot.iife.min.js": ("uPlot.iife.min.js", "text/javascript; charset=utf-8"),
-    "/static/uPlot.min.css": ("uPlot.min.css", "text/css; charset=utf-8"),
-    "/static/uPlot-LICENSE.txt": ("uPlot-LICENSE.txt", "text/plain; charset=utf-8"),
-    "/static/icon.svg": ("icon.svg", "image/svg+xml"),
-}
 
 
 class MessageError(MocapError, ValueError):
@@ -215,6 +195,8 @@ class Dashboard:
         self.loopback = host in LOOPBACK_HOSTS
         self.token = token if token is not None else (None if self.loopback
                                                        else secrets.token_urlsafe(24))
+        self.gate = PageGate(host, lambda: self.address[1] if self.address else self.port,
+                             self.token)
         self.curve = curve
         self.context = context or zmq.asyncio.Context()
         self._own_context = context is None
@@ -402,81 +384,6 @@ class Dashboard:
             self._queues.discard(queue)
             self.clients -= 1
 
-    def _allowed(self, connection, request):
-        """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake.
-        Refusals come first and parse nothing that can fail: the method (GET, or HEAD for the
-        files), the path (a fixed list), the token (constant-time), then ``Host`` and
-        ``Origin`` compared as strings with what a browser sends for this dashboard."""
-        path, _, query = request.path.partition("?")
-        if request.method not in ("GET", "HEAD") or (request.method == "HEAD" and path == "/ws"):
-            response = connection.respond(405, "only GET (and HEAD for the page's files)\n")
-            response.headers["Allow"] = "GET, HEAD"
-            return response
-        if path not in PAGE_FILES and path != "/ws":
-            return connection.respond(404, "not here: the page is /, the feed /ws\n")
-        if self.token is not None and not self._has_token(query):
-            return connection.respond(403, "a token is needed (printed when the dashboard "
-                                           "started)\n")
-        host = request.headers.get("Host")
-        origins = self._origins(host)
-        if host is None or f"http://{host}" not in origins:
-            return connection.respond(403, "a request for another host name is refused\n")
-        origin = request.headers.get("Origin")
-        if origin is not None and origin not in origins:
-            return connection.respond(403, "a request from another site is refused\n")
-        if path in PAGE_FILES:
-            return self._file(path, head=request.method == "HEAD")
-        return None
-
-    def _has_token(self, query: str) -> bool:
-        """The token in the address (``?token=``), compared in constant time; parsing a query
-        string cannot fail (a malformed one holds no token)."""
-        given = parse_qs(query, max_num_fields=8).get("token", [""])[0] \
-            if len(query) < 1024 and query.count("&") < 8 else ""
-        return hmac.compare_digest(given.encode(), self.token.encode())
-
-    def _file(self, path: str, *, head: bool = False):
-        """A file of the page (a fixed list: no path from a request reaches the file system);
-        with ``head``, its headers alone. Off loopback the page's own references carry the
-        token, so no cookie is needed (one would be sent to every service of the host)."""
-        from importlib import resources
-
-        from websockets.datastructures import Headers
-        from websockets.http11 import Response
-
-        name, kind = PAGE_FILES[path]
-        body = resources.files(__package__).joinpath("static", name).read_bytes()
-        if self.token is not None and path == "/":
-            body = _PAGE_REF.sub(lambda m: m.group(1) + b"?token=" + self.token.encode() + b'"',
-                                 body)
-        # CSP host sources cannot name an IPv6 literal: those origins are 'self' alone
-        own = " ".join(f"ws://{o.removeprefix('http://')}" for o in sorted(self._origins())
-                       if "[" not in o)
-        headers = Headers({
-            "Content-Type": kind, "Content-Length": str(len(body)),
-            "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
-            "Referrer-Policy": "no-referrer",
-            "Content-Security-Policy": f"default-src 'self'; connect-src 'self' {own}; "
-                                       f"style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
-        })
-        return Response(200, "OK", headers, b"" if head else body)
-
-    def _origins(self, host: str | None = None) -> set[str]:
-        """The origins of the pages the dashboard serves itself (``http://HOST:PORT``), the only
-        ones accepted. On loopback, the loopback names (a page of another name that resolves
-        to loopback is refused: DNS rebinding); on one address, that address; listening on
-        every address (``0.0.0.0``, ``::``), the address the browser used (its ``Host``, when
-        that is a host name or address and this port: the token guards the rest)."""
-        port = self.address[1] if self.address else self.port
-        if self.loopback:
-            hosts: tuple[str, ...] = LOOPBACK_HOSTS
-        elif self.host in WILDCARD_HOSTS:
-            name = host.rpartition(":")[0] if host and host.endswith(f":{port}") else ""
-            hosts = (name.strip("[]"),) if _HOST_NAME.fullmatch(name) else ()
-        else:
-            hosts = (self.host,)
-        return {f"http://{url_host(h)}:{port}" for h in hosts}
-
     async def serve(self, stop: asyncio.Event) -> None:
         from websockets.asyncio.server import serve
 
@@ -488,7 +395,7 @@ class Dashboard:
                      asyncio.create_task(self._listen_angles(angles))]
         try:
             async with serve(self._handler, self.host, self.port, max_size=MAX_MESSAGE,
-                             process_request=self._allowed, compression=None,
+                             process_request=self.gate.allowed, compression=None,
                              server_header=None) as server:
                 sock = next(iter(server.sockets))
                 self.address = sock.getsockname()[:2]

@@ -35,7 +35,7 @@ from mocaplab.processing.formats.workbook import check_subject_id
 from ..bus.control import ControlClient, Reporter
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, event_int
 from ..bus.sockets import PeerWatch, Received, Subscriber
-from .capture import FrameRows, OpenTrial, fill_from_journal, whole_trial
+from .capture import FrameRows, OpenTrial, fill_from_journal, trial_in_journal, whole_trial
 from .journal import JournalTail, read_messages
 from .saving import FolderLock, SaveLandmark, Saver, SaveTrial, TrialFiles
 
@@ -108,24 +108,11 @@ class Recorder:
         current, journal = status.get("trial"), status.get("journal")
         if not current or not journal:
             return False
-        start = None
         events = self.control.ask({"cmd": "events", "after": 0}, timeout_s)
-        for h in (events or {}).get("events", []):
-            if h.get("event") == "trial_start" and h.get("subject") == current["subject"] and \
-                    h.get("trial") == current["trial"]:
-                start = h
-        offset = int(start.get("journal_offset", 0)) if start else 0
-        opened: OpenTrial | None = None
-        for parts, h in read_messages(journal, start=offset):
-            if parts[0] == TOPIC_EVENT and h.get("event") == "trial_start" and \
-                    h.get("subject") == current["subject"] and h.get("trial") == current["trial"]:
-                opened = self._open(h)
-            elif parts[0] == TOPIC_FRAME and opened is not None and h["seq"] > opened.after_seq:
-                self._add_frame(opened, h, parts)
+        start, opened = trial_in_journal(journal, current, (events or {}).get("events", []),
+                                         self._open, self._add_frame)
         if opened is None:
-            # The trial began so lately that its start is not on disk yet (the journal is
-            # written in chunks): it is taken from the bus instead, where it waits or is asked
-            # for again, so its start event must not count as handled.
+            # its start not on disk yet: taken from the bus instead, so not counted as handled
             seq = start.get("seq") if start else None
             if isinstance(seq, int) and self.event_seq is not None:
                 self.event_seq = min(self.event_seq, seq - 1)
@@ -308,40 +295,8 @@ class Recorder:
     # --- journal and loop -------------------------------------------------------------------
 
     def replay(self, journal: str | Path) -> list[Path]:
-        """Rebuild every trial of a daemon's journal (after a lost recorder or a disk that was
-        full): each is written as when it was recorded. A trial the journal ends inside (the
-        daemon died) is saved with the frames it has."""
-        before = len(self.saved)
-        last_seq = 0
-        tail = self.journal_damage = JournalTail()
-        reported = 0                 # skipped ranges already reported
-        for parts, header in read_messages(journal, tail):
-            seq = header["seq"]
-            if parts[0] == TOPIC_FRAME:
-                if reported < len(tail.skipped):     # damage since the last frame
-                    log.error("%s: damaged, passed over %s: %d frame(s) lost (frames %d to %d "
-                              "of the bus sequence)", journal, tail.describe(reported),
-                              seq - last_seq - 1, last_seq + 1, seq - 1)
-                    reported = len(tail.skipped)
-                last_seq = seq
-            if parts[0] == TOPIC_EVENT:
-                self._event(header)
-            elif parts[0] == TOPIC_FRAME and self.trial is not None and \
-                    seq > self.trial.after_seq:
-                self._add_frame(self.trial, header, parts)
-        if reported < len(tail.skipped):
-            log.error("%s: damaged, passed over %s after the last frame", journal,
-                      tail.describe(reported))
-        if tail.bytes_left:
-            log.warning("%s: the last %d bytes were left (%s): the torn tail of a crash",
-                        journal, tail.bytes_left, tail.reason)
-        if self.trial is not None:
-            trial = self.trial
-            log.warning("the journal ends inside %s of %s; saving the %d frames it has",
-                        trial.name, trial.subject, len(trial.buffer))
-            self._end(trial, last_seq, "the journal ends inside the trial (the daemon stopped "
-                                       "without closing it)")
-        return [p for p in self.saved[before:] if p.suffix == ".xlsx"]
+        """Rebuild every trial of a daemon's journal (:func:`replay_journal`)."""
+        return replay_journal(self, journal)
 
     def run(self, stop: threading.Event) -> None:
         """Receive until ``stop``; trials are saved by a thread of their own meanwhile. On the
@@ -388,3 +343,40 @@ class Recorder:
             self.reporter.close()
         self.subscriber.close()
         self.lock.release()
+
+
+def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
+    """Rebuild every trial of a daemon's journal (after a lost recorder or a disk that was
+    full): each is written as when it was recorded. A trial the journal ends inside (the
+    daemon died) is saved with the frames it has."""
+    before = len(rec.saved)
+    last_seq = 0
+    tail = rec.journal_damage = JournalTail()
+    reported = 0                 # skipped ranges already reported
+    for parts, header in read_messages(journal, tail):
+        seq = header["seq"]
+        if parts[0] == TOPIC_FRAME:
+            if reported < len(tail.skipped):     # damage since the last frame
+                log.error("%s: damaged, passed over %s: %d frame(s) lost (frames %d to %d "
+                          "of the bus sequence)", journal, tail.describe(reported),
+                          seq - last_seq - 1, last_seq + 1, seq - 1)
+                reported = len(tail.skipped)
+            last_seq = seq
+        if parts[0] == TOPIC_EVENT:
+            rec._event(header)
+        elif parts[0] == TOPIC_FRAME and rec.trial is not None and \
+                seq > rec.trial.after_seq:
+            rec._add_frame(rec.trial, header, parts)
+    if reported < len(tail.skipped):
+        log.error("%s: damaged, passed over %s after the last frame", journal,
+                  tail.describe(reported))
+    if tail.bytes_left:
+        log.warning("%s: the last %d bytes were left (%s): the torn tail of a crash",
+                    journal, tail.bytes_left, tail.reason)
+    if rec.trial is not None:
+        trial = rec.trial
+        log.warning("the journal ends inside %s of %s; saving the %d frames it has",
+                    trial.name, trial.subject, len(trial.buffer))
+        rec._end(trial, last_seq, "the journal ends inside the trial (the daemon stopped "
+                                   "without closing it)")
+    return [p for p in rec.saved[before:] if p.suffix == ".xlsx"]

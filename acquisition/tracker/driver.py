@@ -71,6 +71,39 @@ class TrackerSettings:
     backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
 
 
+class Backoff:
+    """Waits between attempts that double from ``first`` to ``longest``, and the attempts that
+    failed since the last success."""
+
+    def __init__(self, first: float, longest: float) -> None:
+        self.first, self.longest = first, longest
+        self.wait, self.failures = first, 0
+
+    def failed(self) -> float:
+        """How long to wait before the next attempt (the one after waits twice as long)."""
+        wait, self.failures = self.wait, self.failures + 1
+        self.wait = min(self.longest, self.wait * 2)
+        return wait
+
+    def succeeded(self) -> int:
+        """Start again from the first wait; how many attempts had failed."""
+        failures, self.wait, self.failures = self.failures, self.first, 0
+        return failures
+
+
+def one_command(url: str, name: str, params: str = "", *, timeout_s: float = 5.0) -> str:
+    """``name params`` over a fresh connection to ``url`` (a Vega's monitor connection: it may
+    read, and set the simulator's ``Sim.*`` parameters), and its ASCII reply; raises
+    :class:`DeviceError` for ``ERRORxx``."""
+    from .transport import open_transport
+
+    transport = open_transport(url)
+    try:
+        return Tracker(transport, TrackerSettings(timeout_s=timeout_s)).text(name, params)
+    finally:
+        transport.close()
+
+
 class Tracker(CommandChannel):
     """One tracker over one transport: the tracking sequence, frames, recovery. Not
     thread-safe: one thread owns it, except that :meth:`interrupt` and :meth:`set_landmarks`
@@ -103,10 +136,8 @@ class Tracker(CommandChannel):
     @classmethod
     def open(cls, url: str, settings: TrackerSettings | None = None, *, wait: bool = False,
              **kw) -> "Tracker":
-        """A tracker on the transport ``url`` names, able to reopen it after a lost link. With
-        ``wait``, a tracker that does not answer yet (:class:`ConnectError`) is no error: the
-        transport is opened by the first :meth:`connect` that finds it (:attr:`waiting` until
-        then); a malformed address still is."""
+        """A tracker on the transport ``url`` names, able to reopen it after a lost link; with
+        ``wait``, one that does not answer yet is opened by the first :meth:`connect`."""
         from .transport import ConnectError, open_transport
 
         try:
@@ -117,24 +148,9 @@ class Tracker(CommandChannel):
             transport = None
         return cls(transport, settings, opener=lambda: open_transport(url), **kw)
 
-    @property
-    def waiting(self) -> bool:
-        """No link to the tracker was ever made: it was not there when this one was opened."""
-        return self.transport is None
+    waiting = property(lambda self: self.transport is None, doc="no link was ever made")
 
-    @classmethod
-    def one_command(cls, url: str, name: str, params: str = "", *,
-                    timeout_s: float = 5.0) -> str:
-        """``name params`` over a fresh connection to ``url`` (a Vega's monitor connection: it
-        may read, and set the simulator's ``Sim.*`` parameters), and its ASCII reply; raises
-        :class:`DeviceError` for ``ERRORxx``."""
-        from .transport import open_transport
-
-        transport = open_transport(url)
-        try:
-            return cls(transport, TrackerSettings(timeout_s=timeout_s)).text(name, params)
-        finally:
-            transport.close()
+    one_command = staticmethod(one_command)
 
     # --- the tracking sequence --------------------------------------------------------------
 
@@ -291,7 +307,7 @@ class Tracker(CommandChannel):
 
     def _recover(self, reason: str) -> None:
         deadline = time.monotonic() + self.settings.reconnect_s
-        wait, longest = self.settings.backoff_s
+        backoff = Backoff(*self.settings.backoff_s)
         while True:
             if self._cancel.is_set():
                 raise TransportError(f"recovery interrupted ({reason})")
@@ -306,12 +322,12 @@ class Tracker(CommandChannel):
                 self.start()
                 break
             except (TransportError, DeviceError, DeviceReset, ProtocolError) as exc:
+                wait = backoff.failed()
                 if time.monotonic() + wait > deadline:
                     raise TransportError(f"tracker not recovered within "
                                          f"{self.settings.reconnect_s:g} s: {exc}") from exc
                 log.warning("recovery attempt failed (%s); next in %.1f s", exc, wait)
                 self.sleep(wait)
-                wait = min(longest, wait * 2)
         self.stats.reconnects += 1
         self._gap = True
         self._recovered = True
