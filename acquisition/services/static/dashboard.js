@@ -143,6 +143,27 @@
     dirty = true;
   }
 
+  // One joint's flexion over 0-100 % (of a trial or a cycle) in ``box``, over the population's
+  // mean +- SD when ``band`` ({mean, sd}) is given.
+  const PERCENT = Array.from({ length: 101 }, (_, k) => k);
+  function bandChart(box, joint, label, values, band, axis) {
+    const div = document.createElement("div");
+    div.className = "chart";
+    div.dataset.joint = joint;
+    const h = document.createElement("h3");
+    text(h, `${joint} flexion`);
+    div.append(h);
+    box.append(div);
+    const series = [{ label: "%" }, { label, stroke: COLOURS[0], width: 2 }];
+    const data = [PERCENT, values];
+    if (band) {
+      const off = (sign) => band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v + sign * band.sd[i]);
+      series.push({ label: "mean", stroke: "#555", dash: [6, 4] }, { label: "-SD", stroke: "#aaa" }, { label: "+SD", stroke: "#aaa" });
+      data.push(band.mean, off(-1), off(1));
+    }
+    chart(div, { scales: { x: { time: false } }, axes: [{ label: axis }, { label: "deg" }], series }, data);
+  }
+
   // The last complete cycle of a foot, from its previous strike to this one: each of that
   // side's joints' flexion at 0, 1, ... 100 % (linear between the frames shown), drawn over the
   // population's mean +- SD of the lab's walking trials when the dashboard has --results.
@@ -171,26 +192,8 @@
     text($("cycle-name"), `${side === "L" ? "left" : "right"} foot, ${(t1 - t0).toFixed(2)} s`);
     const box = $("cycle-charts");
     box.replaceChildren();
-    const pct = Array.from({ length: 101 }, (_, k) => k);
     for (const [joint, values] of Object.entries(curves)) {
-      const div = document.createElement("div");
-      div.className = "chart";
-      div.dataset.joint = joint;
-      const h = document.createElement("h3");
-      text(h, `${joint} flexion`);
-      div.append(h);
-      box.append(div);
-      const band = state.bands && state.bands.bands[`${joint}_flexion`];
-      const series = [{ label: "%" }, { label: "this cycle", stroke: COLOURS[0], width: 2 }];
-      const data = [pct, values];
-      if (band) {
-        series.push({ label: "population mean", stroke: "#888", width: 1 },
-                    { label: "- SD", stroke: "#bbb", width: 1, dash: [4, 4] },
-                    { label: "+ SD", stroke: "#bbb", width: 1, dash: [4, 4] });
-        data.push(band.mean, band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v - band.sd[i]),
-                  band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v + band.sd[i]));
-      }
-      chart(div, { scales: { x: { time: false } }, axes: [{ label: "% of cycle" }, { label: "deg" }], series }, data);
+      bandChart(box, joint, "this cycle", values, state.bands && state.bands.bands[`${joint}_flexion`], "% of cycle");
     }
     text($("cycle-bands"), state.bands ? `beside the ${state.bands.trial_type} population` : "");
   }
@@ -261,27 +264,9 @@
     text($("saved-bands"), m.bands ? `(population mean +- SD of ${m.trial_type})` : "(no population results given)");
     const box = $("saved-charts");
     box.replaceChildren();
-    const pct = Array.from({ length: 101 }, (_, i) => i);
     for (const joint of state.lab ? state.lab.joints : []) {
       const key = `${joint}_flexion`;
-      if (!m.curves[key]) continue;
-      const div = document.createElement("div");
-      div.className = "chart";
-      div.dataset.joint = joint;
-      const h = document.createElement("h3");
-      text(h, `${joint} flexion`);
-      div.append(h);
-      box.append(div);
-      const band = m.bands && m.bands[key];
-      const lo = band ? band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v - band.sd[i]) : [];
-      const hi = band ? band.mean.map((v, i) => v === null || band.sd[i] === null ? null : v + band.sd[i]) : [];
-      const series = [{ label: "%" }, { label: m.trial, stroke: COLOURS[0], width: 2 }];
-      const data = [pct, m.curves[key]];
-      if (band) {
-        series.push({ label: "mean", stroke: "#555", dash: [6, 4] }, { label: "-SD", stroke: "#aaa" }, { label: "+SD", stroke: "#aaa" });
-        data.push(band.mean, lo, hi);
-      }
-      chart(div, { scales: { x: { time: false } }, axes: [{ label: "% of trial" }, { label: "deg" }], series }, data);
+      if (m.curves[key]) bandChart(box, joint, m.trial, m.curves[key], m.bands && m.bands[key], "% of trial");
     }
   }
 
