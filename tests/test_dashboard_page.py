@@ -128,9 +128,9 @@ def test_the_last_cycle_of_a_foot_is_drawn_from_its_two_strikes(page):
     driver, chain = page
     until(driver, "window.mocaplab && window.mocaplab.axis && "
                   "window.mocaplab.axis[1] - window.mocaplab.axis[0] === 10 && "
-                  "window.mocaplab.frames > 700", "7 s of curves")
+                  "window.mocaplab.frames > 450", "4.5 s of curves")
     newest = driver.execute_script("return window.mocaplab.axis[1]")
-    t0, t1 = newest - 6.0, newest - 4.9
+    t0, t1 = newest - 4.0, newest - 2.9
     for side, t in (("R", t0), ("L", t0 + 0.55), ("R", t1)):
         chain.loop.call_soon_threadsafe(chain.dash._broadcast, {
             "type": "strike", "side": side, "frame": 0, "t_device_s": t})
