@@ -32,6 +32,7 @@ class LivePosing:
         self._seen: list[list[np.ndarray]] = [[] for _ in self.bodies]
         self._phys = [np.asarray(b.markers, dtype=np.intp) for b in self.bodies]
         self._all = np.unique(np.concatenate(self._phys)) if self.bodies else np.empty(0, int)
+        self._learning = bool(self.bodies)     # some body's geometry is still to be learnt
 
     def known(self) -> list[str]:
         """The bodies whose geometry is known."""
@@ -49,9 +50,12 @@ class LivePosing:
                     self._seen[b] = []
 
     def __call__(self, markers: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+        if not self._learning and not np.isnan(markers[self._all]).any():
+            return markers, ()                     # every body whole: the usual frame, fast
         present = np.isfinite(markers).all(axis=1)
-        if not all(g is not None for g in self.geoms):
+        if self._learning:
             self._learn(markers, present)
+            self._learning = any(g is None for g in self.geoms)
         if present[self._all].all():
             return markers, ()
         filled, reduced = pose_from_three(markers[None], self.bodies, self.geoms,
