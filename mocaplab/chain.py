@@ -20,18 +20,13 @@ import threading
 import time
 from pathlib import Path
 
-from mocaplab.common import LOOPBACK_ANY, MocapError
+from mocaplab.common import LOOPBACK_ANY, MocapError, die_with_parent
 
 
 def _die_with_parent() -> None:            # pragma: no cover - runs in the child
     """Linux: the child gets SIGTERM when the process that started it dies, even by SIGKILL,
     so a killed demo leaves no tracker simulator or daemon behind."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    die_with_parent(signal.SIGTERM)
 
 
 class Child:

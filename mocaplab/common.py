@@ -100,12 +100,11 @@ def is_trial_name(value: object) -> bool:
             and len(trial_type(value)) <= MAX_TRIAL_TYPE)
 
 
-def case_clash(name: str, existing: Iterable[str], *, trials: bool = True) -> str | None:
+def case_clash(name: str, existing: Iterable[str]) -> str | None:
     """The name among ``existing`` that ``name`` equals but for case (``GAIT01`` and ``gait01``;
     spreadsheet programs and some file systems take them for one), or whose trial type it equals
     but for case (``GAIT02`` beside ``gait01``: one ``population.xlsx`` sheet each); None when
-    there is none (``trials=False``, for subject ids: the names alone). ``name`` itself among
-    ``existing`` is no clash."""
+    there is none. ``name`` itself among ``existing`` is no clash."""
     folded, kind = name.casefold(), trial_type(name)
     for other in existing:
         if other == name:
@@ -113,7 +112,7 @@ def case_clash(name: str, existing: Iterable[str], *, trials: bool = True) -> st
         if other.casefold() == folded:
             return other
         other_kind = trial_type(other)
-        if trials and other_kind != kind and other_kind.casefold() == kind.casefold():
+        if other_kind != kind and other_kind.casefold() == kind.casefold():
             return other
     return None
 
@@ -307,6 +306,20 @@ def stop_on_signals() -> Iterator[threading.Event]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def die_with_parent(sig: int) -> bool:
+    """On Linux, have this process get ``sig`` when the one that started it dies, even by SIGKILL
+    (``PR_SET_PDEATHSIG``); whether that could be set. For a child, before or after exec."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, sig)      # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return False
+    return True
 
 
 SWITCH_INTERVAL_S = 0.0005   # a live process's threads hand the GIL on within this (5 ms default)

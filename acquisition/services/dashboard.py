@@ -23,7 +23,6 @@ import asyncio
 import json
 import logging
 import math
-import secrets
 import time
 from dataclasses import dataclass, field
 
@@ -34,7 +33,7 @@ from mocaplab.common import LOOPBACK, MocapError
 from ..bus.angles import Angles, decode_angles
 from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
 from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
-from .webgate import LOOPBACK_HOSTS, PageGate
+from .webgate import PageGate
 
 log = logging.getLogger(__name__)
 
@@ -192,11 +191,8 @@ class Dashboard:
 
         self.bus, self.angles_endpoint, self.control = bus, angles, control
         self.host, self.port = host, port
-        self.loopback = host in LOOPBACK_HOSTS
-        self.token = token if token is not None else (None if self.loopback
-                                                       else secrets.token_urlsafe(24))
-        self.gate = PageGate(host, lambda: self.address[1] if self.address else self.port,
-                             self.token)
+        self.gate = PageGate(host, lambda: self.address[1] if self.address else self.port, token)
+        self.loopback, self.token = self.gate.loopback, self.gate.token
         self.curve = curve
         self.context = context or zmq.asyncio.Context()
         self._own_context = context is None

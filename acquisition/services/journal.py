@@ -280,8 +280,8 @@ def _resume_at(data: memoryview, pos: int) -> int | None:
 
 
 def _records(path: str | Path, tail: JournalTail | None, start: int
-             ) -> Iterator[tuple[int, list[bytes]]]:
-    """``(offset, parts)`` of each whole record from byte ``start``, damage passed over."""
+             ) -> Iterator[tuple[int, int, list[bytes]]]:
+    """``(offset, end, parts)`` of each whole record from byte ``start``, damage passed over."""
     with open(path, "rb") as fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise ValueError(f"{path}: not a mocaplab journal (no {MAGIC.strip().decode()} "
@@ -303,7 +303,7 @@ def _records(path: str | Path, tail: JournalTail | None, start: int
                 tail.skipped.append((start + pos, start + resume, reason))
             pos = resume
             continue
-        yield start + pos, parts
+        yield start + pos, start + pos + 8 + size, parts
         pos += 8 + size
 
 
@@ -313,7 +313,7 @@ def read_journal(path: str | Path, tail: JournalTail | None = None, *, start: in
     name it; 0 for the whole journal). Damaged records are passed over: the reader goes on from
     the next whole record whose CRC is right; ``tail`` (if given) receives every range it
     skipped and the torn tail (byte offsets in the file)."""
-    for _, parts in _records(path, tail, start):
+    for _, _, parts in _records(path, tail, start):
         yield parts
 
 
@@ -323,12 +323,11 @@ def read_messages(path: str | Path, tail: JournalTail | None = None, *, start: i
     bus message mocaplab could have sent (a header without its sequence number, a clock out of
     range: a forged or buggy writer) is passed over as damage, its byte range and reason in
     ``tail``, like a record whose CRC is wrong."""
-    for offset, parts in _records(path, tail, start):
+    for offset, end, parts in _records(path, tail, start):
         try:
             header = header_of(parts)
         except BusError as exc:
             if tail is not None:
-                size = 8 + len(pack_message(parts))
-                tail.skipped.append((offset, offset + size, str(exc)))
+                tail.skipped.append((offset, end, str(exc)))
             continue
         yield parts, header

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hmac
 import re
+import secrets
 from collections.abc import Callable
 from urllib.parse import parse_qs
 
@@ -32,11 +33,14 @@ def url_host(host: str) -> str:
 
 class PageGate:
     """``process_request`` of the dashboard's server: ``host`` it listens on, ``port()`` the
-    port it bound, ``token`` (None on loopback: none needed)."""
+    port it bound, and the ``token`` every request must carry: the one given, else none on
+    loopback and a fresh one on any other address."""
 
-    def __init__(self, host: str, port: Callable[[], int], token: str | None) -> None:
-        self.host, self.port, self.token = host, port, token
+    def __init__(self, host: str, port: Callable[[], int], token: str | None = None) -> None:
+        self.host, self.port = host, port
         self.loopback = host in LOOPBACK_HOSTS
+        self.token = token if token is not None else (None if self.loopback
+                                                       else secrets.token_urlsafe(24))
 
     def allowed(self, connection, request):
         """The page and its files over plain HTTP; for ``/ws``, refuse before the handshake.

@@ -10,7 +10,6 @@ import logging
 import os
 import shutil
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -19,7 +18,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mocaplab.common import case_clash
+from mocaplab.common import case_clash, die_with_parent
 
 from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, population, subject_stats
@@ -351,16 +350,9 @@ def _die_with_parent() -> None:
     """A pool worker's start: on Linux, it is killed when the batch dies, even by SIGKILL
     (``PR_SET_PDEATHSIG``); Ctrl-C at the terminal is the batch's to handle, not the worker's."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        parent = os.getppid()
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            return
-        if os.getppid() != parent:         # the batch died before the line above
-            os._exit(1)
+    parent = os.getppid()
+    if die_with_parent(signal.SIGKILL) and os.getppid() != parent:   # died before it was set
+        os._exit(1)
 
 
 def _kill_pool(pool: ProcessPoolExecutor) -> None:

@@ -142,6 +142,19 @@ def _check_room(path: Path | None, n_rows: int, n_cols: int, max_mb: float, what
                             f"that every reader applies", path=str(path) if path else None)
 
 
+def _check_new_trial(path: Path, name: str, max_mb: float) -> None:
+    """Refuse a trial name the workbook ``path`` holds, or one of its trials equals but for case
+    (a recorded trial is never overwritten, nor shadowed)."""
+    held = sheet_names(path, max_mb=max_mb)
+    if name in held:
+        raise WorkbookError(f"already holds a trial {name!r}; a recorded trial is never "
+                            f"overwritten", path=str(path))
+    other = case_clash(name, [n for n in held if n not in SUBJECT_SHEETS])
+    if other is not None:
+        raise WorkbookError(f"holds a trial {other!r}, which {name!r} equals but for case",
+                            path=str(path))
+
+
 def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: dict[str, Any],
               max_mb: float) -> None:
     """Add ``trial`` to the subject workbook ``path``, with ``meta`` keys added to (or updating)
@@ -158,14 +171,7 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
     if not path.exists():
         write_workbook(path, [*_subject_sheets(subject["id"], subject, meta), (trial.name, sheet)])
         return
-    held = sheet_names(path, max_mb=max_mb)
-    if trial.name in held:
-        raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is never "
-                            f"overwritten", path=str(path))
-    other = case_clash(trial.name, [n for n in held if n not in SUBJECT_SHEETS])
-    if other is not None:
-        raise WorkbookError(f"holds a trial {other!r}, which {trial.name!r} equals but for case",
-                            path=str(path))
+    _check_new_trial(path, trial.name, max_mb)
     rows = read_sheet_rows(path, ["meta"], max_mb=max_mb)
     if "meta" not in rows:
         raise WorkbookError("no 'meta' sheet; not a subject workbook", path=str(path))
@@ -206,16 +212,8 @@ def add_trial_to_series(path: str | Path, trial: Trial, *, subject: dict[str, An
     path = Path(path)
     target = part_for(path, len(trial.frame) + 1, 2 + 3 * len(trial.marker_names), max_mb)
     for part in parts_of(path):
-        if part == target:
-            continue
-        held = sheet_names(part, max_mb=max_mb)
-        if trial.name in held:
-            raise WorkbookError(f"already holds a trial {trial.name!r}; a recorded trial is "
-                                f"never overwritten", path=str(part))
-        other = case_clash(trial.name, [n for n in held if n not in SUBJECT_SHEETS])
-        if other is not None:
-            raise WorkbookError(f"holds a trial {other!r}, which {trial.name!r} equals but for "
-                                f"case", path=str(part))
+        if part != target:
+            _check_new_trial(part, trial.name, max_mb)
     add_trial(target, trial, subject=subject, meta=meta, max_mb=max_mb)   # checks the target
     return target
 

@@ -282,8 +282,9 @@ def pose_from_three(markers: np.ndarray, bodies: list[BodyIndex],
     """Each body's missing physical markers rebuilt by rigid fit of its known geometry onto the
     three or more of its markers that are present, in every frame: how a tracker poses a tool
     from any three of its markers, and the batch's own rigid fill (:func:`preprocess`), with
-    the geometry known beforehand (``geoms[b]``, body-frame positions of body ``b``'s physical
-    markers as :func:`reference_geometries` gives them; None: not known yet, left as it is).
+    the geometry known beforehand (``geoms[b]``, body-frame positions of body ``b``'s markers
+    then its virtual markers, as :func:`reference_geometries` gives them, NaN where unknown;
+    None: not known yet, left as it is).
 
     ``markers`` ``(n, k, 3)`` (NaN where missing) is not modified. Returns the filled markers
     and ``reduced`` ``(n, len(bodies))``: where a body was posed from fewer markers than it has.
@@ -294,15 +295,12 @@ def pose_from_three(markers: np.ndarray, bodies: list[BodyIndex],
     method = _method_codes(present)
     rms = np.full((len(out), len(bodies)), np.nan)
     for col, (body, geom) in enumerate(zip(bodies, geoms)):
-        phys = list(body.markers)
-        lacking = ~present[:, phys].all(axis=1)
+        lacking = ~present[:, list(body.markers)].all(axis=1)
         if geom is None or not lacking.any():
             continue
         frames = np.flatnonzero(lacking)
-        idx = np.asarray(phys, dtype=np.intp)
-        left = kernels.rigid_fill(out, present, method, idx, len(phys),
-                                  np.ascontiguousarray(geom[:len(phys)], dtype=np.float64),
-                                  float(tol_mm), rms, col, RIGID_FIT, frames)
+        left = _rigid_fill(out, present, method, body, geom, tol_mm=tol_mm, rms_out=rms,
+                           body_col=col, frames=frames)
         reduced[frames, col] = True
         reduced[left, col] = False
     return out, reduced
