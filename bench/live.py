@@ -1,20 +1,23 @@
-"""Live chain benchmark: simulator, daemon, recorder and monitor as separate processes.
+"""Live chain benchmark: simulator, daemon (with its journal), recorder, monitor and dashboard,
+each a separate process.
 
 1. For each rate (Hz), lowest first: the simulator serves 7 tools x 4 markers at that rate; a
    trial of exactly rate x ``--seconds`` device frames is recorded (``stop_trial`` at its last
    frame). The rate counts as sustained only when the workbook holds every one of those frames,
-   in order, none skipped by the driver or refused by the daemon's publisher, and they arrived at the rate
-   asked for (within 1 %: the simulator's achieved rate is printed beside the requested one).
+   in order, none skipped by the driver or refused by the daemon's publisher, they arrived at
+   the rate asked for (within 0.1 %: the achieved rate is printed beside the requested one),
+   and the recorder saved the trial within 30 s of its stop (the save time is printed).
    The climb stops at the first rate that is not sustained.
 2. At 400 Hz: latency from the simulator's frame time (the device clock's origin, announced by
    ``mocaplab simulate``, plus frame / rate, on the shared monotonic clock) to the arrival of the
    monitor's ``angles.`` message for that frame, in stages.
 
-    python bench/live.py [--seconds 60] [--rates 400 1000 1500 2000]
+    python bench/live.py [--seconds 60] [--rates 400 1000 2000 4000]
 
-Targets: at least 1,000 Hz sustained for 60 s; at 400 Hz latency p50 under 1.5 ms and p99 within
-2 ms of the machine's floor, measured at the same time in a process of its own: how late a bare
-Python loop sleeping until each frame time wakes up on this machine.
+Targets: 4,000 Hz sustained for 60 s (ten times the fastest Combined API tracker), each trial
+saved within 30 s of its stop; at 400 Hz latency p50 under 1.5 ms and p99 within 2 ms of the
+machine's floor, measured at the same time in a process of its own: how late a bare Python loop
+sleeping until each frame time wakes up on this machine.
 """
 
 from __future__ import annotations
@@ -31,33 +34,29 @@ import numpy as np
 import zmq
 
 from mocaplab.acquisition.bus.control import request
-from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
+from mocaplab.processing.formats.names import parts_of
 from mocaplab.processing.formats.workbook import read_subject_workbook
 
 
 class LiveChain(Chain):
-    """The chain with the simulator at ``rate_hz`` (the built-in 100 Hz trial replayed faster)
-    and the recorder writing sheets only."""
+    """The whole chain with the simulator at ``rate_hz`` (the built-in 100 Hz trial replayed
+    faster) and the recorder writing sheets only."""
 
     def __init__(self, rate_hz: float, folder: Path) -> None:
-        super().__init__(folder, args={"simulate": ["--speed", str(rate_hz / 100.0)],
-                                       "record": ["--no-kinematics"]})
+        super().__init__(folder, parts=Chain.PARTS + ("dashboard",),
+                         args={"simulate": ["--speed", str(rate_hz / 100.0)],
+                               "record": ["--no-kinematics"]})
         self.rate = rate_hz
         self.ctx = zmq.Context()
         self.start()
         self.t0_ns = self.device_t0_ns
-        self.bus_sub = Subscriber(self.bus, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
-                                  context=self.ctx, hwm=1_000_000)
-        self.next_message(lambda m: m.topic == TOPIC_FRAME, "a first frame")
-
-    def next_message(self, condition, what: str, timeout_s: float = 60.0):
-        """The next bus message satisfying ``condition`` (the bench waits on the stream)."""
-        msg = self.bus_sub.receive_until(condition, timeout_s)
-        if msg is None:
-            raise SystemExit(f"no {what} on the bus within {timeout_s:g} s")
-        return msg
+        self.bus_sub = Subscriber(self.bus, (TOPIC_FRAME, TOPIC_EVENT), context=self.ctx,
+                                  hwm=1_000_000, decode_frames=False)
+        if self.bus_sub.receive_until(lambda m: m.topic == TOPIC_FRAME, 60) is None:
+            raise SystemExit("no frame on the bus within 60 s")
 
     def request(self, payload: dict) -> dict:
         return request(self.ctx, self.control, payload, timeout_s=10.0)
@@ -68,44 +67,72 @@ class LiveChain(Chain):
         self.ctx.term()
 
 
+def frame_stamps(parts: list[bytes]) -> np.ndarray:
+    """``(n, 2)``: each frame's number and ``t_host_ns`` in a ``frame.`` message, read straight
+    from its buffer (the bench's own cost stays out of the chain's)."""
+    return np.frombuffer(parts[2], "<i8").reshape(json.loads(parts[1])["n"], -1)[:, :2]
+
+
 def sustain(rate: float, seconds: float) -> bool:
     """Record a trial of exactly ``rate x seconds`` device frames (``stop_trial`` at that frame)
     and say whether the chain kept up: every one of those frames in the workbook, in order,
-    none skipped or dropped, and the frames arriving at the rate asked for (within 1 %)."""
+    none skipped or dropped, the frames reaching the daemon at the rate asked for (within
+    0.1 %: from the host's reception times of the first and last), and the trial saved within
+    30 s of its stop."""
     wanted = int(round(rate * seconds))
     with tempfile.TemporaryDirectory() as tmp:
         chain = LiveChain(rate, Path(tmp))
+        raw = chain.bus_sub
         try:
             before = chain.request({"cmd": "status"})
             chain.request({"cmd": "start_trial", "subject": "L1", "trial": "run01"})
-            first = chain.next_message(lambda m: m.topic == TOPIC_FRAME, "a frame").frame
-            at = first.frame_number + wanted - 1
+            start = raw.receive_until(lambda m: m.topic == TOPIC_EVENT
+                                      and m.header["event"] == "trial_start", 60)
+            first = raw.receive_until(lambda m: m.topic == TOPIC_FRAME, 60)
+            if start is None or first is None:
+                raise SystemExit("the trial did not start")
+            n0, t0 = frame_stamps(first.parts)[0].tolist()
+            at = n0 + wanted - 1
             chain.request({"cmd": "stop_trial", "at_frame": at})
-            stop = chain.next_message(lambda m: m.topic == TOPIC_EVENT
-                                      and m.header["event"] == "trial_stop", "the trial's end",
-                                      timeout_s=60 + 10 * seconds)
+            t_last = None
+            stop = None
+            while stop is None:
+                msg = raw.receive(timeout_s=60 + 10 * seconds)
+                if msg is None:
+                    raise SystemExit("no trial_stop on the bus")
+                if msg.topic == TOPIC_FRAME:
+                    stamps = frame_stamps(msg.parts)
+                    hit = stamps[stamps[:, 0] == at]
+                    if len(hit):
+                        t_last = int(hit[0, 1])
+                elif msg.header.get("event") == "trial_stop":
+                    stop = msg.header
             t_end = time.monotonic_ns()
             after = chain.request({"cmd": "status"})
             chain.children["record"].wait_event("saved", 300 + seconds, subject="L1",
                                                 trial="run01")
-            path = chain.recordings / "L1.xlsx"
-            trial = read_subject_workbook(path, max_mb=100_000).trials[0]   # long, fast trials
+            save_s = (time.monotonic_ns() - t_end) / 1e9
+            # a long fast trial takes several workbooks (run01, run01-2... in L1.xlsx, L1.2.xlsx)
+            segments = [t for p in parts_of(chain.recordings / "L1.xlsx")
+                        for t in read_subject_workbook(p, max_mb=100_000).trials
+                        if t.name == "run01" or t.name.startswith("run01-")]
         finally:
             chain.close()
-    frames = np.asarray(trial.frame)
+    frames = np.concatenate([np.asarray(t.frame) for t in segments])
     expected = at - int(frames[0]) + 1 if len(frames) else wanted
-    wall_s = (t_end - first.t_host_ns) / 1e9
-    achieved = (at - first.frame_number + 1) / wall_s if wall_s > 0 else 0.0
+    achieved = (at - n0) / ((t_last - t0) / 1e9) if t_last and t_last > t0 else 0.0
     consecutive = bool(len(frames) and np.all(np.diff(frames) == 1))
     skipped = after["skipped"] - before["skipped"]
     dropped = after["dropped"]["publisher"] - before["dropped"]["publisher"]
-    complete = len(frames) == expected and stop.header["last_frame"] == at
-    on_rate = abs(achieved / rate - 1.0) <= 0.01
-    ok = complete and consecutive and skipped == 0 and dropped == 0 and on_rate
+    complete = len(frames) == expected and stop["last_frame"] == at
+    on_rate = abs(achieved / rate - 1.0) <= 0.001
+    ok = complete and consecutive and skipped == 0 and dropped == 0 and on_rate and save_s <= 30
     print(f"{rate:6.0f} Hz requested for {seconds:g} s ({wanted} frames): achieved "
-          f"{achieved:,.0f} Hz by the simulator and the chain; {len(frames)} of {expected} "
-          f"frames in the workbook, consecutive {consecutive}, skipped by the driver "
-          f"{skipped}, refused by the daemon's publisher {dropped}: {'sustained' if ok else 'NOT sustained'}")
+          f"{achieved:,.1f} Hz ({100 * (achieved / rate - 1):+.3f} %) by the simulator and the "
+          f"daemon; {len(frames)} of {expected} frames in the workbook ({expected - len(frames)} "
+          f"missing), consecutive {consecutive}, skipped by the driver {skipped}, refused by "
+          f"the daemon's publisher {dropped}; saved {save_s:.1f} s after the stop: "
+          f"{'sustained' if ok else 'NOT sustained'}")
     return ok
 
 
@@ -134,19 +161,20 @@ def latency(rate: float, seconds: float) -> None:
                 if chain.bus_sub.sock in ready:
                     parts = chain.bus_sub.sock.recv_multipart()
                     now = time.monotonic_ns()
-                    if parts[0] == TOPIC_FRAME:
-                        header = json.loads(parts[1])
-                        n = header["frame"]
-                        frame_at[n] = (chain.t0_ns + n / rate * 1e9, header["t_host_ns"])
-                        bus_at[n] = now
+                    if parts[0] == TOPIC_FRAME:       # each frame of the message
+                        stamps = np.frombuffer(parts[2], "<i8").reshape(
+                            json.loads(parts[1])["n"], -1)[:, :2].tolist()
+                        for n, read in stamps:
+                            frame_at[n] = (chain.t0_ns + n / rate * 1e9, read)
+                            bus_at[n] = now
                 if sub.sock in ready:
                     parts = sub.sock.recv_multipart()
                     now = time.monotonic_ns()
-                    n = json.loads(parts[1])["frame"]
-                    if n in frame_at and n in bus_at:
-                        device, read = frame_at.pop(n)
-                        stages.append(((read - device) / 1e6, (bus_at.pop(n) - read) / 1e6,
-                                       (now - read) / 1e6))
+                    for n in np.frombuffer(parts[2], "<i8")[::2].tolist():
+                        if n in frame_at and n in bus_at:
+                            device, read = frame_at.pop(n)
+                            stages.append(((read - device) / 1e6, (bus_at.pop(n) - read) / 1e6,
+                                           (now - read) / 1e6))
         finally:
             floor.wait()
             sub.sock.close(linger=0)
@@ -191,7 +219,7 @@ def main() -> None:
         return
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
-    p.add_argument("--rates", type=float, nargs="*", default=[400, 1000, 1500, 2000],
+    p.add_argument("--rates", type=float, nargs="*", default=[400, 1000, 2000, 4000],
                    help="rates to sustain (none: latency only)")
     p.add_argument("--latency-seconds", type=float, default=20.0)
     args = p.parse_args()
@@ -202,7 +230,7 @@ def main() -> None:
         best = r
     if args.rates:
         print(f"highest rate sustained (every frame, at the rate asked for): {best:,.0f} Hz "
-              f"(target >= 1,000)")
+              f"(target 4,000)")
     latency(400, args.latency_seconds)
 
 

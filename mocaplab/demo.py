@@ -54,16 +54,21 @@ class AngleWatch:
         self.thread.start()
 
     def _run(self) -> None:
+        from mocaplab.acquisition.bus.angles import decode_angles
+
         while not self.stop.is_set():
             msg = self.subscriber.receive(timeout_s=0.1)
             if msg is None:
                 continue
-            self.joints = msg.header["joints"]
-            number = int(msg.header["frame"])
-            self.by_frame[number] = np.frombuffer(
-                msg.parts[2], dtype=np.float64).reshape(len(self.joints), 3)
+            try:
+                angles = decode_angles(msg.parts)     # one frame or several
+            except MocapError:
+                continue
+            self.joints = list(angles.joints)
+            for number, values in zip(angles.frame.tolist(), angles.values):
+                self.by_frame[number] = values
             with self.changed:
-                self.newest = max(self.newest, number)
+                self.newest = max(self.newest, int(angles.frame[-1]))
                 self.changed.notify_all()
 
     def wait_for(self, number: int, timeout_s: float = 10.0) -> bool:

@@ -23,6 +23,8 @@ from mocaplab.common import (
 
 from .library import build_library, build_scene
 
+FAST_HZ = 1000.0      # above this rate the simulator says at start whether it can keep it
+
 
 def simulate_command(argv: list[str] | None = None) -> int:
     """Serve a replayed trial behind the Combined API."""
@@ -130,6 +132,16 @@ def simulate_command(argv: list[str] | None = None) -> int:
         return 2
     say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
         f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
+    rate = scene.rate_hz * args.speed
+    if rate > FAST_HZ:
+        # a stream costs a packet per frame; more than half a core for it is more than this
+        # machine can pace to the rate asked for (within 0.1 %) beside its clients
+        capacity = 0.5 / device.serving_cost_s()
+        if capacity < rate:
+            say(f"warning: this machine serves about {capacity:,.0f} frames/s of this scene; "
+                f"{rate:,.0f} Hz (speed {args.speed:g}) will not be met")
+        else:
+            say(f"{rate:,.0f} Hz asked; this machine serves up to about {capacity:,.0f} frames/s")
     if library is not None:
         names = list(library)
         say(f"trials (SET Sim.Trial=<name>): {', '.join(names[:40])}"

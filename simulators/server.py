@@ -5,7 +5,8 @@ the simulator's ``Sim.*`` parameters, as a monitor connection would, and is told
 (permission denied) to anything else; when the controlling client leaves, tracking stops and the
 device is ready for the next client as after power-up, except that its frame counter runs on (a
 tracker is not powered down when a client's link drops). Each client has its own thread; the device is shared
-under a lock. Streamed replies (STREAM) are pushed at every frame.
+under a lock. Streamed replies (STREAM) are pushed at every frame, at its own time below
+1 kHz; from 1 kHz on, the frames due within each 5 ms are written together.
 """
 
 from __future__ import annotations
@@ -94,6 +95,8 @@ class _Disconnect(MocapError):
 
 
 TRACKING = ("BX", "TX")
+COALESCE_HZ = 1000.0    # from this rate on, a stream sends the frames due every COALESCE_S
+COALESCE_S = 0.005      # together (below it, each frame at its own time)
 
 
 def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Callable[[bytes], None],
@@ -104,17 +107,25 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
     state = served.faults
     last_push: int | None = None
 
-    def send(reply: bytes, tracking: bool) -> None:
+    def send(reply: bytes, tracking: bool, out: bytearray | None = None) -> None:
+        """Send one reply, faults applied; with ``out``, add it there to be written with the
+        others of the same wake-up (at high rates, one write for several frames)."""
         payload, late = state.reply(reply)
         if late:
+            flush(out)
             served.sleep(late)
         if payload:
-            fd_write(payload)
+            if out is None:
+                fd_write(payload)
+            else:
+                out += payload
         if tracking:
             disconnect, reboot = state.frame_served()
             with served.lock:
                 asked = served.device.take_fault()        # SET Sim.Fault, on demand
             disconnect, reboot = disconnect or asked == "disconnect", reboot or asked == "reboot"
+            if reboot or disconnect:
+                flush(out)
             if reboot:
                 with served.lock:
                     fd_write(served.device.reset())   # an unsolicited RESET: it rebooted
@@ -124,14 +135,23 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
                 served.announce("fault: connection dropped")
                 raise _Disconnect
 
+    def flush(out: bytearray | None) -> None:
+        if out:
+            fd_write(bytes(out))
+            out.clear()
+
     def push(since: int | None) -> int:
         """Send the streamed packets of every frame after ``since`` up to now; the frame now."""
         with served.lock:
             packets, now = served.device.pushes(since)
+        out = bytearray()
         for p in packets:
-            send(p, True)
+            send(p, True, out)
+        flush(out)
         return now
 
+    last_wake = 0.0
+    fast = served.device.rate_hz * served.device.settings.speed >= COALESCE_HZ
     try:
         pending = first
         while not stop.is_set():
@@ -151,11 +171,16 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
             with served.lock:
                 deadline = served.device.next_frame_time() if served.device.streams else None
                 now = served.device.clock()
+            if deadline is not None and last_push is not None and fast:
+                # at 1 kHz and more the frames due within 5 ms go out together, as a
+                # network stack would coalesce them; each keeps its own frame number
+                deadline = max(deadline, last_wake + COALESCE_S)
             timeout = 0.05 if deadline is None else max(0.0, min(0.05, deadline - now))
             if wait(timeout):
                 pending = fd_read()
                 if not pending:
                     return
+            last_wake = served.device.clock()
             last_push = push(last_push)
     except _Disconnect:
         return

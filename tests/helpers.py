@@ -28,11 +28,13 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
     return path
 
 
-def loop_daemon(journal_dir: Path, **settings):
+def loop_daemon(journal_dir: Path, *, tracker_cls=None, **settings):
     """An acquisition daemon tracking the simulator's device (its tools preloaded) over loop://,
     polling, on ephemeral loopback ports; started, not yet waited for."""
     from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
     from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+
+    tracker_cls = tracker_cls or Tracker
     from mocaplab.acquisition.tracker.transport import LoopTransport
     from mocaplab.simulators.device import Device, DeviceSettings
     from mocaplab.simulators.library import build_scene
@@ -40,7 +42,9 @@ def loop_daemon(journal_dir: Path, **settings):
 
     scene = build_scene(None, None, None, None)[0]
     device = Device(scene, settings=DeviceSettings(preloaded=True))
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False))
+    counts = {name: len(g) for name, g in zip(scene.names, scene.geometry)}
+    tracker = tracker_cls(LoopTransport(Session(device)),
+                          TrackerSettings(stream=False, marker_counts=counts))
     return Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
                                           journal_dir=journal_dir, **settings)).start()
 
@@ -135,17 +139,25 @@ def status_where(endpoint: str, condition, *, context, timeout_s: float = 30.0) 
                    until=lambda m: condition(m.header), timeout_s=timeout_s)[0].header
 
 
+def frames_of(parts: list[bytes]) -> dict:
+    """A frame message's frames by their sequence numbers (a message may hold several)."""
+    from mocaplab.acquisition.bus.messages import decode_frames
+
+    seq, block = decode_frames(parts)
+    return {seq + i: f for i, f in enumerate(block.frames())}
+
+
 def journal_frames_of_trial(journal: Path, subject: str) -> list:
     """The frames a daemon journaled between the start and stop events of ``subject``'s trial
     (the ground truth of what the tracker delivered)."""
-    from mocaplab.acquisition.bus.messages import TOPIC_FRAME, decode_frame, header_of
+    from mocaplab.acquisition.bus.messages import TOPIC_FRAME, header_of
     from mocaplab.acquisition.services.journal import read_journal
 
     events, frames = [], {}
     for parts in read_journal(journal):
         h = header_of(parts)
         if parts[0] == TOPIC_FRAME:
-            frames[h["seq"]] = decode_frame(parts)[1]
+            frames.update(frames_of(parts))
         elif h.get("event") in ("trial_start", "trial_stop") and h.get("subject") == subject:
             events.append(h["frame_seq"])
     first, last = events[0], events[1]

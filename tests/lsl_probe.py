@@ -19,6 +19,8 @@ import threading
 import time
 from pathlib import Path
 
+from mocaplab.acquisition.bus.angles import decode_angles
+
 SIOCGIFFLAGS, SIOCSIFFLAGS, IFF_UP = 0x8913, 0x8914, 0x1
 BEFORE, AFTER = 200, 200          # LSL samples to read before the link drops, and after
 
@@ -107,9 +109,9 @@ def main() -> None:
                                         "m": np.asarray(b.markers_mm).tolist()}
                                for b in f.bodies}})
             while angles_sub.poll(0):
-                _, head, data = angles_sub.recv_multipart()
-                out["angles"].append({"frame": json.loads(head)["frame"],
-                                      "values": np.frombuffer(data, "<f8").tolist()})
+                got = decode_angles(angles_sub.recv_multipart())
+                out["angles"] += [{"frame": frame, "values": values.ravel().tolist()}
+                                  for frame, values in zip(got.frame.tolist(), got.values)]
             if not dropped and len(out["lsl"]) >= BEFORE:
                 Tracker.one_command(server.url, "SET", "Sim.Fault=disconnect")
                 dropped = True

@@ -8,13 +8,21 @@ import pytest
 import zmq
 
 from mocaplab.acquisition.bus.control import request as request_to
-from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, decode_frame, header_of
+from mocaplab.acquisition.bus.messages import (
+    TOPIC_EVENT,
+    TOPIC_FRAME,
+    TOPIC_STATUS,
+    decode_frames,
+    header_of,
+)
 from mocaplab.acquisition.bus.sockets import Subscriber
+from mocaplab.acquisition.protocol.frame import FrameBlock
 from mocaplab.acquisition.services.journal import read_journal
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
-from helpers import frames, fuzz_request, receive, status_where
+from helpers import frames, frames_of, fuzz_request, loop_daemon, receive, status_where
 
 
 def simulator_and_daemon(tmp_path):
@@ -59,8 +67,8 @@ def test_trial_recorded_on_bus_and_in_journal(daemon):
     assert topics.count(TOPIC_FRAME) >= status["frames"]   # every frame published is journaled
     start = topics.index(TOPIC_EVENT)
     assert TOPIC_FRAME in topics[start:]                 # frames recorded inside the trial
-    numbers = [decode_frame(p)[1].frame_number for p in read_journal(daemon.journal_path)
-               if p[0] == TOPIC_FRAME]
+    numbers = [f.frame_number for p in read_journal(daemon.journal_path)
+               if p[0] == TOPIC_FRAME for f in frames_of(p).values()]
     assert numbers == sorted(numbers)
 
 
@@ -302,6 +310,52 @@ def test_a_stop_at_a_frame_ends_the_trial_exactly_there(daemon):
     frames(bus, 5, context=daemon.context)
     past = request(daemon, {"cmd": "stop_trial", "at_frame": 0})     # long past: now
     assert past["ok"] and "scheduled" not in past and past["last_frame"] is not None
+
+
+class TenAtATime(Tracker):
+    """A tracker whose frames come ten at a time, as from a fast tracker's stream."""
+
+    def read_blocks(self, **kw):
+        got = []
+        while len(got) < 10:
+            got += [f for block in super().read_blocks(**kw) for f in block.frames()]
+        return FrameBlock.of(got)
+
+
+def test_a_stop_inside_a_block_of_frames_splits_it_there(tmp_path):
+    """Frames read together go out as one message, but never across a trial boundary: a
+    scheduled stop that falls inside them splits them, the stop event between the parts."""
+    daemon = loop_daemon(tmp_path / "journal", tracker_cls=TenAtATime)
+    try:
+        assert daemon.wait_ready(10)
+        bus = daemon.publisher.endpoint
+        raw = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT), context=daemon.context,
+                         decode_frames=False)
+        while raw.receive(timeout_s=10).topic != TOPIC_FRAME:
+            pass                                          # the subscription is live
+        assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait01"})["ok"]
+        msg = raw.receive(timeout_s=10)
+        while msg.topic != TOPIC_FRAME:
+            msg = raw.receive(timeout_s=10)
+        at = msg.header["frame"] + 45                     # inside a later block of ten
+        assert request(daemon, {"cmd": "stop_trial", "at_frame": at})["ok"]
+        seen = []
+        while not seen or seen[-1][0] != "after":
+            msg = raw.receive(timeout_s=10)
+            if msg.topic == TOPIC_EVENT:
+                if msg.header["event"] == "trial_stop":
+                    stop = msg.header
+                    seen.append(("stop", []))
+                continue
+            numbers = decode_frames(msg.parts, msg.header)[1].frame_number.tolist()
+            seen.append(("after" if seen and seen[-1][0] == "stop" else "frames", numbers))
+        raw.close()
+    finally:
+        daemon.stop()
+    before, after = seen[-3][1], seen[-1][1]
+    assert stop["last_frame"] == before[-1] <= at < after[0]
+    assert len(before) + len(after) == 10                # one block of ten, split in two
+    assert all(len(n) == 10 for kind, n in seen[:-3] if kind == "frames")
 
 
 def _raw_request(daemon, parts: list[bytes]) -> dict:

@@ -12,6 +12,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
+from mocaplab.acquisition.bus.angles import decode_angles
 from mocaplab.acquisition.services.dashboard import MAX_RATE_HZ, check_control
 from mocaplab.processing.config import default_config
 
@@ -202,10 +203,9 @@ def test_the_feeds_angles_are_the_monitors_of_the_same_frames(running):
             while sub.poll(0) or len(published) < 10:
                 if not sub.poll(5000):
                     break
-                _, head, data = sub.recv_multipart()
-                h = json.loads(head)
-                published[h["frame"]] = (h["joints"], np.frombuffer(data, "<f8").reshape(
-                    len(h["joints"]), -1))
+                block = decode_angles(sub.recv_multipart())
+                for k, frame in enumerate(block.frame.tolist()):
+                    published[frame] = (list(block.joints), block.values[k])
     finally:
         sub.close(linger=0)
     shared = [m for m in of("angles", got) if m["frame"] in published]

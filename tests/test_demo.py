@@ -58,6 +58,10 @@ def test_demo_runs_and_leaves_no_process(demo):
     assert "every process stopped cleanly" in proc.stdout
     pids = [int(p) for p in re.findall(r"pid (\d+)", proc.stdout)]
     assert len(pids) == 5                                      # the four and the dashboard
+    trials = re.findall(r"frames (\d+)-(\d+), live angles on (\d+) of them", proc.stdout)
+    assert len(trials) == 2                                     # static and squat01
+    for first, last, live in trials:                            # the monitor had every frame's
+        assert int(live) == int(last) - int(first) + 1
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)

@@ -634,14 +634,12 @@ def test_cohort_trials_switch_on_request(tmp_path):
         Device(squat, library={"odd": narrow}, trial="squat")
 
 
-def test_a_frame_carries_one_set_of_landmarks_when_they_are_swapped_mid_frame():
+def test_a_frame_carries_one_set_of_landmarks_when_they_are_swapped_mid_frame(scene):
     """The daemon's control thread hands the tracker new landmarks while its reader is making a
     frame; the reader once read them twice (is there any, then each), so a swap between the two
     reads gave a frame the other set. One read now: the frame has the set it started with."""
-    from mocaplab.acquisition.protocol.frame import BodyState
 
-    tracker = Tracker(LoopTransport(Session(Device(build_scene(None, None, None, None)[0]))),
-                      TrackerSettings(stream=False))
+    tracker, _, clock = preloaded_tracker(scene)
     swapped = []
 
     class SwappedOnFirstLook(dict):
@@ -651,10 +649,12 @@ def test_a_frame_carries_one_set_of_landmarks_when_they_are_swapped_mid_frame():
                 tracker.set_landmarks({})
             return super().__len__()
 
+    tracker.start()
     tracker.settings.landmarks = SwappedOnFirstLook({"VRMKnee": ("RThigh", (1.0, 2.0, 3.0))})
-    body = BodyState("RThigh", 1, "visible", np.array([1.0, 0, 0, 0]), np.array([10.0, 20, 30]),
-                     0.1, 0x31, np.full((4, 3), np.nan))
-    virtual = tracker._virtual((body,))
-    assert swapped and list(virtual) == ["VRMKnee"]
-    np.testing.assert_allclose(virtual["VRMKnee"], [11.0, 22.0, 33.0])
-    assert tracker._virtual((body,)) == {}             # the next frame has the new set
+    frame = tracker.read_frame()
+    assert swapped and list(frame.virtual_mm) == ["VRMKnee"]
+    thigh = frame.body("RThigh")
+    np.testing.assert_allclose(frame.virtual_mm["VRMKnee"],
+                               thigh.rotation @ [1.0, 2.0, 3.0] + thigh.translation_mm)
+    clock.sleep(0.01)
+    assert tracker.read_frame().virtual_mm == {}       # the next frame has the new set

@@ -7,13 +7,13 @@ import pytest
 import zmq
 
 from mocaplab.acquisition.bus.control import request
-from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, decode_frame
+from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Chain
 from mocaplab.processing.formats.workbook import read_subject_workbook
 
-from helpers import frames, journal_frames_of_trial, receive, status_where
+from helpers import frames, frames_of, journal_frames_of_trial, receive, status_where
 
 pytestmark = pytest.mark.processes
 
@@ -123,6 +123,6 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
     journal = next(chain.journal_dir.glob("*.journal"))
     from mocaplab.acquisition.services.journal import read_journal
 
-    journaled = {decode_frame(p)[1].frame_number for p in read_journal(journal)
-                 if p[0] == b"frame."}
+    journaled = {f.frame_number for p in read_journal(journal) if p[0] == b"frame."
+                 for f in frames_of(p).values()}
     assert {f.frame_number for f in seen} <= journaled     # what was published was journaled

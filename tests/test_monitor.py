@@ -5,6 +5,7 @@ import threading
 
 import numpy as np
 
+from mocaplab.acquisition.bus.angles import decode_angles
 from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.services.monitor import Monitor
@@ -25,7 +26,9 @@ class CollectingMonitor(Monitor):
     def handle(self, msg):
         ang = super().handle(msg)
         if ang is not None:
-            self.by_frame[msg.header["frame"]] = ang
+            first = msg.header["frame"]
+            for i, a in enumerate(ang):              # a message holds consecutive frames
+                self.by_frame[first + i] = a
         return ang
 
 
@@ -59,8 +62,9 @@ def test_live_angles_equal_batch_angles(daemon, tmp_path):
         rec.subscriber.sock.close(linger=0)
     assert published is not None
     assert published.header["joints"] == [j.name for j in cfg.joints]
-    assert np.frombuffer(published.parts[2], "<f8").shape == (len(cfg.joints) * 3,)
-    assert json.loads(published.parts[1])["v"] == 1
+    got = decode_angles(published.parts)
+    assert got.values.shape == (published.header["n"], len(cfg.joints), 3)
+    assert json.loads(published.parts[1])["v"] == 2
 
     record = read_subject_workbook(tmp_path / "out" / "S08.xlsx")
     trial = [t for t in record.trials if t.name == "gait01"][0]
@@ -91,7 +95,7 @@ def test_terminal_view_shows_link_angles_and_warnings(daemon):
     cfg = default_config()
     mon = Monitor(daemon.publisher.endpoint, cfg)
     try:
-        frame = daemon.recent[-1]
+        frame = daemon.recent[-1].frames()[-1]
         angles = np.arange(len(cfg.joints) * 3, dtype=float).reshape(-1, 3) * 1.25 - 7.0
         angles[1, 2] = np.nan
         mon.handle(Received(b"status.", 1, {"link": "up"}))

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.bus.angles import decode_angles, encode_angles
-from mocaplab.acquisition.bus.messages import TOPIC_FRAME, encode_frame, header_of
+from mocaplab.acquisition.bus.messages import TOPIC_FRAME, encode_frame, encode_frames, header_of
 from mocaplab.acquisition.bus.sockets import Received
-from mocaplab.acquisition.protocol.frame import BodyState, Frame
+from mocaplab.acquisition.protocol.frame import BodyState, Frame, FrameBlock
 from mocaplab.acquisition.services.monitor import Monitor
 from mocaplab.processing.analysis.pipeline import Layout
 from mocaplab.processing.config import default_config
@@ -18,9 +18,14 @@ from mocaplab.processing.numerics.preprocess import pose_from_three, reference_g
 from mocaplab.processing.synthetic import make_subject
 
 
-def frame_message(trial, i: int, cfg, seq: int) -> Received:
-    """Frame ``i`` of ``trial`` as the daemon publishes it: each lab body with its markers in
-    the lab's order (NaN where occluded), the virtual markers by name."""
+def frame_message(trial, i: int | range, cfg, seq: int) -> Received:
+    """Frame ``i`` of ``trial`` (or the frames of a range, as one message) as the daemon
+    publishes it: each lab body with its markers in the lab's order (NaN where occluded), the
+    virtual markers by name."""
+    if isinstance(i, range):
+        (block,) = FrameBlock.of([frame_message(trial, k, cfg, seq).frame for k in i])
+        parts = encode_frames(block, seq)
+        return Received(TOPIC_FRAME, seq, header_of(parts), parts=parts)
     col = {m: k for k, m in enumerate(trial.marker_names)}
     bodies = []
     for h, b in enumerate(cfg.bodies):
@@ -31,7 +36,7 @@ def frame_message(trial, i: int, cfg, seq: int) -> Received:
     frame = Frame(int(trial.frame[i]), float(trial.time_s[i]), 1_000 * i, 1_700_000_000 * 10**9,
                   tuple(bodies), np.empty((0, 3)), 0, False, virtual)
     parts = encode_frame(frame, seq)
-    return Received(TOPIC_FRAME, seq, header_of(parts), parts=parts)
+    return Received(TOPIC_FRAME, seq, header_of(parts), frame, parts=parts)
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +61,9 @@ def occluded():
     return cfg, static, dataclasses.replace(squat, markers=m), s.truth[squat.name]
 
 
-def test_live_angles_survive_occlusion_and_equal_the_truth(occluded):
-    cfg, static, squat, truth = occluded
+def live_angles(cfg, static, squat, block: int):
+    """The monitor's angles of every frame of ``squat`` (after ``static``), fed in messages of
+    ``block`` frames, and the bodies it said were posed from fewer markers, per message."""
     mon = Monitor("tcp://127.0.0.1:9", cfg)        # fed by hand: no message comes over the bus
     try:
         seq = 0
@@ -66,13 +72,30 @@ def test_live_angles_survive_occlusion_and_equal_the_truth(occluded):
             mon.handle(frame_message(static, i, cfg, seq))
         assert sorted(mon.posing.known()) == sorted(b.name for b in cfg.bodies)
         live, reduced = [], []
-        for i in range(len(squat.frame)):
-            seq += 1
-            live.append(mon.handle(frame_message(squat, i, cfg, seq)))
-            reduced.append(mon.reduced)
+        for start in range(0, len(squat.frame), block):
+            frames = range(start, min(start + block, len(squat.frame)))
+            ang = mon.handle(frame_message(squat, frames if block > 1 else start, cfg, seq + 1))
+            seq += len(frames)
+            assert ang.shape[0] == len(frames)
+            live.append(ang)
+            reduced += [mon.reduced] * len(frames)
     finally:
         mon.close()
-    live = np.stack(live)                                       # (n, joints, 3)
+    return np.concatenate(live), reduced
+
+
+def test_live_angles_in_blocks_are_the_angles_frame_by_frame(occluded):
+    """At high rates the daemon publishes several frames per message: the angles of each frame
+    do not depend on the frames it came with."""
+    cfg, static, squat, _ = occluded
+    one, _ = live_angles(cfg, static, squat, 1)
+    seven, _ = live_angles(cfg, static, squat, 7)
+    np.testing.assert_allclose(seven, one, atol=1e-9, equal_nan=True)
+
+
+def test_live_angles_survive_occlusion_and_equal_the_truth(occluded):
+    cfg, static, squat, truth = occluded
+    live, reduced = live_angles(cfg, static, squat, 1)          # (n, joints, 3)
     col = {name: k for k, name in enumerate(squat.marker_names)}
     shows = {b.name: np.isfinite(squat.markers[:, [col[x] for x in b.markers], 0]).sum(axis=1)
              for b in cfg.bodies}
@@ -117,3 +140,48 @@ def test_the_angles_message_says_which_bodies_were_posed_from_fewer_markers():
     older = encode_angles(3, 10, 0.1, 5, ["RKnee"], ["flexion", "abduction", "rotation"],
                           np.zeros((1, 3)))
     assert decode_angles(older).reduced == ()
+
+
+@pytest.mark.processes
+def test_the_live_chain_poses_through_occlusion(occluded, tmp_path):
+    """The whole chain as processes (the simulator replaying the occluded squat at 400 Hz, the
+    daemon, the monitor): the monitor's published angles of every frame where the tracker could
+    pose the bodies equal the analytic truth of that scene frame."""
+    from mocaplab.acquisition.bus.sockets import Subscriber
+    from mocaplab.chain import Chain
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.records import SubjectRecord
+
+    cfg, static, squat, truth = occluded
+    book = tmp_path / "P01.xlsx"
+    write_subject_workbook(book, SubjectRecord("P01", trials=[squat]))
+    n = len(squat.frame)
+    col = {name: k for k, name in enumerate(squat.marker_names)}
+    shows = {b.name: np.isfinite(squat.markers[:, [col[x] for x in b.markers], 0]).sum(axis=1)
+             for b in cfg.bodies}
+    posable = np.stack([(shows[j.reference] >= 3) & (shows[j.moving] >= 3) for j in cfg.joints],
+                       axis=1)
+    with Chain(tmp_path / "run", parts=("simulate", "acquire", "monitor"), args={
+            "simulate": ["--workbook", str(book), "--trial", squat.name, "--speed", "4"]}) as chain:
+        sub = Subscriber(chain.angles, (b"angles.",), context=None, hwm=100_000)
+        try:
+            got: dict[int, np.ndarray] = {}
+            first = None
+            while first is None or len(got) < n + n // 4:
+                msg = sub.receive(timeout_s=30)
+                assert msg is not None, "no angles from the monitor"
+                angles = decode_angles(msg.parts)
+                for number, values in zip(angles.frame.tolist(), angles.values):
+                    first = number if first is None else first
+                    if number >= first + n:            # the first pass learns the geometry
+                        got[number] = values
+        finally:
+            sub.close()
+    frames = np.array(sorted(got))
+    live = np.stack([got[k] for k in frames])
+    scene = frames % n                                 # the replay loops from frame 0 at power-up
+    where = posable[scene]
+    has = np.isfinite(live).all(axis=2)
+    assert has[where].mean() >= 0.999, has[where].mean()
+    err = np.abs(live - truth[scene])[where & has]
+    assert err.max() < 0.01, err.max()

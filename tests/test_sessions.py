@@ -11,7 +11,8 @@ import pytest
 import zmq
 
 from mocaplab.acquisition.bus.control import request as control_request
-from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, decode_frame, header_of
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, header_of
+from mocaplab.acquisition.protocol.frame import FrameBlock, Layout
 from mocaplab.acquisition.services.journal import read_journal
 from mocaplab.acquisition.services.recorder import Recorder
 from mocaplab.chain import Chain
@@ -19,7 +20,7 @@ from mocaplab.processing.config import default_config
 from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import control_request as request
-from helpers import frames, running_recorder
+from helpers import frames, frames_of, running_recorder
 
 
 class OverflowingRecorder(Recorder):
@@ -50,7 +51,7 @@ def journal_trials(journal) -> dict[str, list[int]]:
     for parts in read_journal(journal):
         h = header_of(parts)
         if parts[0] == TOPIC_FRAME:
-            frame_of[h["seq"]] = decode_frame(parts)[1].frame_number
+            frame_of.update({s: f.frame_number for s, f in frames_of(parts).items()})
         elif h.get("event") in ("trial_start", "trial_stop"):
             bounds.setdefault(h["trial"], []).append(h["frame_seq"])
     return {name: [frame_of[s] for s in range(a + 1, b + 1)] for name, (a, b) in bounds.items()}
@@ -160,9 +161,13 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
         trial = OpenTrial("L1", "long01", 0, None, 0, rec.rows.width)
         rng = np.random.default_rng(3)
         n = 2500                                   # 2,500 rows x 140 columns: over 2 MB
-        for k in range(n):
-            trial.buffer.append(k + 1, 5000 + k, 10**9 + k * 2_500_000, k / 400.0,
-                                rng.uniform(-900, 900, rec.rows.width))
+        stamps = FrameBlock(Layout((), (), ()), np.zeros((n, 6), dtype=np.int64),
+                            np.zeros((n, 1)), np.empty((0, 3)))
+        stamps.ints[:, 0] = 5000 + np.arange(n)
+        stamps.ints[:, 1] = 10**9 + np.arange(n) * 2_500_000
+        stamps.floats[:, 0] = np.arange(n) / 400.0
+        trial.buffer.append(np.arange(1, n + 1), stamps,
+                            rng.uniform(-900, 900, (n, rec.rows.width)))
         rec.finish(trial, n)
     finally:
         rec.close()

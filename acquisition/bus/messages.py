@@ -2,13 +2,17 @@
 
 A message is ``[topic, header, *buffers]``: the topic with its terminating dot (``frame.``,
 ``status.``, ``angles.``, ``event.``), a small versioned JSON header, then raw little-endian
-float64 arrays described by the header. This module writes and reads the ``frame.`` message and
+arrays described by the header. A ``frame.`` message carries one or more consecutive frames
+(a :class:`~..protocol.frame.FrameBlock`): at high rates the daemon publishes the frames it read
+together as one message, each frame keeping its own sequence number, frame number and time
+stamps. This module writes and reads the ``frame.`` message and
 the JSON-only ``status.`` and ``event.`` messages, and checks every header's topic and schema
 (:func:`header_of`); :mod:`.angles` does the same for ``angles.``. Nothing else parses a header.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 
@@ -16,59 +20,62 @@ import numpy as np
 
 from mocaplab.common import MocapError
 
-from ..protocol.frame import BodyState, Frame
+from ..protocol.frame import FRAME_INTS, STATUSES, BodyState, Frame, FrameBlock, Layout
 
-SCHEMA = 1
+SCHEMA = 2                 # written; schema-1 messages (one frame each) are still read
+READABLE = (1, 2)
 TOPIC_FRAME = b"frame."
 TOPIC_STATUS = b"status."
 TOPIC_ANGLES = b"angles."
 TOPIC_EVENT = b"event."
 TOPICS = (TOPIC_FRAME, TOPIC_STATUS, TOPIC_ANGLES, TOPIC_EVENT)
 _F8 = np.dtype("<f8")
+_I8 = np.dtype("<i8")
 
 
 class BusError(MocapError):
     """A frame-bus message that cannot be sent or decoded, or a bus socket that cannot be set up."""
 
 
+def encode_frames(block: FrameBlock, seq: int) -> list[bytes]:
+    """``frame.`` message parts for the frames of ``block``, the first with sequence number
+    ``seq``, the others ``seq + 1``, ``seq + 2``... (schema 2, docs/bus.md)."""
+    ints = block.ints
+    head = (f'{{"v":{SCHEMA},"seq":{int(seq)},"n":{len(block)},"frame":{int(ints[0, 0])},'
+            f'"t_device_s":{_json_number(block.floats[0, 0])},"t_host_ns":{int(ints[0, 1])},'
+            f'"t_wall_ns":{int(ints[0, 2])},{_layout_json(block.layout)}}}')
+    return [TOPIC_FRAME, head.encode(), np.ascontiguousarray(ints, dtype=_I8).tobytes(),
+            np.ascontiguousarray(block.floats, dtype=_F8).tobytes(),
+            np.ascontiguousarray(block.strays_mm, dtype=_F8).tobytes()]
+
+
 def encode_frame(frame: Frame, seq: int) -> list[bytes]:
-    """``frame.`` message parts for ``frame`` with sequence number ``seq``."""
-    bodies = frame.bodies
-    pose = np.empty((len(bodies), 7), dtype=_F8)
-    for i, b in enumerate(bodies):
-        pose[i, :4] = b.quaternion
-        pose[i, 4:] = b.translation_mm
-    markers = np.concatenate([b.markers_mm for b in bodies]).astype(_F8) if bodies \
-        else np.empty((0, 3), dtype=_F8)
-    virtual_names = list(frame.virtual_mm)
-    virtual = np.array([frame.virtual_mm[n] for n in virtual_names], dtype=_F8).reshape(-1, 3)
-    strays = np.asarray(frame.strays_mm, dtype=_F8).reshape(-1, 3)
-    header = {
-        "v": SCHEMA, "seq": seq, "frame": frame.frame_number, "t_device_s": frame.t_device_s,
-        "t_host_ns": frame.t_host_ns, "t_wall_ns": frame.t_wall_ns, "gap": frame.gap,
-        "system_status": frame.system_status,
-        "bodies": [{"name": b.name, "handle": b.handle, "status": b.status,
-                    "port_status": b.port_status, "error_mm": _json_float(b.fit_error_mm),
-                    "n_markers": len(b.markers_mm), "out_of_volume": b.out_of_volume}
-                   for b in bodies],
-        "virtual": virtual_names, "n_strays": len(strays),
-    }
-    return [TOPIC_FRAME, json.dumps(header, separators=(",", ":")).encode(),
-            pose.tobytes(), markers.tobytes(), virtual.tobytes(), strays.tobytes()]
+    """``frame.`` message parts for one frame with sequence number ``seq``."""
+    (block,) = FrameBlock.of([frame])
+    return encode_frames(block, seq)
 
 
-def _json_float(v: float) -> float | None:
-    return None if not np.isfinite(v) else float(v)
+def _json_number(v: float) -> str:
+    return json.dumps(float(v)) if math.isfinite(v) else "0.0"
 
 
-def _array(buf: bytes, rows: int, cols: int, what: str) -> np.ndarray:
-    if len(buf) != rows * cols * 8:
+@functools.lru_cache(maxsize=64)
+def _layout_json(lay: Layout) -> str:
+    bodies = [{"name": n, "handle": h, "n_markers": k}
+              for n, h, k in zip(lay.names, lay.handles, lay.n_markers)]
+    return (f'"bodies":{json.dumps(bodies, separators=(",", ":"))},'
+            f'"virtual":{json.dumps(list(lay.virtual), separators=(",", ":"))}')
+
+
+def _array(buf: bytes, rows: int, cols: int, what: str, dtype: np.dtype = _F8) -> np.ndarray:
+    if rows < 0 or len(buf) != rows * cols * 8:
         raise BusError(f"{what} buffer holds {len(buf)} bytes, the header says "
-                       f"{rows} x {cols} float64")
-    return np.frombuffer(buf, dtype=_F8).reshape(rows, cols)
+                       f"{rows} x {cols} {dtype.name}")
+    return np.frombuffer(buf, dtype=dtype).reshape(rows, cols)
 
 
 MAX_WHOLE = 2**63 - 1      # sequence numbers, frame numbers and clocks in ns fit an int64
+MAX_BLOCK = 100_000        # frames in one message, at most
 _STAMPS = {TOPIC_FRAME: ("frame", "t_host_ns", "t_wall_ns"), TOPIC_ANGLES: ("frame", "t_host_ns")}
 
 
@@ -93,9 +100,15 @@ def header_of(parts: list[bytes]) -> dict:
     except (ValueError, UnicodeDecodeError) as exc:
         raise BusError(f"{parts[0].decode()} header is not JSON: {exc}") from None
     version = header.get("v") if isinstance(header, dict) else None
-    if version != SCHEMA:
-        raise BusError(f"{parts[0].decode()} header schema {version!r} is not {SCHEMA}")
+    if type(version) is not int or version not in READABLE:
+        raise BusError(f"{parts[0].decode()} header schema {version!r} is not one of "
+                       f"{', '.join(map(str, READABLE))}")
     event_int(header, "seq")
+    if version >= 2 and parts[0] in (TOPIC_FRAME, TOPIC_ANGLES):
+        n = header.get("n")
+        if type(n) is not int or not 1 <= n <= MAX_BLOCK or header["seq"] + n - 1 > MAX_WHOLE:
+            raise BusError(f"message {header['seq']}: n {n!r} is not a number of frames from 1 "
+                           f"to {MAX_BLOCK}")
     stamps = _STAMPS.get(parts[0])
     if stamps is not None:
         for key in stamps:
@@ -106,54 +119,88 @@ def header_of(parts: list[bytes]) -> dict:
     return header
 
 
-def decode_frame(parts: list[bytes], header: dict | None = None) -> tuple[int, Frame]:
-    """``(seq, Frame)`` from ``frame.`` message parts (``header``: theirs, already decoded)."""
+def _layout_of(header: dict) -> Layout:
+    """The layout a frame header describes; raises :class:`BusError` naming what is wrong."""
+    try:
+        bodies = header["bodies"]
+        virtual = header["virtual"]
+        if not isinstance(bodies, list) or not isinstance(virtual, list):
+            raise TypeError("bodies and virtual must be lists")
+        names = tuple(b["name"] for b in bodies)
+        handles = tuple(b["handle"] for b in bodies)
+        counts = tuple(b["n_markers"] for b in bodies)
+        if not all(isinstance(x, str) for x in names + tuple(virtual)):
+            raise TypeError("body and virtual marker names must be strings")
+        if not all(type(x) is int and 0 <= x <= 255 for x in handles + counts):
+            raise ValueError("handles and marker counts must be whole numbers from 0 to 255")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BusError(f"frame message {header.get('seq')!r} is malformed "
+                       f"({type(exc).__name__}: {exc})") from None
+    return Layout(names, handles, counts, tuple(virtual))
+
+
+def decode_frames(parts: list[bytes], header: dict | None = None) -> tuple[int, FrameBlock]:
+    """``(seq of the first frame, FrameBlock)`` from ``frame.`` message parts (``header``:
+    theirs, already decoded). The block's arrays are read-only views of the message. A
+    schema-1 message (one frame, written before schema 2) is read as a block of one."""
     if header is None:
         header = header_of(parts)
-    if parts[0] != TOPIC_FRAME or len(parts) != 6:
-        raise BusError(f"a frame message has 6 parts, got {len(parts)} on {parts[0]!r}")
-    specs = header["bodies"]
-    # one writable copy per buffer; bodies and virtual markers are views into it
-    pose = _array(parts[2], len(specs), 7, "pose").copy()
-    total = sum(int(s["n_markers"]) for s in specs)
-    markers = _array(parts[3], total, 3, "markers").copy()
-    virtual = _array(parts[4], len(header["virtual"]), 3, "virtual marker").copy()
-    strays = _array(parts[5], int(header["n_strays"]), 3, "stray").copy()
-    bodies = []
-    at = 0
-    for i, s in enumerate(specs):
-        n = int(s["n_markers"])
-        err = s["error_mm"]
-        bodies.append(BodyState(s["name"], int(s["handle"]), s["status"], pose[i, :4],
-                                pose[i, 4:], float("nan") if err is None else float(err),
-                                int(s["port_status"]), markers[at:at + n],
-                                bool(s["out_of_volume"])))
-        at += n
-    frame = Frame(int(header["frame"]), float(header["t_device_s"]), int(header["t_host_ns"]),
-                  int(header["t_wall_ns"]), tuple(bodies), strays,
-                  int(header["system_status"]), bool(header["gap"]),
-                  dict(zip(header["virtual"], virtual)))
-    return int(header["seq"]), frame
+    if parts[0] != TOPIC_FRAME:
+        raise BusError(f"not a frame message ({parts[0]!r})")
+    if header["v"] == 1:
+        return _decode_frame_v1(parts, header)
+    if len(parts) != 5:
+        raise BusError(f"a frame message has 5 parts, got {len(parts)}")
+    lay = _layout_of(header)
+    n = header["n"]
+    ints = _array(parts[2], n, lay.n_ints, "frame integer", _I8)
+    floats = _array(parts[3], n, lay.n_floats, "frame value")
+    counts = ints[:, 5]
+    strays = _array(parts[4], int(counts.sum()) if (counts >= 0).all() else -1, 3, "stray")
+    codes = ints[:, FRAME_INTS:FRAME_INTS + len(lay.names)]
+    if codes.size and (codes.min() < 0 or codes.max() >= len(STATUSES)):
+        raise BusError(f"frame message {header['seq']}: a body status code is not 0, 1 or 2")
+    return int(header["seq"]), FrameBlock(lay, ints, floats, strays)
 
 
-def frame_marker_values(parts: list[bytes], header: dict
-                        ) -> tuple[tuple[tuple[str, int], ...], tuple[str, ...], np.ndarray]:
-    """A ``frame.`` message's markers without building a :class:`Frame` (the recorder's rows):
-    the bodies as ``(name, n_markers)``, the virtual markers' names, and every marker's x y z
-    as one flat float64 array, the bodies' markers first, then the virtual ones. Raises
-    :class:`BusError` for a malformed message."""
+def decode_frame(parts: list[bytes], header: dict | None = None) -> tuple[int, Frame]:
+    """``(seq, Frame)`` of a one-frame ``frame.`` message."""
+    seq, block = decode_frames(parts, header)
+    if len(block) != 1:
+        raise BusError(f"frame message {seq} holds {len(block)} frames, not one")
+    return seq, block.frames()[0]
+
+
+def _decode_frame_v1(parts: list[bytes], header: dict) -> tuple[int, FrameBlock]:
+    """A schema-1 ``frame.`` message (one frame, its bodies' states in the header)."""
+    if len(parts) != 6:
+        raise BusError(f"a schema-1 frame message has 6 parts, got {len(parts)}")
     try:
-        bodies = tuple((str(s["name"]), int(s["n_markers"])) for s in header["bodies"])
-        virtual = tuple(str(v) for v in header["virtual"])
-        flat = np.frombuffer(parts[3] + parts[4], dtype=_F8)
+        specs = header["bodies"]
+        pose = _array(parts[2], len(specs), 7, "pose")
+        total = sum(int(s["n_markers"]) for s in specs)
+        markers = _array(parts[3], total, 3, "markers")
+        virtual = _array(parts[4], len(header["virtual"]), 3, "virtual marker")
+        strays = _array(parts[5], int(header["n_strays"]), 3, "stray")
+        bodies = []
+        at = 0
+        for i, s in enumerate(specs):
+            n = int(s["n_markers"])
+            err = s["error_mm"]
+            bodies.append(BodyState(str(s["name"]), int(s["handle"]), STATUSES[
+                STATUSES.index(s["status"])], pose[i, :4], pose[i, 4:],
+                float("nan") if err is None else float(err), int(s["port_status"]),
+                markers[at:at + n], bool(s["out_of_volume"])))
+            at += n
+        frame = Frame(int(header["frame"]), float(header["t_device_s"]),
+                      int(header["t_host_ns"]), int(header["t_wall_ns"]), tuple(bodies), strays,
+                      int(header["system_status"]), bool(header["gap"]),
+                      dict(zip((str(v) for v in header["virtual"]), virtual)))
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise BusError(f"frame message {header.get('seq')!r} is malformed "
                        f"({type(exc).__name__}: {exc})") from None
-    size = 3 * (sum(n for _, n in bodies) + len(virtual))
-    if len(flat) != size:
-        raise BusError(f"frame message {header.get('seq')!r}: {len(flat)} marker values, "
-                       f"its header says {size}")
-    return bodies, virtual, flat
+    (block,) = FrameBlock.of([frame])
+    return int(header["seq"]), block
 
 
 def encode_json(topic: bytes, seq: int, payload: dict) -> list[bytes]:

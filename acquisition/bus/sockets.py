@@ -8,6 +8,7 @@ Publishing never blocks: a subscriber that cannot keep up loses messages at its 
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -18,15 +19,17 @@ import zmq
 
 from mocaplab.common import BUS_ENDPOINT
 
-from ..protocol.frame import Frame
+from ..protocol.frame import Frame, FrameBlock
 from .messages import (
+    TOPIC_ANGLES,
     TOPIC_EVENT,
     TOPIC_FRAME,
     TOPIC_STATUS,
     TOPICS,
     BusError,
-    decode_frame,
+    decode_frames,
     encode_frame,
+    encode_frames,
     encode_json,
     header_of,
 )
@@ -68,12 +71,18 @@ class Publisher:
             self.dropped += 1
             return False
 
-    def next_seq(self, topic: bytes) -> int:
-        self.seq[topic] += 1
-        return self.seq[topic]
+    def next_seq(self, topic: bytes, n: int = 1) -> int:
+        """The sequence number of the next message on ``topic`` (of its first frame, for a
+        message of ``n`` frames: each frame has one)."""
+        first = self.seq[topic] + 1
+        self.seq[topic] += n
+        return first
 
     def frame(self, frame: Frame) -> bool:
         return self.send(encode_frame(frame, self.next_seq(TOPIC_FRAME)))
+
+    def frames(self, block: FrameBlock) -> bool:
+        return self.send(encode_frames(block, self.next_seq(TOPIC_FRAME, len(block))))
 
     def status(self, payload: dict) -> bool:
         return self.send(encode_json(TOPIC_STATUS, self.next_seq(TOPIC_STATUS), payload))
@@ -89,7 +98,9 @@ class Publisher:
 
 @dataclass
 class Received:
-    """One message as a subscriber sees it, with the messages it lost before it on that topic."""
+    """One message as a subscriber sees it, with the messages (frames, for ``frame.``) it lost
+    before it on that topic. A ``frame.`` message of ``n`` frames holds the sequence numbers
+    ``seq`` to ``seq + n - 1``; a subscriber that decodes frames gives them one at a time."""
 
     topic: bytes
     seq: int
@@ -97,6 +108,12 @@ class Received:
     frame: Frame | None = None
     lost: int = 0
     parts: list[bytes] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        """Frames in the message (1 for any other topic)."""
+        n = self.header.get("n", 1)
+        return n if self.topic in (TOPIC_FRAME, TOPIC_ANGLES) and type(n) is int else 1
 
 
 class Subscriber:
@@ -124,25 +141,33 @@ class Subscriber:
         self.lost = 0
         self.received = 0
         self.joined = threading.Event()
+        self._split: collections.deque[Received] = collections.deque()  # a block's frames
 
     def receive(self, timeout_s: float | None = None) -> Received | None:
-        """The next message, or None after ``timeout_s``."""
+        """The next message (with ``decode_frames``, the next frame), or None after
+        ``timeout_s``."""
+        if self._split:
+            return self._split.popleft()
         if timeout_s is not None and not self.sock.poll(int(timeout_s * 1000)):
             return None
         parts = self.sock.recv_multipart()
         header = header_of(parts)
         topic, seq = parts[0], int(header["seq"])
-        self.received += 1
+        msg = Received(topic, seq, header, None, 0, parts)
+        self.received += msg.n
         self.joined.set()
-        lost = 0
         prev = self.last.get(topic)
         if prev is not None and seq > prev + 1:
-            lost = seq - prev - 1
-            self.lost += lost
-        self.last[topic] = seq
-        frame = decode_frame(parts, header)[1] if topic == TOPIC_FRAME and self.decode_frames \
-            else None
-        return Received(topic, seq, header, frame, lost, parts)
+            msg.lost = seq - prev - 1
+            self.lost += msg.lost
+        self.last[topic] = seq + msg.n - 1
+        if topic == TOPIC_FRAME and self.decode_frames:
+            _, block = decode_frames(parts, header)
+            for i, frame in enumerate(block.frames()):
+                self._split.append(Received(topic, seq + i, header, frame,
+                                            msg.lost if i == 0 else 0, parts))
+            return self._split.popleft()
+        return msg
 
     def receive_until(self, condition, timeout_s: float) -> Received | None:
         """The first message for which ``condition(msg)`` holds (others are read and passed

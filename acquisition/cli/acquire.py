@@ -73,8 +73,12 @@ def acquire_command(argv: list[str] | None = None) -> int:
 
                 pylsl()
             names = [n for n in args.names.split(",") if n]
+            # a tool named like a lab body has that body's markers, whichever are seen: the
+            # frames keep one layout through occlusions
+            counts = {b.name: len(b.markers) for b in config.bodies}
             tracker = Tracker.open(args.tracker, TrackerSettings(
-                tools=args.tools, names=names, baudrate=args.baud), wait=True)
+                tools=args.tools, names=names, baudrate=args.baud, marker_counts=counts),
+                wait=True)
             daemon = Daemon(tracker, DaemonSettings(
                 bus=args.bus, control=args.control, journal_dir=args.journal,
                 insecure=args.insecure, curve=curve, subjects_dir=args.subjects,

@@ -230,12 +230,16 @@ class ReplyDecoder:
         self._offset += n
 
     def feed(self, data: bytes) -> list[Reply | ProtocolError]:
+        out: list[Reply | ProtocolError] = []
         if not self._buf and self._stream is None:
             whole = self._whole_binary(data)
             if whole is not None:
                 return [whole]
+            used = self._whole_streamed(data, out)
+            if used:
+                self._offset += used
+                data = data[used:]
         self._buf += data
-        out: list[Reply | ProtocolError] = []
         while self._buf:
             item = self._next()
             if item is None:
@@ -263,6 +267,39 @@ class ReplyDecoder:
             return None
         self._offset += len(data)
         return BinaryReply(bytes(body))
+
+    def _whole_streamed(self, data: bytes, out: list) -> int:
+        """The other common case: a read holding streamed BX replies, decoded straight from it
+        into ``out`` as far as they are whole and good (at high rates several per read); how
+        many bytes they took. Anything else is left to the general path, which says what is
+        wrong with it."""
+        at, end = 0, len(data)
+        unpack, ident, known = struct.unpack_from, None, None
+        while at + 14 <= end and data[at:at + 2] == STREAM_START:
+            (n,) = unpack("<H", data, at + 2)
+            head = at + 4 + n
+            if n > MAX_STREAM_ID or head + 10 > end or \
+                    unpack("<H", data, head)[0] != crc16(data[at:head]):
+                break
+            p = head + 2
+            if data[p:p + 2] != SHORT_START:
+                break
+            length, head_crc = unpack("<HH", data, p + 2)
+            stop = p + 8 + length
+            if length > MAX_SHORT_BODY or stop > end or head_crc != crc16(data[p:p + 4]):
+                break
+            body = data[p + 6:stop - 2]
+            if unpack("<H", data, stop - 2)[0] != crc16(body):
+                break
+            raw = data[at + 4:head]
+            if raw != known:
+                try:
+                    ident, known = raw.decode("ascii"), raw
+                except UnicodeDecodeError:
+                    break
+            out.append(StreamedReply(ident, BinaryReply(body)))
+            at = stop
+        return at
 
     def _error(self, message: str, at: int, skip: int) -> ProtocolError:
         """A protocol error at buffer position ``at``; drop ``skip`` bytes to resynchronise."""

@@ -105,3 +105,171 @@ class Frame:
                         else round(b.fit_error_mm, 4),
                         "markers_mm": arr(b.markers_mm)} for b in self.bodies],
         }
+
+
+STATUSES = (VISIBLE, MISSING, DISABLED)       # a body's status as a code: its index here
+_CODE = {s: i for i, s in enumerate(STATUSES)}
+FRAME_INTS = 6          # frame, t_host_ns, t_wall_ns, system_status, gap, n_strays
+POSE = 8                # q0 qx qy qz tx ty tz error_mm
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What the frames of a :class:`FrameBlock` share: the bodies in tool order (name, port
+    handle, number of markers) and the names of the virtual markers."""
+
+    names: tuple[str, ...]
+    handles: tuple[int, ...]
+    n_markers: tuple[int, ...]
+    virtual: tuple[str, ...] = ()
+
+    @property
+    def n_ints(self) -> int:
+        return FRAME_INTS + 3 * len(self.names)
+
+    @property
+    def n_floats(self) -> int:
+        return 1 + POSE * len(self.names) + 3 * sum(self.n_markers) + 3 * len(self.virtual)
+
+    @classmethod
+    def of(cls, frame: Frame) -> "Layout":
+        return cls(tuple(b.name for b in frame.bodies), tuple(b.handle for b in frame.bodies),
+                   tuple(len(b.markers_mm) for b in frame.bodies), tuple(frame.virtual_mm))
+
+
+@dataclass(frozen=True)
+class FrameBlock:
+    """Consecutive frames of one :class:`Layout`, column by column, in two arrays: what the
+    driver reads at high rates, one bus message carries and the recorder and the monitor
+    compute on, with no Python object per frame. :meth:`frames` gives each as a :class:`Frame`.
+
+    ``ints`` ``(n, 6 + 3 * bodies)`` int64: frame number, ``t_host_ns``, ``t_wall_ns``, system
+    status, gap (0/1), number of strays, then each body's status code (the index in
+    :data:`STATUSES`), each body's port status, each body's out-of-volume flag (0/1).
+    ``floats`` ``(n, 1 + 8 * bodies + 3 * markers + 3 * virtual)`` float64: ``t_device_s``,
+    each body's pose (q0 qx qy qz tx ty tz, error in mm), the bodies' markers in body order,
+    the virtual markers. ``strays_mm`` ``(total, 3)``: the frames' strays one after the other.
+    """
+
+    layout: Layout
+    ints: np.ndarray
+    floats: np.ndarray
+    strays_mm: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ints)
+
+    # --- columns (views) --------------------------------------------------------------------
+
+    @property
+    def frame_number(self) -> np.ndarray:
+        return self.ints[:, 0]
+
+    @property
+    def t_host_ns(self) -> np.ndarray:
+        return self.ints[:, 1]
+
+    @property
+    def t_device_s(self) -> np.ndarray:
+        return self.floats[:, 0]
+
+    @property
+    def status(self) -> np.ndarray:
+        """``(n, bodies)`` status codes (0 visible, 1 missing, 2 disabled)."""
+        b = len(self.layout.names)
+        return self.ints[:, FRAME_INTS:FRAME_INTS + b]
+
+    @property
+    def pose(self) -> np.ndarray:
+        """``(n, bodies, 8)``: q0 qx qy qz, tx ty tz (mm), fit error (mm)."""
+        b = len(self.layout.names)
+        return self.floats[:, 1:1 + POSE * b].reshape(len(self), b, POSE)
+
+    def marker_values(self) -> np.ndarray:
+        """``(n, 3 * (markers + virtual))``: every marker's x y z, the bodies' then the virtual
+        ones, as one row per frame."""
+        return self.floats[:, 1 + POSE * len(self.layout.names):]
+
+    # --- frames -----------------------------------------------------------------------------
+
+    def frames(self) -> list[Frame]:
+        lay = self.layout
+        b = len(lay.names)
+        pose = self.pose
+        m_at = 1 + POSE * b
+        markers = self.floats[:, m_at:m_at + 3 * sum(lay.n_markers)].reshape(len(self), -1, 3)
+        virtual = self.floats[:, m_at + 3 * sum(lay.n_markers):].reshape(len(self), -1, 3)
+        counts = self.ints[:, 5]
+        ends = np.cumsum(counts)
+        out = []
+        for i, row in enumerate(self.ints.tolist()):
+            bodies = []
+            at = 0
+            for j, (name, handle, n) in enumerate(zip(lay.names, lay.handles, lay.n_markers)):
+                p = pose[i, j]
+                bodies.append(BodyState(name, handle, STATUSES[row[FRAME_INTS + j]], p[:4].copy(),
+                                        p[4:7].copy(), float(p[7]), row[FRAME_INTS + b + j],
+                                        markers[i, at:at + n].copy(),
+                                        bool(row[FRAME_INTS + 2 * b + j])))
+                at += n
+            out.append(Frame(row[0], float(self.floats[i, 0]), row[1], row[2], tuple(bodies),
+                             self.strays_mm[ends[i] - counts[i]:ends[i]].copy(), row[3],
+                             bool(row[4]), dict(zip(lay.virtual, virtual[i].copy()))))
+        return out
+
+    def rows(self, keep: np.ndarray | slice) -> "FrameBlock":
+        """The frames ``keep`` selects (a boolean mask or a slice), in order, as a block."""
+        ints, floats = self.ints[keep], self.floats[keep]
+        counts = self.ints[:, 5]
+        if self.strays_mm.size:
+            owner = np.repeat(np.arange(len(self)), counts)
+            chosen = np.zeros(len(self), dtype=bool)
+            chosen[keep] = True
+            strays = self.strays_mm[chosen[owner]]
+        else:
+            strays = self.strays_mm
+        return FrameBlock(self.layout, ints, floats, strays)
+
+    @classmethod
+    def of(cls, frames: list[Frame] | tuple[Frame, ...]) -> list["FrameBlock"]:
+        """Frames as blocks, a new block wherever the layout changes."""
+        out: list[FrameBlock] = []
+        run: list[Frame] = []
+        layout: Layout | None = None
+        for f in frames:
+            lay = Layout.of(f)
+            if layout is not None and lay != layout:
+                out.append(cls._of_one_layout(layout, run))
+                run = []
+            layout = lay
+            run.append(f)
+        if run:
+            assert layout is not None
+            out.append(cls._of_one_layout(layout, run))
+        return out
+
+    @classmethod
+    def _of_one_layout(cls, lay: Layout, frames: list[Frame]) -> "FrameBlock":
+        n, b = len(frames), len(lay.names)
+        ints = np.empty((n, lay.n_ints), dtype=np.int64)
+        floats = np.empty((n, lay.n_floats))
+        for i, f in enumerate(frames):
+            ints[i, :FRAME_INTS] = (f.frame_number, f.t_host_ns, f.t_wall_ns, f.system_status,
+                                    int(f.gap), len(f.strays_mm))
+            floats[i, 0] = f.t_device_s
+            at = 1 + POSE * b
+            for j, body in enumerate(f.bodies):
+                ints[i, FRAME_INTS + j] = _CODE[body.status]
+                ints[i, FRAME_INTS + b + j] = body.port_status
+                ints[i, FRAME_INTS + 2 * b + j] = int(body.out_of_volume)
+                p = floats[i, 1 + POSE * j:1 + POSE * (j + 1)]
+                p[:4], p[4:7], p[7] = body.quaternion, body.translation_mm, body.fit_error_mm
+                k = 3 * len(body.markers_mm)
+                floats[i, at:at + k] = np.ravel(body.markers_mm)
+                at += k
+            for name in lay.virtual:
+                floats[i, at:at + 3] = f.virtual_mm[name]
+                at += 3
+        strays = np.concatenate([np.asarray(f.strays_mm, dtype=float).reshape(-1, 3)
+                                 for f in frames])
+        return cls(lay, ints, floats, strays)

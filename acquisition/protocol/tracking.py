@@ -15,6 +15,8 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
+import numpy as np
+
 from .errors import ProtocolError
 
 OPT_TRANSFORM = 0x0001
@@ -104,10 +106,14 @@ def _pack_bits(flags: tuple[bool, ...], order: str) -> bytes:
     return bytes(out)
 
 
+_BYTE_NIBBLES = tuple((b & 0xF, b >> 4) for b in range(256))
+
+
 def _nibbles(data: bytes, n: int, order: str) -> tuple[int, ...]:
-    nb = len(data)
-    pick = (lambda i: data[i >> 1]) if order == "first" else (lambda i: data[nb - 1 - (i >> 1)])
-    return tuple((pick(i) >> (4 * (i & 1))) & 0xF for i in range(n))
+    out: list[int] = []
+    for b in (data if order == "first" else data[::-1]):
+        out += _BYTE_NIBBLES[b]
+    return tuple(out[:n])
 
 
 def _pack_nibbles(values: tuple[int, ...], nbytes: int, order: str) -> bytes:
@@ -123,9 +129,127 @@ def _short(what: str, pos: int, need: int, have: int) -> ProtocolError:
                          offset=pos)
 
 
-def _points(data: bytes, pos: int, size: int, what: str, bit_order: str
-            ) -> tuple[tuple[bool, ...], tuple[Vec3, ...], int]:
-    """A count, its out-of-volume bits and that many 3-D points: (bits, points, next offset)."""
+class ToolLayout(NamedTuple):
+    """Where one handle's fields stand in a BX body (byte offsets, -1 where absent)."""
+
+    handle: int
+    status: int
+    transform: int = -1          # 8 float32: q0 qx qy qz, tx ty tz, RMS error
+    port_frame: int = -1         # port status and frame number, uint32 each
+    tool_info: int = -1          # tool info byte (the 10 marker-information bytes follow)
+    marker_info: tuple[int, ...] | None = None    # the 20 nibbles read there
+    stray_status: int = -1
+    stray: int = -1              # 3 float32
+    n_markers: int = 0
+    markers_oov: int = -1        # out-of-volume bits of the markers
+    markers: int = -1            # 3 float32 per marker; -1 without option 0x0008
+
+
+class BxLayout(NamedTuple):
+    """A BX body's layout: every field's offset, and the bytes that decide it (``structure``:
+    the handle count, each handle and status, marker information, stray statuses and counts).
+    Bodies of the same length whose structure bytes are equal share the layout, so their
+    values can be read for all of them at once (:func:`bx_columns`)."""
+
+    size: int
+    tools: tuple[ToolLayout, ...]
+    n_strays: int = 0
+    strays_oov: int = -1
+    strays: int = -1             # -1 without option 0x1000
+    strays_ext: int = -1
+    system: int = 0
+    structure: tuple[int, ...] = ()
+
+
+def bx_layout(body: bytes, options: int, *, bit_order: str = "first") -> BxLayout:
+    """The layout of a BX reply body (after the 6-byte header, without the body CRC); raises
+    :class:`ProtocolError` naming the byte offset where the body cannot be what ``options``
+    say."""
+    check_options(options)
+    data = body
+    size = len(data)
+    if size < 1:
+        raise _short("the handle count", 0, 1, size)
+    structure = [0]
+    pos = 1
+    want_t = options & OPT_TRANSFORM
+    want_info = options & OPT_TOOL_INFO
+    want_stray = options & OPT_SINGLE_STRAY
+    want_markers = options & OPT_MARKERS
+    oov_option = options & OPT_OUT_OF_VOLUME
+    tools = []
+    for _ in range(data[0]):
+        if pos + 2 > size:
+            raise _short("a handle header", pos, 2, size)
+        handle, status = data[pos], data[pos + 1]
+        if status not in (HANDLE_VALID, HANDLE_MISSING, HANDLE_DISABLED):
+            raise ProtocolError(f"handle {handle:02X} status 0x{status:02X} is not valid (01), "
+                                f"missing (02) or disabled (04)", offset=pos + 1)
+        structure += (pos, pos + 1)
+        pos += 2
+        if status == HANDLE_DISABLED:
+            tools.append(ToolLayout(handle, status))
+            continue
+        tr = pf = ti = sst = sp = mo = mp = -1
+        minfo = None
+        nm = 0
+        if want_t:
+            if status == HANDLE_VALID:
+                if pos + 32 > size:
+                    raise _short("a transform", pos, 32, size)
+                tr = pos
+                pos += 32
+            if pos + 8 > size:
+                raise _short("port status and frame number", pos, 8, size)
+            pf = pos
+            pos += 8
+        if want_info:
+            if pos + 11 > size:
+                raise _short("tool and marker information", pos, 11, size)
+            ti = pos
+            minfo = _nibbles(data[pos + 1:pos + 11], 20, bit_order)
+            structure += range(pos + 1, pos + 11)
+            pos += 11
+        if want_stray:
+            if pos + 1 > size:
+                raise _short("the single stray status", pos, 1, size)
+            sst = pos
+            structure.append(pos)
+            st = data[pos]
+            pos += 1
+            if st == STRAY_VALID or (st & STRAY_OUT_OF_VOLUME and oov_option):
+                if pos + 12 > size:
+                    raise _short("the single stray", pos, 12, size)
+                sp = pos
+                pos += 12
+        if want_markers:
+            nm, mo, mp, pos = _point_layout(data, pos, size, "marker")
+            structure.append(mo - 1)
+        tools.append(ToolLayout(handle, status, tr, pf, ti, minfo, sst, sp, nm, mo, mp))
+    ns = 0
+    so = sp = se = -1
+    if options & OPT_STRAYS:
+        ns, so, sp, pos = _point_layout(data, pos, size, "stray")
+        structure.append(so - 1)
+        if options & OPT_STRAYS_EXT:
+            ne = (ns + 1) >> 1
+            if pos + ne > size:
+                raise _short("extended stray status", pos, ne, size)
+            se = pos
+            pos += ne
+    if pos + 2 > size:
+        raise _short("the system status", pos, 2, size)
+    system = pos
+    pos += 2
+    if pos != size:
+        raise ProtocolError(f"{size - pos} byte(s) after the system status: the handle "
+                            f"count or options do not match the reply", offset=pos)
+    return BxLayout(size, tuple(tools), ns, so, sp, se, system, tuple(structure))
+
+
+def _point_layout(data: bytes, pos: int, size: int, what: str) -> tuple[int, int, int, int]:
+    """A count, its out-of-volume bits and that many 3-D points: (count, offset of the bits,
+    offset of the points, next offset)."""
     if pos + 1 > size:
         raise _short(f"the {what} count", pos, 1, size)
     n = data[pos]
@@ -133,90 +257,119 @@ def _points(data: bytes, pos: int, size: int, what: str, bit_order: str
     pos += 1
     if pos + nb + 12 * n > size:
         raise _short(f"{n} {what}s", pos, nb + 12 * n, size)
+    return n, pos, pos + nb, pos + nb + 12 * n
+
+
+def _points(data: bytes, n: int, oov_at: int, at: int, bit_order: str
+            ) -> tuple[tuple[bool, ...], tuple[Vec3, ...]]:
+    nb = (n + 7) >> 3
     if nb == 1 and bit_order == "first":
-        oov = _BYTE_BITS[data[pos]][:n]
+        oov = _BYTE_BITS[data[oov_at]][:n]
     else:
-        oov = _bits(data[pos:pos + nb], n, bit_order)
-    flat = _XYZ[n].unpack_from(data, pos + nb)
-    return oov, tuple([flat[i:i + 3] for i in range(0, 3 * n, 3)]), pos + nb + 12 * n
+        oov = _bits(data[oov_at:oov_at + nb], n, bit_order)
+    flat = _XYZ[n].unpack_from(data, at)
+    return oov, tuple([flat[i:i + 3] for i in range(0, 3 * n, 3)])
 
 
 def parse_bx(body: bytes, options: int, *, bit_order: str = "first") -> TrackingReply:
     """The body of a BX reply (after the 6-byte header, without the body CRC)."""
-    check_options(options)
+    lay = bx_layout(body, options, bit_order=bit_order)
     data = body
-    size = len(data)
-    if size < 1:
-        raise _short("the handle count", 0, 1, size)
-    n_handles = data[0]
-    pos = 1
-    want_t = options & OPT_TRANSFORM
-    want_info = options & OPT_TOOL_INFO
-    want_stray = options & OPT_SINGLE_STRAY
-    want_markers = options & OPT_MARKERS
-    oov_option = options & OPT_OUT_OF_VOLUME
     f8, ii, f3 = _F8.unpack_from, _II.unpack_from, _F3.unpack_from
     tools = []
-    for _ in range(n_handles):
-        if pos + 2 > size:
-            raise _short("a handle header", pos, 2, size)
-        handle, status = data[pos], data[pos + 1]
-        if status not in (HANDLE_VALID, HANDLE_MISSING, HANDLE_DISABLED):
-            raise ProtocolError(f"handle {handle:02X} status 0x{status:02X} is not valid (01), "
-                                f"missing (02) or disabled (04)", offset=pos + 1)
-        pos += 2
-        if status == HANDLE_DISABLED:
-            tools.append(ToolData(handle, status))
+    for t in lay.tools:
+        if t.status == HANDLE_DISABLED:
+            tools.append(ToolData(t.handle, t.status))
             continue
-        q = t = err = ps = fn = info = minfo = sst = smm = mm = moov = None
-        if want_t:
-            if status == HANDLE_VALID:
-                if pos + 32 > size:
-                    raise _short("a transform", pos, 32, size)
-                v = f8(data, pos)
-                q, t, err = v[:4], v[4:7], v[7]
-                pos += 32
-            if pos + 8 > size:
-                raise _short("port status and frame number", pos, 8, size)
-            ps, fn = ii(data, pos)
-            pos += 8
-        if want_info:
-            if pos + 11 > size:
-                raise _short("tool and marker information", pos, 11, size)
-            info = data[pos]
-            minfo = _nibbles(data[pos + 1:pos + 11], 20, bit_order)
-            pos += 11
-        if want_stray:
-            if pos + 1 > size:
-                raise _short("the single stray status", pos, 1, size)
-            sst = data[pos]
-            pos += 1
-            if sst == STRAY_VALID or (sst & STRAY_OUT_OF_VOLUME and oov_option):
-                if pos + 12 > size:
-                    raise _short("the single stray", pos, 12, size)
-                smm = f3(data, pos)
-                pos += 12
-        if want_markers:
-            moov, mm, pos = _points(data, pos, size, "marker", bit_order)
-        tools.append(ToolData(handle, status, q, t, err, ps, fn, info, minfo, sst, smm, mm, moov))
+        q = tr = err = ps = fn = info = sst = smm = mm = moov = None
+        if t.transform >= 0:
+            v = f8(data, t.transform)
+            q, tr, err = v[:4], v[4:7], v[7]
+        if t.port_frame >= 0:
+            ps, fn = ii(data, t.port_frame)
+        if t.tool_info >= 0:
+            info = data[t.tool_info]
+        if t.stray_status >= 0:
+            sst = data[t.stray_status]
+            if t.stray >= 0:
+                smm = f3(data, t.stray)
+        if t.markers >= 0:
+            moov, mm = _points(data, t.n_markers, t.markers_oov, t.markers, bit_order)
+        tools.append(ToolData(t.handle, t.status, q, tr, err, ps, fn, info, t.marker_info, sst,
+                              smm, mm, moov))
     strays = strays_oov = strays_ext = None
-    if options & OPT_STRAYS:
-        strays_oov, strays, pos = _points(data, pos, size, "stray", bit_order)
-        n = len(strays)
-        if options & OPT_STRAYS_EXT:
-            ne = (n + 1) >> 1
-            if pos + ne > size:
-                raise _short("extended stray status", pos, ne, size)
-            strays_ext = _nibbles(data[pos:pos + ne], n, bit_order)
-            pos += ne
-    if pos + 2 > size:
-        raise _short("the system status", pos, 2, size)
-    (system,) = struct.unpack_from("<H", data, pos)
-    pos += 2
-    if pos != size:
-        raise ProtocolError(f"{size - pos} byte(s) after the system status: the handle "
-                            f"count or options do not match the reply", offset=pos)
+    if lay.strays >= 0:
+        strays_oov, strays = _points(data, lay.n_strays, lay.strays_oov, lay.strays, bit_order)
+        if lay.strays_ext >= 0:
+            ne = (lay.n_strays + 1) >> 1
+            strays_ext = _nibbles(data[lay.strays_ext:lay.strays_ext + ne], lay.n_strays,
+                                  bit_order)
+    (system,) = struct.unpack_from("<H", data, lay.system)
     return TrackingReply(tuple(tools), system, strays, strays_oov, strays_ext)
+
+
+# --- many BX bodies at once --------------------------------------------------------------------
+
+class KnownLayouts:
+    """The layouts met so far, by body size, each with its structure bytes: a body whose
+    structure bytes match a known layout is not walked again."""
+
+    LIMIT = 256
+
+    def __init__(self) -> None:
+        self.by_size: dict[int, list[tuple[BxLayout, np.ndarray, np.ndarray]]] = {}
+        self.count = 0
+
+    def add(self, lay: BxLayout, body: bytes) -> None:
+        if self.count >= self.LIMIT:
+            self.by_size.clear()
+            self.count = 0
+        at = np.asarray(lay.structure, dtype=np.intp)
+        values = np.frombuffer(body, dtype=np.uint8)[at]
+        self.by_size.setdefault(lay.size, []).append((lay, at, values))
+        self.count += 1
+
+
+def bx_groups(bodies: list[bytes], options: int, *, bit_order: str = "first",
+              known: KnownLayouts | None = None
+              ) -> list[tuple[BxLayout, np.ndarray, np.ndarray]]:
+    """BX bodies sorted into layouts: ``(layout, indices of the bodies, their bytes (k, size)
+    uint8)`` each; raises :class:`ProtocolError` (naming the reply) for a body that is not a
+    BX body under ``options``. ``known`` keeps the layouts met, for the next call (the options
+    and bit order must stay the same)."""
+    known = known if known is not None else KnownLayouts()
+    out = []
+    if len(bodies) == 1:
+        sizes = [(len(bodies[0]), np.zeros(1, dtype=np.intp))]
+    else:
+        lengths = np.fromiter((len(b) for b in bodies), dtype=np.intp, count=len(bodies))
+        sizes = [(int(size), np.flatnonzero(lengths == size)) for size in np.unique(lengths)]
+    for size, index in sizes:
+        rows = np.frombuffer(bodies[index[0]] if len(index) == 1 else
+                             b"".join(bodies[i] for i in index), dtype=np.uint8
+                             ).reshape(len(index), size)
+        left = np.ones(len(index), dtype=bool)
+        for lay, at, values in known.by_size.get(size, ()):
+            same = left & (rows[:, at] == values).all(axis=1)
+            if same.any():
+                out.append((lay, index[same], rows[same]))
+                left &= ~same
+                if not left.any():
+                    break
+        while left.any():
+            first = int(np.argmax(left))
+            body = bodies[index[first]]
+            try:
+                lay = bx_layout(body, options, bit_order=bit_order)
+            except ProtocolError as exc:
+                raise ProtocolError(f"reply {index[first] + 1} of {len(bodies)}: {exc}",
+                                    offset=exc.offset) from None
+            known.add(lay, body)
+            at = np.asarray(lay.structure, dtype=np.intp)
+            same = left & (rows[:, at] == rows[first, at]).all(axis=1)
+            out.append((lay, index[same], rows[same]))
+            left &= ~same
+    return out
 
 
 def encode_bx(reply: TrackingReply, options: int, *, bit_order: str = "first") -> bytes:

@@ -15,14 +15,15 @@ from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
 
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_marker_values
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME
+from ..protocol.frame import FrameBlock
 from .journal import read_messages
 
 log = logging.getLogger(__name__)
 
 
 class FrameRows:
-    """Frame messages to rows of the lab's markers (``config.marker_names``, x y z each), NaN
+    """Frame blocks to rows of the lab's markers (``config.marker_names``, x y z each), NaN
     where not seen: each body's markers by the lab's body of that name, virtual markers by name.
     The mapping is worked out once per layout of bodies in the messages."""
 
@@ -58,12 +59,12 @@ class FrameRows:
             plan = self._plans[key] = (np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp))
         return plan
 
-    def row(self, header: dict, parts: list[bytes]) -> np.ndarray:
-        """The row of one ``frame.`` message (raises :class:`BusError` if it is malformed)."""
-        bodies, virtual, flat = frame_marker_values(parts, header)
-        src, dst = self._plan(bodies, virtual)
-        out = np.full(self.width, np.nan)
-        out[dst] = flat[src]
+    def rows(self, block: FrameBlock) -> np.ndarray:
+        """The rows ``(n, 3 * markers)`` of a block's frames."""
+        lay = block.layout
+        src, dst = self._plan(tuple(zip(lay.names, lay.n_markers)), lay.virtual)
+        out = np.full((len(block), self.width), np.nan)
+        out[:, dst] = block.marker_values()[:, src]
         return out
 
 
@@ -83,18 +84,27 @@ class TrialBuffer:
     def __len__(self) -> int:
         return (len(self._ints) - 1) * self.CHUNK + self._fill if self._ints else 0
 
-    def append(self, seq: int, frame: int, t_host_ns: int, t_device_s: float,
-               row: np.ndarray) -> None:
-        if self._fill == self.CHUNK:
-            self._ints.append(np.empty((self.CHUNK, 3), dtype=np.int64))
-            self._floats.append(np.empty((self.CHUNK, 1 + self.width)))
-            self._fill = 0
-        k = self._fill
-        self._ints[-1][k] = (seq, frame, t_host_ns)
-        self._floats[-1][k, 0] = t_device_s
-        self._floats[-1][k, 1:] = row
-        self._fill += 1
-        self.last_seq = max(self.last_seq, seq)
+    def append(self, seqs: np.ndarray, block: FrameBlock, rows: np.ndarray) -> None:
+        """The frames of ``block`` with sequence numbers ``seqs``, their marker ``rows``."""
+        done = 0
+        while done < len(seqs):
+            if self._fill == self.CHUNK:
+                self._ints.append(np.empty((self.CHUNK, 3), dtype=np.int64))
+                self._floats.append(np.empty((self.CHUNK, 1 + self.width)))
+                self._fill = 0
+            k = self._fill
+            take = min(self.CHUNK - k, len(seqs) - done)
+            part = slice(done, done + take)
+            ints, floats = self._ints[-1], self._floats[-1]
+            ints[k:k + take, 0] = seqs[part]
+            ints[k:k + take, 1] = block.frame_number[part]
+            ints[k:k + take, 2] = block.t_host_ns[part]
+            floats[k:k + take, 0] = block.t_device_s[part]
+            floats[k:k + take, 1:] = rows[part]
+            self._fill += take
+            done += take
+        if len(seqs):
+            self.last_seq = max(self.last_seq, int(seqs.max()))
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Every row, in sequence order, each sequence number once."""
@@ -141,8 +151,9 @@ def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:
 def fill_from_journal(trial: OpenTrial, last_seq: int,
                       add: Callable[[OpenTrial, dict, list[bytes]], None]) -> int:
     """The trial's frames up to ``last_seq`` that the bus lost, read from the daemon's journal
-    from the trial's start (``add(trial, header, parts)`` takes each); how many were found.
-    Frames neither on the bus nor in the journal are logged."""
+    from the trial's start (``add(trial, header, parts)`` takes each message that holds one:
+    the buffer keeps each sequence number once); how many were found. Frames neither on the
+    bus nor in the journal are logged."""
     have = set(trial.buffer.seqs().tolist())
     missing = set(range(trial.after_seq + 1, last_seq + 1)) - have
     if not missing or not trial.journal:
@@ -151,10 +162,11 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
     try:
         for parts, h in read_messages(trial.journal, start=trial.journal_offset):
             if parts[0] == TOPIC_FRAME:
-                if h["seq"] in missing:
+                held = missing.intersection(range(h["seq"], h["seq"] + h.get("n", 1)))
+                if held:
                     add(trial, h, parts)
-                    missing.discard(h["seq"])
-                    found += 1
+                    missing -= held
+                    found += len(held)
                     if not missing:
                         break
     except (OSError, ValueError, MocapError) as exc:
@@ -185,8 +197,8 @@ def trial_in_journal(journal: str, current: dict, events: list, open_trial: Call
     for parts, h in read_messages(journal, start=offset if isinstance(offset, int) else 0):
         if parts[0] == TOPIC_EVENT and is_start(h):
             opened = open_trial(h)
-        elif parts[0] == TOPIC_FRAME and opened is not None and h["seq"] > opened.after_seq:
-            add(opened, h, parts)
+        elif parts[0] == TOPIC_FRAME and opened is not None:
+            add(opened, h, parts)          # its frames after the trial's start
     return start, opened
 
 

@@ -26,15 +26,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import zmq
 
 from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT, MocapError
 from mocaplab.processing.config import LabConfig, default_config
 
 from ..bus.control import TrialState, stop_trial
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frame, encode_json
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames, encode_json
 from ..bus.security import Authenticator, Curve, secure
 from ..bus.sockets import Publisher
+from ..protocol.frame import FrameBlock
 from ..tracker.driver import Backoff, Tracker
 from .commands import Commands, stop_payload
 from .journal import JournalWriter
@@ -91,9 +93,8 @@ class Daemon:
         self._ready = threading.Event()
         self._closed = False
         self.config = self.settings.config or default_config()
-        # The last frames, for digitisation: the still window and a second more. Kept short on
-        # purpose: every frame held is objects the garbage collector walks (8,192 frames cost a
-        # full collection 11 ms, 400 frames 0.3 ms).
+        # The last frames, for digitisation: the still window and a second more, as the blocks
+        # they came in (arrays: nothing for the garbage collector to walk).
         self.recent: collections.deque = collections.deque(maxlen=20_000)
         self.recent_ns = int((self.config.pointer.still_s + 1.0) * 1e9)
         self.books = SubjectBooks(self.settings, self.config)
@@ -190,7 +191,7 @@ class Daemon:
                     if backoff.succeeded():
                         log.warning("tracker: answering")
                     self.link = "up"
-                frame = self.tracker.read_frame()
+                blocks = self.tracker.read_blocks()
             except MocapError as exc:
                 if self.stopping.is_set():
                     break                        # interrupted by stop(): not a failure
@@ -205,8 +206,9 @@ class Daemon:
             with self._stream_lock:
                 if self._stream_closed:
                     break
-                self._emit_events()              # posted before this frame: out before it
-                self._frame(frame)
+                self._emit_events()              # posted before these frames: out before them
+                for block in blocks:
+                    self._frames(block)
 
     def _emit(self, parts: list[bytes], *, flush: bool = False) -> None:
         """Journal (and with ``flush`` write it to disk), then publish. The journal reaches the
@@ -251,34 +253,54 @@ class Daemon:
                 finally:
                     self.journal.close()
 
-    def _frame(self, frame) -> None:
-        """One frame out (under the stream lock): a scheduled stop before it if it is past the
-        trial's last frame, then journaled and published."""
+    def _frames(self, block: FrameBlock) -> None:
+        """Frames read together out as one message (under the stream lock): split where a
+        scheduled stop falls inside them, the stop published between the two parts."""
+        if self.stop_at is not None and self._trial_open:
+            after = np.flatnonzero(block.frame_number > self.stop_at)
+            trial = None
+            if len(after):
+                with self.trial_lock:           # the scheduled stop: before the first past it
+                    if self.stop_at is not None and self.trials.current is not None:
+                        self.stop_at = None
+                        trial = stop_trial(self.trials)
+            if trial is not None:
+                cut = int(after[0])
+                if cut:
+                    self._frames_out(block.rows(slice(0, cut)))
+                self._emit_event(stop_payload(trial), None)
+                block = block.rows(slice(cut, None))
+        self._frames_out(block)
+
+    def _frames_out(self, block: FrameBlock) -> None:
+        """Journaled and published, then given to the frame sinks."""
         pub = self.publisher
         assert pub is not None
-        if self.stop_at is not None and self._trial_open:
-            trial = None
-            with self.trial_lock:               # the scheduled stop: before this frame
-                if (self.stop_at is not None and frame.frame_number > self.stop_at
-                        and self.trials.current is not None):
-                    self.stop_at = None
-                    trial = stop_trial(self.trials)
-            if trial is not None:
-                self._emit_event(stop_payload(trial), None)
-        self.counters["frames"] += 1
-        self.last_frame = frame.frame_number
-        self.recent.append(frame)
-        while frame.t_host_ns - self.recent[0].t_host_ns > self.recent_ns:
+        n = len(block)
+        self.counters["frames"] += n
+        self.last_frame = int(block.frame_number[-1])
+        self.recent.append(block)
+        newest = int(block.t_host_ns[-1])
+        while newest - int(self.recent[0].t_host_ns[-1]) > self.recent_ns:
             self.recent.popleft()
         if self._trial_open and self._trial_first is None:
-            self._trial_first = frame.frame_number
-        self._emit(encode_frame(frame, pub.next_seq(TOPIC_FRAME)))
-        for sink in tuple(self.frame_sinks):     # LSL: after the bus, never in its way
-            try:
-                sink(frame)
-            except Exception as exc:  # a sink's failure must not stop the stream
-                self.frame_sinks.remove(sink)    # (a copy is iterated: the next sink still runs)
-                log.error("frame sink %s failed and is dropped: %s", sink, exc)
+            self._trial_first = int(block.frame_number[0])
+        self._emit(encode_frames(block, pub.next_seq(TOPIC_FRAME, n)))
+        if self.frame_sinks:                     # LSL: after the bus, never in its way
+            frames = block.frames()
+            for sink in tuple(self.frame_sinks):
+                try:
+                    for frame in frames:
+                        sink(frame)
+                except Exception as exc:  # a sink's failure must not stop the stream
+                    self.frame_sinks.remove(sink)    # (a copy is iterated: the next sink runs)
+                    log.error("frame sink %s failed and is dropped: %s", sink, exc)
+
+    def recent_frames(self, since_ns: int) -> list:
+        """The frames received since ``since_ns`` (host monotonic clock) of the last few
+        seconds', for a landmark's capture."""
+        return [f for block in list(self.recent) if int(block.t_host_ns[-1]) >= since_ns
+                for f in block.frames() if f.t_host_ns >= since_ns]
 
     def _emit_events(self) -> None:
         """Events go out in sequence with the frames: each names the last frame published

@@ -92,7 +92,7 @@ def message_id(message: dict) -> int | None:
 class Latest:
     """What the subscriptions brought last, shared by every browser."""
 
-    angles: dict | None = None           # the newest angles message, ready to send
+    angles: Angles | None = None         # the newest angles (made a feed message when sent)
     frame: int = -1
     status: dict = field(default_factory=dict)
     daemon_at: float | None = None       # monotonic s of the last message from the daemon
@@ -105,9 +105,12 @@ def _finite(values: np.ndarray) -> list:
 
 
 def angles_message(angles: Angles) -> dict:
-    """A monitor's ``angles.`` message as the feed's ``angles`` message (degrees)."""
-    return {"type": "angles", "frame": angles.frame, "t_device_s": angles.t_device_s,
-            "joints": {j: _finite(angles.values[i]) for i, j in enumerate(angles.joints)},
+    """A monitor's ``angles.`` message as the feed's ``angles`` message (degrees): its last
+    frame's (the feed is decimated to the browser's rate anyway)."""
+    last = angles.values[-1]
+    return {"type": "angles", "frame": int(angles.frame[-1]),
+            "t_device_s": float(angles.t_device_s[-1]),
+            "joints": {j: _finite(last[i]) for i, j in enumerate(angles.joints)},
             "reduced": list(angles.reduced)}
 
 
@@ -246,15 +249,15 @@ class Dashboard:
             parts = await sock.recv_multipart()
             try:
                 angles = decode_angles(parts)
-                message = angles_message(angles)
             except BusError:
                 continue
             self.latest.angles_at = time.monotonic()
             for side, frame, t in angles.strikes:     # every one, not decimated like the angles
                 self._broadcast({"type": "strike", "side": side, "frame": frame, "t_device_s": t})
-            if message["frame"] <= self.latest.frame:
+            frame = int(angles.frame[-1])
+            if frame <= self.latest.frame:
                 continue                      # never an older frame after a newer one
-            self.latest.angles, self.latest.frame = message, message["frame"]
+            self.latest.angles, self.latest.frame = angles, frame
             self.latest.changed.set()
             self.latest.changed = asyncio.Event()
 
@@ -308,8 +311,9 @@ class Dashboard:
         while True:
             if self.latest.frame <= sent:
                 await self.latest.changed.wait()
-            message = self.latest.angles
-            if message is not None and message["frame"] > sent:
+            angles = self.latest.angles
+            if angles is not None and self.latest.frame > sent:
+                message = angles_message(angles)      # at the browser's rate, not the bus's
                 sent = message["frame"]
                 await ws.send(json.dumps(message))     # waits while a slow browser catches up
             await asyncio.sleep(period)

@@ -1,6 +1,7 @@
 """The live monitor: joint angles of every frame, with the batch stage's own functions.
 
-Each frame's markers (the lab's marker row, read straight from the message's buffers) have a
+The frames of each message (several at high rates) are computed together. Each frame's
+markers (the lab's marker row, read straight from the message's buffers) have a
 body's missing markers rebuilt where three remain (:mod:`.posing`, the batch's rigid fit), then go
 through :func:`mocaplab.processing.numerics.kinematics.joint_angles_cm` with the same lab
 configuration as ``mocaplab batch``, so on frames with complete data the live angles are the batch
@@ -22,7 +23,7 @@ from mocaplab.processing.config import COMPONENTS, LabConfig
 from mocaplab.processing.numerics.kinematics import joint_angles_cm
 
 from ..bus.angles import encode_angles
-from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError
+from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError, decode_frames
 from ..bus.sockets import PeerWatch, Publisher, Received, Subscriber
 from .capture import FrameRows
 from .gaitlive import LiveStrikes
@@ -71,7 +72,7 @@ class Monitor:
         self.status: dict = {}
         self.status_at: float | None = None      # when the last status came (monotonic s)
         self.watch = PeerWatch("the acquisition daemon", bus)
-        self.arrivals: deque[float] = deque(maxlen=200)
+        self.arrivals: deque[tuple[float, int]] = deque(maxlen=200)   # (when, frames)
         self.warnings: deque[str] = deque(maxlen=5)
         self.reporter = None
         if control:
@@ -80,44 +81,52 @@ class Monitor:
             self.reporter = Reporter(self.subscriber.context, control, "monitor", curve=curve)
 
     def angles(self, markers: np.ndarray) -> np.ndarray:
-        """Joint angles ``(joints, 3)`` in degrees of one frame's lab markers ``(k, 3)``."""
-        cm = joint_angles_cm(markers.reshape(1, -1, 3), self.layout.bodies, self.layout.joints,
-                             convention=self.config.convention)
-        return cm[:, :, 0]
+        """Joint angles ``(n, joints, 3)`` in degrees of frames' lab markers ``(n, k, 3)``."""
+        cm = joint_angles_cm(markers, self.layout.bodies, self.layout.joints,
+                             convention=self.config.convention, unwrap=False)
+        return cm.transpose(2, 0, 1)
 
     def handle(self, msg: Received) -> np.ndarray | None:
+        """One bus message; for a frame message, the angles ``(n, joints, 3)`` of its frames."""
         if msg.topic == TOPIC_STATUS:
             self.status = msg.header
             self.status_at = time.monotonic()
             return None
         if msg.topic != TOPIC_FRAME:
             return None
-        h = msg.header
-        number = int(h["frame"])
+        _, block = decode_frames(msg.parts, msg.header)
+        numbers = block.frame_number
         if msg.lost:
-            self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame {number}")
-        markers, self.reduced = self.posing(self.rows.row(h, msg.parts).reshape(-1, 3))
+            self.warnings.append(f"{msg.lost} frame(s) lost on the bus before frame "
+                                 f"{int(numbers[0])}")
+        rows = self.rows.rows(block)
+        markers, self.reduced = self.posing.block(rows.reshape(len(block), -1, 3))
         ang = self.angles(markers)
         found: tuple = ()
         if self.gait is not None:
             strikes, pelvis, heels = self.gait
-            found = tuple((k.side, k.frame, k.t_device_s) for k in strikes(
-                number, float(h["t_device_s"]), markers[pelvis].mean(axis=0),
-                {side: markers[j] for side, j in heels.items()}))
+            centre = markers[:, pelvis].mean(axis=1)
+            for i, (number, t) in enumerate(zip(numbers.tolist(), block.t_device_s.tolist())):
+                found += tuple((k.side, k.frame, k.t_device_s) for k in strikes(
+                    number, t, centre[i], {side: markers[i, j] for side, j in heels.items()}))
             self.strikes.extend(found)
-        self.last = (number, ang)
+        self.last = (int(numbers[-1]), ang[-1])
         if self.lsl is not None:
-            self.lsl(number, float(h["t_device_s"]), ang)
-        self.arrivals.append(time.monotonic())
+            for number, t, a in zip(numbers.tolist(), block.t_device_s.tolist(), ang):
+                self.lsl(number, t, a)
+        self.arrivals.append((time.monotonic(), len(block)))
         if self.publisher is not None:
-            self.publisher.send(encode_angles(self.publisher.next_seq(TOPIC_ANGLES), number,
-                                              h["t_device_s"], h["t_host_ns"], self.joint_names,
-                                              self.components, ang, self.reduced, found))
+            self.publisher.send(encode_angles(
+                self.publisher.next_seq(TOPIC_ANGLES, len(block)), numbers, block.t_device_s,
+                block.t_host_ns, self.joint_names, self.components, ang, self.reduced, found))
         return ang
 
     def rate_hz(self) -> float:
+        """Frames a second over the last messages."""
         a = self.arrivals
-        return (len(a) - 1) / (a[-1] - a[0]) if len(a) > 1 and a[-1] > a[0] else 0.0
+        if len(a) < 2 or a[-1][0] <= a[0][0]:
+            return 0.0
+        return sum(n for _, n in list(a)[1:]) / (a[-1][0] - a[0][0])
 
     SILENT_S = 3.0        # the daemon sends a status every second; this long without one is news
 

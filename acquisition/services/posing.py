@@ -19,9 +19,9 @@ from mocaplab.processing.numerics.preprocess import pose_from_three, reference_g
 
 
 class LivePosing:
-    """Call with one frame's lab markers ``(k, 3)``: the markers with each body's missing ones
-    rebuilt where three remain, and the names of the bodies posed from fewer markers than they
-    have."""
+    """:meth:`block` with frames' lab markers ``(n, k, 3)`` (or call with one frame's): the
+    markers with each body's missing ones rebuilt where three remain, and the names of the
+    bodies posed from fewer markers than they have."""
 
     LEARN_FRAMES = 50       # whole frames of a body before its geometry is taken as known
 
@@ -50,14 +50,27 @@ class LivePosing:
                     self._seen[b] = []
 
     def __call__(self, markers: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
-        if not self._learning and not np.isnan(markers[self._all]).any():
-            return markers, ()                     # every body whole: the usual frame, fast
-        present = np.isfinite(markers).all(axis=1)
+        """One frame's markers ``(k, 3)``: :meth:`block` of one."""
+        filled, reduced = self.block(markers[None])
+        return filled[0], reduced
+
+    def block(self, markers: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+        """Frames' markers ``(n, k, 3)`` with each body's missing ones rebuilt where three
+        remain, and the bodies posed from fewer markers than they have in any of them."""
+        if not self._learning and not np.isnan(markers[:, self._all]).any():
+            return markers, ()                     # every body whole: the usual frames, fast
+        present = np.isfinite(markers).all(axis=2)
         if self._learning:
-            self._learn(markers, present)
-            self._learning = any(g is None for g in self.geoms)
-        if present[self._all].all():
+            for i in range(len(markers)):          # a frame at a time, until every body is known
+                self._learn(markers[i], present[i])
+                self._learning = any(g is None for g in self.geoms)
+                if not self._learning:
+                    break
+        lacking = ~present[:, self._all].all(axis=1)
+        if not lacking.any():
             return markers, ()
-        filled, reduced = pose_from_three(markers[None], self.bodies, self.geoms,
+        filled, reduced = pose_from_three(markers[lacking], self.bodies, self.geoms,
                                           tol_mm=self.tol_mm)
-        return filled[0], tuple(b.name for b, r in zip(self.bodies, reduced[0]) if r)
+        out = np.array(markers, copy=True)
+        out[lacking] = filled
+        return out, tuple(b.name for b, r in zip(self.bodies, reduced.any(axis=0)) if r)

@@ -28,12 +28,21 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from mocaplab.common import TRIAL_NAME_RULE, MocapError, is_trial_name
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
 
 from ..bus.control import ControlClient, Reporter
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS, BusError, event_int
+from ..bus.messages import (
+    TOPIC_EVENT,
+    TOPIC_FRAME,
+    TOPIC_STATUS,
+    BusError,
+    decode_frames,
+    event_int,
+)
 from ..bus.sockets import PeerWatch, Received, Subscriber
 from .capture import FrameRows, OpenTrial, fill_from_journal, trial_in_journal, whole_trial
 from .journal import JournalTail, read_messages
@@ -168,10 +177,15 @@ class Recorder:
                          event_int(h, "journal_offset", 0))
 
     def _add_frame(self, trial: OpenTrial, h: dict, parts: list[bytes]) -> None:
+        """A frame message's frames that come after the trial's start, into its buffer."""
         try:
-            row = self.rows.row(h, parts)
-            trial.buffer.append(int(h["seq"]), int(h["frame"]), int(h["t_host_ns"]),
-                                float(h["t_device_s"]), row)
+            seq, block = decode_frames(parts, h)
+            seqs = seq + np.arange(len(block))
+            if seqs[0] <= trial.after_seq:
+                keep = seqs > trial.after_seq
+                block, seqs = block.rows(keep), seqs[keep]
+            if len(block):
+                trial.buffer.append(seqs, block, self.rows.rows(block))
         except (BusError, KeyError, TypeError, ValueError) as exc:
             self.bad_frames += 1
             log.error("%s; left out of %s", exc, trial.name)
@@ -180,7 +194,7 @@ class Recorder:
         """Take one bus message; returns the workbook written when a trial ends (when saving is
         not in the background, i.e. outside :meth:`run`)."""
         if msg.topic == TOPIC_FRAME:
-            if self.trial is not None and msg.seq > self.trial.after_seq:
+            if self.trial is not None and msg.seq + msg.n - 1 > self.trial.after_seq:
                 self._add_frame(self.trial, msg.header, msg.parts)
             return None
         if msg.topic == TOPIC_STATUS:
@@ -361,11 +375,10 @@ def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
                           "of the bus sequence)", journal, tail.describe(reported),
                           seq - last_seq - 1, last_seq + 1, seq - 1)
                 reported = len(tail.skipped)
-            last_seq = seq
+            last_seq = seq + header.get("n", 1) - 1
         if parts[0] == TOPIC_EVENT:
             rec._event(header)
-        elif parts[0] == TOPIC_FRAME and rec.trial is not None and \
-                seq > rec.trial.after_seq:
+        elif parts[0] == TOPIC_FRAME and rec.trial is not None:
             rec._add_frame(rec.trial, header, parts)
     if reported < len(tail.skipped):
         log.error("%s: damaged, passed over %s after the last frame", journal,

@@ -114,6 +114,9 @@ class Saver:
 
     def _loop(self) -> None:
         assert self._jobs is not None
+        # the writers' modules loaded while no trial waits for them (2.6 s, most of it
+        # scipy's), not at the first trial's save
+        import mocaplab.processing.formats.books  # noqa: F401
         while (job := self._jobs.get()) is not None:
             self._run(job)
 

@@ -70,19 +70,36 @@ class CommandChannel:
             if remaining <= 0:
                 raise TransportTimeout(f"no {'streamed ' if streamed else ''}reply within "
                                        f"{timeout_s:g} s")
-            error = None
             # short slices, so that interrupt() is noticed within one
-            for item in self.decoder.feed(self.transport.read(min(remaining,
-                                                                  self.INTERRUPT_SLICE_S))):
-                if isinstance(item, StreamedReply):
-                    self._streamed.append(item)
-                elif isinstance(item, ProtocolError):
-                    error = error or item
-                else:
-                    self._queue.append(item)
+            error = self._take(self.transport.read(min(remaining, self.INTERRUPT_SLICE_S)))
             if error is not None and not queue:
                 raise error
         return queue.pop(0)
+
+    def _take(self, data: bytes) -> ProtocolError | None:
+        """Decode ``data`` into the queues; the first garbled reply in it, if any."""
+        error = None
+        for item in self.decoder.feed(data):
+            if isinstance(item, StreamedReply):
+                self._streamed.append(item)
+            elif isinstance(item, ProtocolError):
+                error = error or item
+            else:
+                self._queue.append(item)
+        return error
+
+    def received_streamed(self, limit: int) -> list[StreamedReply]:
+        """The pushed replies that have arrived by now (at most ``limit``), without waiting:
+        at high rates the frames that came while the last ones were handled, taken together.
+        A garbled one among them is passed over (its frame number is seen as skipped)."""
+        while len(self._streamed) < limit:
+            data = self.transport.read(0.0)
+            if not data:
+                break
+            if self._take(data) is not None:
+                self.stats.crc_errors += 1
+        taken, self._streamed = self._streamed[:limit], self._streamed[limit:]
+        return taken
 
     def command(self, name: str, params: str = "", *, timeout_s: float | None = None) -> Reply:
         """Send a command and return its reply; garbled replies and timeouts are retried.

@@ -10,6 +10,7 @@ The command exchange is :mod:`.channel`'s, the making of frames :mod:`.frames`'.
 
 from __future__ import annotations
 
+import collections
 import logging
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -21,7 +22,7 @@ import numpy as np
 
 from ..protocol.codec import AsciiReply, BinaryReply
 from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError
-from ..protocol.frame import BodyState, Frame
+from ..protocol.frame import Frame, FrameBlock
 from ..protocol.replies import (
     ApiRevision,
     parse_apirev,
@@ -31,9 +32,9 @@ from ..protocol.replies import (
     parse_phsr,
     parse_ver,
 )
-from ..protocol.tracking import TrackingReply, parse_bx, parse_tx
+from ..protocol.tracking import encode_bx, parse_tx
 from .channel import CommandChannel
-from .frames import ToolSlot, body_state, frame_number, landmark_positions
+from .frames import FrameMaker, Stamps, ToolSlot
 from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,9 @@ class Tracker(CommandChannel):
         self._last_frame: int | None = None    # the last frame number delivered
         self._recovered = False                # a recovery since the last frame delivered
         self._gap = False
+        self._pending: collections.deque[Frame] = collections.deque()  # read, not yet given
+        self._bx = FrameMaker(self.settings.reply_options)     # BX bodies to frames
+        self._tx = FrameMaker(TX_OPTIONS)                       # TX replies, as BX bodies
 
     @classmethod
     def open(cls, url: str, settings: TrackerSettings | None = None, *, wait: bool = False,
@@ -278,20 +282,29 @@ class Tracker(CommandChannel):
 
     # --- frames -----------------------------------------------------------------------------
 
-    def poll(self) -> TrackingReply:
-        """One BX (or TX) poll, parsed; while streaming, the next pushed reply."""
+    MAX_BLOCK = 1024      # replies made into frames at once, at most
+
+    def poll(self) -> tuple[FrameMaker, list[bytes]]:
+        """The replies to make frames of now, as BX bodies, and what makes frames of them:
+        while streaming, every pushed reply received so far (waiting for the first); otherwise
+        one BX poll, or one TX poll written as the BX body it would be (one way to frames)."""
         if self.streaming:
-            pushed = self._receive(self.settings.timeout_s, streamed=True)
-            if not isinstance(pushed.reply, BinaryReply):
-                raise ProtocolError("a streamed BX reply was ASCII")
-            return parse_bx(pushed.reply.body, self.settings.reply_options)
+            pushed = [self._receive(self.settings.timeout_s, streamed=True)]
+            pushed += self.received_streamed(self.MAX_BLOCK - 1)
+            bodies = []
+            for p in pushed:
+                if not isinstance(p.reply, BinaryReply):
+                    raise ProtocolError("a streamed BX reply was ASCII")
+                bodies.append(p.reply.body)
+            return self._bx, bodies
         if self.use_tx:
-            return parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
+            reply = parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
+            return self._tx, [encode_bx(reply, TX_OPTIONS)]
         options = self.settings.reply_options
         reply = self.command("BX", f"{options:04X}")
         if not isinstance(reply, BinaryReply):
             raise ProtocolError("BX answered with an ASCII reply")
-        return parse_bx(reply.body, options)
+        return self._bx, [reply.body]
 
     def recover(self, reason: str) -> None:
         """Rebuild the link and the tracking sequence after a lost link or a device reset:
@@ -334,11 +347,20 @@ class Tracker(CommandChannel):
         log.warning("tracker recovered (%d reconnects so far)", self.stats.reconnects)
 
     def read_frame(self, *, timeout_s: float | None = None) -> Frame:
-        """The next new frame: polls faster than the frame rate, drops repeated frame numbers
-        and counts skipped ones; a lost link or a reset device is recovered on the way."""
+        """The next new frame (:meth:`read_blocks`, a frame at a time)."""
+        while not self._pending:
+            for block in self.read_blocks(timeout_s=timeout_s):
+                self._pending.extend(block.frames())
+        return self._pending.popleft()
+
+    def read_blocks(self, *, timeout_s: float | None = None) -> list[FrameBlock]:
+        """The next new frames, as many as have come (at least one; usually one block, a new
+        one where the bodies change): polls faster than the frame rate, drops repeated frame
+        numbers and counts skipped ones; a lost link or a reset device is recovered on the
+        way."""
         while True:
             try:
-                return self._read_frame(timeout_s)
+                return self._read_blocks(timeout_s)
             except DeviceReset as exc:
                 self.recover(str(exc))
             except DeviceError as exc:
@@ -350,34 +372,58 @@ class Tracker(CommandChannel):
                     raise
                 self.recover(str(exc))
 
-    def _read_frame(self, timeout_s: float | None) -> Frame:
-        """The next frame never delivered before. The last frame number delivered is kept across a
+    def _read_blocks(self, timeout_s: float | None) -> list[FrameBlock]:
+        """Frames never delivered before. The last frame number delivered is kept across a
         recovery: a device whose link dropped counts on, and its first frame on the new link may
         be the one delivered last on the old. A number below the last one is a counter that
         started again (the device rebooted, or the 32-bit counter wrapped) and is delivered."""
         deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
         while True:
-            reply = self.poll()
-            number = frame_number(reply)
-            last = self._last_frame
-            if number is not None and number == last:
-                self.stats.repeated += 1
-                if time.monotonic() > deadline:
-                    raise TransportTimeout(f"frame {number} repeated for longer than the timeout")
-                if not self.streaming:
-                    self.sleep(0.25 / self.rate_hz)
+            maker, bodies = self.poll()
+            groups = maker.groups(bodies)
+            # the landmarks read once: a set swapped meanwhile applies from the next frames on
+            marks = self.settings.landmarks
+            keep = self._new(maker, groups, len(bodies), tuple(marks))
+            if keep.any():
+                break
+            if time.monotonic() > deadline:
+                raise TransportTimeout(f"frame {self._last_frame} repeated for longer than the "
+                                       f"timeout")
+            if not self.streaming:
+                self.sleep(0.25 / self.rate_hz)
+        gap, self._gap = self._gap, False
+        stamps = Stamps(self.monotonic_ns(), self.wall_ns(), self.rate_hz, gap)
+        return maker.blocks(groups, len(bodies), self.slots, marks, stamps,
+                            None if keep.all() else keep)
+
+    def _new(self, maker: FrameMaker, groups, n: int, virtual: tuple[str, ...]) -> np.ndarray:
+        """Which of ``n`` replies are frames never delivered (a reply with no frame number
+        always is), counting repeated and skipped numbers."""
+        numbers = np.full(n, -1, dtype=np.int64)
+        for bx, at, rows in groups:
+            got = maker.plan(bx, self.slots, virtual).frame_numbers(rows)
+            if got is not None:
+                numbers[at] = got
+        keep = np.ones(n, dtype=bool)
+        last = self._last_frame
+        for i, number in enumerate(numbers.tolist()):
+            if number < 0:
                 continue
-            if number is not None and last is not None:
+            if number == last:
+                self.stats.repeated += 1
+                keep[i] = False
+                continue
+            if last is not None:
                 if number > last:
                     self.stats.skipped += number - last - 1
                 else:
                     log.warning("frame counter went from %d to %d%s: a new count", last, number,
                                 " after the recovery" if self._recovered else "")
-            if number is not None:
-                self._last_frame = number
+            last = number
             self._recovered = False
-            self.stats.frames += 1
-            return self.to_frame(reply)
+        self._last_frame = last
+        self.stats.frames += int(keep.sum())
+        return keep
 
     def frames(self, count: int | None = None) -> Iterator[Frame]:
         n = 0
@@ -385,21 +431,7 @@ class Tracker(CommandChannel):
             yield self.read_frame()
             n += 1
 
-    def to_frame(self, reply: TrackingReply) -> Frame:
-        t_host, t_wall = self.monotonic_ns(), self.wall_ns()
-        number = frame_number(reply) or 0
-        bodies = tuple(body_state(t, self.slots.get(t.handle)) for t in reply.tools)
-        strays = np.array(reply.strays_mm, dtype=float).reshape(-1, 3) if reply.strays_mm \
-            else np.empty((0, 3))
-        gap, self._gap = self._gap, False
-        return Frame(number, number / self.rate_hz, t_host, t_wall, bodies, strays,
-                     reply.system_status, gap, self._virtual(bodies))
-
     def set_landmarks(self, marks: Mapping[str, tuple[str, Sequence[float]]]) -> None:
         """The landmarks every frame carries from now on; from any thread (the daemon's control
         thread hands them over while the reader makes frames): a read-only copy, swapped whole."""
         self.settings.landmarks = MappingProxyType(dict(marks))
-
-    def _virtual(self, bodies: tuple[BodyState, ...]) -> dict[str, np.ndarray]:
-        """Digitised landmarks carried by their body's pose (NaN while it is not visible)."""
-        return landmark_positions(self.settings.landmarks, bodies)   # read once: one set a frame

@@ -33,6 +33,8 @@ from typing import Any
 from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
+import orjson
+from isal import isal_zlib
 from openpyxl.utils import get_column_letter
 
 from ..errors import WorkbookError
@@ -48,7 +50,7 @@ WORKSHEET_TYPE = "application/vnd.openxmlformats-officedocument.spreadsheetml.wo
 MAX_ROWS = 1_048_576           # Excel's rows per sheet
 MAX_COLUMNS = 16_384
 MAX_PART = 0xFFFF_FFFF         # no zip64 here: every part and the archive stay below 4 GiB
-COMPRESS_LEVEL = 1             # measured: 3.5 x faster than level 6 for 20 % more bytes
+COMPRESS_LEVEL = 1             # ISA-L's level 1: 3.4 x zlib level 1's speed, 10 % fewer bytes
 _LOCAL = struct.Struct("<4sHHHHHIIIHH")
 _CENTRAL = struct.Struct("<4sHHHHHHIIIHHHHHII")
 _END = struct.Struct("<4sHHHHIIH")
@@ -89,7 +91,14 @@ def numeric_sheet_xml(title: str, header: Sequence[str], data: np.ndarray,
                       ) -> Iterator[bytes]:
     """A sheet of a text header and numbers ``(n_rows, n_cols)``, as pieces of XML made block by
     block (a long trial is never one string in memory); NaN and infinities blank;
-    ``integer_columns`` written as integers (frame numbers). The shape is checked at once."""
+    ``integer_columns`` written as integers (frame numbers). The shape is checked at once.
+
+    The numbers are written as their shortest text that reads back to the same float64 (what
+    ``repr`` gives), formatted by orjson for a whole block at once, in cells without a
+    reference (``<c><v>1.5</v></c>``, a blank ``<c/>``: the cells of a row in order, which
+    Excel, LibreOffice, openpyxl and calamine read as such); the rows keep theirs. ``repr``
+    and a referenced cell one at a time cost 1 us a cell, most of the time it took to save a
+    long fast trial."""
     arr = np.asarray(data, dtype=float)
     n, k = arr.shape
     width = max(k, len(header))
@@ -102,18 +111,23 @@ def numeric_sheet_xml(title: str, header: Sequence[str], data: np.ndarray,
         yield head + _header_row(header, columns).encode("utf-8")
         for start in range(0, n, block_rows):
             block = arr[start:start + block_rows]
+            if not k:
+                yield b"".join(b'<row r="%d"/>' % i for i in range(start + 2, start + 2 +
+                                                                   len(block)))
+                continue
             values = block.tolist()
             for j in ints:
                 col = block[:, j]
-                for i in np.flatnonzero(np.isfinite(col)):
+                for i in np.flatnonzero(np.isfinite(col)).tolist():
                     values[i][j] = int(col[i])
+            # every number as orjson writes it (NaN and infinities as null), then the cells
+            # made by replacing the separators: no Python work per cell
+            rows = orjson.dumps(values)[2:-2].split(b"],[")
             out = []
-            for i, row in enumerate(values, start=start + 2):
-                r = str(i)
-                out.append(f'<row r="{r}">' + "".join(
-                    [f'<c r="{c}{r}"><v>{v!r}</v></c>' for c, v in zip(columns, row)
-                     if v - v == 0]) + "</row>")
-            yield "".join(out).encode("utf-8")
+            for i, row in zip(range(start + 2, start + 2 + len(rows)), rows):
+                out += (b'<row r="%d"><c><v>' % i, row, b"</v></c></row>")
+            yield b"".join(out).replace(b",", b"</v></c><c><v>").replace(
+                b"<c><v>null</v></c>", b"<c/>")
         yield tail
 
     return pieces()
@@ -208,10 +222,10 @@ class _ZipOut:
         """A new entry, deflated as its pieces come."""
         offset = self.fh.tell()
         self.fh.write(b"\0" * (30 + len(name.encode("utf-8"))))      # the header, once known
-        packer = zlib.compressobj(COMPRESS_LEVEL, zlib.DEFLATED, -15)
+        packer = isal_zlib.compressobj(COMPRESS_LEVEL, isal_zlib.DEFLATED, -15)
         crc = size = packed = 0
         for piece in ([data] if isinstance(data, bytes) else data):
-            crc = zlib.crc32(piece, crc)
+            crc = isal_zlib.crc32(piece, crc)
             size += len(piece)
             out = packer.compress(piece)
             packed += len(out)

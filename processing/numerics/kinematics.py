@@ -61,16 +61,19 @@ def _angle_plan(bodies: tuple[BodyIndex, ...], joints: tuple[JointIndex, ...], c
 
 
 def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[JointIndex], *,
-                    convention: str) -> np.ndarray:
+                    convention: str, unwrap: bool = True) -> np.ndarray:
     """Joint angles component-major ``(J, 3, n)`` from markers ``(n, k, 3)``, in one compiled
     pass over the frames (:func:`kernels.joint_angles`, the formulas of docs/kinematics.md
     section 5): a view of a time-first array, whose transpose
-    ``(n, J, 3)`` is contiguous."""
+    ``(n, J, 3)`` is contiguous. ``unwrap=False`` leaves each frame's Cardan angles in their
+    principal range (the live monitor: a frame's angles never depend on the frames read with
+    it)."""
     plan = _angle_plan(tuple(bodies), tuple(joints), convention)
     m = np.ascontiguousarray(markers, dtype=np.float64)
     out = np.empty((m.shape[0], len(joints), 3))       # time first in memory: a view of it
     kernels.joint_angles(m, *plan, out)                 # is component-major
-    return _unwrap_cardan(out.transpose(1, 2, 0), convention)
+    cm = out.transpose(1, 2, 0)
+    return _unwrap_cardan(cm, convention) if unwrap else cm
 
 
 def joint_kinematics(markers: np.ndarray, time_s: np.ndarray, bodies: list[BodyIndex],

@@ -81,6 +81,7 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
                                  f"{scene.rate_hz:g} Hz: give one --rate")
         self.streams: dict[str, tuple[Command, int]] = {}
         self._native: dict[str, list[list[tuple]]] = {}
+        self._encoded: dict[tuple, tuple[bytes, tuple[int, ...]]] = {}   # BX bodies, replayed
         self.pointer = len(scene.names)       # the pointer's body index, after the scene's
         self.scene = scene
         self.held: int | None = None          # the scene frame shown while held

@@ -10,8 +10,11 @@ server wakes late.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
+import struct
+import time
 
 import numpy as np
 
@@ -29,12 +32,15 @@ from mocaplab.acquisition.protocol.tracking import (
     KNOWN_OPTIONS,
     ToolData,
     TrackingReply,
+    bx_layout,
     encode_bx,
     encode_tx,
 )
 
 from .codes import Code, Refused, refusal
 from .pointer import pointer_tool
+
+_U32 = struct.Struct("<I")
 
 
 class ReplayCommands:
@@ -160,15 +166,59 @@ class ReplayCommands:
         strays = row[-1] if row is not None else ()
         return TrackingReply(tuple(tools), 0, strays, (False,) * len(strays), (0,) * len(strays))
 
+    MAX_ENCODED = 200_000      # BX bodies kept for replay (a few hundred bytes each)
+
     def _cmd_bx(self, params: str, number: int | None = None) -> bytes:
+        """A BX reply. A scene frame's body differs from one pass of the replay to the next
+        only in its frame numbers, so it is encoded once (per options, ports and pointer
+        target) and the numbers written into a copy: at high rates encoding every reply anew
+        cost the simulator most of its time."""
         options = self._options(params)
-        body = encode_bx(self.tracking_reply(options, number), options,
-                         bit_order=self.settings.bit_order)
+        number = self.frame_number() if number is None else number
+        k = self.frame_index(number)
+        key = (k, options, self.settings.bit_order, self.trial, self.pointer_target,
+               tuple((h, p.written, p.enabled, p.body, p.status)
+                     for h, p in sorted(self.ports.items())))
+        cached = self._encoded.get(key)
+        if cached is None:
+            body = encode_bx(self.tracking_reply(options, number), options,
+                             bit_order=self.settings.bit_order)
+            at = tuple(t.port_frame + 4 for t in bx_layout(body, options,
+                                                           bit_order=self.settings.bit_order).tools
+                       if t.port_frame >= 0)
+            if len(self._encoded) >= self.MAX_ENCODED:
+                self._encoded.clear()
+            cached = self._encoded[key] = (body, at)
+        body, at = cached
+        if at:
+            filled = bytearray(body)
+            for offset in at:
+                _U32.pack_into(filled, offset, number & 0xFFFFFFFF)
+            body = bytes(filled)
         return encode_binary_reply(body)
 
     def _cmd_tx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)
         return encode_ascii_reply(encode_tx(self.tracking_reply(options, number), options))
+
+    def serving_cost_s(self, frames: int = 200, options: int = 0x080B) -> float:
+        """Seconds this machine takes to make one streamed BX packet of this scene once it is
+        encoded (a fast stream encodes the trial ahead), timed over ``frames`` frames on a
+        scratch device with every tool loaded and enabled: what a rate costs before a client
+        asks for it."""
+        scratch = type(self)(self.scene, settings=dataclasses.replace(self.settings,
+                                                                      preloaded=True))
+        scratch.initialized = scratch.tracking = True
+        for port in scratch.ports.values():
+            port.initialized = port.enabled = True
+        params = f"{options:04X}"
+        n = min(frames, self.scene.n_frames)
+        for k in range(n):                       # encoded ahead, as for a fast stream
+            scratch._cmd_bx(params, scratch.origin + k)
+        start = time.perf_counter()
+        for k in range(n):
+            encode_stream("x", scratch._cmd_bx(params, scratch.origin + k + self.scene.n_frames))
+        return (time.perf_counter() - start) / n
 
     # --- streaming (API G.003+) -------------------------------------------------------------
 
@@ -193,7 +243,18 @@ class ReplayCommands:
         inner = Command(m.group(2), (m.group(3) or "").strip())
         self._options(inner.params)  # the same checks as a poll: mode, option bits
         self.streams[opts["id"]] = (inner, interval)
+        if inner.name == "BX" and self.rate_hz * self.settings.speed > self.FAST_HZ:
+            self._encode_ahead(inner.params)
         return "OKAY"
+
+    FAST_HZ = 1000.0
+
+    def _encode_ahead(self, params: str) -> None:
+        """Encode every frame of the trial before a fast stream starts (a second or so for a
+        long trial, inside the STREAM command's reply time), so the stream's first pass costs
+        what the others do and the rate is kept from its first frame."""
+        for k in range(self.scene.n_frames if self.held is None else 1):
+            self._cmd_bx(params, (self.origin + k) & 0xFFFFFFFF)
 
     def _cmd_ustream(self, params: str) -> str:
         m = re.fullmatch(r"--id=(\S+)", params.strip())
