@@ -144,7 +144,7 @@ def test_the_angles_message_says_which_bodies_were_posed_from_fewer_markers():
 
 @pytest.mark.processes
 def test_the_live_chain_poses_through_occlusion(occluded, tmp_path):
-    """The whole chain as processes (the simulator replaying the occluded squat at 400 Hz, the
+    """The whole chain as processes (the simulator replaying the occluded squat at 800 Hz, the
     daemon, the monitor): the monitor's published angles of every frame where the tracker could
     pose the bodies equal the analytic truth of that scene frame."""
     from mocaplab.acquisition.bus.sockets import Subscriber
@@ -162,7 +162,7 @@ def test_the_live_chain_poses_through_occlusion(occluded, tmp_path):
     posable = np.stack([(shows[j.reference] >= 3) & (shows[j.moving] >= 3) for j in cfg.joints],
                        axis=1)
     with Chain(tmp_path / "run", parts=("simulate", "acquire", "monitor"), args={
-            "simulate": ["--workbook", str(book), "--trial", squat.name, "--speed", "4"]}) as chain:
+            "simulate": ["--workbook", str(book), "--trial", squat.name, "--speed", "8"]}) as chain:
         sub = Subscriber(chain.angles, (b"angles.",), context=None, hwm=100_000)
         try:
             got: dict[int, np.ndarray] = {}

@@ -46,6 +46,7 @@ class CommandChannel:
     caller that reads them."""
 
     INTERRUPT_SLICE_S = 0.1   # the longest a wait goes on unaware of interrupt()
+    DRAIN_READS = 16          # reads, at most, of what has arrived for one block of frames
     CLOSE_TIMEOUT_S = 0.3     # each goodbye command of close() waits no longer
 
     def __init__(self, transport, settings) -> None:
@@ -92,7 +93,9 @@ class CommandChannel:
         """The pushed replies that have arrived by now (at most ``limit``), without waiting:
         at high rates the frames that came while the last ones were handled, taken together.
         A garbled one among them is passed over (its frame number is seen as skipped)."""
-        while len(self._streamed) < limit:
+        for _ in range(self.DRAIN_READS):       # bytes that keep trickling in wait their turn
+            if len(self._streamed) >= limit:
+                break
             data = self.transport.read(0.0)
             if not data:
                 break

@@ -159,6 +159,7 @@ class TcpTransport:
 
 class SerialTransport:
     is_serial = True
+    CHUNK = 65536
 
     def __init__(self, url: str, *, baudrate: int = 9600) -> None:
         import serial
@@ -190,7 +191,10 @@ class SerialTransport:
                 self.port.timeout = min(0.01, max(0.0, deadline - time.monotonic()))
                 data = self.port.read(1)
                 if data:
-                    return data + self.port.read(self.port.in_waiting)
+                    # the rest of what has come, without waiting: some ports (socket://)
+                    # report nothing in_waiting, and one byte a read cannot keep up
+                    self.port.timeout = 0
+                    return data + self.port.read(max(self.port.in_waiting, self.CHUNK))
         except (self._serial.SerialException, OSError) as exc:
             raise TransportError(f"{self.where}: read failed: {exc}") from None
 
