@@ -312,3 +312,25 @@ def test_formula_cells_are_named_never_read_as_data(tmp_path):
     assert f"cell {cell_name(4, col - 1)}" in note and "=1+1" in note
     result = process_subject(record, default_config())
     assert any("=1+1" in w for w in result.warnings)
+
+
+def test_a_formula_in_a_cell_without_a_reference_is_refused(tmp_path):
+    """The cells of a row may go without a reference (mocaplab writes its numbers so); a formula
+    hidden in such a cell of a hostile workbook is refused in one line, never copied on."""
+    import zipfile
+
+    rec = make_subject("X2", seed=4, activities=("squat",), duration_s=0.5).record
+    good = tmp_path / "good.xlsx"
+    write_subject_workbook(good, rec)
+    bad = tmp_path / "X2.xlsx"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(bad, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if b"<c><v>" in data:                      # a numeric sheet: its first cell
+                data = data.replace(b"<c><v>", b'<c><f>HYPERLINK("http://x")</f><v>', 1)
+            dst.writestr(info, data)
+    with pytest.raises(WorkbookError) as err:
+        read_subject_workbook(bad)
+    message = str(err.value)
+    assert "formula in a cell without a reference" in message and "X2.xlsx" in message
+    assert "\n" not in message

@@ -37,6 +37,9 @@ _NEAR_ROWS, _NEAR_COLS = 99_999, 270
 _ROW_REF = re.compile(rb'<(?:\w+:)?row\b[^>]*?\br="([0-9]{1,7})"')
 _FORMULA = re.compile(rb'<(?:\w+:)?c\b[^>]*?\br="([A-Z]{1,3})([0-9]{1,7})"[^>]*>\s*'
                       rb'<(?:\w+:)?f\b[^>]*?(?:/>|>([^<]*)<)')
+# A formula in a cell with no reference (the cells of a row may go without one): where it stands
+# is not known without counting cells, and no sheet mocaplab reads should hold a formula at all.
+_FORMULA_NO_REF = re.compile(rb'<(?:\w+:)?c\b(?:(?!\br=)[^>])*>\s*<(?:\w+:)?f\b')
 _NS_REL = "{http://schemas.openxmlformats.org/officeDocument/2006/relationships}id"
 _CHUNK = 1 << 20
 
@@ -118,6 +121,10 @@ class SheetGuard:
                                             path=str(self.path), sheet=sheet)
                     data = tail + chunk
                     if b"<f" in data:
+                        if _FORMULA_NO_REF.search(data):
+                            raise WorkbookError("holds a formula in a cell without a reference; "
+                                                "a recorded sheet holds values",
+                                                path=str(self.path), sheet=sheet)
                         for m in _FORMULA.finditer(data):
                             key = (int(m.group(2)) - 1, _column_number(m.group(1)) - 1)
                             formulas[key] = (m.group(3) or b"").decode("utf-8", "replace")
