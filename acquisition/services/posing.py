@@ -12,6 +12,8 @@ never seen whole is left as it comes.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from mocaplab.processing.analysis.pipeline import Layout
@@ -33,6 +35,26 @@ class LivePosing:
         self._phys = [np.asarray(b.markers, dtype=np.intp) for b in self.bodies]
         self._all = np.unique(np.concatenate(self._phys)) if self.bodies else np.empty(0, int)
         self._learning = bool(self.bodies)     # some body's geometry is still to be learnt
+        # the kernels loaded beside the first frames, not in their way
+        threading.Thread(target=self._warm, name="posing-warm", daemon=True).start()
+
+    def _warm(self) -> None:
+        """Run the learning and the fit once on a made-up body: loading their compiled
+        kernels when the first geometry is learnt and the first marker is occluded held the
+        live stream for some 40 to 90 ms each time (0.7 s in all, off the stream here)."""
+        body = next((b for b in self.bodies if len(b.markers) >= 4), None)
+        if body is None:
+            return
+        shape = np.array([[0, 0, 0], [100, 0, 0], [0, 80, 0]] +
+                         [[40 + 10 * i, 30, 20 + 5 * i] for i in range(len(body.markers) - 3)],
+                         dtype=float)
+        markers = np.full((3, 1 + max(body.markers + body.virtual), 3), np.nan)
+        markers[:, list(body.markers)] = shape + np.arange(3)[:, None, None]
+        wanted = np.concatenate([np.ones(len(body.markers), dtype=bool),
+                                 np.zeros(len(body.virtual), dtype=bool)])
+        geom = reference_geometries(markers, [body], [wanted])[0]
+        markers[2, body.markers[0]] = np.nan
+        pose_from_three(markers, [body], [geom], tol_mm=self.tol_mm)
 
     def known(self) -> list[str]:
         """The bodies whose geometry is known."""
