@@ -11,7 +11,10 @@ separate process (``mocaplab simulate --preload --speed X``) serving 7 tools at 
 the driver streams (STREAM) and turns every reply into a Frame; the figure is frames received per
 second with the number skipped.
 
-Targets: at least 50,000 replies per second parsed; at least 2,000 frames per second over TCP.
+Then the same replies as the driver makes frames of them now: the replies of one read sorted by
+layout and made one frame block, for reads of one and of forty replies.
+
+Targets: at least 2,000 frames per second over TCP.
 """
 
 from __future__ import annotations
@@ -61,9 +64,29 @@ def main() -> None:
             n += 1000
         best = max(best, n / elapsed)
     print(f"BX 0x{OPTIONS:04X}, 7 tools x 4 markers, {len(wire)} bytes a reply: "
-          f"{best:,.0f} replies/s decoded and parsed (target >= 50,000)")
+          f"{best:,.0f} replies/s decoded and parsed one at a time into a TrackingReply")
+    blocks(args.seconds)
     for speed in args.speeds:
         tcp_rate(speed, args.seconds)
+
+
+def blocks(seconds: float) -> None:
+    """What the driver does with the replies of one read: sorted by layout and made a frame
+    block (``FrameMaker``), for a read of one reply and of forty."""
+    from mocaplab.acquisition.tracker.frames import FrameMaker, Stamps, ToolSlot
+
+    rng = np.random.default_rng(1)
+    slots = {h: ToolSlot(h, f"B{h}", 4) for h in range(1, 8)}
+    for n in (1, 40):
+        bodies = [encode_bx(seven_tool_reply(rng, k), OPTIONS) for k in range(n)]
+        maker = FrameMaker(OPTIONS)
+        done = 0
+        t0 = time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < seconds / 3:
+            maker.blocks(maker.groups(bodies), n, slots, {}, Stamps(0, 0, 100.0))
+            done += n
+        print(f"  as frame blocks, {n} repl{'y' if n == 1 else 'ies'} a read: "
+              f"{done / elapsed:,.0f} frames/s ({elapsed / done * 1e6:.1f} us a frame)")
 
 
 def tcp_rate(speed: float, seconds: float) -> None:
