@@ -12,7 +12,7 @@ import zmq
 
 from mocaplab.acquisition.bus.control import request as control_request
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, header_of
-from mocaplab.acquisition.protocol.frame import FrameBlock, Layout
+from mocaplab.acquisition.protocol.frame import FrameBlock, FrameLayout
 from mocaplab.acquisition.services.journal import read_journal
 from mocaplab.acquisition.services.recorder import Recorder
 from mocaplab.chain import Chain
@@ -161,7 +161,7 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
         trial = OpenTrial("L1", "long01", 0, None, 0, rec.rows.width)
         rng = np.random.default_rng(3)
         n = 2500                                   # 2,500 rows x 140 columns: over 2 MB
-        stamps = FrameBlock(Layout((), (), ()), np.zeros((n, 6), dtype=np.int64),
+        stamps = FrameBlock(FrameLayout((), (), ()), np.zeros((n, 6), dtype=np.int64),
                             np.zeros((n, 1)), np.empty((0, 3)))
         stamps.ints[:, 0] = 5000 + np.arange(n)
         stamps.ints[:, 1] = 10**9 + np.arange(n) * 2_500_000

@@ -20,7 +20,7 @@ import numpy as np
 
 from mocaplab.common import MocapError
 
-from ..protocol.frame import FRAME_INTS, STATUSES, BodyState, Frame, FrameBlock, Layout
+from ..protocol.frame import FRAME_INTS, STATUSES, BodyState, Frame, FrameBlock, FrameLayout
 
 SCHEMA = 2                 # written; schema-1 messages (one frame each) are still read
 READABLE = (1, 2)
@@ -60,7 +60,7 @@ def _json_number(v: float) -> str:
 
 
 @functools.lru_cache(maxsize=64)
-def _layout_json(lay: Layout) -> str:
+def _layout_json(lay: FrameLayout) -> str:
     bodies = [{"name": n, "handle": h, "n_markers": k}
               for n, h, k in zip(lay.names, lay.handles, lay.n_markers)]
     return (f'"bodies":{json.dumps(bodies, separators=(",", ":"))},'
@@ -119,7 +119,7 @@ def header_of(parts: list[bytes]) -> dict:
     return header
 
 
-def _layout_of(header: dict) -> Layout:
+def _layout_of(header: dict) -> FrameLayout:
     """The layout a frame header describes; raises :class:`BusError` naming what is wrong."""
     try:
         bodies = header["bodies"]
@@ -136,7 +136,7 @@ def _layout_of(header: dict) -> Layout:
     except (KeyError, TypeError, ValueError) as exc:
         raise BusError(f"frame message {header.get('seq')!r} is malformed "
                        f"({type(exc).__name__}: {exc})") from None
-    return Layout(names, handles, counts, tuple(virtual))
+    return FrameLayout(names, handles, counts, tuple(virtual))
 
 
 def decode_frames(parts: list[bytes], header: dict | None = None) -> tuple[int, FrameBlock]:

@@ -114,7 +114,7 @@ POSE = 8                # q0 qx qy qz tx ty tz error_mm
 
 
 @dataclass(frozen=True)
-class Layout:
+class FrameLayout:
     """What the frames of a :class:`FrameBlock` share: the bodies in tool order (name, port
     handle, number of markers) and the names of the virtual markers."""
 
@@ -132,14 +132,14 @@ class Layout:
         return 1 + POSE * len(self.names) + 3 * sum(self.n_markers) + 3 * len(self.virtual)
 
     @classmethod
-    def of(cls, frame: Frame) -> "Layout":
+    def of(cls, frame: Frame) -> "FrameLayout":
         return cls(tuple(b.name for b in frame.bodies), tuple(b.handle for b in frame.bodies),
                    tuple(len(b.markers_mm) for b in frame.bodies), tuple(frame.virtual_mm))
 
 
 @dataclass(frozen=True)
 class FrameBlock:
-    """Consecutive frames of one :class:`Layout`, column by column, in two arrays: what the
+    """Consecutive frames of one :class:`FrameLayout`, column by column, in two arrays: what the
     driver reads at high rates, one bus message carries and the recorder and the monitor
     compute on, with no Python object per frame. :meth:`frames` gives each as a :class:`Frame`.
 
@@ -151,7 +151,7 @@ class FrameBlock:
     the virtual markers. ``strays_mm`` ``(total, 3)``: the frames' strays one after the other.
     """
 
-    layout: Layout
+    layout: FrameLayout
     ints: np.ndarray
     floats: np.ndarray
     strays_mm: np.ndarray
@@ -235,9 +235,9 @@ class FrameBlock:
         """Frames as blocks, a new block wherever the layout changes."""
         out: list[FrameBlock] = []
         run: list[Frame] = []
-        layout: Layout | None = None
+        layout: FrameLayout | None = None
         for f in frames:
-            lay = Layout.of(f)
+            lay = FrameLayout.of(f)
             if layout is not None and lay != layout:
                 out.append(cls._of_one_layout(layout, run))
                 run = []
@@ -249,7 +249,7 @@ class FrameBlock:
         return out
 
     @classmethod
-    def _of_one_layout(cls, lay: Layout, frames: list[Frame]) -> "FrameBlock":
+    def _of_one_layout(cls, lay: FrameLayout, frames: list[Frame]) -> "FrameBlock":
         n, b = len(frames), len(lay.names)
         ints = np.empty((n, lay.n_ints), dtype=np.int64)
         floats = np.empty((n, lay.n_floats))

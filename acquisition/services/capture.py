@@ -136,6 +136,16 @@ class OpenTrial:
     def __post_init__(self, width: int) -> None:
         self.buffer = TrialBuffer(width)
 
+    def take(self, seq: int, block: FrameBlock, rows: FrameRows) -> None:
+        """The frames of a message (the first with sequence number ``seq``) that come after
+        the trial's start, as ``rows`` makes them."""
+        seqs = seq + np.arange(len(block))
+        if seqs[0] <= self.after_seq:
+            keep = seqs > self.after_seq
+            block, seqs = block.rows(keep), seqs[keep]
+        if len(block):
+            self.buffer.append(seqs, block, rows.rows(block))
+
 
 def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:
     """Seconds from the first frame on the device clock, bridged by the host clock where the

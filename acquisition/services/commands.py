@@ -287,7 +287,7 @@ class Commands:
                 pointer = d.config.pointer
                 t_start = time.monotonic_ns()
                 d.stopping.wait(pointer.still_s)
-                window = d.recent_frames(t_start)
+                window = d.recent.since(t_start)
                 got = capture(window, pointer, landmark, carrier)
                 check_plausible(got, d.landmarks.of(subject), pointer)
                 d.landmarks.add(subject, got)

@@ -59,6 +59,43 @@ class DaemonSettings:
     # landmarks sheets give a subject's landmarks when this session has digitised none
 
 
+def give_sinks(sinks: list, frames: list) -> None:
+    """Each frame to each sink; a sink that fails is dropped from ``sinks`` (and said), never
+    the stream."""
+    for sink in tuple(sinks):
+        try:
+            for frame in frames:
+                sink(frame)
+        except Exception as exc:  # a sink's failure must not stop the stream
+            sinks.remove(sink)    # (a copy is iterated: the next sink still runs)
+            log.error("frame sink %s failed and is dropped: %s", sink, exc)
+
+
+class RecentFrames:
+    """The last frames, for digitisation: the still window and a second more (``span_ns``), as
+    the blocks they came in (arrays: nothing for the garbage collector to walk)."""
+
+    def __init__(self, span_ns: int) -> None:
+        self.span_ns = span_ns
+        self.blocks: collections.deque = collections.deque(maxlen=20_000)
+
+    def add(self, block: FrameBlock) -> None:
+        self.blocks.append(block)
+        newest = int(block.t_host_ns[-1])
+        while newest - int(self.blocks[0].t_host_ns[-1]) > self.span_ns:
+            self.blocks.popleft()
+
+    def since(self, since_ns: int) -> list:
+        """The frames received since ``since_ns`` (host monotonic clock), for a landmark's
+        capture (from any thread: the blocks are copied first)."""
+        return [f for block in list(self.blocks) if int(block.t_host_ns[-1]) >= since_ns
+                for f in block.frames() if f.t_host_ns >= since_ns]
+
+    def last(self):
+        """The newest frame."""
+        return self.blocks[-1].frames()[-1]
+
+
 class Daemon:
     """Run with :meth:`start`; :meth:`stop` (or a ``shutdown`` request) ends it cleanly."""
 
@@ -93,10 +130,7 @@ class Daemon:
         self._ready = threading.Event()
         self._closed = False
         self.config = self.settings.config or default_config()
-        # The last frames, for digitisation: the still window and a second more, as the blocks
-        # they came in (arrays: nothing for the garbage collector to walk).
-        self.recent: collections.deque = collections.deque(maxlen=20_000)
-        self.recent_ns = int((self.config.pointer.still_s + 1.0) * 1e9)
+        self.recent = RecentFrames(int((self.config.pointer.still_s + 1.0) * 1e9))
         self.books = SubjectBooks(self.settings, self.config)
         self.landmarks = SessionLandmarks(self.books, tracker.set_landmarks)
         self.commands = Commands(self)
@@ -256,20 +290,18 @@ class Daemon:
     def _frames(self, block: FrameBlock) -> None:
         """Frames read together out as one message (under the stream lock): split where a
         scheduled stop falls inside them, the stop published between the two parts."""
-        if self.stop_at is not None and self._trial_open:
-            after = np.flatnonzero(block.frame_number > self.stop_at)
-            trial = None
-            if len(after):
-                with self.trial_lock:           # the scheduled stop: before the first past it
-                    if self.stop_at is not None and self.trials.current is not None:
-                        self.stop_at = None
-                        trial = stop_trial(self.trials)
-            if trial is not None:
-                cut = int(after[0])
-                if cut:
-                    self._frames_out(block.rows(slice(0, cut)))
-                self._emit_event(stop_payload(trial), None)
-                block = block.rows(slice(cut, None))
+        after = np.flatnonzero(block.frame_number > self.stop_at) \
+            if self.stop_at is not None and self._trial_open else ()
+        trial = None
+        if len(after):
+            with self.trial_lock:               # the scheduled stop: before the first past it
+                if self.stop_at is not None and self.trials.current is not None:
+                    self.stop_at, trial = None, stop_trial(self.trials)
+        if trial is not None:
+            if after[0]:
+                self._frames_out(block.rows(slice(0, int(after[0]))))
+            self._emit_event(stop_payload(trial), None)
+            block = block.rows(slice(int(after[0]), None))
         self._frames_out(block)
 
     def _frames_out(self, block: FrameBlock) -> None:
@@ -279,28 +311,12 @@ class Daemon:
         n = len(block)
         self.counters["frames"] += n
         self.last_frame = int(block.frame_number[-1])
-        self.recent.append(block)
-        newest = int(block.t_host_ns[-1])
-        while newest - int(self.recent[0].t_host_ns[-1]) > self.recent_ns:
-            self.recent.popleft()
+        self.recent.add(block)
         if self._trial_open and self._trial_first is None:
             self._trial_first = int(block.frame_number[0])
         self._emit(encode_frames(block, pub.next_seq(TOPIC_FRAME, n)))
         if self.frame_sinks:                     # LSL: after the bus, never in its way
-            frames = block.frames()
-            for sink in tuple(self.frame_sinks):
-                try:
-                    for frame in frames:
-                        sink(frame)
-                except Exception as exc:  # a sink's failure must not stop the stream
-                    self.frame_sinks.remove(sink)    # (a copy is iterated: the next sink runs)
-                    log.error("frame sink %s failed and is dropped: %s", sink, exc)
-
-    def recent_frames(self, since_ns: int) -> list:
-        """The frames received since ``since_ns`` (host monotonic clock) of the last few
-        seconds', for a landmark's capture."""
-        return [f for block in list(self.recent) if int(block.t_host_ns[-1]) >= since_ns
-                for f in block.frames() if f.t_host_ns >= since_ns]
+            give_sinks(self.frame_sinks, block.frames())
 
     def _emit_events(self) -> None:
         """Events go out in sequence with the frames: each names the last frame published

@@ -28,8 +28,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
 from mocaplab.common import TRIAL_NAME_RULE, MocapError, is_trial_name
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
@@ -179,13 +177,7 @@ class Recorder:
     def _add_frame(self, trial: OpenTrial, h: dict, parts: list[bytes]) -> None:
         """A frame message's frames that come after the trial's start, into its buffer."""
         try:
-            seq, block = decode_frames(parts, h)
-            seqs = seq + np.arange(len(block))
-            if seqs[0] <= trial.after_seq:
-                keep = seqs > trial.after_seq
-                block, seqs = block.rows(keep), seqs[keep]
-            if len(block):
-                trial.buffer.append(seqs, block, self.rows.rows(block))
+            trial.take(*decode_frames(parts, h), self.rows)
         except (BusError, KeyError, TypeError, ValueError) as exc:
             self.bad_frames += 1
             log.error("%s; left out of %s", exc, trial.name)

@@ -18,8 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-import numpy as np
-
 from ..protocol.codec import AsciiReply, BinaryReply
 from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError
 from ..protocol.frame import Frame, FrameBlock
@@ -34,7 +32,7 @@ from ..protocol.replies import (
 )
 from ..protocol.tracking import encode_bx, parse_tx
 from .channel import CommandChannel
-from .frames import FrameMaker, Stamps, ToolSlot
+from .frames import FrameMaker, Numbering, Stamps, ToolSlot
 from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
@@ -130,8 +128,7 @@ class Tracker(CommandChannel):
         self.use_tx = bool(self.settings.use_tx)
         self.streaming = False
         self.recovering = False                # inside recover(): the link is being rebuilt
-        self._last_frame: int | None = None    # the last frame number delivered
-        self._recovered = False                # a recovery since the last frame delivered
+        self.numbering = Numbering(self.stats)  # the frame numbers delivered so far
         self._gap = False
         self._pending: collections.deque[Frame] = collections.deque()  # read, not yet given
         self._bx = FrameMaker(self.settings.reply_options)     # BX bodies to frames
@@ -343,7 +340,7 @@ class Tracker(CommandChannel):
                 self.sleep(wait)
         self.stats.reconnects += 1
         self._gap = True
-        self._recovered = True
+        self.numbering.recovered = True
         log.warning("tracker recovered (%d reconnects so far)", self.stats.reconnects)
 
     def read_frame(self, *, timeout_s: float | None = None) -> Frame:
@@ -373,21 +370,19 @@ class Tracker(CommandChannel):
                 self.recover(str(exc))
 
     def _read_blocks(self, timeout_s: float | None) -> list[FrameBlock]:
-        """Frames never delivered before. The last frame number delivered is kept across a
-        recovery: a device whose link dropped counts on, and its first frame on the new link may
-        be the one delivered last on the old. A number below the last one is a counter that
-        started again (the device rebooted, or the 32-bit counter wrapped) and is delivered."""
+        """Frames never delivered before (:class:`.frames.Numbering` decides which)."""
         deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
         while True:
             maker, bodies = self.poll()
             groups = maker.groups(bodies)
             # the landmarks read once: a set swapped meanwhile applies from the next frames on
             marks = self.settings.landmarks
-            keep = self._new(maker, groups, len(bodies), tuple(marks))
+            keep = self.numbering.new(maker.numbers(groups, len(bodies), self.slots,
+                                                    tuple(marks)))
             if keep.any():
                 break
             if time.monotonic() > deadline:
-                raise TransportTimeout(f"frame {self._last_frame} repeated for longer than the "
+                raise TransportTimeout(f"frame {self.numbering.last} repeated for longer than the "
                                        f"timeout")
             if not self.streaming:
                 self.sleep(0.25 / self.rate_hz)
@@ -395,35 +390,6 @@ class Tracker(CommandChannel):
         stamps = Stamps(self.monotonic_ns(), self.wall_ns(), self.rate_hz, gap)
         return maker.blocks(groups, len(bodies), self.slots, marks, stamps,
                             None if keep.all() else keep)
-
-    def _new(self, maker: FrameMaker, groups, n: int, virtual: tuple[str, ...]) -> np.ndarray:
-        """Which of ``n`` replies are frames never delivered (a reply with no frame number
-        always is), counting repeated and skipped numbers."""
-        numbers = np.full(n, -1, dtype=np.int64)
-        for bx, at, rows in groups:
-            got = maker.plan(bx, self.slots, virtual).frame_numbers(rows)
-            if got is not None:
-                numbers[at] = got
-        keep = np.ones(n, dtype=bool)
-        last = self._last_frame
-        for i, number in enumerate(numbers.tolist()):
-            if number < 0:
-                continue
-            if number == last:
-                self.stats.repeated += 1
-                keep[i] = False
-                continue
-            if last is not None:
-                if number > last:
-                    self.stats.skipped += number - last - 1
-                else:
-                    log.warning("frame counter went from %d to %d%s: a new count", last, number,
-                                " after the recovery" if self._recovered else "")
-            last = number
-            self._recovered = False
-        self._last_frame = last
-        self.stats.frames += int(keep.sum())
-        return keep
 
     def frames(self, count: int | None = None) -> Iterator[Frame]:
         n = 0

@@ -14,12 +14,13 @@ marker information the positions are taken in marker order.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..protocol.frame import FRAME_INTS, POSE, FrameBlock, Layout, quaternion_to_matrix
+from ..protocol.frame import FRAME_INTS, POSE, FrameBlock, FrameLayout, quaternion_to_matrix
 from ..protocol.tracking import (
     HANDLE_DISABLED,
     HANDLE_VALID,
@@ -28,6 +29,8 @@ from ..protocol.tracking import (
     ToolLayout,
     bx_groups,
 )
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,42 @@ class Stamps:
     t_wall_ns: int
     rate_hz: float
     gap: bool = False
+
+
+class Numbering:
+    """The device frame numbers delivered so far. A number below the last one is a counter that
+    started again (the device rebooted, or the 32-bit counter wrapped) and is delivered; the last
+    one is kept across a recovery, since a device whose link dropped counts on and its first
+    frame on the new link may be the one delivered last on the old."""
+
+    def __init__(self, stats) -> None:
+        self.stats = stats                # repeated, skipped and frames are counted there
+        self.last: int | None = None      # the last frame number delivered
+        self.recovered = False            # a recovery since the last frame delivered
+
+    def new(self, numbers: np.ndarray) -> np.ndarray:
+        """Which replies of these frame ``numbers`` (-1: a reply without one, always new) are
+        frames never delivered."""
+        keep = np.ones(len(numbers), dtype=bool)
+        last = self.last
+        for i, number in enumerate(numbers.tolist()):
+            if number < 0:
+                continue
+            if number == last:
+                self.stats.repeated += 1
+                keep[i] = False
+                continue
+            if last is not None:
+                if number > last:
+                    self.stats.skipped += number - last - 1
+                else:
+                    log.warning("frame counter went from %d to %d%s: a new count", last, number,
+                                " after the recovery" if self.recovered else "")
+            last = number
+            self.recovered = False
+        self.last = last
+        self.stats.frames += int(keep.sum())
+        return keep
 
 
 def _markers_of(t: ToolLayout, slot: ToolSlot) -> tuple[int, list[tuple[int, int]]]:
@@ -80,7 +119,7 @@ class Plan:
             names.append(slot.name)
             counts.append(n)
             maps.append(pairs)
-        self.layout = lay = Layout(tuple(names), tuple(t.handle for t in bx.tools),
+        self.layout = lay = FrameLayout(tuple(names), tuple(t.handle for t in bx.tools),
                                    tuple(counts), virtual)
         b = len(names)
         self.ints = np.zeros(lay.n_ints, dtype=np.int64)          # a row's constant part
@@ -143,6 +182,16 @@ class FrameMaker:
             plan = self.plans[key] = Plan(bx, slots, virtual)
         return plan
 
+    def numbers(self, groups, n: int, slots: Mapping[int, ToolSlot], virtual: tuple[str, ...]
+                ) -> np.ndarray:
+        """The frame numbers of the ``n`` bodies of ``groups`` (-1 for a body without one)."""
+        out = np.full(n, -1, dtype=np.int64)
+        for bx, at, rows in groups:
+            got = self.plan(bx, slots, virtual).frame_numbers(rows)
+            if got is not None:
+                out[at] = got
+        return out
+
     def blocks(self, groups, n: int, slots: Mapping[int, ToolSlot],
                landmarks: Mapping[str, tuple[str, Sequence[float]]], stamps: Stamps,
                keep: np.ndarray | None = None) -> list[FrameBlock]:
@@ -184,7 +233,7 @@ class FrameMaker:
         return out
 
 
-def _block(lay: Layout, n: int, parts, landmarks, stamps: Stamps) -> FrameBlock:
+def _block(lay: FrameLayout, n: int, parts, landmarks, stamps: Stamps) -> FrameBlock:
     ints = np.empty((n, lay.n_ints), dtype=np.int64)
     floats = np.full((n, lay.n_floats), np.nan)
     counts = np.zeros(n, dtype=np.int64)
