@@ -149,7 +149,7 @@ class BxLayout(NamedTuple):
     """A BX body's layout: every field's offset, and the bytes that decide it (``structure``:
     the handle count, each handle and status, marker information, stray statuses and counts).
     Bodies of the same length whose structure bytes are equal share the layout, so their
-    values can be read for all of them at once (:func:`bx_columns`)."""
+    values can be read for all of them at once (:func:`bx_groups` sorts them)."""
 
     size: int
     tools: tuple[ToolLayout, ...]
@@ -320,14 +320,17 @@ class KnownLayouts:
         self.by_size: dict[int, list[tuple[BxLayout, np.ndarray, np.ndarray]]] = {}
         self.count = 0
 
-    def add(self, lay: BxLayout, body: bytes) -> None:
+    def add(self, lay: BxLayout, body: bytes) -> tuple[BxLayout, np.ndarray, np.ndarray]:
+        """``lay``, the body it was walked from, kept: ``(layout, structure offsets, their
+        bytes)``."""
         if self.count >= self.LIMIT:
             self.by_size.clear()
             self.count = 0
         at = np.asarray(lay.structure, dtype=np.intp)
-        values = np.frombuffer(body, dtype=np.uint8)[at]
-        self.by_size.setdefault(lay.size, []).append((lay, at, values))
+        known = (lay, at, np.frombuffer(body, dtype=np.uint8)[at])
+        self.by_size.setdefault(lay.size, []).append(known)
         self.count += 1
+        return known
 
 
 def bx_groups(bodies: list[bytes], options: int, *, bit_order: str = "first",
@@ -349,26 +352,22 @@ def bx_groups(bodies: list[bytes], options: int, *, bit_order: str = "first",
                              b"".join(bodies[i] for i in index), dtype=np.uint8
                              ).reshape(len(index), size)
         left = np.ones(len(index), dtype=bool)
-        for lay, at, values in known.by_size.get(size, ()):
+        met_before = iter(list(known.by_size.get(size, ())))
+        while left.any():
+            met = next(met_before, None)
+            if met is None:                 # a layout not met yet: walked once, then known
+                first = int(np.argmax(left))
+                try:
+                    lay = bx_layout(bodies[index[first]], options, bit_order=bit_order)
+                except ProtocolError as exc:
+                    raise ProtocolError(f"reply {index[first] + 1} of {len(bodies)}: {exc}",
+                                        offset=exc.offset) from None
+                met = known.add(lay, bodies[index[first]])
+            lay, at, values = met
             same = left & (rows[:, at] == values).all(axis=1)
             if same.any():
                 out.append((lay, index[same], rows[same]))
                 left &= ~same
-                if not left.any():
-                    break
-        while left.any():
-            first = int(np.argmax(left))
-            body = bodies[index[first]]
-            try:
-                lay = bx_layout(body, options, bit_order=bit_order)
-            except ProtocolError as exc:
-                raise ProtocolError(f"reply {index[first] + 1} of {len(bodies)}: {exc}",
-                                    offset=exc.offset) from None
-            known.add(lay, body)
-            at = np.asarray(lay.structure, dtype=np.intp)
-            same = left & (rows[:, at] == rows[first, at]).all(axis=1)
-            out.append((lay, index[same], rows[same]))
-            left &= ~same
     return out
 
 

@@ -133,10 +133,11 @@ class Plan:
                 floats += range(t.transform, t.transform + 32, 4)
                 fdst += range(1 + POSE * j, 1 + POSE * (j + 1))
             if t.port_frame >= 0:
-                if self.frame_word < 0:           # the frame number: the first tool's
+                first = self.frame_word < 0       # the frame number: the first tool's
+                if first:
                     self.frame_word = len(words) + 1
                 words += (t.port_frame, t.port_frame + 4)
-                wdst += (FRAME_INTS + b + j, -1)
+                wdst += (FRAME_INTS + b + j, 0 if first else -1)
             for src, dst in pairs:
                 floats += range(t.markers + 12 * src, t.markers + 12 * src + 12, 4)
                 fdst += range(at + 3 * dst, at + 3 * dst + 3)
@@ -217,8 +218,7 @@ class FrameMaker:
                 layouts.append(plan.layout)
             label[at] = layouts.index(plan.layout)
         if len(layouts) == 1:
-            return [_block(layouts[0], n, [(p, at, rows) for p, at, rows in parts], landmarks,
-                           stamps)]
+            return [_block(layouts[0], n, parts, landmarks, stamps)]
         cuts = np.flatnonzero(np.diff(label)) + 1
         out = []
         for start, end in zip(np.r_[0, cuts], np.r_[cuts, n]):
@@ -241,7 +241,7 @@ def _block(lay: FrameLayout, n: int, parts, landmarks, stamps: Stamps) -> FrameB
     whole = len(parts) == 1 and n == len(parts[0][1])    # one layout, in order: no scatter
     for plan, at, rows in parts:
         where = slice(None) if whole else at
-        ints[where] = plan.ints
+        ints[where] = plan.ints                   # frame number 0 where the replies have none
         if len(plan.float_dst):
             values = np.ascontiguousarray(rows[:, plan.float_bytes]).view("<f4")
             if whole:
@@ -254,13 +254,6 @@ def _block(lay: FrameLayout, n: int, parts, landmarks, stamps: Stamps) -> FrameB
                 ints[:, plan.word_dst] = words[:, plan.word_src]
             else:
                 ints[np.ix_(at, plan.word_dst)] = words[:, plan.word_src]
-            numbers = plan.frame_numbers(rows)
-            if numbers is not None:
-                ints[where, 0] = numbers
-            else:
-                ints[where, 0] = 0
-        else:
-            ints[where, 0] = 0
         ints[where, 3] = np.ascontiguousarray(rows[:, plan.system_bytes]).view("<u2")[:, 0]
         if plan.n_strays:
             counts[at] = plan.n_strays
