@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .messages import SCHEMA, TOPIC_ANGLES, BusError, header_of
+from .messages import SCHEMA, TOPIC_ANGLES, BusError, buffer_array, header_of
 
 _F8 = np.dtype("<f8")
 _I8 = np.dtype("<i8")
@@ -84,20 +84,11 @@ def decode_angles(parts: list[bytes]) -> Angles:
     width = len(joints) * len(comps)
     if v1:
         stamps = np.array([[header["frame"], header["t_host_ns"]]], dtype=np.int64)
-        floats = np.concatenate([[header["t_device_s"]], _values(parts[2], 1, width)[0]])[None]
+        floats = np.concatenate([[header["t_device_s"]],
+                                 buffer_array(parts[2], 1, width, "angles")[0]])[None]
     else:
-        n = header["n"]
-        if len(parts[2]) != 16 * n:
-            raise BusError(f"angles stamps hold {len(parts[2])} bytes, the header says {n} "
-                           f"frames")
-        stamps = np.frombuffer(parts[2], dtype=_I8).reshape(n, 2)
-        floats = _values(parts[3], n, 1 + width)
+        stamps = buffer_array(parts[2], header["n"], 2, "angles stamps", _I8)
+        floats = buffer_array(parts[3], header["n"], 1 + width, "angles")
     return Angles(int(header["seq"]), stamps[:, 0], floats[:, 0], stamps[:, 1], joints, comps,
                   floats[:, 1:].reshape(len(stamps), len(joints), len(comps)), reduced, strikes)
 
-
-def _values(buf: bytes, rows: int, cols: int) -> np.ndarray:
-    if len(buf) != 8 * rows * cols:
-        raise BusError(f"angles buffer holds {len(buf)} bytes, the header says {rows} x {cols} "
-                       f"float64")
-    return np.frombuffer(buf, dtype=_F8).reshape(rows, cols)

@@ -67,7 +67,10 @@ def _layout_json(lay: FrameLayout) -> str:
             f'"virtual":{json.dumps(list(lay.virtual), separators=(",", ":"))}')
 
 
-def _array(buf: bytes, rows: int, cols: int, what: str, dtype: np.dtype = _F8) -> np.ndarray:
+def buffer_array(buf: bytes, rows: int, cols: int, what: str, dtype: np.dtype = _F8
+                 ) -> np.ndarray:
+    """A message buffer as its ``(rows, cols)`` array (a read-only view); raises
+    :class:`BusError` when its size is not what the header says."""
     if rows < 0 or len(buf) != rows * cols * 8:
         raise BusError(f"{what} buffer holds {len(buf)} bytes, the header says "
                        f"{rows} x {cols} {dtype.name}")
@@ -77,6 +80,13 @@ def _array(buf: bytes, rows: int, cols: int, what: str, dtype: np.dtype = _F8) -
 MAX_WHOLE = 2**63 - 1      # sequence numbers, frame numbers and clocks in ns fit an int64
 MAX_BLOCK = 100_000        # frames in one message, at most
 _STAMPS = {TOPIC_FRAME: ("frame", "t_host_ns", "t_wall_ns"), TOPIC_ANGLES: ("frame", "t_host_ns")}
+
+
+def frame_count(header: dict) -> int:
+    """How many frames a message holds (a ``frame.`` or ``angles.`` message of schema 2 says,
+    its header checked by :func:`header_of`; any other, one)."""
+    n = header.get("n", 1)
+    return n if type(n) is int else 1
 
 
 def event_int(header: dict, key: str, default: int | None = None) -> int:
@@ -153,10 +163,10 @@ def decode_frames(parts: list[bytes], header: dict | None = None) -> tuple[int, 
         raise BusError(f"a frame message has 5 parts, got {len(parts)}")
     lay = _layout_of(header)
     n = header["n"]
-    ints = _array(parts[2], n, lay.n_ints, "frame integer", _I8)
-    floats = _array(parts[3], n, lay.n_floats, "frame value")
+    ints = buffer_array(parts[2], n, lay.n_ints, "frame integer", _I8)
+    floats = buffer_array(parts[3], n, lay.n_floats, "frame value")
     counts = ints[:, 5]
-    strays = _array(parts[4], int(counts.sum()) if (counts >= 0).all() else -1, 3, "stray")
+    strays = buffer_array(parts[4], int(counts.sum()) if (counts >= 0).all() else -1, 3, "stray")
     codes = ints[:, FRAME_INTS:FRAME_INTS + len(lay.names)]
     if codes.size and (codes.min() < 0 or codes.max() >= len(STATUSES)):
         raise BusError(f"frame message {header['seq']}: a body status code is not 0, 1 or 2")
@@ -177,18 +187,20 @@ def _decode_frame_v1(parts: list[bytes], header: dict) -> tuple[int, FrameBlock]
         raise BusError(f"a schema-1 frame message has 6 parts, got {len(parts)}")
     try:
         specs = header["bodies"]
-        pose = _array(parts[2], len(specs), 7, "pose")
+        pose = buffer_array(parts[2], len(specs), 7, "pose")
         total = sum(int(s["n_markers"]) for s in specs)
-        markers = _array(parts[3], total, 3, "markers")
-        virtual = _array(parts[4], len(header["virtual"]), 3, "virtual marker")
-        strays = _array(parts[5], int(header["n_strays"]), 3, "stray")
+        markers = buffer_array(parts[3], total, 3, "markers")
+        virtual = buffer_array(parts[4], len(header["virtual"]), 3, "virtual marker")
+        strays = buffer_array(parts[5], int(header["n_strays"]), 3, "stray")
         bodies = []
         at = 0
         for i, s in enumerate(specs):
             n = int(s["n_markers"])
             err = s["error_mm"]
-            bodies.append(BodyState(str(s["name"]), int(s["handle"]), STATUSES[
-                STATUSES.index(s["status"])], pose[i, :4], pose[i, 4:],
+            if s["status"] not in STATUSES:
+                raise ValueError(f"body status {s['status']!r} is not one of {STATUSES}")
+            bodies.append(BodyState(str(s["name"]), int(s["handle"]), s["status"],
+                                    pose[i, :4], pose[i, 4:],
                 float("nan") if err is None else float(err), int(s["port_status"]),
                 markers[at:at + n], bool(s["out_of_volume"])))
             at += n

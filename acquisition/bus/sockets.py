@@ -31,6 +31,7 @@ from .messages import (
     encode_frame,
     encode_frames,
     encode_json,
+    frame_count,
     header_of,
 )
 from .security import Curve, secure
@@ -112,8 +113,7 @@ class Received:
     @property
     def n(self) -> int:
         """Frames in the message (1 for any other topic)."""
-        n = self.header.get("n", 1)
-        return n if self.topic in (TOPIC_FRAME, TOPIC_ANGLES) and type(n) is int else 1
+        return frame_count(self.header) if self.topic in (TOPIC_FRAME, TOPIC_ANGLES) else 1
 
 
 class Subscriber:

@@ -15,7 +15,7 @@ from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
 
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
 from ..protocol.frame import FrameBlock
 from .journal import read_messages
 
@@ -172,7 +172,7 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
     try:
         for parts, h in read_messages(trial.journal, start=trial.journal_offset):
             if parts[0] == TOPIC_FRAME:
-                held = missing.intersection(range(h["seq"], h["seq"] + h.get("n", 1)))
+                held = missing.intersection(range(h["seq"], h["seq"] + frame_count(h)))
                 if held:
                     add(trial, h, parts)
                     missing -= held

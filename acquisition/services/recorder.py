@@ -40,6 +40,7 @@ from ..bus.messages import (
     BusError,
     decode_frames,
     event_int,
+    frame_count,
 )
 from ..bus.sockets import PeerWatch, Received, Subscriber
 from .capture import FrameRows, OpenTrial, fill_from_journal, trial_in_journal, whole_trial
@@ -367,7 +368,7 @@ def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
                           "of the bus sequence)", journal, tail.describe(reported),
                           seq - last_seq - 1, last_seq + 1, seq - 1)
                 reported = len(tail.skipped)
-            last_seq = seq + header.get("n", 1) - 1
+            last_seq = seq + frame_count(header) - 1
         if parts[0] == TOPIC_EVENT:
             rec._event(header)
         elif parts[0] == TOPIC_FRAME and rec.trial is not None:
