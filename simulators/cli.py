@@ -23,8 +23,6 @@ from mocaplab.common import (
 
 from .library import build_library, build_scene
 
-FAST_HZ = 1000.0      # above this rate the simulator says at start whether it can keep it
-
 
 def simulate_command(argv: list[str] | None = None) -> int:
     """Serve a replayed trial behind the Combined API."""
@@ -133,7 +131,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
         f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
     rate = scene.rate_hz * args.speed
-    if rate > FAST_HZ:
+    if device.fast:
         # a stream costs a packet per frame; more than half a core for it is more than this
         # machine can pace to the rate asked for (within 0.1 %) beside its clients
         capacity = 0.5 / device.serving_cost_s()

@@ -95,8 +95,7 @@ class _Disconnect(MocapError):
 
 
 TRACKING = ("BX", "TX")
-COALESCE_HZ = 1000.0    # from this rate on, a stream sends the frames due every COALESCE_S
-COALESCE_S = 0.005      # together (below it, each frame at its own time)
+COALESCE_S = 0.005      # a fast stream sends the frames due every 5 ms together
 
 
 def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Callable[[bytes], None],
@@ -151,7 +150,7 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
         return now
 
     last_wake = 0.0
-    fast = served.device.rate_hz * served.device.settings.speed >= COALESCE_HZ
+    fast = served.device.fast
     try:
         pending = first
         while not stop.is_set():

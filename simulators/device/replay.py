@@ -243,11 +243,16 @@ class ReplayCommands:
         inner = Command(m.group(2), (m.group(3) or "").strip())
         self._options(inner.params)  # the same checks as a poll: mode, option bits
         self.streams[opts["id"]] = (inner, interval)
-        if inner.name == "BX" and self.rate_hz * self.settings.speed > self.FAST_HZ:
+        if inner.name == "BX" and self.fast:
             self._encode_ahead(inner.params)
         return "OKAY"
 
-    FAST_HZ = 1000.0
+    FAST_HZ = 1000.0    # from this rate on, a stream is fast: encoded ahead, written in batches
+
+    @property
+    def fast(self) -> bool:
+        """The frame counter runs at :attr:`FAST_HZ` or more (the trial's rate times speed)."""
+        return self.rate_hz * self.settings.speed >= self.FAST_HZ
 
     def _encode_ahead(self, params: str) -> None:
         """Encode every frame of the trial before a fast stream starts (a second or so for a
