@@ -67,10 +67,10 @@ class LiveChain(Chain):
         self.ctx.term()
 
 
-def frame_stamps(parts: list[bytes]) -> np.ndarray:
-    """``(n, 2)``: each frame's number and ``t_host_ns`` in a ``frame.`` message, read straight
-    from its buffer (the bench's own cost stays out of the chain's)."""
-    return np.frombuffer(parts[2], "<i8").reshape(json.loads(parts[1])["n"], -1)[:, :2]
+def frame_stamps(parts: list[bytes], n: int) -> np.ndarray:
+    """``(n, 2)``: each frame's number and ``t_host_ns`` in a ``frame.`` message of ``n``
+    frames, read straight from its buffer (the bench's own cost stays out of the chain's)."""
+    return np.frombuffer(parts[2], "<i8").reshape(n, -1)[:, :2]
 
 
 def sustain(rate: float, seconds: float) -> bool:
@@ -91,7 +91,7 @@ def sustain(rate: float, seconds: float) -> bool:
             first = raw.receive_until(lambda m: m.topic == TOPIC_FRAME, 60)
             if start is None or first is None:
                 raise SystemExit("the trial did not start")
-            n0, t0 = frame_stamps(first.parts)[0].tolist()
+            n0, t0 = frame_stamps(first.parts, first.n)[0].tolist()
             at = n0 + wanted - 1
             chain.request({"cmd": "stop_trial", "at_frame": at})
             t_last = None
@@ -101,7 +101,7 @@ def sustain(rate: float, seconds: float) -> bool:
                 if msg is None:
                     raise SystemExit("no trial_stop on the bus")
                 if msg.topic == TOPIC_FRAME:
-                    stamps = frame_stamps(msg.parts)
+                    stamps = frame_stamps(msg.parts, msg.n)
                     hit = stamps[stamps[:, 0] == at]
                     if len(hit):
                         t_last = int(hit[0, 1])
@@ -162,9 +162,8 @@ def latency(rate: float, seconds: float) -> None:
                     parts = chain.bus_sub.sock.recv_multipart()
                     now = time.monotonic_ns()
                     if parts[0] == TOPIC_FRAME:       # each frame of the message
-                        stamps = np.frombuffer(parts[2], "<i8").reshape(
-                            json.loads(parts[1])["n"], -1)[:, :2].tolist()
-                        for n, read in stamps:
+                        n_frames = json.loads(parts[1])["n"]
+                        for n, read in frame_stamps(parts, n_frames).tolist():
                             frame_at[n] = (chain.t0_ns + n / rate * 1e9, read)
                             bus_at[n] = now
                 if sub.sock in ready:

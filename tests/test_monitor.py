@@ -95,7 +95,7 @@ def test_terminal_view_shows_link_angles_and_warnings(daemon):
     cfg = default_config()
     mon = Monitor(daemon.publisher.endpoint, cfg)
     try:
-        frame = daemon.recent.last()
+        frame = daemon.recent.blocks[-1].frames()[-1]
         angles = np.arange(len(cfg.joints) * 3, dtype=float).reshape(-1, 3) * 1.25 - 7.0
         angles[1, 2] = np.nan
         mon.handle(Received(b"status.", 1, {"link": "up"}))

@@ -73,7 +73,7 @@ def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_pat
     body, xyz = book.landmarks[name]
     assert body == scene.names[body_index]
     np.testing.assert_allclose(xyz, local, atol=1e-2)
-    frame = daemon.recent.last()
+    frame = daemon.recent.blocks[-1].frames()[-1]
     assert name in frame.virtual_mm                  # reported in every frame from then on
 
 

@@ -91,10 +91,6 @@ class RecentFrames:
         return [f for block in list(self.blocks) if int(block.t_host_ns[-1]) >= since_ns
                 for f in block.frames() if f.t_host_ns >= since_ns]
 
-    def last(self):
-        """The newest frame."""
-        return self.blocks[-1].frames()[-1]
-
 
 class Daemon:
     """Run with :meth:`start`; :meth:`stop` (or a ``shutdown`` request) ends it cleanly."""
