@@ -481,8 +481,12 @@ def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_pa
         assert err.strip() == "mocaplab batch: interrupted"
     _wait(lambda: not _cluster_processes(), "the cluster's processes to go", 20)
     _wait(lambda: not (out / ".staging").exists(), "the staging folder to go", 10)
-    left = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*")) - before
-    assert not left, left
+
+    def left() -> set:
+        return set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*")) - before
+
+    # the reaper removes its folders one after the other: the cluster's may go after .staging
+    _wait(lambda: not left(), "the cluster's scratch folder to go", 10)
 
 
 # -- small -------------------------------------------------------------------------------------------
