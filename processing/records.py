@@ -12,6 +12,8 @@ import numpy as np
 
 from mocaplab.common import trial_type
 
+from .numerics.plates import PlateGeometry
+
 
 @dataclass(frozen=True)
 class Event:
@@ -22,6 +24,24 @@ class Event:
     label: str
     context: str
     time_s: float
+
+
+@dataclass(frozen=True)
+class ForcePlate:
+    """One force plate of a trial: where it is and the load on it, at the analog rate.
+
+    ``force`` ``(m, 3)`` N is the force on the plate and ``moment`` ``(m, 3)`` N mm its moment
+    about the plate's surface centre, both in lab axes, ``m`` being the trial's frames times
+    ``samples_per_frame``; a frame's samples start at the frame's instant. ``channels`` names
+    the analog channels read, for messages."""
+
+    number: int                    # the plate's place in the file, from 1
+    geometry: PlateGeometry
+    force: np.ndarray
+    moment: np.ndarray
+    rate_hz: float
+    samples_per_frame: int
+    channels: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -38,6 +58,8 @@ class Trial:
     markers: np.ndarray
     notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
     events: tuple[Event, ...] = ()  # what the file marks in the trial (C3D files)
+    plates: tuple[ForcePlate, ...] = ()   # the force plates recorded with it (C3D files)
+    plate_errors: tuple[str, ...] = ()    # why a plate of the file could not be read, a line each
 
     @property
     def trial_type(self) -> str:

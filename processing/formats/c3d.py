@@ -33,7 +33,12 @@ import numpy as np
 from mocaplab.common import TRIAL_NAME_RULE, is_subject_id, is_trial_name, rate_problem
 
 from ..errors import C3DError, DataFileError, TrialError
-from ..records import Event, SubjectRecord, Trial
+from ..records import Event, ForcePlate, SubjectRecord, Trial
+from .c3dparams import listed as _list_with_continuations
+from .c3dparams import scalar as _scalar
+from .c3dparams import strings as _strings
+from .c3dparams import value as _value
+from .c3dplates import PlateProblem, analog_shape, check_rates, read_plates
 from .workbook import check_subject_id
 from .xlsx import regular_file_size
 
@@ -196,40 +201,6 @@ def _fail(path: Path, message: str) -> C3DError:
     return C3DError(message, path=str(path))
 
 
-def _value(params: Any, group: str, name: str) -> Any:
-    """A parameter's value, or None when the file lacks it."""
-    try:
-        return params[group][name]["value"]
-    except KeyError:
-        return None
-
-
-def _scalar(params: Any, group: str, name: str) -> float | None:
-    v = _value(params, group, name)
-    if not isinstance(v, np.ndarray) or v.size == 0:     # a text parameter, or an empty one
-        return None
-    return float(v.ravel()[0])
-
-
-def _strings(params: Any, group: str, name: str) -> list[str]:
-    v = _value(params, group, name)
-    if v is None:
-        return []
-    if isinstance(v, str):
-        return [v]
-    return [str(x) for x in v]
-
-
-def _list_with_continuations(params: Any, group: str, name: str) -> list[str]:
-    """``LABELS`` then ``LABELS2``, ``LABELS3``... (one parameter holds at most 255 entries)."""
-    out = _strings(params, group, name)
-    k = 2
-    while _value(params, group, f"{name}{k}") is not None:
-        out += _strings(params, group, f"{name}{k}")
-        k += 1
-    return out
-
-
 def _trial_field(params: Any, name: str) -> int | None:
     """A ``TRIAL`` field: two 16-bit words, low then high (a frame number past 65,535)."""
     v = _value(params, "TRIAL", name)
@@ -332,24 +303,36 @@ def _open(path: Path, max_mb: float):
     return _load_isolated(path, timeout_s=READ_TIMEOUT_S + size / 1e6), layout
 
 
-def _points_from_data(layout: _Layout, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(n_frames, points, 3)`` coordinates and the invalid mask, read from the data section."""
+def _data_section(layout: _Layout, n_frames: int) -> np.ndarray:
+    """The data section's ``n_frames`` frames as they are stored, ``(n_frames, 4 * points +
+    analog samples per frame)``: floats for a float file, 16-bit words for an integer one."""
     start = (layout.data_start - 1) * 512
     per = 4 * layout.points + layout.analog_per_frame
     with layout.path.open("rb") as fh:
         fh.seek(start)
         raw = fh.read(n_frames * layout.frame_bytes)
     if layout.word == 4:
-        values = _floats(raw, layout.processor).reshape(n_frames, per)
-        pts = values[:, :4 * layout.points].reshape(n_frames, layout.points, 4)
-        xyz = pts[..., :3].copy()
-        invalid = pts[..., 3] < 0
-    else:
-        ints = _words(raw, layout.processor).reshape(n_frames, per)
-        pts = ints[:, :4 * layout.points].reshape(n_frames, layout.points, 4)
-        xyz = pts[..., :3].astype(float) * layout.scale
-        invalid = pts[..., 3] < 0
-    return xyz, invalid
+        return _floats(raw, layout.processor).reshape(n_frames, per)
+    return _words(raw, layout.processor).reshape(n_frames, per)
+
+
+def _points_from_data(layout: _Layout, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(n_frames, points, 3)`` coordinates and the invalid mask, read from the data section."""
+    values = _data_section(layout, n_frames)
+    pts = values[:, :4 * layout.points].reshape(n_frames, layout.points, 4)
+    xyz = pts[..., :3].astype(float) * (1.0 if layout.word == 4 else layout.scale)
+    return xyz, pts[..., 3] < 0
+
+
+def _analogs_from_data(layout: _Layout, n_frames: int, channels: int, unsigned: bool
+                       ) -> np.ndarray:
+    """The analog samples as stored (before scale and offset), ``(n_frames * samples per
+    frame, channels)``: a frame's samples follow its points, sample by sample, each sample
+    every channel in turn."""
+    values = _data_section(layout, n_frames)[:, 4 * layout.points:]
+    if unsigned and layout.word == 2:
+        values = values.view(np.uint16) if values.dtype.itemsize == 2 else values
+    return values.astype(float).reshape(-1, channels)
 
 
 def _marker_columns(params: Any, n_points: int, path: Path) -> tuple[list[int], list[str], list[str]]:
@@ -478,7 +461,7 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     if n == 0 or points.shape[2] == 0:
         raise _fail(path, "holds no frames")
     layout.check_length(n)
-    if n > points.shape[2]:
+    if n > points.shape[2] or _analog_rate_disagrees(params, layout, rate):
         xyz, invalid = _points_from_data(layout, n)
         xyz, invalid = xyz[:, columns], invalid[:, columns]
     else:
@@ -492,8 +475,59 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     markers[invalid] = np.nan
     frame = first + np.arange(n, dtype=np.int64)
     time_s = (frame - 1) / rate
+    plates, plate_errors = _plates(params, layout, n, factor, path, rate)
     return subject_info(params), Trial(name, frame, time_s, tuple(names), markers,
-                                       notes=tuple(notes), events=_events(params))
+                                       notes=tuple(notes), events=_events(params),
+                                       plates=plates, plate_errors=plate_errors)
+
+
+def _analog_rate_disagrees(params: Any, layout: _Layout, point_rate: float) -> bool:
+    """Whether ``ANALOG:RATE`` says another number of samples per frame than the header: ezc3d
+    then lays the frames out by the rates and misreads every point, so the points are read from
+    the data section by the header's layout (the plates are refused, :func:`_plates`)."""
+    used = _scalar(params, "ANALOG", "USED") or 0
+    analog_rate = _scalar(params, "ANALOG", "RATE")
+    if used < 1 or layout.analog_per_frame == 0 or analog_rate is None:
+        return False
+    return not math.isclose(analog_rate, point_rate * layout.analog_per_frame / used,
+                            rel_tol=1e-6)
+
+
+def _plates(params: Any, layout: _Layout, n_frames: int, length_mm: float, path: Path,
+            point_rate: float | None) -> tuple[tuple[ForcePlate, ...], tuple[str, ...]]:
+    """The file's force plates (:mod:`.c3dplates`) and the refusal of each that cannot be read;
+    ``point_rate`` None reads plates at the analog rate without checking it against points."""
+    used = _scalar(params, "FORCE_PLATFORM", "USED")
+    if not used or not math.isfinite(used) or used < 1:
+        return (), ()
+    try:
+        channels, per_frame = analog_shape(params, layout.analog_per_frame, path)
+        if channels == 0:
+            raise PlateProblem("the file holds no analog channels (ANALOG:USED)")
+        rate = (check_rates(params, point_rate, per_frame) if point_rate is not None
+                else _scalar(params, "ANALOG", "RATE") or float(per_frame))
+    except PlateProblem as exc:
+        return (), (f"{path}: force plates: {exc}",)
+    unsigned = any(f.strip().upper() == "UNSIGNED" for f in _strings(params, "ANALOG", "FORMAT"))
+    raw = _analogs_from_data(layout, n_frames, channels, unsigned)
+    return read_plates(params, raw, unsigned=unsigned, integer=layout.word == 2,
+                       samples_per_frame=per_frame, rate_hz=rate, length_mm=length_mm,
+                       path=path)
+
+
+def read_c3d_plates(path: str | Path, *, max_mb: float = 500.0
+                    ) -> tuple[tuple[ForcePlate, ...], tuple[str, ...]]:
+    """A C3D file's force plates alone, at the analog rate (what :func:`read_c3d` gives its
+    trial, without the markers or the check of the analog rate against the point rate)."""
+    path = Path(path)
+    c, layout = _open(path, max_mb)
+    params = c["params"]
+    n = layout.last - layout.first + 1 if layout.last >= layout.first else 0
+    start, end = _trial_field(params, "ACTUAL_START_FIELD"), _trial_field(params, "ACTUAL_END_FIELD")
+    if start is not None and end is not None and start >= 1 and end >= start:
+        n = max(n, end - start + 1)
+    layout.check_length(n)
+    return _plates(params, layout, n, _unit_factor(params, path), path, None)
 
 
 def read_c3d_subject(folder: str | Path, paths: list[str], *, max_mb: float = 500.0

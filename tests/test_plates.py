@@ -1,0 +1,239 @@
+"""Force plates of C3D files: each type's channels made from a known load by the statics of its
+sensors, written as another program would write them, read back to that load; ezc3d's own plate
+extraction agrees; bad plates are one-line refusals and the trial's markers still read."""
+
+from __future__ import annotations
+
+import struct
+
+import ezc3d
+import numpy as np
+import pytest
+
+from mocaplab.processing.formats.c3d import read_c3d, read_c3d_plates
+from mocaplab.processing.formats.c3dplates import PlateProblem, _Analogs
+from mocaplab.processing.numerics.plates import centre_of_pressure, frame_samples
+
+pytestmark = pytest.mark.processes       # C3D files are read in a reader process
+
+RATE, PER_FRAME, FRAMES = 100.0, 10, 12
+W, L = 400.0, 600.0                      # plate width (lab X) and length (lab Y), mm
+ROT = np.column_stack([(1.0, 0, 0), (0, -1.0, 0), (0, 0, -1.0)])   # plate axes: z down
+CENTRE = np.array([300.0, 500.0, 0.0])    # surface centre, lab mm (Z up)
+
+
+def corners(centre=CENTRE, rot=ROT):
+    """C3D order: corner 1 in the plate's +x+y quadrant, then -x+y, -x-y, +x-y."""
+    quad = np.array([(W / 2, L / 2, 0), (-W / 2, L / 2, 0), (-W / 2, -L / 2, 0),
+                     (W / 2, -L / 2, 0)])
+    return centre + quad @ rot.T
+
+
+def known_load(m, rng):
+    """A subject's load on the plate: force (m, 3) N at a point (m, 3) of the surface, and a
+    free moment (m,) N mm about the vertical."""
+    t = np.linspace(0, 1, m)
+    force = np.column_stack([40 * np.sin(3 * t), -25 + 10 * t, -(600 + 200 * np.sin(2 * t))])
+    point = CENTRE + np.column_stack([120 * t - 60, 200 * np.cos(2 * t), 0 * t])
+    free = 3000 * np.sin(5 * t) + rng.normal(0, 1, m)
+    return force, point, free
+
+
+def moment_about(point, force, free, at):
+    """The load's moment about ``at`` in the lab: (P - A) x F plus the free moment."""
+    return np.cross(point - at, force) + free[:, None] * np.array([0, 0, 1.0])
+
+
+def channels(kind, force, point, free, origin, cal=None):
+    """The plate's channels for the load, from its sensors' statics (plate axes)."""
+    f = force @ ROT
+    if kind == 1:
+        p = (point - CENTRE) @ ROT
+        return np.column_stack([f, p[:, :2], free * -1.0])   # Tz about the plate's z (down)
+    if kind in (2, 4):
+        # ORIGIN from the centre to the sensor (z > 0, below the surface: the C3D manual's
+        # way) or from the sensor to the centre (z < 0, the way other exporters write it)
+        sensor = CENTRE + ROT @ origin if origin[2] > 0 else CENTRE - ROT @ origin
+        ms = moment_about(point, force, free, sensor) @ ROT
+        fm = np.column_stack([f, ms])
+        return fm @ np.linalg.inv(cal).T if kind == 4 else fm
+    a, b, z0 = origin                                           # Kistler: sensors at +-a, +-b
+    mc = moment_about(point, force, free, CENTRE - ROT @ np.array([0, 0, z0])) @ ROT
+    # vertical sensor forces: sum Fz, b(1+2-3-4) = Mx, a(2+3-1-4) = My, 1-2+3-4 = 0
+    eq = np.array([[1, 1, 1, 1], [b, b, -b, -b], [-a, a, a, -a], [1, -1, 1, -1]], float)
+    fz = np.linalg.solve(eq, np.vstack([f[:, 2], mc[:, 0], mc[:, 1], 0 * f[:, 2]])).T
+    dx = mc[:, 2] / b                                             # fx34 - fx12, fy14 = fy23
+    return np.column_stack([(f[:, 0] - dx) / 2, (f[:, 0] + dx) / 2, f[:, 1] / 2, f[:, 1] / 2,
+                            fz])
+
+
+def int_parameter(c, name, values, group="FORCE_PLATFORM"):
+    """An integer parameter, as C3D writers store CHANNEL, TYPE and USED."""
+    p = ezc3d.ezc3d.Parameter(name)
+    v = np.asarray(values)
+    p.set(ezc3d.ezc3d.VecInt([int(x) for x in v.ravel(order="F")]), list(v.shape))
+    c["parameters"].add_parameter(group, p)
+
+
+def plate_c3d(path, plates, *, rate=RATE, analog_rate=RATE * PER_FRAME, frames=FRAMES,
+              extra=None, scale=1.0):
+    """A C3D with one marker and the plates ``(kind, corners, origin, channels, cal)``,
+    written with ezc3d as another program would."""
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("HEEL",)
+    pts = np.ones((4, 1, frames))
+    pts[:3, 0] = np.array([[100.0], [200.0], [50.0]])
+    c["data"]["points"] = pts
+    c.add_parameter("POINT", "UNITS", ["mm"])
+    cols = np.concatenate([p[3] for p in plates], axis=1)
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [analog_rate]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = tuple(f"ch{i + 1}" for i in range(cols.shape[1]))
+    c["parameters"]["ANALOG"]["SCALE"]["value"] = [scale] * cols.shape[1]
+    c["data"]["analogs"] = cols.T[None]          # ezc3d stores them divided by the scale
+    units = []
+    for kind, *_ in plates:
+        units += {1: ["N"] * 3 + ["mm"] * 2 + ["Nmm"], 3: ["N"] * 8}.get(kind, ["N"] * 3 + ["Nmm"] * 3)
+    c.add_parameter("ANALOG", "UNITS", units)
+    n = len(plates)
+    width = max(len(p[3][0]) for p in plates)
+    table = np.zeros((width, n))
+    start = 1
+    for k, p in enumerate(plates):
+        table[:p[3].shape[1], k] = np.arange(start, start + p[3].shape[1])
+        start += p[3].shape[1]
+    int_parameter(c, "USED", np.array([n]))
+    int_parameter(c, "TYPE", np.array([p[0] for p in plates]))
+    int_parameter(c, "ZERO", np.array([0, 0]))
+    c.add_parameter("FORCE_PLATFORM", "CORNERS", np.stack([p[1].T for p in plates], axis=2))
+    c.add_parameter("FORCE_PLATFORM", "ORIGIN", np.stack([p[2] for p in plates], axis=1))
+    int_parameter(c, "CHANNEL", table)
+    cal = np.stack([p[4] if p[4] is not None else np.eye(6) for p in plates], axis=2)
+    c.add_parameter("FORCE_PLATFORM", "CAL_MATRIX", cal)
+    for fn in extra or ():
+        fn(c)
+    c.write(str(path))
+    return path
+
+
+def kinds_case(rng):
+    m = FRAMES * PER_FRAME
+    force, point, free = known_load(m, rng)
+    cal = np.eye(6) + rng.normal(0, 0.05, (6, 6))
+    origins = {1: np.zeros(3), 2: np.array([1.5, -2.0, 38.0]), 3: np.array([210.0, 260.0, -41.0]),
+               4: np.array([-1.0, 0.5, -35.0])}
+    plates = [(k, corners(), origins[k], channels(k, force, point, free, origins[k], cal),
+               cal if k == 4 else None) for k in (1, 2, 3, 4)]
+    return plates, force, point, free
+
+
+def test_each_plate_type_reads_to_the_load_that_made_its_channels(tmp_path, rng):
+    plates, force, point, free = kinds_case(rng)
+    path = plate_c3d(tmp_path / "walk01.c3d", plates, scale=0.25)
+    _, trial = read_c3d(path)
+    assert trial.plate_errors == ()
+    assert [p.geometry.kind for p in trial.plates] == [1, 2, 3, 4]
+    for p in trial.plates:
+        assert p.rate_hz == RATE * PER_FRAME and p.samples_per_frame == PER_FRAME
+        # to the float32 of the file's samples: 1e-7 of a value
+        np.testing.assert_allclose(p.force, force, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(p.moment, moment_about(point, force, free, CENTRE), rtol=0,
+                                   atol=0.1)
+        cop, tz = centre_of_pressure(p.geometry, p.force, p.moment, threshold_n=20.0)
+        np.testing.assert_allclose(cop, point, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(tz, free[:, None] * [0, 0, 1.0], rtol=0, atol=0.1)
+
+
+def test_ezc3d_extracts_the_same_plates(tmp_path, rng):
+    plates, force, point, free = kinds_case(rng)
+    path = plate_c3d(tmp_path / "walk01.c3d", plates)
+    ours, refused = read_c3d_plates(path)
+    assert refused == ()
+    theirs = ezc3d.c3d(str(path), extract_forceplat_data=True)["data"]["platform"]
+    for p, e in zip(ours, theirs):
+        np.testing.assert_allclose(p.force, e["force"].T, atol=1e-9)
+        sign = -1.0 if p.geometry.kind == 1 else 1.0       # ezc3d's type 1 moment: F x P - Tz
+        np.testing.assert_allclose(p.moment, sign * e["moment"].T, atol=1e-6)
+        cop, tz = centre_of_pressure(p.geometry, p.force, p.moment, threshold_n=20.0)
+        np.testing.assert_allclose(cop, e["center_of_pressure"].T, atol=1e-9)
+        np.testing.assert_allclose(tz @ p.geometry.axes[:, 2], e["Tz"].T @ p.geometry.axes[:, 2],
+                                   atol=1e-6)
+
+
+def test_centre_of_pressure_is_missing_below_the_threshold_never_divided_by_zero():
+    plates, force, point, free = kinds_case(np.random.default_rng(3))
+    kind, c, origin, ch, cal = plates[1]
+    from mocaplab.processing.numerics.plates import PlateGeometry, plate_load
+    g = PlateGeometry(kind, c, origin)
+    scale = np.linspace(0, 1, len(ch))[:, None]      # the load grows from nothing
+    f, m = plate_load(g, ch * scale)
+    with np.errstate(all="raise"):
+        cop, tz = centre_of_pressure(g, f, m, threshold_n=50.0)
+    loaded = np.abs(f[:, 2]) >= 50.0
+    assert np.isnan(cop[~loaded]).all() and np.isnan(tz[~loaded]).all()
+    np.testing.assert_allclose(cop[loaded], point[loaded], atol=1e-9)
+
+
+def test_a_frames_value_is_its_first_analog_sample():
+    samples = np.arange(30.0).reshape(-1, 1)            # 3 frames of 10 samples
+    assert frame_samples(samples, 10).ravel().tolist() == [0.0, 10.0, 20.0]
+
+
+def test_analog_samples_are_scaled_offset_and_saturation_refused():
+    params = {"ANALOG": {"LABELS": {"value": ["Fx", "Fz"]},
+                         "SCALE": {"value": np.array([0.5, 2.0])},
+                         "OFFSET": {"value": np.array([-100.0, 2048.0])},
+                         "GEN_SCALE": {"value": np.array([3.0])}}}
+    raw = np.array([[0.0, 2048.0], [100.0, 3048.0]])
+    a = _Analogs(params, raw, unsigned=False)
+    # (sample - offset) * scale * general scale, the offset kept signed
+    assert a.take([0, 1], integer=True).tolist() == [[150.0, 0.0], [300.0, 6000.0]]
+    a = _Analogs(params, np.array([[0.0, 32767.0], [1.0, 2.0]]), unsigned=False)
+    with pytest.raises(PlateProblem, match=r"analog channel 2 \(Fz\): 1 sample\(s\) at the "
+                                           r"converter's limit \(saturated\), the first at sample 1"):
+        a.take([0, 1], integer=True)
+    a = _Analogs(params, np.array([[np.nan, 1.0]]), unsigned=False)
+    with pytest.raises(PlateProblem, match=r"analog channel 1 \(Fx\): 1 sample\(s\) not a number"):
+        a.take([0, 1], integer=False)
+
+
+def _set(group, name, value):
+    return lambda c: c.add_parameter(group, name, value)
+
+
+def _bad_channel_count(c):
+    int_parameter(c, "TYPE", np.array([3]))
+
+
+@pytest.mark.parametrize("plate_kind, extra, analog_rate, message", [
+    (2, [_bad_channel_count], None, "force plate 1 is type 3, which reads 8 channels, but "
+                                    "FORCE_PLATFORM:CHANNEL lists 6"),
+    (4, [_set("FORCE_PLATFORM", "CAL_MATRIX", np.zeros((0,)))], None,
+     "force plate 1 is type 4 but FORCE_PLATFORM:CAL_MATRIX has no 6 x 6 matrix for it"),
+    (2, [_set("FORCE_PLATFORM", "CORNERS", np.zeros((0,)))], None,
+     "force plate 1 has no corners (FORCE_PLATFORM:CORNERS holds 0 plate(s))"),
+    (2, [_set("FORCE_PLATFORM", "CORNERS", np.zeros((3, 4, 1)))], None,
+     "force plate 1: FORCE_PLATFORM:CORNERS are not a plate's: its sides are 0, 0, 0, 0 mm"),
+    (2, [lambda c: int_parameter(c, "CHANNEL", np.array([[1], [2], [3], [4], [5], [9]]))], None,
+     "force plate 1: FORCE_PLATFORM:CHANNEL entry 6 is analog channel 9; the file has 6"),
+    (2, [], 950.0, "force plates: ANALOG:RATE 950 Hz is not a whole multiple of POINT:RATE "
+                   "100 Hz"),
+])
+def test_a_bad_plate_is_a_one_line_refusal_and_the_markers_still_read(tmp_path, rng, plate_kind,
+                                                                         extra, analog_rate,
+                                                                         message):
+    plates, *_ = kinds_case(rng)
+    kind, c, origin, ch, cal = plates[plate_kind - 1]
+    path = plate_c3d(tmp_path / "walk01.c3d", [(kind, c, origin, ch, cal)], extra=extra)
+    if analog_rate:                          # ezc3d writes no such file: ANALOG:RATE patched
+        raw = path.read_bytes()
+        data_start = (struct.unpack_from("<H", raw, 16)[0] - 1) * 512
+        head = raw[:data_start]
+        assert head.count(struct.pack("<f", RATE * PER_FRAME)) == 1
+        path.write_bytes(head.replace(struct.pack("<f", RATE * PER_FRAME),
+                                      struct.pack("<f", analog_rate)) + raw[data_start:])
+    _, trial = read_c3d(path)
+    assert trial.plates == ()
+    assert len(trial.plate_errors) == 1 and "\n" not in trial.plate_errors[0]
+    assert trial.plate_errors[0].startswith(f"{path}: {message}")
+    assert np.isfinite(trial.markers).all()              # the trial itself is read
