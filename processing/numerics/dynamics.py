@@ -1,0 +1,140 @@
+"""Inverse dynamics of a leg: bottom-up Newton-Euler over foot, shank and thigh
+(docs/kinetics.md).
+
+SI units throughout this module (m, kg, s, N, N m), time first: points ``(n, 3)``, rotations
+``(n, 3, 3)`` whose columns are a body's axes in the lab, inertia tensors ``(n, 3, 3)`` in the lab.
+NaN propagates: a frame without a segment's data has no joint load above it.
+
+For each segment, distal to proximal, with the load its distal neighbour puts on it known (for
+the foot: the ground reaction at the centre of pressure and the free moment), Newton's and
+Euler's laws give the force and moment its proximal neighbour puts on it at the joint::
+
+    F_p = m a - m g - F_d
+    M_p = I alpha + omega x (I omega) - M_d - (r_d - c) x F_d - (r_p - c) x F_p
+
+``M_p`` is the net internal moment at the proximal joint, acting on the distal segment (the
+muscles' moment, which balances the external one), and the joint's power is
+``M_p . (omega_distal - omega_proximal)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .signal import derivatives
+
+G = 9.80665                               # standard gravity, m/s^2
+
+
+@dataclass(frozen=True)
+class SegmentParameters:
+    """A segment's inertial parameters as a table gives them, fractions of body mass and of the
+    segment's length (proximal to distal end, as the table defines the ends): its mass, its
+    centre of mass from the proximal end, and its radii of gyration about the centre of mass
+    about the antero-posterior (sagittal), the medio-lateral (transverse) and the long axis."""
+
+    mass: float
+    com: float
+    radii: tuple[float, float, float]
+
+
+# de Leva (1996), Adjustments to Zatsiorsky-Seluyanov's segment inertia parameters, J Biomech
+# 29(9):1223-1230, Table 4. Thigh: hip joint centre to knee joint centre; shank: knee joint
+# centre to lateral malleolus; foot: heel to the tip of the longest toe.
+DE_LEVA_1996 = {
+    "male_thigh": SegmentParameters(0.1416, 0.4095, (0.329, 0.329, 0.149)),
+    "male_shank": SegmentParameters(0.0433, 0.4459, (0.255, 0.249, 0.103)),
+    "male_foot": SegmentParameters(0.0137, 0.4415, (0.257, 0.245, 0.124)),
+    "female_thigh": SegmentParameters(0.1478, 0.3612, (0.369, 0.364, 0.162)),
+    "female_shank": SegmentParameters(0.0481, 0.4416, (0.271, 0.267, 0.093)),
+    "female_foot": SegmentParameters(0.0129, 0.4014, (0.299, 0.279, 0.139)),
+}
+
+
+@dataclass(frozen=True)
+class SegmentMotion:
+    """What Newton-Euler needs of one segment over a trial (SI units, lab axes).
+
+    ``proximal`` is the joint where its proximal neighbour holds it, ``distal`` the point where
+    its distal load acts (the next joint down; unused for the foot, whose distal load is the
+    ground's)."""
+
+    mass: float
+    com: np.ndarray
+    com_acceleration: np.ndarray
+    inertia: np.ndarray
+    omega: np.ndarray
+    alpha: np.ndarray
+    proximal: np.ndarray
+    distal: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointLoad:
+    """The load on a segment from its proximal neighbour, at the joint, and the joint's power."""
+
+    force: np.ndarray          # (n, 3) N
+    moment: np.ndarray         # (n, 3) N m
+    power: np.ndarray          # (n,) W
+
+
+def inertia_tensor(mass: float, length: np.ndarray, radii: tuple[float, float, float],
+                   long_axis: np.ndarray) -> np.ndarray:
+    """``(n, 3, 3)`` lab inertia tensors about the centre of mass of a segment whose radii of
+    gyration (fractions of ``length`` ``(n,)`` m) are taken as symmetric about its long axis
+    ``(n, 3)`` unit: the mean of the two transverse radii about any transverse axis (they differ
+    by at most 5 % in de Leva's table)."""
+    transverse = 0.5 * (radii[0] + radii[1]) * length
+    along = radii[2] * length
+    e = long_axis
+    outer = e[:, :, None] * e[:, None, :]
+    eye = np.eye(3)[None]
+    return mass * ((transverse ** 2)[:, None, None] * (eye - outer)
+                   + (along ** 2)[:, None, None] * outer)
+
+
+def angular_velocity(rotation: np.ndarray, time_s: np.ndarray, *, method: str = "spline"
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """A body's angular velocity and acceleration ``(n, 3)`` in the lab (rad/s, rad/s^2) from its
+    rotations ``(n, 3, 3)``: ``omega`` from the skew part of ``dR/dt R^T``, ``alpha`` its time
+    derivative, both by the spline derivatives of the batch (:func:`signal.derivatives`)."""
+    d_rot, _ = derivatives(rotation, time_s, method=method)
+    w = d_rot @ np.swapaxes(rotation, 1, 2)
+    omega = 0.5 * np.stack([w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0],
+                            w[:, 1, 0] - w[:, 0, 1]], axis=1)
+    alpha, _ = derivatives(omega, time_s, method=method)
+    return omega, alpha
+
+
+def _euler(seg: SegmentMotion, force_d: np.ndarray, moment_d: np.ndarray, at_d: np.ndarray,
+           gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The proximal force and moment on ``seg`` given its distal load applied at ``at_d``."""
+    force_p = seg.mass * (seg.com_acceleration - gravity) - force_d
+    i_omega = np.einsum("nij,nj->ni", seg.inertia, seg.omega)
+    change = np.einsum("nij,nj->ni", seg.inertia, seg.alpha) + np.cross(seg.omega, i_omega)
+    moment_p = (change - moment_d - np.cross(at_d - seg.com, force_d)
+                - np.cross(seg.proximal - seg.com, force_p))
+    return force_p, moment_p
+
+
+def leg_dynamics(foot: SegmentMotion, shank: SegmentMotion, thigh: SegmentMotion,
+                 ground_force: np.ndarray, cop: np.ndarray, free_moment: np.ndarray,
+                 pelvis_omega: np.ndarray, *, gravity: np.ndarray) -> dict[str, JointLoad]:
+    """The ankle, knee and hip loads of one leg, bottom up.
+
+    ``ground_force`` ``(n, 3)`` N is the ground's reaction on the foot, applied at ``cop``
+    ``(n, 3)`` m, with the free moment ``(n, 3)`` N m; zero force (and any finite ``cop``)
+    where the foot carries no load. ``pelvis_omega`` is the pelvis's angular velocity, for the
+    hip's power; ``gravity`` ``(3,)`` m/s^2 the lab's."""
+    out: dict[str, JointLoad] = {}
+    force_d, moment_d, at_d = ground_force, free_moment, cop
+    chain = (("ankle", foot, shank.omega), ("knee", shank, thigh.omega),
+             ("hip", thigh, pelvis_omega))
+    for name, seg, omega_above in chain:
+        force_p, moment_p = _euler(seg, force_d, moment_d, at_d, gravity)
+        power = np.einsum("ni,ni->n", moment_p, seg.omega - omega_above)
+        out[name] = JointLoad(force_p, moment_p, power)
+        force_d, moment_d, at_d = -force_p, -moment_p, seg.proximal
+    return out

@@ -1,0 +1,146 @@
+"""Inverse dynamics against closed forms: a three-segment leg swinging in the sagittal plane on
+known trajectories with a known ground load, solved by the planar equations written out here
+in scalars; a foot standing still (body weight times the lever arm); and the angular velocity
+of a known rotation."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocaplab.processing.numerics.dynamics import (
+    G,
+    SegmentMotion,
+    angular_velocity,
+    inertia_tensor,
+    leg_dynamics,
+)
+
+EY = np.array([0.0, 1.0, 0.0])
+GRAVITY = np.array([0.0, 0.0, -G])         # x forward, z up; planar motion turns about +y
+
+
+def unit(phi):
+    """The direction of a segment hanging at angle ``phi`` about +y: R_y(phi) (0, 0, -1)."""
+    return np.column_stack([-np.sin(phi), 0 * phi, -np.cos(phi)])
+
+
+def unit_rates(phi, dphi, ddphi):
+    """First and second time derivatives of :func:`unit`, by the chain rule."""
+    du = dphi[:, None] * np.column_stack([-np.cos(phi), 0 * phi, np.sin(phi)])
+    ddu = (ddphi[:, None] * np.column_stack([-np.cos(phi), 0 * phi, np.sin(phi)])
+           + (dphi ** 2)[:, None] * np.column_stack([np.sin(phi), 0 * phi, np.cos(phi)]))
+    return du, ddu
+
+
+def angle(t, mean, amp, freq, phase):
+    w = 2 * np.pi * freq
+    return (mean + amp * np.sin(w * t + phase), amp * w * np.cos(w * t + phase),
+            -amp * w * w * np.sin(w * t + phase))
+
+
+def swinging_leg(n=201):
+    """Hip trajectory, three segment angles and the ground load, all analytic; returns the
+    inputs of :func:`leg_dynamics` and the planar closed-form answer."""
+    t = np.linspace(0.0, 1.0, n)
+    hip = np.column_stack([1.2 * t, 0 * t, 0.9 + 0.02 * np.sin(2 * np.pi * t)])
+    hip_acc = np.column_stack([0 * t, 0 * t, -0.02 * (2 * np.pi) ** 2 * np.sin(2 * np.pi * t)])
+    # lengths (m), masses (kg), COM fraction from the proximal end, radius of gyration (m)
+    segs = {"thigh": (0.42, 8.0, 0.41, 0.14), "shank": (0.40, 3.2, 0.45, 0.10),
+            "foot": (0.20, 1.0, 0.44, 0.05)}
+    phis = {"thigh": angle(t, 0.1, 0.4, 1.0, 0.0), "shank": angle(t, -0.2, 0.6, 1.0, 0.7),
+            "foot": angle(t, 1.4, 0.3, 1.0, 1.3)}
+    points, accs = {"hip": hip}, {"hip": hip_acc}
+    top, top_acc = hip, hip_acc
+    coms, com_accs = {}, {}
+    for name, joint in (("thigh", "knee"), ("shank", "ankle"), ("foot", "toe")):
+        length, _, c, _ = segs[name]
+        u = unit(phis[name][0])
+        _, ddu = unit_rates(*phis[name])
+        coms[name], com_accs[name] = top + c * length * u, top_acc + c * length * ddu
+        points[joint], accs[joint] = top + length * u, top_acc + length * ddu
+        top, top_acc = points[joint], accs[joint]
+    ground = np.column_stack([60 * np.sin(3 * t), 0 * t, 500 + 300 * np.sin(np.pi * t)])
+    cop = np.column_stack([points["ankle"][:, 0] + 0.05 + 0.1 * t, 0 * t, 0 * t])
+    free_z = 4.0 * np.cos(2 * t)
+    free = np.column_stack([0 * t, 0 * t, free_z])
+
+    def motion(name, proximal, distal):
+        length, mass, _, k = segs[name]
+        phi, dphi, ddphi = phis[name]
+        inertia = np.broadcast_to(mass * k * k * np.eye(3), (n, 3, 3)).copy()
+        return SegmentMotion(mass, coms[name], com_accs[name], inertia,
+                             dphi[:, None] * EY, ddphi[:, None] * EY, points[proximal],
+                             points[distal])
+
+    inputs = (motion("foot", "ankle", "toe"), motion("shank", "knee", "ankle"),
+              motion("thigh", "hip", "knee"))
+
+    # the planar closed form, in scalars: (r x F)_y = r_z F_x - r_x F_z
+    def cross_y(r, f):
+        return r[:, 2] * f[:, 0] - r[:, 0] * f[:, 2]
+
+    expected = {}
+    f_d, m_d, at_d = ground, np.zeros(n), cop
+    above = {"foot": "shank", "shank": "thigh", "thigh": None}
+    for name, joint, prox in (("foot", "ankle", "ankle"), ("shank", "knee", "knee"),
+                              ("thigh", "hip", "hip")):
+        length, mass, _, k = segs[name]
+        f_p = mass * com_accs[name] - mass * GRAVITY - f_d
+        m_p = (mass * k * k * phis[name][2] - m_d - cross_y(at_d - coms[name], f_d)
+               - cross_y(points[prox] - coms[name], f_p))
+        rate_above = phis[above[name]][1] if above[name] else 0.25 * np.cos(t)
+        expected[joint] = (f_p, m_p, m_p * (phis[name][1] - rate_above))
+        f_d, m_d, at_d = -f_p, -m_p, points[prox]
+    pelvis_omega = (0.25 * np.cos(t))[:, None] * EY
+    return inputs, (ground, cop, free, pelvis_omega), expected, free_z
+
+
+def test_a_swinging_leg_gives_the_planar_closed_form():
+    (foot, shank, thigh), (ground, cop, free, pelvis), expected, free_z = swinging_leg()
+    loads = leg_dynamics(foot, shank, thigh, ground, cop, free, pelvis, gravity=GRAVITY)
+    for joint, (force, moment, power) in expected.items():
+        got = loads[joint]
+        np.testing.assert_allclose(got.force[:, [0, 2]], force[:, [0, 2]], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(got.moment[:, 1], moment, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(got.power, power, rtol=1e-9, atol=1e-9)
+        # the free moment about the vertical is carried up the leg unchanged, reversed
+        np.testing.assert_allclose(got.moment[:, 2], -free_z, rtol=1e-9, atol=1e-9)
+        assert np.abs(got.force[:, 1]).max() < 1e-9 and np.abs(got.moment[:, 0]).max() < 1e-9
+
+
+def test_standing_still_the_ankle_holds_body_weight_times_the_lever_arm():
+    n = 5
+    z = np.zeros((n, 3))
+    ankle = np.tile([0.0, 0.0, 0.08], (n, 1))
+    foot = SegmentMotion(1.0, np.tile([0.03, 0.0, 0.04], (n, 1)), z, np.zeros((n, 3, 3)), z, z,
+                         ankle, ankle)
+    # 700 N straight up, 50 mm ahead of the ankle; the foot's own 1 kg 30 mm ahead
+    ground = np.tile([0.0, 0.0, 700.0], (n, 1))
+    cop = np.tile([0.05, 0.0, 0.0], (n, 1))
+    still = leg_dynamics(foot, foot, foot, ground, cop, z, z, gravity=GRAVITY)["ankle"]
+    # sum of moments about the ankle: M + (0.05 x 700 up) + (0.03 x 1 kg down) = 0, about +y
+    assert np.allclose(still.moment, [0.0, 0.05 * 700.0 - 0.03 * G, 0.0], atol=1e-12)
+    assert np.allclose(still.force, [0.0, 0.0, -700.0 + G], atol=1e-12)
+    assert np.allclose(still.power, 0.0)
+
+
+def test_angular_velocity_of_a_known_rotation():
+    t = np.linspace(0, 1, 1001)
+    a = 0.8 * np.sin(2 * np.pi * t)
+    da = 0.8 * 2 * np.pi * np.cos(2 * np.pi * t)
+    dda = -0.8 * (2 * np.pi) ** 2 * np.sin(2 * np.pi * t)
+    axis = np.array([1.0, 2.0, 2.0]) / 3.0
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    rot = (np.eye(3) + np.sin(a)[:, None, None] * k
+           + (1 - np.cos(a))[:, None, None] * (k @ k))            # Rodrigues
+    fixed = np.array([[0.0, 0, 1], [1, 0, 0], [0, 1, 0]])
+    omega, alpha = angular_velocity(rot @ fixed, t)
+    inner = slice(5, -5)
+    np.testing.assert_allclose(omega[inner], da[inner, None] * axis, atol=1e-6 * da.max())
+    np.testing.assert_allclose(alpha[inner], dda[inner, None] * axis, atol=1e-4 * dda.max())
+
+
+def test_inertia_is_symmetric_about_the_long_axis():
+    e = np.array([[0.0, 0.0, 1.0]])
+    tensor = inertia_tensor(10.0, np.array([0.5]), (0.3, 0.2, 0.1), e)[0]
+    assert np.allclose(tensor, np.diag([10 * 0.125 ** 2, 10 * 0.125 ** 2, 10 * 0.05 ** 2]))
