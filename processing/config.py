@@ -142,6 +142,39 @@ class Gait:
     pelvis: tuple[str, ...] = ("LASI", "RASI", "LPSI", "RPSI")   # markers, or one body's name
 
 
+@dataclass(frozen=True)
+class Segment:
+    """A segment of the kinetics chain (docs/kinetics.md): the body that carries it, its ends
+    as the anthropometric table defines them (each the mean of its points: markers or virtual
+    markers), and the table's row."""
+
+    name: str
+    body: str
+    proximal: tuple[str, ...]
+    distal: tuple[str, ...]
+    table: str
+
+
+@dataclass(frozen=True)
+class Kinetics:
+    """The lab file's ``[kinetics]`` section: the segments, each side's foot, the contact
+    rule, the filter of markers and forces, and the frame moments are resolved in."""
+
+    segments: tuple[Segment, ...]
+    feet: tuple[tuple[str, str], ...]          # (side, foot segment)
+    threshold_n: float = 20.0
+    contact_height_mm: float = 80.0
+    cutoff_hz: float = 6.0
+    resolution: str = "distal"
+    up: str = "auto"
+    assign: tuple[tuple[str, tuple[str, ...]], ...] = ()   # (trial, side per plate)
+
+    def segment(self, name: str) -> Segment:
+        return next(s for s in self.segments if s.name == name)
+
+
+RESOLUTIONS = ("distal", "proximal", "joint")
+UP_AXES = ("auto", "+x", "-x", "+y", "-y", "+z", "-z")
 GAIT_EVENTS = ("file", "detect")
 GAIT_SIDES = ("L", "R")
 
@@ -162,6 +195,7 @@ class LabConfig:
     anthropometry: Anthropometry = field(default_factory=Anthropometry)
     pointer: Pointer = field(default_factory=Pointer)
     gait: Gait | None = None                     # None: no gait analysis
+    kinetics: Kinetics | None = None             # None: no kinetics
     session: TrialProtocol = field(default_factory=TrialProtocol)   # no steps: no protocol
     source: str = "<built-in>"
 
@@ -313,6 +347,112 @@ def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
     p_r.finish()
     return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
                 pointer=ptr, gait=_gait(r, base.gait), session=_session(r, base.session))
+
+
+def _points(reader: _TableReader, key: str) -> tuple[str, ...]:
+    raw = reader.get(key, (list, str), None)
+    if raw is None:
+        raise reader.fail(key, "is required (a marker, or a list of markers whose mean it is)")
+    names = (raw,) if isinstance(raw, str) else tuple(raw)
+    if not names or len(names) > 8:
+        raise reader.fail(key, "must name 1 to 8 markers")
+    for m in names:
+        if not isinstance(m, str) or not NAME_RE.fullmatch(m):
+            raise reader.fail(key, f"{m!r} is not a valid marker name")
+    return names
+
+
+def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
+              joints: tuple[Joint, ...], gait: Gait | None) -> Kinetics | None:
+    """``[kinetics]``; absent, the base lab's (None: no kinetics). Segment points may be
+    markers of no body (a heel or toe marker of the trials, as ``[gait]``'s)."""
+    from .numerics.dynamics import DE_LEVA_1996
+    if "kinetics" not in r.table:
+        r.used.add("kinetics")
+        return base
+    k_r = r.sub("kinetics")
+    default = base
+    body_names = {b.name for b in bodies}
+    segments: list[Segment] = []
+    if "segments" in k_r.table or default is None:
+        s_r = k_r.sub("segments")
+        for name in list(s_r.table):
+            if not NAME_RE.fullmatch(name):
+                raise s_r.fail(name, "is not a valid segment name")
+            g_r = s_r.sub(name)
+            body = g_r.get("body", str, None)
+            if body not in body_names:
+                raise g_r.fail("body", f"body {body!r} is not defined in [bodies]")
+            table = g_r.get("table", str, None)
+            generic = {row.split("_", 1)[1] for row in DE_LEVA_1996}
+            if table not in DE_LEVA_1996 and table not in generic:
+                raise g_r.fail("table", f"{table!r} is not a row of the table; use one of "
+                                        f"{', '.join(sorted(generic))} (by the subject's sex) "
+                                        f"or {', '.join(DE_LEVA_1996)}")
+            segments.append(Segment(name, body, _points(g_r, "proximal"),
+                                    _points(g_r, "distal"), table))
+            g_r.finish()
+        if not segments:
+            raise k_r.fail("segments", "kinetics needs at least one segment")
+    else:
+        k_r.used.add("segments")
+        segments = list(default.segments)
+    seg_names = {s.name for s in segments}
+    feet_raw = k_r.get("feet", dict, None if default is None else dict(default.feet))
+    if feet_raw is None:
+        raise k_r.fail("feet", "is required (each side's foot segment, e.g. { L = \"LFoot\" })")
+    feet = []
+    for side, seg in feet_raw.items():
+        if side not in GAIT_SIDES:
+            raise k_r.fail("feet", f"side {side!r} is not one of {', '.join(GAIT_SIDES)}")
+        if seg not in seg_names:
+            raise k_r.fail("feet", f"foot segment {seg!r} is not in [kinetics.segments]")
+        feet.append((side, seg))
+    d = default or Kinetics((), ())
+    resolution = k_r.get("resolution", str, d.resolution)
+    if resolution not in RESOLUTIONS:
+        raise k_r.fail("resolution", f"{resolution!r} is not one of {', '.join(RESOLUTIONS)}")
+    up = k_r.get("up", str, d.up)
+    if up not in UP_AXES:
+        raise k_r.fail("up", f"{up!r} is not one of {', '.join(UP_AXES)}")
+    assign = []
+    a_r = k_r.sub("assign")
+    for trial in list(a_r.table):
+        sides = a_r.get(trial, list, None)
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]{0,63}", trial):
+            raise a_r.fail(trial, "is not a trial name")
+        if not sides or any(s not in (*GAIT_SIDES, "none") for s in sides):
+            raise a_r.fail(trial, "must list, per plate in the file's order, L, R or none")
+        assign.append((trial, tuple(sides)))
+    a_r.finish()
+    out = Kinetics(
+        segments=tuple(segments), feet=tuple(feet),
+        threshold_n=k_r.number("threshold_n", d.threshold_n, 1.0, 1000.0),
+        contact_height_mm=k_r.number("contact_height_mm", d.contact_height_mm, 1.0, 1000.0),
+        cutoff_hz=k_r.number("cutoff_hz", d.cutoff_hz, MIN_CUTOFF_HZ, 1000.0),
+        resolution=resolution, up=up, assign=tuple(assign))
+    k_r.finish()
+    _check_chains(k_r, out, bodies, joints)
+    return out
+
+
+def _check_chains(k_r: _TableReader, k: Kinetics, bodies: tuple[Body, ...],
+                  joints: tuple[Joint, ...]) -> None:
+    """Each foot's chain must climb the lab's joints: a joint moves each segment's body, and
+    its reference is the next segment's body (or, at the top, a body of no segment)."""
+    by_body = {s.body: s for s in k.segments}
+    for side, foot in k.feet:
+        seg = k.segment(foot)
+        seen = set()
+        while seg is not None:
+            if seg.name in seen:
+                raise k_r.fail("segments", f"the chain from {foot!r} loops at {seg.name!r}")
+            seen.add(seg.name)
+            joint = next((j for j in joints if j.moving == seg.body), None)
+            if joint is None:
+                raise k_r.fail("segments", f"no joint of the lab moves body {seg.body!r} "
+                                           f"(segment {seg.name!r}, side {side})")
+            seg = by_body.get(joint.reference)
 
 
 MAX_SESSION_COUNT = 99   # a step's trials, numbered 01 to 99
@@ -526,6 +666,10 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
                           joints=base.joints, anthropometry=base.anthropometry)
     settings_base = base or LabConfig(name=name, bodies=(), virtual_markers={}, joints=())
     settings = _settings(r, settings_base)
+    own_set = "bodies" in table or base is None
+    kinetics_base = None if own_set else base.kinetics
+    settings["kinetics"] = _kinetics(r, kinetics_base, marker_set["bodies"], marker_set["joints"],
+                                     settings["gait"])
     r.finish()
     return LabConfig(name=name, source=source, **marker_set, **settings)
 

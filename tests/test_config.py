@@ -66,6 +66,23 @@ def test_settings_only_file_keeps_the_marker_set(tmp_path):
     ("[bodies.A]\nmarkers = ['a1', 'a 2', 'a3']\n", "bodies.A.markers", "not a valid name"),
     ("[joints.J]\nreference = 'Pelvis'\nmoving = 'RThigh'\n", "joints",
      "only be given together with [bodies]"),
+    # the kinetics section (docs/kinetics.md section 5), over the default lab's
+    ("[kinetics]\nthreshold_n = 0\n", "kinetics.threshold_n", "[1, 1000]"),
+    ("[kinetics]\nresolution = 'global'\n", "kinetics.resolution", "not one of distal"),
+    ("[kinetics]\nup = 'z'\n", "kinetics.up", "not one of auto"),
+    ("[kinetics]\nfeet = { X = 'LFoot' }\n", "kinetics.feet", "side 'X'"),
+    ("[kinetics]\nfeet = { L = 'Hand' }\n", "kinetics.feet", "'Hand' is not in [kinetics.segments]"),
+    ("[kinetics]\nthreshhold_n = 5\n", "kinetics.threshhold_n", "unknown key"),
+    ("[kinetics.assign]\ngait01 = ['L', 'up']\n", "kinetics.assign.gait01", "L, R or none"),
+    ("[kinetics.segments.LFoot]\nbody = 'LFoot'\nproximal = 'LHEE'\ndistal = 'LTOE'\n"
+     "table = 'arm'\n", "kinetics.segments.LFoot.table", "'arm' is not a row"),
+    ("[kinetics.segments.LFoot]\nbody = 'Nose'\nproximal = 'LHEE'\ndistal = 'LTOE'\n"
+     "table = 'foot'\n", "kinetics.segments.LFoot.body", "'Nose' is not defined"),
+    ("[kinetics.segments.LFoot]\nbody = 'LFoot'\nproximal = ['LHEE', 'a b']\ndistal = 'LTOE'\n"
+     "table = 'foot'\n", "kinetics.segments.LFoot.proximal", "'a b' is not a valid marker"),
+    ("[kinetics]\nfeet = { L = 'LFoot' }\n[kinetics.segments.LFoot]\nbody = 'Pelvis'\n"
+     "proximal = 'LHEE'\ndistal = 'LTOE'\ntable = 'foot'\n", "kinetics.segments",
+     "no joint of the lab moves body 'Pelvis'"),
 ])
 def test_bad_file_names_the_key(tmp_path, text, key, reason):
     path = tmp_path / "lab.toml"

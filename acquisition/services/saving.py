@@ -282,11 +282,11 @@ class TrialFiles:
             layout = Layout.from_config(self.config)
             warnings = list(saved.notes)
             known = known_local(record, self.config, layout, warnings)
-            result, clean, gait_failure = trial_kinematics(saved, self.config, layout,
-                                                           path=str(path), known_local=known)
-            if gait_failure:
-                log.error("gait analysis of %s, trial %s: %s", subject, name, gait_failure)
-                warnings.append(gait_failure)
+            result, clean, failures = trial_kinematics(saved, self.config, layout,
+                                                       path=str(path), known_local=known)
+            for failure in failures:
+                log.error("kinematics of %s, trial %s: %s", subject, name, failure)
+                warnings.append(failure)
             anthro, source = None, ""
             if gives_anthropometry(name, self.config, have_one=self._has_anthropometry(first)):
                 (anthro, lacking), source = anthropometry_of(clean, name, layout), name

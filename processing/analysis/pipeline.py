@@ -17,6 +17,7 @@ from ..numerics.kinematics import JointIndex, joint_kinematics
 from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
 from ..numerics.signal import resample_between
 from ..records import SubjectRecord, Trial, trial_type
+from .kinetics import KineticsResult, contact_warnings, trial_kinetics
 
 CURVE_POINTS = 101
 MIN_FRAMES = 4
@@ -35,6 +36,8 @@ class TrialResult:
     quality: list[tuple[str, int, int, int, int, int]]
     runs: list[tuple[str, str, int, int]]
     gait: GaitResult | None = None      # a gait trial's events, cycles and per-cycle curves
+    kinetics: KineticsResult | None = None   # a trial with force plates: moments and powers
+    kinetics_warnings: list[str] = field(default_factory=list)   # contacts left out
 
     @property
     def trial_type(self) -> str:
@@ -207,8 +210,8 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
     for trial in record.trials:
         result.warnings.extend(trial.notes)
         try:
-            tr, markers, gait_failure = trial_kinematics(trial, config, layout, path=path,
-                                                         known_local=known)
+            tr, markers, trial_failures = trial_kinematics(trial, config, layout, path=path,
+                                                           known_local=known, info=record.info)
         except MocapError as exc:
             result.failures.append((trial.name, str(exc)))
             continue
@@ -218,8 +221,9 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
             continue
         result.trials.append(tr)
         clean[trial.name] = markers
-        if gait_failure:                   # the kinematics stand; the gait analysis failed
-            result.failures.append((trial.name, gait_failure))
+        for failure in trial_failures:     # the kinematics stand; gait or kinetics failed
+            result.failures.append((trial.name, failure))
+        result.warnings.extend(tr.kinetics_warnings)
         if gives_anthropometry(trial.name, config, have_one=source is not None):
             source = trial.name
     if source is not None:
@@ -230,20 +234,31 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
 
 
 def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
-                     known_local: dict[int, np.ndarray]
-                     ) -> tuple[TrialResult, np.ndarray, str | None]:
+                     known_local: dict[int, np.ndarray], info: dict | None = None
+                     ) -> tuple[TrialResult, np.ndarray, list[str]]:
     """One trial's kinematics as the batch and the recorder both compute it: its angles and
-    derivatives (:func:`process_trial`) and, for a trial type of the lab's ``[gait]`` section,
-    its gait analysis. Returns the result, the clean markers, and the gait analysis's failure
-    (its one-line reason; the kinematics stand) or None."""
+    derivatives (:func:`process_trial`), for a trial type of the lab's ``[gait]`` section its
+    gait analysis, and for a trial with force plates its kinetics (docs/kinetics.md, from the
+    subject's ``info``: its body mass and sex). Returns the result, the clean markers, and the
+    one-line failures of the gait analysis and the kinetics (the kinematics stand)."""
     tr, markers = process_trial(trial, config, layout, path=path, known_local=known_local)
+    failures: list[str] = []
     if config.gait is not None and trial.trial_type.lower() in {
             t.lower() for t in config.gait.trial_types}:
         try:
             tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
         except MocapError as exc:
-            return tr, markers, str(exc)
-    return tr, markers, None
+            failures.append(str(exc))
+    try:
+        tr.kinetics = trial_kinetics(trial, markers, layout.names, config, info or {},
+                                     where=path, max_gap_s=config.preprocessing.max_gap_s)
+    except MocapError as exc:
+        failures.append(str(exc))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        failures.append(f"{path}: sheet {trial.name!r}: kinetics: cannot be computed ({exc})")
+    if tr.kinetics is not None:
+        tr.kinetics_warnings = contact_warnings(tr.kinetics, trial)
+    return tr, markers, failures
 
 
 def gives_anthropometry(name: str, config: LabConfig, *, have_one: bool) -> bool:

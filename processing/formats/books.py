@@ -237,7 +237,7 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
     that sheet, computed from ``anthropometry_trial``."""
     path = Path(path)
     matrix = trial_matrix(tr)
-    header = trial_columns(joints)
+    header = trial_columns(joints, tr)
     _check_room(path, len(matrix) + 1, len(header), max_mb, f"kinematics of {tr.name!r}")
     headers = table_headers(config, joints)
     new_rows = trial_rows(tr, joints, config)
@@ -334,7 +334,7 @@ def write_kinematics_workbook(path: str | Path, result: SubjectResult, config: L
                               version: str) -> None:
     """``<subject>_kinematics.xlsx``: one sheet per trial, then summary, anthropometry, quality,
     fills (every invented or removed run of samples), settings and any warnings."""
-    header = trial_columns(result.joints)
-    write_workbook(path, [*((tr.name, numeric_sheet_xml(tr.name, header, trial_matrix(tr)))
+    write_workbook(path, [*((tr.name, numeric_sheet_xml(tr.name, trial_columns(result.joints, tr),
+                                                        trial_matrix(tr)))
                             for tr in result.trials),
                           *(text_sheet(*t) for t in kinematics_tables(result, config, version))])

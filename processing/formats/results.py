@@ -39,19 +39,26 @@ def settings_rows(config: LabConfig, version: str) -> list[tuple[str, object]]:
     return rows
 
 
-def trial_columns(joints: tuple[str, ...]) -> list[str]:
+def trial_columns(joints: tuple[str, ...], tr: TrialResult | None = None) -> list[str]:
+    """A trial sheet's header: ``time_s``, angle, velocity and acceleration per joint and
+    component, then the trial's kinetics where it has them (docs/kinetics.md)."""
     cols = ["time_s"]
     for j in joints:
         for c in COMPONENTS:
             cols += [f"{j}_{c}", f"{j}_{c}_vel", f"{j}_{c}_acc"]
+    if tr is not None and tr.kinetics is not None:
+        cols += tr.kinetics.columns()
     return cols
 
 
 def trial_matrix(tr: TrialResult) -> np.ndarray:
-    """``time_s`` then angle, velocity and acceleration per joint and component."""
+    """The numbers under :func:`trial_columns`."""
     n = len(tr.time_s)
     stacked = np.stack([tr.angles, tr.velocity, tr.acceleration], axis=-1)  # (n, J, 3, 3)
-    return np.column_stack([tr.time_s, stacked.reshape(n, -1)])
+    parts = [tr.time_s, stacked.reshape(n, -1)]
+    if tr.kinetics is not None:
+        parts.append(tr.kinetics.matrix())
+    return np.column_stack(parts)
 
 
 def csv_rows(result: SubjectResult) -> str:

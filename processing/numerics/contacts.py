@@ -1,0 +1,155 @@
+"""Which foot stands on which plate, and the ground's load on each foot (docs/kinetics.md).
+
+A *contact* is a run of frames during which a plate's load normal to its surface is at least the
+threshold. A contact's load is applied to a foot only when exactly that one foot stands on the
+plate, wholly, and the contact lies inside the trial (unloaded at its first and last frames);
+any other contact is left out with its reason. A foot *stands on* a plate at a frame when one of
+its points is lower than ``height_mm`` above the plate's surface and inside its outline; it is
+*partly off* when one of its low points is outside the outline while the plate is loaded.
+
+Lengths in mm, forces in N, moments in N mm, lab axes; time first. Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .plates import PlateGeometry
+
+TWO_FEET = "two feet on the plate"
+PARTLY_OFF = "a foot partly off the plate"
+NO_FOOT = "no foot on the plate"
+CUT_AT_START = "the contact begins before the trial"
+CUT_AT_END = "the contact ends after the trial"
+SECOND_PLATE = "the foot is on another plate at the same time"
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One run of load on one plate: frames ``start`` to ``end`` (rows, end excluded), the foot
+    it is applied to (``side``) or why it is left out (``reason``)."""
+
+    plate: int
+    start: int
+    end: int
+    side: str | None
+    reason: str = ""
+    by_hand: bool = False
+
+
+@dataclass(frozen=True)
+class FootLoad:
+    """The ground's reaction on one foot, per frame: force (n, 3) N, applied at ``cop`` (n, 3)
+    mm, with the free moment (n, 3) N mm; zero force and moment (and the cop at the origin)
+    where the foot bears no assigned load. ``loaded`` marks those frames."""
+
+    force: np.ndarray
+    cop: np.ndarray
+    free_moment: np.ndarray
+    loaded: np.ndarray
+
+
+def loaded_runs(normal_force: np.ndarray, threshold_n: float) -> list[tuple[int, int]]:
+    """Runs ``[start, end)`` of frames whose normal force is at least ``threshold_n``."""
+    on = np.abs(np.nan_to_num(normal_force)) >= threshold_n
+    d = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def _plate_frame(geometry: PlateGeometry, points: np.ndarray, up: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points ``(..., 3)`` as (along the plate's x, along its y, height above its surface)."""
+    axes = geometry.axes
+    rel = points - geometry.centre
+    normal = axes[:, 2] if axes[:, 2] @ up > 0 else -axes[:, 2]
+    return rel @ axes[:, 0], rel @ axes[:, 1], rel @ normal
+
+
+def _half_sizes(geometry: PlateGeometry) -> tuple[float, float]:
+    axes = geometry.axes
+    rel = geometry.corners - geometry.centre
+    return float(np.abs(rel @ axes[:, 0]).max()), float(np.abs(rel @ axes[:, 1]).max())
+
+
+def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], start: int, end: int,
+           up: np.ndarray, height_mm: float) -> tuple[str | None, str]:
+    hx, hy = _half_sizes(geometry)
+    on: list[str] = []
+    for side, points in feet.items():
+        x, y, h = _plate_frame(geometry, points[start:end], up)
+        low = h <= height_mm                      # NaN (a point not seen) is never low
+        inside = (np.abs(x) <= hx) & (np.abs(y) <= hy)
+        if (low & inside).any():
+            if (low & ~inside).any():
+                return None, PARTLY_OFF
+            on.append(side)
+    if len(on) > 1:
+        return None, TWO_FEET
+    if not on:
+        return None, NO_FOOT
+    return on[0], ""
+
+
+def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndarray],
+                    feet: dict[str, np.ndarray], *, up: np.ndarray, threshold_n: float,
+                    height_mm: float, by_hand: dict[int, str] | None = None) -> list[Contact]:
+    """Every contact of every plate, assigned to a foot or left out with its reason.
+
+    ``feet`` maps a side to its points ``(n, k, 3)`` (heel, toe, joint centres...); ``up`` is the
+    lab's vertical; ``by_hand`` maps a plate's index in ``geometries`` to the side the lab file
+    gives it ("none": never applied), which replaces the rule for that plate."""
+    n = len(normal_forces[0]) if normal_forces else 0
+    out: list[Contact] = []
+    for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):
+        for start, end in loaded_runs(fn, threshold_n):
+            if by_hand and k in by_hand:
+                side = by_hand[k]
+                out.append(Contact(k, start, end, None if side == "none" else side,
+                                   "the lab file applies it to no foot" if side == "none"
+                                   else "", by_hand=True))
+                continue
+            if start == 0:
+                out.append(Contact(k, start, end, None, CUT_AT_START))
+                continue
+            if end == n:
+                out.append(Contact(k, start, end, None, CUT_AT_END))
+                continue
+            side, reason = _judge(geometry, feet, start, end, up, height_mm)
+            out.append(Contact(k, start, end, side, reason))
+    return out
+
+
+def reaction_sign(force: np.ndarray, up: np.ndarray) -> float:
+    """+1 or -1: the sign that makes a plate's reading the ground's reaction on the foot, which
+    pushes up. Files differ on whether they store the load on the plate or its reaction; the
+    physics does not, so the sign is taken from the loaded samples themselves."""
+    vertical = np.nan_to_num(force @ up)
+    return 1.0 if vertical.sum() >= 0 else -1.0
+
+
+def foot_loads(contacts: list[Contact], forces: list[np.ndarray], cops: list[np.ndarray],
+               free_moments: list[np.ndarray], sides: tuple[str, ...], n: int, *,
+               up: np.ndarray) -> tuple[dict[str, FootLoad], list[Contact]]:
+    """The ground's reaction on each foot from the assigned contacts (plate readings per
+    frame: force on the plate, centre of pressure, free moment), and the contacts as applied: a
+    contact that would put a second plate under a foot already loaded (only a hand-made
+    assignment can) is left out instead."""
+    signs = [reaction_sign(f, up) for f in forces]
+    loads = {s: FootLoad(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
+                         np.zeros(n, dtype=bool)) for s in sides}
+    applied: list[Contact] = []
+    for c in contacts:
+        load = loads.get(c.side) if c.side else None
+        rows = slice(c.start, c.end)
+        if load is not None and load.loaded[rows].any():
+            c = Contact(c.plate, c.start, c.end, None, SECOND_PLATE, c.by_hand)
+            load = None
+        if load is not None:
+            load.force[rows] = signs[c.plate] * forces[c.plate][rows]
+            load.cop[rows] = cops[c.plate][rows]
+            load.free_moment[rows] = signs[c.plate] * free_moments[c.plate][rows]
+            load.loaded[rows] = True
+        applied.append(c)
+    return loads, applied

@@ -1,0 +1,166 @@
+"""Kinetics through the batch: a C3D of a leg standing bent on a plate, read and processed like
+any trial, gives the joint moments of statics worked by hand; contacts that must be left out
+are, with their reason; a trial without mass fails its kinetics alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from plate_files import channels, corners, plate_c3d
+
+from mocaplab.processing.analysis.pipeline import process_subject
+from mocaplab.processing.config import parse_config
+from mocaplab.processing.formats.c3d import read_c3d_subject
+from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
+
+pytestmark = pytest.mark.processes       # C3D files are read in a reader process
+
+LEG_LAB = """
+name = "leg"
+[bodies.Pelvis]
+markers = ["PA", "PB", "PC", "PD"]
+[bodies.RThigh]
+markers = ["RTA", "RTB", "RTC", "RTD"]
+[bodies.RShank]
+markers = ["RSA", "RSB", "RSC", "RSD"]
+[bodies.RFoot]
+markers = ["RFA", "RFB", "RFC", "RFD"]
+[virtual_markers]
+VRgtrochanter = "RThigh"
+VRLKnee = "RThigh"
+VRMKnee = "RThigh"
+VRLAnkle = "RShank"
+VRMAnkle = "RShank"
+[joints.RHip]
+reference = "Pelvis"
+moving = "RThigh"
+[joints.RKnee]
+reference = "RThigh"
+moving = "RShank"
+[joints.RAnkle]
+reference = "RShank"
+moving = "RFoot"
+[kinetics]
+cutoff_hz = 1000.0          # no filter: the statics are exact
+feet = { R = "RFoot" }
+[kinetics.segments.RFoot]
+body = "RFoot"
+proximal = "RHEE"
+distal = "RTOE"
+table = "foot"
+[kinetics.segments.RShank]
+body = "RShank"
+proximal = ["VRLKnee", "VRMKnee"]
+distal = ["VRLAnkle", "VRMAnkle"]
+table = "shank"
+[kinetics.segments.RThigh]
+body = "RThigh"
+proximal = "VRgtrochanter"
+distal = ["VRLKnee", "VRMKnee"]
+table = "thigh"
+"""
+
+MASS = 80.0
+HIP, KNEE, ANKLE = np.array([0.0, 0, 900]), np.array([100.0, 0, 520]), np.array([0.0, 0, 80])
+HEEL, TOE = np.array([-50.0, 0, 30]), np.array([150.0, 0, 30])
+COP, WEIGHT, FREE = np.array([60.0, 0, 0]), 700.0, 2.0        # mm, N, N m on the foot
+FRAMES, LOADED = 30, slice(5, 25)
+
+
+def cluster(origin):
+    """A body's four markers, its technical frame x = lab +y, y = lab +z (so z = lab +x)."""
+    o = np.asarray(origin, float)
+    return [o, o + (0, 60, 0), o + (0, 0, 60), o + (0, 60, 60)]
+
+
+def standing_leg_points():
+    labels, pts = [], []
+    for _body, prefix, origin in (("Pelvis", "P", (0, 50, 950)), ("RThigh", "RT", (50, 60, 700)),
+                                 ("RShank", "RS", (50, 60, 300)), ("RFoot", "RF", (50, 60, 60))):
+        labels += [f"{prefix}{c}" for c in "ABCD"]
+        pts += cluster(origin)
+    named = {"VRgtrochanter": HIP, "VRLKnee": KNEE + (0, 50, 0), "VRMKnee": KNEE - (0, 50, 0),
+             "VRLAnkle": ANKLE + (0, 35, 0), "VRMAnkle": ANKLE - (0, 35, 0), "RHEE": HEEL,
+             "RTOE": TOE}
+    labels += list(named)
+    pts += list(named.values())
+    return labels, np.tile(np.array(pts), (FRAMES, 1, 1))
+
+
+def standing_trial(tmp_path, *, mass=MASS, centre=(50.0, 0.0, 0.0), name="stand01"):
+    m = FRAMES * 10
+    load = np.zeros(m)
+    load[LOADED.start * 10:LOADED.stop * 10] = 1.0         # loaded from frame 5 to 24
+    force = -WEIGHT * load[:, None] * np.array([0.0, 0.0, 1.0])   # on the plate: down
+    point = np.tile(COP, (m, 1))
+    free = -FREE * 1000.0 * load                            # on the plate, N mm about +z
+    origin = np.array([0.0, 0.0, 40.0])
+    centre = np.asarray(centre)
+    plate = (2, corners(centre), origin, channels(2, force, point, free, origin, centre=centre),
+             None)
+    labels, pts = standing_leg_points()
+    folder = tmp_path / "S01"
+    folder.mkdir(exist_ok=True)
+    return plate_c3d(folder / f"{name}.c3d", [plate], labels=labels, points=pts, frames=FRAMES,
+                     mass_kg=mass)
+
+
+def statics(joint):
+    """The hand-worked moment about +y at a joint, N m: M = sum of x lever times vertical force
+    over the ground reaction and the weights of the segments below (all forces vertical)."""
+    segments = {"foot": (HEEL, TOE), "shank": (KNEE, ANKLE), "thigh": (HIP, KNEE)}
+    below = {"ankle": ["foot"], "knee": ["foot", "shank"], "hip": ["foot", "shank", "thigh"]}
+    centre = {"ankle": ANKLE, "knee": KNEE, "hip": HIP}[joint] / 1000.0
+    m = (COP[0] / 1000.0 - centre[0]) * WEIGHT
+    for seg in below[joint]:
+        p = DE_LEVA_1996[f"male_{seg}"]
+        prox, dist = (v / 1000.0 for v in segments[seg])
+        com = prox + p.com * (dist - prox)
+        m += (com[0] - centre[0]) * (-p.mass * MASS * G)
+    return m
+
+
+def test_a_leg_standing_bent_on_a_plate_has_the_moments_of_statics(tmp_path):
+    path = standing_trial(tmp_path)
+    lab = parse_config(LEG_LAB, source="leg.toml")
+    record = read_c3d_subject(path.parent, [str(path)])
+    result = process_subject(record, lab, path=str(path.parent))
+    assert result.failures == [] and result.warnings == []
+    k = result.trials[0].kinetics
+    assert [c.side for c in k.contacts] == ["R"]
+    assert (k.contacts[0].start, k.contacts[0].end) == (LOADED.start, LOADED.stop)
+    rows = np.arange(FRAMES)[LOADED]
+    for joint, name in (("ankle", "RAnkle"), ("knee", "RKnee"), ("hip", "RHip")):
+        expected = np.array([statics(joint), 0.0, -FREE]) / MASS   # flexion, abduction, rotation
+        np.testing.assert_allclose(k.moments[name][rows], np.tile(expected, (len(rows), 1)),
+                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(k.powers[name][rows], 0.0, atol=1e-9)
+    np.testing.assert_allclose(k.grf["R"][rows], np.tile([0, 0, WEIGHT / MASS], (len(rows), 1)),
+                               atol=1e-5)
+    np.testing.assert_allclose(k.cop["R"][rows], np.tile(COP, (len(rows), 1)), atol=1e-3)
+    assert (k.grf["R"][:LOADED.start] == 0).all() and np.isnan(k.cop["R"][:LOADED.start]).all()
+    # the ankle's moment is the body weight's lever arm less the foot's weight's
+    assert statics("ankle") == pytest.approx(0.060 * WEIGHT - 0.0383 * 0.0137 * MASS * G)
+
+
+def test_a_foot_partly_off_the_plate_leaves_its_contact_out(tmp_path):
+    # the plate moved so that the toe (x = 150 mm) lies beyond its front edge
+    path = standing_trial(tmp_path, centre=(-90.0, 0.0, 0.0))
+    lab = parse_config(LEG_LAB, source="leg.toml")
+    result = process_subject(read_c3d_subject(path.parent, [str(path)]), lab,
+                             path=str(path.parent))
+    assert len(result.trials) == 1 and result.trials[0].kinetics is None
+    (trial, failure), = result.failures
+    assert trial == "stand01" and "\n" not in failure
+    assert failure.endswith("kinetics: no valid contact (plate 1 frames 6-25: a foot partly off "
+                            "the plate)")
+
+
+def test_a_subject_without_a_mass_has_angles_but_no_kinetics(tmp_path):
+    path = standing_trial(tmp_path, mass=None)
+    lab = parse_config(LEG_LAB, source="leg.toml")
+    result = process_subject(read_c3d_subject(path.parent, [str(path)]), lab,
+                             path=str(path.parent))
+    assert len(result.trials) == 1 and np.isfinite(result.trials[0].angles).all()
+    (_, failure), = result.failures
+    assert failure.endswith("kinetics: the subject has no body mass (subject info mass_kg)")
