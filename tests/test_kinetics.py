@@ -7,8 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from plate_files import channels, corners, plate_c3d
+from python_calamine import CalamineWorkbook
 
 from mocaplab.processing.analysis.pipeline import process_subject
+from mocaplab.processing.cli import batch_command
 from mocaplab.processing.config import parse_config
 from mocaplab.processing.formats.c3d import read_c3d_subject
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
@@ -100,7 +102,7 @@ def standing_trial(tmp_path, *, mass=MASS, centre=(50.0, 0.0, 0.0), name="stand0
              None)
     labels, pts = standing_leg_points()
     folder = tmp_path / "S01"
-    folder.mkdir(exist_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
     return plate_c3d(folder / f"{name}.c3d", [plate], labels=labels, points=pts, frames=FRAMES,
                      mass_kg=mass)
 
@@ -164,3 +166,23 @@ def test_a_subject_without_a_mass_has_angles_but_no_kinetics(tmp_path):
     assert len(result.trials) == 1 and np.isfinite(result.trials[0].angles).all()
     (_, failure), = result.failures
     assert failure.endswith("kinetics: the subject has no body mass (subject info mass_kg)")
+
+
+def test_the_batch_writes_moments_powers_and_ground_reactions_in_the_trial_sheet(tmp_path):
+    path = standing_trial(tmp_path / "in")
+    lab = tmp_path / "leg.toml"
+    lab.write_text(LEG_LAB)
+    assert batch_command([str(path.parent.parent), "--out", str(tmp_path / "out"), "--quiet",
+                          "--no-plots", "--jobs", "1", "--config", str(lab)]) == 0
+    book = CalamineWorkbook.from_path(str(tmp_path / "out" / "S01_kinematics.xlsx"))
+    rows = book.get_sheet_by_name("stand01").to_python()
+    header = rows[0]
+    assert header[-18:] == [f"{j}_moment_{c}" for j in ("RAnkle", "RKnee", "RHip")
+                            for c in ("flexion", "abduction", "rotation")] + [
+        "RAnkle_power", "RKnee_power", "RHip_power", "R_grf_x", "R_grf_y", "R_grf_z",
+        "R_cop_x", "R_cop_y", "R_cop_z"]
+    row = dict(zip(header, rows[1 + 10]))
+    assert row["RKnee_moment_flexion"] == pytest.approx(statics("knee") / MASS, rel=1e-5)
+    assert row["R_grf_z"] == pytest.approx(WEIGHT / MASS, rel=1e-6)
+    first = dict(zip(header, rows[1]))
+    assert first["R_grf_z"] == 0 and first["R_cop_x"] in ("", None)
