@@ -164,6 +164,7 @@ class Kinetics:
     feet: tuple[tuple[str, str], ...]          # (side, foot segment)
     threshold_n: float = 20.0
     contact_height_mm: float = 80.0
+    contact_speed_mm_s: float = 500.0
     cutoff_hz: float = 6.0
     resolution: str = "distal"
     up: str = "auto"
@@ -429,6 +430,7 @@ def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
         segments=tuple(segments), feet=tuple(feet),
         threshold_n=k_r.number("threshold_n", d.threshold_n, 1.0, 1000.0),
         contact_height_mm=k_r.number("contact_height_mm", d.contact_height_mm, 1.0, 1000.0),
+        contact_speed_mm_s=k_r.number("contact_speed_mm_s", d.contact_speed_mm_s, 1.0, 10_000.0),
         cutoff_hz=k_r.number("cutoff_hz", d.cutoff_hz, MIN_CUTOFF_HZ, 1000.0),
         resolution=resolution, up=up, assign=tuple(assign))
     k_r.finish()

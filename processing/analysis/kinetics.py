@@ -207,9 +207,9 @@ def trial_kinetics(trial: Trial, clean: np.ndarray, names: tuple[str, ...], conf
     by_hand = dict(k.assign).get(trial.name)
     hand = {i: s for i, s in enumerate(by_hand)} if by_hand else None
     contacts = assign_contacts([p.geometry for p, *_ in plates],
-                               [f @ up for _, f, _, _ in plates], feet, up=up,
+                               [f @ up for _, f, _, _ in plates], feet, trial.time_s, up=up,
                                threshold_n=k.threshold_n, height_mm=k.contact_height_mm,
-                               by_hand=hand)
+                               speed_mm_s=k.contact_speed_mm_s, by_hand=hand)
     sides = tuple(c.side for c in sides_chains)
     loads, contacts = foot_loads(contacts, [f for _, f, _, _ in plates],
                                  [c for _, _, c, _ in plates], [t for *_, t in plates], sides, n,

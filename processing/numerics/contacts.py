@@ -4,8 +4,9 @@ A *contact* is a run of frames during which a plate's load normal to its surface
 threshold. A contact's load is applied to a foot only when exactly that one foot stands on the
 plate, wholly, and the contact lies inside the trial (unloaded at its first and last frames);
 any other contact is left out with its reason. A foot *stands on* a plate at a frame when one of
-its points is lower than ``height_mm`` above the plate's surface and inside its outline; it is
-*partly off* when one of its low points is outside the outline while the plate is loaded.
+its points is lower than ``height_mm`` above the plate's surface, inside its outline and slower
+than ``speed_mm_s`` (a swing foot passing low over the plate does not stand on it); it is
+*partly off* when one of its low, slow points is outside the outline while the plate is loaded.
 
 Lengths in mm, forces in N, moments in N mm, lab axes; time first. Pure numpy.
 """
@@ -73,13 +74,15 @@ def _half_sizes(geometry: PlateGeometry) -> tuple[float, float]:
     return float(np.abs(rel @ axes[:, 0]).max()), float(np.abs(rel @ axes[:, 1]).max())
 
 
-def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], start: int, end: int,
-           up: np.ndarray, height_mm: float) -> tuple[str | None, str]:
+def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[str, np.ndarray],
+           start: int, end: int, up: np.ndarray, height_mm: float, speed_mm_s: float
+           ) -> tuple[str | None, str]:
     hx, hy = _half_sizes(geometry)
     on: list[str] = []
     for side, points in feet.items():
         x, y, h = _plate_frame(geometry, points[start:end], up)
-        low = h <= height_mm                      # NaN (a point not seen) is never low
+        # NaN (a point not seen) is never low
+        low = (h <= height_mm) & (speeds[side][start:end] <= speed_mm_s)
         inside = (np.abs(x) <= hx) & (np.abs(y) <= hy)
         if (low & inside).any():
             if (low & ~inside).any():
@@ -92,15 +95,25 @@ def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], start: int, end
     return on[0], ""
 
 
+def point_speeds(points: np.ndarray, time_s: np.ndarray) -> np.ndarray:
+    """Each point's speed ``(n, k)`` mm/s, by central differences (NaN where not seen)."""
+    if len(time_s) < 2:
+        return np.zeros(points.shape[:2])
+    v = np.gradient(points, time_s, axis=0)
+    return np.linalg.norm(v, axis=-1)
+
+
 def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndarray],
-                    feet: dict[str, np.ndarray], *, up: np.ndarray, threshold_n: float,
-                    height_mm: float, by_hand: dict[int, str] | None = None) -> list[Contact]:
+                    feet: dict[str, np.ndarray], time_s: np.ndarray, *, up: np.ndarray,
+                    threshold_n: float, height_mm: float, speed_mm_s: float,
+                    by_hand: dict[int, str] | None = None) -> list[Contact]:
     """Every contact of every plate, assigned to a foot or left out with its reason.
 
     ``feet`` maps a side to its points ``(n, k, 3)`` (heel, toe, joint centres...); ``up`` is the
     lab's vertical; ``by_hand`` maps a plate's index in ``geometries`` to the side the lab file
     gives it ("none": never applied), which replaces the rule for that plate."""
     n = len(normal_forces[0]) if normal_forces else 0
+    speeds = {side: point_speeds(p, time_s) for side, p in feet.items()}
     out: list[Contact] = []
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):
         for start, end in loaded_runs(fn, threshold_n):
@@ -116,7 +129,7 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
             if end == n:
                 out.append(Contact(k, start, end, None, CUT_AT_END))
                 continue
-            side, reason = _judge(geometry, feet, start, end, up, height_mm)
+            side, reason = _judge(geometry, feet, speeds, start, end, up, height_mm, speed_mm_s)
             out.append(Contact(k, start, end, side, reason))
     return out
 
