@@ -32,8 +32,9 @@ class ForcePlate:
 
     ``force`` ``(m, 3)`` N is the force on the plate and ``moment`` ``(m, 3)`` N mm its moment
     about the plate's surface centre, both in lab axes, ``m`` being the trial's frames times
-    ``samples_per_frame``; a frame's samples start at the frame's instant. ``channels`` names
-    the analog channels read, for messages."""
+    ``samples_per_frame``; a frame's samples start at the frame's instant. ``samples`` ``(m,
+    k)`` are the plate's analog channels as read (scaled, in their ``units``) and ``channels``
+    their labels, which an exported C3D writes again."""
 
     number: int                    # the plate's place in the file, from 1
     geometry: PlateGeometry
@@ -42,6 +43,8 @@ class ForcePlate:
     rate_hz: float
     samples_per_frame: int
     channels: tuple[str, ...] = ()
+    samples: np.ndarray | None = None
+    units: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

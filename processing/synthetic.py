@@ -222,6 +222,79 @@ def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np
     return out
 
 
+PLATE_SIZE_MM = (400.0, 600.0)           # across and along the walk
+PLATE_DEPTH_MM = 40.0                     # the sensor below the surface (C3D ORIGIN z)
+ANALOG_PER_FRAME = 10
+
+
+def stance_load(tau: np.ndarray, weight_n: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A foot's ground reaction over its stance, ``tau`` 0 to 1 (0 outside): vertical (the
+    double hump of walking, 1.1 body weights at 25 and 75 %, 0.75 at mid-stance), braking then
+    propulsive shear (0.2 body weights) and a free moment (N m) about the vertical."""
+    on = (tau > 0) & (tau < 1)
+    t = np.where(on, tau, 0.0)
+    vertical = weight_n * (1.153 * np.sin(np.pi * t) + 0.403 * np.sin(3 * np.pi * t)) * on
+    shear = -0.2 * weight_n * np.sin(2 * np.pi * t) * on
+    free = 3.0 * np.sin(2 * np.pi * t) * on
+    return vertical, shear, free
+
+
+def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g: np.ndarray,
+                   mass_kg: float, *, per_frame: int = ANALOG_PER_FRAME) -> tuple:
+    """Two force plates in the walkway of a gait trial, under the first right stance wholly
+    inside the trial and the left stance after it, recording :func:`stance_load` for each foot
+    at ``per_frame`` times the frame rate (type 2, the C3D manual's ORIGIN, in the lab's
+    tilted floor: the load on each plate is exactly the reaction on its foot, reversed)."""
+    from .numerics.plates import PlateGeometry, plate_load
+    from .records import ForcePlate
+
+    t = np.asarray(time_s, dtype=float)
+    rate = 1.0 / float(np.median(np.diff(t)))
+    ta = t[0] + np.arange(len(t) * per_frame) / (rate * per_frame)
+    up, fwd, lat = g @ [0.0, 1.0, 0.0], g @ [0.0, 0.0, -1.0], g @ [1.0, 0.0, 0.0]
+    strikes = {side: [w for sd, kind, w in walk.events if sd == side and kind == "foot_strike"]
+               for side in ("R", "L")}
+    stance = walk.stance * walk.stride_s
+    first = next((s for s in strikes["R"] if s > t[0] + 0.1 and s + stance < t[-1] - 0.1), None)
+    if first is None:
+        return ()
+    left = next((s for s in strikes["L"] if s > first and s + stance < t[-1] - 0.1), None)
+    plates = []
+    weight = mass_kg * 9.80665
+    for number, (side, strike) in enumerate((("R", first), ("L", left)), start=1):
+        if strike is None:
+            continue
+        i = int(np.searchsorted(t, strike + 0.5 * stance))        # mid-stance: the foot still
+        ankle = 0.5 * (virt[f"V{side}LAnkle"][i] + virt[f"V{side}MAnkle"][i])
+        floor = ankle - ANKLE_HEIGHT_MM * up
+        heel = floor + fwd * (-HEEL_MM[2])                      # the walk's forward is -Z
+        toe = floor + fwd * (-TOE_MM[2])
+        centre = 0.5 * (heel + toe)
+        # corners in the C3D order for plate axes x = lat, y = -fwd, z = down
+        w, length = PLATE_SIZE_MM
+        quad = [(w / 2, length / 2), (-w / 2, length / 2), (-w / 2, -length / 2),
+                (w / 2, -length / 2)]
+        corners = np.array([centre + a * lat - b * fwd for a, b in quad])
+        geometry = PlateGeometry(2, corners, np.array([0.0, 0.0, PLATE_DEPTH_MM]))
+        tau = (ta - strike) / stance
+        vertical, shear, free = stance_load(tau, weight)
+        reaction = vertical[:, None] * up + shear[:, None] * fwd
+        cop = heel + np.clip(tau, 0, 1)[:, None] * (toe - heel)
+        load = -reaction                                         # the foot's push on the plate
+        moment_c = np.cross(cop - centre, load) - (1000.0 * free)[:, None] * up
+        axes = geometry.axes
+        f_p, m_c = load @ axes, moment_c @ axes
+        sensor_to_centre = geometry.sensor
+        m_s = m_c - np.cross(f_p, sensor_to_centre)              # about the sensor, plate axes
+        samples = np.column_stack([f_p, m_s])
+        force, moment = plate_load(geometry, samples)
+        plates.append(ForcePlate(number, geometry, force, moment, rate * per_frame, per_frame,
+                                 tuple(f"FP{number}{c}" for c in
+                                       ("Fx", "Fy", "Fz", "Mx", "My", "Mz")),
+                                 samples, ("N", "N", "N", "Nmm", "Nmm", "Nmm")))
+    return tuple(plates)
+
+
 @dataclass(frozen=True)
 class Segments:
     """Segment dimensions of one subject (mm)."""
@@ -361,8 +434,9 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
                  repetitions: int = 1, duration_s: float = 8.0, static_s: float = 2.0,
                  rate_hz: float = 100.0, noise_mm: float = 0.3, gaps: bool = True,
                  convention: str = "paper", config: LabConfig | None = None,
-                 landmarks: bool = True) -> SyntheticSubject:
-    """One synthetic subject: a static trial, then each activity ``repetitions`` times."""
+                 landmarks: bool = True, plates: bool = False) -> SyntheticSubject:
+    """One synthetic subject: a static trial, then each activity ``repetitions`` times;
+    ``plates`` puts two force plates under a walking trial's feet (:func:`walking_plates`)."""
     cfg = config or default_config()
     rng = np.random.default_rng(seed)
     sex = "M" if rng.random() < 35 / 55 else "F"
@@ -405,7 +479,10 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
                 extra = extra + rng.normal(0.0, noise_mm, extra.shape)
             m = np.concatenate([m, extra], axis=1)
             columns = names + GAIT_POINTS
-        record.trials.append(Trial(trial_name, np.arange(n, dtype=np.int64), t, columns, m))
+        on_plates = walking_plates(t, subject.walks[trial_name], poses, virt, g,
+                                   record.info["mass_kg"]) if walking and plates else ()
+        record.trials.append(Trial(trial_name, np.arange(n, dtype=np.int64), t, columns, m,
+                                   plates=on_plates))
         subject.truth[trial_name] = np.stack([motion.angles[j] for j, _, _ in JOINT_SEGMENTS],
                                              axis=1)
         record.meta[f"start_{trial_name}"] = "2026-01-01T09:00:00"

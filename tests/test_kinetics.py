@@ -10,7 +10,7 @@ from plate_files import channels, corners, plate_c3d
 from python_calamine import CalamineWorkbook
 
 from mocaplab.processing.analysis.pipeline import process_subject
-from mocaplab.processing.cli import batch_command
+from mocaplab.processing.cli import batch_command, export_command
 from mocaplab.processing.config import parse_config
 from mocaplab.processing.formats.c3d import read_c3d_subject
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
@@ -186,3 +186,9 @@ def test_the_batch_writes_moments_powers_and_ground_reactions_in_the_trial_sheet
     assert row["R_grf_z"] == pytest.approx(WEIGHT / MASS, rel=1e-6)
     first = dict(zip(header, rows[1]))
     assert first["R_grf_z"] == 0 and first["R_cop_x"] in ("", None)
+    # the angles' exports leave the moments out
+    assert export_command([str(tmp_path / "out" / "S01_kinematics.xlsx"), "--to", "mot",
+                           "--out", str(tmp_path / "mot")]) == 0
+    header = (tmp_path / "mot" / "S01_stand01.mot").read_text().splitlines()[6].split("\t")
+    assert header[0] == "time" and len(header) == 1 + 9
+    assert not [h for h in header if "moment" in h]

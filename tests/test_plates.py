@@ -22,7 +22,7 @@ from plate_files import (
     plate_c3d,
 )
 
-from mocaplab.processing.formats.c3d import read_c3d, read_c3d_plates
+from mocaplab.processing.formats.c3d import read_c3d, read_c3d_plates, write_c3d
 from mocaplab.processing.formats.c3dplates import PlateProblem, _Analogs
 from mocaplab.processing.numerics.plates import centre_of_pressure, frame_samples
 
@@ -149,3 +149,23 @@ def test_a_bad_plate_is_a_one_line_refusal_and_the_markers_still_read(tmp_path, 
     assert len(trial.plate_errors) == 1 and "\n" not in trial.plate_errors[0]
     assert trial.plate_errors[0].startswith(f"{path}: {message}")
     assert np.isfinite(trial.markers).all()              # the trial itself is read
+
+
+def test_an_exported_c3d_keeps_its_plates_and_their_analog_channels(tmp_path, rng):
+    plates, force, point, free = kinds_case(rng)
+    source = plate_c3d(tmp_path / "walk01.c3d", plates)
+    _, trial = read_c3d(source)
+    out = tmp_path / "out" / "walk01.c3d"
+    out.parent.mkdir()
+    write_c3d(out, trial, rate_hz=RATE)
+    theirs, ours = ezc3d.c3d(str(source)), ezc3d.c3d(str(out))
+    np.testing.assert_allclose(ours["data"]["analogs"], theirs["data"]["analogs"], rtol=1e-6)
+    for key in ("TYPE", "CHANNEL"):
+        assert (np.asarray(ours["parameters"]["FORCE_PLATFORM"][key]["value"]) ==
+                np.asarray(theirs["parameters"]["FORCE_PLATFORM"][key]["value"])).all()
+    _, again = read_c3d(out)
+    assert again.plate_errors == ()
+    for a, b in zip(again.plates, trial.plates):
+        np.testing.assert_allclose(a.force, b.force, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(a.moment, b.moment, rtol=1e-6, atol=1e-3)
+        np.testing.assert_allclose(a.geometry.corners, b.geometry.corners, atol=1e-4)

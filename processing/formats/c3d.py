@@ -586,11 +586,56 @@ def _grid(trial: Trial) -> tuple[int, np.ndarray, list[str]]:
     return 1, np.arange(len(frame), dtype=np.int64), [note]
 
 
-def _int_parameter(c: Any, group: str, name: str, values: list[int]) -> None:
+def _int_parameter(c: Any, group: str, name: str, values: list[int],
+                   shape: list[int] | None = None) -> None:
     ez = _ezc3d().ezc3d
     p = ez.Parameter(name)
-    p.set(ez.VecInt([int(v) for v in values]), [len(values)])
+    p.set(ez.VecInt([int(v) for v in values]), shape or [len(values)])
     c["parameters"].add_parameter(group, p)
+
+
+def _add_plates(c: Any, plates: tuple[ForcePlate, ...], place: np.ndarray, n: int) -> None:
+    """The plates' analog channels as they were read (scale 1, their units) and their
+    ``FORCE_PLATFORM`` parameters (corners and origin in mm, the file's point unit)."""
+    per = {p.samples_per_frame for p in plates}
+    rates = {p.rate_hz for p in plates}
+    if len(per) != 1 or len(rates) != 1 or any(p.samples is None for p in plates):
+        raise ValueError("force plates of different analog rates, or without their channels, "
+                         "cannot share one C3D file")
+    spf = per.pop()
+    width = sum(p.samples.shape[1] for p in plates)
+    analog = np.zeros((n * spf, width))
+    rows = (place[:, None] * spf + np.arange(spf)).ravel()
+    col = 0
+    table = np.zeros((max(p.samples.shape[1] for p in plates), len(plates)), dtype=np.int64)
+    for k, p in enumerate(plates):
+        w = p.samples.shape[1]
+        analog[rows, col:col + w] = p.samples[:len(rows)]
+        table[:w, k] = np.arange(col + 1, col + w + 1)
+        col += w
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [rates.pop()]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = tuple(
+        label or f"FP{p.number}_{j + 1}" for p in plates for j, label in enumerate(
+            p.channels or ("",) * p.samples.shape[1]))
+    c["parameters"]["ANALOG"]["SCALE"]["value"] = [1.0] * width
+    c["data"]["analogs"] = analog.T[None]
+    c.add_parameter("ANALOG", "UNITS", [u or "" for p in plates for u in
+                                        (p.units or ("",) * p.samples.shape[1])])
+    _int_parameter(c, "FORCE_PLATFORM", "USED", [len(plates)])
+    _int_parameter(c, "FORCE_PLATFORM", "TYPE", [p.geometry.kind for p in plates])
+    _int_parameter(c, "FORCE_PLATFORM", "ZERO", [0, 0])
+    _int_parameter(c, "FORCE_PLATFORM", "CHANNEL", table.ravel(order="F").tolist(),
+                   list(table.shape))
+    c.add_parameter("FORCE_PLATFORM", "CORNERS",
+                    np.stack([p.geometry.corners.T for p in plates], axis=2))
+    c.add_parameter("FORCE_PLATFORM", "ORIGIN", np.stack([p.geometry.origin for p in plates], 1))
+    c.add_parameter("FORCE_PLATFORM", "CAL_MATRIX", np.stack(
+        [p.geometry.calibration if p.geometry.calibration is not None else np.eye(6)
+         for p in plates], axis=2))
+    polys = [p.geometry.cop_poly for p in plates]
+    if any(q is not None for q in polys):
+        c.add_parameter("FORCE_PLATFORM", "FPCOPPOLY", np.stack(
+            [q if q is not None else np.zeros(12) for q in polys], axis=1))
 
 
 def write_c3d(path: str | Path, trial: Trial, *, rate_hz: float | None = None,
@@ -643,6 +688,8 @@ def write_c3d(path: str | Path, trial: Trial, *, rate_hz: float | None = None,
         _int_parameter(c, "TRIAL", "ACTUAL_START_FIELD", [first & 0xFFFF, first >> 16])
         _int_parameter(c, "TRIAL", "ACTUAL_END_FIELD", [last & 0xFFFF, last >> 16])
         c.add_parameter("POINT", "LONG_FRAMES", float(n))
+    if trial.plates:
+        _add_plates(c, trial.plates, place, n)
     c.add_parameter("MANUFACTURER", "SOFTWARE", [software])
     numeric = {k: float(v) for k, v in (info or {}).items()
                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)

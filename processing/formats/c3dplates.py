@@ -182,14 +182,20 @@ def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
     idx = [n - 1 for n in numbers]
     samples = analogs.take(idx, integer)
     units = {}
+    written = [analogs.units[i] if i < len(analogs.units) else "" for i in idx]
     if kind in MOMENT_CHANNELS:
         unit = _unit(analogs.units, idx[MOMENT_CHANNELS[kind][0]])
         units["moment_mm"] = MOMENT_MM.get(unit, length_mm)
+        if unit not in MOMENT_MM and kind != 4:        # said, so that an export keeps it
+            for j in MOMENT_CHANNELS[kind]:
+                written[j] = "Nmm" if units["moment_mm"] == 1.0 else "Nm"
     if kind == 1:
         unit = _unit(analogs.units, idx[3])
         units["position_mm"] = LENGTH_MM.get(unit, length_mm)
-    return geometry, samples, tuple(analogs.labels[i] if i < len(analogs.labels) else ""
-                                    for i in idx), units
+        if unit not in LENGTH_MM:
+            written[3] = written[4] = "mm" if units["position_mm"] == 1.0 else "m"
+    labels = tuple(analogs.labels[i] if i < len(analogs.labels) else "" for i in idx)
+    return geometry, samples, (labels, tuple(written)), units
 
 
 def read_plates(params: Any, raw: np.ndarray, *, unsigned: bool, integer: bool,
@@ -210,15 +216,15 @@ def read_plates(params: Any, raw: np.ndarray, *, unsigned: bool, integer: bool,
         try:
             if k >= len(kinds):
                 raise PlateProblem(f"has no type (FORCE_PLATFORM:TYPE lists {len(kinds)})")
-            geometry, samples, labels, units = _plate(params, k, kinds[k], analogs, integer,
-                                                      length_mm)
+            geometry, samples, (labels, written), units = _plate(params, k, kinds[k], analogs,
+                                                                 integer, length_mm)
             force, moment = plate_load(geometry, samples, **units)
         except PlateProblem as exc:
             problems.append(f"{path}: force plate {k + 1} {exc}" if str(exc).startswith(
                 ("is ", "has ")) else f"{path}: force plate {k + 1}: {exc}")
             continue
         plates.append(ForcePlate(k + 1, geometry, force, moment, rate_hz, samples_per_frame,
-                                 labels))
+                                 labels, samples, written))
     return tuple(plates), tuple(problems)
 
 

@@ -368,9 +368,10 @@ class KinematicsTrial:
 
     def angle_columns(self) -> list[int]:
         """The columns that are angles, ``<Joint>_<component>`` (not their velocities or
-        accelerations)."""
+        accelerations, nor the joint moments ``<Joint>_moment_<component>`` of a trial with
+        kinetics)."""
         ends = tuple(f"_{c}" for c in COMPONENTS)
-        return [i for i, c in enumerate(self.columns) if c.endswith(ends)]
+        return [i for i, c in enumerate(self.columns) if c.endswith(ends) and "_moment_" not in c]
 
 
 def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
