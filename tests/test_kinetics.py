@@ -4,16 +4,20 @@ are, with their reason; a trial without mass fails its kinetics alone."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from plate_files import channels, corners, plate_c3d
 from python_calamine import CalamineWorkbook
+from scipy.optimize import brentq
 
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.cli import batch_command, export_command
-from mocaplab.processing.config import parse_config
+from mocaplab.processing.config import Gait, default_config, parse_config
 from mocaplab.processing.formats.c3d import read_c3d_subject
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
+from mocaplab.processing.synthetic import make_subject, stance_load
 
 pytestmark = pytest.mark.processes       # C3D files are read in a reader process
 
@@ -192,3 +196,65 @@ def test_the_batch_writes_moments_powers_and_ground_reactions_in_the_trial_sheet
     header = (tmp_path / "mot" / "S01_stand01.mot").read_text().splitlines()[6].split("\t")
     assert header[0] == "time" and len(header) == 1 + 9
     assert not [h for h in header if "moment" in h]
+
+
+def walking_with_plates(cutoff_hz=None):
+    subject = make_subject("S02", seed=3, activities=("gait",), duration_s=6.0, plates=True,
+                           noise_mm=0.0, gaps=False)
+    lab = replace(default_config(), gait=Gait(pelvis=("Pelvis",)))
+    if cutoff_hz:
+        lab = replace(lab, kinetics=replace(lab.kinetics, cutoff_hz=cutoff_hz))
+    return subject, process_subject(subject.record, lab, path="S02")
+
+
+def test_a_walk_over_two_plates_puts_each_load_on_its_foot():
+    subject, result = walking_with_plates(cutoff_hz=1000.0)      # unfiltered: exact
+    assert result.failures == [] and result.warnings == []
+    trial, tr = subject.record.trials[-1], result.trials[-1]
+    k = tr.kinetics
+    assert [(c.plate, c.side) for c in k.contacts] == [(0, "R"), (1, "L")]
+    walk = subject.walks[trial.name]
+    stance = walk.stance * walk.stride_s
+    weight = subject.record.info["mass_kg"] * G
+    for c in k.contacts:
+        strike = min((w for s, e, w in walk.events if s == c.side and e == "foot_strike"),
+                     key=lambda w: abs(w - trial.time_s[c.start]))
+        rows = np.arange(c.start, c.end)
+        vertical, _, _ = stance_load((trial.time_s[rows] - strike) / stance, weight)
+        up = lab_vertical(trial)
+        np.testing.assert_allclose(k.grf[c.side][rows] @ up * subject.record.info["mass_kg"],
+                                   vertical, rtol=1e-9, atol=1e-6)
+        outside = np.setdiff1d(np.arange(len(trial.frame)), rows)
+        assert (k.grf[c.side][outside] == 0).all()
+
+
+def lab_vertical(trial):
+    n = np.mean([p.geometry.axes[:, 2] for p in trial.plates], axis=0)
+    return -n / np.linalg.norm(n)                       # the plates' z points down
+
+
+def test_force_plate_events_lie_at_the_plates_crossings_and_every_event_near_the_truth():
+    subject, result = walking_with_plates()
+    trial, gait = subject.record.trials[-1], result.trials[-1].gait
+    assert gait.source == "force_plate"
+    walk = subject.walks[trial.name]
+    stance = walk.stance * walk.stride_s
+    weight = subject.record.info["mass_kg"] * G
+    frame_s = 1.0 / subject.record.meta["rate_hz"]
+    plate = [e for e in gait.events if e.source == "force_plate"]
+    assert sorted((e.side, e.event) for e in plate) == [
+        ("L", "foot_off"), ("L", "foot_strike"), ("R", "foot_off"), ("R", "foot_strike")]
+    for e in plate:
+        strike = min((w for s, kind, w in walk.events if s == e.side and kind == "foot_strike"
+                      and w <= e.time_s + 0.05), key=lambda w: abs(w - e.time_s + (
+                          stance if e.event == "foot_off" else 0)))
+        # the plate's own crossing of 20 N, from the load's formula
+        tau = brentq(lambda x: stance_load(np.array([x]), weight)[0][0] - 20.0,
+                     *((1e-9, 0.5) if e.event == "foot_strike" else (0.5, 1 - 1e-9)))
+        assert abs(e.time_s - (strike + tau * stance)) <= frame_s
+    others = [e for e in gait.events if e.source != "force_plate"]
+    assert others and {e.source for e in others} == {"calibrated"}
+    for e in gait.events:           # every event within 20 ms of the walk's own
+        truth = min(abs(w - e.time_s) for s, kind, w in walk.events
+                    if s == e.side and kind == e.event)
+        assert truth <= 0.020, (e, truth)

@@ -8,21 +8,23 @@ point the trial lacks) raises :class:`KineticsError`, one line, and its angles s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..config import COMPONENTS, CONVENTIONS, Kinetics, LabConfig
+from ..config import COMPONENTS, Kinetics, LabConfig
 from ..errors import MocapError
 from ..numerics.contacts import Contact, assign_contacts, foot_loads
 from ..numerics.dynamics import DE_LEVA_1996, G, SegmentMotion, angular_velocity, inertia_tensor, leg_dynamics
+from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, GaitEvent
 from ..numerics.plates import centre_of_pressure, frame_samples
 from ..numerics.preprocess import fill_gaps
 from ..numerics.rigid import technical_frame
 from ..numerics.signal import derivatives, lowpass, sample_rate_hz
-from ..records import Trial
+from ..records import ForcePlate, Trial
 
 JOINT_ORDER = ("ankle", "knee", "hip")
+FORCE_PLATE = "force_plate"
 AXIS = {"x": 0, "y": 1, "z": 2}
 UP = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1),
       "-z": (0, 0, -1)}
@@ -120,22 +122,41 @@ def lab_up(k: Kinetics, trial: Trial, feet_points: np.ndarray) -> np.ndarray:
     return normal if not above < 0 else -normal
 
 
-def _frame_plates(trial: Trial, k: Kinetics, n: int):
-    """Each plate's force, moment, centre of pressure and free moment per frame, after the
-    kinetics low-pass at the analog rate."""
+@dataclass(frozen=True)
+class FramePlate:
+    """One plate per frame: the force it measured (unfiltered: what contacts and events are
+    judged on), and filtered by the kinetics low-pass (what the dynamics apply): force, centre
+    of pressure and free moment."""
+
+    plate: ForcePlate
+    measured: np.ndarray
+    force: np.ndarray
+    cop: np.ndarray
+    free: np.ndarray
+
+
+MIN_LOAD_N = 1e-3        # a filtered load's centre of pressure, inside a contact, down to this
+
+
+def _frame_plates(trial: Trial, k: Kinetics, n: int) -> list[FramePlate]:
+    """Each plate per frame (:class:`FramePlate`), the filter applied at the analog rate."""
     out = []
     for p in trial.plates:
         rate = p.rate_hz
         both = np.column_stack([p.force, p.moment])
+        measured = frame_samples(p.force, p.samples_per_frame)[:n]
+        if len(measured) < n:
+            raise KineticsError(f"kinetics: force plate {p.number} holds {len(measured)} frames "
+                                f"of the trial's {n}")
         if k.cutoff_hz < rate / 2.5:
             both = lowpass(both, rate, cutoff_hz=k.cutoff_hz)
         frames = frame_samples(both, p.samples_per_frame)[:n]
-        if len(frames) < n:
-            raise KineticsError(f"kinetics: force plate {p.number} holds {len(frames)} frames "
-                                f"of the trial's {n}")
+        # the contacts are the measured force's; inside one, the filtered load's point is
+        # taken down to a near-zero load (the filter smooths the contact's first frames)
         cop, free = centre_of_pressure(p.geometry, frames[:, :3], frames[:, 3:],
-                                       threshold_n=k.threshold_n)
-        out.append((p, frames[:, :3], cop, free))
+                                       threshold_n=MIN_LOAD_N)
+        out.append(FramePlate(p, measured, frames[:, :3], np.nan_to_num(cop),
+                              np.nan_to_num(free)))
     return out
 
 
@@ -159,109 +180,173 @@ def _resolve(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray, conventi
     return comps * np.asarray(signs)
 
 
-def trial_kinetics(trial: Trial, clean: np.ndarray, names: tuple[str, ...], config: LabConfig,
-                   info: dict, *, where: str, max_gap_s: float) -> KineticsResult | None:
-    """The trial's kinetics, or None for a trial without plates (see the module's doc)."""
-    k = config.kinetics
-    if k is None or (not trial.plates and not trial.plate_errors):
-        return None
-    if trial.plate_errors:
-        raise KineticsError(f"kinetics: {trial.plate_errors[0]}")
-    mass = body_mass(info, where)
-    assert config.convention in CONVENTIONS
-    n = len(trial.frame)
-    rate = sample_rate_hz(trial.time_s)
-    pos = {m: i for i, m in enumerate(names)}
-    cache: dict[str, np.ndarray] = {}
+class TrialPlates:
+    """What a trial's plates say before any dynamics: the markers the kinetics read (filtered),
+    the bodies' rotations, each plate per frame, the contacts judged and each foot's load.
+    Made once per trial and shared by the gait events and the inverse dynamics."""
 
-    def point(m: str) -> np.ndarray:
-        if m not in cache:
-            if m in pos:
-                raw = clean[:, pos[m]]
-            elif m in trial.marker_names:
-                raw = fill_gaps(trial.select((m,)), trial.time_s, max_gap_s=max_gap_s)[:, 0]
+    def __init__(self, trial: Trial, clean: np.ndarray, names: tuple[str, ...],
+                 config: LabConfig, *, where: str, max_gap_s: float) -> None:
+        k = config.kinetics
+        assert k is not None
+        if trial.plate_errors:
+            raise KineticsError(f"kinetics: {trial.plate_errors[0]}")
+        self.trial, self.clean, self.config, self.k = trial, clean, config, k
+        self.where, self.max_gap_s = where, max_gap_s
+        self.n = len(trial.frame)
+        self.rate = sample_rate_hz(trial.time_s)
+        self.pos = {m: i for i, m in enumerate(names)}
+        self._points: dict[str, np.ndarray] = {}
+        self._rotations: dict[str, np.ndarray] = {}
+        self.plates = _frame_plates(trial, k, self.n)
+        self.chains = chains(k, config)
+        feet = {c.side: np.stack([self.mean_point(c.segments[0].proximal),
+                                  self.mean_point(c.segments[0].distal),
+                                  self.mean_point(c.segments[1].distal)], axis=1)
+                for c in self.chains}
+        self.up = lab_up(k, trial, np.concatenate(list(feet.values()), axis=1))
+        by_hand = dict(k.assign).get(trial.name)
+        hand = dict(enumerate(by_hand)) if by_hand else None
+        contacts = assign_contacts([fp.plate.geometry for fp in self.plates],
+                                   [fp.measured @ self.up for fp in self.plates], feet,
+                                   trial.time_s, up=self.up, threshold_n=k.threshold_n,
+                                   height_mm=k.contact_height_mm,
+                                   speed_mm_s=k.contact_speed_mm_s, by_hand=hand)
+        self.sides = tuple(c.side for c in self.chains)
+        self.loads, self.contacts = foot_loads(
+            contacts, [fp.force for fp in self.plates], [fp.cop for fp in self.plates],
+            [fp.free for fp in self.plates], self.sides, self.n, up=self.up)
+
+    def point(self, m: str) -> np.ndarray:
+        """A point of the lab or the trial, gap-filled and low-passed by the kinetics filter."""
+        if m not in self._points:
+            if m in self.pos:
+                raw = self.clean[:, self.pos[m]]
+            elif m in self.trial.marker_names:
+                raw = fill_gaps(self.trial.select((m,)), self.trial.time_s,
+                                max_gap_s=self.max_gap_s)[:, 0]
             else:
-                raise KineticsError(f"{where}: sheet {trial.name!r}: kinetics: point {m!r} is "
-                                    f"not in the trial")
-            cache[m] = lowpass(raw, rate, cutoff_hz=k.cutoff_hz) if k.cutoff_hz < rate / 2.5 \
+                raise KineticsError(f"{self.where}: sheet {self.trial.name!r}: kinetics: point "
+                                    f"{m!r} is not in the trial")
+            cut = self.k.cutoff_hz
+            self._points[m] = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 \
                 else raw
-        return cache[m]
+        return self._points[m]
 
-    def mean_point(ms: tuple[str, ...]) -> np.ndarray:
-        return np.mean([point(m) for m in ms], axis=0)
+    def mean_point(self, ms: tuple[str, ...]) -> np.ndarray:
+        return np.mean([self.point(m) for m in ms], axis=0)
 
-    rotations: dict[str, np.ndarray] = {}
+    def rotation(self, body: str) -> np.ndarray:
+        if body not in self._rotations:
+            b = self.config.body(body)
+            self._rotations[body] = technical_frame(*(self.point(m) for m in b.frame))
+        return self._rotations[body]
 
-    def rotation(body: str) -> np.ndarray:
-        if body not in rotations:
-            b = config.body(body)
-            rotations[body] = technical_frame(*(point(m) for m in b.frame))
-        return rotations[body]
+    def events(self) -> list[GaitEvent]:
+        """A foot strike and a foot off at the threshold crossings of each contact applied to
+        a foot (source ``force_plate``): where the plate's measured normal force crosses the
+        threshold, its time interpolated between the two analog samples around the crossing,
+        its row the frame nearest that time."""
+        out = []
+        t = self.trial.time_s
+        for c in self.contacts:
+            if c.side is None:
+                continue
+            plate = self.trial.plates[c.plate]
+            normal = np.abs(plate.force @ self.up)              # as measured
+            spf, rate = plate.samples_per_frame, plate.rate_hz
+            # the crossing lies between the last unloaded frame's sample and the first loaded
+            # one's (a strike), or the last loaded one's and the next (an off)
+            for kind, row in ((FOOT_STRIKE, c.start), (FOOT_OFF, c.end)):
+                if not 0 < row < self.n:            # a contact cut by the trial (by hand)
+                    continue
+                sample = _crossing(normal, (row - 1) * spf, row * spf, self.k.threshold_n,
+                                   rising=kind == FOOT_STRIKE)
+                if sample is None:
+                    sample = float(row * spf if kind == FOOT_STRIKE else (row - 1) * spf)
+                when = t[0] + sample / rate
+                i = int(np.clip(np.rint((when - t[0]) * self.rate), 0, self.n - 1))
+                out.append(GaitEvent(c.side, kind, i, float(when), FORCE_PLATE))
+        return sorted(out, key=lambda e: (e.time_s, e.side, e.event))
 
-    plates = _frame_plates(trial, k, n)
-    sides_chains = chains(k, config)
-    feet = {c.side: np.stack([mean_point(c.segments[0].proximal), mean_point(c.segments[0].distal),
-                              mean_point(c.segments[1].distal)], axis=1)
-            for c in sides_chains}
-    up = lab_up(k, trial, np.concatenate(list(feet.values()), axis=1))
-    by_hand = dict(k.assign).get(trial.name)
-    hand = {i: s for i, s in enumerate(by_hand)} if by_hand else None
-    contacts = assign_contacts([p.geometry for p, *_ in plates],
-                               [f @ up for _, f, _, _ in plates], feet, trial.time_s, up=up,
-                               threshold_n=k.threshold_n, height_mm=k.contact_height_mm,
-                               speed_mm_s=k.contact_speed_mm_s, by_hand=hand)
-    sides = tuple(c.side for c in sides_chains)
-    loads, contacts = foot_loads(contacts, [f for _, f, _, _ in plates],
-                                 [c for _, _, c, _ in plates], [t for *_, t in plates], sides, n,
-                                 up=up)
-    if not any(c.side for c in contacts):
-        raise KineticsError(f"{where}: sheet {trial.name!r}: kinetics: no valid contact (" + (
-            "; ".join(f"plate {trial.plates[c.plate].number} frames {int(trial.frame[c.start])}-"
-                      f"{int(trial.frame[c.end - 1])}: {c.reason}" for c in contacts)
-            or "no plate is loaded") + ")")
-    gravity = -G * up
-    result = KineticsResult(contacts=contacts, sides=sides)
-    pelvis_cache: dict[str, np.ndarray] = {}
-    for chain in sides_chains:
-        motions = []
-        for seg in chain.segments:
-            prox, dist = mean_point(seg.proximal) / 1000.0, mean_point(seg.distal) / 1000.0
-            axis = prox - dist
-            length = np.linalg.norm(axis, axis=1)
-            params = DE_LEVA_1996[table_row(seg.table, info)]
-            m = params.mass * mass
-            com = prox + params.com * (dist - prox)
-            _, com_acc = derivatives(com, trial.time_s)
-            omega, alpha = angular_velocity(rotation(seg.body), trial.time_s)
-            inertia = inertia_tensor(m, length, params.radii, axis / length[:, None])
-            motions.append((seg, SegmentMotion(m, com, com_acc, inertia, omega, alpha, prox,
-                                               dist)))
-        (foot_seg, foot), (_, shank), (_, thigh) = motions
-        # the joints are where the segments meet: ankle at the shank's distal end, knee at the
-        # thigh's, hip at the thigh's proximal end
-        foot = SegmentMotion(foot.mass, foot.com, foot.com_acceleration, foot.inertia, foot.omega,
-                             foot.alpha, shank.distal, shank.distal)
-        shank = SegmentMotion(shank.mass, shank.com, shank.com_acceleration, shank.inertia,
-                              shank.omega, shank.alpha, thigh.distal, shank.distal)
-        if chain.pelvis not in pelvis_cache:
-            pelvis_cache[chain.pelvis] = angular_velocity(rotation(chain.pelvis), trial.time_s)[0]
-        load = loads[chain.side]
-        out = leg_dynamics(foot, shank, thigh, load.force, load.cop / 1000.0,
-                           load.free_moment / 1000.0, pelvis_cache[chain.pelvis], gravity=gravity)
-        for name, joint in zip(JOINT_ORDER, chain.joints):
-            comps = _resolve(out[name].moment, rotation(joint.reference), rotation(joint.moving),
-                             config.convention, k.resolution, joint.signs)
-            result.moments[joint.name] = comps / mass
-            result.powers[joint.name] = out[name].power / mass
-        result.grf[chain.side] = load.force / mass
-        cop = load.cop.copy()
-        cop[~load.loaded] = np.nan
-        result.cop[chain.side] = cop
-    return result
+    def dynamics(self, info: dict) -> KineticsResult:
+        """The joint moments and powers of each side (see the module's doc)."""
+        trial, k, config = self.trial, self.k, self.config
+        if not any(c.side for c in self.contacts):
+            raise KineticsError(f"{self.where}: sheet {trial.name!r}: kinetics: no valid contact ("
+                                + ("; ".join(f"plate {trial.plates[c.plate].number} frames "
+                                             f"{int(trial.frame[c.start])}-"
+                                             f"{int(trial.frame[c.end - 1])}: {c.reason}"
+                                             for c in self.contacts) or "no plate is loaded")
+                                + ")")
+        mass = body_mass(info, self.where)
+        gravity = -G * self.up
+        result = KineticsResult(contacts=self.contacts, sides=self.sides)
+        pelvis: dict[str, np.ndarray] = {}
+        for chain in self.chains:
+            motions = []
+            for seg in chain.segments:
+                prox = self.mean_point(seg.proximal) / 1000.0
+                dist = self.mean_point(seg.distal) / 1000.0
+                axis = prox - dist
+                length = np.linalg.norm(axis, axis=1)
+                params = DE_LEVA_1996[table_row(seg.table, info)]
+                m = params.mass * mass
+                com = prox + params.com * (dist - prox)
+                _, com_acc = derivatives(com, trial.time_s)
+                omega, alpha = angular_velocity(self.rotation(seg.body), trial.time_s)
+                inertia = inertia_tensor(m, length, params.radii, axis / length[:, None])
+                motions.append(SegmentMotion(m, com, com_acc, inertia, omega, alpha, prox, dist))
+            foot, shank, thigh = motions
+            # the joints are where the segments meet: the ankle at the shank's distal end, the
+            # knee at the thigh's, the hip at the thigh's proximal end
+            foot = replace(foot, proximal=shank.distal, distal=shank.distal)
+            shank = replace(shank, proximal=thigh.distal)
+            if chain.pelvis not in pelvis:
+                pelvis[chain.pelvis] = angular_velocity(self.rotation(chain.pelvis),
+                                                        trial.time_s)[0]
+            load = self.loads[chain.side]
+            out = leg_dynamics(foot, shank, thigh, load.force, load.cop / 1000.0,
+                               load.free_moment / 1000.0, pelvis[chain.pelvis], gravity=gravity)
+            for name, joint in zip(JOINT_ORDER, chain.joints):
+                comps = _resolve(out[name].moment, self.rotation(joint.reference),
+                                 self.rotation(joint.moving), config.convention, k.resolution,
+                                 joint.signs)
+                result.moments[joint.name] = comps / mass
+                result.powers[joint.name] = out[name].power / mass
+            result.grf[chain.side] = load.force / mass
+            cop = load.cop.copy()
+            cop[~load.loaded] = np.nan
+            result.cop[chain.side] = cop
+        return result
 
 
-def contact_warnings(result: KineticsResult, trial: Trial) -> list[str]:
+def _crossing(normal: np.ndarray, lo: int, hi: int, threshold: float, *, rising: bool
+              ) -> float | None:
+    """The fractional analog sample in ``[lo, hi]`` where ``normal`` crosses ``threshold``
+    (the first rising crossing, or the last falling one), or None."""
+    seg = normal[lo:hi + 1]
+    above = seg >= threshold
+    steps = np.flatnonzero(above[1:] & ~above[:-1]) if rising else \
+        np.flatnonzero(above[:-1] & ~above[1:])
+    if not len(steps):
+        return None
+    j = int(steps[0] if rising else steps[-1])
+    a, b = seg[j], seg[j + 1]
+    return lo + j + (threshold - a) / (b - a)
+
+
+def trial_plates(trial: Trial, clean: np.ndarray, names: tuple[str, ...], config: LabConfig, *,
+                 where: str, max_gap_s: float) -> TrialPlates | None:
+    """A trial's :class:`TrialPlates`, or None for a trial without plates or a lab without
+    kinetics."""
+    if config.kinetics is None or (not trial.plates and not trial.plate_errors):
+        return None
+    return TrialPlates(trial, clean, names, config, where=where, max_gap_s=max_gap_s)
+
+
+def contact_warnings(contacts: list[Contact], trial: Trial) -> list[str]:
     """One warning per contact left out: trial, plate, frames and reason."""
     return [f"trial {trial.name!r}: force plate {trial.plates[c.plate].number}, frames "
             f"{int(trial.frame[c.start])}-{int(trial.frame[c.end - 1])}: {c.reason}; its load is "
-            f"left out of the kinetics" for c in result.contacts if c.side is None]
+            f"left out of the kinetics" for c in contacts if c.side is None]

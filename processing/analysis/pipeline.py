@@ -17,7 +17,7 @@ from ..numerics.kinematics import JointIndex, joint_kinematics
 from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
 from ..numerics.signal import resample_between
 from ..records import SubjectRecord, Trial, trial_type
-from .kinetics import KineticsResult, contact_warnings, trial_kinetics
+from .kinetics import KineticsResult, contact_warnings, trial_plates
 
 CURVE_POINTS = 101
 MIN_FRAMES = 4
@@ -167,7 +167,7 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
 
 
 def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, config: LabConfig,
-            *, path: str) -> GaitResult:
+            *, path: str, plate_events: list | None = None) -> GaitResult:
     """The gait analysis of a trial (docs/gait.md) from the lab's ``[gait]`` points: body and
     virtual markers as preprocessed, other markers of the trial gap-filled by the same spline.
     Raises :class:`TrialError` naming the key of a point the trial lacks."""
@@ -194,7 +194,8 @@ def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, co
     toe = {side: point(f"toe.{side}", m) for side, m in g.toe}
     own = file_events(trial.time_s, trial.events) if g.events == "file" else None
     try:
-        return analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own)
+        return analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own,
+                       plate_events=plate_events)
     except GaitError as exc:
         raise TrialError(f"gait: {exc}", path=path, sheet=trial.name) from None
 
@@ -243,21 +244,31 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
     one-line failures of the gait analysis and the kinetics (the kinematics stand)."""
     tr, markers = process_trial(trial, config, layout, path=path, known_local=known_local)
     failures: list[str] = []
-    if config.gait is not None and trial.trial_type.lower() in {
-            t.lower() for t in config.gait.trial_types}:
-        try:
-            tr.gait = gait_of(trial, tr, markers, layout, config, path=path)
-        except MocapError as exc:
-            failures.append(str(exc))
+    plates = None
     try:
-        tr.kinetics = trial_kinetics(trial, markers, layout.names, config, info or {},
-                                     where=path, max_gap_s=config.preprocessing.max_gap_s)
+        plates = trial_plates(trial, markers, layout.names, config, where=path,
+                              max_gap_s=config.preprocessing.max_gap_s)
+        if plates is not None:
+            tr.kinetics_warnings = contact_warnings(plates.contacts, trial)
     except MocapError as exc:
         failures.append(str(exc))
     except (ValueError, np.linalg.LinAlgError) as exc:
         failures.append(f"{path}: sheet {trial.name!r}: kinetics: cannot be computed ({exc})")
-    if tr.kinetics is not None:
-        tr.kinetics_warnings = contact_warnings(tr.kinetics, trial)
+    if config.gait is not None and trial.trial_type.lower() in {
+            t.lower() for t in config.gait.trial_types}:
+        try:
+            tr.gait = gait_of(trial, tr, markers, layout, config, path=path,
+                              plate_events=plates.events() if plates is not None else None)
+        except MocapError as exc:
+            failures.append(str(exc))
+    if plates is not None:
+        try:
+            tr.kinetics = plates.dynamics(info or {})
+        except MocapError as exc:
+            failures.append(str(exc))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            failures.append(f"{path}: sheet {trial.name!r}: kinetics: cannot be computed "
+                            f"({exc})")
     return tr, markers, failures
 
 

@@ -223,15 +223,60 @@ def normalise_cycle(time_s: np.ndarray, angles: np.ndarray, cycle: Cycle, points
     return resample_between(time_s, angles, cycle.start_s, cycle.end_s, points)
 
 
+MATCH_S = 0.25                   # a detected event this close to a plate's is the same event
+
+
+def calibrated_events(detected: list[GaitEvent], plate: list[GaitEvent], time_s: np.ndarray
+                      ) -> list[GaitEvent]:
+    """The plate's events, and the detected events calibrated on them: each plate event
+    replaces the detected event of its side and kind nearest it (within :data:`MATCH_S`); every
+    other detected event moves by the mean offset, plate minus detected, of its kind's matched
+    pairs (source ``calibrated``), or stays as detected where no plate event gives its kind
+    one."""
+    t = np.asarray(time_s, dtype=float)
+    matched: set[int] = set()
+    offsets: dict[str, list[float]] = {FOOT_STRIKE: [], FOOT_OFF: []}
+    for p in plate:
+        near = [(abs(d.time_s - p.time_s), k) for k, d in enumerate(detected)
+                if d.side == p.side and d.event == p.event and k not in matched]
+        if near and min(near)[0] <= MATCH_S:
+            k = min(near)[1]
+            matched.add(k)
+            offsets[p.event].append(p.time_s - detected[k].time_s)
+    out = list(plate)
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    for k, d in enumerate(detected):
+        if k in matched or any(p.side == d.side and p.event == d.event and
+                               abs(p.time_s - d.time_s) <= MATCH_S for p in plate):
+            continue
+        shift = offsets[d.event]
+        if not shift:
+            out.append(d)
+            continue
+        when = d.time_s + float(np.mean(shift))
+        if not t[0] <= when <= t[-1]:
+            continue
+        i = int(np.clip(np.rint((when - t[0]) / step), 0, len(t) - 1))
+        out.append(GaitEvent(d.side, d.event, i, when, "calibrated"))
+    return sorted(out, key=lambda e: (e.time_s, e.side, e.event))
+
+
 def analyse(time_s: np.ndarray, angles: np.ndarray, pelvis: np.ndarray,
             heel: dict[str, np.ndarray], toe: dict[str, np.ndarray], *,
-            own_events: list[GaitEvent] | None = None) -> GaitResult:
+            own_events: list[GaitEvent] | None = None,
+            plate_events: list[GaitEvent] | None = None) -> GaitResult:
     """A gait trial from its pelvis centre, heel and toe points and joint angles: the trial's own
-    events when given (and not empty), else detected ones."""
+    events when given (and not empty); else the force plates' events with the detected ones
+    calibrated on them (:func:`calibrated_events`) when the plates give any; else detected
+    ones."""
     d = progression(pelvis)
-    events = own_events if own_events else detect_events(time_s, pelvis, heel, toe,
-                                                         direction=d)
-    source = "file" if own_events else "detected"
+    if own_events:
+        events, source = own_events, "file"
+    else:
+        events = detect_events(time_s, pelvis, heel, toe, direction=d)
+        source = "detected"
+        if plate_events:
+            events, source = calibrated_events(events, plate_events, time_s), "force_plate"
     t = np.asarray(time_s, dtype=float)
     rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else None
     found = cycles(events, heel, d, rate)
