@@ -175,6 +175,9 @@ class Kinetics:
 
 
 RESOLUTIONS = ("distal", "proximal", "joint")
+# the rows of the segment table (numerics.dynamics.DE_LEVA_1996 holds their numbers)
+SEGMENT_ROWS = ("male_thigh", "male_shank", "male_foot", "female_thigh", "female_shank",
+                "female_foot")
 UP_AXES = ("auto", "+x", "-x", "+y", "-y", "+z", "-z")
 GAIT_EVENTS = ("file", "detect")
 GAIT_SIDES = ("L", "R")
@@ -367,7 +370,6 @@ def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
               joints: tuple[Joint, ...], gait: Gait | None) -> Kinetics | None:
     """``[kinetics]``; absent, the base lab's (None: no kinetics). Segment points may be
     markers of no body (a heel or toe marker of the trials, as ``[gait]``'s)."""
-    from .numerics.dynamics import DE_LEVA_1996
     if "kinetics" not in r.table:
         r.used.add("kinetics")
         return base
@@ -385,11 +387,11 @@ def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
             if body not in body_names:
                 raise g_r.fail("body", f"body {body!r} is not defined in [bodies]")
             table = g_r.get("table", str, None)
-            generic = {row.split("_", 1)[1] for row in DE_LEVA_1996}
-            if table not in DE_LEVA_1996 and table not in generic:
+            generic = {row.split("_", 1)[1] for row in SEGMENT_ROWS}
+            if table not in SEGMENT_ROWS and table not in generic:
                 raise g_r.fail("table", f"{table!r} is not a row of the table; use one of "
                                         f"{', '.join(sorted(generic))} (by the subject's sex) "
-                                        f"or {', '.join(DE_LEVA_1996)}")
+                                        f"or {', '.join(SEGMENT_ROWS)}")
             segments.append(Segment(name, body, _points(g_r, "proximal"),
                                     _points(g_r, "distal"), table))
             g_r.finish()

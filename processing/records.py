@@ -12,8 +12,6 @@ import numpy as np
 
 from mocaplab.common import trial_type
 
-from .numerics.plates import PlateGeometry
-
 
 @dataclass(frozen=True)
 class Event:
@@ -37,7 +35,7 @@ class ForcePlate:
     their labels, which an exported C3D writes again."""
 
     number: int                    # the plate's place in the file, from 1
-    geometry: PlateGeometry
+    geometry: Any                  # a numerics.plates.PlateGeometry: where it is, its type
     force: np.ndarray
     moment: np.ndarray
     rate_hz: float

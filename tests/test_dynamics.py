@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from mocaplab.processing.config import SEGMENT_ROWS
 from mocaplab.processing.numerics.dynamics import (
+    DE_LEVA_1996,
     G,
     SegmentMotion,
     angular_velocity,
@@ -144,3 +146,7 @@ def test_inertia_is_symmetric_about_the_long_axis():
     e = np.array([[0.0, 0.0, 1.0]])
     tensor = inertia_tensor(10.0, np.array([0.5]), (0.3, 0.2, 0.1), e)[0]
     assert np.allclose(tensor, np.diag([10 * 0.125 ** 2, 10 * 0.125 ** 2, 10 * 0.05 ** 2]))
+
+
+def test_the_lab_file_knows_the_rows_of_the_table():
+    assert tuple(DE_LEVA_1996) == SEGMENT_ROWS
