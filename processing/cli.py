@@ -156,9 +156,17 @@ def _write_sample(args: tuple) -> str:
     from .synthetic import make_subject
 
     sid, seed, out, kw, fmt = args
-    subject = make_subject(sid, seed=seed, **kw)
+    subject = make_subject(sid, seed=seed, plates=fmt == "c3d", **kw)
     if fmt == "seed":
         write_seed_files(Path(out), subject.record)
+    elif fmt == "c3d":
+        from .formats.c3d import write_c3d
+
+        folder = Path(out) / sid
+        folder.mkdir()
+        for trial in subject.record.trials:
+            write_c3d(folder / f"{trial.name}.c3d", trial, rate_hz=subject.record.meta["rate_hz"],
+                      info=subject.record.info)
     else:
         write_subject_workbook(Path(out) / f"{sid}.xlsx", subject.record)
     return sid
@@ -202,8 +210,9 @@ def sample_command(argv: list[str] | None = None) -> int:
                    help="comma-separated: squat, stairs, gait")
     p.add_argument("--noise", type=float, default=0.3, metavar="MM", help="marker noise SD")
     p.add_argument("--no-gaps", action="store_true", help="no occlusions or error points")
-    p.add_argument("--format", choices=("workbook", "seed"), default="workbook",
-                   help="subject workbooks, or the paper's per-activity CSV files")
+    p.add_argument("--format", choices=("workbook", "seed", "c3d"), default="workbook",
+                   help="subject workbooks, the paper's per-activity CSV files, or a folder of "
+                        "C3D trials per subject whose gait trials walk over two force plates")
     p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N",
                    help="processes writing subjects at once (default: the cores)")
 

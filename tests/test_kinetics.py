@@ -13,9 +13,9 @@ from python_calamine import CalamineWorkbook
 from scipy.optimize import brentq
 
 from mocaplab.processing.analysis.pipeline import process_subject
-from mocaplab.processing.cli import batch_command, export_command
+from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.config import Gait, default_config, parse_config
-from mocaplab.processing.formats.c3d import read_c3d_subject
+from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
 from mocaplab.processing.synthetic import make_subject, stance_load
 
@@ -258,3 +258,19 @@ def test_force_plate_events_lie_at_the_plates_crossings_and_every_event_near_the
         truth = min(abs(w - e.time_s) for s, kind, w in walk.events
                     if s == e.side and kind == e.event)
         assert truth <= 0.020, (e, truth)
+
+
+def test_a_sample_cohort_of_c3d_trials_has_kinetics_in_its_gait_trials(tmp_path):
+    assert sample_command([str(tmp_path / "in"), "--subjects", "1", "--format", "c3d",
+                           "--duration", "4", "--activities", "squat,gait", "--jobs", "1"]) == 0
+    assert sorted(p.name for p in (tmp_path / "in" / "S001").iterdir()) == [
+        "gait01.c3d", "squat01.c3d", "static.c3d"]
+    _, gait = read_c3d(tmp_path / "in" / "S001" / "gait01.c3d")
+    assert len(gait.plates) == 2
+    assert batch_command([str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--quiet",
+                          "--no-plots", "--jobs", "1"]) == 0
+    book = CalamineWorkbook.from_path(str(tmp_path / "out" / "S001_kinematics.xlsx"))
+    gait_header = book.get_sheet_by_name("gait01").to_python()[0]
+    squat_header = book.get_sheet_by_name("squat01").to_python()[0]
+    assert "RKnee_moment_flexion" in gait_header and "L_grf_z" in gait_header
+    assert not [h for h in squat_header if "moment" in h or "grf" in h]

@@ -36,6 +36,14 @@ def settings_rows(config: LabConfig, version: str) -> list[tuple[str, object]]:
     rows += [(f"signs_{j.name}", " ".join(f"{s:+g}" for s in j.signs)) for j in config.joints]
     rows += [(f"hip_offset_mm_{s.name}", " ".join(f"{v:g}" for v in s.hip_offset_mm))
              for s in config.anthropometry.sides]
+    k = config.kinetics
+    if k is not None:              # docs/kinetics.md section 5
+        rows += [("kinetics_threshold_n", k.threshold_n),
+                 ("kinetics_filter", f"butterworth zero-lag order 4 cutoff {k.cutoff_hz:g} Hz, "
+                                     f"markers and forces"),
+                 ("kinetics_resolution", k.resolution), ("kinetics_up", k.up),
+                 ("kinetics_table", "de Leva 1996 " + " ".join(
+                     f"{s.name}={s.table}" for s in k.segments))]
     return rows
 
 
