@@ -267,10 +267,31 @@ def test_a_sample_cohort_of_c3d_trials_has_kinetics_in_its_gait_trials(tmp_path)
         "gait01.c3d", "squat01.c3d", "static.c3d"]
     _, gait = read_c3d(tmp_path / "in" / "S001" / "gait01.c3d")
     assert len(gait.plates) == 2
+    lab = tmp_path / "gait.toml"
+    lab.write_text('[gait]\npelvis = "Pelvis"\n')
     assert batch_command([str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--quiet",
-                          "--no-plots", "--jobs", "1"]) == 0
-    book = CalamineWorkbook.from_path(str(tmp_path / "out" / "S001_kinematics.xlsx"))
-    gait_header = book.get_sheet_by_name("gait01").to_python()[0]
+                          "--jobs", "1", "--config", str(lab)]) == 0
+    out = tmp_path / "out"
+    book = CalamineWorkbook.from_path(str(out / "S001_kinematics.xlsx"))
+    sheet = book.get_sheet_by_name("gait01").to_python()
+    gait_header = sheet[0]
     squat_header = book.get_sheet_by_name("squat01").to_python()[0]
     assert "RKnee_moment_flexion" in gait_header and "L_grf_z" in gait_header
     assert not [h for h in squat_header if "moment" in h or "grf" in h]
+    # the tidy table holds the sheet's moments and powers, one quantity a row
+    rows = [line.split(",") for line in (out / "kinetics.csv").read_text().splitlines()]
+    assert rows[0] == ["subject", "trial", "frame", "time_s", "joint", "quantity", "value"]
+    col = gait_header.index("RKnee_power")
+    tidy = [float(r[6]) for r in rows[1:] if r[4] == "RKnee" and r[5] == "power" and r[6]]
+    sheet_values = [r[col] for r in sheet[1:] if r[col] not in ("", None)]
+    assert len(tidy) == len(sheet_values) > 0
+    np.testing.assert_allclose(tidy, sheet_values, rtol=1e-5, atol=1e-9)
+    # population.xlsx: per-cycle moment and power bands over the cycles on a plate
+    pop = CalamineWorkbook.from_path(str(out / "population.xlsx"))
+    kin = pop.get_sheet_by_name("kinetics_gait").to_python()
+    assert len(kin) == 1 + 101 and kin[0][:4] == ["percent", "LAnkle_moment_flexion_mean",
+                                                  "LAnkle_moment_flexion_sd",
+                                                  "LAnkle_moment_flexion_n"]
+    n_col = kin[0].index("RKnee_power_n")
+    assert {r[n_col] for r in kin[1:]} == {1}                # one subject
+    assert (out / "plots" / "kinetics_gait.png").stat().st_size > 10_000

@@ -47,6 +47,11 @@ class KineticsResult:
     cop: dict[str, np.ndarray] = field(default_factory=dict)
     contacts: list[Contact] = field(default_factory=list)
     sides: tuple[str, ...] = ()
+    joint_sides: dict[str, str] = field(default_factory=dict)
+    # per gait cycle whose stance is a contact (kinetic_cycles): (side, cycle number) and its
+    # curves (k, 101, joints, 4): the three moment components, then the power
+    cycle_keys: list[tuple[str, int]] = field(default_factory=list)
+    cycle_curves: np.ndarray | None = None
 
     def columns(self) -> list[str]:
         cols = [f"{j}_moment_{c}" for j in self.moments for c in COMPONENTS]
@@ -314,6 +319,7 @@ class TrialPlates:
                                  joint.signs)
                 result.moments[joint.name] = comps / mass
                 result.powers[joint.name] = out[name].power / mass
+                result.joint_sides[joint.name] = chain.side
             result.grf[chain.side] = load.force / mass
             cop = load.cop.copy()
             cop[~load.loaded] = np.nan
@@ -343,6 +349,31 @@ def trial_plates(trial: Trial, clean: np.ndarray, names: tuple[str, ...], config
     if config.kinetics is None or (not trial.plates and not trial.plate_errors):
         return None
     return TrialPlates(trial, clean, names, config, where=where, max_gap_s=max_gap_s)
+
+
+def kinetic_cycles(kin: KineticsResult, gait, time_s: np.ndarray) -> None:
+    """The gait cycles whose stance is a contact applied to their foot (the contact begins
+    within a frame of the cycle's foot strike and ends before its next), and their moment and
+    power curves over the cycle, each joint on its own side's cycles (NaN on the other's)."""
+    from ..numerics.gait import normalise_cycle
+
+    joints = list(kin.moments)
+    values = np.concatenate([np.stack([kin.moments[j] for j in joints], axis=1),
+                             np.stack([kin.powers[j] for j in joints], axis=1)[:, :, None]],
+                            axis=2)                                       # (n, J, 4)
+    keys, curves = [], []
+    for c in gait.cycles:
+        if not any(k.side == c.side and abs(k.start - c.start) <= 1 and k.end <= c.end
+                   for k in kin.contacts):
+            continue
+        curve = normalise_cycle(time_s, values, c)
+        for j, joint in enumerate(joints):
+            if kin.joint_sides.get(joint) != c.side:
+                curve[:, j] = np.nan
+        keys.append((c.side, c.number))
+        curves.append(curve)
+    kin.cycle_keys = keys
+    kin.cycle_curves = np.stack(curves) if curves else np.empty((0, 101, len(joints), 4))
 
 
 def contact_warnings(contacts: list[Contact], trial: Trial) -> list[str]:

@@ -17,7 +17,7 @@ from ..numerics.kinematics import JointIndex, joint_kinematics
 from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
 from ..numerics.signal import resample_between
 from ..records import SubjectRecord, Trial, trial_type
-from .kinetics import KineticsResult, contact_warnings, trial_plates
+from .kinetics import KineticsResult, contact_warnings, kinetic_cycles, trial_plates
 
 CURVE_POINTS = 101
 MIN_FRAMES = 4
@@ -264,6 +264,8 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
     if plates is not None:
         try:
             tr.kinetics = plates.dynamics(info or {})
+            if tr.gait is not None:
+                kinetic_cycles(tr.kinetics, tr.gait, trial.time_s)
         except MocapError as exc:
             failures.append(str(exc))
         except (ValueError, np.linalg.LinAlgError) as exc:

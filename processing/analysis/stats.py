@@ -35,6 +35,10 @@ class SubjectStats:
     # joint over its own side's cycles), and the mean of each spatio-temporal parameter by side
     cycle_curves: dict[str, np.ndarray] = field(default_factory=dict)
     spatiotemporal: dict[str, dict[tuple[str, str], float]] = field(default_factory=dict)
+    # trials with kinetics (docs/kinetics.md): per trial type, the mean over the cycles on a
+    # plate of each joint's moment components and power (101, kinetic joints, 4)
+    kinetic_joints: tuple[str, ...] = ()
+    kinetic_curves: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 SPATIOTEMPORAL = ("cadence_steps_per_min", "stride_time_s", "step_time_s", "stride_length_m",
@@ -64,6 +68,17 @@ def _gait_stats(out: "SubjectStats", ttype: str, trials: list) -> None:
                 values.setdefault((name, c.side), []).append(v)
     out.spatiotemporal[ttype] = {k: float(_nanmean(np.array(v)[:, None])[0])
                                  for k, v in values.items()}
+
+
+def _kinetic_stats(out: "SubjectStats", ttype: str, trials: list) -> None:
+    kins = [tr.kinetics for tr in trials if tr.kinetics is not None
+            and tr.kinetics.cycle_curves is not None and len(tr.kinetics.cycle_curves)]
+    if not kins:
+        return
+    joints = tuple(kins[0].moments)
+    same = [k for k in kins if tuple(k.moments) == joints]
+    out.kinetic_joints = joints
+    out.kinetic_curves[ttype] = _nanmean(np.concatenate([k.cycle_curves for k in same]))
 
 
 def _nanmean(stack: np.ndarray) -> np.ndarray:
@@ -102,6 +117,7 @@ def subject_stats(result: SubjectResult, *, exclude: tuple[str, ...] = ("static"
         out.curves[ttype] = _nanmean(np.stack([tr.curves() for tr in trials]))
         out.repetitions[ttype] = len(trials)
         _gait_stats(out, ttype, trials)
+        _kinetic_stats(out, ttype, trials)
     return out
 
 
@@ -134,6 +150,10 @@ class Population:
     cycles_n: dict[str, np.ndarray] = field(default_factory=dict)
     foot_off_pct: dict[str, dict[str, float]] = field(default_factory=dict)  # type -> side -> mean
     spatiotemporal: list[tuple] = field(default_factory=list)
+    kinetic_joints: tuple[str, ...] = ()
+    kinetics_mean: dict[str, np.ndarray] = field(default_factory=dict)   # (101, joints, 4)
+    kinetics_sd: dict[str, np.ndarray] = field(default_factory=dict)
+    kinetics_n: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def population(stats: list[SubjectStats]) -> Population:
@@ -175,6 +195,13 @@ def population(stats: list[SubjectStats]) -> Population:
                 pop.spatiotemporal.append((t, name, side, float(mean[0]), float(sd[0]), int(n[0])))
                 if name == "stance_pct":
                     pop.foot_off_pct.setdefault(t, {})[side] = float(mean[0])
+        kinetic = [s for s in having if t in s.kinetic_curves]
+        if kinetic:
+            joints_k = kinetic[0].kinetic_joints
+            same = [s for s in kinetic if s.kinetic_joints == joints_k]
+            pop.kinetic_joints = joints_k
+            km, ks, kn = _mean_sd_n(np.stack([s.kinetic_curves[t] for s in same]))
+            pop.kinetics_mean[t], pop.kinetics_sd[t], pop.kinetics_n[t] = km, ks, kn
     return pop
 
 

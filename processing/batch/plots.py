@@ -106,6 +106,27 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
         fig.suptitle(f"{t}: mean +- SD over the gait cycle, {n_subjects} subject(s)")
         written.append(_save(plt, fig, out / f"cycles_{t}.png"))
 
+    for t in sorted(pop.kinetics_mean):        # moments and powers over the cycle (docs/kinetics.md)
+        joints = pop.kinetic_joints
+        mean, sd = pop.kinetics_mean[t], pop.kinetics_sd[t]
+        n_subjects = int(np.nanmax(pop.kinetics_n[t])) if pop.kinetics_n[t].size else 0
+        fig, axes = plt.subplots(2, len(joints), figsize=(2.6 * len(joints), 5.2), squeeze=False,
+                                 constrained_layout=True)
+        for j, joint in enumerate(joints):
+            for row, (q, label) in enumerate(((0, "flexion moment (N m/kg)"),
+                                              (3, "power (W/kg)"))):
+                ax = axes[row, j]
+                m, s_ = mean[:, j, q], sd[:, j, q]
+                ax.fill_between(x, m - s_, m + s_, alpha=0.3, lw=0)
+                ax.plot(x, m, lw=1.5)
+                ax.axhline(0.0, color="0.6", lw=0.6)
+                ax.set_title(f"{joint}" if row == 0 else "", fontsize="small")
+                ax.set_ylabel(label if j == 0 else "", fontsize="small")
+                ax.set_xlabel("% of gait cycle" if row == 1 else "", fontsize="small")
+        fig.suptitle(f"{t}: moments and powers on the plates' cycles, mean +- SD, "
+                     f"{n_subjects} subject(s)")
+        written.append(_save(plt, fig, out / f"kinetics_{t}.png"))
+
     if pop.trial_types:
         fig, ax = plt.subplots(figsize=(min(14, max(6, 2 + 0.45 * nj * len(pop.trial_types))), 4.5),
                                constrained_layout=True)

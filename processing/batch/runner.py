@@ -28,6 +28,7 @@ from ..formats.books import write_kinematics_workbook
 from ..formats.c3d import read_c3d_subject
 from ..formats.names import (
     KINEMATICS_SUFFIX,
+    KINETICS_CSV,
     PART_RE,
     POPULATION,
     RESULT_NAMES,
@@ -35,7 +36,7 @@ from ..formats.names import (
     kinematics_subject,
     kinematics_workbook,
 )
-from ..formats.results import join_csv, write_csv_part, write_population
+from ..formats.results import KINETICS_CSV_HEADER, join_csv, write_csv_part, write_population
 from ..formats.workbook import (
     SEED_NAME_RE,
     check_subject_id,
@@ -84,6 +85,7 @@ class SubjectOutcome:
     info: dict = field(default_factory=dict)
     workbook: str | None = None
     csv_part: str | None = None
+    kinetics_part: str | None = None
     source: str = ""
     seconds: dict[str, float] = field(default_factory=dict)
     fatal: str | None = None
@@ -262,8 +264,9 @@ def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
             workbook = out / kinematics_workbook(record.subject_id)
             write_kinematics_workbook(workbook, result, config, version)
             part = out / f"{record.subject_id}.csv"
-            write_csv_part(part, result)
+            kin = write_csv_part(part, result)
             outcome.workbook, outcome.csv_part = str(workbook), str(part)
+            outcome.kinetics_part = str(kin) if kin else None
             outcome.stats = subject_stats(result)
         t3 = time.perf_counter()
         outcome.seconds = {"read": t1 - t0, "compute": t2 - t1, "write": t3 - t2}
@@ -379,10 +382,10 @@ def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
                        f"{first.source}; each subject must come from one input (this one is "
                        f"left out)")
             o.stats, o.info = None, {}
-            for f in (o.workbook, o.csv_part):
+            for f in (o.workbook, o.csv_part, o.kinetics_part):
                 if f:
                     Path(f).unlink(missing_ok=True)
-            o.workbook = o.csv_part = None
+            o.workbook = o.csv_part = o.kinetics_part = None
         elif o.workbook:
             target = out / Path(o.workbook).name
             os.replace(o.workbook, target)
@@ -427,6 +430,8 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
         if reaper is not None:
             reaper.done()
     report.files = [out / POPULATION, out / RESULTS_CSV]
+    if (out / KINETICS_CSV).exists():
+        report.files.append(out / KINETICS_CSV)
     report.files += [Path(o.workbook) for o in outcomes if o.workbook]
     if plots and stats:
         from .plots import plot_population
@@ -479,4 +484,7 @@ def _run_tasks(found: list[SubjectJob], staging: Path, out: Path, config: LabCon
     write_population(out / POPULATION, pop, report.failures,
                      [o.info for o in outcomes if o.info], config, version)
     join_csv(out / RESULTS_CSV, [Path(o.csv_part) for o in outcomes if o.csv_part])
+    kinetic = [Path(o.kinetics_part) for o in outcomes if o.kinetics_part]
+    if kinetic:
+        join_csv(out / KINETICS_CSV, kinetic, KINETICS_CSV_HEADER)
     return report, stats, pop, outcomes

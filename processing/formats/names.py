@@ -16,7 +16,8 @@ KINEMATICS_SUFFIX = "_kinematics"
 POPULATION = "population.xlsx"
 RESULTS_CSV = "results.csv"
 PLOTS = "plots"
-RESULT_NAMES = (POPULATION, RESULTS_CSV)
+KINETICS_CSV = "kinetics.csv"
+RESULT_NAMES = (POPULATION, RESULTS_CSV, KINETICS_CSV)
 PART_RE = re.compile(r"(?P<base>.+)\.(?P<part>[2-9]|[1-9][0-9]{1,3})")   # <stem>.<k>, k = 2..9999
 
 

@@ -15,6 +15,8 @@ from ..config import COMPONENTS, LabConfig
 from .xlsx import SheetWriter, atomic_path
 
 CSV_HEADER = "subject,trial,frame,time_s,joint,component,angle,velocity,acceleration\n"
+KINETICS_CSV_HEADER = "subject,trial,frame,time_s,joint,quantity,value\n"
+KINETIC_QUANTITIES = tuple(f"moment_{c}" for c in COMPONENTS) + ("power",)
 _NAN_FIELD = re.compile(r"(?<=,)nan(?=[,\n])")
 
 
@@ -86,15 +88,42 @@ def csv_rows(result: SubjectResult) -> str:
     return _NAN_FIELD.sub("", buf.getvalue())
 
 
-def write_csv_part(path: str | Path, result: SubjectResult) -> None:
+def kinetics_csv_rows(result: SubjectResult) -> str:
+    """The subject's part of ``kinetics.csv`` (no header): per trial with kinetics, frame and
+    joint, its moment components (N m/kg) and power (W/kg), one quantity a row."""
+    buf = io.StringIO()
+    for tr in result.trials:
+        k = tr.kinetics
+        if k is None:
+            continue
+        for joint, moment in k.moments.items():
+            values = np.column_stack([moment, k.powers[joint]])
+            for q, quantity in enumerate(KINETIC_QUANTITIES):
+                block = np.column_stack([tr.frame, tr.time_s, values[:, q]])
+                np.savetxt(buf, block, fmt=f"{result.subject_id},{tr.name},%d,%.6f,{joint},"
+                                           f"{quantity},%.6g")
+    return _NAN_FIELD.sub("", buf.getvalue())
+
+
+def write_csv_part(path: str | Path, result: SubjectResult) -> Path | None:
+    """The subject's part of ``results.csv`` at ``path``, and of ``kinetics.csv`` beside it
+    (returned; None for a subject without kinetics)."""
     with atomic_path(path, ".csv") as tmp:
         tmp.write_text(csv_rows(result), encoding="utf-8")
+    rows = kinetics_csv_rows(result)
+    if not rows:
+        return None
+    kin = Path(path).with_name(f"{Path(path).stem}.kinetics.csv")
+    with atomic_path(kin, ".csv") as tmp:
+        tmp.write_text(rows, encoding="utf-8")
+    return kin
 
 
-def join_csv(path: str | Path, parts: list[Path]) -> None:
-    """``results.csv`` from the subjects' parts, in the order given."""
+def join_csv(path: str | Path, parts: list[Path], header: str = CSV_HEADER) -> None:
+    """``results.csv`` (or, with its ``header``, ``kinetics.csv``) from the subjects' parts, in
+    the order given."""
     with atomic_path(path, ".csv") as tmp, tmp.open("w", encoding="utf-8", newline="") as out:
-        out.write(CSV_HEADER)
+        out.write(header)
         for p in parts:
             with p.open("r", encoding="utf-8") as fh:
                 while chunk := fh.read(1 << 20):
@@ -105,6 +134,26 @@ def curves_sheet(trial_type: str) -> str:
     """The ``population.xlsx`` sheet of a trial type's whole-trial curves (types are named in
     lower case there; a trial type has room for the prefix: ``mocaplab.common.MAX_TRIAL_TYPE``)."""
     return f"curves_{trial_type.lower()}"
+
+
+def kinetics_sheet(trial_type: str) -> str:
+    """The ``population.xlsx`` sheet of a trial type's per-cycle moments and powers."""
+    return f"kinetics_{trial_type.lower()}"
+
+
+def kinetic_curve_names(joints: tuple[str, ...]) -> list[str]:
+    """The curves of a kinetics sheet, in its order: each joint's moments, then its power."""
+    return [f"{j}_{q}" for j in joints for q in KINETIC_QUANTITIES]
+
+
+def _kinetics_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.ndarray,
+                    sd: np.ndarray, n: np.ndarray) -> None:
+    header = ["percent"]
+    for curve in kinetic_curve_names(joints):
+        header += band_columns(curve)
+    x = percent_axis()
+    flat = np.stack([mean, sd, n.astype(float)], axis=-1).reshape(len(x), -1)
+    w.numeric_sheet(name, header, np.column_stack([x, flat]))
 
 
 def cycles_sheet(trial_type: str) -> str:
@@ -167,6 +216,9 @@ def write_population(path: str | Path, pop: Population, failures: list[tuple[str
     for t in sorted(pop.cycles_mean):
         _band_sheet(w, cycles_sheet(t), pop.joints, pop.cycles_mean[t], pop.cycles_sd[t],
                     pop.cycles_n[t])
+    for t in sorted(pop.kinetics_mean):
+        _kinetics_sheet(w, kinetics_sheet(t), pop.kinetic_joints, pop.kinetics_mean[t],
+                        pop.kinetics_sd[t], pop.kinetics_n[t])
     if pop.spatiotemporal:
         w.sheet("spatiotemporal", ["trial_type", "parameter", "side", "mean", "sd", "n"],
                 pop.spatiotemporal)
