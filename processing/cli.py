@@ -271,7 +271,8 @@ def export_command(argv: list[str] | None = None) -> int:
     p = command_parser("mocaplab export", (
         "Export the trials of FILE for other tools: a subject workbook to C3D (markers, subject "
         "information, events) and OpenSim TRC; a kinematics workbook (<subject>_kinematics.xlsx) "
-        "to OpenSim MOT and to C3D angle points; a C3D trial (<subject>/<trial>.c3d) to TRC. "
+        "to OpenSim MOT and to C3D angle points; a C3D trial (<subject>/<trial>.c3d) to TRC, "
+        "and its force plates to OpenSim's external loads (MOT, with its ExternalLoads XML). "
         "Each trial becomes OUT_DIR/<subject>_<trial>.<format>."))
     p.add_argument("file", metavar="FILE", type=Path,
                    help="a subject workbook, a kinematics workbook (<subject>_kinematics.xlsx) or a "
@@ -281,7 +282,8 @@ def export_command(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, type=Path, metavar="OUT_DIR",
                    help="folder for the files (created if needed)")
     p.add_argument("--config", type=Path, metavar="LAB.toml",
-                   help="lab configuration, for its limits (default: the paper's lab)")
+                   help="lab configuration, for its limits and its [kinetics] (default: the "
+                        "paper's lab)")
     p.add_argument("--replace", action="store_true",
                    help="replace files of the same names in OUT_DIR (without it, such a file is "
                         "left as it is and its trial reported)")
@@ -298,7 +300,7 @@ def export_command(argv: list[str] | None = None) -> int:
                     kinds.append(k)
         config = load_config(args.config)
         done = export_file(args.file, kinds, args.out, max_mb=config.limits.max_workbook_mb,
-                           replace=args.replace)
+                           replace=args.replace, config=config)
         for f in done.files:
             print(f)
         counts: dict[str, int] = {}

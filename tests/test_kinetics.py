@@ -12,10 +12,11 @@ from plate_files import channels, corners, plate_c3d
 from python_calamine import CalamineWorkbook
 from scipy.optimize import brentq
 
-from mocaplab.processing.analysis.pipeline import process_subject
+from mocaplab.processing.analysis.kinetics import trial_plates
+from mocaplab.processing.analysis.pipeline import Layout, process_subject, process_trial
 from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.config import Gait, default_config, parse_config
-from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject
+from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject, write_c3d
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
 from mocaplab.processing.synthetic import make_subject, stance_load
 
@@ -295,3 +296,40 @@ def test_a_sample_cohort_of_c3d_trials_has_kinetics_in_its_gait_trials(tmp_path)
     n_col = kin[0].index("RKnee_power_n")
     assert {r[n_col] for r in kin[1:]} == {1}                # one subject
     assert (out / "plots" / "kinetics_gait.png").stat().st_size > 10_000
+
+
+def test_external_loads_go_to_opensim_as_computed(tmp_path):
+    opensim = pytest.importorskip("opensim")
+    subject = make_subject("S03", seed=4, activities=("gait",), duration_s=5.0, plates=True)
+    trial = subject.record.trials[-1]
+    folder = tmp_path / "S03"
+    folder.mkdir()
+    write_c3d(folder / "gait01.c3d", trial, rate_hz=100.0, info=subject.record.info)
+    assert export_command([str(folder / "gait01.c3d"), "--to", "mot", "--out",
+                           str(tmp_path / "o")]) == 0
+    # what the batch computes of the same file: the ground's reaction on each foot
+    record = read_c3d_subject(folder, [str(folder / "gait01.c3d")])
+    lab = default_config()
+    layout = Layout.from_config(lab)
+    _, clean = process_trial(record.trials[0], lab, layout, path="x", known_local={})
+    plates = trial_plates(record.trials[0], clean, layout.names, lab, where="x", max_gap_s=0.2)
+    table = opensim.TimeSeriesTable(str(tmp_path / "o" / "S03_gait01_grf.mot"))
+    labels = list(table.getColumnLabels())
+    got = table.getMatrix().to_numpy()
+    assert table.getTableMetaDataAsString("inDegrees") == "no"
+    np.testing.assert_allclose(np.asarray(table.getIndependentColumn()), record.trials[0].time_s)
+    for side in ("L", "R"):
+        load = plates.loads[side]
+        s = side.lower()
+        cols = [labels.index(f"{s}_ground_force_v{a}") for a in "xyz"]
+        np.testing.assert_allclose(got[:, cols], load.force, rtol=1e-12, atol=1e-9)
+        cols = [labels.index(f"{s}_ground_force_p{a}") for a in "xyz"]
+        np.testing.assert_allclose(got[load.loaded][:, cols], load.cop[load.loaded] / 1000.0,
+                                   rtol=1e-12, atol=1e-12)
+        cols = [labels.index(f"{s}_ground_torque_{a}") for a in "xyz"]
+        np.testing.assert_allclose(got[:, cols], load.free_moment / 1000.0, atol=1e-12)
+        assert load.loaded.sum() > 50 and np.abs(load.force[load.loaded]).max() > 500
+    # OpenSim reads the setup that applies them to the feet
+    loads = opensim.ExternalLoads(str(tmp_path / "o" / "S03_gait01_grf.xml"), True)
+    assert loads.getSize() == 2
+    assert {loads.get(i).get_applied_to_body() for i in range(2)} == {"calcn_l", "calcn_r"}

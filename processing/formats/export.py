@@ -5,13 +5,14 @@ other tools read (docs/formats.md).
 | --- | --- | --- | --- |
 | subject workbook ``<subject>.xlsx`` | markers, subject info, gait events | markers | - |
 | kinematics workbook ``<subject>_kinematics.xlsx`` | angles as angle points | - | angles |
-| C3D trial ``<subject>/<trial>.c3d`` | - | markers | - |
+| C3D trial ``<subject>/<trial>.c3d`` | - | markers | its plates' external loads |
 
 Every file is ``OUT/<subject>_<trial>.<ext>`` (the angles of a kinematics workbook as
-``<subject>_<trial>_angles.c3d``, beside its markers), written under a temporary name and moved into
-place. A file that is already there is never replaced (it is that trial's failure) unless
-``replace`` says so (``--replace``); an input never is. Subject and trial names are checked by
-their readers, so none becomes a path outside ``OUT``.
+``<subject>_<trial>_angles.c3d``, beside its markers; a C3D trial's ground reactions as
+``<subject>_<trial>_grf.mot`` with its OpenSim ExternalLoads setup ``_grf.xml``), written
+under a temporary name and moved into place. A file that is already there is never replaced
+(it is that trial's failure) unless ``replace`` says so (``--replace``); an input never is.
+Subject and trial names are checked by their readers, so none becomes a path outside ``OUT``.
 """
 
 from __future__ import annotations
@@ -24,12 +25,12 @@ import numpy as np
 
 from mocaplab.common import is_trial_name
 
-from ..config import COMPONENTS
+from ..config import COMPONENTS, LabConfig, default_config
 from ..errors import DataFileError, WorkbookError
 from ..records import Event, Trial
 from .c3d import read_c3d, trial_rate, write_c3d
 from .names import kinematics_subject, kinematics_workbook
-from .opensim import write_mot, write_trc
+from .opensim import external_load_columns, write_external_loads_xml, write_mot, write_trc
 from .workbook import (
     check_subject_id,
     read_kinematics_workbook,
@@ -115,8 +116,52 @@ def _angles(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: flo
             done.files.append(target)
 
 
+GRF_BODIES = {"L": "calcn_l", "R": "calcn_r"}    # the feet of OpenSim's gait models
+
+
+def _external_loads(path: Path, subject: str, trial: Trial, config: LabConfig, out: Path,
+                    done: Exported) -> None:
+    """The trial's ground reactions per foot (docs/kinetics.md) as OpenSim's external loads:
+    ``<subject>_<trial>_grf.mot`` (N, m, N m, lab axes; zero where a foot bears no assigned
+    load) and the ExternalLoads setup ``_grf.xml`` that reads it."""
+    from ..analysis.kinetics import trial_plates
+    from ..analysis.pipeline import Layout, process_trial
+    from ..errors import MocapError
+
+    if config.kinetics is None or not (trial.plates or trial.plate_errors):
+        done.failures.append(f"{path}: holds no force plates (or lab {config.name!r} has no "
+                             f"[kinetics]); no external loads written")
+        return
+    try:
+        layout = Layout.from_config(config)
+        _, clean = process_trial(trial, config, layout, path=str(path), known_local={})
+        plates = trial_plates(trial, clean, layout.names, config, where=str(path),
+                              max_gap_s=config.preprocessing.max_gap_s)
+    except (MocapError, ValueError) as exc:
+        done.failures.append(f"{path}: no external loads: {exc}")
+        return
+    name = f"{subject}_{trial.name}_grf"
+    target = done.target(out, f"{name}.mot")
+    xml = done.target(out, f"{name}.xml")
+    if target is None or xml is None:
+        return
+    cols, values = [], []
+    for side in plates.sides:
+        load = plates.loads[side]
+        cols += external_load_columns((side,))
+        values += [load.force, np.where(load.loaded[:, None], load.cop / 1000.0, 0.0),
+                   load.free_moment / 1000.0]
+    write_mot(target, name, trial.time_s, cols, np.column_stack(values), in_degrees=False)
+    write_external_loads_xml(xml, target.name, plates.sides, GRF_BODIES)
+    done.files += [target, xml]
+    done.notes += [f"{c.reason}: force plate {trial.plates[c.plate].number}, frames "
+                   f"{int(trial.frame[c.start])}-{int(trial.frame[c.end - 1])} left out"
+                   for c in plates.contacts if c.side is None]
+
+
 def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
-                max_mb: float = 500.0, replace: bool = False) -> Exported:
+                max_mb: float = 500.0, replace: bool = False,
+                config: LabConfig | None = None) -> Exported:
     """Write ``kinds`` (of :data:`FORMATS`) of the trials of ``path`` into ``out_dir`` (files
     there already replaced only with ``replace``). Raises :class:`DataFileError` for an input
     that cannot be read or cannot give a kind asked for, or an ``out_dir`` that cannot be
@@ -124,18 +169,19 @@ def export_file(path: str | Path, kinds: list[str], out_dir: str | Path, *,
     path, out = Path(path), Path(out_dir)
     done = Exported([], [], [], replace)
     try:
-        return _export(path, kinds, out, done, max_mb)
+        return _export(path, kinds, out, done, max_mb, config or default_config())
     except OSError as exc:
         where = exc.filename or out
         raise WorkbookError(f"cannot write the export into {out} ({where}: "
                             f"{exc.strerror or exc})", path=str(path)) from None
 
 
-def _export(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: float
-            ) -> Exported:
+def _export(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: float,
+            config: LabConfig) -> Exported:
     suffix = path.suffix.lower()
     is_kinematics = kinematics_subject(path) is not None
-    offers = ("mot", "c3d") if is_kinematics else ("trc",) if suffix == ".c3d" else ("c3d", "trc")
+    offers = ("mot", "c3d") if is_kinematics else ("trc", "mot") if suffix == ".c3d" else \
+        ("c3d", "trc")
     refused = [k for k in kinds if k not in offers]
     if refused:
         what = "a kinematics workbook" if is_kinematics else "a C3D trial" \
@@ -157,6 +203,8 @@ def _export(path: Path, kinds: list[str], out: Path, done: Exported, max_mb: flo
         if trial.name.startswith(prefix) and is_trial_name(trial.name[len(prefix):]):
             trial = dataclasses.replace(trial, name=trial.name[len(prefix):])  # an export's
         _markers(subject, [trial], info, None, kinds, out, done)
+        if "mot" in kinds:
+            _external_loads(path, subject, trial, config, out, done)
     else:
         record = read_subject_workbook(path, max_mb=max_mb)
         done.failures += [msg for _, msg in record.trial_errors]

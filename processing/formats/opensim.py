@@ -48,6 +48,41 @@ def _write_atomic(path: Path, lines: Iterable[str]) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def external_load_columns(sides: tuple[str, ...]) -> list[str]:
+    """An external-loads file's columns per foot, as OpenSim's ExternalForce identifiers
+    expect them: ``<s>_ground_force_v{x,y,z}`` (N), ``<s>_ground_force_p{x,y,z}`` (m) and
+    ``<s>_ground_torque_{x,y,z}`` (N m), ``<s>`` the side in lower case."""
+    out = []
+    for side in sides:
+        s = side.lower()
+        out += [f"{s}_ground_force_v{a}" for a in "xyz"] + [f"{s}_ground_force_p{a}" for a in "xyz"]
+        out += [f"{s}_ground_torque_{a}" for a in "xyz"]
+    return out
+
+
+def write_external_loads_xml(path: str | Path, mot_name: str, sides: tuple[str, ...],
+                             bodies: dict[str, str]) -> None:
+    """An ExternalLoads setup beside the ``.mot``: one ExternalForce a foot, applied to the
+    model body ``bodies[side]``, force and point expressed in the ground frame."""
+    forces = []
+    for side in sides:
+        s = side.lower()
+        forces.append(
+            f'      <ExternalForce name="{s}_foot">\n'
+            f"        <applied_to_body>{bodies[side]}</applied_to_body>\n"
+            f"        <force_expressed_in_body>ground</force_expressed_in_body>\n"
+            f"        <point_expressed_in_body>ground</point_expressed_in_body>\n"
+            f"        <force_identifier>{s}_ground_force_v</force_identifier>\n"
+            f"        <point_identifier>{s}_ground_force_p</point_identifier>\n"
+            f"        <torque_identifier>{s}_ground_torque_</torque_identifier>\n"
+            f"        <data_source_name>{mot_name}</data_source_name>\n"
+            f"      </ExternalForce>")
+    text = ['<?xml version="1.0" encoding="UTF-8" ?>', '<OpenSimDocument Version="40000">',
+            '  <ExternalLoads name="externalloads">', "    <objects>", *forces, "    </objects>",
+            f"    <datafile>{mot_name}</datafile>", "  </ExternalLoads>", "</OpenSimDocument>"]
+    _write_atomic(Path(path), text)
+
+
 def trc_label(name: str) -> str:
     """A marker name as a TRC column label: OpenSim splits the header at spaces and tabs."""
     return _SPACE.sub("_", name.strip()) or "marker"
@@ -75,11 +110,12 @@ def write_trc(path: str | Path, trial: Trial, *, rate_hz: float) -> None:
 
 
 def write_mot(path: str | Path, name: str, time_s: np.ndarray, columns: list[str],
-              values: np.ndarray) -> None:
-    """An OpenSim motion file (``.mot``, degrees): ``time`` then ``columns``; ``NaN`` where a
-    value is missing."""
+              values: np.ndarray, *, in_degrees: bool = True) -> None:
+    """An OpenSim motion file (``.mot``; angles in degrees, or none, ``in_degrees=False``):
+    ``time`` then ``columns``; ``NaN`` where a value is missing."""
     path = Path(path)
     n = len(time_s)
-    header = [name, "version=1", f"nRows={n}", f"nColumns={len(columns) + 1}", "inDegrees=yes",
-              "endheader", "\t".join(["time", *columns])]
+    header = [name, "version=1", f"nRows={n}", f"nColumns={len(columns) + 1}",
+              f"inDegrees={'yes' if in_degrees else 'no'}", "endheader",
+              "\t".join(["time", *columns])]
     _write_atomic(path, [*header, *_rows(np.column_stack([time_s, values]))])
