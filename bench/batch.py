@@ -15,6 +15,9 @@ then prints:
 
     python bench/batch.py [--subjects 55] [--duration 10] [--cohort DIR]
 
+and the kinetics' numeric core in frames per second (force plates at 10 times the point rate
+to joint moments and powers, docs/kinetics.md).
+
 Targets: core >= 500,000 frames/s on one core and >= 50 times the loop; preprocessing >= 1,000,000
 frames/s for the default lab's 7 bodies and 28 cluster markers (also printed: with its 12 virtual
 markers, and on 200 different trials back to back rather than one trial repeated); end-to-end
@@ -255,6 +258,42 @@ def end_to_end(config, cohort: Path, out: Path, jobs: int, scheduler: str | None
     return dt, sums
 
 
+def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
+    """The kinetics' numeric core (docs/kinetics.md): ``trials`` different 10 s gait trials
+    with two force plates at 10 times the point rate, each ``repeat`` times, from the clean
+    markers and the plates' loads to every joint's moments and powers: contacts, the
+    segments' kinematics and Newton-Euler; with the force and marker low-pass, and without."""
+    from dataclasses import replace
+
+    from mocaplab.processing.analysis.kinetics import trial_plates
+    from mocaplab.processing.analysis.pipeline import process_trial
+
+    config = default_config()
+    plain = replace(config, kinetics=replace(config.kinetics, cutoff_hz=1000.0))
+    layout = Layout.from_config(config)
+    work = []
+    for i in range(trials):
+        s = make_subject(f"K{i:03d}", seed=1000 + i, activities=("gait",), duration_s=10.0,
+                         plates=True)
+        trial = s.record.trials[-1]
+        _, clean = process_trial(trial, config, layout, path="bench", known_local={})
+        work.append((trial, clean, s.record.info))
+    frames = repeat * sum(len(t.frame) for t, _, _ in work)
+
+    def run(cfg) -> None:
+        for _ in range(repeat):
+            for trial, clean, info in work:
+                trial_plates(trial, clean, layout.names, cfg, where="bench",
+                             max_gap_s=0.2).dynamics(info)
+
+    filtered, unfiltered = best_of(lambda: run(config), 1), best_of(lambda: run(plain), 1)
+    print(f"kinetics numeric core, {frames:,} frames ({trials} gait trials of 10 s with 2 "
+          f"plates at 1,000 Hz, each {repeat} times):")
+    print(f"  with the 6 Hz low-pass of markers and forces: {frames / filtered:12,.0f} frames/s")
+    print(f"  without it:                                   {frames / unfiltered:12,.0f} frames/s"
+          f"  (target >= 1,000,000)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--subjects", type=int, default=55)
@@ -281,6 +320,7 @@ def main() -> None:
               f"the cluster's start and the inputs and outputs sent as bytes included)")
         return
     numeric_core(config, args.cohort)
+    kinetics_core()
     if args.core_only:
         return
     with tempfile.TemporaryDirectory() as tmp:

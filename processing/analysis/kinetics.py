@@ -14,7 +14,7 @@ import numpy as np
 
 from ..config import COMPONENTS, Kinetics, LabConfig
 from ..errors import MocapError
-from ..numerics.contacts import Contact, assign_contacts, foot_loads
+from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
 from ..numerics.dynamics import DE_LEVA_1996, G, SegmentMotion, angular_velocity, inertia_tensor, leg_dynamics
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, GaitEvent
 from ..numerics.plates import centre_of_pressure, frame_samples
@@ -143,25 +143,48 @@ class FramePlate:
 MIN_LOAD_N = 1e-3        # a filtered load's centre of pressure, inside a contact, down to this
 
 
-def _frame_plates(trial: Trial, k: Kinetics, n: int) -> list[FramePlate]:
-    """Each plate per frame (:class:`FramePlate`), the filter applied at the analog rate."""
+WINDOW_S = 0.5           # the force filter runs over each contact and this long either side
+
+
+def _windows(normal: np.ndarray, threshold: float, pad: int, n: int) -> list[tuple[int, int]]:
+    """Frame ranges ``[a, b)`` around each loaded run, merged where they touch."""
+    out: list[list[int]] = []
+    for a, b in loaded_runs(normal, threshold):
+        a, b = max(0, a - pad), min(n, b + pad)
+        if out and a <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]
+
+
+def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FramePlate]:
+    """Each plate per frame (:class:`FramePlate`). The load is filtered at the analog rate over
+    each contact with :data:`WINDOW_S` either side (elsewhere no load is applied, so none is
+    filtered), then taken at each frame's instant; its centre of pressure and free moment
+    inside those frames."""
     out = []
     for p in trial.plates:
-        rate = p.rate_hz
-        both = np.column_stack([p.force, p.moment])
-        measured = frame_samples(p.force, p.samples_per_frame)[:n]
+        spf, arate = p.samples_per_frame, p.rate_hz
+        measured = frame_samples(p.force, spf)[:n]
         if len(measured) < n:
             raise KineticsError(f"kinetics: force plate {p.number} holds {len(measured)} frames "
                                 f"of the trial's {n}")
-        if k.cutoff_hz < rate / 2.5:
-            both = lowpass(both, rate, cutoff_hz=k.cutoff_hz)
-        frames = frame_samples(both, p.samples_per_frame)[:n]
-        # the contacts are the measured force's; inside one, the filtered load's point is
-        # taken down to a near-zero load (the filter smooths the contact's first frames)
-        cop, free = centre_of_pressure(p.geometry, frames[:, :3], frames[:, 3:],
-                                       threshold_n=MIN_LOAD_N)
-        out.append(FramePlate(p, measured, frames[:, :3], np.nan_to_num(cop),
-                              np.nan_to_num(free)))
+        normal = measured @ p.geometry.axes[:, 2]
+        force, moment = np.zeros((n, 3)), np.zeros((n, 3))
+        cop, free = np.zeros((n, 3)), np.zeros((n, 3))
+        for a, b in _windows(normal, k.threshold_n, int(np.ceil(WINDOW_S * rate)), n):
+            both = np.column_stack([p.force[a * spf:b * spf], p.moment[a * spf:b * spf]])
+            if k.cutoff_hz < arate / 2.5:
+                both = lowpass(both, arate, cutoff_hz=k.cutoff_hz)
+            frames = frame_samples(both, spf)
+            force[a:b], moment[a:b] = frames[:, :3], frames[:, 3:]
+            # the contacts are the measured force's; inside one, the filtered load's point is
+            # taken down to a near-zero load (the filter smooths the contact's first frames)
+            c, f = centre_of_pressure(p.geometry, force[a:b], moment[a:b],
+                                      threshold_n=MIN_LOAD_N)
+            cop[a:b], free[a:b] = np.nan_to_num(c), np.nan_to_num(f)
+        out.append(FramePlate(p, measured, force, cop, free))
     return out
 
 
@@ -203,8 +226,9 @@ class TrialPlates:
         self.pos = {m: i for i, m in enumerate(names)}
         self._points: dict[str, np.ndarray] = {}
         self._rotations: dict[str, np.ndarray] = {}
-        self.plates = _frame_plates(trial, k, self.n)
+        self.plates = _frame_plates(trial, k, self.n, self.rate)
         self.chains = chains(k, config)
+        self._gather(self._needed())
         feet = {c.side: np.stack([self.mean_point(c.segments[0].proximal),
                                   self.mean_point(c.segments[0].distal),
                                   self.mean_point(c.segments[1].distal)], axis=1)
@@ -222,20 +246,36 @@ class TrialPlates:
             contacts, [fp.force for fp in self.plates], [fp.cop for fp in self.plates],
             [fp.free for fp in self.plates], self.sides, self.n, up=self.up)
 
-    def point(self, m: str) -> np.ndarray:
-        """A point of the lab or the trial, gap-filled and low-passed by the kinetics filter."""
-        if m not in self._points:
+    def _needed(self) -> list[str]:
+        """Every point the chains read: the segments' ends and their bodies' frame markers."""
+        names: list[str] = []
+        for chain in self.chains:
+            for seg in chain.segments:
+                names += [*seg.proximal, *seg.distal, *self.config.body(seg.body).frame]
+            names += list(self.config.body(chain.pelvis).frame)
+        return list(dict.fromkeys(names))
+
+    def _gather(self, names: list[str]) -> None:
+        """The points, gap-filled, then low-passed by the kinetics filter all at once."""
+        columns = []
+        for m in names:
             if m in self.pos:
-                raw = self.clean[:, self.pos[m]]
+                columns.append(self.clean[:, self.pos[m]])
             elif m in self.trial.marker_names:
-                raw = fill_gaps(self.trial.select((m,)), self.trial.time_s,
-                                max_gap_s=self.max_gap_s)[:, 0]
+                columns.append(fill_gaps(self.trial.select((m,)), self.trial.time_s,
+                                         max_gap_s=self.max_gap_s)[:, 0])
             else:
                 raise KineticsError(f"{self.where}: sheet {self.trial.name!r}: kinetics: point "
                                     f"{m!r} is not in the trial")
-            cut = self.k.cutoff_hz
-            self._points[m] = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 \
-                else raw
+        raw = np.stack(columns, axis=1)
+        cut = self.k.cutoff_hz
+        done = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 else raw
+        self._points.update({m: done[:, i] for i, m in enumerate(names)})
+
+    def point(self, m: str) -> np.ndarray:
+        """A point of the lab or the trial, gap-filled and low-passed by the kinetics filter."""
+        if m not in self._points:
+            self._gather([m])
         return self._points[m]
 
     def mean_point(self, ms: tuple[str, ...]) -> np.ndarray:

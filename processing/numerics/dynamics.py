@@ -108,14 +108,22 @@ def angular_velocity(rotation: np.ndarray, time_s: np.ndarray, *, method: str = 
     return omega, alpha
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of ``(n, 3)`` arrays (``numpy.cross`` without its axis
+    handling, which costs more than the products on a trial's arrays)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.column_stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _euler(seg: SegmentMotion, force_d: np.ndarray, moment_d: np.ndarray, at_d: np.ndarray,
            gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The proximal force and moment on ``seg`` given its distal load applied at ``at_d``."""
     force_p = seg.mass * (seg.com_acceleration - gravity) - force_d
     i_omega = np.einsum("nij,nj->ni", seg.inertia, seg.omega)
-    change = np.einsum("nij,nj->ni", seg.inertia, seg.alpha) + np.cross(seg.omega, i_omega)
-    moment_p = (change - moment_d - np.cross(at_d - seg.com, force_d)
-                - np.cross(seg.proximal - seg.com, force_p))
+    change = np.einsum("nij,nj->ni", seg.inertia, seg.alpha) + cross(seg.omega, i_omega)
+    moment_p = (change - moment_d - cross(at_d - seg.com, force_d)
+                - cross(seg.proximal - seg.com, force_p))
     return force_p, moment_p
 
 

@@ -14,6 +14,7 @@ is decided where the contacts are (:mod:`.contacts`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -39,7 +40,7 @@ class PlateGeometry:
     def centre(self) -> np.ndarray:
         return self.corners.mean(axis=0)
 
-    @property
+    @cached_property
     def axes(self) -> np.ndarray:
         """``(3, 3)`` whose columns are the plate's x, y and z axes in the lab: a plate vector
         ``v`` is ``axes @ v`` in the lab."""
