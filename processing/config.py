@@ -163,6 +163,7 @@ class Kinetics:
     segments: tuple[Segment, ...]
     feet: tuple[tuple[str, str], ...]          # (side, foot segment)
     threshold_n: float = 20.0
+    event_threshold_n: float = 10.0
     contact_height_mm: float = 80.0
     contact_speed_mm_s: float = 500.0
     cutoff_hz: float = 6.0
@@ -431,6 +432,7 @@ def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
     out = Kinetics(
         segments=tuple(segments), feet=tuple(feet),
         threshold_n=k_r.number("threshold_n", d.threshold_n, 1.0, 1000.0),
+        event_threshold_n=k_r.number("event_threshold_n", d.event_threshold_n, 0.1, 1000.0),
         contact_height_mm=k_r.number("contact_height_mm", d.contact_height_mm, 1.0, 1000.0),
         contact_speed_mm_s=k_r.number("contact_speed_mm_s", d.contact_speed_mm_s, 1.0, 10_000.0),
         cutoff_hz=k_r.number("cutoff_hz", d.cutoff_hz, MIN_CUTOFF_HZ, 1000.0),

@@ -249,8 +249,8 @@ def test_force_plate_events_lie_at_the_plates_crossings_and_every_event_near_the
         strike = min((w for s, kind, w in walk.events if s == e.side and kind == "foot_strike"
                       and w <= e.time_s + 0.05), key=lambda w: abs(w - e.time_s + (
                           stance if e.event == "foot_off" else 0)))
-        # the plate's own crossing of 20 N, from the load's formula
-        tau = brentq(lambda x: stance_load(np.array([x]), weight)[0][0] - 20.0,
+        # the plate's own crossing of the event threshold (10 N), from the load's formula
+        tau = brentq(lambda x: stance_load(np.array([x]), weight)[0][0] - 10.0,
                      *((1e-9, 0.5) if e.event == "foot_strike" else (0.5, 1 - 1e-9)))
         assert abs(e.time_s - (strike + tau * stance)) <= frame_s
     others = [e for e in gait.events if e.source != "force_plate"]

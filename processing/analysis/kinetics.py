@@ -25,6 +25,7 @@ from ..records import ForcePlate, Trial
 
 JOINT_ORDER = ("ankle", "knee", "hip")
 FORCE_PLATE = "force_plate"
+EVENT_REACH_S = 0.2      # a contact's events are looked for this far outside its loaded frames
 AXIS = {"x": 0, "y": 1, "z": 2}
 UP = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1),
       "-z": (0, 0, -1)}
@@ -288,10 +289,11 @@ class TrialPlates:
         return self._rotations[body]
 
     def events(self) -> list[GaitEvent]:
-        """A foot strike and a foot off at the threshold crossings of each contact applied to
-        a foot (source ``force_plate``): where the plate's measured normal force crosses the
-        threshold, its time interpolated between the two analog samples around the crossing,
-        its row the frame nearest that time."""
+        """A foot strike and a foot off for each contact applied to a foot (source
+        ``force_plate``): where the plate's measured normal force last rises through
+        ``kinetics.event_threshold_n`` before the contact, and first falls through it after,
+        within :data:`EVENT_REACH_S` of the contact's edges; its time interpolated between the
+        two analog samples around the crossing, its row the frame nearest that time."""
         out = []
         t = self.trial.time_s
         for c in self.contacts:
@@ -300,15 +302,20 @@ class TrialPlates:
             plate = self.trial.plates[c.plate]
             normal = np.abs(plate.force @ self.up)              # as measured
             spf, rate = plate.samples_per_frame, plate.rate_hz
-            # the crossing lies between the last unloaded frame's sample and the first loaded
-            # one's (a strike), or the last loaded one's and the next (an off)
+            reach = int(EVENT_REACH_S * rate)
+            thr = self.k.event_threshold_n
             for kind, row in ((FOOT_STRIKE, c.start), (FOOT_OFF, c.end)):
                 if not 0 < row < self.n:            # a contact cut by the trial (by hand)
                     continue
-                sample = _crossing(normal, (row - 1) * spf, row * spf, self.k.threshold_n,
-                                   rising=kind == FOOT_STRIKE)
+                if kind == FOOT_STRIKE:
+                    edge = row * spf                # the first loaded frame's sample
+                    sample = _crossing(normal, max(0, edge - reach), edge, thr, rising=True)
+                else:
+                    edge = (row - 1) * spf          # the last loaded frame's sample
+                    sample = _crossing(normal, edge, min(len(normal) - 1, edge + reach), thr,
+                                       rising=False)
                 if sample is None:
-                    sample = float(row * spf if kind == FOOT_STRIKE else (row - 1) * spf)
+                    sample = float(edge)
                 when = t[0] + sample / rate
                 i = int(np.clip(np.rint((when - t[0]) * self.rate), 0, self.n - 1))
                 out.append(GaitEvent(c.side, kind, i, float(when), FORCE_PLATE))
@@ -369,15 +376,16 @@ class TrialPlates:
 
 def _crossing(normal: np.ndarray, lo: int, hi: int, threshold: float, *, rising: bool
               ) -> float | None:
-    """The fractional analog sample in ``[lo, hi]`` where ``normal`` crosses ``threshold``
-    (the first rising crossing, or the last falling one), or None."""
+    """The fractional analog sample in ``[lo, hi]`` where ``normal`` crosses ``threshold``:
+    the last rising crossing (a strike, searched back from the contact), or the first falling
+    one (an off, searched on from it); None if there is none."""
     seg = normal[lo:hi + 1]
     above = seg >= threshold
     steps = np.flatnonzero(above[1:] & ~above[:-1]) if rising else \
         np.flatnonzero(above[:-1] & ~above[1:])
     if not len(steps):
         return None
-    j = int(steps[0] if rising else steps[-1])
+    j = int(steps[-1] if rising else steps[0])
     a, b = seg[j], seg[j + 1]
     return lo + j + (threshold - a) / (b - a)
 
