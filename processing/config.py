@@ -140,6 +140,19 @@ class Gait:
     heel: tuple[tuple[str, str], ...] = (("L", "LHEE"), ("R", "RHEE"))
     toe: tuple[tuple[str, str], ...] = (("L", "LTOE"), ("R", "RTOE"))
     pelvis: tuple[str, ...] = ("LASI", "RASI", "LPSI", "RPSI")   # markers, or one body's name
+    # segment angles against the lab and the progression (docs/gait.md): the lab's vertical,
+    # the pelvis body, each side's foot body and the foot body's forward axis
+    vertical: str = "+y"
+    pelvis_body: str | None = None
+    feet: tuple[tuple[str, str], ...] = ()
+    foot_forward: str = "-z"
+
+    def segment_variables(self) -> tuple[str, ...]:
+        """The segment angles' curve names, in their order."""
+        out: tuple[str, ...] = ()
+        if self.pelvis_body:
+            out += tuple(f"Pelvis_{a}" for a in PELVIS_ANGLES)
+        return out + tuple(f"{side}Foot_progression" for side, _ in self.feet)
 
 
 @dataclass(frozen=True)
@@ -181,6 +194,8 @@ SEGMENT_ROWS = ("male_thigh", "male_shank", "male_foot", "female_thigh", "female
                 "female_foot")
 UP_AXES = ("auto", "+x", "-x", "+y", "-y", "+z", "-z")
 GAIT_EVENTS = ("file", "detect")
+PELVIS_ANGLES = ("tilt", "obliquity", "rotation")
+AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 GAIT_SIDES = ("L", "R")
 
 
@@ -532,8 +547,26 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
     pelvis = (raw,) if isinstance(raw, str) else tuple(raw)
     if not pelvis or any(not isinstance(m, str) or not NAME_RE.fullmatch(m) for m in pelvis):
         raise g_r.fail("pelvis", "must be a body's name or a list of marker names")
+    vertical = g_r.get("vertical", str, default.vertical)
+    forward = g_r.get("foot_forward", str, default.foot_forward)
+    for key, value in (("vertical", vertical), ("foot_forward", forward)):
+        if value not in AXES:
+            raise g_r.fail(key, f"{value!r} is not one of {', '.join(AXES)}")
+    pelvis_body, feet = default.pelvis_body, default.feet
+    if "segments" in g_r.table:
+        s_r = g_r.sub("segments")
+        pelvis_body = s_r.get("pelvis", str, None)
+        feet = tuple((side, s_r.get(side, str, None)) for side in GAIT_SIDES
+                     if side in s_r.table)
+        for key, name in (("pelvis", pelvis_body), *feet):
+            if name is not None and not NAME_RE.fullmatch(name):
+                raise s_r.fail(key, f"{name!r} is not a body's name")
+        s_r.finish()
+    else:
+        g_r.used.add("segments")
     g_r.finish()
-    return Gait(trial_types=tuple(types), events=events, heel=heel, toe=toe, pelvis=pelvis)
+    return Gait(trial_types=tuple(types), events=events, heel=heel, toe=toe, pelvis=pelvis,
+                vertical=vertical, pelvis_body=pelvis_body, feet=feet, foot_forward=forward)
 
 
 def _marker_set(r: _TableReader) -> dict[str, Any]:
@@ -676,6 +709,13 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
     kinetics_base = None if own_set else base.kinetics
     settings["kinetics"] = _kinetics(r, kinetics_base, marker_set["bodies"], marker_set["joints"],
                                      settings["gait"])
+    gait = settings["gait"]
+    if gait is not None:
+        names = {b.name for b in marker_set["bodies"]}
+        for key, body in (("pelvis", gait.pelvis_body), *gait.feet):
+            if body is not None and body not in names:
+                raise ConfigError(f"{source}: gait.segments.{key}: body {body!r} is not "
+                                  f"defined in [bodies]")
     r.finish()
     return LabConfig(name=name, source=source, **marker_set, **settings)
 

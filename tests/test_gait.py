@@ -363,3 +363,52 @@ def test_the_recorder_computes_a_gait_trial_as_the_batch_does(tmp_path):
     for sheet in ("gait01", "events", "gait_cycles", "cycle_curves"):
         assert len(b.get_sheet_by_name(sheet).to_python()) > 1, sheet
         assert a.get_sheet_by_name(sheet).to_python() == b.get_sheet_by_name(sheet).to_python()
+
+
+def test_pelvis_and_foot_angles_against_the_progression():
+    from scipy.spatial.transform import Rotation
+
+    from mocaplab.processing.numerics.gait import foot_progression, pelvis_angles, progression_frame
+
+    # a lab with z up, walking along -x: the progression frame's x (right) is +y, z (back) +x
+    frame = progression_frame(np.array([-1.0, 0.0, 0.3]), np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(frame[:, 2], [1.0, 0.0, 0.0], atol=1e-12)   # made horizontal
+    np.testing.assert_allclose(frame[:, 0], [0.0, 1.0, 0.0], atol=1e-12)
+    a, b, c = np.radians([[-8.0, 5.0, 12.0], [3.0, -4.0, -20.0]]).T
+    rel = Rotation.from_euler("XZY", np.column_stack([a, b, c])).as_matrix()
+    got = pelvis_angles(frame @ rel, frame)
+    np.testing.assert_allclose(got, np.degrees(np.column_stack([-a, b, c])), atol=1e-9)
+    # anterior tilt: the pelvis's up axis leans forward (against the frame's z)
+    tipped = Rotation.from_euler("X", [[-10.0]], degrees=True).as_matrix()
+    assert pelvis_angles(frame @ tipped, frame)[0, 0] == pytest.approx(10.0)
+    # a foot (forward axis -z) turned 15 degrees out on each side
+    right_out = Rotation.from_euler("Y", [[-15.0]], degrees=True).as_matrix()  # -z toward +x
+    left_out = Rotation.from_euler("Y", [[15.0]], degrees=True).as_matrix()    # toward -x
+    forward = np.array([0.0, 0.0, -1.0])
+    assert foot_progression(frame @ right_out, frame, forward, "R")[0] == pytest.approx(15.0)
+    assert foot_progression(frame @ left_out, frame, forward, "L")[0] == pytest.approx(15.0)
+    assert foot_progression(frame @ left_out, frame, forward, "R")[0] == pytest.approx(-15.0)
+
+
+def test_a_walks_segment_angles_go_in_the_cycle_curves():
+    from dataclasses import replace as _replace
+
+    from mocaplab.processing.analysis.pipeline import process_subject
+    from mocaplab.processing.config import Gait, default_config
+    from mocaplab.processing.synthetic import make_subject
+
+    subject = make_subject("S05", seed=11, activities=("gait",), duration_s=5.0)
+    lab = _replace(default_config(), gait=Gait(pelvis=("Pelvis",), pelvis_body="Pelvis",
+                                                feet=(("L", "LFoot"), ("R", "RFoot"))))
+    result = process_subject(subject.record, lab, path="S05")
+    g = result.trials[-1].gait
+    assert g.segment_names == ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation",
+                               "LFoot_progression", "RFoot_progression")
+    assert g.segment_curves.shape == (len(g.cycles), 101, 5)
+    # the walker's pelvis moves with the progression, and its lab leans by the subject's tilt:
+    # its rotation and obliquity stay near 0; each foot is straight on its own cycles
+    for i, c in enumerate(g.cycles):
+        curve = g.segment_curves[i]
+        assert np.nanmax(np.abs(curve[:, 2])) < 1.0 and np.nanmax(np.abs(curve[:, 1])) < 1.0
+        own, other = (4, 3) if c.side == "R" else (3, 4)
+        assert np.nanmax(np.abs(curve[:, own])) < 3.0 and np.isnan(curve[:, other]).all()

@@ -12,9 +12,20 @@ import numpy as np
 from ..config import COMPONENTS, LabConfig
 from ..errors import MocapError, TrialError
 from ..numerics.anthropometry import SideIndex, anthropometry
-from ..numerics.gait import GaitError, GaitResult, analyse, file_events
+from ..numerics.gait import (
+    UNIT_AXES,
+    GaitError,
+    GaitResult,
+    analyse,
+    file_events,
+    foot_progression,
+    pelvis_angles,
+    progression_frame,
+    segment_cycles,
+)
 from ..numerics.kinematics import JointIndex, joint_kinematics
 from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
+from ..numerics.rigid import technical_frame
 from ..numerics.signal import resample_between
 from ..records import SubjectRecord, Trial, trial_type
 from .kinetics import KineticsResult, contact_warnings, kinetic_cycles, trial_plates
@@ -194,10 +205,23 @@ def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, co
     toe = {side: point(f"toe.{side}", m) for side, m in g.toe}
     own = file_events(trial.time_s, trial.events) if g.events == "file" else None
     try:
-        return analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own,
-                       plate_events=plate_events)
+        result = analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own,
+                         plate_events=plate_events)
     except GaitError as exc:
         raise TrialError(f"gait: {exc}", path=path, sheet=trial.name) from None
+    names = g.segment_variables()
+    if names and result.cycles:
+        def rotation(body: str) -> np.ndarray:
+            return technical_frame(*(clean[:, pos[m]] for m in config.body(body).frame))
+
+        frame = progression_frame(result.direction, np.array(UNIT_AXES[g.vertical], float))
+        forward = np.array(UNIT_AXES[g.foot_forward], dtype=float)
+        pelvis_rot = pelvis_angles(rotation(g.pelvis_body), frame) if g.pelvis_body else None
+        feet = {side: foot_progression(rotation(body), frame, forward, side)
+                for side, body in g.feet}
+        result.segment_names = names
+        result.segment_curves = segment_cycles(trial.time_s, result, names, pelvis_rot, feet)
+    return result
 
 
 def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "") -> SubjectResult:

@@ -58,7 +58,8 @@ def table_headers(config: LabConfig, joints: tuple[str, ...]) -> dict[str, list[
     if config.gait is not None:
         out.update(GAIT_TABLES)
         out["cycle_curves"] = ["trial", "side", "cycle", "percent"] + [
-            f"{j}_{c}" for j in joints for c in COMPONENTS]
+            f"{j}_{c}" for j in joints for c in COMPONENTS] + list(
+            config.gait.segment_variables())
     return out
 
 
@@ -80,8 +81,16 @@ def trial_rows(tr: TrialResult, joints: tuple[str, ...], config: LabConfig
          tm.step_time_s, c.stride_length_mm / 1000.0, c.speed_m_s, tm.double_support_pct]
         for c, tm in zip(g.cycles, g.timings)]
     percent = np.linspace(0.0, 100.0, CURVE_POINTS)
+    extra = len(config.gait.segment_variables())
+
+    def segments(i: int, k: int) -> list:
+        if g.segment_curves is None or not extra:
+            return [None] * extra
+        return g.segment_curves[i, k].tolist()
+
     rows["cycle_curves"] = [] if g is None else [
-        [tr.name, c.side, c.number, float(percent[k]), *g.curves[i, k].ravel().tolist()]
+        [tr.name, c.side, c.number, float(percent[k]), *g.curves[i, k].ravel().tolist(),
+         *segments(i, k)]
         for i, c in enumerate(g.cycles) for k in range(CURVE_POINTS)]
     return rows
 

@@ -207,13 +207,75 @@ def joint_side(joint: str) -> str | None:
 @dataclass
 class GaitResult:
     """A gait trial's events, complete cycles, their timing and the joint curves per cycle
-    ``(cycles, 101, joints, 3)``."""
+    ``(cycles, 101, joints, 3)``; the segment angles per cycle ``(cycles, 101, variables)``
+    where the lab names the segments (:func:`segment_cycles`)."""
 
     events: list[GaitEvent]
     cycles: list[Cycle]
     timings: list[CycleTiming]
     curves: np.ndarray
     source: str                  # where the events came from: "file" or "detected"
+    direction: np.ndarray | None = None      # the progression (unit, lab axes)
+    segment_names: tuple[str, ...] = ()
+    segment_curves: np.ndarray | None = None
+
+
+UNIT_AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0),
+             "+z": (0, 0, 1), "-z": (0, 0, -1)}
+
+
+def progression_frame(direction: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The frame segments are measured against ``(3, 3)``, its columns: x to the subject's
+    right, y up, z backwards (against the progression, made horizontal)."""
+    up = np.asarray(up, dtype=float) / np.linalg.norm(up)
+    ahead = direction - (direction @ up) * up
+    z = -ahead / np.linalg.norm(ahead)
+    return np.column_stack([np.cross(up, z), up, z])
+
+
+def pelvis_angles(rotation: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Tilt, obliquity and rotation ``(n, 3)`` in degrees of a pelvis whose technical frame
+    stands as the progression frame does (x right, y up, z back) in neutral: the Cardan x-z-y
+    angles ``(a, b, c)`` of ``frame^T R`` (``Rx(a) Rz(b) Ry(c)``), signed for the right side as
+    clinicians read them: tilt ``-a`` (anterior positive), obliquity ``b`` (the right side up),
+    rotation ``c`` (the right side forward). The left side's obliquity and rotation are the
+    negatives."""
+    rel = np.einsum("ji,njk->nik", frame, rotation)
+    b = np.arcsin(np.clip(-rel[:, 0, 1], -1.0, 1.0))
+    a = np.arctan2(rel[:, 2, 1], rel[:, 1, 1])
+    c = np.arctan2(rel[:, 0, 2], rel[:, 0, 0])
+    return np.degrees(np.column_stack([-a, b, c]))
+
+
+def foot_progression(rotation: np.ndarray, frame: np.ndarray, forward: np.ndarray,
+                     side: str) -> np.ndarray:
+    """The foot progression angle ``(n,)`` in degrees: the foot's ``forward`` axis (in its own
+    technical frame) against the direction of progression in the horizontal plane, positive
+    when it points out (to the right for the right foot, to the left for the left)."""
+    f = rotation @ np.asarray(forward, dtype=float)          # (n, 3) lab
+    p = f @ frame                                            # (x right, y up, z back)
+    out = np.degrees(np.arctan2(p[:, 0], -p[:, 2]))
+    return out if side == "R" else -out
+
+
+def segment_cycles(time_s: np.ndarray, result: "GaitResult", names: tuple[str, ...],
+                   pelvis: np.ndarray | None, feet: dict[str, np.ndarray]) -> np.ndarray:
+    """The segment angles over each cycle ``(cycles, 101, len(names))``: the pelvis's with
+    the cycle's side's signs, each foot's progression on its own side's cycles (NaN on the
+    other's). ``pelvis`` is :func:`pelvis_angles` of the right side, ``feet`` each side's
+    :func:`foot_progression`."""
+    out = np.full((len(result.cycles), 101, len(names)), np.nan)
+    for i, c in enumerate(result.cycles):
+        k = 0
+        if pelvis is not None:
+            signs = np.array([1.0, 1.0, 1.0]) if c.side == "R" else np.array([1.0, -1.0, -1.0])
+            out[i, :, :3] = normalise_cycle(time_s, pelvis * signs, c)
+            k = 3
+        for j, name in enumerate(names[k:], start=k):
+            side = name[0]
+            if side == c.side and side in feet:
+                out[i, :, j] = normalise_cycle(time_s, feet[side][:, None], c)[:, 0]
+    return out
 
 
 def normalise_cycle(time_s: np.ndarray, angles: np.ndarray, cycle: Cycle, points: int = 101
@@ -282,4 +344,5 @@ def analyse(time_s: np.ndarray, angles: np.ndarray, pelvis: np.ndarray,
     found = cycles(events, heel, d, rate)
     curves = np.stack([normalise_cycle(time_s, angles, c) for c in found]) if found else \
         np.empty((0, 101) + angles.shape[1:])
-    return GaitResult(events, found, [timing(c, events) for c in found], curves, source)
+    return GaitResult(events, found, [timing(c, events) for c in found], curves, source,
+                      direction=d)
