@@ -117,9 +117,11 @@ def test_mocap_samples_are_the_bus_frames_stamped_by_the_device_clock(probe):
     config = default_config()
     bus = probe["bus"]
     expected = [expected_sample(f, config) for f in bus]
-    samples = probe["lsl"]
-    start = aligned(samples, expected)
-    assert len(samples) >= 300 and start + len(samples) <= len(bus)
+    start = aligned(probe["lsl"], expected)
+    # the probe reads LSL, then the bus: its last LSL chunk may hold frames the bus had not yet
+    # handed over when it stopped, which are then not compared
+    samples = probe["lsl"][:len(bus) - start]
+    assert len(samples) >= 300
     for k, (values, _) in enumerate(samples):       # every frame once, in order, gap included
         assert np.array_equal(np.array(values, dtype=np.float32), expected[start + k],
                               equal_nan=True), f"LSL sample {k} is not bus frame {start + k}"
@@ -152,6 +154,8 @@ def test_the_angles_stream_equals_the_monitors_angles(probe):
     samples = probe["lsl_angles"]
     first = np.array(samples[0][0], dtype=np.float32)
     start = next(i for i, p in enumerate(published) if np.array_equal(p, first, equal_nan=True))
+    samples = samples[:len(published) - start]      # as for the frames: what both have seen
+    assert len(samples) >= 300
     for k, (values, _) in enumerate(samples):
         assert np.array_equal(np.array(values, dtype=np.float32), published[start + k],
                               equal_nan=True), f"LSL angles {k} are not the monitor's"

@@ -1,0 +1,419 @@
+"""A reference population for gait scores (docs/scores.md): built from the batch results of
+typical subjects or imported from a lab's normative CSV, kept as a versioned JSON file, and
+read back validated, every error naming the file and the key at fault.
+
+The reference of a variable (a curve column of ``cycle_curves``: ``LKnee_flexion``,
+``Pelvis_tilt``) and side is, at each of the cycle's 101 points, the mean and sample SD over the
+reference subjects of each subject's mean cycle, and n. Each reference subject is also scored
+against the reference of the others (leave one out): the distribution a subject's scores are
+read against as z.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import DataFileError
+from ..numerics.scores import gps, gvs, leave_one_out
+from .names import kinematics_subject
+from .workbook import check_subject_id, read_sheet_rows
+from .xlsx import regular_file_size
+
+SCHEMA = "mocaplab-reference"
+VERSION = 1
+MIN_SUBJECTS = 5                 # fewer typical walkers give no SD worth a z
+POINTS = 101
+MAX_REFERENCE_MB = 50.0
+SIDES = ("L", "R")
+SPATIOTEMPORAL = ("cadence_steps_per_min", "stride_time_s", "step_time_s", "stride_length_m",
+                  "speed_m_s", "stance_pct", "double_support_pct")
+# Baker's nine variables per side, in the default lab's names ({S}: the side's letter)
+GPS_VARIABLES = ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation", "{S}Hip_flexion",
+                 "{S}Hip_abduction", "{S}Hip_rotation", "{S}Knee_flexion", "{S}Ankle_flexion",
+                 "{S}Foot_progression")
+
+
+class ReferenceError(DataFileError):
+    """A reference file, or the results it is built from, cannot be used."""
+
+
+def side_variables(templates: tuple[str, ...], side: str) -> list[str]:
+    return [v.replace("{S}", side) for v in templates]
+
+
+@dataclass
+class Reference:
+    """A reference population of one trial type (see the module's doc)."""
+
+    lab: str
+    trial_type: str
+    gps_variables: tuple[str, ...]
+    subjects: tuple[str, ...] = ()
+    curves: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = \
+        field(default_factory=dict)
+    spatiotemporal: dict[tuple[str, str], tuple[float, float, int]] = field(default_factory=dict)
+    loo_gvs: dict[tuple[str, str], list[float]] = field(default_factory=dict)
+    loo_gps: dict[str, list[float]] = field(default_factory=dict)
+
+    def scored(self, side: str) -> list[str]:
+        return side_variables(self.gps_variables, side)
+
+
+# -- a subject's mean cycles from its kinematics workbook -------------------------------------
+
+def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0
+                   ) -> tuple[str, dict[tuple[str, str], np.ndarray], dict[tuple[str, str], float]]:
+    """A subject's mean cycle ``(101,)`` of every variable and side over its cycles of
+    ``trial_type`` (each joint of a side on that side's cycles), and its mean spatio-temporal
+    parameters, from ``<subject>_kinematics.xlsx``'s ``cycle_curves`` and ``gait_cycles``."""
+    sid = kinematics_subject(path)
+    if sid is None:
+        raise ReferenceError("not a kinematics workbook (<subject>_kinematics.xlsx)",
+                             path=str(path))
+    check_subject_id(sid, where=str(path))
+    rows = read_sheet_rows(path, ["cycle_curves", "gait_cycles"], max_mb=max_mb)
+    if "cycle_curves" not in rows or len(rows["cycle_curves"]) < 2:
+        raise ReferenceError("no gait cycles (its cycle_curves sheet is missing or empty)",
+                             path=str(path))
+    header = [str(h) for h in rows["cycle_curves"][0]]
+    if header[:4] != ["trial", "side", "cycle", "percent"]:
+        raise ReferenceError("cycle_curves does not start with trial, side, cycle, percent",
+                             path=str(path), sheet="cycle_curves", cell="A1")
+    variables = header[4:]
+    stacks: dict[str, list[np.ndarray]] = {s: [] for s in SIDES}
+    current: list[list[float]] = []
+    key = None
+    body = rows["cycle_curves"][1:]
+    for row in body + [[None] * len(header)]:
+        this = (row[0], row[1], row[2]) if row and row[0] is not None else None
+        if this != key and current:
+            trial, side, _ = key
+            if _trial_type(str(trial)) == trial_type.lower() and side in stacks:
+                if len(current) != POINTS:
+                    raise ReferenceError(f"cycle {key[2]} of trial {trial!r} has {len(current)} "
+                                         f"points, not {POINTS}", path=str(path),
+                                         sheet="cycle_curves")
+                stacks[side].append(np.array(current, dtype=float))
+            current = []
+        key = this
+        if this is not None:
+            current.append([_number(v) for v in row[4:4 + len(variables)]])
+    means: dict[tuple[str, str], np.ndarray] = {}
+    for side, cycles in stacks.items():
+        if not cycles:
+            continue
+        with np.errstate(invalid="ignore"):
+            m = np.nanmean(np.stack(cycles), axis=0) if len(cycles) > 1 else cycles[0]
+        for j, v in enumerate(variables):
+            if np.isfinite(m[:, j]).any():
+                means[(v, side)] = m[:, j]
+    if not means:
+        raise ReferenceError(f"no complete {trial_type} cycle", path=str(path))
+    return sid, means, _spatiotemporal(rows.get("gait_cycles"), trial_type)
+
+
+def _trial_type(name: str) -> str:
+    return name.rstrip("0123456789").lower()
+
+
+def _number(v: Any) -> float:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
+def _spatiotemporal(rows: list[list[Any]] | None, trial_type: str) -> dict[tuple[str, str], float]:
+    if not rows or len(rows) < 2:
+        return {}
+    header = [str(h) for h in rows[0]]
+    col = {h: i for i, h in enumerate(header)}
+    values: dict[tuple[str, str], list[float]] = {}
+    for row in rows[1:]:
+        if _trial_type(str(row[col["trial"]])) != trial_type.lower():
+            continue
+        side = row[col["side"]]
+        stride = _number(row[col["stride_time_s"]])
+        derived = {"cadence_steps_per_min": 120.0 / stride if stride > 0 else math.nan,
+                   "stance_pct": _number(row[col["foot_off_pct"]])}
+        for name in SPATIOTEMPORAL:
+            v = derived[name] if name in derived else _number(row[col[name]])
+            values.setdefault((name, side), []).append(v)
+    return {k: float(np.nanmean(v)) for k, v in values.items() if np.isfinite(v).any()}
+
+
+# -- building ----------------------------------------------------------------------------------
+
+def build_reference(workbooks: list[Path], *, trial_type: str, lab: str,
+                    gps_variables: tuple[str, ...] = GPS_VARIABLES, max_mb: float = 500.0
+                    ) -> tuple[Reference, list[str]]:
+    """The reference of the subjects of ``workbooks`` (kinematics workbooks), and the notes on
+    those left out. Refused below :data:`MIN_SUBJECTS` subjects, or when the subjects do not
+    share the variables the scores need (a reference from another lab's layout)."""
+    subjects: list[tuple[str, dict, dict]] = []
+    notes: list[str] = []
+    for path in workbooks:
+        try:
+            subjects.append(subject_cycles(path, trial_type, max_mb=max_mb))
+        except DataFileError as exc:
+            notes.append(f"{exc}; left out")
+    ids = [s for s, _, _ in subjects]
+    dupes = sorted({s for s in ids if ids.count(s) > 1})
+    if dupes:
+        raise ReferenceError(f"subject {dupes[0]!r} comes twice; a reference counts each "
+                             f"subject once")
+    if len(subjects) < MIN_SUBJECTS:
+        raise ReferenceError(f"{len(subjects)} subject(s) with {trial_type} cycles; a reference "
+                             f"needs at least {MIN_SUBJECTS}")
+    ref = Reference(lab, trial_type.lower(), tuple(gps_variables), tuple(ids))
+    for side in SIDES:
+        for v in ref.scored(side):
+            lacking = [sid for sid, curves, _ in subjects if (v, side) not in curves]
+            if lacking:
+                raise ReferenceError(f"variable {v!r} ({side} cycles) is missing for subject "
+                                     f"{lacking[0]!r}: the reference's subjects do not share the "
+                                     f"lab layout the scores need (gait.segments, the joints)")
+    keys = sorted({k for _, curves, _ in subjects for k in curves})
+    for key in keys:
+        have = [curves[key] for _, curves, _ in subjects if key in curves]
+        if len(have) < 2:
+            continue
+        stack = np.stack(have)
+        ok = np.isfinite(stack)
+        n = ok.sum(axis=0)
+        with np.errstate(invalid="ignore"):
+            mean = np.nanmean(stack, axis=0)
+            sd = np.nanstd(stack, axis=0, ddof=1)
+        ref.curves[key] = (mean, sd, n)
+    # leave one out: every subject has every scored variable (checked above)
+    scored = {side: [(v, side) for v in ref.scored(side)] for side in SIDES}
+    for side, items in scored.items():
+        per = np.stack([[curves[k] for k in items] for _, curves, _ in subjects])   # (n, v, 101)
+        loo = leave_one_out(per)                                                   # (n, v)
+        for k, key in enumerate(items):
+            ref.loo_gvs[key] = loo[:, k].tolist()
+        ref.loo_gps[side] = gps(loo).tolist()
+    ref.loo_gps["overall"] = [overall_gps({k: ref.loo_gvs[k][i] for k in ref.loo_gvs},
+                                          ref.gps_variables) for i in range(len(subjects))]
+    for key in sorted({k for _, _, st in subjects for k in st}):
+        v = np.array([st.get(key, math.nan) for _, _, st in subjects])
+        v = v[np.isfinite(v)]
+        if len(v) >= 2:
+            ref.spatiotemporal[key] = (float(v.mean()), float(v.std(ddof=1)), int(len(v)))
+    return ref, notes
+
+
+def overall_gps(scores: dict[tuple[str, str], float], templates: tuple[str, ...]) -> float:
+    """The overall GPS: the root mean square of both sides' GVS with each variable shared by
+    the sides (the pelvis's) counted once, as the mean square of its two sides' GVS."""
+    squares = []
+    for t in templates:
+        sides = [scores[(t.replace("{S}", s), s)] for s in SIDES]
+        if "{S}" in t:
+            squares += [g * g for g in sides]
+        else:
+            squares.append(0.5 * (sides[0] ** 2 + sides[1] ** 2))
+    return math.sqrt(sum(squares) / len(squares))
+
+
+# -- scoring ------------------------------------------------------------------------------------
+
+def score(curves: dict[tuple[str, str], np.ndarray], ref: Reference, *, where: str
+          ) -> list[tuple[str, str, float, float]]:
+    """A subject's scores against ``ref``: ``(side, variable, gvs_deg, z)`` for each scored
+    variable and side, then ``GPS`` per side and ``GPS_overall`` (side ``both``). Raises
+    :class:`ReferenceError` naming the variable the subject or the reference lacks."""
+    rows: list[tuple[str, str, float, float]] = []
+    values: dict[tuple[str, str], float] = {}
+    for side in SIDES:
+        side_scores = []
+        for v in ref.scored(side):
+            key = (v, side)
+            if key not in curves:
+                raise ReferenceError(f"no {side} cycle gives variable {v!r}", path=where)
+            if key not in ref.curves:
+                raise ReferenceError(f"the reference has no variable {v!r} ({side} cycles)",
+                                     path=where)
+            g = float(gvs(curves[key], ref.curves[key][0]))
+            values[key] = g
+            side_scores.append(g)
+            rows.append((side, v, g, _z(g, ref.loo_gvs.get(key))))
+        total = float(gps(np.array(side_scores)))
+        rows.append((side, "GPS", total, _z(total, ref.loo_gps.get(side))))
+    overall = overall_gps(values, ref.gps_variables)
+    rows.append(("both", "GPS_overall", overall, _z(overall, ref.loo_gps.get("overall"))))
+    return rows
+
+
+def _z(value: float, distribution: list[float] | None) -> float:
+    if not distribution or len(distribution) < 2:
+        return math.nan
+    d = np.asarray(distribution, dtype=float)
+    sd = float(d.std(ddof=1))
+    return (value - float(d.mean())) / sd if sd > 0 else math.nan
+
+
+# -- the file -----------------------------------------------------------------------------------
+
+def _floats(values: np.ndarray) -> list[float | None]:
+    return [float(v) if np.isfinite(v) else None for v in np.asarray(values, dtype=float)]
+
+
+def write_reference(path: str | Path, ref: Reference) -> None:
+    """The reference as JSON, written under a temporary name and moved into place."""
+    doc = {
+        "schema": SCHEMA, "version": VERSION, "lab": ref.lab, "trial_type": ref.trial_type,
+        "points": POINTS, "subjects": list(ref.subjects), "gps_variables": list(ref.gps_variables),
+        "curves": [{"variable": v, "side": s, "mean": _floats(m), "sd": _floats(sd),
+                    "n": [int(x) for x in n]} for (v, s), (m, sd, n) in ref.curves.items()],
+        "spatiotemporal": [{"parameter": p, "side": s, "mean": m, "sd": sd, "n": n}
+                           for (p, s), (m, sd, n) in ref.spatiotemporal.items()],
+        "leave_one_out": {"gvs": [{"variable": v, "side": s, "values": vals}
+                                  for (v, s), vals in ref.loo_gvs.items()],
+                          "gps": ref.loo_gps},
+    }
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(doc, allow_nan=False, indent=1), encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+class _Doc:
+    """Typed access to the reference JSON, errors naming the file and the key."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def fail(self, key: str, why: str) -> ReferenceError:
+        return ReferenceError(f"{key}: {why}", path=str(self.path))
+
+    def get(self, obj: Any, key: str, kind: type | tuple, where: str) -> Any:
+        if not isinstance(obj, dict) or key not in obj:
+            raise self.fail(f"{where}{key}", "is required")
+        v = obj[key]
+        if not isinstance(v, kind) or isinstance(v, bool) and kind is not bool:
+            raise self.fail(f"{where}{key}", f"must be {getattr(kind, '__name__', kind)}")
+        return v
+
+    def numbers(self, obj: Any, key: str, where: str, *, length: int | None = None,
+                nullable: bool = False) -> np.ndarray:
+        v = self.get(obj, key, list, where)
+        if length is not None and len(v) != length:
+            raise self.fail(f"{where}{key}", f"must hold {length} numbers, it holds {len(v)}")
+        for x in v:
+            if x is None and nullable:
+                continue
+            if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x):
+                raise self.fail(f"{where}{key}", f"{x!r} is not a finite number")
+        return np.array([math.nan if x is None else x for x in v], dtype=float)
+
+
+def read_reference(path: str | Path) -> Reference:
+    """A reference file, validated (see :func:`write_reference`)."""
+    path = Path(path)
+    try:
+        size = regular_file_size(path)
+    except (OSError, ValueError) as exc:
+        raise ReferenceError(f"cannot read: {exc}", path=str(path)) from None
+    if size > MAX_REFERENCE_MB * 1e6:
+        raise ReferenceError(f"is {size / 1e6:.0f} MB, above a reference's {MAX_REFERENCE_MB:g} MB",
+                             path=str(path))
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ReferenceError(f"not a reference file (not JSON: {exc})", path=str(path)) from None
+    d = _Doc(path)
+    if not isinstance(raw, dict) or raw.get("schema") != SCHEMA:
+        raise ReferenceError(f"not a reference file (schema is not {SCHEMA!r})", path=str(path))
+    version = d.get(raw, "version", int, "")
+    if version != VERSION:
+        raise d.fail("version", f"{version} is not a version this mocaplab reads ({VERSION})")
+    if d.get(raw, "points", int, "") != POINTS:
+        raise d.fail("points", f"must be {POINTS}")
+    templates = tuple(d.get(raw, "gps_variables", list, ""))
+    if not templates or not all(isinstance(t, str) and t for t in templates):
+        raise d.fail("gps_variables", "must list the scored variables")
+    ref = Reference(str(d.get(raw, "lab", str, "")), str(d.get(raw, "trial_type", str, "")),
+                    templates, tuple(str(s) for s in d.get(raw, "subjects", list, "")))
+    for i, c in enumerate(d.get(raw, "curves", list, "")):
+        where = f"curves[{i}]."
+        v, s = d.get(c, "variable", str, where), d.get(c, "side", str, where)
+        if s not in SIDES:
+            raise d.fail(f"{where}side", f"{s!r} is not L or R")
+        ref.curves[(v, s)] = (d.numbers(c, "mean", where, length=POINTS, nullable=True),
+                              d.numbers(c, "sd", where, length=POINTS, nullable=True),
+                              d.numbers(c, "n", where, length=POINTS).astype(int))
+    for i, c in enumerate(d.get(raw, "spatiotemporal", list, "")):
+        where = f"spatiotemporal[{i}]."
+        ref.spatiotemporal[(d.get(c, "parameter", str, where), d.get(c, "side", str, where))] = (
+            float(d.get(c, "mean", (int, float), where)), float(d.get(c, "sd", (int, float), where)),
+            int(d.get(c, "n", int, where)))
+    loo = d.get(raw, "leave_one_out", dict, "")
+    for i, c in enumerate(d.get(loo, "gvs", list, "leave_one_out.")):
+        where = f"leave_one_out.gvs[{i}]."
+        ref.loo_gvs[(d.get(c, "variable", str, where), d.get(c, "side", str, where))] = \
+            d.numbers(c, "values", where).tolist()
+    for key, vals in d.get(loo, "gps", dict, "leave_one_out.").items():
+        ref.loo_gps[str(key)] = d.numbers({"v": vals}, "v", f"leave_one_out.gps.{key}").tolist()
+    for side in SIDES:
+        for v in ref.scored(side):
+            if (v, side) not in ref.curves:
+                raise d.fail("curves", f"has no {v!r} ({side} cycles), which gps_variables scores")
+    return ref
+
+
+def import_normative(path: str | Path, *, lab: str, trial_type: str,
+                     gps_variables: tuple[str, ...] = GPS_VARIABLES) -> Reference:
+    """A reference from a lab's normative data in CSV (docs/scores.md): a header ``variable,
+    side, percent, mean, sd, n`` and a row per variable, side and point (0 to 100 in steps of 1,
+    or of 2: then interpolated to 1). Such a reference has no leave-one-out distribution, so its
+    scores carry no z."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReferenceError(f"cannot read: {exc}", path=str(path)) from None
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    want = ["variable", "side", "percent", "mean", "sd", "n"]
+    if header is None or [h.strip() for h in header] != want:
+        raise ReferenceError(f"the header must be {','.join(want)}", path=str(path),
+                             cell="row 1")
+    table: dict[tuple[str, str], dict[float, tuple[float, float, int]]] = {}
+    for r, row in enumerate(reader, start=2):
+        if not any(cell.strip() for cell in row):
+            continue
+        try:
+            v, s, pct, mean, sd, n = (c.strip() for c in row)
+            point = (float(pct), float(mean), float(sd), int(n))
+        except ValueError:
+            raise ReferenceError("expected variable, side, percent, mean, sd, n", path=str(path),
+                                 cell=f"row {r}") from None
+        if s not in SIDES or not all(math.isfinite(x) for x in point[:3]):
+            raise ReferenceError(f"side {s!r} or a number is not valid", path=str(path),
+                                 cell=f"row {r}")
+        table.setdefault((v, s), {})[point[0]] = point[1:]
+    ref = Reference(lab, trial_type.lower(), tuple(gps_variables), ())
+    grid = np.arange(POINTS, dtype=float)
+    for key, pts in table.items():
+        pct = np.array(sorted(pts))
+        if pct[0] != 0 or pct[-1] != 100 or len(pct) not in (51, 101):
+            raise ReferenceError(f"{key[0]} ({key[1]}): its points must run from 0 to 100 % in "
+                                 f"steps of 1 or 2", path=str(path))
+        vals = np.array([pts[p] for p in pct])
+        ref.curves[key] = (np.interp(grid, pct, vals[:, 0]), np.interp(grid, pct, vals[:, 1]),
+                           np.full(POINTS, int(vals[:, 2].min())))
+    for side in SIDES:
+        for v in ref.scored(side):
+            if (v, side) not in ref.curves:
+                raise ReferenceError(f"has no {v!r} ({side}), which the scores need",
+                                     path=str(path))
+    return ref
