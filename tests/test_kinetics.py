@@ -289,10 +289,10 @@ def test_a_sample_cohort_of_c3d_trials_has_kinetics_in_its_gait_trials(tmp_path)
     np.testing.assert_allclose(tidy, sheet_values, rtol=1e-5, atol=1e-9)
     # population.xlsx: per-cycle moment and power bands over the cycles on a plate
     pop = CalamineWorkbook.from_path(str(out / "population.xlsx"))
-    kin = pop.get_sheet_by_name("kinetics_gait").to_python()
-    assert len(kin) == 1 + 101 and kin[0][:4] == ["percent", "LAnkle_moment_flexion_mean",
-                                                  "LAnkle_moment_flexion_sd",
-                                                  "LAnkle_moment_flexion_n"]
+    kin = pop.get_sheet_by_name("cycles_gait").to_python()
+    first = kin[0].index("LAnkle_moment_flexion_mean")
+    assert len(kin) == 1 + 101 and kin[0][first:first + 3] == [
+        "LAnkle_moment_flexion_mean", "LAnkle_moment_flexion_sd", "LAnkle_moment_flexion_n"]
     n_col = kin[0].index("RKnee_power_n")
     assert {r[n_col] for r in kin[1:]} == {1}                # one subject
     assert (out / "plots" / "kinetics_gait.png").stat().st_size > 10_000

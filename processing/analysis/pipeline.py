@@ -69,6 +69,8 @@ class SubjectResult:
     anthropometry_trial: str = ""
     failures: list[tuple[str, str]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    # against a reference population (docs/scores.md): trial_type, side, variable, gvs_deg, z
+    scores: list[tuple] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

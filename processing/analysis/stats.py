@@ -39,6 +39,7 @@ class SubjectStats:
     # plate of each joint's moment components and power (101, kinetic joints, 4)
     kinetic_joints: tuple[str, ...] = ()
     kinetic_curves: dict[str, np.ndarray] = field(default_factory=dict)
+    scores: list[tuple] = field(default_factory=list)       # docs/scores.md
 
 
 SPATIOTEMPORAL = ("cadence_steps_per_min", "stride_time_s", "step_time_s", "stride_length_m",
@@ -118,6 +119,7 @@ def subject_stats(result: SubjectResult, *, exclude: tuple[str, ...] = ("static"
         out.repetitions[ttype] = len(trials)
         _gait_stats(out, ttype, trials)
         _kinetic_stats(out, ttype, trials)
+    out.scores = list(result.scores)
     return out
 
 
@@ -154,6 +156,7 @@ class Population:
     kinetics_mean: dict[str, np.ndarray] = field(default_factory=dict)   # (101, joints, 4)
     kinetics_sd: dict[str, np.ndarray] = field(default_factory=dict)
     kinetics_n: dict[str, np.ndarray] = field(default_factory=dict)
+    scores: list[tuple] = field(default_factory=list)      # subject, then the subject's rows
 
 
 def population(stats: list[SubjectStats]) -> Population:
@@ -168,6 +171,8 @@ def population(stats: list[SubjectStats]) -> Population:
                 for c, comp in enumerate(COMPONENTS):
                     pop.per_subject.append((s.subject_id, t, joint, comp, *(
                         float(m[k, j, c]) for k in range(3))))
+    for s in sorted(stats, key=lambda s: s.subject_id):
+        pop.scores += [(s.subject_id, *row) for row in s.scores]
     for t in types:
         having = [s for s in stats if t in s.measures]
         values = np.stack([s.measures[t] for s in having])

@@ -211,7 +211,7 @@ def _safe(relative: str) -> bool:
 
 
 def run_remote(job, files: list[tuple[str, bytes]], config: LabConfig, version: str,
-               client_version: str):
+               client_version: str, reference=None):
     """On a worker: one subject from its files' bytes. Returns the outcome and the bytes of
     the files written (``{"workbook": ..., "csv_part": ...}``), paths named as on the client."""
     from .runner import SubjectJob, SubjectOutcome, run_subject
@@ -240,7 +240,7 @@ def run_remote(job, files: list[tuple[str, bytes]], config: LabConfig, version: 
             target.write_bytes(data)
             local.append(str(target))
         mine = SubjectJob(job.label, job.kind, tuple(local), job.reason)
-        outcome = run_subject(mine, config, str(root / "stage"), version)
+        outcome = run_subject(mine, config, str(root / "stage"), version, reference)
         outputs = {}
         for attr in ("workbook", "csv_part", "kinetics_part"):
             path = getattr(outcome, attr)
@@ -280,8 +280,8 @@ def _lost(exc: BaseException) -> bool:
         isinstance(exc, (OSError, TimeoutError))
 
 
-def cluster_run(tasks, config: LabConfig, version: str, client, scheduler: str
-                ) -> Iterator:
+def cluster_run(tasks, config: LabConfig, version: str, client, scheduler: str,
+                reference=None) -> Iterator:
     """Outcomes as subjects finish on the cluster, their files written into each task's
     staging folder. Raises :class:`SchedulerLost` when the scheduler goes away."""
     distributed = _distributed()
@@ -309,7 +309,7 @@ def cluster_run(tasks, config: LabConfig, version: str, client, scheduler: str
                 # see the client's disks); Dask's advice to load data on the workers is moot
                 warnings.filterwarnings("ignore", "Sending large graph", UserWarning)
                 fut = client.submit(run_remote, job, files, config, version, __version__,
-                                    pure=False,
+                                    reference, pure=False,
                                     key=f"mocaplab-subject-{len(tasks) - len(pending)}")
             running[fut] = (job, stage)
             done.add(fut)

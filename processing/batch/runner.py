@@ -36,6 +36,7 @@ from ..formats.names import (
     kinematics_subject,
     kinematics_workbook,
 )
+from ..formats.reference import Reference, score_subject
 from ..formats.results import KINETICS_CSV_HEADER, join_csv, write_csv_part, write_population
 from ..formats.workbook import (
     SEED_NAME_RE,
@@ -237,10 +238,10 @@ def _merge_part(record: SubjectRecord, path: str, limit: float) -> None:
     record.sources.append(str(path))
 
 
-def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
-                ) -> SubjectOutcome:
-    """Read, compute and write one subject into ``stage_dir``. Never raises: every problem
-    becomes the outcome."""
+def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str,
+                reference: Reference | None = None) -> SubjectOutcome:
+    """Read, compute and write one subject into ``stage_dir``, scored against ``reference``
+    when given (docs/scores.md). Never raises: every problem becomes the outcome."""
     out = Path(stage_dir)
     out.mkdir(parents=True, exist_ok=True)
     outcome = SubjectOutcome(job.label, None)
@@ -255,6 +256,8 @@ def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
                                                     if k != "id"}}
         t1 = time.perf_counter()
         result = process_subject(record, config, path=source)
+        if reference is not None:
+            score_subject(result, reference, where=source)
         t2 = time.perf_counter()
         outcome.failures = result.failures
         outcome.warnings = result.warnings
@@ -305,15 +308,15 @@ class BatchReport:
 Task = tuple[SubjectJob, str]  # a job and the folder its worker writes into
 
 
-def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int
-              ) -> Iterator[SubjectOutcome]:
+def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int,
+              reference: Reference | None = None) -> Iterator[SubjectOutcome]:
     """Outcomes as they complete; a pool broken by a dying worker is rebuilt for what is left.
     Interrupted (Ctrl-C, SIGTERM, an error), the workers are killed at once rather than left to
     finish the subjects they hold; each dies with the batch too (:func:`_die_with_parent`)."""
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent)
     try:
         futures: dict[Future, Task] = {
-            pool.submit(run_subject, job, config, stage, version): (job, stage)
+            pool.submit(run_subject, job, config, stage, version, reference): (job, stage)
             for job, stage in tasks}
         remaining = set(futures)
         lost: list[Task] = []
@@ -331,13 +334,14 @@ def _pool_run(tasks: list[Task], config: LabConfig, version: str, workers: int
     # Every job in flight when the pool broke is retried alone, so the one that kills its
     # worker is identified and only that subject is lost.
     for job, stage in lost:
-        yield _isolated(job, stage, config, version)
+        yield _isolated(job, stage, config, version, reference)
 
 
-def _isolated(job: SubjectJob, stage: str, config: LabConfig, version: str) -> SubjectOutcome:
+def _isolated(job: SubjectJob, stage: str, config: LabConfig, version: str,
+              reference: Reference | None = None) -> SubjectOutcome:
     pool = ProcessPoolExecutor(max_workers=1, initializer=_die_with_parent)
     try:
-        return pool.submit(run_subject, job, config, stage, version).result()
+        return pool.submit(run_subject, job, config, stage, version, reference).result()
     except BrokenProcessPool:
         return SubjectOutcome(job.label, None, source=job.paths[0],
                               fatal=f"{job.paths[0]}: the worker process died while "
@@ -395,7 +399,7 @@ def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
 def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, jobs: int = 1,
               version: str = "", plots: bool = True,
               progress: Callable[[SubjectOutcome, int, int], None] | None = None,
-              scheduler: str | None = None) -> BatchReport:
+              scheduler: str | None = None, reference: Reference | None = None) -> BatchReport:
     """Process every subject of ``in_dir`` into ``out_dir``: in this process (``jobs`` 1), a
     process pool of ``jobs`` workers, or on Dask distributed (``scheduler`` ``local`` for a
     local cluster of ``jobs`` workers, or ``tcp://HOST:PORT``, :mod:`.cluster`).
@@ -424,7 +428,7 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
         reaper.path(staging)
     try:
         report, stats, pop, outcomes = _run_tasks(found, staging, out, config, version, jobs,
-                                                  progress, scheduler, reaper)
+                                                  progress, scheduler, reaper, reference)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         if reaper is not None:
@@ -443,7 +447,7 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
 
 def _run_tasks(found: list[SubjectJob], staging: Path, out: Path, config: LabConfig,
                version: str, jobs: int, progress, scheduler: str | None,
-               reaper: Reaper | None):
+               reaper: Reaper | None, reference: Reference | None = None):
     """The subjects processed and settled into ``out``, ``population.xlsx`` and
     ``results.csv`` written: ``(report, stats, population, outcomes)``."""
     tasks = [(job, str(staging / str(i))) for i, job in enumerate(found)]
@@ -453,11 +457,12 @@ def _run_tasks(found: list[SubjectJob], staging: Path, out: Path, config: LabCon
         from .cluster import cluster_run, open_client
 
         client, cluster = open_client(scheduler, jobs, out / "dask.log", reaper)
-        stream: Iterator[SubjectOutcome] = cluster_run(tasks, config, version, client, scheduler)
+        stream: Iterator[SubjectOutcome] = cluster_run(tasks, config, version, client, scheduler,
+                                                       reference)
     elif jobs <= 1 or len(found) == 1:
-        stream = (run_subject(j, config, st, version) for j, st in tasks)
+        stream = (run_subject(j, config, st, version, reference) for j, st in tasks)
     else:
-        stream = _pool_run(tasks, config, version, min(jobs, len(found)))
+        stream = _pool_run(tasks, config, version, min(jobs, len(found)), reference)
     try:
         for outcome in stream:
             outcomes.append(outcome)

@@ -44,6 +44,7 @@ KINEMATICS_TABLES = {
 }
 
 
+SCORES_HEADER = ["trial_type", "side", "variable", "gvs_deg", "z"]
 GAIT_TABLES = {
     "events": ["trial", "side", "event", "frame", "time_s", "source"],
     "gait_cycles": ["trial", "side", "cycle", "start_s", "end_s", "foot_off_pct", "stride_time_s",
@@ -333,6 +334,7 @@ def kinematics_tables(result: SubjectResult, config: LabConfig, version: str
         ("quality", headers["quality"], rows("quality")),
         ("fills", headers["fills"], rows("fills")),
         *gait,
+        *((("scores", SCORES_HEADER, result.scores),) if result.scores else ()),
         ("settings", ["key", "value"], settings_rows(config, version)),
         *((("warnings", ["warning"], [(m,) for m in result.warnings]),)
           if result.warnings else ()),

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataFileError
-from ..numerics.scores import gps, gvs, leave_one_out
+from ..numerics.scores import gps, gvs, leave_one_out, mean_sd_n
 from .names import kinematics_subject
 from .workbook import check_subject_id, read_sheet_rows
 from .xlsx import regular_file_size
@@ -110,8 +110,7 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0
     for side, cycles in stacks.items():
         if not cycles:
             continue
-        with np.errstate(invalid="ignore"):
-            m = np.nanmean(np.stack(cycles), axis=0) if len(cycles) > 1 else cycles[0]
+        m = mean_sd_n(np.stack(cycles))[0]
         for j, v in enumerate(variables):
             if np.isfinite(m[:, j]).any():
                 means[(v, side)] = m[:, j]
@@ -144,7 +143,8 @@ def _spatiotemporal(rows: list[list[Any]] | None, trial_type: str) -> dict[tuple
         for name in SPATIOTEMPORAL:
             v = derived[name] if name in derived else _number(row[col[name]])
             values.setdefault((name, side), []).append(v)
-    return {k: float(np.nanmean(v)) for k, v in values.items() if np.isfinite(v).any()}
+    return {k: float(mean_sd_n(np.array(v))[0]) for k, v in values.items()
+            if np.isfinite(v).any()}
 
 
 # -- building ----------------------------------------------------------------------------------
@@ -183,13 +183,7 @@ def build_reference(workbooks: list[Path], *, trial_type: str, lab: str,
         have = [curves[key] for _, curves, _ in subjects if key in curves]
         if len(have) < 2:
             continue
-        stack = np.stack(have)
-        ok = np.isfinite(stack)
-        n = ok.sum(axis=0)
-        with np.errstate(invalid="ignore"):
-            mean = np.nanmean(stack, axis=0)
-            sd = np.nanstd(stack, axis=0, ddof=1)
-        ref.curves[key] = (mean, sd, n)
+        ref.curves[key] = mean_sd_n(np.stack(have))
     # leave one out: every subject has every scored variable (checked above)
     scored = {side: [(v, side) for v in ref.scored(side)] for side in SIDES}
     for side, items in scored.items():
@@ -248,6 +242,52 @@ def score(curves: dict[tuple[str, str], np.ndarray], ref: Reference, *, where: s
     overall = overall_gps(values, ref.gps_variables)
     rows.append(("both", "GPS_overall", overall, _z(overall, ref.loo_gps.get("overall"))))
     return rows
+
+
+def result_cycles(result, trial_type: str) -> dict[tuple[str, str], np.ndarray]:
+    """A subject's mean cycle of every variable and side from its batch result in memory, as
+    :func:`subject_cycles` reads them from its kinematics workbook."""
+    from ..config import COMPONENTS
+
+    stacks: dict[str, list[np.ndarray]] = {s: [] for s in SIDES}
+    names: list[str] = []
+    for tr in result.trials:
+        g = tr.gait
+        if g is None or not g.cycles or tr.trial_type.lower() != trial_type.lower():
+            continue
+        joints = [f"{j}_{c}" for j in result.joints for c in COMPONENTS]
+        seg = list(g.segment_names) if g.segment_curves is not None else []
+        names = joints + seg
+        for i, c in enumerate(g.cycles):
+            parts = [g.curves[i].reshape(POINTS, -1)]
+            if seg:
+                parts.append(g.segment_curves[i])
+            if c.side in stacks:
+                stacks[c.side].append(np.concatenate(parts, axis=1))
+    out: dict[tuple[str, str], np.ndarray] = {}
+    for side, cycles in stacks.items():
+        if not cycles:
+            continue
+        m = mean_sd_n(np.stack(cycles))[0]
+        for j, v in enumerate(names):
+            if np.isfinite(m[:, j]).any():
+                out[(v, side)] = m[:, j]
+    return out
+
+
+def score_subject(result, ref: Reference, *, where: str) -> None:
+    """Score a subject's batch result against ``ref`` into ``result.scores`` (rows
+    ``trial_type, side, variable, gvs_deg, z``); a subject that cannot be scored gets that as a
+    failure of its trial type, one line."""
+    curves = result_cycles(result, ref.trial_type)
+    if not curves:
+        result.failures.append((ref.trial_type, f"{where}: scores: no complete "
+                                                f"{ref.trial_type} cycle to score"))
+        return
+    try:
+        result.scores = [(ref.trial_type, *row) for row in score(curves, ref, where=where)]
+    except ReferenceError as exc:
+        result.failures.append((ref.trial_type, f"scores: {exc}"))
 
 
 def _z(value: float, distribution: list[float] | None) -> float:

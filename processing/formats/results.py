@@ -136,24 +136,10 @@ def curves_sheet(trial_type: str) -> str:
     return f"curves_{trial_type.lower()}"
 
 
-def kinetics_sheet(trial_type: str) -> str:
-    """The ``population.xlsx`` sheet of a trial type's per-cycle moments and powers."""
-    return f"kinetics_{trial_type.lower()}"
-
-
 def kinetic_curve_names(joints: tuple[str, ...]) -> list[str]:
-    """The curves of a kinetics sheet, in its order: each joint's moments, then its power."""
+    """The kinetic curves of a ``cycles_<type>`` sheet, in its order: each joint's moments,
+    then its power."""
     return [f"{j}_{q}" for j in joints for q in KINETIC_QUANTITIES]
-
-
-def _kinetics_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.ndarray,
-                    sd: np.ndarray, n: np.ndarray) -> None:
-    header = ["percent"]
-    for curve in kinetic_curve_names(joints):
-        header += band_columns(curve)
-    x = percent_axis()
-    flat = np.stack([mean, sd, n.astype(float)], axis=-1).reshape(len(x), -1)
-    w.numeric_sheet(name, header, np.column_stack([x, flat]))
 
 
 def cycles_sheet(trial_type: str) -> str:
@@ -167,15 +153,21 @@ def band_columns(curve: str) -> tuple[str, str, str]:
 
 
 def _band_sheet(w: SheetWriter, name: str, joints: tuple[str, ...], mean: np.ndarray,
-                sd: np.ndarray, n: np.ndarray) -> None:
+                sd: np.ndarray, n: np.ndarray, more: tuple | None = None) -> None:
     """A ``percent`` column, then ``<Joint>_<component>_mean``, ``_sd``, ``_n`` of curves
-    ``(101, joints, 3)``: the sheets of the whole-trial and the gait-cycle curves."""
+    ``(101, joints, 3)``: the sheets of the whole-trial and the gait-cycle curves; ``more``
+    ``(names, mean, sd, n)`` appends further curves ``(101, len(names))`` (a gait cycle's
+    moments and powers)."""
     header = ["percent"]
     cols = [percent_axis()]
     for j, joint in enumerate(joints):
         for c, comp in enumerate(COMPONENTS):
             header += band_columns(f"{joint}_{comp}")
             cols += [mean[:, j, c], sd[:, j, c], n[:, j, c]]
+    if more is not None:
+        for k, curve in enumerate(more[0]):
+            header += band_columns(curve)
+            cols += [more[1][:, k], more[2][:, k], more[3][:, k]]
     w.numeric_sheet(name, header, np.column_stack(cols))
 
 
@@ -214,11 +206,16 @@ def write_population(path: str | Path, pop: Population, failures: list[tuple[str
         _band_sheet(w, curves_sheet(t), pop.joints, pop.curves_mean[t], pop.curves_sd[t],
                     pop.curves_n[t])
     for t in sorted(pop.cycles_mean):
+        more = None
+        if t in pop.kinetics_mean:        # the moments and powers of the cycles on a plate
+            names = kinetic_curve_names(pop.kinetic_joints)
+            more = (names, *(a[t].reshape(101, -1) for a in (pop.kinetics_mean, pop.kinetics_sd,
+                                                             pop.kinetics_n)))
         _band_sheet(w, cycles_sheet(t), pop.joints, pop.cycles_mean[t], pop.cycles_sd[t],
-                    pop.cycles_n[t])
-    for t in sorted(pop.kinetics_mean):
-        _kinetics_sheet(w, kinetics_sheet(t), pop.kinetic_joints, pop.kinetics_mean[t],
-                        pop.kinetics_sd[t], pop.kinetics_n[t])
+                    pop.cycles_n[t], more)
+    if pop.scores:
+        w.sheet("scores", ["subject", "trial_type", "side", "variable", "gvs_deg", "z"],
+                pop.scores)
     if pop.spatiotemporal:
         w.sheet("spatiotemporal", ["trial_type", "parameter", "side", "mean", "sd", "n"],
                 pop.spatiotemporal)
