@@ -68,7 +68,7 @@ class KineticsResult:
 
 
 @dataclass(frozen=True)
-class Chain:
+class LegChain:
     """One side's chain, foot first: each segment with the lab joint that moves its body."""
 
     side: str
@@ -77,7 +77,7 @@ class Chain:
     pelvis: str              # the top joint's reference body
 
 
-def chains(k: Kinetics, config: LabConfig) -> list[Chain]:
+def chains(k: Kinetics, config: LabConfig) -> list[LegChain]:
     by_body = {s.body: s for s in k.segments}
     out = []
     for side, foot in k.feet:
@@ -92,7 +92,7 @@ def chains(k: Kinetics, config: LabConfig) -> list[Chain]:
         if len(segs) != 3:
             raise KineticsError(f"kinetics: side {side}'s chain has {len(segs)} segment(s); "
                                 f"inverse dynamics needs foot, shank and thigh")
-        out.append(Chain(side, tuple(segs), tuple(joints), joints[-1].reference))
+        out.append(LegChain(side, tuple(segs), tuple(joints), joints[-1].reference))
     return out
 
 
