@@ -159,6 +159,9 @@ def test_a_reference_built_from_batch_results_scores_a_subject(results, tmp_path
     pop = CalamineWorkbook.from_path(str(out / "population.xlsx")).get_sheet_by_name(
         "scores").to_python()
     assert pop[1][:4] == ["T06", "gait", "L", "Pelvis_tilt"]
+    # and its report (docs/report.md)
+    assert sorted(p.name for p in (out / "reports").iterdir()) == ["T06_report.html",
+                                                                   "T06_report.pdf"]
 
 
 def test_a_reference_refuses_too_few_subjects_and_another_labs_layout(results, tmp_path):

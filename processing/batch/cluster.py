@@ -242,7 +242,7 @@ def run_remote(job, files: list[tuple[str, bytes]], config: LabConfig, version: 
         mine = SubjectJob(job.label, job.kind, tuple(local), job.reason)
         outcome = run_subject(mine, config, str(root / "stage"), version, reference)
         outputs = {}
-        for attr in ("workbook", "csv_part", "kinetics_part"):
+        for attr in ("workbook", "csv_part", "kinetics_part", "report_html", "report_pdf"):
             path = getattr(outcome, attr)
             if path:
                 outputs[attr] = (Path(path).name, Path(path).read_bytes())

@@ -49,6 +49,7 @@ from ..records import SubjectRecord
 from .reaper import Reaper
 
 log = logging.getLogger(__name__)
+REPORTS = "reports"          # OUT/reports/<subject>_report.html and .pdf, with --reference
 
 WORKBOOK_SUFFIXES = (".xlsx", ".xlsm")
 SEED_SUFFIXES = (".xls", ".xlsx", ".csv")
@@ -87,6 +88,8 @@ class SubjectOutcome:
     workbook: str | None = None
     csv_part: str | None = None
     kinetics_part: str | None = None
+    report_html: str | None = None      # with a reference: the subject's report (docs/report.md)
+    report_pdf: str | None = None
     source: str = ""
     seconds: dict[str, float] = field(default_factory=dict)
     fatal: str | None = None
@@ -270,6 +273,15 @@ def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
             kin = write_csv_part(part, result)
             outcome.workbook, outcome.csv_part = str(workbook), str(part)
             outcome.kinetics_part = str(kin) if kin else None
+            if reference is not None and result.scores:
+                from .report import report
+
+                try:
+                    pages = report(workbook, reference, out, info=outcome.info,
+                                   max_mb=config.limits.max_workbook_mb)
+                    outcome.report_html, outcome.report_pdf = (str(p) for p in pages)
+                except MocapError as exc:        # the kinematics stand without the report
+                    outcome.failures.append(("report", str(exc)))
             outcome.stats = subject_stats(result)
         t3 = time.perf_counter()
         outcome.seconds = {"read": t1 - t0, "compute": t2 - t1, "write": t3 - t2}
@@ -386,14 +398,21 @@ def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
                        f"{first.source}; each subject must come from one input (this one is "
                        f"left out)")
             o.stats, o.info = None, {}
-            for f in (o.workbook, o.csv_part, o.kinetics_part):
+            for f in (o.workbook, o.csv_part, o.kinetics_part, o.report_html, o.report_pdf):
                 if f:
                     Path(f).unlink(missing_ok=True)
-            o.workbook = o.csv_part = o.kinetics_part = None
+            o.workbook = o.csv_part = o.kinetics_part = o.report_html = o.report_pdf = None
         elif o.workbook:
             target = out / Path(o.workbook).name
             os.replace(o.workbook, target)
             o.workbook = str(target)
+            for attr in ("report_html", "report_pdf"):
+                staged = getattr(o, attr)
+                if staged:
+                    (out / REPORTS).mkdir(exist_ok=True)
+                    target = out / REPORTS / Path(staged).name
+                    os.replace(staged, target)
+                    setattr(o, attr, str(target))
 
 
 def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, jobs: int = 1,
@@ -437,6 +456,7 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
     if (out / KINETICS_CSV).exists():
         report.files.append(out / KINETICS_CSV)
     report.files += [Path(o.workbook) for o in outcomes if o.workbook]
+    report.files += [Path(f) for o in outcomes for f in (o.report_html, o.report_pdf) if f]
     if plots and stats:
         from .plots import plot_population
 

@@ -1,0 +1,96 @@
+"""The clinical gait report (docs/report.md): the HTML opened from a file in headless Chromium
+with no console error and no network request, every figure present; the PDF rendered page by
+page with poppler's pdftoppm, each page drawn, the page count as designed; the batch's
+``--reference`` writes every subject's report."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mocaplab.processing.analysis.pipeline import process_subject
+from mocaplab.processing.batch.report import PAGES_WITH_KINETICS, PAGES_WITHOUT_KINETICS
+from mocaplab.processing.cli import reference_command, report_command
+from mocaplab.processing.config import Gait, default_config
+from mocaplab.processing.formats.books import write_kinematics_workbook
+from mocaplab.processing.synthetic import make_subject
+
+pytestmark = pytest.mark.processes          # Chromium, its driver and pdftoppm are processes
+LAB = replace(default_config(), gait=Gait(pelvis=("Pelvis",), pelvis_body="Pelvis",
+                                           feet=(("L", "LFoot"), ("R", "RFoot"))))
+
+
+@pytest.fixture(scope="module")
+def reported(tmp_path_factory):
+    """Six typical walkers' reference and the report of a seventh, who walked over plates."""
+    root = tmp_path_factory.mktemp("report")
+    (root / "typical").mkdir()
+    for i in range(6):
+        s = make_subject(f"T{i:02d}", seed=40 + i, activities=("gait",), duration_s=4.0)
+        write_kinematics_workbook(root / "typical" / f"T{i:02d}_kinematics.xlsx",
+                                  process_subject(s.record, LAB, path="t"), LAB, "test")
+    s = make_subject("P01", seed=77, activities=("gait",), duration_s=5.0, plates=True)
+    book = root / "P01_kinematics.xlsx"
+    write_kinematics_workbook(book, process_subject(s.record, LAB, path="p"), LAB, "test")
+    assert reference_command(["build", str(root / "typical"), "--out", str(root / "ref.json")]) == 0
+    assert report_command([str(book), "--reference", str(root / "ref.json"), "--out",
+                           str(root / "out")]) == 0
+    return root / "out"
+
+
+def test_the_html_report_opens_offline_in_chromium_with_every_figure(reported, tmp_path):
+    webdriver = pytest.importorskip("selenium.webdriver")
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver_path = shutil.which("chromedriver")
+    if chromium is None or driver_path is None:
+        pytest.skip("needs Debian's chromium and chromium-driver (.ci/run installs them)")
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    options = Options()
+    options.binary_location = chromium
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                 f"--user-data-dir={tmp_path / 'chromium'}"):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
+    driver = webdriver.Chrome(service=Service(driver_path), options=options)
+    try:
+        page = reported / "P01_report.html"
+        driver.get(page.as_uri())
+        figures = driver.execute_script(
+            "return [...document.querySelectorAll('figure[data-figure]')].map(f => "
+            "[f.dataset.figure, f.querySelectorAll('svg path, svg line, svg polyline').length])")
+        assert [f for f, _ in figures] == ["map", "kinematics", "kinetics"]
+        assert all(n > 20 for _, n in figures)
+        tables = driver.execute_script("return document.querySelectorAll('table').length")
+        assert tables == 6      # subject, spatio-temporal, scores, events, quality, settings
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, errors
+        requests = [json.loads(e["message"])["message"] for e in driver.get_log("performance")]
+        urls = {m["params"]["request"]["url"] for m in requests     # the page's own requests
+                if m["method"] == "Network.requestWillBeSent"
+                and m["params"].get("documentURL") == page.as_uri()}
+        assert urls == {page.as_uri()}, f"the report fetched {urls - {page.as_uri()}}"
+    finally:
+        driver.quit()
+
+
+def test_the_pdf_report_renders_page_by_page(reported, tmp_path):
+    if shutil.which("pdftoppm") is None:
+        pytest.skip("needs poppler's pdftoppm (Debian's poppler-utils; .ci/run installs it)")
+    subprocess.run(["pdftoppm", "-r", "40", "-png", str(reported / "P01_report.pdf"),
+                    str(tmp_path / "page")], check=True, timeout=120)
+    pages = sorted(tmp_path.glob("page-*.png"))
+    assert len(pages) == PAGES_WITH_KINETICS == PAGES_WITHOUT_KINETICS + 1
+    from matplotlib.image import imread
+
+    for p in pages:
+        img = imread(p)
+        ink = (img[..., :3].mean(axis=2) < 0.9).mean()      # the share of the page drawn on
+        assert ink > 0.01, f"{p.name} is blank"
+        assert np.unique(img.reshape(-1, img.shape[-1]), axis=0).shape[0] > 10
