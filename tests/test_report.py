@@ -64,9 +64,13 @@ def test_the_html_report_opens_offline_in_chromium_with_every_figure(reported, t
         driver.get(page.as_uri())
         figures = driver.execute_script(
             "return [...document.querySelectorAll('figure[data-figure]')].map(f => "
-            "[f.dataset.figure, f.querySelectorAll('svg path, svg line, svg polyline').length])")
-        assert [f for f, _ in figures] == ["map", "kinematics", "kinetics"]
-        assert all(n > 20 for _, n in figures)
+            "[f.dataset.figure, f.querySelectorAll('svg polyline').length, "
+            "f.querySelectorAll('svg rect[fill]:not([fill=\"none\"])').length, "
+            "f.getBoundingClientRect().height])")
+        assert [f[0] for f in figures] == ["map", "kinematics", "kinetics"]
+        (_, _, bars, _), (_, curves, _, _), (_, kinetic, _, _) = figures
+        assert bars >= 19 and curves > 50 and kinetic >= 12    # the MAP's bars, the cycles
+        assert all(f[3] > 200 for f in figures)                 # each drawn, not collapsed
         tables = driver.execute_script("return document.querySelectorAll('table').length")
         assert tables == 6      # subject, spatio-temporal, scores, events, quality, settings
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]

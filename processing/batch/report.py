@@ -1,15 +1,14 @@
 """The clinical gait report of one subject (docs/report.md): its kinematics workbook against a
 reference population, as a self-contained HTML page and a PDF.
 
-The figures are drawn once with matplotlib (Agg) and written twice: as inline SVG into the
-HTML, which opens offline from a file (no script, no link, no font or image fetched), and as
-the pages of the PDF, by matplotlib's own PDF backend.
+The figures are laid out once (:mod:`.charts`) and written twice: as inline SVG into the HTML,
+which opens offline from a file (no script, no link, no font or image fetched), and onto the
+pages of the PDF, drawn by ReportLab.
 """
 
 from __future__ import annotations
 
 import html
-import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +26,7 @@ from ..formats.reference import (
 )
 from ..formats.workbook import read_kinematics_workbook, read_sheet_rows
 from ..formats.xlsx import atomic_path
-from .plots import _pyplot
+from .charts import Bars, Panel, Series, draw_pdf, layout_bars, layout_grid, table_prims, to_svg
 
 COLOURS = {"L": "#d62728", "R": "#2ca02c"}      # left red, right green, as gait reports draw them
 SIDE_NAMES = {"L": "left", "R": "right"}
@@ -76,14 +75,20 @@ def _num(v: Any) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
+REPORT_SHEETS = ["cycle_curves", "gait_cycles", "events", "quality", "settings"]
+
+
 def report_data(path: str | Path, ref: Reference, *, info: dict | None = None,
-                max_mb: float = 500.0) -> ReportData:
-    """The report's content from ``<subject>_kinematics.xlsx`` scored against ``ref``.
-    Raises :class:`ReferenceError` (one line) for a subject that cannot be scored."""
+                max_mb: float = 500.0, sheets: dict | None = None, trials: list | None = None
+                ) -> ReportData:
+    """The report's content from ``<subject>_kinematics.xlsx`` scored against ``ref``; the
+    batch, which has just written that workbook, gives its ``sheets`` (:data:`REPORT_SHEETS`,
+    header first) and its ``trials`` sheets instead of their being read back. Raises
+    :class:`ReferenceError` (one line) for a subject that cannot be scored."""
     path = Path(path)
-    sid, means, spatio = subject_cycles(path, ref.trial_type, max_mb=max_mb)
-    sheets = read_sheet_rows(path, ["cycle_curves", "gait_cycles", "events", "quality",
-                                    "settings"], max_mb=max_mb)
+    if sheets is None:
+        sheets = read_sheet_rows(path, REPORT_SHEETS, max_mb=max_mb)
+    sid, means, spatio = subject_cycles(path, ref.trial_type, max_mb=max_mb, rows=sheets)
     data = ReportData(sid, str(path), ref.trial_type, dict(info or {}))
     data.scores = score(means, ref, where=str(path))
     _, data.settings = _rows(sheets.get("settings"))
@@ -120,11 +125,11 @@ def report_data(path: str | Path, ref: Reference, *, info: dict | None = None,
         if (p, side) in ref.spatiotemporal:
             m, sd, _ = ref.spatiotemporal[(p, side)]
             data.spatio.append((p, side, value, m, sd, (value - m) / sd if sd > 0 else math.nan))
-    data.kinetics = _kinetic_cycles(path, data, max_mb)
+    data.kinetics = _kinetic_cycles(path, data, max_mb, trials)
     return data
 
 
-def _kinetic_cycles(path: Path, data: ReportData, max_mb: float
+def _kinetic_cycles(path: Path, data: ReportData, max_mb: float, trials: list | None
                     ) -> dict[tuple[str, str], np.ndarray]:
     """The flexion moment and power of each joint over each cycle whose foot strike a force
     plate gave (docs/kinetics.md), from the trial sheets."""
@@ -132,7 +137,8 @@ def _kinetic_cycles(path: Path, data: ReportData, max_mb: float
               if r[2] == "foot_strike" and r[5] == "force_plate"}
     if not plated:
         return {}
-    _, trials = read_kinematics_workbook(path, max_mb=max_mb)
+    if trials is None:
+        _, trials = read_kinematics_workbook(path, max_mb=max_mb)
     by_name = {t.name: t for t in trials}
     out: dict[tuple[str, str], list[np.ndarray]] = {}
     x = np.linspace(0.0, 1.0, 101)
@@ -154,6 +160,10 @@ def _kinetic_cycles(path: Path, data: ReportData, max_mb: float
 
 # -- figures ------------------------------------------------------------------------------------
 
+A4 = (595.0, 842.0)                        # points
+MARGIN = 36.0
+
+
 def _band(ref: Reference, template: str) -> tuple[np.ndarray, np.ndarray] | None:
     got = [ref.curves.get((template.replace("{S}", s), s)) for s in SIDES]
     got = [g for g in got if g is not None]
@@ -162,107 +172,75 @@ def _band(ref: Reference, template: str) -> tuple[np.ndarray, np.ndarray] | None
     return np.mean([g[0] for g in got], axis=0), np.mean([g[1] for g in got], axis=0)
 
 
-def _foot_off(ax, data: ReportData) -> None:
-    for side, pct in data.foot_off.items():
-        ax.axvline(pct, color=COLOURS[side], lw=0.8, ls="--")
+def _lines(curves: np.ndarray | None, side: str) -> list[Series]:
+    x = np.arange(101, dtype=float)
+    return [] if curves is None else [Series(x, c, COLOURS[side]) for c in curves]
 
 
-def _cycles(ax, x: np.ndarray, curves: np.ndarray | None, side: str) -> None:
-    """Each cycle of one side as a thin line, drawn as one collection."""
-    from matplotlib.collections import LineCollection
-
-    if curves is None or not len(curves):
-        return
-    ax.add_collection(LineCollection([np.column_stack([x, c]) for c in curves],
-                                     colors=COLOURS[side], linewidths=0.9))
-    ax.autoscale_view()
+def _offs(data: ReportData) -> list[tuple[float, str]]:
+    return [(pct, COLOURS[side]) for side, pct in data.foot_off.items()]
 
 
-def kinematics_figure(plt, data: ReportData, ref: Reference):
-    x = np.arange(101)
-    fig, axes = plt.subplots(len(GRID), 3, figsize=(8.27, 10.5))
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.05, top=0.94, wspace=0.28, hspace=0.42)
-    for row, (_, templates) in enumerate(GRID):
+def kinematics_figure(data: ReportData, ref: Reference) -> tuple[str, list, float, float]:
+    """The kinematic grid: a row per level, a column per plane."""
+    x = np.arange(101, dtype=float)
+    cells = []
+    for r, (_, templates) in enumerate(GRID):
+        row = []
         for c, template in enumerate(templates):
-            ax = axes[row, c]
             if template is None:
-                ax.set_visible(False)
+                row.append(None)
                 continue
             band = _band(ref, template)
-            if band is not None:
-                ax.fill_between(x, band[0] - band[1], band[0] + band[1], color="0.82", lw=0)
-            for side in SIDES:
-                _cycles(ax, x, data.curves.get((template.replace("{S}", side), side)), side)
-            _foot_off(ax, data)
-            ax.axhline(0.0, color="0.5", lw=0.4)
-            label = template.replace("{S}", "").replace("_", " ")
-            ax.set_title(f"{label} ({PLANES[c]})", fontsize=8)
-            ax.tick_params(labelsize=7)
-            ax.set_xlim(0, 100)
-            if row == len(GRID) - 1 or templates[c] and row == len(GRID) - 2 and c < 2:
-                ax.set_xlabel("% gait cycle", fontsize=7)
-            if c == 0:
-                ax.set_ylabel("degrees", fontsize=7)
-    fig.suptitle(f"{data.subject}: kinematics over the gait cycle (left red, right green, "
-                 f"reference mean +- 1 SD grey, foot off dashed)", fontsize=9)
-    return fig
+            series = [s for side in SIDES
+                      for s in _lines(data.curves.get((template.replace("{S}", side), side)), side)]
+            row.append(Panel(f"{template.replace('{S}', '').replace('_', ' ')} ({PLANES[c]})",
+                             series, None if band is None else (x, band[0] - band[1],
+                                                                band[0] + band[1]),
+                             _offs(data), "% gait cycle" if r >= len(GRID) - 2 else "",
+                             "degrees" if c == 0 else ""))
+        cells.append(row)
+    title = (f"{data.subject}: kinematics over the gait cycle (left red, right green, reference "
+             f"mean +- 1 SD grey, foot off dashed)")
+    w, h = A4[0] - 2 * MARGIN, A4[1] - 2 * MARGIN
+    return title, cells, w, h
 
 
-def kinetics_figure(plt, data: ReportData):
-    x = np.arange(101)
-    fig, axes = plt.subplots(2, 3, figsize=(8.27, 5.8))
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.09, top=0.88, wspace=0.32, hspace=0.38)
-    for c, joint in enumerate(KINETIC_JOINTS):
-        for row, (q, unit) in enumerate((("moment_flexion", "N m/kg"), ("power", "W/kg"))):
-            ax = axes[row, c]
-            for side in SIDES:
-                _cycles(ax, x, data.kinetics.get((f"{joint}_{q}", side)), side)
-            _foot_off(ax, data)
-            ax.axhline(0.0, color="0.5", lw=0.4)
-            ax.set_title(f"{joint} {'flexion moment' if row == 0 else 'power'}", fontsize=8)
-            ax.set_ylabel(unit, fontsize=7)
-            ax.set_xlabel("% gait cycle", fontsize=7)
-            ax.tick_params(labelsize=7)
-            ax.set_xlim(0, 100)
-    fig.suptitle(f"{data.subject}: kinetics on the cycles a force plate measured (internal "
-                 f"moments, left red, right green)", fontsize=9)
-    return fig
+def kinetics_figure(data: ReportData) -> tuple[str, list, float, float]:
+    cells = []
+    for q, unit, what in (("moment_flexion", "N m/kg", "flexion moment"),
+                          ("power", "W/kg", "power")):
+        cells.append([Panel(f"{joint} {what}",
+                            [s for side in SIDES
+                             for s in _lines(data.kinetics.get((f"{joint}_{q}", side)), side)],
+                            None, _offs(data), "% gait cycle", unit)
+                      for joint in KINETIC_JOINTS])
+    title = (f"{data.subject}: kinetics on the cycles a force plate measured (internal moments, "
+             f"left red, right green)")
+    return title, cells, A4[0] - 2 * MARGIN, 420.0
 
 
-def map_figure(plt, data: ReportData):
+def map_figure(data: ReportData) -> Bars:
     """The Movement Analysis Profile: each variable's GVS per side, then the GPS."""
     by = {(s, v): g for s, v, g, _ in data.scores}
-    names = [v.replace("L", "{S}", 1) if v.startswith("L") else v
-             for s, v, _, _ in data.scores if s == "L" and v != "GPS"]
-    fig, ax = plt.subplots(figsize=(8.27, 3.6))
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.32, top=0.9)
-    idx = np.arange(len(names) + 1)
-    for k, side in enumerate(SIDES):
-        vals = [by.get((side, n.replace("{S}", side)), math.nan) for n in names]
-        vals.append(by.get((side, "GPS"), math.nan))
-        ax.bar(idx + (k - 0.5) * 0.38, vals, 0.38, color=COLOURS[side],
-               label=SIDE_NAMES[side])
+    names = [v[1:] if v[:1] == "L" else v for s, v, _, _ in data.scores
+             if s == "L" and v != "GPS"]
+
+    def value(side: str, name: str) -> float:
+        return by.get((side, name), by.get((side, side + name), math.nan))
+
     overall = by.get(("both", "GPS_overall"), math.nan)
-    ax.bar([len(names) + 1], [overall], 0.5, color="0.4", label="overall")
-    labels = [n.replace("{S}", "").replace("_", " ") for n in names] + ["GPS", "GPS overall"]
-    ax.set_xticks(list(idx) + [len(names) + 1], labels, rotation=35, ha="right", fontsize=7)
-    ax.set_ylabel("degrees", fontsize=8)
-    ax.set_title(f"Movement Analysis Profile: GVS per variable, GPS {overall:.1f} deg overall",
-                 fontsize=9)
-    ax.legend(fontsize=7)
-    return fig
+    labels = [n.replace("_", " ") for n in names] + ["GPS", "GPS overall"]
+    groups = [([value(side, n) for n in names] + [by.get((side, "GPS"), math.nan), math.nan],
+               COLOURS[side], SIDE_NAMES[side]) for side in SIDES]
+    groups.append(([math.nan] * (len(names) + 1) + [overall], "#666666", "overall"))
+    return Bars(f"Movement Analysis Profile: GVS per variable (degrees), GPS {overall:.2f} deg "
+                f"overall", labels, groups, "degrees")
 
 
-def _svg(fig) -> str:
-    """The figure as inline SVG, its text as text (the browser's own sans-serif: nothing to
-    fetch, and a fifth of the size of glyphs drawn as paths)."""
-    import matplotlib
-
-    buf = io.StringIO()
-    with matplotlib.rc_context({"svg.fonttype": "none"}):
-        fig.savefig(buf, format="svg")
-    text = buf.getvalue()
-    return text[text.index("<svg"):]
+def _grid_svg(figure: tuple[str, list, float, float]) -> str:
+    title, cells, w, h = figure
+    return to_svg(layout_grid(title, cells, w, h), w, h)
 
 
 # -- the documents ------------------------------------------------------------------------------
@@ -307,24 +285,24 @@ def _sections(data: ReportData) -> dict[str, tuple[list[str], list[list[Any]]]]:
 
 def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple[Path, Path]:
     """``OUT/<subject>_report.html`` and ``OUT/<subject>_report.pdf``."""
-    from matplotlib.backends.backend_pdf import PdfPages
-
-    plt = _pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sections = _sections(data)
-    figures = [("map", map_figure(plt, data)), ("kinematics", kinematics_figure(plt, data, ref))]
+    bars = map_figure(data)
+    bars_size = (A4[0] - 2 * MARGIN, 300.0)
+    figures = [("map", to_svg(layout_bars(bars, 0, 0, *bars_size), *bars_size)),
+               ("kinematics", _grid_svg(kinematics_figure(data, ref)))]
     if data.kinetics:
-        figures.append(("kinetics", kinetics_figure(plt, data)))
+        figures.append(("kinetics", _grid_svg(kinetics_figure(data))))
+    titles = {"map": "Movement Analysis Profile and Gait Profile Score",
+              "kinematics": "Kinematics", "kinetics": "Kinetics"}
     parts = [f"<h1>Gait report: {html.escape(data.subject)}</h1>",
              "<h2>Subject and session</h2>", _table(*sections["subject"]),
              "<h2>Spatio-temporal parameters against the reference</h2>",
              _table(*sections["spatiotemporal"])]
-    for name, fig in figures:
-        titles = {"map": "Movement Analysis Profile and Gait Profile Score",
-                  "kinematics": "Kinematics", "kinetics": "Kinetics"}
+    for name, svg in figures:
         parts += [f"<h2>{titles[name]}</h2>",
-                  f'<figure id="figure-{name}" data-figure="{name}">{_svg(fig)}</figure>']
+                  f'<figure id="figure-{name}" data-figure="{name}">{svg}</figure>']
         if name == "map":
             parts.append(_table(*sections["scores"]))
     for key, title in (("events", "Gait events and their sources"),
@@ -338,43 +316,55 @@ def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple
     with atomic_path(html_path, ".html") as tmp:
         tmp.write_text(page, encoding="utf-8")
     pdf_path = out / f"{data.subject}_report.pdf"
-    first = _text_page(plt, f"Gait report: {data.subject}", sections,
-                       ("subject", "spatiotemporal", "scores"))
-    last = _text_page(plt, f"{data.subject}: events, data quality and settings", sections,
-                      ("events", "quality", "settings"))
-    pages = [first, *(fig for _, fig in figures), last]
-    with atomic_path(pdf_path, ".pdf") as tmp, PdfPages(tmp) as pdf:
-        for fig in pages:
-            pdf.savefig(fig)
-    for fig in pages:
-        plt.close(fig)
+    with atomic_path(pdf_path, ".pdf") as tmp:
+        _pdf(tmp, data, ref, sections, bars, bars_size)
     return html_path, pdf_path
 
 
-def _text_page(plt, title: str, sections: dict, keys: tuple[str, ...]):
+def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bars,
+         bars_size: tuple[float, float]) -> None:
+    """The PDF's pages (docs/report.md), drawn with ReportLab."""
+    from reportlab.pdfgen.canvas import Canvas
+
+    c = Canvas(str(path), pagesize=A4, pageCompression=1)
+    c.setTitle(f"Gait report {data.subject}")
+    c.setCreator("mocaplab")
+    top = A4[1] - MARGIN
+    _table_page(c, f"Gait report: {data.subject}", sections,
+                ("subject", "spatiotemporal", "scores"))
+    draw_pdf(c, layout_bars(bars, 0, 0, *bars_size), MARGIN, top)
+    c.showPage()
+    title, cells, w, h = kinematics_figure(data, ref)
+    draw_pdf(c, layout_grid(title, cells, w, h), MARGIN, top)
+    c.showPage()
+    if data.kinetics:
+        title, cells, w, h = kinetics_figure(data)
+        draw_pdf(c, layout_grid(title, cells, w, h), MARGIN, top)
+        c.showPage()
+    _table_page(c, f"{data.subject}: events, data quality and settings", sections,
+                ("events", "quality", "settings"))
+    c.save()
+
+
+def _table_page(c, title: str, sections: dict, keys: tuple[str, ...]) -> None:
     """An A4 page of tables, each cut at :data:`PAGE_ROWS` rows with a line saying how many
     more the HTML holds."""
-    fig = plt.figure(figsize=(8.27, 11.69))
-    fig.text(0.06, 0.965, title, fontsize=13, weight="bold")
-    y = 0.94
+    width = A4[0] - 2 * MARGIN
+    prims = [("text", 0.0, 14.0, title, 13.0, "start", True, 0)]
+    y = 28.0
     for key in keys:
         header, rows = sections[key]
         shown = rows[:PAGE_ROWS[key]]
         more = len(rows) - len(shown)
         name = key.replace("spatiotemporal", "spatio-temporal").capitalize()
-        fig.text(0.06, y, name + (f" (the first {len(shown)} of {len(rows)}; all in the HTML "
-                                  f"report)" if more else ""), fontsize=9, weight="bold")
-        y -= 0.008
-        height = 0.0135 * (len(shown) + 1)
-        if shown:
-            ax = fig.add_axes((0.06, y - height, 0.88, height))
-            ax.axis("off")
-            t = ax.table(cellText=[[_fmt(v) for v in r] for r in shown], colLabels=header,
-                         loc="upper left", cellLoc="left", bbox=(0, 0, 1, 1))
-            t.auto_set_font_size(False)
-            t.set_fontsize(6)
-        y -= height + 0.025
-    return fig
+        if more:
+            name += f" (the first {len(shown)} of {len(rows)}; all in the HTML report)"
+        table, height = table_prims(name, header, [[_fmt(v) for v in r] for r in shown],
+                                    0.0, y, width)
+        prims += table
+        y += height
+    draw_pdf(c, prims, MARGIN, A4[1] - MARGIN)
+    c.showPage()
 
 
 def report(path: str | Path, ref: Reference, out_dir: str | Path, *, info: dict | None = None,
@@ -384,4 +374,27 @@ def report(path: str | Path, ref: Reference, out_dir: str | Path, *, info: dict 
         raise ReferenceError("not a kinematics workbook (<subject>_kinematics.xlsx)",
                              path=str(path))
     return write_report(report_data(path, ref, info=info, max_mb=max_mb), ref, out_dir)
+
+
+def result_report(path: str | Path, result, config, version: str, ref: Reference,
+                  out_dir: str | Path, *, info: dict | None = None) -> tuple[Path, Path]:
+    """The report of a subject the batch has just computed and written to ``path``, from its
+    result in memory: the same tables, not read back."""
+    from ..formats.books import table_headers, trial_rows
+    from ..formats.results import settings_rows, trial_columns, trial_matrix
+    from ..formats.workbook import KinematicsTrial
+
+    headers = table_headers(config, result.joints)
+    rows: dict[str, list] = {k: [] for k in REPORT_SHEETS}
+    for tr in result.trials:
+        for key, values in trial_rows(tr, result.joints, config).items():
+            if key in rows:
+                rows[key] += values
+    sheets = {k: [headers[k], *v] for k, v in rows.items() if k in headers}
+    sheets["settings"] = [["key", "value"], *map(list, settings_rows(config, version))]
+    trials = [KinematicsTrial(tr.name, tr.time_s, tuple(trial_columns(result.joints, tr)[1:]),
+                              trial_matrix(tr)[:, 1:]) for tr in result.trials
+              if tr.kinetics is not None]
+    return write_report(report_data(path, ref, info=info, sheets=sheets, trials=trials), ref,
+                        out_dir)
 

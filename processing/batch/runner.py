@@ -274,11 +274,11 @@ def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
             outcome.workbook, outcome.csv_part = str(workbook), str(part)
             outcome.kinetics_part = str(kin) if kin else None
             if reference is not None and result.scores:
-                from .report import report
+                from .report import result_report
 
                 try:
-                    pages = report(workbook, reference, out, info=outcome.info,
-                                   max_mb=config.limits.max_workbook_mb)
+                    pages = result_report(workbook, result, config, version, reference, out,
+                                          info=outcome.info)
                     outcome.report_html, outcome.report_pdf = (str(p) for p in pages)
                 except MocapError as exc:        # the kinematics stand without the report
                     outcome.failures.append(("report", str(exc)))

@@ -69,17 +69,20 @@ class Reference:
 
 # -- a subject's mean cycles from its kinematics workbook -------------------------------------
 
-def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0
+def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
+                   rows: dict[str, list[list[Any]]] | None = None
                    ) -> tuple[str, dict[tuple[str, str], np.ndarray], dict[tuple[str, str], float]]:
     """A subject's mean cycle ``(101,)`` of every variable and side over its cycles of
     ``trial_type`` (each joint of a side on that side's cycles), and its mean spatio-temporal
-    parameters, from ``<subject>_kinematics.xlsx``'s ``cycle_curves`` and ``gait_cycles``."""
+    parameters, from ``<subject>_kinematics.xlsx``'s ``cycle_curves`` and ``gait_cycles``
+    (``rows``: those sheets already read)."""
     sid = kinematics_subject(path)
     if sid is None:
         raise ReferenceError("not a kinematics workbook (<subject>_kinematics.xlsx)",
                              path=str(path))
     check_subject_id(sid, where=str(path))
-    rows = read_sheet_rows(path, ["cycle_curves", "gait_cycles"], max_mb=max_mb)
+    if rows is None:
+        rows = read_sheet_rows(path, ["cycle_curves", "gait_cycles"], max_mb=max_mb)
     if "cycle_curves" not in rows or len(rows["cycle_curves"]) < 2:
         raise ReferenceError("no gait cycles (its cycle_curves sheet is missing or empty)",
                              path=str(path))
