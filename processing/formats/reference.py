@@ -109,17 +109,25 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
         key = this
         if this is not None:
             current.append([_number(v) for v in row[4:4 + len(variables)]])
-    means: dict[tuple[str, str], np.ndarray] = {}
+    means = side_means(stacks, variables)
+    if not means:
+        raise ReferenceError(f"no complete {trial_type} cycle", path=str(path))
+    return sid, means, _spatiotemporal(rows.get("gait_cycles"), trial_type)
+
+
+def side_means(stacks: dict[str, list[np.ndarray]], names: list[str]
+               ) -> dict[tuple[str, str], np.ndarray]:
+    """Each side's mean cycle of each variable from its cycles ``(101, len(names))``, the
+    variables with no value left out."""
+    out: dict[tuple[str, str], np.ndarray] = {}
     for side, cycles in stacks.items():
         if not cycles:
             continue
         m = mean_sd_n(np.stack(cycles))[0]
-        for j, v in enumerate(variables):
+        for j, v in enumerate(names):
             if np.isfinite(m[:, j]).any():
-                means[(v, side)] = m[:, j]
-    if not means:
-        raise ReferenceError(f"no complete {trial_type} cycle", path=str(path))
-    return sid, means, _spatiotemporal(rows.get("gait_cycles"), trial_type)
+                out[(v, side)] = m[:, j]
+    return out
 
 
 def _trial_type(name: str) -> str:
@@ -267,15 +275,7 @@ def result_cycles(result, trial_type: str) -> dict[tuple[str, str], np.ndarray]:
                 parts.append(g.segment_curves[i])
             if c.side in stacks:
                 stacks[c.side].append(np.concatenate(parts, axis=1))
-    out: dict[tuple[str, str], np.ndarray] = {}
-    for side, cycles in stacks.items():
-        if not cycles:
-            continue
-        m = mean_sd_n(np.stack(cycles))[0]
-        for j, v in enumerate(names):
-            if np.isfinite(m[:, j]).any():
-                out[(v, side)] = m[:, j]
-    return out
+    return side_means(stacks, names)
 
 
 def score_subject(result, ref: Reference, *, where: str) -> None:
