@@ -200,6 +200,9 @@ def test_a_bad_reference_file_is_refused_naming_the_key(tmp_path, results):
     bad.write_text("[1, 2")
     with pytest.raises(ReferenceError, match="not JSON"):
         read_reference(bad)
+    bad.write_text(ref_path.read_text().replace('"mean": [', '"mean": [NaN, ', 1))
+    with pytest.raises(ReferenceError, match="NaN is not a number a reference holds"):
+        read_reference(bad)
 
 
 def test_normative_data_imported_from_csv(tmp_path):

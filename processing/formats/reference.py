@@ -369,9 +369,12 @@ def read_reference(path: str | Path) -> Reference:
     if size > MAX_REFERENCE_MB * 1e6:
         raise ReferenceError(f"is {size / 1e6:.0f} MB, above a reference's {MAX_REFERENCE_MB:g} MB",
                              path=str(path))
+    def no_constant(name: str):
+        raise ValueError(f"{name} is not a number a reference holds")
+
     try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raw = json.loads(path.read_text(encoding="utf-8"), parse_constant=no_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, ValueError) as exc:
         raise ReferenceError(f"not a reference file (not JSON: {exc})", path=str(path)) from None
     d = _Doc(path)
     if not isinstance(raw, dict) or raw.get("schema") != SCHEMA:
