@@ -40,8 +40,11 @@ def simulate_command(argv: list[str] | None = None) -> int:
                         "trials, DIR/<subject>/<trial>.c3d) in DIR, switched with "
                         "SET Sim.Trial=<subject>/<trial> (starts on the first)")
     p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
-    p.add_argument("--listen", type=host_port, default=(LOOPBACK, TRACKER_PORT), metavar="HOST:PORT",
-                   help="TCP address (default 127.0.0.1:8765)")
+    p.add_argument("--listen", type=host_port, default=None, metavar="HOST:PORT",
+                   help="TCP address (default 127.0.0.1:8765; with --protocol qtm, 127.0.0.1:22223)")
+    p.add_argument("--protocol", choices=("ndi", "qtm"), default="ndi",
+                   help="ndi: NDI's Combined API (default); qtm: Qualisys QTM's real-time "
+                        "protocol, 3D markers and 6D bodies (docs/qtm.md)")
     p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
     p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")
     p.add_argument("--rate", type=frame_rate, metavar="HZ", help="frame rate (default: trial's)")
@@ -89,6 +92,8 @@ def simulate_command(argv: list[str] | None = None) -> int:
             first = args.trial or "default"
     except MocapError as exc:
         return fail("mocaplab simulate", exc, 2)
+    if args.protocol == "qtm":
+        return _serve_qtm(args, scene, source)
     if args.tools_out:
         args.tools_out.mkdir(parents=True, exist_ok=True)
         for name, geom in zip(scene.names, scene.geometry):
@@ -116,7 +121,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     servers = []
     try:
         if not args.no_tcp:
-            host, port = args.listen
+            host, port = args.listen or (LOOPBACK, TRACKER_PORT)
             if host not in ("127.0.0.1", "localhost", "::1"):
                 say(f"warning: listening on {host}, not loopback: anyone on that network can "
                     f"drive this simulator")
@@ -162,5 +167,44 @@ def simulate_command(argv: list[str] | None = None) -> int:
     finally:
         for s in servers:
             s.stop()
+        say("simulator stopped")
+    return 0
+
+
+def _serve_qtm(args, scene, source: str) -> int:
+    """The trial over QTM's real-time protocol (:mod:`.qtm`) until a signal stops it."""
+    from mocaplab.processing.config import load_config
+
+    from .qtm import QTM_PORT, QtmServer
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+
+    host, port = args.listen or (LOOPBACK, QTM_PORT)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        say(f"warning: listening on {host}, not loopback: anyone on that network can read "
+            f"this simulator")
+    ignored = [flag for flag, on in (("--pty", args.pty), ("--preload", args.preload),
+                                     ("--fault", bool(args.fault)),
+                                     ("--tools-out", args.tools_out is not None),
+                                     ("--speed", args.speed != 1.0)) if on]
+    if ignored:
+        say(f"note: {', '.join(ignored)} apply to the NDI protocol only; ignored")
+    try:
+        server = QtmServer(scene, list(load_config(args.config).body_markers), host, port,
+                           announce=say).start()
+    except OSError as exc:
+        print(f"mocaplab simulate: cannot listen: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    url = f"qtm://{server.address[0]}:{server.address[1]}"
+    say(f"simulating {source} over the QTM real-time protocol: {scene.n_frames} frames at "
+        f"{scene.rate_hz:g} Hz, {len(scene.names)} bodies; serving on {url}")
+    announce(args.json_events, "ready", command="simulate", tracker=url, pty=None,
+             rate_hz=scene.rate_hz, speed=1.0)
+    try:
+        with stop_on_signals() as stop:
+            stop.wait()
+    finally:
+        server.stop()
         say("simulator stopped")
     return 0

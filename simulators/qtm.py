@@ -1,0 +1,296 @@
+"""A simulated Qualisys Track Manager: a recorded trial served over QTM's real-time protocol
+(docs/qtm.md), so that a QTM client, Qualisys's own ``qtm-rt`` among them, can be tested with
+no QTM.
+
+The protocol as served here: TCP, little endian (QTM's port 22223 is little endian from
+protocol 1.8 on); every packet ``<II`` (its size, header included, and its type) and a body.
+On connection the server says ``QTM RT Interface connected``. Commands, case-insensitive:
+
+- ``Version 1.n`` (1.8 to 1.25): ``Version set to 1.n``; the version named in the parameters'
+  root element;
+- ``QTMVersion``, ``ByteOrder``, ``GetState`` (an event packet: connected, or streaming);
+- ``GetParameters`` ``All``, ``General``, ``3D``, ``6D`` (any of them): one XML packet;
+- ``GetCurrentFrame`` and ``StreamFrames AllFrames|Frequency:n|FrequencyDivisor:n`` of the
+  components ``3D`` and ``6D``: data packets (``<qII`` timestamp in microseconds, frame
+  number, component count; each component ``<II`` size and type): 3D, every labelled marker's
+  ``x y z`` float32 mm, NaN where unseen; 6D, every body's ``x y z`` float32 mm and its rotation
+  matrix as nine float32 read down its columns, NaN where the body is missing;
+- ``StreamFrames Stop``.
+
+Anything else is an error packet saying why, in one line; a packet larger than
+:data:`MAX_PACKET` or of another type than a command closes that client, with an error packet
+first. The frame counter runs on from client to client, as QTM's does.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable
+from xml.sax.saxutils import escape
+
+import numpy as np
+
+from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
+from mocaplab.common import LOOPBACK
+
+from .scene import Scene
+
+log = logging.getLogger(__name__)
+
+QTM_PORT = 22223
+HEADER = struct.Struct("<II")
+DATA_HEAD = struct.Struct("<qII")
+COMPONENT = struct.Struct("<II")
+MAX_PACKET = 64 * 1024            # no command a client needs is longer
+ERROR, COMMAND, XML, DATA, NO_MORE_DATA, EVENT = 0, 1, 2, 3, 4, 6
+COMPONENT_3D, COMPONENT_6D = 1, 5
+EVENT_CONNECTED, EVENT_RT_FROM_FILE_STARTED = 1, 8
+VERSIONS = (8, 25)                # 1.8 to 1.25
+QTM_VERSION = "QTM Version is 2024.2 (build 0): mocaplab simulator"
+
+
+def packet(kind: int, body: bytes) -> bytes:
+    return HEADER.pack(HEADER.size + len(body), kind) + body
+
+
+def text_packet(kind: int, text: str) -> bytes:
+    return packet(kind, text.encode() + b"\0")
+
+
+class QtmScene:
+    """A scene's frames as QTM's 3D and 6D components, encoded once a frame when asked."""
+
+    def __init__(self, scene: Scene, marker_names: list[str]) -> None:
+        self.scene = scene
+        self.marker_names = marker_names
+        n = scene.n_frames
+        self.markers = np.concatenate(scene.markers_mm, axis=1).astype("<f4")     # (n, M, 3)
+        rot = np.full((n, len(scene.names), 3, 3), np.nan)
+        ok = np.isfinite(scene.quaternion[..., 0])
+        rot[ok] = quaternion_to_matrix(scene.quaternion[ok])
+        self.rotations = rot
+        # a body's nine rotation values read down the matrix's columns
+        self.bodies = np.concatenate([scene.translation_mm, np.swapaxes(rot, 2, 3).reshape(
+            n, len(scene.names), 9)], axis=2).astype("<f4")                        # (n, B, 12)
+
+    def component(self, kind: int, i: int) -> bytes:
+        if kind == COMPONENT_3D:
+            body = struct.pack("<Ihh", self.markers.shape[1], 0, 0) + self.markers[i].tobytes()
+        else:
+            body = struct.pack("<ihh", self.bodies.shape[1], 0, 0) + self.bodies[i].tobytes()
+        return COMPONENT.pack(COMPONENT.size + len(body), kind) + body
+
+    def data(self, i: int, frame_number: int, kinds: list[int], timestamp_us: int) -> bytes:
+        parts = b"".join(self.component(k, i) for k in kinds)
+        return packet(DATA, DATA_HEAD.pack(timestamp_us, frame_number, len(kinds)) + parts)
+
+    def parameters(self, groups: set[str], version: str) -> str:
+        s = self.scene
+        root = f"QTM_Parameters_Ver_{version}"
+        out = [f'<?xml version="1.0" encoding="UTF-8"?><{root}>']
+        if groups & {"all", "general"}:
+            out.append(f"<General><Frequency>{s.rate_hz:g}</Frequency><Capture_Time>"
+                       f"{s.n_frames / s.rate_hz:g}</Capture_Time><Start_On_External_Trigger>"
+                       f"False</Start_On_External_Trigger></General>")
+        if groups & {"all", "3d"}:
+            labels = "".join(f"<Label><Name>{escape(m)}</Name><RGBColor>0</RGBColor></Label>"
+                             for m in self.marker_names)
+            out.append(f"<The_3D><AxisUpwards>+Z</AxisUpwards><Labels>"
+                       f"{len(self.marker_names)}</Labels>{labels}</The_3D>")
+        if groups & {"all", "6d"}:
+            bodies = []
+            for name, geom in zip(s.names, s.geometry):
+                points = "".join(f'<Point X="{x:.6f}" Y="{y:.6f}" Z="{z:.6f}" Virtual="0" '
+                                 f'PhysicalId="0"/>' for x, y, z in geom)
+                bodies.append(f"<Body><Name>{escape(name)}</Name><Enabled>true</Enabled>"
+                              f"<Color R=\"0\" G=\"0\" B=\"255\"/><Points>{points}</Points></Body>")
+            out.append(f"<The_6D><Bodies>{len(s.names)}</Bodies>{''.join(bodies)}</The_6D>")
+        out.append(f"</{root}>")
+        return "".join(out)
+
+
+class _Client:
+    """One connection: its commands, and its stream when asked for."""
+
+    def __init__(self, server: "QtmServer", conn: socket.socket) -> None:
+        self.server, self.conn = server, conn
+        self.version = f"1.{VERSIONS[1]}"
+        self.buffer = b""
+        self.stream: tuple[list[int], int] | None = None      # components, frame divisor
+        self.next_due = 0.0
+
+    def send(self, data: bytes) -> None:
+        self.conn.sendall(data)
+
+    def run(self) -> None:
+        self.send(text_packet(COMMAND, "QTM RT Interface connected"))
+        self.conn.settimeout(0.0)
+        try:
+            while not self.server.stopping.is_set():
+                self._read()
+                if self.stream is not None:
+                    self._push()
+                else:
+                    self.server.stopping.wait(0.002)
+        except (ConnectionError, OSError) as exc:
+            log.info("qtm client gone: %s", exc)
+        finally:
+            self.conn.close()
+
+    def _read(self) -> None:
+        try:
+            chunk = self.conn.recv(65536)
+        except (BlockingIOError, socket.timeout):
+            return
+        if not chunk:
+            raise ConnectionResetError("closed by the client")
+        self.buffer += chunk
+        while len(self.buffer) >= HEADER.size:
+            size, kind = HEADER.unpack_from(self.buffer)
+            if size < HEADER.size or size > MAX_PACKET:
+                self.send(text_packet(ERROR, f"Packet size {size} is not from {HEADER.size} to "
+                                             f"{MAX_PACKET} bytes"))
+                raise ConnectionAbortedError(f"packet size {size}")
+            if len(self.buffer) < size:
+                return
+            body, self.buffer = self.buffer[HEADER.size:size], self.buffer[size:]
+            if kind != COMMAND:
+                self.send(text_packet(ERROR, f"Packet type {kind} is not a command"))
+                raise ConnectionAbortedError(f"packet type {kind}")
+            self._command(body.rstrip(b"\0").decode("ascii", "replace").strip())
+
+    def _command(self, text: str) -> None:
+        words = text.split()
+        verb = words[0].lower() if words else ""
+        args = [w.lower() for w in words[1:]]
+        scene = self.server.qtm
+        if verb == "version" and len(args) == 1:
+            minor = args[0][2:] if args[0].startswith("1.") else ""
+            if minor.isdigit() and VERSIONS[0] <= int(minor) <= VERSIONS[1]:
+                self.version = f"1.{int(minor)}"
+                self.send(text_packet(COMMAND, f"Version set to {self.version}"))
+            else:
+                self.send(text_packet(ERROR, f"Version NOT supported: {words[1]} (1.8 to 1.25)"))
+        elif verb == "qtmversion":
+            self.send(text_packet(COMMAND, QTM_VERSION))
+        elif verb == "byteorder":
+            self.send(text_packet(COMMAND, "Byte order is little endian"))
+        elif verb == "getstate":
+            state = EVENT_RT_FROM_FILE_STARTED if self.stream else EVENT_CONNECTED
+            self.send(packet(EVENT, bytes([state])))
+        elif verb == "getparameters":
+            groups = set(args) or {"all"}
+            unknown = groups - {"all", "general", "3d", "6d"}
+            if unknown:
+                self.send(text_packet(ERROR, f"Parse error: no parameters {sorted(unknown)[0]} "
+                                             f"in this simulator (All, General, 3D, 6D)"))
+            else:
+                self.send(text_packet(XML, scene.parameters(groups, self.version)))
+        elif verb == "getcurrentframe":
+            kinds = self._components(args)
+            if kinds is not None:
+                self.send(self.server.frame_packet(kinds))
+        elif verb == "streamframes":
+            if args == ["stop"]:
+                self.stream = None
+                return
+            divisor = self._divisor(args[:1])
+            kinds = self._components(args[1:])
+            if divisor is not None and kinds is not None:
+                self.stream = (kinds, divisor)
+                self.next_due = time.monotonic()
+        else:
+            self.send(text_packet(ERROR, f"Parse error: {text[:60]!r} is not a command this "
+                                         f"simulator knows"))
+
+    def _components(self, args: list[str]) -> list[int] | None:
+        table = {"3d": COMPONENT_3D, "6d": COMPONENT_6D}
+        if not args or any(a not in table for a in args):
+            bad = next((a for a in args if a not in table), "none")
+            self.send(text_packet(ERROR, f"Parse error: component {bad!r} (this simulator "
+                                         f"serves 3D and 6D)"))
+            return None
+        return [table[a] for a in args]
+
+    def _divisor(self, args: list[str]) -> int | None:
+        rate = self.server.qtm.scene.rate_hz
+        spec = args[0] if args else ""
+        try:
+            if spec == "allframes":
+                return 1
+            if spec.startswith("frequencydivisor:"):
+                return max(1, int(spec.split(":", 1)[1]))
+            if spec.startswith("frequency:"):
+                return max(1, int(round(rate / float(spec.split(":", 1)[1]))))
+        except ValueError:
+            pass
+        self.send(text_packet(ERROR, f"Parse error: {spec!r} is not AllFrames, Frequency:n or "
+                                     f"FrequencyDivisor:n"))
+        return None
+
+    def _push(self) -> None:
+        kinds, divisor = self.stream
+        period = divisor / self.server.qtm.scene.rate_hz
+        now = time.monotonic()
+        if now < self.next_due:
+            self.server.stopping.wait(min(self.next_due - now, 0.005))
+            return
+        out = []
+        while self.next_due <= now and len(out) < 64:        # those due, written together
+            out.append(self.server.frame_packet(kinds, advance=divisor))
+            self.next_due += period
+        self.send(b"".join(out))
+
+
+class QtmServer:
+    """The simulated QTM on ``host:port`` (0: an ephemeral port), one thread a client."""
+
+    def __init__(self, scene: Scene, marker_names: list[str], host: str = LOOPBACK,
+                 port: int = QTM_PORT, *, announce: Callable[[str], None] = log.info) -> None:
+        self.qtm = QtmScene(scene, marker_names)
+        self.sock = socket.create_server((host, port))
+        self.address = self.sock.getsockname()[:2]
+        self.stopping = threading.Event()
+        self.announce = announce
+        self.lock = threading.Lock()
+        self.frame_number = 1                 # runs on from client to client
+        self.t0 = time.monotonic()
+        self.threads: list[threading.Thread] = []
+
+    def frame_packet(self, kinds: list[int], advance: int = 1) -> bytes:
+        """The data packet of the next frame (the trial replayed in a loop)."""
+        with self.lock:
+            number = self.frame_number
+            self.frame_number += advance
+        i = (number - 1) % self.qtm.scene.n_frames
+        stamp = int(round((number - 1) / self.qtm.scene.rate_hz * 1e6))
+        return self.qtm.data(i, number, kinds, stamp)
+
+    def start(self) -> "QtmServer":
+        t = threading.Thread(target=self._accept, name="qtm-accept", daemon=True)
+        t.start()
+        self.threads.append(t)
+        self.announce(f"qtm simulator listening on {self.address[0]}:{self.address[1]}")
+        return self
+
+    def _accept(self) -> None:
+        self.sock.settimeout(0.1)
+        while not self.stopping.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except (socket.timeout, OSError):
+                continue
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            t = threading.Thread(target=_Client(self, conn).run, name="qtm-client", daemon=True)
+            t.start()
+            self.threads.append(t)
+
+    def stop(self) -> None:
+        self.stopping.set()
+        self.sock.close()
+        for t in self.threads:
+            t.join(5)

@@ -1,0 +1,138 @@
+"""The simulated QTM (docs/qtm.md) against Qualisys's own client, ``qtm-rt``: the parameters it
+asks for, and every streamed marker and body pose equal to the replayed trial's to float32,
+frame numbers consecutive, at 100 and 1,000 Hz; a malformed or oversized packet is refused in
+one line and the server serves the next client."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import struct
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from mocaplab.processing.config import default_config
+from mocaplab.simulators.library import build_scene
+from mocaplab.simulators.qtm import HEADER, QtmServer
+
+qtm_rt = pytest.importorskip("qtm_rt")
+pytestmark = pytest.mark.processes          # a server of threads, and a client's event loop
+
+
+@pytest.fixture
+def served(request):
+    rate = getattr(request, "param", 100.0)
+    scene = build_scene(None, None, None, rate)[0]
+    server = QtmServer(scene, list(default_config().body_markers), port=0).start()
+    yield server, scene
+    server.stop()
+
+
+async def stream(address, count: int, components=("3d", "6d")):
+    conn = await qtm_rt.connect(address[0], address[1], version="1.25", timeout=10)
+    assert conn is not None
+    try:
+        xml = await conn.get_parameters(["general", "3d", "6d"])
+        got: list = []
+        done = asyncio.Event()
+
+        def on_packet(p):
+            got.append(p)
+            if len(got) >= count:
+                done.set()
+
+        await conn.stream_frames(components=list(components), on_packet=on_packet)
+        await asyncio.wait_for(done.wait(), 60)
+        await conn.stream_frames_stop()
+        return xml, got
+    finally:
+        conn.disconnect()
+
+
+@pytest.mark.parametrize("served", [100.0, 1000.0], indirect=True)
+def test_qtm_rt_streams_the_trials_markers_and_bodies(served):
+    server, scene = served
+    count = 300 if scene.rate_hz < 500 else 1500
+    xml, packets = asyncio.run(stream(server.address, count))
+    root = ET.fromstring(xml)
+    assert root.tag == "QTM_Parameters_Ver_1.25"
+    assert float(root.findtext("General/Frequency")) == scene.rate_hz
+    labels = [e.text for e in root.findall("The_3D/Label/Name")]
+    assert labels == list(default_config().body_markers)
+    assert [e.text for e in root.findall("The_6D/Body/Name")] == list(scene.names)
+    numbers = [p.framenumber for p in packets]
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))   # none lost or twice
+    markers = np.concatenate(scene.markers_mm, axis=1)
+    for p in packets:
+        i = (p.framenumber - 1) % scene.n_frames
+        info, points = p.get_3d_markers()
+        assert info.marker_count == markers.shape[1]
+        np.testing.assert_array_equal(np.array([tuple(m) for m in points], dtype=np.float32),
+                                      markers[i].astype(np.float32))
+        info, bodies = p.get_6d()
+        assert info.body_count == len(scene.names)
+        for b, (position, rotation) in enumerate(bodies):
+            np.testing.assert_array_equal(np.array(tuple(position), dtype=np.float32),
+                                          scene.translation_mm[i, b].astype(np.float32))
+            if scene.visible(i, b):
+                from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
+
+                r = quaternion_to_matrix(scene.quaternion[i, b][None])[0]
+                np.testing.assert_array_equal(np.array(rotation.matrix, dtype=np.float32),
+                                              r.ravel(order="F").astype(np.float32))
+            else:
+                assert np.isnan(rotation.matrix).all()
+
+
+def test_mocaplab_simulate_serves_qtm_to_qtm_rt(tmp_path):
+    from mocaplab.chain import Child
+
+    sim = Child("simulate", ["simulate", "--protocol", "qtm", "--listen", "127.0.0.1:0"],
+                tmp_path / "logs")
+    try:
+        url = sim.wait_event("ready", 60)["tracker"]
+        assert url.startswith("qtm://127.0.0.1:")
+        host, port = url.removeprefix("qtm://").rsplit(":", 1)
+        xml, packets = asyncio.run(stream((host, int(port)), 20))
+        assert len(packets) == 20 and b"<The_6D><Bodies>7</Bodies>" in xml
+    finally:
+        assert sim.stop(10) == 0
+
+
+def raw_reply(address, payload: bytes) -> list[tuple[int, bytes]]:
+    """The packets the server sends back to ``payload`` (after its greeting), until it closes
+    or goes quiet."""
+    with socket.create_connection(address, timeout=5) as s:
+        s.sendall(payload)
+        data = b""
+        s.settimeout(1.0)
+        try:
+            while chunk := s.recv(65536):
+                data += chunk
+        except socket.timeout:
+            pass
+    out = []
+    while len(data) >= HEADER.size:
+        size, kind = HEADER.unpack_from(data)
+        out.append((kind, data[HEADER.size:size].rstrip(b"\0")))
+        data = data[size:]
+    return out[1:]
+
+
+def test_bad_packets_are_refused_in_one_line_and_the_next_client_is_served(served):
+    server, _ = served
+    command = lambda text: struct.pack("<II", 8 + len(text) + 1, 1) + text.encode() + b"\0"  # noqa: E731
+    replies = raw_reply(server.address, struct.pack("<II", 10_000_000, 1))
+    assert replies == [(0, b"Packet size 10000000 is not from 8 to 65536 bytes")]
+    replies = raw_reply(server.address, struct.pack("<II", 12, 2) + b"<x/>")
+    assert replies == [(0, b"Packet type 2 is not a command")]
+    replies = raw_reply(server.address, command("Version 0.9") + command("fly away")
+                        + command("GetParameters Skeleton") + command("StreamFrames AllFrames 2D"))
+    assert [k for k, _ in replies] == [0, 0, 0, 0]
+    assert replies[0][1].startswith(b"Version NOT supported: 0.9")
+    assert all(b"\n" not in text for _, text in replies)
+    # and a client after them is served as ever
+    xml, packets = asyncio.run(stream(server.address, 5, components=("3d",)))
+    assert len(packets) == 5 and b"The_3D" in xml
