@@ -250,14 +250,15 @@ class QtmServer:
     """The simulated QTM on ``host:port`` (0: an ephemeral port), one thread a client."""
 
     def __init__(self, scene: Scene, marker_names: list[str], host: str = LOOPBACK,
-                 port: int = QTM_PORT, *, announce: Callable[[str], None] = log.info) -> None:
+                 port: int = QTM_PORT, *, announce: Callable[[str], None] = log.info,
+                 first_frame: int = 1) -> None:
         self.qtm = QtmScene(scene, marker_names)
         self.sock = socket.create_server((host, port))
         self.address = self.sock.getsockname()[:2]
         self.stopping = threading.Event()
         self.announce = announce
         self.lock = threading.Lock()
-        self.frame_number = 1                 # runs on from client to client
+        self.frame_number = first_frame       # runs on from client to client
         self.t0 = time.monotonic()
         self.threads: list[threading.Thread] = []
 

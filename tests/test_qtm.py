@@ -136,3 +136,80 @@ def test_bad_packets_are_refused_in_one_line_and_the_next_client_is_served(serve
     # and a client after them is served as ever
     xml, packets = asyncio.run(stream(server.address, 5, components=("3d",)))
     assert len(packets) == 5 and b"The_3D" in xml
+
+
+def qtm_daemon(url: str, tmp_path):
+    from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.tracker.driver import TrackerSettings
+    from mocaplab.acquisition.tracker.registry import open_tracker
+
+    config = default_config()
+    tracker = open_tracker(url, TrackerSettings(
+        marker_counts={b.name: len(b.markers) for b in config.bodies},
+        body_markers={b.name: b.markers for b in config.bodies}, backoff_s=(0.05, 0.2)),
+        wait=True)
+    return Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
+                                          journal_dir=tmp_path / "journal")).start()
+
+
+def test_the_daemon_reads_qtm_as_it_reads_an_ndi_tracker(served, tmp_path):
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+
+    from helpers import frames, receive, status_where
+
+    server, scene = served
+    url = f"qtm://{server.address[0]}:{server.address[1]}"
+    daemon = qtm_daemon(url, tmp_path)
+    try:
+        assert isinstance(daemon.tracker, QtmTracker)
+        assert daemon.wait_ready(20)
+        got = frames(daemon.publisher.endpoint, 50, context=daemon.context)
+        numbers = [f.frame_number for f in got]
+        assert numbers == list(range(numbers[0], numbers[0] + 50))
+        markers = np.concatenate(scene.markers_mm, axis=1)
+        for f in got:
+            i = (f.frame_number - 1) % scene.n_frames
+            assert [b.name for b in f.bodies] == list(scene.names)
+            seen = np.concatenate([b.markers_mm for b in f.bodies])
+            np.testing.assert_array_equal(seen, markers[i].astype(np.float32).astype(float))
+            for k, b in enumerate(f.bodies):
+                assert b.visible == scene.visible(i, k)
+                if b.visible:
+                    np.testing.assert_allclose(b.translation_mm, scene.translation_mm[i, k],
+                                               atol=1e-3)
+                    q = scene.quaternion[i, k]
+                    assert min(np.abs(b.quaternion - q).max(), np.abs(b.quaternion + q).max()) \
+                        < 1e-6
+        # QTM goes away and comes back on the same port, having captured meanwhile: frames go
+        # on, the first of them marked as a gap, none twice
+        host, port = server.address
+        server.stop()
+        status_where(daemon.publisher.endpoint, lambda h: h.get("link") != "up",
+                     context=daemon.context)               # the daemon saw QTM go
+        last = daemon.tracker._last_frame                  # no old frame comes after this
+        again = QtmServer(scene, list(default_config().body_markers), host, port,
+                          first_frame=last + 1000).start()
+        try:
+            first = receive(daemon.publisher.endpoint, context=daemon.context,
+                            until=lambda m: m.frame.frame_number > last, timeout_s=30)[0].frame
+            assert first.frame_number >= last + 1000 and first.gap
+            after = frames(daemon.publisher.endpoint, 20, context=daemon.context)
+            seen = [f.frame_number for f in after]
+            assert seen == sorted(set(seen)) and seen[0] > first.frame_number
+            assert not any(f.gap for f in after)
+            assert daemon.tracker.stats.reconnects >= 1
+        finally:
+            again.stop()
+    finally:
+        daemon.stop()
+
+
+def test_a_qtm_address_that_is_not_one_is_refused():
+    from mocaplab.acquisition.tracker.qtm import qtm_address
+    from mocaplab.common import MocapError
+
+    assert qtm_address("qtm://10.0.0.5") == ("10.0.0.5", 22223)
+    assert qtm_address("qtm://localhost:22224") == ("localhost", 22224)
+    for bad in ("qtm://", "qtm://host:port", "qtm://host/path"):
+        with pytest.raises(MocapError, match="is not a QTM address"):
+            qtm_address(bad)

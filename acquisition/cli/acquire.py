@@ -58,7 +58,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
 
     from ..bus.security import Curve, check_endpoint
     from ..services.daemon import Daemon, DaemonSettings
-    from ..tracker.driver import Tracker, TrackerSettings
+    from ..tracker.driver import TrackerSettings
+    from ..tracker.registry import open_tracker
 
     with stop_on_signals() as stop:     # from the start: a signal while it starts is kept
         curve = None
@@ -76,9 +77,9 @@ def acquire_command(argv: list[str] | None = None) -> int:
             # a tool named like a lab body has that body's markers, whichever are seen: the
             # frames keep one layout through occlusions
             counts = {b.name: len(b.markers) for b in config.bodies}
-            tracker = Tracker.open(args.tracker, TrackerSettings(
-                tools=args.tools, names=names, baudrate=args.baud, marker_counts=counts),
-                wait=True)
+            tracker = open_tracker(args.tracker, TrackerSettings(
+                tools=args.tools, names=names, baudrate=args.baud, marker_counts=counts,
+                body_markers={b.name: b.markers for b in config.bodies}), wait=True)
             daemon = Daemon(tracker, DaemonSettings(
                 bus=args.bus, control=args.control, journal_dir=args.journal,
                 insecure=args.insecure, curve=curve, subjects_dir=args.subjects,

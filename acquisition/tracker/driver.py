@@ -55,6 +55,8 @@ class TrackerSettings:
     names: Sequence[str] = ()                 # body names for the tools, in order
     serials: dict[str, str] = field(default_factory=dict)  # tool serial number -> body name
     marker_counts: dict[str, int] = field(default_factory=dict)
+    # body -> its markers' names, for trackers that report labelled markers (QTM)
+    body_markers: dict[str, tuple[str, ...]] = field(default_factory=dict)
     baudrate: int = 115200
     reply_options: int = DEFAULT_OPTIONS
     priority: str = "D"

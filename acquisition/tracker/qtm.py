@@ -1,0 +1,286 @@
+"""Qualisys QTM behind the tracker interface the acquisition daemon reads (docs/qtm.md), through
+Qualisys's own client, ``qtm-rt`` (the ``[qtm]`` extra).
+
+QTM's 6D bodies become the daemon's bodies, named as QTM names them; each body's markers are the
+3D labelled markers the lab gives that body (``TrackerSettings.body_markers``, from the lab
+file), matched by label. Frames keep QTM's frame numbers; a frame QTM sends twice is dropped, a
+frame it skips is counted, and the first frame after QTM went away and came back is marked as a
+gap, as for NDI trackers.
+
+``qtm-rt`` is asyncio: it runs in a thread of its own, and its packets are handed to the reader
+through a queue.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import threading
+import time
+import xml.etree.ElementTree as ET
+from types import MappingProxyType
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from mocaplab.common import MocapError
+
+from ..protocol.frame import FRAME_INTS, POSE, FrameBlock, FrameLayout, matrix_to_quaternion
+from .channel import TrackerStats
+from .driver import TrackerSettings
+from .frames import ToolSlot
+from .transport import ConnectError
+
+log = logging.getLogger(__name__)
+
+QTM_PORT = 22223
+CONNECT_TIMEOUT_S = 5.0
+READ_WAIT_S = 1.0
+QUEUE_FRAMES = 100_000           # frames the reader may fall behind before the oldest go
+
+
+class QtmLost(MocapError):
+    """QTM stopped answering or sending frames."""
+
+
+def qtm_address(url: str) -> tuple[str, int]:
+    """``qtm://HOST[:PORT]`` as a host and port (22223 by default)."""
+    rest = url.removeprefix("qtm://")
+    host, _, port = rest.partition(":")
+    if not host or (port and not port.isdigit()) or "/" in rest:
+        raise MocapError(f"{url!r} is not a QTM address (qtm://HOST[:PORT])")
+    return host, int(port) if port else QTM_PORT
+
+
+class QtmTracker:
+    """The tracker interface over QTM (see the module's doc): ``connect``, ``load_tools``,
+    ``start``, ``read_blocks``, ``interrupt``, ``close``, ``set_landmarks``."""
+
+    def __init__(self, url: str, settings: TrackerSettings | None = None) -> None:
+        self.url = url
+        self.host, self.port = qtm_address(url)
+        self.settings = settings or TrackerSettings()
+        self.slots: dict[int, ToolSlot] = {}
+        self.stats = TrackerStats()
+        self.rate_hz = 0.0
+        self.version = ""
+        self.waiting = True                  # no link was ever made
+        self.recovering = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._conn = None
+        self._queue: collections.deque = collections.deque(maxlen=QUEUE_FRAMES)
+        self._ready = threading.Condition()
+        self._lost: str | None = None
+        self._interrupted = threading.Event()
+        self._last_frame: int | None = None
+        self._gap = False
+        self._labels: list[str] = []
+        self._bodies: list[str] = []
+        self._marker_index: list[np.ndarray] = []
+        self._generation = 0
+
+    @classmethod
+    def open(cls, url: str, settings: TrackerSettings | None = None, *, wait: bool = False,
+             **_) -> "QtmTracker":
+        return cls(url, settings)
+
+    # --- the asyncio side --------------------------------------------------------------------
+
+    def _run(self, coro, timeout_s: float = CONNECT_TIMEOUT_S):
+        """Run ``coro`` on the client's loop and wait for it, in slices, so that
+        :meth:`interrupt` ends the wait at once."""
+        import concurrent.futures
+
+        if self._loop is None:
+            self._loop = asyncio.new_event_loop()
+            self._thread = threading.Thread(target=self._loop.run_forever, name="qtm-client",
+                                            daemon=True)
+            self._thread.start()
+        future = asyncio.run_coroutine_threadsafe(coro, self._loop)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return future.result(0.1)
+            except concurrent.futures.TimeoutError:
+                if self._interrupted.is_set() or time.monotonic() > deadline:
+                    future.cancel()
+                    raise ConnectError(f"QTM at {self.host}:{self.port}: "
+                                       + ("interrupted" if self._interrupted.is_set()
+                                          else "no answer")) from None
+
+    def _on_packet(self, packet) -> None:
+        _, markers = packet.get_3d_markers()
+        _, bodies = packet.get_6d()
+        with self._ready:
+            self._queue.append((packet.framenumber, packet.timestamp, time.monotonic_ns(),
+                                time.time_ns(), markers, bodies))
+            self._ready.notify()
+
+    def _on_disconnect(self, generation: int) -> None:
+        with self._ready:
+            if generation == self._generation:      # not an old connection's late word
+                self._lost = f"QTM at {self.host}:{self.port} closed the connection"
+                self._ready.notify()
+
+    async def _connect(self):
+        import qtm_rt
+
+        self._generation += 1
+        gen = self._generation
+        conn = await qtm_rt.connect(self.host, self.port, version="1.25",
+                                    on_disconnect=lambda _exc: self._on_disconnect(gen),
+                                    timeout=CONNECT_TIMEOUT_S)
+        if conn is None:
+            raise ConnectError(f"QTM at {self.host}:{self.port} does not answer")
+        xml = await conn.get_parameters(["general", "3d", "6d"])
+        return conn, xml
+
+    # --- the tracking sequence ----------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Connect to QTM and read its parameters (frequency, 3D labels, 6D bodies)."""
+        self.close_link()
+        try:
+            self._conn, xml = self._run(self._connect())
+        except ConnectError:
+            raise
+        except (OSError, TimeoutError, asyncio.TimeoutError, asyncio.CancelledError) as exc:
+            raise ConnectError(f"QTM at {self.host}:{self.port}: {exc or 'no answer'}") from None
+        except ImportError:
+            raise MocapError("QTM trackers need Qualisys's client: pip install "
+                             "'mocaplab[qtm]'") from None
+        if not self.waiting:
+            self.stats.reconnects += 1
+            self._gap = True
+        self.waiting = False
+        self._lost = None
+        try:
+            root = ET.fromstring(xml)
+            self.rate_hz = float(root.findtext("General/Frequency") or "nan")
+            self._labels = [e.text or "" for e in root.findall("The_3D/Label/Name")]
+            self._bodies = [e.text or "" for e in root.findall("The_6D/Body/Name")]
+        except (ET.ParseError, ValueError) as exc:
+            raise QtmLost(f"QTM at {self.host}:{self.port}: its parameters are not QTM's "
+                          f"({exc})") from None
+        self.version = f"QTM {root.tag.removeprefix('QTM_Parameters_Ver_')}"
+
+    def load_tools(self) -> None:
+        """Each 6D body a tool, its markers the lab's markers of that body found among the 3D
+        labels."""
+        label = {n: i for i, n in enumerate(self._labels)}
+        marks = self.settings.body_markers
+        self.slots = {}
+        self._marker_index = []
+        for k, name in enumerate(self._bodies):
+            wanted = marks.get(name, ())
+            self._marker_index.append(np.array([label.get(m, -1) for m in wanted], dtype=int))
+            self.slots[k + 1] = ToolSlot(k + 1, name, len(wanted))
+        log.info("qtm bodies: %s", ", ".join(self._bodies))
+
+    def start(self) -> None:
+        async def stream():
+            await self._conn.stream_frames(components=["3d", "6d"], on_packet=self._on_packet)
+
+        self._run(stream())
+
+    def read_blocks(self, *, timeout_s: float | None = None) -> list[FrameBlock]:
+        """The frames received since the last call, as one block; waits for at least one.
+        Raises :class:`QtmLost` when QTM went away (the daemon reconnects)."""
+        deadline = time.monotonic() + (timeout_s or READ_WAIT_S * 5)
+        with self._ready:
+            while not self._queue:
+                if self._lost:
+                    raise QtmLost(self._lost)
+                if self._interrupted.is_set():
+                    raise MocapError("interrupted")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.stats.timeouts += 1
+                    raise QtmLost(f"QTM at {self.host}:{self.port} sends no frames")
+                self._ready.wait(min(left, READ_WAIT_S))
+            packets = list(self._queue)
+            self._queue.clear()
+        block = self._block(packets)
+        return [block] if block is not None else []
+
+    def _block(self, packets) -> FrameBlock | None:
+        keep = []
+        for p in packets:
+            number = p[0]
+            if self._last_frame is not None and number <= self._last_frame:
+                self.stats.repeated += 1
+                continue
+            if self._last_frame is not None and number > self._last_frame + 1:
+                self.stats.skipped += number - self._last_frame - 1
+            self._last_frame = number
+            keep.append(p)
+        if not keep:
+            return None
+        self.stats.frames += len(keep)
+        names = tuple(s.name for s in self.slots.values())
+        counts = tuple(s.n_markers or 0 for s in self.slots.values())
+        marks = self.settings.landmarks
+        virtual = tuple(marks)
+        layout = FrameLayout(names, tuple(self.slots), counts, virtual)
+        n, b = len(keep), len(names)
+        ints = np.zeros((n, layout.n_ints), dtype=np.int64)
+        floats = np.full((n, layout.n_floats), np.nan)
+        for r, (number, stamp, host_ns, wall_ns, markers, bodies) in enumerate(keep):
+            ints[r, :FRAME_INTS] = (number, host_ns, wall_ns, 0, 0, 0)
+            floats[r, 0] = stamp / 1e6
+            xyz = np.array([tuple(m) for m in markers], dtype=float).reshape(-1, 3)
+            at = 1 + POSE * b
+            poses = {}
+            for k, (position, rotation) in enumerate(bodies[:b]):
+                t = np.array(tuple(position), dtype=float)
+                rot = np.array(rotation.matrix, dtype=float).reshape(3, 3, order="F")
+                visible = np.isfinite(t).all() and np.isfinite(rot).all()
+                ints[r, FRAME_INTS + k] = 0 if visible else 1
+                if visible:
+                    q = matrix_to_quaternion(rot[None])[0]
+                    floats[r, 1 + POSE * k:1 + POSE * (k + 1)] = (*q, *t, 0.0)
+                    poses[names[k]] = (rot, t)
+                idx = self._marker_index[k] if k < len(self._marker_index) else np.empty(0, int)
+                pts = np.full((len(idx), 3), np.nan)
+                ok = (idx >= 0) & (idx < len(xyz))
+                pts[ok] = xyz[idx[ok]]
+                floats[r, at:at + 3 * len(idx)] = pts.ravel()
+                at += 3 * len(idx)
+            for v in virtual:
+                body, local = marks[v]
+                if body in poses:
+                    rot, t = poses[body]
+                    floats[r, at:at + 3] = t + rot @ np.asarray(local, dtype=float)
+                at += 3
+        if self._gap:
+            ints[0, 4] = 1
+            self._gap = False
+        return FrameBlock(layout, ints, floats, np.empty((0, 3)))
+
+    def set_landmarks(self, marks: Mapping[str, tuple[str, Sequence[float]]]) -> None:
+        self.settings.landmarks = MappingProxyType(dict(marks))
+
+    def interrupt(self) -> None:
+        self._interrupted.set()
+        with self._ready:
+            self._ready.notify_all()
+
+    def close_link(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None and self._loop is not None:
+            def disconnect() -> None:
+                if conn._protocol.transport is not None:      # not already lost
+                    conn.disconnect()
+
+            self._loop.call_soon_threadsafe(disconnect)
+
+    def close(self) -> None:
+        self.close_link()
+        loop, self._loop = self._loop, None
+        if loop is not None:
+            loop.call_soon_threadsafe(loop.stop)
+            if self._thread is not None:
+                self._thread.join(5)
+            loop.close()
