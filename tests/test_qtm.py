@@ -213,3 +213,32 @@ def test_a_qtm_address_that_is_not_one_is_refused():
     for bad in ("qtm://", "qtm://host:port", "qtm://host/path"):
         with pytest.raises(MocapError, match="is not a QTM address"):
             qtm_address(bad)
+
+
+def test_a_malformed_qtm_packet_is_left_out_and_the_stream_goes_on(tmp_path):
+    from helpers import frames
+
+    class Corrupting(QtmServer):
+        """Every 25th frame's 3D component claims a million markers."""
+
+        def frame_packet(self, kinds, advance=1):
+            data = super().frame_packet(kinds, advance)
+            if struct.unpack_from("<I", data, 16)[0] % 25 == 0:
+                out = bytearray(data)
+                struct.pack_into("<I", out, 32, 1_000_000)       # the 3D marker count
+                return bytes(out)
+            return data
+
+    scene = build_scene(None, None, None, 100.0)[0]
+    server = Corrupting(scene, list(default_config().body_markers), port=0).start()
+    daemon = qtm_daemon(f"qtm://{server.address[0]}:{server.address[1]}", tmp_path)
+    try:
+        assert daemon.wait_ready(20)
+        got = [f.frame_number for f in frames(daemon.publisher.endpoint, 80,
+                                              context=daemon.context)]
+        assert not [n for n in got if n % 25 == 0]            # each malformed frame left out
+        assert daemon.tracker.stats.crc_errors >= 2 and daemon.tracker.stats.skipped >= 2
+        assert got == sorted(set(got))                          # and the rest in order
+    finally:
+        daemon.stop()
+        server.stop()

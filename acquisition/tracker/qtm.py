@@ -111,11 +111,20 @@ class QtmTracker:
                                           else "no answer")) from None
 
     def _on_packet(self, packet) -> None:
-        _, markers = packet.get_3d_markers()
-        _, bodies = packet.get_6d()
+        try:
+            _, markers = packet.get_3d_markers()
+            _, bodies = packet.get_6d()
+            number, stamp = int(packet.framenumber), int(packet.timestamp)
+        except Exception as exc:  # noqa: BLE001  (any malformed packet: qtm-rt parses lazily)
+            self.stats.crc_errors += 1
+            if self.stats.crc_errors == 1 or self.stats.crc_errors % 1000 == 0:
+                log.error("QTM at %s:%d: a data packet that is not QTM's (%s: %s); left out "
+                          "(%d so far)", self.host, self.port, type(exc).__name__, exc,
+                          self.stats.crc_errors)
+            return
         with self._ready:
-            self._queue.append((packet.framenumber, packet.timestamp, time.monotonic_ns(),
-                                time.time_ns(), markers, bodies))
+            self._queue.append((number, stamp, time.monotonic_ns(), time.time_ns(), markers,
+                                bodies))
             self._ready.notify()
 
     def _on_disconnect(self, generation: int) -> None:
@@ -233,10 +242,13 @@ class QtmTracker:
             xyz = np.array([tuple(m) for m in markers], dtype=float).reshape(-1, 3)
             at = 1 + POSE * b
             poses = {}
-            for k, (position, rotation) in enumerate(bodies[:b]):
-                t = np.array(tuple(position), dtype=float)
-                rot = np.array(rotation.matrix, dtype=float).reshape(3, 3, order="F")
-                visible = np.isfinite(t).all() and np.isfinite(rot).all()
+            for k in range(b):
+                visible = False
+                if k < len(bodies):                  # a body the packet lacks is missing
+                    position, rotation = bodies[k]
+                    t = np.array(tuple(position), dtype=float)
+                    rot = np.array(rotation.matrix, dtype=float).reshape(3, 3, order="F")
+                    visible = bool(np.isfinite(t).all() and np.isfinite(rot).all())
                 ints[r, FRAME_INTS + k] = 0 if visible else 1
                 if visible:
                     q = matrix_to_quaternion(rot[None])[0]
