@@ -249,6 +249,8 @@ class _Client:
 class QtmServer:
     """The simulated QTM on ``host:port`` (0: an ephemeral port), one thread a client."""
 
+    client_class = _Client       # what serves a connection (a test's faulty one replaces it)
+
     def __init__(self, scene: Scene, marker_names: list[str], host: str = LOOPBACK,
                  port: int = QTM_PORT, *, announce: Callable[[str], None] = log.info,
                  first_frame: int = 1) -> None:
@@ -286,7 +288,8 @@ class QtmServer:
             except (socket.timeout, OSError):
                 continue
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            t = threading.Thread(target=_Client(self, conn).run, name="qtm-client", daemon=True)
+            t = threading.Thread(target=self.client_class(self, conn).run, name="qtm-client",
+                                 daemon=True)
             t.start()
             self.threads.append(t)
 

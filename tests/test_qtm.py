@@ -242,3 +242,60 @@ def test_a_malformed_qtm_packet_is_left_out_and_the_stream_goes_on(tmp_path):
     finally:
         daemon.stop()
         server.stop()
+
+
+def test_qtm_stopping_mid_frame_is_a_lost_link_and_a_recovery(tmp_path):
+    from mocaplab.simulators.qtm import _Client
+
+    from helpers import frames
+
+    class CutMidFrame(_Client):
+        """Sends the first half of its 40th frame's packet, then hangs up."""
+
+        sent = 0
+
+        def send(self, data: bytes) -> None:
+            CutMidFrame.sent += data.count(b"\x03\x00\x00\x00")     # data packets, roughly
+            if CutMidFrame.sent >= 40 and not getattr(CutMidFrame, "done", False):
+                CutMidFrame.done = True
+                super().send(data[:len(data) // 2])
+                raise ConnectionAbortedError("cut mid-frame")
+            super().send(data)
+
+    scene = build_scene(None, None, None, 100.0)[0]
+    server = QtmServer(scene, list(default_config().body_markers), port=0)
+    server.client_class = CutMidFrame
+    server.start()
+    daemon = qtm_daemon(f"qtm://{server.address[0]}:{server.address[1]}", tmp_path)
+    try:
+        assert daemon.wait_ready(20)
+        got = frames(daemon.publisher.endpoint, 120, context=daemon.context, timeout_s=40)
+        numbers = [f.frame_number for f in got]
+        assert numbers == sorted(set(numbers))                 # none twice, in order
+        assert any(f.gap for f in got) and daemon.tracker.stats.reconnects >= 1
+    finally:
+        daemon.stop()
+        server.stop()
+
+
+def test_oversized_parameters_are_refused_in_one_line(tmp_path):
+    from mocaplab.acquisition.tracker.driver import TrackerSettings
+    from mocaplab.acquisition.tracker.qtm import MAX_PARAMETERS, QtmLost, QtmTracker
+    from mocaplab.simulators.qtm import QtmScene
+
+    class Huge(QtmScene):
+        def parameters(self, groups, version):
+            return super().parameters(groups, version).replace(
+                "<General>", "<General><Pad>" + "x" * (MAX_PARAMETERS + 10) + "</Pad>", 1)
+
+    scene = build_scene(None, None, None, 100.0)[0]
+    server = QtmServer(scene, list(default_config().body_markers), port=0)
+    server.qtm.__class__ = Huge
+    server.start()
+    tracker = QtmTracker(f"qtm://{server.address[0]}:{server.address[1]}", TrackerSettings())
+    try:
+        with pytest.raises(QtmLost, match=r"its parameters are [\d,]+ bytes, more than QTM's"):
+            tracker.connect()
+    finally:
+        tracker.close()
+        server.stop()

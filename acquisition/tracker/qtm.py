@@ -38,6 +38,7 @@ QTM_PORT = 22223
 CONNECT_TIMEOUT_S = 5.0
 READ_WAIT_S = 1.0
 QUEUE_FRAMES = 100_000           # frames the reader may fall behind before the oldest go
+MAX_PARAMETERS = 1024 * 1024     # QTM's parameters of a large lab are a few hundred kB
 
 
 class QtmLost(MocapError):
@@ -165,6 +166,10 @@ class QtmTracker:
             self._gap = True
         self.waiting = False
         self._lost = None
+        if len(xml) > MAX_PARAMETERS:
+            self.close_link()
+            raise QtmLost(f"QTM at {self.host}:{self.port}: its parameters are {len(xml):,} "
+                          f"bytes, more than QTM's ever are ({MAX_PARAMETERS:,})")
         try:
             root = ET.fromstring(xml)
             self.rate_hz = float(root.findtext("General/Frequency") or "nan")
