@@ -192,10 +192,10 @@ RESOLUTIONS = ("distal", "proximal", "joint")
 # the rows of the segment table (numerics.dynamics.DE_LEVA_1996 holds their numbers)
 SEGMENT_ROWS = ("male_thigh", "male_shank", "male_foot", "female_thigh", "female_shank",
                 "female_foot")
-UP_AXES = ("auto", "+x", "-x", "+y", "-y", "+z", "-z")
 GAIT_EVENTS = ("file", "detect")
 PELVIS_ANGLES = ("tilt", "obliquity", "rotation")
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+UP_AXES = ("auto",) + AXES
 GAIT_SIDES = ("L", "R")
 
 

@@ -16,7 +16,7 @@ from ..config import COMPONENTS, Kinetics, LabConfig
 from ..errors import MocapError
 from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
 from ..numerics.dynamics import DE_LEVA_1996, G, SegmentMotion, angular_velocity, inertia_tensor, leg_dynamics
-from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, GaitEvent
+from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
 from ..numerics.plates import centre_of_pressure, frame_samples
 from ..numerics.preprocess import fill_gaps
 from ..numerics.rigid import technical_frame
@@ -27,8 +27,6 @@ JOINT_ORDER = ("ankle", "knee", "hip")
 FORCE_PLATE = "force_plate"
 EVENT_REACH_S = 0.2      # a contact's events are looked for this far outside its loaded frames
 AXIS = {"x": 0, "y": 1, "z": 2}
-UP = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1),
-      "-z": (0, 0, -1)}
 
 
 class KineticsError(MocapError, ValueError):
@@ -49,9 +47,8 @@ class KineticsResult:
     contacts: list[Contact] = field(default_factory=list)
     sides: tuple[str, ...] = ()
     joint_sides: dict[str, str] = field(default_factory=dict)
-    # per gait cycle whose stance is a contact (kinetic_cycles): (side, cycle number) and its
-    # curves (k, 101, joints, 4): the three moment components, then the power
-    cycle_keys: list[tuple[str, int]] = field(default_factory=list)
+    # per gait cycle whose stance is a contact (kinetic_cycles), its curves (k, 101, joints,
+    # 4): the three moment components, then the power
     cycle_curves: np.ndarray | None = None
 
     def columns(self) -> list[str]:
@@ -120,7 +117,7 @@ def body_mass(info: dict, where: str) -> float:
 def lab_up(k: Kinetics, trial: Trial, feet_points: np.ndarray) -> np.ndarray:
     """The lab's vertical: the lab file's, or the plates' normal on the side the feet are."""
     if k.up != "auto":
-        return np.array(UP[k.up], dtype=float)
+        return np.array(UNIT_AXES[k.up], dtype=float)
     normal = np.mean([p.geometry.axes[:, 2] for p in trial.plates], axis=0)
     normal /= np.linalg.norm(normal)
     centre = np.mean([p.geometry.centre for p in trial.plates], axis=0)
@@ -409,7 +406,7 @@ def kinetic_cycles(kin: KineticsResult, gait, time_s: np.ndarray) -> None:
     values = np.concatenate([np.stack([kin.moments[j] for j in joints], axis=1),
                              np.stack([kin.powers[j] for j in joints], axis=1)[:, :, None]],
                             axis=2)                                       # (n, J, 4)
-    keys, curves = [], []
+    curves = []
     for c in gait.cycles:
         if not any(k.side == c.side and abs(k.start - c.start) <= 1 and k.end <= c.end
                    for k in kin.contacts):
@@ -418,9 +415,7 @@ def kinetic_cycles(kin: KineticsResult, gait, time_s: np.ndarray) -> None:
         for j, joint in enumerate(joints):
             if kin.joint_sides.get(joint) != c.side:
                 curve[:, j] = np.nan
-        keys.append((c.side, c.number))
         curves.append(curve)
-    kin.cycle_keys = keys
     kin.cycle_curves = np.stack(curves) if curves else np.empty((0, 101, len(joints), 4))
 
 
