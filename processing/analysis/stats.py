@@ -123,7 +123,7 @@ def subject_stats(result: SubjectResult, *, exclude: tuple[str, ...] = ("static"
     return out
 
 
-def _mean_sd_n(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mean_sd_n(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Across axis 0, ignoring NaN: mean, sample SD (NaN when n < 2) and n."""
     ok = np.isfinite(values)
     n = ok.sum(axis=0)
@@ -176,7 +176,7 @@ def population(stats: list[SubjectStats]) -> Population:
     for t in types:
         having = [s for s in stats if t in s.measures]
         values = np.stack([s.measures[t] for s in having])
-        mean, sd, n = _mean_sd_n(values)
+        mean, sd, n = mean_sd_n(values)
         for j, joint in enumerate(joints):
             pop.peak_flexion.append((t, joint, float(mean[0, j, 0]), float(sd[0, j, 0]),
                                      int(n[0, j, 0])))
@@ -185,18 +185,18 @@ def population(stats: list[SubjectStats]) -> Population:
                     pop.statistics.append((t, joint, comp, measure, float(mean[k, j, c]),
                                            float(sd[k, j, c]), int(n[k, j, c])))
         curves = np.stack([s.curves[t] for s in having])
-        cm, cs, cn = _mean_sd_n(curves)
+        cm, cs, cn = mean_sd_n(curves)
         pop.curves_mean[t], pop.curves_sd[t], pop.curves_n[t] = cm, cs, cn
         pop.subject_curves[t] = {s.subject_id: s.curves[t] for s in having}
         walking = [s for s in having if t in s.cycle_curves]
         if walking:
-            cm, cs, cn = _mean_sd_n(np.stack([s.cycle_curves[t] for s in walking]))
+            cm, cs, cn = mean_sd_n(np.stack([s.cycle_curves[t] for s in walking]))
             pop.cycles_mean[t], pop.cycles_sd[t], pop.cycles_n[t] = cm, cs, cn
             keys = sorted({k for s in walking for k in s.spatiotemporal[t]},
                           key=lambda k: (SPATIOTEMPORAL.index(k[0]), k[1]))
             for name, side in keys:
                 v = np.array([s.spatiotemporal[t].get((name, side), np.nan) for s in walking])
-                mean, sd, n = _mean_sd_n(v[:, None])
+                mean, sd, n = mean_sd_n(v[:, None])
                 pop.spatiotemporal.append((t, name, side, float(mean[0]), float(sd[0]), int(n[0])))
                 if name == "stance_pct":
                     pop.foot_off_pct.setdefault(t, {})[side] = float(mean[0])
@@ -205,7 +205,7 @@ def population(stats: list[SubjectStats]) -> Population:
             joints_k = kinetic[0].kinetic_joints
             same = [s for s in kinetic if s.kinetic_joints == joints_k]
             pop.kinetic_joints = joints_k
-            km, ks, kn = _mean_sd_n(np.stack([s.kinetic_curves[t] for s in same]))
+            km, ks, kn = mean_sd_n(np.stack([s.kinetic_curves[t] for s in same]))
             pop.kinetics_mean[t], pop.kinetics_sd[t], pop.kinetics_n[t] = km, ks, kn
     return pop
 

@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis.stats import mean_sd_n
 from ..errors import DataFileError
-from ..numerics.scores import gps, gvs, leave_one_out, mean_sd_n
+from ..numerics.scores import gps, gvs, leave_one_out
 from .names import kinematics_subject
 from .workbook import check_subject_id, read_sheet_rows
 from .xlsx import regular_file_size

@@ -38,20 +38,6 @@ def leave_one_out(curves: np.ndarray) -> np.ndarray:
     return gvs(c, others)
 
 
-def mean_sd_n(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Across axis 0, ignoring NaN: mean, sample SD (NaN below two values) and n, without
-    numpy's warnings on columns that have no value."""
-    s = np.asarray(stack, dtype=float)
-    ok = np.isfinite(s)
-    n = ok.sum(axis=0)
-    total = np.where(ok, s, 0.0).sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(n > 0, total / np.maximum(n, 1), np.nan)
-        dev = np.where(ok, s - mean, 0.0)
-        sd = np.where(n >= 2, np.sqrt((dev ** 2).sum(axis=0) / np.maximum(n - 1, 1)), np.nan)
-    return mean, sd, n
-
-
 def z_score(value: np.ndarray, distribution: np.ndarray) -> np.ndarray:
     """``value`` as a z against a distribution along axis 0 (mean, sample SD)."""
     d = np.asarray(distribution, dtype=float)
