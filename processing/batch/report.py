@@ -21,6 +21,9 @@ from ..formats.reference import (
     SIDES,
     Reference,
     ReferenceError,
+    cycle_rows,
+    number,
+    of_trial_type,
     score,
     subject_cycles,
 )
@@ -71,10 +74,6 @@ def _rows(sheet: list[list[Any]] | None) -> tuple[list[str], list[list[Any]]]:
     return [str(h) for h in sheet[0]], [list(r) for r in sheet[1:]]
 
 
-def _num(v: Any) -> float:
-    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
-
-
 REPORT_SHEETS = ["cycle_curves", "gait_cycles", "events", "quality", "settings"]
 
 
@@ -92,35 +91,23 @@ def report_data(path: str | Path, ref: Reference, *, info: dict | None = None,
     data = ReportData(sid, str(path), ref.trial_type, dict(info or {}))
     data.scores = score(means, ref, where=str(path))
     _, data.settings = _rows(sheets.get("settings"))
-    ttype = ref.trial_type.lower()
-
-    def of_type(trial: Any) -> bool:
-        return str(trial).rstrip("0123456789").lower() == ttype
-
     header, rows = _rows(sheets.get("gait_cycles"))
-    data.cycles = [r for r in rows if of_type(r[0])]
+    data.cycles = [r for r in rows if of_trial_type(r[0], ref.trial_type)]
     col = {h: i for i, h in enumerate(header)}
     for side in SIDES:
-        offs = [_num(r[col["foot_off_pct"]]) for r in data.cycles if r[1] == side]
+        offs = [number(r[col["foot_off_pct"]]) for r in data.cycles if r[1] == side]
         offs = [o for o in offs if math.isfinite(o)]
         if offs:
             data.foot_off[side] = float(np.mean(offs))
     _, events = _rows(sheets.get("events"))
-    data.events = [r for r in events if of_type(r[0])]
+    data.events = [r for r in events if of_trial_type(r[0], ref.trial_type)]
     _, data.quality = _rows(sheets.get("quality"))
-    header, rows = _rows(sheets.get("cycle_curves"))
-    variables = header[4:]
-    per: dict[tuple[str, str], list[list[float]]] = {}
-    groups: dict[tuple, list[list[float]]] = {}
-    for r in rows:
-        if of_type(r[0]) and r[1] in SIDES:
-            groups.setdefault((r[0], r[1], r[2]), []).append([_num(v) for v in r[4:]])
-    for (_, side, _), pts in groups.items():
-        arr = np.array(pts)
+    variables, stacks = cycle_rows(sheets.get("cycle_curves"), ref.trial_type, path)
+    for side, cycles in stacks.items():
         for j, v in enumerate(variables):
-            if np.isfinite(arr[:, j]).any():
-                per.setdefault((v, side), []).append(arr[:, j])
-    data.curves = {k: np.stack(v) for k, v in per.items()}
+            have = [c[:, j] for c in cycles if np.isfinite(c[:, j]).any()]
+            if have:
+                data.curves[(v, side)] = np.stack(have)
     for (p, side), value in sorted(spatio.items()):
         if (p, side) in ref.spatiotemporal:
             m, sd, _ = ref.spatiotemporal[(p, side)]
@@ -133,7 +120,7 @@ def _kinetic_cycles(path: Path, data: ReportData, max_mb: float, trials: list | 
                     ) -> dict[tuple[str, str], np.ndarray]:
     """The flexion moment and power of each joint over each cycle whose foot strike a force
     plate gave (docs/kinetics.md), from the trial sheets."""
-    plated = {(str(r[0]), r[1], round(_num(r[4]), 6)) for r in data.events
+    plated = {(str(r[0]), r[1], round(number(r[4]), 6)) for r in data.events
               if r[2] == "foot_strike" and r[5] == "force_plate"}
     if not plated:
         return {}
@@ -143,7 +130,7 @@ def _kinetic_cycles(path: Path, data: ReportData, max_mb: float, trials: list | 
     out: dict[tuple[str, str], list[np.ndarray]] = {}
     x = np.linspace(0.0, 1.0, 101)
     for r in data.cycles:
-        trial, side, start, end = str(r[0]), r[1], _num(r[3]), _num(r[4])
+        trial, side, start, end = str(r[0]), r[1], number(r[3]), number(r[4])
         if (trial, side, round(start, 6)) not in plated or trial not in by_name:
             continue
         t = by_name[trial]
@@ -265,7 +252,7 @@ th{background:#eee}figure{margin:1em 0}svg{max-width:100%;height:auto}h2{margin-
 
 def _sections(data: ReportData) -> dict[str, tuple[list[str], list[list[Any]]]]:
     trials = sorted({str(r[0]) for r in data.cycles})
-    quality = [r for r in data.quality if any(_num(v) > 0 for v in r[2:])]
+    quality = [r for r in data.quality if any(number(v) > 0 for v in r[2:])]
     info = [[k, v] for k, v in sorted(data.info.items()) if not isinstance(v, (dict, list))]
     return {
         "subject": (["key", "value"], [["subject", data.subject], *info,

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.common import trial_type as type_of_trial
+
 from ..analysis.stats import mean_sd_n
 from ..errors import DataFileError
 from ..numerics.scores import gps, gvs, leave_one_out
@@ -84,10 +86,22 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
     check_subject_id(sid, where=str(path))
     if rows is None:
         rows = read_sheet_rows(path, ["cycle_curves", "gait_cycles"], max_mb=max_mb)
-    if "cycle_curves" not in rows or len(rows["cycle_curves"]) < 2:
+    variables, stacks = cycle_rows(rows.get("cycle_curves"), trial_type, path)
+    means = side_means(stacks, variables)
+    if not means:
+        raise ReferenceError(f"no complete {trial_type} cycle", path=str(path))
+    return sid, means, _spatiotemporal(rows.get("gait_cycles"), trial_type)
+
+
+def cycle_rows(sheet: list[list[Any]] | None, trial_type: str, path: Path
+               ) -> tuple[list[str], dict[str, list[np.ndarray]]]:
+    """The ``cycle_curves`` sheet's variables, and each side's cycles ``(101, variables)`` of
+    ``trial_type``, in the sheet's order; refused, naming the file, when the sheet is missing
+    or not laid out as the batch writes it."""
+    if not sheet or len(sheet) < 2:
         raise ReferenceError("no gait cycles (its cycle_curves sheet is missing or empty)",
                              path=str(path))
-    header = [str(h) for h in rows["cycle_curves"][0]]
+    header = [str(h) for h in sheet[0]]
     if header[:4] != ["trial", "side", "cycle", "percent"]:
         raise ReferenceError("cycle_curves does not start with trial, side, cycle, percent",
                              path=str(path), sheet="cycle_curves", cell="A1")
@@ -95,12 +109,11 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
     stacks: dict[str, list[np.ndarray]] = {s: [] for s in SIDES}
     current: list[list[float]] = []
     key = None
-    body = rows["cycle_curves"][1:]
-    for row in body + [[None] * len(header)]:
+    for row in sheet[1:] + [[None] * len(header)]:
         this = (row[0], row[1], row[2]) if row and row[0] is not None else None
         if this != key and current:
             trial, side, _ = key
-            if _trial_type(str(trial)) == trial_type.lower() and side in stacks:
+            if of_trial_type(trial, trial_type) and side in stacks:
                 if len(current) != POINTS:
                     raise ReferenceError(f"cycle {key[2]} of trial {trial!r} has {len(current)} "
                                          f"points, not {POINTS}", path=str(path),
@@ -109,11 +122,8 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
             current = []
         key = this
         if this is not None:
-            current.append([_number(v) for v in row[4:4 + len(variables)]])
-    means = side_means(stacks, variables)
-    if not means:
-        raise ReferenceError(f"no complete {trial_type} cycle", path=str(path))
-    return sid, means, _spatiotemporal(rows.get("gait_cycles"), trial_type)
+            current.append([number(v) for v in row[4:4 + len(variables)]])
+    return variables, stacks
 
 
 def side_means(stacks: dict[str, list[np.ndarray]], names: list[str]
@@ -131,11 +141,13 @@ def side_means(stacks: dict[str, list[np.ndarray]], names: list[str]
     return out
 
 
-def _trial_type(name: str) -> str:
-    return name.rstrip("0123456789").lower()
+def of_trial_type(trial: Any, kind: str) -> bool:
+    """Whether the trial named ``trial`` is of type ``kind`` (as the batch groups trials)."""
+    return type_of_trial(str(trial)).lower() == kind.lower()
 
 
-def _number(v: Any) -> float:
+def number(v: Any) -> float:
+    """A sheet's cell as a number: NaN for a blank or text."""
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
@@ -146,14 +158,14 @@ def _spatiotemporal(rows: list[list[Any]] | None, trial_type: str) -> dict[tuple
     col = {h: i for i, h in enumerate(header)}
     values: dict[tuple[str, str], list[float]] = {}
     for row in rows[1:]:
-        if _trial_type(str(row[col["trial"]])) != trial_type.lower():
+        if not of_trial_type(row[col["trial"]], trial_type):
             continue
         side = row[col["side"]]
-        stride = _number(row[col["stride_time_s"]])
+        stride = number(row[col["stride_time_s"]])
         derived = {"cadence_steps_per_min": 120.0 / stride if stride > 0 else math.nan,
-                   "stance_pct": _number(row[col["foot_off_pct"]])}
+                   "stance_pct": number(row[col["foot_off_pct"]])}
         for name in SPATIOTEMPORAL:
-            v = derived[name] if name in derived else _number(row[col[name]])
+            v = derived[name] if name in derived else number(row[col[name]])
             values.setdefault((name, side), []).append(v)
     return {k: float(mean_sd_n(np.array(v))[0]) for k, v in values.items()
             if np.isfinite(v).any()}
