@@ -330,8 +330,8 @@ def _analogs_from_data(layout: _Layout, n_frames: int, channels: int, unsigned: 
     frame, channels)``: a frame's samples follow its points, sample by sample, each sample
     every channel in turn."""
     values = _data_section(layout, n_frames)[:, 4 * layout.points:]
-    if unsigned and layout.word == 2:
-        values = values.view(np.uint16) if values.dtype.itemsize == 2 else values
+    if unsigned and layout.word == 2:        # 16-bit words, read as unsigned
+        values = values.view(np.uint16)
     return values.astype(float).reshape(-1, channels)
 
 
@@ -450,14 +450,7 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     points = c["points"]
     columns, names, notes = _marker_columns(params, points.shape[1], path)
     factor = _unit_factor(params, path)
-    first = c["first_frame"] + 1
-    # the count as the file's header states it: ezc3d reads a short file without a word and
-    # then reports (even in POINT:FRAMES) only the frames it found
-    n = layout.last - layout.first + 1 if layout.last >= layout.first else 0
-    start, end = _trial_field(params, "ACTUAL_START_FIELD"), _trial_field(params, "ACTUAL_END_FIELD")
-    if start is not None and end is not None and start >= 1 and end >= start:
-        first = start
-        n = max(n, end - start + 1)               # longer than the header's 16 bits can say
+    first, n = _frame_range(params, layout, c["first_frame"] + 1)
     if n == 0 or points.shape[2] == 0:
         raise _fail(path, "holds no frames")
     layout.check_length(n)
@@ -479,6 +472,19 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     return subject_info(params), Trial(name, frame, time_s, tuple(names), markers,
                                        notes=tuple(notes), events=_events(params),
                                        plates=plates, plate_errors=plate_errors)
+
+
+def _frame_range(params: Any, layout: _Layout, first: int) -> tuple[int, int]:
+    """The trial's first frame number and its frame count: the count as the file's header
+    states it (ezc3d reads a short file without a word and then reports, even in POINT:FRAMES,
+    only the frames it found), or ``TRIAL:ACTUAL_START_FIELD``..``ACTUAL_END_FIELD`` for a trial
+    longer than the header's 16 bits can say."""
+    n = layout.last - layout.first + 1 if layout.last >= layout.first else 0
+    start, end = _trial_field(params, "ACTUAL_START_FIELD"), _trial_field(params, "ACTUAL_END_FIELD")
+    if start is not None and end is not None and start >= 1 and end >= start:
+        first = start
+        n = max(n, end - start + 1)
+    return first, n
 
 
 def _analog_rate_disagrees(params: Any, layout: _Layout, point_rate: float) -> bool:
@@ -522,10 +528,7 @@ def read_c3d_plates(path: str | Path, *, max_mb: float = 500.0
     path = Path(path)
     c, layout = _open(path, max_mb)
     params = c["params"]
-    n = layout.last - layout.first + 1 if layout.last >= layout.first else 0
-    start, end = _trial_field(params, "ACTUAL_START_FIELD"), _trial_field(params, "ACTUAL_END_FIELD")
-    if start is not None and end is not None and start >= 1 and end >= start:
-        n = max(n, end - start + 1)
+    _, n = _frame_range(params, layout, 1)
     layout.check_length(n)
     return _plates(params, layout, n, _unit_factor(params, path), path, None)
 
