@@ -25,9 +25,8 @@ import ezc3d
 import numpy as np
 
 from mocaplab.processing.formats.c3d import read_c3d_plates
+from mocaplab.processing.formats.c3dparams import UNIT_MM
 from mocaplab.processing.numerics.plates import centre_of_pressure
-
-UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 
 def compare(path: Path, threshold_n: float) -> None:

@@ -34,6 +34,7 @@ from mocaplab.common import TRIAL_NAME_RULE, is_subject_id, is_trial_name, rate_
 
 from ..errors import C3DError, DataFileError, TrialError
 from ..records import Event, ForcePlate, SubjectRecord, Trial
+from .c3dparams import UNIT_MM
 from .c3dparams import listed as _list_with_continuations
 from .c3dparams import scalar as _scalar
 from .c3dparams import strings as _strings
@@ -44,7 +45,6 @@ from .xlsx import regular_file_size
 
 C3D_MAGIC = 0x50
 WORDS_16 = 65535
-UNIT_MM = {"mm": 1.0, "millimeters": 1.0, "cm": 10.0, "m": 1000.0, "meters": 1000.0}
 NOT_MARKERS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 INTEL, DEC, MIPS = 1, 2, 3
 READ_TIMEOUT_S = 10.0     # plus a second per MB of file (ezc3d reads about 30 MB/s)

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+UNIT_MM = {"mm": 1.0, "millimeters": 1.0, "cm": 10.0, "m": 1000.0, "meters": 1000.0}
+
 
 def value(params: Any, group: str, name: str) -> Any:
     """A parameter's value, or None when the file lacks it."""

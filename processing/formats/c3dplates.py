@@ -19,13 +19,11 @@ import numpy as np
 
 from ..numerics.plates import CHANNELS, COP_POLY_TERMS, PlateGeometry, corner_problem, plate_load
 from ..records import ForcePlate
-from .c3dparams import listed, scalar, strings, value
+from .c3dparams import UNIT_MM, listed, scalar, value
 
 INT_LIMITS = {False: (-32768, 32767), True: (0, 65535)}   # signed, unsigned 16-bit samples
-FORCE_CHANNELS = {1: (0, 1, 2), 2: (0, 1, 2), 3: tuple(range(8)), 4: ()}
 MOMENT_CHANNELS = {1: (5,), 2: (3, 4, 5), 4: (3, 4, 5)}
 MOMENT_MM = {"nmm": 1.0, "nm": 1000.0, "knm": 1e6}
-LENGTH_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 
 class PlateProblem(ValueError):
@@ -191,8 +189,8 @@ def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
                 written[j] = "Nmm" if units["moment_mm"] == 1.0 else "Nm"
     if kind == 1:
         unit = _unit(analogs.units, idx[3])
-        units["position_mm"] = LENGTH_MM.get(unit, length_mm)
-        if unit not in LENGTH_MM:
+        units["position_mm"] = UNIT_MM.get(unit, length_mm)
+        if unit not in UNIT_MM:
             written[3] = written[4] = "mm" if units["position_mm"] == 1.0 else "m"
     labels = tuple(analogs.labels[i] if i < len(analogs.labels) else "" for i in idx)
     return geometry, samples, (labels, tuple(written)), units
@@ -226,8 +224,3 @@ def read_plates(params: Any, raw: np.ndarray, *, unsigned: bool, integer: bool,
         plates.append(ForcePlate(k + 1, geometry, force, moment, rate_hz, samples_per_frame,
                                  labels, samples, written))
     return tuple(plates), tuple(problems)
-
-
-def plate_names(params: Any) -> list[str]:
-    """``FORCE_PLATFORM:LABELS`` where the file names its plates."""
-    return [s.strip() for s in strings(params, "FORCE_PLATFORM", "LABELS")]
