@@ -72,7 +72,6 @@ class QtmScene:
         rot = np.full((n, len(scene.names), 3, 3), np.nan)
         ok = np.isfinite(scene.quaternion[..., 0])
         rot[ok] = quaternion_to_matrix(scene.quaternion[ok])
-        self.rotations = rot
         # a body's nine rotation values read down the matrix's columns
         self.bodies = np.concatenate([scene.translation_mm, np.swapaxes(rot, 2, 3).reshape(
             n, len(scene.names), 9)], axis=2).astype("<f4")                        # (n, B, 12)
