@@ -270,16 +270,22 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
     one-line failures of the gait analysis and the kinetics (the kinematics stand)."""
     tr, markers = process_trial(trial, config, layout, path=path, known_local=known_local)
     failures: list[str] = []
-    plates = None
-    try:
-        plates = trial_plates(trial, markers, layout.names, config, where=path,
-                              max_gap_s=config.preprocessing.max_gap_s)
-        if plates is not None:
-            tr.kinetics_warnings = contact_warnings(plates.contacts, trial)
-    except MocapError as exc:
-        failures.append(str(exc))
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        failures.append(f"{path}: sheet {trial.name!r}: kinetics: cannot be computed ({exc})")
+
+    def kinetics(step):
+        """``step()``, its failure said as the trial's kinetics' own, one line."""
+        try:
+            return step()
+        except MocapError as exc:
+            failures.append(str(exc))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            failures.append(f"{path}: sheet {trial.name!r}: kinetics: cannot be computed "
+                            f"({exc})")
+        return None
+
+    plates = kinetics(lambda: trial_plates(trial, markers, layout.names, config, where=path,
+                                           max_gap_s=config.preprocessing.max_gap_s))
+    if plates is not None:
+        tr.kinetics_warnings = contact_warnings(plates.contacts, trial)
     if config.gait is not None and trial.trial_type.lower() in {
             t.lower() for t in config.gait.trial_types}:
         try:
@@ -288,15 +294,9 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
         except MocapError as exc:
             failures.append(str(exc))
     if plates is not None:
-        try:
-            tr.kinetics = plates.dynamics(info or {})
-            if tr.gait is not None:
-                kinetic_cycles(tr.kinetics, tr.gait, trial.time_s)
-        except MocapError as exc:
-            failures.append(str(exc))
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            failures.append(f"{path}: sheet {trial.name!r}: kinetics: cannot be computed "
-                            f"({exc})")
+        tr.kinetics = kinetics(lambda: plates.dynamics(info or {}))
+        if tr.kinetics is not None and tr.gait is not None:
+            kinetics(lambda: kinetic_cycles(tr.kinetics, tr.gait, trial.time_s))
     return tr, markers, failures
 
 
