@@ -299,3 +299,83 @@ def test_oversized_parameters_are_refused_in_one_line(tmp_path):
     finally:
         tracker.close()
         server.stop()
+
+
+def test_acquire_from_qtm_records_trials_the_batch_turns_into_the_workbooks_angles(tmp_path):
+    """``mocaplab acquire --tracker qtm://...`` and ``mocaplab record`` (processes) record a
+    static trial from one QTM measurement and a squat from the next (QTM closed and opened on
+    the same port between them, as a lab loads its next capture); the batch then gives the
+    recorded squat, frame by frame, the angles it gives the workbook the simulator replayed."""
+    import dataclasses
+
+    import zmq
+
+    from mocaplab.acquisition.bus.control import request as control_request
+    from mocaplab.chain import Chain
+    from mocaplab.processing.analysis.pipeline import process_subject
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.formats.workbook import read_subject_workbook
+    from mocaplab.processing.synthetic import make_subject
+
+    from helpers import frames
+
+    cfg = default_config()
+    subject = make_subject("Q01", seed=4, activities=("squat",), duration_s=3.0, static_s=1.0,
+                           noise_mm=0.0, gaps=False)
+    static = subject.record.trials[0]          # standing still: any of its frames calibrate alike
+    static.markers[:] = static.markers[:1]
+    source = tmp_path / "source" / "Q01.xlsx"
+    source.parent.mkdir()
+    write_subject_workbook(source, subject.record)
+    # the subject's landmarks wait in the recordings folder, as digitised in an earlier session
+    recordings = tmp_path / "run" / "recordings"
+    recordings.mkdir(parents=True)
+    write_subject_workbook(recordings / "Q01.xlsx",
+                           dataclasses.replace(subject.record, trials=[]))
+    names = list(cfg.body_markers)
+    static_scene = build_scene(source, "static", None, None)[0]
+    squat_scene = build_scene(source, "squat01", None, None)[0]
+    server = QtmServer(static_scene, names, port=0).start()
+    host, port = server.address
+    ctx = zmq.Context()
+    try:
+        chain = Chain(tmp_path / "run", parts=("acquire", "record"))
+        chain.tracker_url = f"qtm://{host}:{port}"
+        with chain:
+            for trial, scene in (("static", static_scene), ("squat01", squat_scene)):
+                if trial == "squat01":                    # the next measurement, on one port
+                    last = server.frame_number
+                    server.stop()
+                    server = QtmServer(scene, names, host, port, first_frame=last + 500).start()
+                    frames(chain.bus, 1, context=ctx)     # the daemon has QTM again
+                    server_first = last + 500
+                answer = {}
+                for _ in range(100):                      # until the daemon's link is up
+                    answer = control_request(ctx, chain.control, {
+                        "cmd": "start_trial", "subject": "Q01", "trial": trial}, timeout_s=10)
+                    if answer["ok"] or "link" not in answer.get("error", ""):
+                        break
+                    frames(chain.bus, 1, context=ctx)
+                assert answer["ok"], answer
+                frames(chain.bus, scene.n_frames + 20, context=ctx, timeout_s=60)
+                assert control_request(ctx, chain.control, {"cmd": "stop_trial"},
+                                       timeout_s=10)["ok"]
+                chain.children["record"].wait_event("saved", 120, subject="Q01", trial=trial)
+    finally:
+        server.stop()
+        ctx.term()
+    recorded = read_subject_workbook(recordings / "Q01.xlsx")
+    assert [t.name for t in recorded.trials] == ["static", "squat01"]
+    got = {t.name: t for t in process_subject(recorded, cfg).trials}["squat01"]
+    # what QTM's protocol carries of the workbook: its markers to float32
+    replayed = read_subject_workbook(source)
+    for t in replayed.trials:
+        t.markers[:] = t.markers.astype(np.float32)
+    want = {t.name: t for t in process_subject(replayed, cfg).trials}["squat01"]
+    frames_seen = recorded.trials[1].frame
+    assert len(frames_seen) >= squat_scene.n_frames
+    assert np.all(np.diff(frames_seen) == 1)                       # no frame lost or twice
+    index = (frames_seen - 1) % squat_scene.n_frames                # the replayed frame
+    assert frames_seen[0] >= server_first
+    assert np.isfinite(got.angles).all() and np.isfinite(want.angles).all()
+    np.testing.assert_allclose(got.angles, want.angles[index], atol=1e-9, rtol=0)
