@@ -45,6 +45,12 @@ def simulate_command(argv: list[str] | None = None) -> int:
     p.add_argument("--protocol", choices=("ndi", "qtm"), default="ndi",
                    help="ndi: NDI's Combined API (default); qtm: Qualisys QTM's real-time "
                         "protocol, 3D markers and 6D bodies (docs/qtm.md)")
+    p.add_argument("--device", choices=("vega", "aurora"), default="vega",
+                   help="vega: a Polaris Vega, optical tools (default); aurora: an NDI Aurora, "
+                        "the lab's markers as wired 5-DOF sensors at 40 Hz (docs/aurora.md)")
+    p.add_argument("--bodies", default="", metavar="A,B",
+                   help="with --device aurora: the bodies whose markers are sensors (an Aurora "
+                        "wires at most 8; default every body)")
     p.add_argument("--no-tcp", action="store_true", help="serve no TCP port")
     p.add_argument("--pty", action="store_true", help="also serve a serial pseudo-terminal")
     p.add_argument("--rate", type=frame_rate, metavar="HZ", help="frame rate (default: trial's)")
@@ -65,7 +71,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     if args.no_tcp and not args.pty:
         print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
         return 2
-    from .device import Device, DeviceSettings
+    from .device import Device, DeviceSettings, aurora_settings
     from .faults import Faults
     from .server import PtyServer, TcpServer
     from .tools import make_rom
@@ -94,6 +100,13 @@ def simulate_command(argv: list[str] | None = None) -> int:
         return fail("mocaplab simulate", exc, 2)
     if args.protocol == "qtm":
         return _serve_qtm(args, scene, source)
+    if args.device == "aurora":
+        try:
+            scene, library = _as_aurora(scene, library, args.config,
+                                        [b for b in args.bodies.split(",") if b])
+        except ValueError as exc:
+            return fail("mocaplab simulate", exc, 2)
+        source += " as Aurora sensors"
     if args.tools_out:
         args.tools_out.mkdir(parents=True, exist_ok=True)
         for name, geom in zip(scene.names, scene.geometry):
@@ -102,9 +115,10 @@ def simulate_command(argv: list[str] | None = None) -> int:
 
     pointer = load_config(args.config).pointer
     try:
-        device = Device(scene, settings=DeviceSettings(speed=args.speed, loop=not args.no_loop,
-                                                       preloaded=args.preload,
-                                                       pointer=pointer),
+        settings = aurora_settings if args.device == "aurora" else DeviceSettings
+        device = Device(scene, settings=settings(speed=args.speed, loop=not args.no_loop,
+                                                 preloaded=args.preload or args.device == "aurora",
+                                                 pointer=pointer),
                         library=library, trial=first)
     except ValueError as exc:
         return fail("mocaplab simulate", exc, 2)
@@ -115,7 +129,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     def say(line: str) -> None:
         print(line, flush=True)
 
-    if not args.preload:
+    if not (args.preload or args.device == "aurora"):
         say("no tools in the ports: a client must load each tool's definition (mocaplab acquire "
             "--tools FILE.rom; --tools-out DIR writes them), or start with --preload")
     servers = []
@@ -169,6 +183,20 @@ def simulate_command(argv: list[str] | None = None) -> int:
             s.stop()
         say("simulator stopped")
     return 0
+
+
+def _as_aurora(scene, library, config_path, bodies: list[str]):
+    """The scene (and every scene of the library) as an Aurora's sensors, one per marker of
+    the ``bodies`` (default: all)."""
+    from mocaplab.processing.config import load_config
+
+    from .aurora import aurora_scene
+
+    markers = {b.name: b.markers for b in load_config(config_path).bodies}
+    if library is not None:
+        library = {k: aurora_scene(v, markers, bodies) for k, v in library.items()}
+        return next(iter(library.values())), library        # the cohort starts on its first
+    return aurora_scene(scene, markers, bodies), library
 
 
 def _serve_qtm(args, scene, source: str) -> int:

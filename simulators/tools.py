@@ -35,8 +35,8 @@ def make_rom(name: str, geometry_mm: np.ndarray) -> bytes:
     """A tool definition file for a body ``name`` with markers ``(n, 3)`` in its frame."""
     geometry_mm = np.asarray(geometry_mm, dtype=float)
     n = len(geometry_mm)
-    if not 3 <= n <= 20:
-        raise ValueError(f"a tool needs 3 to 20 markers, got {n}")
+    if not (3 <= n <= 20 or n == 0):
+        raise ValueError(f"a tool needs 3 to 20 markers (or none: a wired sensor), got {n}")
     raw = name.encode("ascii")
     if len(raw) > 20:
         raise ValueError(f"tool name {name!r} is longer than 20 characters")

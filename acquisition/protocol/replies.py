@@ -82,6 +82,8 @@ class ToolInfo:
     port_status: int
     part_number: str = ""
     marker_type: int | None = None
+    location: str = ""       # mode 0x0020: device (8), 0 Polaris / 1 Aurora, 0 wired / 1 wireless,
+    #                          port (2), channel (2)
 
 
 def parse_phinf(text: str, mode: int) -> ToolInfo | None:
@@ -107,7 +109,8 @@ def parse_phinf(text: str, mode: int) -> ToolInfo | None:
                     manufacturer=basic[8:20].strip(), revision=basic[20:23],
                     serial_number=basic[23:31], port_status=_hex(basic, 31, 2, "port status"),
                     part_number=fields.get(0x0004, "").strip(),
-                    marker_type=int(fields[0x0010], 16) if 0x0010 in fields else None)
+                    marker_type=int(fields[0x0010], 16) if 0x0010 in fields else None,
+                    location=fields.get(0x0020, ""))
 
 
 def encode_phinf(info: ToolInfo | None, mode: int) -> str:
@@ -125,6 +128,8 @@ def encode_phinf(info: ToolInfo | None, mode: int) -> str:
             parts.append(f"{info.part_number:<20.20}")
         elif bit == 0x0010:
             parts.append(f"{info.marker_type or 0x28:02X}")
+        elif bit == 0x0020:
+            parts.append(f"{info.location:0<14.14}")
         else:
             parts.append("0" * width)
     return "".join(parts)

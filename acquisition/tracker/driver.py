@@ -33,6 +33,7 @@ from ..protocol.replies import (
 from ..protocol.tracking import encode_bx, parse_tx
 from .channel import CommandChannel
 from .frames import FrameMaker, Numbering, Stamps, ToolSlot
+from .sensors import SensorGroups
 from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,29 @@ def one_command(url: str, name: str, params: str = "", *, timeout_s: float = 5.0
         transport.close()
 
 
+def tool_slots(enabled: list[int], loaded: Mapping[int, str], settings: TrackerSettings,
+               text: Callable[..., str]) -> dict[int, ToolSlot]:
+    """The enabled handles as the bodies they are. Tools already in ports are named by order
+    (``names``), by serial number (``serials``) or by their part number (asked with ``text``:
+    PHINF); loaded tool files by their position in ``tools`` (``loaded``)."""
+    slots = {}
+    unnamed = [n for n in settings.names if n not in loaded.values()]
+    for handle in enabled:
+        name = loaded.get(handle)
+        if name is None and unnamed and not settings.serials:
+            name = unnamed.pop(0)                      # by order
+        if name is None:
+            info = parse_phinf(text("PHINF", f"{handle:02X}0005"), 0x0005)
+            if info and settings.serials:
+                name = settings.serials.get(info.serial_number)
+            if name is None and info and info.part_number and not settings.serials:
+                name = info.part_number                # the tool's own part number
+        if name is None:
+            name = f"tool{handle:02X}"
+        slots[handle] = ToolSlot(handle, name, settings.marker_counts.get(name))
+    return slots
+
+
 class Tracker(CommandChannel):
     """One tracker over one transport: the tracking sequence, frames, recovery. Not
     thread-safe: one thread owns it, except that :meth:`interrupt` and :meth:`set_landmarks`
@@ -135,6 +159,7 @@ class Tracker(CommandChannel):
         self._pending: collections.deque[Frame] = collections.deque()  # read, not yet given
         self._bx = FrameMaker(self.settings.reply_options)     # BX bodies to frames
         self._tx = FrameMaker(TX_OPTIONS)                       # TX replies, as BX bodies
+        self.sensors: SensorGroups | None = None   # wired sensors standing for markers (Aurora)
 
     @classmethod
     def open(cls, url: str, settings: TrackerSettings | None = None, *, wait: bool = False,
@@ -152,6 +177,8 @@ class Tracker(CommandChannel):
         return cls(transport, settings, opener=lambda: open_transport(url), **kw)
 
     waiting = property(lambda self: self.transport is None, doc="no link was ever made")
+    aurora = property(lambda self: "AURORA" in self.version.get("Freeze Tag", "").upper(),
+                      doc="the device is an NDI Aurora (its freeze tag says so)")
 
     one_command = staticmethod(one_command)
 
@@ -192,7 +219,8 @@ class Tracker(CommandChannel):
             values = parse_get(self.text("GET", "Param.Tracking.Frame Frequency"))
             self.rate_hz = float(values["Param.Tracking.Frame Frequency"])
         except (DeviceError, KeyError, ValueError):
-            self.rate_hz = 60.0  # the Polaris frame counter's documented rate
+            # the frame counter's documented rate: a Polaris's 60 Hz, an Aurora's 40 Hz
+            self.rate_hz = 40.0 if self.aurora else 60.0
         if self.settings.use_tx is None:
             tag = self.version.get("Freeze Tag", "")
             self.use_tx = any(tag.startswith(p.strip()) for p in TX_FIRMWARE)
@@ -222,25 +250,11 @@ class Tracker(CommandChannel):
                 self.text("PINIT", f"{handle:02X}")
         for handle, _ in self._handles("03"):
             self.text("PENA", f"{handle:02X}{self.settings.priority}")
-        enabled = [h for h, _ in self._handles("04")]
-        self.slots = {}
-        unnamed = [n for n in names if n not in loaded.values()]
-        # Tools already in ports are named by order (names), by serial number (serials) or by
-        # their part number; loaded tool files by their position in ``tools``.
-        for handle in enabled:
-            name = loaded.get(handle)
-            if name is None and unnamed and not self.settings.serials:
-                name = unnamed.pop(0)                      # by order
-            if name is None:
-                info = parse_phinf(self.text("PHINF", f"{handle:02X}0005"), 0x0005)
-                if info and self.settings.serials:
-                    name = self.settings.serials.get(info.serial_number)
-                if name is None and info and info.part_number and not self.settings.serials:
-                    name = info.part_number                # the tool's own part number
-            if name is None:
-                name = f"tool{handle:02X}"
-            self.slots[handle] = ToolSlot(handle, name, self.settings.marker_counts.get(name))
+        self.slots = tool_slots([h for h, _ in self._handles("04")], loaded, self.settings,
+                                self.text)
         log.info("tools: %s", ", ".join(f"{s.handle:02X}={s.name}" for s in self.slots.values()))
+        self.sensors = SensorGroups.needed([s.name for s in self.slots.values()],
+                                           self.settings.body_markers)
 
     def start(self) -> None:
         """TSTART, then ask for pushed replies where the device offers STREAM."""
@@ -390,8 +404,9 @@ class Tracker(CommandChannel):
                 self.sleep(0.25 / self.rate_hz)
         gap, self._gap = self._gap, False
         stamps = Stamps(self.monotonic_ns(), self.wall_ns(), self.rate_hz, gap)
-        return maker.blocks(groups, len(bodies), self.slots, marks, stamps,
-                            None if keep.all() else keep)
+        blocks = maker.blocks(groups, len(bodies), self.slots, marks, stamps,
+                              None if keep.all() else keep)
+        return blocks if self.sensors is None else [self.sensors.block(b) for b in blocks]
 
     def frames(self, count: int | None = None) -> Iterator[Frame]:
         n = 0

@@ -31,7 +31,7 @@ from .ports import MAX_HANDLES, ROM_CAPACITY, Port, PortCommands
 from .replay import ReplayCommands
 
 __all__ = ["HOLD", "MAX_HANDLES", "POINTER_PLATE", "POINTER_TARGET", "ROM_CAPACITY", "TRIAL",
-           "Device", "DeviceSettings", "Port"]
+           "Device", "DeviceSettings", "Port", "aurora_settings"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +50,14 @@ class DeviceSettings:
     bit_order: str = "first"
     preloaded: bool = False   # every body's tool already in a port at power-up (wired tools)
     pointer: Pointer = field(default_factory=Pointer)   # the lab file's [pointer]: name, tip
+    family: str = "polaris"   # "aurora": wired sensors, no user parameters (:mod:`..aurora`)
+
+
+def aurora_settings(**kw) -> DeviceSettings:
+    """An Aurora's identity (docs/aurora.md): its freeze tag, API revision and serial number."""
+    kw.setdefault("firmware", "Rev 015")
+    return DeviceSettings(api_revision="D.001.007", serial_number="SCU-SIM1", model="AURORA",
+                          family="aurora", **kw)
 
 
 class Device(PortCommands, ReplayCommands, ParameterCommands):

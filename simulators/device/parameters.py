@@ -33,7 +33,7 @@ class ParameterCommands:
     def _cmd_ver(self, params: str) -> str:
         s = self.settings
         if params == "5":
-            return "024"
+            return "013" if s.family == "aurora" else "024"
         if params not in ("0", "4"):
             raise Refused(Code.OUT_OF_RANGE)
         return (f"{s.model} Control Firmware\nNDI S/N: {s.serial_number}\n"
@@ -44,6 +44,12 @@ class ParameterCommands:
         return self.settings.api_revision
 
     def _cmd_sflist(self, params: str) -> str:
+        if self.settings.family == "aurora":      # active (wired) ports with current sensing
+            table = {"00": "00000009", "01": "4", "02": "0", "04": "4",
+                     "03": "1" + "9" + "+000000" * 10 + "0"}
+            if params not in table:
+                raise Refused(Code.OUT_OF_RANGE)
+            return table[params]
         if params == "00":
             return "00000002"
         if params in ("01", "04"):
@@ -56,10 +62,13 @@ class ParameterCommands:
 
     def parameters(self) -> dict[str, str]:
         s = self.settings
-        return {
+        tracking = {} if s.family == "aurora" else {    # an Aurora has no optical parameters
             "Param.Tracking.Frame Frequency": f"{self.rate_hz:g}",
             "Param.Tracking.Track Frequency": "2",
             "Param.Tracking.Selected Volume": "1",
+        }
+        return {
+            **tracking,
             "Param.System Beeper": "1",
             "Features.Firmware.Version": s.firmware,
             "Features.Hardware.Serial Number": s.serial_number,

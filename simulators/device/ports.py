@@ -20,6 +20,7 @@ from mocaplab.acquisition.protocol.replies import (
     encode_phsr,
 )
 
+from ..aurora import CHANNELS_PER_PORT
 from ..tools import check_rom, make_rom, rom_geometry, rom_name
 from .codes import Code, Refused, hex_field
 from .pointer import POINTER_PLATE
@@ -52,23 +53,36 @@ class PortCommands:
     """The port-handle commands of the device (a mixin: the device owns the state)."""
 
     def _clear_ports(self) -> None:
-        """Power-up: no handles, or (``preloaded``) one per body and the pointer, as wired tools."""
+        """Power-up: no handles, or (``preloaded``) one per body and the pointer, as wired tools.
+        An Aurora's sensors are wired two to a port (dual 5-DOF tools): the second of a port
+        gets its handle only once the first is initialised, as on the device."""
         self.ports: dict[int, Port] = {}
         self.next_handle = 1
         self.assigned: set[int] = set()
-        if not self.settings.preloaded:
-            return
-        tools = list(zip(self.scene.names, self.scene.geometry))
-        tools.append((self.settings.pointer.name, POINTER_PLATE))
-        for i, (name, geom) in enumerate(tools):
-            port = Port(self.next_handle)
-            rom = make_rom(name, geom)
-            port.rom[:len(rom)] = rom
-            port.written = len(rom)
-            port.body = i
-            self.assigned.add(i)
-            self.ports[port.handle] = port
-            self.next_handle += 1
+        self.late: dict[int, int] = {}         # handle -> the body whose sensor its PINIT shows
+        if self.settings.family == "aurora":
+            for first in range(0, len(self.scene.names), CHANNELS_PER_PORT):
+                handle = self._wire(first)
+                if first + 1 < len(self.scene.names):
+                    self.late[handle] = first + 1
+        elif self.settings.preloaded:
+            for i in range(len(self.scene.names) + 1):      # the bodies, then the pointer
+                self._wire(i)
+
+    def _wire(self, body: int) -> int:
+        """A port handle for the tool of ``body`` (the pointer after the scene's bodies)."""
+        name, geom = ((self.scene.names[body], self.scene.geometry[body])
+                      if body < len(self.scene.names) else
+                      (self.settings.pointer.name, POINTER_PLATE))
+        port = Port(self.next_handle)
+        rom = make_rom(name, geom)
+        port.rom[:len(rom)] = rom
+        port.written = len(rom)
+        port.body = body
+        self.assigned.add(body)
+        self.ports[port.handle] = port
+        self.next_handle += 1
+        return port.handle
 
     def _port(self, text: str) -> Port:
         if not re.fullmatch(r"[0-9A-Fa-f]{2}", text[:2] or "x"):
@@ -134,6 +148,8 @@ class PortCommands:
             raise Refused(Code.TOOL_FILE_ERROR)
         port.body = self._match_body(bytes(port.rom), port)
         port.initialized = True
+        if port.handle in self.late:                 # the port's second sensor shows up
+            self._wire(self.late.pop(port.handle))
         return "OKAY"
 
     def _match_body(self, rom: bytes, port: Port) -> int | None:
@@ -162,8 +178,13 @@ class PortCommands:
         mode = hex_field(params[2:], 4)
         if not port.written:
             return "UNOCCUPIED"
-        info = ToolInfo("04", 0, 0, "00", "NDI", "001", f"{0x4D4C0000 + port.handle:08X}",
-                        port.status, rom_name(bytes(port.rom)), 0x28)
+        aurora = self.settings.family == "aurora"
+        sensor = port.body or 0
+        location = (f"{0:08X}10{sensor // CHANNELS_PER_PORT + 1:02d}"
+                    f"{sensor % CHANNELS_PER_PORT:02d}") if aurora else ""
+        info = ToolInfo("0B" if aurora else "04", 0, 0, "00", "NDI", "001",
+                        f"{0x4D4C0000 + port.handle:08X}", port.status,
+                        rom_name(bytes(port.rom)), 0x28, location)
         return encode_phinf(info, mode)
 
     def _cmd_pena(self, params: str) -> str:
