@@ -28,7 +28,7 @@ def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, sourc
         markers = FaultState(faults).damage_markers(markers)
     try:
         return scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays,
-                                  landmarks=landmarks)
+                                  landmarks=landmarks, plates=chosen.plates)
     except ValueError as exc:
         raise MocapError(f"{source}: {exc}") from None
 

@@ -9,12 +9,15 @@ On connection the server says ``QTM RT Interface connected``. Commands, case-ins
 - ``Version 1.n`` (1.8 to 1.25): ``Version set to 1.n``; the version named in the parameters'
   root element;
 - ``QTMVersion``, ``ByteOrder``, ``GetState`` (an event packet: connected, or streaming);
-- ``GetParameters`` ``All``, ``General``, ``3D``, ``6D`` (any of them): one XML packet;
+- ``GetParameters`` ``All``, ``General``, ``3D``, ``6D``, ``Force`` (any of them): one XML
+  packet;
 - ``GetCurrentFrame`` and ``StreamFrames AllFrames|Frequency:n|FrequencyDivisor:n`` of the
-  components ``3D`` and ``6D``: data packets (``<qII`` timestamp in microseconds, frame
-  number, component count; each component ``<II`` size and type): 3D, every labelled marker's
-  ``x y z`` float32 mm, NaN where unseen; 6D, every body's ``x y z`` float32 mm and its rotation
-  matrix as nine float32 read down its columns, NaN where the body is missing;
+  components ``3D``, ``6D`` and ``Force``: data packets (``<qII`` timestamp in microseconds,
+  frame number, component count; each component ``<II`` size and type): 3D, every labelled
+  marker's ``x y z`` float32 mm, NaN where unseen; 6D, every body's ``x y z`` float32 mm and its
+  rotation matrix as nine float32 read down its columns, NaN where the body is missing; Force,
+  each plate of the trial with the frame's analog samples (:func:`plate_samples`), numbered on
+  from the stream's first sample;
 - ``StreamFrames Stop``.
 
 Anything else is an error packet saying why, in one line; a packet larger than
@@ -47,7 +50,9 @@ DATA_HEAD = struct.Struct("<qII")
 COMPONENT = struct.Struct("<II")
 MAX_PACKET = 64 * 1024            # no command a client needs is longer
 ERROR, COMMAND, XML, DATA, NO_MORE_DATA, EVENT = 0, 1, 2, 3, 4, 6
-COMPONENT_3D, COMPONENT_6D = 1, 5
+COMPONENT_3D, COMPONENT_FORCE, COMPONENT_6D = 1, 4, 5
+COMPONENTS = {"3d": COMPONENT_3D, "6d": COMPONENT_6D, "force": COMPONENT_FORCE}
+COP_THRESHOLD_N = 20.0            # below it a plate's application point is NaN
 EVENT_CONNECTED, EVENT_RT_FROM_FILE_STARTED = 1, 8
 VERSIONS = (8, 25)                # 1.8 to 1.25
 QTM_VERSION = "QTM Version is 2024.2 (build 0): mocaplab simulator"
@@ -62,7 +67,8 @@ def text_packet(kind: int, text: str) -> bytes:
 
 
 class QtmScene:
-    """A scene's frames as QTM's 3D and 6D components, encoded once a frame when asked."""
+    """A scene's frames as QTM's 3D, 6D and Force components, encoded once a frame when
+    asked."""
 
     def __init__(self, scene: Scene, marker_names: list[str]) -> None:
         self.scene = scene
@@ -75,16 +81,25 @@ class QtmScene:
         # a body's nine rotation values read down the matrix's columns
         self.bodies = np.concatenate([scene.translation_mm, np.swapaxes(rot, 2, 3).reshape(
             n, len(scene.names), 9)], axis=2).astype("<f4")                        # (n, B, 12)
+        self.forces = [plate_samples(p, n) for p in scene.plates]      # each (n, k, 9)
 
-    def component(self, kind: int, i: int) -> bytes:
+    def component(self, kind: int, i: int, number: int = 1) -> bytes:
         if kind == COMPONENT_3D:
             body = struct.pack("<Ihh", self.markers.shape[1], 0, 0) + self.markers[i].tobytes()
+        elif kind == COMPONENT_FORCE:
+            # each plate's samples of the frame, numbered on from the stream's first sample
+            parts = [struct.pack("<i", len(self.forces))]
+            for k, f in enumerate(self.forces):
+                count = f.shape[1]
+                parts.append(struct.pack("<iii", k + 1, count, (number - 1) * count + 1)
+                             + f[i].tobytes())
+            body = b"".join(parts)
         else:
             body = struct.pack("<ihh", self.bodies.shape[1], 0, 0) + self.bodies[i].tobytes()
         return COMPONENT.pack(COMPONENT.size + len(body), kind) + body
 
     def data(self, i: int, frame_number: int, kinds: list[int], timestamp_us: int) -> bytes:
-        parts = b"".join(self.component(k, i) for k in kinds)
+        parts = b"".join(self.component(k, i, frame_number) for k in kinds)
         return packet(DATA, DATA_HEAD.pack(timestamp_us, frame_number, len(kinds)) + parts)
 
     def parameters(self, groups: set[str], version: str) -> str:
@@ -100,6 +115,8 @@ class QtmScene:
                              for m in self.marker_names)
             out.append(f"<The_3D><AxisUpwards>+Z</AxisUpwards><Labels>"
                        f"{len(self.marker_names)}</Labels>{labels}</The_3D>")
+        if groups & {"all", "force"}:
+            out.append(self._force_parameters())
         if groups & {"all", "6d"}:
             bodies = []
             for name, geom in zip(s.names, s.geometry):
@@ -110,6 +127,36 @@ class QtmScene:
             out.append(f"<The_6D><Bodies>{len(s.names)}</Bodies>{''.join(bodies)}</The_6D>")
         out.append(f"</{root}>")
         return "".join(out)
+
+
+    def _force_parameters(self) -> str:
+        """The plates as QTM describes them: index, rate, corners (lab mm) and origin."""
+        plates = []
+        for k, p in enumerate(self.scene.plates):
+            corners = "".join(f"<Corner{c + 1}><X>{x:.6f}</X><Y>{y:.6f}</Y><Z>{z:.6f}</Z>"
+                              f"</Corner{c + 1}>" for c, (x, y, z) in
+                              enumerate(p.geometry.corners.tolist()))
+            ox, oy, oz = np.asarray(p.geometry.origin, dtype=float).tolist()
+            plates.append(f"<Plate><Force_Plate_Index>{k + 1}</Force_Plate_Index>"
+                          f"<Name>Force-plate {p.number}</Name><Type>C3D type "
+                          f"{p.geometry.kind}</Type><Frequency>{p.rate_hz:g}</Frequency>"
+                          f"<Location>{corners}</Location><Origin><X>{ox:.6f}</X><Y>{oy:.6f}"
+                          f"</Y><Z>{oz:.6f}</Z></Origin></Plate>")
+        return (f"<The_Force><Unit_Length>mm</Unit_Length><Unit_Force>N</Unit_Force>"
+                f"{''.join(plates)}</The_Force>")
+
+
+def plate_samples(plate, n_frames: int) -> np.ndarray:
+    """A plate's load as QTM streams it, ``(n_frames, samples per frame, 9)`` float32: the
+    force on the plate (N), its moment about the plate's surface centre (N m) and the point of
+    application (mm, NaN below :data:`COP_THRESHOLD_N`), in lab axes."""
+    from mocaplab.processing.numerics.plates import centre_of_pressure
+
+    k = plate.samples_per_frame
+    force, moment = plate.force[:n_frames * k], plate.moment[:n_frames * k]
+    cop, _ = centre_of_pressure(plate.geometry, force, moment, threshold_n=COP_THRESHOLD_N)
+    values = np.concatenate([force, moment / 1000.0, cop], axis=1)
+    return values.reshape(n_frames, k, 9).astype("<f4")
 
 
 class _Client:
@@ -183,10 +230,11 @@ class _Client:
             self.send(packet(EVENT, bytes([state])))
         elif verb == "getparameters":
             groups = set(args) or {"all"}
-            unknown = groups - {"all", "general", "3d", "6d"}
+            unknown = groups - {"all", "general", "3d", "6d", "force"}
             if unknown:
                 self.send(text_packet(ERROR, f"Parse error: no parameters {sorted(unknown)[0]} "
-                                             f"in this simulator (All, General, 3D, 6D)"))
+                                             f"in this simulator (All, General, 3D, 6D, "
+                                             f"Force)"))
             else:
                 self.send(text_packet(XML, scene.parameters(groups, self.version)))
         elif verb == "getcurrentframe":
@@ -207,13 +255,12 @@ class _Client:
                                          f"simulator knows"))
 
     def _components(self, args: list[str]) -> list[int] | None:
-        table = {"3d": COMPONENT_3D, "6d": COMPONENT_6D}
-        if not args or any(a not in table for a in args):
-            bad = next((a for a in args if a not in table), "none")
+        if not args or any(a not in COMPONENTS for a in args):
+            bad = next((a for a in args if a not in COMPONENTS), "none")
             self.send(text_packet(ERROR, f"Parse error: component {bad!r} (this simulator "
-                                         f"serves 3D and 6D)"))
+                                         f"serves 3D, 6D and Force)"))
             return None
-        return [table[a] for a in args]
+        return [COMPONENTS[a] for a in args]
 
     def _divisor(self, args: list[str]) -> int | None:
         rate = self.server.qtm.scene.rate_hz

@@ -52,6 +52,7 @@ class Scene:
     landmarks: dict[str, tuple[int, np.ndarray]] = field(default_factory=dict)
     # digitised landmarks: name -> (carrying body, position in its frame, mm); the pointer
     # visits them on request
+    plates: tuple = ()       # the trial's force plates (records.ForcePlate), served by QTM
 
     @property
     def n_frames(self) -> int:
@@ -63,9 +64,11 @@ class Scene:
 
 def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float,
                        strays_mm: np.ndarray | None = None,
-                       landmarks: dict[str, tuple[str, np.ndarray]] | None = None) -> Scene:
+                       landmarks: dict[str, tuple[str, np.ndarray]] | None = None,
+                       plates: tuple = ()) -> Scene:
     """A scene from recorded markers ``(n, k, 3)`` in ``config.marker_names`` order, and
-    optionally markers of no body ``(n, s, 3)``, replayed as strays."""
+    optionally markers of no body ``(n, s, 3)``, replayed as strays, and the trial's force
+    plates."""
     names = config.marker_names
     pos = {m: i for i, m in enumerate(names)}
     markers, missing = clean(markers)
@@ -101,4 +104,4 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
     marks = {name: (names.index(body), np.asarray(xyz, dtype=float))
              for name, (body, xyz) in (landmarks or {}).items() if body in names}
     return Scene(names, float(rate_hz), tuple(geoms), quat, trans, rms, tuple(per_body), strays,
-                 marks)
+                 marks, tuple(plates))

@@ -30,11 +30,12 @@ def served(request):
     server.stop()
 
 
-async def stream(address, count: int, components=("3d", "6d")):
+async def stream(address, count: int, components=("3d", "6d"),
+                 groups=("general", "3d", "6d")):
     conn = await qtm_rt.connect(address[0], address[1], version="1.25", timeout=10)
     assert conn is not None
     try:
-        xml = await conn.get_parameters(["general", "3d", "6d"])
+        xml = await conn.get_parameters(list(groups))
         got: list = []
         done = asyncio.Event()
 
@@ -379,3 +380,50 @@ def test_acquire_from_qtm_records_trials_the_batch_turns_into_the_workbooks_angl
     assert frames_seen[0] >= server_first
     assert np.isfinite(got.angles).all() and np.isfinite(want.angles).all()
     np.testing.assert_allclose(got.angles, want.angles[index], atol=1e-9, rtol=0)
+
+
+def test_qtm_rt_reads_the_trials_force_plates_sample_by_sample():
+    """A walking trial's two plates over the Force component: qtm-rt reads, frame after frame,
+    each plate's ten samples of the frame, numbered on, equal to the plate's force, moment
+    (N m) and centre of pressure to float32, and the plates' corners from the parameters."""
+    from mocaplab.processing.numerics.plates import centre_of_pressure
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.simulators.scene import scene_from_markers
+
+    cfg = default_config()
+    trial = make_subject("F1", seed=2, activities=("gait",), duration_s=4.0,
+                         plates=True).record.trials[1]
+    assert len(trial.plates) == 2
+    scene = scene_from_markers(trial.select(cfg.marker_names), cfg, rate_hz=100.0,
+                               plates=trial.plates)
+    server = QtmServer(scene, list(cfg.body_markers), port=0).start()
+    try:
+        xml, packets = asyncio.run(stream(server.address, 120, components=("force",),
+                                          groups=("force",)))
+    finally:
+        server.stop()
+    plates_xml = ET.fromstring(xml).findall("The_Force/Plate")
+    for plate, truth in zip(plates_xml, trial.plates, strict=True):
+        corners = [[float(plate.findtext(f"Location/Corner{c}/{a}")) for a in "XYZ"]
+                   for c in range(1, 5)]
+        np.testing.assert_allclose(corners, truth.geometry.corners, atol=1e-6)
+        assert float(plate.findtext("Frequency")) == pytest.approx(truth.rate_hz, rel=1e-9)
+    numbers = [p.framenumber for p in packets]
+    assert numbers == list(range(numbers[0], numbers[0] + len(packets)))
+    loaded = 0
+    for p in packets:
+        _, plates = p.get_force()
+        i = (p.framenumber - 1) % scene.n_frames
+        assert [plate.id for plate, _ in plates] == [1, 2]
+        for (plate, samples), truth in zip(plates, trial.plates):
+            k = truth.samples_per_frame
+            assert plate.force_count == k == len(samples)
+            assert plate.force_number == (p.framenumber - 1) * k + 1      # numbered on
+            at = slice(i * k, (i + 1) * k)
+            cop, _ = centre_of_pressure(truth.geometry, truth.force[at], truth.moment[at],
+                                        threshold_n=20.0)
+            want = np.concatenate([truth.force[at], truth.moment[at] / 1000, cop], axis=1)
+            got = np.array([tuple(s) for s in samples])
+            np.testing.assert_array_equal(got, want.astype(np.float32).astype(float))
+            loaded += int(np.isfinite(cop[:, 0]).any())
+    assert loaded > 0                                  # some frames with a foot on a plate
