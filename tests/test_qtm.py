@@ -427,3 +427,71 @@ def test_qtm_rt_reads_the_trials_force_plates_sample_by_sample():
             np.testing.assert_array_equal(got, want.astype(np.float32).astype(float))
             loaded += int(np.isfinite(cop[:, 0]).any())
     assert loaded > 0                                  # some frames with a foot on a plate
+
+
+def test_the_daemon_carries_qtms_force_plates_with_the_frames(tmp_path):
+    """With plates in QTM's parameters, the tracker streams the Force component too: every
+    frame on the daemon's bus carries each plate's samples of that frame, force (N) and
+    moment about the surface centre (N mm) equal to the plate's to float32, and the plates'
+    numbers, rates and corners in its layout."""
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.simulators.scene import scene_from_markers
+
+    cfg = default_config()
+    trial = make_subject("F2", seed=2, activities=("gait",), duration_s=4.0,
+                         plates=True).record.trials[1]
+    scene = scene_from_markers(trial.select(cfg.marker_names), cfg, rate_hz=100.0,
+                               plates=trial.plates)
+    server = QtmServer(scene, list(cfg.body_markers), port=0).start()
+    daemon = qtm_daemon(f"qtm://{server.address[0]}:{server.address[1]}", tmp_path)
+    try:
+        assert daemon.wait_ready(20)
+        got = receive_blocks(daemon, 150)
+    finally:
+        daemon.stop()
+        server.stop()
+    checked = 0
+    for block in got:
+        lay = block.layout
+        assert [p.number for p in lay.plates] == [1, 2]
+        for p, truth in zip(lay.plates, trial.plates):
+            assert p.samples_per_frame == truth.samples_per_frame
+            np.testing.assert_allclose(np.reshape(p.corners_mm, (4, 3)), truth.geometry.corners,
+                                       atol=1e-6)
+        values = block.plate_values()
+        for r, number in enumerate(block.frame_number.tolist()):
+            i = (number - 1) % scene.n_frames
+            at = 0
+            for truth in trial.plates:
+                k = truth.samples_per_frame
+                want = np.concatenate([truth.force[i * k:(i + 1) * k],
+                                       truth.moment[i * k:(i + 1) * k] / 1000], axis=1)
+                want = want.astype(np.float32).astype(float)
+                want[:, 3:] *= 1000
+                np.testing.assert_allclose(values[r, at:at + 6 * k].reshape(k, 6), want,
+                                           rtol=1e-12, atol=0)
+                at += 6 * k
+            checked += 1
+    assert checked >= 150
+
+
+def receive_blocks(daemon, count: int) -> list:
+    """The frame blocks the daemon publishes, until ``count`` frames."""
+    import zmq
+
+    from mocaplab.acquisition.bus.messages import decode_frames, header_of
+
+    sub = daemon.context.socket(zmq.SUB)
+    sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
+    sub.setsockopt(zmq.RCVTIMEO, 20_000)
+    sub.connect(daemon.publisher.endpoint)
+    try:
+        got, n = [], 0
+        while n < count:
+            parts = sub.recv_multipart()
+            _, block = decode_frames(parts, header_of(parts))
+            got.append(block)
+            n += len(block)
+        return got
+    finally:
+        sub.close(linger=0)

@@ -20,7 +20,15 @@ import numpy as np
 
 from mocaplab.common import MocapError
 
-from ..protocol.frame import FRAME_INTS, STATUSES, BodyState, Frame, FrameBlock, FrameLayout
+from ..protocol.frame import (
+    FRAME_INTS,
+    STATUSES,
+    BodyState,
+    Frame,
+    FrameBlock,
+    FrameLayout,
+    PlateLayout,
+)
 
 SCHEMA = 2                 # written; schema-1 messages (one frame each) are still read
 READABLE = (1, 2)
@@ -63,8 +71,41 @@ def _json_number(v: float) -> str:
 def _layout_json(lay: FrameLayout) -> str:
     bodies = [{"name": n, "handle": h, "n_markers": k}
               for n, h, k in zip(lay.names, lay.handles, lay.n_markers)]
+    plates = "".join(
+        f',"plates":{json.dumps([_plate_json(p) for p in lay.plates], separators=(",", ":"))}'
+        for _ in lay.plates[:1])
     return (f'"bodies":{json.dumps(bodies, separators=(",", ":"))},'
-            f'"virtual":{json.dumps(list(lay.virtual), separators=(",", ":"))}')
+            f'"virtual":{json.dumps(list(lay.virtual), separators=(",", ":"))}{plates}')
+
+
+def _plate_json(p: PlateLayout) -> dict:
+    return {"number": p.number, "samples": p.samples_per_frame, "rate_hz": p.rate_hz,
+            "corners_mm": list(p.corners_mm)}
+
+
+MAX_PLATE_SAMPLES = 1000   # a plate's analog samples in one frame, at most
+
+
+def _plates_of(specs: object) -> tuple[PlateLayout, ...]:
+    """The plates a frame header lists (none when it lists none); raises ``ValueError`` or
+    ``TypeError`` naming what is wrong."""
+    if not isinstance(specs, list):
+        raise TypeError("plates must be a list")
+    out = []
+    for s in specs:
+        number, samples, rate, corners = s["number"], s["samples"], s["rate_hz"], s["corners_mm"]
+        if type(number) is not int or not 1 <= number <= 255:
+            raise ValueError(f"plate number {number!r} is not from 1 to 255")
+        if type(samples) is not int or not 1 <= samples <= MAX_PLATE_SAMPLES:
+            raise ValueError(f"plate {number}: samples {samples!r} is not from 1 to "
+                             f"{MAX_PLATE_SAMPLES}")
+        if type(rate) not in (int, float) or not math.isfinite(rate) or rate <= 0:
+            raise ValueError(f"plate {number}: rate_hz {rate!r} is not a positive number")
+        if not isinstance(corners, list) or len(corners) != 12 or not all(
+                type(c) in (int, float) and math.isfinite(c) for c in corners):
+            raise ValueError(f"plate {number}: corners_mm is not 12 finite numbers")
+        out.append(PlateLayout(number, samples, float(rate), tuple(float(c) for c in corners)))
+    return tuple(out)
 
 
 def buffer_array(buf: bytes, rows: int, cols: int, what: str, dtype: np.dtype = _F8
@@ -143,10 +184,11 @@ def _layout_of(header: dict) -> FrameLayout:
             raise TypeError("body and virtual marker names must be strings")
         if not all(type(x) is int and 0 <= x <= 255 for x in handles + counts):
             raise ValueError("handles and marker counts must be whole numbers from 0 to 255")
+        plates = _plates_of(header.get("plates", []))
     except (KeyError, TypeError, ValueError) as exc:
         raise BusError(f"frame message {header.get('seq')!r} is malformed "
                        f"({type(exc).__name__}: {exc})") from None
-    return FrameLayout(names, handles, counts, tuple(virtual))
+    return FrameLayout(names, handles, counts, tuple(virtual), plates)
 
 
 def decode_frames(parts: list[bytes], header: dict | None = None) -> tuple[int, FrameBlock]:

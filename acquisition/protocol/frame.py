@@ -113,23 +113,50 @@ FRAME_INTS = 6          # frame, t_host_ns, t_wall_ns, system_status, gap, n_str
 POSE = 8                # q0 qx qy qz tx ty tz error_mm
 
 
+PLATE_VALUES = 6        # per analog sample: force x y z (N), moment x y z (N mm), lab axes
+
+
+@dataclass(frozen=True)
+class PlateLayout:
+    """A force plate whose analog samples the frames carry (a tracker that streams its plates,
+    as QTM does): its number, its samples per frame, its analog rate and its corners (four
+    times x y z, lab mm). Each sample is the force on the plate and its moment about the
+    plate's surface centre, in lab axes (:data:`PLATE_VALUES`); a frame's samples start at the
+    frame's instant."""
+
+    number: int
+    samples_per_frame: int
+    rate_hz: float
+    corners_mm: tuple[float, ...]
+
+    @property
+    def n_floats(self) -> int:
+        return PLATE_VALUES * self.samples_per_frame
+
+
 @dataclass(frozen=True)
 class FrameLayout:
     """What the frames of a :class:`FrameBlock` share: the bodies in tool order (name, port
-    handle, number of markers) and the names of the virtual markers."""
+    handle, number of markers), the names of the virtual markers and the force plates."""
 
     names: tuple[str, ...]
     handles: tuple[int, ...]
     n_markers: tuple[int, ...]
     virtual: tuple[str, ...] = ()
+    plates: tuple[PlateLayout, ...] = ()
 
     @property
     def n_ints(self) -> int:
         return FRAME_INTS + 3 * len(self.names)
 
     @property
-    def n_floats(self) -> int:
+    def n_point_floats(self) -> int:
+        """The floats of a frame before its plates' samples."""
         return 1 + POSE * len(self.names) + 3 * sum(self.n_markers) + 3 * len(self.virtual)
+
+    @property
+    def n_floats(self) -> int:
+        return self.n_point_floats + sum(p.n_floats for p in self.plates)
 
     @classmethod
     def of(cls, frame: Frame) -> "FrameLayout":
@@ -148,7 +175,9 @@ class FrameBlock:
     :data:`STATUSES`), each body's port status, each body's out-of-volume flag (0/1).
     ``floats`` ``(n, 1 + 8 * bodies + 3 * markers + 3 * virtual)`` float64: ``t_device_s``,
     each body's pose (q0 qx qy qz tx ty tz, error in mm), the bodies' markers in body order,
-    the virtual markers. ``strays_mm`` ``(total, 3)``: the frames' strays one after the other.
+    the virtual markers, then the plates' samples (:class:`PlateLayout`). ``strays_mm``
+    ``(total, 3)``: the frames' strays one after the other. A :class:`Frame` (one frame as
+    objects) leaves the plates' samples out: they are read from the block.
     """
 
     layout: FrameLayout
@@ -188,7 +217,12 @@ class FrameBlock:
     def marker_values(self) -> np.ndarray:
         """``(n, 3 * (markers + virtual))``: every marker's x y z, the bodies' then the virtual
         ones, as one row per frame."""
-        return self.floats[:, 1 + POSE * len(self.layout.names):]
+        return self.floats[:, 1 + POSE * len(self.layout.names):self.layout.n_point_floats]
+
+    def plate_values(self) -> np.ndarray:
+        """``(n, plates' floats)``: each plate's samples of the frame, ``PLATE_VALUES`` a sample,
+        plate after plate (:class:`PlateLayout`), one row per frame."""
+        return self.floats[:, self.layout.n_point_floats:]
 
     # --- frames -----------------------------------------------------------------------------
 
@@ -198,7 +232,8 @@ class FrameBlock:
         pose = self.pose
         m_at = 1 + POSE * b
         markers = self.floats[:, m_at:m_at + 3 * sum(lay.n_markers)].reshape(len(self), -1, 3)
-        virtual = self.floats[:, m_at + 3 * sum(lay.n_markers):].reshape(len(self), -1, 3)
+        virtual = self.floats[:, m_at + 3 * sum(lay.n_markers):lay.n_point_floats].reshape(
+            len(self), -1, 3)
         counts = self.ints[:, 5]
         ends = np.cumsum(counts)
         out = []

@@ -26,7 +26,15 @@ import numpy as np
 
 from mocaplab.common import MocapError
 
-from ..protocol.frame import FRAME_INTS, POSE, FrameBlock, FrameLayout, matrix_to_quaternion
+from ..protocol.frame import (
+    FRAME_INTS,
+    PLATE_VALUES,
+    POSE,
+    FrameBlock,
+    FrameLayout,
+    PlateLayout,
+    matrix_to_quaternion,
+)
 from .channel import TrackerStats
 from .driver import TrackerSettings
 from .frames import ToolSlot
@@ -54,6 +62,24 @@ def qtm_address(url: str) -> tuple[str, int]:
     return host, int(port) if port else QTM_PORT
 
 
+def qtm_plates(root: ET.Element, rate_hz: float) -> tuple[PlateLayout, ...]:
+    """The force plates of QTM's parameters (``The_Force/Plate``): index, analog rate and
+    corners; each plate's samples per frame its rate over the frame rate."""
+    out = []
+    for plate in root.findall("The_Force/Plate"):
+        number = int(plate.findtext("Force_Plate_Index") or "0")
+        rate = float(plate.findtext("Frequency") or "nan")
+        corners = tuple(float(plate.findtext(f"Location/Corner{c}/{a}") or "nan")
+                        for c in range(1, 5) for a in "XYZ")
+        per_frame = int(round(rate / rate_hz)) if rate_hz > 0 and np.isfinite(rate) else 0
+        if not 1 <= number <= 255 or not 1 <= per_frame <= 1000 or \
+                not np.isfinite(corners).all():
+            raise ValueError(f"force plate {number}: index, rate {rate:g} Hz or corners are "
+                             f"not a plate's")
+        out.append(PlateLayout(number, per_frame, rate, corners))
+    return tuple(out)
+
+
 class QtmTracker:
     """The tracker interface over QTM (see the module's doc): ``connect``, ``load_tools``,
     ``start``, ``read_blocks``, ``interrupt``, ``close``, ``set_landmarks``."""
@@ -79,6 +105,8 @@ class QtmTracker:
         self._gap = False
         self._labels: list[str] = []
         self._bodies: list[str] = []
+        self.plates: tuple[PlateLayout, ...] = ()     # QTM's force plates, streamed if any
+        self.short_plates = 0                         # frames a plate sent too few samples in
         self._marker_index: list[np.ndarray] = []
         self._generation = 0
 
@@ -115,6 +143,7 @@ class QtmTracker:
         try:
             _, markers = packet.get_3d_markers()
             _, bodies = packet.get_6d()
+            forces = packet.get_force()[1] if self.plates else []
             number, stamp = int(packet.framenumber), int(packet.timestamp)
         except Exception as exc:  # noqa: BLE001  (any malformed packet: qtm-rt parses lazily)
             self.stats.crc_errors += 1
@@ -125,7 +154,7 @@ class QtmTracker:
             return
         with self._ready:
             self._queue.append((number, stamp, time.monotonic_ns(), time.time_ns(), markers,
-                                bodies))
+                                bodies, forces))
             self._ready.notify()
 
     def _on_disconnect(self, generation: int) -> None:
@@ -144,7 +173,7 @@ class QtmTracker:
                                     timeout=CONNECT_TIMEOUT_S)
         if conn is None:
             raise ConnectError(f"QTM at {self.host}:{self.port} does not answer")
-        xml = await conn.get_parameters(["general", "3d", "6d"])
+        xml = await conn.get_parameters(["general", "3d", "6d", "force"])
         return conn, xml
 
     # --- the tracking sequence ----------------------------------------------------------------
@@ -175,7 +204,8 @@ class QtmTracker:
             self.rate_hz = float(root.findtext("General/Frequency") or "nan")
             self._labels = [e.text or "" for e in root.findall("The_3D/Label/Name")]
             self._bodies = [e.text or "" for e in root.findall("The_6D/Body/Name")]
-        except (ET.ParseError, ValueError) as exc:
+            self.plates = qtm_plates(root, self.rate_hz)
+        except (ET.ParseError, ValueError, TypeError) as exc:
             raise QtmLost(f"QTM at {self.host}:{self.port}: its parameters are not QTM's "
                           f"({exc})") from None
         self.version = f"QTM {root.tag.removeprefix('QTM_Parameters_Ver_')}"
@@ -194,8 +224,10 @@ class QtmTracker:
         log.info("qtm bodies: %s", ", ".join(self._bodies))
 
     def start(self) -> None:
+        components = ["3d", "6d"] + (["force"] if self.plates else [])
+
         async def stream():
-            await self._conn.stream_frames(components=["3d", "6d"], on_packet=self._on_packet)
+            await self._conn.stream_frames(components=components, on_packet=self._on_packet)
 
         self._run(stream())
 
@@ -237,11 +269,11 @@ class QtmTracker:
         counts = tuple(s.n_markers or 0 for s in self.slots.values())
         marks = self.settings.landmarks
         virtual = tuple(marks)
-        layout = FrameLayout(names, tuple(self.slots), counts, virtual)
+        layout = FrameLayout(names, tuple(self.slots), counts, virtual, self.plates)
         n, b = len(keep), len(names)
         ints = np.zeros((n, layout.n_ints), dtype=np.int64)
         floats = np.full((n, layout.n_floats), np.nan)
-        for r, (number, stamp, host_ns, wall_ns, markers, bodies) in enumerate(keep):
+        for r, (number, stamp, host_ns, wall_ns, markers, bodies, forces) in enumerate(keep):
             ints[r, :FRAME_INTS] = (number, host_ns, wall_ns, 0, 0, 0)
             floats[r, 0] = stamp / 1e6
             xyz = np.array([tuple(m) for m in markers], dtype=float).reshape(-1, 3)
@@ -271,10 +303,31 @@ class QtmTracker:
                     rot, t = poses[body]
                     floats[r, at:at + 3] = t + rot @ np.asarray(local, dtype=float)
                 at += 3
+            self._plate_samples(floats[r, at:], forces)
         if self._gap:
             ints[0, 4] = 1
             self._gap = False
         return FrameBlock(layout, ints, floats, np.empty((0, 3)))
+
+    def _plate_samples(self, out: np.ndarray, forces) -> None:
+        """A packet's force component into a frame's plate floats: each plate's force (N) and
+        moment (QTM's N m, as N mm); NaN for samples the packet lacks."""
+        got = {int(plate.id): samples for plate, samples in forces}
+        at = 0
+        for p in self.plates:
+            samples = got.get(p.number, [])
+            k = min(len(samples), p.samples_per_frame)
+            if len(samples) != p.samples_per_frame:
+                self.short_plates += 1
+                if self.short_plates == 1 or self.short_plates % 1000 == 0:
+                    log.warning("QTM at %s:%d: plate %d sent %d samples in a frame, not %d; "
+                                "the others are missing (%d so far)", self.host, self.port,
+                                p.number, len(samples), p.samples_per_frame, self.short_plates)
+            if k:
+                v = np.array([tuple(x)[:6] for x in samples[:k]], dtype=float)
+                v[:, 3:6] *= 1000.0
+                out[at:at + PLATE_VALUES * k] = v.ravel()
+            at += p.n_floats
 
     def set_landmarks(self, marks: Mapping[str, tuple[str, Sequence[float]]]) -> None:
         self.settings.landmarks = MappingProxyType(dict(marks))

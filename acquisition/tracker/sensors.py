@@ -65,10 +65,10 @@ class SensorGroups:
         for s in pose_src:
             cols.extend(range(1 + POSE * s, 1 + POSE * (s + 1)) if s >= 0 else [-1] * POSE)
         cols.extend(marker_src)
-        cols.extend(range(m_in + 3 * starts[-1], lay.n_floats))          # the virtual markers
+        cols.extend(range(m_in + 3 * starts[-1], lay.n_floats))     # virtual markers, plates
         for part in range(3):                           # status, port status, out of volume
             int_src.extend(FRAME_INTS + part * b_in + s if s >= 0 else -1 for s in pose_src)
-        out = FrameLayout(tuple(names), tuple(handles), tuple(counts), lay.virtual)
+        out = FrameLayout(tuple(names), tuple(handles), tuple(counts), lay.virtual, lay.plates)
         floats = np.asarray(cols, dtype=np.intp)
         ints = np.asarray(list(range(FRAME_INTS)) + int_src, dtype=np.intp)
         fill = np.zeros(len(ints), dtype=np.int64)
