@@ -229,6 +229,19 @@ class LabConfig:
         """Every marker a trial may hold: body markers, then virtual markers."""
         return self.body_markers + tuple(self.virtual_markers)
 
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        """The points the lab reads that are neither body nor virtual markers (a gait lab's heel
+        and toe markers, the kinetics chain's points): recorded from a tracker that names them
+        (QTM's labelled markers)."""
+        names: list[str] = []
+        if self.gait is not None:
+            names += [m for _, m in self.gait.heel + self.gait.toe] + list(self.gait.pelvis)
+        if self.kinetics is not None:
+            names += [m for s in self.kinetics.segments for m in s.proximal + s.distal]
+        known = set(self.marker_names) | {b.name for b in self.bodies}
+        return tuple(dict.fromkeys(n for n in names if n not in known))
+
     def body(self, name: str) -> Body:
         for b in self.bodies:
             if b.name == name:

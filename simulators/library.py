@@ -28,7 +28,8 @@ def _trial_scene(chosen, landmarks, config, rate_hz: float | None, faults, sourc
         markers = FaultState(faults).damage_markers(markers)
     try:
         return scene_from_markers(markers, config, rate_hz=rate, strays_mm=strays,
-                                  landmarks=landmarks, plates=chosen.plates)
+                                  landmarks=landmarks, plates=chosen.plates,
+                                  stray_names=extra if strays is not None else ())
     except ValueError as exc:
         raise MocapError(f"{source}: {exc}") from None
 

@@ -72,9 +72,13 @@ class QtmScene:
 
     def __init__(self, scene: Scene, marker_names: list[str]) -> None:
         self.scene = scene
-        self.marker_names = marker_names
+        # the bodies' markers, then the trial's other markers by their names (a gait lab's
+        # heels and toes)
+        named = scene.strays_mm.shape[1] == len(scene.stray_names) and scene.stray_names
+        self.marker_names = list(marker_names) + (list(scene.stray_names) if named else [])
         n = scene.n_frames
-        self.markers = np.concatenate(scene.markers_mm, axis=1).astype("<f4")     # (n, M, 3)
+        self.markers = np.concatenate(list(scene.markers_mm) + (
+            [scene.strays_mm] if named else []), axis=1).astype("<f4")          # (n, M, 3)
         rot = np.full((n, len(scene.names), 3, 3), np.nan)
         ok = np.isfinite(scene.quaternion[..., 0])
         rot[ok] = quaternion_to_matrix(scene.quaternion[ok])

@@ -53,6 +53,7 @@ class Scene:
     # digitised landmarks: name -> (carrying body, position in its frame, mm); the pointer
     # visits them on request
     plates: tuple = ()       # the trial's force plates (records.ForcePlate), served by QTM
+    stray_names: tuple[str, ...] = ()   # the strays' names in the trial (QTM labels them)
 
     @property
     def n_frames(self) -> int:
@@ -65,7 +66,7 @@ class Scene:
 def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float,
                        strays_mm: np.ndarray | None = None,
                        landmarks: dict[str, tuple[str, np.ndarray]] | None = None,
-                       plates: tuple = ()) -> Scene:
+                       plates: tuple = (), stray_names: tuple[str, ...] = ()) -> Scene:
     """A scene from recorded markers ``(n, k, 3)`` in ``config.marker_names`` order, and
     optionally markers of no body ``(n, s, 3)``, replayed as strays, and the trial's force
     plates."""
@@ -104,4 +105,4 @@ def scene_from_markers(markers: np.ndarray, config: LabConfig, *, rate_hz: float
     marks = {name: (names.index(body), np.asarray(xyz, dtype=float))
              for name, (body, xyz) in (landmarks or {}).items() if body in names}
     return Scene(names, float(rate_hz), tuple(geoms), quat, trans, rms, tuple(per_body), strays,
-                 marks, tuple(plates))
+                 marks, tuple(plates), tuple(stray_names))

@@ -495,3 +495,125 @@ def receive_blocks(daemon, count: int) -> list:
         return got
     finally:
         sub.close(linger=0)
+
+
+def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_moments(tmp_path):
+    """A Qualisys lab's walking trial, end to end: ``mocaplab acquire --tracker qtm://...`` and
+    ``mocaplab record`` (processes) record it with QTM's plates and its labelled heels and toes;
+    the workbook holds every recorded frame's plate samples equal to QTM's (float32), and the
+    batch gives the recording the angles, joint moments, powers and ground reactions it gives
+    the frames QTM served as the replayed trial holds them (markers and loads to float32, the
+    virtual markers on QTM's float32 poses, as the tracker computes them live)."""
+    import dataclasses
+
+    import zmq
+
+    from mocaplab.acquisition.bus.control import request as control_request
+    from mocaplab.chain import Chain
+    from mocaplab.processing.analysis.pipeline import process_subject
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.formats.loads import lab_plate
+    from mocaplab.processing.formats.workbook import read_subject_workbook
+    from mocaplab.processing.synthetic import make_subject
+    from mocaplab.simulators.scene import scene_from_markers
+
+    from helpers import frames
+
+    cfg = default_config()
+    subject = make_subject("W01", seed=2, activities=("gait",), duration_s=4.0, plates=True,
+                           noise_mm=0.0, gaps=False)
+    static, walk = subject.record.trials
+    static.markers[:] = static.markers[:1]          # standing still: any frames calibrate alike
+    recordings = tmp_path / "run" / "recordings"
+    recordings.mkdir(parents=True)
+    write_subject_workbook(recordings / "W01.xlsx", dataclasses.replace(subject.record,
+                                                                       trials=[]))
+    names = list(cfg.body_markers)
+    extra = tuple(m for m in walk.marker_names if m not in cfg.marker_names)
+    assert set(cfg.point_names) <= set(extra)             # the heels and toes, QTM-labelled
+    scenes = [scene_from_markers(t.select(cfg.marker_names), cfg, rate_hz=100.0,
+                                 strays_mm=t.select(extra), stray_names=extra, plates=t.plates,
+                                 landmarks=subject.record.landmarks)
+              for t in (static, walk)]
+    n = scenes[1].n_frames
+    server = QtmServer(scenes[0], names, port=0).start()
+    host, port = server.address
+    ctx = zmq.Context()
+    try:
+        chain = Chain(tmp_path / "run", parts=("acquire", "record"))
+        chain.tracker_url = f"qtm://{host}:{port}"
+        with chain:
+            for trial, scene in (("static", scenes[0]), ("gait01", scenes[1])):
+                if trial == "gait01":
+                    last = server.frame_number
+                    server.stop()
+                    # the walk's frame 1 at a number n divides, so (number - 1) % n is its frame
+                    server = QtmServer(scene, names, host, port,
+                                       first_frame=(last // n + 2) * n + 1).start()
+                    frames(chain.bus, 1, context=ctx)
+                answer = {}
+                for _ in range(100):
+                    answer = control_request(ctx, chain.control, {
+                        "cmd": "start_trial", "subject": "W01", "trial": trial}, timeout_s=10)
+                    if answer["ok"] or "link" not in answer.get("error", ""):
+                        break
+                    frames(chain.bus, 1, context=ctx)
+                assert answer["ok"], answer
+                now = frames(chain.bus, 1, context=ctx)[0].frame_number
+                # the trial ends with the last frame of the next whole pass of the trial
+                stop = ((now - 1) // scene.n_frames + 2) * scene.n_frames
+                assert control_request(ctx, chain.control, {"cmd": "stop_trial",
+                                                            "at_frame": stop}, timeout_s=10)["ok"]
+                chain.children["record"].wait_event("saved", 120, subject="W01", trial=trial)
+    finally:
+        server.stop()
+        ctx.term()
+    recorded = read_subject_workbook(recordings / "W01.xlsx")
+    assert not recorded.trial_errors
+    got_trial = recorded.trials[1]
+    index = (got_trial.frame - 1) % n
+    assert np.all(np.diff(got_trial.frame) == 1) and index[-1] == n - 1
+    # the plates' samples as QTM carried them: float32 force, and moment in N m
+    f32 = lambda a: a.astype(np.float32).astype(float)  # noqa: E731
+    carried = tuple(lab_plate(p.number, p.geometry.corners, p.rate_hz, p.samples_per_frame,
+                              f32(p.force), f32(p.moment / 1000) * 1000) for p in walk.plates)
+    for got, want in zip(got_trial.plates, carried, strict=True):
+        k = want.samples_per_frame
+        rows = (index[:, None] * k + np.arange(k)).ravel()
+        np.testing.assert_array_equal(got.force, want.force[rows])
+        np.testing.assert_array_equal(got.moment, want.moment[rows])
+        np.testing.assert_allclose(got.geometry.corners, want.geometry.corners, atol=1e-6)
+    # the batch: the recording against the frames QTM served, as the replayed trial holds
+    # them (its markers and loads to float32, in the order served)
+    rows_of = lambda p: (index[:, None] * p.samples_per_frame  # noqa: E731
+                         + np.arange(p.samples_per_frame)).ravel()
+    served = dataclasses.replace(
+        walk, frame=got_trial.frame, time_s=np.arange(len(index)) / 100.0,
+        markers=f32(walk.markers[index]),
+        plates=tuple(lab_plate(p.number, p.geometry.corners, p.rate_hz, p.samples_per_frame,
+                               p.force[rows_of(p)], p.moment[rows_of(p)]) for p in carried))
+    # the virtual markers as the tracker computes them live: each landmark on QTM's float32
+    # pose of its body at the frame served
+    from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
+
+    walk_scene = scenes[1]
+    for name, (body, local) in subject.record.landmarks.items():
+        b = walk_scene.names.index(body)
+        rot = f32(quaternion_to_matrix(walk_scene.quaternion[index, b]))
+        t = f32(walk_scene.translation_mm[index, b])
+        served.markers[:, served.marker_names.index(name)] = t + rot @ np.asarray(local)
+    replayed = dataclasses.replace(subject.record, trials=[
+        dataclasses.replace(static, markers=f32(static.markers)), served])
+    want = process_subject(replayed, cfg).trials[1]
+    got = process_subject(recorded, cfg).trials[1]
+    assert want.kinetics is not None and got.kinetics is not None, got.kinetics_warnings
+    assert len(got.kinetics.contacts) == 4                     # two plates, two passes
+    np.testing.assert_allclose(got.angles, want.angles, atol=1e-9, rtol=0)
+    for joint, moment in want.kinetics.moments.items():
+        np.testing.assert_allclose(got.kinetics.moments[joint], moment, rtol=0,
+                                   atol=1e-8 * np.nanmax(np.abs(moment)))
+        np.testing.assert_allclose(got.kinetics.powers[joint], want.kinetics.powers[joint],
+                                   rtol=0, atol=1e-8 * np.nanmax(np.abs(want.kinetics.powers[joint])))
+    for side in want.kinetics.sides:
+        np.testing.assert_allclose(got.kinetics.grf[side], want.kinetics.grf[side], rtol=0,
+                                   atol=1e-9)

@@ -334,3 +334,42 @@ def test_a_formula_in_a_cell_without_a_reference_is_refused(tmp_path):
     message = str(err.value)
     assert "formula in a cell without a reference" in message and "X2.xlsx" in message
     assert "\n" not in message
+
+
+def test_a_trials_force_plates_round_trip_and_a_bad_placement_is_one_line(tmp_path):
+    """Plates written with a trial (docs/workbooks.md, "Force plates") read back equal, load
+    and corners; plate columns that meta does not place, or places with garbage, refuse that
+    trial alone in one line."""
+    import dataclasses
+
+    from mocaplab.processing.formats.books import _key_value_sheet, write_subject_workbook
+    from mocaplab.processing.formats.loads import lab_plate
+    from mocaplab.processing.formats.xlsxpatch import set_sheets
+    from mocaplab.processing.synthetic import make_subject
+
+    subject = make_subject("P7", seed=5, activities=("gait",), duration_s=2.0, plates=True)
+    static, walk = subject.record.trials
+    plates = tuple(lab_plate(p.number, p.geometry.corners, p.rate_hz, p.samples_per_frame,
+                             p.force, p.moment) for p in walk.plates)
+    record = dataclasses.replace(subject.record,
+                                 trials=[static, dataclasses.replace(walk, plates=plates)])
+    path = tmp_path / "P7.xlsx"
+    write_subject_workbook(path, record)
+    back = read_subject_workbook(path)
+    assert not back.trial_errors and not back.trials[0].plates
+    for got, want in zip(back.trials[1].plates, walk.plates, strict=True):
+        np.testing.assert_array_equal(got.force, want.force)
+        np.testing.assert_array_equal(got.moment, want.moment)
+        np.testing.assert_allclose(got.geometry.corners, want.geometry.corners, atol=1e-6)
+    meta = dict(back.meta)
+    for bad, says in ((None, "meta has no 'plates_gait01'"),
+                      ("[{]", "meta 'plates_gait01' is not JSON"),
+                      ('[{"number": 1}]', "lists a plate without number")):
+        changed = {k: v for k, v in meta.items() if k != "plates_gait01"}
+        if bad is not None:
+            changed["plates_gait01"] = bad
+        set_sheets(path, {"meta": _key_value_sheet("meta", changed)[1]})
+        again = read_subject_workbook(path)
+        assert [t.name for t in again.trials] == ["static"]             # the others stand
+        ((name, error),) = again.trial_errors
+        assert name == "gait01" and says in error and "\n" not in error

@@ -79,7 +79,8 @@ def acquire_command(argv: list[str] | None = None) -> int:
             counts = {b.name: len(b.markers) for b in config.bodies}
             tracker = open_tracker(args.tracker, TrackerSettings(
                 tools=args.tools, names=names, baudrate=args.baud, marker_counts=counts,
-                body_markers={b.name: b.markers for b in config.bodies}), wait=True)
+                body_markers={b.name: b.markers for b in config.bodies},
+                points=config.point_names), wait=True)
             daemon = Daemon(tracker, DaemonSettings(
                 bus=args.bus, control=args.control, journal_dir=args.journal,
                 insecure=args.insecure, curve=curve, subjects_dir=args.subjects,

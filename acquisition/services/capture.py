@@ -23,13 +23,15 @@ log = logging.getLogger(__name__)
 
 
 class FrameRows:
-    """Frame blocks to rows of the lab's markers (``config.marker_names``, x y z each), NaN
-    where not seen: each body's markers by the lab's body of that name, virtual markers by name.
-    The mapping is worked out once per layout of bodies in the messages."""
+    """Frame blocks to rows of the lab's markers and points (``config.marker_names``, then
+    ``config.point_names``, x y z each), NaN where not seen: each body's markers by the lab's
+    body of that name, virtual markers and points by name. The mapping is worked out once per
+    layout of bodies in the messages."""
 
     def __init__(self, config: LabConfig) -> None:
         self.config = config
-        self.col = {m: i for i, m in enumerate(config.marker_names)}
+        self.names = config.marker_names + config.point_names
+        self.col = {m: i for i, m in enumerate(self.names)}
         self.width = 3 * len(self.col)
         self._plans: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -132,6 +134,9 @@ class OpenTrial:
     width: InitVar[int]               # numbers per row: the buffer's
     journal_offset: int = 0           # where its start event stands in the journal
     buffer: TrialBuffer = field(init=False)
+    # the force plates' samples of its frames (a tracker that streams plates): (seqs, values,
+    # the plates' layout) per block
+    plate_blocks: list = field(default_factory=list)
 
     def __post_init__(self, width: int) -> None:
         self.buffer = TrialBuffer(width)
@@ -145,6 +150,9 @@ class OpenTrial:
             block, seqs = block.rows(keep), seqs[keep]
         if len(block):
             self.buffer.append(seqs, block, rows.rows(block))
+            if block.layout.plates:
+                self.plate_blocks.append((seqs, block.plate_values().copy(),
+                                          block.layout.plates))
 
 
 def trial_times(t_device_s: np.ndarray, t_host_ns: np.ndarray) -> np.ndarray:
@@ -212,13 +220,51 @@ def trial_in_journal(journal: str, current: dict, events: list, open_trial: Call
     return start, opened
 
 
-def whole_trial(trial: OpenTrial, last_seq: int, marker_names: tuple[str, ...]) -> Trial | None:
+def whole_trial(trial: OpenTrial, last_seq: int, marker_names: tuple[str, ...],
+                n_markers: int | None = None) -> Trial | None:
     """The trial's frames up to ``last_seq``, in sequence order, as a :class:`Trial` with the
-    lab's marker columns; None when it holds no frame."""
+    columns ``marker_names`` (the buffer's): the first ``n_markers`` (default all) always, the
+    others where some frame has them; None when it holds no frame."""
+    n_markers = len(marker_names) if n_markers is None else n_markers
     ints, floats = trial.buffer.arrays()
     keep = ints[:, 0] <= last_seq
     ints, floats = ints[keep], floats[keep]
     if not len(ints):
         return None
+    markers = floats[:, 1:].reshape(len(ints), -1, 3)
+    # the lab's points past its markers are kept where the tracker named them at all
+    keep = [i for i in range(len(marker_names))
+            if i < n_markers or np.isfinite(markers[:, i, 0]).any()]
     return Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
-                 marker_names, floats[:, 1:].reshape(len(ints), -1, 3))
+                 tuple(marker_names[i] for i in keep), markers[:, keep],
+                 plates=trial_plates(trial, ints[:, 0]))
+
+
+def trial_plates(trial: OpenTrial, seqs: np.ndarray) -> tuple:
+    """The force plates of the trial's frames ``seqs`` (sorted), as the plates of the first
+    block that had any (a block with other plates is left out, with a warning); a sample no
+    frame brought is missing."""
+    if not trial.plate_blocks:
+        return ()
+    from mocaplab.processing.formats.loads import lab_plate
+
+    layout = trial.plate_blocks[0][2]
+    values = np.full((len(seqs), sum(p.n_floats for p in layout)), np.nan)
+    others = 0
+    for got, v, lay in trial.plate_blocks:
+        if lay != layout:
+            others += len(got)
+            continue
+        idx = np.minimum(np.searchsorted(seqs, got), len(seqs) - 1)
+        ok = seqs[idx] == got
+        values[idx[ok]] = v[ok]
+    if others:
+        log.warning("%s of %s: %d frame(s) carried other force plates than the trial's first "
+                    "and are saved without them", trial.name, trial.subject, others)
+    plates, at = [], 0
+    for p in layout:
+        load = values[:, at:at + p.n_floats].reshape(-1, 6)
+        at += p.n_floats
+        plates.append(lab_plate(p.number, p.corners_mm, p.rate_hz, p.samples_per_frame,
+                                load[:, :3], load[:, 3:]))
+    return tuple(plates)

@@ -274,7 +274,7 @@ class Recorder:
         """Save a trial that ended: its frames up to ``last_seq`` (those the bus lost from the
         journal) into the subject workbook, then its kinematics (run by the saver thread)."""
         self.from_journal += fill_from_journal(trial, last_seq, self._add_frame)
-        whole = whole_trial(trial, last_seq, self.config.marker_names)
+        whole = whole_trial(trial, last_seq, self.rows.names, len(self.config.marker_names))
         if whole is None:
             log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
             return None

@@ -58,6 +58,8 @@ class TrackerSettings:
     marker_counts: dict[str, int] = field(default_factory=dict)
     # body -> its markers' names, for trackers that report labelled markers (QTM)
     body_markers: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    # points off the bodies the lab reads (heel, toe), for trackers that label them (QTM)
+    points: tuple[str, ...] = ()
     baudrate: int = 115200
     reply_options: int = DEFAULT_OPTIONS
     priority: str = "D"

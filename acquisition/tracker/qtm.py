@@ -108,6 +108,7 @@ class QtmTracker:
         self.plates: tuple[PlateLayout, ...] = ()     # QTM's force plates, streamed if any
         self.short_plates = 0                         # frames a plate sent too few samples in
         self._marker_index: list[np.ndarray] = []
+        self._points: list[tuple[str, int]] = []      # (lab point, QTM label index)
         self._generation = 0
 
     @classmethod
@@ -221,6 +222,8 @@ class QtmTracker:
             wanted = marks.get(name, ())
             self._marker_index.append(np.array([label.get(m, -1) for m in wanted], dtype=int))
             self.slots[k + 1] = ToolSlot(k + 1, name, len(wanted))
+        # the lab's points off the bodies that QTM labels, carried as named points
+        self._points = [(p, label[p]) for p in self.settings.points if p in label]
         log.info("qtm bodies: %s", ", ".join(self._bodies))
 
     def start(self) -> None:
@@ -268,7 +271,7 @@ class QtmTracker:
         names = tuple(s.name for s in self.slots.values())
         counts = tuple(s.n_markers or 0 for s in self.slots.values())
         marks = self.settings.landmarks
-        virtual = tuple(marks)
+        virtual = tuple(marks) + tuple(p for p, _ in self._points if p not in marks)
         layout = FrameLayout(names, tuple(self.slots), counts, virtual, self.plates)
         n, b = len(keep), len(names)
         ints = np.zeros((n, layout.n_ints), dtype=np.int64)
@@ -297,12 +300,16 @@ class QtmTracker:
                 pts[ok] = xyz[idx[ok]]
                 floats[r, at:at + 3 * len(idx)] = pts.ravel()
                 at += 3 * len(idx)
-            for v in virtual:
+            for v in virtual[:len(marks)]:
                 body, local = marks[v]
                 if body in poses:
                     rot, t = poses[body]
                     floats[r, at:at + 3] = t + rot @ np.asarray(local, dtype=float)
                 at += 3
+            for p, i in self._points:
+                if p not in marks and i < len(xyz):
+                    floats[r, at:at + 3] = xyz[i]
+                    at += 3
             self._plate_samples(floats[r, at:], forces)
         if self._gap:
             ints[0, 4] = 1

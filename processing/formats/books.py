@@ -16,6 +16,7 @@ save):
 
 from __future__ import annotations
 
+import dataclasses
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from ..analysis.pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_
 from ..config import COMPONENTS, LabConfig
 from ..errors import WorkbookError
 from ..records import SubjectRecord, Trial
+from .loads import plate_header, plate_meta, plate_table
 from .names import PART_RE, part_path, parts_of
 from .results import settings_rows, trial_columns, trial_matrix
 from .workbook import AXES, SCHEMA_VERSION, key_values, read_sheet_rows, sheet_names
@@ -179,7 +181,9 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
     _check_room(path, len(data) + 1, len(header), max_mb, f"trial {trial.name!r}")
     sheet = numeric_sheet_xml(trial.name, header, data, integer_columns=(0,))
     if not path.exists():
-        write_workbook(path, [*_subject_sheets(subject["id"], subject, meta), (trial.name, sheet)])
+        write_workbook(path, [*_subject_sheets(subject["id"], subject,
+                                               {**meta, **plate_meta(trial)}),
+                              (trial.name, sheet)])
         return
     _check_new_trial(path, trial.name, max_mb)
     rows = read_sheet_rows(path, ["meta"], max_mb=max_mb)
@@ -187,6 +191,7 @@ def add_trial(path: str | Path, trial: Trial, *, subject: dict[str, Any], meta: 
         raise WorkbookError("no 'meta' sheet; not a subject workbook", path=str(path))
     values = key_values(rows["meta"], path=path, sheet="meta")
     values.update(meta)
+    values.update(plate_meta(trial))
     set_sheets(path, {trial.name: sheet, "meta": _key_value_sheet("meta", values)[1]})
 
 
@@ -202,7 +207,7 @@ def segments(trial: Trial, max_mb: float) -> list[Trial]:
     can: ``run01``, ``run01-2``, ``run01-3``... (the name cut to keep Excel's 31 characters),
     their times still counted from the trial's start. A lab whose trials are this long should
     raise ``limits.max_workbook_mb``; nothing is lost meanwhile."""
-    per = rows_per_workbook(2 + 3 * len(trial.marker_names), max_mb)
+    per = rows_per_workbook(trial_width(trial), max_mb)
     n = len(trial.frame)
     if n <= per:
         return [trial]
@@ -210,8 +215,15 @@ def segments(trial: Trial, max_mb: float) -> list[Trial]:
     for k, start in enumerate(range(0, n, per), start=1):
         suffix = "" if k == 1 else f"-{k}"
         name = trial.name[:31 - len(suffix)] + suffix
+        plates = tuple(dataclasses.replace(
+            p, force=p.force[start * p.samples_per_frame:(start + per) * p.samples_per_frame],
+            moment=p.moment[start * p.samples_per_frame:(start + per) * p.samples_per_frame],
+            samples=None if p.samples is None else
+            p.samples[start * p.samples_per_frame:(start + per) * p.samples_per_frame])
+            for p in trial.plates)
         out.append(Trial(name, trial.frame[start:start + per], trial.time_s[start:start + per],
-                         trial.marker_names, trial.markers[start:start + per], trial.notes))
+                         trial.marker_names, trial.markers[start:start + per], trial.notes,
+                         plates=plates))
     return out
 
 
@@ -220,7 +232,7 @@ def add_trial_to_series(path: str | Path, trial: Trial, *, subject: dict[str, An
     """:func:`add_trial` into the workbook of ``path``'s series that has room (:func:`part_for`),
     refusing a trial name any workbook of the series holds. Returns the workbook written."""
     path = Path(path)
-    target = part_for(path, len(trial.frame) + 1, 2 + 3 * len(trial.marker_names), max_mb)
+    target = part_for(path, len(trial.frame) + 1, trial_width(trial), max_mb)
     for part in parts_of(path):
         if part != target:
             _check_new_trial(part, trial.name, max_mb)
@@ -295,16 +307,24 @@ def set_landmark(path: str | Path, name: str, body: str, xyz, *, subject: dict[s
 
 
 def trial_table(trial: Trial) -> tuple[list[str], np.ndarray]:
-    """Header and numbers of a trial sheet (docs/workbooks.md)."""
-    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in AXES]
+    """Header and numbers of a trial sheet (docs/workbooks.md): frame, time, the markers, and
+    the force plates' samples where the trial has plates (:mod:`.loads`)."""
+    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in AXES] \
+        + plate_header(trial)
     data = np.column_stack([trial.frame.astype(float), trial.time_s,
-                            trial.markers.reshape(len(trial.frame), -1)])
+                            trial.markers.reshape(len(trial.frame), -1), plate_table(trial)])
     return header, data
+
+
+def trial_width(trial: Trial) -> int:
+    """The columns of the trial's sheet."""
+    return 2 + 3 * len(trial.marker_names) + sum(6 * p.samples_per_frame for p in trial.plates)
 
 
 def write_subject_workbook(path: str | Path, record: SubjectRecord) -> None:
     """Write a subject workbook (schema version 1) atomically."""
-    sheets = _subject_sheets(record.subject_id, record.info, record.meta)
+    sheets = _subject_sheets(record.subject_id, record.info, {
+        **record.meta, **{k: v for t in record.trials for k, v in plate_meta(t).items()}})
     if record.landmarks:
         sheets.append(text_sheet("landmarks", LANDMARK_HEADER,
                                  [[name, body, *np.asarray(xyz, dtype=float).tolist()]

@@ -30,6 +30,7 @@ from mocaplab.common import (
 from ..config import COMPONENTS
 from ..errors import TrialError, WorkbookError
 from ..records import SubjectRecord, Trial
+from .loads import trial_plates
 from .names import KINEMATICS_SUFFIX
 from .xlsx import regular_file_size
 from .xlsxguard import SheetGuard, check_zip
@@ -121,7 +122,8 @@ def _key_values(rows: list[list[Any]], *, path: Path, sheet: str) -> dict[str, A
 
 
 def parse_trial(name: str, rows: list[list[Any]], *, path: str,
-                formulas: dict[tuple[int, int], str] | None = None) -> Trial:
+                formulas: dict[tuple[int, int], str] | None = None,
+                meta: dict[str, Any] | None = None) -> Trial:
     """A trial from its sheet rows (header, then one row a frame). Raises :class:`TrialError`.
 
     ``formulas`` are the sheet's formula cells (0-based row and column -> text): one in a frame
@@ -209,8 +211,12 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str,
                          f"increase", path=path, sheet=name, cell=cell_name(r + 1, tc))
     cols = [[seen[f"{m}_{ax}"] for ax in AXES] for m in markers]
     data = values[:, np.asarray(cols, dtype=int)] if markers else np.empty((n, 0, 3))
+    try:
+        plates = trial_plates(name, header, values, meta or {})
+    except ValueError as exc:
+        raise TrialError(str(exc), path=path, sheet=name) from None
     return Trial(name=name, frame=frames.astype(np.int64), time_s=t, marker_names=tuple(markers),
-                 markers=data, notes=tuple(notes))
+                 markers=data, notes=tuple(notes), plates=plates)
 
 
 def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.ndarray]]:
@@ -269,7 +275,7 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
             continue
         try:
             record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path),
-                                             formulas=guard.formulas(sheet)))
+                                             formulas=guard.formulas(sheet), meta=meta))
         except TrialError as exc:
             record.trial_errors.append((sheet, str(exc)))
     if not record.trials and not record.trial_errors and not allow_no_trials:
