@@ -211,3 +211,32 @@ def test_more_sensors_than_an_aurora_wires_are_refused_in_one_line(capsys):
                              "--pty"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no body 'Tail'" in err
+
+
+def test_an_aurora_killed_mid_stream_and_restarted_is_found_again(aurora, scenes):
+    """The server goes away mid-stream and a fresh Aurora (counting from zero again) answers on
+    the same port: the driver rebuilds the sequence, every sensor is back, the first frame
+    after is a gap, and frames go on."""
+    server, device = aurora
+    host, port = server.url.removeprefix("tcp://").rsplit(":", 1)
+    tracker = Tracker.open(server.url, lab_settings(backoff_s=(0.05, 0.2)))
+    again = None
+    try:
+        tracker.connect()
+        tracker.load_tools()
+        tracker.start()
+        check_frames(tracker.read_blocks(), device, scenes[1], 2e-4)
+        server.stop()
+        fresh = Device(scenes[1], settings=aurora_settings(preloaded=True))
+        again = TcpServer(fresh, host, int(port)).start()
+        seen, gap = 0, False
+        while tracker.stats.reconnects == 0 or seen < 20:
+            blocks = tracker.read_blocks()
+            if tracker.stats.reconnects:
+                gap = gap or any(bool(b.ints[:, 4].any()) for b in blocks)
+                seen += check_frames(blocks, fresh, scenes[1], 2e-4)
+        assert gap and len(tracker.slots) == len(NAMES)
+    finally:
+        tracker.close()
+        if again is not None:
+            again.stop()
