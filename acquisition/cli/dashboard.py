@@ -47,6 +47,10 @@ def dashboard_command(argv: list[str] | None = None) -> int:
                         "kinematics workbook")
     p.add_argument("--results", type=Path, metavar="DIR",
                    help="a batch's --out: the population's bands shown beside a saved trial")
+    p.add_argument("--reference", type=Path, metavar="REF.json",
+                   help="a reference population (mocaplab reference build): a saved walking "
+                        "trial's mean cycles shown against its band, with the trial's GPS "
+                        "(needs --recordings)")
     client_keys_options(p)
     add_json_events(p)
     args = parse_or_status(p, argv)
@@ -61,11 +65,19 @@ def dashboard_command(argv: list[str] | None = None) -> int:
 
     host, port = args.listen
     try:
+        reference = None
+        if args.reference is not None:
+            from mocaplab.processing.formats.reference import read_reference
+
+            if args.recordings is None:
+                raise MocapError("--reference scores the recorder's saved trials: give "
+                                 "--recordings DIR too")
+            reference = read_reference(args.reference)
         dash = Dashboard(bus=args.bus, angles=args.angles,
                          control=None if args.control == "none" else args.control,
                          host=host, port=port, curve=client_curve(args),
                          config=load_config(args.config), recordings=args.recordings,
-                         results=args.results)
+                         results=args.results, reference=reference)
     except MocapError as exc:
         return fail("mocaplab dashboard", exc, 2)
 

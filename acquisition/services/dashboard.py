@@ -22,17 +22,15 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass, field
-
-import numpy as np
 
 from mocaplab.common import LOOPBACK, MocapError
 
 from ..bus.angles import Angles, decode_angles
 from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
 from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
+from .saved import cycle_bands_message, finite, saved_curves, saved_cycles
 from .webgate import PageGate
 
 log = logging.getLogger(__name__)
@@ -100,82 +98,14 @@ class Latest:
     changed: asyncio.Event = field(default_factory=asyncio.Event)
 
 
-def _finite(values: np.ndarray) -> list:
-    return [None if not math.isfinite(v) else round(float(v), 3) for v in values]
-
-
 def angles_message(angles: Angles) -> dict:
     """A monitor's ``angles.`` message as the feed's ``angles`` message (degrees): its last
     frame's (the feed is decimated to the browser's rate anyway)."""
     last = angles.values[-1]
     return {"type": "angles", "frame": int(angles.frame[-1]),
             "t_device_s": float(angles.t_device_s[-1]),
-            "joints": {j: _finite(last[i]) for i, j in enumerate(angles.joints)},
+            "joints": {j: finite(last[i]) for i, j in enumerate(angles.joints)},
             "reduced": list(angles.reduced)}
-
-
-def cycle_bands_message(results, trial_type: str, joints: list[str]) -> dict | None:
-    """The ``cycle_bands`` message: the population's mean and SD over the gait cycle of each
-    joint's flexion for ``trial_type`` (``population.xlsx``'s ``cycles_<type>``), or None when
-    there is none."""
-    from pathlib import Path
-
-    from mocaplab.processing.errors import MocapError
-    from mocaplab.processing.formats.names import POPULATION
-    from mocaplab.processing.formats.results import cycles_sheet, read_bands
-
-    try:
-        bands = read_bands(Path(results) / POPULATION, cycles_sheet(trial_type),
-                           [f"{j}_flexion" for j in joints])
-    except MocapError:
-        return None
-    if not bands:
-        return None
-    return {"type": "cycle_bands", "trial_type": trial_type,
-            "bands": {name: {"mean": _finite(mean), "sd": _finite(sd)}
-                      for name, (mean, sd) in bands.items()}}
-
-
-def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | None:
-    """The ``trial_curves`` message of a saved trial: its joint angles over 0-100 % of the trial
-    from ``<recordings>/<subject>_kinematics.xlsx``, and the population's mean and SD of its
-    trial type from ``<results>/population.xlsx`` when given; None until the recorder has
-    written the trial's sheet (or when it cannot be read)."""
-    from pathlib import Path
-
-    from mocaplab.processing.analysis.pipeline import normalise_time
-    from mocaplab.processing.errors import MocapError
-    from mocaplab.processing.formats.names import POPULATION, kinematics_workbook
-    from mocaplab.processing.formats.results import curves_sheet, read_bands
-    from mocaplab.processing.formats.workbook import read_kinematics_workbook
-    from mocaplab.processing.records import trial_type
-
-    book = Path(recordings) / kinematics_workbook(subject)
-    if not book.is_file():
-        return None
-    try:
-        _, trials = read_kinematics_workbook(book)
-    except MocapError:
-        return None
-    found = next((t for t in trials if t.name == trial), None)
-    if found is None:
-        return None
-    angles = found.angle_columns()
-    curves = normalise_time(found.time_s, found.values[:, angles])
-    message = {"type": "trial_curves", "subject": subject, "trial": trial,
-               "trial_type": trial_type(trial),
-               "curves": {found.columns[i]: _finite(curves[:, k]) for k, i in enumerate(angles)},
-               "bands": None}
-    if results is not None:
-        try:
-            bands = read_bands(Path(results) / POPULATION, curves_sheet(trial_type(trial)),
-                               list(message["curves"]))
-        except MocapError:
-            bands = None
-        if bands is not None:
-            message["bands"] = {name: {"mean": _finite(mean), "sd": _finite(sd)}
-                                for name, (mean, sd) in bands.items()}
-    return message
 
 
 class Dashboard:
@@ -183,7 +113,7 @@ class Dashboard:
 
     def __init__(self, *, bus: str, angles: str, control: str | None, host: str = LOOPBACK,
                  port: int = 8050, token: str | None = None, curve=None, context=None,
-                 config=None, recordings=None, results=None) -> None:
+                 config=None, recordings=None, results=None, reference=None) -> None:
         import zmq.asyncio
 
         from mocaplab.processing.config import COMPONENTS, default_config
@@ -204,6 +134,7 @@ class Dashboard:
         self.requests = zmq.Context()        # control requests, one REQ socket each
         self.recordings = recordings         # the recorder's --out: saved trials' kinematics
         self.results = results               # a batch's --out: population.xlsx
+        self.reference = reference           # a reference population: saved walks scored
         # the walking trials' type, whose cycle band the page draws each last cycle against
         self.gait_type = lab.gait.trial_types[0] if lab.gait is not None else None
         self._bands: dict | None = None
@@ -267,7 +198,9 @@ class Dashboard:
 
     async def _saved_trial(self, event: dict) -> None:
         """The recorder announced a saved trial (``trial_saved``): its curves (and the
-        population's bands of its trial type, with ``--results``) to every browser, read once."""
+        population's bands of its trial type, with ``--results``) to every browser, read once;
+        with ``--reference``, a walking trial's mean cycles against the reference, and its
+        scores."""
         from mocaplab.common import is_subject_id, is_trial_name
 
         subject, trial = event.get("subject"), event.get("trial")
@@ -277,6 +210,11 @@ class Dashboard:
                                           self.results)
         if message is not None:
             self._broadcast(message)
+        if self.reference is not None:
+            cycles = await asyncio.to_thread(saved_cycles, self.recordings, subject, trial,
+                                             self.reference)
+            if cycles is not None:
+                self._broadcast(cycles)
 
     # --- the browsers -----------------------------------------------------------------------
 

@@ -10,6 +10,7 @@
   const state = {                 // what the page shows, also read by the tests
     connected: false, lab: null, frames: 0, lastFrame: null, draws: 0,
     trial: null, landmarksDone: new Set(), landmarksOf: null, stopped: false, errors: 0, savedTrial: null,
+    scoredTrial: null, gps: null,   // the last saved walk scored against the reference
     protocol: null,               // the daemon's session reply for the subject typed in
   };
   window.mocaplab = state;
@@ -270,6 +271,47 @@
     }
   }
 
+  // A saved walking trial against the reference population (--reference): each scored
+  // variable's mean cycle of each side (left red, right green) over that side's reference mean
+  // +- SD (thin, in the side's colour), and the trial's GPS.
+  function sideName(v) { return /^[LR][A-Z]/.test(v) ? v.slice(1) : v; }
+  function sideChart(box, name, l, r) {
+    const div = document.createElement("div");
+    div.className = "chart";
+    div.dataset.variable = name;
+    const h = document.createElement("h3");
+    text(h, name.replace(/_/g, " "));
+    div.append(h);
+    box.append(div);
+    const series = [{ label: "%" }];
+    const data = [PERCENT];
+    for (const [side, v, colour] of [["left", l, COLOURS[1]], ["right", r, COLOURS[2]]]) {
+      if (!v) continue;
+      if (v.curve) { series.push({ label: side, stroke: colour, width: 2 }); data.push(v.curve); }
+      if (v.mean && v.sd) {
+        for (const sign of [-1, 1]) {
+          series.push({ label: `${side} ref ${sign < 0 ? "-" : "+"}SD`, stroke: colour, width: 0.5, dash: [3, 3] });
+          data.push(v.mean.map((x, i) => x === null || v.sd[i] === null ? null : x + sign * v.sd[i]));
+        }
+      }
+    }
+    chart(div, { scales: { x: { time: false } }, axes: [{ label: "% of gait cycle" }, { label: "deg" }], series }, data);
+  }
+  function onCycles(m) {
+    state.scoredTrial = m.trial;
+    state.gps = m.gps;
+    $("scored").hidden = false;
+    text($("scored-name"), `${m.subject} / ${m.trial}`);
+    const cycles = Object.entries(m.cycles || {}).map(([s, n]) => `${n} ${s === "L" ? "left" : "right"}`).join(", ");
+    text($("scored-gps"), m.gps
+      ? `GPS left ${m.gps.L.toFixed(1)} deg, right ${m.gps.R.toFixed(1)} deg, overall ${m.gps.overall.toFixed(1)} deg (cycles: ${cycles})`
+      : `not scored: ${m.error}`);
+    const box = $("scored-charts");
+    box.replaceChildren();
+    const left = Object.keys(m.sides.L || {}), right = Object.keys(m.sides.R || {});
+    left.forEach((v, i) => sideChart(box, sideName(v), m.sides.L[v], m.sides.R && m.sides.R[right[i]]));
+  }
+
   function onReply(m) {
     if (m.type === "reply" && m.request && m.request.cmd === "session") {   // asked in the background
       if (m.reply && m.reply.ok) showProtocol(m.reply);
@@ -294,6 +336,7 @@
     else if (m.type === "event") onEvent(m);
     else if (m.type === "reply" || m.type === "error") onReply(m);
     else if (m.type === "trial_curves") onSaved(m);
+    else if (m.type === "trial_cycles") onCycles(m);
     else if (m.type === "strike") onStrike(m);
     else if (m.type === "cycle_bands") state.bands = m;
   });
