@@ -61,11 +61,13 @@ def test_qtm_rt_streams_the_trials_markers_and_bodies(served):
     assert root.tag == "QTM_Parameters_Ver_1.25"
     assert float(root.findtext("General/Frequency")) == scene.rate_hz
     labels = [e.text for e in root.findall("The_3D/Label/Name")]
-    assert labels == list(default_config().body_markers)
+    # the bodies' markers, then the trial's other markers (heels, toes) by their names
+    assert scene.stray_names and "LHEE" in scene.stray_names
+    assert labels == list(default_config().body_markers) + list(scene.stray_names)
     assert [e.text for e in root.findall("The_6D/Body/Name")] == list(scene.names)
     numbers = [p.framenumber for p in packets]
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))   # none lost or twice
-    markers = np.concatenate(scene.markers_mm, axis=1)
+    markers = np.concatenate([*scene.markers_mm, scene.strays_mm], axis=1)
     for p in packets:
         i = (p.framenumber - 1) % scene.n_frames
         info, points = p.get_3d_markers()
