@@ -235,20 +235,19 @@ def draw_pdf(canvas, prims: list[Prim], x0: float, top: float) -> None:
     for p in prims:
         kind = p[0]
         if kind in ("polyline", "polygon"):
-            pts = p[1]
-            path = canvas.beginPath()
-            path.moveTo(x0 + pts[0][0], fy(pts[0][1]))
-            for x, y in pts[1:]:
-                path.lineTo(x0 + x, fy(y))
+            # the path's operators written at once (a curve is hundreds of points; ReportLab's
+            # path object formats them one call at a time)
+            xy = np.asarray(p[1], dtype=float) * (1.0, -1.0) + (x0, top)
+            ops = " ".join(f"{x:.2f} {y:.2f} l" for x, y in xy[1:].tolist())
+            move = f"{xy[0, 0]:.2f} {xy[0, 1]:.2f} m {ops}"
             if kind == "polygon":
-                path.close()
                 canvas.setFillColor(_colour(p[2]))
-                canvas.drawPath(path, stroke=0, fill=1)
+                canvas.addLiteral(f"n {move} h f")
             else:
                 canvas.setStrokeColor(_colour(p[2]))
                 canvas.setLineWidth(p[3])
                 canvas.setDash()
-                canvas.drawPath(path, stroke=1, fill=0)
+                canvas.addLiteral(f"n {move} S")
         elif kind == "line":
             canvas.setStrokeColor(_colour(p[5]))
             canvas.setLineWidth(p[6])
@@ -268,12 +267,14 @@ def draw_pdf(canvas, prims: list[Prim], x0: float, top: float) -> None:
             _, x, y, s, size, anchor, bold, rot = p
             canvas.setFillColor(black)
             canvas.setFont(f"{FONT}-Bold" if bold else FONT, size)
-            canvas.saveState()
-            canvas.translate(x0 + x, fy(y))
-            if rot:
-                canvas.rotate(rot)
             draw = {"start": canvas.drawString, "middle": canvas.drawCentredString,
                     "end": canvas.drawRightString}[anchor]
+            if not rot:
+                draw(x0 + x, fy(y), s)
+                continue
+            canvas.saveState()
+            canvas.translate(x0 + x, fy(y))
+            canvas.rotate(rot)
             draw(0, 0, s)
             canvas.restoreState()
 

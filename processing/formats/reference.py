@@ -106,23 +106,25 @@ def cycle_rows(sheet: list[list[Any]] | None, trial_type: str, path: Path
         raise ReferenceError("cycle_curves does not start with trial, side, cycle, percent",
                              path=str(path), sheet="cycle_curves", cell="A1")
     variables = header[4:]
+    width = len(variables)
     stacks: dict[str, list[np.ndarray]] = {s: [] for s in SIDES}
-    current: list[list[float]] = []
-    key = None
-    for row in sheet[1:] + [[None] * len(header)]:
-        this = (row[0], row[1], row[2]) if row and row[0] is not None else None
-        if this != key and current:
-            trial, side, _ = key
-            if of_trial_type(trial, trial_type) and side in stacks:
-                if len(current) != POINTS:
-                    raise ReferenceError(f"cycle {key[2]} of trial {trial!r} has {len(current)} "
-                                         f"points, not {POINTS}", path=str(path),
-                                         sheet="cycle_curves")
-                stacks[side].append(np.array(current, dtype=float))
-            current = []
-        key = this
-        if this is not None:
-            current.append([number(v) for v in row[4:4 + len(variables)]])
+    body = [row for row in sheet[1:] if row and row[0] is not None]
+    cells = [list(row[4:4 + width]) + [None] * (width - len(row[4:4 + width])) for row in body]
+    kinds = set(map(type, (v for r in cells for v in r)))
+    if kinds <= {float, int, type(None)}:  # numbers and blanks (None: NaN), all at once
+        values = np.array(cells, dtype=float).reshape(len(body), width)
+    else:                                  # a text or a flag is no number: NaN, as number()
+        values = np.array([[number(v) for v in r] for r in cells], dtype=float).reshape(
+            len(body), width)
+    keys = [(row[0], row[1], row[2]) for row in body]
+    starts = [i for i in range(len(keys)) if i == 0 or keys[i] != keys[i - 1]]
+    for a, b in zip(starts, starts[1:] + [len(keys)]):
+        trial, side, cycle = keys[a]
+        if of_trial_type(trial, trial_type) and side in stacks:
+            if b - a != POINTS:
+                raise ReferenceError(f"cycle {cycle} of trial {trial!r} has {b - a} points, "
+                                     f"not {POINTS}", path=str(path), sheet="cycle_curves")
+            stacks[side].append(values[a:b])
     return variables, stacks
 
 
