@@ -13,7 +13,10 @@ then prints:
 - the ratio of end-to-end time to plain openpyxl only reading the inputs and writing the same
   outputs (read-only and write-only modes, one process).
 
-    python bench/batch.py [--subjects 55] [--duration 10] [--cohort DIR]
+    python bench/batch.py [--subjects 55] [--duration 10] [--cohort DIR] [--plates]
+
+With ``--plates`` every gait trial walks over two force plates (kept in its workbook), so the
+end-to-end figures are those of the batch with kinetics on.
 
 and the kinetics' numeric core in frames per second (force plates at 10 times the point rate
 to joint moments and powers, docs/kinetics.md).
@@ -59,15 +62,18 @@ from reference_angles import angles_from_frames, body_frames  # noqa: E402  (the
 
 
 def _write(args: tuple) -> None:
-    sid, seed, out, duration = args
-    s = make_subject(sid, seed=seed, duration_s=duration)
+    sid, seed, out, duration, plates = args
+    s = make_subject(sid, seed=seed, duration_s=duration, plates=plates)
     write_subject_workbook(Path(out) / f"{sid}.xlsx", s.record)
 
 
-def make_cohort(folder: Path, subjects: int, duration: float) -> None:
+def make_cohort(folder: Path, subjects: int, duration: float, plates: bool = False) -> None:
+    """The cohort's workbooks; with ``plates``, each gait trial walks over two force plates at
+    1,000 Hz, kept in its sheet (docs/workbooks.md, "Force plates"), so the batch computes its
+    kinetics."""
     folder.mkdir(parents=True, exist_ok=True)
     have = {p.stem for p in folder.glob("B*.xlsx")}
-    tasks = [(f"B{i:03d}", 1000 + i, str(folder), duration) for i in range(subjects)
+    tasks = [(f"B{i:03d}", 1000 + i, str(folder), duration, plates) for i in range(subjects)
              if f"B{i:03d}" not in have]
     if tasks:
         with ProcessPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
@@ -231,7 +237,7 @@ def openpyxl_floor(config, cohort: Path, out: Path) -> float:
     for r in results:
         w = SheetWriter()
         for tr in r.trials:
-            w.numeric_sheet(tr.name, trial_columns(r.joints), trial_matrix(tr))
+            w.numeric_sheet(tr.name, trial_columns(r.joints, tr), trial_matrix(tr))
         for title, header, rows in kinematics_tables(r, config, "bench"):
             w.sheet(title, header, rows)
         w.save(out / f"{r.subject_id}_kinematics.xlsx")
@@ -301,13 +307,18 @@ def main() -> None:
     p.add_argument("--cohort", type=Path, default=Path(__file__).parent / "out" / "cohort",
                    help="where the generated cohort is kept between runs")
     p.add_argument("--core-only", action="store_true", help="only the numeric-core figures")
+    p.add_argument("--plates", action="store_true",
+                   help="gait trials over two force plates: the end to end with kinetics on "
+                        "(the cohort kept in DIR-plates)")
     p.add_argument("--scheduler", metavar="local|tcp://HOST:PORT",
                    help="only the end-to-end time on Dask distributed against the process pool "
                         "with as many workers (mocaplab[cluster])")
     args = p.parse_args()
     config = default_config()
     t0 = time.perf_counter()
-    make_cohort(args.cohort, args.subjects, args.duration)
+    if args.plates:
+        args.cohort = args.cohort.with_name(args.cohort.name + "-plates")
+    make_cohort(args.cohort, args.subjects, args.duration, args.plates)
     print(f"cohort: {args.subjects} subjects x (static + 3 x {args.duration:g} s at 100 Hz) in "
           f"{args.cohort} ({time.perf_counter() - t0:.1f} s to generate or find)")
     if args.scheduler:
