@@ -109,3 +109,33 @@ def test_keys_command(tmp_path, capsys):
     assert (tmp_path / "k" / "client.key").is_file()
     assert keys_command([str(tmp_path / "k")]) == 2      # never overwrites keys
     assert "not overwriting" in capsys.readouterr().err
+
+
+def test_a_frame_header_with_plates_that_are_not_plates_is_refused_in_one_line():
+    """A frame message's ``plates`` (docs/bus.md) are checked before any buffer is sized by
+    them: a count of samples, a rate or corners out of range are a one-line BusError; a good
+    one decodes to the same block."""
+    import json
+
+    import numpy as np
+
+    from mocaplab.acquisition.bus.messages import decode_frames, encode_frames
+    from mocaplab.acquisition.protocol.frame import FrameBlock, FrameLayout, PlateLayout
+
+    plate = PlateLayout(1, 2, 200.0, tuple(float(v) for v in range(12)))
+    lay = FrameLayout(("A",), (1,), (0,), (), (plate,))
+    block = FrameBlock(lay, np.zeros((1, lay.n_ints), dtype=np.int64),
+                       np.arange(lay.n_floats, dtype=float)[None], np.empty((0, 3)))
+    parts = encode_frames(block, 5)
+    _, back = decode_frames(parts)
+    assert back.layout == lay
+    np.testing.assert_array_equal(back.plate_values(), block.plate_values())
+    for key, bad, says in (("samples", 10_000, "samples 10000 is not from 1 to 1000"),
+                           ("rate_hz", -1, "rate_hz -1 is not a positive number"),
+                           ("corners_mm", [0] * 11, "corners_mm is not 12 finite numbers"),
+                           ("number", "1", "plate number '1' is not from 1 to 255")):
+        header = json.loads(parts[1])
+        header["plates"][0][key] = bad
+        with pytest.raises(BusError, match=says) as err:
+            decode_frames([parts[0], json.dumps(header).encode(), *parts[2:]])
+        assert "\n" not in str(err.value)

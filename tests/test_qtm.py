@@ -619,3 +619,29 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
     for side in want.kinetics.sides:
         np.testing.assert_allclose(got.kinetics.grf[side], want.kinetics.grf[side], rtol=0,
                                    atol=1e-9)
+
+
+def test_a_force_plate_that_is_not_one_is_refused_in_one_line():
+    """Parameters naming a plate without corners, or with a rate that is no multiple of the
+    frames', are refused on connecting, naming the plate."""
+    from mocaplab.acquisition.tracker.driver import TrackerSettings
+    from mocaplab.acquisition.tracker.qtm import QtmLost, QtmTracker
+    from mocaplab.simulators.qtm import QtmScene
+
+    class Broken(QtmScene):
+        def _force_parameters(self):
+            return ("<The_Force><Plate><Force_Plate_Index>3</Force_Plate_Index>"
+                    "<Frequency>0</Frequency><Location></Location></Plate></The_Force>")
+
+    scene = build_scene(None, None, None, 100.0)[0]
+    server = QtmServer(scene, list(default_config().body_markers), port=0)
+    server.qtm.__class__ = Broken
+    server.start()
+    tracker = QtmTracker(f"qtm://{server.address[0]}:{server.address[1]}", TrackerSettings())
+    try:
+        with pytest.raises(QtmLost, match="force plate 3: index, rate 0 Hz or corners") as err:
+            tracker.connect()
+        assert "\n" not in str(err.value)
+    finally:
+        tracker.close()
+        server.stop()
