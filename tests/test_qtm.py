@@ -311,16 +311,10 @@ def test_acquire_from_qtm_records_trials_the_batch_turns_into_the_workbooks_angl
     recorded squat, frame by frame, the angles it gives the workbook the simulator replayed."""
     import dataclasses
 
-    import zmq
-
-    from mocaplab.acquisition.bus.control import request as control_request
-    from mocaplab.chain import Chain
     from mocaplab.processing.analysis.pipeline import process_subject
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.formats.workbook import read_subject_workbook
     from mocaplab.processing.synthetic import make_subject
-
-    from helpers import frames
 
     cfg = default_config()
     subject = make_subject("Q01", seed=4, activities=("squat",), duration_s=3.0, static_s=1.0,
@@ -335,38 +329,11 @@ def test_acquire_from_qtm_records_trials_the_batch_turns_into_the_workbooks_angl
     recordings.mkdir(parents=True)
     write_subject_workbook(recordings / "Q01.xlsx",
                            dataclasses.replace(subject.record, trials=[]))
-    names = list(cfg.body_markers)
     static_scene = build_scene(source, "static", None, None)[0]
     squat_scene = build_scene(source, "squat01", None, None)[0]
-    server = QtmServer(static_scene, names, port=0).start()
-    host, port = server.address
-    ctx = zmq.Context()
-    try:
-        chain = Chain(tmp_path / "run", parts=("acquire", "record"))
-        chain.tracker_url = f"qtm://{host}:{port}"
-        with chain:
-            for trial, scene in (("static", static_scene), ("squat01", squat_scene)):
-                if trial == "squat01":                    # the next measurement, on one port
-                    last = server.frame_number
-                    server.stop()
-                    server = QtmServer(scene, names, host, port, first_frame=last + 500).start()
-                    frames(chain.bus, 1, context=ctx)     # the daemon has QTM again
-                    server_first = last + 500
-                answer = {}
-                for _ in range(100):                      # until the daemon's link is up
-                    answer = control_request(ctx, chain.control, {
-                        "cmd": "start_trial", "subject": "Q01", "trial": trial}, timeout_s=10)
-                    if answer["ok"] or "link" not in answer.get("error", ""):
-                        break
-                    frames(chain.bus, 1, context=ctx)
-                assert answer["ok"], answer
-                frames(chain.bus, scene.n_frames + 20, context=ctx, timeout_s=60)
-                assert control_request(ctx, chain.control, {"cmd": "stop_trial"},
-                                       timeout_s=10)["ok"]
-                chain.children["record"].wait_event("saved", 120, subject="Q01", trial=trial)
-    finally:
-        server.stop()
-        ctx.term()
+    (server_first,) = record_from_qtm(tmp_path / "run", "Q01", [("static", static_scene),
+                                                                 ("squat01", squat_scene)],
+                                      next_first=lambda last, scene: last + 500)
     recorded = read_subject_workbook(recordings / "Q01.xlsx")
     assert [t.name for t in recorded.trials] == ["static", "squat01"]
     got = {t.name: t for t in process_subject(recorded, cfg).trials}["squat01"]
@@ -508,10 +475,6 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
     virtual markers on QTM's float32 poses, as the tracker computes them live)."""
     import dataclasses
 
-    import zmq
-
-    from mocaplab.acquisition.bus.control import request as control_request
-    from mocaplab.chain import Chain
     from mocaplab.processing.analysis.pipeline import process_subject
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.formats.loads import lab_plate
@@ -519,7 +482,6 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
     from mocaplab.processing.synthetic import make_subject
     from mocaplab.simulators.scene import scene_from_markers
 
-    from helpers import frames
 
     cfg = default_config()
     subject = make_subject("W01", seed=2, activities=("gait",), duration_s=4.0, plates=True,
@@ -530,7 +492,6 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
     recordings.mkdir(parents=True)
     write_subject_workbook(recordings / "W01.xlsx", dataclasses.replace(subject.record,
                                                                        trials=[]))
-    names = list(cfg.body_markers)
     extra = tuple(m for m in walk.marker_names if m not in cfg.marker_names)
     assert set(cfg.point_names) <= set(extra)             # the heels and toes, QTM-labelled
     scenes = [scene_from_markers(t.select(cfg.marker_names), cfg, rate_hz=100.0,
@@ -538,38 +499,10 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
                                  landmarks=subject.record.landmarks)
               for t in (static, walk)]
     n = scenes[1].n_frames
-    server = QtmServer(scenes[0], names, port=0).start()
-    host, port = server.address
-    ctx = zmq.Context()
-    try:
-        chain = Chain(tmp_path / "run", parts=("acquire", "record"))
-        chain.tracker_url = f"qtm://{host}:{port}"
-        with chain:
-            for trial, scene in (("static", scenes[0]), ("gait01", scenes[1])):
-                if trial == "gait01":
-                    last = server.frame_number
-                    server.stop()
-                    # the walk's frame 1 at a number n divides, so (number - 1) % n is its frame
-                    server = QtmServer(scene, names, host, port,
-                                       first_frame=(last // n + 2) * n + 1).start()
-                    frames(chain.bus, 1, context=ctx)
-                answer = {}
-                for _ in range(100):
-                    answer = control_request(ctx, chain.control, {
-                        "cmd": "start_trial", "subject": "W01", "trial": trial}, timeout_s=10)
-                    if answer["ok"] or "link" not in answer.get("error", ""):
-                        break
-                    frames(chain.bus, 1, context=ctx)
-                assert answer["ok"], answer
-                now = frames(chain.bus, 1, context=ctx)[0].frame_number
-                # the trial ends with the last frame of the next whole pass of the trial
-                stop = ((now - 1) // scene.n_frames + 2) * scene.n_frames
-                assert control_request(ctx, chain.control, {"cmd": "stop_trial",
-                                                            "at_frame": stop}, timeout_s=10)["ok"]
-                chain.children["record"].wait_event("saved", 120, subject="W01", trial=trial)
-    finally:
-        server.stop()
-        ctx.term()
+    # the walk's frame 1 at a number n divides, so (number - 1) % n is its frame; each trial
+    # ends with the last frame of a whole pass
+    record_from_qtm(tmp_path / "run", "W01", [("static", scenes[0]), ("gait01", scenes[1])],
+                    next_first=lambda last, scene: (last // n + 2) * n + 1, whole_pass=True)
     recorded = read_subject_workbook(recordings / "W01.xlsx")
     assert not recorded.trial_errors
     got_trial = recorded.trials[1]
@@ -645,3 +578,56 @@ def test_a_force_plate_that_is_not_one_is_refused_in_one_line():
     finally:
         tracker.close()
         server.stop()
+
+
+def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: bool = False
+                    ) -> list[int]:
+    """``mocaplab acquire --tracker qtm://...`` and ``mocaplab record`` (processes, their
+    recordings in ``run/recordings``) record each ``(trial, scene)`` from a QTM measurement of
+    its own, QTM closed and opened again on the same port between them, the next counting from
+    ``next_first(last frame number, scene)``; a trial stops after a pass of its scene and 20
+    frames, or (``whole_pass``) with the last frame of the next whole pass. The first frame
+    numbers of the measurements after the first."""
+    import zmq
+
+    from mocaplab.acquisition.bus.control import request as control_request
+    from mocaplab.chain import Chain
+
+    from helpers import frames
+
+    names = list(default_config().body_markers)
+    server = QtmServer(measurements[0][1], names, port=0).start()
+    host, port = server.address
+    ctx = zmq.Context()
+    firsts = []
+    try:
+        chain = Chain(run, parts=("acquire", "record"))
+        chain.tracker_url = f"qtm://{host}:{port}"
+        with chain:
+            for k, (trial, scene) in enumerate(measurements):
+                if k:                                     # the next measurement, on one port
+                    first = next_first(server.frame_number, scene)
+                    server.stop()
+                    server = QtmServer(scene, names, host, port, first_frame=first).start()
+                    firsts.append(first)
+                    frames(chain.bus, 1, context=ctx)     # the daemon has QTM again
+                answer = {}
+                for _ in range(100):                      # until the daemon's link is up
+                    answer = control_request(ctx, chain.control, {
+                        "cmd": "start_trial", "subject": subject, "trial": trial}, timeout_s=10)
+                    if answer["ok"] or "link" not in answer.get("error", ""):
+                        break
+                    frames(chain.bus, 1, context=ctx)
+                assert answer["ok"], answer
+                stop = {"cmd": "stop_trial"}
+                if whole_pass:
+                    now = frames(chain.bus, 1, context=ctx)[0].frame_number
+                    stop["at_frame"] = ((now - 1) // scene.n_frames + 2) * scene.n_frames
+                else:
+                    frames(chain.bus, scene.n_frames + 20, context=ctx, timeout_s=60)
+                assert control_request(ctx, chain.control, stop, timeout_s=10)["ok"]
+                chain.children["record"].wait_event("saved", 120, subject=subject, trial=trial)
+    finally:
+        server.stop()
+        ctx.term()
+    return firsts
