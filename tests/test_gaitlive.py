@@ -85,3 +85,39 @@ def test_the_monitor_publishes_the_strikes_of_a_walking_subject():
     for side, _frame, t in found:
         if t >= first - 0.05:
             assert any(e.side == side and abs(e.time_s - t) <= 0.05 for e in batch), (side, t)
+
+
+def test_labelled_heels_off_the_bodies_give_live_strikes():
+    """A gait lab's heels are no markers of its bodies; where the tracker labels them (QTM's
+    named points), the monitor finds the strikes the batch finds on them."""
+    from mocaplab.acquisition.services.monitor import Monitor
+    from mocaplab.processing.config import default_config, parse_config
+    from mocaplab.processing.synthetic import make_subject
+
+    from test_posing import frame_message
+
+    lab = parse_config('[gait]\npelvis = "Pelvis"\n', source="lab.toml", base=default_config())
+    assert {"LHEE", "RHEE"} <= set(lab.point_names)
+    s = make_subject("W2", seed=5, duration_s=12.0, activities=("gait",), noise_mm=0.0,
+                     gaps=False)
+    walk_trial = s.record.trials[1]
+    col = {m: k for k, m in enumerate(walk_trial.marker_names)}
+    pelvis = walk_trial.markers[:, [col[m] for m in lab.body("Pelvis").markers]].mean(axis=1)
+    heel = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.heel}
+    toe = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.toe}
+    batch = [e for e in detect_events(walk_trial.time_s, pelvis, heel, toe)
+             if e.event == FOOT_STRIKE]
+    mon = Monitor("tcp://127.0.0.1:9", lab, publish="tcp://127.0.0.1:*")
+    try:
+        assert mon.gait is not None
+        found = set()
+        for i in range(len(walk_trial.frame)):
+            mon.handle(frame_message(walk_trial, i, lab, i + 1, points=True))
+            found |= set(mon.strikes)
+    finally:
+        mon.close()
+    assert len(found) >= 12
+    first = min(e.time_s for e in batch)
+    for side, _frame, t in found:
+        if t >= first - 0.05:
+            assert any(e.side == side and abs(e.time_s - t) <= 0.05 for e in batch), (side, t)

@@ -18,12 +18,14 @@ from mocaplab.processing.numerics.preprocess import pose_from_three, reference_g
 from mocaplab.processing.synthetic import make_subject
 
 
-def frame_message(trial, i: int | range, cfg, seq: int) -> Received:
+def frame_message(trial, i: int | range, cfg, seq: int, *, points: bool = False) -> Received:
     """Frame ``i`` of ``trial`` (or the frames of a range, as one message) as the daemon
     publishes it: each lab body with its markers in the lab's order (NaN where occluded), the
-    virtual markers by name."""
+    virtual markers by name; with ``points``, also the lab's points off the bodies by name, as
+    a tracker that labels markers (QTM) sends them."""
     if isinstance(i, range):
-        (block,) = FrameBlock.of([frame_message(trial, k, cfg, seq).frame for k in i])
+        (block,) = FrameBlock.of([frame_message(trial, k, cfg, seq, points=points).frame
+                                  for k in i])
         parts = encode_frames(block, seq)
         return Received(TOPIC_FRAME, seq, header_of(parts), parts=parts)
     col = {m: k for k, m in enumerate(trial.marker_names)}
@@ -32,7 +34,8 @@ def frame_message(trial, i: int | range, cfg, seq: int) -> Received:
         markers = trial.markers[i, [col[m] for m in b.markers]]
         bodies.append(BodyState(b.name, h + 1, "visible", np.array([1.0, 0, 0, 0]),
                                 np.zeros(3), 0.1, 0x31, markers))
-    virtual = {v: trial.markers[i, col[v]] for v in cfg.virtual_markers if v in col}
+    named = tuple(cfg.virtual_markers) + (cfg.point_names if points else ())
+    virtual = {v: trial.markers[i, col[v]] for v in named if v in col}
     frame = Frame(int(trial.frame[i]), float(trial.time_s[i]), 1_000 * i, 1_700_000_000 * 10**9,
                   tuple(bodies), np.empty((0, 3)), 0, False, virtual)
     parts = encode_frame(frame, seq)

@@ -34,11 +34,13 @@ log = logging.getLogger(__name__)
 
 def live_gait(config: LabConfig):
     """``(LiveStrikes, pelvis marker rows, heel row by side)`` when the lab's ``[gait]`` section
-    names points the live frames carry (the lab's markers or virtual markers), else None."""
+    names points the live frames may carry (the lab's markers or virtual markers, or its points
+    off the bodies, which a tracker that labels markers names: QTM), else None. Rows are
+    :class:`FrameRows`': the lab's markers, then its points."""
     g = config.gait
     if g is None:
         return None
-    pos = {m: i for i, m in enumerate(config.marker_names)}
+    pos = {m: i for i, m in enumerate(config.marker_names + config.point_names)}
     bodies = {b.name: b for b in config.bodies}
     members = bodies[g.pelvis[0]].markers if len(g.pelvis) == 1 and g.pelvis[0] in bodies \
         else g.pelvis
