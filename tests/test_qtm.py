@@ -631,3 +631,28 @@ def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: 
         server.stop()
         ctx.term()
     return firsts
+
+
+def test_a_packet_short_of_a_labelled_point_leaves_the_plates_in_place():
+    """A 3D component with fewer markers than QTM's labels leaves the points past its end
+    unseen, and every value after them (the plates' samples) where the layout says."""
+    from types import SimpleNamespace
+
+    from mocaplab.acquisition.protocol.frame import PlateLayout
+    from mocaplab.acquisition.tracker.frames import ToolSlot
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+
+    tracker = QtmTracker("qtm://127.0.0.1:1")
+    tracker.slots = {1: ToolSlot(1, "A", 0)}
+    tracker._marker_index = [np.empty(0, dtype=int)]
+    tracker._points = [("RHEE", 5), ("LHEE", 0)]             # RHEE's label past the packet
+    tracker.plates = (PlateLayout(1, 2, 200.0, tuple(float(v) for v in range(12))),)
+    samples = [tuple(float(10 * k + j) for j in range(9)) for k in range(2)]
+    packet = (7, 70_000, 1, 2, [(1.0, 2.0, 3.0)], [], [(SimpleNamespace(id=1), samples)])
+    block = tracker._block([packet])
+    assert block.layout.virtual == ("RHEE", "LHEE")
+    values = block.marker_values()[0]
+    assert np.isnan(values[:3]).all()
+    np.testing.assert_array_equal(values[3:], [1.0, 2.0, 3.0])
+    want = np.array([s[:6] for s in samples]) * [1, 1, 1, 1000, 1000, 1000]
+    np.testing.assert_array_equal(block.plate_values()[0], want.ravel())

@@ -271,7 +271,8 @@ class QtmTracker:
         names = tuple(s.name for s in self.slots.values())
         counts = tuple(s.n_markers or 0 for s in self.slots.values())
         marks = self.settings.landmarks
-        virtual = tuple(marks) + tuple(p for p, _ in self._points if p not in marks)
+        points = [(p, i) for p, i in self._points if p not in marks]   # a landmark wins
+        virtual = tuple(marks) + tuple(p for p, _ in points)
         layout = FrameLayout(names, tuple(self.slots), counts, virtual, self.plates)
         n, b = len(keep), len(names)
         ints = np.zeros((n, layout.n_ints), dtype=np.int64)
@@ -306,10 +307,10 @@ class QtmTracker:
                     rot, t = poses[body]
                     floats[r, at:at + 3] = t + rot @ np.asarray(local, dtype=float)
                 at += 3
-            for p, i in self._points:
-                if p not in marks and i < len(xyz):
+            for _, i in points:
+                if i < len(xyz):                     # a packet short of the label: unseen
                     floats[r, at:at + 3] = xyz[i]
-                    at += 3
+                at += 3
             self._plate_samples(floats[r, at:], forces)
         if self._gap:
             ints[0, 4] = 1
