@@ -100,7 +100,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
         return fail("mocaplab simulate", exc, 2)
     if args.protocol == "qtm":
         return _serve_qtm(args, scene, source)
-    if args.device == "aurora":
+    aurora = args.device == "aurora"
+    wired = args.preload or aurora           # tools in the ports at power-up: an Aurora's are
+    if aurora:
         try:
             scene, library = _as_aurora(scene, library, args.config,
                                         [b for b in args.bodies.split(",") if b])
@@ -115,10 +117,9 @@ def simulate_command(argv: list[str] | None = None) -> int:
 
     pointer = load_config(args.config).pointer
     try:
-        settings = aurora_settings if args.device == "aurora" else DeviceSettings
+        settings = aurora_settings if aurora else DeviceSettings
         device = Device(scene, settings=settings(speed=args.speed, loop=not args.no_loop,
-                                                 preloaded=args.preload or args.device == "aurora",
-                                                 pointer=pointer),
+                                                 preloaded=wired, pointer=pointer),
                         library=library, trial=first)
     except ValueError as exc:
         return fail("mocaplab simulate", exc, 2)
@@ -129,7 +130,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     def say(line: str) -> None:
         print(line, flush=True)
 
-    if not (args.preload or args.device == "aurora"):
+    if not wired:
         say("no tools in the ports: a client must load each tool's definition (mocaplab acquire "
             "--tools FILE.rom; --tools-out DIR writes them), or start with --preload")
     servers = []

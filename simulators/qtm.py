@@ -132,7 +132,6 @@ class QtmScene:
         out.append(f"</{root}>")
         return "".join(out)
 
-
     def _force_parameters(self) -> str:
         """The plates as QTM describes them: index, rate, corners (lab mm) and origin."""
         plates = []
@@ -341,7 +340,8 @@ class QtmServer:
             t = threading.Thread(target=self.client_class(self, conn).run, name="qtm-client",
                                  daemon=True)
             t.start()
-            self.threads.append(t)
+            # the clients gone are let go: a client that reconnects all day keeps no list
+            self.threads = [x for x in self.threads if x.is_alive()] + [t]
 
     def stop(self) -> None:
         self.stopping.set()

@@ -233,10 +233,10 @@ def whole_trial(trial: OpenTrial, last_seq: int, marker_names: tuple[str, ...],
         return None
     markers = floats[:, 1:].reshape(len(ints), -1, 3)
     # the lab's points past its markers are kept where the tracker named them at all
-    keep = [i for i in range(len(marker_names))
+    cols = [i for i in range(len(marker_names))
             if i < n_markers or np.isfinite(markers[:, i, 0]).any()]
     return Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
-                 tuple(marker_names[i] for i in keep), markers[:, keep],
+                 tuple(marker_names[i] for i in cols), markers[:, cols],
                  plates=trial_plates(trial, ints[:, 0]))
 
 

@@ -16,11 +16,15 @@ def finite(values: np.ndarray) -> list:
     return [None if not math.isfinite(v) else round(float(v), 3) for v in values]
 
 
+def band(mean: np.ndarray, sd: np.ndarray) -> dict:
+    """A band as the feed sends it: mean and SD, point by point."""
+    return {"mean": finite(mean), "sd": finite(sd)}
+
+
 def cycle_bands_message(results, trial_type: str, joints: list[str]) -> dict | None:
     """The ``cycle_bands`` message: the population's mean and SD over the gait cycle of each
     joint's flexion for ``trial_type`` (``population.xlsx``'s ``cycles_<type>``), or None when
     there is none."""
-
     from mocaplab.processing.errors import MocapError
     from mocaplab.processing.formats.names import POPULATION
     from mocaplab.processing.formats.results import cycles_sheet, read_bands
@@ -33,7 +37,7 @@ def cycle_bands_message(results, trial_type: str, joints: list[str]) -> dict | N
     if not bands:
         return None
     return {"type": "cycle_bands", "trial_type": trial_type,
-            "bands": {name: {"mean": finite(mean), "sd": finite(sd)}
+            "bands": {name: band(mean, sd)
                       for name, (mean, sd) in bands.items()}}
 
 
@@ -42,7 +46,6 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
     from ``<recordings>/<subject>_kinematics.xlsx``, and the population's mean and SD of its
     trial type from ``<results>/population.xlsx`` when given; None until the recorder has
     written the trial's sheet (or when it cannot be read)."""
-
     from mocaplab.processing.analysis.pipeline import normalise_time
     from mocaplab.processing.errors import MocapError
     from mocaplab.processing.formats.names import POPULATION, kinematics_workbook
@@ -73,7 +76,7 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
         except MocapError:
             bands = None
         if bands is not None:
-            message["bands"] = {name: {"mean": finite(mean), "sd": finite(sd)}
+            message["bands"] = {name: band(mean, sd)
                                 for name, (mean, sd) in bands.items()}
     return message
 
@@ -89,6 +92,7 @@ def saved_cycles(recordings, subject: str, trial: str, reference) -> dict | None
     from mocaplab.processing.errors import MocapError
     from mocaplab.processing.formats.names import kinematics_workbook
     from mocaplab.processing.formats.reference import (
+        SIDES,
         ReferenceError,
         cycle_rows,
         of_trial_type,
@@ -117,13 +121,12 @@ def saved_cycles(recordings, subject: str, trial: str, reference) -> dict | None
                "trial_type": reference.trial_type,
                "cycles": {side: len(c) for side, c in stacks.items() if c},
                "sides": {}, "scores": [], "gps": None, "error": None}
-    for side in ("L", "R"):
+    for side in SIDES:
         shown = {}
         for v in reference.scored(side):
             mine, ref = curves.get((v, side)), reference.curves.get((v, side))
             shown[v] = {"curve": None if mine is None else finite(mine),
-                        "mean": None if ref is None else finite(ref[0]),
-                        "sd": None if ref is None else finite(ref[1])}
+                        **({"mean": None, "sd": None} if ref is None else band(*ref[:2]))}
         message["sides"][side] = shown
     try:
         rows = score(curves, reference, where=f"{book}, trial {trial!r}")

@@ -14,9 +14,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..protocol.frame import FRAME_INTS, POSE, FrameBlock, FrameLayout
+from ..protocol.frame import FRAME_INTS, MISSING, POSE, STATUSES, FrameBlock, FrameLayout
 
-MISSING_CODE = 1             # the status code of a missing body (protocol.frame.STATUSES)
+MISSING_CODE = STATUSES.index(MISSING)     # a body's status code when no sensor poses it
 
 
 class SensorGroups:
@@ -25,21 +25,21 @@ class SensorGroups:
 
     def __init__(self, body_markers: Mapping[str, tuple[str, ...]]) -> None:
         self.body_markers = {b: tuple(m) for b, m in body_markers.items()}
+        self.markers = {m for ms in self.body_markers.values() for m in ms}
         self._plans: dict[FrameLayout, tuple] = {}
 
     @classmethod
     def needed(cls, names, body_markers: Mapping[str, tuple[str, ...]]) -> "SensorGroups | None":
         """The regrouping, if some of the tools ``names`` are named like markers of the lab."""
-        markers = {m for ms in body_markers.values() for m in ms}
-        return cls(body_markers) if markers & set(names) else None
+        groups = cls(body_markers)
+        return groups if groups.markers & set(names) else None
 
     def _plan(self, lay: FrameLayout) -> tuple:
         sensor = {n: i for i, n in enumerate(lay.names)}
-        marker_names = {m for ms in self.body_markers.values() for m in ms}
         groups = [(b, ms) for b, ms in self.body_markers.items()
                   if b in sensor or any(m in sensor for m in ms)]
         own = [i for i, n in enumerate(lay.names)
-               if n not in marker_names and n not in self.body_markers]
+               if n not in self.markers and n not in self.body_markers]
         b_in = len(lay.names)
         starts = np.concatenate([[0], np.cumsum(lay.n_markers)]).astype(int)
         m_in = 1 + POSE * b_in
