@@ -51,22 +51,13 @@ def test_the_monitor_publishes_the_strikes_of_a_walking_subject():
     from mocaplab.acquisition.bus.sockets import Subscriber
     from mocaplab.acquisition.services.monitor import Monitor
     from mocaplab.processing.config import default_config, parse_config
-    from mocaplab.processing.synthetic import make_subject
 
     from test_posing import frame_message
 
     lab = parse_config('[gait]\npelvis = "Pelvis"\nheel = { L = "VLLAnkle", R = "VRLAnkle" }\n'
                        'toe = { L = "VLMAnkle", R = "VRMAnkle" }\n', source="lab.toml",
                        base=default_config())
-    s = make_subject("W1", seed=3, duration_s=12.0, activities=("gait",), noise_mm=0.0,
-                     gaps=False)
-    walk_trial = s.record.trials[1]
-    col = {m: k for k, m in enumerate(walk_trial.marker_names)}
-    pelvis = walk_trial.markers[:, [col[m] for m in lab.body("Pelvis").markers]].mean(axis=1)
-    heel = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.heel}
-    toe = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.toe}
-    batch = [e for e in detect_events(walk_trial.time_s, pelvis, heel, toe)
-             if e.event == FOOT_STRIKE]
+    walk_trial, batch = walk_and_strikes(lab, seed=3)
     mon = Monitor("tcp://127.0.0.1:9", lab, publish="tcp://127.0.0.1:*")
     sub = Subscriber(mon.publisher.endpoint, ("angles.".encode(),), context=mon.subscriber.context)
     try:
@@ -80,11 +71,8 @@ def test_the_monitor_publishes_the_strikes_of_a_walking_subject():
         sub.close()
         mon.close()
     found = set(published) | set(mon.strikes)      # the view keeps the last 16
-    assert len(found) >= 12 and set(mon.strikes) <= found
-    first = min(e.time_s for e in batch)       # the batch leaves out a stride cut by the start
-    for side, _frame, t in found:
-        if t >= first - 0.05:
-            assert any(e.side == side and abs(e.time_s - t) <= 0.05 for e in batch), (side, t)
+    assert set(mon.strikes) <= found
+    assert_the_batchs(found, batch)
 
 
 def test_labelled_heels_off_the_bodies_give_live_strikes():
@@ -92,21 +80,12 @@ def test_labelled_heels_off_the_bodies_give_live_strikes():
     named points), the monitor finds the strikes the batch finds on them."""
     from mocaplab.acquisition.services.monitor import Monitor
     from mocaplab.processing.config import default_config, parse_config
-    from mocaplab.processing.synthetic import make_subject
 
     from test_posing import frame_message
 
     lab = parse_config('[gait]\npelvis = "Pelvis"\n', source="lab.toml", base=default_config())
     assert {"LHEE", "RHEE"} <= set(lab.point_names)
-    s = make_subject("W2", seed=5, duration_s=12.0, activities=("gait",), noise_mm=0.0,
-                     gaps=False)
-    walk_trial = s.record.trials[1]
-    col = {m: k for k, m in enumerate(walk_trial.marker_names)}
-    pelvis = walk_trial.markers[:, [col[m] for m in lab.body("Pelvis").markers]].mean(axis=1)
-    heel = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.heel}
-    toe = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.toe}
-    batch = [e for e in detect_events(walk_trial.time_s, pelvis, heel, toe)
-             if e.event == FOOT_STRIKE]
+    walk_trial, batch = walk_and_strikes(lab, seed=5)
     mon = Monitor("tcp://127.0.0.1:9", lab, publish="tcp://127.0.0.1:*")
     try:
         assert mon.gait is not None
@@ -116,6 +95,28 @@ def test_labelled_heels_off_the_bodies_give_live_strikes():
             found |= set(mon.strikes)
     finally:
         mon.close()
+    assert_the_batchs(found, batch)
+
+
+def walk_and_strikes(lab, seed: int):
+    """A noise-free synthetic walk of 12 s, and the batch's foot strikes on ``lab``'s pelvis and
+    heels."""
+    from mocaplab.processing.synthetic import make_subject
+
+    s = make_subject(f"W{seed}", seed=seed, duration_s=12.0, activities=("gait",), noise_mm=0.0,
+                     gaps=False)
+    walk_trial = s.record.trials[1]
+    col = {m: k for k, m in enumerate(walk_trial.marker_names)}
+    pelvis = walk_trial.markers[:, [col[m] for m in lab.body("Pelvis").markers]].mean(axis=1)
+    heel = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.heel}
+    toe = {side: walk_trial.markers[:, col[m]] for side, m in lab.gait.toe}
+    return walk_trial, [e for e in detect_events(walk_trial.time_s, pelvis, heel, toe)
+                        if e.event == FOOT_STRIKE]
+
+
+def assert_the_batchs(found, batch) -> None:
+    """At least 12 live strikes, each the batch's strike of the same foot within 50 ms (but for
+    a stride the batch leaves out, cut by the trial's start)."""
     assert len(found) >= 12
     first = min(e.time_s for e in batch)
     for side, _frame, t in found:
