@@ -271,9 +271,11 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
     segments' kinematics and Newton-Euler; with the force and marker low-pass, and without."""
     from dataclasses import replace
 
+    from mocaplab.common import keep_freed_memory
     from mocaplab.processing.analysis.kinetics import trial_plates
     from mocaplab.processing.analysis.pipeline import process_trial
 
+    keep_freed_memory()                     # as every batch worker does (docs/kinetics.md)
     config = default_config()
     plain = replace(config, kinetics=replace(config.kinetics, cutoff_hz=1000.0))
     layout = Layout.from_config(config)
@@ -292,7 +294,10 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
                 trial_plates(trial, clean, layout.names, cfg, where="bench",
                              max_gap_s=0.2).dynamics(info)
 
-    filtered, unfiltered = best_of(lambda: run(config), 1), best_of(lambda: run(plain), 1)
+    for cfg in (config, plain):       # the compiled passes loaded from their cache off the clock
+        trial, clean, info = work[0]
+        trial_plates(trial, clean, layout.names, cfg, where="bench", max_gap_s=0.2).dynamics(info)
+    filtered, unfiltered = best_of(lambda: run(config), 3), best_of(lambda: run(plain), 3)
     print(f"kinetics numeric core, {frames:,} frames ({trials} gait trials of 10 s with 2 "
           f"plates at 1,000 Hz, each {repeat} times):")
     print(f"  with the 6 Hz low-pass of markers and forces: {frames / filtered:12,.0f} frames/s")

@@ -322,6 +322,35 @@ def die_with_parent(sig: int) -> bool:
     return True
 
 
+MMAP_THRESHOLD = 32 << 20    # glibc's largest: blocks up to this come from the heap, not mmap
+TRIM_THRESHOLD = 256 << 20   # freed heap is kept up to this, not handed back at once
+
+
+def keep_freed_memory() -> bool:
+    """For a batch process, once: have glibc keep the memory it frees for the next allocation
+    instead of returning each block of over 128 kB to the system (``mallopt``); whether that
+    could be set. A trial's arrays are allocated and freed again for every trial, and on a
+    virtual machine each page of a block fresh from the system costs a fault of microseconds
+    when first written (docs/kinetics.md, "Speed": half of a 1,000-frame trial's kinetics).
+    The process keeps its peak size instead of shrinking between trials."""
+    global _freed_kept
+    if _freed_kept is None:
+        _freed_kept = False
+        if sys.platform.startswith("linux"):
+            import ctypes
+
+            try:
+                libc = ctypes.CDLL(None)
+                _freed_kept = bool(libc.mallopt(-3, MMAP_THRESHOLD)      # M_MMAP_THRESHOLD
+                                   and libc.mallopt(-1, TRIM_THRESHOLD))  # M_TRIM_THRESHOLD
+            except (OSError, AttributeError):     # not glibc
+                pass
+    return _freed_kept
+
+
+_freed_kept: bool | None = None
+
+
 SWITCH_INTERVAL_S = 0.0005   # a live process's threads hand the GIL on within this (5 ms default)
 
 

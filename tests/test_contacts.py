@@ -122,9 +122,18 @@ def test_a_second_plate_under_a_loaded_foot_is_left_out():
     assert [c.side for c in applied] == ["L", None] and applied[1].reason == SECOND_PLATE
 
 
-def test_a_moment_is_resolved_in_the_frame_the_lab_file_chooses():
-    from mocaplab.processing.analysis.kinetics import _resolve
+def _resolve(m, ref, body, convention, resolution, signs):
+    from mocaplab.processing.analysis.kinetics import RESOLUTIONS, component_axes
+    from mocaplab.processing.numerics import kernels
 
+    out = np.empty_like(m)
+    kernels.resolve_moments(m[:, None], ref[:, None].copy(), body[:, None].copy(),
+                            RESOLUTIONS.index(resolution), component_axes(convention),
+                            np.array([signs], dtype=float), out[:, None])
+    return out
+
+
+def test_a_moment_is_resolved_in_the_frame_the_lab_file_chooses():
     ref = np.eye(3)[None]                                   # the reference body: lab axes
     quarter = np.array([[[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]])   # the moving body: 90 deg about x
     m = np.array([[2.0, 3.0, 5.0]])

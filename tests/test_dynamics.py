@@ -150,3 +150,97 @@ def test_inertia_is_symmetric_about_the_long_axis():
 
 def test_the_lab_file_knows_the_rows_of_the_table():
     assert tuple(DE_LEVA_1996) == SEGMENT_ROWS
+
+
+def _two_legs(n=240, seed=11):
+    """Points of two legs and a pelvis turning and moving smoothly (mm), each body's three
+    frame markers and each segment's ends, a gap in one marker, and the feet's loads."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 100.0
+    names, tracks = [], []
+
+    def track(base, amp, freq, phase):
+        return base + amp * np.sin(2 * np.pi * freq * t[:, None] + phase)
+
+    for i in range(4 * 2 * 3 + 12):                  # frame markers, then segment ends
+        names.append(f"P{i}")
+        tracks.append(track(rng.uniform(-500, 900, 3), rng.uniform(5, 60, 3),
+                            rng.uniform(0.3, 1.5, 3), rng.uniform(0, 6, 3)))
+    points = np.stack(tracks, axis=1)
+    points[100:104, 2] = np.nan                      # a marker of the first foot's frame unseen
+    ground = np.stack([np.stack([track(np.array([10.0, 5.0, 700.0]), 50, 1.0, 0.0),
+                                 track(np.array([0.1, 0.05, 0.0]), 0.05, 0.5, 1.0),
+                                 track(np.zeros(3), 2.0, 0.7, 2.0)], axis=1)
+                       for _ in range(2)], axis=1)   # (n, sides, force/cop/free, 3)
+    return t, points, ground
+
+
+def test_the_compiled_legs_equal_the_numpy_statement_of_the_method():
+    """kernels.leg_kinetics (frames, ends, derivatives, inertia, Newton-Euler, resolution in
+    one compiled pass) against the same steps written with this module's numpy functions."""
+    from mocaplab.processing.numerics import kernels
+    from mocaplab.processing.numerics.rigid import technical_frame
+    from mocaplab.processing.numerics.signal import derivatives
+
+    t, points, ground = _two_legs()
+    n = len(t)
+    # bodies: per side foot, shank, thigh (markers 0..17), then the pelvis (18..20)
+    frames = np.array([[3 * b, 3 * b + 1, 3 * b + 2] for b in range(7)], dtype=np.intp)
+    body = np.array([0, 1, 2, 3, 4, 5], dtype=np.intp)
+    above = np.array([1, 2, 6, 4, 5, 6], dtype=np.intp)
+    e = 24                                            # first segment-end point
+    prox = [[e], [e + 1, e + 2], [e + 3], [e + 6], [e + 7, e + 8], [e + 9]]
+    dist = [[e + 4], [e + 10, e + 5], [e + 1, e + 2], [e + 11], [e + 10, e + 11], [e + 7, e + 8]]
+    groups = prox + dist
+    ends = np.zeros((12, 2), dtype=np.intp)
+    for i, g in enumerate(groups):
+        ends[i, :len(g)] = g
+    counts = np.array([len(g) for g in groups], dtype=np.intp)
+    rows = [DE_LEVA_1996[f"male_{s}"] for s in ("foot", "shank", "thigh")] * 2
+    mass = 75.0
+    table = np.array([[r.mass * mass, r.com, *r.radii] for r in rows])
+    gravity = np.array([0.0, 0.0, -G])
+    order = np.array([0, 2, 1], dtype=np.intp)      # paper: flexion x, abduction z, rotation y
+    signs = np.tile([1.0, -1.0, 1.0], (6, 1))
+    for resolution in range(3):
+        moment, power = np.empty((n, 6, 3)), np.empty((n, 6))
+        kernels.leg_kinetics(t, points, ends, counts, frames, body, above, table, ground,
+                             gravity, resolution, order, signs, mass, moment, power)
+        rot = [technical_frame(*(points[:, m] for m in f)) for f in frames]
+        omega, alpha = zip(*(angular_velocity(r, t) for r in rot))
+        ends_m = [np.mean([points[:, m] for m in g], axis=0) / 1000.0 for g in groups]
+        for side in range(2):
+            motions = []
+            for g in range(3):
+                q = 3 * side + g
+                p, d = ends_m[q], ends_m[6 + q]
+                com = p + rows[q].com * (d - p)
+                _, acc = derivatives(com, t)
+                length = np.linalg.norm(p - d, axis=1)
+                inertia = inertia_tensor(table[q, 0], length, rows[q].radii,
+                                         (p - d) / length[:, None])
+                joint = ends_m[6 + q + 1] if g < 2 else p
+                motions.append(SegmentMotion(table[q, 0], com, acc, inertia, omega[body[q]],
+                                             alpha[body[q]], joint, d))
+            loads = leg_dynamics(*motions, ground[:, side, 0], ground[:, side, 1],
+                                 ground[:, side, 2], omega[6], gravity=gravity)
+            for g, name in enumerate(("ankle", "knee", "hip")):
+                q = 3 * side + g
+                r_ref, r_body = rot[above[q]], rot[body[q]]
+                if resolution == 2:
+                    e1, e3 = r_ref[:, :, order[0]], r_body[:, :, order[2]]
+                    e2 = np.cross(e3, e1)
+                    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+                    axes = [e1, e2, e3]
+                else:
+                    frame = r_body if resolution == 0 else r_ref
+                    axes = [frame[:, :, order[c]] for c in range(3)]
+                want = np.column_stack([np.sum(loads[name].moment * a, axis=1) for a in axes])
+                want = want * signs[q] / mass
+                got = moment[:, q]
+                np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+                scale = np.nanmax(np.abs(want))
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * scale)
+                np.testing.assert_allclose(power[:, q], loads[name].power / mass, rtol=0,
+                                           atol=1e-11 * np.nanmax(np.abs(loads[name].power)))
+    assert np.isnan(moment[100:104, 0]).all() and np.isfinite(moment[:, 3]).all()

@@ -93,3 +93,43 @@ def test_spline_derivatives_are_scipys_on_uneven_times(n):
     spline = CubicSpline(t, y, axis=0, bc_type="not-a-knot")
     np.testing.assert_allclose(slope, spline(t, 1), rtol=1e-10, atol=1e-9 * np.abs(slope).max())
     np.testing.assert_allclose(second, spline(t, 2), rtol=1e-10, atol=1e-9 * np.abs(second).max())
+
+
+@pytest.mark.parametrize("sections,padlen", [(1, 9), (2, 15), (3, 4)])
+def test_the_compiled_zero_lag_filter_is_scipys_to_the_last_bit(sections, padlen):
+    from scipy.signal import butter, sosfilt_zi, sosfiltfilt
+
+    from mocaplab.processing.numerics import kernels
+
+    rng = np.random.default_rng(sections)
+    x = rng.normal(size=(300, 7)).cumsum(axis=0)
+    sos = butter(2 * sections, 0.13, output="sos")
+    out = np.empty_like(x)
+    kernels.sos_filtfilt(sos, np.ascontiguousarray(sosfilt_zi(sos)), x, padlen, out)
+    assert np.array_equal(out, sosfiltfilt(sos, x, axis=0, padlen=padlen))
+
+
+def test_lowpass_leaves_its_input_as_it_was():
+    x = np.random.default_rng(3).normal(size=(200, 4))
+    before = x.copy()
+    lowpass(x, 100.0)
+    assert np.array_equal(x, before)
+
+
+def test_compiled_derivatives_by_runs_are_the_batchs_derivatives():
+    from mocaplab.processing.numerics import kernels
+
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.008, 0.012, 120))
+    y = rng.normal(size=(120, 5)).cumsum(axis=0)
+    y[10:13, 1] = np.nan                     # a gap
+    y[60:62, 2] = np.nan                     # a gap leaving a run of 3 (no derivative) after it
+    y[65:, 2] = np.nan
+    y[:, 4] = np.nan                         # never seen
+    slope, second = np.empty_like(y), np.empty_like(y)
+    kernels.derivatives_by_runs(t, y, slope, second)
+    d1, d2 = derivatives(y, t)
+    np.testing.assert_array_equal(np.isnan(slope), np.isnan(d1))
+    np.testing.assert_allclose(slope, d1, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(second, d2, rtol=1e-12, atol=1e-9)
+    assert np.isnan(slope[62:65, 2]).all() and np.isfinite(slope[13:, 1]).all()

@@ -8,19 +8,19 @@ point the trial lacks) raises :class:`KineticsError`, one line, and its angles s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import COMPONENTS, Kinetics, LabConfig
+from ..config import COMPONENTS, RESOLUTIONS, Kinetics, LabConfig
 from ..errors import MocapError
+from ..numerics import kernels
 from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
-from ..numerics.dynamics import DE_LEVA_1996, G, SegmentMotion, angular_velocity, inertia_tensor, leg_dynamics
+from ..numerics.dynamics import DE_LEVA_1996, G
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
 from ..numerics.plates import centre_of_pressure, frame_samples
 from ..numerics.preprocess import fill_gaps
-from ..numerics.rigid import technical_frame
-from ..numerics.signal import derivatives, lowpass, sample_rate_hz
+from ..numerics.signal import lowpass, sample_rate_hz
 from ..records import ForcePlate, Trial
 
 JOINT_ORDER = ("ankle", "knee", "hip")
@@ -181,29 +181,17 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
             # taken down to a near-zero load (the filter smooths the contact's first frames)
             c, f = centre_of_pressure(p.geometry, force[a:b], moment[a:b],
                                       threshold_n=MIN_LOAD_N)
-            cop[a:b], free[a:b] = np.nan_to_num(c), np.nan_to_num(f)
+            cop[a:b], free[a:b] = np.where(np.isnan(c), 0.0, c), np.where(np.isnan(f), 0.0, f)
         out.append(FramePlate(p, measured, force, cop, free))
     return out
 
 
-def _resolve(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray, convention: str,
-             resolution: str, signs: tuple[float, float, float]) -> np.ndarray:
-    """A joint moment's components (flexion, abduction, rotation) along the joint's axes as
-    the angle convention names them (paper: x flexion, z abduction, y rotation; Cardan abc: a,
-    b, c), in the distal body's frame, the proximal body's, or the joint's own axes (the
-    reference's first, the floating one, the body's third)."""
+def component_axes(convention: str) -> np.ndarray:
+    """The body axes (0 x, 1 y, 2 z) a joint moment's flexion, abduction and rotation are
+    taken along, as the angle convention names them: paper x, z, y; Cardan ``abc`` a, b, c
+    (:func:`kernels.resolve_moments` resolves them in the frame ``kinetics.resolution`` picks)."""
     seq = "xzy" if convention == "paper" else convention.split(":", 1)[1]
-    ia, ib, ic = (AXIS[a] for a in seq)
-    if resolution == "joint":
-        e1, e3 = r_ref[:, :, ia], r_body[:, :, ic]
-        e2 = np.cross(e3, e1)
-        e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
-        axes = (e1, e2, e3)
-    else:
-        frame = r_body if resolution == "distal" else r_ref
-        axes = (frame[:, :, ia], frame[:, :, ib], frame[:, :, ic])
-    comps = np.column_stack([np.einsum("ni,ni->n", moment, e) for e in axes])
-    return comps * np.asarray(signs)
+    return np.array([AXIS[a] for a in seq], dtype=np.intp)
 
 
 class TrialPlates:
@@ -217,20 +205,19 @@ class TrialPlates:
         assert k is not None
         if trial.plate_errors:
             raise KineticsError(f"kinetics: {trial.plate_errors[0]}")
-        self.trial, self.clean, self.config, self.k = trial, clean, config, k
+        self.trial, self.config, self.k = trial, config, k
+        self.clean = np.ascontiguousarray(clean, dtype=np.float64)
         self.where, self.max_gap_s = where, max_gap_s
         self.n = len(trial.frame)
         self.rate = sample_rate_hz(trial.time_s)
         self.pos = {m: i for i, m in enumerate(names)}
-        self._points: dict[str, np.ndarray] = {}
-        self._rotations: dict[str, np.ndarray] = {}
+        self._index: dict[str, int] = {}
+        self._stack: np.ndarray | None = None
         self.plates = _frame_plates(trial, k, self.n, self.rate)
         self.chains = chains(k, config)
         self._gather(self._needed())
-        feet = {c.side: np.stack([self.mean_point(c.segments[0].proximal),
-                                  self.mean_point(c.segments[0].distal),
-                                  self.mean_point(c.segments[1].distal)], axis=1)
-                for c in self.chains}
+        feet = {c.side: self.mean_points([c.segments[0].proximal, c.segments[0].distal,
+                                          c.segments[1].distal]) for c in self.chains}
         self.up = lab_up(k, trial, np.concatenate(list(feet.values()), axis=1))
         by_hand = dict(k.assign).get(trial.name)
         hand = dict(enumerate(by_hand)) if by_hand else None
@@ -254,36 +241,46 @@ class TrialPlates:
         return list(dict.fromkeys(names))
 
     def _gather(self, names: list[str]) -> None:
-        """The points, gap-filled, then low-passed by the kinetics filter all at once."""
-        columns = []
+        """The points not yet gathered, gap-filled, then low-passed by the kinetics filter all
+        at once, kept side by side in one ``(n, P, 3)`` array."""
+        names = [m for m in dict.fromkeys(names) if m not in self._index]
+        if not names:
+            return
         for m in names:
-            if m in self.pos:
-                columns.append(self.clean[:, self.pos[m]])
-            elif m in self.trial.marker_names:
-                columns.append(fill_gaps(self.trial.select((m,)), self.trial.time_s,
-                                         max_gap_s=self.max_gap_s)[:, 0])
-            else:
+            if m not in self.pos and m not in self.trial.marker_names:
                 raise KineticsError(f"{self.where}: sheet {self.trial.name!r}: kinetics: point "
                                     f"{m!r} is not in the trial")
-        raw = np.stack(columns, axis=1)
+        raw = np.empty((self.n, len(names), 3))
+        mine = [i for i, m in enumerate(names) if m in self.pos]
+        kernels.gather_points(self.clean, np.array([self.pos[names[i]] for i in mine],
+                                                   dtype=np.intp),
+                              raw, np.array(mine, dtype=np.intp))
+        others = [i for i, m in enumerate(names) if m not in self.pos]
+        if others:
+            filled = fill_gaps(self.trial.select(tuple(names[i] for i in others)),
+                               self.trial.time_s, max_gap_s=self.max_gap_s)
+            kernels.gather_points(filled, np.arange(len(others)), raw,
+                                  np.array(others, dtype=np.intp))
         cut = self.k.cutoff_hz
         done = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 else raw
-        self._points.update({m: done[:, i] for i, m in enumerate(names)})
+        first = len(self._index)
+        self._index.update({m: first + i for i, m in enumerate(names)})
+        self._stack = done if self._stack is None else np.concatenate([self._stack, done], axis=1)
 
-    def point(self, m: str) -> np.ndarray:
-        """A point of the lab or the trial, gap-filled and low-passed by the kinetics filter."""
-        if m not in self._points:
-            self._gather([m])
-        return self._points[m]
+    def groups(self, groups: list[tuple[str, ...]]) -> tuple[np.ndarray, np.ndarray]:
+        """The kernels' form of point groups: each group's points' places in the stack
+        ``(len(groups), most)`` and their counts."""
+        self._gather([m for g in groups for m in g])
+        ends = np.zeros((len(groups), max(len(g) for g in groups)), dtype=np.intp)
+        for e, g in enumerate(groups):
+            ends[e, :len(g)] = [self._index[m] for m in g]
+        return ends, np.array([len(g) for g in groups], dtype=np.intp)
 
-    def mean_point(self, ms: tuple[str, ...]) -> np.ndarray:
-        return np.mean([self.point(m) for m in ms], axis=0)
-
-    def rotation(self, body: str) -> np.ndarray:
-        if body not in self._rotations:
-            b = self.config.body(body)
-            self._rotations[body] = technical_frame(*(self.point(m) for m in b.frame))
-        return self._rotations[body]
+    def mean_points(self, groups: list[tuple[str, ...]]) -> np.ndarray:
+        """``(n, len(groups), 3)``: each group's mean point."""
+        out = np.empty((self.n, len(groups), 3))
+        kernels.group_means(self._stack, *self.groups(groups), 1.0, out)
+        return out
 
     def events(self) -> list[GaitEvent]:
         """A foot strike and a foot off for each contact applied to a foot (source
@@ -319,7 +316,9 @@ class TrialPlates:
         return sorted(out, key=lambda e: (e.time_s, e.side, e.event))
 
     def dynamics(self, info: dict) -> KineticsResult:
-        """The joint moments and powers of each side (see the module's doc)."""
+        """The joint moments and powers of each side (see the module's doc), every side,
+        segment and body at once: the bodies' rotations and their derivatives in one pass
+        each, Newton-Euler over both legs in one compiled pass."""
         trial, k, config = self.trial, self.k, self.config
         if not any(c.side for c in self.contacts):
             raise KineticsError(f"{self.where}: sheet {trial.name!r}: kinetics: no valid contact ("
@@ -329,41 +328,36 @@ class TrialPlates:
                                              for c in self.contacts) or "no plate is loaded")
                                 + ")")
         mass = body_mass(info, self.where)
-        gravity = -G * self.up
+        n, ns = self.n, len(self.chains)
+        segs = [seg for chain in self.chains for seg in chain.segments]     # foot, shank, thigh
+        bodies = list(dict.fromkeys([seg.body for seg in segs]
+                                    + [chain.pelvis for chain in self.chains]))
+        frames = [self.config.body(b).frame for b in bodies]
+        self._gather([m for f in frames for m in f])
+        ends, counts = self.groups([seg.proximal for seg in segs] + [seg.distal for seg in segs])
+        rows = [DE_LEVA_1996[table_row(seg.table, info)] for seg in segs]
+        table = np.array([[r.mass * mass, r.com, *r.radii] for r in rows])
+        loads = [self.loads[chain.side] for chain in self.chains]
+        ground = np.stack([np.stack([ld.force, ld.cop / 1000.0, ld.free_moment / 1000.0], axis=1)
+                           for ld in loads], axis=1)                        # (n, S, 3, 3)
+        joints = [j for chain in self.chains for j in chain.joints]
+        moment, power = np.empty((n, 3 * ns, 3)), np.empty((n, 3 * ns))
+        kernels.leg_kinetics(
+            np.ascontiguousarray(trial.time_s, dtype=np.float64), self._stack, ends, counts,
+            np.array([[self._index[m] for m in f] for f in frames], dtype=np.intp),
+            np.array([bodies.index(seg.body) for seg in segs], dtype=np.intp),
+            np.array([bodies.index(b) for chain in self.chains
+                      for b in (chain.segments[1].body, chain.segments[2].body, chain.pelvis)],
+                     dtype=np.intp),
+            table, ground, -G * self.up, RESOLUTIONS.index(k.resolution),
+            component_axes(config.convention),
+            np.array([j.signs for j in joints], dtype=np.float64), mass, moment, power)
         result = KineticsResult(contacts=self.contacts, sides=self.sides)
-        pelvis: dict[str, np.ndarray] = {}
-        for chain in self.chains:
-            motions = []
-            for seg in chain.segments:
-                prox = self.mean_point(seg.proximal) / 1000.0
-                dist = self.mean_point(seg.distal) / 1000.0
-                axis = prox - dist
-                length = np.linalg.norm(axis, axis=1)
-                params = DE_LEVA_1996[table_row(seg.table, info)]
-                m = params.mass * mass
-                com = prox + params.com * (dist - prox)
-                _, com_acc = derivatives(com, trial.time_s)
-                omega, alpha = angular_velocity(self.rotation(seg.body), trial.time_s)
-                inertia = inertia_tensor(m, length, params.radii, axis / length[:, None])
-                motions.append(SegmentMotion(m, com, com_acc, inertia, omega, alpha, prox, dist))
-            foot, shank, thigh = motions
-            # the joints are where the segments meet: the ankle at the shank's distal end, the
-            # knee at the thigh's, the hip at the thigh's proximal end
-            foot = replace(foot, proximal=shank.distal, distal=shank.distal)
-            shank = replace(shank, proximal=thigh.distal)
-            if chain.pelvis not in pelvis:
-                pelvis[chain.pelvis] = angular_velocity(self.rotation(chain.pelvis),
-                                                        trial.time_s)[0]
-            load = self.loads[chain.side]
-            out = leg_dynamics(foot, shank, thigh, load.force, load.cop / 1000.0,
-                               load.free_moment / 1000.0, pelvis[chain.pelvis], gravity=gravity)
-            for name, joint in zip(JOINT_ORDER, chain.joints):
-                comps = _resolve(out[name].moment, self.rotation(joint.reference),
-                                 self.rotation(joint.moving), config.convention, k.resolution,
-                                 joint.signs)
-                result.moments[joint.name] = comps / mass
-                result.powers[joint.name] = out[name].power / mass
-                result.joint_sides[joint.name] = chain.side
+        for i, j in enumerate(joints):
+            result.moments[j.name] = moment[:, i]
+            result.powers[j.name] = power[:, i]
+            result.joint_sides[j.name] = self.chains[i // 3].side
+        for chain, load in zip(self.chains, loads):
             result.grf[chain.side] = load.force / mass
             cop = load.cop.copy()
             cop[~load.loaded] = np.nan

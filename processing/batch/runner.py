@@ -18,7 +18,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mocaplab.common import case_clash, die_with_parent
+from mocaplab.common import case_clash, die_with_parent, keep_freed_memory
 
 from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, population, subject_stats
@@ -245,6 +245,7 @@ def run_subject(job: SubjectJob, config: LabConfig, stage_dir: str, version: str
                 reference: Reference | None = None) -> SubjectOutcome:
     """Read, compute and write one subject into ``stage_dir``, scored against ``reference``
     when given (docs/scores.md). Never raises: every problem becomes the outcome."""
+    keep_freed_memory()
     out = Path(stage_dir)
     out.mkdir(parents=True, exist_ok=True)
     outcome = SubjectOutcome(job.label, None)

@@ -8,7 +8,7 @@ its points is lower than ``height_mm`` above the plate's surface, inside its out
 than ``speed_mm_s`` (a swing foot passing low over the plate does not stand on it); it is
 *partly off* when one of its low, slow points is outside the outline while the plate is loaded.
 
-Lengths in mm, forces in N, moments in N mm, lab axes; time first. Pure numpy.
+Lengths in mm, forces in N, moments in N mm, lab axes; time first.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .plates import PlateGeometry
 
 TWO_FEET = "two feet on the plate"
@@ -54,7 +55,7 @@ class FootLoad:
 
 def loaded_runs(normal_force: np.ndarray, threshold_n: float) -> list[tuple[int, int]]:
     """Runs ``[start, end)`` of frames whose normal force is at least ``threshold_n``."""
-    on = np.abs(np.nan_to_num(normal_force)) >= threshold_n
+    on = np.abs(normal_force) >= threshold_n              # NaN is never loaded
     d = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
@@ -99,8 +100,10 @@ def point_speeds(points: np.ndarray, time_s: np.ndarray) -> np.ndarray:
     """Each point's speed ``(n, k)`` mm/s, by central differences (NaN where not seen)."""
     if len(time_s) < 2:
         return np.zeros(points.shape[:2])
-    v = np.gradient(points, time_s, axis=0)
-    return np.linalg.norm(v, axis=-1)
+    out = np.empty(points.shape[:2])
+    kernels.point_speeds(np.ascontiguousarray(points, dtype=np.float64),
+                         np.ascontiguousarray(time_s, dtype=np.float64), out)
+    return out
 
 
 def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndarray],

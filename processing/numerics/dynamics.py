@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .signal import derivatives
 
 G = 9.80665                               # standard gravity, m/s^2
@@ -80,69 +81,79 @@ class JointLoad:
     power: np.ndarray          # (n,) W
 
 
-def inertia_tensor(mass: float, length: np.ndarray, radii: tuple[float, float, float],
+def inertia_tensor(mass: np.ndarray | float, length: np.ndarray,
+                   radii: tuple[np.ndarray | float, np.ndarray | float, np.ndarray | float],
                    long_axis: np.ndarray) -> np.ndarray:
-    """``(n, 3, 3)`` lab inertia tensors about the centre of mass of a segment whose radii of
-    gyration (fractions of ``length`` ``(n,)`` m) are taken as symmetric about its long axis
-    ``(n, 3)`` unit: the mean of the two transverse radii about any transverse axis (they differ
-    by at most 5 % in de Leva's table)."""
-    transverse = 0.5 * (radii[0] + radii[1]) * length
-    along = radii[2] * length
+    """Lab inertia tensors ``(..., 3, 3)`` about the centre of mass of segments whose radii of
+    gyration (fractions of ``length`` ``(...)`` m) are taken as symmetric about their long axis
+    ``(..., 3)`` unit: the mean of the two transverse radii about any transverse axis (they
+    differ by at most 5 % in de Leva's table). ``mass`` and the radii are scalars or one per
+    segment, broadcasting against ``length``'s last axis (several segments at once)."""
+    transverse = 0.5 * (np.asarray(radii[0]) + np.asarray(radii[1])) * length
+    along = np.asarray(radii[2]) * length
     e = long_axis
-    outer = e[:, :, None] * e[:, None, :]
-    eye = np.eye(3)[None]
-    return mass * ((transverse ** 2)[:, None, None] * (eye - outer)
-                   + (along ** 2)[:, None, None] * outer)
+    outer = e[..., :, None] * e[..., None, :]
+    eye = np.eye(3)
+    return np.asarray(mass)[..., None, None] * ((transverse ** 2)[..., None, None] * (eye - outer)
+                                                + (along ** 2)[..., None, None] * outer)
 
 
 def angular_velocity(rotation: np.ndarray, time_s: np.ndarray, *, method: str = "spline"
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """A body's angular velocity and acceleration ``(n, 3)`` in the lab (rad/s, rad/s^2) from its
-    rotations ``(n, 3, 3)``: ``omega`` from the skew part of ``dR/dt R^T``, ``alpha`` its time
-    derivative, both by the spline derivatives of the batch (:func:`signal.derivatives`)."""
+    """Bodies' angular velocities and accelerations ``(n, ..., 3)`` in the lab (rad/s,
+    rad/s^2) from their rotations ``(n, ..., 3, 3)`` (one body, or several at once): ``omega``
+    from the skew part of ``dR/dt R^T``, ``alpha`` its time derivative, both by the spline
+    derivatives of the batch (:func:`signal.derivatives`)."""
     d_rot, _ = derivatives(rotation, time_s, method=method)
-    w = d_rot @ np.swapaxes(rotation, 1, 2)
-    omega = 0.5 * np.stack([w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0],
-                            w[:, 1, 0] - w[:, 0, 1]], axis=1)
+    w = d_rot @ np.swapaxes(rotation, -1, -2)
+    omega = 0.5 * np.stack([w[..., 2, 1] - w[..., 1, 2], w[..., 0, 2] - w[..., 2, 0],
+                            w[..., 1, 0] - w[..., 0, 1]], axis=-1)
     alpha, _ = derivatives(omega, time_s, method=method)
     return omega, alpha
 
 
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of ``(n, 3)`` arrays (``numpy.cross`` without its axis
-    handling, which costs more than the products on a trial's arrays)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.column_stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+def chains_dynamics(mass: np.ndarray, com: np.ndarray, com_acceleration: np.ndarray,
+                    inertia: np.ndarray, omega: np.ndarray, alpha: np.ndarray,
+                    joint: np.ndarray, ground: np.ndarray, omega_above: np.ndarray, *,
+                    gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Newton-Euler over ``S`` chains of ``G`` segments each, distal first, in one compiled pass
+    (:func:`kernels.newton_euler`).
 
+    ``mass`` ``(S, G)`` kg; ``com``, ``com_acceleration``, ``omega``, ``alpha`` ``(n, S, G, 3)``;
+    ``inertia`` ``(n, S, G, 3, 3)``; ``joint`` ``(n, S, G, 3)`` each segment's proximal joint;
+    ``ground`` ``(n, S, 3, 3)`` the force on each chain's first segment, its point of
+    application and the free moment; ``omega_above`` ``(n, S, G, 3)`` the angular velocity of the
+    body above each segment (for the power). Returns the force and moment ``(n, S, G, 3)`` each
+    segment's proximal neighbour puts on it at its joint, and the joint power ``(n, S, G)``."""
+    def c(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=np.float64)
 
-def _euler(seg: SegmentMotion, force_d: np.ndarray, moment_d: np.ndarray, at_d: np.ndarray,
-           gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The proximal force and moment on ``seg`` given its distal load applied at ``at_d``."""
-    force_p = seg.mass * (seg.com_acceleration - gravity) - force_d
-    i_omega = np.einsum("nij,nj->ni", seg.inertia, seg.omega)
-    change = np.einsum("nij,nj->ni", seg.inertia, seg.alpha) + cross(seg.omega, i_omega)
-    moment_p = (change - moment_d - cross(at_d - seg.com, force_d)
-                - cross(seg.proximal - seg.com, force_p))
-    return force_p, moment_p
+    n, ns, ng = com.shape[:3]
+    force, moment, power = np.empty((n, ns, ng, 3)), np.empty((n, ns, ng, 3)), np.empty((n, ns, ng))
+    kernels.newton_euler(c(mass), c(com), c(com_acceleration), c(inertia), c(omega), c(alpha),
+                         c(joint), c(ground), c(omega_above), c(gravity), force, moment, power)
+    return force, moment, power
 
 
 def leg_dynamics(foot: SegmentMotion, shank: SegmentMotion, thigh: SegmentMotion,
                  ground_force: np.ndarray, cop: np.ndarray, free_moment: np.ndarray,
                  pelvis_omega: np.ndarray, *, gravity: np.ndarray) -> dict[str, JointLoad]:
-    """The ankle, knee and hip loads of one leg, bottom up.
+    """The ankle, knee and hip loads of one leg, bottom up (:func:`chains_dynamics`).
 
     ``ground_force`` ``(n, 3)`` N is the ground's reaction on the foot, applied at ``cop``
     ``(n, 3)`` m, with the free moment ``(n, 3)`` N m; zero force (and any finite ``cop``)
     where the foot carries no load. ``pelvis_omega`` is the pelvis's angular velocity, for the
     hip's power; ``gravity`` ``(3,)`` m/s^2 the lab's."""
-    out: dict[str, JointLoad] = {}
-    force_d, moment_d, at_d = ground_force, free_moment, cop
-    chain = (("ankle", foot, shank.omega), ("knee", shank, thigh.omega),
-             ("hip", thigh, pelvis_omega))
-    for name, seg, omega_above in chain:
-        force_p, moment_p = _euler(seg, force_d, moment_d, at_d, gravity)
-        power = np.einsum("ni,ni->n", moment_p, seg.omega - omega_above)
-        out[name] = JointLoad(force_p, moment_p, power)
-        force_d, moment_d, at_d = -force_p, -moment_p, seg.proximal
-    return out
+    segs = (foot, shank, thigh)
+
+    def per_segment(field: str) -> np.ndarray:
+        return np.stack([getattr(s, field) for s in segs], axis=1)[:, None]
+
+    above = np.stack([shank.omega, thigh.omega, pelvis_omega], axis=1)[:, None]
+    ground = np.stack([ground_force, cop, free_moment], axis=1)[:, None]
+    force, moment, power = chains_dynamics(
+        np.array([[s.mass for s in segs]]), per_segment("com"), per_segment("com_acceleration"),
+        per_segment("inertia"), per_segment("omega"), per_segment("alpha"),
+        per_segment("proximal"), ground, above, gravity=gravity)
+    return {name: JointLoad(force[:, 0, g], moment[:, 0, g], power[:, 0, g])
+            for g, name in enumerate(("ankle", "knee", "hip"))}

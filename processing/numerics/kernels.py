@@ -560,49 +560,410 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
     The slopes solve the spline's tridiagonal system, the same for every column, so it is
     eliminated once and every column carried along (Thomas' algorithm: the interior rows are
     diagonally dominant, and the not-a-knot rows leave a pivot of ``h0 + h1``); a knot's second
-    derivative comes from its interval's Hermite cubic.
+    derivative comes from its interval's Hermite cubic. Every coefficient that depends on the
+    times alone (the rows' weights, the pivots' reciprocals) is worked out once, so a column's
+    values meet only products and sums.
     """
     n, c = y.shape
-    pivot = np.empty(n)
+    # row i's right-hand side is a (y_i - y_{i-1}) + b (y_{i+1} - y_i), for rows 0 and n-1 of
+    # the differences next to them
+    a = np.empty(n)
+    b = np.empty(n)
+    w = np.zeros(n)          # the multiple of row i-1 taken from row i
+    inv = np.empty(n)        # 1 / pivot
+    right = np.empty(n)      # the entry right of row i's diagonal
     # row 0, not-a-knot: h1 s0 + (h0 + h1) s1 = ((h0 + 2 (h0 + h1)) h1 m0 + h0^2 m1) / (h0 + h1)
     h0 = t[1] - t[0]
     h1 = t[2] - t[1]
-    pivot[0] = h1
-    for k in range(c):
-        m0 = (y[1, k] - y[0, k]) / h0
-        m1 = (y[2, k] - y[1, k]) / h1
-        slope[0, k] = ((h0 + 2.0 * (h0 + h1)) * h1 * m0 + h0 * h0 * m1) / (h0 + h1)
-    upper = h0 + h1                       # the entry right of the diagonal in the row above
+    a[0] = (h0 + 2.0 * (h0 + h1)) * h1 / (h0 + h1) / h0
+    b[0] = h0 * h0 / (h0 + h1) / h1
+    pivot = h1
+    inv[0] = 1.0 / pivot
+    right[0] = h0 + h1
     for i in range(1, n - 1):
         hp = t[i] - t[i - 1]
         hi = t[i + 1] - t[i]
-        w = hi / pivot[i - 1]               # row i: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1}
-        pivot[i] = 2.0 * (hp + hi) - w * upper
-        for k in range(c):
-            rhs = 3.0 * (hi * (y[i, k] - y[i - 1, k]) / hp + hp * (y[i + 1, k] - y[i, k]) / hi)
-            slope[i, k] = rhs - w * slope[i - 1, k]
-        upper = hp
+        # row i: h_i s_{i-1} + 2 (h_{i-1} + h_i) s_i + h_{i-1} s_{i+1}
+        w[i] = hi * inv[i - 1]
+        pivot = 2.0 * (hp + hi) - w[i] * right[i - 1]
+        inv[i] = 1.0 / pivot
+        right[i] = hp
+        a[i] = 3.0 * hi / hp
+        b[i] = 3.0 * hp / hi
     # last row, not-a-knot: (hl + hp) s_{n-2} + hp s_{n-1}
     #                       = (hl^2 m_{n-3} + (2 (hp + hl) + hl) hp m_{n-2}) / (hp + hl)
     hl = t[n - 1] - t[n - 2]
     hp = t[n - 2] - t[n - 3]
-    w = (hl + hp) / pivot[n - 2]
-    pivot[n - 1] = hp - w * upper
+    w[n - 1] = (hl + hp) * inv[n - 2]
+    inv[n - 1] = 1.0 / (hp - w[n - 1] * right[n - 2])
+    a[n - 1] = hl * hl / (hp + hl) / hp          # of y_{n-2} - y_{n-3}
+    b[n - 1] = (2.0 * (hp + hl) + hl) * hp / (hp + hl) / hl
     for k in range(c):
-        ma = (y[n - 2, k] - y[n - 3, k]) / hp
-        mb = (y[n - 1, k] - y[n - 2, k]) / hl
-        rhs = (hl * hl * ma + (2.0 * (hp + hl) + hl) * hp * mb) / (hp + hl)
-        slope[n - 1, k] = (rhs - w * slope[n - 2, k]) / pivot[n - 1]
-    # back substitution; the entry right of row i's diagonal is h_{i-1} (h0 + h1 for row 0)
-    for i in range(n - 2, -1, -1):
-        right = (t[1] - t[0]) + (t[2] - t[1]) if i == 0 else t[i] - t[i - 1]
+        slope[0, k] = a[0] * (y[1, k] - y[0, k]) + b[0] * (y[2, k] - y[1, k])
+    for i in range(1, n - 1):
+        ai, bi, wi = a[i], b[i], w[i]
         for k in range(c):
-            slope[i, k] = (slope[i, k] - right * slope[i + 1, k]) / pivot[i]
+            slope[i, k] = (ai * (y[i, k] - y[i - 1, k]) + bi * (y[i + 1, k] - y[i, k])
+                           - wi * slope[i - 1, k])
+    al, bl, wl, il = a[n - 1], b[n - 1], w[n - 1], inv[n - 1]
+    for k in range(c):
+        slope[n - 1, k] = (al * (y[n - 2, k] - y[n - 3, k]) + bl * (y[n - 1, k] - y[n - 2, k])
+                           - wl * slope[n - 2, k]) * il
+    for i in range(n - 2, -1, -1):
+        ri, ii = right[i], inv[i]
+        for k in range(c):
+            slope[i, k] = (slope[i, k] - ri * slope[i + 1, k]) * ii
     for i in range(n - 1):
         h = t[i + 1] - t[i]
+        d, e, f = 6.0 / (h * h), 4.0 / h, 2.0 / h
         for k in range(c):
-            m = (y[i + 1, k] - y[i, k]) / h
-            second[i, k] = 2.0 * (3.0 * m - 2.0 * slope[i, k] - slope[i + 1, k]) / h
+            second[i, k] = d * (y[i + 1, k] - y[i, k]) - e * slope[i, k] - f * slope[i + 1, k]
+    d, e, f = 6.0 / (hl * hl), 2.0 / hl, 4.0 / hl
     for k in range(c):
-        m = (y[n - 1, k] - y[n - 2, k]) / hl
-        second[n - 1, k] = (-6.0 * m + 2.0 * slope[n - 2, k] + 4.0 * slope[n - 1, k]) / hl
+        second[n - 1, k] = -d * (y[n - 1, k] - y[n - 2, k]) + e * slope[n - 2, k] + f * slope[n - 1, k]
+
+
+@njit(cache=True, nogil=True)
+def sos_filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, pad: int, out: np.ndarray
+                 ) -> None:
+    """``scipy.signal.sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=pad)`` of each column
+    of ``x`` ``(m, c)`` (finite, ``m > pad``) into ``out``, ``zi`` being
+    ``scipy.signal.sosfilt_zi(sos)``: the odd extension by ``pad`` samples each end, a forward
+    pass of the second-order sections from the steady state of the first sample, a backward one
+    from that of the last, the extension cut off. Each section is scipy's direct form II
+    transposed, term by term in scipy's order, so the result is scipy's to the last bit."""
+    m, c = x.shape
+    ns = sos.shape[0]
+    length = m + 2 * pad
+    ext = np.empty((length, c))
+    for i in range(pad):
+        for k in range(c):
+            ext[i, k] = 2.0 * x[0, k] - x[pad - i, k]
+            ext[pad + m + i, k] = 2.0 * x[m - 1, k] - x[m - 2 - i, k]
+    ext[pad:pad + m] = x
+    z = np.empty((ns, 2, c))
+    for direction in range(2):
+        first = 0 if direction == 0 else length - 1
+        step = 1 if direction == 0 else -1
+        for s in range(ns):
+            for k in range(c):
+                z[s, 0, k] = zi[s, 0] * ext[first, k]
+                z[s, 1, k] = zi[s, 1] * ext[first, k]
+        i = first
+        for _ in range(length):
+            for k in range(c):
+                xc = ext[i, k]
+                for s in range(ns):
+                    xn = sos[s, 0] * xc + z[s, 0, k]
+                    z[s, 0, k] = sos[s, 1] * xc - sos[s, 4] * xn + z[s, 1, k]
+                    z[s, 1, k] = sos[s, 2] * xc - sos[s, 5] * xn
+                    xc = xn
+                ext[i, k] = xc
+            i += step
+    out[:] = ext[pad:pad + m]
+
+
+@njit(cache=True, nogil=True)
+def gather_points(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: np.ndarray
+                  ) -> None:
+    """``out[:, into[j]] = points[:, take[j]]`` for every ``j``: points of ``(n, k, 3)`` arrays
+    (numpy's fancy indexing along a middle axis costs many times this)."""
+    for f in range(points.shape[0]):
+        for j in range(take.shape[0]):
+            for c in range(3):
+                out[f, into[j], c] = points[f, take[j], c]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _group_means(points, f, ends, counts, scale, out):  # noqa: ANN001, ANN202
+    """Row ``f`` of :func:`group_means`."""
+    for e in range(ends.shape[0]):
+        s0 = s1 = s2 = 0.0
+        for i in range(counts[e]):
+            p = ends[e, i]
+            s0 += points[f, p, 0]
+            s1 += points[f, p, 1]
+            s2 += points[f, p, 2]
+        out[f, e, 0], out[f, e, 1], out[f, e, 2] = s0 * scale[e], s1 * scale[e], s2 * scale[e]
+
+
+@njit(cache=True, nogil=True)
+def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: float,
+                out: np.ndarray) -> None:
+    """``out[:, e]`` ``(n, E, 3)``: the mean of points ``ends[e, :counts[e]]`` of ``points``
+    ``(n, P, 3)``, times ``unit``."""
+    scale = np.empty(ends.shape[0])
+    for e in range(ends.shape[0]):
+        scale[e] = unit / counts[e]
+    for f in range(points.shape[0]):
+        _group_means(points, f, ends, counts, scale, out)
+
+
+@njit(cache=True, nogil=True)
+def point_speeds(points: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
+    """Each point's speed ``out`` ``(n, k)`` from ``points`` ``(n, k, 3)`` at times ``t``,
+    by ``numpy.gradient``'s differences (second-order central on uneven times inside, one-sided
+    at the ends); NaN where a point is not seen."""
+    n, k = points.shape[0], points.shape[1]
+    for f in range(n):
+        if f == 0 or f == n - 1:
+            a, b = (0, 1) if f == 0 else (n - 2, n - 1)
+            h = t[b] - t[a]
+            for j in range(k):
+                acc = 0.0
+                for c in range(3):
+                    v = (points[b, j, c] - points[a, j, c]) / h
+                    acc += v * v
+                out[f, j] = np.sqrt(acc)
+            continue
+        hs = t[f] - t[f - 1]
+        hd = t[f + 1] - t[f]
+        wa, wb, wc = -hd / (hs * (hd + hs)), (hd - hs) / (hd * hs), hs / (hd * (hd + hs))
+        for j in range(k):
+            acc = 0.0
+            for c in range(3):
+                v = wa * points[f - 1, j, c] + wb * points[f, j, c] + wc * points[f + 1, j, c]
+                acc += v * v
+            out[f, j] = np.sqrt(acc)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _segment_load(m, com, acc, tensor, w, a, joint, w_above, gravity, load, force, moment
+                  ):  # noqa: ANN001, ANN202
+    """Newton-Euler of one segment at one frame (SI units): from its distal load ``load``
+    ``(3, 3)`` (force, point of application, moment), its mass, centre of mass and its
+    acceleration, inertia tensor, angular velocity and acceleration, the force and moment its
+    proximal neighbour puts on it at ``joint``, into ``force`` and ``moment`` ``(3,)``; ``load``
+    becomes the next segment's distal load (those two reversed, at the joint). Returns the
+    joint's power, the moment dotted with the angular velocity relative to ``w_above``."""
+    fd0, fd1, fd2 = load[0, 0], load[0, 1], load[0, 2]
+    f0 = m * (acc[0] - gravity[0]) - fd0
+    f1 = m * (acc[1] - gravity[1]) - fd1
+    f2 = m * (acc[2] - gravity[2]) - fd2
+    iw0 = tensor[0, 0] * w[0] + tensor[0, 1] * w[1] + tensor[0, 2] * w[2]
+    iw1 = tensor[1, 0] * w[0] + tensor[1, 1] * w[1] + tensor[1, 2] * w[2]
+    iw2 = tensor[2, 0] * w[0] + tensor[2, 1] * w[1] + tensor[2, 2] * w[2]
+    ch0 = (tensor[0, 0] * a[0] + tensor[0, 1] * a[1] + tensor[0, 2] * a[2]) + (w[1] * iw2 - w[2] * iw1)
+    ch1 = (tensor[1, 0] * a[0] + tensor[1, 1] * a[1] + tensor[1, 2] * a[2]) + (w[2] * iw0 - w[0] * iw2)
+    ch2 = (tensor[2, 0] * a[0] + tensor[2, 1] * a[1] + tensor[2, 2] * a[2]) + (w[0] * iw1 - w[1] * iw0)
+    rd0, rd1, rd2 = load[1, 0] - com[0], load[1, 1] - com[1], load[1, 2] - com[2]
+    rp0, rp1, rp2 = joint[0] - com[0], joint[1] - com[1], joint[2] - com[2]
+    m0 = ch0 - load[2, 0] - (rd1 * fd2 - rd2 * fd1) - (rp1 * f2 - rp2 * f1)
+    m1 = ch1 - load[2, 1] - (rd2 * fd0 - rd0 * fd2) - (rp2 * f0 - rp0 * f2)
+    m2 = ch2 - load[2, 2] - (rd0 * fd1 - rd1 * fd0) - (rp0 * f1 - rp1 * f0)
+    force[0], force[1], force[2] = f0, f1, f2
+    moment[0], moment[1], moment[2] = m0, m1, m2
+    # the segment's proximal load, reversed, is the next one's distal load
+    load[0, 0], load[0, 1], load[0, 2] = -f0, -f1, -f2
+    load[1, 0], load[1, 1], load[1, 2] = joint[0], joint[1], joint[2]
+    load[2, 0], load[2, 1], load[2, 2] = -m0, -m1, -m2
+    return m0 * (w[0] - w_above[0]) + m1 * (w[1] - w_above[1]) + m2 * (w[2] - w_above[2])
+
+
+@njit(cache=True, nogil=True)
+def newton_euler(mass: np.ndarray, com: np.ndarray, acc: np.ndarray, inertia: np.ndarray,
+                 omega: np.ndarray, alpha: np.ndarray, joint: np.ndarray, ground: np.ndarray,
+                 above: np.ndarray, gravity: np.ndarray, force: np.ndarray, moment: np.ndarray,
+                 power: np.ndarray) -> None:
+    """Bottom-up Newton-Euler over ``S`` chains of ``G`` segments, distal first
+    (:mod:`mocaplab.processing.numerics.dynamics` states the equations), every frame.
+
+    ``mass`` ``(S, G)`` kg; per frame ``(n, S, G, ...)``: each segment's centre of mass and its
+    acceleration, inertia tensor ``(3, 3)`` about it in the lab, angular velocity and
+    acceleration, its proximal joint, and the angular velocity of the body above it; ``ground``
+    ``(n, S, 3, 3)`` the ground's force on each chain's first segment, its point of application
+    and the free moment; ``gravity`` ``(3,)``. Writes the proximal neighbour's force and moment
+    on each segment at its joint into ``force`` and ``moment`` ``(n, S, G, 3)``, and the joint's
+    power into ``power`` ``(n, S, G)``. SI units; NaN propagates."""
+    load = np.empty((3, 3))
+    for f in range(com.shape[0]):
+        for s in range(com.shape[1]):
+            load[:] = ground[f, s]
+            for g in range(com.shape[2]):
+                power[f, s, g] = _segment_load(
+                    mass[s, g], com[f, s, g], acc[f, s, g], inertia[f, s, g], omega[f, s, g],
+                    alpha[f, s, g], joint[f, s, g], above[f, s, g], gravity, load,
+                    force[f, s, g], moment[f, s, g])
+
+
+@njit(cache=True, nogil=True)
+def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
+                        ) -> None:
+    """:func:`spline_derivatives` of each run of finite samples of each column of ``y``
+    ``(n, c)``, as :func:`mocaplab.processing.numerics.signal.derivatives` takes them: NaN in
+    runs shorter than 4 samples and where ``y`` is NaN. All columns at once where all is
+    finite."""
+    n, c = y.shape
+    if n >= 4 and np.isfinite(y).all():
+        spline_derivatives(t, y, slope, second)
+        return
+    slope[:] = np.nan
+    second[:] = np.nan
+    for k in range(c):
+        i = 0
+        while i < n:
+            if not np.isfinite(y[i, k]):
+                i += 1
+                continue
+            j = i
+            while j < n and np.isfinite(y[j, k]):
+                j += 1
+            if j - i >= 4:
+                col = np.empty((j - i, 1))
+                col[:, 0] = y[i:j, k]
+                d1 = np.empty_like(col)
+                d2 = np.empty_like(col)
+                spline_derivatives(t[i:j], col, d1, d2)
+                slope[i:j, k] = d1[:, 0]
+                second[i:j, k] = d2[:, 0]
+            i = j
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _resolve_into(m, ra, rb, resolution, order, signs, scale, axes, out):  # noqa: ANN001, ANN202
+    """The components of moment ``m`` ``(3,)`` along a joint's axes, times ``signs`` and
+    ``scale``, into ``out``: the reference body's (``resolution`` 1) or the moving body's (0)
+    axes ``order``, whose rotations ``ra`` and ``rb`` are row-major 9-vectors (columns the
+    axes), or the joint's own (2): the reference's first, the floating axis perpendicular to
+    both, the moving body's third. ``axes`` is ``(3, 3)`` scratch."""
+    if resolution == 2:
+        for k in range(3):
+            axes[0, k] = ra[3 * k + order[0]]
+            axes[2, k] = rb[3 * k + order[2]]
+        x = axes[2, 1] * axes[0, 2] - axes[2, 2] * axes[0, 1]
+        y = axes[2, 2] * axes[0, 0] - axes[2, 0] * axes[0, 2]
+        z = axes[2, 0] * axes[0, 1] - axes[2, 1] * axes[0, 0]
+        norm = np.sqrt(x * x + y * y + z * z)
+        axes[1, 0], axes[1, 1], axes[1, 2] = x / norm, y / norm, z / norm
+    else:
+        frame = rb if resolution == 0 else ra
+        for c in range(3):
+            for k in range(3):
+                axes[c, k] = frame[3 * k + order[c]]
+    for c in range(3):
+        comp = m[0] * axes[c, 0] + m[1] * axes[c, 1] + m[2] * axes[c, 2]
+        out[c] = comp * signs[c] * scale
+
+
+@njit(cache=True, nogil=True)
+def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
+                    resolution: int, order: np.ndarray, signs: np.ndarray, out: np.ndarray
+                    ) -> None:
+    """:func:`leg_kinetics`' resolution of joint moments ``(n, J, 3)`` given the joints'
+    reference and moving bodies' rotations ``(n, J, 3, 3)`` and ``signs`` ``(J, 3)``, into
+    ``out``."""
+    axes = np.empty((3, 3))
+    for f in range(moment.shape[0]):
+        for j in range(moment.shape[1]):
+            _resolve_into(moment[f, j], r_ref[f, j].reshape(9), r_body[f, j].reshape(9),
+                          resolution, order, signs[j], 1.0, axes, out[f, j])
+
+
+@njit(cache=True, nogil=True)
+def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np.ndarray,
+                 frames: np.ndarray, body: np.ndarray, above: np.ndarray, table: np.ndarray,
+                 ground: np.ndarray, gravity: np.ndarray, resolution: int, order: np.ndarray,
+                 signs: np.ndarray, body_mass: float, moment: np.ndarray, power: np.ndarray
+                 ) -> None:
+    """The inverse dynamics of ``S`` legs of three segments (foot, shank, thigh) from their
+    points, in one compiled pass per stage (:mod:`mocaplab.processing.analysis.kinetics`
+    documents each step; the equations are :func:`newton_euler`'s).
+
+    ``points`` ``(n, P, 3)`` mm. Segment ``q`` (``Q = 3 S``, side by side, foot first) runs
+    from the mean of points ``ends[q, :counts[q]]`` (proximal) to that of
+    ``ends[Q + q, :counts[Q + q]]`` (distal); its row of ``table`` is its mass (kg), centre of
+    mass (fraction from the proximal end) and its three radii of gyration, sagittal, transverse
+    and long (fractions of its length). Body ``b``'s technical frame is markers ``frames[b]``
+    (origin, x, plane); segment ``q`` is carried by body ``body[q]``, the body above it (its
+    joint's reference) is ``above[q]``. ``ground`` ``(n, S, 3, 3)`` is each foot's ground
+    reaction (N), its point (m) and free moment (N m). ``resolution``: 0 the distal body's
+    axes, 1 the proximal body's, 2 the joint's; ``order`` the axes of the flexion, abduction
+    and rotation components; ``signs`` ``(Q, 3)``. Writes each joint's internal moment
+    ``(n, Q, 3)`` N m/kg and power ``(n, Q)`` W/kg."""
+    n = points.shape[0]
+    nb = frames.shape[0]
+    nq = body.shape[0]
+    ne = 2 * nq
+    # what is differentiated once, side by side: the bodies' rotations (row-major, columns
+    # the axes x, y, z) and the segments' centres of mass (m)
+    values = np.empty((n, 9 * nb + 3 * nq))
+    ends_m = np.empty((n, ne, 3))
+    scale = np.empty(ne)
+    for e in range(ne):
+        scale[e] = 0.001 / counts[e]
+    for f in range(n):
+        row = values[f]
+        for b in range(nb):
+            ok, _o0, _o1, _o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = _frame_axes(
+                points, f, frames[b, 0], frames[b, 1], frames[b, 2])
+            if not ok:
+                x0 = x1 = x2 = y0 = y1 = y2 = z0 = z1 = z2 = np.nan
+            i = 9 * b
+            row[i], row[i + 1], row[i + 2] = x0, y0, z0
+            row[i + 3], row[i + 4], row[i + 5] = x1, y1, z1
+            row[i + 6], row[i + 7], row[i + 8] = x2, y2, z2
+        _group_means(points, f, ends, counts, scale, ends_m)
+        for q in range(nq):
+            c = table[q, 1]
+            for k in range(3):
+                p = ends_m[f, q, k]
+                row[9 * nb + 3 * q + k] = p + c * (ends_m[f, nq + q, k] - p)
+    slope = np.empty_like(values)
+    second = np.empty_like(values)
+    derivatives_by_runs(t, values, slope, second)
+    omega = np.empty((n, nb, 3))
+    for f in range(n):
+        for b in range(nb):
+            r = values[f, 9 * b:9 * b + 9]
+            d = slope[f, 9 * b:9 * b + 9]
+            # w = dR R^T; omega is its skew part
+            w21 = d[6] * r[3] + d[7] * r[4] + d[8] * r[5]
+            w12 = d[3] * r[6] + d[4] * r[7] + d[5] * r[8]
+            w02 = d[0] * r[6] + d[1] * r[7] + d[2] * r[8]
+            w20 = d[6] * r[0] + d[7] * r[1] + d[8] * r[2]
+            w10 = d[3] * r[0] + d[4] * r[1] + d[5] * r[2]
+            w01 = d[0] * r[3] + d[1] * r[4] + d[2] * r[5]
+            omega[f, b, 0] = 0.5 * (w21 - w12)
+            omega[f, b, 1] = 0.5 * (w02 - w20)
+            omega[f, b, 2] = 0.5 * (w10 - w01)
+    alpha = np.empty_like(omega)
+    unused = np.empty_like(omega)
+    derivatives_by_runs(t, omega.reshape(n, 3 * nb), alpha.reshape(n, 3 * nb),
+                        unused.reshape(n, 3 * nb))
+    tensor = np.empty((3, 3))
+    joint = np.empty(3)
+    load = np.empty((3, 3))
+    force = np.empty(3)
+    moment_p = np.empty(3)
+    axes = np.empty((3, 3))
+    for f in range(n):
+        for q in range(nq):
+            g = q % 3
+            if g == 0:
+                load[:] = ground[f, q // 3]
+            lx = ends_m[f, q, 0] - ends_m[f, nq + q, 0]
+            ly = ends_m[f, q, 1] - ends_m[f, nq + q, 1]
+            lz = ends_m[f, q, 2] - ends_m[f, nq + q, 2]
+            length = np.sqrt(lx * lx + ly * ly + lz * lz)
+            e0, e1, e2 = lx / length, ly / length, lz / length
+            transverse = 0.5 * (table[q, 2] + table[q, 3]) * length
+            along = table[q, 4] * length
+            m = table[q, 0]
+            tt, aa = transverse * transverse, along * along
+            tensor[0, 0] = m * (tt * (1.0 - e0 * e0) + aa * (e0 * e0))
+            tensor[1, 1] = m * (tt * (1.0 - e1 * e1) + aa * (e1 * e1))
+            tensor[2, 2] = m * (tt * (1.0 - e2 * e2) + aa * (e2 * e2))
+            tensor[0, 1] = tensor[1, 0] = m * (tt * (0.0 - e0 * e1) + aa * (e0 * e1))
+            tensor[0, 2] = tensor[2, 0] = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
+            tensor[1, 2] = tensor[2, 1] = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
+            # the joints are where the segments meet: the ankle at the shank's distal end,
+            # the knee at the thigh's, the hip at the thigh's proximal end
+            joint[:] = ends_m[f, nq + q + 1] if g < 2 else ends_m[f, q]
+            p = _segment_load(m, values[f, 9 * nb + 3 * q:9 * nb + 3 * q + 3],
+                              second[f, 9 * nb + 3 * q:9 * nb + 3 * q + 3], tensor,
+                              omega[f, body[q]], alpha[f, body[q]], joint, omega[f, above[q]],
+                              gravity, load, force, moment_p)
+            _resolve_into(moment_p, values[f, 9 * above[q]:9 * above[q] + 9],
+                          values[f, 9 * body[q]:9 * body[q] + 9], resolution, order, signs[q],
+                          1.0 / body_mass, axes, moment[f, q])
+            power[f, q] = p / body_mass

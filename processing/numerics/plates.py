@@ -36,7 +36,7 @@ class PlateGeometry:
     calibration: np.ndarray | None = None
     cop_poly: np.ndarray | None = None
 
-    @property
+    @cached_property
     def centre(self) -> np.ndarray:
         return self.corners.mean(axis=0)
 

@@ -6,8 +6,10 @@ samples on its own, so no value is invented across a gap.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, sosfilt_zi
 
 from mocaplab.common import rate_problem
 
@@ -57,12 +59,23 @@ def sample_rate_hz(time_s: np.ndarray) -> float:
     return 1.0 / dt
 
 
+@lru_cache(maxsize=64)
+def _butterworth(n_pass: int, wn: float) -> tuple[np.ndarray, np.ndarray]:
+    """A low-pass Butterworth's sections and their steady state for a unit step (one design
+    per cut-off and rate, kept: a batch filters thousands of columns with the same few)."""
+    sos = butter(n_pass, wn, btype="low", output="sos")
+    return sos, np.ascontiguousarray(sosfilt_zi(sos))
+
+
 def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int = 4) -> np.ndarray:
     """Zero-lag Butterworth low-pass along axis 0.
 
     ``order`` is the order of the combined response: each of the forward and backward passes is of
     ``order / 2``, and the cut-off is corrected (Winter) so that the combined response is -3 dB at
     ``cutoff_hz``. Runs of finite samples too short for the filter's padding are left unfiltered.
+    Each run is filtered as ``scipy.signal.sosfiltfilt`` filters it (odd padding of
+    ``3 (2 sections + 1)`` samples), by one compiled pass over its columns
+    (:func:`kernels.sos_filtfilt`).
     """
     if order < 2 or order % 2:
         raise ValueError(f"order must be even and at least 2, got {order}")
@@ -75,7 +88,7 @@ def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int
     wn = 2.0 * np.arctan(warped) / np.pi
     if wn >= 1.0:
         raise ValueError(f"cutoff {cutoff_hz} Hz is too close to Nyquist for a zero-lag filter")
-    sos = butter(n_pass, wn, btype="low", output="sos")
+    sos, zi = _butterworth(n_pass, float(wn))
     padlen = 3 * (2 * len(sos) + 1)
     x = np.asarray(x, dtype=float)
     out = x.copy()
@@ -83,7 +96,9 @@ def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int
     for cols, pattern in _by_mask(x2):
         for a, b in _finite_runs(pattern):
             if b - a > padlen:
-                o2[a:b, cols] = sosfiltfilt(sos, x2[a:b, cols], axis=0)
+                run = np.array(x2[a:b, cols], order="C")      # a copy: x is the caller's
+                kernels.sos_filtfilt(sos, zi, run, padlen, run)
+                o2[a:b, cols] = run
     return out
 
 
