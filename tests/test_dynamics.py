@@ -215,7 +215,7 @@ def test_the_compiled_legs_equal_the_numpy_statement_of_the_method():
                 q = 3 * side + g
                 p, d = ends_m[q], ends_m[6 + q]
                 com = p + rows[q].com * (d - p)
-                _, acc = derivatives(com, t)
+                acc, _ = derivatives(derivatives(com, t)[0], t)     # velocity's derivative
                 length = np.linalg.norm(p - d, axis=1)
                 inertia = inertia_tensor(table[q, 0], length, rows[q].radii,
                                          (p - d) / length[:, None])

@@ -333,3 +333,151 @@ def test_external_loads_go_to_opensim_as_computed(tmp_path):
     loads = opensim.ExternalLoads(str(tmp_path / "o" / "S03_gait01_grf.xml"), True)
     assert loads.getSize() == 2
     assert {loads.get(i).get_applied_to_body() for i in range(2)} == {"calcn_l", "calcn_r"}
+
+
+# A leg moving in the sagittal plane (x forward, z up, turning about +y) over a plate, on
+# analytic trajectories: the hip translates, thigh, shank and foot turn by known angles.
+SWING_N, SWING_LOADED = 300, slice(30, 270)
+SWING_LAB = LEG_LAB + '\n[kinetics.assign]\nswing01 = ["R"]\n'
+
+
+def r_y(phi):
+    """Rotations about +y, ``(n, 3, 3)``, and their first and second derivatives in phi."""
+    c, s, z, o = np.cos(phi), np.sin(phi), 0 * phi, 0 * phi + 1
+    rot = np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], 1)
+    d1 = np.stack([np.stack([-s, z, c], -1), np.stack([z, z, z], -1), np.stack([-c, z, -s], -1)], 1)
+    d2 = np.stack([np.stack([-c, z, -s], -1), np.stack([z, z, z], -1), np.stack([s, z, -c], -1)], 1)
+    return rot, d1, d2
+
+
+def swing():
+    """Every point (m) with its acceleration, each body's angle and its rates, and the feet's
+    load, all analytic."""
+    t = np.arange(SWING_N) / 100.0
+    w = 2 * np.pi * 0.8
+
+    def sine(mean, amp, phase):
+        return (mean + amp * np.sin(w * t + phase), amp * w * np.cos(w * t + phase),
+                -amp * w * w * np.sin(w * t + phase))
+
+    hip = np.column_stack([0.2 + 0.3 * t, 0 * t, 0.9 + 0.01 * np.sin(2 * np.pi * t)])
+    hip_acc = np.column_stack([0 * t, 0 * t, -0.01 * (2 * np.pi) ** 2 * np.sin(2 * np.pi * t)])
+    angles = {"RThigh": sine(0.1, 0.3, 0.0), "RShank": sine(-0.2, 0.4, 0.7),
+              "RFoot": sine(0.0, 0.2, 1.3), "Pelvis": (0 * t, 0 * t, 0 * t)}
+    pts, accs = {}, {}
+
+    def attach(name, base, base_acc, body, local):
+        """A point fixed in ``body`` at ``local`` (m) from ``base``."""
+        phi, dphi, ddphi = angles[body]
+        rot, d1, d2 = r_y(phi)
+        pts[name] = base + rot @ local
+        accs[name] = base_acc + ((ddphi[:, None, None] * d1 + (dphi ** 2)[:, None, None] * d2)
+                                 @ local)
+        return pts[name], accs[name]
+
+    pts["hip"], accs["hip"] = hip, hip_acc
+    knee, knee_acc = attach("knee", hip, hip_acc, "RThigh", np.array([0, 0, -0.42]))
+    ankle, ankle_acc = attach("ankle", knee, knee_acc, "RShank", np.array([0, 0, -0.40]))
+    attach("heel", ankle, ankle_acc, "RFoot", np.array([-0.05, 0, -0.05]))
+    attach("toe", ankle, ankle_acc, "RFoot", np.array([0.15, 0, -0.05]))
+    markers = {}
+    for body, prefix, base, base_acc in (("Pelvis", "P", hip, hip_acc),
+                                         ("RThigh", "RT", hip, hip_acc),
+                                         ("RShank", "RS", knee, knee_acc),
+                                         ("RFoot", "RF", ankle, ankle_acc)):
+        for c, off in zip("ABCD", ((0, 0, 0), (0, 0.06, 0), (0, 0, 0.06), (0, 0.06, 0.06))):
+            local = np.array([0.05, 0.06, -0.1]) + off
+            markers[f"{prefix}{c}"] = attach(f"{prefix}{c}", base, base_acc, body, local)[0]
+    for name, point, side in (("VRLKnee", "knee", 0.05), ("VRMKnee", "knee", -0.05),
+                              ("VRLAnkle", "ankle", 0.035), ("VRMAnkle", "ankle", -0.035)):
+        markers[name] = pts[point] + np.array([0, side, 0])
+    markers.update({"VRgtrochanter": pts["hip"], "RHEE": pts["heel"], "RTOE": pts["toe"]})
+    on = np.zeros(SWING_N)
+    on[SWING_LOADED] = 1.0
+    force = on[:, None] * np.column_stack([80 * np.sin(3 * t), 0 * t, 500 + 200 * np.sin(2 * t)])
+    cop = np.column_stack([0.05 + 0.1 * t, 0 * t, 0 * t])         # in the leg's plane
+    free = on * 3.0 * np.cos(2 * t)
+    return t, pts, accs, angles, markers, (force, cop, free)
+
+
+def swing_closed_form():
+    """The planar Newton-Euler of the lab's segments (de Leva's rows by body mass, the inertia
+    about the sagittal axis from the mean transverse radius), in scalars: each joint's moment
+    about +y and its power; every joint carries the free moment about +z reversed."""
+    t, pts, accs, angles, _, (force, cop, free) = swing()
+    gravity = np.array([0.0, 0.0, -G])
+
+    def cross_y(r, f):
+        return r[:, 2] * f[:, 0] - r[:, 0] * f[:, 2]
+
+    out = {}
+    f_d, m_d, at_d = force, np.zeros(len(t)), cop
+    for row, body, prox, dist, joint, above in (
+            ("foot", "RFoot", "heel", "toe", "ankle", "RShank"),
+            ("shank", "RShank", "knee", "ankle", "knee", "RThigh"),
+            ("thigh", "RThigh", "hip", "knee", "hip", "Pelvis")):
+        p = DE_LEVA_1996[f"male_{row}"]
+        m = p.mass * MASS
+        length = np.linalg.norm(pts[dist][0] - pts[prox][0])
+        inertia = m * (0.5 * (p.radii[0] + p.radii[1]) * length) ** 2
+        com = pts[prox] + p.com * (pts[dist] - pts[prox])
+        com_acc = accs[prox] + p.com * (accs[dist] - accs[prox])
+        f_p = m * (com_acc - gravity) - f_d
+        m_p = (inertia * angles[body][2] - m_d - cross_y(at_d - com, f_d)
+               - cross_y(pts[joint] - com, f_p))
+        out[joint] = (m_p, m_p * (angles[body][1] - angles[above][1]), angles[body][0])
+        f_d, m_d, at_d = -f_p, -m_p, pts[joint]
+    return out, free
+
+
+def swing_c3d(tmp_path):
+    t, _, _, _, markers, (force, cop, free) = swing()
+    labels = list(markers)
+    points = np.stack([markers[m] for m in labels], axis=1) * 1000.0
+    per = 10
+    up = np.repeat(np.arange(SWING_N), per)                 # each frame's load held 10 samples
+    origin = np.array([0.0, 0.0, 40.0])
+    centre = np.array([300.0, 0.0, 0.0])
+    plate = (2, corners(centre), origin,
+             channels(2, -force[up], cop[up] * 1000.0, -free[up] * 1000.0, origin,
+                      centre=centre), None)
+    folder = tmp_path / "S09"
+    folder.mkdir()
+    path = plate_c3d(folder / "swing01.c3d", [plate], labels=labels, points=points,
+                     frames=SWING_N, mass_kg=MASS)
+    return path, labels, points
+
+
+def test_a_moving_leg_over_a_plate_has_the_closed_form_moments_and_powers_end_to_end(tmp_path):
+    """A synthetic C3D of a leg turning on known trajectories, with a known load at a known
+    point of its plate as analog channels, read and processed as any trial: its moments and
+    powers are the planar closed form's, to 1e-6 of their peaks with the markers as computed
+    (measured: 4e-8 and 2e-7), and to what the C3D's float32 markers allow with its own (3e-5
+    mm of rounding on a 60 mm cluster, differentiated twice: measured 3e-5 and 2e-4)."""
+    path, labels, exact = swing_c3d(tmp_path)
+    lab = parse_config(SWING_LAB, source="leg.toml")
+    expected, free = swing_closed_form()
+    inner = np.arange(SWING_N)[20:-20]                       # the spline's end knots aside
+    for markers, tol, tol_power in (("computed", 1e-6, 1e-6), ("as stored", 1e-4, 1e-3)):
+        record = read_c3d_subject(path.parent, [str(path)])
+        trial = record.trials[0]
+        assert list(trial.marker_names) == labels
+        if markers == "computed":
+            trial.markers[:] = exact                         # float64, not the file's float32
+        result = process_subject(record, lab, path=str(path.parent))
+        assert result.failures == [], result.failures
+        k = result.trials[0].kinetics
+        for joint, name in (("ankle", "RAnkle"), ("knee", "RKnee"), ("hip", "RHip")):
+            moment, power, phi = (v[inner] for v in expected[joint])
+            got = k.moments[name][inner] * MASS
+            peak = np.abs(moment).max()
+            np.testing.assert_allclose(got[:, 0], moment, rtol=0, atol=tol * peak,
+                                       err_msg=f"{name} flexion, markers {markers}")
+            # the free moment about +z, reversed, along the moving body's z and y axes
+            np.testing.assert_allclose(got[:, 1], free[inner] * np.sin(phi), rtol=0,
+                                       atol=tol * peak, err_msg=f"{name} abduction")
+            np.testing.assert_allclose(got[:, 2], -free[inner] * np.cos(phi), rtol=0,
+                                       atol=tol * peak, err_msg=f"{name} rotation")
+            np.testing.assert_allclose(k.powers[name][inner] * MASS, power, rtol=0,
+                                       atol=tol_power * np.abs(power).max(),
+                                       err_msg=f"{name} power, markers {markers}")

@@ -909,9 +909,12 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
                 p = ends_m[f, q, k]
                 row[9 * nb + 3 * q + k] = p + c * (ends_m[f, nq + q, k] - p)
     slope = np.empty_like(values)
-    second = np.empty_like(values)
-    derivatives_by_runs(t, values, slope, second)
-    omega = np.empty((n, nb, 3))
+    scratch = np.empty_like(values)         # the second derivatives, not used
+    derivatives_by_runs(t, values, slope, scratch)
+    # the second pass differentiates the first's: the bodies' angular velocities and the
+    # centres of mass's velocities (each then a first derivative, to h^4 at the knots where a
+    # knot's second derivative is only to h^2)
+    rates = np.empty((n, 3 * nb + 3 * nq))
     for f in range(n):
         for b in range(nb):
             r = values[f, 9 * b:9 * b + 9]
@@ -923,13 +926,12 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
             w20 = d[6] * r[0] + d[7] * r[1] + d[8] * r[2]
             w10 = d[3] * r[0] + d[4] * r[1] + d[5] * r[2]
             w01 = d[0] * r[3] + d[1] * r[4] + d[2] * r[5]
-            omega[f, b, 0] = 0.5 * (w21 - w12)
-            omega[f, b, 1] = 0.5 * (w02 - w20)
-            omega[f, b, 2] = 0.5 * (w10 - w01)
-    alpha = np.empty_like(omega)
-    unused = np.empty_like(omega)
-    derivatives_by_runs(t, omega.reshape(n, 3 * nb), alpha.reshape(n, 3 * nb),
-                        unused.reshape(n, 3 * nb))
+            rates[f, 3 * b] = 0.5 * (w21 - w12)
+            rates[f, 3 * b + 1] = 0.5 * (w02 - w20)
+            rates[f, 3 * b + 2] = 0.5 * (w10 - w01)
+        rates[f, 3 * nb:] = slope[f, 9 * nb:]
+    accel = np.empty_like(rates)
+    derivatives_by_runs(t, rates, accel, scratch[:, :3 * nb + 3 * nq].copy())
     tensor = np.empty((3, 3))
     joint = np.empty(3)
     load = np.empty((3, 3))
@@ -960,8 +962,10 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
             # the knee at the thigh's, the hip at the thigh's proximal end
             joint[:] = ends_m[f, nq + q + 1] if g < 2 else ends_m[f, q]
             p = _segment_load(m, values[f, 9 * nb + 3 * q:9 * nb + 3 * q + 3],
-                              second[f, 9 * nb + 3 * q:9 * nb + 3 * q + 3], tensor,
-                              omega[f, body[q]], alpha[f, body[q]], joint, omega[f, above[q]],
+                              accel[f, 3 * nb + 3 * q:3 * nb + 3 * q + 3], tensor,
+                              rates[f, 3 * body[q]:3 * body[q] + 3],
+                              accel[f, 3 * body[q]:3 * body[q] + 3], joint,
+                              rates[f, 3 * above[q]:3 * above[q] + 3],
                               gravity, load, force, moment_p)
             _resolve_into(moment_p, values[f, 9 * above[q]:9 * above[q] + 9],
                           values[f, 9 * body[q]:9 * body[q] + 9], resolution, order, signs[q],
