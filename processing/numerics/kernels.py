@@ -562,7 +562,7 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
     diagonally dominant, and the not-a-knot rows leave a pivot of ``h0 + h1``); a knot's second
     derivative comes from its interval's Hermite cubic. Every coefficient that depends on the
     times alone (the rows' weights, the pivots' reciprocals) is worked out once, so a column's
-    values meet only products and sums.
+    values meet only products and sums. A ``second`` of no rows asks for the slopes alone.
     """
     n, c = y.shape
     # row i's right-hand side is a (y_i - y_{i-1}) + b (y_{i+1} - y_i), for rows 0 and n-1 of
@@ -613,6 +613,8 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
         ri, ii = right[i], inv[i]
         for k in range(c):
             slope[i, k] = (slope[i, k] - ri * slope[i + 1, k]) * ii
+    if second.shape[0] == 0:
+        return
     for i in range(n - 1):
         h = t[i + 1] - t[i]
         d, e, f = 6.0 / (h * h), 4.0 / h, 2.0 / h
@@ -792,13 +794,23 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
     """:func:`spline_derivatives` of each run of finite samples of each column of ``y``
     ``(n, c)``, as :func:`mocaplab.processing.numerics.signal.derivatives` takes them: NaN in
     runs shorter than 4 samples and where ``y`` is NaN. All columns at once where all is
-    finite."""
+    finite. A ``second`` of no rows asks for the slopes alone."""
     n, c = y.shape
-    if n >= 4 and np.isfinite(y).all():
+    finite = True
+    for i in range(n):
+        for k in range(c):
+            if not np.isfinite(y[i, k]):
+                finite = False
+                break
+        if not finite:
+            break
+    if n >= 4 and finite:
         spline_derivatives(t, y, slope, second)
         return
+    want = second.shape[0] > 0
     slope[:] = np.nan
-    second[:] = np.nan
+    if want:
+        second[:] = np.nan
     for k in range(c):
         i = 0
         while i < n:
@@ -812,10 +824,11 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
                 col = np.empty((j - i, 1))
                 col[:, 0] = y[i:j, k]
                 d1 = np.empty_like(col)
-                d2 = np.empty_like(col)
+                d2 = np.empty((j - i if want else 0, 1))
                 spline_derivatives(t[i:j], col, d1, d2)
                 slope[i:j, k] = d1[:, 0]
-                second[i:j, k] = d2[:, 0]
+                if want:
+                    second[i:j, k] = d2[:, 0]
             i = j
 
 
@@ -909,8 +922,7 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
                 p = ends_m[f, q, k]
                 row[9 * nb + 3 * q + k] = p + c * (ends_m[f, nq + q, k] - p)
     slope = np.empty_like(values)
-    scratch = np.empty_like(values)         # the second derivatives, not used
-    derivatives_by_runs(t, values, slope, scratch)
+    derivatives_by_runs(t, values, slope, np.empty((0, values.shape[1])))   # slopes only
     # the second pass differentiates the first's: the bodies' angular velocities and the
     # centres of mass's velocities (each then a first derivative, to h^4 at the knots where a
     # knot's second derivative is only to h^2)
@@ -931,7 +943,7 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
             rates[f, 3 * b + 2] = 0.5 * (w10 - w01)
         rates[f, 3 * nb:] = slope[f, 9 * nb:]
     accel = np.empty_like(rates)
-    derivatives_by_runs(t, rates, accel, scratch[:, :3 * nb + 3 * nq].copy())
+    derivatives_by_runs(t, rates, accel, np.empty((0, rates.shape[1])))
     tensor = np.empty((3, 3))
     joint = np.empty(3)
     load = np.empty((3, 3))
