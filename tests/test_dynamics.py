@@ -175,6 +175,29 @@ def _two_legs(n=240, seed=11):
     return t, points, ground
 
 
+def _kernel_inputs(ends_of):
+    t, points, ground = _two_legs()
+    frames = np.array([[3 * b, 3 * b + 1, 3 * b + 2] for b in range(7)], dtype=np.intp)
+    ends = np.array([[p, p] for p in ends_of], dtype=np.intp)
+    rows = [DE_LEVA_1996[f"male_{s}"] for s in ("foot", "shank", "thigh")] * 2
+    table = np.array([[r.mass * 75.0, r.com, *r.radii] for r in rows])
+    return (t, points, ends, np.ones(12, dtype=np.intp), frames,
+            np.arange(6, dtype=np.intp), np.array([1, 2, 6, 4, 5, 6], dtype=np.intp), table,
+            ground, np.array([0.0, 0.0, -G]), 0, np.array([0, 2, 1], dtype=np.intp),
+            np.ones((6, 3)), 75.0, np.empty((len(t), 6, 3)), np.empty((len(t), 6)))
+
+
+def test_a_segment_of_no_length_gives_nan_not_an_exception():
+    from mocaplab.processing.numerics import kernels
+
+    ends = list(range(24, 36))
+    ends[6] = ends[0]                      # the first foot's toe is its heel
+    args = _kernel_inputs(ends)
+    kernels.leg_kinetics(*args)
+    moment = args[-2]
+    assert np.isnan(moment[:, 0]).all() and np.isfinite(moment[:, 3:]).all()
+
+
 def test_the_compiled_legs_equal_the_numpy_statement_of_the_method():
     """kernels.leg_kinetics (frames, ends, derivatives, inertia, Newton-Euler, resolution in
     one compiled pass) against the same steps written with this module's numpy functions."""

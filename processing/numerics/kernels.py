@@ -1,4 +1,5 @@
-"""Compiled per-frame loops: marker preprocessing, rigid fits, joint angles, spline derivatives.
+"""Compiled per-frame loops: marker preprocessing, rigid fits, joint angles, spline derivatives,
+the zero-lag filter and the legs' inverse dynamics.
 
 Each function makes one pass over a trial's frames, reading each frame's markers where they lie in
 the time-first ``(n, k, 3)`` array and writing what it finds into long rows. Written as numpy
@@ -6,7 +7,8 @@ expressions, every arithmetic step would be a pass over the whole trial in memor
 frame is read once while it is in cache (docs/batch.md, "Speed", gives the figures). They are plain
 functions of arrays, compiled by numba on first use and cached beside this file, without
 fast-math: every operation rounds as numpy's would, but for a frame's unit axes, scaled by one
-reciprocal instead of three divisions (within an ulp).
+reciprocal instead of three divisions (within an ulp). The inverse dynamics' loops divide as numpy
+does (``error_model="numpy"``): a segment of no length gives NaN, not an exception.
 
 Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
 """
@@ -642,7 +644,9 @@ def sos_filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, pad: int, out: 
         for k in range(c):
             ext[i, k] = 2.0 * x[0, k] - x[pad - i, k]
             ext[pad + m + i, k] = 2.0 * x[m - 1, k] - x[m - 2 - i, k]
-    ext[pad:pad + m] = x
+    for i in range(m):
+        for k in range(c):
+            ext[pad + i, k] = x[i, k]
     z = np.empty((ns, 2, c))
     for direction in range(2):
         first = 0 if direction == 0 else length - 1
@@ -662,7 +666,9 @@ def sos_filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, pad: int, out: 
                     xc = xn
                 ext[i, k] = xc
             i += step
-    out[:] = ext[pad:pad + m]
+    for i in range(m):
+        for k in range(c):
+            out[i, k] = ext[pad + i, k]
 
 
 @njit(cache=True, nogil=True)
@@ -676,7 +682,7 @@ def gather_points(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: n
                 out[f, into[j], c] = points[f, take[j], c]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _group_means(points, f, ends, counts, scale, out):  # noqa: ANN001, ANN202
     """Row ``f`` of :func:`group_means`."""
     for e in range(ends.shape[0]):
@@ -689,7 +695,7 @@ def _group_means(points, f, ends, counts, scale, out):  # noqa: ANN001, ANN202
         out[f, e, 0], out[f, e, 1], out[f, e, 2] = s0 * scale[e], s1 * scale[e], s2 * scale[e]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: float,
                 out: np.ndarray) -> None:
     """``out[:, e]`` ``(n, E, 3)``: the mean of points ``ends[e, :counts[e]]`` of ``points``
@@ -701,7 +707,7 @@ def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: 
         _group_means(points, f, ends, counts, scale, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def point_speeds(points: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
     """Each point's speed ``out`` ``(n, k)`` from ``points`` ``(n, k, 3)`` at times ``t``,
     by ``numpy.gradient``'s differences (second-order central on uneven times inside, one-sided
@@ -729,7 +735,7 @@ def point_speeds(points: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
             out[f, j] = np.sqrt(acc)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _segment_load(m, com, acc, tensor, w, a, joint, w_above, gravity, load, force, moment
                   ):  # noqa: ANN001, ANN202
     """Newton-Euler of one segment at one frame (SI units): from its distal load ``load``
@@ -762,7 +768,7 @@ def _segment_load(m, com, acc, tensor, w, a, joint, w_above, gravity, load, forc
     return m0 * (w[0] - w_above[0]) + m1 * (w[1] - w_above[1]) + m2 * (w[2] - w_above[2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def newton_euler(mass: np.ndarray, com: np.ndarray, acc: np.ndarray, inertia: np.ndarray,
                  omega: np.ndarray, alpha: np.ndarray, joint: np.ndarray, ground: np.ndarray,
                  above: np.ndarray, gravity: np.ndarray, force: np.ndarray, moment: np.ndarray,
@@ -808,31 +814,37 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
         spline_derivatives(t, y, slope, second)
         return
     want = second.shape[0] > 0
-    slope[:] = np.nan
-    if want:
-        second[:] = np.nan
     for k in range(c):
         i = 0
         while i < n:
             if not np.isfinite(y[i, k]):
+                slope[i, k] = np.nan
+                if want:
+                    second[i, k] = np.nan
                 i += 1
                 continue
             j = i
             while j < n and np.isfinite(y[j, k]):
                 j += 1
-            if j - i >= 4:
-                col = np.empty((j - i, 1))
-                col[:, 0] = y[i:j, k]
-                d1 = np.empty_like(col)
-                d2 = np.empty((j - i if want else 0, 1))
-                spline_derivatives(t[i:j], col, d1, d2)
-                slope[i:j, k] = d1[:, 0]
+            size = j - i
+            col = np.empty((size, 1))
+            d1 = np.empty((size, 1))
+            d2 = np.empty((size if want else 0, 1))
+            for r in range(size):
+                col[r, 0] = y[i + r, k]
+                d1[r, 0] = np.nan
                 if want:
-                    second[i:j, k] = d2[:, 0]
+                    d2[r, 0] = np.nan
+            if size >= 4:
+                spline_derivatives(t[i:j], col, d1, d2)
+            for r in range(size):
+                slope[i + r, k] = d1[r, 0]
+                if want:
+                    second[i + r, k] = d2[r, 0]
             i = j
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _resolve_into(m, ra, rb, resolution, order, signs, scale, axes, out):  # noqa: ANN001, ANN202
     """The components of moment ``m`` ``(3,)`` along a joint's axes, times ``signs`` and
     ``scale``, into ``out``: the reference body's (``resolution`` 1) or the moving body's (0)
@@ -858,7 +870,7 @@ def _resolve_into(m, ra, rb, resolution, order, signs, scale, axes, out):  # noq
         out[c] = comp * signs[c] * scale
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
                     resolution: int, order: np.ndarray, signs: np.ndarray, out: np.ndarray
                     ) -> None:
@@ -872,7 +884,7 @@ def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
                           resolution, order, signs[j], 1.0, axes, out[f, j])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np.ndarray,
                  frames: np.ndarray, body: np.ndarray, above: np.ndarray, table: np.ndarray,
                  ground: np.ndarray, gravity: np.ndarray, resolution: int, order: np.ndarray,
