@@ -735,37 +735,44 @@ def point_speeds(points: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
             out[f, j] = np.sqrt(acc)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _segment_load(m, com, acc, tensor, w, a, joint, w_above, gravity, load, force, moment
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _segment_load(m, tensor, com, acc, w, a, joint, w_above, gravity, distal
                   ):  # noqa: ANN001, ANN202
-    """Newton-Euler of one segment at one frame (SI units): from its distal load ``load``
-    ``(3, 3)`` (force, point of application, moment), its mass, centre of mass and its
-    acceleration, inertia tensor, angular velocity and acceleration, the force and moment its
-    proximal neighbour puts on it at ``joint``, into ``force`` and ``moment`` ``(3,)``; ``load``
-    becomes the next segment's distal load (those two reversed, at the joint). Returns the
-    joint's power, the moment dotted with the angular velocity relative to ``w_above``."""
-    fd0, fd1, fd2 = load[0, 0], load[0, 1], load[0, 2]
+    """Newton-Euler of one segment at one frame (SI units), in scalars: from its mass, inertia
+    tensor about its centre of mass ``tensor`` (9, row-major), centre of mass ``com`` and its
+    acceleration ``acc``, angular velocity ``w`` and acceleration ``a``, its proximal joint
+    ``joint`` and the angular velocity of the body above it ``w_above`` (each 3), and its
+    distal load ``distal`` (force, point of application, moment: 9), the force and moment its
+    proximal neighbour puts on it at ``joint`` (6), and the joint's power, the moment dotted
+    with the angular velocity relative to ``w_above``. The next segment's distal load is
+    those two reversed, at the joint."""
+    fd0, fd1, fd2, pd0, pd1, pd2, md0, md1, md2 = distal
+    t00, t01, t02, t10, t11, t12, t20, t21, t22 = tensor
+    w0, w1, w2 = w
+    a0, a1, a2 = a
+    c0, c1, c2 = com
     f0 = m * (acc[0] - gravity[0]) - fd0
     f1 = m * (acc[1] - gravity[1]) - fd1
     f2 = m * (acc[2] - gravity[2]) - fd2
-    iw0 = tensor[0, 0] * w[0] + tensor[0, 1] * w[1] + tensor[0, 2] * w[2]
-    iw1 = tensor[1, 0] * w[0] + tensor[1, 1] * w[1] + tensor[1, 2] * w[2]
-    iw2 = tensor[2, 0] * w[0] + tensor[2, 1] * w[1] + tensor[2, 2] * w[2]
-    ch0 = (tensor[0, 0] * a[0] + tensor[0, 1] * a[1] + tensor[0, 2] * a[2]) + (w[1] * iw2 - w[2] * iw1)
-    ch1 = (tensor[1, 0] * a[0] + tensor[1, 1] * a[1] + tensor[1, 2] * a[2]) + (w[2] * iw0 - w[0] * iw2)
-    ch2 = (tensor[2, 0] * a[0] + tensor[2, 1] * a[1] + tensor[2, 2] * a[2]) + (w[0] * iw1 - w[1] * iw0)
-    rd0, rd1, rd2 = load[1, 0] - com[0], load[1, 1] - com[1], load[1, 2] - com[2]
-    rp0, rp1, rp2 = joint[0] - com[0], joint[1] - com[1], joint[2] - com[2]
-    m0 = ch0 - load[2, 0] - (rd1 * fd2 - rd2 * fd1) - (rp1 * f2 - rp2 * f1)
-    m1 = ch1 - load[2, 1] - (rd2 * fd0 - rd0 * fd2) - (rp2 * f0 - rp0 * f2)
-    m2 = ch2 - load[2, 2] - (rd0 * fd1 - rd1 * fd0) - (rp0 * f1 - rp1 * f0)
-    force[0], force[1], force[2] = f0, f1, f2
-    moment[0], moment[1], moment[2] = m0, m1, m2
-    # the segment's proximal load, reversed, is the next one's distal load
-    load[0, 0], load[0, 1], load[0, 2] = -f0, -f1, -f2
-    load[1, 0], load[1, 1], load[1, 2] = joint[0], joint[1], joint[2]
-    load[2, 0], load[2, 1], load[2, 2] = -m0, -m1, -m2
-    return m0 * (w[0] - w_above[0]) + m1 * (w[1] - w_above[1]) + m2 * (w[2] - w_above[2])
+    iw0 = t00 * w0 + t01 * w1 + t02 * w2
+    iw1 = t10 * w0 + t11 * w1 + t12 * w2
+    iw2 = t20 * w0 + t21 * w1 + t22 * w2
+    ch0 = (t00 * a0 + t01 * a1 + t02 * a2) + (w1 * iw2 - w2 * iw1)
+    ch1 = (t10 * a0 + t11 * a1 + t12 * a2) + (w2 * iw0 - w0 * iw2)
+    ch2 = (t20 * a0 + t21 * a1 + t22 * a2) + (w0 * iw1 - w1 * iw0)
+    rd0, rd1, rd2 = pd0 - c0, pd1 - c1, pd2 - c2
+    rp0, rp1, rp2 = joint[0] - c0, joint[1] - c1, joint[2] - c2
+    m0 = ch0 - md0 - (rd1 * fd2 - rd2 * fd1) - (rp1 * f2 - rp2 * f1)
+    m1 = ch1 - md1 - (rd2 * fd0 - rd0 * fd2) - (rp2 * f0 - rp0 * f2)
+    m2 = ch2 - md2 - (rd0 * fd1 - rd1 * fd0) - (rp0 * f1 - rp1 * f0)
+    power = m0 * (w0 - w_above[0]) + m1 * (w1 - w_above[1]) + m2 * (w2 - w_above[2])
+    return (f0, f1, f2), (m0, m1, m2), power
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _triple(a, i):  # noqa: ANN001, ANN202
+    """``a[i:i + 3]`` as a tuple (no array view)."""
+    return a[i], a[i + 1], a[i + 2]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -783,15 +790,23 @@ def newton_euler(mass: np.ndarray, com: np.ndarray, acc: np.ndarray, inertia: np
     and the free moment; ``gravity`` ``(3,)``. Writes the proximal neighbour's force and moment
     on each segment at its joint into ``force`` and ``moment`` ``(n, S, G, 3)``, and the joint's
     power into ``power`` ``(n, S, G)``. SI units; NaN propagates."""
-    load = np.empty((3, 3))
+    down = _triple(gravity, 0)
     for f in range(com.shape[0]):
         for s in range(com.shape[1]):
-            load[:] = ground[f, s]
+            gr = ground[f, s].reshape(9)
+            distal = (gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8])
             for g in range(com.shape[2]):
-                power[f, s, g] = _segment_load(
-                    mass[s, g], com[f, s, g], acc[f, s, g], inertia[f, s, g], omega[f, s, g],
-                    alpha[f, s, g], joint[f, s, g], above[f, s, g], gravity, load,
-                    force[f, s, g], moment[f, s, g])
+                t = inertia[f, s, g].reshape(9)
+                fo, mo, power[f, s, g] = _segment_load(
+                    mass[s, g], (t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]),
+                    _triple(com[f, s, g], 0), _triple(acc[f, s, g], 0),
+                    _triple(omega[f, s, g], 0), _triple(alpha[f, s, g], 0),
+                    _triple(joint[f, s, g], 0), _triple(above[f, s, g], 0), down, distal)
+                j0, j1, j2 = _triple(joint[f, s, g], 0)
+                distal = (-fo[0], -fo[1], -fo[2], j0, j1, j2, -mo[0], -mo[1], -mo[2])
+                for k in range(3):
+                    force[f, s, g, k] = fo[k]
+                    moment[f, s, g, k] = mo[k]
 
 
 @njit(cache=True, nogil=True)
@@ -844,30 +859,28 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
             i = j
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _resolve_into(m, ra, rb, resolution, order, signs, scale, axes, out):  # noqa: ANN001, ANN202
-    """The components of moment ``m`` ``(3,)`` along a joint's axes, times ``signs`` and
-    ``scale``, into ``out``: the reference body's (``resolution`` 1) or the moving body's (0)
-    axes ``order``, whose rotations ``ra`` and ``rb`` are row-major 9-vectors (columns the
-    axes), or the joint's own (2): the reference's first, the floating axis perpendicular to
-    both, the moving body's third. ``axes`` is ``(3, 3)`` scratch."""
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _components(m0, m1, m2, ra, fa, rb, fb, resolution, order):  # noqa: ANN001, ANN202
+    """The components of moment ``(m0, m1, m2)`` along a joint's axes: the reference body's
+    (``resolution`` 1) or the moving body's (0) axes ``order``, whose rotations are the
+    row-major 9 entries of ``ra`` from ``fa`` and of ``rb`` from ``fb`` (columns the axes), or
+    the joint's own (2): the reference's first, the floating axis perpendicular to both, the
+    moving body's third. Scalars throughout: a scratch array here cost a third of the pass."""
+    o0, o1, o2 = order[0], order[1], order[2]
     if resolution == 2:
-        for k in range(3):
-            axes[0, k] = ra[3 * k + order[0]]
-            axes[2, k] = rb[3 * k + order[2]]
-        x = axes[2, 1] * axes[0, 2] - axes[2, 2] * axes[0, 1]
-        y = axes[2, 2] * axes[0, 0] - axes[2, 0] * axes[0, 2]
-        z = axes[2, 0] * axes[0, 1] - axes[2, 1] * axes[0, 0]
+        a0, a1, a2 = ra[fa + o0], ra[fa + 3 + o0], ra[fa + 6 + o0]
+        c0, c1, c2 = rb[fb + o2], rb[fb + 3 + o2], rb[fb + 6 + o2]
+        x = c1 * a2 - c2 * a1
+        y = c2 * a0 - c0 * a2
+        z = c0 * a1 - c1 * a0
         norm = np.sqrt(x * x + y * y + z * z)
-        axes[1, 0], axes[1, 1], axes[1, 2] = x / norm, y / norm, z / norm
-    else:
-        frame = rb if resolution == 0 else ra
-        for c in range(3):
-            for k in range(3):
-                axes[c, k] = frame[3 * k + order[c]]
-    for c in range(3):
-        comp = m[0] * axes[c, 0] + m[1] * axes[c, 1] + m[2] * axes[c, 2]
-        out[c] = comp * signs[c] * scale
+        return (m0 * a0 + m1 * a1 + m2 * a2,
+                m0 * (x / norm) + m1 * (y / norm) + m2 * (z / norm),
+                m0 * c0 + m1 * c1 + m2 * c2)
+    r, i = (rb, fb) if resolution == 0 else (ra, fa)
+    return (m0 * r[i + o0] + m1 * r[i + 3 + o0] + m2 * r[i + 6 + o0],
+            m0 * r[i + o1] + m1 * r[i + 3 + o1] + m2 * r[i + 6 + o1],
+            m0 * r[i + o2] + m1 * r[i + 3 + o2] + m2 * r[i + 6 + o2])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -877,11 +890,13 @@ def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
     """:func:`leg_kinetics`' resolution of joint moments ``(n, J, 3)`` given the joints'
     reference and moving bodies' rotations ``(n, J, 3, 3)`` and ``signs`` ``(J, 3)``, into
     ``out``."""
-    axes = np.empty((3, 3))
     for f in range(moment.shape[0]):
         for j in range(moment.shape[1]):
-            _resolve_into(moment[f, j], r_ref[f, j].reshape(9), r_body[f, j].reshape(9),
-                          resolution, order, signs[j], 1.0, axes, out[f, j])
+            ra, rb = r_ref[f, j].reshape(9), r_body[f, j].reshape(9)
+            c = _components(moment[f, j, 0], moment[f, j, 1], moment[f, j, 2], ra, 0, rb, 0,
+                            resolution, order)
+            for k in range(3):
+                out[f, j, k] = c[k] * signs[j, k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -956,42 +971,42 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
         rates[f, 3 * nb:] = slope[f, 9 * nb:]
     accel = np.empty_like(rates)
     derivatives_by_runs(t, rates, accel, np.empty((0, rates.shape[1])))
-    tensor = np.empty((3, 3))
-    joint = np.empty(3)
-    load = np.empty((3, 3))
-    force = np.empty(3)
-    moment_p = np.empty(3)
-    axes = np.empty((3, 3))
+    down = _triple(gravity, 0)
+    scale_kg = 1.0 / body_mass
     for f in range(n):
+        row, rate, acc = values[f], rates[f], accel[f]
         for q in range(nq):
             g = q % 3
             if g == 0:
-                load[:] = ground[f, q // 3]
-            lx = ends_m[f, q, 0] - ends_m[f, nq + q, 0]
-            ly = ends_m[f, q, 1] - ends_m[f, nq + q, 1]
-            lz = ends_m[f, q, 2] - ends_m[f, nq + q, 2]
+                gr = ground[f, q // 3].reshape(9)
+                distal = (gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8])
+            p0, p1, p2 = _triple(ends_m[f, q], 0)
+            d0, d1, d2 = _triple(ends_m[f, nq + q], 0)
+            lx, ly, lz = p0 - d0, p1 - d1, p2 - d2
             length = np.sqrt(lx * lx + ly * ly + lz * lz)
             e0, e1, e2 = lx / length, ly / length, lz / length
             transverse = 0.5 * (table[q, 2] + table[q, 3]) * length
             along = table[q, 4] * length
             m = table[q, 0]
             tt, aa = transverse * transverse, along * along
-            tensor[0, 0] = m * (tt * (1.0 - e0 * e0) + aa * (e0 * e0))
-            tensor[1, 1] = m * (tt * (1.0 - e1 * e1) + aa * (e1 * e1))
-            tensor[2, 2] = m * (tt * (1.0 - e2 * e2) + aa * (e2 * e2))
-            tensor[0, 1] = tensor[1, 0] = m * (tt * (0.0 - e0 * e1) + aa * (e0 * e1))
-            tensor[0, 2] = tensor[2, 0] = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
-            tensor[1, 2] = tensor[2, 1] = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
+            t00 = m * (tt * (1.0 - e0 * e0) + aa * (e0 * e0))
+            t11 = m * (tt * (1.0 - e1 * e1) + aa * (e1 * e1))
+            t22 = m * (tt * (1.0 - e2 * e2) + aa * (e2 * e2))
+            t01 = m * (tt * (0.0 - e0 * e1) + aa * (e0 * e1))
+            t02 = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
+            t12 = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
             # the joints are where the segments meet: the ankle at the shank's distal end,
             # the knee at the thigh's, the hip at the thigh's proximal end
-            joint[:] = ends_m[f, nq + q + 1] if g < 2 else ends_m[f, q]
-            p = _segment_load(m, values[f, 9 * nb + 3 * q:9 * nb + 3 * q + 3],
-                              accel[f, 3 * nb + 3 * q:3 * nb + 3 * q + 3], tensor,
-                              rates[f, 3 * body[q]:3 * body[q] + 3],
-                              accel[f, 3 * body[q]:3 * body[q] + 3], joint,
-                              rates[f, 3 * above[q]:3 * above[q] + 3],
-                              gravity, load, force, moment_p)
-            _resolve_into(moment_p, values[f, 9 * above[q]:9 * above[q] + 9],
-                          values[f, 9 * body[q]:9 * body[q] + 9], resolution, order, signs[q],
-                          1.0 / body_mass, axes, moment[f, q])
+            joint = _triple(ends_m[f, nq + q + 1], 0) if g < 2 else (p0, p1, p2)
+            bq, uq, cq = 3 * body[q], 3 * above[q], 9 * nb + 3 * q
+            fo, mo, p = _segment_load(
+                m, (t00, t01, t02, t01, t11, t12, t02, t12, t22), _triple(row, cq),
+                _triple(acc, 3 * nb + 3 * q), _triple(rate, bq), _triple(acc, bq), joint,
+                _triple(rate, uq), down, distal)
+            distal = (-fo[0], -fo[1], -fo[2], joint[0], joint[1], joint[2],
+                      -mo[0], -mo[1], -mo[2])
+            c = _components(mo[0], mo[1], mo[2], row, 9 * above[q], row, 9 * body[q],
+                            resolution, order)
+            for k in range(3):
+                moment[f, q, k] = c[k] * signs[q, k] * scale_kg
             power[f, q] = p / body_mass
