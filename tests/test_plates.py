@@ -86,6 +86,36 @@ def test_centre_of_pressure_is_missing_below_the_threshold_never_divided_by_zero
     np.testing.assert_allclose(cop[loaded], point[loaded], atol=1e-9)
 
 
+def test_the_compiled_plate_frames_are_the_centre_of_pressure_of_each_frames_sample():
+    """kernels.plate_frames (what the kinetics use per frame) against the numpy statement:
+    centre_of_pressure of frame_samples, for each plate type (type 3 with its correction
+    polynomial), over a load that grows from nothing and a stretch of NaN; 0 where that is
+    missing, and written from row ``first`` on."""
+    from mocaplab.processing.numerics import kernels
+    from mocaplab.processing.numerics.plates import PlateGeometry, plate_load
+    plates, *_ = kinds_case(np.random.default_rng(5))
+    poly = np.array([2e-7, -1e-6, 3e-3, -4e-8, 5e-6, -2e-3, 1e-7, 2e-6, -1e-3, 3e-8, -4e-6, 2e-3])
+    for kind, c, origin, ch, cal in plates:
+        g = PlateGeometry(kind, c, origin, cal, poly if kind == 3 else None)
+        ramp = np.linspace(0, 1, len(ch))[:, None]       # the load grows from nothing
+        f, m = plate_load(g, ch * ramp)
+        f[40:47] = np.nan
+        rows, first = len(f) // PER_FRAME, 3
+        out = [np.full((rows + 5, 3), 7.0) for _ in range(4)]
+        kernels.plate_frames(f, m, PER_FRAME, g.axes, g.centre,
+                             poly if kind == 3 else np.empty(0), 50.0, first, *out)
+        with np.errstate(invalid="ignore"):
+            cop, free = centre_of_pressure(g, frame_samples(f, PER_FRAME),
+                                           frame_samples(m, PER_FRAME), threshold_n=50.0)
+        assert np.isnan(cop).any() and not np.isnan(cop).all()
+        here = slice(first, first + rows)
+        np.testing.assert_array_equal(out[0][here], frame_samples(f, PER_FRAME))
+        np.testing.assert_array_equal(out[1][here], frame_samples(m, PER_FRAME))
+        np.testing.assert_allclose(out[2][here], np.nan_to_num(cop), rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(out[3][here], np.nan_to_num(free), rtol=1e-12, atol=1e-7)
+        assert (out[2][:first] == 7.0).all() and (out[2][first + rows:] == 7.0).all()
+
+
 def test_a_frames_value_is_its_first_analog_sample():
     samples = np.arange(30.0).reshape(-1, 1)            # 3 frames of 10 samples
     assert frame_samples(samples, 10).ravel().tolist() == [0.0, 10.0, 20.0]

@@ -18,7 +18,7 @@ from ..numerics import kernels
 from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
 from ..numerics.dynamics import DE_LEVA_1996, G
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
-from ..numerics.plates import centre_of_pressure, frame_samples
+from ..numerics.plates import frame_samples
 from ..numerics.preprocess import fill_gaps
 from ..numerics.signal import lowpass, sample_rate_hz
 from ..records import ForcePlate, Trial
@@ -168,20 +168,24 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
         if len(measured) < n:
             raise KineticsError(f"kinetics: force plate {p.number} holds {len(measured)} frames "
                                 f"of the trial's {n}")
-        normal = measured @ p.geometry.axes[:, 2]
+        geometry = p.geometry
+        normal = measured @ geometry.axes[:, 2]
         force, moment = np.zeros((n, 3)), np.zeros((n, 3))
         cop, free = np.zeros((n, 3)), np.zeros((n, 3))
+        poly = np.empty(0) if geometry.kind != 3 or geometry.cop_poly is None else \
+            np.ascontiguousarray(geometry.cop_poly, dtype=np.float64)
         for a, b in _windows(normal, k.threshold_n, int(np.ceil(WINDOW_S * rate)), n):
-            both = np.column_stack([p.force[a * spf:b * spf], p.moment[a * spf:b * spf]])
+            f_win, m_win = p.force[a * spf:b * spf], p.moment[a * spf:b * spf]
             if k.cutoff_hz < arate / 2.5:
-                both = lowpass(both, arate, cutoff_hz=k.cutoff_hz)
-            frames = frame_samples(both, spf)
-            force[a:b], moment[a:b] = frames[:, :3], frames[:, 3:]
+                both = lowpass(np.concatenate([f_win, m_win], axis=1), arate,
+                               cutoff_hz=k.cutoff_hz)
+                f_win, m_win = both[:, :3], both[:, 3:]
             # the contacts are the measured force's; inside one, the filtered load's point is
             # taken down to a near-zero load (the filter smooths the contact's first frames)
-            c, f = centre_of_pressure(p.geometry, force[a:b], moment[a:b],
-                                      threshold_n=MIN_LOAD_N)
-            cop[a:b], free[a:b] = np.where(np.isnan(c), 0.0, c), np.where(np.isnan(f), 0.0, f)
+            kernels.plate_frames(np.ascontiguousarray(f_win, dtype=np.float64),
+                                 np.ascontiguousarray(m_win, dtype=np.float64), spf,
+                                 geometry.axes, geometry.centre, poly, MIN_LOAD_N, a, force,
+                                 moment, cop, free)
         out.append(FramePlate(p, measured, force, cop, free))
     return out
 

@@ -1010,3 +1010,50 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
             for k in range(3):
                 moment[f, q, k] = c[k] * signs[q, k] * scale_kg
             power[f, q] = p / body_mass
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, axes: np.ndarray,
+                 centre: np.ndarray, poly: np.ndarray, threshold: float, first: int,
+                 force_out: np.ndarray, moment_out: np.ndarray, cop_out: np.ndarray,
+                 free_out: np.ndarray) -> None:
+    """A plate's load per frame from its analog samples ``force`` and ``moment`` ``(m, 3)``
+    (lab axes, N and N mm), a frame's value the sample at its instant, every ``step``-th: into
+    rows ``first`` on of ``force_out`` and ``moment_out``, and the centre of pressure and free
+    moment of :func:`mocaplab.processing.numerics.plates.centre_of_pressure` into ``cop_out``
+    and ``free_out`` ``(n, 3)``, 0 where the load normal to the plate is below ``threshold``
+    or a value is not finite. ``poly`` is a type 3 plate's 12 correction coefficients, or
+    empty."""
+    kistler = poly.shape[0] == 12
+    for i in range((force.shape[0] + step - 1) // step):
+        s, r = i * step, first + i
+        g0, g1, g2 = force[s, 0], force[s, 1], force[s, 2]
+        n0, n1, n2 = moment[s, 0], moment[s, 1], moment[s, 2]
+        force_out[r, 0], force_out[r, 1], force_out[r, 2] = g0, g1, g2
+        moment_out[r, 0], moment_out[r, 1], moment_out[r, 2] = n0, n1, n2
+        # force and moment in the plate's axes (its columns)
+        f0 = g0 * axes[0, 0] + g1 * axes[1, 0] + g2 * axes[2, 0]
+        f1 = g0 * axes[0, 1] + g1 * axes[1, 1] + g2 * axes[2, 1]
+        fz = g0 * axes[0, 2] + g1 * axes[1, 2] + g2 * axes[2, 2]
+        m0 = n0 * axes[0, 0] + n1 * axes[1, 0] + n2 * axes[2, 0]
+        m1 = n0 * axes[0, 1] + n1 * axes[1, 1] + n2 * axes[2, 1]
+        mz = n0 * axes[0, 2] + n1 * axes[1, 2] + n2 * axes[2, 2]
+        if not abs(fz) >= threshold:
+            for k in range(3):
+                cop_out[r, k] = 0.0
+                free_out[r, k] = 0.0
+            continue
+        px, py = -m1 / fz, m0 / fz
+        if kistler:
+            c = poly
+            qx = px - ((c[0] * py ** 4 + c[1] * py ** 2 + c[2]) * px ** 3
+                       + (c[3] * py ** 4 + c[4] * py ** 2 + c[5]) * px)
+            qy = py - ((c[6] * px ** 4 + c[7] * px ** 2 + c[8]) * py ** 3
+                       + (c[9] * px ** 4 + c[10] * px ** 2 + c[11]) * py)
+            px, py = qx, qy
+        free = mz - (px * f1 - py * f0)
+        for k in range(3):
+            v = centre[k] + (px * axes[k, 0] + py * axes[k, 1])
+            cop_out[r, k] = v if np.isfinite(v) else 0.0
+            w = free * axes[k, 2]
+            free_out[r, k] = w if np.isfinite(w) else 0.0
