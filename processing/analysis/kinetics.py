@@ -121,7 +121,9 @@ def lab_up(k: Kinetics, trial: Trial, feet_points: np.ndarray) -> np.ndarray:
     normal = np.mean([p.geometry.axes[:, 2] for p in trial.plates], axis=0)
     normal /= np.linalg.norm(normal)
     centre = np.mean([p.geometry.centre for p in trial.plates], axis=0)
-    above = np.nanmean((feet_points.reshape(-1, 3) - centre) @ normal)
+    heights = feet_points.reshape(-1, 3) @ normal
+    seen = heights[np.isfinite(heights)]
+    above = seen.mean() - centre @ normal if len(seen) else np.nan
     return normal if not above < 0 else -normal
 
 

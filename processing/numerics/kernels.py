@@ -677,9 +677,12 @@ def gather_points(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: n
     """``out[:, into[j]] = points[:, take[j]]`` for every ``j``: points of ``(n, k, 3)`` arrays
     (numpy's fancy indexing along a middle axis costs many times this)."""
     for f in range(points.shape[0]):
+        src, dst = points[f], out[f]        # a frame's rows: half the time of 3-d indexing
         for j in range(take.shape[0]):
-            for c in range(3):
-                out[f, into[j], c] = points[f, take[j], c]
+            t, i = take[j], into[j]
+            dst[i, 0] = src[t, 0]
+            dst[i, 1] = src[t, 1]
+            dst[i, 2] = src[t, 2]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
