@@ -60,15 +60,6 @@ def loaded_runs(normal_force: np.ndarray, threshold_n: float) -> list[tuple[int,
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-def _plate_frame(geometry: PlateGeometry, points: np.ndarray, up: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points ``(..., 3)`` as (along the plate's x, along its y, height above its surface)."""
-    axes = geometry.axes
-    rel = points - geometry.centre
-    normal = axes[:, 2] if axes[:, 2] @ up > 0 else -axes[:, 2]
-    return rel @ axes[:, 0], rel @ axes[:, 1], rel @ normal
-
-
 def _half_sizes(geometry: PlateGeometry) -> tuple[float, float]:
     axes = geometry.axes
     rel = geometry.corners - geometry.centre
@@ -79,14 +70,15 @@ def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[st
            start: int, end: int, up: np.ndarray, height_mm: float, speed_mm_s: float
            ) -> tuple[str | None, str]:
     hx, hy = _half_sizes(geometry)
+    axes = geometry.axes
+    normal = np.ascontiguousarray(axes[:, 2] if axes[:, 2] @ up > 0 else -axes[:, 2])
     on: list[str] = []
     for side, points in feet.items():
-        x, y, h = _plate_frame(geometry, points[start:end], up)
-        # NaN (a point not seen) is never low
-        low = (h <= height_mm) & (speeds[side][start:end] <= speed_mm_s)
-        inside = (np.abs(x) <= hx) & (np.abs(y) <= hy)
-        if (low & inside).any():
-            if (low & ~inside).any():
+        inside, outside = kernels.foot_over_plate(points, speeds[side], start, end, axes,
+                                                  geometry.centre, normal, hx, hy, height_mm,
+                                                  speed_mm_s)
+        if inside:
+            if outside:
                 return None, PARTLY_OFF
             on.append(side)
     if len(on) > 1:
@@ -116,6 +108,7 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
     lab's vertical; ``by_hand`` maps a plate's index in ``geometries`` to the side the lab file
     gives it ("none": never applied), which replaces the rule for that plate."""
     n = len(normal_forces[0]) if normal_forces else 0
+    feet = {side: np.ascontiguousarray(p, dtype=np.float64) for side, p in feet.items()}
     speeds = {side: point_speeds(p, time_s) for side, p in feet.items()}
     out: list[Contact] = []
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):

@@ -1060,3 +1060,30 @@ def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, axes: np.ndar
             cop_out[r, k] = v if np.isfinite(v) else 0.0
             w = free * axes[k, 2]
             free_out[r, k] = w if np.isfinite(w) else 0.0
+
+
+@njit(cache=True, nogil=True)
+def foot_over_plate(points: np.ndarray, speeds: np.ndarray, start: int, end: int,
+                    axes: np.ndarray, centre: np.ndarray, normal: np.ndarray, half_x: float,
+                    half_y: float, height: float, speed: float) -> tuple[bool, bool]:
+    """Whether any of a foot's points ``(n, k, 3)`` in frames ``[start, end)`` is low (at most
+    ``height`` above the plate's surface, the plate's ``normal`` pointing up) and slow (its
+    ``speeds`` ``(n, k)`` at most ``speed``) inside the plate's outline (``half_x`` and
+    ``half_y`` from ``centre`` along the plate's axes, the columns of ``axes``), and whether any
+    is low and slow outside it. A point not seen (NaN) is never low."""
+    inside = outside = False
+    for f in range(start, end):
+        for j in range(points.shape[1]):
+            r0 = points[f, j, 0] - centre[0]
+            r1 = points[f, j, 1] - centre[1]
+            r2 = points[f, j, 2] - centre[2]
+            h = r0 * normal[0] + r1 * normal[1] + r2 * normal[2]
+            if not (h <= height and speeds[f, j] <= speed):
+                continue
+            x = r0 * axes[0, 0] + r1 * axes[1, 0] + r2 * axes[2, 0]
+            y = r0 * axes[0, 1] + r1 * axes[1, 1] + r2 * axes[2, 1]
+            if abs(x) <= half_x and abs(y) <= half_y:
+                inside = True
+            else:
+                outside = True
+    return inside, outside
