@@ -183,7 +183,8 @@ def _kernel_inputs(ends_of):
     table = np.array([[r.mass * 75.0, r.com, *r.radii] for r in rows])
     return (t, points, ends, np.ones(12, dtype=np.intp), frames,
             np.arange(6, dtype=np.intp), np.array([1, 2, 6, 4, 5, 6], dtype=np.intp), table,
-            ground, np.array([0.0, 0.0, -G]), 0, np.array([0, 2, 1], dtype=np.intp),
+            ground * np.array([1.0, 1000.0, 1000.0])[:, None],        # N, mm, N mm
+            np.array([0.0, 0.0, -G]), 0, np.array([0, 2, 1], dtype=np.intp),
             np.ones((6, 3)), 75.0, np.empty((len(t), 6, 3)), np.empty((len(t), 6)))
 
 
@@ -227,7 +228,8 @@ def test_the_compiled_legs_equal_the_numpy_statement_of_the_method():
     signs = np.tile([1.0, -1.0, 1.0], (6, 1))
     for resolution in range(3):
         moment, power = np.empty((n, 6, 3)), np.empty((n, 6))
-        kernels.leg_kinetics(t, points, ends, counts, frames, body, above, table, ground,
+        kernels.leg_kinetics(t, points, ends, counts, frames, body, above, table,
+                             ground * np.array([1.0, 1000.0, 1000.0])[:, None],   # N, mm, N mm
                              gravity, resolution, order, signs, mass, moment, power)
         rot = [technical_frame(*(points[:, m] for m in f)) for f in frames]
         omega, alpha = zip(*(angular_velocity(r, t) for r in rot))

@@ -233,9 +233,10 @@ class TrialPlates:
                                    height_mm=k.contact_height_mm,
                                    speed_mm_s=k.contact_speed_mm_s, by_hand=hand)
         self.sides = tuple(c.side for c in self.chains)
+        self.ground = np.zeros((self.n, len(self.sides), 3, 3))    # each foot's, N, mm, N mm
         self.loads, self.contacts = foot_loads(
             contacts, [fp.force for fp in self.plates], [fp.cop for fp in self.plates],
-            [fp.free for fp in self.plates], self.sides, self.n, up=self.up)
+            [fp.free for fp in self.plates], self.sides, self.n, up=self.up, out=self.ground)
 
     def _needed(self) -> list[str]:
         """Every point the chains read: the segments' ends and their bodies' frame markers."""
@@ -344,8 +345,6 @@ class TrialPlates:
         rows = [DE_LEVA_1996[table_row(seg.table, info)] for seg in segs]
         table = np.array([[r.mass * mass, r.com, *r.radii] for r in rows])
         loads = [self.loads[chain.side] for chain in self.chains]
-        ground = np.stack([np.stack([ld.force, ld.cop / 1000.0, ld.free_moment / 1000.0], axis=1)
-                           for ld in loads], axis=1)                        # (n, S, 3, 3)
         joints = [j for chain in self.chains for j in chain.joints]
         moment, power = np.empty((n, 3 * ns, 3)), np.empty((n, 3 * ns))
         kernels.leg_kinetics(
@@ -355,7 +354,7 @@ class TrialPlates:
             np.array([bodies.index(b) for chain in self.chains
                       for b in (chain.segments[1].body, chain.segments[2].body, chain.pelvis)],
                      dtype=np.intp),
-            table, ground, -G * self.up, RESOLUTIONS.index(k.resolution),
+            table, self.ground, -G * self.up, RESOLUTIONS.index(k.resolution),
             component_axes(config.convention),
             np.array([j.signs for j in joints], dtype=np.float64), mass, moment, power)
         result = KineticsResult(contacts=self.contacts, sides=self.sides)

@@ -140,14 +140,17 @@ def reaction_sign(force: np.ndarray, up: np.ndarray) -> float:
 
 def foot_loads(contacts: list[Contact], forces: list[np.ndarray], cops: list[np.ndarray],
                free_moments: list[np.ndarray], sides: tuple[str, ...], n: int, *,
-               up: np.ndarray) -> tuple[dict[str, FootLoad], list[Contact]]:
+               up: np.ndarray, out: np.ndarray | None = None
+               ) -> tuple[dict[str, FootLoad], list[Contact]]:
     """The ground's reaction on each foot from the assigned contacts (plate readings per
     frame: force on the plate, centre of pressure, free moment), and the contacts as applied: a
     contact that would put a second plate under a foot already loaded (only a hand-made
-    assignment can) is left out instead."""
+    assignment can) is left out instead. With ``out``, zeros ``(n, len(sides), 3, 3)``, the
+    loads are written there, side ``s``'s force, point and free moment ``out[:, s]``."""
     signs = [reaction_sign(f, up) for f in forces]
-    loads = {s: FootLoad(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
-                         np.zeros(n, dtype=bool)) for s in sides}
+    block = np.zeros((n, len(sides), 3, 3)) if out is None else out
+    loads = {s: FootLoad(block[:, i, 0], block[:, i, 1], block[:, i, 2],
+                         np.zeros(n, dtype=bool)) for i, s in enumerate(sides)}
     applied: list[Contact] = []
     for c in contacts:
         load = loads.get(c.side) if c.side else None

@@ -919,7 +919,8 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
     and long (fractions of its length). Body ``b``'s technical frame is markers ``frames[b]``
     (origin, x, plane); segment ``q`` is carried by body ``body[q]``, the body above it (its
     joint's reference) is ``above[q]``. ``ground`` ``(n, S, 3, 3)`` is each foot's ground
-    reaction (N), its point (m) and free moment (N m). ``resolution``: 0 the distal body's
+    reaction (N), its point (mm) and free moment (N mm), as the plates give them.
+    ``resolution``: 0 the distal body's
     axes, 1 the proximal body's, 2 the joint's; ``order`` the axes of the flexion, abduction
     and rotation components; ``signs`` ``(Q, 3)``. Writes each joint's internal moment
     ``(n, Q, 3)`` N m/kg and power ``(n, Q)`` W/kg."""
@@ -981,8 +982,9 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
         for q in range(nq):
             g = q % 3
             if g == 0:
-                gr = ground[f, q // 3].reshape(9)
-                distal = (gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8])
+                gr = ground[f, q // 3].reshape(9)          # N, mm and N mm to SI
+                distal = (gr[0], gr[1], gr[2], gr[3] / 1000.0, gr[4] / 1000.0, gr[5] / 1000.0,
+                          gr[6] / 1000.0, gr[7] / 1000.0, gr[8] / 1000.0)
             p0, p1, p2 = _triple(ends_m[f, q], 0)
             d0, d1, d2 = _triple(ends_m[f, nq + q], 0)
             lx, ly, lz = p0 - d0, p1 - d1, p2 - d2
