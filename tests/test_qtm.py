@@ -281,9 +281,28 @@ def test_qtm_stopping_mid_frame_is_a_lost_link_and_a_recovery(tmp_path):
         server.stop()
 
 
-def test_oversized_parameters_are_refused_in_one_line(tmp_path):
+def _connect_refused(scene_class, match: str):
+    """The QtmLost of connecting the tracker to a QTM server whose scene is ``scene_class``
+    (a QtmScene that answers wrongly), its message matching ``match``."""
     from mocaplab.acquisition.tracker.driver import TrackerSettings
-    from mocaplab.acquisition.tracker.qtm import MAX_PARAMETERS, QtmLost, QtmTracker
+    from mocaplab.acquisition.tracker.qtm import QtmLost, QtmTracker
+
+    scene = build_scene(None, None, None, 100.0)[0]
+    server = QtmServer(scene, list(default_config().body_markers), port=0)
+    server.qtm.__class__ = scene_class
+    server.start()
+    tracker = QtmTracker(f"qtm://{server.address[0]}:{server.address[1]}", TrackerSettings())
+    try:
+        with pytest.raises(QtmLost, match=match) as err:
+            tracker.connect()
+        return err.value
+    finally:
+        tracker.close()
+        server.stop()
+
+
+def test_oversized_parameters_are_refused_in_one_line(tmp_path):
+    from mocaplab.acquisition.tracker.qtm import MAX_PARAMETERS
     from mocaplab.simulators.qtm import QtmScene
 
     class Huge(QtmScene):
@@ -291,17 +310,7 @@ def test_oversized_parameters_are_refused_in_one_line(tmp_path):
             return super().parameters(groups, version).replace(
                 "<General>", "<General><Pad>" + "x" * (MAX_PARAMETERS + 10) + "</Pad>", 1)
 
-    scene = build_scene(None, None, None, 100.0)[0]
-    server = QtmServer(scene, list(default_config().body_markers), port=0)
-    server.qtm.__class__ = Huge
-    server.start()
-    tracker = QtmTracker(f"qtm://{server.address[0]}:{server.address[1]}", TrackerSettings())
-    try:
-        with pytest.raises(QtmLost, match=r"its parameters are [\d,]+ bytes, more than QTM's"):
-            tracker.connect()
-    finally:
-        tracker.close()
-        server.stop()
+    _connect_refused(Huge, r"its parameters are [\d,]+ bytes, more than QTM's")
 
 
 def test_acquire_from_qtm_records_trials_the_batch_turns_into_the_workbooks_angles(tmp_path):
@@ -557,8 +566,6 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
 def test_a_force_plate_that_is_not_one_is_refused_in_one_line():
     """Parameters naming a plate without corners, or with a rate that is no multiple of the
     frames', are refused on connecting, naming the plate."""
-    from mocaplab.acquisition.tracker.driver import TrackerSettings
-    from mocaplab.acquisition.tracker.qtm import QtmLost, QtmTracker
     from mocaplab.simulators.qtm import QtmScene
 
     class Broken(QtmScene):
@@ -566,18 +573,8 @@ def test_a_force_plate_that_is_not_one_is_refused_in_one_line():
             return ("<The_Force><Plate><Force_Plate_Index>3</Force_Plate_Index>"
                     "<Frequency>0</Frequency><Location></Location></Plate></The_Force>")
 
-    scene = build_scene(None, None, None, 100.0)[0]
-    server = QtmServer(scene, list(default_config().body_markers), port=0)
-    server.qtm.__class__ = Broken
-    server.start()
-    tracker = QtmTracker(f"qtm://{server.address[0]}:{server.address[1]}", TrackerSettings())
-    try:
-        with pytest.raises(QtmLost, match="force plate 3: index, rate 0 Hz or corners") as err:
-            tracker.connect()
-        assert "\n" not in str(err.value)
-    finally:
-        tracker.close()
-        server.stop()
+    err = _connect_refused(Broken, "force plate 3: index, rate 0 Hz or corners")
+    assert "\n" not in str(err)
 
 
 def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: bool = False
