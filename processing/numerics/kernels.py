@@ -746,9 +746,9 @@ def _segment_load(m, tensor, com, acc, w, a, joint, w_above, gravity, distal
     acceleration ``acc``, angular velocity ``w`` and acceleration ``a``, its proximal joint
     ``joint`` and the angular velocity of the body above it ``w_above`` (each 3), and its
     distal load ``distal`` (force, point of application, moment: 9), the force and moment its
-    proximal neighbour puts on it at ``joint`` (6), and the joint's power, the moment dotted
-    with the angular velocity relative to ``w_above``. The next segment's distal load is
-    those two reversed, at the joint."""
+    proximal neighbour puts on it at ``joint`` (6), the joint's power, the moment dotted with
+    the angular velocity relative to ``w_above``, and the next segment's distal load: those
+    two reversed, at the joint (9)."""
     fd0, fd1, fd2, pd0, pd1, pd2, md0, md1, md2 = distal
     t00, t01, t02, t10, t11, t12, t20, t21, t22 = tensor
     w0, w1, w2 = w
@@ -769,7 +769,8 @@ def _segment_load(m, tensor, com, acc, w, a, joint, w_above, gravity, distal
     m1 = ch1 - md1 - (rd2 * fd0 - rd0 * fd2) - (rp2 * f0 - rp0 * f2)
     m2 = ch2 - md2 - (rd0 * fd1 - rd1 * fd0) - (rp0 * f1 - rp1 * f0)
     power = m0 * (w0 - w_above[0]) + m1 * (w1 - w_above[1]) + m2 * (w2 - w_above[2])
-    return (f0, f1, f2), (m0, m1, m2), power
+    above = (-f0, -f1, -f2, joint[0], joint[1], joint[2], -m0, -m1, -m2)
+    return (f0, f1, f2), (m0, m1, m2), power, above
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -800,13 +801,11 @@ def newton_euler(mass: np.ndarray, com: np.ndarray, acc: np.ndarray, inertia: np
             distal = (gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8])
             for g in range(com.shape[2]):
                 t = inertia[f, s, g].reshape(9)
-                fo, mo, power[f, s, g] = _segment_load(
+                fo, mo, power[f, s, g], distal = _segment_load(
                     mass[s, g], (t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]),
                     _triple(com[f, s, g], 0), _triple(acc[f, s, g], 0),
                     _triple(omega[f, s, g], 0), _triple(alpha[f, s, g], 0),
                     _triple(joint[f, s, g], 0), _triple(above[f, s, g], 0), down, distal)
-                j0, j1, j2 = _triple(joint[f, s, g], 0)
-                distal = (-fo[0], -fo[1], -fo[2], j0, j1, j2, -mo[0], -mo[1], -mo[2])
                 for k in range(3):
                     force[f, s, g, k] = fo[k]
                     moment[f, s, g, k] = mo[k]
@@ -920,10 +919,9 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
     (origin, x, plane); segment ``q`` is carried by body ``body[q]``, the body above it (its
     joint's reference) is ``above[q]``. ``ground`` ``(n, S, 3, 3)`` is each foot's ground
     reaction (N), its point (mm) and free moment (N mm), as the plates give them.
-    ``resolution``: 0 the distal body's
-    axes, 1 the proximal body's, 2 the joint's; ``order`` the axes of the flexion, abduction
-    and rotation components; ``signs`` ``(Q, 3)``. Writes each joint's internal moment
-    ``(n, Q, 3)`` N m/kg and power ``(n, Q)`` W/kg."""
+    ``resolution``: 0 the distal body's axes, 1 the proximal body's, 2 the joint's; ``order``
+    the axes of the flexion, abduction and rotation components; ``signs`` ``(Q, 3)``. Writes
+    each joint's internal moment ``(n, Q, 3)`` N m/kg and power ``(n, Q)`` W/kg."""
     n = points.shape[0]
     nb = frames.shape[0]
     nq = body.shape[0]
@@ -1004,12 +1002,10 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
             # the knee at the thigh's, the hip at the thigh's proximal end
             joint = _triple(ends_m[f, nq + q + 1], 0) if g < 2 else (p0, p1, p2)
             bq, uq, cq = 3 * body[q], 3 * above[q], 9 * nb + 3 * q
-            fo, mo, p = _segment_load(
+            _, mo, p, distal = _segment_load(
                 m, (t00, t01, t02, t01, t11, t12, t02, t12, t22), _triple(row, cq),
                 _triple(acc, 3 * nb + 3 * q), _triple(rate, bq), _triple(acc, bq), joint,
                 _triple(rate, uq), down, distal)
-            distal = (-fo[0], -fo[1], -fo[2], joint[0], joint[1], joint[2],
-                      -mo[0], -mo[1], -mo[2])
             c = _components(mo[0], mo[1], mo[2], row, 9 * above[q], row, 9 * body[q],
                             resolution, order)
             for k in range(3):
