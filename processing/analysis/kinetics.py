@@ -93,12 +93,16 @@ def chains(k: Kinetics, config: LabConfig) -> list[LegChain]:
     return out
 
 
+def _female(info: dict) -> bool:
+    """Whether subject info says female (the table's rows differ by sex; male otherwise)."""
+    return str(info.get("sex", "")).strip().lower() in ("f", "female", "w")
+
+
 def table_row(table: str, info: dict) -> str:
     """The de Leva row of a segment's ``table`` (``foot`` by the subject's sex)."""
     if table in DE_LEVA_1996:
         return table
-    sex = str(info.get("sex", "")).strip().lower()
-    return f"{'female' if sex in ('f', 'female', 'w') else 'male'}_{table}"
+    return f"{'female' if _female(info) else 'male'}_{table}"
 
 
 def body_mass(info: dict, where: str) -> float:
@@ -114,16 +118,20 @@ def body_mass(info: dict, where: str) -> float:
     return mass
 
 
-def lab_up(k: Kinetics, trial: Trial, feet_points: np.ndarray) -> np.ndarray:
-    """The lab's vertical: the lab file's, or the plates' normal on the side the feet are."""
+def lab_up(k: Kinetics, trial: Trial, feet_points: list[np.ndarray]) -> np.ndarray:
+    """The lab's vertical: the lab file's, or the plates' normal on the side the feet's points
+    (each side's ``(n, k, 3)``) are, on average."""
     if k.up != "auto":
         return np.array(UNIT_AXES[k.up], dtype=float)
-    normal = np.mean([p.geometry.axes[:, 2] for p in trial.plates], axis=0)
-    normal /= np.linalg.norm(normal)
-    centre = np.mean([p.geometry.centre for p in trial.plates], axis=0)
-    heights = feet_points.reshape(-1, 3) @ normal
-    seen = heights[np.isfinite(heights)]
-    above = seen.mean() - centre @ normal if len(seen) else np.nan
+    normal = sum(p.geometry.axes[:, 2] for p in trial.plates) / len(trial.plates)
+    normal = np.ascontiguousarray(normal / np.linalg.norm(normal), dtype=np.float64)
+    centre = sum(p.geometry.centre for p in trial.plates) / len(trial.plates)
+    total = seen = 0
+    for points in feet_points:
+        _, height, count = kernels.along_sums(
+            np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), normal)
+        total, seen = total + height, seen + count
+    above = total / seen - centre @ normal if seen else np.nan
     return normal if not above < 0 else -normal
 
 
@@ -200,10 +208,113 @@ def component_axes(convention: str) -> np.ndarray:
     return np.array([AXIS[a] for a in seq], dtype=np.intp)
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """What a lab file and a layout of points fix about every trial's kinetics, worked out once
+    for all the trials that share them (a batch's hundreds): the chains, where each point the
+    kinetics read comes from and its place in the stack, and the index arrays the compiled
+    passes take."""
+
+    chains: tuple[LegChain, ...]
+    sides: tuple[str, ...]
+    index: dict[str, int]            # a point's place in the stack
+    take: np.ndarray                 # the stack's points from the clean markers: their column,
+    into: np.ndarray                 # and their place
+    raw_take: np.ndarray             # the points from the trial's own markers (heel, toe...)
+    raw_into: np.ndarray
+    feet: tuple[tuple[np.ndarray, np.ndarray], ...]   # each side's foot points (heel, toe, ankle)
+    ends: np.ndarray                 # the segments' ends, proximal then distal, as groups
+    counts: np.ndarray
+    frames: np.ndarray               # each body's frame markers
+    body: np.ndarray                 # each segment's body, and the body above it
+    above: np.ndarray
+    order: np.ndarray
+    signs: np.ndarray
+    resolution: int
+    joints: tuple
+    tables: dict[bool, np.ndarray]   # female? -> the segments' table rows (mass as a fraction)
+
+
+def _groups(index: dict[str, int], groups: list[tuple[str, ...]]) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' form of point groups: each group's points' places in the stack
+    ``(len(groups), most)`` and their counts."""
+    ends = np.zeros((len(groups), max(len(g) for g in groups)), dtype=np.intp)
+    for e, g in enumerate(groups):
+        ends[e, :len(g)] = [index[m] for m in g]
+    return ends, np.array([len(g) for g in groups], dtype=np.intp)
+
+
+def _make_plan(config: LabConfig, names: tuple[str, ...], marker_names: tuple[str, ...],
+               where: str) -> _Plan:
+    k = config.kinetics
+    assert k is not None
+    chain_list = chains(k, config)
+    needed: list[str] = []
+    for chain in chain_list:
+        for seg in chain.segments:
+            needed += [*seg.proximal, *seg.distal, *config.body(seg.body).frame]
+        needed += list(config.body(chain.pelvis).frame)
+    needed = list(dict.fromkeys(needed))
+    pos = {m: i for i, m in enumerate(names)}
+    raw = {m: i for i, m in enumerate(marker_names)}
+    for m in needed:
+        if m not in pos and m not in raw:
+            raise KineticsError(f"{where}: kinetics: point {m!r} is not in the trial")
+    index = {m: i for i, m in enumerate(needed)}
+    mine = [m for m in needed if m in pos]
+    others = [m for m in needed if m not in pos]
+    segs = [seg for chain in chain_list for seg in chain.segments]     # foot, shank, thigh
+    bodies = list(dict.fromkeys([seg.body for seg in segs]
+                                + [chain.pelvis for chain in chain_list]))
+    joints = tuple(j for chain in chain_list for j in chain.joints)
+
+    def intp(values: list[int]) -> np.ndarray:
+        return np.array(values, dtype=np.intp)
+
+    ends, counts = _groups(index, [seg.proximal for seg in segs] + [seg.distal for seg in segs])
+    tables = {}
+    for female in (False, True):
+        info = {"sex": "female" if female else "male"}
+        rows = [DE_LEVA_1996[table_row(seg.table, info)] for seg in segs]
+        tables[female] = np.array([[r.mass, r.com, *r.radii] for r in rows])
+    return _Plan(
+        tuple(chain_list), tuple(c.side for c in chain_list), index,
+        intp([pos[m] for m in mine]), intp([index[m] for m in mine]),
+        intp([raw[m] for m in others]), intp([index[m] for m in others]),
+        tuple(_groups(index, [c.segments[0].proximal, c.segments[0].distal,
+                              c.segments[1].distal]) for c in chain_list),
+        ends, counts, intp([[index[m] for m in config.body(b).frame] for b in bodies]),
+        intp([bodies.index(seg.body) for seg in segs]),
+        intp([bodies.index(b) for chain in chain_list
+              for b in (chain.segments[1].body, chain.segments[2].body, chain.pelvis)]),
+        component_axes(config.convention),
+        np.array([j.signs for j in joints], dtype=np.float64),
+        RESOLUTIONS.index(k.resolution), joints, tables)
+
+
+_PLANS: dict[tuple, tuple[LabConfig, _Plan]] = {}
+PLANS_KEPT = 32
+
+
+def _plan(config: LabConfig, names: tuple[str, ...], trial: Trial, where: str) -> _Plan:
+    """The :class:`_Plan` of a lab and layout, from those kept (keyed by the lab's identity: a
+    lab file is read once per batch) or made."""
+    key = (id(config), names, trial.marker_names)
+    kept = _PLANS.get(key)
+    if kept is not None and kept[0] is config:
+        return kept[1]
+    plan = _make_plan(config, names, trial.marker_names,
+                      f"{where}: sheet {trial.name!r}")
+    if len(_PLANS) >= PLANS_KEPT:
+        _PLANS.clear()
+    _PLANS[key] = (config, plan)
+    return plan
+
+
 class TrialPlates:
     """What a trial's plates say before any dynamics: the markers the kinetics read (filtered),
-    the bodies' rotations, each plate per frame, the contacts judged and each foot's load.
-    Made once per trial and shared by the gait events and the inverse dynamics."""
+    each plate per frame, the contacts judged and each foot's load. Made once per trial and
+    shared by the gait events and the inverse dynamics."""
 
     def __init__(self, trial: Trial, clean: np.ndarray, names: tuple[str, ...],
                  config: LabConfig, *, where: str, max_gap_s: float) -> None:
@@ -211,20 +322,17 @@ class TrialPlates:
         assert k is not None
         if trial.plate_errors:
             raise KineticsError(f"kinetics: {trial.plate_errors[0]}")
-        self.trial, self.config, self.k = trial, config, k
-        self.clean = np.ascontiguousarray(clean, dtype=np.float64)
-        self.where, self.max_gap_s = where, max_gap_s
-        self.n = len(trial.frame)
+        self.trial, self.config, self.k, self.where = trial, config, k, where
+        self.n = n = len(trial.frame)
         self.rate = sample_rate_hz(trial.time_s)
-        self.pos = {m: i for i, m in enumerate(names)}
-        self._index: dict[str, int] = {}
-        self._stack: np.ndarray | None = None
-        self.plates = _frame_plates(trial, k, self.n, self.rate)
-        self.chains = chains(k, config)
-        self._gather(self._needed())
-        feet = {c.side: self.mean_points([c.segments[0].proximal, c.segments[0].distal,
-                                          c.segments[1].distal]) for c in self.chains}
-        self.up = lab_up(k, trial, np.concatenate(list(feet.values()), axis=1))
+        self.plates = _frame_plates(trial, k, n, self.rate)
+        plan = self.plan = _plan(config, names, trial, where)
+        self._gather(np.ascontiguousarray(clean, dtype=np.float64), max_gap_s)
+        feet = {}
+        for chain, (ends, counts) in zip(plan.chains, plan.feet):
+            feet[chain.side] = points = np.empty((n, len(counts), 3))
+            kernels.group_means(self._stack, ends, counts, 1.0, points)
+        self.up = lab_up(k, trial, list(feet.values()))
         by_hand = dict(k.assign).get(trial.name)
         hand = dict(enumerate(by_hand)) if by_hand else None
         contacts = assign_contacts([fp.plate.geometry for fp in self.plates],
@@ -232,62 +340,25 @@ class TrialPlates:
                                    trial.time_s, up=self.up, threshold_n=k.threshold_n,
                                    height_mm=k.contact_height_mm,
                                    speed_mm_s=k.contact_speed_mm_s, by_hand=hand)
-        self.sides = tuple(c.side for c in self.chains)
-        self.ground = np.zeros((self.n, len(self.sides), 3, 3))    # each foot's, N, mm, N mm
+        self.chains, self.sides = plan.chains, plan.sides
+        self.ground = np.zeros((n, len(self.sides), 3, 3))    # each foot's, N, mm, N mm
         self.loads, self.contacts = foot_loads(
             contacts, [fp.force for fp in self.plates], [fp.cop for fp in self.plates],
-            [fp.free for fp in self.plates], self.sides, self.n, up=self.up, out=self.ground)
+            [fp.free for fp in self.plates], self.sides, n, up=self.up, out=self.ground)
 
-    def _needed(self) -> list[str]:
-        """Every point the chains read: the segments' ends and their bodies' frame markers."""
-        names: list[str] = []
-        for chain in self.chains:
-            for seg in chain.segments:
-                names += [*seg.proximal, *seg.distal, *self.config.body(seg.body).frame]
-            names += list(self.config.body(chain.pelvis).frame)
-        return list(dict.fromkeys(names))
-
-    def _gather(self, names: list[str]) -> None:
-        """The points not yet gathered, gap-filled, then low-passed by the kinetics filter all
-        at once, kept side by side in one ``(n, P, 3)`` array."""
-        names = [m for m in dict.fromkeys(names) if m not in self._index]
-        if not names:
-            return
-        for m in names:
-            if m not in self.pos and m not in self.trial.marker_names:
-                raise KineticsError(f"{self.where}: sheet {self.trial.name!r}: kinetics: point "
-                                    f"{m!r} is not in the trial")
-        raw = np.empty((self.n, len(names), 3))
-        mine = [i for i, m in enumerate(names) if m in self.pos]
-        kernels.gather_points(self.clean, np.array([self.pos[names[i]] for i in mine],
-                                                   dtype=np.intp),
-                              raw, np.array(mine, dtype=np.intp))
-        others = [i for i, m in enumerate(names) if m not in self.pos]
-        if others:
-            filled = fill_gaps(self.trial.select(tuple(names[i] for i in others)),
-                               self.trial.time_s, max_gap_s=self.max_gap_s)
-            kernels.gather_points(filled, np.arange(len(others)), raw,
-                                  np.array(others, dtype=np.intp))
+    def _gather(self, clean: np.ndarray, max_gap_s: float) -> None:
+        """Every point the chains read (the segments' ends and their bodies' frame markers),
+        those of no body gap-filled, then low-passed by the kinetics filter all at once, kept
+        side by side in one ``(n, P, 3)`` array."""
+        plan = self.plan
+        raw = np.empty((self.n, len(plan.index), 3))
+        kernels.gather_points(clean, plan.take, raw, plan.into)
+        markers = np.ascontiguousarray(self.trial.markers, dtype=np.float64)
+        if len(plan.raw_take) and kernels.gather_clean(markers, plan.raw_take, raw, plan.raw_into):
+            filled = fill_gaps(markers[:, plan.raw_take], self.trial.time_s, max_gap_s=max_gap_s)
+            kernels.gather_points(filled, np.arange(len(plan.raw_take)), raw, plan.raw_into)
         cut = self.k.cutoff_hz
-        done = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 else raw
-        first = len(self._index)
-        self._index.update({m: first + i for i, m in enumerate(names)})
-        self._stack = done if self._stack is None else np.concatenate([self._stack, done], axis=1)
-
-    def groups(self, groups: list[tuple[str, ...]]) -> tuple[np.ndarray, np.ndarray]:
-        """The kernels' form of point groups: each group's points' places in the stack
-        ``(len(groups), most)`` and their counts."""
-        self._gather([m for g in groups for m in g])
-        ends = np.zeros((len(groups), max(len(g) for g in groups)), dtype=np.intp)
-        for e, g in enumerate(groups):
-            ends[e, :len(g)] = [self._index[m] for m in g]
-        return ends, np.array([len(g) for g in groups], dtype=np.intp)
-
-    def mean_points(self, groups: list[tuple[str, ...]]) -> np.ndarray:
-        """``(n, len(groups), 3)``: each group's mean point."""
-        out = np.empty((self.n, len(groups), 3))
-        kernels.group_means(self._stack, *self.groups(groups), 1.0, out)
-        return out
+        self._stack = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 else raw
 
     def events(self) -> list[GaitEvent]:
         """A foot strike and a foot off for each contact applied to a foot (source
@@ -326,7 +397,7 @@ class TrialPlates:
         """The joint moments and powers of each side (see the module's doc), every side,
         segment and body at once: the bodies' rotations and their derivatives in one pass
         each, Newton-Euler over both legs in one compiled pass."""
-        trial, k, config = self.trial, self.k, self.config
+        trial = self.trial
         if not any(c.side for c in self.contacts):
             raise KineticsError(f"{self.where}: sheet {trial.name!r}: kinetics: no valid contact ("
                                 + ("; ".join(f"plate {trial.plates[c.plate].number} frames "
@@ -335,38 +406,24 @@ class TrialPlates:
                                              for c in self.contacts) or "no plate is loaded")
                                 + ")")
         mass = body_mass(info, self.where)
-        n, ns = self.n, len(self.chains)
-        segs = [seg for chain in self.chains for seg in chain.segments]     # foot, shank, thigh
-        bodies = list(dict.fromkeys([seg.body for seg in segs]
-                                    + [chain.pelvis for chain in self.chains]))
-        frames = [self.config.body(b).frame for b in bodies]
-        self._gather([m for f in frames for m in f])
-        ends, counts = self.groups([seg.proximal for seg in segs] + [seg.distal for seg in segs])
-        rows = [DE_LEVA_1996[table_row(seg.table, info)] for seg in segs]
-        table = np.array([[r.mass * mass, r.com, *r.radii] for r in rows])
-        loads = [self.loads[chain.side] for chain in self.chains]
-        joints = [j for chain in self.chains for j in chain.joints]
-        moment, power = np.empty((n, 3 * ns, 3)), np.empty((n, 3 * ns))
+        plan, n = self.plan, self.n
+        table = plan.tables[_female(info)] * np.array([mass, 1.0, 1.0, 1.0, 1.0])
+        nq = len(plan.joints)
+        moment, power = np.empty((n, nq, 3)), np.empty((n, nq))
         kernels.leg_kinetics(
-            np.ascontiguousarray(trial.time_s, dtype=np.float64), self._stack, ends, counts,
-            np.array([[self._index[m] for m in f] for f in frames], dtype=np.intp),
-            np.array([bodies.index(seg.body) for seg in segs], dtype=np.intp),
-            np.array([bodies.index(b) for chain in self.chains
-                      for b in (chain.segments[1].body, chain.segments[2].body, chain.pelvis)],
-                     dtype=np.intp),
-            table, self.ground, -G * self.up, RESOLUTIONS.index(k.resolution),
-            component_axes(config.convention),
-            np.array([j.signs for j in joints], dtype=np.float64), mass, moment, power)
+            np.ascontiguousarray(trial.time_s, dtype=np.float64), self._stack, plan.ends,
+            plan.counts, plan.frames, plan.body, plan.above, table, self.ground, -G * self.up,
+            plan.resolution, plan.order, plan.signs, mass, moment, power)
         result = KineticsResult(contacts=self.contacts, sides=self.sides)
-        for i, j in enumerate(joints):
+        for i, j in enumerate(plan.joints):
             result.moments[j.name] = moment[:, i]
             result.powers[j.name] = power[:, i]
             result.joint_sides[j.name] = self.chains[i // 3].side
-        for chain, load in zip(self.chains, loads):
-            result.grf[chain.side] = load.force / mass
-            cop = load.cop.copy()
-            cop[~load.loaded] = np.nan
-            result.cop[chain.side] = cop
+        grf = self.ground[:, :, 0] / mass
+        loaded = np.column_stack([self.loads[side].loaded for side in self.sides])
+        cop = np.where(loaded[:, :, None], self.ground[:, :, 1], np.nan)
+        for i, side in enumerate(self.sides):
+            result.grf[side], result.cop[side] = grf[:, i], cop[:, i]
         return result
 
 

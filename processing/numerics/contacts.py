@@ -55,9 +55,10 @@ class FootLoad:
 
 def loaded_runs(normal_force: np.ndarray, threshold_n: float) -> list[tuple[int, int]]:
     """Runs ``[start, end)`` of frames whose normal force is at least ``threshold_n``."""
-    on = np.abs(normal_force) >= threshold_n              # NaN is never loaded
-    d = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+    normal = np.ascontiguousarray(normal_force, dtype=np.float64)   # NaN is never loaded
+    starts, ends = np.empty((2, len(normal) // 2 + 1), dtype=np.intp)
+    runs = kernels.loaded_runs(normal, threshold_n, starts, ends)
+    return list(zip(starts[:runs].tolist(), ends[:runs].tolist()))
 
 
 def _half_sizes(geometry: PlateGeometry) -> tuple[float, float]:
@@ -134,8 +135,9 @@ def reaction_sign(force: np.ndarray, up: np.ndarray) -> float:
     """+1 or -1: the sign that makes a plate's reading the ground's reaction on the foot, which
     pushes up. Files differ on whether they store the load on the plate or its reaction; the
     physics does not, so the sign is taken from the loaded samples themselves."""
-    vertical = np.nan_to_num(force @ up)
-    return 1.0 if vertical.sum() >= 0 else -1.0
+    total, _, _ = kernels.along_sums(np.ascontiguousarray(force, dtype=np.float64),
+                                     np.ascontiguousarray(up, dtype=np.float64))
+    return 1.0 if total >= 0 else -1.0
 
 
 def foot_loads(contacts: list[Contact], forces: list[np.ndarray], cops: list[np.ndarray],

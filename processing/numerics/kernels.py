@@ -23,6 +23,7 @@ SENTINEL_ABS = 1e10  # beyond this a coordinate is missing (NDI reports about -3
 # Jacobi sweeps of a 3x3 SVD: convergence is quadratic, so a handful reach full precision; the
 # cap stops rotations that only stir the rounding noise of a zero singular value (3 markers).
 JACOBI_SWEEPS = 10
+BIGGEST = 1.7976931348623157e308   # the largest finite float64 (numpy.nan_to_num's infinity)
 
 
 @njit(cache=True, nogil=True)
@@ -683,6 +684,66 @@ def gather_points(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: n
             dst[i, 0] = src[t, 0]
             dst[i, 1] = src[t, 1]
             dst[i, 2] = src[t, 2]
+
+
+@njit(cache=True, nogil=True)
+def gather_clean(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: np.ndarray
+                 ) -> int:
+    """:func:`gather_points` of raw markers, each missing sample (as :func:`clean_copy`
+    judges it) NaN; the count of missing samples."""
+    missing = 0
+    for f in range(points.shape[0]):
+        src, dst = points[f], out[f]
+        for j in range(take.shape[0]):
+            t, i = take[j], into[j]
+            x, y, z = src[t, 0], src[t, 1], src[t, 2]
+            if not (abs(x) < SENTINEL_ABS and abs(y) < SENTINEL_ABS and abs(z) < SENTINEL_ABS):
+                x = y = z = np.nan
+                missing += 1
+            dst[i, 0], dst[i, 1], dst[i, 2] = x, y, z
+    return missing
+
+
+@njit(cache=True, nogil=True)
+def loaded_runs(normal: np.ndarray, threshold: float, starts: np.ndarray, ends: np.ndarray
+                ) -> int:
+    """The runs ``[starts[r], ends[r])`` of samples whose magnitude is at least ``threshold``
+    (NaN never is), into ``starts`` and ``ends`` (room for ``len(normal) // 2 + 1``); their
+    count."""
+    runs = 0
+    on = False
+    for i in range(normal.shape[0]):
+        now = abs(normal[i]) >= threshold
+        if now and not on:
+            starts[runs] = i
+        elif on and not now:
+            ends[runs] = i
+            runs += 1
+        on = now
+    if on:
+        ends[runs] = normal.shape[0]
+        runs += 1
+    return runs
+
+
+@njit(cache=True, nogil=True)
+def along_sums(vectors: np.ndarray, axis: np.ndarray) -> tuple[float, float, int]:
+    """Of the components of ``vectors`` ``(n, 3)`` along ``axis`` ``(3,)``: their sum with NaN
+    taken as 0 and an infinity as the largest finite number (as ``numpy.nan_to_num``), the sum
+    of the finite ones, and their count."""
+    total = finite = 0.0
+    seen = 0
+    for f in range(vectors.shape[0]):
+        v = vectors[f, 0] * axis[0] + vectors[f, 1] * axis[1] + vectors[f, 2] * axis[2]
+        if np.isfinite(v):
+            total += v
+            finite += v
+            seen += 1
+        elif v > 0:
+            total += BIGGEST
+        elif v < 0:
+            total -= BIGGEST
+    return total, finite, seen
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

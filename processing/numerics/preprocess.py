@@ -350,7 +350,7 @@ def fill_gaps(markers: np.ndarray, time_s: np.ndarray, *, max_gap_s: float) -> n
     of no rigid body, such as the heel and toe markers gait events are found from)."""
     time_s = np.asarray(time_s, dtype=float)
     out, missing = clean(markers)
-    if len(time_s) < 2:
+    if len(time_s) < 2 or not missing.any():        # nothing to fill
         return out
     present = ~missing
     method = _method_codes(present)
