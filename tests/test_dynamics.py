@@ -6,6 +6,7 @@ of a known rotation."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mocaplab.processing.config import SEGMENT_ROWS
 from mocaplab.processing.numerics.dynamics import (
@@ -152,9 +153,10 @@ def test_the_lab_file_knows_the_rows_of_the_table():
     assert tuple(DE_LEVA_1996) == SEGMENT_ROWS
 
 
-def _two_legs(n=240, seed=11):
+def _two_legs(n=240, seed=11, *, gap=True):
     """Points of two legs and a pelvis turning and moving smoothly (mm), each body's three
-    frame markers and each segment's ends, a gap in one marker, and the feet's loads."""
+    frame markers and each segment's ends, a gap in one marker (unless not ``gap``), and the
+    feet's loads."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) / 100.0
     names, tracks = [], []
@@ -167,7 +169,8 @@ def _two_legs(n=240, seed=11):
         tracks.append(track(rng.uniform(-500, 900, 3), rng.uniform(5, 60, 3),
                             rng.uniform(0.3, 1.5, 3), rng.uniform(0, 6, 3)))
     points = np.stack(tracks, axis=1)
-    points[100:104, 2] = np.nan                      # a marker of the first foot's frame unseen
+    if gap:
+        points[100:104, 2] = np.nan                  # a marker of the first foot's frame unseen
     ground = np.stack([np.stack([track(np.array([10.0, 5.0, 700.0]), 50, 1.0, 0.0),
                                  track(np.array([0.1, 0.05, 0.0]), 0.05, 0.5, 1.0),
                                  track(np.zeros(3), 2.0, 0.7, 2.0)], axis=1)
@@ -199,14 +202,16 @@ def test_a_segment_of_no_length_gives_nan_not_an_exception():
     assert np.isnan(moment[:, 0]).all() and np.isfinite(moment[:, 3:]).all()
 
 
-def test_the_compiled_legs_equal_the_numpy_statement_of_the_method():
+@pytest.mark.parametrize("gap", [True, False], ids=["a marker unseen", "all seen"])
+def test_the_compiled_legs_equal_the_numpy_statement_of_the_method(gap):
     """kernels.leg_kinetics (frames, ends, derivatives, inertia, Newton-Euler, resolution in
-    one compiled pass) against the same steps written with this module's numpy functions."""
+    one compiled pass) against the same steps written with this module's numpy functions;
+    with a gap (the derivatives by runs) and without (all rows at once)."""
     from mocaplab.processing.numerics import kernels
     from mocaplab.processing.numerics.rigid import technical_frame
     from mocaplab.processing.numerics.signal import derivatives
 
-    t, points, ground = _two_legs()
+    t, points, ground = _two_legs(gap=gap)
     n = len(t)
     # bodies: per side foot, shank, thigh (markers 0..17), then the pelvis (18..20)
     frames = np.array([[3 * b, 3 * b + 1, 3 * b + 2] for b in range(7)], dtype=np.intp)
@@ -268,4 +273,4 @@ def test_the_compiled_legs_equal_the_numpy_statement_of_the_method():
                 np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * scale)
                 np.testing.assert_allclose(power[:, q], loads[name].power / mass, rtol=0,
                                            atol=1e-11 * np.nanmax(np.abs(loads[name].power)))
-    assert np.isnan(moment[100:104, 0]).all() and np.isfinite(moment[:, 3]).all()
+    assert np.isnan(moment[100:104, 0]).all() == gap and np.isfinite(moment[:, 3]).all()

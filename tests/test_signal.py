@@ -95,6 +95,25 @@ def test_spline_derivatives_are_scipys_on_uneven_times(n):
     np.testing.assert_allclose(second, spline(t, 2), rtol=1e-10, atol=1e-9 * np.abs(second).max())
 
 
+@pytest.mark.parametrize("rows", [1, 7, 8, 13, 39])
+@pytest.mark.parametrize("n", [4, 9, 500])
+def test_the_row_spline_slopes_are_the_column_ones_to_the_last_bit(rows, n):
+    """kernels.spline_slopes_rows (eight rows' eliminations interleaved, the last eight
+    overlapping) against kernels.spline_derivatives on the same values by columns, which
+    test_spline_derivatives_are_scipys_on_uneven_times checks against SciPy: fewer rows than
+    eight, exactly eight, and counts that are not multiples of eight."""
+    from mocaplab.processing.numerics import kernels
+
+    rng = np.random.default_rng(rows * 1000 + n)
+    t = np.cumsum(rng.uniform(0.004, 0.016, n))
+    y = np.cumsum(rng.normal(0, 5.0, (n, rows)), axis=0)
+    want = np.empty_like(y)
+    kernels.spline_derivatives(t, y, want, np.empty((0, rows)))
+    got = np.full((rows, n), np.nan)
+    kernels.spline_slopes_rows(t, np.ascontiguousarray(y.T), got)
+    np.testing.assert_array_equal(got, want.T)
+
+
 @pytest.mark.parametrize("sections,padlen", [(1, 9), (2, 15), (3, 4)])
 def test_the_compiled_zero_lag_filter_is_scipys_to_the_last_bit(sections, padlen):
     from scipy.signal import butter, sosfilt_zi, sosfiltfilt

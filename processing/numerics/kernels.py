@@ -553,21 +553,13 @@ def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
             out[f, j, 2] = third * deg * signs[j, 2]
 
 
-@njit(cache=True, nogil=True)
-def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
-                       ) -> None:
-    """First and second derivatives at the knots of the not-a-knot cubic spline through each
-    column of ``y`` ``(n, c)`` at times ``t`` ``(n,)`` (n >= 4, strictly increasing, finite),
-    into ``slope`` and ``second`` ``(n, c)``.
-
-    The slopes solve the spline's tridiagonal system, the same for every column, so it is
-    eliminated once and every column carried along (Thomas' algorithm: the interior rows are
-    diagonally dominant, and the not-a-knot rows leave a pivot of ``h0 + h1``); a knot's second
-    derivative comes from its interval's Hermite cubic. Every coefficient that depends on the
-    times alone (the rows' weights, the pivots' reciprocals) is worked out once, so a column's
-    values meet only products and sums. A ``second`` of no rows asks for the slopes alone.
-    """
-    n, c = y.shape
+@njit(cache=True, nogil=True, inline="always")
+def _spline_rows(t):  # noqa: ANN001, ANN202
+    """What :func:`spline_derivatives`' elimination needs of the times alone (n >= 4): each
+    row's weights ``a`` and ``b`` of the differences around it, the multiple ``w`` of the row
+    before taken from it, its pivot's reciprocal ``inv`` and the entry ``right`` of its
+    diagonal."""
+    n = t.shape[0]
     # row i's right-hand side is a (y_i - y_{i-1}) + b (y_{i+1} - y_i), for rows 0 and n-1 of
     # the differences next to them
     a = np.empty(n)
@@ -601,6 +593,26 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
     inv[n - 1] = 1.0 / (hp - w[n - 1] * right[n - 2])
     a[n - 1] = hl * hl / (hp + hl) / hp          # of y_{n-2} - y_{n-3}
     b[n - 1] = (2.0 * (hp + hl) + hl) * hp / (hp + hl) / hl
+    return a, b, w, inv, right
+
+
+@njit(cache=True, nogil=True)
+def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
+                       ) -> None:
+    """First and second derivatives at the knots of the not-a-knot cubic spline through each
+    column of ``y`` ``(n, c)`` at times ``t`` ``(n,)`` (n >= 4, strictly increasing, finite),
+    into ``slope`` and ``second`` ``(n, c)``.
+
+    The slopes solve the spline's tridiagonal system, the same for every column, so it is
+    eliminated once and every column carried along (Thomas' algorithm: the interior rows are
+    diagonally dominant, and the not-a-knot rows leave a pivot of ``h0 + h1``); a knot's second
+    derivative comes from its interval's Hermite cubic. Every coefficient that depends on the
+    times alone (the rows' weights, the pivots' reciprocals) is worked out once, so a column's
+    values meet only products and sums. A ``second`` of no rows asks for the slopes alone.
+    """
+    n, c = y.shape
+    a, b, w, inv, right = _spline_rows(t)
+    hl = t[n - 1] - t[n - 2]
     for k in range(c):
         slope[0, k] = a[0] * (y[1, k] - y[0, k]) + b[0] * (y[2, k] - y[1, k])
     for i in range(1, n - 1):
@@ -626,6 +638,80 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
     d, e, f = 6.0 / (hl * hl), 2.0 / hl, 4.0 / hl
     for k in range(c):
         second[n - 1, k] = -d * (y[n - 1, k] - y[n - 2, k]) + e * slope[n - 2, k] + f * slope[n - 1, k]
+
+
+@njit(cache=True, nogil=True)
+def spline_slopes_rows(t: np.ndarray, y: np.ndarray, slope: np.ndarray) -> None:
+    """:func:`spline_derivatives`' slopes, equal to the last bit, of each row of ``y``
+    ``(c, n)`` (time along the rows, n >= 4), into ``slope``: the layout of
+    :func:`leg_kinetics`, whose other passes run along time. A row's elimination is a chain of
+    steps each waiting on the one before, so eight rows are taken side by side, their chains
+    interleaved (the last eight overlap those before them when ``c`` is not a multiple of
+    eight: a row solved twice is given the same slopes)."""
+    c, n = y.shape
+    a, b, w, inv, right = _spline_rows(t)
+    al, bl, wl, il = a[n - 1], b[n - 1], w[n - 1], inv[n - 1]
+    if c < 8:
+        for k in range(c):
+            y0, s0 = y[k], slope[k]
+            p0 = s0[0] = a[0] * (y0[1] - y0[0]) + b[0] * (y0[2] - y0[1])
+            for i in range(1, n - 1):
+                p0 = s0[i] = a[i] * (y0[i] - y0[i - 1]) + b[i] * (y0[i + 1] - y0[i]) - w[i] * p0
+            p0 = s0[n - 1] = (al * (y0[n - 2] - y0[n - 3]) + bl * (y0[n - 1] - y0[n - 2])
+                              - wl * p0) * il
+            for i in range(n - 2, -1, -1):
+                p0 = s0[i] = (s0[i] - right[i] * p0) * inv[i]
+        return
+    for g in range(0, c, 8):
+        k = min(g, c - 8)
+        y0, y1, y2, y3, y4, y5, y6, y7 = (y[k], y[k + 1], y[k + 2], y[k + 3], y[k + 4], y[k + 5],
+                                          y[k + 6], y[k + 7])
+        s0, s1, s2, s3, s4, s5, s6, s7 = (slope[k], slope[k + 1], slope[k + 2], slope[k + 3],
+                                          slope[k + 4], slope[k + 5], slope[k + 6], slope[k + 7])
+        p0 = s0[0] = a[0] * (y0[1] - y0[0]) + b[0] * (y0[2] - y0[1])
+        p1 = s1[0] = a[0] * (y1[1] - y1[0]) + b[0] * (y1[2] - y1[1])
+        p2 = s2[0] = a[0] * (y2[1] - y2[0]) + b[0] * (y2[2] - y2[1])
+        p3 = s3[0] = a[0] * (y3[1] - y3[0]) + b[0] * (y3[2] - y3[1])
+        p4 = s4[0] = a[0] * (y4[1] - y4[0]) + b[0] * (y4[2] - y4[1])
+        p5 = s5[0] = a[0] * (y5[1] - y5[0]) + b[0] * (y5[2] - y5[1])
+        p6 = s6[0] = a[0] * (y6[1] - y6[0]) + b[0] * (y6[2] - y6[1])
+        p7 = s7[0] = a[0] * (y7[1] - y7[0]) + b[0] * (y7[2] - y7[1])
+        for i in range(1, n - 1):
+            ai, bi, wi = a[i], b[i], w[i]
+            p0 = s0[i] = ai * (y0[i] - y0[i - 1]) + bi * (y0[i + 1] - y0[i]) - wi * p0
+            p1 = s1[i] = ai * (y1[i] - y1[i - 1]) + bi * (y1[i + 1] - y1[i]) - wi * p1
+            p2 = s2[i] = ai * (y2[i] - y2[i - 1]) + bi * (y2[i + 1] - y2[i]) - wi * p2
+            p3 = s3[i] = ai * (y3[i] - y3[i - 1]) + bi * (y3[i + 1] - y3[i]) - wi * p3
+            p4 = s4[i] = ai * (y4[i] - y4[i - 1]) + bi * (y4[i + 1] - y4[i]) - wi * p4
+            p5 = s5[i] = ai * (y5[i] - y5[i - 1]) + bi * (y5[i + 1] - y5[i]) - wi * p5
+            p6 = s6[i] = ai * (y6[i] - y6[i - 1]) + bi * (y6[i + 1] - y6[i]) - wi * p6
+            p7 = s7[i] = ai * (y7[i] - y7[i - 1]) + bi * (y7[i + 1] - y7[i]) - wi * p7
+        p0 = s0[n - 1] = (al * (y0[n - 2] - y0[n - 3]) + bl * (y0[n - 1] - y0[n - 2])
+                          - wl * p0) * il
+        p1 = s1[n - 1] = (al * (y1[n - 2] - y1[n - 3]) + bl * (y1[n - 1] - y1[n - 2])
+                          - wl * p1) * il
+        p2 = s2[n - 1] = (al * (y2[n - 2] - y2[n - 3]) + bl * (y2[n - 1] - y2[n - 2])
+                          - wl * p2) * il
+        p3 = s3[n - 1] = (al * (y3[n - 2] - y3[n - 3]) + bl * (y3[n - 1] - y3[n - 2])
+                          - wl * p3) * il
+        p4 = s4[n - 1] = (al * (y4[n - 2] - y4[n - 3]) + bl * (y4[n - 1] - y4[n - 2])
+                          - wl * p4) * il
+        p5 = s5[n - 1] = (al * (y5[n - 2] - y5[n - 3]) + bl * (y5[n - 1] - y5[n - 2])
+                          - wl * p5) * il
+        p6 = s6[n - 1] = (al * (y6[n - 2] - y6[n - 3]) + bl * (y6[n - 1] - y6[n - 2])
+                          - wl * p6) * il
+        p7 = s7[n - 1] = (al * (y7[n - 2] - y7[n - 3]) + bl * (y7[n - 1] - y7[n - 2])
+                          - wl * p7) * il
+        for i in range(n - 2, -1, -1):
+            ri, ii = right[i], inv[i]
+            p0 = s0[i] = (s0[i] - ri * p0) * ii
+            p1 = s1[i] = (s1[i] - ri * p1) * ii
+            p2 = s2[i] = (s2[i] - ri * p2) * ii
+            p3 = s3[i] = (s3[i] - ri * p3) * ii
+            p4 = s4[i] = (s4[i] - ri * p4) * ii
+            p5 = s5[i] = (s5[i] - ri * p5) * ii
+            p6 = s6[i] = (s6[i] - ri * p6) * ii
+            p7 = s7[i] = (s7[i] - ri * p7) * ii
 
 
 @njit(cache=True, nogil=True)
@@ -987,91 +1073,187 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
     nb = frames.shape[0]
     nq = body.shape[0]
     ne = 2 * nq
-    # what is differentiated once, side by side: the bodies' rotations (row-major, columns
-    # the axes x, y, z) and the segments' centres of mass (m)
-    values = np.empty((n, 9 * nb + 3 * nq))
-    ends_m = np.empty((n, ne, 3))
-    scale = np.empty(ne)
+    nv = 9 * nb + 3 * nq
+    # Every stage runs along time (frames innermost), its arrays one row per quantity, so
+    # that a frame's arithmetic meets its neighbours' in the processor's vector lanes.
+    # What is differentiated once: the bodies' rotations (row-major, columns the axes x, y, z)
+    # and the segments' centres of mass (m); ``bad`` counts what is not finite in them.
+    values = np.empty((nv, n))
+    ends_m = np.empty((3 * ne, n))          # each group's mean point, m
+    bad = 0
+    for b in range(nb):
+        o, xp, pp = frames[b, 0], frames[b, 1], frames[b, 2]
+        r = values[9 * b:9 * b + 9]
+        for f in range(n):
+            src = points[f]
+            ox, oy, oz = src[o, 0], src[o, 1], src[o, 2]
+            x0, x1, x2 = src[xp, 0] - ox, src[xp, 1] - oy, src[xp, 2] - oz
+            y0, y1, y2 = src[pp, 0] - ox, src[pp, 1] - oy, src[pp, 2] - oz
+            # _frame_axes' arithmetic, its branch taken as a select
+            norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            inv = 1.0 / norm
+            x0 *= inv
+            x1 *= inv
+            x2 *= inv
+            along = y0 * x0 + y1 * x1 + y2 * x2
+            y0 -= along * x0
+            y1 -= along * x1
+            y2 -= along * x2
+            norm_y = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+            ok = (norm > MIN_LENGTH_MM) & (norm_y > MIN_LENGTH_MM)
+            inv = 1.0 / norm_y if ok else np.nan
+            y0 *= inv
+            y1 *= inv
+            y2 *= inv
+            x0, x1, x2 = (x0, x1, x2) if ok else (np.nan, np.nan, np.nan)
+            bad += 0 if ok else 1
+            r[0, f], r[1, f], r[2, f] = x0, y0, x1 * y2 - x2 * y1
+            r[3, f], r[4, f], r[5, f] = x1, y1, x2 * y0 - x0 * y2
+            r[6, f], r[7, f], r[8, f] = x2, y2, x0 * y1 - x1 * y0
     for e in range(ne):
-        scale[e] = 0.001 / counts[e]
-    for f in range(n):
-        row = values[f]
-        for b in range(nb):
-            ok, _o0, _o1, _o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = _frame_axes(
-                points, f, frames[b, 0], frames[b, 1], frames[b, 2])
-            if not ok:
-                x0 = x1 = x2 = y0 = y1 = y2 = z0 = z1 = z2 = np.nan
-            i = 9 * b
-            row[i], row[i + 1], row[i + 2] = x0, y0, z0
-            row[i + 3], row[i + 4], row[i + 5] = x1, y1, z1
-            row[i + 6], row[i + 7], row[i + 8] = x2, y2, z2
-        _group_means(points, f, ends, counts, scale, ends_m)
-        for q in range(nq):
-            c = table[q, 1]
-            for k in range(3):
-                p = ends_m[f, q, k]
-                row[9 * nb + 3 * q + k] = p + c * (ends_m[f, nq + q, k] - p)
-    slope = np.empty_like(values)
-    derivatives_by_runs(t, values, slope, np.empty((0, values.shape[1])))   # slopes only
+        m = ends_m[3 * e:3 * e + 3]
+        m[:] = 0.0
+        for i in range(counts[e]):
+            pt = ends[e, i]
+            for f in range(n):
+                m[0, f] += points[f, pt, 0]
+                m[1, f] += points[f, pt, 1]
+                m[2, f] += points[f, pt, 2]
+        scale = 0.001 / counts[e]
+        for k in range(3):
+            for f in range(n):
+                m[k, f] *= scale
+    for q in range(nq):
+        c = table[q, 1]
+        for k in range(3):
+            prox, dist, com = ends_m[3 * q + k], ends_m[3 * (nq + q) + k], values[9 * nb + 3 * q + k]
+            for f in range(n):
+                p = prox[f]
+                com[f] = p + c * (dist[f] - p)
+                bad += 0 if np.isfinite(com[f]) else 1
+    slope = _row_slopes(t, values, bad == 0)
     # the second pass differentiates the first's: the bodies' angular velocities and the
     # centres of mass's velocities (each then a first derivative, to h^4 at the knots where a
     # knot's second derivative is only to h^2)
-    rates = np.empty((n, 3 * nb + 3 * nq))
-    for f in range(n):
-        for b in range(nb):
-            r = values[f, 9 * b:9 * b + 9]
-            d = slope[f, 9 * b:9 * b + 9]
+    rates = np.empty((3 * nb + 3 * nq, n))
+    bad = 0
+    for b in range(nb):
+        r, d = values[9 * b:9 * b + 9], slope[9 * b:9 * b + 9]
+        for f in range(n):
             # w = dR R^T; omega is its skew part
-            w21 = d[6] * r[3] + d[7] * r[4] + d[8] * r[5]
-            w12 = d[3] * r[6] + d[4] * r[7] + d[5] * r[8]
-            w02 = d[0] * r[6] + d[1] * r[7] + d[2] * r[8]
-            w20 = d[6] * r[0] + d[7] * r[1] + d[8] * r[2]
-            w10 = d[3] * r[0] + d[4] * r[1] + d[5] * r[2]
-            w01 = d[0] * r[3] + d[1] * r[4] + d[2] * r[5]
-            rates[f, 3 * b] = 0.5 * (w21 - w12)
-            rates[f, 3 * b + 1] = 0.5 * (w02 - w20)
-            rates[f, 3 * b + 2] = 0.5 * (w10 - w01)
-        rates[f, 3 * nb:] = slope[f, 9 * nb:]
-    accel = np.empty_like(rates)
-    derivatives_by_runs(t, rates, accel, np.empty((0, rates.shape[1])))
+            w21 = d[6, f] * r[3, f] + d[7, f] * r[4, f] + d[8, f] * r[5, f]
+            w12 = d[3, f] * r[6, f] + d[4, f] * r[7, f] + d[5, f] * r[8, f]
+            w02 = d[0, f] * r[6, f] + d[1, f] * r[7, f] + d[2, f] * r[8, f]
+            w20 = d[6, f] * r[0, f] + d[7, f] * r[1, f] + d[8, f] * r[2, f]
+            w10 = d[3, f] * r[0, f] + d[4, f] * r[1, f] + d[5, f] * r[2, f]
+            w01 = d[0, f] * r[3, f] + d[1, f] * r[4, f] + d[2, f] * r[5, f]
+            u0, u1, u2 = 0.5 * (w21 - w12), 0.5 * (w02 - w20), 0.5 * (w10 - w01)
+            rates[3 * b, f], rates[3 * b + 1, f], rates[3 * b + 2, f] = u0, u1, u2
+            bad += 0 if np.isfinite(u0 + u1 + u2) else 1
+    for j in range(3 * nq):
+        src, dst = slope[9 * nb + j], rates[3 * nb + j]
+        for f in range(n):
+            dst[f] = src[f]
+            bad += 0 if np.isfinite(dst[f]) else 1
+    accel = _row_slopes(t, rates, bad == 0)
     down = _triple(gravity, 0)
     scale_kg = 1.0 / body_mass
-    for f in range(n):
-        row, rate, acc = values[f], rates[f], accel[f]
-        for q in range(nq):
-            g = q % 3
-            if g == 0:
-                gr = ground[f, q // 3].reshape(9)          # N, mm and N mm to SI
-                distal = (gr[0], gr[1], gr[2], gr[3] / 1000.0, gr[4] / 1000.0, gr[5] / 1000.0,
-                          gr[6] / 1000.0, gr[7] / 1000.0, gr[8] / 1000.0)
-            p0, p1, p2 = _triple(ends_m[f, q], 0)
-            d0, d1, d2 = _triple(ends_m[f, nq + q], 0)
-            lx, ly, lz = p0 - d0, p1 - d1, p2 - d2
+    distal = np.empty((9, n))               # the load on a segment's distal end, per frame
+    lab = np.empty((3, n))                  # a joint's moment, lab axes
+    for q in range(nq):
+        g = q % 3
+        if g == 0:                          # the foot: the ground's, N, mm and N mm to SI
+            for f in range(n):
+                gr = ground[f, q // 3]
+                distal[0, f], distal[1, f], distal[2, f] = gr[0, 0], gr[0, 1], gr[0, 2]
+                for i in range(1, 3):
+                    for k in range(3):
+                        distal[3 * i + k, f] = gr[i, k] / 1000.0
+        m, c = table[q, 0], table[q, 1]
+        radial, along = 0.5 * (table[q, 2] + table[q, 3]), table[q, 4]
+        pr, ds = ends_m[3 * q:3 * q + 3], ends_m[3 * (nq + q):3 * (nq + q) + 3]
+        # the joints are where the segments meet: the ankle at the shank's distal end, the
+        # knee at the thigh's, the hip at the thigh's proximal end
+        jt = ends_m[3 * (nq + q + 1):3 * (nq + q + 1) + 3] if g < 2 else pr
+        cm = values[9 * nb + 3 * q:9 * nb + 3 * q + 3]
+        ca = accel[3 * nb + 3 * q:3 * nb + 3 * q + 3]
+        wq, aq = rates[3 * body[q]:3 * body[q] + 3], accel[3 * body[q]:3 * body[q] + 3]
+        wu = rates[3 * above[q]:3 * above[q] + 3]
+        pw = power[:, q]
+        for f in range(n):
+            lx, ly, lz = pr[0, f] - ds[0, f], pr[1, f] - ds[1, f], pr[2, f] - ds[2, f]
             length = np.sqrt(lx * lx + ly * ly + lz * lz)
             e0, e1, e2 = lx / length, ly / length, lz / length
-            transverse = 0.5 * (table[q, 2] + table[q, 3]) * length
-            along = table[q, 4] * length
-            m = table[q, 0]
-            tt, aa = transverse * transverse, along * along
+            transverse = radial * length
+            axial = along * length
+            tt, aa = transverse * transverse, axial * axial
             t00 = m * (tt * (1.0 - e0 * e0) + aa * (e0 * e0))
             t11 = m * (tt * (1.0 - e1 * e1) + aa * (e1 * e1))
             t22 = m * (tt * (1.0 - e2 * e2) + aa * (e2 * e2))
             t01 = m * (tt * (0.0 - e0 * e1) + aa * (e0 * e1))
             t02 = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
             t12 = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
-            # the joints are where the segments meet: the ankle at the shank's distal end,
-            # the knee at the thigh's, the hip at the thigh's proximal end
-            joint = _triple(ends_m[f, nq + q + 1], 0) if g < 2 else (p0, p1, p2)
-            bq, uq, cq = 3 * body[q], 3 * above[q], 9 * nb + 3 * q
-            _, mo, p, distal = _segment_load(
-                m, (t00, t01, t02, t01, t11, t12, t02, t12, t22), _triple(row, cq),
-                _triple(acc, 3 * nb + 3 * q), _triple(rate, bq), _triple(acc, bq), joint,
-                _triple(rate, uq), down, distal)
-            c = _components(mo[0], mo[1], mo[2], row, 9 * above[q], row, 9 * body[q],
-                            resolution, order)
-            for k in range(3):
-                moment[f, q, k] = c[k] * signs[q, k] * scale_kg
-            power[f, q] = p / body_mass
+            _, mo, p, up = _segment_load(
+                m, (t00, t01, t02, t01, t11, t12, t02, t12, t22), (cm[0, f], cm[1, f], cm[2, f]),
+                (ca[0, f], ca[1, f], ca[2, f]), (wq[0, f], wq[1, f], wq[2, f]),
+                (aq[0, f], aq[1, f], aq[2, f]), (jt[0, f], jt[1, f], jt[2, f]),
+                (wu[0, f], wu[1, f], wu[2, f]), down,
+                (distal[0, f], distal[1, f], distal[2, f], distal[3, f], distal[4, f],
+                 distal[5, f], distal[6, f], distal[7, f], distal[8, f]))
+            for i in range(9):
+                distal[i, f] = up[i]
+            lab[0, f], lab[1, f], lab[2, f] = mo
+            pw[f] = p / body_mass
+        _resolve_rows(lab, values, 9 * above[q], 9 * body[q], resolution, order, signs[q],
+                      scale_kg, moment[:, q])
+
+
+@njit(cache=True, nogil=True)
+def _row_slopes(t, y, finite):  # noqa: ANN001, ANN202
+    """:func:`leg_kinetics`' slopes of the rows of ``y`` ``(c, n)``: all at once where
+    ``finite`` says every value is, else by runs as :func:`derivatives_by_runs` takes them."""
+    if finite and y.shape[1] >= 4:
+        slope = np.empty_like(y)
+        spline_slopes_rows(t, y, slope)
+        return slope
+    by_time = np.ascontiguousarray(y.T)
+    out = np.empty_like(by_time)
+    derivatives_by_runs(t, by_time, out, np.empty((0, y.shape[0])))
+    return np.ascontiguousarray(out.T)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _resolve_rows(lab, values, fa, fb, resolution, order, signs, scale, out
+                  ):  # noqa: ANN001, ANN202
+    """:func:`_components` of each frame's moment ``lab`` ``(3, n)`` along time, the
+    rotations rows ``fa`` (the reference body's) and ``fb`` (the moving body's) of ``values``,
+    into ``out`` ``(n, 3)``, times ``signs`` and ``scale``."""
+    n = lab.shape[1]
+    res = np.empty((3, n))
+    o0, o2 = order[0], order[2]
+    m0, m1, m2 = lab[0], lab[1], lab[2]
+    if resolution == 2:
+        a0, a1, a2 = values[fa + o0], values[fa + 3 + o0], values[fa + 6 + o0]
+        c0, c1, c2 = values[fb + o2], values[fb + 3 + o2], values[fb + 6 + o2]
+        for f in range(n):
+            x = c1[f] * a2[f] - c2[f] * a1[f]
+            y = c2[f] * a0[f] - c0[f] * a2[f]
+            z = c0[f] * a1[f] - c1[f] * a0[f]
+            norm = np.sqrt(x * x + y * y + z * z)
+            res[0, f] = m0[f] * a0[f] + m1[f] * a1[f] + m2[f] * a2[f]
+            res[1, f] = m0[f] * (x / norm) + m1[f] * (y / norm) + m2[f] * (z / norm)
+            res[2, f] = m0[f] * c0[f] + m1[f] * c1[f] + m2[f] * c2[f]
+    else:
+        i = fb if resolution == 0 else fa
+        for j in range(3):
+            oj = order[j]
+            r0, r1, r2 = values[i + oj], values[i + 3 + oj], values[i + 6 + oj]
+            row = res[j]
+            for f in range(n):
+                row[f] = m0[f] * r0[f] + m1[f] * r1[f] + m2[f] * r2[f]
+    for f in range(n):
+        for k in range(3):
+            out[f, k] = res[k, f] * signs[k] * scale
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
