@@ -15,8 +15,18 @@ Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
 
 from __future__ import annotations
 
+import llvmlite.binding as llvm
 import numpy as np
 from numba import njit
+
+# LLVM vectorises a loop over frames only if it can check, on entering it, that the rows it
+# writes do not overlap those it reads, and gives up past 128 such checks. A segment's
+# Newton-Euler (leg_kinetics) writes 13 rows and reads 30: 390 checks, a few hundred
+# comparisons per call, for a loop three times as fast. Vectorising reorders no arithmetic
+# (without fast-math a loop's results are the same to the last bit); the option is LLVM's,
+# process-wide, and only ever raised here.
+VECTORISE_CHECKS = 1024
+llvm.set_option("", f"-vectorize-memory-check-threshold={VECTORISE_CHECKS}")
 
 MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
 SENTINEL_ABS = 1e10  # beyond this a coordinate is missing (NDI reports about -3.7e28)
@@ -1158,54 +1168,70 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
     accel = _row_slopes(t, rates, bad == 0)
     down = _triple(gravity, 0)
     scale_kg = 1.0 / body_mass
-    distal = np.empty((9, n))               # the load on a segment's distal end, per frame
-    lab = np.empty((3, n))                  # a joint's moment, lab axes
+    # each segment's distal load (rows 0-8), then what it gives: the next segment's distal load
+    # (0-8), its joint's moment in the lab (9-11) and power (12); read from one, written to the
+    # other, then swapped
+    given, found = np.empty((13, n)), np.empty((13, n))
     for q in range(nq):
         g = q % 3
         if g == 0:                          # the foot: the ground's, N, mm and N mm to SI
             for f in range(n):
                 gr = ground[f, q // 3]
-                distal[0, f], distal[1, f], distal[2, f] = gr[0, 0], gr[0, 1], gr[0, 2]
+                given[0, f], given[1, f], given[2, f] = gr[0, 0], gr[0, 1], gr[0, 2]
                 for i in range(1, 3):
                     for k in range(3):
-                        distal[3 * i + k, f] = gr[i, k] / 1000.0
-        m, c = table[q, 0], table[q, 1]
-        radial, along = 0.5 * (table[q, 2] + table[q, 3]), table[q, 4]
-        pr, ds = ends_m[3 * q:3 * q + 3], ends_m[3 * (nq + q):3 * (nq + q) + 3]
+                        given[3 * i + k, f] = gr[i, k] / 1000.0
         # the joints are where the segments meet: the ankle at the shank's distal end, the
         # knee at the thigh's, the hip at the thigh's proximal end
-        jt = ends_m[3 * (nq + q + 1):3 * (nq + q + 1) + 3] if g < 2 else pr
-        cm = values[9 * nb + 3 * q:9 * nb + 3 * q + 3]
-        ca = accel[3 * nb + 3 * q:3 * nb + 3 * q + 3]
-        wq, aq = rates[3 * body[q]:3 * body[q] + 3], accel[3 * body[q]:3 * body[q] + 3]
-        wu = rates[3 * above[q]:3 * above[q] + 3]
-        pw = power[:, q]
+        _segment_rows(table[q], ends_m, 3 * q, 3 * (nq + q), 3 * (nq + q + 1) if g < 2 else 3 * q,
+                      values, 9 * nb + 3 * q, accel, 3 * nb + 3 * q, rates, 3 * body[q],
+                      3 * above[q], down, body_mass, given, found)
+        given, found = found, given
         for f in range(n):
-            lx, ly, lz = pr[0, f] - ds[0, f], pr[1, f] - ds[1, f], pr[2, f] - ds[2, f]
-            length = np.sqrt(lx * lx + ly * ly + lz * lz)
-            e0, e1, e2 = lx / length, ly / length, lz / length
-            transverse = radial * length
-            axial = along * length
-            tt, aa = transverse * transverse, axial * axial
-            t00 = m * (tt * (1.0 - e0 * e0) + aa * (e0 * e0))
-            t11 = m * (tt * (1.0 - e1 * e1) + aa * (e1 * e1))
-            t22 = m * (tt * (1.0 - e2 * e2) + aa * (e2 * e2))
-            t01 = m * (tt * (0.0 - e0 * e1) + aa * (e0 * e1))
-            t02 = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
-            t12 = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
-            _, mo, p, up = _segment_load(
-                m, (t00, t01, t02, t01, t11, t12, t02, t12, t22), (cm[0, f], cm[1, f], cm[2, f]),
-                (ca[0, f], ca[1, f], ca[2, f]), (wq[0, f], wq[1, f], wq[2, f]),
-                (aq[0, f], aq[1, f], aq[2, f]), (jt[0, f], jt[1, f], jt[2, f]),
-                (wu[0, f], wu[1, f], wu[2, f]), down,
-                (distal[0, f], distal[1, f], distal[2, f], distal[3, f], distal[4, f],
-                 distal[5, f], distal[6, f], distal[7, f], distal[8, f]))
-            for i in range(9):
-                distal[i, f] = up[i]
-            lab[0, f], lab[1, f], lab[2, f] = mo
-            pw[f] = p / body_mass
-        _resolve_rows(lab, values, 9 * above[q], 9 * body[q], resolution, order, signs[q],
-                      scale_kg, moment[:, q])
+            power[f, q] = given[12, f]
+        _resolve_rows(given[9:12], values, 9 * above[q], 9 * body[q], resolution, order,
+                      signs[q], scale_kg, moment[:, q])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _segment_rows(row, ends_m, ip, idd, ij, values, ic, accel, ia, rates, iw, iu, down,
+                  body_mass, given, found):  # noqa: ANN001, ANN202
+    """:func:`leg_kinetics`' Newton-Euler of one segment at every frame: its table ``row``; its
+    proximal and distal ends and its joint, rows ``ip``, ``idd``, ``ij`` of ``ends_m``; its
+    centre of mass, rows ``ic`` of ``values`` and ``ia`` of ``accel`` (its acceleration); its
+    body's angular velocity and acceleration, rows ``iw`` of ``rates`` and ``accel``, and the
+    body above's, rows ``iu`` of ``rates``; its distal load, rows 0-8 of ``given``. Writes
+    :func:`_segment_load`'s next distal load, moment and power (per kg) into ``found``."""
+    m, radial, along = row[0], 0.5 * (row[2] + row[3]), row[4]
+    for f in range(ends_m.shape[1]):
+        lx = ends_m[ip, f] - ends_m[idd, f]
+        ly = ends_m[ip + 1, f] - ends_m[idd + 1, f]
+        lz = ends_m[ip + 2, f] - ends_m[idd + 2, f]
+        length = np.sqrt(lx * lx + ly * ly + lz * lz)
+        e0, e1, e2 = lx / length, ly / length, lz / length
+        transverse = radial * length
+        axial = along * length
+        tt, aa = transverse * transverse, axial * axial
+        t00 = m * (tt * (1.0 - e0 * e0) + aa * (e0 * e0))
+        t11 = m * (tt * (1.0 - e1 * e1) + aa * (e1 * e1))
+        t22 = m * (tt * (1.0 - e2 * e2) + aa * (e2 * e2))
+        t01 = m * (tt * (0.0 - e0 * e1) + aa * (e0 * e1))
+        t02 = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
+        t12 = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
+        _, mo, p, up = _segment_load(
+            m, (t00, t01, t02, t01, t11, t12, t02, t12, t22),
+            (values[ic, f], values[ic + 1, f], values[ic + 2, f]),
+            (accel[ia, f], accel[ia + 1, f], accel[ia + 2, f]),
+            (rates[iw, f], rates[iw + 1, f], rates[iw + 2, f]),
+            (accel[iw, f], accel[iw + 1, f], accel[iw + 2, f]),
+            (ends_m[ij, f], ends_m[ij + 1, f], ends_m[ij + 2, f]),
+            (rates[iu, f], rates[iu + 1, f], rates[iu + 2, f]), down,
+            (given[0, f], given[1, f], given[2, f], given[3, f], given[4, f], given[5, f],
+             given[6, f], given[7, f], given[8, f]))
+        (found[0, f], found[1, f], found[2, f], found[3, f], found[4, f], found[5, f],
+         found[6, f], found[7, f], found[8, f]) = up
+        found[9, f], found[10, f], found[11, f] = mo
+        found[12, f] = p / body_mass
 
 
 @njit(cache=True, nogil=True)
