@@ -147,3 +147,23 @@ def test_a_moment_is_resolved_in_the_frame_the_lab_file_chooses():
     np.testing.assert_allclose(joint, [[2, -3, 5]])
     cardan = _resolve(m, ref, quarter, "cardan:zxy", "proximal", (1, 1, 1))
     assert cardan.tolist() == [[5, 2, 3]]
+
+
+def test_point_speeds_are_numpys_gradient_on_uneven_times_and_the_weights_shared():
+    """The compiled speeds against numpy.gradient's second-order differences (one-sided at
+    the ends) on uneven times, a point unseen for a while, with the weights worked out by the
+    call and given to it."""
+    from mocaplab.processing.numerics import kernels
+    from mocaplab.processing.numerics.contacts import point_speeds
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.008, 0.012, 50))
+    points = rng.normal(0, 100.0, (50, 4, 3)).cumsum(axis=0)
+    points[20:23, 1] = np.nan
+    want = np.linalg.norm(np.gradient(points, t, axis=0), axis=2)
+    weights = np.empty((50, 3))
+    kernels.gradient_weights(t, weights)
+    for got in (point_speeds(points, t), point_speeds(points, t, weights=weights)):
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        np.testing.assert_allclose(got, want, rtol=1e-12, equal_nan=True)
+    assert np.isnan(want[19:24, 1]).all() and np.isfinite(want[:, 0]).all()

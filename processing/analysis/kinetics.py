@@ -419,9 +419,10 @@ class TrialPlates:
             result.moments[j.name] = moment[:, i]
             result.powers[j.name] = power[:, i]
             result.joint_sides[j.name] = self.chains[i // 3].side
-        grf = self.ground[:, :, 0] / mass
-        loaded = np.column_stack([self.loads[side].loaded for side in self.sides])
-        cop = np.where(loaded[:, :, None], self.ground[:, :, 1], np.nan)
+        grf, cop = np.empty((n, len(self.sides), 3)), np.empty((n, len(self.sides), 3))
+        kernels.foot_results(self.ground,
+                             np.column_stack([self.loads[side].loaded for side in self.sides]),
+                             mass, grf, cop)
         for i, side in enumerate(self.sides):
             result.grf[side], result.cop[side] = grf[:, i], cop[:, i]
         return result

@@ -61,16 +61,10 @@ def loaded_runs(normal_force: np.ndarray, threshold_n: float) -> list[tuple[int,
     return list(zip(starts[:runs].tolist(), ends[:runs].tolist()))
 
 
-def _half_sizes(geometry: PlateGeometry) -> tuple[float, float]:
-    axes = geometry.axes
-    rel = geometry.corners - geometry.centre
-    return float(np.abs(rel @ axes[:, 0]).max()), float(np.abs(rel @ axes[:, 1]).max())
-
-
 def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[str, np.ndarray],
            start: int, end: int, up: np.ndarray, height_mm: float, speed_mm_s: float
            ) -> tuple[str | None, str]:
-    hx, hy = _half_sizes(geometry)
+    hx, hy = geometry.half_sizes
     axes = geometry.axes
     normal = np.ascontiguousarray(axes[:, 2] if axes[:, 2] @ up > 0 else -axes[:, 2])
     on: list[str] = []
@@ -89,13 +83,19 @@ def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[st
     return on[0], ""
 
 
-def point_speeds(points: np.ndarray, time_s: np.ndarray) -> np.ndarray:
-    """Each point's speed ``(n, k)`` mm/s, by central differences (NaN where not seen)."""
+def point_speeds(points: np.ndarray, time_s: np.ndarray, *, weights: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """Each point's speed ``(n, k)`` mm/s, by central differences (NaN where not seen);
+    ``weights`` the differences' (:func:`kernels.gradient_weights` of ``time_s``), when several
+    sets of points share the times."""
     if len(time_s) < 2:
         return np.zeros(points.shape[:2])
+    if weights is None:
+        weights = np.empty((len(time_s), 3))
+        kernels.gradient_weights(np.ascontiguousarray(time_s, dtype=np.float64), weights)
     out = np.empty(points.shape[:2])
     kernels.point_speeds(np.ascontiguousarray(points, dtype=np.float64),
-                         np.ascontiguousarray(time_s, dtype=np.float64), out)
+                         np.ascontiguousarray(time_s, dtype=np.float64), weights, out)
     return out
 
 
@@ -110,7 +110,10 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
     gives it ("none": never applied), which replaces the rule for that plate."""
     n = len(normal_forces[0]) if normal_forces else 0
     feet = {side: np.ascontiguousarray(p, dtype=np.float64) for side, p in feet.items()}
-    speeds = {side: point_speeds(p, time_s) for side, p in feet.items()}
+    weights = np.empty((len(time_s), 3))
+    if len(time_s) >= 2:
+        kernels.gradient_weights(np.ascontiguousarray(time_s, dtype=np.float64), weights)
+    speeds = {side: point_speeds(p, time_s, weights=weights) for side, p in feet.items()}
     out: list[Contact] = []
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):
         for start, end in loaded_runs(fn, threshold_n):

@@ -652,14 +652,21 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
 
 @njit(cache=True, nogil=True)
 def spline_slopes_rows(t: np.ndarray, y: np.ndarray, slope: np.ndarray) -> None:
-    """:func:`spline_derivatives`' slopes, equal to the last bit, of each row of ``y``
-    ``(c, n)`` (time along the rows, n >= 4), into ``slope``: the layout of
-    :func:`leg_kinetics`, whose other passes run along time. A row's elimination is a chain of
+    """:func:`spline_derivatives`' slopes of each row of ``y`` ``(c, n)`` (time along the
+    rows, n >= 4) into ``slope``, by :func:`_slopes_rows`."""
+    _slopes_rows(_spline_rows(t), y, slope)
+
+
+@njit(cache=True, nogil=True)
+def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
+    """:func:`spline_derivatives`' slopes, equal to the last bit, given its coefficients
+    ``rows`` (:func:`_spline_rows`): the layout of :func:`leg_kinetics`, whose other passes
+    run along time. A row's elimination is a chain of
     steps each waiting on the one before, so eight rows are taken side by side, their chains
     interleaved (the last eight overlap those before them when ``c`` is not a multiple of
     eight: a row solved twice is given the same slopes)."""
     c, n = y.shape
-    a, b, w, inv, right = _spline_rows(t)
+    a, b, w, inv, right = rows
     al, bl, wl, il = a[n - 1], b[n - 1], w[n - 1], inv[n - 1]
     if c < 8:
         for k in range(c):
@@ -868,10 +875,24 @@ def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def point_speeds(points: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
+def gradient_weights(t: np.ndarray, out: np.ndarray) -> None:
+    """``numpy.gradient``'s weights (second-order central on uneven times) of the samples
+    before, at and after each inner time of ``t``, into rows 1 to n-2 of ``out`` ``(n, 3)``
+    (:func:`point_speeds` takes the ends' one-sided differences from the times)."""
+    for f in range(1, t.shape[0] - 1):
+        hs = t[f] - t[f - 1]
+        hd = t[f + 1] - t[f]
+        out[f, 0] = -hd / (hs * (hd + hs))
+        out[f, 1] = (hd - hs) / (hd * hs)
+        out[f, 2] = hs / (hd * (hd + hs))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def point_speeds(points: np.ndarray, t: np.ndarray, weights: np.ndarray, out: np.ndarray
+                 ) -> None:
     """Each point's speed ``out`` ``(n, k)`` from ``points`` ``(n, k, 3)`` at times ``t``,
-    by ``numpy.gradient``'s differences (second-order central on uneven times inside, one-sided
-    at the ends); NaN where a point is not seen."""
+    by ``numpy.gradient``'s differences (inside, the weights :func:`gradient_weights` gives;
+    one-sided at the ends); NaN where a point is not seen."""
     n, k = points.shape[0], points.shape[1]
     for f in range(n):
         if f == 0 or f == n - 1:
@@ -884,15 +905,15 @@ def point_speeds(points: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
                     acc += v * v
                 out[f, j] = np.sqrt(acc)
             continue
-        hs = t[f] - t[f - 1]
-        hd = t[f + 1] - t[f]
-        wa, wb, wc = -hd / (hs * (hd + hs)), (hd - hs) / (hd * hs), hs / (hd * (hd + hs))
+        wa, wb, wc = weights[f, 0], weights[f, 1], weights[f, 2]
         for j in range(k):
             acc = 0.0
             for c in range(3):
                 v = wa * points[f - 1, j, c] + wb * points[f, j, c] + wc * points[f + 1, j, c]
                 acc += v * v
             out[f, j] = np.sqrt(acc)
+
+
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -1141,7 +1162,10 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
                 p = prox[f]
                 com[f] = p + c * (dist[f] - p)
                 bad += 0 if np.isfinite(com[f]) else 1
-    slope = _row_slopes(t, values, bad == 0)
+    # the times' spline coefficients, once for both passes (fewer than 4 frames: none, and
+    # the runs give NaN)
+    rows = _spline_rows(t if n >= 4 else np.arange(4.0))
+    slope = _row_slopes(t, rows, values, bad == 0)
     # the second pass differentiates the first's: the bodies' angular velocities and the
     # centres of mass's velocities (each then a first derivative, to h^4 at the knots where a
     # knot's second derivative is only to h^2)
@@ -1165,7 +1189,7 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
         for f in range(n):
             dst[f] = src[f]
             bad += 0 if np.isfinite(dst[f]) else 1
-    accel = _row_slopes(t, rates, bad == 0)
+    accel = _row_slopes(t, rows, rates, bad == 0)
     down = _triple(gravity, 0)
     scale_kg = 1.0 / body_mass
     # each segment's distal load (rows 0-8), then what it gives: the next segment's distal load
@@ -1235,12 +1259,13 @@ def _segment_rows(row, ends_m, ip, idd, ij, values, ic, accel, ia, rates, iw, iu
 
 
 @njit(cache=True, nogil=True)
-def _row_slopes(t, y, finite):  # noqa: ANN001, ANN202
-    """:func:`leg_kinetics`' slopes of the rows of ``y`` ``(c, n)``: all at once where
-    ``finite`` says every value is, else by runs as :func:`derivatives_by_runs` takes them."""
+def _row_slopes(t, rows, y, finite):  # noqa: ANN001, ANN202
+    """:func:`leg_kinetics`' slopes of the rows of ``y`` ``(c, n)``: all at once (the times'
+    coefficients ``rows``) where ``finite`` says every value is, else by runs as
+    :func:`derivatives_by_runs` takes them."""
     if finite and y.shape[1] >= 4:
         slope = np.empty_like(y)
-        spline_slopes_rows(t, y, slope)
+        _slopes_rows(rows, y, slope)
         return slope
     by_time = np.ascontiguousarray(y.T)
     out = np.empty_like(by_time)
@@ -1280,6 +1305,20 @@ def _resolve_rows(lab, values, fa, fb, resolution, order, signs, scale, out
     for f in range(n):
         for k in range(3):
             out[f, k] = res[k, f] * signs[k] * scale
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def foot_results(ground: np.ndarray, loaded: np.ndarray, body_mass: float, grf: np.ndarray,
+                 cop: np.ndarray) -> None:
+    """Each foot's ground reaction per kg ``grf`` and centre of pressure ``cop`` ``(n, S, 3)``
+    from its loads ``ground`` ``(n, S, 3, 3)`` (N, mm, N mm): the point NaN where ``loaded``
+    ``(n, S)`` is not set."""
+    for f in range(ground.shape[0]):
+        for s in range(ground.shape[1]):
+            on = loaded[f, s]
+            for k in range(3):
+                grf[f, s, k] = ground[f, s, 0, k] / body_mass
+                cop[f, s, k] = ground[f, s, 1, k] if on else np.nan
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -46,6 +46,12 @@ class PlateGeometry:
         ``v`` is ``axes @ v`` in the lab."""
         return plate_axes(self.corners)
 
+    @cached_property
+    def half_sizes(self) -> tuple[float, float]:
+        """Half the plate's extent along its x and y axes (mm), from its centre."""
+        rel = self.corners - self.centre
+        return float(np.abs(rel @ self.axes[:, 0]).max()), float(np.abs(rel @ self.axes[:, 1]).max())
+
     @property
     def sensor(self) -> np.ndarray:
         """The vector from the sensor's origin to the surface centre, in the plate's axes (mm).
