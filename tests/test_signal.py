@@ -152,3 +152,19 @@ def test_compiled_derivatives_by_runs_are_the_batchs_derivatives():
     np.testing.assert_allclose(slope, d1, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(second, d2, rtol=1e-12, atol=1e-9)
     assert np.isnan(slope[62:65, 2]).all() and np.isfinite(slope[13:, 1]).all()
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 101, 1000])
+def test_the_sample_interval_is_numpys_median_step(n):
+    """The compiled median step against numpy's on uneven times of odd and even counts, with
+    a dropped frame and a repeated stamp; NaN where a stamp is NaN, as numpy's."""
+    from mocaplab.processing.numerics.signal import sample_interval_s
+
+    rng = np.random.default_rng(n)
+    t = np.cumsum(rng.uniform(0.008, 0.012, n))
+    if n > 4:
+        t[n // 2:] += 0.01                   # a dropped frame
+        t[3] = t[2]                          # a repeated stamp
+    assert sample_interval_s(t) == float(np.median(np.diff(t)))
+    t[1] = np.nan
+    assert np.isnan(sample_interval_s(t))

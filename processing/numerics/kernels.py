@@ -874,6 +874,17 @@ def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: 
         _group_means(points, f, ends, counts, scale, out)
 
 
+@njit(cache=True, nogil=True)
+def median_step(t: np.ndarray) -> float:
+    """``numpy.median(numpy.diff(t))`` (n >= 2): NaN where a step is NaN, as numpy's."""
+    d = np.empty(t.shape[0] - 1)
+    for i in range(d.shape[0]):
+        d[i] = t[i + 1] - t[i]
+        if np.isnan(d[i]):
+            return np.nan
+    return np.median(d)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def gradient_weights(t: np.ndarray, out: np.ndarray) -> None:
     """``numpy.gradient``'s weights (second-order central on uneven times) of the samples

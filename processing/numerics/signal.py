@@ -42,9 +42,9 @@ def sample_interval_s(time_s: np.ndarray) -> float:
     """The sampling interval of a time column (s): the median step, so a dropped frame or a
     repeated time stamp does not change it. 1.0 for fewer than two samples."""
     t = np.asarray(time_s, dtype=float)
-    if t.size < 2:
-        return 1.0
-    return float(np.median(np.diff(t)))
+    if t.ndim != 1 or t.size < 2:
+        return 1.0 if t.size < 2 else float(np.median(np.diff(t)))
+    return float(kernels.median_step(np.ascontiguousarray(t)))
 
 
 def sample_rate_hz(time_s: np.ndarray) -> float:
