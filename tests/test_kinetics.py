@@ -12,7 +12,7 @@ from plate_files import channels, corners, plate_c3d
 from python_calamine import CalamineWorkbook
 from scipy.optimize import brentq
 
-from mocaplab.processing.analysis.kinetics import trial_plates
+from mocaplab.processing.analysis.kinetics import KineticsError, trial_plates
 from mocaplab.processing.analysis.pipeline import Layout, process_subject, process_trial
 from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.config import Gait, default_config, parse_config
@@ -481,3 +481,41 @@ def test_a_moving_leg_over_a_plate_has_the_closed_form_moments_and_powers_end_to
             np.testing.assert_allclose(k.powers[name][inner] * MASS, power, rtol=0,
                                        atol=tol_power * np.abs(power).max(),
                                        err_msg=f"{name} power, markers {markers}")
+
+
+def test_the_heel_and_toe_are_gap_filled_and_a_missing_point_refused_for_its_trial_alone():
+    """The points of no body (heel, toe) reach the kinetics gap-filled as the gait events' are,
+    whether the trial has a gap or not (one pass when none is missing); a trial without one of
+    them is refused in one line naming it, after a trial of the same lab and layout made the
+    lab's plan, and the trial after it is not."""
+    from mocaplab.processing.numerics.preprocess import fill_gaps
+
+    subject = make_subject("S05", seed=5, activities=("gait",), duration_s=6.0, plates=True,
+                           noise_mm=0.0, gaps=False)
+    lab = replace(default_config(), kinetics=replace(default_config().kinetics, cutoff_hz=1e3))
+    layout = Layout.from_config(lab)
+    trial = subject.record.trials[-1]
+    _, clean = process_trial(trial, lab, layout, path="S05", known_local={})
+    heel = trial.marker_names.index("RHEE")
+    gappy = trial.markers.copy()
+    gappy[200:205, heel] = np.nan                     # five frames unseen, within max_gap_s
+    gappy[300, heel, 2] = -3.7e28                     # NDI's sentinel
+    for markers in (trial.markers, gappy):
+        t = replace(trial, markers=markers)
+        plates = trial_plates(t, clean, layout.names, lab, where="S05", max_gap_s=0.2)
+        got = plates._stack[:, plates.plan.index["RHEE"]]
+        want = fill_gaps(markers[:, [heel]], t.time_s, max_gap_s=0.2)[:, 0]
+        np.testing.assert_array_equal(got, want)
+        assert np.isfinite(got).all()
+    kept = trial_plates(trial, clean, layout.names, lab, where="S05", max_gap_s=0.2).plan
+    lacking = replace(trial, marker_names=tuple("XHEE" if m == "RHEE" else m
+                                                for m in trial.marker_names))
+    with pytest.raises(KineticsError) as refused:
+        trial_plates(lacking, clean, layout.names, lab, where="S05", max_gap_s=0.2)
+    assert str(refused.value) == (f"S05: sheet {trial.name!r}: kinetics: point 'RHEE' is not "
+                                  f"in the trial")
+    again = trial_plates(trial, clean, layout.names, lab, where="S05", max_gap_s=0.2)
+    assert again.plan is kept
+    other = replace(lab, kinetics=replace(lab.kinetics, resolution="proximal"))
+    assert trial_plates(trial, clean, layout.names, other, where="S05",
+                        max_gap_s=0.2).plan.resolution == 1 and kept.resolution == 0

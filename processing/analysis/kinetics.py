@@ -246,6 +246,8 @@ def _groups(index: dict[str, int], groups: list[tuple[str, ...]]) -> tuple[np.nd
 
 def _make_plan(config: LabConfig, names: tuple[str, ...], marker_names: tuple[str, ...],
                where: str) -> _Plan:
+    """The :class:`_Plan` of a lab, the clean markers' ``names`` and the trial's own
+    ``marker_names``; refused in one line naming a point the chains read that neither holds."""
     k = config.kinetics
     assert k is not None
     chain_list = chains(k, config)
