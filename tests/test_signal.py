@@ -128,11 +128,31 @@ def test_the_compiled_zero_lag_filter_is_scipys_to_the_last_bit(sections, padlen
     assert np.array_equal(out, sosfiltfilt(sos, x, axis=0, padlen=padlen))
 
 
-def test_lowpass_leaves_its_input_as_it_was():
-    x = np.random.default_rng(3).normal(size=(200, 4))
+@pytest.mark.parametrize("gap", [False, True], ids=["all seen", "a gap"])
+def test_lowpass_leaves_its_input_as_it_was_and_filters_each_run_as_scipy(gap):
+    """Points ``(n, k, 3)`` all seen (one pass straight into the result) or with a gap in one
+    (each run apart): every run is scipy's sosfiltfilt of it to the last bit, the input as it
+    was."""
+    from scipy.signal import sosfiltfilt
+
+    from mocaplab.processing.numerics.signal import _butterworth
+
+    x = np.random.default_rng(3).normal(size=(200, 4, 3)).cumsum(axis=0)
+    if gap:
+        x[90:95, 2] = np.nan
     before = x.copy()
-    lowpass(x, 100.0)
-    assert np.array_equal(x, before)
+    got = lowpass(x, 100.0, cutoff_hz=6.0)
+    assert np.array_equal(x, before, equal_nan=True)
+    correction = (np.sqrt(2.0) - 1.0) ** 0.25
+    wn = 2.0 * np.arctan(np.tan(np.pi * 6.0 / 100.0) / correction) / np.pi
+    sos, _ = _butterworth(2, float(wn))
+    pad = 3 * (2 * len(sos) + 1)
+    runs = [(0, 90), (95, 200)] if gap else [(0, 200)]
+    for j in range(4):
+        for a, b in (runs if j == 2 else [(0, 200)]):
+            want = sosfiltfilt(sos, x[a:b, j], axis=0, padtype="odd", padlen=pad)
+            np.testing.assert_array_equal(got[a:b, j], want)
+    assert np.isnan(got[90:95, 2]).all() == gap
 
 
 def test_compiled_derivatives_by_runs_are_the_batchs_derivatives():

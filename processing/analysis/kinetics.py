@@ -186,16 +186,16 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
             np.ascontiguousarray(geometry.cop_poly, dtype=np.float64)
         for a, b in _windows(normal, k.threshold_n, int(np.ceil(WINDOW_S * rate)), n):
             f_win, m_win = p.force[a * spf:b * spf], p.moment[a * spf:b * spf]
-            if k.cutoff_hz < arate / 2.5:
-                both = lowpass(np.concatenate([f_win, m_win], axis=1), arate,
-                               cutoff_hz=k.cutoff_hz)
-                f_win, m_win = both[:, :3], both[:, 3:]
+            if k.cutoff_hz < arate / 2.5:       # the six channels side by side, in one pass
+                both = np.empty((len(f_win), 6))
+                both[:, :3], both[:, 3:] = f_win, m_win
+                both = lowpass(both, arate, cutoff_hz=k.cutoff_hz)
+                f_win, m_win = both[:, :3], both[:, 3:]      # views: the pass reads strides
             # the contacts are the measured force's; inside one, the filtered load's point is
             # taken down to a near-zero load (the filter smooths the contact's first frames)
-            kernels.plate_frames(np.ascontiguousarray(f_win, dtype=np.float64),
-                                 np.ascontiguousarray(m_win, dtype=np.float64), spf,
-                                 geometry.axes, geometry.centre, poly, MIN_LOAD_N, a, force,
-                                 moment, cop, free)
+            kernels.plate_frames(np.asarray(f_win, dtype=np.float64),
+                                 np.asarray(m_win, dtype=np.float64), spf, geometry.axes,
+                                 geometry.centre, poly, MIN_LOAD_N, a, force, moment, cop, free)
         out.append(FramePlate(p, measured, force, cop, free))
     return out
 

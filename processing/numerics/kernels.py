@@ -761,14 +761,18 @@ def sos_filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, pad: int, out: 
                 z[s, 1, k] = zi[s, 1] * ext[first, k]
         i = first
         for _ in range(length):
-            for k in range(c):
-                xc = ext[i, k]
-                for s in range(ns):
-                    xn = sos[s, 0] * xc + z[s, 0, k]
-                    z[s, 0, k] = sos[s, 1] * xc - sos[s, 4] * xn + z[s, 1, k]
-                    z[s, 1, k] = sos[s, 2] * xc - sos[s, 5] * xn
-                    xc = xn
-                ext[i, k] = xc
+            # a sample's sections one after another, each over every column at once (the
+            # columns innermost, in the vector lanes; each column's terms as before)
+            row = ext[i]
+            for s in range(ns):
+                b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+                z0, z1 = z[s, 0], z[s, 1]
+                for k in range(c):
+                    xc = row[k]
+                    xn = b0 * xc + z0[k]
+                    z0[k] = b1 * xc - a1 * xn + z1[k]
+                    z1[k] = b2 * xc - a2 * xn
+                    row[k] = xn
             i += step
     for i in range(m):
         for k in range(c):

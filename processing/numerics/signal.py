@@ -91,9 +91,15 @@ def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int
     sos, zi = _butterworth(n_pass, float(wn))
     padlen = 3 * (2 * len(sos) + 1)
     x = np.asarray(x, dtype=float)
+    x2 = _columns(x)
+    groups = list(_by_mask(x2))
+    if len(x) > padlen and len(groups) == 1 and isinstance(groups[0][0], slice):
+        out = np.empty(x.shape)             # every sample finite: one pass, straight into out
+        kernels.sos_filtfilt(sos, zi, np.ascontiguousarray(x2), padlen, _columns(out))
+        return out
     out = x.copy()
-    x2, o2 = _columns(x), _columns(out)
-    for cols, pattern in _by_mask(x2):
+    o2 = _columns(out)
+    for cols, pattern in groups:
         for a, b in _finite_runs(pattern):
             if b - a > padlen:
                 run = np.array(x2[a:b, cols], order="C")      # a copy: x is the caller's
