@@ -109,9 +109,9 @@ def inconsistent_frames(sq_dist: np.ndarray, ref: np.ndarray, tol_mm: float,
 def _frame_axes(markers, f, origin, x_point, plane_point):  # noqa: ANN001, ANN202
     """The origin and the unit axes x, y, z of the technical frame of markers ``origin``,
     ``x_point``, ``plane_point`` in frame ``f``, as twelve numbers after a flag that is False
-    where a marker is missing or the three are collinear; the axes are those of
-    :func:`mocaplab.processing.numerics.rigid.technical_axes` (x towards the second marker, y in the
-    plane of the third, z = x cross y), to an ulp."""
+    where a marker is missing or the three are collinear (the numbers then meaningless); the
+    axes are those of :func:`mocaplab.processing.numerics.rigid.technical_axes` (x towards the
+    second marker, y in the plane of the third, z = x cross y), to an ulp."""
     ox = markers[f, origin, 0]
     oy = markers[f, origin, 1]
     oz = markers[f, origin, 2]
@@ -121,23 +121,24 @@ def _frame_axes(markers, f, origin, x_point, plane_point):  # noqa: ANN001, ANN2
     y0 = markers[f, plane_point, 0] - ox
     y1 = markers[f, plane_point, 1] - oy
     y2 = markers[f, plane_point, 2] - oz
+    # no branch, so that a loop over frames keeps them side by side in the vector lanes (a
+    # select picks a safe divisor where a length is none: callers may raise on a division by 0)
     norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     ok = norm > MIN_LENGTH_MM
-    if ok:
-        inv = 1.0 / norm    # one division and three products: within an ulp of three divisions
-        x0 *= inv
-        x1 *= inv
-        x2 *= inv
-        along = y0 * x0 + y1 * x1 + y2 * x2
-        y0 -= along * x0
-        y1 -= along * x1
-        y2 -= along * x2
-        norm = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-        ok = norm > MIN_LENGTH_MM
-        inv = 1.0 / norm
-        y0 *= inv
-        y1 *= inv
-        y2 *= inv
+    inv = 1.0 / (norm if ok else 1.0)   # one division, three products: within an ulp of three
+    x0 *= inv
+    x1 *= inv
+    x2 *= inv
+    along = y0 * x0 + y1 * x1 + y2 * x2
+    y0 -= along * x0
+    y1 -= along * x1
+    y2 -= along * x2
+    norm_y = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    ok = ok & (norm_y > MIN_LENGTH_MM)
+    inv = 1.0 / (norm_y if ok else 1.0)
+    y0 *= inv
+    y1 *= inv
+    y2 *= inv
     return (ok, ox, oy, oz, x0, x1, x2, y0, y1, y2,
             x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0)
 
@@ -667,15 +668,17 @@ def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
     eight: a row solved twice is given the same slopes)."""
     c, n = y.shape
     a, b, w, inv, right = rows
-    al, bl, wl, il = a[n - 1], b[n - 1], w[n - 1], inv[n - 1]
     if c < 8:
+        _end_slopes(rows, y, slope, 0, c, 0)
         for k in range(c):
             y0, s0 = y[k], slope[k]
-            p0 = s0[0] = a[0] * (y0[1] - y0[0]) + b[0] * (y0[2] - y0[1])
+            p0 = s0[0]
             for i in range(1, n - 1):
                 p0 = s0[i] = a[i] * (y0[i] - y0[i - 1]) + b[i] * (y0[i + 1] - y0[i]) - w[i] * p0
-            p0 = s0[n - 1] = (al * (y0[n - 2] - y0[n - 3]) + bl * (y0[n - 1] - y0[n - 2])
-                              - wl * p0) * il
+        _end_slopes(rows, y, slope, 0, c, n - 1)
+        for k in range(c):
+            s0 = slope[k]
+            p0 = s0[n - 1]
             for i in range(n - 2, -1, -1):
                 p0 = s0[i] = (s0[i] - right[i] * p0) * inv[i]
         return
@@ -685,14 +688,8 @@ def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
                                           y[k + 6], y[k + 7])
         s0, s1, s2, s3, s4, s5, s6, s7 = (slope[k], slope[k + 1], slope[k + 2], slope[k + 3],
                                           slope[k + 4], slope[k + 5], slope[k + 6], slope[k + 7])
-        p0 = s0[0] = a[0] * (y0[1] - y0[0]) + b[0] * (y0[2] - y0[1])
-        p1 = s1[0] = a[0] * (y1[1] - y1[0]) + b[0] * (y1[2] - y1[1])
-        p2 = s2[0] = a[0] * (y2[1] - y2[0]) + b[0] * (y2[2] - y2[1])
-        p3 = s3[0] = a[0] * (y3[1] - y3[0]) + b[0] * (y3[2] - y3[1])
-        p4 = s4[0] = a[0] * (y4[1] - y4[0]) + b[0] * (y4[2] - y4[1])
-        p5 = s5[0] = a[0] * (y5[1] - y5[0]) + b[0] * (y5[2] - y5[1])
-        p6 = s6[0] = a[0] * (y6[1] - y6[0]) + b[0] * (y6[2] - y6[1])
-        p7 = s7[0] = a[0] * (y7[1] - y7[0]) + b[0] * (y7[2] - y7[1])
+        _end_slopes(rows, y, slope, k, k + 8, 0)
+        p0, p1, p2, p3, p4, p5, p6, p7 = s0[0], s1[0], s2[0], s3[0], s4[0], s5[0], s6[0], s7[0]
         for i in range(1, n - 1):
             ai, bi, wi = a[i], b[i], w[i]
             p0 = s0[i] = ai * (y0[i] - y0[i - 1]) + bi * (y0[i + 1] - y0[i]) - wi * p0
@@ -703,22 +700,9 @@ def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
             p5 = s5[i] = ai * (y5[i] - y5[i - 1]) + bi * (y5[i + 1] - y5[i]) - wi * p5
             p6 = s6[i] = ai * (y6[i] - y6[i - 1]) + bi * (y6[i + 1] - y6[i]) - wi * p6
             p7 = s7[i] = ai * (y7[i] - y7[i - 1]) + bi * (y7[i + 1] - y7[i]) - wi * p7
-        p0 = s0[n - 1] = (al * (y0[n - 2] - y0[n - 3]) + bl * (y0[n - 1] - y0[n - 2])
-                          - wl * p0) * il
-        p1 = s1[n - 1] = (al * (y1[n - 2] - y1[n - 3]) + bl * (y1[n - 1] - y1[n - 2])
-                          - wl * p1) * il
-        p2 = s2[n - 1] = (al * (y2[n - 2] - y2[n - 3]) + bl * (y2[n - 1] - y2[n - 2])
-                          - wl * p2) * il
-        p3 = s3[n - 1] = (al * (y3[n - 2] - y3[n - 3]) + bl * (y3[n - 1] - y3[n - 2])
-                          - wl * p3) * il
-        p4 = s4[n - 1] = (al * (y4[n - 2] - y4[n - 3]) + bl * (y4[n - 1] - y4[n - 2])
-                          - wl * p4) * il
-        p5 = s5[n - 1] = (al * (y5[n - 2] - y5[n - 3]) + bl * (y5[n - 1] - y5[n - 2])
-                          - wl * p5) * il
-        p6 = s6[n - 1] = (al * (y6[n - 2] - y6[n - 3]) + bl * (y6[n - 1] - y6[n - 2])
-                          - wl * p6) * il
-        p7 = s7[n - 1] = (al * (y7[n - 2] - y7[n - 3]) + bl * (y7[n - 1] - y7[n - 2])
-                          - wl * p7) * il
+        _end_slopes(rows, y, slope, k, k + 8, n - 1)
+        p0, p1, p2 = s0[n - 1], s1[n - 1], s2[n - 1]
+        p3, p4, p5, p6, p7 = s3[n - 1], s4[n - 1], s5[n - 1], s6[n - 1], s7[n - 1]
         for i in range(n - 2, -1, -1):
             ri, ii = right[i], inv[i]
             p0 = s0[i] = (s0[i] - ri * p0) * ii
@@ -729,6 +713,21 @@ def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
             p5 = s5[i] = (s5[i] - ri * p5) * ii
             p6 = s6[i] = (s6[i] - ri * p6) * ii
             p7 = s7[i] = (s7[i] - ri * p7) * ii
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _end_slopes(rows, y, slope, k0, k1, i):  # noqa: ANN001, ANN202
+    """:func:`_slopes_rows`' forward sweep at the first knot (``i`` 0) or the last (n - 1) of
+    rows ``k0`` to ``k1`` of ``y``: the not-a-knot rows, which start and close a chain."""
+    a, b, w, inv, _ = rows
+    n = y.shape[1]
+    for k in range(k0, k1):
+        if i == 0:
+            slope[k, 0] = a[0] * (y[k, 1] - y[k, 0]) + b[0] * (y[k, 2] - y[k, 1])
+        else:
+            slope[k, n - 1] = (a[n - 1] * (y[k, n - 2] - y[k, n - 3])
+                               + b[n - 1] * (y[k, n - 1] - y[k, n - 2])
+                               - w[n - 1] * slope[k, n - 2]) * inv[n - 1]
 
 
 @njit(cache=True, nogil=True)
@@ -854,28 +853,21 @@ def along_sums(vectors: np.ndarray, axis: np.ndarray) -> tuple[float, float, int
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _group_means(points, f, ends, counts, scale, out):  # noqa: ANN001, ANN202
-    """Row ``f`` of :func:`group_means`."""
-    for e in range(ends.shape[0]):
-        s0 = s1 = s2 = 0.0
-        for i in range(counts[e]):
-            p = ends[e, i]
-            s0 += points[f, p, 0]
-            s1 += points[f, p, 1]
-            s2 += points[f, p, 2]
-        out[f, e, 0], out[f, e, 1], out[f, e, 2] = s0 * scale[e], s1 * scale[e], s2 * scale[e]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: float,
                 out: np.ndarray) -> None:
     """``out[:, e]`` ``(n, E, 3)``: the mean of points ``ends[e, :counts[e]]`` of ``points``
     ``(n, P, 3)``, times ``unit``."""
-    scale = np.empty(ends.shape[0])
     for e in range(ends.shape[0]):
-        scale[e] = unit / counts[e]
-    for f in range(points.shape[0]):
-        _group_means(points, f, ends, counts, scale, out)
+        scale = unit / counts[e]
+        for f in range(points.shape[0]):
+            src = points[f]
+            s0 = s1 = s2 = 0.0
+            for i in range(counts[e]):
+                p = ends[e, i]
+                s0 += src[p, 0]
+                s1 += src[p, 1]
+                s2 += src[p, 2]
+            out[f, e, 0], out[f, e, 1], out[f, e, 2] = s0 * scale, s1 * scale, s2 * scale
 
 
 @njit(cache=True, nogil=True)
@@ -1131,31 +1123,13 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
         o, xp, pp = frames[b, 0], frames[b, 1], frames[b, 2]
         r = values[9 * b:9 * b + 9]
         for f in range(n):
-            src = points[f]
-            ox, oy, oz = src[o, 0], src[o, 1], src[o, 2]
-            x0, x1, x2 = src[xp, 0] - ox, src[xp, 1] - oy, src[xp, 2] - oz
-            y0, y1, y2 = src[pp, 0] - ox, src[pp, 1] - oy, src[pp, 2] - oz
-            # _frame_axes' arithmetic, its branch taken as a select
-            norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            inv = 1.0 / norm
-            x0 *= inv
-            x1 *= inv
-            x2 *= inv
-            along = y0 * x0 + y1 * x1 + y2 * x2
-            y0 -= along * x0
-            y1 -= along * x1
-            y2 -= along * x2
-            norm_y = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-            ok = (norm > MIN_LENGTH_MM) & (norm_y > MIN_LENGTH_MM)
-            inv = 1.0 / norm_y if ok else np.nan
-            y0 *= inv
-            y1 *= inv
-            y2 *= inv
-            x0, x1, x2 = (x0, x1, x2) if ok else (np.nan, np.nan, np.nan)
+            ok, _, _, _, x0, x1, x2, y0, y1, y2, z0, z1, z2 = _frame_axes(points, f, o, xp, pp)
+            if not ok:                      # taken as a select: the lanes stay together
+                x0 = x1 = x2 = y0 = y1 = y2 = z0 = z1 = z2 = np.nan
             bad += 0 if ok else 1
-            r[0, f], r[1, f], r[2, f] = x0, y0, x1 * y2 - x2 * y1
-            r[3, f], r[4, f], r[5, f] = x1, y1, x2 * y0 - x0 * y2
-            r[6, f], r[7, f], r[8, f] = x2, y2, x0 * y1 - x1 * y0
+            r[0, f], r[1, f], r[2, f] = x0, y0, z0
+            r[3, f], r[4, f], r[5, f] = x1, y1, z1
+            r[6, f], r[7, f], r[8, f] = x2, y2, z2
     for e in range(ne):
         m = ends_m[3 * e:3 * e + 3]
         m[:] = 0.0
