@@ -184,7 +184,7 @@ def _kernel_inputs(ends_of):
     ends = np.array([[p, p] for p in ends_of], dtype=np.intp)
     rows = [DE_LEVA_1996[f"male_{s}"] for s in ("foot", "shank", "thigh")] * 2
     table = np.array([[r.mass * 75.0, r.com, *r.radii] for r in rows])
-    return (t, points, ends, np.ones(12, dtype=np.intp), frames,
+    return (t, points, np.empty((len(t), 0, 3)), ends, np.ones(12, dtype=np.intp), frames,
             np.arange(6, dtype=np.intp), np.array([1, 2, 6, 4, 5, 6], dtype=np.intp), table,
             ground * np.array([1.0, 1000.0, 1000.0])[:, None],        # N, mm, N mm
             np.array([0.0, 0.0, -G]), 0, np.array([0, 2, 1], dtype=np.intp),
@@ -202,11 +202,13 @@ def test_a_segment_of_no_length_gives_nan_not_an_exception():
     assert np.isnan(moment[:, 0]).all() and np.isfinite(moment[:, 3:]).all()
 
 
-@pytest.mark.parametrize("gap", [True, False], ids=["a marker unseen", "all seen"])
-def test_the_compiled_legs_equal_the_numpy_statement_of_the_method(gap):
+@pytest.mark.parametrize("gap,apart", [(True, False), (False, False), (False, True)],
+                         ids=["a marker unseen", "all seen", "the ends in the extra points"])
+def test_the_compiled_legs_equal_the_numpy_statement_of_the_method(gap, apart):
     """kernels.leg_kinetics (frames, ends, derivatives, inertia, Newton-Euler, resolution in
     one compiled pass) against the same steps written with this module's numpy functions;
-    with a gap (the derivatives by runs) and without (all rows at once)."""
+    with a gap (the derivatives by runs) and without (all rows at once); the segments' end
+    points in the same array as the frames' markers, or in the extra one."""
     from mocaplab.processing.numerics import kernels
     from mocaplab.processing.numerics.rigid import technical_frame
     from mocaplab.processing.numerics.signal import derivatives
@@ -233,7 +235,10 @@ def test_the_compiled_legs_equal_the_numpy_statement_of_the_method(gap):
     signs = np.tile([1.0, -1.0, 1.0], (6, 1))
     for resolution in range(3):
         moment, power = np.empty((n, 6, 3)), np.empty((n, 6))
-        kernels.leg_kinetics(t, points, ends, counts, frames, body, above, table,
+        first = 24 if apart else points.shape[1]        # the ends from 24 on
+        kernels.leg_kinetics(t, np.ascontiguousarray(points[:, :first]),
+                             np.ascontiguousarray(points[:, first:]), ends, counts, frames,
+                             body, above, table,
                              ground * np.array([1.0, 1000.0, 1000.0])[:, None],   # N, mm, N mm
                              gravity, resolution, order, signs, mass, moment, power)
         rot = [technical_frame(*(points[:, m] for m in f)) for f in frames]

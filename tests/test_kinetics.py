@@ -503,7 +503,7 @@ def test_the_heel_and_toe_are_gap_filled_and_a_missing_point_refused_for_its_tri
     for markers in (trial.markers, gappy):
         t = replace(trial, markers=markers)
         plates = trial_plates(t, clean, layout.names, lab, where="S05", max_gap_s=0.2)
-        got = plates._stack[:, plates.plan.index["RHEE"]]
+        got = plates.point("RHEE")
         want = fill_gaps(markers[:, [heel]], t.time_s, max_gap_s=0.2)[:, 0]
         np.testing.assert_array_equal(got, want)
         assert np.isfinite(got).all()

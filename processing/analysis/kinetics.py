@@ -27,6 +27,7 @@ JOINT_ORDER = ("ankle", "knee", "hip")
 FORCE_PLATE = "force_plate"
 EVENT_REACH_S = 0.2      # a contact's events are looked for this far outside its loaded frames
 AXIS = {"x": 0, "y": 1, "z": 2}
+NO_POINTS = np.empty((0, 0, 3))   # no extra points (the kernels' second points array)
 
 
 class KineticsError(MocapError, ValueError):
@@ -209,6 +210,29 @@ def component_axes(convention: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class _Places:
+    """Where the compiled passes find the points they read, as places in the points array
+    given them, those past its last in the extra points array: each side's foot points
+    (heel, toe, ankle), the segments' ends (proximal, then distal) as groups, and each body's
+    frame markers."""
+
+    index: dict[str, int]
+    feet: tuple[tuple[np.ndarray, np.ndarray], ...]
+    ends: np.ndarray
+    counts: np.ndarray
+    frames: np.ndarray
+
+    @staticmethod
+    def of(index: dict[str, int], chains: list[LegChain], segs: list, frames: list
+           ) -> _Places:
+        return _Places(
+            index, tuple(_groups(index, [c.segments[0].proximal, c.segments[0].distal,
+                                  c.segments[1].distal]) for c in chains),
+            *_groups(index, [seg.proximal for seg in segs] + [seg.distal for seg in segs]),
+            np.array([[index[m] for m in f] for f in frames], dtype=np.intp))
+
+
+@dataclass(frozen=True)
 class _Plan:
     """What a lab file and a layout of points fix about every trial's kinetics, worked out once
     for all the trials that share them (a batch's hundreds): the chains, where each point the
@@ -222,10 +246,8 @@ class _Plan:
     into: np.ndarray                 # and their place
     raw_take: np.ndarray             # the points from the trial's own markers (heel, toe...)
     raw_into: np.ndarray
-    feet: tuple[tuple[np.ndarray, np.ndarray], ...]   # each side's foot points (heel, toe, ankle)
-    ends: np.ndarray                 # the segments' ends, proximal then distal, as groups
-    counts: np.ndarray
-    frames: np.ndarray               # each body's frame markers
+    stacked: _Places                 # the points' places in the stack (filtered)
+    direct: _Places                  # in the clean markers, then the trial's own (unfiltered)
     body: np.ndarray                 # each segment's body, and the body above it
     above: np.ndarray
     order: np.ndarray
@@ -273,7 +295,11 @@ def _make_plan(config: LabConfig, names: tuple[str, ...], marker_names: tuple[st
     def intp(values: list[int]) -> np.ndarray:
         return np.array(values, dtype=np.intp)
 
-    ends, counts = _groups(index, [seg.proximal for seg in segs] + [seg.distal for seg in segs])
+    frames = [config.body(b).frame for b in bodies]
+    if any(m not in pos for f in frames for m in f):     # a body's markers are always clean
+        raise KineticsError(f"{where}: kinetics: a body's frame marker is not a clean marker")
+    # unfiltered, the passes read the clean markers where they are, the trial's own after them
+    at = {m: pos[m] for m in mine} | {m: len(names) + j for j, m in enumerate(others)}
     tables = {}
     for female in (False, True):
         info = {"sex": "female" if female else "male"}
@@ -283,9 +309,7 @@ def _make_plan(config: LabConfig, names: tuple[str, ...], marker_names: tuple[st
         tuple(chain_list), tuple(c.side for c in chain_list), index,
         intp([pos[m] for m in mine]), intp([index[m] for m in mine]),
         intp([raw[m] for m in others]), intp([index[m] for m in others]),
-        tuple(_groups(index, [c.segments[0].proximal, c.segments[0].distal,
-                              c.segments[1].distal]) for c in chain_list),
-        ends, counts, intp([[index[m] for m in config.body(b).frame] for b in bodies]),
+        _Places.of(index, chain_list, segs, frames), _Places.of(at, chain_list, segs, frames),
         intp([bodies.index(seg.body) for seg in segs]),
         intp([bodies.index(b) for chain in chain_list
               for b in (chain.segments[1].body, chain.segments[2].body, chain.pelvis)]),
@@ -331,9 +355,9 @@ class TrialPlates:
         plan = self.plan = _plan(config, names, trial, where)
         self._gather(np.ascontiguousarray(clean, dtype=np.float64), max_gap_s)
         feet = {}
-        for chain, (ends, counts) in zip(plan.chains, plan.feet):
+        for chain, (ends, counts) in zip(plan.chains, self._at.feet):
             feet[chain.side] = points = np.empty((n, len(counts), 3))
-            kernels.group_means(self._stack, ends, counts, 1.0, points)
+            kernels.group_means(self._points, self._extra, ends, counts, 1.0, points)
         self.up = lab_up(k, trial, list(feet.values()))
         by_hand = dict(k.assign).get(trial.name)
         hand = dict(enumerate(by_hand)) if by_hand else None
@@ -350,17 +374,30 @@ class TrialPlates:
 
     def _gather(self, clean: np.ndarray, max_gap_s: float) -> None:
         """Every point the chains read (the segments' ends and their bodies' frame markers),
-        those of no body gap-filled, then low-passed by the kinetics filter all at once, kept
-        side by side in one ``(n, P, 3)`` array."""
+        those of no body (the trial's own markers) gap-filled. Filtered by the kinetics
+        low-pass, all of them side by side in one ``(n, P, 3)`` array; unfiltered, the clean
+        markers where they are and the trial's own in a second array, where the passes read
+        them (:class:`_Places`)."""
         plan = self.plan
-        raw = np.empty((self.n, len(plan.index), 3))
-        kernels.gather_points(clean, plan.take, raw, plan.into)
-        markers = np.ascontiguousarray(self.trial.markers, dtype=np.float64)
-        if len(plan.raw_take) and kernels.gather_clean(markers, plan.raw_take, raw, plan.raw_into):
-            filled = fill_gaps(markers[:, plan.raw_take], self.trial.time_s, max_gap_s=max_gap_s)
-            kernels.gather_points(filled, np.arange(len(plan.raw_take)), raw, plan.raw_into)
         cut = self.k.cutoff_hz
-        self._stack = lowpass(raw, self.rate, cutoff_hz=cut) if cut < self.rate / 2.5 else raw
+        filtered = cut < self.rate / 2.5
+        own = np.empty((self.n, len(plan.index) if filtered else len(plan.raw_take), 3))
+        into = plan.raw_into if filtered else np.arange(len(plan.raw_take))
+        markers = np.ascontiguousarray(self.trial.markers, dtype=np.float64)
+        if len(plan.raw_take) and kernels.gather_clean(markers, plan.raw_take, own, into):
+            filled = fill_gaps(markers[:, plan.raw_take], self.trial.time_s, max_gap_s=max_gap_s)
+            kernels.gather_points(filled, np.arange(len(plan.raw_take)), own, into)
+        if filtered:
+            kernels.gather_points(clean, plan.take, own, plan.into)
+            self._points, self._extra = lowpass(own, self.rate, cutoff_hz=cut), NO_POINTS
+            self._at = plan.stacked
+        else:
+            self._points, self._extra, self._at = clean, own, plan.direct
+
+    def point(self, name: str) -> np.ndarray:
+        """Point ``name`` ``(n, 3)`` mm as the kinetics read it (gap-filled, filtered)."""
+        i, first = self._at.index[name], self._points.shape[1]
+        return self._points[:, i] if i < first else self._extra[:, i - first]
 
     def events(self) -> list[GaitEvent]:
         """A foot strike and a foot off for each contact applied to a foot (source
@@ -412,10 +449,11 @@ class TrialPlates:
         table = plan.tables[_female(info)] * np.array([mass, 1.0, 1.0, 1.0, 1.0])
         nq = len(plan.joints)
         moment, power = np.empty((n, nq, 3)), np.empty((n, nq))
+        at = self._at
         kernels.leg_kinetics(
-            np.ascontiguousarray(trial.time_s, dtype=np.float64), self._stack, plan.ends,
-            plan.counts, plan.frames, plan.body, plan.above, table, self.ground, -G * self.up,
-            plan.resolution, plan.order, plan.signs, mass, moment, power)
+            np.ascontiguousarray(trial.time_s, dtype=np.float64), self._points, self._extra,
+            at.ends, at.counts, at.frames, plan.body, plan.above, table, self.ground,
+            -G * self.up, plan.resolution, plan.order, plan.signs, mass, moment, power)
         result = KineticsResult(contacts=self.contacts, sides=self.sides)
         for i, j in enumerate(plan.joints):
             result.moments[j.name] = moment[:, i]

@@ -853,20 +853,21 @@ def along_sums(vectors: np.ndarray, axis: np.ndarray) -> tuple[float, float, int
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def group_means(points: np.ndarray, ends: np.ndarray, counts: np.ndarray, unit: float,
-                out: np.ndarray) -> None:
-    """``out[:, e]`` ``(n, E, 3)``: the mean of points ``ends[e, :counts[e]]`` of ``points``
-    ``(n, P, 3)``, times ``unit``."""
+def group_means(points: np.ndarray, extra: np.ndarray, ends: np.ndarray, counts: np.ndarray,
+                unit: float, out: np.ndarray) -> None:
+    """``out[:, e]`` ``(n, E, 3)``: the mean of points ``ends[e, :counts[e]]``, times
+    ``unit``: places in ``points`` ``(n, P, 3)``, those from ``P`` on in ``extra``."""
+    first = points.shape[1]
     for e in range(ends.shape[0]):
         scale = unit / counts[e]
-        for f in range(points.shape[0]):
-            src = points[f]
+        for f in range(out.shape[0]):
             s0 = s1 = s2 = 0.0
             for i in range(counts[e]):
                 p = ends[e, i]
-                s0 += src[p, 0]
-                s1 += src[p, 1]
-                s2 += src[p, 2]
+                src, j = (points, p) if p < first else (extra, p - first)
+                s0 += src[f, j, 0]
+                s1 += src[f, j, 1]
+                s2 += src[f, j, 2]
             out[f, e, 0], out[f, e, 1], out[f, e, 2] = s0 * scale, s1 * scale, s2 * scale
 
 
@@ -1087,7 +1088,8 @@ def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np.ndarray,
+def leg_kinetics(t: np.ndarray, points: np.ndarray, extra: np.ndarray, ends: np.ndarray,
+                 counts: np.ndarray,
                  frames: np.ndarray, body: np.ndarray, above: np.ndarray, table: np.ndarray,
                  ground: np.ndarray, gravity: np.ndarray, resolution: int, order: np.ndarray,
                  signs: np.ndarray, body_mass: float, moment: np.ndarray, power: np.ndarray
@@ -1096,9 +1098,10 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
     points, in one compiled pass per stage (:mod:`mocaplab.processing.analysis.kinetics`
     documents each step; the equations are :func:`newton_euler`'s).
 
-    ``points`` ``(n, P, 3)`` mm. Segment ``q`` (``Q = 3 S``, side by side, foot first) runs
-    from the mean of points ``ends[q, :counts[q]]`` (proximal) to that of
-    ``ends[Q + q, :counts[Q + q]]`` (distal); its row of ``table`` is its mass (kg), centre of
+    ``points`` ``(n, P, 3)`` mm, and ``extra`` ``(n, X, 3)``: a place from ``P`` on in
+    ``ends`` is in ``extra`` (``frames`` are all in ``points``). Segment ``q`` (``Q = 3 S``,
+    side by side, foot first) runs from the mean of points ``ends[q, :counts[q]]`` (proximal)
+    to that of ``ends[Q + q, :counts[Q + q]]`` (distal); its row of ``table`` is its mass (kg), centre of
     mass (fraction from the proximal end) and its three radii of gyration, sagittal, transverse
     and long (fractions of its length). Body ``b``'s technical frame is markers ``frames[b]``
     (origin, x, plane); segment ``q`` is carried by body ``body[q]``, the body above it (its
@@ -1135,10 +1138,11 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, ends: np.ndarray, counts: np
         m[:] = 0.0
         for i in range(counts[e]):
             pt = ends[e, i]
+            src, j = (points, pt) if pt < points.shape[1] else (extra, pt - points.shape[1])
             for f in range(n):
-                m[0, f] += points[f, pt, 0]
-                m[1, f] += points[f, pt, 1]
-                m[2, f] += points[f, pt, 2]
+                m[0, f] += src[f, j, 0]
+                m[1, f] += src[f, j, 1]
+                m[2, f] += src[f, j, 2]
         scale = 0.001 / counts[e]
         for k in range(3):
             for f in range(n):
