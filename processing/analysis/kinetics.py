@@ -23,7 +23,6 @@ from ..numerics.preprocess import fill_gaps
 from ..numerics.signal import lowpass, sample_rate_hz
 from ..records import ForcePlate, Trial
 
-JOINT_ORDER = ("ankle", "knee", "hip")
 FORCE_PLATE = "force_plate"
 EVENT_REACH_S = 0.2      # a contact's events are looked for this far outside its loaded frames
 AXIS = {"x": 0, "y": 1, "z": 2}
@@ -241,7 +240,6 @@ class _Plan:
 
     chains: tuple[LegChain, ...]
     sides: tuple[str, ...]
-    index: dict[str, int]            # a point's place in the stack
     take: np.ndarray                 # the stack's points from the clean markers: their column,
     into: np.ndarray                 # and their place
     raw_take: np.ndarray             # the points from the trial's own markers (heel, toe...)
@@ -306,7 +304,7 @@ def _make_plan(config: LabConfig, names: tuple[str, ...], marker_names: tuple[st
         rows = [DE_LEVA_1996[table_row(seg.table, info)] for seg in segs]
         tables[female] = np.array([[r.mass, r.com, *r.radii] for r in rows])
     return _Plan(
-        tuple(chain_list), tuple(c.side for c in chain_list), index,
+        tuple(chain_list), tuple(c.side for c in chain_list),
         intp([pos[m] for m in mine]), intp([index[m] for m in mine]),
         intp([raw[m] for m in others]), intp([index[m] for m in others]),
         _Places.of(index, chain_list, segs, frames), _Places.of(at, chain_list, segs, frames),
@@ -381,7 +379,7 @@ class TrialPlates:
         plan = self.plan
         cut = self.k.cutoff_hz
         filtered = cut < self.rate / 2.5
-        own = np.empty((self.n, len(plan.index) if filtered else len(plan.raw_take), 3))
+        own = np.empty((self.n, len(plan.stacked.index) if filtered else len(plan.raw_take), 3))
         into = plan.raw_into if filtered else np.arange(len(plan.raw_take))
         markers = np.ascontiguousarray(self.trial.markers, dtype=np.float64)
         if len(plan.raw_take) and kernels.gather_clean(markers, plan.raw_take, own, into):

@@ -83,16 +83,24 @@ def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[st
     return on[0], ""
 
 
+def gradient_weights(time_s: np.ndarray) -> np.ndarray:
+    """``numpy.gradient``'s weights at the inner times of ``time_s`` ``(n, 3)``
+    (:func:`kernels.gradient_weights`), for :func:`point_speeds`."""
+    weights = np.empty((len(time_s), 3))
+    if len(time_s) >= 2:
+        kernels.gradient_weights(np.ascontiguousarray(time_s, dtype=np.float64), weights)
+    return weights
+
+
 def point_speeds(points: np.ndarray, time_s: np.ndarray, *, weights: np.ndarray | None = None
                  ) -> np.ndarray:
     """Each point's speed ``(n, k)`` mm/s, by central differences (NaN where not seen);
-    ``weights`` the differences' (:func:`kernels.gradient_weights` of ``time_s``), when several
-    sets of points share the times."""
+    ``weights`` the differences' (:func:`gradient_weights` of ``time_s``), when several sets of
+    points share the times."""
     if len(time_s) < 2:
         return np.zeros(points.shape[:2])
     if weights is None:
-        weights = np.empty((len(time_s), 3))
-        kernels.gradient_weights(np.ascontiguousarray(time_s, dtype=np.float64), weights)
+        weights = gradient_weights(time_s)
     out = np.empty(points.shape[:2])
     kernels.point_speeds(np.ascontiguousarray(points, dtype=np.float64),
                          np.ascontiguousarray(time_s, dtype=np.float64), weights, out)
@@ -110,9 +118,7 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
     gives it ("none": never applied), which replaces the rule for that plate."""
     n = len(normal_forces[0]) if normal_forces else 0
     feet = {side: np.ascontiguousarray(p, dtype=np.float64) for side, p in feet.items()}
-    weights = np.empty((len(time_s), 3))
-    if len(time_s) >= 2:
-        kernels.gradient_weights(np.ascontiguousarray(time_s, dtype=np.float64), weights)
+    weights = gradient_weights(time_s)
     speeds = {side: point_speeds(p, time_s, weights=weights) for side, p in feet.items()}
     out: list[Contact] = []
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):

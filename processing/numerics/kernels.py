@@ -1047,44 +1047,24 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
             i = j
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _components(m0, m1, m2, ra, fa, rb, fb, resolution, order):  # noqa: ANN001, ANN202
-    """The components of moment ``(m0, m1, m2)`` along a joint's axes: the reference body's
-    (``resolution`` 1) or the moving body's (0) axes ``order``, whose rotations are the
-    row-major 9 entries of ``ra`` from ``fa`` and of ``rb`` from ``fb`` (columns the axes), or
-    the joint's own (2): the reference's first, the floating axis perpendicular to both, the
-    moving body's third. Scalars throughout: a scratch array here cost a third of the pass."""
-    o0, o1, o2 = order[0], order[1], order[2]
-    if resolution == 2:
-        a0, a1, a2 = ra[fa + o0], ra[fa + 3 + o0], ra[fa + 6 + o0]
-        c0, c1, c2 = rb[fb + o2], rb[fb + 3 + o2], rb[fb + 6 + o2]
-        x = c1 * a2 - c2 * a1
-        y = c2 * a0 - c0 * a2
-        z = c0 * a1 - c1 * a0
-        norm = np.sqrt(x * x + y * y + z * z)
-        return (m0 * a0 + m1 * a1 + m2 * a2,
-                m0 * (x / norm) + m1 * (y / norm) + m2 * (z / norm),
-                m0 * c0 + m1 * c1 + m2 * c2)
-    r, i = (rb, fb) if resolution == 0 else (ra, fa)
-    return (m0 * r[i + o0] + m1 * r[i + 3 + o0] + m2 * r[i + 6 + o0],
-            m0 * r[i + o1] + m1 * r[i + 3 + o1] + m2 * r[i + 6 + o1],
-            m0 * r[i + o2] + m1 * r[i + 3 + o2] + m2 * r[i + 6 + o2])
-
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
                     resolution: int, order: np.ndarray, signs: np.ndarray, out: np.ndarray
                     ) -> None:
-    """:func:`leg_kinetics`' resolution of joint moments ``(n, J, 3)`` given the joints'
-    reference and moving bodies' rotations ``(n, J, 3, 3)`` and ``signs`` ``(J, 3)``, into
-    ``out``."""
-    for f in range(moment.shape[0]):
-        for j in range(moment.shape[1]):
-            ra, rb = r_ref[f, j].reshape(9), r_body[f, j].reshape(9)
-            c = _components(moment[f, j, 0], moment[f, j, 1], moment[f, j, 2], ra, 0, rb, 0,
-                            resolution, order)
+    """:func:`leg_kinetics`' resolution (:func:`_resolve_rows`) of joint moments ``(n, J, 3)``
+    given the joints' reference and moving bodies' rotations ``(n, J, 3, 3)`` and ``signs``
+    ``(J, 3)``, into ``out``."""
+    n = moment.shape[0]
+    rows = np.empty((18, n))                # the two rotations, row-major, as rows along time
+    lab = np.empty((3, n))
+    for j in range(moment.shape[1]):
+        for f in range(n):
+            for e in range(9):
+                rows[e, f] = r_ref[f, j, e // 3, e % 3]
+                rows[9 + e, f] = r_body[f, j, e // 3, e % 3]
             for k in range(3):
-                out[f, j, k] = c[k] * signs[j, k]
+                lab[k, f] = moment[f, j, k]
+        _resolve_rows(lab, rows, 0, 9, resolution, order, signs[j], 1.0, out[:, j])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1269,9 +1249,12 @@ def _row_slopes(t, rows, y, finite):  # noqa: ANN001, ANN202
 @njit(cache=True, nogil=True, error_model="numpy")
 def _resolve_rows(lab, values, fa, fb, resolution, order, signs, scale, out
                   ):  # noqa: ANN001, ANN202
-    """:func:`_components` of each frame's moment ``lab`` ``(3, n)`` along time, the
-    rotations rows ``fa`` (the reference body's) and ``fb`` (the moving body's) of ``values``,
-    into ``out`` ``(n, 3)``, times ``signs`` and ``scale``."""
+    """The components of each frame's moment ``lab`` ``(3, n)`` (rows along time) along a
+    joint's axes, into ``out`` ``(n, 3)``, times ``signs`` and ``scale``: the reference body's
+    (``resolution`` 1) or the moving body's (0) axes ``order``, whose rotations are the
+    row-major 9 rows of ``values`` from ``fa`` and from ``fb`` (columns the axes), or the
+    joint's own (2): the reference's first, the floating axis perpendicular to both, the moving
+    body's third."""
     n = lab.shape[1]
     res = np.empty((3, n))
     o0, o2 = order[0], order[2]
