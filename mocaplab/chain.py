@@ -73,15 +73,17 @@ class Child:
         with self._changed:
             self._changed.notify_all()
 
-    def wait_event(self, event: str, timeout_s: float, **match: object) -> dict:
-        """The first JSON event named ``event`` whose fields equal ``match``; raises
-        :class:`MocapError` (with the end of the log) if the process exits or time runs out."""
+    def wait_event(self, event: str | tuple[str, ...], timeout_s: float, **match: object) -> dict:
+        """The first JSON event named ``event`` (or any of a tuple of names) whose fields equal
+        ``match``; raises :class:`MocapError` (with the end of the log) if the process exits or
+        time runs out."""
         deadline = time.monotonic() + timeout_s
-        want = f"{event!r}" + (f" with {match}" if match else "")
+        names = (event,) if isinstance(event, str) else event
+        want = " or ".join(map(repr, names)) + (f" with {match}" if match else "")
         with self._changed:
             while True:
                 for e in self.events:
-                    if e.get("event") == event and all(e.get(k) == v for k, v in match.items()):
+                    if e.get("event") in names and all(e.get(k) == v for k, v in match.items()):
                         return e
                 left = deadline - time.monotonic()
                 if self.proc.poll() is not None and not self._reader.is_alive():

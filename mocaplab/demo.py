@@ -249,6 +249,20 @@ def _write_cohort(folder: Path, count: int, activities: tuple[str, ...], seconds
     return records
 
 
+def _register(folder: Path, record) -> None:
+    """The subject's details entered before its session, as a lab enters them before it
+    records: a subject workbook of its ``subject`` sheet alone, which the recorder adds the
+    trials to and whose info (the body mass kinetics divide by) it and the batch read."""
+    import dataclasses
+
+    from mocaplab.processing.formats.books import write_subject_workbook
+
+    folder.mkdir(parents=True, exist_ok=True)
+    write_subject_workbook(folder / f"{record.subject_id}.xlsx",
+                           dataclasses.replace(record, trials=[], landmarks={},
+                                               meta={"schema_version": 1}))
+
+
 def demo_command(argv: list[str] | None = None) -> int:
     """A whole session on the simulator: landmarks, trials, live angles, batch statistics."""
     from mocaplab.processing.synthetic import ACTIVITIES
@@ -324,6 +338,8 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
             if interrupted.is_set():
                 break
             sid = record.subject_id
+            _register(out / "recordings", record)
+            say(f"{sid}: registered ({', '.join(f'{k} {v}' for k, v in record.info.items() if k != 'id')})")
             session.sim("Sim.Trial", f"{sid}/static")
             got = session.digitise(sid)
             say(f"{sid}: {got} of {len(config.virtual_markers)} landmarks digitised")
@@ -334,15 +350,20 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
                 pose = {m: trial.markers[0, i] for i, m in enumerate(trial.marker_names)}
                 session.record(sid, trial.name, len(trial.frame), rate, angles, pose)
         recorder = chain.children["record"]
+        failed = []
         for sid, trial in session.recorded:
-            recorder.wait_event("saved", 120, subject=sid, trial=trial)
-        say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics")
+            done = recorder.wait_event(("saved", "failed"), 120, subject=sid, trial=trial)
+            if done["event"] == "failed":
+                failed.append(f"{trial} of {sid} ({done.get('reason')})")
+        say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics"
+            if not failed else f"the recorder saved {len(session.recorded)} trials; no "
+            f"kinematics for {'; '.join(failed)}")
         st = session.settled()                            # their last loss reports
         lost = ", ".join(f"{k} {v['lost']} of {v['received'] + v['lost']}"
                          for k, v in sorted(st["dropped"]["subscribers"].items()))
         say(f"daemon: {st['frames']} frames, {st['skipped']} skipped, {st['reconnects']} "
             f"reconnects; bus messages lost by {lost or 'no subscriber reporting'}")
-        status = 0 if not interrupted.is_set() else 130
+        status = 130 if interrupted.is_set() else 1 if failed else 0
     except MocapError as exc:
         say(f"demo failed: {exc}")
     finally:

@@ -272,3 +272,26 @@ class DashboardChain:
         self.loop.close()
         self.monitor.close()
         self.daemon.stop()
+
+
+def workbook_cells(path: Path) -> dict[str, list[tuple]]:
+    """Every sheet of a workbook, in order, as its rows of values, read by openpyxl (not by
+    mocaplab's own reader)."""
+    from openpyxl import load_workbook
+
+    wb = load_workbook(path, read_only=True, data_only=False)
+    try:
+        return {ws.title: [tuple(row) for row in ws.iter_rows(values_only=True)]
+                for ws in wb.worksheets}
+    finally:
+        wb.close()
+
+
+def assert_same_workbooks(got: Path, want: Path) -> None:
+    """``got`` holds the sheets of ``want``, in its order, cell for cell (floats to the bit)."""
+    a, b = workbook_cells(got), workbook_cells(want)
+    assert list(a) == list(b), f"{got.name}: sheets {list(a)}, {want.name}: {list(b)}"
+    for sheet, rows in b.items():
+        assert len(a[sheet]) == len(rows), f"sheet {sheet!r}: {len(a[sheet])} rows, {len(rows)} wanted"
+        for r, (x, y) in enumerate(zip(a[sheet], rows), start=1):
+            assert x == y, f"sheet {sheet!r}, row {r}: {x!r} != {y!r}"

@@ -15,7 +15,6 @@ import urllib.request
 
 import numpy as np
 import pytest
-from python_calamine import CalamineWorkbook
 
 from mocaplab.processing.config import default_config
 from mocaplab.processing.formats.workbook import read_subject_workbook
@@ -104,14 +103,18 @@ def test_recorded_trial_equals_the_replayed_original(demo):
 
 
 def test_live_kinematics_equal_the_batch(demo):
+    """The recorder's kinematics workbook, built trial by trial as each was saved, is the one
+    the batch writes for the same recordings, sheet for sheet and cell for cell; the subject's
+    details registered before its session (its body mass) reach the batch's subjects."""
+    from helpers import assert_same_workbooks, workbook_cells
+
     out, _ = demo
-    live = CalamineWorkbook.from_path(str(out / "recordings" / "S01_kinematics.xlsx"))
-    batch = CalamineWorkbook.from_path(str(out / "results" / "S01_kinematics.xlsx"))
-    assert live.sheet_names == batch.sheet_names
-    assert "squat01" in live.sheet_names
-    for name in live.sheet_names:
-        assert live.get_sheet_by_name(name).to_python() == \
-            batch.get_sheet_by_name(name).to_python(), name
+    live = out / "recordings" / "S01_kinematics.xlsx"
+    assert_same_workbooks(live, out / "results" / "S01_kinematics.xlsx")
+    assert "squat01" in workbook_cells(live)
+    source = read_subject_workbook(out / "source" / "S01.xlsx")
+    recorded = read_subject_workbook(out / "recordings" / "S01.xlsx")
+    assert recorded.info == source.info and source.info["mass_kg"] > 0
 
 
 def test_demo_never_clears_a_folder_it_did_not_write(tmp_path, capsys):

@@ -356,7 +356,7 @@ def test_the_recorder_computes_a_gait_trial_as_the_batch_does(tmp_path):
     rec = tmp_path / "recordings"
     rec.mkdir()
     files = TrialFiles(rec, lab, version="v", kinematics=True, c3d=False)
-    assert files.save_trial(OpenTrial("W1", "gait01", 0, None, 0, 3), trial, None) == [rec / "W1.xlsx"]
+    assert files.save_trial(OpenTrial("W1", "gait01", 0, None, 0, 3), trial, None).workbooks == [rec / "W1.xlsx"]
     run_batch(rec, tmp_path / "batch", lab, jobs=1, plots=False)
     a = CalamineWorkbook.from_path(str(tmp_path / "batch" / "W1_kinematics.xlsx"))
     b = CalamineWorkbook.from_path(str(rec / "W1_kinematics.xlsx"))

@@ -481,7 +481,9 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
     the workbook holds every recorded frame's plate samples equal to QTM's (float32), and the
     batch gives the recording the angles, joint moments, powers and ground reactions it gives
     the frames QTM served as the replayed trial holds them (markers and loads to float32, the
-    virtual markers on QTM's float32 poses, as the tracker computes them live)."""
+    virtual markers on QTM's float32 poses, as the tracker computes them live). The
+    recorder's own kinematics workbook, from the subject's registered body mass, is the
+    batch's, moments and all."""
     import dataclasses
 
     from mocaplab.processing.analysis.pipeline import process_subject
@@ -561,6 +563,19 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
     for side in want.kinetics.sides:
         np.testing.assert_allclose(got.kinetics.grf[side], want.kinetics.grf[side], rtol=0,
                                    atol=1e-9)
+    # the recorder's kinematics of each trial as it was saved, moments and all, are what the
+    # batch writes for the same recordings, cell for cell
+    from mocaplab.common import __version__
+    from mocaplab.processing.batch.runner import run_batch
+
+    from helpers import assert_same_workbooks, workbook_cells
+
+    assert not run_batch(recordings, tmp_path / "batch", cfg, plots=False,
+                         version=__version__).failures
+    live = recordings / "W01_kinematics.xlsx"
+    assert_same_workbooks(live, tmp_path / "batch" / "W01_kinematics.xlsx")
+    header = workbook_cells(live)["gait01"][0]
+    assert sum("_moment_" in str(h) for h in header) == 18
 
 
 def test_a_force_plate_that_is_not_one_is_refused_in_one_line():

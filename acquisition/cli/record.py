@@ -62,8 +62,8 @@ def record_command(argv: list[str] | None = None) -> int:
                             curve=curve, c3d=args.c3d,
                             version=__version__,
                             control=None if args.control == "none" or not live else args.control,
-                            on_saved=lambda subject, trial, frames, path: _saved(
-                                args.json_events, subject, trial, frames, path),
+                            on_saved=lambda subject, trial, frames, path, error: _saved(
+                                args.json_events, subject, trial, frames, path, error),
                             on_landmark=lambda subject, landmark, path: _landmark(
                                 args.json_events, subject, landmark, path))
     except (MocapError, OSError) as exc:
@@ -96,10 +96,19 @@ def record_command(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _saved(json_events: bool, subject: str, trial: str, frames: int, path) -> None:
-    print(f"saved {trial} of {subject}: {frames} frames in {path}", flush=True)
-    announce(json_events, "saved", subject=subject, trial=trial, frames=frames, path=str(path),
-             t_wall_ns=time.time_ns())
+def _saved(json_events: bool, subject: str, trial: str, frames: int, path,
+           error: str | None) -> None:
+    """A saved trial said on stdout (and as a JSON event): ``saved``, or ``failed`` with why
+    its kinematics could not be had (its frames are saved all the same)."""
+    if error is None:
+        print(f"saved {trial} of {subject}: {frames} frames in {path}", flush=True)
+        announce(json_events, "saved", subject=subject, trial=trial, frames=frames,
+                 path=str(path), t_wall_ns=time.time_ns())
+        return
+    print(f"failed {trial} of {subject}: {frames} frames in {path}, no kinematics: {error}",
+          flush=True)
+    announce(json_events, "failed", subject=subject, trial=trial, frames=frames, path=str(path),
+             reason=error, t_wall_ns=time.time_ns())
 
 
 def _landmark(json_events: bool, subject: str, landmark: str, path) -> None:

@@ -211,12 +211,24 @@ class Commands:
         elif d.trials.refusing.startswith("only "):
             d.trials.refusing = ""
 
+    MAX_REASON = 2_000      # characters of a recorder's reason a trial has no kinematics
+
     def saved(self, req: dict) -> bytes:
-        """A recorder saved a trial: told to every subscriber as a ``trial_saved`` event."""
+        """A recorder saved a trial: told to every subscriber as a ``trial_saved`` event, or,
+        when the recorder says why its kinematics could not be computed (``kinematics_error``),
+        as a ``trial_failed`` event with that ``reason`` (its frames are saved all the same)."""
         subject, trial = check_subject(req.get("subject")), check_trial(req.get("trial"))
         frames = check_sequence_number(req.get("frames"), "frames")
-        self.daemon.post({"event": "trial_saved", "subject": subject, "trial": trial,
-                          "frames": frames})
+        error = req.get("kinematics_error")
+        if error is None:
+            self.daemon.post({"event": "trial_saved", "subject": subject, "trial": trial,
+                              "frames": frames})
+            return reply()
+        if not isinstance(error, str) or not error.strip():
+            raise RequestError("kinematics_error must be a non-empty string")
+        reason = " ".join(error.split())[:self.MAX_REASON]
+        self.daemon.post({"event": "trial_failed", "subject": subject, "trial": trial,
+                          "frames": frames, "reason": reason})
         return reply()
 
     def _done(self, subject: str) -> set[str]:

@@ -74,7 +74,7 @@ class Recorder:
         self.control: ControlClient | None = None     # set by resume()
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
-        self.on_saved = on_saved       # called (subject, trial, frames, path) once a trial is done
+        self.on_saved = on_saved       # called (subject, trial, frames, path, kinematics error)
         self.on_landmark = on_landmark  # called (subject, landmark, path) once a landmark is saved
         self.from_journal = 0
         self.bad_frames = 0
@@ -278,16 +278,22 @@ class Recorder:
         if whole is None:
             log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
             return None
-        written = self.files.save_trial(trial, whole, reason)
+        saved = self.files.save_trial(trial, whole, reason)
+        written = saved.workbooks
         for path in written:
             self.saved.append(path)
             log.info("saved %s of %s in %s (%d frames from the journal so far)", trial.name,
                      trial.subject, path, self.from_journal)
-        if written and self.control is not None:    # announced on the bus (trial_saved)
-            self.control.ask({"cmd": "saved", "subject": trial.subject, "trial": trial.name,
-                              "frames": len(whole.frame)}, timeout_s=self.ANNOUNCE_TIMEOUT_S)
+        if written and self.control is not None:
+            # announced on the bus: trial_saved, or trial_failed with why it has no kinematics
+            request = {"cmd": "saved", "subject": trial.subject, "trial": trial.name,
+                       "frames": len(whole.frame)}
+            if saved.kinematics_error is not None:
+                request["kinematics_error"] = saved.kinematics_error
+            self.control.ask(request, timeout_s=self.ANNOUNCE_TIMEOUT_S)
         if written and self.on_saved is not None:   # once the whole trial is in
-            self.on_saved(trial.subject, trial.name, len(whole.frame), written[0])
+            self.on_saved(trial.subject, trial.name, len(whole.frame), written[0],
+                          saved.kinematics_error)
         return written[0] if written else None
 
     def _save(self, job: SaveTrial | SaveLandmark) -> Path | None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
-from mocaplab.processing.formats.names import kinematics_workbook, subject_workbook
+from mocaplab.processing.formats.names import subject_workbook
 from mocaplab.processing.formats.workbook import check_subject_id
 from mocaplab.processing.records import Trial
 
@@ -133,6 +133,16 @@ class Saver:
         self._jobs = self._thread = None
 
 
+@dataclass(frozen=True)
+class SavedTrial:
+    """What saving a trial wrote: its subject workbooks, in order (none when not even the
+    journal's copy could be kept apart), and, when its kinematics could not be computed or
+    written, why (one line; its frames are saved all the same)."""
+
+    workbooks: list[Path]
+    kinematics_error: str | None = None
+
+
 # --- where things go ----------------------------------------------------------------------------
 
 class TrialFiles:
@@ -151,9 +161,10 @@ class TrialFiles:
     def meta(self) -> dict:
         return {"lab": self.config.name, "software": f"mocaplab {self.version}".strip()}
 
-    def save_trial(self, trial: OpenTrial, whole: Trial, reason: str | None) -> list[Path]:
+    def save_trial(self, trial: OpenTrial, whole: Trial, reason: str | None) -> SavedTrial:
         """``whole`` into the subject's workbooks (as consecutive trials when one workbook cannot
-        hold it), its kinematics, and its C3D; the workbooks written, in order."""
+        hold it), its kinematics, and its C3D: the workbooks written, in order, and why the
+        trial has no kinematics if it has none."""
         from mocaplab.processing.formats.books import segments
 
         start = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
@@ -162,7 +173,8 @@ class TrialFiles:
             log.warning("%s of %s: %d frames are more than one workbook takes under "
                         "limits.max_workbook_mb; saved as %d consecutive trials %s", trial.name,
                         trial.subject, len(whole.frame), len(parts), ", ".join(p.name for p in parts))
-        written = []
+        written: list[Path] = []
+        failed: list[str] = []
         for part in parts:
             meta = {**self.meta(), f"start_{part.name}": start}
             if reason:
@@ -175,10 +187,12 @@ class TrialFiles:
                 continue
             written.append(path)
             if self.kinematics and path.parent == self.out_dir:
-                self._save_kinematics(path, trial.subject, part.name, len(part.frame))
+                reason = self._save_kinematics(path, trial.subject, part.name)
+                if reason is not None:
+                    failed.append(reason)
         if self.c3d:        # the whole trial, however many workbooks it took
             self._save_c3d(trial, whole)
-        return written
+        return SavedTrial(written, failed[0] if failed else None)
 
     def save_landmark(self, event: dict) -> tuple[str, str, Path]:
         """A digitised landmark into the subject workbook's ``landmarks`` sheet (atomically);
@@ -253,66 +267,29 @@ class TrialFiles:
         path.parent.mkdir(exist_ok=True)
         return path
 
-    def _save_kinematics(self, path: Path, subject: str, name: str, n_frames: int) -> None:
-        """The new trial's kinematics into the kinematics workbook: from its sheet as saved,
-        exactly what ``mocaplab batch`` reads and computes (the same function), with the
-        subject's landmarks."""
-        from mocaplab.processing.analysis.pipeline import (
-            Layout,
-            anthropometry_of,
-            gives_anthropometry,
-            known_local,
-            trial_kinematics,
-        )
-        from mocaplab.processing.formats.books import add_trial_kinematics, part_for
-        from mocaplab.processing.formats.results import trial_columns
-        from mocaplab.processing.formats.workbook import landmarks_of, read_sheet_rows, read_trial
-        from mocaplab.processing.records import SubjectRecord
+    def _save_kinematics(self, path: Path, subject: str, name: str) -> str | None:
+        """The new trial's kinematics into the kinematics workbook beside the subject's, as
+        ``mocaplab batch`` computes them (:func:`add_recorded_trial`, the batch's own step, from
+        the subject and the sheet as saved); why there are none, one line, if there are none."""
+        from mocaplab.processing.batch.trial import add_recorded_trial
 
-        first = self.out_dir / kinematics_workbook(subject)
-        joints = tuple(j.name for j in self.config.joints)
-        out = first
+        first = self.out_dir / subject_workbook(subject)
         try:
-            out = part_for(first, n_frames + 1, len(trial_columns(joints)), self.max_mb)
-            saved = read_trial(path, name, max_mb=self.max_mb)
-            rows = read_sheet_rows(path, ["landmarks"], max_mb=self.max_mb)
-            record = SubjectRecord(subject)
-            if "landmarks" in rows:
-                record.landmarks = landmarks_of(rows["landmarks"], path=path)
-            layout = Layout.from_config(self.config)
-            warnings = list(saved.notes)
-            known = known_local(record, self.config, layout, warnings)
-            result, clean, failures = trial_kinematics(saved, self.config, layout,
-                                                       path=str(path), known_local=known)
-            for failure in failures:
-                log.error("kinematics of %s, trial %s: %s", subject, name, failure)
-                warnings.append(failure)
-            anthro, source = None, ""
-            if gives_anthropometry(name, self.config, have_one=self._has_anthropometry(first)):
-                (anthro, lacking), source = anthropometry_of(clean, name, layout), name
-                warnings += lacking
-            add_trial_kinematics(out, result, joints=joints, config=self.config,
-                                 version=self.version, warnings=warnings, anthropometry=anthro,
-                                 anthropometry_trial=source, max_mb=self.max_mb)
+            done = add_recorded_trial(first, name, self.config, version=self.version,
+                                      part=path)
         except MocapError as exc:
-            log.error("kinematics of %s, trial %s: %s", subject, name, exc)
+            reason = str(exc)
         except (ValueError, np.linalg.LinAlgError) as exc:
-            log.error("kinematics of %s, trial %s: cannot compute kinematics (%s)",
-                      subject, name, exc)
+            reason = f"{path}: sheet {name!r}: cannot compute kinematics ({exc})"
         except OSError as exc:
-            log.error("kinematics of %s, trial %s: cannot write %s: %s", subject, name, out, exc)
-
-    def _has_anthropometry(self, out: Path) -> bool:
-        """Whether the kinematics workbook has its anthropometry already."""
-        from mocaplab.processing.formats.workbook import read_sheet_rows
-
-        if not out.exists():
-            return False
-        try:
-            rows = read_sheet_rows(out, ["anthropometry"], max_mb=self.max_mb).get("anthropometry")
-        except MocapError:
-            return False
-        return bool(rows and len(rows) > 1)
+            reason = (f"cannot write the kinematics of {name} of {subject}: "
+                      f"{getattr(exc, 'strerror', None) or exc}")
+        else:
+            for failure in done.failures:
+                log.error("kinematics of %s, trial %s: %s", subject, name, failure)
+            return None
+        log.error("kinematics of %s, trial %s: %s", subject, name, reason)
+        return reason
 
 
 def _unsaved(trial: OpenTrial, path: Path, exc: Exception) -> None:

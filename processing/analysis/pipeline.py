@@ -226,8 +226,43 @@ def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, co
     return result
 
 
+@dataclass
+class TrialOutcome:
+    """One trial's part of its subject's result (:func:`subject_trial`): its kinematics, or None
+    when it has none, with the one-line failures (the first says why there are no kinematics;
+    with kinematics, the gait analysis or kinetics that failed) and its warnings (the sheet's
+    notes, the contacts its kinetics left out)."""
+
+    name: str
+    result: TrialResult | None
+    clean: np.ndarray | None
+    failures: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def subject_trial(record: SubjectRecord, trial: Trial, config: LabConfig, layout: Layout, *,
+                  known: dict[int, np.ndarray], path: str) -> TrialOutcome:
+    """One trial of ``record`` as every caller computes it (the batch for each trial of a
+    subject, the recorder for the trial it just saved): :func:`trial_kinematics` with the
+    subject's info (body mass, sex). Never raises for a defect of the trial itself."""
+    out = TrialOutcome(trial.name, None, None, warnings=list(trial.notes))
+    try:
+        tr, markers, failures = trial_kinematics(trial, config, layout, path=path,
+                                                 known_local=known, info=record.info)
+    except MocapError as exc:
+        out.failures.append(str(exc))
+        return out
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        out.failures.append(f"{path}: sheet {trial.name!r}: cannot compute kinematics ({exc})")
+        return out
+    out.result, out.clean, out.failures = tr, markers, failures
+    out.warnings.extend(tr.kinetics_warnings)
+    return out
+
+
 def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "") -> SubjectResult:
-    """Every trial of a subject, then its anatomical parameters (docs/kinematics.md section 3)."""
+    """Every trial of a subject (:func:`subject_trial`), then its anatomical parameters
+    (docs/kinematics.md section 3)."""
     layout = Layout.from_config(config)
     result = SubjectResult(record.subject_id, dict(record.info), tuple(j.name for j in config.joints),
                            failures=list(record.trial_errors))
@@ -235,22 +270,13 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
     clean: dict[str, np.ndarray] = {}
     source: str | None = None
     for trial in record.trials:
-        result.warnings.extend(trial.notes)
-        try:
-            tr, markers, trial_failures = trial_kinematics(trial, config, layout, path=path,
-                                                           known_local=known, info=record.info)
-        except MocapError as exc:
-            result.failures.append((trial.name, str(exc)))
+        done = subject_trial(record, trial, config, layout, known=known, path=path)
+        result.warnings.extend(done.warnings)
+        result.failures.extend((trial.name, failure) for failure in done.failures)
+        if done.result is None:
             continue
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            result.failures.append((trial.name, f"{path}: sheet {trial.name!r}: cannot compute "
-                                                 f"kinematics ({exc})"))
-            continue
-        result.trials.append(tr)
-        clean[trial.name] = markers
-        for failure in trial_failures:     # the kinematics stand; gait or kinetics failed
-            result.failures.append((trial.name, failure))
-        result.warnings.extend(tr.kinetics_warnings)
+        result.trials.append(done.result)
+        clean[trial.name] = done.clean
         if gives_anthropometry(trial.name, config, have_one=source is not None):
             source = trial.name
     if source is not None:

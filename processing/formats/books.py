@@ -255,8 +255,9 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
                          anthropometry: list[tuple[str, str, float, str]] | None,
                          anthropometry_trial: str, max_mb: float) -> None:
     """Add a trial's kinematics to ``<subject>_kinematics.xlsx`` (made if absent): its sheet,
-    its rows of the per-trial tables and ``warnings``; ``anthropometry`` (when given) replaces
-    that sheet, computed from ``anthropometry_trial``."""
+    its rows of the per-trial tables and ``warnings`` (those the workbook does not hold yet: a
+    subject's landmark warning is said once, not at every trial); ``anthropometry`` (when given)
+    replaces that sheet, computed from ``anthropometry_trial``."""
     path = Path(path)
     matrix = trial_matrix(tr)
     header = trial_columns(joints, tr)
@@ -272,6 +273,7 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
         tables = {name: _table_rows(old.get(name), len(h)) + new_rows[name]
                   for name, h in headers.items()}
         said = [r[0] for r in _table_rows(old.get("warnings"), 1)]
+        warnings = [m for m in dict.fromkeys(warnings) if m not in said]   # each said once
         sheets: dict[str, Any] = {tr.name: numeric_sheet_xml(tr.name, header, matrix)}
         # trial sheets first, then the tables, as the batch orders them
         sheets.update({name: rows_sheet_xml(name, headers[name], rows)

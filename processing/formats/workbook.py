@@ -245,7 +245,40 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
     with the workbook as a whole raises :class:`WorkbookError`, and so does a workbook without any
     trial sheet unless ``allow_no_trials`` (the recorder's, between digitisation and the first
     trial)."""
-    path = Path(path)
+    return _read_subject(Path(path), max_mb=max_mb, allow_no_trials=allow_no_trials)
+
+
+def read_subject_trial(path: str | Path, name: str, *, part: str | Path | None = None,
+                       max_mb: float = 500.0) -> SubjectRecord:
+    """A subject as :func:`read_subject_workbook` and ``mocaplab batch`` read it (its info, meta
+    and landmarks) with trial ``name`` alone, at a cost that does not grow with the trials the
+    workbook holds: what the recorder computes a trial it just saved from. ``part`` is the
+    workbook of the subject's series that holds the trial (``S01.2.xlsx``), read with its own
+    meta, its landmarks added where the first lacks them, as the batch merges a series. Raises
+    :class:`WorkbookError`, or :class:`TrialError` for a trial sheet that cannot be read."""
+    alone = part is None or Path(part) == Path(path)
+    record = _read_subject(Path(path), max_mb=max_mb, allow_no_trials=True,
+                           only=(name,) if alone else ())
+    holder = record
+    if not alone:
+        holder = _read_subject(Path(part), max_mb=max_mb, allow_no_trials=True, only=(name,))
+        for mark, value in holder.landmarks.items():
+            record.landmarks.setdefault(mark, value)
+        for key, value in holder.meta.items():
+            record.meta.setdefault(key, value)
+        record.sources.append(str(part))
+    for sheet, error in holder.trial_errors:
+        if sheet == name:
+            raise TrialError(error)      # already names the workbook, the sheet and the cell
+    if not holder.trials:
+        raise WorkbookError(f"no trial sheet {name!r}", path=str(part or path))
+    record.trials = holder.trials
+    return record
+
+
+def _read_subject(path: Path, *, max_mb: float, allow_no_trials: bool,
+                  only: tuple[str, ...] | None = None) -> SubjectRecord:
+    """A subject workbook read whole, or with the trial sheets ``only`` names."""
     check_size(path, max_mb=max_mb)
     guard = SheetGuard(path, max_mb=max_mb)
     wb = _open(path)
@@ -271,7 +304,7 @@ def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
     if "landmarks" in names:
         record.landmarks = _landmarks(_rows(wb, "landmarks", path, guard), path=path)
     for sheet in names:
-        if sheet in SUBJECT_SHEETS:
+        if sheet in SUBJECT_SHEETS or (only is not None and sheet not in only):
             continue
         try:
             record.trials.append(parse_trial(sheet, _rows(wb, sheet, path, guard), path=str(path),
@@ -338,26 +371,9 @@ def read_sheet_rows(path: str | Path, sheets: list[str], *, max_mb: float = 500.
     return {s: _rows(wb, s, path, guard) for s in sheets if s in names}
 
 
-def read_trial(path: str | Path, name: str, *, max_mb: float = 500.0) -> Trial:
-    """One trial sheet of a workbook, read as :func:`read_subject_workbook` reads it."""
-    path = Path(path)
-    check_size(path, max_mb=max_mb)
-    guard = SheetGuard(path, max_mb=max_mb)
-    wb = _open(path)
-    if name not in wb.sheet_names:
-        raise WorkbookError(f"no sheet {name!r}", path=str(path))
-    return parse_trial(name, _rows(wb, name, path, guard), path=str(path),
-                       formulas=guard.formulas(name))
-
-
 def key_values(rows: list[list[Any]], *, path: str | Path, sheet: str) -> dict[str, Any]:
     """A ``key``/``value`` sheet's rows as a dict (raises :class:`WorkbookError`)."""
     return _key_values(rows, path=Path(path), sheet=sheet)
-
-
-def landmarks_of(rows: list[list[Any]], *, path: str | Path) -> dict[str, tuple[str, np.ndarray]]:
-    """A ``landmarks`` sheet's rows as ``name -> (body, xyz)`` (raises :class:`WorkbookError`)."""
-    return _landmarks(rows, path=Path(path))
 
 
 KINEMATICS_NON_TRIALS = KINEMATICS_SHEETS

@@ -255,7 +255,7 @@
     if (m.event === "landmark" && m.landmark) { state.landmarksDone.add(m.landmark); showLandmarks(); }
     if (m.event === "trial_start") { state.trial = { subject: m.subject, trial: m.trial }; showTrial(); }
     if (m.event === "trial_stop") { state.trial = null; showTrial(); }
-    if (["trial_start", "trial_stop", "trial_saved"].includes(m.event) && m.subject === subject()) askSession();
+    if (["trial_start", "trial_stop", "trial_saved", "trial_failed"].includes(m.event) && m.subject === subject()) askSession();
   }
 
   function onSaved(m) {               // a saved trial's flexion over 0-100 %, with the population's band
