@@ -8,7 +8,6 @@ requests around the size limit) and must answer every one, and answer ``status``
 from __future__ import annotations
 
 import argparse
-import json
 import random
 import sys
 import tempfile
@@ -17,7 +16,8 @@ from pathlib import Path
 
 import zmq
 
-from mocaplab.acquisition.bus.control import request
+from mocaplab.acquisition.bus.client import DaemonClient
+from mocaplab.acquisition.bus.schema import is_refusal
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from helpers import fuzz_request, loop_daemon  # noqa: E402
@@ -42,13 +42,13 @@ def main() -> None:
                 sock.send_multipart(fuzz_request(rng, i))
                 if not sock.poll(10_000):
                     raise SystemExit(f"request {i}: no answer")
-                answer = json.loads(sock.recv())
+                answer = sock.recv()
                 sock.close()
-                refused += not answer.get("ok")
+                refused += is_refusal(answer)
+                client = DaemonClient(daemon.context, daemon.control_endpoint)
                 if daemon.trials.current is not None:
-                    request(daemon.context, daemon.control_endpoint, {"cmd": "stop_trial"})
-                if not request(daemon.context, daemon.control_endpoint, {"cmd": "status"})["ok"]:
-                    raise SystemExit(f"request {i}: status failed after it")
+                    client.stop_trial()
+                client.status()          # raises if the daemon no longer answers it
             print(f"{args.count} fuzzed requests in {time.monotonic() - t0:.1f} s: every one "
                   f"answered ({refused} refused), status answered after each")
         finally:

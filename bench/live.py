@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus.control import request
+from mocaplab.acquisition.bus.client import DaemonClient
 from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_FRAME
+from mocaplab.acquisition.bus.schema import TrialStart, TrialStop, event_of
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
 from mocaplab.processing.formats.names import parts_of
@@ -58,8 +59,9 @@ class LiveChain(Chain):
         if self.bus_sub.receive_until(lambda m: m.topic == TOPIC_FRAME, 60) is None:
             raise SystemExit("no frame on the bus within 60 s")
 
-    def request(self, payload: dict) -> dict:
-        return request(self.ctx, self.control, payload, timeout_s=10.0)
+    @property
+    def daemon(self) -> DaemonClient:
+        return DaemonClient(self.ctx, self.control, timeout_s=10.0)
 
     def close(self) -> None:
         self.bus_sub.close()
@@ -84,16 +86,16 @@ def sustain(rate: float, seconds: float) -> bool:
         chain = LiveChain(rate, Path(tmp))
         raw = chain.bus_sub
         try:
-            before = chain.request({"cmd": "status"})
-            chain.request({"cmd": "start_trial", "subject": "L1", "trial": "run01"})
+            before = chain.daemon.status()
+            chain.daemon.start_trial("L1", "run01")
             start = raw.receive_until(lambda m: m.topic == TOPIC_EVENT
-                                      and m.header["event"] == "trial_start", 60)
+                                      and isinstance(event_of(m.header), TrialStart), 60)
             first = raw.receive_until(lambda m: m.topic == TOPIC_FRAME, 60)
             if start is None or first is None:
                 raise SystemExit("the trial did not start")
             n0, t0 = frame_stamps(first.parts, first.n)[0].tolist()
             at = n0 + wanted - 1
-            chain.request({"cmd": "stop_trial", "at_frame": at})
+            chain.daemon.stop_trial(at)
             t_last = None
             stop = None
             while stop is None:
@@ -105,10 +107,10 @@ def sustain(rate: float, seconds: float) -> bool:
                     hit = stamps[stamps[:, 0] == at]
                     if len(hit):
                         t_last = int(hit[0, 1])
-                elif msg.header.get("event") == "trial_stop":
+                elif isinstance(event_of(msg.header), TrialStop):
                     stop = msg.header
             t_end = time.monotonic_ns()
-            after = chain.request({"cmd": "status"})
+            after = chain.daemon.status()
             chain.children["record"].wait_event("saved", 300 + seconds, subject="L1",
                                                 trial="run01")
             save_s = (time.monotonic_ns() - t_end) / 1e9
@@ -122,9 +124,9 @@ def sustain(rate: float, seconds: float) -> bool:
     expected = at - int(frames[0]) + 1 if len(frames) else wanted
     achieved = (at - n0) / ((t_last - t0) / 1e9) if t_last and t_last > t0 else 0.0
     consecutive = bool(len(frames) and np.all(np.diff(frames) == 1))
-    skipped = after["skipped"] - before["skipped"]
-    dropped = after["dropped"]["publisher"] - before["dropped"]["publisher"]
-    complete = len(frames) == expected and stop["last_frame"] == at
+    skipped = after.skipped - before.skipped
+    dropped = after.dropped.publisher - before.dropped.publisher
+    complete = len(frames) == expected and event_of(stop).last_frame == at
     on_rate = abs(achieved / rate - 1.0) <= 0.001
     ok = complete and consecutive and skipped == 0 and dropped == 0 and on_rate and save_s <= 30
     print(f"{rate:6.0f} Hz requested for {seconds:g} s ({wanted} frames): achieved "

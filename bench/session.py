@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus.control import request
+from mocaplab.acquisition.bus.client import DaemonClient, Refused
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT
+from mocaplab.acquisition.bus.schema import TrialStart, TrialStop, event_of
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
 from mocaplab.processing.batch.runner import discover, read_job
@@ -53,28 +54,31 @@ def main() -> None:
         bus = Subscriber(chain.bus, (TOPIC_EVENT,), context=ctx, hwm=1_000_000)
         record = chain.children["record"]
 
-        def ask(payload: dict) -> dict:
-            answer = request(ctx, chain.control, payload, timeout_s=10)
-            if not answer.get("ok"):
-                raise SystemExit(f"{payload['cmd']} refused: {answer.get('error')}")
-            return answer
+        daemon = DaemonClient(ctx, chain.control, timeout_s=10)
 
         stop_wall: dict[str, int] = {}
         names = [f"trial{k:02d}" for k in range(1, args.trials + 1)]
         for name in names:
-            ask({"cmd": "start_trial", "subject": "S01", "trial": name})
-            start = bus.receive_until(lambda m: m.topic == TOPIC_EVENT and
-                                      m.header.get("event") == "trial_start", 30)
-            if start is None or start.header.get("after_frame") is None:
+            try:
+                daemon.start_trial("S01", name)
+            except Refused as exc:
+                raise SystemExit(f"start_trial refused: {exc}") from None
+            got = bus.receive_until(lambda m: m.topic == TOPIC_EVENT and
+                                    isinstance(event_of(m.header), TrialStart), 30)
+            start = event_of(got.header) if got is not None else None
+            if start is None or start.after_frame is None:
                 raise SystemExit(f"{name} did not start after a frame")
             # the trial's first frame is the one after ``after_frame``; it holds ``wanted``
-            ask({"cmd": "stop_trial", "at_frame": start.header["after_frame"] + wanted})
-            stop = bus.receive_until(lambda m: m.topic == TOPIC_EVENT and
-                                     m.header.get("event") == "trial_stop",
-                                     30 + 2 * args.seconds)
-            if stop is None:
+            try:
+                daemon.stop_trial(start.after_frame + wanted)
+            except Refused as exc:
+                raise SystemExit(f"stop_trial refused: {exc}") from None
+            got = bus.receive_until(lambda m: m.topic == TOPIC_EVENT and
+                                    isinstance(event_of(m.header), TrialStop),
+                                    30 + 2 * args.seconds)
+            if got is None:
                 raise SystemExit(f"{name} did not stop")
-            stop_wall[name] = int(stop.header["t_wall_ns"])
+            stop_wall[name] = event_of(got.header).t_wall_ns
         # the recorder stamps its saved line once both workbooks hold the trial
         save_s = {name: (record.wait_event("saved", 600, subject="S01", trial=name)["t_wall_ns"]
                          - stop_wall[name]) / 1e9 for name in names}

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_STATUS
+from mocaplab.acquisition.bus.schema import TrialStop, event_of
 from mocaplab.common import MocapError, command_parser, fail, parse_or_status, positive_int, stop_on_signals
 from mocaplab.processing.numerics.signal import sample_rate_hz
 
@@ -98,6 +99,7 @@ class Operator:
     def __init__(self, chain, config, *, speed: float, say) -> None:
         import zmq
 
+        from mocaplab.acquisition.bus.client import DaemonClient
         from mocaplab.acquisition.bus.messages import TOPIC_FRAME
         from mocaplab.acquisition.bus.sockets import Subscriber
         from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
@@ -105,6 +107,7 @@ class Operator:
 
         self.chain, self.config, self.speed, self.say = chain, config, speed, say
         self.context = zmq.Context()
+        self.daemon = DaemonClient(self.context, chain.control, timeout_s=15.0)
         self.simulator = Tracker(open_transport(chain.tracker_url),
                                  TrackerSettings(timeout_s=5.0))
         self.bus = Subscriber(chain.bus, (TOPIC_FRAME, TOPIC_STATUS, TOPIC_EVENT),
@@ -125,21 +128,16 @@ class Operator:
         return self.wait(lambda m: m.frame is not None and m.frame.t_host_ns > t_host_ns
                          and (seen.append(m) or len(seen) >= count), f"{count} new frames").frame
 
-    def settled(self) -> dict:
+    def settled(self):
         """Wait for a fresh status tick in which the recorder and the monitor both report (each
-        subscriber reports its losses once a second): the chain is receiving end to end."""
+        subscriber reports its losses once a second): the chain is receiving end to end. The
+        daemon's status then."""
+        from mocaplab.acquisition.bus.schema import status_of
+
         self.frames_after(time.monotonic_ns())        # what the bus still held is behind us
-        return self.wait(lambda m: m.topic == TOPIC_STATUS and {"recorder", "monitor"}
-                         <= set(m.header["dropped"]["subscribers"]), "report of both "
-                         "subscribers").header
-
-    def request(self, payload: dict, timeout_s: float = 15.0) -> dict:
-        from mocaplab.acquisition.bus.control import request
-
-        answer = request(self.context, self.chain.control, payload, timeout_s=timeout_s)
-        if not answer.get("ok"):
-            raise MocapError(f"the daemon refused {payload['cmd']}: {answer.get('error')}")
-        return answer
+        return status_of(self.wait(lambda m: m.topic == TOPIC_STATUS and {"recorder", "monitor"}
+                                   <= set(status_of(m.header).dropped.subscribers),
+                                   "report of both subscribers").header)
 
     def sim(self, name: str, value: str) -> None:
         self.simulator.text("SET", f"{name}={value}")
@@ -157,7 +155,7 @@ class Operator:
             for attempt in range(1, self.ATTEMPTS + 1):
                 self.frames_after(moved, self.SETTLE_FRAMES)   # the pointer is on it
                 try:
-                    self.request({"cmd": "digitize", "subject": subject, "landmark": landmark})
+                    self.daemon.digitize(subject, landmark)
                     done += 1
                     break
                 except MocapError as exc:
@@ -200,7 +198,7 @@ class Operator:
         # starts once the bus shows the trial's first pose, held.
         self.wait(lambda m: m.frame is not None and self.shows(m.frame, pose),
                   f"the first pose of {trial}")
-        self.request({"cmd": "start_trial", "subject": subject, "trial": trial})
+        self.daemon.start_trial(subject, trial)
         self.frames_after(time.monotonic_ns(), max(1, round(self.LEAD_IN_S * rate_hz)))
         self.sim("Sim.Hold", "0")
         # The motion's first frame is the first on the bus that no longer shows the held pose
@@ -214,12 +212,13 @@ class Operator:
         go = moving.frame.frame_number - 1 if moving is not None \
             else self.frames_after(time.monotonic_ns()).frame_number
         end = go + n_frames - 1 - round(self.END_MARGIN_S * rate_hz)
-        self.request({"cmd": "stop_trial", "at_frame": end})
-        stop = self.wait(lambda m: m.topic == TOPIC_EVENT and m.header.get("event") == "trial_stop"
-                         and m.header.get("trial") == trial
-                         and m.header.get("subject") == subject, f"the end of {trial}",
-                         timeout_s=30 + n_frames / (rate_hz * self.speed)).header
-        first, last = stop.get("first_frame"), stop.get("last_frame")
+        self.daemon.stop_trial(end)
+        stop = event_of(self.wait(
+            lambda m: m.topic == TOPIC_EVENT and isinstance(ev := event_of(m.header), TrialStop)
+            and ev.trial == trial and ev.subject == subject, f"the end of {trial}",
+            timeout_s=30 + n_frames / (rate_hz * self.speed)).header)
+        assert isinstance(stop, TrialStop)
+        first, last = stop.first_frame, stop.last_frame
         if last is not None:
             angles.wait_for(last)                           # the last angles arrive
         count, peaks = angles.peaks(first, last) if first is not None else (0, {})
@@ -359,9 +358,9 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
             if not failed else f"the recorder saved {len(session.recorded)} trials; no "
             f"kinematics for {'; '.join(failed)}")
         st = session.settled()                            # their last loss reports
-        lost = ", ".join(f"{k} {v['lost']} of {v['received'] + v['lost']}"
-                         for k, v in sorted(st["dropped"]["subscribers"].items()))
-        say(f"daemon: {st['frames']} frames, {st['skipped']} skipped, {st['reconnects']} "
+        lost = ", ".join(f"{k} {v.lost} of {v.received + v.lost}"
+                         for k, v in sorted(st.dropped.subscribers.items()))
+        say(f"daemon: {st.frames} frames, {st.skipped} skipped, {st.reconnects} "
             f"reconnects; bus messages lost by {lost or 'no subscriber reporting'}")
         status = 130 if interrupted.is_set() else 1 if failed else 0
     except MocapError as exc:

@@ -49,11 +49,19 @@ def loop_daemon(journal_dir: Path, *, tracker_cls=None, **settings):
                                           journal_dir=journal_dir, **settings)).start()
 
 
+def request_to(context, endpoint: str, payload: dict | bytes, *, timeout_s: float = 5.0,
+               curve=None) -> dict:
+    """One request, as any JSON (or bytes) a test may send, to a daemon's control socket, and
+    its reply as JSON: the tests' own way to send what the typed client never would."""
+    from mocaplab.acquisition.bus.client import exchange
+
+    raw = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+    return json.loads(exchange(context, endpoint, raw, timeout_s=timeout_s, curve=curve))
+
+
 def control_request(daemon, payload) -> dict:
     """One request to a running daemon's control socket, and its decoded reply."""
-    from mocaplab.acquisition.bus.control import request
-
-    return request(daemon.context, daemon.control_endpoint, payload)
+    return request_to(daemon.context, daemon.control_endpoint, payload)
 
 
 @contextlib.contextmanager
@@ -120,7 +128,8 @@ def subscribed(publisher, subscriber, timeout_s: float = 10.0):
     status messages, so frame sequence numbers are untouched."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        publisher.status({"link": "up", "probe": True})
+        publisher.send(encode_json(b"status.", publisher.next_seq(b"status."),
+                                   {"link": "up", "probe": True}))
         msg = subscriber.receive(timeout_s=0.05)
         if msg is not None:
             return msg
@@ -215,7 +224,7 @@ def fuzz_json(rng, depth: int = 0):
 def fuzz_request(rng, i: int) -> list[bytes]:
     """The ``i``-th fuzzed control request, as message parts: random bytes, random framing,
     random JSON, deep nesting, or a request around the size limit, in turn."""
-    from mocaplab.acquisition.bus.control import MAX_REQUEST
+    from mocaplab.acquisition.bus.schema import MAX_REQUEST
 
     kind = i % 5
     if kind == 0:
@@ -295,3 +304,9 @@ def assert_same_workbooks(got: Path, want: Path) -> None:
         assert len(a[sheet]) == len(rows), f"sheet {sheet!r}: {len(a[sheet])} rows, {len(rows)} wanted"
         for r, (x, y) in enumerate(zip(a[sheet], rows), start=1):
             assert x == y, f"sheet {sheet!r}, row {r}: {x!r} != {y!r}"
+
+
+def encode_json(topic: bytes, seq: int, payload: dict) -> list[bytes]:
+    """A ``status.`` or ``event.`` message of any payload, as a test forges one: the header
+    carries it (the daemon's own are typed, ``bus.schema``)."""
+    return [topic, json.dumps({"v": 2, "seq": seq, **payload}, separators=(",", ":")).encode()]

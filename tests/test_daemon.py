@@ -7,7 +7,6 @@ import time
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus.control import request as request_to
 from mocaplab.acquisition.bus.messages import (
     TOPIC_EVENT,
     TOPIC_FRAME,
@@ -22,7 +21,7 @@ from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
-from helpers import frames, frames_of, fuzz_request, loop_daemon, receive, status_where
+from helpers import frames, frames_of, fuzz_request, loop_daemon, receive, request_to, status_where
 
 
 def simulator_and_daemon(tmp_path):
@@ -145,7 +144,7 @@ def test_a_subscriber_that_stops_reading_slows_nothing(daemon):
 def test_status_says_what_each_subscriber_class_lost(daemon):
     """A PUB socket drops silently; subscribers count their sequence gaps and report them, and
     the status sums them per class."""
-    from mocaplab.acquisition.bus.control import Reporter
+    from mocaplab.acquisition.bus.client import Reporter
 
     endpoint = daemon.publisher.endpoint
     sub = Subscriber(endpoint, (TOPIC_FRAME,), context=daemon.context)
@@ -309,7 +308,7 @@ def test_a_stop_at_a_frame_ends_the_trial_exactly_there(daemon):
     assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait03"})["ok"]
     frames(bus, 5, context=daemon.context)
     past = request(daemon, {"cmd": "stop_trial", "at_frame": 0})     # long past: now
-    assert past["ok"] and "scheduled" not in past and past["last_frame"] is not None
+    assert past["ok"] and past["scheduled"] is False and past["last_frame"] is not None
 
 
 class TenAtATime(Tracker):
@@ -406,11 +405,11 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
     random key pair received frames and had start_trial accepted. Now only the client keys in
     keys/authorized are admitted; one added later is admitted within a second, a revoked one is
     refused; the recorder records against a keyed daemon with its own keys."""
-    from mocaplab.acquisition.bus.control import ControlTimeout
-    from mocaplab.acquisition.bus.control import request as ask
+    from mocaplab.acquisition.bus.client import ControlTimeout
     from mocaplab.acquisition.bus.security import Curve, add_client, make_keys, revoke_client
 
     from helpers import loop_daemon, running_recorder
+    from helpers import request_to as ask
 
     keys = tmp_path / "keys"
     make_keys(keys)

@@ -13,7 +13,8 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from mocaplab.acquisition.bus.angles import decode_angles
-from mocaplab.acquisition.services.dashboard import MAX_RATE_HZ, check_control
+from mocaplab.acquisition.bus.schema import StartTrial
+from mocaplab.acquisition.services.dashboard import MAX_RATE_HZ, MessageError, check_control
 from mocaplab.processing.config import default_config
 
 from helpers import DashboardChain as Running
@@ -143,12 +144,18 @@ def test_off_loopback_a_token_is_needed(tmp_path):
         r.close()
 
 
-def test_check_control_keeps_only_what_the_daemon_needs():
+def test_check_control_decodes_the_request_by_the_daemons_schema():
+    """A browser's request is the daemon's own request type; a field the schema does not declare
+    is refused in one line, as the daemon itself refuses it, and so is a command not offered."""
     assert check_control({"type": "control", "request": {
-        "cmd": "start_trial", "subject": "S1", "trial": "gait01", "extra": "dropped"}}) == {
-        "cmd": "start_trial", "subject": "S1", "trial": "gait01"}
+        "cmd": "start_trial", "subject": "S1", "trial": "gait01"}}) == StartTrial("S1", "gait01")
     assert check_control({"request": {"cmd": "digitize", "subject": "S1",
-                                      "landmark": "VRMKnee"}})["landmark"] == "VRMKnee"
+                                      "landmark": "VRMKnee"}}).landmark == "VRMKnee"
+    with pytest.raises(MessageError, match="extra"):
+        check_control({"request": {"cmd": "start_trial", "subject": "S1", "trial": "gait01",
+                                   "extra": "x"}})
+    with pytest.raises(MessageError, match="not offered to the browser"):
+        check_control({"request": {"cmd": "shutdown"}})
 
 
 @pytest.mark.processes

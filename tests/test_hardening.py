@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 from python_calamine import CalamineWorkbook
 
-from mocaplab.acquisition.bus.control import RequestError, TrialState, start_trial
-from mocaplab.acquisition.bus.messages import TOPIC_EVENT, encode_frame, encode_json
+from mocaplab.acquisition.bus.messages import TOPIC_EVENT, encode_frame
+from mocaplab.acquisition.bus.schema import RequestError
 from mocaplab.acquisition.services import journal as journal_module
 from mocaplab.acquisition.services.journal import JournalTail, JournalWriter, read_messages
 from mocaplab.acquisition.services.saving import Saver, SaveTrial
+from mocaplab.acquisition.services.trials import TrialBook
 from mocaplab.common import MAX_TRIAL_TYPE, case_clash, is_trial_name, one_line
 from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.formats.books import add_trial, write_subject_workbook
@@ -30,7 +31,7 @@ from mocaplab.processing.formats.results import cycles_sheet
 from mocaplab.processing.formats.xlsxpatch import numeric_sheet_xml, text_sheet, write_workbook
 from mocaplab.processing.synthetic import make_subject
 
-from helpers import sample_frame
+from helpers import encode_json, sample_frame
 
 BIN = Path(sys.executable).parent
 
@@ -52,7 +53,8 @@ def _journal(path: Path, trials: list[object], frames_each: int = 5) -> Path:
             w.append(encode_frame(sample_frame(rng, frame_seq), frame_seq))
         seq += 1
         w.append(encode_json(TOPIC_EVENT, seq, {"event": "trial_stop", "subject": "S01",
-                                                "trial": name, "frame_seq": frame_seq}))
+                                                "trial": name, "frame_seq": frame_seq,
+                                                "t_wall_ns": 1_700_000_000_000_000_001}))
     w.close()
     return path
 
@@ -78,8 +80,10 @@ def test_a_journals_trial_names_never_become_paths_or_sheets(tmp_path):
     assert [s for s in sheets if s not in ("subject", "meta")] == ["gait01", "squat01"]
     assert sorted(p.name for p in (out / "S01").iterdir()) == ["gait01.c3d", "squat01.c3d"]
     assert [p.name[:7] for p in (out / "recovered").glob("*.c3d")] == ["S01-GAI"]
-    for name in hostile[:5]:
+    for name in hostile[:3] + hostile[4:5]:
         assert f"trial {name!r} is not a trial name" in done.stderr, name
+    # a name that is not text is no trial_start event at all (the schema says which field)
+    assert "a trial_start event that is not one" in done.stderr and "$.trial" in done.stderr
     # GAIT01 is a trial name, but not beside gait01 in one workbook
     assert "'GAIT01', which" in done.stderr or "equals but for case" in done.stderr
 
@@ -107,14 +111,13 @@ def test_trial_names_that_clash_in_a_spreadsheet_are_refused():
         assert not is_trial_name(name), name
     longest = "a" * MAX_TRIAL_TYPE
     assert is_trial_name(longest + "01") and len(cycles_sheet(longest)) <= 31
-    state = TrialState()
-    start_trial(state, {"subject": "S01", "trial": "gait01"}, wall_ns=0)
-    state.done.append(state.current)
-    state.current = None
+    book = TrialBook()
+    book.start("S01", "gait01", wall_ns=0)
+    book.stop()
     for clash in ("GAIT01", "Gait02"):
         with pytest.raises(RequestError, match="differs only in case"):
-            start_trial(state, {"subject": "S01", "trial": clash}, wall_ns=0)
-    start_trial(state, {"subject": "S02", "trial": "GAIT01"}, wall_ns=0)   # another subject
+            book.start("S01", clash, wall_ns=0)
+    book.start("S02", "GAIT01", wall_ns=0)   # another subject
     assert case_clash("squat01", ["gait01"]) is None
 
 

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus.control import request
 from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.tracker.driver import Tracker
@@ -14,6 +13,7 @@ from mocaplab.chain import Chain
 from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import frames, frames_of, journal_frames_of_trial, receive, status_where
+from helpers import request_to as request
 
 pytestmark = pytest.mark.processes
 

@@ -602,10 +602,10 @@ def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: 
     numbers of the measurements after the first."""
     import zmq
 
-    from mocaplab.acquisition.bus.control import request as control_request
     from mocaplab.chain import Chain
 
     from helpers import frames
+    from helpers import request_to as control_request
 
     names = list(default_config().body_markers)
     server = QtmServer(measurements[0][1], names, port=0).start()

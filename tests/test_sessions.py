@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import zmq
 
-from mocaplab.acquisition.bus.control import request as control_request
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, header_of
 from mocaplab.acquisition.protocol.frame import FrameBlock, FrameLayout
 from mocaplab.acquisition.services.journal import read_journal
@@ -21,6 +20,7 @@ from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import control_request as request
 from helpers import frames, frames_of, running_recorder
+from helpers import request_to as control_request
 
 
 class OverflowingRecorder(Recorder):

@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from mocaplab.acquisition.bus.control import request
 from mocaplab.chain import Child
 from mocaplab.common import LOOPBACK_ANY
+
+from helpers import request_to as request
 
 pytestmark = pytest.mark.processes
 

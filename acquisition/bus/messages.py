@@ -255,9 +255,3 @@ def _decode_frame_v1(parts: list[bytes], header: dict) -> tuple[int, FrameBlock]
                        f"({type(exc).__name__}: {exc})") from None
     (block,) = FrameBlock.of([frame])
     return int(header["seq"]), block
-
-
-def encode_json(topic: bytes, seq: int, payload: dict) -> list[bytes]:
-    """A ``status.`` or ``event.`` message: the header carries the payload."""
-    return [topic, json.dumps({"v": SCHEMA, "seq": seq, **payload},
-                              separators=(",", ":")).encode()]

@@ -22,7 +22,6 @@ from mocaplab.common import BUS_ENDPOINT
 from ..protocol.frame import Frame, FrameBlock
 from .messages import (
     TOPIC_ANGLES,
-    TOPIC_EVENT,
     TOPIC_FRAME,
     TOPIC_STATUS,
     TOPICS,
@@ -30,10 +29,10 @@ from .messages import (
     decode_frames,
     encode_frame,
     encode_frames,
-    encode_json,
     frame_count,
     header_of,
 )
+from .schema import Status, encode_status
 from .security import Curve, secure
 
 log = logging.getLogger(__name__)
@@ -85,11 +84,9 @@ class Publisher:
     def frames(self, block: FrameBlock) -> bool:
         return self.send(encode_frames(block, self.next_seq(TOPIC_FRAME, len(block))))
 
-    def status(self, payload: dict) -> bool:
-        return self.send(encode_json(TOPIC_STATUS, self.next_seq(TOPIC_STATUS), payload))
-
-    def event(self, payload: dict) -> bool:
-        return self.send(encode_json(TOPIC_EVENT, self.next_seq(TOPIC_EVENT), payload))
+    def status(self, status: Status) -> bool:
+        """A ``status.`` message of ``status``."""
+        return self.send([TOPIC_STATUS, encode_status(status, self.next_seq(TOPIC_STATUS))])
 
     def close(self) -> None:
         self.sock.close(linger=0)

@@ -44,21 +44,20 @@ def digitize_command(argv: list[str] | None = None) -> int:
             print(f"mocaplab digitize: the simulator did not move its pointer: {exc}",
                   file=sys.stderr)
             return 1
-    from ..bus.control import request
+    from ..bus.client import DaemonClient, Refused
 
     ctx = zmq.Context()
     try:
-        answer = request(ctx, args.control, {"cmd": "digitize", "subject": args.subject,
-                                             "landmark": args.landmark}, timeout_s=15.0,
-                         curve=client_curve(args))
+        got = DaemonClient(ctx, args.control, curve=client_curve(args)).digitize(
+            args.subject, args.landmark, timeout_s=15.0)
+    except Refused as exc:
+        print(f"mocaplab digitize: {exc}", file=sys.stderr)
+        return 1
     except MocapError as exc:
         return fail("mocaplab digitize", exc, 1)
     finally:
         ctx.term()
-    if not answer.get("ok"):
-        print(f"mocaplab digitize: {answer.get('error')}", file=sys.stderr)
-        return 1
-    x, y, z = answer["xyz_mm"]
+    x, y, z = got.xyz_mm
     print(f"{args.landmark} of {args.subject}: ({x:.2f}, {y:.2f}, {z:.2f}) mm in the frame of "
-          f"{answer['body']}, {answer['frames']} frames, spread {answer['spread_mm']:.3f} mm")
+          f"{got.body}, {got.frames} frames, spread {got.spread_mm:.3f} mm")
     return 0

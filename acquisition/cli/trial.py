@@ -7,10 +7,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import msgspec
 
 from mocaplab.common import CONTROL_ENDPOINT, HelpFormatter, MocapError, command_parser, fail, parse_or_status
 
 from .options import client_curve, client_keys_options, endpoint
+
+if TYPE_CHECKING:
+    from ..bus.client import DaemonClient
 
 TIMEOUT_S = 10.0     # a start or stop is answered in milliseconds; a stop waits for its event
 
@@ -22,34 +29,38 @@ def _client_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
 
 
-def _ask(prog: str, args, payload: dict) -> tuple[int, dict | None]:
-    """The daemon's reply, or the exit status of a failure already reported on stderr."""
+def _ask(prog: str, args, call: Callable[[DaemonClient], Any]) -> tuple[int, Any]:
+    """``call(client)``'s typed reply, printed as JSON with ``--json``, or the exit status of a
+    failure already reported (a refusal or no answer 1, bad keys 2)."""
     import zmq
 
-    from ..bus.control import ControlTimeout, request
+    from ..bus.client import ControlTimeout, DaemonClient, Refused
+    from ..bus.schema import RequestError
 
     context = zmq.Context()
     try:
-        answer = request(context, args.control, payload, timeout_s=TIMEOUT_S,
-                         curve=client_curve(args))
+        answer = call(DaemonClient(context, args.control, curve=client_curve(args),
+                                   timeout_s=TIMEOUT_S))
     except ControlTimeout as exc:
         print(f"{prog}: {exc} (is mocaplab acquire running, on that --control?)", file=sys.stderr)
+        return 1, None
+    except (Refused, RequestError) as exc:
+        if args.json:
+            print(json.dumps({"ok": False, "error": str(exc)}))
+        else:
+            print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 1, None
     except MocapError as exc:
         return fail(prog, exc, 2), None
     finally:
         context.destroy(linger=0)
     if args.json:
-        print(json.dumps(answer))
-    if not answer.get("ok"):
-        if not args.json:
-            print(f"{prog}: refused: {answer.get('error')}", file=sys.stderr)
-        return 1, answer
+        print(json.dumps({"ok": True, **msgspec.to_builtins(answer)}))
     return 0, answer
 
 
-def _frames(answer: dict) -> str:
-    first, last = answer.get("first_frame"), answer.get("last_frame")
+def _frames(answer) -> str:
+    first, last = answer.first_frame, answer.last_frame
     return "no frame" if first is None else f"frames {first} to {last}"
 
 
@@ -84,21 +95,15 @@ def trial_command(argv: list[str] | None = None) -> int:
         return args
     prog = f"mocaplab trial {args.action}"
     if args.action == "start":
-        payload = {"cmd": "start_trial", "subject": args.subject, "trial": args.trial}
+        status, answer = _ask(prog, args, lambda c: c.start_trial(args.subject, args.trial))
     elif args.action == "stop":
-        payload = {"cmd": "stop_trial"}
-        if args.at_frame is not None:
-            payload["at_frame"] = args.at_frame
+        status, answer = _ask(prog, args, lambda c: c.stop_trial(args.at_frame))
     else:
-        payload = {"cmd": "next_trial", "subject": args.subject}
-        if args.type is not None:
-            payload["type"] = args.type
-    status, answer = _ask(prog, args, payload)
+        status, answer = _ask(prog, args, lambda c: c.next_trial(args.subject, args.type))
     if status == 0 and not args.json:
-        assert answer is not None
-        who = f"{answer.get('subject')} {answer.get('trial')}"
+        who = f"{answer.subject} {answer.trial}"
         if args.action == "stop":
-            print(f"{who}: ends after frame {answer.get('at_frame')}" if answer.get("scheduled")
+            print(f"{who}: ends after frame {answer.at_frame}" if answer.scheduled
                   else f"stopped {who}: {_frames(answer)}")
         else:
             print(f"recording {who}")
@@ -116,28 +121,28 @@ def status_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    status, st = _ask("mocaplab status", args, {"cmd": "status"})
-    if status != 0 or st is None:
+    status, st = _ask("mocaplab status", args, lambda c: c.status())
+    if status != 0:
         return status
     session = None
     if args.subject is not None:
-        status, session = _ask("mocaplab status", args, {"cmd": "session", "subject": args.subject})
-        if status != 0 or session is None:
+        status, session = _ask("mocaplab status", args, lambda c: c.session(args.subject))
+        if status != 0:
             return status
     if args.json:
         return 0
-    trial = st.get("trial")
-    losses = ", ".join(f"{k} lost {v['lost']} of {v['received'] + v['lost']}"
-                       for k, v in sorted((st.get("dropped") or {}).get("subscribers", {}).items()))
-    line = (f"link {st.get('link')} at {st.get('rate_hz'):g} Hz; {st.get('frames')} frames, "
-            f"{st.get('skipped')} skipped; "
-            + (f"recording {trial['subject']} {trial['trial']}" if trial else "no trial recording")
-            + (f"; refusing new trials: {st['refusing']}" if st.get("refusing") else "")
+    losses = ", ".join(f"{k} lost {v.lost} of {v.received + v.lost}"
+                       for k, v in sorted(st.dropped.subscribers.items()))
+    rate = "?" if st.rate_hz is None else f"{st.rate_hz:g}"
+    line = (f"link {st.link} at {rate} Hz; {st.frames} frames, {st.skipped} skipped; "
+            + (f"recording {st.trial.subject} {st.trial.trial}" if st.trial
+               else "no trial recording")
+            + (f"; refusing new trials: {st.refusing}" if st.refusing else "")
             + (f"; {losses}" if losses else ""))
     print(line)
     if session is not None:
-        done = [t["name"] for t in session["trials"] if t["done"]]
-        print(f"{session['subject']}: {len(done)} of {len(session['trials'])} trials of the "
+        done = [t.name for t in session.trials if t.done]
+        print(f"{session.subject}: {len(done)} of {len(session.trials)} trials of the "
               f"protocol done" + (f" ({', '.join(done)})" if done else "")
-              + (f"; next {session['next']}" if session.get("next") else "; protocol complete"))
+              + (f"; next {session.next}" if session.next else "; protocol complete"))
     return 0

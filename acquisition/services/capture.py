@@ -16,6 +16,7 @@ from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
 
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
+from ..bus.schema import BadMessage, TrialRef, TrialStart, event_of
 from ..protocol.frame import FrameBlock
 from .journal import read_messages
 
@@ -195,26 +196,32 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
     return found
 
 
-def trial_in_journal(journal: str, current: dict, events: list, open_trial: Callable,
-                     add: Callable) -> tuple[dict | None, OpenTrial | None]:
-    """The daemon's open trial ``current`` (``{"subject", "trial"}``) rebuilt from its journal:
-    its ``trial_start`` among the daemon's ``events`` (for where it stands in the journal), and
-    the trial opened by ``open_trial(header)`` with every frame after its start given to
-    ``add(trial, header, parts)``; None for the trial if the journal does not hold its start
-    (yet: the journal is written in chunks)."""
-    def is_start(h: dict) -> bool:
-        return h.get("event") == "trial_start" and h.get("subject") == current["subject"] \
-            and h.get("trial") == current["trial"]
+def trial_in_journal(journal: str, current: TrialRef, events: list, open_trial: Callable,
+                     add: Callable) -> tuple[TrialStart | None, OpenTrial | None]:
+    """The daemon's open trial ``current`` rebuilt from its journal: its ``trial_start`` among
+    the daemon's ``events`` (for where it stands in the journal), and the trial opened by
+    ``open_trial(event)`` with every frame after its start given to ``add(trial, header,
+    parts)``; None for the trial if the journal does not hold its start (yet: the journal is
+    written in chunks)."""
+    def is_start(ev: object) -> bool:
+        return isinstance(ev, TrialStart) and ev.subject == current.subject \
+            and ev.trial == current.trial
 
     start = None
-    for h in events:
-        if isinstance(h, dict) and is_start(h):
-            start = h
-    offset = start.get("journal_offset", 0) if start else 0
+    for ev in events:
+        if is_start(ev):
+            start = ev
+    offset = start.journal_offset if start is not None else 0
     opened: OpenTrial | None = None
     for parts, h in read_messages(journal, start=offset if isinstance(offset, int) else 0):
-        if parts[0] == TOPIC_EVENT and is_start(h):
-            opened = open_trial(h)
+        if parts[0] == TOPIC_EVENT:
+            try:
+                ev = event_of(h)
+            except BadMessage as exc:
+                log.error("%s: %s", journal, exc)
+                continue
+            if is_start(ev):
+                opened = open_trial(ev)
         elif parts[0] == TOPIC_FRAME and opened is not None:
             add(opened, h, parts)          # its frames after the trial's start
     return start, opened

@@ -8,7 +8,12 @@ Three threads:
   trial stopped during a tracker recovery), and a status message at least once a second; the
   journal's own thread writes and fsyncs its chunks, so the stream never waits for the disk;
 - the control thread owns the control socket; :mod:`.commands` holds what each request does
-  (the protocol is in :mod:`..bus.control`), :mod:`.landmarks` the landmarks it captures and loads.
+  (every message is declared in :mod:`..bus.schema`), :mod:`.landmarks` the landmarks it
+  captures and loads.
+
+Each piece of the daemon's state has one owner: the trial book (:mod:`.trials`) what is
+recording, the event stream (:mod:`.eventstream`) the events posted and published, the
+subscribers' reports their counts; the command handlers get those, never the daemon.
 
 The stream lock keeps the publisher, the journal and the trial boundaries in one order: events
 go out before the next frame, so a trial holds exactly the frames published between its events.
@@ -26,21 +31,23 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import zmq
 
 from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT, MocapError
 from mocaplab.processing.config import LabConfig, default_config
 
-from ..bus.control import TrialState, stop_trial
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames, encode_json
+from ..bus import schema
+from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames
 from ..bus.security import Authenticator, Curve, secure
 from ..bus.sockets import Publisher
 from ..protocol.frame import FrameBlock
 from ..tracker.driver import Backoff, Tracker
-from .commands import Commands, stop_payload
+from .commands import Commands, Parts, stop_event
+from .eventstream import EventStream
 from .journal import JournalWriter
 from .landmarks import SessionLandmarks, SubjectBooks
+from .subscribers import SubscriberReports
+from .trials import JOURNAL, TrialBook
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +102,6 @@ class RecentFrames:
 class Daemon:
     """Run with :meth:`start`; :meth:`stop` (or a ``shutdown`` request) ends it cleanly."""
 
-    EVENT_LOG = 100_000     # events kept for ``events`` requests (a session has hundreds)
     CONTROL_POLL_MS = 20    # how soon a finished job's reply goes out
 
     def __init__(self, tracker: Tracker, settings: DaemonSettings | None = None) -> None:
@@ -103,16 +109,14 @@ class Daemon:
         self.settings = settings or DaemonSettings()
         self.context = zmq.Context()
         self._stream_lock = threading.Lock()   # publisher, journal and boundaries, in order
-        self._posted = threading.Event()       # an event waits for the stream keeper
         self._stream_closed = False            # the journal is closed: nothing more goes out
-        # (event, emitted): events out in stream order, before the next frame; ``emitted`` set then
-        self.events: collections.deque = collections.deque()
-        self.trials = TrialState()
+        self.stopping = threading.Event()
+        # events out in stream order, before the next frame; kept as published
+        self.events = EventStream(
+            gone=lambda: self.stopping.is_set() and not self._alive("daemon-stream"))
+        self.trials = TrialBook()
         self._trial_open = False               # stream lock: between trial_start and stop
         self._trial_first: int | None = None   # stream lock: the open trial's first frame
-        self.stop_at: int | None = None       # stop_trial at_frame: the last frame it holds
-        self.trial_lock = threading.Lock()    # trials.current and _stop_at, between threads
-        self.stopping = threading.Event()
         self.counters = {"frames": 0, "journal_errors": 0}
         self.frame_sinks: list = []            # callables given each frame after it is out
         self.link = "connecting"
@@ -129,11 +133,11 @@ class Daemon:
         self.recent = RecentFrames(int((self.config.pointer.still_s + 1.0) * 1e9))
         self.books = SubjectBooks(self.settings, self.config)
         self.landmarks = SessionLandmarks(self.books, tracker.set_landmarks)
-        self.commands = Commands(self)
-        self.reports: dict[tuple[str, str], tuple[int, int]] = {}  # (class, id) -> received, lost
-        # every event published, as published: a subscriber that lost one asks for it again
-        # (``events``), so a trial boundary never rests on one PUB message alone
-        self.event_log: collections.deque = collections.deque(maxlen=self.EVENT_LOG)
+        self.reports = SubscriberReports()
+        self.commands = Commands(Parts(
+            trials=self.trials, events=self.events, status=self.status, books=self.books,
+            landmarks=self.landmarks, reports=self.reports, recent=self.recent,
+            config=self.config, settings=self.settings, stopping=self.stopping))
 
     # --- life cycle -------------------------------------------------------------------------
 
@@ -185,11 +189,9 @@ class Daemon:
         if self._closed:
             return
         self._closed = True
-        with self.trial_lock:
-            trial = stop_trial(self.trials) if self.trials.current is not None else None
-            self.stop_at = None
+        trial = self.trials.stop_if_open()
         if trial is not None and self._alive("daemon-stream"):
-            self.post(stop_payload(trial, "the acquisition daemon stopped"))
+            self.events.post(stop_event(trial, "the acquisition daemon stopped"))
         self.stopping.set()
         self.tracker.interrupt()
         for t in self._threads:
@@ -253,8 +255,9 @@ class Daemon:
                 self.journal.flush()
         except OSError as exc:
             self.counters["journal_errors"] += 1
-            self.trials.refusing = f"cannot write the journal {self.journal_path}: {exc}"
-            log.error("%s", self.trials.refusing)
+            reason = f"cannot write the journal {self.journal_path}: {exc}"
+            self.trials.refuse(JOURNAL, reason)
+            log.error("%s", reason)
         self.publisher.send(parts)
 
     def _keep_stream(self) -> None:
@@ -265,12 +268,12 @@ class Daemon:
         try:
             next_status = time.monotonic()
             while not self.stopping.is_set():
-                self._posted.wait(max(0.0, min(0.05, next_status - time.monotonic())))
-                self._posted.clear()
+                self.events.posted.wait(max(0.0, min(0.05, next_status - time.monotonic())))
+                self.events.posted.clear()
                 with self._stream_lock:
                     self._emit_events()
                     if time.monotonic() >= next_status:
-                        pub.status(self.commands.state())
+                        pub.status(self.status())
                         next_status = time.monotonic() + self.settings.status_period_s
             reader = self._thread("daemon-reader")
             if reader is not None:
@@ -286,18 +289,13 @@ class Daemon:
     def _frames(self, block: FrameBlock) -> None:
         """Frames read together out as one message (under the stream lock): split where a
         scheduled stop falls inside them, the stop published between the two parts."""
-        after = np.flatnonzero(block.frame_number > self.stop_at) \
-            if self.stop_at is not None and self._trial_open else ()
-        trial = None
-        if len(after):
-            with self.trial_lock:               # the scheduled stop: before the first past it
-                if self.stop_at is not None and self.trials.current is not None:
-                    self.stop_at, trial = None, stop_trial(self.trials)
-        if trial is not None:
-            if after[0]:
-                self._frames_out(block.rows(slice(0, int(after[0]))))
-            self._emit_event(stop_payload(trial), None)
-            block = block.rows(slice(int(after[0]), None))
+        due = self.trials.due(block.frame_number) if self._trial_open else None
+        if due is not None:                     # the scheduled stop: before the first past it
+            first_past, trial = due
+            if first_past:
+                self._frames_out(block.rows(slice(0, first_past)))
+            self._emit_event(stop_event(trial), None)
+            block = block.rows(slice(first_past, None))
         self._frames_out(block)
 
     def _frames_out(self, block: FrameBlock) -> None:
@@ -320,45 +318,46 @@ class Daemon:
         exactly the frames published between its start and stop events, so its boundaries are
         decided here, in stream order: ``trial_stop`` carries the trial's ``first_frame`` and
         ``last_frame`` (None when it holds no frame), and so does the reply to ``stop_trial``."""
-        while self.events:
-            self._emit_event(*self.events.popleft())
+        for event, waiter in self.events.waiting():
+            self._emit_event(event, waiter)
 
-    def _emit_event(self, payload: dict, emitted: dict | None) -> None:
+    def _emit_event(self, event: schema.AnyEvent, waiter) -> None:
         pub = self.publisher
         assert pub is not None
         assert self.journal is not None
-        event = {**payload, "frame_seq": pub.seq[TOPIC_FRAME], "after_frame": self.last_frame,
-                 "journal": str(self.journal_path), "journal_offset": self.journal.size}
-        if event["event"] == "trial_start":
+        stamps: dict = {}
+        if isinstance(event, schema.TrialStart):
             self._trial_open, self._trial_first = True, None
-        elif event["event"] == "trial_stop":
+        elif isinstance(event, schema.TrialStop):
             held = self._trial_first is not None
-            event["first_frame"] = self._trial_first
-            event["last_frame"] = self.last_frame if held else None
+            stamps = {"first_frame": self._trial_first,
+                      "last_frame": self.last_frame if held else None}
             self._trial_open, self._trial_first = False, None
-        # flushed: a trial's frames are on disk before anyone hears of its end
         seq = pub.next_seq(TOPIC_EVENT)
-        self._emit(encode_json(TOPIC_EVENT, seq, event), flush=True)
-        self.event_log.append({"v": 1, "seq": seq, **event})
-        if emitted is not None:
-            emitted.update(event)
-            emitted["done"].set()
+        out = schema.published(event, v=schema.EVENTS_VERSION, seq=seq,
+                               frame_seq=pub.seq[TOPIC_FRAME], after_frame=self.last_frame,
+                               journal=str(self.journal_path),
+                               journal_offset=self.journal.size, **stamps)
+        # flushed: a trial's frames are on disk before anyone hears of its end
+        self._emit([TOPIC_EVENT, schema.encode_event(out)], flush=True)
+        self.events.published(out, waiter)
 
-    def post(self, payload: dict, *, wait_s: float = 0.0) -> dict:
-        """Hand an event to the stream (published before the next frame, or by the stream keeper
-        if none comes); with ``wait_s``, wait until it is published and return it as published
-        (``{}`` if it was not in time)."""
-        emitted = {"done": threading.Event()} if wait_s else None
-        self.events.append((payload, emitted))
-        self._posted.set()
-        if emitted is None:
-            return {}
-        deadline = time.monotonic() + wait_s
-        while not emitted["done"].wait(0.05):
-            stream_gone = self.stopping.is_set() and not self._alive("daemon-stream")
-            if stream_gone or time.monotonic() > deadline:
-                return {}
-        return emitted
+    def status(self) -> schema.Status:
+        """The daemon's state: what ``status`` answers, and the stream publishes every period."""
+        st = self.tracker.stats
+        trial = self.trials.current
+        pub = self.publisher
+        return schema.Status(
+            link="recovering" if self.tracker.recovering else self.link,
+            rate_hz=self.tracker.rate_hz, frames=self.counters["frames"],
+            last_frame=self.last_frame, skipped=st.skipped, repeated=st.repeated,
+            crc_errors=st.crc_errors, timeouts=st.timeouts, reconnects=st.reconnects,
+            dropped=schema.Dropped(publisher=pub.dropped if pub else 0,
+                                   subscribers=self.reports.by_class()),
+            journal=str(self.journal_path), refusing=self.trials.refusing,
+            event_seq=pub.seq[TOPIC_EVENT] if pub else 0,
+            trial=None if trial is None else schema.TrialRef(trial.subject, trial.name),
+            landmarks=self.landmarks.carried())
 
     def _thread(self, name: str) -> threading.Thread | None:
         return next((t for t in self._threads if t.name == name), None)

@@ -25,11 +25,25 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+import msgspec
+
 from mocaplab.common import LOOPBACK, MocapError
 
 from ..bus.angles import Angles, decode_angles
-from ..bus.control import RequestError, check_frame_number, check_subject, check_trial
 from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
+from ..bus.schema import (
+    BadMessage,
+    Command,
+    Refusal,
+    Request,
+    RequestError,
+    TrialSaved,
+    command_of,
+    event_of,
+    event_payload,
+    request_of,
+    status_of,
+)
 from .saved import cycle_bands_message, finite, saved_curves, saved_cycles
 from .webgate import PageGate
 
@@ -38,7 +52,9 @@ log = logging.getLogger(__name__)
 MAX_RATE_HZ = 60.0                   # angles messages a second to one browser, at most
 STATUS_PERIOD_S = 1.0
 MAX_MESSAGE = 16 * 1024              # a browser's message, at most
-CONTROL_COMMANDS = ("status", "start_trial", "stop_trial", "digitize", "session", "next_trial")
+# the daemon's commands a browser may send (not shutdown, report, events or saved)
+BROWSER_COMMANDS = frozenset({Command.STATUS, Command.START_TRIAL, Command.STOP_TRIAL,
+                              Command.DIGITIZE, Command.SESSION, Command.NEXT_TRIAL})
 CONTROL_TIMEOUT_S = 5.0
 
 
@@ -46,35 +62,29 @@ class MessageError(MocapError, ValueError):
     """A browser message the dashboard refuses; the text says why, in one line."""
 
 
-def check_control(message: object) -> dict:
-    """The daemon request of a browser's ``control`` message, checked with the daemon's rules
-    (subject ids, trial names, frame numbers); raises :class:`MessageError`."""
+def check_control(message: object) -> Request:
+    """The daemon request of a browser's ``control`` message, decoded and checked by the
+    daemon's own schema (subject ids, trial names, frame numbers), and one of the commands
+    offered to a browser; raises :class:`MessageError`."""
     if not isinstance(message, dict):
         raise MessageError("a message is a JSON object with a \"type\"")
-    req = message.get("request")
-    if not isinstance(req, dict) or not isinstance(req.get("cmd"), str):
-        raise MessageError('a control message carries a "request" object with a "cmd"')
-    cmd = req["cmd"]
-    if cmd not in CONTROL_COMMANDS:
-        raise MessageError(f"command {cmd!r} is not offered to the browser (it offers "
-                           f"{', '.join(CONTROL_COMMANDS)})")
-    out: dict = {"cmd": cmd}
+    if not isinstance(message.get("request"), dict):
+        raise MessageError('a control message carries a "request" object')
     try:
-        if cmd in ("start_trial", "digitize", "session", "next_trial"):
-            out["subject"] = check_subject(req.get("subject"))
-        if cmd == "start_trial":
-            out["trial"] = check_trial(req.get("trial"))
-        if cmd == "digitize":
-            landmark = req.get("landmark")
-            if not isinstance(landmark, str) or not 0 < len(landmark) <= 64 \
-                    or not landmark.isidentifier():
-                raise RequestError(f"landmark {landmark!r} is not a landmark name")
-            out["landmark"] = landmark
-        if cmd == "stop_trial" and "at_frame" in req:
-            out["at_frame"] = check_frame_number(req["at_frame"], "at_frame")
+        request = request_of(message["request"])
     except RequestError as exc:
         raise MessageError(str(exc)) from None
-    return out
+    if command_of(request) not in BROWSER_COMMANDS:
+        raise MessageError(f"command {command_of(request).value!r} is not offered to the browser "
+                           f"(it offers {', '.join(sorted(BROWSER_COMMANDS))})")
+    return request
+
+
+def _reply_json(answer) -> dict:
+    """A typed reply as the page reads it: ``{"ok": true, ...}`` or ``{"ok": false, "error"}``."""
+    if isinstance(answer, Refusal):
+        return {"ok": False, "error": answer.error}
+    return {"ok": True, **msgspec.to_builtins(answer)}
 
 
 def message_id(message: dict) -> int | None:
@@ -166,14 +176,16 @@ class Dashboard:
             self.latest.daemon_at = time.monotonic()
             try:
                 header = header_of(parts)
-            except BusError:
+                if parts[0] == TOPIC_STATUS:
+                    self.latest.status = msgspec.to_builtins(status_of(header))
+                    continue
+                event = event_of(header) if parts[0] == TOPIC_EVENT else None
+            except (BusError, BadMessage):
                 continue
-            if parts[0] == TOPIC_STATUS:
-                self.latest.status = header
-            elif parts[0] == TOPIC_EVENT:
-                self._broadcast({"type": "event", **header})
-                if header.get("event") == "trial_saved" and self.recordings is not None:
-                    self._watch(asyncio.create_task(self._saved_trial(header)))
+            if event is not None:
+                self._broadcast({"type": "event", **event_payload(event)})
+                if isinstance(event, TrialSaved) and self.recordings is not None:
+                    self._watch(asyncio.create_task(self._saved_trial(event)))
 
     async def _listen_angles(self, sock) -> None:
         while True:
@@ -196,14 +208,14 @@ class Dashboard:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _saved_trial(self, event: dict) -> None:
+    async def _saved_trial(self, event: TrialSaved) -> None:
         """The recorder announced a saved trial (``trial_saved``): its curves (and the
         population's bands of its trial type, with ``--results``) to every browser, read once;
         with ``--reference``, a walking trial's mean cycles against the reference, and its
         scores."""
         from mocaplab.common import is_subject_id, is_trial_name
 
-        subject, trial = event.get("subject"), event.get("trial")
+        subject, trial = event.subject, event.trial
         if not (is_subject_id(subject) and is_trial_name(trial)):
             return                            # a name that cannot be a file is never looked up
         message = await asyncio.to_thread(saved_curves, self.recordings, subject, trial,
@@ -288,20 +300,27 @@ class Dashboard:
             req = check_control(message)
             if self.control is None:
                 raise MessageError("this dashboard has no control socket (--control none)")
-            from ..bus.control import ControlTimeout, request
+            from ..bus.client import ControlTimeout, Refused
 
             try:
-                answer = await asyncio.to_thread(self._request, request, req)
+                answer = await asyncio.to_thread(self._request, req)
             except ControlTimeout as exc:
                 raise MessageError(str(exc)) from None
-            return {"type": "reply", "id": ident, "request": req, "reply": answer}
+            except Refused as exc:
+                answer = Refusal(str(exc))
+            except BadMessage as exc:
+                raise MessageError(str(exc)) from None
+            return {"type": "reply", "id": ident, "request": msgspec.to_builtins(req),
+                    "reply": _reply_json(answer)}
         except MessageError as exc:
             return {"type": "error", "id": ident, "error": " ".join(str(exc).split())}
 
-    def _request(self, request, req: dict) -> dict:
+    def _request(self, req: Request):
         """One request to the daemon (in a worker thread: the loop never waits on it)."""
-        return request(self.requests, self.control, req, timeout_s=CONTROL_TIMEOUT_S,
-                       curve=self.curve)
+        from ..bus.client import DaemonClient
+
+        return DaemonClient(self.requests, self.control, curve=self.curve,
+                            timeout_s=CONTROL_TIMEOUT_S).call(req)
 
     async def _handler(self, ws) -> None:
         queue: asyncio.Queue = asyncio.Queue(maxsize=256)

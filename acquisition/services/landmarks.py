@@ -21,8 +21,9 @@ from mocaplab.processing.config import LabConfig, Pointer
 from mocaplab.processing.formats.names import parts_of, subject_workbook
 from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
 
-from ..bus.control import RequestError, check_no_clash
+from ..bus.schema import CarriedLandmarks, RequestError
 from ..protocol.frame import Frame
+from .trials import check_no_clash
 
 log = logging.getLogger(__name__)
 
@@ -190,13 +191,13 @@ class SessionLandmarks:
             self.subject = subject
         return self.by_subject[subject]
 
-    def carried(self) -> dict | None:
-        """Whose landmarks the frames carry and which: ``{"subject", "names"}`` (None: nobody's
-        yet), what the daemon's status reports."""
+    def carried(self) -> CarriedLandmarks | None:
+        """Whose landmarks the frames carry and which (None: nobody's yet), what the daemon's
+        status reports."""
         with self._lock:
             if self.subject is None:
                 return None
-            return {"subject": self.subject, "names": sorted(self.by_subject.get(self.subject, {}))}
+            return CarriedLandmarks(self.subject, sorted(self.by_subject.get(self.subject, {})))
 
     def add(self, subject: str, captured: Capture) -> None:
         """A new capture of ``subject``: kept, and carried by every frame from now on."""

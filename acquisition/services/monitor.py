@@ -78,7 +78,7 @@ class Monitor:
         self.warnings: deque[str] = deque(maxlen=5)
         self.reporter = None
         if control:
-            from ..bus.control import Reporter
+            from ..bus.client import Reporter
 
             self.reporter = Reporter(self.subscriber.context, control, "monitor", curve=curve)
 

@@ -32,15 +32,24 @@ from mocaplab.common import TRIAL_NAME_RULE, MocapError, is_trial_name
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
 
-from ..bus.control import ControlClient, Reporter
+from ..bus.client import ControlTimeout, DaemonClient, Refused, Reporter
 from ..bus.messages import (
+    MAX_WHOLE,
     TOPIC_EVENT,
     TOPIC_FRAME,
     TOPIC_STATUS,
     BusError,
     decode_frames,
-    event_int,
     frame_count,
+)
+from ..bus.schema import (
+    AnyEvent,
+    BadMessage,
+    LandmarkCaptured,
+    TrialStart,
+    TrialStop,
+    event_of,
+    status_of,
 )
 from ..bus.sockets import PeerWatch, Received, Subscriber
 from .capture import FrameRows, OpenTrial, fill_from_journal, trial_in_journal, whole_trial
@@ -71,7 +80,7 @@ class Recorder:
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
                                      context=context, curve=curve, hwm=RECEIVE_HWM,
                                      decode_frames=False)
-        self.control: ControlClient | None = None     # set by resume()
+        self.control: DaemonClient | None = None     # set by resume()
         self.trial: OpenTrial | None = None
         self.saved: list[Path] = []
         self.on_saved = on_saved       # called (subject, trial, frames, path, kinematics error)
@@ -85,8 +94,8 @@ class Recorder:
         self.files = TrialFiles(self.out_dir, config, version=version, kinematics=kinematics, c3d=c3d)
         self.saver = Saver(self._save)           # its own thread while run() runs
         # the daemon's events this recorder acts on (the others it passes over)
-        self._on_event = {"trial_start": self._trial_start, "trial_stop": self._trial_stop,
-                          "landmark": self._landmark}
+        self._on_event = {TrialStart: self._trial_start, TrialStop: self._trial_stop,
+                          LandmarkCaptured: self._landmark}
         self.reporter = None
         self.watch = PeerWatch("the acquisition daemon", bus)
         self._control_endpoint = control
@@ -104,44 +113,47 @@ class Recorder:
         (its start event and every frame after it). Returns whether a trial was resumed, None
         when the daemon did not answer (it is asked again when its first status comes)."""
         if self.control is None:
-            self.control = ControlClient(self.subscriber.context, control, curve=self.curve)
-        status = self.control.ask({"cmd": "status"}, timeout_s)
-        if status is None:
-            log.warning("no answer from the acquisition daemon at %s yet; the recorder waits for "
-                        "it", control)
+            self.control = DaemonClient(self.subscriber.context, control, curve=self.curve)
+        try:
+            status = self.control.status(timeout_s)
+        except (Refused, ControlTimeout, BadMessage) as exc:
+            log.warning("no answer from the acquisition daemon at %s yet (%s); the recorder "
+                        "waits for it", control, exc)
             return None
-        self.event_seq = status.get("event_seq") if isinstance(status.get("event_seq"), int) \
-            else None
-        self.daemon_journal = status.get("journal")
-        current, journal = status.get("trial"), status.get("journal")
-        if not current or not journal:
+        self.event_seq = status.event_seq
+        self.daemon_journal = status.journal
+        if status.trial is None or not status.journal:
             return False
-        events = self.control.ask({"cmd": "events", "after": 0}, timeout_s)
-        start, opened = trial_in_journal(journal, current, (events or {}).get("events", []),
-                                         self._open, self._add_frame)
+        try:
+            events = self.control.events(0, timeout_s).events
+        except (Refused, ControlTimeout, BadMessage) as exc:
+            log.error("the daemon's events: %s", exc)
+            events = []
+        start, opened = trial_in_journal(status.journal, status.trial, events, self._open,
+                                         self._add_frame)
         if opened is None:
             # its start not on disk yet: taken from the bus instead, so not counted as handled
-            seq = start.get("seq") if start else None
-            if isinstance(seq, int) and self.event_seq is not None:
-                self.event_seq = min(self.event_seq, seq - 1)
+            if start is not None and start.seq is not None and self.event_seq is not None:
+                self.event_seq = min(self.event_seq, start.seq - 1)
             return False
         self.trial = opened
         log.info("resumed %s of %s from the journal: %d frames so far", opened.name,
                  opened.subject, len(opened.buffer))
         return True
 
-    def _fetch_events(self, after: int, upto: int) -> list[dict]:
+    def _fetch_events(self, after: int, upto: int) -> list[AnyEvent]:
         """The events numbered ``after + 1`` to ``upto``: asked of the daemon, else read from
         the journal from the last event's place."""
         if self.control is not None:
-            return self.control.events(after, upto)
-        found: list[dict] = []
+            return self.control.events_between(after, upto)
+        found: list[AnyEvent] = []
         if self.daemon_journal:
             try:
                 for parts, h in read_messages(self.daemon_journal, start=self.event_offset):
-                    if parts[0] == TOPIC_EVENT:
-                        if after < h["seq"] <= upto:
-                            found.append(h)
+                    if parts[0] == TOPIC_EVENT and after < h["seq"] <= upto:
+                        ev = event_of(h)
+                        if ev is not None:
+                            found.append(ev)
             except (OSError, ValueError, MocapError) as exc:
                 log.error("cannot read the journal %s: %s", self.daemon_journal, exc)
         return found
@@ -151,8 +163,8 @@ class Recorder:
         if self.event_seq is None or upto <= self.event_seq:
             return
         missed = self._fetch_events(self.event_seq, upto)
-        for h in missed:
-            self._event(h)
+        for ev in missed:
+            self.take_event(ev)
         if self.event_seq < upto:
             log.error("events %d to %d were lost on the bus and cannot be had from the daemon "
                       "or its journal", self.event_seq + 1, upto)
@@ -162,18 +174,17 @@ class Recorder:
 
     # --- receiving --------------------------------------------------------------------------
 
-    def _open(self, h: dict) -> OpenTrial:
+    def _open(self, ev: TrialStart) -> OpenTrial:
         """The trial a ``trial_start`` event opens; raises :class:`BusError` for an event whose
         subject, trial name or numbers could not have come from a daemon (a damaged or forged
         journal): such a name never becomes a sheet or a file."""
-        subject = check_subject_id(h.get("subject"), where="trial_start event")
-        name = h.get("trial")
-        if not is_trial_name(name):
-            raise BusError(f"trial_start event of {subject}: trial {name!r} is not a trial name "
-                           f"({TRIAL_NAME_RULE}); its frames are left in the journal")
-        return OpenTrial(subject, name, event_int(h, "frame_seq"), h.get("journal"),
-                         event_int(h, "t_wall_ns", time.time_ns()), self.rows.width,
-                         event_int(h, "journal_offset", 0))
+        subject = check_subject_id(ev.subject, where="trial_start event")
+        if not is_trial_name(ev.trial):
+            raise BusError(f"trial_start event of {subject}: trial {ev.trial!r} is not a trial "
+                           f"name ({TRIAL_NAME_RULE}); its frames are left in the journal")
+        return OpenTrial(subject, ev.trial, _whole(ev, "frame_seq", ev.frame_seq), ev.journal,
+                         _whole(ev, "t_wall_ns", ev.t_wall_ns), self.rows.width,
+                         _whole(ev, "journal_offset", ev.journal_offset or 0))
 
     def _add_frame(self, trial: OpenTrial, h: dict, parts: list[bytes]) -> None:
         """A frame message's frames that come after the trial's start, into its buffer."""
@@ -187,16 +198,27 @@ class Recorder:
         """Take one bus message; returns the workbook written when a trial ends (when saving is
         not in the background, i.e. outside :meth:`run`)."""
         if msg.topic == TOPIC_FRAME:
-            if self.trial is not None and msg.seq + msg.n - 1 > self.trial.after_seq:
-                self._add_frame(self.trial, msg.header, msg.parts)
+            self.take_frames(msg.header, msg.parts)
             return None
         if msg.topic == TOPIC_STATUS:
             self._status(msg.header)
             return None
         before = len(self.saved)
         self._catch_up(msg.seq - 1)
-        path = self._event(msg.header)
+        try:
+            ev = event_of(msg.header)
+        except BadMessage as exc:
+            log.error("%s", exc)
+            return None
+        path = self.take_event(ev) if ev is not None else None
         return path if path is not None or len(self.saved) == before else self.saved[-1]
+
+    def take_frames(self, header: dict, parts: list[bytes]) -> None:
+        """A ``frame.`` message (from the bus, or the journal): its frames after the open
+        trial's start go into the trial."""
+        trial = self.trial
+        if trial is not None and header["seq"] + frame_count(header) - 1 > trial.after_seq:
+            self._add_frame(trial, header, parts)
 
     def _status(self, h: dict) -> None:
         if not self._resumed and self._control_endpoint and self.trial is None:
@@ -204,60 +226,65 @@ class Recorder:
             self._resumed = self.resume(self._control_endpoint) is not None
             if self._resumed:
                 return
-        journal = h.get("journal")
-        if isinstance(journal, str) and self.daemon_journal and journal != self.daemon_journal:
+        try:
+            status = status_of(h)
+        except BadMessage as exc:
+            log.error("%s", exc)
+            return
+        journal = status.journal
+        if self.daemon_journal and journal != self.daemon_journal:
             if self.trial is not None:
                 self._end(self.trial, self.trial.buffer.last_seq,
                           f"the acquisition daemon restarted (its journal is now {journal}); "
                           f"the trial ends with the frames it had")
             self.event_seq = None                    # a new daemon counts afresh
-        if isinstance(journal, str):
-            self.daemon_journal = journal
-        seq = h.get("event_seq")
-        if isinstance(seq, int) and not isinstance(seq, bool):
-            if self.event_seq is None:
-                self.event_seq = seq
-            else:
-                self._catch_up(seq)
+        self.daemon_journal = journal
+        if self.event_seq is None:
+            self.event_seq = status.event_seq
+        else:
+            self._catch_up(status.event_seq)
 
-    def _event(self, h: dict) -> Path | None:
-        seq = h.get("seq")
-        if isinstance(seq, int):
-            if self.event_seq is not None and seq <= self.event_seq:
+    def take_event(self, ev: AnyEvent) -> Path | None:
+        """One of the daemon's events (from the bus, the daemon's ``events``, or the journal),
+        each handled once whichever way it came."""
+        if ev.seq is not None:
+            if self.event_seq is not None and ev.seq <= self.event_seq:
                 return None                          # handled already (asked for, then came)
-            self.event_seq = seq
-        if isinstance(h.get("journal_offset"), int):
-            self.event_offset = h["journal_offset"]
-        handler = self._on_event.get(h.get("event"))
-        return handler(h) if handler is not None else None
+            self.event_seq = ev.seq
+        if ev.journal_offset is not None:
+            self.event_offset = ev.journal_offset
+        handler = self._on_event.get(type(ev))
+        return handler(ev) if handler is not None else None
 
-    def _trial_start(self, h: dict) -> Path | None:
+    def _trial_start(self, ev: TrialStart) -> Path | None:
         out = None
         if self.trial is not None:
-            out = self._end(self.trial, event_int(h, "frame_seq"),
+            out = self._end(self.trial, _whole(ev, "frame_seq", ev.frame_seq),
                             f"its trial_stop never reached the recorder; ended at the start "
-                            f"of {h.get('trial')!r}")
+                            f"of {ev.trial!r}")
         try:
-            self.trial = self._open(h)
+            self.trial = self._open(ev)
         except MocapError as exc:
             log.error("%s", exc)
             return out
         log.info("recording %s of %s", self.trial.name, self.trial.subject)
         return out
 
-    def _trial_stop(self, h: dict) -> Path | None:
-        if self.trial is None or self.trial.name != h.get("trial") or \
-                self.trial.subject != h.get("subject"):
-            log.warning("trial_stop of %s %s, which this recorder has not open", h.get("subject"),
-                        h.get("trial"))
+    def _trial_stop(self, ev: TrialStop) -> Path | None:
+        if self.trial is None or self.trial.name != ev.trial or self.trial.subject != ev.subject:
+            log.warning("trial_stop of %s %s, which this recorder has not open", ev.subject,
+                        ev.trial)
             return None
         trial, self.trial = self.trial, None
-        reason = h.get("reason")
-        return self._end(trial, event_int(h, "frame_seq", trial.buffer.last_seq),
-                         reason if isinstance(reason, str) else None)
+        last = ev.frame_seq if ev.frame_seq is not None else trial.buffer.last_seq
+        return self._end(trial, _whole(ev, "frame_seq", last), ev.reason)
 
-    def _landmark(self, h: dict) -> Path | None:
-        return self.saver.submit(SaveLandmark(dict(h)))
+    def _landmark(self, ev: LandmarkCaptured) -> Path | None:
+        return self.saver.submit(SaveLandmark(ev))
+
+    def end_open_trial(self, last_seq: int, reason: str) -> Path | None:
+        """Save the open trial with its frames up to ``last_seq``, saying why it ended."""
+        return self._end(self.trial, last_seq, reason) if self.trial is not None else None
 
     def _end(self, trial: OpenTrial, last_seq: int, reason: str | None) -> Path | None:
         if self.trial is trial:
@@ -286,11 +313,12 @@ class Recorder:
                      trial.subject, path, self.from_journal)
         if written and self.control is not None:
             # announced on the bus: trial_saved, or trial_failed with why it has no kinematics
-            request = {"cmd": "saved", "subject": trial.subject, "trial": trial.name,
-                       "frames": len(whole.frame)}
-            if saved.kinematics_error is not None:
-                request["kinematics_error"] = saved.kinematics_error
-            self.control.ask(request, timeout_s=self.ANNOUNCE_TIMEOUT_S)
+            try:
+                self.control.saved(trial.subject, trial.name, len(whole.frame),
+                                   saved.kinematics_error, timeout_s=self.ANNOUNCE_TIMEOUT_S)
+            except (Refused, ControlTimeout, BadMessage) as exc:
+                log.error("the save of %s of %s not announced: %s", trial.name, trial.subject,
+                          exc)
         if written and self.on_saved is not None:   # once the whole trial is in
             self.on_saved(trial.subject, trial.name, len(whole.frame), written[0],
                           saved.kinematics_error)
@@ -376,9 +404,15 @@ def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
                 reported = len(tail.skipped)
             last_seq = seq + frame_count(header) - 1
         if parts[0] == TOPIC_EVENT:
-            rec._event(header)
-        elif parts[0] == TOPIC_FRAME and rec.trial is not None:
-            rec._add_frame(rec.trial, header, parts)
+            try:
+                ev = event_of(header)
+            except BadMessage as exc:
+                log.error("%s: %s", journal, exc)
+                continue
+            if ev is not None:
+                rec.take_event(ev)
+        elif parts[0] == TOPIC_FRAME:
+            rec.take_frames(header, parts)
     if reported < len(tail.skipped):
         log.error("%s: damaged, passed over %s after the last frame", journal,
                   tail.describe(reported))
@@ -389,6 +423,15 @@ def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
         trial = rec.trial
         log.warning("the journal ends inside %s of %s; saving the %d frames it has",
                     trial.name, trial.subject, len(trial.buffer))
-        rec._end(trial, last_seq, "the journal ends inside the trial (the daemon stopped "
-                                   "without closing it)")
+        rec.end_open_trial(last_seq, "the journal ends inside the trial (the daemon stopped "
+                                     "without closing it)")
     return [p for p in rec.saved[before:] if p.suffix == ".xlsx"]
+
+
+def _whole(ev: AnyEvent, key: str, value: object) -> int:
+    """A whole number of an event (from 0 to 2**63 - 1); raises :class:`BusError` naming the
+    event and key (a forged ``t_wall_ns = 1e30`` never reaches a clock conversion)."""
+    if type(value) is not int or not 0 <= value <= MAX_WHOLE:
+        raise BusError(f"message {ev.seq!r}: {key} {value!r} is not a whole number from 0 to "
+                       f"2**63-1")
+    return value

@@ -28,6 +28,7 @@ from mocaplab.processing.formats.names import subject_workbook
 from mocaplab.processing.formats.workbook import check_subject_id
 from mocaplab.processing.records import Trial
 
+from ..bus.schema import LandmarkCaptured
 from .capture import OpenTrial
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,7 @@ class SaveTrial:
 class SaveLandmark:
     """A ``landmark`` event, for the subject workbook's ``landmarks`` sheet."""
 
-    event: dict
+    event: LandmarkCaptured
 
 
 class Saver:
@@ -194,18 +195,17 @@ class TrialFiles:
             self._save_c3d(trial, whole)
         return SavedTrial(written, failed[0] if failed else None)
 
-    def save_landmark(self, event: dict) -> tuple[str, str, Path]:
+    def save_landmark(self, event: LandmarkCaptured) -> tuple[str, str, Path]:
         """A digitised landmark into the subject workbook's ``landmarks`` sheet (atomically);
         returns the subject, the landmark and the workbook."""
         from mocaplab.processing.formats.books import set_landmark
 
-        subject = check_subject_id(event.get("subject"), where="landmark event")
+        subject = check_subject_id(event.subject, where="landmark event")
         path = self.out_dir / subject_workbook(subject)
-        set_landmark(path, str(event["landmark"]), str(event["body"]),
-                     np.asarray(event["xyz_mm"], dtype=float), subject={"id": subject},
-                     meta=self.meta(), max_mb=self.max_mb)
-        log.info("landmark %s of %s saved in %s", event["landmark"], subject, path)
-        return subject, str(event["landmark"]), path
+        set_landmark(path, event.landmark, event.body, np.asarray(event.xyz_mm, dtype=float),
+                     subject={"id": subject}, meta=self.meta(), max_mb=self.max_mb)
+        log.info("landmark %s of %s saved in %s", event.landmark, subject, path)
+        return subject, event.landmark, path
 
     def _save_sheet(self, trial: OpenTrial, sheet: Trial, meta: dict) -> Path | None:
         """``sheet`` into the subject's series of workbooks, or alone into ``recovered/`` when the

@@ -383,6 +383,12 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
         except (OSError, AttributeError):
             pass
     pool.shutdown(wait=False, cancel_futures=True)
+    # The pool's manager thread is left to see its workers gone and close its pipes now: were it
+    # still closing them when the interpreter exits, the exit's wake-up of that thread could
+    # write to a pipe just closed ("Exception ignored ... Bad file descriptor" after Ctrl-C).
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(timeout=2.0)
 
 
 def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
