@@ -54,7 +54,7 @@ def main() -> None:
         daemon.stop()
         server.stop()
     frames, stamps, arrivals = (np.array(c) for c in zip(*rows[:n_wanted]))
-    truth = device.t0 + frames / (device.scene.rate_hz * device.settings.speed)
+    truth = device.t0 + frames / (device.replay.scene.rate_hz * device.settings.speed)
     err = (stamps - truth) * 1e3
     late = (arrivals - truth) * 1e3
     print(f"{len(frames):,} frames at {args.rate:g} Hz over {args.seconds:g} s; slope "

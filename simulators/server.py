@@ -71,7 +71,7 @@ class _Served:
         script, say) does not lock the device for ever. A streaming or polling client keeps it."""
         with self.lock:
             idle = self.clock() - self.last_command >= self.idle_takeover_s
-            if self.controller is None or not idle or self.device.streams:
+            if self.controller is None or not idle or self.device.streaming:
                 return False
             self.controller = who
             self.last_command = self.clock()
@@ -168,7 +168,7 @@ def _serve_stream(served: _Served, fd_read: Callable[[], bytes], fd_write: Calla
                     # client back after a dropped link may be sent a frame it already has.
                     last_push = push(None)
             with served.lock:
-                deadline = served.device.next_frame_time() if served.device.streams else None
+                deadline = served.device.next_frame_time() if served.device.streaming else None
                 now = served.device.clock()
             if deadline is not None and last_push is not None and fast:
                 # at 1 kHz and more the frames due within 5 ms go out together, as a

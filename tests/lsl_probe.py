@@ -92,7 +92,7 @@ def main() -> None:
         ainfo = inlets["Angles"].info(timeout=10)
         out["angles_info"] = {"type": ainfo.type(), "rate": ainfo.nominal_srate(),
                               "xml": ainfo.as_xml()}
-        out["device"] = {"t0": device.t0, "rate_hz": device.scene.rate_hz}
+        out["device"] = {"t0": device.t0, "rate_hz": device.replay.scene.rate_hz}
         dropped = False
         deadline = time.monotonic() + 120
         while len(out["lsl"]) < BEFORE + AFTER and time.monotonic() < deadline:

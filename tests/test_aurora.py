@@ -153,7 +153,7 @@ def check_frames(blocks, device, sensors, atol: float) -> int:
     for block in blocks:
         assert block.layout.names == KNEE
         for f in block.frames():
-            k = device.frame_index(f.frame_number)
+            k = device.replay.frame_index(f.frame_number)
             xyz = np.concatenate([b.markers_mm for b in f.bodies])
             np.testing.assert_array_equal(np.isnan(xyz), np.isnan(sensors.translation_mm[k]))
             np.testing.assert_allclose(xyz, sensors.translation_mm[k], atol=atol, rtol=0)

@@ -203,7 +203,7 @@ def test_landmarks_belong_to_their_subject(daemon, tmp_path):
     from mocaplab.processing.records import SubjectRecord
 
     device = daemon.tracker.transport.peer.device
-    device.pointer_target = "VRMKnee"
+    device.replay.aim("VRMKnee")
     assert request(daemon, {"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})["ok"]
     assert "VRMKnee" in _next_frame(daemon, time.monotonic_ns()).virtual_mm
     start = request(daemon, {"cmd": "start_trial", "subject": "S2", "trial": "gait01"})
@@ -492,7 +492,7 @@ def test_a_landmark_capture_does_not_hold_the_control_socket(tmp_path):
     slow.linger = 0
     try:
         assert d.wait_ready(10)
-        d.tracker.transport.peer.device.pointer_target = "VRMKnee"
+        d.tracker.transport.peer.device.replay.aim("VRMKnee")
         slow.connect(d.control_endpoint)
         slow.send_json({"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})
         assert request(d, {"cmd": "status"})["ok"]

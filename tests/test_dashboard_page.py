@@ -274,7 +274,7 @@ def test_the_session_protocol_and_landmarks_come_from_the_daemon(page):
     until(driver, "document.getElementById('trial-state').textContent === 'no trial recording'",
           "the trial stopped")
     device = chain.daemon.tracker.transport.peer.device
-    device.pointer_target = "VRASIS"
+    device.replay.aim("VRASIS")
     assert request(chain.daemon, {"cmd": "digitize", "subject": "P5", "landmark": "VRASIS"})["ok"]
     until(driver, "document.getElementById('landmark-progress').textContent === '1 of 12 (P5)'",
           "the daemon's landmark count")

@@ -567,7 +567,7 @@ def test_retried_tstart_whose_reply_was_lost(scene, roms):
     tracker.load_tools()
     state["drop_next_okay"] = True
     tracker.start()                                # retried, meets ERROR0C, which means done
-    assert device.tracking and tracker.stats.timeouts == 1
+    assert device.mode.tracking and tracker.stats.timeouts == 1
     assert tracker.read_frame().frame_number >= 0
 
 
@@ -596,7 +596,7 @@ def test_cohort_trials_switch_on_request(tmp_path):
     for k in range(5):
         frame = tracker.read_frame()
         assert frame.frame_number > before
-        shown = (frame.frame_number - device.origin) % squat.n_frames
+        shown = (frame.frame_number - device.replay.origin) % squat.n_frames
         assert shown == k                                          # from the first frame on
         pelvis = frame.body("Pelvis")
         np.testing.assert_allclose(pelvis.translation_mm, squat.translation_mm[k, 0], atol=1e-3)

@@ -88,7 +88,7 @@ def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon)
     from mocaplab.processing.config import Pointer
 
     device = daemon.tracker.transport.peer.device
-    device.pointer_target = "VRASIS"
+    device.replay.aim("VRASIS")
     first = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VRASIS"})
     assert first["ok"], first
     same = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})
@@ -97,7 +97,7 @@ def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon)
     assert gap < 1.0                                    # the same spot, to the pointer's noise
     again = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VRASIS"})
     assert again["ok"]                                  # the same landmark again replaces it
-    device.pointer_target = "VLASIS"
+    device.replay.aim("VLASIS")
     assert request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})["ok"]
     far = Capture("VRASIS", "Pelvis", (900.0, 600.0, 0.0), 10, 0.1)
     with pytest.raises(RequestError, match="1082 mm from the origin of Pelvis"):

@@ -56,13 +56,13 @@ def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_c
 
 def test_digitised_landmark_reaches_the_workbook_and_every_frame(daemon, tmp_path):
     device = daemon.tracker.transport.peer.device
-    scene = device.scene
+    scene = device.replay.scene
     name = "VRMKnee"
     body_index, local = scene.landmarks[name]
     with running_recorder(daemon, tmp_path / "out", kinematics=False) as rec:
         r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
         assert not r["ok"] and "not both visible" in r["error"]     # the pointer is away
-        device.pointer_target = name                                # the operator points
+        device.replay.aim(name)                                # the operator points
         r = request(daemon, {"cmd": "digitize", "subject": "S10", "landmark": name})
         assert r["ok"] and r["body"] == scene.names[body_index]
         np.testing.assert_allclose(r["xyz_mm"], local, atol=1e-2)

@@ -5,30 +5,32 @@ It takes decoded commands and returns encoded replies, with the error codes a de
 drive it at full speed. Its tracking data is a :class:`~mocaplab.simulators.scene.Scene` replayed
 at the scene's rate (times ``speed``, looping if asked).
 
-The device is put together from the parts it holds, one module each: :mod:`.ports` (port handles
-and tool definitions), :mod:`.replay` (the frame counter, the trial shown and the tracking
-commands), :mod:`.parameters` (identity and user parameters, the simulator's ``Sim.*``) and
-:mod:`.pointer` (the digitising pointer); this module holds the power-up state, the mode commands
-and the dispatch of a command to its handler.
+The device *has* its parts, one module each, each the one owner of its state: :mod:`.mode`
+(initialised, tracking), :mod:`.ports` (port handles and tool definitions), :mod:`.replay` (the
+frame counter, the trial shown and the tracking commands), :mod:`.parameters` (identity and user
+parameters, the simulator's ``Sim.*``) and :mod:`.pointer` (the digitising pointer). This module
+holds the power-up, the mode commands and the table that sends each command to its part.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from mocaplab.acquisition.protocol.codec import Command, encode_ascii_reply
+from mocaplab.acquisition.protocol.codec import Command, encode_ascii_reply, encode_stream
 from mocaplab.processing.config import Pointer
 
 from ..scene import Scene
 from .codes import Code, Refused, refusal
-from .parameters import HOLD, TRIAL, ParameterCommands
+from .mode import Mode
+from .parameters import HOLD, TRIAL, Parameters
 from .pointer import POINTER_PLATE, POINTER_TARGET
-from .ports import MAX_HANDLES, ROM_CAPACITY, Port, PortCommands
-from .replay import ReplayCommands
+from .ports import MAX_HANDLES, ROM_CAPACITY, Port, Ports
+from .replay import Replay
 
 __all__ = ["HOLD", "MAX_HANDLES", "POINTER_PLATE", "POINTER_TARGET", "ROM_CAPACITY", "TRIAL",
            "Device", "DeviceSettings", "Port", "aurora_settings"]
@@ -60,7 +62,7 @@ def aurora_settings(**kw) -> DeviceSettings:
                           family="aurora", **kw)
 
 
-class Device(PortCommands, ReplayCommands, ParameterCommands):
+class Device:
     """The device state machine. ``handle(command)`` returns the encoded reply bytes.
 
     ``library`` names further scenes of the same bodies (``"subject/trial"``, say: a whole
@@ -74,42 +76,62 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
     def __init__(self, scene: Scene, *, settings: DeviceSettings | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  library: Mapping[str, Scene] | None = None, trial: str = "default") -> None:
-        self.settings = settings or DeviceSettings()
+        self.settings = s = settings or DeviceSettings()
         self.clock = clock
-        self.rate_hz = scene.rate_hz
-        self.library = dict(library or {})
-        self.library.setdefault(trial, scene)
-        for name, other in self.library.items():
-            if other.names != scene.names or [len(g) for g in other.geometry] != \
-                    [len(g) for g in scene.geometry]:
-                raise ValueError(f"trial {name!r} has other bodies ({', '.join(other.names)}) "
-                                 f"than {trial!r} ({', '.join(scene.names)})")
-            if other.rate_hz != scene.rate_hz:
-                raise ValueError(f"trial {name!r} runs at {other.rate_hz:g} Hz, {trial!r} at "
-                                 f"{scene.rate_hz:g} Hz: give one --rate")
-        self.streams: dict[str, tuple[Command, int]] = {}
-        self._native: dict[str, list[list[tuple]]] = {}
-        self._encoded: dict[tuple, tuple[bytes, tuple[int, ...]]] = {}   # BX bodies, replayed
-        self.pointer = len(scene.names)       # the pointer's body index, after the scene's
-        self.scene = scene
-        self.held: int | None = None          # the scene frame shown while held
-        self.fault_request: str | None = None  # SET Sim.Fault, fired by the server
+        library = dict(library or {})
+        library.setdefault(trial, scene)
+        _check_library(library, scene, trial)
+        self.mode = Mode()
+        self.ports = Ports(scene.names, scene.geometry, s.pointer.name, family=s.family,
+                           preloaded=s.preloaded, mode=self.mode)
+        self.replay = Replay(library, trial, speed=s.speed, loop=s.loop, bit_order=s.bit_order,
+                             api_revision=s.api_revision, tip_mm=s.pointer.tip_mm, clock=clock,
+                             mode=self.mode, ports=self.ports)
+        self.parameters = Parameters(s, self.mode, self.replay)
+        own = {"INIT": self._init, "RESET": self._reset, "COMM": self._comm, "BEEP": self._beep,
+               "TSTART": self._tstart, "TSTOP": self._tstop}
+        self._table: dict[str, Callable[[str], str | bytes]] = {
+            **own, **self.ports.commands(), **self.replay.commands(), **self.parameters.commands()}
         self._power_on()
-        self.switch(trial)
-        self.origin = 0                       # the first scene starts with the frame counter
+        self.replay.switch(trial)
+        self.replay.origin = 0                # the first scene starts with the frame counter
+
+    # --- what the servers ask -----------------------------------------------------------------
+
+    @property
+    def t0(self) -> float:
+        """The clock time the frame counter counts from (power-up)."""
+        return self.replay.t0
+
+    @property
+    def fast(self) -> bool:
+        return self.replay.fast
+
+    @property
+    def streaming(self) -> bool:
+        """A client has a stream running (the device pushes frames)."""
+        return bool(self.replay.streams)
+
+    def next_frame_time(self) -> float:
+        return self.replay.next_frame_time()
+
+    def pushes(self, since_frame: int | None) -> tuple[list[bytes], int]:
+        return self.replay.pushes(since_frame)
+
+    def take_fault(self) -> str | None:
+        return self.parameters.take_fault()
 
     # --- state ------------------------------------------------------------------------------
 
     def _power_on(self) -> None:
-        self.t0 = self.clock()
-        self.origin = 0
+        self.replay.power_on()
         self._idle()
 
     def _idle(self) -> None:
-        self.initialized = False
-        self.tracking = False
-        self.streams.clear()
-        self._clear_ports()
+        self.mode.initialized = False
+        self.mode.tracking = False
+        self.replay.streams.clear()
+        self.ports.clear()
 
     def reset(self) -> bytes:
         """A serial break, ``RESET`` or a reboot: back to power-up state, the frame counter from
@@ -123,20 +145,35 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
         its frame counter runs on, as a tracker's counts from power-up."""
         self._idle()
 
-    def _setup_only(self) -> None:
-        if self.tracking:
-            raise Refused(Code.INVALID_MODE)
+    def serving_cost_s(self, frames: int = 200, options: int = 0x080B) -> float:
+        """Seconds this machine takes to make one streamed BX packet of this scene once it is
+        encoded (a fast stream encodes the trial ahead), timed over ``frames`` frames on a
+        scratch device with every tool loaded and enabled: what a rate costs before a client
+        asks for it."""
+        scratch = Device(self.replay.scene,
+                         settings=dataclasses.replace(self.settings, preloaded=True))
+        scratch.mode.initialized = scratch.mode.tracking = True
+        scratch.ports.enable_all()
+        params = f"{options:04X}"
+        replay = scratch.replay
+        n = min(frames, replay.scene.n_frames)
+        for k in range(n):                       # encoded ahead, as for a fast stream
+            replay.bx(params, replay.origin + k)
+        start = time.perf_counter()
+        for k in range(n):
+            encode_stream("x", replay.bx(params, replay.origin + k + replay.scene.n_frames))
+        return (time.perf_counter() - start) / n
 
     # --- commands ---------------------------------------------------------------------------
 
     def handle(self, cmd: Command) -> bytes:
-        method = getattr(self, f"_cmd_{cmd.name.lower()}", None)
+        handler = self._table.get(cmd.name)
         try:
-            if method is None:
+            if handler is None:
                 raise Refused(Code.INVALID_COMMAND)
-            if not self.initialized and cmd.name not in BEFORE_INIT:
+            if not self.mode.initialized and cmd.name not in BEFORE_INIT:
                 raise Refused(Code.SYSTEM_NOT_INITIALIZED)
-            reply = method(cmd.params)
+            reply = handler(cmd.params)
         except Refused as err:
             return refusal(err.code)
         except Exception:                       # noqa: BLE001 - a device answers, whatever came
@@ -146,36 +183,47 @@ class Device(PortCommands, ReplayCommands, ParameterCommands):
             return reply
         return encode_ascii_reply(reply)
 
-    def _cmd_init(self, params: str) -> str:
+    def _init(self, params: str) -> str:
         if params:
             raise Refused(Code.BAD_PARAMETERS)
-        self._setup_only()
-        self.initialized = True
+        self.mode.setup_only()
+        self.mode.initialized = True
         return "OKAY"
 
-    def _cmd_reset(self, params: str) -> bytes:
+    def _reset(self, params: str) -> bytes:
         return self.reset()
 
-    def _cmd_comm(self, params: str) -> str:
+    def _comm(self, params: str) -> str:
         if not re.fullmatch(r"[0-7A][01][012][01][01]", params):
             raise Refused(Code.BAD_PARAMETERS)
         return "OKAY"
 
-    def _cmd_beep(self, params: str) -> str:
+    def _beep(self, params: str) -> str:
         if not re.fullmatch(r"[1-9]", params):
             raise Refused(Code.BAD_PARAMETERS)
         return "1"
 
-    def _cmd_tstart(self, params: str) -> str:
+    def _tstart(self, params: str) -> str:
         if params not in ("", "80"):
             raise Refused(Code.BAD_PARAMETERS)
-        self._setup_only()
-        self.tracking = True
+        self.mode.setup_only()
+        self.mode.tracking = True
         return "OKAY"
 
-    def _cmd_tstop(self, params: str) -> str:
-        if not self.tracking:
-            raise Refused(Code.INVALID_MODE)
-        self.tracking = False
-        self.streams.clear()
+    def _tstop(self, params: str) -> str:
+        self.mode.tracking_only()
+        self.mode.tracking = False
+        self.replay.streams.clear()
         return "OKAY"
+
+
+def _check_library(library: Mapping[str, Scene], scene: Scene, trial: str) -> None:
+    """Every trial of a device shows the same bodies at the same rate."""
+    for name, other in library.items():
+        if other.names != scene.names or [len(g) for g in other.geometry] != \
+                [len(g) for g in scene.geometry]:
+            raise ValueError(f"trial {name!r} has other bodies ({', '.join(other.names)}) "
+                             f"than {trial!r} ({', '.join(scene.names)})")
+        if other.rate_hz != scene.rate_hz:
+            raise ValueError(f"trial {name!r} runs at {other.rate_hz:g} Hz, {trial!r} at "
+                             f"{scene.rate_hz:g} Hz: give one --rate")

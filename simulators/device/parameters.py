@@ -1,6 +1,7 @@
 """The device's identity and user parameters: VER, APIREV, SFLIST, GET, GETINFO and SET.
 
-:class:`ParameterCommands` is one part of the :class:`~mocaplab.simulators.device.Device`. Besides
+:class:`Parameters` is one part of the :class:`~mocaplab.simulators.device.Device`; it owns the
+device's identity and the fault asked for, and reads the mode and the replay it reports on. Besides
 the tracker's own parameters it serves the simulator's ``Sim.*`` parameters: ``Sim.Trial`` (the
 trial replayed), ``Sim.Hold`` (the subject holds still), ``Sim.Pointer.Target`` (the landmark
 the pointer's tip rests on) and ``Sim.Fault`` (``disconnect`` or ``reboot``: the fault fires after
@@ -9,11 +10,19 @@ the next tracking frame served, so a test can make it happen at a known moment).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 from mocaplab.acquisition.protocol.replies import encode_get
 
 from .codes import Code, Refused
+from .mode import Mode
 from .pointer import POINTER_TARGET
 from .ports import MAX_HANDLES
+from .replay import Replay
+
+if TYPE_CHECKING:
+    from . import DeviceSettings
 
 TRIAL = "Sim.Trial"
 HOLD = "Sim.Hold"
@@ -22,15 +31,25 @@ FAULTS_ON_DEMAND = ("disconnect", "reboot")
 SIM_PARAMETERS = (POINTER_TARGET, TRIAL, HOLD, FAULT)
 
 
-class ParameterCommands:
-    """The parameter commands of the device (a mixin: the device owns the state)."""
+class Parameters:
+    """The identity and parameter commands of the device."""
 
     WRITABLE = {"Param.Tracking.Frame Frequency": (1.0, 1000.0),
                 "Param.Tracking.Track Frequency": (0.0, 2.0),
                 "Param.Tracking.Selected Volume": (1.0, 1.0),
                 "Param.System Beeper": (0.0, 1.0)}
 
-    def _cmd_ver(self, params: str) -> str:
+    def __init__(self, settings: DeviceSettings, mode: Mode, replay: Replay) -> None:
+        self.settings = settings
+        self.mode = mode
+        self.replay = replay
+        self.fault_request: str | None = None   # SET Sim.Fault, fired by the server
+
+    def commands(self) -> dict[str, Callable[[str], str]]:
+        return {"VER": self.ver, "APIREV": self.apirev, "SFLIST": self.sflist, "GET": self.get,
+                "GETINFO": self.getinfo, "SET": self.set}
+
+    def ver(self, params: str) -> str:
         s = self.settings
         if params == "5":
             return "013" if s.family == "aurora" else "024"
@@ -40,10 +59,10 @@ class ParameterCommands:
                 f"Characterization Date: 2026-01-01\nFreeze Tag: {s.model} {s.firmware}\n"
                 f"Freeze Date: 2026-01-01\n(C) mocaplab simulator")
 
-    def _cmd_apirev(self, params: str) -> str:
+    def apirev(self, params: str) -> str:
         return self.settings.api_revision
 
-    def _cmd_sflist(self, params: str) -> str:
+    def sflist(self, params: str) -> str:
         if self.settings.family == "aurora":      # active (wired) ports with current sensing
             table = {"00": "00000009", "01": "4", "02": "0", "04": "4",
                      "03": "1" + "9" + "+000000" * 10 + "0"}
@@ -60,10 +79,11 @@ class ParameterCommands:
             return "1" + "5" + "+000000" * 10 + "1" + "0" + " "
         raise Refused(Code.OUT_OF_RANGE)
 
-    def parameters(self) -> dict[str, str]:
+    def values(self) -> dict[str, str]:
+        """Every parameter GET can read, with its value now."""
         s = self.settings
         tracking = {} if s.family == "aurora" else {    # an Aurora has no optical parameters
-            "Param.Tracking.Frame Frequency": f"{self.rate_hz:g}",
+            "Param.Tracking.Frame Frequency": f"{self.replay.rate_hz:g}",
             "Param.Tracking.Track Frequency": "2",
             "Param.Tracking.Selected Volume": "1",
         }
@@ -74,11 +94,11 @@ class ParameterCommands:
             "Features.Hardware.Serial Number": s.serial_number,
             "Features.Hardware.Model": s.model,
             "Features.Tools.Enabled Tools": str(MAX_HANDLES),
-            "Info.Status.System Mode": "Tracking" if self.tracking else
-            ("Initialized" if self.initialized else "Reset"),
-            POINTER_TARGET: self.pointer_target or "none",
-            TRIAL: self.trial,
-            HOLD: "0" if self.held is None else "1",
+            "Info.Status.System Mode": "Tracking" if self.mode.tracking else
+            ("Initialized" if self.mode.initialized else "Reset"),
+            POINTER_TARGET: self.replay.pointer_target or "none",
+            TRIAL: self.replay.trial,
+            HOLD: "0" if self.replay.held is None else "1",
             FAULT: self.fault_request or "none",
         }
 
@@ -88,7 +108,7 @@ class ParameterCommands:
         return fault
 
     def _select(self, pattern: str) -> dict[str, str]:
-        params = self.parameters()
+        params = self.values()
         if pattern.endswith("*"):
             prefix = pattern[:-1]
             found = {k: v for k, v in params.items() if k.startswith(prefix)}
@@ -98,10 +118,10 @@ class ParameterCommands:
             raise Refused(Code.NO_SUCH_PARAMETER)
         return found
 
-    def _cmd_get(self, params: str) -> str:
+    def get(self, params: str) -> str:
         return encode_get(self._select(params))
 
-    def _cmd_getinfo(self, params: str) -> str:
+    def getinfo(self, params: str) -> str:
         lines = []
         for k, v in self._select(params).items():
             lo, hi = self.WRITABLE.get(k, ("", ""))
@@ -110,11 +130,11 @@ class ParameterCommands:
             lines.append(f"{k}={v};{kind};{access};{lo};{hi};;{k.rsplit('.', 1)[-1]}")
         return "\n".join(lines)
 
-    def _cmd_set(self, params: str) -> str:
+    def set(self, params: str) -> str:
         if "=" not in params:
             raise Refused(Code.BAD_PARAMETERS)
         name, value = params.split("=", 1)
-        if name not in self.parameters():
+        if name not in self.values():
             raise Refused(Code.NO_SUCH_PARAMETER)
         if name in SIM_PARAMETERS:
             return self._set_sim(name, value)
@@ -128,21 +148,19 @@ class ParameterCommands:
         if not lo <= v <= hi:
             raise Refused(Code.VALUE_OUT_OF_RANGE)
         if name == "Param.Tracking.Frame Frequency":
-            self._setup_only()
-            self.rate_hz = v
+            self.mode.setup_only()
+            self.replay.rate_hz = v
         return "OKAY"
 
     def _set_sim(self, name: str, value: str) -> str:
         """The simulator's own parameters."""
         if name == POINTER_TARGET:
             # The pointer goes to a landmark and holds still there.
-            if value != "none" and value not in self.scene.landmarks:
-                raise Refused(Code.VALUE_OUT_OF_RANGE)
-            self.pointer_target = None if value == "none" else value
+            self.replay.aim(None if value == "none" else value)
         elif name == TRIAL:
-            if value not in self.library:
+            if value not in self.replay.library:
                 raise Refused(Code.VALUE_OUT_OF_RANGE)
-            self.switch(value)
+            self.replay.switch(value)
         elif name == FAULT:
             if value != "none" and value not in FAULTS_ON_DEMAND:
                 raise Refused(Code.VALUE_OUT_OF_RANGE)
@@ -150,5 +168,5 @@ class ParameterCommands:
         else:
             if value not in ("0", "1"):
                 raise Refused(Code.VALUE_OUT_OF_RANGE)
-            self.hold(value == "1")
+            self.replay.hold(value == "1")
         return "OKAY"

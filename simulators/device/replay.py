@@ -1,20 +1,20 @@
 """Replay and its timing: the frame counter, the trial shown, held or switched, and the tracking
 commands BX, TX, STREAM and USTREAM.
 
-:class:`ReplayCommands` is one part of the :class:`~mocaplab.simulators.device.Device`. The frame
-counter counts frames at the scene's rate times ``speed`` since power-up, read from the injected
-``clock``; a poll answers the frame current at that moment (repeats when polled fast, skips when
-polled slowly); a stream pushes every frame, catching up at most :attr:`MAX_CATCH_UP_S` when the
-server wakes late.
+:class:`Replay` is one part of the :class:`~mocaplab.simulators.device.Device`, and the only owner
+of what is shown: the library of trials, the trial replayed, the frame counter's origin, the
+frame held, where the pointer rests, the streams. The frame counter counts frames at the scene's
+rate times ``speed`` since power-up, read from the injected ``clock``; a poll answers the frame
+current at that moment (repeats when polled fast, skips when polled slowly); a stream pushes
+every frame, catching up at most :attr:`MAX_CATCH_UP_S` when the server wakes late.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 import struct
-import time
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -37,18 +37,50 @@ from mocaplab.acquisition.protocol.tracking import (
     encode_tx,
 )
 
+from ..scene import Scene
 from .codes import Code, Refused, refusal
+from .mode import Mode
 from .pointer import pointer_tool
+from .ports import Ports
 
 _U32 = struct.Struct("<I")
 
 
-class ReplayCommands:
-    """Replay timing and the tracking commands of the device (a mixin: the device owns the
-    state: ``scene``, ``library``, ``trial``, ``origin``, ``held``, ``streams``, ``t0``)."""
+class Replay:
+    """The trial replayed, its timing, and the tracking commands that read it."""
 
     NATIVE_CACHE = 16
     MAX_CATCH_UP_S = 1.0
+
+    def __init__(self, library: Mapping[str, Scene], trial: str, *, speed: float, loop: bool,
+                 bit_order: str, api_revision: str, tip_mm, clock: Callable[[], float],
+                 mode: Mode, ports: Ports) -> None:
+        self.library = dict(library)
+        self.speed, self.loop, self.bit_order = speed, loop, bit_order
+        self.api_revision = api_revision
+        self.tip_mm = tip_mm
+        self.clock = clock
+        self.mode = mode
+        self.ports = ports
+        self.scene = self.library[trial]
+        self.trial = trial
+        self.rate_hz = self.scene.rate_hz
+        self.streams: dict[str, tuple[Command, int]] = {}
+        self._native: dict[str, list[list[tuple]]] = {}
+        self._encoded: dict[tuple, tuple[bytes, tuple[int, ...]]] = {}   # BX bodies, replayed
+        self._frames: list[list[tuple]] = []
+        self.held: int | None = None          # the scene frame shown while held
+        self.pointer_target: str | None = None   # the landmark the pointer's tip rests on
+        self.t0 = self.clock()
+        self.origin = 0
+
+    def commands(self) -> dict[str, Callable[[str], str | bytes]]:
+        return {"BX": self.bx, "TX": self.tx, "STREAM": self.stream, "USTREAM": self.ustream}
+
+    def power_on(self) -> None:
+        """The frame counter from zero, now."""
+        self.t0 = self.clock()
+        self.origin = 0
 
     # --- which frame is shown ---------------------------------------------------------------
 
@@ -63,7 +95,13 @@ class ReplayCommands:
         self._frames = self._native[trial]
         self.origin = self._count()
         self.held = 0 if self.held is not None else None
-        self.pointer_target: str | None = None
+        self.pointer_target = None
+
+    def aim(self, landmark: str | None) -> None:
+        """The pointer's tip onto ``landmark`` of the scene (held still there), or away."""
+        if landmark is not None and landmark not in self.scene.landmarks:
+            raise Refused(Code.VALUE_OUT_OF_RANGE)
+        self.pointer_target = landmark
 
     def hold(self, on: bool) -> None:
         """Freeze the replay on the frame shown (``on``), or play on from the frame held."""
@@ -102,12 +140,12 @@ class ReplayCommands:
         if self.held is not None:
             return self.held
         k = ((self.frame_number() if number is None else number) - self.origin) & 0xFFFFFFFF
-        if self.settings.loop:
+        if self.loop:
             return k % self.scene.n_frames
         return k if k < self.scene.n_frames else None
 
     def _count(self) -> int:
-        return int(math.floor((self.clock() - self.t0) * self.rate_hz * self.settings.speed))
+        return int(math.floor((self.clock() - self.t0) * self.rate_hz * self.speed))
 
     def frame_number(self) -> int:
         """The device's frame counter: it counts frames at the tracking rate since power-up."""
@@ -115,7 +153,7 @@ class ReplayCommands:
 
     def next_frame_time(self) -> float:
         """Clock time at which the frame counter next advances."""
-        period = 1.0 / (self.rate_hz * self.settings.speed)
+        period = 1.0 / (self.rate_hz * self.speed)
         k = math.floor((self.clock() - self.t0) / period)
         return self.t0 + (k + 1) * period
 
@@ -127,8 +165,7 @@ class ReplayCommands:
         options = int(params or "0001", 16)
         if options & ~KNOWN_OPTIONS:
             raise Refused(Code.OUT_OF_RANGE)
-        if not self.tracking:
-            raise Refused(Code.INVALID_MODE)
+        self.mode.tracking_only()
         return options
 
     def tracking_reply(self, options: int, number: int | None = None) -> TrackingReply:
@@ -138,16 +175,16 @@ class ReplayCommands:
         k = self.frame_index(number)
         row = self._frames[k] if k is not None else None
         tools = []
-        for h, port in sorted(self.ports.items()):
+        for h, port in self.ports.loaded():
             if not port.written:
                 continue
             if not port.enabled or port.body is None:
                 tools.append(ToolData(h, HANDLE_DISABLED))
                 continue
             status = port.status
-            if port.body == self.pointer:
-                tools.append(pointer_tool(self.scene, self.pointer_target,
-                                          self.settings.pointer.tip_mm, h, status, number, k))
+            if port.body == self.ports.pointer:
+                tools.append(pointer_tool(self.scene, self.pointer_target, self.tip_mm, h,
+                                          status, number, k))
                 continue
             if row is None:
                 n = len(self.scene.geometry[port.body])
@@ -168,7 +205,7 @@ class ReplayCommands:
 
     MAX_ENCODED = 200_000      # BX bodies kept for replay (a few hundred bytes each)
 
-    def _cmd_bx(self, params: str, number: int | None = None) -> bytes:
+    def bx(self, params: str, number: int | None = None) -> bytes:
         """A BX reply. A scene frame's body differs from one pass of the replay to the next
         only in its frame numbers, so it is encoded once (per options, ports and pointer
         target) and the numbers written into a copy: at high rates encoding every reply anew
@@ -176,15 +213,13 @@ class ReplayCommands:
         options = self._options(params)
         number = self.frame_number() if number is None else number
         k = self.frame_index(number)
-        key = (k, options, self.settings.bit_order, self.trial, self.pointer_target,
-               tuple((h, p.written, p.enabled, p.body, p.status)
-                     for h, p in sorted(self.ports.items())))
+        key = (k, options, self.bit_order, self.trial, self.pointer_target, self.ports.key())
         cached = self._encoded.get(key)
         if cached is None:
             body = encode_bx(self.tracking_reply(options, number), options,
-                             bit_order=self.settings.bit_order)
+                             bit_order=self.bit_order)
             at = tuple(t.port_frame + 4 for t in bx_layout(body, options,
-                                                           bit_order=self.settings.bit_order).tools
+                                                           bit_order=self.bit_order).tools
                        if t.port_frame >= 0)
             if len(self._encoded) >= self.MAX_ENCODED:
                 self._encoded.clear()
@@ -197,35 +232,16 @@ class ReplayCommands:
             body = bytes(filled)
         return encode_binary_reply(body)
 
-    def _cmd_tx(self, params: str, number: int | None = None) -> bytes:
+    def tx(self, params: str, number: int | None = None) -> bytes:
         options = self._options(params)
         return encode_ascii_reply(encode_tx(self.tracking_reply(options, number), options))
 
-    def serving_cost_s(self, frames: int = 200, options: int = 0x080B) -> float:
-        """Seconds this machine takes to make one streamed BX packet of this scene once it is
-        encoded (a fast stream encodes the trial ahead), timed over ``frames`` frames on a
-        scratch device with every tool loaded and enabled: what a rate costs before a client
-        asks for it."""
-        scratch = type(self)(self.scene, settings=dataclasses.replace(self.settings,
-                                                                      preloaded=True))
-        scratch.initialized = scratch.tracking = True
-        for port in scratch.ports.values():
-            port.initialized = port.enabled = True
-        params = f"{options:04X}"
-        n = min(frames, self.scene.n_frames)
-        for k in range(n):                       # encoded ahead, as for a fast stream
-            scratch._cmd_bx(params, scratch.origin + k)
-        start = time.perf_counter()
-        for k in range(n):
-            encode_stream("x", scratch._cmd_bx(params, scratch.origin + k + self.scene.n_frames))
-        return (time.perf_counter() - start) / n
-
     # --- streaming (API G.003+) -------------------------------------------------------------
 
-    def _cmd_stream(self, params: str) -> str:
+    def stream(self, params: str) -> str:
         """``STREAM [--interval=N] --id=<id> <command>``: push the command's reply every N
         frames until ``USTREAM --id=<id>``."""
-        if not parse_apirev(self.settings.api_revision).supports_stream:
+        if not parse_apirev(self.api_revision).supports_stream:
             raise Refused(Code.INVALID_COMMAND)
         m = re.fullmatch(r"((?:--(?:interval|id)=\S+\s+)+)([A-Z][A-Z0-9]*)(?:[ :](.*))?",
                          params.strip())
@@ -244,7 +260,7 @@ class ReplayCommands:
         self._options(inner.params)  # the same checks as a poll: mode, option bits
         self.streams[opts["id"]] = (inner, interval)
         if inner.name == "BX" and self.fast:
-            self._encode_ahead(inner.params)
+            self.encode_ahead(inner.params)
         return "OKAY"
 
     FAST_HZ = 1000.0    # from this rate on, a stream is fast: encoded ahead, written in batches
@@ -252,16 +268,16 @@ class ReplayCommands:
     @property
     def fast(self) -> bool:
         """The frame counter runs at :attr:`FAST_HZ` or more (the trial's rate times speed)."""
-        return self.rate_hz * self.settings.speed >= self.FAST_HZ
+        return self.rate_hz * self.speed >= self.FAST_HZ
 
-    def _encode_ahead(self, params: str) -> None:
+    def encode_ahead(self, params: str) -> None:
         """Encode every frame of the trial before a fast stream starts (a second or so for a
         long trial, inside the STREAM command's reply time), so the stream's first pass costs
         what the others do and the rate is kept from its first frame."""
         for k in range(self.scene.n_frames if self.held is None else 1):
-            self._cmd_bx(params, (self.origin + k) & 0xFFFFFFFF)
+            self.bx(params, (self.origin + k) & 0xFFFFFFFF)
 
-    def _cmd_ustream(self, params: str) -> str:
+    def ustream(self, params: str) -> str:
         m = re.fullmatch(r"--id=(\S+)", params.strip())
         if not m or m.group(1) not in self.streams:
             raise Refused(Code.BAD_PARAMETERS)
@@ -274,15 +290,15 @@ class ReplayCommands:
         number."""
         now = self.frame_number()
         out: list[bytes] = []
-        if not (self.tracking and self.streams):
+        if not (self.mode.tracking and self.streams):
             return out, now
         first = now if since_frame is None else since_frame + 1
-        first = max(first, now - int(self.MAX_CATCH_UP_S * self.rate_hz * self.settings.speed))
+        first = max(first, now - int(self.MAX_CATCH_UP_S * self.rate_hz * self.speed))
         for number in range(first, now + 1):
             for ident, (cmd, interval) in list(self.streams.items()):
                 if number % interval == 0:
                     try:
-                        reply = getattr(self, f"_cmd_{cmd.name.lower()}")(cmd.params, number)
+                        reply = (self.bx if cmd.name == "BX" else self.tx)(cmd.params, number)
                     except Refused as err:
                         reply = refusal(err.code)
                     out.append(encode_stream(ident, reply))
