@@ -90,7 +90,8 @@ def blocks(seconds: float) -> None:
 
 
 def tcp_rate(speed: float, seconds: float) -> None:
-    from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
+    from mocaplab.acquisition.tracker.driver import Tracker
 
     sim = Child("simulate", ["simulate", "--preload", "--speed", str(speed), "--listen",
                              "127.0.0.1:0"], Path(tempfile.mkdtemp(prefix="mocaplab-bench-")))

@@ -20,7 +20,8 @@ import numpy as np
 
 from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
 from mocaplab.acquisition.services.lsl import ClockMap
-from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.backend import TrackerSettings
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer

@@ -21,7 +21,8 @@ import numpy as np
 
 from mocaplab.acquisition.protocol.codec import BinaryReply, ReplyDecoder, StreamedReply, encode_command
 from mocaplab.acquisition.protocol.tracking import parse_bx
-from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.backend import NdiSettings, TrackerSettings
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Child
 
 
@@ -34,7 +35,7 @@ def start_simulator() -> tuple[Child, str, int]:
 
 
 def setup(host: str, port: int) -> Tracker:
-    tracker = Tracker.open(f"tcp://{host}:{port}", TrackerSettings(stream=False))
+    tracker = Tracker.open(f"tcp://{host}:{port}", TrackerSettings(ndi=NdiSettings(stream=False)))
     tracker.connect()
     tracker.load_tools()
     tracker.start()

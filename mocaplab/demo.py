@@ -102,7 +102,8 @@ class Operator:
         from mocaplab.acquisition.bus.client import DaemonClient
         from mocaplab.acquisition.bus.messages import TOPIC_FRAME
         from mocaplab.acquisition.bus.sockets import Subscriber
-        from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+        from mocaplab.acquisition.tracker.backend import TrackerSettings
+        from mocaplab.acquisition.tracker.driver import Tracker
         from mocaplab.acquisition.tracker.transport import open_transport
 
         self.chain, self.config, self.speed, self.say = chain, config, speed, say

@@ -32,7 +32,7 @@ def loop_daemon(journal_dir: Path, *, tracker_cls=None, **settings):
     """An acquisition daemon tracking the simulator's device (its tools preloaded) over loop://,
     polling, on ephemeral loopback ports; started, not yet waited for."""
     from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.tracker.driver import Tracker
 
     tracker_cls = tracker_cls or Tracker
     from mocaplab.acquisition.tracker.transport import LoopTransport
@@ -44,7 +44,7 @@ def loop_daemon(journal_dir: Path, *, tracker_cls=None, **settings):
     device = Device(scene, settings=DeviceSettings(preloaded=True))
     counts = {name: len(g) for name, g in zip(scene.names, scene.geometry)}
     tracker = tracker_cls(LoopTransport(Session(device)),
-                          TrackerSettings(stream=False, marker_counts=counts))
+                          tracker_settings(stream=False, marker_counts=counts))
     return Daemon(tracker, DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
                                           journal_dir=journal_dir, **settings)).start()
 
@@ -310,3 +310,16 @@ def encode_json(topic: bytes, seq: int, payload: dict) -> list[bytes]:
     """A ``status.`` or ``event.`` message of any payload, as a test forges one: the header
     carries it (the daemon's own are typed, ``bus.schema``)."""
     return [topic, json.dumps({"v": 2, "seq": seq, **payload}, separators=(",", ":")).encode()]
+
+
+def tracker_settings(**fields):
+    """``TrackerSettings`` from one flat list of fields, each put in the part that declares it
+    (the common settings, or the NDI driver's)."""
+    import dataclasses
+
+    from mocaplab.acquisition.tracker.backend import NdiSettings, TrackerSettings
+
+    ndi = {f.name for f in dataclasses.fields(NdiSettings)}
+    own = {k: v for k, v in fields.items() if k in ndi}
+    return TrackerSettings(**{k: v for k, v in fields.items() if k not in ndi},
+                           ndi=NdiSettings(**own))

@@ -43,7 +43,8 @@ def main() -> None:
     from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
     from mocaplab.acquisition.services.lsl import AngleStream, FrameStream
     from mocaplab.acquisition.services.monitor import Monitor
-    from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
+    from mocaplab.acquisition.tracker.driver import Tracker
     from mocaplab.processing.config import default_config
     from mocaplab.simulators.device import Device, DeviceSettings
     from mocaplab.simulators.library import build_scene

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
-from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.backend import TrackerSettings
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.processing.config import default_config
 from mocaplab.simulators.aurora import aurora_scene, roll_free_quaternion, sampled
 from mocaplab.simulators.device import Device, aurora_settings

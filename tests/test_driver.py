@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.protocol.errors import DeviceError, ProtocolError
-from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.acquisition.tracker.transport import LoopTransport
 from mocaplab.processing.config import default_config
 from mocaplab.processing.synthetic import make_subject
@@ -18,6 +18,8 @@ from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.scene import scene_from_markers
 from mocaplab.simulators.session import Session
 from mocaplab.simulators.tools import make_rom
+
+from helpers import tracker_settings
 
 
 class FakeClock:
@@ -59,7 +61,7 @@ def preloaded_tracker(scene, **device_kw):
 
     clock = FakeClock()
     device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True), **device_kw)
-    tracker = Tracker(LoopTransport(Session(device)), TrackerSettings(stream=False),
+    tracker = Tracker(LoopTransport(Session(device)), tracker_settings(stream=False),
                       sleep=clock.sleep)
     tracker.connect()
     tracker.load_tools()
@@ -72,7 +74,7 @@ def loop_tracker(scene, roms, *, split=None, **settings):
     transport = LoopTransport(Session(device), split=split)
     counts = {n: len(g) for n, g in zip(scene.names, scene.geometry)}
     settings.setdefault("stream", False)  # pushes come from the servers, not from loop://
-    tracker = Tracker(transport, TrackerSettings(tools=roms, marker_counts=counts, **settings),
+    tracker = Tracker(transport, tracker_settings(tools=roms, marker_counts=counts, **settings),
                       sleep=clock.sleep)
     return tracker, device, clock
 
@@ -199,7 +201,7 @@ def tcp_device(scene):
 
 def real_settings(scene, roms, **kw):
     counts = {n: len(g) for n, g in zip(scene.names, scene.geometry)}
-    return TrackerSettings(tools=roms, marker_counts=counts, timeout_s=2.0, **kw)
+    return tracker_settings(tools=roms, marker_counts=counts, timeout_s=2.0, **kw)
 
 
 @pytest.fixture(params=["loop", "tcp", "pty", "socket"])
@@ -334,7 +336,7 @@ def test_no_frame_twice_across_dropped_links(stream):
     slow = build_scene(None, None, None, 5.0)[0]
     server = TcpServer(Device(slow, settings=DeviceSettings(preloaded=True)), "127.0.0.1",
                        0).start()
-    tracker = Tracker.open(server.url, TrackerSettings(timeout_s=2.0, reconnect_s=10.0,
+    tracker = Tracker.open(server.url, tracker_settings(timeout_s=2.0, reconnect_s=10.0,
                                                        stream=stream))
     try:
         tracker.connect()
@@ -406,7 +408,7 @@ def test_silence_times_out_after_retries(scene):
         def serial_break(self):
             return b""
 
-    tracker = Tracker(LoopTransport(Silent()), TrackerSettings(
+    tracker = Tracker(LoopTransport(Silent()), tracker_settings(
         timeout_s=0.05, init_timeout_s=0.05, retries=2, break_reply_s=0.05))
     from mocaplab.acquisition.tracker.transport import TransportTimeout
 
@@ -450,7 +452,7 @@ def test_pyserial_socket_url_and_serial_numbers(scene, roms, tcp_device):
     serials = {f"{0x4D4C0000 + i + 1:08X}": f"body{i}" for i in range(len(scene.names) + 1)}
     try:
         tracker = Tracker.open(f"socket://{host}:{port}",
-                               TrackerSettings(serials=serials, break_reply_s=0.2, timeout_s=2.0,
+                               tracker_settings(serials=serials, break_reply_s=0.2, timeout_s=2.0,
                                                stream=False))
         tracker.connect()
         tracker.load_tools()

@@ -7,12 +7,14 @@ import pytest
 
 from mocaplab.acquisition.protocol.codec import ReplyDecoder, encode_command
 from mocaplab.acquisition.protocol.errors import ProtocolError
-from mocaplab.acquisition.tracker.driver import Tracker, TrackerSettings
+from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.acquisition.tracker.transport import TcpTransport
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.faults import Faults
 from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.server import TcpServer
+
+from helpers import tracker_settings
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +97,7 @@ def test_delay_and_jitter(scene):
 
 def tracker_for(server, **kw):
     host, port = server.address
-    return Tracker.open(f"tcp://{host}:{port}", TrackerSettings(timeout_s=0.5, **kw))
+    return Tracker.open(f"tcp://{host}:{port}", tracker_settings(timeout_s=0.5, **kw))
 
 
 def test_driver_counts_corrupted_and_dropped_replies(scene):

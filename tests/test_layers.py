@@ -150,3 +150,28 @@ def test_numeric_modules_do_no_io_or_plotting():
     for mod in ("angles", "rigid", "preprocess", "signal", "kinematics", "anthropometry", "gait"):
         names = imports(f"mocaplab.processing.numerics.{mod}", ROOT / "processing" / "numerics" / f"{mod}.py")
         assert not names & {"matplotlib", "openpyxl", "python_calamine", "csv", "os", "io"}, mod
+
+
+def test_every_tracker_backend_is_what_the_daemon_depends_on():
+    """The daemon depends on the TrackerBackend protocol; NDI's driver and QTM's backend both
+    implement every member of it (a backend missing one fails here, not at a lab's first trial),
+    and each says what it is in the same shape."""
+    import inspect
+
+    from mocaplab.acquisition.services.daemon import Daemon
+    from mocaplab.acquisition.tracker.backend import TrackerBackend, TrackerIdentity
+    from mocaplab.acquisition.tracker.driver import Tracker
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+    from mocaplab.acquisition.tracker.transport import LoopTransport
+
+    assert "TrackerBackend" in str(inspect.signature(Daemon.__init__).parameters["tracker"])
+    ndi = Tracker(LoopTransport(None))
+    qtm = QtmTracker("qtm://127.0.0.1:22223")
+    for backend in (ndi, qtm):
+        assert isinstance(backend, TrackerBackend), type(backend).__name__
+        assert isinstance(backend.identity(), TrackerIdentity)
+    ndi.version = {"type": "Polaris Vega Control Firmware", "NDI S/N": "P9-01234",
+                   "Freeze Tag": "Polaris Vega 009.000.003"}
+    assert ndi.identity() == TrackerIdentity("NDI", "Polaris Vega", "P9-01234",
+                                             "Polaris Vega 009.000.003")
+    assert qtm.identity().manufacturer == "Qualisys"

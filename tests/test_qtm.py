@@ -143,7 +143,7 @@ def test_bad_packets_are_refused_in_one_line_and_the_next_client_is_served(serve
 
 def qtm_daemon(url: str, tmp_path):
     from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.tracker.driver import TrackerSettings
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
     from mocaplab.acquisition.tracker.registry import open_tracker
 
     config = default_config()
@@ -284,7 +284,7 @@ def test_qtm_stopping_mid_frame_is_a_lost_link_and_a_recovery(tmp_path):
 def _connect_refused(scene_class, match: str):
     """The QtmLost of connecting the tracker to a QTM server whose scene is ``scene_class``
     (a QtmScene that answers wrongly), its message matching ``match``."""
-    from mocaplab.acquisition.tracker.driver import TrackerSettings
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
     from mocaplab.acquisition.tracker.qtm import QtmLost, QtmTracker
 
     scene = build_scene(None, None, None, 100.0)[0]

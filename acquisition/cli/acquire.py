@@ -58,7 +58,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
 
     from ..bus.security import Curve, check_endpoint
     from ..services.daemon import Daemon, DaemonSettings
-    from ..tracker.driver import TrackerSettings
+    from ..tracker.backend import NdiSettings, QtmSettings, TrackerSettings
     from ..tracker.registry import open_tracker
 
     with stop_on_signals() as stop:     # from the start: a signal while it starts is kept
@@ -78,9 +78,10 @@ def acquire_command(argv: list[str] | None = None) -> int:
             # frames keep one layout through occlusions
             counts = {b.name: len(b.markers) for b in config.bodies}
             tracker = open_tracker(args.tracker, TrackerSettings(
-                tools=args.tools, names=names, baudrate=args.baud, marker_counts=counts,
+                names=names, marker_counts=counts,
                 body_markers={b.name: b.markers for b in config.bodies},
-                points=config.point_names), wait=True)
+                ndi=NdiSettings(tools=args.tools, baudrate=args.baud),
+                qtm=QtmSettings(points=config.point_names)), wait=True)
             daemon = Daemon(tracker, DaemonSettings(
                 bus=args.bus, control=args.control, journal_dir=args.journal,
                 insecure=args.insecure, curve=curve, subjects_dir=args.subjects,

@@ -60,17 +60,19 @@ def track_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    from ..tracker.driver import Tracker, TrackerSettings
+    from ..tracker.backend import NdiSettings, TrackerSettings
+    from ..tracker.driver import Tracker
 
     for f in args.tools:
         if not f.is_file():
             print(f"mocaplab track: {f}: no such tool file", file=sys.stderr)
             return 2
     log_to_stderr(logging.WARNING, "%(levelname)s %(message)s")
-    settings = TrackerSettings(tools=args.tools, names=[n for n in args.names.split(",") if n],
-                               baudrate=args.baud, use_tx=True if args.tx else None,
-                               stream=False if args.no_stream else None,
-                               timeout_s=args.timeout)
+    settings = TrackerSettings(names=[n for n in args.names.split(",") if n],
+                               timeout_s=args.timeout,
+                               ndi=NdiSettings(tools=args.tools, baudrate=args.baud,
+                                               use_tx=True if args.tx else None,
+                                               stream=False if args.no_stream else None))
     tracker = None
     try:
         tracker = Tracker.open(args.url, settings)

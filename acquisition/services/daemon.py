@@ -41,7 +41,7 @@ from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames
 from ..bus.security import Authenticator, Curve, secure
 from ..bus.sockets import Publisher
 from ..protocol.frame import FrameBlock
-from ..tracker.driver import Backoff, Tracker
+from ..tracker.backend import Backoff, TrackerBackend
 from .commands import Commands, Parts, stop_event
 from .eventstream import EventStream
 from .journal import JournalWriter
@@ -104,7 +104,7 @@ class Daemon:
 
     CONTROL_POLL_MS = 20    # how soon a finished job's reply goes out
 
-    def __init__(self, tracker: Tracker, settings: DaemonSettings | None = None) -> None:
+    def __init__(self, tracker: TrackerBackend, settings: DaemonSettings | None = None) -> None:
         self.tracker = tracker
         self.settings = settings or DaemonSettings()
         self.context = zmq.Context()

@@ -20,6 +20,8 @@ import numpy as np
 
 from mocaplab.common import ConfigError
 
+from ..tracker.backend import TrackerBackend, TrackerIdentity
+
 STREAM_TYPE_FRAMES = "MoCap"        # exactly: resolvers match on it (some bridges write "Mocap")
 STREAM_TYPE_ANGLES = "Angles"
 ENVELOPE_S = 5.0                    # the lower envelope is taken over this long
@@ -131,27 +133,24 @@ def frame_layout(config) -> list[tuple[str, str, str, str]]:
 class FrameOutlet:
     """The tracker's frames as one LSL stream of type ``MoCap``."""
 
-    def __init__(self, name: str, config, *, rate_hz: float, version: dict[str, str]) -> None:
+    def __init__(self, name: str, config, *, rate_hz: float, identity: TrackerIdentity) -> None:
         lsl = pylsl()
         self.config = config
         self.bodies = [b.name for b in config.bodies]
         self.markers = [len(b.markers) for b in config.bodies]
         layout = frame_layout(config)
-        serial = version.get("NDI S/N") or version.get("Serial Number") or "unknown"
-        model = version.get("type", "").replace(" Control Firmware", "").strip() or "NDI tracker"
         info = lsl.StreamInfo(name, STREAM_TYPE_FRAMES, len(layout), float(rate_hz),
-                              lsl.cf_float32, f"mocaplab-{serial}")
+                              lsl.cf_float32, f"mocaplab-{identity.serial_number}")
         desc = info.desc()
         channels = desc.append_child("channels")
         for label, kind, unit, obj in layout:
             _channel(channels, label, kind, unit, obj)
         acq = desc.append_child("acquisition")
-        acq.append_child_value("manufacturer", "NDI")
-        acq.append_child_value("model", model)
-        acq.append_child_value("serial_number", serial)
-        firmware = version.get("Freeze Tag", "")
-        if firmware:
-            acq.append_child_value("firmware", firmware)
+        acq.append_child_value("manufacturer", identity.manufacturer)
+        acq.append_child_value("model", identity.model)
+        acq.append_child_value("serial_number", identity.serial_number)
+        if identity.firmware:
+            acq.append_child_value("firmware", identity.firmware)
         _clock_doc(desc)
         self.outlet = lsl.StreamOutlet(info)
         self.clock = ClockMap()
@@ -225,7 +224,7 @@ class FrameStream:
     frame, when the tracker has said what it is (model, serial number, rate); a restarted
     tracker keeps it."""
 
-    def __init__(self, name: str, config, tracker) -> None:
+    def __init__(self, name: str, config, tracker: TrackerBackend) -> None:
         pylsl()                       # a missing pylsl is said at start, not at the first frame
         self.name, self.config, self.tracker = name, config, tracker
         self.outlet: FrameOutlet | None = None
@@ -233,7 +232,7 @@ class FrameStream:
     def __call__(self, frame) -> None:
         if self.outlet is None:
             self.outlet = FrameOutlet(self.name, self.config, rate_hz=self.tracker.rate_hz,
-                                      version=self.tracker.version)
+                                      identity=self.tracker.identity())
         self.outlet.push(frame, frame.t_host_ns / 1e9)   # CLOCK_MONOTONIC, LSL's local_clock
 
 

@@ -113,7 +113,7 @@ class CommandChannel:
         """
         wire = encode_command(name, params)
         timeout = self.settings.timeout_s if timeout_s is None else timeout_s
-        attempts = self.settings.retries + 1
+        attempts = self.settings.ndi.retries + 1
         if self._closing:                       # goodbye commands: one short try each
             timeout, attempts = min(timeout, self.CLOSE_TIMEOUT_S), 1
         last: Exception | None = None

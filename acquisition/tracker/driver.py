@@ -14,7 +14,6 @@ import collections
 import logging
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
@@ -31,6 +30,7 @@ from ..protocol.replies import (
     parse_ver,
 )
 from ..protocol.tracking import encode_bx, parse_tx
+from .backend import Backoff, TrackerIdentity, TrackerSettings
 from .channel import CommandChannel
 from .frames import FrameMaker, Numbering, Stamps, ToolSlot
 from .sensors import SensorGroups
@@ -38,7 +38,6 @@ from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
 
-DEFAULT_OPTIONS = 0x080B          # transforms, tool and marker info, markers, out-of-volume data
 TX_OPTIONS = 0x0801
 BAUD_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5",
               921600: "6", 1228739: "7"}
@@ -48,51 +47,6 @@ TX_FIRMWARE = (" AURORA Rev 007", " AURORA Rev 008", " Polaris Vega 008",
                " Polaris Spectra Rev 006", " Polaris Spectra Rev 007")
 ROM_CHUNK = 64
 STREAM_ID = "mocaplab"
-
-
-@dataclass
-class TrackerSettings:
-    tools: Sequence[str | Path] = ()          # tool definition files to load
-    names: Sequence[str] = ()                 # body names for the tools, in order
-    serials: dict[str, str] = field(default_factory=dict)  # tool serial number -> body name
-    marker_counts: dict[str, int] = field(default_factory=dict)
-    # body -> its markers' names, for trackers that report labelled markers (QTM)
-    body_markers: dict[str, tuple[str, ...]] = field(default_factory=dict)
-    # points off the bodies the lab reads (heel, toe), for trackers that label them (QTM)
-    points: tuple[str, ...] = ()
-    baudrate: int = 115200
-    reply_options: int = DEFAULT_OPTIONS
-    priority: str = "D"
-    timeout_s: float = 5.0
-    init_timeout_s: float = 5.0               # a Vega's first INIT may take ~5 s (Plus)
-    retries: int = 3
-    use_tx: bool | None = None                # None: decide from the firmware's freeze tag
-    break_reply_s: float = 7.0                # wait for RESET after a serial break (ndicapi: 7 s)
-    stream: bool | None = None                # None: STREAM where the API offers it (G.003+)
-    landmarks: Mapping[str, tuple[str, Sequence[float]]] = field(default_factory=dict)
-    # virtual marker -> (carrying body, position in the body's frame, mm): reported every frame
-    reconnect_s: float = 30.0                 # how long to keep trying to recover a lost tracker
-    backoff_s: tuple[float, float] = (0.1, 2.0)  # first and longest wait between attempts
-
-
-class Backoff:
-    """Waits between attempts that double from ``first`` to ``longest``, and the attempts that
-    failed since the last success."""
-
-    def __init__(self, first: float, longest: float) -> None:
-        self.first, self.longest = first, longest
-        self.wait, self.failures = first, 0
-
-    def failed(self) -> float:
-        """How long to wait before the next attempt (the one after waits twice as long)."""
-        wait, self.failures = self.wait, self.failures + 1
-        self.wait = min(self.longest, self.wait * 2)
-        return wait
-
-    def succeeded(self) -> int:
-        """Start again from the first wait; how many attempts had failed."""
-        failures, self.wait, self.failures = self.failures, self.first, 0
-        return failures
 
 
 def one_command(url: str, name: str, params: str = "", *, timeout_s: float = 5.0) -> str:
@@ -117,13 +71,13 @@ def tool_slots(enabled: list[int], loaded: Mapping[int, str], settings: TrackerS
     unnamed = [n for n in settings.names if n not in loaded.values()]
     for handle in enabled:
         name = loaded.get(handle)
-        if name is None and unnamed and not settings.serials:
+        if name is None and unnamed and not settings.ndi.serials:
             name = unnamed.pop(0)                      # by order
         if name is None:
             info = parse_phinf(text("PHINF", f"{handle:02X}0005"), 0x0005)
-            if info and settings.serials:
-                name = settings.serials.get(info.serial_number)
-            if name is None and info and info.part_number and not settings.serials:
+            if info and settings.ndi.serials:
+                name = settings.ndi.serials.get(info.serial_number)
+            if name is None and info and info.part_number and not settings.ndi.serials:
                 name = info.part_number                # the tool's own part number
         if name is None:
             name = f"tool{handle:02X}"
@@ -153,13 +107,13 @@ class Tracker(CommandChannel):
         self.api: ApiRevision | None = None
         self.version: dict[str, str] = {}
         self.tracking = False
-        self.use_tx = bool(self.settings.use_tx)
+        self.use_tx = bool(self.settings.ndi.use_tx)
         self.streaming = False
         self.recovering = False                # inside recover(): the link is being rebuilt
         self.numbering = Numbering(self.stats)  # the frame numbers delivered so far
         self._gap = False
         self._pending: collections.deque[Frame] = collections.deque()  # read, not yet given
-        self._bx = FrameMaker(self.settings.reply_options)     # BX bodies to frames
+        self._bx = FrameMaker(self.settings.ndi.reply_options)     # BX bodies to frames
         self._tx = FrameMaker(TX_OPTIONS)                       # TX replies, as BX bodies
         self.sensors: SensorGroups | None = None   # wired sensors standing for markers (Aurora)
 
@@ -184,6 +138,12 @@ class Tracker(CommandChannel):
 
     one_command = staticmethod(one_command)
 
+    def identity(self) -> TrackerIdentity:
+        v = self.version
+        return TrackerIdentity(
+            "NDI", v.get("type", "").replace(" Control Firmware", "").strip() or "NDI tracker",
+            v.get("NDI S/N") or v.get("Serial Number") or "unknown", v.get("Freeze Tag", ""))
+
     # --- the tracking sequence --------------------------------------------------------------
 
     def connect(self) -> None:
@@ -197,21 +157,21 @@ class Tracker(CommandChannel):
             self._resync()
             t.send_break(0.3)
             try:
-                reply = self._receive(self.settings.break_reply_s)
+                reply = self._receive(self.settings.ndi.break_reply_s)
                 if not (isinstance(reply, AsciiReply) and reply.text == "RESET"):
                     log.warning("no RESET after the serial break, got %r", reply)
             except (TransportTimeout, ProtocolError):
                 log.warning("no RESET after the serial break; trying INIT anyway")
             self._resync()
-        self.text("INIT", timeout_s=self.settings.init_timeout_s)
-        if t.is_serial and self.settings.baudrate != 9600:
-            code = BAUD_CODES.get(self.settings.baudrate)
+        self.text("INIT", timeout_s=self.settings.ndi.init_timeout_s)
+        if t.is_serial and self.settings.ndi.baudrate != 9600:
+            code = BAUD_CODES.get(self.settings.ndi.baudrate)
             if code is None:
-                raise ValueError(f"baud rate {self.settings.baudrate} is not one the Combined "
+                raise ValueError(f"baud rate {self.settings.ndi.baudrate} is not one the Combined "
                                  f"API offers: {sorted(BAUD_CODES)}")
             self.text("COMM", f"{code}0000")
             self.sleep(0.1)
-            t.set_baudrate(self.settings.baudrate)
+            t.set_baudrate(self.settings.ndi.baudrate)
         self.version = parse_ver(self.text("VER", "4"))
         try:
             self.api = parse_apirev(self.text("APIREV"))
@@ -223,7 +183,7 @@ class Tracker(CommandChannel):
         except (DeviceError, KeyError, ValueError):
             # the frame counter's documented rate: a Polaris's 60 Hz, an Aurora's 40 Hz
             self.rate_hz = 40.0 if self.aurora else 60.0
-        if self.settings.use_tx is None:
+        if self.settings.ndi.use_tx is None:
             tag = self.version.get("Freeze Tag", "")
             self.use_tx = any(tag.startswith(p.strip()) for p in TX_FIRMWARE)
 
@@ -236,7 +196,7 @@ class Tracker(CommandChannel):
             self.text("PHF", f"{handle:02X}")
         names = list(self.settings.names)
         loaded: dict[int, str] = {}
-        for i, path in enumerate(self.settings.tools):
+        for i, path in enumerate(self.settings.ndi.tools):
             rom = Path(path).read_bytes()
             handle = parse_phrq(self.text("PHRQ", "*********1****"))
             padded = rom + b"\x00" * (-len(rom) % ROM_CHUNK)
@@ -251,7 +211,7 @@ class Tracker(CommandChannel):
             for handle, _ in pending:
                 self.text("PINIT", f"{handle:02X}")
         for handle, _ in self._handles("03"):
-            self.text("PENA", f"{handle:02X}{self.settings.priority}")
+            self.text("PENA", f"{handle:02X}{self.settings.ndi.priority}")
         self.slots = tool_slots([h for h, _ in self._handles("04")], loaded, self.settings,
                                 self.text)
         log.info("tools: %s", ", ".join(f"{s.handle:02X}={s.name}" for s in self.slots.values()))
@@ -262,11 +222,11 @@ class Tracker(CommandChannel):
         """TSTART, then ask for pushed replies where the device offers STREAM."""
         self.text("TSTART")
         self.tracking = True
-        want = self.settings.stream
+        want = self.settings.ndi.stream
         if want is None:
             want = bool(self.api and self.api.supports_stream) and not self.use_tx
         if want:
-            self.text("STREAM", f"--id={STREAM_ID} BX {self.settings.reply_options:04X}")
+            self.text("STREAM", f"--id={STREAM_ID} BX {self.settings.ndi.reply_options:04X}")
             self.streaming = True
 
     def stop(self) -> None:
@@ -287,7 +247,7 @@ class Tracker(CommandChannel):
             if self._cancel.is_set():
                 self._resync()      # an interrupted wait may have left a reply half read
             self.stop()
-            if self.transport.is_serial and self.settings.baudrate != 9600:
+            if self.transport.is_serial and self.settings.ndi.baudrate != 9600:
                 self.text("COMM", "00000")
         except (DeviceError, TransportError, ProtocolError, DeviceReset) as exc:
             log.warning("closing: %s", exc)
@@ -315,7 +275,7 @@ class Tracker(CommandChannel):
         if self.use_tx:
             reply = parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
             return self._tx, [encode_bx(reply, TX_OPTIONS)]
-        options = self.settings.reply_options
+        options = self.settings.ndi.reply_options
         reply = self.command("BX", f"{options:04X}")
         if not isinstance(reply, BinaryReply):
             raise ProtocolError("BX answered with an ASCII reply")

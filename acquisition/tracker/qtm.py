@@ -35,8 +35,8 @@ from ..protocol.frame import (
     PlateLayout,
     matrix_to_quaternion,
 )
+from .backend import TrackerIdentity, TrackerSettings
 from .channel import TrackerStats
-from .driver import TrackerSettings
 from .frames import ToolSlot
 from .transport import ConnectError
 
@@ -115,6 +115,10 @@ class QtmTracker:
     def open(cls, url: str, settings: TrackerSettings | None = None, *, wait: bool = False,
              **_) -> "QtmTracker":
         return cls(url, settings)
+
+    def identity(self) -> TrackerIdentity:
+        """QTM names its parameters' version, not a camera system's serial number."""
+        return TrackerIdentity("Qualisys", self.version or "QTM", f"qtm-{self.host}:{self.port}")
 
     # --- the asyncio side --------------------------------------------------------------------
 
@@ -223,7 +227,7 @@ class QtmTracker:
             self._marker_index.append(np.array([label.get(m, -1) for m in wanted], dtype=int))
             self.slots[k + 1] = ToolSlot(k + 1, name, len(wanted))
         # the lab's points off the bodies that QTM labels, carried as named points
-        self._points = [(p, label[p]) for p in self.settings.points if p in label]
+        self._points = [(p, label[p]) for p in self.settings.qtm.points if p in label]
         log.info("qtm bodies: %s", ", ".join(self._bodies))
 
     def start(self) -> None:

@@ -3,7 +3,7 @@
 ``qtm://HOST[:PORT]`` is Qualisys QTM (:mod:`.qtm`); any other address is an NDI tracker over
 the transport it names (``tcp://``, a serial port, ``loop://``). A third party adds a backend
 with an entry point in the group ``mocaplab.trackers``: its name the scheme, its object a class
-with the tracker interface and an ``open(url, settings, wait=...)`` class method, as python-can
+implementing :class:`.backend.TrackerBackend` and an ``open(url, settings, wait=...)`` class method, as python-can
 lets packages add interfaces.
 """
 
