@@ -271,9 +271,9 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
     segments' kinematics and Newton-Euler; with the force and marker low-pass, and without."""
     from dataclasses import replace
 
-    from mocaplab.common import keep_freed_memory
     from mocaplab.processing.analysis.kinetics import trial_plates
     from mocaplab.processing.analysis.pipeline import process_trial
+    from mocaplab.shared.processes import keep_freed_memory
 
     keep_freed_memory()                     # as every batch worker does (docs/kinetics.md)
     config = default_config()

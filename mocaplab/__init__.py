@@ -2,8 +2,9 @@
 
 One import root with three layers: ``mocaplab.processing`` (the batch kinematics, pure numpy),
 ``mocaplab.acquisition`` (the tracker driver and the live chain) and ``mocaplab.simulators`` (a
-software tracker). ``mocaplab.common`` holds what they all share; ``mocaplab.chain`` and
-``mocaplab.demo`` sit above them, and ``python -m mocaplab`` is the command dispatcher.
+software tracker). ``mocaplab.shared`` holds what they all share (one module a meaning);
+``mocaplab.chain`` and ``mocaplab.demo`` sit above them, and ``python -m mocaplab`` is the
+command dispatcher.
 """
 
 from pathlib import Path as _Path
@@ -17,6 +18,6 @@ if not (_here / "processing").is_dir() and (_here.parent / "pyproject.toml").is_
         and (_here.parent / "processing" / "__init__.py").is_file():
     __path__.append(str(_here.parent))  # noqa: F821 - a package's own __path__
 
-from mocaplab.common import __version__  # noqa: E402
+from mocaplab.shared.version import __version__  # noqa: E402
 
 __all__ = ["__version__"]

@@ -20,7 +20,9 @@ import threading
 import time
 from pathlib import Path
 
-from mocaplab.common import LOOPBACK_ANY, MocapError, die_with_parent
+from mocaplab.shared.addresses import LOOPBACK_ANY
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.processes import die_with_parent
 
 
 def _die_with_parent() -> None:            # pragma: no cover - runs in the child

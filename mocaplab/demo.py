@@ -21,8 +21,10 @@ import numpy as np
 
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_STATUS
 from mocaplab.acquisition.bus.schema import TrialStop, event_of
-from mocaplab.common import MocapError, command_parser, fail, parse_or_status, positive_int, stop_on_signals
 from mocaplab.processing.numerics.signal import sample_rate_hz
+from mocaplab.shared.cli import command_parser, fail, parse_or_status, positive_int
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.processes import stop_on_signals
 
 MARKER = ".mocaplab-demo"
 PARTS = ("source", "recordings", "results", "journal", "logs")

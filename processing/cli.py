@@ -13,17 +13,16 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from mocaplab.common import (
-    ConfigError,
-    MocapError,
+from mocaplab.shared.cli import (
     OneLineFormatter,
-    __version__,
     command_parser,
     parse_or_status,
     positive_int,
     run_command,
-    sigterm_interrupts,
 )
+from mocaplab.shared.errors import ConfigError, MocapError
+from mocaplab.shared.processes import sigterm_interrupts
+from mocaplab.shared.version import __version__
 
 from .config import CONVENTIONS, check_convention, default_config_text, load_config
 

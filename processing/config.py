@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mocaplab.common import is_trial_type
+from mocaplab.shared.names import is_trial_type
 
 from .errors import ConfigError
 

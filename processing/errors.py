@@ -1,13 +1,13 @@
 """The processing layer's errors: workbooks, trials and kinematics.
 
-The root of the tree (:class:`~mocaplab.common.MocapError`) and :class:`ConfigError` live in
-:mod:`mocaplab.common`, shared by every layer; they are imported here so that processing code names
+The root of the tree (:class:`~mocaplab.shared.errors.MocapError`) and :class:`ConfigError` live in
+:mod:`mocaplab.shared.errors`, shared by every layer; they are imported here so that processing code names
 all of its errors from one module. Bad argument values raise plain ``ValueError``.
 """
 
 from __future__ import annotations
 
-from mocaplab.common import ConfigError, MocapError, one_line
+from mocaplab.shared.errors import ConfigError, MocapError, one_line
 
 __all__ = ["C3DError", "ConfigError", "DataFileError", "MocapError", "TrialError", "WorkbookError"]
 

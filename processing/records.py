@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import trial_type
+from mocaplab.shared.names import trial_type
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from mocaplab.common import (
-    LOOPBACK,
-    TRACKER_PORT,
-    MocapError,
+from mocaplab.shared.addresses import LOOPBACK, TRACKER_PORT, is_loopback_host
+from mocaplab.shared.cli import (
     add_json_events,
     announce,
     command_parser,
@@ -17,9 +15,9 @@ from mocaplab.common import (
     host_port,
     parse_or_status,
     positive_float,
-    settle_gc,
-    stop_on_signals,
 )
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.processes import settle_gc, stop_on_signals
 
 from .library import build_library, build_scene
 
@@ -137,7 +135,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     try:
         if not args.no_tcp:
             host, port = args.listen or (LOOPBACK, TRACKER_PORT)
-            if host not in ("127.0.0.1", "localhost", "::1"):
+            if not is_loopback_host(host):
                 say(f"warning: listening on {host}, not loopback: anyone on that network can "
                     f"drive this simulator")
             servers.append(TcpServer(device, host, port, announce=say, faults=faults).start())
@@ -210,7 +208,7 @@ def _serve_qtm(args, scene, source: str) -> int:
         print(line, flush=True)
 
     host, port = args.listen or (LOOPBACK, QTM_PORT)
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    if not is_loopback_host(host):
         say(f"warning: listening on {host}, not loopback: anyone on that network can read "
             f"this simulator")
     ignored = [flag for flag, on in (("--pty", args.pty), ("--preload", args.preload),

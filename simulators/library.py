@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mocaplab.common import MocapError
 from mocaplab.processing.numerics.signal import sample_rate_hz
+from mocaplab.shared.errors import MocapError
 
 from .scene import scene_from_markers
 

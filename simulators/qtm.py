@@ -38,7 +38,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
-from mocaplab.common import LOOPBACK
+from mocaplab.shared.addresses import LOOPBACK
 
 from .scene import Scene
 

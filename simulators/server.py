@@ -21,7 +21,8 @@ import tty
 from collections.abc import Callable
 
 from mocaplab.acquisition.protocol.codec import Command, CommandDecoder
-from mocaplab.common import LOOPBACK, TRACKER_PORT, MocapError
+from mocaplab.shared.addresses import LOOPBACK, TRACKER_PORT
+from mocaplab.shared.errors import MocapError
 
 from .device import Device
 from .device.codes import Code, refusal

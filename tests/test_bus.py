@@ -8,8 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mocaplab.acquisition.bus.messages import TOPIC_FRAME, TOPIC_STATUS, BusError, decode_frame, encode_frame
-from mocaplab.acquisition.bus.security import Curve, is_loopback, make_keys
+from mocaplab.acquisition.bus.security import Curve, make_keys
 from mocaplab.acquisition.bus.sockets import Publisher, Subscriber
+from mocaplab.shared.addresses import is_loopback
 
 from helpers import same_frame, sample_frame, subscribed
 
@@ -139,3 +140,38 @@ def test_a_frame_header_with_plates_that_are_not_plates_is_refused_in_one_line()
         with pytest.raises(BusError, match=says) as err:
             decode_frames([parts[0], json.dumps(header).encode(), *parts[2:]])
         assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("host, loopback", [
+    ("127.0.0.1", True), ("127.0.0.2", True), ("localhost", True), ("::1", True), ("[::1]", True),
+    ("0.0.0.0", False), ("::", False), ("192.168.1.5", False), ("localhost.example.org", False),
+    ("", False)])
+def test_one_answer_to_is_this_loopback(host, loopback):
+    """The bus, the dashboard and the simulator ask one function; a ZeroMQ endpoint's answer is
+    its host's."""
+    from mocaplab.acquisition.services.webgate import PageGate
+    from mocaplab.shared.addresses import is_loopback_host
+
+    assert is_loopback_host(host) is loopback
+    if host:
+        assert is_loopback(f"tcp://{host if ':' not in host.strip('[]') else '[' + host.strip('[]') + ']'}:1") \
+            is loopback
+    # the dashboard asks no token on loopback, and makes one anywhere else
+    assert (PageGate(host.strip("[]") or "0.0.0.0", lambda: 8050).token is None) is loopback
+
+
+def test_no_module_keeps_its_own_list_of_loopback_names():
+    import ast
+    from pathlib import Path
+
+    import mocaplab.acquisition
+    import mocaplab.simulators
+
+    found = []
+    for root in (Path(mocaplab.acquisition.__file__).parent, Path(mocaplab.simulators.__file__).parent):
+        for f in root.rglob("*.py"):
+            for node in ast.walk(ast.parse(f.read_text())):
+                if isinstance(node, ast.Tuple) and any(
+                        isinstance(e, ast.Constant) and e.value in ("localhost", "::1") for e in node.elts):
+                    found.append(f"{f.name}:{node.lineno}")
+    assert found == []

@@ -24,12 +24,13 @@ from mocaplab.acquisition.services import journal as journal_module
 from mocaplab.acquisition.services.journal import JournalTail, JournalWriter, read_messages
 from mocaplab.acquisition.services.saving import Saver, SaveTrial
 from mocaplab.acquisition.services.trials import TrialBook
-from mocaplab.common import MAX_TRIAL_TYPE, case_clash, is_trial_name, one_line
 from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.formats.books import add_trial, write_subject_workbook
 from mocaplab.processing.formats.results import cycles_sheet
 from mocaplab.processing.formats.xlsxpatch import numeric_sheet_xml, text_sheet, write_workbook
 from mocaplab.processing.synthetic import make_subject
+from mocaplab.shared.errors import one_line
+from mocaplab.shared.names import MAX_TRIAL_TYPE, case_clash, is_trial_name
 
 from helpers import encode_json, sample_frame
 
@@ -466,7 +467,7 @@ def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_pa
                                                                           how):
     """SIGTERM to ``batch --scheduler local`` left the scheduler and both workers running,
     with their scratch folders; Ctrl-C ends it in one line. (SIGTERM takes Ctrl-C's path, as
-    :class:`~mocaplab.common.Terminated`, which the pool's test shows; SIGKILL the reaper's.)"""
+    :class:`~mocaplab.shared.processes.Terminated`, which the pool's test shows; SIGKILL the reaper's.)"""
     pytest.importorskip("distributed")
     before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*"))
     batch, out = _busy_batch(tmp_path, busy_cohort, "--scheduler", "local")

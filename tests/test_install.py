@@ -20,7 +20,7 @@ import importlib, json, sys
 from importlib import metadata
 out = {}
 for name in ("mocaplab.processing", "mocaplab.acquisition.tracker.driver", "mocaplab.simulators.device",
-             "mocaplab.common"):
+             "mocaplab.shared.names"):
     out[name] = importlib.import_module(name).__file__
 for name in ("processing", "acquisition", "simulators"):
     try:
@@ -88,7 +88,7 @@ def test_installed_package_imports_from_another_folder(site, tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     for name in ("mocaplab.processing", "mocaplab.acquisition.tracker.driver",
-                 "mocaplab.simulators.device", "mocaplab.common"):
+                 "mocaplab.simulators.device", "mocaplab.shared.names"):
         assert Path(out[name]).is_relative_to(site), (name, out[name])
     assert out["processing"] is out["acquisition"] is out["simulators"] is None
     assert out["lab"] == "paper"

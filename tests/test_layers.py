@@ -3,7 +3,8 @@
 Each layer and subpackage states what of mocaplab it *may* import (an allow-list, so a new import
 that breaks the architecture fails here at once), and what outside libraries it must not:
 
-- ``mocaplab.common`` is the leaf every layer may import; it imports nothing of the project;
+- ``mocaplab.shared`` is the leaf every layer may import; it imports nothing of the project
+  but itself;
 - ``processing`` imports no other layer; inside it, ``numerics`` (pure numpy) sits on the lab
   configuration alone, ``analysis`` on the numerics and the data model (``records``), ``formats``
   on those, and the ``batch`` runner and the command line on everything of ``processing``;
@@ -26,11 +27,11 @@ ABOVE_THE_LAYERS = {"mocaplab.demo", "mocaplab.chain", "mocaplab.__main__"}
 
 P = "mocaplab.processing"
 A = "mocaplab.acquisition"
-C = "mocaplab.common"
+C = "mocaplab.shared"
 # unit -> what of mocaplab its modules may import (a name or anything below it); the unit of a
 # module is the longest key its name starts with
 ALLOWED = {
-    C: set(),
+    C: {C},
     P: {C},                                          # the package itself
     f"{P}.errors": {C},
     f"{P}.config": {C, f"{P}.errors"},
@@ -65,9 +66,7 @@ def unit_of(module: str) -> str:
 
 def module_files(package: str) -> dict[str, Path]:
     """Module name -> file, for a layer package or the leaf module."""
-    if package == "mocaplab.common":
-        return {package: ROOT / "mocaplab" / "common.py"}
-    base = PACKAGES[package]
+    base = PACKAGES[package] if package in PACKAGES else ROOT / "mocaplab" / "shared"
     out = {}
     for f in sorted(base.rglob("*.py")):
         rel = f.relative_to(base).with_suffix("").parts
@@ -97,11 +96,11 @@ def imports(module: str, path: Path) -> set[str]:
 
 
 def test_the_leaf_module_exists():
-    assert module_files("mocaplab.common")["mocaplab.common"].is_file()
+    assert module_files(C)[f"{C}.names"].is_file()
 
 
 def all_modules() -> dict[str, Path]:
-    files = module_files("mocaplab.common")
+    files = module_files(C)
     for package in PACKAGES:
         files |= module_files(package)
     return files

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.services.lsl import ClockMap, pylsl
-from mocaplab.common import ConfigError
+from mocaplab.shared.errors import ConfigError
 
 
 def run(clock: ClockMap, t_device: np.ndarray, truth: np.ndarray, latency: np.ndarray):

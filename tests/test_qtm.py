@@ -209,7 +209,7 @@ def test_the_daemon_reads_qtm_as_it_reads_an_ndi_tracker(served, tmp_path):
 
 def test_a_qtm_address_that_is_not_one_is_refused():
     from mocaplab.acquisition.tracker.qtm import qtm_address
-    from mocaplab.common import MocapError
+    from mocaplab.shared.errors import MocapError
 
     assert qtm_address("qtm://10.0.0.5") == ("10.0.0.5", 22223)
     assert qtm_address("qtm://localhost:22224") == ("localhost", 22224)
@@ -565,8 +565,8 @@ def test_a_walk_over_qtms_plates_is_recorded_with_them_and_the_batch_gives_its_m
                                    atol=1e-9)
     # the recorder's kinematics of each trial as it was saved, moments and all, are what the
     # batch writes for the same recordings, cell for cell
-    from mocaplab.common import __version__
     from mocaplab.processing.batch.runner import run_batch
+    from mocaplab.shared.version import __version__
 
     from helpers import assert_same_workbooks, workbook_cells
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mocaplab.chain import Child
-from mocaplab.common import LOOPBACK_ANY
+from mocaplab.shared.addresses import LOOPBACK_ANY
 
 from helpers import request_to as request
 

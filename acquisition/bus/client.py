@@ -12,7 +12,7 @@ import os
 import socket
 import time
 
-from mocaplab.common import MocapError
+from mocaplab.shared.errors import MocapError
 
 from . import schema
 from .messages import BusError

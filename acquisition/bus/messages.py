@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from mocaplab.common import MocapError
+from mocaplab.shared.errors import MocapError
 
 from ..protocol.frame import (
     FRAME_INTS,

@@ -23,10 +23,10 @@ from typing import Any
 
 import msgspec
 
-from mocaplab.common import (
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.names import (
     SUBJECT_ID_RULE,
     TRIAL_NAME_RULE,
-    MocapError,
     is_subject_id,
     is_trial_name,
     is_trial_type,

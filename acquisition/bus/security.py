@@ -4,33 +4,19 @@ authenticate as well as encrypt off loopback, or an explicit ``insecure=True`` (
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import zmq
+
+from mocaplab.shared.addresses import is_loopback
 
 from .messages import BusError
 
 log = logging.getLogger(__name__)
-
-
-def is_loopback(endpoint: str) -> bool:
-    """Whether a ``tcp://host:port`` endpoint (or ``ipc://``/``inproc://``) stays on this host."""
-    parts = urlsplit(endpoint)
-    if parts.scheme in ("ipc", "inproc"):
-        return True
-    host = parts.hostname or ""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 AUTHORIZED = "authorized"        # the keys folder's list of admitted clients' public keys

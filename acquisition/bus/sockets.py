@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import zmq
 
-from mocaplab.common import BUS_ENDPOINT
+from mocaplab.shared.addresses import BUS_ENDPOINT
 
 from ..protocol.frame import Frame, FrameBlock
 from .messages import (

@@ -4,16 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mocaplab.common import (
-    BUS_ENDPOINT,
-    CONTROL_ENDPOINT,
-    MocapError,
-    announce,
-    command_parser,
-    fail,
-    settle_gc,
-    stop_on_signals,
-)
+from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.shared.cli import announce, command_parser, fail
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.processes import settle_gc, stop_on_signals
 
 from .options import baud, bind_endpoint, live_args, lsl_name
 

@@ -6,12 +6,8 @@ import signal
 import sys
 from pathlib import Path
 
-from mocaplab.common import (
-    ANGLES_ENDPOINT,
-    BUS_ENDPOINT,
-    CONTROL_ENDPOINT,
-    LOOPBACK,
-    MocapError,
+from mocaplab.shared.addresses import ANGLES_ENDPOINT, BUS_ENDPOINT, CONTROL_ENDPOINT, LOOPBACK
+from mocaplab.shared.cli import (
     add_json_events,
     announce,
     command_parser,
@@ -19,6 +15,7 @@ from mocaplab.common import (
     host_port,
     parse_or_status,
 )
+from mocaplab.shared.errors import MocapError
 
 from .options import client_curve, client_keys_options, endpoint, endpoint_or_none
 

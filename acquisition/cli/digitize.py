@@ -4,13 +4,9 @@ from __future__ import annotations
 
 import sys
 
-from mocaplab.common import (
-    CONTROL_ENDPOINT,
-    MocapError,
-    command_parser,
-    fail,
-    parse_or_status,
-)
+from mocaplab.shared.addresses import CONTROL_ENDPOINT
+from mocaplab.shared.cli import command_parser, fail, parse_or_status
+from mocaplab.shared.errors import MocapError
 
 from .options import client_curve, client_keys_options, endpoint
 

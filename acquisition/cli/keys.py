@@ -5,12 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from mocaplab.common import (
-    MocapError,
-    command_parser,
-    fail,
-    parse_or_status,
-)
+from mocaplab.shared.cli import command_parser, fail, parse_or_status
+from mocaplab.shared.errors import MocapError
 
 
 def keys_command(argv: list[str] | None = None) -> int:

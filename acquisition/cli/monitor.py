@@ -5,20 +5,17 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from mocaplab.common import (
-    ANGLES_ENDPOINT,
-    BUS_ENDPOINT,
-    CONTROL_ENDPOINT,
-    MocapError,
+from mocaplab.shared.addresses import ANGLES_ENDPOINT, BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.shared.cli import (
     add_json_events,
     announce,
     command_parser,
     fail,
     log_to_stderr,
     parse_or_status,
-    settle_gc,
-    stop_on_signals,
 )
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.processes import settle_gc, stop_on_signals
 
 from .options import (
     bind_endpoint_or_none,

@@ -7,11 +7,7 @@ import logging
 import re
 from pathlib import Path
 
-from mocaplab.common import (
-    add_json_events,
-    log_to_stderr,
-    parse_or_status,
-)
+from mocaplab.shared.cli import add_json_events, log_to_stderr, parse_or_status
 
 
 def live_args(parser: argparse.ArgumentParser, argv: list[str] | None):

@@ -6,16 +6,10 @@ import sys
 import time
 from pathlib import Path
 
-from mocaplab.common import (
-    BUS_ENDPOINT,
-    CONTROL_ENDPOINT,
-    MocapError,
-    announce,
-    command_parser,
-    fail,
-    settle_gc,
-    stop_on_signals,
-)
+from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.shared.cli import announce, command_parser, fail
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.processes import settle_gc, stop_on_signals
 
 from .options import client_curve, client_keys_options, endpoint, endpoint_or_none, live_args
 
@@ -46,8 +40,8 @@ def record_command(argv: list[str] | None = None) -> int:
     args = live_args(p, argv)
     if isinstance(args, int):
         return args
-    from mocaplab.common import __version__
     from mocaplab.processing.config import load_config
+    from mocaplab.shared.version import __version__
 
     from ..services.recorder import Recorder
 

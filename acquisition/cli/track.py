@@ -10,14 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import (
-    MocapError,
-    command_parser,
-    fail,
-    log_to_stderr,
-    parse_or_status,
-    positive_int,
-)
+from mocaplab.shared.cli import command_parser, fail, log_to_stderr, parse_or_status, positive_int
+from mocaplab.shared.errors import MocapError
 
 from .options import baud
 

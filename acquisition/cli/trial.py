@@ -12,7 +12,9 @@ from typing import TYPE_CHECKING, Any
 
 import msgspec
 
-from mocaplab.common import CONTROL_ENDPOINT, HelpFormatter, MocapError, command_parser, fail, parse_or_status
+from mocaplab.shared.addresses import CONTROL_ENDPOINT
+from mocaplab.shared.cli import HelpFormatter, command_parser, fail, parse_or_status
+from mocaplab.shared.errors import MocapError
 
 from .options import client_curve, client_keys_options, endpoint
 

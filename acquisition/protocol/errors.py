@@ -1,11 +1,11 @@
 """The Combined API's errors: the device's error codes and their meanings, bytes that are no valid
-message, and a device that answers ``ERRORxx`` or resets; under :class:`mocaplab.common.MocapError`."""
+message, and a device that answers ``ERRORxx`` or resets; under :class:`mocaplab.shared.errors.MocapError`."""
 
 from __future__ import annotations
 
 from enum import IntEnum
 
-from mocaplab.common import MocapError
+from mocaplab.shared.errors import MocapError
 
 
 class Code(IntEnum):

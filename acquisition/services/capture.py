@@ -11,9 +11,9 @@ from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 
-from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
+from mocaplab.shared.errors import MocapError
 
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
 from ..bus.schema import BadMessage, TrialRef, TrialStart, event_of

@@ -33,8 +33,9 @@ from pathlib import Path
 
 import zmq
 
-from mocaplab.common import BUS_ENDPOINT, CONTROL_ENDPOINT, MocapError
 from mocaplab.processing.config import LabConfig, default_config
+from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.shared.errors import MocapError
 
 from ..bus import schema
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames

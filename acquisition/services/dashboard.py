@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from mocaplab.common import LOOPBACK, MocapError
+from mocaplab.shared.addresses import LOOPBACK
+from mocaplab.shared.errors import MocapError
 
 from ..bus.angles import Angles, decode_angles
 from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
@@ -213,7 +214,7 @@ class Dashboard:
         population's bands of its trial type, with ``--results``) to every browser, read once;
         with ``--reference``, a walking trial's mean cycles against the reference, and its
         scores."""
-        from mocaplab.common import is_subject_id, is_trial_name
+        from mocaplab.shared.names import is_subject_id, is_trial_name
 
         subject, trial = event.subject, event.trial
         if not (is_subject_id(subject) and is_trial_name(trial)):

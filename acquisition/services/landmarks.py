@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import SUBJECT_SHEETS, MocapError
 from mocaplab.processing.config import LabConfig, Pointer
 from mocaplab.processing.formats.names import parts_of, subject_workbook
 from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.names import SUBJECT_SHEETS
 
 from ..bus.schema import CarriedLandmarks, RequestError
 from ..protocol.frame import Frame

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import ConfigError
+from mocaplab.shared.errors import ConfigError
 
 from ..tracker.backend import TrackerBackend, TrackerIdentity
 

@@ -28,9 +28,10 @@ import threading
 import time
 from pathlib import Path
 
-from mocaplab.common import TRIAL_NAME_RULE, MocapError, is_trial_name
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
+from mocaplab.shared.errors import MocapError
+from mocaplab.shared.names import TRIAL_NAME_RULE, is_trial_name
 
 from ..bus.client import ControlTimeout, DaemonClient, Refused, Reporter
 from ..bus.messages import (

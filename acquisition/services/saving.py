@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import MocapError
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.names import subject_workbook
 from mocaplab.processing.formats.workbook import check_subject_id
 from mocaplab.processing.records import Trial
+from mocaplab.shared.errors import MocapError
 
 from ..bus.schema import LandmarkCaptured
 from .capture import OpenTrial

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocaplab.common import case_clash
+from mocaplab.shared.names import case_clash
 
 from ..bus.schema import RequestError
 

@@ -10,7 +10,8 @@ import secrets
 from collections.abc import Callable
 from urllib.parse import parse_qs
 
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+from mocaplab.shared.addresses import LOOPBACK_NAMES, is_loopback_host
+
 WILDCARD_HOSTS = ("0.0.0.0", "::", "")
 _HOST_NAME = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}")
 _PAGE_REF = re.compile(rb'(="/static/[A-Za-z0-9_.-]+)"')
@@ -38,7 +39,7 @@ class PageGate:
 
     def __init__(self, host: str, port: Callable[[], int], token: str | None = None) -> None:
         self.host, self.port = host, port
-        self.loopback = host in LOOPBACK_HOSTS
+        self.loopback = is_loopback_host(host)
         self.token = token if token is not None else (None if self.loopback
                                                        else secrets.token_urlsafe(24))
 
@@ -109,7 +110,7 @@ class PageGate:
         that is a host name or address and this port: the token guards the rest)."""
         port = self.port()
         if self.loopback:
-            hosts: tuple[str, ...] = LOOPBACK_HOSTS
+            hosts: tuple[str, ...] = tuple(dict.fromkeys((*LOOPBACK_NAMES, self.host)))
         elif self.host in WILDCARD_HOSTS:
             name = host.rpartition(":")[0] if host and host.endswith(f":{port}") else ""
             hosts = (name.strip("[]"),) if _HOST_NAME.fullmatch(name) else ()

@@ -24,7 +24,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from mocaplab.common import MocapError
+from mocaplab.shared.errors import MocapError
 
 from ..protocol.frame import (
     FRAME_INTS,

@@ -3,15 +3,15 @@
 ``qtm://HOST[:PORT]`` is Qualisys QTM (:mod:`.qtm`); any other address is an NDI tracker over
 the transport it names (``tcp://``, a serial port, ``loop://``). A third party adds a backend
 with an entry point in the group ``mocaplab.trackers``: its name the scheme, its object a class
-implementing :class:`.backend.TrackerBackend` and an ``open(url, settings, wait=...)`` class method, as python-can
-lets packages add interfaces.
+implementing :class:`.backend.TrackerBackend` and an ``open(url, settings, wait=...)`` class
+method, as python-can lets packages add interfaces.
 """
 
 from __future__ import annotations
 
 from importlib.metadata import entry_points
 
-from mocaplab.common import MocapError
+from mocaplab.shared.errors import MocapError
 
 GROUP = "mocaplab.trackers"
 

@@ -19,7 +19,8 @@ from collections.abc import Callable
 from typing import Protocol
 from urllib.parse import urlsplit
 
-from mocaplab.common import TRACKER_PORT, MocapError
+from mocaplab.shared.addresses import TRACKER_PORT
+from mocaplab.shared.errors import MocapError
 
 DEFAULT_TCP_PORT = TRACKER_PORT
 # HOST:PORT with no scheme, the usual slip for tcp://HOST:PORT (no serial device is named so)

@@ -30,7 +30,8 @@ import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
-from mocaplab.common import ConfigError, MocapError, __version__
+from mocaplab.shared.errors import ConfigError, MocapError
+from mocaplab.shared.version import __version__
 
 from ..config import LabConfig
 from .reaper import Reaper

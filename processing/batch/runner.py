@@ -18,7 +18,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mocaplab.common import case_clash, die_with_parent, keep_freed_memory
+from mocaplab.shared.names import case_clash
+from mocaplab.shared.processes import die_with_parent, keep_freed_memory
 
 from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, population, subject_stats

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import SUBJECT_SHEETS, TRIAL_NAME_RULE, case_clash, is_trial_name
+from mocaplab.shared.names import SUBJECT_SHEETS, TRIAL_NAME_RULE, case_clash, is_trial_name
 
 from ..analysis.pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_summary
 from ..config import COMPONENTS, LabConfig

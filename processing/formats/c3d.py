@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import TRIAL_NAME_RULE, is_subject_id, is_trial_name, rate_problem
+from mocaplab.shared.names import TRIAL_NAME_RULE, is_subject_id, is_trial_name
+from mocaplab.shared.rates import rate_problem
 
 from ..errors import C3DError, DataFileError, TrialError
 from ..records import Event, ForcePlate, SubjectRecord, Trial

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.common import is_trial_name
+from mocaplab.shared.names import is_trial_name
 
 from ..config import COMPONENTS, LabConfig, default_config
 from ..errors import DataFileError, WorkbookError

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.common import trial_type as type_of_trial
+from mocaplab.shared.names import trial_type as type_of_trial
 
 from ..analysis.stats import mean_sd_n
 from ..errors import DataFileError

@@ -132,7 +132,7 @@ def join_csv(path: str | Path, parts: list[Path], header: str = CSV_HEADER) -> N
 
 def curves_sheet(trial_type: str) -> str:
     """The ``population.xlsx`` sheet of a trial type's whole-trial curves (types are named in
-    lower case there; a trial type has room for the prefix: ``mocaplab.common.MAX_TRIAL_TYPE``)."""
+    lower case there; a trial type has room for the prefix: ``mocaplab.shared.names.MAX_TRIAL_TYPE``)."""
     return f"curves_{trial_type.lower()}"
 
 

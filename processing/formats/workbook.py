@@ -18,7 +18,7 @@ import numpy as np
 from openpyxl.utils import get_column_letter
 from python_calamine import CalamineError, CalamineWorkbook
 
-from mocaplab.common import (
+from mocaplab.shared.names import (
     KINEMATICS_SHEETS,
     SUBJECT_ID_RULE,
     SUBJECT_SHEETS,

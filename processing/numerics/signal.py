@@ -11,7 +11,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import butter, sosfilt_zi
 
-from mocaplab.common import rate_problem
+from mocaplab.shared.rates import rate_problem
 
 from . import kernels
 

@@ -8,7 +8,7 @@ import re
 
 from mocaplab.acquisition.protocol.codec import encode_ascii_reply
 from mocaplab.acquisition.protocol.errors import Code, error_reply
-from mocaplab.common import MocapError
+from mocaplab.shared.errors import MocapError
 
 __all__ = ["Code", "Refused", "hex_field", "refusal"]
 

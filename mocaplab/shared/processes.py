@@ -1,0 +1,100 @@
+"""Process handling: SIGTERM as an interrupt, signals that stop a loop, a child that dies with its
+parent, and the memory and garbage-collector settings of long-running processes."""
+
+from __future__ import annotations
+
+import gc
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM inside :func:`sigterm_interrupts`: unwinds like Ctrl-C, so the same clean-up runs
+    (child processes killed, scratch folders removed)."""
+
+
+@contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """While the block runs (in the main thread), SIGTERM raises :class:`Terminated`."""
+    def handler(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event that SIGINT and SIGTERM set while the block runs (handlers restored after)."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def die_with_parent(sig: int) -> bool:
+    """On Linux, have this process get ``sig`` when the one that started it dies, even by SIGKILL
+    (``PR_SET_PDEATHSIG``); whether that could be set. For a child, before or after exec."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, sig)      # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+MMAP_THRESHOLD = 32 << 20    # glibc's largest: blocks up to this come from the heap, not mmap
+TRIM_THRESHOLD = 256 << 20   # freed heap is kept up to this, not handed back at once
+
+
+def keep_freed_memory() -> bool:
+    """For a batch process, once: have glibc keep the memory it frees for the next allocation
+    instead of returning each block of over 128 kB to the system (``mallopt``); whether that
+    could be set. A trial's arrays are allocated and freed again for every trial, and on a
+    virtual machine each page of a block fresh from the system costs a fault of microseconds
+    when first written (docs/kinetics.md, "Speed": half of a 1,000-frame trial's kinetics).
+    The process keeps its peak size instead of shrinking between trials."""
+    global _freed_kept
+    if _freed_kept is None:
+        _freed_kept = False
+        if sys.platform.startswith("linux"):
+            import ctypes
+
+            try:
+                libc = ctypes.CDLL(None)
+                _freed_kept = bool(libc.mallopt(-3, MMAP_THRESHOLD)      # M_MMAP_THRESHOLD
+                                   and libc.mallopt(-1, TRIM_THRESHOLD))  # M_TRIM_THRESHOLD
+            except (OSError, AttributeError):     # not glibc
+                pass
+    return _freed_kept
+
+
+_freed_kept: bool | None = None
+
+
+SWITCH_INTERVAL_S = 0.0005   # a live process's threads hand the GIL on within this (5 ms default)
+
+
+def settle_gc() -> None:
+    """For a long-running live process, once it is set up: what start-up built is frozen out of
+    the garbage collector, and full collections (a pass over every object, such as a daemon's
+    thousands of recent frames) come a hundred times less often. Frames, bus messages and
+    angles make no reference cycles, so nothing piles up; the stream loses its GC stalls."""
+    gc.collect()
+    gc.freeze()
+    first, second, _ = gc.get_threshold()
+    gc.set_threshold(first, second, 1000)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
