@@ -271,7 +271,7 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
     segments' kinematics and Newton-Euler; with the force and marker low-pass, and without."""
     from dataclasses import replace
 
-    from mocaplab.processing.analysis.kinetics import trial_plates
+    from mocaplab.processing.analysis.kinetics import kinetic_plates
     from mocaplab.processing.analysis.pipeline import process_trial
     from mocaplab.shared.processes import keep_freed_memory
 
@@ -291,12 +291,12 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
     def run(cfg) -> None:
         for _ in range(repeat):
             for trial, clean, info in work:
-                trial_plates(trial, clean, layout.names, cfg, where="bench",
+                kinetic_plates(trial, clean, layout.names, cfg, where="bench",
                              max_gap_s=0.2).dynamics(info)
 
     for cfg in (config, plain):       # the compiled passes loaded from their cache off the clock
         trial, clean, info = work[0]
-        trial_plates(trial, clean, layout.names, cfg, where="bench", max_gap_s=0.2).dynamics(info)
+        kinetic_plates(trial, clean, layout.names, cfg, where="bench", max_gap_s=0.2).dynamics(info)
     filtered, unfiltered = best_of(lambda: run(config), 3), best_of(lambda: run(plain), 3)
     print(f"kinetics numeric core, {frames:,} frames ({trials} gait trials of 10 s with 2 "
           f"plates at 1,000 Hz, each {repeat} times):")

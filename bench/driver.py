@@ -96,7 +96,7 @@ def tcp_rate(speed: float, seconds: float) -> None:
     sim = Child("simulate", ["simulate", "--preload", "--speed", str(speed), "--listen",
                              "127.0.0.1:0"], Path(tempfile.mkdtemp(prefix="mocaplab-bench-")))
     try:
-        url = sim.wait_event("ready", 60)["tracker"]
+        url = sim.wait_announcement("ready", 60)["tracker"]
         tracker = Tracker.open(url, TrackerSettings(timeout_s=5.0))
         tracker.connect()
         tracker.load_tools()

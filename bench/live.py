@@ -111,7 +111,7 @@ def sustain(rate: float, seconds: float) -> bool:
                     stop = msg.header
             t_end = time.monotonic_ns()
             after = chain.daemon.status()
-            chain.children["record"].wait_event("saved", 300 + seconds, subject="L1",
+            chain.children["record"].wait_announcement("saved", 300 + seconds, subject="L1",
                                                 trial="run01")
             save_s = (time.monotonic_ns() - t_end) / 1e9
             # a long fast trial takes several workbooks (run01, run01-2... in L1.xlsx, L1.2.xlsx)

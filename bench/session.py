@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus.client import DaemonClient, Refused
+from mocaplab.acquisition.bus.client import DaemonClient, RequestRefused
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT
 from mocaplab.acquisition.bus.schema import TrialStart, TrialStop, event_of
 from mocaplab.acquisition.bus.sockets import Subscriber
@@ -61,7 +61,7 @@ def main() -> None:
         for name in names:
             try:
                 daemon.start_trial("S01", name)
-            except Refused as exc:
+            except RequestRefused as exc:
                 raise SystemExit(f"start_trial refused: {exc}") from None
             got = bus.receive_until(lambda m: m.topic == TOPIC_EVENT and
                                     isinstance(event_of(m.header), TrialStart), 30)
@@ -71,7 +71,7 @@ def main() -> None:
             # the trial's first frame is the one after ``after_frame``; it holds ``wanted``
             try:
                 daemon.stop_trial(start.after_frame + wanted)
-            except Refused as exc:
+            except RequestRefused as exc:
                 raise SystemExit(f"stop_trial refused: {exc}") from None
             got = bus.receive_until(lambda m: m.topic == TOPIC_EVENT and
                                     isinstance(event_of(m.header), TrialStop),
@@ -80,7 +80,7 @@ def main() -> None:
                 raise SystemExit(f"{name} did not stop")
             stop_wall[name] = event_of(got.header).t_wall_ns
         # the recorder stamps its saved line once both workbooks hold the trial
-        save_s = {name: (record.wait_event("saved", 600, subject="S01", trial=name)["t_wall_ns"]
+        save_s = {name: (record.wait_announcement("saved", 600, subject="S01", trial=name)["t_wall_ns"]
                          - stop_wall[name]) / 1e9 for name in names}
         peak = peak_rss_mb(record.pid)
         bus.close()

@@ -29,7 +29,7 @@ from mocaplab.chain import Child
 def start_simulator() -> tuple[Child, str, int]:
     sim = Child("simulate", ["simulate", "--preload", "--listen", "127.0.0.1:0"],
                 Path(tempfile.mkdtemp(prefix="mocaplab-bench-")))
-    url = sim.wait_event("ready", 60)["tracker"]
+    url = sim.wait_announcement("ready", 60)["tracker"]
     host, port = url.removeprefix("tcp://").rsplit(":", 1)
     return sim, host, int(port)
 

@@ -13,11 +13,11 @@ from importlib import metadata
 
 from mocaplab import __version__
 
-GROUP = "mocaplab.commands"
+COMMAND_GROUP = "mocaplab.commands"
 
 
 def _commands() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=GROUP)}
+    return {ep.name: ep for ep in metadata.entry_points(group=COMMAND_GROUP)}
 
 
 def _usage(commands: dict[str, metadata.EntryPoint]) -> str:

@@ -4,8 +4,9 @@ with SIGTERM (a kill only if one ignores it for ``stop_timeout_s``).
 
 The demo, the end-to-end tests and ``bench/live.py`` all start the chain through :class:`Chain`.
 Every child runs with ``--json-events``: besides its sentences for people it prints one JSON
-object per line for each event (``ready`` with the addresses it bound, the recorder's ``saved``),
-which a thread reads into :attr:`Child.events`, waited on with :meth:`Child.wait_event`. A
+object per line for each announcement (``ready`` with the addresses it bound, the recorder's
+``saved``), which a thread reads into :attr:`Child.announcements`, waited on with
+:meth:`Child.wait_announcement`. A
 child's stderr (the log) goes to ``<folder>/logs/<name>.log``.
 """
 
@@ -40,7 +41,7 @@ class Child:
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "ab")
         self.lines: list[str] = []
-        self.events: list[dict] = []
+        self.announcements: list[dict] = []   # its --json-events lines, in order
         self._changed = threading.Condition()
         self.proc = subprocess.Popen(
             # -P: the child imports the same installed mocaplab as this process, never a
@@ -70,12 +71,12 @@ class Child:
             with self._changed:
                 self.lines.append(text)
                 if isinstance(event, dict) and "event" in event:
-                    self.events.append(event)
+                    self.announcements.append(event)
                 self._changed.notify_all()
         with self._changed:
             self._changed.notify_all()
 
-    def wait_event(self, event: str | tuple[str, ...], timeout_s: float, **match: object) -> dict:
+    def wait_announcement(self, event: str | tuple[str, ...], timeout_s: float, **match: object) -> dict:
         """The first JSON event named ``event`` (or any of a tuple of names) whose fields equal
         ``match``; raises :class:`MocapError` (with the end of the log) if the process exits or
         time runs out."""
@@ -84,7 +85,7 @@ class Child:
         want = " or ".join(map(repr, names)) + (f" with {match}" if match else "")
         with self._changed:
             while True:
-                for e in self.events:
+                for e in self.announcements:
                     if e.get("event") in names and all(e.get(k) == v for k, v in match.items()):
                         return e
                 left = deadline - time.monotonic()
@@ -156,26 +157,26 @@ class Chain:
         try:
             if "simulate" in self.parts:
                 sim = self._spawn("simulate", ["--preload", "--listen", "127.0.0.1:0"])
-                ready = sim.wait_event("ready", t)
+                ready = sim.wait_announcement("ready", t)
                 self.tracker_url, self.device_t0_ns = ready["tracker"], int(ready["device_t0_ns"])
             if "acquire" in self.parts:
                 acq = self._spawn("acquire", [
                     "--tracker", self.tracker_url, "--bus", LOOPBACK_ANY, "--control",
                     LOOPBACK_ANY, "--journal", str(self.journal_dir), "--subjects",
                     str(self.recordings)])
-                ready = acq.wait_event("ready", t)
+                ready = acq.wait_announcement("ready", t)
                 self.bus, self.control = ready["bus"], ready["control"]
             if "record" in self.parts:
                 self.start_recorder()
             if "monitor" in self.parts:
                 mon = self._spawn("monitor", ["--bus", self.bus, "--publish", LOOPBACK_ANY,
                                               "--control", self.control, "--no-view"])
-                self.angles = mon.wait_event("ready", t)["angles"]
+                self.angles = mon.wait_announcement("ready", t)["angles"]
             if "dashboard" in self.parts:
                 dash = self._spawn("dashboard", ["--bus", self.bus, "--angles", self.angles,
                                                  "--control", self.control,
                                                  "--listen", "127.0.0.1:0"])
-                ready = dash.wait_event("ready", t)
+                ready = dash.wait_announcement("ready", t)
                 self.page, self.feed = ready["page"], ready["feed"]
         except BaseException:
             self.stop()
@@ -186,7 +187,7 @@ class Chain:
         """Start the recorder (again, as after a crash), once it listens."""
         rec = self._spawn("record", ["--out", str(self.recordings), "--bus", self.bus,
                                      "--control", self.control, *extra])
-        rec.wait_event("ready", self.start_timeout_s)
+        rec.wait_announcement("ready", self.start_timeout_s)
         return rec
 
     def stop(self, *, keep: tuple[str, ...] = ()) -> dict[str, int]:

@@ -354,7 +354,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
         recorder = chain.children["record"]
         failed = []
         for sid, trial in session.recorded:
-            done = recorder.wait_event(("saved", "failed"), 120, subject=sid, trial=trial)
+            done = recorder.wait_announcement(("saved", "failed"), 120, subject=sid, trial=trial)
             if done["event"] == "failed":
                 failed.append(f"{trial} of {sid} ({done.get('reason')})")
         say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics"

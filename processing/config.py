@@ -194,8 +194,8 @@ SEGMENT_ROWS = ("male_thigh", "male_shank", "male_foot", "female_thigh", "female
                 "female_foot")
 GAIT_EVENTS = ("file", "detect")
 PELVIS_ANGLES = ("tilt", "obliquity", "rotation")
-AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
-UP_AXES = ("auto",) + AXES
+AXIS_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
+UP_AXES = ("auto",) + AXIS_CHOICES
 GAIT_SIDES = ("L", "R")
 
 
@@ -563,8 +563,8 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
     vertical = g_r.get("vertical", str, default.vertical)
     forward = g_r.get("foot_forward", str, default.foot_forward)
     for key, value in (("vertical", vertical), ("foot_forward", forward)):
-        if value not in AXES:
-            raise g_r.fail(key, f"{value!r} is not one of {', '.join(AXES)}")
+        if value not in AXIS_CHOICES:
+            raise g_r.fail(key, f"{value!r} is not one of {', '.join(AXIS_CHOICES)}")
     pelvis_body, feet = default.pelvis_body, default.feet
     if "segments" in g_r.table:
         s_r = g_r.sub("segments")

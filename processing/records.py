@@ -14,7 +14,7 @@ from mocaplab.shared.names import trial_type
 
 
 @dataclass(frozen=True)
-class Event:
+class MarkedEvent:
     """A moment a file marks in its trial (a C3D ``EVENT``): ``Foot Strike`` on the ``Left``.
 
     ``time_s`` is on the trial's own clock, the one its ``time_s`` column uses."""
@@ -58,7 +58,7 @@ class Trial:
     marker_names: tuple[str, ...]
     markers: np.ndarray
     notes: tuple[str, ...] = ()     # what the reader set aside (formula cells), said in warnings
-    events: tuple[Event, ...] = ()  # what the file marks in the trial (C3D files)
+    events: tuple[MarkedEvent, ...] = ()  # what the file marks in the trial (C3D files)
     plates: tuple[ForcePlate, ...] = ()   # the force plates recorded with it (C3D files)
     plate_errors: tuple[str, ...] = ()    # why a plate of the file could not be read, a line each
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from mocaplab.shared.addresses import LOOPBACK, TRACKER_PORT, is_loopback_host
+from mocaplab.shared.addresses import LOOPBACK, QTM_PORT, TRACKER_PORT, is_loopback_host
 from mocaplab.shared.cli import (
     add_json_events,
     announce,
@@ -202,7 +202,7 @@ def _serve_qtm(args, scene, source: str) -> int:
     """The trial over QTM's real-time protocol (:mod:`.qtm`) until a signal stops it."""
     from mocaplab.processing.config import load_config
 
-    from .qtm import QTM_PORT, QtmServer
+    from .qtm import QtmServer
 
     def say(line: str) -> None:
         print(line, flush=True)

@@ -38,20 +38,19 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from mocaplab.acquisition.protocol.frame import quaternion_to_matrix
-from mocaplab.shared.addresses import LOOPBACK
+from mocaplab.shared.addresses import LOOPBACK, QTM_PORT
 
 from .scene import Scene
 
 log = logging.getLogger(__name__)
 
-QTM_PORT = 22223
 HEADER = struct.Struct("<II")
 DATA_HEAD = struct.Struct("<qII")
 COMPONENT = struct.Struct("<II")
 MAX_PACKET = 64 * 1024            # no command a client needs is longer
 ERROR, COMMAND, XML, DATA, NO_MORE_DATA, EVENT = 0, 1, 2, 3, 4, 6
 COMPONENT_3D, COMPONENT_FORCE, COMPONENT_6D = 1, 4, 5
-COMPONENTS = {"3d": COMPONENT_3D, "6d": COMPONENT_6D, "force": COMPONENT_FORCE}
+QTM_COMPONENTS = {"3d": COMPONENT_3D, "6d": COMPONENT_6D, "force": COMPONENT_FORCE}
 COP_THRESHOLD_N = 20.0            # below it a plate's application point is NaN
 EVENT_CONNECTED, EVENT_RT_FROM_FILE_STARTED = 1, 8
 VERSIONS = (8, 25)                # 1.8 to 1.25
@@ -258,12 +257,12 @@ class _Client:
                                          f"simulator knows"))
 
     def _components(self, args: list[str]) -> list[int] | None:
-        if not args or any(a not in COMPONENTS for a in args):
-            bad = next((a for a in args if a not in COMPONENTS), "none")
+        if not args or any(a not in QTM_COMPONENTS for a in args):
+            bad = next((a for a in args if a not in QTM_COMPONENTS), "none")
             self.send(text_packet(ERROR, f"Parse error: component {bad!r} (this simulator "
                                          f"serves 3D, 6D and Force)"))
             return None
-        return [COMPONENTS[a] for a in args]
+        return [QTM_COMPONENTS[a] for a in args]
 
     def _divisor(self, args: list[str]) -> int | None:
         rate = self.server.qtm.scene.rate_hz

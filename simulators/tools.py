@@ -23,7 +23,7 @@ import struct
 import numpy as np
 
 ROM_SIZE = 752
-MAGIC = b"NDI\x00"
+ROM_MAGIC = b"NDI\x00"
 MOCAPLAB = b"MOCAPLAB"
 
 
@@ -41,7 +41,7 @@ def make_rom(name: str, geometry_mm: np.ndarray) -> bytes:
     if len(raw) > 20:
         raise ValueError(f"tool name {name!r} is longer than 20 characters")
     rom = bytearray(ROM_SIZE)
-    rom[0:4] = MAGIC
+    rom[0:4] = ROM_MAGIC
     rom[8:16] = MOCAPLAB
     rom[0x10] = n
     struct.pack_into(f"<{3 * n}f", rom, 0x14, *geometry_mm.ravel().tolist())
@@ -53,7 +53,7 @@ def make_rom(name: str, geometry_mm: np.ndarray) -> bytes:
 
 def check_rom(data: bytes) -> str | None:
     """None when ``data`` is a well-formed tool file, else what is wrong with it."""
-    if len(data) < 0x264 or data[:4] != MAGIC:
+    if len(data) < 0x264 or data[:4] != ROM_MAGIC:
         return "not an NDI tool definition (no NDI header)"
     (stored,) = struct.unpack_from("<H", data, 4)
     if stored != rom_checksum(data) or data[6:8] != b"\x00\x00":

@@ -90,7 +90,7 @@ def test_ndicapy_finds_and_reads_the_aurora_sensors(scenes, tmp_path):
                             "--listen", "127.0.0.1:0"],
                 tmp_path / "logs")
     try:
-        host, port = sim.wait_event("ready", 60)["tracker"].removeprefix("tcp://").rsplit(":", 1)
+        host, port = sim.wait_announcement("ready", 60)["tracker"].removeprefix("tcp://").rsplit(":", 1)
         dev = ndicapy.ndiOpenNetwork(host, int(port))
         assert dev is not None
         try:

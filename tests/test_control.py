@@ -55,10 +55,10 @@ def test_every_request_round_trips_and_has_its_reply_type():
     requests = [schema.StatusRequest(), schema.StartTrial("S01", "gait01"), schema.StopTrial(),
                 schema.StopTrial(17), schema.Digitize("S01", "VRASIS"), schema.Shutdown(),
                 schema.Report("recorder", "h:1", 10, 2), schema.Events(5),
-                schema.Saved("S01", "gait01", 400, "no kinematics"), schema.Session("S01"),
+                schema.Saved("S01", "gait01", 400, "no kinematics"), schema.SessionRequest("S01"),
                 schema.NextTrial("S01", "gait")]
     assert {type(r) for r in requests} == set(schema.REQUEST_TYPES) == set(schema.REPLY_OF)
-    assert {schema.command_of(r) for r in requests} == set(schema.Command)
+    assert {schema.command_of(r) for r in requests} == set(schema.ControlCommand)
     for r in requests:
         raw = schema.encode_request(r)
         assert json.loads(raw)["cmd"] == schema.command_of(r)
@@ -74,7 +74,7 @@ def test_replies_and_refusals_are_read_as_their_types():
                                "last_frame": 9}
     assert schema.decode_reply(raw, schema.TrialStopped) == stopped
     assert json.loads(schema.encode_reply(schema.Done())) == {"ok": True}
-    refused = schema.decode_reply(schema.refusal("no trial\nis recording"), schema.TrialStopped)
+    refused = schema.decode_reply(schema.encode_refusal("no trial\nis recording"), schema.TrialStopped)
     assert refused == schema.Refusal("no trial is recording")
     with pytest.raises(schema.BadMessage):                 # a reply that is not a TrialStopped
         schema.decode_reply(b'{"ok": true, "subject": "S01"}', schema.TrialStopped)

@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 
 from mocaplab.acquisition.bus.angles import decode_angles
 from mocaplab.acquisition.bus.schema import StartTrial
-from mocaplab.acquisition.services.dashboard import MAX_RATE_HZ, MessageError, check_control
+from mocaplab.acquisition.services.dashboard import MAX_FEED_HZ, MessageError, check_control
 from mocaplab.processing.config import default_config
 
 from helpers import DashboardChain as Running
@@ -58,7 +58,7 @@ def test_the_feed_sends_the_newest_angles_at_a_bounded_rate_and_a_status_each_se
                 stamps.append(time.monotonic())
         rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
         # the simulator runs at 100 Hz: decimated to at most 60 a second, and at least 20
-        assert 20 <= rate <= MAX_RATE_HZ * 1.15, rate
+        assert 20 <= rate <= MAX_FEED_HZ * 1.15, rate
         last = angles[-1]
         assert set(last["joints"]) == {j.name for j in default_config().joints}
         assert all(len(v) == 3 for v in last["joints"].values())
@@ -239,7 +239,7 @@ def test_a_stalled_browser_is_sent_the_newest_frame_not_a_backlog(running):
                 break
             before += 1
         # what waited in the pipes is at most the decimated stream of those 3 s, read at once
-        assert before <= 3.0 * MAX_RATE_HZ * 1.2, before
+        assert before <= 3.0 * MAX_FEED_HZ * 1.2, before
         assert time.monotonic() - t0 < 2.0
 
 

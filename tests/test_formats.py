@@ -17,7 +17,7 @@ from mocaplab.processing.cli import batch_command, export_command
 from mocaplab.processing.errors import C3DError, DataFileError
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
-from mocaplab.processing.records import Event, Trial
+from mocaplab.processing.records import MarkedEvent, Trial
 from mocaplab.processing.synthetic import make_subject
 
 opensim = pytest.importorskip("opensim")
@@ -97,7 +97,7 @@ def test_a_c3d_from_another_program_reads_as_its_points_say(tmp_path, rng):
     np.testing.assert_array_equal(trial.frame, np.arange(241, 241 + n))
     np.testing.assert_allclose(trial.time_s, (np.arange(241, 241 + n) - 1) / 200.0, rtol=0,
                                atol=1e-12)
-    assert trial.events == (Event("Foot Off", "Right", 0.75), Event("Foot Strike", "Left", 1.25))
+    assert trial.events == (MarkedEvent("Foot Off", "Right", 0.75), MarkedEvent("Foot Strike", "Left", 1.25))
     assert info["Bodymass"] == 64.5 and info["mass_kg"] == 64.5 and info["LLegLength"] == 880.0
 
 
@@ -325,7 +325,7 @@ def test_export_refuses_what_a_file_cannot_give(tmp_path, subject, capsys):
 
 
 def test_c3d_export_carries_info_and_events(tmp_path, subject):
-    trial = dataclasses.replace(subject.record.trials[1], events=(Event("Foot Strike", "Left", 0.5),))
+    trial = dataclasses.replace(subject.record.trials[1], events=(MarkedEvent("Foot Strike", "Left", 0.5),))
     write_c3d(tmp_path / "x.c3d", trial, rate_hz=100.0, info=subject.record.info)
     info, back = read_c3d(tmp_path / "x.c3d")
     assert info["height_cm"] == subject.record.info["height_cm"]

@@ -17,7 +17,7 @@ from mocaplab.processing.numerics.gait import (
     file_events,
     progression,
 )
-from mocaplab.processing.records import Event
+from mocaplab.processing.records import MarkedEvent
 
 RATE, STRIDE, SPEED = 100.0, 1.1, 1200.0          # Hz, s, mm/s
 OFF_PCT = 62.0
@@ -123,8 +123,8 @@ def test_cycles_give_stride_time_length_speed_and_foot_off():
 
 def test_a_trials_own_events_are_taken_at_their_rows():
     t = np.arange(300) / RATE
-    marks = (Event("Foot Strike", "Left", 0.504), Event("Foot Off", "Right", 1.0),
-             Event("General", "General", 1.2), Event("Foot Strike", "Right", 9.0))
+    marks = (MarkedEvent("Foot Strike", "Left", 0.504), MarkedEvent("Foot Off", "Right", 1.0),
+             MarkedEvent("General", "General", 1.2), MarkedEvent("Foot Strike", "Right", 9.0))
     events = file_events(t, marks)
     assert [(e.side, e.event, e.index, e.source) for e in events] == [
         ("L", FOOT_STRIKE, 50, "file"), ("R", FOOT_OFF, 100, "file")]
@@ -237,7 +237,7 @@ def test_a_trials_own_c3d_events_are_used_with_file_and_passed_over_with_detect(
 
     s = walking_subject(noise_mm=0.0, gaps=False)
     trial = s.record.trials[1]
-    shifted = tuple(Event("Foot Strike" if k == FOOT_STRIKE else "Foot Off",
+    shifted = tuple(MarkedEvent("Foot Strike" if k == FOOT_STRIKE else "Foot Off",
                           "Left" if side == "L" else "Right", when + 0.05)
                     for side, k, when in s.walks["gait01"].events if when + 0.05 < trial.time_s[-1])
     on_file = dataclasses.replace(trial, frame=trial.frame + 1, events=shifted)

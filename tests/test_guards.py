@@ -65,12 +65,12 @@ def test_a_tracker_without_tools_is_reported_by_the_simulator_and_the_daemon(tmp
     sim = Child("simulate", ["simulate", "--listen", "127.0.0.1:0"], tmp_path / "logs")
     acq = None
     try:
-        tracker = sim.wait_event("ready", 60)["tracker"]
+        tracker = sim.wait_announcement("ready", 60)["tracker"]
         assert any("no tools in the ports" in line and "--preload" in line for line in sim.lines)
         acq = Child("acquire", ["acquire", "--tracker", tracker, "--bus", "tcp://127.0.0.1:*",
                                 "--control", "tcp://127.0.0.1:*", "--journal", str(tmp_path / "j")],
                     tmp_path / "logs")
-        ready = acq.wait_event("ready", 60)
+        ready = acq.wait_announcement("ready", 60)
         assert ready["tools"] == []
         assert any(line.startswith("warning: the tracker reports no tools") and "--tools" in line
                    for line in acq.lines)

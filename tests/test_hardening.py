@@ -342,7 +342,7 @@ def test_a_scheduler_that_never_answers_or_is_no_scheduler_is_one_line(tmp_path,
     pytest.importorskip("distributed")
     from mocaplab.processing.batch import cluster
 
-    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2)
+    monkeypatch.setattr(cluster, "SCHEDULER_CONNECT_TIMEOUT_S", 2)
     src = tmp_path / "in"
     src.mkdir()
     write_subject_workbook(src / "S01.xlsx", make_subject("S01", seed=1, duration_s=1.0,

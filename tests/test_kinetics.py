@@ -12,7 +12,7 @@ from plate_files import channels, corners, plate_c3d
 from python_calamine import CalamineWorkbook
 from scipy.optimize import brentq
 
-from mocaplab.processing.analysis.kinetics import KineticsError, trial_plates
+from mocaplab.processing.analysis.kinetics import KineticsError, kinetic_plates
 from mocaplab.processing.analysis.pipeline import Layout, process_subject, process_trial
 from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.config import Gait, default_config, parse_config
@@ -312,7 +312,7 @@ def test_external_loads_go_to_opensim_as_computed(tmp_path):
     lab = default_config()
     layout = Layout.from_config(lab)
     _, clean = process_trial(record.trials[0], lab, layout, path="x", known_local={})
-    plates = trial_plates(record.trials[0], clean, layout.names, lab, where="x", max_gap_s=0.2)
+    plates = kinetic_plates(record.trials[0], clean, layout.names, lab, where="x", max_gap_s=0.2)
     table = opensim.TimeSeriesTable(str(tmp_path / "o" / "S03_gait01_grf.mot"))
     labels = list(table.getColumnLabels())
     got = table.getMatrix().to_numpy()
@@ -502,20 +502,20 @@ def test_the_heel_and_toe_are_gap_filled_and_a_missing_point_refused_for_its_tri
     gappy[300, heel, 2] = -3.7e28                     # NDI's sentinel
     for markers in (trial.markers, gappy):
         t = replace(trial, markers=markers)
-        plates = trial_plates(t, clean, layout.names, lab, where="S05", max_gap_s=0.2)
+        plates = kinetic_plates(t, clean, layout.names, lab, where="S05", max_gap_s=0.2)
         got = plates.point("RHEE")
         want = fill_gaps(markers[:, [heel]], t.time_s, max_gap_s=0.2)[:, 0]
         np.testing.assert_array_equal(got, want)
         assert np.isfinite(got).all()
-    kept = trial_plates(trial, clean, layout.names, lab, where="S05", max_gap_s=0.2).plan
+    kept = kinetic_plates(trial, clean, layout.names, lab, where="S05", max_gap_s=0.2).plan
     lacking = replace(trial, marker_names=tuple("XHEE" if m == "RHEE" else m
                                                 for m in trial.marker_names))
     with pytest.raises(KineticsError) as refused:
-        trial_plates(lacking, clean, layout.names, lab, where="S05", max_gap_s=0.2)
+        kinetic_plates(lacking, clean, layout.names, lab, where="S05", max_gap_s=0.2)
     assert str(refused.value) == (f"S05: sheet {trial.name!r}: kinetics: point 'RHEE' is not "
                                   f"in the trial")
-    again = trial_plates(trial, clean, layout.names, lab, where="S05", max_gap_s=0.2)
+    again = kinetic_plates(trial, clean, layout.names, lab, where="S05", max_gap_s=0.2)
     assert again.plan is kept
     other = replace(lab, kinetics=replace(lab.kinetics, resolution="proximal"))
-    assert trial_plates(trial, clean, layout.names, other, where="S05",
+    assert kinetic_plates(trial, clean, layout.names, other, where="S05",
                         max_gap_s=0.2).plan.resolution == 1 and kept.resolution == 0

@@ -36,7 +36,7 @@ def test_trial_survives_tracker_faults(tmp_path, fault, options):
                          context=ctx, timeout_s=60)        # the fault happened, and is over
             frames(chain.bus, 30, context=ctx)             # frames again after the recovery
             assert ask({"cmd": "stop_trial"})["ok"]
-            chain.children["record"].wait_event("saved", 60, subject="F1", trial="gait01")
+            chain.children["record"].wait_announcement("saved", 60, subject="F1", trial="gait01")
             angles = Subscriber(chain.angles, (TOPIC_ANGLES,), context=ctx)
             try:                                           # the monitor lived through it too
                 assert angles.receive(timeout_s=5) is not None
@@ -94,7 +94,7 @@ def test_mistakes_and_a_killed_recorder_along_the_chain(tmp_path):
             chain.start_recorder()
             frames(chain.bus, 50, context=ctx)
             assert ask({"cmd": "stop_trial"})["ok"]
-            chain.children["record"].wait_event("saved", 60, subject="K1", trial="gait01")
+            chain.children["record"].wait_announcement("saved", 60, subject="K1", trial="gait01")
             status = ask({"cmd": "status"})
             statuses = chain.stop()
     finally:

@@ -22,7 +22,7 @@ def served(tmp_path_factory):
     sim = Child("simulate", ["simulate", "--listen", "127.0.0.1:0", "--tools-out", str(folder)],
                 folder / "logs")
     try:
-        url = sim.wait_event("ready", 60)["tracker"]     # written after the tool files
+        url = sim.wait_announcement("ready", 60)["tracker"]     # written after the tool files
         host, port = url.removeprefix("tcp://").rsplit(":", 1)
         roms = [str(folder / f"{name}.rom") for name in scene.names]
         yield (host, int(port)), scene, roms

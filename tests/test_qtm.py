@@ -95,7 +95,7 @@ def test_mocaplab_simulate_serves_qtm_to_qtm_rt(tmp_path):
     sim = Child("simulate", ["simulate", "--protocol", "qtm", "--listen", "127.0.0.1:0"],
                 tmp_path / "logs")
     try:
-        url = sim.wait_event("ready", 60)["tracker"]
+        url = sim.wait_announcement("ready", 60)["tracker"]
         assert url.startswith("qtm://127.0.0.1:")
         host, port = url.removeprefix("qtm://").rsplit(":", 1)
         xml, packets = asyncio.run(stream((host, int(port)), 20))
@@ -638,7 +638,7 @@ def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: 
                 else:
                     frames(chain.bus, scene.n_frames + 20, context=ctx, timeout_s=60)
                 assert control_request(ctx, chain.control, stop, timeout_s=10)["ok"]
-                chain.children["record"].wait_event("saved", 120, subject=subject, trial=trial)
+                chain.children["record"].wait_announcement("saved", 120, subject=subject, trial=trial)
     finally:
         server.stop()
         ctx.term()

@@ -12,12 +12,12 @@ import pytest
 import mocaplab
 import mocaplab.acquisition
 from mocaplab.acquisition.bus import schema
-from mocaplab.acquisition.bus.schema import REQUEST_TYPES, Command, EventName
+from mocaplab.acquisition.bus.schema import REQUEST_TYPES, ControlCommand, EventName
 
 PACKAGE = Path(mocaplab.__file__).resolve().parent
 ROOT = Path(__file__).resolve().parents[1]
-SCHEMA = Path(schema.__file__).resolve()
-CLIENT = SCHEMA.with_name("client.py")
+SCHEMA_FILE = Path(schema.__file__).resolve()
+CLIENT = SCHEMA_FILE.with_name("client.py")
 # the layers that speak to the daemon (processing and the simulators never do, by the layer rule)
 ACQUISITION = Path(mocaplab.acquisition.__file__).resolve().parent
 SPEAKERS = [ACQUISITION, PACKAGE / "chain.py", PACKAGE / "demo.py", ROOT / "bench"]
@@ -29,7 +29,7 @@ def _sources() -> list[Path]:
     files = []
     for where in SPEAKERS:
         files += [where] if where.suffix == ".py" else sorted(where.rglob("*.py"))
-    return [f for f in files if f.resolve() != SCHEMA]
+    return [f for f in files if f.resolve() != SCHEMA_FILE]
 
 
 def _breaches(path: Path) -> list[str]:
@@ -82,17 +82,17 @@ def test_the_pages_requests_are_the_schemas():
     """Every request the page sends names a declared command and only fields that command
     takes (a typo here would be refused by the daemon at the operator's click)."""
     page = _page()
-    fields_of = {Command(t.__struct_config__.tag): {f.encode_name for f in msgspec.structs.fields(t)}
+    fields_of = {ControlCommand(t.__struct_config__.tag): {f.encode_name for f in msgspec.structs.fields(t)}
                  for t in REQUEST_TYPES}
     sent = re.findall(r"send\(\{\s*cmd:\s*\"(\w+)\"((?:,\s*\w+:[^,}]*?(?:\([^)]*\))?)*)\s*\}\)",
                       page)
     assert len(sent) >= 5, sent
     for cmd, rest in sent:
-        assert cmd in set(Command), cmd
+        assert cmd in set(ControlCommand), cmd
         keys = set(re.findall(r",\s*(\w+):", rest))
-        assert keys <= fields_of[Command(cmd)], (cmd, keys)
+        assert keys <= fields_of[ControlCommand(cmd)], (cmd, keys)
     compared = re.findall(r"\.cmd\s*===?\s*\"(\w+)\"", page)
-    assert compared and set(compared) <= set(Command)
+    assert compared and set(compared) <= set(ControlCommand)
 
 
 def test_the_pages_event_names_are_the_schemas():
@@ -109,5 +109,5 @@ def test_the_pages_event_names_are_the_schemas():
 def test_each_request_type_answers_its_own_command(kind):
     """The tag a request type is sent under is its command, and each command has one type."""
     tag = kind.__struct_config__.tag
-    assert tag in set(Command)
+    assert tag in set(ControlCommand)
     assert [t for t in REQUEST_TYPES if t.__struct_config__.tag == tag] == [kind]

@@ -20,7 +20,7 @@ from mocaplab.processing.formats.reference import (
     GPS_VARIABLES,
     MIN_SUBJECTS,
     Reference,
-    ReferenceError,
+    ReferencePopulationError,
     build_reference,
     import_normative,
     overall_gps,
@@ -166,12 +166,12 @@ def test_a_reference_built_from_batch_results_scores_a_subject(results, tmp_path
 
 def test_a_reference_refuses_too_few_subjects_and_another_labs_layout(results, tmp_path):
     books = sorted((results / "typical").iterdir())
-    with pytest.raises(ReferenceError, match=f"needs at least {MIN_SUBJECTS}"):
+    with pytest.raises(ReferencePopulationError, match=f"needs at least {MIN_SUBJECTS}"):
         build_reference(books[:MIN_SUBJECTS - 1], trial_type="gait", lab="paper")
-    with pytest.raises(ReferenceError, match=r"variable 'LToe_flexion' \(L cycles\) is missing"):
+    with pytest.raises(ReferencePopulationError, match=r"variable 'LToe_flexion' \(L cycles\) is missing"):
         build_reference(books, trial_type="gait", lab="paper",
                         gps_variables=GPS_VARIABLES + ("{S}Toe_flexion",))
-    with pytest.raises(ReferenceError, match=r"0 subject\(s\) with stairs cycles"):
+    with pytest.raises(ReferencePopulationError, match=r"0 subject\(s\) with stairs cycles"):
         build_reference(books, trial_type="stairs", lab="paper")
 
 
@@ -179,7 +179,7 @@ def test_a_subject_without_a_variable_or_a_cycle_is_a_one_line_failure():
     ref = flat_reference()
     curves = subject_like(ref)
     del curves[("RFoot_progression", "R")]
-    with pytest.raises(ReferenceError, match="no R cycle gives variable 'RFoot_progression'"):
+    with pytest.raises(ReferencePopulationError, match="no R cycle gives variable 'RFoot_progression'"):
         score(curves, ref, where="S09")
 
 
@@ -192,16 +192,16 @@ def test_a_bad_reference_file_is_refused_naming_the_key(tmp_path, results):
     doc["curves"][3]["mean"][7] = "x"
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(doc))
-    with pytest.raises(ReferenceError, match=r"curves\[3\]\.mean: 'x' is not a finite number"):
+    with pytest.raises(ReferencePopulationError, match=r"curves\[3\]\.mean: 'x' is not a finite number"):
         read_reference(bad)
     bad.write_text('{"schema": "mocaplab-reference", "version": 9}')
-    with pytest.raises(ReferenceError, match="version: 9 is not a version"):
+    with pytest.raises(ReferencePopulationError, match="version: 9 is not a version"):
         read_reference(bad)
     bad.write_text("[1, 2")
-    with pytest.raises(ReferenceError, match="not JSON"):
+    with pytest.raises(ReferencePopulationError, match="not JSON"):
         read_reference(bad)
     bad.write_text(ref_path.read_text().replace('"mean": [', '"mean": [NaN, ', 1))
-    with pytest.raises(ReferenceError, match="NaN is not a number a reference holds"):
+    with pytest.raises(ReferencePopulationError, match="NaN is not a number a reference holds"):
         read_reference(bad)
 
 
@@ -219,7 +219,7 @@ def test_normative_data_imported_from_csv(tmp_path):
     rows = score(subject_like(ref), ref, where="S")
     assert all(g == 0.0 and math.isnan(z) for _, _, g, z in rows)   # no distribution: no z
     path.write_text("variable,side,percent,mean,sd,n\nLKnee_flexion,Q,0,1,1,1\n")
-    with pytest.raises(ReferenceError, match=r"row 2: side 'Q'"):
+    with pytest.raises(ReferencePopulationError, match=r"row 2: side 'Q'"):
         import_normative(path, lab="paper", trial_type="gait")
 
 

@@ -54,7 +54,7 @@ def record_a_trial(control: str, recorder: Child, name: str) -> dict:
         assert time.monotonic() < deadline
         time.sleep(0.05)
     assert ask(control, {"cmd": "stop_trial"})["ok"]
-    return recorder.wait_event("saved", WAIT_S, trial=name)
+    return recorder.wait_announcement("saved", WAIT_S, trial=name)
 
 
 def stop_all(*children: Child) -> dict[str, int]:
@@ -69,19 +69,19 @@ def test_a_daemon_started_before_its_tracker_waits_then_streams(tmp_path):
                                 str(tmp_path / "journal")], logs)
     children = [acquire]
     try:
-        waiting = acquire.wait_event("waiting", WAIT_S)
+        waiting = acquire.wait_announcement("waiting", WAIT_S)
         assert ask(waiting["control"], {"cmd": "status"})["link"] == "waiting"
         assert any("link: waiting for the tracker" in line for line in acquire.lines)
         recorder = Child("record", ["record", "--out", str(tmp_path / "rec"), "--bus",
                                     waiting["bus"], "--control", waiting["control"],
                                     "--no-kinematics"], logs)
         children.append(recorder)
-        recorder.wait_event("ready", WAIT_S)
+        recorder.wait_announcement("ready", WAIT_S)
         # the tracker comes last, on the address the daemon was given
         simulator = Child("simulate", ["simulate", "--listen", f"127.0.0.1:{port}",
                                        "--preload"], logs)
         children.insert(0, simulator)
-        ready = acquire.wait_event("ready", WAIT_S)
+        ready = acquire.wait_announcement("ready", WAIT_S)
         assert ready["bus"] == waiting["bus"] and ready["tools"]
         assert ask(waiting["control"], {"cmd": "status"})["link"] == "up"
         saved = record_a_trial(waiting["control"], recorder, "gait01")
@@ -100,17 +100,17 @@ def test_a_recorder_and_a_monitor_started_before_their_daemon_wait_and_say_so(tm
                                 LOOPBACK_ANY, "--no-view"], logs)
     children = [recorder, monitor]
     try:
-        recorder.wait_event("ready", WAIT_S)
-        monitor.wait_event("ready", WAIT_S)
+        recorder.wait_announcement("ready", WAIT_S)
+        monitor.wait_announcement("ready", WAIT_S)
         wait_for_log(recorder, "waiting for the acquisition daemon")
         wait_for_log(monitor, "waiting for the acquisition daemon")
         simulator = Child("simulate", ["simulate", "--listen", "127.0.0.1:0", "--preload"], logs)
         children.insert(0, simulator)
-        tracker = simulator.wait_event("ready", WAIT_S)["tracker"]
+        tracker = simulator.wait_announcement("ready", WAIT_S)["tracker"]
         acquire = Child("acquire", ["acquire", "--tracker", tracker, "--bus", bus, "--control",
                                     control, "--journal", str(tmp_path / "journal")], logs)
         children.insert(1, acquire)
-        acquire.wait_event("ready", WAIT_S)
+        acquire.wait_announcement("ready", WAIT_S)
         wait_for_log(recorder, "heard from")
         wait_for_log(monitor, "heard from")
         saved = record_a_trial(control, recorder, "squat01")
@@ -126,7 +126,7 @@ def test_a_waiting_daemon_stops_cleanly(tmp_path, how):
                                 "--bus", LOOPBACK_ANY, "--control", LOOPBACK_ANY, "--journal",
                                 str(tmp_path / "journal")], tmp_path / "logs")
     try:
-        acquire.wait_event("waiting", WAIT_S)
+        acquire.wait_announcement("waiting", WAIT_S)
         wait_for_log(acquire, "trying again")
         acquire.proc.send_signal(how)
         assert acquire.proc.wait(timeout=20) == 0

@@ -69,7 +69,7 @@ def test_trials_from_the_command_line(tmp_path):
         assert first.returncode == 0 and first.stdout.strip() == "recording S01 static", first
         stop = _mocaplab("trial", "stop", *control)
         assert stop.returncode == 0 and stop.stdout.startswith("stopped S01 static: frames ")
-        chain.children["record"].wait_event("saved", 60, subject="S01", trial="static")
+        chain.children["record"].wait_announcement("saved", 60, subject="S01", trial="static")
         second = _mocaplab("trial", "next", "S01", *control)
         assert second.returncode == 0 and second.stdout.strip() == "recording S01 squat01"
         status = _mocaplab("status", "--subject", "S01", *control)

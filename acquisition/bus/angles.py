@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .messages import SCHEMA, TOPIC_ANGLES, BusError, buffer_array, header_of
+from .messages import BUS_SCHEMA, TOPIC_ANGLES, BusError, buffer_array, header_of
 
 _F8 = np.dtype("<f8")
 _I8 = np.dtype("<i8")
@@ -54,7 +54,7 @@ def encode_angles(seq: int, frame, t_device_s, t_host_ns,
     floats = np.empty((n, 1 + len(joints) * len(components)), dtype=_F8)
     floats[:, 0] = t_device_s
     floats[:, 1:] = np.asarray(values, dtype=_F8).reshape(n, -1)
-    header = {"v": SCHEMA, "seq": seq, "n": n, "frame": int(frames[0]),
+    header = {"v": BUS_SCHEMA, "seq": seq, "n": n, "frame": int(frames[0]),
               "t_device_s": float(floats[0, 0]), "t_host_ns": int(stamps[0, 1]),
               "joints": list(joints), "components": list(components), "reduced": list(reduced),
               "strikes": [{"side": a, "frame": b, "t_device_s": c} for a, b, c in strikes]}

@@ -1,5 +1,5 @@
 """The daemon's clients: :class:`DaemonClient` asks the control socket with the typed requests of
-:mod:`.schema` and returns its typed replies (a refusal raises :class:`Refused`, one line), and
+:mod:`.schema` and returns its typed replies (a refusal raises :class:`RequestRefused`, one line), and
 :class:`Reporter` tells the daemon, without ever waiting for it, what a subscriber received and
 lost. Every caller (the commands, the recorder, the dashboard, the demo and the benchmarks)
 talks to the daemon through them; nothing else builds a request or reads a reply's field by key.
@@ -26,7 +26,7 @@ from .schema import (
     Report,
     Request,
     Saved,
-    Session,
+    SessionRequest,
     SessionState,
     StartTrial,
     Status,
@@ -44,7 +44,7 @@ class ControlTimeout(BusError, TimeoutError):
     """No reply from the daemon's control socket within the client's timeout."""
 
 
-class Refused(MocapError):
+class RequestRefused(MocapError):
     """The daemon refused a request; the message is its one-line reason."""
 
 
@@ -83,14 +83,14 @@ class DaemonClient:
         self.timeout_s = timeout_s
 
     def call(self, request: Request, timeout_s: float | None = None):
-        """The typed reply to ``request`` (:data:`.schema.REPLY_OF`); raises :class:`Refused`
+        """The typed reply to ``request`` (:data:`.schema.REPLY_OF`); raises :class:`RequestRefused`
         with the daemon's reason, :class:`ControlTimeout`, or :class:`.schema.BadMessage`."""
         raw = exchange(self.context, self.endpoint, schema.encode_request(request),
                        timeout_s=self.timeout_s if timeout_s is None else timeout_s,
                        curve=self.curve)
         answer = schema.decode_reply(raw, schema.REPLY_OF[type(request)])
         if isinstance(answer, schema.Refusal):
-            raise Refused(answer.error)
+            raise RequestRefused(answer.error)
         return answer
 
     def status(self, timeout_s: float | None = None) -> Status:
@@ -106,7 +106,7 @@ class DaemonClient:
         return self.call(NextTrial(subject, type))
 
     def session(self, subject: str) -> SessionState:
-        return self.call(Session(subject))
+        return self.call(SessionRequest(subject))
 
     def digitize(self, subject: str, landmark: str, timeout_s: float = 15.0) -> Digitized:
         """A landmark capture: the daemon answers once the pointer's still window is over."""
@@ -131,7 +131,7 @@ class DaemonClient:
         while after < upto:
             try:
                 page = self.events(after)
-            except (Refused, ControlTimeout, schema.BadMessage) as exc:
+            except (RequestRefused, ControlTimeout, schema.BadMessage) as exc:
                 log.error("asking the daemon for events after %d: %s", after, exc)
                 break
             got = [e for e in page.events if e.seq is not None and after < e.seq <= upto]

@@ -30,7 +30,7 @@ from ..protocol.frame import (
     PlateLayout,
 )
 
-SCHEMA = 2                 # written; schema-1 messages (one frame each) are still read
+BUS_SCHEMA = 2                 # written; schema-1 messages (one frame each) are still read
 READABLE = (1, 2)
 TOPIC_FRAME = b"frame."
 TOPIC_STATUS = b"status."
@@ -49,7 +49,7 @@ def encode_frames(block: FrameBlock, seq: int) -> list[bytes]:
     """``frame.`` message parts for the frames of ``block``, the first with sequence number
     ``seq``, the others ``seq + 1``, ``seq + 2``... (schema 2, docs/bus.md)."""
     ints = block.ints
-    head = (f'{{"v":{SCHEMA},"seq":{int(seq)},"n":{len(block)},"frame":{int(ints[0, 0])},'
+    head = (f'{{"v":{BUS_SCHEMA},"seq":{int(seq)},"n":{len(block)},"frame":{int(ints[0, 0])},'
             f'"t_device_s":{_json_number(block.floats[0, 0])},"t_host_ns":{int(ints[0, 1])},'
             f'"t_wall_ns":{int(ints[0, 2])},{_layout_json(block.layout)}}}')
     return [TOPIC_FRAME, head.encode(), np.ascontiguousarray(ints, dtype=_I8).tobytes(),

@@ -5,7 +5,7 @@ is what they are).
 Each message is a frozen ``msgspec.Struct``: its fields and their types are the declaration, and
 encoding, decoding and validation all come from it (:func:`decode_request`,
 :func:`encode_reply`, :func:`decode_reply`, :func:`event_of`, :func:`status_of`). Command and
-event names are one enum each (:class:`Command`, :class:`EventName`), so a misspelt name fails
+event names are one enum each (:class:`ControlCommand`, :class:`EventName`), so a misspelt name fails
 where it is written, not as a silent ``None`` three processes away. Rules a type cannot state
 (a subject id, a trial name, a frame number's range) are checked as the message is decoded, with
 the same one-line reasons everywhere (the daemon, the dashboard's relay, the client).
@@ -32,13 +32,14 @@ from mocaplab.shared.names import (
     is_trial_type,
 )
 
+from .messages import BUS_SCHEMA, MAX_WHOLE
+
 MAX_REQUEST = 64 * 1024        # bytes of one request, at most
 MAX_REASON = 2_000             # characters of a recorder's reason a trial has no kinematics
-MAX_WHOLE = 2**63 - 1
-EVENTS_VERSION = 2             # the ``v`` of status. and event. headers (docs/bus.md)
+EVENTS_VERSION = BUS_SCHEMA        # the ``v`` of status. and event. headers: the bus's (docs/bus.md)
 
 
-class Command(enum.StrEnum):
+class ControlCommand(enum.StrEnum):
     """The control socket's commands (docs/bus.md, "Control")."""
 
     STATUS = "status"
@@ -115,14 +116,14 @@ def _check_class(value: str) -> None:
 
 class Request(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True,
               tag_field="cmd"):
-    """A control request: ``{"cmd": <Command>, ...its fields}``."""
+    """A control request: ``{"cmd": <ControlCommand>, ...its fields}``."""
 
 
-class StatusRequest(Request, tag=Command.STATUS.value):
+class StatusRequest(Request, tag=ControlCommand.STATUS.value):
     """The daemon's :class:`Status`."""
 
 
-class StartTrial(Request, tag=Command.START_TRIAL.value):
+class StartTrial(Request, tag=ControlCommand.START_TRIAL.value):
     """Begin recording trial ``trial`` of ``subject``."""
 
     subject: str
@@ -133,7 +134,7 @@ class StartTrial(Request, tag=Command.START_TRIAL.value):
         check_trial(self.trial)
 
 
-class StopTrial(Request, tag=Command.STOP_TRIAL.value):
+class StopTrial(Request, tag=ControlCommand.STOP_TRIAL.value):
     """End the trial being recorded; with ``at_frame``, with the last frame numbered at most
     that (device numbers), however late the request."""
 
@@ -144,7 +145,7 @@ class StopTrial(Request, tag=Command.STOP_TRIAL.value):
             check_frame_number(self.at_frame, "at_frame")
 
 
-class NextTrial(Request, tag=Command.NEXT_TRIAL.value):
+class NextTrial(Request, tag=ControlCommand.NEXT_TRIAL.value):
     """Start the subject's next trial of the session protocol, or the next number of ``type``."""
 
     subject: str
@@ -157,7 +158,7 @@ class NextTrial(Request, tag=Command.NEXT_TRIAL.value):
                                f"its number, such as gait)")
 
 
-class Session(Request, tag=Command.SESSION.value):
+class SessionRequest(Request, tag=ControlCommand.SESSION.value):
     """The session protocol of ``subject``: each trial, done or not, and the next."""
 
     subject: str
@@ -166,7 +167,7 @@ class Session(Request, tag=Command.SESSION.value):
         check_subject(self.subject)
 
 
-class Digitize(Request, tag=Command.DIGITIZE.value):
+class Digitize(Request, tag=ControlCommand.DIGITIZE.value):
     """Capture landmark ``landmark`` of ``subject`` with the pointer."""
 
     subject: str
@@ -177,11 +178,11 @@ class Digitize(Request, tag=Command.DIGITIZE.value):
         _check_landmark(self.landmark)
 
 
-class Shutdown(Request, tag=Command.SHUTDOWN.value):
+class Shutdown(Request, tag=ControlCommand.SHUTDOWN.value):
     """Stop the daemon."""
 
 
-class Report(Request, tag=Command.REPORT.value):
+class Report(Request, tag=ControlCommand.REPORT.value):
     """A subscriber's own count of the bus messages it received and lost."""
 
     klass: str = msgspec.field(name="class")
@@ -199,7 +200,7 @@ class Report(Request, tag=Command.REPORT.value):
                                    f"integer")
 
 
-class Events(Request, tag=Command.EVENTS.value):
+class Events(Request, tag=ControlCommand.EVENTS.value):
     """The events published after event ``after``."""
 
     after: int = 0
@@ -208,7 +209,7 @@ class Events(Request, tag=Command.EVENTS.value):
         check_sequence_number(self.after, "after")
 
 
-class Saved(Request, tag=Command.SAVED.value):
+class Saved(Request, tag=ControlCommand.SAVED.value):
     """A recorder's word that trial ``trial`` of ``subject`` is in its workbooks, its
     ``frames`` with it; ``kinematics_error`` says why its kinematics could not be had."""
 
@@ -228,17 +229,17 @@ class Saved(Request, tag=Command.SAVED.value):
 
 
 REQUEST_TYPES: tuple[type[Request], ...] = (
-    StatusRequest, StartTrial, StopTrial, Digitize, Shutdown, Report, Events, Saved, Session,
+    StatusRequest, StartTrial, StopTrial, Digitize, Shutdown, Report, Events, Saved, SessionRequest,
     NextTrial)
 AnyRequest = (StatusRequest | StartTrial | StopTrial | Digitize | Shutdown | Report | Events
-              | Saved | Session | NextTrial)
+              | Saved | SessionRequest | NextTrial)
 _REQUESTS = msgspec.json.Decoder(AnyRequest)
 _FIELD_HINTS = {"subject": "a subject id", "trial": "a trial name such as gait01",
                 "landmark": "a landmark of the lab", "frames": "a number of frames"}
 
 
-def command_of(request: Request) -> Command:
-    return Command(type(request).__struct_config__.tag)
+def command_of(request: Request) -> ControlCommand:
+    return ControlCommand(type(request).__struct_config__.tag)
 
 
 def decode_request(raw: bytes) -> Request:
@@ -280,8 +281,8 @@ def _why(raw: bytes, exc: msgspec.ValidationError) -> str:
     if not isinstance(value, dict) or not isinstance(value.get("cmd"), str):
         return 'request must be a JSON object with a "cmd" string'
     cmd = value["cmd"]
-    if cmd not in set(Command):
-        return f"unknown command {cmd!r}; known: {', '.join(Command)}"
+    if cmd not in set(ControlCommand):
+        return f"unknown command {cmd!r}; known: {', '.join(ControlCommand)}"
     if text.startswith("Object missing required field `"):
         field = text.split("`")[1]
         hint = _FIELD_HINTS.get(field, "")
@@ -295,7 +296,7 @@ def encode_request(request: Request) -> bytes:
 
 # --- replies ------------------------------------------------------------------------------
 
-class Reply(msgspec.Struct, frozen=True, kw_only=True):
+class ControlReply(msgspec.Struct, frozen=True, kw_only=True):
     """A request carried out: on the wire ``{"ok": true, ...its fields}``."""
 
 
@@ -310,7 +311,7 @@ class _Answer(msgspec.Struct):
     ok: bool
 
 
-class Done(Reply, frozen=True):
+class Done(ControlReply, frozen=True):
     """A request carried out that says nothing more (``report``, ``saved``)."""
 
 
@@ -339,7 +340,7 @@ class Dropped(msgspec.Struct, frozen=True):
     subscribers: dict[str, SubscriberCounts]
 
 
-class Status(Reply, frozen=True):
+class Status(ControlReply, frozen=True):
     """The daemon's state: the reply to ``status``, and the ``status.`` message once a
     period. ``link`` is ``up``, ``connecting``, ``waiting`` (for a tracker not there at start),
     ``down`` or ``recovering``; ``refusing`` why new trials are refused (empty when they are
@@ -362,7 +363,7 @@ class Status(Reply, frozen=True):
     landmarks: CarriedLandmarks | None
 
 
-class TrialStarted(Reply, frozen=True):
+class TrialStarted(ControlReply, frozen=True):
     """``start_trial`` and ``next_trial``: the trial now recording and the landmarks its frames
     carry."""
 
@@ -371,7 +372,7 @@ class TrialStarted(Reply, frozen=True):
     landmarks: list[str]
 
 
-class TrialStopped(Reply, frozen=True):
+class TrialStopped(ControlReply, frozen=True):
     """``stop_trial``: the trial that ended with its first and last frames (None when it held
     none), or, ``scheduled``, the frame it will end with."""
 
@@ -383,7 +384,7 @@ class TrialStopped(Reply, frozen=True):
     last_frame: int | None = None
 
 
-class Digitized(Reply, frozen=True):
+class Digitized(ControlReply, frozen=True):
     """``digitize``: the landmark in its carrying body's frame, from how many frames and how far
     the tip strayed (mm)."""
 
@@ -394,7 +395,7 @@ class Digitized(Reply, frozen=True):
     spread_mm: float
 
 
-class Stopping(Reply, frozen=True):
+class Stopping(ControlReply, frozen=True):
     stopping: bool = True
 
 
@@ -403,7 +404,7 @@ class SessionTrial(msgspec.Struct, frozen=True):
     done: bool
 
 
-class SessionState(Reply, frozen=True):
+class SessionState(ControlReply, frozen=True):
     """``session``: the subject's protocol, each trial done or not, and the next."""
 
     subject: str
@@ -414,7 +415,7 @@ class SessionState(Reply, frozen=True):
 
 # --- events -------------------------------------------------------------------------------
 
-class Event(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, tag_field="event"):
+class BusEvent(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, tag_field="event"):
     """An ``event.`` message. The daemon sets, as it publishes one, ``v`` and ``seq`` (its own
     sequence), ``frame_seq`` and ``after_frame`` (the last frame published before it, its bus
     sequence and device number), and the journal holding the frames with the byte of it where
@@ -429,12 +430,12 @@ class Event(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, tag_f
     subject: str
 
 
-class TrialStart(Event, frozen=True, tag=EventName.TRIAL_START.value):
+class TrialStart(BusEvent, frozen=True, tag=EventName.TRIAL_START.value):
     trial: str
     t_wall_ns: int
 
 
-class TrialStop(Event, frozen=True, tag=EventName.TRIAL_STOP.value):
+class TrialStop(BusEvent, frozen=True, tag=EventName.TRIAL_STOP.value):
     """A trial ended: by a stop request, or with why (``reason``); its first and last frames
     (None when it held none)."""
 
@@ -445,14 +446,14 @@ class TrialStop(Event, frozen=True, tag=EventName.TRIAL_STOP.value):
     last_frame: int | None = None
 
 
-class TrialSaved(Event, frozen=True, tag=EventName.TRIAL_SAVED.value):
+class TrialSaved(BusEvent, frozen=True, tag=EventName.TRIAL_SAVED.value):
     """A recorder has the trial in its workbooks, its kinematics included."""
 
     trial: str
     frames: int
 
 
-class TrialFailed(Event, frozen=True, tag=EventName.TRIAL_FAILED.value):
+class TrialFailed(BusEvent, frozen=True, tag=EventName.TRIAL_FAILED.value):
     """A recorder has the trial's frames in its workbooks but no kinematics, and why."""
 
     trial: str
@@ -460,7 +461,7 @@ class TrialFailed(Event, frozen=True, tag=EventName.TRIAL_FAILED.value):
     reason: str
 
 
-class LandmarkCaptured(Event, frozen=True, tag=EventName.LANDMARK.value):
+class LandmarkCaptured(BusEvent, frozen=True, tag=EventName.LANDMARK.value):
     """A landmark digitised: in its carrying body's frame (mm)."""
 
     landmark: str
@@ -473,7 +474,7 @@ class LandmarkCaptured(Event, frozen=True, tag=EventName.LANDMARK.value):
 AnyEvent = TrialStart | TrialStop | TrialSaved | TrialFailed | LandmarkCaptured
 
 
-class EventsPage(Reply, frozen=True):
+class EventsPage(ControlReply, frozen=True):
     """``events``: the events after the one asked for, as published (a page of them); the
     oldest the daemon still holds, and the newest's number."""
 
@@ -483,10 +484,10 @@ class EventsPage(Reply, frozen=True):
 
 
 # Which reply each request gets.
-REPLY_OF: dict[type[Request], type[Reply]] = {
+REPLY_OF: dict[type[Request], type[ControlReply]] = {
     StatusRequest: Status, StartTrial: TrialStarted, NextTrial: TrialStarted,
     StopTrial: TrialStopped, Digitize: Digitized, Shutdown: Stopping, Report: Done,
-    Events: EventsPage, Saved: Done, Session: SessionState,
+    Events: EventsPage, Saved: Done, SessionRequest: SessionState,
 }
 
 
@@ -494,17 +495,17 @@ class BadMessage(MocapError, ValueError):
     """A reply, event or status that does not hold what its declaration says."""
 
 
-def encode_reply(reply: Reply) -> bytes:
+def encode_reply(reply: ControlReply) -> bytes:
     body = msgspec.json.encode(reply)
     return b'{"ok":true' + (b"," + body[1:] if len(body) > 2 else b"}")
 
 
-def refusal(message: str) -> bytes:
+def encode_refusal(message: str) -> bytes:
     """The reply refusing a request, one line."""
     return msgspec.json.encode(Refusal(" ".join(str(message).split())))
 
 
-def decode_reply(raw: bytes, kind: type[Reply]) -> Reply | Refusal:
+def decode_reply(raw: bytes, kind: type[ControlReply]) -> ControlReply | Refusal:
     """A reply as ``kind`` (the :data:`REPLY_OF` its request), or the :class:`Refusal` it is;
     raises :class:`BadMessage` for anything else."""
     try:
@@ -547,17 +548,17 @@ def status_of(header: dict) -> Status:
         raise BadMessage(f"a status that is not one: {exc}") from None
 
 
-def event_payload(event: Event) -> dict:
+def event_payload(event: BusEvent) -> dict:
     """An event as the plain JSON object it is on the bus (a browser's feed)."""
     return msgspec.to_builtins(event)
 
 
-def published(event: Event, **stamps: Any) -> Event:
-    """``event`` with the daemon's stamps (:class:`Event`) set."""
+def published(event: BusEvent, **stamps: Any) -> BusEvent:
+    """``event`` with the daemon's stamps (:class:`BusEvent`) set."""
     return msgspec.structs.replace(event, **stamps)
 
 
-def encode_event(event: Event) -> bytes:
+def encode_event(event: BusEvent) -> bytes:
     return msgspec.json.encode(event)
 
 

@@ -40,13 +40,13 @@ def digitize_command(argv: list[str] | None = None) -> int:
             print(f"mocaplab digitize: the simulator did not move its pointer: {exc}",
                   file=sys.stderr)
             return 1
-    from ..bus.client import DaemonClient, Refused
+    from ..bus.client import DaemonClient, RequestRefused
 
     ctx = zmq.Context()
     try:
         got = DaemonClient(ctx, args.control, curve=client_curve(args)).digitize(
             args.subject, args.landmark, timeout_s=15.0)
-    except Refused as exc:
+    except RequestRefused as exc:
         print(f"mocaplab digitize: {exc}", file=sys.stderr)
         return 1
     except MocapError as exc:

@@ -36,7 +36,7 @@ def _ask(prog: str, args, call: Callable[[DaemonClient], Any]) -> tuple[int, Any
     failure already reported (a refusal or no answer 1, bad keys 2)."""
     import zmq
 
-    from ..bus.client import ControlTimeout, DaemonClient, Refused
+    from ..bus.client import ControlTimeout, DaemonClient, RequestRefused
     from ..bus.schema import RequestError
 
     context = zmq.Context()
@@ -46,7 +46,7 @@ def _ask(prog: str, args, call: Callable[[DaemonClient], Any]) -> tuple[int, Any
     except ControlTimeout as exc:
         print(f"{prog}: {exc} (is mocaplab acquire running, on that --control?)", file=sys.stderr)
         return 1, None
-    except (Refused, RequestError) as exc:
+    except (RequestRefused, RequestError) as exc:
         if args.json:
             print(json.dumps({"ok": False, "error": str(exc)}))
         else:

@@ -38,9 +38,6 @@ STRAY_VALID = 0x01
 STRAY_MISSING = 0x02
 STRAY_OUT_OF_VOLUME = 0x08
 
-MAX_HANDLES = 255
-MAX_MARKERS = 255
-MAX_STRAYS = 255
 
 _F8 = struct.Struct("<8f")
 _II = struct.Struct("<II")

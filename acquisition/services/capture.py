@@ -244,10 +244,10 @@ def whole_trial(trial: OpenTrial, last_seq: int, marker_names: tuple[str, ...],
             if i < n_markers or np.isfinite(markers[:, i, 0]).any()]
     return Trial(trial.name, ints[:, 1].copy(), trial_times(floats[:, 0], ints[:, 2]),
                  tuple(marker_names[i] for i in cols), markers[:, cols],
-                 plates=trial_plates(trial, ints[:, 0]))
+                 plates=recorded_plates(trial, ints[:, 0]))
 
 
-def trial_plates(trial: OpenTrial, seqs: np.ndarray) -> tuple:
+def recorded_plates(trial: OpenTrial, seqs: np.ndarray) -> tuple:
     """The force plates of the trial's frames ``seqs`` (sorted), as the plates of the first
     block that had any (a block with other plates is left out, with a warning); a sample no
     frame brought is missing."""

@@ -23,18 +23,18 @@ from typing import Any
 
 from ..bus import schema
 from ..bus.schema import (
+    ControlReply,
     Digitize,
     Digitized,
     Done,
     Events,
     LandmarkCaptured,
     NextTrial,
-    Reply,
     Report,
     Request,
     RequestError,
     Saved,
-    Session,
+    SessionRequest,
     SessionState,
     SessionTrial,
     Shutdown,
@@ -57,7 +57,7 @@ from .trials import DISK, ActiveTrial, TrialBook
 
 log = logging.getLogger(__name__)
 
-Job = Callable[[], Reply]             # the slow part of a request, run off the control thread
+Job = Callable[[], ControlReply]             # the slow part of a request, run off the control thread
 
 
 def stop_event(trial: ActiveTrial, reason: str | None = None) -> TrialStop:
@@ -89,10 +89,10 @@ class Commands:
 
     def __init__(self, parts: Parts) -> None:
         self.p = parts
-        self.table: dict[type[Request], Callable[[Any], Reply | Job]] = {
+        self.table: dict[type[Request], Callable[[Any], ControlReply | Job]] = {
             StatusRequest: self.status, StartTrial: self.start_trial, StopTrial: self.stop_trial,
             Digitize: self.digitize, Shutdown: self.shutdown, Report: self.report,
-            Events: self.events, Saved: self.saved, Session: self.session,
+            Events: self.events, Saved: self.saved, SessionRequest: self.session,
             NextTrial: self.next_trial,
         }
         assert set(self.table) == set(schema.REQUEST_TYPES), "every request has its handler"
@@ -108,11 +108,11 @@ class Commands:
             req = schema.decode_request(parts[0])
             result = self.table[type(req)](req)
         except RequestError as exc:
-            return schema.refusal(str(exc))
+            return schema.encode_refusal(str(exc))
         except Exception as exc:                   # noqa: BLE001 - never fatal
             log.exception("control request failed")
             return _internal(exc)
-        if isinstance(result, Reply):
+        if isinstance(result, ControlReply):
             return schema.encode_reply(result)
         threading.Thread(target=self._run, args=(result, later), name="daemon-job",
                          daemon=True).start()
@@ -123,7 +123,7 @@ class Commands:
         try:
             answer = schema.encode_reply(job())
         except RequestError as exc:
-            answer = schema.refusal(str(exc))
+            answer = schema.encode_refusal(str(exc))
         except Exception as exc:                   # noqa: BLE001 - never fatal
             log.exception("control job failed")
             answer = _internal(exc)
@@ -208,7 +208,7 @@ class Commands:
         config = self.p.config
         return config.session.names(config.anthropometry.static_trial)
 
-    def session(self, req: Session) -> SessionState:
+    def session(self, req: SessionRequest) -> SessionState:
         """The session protocol of a subject: each trial, done or not, and the next."""
         done = self._done(req.subject)
         protocol = self._protocol()
@@ -273,5 +273,5 @@ class Commands:
 
 
 def _internal(exc: BaseException) -> bytes:
-    return schema.refusal(f"internal error ({type(exc).__name__}); the daemon goes on, see its "
+    return schema.encode_refusal(f"internal error ({type(exc).__name__}); the daemon goes on, see its "
                           f"log")

@@ -34,7 +34,7 @@ from ..bus.angles import Angles, decode_angles
 from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
 from ..bus.schema import (
     BadMessage,
-    Command,
+    ControlCommand,
     Refusal,
     Request,
     RequestError,
@@ -50,12 +50,12 @@ from .webgate import PageGate
 
 log = logging.getLogger(__name__)
 
-MAX_RATE_HZ = 60.0                   # angles messages a second to one browser, at most
+MAX_FEED_HZ = 60.0                   # angles messages a second to one browser, at most
 STATUS_PERIOD_S = 1.0
 MAX_MESSAGE = 16 * 1024              # a browser's message, at most
 # the daemon's commands a browser may send (not shutdown, report, events or saved)
-BROWSER_COMMANDS = frozenset({Command.STATUS, Command.START_TRIAL, Command.STOP_TRIAL,
-                              Command.DIGITIZE, Command.SESSION, Command.NEXT_TRIAL})
+BROWSER_COMMANDS = frozenset({ControlCommand.STATUS, ControlCommand.START_TRIAL, ControlCommand.STOP_TRIAL,
+                              ControlCommand.DIGITIZE, ControlCommand.SESSION, ControlCommand.NEXT_TRIAL})
 CONTROL_TIMEOUT_S = 5.0
 
 
@@ -258,7 +258,7 @@ class Dashboard:
 
     async def _send_angles(self, ws) -> None:
         sent = -1
-        period = 1.0 / MAX_RATE_HZ
+        period = 1.0 / MAX_FEED_HZ
         while True:
             if self.latest.frame <= sent:
                 await self.latest.changed.wait()
@@ -301,13 +301,13 @@ class Dashboard:
             req = check_control(message)
             if self.control is None:
                 raise MessageError("this dashboard has no control socket (--control none)")
-            from ..bus.client import ControlTimeout, Refused
+            from ..bus.client import ControlTimeout, RequestRefused
 
             try:
                 answer = await asyncio.to_thread(self._request, req)
             except ControlTimeout as exc:
                 raise MessageError(str(exc)) from None
-            except Refused as exc:
+            except RequestRefused as exc:
                 answer = Refusal(str(exc))
             except BadMessage as exc:
                 raise MessageError(str(exc)) from None

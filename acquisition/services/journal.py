@@ -26,7 +26,7 @@ from pathlib import Path
 
 from ..bus.messages import BusError, header_of
 
-MAGIC = b"MOCAPLAB-JOURNAL 1\n"
+JOURNAL_MAGIC = b"MOCAPLAB-JOURNAL 1\n"
 _REC = struct.Struct("<II")
 _LEN = struct.Struct("<I")
 MAX_RECORD = 64 * 1024 * 1024
@@ -70,7 +70,7 @@ class JournalWriter:
         new = not self.path.exists() or self.path.stat().st_size == 0
         self._fh = open(self.path, "ab", buffering=0)
         if new:
-            self._fh.write(MAGIC)
+            self._fh.write(JOURNAL_MAGIC)
             os.fsync(self._fh.fileno())
         self.size = self.path.stat().st_size   # where the next record begins (appended, not
         # necessarily on disk yet): events name it, so a reader can start there
@@ -283,10 +283,10 @@ def _records(path: str | Path, tail: JournalTail | None, start: int
              ) -> Iterator[tuple[int, int, list[bytes]]]:
     """``(offset, end, parts)`` of each whole record from byte ``start``, damage passed over."""
     with open(path, "rb") as fh:
-        if fh.read(len(MAGIC)) != MAGIC:
-            raise ValueError(f"{path}: not a mocaplab journal (no {MAGIC.strip().decode()} "
+        if fh.read(len(JOURNAL_MAGIC)) != JOURNAL_MAGIC:
+            raise ValueError(f"{path}: not a mocaplab journal (no {JOURNAL_MAGIC.strip().decode()} "
                              f"header)")
-        start = max(start, len(MAGIC))
+        start = max(start, len(JOURNAL_MAGIC))
         fh.seek(start)
         data = memoryview(fh.read())
     pos = 0

@@ -33,7 +33,7 @@ from mocaplab.processing.formats.workbook import check_subject_id
 from mocaplab.shared.errors import MocapError
 from mocaplab.shared.names import TRIAL_NAME_RULE, is_trial_name
 
-from ..bus.client import ControlTimeout, DaemonClient, Refused, Reporter
+from ..bus.client import ControlTimeout, DaemonClient, Reporter, RequestRefused
 from ..bus.messages import (
     MAX_WHOLE,
     TOPIC_EVENT,
@@ -117,7 +117,7 @@ class Recorder:
             self.control = DaemonClient(self.subscriber.context, control, curve=self.curve)
         try:
             status = self.control.status(timeout_s)
-        except (Refused, ControlTimeout, BadMessage) as exc:
+        except (RequestRefused, ControlTimeout, BadMessage) as exc:
             log.warning("no answer from the acquisition daemon at %s yet (%s); the recorder "
                         "waits for it", control, exc)
             return None
@@ -127,7 +127,7 @@ class Recorder:
             return False
         try:
             events = self.control.events(0, timeout_s).events
-        except (Refused, ControlTimeout, BadMessage) as exc:
+        except (RequestRefused, ControlTimeout, BadMessage) as exc:
             log.error("the daemon's events: %s", exc)
             events = []
         start, opened = trial_in_journal(status.journal, status.trial, events, self._open,
@@ -317,7 +317,7 @@ class Recorder:
             try:
                 self.control.saved(trial.subject, trial.name, len(whole.frame),
                                    saved.kinematics_error, timeout_s=self.ANNOUNCE_TIMEOUT_S)
-            except (Refused, ControlTimeout, BadMessage) as exc:
+            except (RequestRefused, ControlTimeout, BadMessage) as exc:
                 log.error("the save of %s of %s not announced: %s", trial.name, trial.subject,
                           exc)
         if written and self.on_saved is not None:   # once the whole trial is in

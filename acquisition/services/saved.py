@@ -93,7 +93,7 @@ def saved_cycles(recordings, subject: str, trial: str, reference) -> dict | None
     from mocaplab.processing.formats.names import kinematics_workbook
     from mocaplab.processing.formats.reference import (
         SIDES,
-        ReferenceError,
+        ReferencePopulationError,
         cycle_rows,
         of_trial_type,
         score,
@@ -130,7 +130,7 @@ def saved_cycles(recordings, subject: str, trial: str, reference) -> dict | None
         message["sides"][side] = shown
     try:
         rows = score(curves, reference, where=f"{book}, trial {trial!r}")
-    except ReferenceError as exc:
+    except ReferencePopulationError as exc:
         message["error"] = str(exc)
         return message
     message["scores"] = [{"side": side, "variable": v, "gvs_deg": round(g, 3),

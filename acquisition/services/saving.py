@@ -166,10 +166,10 @@ class TrialFiles:
         """``whole`` into the subject's workbooks (as consecutive trials when one workbook cannot
         hold it), its kinematics, and its C3D: the workbooks written, in order, and why the
         trial has no kinematics if it has none."""
-        from mocaplab.processing.formats.books import segments
+        from mocaplab.processing.formats.books import trial_parts
 
         start = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(trial.t_wall_ns / 1e9))
-        parts = segments(whole, self.max_mb)
+        parts = trial_parts(whole, self.max_mb)
         if len(parts) > 1:
             log.warning("%s of %s: %d frames are more than one workbook takes under "
                         "limits.max_workbook_mb; saved as %d consecutive trials %s", trial.name,

@@ -24,6 +24,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from mocaplab.shared.addresses import QTM_PORT
 from mocaplab.shared.errors import MocapError
 
 from ..protocol.frame import (
@@ -42,8 +43,7 @@ from .transport import ConnectError
 
 log = logging.getLogger(__name__)
 
-QTM_PORT = 22223
-CONNECT_TIMEOUT_S = 5.0
+QTM_CONNECT_TIMEOUT_S = 5.0
 READ_WAIT_S = 1.0
 QUEUE_FRAMES = 100_000           # frames the reader may fall behind before the oldest go
 MAX_PARAMETERS = 1024 * 1024     # QTM's parameters of a large lab are a few hundred kB
@@ -122,7 +122,7 @@ class QtmTracker:
 
     # --- the asyncio side --------------------------------------------------------------------
 
-    def _run(self, coro, timeout_s: float = CONNECT_TIMEOUT_S):
+    def _run(self, coro, timeout_s: float = QTM_CONNECT_TIMEOUT_S):
         """Run ``coro`` on the client's loop and wait for it, in slices, so that
         :meth:`interrupt` ends the wait at once."""
         import concurrent.futures
@@ -175,7 +175,7 @@ class QtmTracker:
         gen = self._generation
         conn = await qtm_rt.connect(self.host, self.port, version="1.25",
                                     on_disconnect=lambda _exc: self._on_disconnect(gen),
-                                    timeout=CONNECT_TIMEOUT_S)
+                                    timeout=QTM_CONNECT_TIMEOUT_S)
         if conn is None:
             raise ConnectError(f"QTM at {self.host}:{self.port} does not answer")
         xml = await conn.get_parameters(["general", "3d", "6d", "force"])

@@ -13,14 +13,14 @@ from importlib.metadata import entry_points
 
 from mocaplab.shared.errors import MocapError
 
-GROUP = "mocaplab.trackers"
+TRACKER_GROUP = "mocaplab.trackers"
 
 
 def tracker_class(url: str):
     """The class that opens ``url``."""
     scheme, sep, _ = url.partition("://")
     if sep:
-        found = [e for e in entry_points(group=GROUP) if e.name == scheme.lower()]
+        found = [e for e in entry_points(group=TRACKER_GROUP) if e.name == scheme.lower()]
         if found:
             try:
                 return found[0].load()

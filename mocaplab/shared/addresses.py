@@ -7,6 +7,7 @@ import ipaddress
 from urllib.parse import urlsplit
 
 LOOPBACK = "127.0.0.1"
+QTM_PORT = 22223                              # Qualisys QTM's real-time protocol (its default)
 TRACKER_PORT = 8765                           # the simulator's TCP port, and tcp:// trackers' default
 BUS_ENDPOINT = f"tcp://{LOOPBACK}:5555"       # the daemon's frames, status and events (PUB)
 CONTROL_ENDPOINT = f"tcp://{LOOPBACK}:5556"   # the daemon's control requests (REP)

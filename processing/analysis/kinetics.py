@@ -482,7 +482,7 @@ def _crossing(normal: np.ndarray, lo: int, hi: int, threshold: float, *, rising:
     return lo + j + (threshold - a) / (b - a)
 
 
-def trial_plates(trial: Trial, clean: np.ndarray, names: tuple[str, ...], config: LabConfig, *,
+def kinetic_plates(trial: Trial, clean: np.ndarray, names: tuple[str, ...], config: LabConfig, *,
                  where: str, max_gap_s: float) -> TrialPlates | None:
     """A trial's :class:`TrialPlates`, or None for a trial without plates or a lab without
     kinetics."""

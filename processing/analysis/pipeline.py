@@ -28,7 +28,7 @@ from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fi
 from ..numerics.rigid import technical_frame
 from ..numerics.signal import resample_between
 from ..records import SubjectRecord, Trial, trial_type
-from .kinetics import KineticsResult, contact_warnings, kinetic_cycles, trial_plates
+from .kinetics import KineticsResult, contact_warnings, kinetic_cycles, kinetic_plates
 
 CURVE_POINTS = 101
 MIN_FRAMES = 4
@@ -308,7 +308,7 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
                             f"({exc})")
         return None
 
-    plates = kinetics(lambda: trial_plates(trial, markers, layout.names, config, where=path,
+    plates = kinetics(lambda: kinetic_plates(trial, markers, layout.names, config, where=path,
                                            max_gap_s=config.preprocessing.max_gap_s))
     if plates is not None:
         tr.kinetics_warnings = contact_warnings(plates.contacts, trial)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import COMPONENTS
-from ..numerics.gait import joint_side
+from ..numerics.gait import cadence_steps_per_min, joint_side
 from .pipeline import CURVE_POINTS, SubjectResult
 
 MEASURES = ("peak", "min", "rom")
@@ -42,6 +42,8 @@ class SubjectStats:
     scores: list[tuple] = field(default_factory=list)       # docs/scores.md
 
 
+# the spatiotemporal variables of a gait trial type, in the order population.xlsx and a reference
+# population give them (one statement: the reference reads its results in these names)
 SPATIOTEMPORAL = ("cadence_steps_per_min", "stride_time_s", "step_time_s", "stride_length_m",
                   "speed_m_s", "stance_pct", "double_support_pct")
 
@@ -62,7 +64,7 @@ def _gait_stats(out: "SubjectStats", ttype: str, trials: list) -> None:
     values: dict[tuple[str, str], list[float]] = {}
     for g in gaits:
         for c, tm in zip(g.cycles, g.timings):
-            for name, v in zip(SPATIOTEMPORAL, (120.0 / c.stride_time_s, c.stride_time_s,
+            for name, v in zip(SPATIOTEMPORAL, (cadence_steps_per_min(c.stride_time_s), c.stride_time_s,
                                                 tm.step_time_s, c.stride_length_mm / 1000.0,
                                                 c.speed_m_s, c.foot_off_pct,
                                                 tm.double_support_pct)):

@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 
 SCHEDULER_RE = re.compile(r"tcp://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}")
 IN_FLIGHT_PER_WORKER = 2      # subjects sent ahead per worker: inputs are read as they are needed
-CONNECT_TIMEOUT_S = 10       # to reach the scheduler, and to reach it again after a drop
+SCHEDULER_CONNECT_TIMEOUT_S = 10       # to reach the scheduler, and to reach it again after a drop
 START_TIMEOUT_S = 120        # for a local cluster's scheduler and workers to be up
 
 
@@ -66,7 +66,7 @@ def probe_scheduler(address: str, timeout_s: float | None = None) -> None:
     import asyncio
 
     distributed = _distributed()
-    timeout_s = CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
+    timeout_s = SCHEDULER_CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
 
     async def identity() -> dict:
         comm = await distributed.comm.connect(address, timeout=timeout_s)
@@ -182,7 +182,7 @@ def open_client(scheduler: str, workers: int, log: Path, reaper: Reaper | None =
     else:
         probe_scheduler(scheduler)
     try:
-        client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+        client = distributed.Client(scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S)
         if cluster is not None:
             client.wait_for_workers(workers, timeout=START_TIMEOUT_S)
         return client, cluster

@@ -20,7 +20,7 @@ from ..formats.names import kinematics_subject
 from ..formats.reference import (
     SIDES,
     Reference,
-    ReferenceError,
+    ReferencePopulationError,
     cycle_rows,
     number,
     of_trial_type,
@@ -83,7 +83,7 @@ def report_data(path: str | Path, ref: Reference, *, info: dict | None = None,
     """The report's content from ``<subject>_kinematics.xlsx`` scored against ``ref``; the
     batch, which has just written that workbook, gives its ``sheets`` (:data:`REPORT_SHEETS`,
     header first) and its ``trials`` sheets instead of their being read back. Raises
-    :class:`ReferenceError` (one line) for a subject that cannot be scored."""
+    :class:`ReferencePopulationError` (one line) for a subject that cannot be scored."""
     path = Path(path)
     if sheets is None:
         sheets = read_sheet_rows(path, REPORT_SHEETS, max_mb=max_mb)
@@ -358,7 +358,7 @@ def report(path: str | Path, ref: Reference, out_dir: str | Path, *, info: dict 
            max_mb: float = 500.0) -> tuple[Path, Path]:
     """The report of ``<subject>_kinematics.xlsx`` against ``ref`` into ``out_dir``."""
     if kinematics_subject(path) is None:
-        raise ReferenceError("not a kinematics workbook (<subject>_kinematics.xlsx)",
+        raise ReferencePopulationError("not a kinematics workbook (<subject>_kinematics.xlsx)",
                              path=str(path))
     return write_report(report_data(path, ref, info=info, max_mb=max_mb), ref, out_dir)
 

@@ -32,7 +32,7 @@ from ..records import SubjectRecord, Trial
 from .loads import plate_header, plate_meta, plate_table
 from .names import PART_RE, part_path, parts_of
 from .results import settings_rows, trial_columns, trial_matrix
-from .workbook import AXES, SCHEMA_VERSION, key_values, read_sheet_rows, sheet_names
+from .workbook import SCHEMA_VERSION, XYZ, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import MAX_ROWS, numeric_sheet_xml, rows_sheet_xml, set_sheets, text_sheet, write_workbook
 
 BYTES_PER_CELL = 48   # at most, a number cell as written: <c r="CU123456"><v>-123.45600128173828</v></c>
@@ -86,14 +86,14 @@ def trial_rows(tr: TrialResult, joints: tuple[str, ...], config: LabConfig
     percent = np.linspace(0.0, 100.0, CURVE_POINTS)
     extra = len(config.gait.segment_variables())
 
-    def segments(i: int, k: int) -> list:
+    def segment_values(i: int, k: int) -> list:
         if g.segment_curves is None or not extra:
             return [None] * extra
         return g.segment_curves[i, k].tolist()
 
     rows["cycle_curves"] = [] if g is None else [
         [tr.name, c.side, c.number, float(percent[k]), *g.curves[i, k].ravel().tolist(),
-         *segments(i, k)]
+         *segment_values(i, k)]
         for i, c in enumerate(g.cycles) for k in range(CURVE_POINTS)]
     return rows
 
@@ -202,8 +202,8 @@ def rows_per_workbook(n_cols: int, max_mb: float) -> int:
     return max(1, min(MAX_ROWS - 1, fit))
 
 
-def segments(trial: Trial, max_mb: float) -> list[Trial]:
-    """``trial`` itself if one workbook can hold it, else its consecutive segments that each
+def trial_parts(trial: Trial, max_mb: float) -> list[Trial]:
+    """``trial`` itself if one workbook can hold it, else its consecutive parts that each
     can: ``run01``, ``run01-2``, ``run01-3``... (the name cut to keep Excel's 31 characters),
     their times still counted from the trial's start. A lab whose trials are this long should
     raise ``limits.max_workbook_mb``; nothing is lost meanwhile."""
@@ -311,7 +311,7 @@ def set_landmark(path: str | Path, name: str, body: str, xyz, *, subject: dict[s
 def trial_table(trial: Trial) -> tuple[list[str], np.ndarray]:
     """Header and numbers of a trial sheet (docs/workbooks.md): frame, time, the markers, and
     the force plates' samples where the trial has plates (:mod:`.loads`)."""
-    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in AXES] \
+    header = ["frame", "time_s"] + [f"{m}_{ax}" for m in trial.marker_names for ax in XYZ] \
         + plate_header(trial)
     data = np.column_stack([trial.frame.astype(float), trial.time_s,
                             trial.markers.reshape(len(trial.frame), -1), plate_table(trial)])

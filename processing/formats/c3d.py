@@ -34,7 +34,7 @@ from mocaplab.shared.names import TRIAL_NAME_RULE, is_subject_id, is_trial_name
 from mocaplab.shared.rates import rate_problem
 
 from ..errors import C3DError, DataFileError, TrialError
-from ..records import Event, ForcePlate, SubjectRecord, Trial
+from ..records import ForcePlate, MarkedEvent, SubjectRecord, Trial
 from .c3dparams import UNIT_MM
 from .c3dparams import listed as _list_with_continuations
 from .c3dparams import scalar as _scalar
@@ -389,7 +389,7 @@ def _unit_factor(params: Any, path: Path) -> float:
     return UNIT_MM[unit]
 
 
-def _events(params: Any) -> tuple[Event, ...]:
+def _events(params: Any) -> tuple[MarkedEvent, ...]:
     times = _value(params, "EVENT", "TIMES")
     if times is None:
         return ()
@@ -404,7 +404,7 @@ def _events(params: Any) -> tuple[Event, ...]:
     for k in range(n):
         seconds = 60.0 * t[0, k] + t[1, k]
         if math.isfinite(seconds):
-            out.append(Event(labels[k].strip() if k < len(labels) else "",
+            out.append(MarkedEvent(labels[k].strip() if k < len(labels) else "",
                              contexts[k].strip() if k < len(contexts) else "", float(seconds)))
     return tuple(sorted(out, key=lambda e: e.time_s))
 

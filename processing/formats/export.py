@@ -27,7 +27,7 @@ from mocaplab.shared.names import is_trial_name
 
 from ..config import COMPONENTS, LabConfig, default_config
 from ..errors import DataFileError, WorkbookError
-from ..records import Event, Trial
+from ..records import MarkedEvent, Trial
 from .c3d import read_c3d, trial_rate, write_c3d
 from .names import kinematics_subject, kinematics_workbook
 from .opensim import external_load_columns, write_external_loads_xml, write_mot, write_trc
@@ -124,7 +124,7 @@ def _external_loads(path: Path, subject: str, trial: Trial, config: LabConfig, o
     """The trial's ground reactions per foot (docs/kinetics.md) as OpenSim's external loads:
     ``<subject>_<trial>_grf.mot`` (N, m, N m, lab axes; zero where a foot bears no assigned
     load) and the ExternalLoads setup ``_grf.xml`` that reads it."""
-    from ..analysis.kinetics import trial_plates
+    from ..analysis.kinetics import kinetic_plates
     from ..analysis.pipeline import Layout, process_trial
     from ..errors import MocapError
 
@@ -135,7 +135,7 @@ def _external_loads(path: Path, subject: str, trial: Trial, config: LabConfig, o
     try:
         layout = Layout.from_config(config)
         _, clean = process_trial(trial, config, layout, path=str(path), known_local={})
-        plates = trial_plates(trial, clean, layout.names, config, where=str(path),
+        plates = kinetic_plates(trial, clean, layout.names, config, where=str(path),
                               max_gap_s=config.preprocessing.max_gap_s)
     except (MocapError, ValueError) as exc:
         done.failures.append(f"{path}: no external loads: {exc}")
@@ -221,7 +221,7 @@ C3D_LABELS = {"foot_strike": "Foot Strike", "foot_off": "Foot Off"}
 C3D_CONTEXTS = {"L": "Left", "R": "Right"}
 
 
-def gait_events(path: Path, *, max_mb: float) -> dict[str, tuple[Event, ...]]:
+def gait_events(path: Path, *, max_mb: float) -> dict[str, tuple[MarkedEvent, ...]]:
     """The gait events of a kinematics workbook's ``events`` sheet (docs/gait.md) by trial, as
     C3D events (``Foot Strike``/``Foot Off`` on ``Left``/``Right``); none if it has no such
     sheet or cannot be read (the export goes on without them)."""
@@ -229,11 +229,11 @@ def gait_events(path: Path, *, max_mb: float) -> dict[str, tuple[Event, ...]]:
         rows = read_sheet_rows(path, ["events"], max_mb=max_mb).get("events") or []
     except DataFileError:
         return {}
-    out: dict[str, list[Event]] = {}
+    out: dict[str, list[MarkedEvent]] = {}
     for row in rows[1:]:
         try:
             trial, side, event, _, time_s = row[:5]
-            mark = Event(C3D_LABELS[event], C3D_CONTEXTS[side], float(time_s))
+            mark = MarkedEvent(C3D_LABELS[event], C3D_CONTEXTS[side], float(time_s))
         except (KeyError, ValueError, TypeError):
             continue                       # a row that is not an event of ours
         out.setdefault(str(trial), []).append(mark)

@@ -66,7 +66,7 @@ def plate_meta(trial: Trial) -> dict[str, str]:
         for p in trial.plates], separators=(",", ":"))}
 
 
-def trial_plates(name: str, header: list[str], values: np.ndarray, meta: dict
+def sheet_plates(name: str, header: list[str], values: np.ndarray, meta: dict
                  ) -> tuple[ForcePlate, ...]:
     """The plates of a trial sheet's ``FP`` columns, placed by ``meta``; raises ``ValueError``
     naming the column or key at fault."""

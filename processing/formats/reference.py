@@ -23,28 +23,27 @@ import numpy as np
 
 from mocaplab.shared.names import trial_type as type_of_trial
 
-from ..analysis.stats import mean_sd_n
+from ..analysis.stats import SPATIOTEMPORAL, mean_sd_n
 from ..errors import DataFileError
+from ..numerics.gait import cadence_steps_per_min
 from ..numerics.scores import gps, gvs, leave_one_out
 from .names import kinematics_subject
 from .workbook import check_subject_id, read_sheet_rows
 from .xlsx import regular_file_size
 
-SCHEMA = "mocaplab-reference"
+REFERENCE_SCHEMA = "mocaplab-reference"
 VERSION = 1
 MIN_SUBJECTS = 5                 # fewer typical walkers give no SD worth a z
 POINTS = 101
 MAX_REFERENCE_MB = 50.0
 SIDES = ("L", "R")
-SPATIOTEMPORAL = ("cadence_steps_per_min", "stride_time_s", "step_time_s", "stride_length_m",
-                  "speed_m_s", "stance_pct", "double_support_pct")
 # Baker's nine variables per side, in the default lab's names ({S}: the side's letter)
 GPS_VARIABLES = ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation", "{S}Hip_flexion",
                  "{S}Hip_abduction", "{S}Hip_rotation", "{S}Knee_flexion", "{S}Ankle_flexion",
                  "{S}Foot_progression")
 
 
-class ReferenceError(DataFileError):
+class ReferencePopulationError(DataFileError):
     """A reference file, or the results it is built from, cannot be used."""
 
 
@@ -81,7 +80,7 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
     (``rows``: those sheets already read)."""
     sid = kinematics_subject(path)
     if sid is None:
-        raise ReferenceError("not a kinematics workbook (<subject>_kinematics.xlsx)",
+        raise ReferencePopulationError("not a kinematics workbook (<subject>_kinematics.xlsx)",
                              path=str(path))
     check_subject_id(sid, where=str(path))
     if rows is None:
@@ -89,7 +88,7 @@ def subject_cycles(path: Path, trial_type: str, *, max_mb: float = 500.0,
     variables, stacks = cycle_rows(rows.get("cycle_curves"), trial_type, path)
     means = side_means(stacks, variables)
     if not means:
-        raise ReferenceError(f"no complete {trial_type} cycle", path=str(path))
+        raise ReferencePopulationError(f"no complete {trial_type} cycle", path=str(path))
     return sid, means, _spatiotemporal(rows.get("gait_cycles"), trial_type)
 
 
@@ -99,11 +98,11 @@ def cycle_rows(sheet: list[list[Any]] | None, trial_type: str, path: Path
     ``trial_type``, in the sheet's order; refused, naming the file, when the sheet is missing
     or not laid out as the batch writes it."""
     if not sheet or len(sheet) < 2:
-        raise ReferenceError("no gait cycles (its cycle_curves sheet is missing or empty)",
+        raise ReferencePopulationError("no gait cycles (its cycle_curves sheet is missing or empty)",
                              path=str(path))
     header = [str(h) for h in sheet[0]]
     if header[:4] != ["trial", "side", "cycle", "percent"]:
-        raise ReferenceError("cycle_curves does not start with trial, side, cycle, percent",
+        raise ReferencePopulationError("cycle_curves does not start with trial, side, cycle, percent",
                              path=str(path), sheet="cycle_curves", cell="A1")
     variables = header[4:]
     width = len(variables)
@@ -122,7 +121,7 @@ def cycle_rows(sheet: list[list[Any]] | None, trial_type: str, path: Path
         trial, side, cycle = keys[a]
         if of_trial_type(trial, trial_type) and side in stacks:
             if b - a != POINTS:
-                raise ReferenceError(f"cycle {cycle} of trial {trial!r} has {b - a} points, "
+                raise ReferencePopulationError(f"cycle {cycle} of trial {trial!r} has {b - a} points, "
                                      f"not {POINTS}", path=str(path), sheet="cycle_curves")
             stacks[side].append(values[a:b])
     return variables, stacks
@@ -164,7 +163,7 @@ def _spatiotemporal(rows: list[list[Any]] | None, trial_type: str) -> dict[tuple
             continue
         side = row[col["side"]]
         stride = number(row[col["stride_time_s"]])
-        derived = {"cadence_steps_per_min": 120.0 / stride if stride > 0 else math.nan,
+        derived = {"cadence_steps_per_min": cadence_steps_per_min(stride),
                    "stance_pct": number(row[col["foot_off_pct"]])}
         for name in SPATIOTEMPORAL:
             v = derived[name] if name in derived else number(row[col[name]])
@@ -191,17 +190,17 @@ def build_reference(workbooks: list[Path], *, trial_type: str, lab: str,
     ids = [s for s, _, _ in subjects]
     dupes = sorted({s for s in ids if ids.count(s) > 1})
     if dupes:
-        raise ReferenceError(f"subject {dupes[0]!r} comes twice; a reference counts each "
+        raise ReferencePopulationError(f"subject {dupes[0]!r} comes twice; a reference counts each "
                              f"subject once")
     if len(subjects) < MIN_SUBJECTS:
-        raise ReferenceError(f"{len(subjects)} subject(s) with {trial_type} cycles; a reference "
+        raise ReferencePopulationError(f"{len(subjects)} subject(s) with {trial_type} cycles; a reference "
                              f"needs at least {MIN_SUBJECTS}")
     ref = Reference(lab, trial_type.lower(), tuple(gps_variables), tuple(ids))
     for side in SIDES:
         for v in ref.scored(side):
             lacking = [sid for sid, curves, _ in subjects if (v, side) not in curves]
             if lacking:
-                raise ReferenceError(f"variable {v!r} ({side} cycles) is missing for subject "
+                raise ReferencePopulationError(f"variable {v!r} ({side} cycles) is missing for subject "
                                      f"{lacking[0]!r}: the reference's subjects do not share the "
                                      f"lab layout the scores need (gait.segments, the joints)")
     keys = sorted({k for _, curves, _ in subjects for k in curves})
@@ -247,7 +246,7 @@ def score(curves: dict[tuple[str, str], np.ndarray], ref: Reference, *, where: s
           ) -> list[tuple[str, str, float, float]]:
     """A subject's scores against ``ref``: ``(side, variable, gvs_deg, z)`` for each scored
     variable and side, then ``GPS`` per side and ``GPS_overall`` (side ``both``). Raises
-    :class:`ReferenceError` naming the variable the subject or the reference lacks."""
+    :class:`ReferencePopulationError` naming the variable the subject or the reference lacks."""
     rows: list[tuple[str, str, float, float]] = []
     values: dict[tuple[str, str], float] = {}
     for side in SIDES:
@@ -255,9 +254,9 @@ def score(curves: dict[tuple[str, str], np.ndarray], ref: Reference, *, where: s
         for v in ref.scored(side):
             key = (v, side)
             if key not in curves:
-                raise ReferenceError(f"no {side} cycle gives variable {v!r}", path=where)
+                raise ReferencePopulationError(f"no {side} cycle gives variable {v!r}", path=where)
             if key not in ref.curves:
-                raise ReferenceError(f"the reference has no variable {v!r} ({side} cycles)",
+                raise ReferencePopulationError(f"the reference has no variable {v!r} ({side} cycles)",
                                      path=where)
             g = float(gvs(curves[key], ref.curves[key][0]))
             values[key] = g
@@ -304,7 +303,7 @@ def score_subject(result, ref: Reference, *, where: str) -> None:
         return
     try:
         result.scores = [(ref.trial_type, *row) for row in score(curves, ref, where=where)]
-    except ReferenceError as exc:
+    except ReferencePopulationError as exc:
         result.failures.append((ref.trial_type, f"scores: {exc}"))
 
 
@@ -325,7 +324,7 @@ def _floats(values: np.ndarray) -> list[float | None]:
 def write_reference(path: str | Path, ref: Reference) -> None:
     """The reference as JSON, written under a temporary name and moved into place."""
     doc = {
-        "schema": SCHEMA, "version": VERSION, "lab": ref.lab, "trial_type": ref.trial_type,
+        "schema": REFERENCE_SCHEMA, "version": VERSION, "lab": ref.lab, "trial_type": ref.trial_type,
         "points": POINTS, "subjects": list(ref.subjects), "gps_variables": list(ref.gps_variables),
         "curves": [{"variable": v, "side": s, "mean": _floats(m), "sd": _floats(sd),
                     "n": [int(x) for x in n]} for (v, s), (m, sd, n) in ref.curves.items()],
@@ -350,8 +349,8 @@ class _Doc:
     def __init__(self, path: Path) -> None:
         self.path = path
 
-    def fail(self, key: str, why: str) -> ReferenceError:
-        return ReferenceError(f"{key}: {why}", path=str(self.path))
+    def fail(self, key: str, why: str) -> ReferencePopulationError:
+        return ReferencePopulationError(f"{key}: {why}", path=str(self.path))
 
     def get(self, obj: Any, key: str, kind: type | tuple, where: str) -> Any:
         if not isinstance(obj, dict) or key not in obj:
@@ -380,9 +379,9 @@ def read_reference(path: str | Path) -> Reference:
     try:
         size = regular_file_size(path)
     except (OSError, ValueError) as exc:
-        raise ReferenceError(f"cannot read: {exc}", path=str(path)) from None
+        raise ReferencePopulationError(f"cannot read: {exc}", path=str(path)) from None
     if size > MAX_REFERENCE_MB * 1e6:
-        raise ReferenceError(f"is {size / 1e6:.0f} MB, above a reference's {MAX_REFERENCE_MB:g} MB",
+        raise ReferencePopulationError(f"is {size / 1e6:.0f} MB, above a reference's {MAX_REFERENCE_MB:g} MB",
                              path=str(path))
     def no_constant(name: str):
         raise ValueError(f"{name} is not a number a reference holds")
@@ -390,10 +389,11 @@ def read_reference(path: str | Path) -> Reference:
     try:
         raw = json.loads(path.read_text(encoding="utf-8"), parse_constant=no_constant)
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, ValueError) as exc:
-        raise ReferenceError(f"not a reference file (not JSON: {exc})", path=str(path)) from None
+        raise ReferencePopulationError(f"not a reference file (not JSON: {exc})", path=str(path)) from None
     d = _Doc(path)
-    if not isinstance(raw, dict) or raw.get("schema") != SCHEMA:
-        raise ReferenceError(f"not a reference file (schema is not {SCHEMA!r})", path=str(path))
+    if not isinstance(raw, dict) or raw.get("schema") != REFERENCE_SCHEMA:
+        raise ReferencePopulationError(f"not a reference file (schema is not {REFERENCE_SCHEMA!r})",
+                                       path=str(path))
     version = d.get(raw, "version", int, "")
     if version != VERSION:
         raise d.fail("version", f"{version} is not a version this mocaplab reads ({VERSION})")
@@ -441,12 +441,12 @@ def import_normative(path: str | Path, *, lab: str, trial_type: str,
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise ReferenceError(f"cannot read: {exc}", path=str(path)) from None
+        raise ReferencePopulationError(f"cannot read: {exc}", path=str(path)) from None
     reader = csv.reader(text.splitlines())
     header = next(reader, None)
     want = ["variable", "side", "percent", "mean", "sd", "n"]
     if header is None or [h.strip() for h in header] != want:
-        raise ReferenceError(f"the header must be {','.join(want)}", path=str(path),
+        raise ReferencePopulationError(f"the header must be {','.join(want)}", path=str(path),
                              cell="row 1")
     table: dict[tuple[str, str], dict[float, tuple[float, float, int]]] = {}
     for r, row in enumerate(reader, start=2):
@@ -456,10 +456,10 @@ def import_normative(path: str | Path, *, lab: str, trial_type: str,
             v, s, pct, mean, sd, n = (c.strip() for c in row)
             point = (float(pct), float(mean), float(sd), int(n))
         except ValueError:
-            raise ReferenceError("expected variable, side, percent, mean, sd, n", path=str(path),
+            raise ReferencePopulationError("expected variable, side, percent, mean, sd, n", path=str(path),
                                  cell=f"row {r}") from None
         if s not in SIDES or not all(math.isfinite(x) for x in point[:3]):
-            raise ReferenceError(f"side {s!r} or a number is not valid", path=str(path),
+            raise ReferencePopulationError(f"side {s!r} or a number is not valid", path=str(path),
                                  cell=f"row {r}")
         table.setdefault((v, s), {})[point[0]] = point[1:]
     ref = Reference(lab, trial_type.lower(), tuple(gps_variables), ())
@@ -467,7 +467,7 @@ def import_normative(path: str | Path, *, lab: str, trial_type: str,
     for key, pts in table.items():
         pct = np.array(sorted(pts))
         if pct[0] != 0 or pct[-1] != 100 or len(pct) not in (51, 101):
-            raise ReferenceError(f"{key[0]} ({key[1]}): its points must run from 0 to 100 % in "
+            raise ReferencePopulationError(f"{key[0]} ({key[1]}): its points must run from 0 to 100 % in "
                                  f"steps of 1 or 2", path=str(path))
         vals = np.array([pts[p] for p in pct])
         ref.curves[key] = (np.interp(grid, pct, vals[:, 0]), np.interp(grid, pct, vals[:, 1]),
@@ -475,6 +475,6 @@ def import_normative(path: str | Path, *, lab: str, trial_type: str,
     for side in SIDES:
         for v in ref.scored(side):
             if (v, side) not in ref.curves:
-                raise ReferenceError(f"has no {v!r} ({side}), which the scores need",
+                raise ReferencePopulationError(f"has no {v!r} ({side}), which the scores need",
                                      path=str(path))
     return ref

@@ -30,14 +30,14 @@ from mocaplab.shared.names import (
 from ..config import COMPONENTS
 from ..errors import TrialError, WorkbookError
 from ..records import SubjectRecord, Trial
-from .loads import trial_plates
+from .loads import sheet_plates
 from .names import KINEMATICS_SUFFIX
 from .xlsx import regular_file_size
 from .xlsxguard import SheetGuard, check_zip
 
 SCHEMA_VERSION = 1
 SEED_NAME_RE = re.compile(r"(?P<activity>[A-Za-z][A-Za-z_-]*?)[_-]?(?P<subject>[0-9]+)")
-AXES = ("x", "y", "z")
+XYZ = ("x", "y", "z")
 
 
 def check_subject_id(subject_id: Any, *, where: str) -> str:
@@ -151,7 +151,7 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str,
         if h[-2:] in ("_x", "_y", "_z") and len(h) > 2 and h[:-2] not in markers:
             markers.append(h[:-2])
     for m in markers:
-        for ax in AXES:
+        for ax in XYZ:
             if f"{m}_{ax}" not in seen:
                 raise TrialError(f"marker {m!r} has no {m}_{ax} column", path=path, sheet=name)
     body = rows[1:]
@@ -209,10 +209,10 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str,
         what = "repeats" if step[r - 1] == 0 else "goes back from"
         raise TrialError(f"time {what} the previous row ({t[r - 1]!r} then {t[r]!r}); times must "
                          f"increase", path=path, sheet=name, cell=cell_name(r + 1, tc))
-    cols = [[seen[f"{m}_{ax}"] for ax in AXES] for m in markers]
+    cols = [[seen[f"{m}_{ax}"] for ax in XYZ] for m in markers]
     data = values[:, np.asarray(cols, dtype=int)] if markers else np.empty((n, 0, 3))
     try:
-        plates = trial_plates(name, header, values, meta or {})
+        plates = sheet_plates(name, header, values, meta or {})
     except ValueError as exc:
         raise TrialError(str(exc), path=path, sheet=name) from None
     return Trial(name=name, frame=frames.astype(np.int64), time_s=t, marker_names=tuple(markers),

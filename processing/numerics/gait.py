@@ -183,6 +183,12 @@ class CycleTiming:
     double_support_pct: float    # both feet on the floor, % of the cycle
 
 
+def cadence_steps_per_min(stride_time_s: float) -> float:
+    """Steps a minute of strides that take ``stride_time_s``: two steps a stride, so
+    ``120 / stride_time_s``; NaN for a stride time that is not a positive number."""
+    return 120.0 / stride_time_s if stride_time_s > 0 else float("nan")
+
+
 def timing(cycle: Cycle, events: list[GaitEvent]) -> CycleTiming:
     """Step time and double support of ``cycle`` (NaN where an event is not seen)."""
     other = "L" if cycle.side == "R" else "R"

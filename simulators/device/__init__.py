@@ -29,10 +29,10 @@ from .codes import Code, Refused, refusal
 from .mode import Mode
 from .parameters import HOLD, TRIAL, Parameters
 from .pointer import POINTER_PLATE, POINTER_TARGET
-from .ports import MAX_HANDLES, ROM_CAPACITY, Port, Ports
+from .ports import HANDLES_OFFERED, ROM_CAPACITY, Port, Ports
 from .replay import Replay
 
-__all__ = ["HOLD", "MAX_HANDLES", "POINTER_PLATE", "POINTER_TARGET", "ROM_CAPACITY", "TRIAL",
+__all__ = ["HOLD", "HANDLES_OFFERED", "POINTER_PLATE", "POINTER_TARGET", "ROM_CAPACITY", "TRIAL",
            "Device", "DeviceSettings", "Port", "aurora_settings"]
 
 log = logging.getLogger(__name__)

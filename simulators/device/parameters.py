@@ -18,7 +18,7 @@ from mocaplab.acquisition.protocol.replies import encode_get
 from .codes import Code, Refused
 from .mode import Mode
 from .pointer import POINTER_TARGET
-from .ports import MAX_HANDLES
+from .ports import HANDLES_OFFERED
 from .replay import Replay
 
 if TYPE_CHECKING:
@@ -74,7 +74,7 @@ class Parameters:
         if params in ("01", "04"):
             return "0"
         if params == "02":
-            return f"{MAX_HANDLES:X}"
+            return f"{HANDLES_OFFERED:X}"
         if params == "03":
             return "1" + "5" + "+000000" * 10 + "1" + "0" + " "
         raise Refused(Code.OUT_OF_RANGE)
@@ -93,7 +93,7 @@ class Parameters:
             "Features.Firmware.Version": s.firmware,
             "Features.Hardware.Serial Number": s.serial_number,
             "Features.Hardware.Model": s.model,
-            "Features.Tools.Enabled Tools": str(MAX_HANDLES),
+            "Features.Tools.Enabled Tools": str(HANDLES_OFFERED),
             "Info.Status.System Mode": "Tracking" if self.mode.tracking else
             ("Initialized" if self.mode.initialized else "Reset"),
             POINTER_TARGET: self.replay.pointer_target or "none",

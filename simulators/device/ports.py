@@ -31,7 +31,7 @@ from .mode import Mode
 from .pointer import POINTER_PLATE
 
 ROM_CAPACITY = 1024
-MAX_HANDLES = 32          # port handles the device gives out (and reports in SFLIST 02)
+HANDLES_OFFERED = 32          # port handles the device gives out (and reports in SFLIST 02)
 
 
 @dataclass
@@ -144,7 +144,7 @@ class Ports:
         self.mode.setup_only()
         if len(params) != 14:
             raise Refused(Code.BAD_PARAMETERS)
-        if len(self.ports) >= MAX_HANDLES:
+        if len(self.ports) >= HANDLES_OFFERED:
             raise Refused(Code.HANDLES_EXHAUSTED)
         h = self.next_handle
         self.next_handle += 1
