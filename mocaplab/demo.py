@@ -127,9 +127,15 @@ class Operator:
 
     def frames_after(self, t_host_ns: int, count: int = 1):
         """Wait for ``count`` frames the daemon received after ``t_host_ns``; the last of them."""
-        seen = []
-        return self.wait(lambda m: m.frame is not None and m.frame.t_host_ns > t_host_ns
-                         and (seen.append(m) or len(seen) >= count), f"{count} new frames").frame
+        seen: list[object] = []
+
+        def counted(m) -> bool:
+            if m.frame is None or m.frame.t_host_ns <= t_host_ns:
+                return False
+            seen.append(m)
+            return len(seen) >= count
+
+        return self.wait(counted, f"{count} new frames").frame
 
     def settled(self):
         """Wait for a fresh status tick in which the recorder and the monitor both report (each
@@ -212,7 +218,7 @@ class Operator:
         # never moves (no noise, no motion) is timed from the first frame after the release.
         moving = self.bus.receive_until(
             lambda m: m.frame is not None and not self.shows(m.frame, pose), self.MOTION_WAIT_S)
-        go = moving.frame.frame_number - 1 if moving is not None \
+        go = moving.frame.frame_number - 1 if moving is not None and moving.frame is not None \
             else self.frames_after(time.monotonic_ns()).frame_number
         end = go + n_frames - 1 - round(self.END_MARGIN_S * rate_hz)
         self.daemon.stop_trial(end)
@@ -224,7 +230,8 @@ class Operator:
         first, last = stop.first_frame, stop.last_frame
         if last is not None:
             angles.wait_for(last)                           # the last angles arrive
-        count, peaks = angles.peaks(first, last) if first is not None else (0, {})
+        count, peaks = angles.peaks(first, last) if first is not None and last is not None \
+            else (0, {})
         shown = ", ".join(f"{j} {v:.0f}" for j, v in peaks.items())
         self.say(f"    {trial}: frames {first}-{last}, live angles on {count} of them; peak "
                  f"flexion (deg) {shown or 'none'}")

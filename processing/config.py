@@ -476,7 +476,7 @@ def _check_chains(k_r: _TableReader, k: Kinetics, bodies: tuple[Body, ...],
     its reference is the next segment's body (or, at the top, a body of no segment)."""
     by_body = {s.body: s for s in k.segments}
     for side, foot in k.feet:
-        seg = k.segment(foot)
+        seg: Segment | None = k.segment(foot)
         seen = set()
         while seg is not None:
             if seg.name in seen:
@@ -719,7 +719,7 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
     settings_base = base or LabConfig(name=name, bodies=(), virtual_markers={}, joints=())
     settings = _settings(r, settings_base)
     own_set = "bodies" in table or base is None
-    kinetics_base = None if own_set else base.kinetics
+    kinetics_base = None if own_set or base is None else base.kinetics
     settings["kinetics"] = _kinetics(r, kinetics_base, marker_set["bodies"], marker_set["joints"],
                                      settings["gait"])
     gait = settings["gait"]

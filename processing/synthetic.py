@@ -423,9 +423,9 @@ def add_occlusions(markers: np.ndarray, config: LabConfig, rng: np.random.Genera
         f = int(rng.integers(edge, n - edge))
         if np.isfinite(out[f, j]).all():
             out[f, j] += rng.normal(0, 1, 3) / np.sqrt(3) * 40.0
-    for b, grp in zip(config.bodies, body_idx):
+    for body, grp in zip(config.bodies, body_idx):
         visible = np.isfinite(out[:, grp, 0]).sum(axis=1)
-        for v in config.carried_markers(b.name):
+        for v in config.carried_markers(body.name):
             out[visible < 3, names.index(v)] = np.nan
     return out
 

@@ -131,7 +131,7 @@ def simulate_command(argv: list[str] | None = None) -> int:
     if not wired:
         say("no tools in the ports: a client must load each tool's definition (mocaplab acquire "
             "--tools FILE.rom; --tools-out DIR writes them), or start with --preload")
-    servers = []
+    servers: list[TcpServer | PtyServer] = []
     try:
         if not args.no_tcp:
             host, port = args.listen or (LOOPBACK, TRACKER_PORT)

@@ -281,13 +281,15 @@ class _Client:
         return None
 
     def _push(self) -> None:
+        if self.stream is None:
+            return
         kinds, divisor = self.stream
         period = divisor / self.server.qtm.scene.rate_hz
         now = time.monotonic()
         if now < self.next_due:
             self.server.stopping.wait(min(self.next_due - now, 0.005))
             return
-        out = []
+        out: list[bytes] = []
         while self.next_due <= now and len(out) < 64:        # those due, written together
             out.append(self.server.frame_packet(kinds, advance=divisor))
             self.next_due += period

@@ -27,7 +27,7 @@ ROM_MAGIC = b"NDI\x00"
 MOCAPLAB = b"MOCAPLAB"
 
 
-def rom_checksum(data: bytes) -> int:
+def rom_checksum(data: bytes | bytearray) -> int:
     return sum(data[8:]) & 0xFFFF
 
 

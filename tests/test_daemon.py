@@ -481,26 +481,30 @@ def test_a_failing_frame_sink_does_not_make_the_next_sink_miss_a_frame(daemon):
 def test_a_landmark_capture_does_not_hold_the_control_socket(tmp_path):
     """A capture waits for the pointer's still window; it once held the single control thread
     for that long, so every other client (status, the recorder, a stop) waited behind it. Now
-    the status asked during a capture is answered while the capture is still going on."""
+    the status asked during a capture is answered while the capture is still going on. The
+    capture and that status go down one DEALER socket, so the daemon has the capture before the
+    status whatever else it reads (it fair-queues between clients)."""
     from mocaplab.processing.config import default_config, parse_config
 
     from helpers import loop_daemon
 
     config = parse_config("[pointer]\nstill_s = 4.0\n", source="test", base=default_config())
     d = loop_daemon(tmp_path / "journal", config=config)
-    slow = d.context.socket(zmq.REQ)
+    slow = d.context.socket(zmq.DEALER)
     slow.linger = 0
     try:
         assert d.wait_ready(10)
         d.tracker.transport.peer.device.replay.aim("VRMKnee")
         slow.connect(d.control_endpoint)
-        slow.send_json({"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})
-        assert request(d, {"cmd": "status"})["ok"]
-        assert not slow.poll(0), "the capture had ended before the status was answered"
+        slow.send_multipart([b"", b'{"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"}'])
+        slow.send_multipart([b"", b'{"cmd": "status"}'])
+        assert slow.poll(10_000)
+        first = json.loads(slow.recv_multipart()[-1])
+        assert first["ok"] and "link" in first, "the capture had ended before the status"
         again = request(d, {"cmd": "digitize", "subject": "S1", "landmark": "VRMKnee"})
         assert not again["ok"] and "in progress" in again["error"]
         assert slow.poll(20_000)
-        captured = json.loads(slow.recv())
+        captured = json.loads(slow.recv_multipart()[-1])
         assert captured["ok"] and captured["landmark"] == "VRMKnee" and captured["frames"] >= 3
         assert "VRMKnee" in _next_frame(d, time.monotonic_ns()).virtual_mm
     finally:

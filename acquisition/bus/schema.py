@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import enum
 import json
-from typing import Any
+from typing import Any, TypeVar
 
 import msgspec
 
@@ -119,11 +119,11 @@ class Request(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
     """A control request: ``{"cmd": <ControlCommand>, ...its fields}``."""
 
 
-class StatusRequest(Request, tag=ControlCommand.STATUS.value):
+class StatusRequest(Request, frozen=True, tag=ControlCommand.STATUS.value):
     """The daemon's :class:`Status`."""
 
 
-class StartTrial(Request, tag=ControlCommand.START_TRIAL.value):
+class StartTrial(Request, frozen=True, tag=ControlCommand.START_TRIAL.value):
     """Begin recording trial ``trial`` of ``subject``."""
 
     subject: str
@@ -134,7 +134,7 @@ class StartTrial(Request, tag=ControlCommand.START_TRIAL.value):
         check_trial(self.trial)
 
 
-class StopTrial(Request, tag=ControlCommand.STOP_TRIAL.value):
+class StopTrial(Request, frozen=True, tag=ControlCommand.STOP_TRIAL.value):
     """End the trial being recorded; with ``at_frame``, with the last frame numbered at most
     that (device numbers), however late the request."""
 
@@ -145,7 +145,7 @@ class StopTrial(Request, tag=ControlCommand.STOP_TRIAL.value):
             check_frame_number(self.at_frame, "at_frame")
 
 
-class NextTrial(Request, tag=ControlCommand.NEXT_TRIAL.value):
+class NextTrial(Request, frozen=True, tag=ControlCommand.NEXT_TRIAL.value):
     """Start the subject's next trial of the session protocol, or the next number of ``type``."""
 
     subject: str
@@ -158,7 +158,7 @@ class NextTrial(Request, tag=ControlCommand.NEXT_TRIAL.value):
                                f"its number, such as gait)")
 
 
-class SessionRequest(Request, tag=ControlCommand.SESSION.value):
+class SessionRequest(Request, frozen=True, tag=ControlCommand.SESSION.value):
     """The session protocol of ``subject``: each trial, done or not, and the next."""
 
     subject: str
@@ -167,7 +167,7 @@ class SessionRequest(Request, tag=ControlCommand.SESSION.value):
         check_subject(self.subject)
 
 
-class Digitize(Request, tag=ControlCommand.DIGITIZE.value):
+class Digitize(Request, frozen=True, tag=ControlCommand.DIGITIZE.value):
     """Capture landmark ``landmark`` of ``subject`` with the pointer."""
 
     subject: str
@@ -178,11 +178,11 @@ class Digitize(Request, tag=ControlCommand.DIGITIZE.value):
         _check_landmark(self.landmark)
 
 
-class Shutdown(Request, tag=ControlCommand.SHUTDOWN.value):
+class Shutdown(Request, frozen=True, tag=ControlCommand.SHUTDOWN.value):
     """Stop the daemon."""
 
 
-class Report(Request, tag=ControlCommand.REPORT.value):
+class Report(Request, frozen=True, tag=ControlCommand.REPORT.value):
     """A subscriber's own count of the bus messages it received and lost."""
 
     klass: str = msgspec.field(name="class")
@@ -200,7 +200,7 @@ class Report(Request, tag=ControlCommand.REPORT.value):
                                    f"integer")
 
 
-class Events(Request, tag=ControlCommand.EVENTS.value):
+class Events(Request, frozen=True, tag=ControlCommand.EVENTS.value):
     """The events published after event ``after``."""
 
     after: int = 0
@@ -209,7 +209,7 @@ class Events(Request, tag=ControlCommand.EVENTS.value):
         check_sequence_number(self.after, "after")
 
 
-class Saved(Request, tag=ControlCommand.SAVED.value):
+class Saved(Request, frozen=True, tag=ControlCommand.SAVED.value):
     """A recorder's word that trial ``trial`` of ``subject`` is in its workbooks, its
     ``frames`` with it; ``kinematics_error`` says why its kinematics could not be had."""
 
@@ -239,7 +239,7 @@ _FIELD_HINTS = {"subject": "a subject id", "trial": "a trial name such as gait01
 
 
 def command_of(request: Request) -> ControlCommand:
-    return ControlCommand(type(request).__struct_config__.tag)
+    return ControlCommand(str(type(request).__struct_config__.tag))
 
 
 def decode_request(raw: bytes) -> Request:
@@ -553,7 +553,10 @@ def event_payload(event: BusEvent) -> dict:
     return msgspec.to_builtins(event)
 
 
-def published(event: BusEvent, **stamps: Any) -> BusEvent:
+_E = TypeVar("_E", bound=BusEvent)
+
+
+def published(event: _E, **stamps: Any) -> _E:
     """``event`` with the daemon's stamps (:class:`BusEvent`) set."""
     return msgspec.structs.replace(event, **stamps)
 

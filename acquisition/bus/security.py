@@ -124,7 +124,7 @@ class Authenticator:
         self.reload_s = reload_s
         self._auth = ThreadAuthenticator(context)
         self._auth.start()
-        self._loaded = None
+        self._loaded: tuple[str, ...] | None = None
         self._stop = threading.Event()
         self.reload()
         self._thread = threading.Thread(target=self._watch, name="zap-reload", daemon=True)

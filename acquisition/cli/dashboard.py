@@ -85,6 +85,7 @@ def dashboard_command(argv: list[str] | None = None) -> int:
         await asyncio.wait([task, ready], return_when=asyncio.FIRST_COMPLETED)
         if task.done():
             task.result()                          # raises what stopped it (cannot listen)
+        assert dash.address is not None             # set before ready is
         h, bound = dash.address
         query = f"?token={dash.token}" if dash.token else ""
         url = f"ws://{url_host(h)}:{bound}/ws{query}"

@@ -274,7 +274,8 @@ class ReplyDecoder:
         many bytes they took. Anything else is left to the general path, which says what is
         wrong with it."""
         at, end = 0, len(data)
-        unpack, ident, known = struct.unpack_from, None, None
+        unpack = struct.unpack_from
+        ident, known = "", b""
         while at + 14 <= end and data[at:at + 2] == STREAM_START:
             (n,) = unpack("<H", data, at + 2)
             head = at + 4 + n

@@ -383,7 +383,10 @@ class Daemon:
                     continue                               # no REQ/DEALER envelope: no one to answer
                 cut = msg.index(b"", 1) + 1
                 envelope = msg[:cut]
-                answer = self.commands.answer(msg[cut:], lambda data, e=envelope: finished.put(e + [data]))
+                def later(data: bytes, e: list[bytes] = envelope) -> None:
+                    finished.put(e + [data])
+
+                answer = self.commands.answer(msg[cut:], later)
                 if answer is not None:
                     sock.send_multipart(envelope + [answer])
         except Exception:                                  # noqa: BLE001

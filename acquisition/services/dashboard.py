@@ -130,6 +130,7 @@ class Dashboard:
         from mocaplab.processing.config import COMPONENTS, default_config
 
         lab = config or default_config()
+        self.joint_names = [j.name for j in lab.joints]
         self.lab = {"type": "lab", "name": lab.name, "joints": [j.name for j in lab.joints],
                     "components": list(COMPONENTS), "landmarks": list(lab.virtual_markers)}
 
@@ -237,7 +238,7 @@ class Dashboard:
             return None
         if self._bands is None:
             self._bands = cycle_bands_message(self.results, self.gait_type,
-                                              self.lab["joints"]) or {}
+                                              self.joint_names) or {}
         return self._bands or None
 
     def _broadcast(self, message: dict) -> None:
@@ -320,6 +321,7 @@ class Dashboard:
         """One request to the daemon (in a worker thread: the loop never waits on it)."""
         from ..bus.client import DaemonClient
 
+        assert self.control is not None            # a dashboard without one offers no control
         return DaemonClient(self.requests, self.control, curve=self.curve,
                             timeout_s=CONTROL_TIMEOUT_S).call(req)
 

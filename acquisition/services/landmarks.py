@@ -73,8 +73,8 @@ def capture(window: Iterable[Frame], pointer: Pointer, landmark: str, carrier: s
     if spread > pointer.tolerance_mm:
         raise RequestError(f"the pointer moved {spread:.2f} mm relative to {carrier} during "
                            f"the capture (tolerance {pointer.tolerance_mm:g} mm); hold it still")
-    xyz = pts.mean(axis=0)
-    return Capture(landmark, carrier, tuple(float(v) for v in xyz), len(pts), spread)
+    x, y, z = (float(v) for v in pts.mean(axis=0))
+    return Capture(landmark, carrier, (x, y, z), len(pts), spread)
 
 
 def check_plausible(captured: Capture, others: Landmarks, pointer: Pointer) -> None:

@@ -15,6 +15,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -69,7 +70,8 @@ class Monitor:
         self.gait = live_gait(config)           # foot strikes, with a [gait] section
         self.strikes: deque = deque(maxlen=16)  # the last ones found (side, frame, t_device_s)
         self.publisher = Publisher(publish, context=self.subscriber.context) if publish else None
-        self.lsl = None     # an AngleStream (monitor --lsl), given every frame's angles
+        # an AngleStream (monitor --lsl), given every frame's angles
+        self.lsl: Callable[[int, float, np.ndarray], None] | None = None
         self.last: tuple[int, np.ndarray] | None = None     # frame number, its angles
         self.status: dict = {}
         self.status_at: float | None = None      # when the last status came (monotonic s)

@@ -95,4 +95,4 @@ class LivePosing:
                                           tol_mm=self.tol_mm)
         out = np.array(markers, copy=True)
         out[lacking] = filled
-        return out, tuple(b.name for b, r in zip(self.bodies, reduced.any(axis=0)) if r)
+        return out, tuple(b.name for b, r in zip(self.bodies, np.asarray(reduced.any(axis=0))) if r)

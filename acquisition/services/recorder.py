@@ -26,7 +26,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from mocaplab.processing.config import LabConfig
 from mocaplab.processing.formats.workbook import check_subject_id
@@ -95,8 +97,9 @@ class Recorder:
         self.files = TrialFiles(self.out_dir, config, version=version, kinematics=kinematics, c3d=c3d)
         self.saver = Saver(self._save)           # its own thread while run() runs
         # the daemon's events this recorder acts on (the others it passes over)
-        self._on_event = {TrialStart: self._trial_start, TrialStop: self._trial_stop,
-                          LandmarkCaptured: self._landmark}
+        self._on_event: dict[type, Callable[[Any], Path | None]] = {
+            TrialStart: self._trial_start, TrialStop: self._trial_stop,
+            LandmarkCaptured: self._landmark}
         self.reporter = None
         self.watch = PeerWatch("the acquisition daemon", bus)
         self._control_endpoint = control

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -65,14 +66,14 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
         return None
     angles = found.angle_columns()
     curves = normalise_time(found.time_s, found.values[:, angles])
-    message = {"type": "trial_curves", "subject": subject, "trial": trial,
+    message: dict[str, Any] = {"type": "trial_curves", "subject": subject, "trial": trial,
                "trial_type": trial_type(trial),
                "curves": {found.columns[i]: finite(curves[:, k]) for k, i in enumerate(angles)},
                "bands": None}
     if results is not None:
         try:
             bands = read_bands(Path(results) / POPULATION, curves_sheet(trial_type(trial)),
-                               list(message["curves"]))
+                               [found.columns[i] for i in angles])
         except MocapError:
             bands = None
         if bands is not None:

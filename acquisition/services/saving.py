@@ -226,9 +226,11 @@ class TrialFiles:
                 add_trial(alone, sheet, subject={"id": trial.subject}, meta=meta, max_mb=self.max_mb)
                 return alone
             except (OSError, MocapError) as err:
-                return _unsaved(trial, alone, err)
+                _unsaved(trial, alone, err)
+                return None
         except OSError as exc:
-            return _unsaved(trial, path, exc)
+            _unsaved(trial, path, exc)
+            return None
 
     def _save_c3d(self, trial: OpenTrial, whole: Trial) -> Path | None:
         """``whole`` as ``OUT/<subject>/<trial>.c3d`` (``recovered/`` if that file exists: a

@@ -74,7 +74,7 @@ class PageGate:
         string cannot fail (a malformed one holds no token)."""
         given = parse_qs(query, max_num_fields=8).get("token", [""])[0] \
             if len(query) < 1024 and query.count("&") < 8 else ""
-        return hmac.compare_digest(given.encode(), self.token.encode())
+        return self.token is not None and hmac.compare_digest(given.encode(), self.token.encode())
 
     def file(self, path: str, *, head: bool = False):
         """A file of the page (a fixed list: no path from a request reaches the file system);
@@ -88,8 +88,8 @@ class PageGate:
         name, kind = PAGE_FILES[path]
         body = resources.files(__package__).joinpath("static", name).read_bytes()
         if self.token is not None and path == "/":
-            body = _PAGE_REF.sub(lambda m: m.group(1) + b"?token=" + self.token.encode() + b'"',
-                                 body)
+            token = self.token.encode()
+            body = _PAGE_REF.sub(lambda m: m.group(1) + b"?token=" + token + b'"', body)
         # CSP host sources cannot name an IPv6 literal: those origins are 'self' alone
         own = " ".join(f"ws://{o.removeprefix('http://')}" for o in sorted(self.origins())
                        if "[" not in o)

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 
-from ..protocol.codec import AsciiReply, BinaryReply
+from ..protocol.codec import AsciiReply, BinaryReply, StreamedReply
 from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError
 from ..protocol.frame import Frame, FrameBlock
 from ..protocol.replies import (
@@ -264,8 +264,10 @@ class Tracker(CommandChannel):
         while streaming, every pushed reply received so far (waiting for the first); otherwise
         one BX poll, or one TX poll written as the BX body it would be (one way to frames)."""
         if self.streaming:
-            pushed = [self._receive(self.settings.timeout_s, streamed=True)]
-            pushed += self.received_streamed(self.MAX_BLOCK - 1)
+            first = self._receive(self.settings.timeout_s, streamed=True)
+            if not isinstance(first, StreamedReply):
+                raise ProtocolError("a pushed reply was not a streamed one")
+            pushed = [first, *self.received_streamed(self.MAX_BLOCK - 1)]
             bodies = []
             for p in pushed:
                 if not isinstance(p.reply, BinaryReply):
@@ -273,8 +275,8 @@ class Tracker(CommandChannel):
                 bodies.append(p.reply.body)
             return self._bx, bodies
         if self.use_tx:
-            reply = parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
-            return self._tx, [encode_bx(reply, TX_OPTIONS)]
+            tx = parse_tx(self.text("TX", f"{TX_OPTIONS:04X}"), TX_OPTIONS)
+            return self._tx, [encode_bx(tx, TX_OPTIONS)]
         options = self.settings.ndi.reply_options
         reply = self.command("BX", f"{options:04X}")
         if not isinstance(reply, BinaryReply):

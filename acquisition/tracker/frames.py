@@ -123,7 +123,10 @@ class Plan:
                                    tuple(counts), virtual)
         b = len(names)
         self.ints = np.zeros(lay.n_ints, dtype=np.int64)          # a row's constant part
-        floats, fdst, words, wdst = [], [], [], []
+        floats: list[int] = []
+        fdst: list[int] = []
+        words: list[int] = []
+        wdst: list[int] = []
         self.frame_word = -1
         at = 1 + POSE * b
         for j, (t, pairs) in enumerate(zip(bx.tools, maps)):

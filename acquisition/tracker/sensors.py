@@ -44,7 +44,9 @@ class SensorGroups:
         starts = np.concatenate([[0], np.cumsum(lay.n_markers)]).astype(int)
         m_in = 1 + POSE * b_in
         names, handles, counts = [], [], []
-        pose_src, marker_src, int_src = [], [], []   # -1: no source (NaN, or missing / 0)
+        pose_src: list[int] = []              # -1: no source (NaN, or missing / 0)
+        marker_src: list[int] = []
+        int_src: list[int] = []
         for body, ms in groups:
             s = sensor.get(body, -1)
             names.append(body)

@@ -106,9 +106,9 @@ def table_row(table: str, info: dict) -> str:
 
 
 def body_mass(info: dict, where: str) -> float:
-    mass = info.get("mass_kg")
+    given = info.get("mass_kg")
     try:
-        mass = float(mass)
+        mass = float(given)  # type: ignore[arg-type]  # None or text is refused here
     except (TypeError, ValueError):
         raise KineticsError(f"{where}: kinetics: the subject has no body mass (subject info "
                             f"mass_kg)") from None
@@ -126,7 +126,7 @@ def lab_up(k: Kinetics, trial: Trial, feet_points: list[np.ndarray]) -> np.ndarr
     normal = sum(p.geometry.axes[:, 2] for p in trial.plates) / len(trial.plates)
     normal = np.ascontiguousarray(normal / np.linalg.norm(normal), dtype=np.float64)
     centre = sum(p.geometry.centre for p in trial.plates) / len(trial.plates)
-    total = seen = 0
+    total, seen = 0.0, 0
     for points in feet_points:
         _, height, count = kernels.along_sums(
             np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), normal)

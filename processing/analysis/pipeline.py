@@ -216,6 +216,7 @@ def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, co
         def rotation(body: str) -> np.ndarray:
             return technical_frame(*(clean[:, pos[m]] for m in config.body(body).frame))
 
+        assert result.direction is not None                    # there are cycles
         frame = progression_frame(result.direction, np.array(UNIT_AXES[g.vertical], float))
         forward = np.array(UNIT_AXES[g.foot_forward], dtype=float)
         pelvis_rot = pelvis_angles(rotation(g.pelvis_body), frame) if g.pelvis_body else None
@@ -273,7 +274,7 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
         done = subject_trial(record, trial, config, layout, known=known, path=path)
         result.warnings.extend(done.warnings)
         result.failures.extend((trial.name, failure) for failure in done.failures)
-        if done.result is None:
+        if done.result is None or done.clean is None:
             continue
         result.trials.append(done.result)
         clean[trial.name] = done.clean
@@ -344,7 +345,7 @@ def anthropometry_of(clean: np.ndarray, name: str, layout: Layout) -> tuple[list
 
 def trial_summary(tr: TrialResult, joints: tuple[str, ...]) -> list[tuple]:
     """Per joint and component: peak, minimum, range and the time of the peak."""
-    rows = []
+    rows: list[tuple] = []
     for j, joint in enumerate(joints):
         for c, comp in enumerate(COMPONENTS):
             col = tr.angles[:, j, c]

@@ -125,9 +125,9 @@ def layout_panel(panel: Panel, x0: float, y0: float, w: float, h: float) -> list
             out.append(("line", float(sx(v)), py, float(sx(v)), py + ph, colour, 0.7, True))
     out.append(("rect", px, py, pw, ph, None))
     for t in nice_ticks(lo, hi, 5):
-        y = float(sy(t))
-        out += [("line", px - 2.5, y, px, y, "#000000", 0.4, False),
-                ("text", px - 3.5, y + 2.2, _label(t), 5.5, "end", False, 0)]
+        ty = float(sy(t))
+        out += [("line", px - 2.5, ty, px, ty, "#000000", 0.4, False),
+                ("text", px - 3.5, ty + 2.2, _label(t), 5.5, "end", False, 0)]
     for t in nice_ticks(xa, xb, 5):
         x = float(sx(t))
         out += [("line", x, py + ph, x, py + ph + 2.5, "#000000", 0.4, False),

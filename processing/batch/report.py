@@ -152,8 +152,8 @@ MARGIN = 36.0
 
 
 def _band(ref: Reference, template: str) -> tuple[np.ndarray, np.ndarray] | None:
-    got = [ref.curves.get((template.replace("{S}", s), s)) for s in SIDES]
-    got = [g for g in got if g is not None]
+    found = [ref.curves.get((template.replace("{S}", s), s)) for s in SIDES]
+    got = [g for g in found if g is not None]
     if not got:
         return None
     return np.mean([g[0] for g in got], axis=0), np.mean([g[1] for g in got], axis=0)
@@ -173,7 +173,7 @@ def kinematics_figure(data: ReportData, ref: Reference) -> tuple[str, list, floa
     x = np.arange(101, dtype=float)
     cells = []
     for r, (_, templates) in enumerate(GRID):
-        row = []
+        row: list[Panel | None] = []
         for c, template in enumerate(templates):
             if template is None:
                 row.append(None)

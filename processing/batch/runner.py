@@ -36,6 +36,7 @@ from ..formats.names import (
     RESULTS_CSV,
     kinematics_subject,
     kinematics_workbook,
+    part_number,
 )
 from ..formats.reference import Reference, score_subject
 from ..formats.results import KINETICS_CSV_HEADER, join_csv, write_csv_part, write_population
@@ -163,7 +164,7 @@ def discover(in_dir: Path, *, max_mb: float = 500.0) -> list[SubjectJob]:
     for i, job in enumerate(jobs):
         more = parts.get(Path(job.paths[0]).name) if job.kind == "workbook" else None
         if more:
-            more.sort(key=lambda q: int(PART_RE.fullmatch(q.stem)["part"]))
+            more.sort(key=part_number)
             jobs[i] = SubjectJob(job.label, job.kind, job.paths + tuple(str(q) for q in more))
     return jobs
 

@@ -58,7 +58,8 @@ def add_recorded_trial(subject_book: str | Path, trial: str, config: LabConfig, 
     warnings += done.warnings
     out_first = first.parent / kinematics_workbook(record.subject_id)
     anthro, anthro_trial = None, ""
-    if gives_anthropometry(trial, config, have_one=_has_anthropometry(out_first, limit)):
+    if done.clean is not None and gives_anthropometry(trial, config,
+                                                      have_one=_has_anthropometry(out_first, limit)):
         (anthro, lacking), anthro_trial = anthropometry_of(done.clean, trial, layout), trial
         warnings += lacking
     joints = tuple(j.name for j in config.joints)

@@ -30,7 +30,7 @@ from ..config import COMPONENTS, LabConfig
 from ..errors import WorkbookError
 from ..records import SubjectRecord, Trial
 from .loads import plate_header, plate_meta, plate_table
-from .names import PART_RE, part_path, parts_of
+from .names import part_number, part_path, parts_of
 from .results import settings_rows, trial_columns, trial_matrix
 from .workbook import SCHEMA_VERSION, XYZ, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import MAX_ROWS, numeric_sheet_xml, rows_sheet_xml, set_sheets, text_sheet, write_workbook
@@ -87,7 +87,7 @@ def trial_rows(tr: TrialResult, joints: tuple[str, ...], config: LabConfig
     extra = len(config.gait.segment_variables())
 
     def segment_values(i: int, k: int) -> list:
-        if g.segment_curves is None or not extra:
+        if g is None or g.segment_curves is None or not extra:
             return [None] * extra
         return g.segment_curves[i, k].tolist()
 
@@ -140,7 +140,7 @@ def part_for(path: Path, n_rows: int, n_cols: int, max_mb: float) -> Path:
     last = existing[-1]
     if content_mb(last) + adds <= max_mb:
         return last
-    k = 2 if last == path else int(PART_RE.fullmatch(last.stem)["part"]) + 1
+    k = 2 if last == path else part_number(last) + 1
     return part_path(path, k)
 
 

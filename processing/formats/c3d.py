@@ -134,6 +134,7 @@ class _ReaderProcess:
 
     def _take(self, n: int | None, deadline: float) -> bytes:
         """``n`` bytes (or a line when None) from the reader, by ``deadline``."""
+        assert self.proc is not None and self.proc.stdout is not None   # started by read()
         fd = self.proc.stdout.fileno()
         while (n is None and b"\n" not in self.buffer) or (n is not None and len(self.buffer) < n):
             left = deadline - time.monotonic()
@@ -153,12 +154,14 @@ class _ReaderProcess:
             proc.kill()
             proc.wait()
             for pipe in (proc.stdin, proc.stdout):
-                pipe.close()
+                if pipe is not None:
+                    pipe.close()
 
     def read(self, path: Path, timeout_s: float) -> dict[str, Any]:
         with self.lock:
             proc = self.proc if self.proc is not None and self.proc.poll() is None else self._start()
             deadline = time.monotonic() + timeout_s
+            assert proc.stdin is not None                      # started with a pipe
             try:
                 proc.stdin.write(json.dumps(str(path)).encode() + b"\n")
                 proc.stdin.flush()
@@ -607,24 +610,25 @@ def _add_plates(c: Any, plates: tuple[ForcePlate, ...], place: np.ndarray, n: in
         raise ValueError("force plates of different analog rates, or without their channels, "
                          "cannot share one C3D file")
     spf = per.pop()
-    width = sum(p.samples.shape[1] for p in plates)
+    samples = [p.samples for p in plates if p.samples is not None]       # all of them (above)
+    width = sum(s.shape[1] for s in samples)
     analog = np.zeros((n * spf, width))
     rows = (place[:, None] * spf + np.arange(spf)).ravel()
     col = 0
-    table = np.zeros((max(p.samples.shape[1] for p in plates), len(plates)), dtype=np.int64)
-    for k, p in enumerate(plates):
-        w = p.samples.shape[1]
-        analog[rows, col:col + w] = p.samples[:len(rows)]
+    table = np.zeros((max(s.shape[1] for s in samples), len(plates)), dtype=np.int64)
+    for k, s in enumerate(samples):
+        w = s.shape[1]
+        analog[rows, col:col + w] = s[:len(rows)]
         table[:w, k] = np.arange(col + 1, col + w + 1)
         col += w
     c["parameters"]["ANALOG"]["RATE"]["value"] = [rates.pop()]
     c["parameters"]["ANALOG"]["LABELS"]["value"] = tuple(
-        label or f"FP{p.number}_{j + 1}" for p in plates for j, label in enumerate(
-            p.channels or ("",) * p.samples.shape[1]))
+        label or f"FP{p.number}_{j + 1}" for p, s in zip(plates, samples) for j, label in enumerate(
+            p.channels or ("",) * s.shape[1]))
     c["parameters"]["ANALOG"]["SCALE"]["value"] = [1.0] * width
     c["data"]["analogs"] = analog.T[None]
-    c.add_parameter("ANALOG", "UNITS", [u or "" for p in plates for u in
-                                        (p.units or ("",) * p.samples.shape[1])])
+    c.add_parameter("ANALOG", "UNITS", [u or "" for p, s in zip(plates, samples) for u in
+                                        (p.units or ("",) * s.shape[1])])
     _int_parameter(c, "FORCE_PLATFORM", "USED", [len(plates)])
     _int_parameter(c, "FORCE_PLATFORM", "TYPE", [p.geometry.kind for p in plates])
     _int_parameter(c, "FORCE_PLATFORM", "ZERO", [0, 0])
@@ -700,8 +704,9 @@ def write_c3d(path: str | Path, trial: Trial, *, rate_hz: float | None = None,
                and k not in ("id",) and k.replace("_", "").isalnum() and len(k) <= 31}
     for key, value in numeric.items():
         c.add_parameter("PROCESSING", key, value)
-    if is_subject_id((info or {}).get("id")):
-        c.add_parameter("SUBJECTS", "NAMES", [str(info["id"])])   # who the trial is of
+    subject = (info or {}).get("id")
+    if is_subject_id(subject):
+        c.add_parameter("SUBJECTS", "NAMES", [str(subject)])      # who the trial is of
     shift = (first - 1) / rate - (float(trial.time_s[0]) if len(trial.time_s) else 0.0)
     for e in trial.events:          # onto the C3D's clock, on which frame f is at (f - 1) / rate
         t = e.time_s + shift

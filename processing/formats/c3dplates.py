@@ -157,7 +157,8 @@ def _geometry(params: Any, k: int, kind: int, length_mm: float) -> PlateGeometry
 
 
 def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
-           length_mm: float) -> tuple[PlateGeometry, np.ndarray, tuple[str, ...], dict]:
+           length_mm: float) -> tuple[PlateGeometry, np.ndarray,
+                                      tuple[tuple[str, ...], tuple[str, ...]], dict[str, float]]:
     need = CHANNELS.get(kind)
     if need is None:
         raise PlateProblem(f"is type {kind}; mocaplab reads types 1, 2, 3 and 4")
@@ -179,7 +180,7 @@ def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
     geometry = _geometry(params, k, kind, length_mm)
     idx = [n - 1 for n in numbers]
     samples = analogs.take(idx, integer)
-    units = {}
+    units: dict[str, float] = {}
     written = [analogs.units[i] if i < len(analogs.units) else "" for i in idx]
     if kind in MOMENT_CHANNELS:
         unit = _unit(analogs.units, idx[MOMENT_CHANNELS[kind][0]])

@@ -60,7 +60,7 @@ class Exported:
 
 def _rate(meta: dict) -> float | None:
     try:
-        rate = float(meta.get("rate_hz"))
+        rate = float(meta.get("rate_hz"))  # type: ignore[arg-type]  # None: no rate
     except (TypeError, ValueError):
         return None
     return rate if rate > 0 else None
@@ -139,6 +139,10 @@ def _external_loads(path: Path, subject: str, trial: Trial, config: LabConfig, o
                               max_gap_s=config.preprocessing.max_gap_s)
     except (MocapError, ValueError) as exc:
         done.failures.append(f"{path}: no external loads: {exc}")
+        return
+    if plates is None:
+        done.failures.append(f"{path}: no external loads: the trial has no force plates the "
+                             f"lab's kinetics can use")
         return
     name = f"{subject}_{trial.name}_grf"
     target = done.target(out, f"{name}.mot")

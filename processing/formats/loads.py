@@ -86,7 +86,7 @@ def sheet_plates(name: str, header: list[str], values: np.ndarray, meta: dict
     except ValueError as exc:
         raise ValueError(f"meta {key!r} is not JSON ({exc})") from None
     plates = []
-    for s in specs if isinstance(specs, list) else [None]:
+    for s in specs if isinstance(specs, list) else [{}]:
         try:
             number, rate = int(s["number"]), float(s["rate_hz"])
             per, corners = int(s["samples_per_frame"]), [float(v) for v in s["corners_mm"]]
@@ -100,10 +100,10 @@ def sheet_plates(name: str, header: list[str], values: np.ndarray, meta: dict
         idx = []
         for j in range(per):
             for q in QUANTITIES:
-                c = cols.get((number, j, q))
-                if c is None:
+                column = cols.get((number, j, q))
+                if column is None:
                     raise ValueError(f"plate {number} has no column FP{number}_{q}_s{j}")
-                idx.append(c)
+                idx.append(column)
         load = values[:, idx].reshape(-1, 6)
         plates.append(lab_plate(number, corners, rate, per, load[:, :3], load[:, 3:]))
     return tuple(plates)

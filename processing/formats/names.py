@@ -44,6 +44,12 @@ def part_path(path: Path, k: int) -> Path:
     return path if k == 1 else path.with_name(f"{path.stem}.{k}{path.suffix}")
 
 
+def part_number(path: Path) -> int:
+    """The ``k`` of a series' ``k``-th workbook (``S01.3.xlsx``: 3; ``S01.xlsx``: 1)."""
+    m = PART_RE.fullmatch(path.stem)
+    return int(m["part"]) if m else 1
+
+
 def parts_of(path: Path) -> list[Path]:
     """The workbooks of ``path``'s series that exist, in order."""
     out = []

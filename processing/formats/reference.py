@@ -220,10 +220,10 @@ def build_reference(workbooks: list[Path], *, trial_type: str, lab: str,
     ref.loo_gps["overall"] = [overall_gps({k: ref.loo_gvs[k][i] for k in ref.loo_gvs},
                                           ref.gps_variables) for i in range(len(subjects))]
     for key in sorted({k for _, _, st in subjects for k in st}):
-        v = np.array([st.get(key, math.nan) for _, _, st in subjects])
-        v = v[np.isfinite(v)]
-        if len(v) >= 2:
-            ref.spatiotemporal[key] = (float(v.mean()), float(v.std(ddof=1)), int(len(v)))
+        given = np.array([st.get(key, math.nan) for _, _, st in subjects])
+        given = given[np.isfinite(given)]
+        if len(given) >= 2:
+            ref.spatiotemporal[key] = (float(given.mean()), float(given.std(ddof=1)), len(given))
     return ref, notes
 
 
@@ -465,12 +465,12 @@ def import_normative(path: str | Path, *, lab: str, trial_type: str,
     ref = Reference(lab, trial_type.lower(), tuple(gps_variables), ())
     grid = np.arange(POINTS, dtype=float)
     for key, pts in table.items():
-        pct = np.array(sorted(pts))
-        if pct[0] != 0 or pct[-1] != 100 or len(pct) not in (51, 101):
+        percents = np.array(sorted(pts))
+        if percents[0] != 0 or percents[-1] != 100 or len(percents) not in (51, 101):
             raise ReferencePopulationError(f"{key[0]} ({key[1]}): its points must run from 0 to 100 % in "
                                  f"steps of 1 or 2", path=str(path))
-        vals = np.array([pts[p] for p in pct])
-        ref.curves[key] = (np.interp(grid, pct, vals[:, 0]), np.interp(grid, pct, vals[:, 1]),
+        vals = np.array([pts[p] for p in percents])
+        ref.curves[key] = (np.interp(grid, percents, vals[:, 0]), np.interp(grid, percents, vals[:, 1]),
                            np.full(POINTS, int(vals[:, 2].min())))
     for side in SIDES:
         for v in ref.scored(side):

@@ -165,7 +165,7 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str,
     for r, row in enumerate(body):
         row = list(row[:width]) + [""] * (width - len(row))
         grid[r] = row
-    blank = (grid == "") | np.equal(grid, None)
+    blank = (grid == "") | (grid == None)  # noqa: E711 - elementwise, on an object array
     grid[blank] = np.nan
     try:
         values = grid.astype(float)
@@ -260,7 +260,7 @@ def read_subject_trial(path: str | Path, name: str, *, part: str | Path | None =
     record = _read_subject(Path(path), max_mb=max_mb, allow_no_trials=True,
                            only=(name,) if alone else ())
     holder = record
-    if not alone:
+    if part is not None and not alone:
         holder = _read_subject(Path(part), max_mb=max_mb, allow_no_trials=True, only=(name,))
         for mark, value in holder.landmarks.items():
             record.landmarks.setdefault(mark, value)
@@ -289,7 +289,7 @@ def _read_subject(path: Path, *, max_mb: float, allow_no_trials: bool,
     meta = _key_values(_rows(wb, "meta", path, guard), path=path, sheet="meta")
     version = meta.get("schema_version")
     try:
-        version_num = float(version)
+        version_num = float(version)  # type: ignore[arg-type]  # None is refused below
     except (TypeError, ValueError):
         version_num = float("nan")
     if version_num != SCHEMA_VERSION:
@@ -431,7 +431,7 @@ def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
         body = [list(r[:len(header)]) + [""] * (len(header) - len(r)) for r in rows[1:]
                 if any(v not in ("", None) for v in r)]
         grid = np.array(body, dtype=object).reshape(len(body), len(header))
-        grid[(grid == "") | np.equal(grid, None)] = np.nan
+        grid[(grid == "") | (grid == None)] = np.nan  # noqa: E711 - elementwise
         try:
             values = grid.astype(float)
         except (TypeError, ValueError):

@@ -73,12 +73,13 @@ def _sheet_parts(zf: zipfile.ZipFile) -> dict[str, str]:
     except (KeyError, ElementTree.ParseError):
         return {}
     targets = {r.get("Id"): r.get("Target", "") for r in rels}
-    out = {}
+    out: dict[str, str] = {}
     for sheet in book.iter():
-        if sheet.tag.endswith("}sheet") and sheet.get("name") is not None:
+        name = sheet.get("name")
+        if sheet.tag.endswith("}sheet") and name is not None:
             target = targets.get(sheet.get(_NS_REL), "")
             target = target.lstrip("/") if target.startswith("/") else f"xl/{target}"
-            out[sheet.get("name")] = target
+            out[name] = target
     return out
 
 

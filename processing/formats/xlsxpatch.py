@@ -123,7 +123,7 @@ def numeric_sheet_xml(title: str, header: Sequence[str], data: np.ndarray,
             # every number as orjson writes it (NaN and infinities as null), then the cells
             # made by replacing the separators: no Python work per cell
             rows = orjson.dumps(values)[2:-2].split(b"],[")
-            out = []
+            out: list[bytes] = []
             for i, row in zip(range(start + 2, start + 2 + len(rows)), rows):
                 out += (b'<row r="%d"><c><v>' % i, row, b"</v></c></row>")
             yield b"".join(out).replace(b",", b"</v></c><c><v>").replace(

@@ -135,8 +135,8 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
             if end == n:
                 out.append(Contact(k, start, end, None, CUT_AT_END))
                 continue
-            side, reason = _judge(geometry, feet, speeds, start, end, up, height_mm, speed_mm_s)
-            out.append(Contact(k, start, end, side, reason))
+            judged, reason = _judge(geometry, feet, speeds, start, end, up, height_mm, speed_mm_s)
+            out.append(Contact(k, start, end, judged, reason))
     return out
 
 

@@ -71,7 +71,7 @@ def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[J
     plan = _angle_plan(tuple(bodies), tuple(joints), convention)
     m = np.ascontiguousarray(markers, dtype=np.float64)
     out = np.empty((m.shape[0], len(joints), 3))       # time first in memory: a view of it
-    kernels.joint_angles(m, *plan, out)                 # is component-major
+    kernels.joint_angles(m, *plan, out)  # type: ignore[call-arg]  # component-major; numba's Dispatcher is untyped
     cm = out.transpose(1, 2, 0)
     return _unwrap_cardan(cm, convention) if unwrap else cm
 

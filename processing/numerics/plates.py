@@ -128,7 +128,7 @@ def plate_load(geometry: PlateGeometry, channels: np.ndarray, *, moment_mm: np.n
             b * (ch[:, 1] - ch[:, 0]) + a * (ch[:, 2] - ch[:, 3])])
         moment += np.cross(force, np.array([0.0, 0.0, z0]))
     else:                                  # Fx Fy Fz Mx My Mz about the sensor (type 4: calibrated)
-        fm = ch @ geometry.calibration.T if kind == 4 else ch
+        fm = ch @ geometry.calibration.T if kind == 4 and geometry.calibration is not None else ch
         force = fm[:, 0:3]
         moment = fm[:, 3:6] * moment_mm + np.cross(force, s)
     r = geometry.axes

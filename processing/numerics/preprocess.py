@@ -290,7 +290,7 @@ def pose_from_three(markers: np.ndarray, bodies: list[BodyIndex],
     and ``reduced`` ``(n, len(bodies))``: where a body was posed from fewer markers than it has.
     """
     out = np.array(markers, dtype=np.float64, copy=True)
-    present = np.isfinite(out).all(axis=2)
+    present = np.asarray(np.isfinite(out).all(axis=2))
     reduced = np.zeros((len(out), len(bodies)), dtype=bool)
     method = _method_codes(present)
     rms = np.full((len(out), len(bodies)), np.nan)

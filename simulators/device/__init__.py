@@ -88,8 +88,9 @@ class Device:
                              api_revision=s.api_revision, tip_mm=s.pointer.tip_mm, clock=clock,
                              mode=self.mode, ports=self.ports)
         self.parameters = Parameters(s, self.mode, self.replay)
-        own = {"INIT": self._init, "RESET": self._reset, "COMM": self._comm, "BEEP": self._beep,
-               "TSTART": self._tstart, "TSTOP": self._tstop}
+        own: dict[str, Callable[[str], str | bytes]] = {
+            "INIT": self._init, "RESET": self._reset, "COMM": self._comm, "BEEP": self._beep,
+            "TSTART": self._tstart, "TSTOP": self._tstop}
         self._table: dict[str, Callable[[str], str | bytes]] = {
             **own, **self.ports.commands(), **self.replay.commands(), **self.parameters.commands()}
         self._power_on()

@@ -120,7 +120,7 @@ class Replay:
         quat, trans, rms = sc.quaternion.tolist(), sc.translation_mm.tolist(), sc.rms_mm.tolist()
         out = []
         for k in range(sc.n_frames):
-            row = []
+            row: list[tuple] = []
             for b in range(len(sc.names)):
                 m = sc.markers_mm[b][k]
                 seen = np.isfinite(m).all(axis=1)
