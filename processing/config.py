@@ -734,7 +734,14 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
 
 
 def default_config() -> LabConfig:
-    """The paper's lab (docs/kinematics.md section 1)."""
+    """The paper's lab (docs/kinematics.md section 1).
+
+    Returns
+    -------
+    LabConfig
+        Its marker set, four-marker clusters, joints, angle convention and filters, as
+        ``mocaplab lab`` prints them.
+    """
     text = resources.files(__package__).joinpath("labs", DEFAULT_LAB).read_text(encoding="utf-8")
     return parse_config(text, source=f"<built-in {DEFAULT_LAB}>")
 
@@ -744,7 +751,24 @@ def default_config_text() -> str:
 
 
 def load_config(path: str | Path | None) -> LabConfig:
-    """Read a lab file over the default lab; ``None`` gives the default lab itself."""
+    """A lab file, read over the default lab.
+
+    Parameters
+    ----------
+    path : str, Path or None
+        A TOML lab file (``mocaplab lab`` prints the template); ``None`` gives the default lab.
+
+    Returns
+    -------
+    LabConfig
+        The lab: what the file states, the default lab's values for the rest.
+
+    Raises
+    ------
+    ConfigError
+        For a file that cannot be read, is not TOML, or holds a key or value the lab does not
+        take; the message names the file and the key at fault.
+    """
     base = default_config()
     if path is None:
         return base

@@ -435,8 +435,42 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
                  rate_hz: float = 100.0, noise_mm: float = 0.3, gaps: bool = True,
                  convention: str = "paper", config: LabConfig | None = None,
                  landmarks: bool = True, plates: bool = False) -> SyntheticSubject:
-    """One synthetic subject: a static trial, then each activity ``repetitions`` times;
-    ``plates`` puts two force plates under a walking trial's feet (:func:`walking_plates`)."""
+    """One synthetic subject with known joint motion: a static trial, then each activity
+    ``repetitions`` times.
+
+    Parameters
+    ----------
+    subject_id : str
+        Its id.
+    seed : int
+        The subject's build, motion, noise and gaps (the same seed, the same subject).
+    activities : tuple of str
+        Of ``squat``, ``stairs`` and ``gait``.
+    repetitions : int
+        Trials of each activity.
+    duration_s, static_s : float
+        Each activity trial's and the static trial's length.
+    rate_hz : float
+        The frame rate.
+    noise_mm : float
+        Marker noise (standard deviation).
+    gaps : bool
+        Occlusions (gaps to fill) in the markers.
+    convention : str
+        The angle convention the truth is stated in.
+    config : LabConfig, optional
+        The lab whose markers are made (default: the paper's).
+    landmarks : bool
+        The digitised landmarks, as a recording has them.
+    plates : bool
+        Two force plates under a walking trial's feet (:func:`walking_plates`).
+
+    Returns
+    -------
+    SyntheticSubject
+        ``record`` (the subject, as read from a workbook) and ``truth``: each trial's true
+        joint angles ``(n, joints, 3)`` in degrees, in the lab's joint order.
+    """
     cfg = config or default_config()
     rng = np.random.default_rng(seed)
     sex = "M" if rng.random() < 35 / 55 else "F"

@@ -262,8 +262,26 @@ def subject_trial(record: SubjectRecord, trial: Trial, config: LabConfig, layout
 
 
 def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "") -> SubjectResult:
-    """Every trial of a subject (:func:`subject_trial`), then its anatomical parameters
-    (docs/kinematics.md section 3)."""
+    """The paper's method for every trial of a subject (:func:`subject_trial`), then its
+    anatomical parameters (docs/kinematics.md section 3).
+
+    Parameters
+    ----------
+    record : SubjectRecord
+        The subject: from :func:`read_subject_workbook`, :func:`read_c3d_subject` or
+        :func:`make_subject`.
+    config : LabConfig
+        The lab.
+    path : str
+        Where the subject came from, named in its failures and warnings.
+
+    Returns
+    -------
+    SubjectResult
+        Per trial its angles ``(n, joints, 3)`` in degrees with their velocities and
+        accelerations, quality and fills, and its gait cycles and kinetics where the lab asks
+        for them; the trials that failed, each with its one-line reason (the others stand).
+    """
     layout = Layout.from_config(config)
     result = SubjectResult(record.subject_id, dict(record.info), tuple(j.name for j in config.joints),
                            failures=list(record.trial_errors))

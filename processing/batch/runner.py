@@ -428,13 +428,44 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
               version: str = "", plots: bool = True,
               progress: Callable[[SubjectOutcome, int, int], None] | None = None,
               scheduler: str | None = None, reference: Reference | None = None) -> BatchReport:
-    """Process every subject of ``in_dir`` into ``out_dir``: in this process (``jobs`` 1), a
-    process pool of ``jobs`` workers, or on Dask distributed (``scheduler`` ``local`` for a
-    local cluster of ``jobs`` workers, or ``tcp://HOST:PORT``, :mod:`.cluster`).
+    """Every subject of ``in_dir`` into ``out_dir``, as ``mocaplab batch`` does it.
 
-    Raises :class:`WorkbookError` when ``in_dir`` is not a folder or holds no subject, and
-    :class:`~.cluster.SchedulerLost` (the subjects finished until then settled into
-    ``out_dir``) when the cluster's scheduler goes away.
+    Parameters
+    ----------
+    in_dir : str or Path
+        Subject workbooks, the paper's per-activity files, or subject folders of C3D trials.
+    out_dir : str or Path
+        Where each subject's kinematics workbook, ``population.xlsx``, ``results.csv`` and the
+        plots go.
+    config : LabConfig
+        The lab.
+    jobs : int
+        Worker processes (1: in this process).
+    version : str
+        The mocaplab version the result workbooks name.
+    plots : bool
+        Draw the population plots.
+    progress : callable, optional
+        Called with each subject's outcome, the subjects done and their total.
+    scheduler : str, optional
+        Dask distributed instead of a process pool: ``local`` (a local cluster of ``jobs``
+        workers) or ``tcp://HOST:PORT`` (docs/cluster.md).
+    reference : Reference, optional
+        A reference population: every subject is scored against it (docs/scores.md).
+
+    Returns
+    -------
+    BatchReport
+        Each subject's outcome (one that failed says why; it never stops the others), and
+        where the results are.
+
+    Raises
+    ------
+    WorkbookError
+        When ``in_dir`` is not a folder or holds no subject.
+    SchedulerLost
+        When the cluster's scheduler goes away (the subjects finished until then are settled
+        into ``out_dir``).
     """
     t0 = time.perf_counter()
     src, out = Path(in_dir), Path(out_dir)

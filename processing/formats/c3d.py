@@ -436,10 +436,30 @@ def subject_info(params: Any) -> dict[str, Any]:
 def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any], Trial]:
     """The subject information and the trial of a C3D file, the trial named after the file's stem.
 
-    Markers are in mm (``POINT:UNITS`` converted), NaN where the residual is negative or the
-    point is exactly (0, 0, 0); ``frame`` is the capture's frame number and ``time_s`` counts from
-    the capture's frame 1 (``(frame - 1) / rate``), the clock of the file's own events. Raises
-    :class:`C3DError` (naming the file) for a file that cannot be read as a trial."""
+    Parameters
+    ----------
+    path : str or Path
+        The C3D file (read by ezc3d in a child process: a malformed file cannot crash this one).
+    max_mb : float
+        A larger file is refused before it is read.
+
+    Returns
+    -------
+    info : dict
+        The subject information the file holds (``SUBJECTS`` and ``PROCESSING`` parameters).
+    trial : Trial
+        Markers in mm (``POINT:UNITS`` converted), NaN where the residual is negative or the
+        point is exactly (0, 0, 0); ``frame`` the capture's frame numbers and ``time_s`` from the
+        capture's frame 1 (``(frame - 1) / rate``), the clock of the file's own events; its
+        force plates and events.
+
+    Raises
+    ------
+    C3DError
+        For a file that cannot be read as a trial, naming the file and what is wrong.
+    TrialError
+        For a file whose name is no trial name.
+    """
     path = Path(path)
     name = path.stem
     if not is_trial_name(name):
@@ -539,8 +559,27 @@ def read_c3d_plates(path: str | Path, *, max_mb: float = 500.0
 
 def read_c3d_subject(folder: str | Path, paths: list[str], *, max_mb: float = 500.0
                      ) -> SubjectRecord:
-    """The subject record of a folder of C3D trials (``<subject>/<trial>.c3d``): the subject id
-    is the folder's name; a file that cannot be read is that trial's failure."""
+    """The subject record of a folder of C3D trials (``<subject>/<trial>.c3d``).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The subject's folder; its name is the subject id.
+    paths : list of str
+        The C3D files of the folder to read, one trial each.
+    max_mb : float
+        A larger file is refused before it is read.
+
+    Returns
+    -------
+    SubjectRecord
+        The trials read; a file that cannot be read is that trial's entry in ``trial_errors``.
+
+    Raises
+    ------
+    DataFileError
+        For a folder whose name is no subject id.
+    """
     folder = Path(folder)
     sid = check_subject_id(folder.name, where=str(folder))
     record = SubjectRecord(subject_id=sid, info={"id": sid},
@@ -649,11 +688,36 @@ def _add_plates(c: Any, plates: tuple[ForcePlate, ...], place: np.ndarray, n: in
 def write_c3d(path: str | Path, trial: Trial, *, rate_hz: float | None = None,
               info: dict[str, Any] | None = None, angles: tuple[tuple[str, ...], np.ndarray] |
               None = None, software: str = "mocaplab") -> list[str]:
-    """Write ``trial`` as a C3D file (float, mm): every marker, the trial's rate and frame
-    numbers, missing samples as residual -1, the subject's numeric info in ``PROCESSING`` and
-    the trial's events in ``EVENT``. ``angles`` (names, ``(n, k, 3)`` degrees) are written as
-    angle points listed in ``POINT:ANGLES``. Returns notes on what could not be kept as it was.
-    The file is written under a temporary name and moved into place."""
+    """Write ``trial`` as a C3D file (float, mm), under a temporary name moved into place.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write.
+    trial : Trial
+        Every marker is written, missing samples as residual -1, with the trial's frame numbers,
+        force plates (their analog channels) and events (``EVENT``).
+    rate_hz : float, optional
+        The frame rate; by default the trial's own, from its times.
+    info : dict, optional
+        The subject's information: its numeric entries go to ``PROCESSING``, its id to
+        ``SUBJECTS``.
+    angles : (names, ndarray), optional
+        Joint angles ``(n, k, 3)`` in degrees, written as angle points listed in
+        ``POINT:ANGLES``.
+    software : str
+        ``MANUFACTURER:SOFTWARE``.
+
+    Returns
+    -------
+    list of str
+        Notes on what could not be kept as it was (an uneven frame grid, say).
+
+    Raises
+    ------
+    ValueError
+        For plates that cannot share one file, or a trial without frames.
+    """
     ez = _ezc3d()
     path = Path(path)
     rate = trial_rate(trial, rate_hz)

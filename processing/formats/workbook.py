@@ -241,10 +241,30 @@ def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.
 
 def read_subject_workbook(path: str | Path, *, max_mb: float = 500.0,
                           allow_no_trials: bool = False) -> SubjectRecord:
-    """Read a subject workbook. Trials that cannot be read are listed in ``trial_errors``; a problem
-    with the workbook as a whole raises :class:`WorkbookError`, and so does a workbook without any
-    trial sheet unless ``allow_no_trials`` (the recorder's, between digitisation and the first
-    trial)."""
+    """A subject workbook (docs/workbooks.md), as the batch reads it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The workbook, ``.xlsx`` or legacy ``.xls``.
+    max_mb : float
+        A larger file is refused before it is opened.
+    allow_no_trials : bool
+        Take a workbook without trial sheets (the recorder's, between digitisation and the
+        first trial).
+
+    Returns
+    -------
+    SubjectRecord
+        Its subject info, meta, landmarks and trials; a trial sheet that cannot be read is
+        listed in ``trial_errors`` with why, and the others are read.
+
+    Raises
+    ------
+    WorkbookError
+        For a problem with the workbook as a whole (not a workbook, too large, no ``meta`` or
+        no trial sheet), naming the file and sheet.
+    """
     return _read_subject(Path(path), max_mb=max_mb, allow_no_trials=allow_no_trials)
 
 

@@ -92,8 +92,27 @@ def cardan_rotation(angles_deg: np.ndarray, seq: str) -> np.ndarray:
 
 
 def rotation_from_angles(angles_deg: np.ndarray, convention: str = "paper") -> np.ndarray:
-    """The joint rotation whose angles under ``convention`` are ``angles_deg``, used to synthesise
-    motion with known angles."""
+    """The joint rotations whose angles under ``convention`` are ``angles_deg``.
+
+    Parameters
+    ----------
+    angles_deg : ndarray, shape (..., 3)
+        Flexion, abduction and rotation in degrees.
+    convention : str
+        ``paper`` (the paper's z-x-z route, docs/kinematics.md section 4) or ``cardan:<seq>``
+        (``cardan:xyz`` and the other mobile-axis sequences).
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+        The rotations: what the compiled angles of those rotations give back (the tests'
+        oracle for synthetic motion).
+
+    Raises
+    ------
+    ConfigError
+        For a convention that is none of these.
+    """
     check_convention(convention, "convention")
     if convention == "paper":
         return paper_rotation(angles_deg)

@@ -70,12 +70,31 @@ def _butterworth(n_pass: int, wn: float) -> tuple[np.ndarray, np.ndarray]:
 def lowpass(x: np.ndarray, rate_hz: float, *, cutoff_hz: float = 6.0, order: int = 4) -> np.ndarray:
     """Zero-lag Butterworth low-pass along axis 0.
 
-    ``order`` is the order of the combined response: each of the forward and backward passes is of
-    ``order / 2``, and the cut-off is corrected (Winter) so that the combined response is -3 dB at
-    ``cutoff_hz``. Runs of finite samples too short for the filter's padding are left unfiltered.
-    Each run is filtered as ``scipy.signal.sosfiltfilt`` filters it (odd padding of
-    ``3 (2 sections + 1)`` samples), by one compiled pass over its columns
-    (:func:`kernels.sos_filtfilt`).
+    Each run of finite samples is filtered as ``scipy.signal.sosfiltfilt`` filters it (odd
+    padding of ``3 (2 sections + 1)`` samples), by one compiled pass over its columns
+    (:func:`kernels.sos_filtfilt`); runs too short for the padding are left unfiltered.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, ...)
+        Samples, time first; NaN where missing.
+    rate_hz : float
+        The sample rate.
+    cutoff_hz : float
+        Where the combined (forward and backward) response is -3 dB: the cut-off of each pass
+        is corrected for it (Winter).
+    order : int
+        The order of the combined response, even: each pass is of ``order / 2``.
+
+    Returns
+    -------
+    ndarray
+        The filtered samples, the shape of ``x``.
+
+    Raises
+    ------
+    ValueError
+        For an odd order, or a cut-off not between 0 and the Nyquist frequency.
     """
     if order < 2 or order % 2:
         raise ValueError(f"order must be even and at least 2, got {order}")
@@ -124,10 +143,26 @@ def derivatives(x: np.ndarray, time_s: np.ndarray, *, method: str = "spline"
                 ) -> tuple[np.ndarray, np.ndarray]:
     """First and second time derivatives along axis 0.
 
-    ``spline``: a not-a-knot cubic spline through each run of finite samples (at least 4),
-    differentiated at the sample times. ``central``: second-order central differences on the
-    (possibly uneven) sample times, one-sided second-order at run ends (runs of at least 3).
-    Shorter runs give NaN.
+    Parameters
+    ----------
+    x : ndarray, shape (n, ...)
+        Samples, time first; NaN where missing.
+    time_s : ndarray, shape (n,)
+        Their times, increasing (possibly uneven).
+    method : str
+        ``spline``: a not-a-knot cubic spline through each run of finite samples (at least 4),
+        differentiated at the sample times (the paper's). ``central``: second-order central
+        differences, one-sided second-order at run ends (runs of at least 3).
+
+    Returns
+    -------
+    velocity, acceleration : ndarray
+        The shape of ``x``; NaN on runs too short for the method.
+
+    Raises
+    ------
+    ValueError
+        For samples and times of different lengths, or an unknown method.
     """
     t = np.asarray(time_s, dtype=float)
     x = np.asarray(x, dtype=float)

@@ -1,0 +1,86 @@
+"""The front door for scientists (docs/python.md): the curated names of ``mocaplab``, each
+documented with numpydoc sections, loaded on first use, and the docs page's own code, run."""
+
+import ast
+import contextlib
+import inspect
+import io
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mocaplab
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs" / "python.md"
+
+
+def test_every_public_name_is_there_and_is_what_its_module_holds():
+    import importlib
+
+    for name, module in mocaplab._PUBLIC.items():
+        assert getattr(mocaplab, name) is getattr(importlib.import_module(module), name), name
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        mocaplab.nothing  # noqa: B018
+
+
+def test_type_checkers_see_the_same_names():
+    """The ``TYPE_CHECKING`` imports and the lazy table state one API."""
+    tree = ast.parse((ROOT / "mocaplab" / "__init__.py").read_text())
+    typed = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", "") == "TYPE_CHECKING":
+            for imp in node.body:
+                typed |= {a.name: imp.module for a in imp.names}
+    assert typed == mocaplab._PUBLIC
+
+
+@pytest.mark.parametrize("name", sorted(n for n in mocaplab._PUBLIC
+                                        if inspect.isfunction(getattr(mocaplab, n))))
+def test_each_public_function_says_its_parameters_returns_and_raises(name):
+    doc = inspect.getdoc(getattr(mocaplab, name)) or ""
+    params = [p for p in inspect.signature(getattr(mocaplab, name)).parameters]
+    sections = re.findall(r"^(\w+)\n-+$", doc, re.M)
+    assert "Returns" in sections, name
+    if params:
+        assert "Parameters" in sections, name
+        for p in params:                       # every parameter is described
+            assert re.search(rf"^{p}\b|, {p}\b", doc, re.M), (name, p)
+    if "raise " in inspect.getsource(getattr(mocaplab, name)):
+        assert "Raises" in sections, name
+
+
+@pytest.mark.processes
+def test_importing_mocaplab_loads_no_layer():
+    """``import mocaplab`` (the command line's first step) loads none of the libraries the
+    names need until one is asked for."""
+    code = ("import sys, mocaplab; print(sorted(m for m in ('numpy', 'scipy', "
+            "'mocaplab.processing') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == "[]", done.stdout + done.stderr
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", PAGE.read_text(), re.S)
+
+
+def test_the_pages_code_runs_and_recovers_the_known_motion(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = io.StringIO()
+    scope: dict = {}
+    blocks = _blocks()
+    assert len(blocks) == 3
+    with contextlib.redirect_stdout(out):
+        for code in blocks:
+            exec(compile(code, str(PAGE), "exec"), scope)
+    printed = out.getvalue()
+    error = float(re.search(r"largest error against the known motion: (\S+) deg", printed)[1])
+    assert error < 1e-6                              # a clean subject: exact to rounding
+    peak = float(re.search(r"peak right knee flexion (\S+) deg", printed)[1])
+    assert peak == pytest.approx(np.nanmax(scope["truth"]), abs=0.05)
+    assert "failures: none" in printed and "1 subject(s)" in printed
+    assert (tmp_path / "results" / "population.xlsx").is_file()
