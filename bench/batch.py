@@ -306,6 +306,9 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--subjects", type=int, default=55)
     p.add_argument("--duration", type=float, default=10.0)

@@ -31,6 +31,9 @@ def base_file(path: Path) -> bytes:
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--files", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)

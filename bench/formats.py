@@ -33,6 +33,9 @@ def best(fn, repeat: int) -> float:
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=100.0)

@@ -20,6 +20,9 @@ from mocaplab.processing.synthetic import make_subject
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=20)
     ap.add_argument("--seconds", type=float, default=10.0)

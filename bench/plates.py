@@ -86,6 +86,9 @@ def stored_events(path: Path, threshold_n: float) -> None:
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--threshold-n", type=float, default=20.0)

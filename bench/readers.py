@@ -35,6 +35,9 @@ def read_openpyxl(path: Path) -> int:
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--subjects", type=int, default=3)
     p.add_argument("--duration", type=float, default=10.0)

@@ -37,6 +37,9 @@ LAB = replace(default_config(), gait=Gait(pelvis=("Pelvis",), pelvis_body="Pelvi
 
 
 def main() -> None:
+    from mocaplab.processing.numerics.compiler import configure_compiler
+
+    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=50)
     ap.add_argument("--typical", type=int, default=10)

@@ -24,7 +24,10 @@ import pytest  # noqa: E402
 import zmq  # noqa: E402
 
 from mocaplab.processing.config import default_config  # noqa: E402
+from mocaplab.processing.numerics.compiler import configure_compiler  # noqa: E402
 from mocaplab.processing.synthetic import make_subject  # noqa: E402
+
+configure_compiler()     # as every command does, before a kernel compiles (and is cached)
 
 
 @pytest.fixture(scope="session")

@@ -84,3 +84,21 @@ def test_the_pages_code_runs_and_recovers_the_known_motion(tmp_path, monkeypatch
     assert peak == pytest.approx(np.nanmax(scope["truth"]), abs=0.05)
     assert "failures: none" in printed and "1 subject(s)" in printed
     assert (tmp_path / "results" / "population.xlsx").is_file()
+
+
+def test_importing_the_kernels_sets_nothing_process_wide():
+    """The compiler's option is set by an explicit call (the commands, a worker's task), never
+    as a side effect of an import: no statement at the top of kernels.py calls anything."""
+    from mocaplab.processing.numerics import compiler
+
+    tree = ast.parse((ROOT / "processing" / "numerics" / "kernels.py").read_text())
+    calls = [n.lineno for n in tree.body if isinstance(n, ast.Expr) and isinstance(n.value, ast.Call)]
+    assert calls == []
+    assert compiler.configure_compiler() is True and compiler.configure_compiler() is True
+
+
+@pytest.mark.parametrize("command", ["batch_command", "sample_command", "export_command"])
+def test_the_commands_that_run_kernels_configure_the_compiler_first(command):
+    from mocaplab.processing import cli
+
+    assert "configure_compiler()" in inspect.getsource(getattr(cli, command)).split("command_parser")[0]

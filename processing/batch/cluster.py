@@ -215,7 +215,10 @@ def run_remote(job, files: list[tuple[str, bytes]], config: LabConfig, version: 
                client_version: str, reference=None):
     """On a worker: one subject from its files' bytes. Returns the outcome and the bytes of
     the files written (``{"workbook": ..., "csv_part": ...}``), paths named as on the client."""
+    from ..numerics.compiler import configure_compiler
     from .runner import SubjectJob, SubjectOutcome, run_subject
+
+    configure_compiler()                  # a worker's first task, before its kernels compile
 
     if client_version != __version__:
         return SubjectOutcome(job.label, None, source=job.paths[0],

@@ -15,18 +15,11 @@ Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
 
 from __future__ import annotations
 
-import llvmlite.binding as llvm
 import numpy as np
 from numba import njit
 
-# LLVM vectorises a loop over frames only if it can check, on entering it, that the rows it
-# writes do not overlap those it reads, and gives up past 128 such checks. A segment's
-# Newton-Euler (leg_kinetics) writes 13 rows and reads 30: 390 checks, a few hundred
-# comparisons per call, for a loop three times as fast. Vectorising reorders no arithmetic
-# (without fast-math a loop's results are the same to the last bit); the option is LLVM's,
-# process-wide, and only ever raised here.
-VECTORISE_CHECKS = 1024
-llvm.set_option("", f"-vectorize-memory-check-threshold={VECTORISE_CHECKS}")
+# The loops over frames are vectorised by LLVM as far as its overlap checks allow; the commands
+# that run them raise that limit first, by an explicit call (:mod:`.compiler`).
 
 MIN_LENGTH_MM = 1e-6  # shorter than this, a direction (or the plane of three markers) is undefined
 SENTINEL_ABS = 1e10  # beyond this a coordinate is missing (NDI reports about -3.7e28)
