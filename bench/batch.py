@@ -46,6 +46,10 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.analysis.pipeline import Layout, process_subject  # noqa: E402
 from mocaplab.processing.analysis.stats import population, subject_stats  # noqa: E402
 from mocaplab.processing.batch.plots import plot_population  # noqa: E402
@@ -306,9 +310,6 @@ def kinetics_core(trials: int = 20, repeat: int = 10) -> None:
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--subjects", type=int, default=55)
     p.add_argument("--duration", type=float, default=10.0)

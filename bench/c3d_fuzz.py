@@ -15,6 +15,10 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.errors import DataFileError
 from mocaplab.processing.formats.c3d import read_c3d
 
@@ -31,9 +35,6 @@ def base_file(path: Path) -> bytes:
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--files", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)

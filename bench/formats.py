@@ -16,6 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.c3d import read_c3d, write_c3d
 from mocaplab.processing.formats.opensim import write_trc
@@ -33,9 +37,6 @@ def best(fn, repeat: int) -> float:
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=100.0)

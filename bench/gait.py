@@ -14,15 +14,16 @@ import argparse
 
 import numpy as np
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config, parse_config
 from mocaplab.processing.synthetic import make_subject
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=20)
     ap.add_argument("--seconds", type=float, default=10.0)

@@ -24,6 +24,10 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.formats.c3d import read_c3d_plates
 from mocaplab.processing.formats.c3dparams import UNIT_MM
 from mocaplab.processing.numerics.plates import centre_of_pressure
@@ -86,9 +90,6 @@ def stored_events(path: Path, threshold_n: float) -> None:
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--threshold-n", type=float, default=20.0)

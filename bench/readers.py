@@ -16,6 +16,10 @@ from pathlib import Path
 from openpyxl import load_workbook
 from python_calamine import CalamineWorkbook
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.synthetic import make_subject
 
@@ -35,9 +39,6 @@ def read_openpyxl(path: Path) -> int:
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--subjects", type=int, default=3)
     p.add_argument("--duration", type=float, default=10.0)

@@ -24,6 +24,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()   # before the kernels are imported (as the mocaplab command does)
+
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.batch.report import report
 from mocaplab.processing.batch.runner import run_batch
@@ -37,9 +41,6 @@ LAB = replace(default_config(), gait=Gait(pelvis=("Pelvis",), pelvis_body="Pelvi
 
 
 def main() -> None:
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=50)
     ap.add_argument("--typical", type=int, default=10)

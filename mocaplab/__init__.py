@@ -48,7 +48,7 @@ _PUBLIC = {
     "derivatives": "mocaplab.processing.numerics.signal",
     "lowpass": "mocaplab.processing.numerics.signal",
     "run_batch": "mocaplab.processing.batch.runner",
-    "configure_compiler": "mocaplab.processing.numerics.compiler",
+    "configure_compiler": "mocaplab.shared.processes",
 }
 
 __all__ = ["__version__", *_PUBLIC]
@@ -61,11 +61,11 @@ if TYPE_CHECKING:                      # what a type checker and an editor see o
     from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject, write_c3d
     from mocaplab.processing.formats.workbook import read_subject_workbook
     from mocaplab.processing.numerics.angles import rotation_from_angles
-    from mocaplab.processing.numerics.compiler import configure_compiler
     from mocaplab.processing.numerics.signal import derivatives, lowpass
     from mocaplab.processing.records import SubjectRecord, Trial
     from mocaplab.processing.synthetic import make_subject
     from mocaplab.shared.errors import ConfigError, MocapError
+    from mocaplab.shared.processes import configure_compiler
 
 
 def __getattr__(name: str):

@@ -12,6 +12,7 @@ import sys
 from importlib import metadata
 
 from mocaplab import __version__
+from mocaplab.shared.processes import configure_compiler
 
 COMMAND_GROUP = "mocaplab.commands"
 
@@ -49,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     if entry is None:
         print(f"mocaplab: unknown command {name!r}\n{_usage(commands)}", file=sys.stderr)
         return 2
+    configure_compiler()       # before the command loads the kernels (shared/processes.py)
     return int(entry.load()(rest))
 
 

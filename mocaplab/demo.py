@@ -274,9 +274,6 @@ def _register(folder: Path, record) -> None:
 
 def demo_command(argv: list[str] | None = None) -> int:
     """A whole session on the simulator: landmarks, trials, live angles, batch statistics."""
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     from mocaplab.processing.synthetic import ACTIVITIES
 
     p = command_parser("mocaplab demo", (

@@ -38,9 +38,6 @@ def _run(parser: argparse.ArgumentParser, argv: list[str] | None, body) -> int:
 
 def batch_command(argv: list[str] | None = None) -> int:
     """Run the paper's batch kinematics over a folder of subjects."""
-    from .numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab batch", (
         "Joint kinematics and population statistics for every subject of IN_DIR: subject "
         "workbooks (<id>.xlsx and its continuations <id>.2.xlsx...), the paper's per-activity "
@@ -203,9 +200,6 @@ def _check_fresh(out: Path) -> None:
 
 def sample_command(argv: list[str] | None = None) -> int:
     """Generate a cohort of synthetic subjects with known joint motion."""
-    from .numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab sample", (
         "Write synthetic subject workbooks (a static trial and squat, stairs and gait trials with "
         "marker noise and occlusion gaps) for trying the batch stage without a lab."))
@@ -363,9 +357,6 @@ def lab_command(argv: list[str] | None = None) -> int:
 
 def export_command(argv: list[str] | None = None) -> int:
     """Write a workbook's or a C3D's trials as C3D, TRC or MOT files."""
-    from .numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab export", (
         "Export the trials of FILE for other tools: a subject workbook to C3D (markers, subject "
         "information, events) and OpenSim TRC; a kinematics workbook (<subject>_kinematics.xlsx) "

@@ -24,9 +24,6 @@ from .library import build_library, build_scene
 
 def simulate_command(argv: list[str] | None = None) -> int:
     """Serve a replayed trial behind the Combined API."""
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab simulate", (
         "A software NDI-style tracker replaying a recorded trial (or a built-in synthetic one) "
         "over TCP and/or a serial pseudo-terminal. Ctrl-C stops."))

@@ -19,15 +19,16 @@ from pathlib import Path
 _ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _ROOT]
 
+from mocaplab.shared.processes import configure_compiler  # noqa: E402
+
+configure_compiler()     # as the mocaplab command does, before the kernels are imported
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import zmq  # noqa: E402
 
 from mocaplab.processing.config import default_config  # noqa: E402
-from mocaplab.processing.numerics.compiler import configure_compiler  # noqa: E402
 from mocaplab.processing.synthetic import make_subject  # noqa: E402
-
-configure_compiler()     # as every command does, before a kernel compiles (and is cached)
 
 
 @pytest.fixture(scope="session")

@@ -87,18 +87,37 @@ def test_the_pages_code_runs_and_recovers_the_known_motion(tmp_path, monkeypatch
 
 
 def test_importing_the_kernels_sets_nothing_process_wide():
-    """The compiler's option is set by an explicit call (the commands, a worker's task), never
-    as a side effect of an import: no statement at the top of kernels.py calls anything."""
-    from mocaplab.processing.numerics import compiler
+    """The compiler's option is set by an explicit call (the command dispatcher, a Dask worker's
+    preload, a script), never as a side effect of an import: no statement at the top of
+    kernels.py calls anything."""
+    from mocaplab.shared import processes
 
     tree = ast.parse((ROOT / "processing" / "numerics" / "kernels.py").read_text())
     calls = [n.lineno for n in tree.body if isinstance(n, ast.Expr) and isinstance(n.value, ast.Call)]
     assert calls == []
-    assert compiler.configure_compiler() is True and compiler.configure_compiler() is True
+    assert processes.configure_compiler() is True and processes.configure_compiler() is True
 
 
-@pytest.mark.parametrize("command", ["batch_command", "sample_command", "export_command"])
-def test_the_commands_that_run_kernels_configure_the_compiler_first(command):
-    from mocaplab.processing import cli
+def test_the_dispatcher_sets_the_option_before_it_loads_a_command():
+    from mocaplab import __main__ as dispatcher
 
-    assert "configure_compiler()" in inspect.getsource(getattr(cli, command)).split("command_parser")[0]
+    body = inspect.getsource(dispatcher.main)
+    assert body.index("configure_compiler()") < body.index("entry.load()")
+
+
+@pytest.mark.processes
+def test_the_option_is_set_before_numba_is_imported_by_a_command():
+    """Run as the command runs: the option is made while numba is not yet imported (made
+    after, it would be silently without effect)."""
+    code = ("import sys\n"
+            "from mocaplab.shared import processes\n"
+            "real = processes.configure_compiler\n"
+            "def watched():\n"
+            "    print('numba loaded first' if 'numba' in sys.modules else 'in time')\n"
+            "    return real()\n"
+            "processes.configure_compiler = watched\n"
+            "import mocaplab.__main__ as d\n"
+            "d.configure_compiler = watched\n"
+            "d.main(['lab'])\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.stdout.startswith("in time"), done.stdout[:200] + done.stderr

@@ -14,9 +14,6 @@ from .options import baud, bind_endpoint, live_args, lsl_name
 
 def acquire_command(argv: list[str] | None = None) -> int:
     """Run the acquisition daemon."""
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab acquire", (
         "Track continuously: publish every frame on the ZeroMQ bus (docs/bus.md), journal it to "
         "disk, and take trial start/stop requests on the control socket. SIGINT or SIGTERM "

@@ -29,9 +29,6 @@ from .options import (
 
 def monitor_command(argv: list[str] | None = None) -> int:
     """Show (and publish) live joint angles."""
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab monitor", (
         "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
         "functions and lab configuration, publish them on the angles. topic and show them live. "

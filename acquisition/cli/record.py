@@ -16,9 +16,6 @@ from .options import client_curve, client_keys_options, endpoint, endpoint_or_no
 
 def record_command(argv: list[str] | None = None) -> int:
     """Record trials from the bus into subject workbooks."""
-    from mocaplab.processing.numerics.compiler import configure_compiler
-
-    configure_compiler()                      # before any kernel compiles (numerics/compiler.py)
     p = command_parser("mocaplab record", (
         "Subscribe to the acquisition daemon's bus and write each trial, when it stops, into "
         "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "

@@ -1,5 +1,7 @@
 """Process handling: SIGTERM as an interrupt, signals that stop a loop, a child that dies with its
-parent, and the memory and garbage-collector settings of long-running processes."""
+parent, the memory and garbage-collector settings of long-running processes, and the compiler
+option of the kernels (:func:`configure_compiler`). Each setting is made by an explicit call;
+importing mocaplab changes no process state."""
 
 from __future__ import annotations
 
@@ -98,3 +100,40 @@ def settle_gc() -> None:
     first, second, _ = gc.get_threshold()
     gc.set_threshold(first, second, 1000)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+
+
+VECTORISE_CHECKS = 1024      # LLVM's limit on a vectorised loop's overlap checks (128 by default)
+_compiler_configured = False
+
+
+def configure_compiler() -> bool:
+    """Let the compiled kernels' loops vectorise: LLVM's limit on the overlap checks a loop may
+    need before it is vectorised, raised to :data:`VECTORISE_CHECKS`, once a process.
+
+    LLVM vectorises a loop over frames only if it can check, on entering it, that the rows it
+    writes do not overlap those it reads, and gives up past 128 such checks; a segment's
+    Newton-Euler (``kernels.leg_kinetics``) needs 390, for a loop three times as fast.
+    Vectorising reorders no arithmetic (no fast-math), so the option changes how fast the
+    kernels run, never what they compute. It takes effect only if made before numba sets up
+    its compiler, which it does when the kernels are first imported: the ``mocaplab`` command
+    makes it before it loads any command, a Dask worker started by the batch at start-up
+    (``--preload``), a script before its first other use of mocaplab.
+
+    Returns
+    -------
+    bool
+        True: the option is set.
+    """
+    global _compiler_configured
+    if not _compiler_configured:
+        import llvmlite.binding as llvm
+
+        llvm.set_option("", f"-vectorize-memory-check-threshold={VECTORISE_CHECKS}")
+        _compiler_configured = True
+    return _compiler_configured
+
+
+def dask_setup(worker: object = None) -> None:
+    """A Dask worker's preload hook (``dask worker --preload mocaplab.shared.processes``):
+    the compiler option, before the worker's first task imports the kernels."""
+    configure_compiler()

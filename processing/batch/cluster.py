@@ -128,7 +128,8 @@ class LocalCluster:
                     self._start(dask[:2] + [dask[2].format("worker"), "--scheduler-file",
                                             str(self.scheduler_file), "--nthreads", "1",
                                             "--nworkers", "1", "--host", "127.0.0.1",
-                                            "--no-dashboard", "--local-directory",
+                                            "--no-dashboard", "--preload",
+                                            "mocaplab.shared.processes", "--local-directory",
                                             str(self.tmp / f"worker{i + 1}")], out, env)
         except OSError as exc:
             self.close()
@@ -215,10 +216,7 @@ def run_remote(job, files: list[tuple[str, bytes]], config: LabConfig, version: 
                client_version: str, reference=None):
     """On a worker: one subject from its files' bytes. Returns the outcome and the bytes of
     the files written (``{"workbook": ..., "csv_part": ...}``), paths named as on the client."""
-    from ..numerics.compiler import configure_compiler
     from .runner import SubjectJob, SubjectOutcome, run_subject
-
-    configure_compiler()                  # a worker's first task, before its kernels compile
 
     if client_version != __version__:
         return SubjectOutcome(job.label, None, source=job.paths[0],
