@@ -74,11 +74,13 @@ def test_a_trial_without_kinematics_is_said_failed_with_its_reason(tmp_path):
 
 
 def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon, tmp_path):
-    """Live: a trial of two frames (stopped at the frame after its first) is saved, but the
-    daemon publishes ``trial_failed`` with the batch's reason, not ``trial_saved``; the next
-    trial, whole, is ``trial_saved``."""
+    """Live: a trial of a frame or two (stopped at the frame after the one its start event
+    follows, so it holds fewer than the kinematics' minimum however late the stop is answered:
+    a stop already past ends it at once) is saved, but the daemon publishes ``trial_failed``
+    with the batch's reason, not ``trial_saved``; the next trial, whole, is ``trial_saved``."""
     from mocaplab.acquisition.bus.messages import TOPIC_EVENT
     from mocaplab.acquisition.bus.sockets import Subscriber
+    from mocaplab.processing.analysis.pipeline import MIN_FRAMES
 
     from helpers import control_request as request
     from helpers import frames, running_recorder
@@ -89,12 +91,13 @@ def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon,
         assert events.receive(timeout_s=10) is not None                     # subscribed
         with running_recorder(daemon, tmp_path / "out", control=daemon.control_endpoint) as rec:
             assert request(daemon, {"cmd": "start_trial", "subject": "F01", "trial": "squat01"})["ok"]
-            first = frames(daemon.publisher.endpoint, 1, context=daemon.context)[0].frame_number
-            assert request(daemon, {"cmd": "stop_trial", "at_frame": first + 1})["ok"]
+            start = events.receive_until(lambda m: m.header.get("event") == "trial_start", 30)
+            assert start is not None
+            assert request(daemon, {"cmd": "stop_trial", "at_frame": start.header["after_frame"] + 1})["ok"]
             said = events.receive_until(lambda m: m.header.get("event") in ended, 30)
             assert said is not None and said.header["event"] == "trial_failed", said
             assert "sheet 'squat01'" in said.header["reason"] and "frame(s)" in said.header["reason"]
-            assert said.header["frames"] <= 2
+            assert said.header["frames"] < MIN_FRAMES
             rec.saved_count(1)
             assert request(daemon, {"cmd": "start_trial", "subject": "F01", "trial": "squat02"})["ok"]
             frames(daemon.publisher.endpoint, 30, context=daemon.context)

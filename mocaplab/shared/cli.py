@@ -67,12 +67,16 @@ def positive_int(value: str) -> int:
     return n
 
 
-def frame_rate(value: str) -> float:
-    """argparse type: a frame rate (:func:`rate_problem`)."""
+def _number(value: str) -> float:
     try:
-        v = float(value)
+        return float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+
+
+def frame_rate(value: str) -> float:
+    """argparse type: a frame rate (:func:`rate_problem`)."""
+    v = _number(value)
     problem = rate_problem(v)
     if problem:
         raise argparse.ArgumentTypeError(problem)
@@ -81,10 +85,7 @@ def frame_rate(value: str) -> float:
 
 def positive_float(value: str) -> float:
     """argparse type: a finite number above 0."""
-    try:
-        v = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    v = _number(value)
     if not 0 < v < float("inf"):
         raise argparse.ArgumentTypeError("must be a positive finite number")
     return v
