@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import InitVar, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -16,7 +17,7 @@ from mocaplab.processing.records import Trial
 from mocaplab.shared.errors import MocapError
 
 from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
-from ..bus.schema import BadMessage, TrialRef, TrialStart, event_of
+from ..bus.schema import AnyEvent, BadMessage, TrialRef, TrialStart, event_of
 from ..protocol.frame import FrameBlock
 from .journal import read_messages
 
@@ -196,6 +197,17 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
     return found
 
 
+def journal_event(journal: str | Path, header: dict) -> AnyEvent | None:
+    """The event a journal's ``event.`` record states; None for one this reader does not know,
+    and for one that is not what it must be (logged, naming the journal: a damaged or forged
+    record is passed over, never fatal)."""
+    try:
+        return event_of(header)
+    except BadMessage as exc:
+        log.error("%s: %s", journal, exc)
+        return None
+
+
 def trial_in_journal(journal: str, current: TrialRef, events: list, open_trial: Callable,
                      add: Callable) -> tuple[TrialStart | None, OpenTrial | None]:
     """The daemon's open trial ``current`` rebuilt from its journal: its ``trial_start`` among
@@ -215,11 +227,7 @@ def trial_in_journal(journal: str, current: TrialRef, events: list, open_trial: 
     opened: OpenTrial | None = None
     for parts, h in read_messages(journal, start=offset if isinstance(offset, int) else 0):
         if parts[0] == TOPIC_EVENT:
-            try:
-                ev = event_of(h)
-            except BadMessage as exc:
-                log.error("%s: %s", journal, exc)
-                continue
+            ev = journal_event(journal, h)
             if is_start(ev):
                 opened = open_trial(ev)
         elif parts[0] == TOPIC_FRAME and opened is not None:

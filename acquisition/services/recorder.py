@@ -55,7 +55,14 @@ from ..bus.schema import (
     status_of,
 )
 from ..bus.sockets import PeerWatch, Received, Subscriber
-from .capture import FrameRows, OpenTrial, fill_from_journal, trial_in_journal, whole_trial
+from .capture import (
+    FrameRows,
+    OpenTrial,
+    fill_from_journal,
+    journal_event,
+    trial_in_journal,
+    whole_trial,
+)
 from .journal import JournalTail, read_messages
 from .saving import FolderLock, SaveLandmark, Saver, SaveTrial, TrialFiles
 
@@ -408,11 +415,7 @@ def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
                 reported = len(tail.skipped)
             last_seq = seq + frame_count(header) - 1
         if parts[0] == TOPIC_EVENT:
-            try:
-                ev = event_of(header)
-            except BadMessage as exc:
-                log.error("%s: %s", journal, exc)
-                continue
+            ev = journal_event(journal, header)
             if ev is not None:
                 rec.take_event(ev)
         elif parts[0] == TOPIC_FRAME:
