@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -20,10 +21,67 @@ from mocaplab.shared.errors import MocapError
 from mocaplab.shared.processes import settle_gc, stop_on_signals
 
 from .library import build_library, build_scene
+from .server import PtyServer, TcpServer
 
 
 def simulate_command(argv: list[str] | None = None) -> int:
     """Serve a replayed trial behind the Combined API."""
+    args = parse_or_status(_parser(), argv)
+    if isinstance(args, int):
+        return args
+    if args.no_tcp and not args.pty:
+        print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
+        return 2
+    if sum(x is not None for x in (args.cohort, args.workbook, args.c3d)) > 1:
+        print("mocaplab simulate: --cohort, --workbook and --c3d exclude each other",
+              file=sys.stderr)
+        return 2
+    from .faults import Faults
+
+    try:
+        faults = Faults.parse(args.fault)
+        scene, library, first, source = _scenes(args, faults)
+        if args.protocol == "qtm":
+            return _serve_qtm(args, scene, source)
+        if args.device == "aurora":
+            scene, library = _as_aurora(scene, library, args.config,
+                                        [b for b in args.bodies.split(",") if b])
+            source += " as Aurora sensors"
+        device = _device(args, scene, library, first)
+    except (MocapError, ValueError) as exc:
+        return fail("mocaplab simulate", exc, 2)
+    # Everything built so far lives as long as the process: keep it out of the garbage
+    # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
+    settle_gc()
+    try:
+        servers = _listen(args, device, faults)
+    except OSError as exc:
+        print(f"mocaplab simulate: cannot listen: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    _describe(args, device, scene, library, faults, source)
+    for s in servers:
+        _say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
+    if args.tools_out:
+        _say(f"tool files in {args.tools_out.resolve()}")
+    tcp = next((s.url for s in servers if isinstance(s, TcpServer)), None)
+    pty = next((str(s.path) for s in servers if isinstance(s, PtyServer)), None)
+    announce(args.json_events, "ready", command="simulate", tracker=tcp, pty=pty,
+             device_t0_ns=int(device.t0 * 1e9), rate_hz=scene.rate_hz, speed=args.speed)
+    try:
+        with stop_on_signals() as stop:
+            stop.wait()
+    finally:
+        for s in servers:
+            s.stop()
+        _say("simulator stopped")
+    return 0
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)
+
+
+def _parser() -> argparse.ArgumentParser:
     p = command_parser("mocaplab simulate", (
         "A software NDI-style tracker replaying a recorded trial (or a built-in synthetic one) "
         "over TCP and/or a serial pseudo-terminal. Ctrl-C stops."))
@@ -63,125 +121,89 @@ def simulate_command(argv: list[str] | None = None) -> int:
                         "truncate=N, disconnect=N, accept_after=S, reboot=N, occlusion=P, "
                         "noise=MM, seed=K (see simulators/faults.py)")
     add_json_events(p)
-    args = parse_or_status(p, argv)
-    if isinstance(args, int):
-        return args
-    if args.no_tcp and not args.pty:
-        print("mocaplab simulate: nothing to serve (--no-tcp without --pty)", file=sys.stderr)
-        return 2
+    return p
+
+
+def _scenes(args, faults):
+    """The scene to replay first, the library of the others (a cohort's, else None), the first
+    trial's name and what is replayed, in words; raises :class:`MocapError`."""
+    if args.cohort:
+        library = build_library(args.cohort, args.config, args.rate, faults, warn=_say)
+        first = next(iter(library))
+        return library[first], library, first, f"{len(library)} trials of {args.cohort} ({first} first)"
+    scene, source = build_scene(args.workbook, args.trial, args.config, args.rate, faults,
+                                c3d=args.c3d)
+    return scene, None, args.trial or "default", source
+
+
+def _device(args, scene, library, first):
+    """The device of ``scene`` (and its library), its tools written to ``--tools-out``; raises
+    ``ValueError`` for trials that cannot share one device."""
+    from mocaplab.processing.config import load_config
+
     from .device import Device, DeviceSettings, aurora_settings
-    from .faults import Faults
-    from .server import PtyServer, TcpServer
     from .tools import make_rom
 
-    try:
-        faults = Faults.parse(args.fault)
-    except ValueError as exc:
-        return fail("mocaplab simulate", exc, 2)
-    if sum(x is not None for x in (args.cohort, args.workbook, args.c3d)) > 1:
-        print("mocaplab simulate: --cohort, --workbook and --c3d exclude each other",
-              file=sys.stderr)
-        return 2
-    library = None
-    try:
-        if args.cohort:
-            library = build_library(args.cohort, args.config, args.rate, faults,
-                                    warn=lambda text: print(text, flush=True))
-            first = next(iter(library))
-            scene = library[first]
-            source = f"{len(library)} trials of {args.cohort} ({first} first)"
-        else:
-            scene, source = build_scene(args.workbook, args.trial, args.config, args.rate,
-                                        faults, c3d=args.c3d)
-            first = args.trial or "default"
-    except MocapError as exc:
-        return fail("mocaplab simulate", exc, 2)
-    if args.protocol == "qtm":
-        return _serve_qtm(args, scene, source)
-    aurora = args.device == "aurora"
-    wired = args.preload or aurora           # tools in the ports at power-up: an Aurora's are
-    if aurora:
-        try:
-            scene, library = _as_aurora(scene, library, args.config,
-                                        [b for b in args.bodies.split(",") if b])
-        except ValueError as exc:
-            return fail("mocaplab simulate", exc, 2)
-        source += " as Aurora sensors"
     if args.tools_out:
         args.tools_out.mkdir(parents=True, exist_ok=True)
         for name, geom in zip(scene.names, scene.geometry):
             (args.tools_out / f"{name}.rom").write_bytes(make_rom(name, geom))
-    from mocaplab.processing.config import load_config
-
-    pointer = load_config(args.config).pointer
-    try:
-        settings = aurora_settings if aurora else DeviceSettings
-        device = Device(scene, settings=settings(speed=args.speed, loop=not args.no_loop,
-                                                 preloaded=wired, pointer=pointer),
-                        library=library, trial=first)
-    except ValueError as exc:
-        return fail("mocaplab simulate", exc, 2)
-    # Everything built so far lives as long as the process: keep it out of the garbage
-    # collector's full passes, which otherwise stall the pacing by tens of milliseconds.
-    settle_gc()
-
-    def say(line: str) -> None:
-        print(line, flush=True)
-
+    aurora = args.device == "aurora"
+    wired = args.preload or aurora           # tools in the ports at power-up: an Aurora's are
+    settings = aurora_settings if aurora else DeviceSettings
+    device = Device(scene, settings=settings(speed=args.speed, loop=not args.no_loop,
+                                             preloaded=wired,
+                                             pointer=load_config(args.config).pointer),
+                    library=library, trial=first)
     if not wired:
-        say("no tools in the ports: a client must load each tool's definition (mocaplab acquire "
-            "--tools FILE.rom; --tools-out DIR writes them), or start with --preload")
+        _say("no tools in the ports: a client must load each tool's definition (mocaplab "
+             "acquire --tools FILE.rom; --tools-out DIR writes them), or start with --preload")
+    return device
+
+
+def _listen(args, device, faults) -> list[TcpServer | PtyServer]:
+    """The servers asked for, started; raises ``OSError`` (the ones started are stopped)."""
     servers: list[TcpServer | PtyServer] = []
     try:
         if not args.no_tcp:
             host, port = args.listen or (LOOPBACK, TRACKER_PORT)
             if not is_loopback_host(host):
-                say(f"warning: listening on {host}, not loopback: anyone on that network can "
-                    f"drive this simulator")
-            servers.append(TcpServer(device, host, port, announce=say, faults=faults).start())
+                _say(f"warning: listening on {host}, not loopback: anyone on that network can "
+                     f"drive this simulator")
+            servers.append(TcpServer(device, host, port, announce=_say, faults=faults).start())
         if args.pty:
-            servers.append(PtyServer(device, announce=say, faults=faults).start())
-    except OSError as exc:
-        print(f"mocaplab simulate: cannot listen: {exc.strerror or exc}", file=sys.stderr)
+            servers.append(PtyServer(device, announce=_say, faults=faults).start())
+    except OSError:
         for s in servers:
             s.stop()
-        return 2
-    say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
-        f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
+        raise
+    return servers
+
+
+def _describe(args, device, scene, library, faults, source: str) -> None:
+    """What is served, at what rate this machine can serve it, and the device's clock."""
+    from .faults import Faults
+
+    _say(f"simulating {source}: {scene.n_frames} frames at {scene.rate_hz:g} Hz "
+         f"(speed {args.speed:g}), {len(scene.names)} tools: {', '.join(scene.names)}")
     rate = scene.rate_hz * args.speed
     if device.fast:
         # a stream costs a packet per frame; more than half a core for it is more than this
         # machine can pace to the rate asked for (within 0.1 %) beside its clients
         capacity = 0.5 / device.serving_cost_s()
         if capacity < rate:
-            say(f"warning: this machine serves about {capacity:,.0f} frames/s of this scene; "
-                f"{rate:,.0f} Hz (speed {args.speed:g}) will not be met")
+            _say(f"warning: this machine serves about {capacity:,.0f} frames/s of this scene; "
+                 f"{rate:,.0f} Hz (speed {args.speed:g}) will not be met")
         else:
-            say(f"{rate:,.0f} Hz asked; this machine serves up to about {capacity:,.0f} frames/s")
+            _say(f"{rate:,.0f} Hz asked; this machine serves up to about {capacity:,.0f} frames/s")
     if library is not None:
         names = list(library)
-        say(f"trials (SET Sim.Trial=<name>): {', '.join(names[:40])}"
-            + (f" and {len(names) - 40} more" if len(names) > 40 else ""))
+        _say(f"trials (SET Sim.Trial=<name>): {', '.join(names[:40])}"
+             + (f" and {len(names) - 40} more" if len(names) > 40 else ""))
     if faults != Faults():
-        say(f"faults: {', '.join(f'{k}={v}' for k, v in vars(faults).items() if v)}")
-    say(f"device clock origin: monotonic_ns={int(device.t0 * 1e9)} (frame n at origin + "
-        f"n / {scene.rate_hz * args.speed:g} s)")
-    for s in servers:
-        say(f"serving on {s.url}" if isinstance(s, TcpServer) else f"serving on pty {s.path}")
-    if args.tools_out:
-        say(f"tool files in {args.tools_out.resolve()}")
-    tcp = next((s.url for s in servers if isinstance(s, TcpServer)), None)
-    pty = next((str(s.path) for s in servers if isinstance(s, PtyServer)), None)
-    announce(args.json_events, "ready", command="simulate", tracker=tcp, pty=pty,
-             device_t0_ns=int(device.t0 * 1e9), rate_hz=scene.rate_hz, speed=args.speed)
-    try:
-        with stop_on_signals() as stop:
-            stop.wait()
-    finally:
-        for s in servers:
-            s.stop()
-        say("simulator stopped")
-    return 0
+        _say(f"faults: {', '.join(f'{k}={v}' for k, v in vars(faults).items() if v)}")
+    _say(f"device clock origin: monotonic_ns={int(device.t0 * 1e9)} (frame n at origin + "
+         f"n / {rate:g} s)")
 
 
 def _as_aurora(scene, library, config_path, bodies: list[str]):
