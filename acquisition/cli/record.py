@@ -16,28 +16,7 @@ from .options import client_curve, client_keys_options, endpoint, endpoint_or_no
 
 def record_command(argv: list[str] | None = None) -> int:
     """Record trials from the bus into subject workbooks."""
-    p = command_parser("mocaplab record", (
-        "Subscribe to the acquisition daemon's bus and write each trial, when it stops, into "
-        "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "
-        "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
-    p.add_argument("--out", type=Path, required=True, metavar="DIR",
-                   help="the recordings folder: <subject>.xlsx, <subject>_kinematics.xlsx")
-    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
-                   help="the daemon's bus")
-    p.add_argument("--config", type=Path, metavar="LAB.toml",
-                   help="lab configuration (default: the paper's lab)")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint_or_none, metavar="ENDPOINT",
-                   help="the daemon's control socket, asked at start whether a trial is already "
-                        "recording (then rebuilt from the journal); 'none' to skip")
-    p.add_argument("--no-kinematics", action="store_true",
-                   help="save the trials only, not their kinematics")
-    p.add_argument("--c3d", action="store_true",
-                   help="also write each trial, as it ends, to OUT/<subject>/<trial>.c3d")
-    p.add_argument("--from-journal", type=Path, metavar="FILE",
-                   help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
-                        "(after a recorder was lost or its disk was full), then exit")
-    client_keys_options(p)
-    args = live_args(p, argv)
+    args = live_args(_parser(), argv)
     if isinstance(args, int):
         return args
     from mocaplab.processing.config import load_config
@@ -63,21 +42,7 @@ def record_command(argv: list[str] | None = None) -> int:
     except (MocapError, OSError) as exc:
         return fail("mocaplab record", exc, 2)
     if not live:
-        try:
-            written = recorder.replay(args.from_journal)
-        except (MocapError, OSError, ValueError) as exc:
-            print(f"mocaplab record: {args.from_journal}: {exc}", file=sys.stderr)
-            return 1
-        finally:
-            recorder.close()
-        damage = recorder.journal_damage
-        print(f"{len(written)} trial(s) rebuilt from {args.from_journal}", flush=True)
-        if damage.damaged:
-            print(f"mocaplab record: {args.from_journal} is damaged: "
-                  f"{len(damage.skipped)} range(s) passed over ({damage.describe()}); frames "
-                  f"were lost, see the log", file=sys.stderr)
-            return 1
-        return 0 if written else 1
+        return _rebuild(recorder, args.from_journal)
     print(f"recording from {args.bus} into {args.out.resolve()}", flush=True)
     announce(args.json_events, "ready", command="record", bus=args.bus, out=str(args.out.resolve()))
     settle_gc()
@@ -88,6 +53,50 @@ def record_command(argv: list[str] | None = None) -> int:
         recorder.close()
     print(f"recorder stopped; {len(recorder.saved)} trial(s) saved", flush=True)
     return 0
+
+
+def _parser():
+    p = command_parser("mocaplab record", (
+        "Subscribe to the acquisition daemon's bus and write each trial, when it stops, into "
+        "OUT/<subject>.xlsx (frames the bus lost come from the daemon's journal), then compute "
+        "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="the recordings folder: <subject>.xlsx, <subject>_kinematics.xlsx")
+    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
+                   help="the daemon's bus")
+    p.add_argument("--config", type=Path, metavar="LAB.toml",
+                   help="lab configuration (default: the paper's lab)")
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint_or_none, metavar="ENDPOINT",
+                   help="the daemon's control socket, asked at start whether a trial is already "
+                        "recording (then rebuilt from the journal); 'none' to skip")
+    p.add_argument("--no-kinematics", action="store_true",
+                   help="save the trials only, not their kinematics")
+    p.add_argument("--c3d", action="store_true",
+                   help="also write each trial, as it ends, to OUT/<subject>/<trial>.c3d")
+    p.add_argument("--from-journal", type=Path, metavar="FILE",
+                   help="do not subscribe: rebuild every trial of a daemon's journal into OUT "
+                        "(after a recorder was lost or its disk was full), then exit")
+    client_keys_options(p)
+    return p
+
+
+def _rebuild(recorder, journal: Path) -> int:
+    """``--from-journal``: every trial of ``journal`` rebuilt; 1 when none was, or when the
+    journal is damaged (what was lost is said)."""
+    try:
+        written = recorder.replay(journal)
+    except (MocapError, OSError, ValueError) as exc:
+        print(f"mocaplab record: {journal}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        recorder.close()
+    damage = recorder.journal_damage
+    print(f"{len(written)} trial(s) rebuilt from {journal}", flush=True)
+    if damage.damaged:
+        print(f"mocaplab record: {journal} is damaged: {len(damage.skipped)} range(s) passed "
+              f"over ({damage.describe()}); frames were lost, see the log", file=sys.stderr)
+        return 1
+    return 0 if written else 1
 
 
 def _saved(json_events: bool, subject: str, trial: str, frames: int, path,
