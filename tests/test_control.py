@@ -148,3 +148,16 @@ def test_refusals_are_kept_by_cause():
     assert book.refusing == "cannot write the journal j: No space left on device"
     book.allow(JOURNAL)
     assert book.refusing == "" and book.start("S01", "gait01", wall_ns=0)
+
+
+@pytest.mark.parametrize("key, value", [("t_wall_ns", 2**70), ("t_wall_ns", -1),
+                                        ("t_wall_ns", 1e30), ("frame_seq", 2**63),
+                                        ("journal_offset", -5), ("seq", True)])
+def test_an_event_whose_numbers_no_daemon_writes_is_refused_as_it_is_read(key, value):
+    """The bounds of an event's numbers are the schema's (a whole number that fits an int64), so
+    no reader meets a forged ``t_wall_ns = 2**70`` at its clock conversion."""
+    good = {"event": "trial_start", "subject": "S01", "trial": "gait01", "seq": 3,
+            "frame_seq": 10, "journal_offset": 0, "t_wall_ns": 1_700_000_000_000_000_000}
+    assert schema.event_of(good).t_wall_ns == 1_700_000_000_000_000_000
+    with pytest.raises(schema.BadMessage, match=key):
+        schema.event_of({**good, key: value})

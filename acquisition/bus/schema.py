@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import enum
 import json
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import msgspec
 
@@ -415,6 +415,11 @@ class SessionState(ControlReply, frozen=True):
 
 # --- events -------------------------------------------------------------------------------
 
+# a sequence number, frame count, byte offset or clock in ns: it fits an int64 (a forged
+# ``t_wall_ns = 2**70`` is refused as the event is read, never met by a clock conversion)
+Whole = Annotated[int, msgspec.Meta(ge=0, le=MAX_WHOLE)]
+
+
 class BusEvent(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, tag_field="event"):
     """An ``event.`` message. The daemon sets, as it publishes one, ``v`` and ``seq`` (its own
     sequence), ``frame_seq`` and ``after_frame`` (the last frame published before it, its bus
@@ -422,17 +427,17 @@ class BusEvent(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, ta
     the event's record starts."""
 
     v: int | None = None
-    seq: int | None = None
-    frame_seq: int | None = None
-    after_frame: int | None = None
+    seq: Whole | None = None
+    frame_seq: Whole | None = None
+    after_frame: Whole | None = None
     journal: str | None = None
-    journal_offset: int | None = None
+    journal_offset: Whole | None = None
     subject: str
 
 
 class TrialStart(BusEvent, frozen=True, tag=EventName.TRIAL_START.value):
     trial: str
-    t_wall_ns: int
+    t_wall_ns: Whole
 
 
 class TrialStop(BusEvent, frozen=True, tag=EventName.TRIAL_STOP.value):
@@ -440,7 +445,7 @@ class TrialStop(BusEvent, frozen=True, tag=EventName.TRIAL_STOP.value):
     (None when it held none)."""
 
     trial: str
-    t_wall_ns: int
+    t_wall_ns: Whole
     reason: str | None = None
     first_frame: int | None = None
     last_frame: int | None = None

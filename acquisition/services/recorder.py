@@ -37,7 +37,6 @@ from mocaplab.shared.names import TRIAL_NAME_RULE, is_trial_name
 
 from ..bus.client import ControlTimeout, DaemonClient, Reporter, RequestRefused
 from ..bus.messages import (
-    MAX_WHOLE,
     TOPIC_EVENT,
     TOPIC_FRAME,
     TOPIC_STATUS,
@@ -193,9 +192,11 @@ class Recorder:
         if not is_trial_name(ev.trial):
             raise BusError(f"trial_start event of {subject}: trial {ev.trial!r} is not a trial "
                            f"name ({TRIAL_NAME_RULE}); its frames are left in the journal")
-        return OpenTrial(subject, ev.trial, _whole(ev, "frame_seq", ev.frame_seq), ev.journal,
-                         _whole(ev, "t_wall_ns", ev.t_wall_ns), self.rows.width,
-                         _whole(ev, "journal_offset", ev.journal_offset or 0))
+        if ev.frame_seq is None:                # the schema bounds it; a daemon always sets it
+            raise BusError(f"trial_start event of {subject} ({ev.trial!r}) says no frame_seq; "
+                           f"its frames are left in the journal")
+        return OpenTrial(subject, ev.trial, ev.frame_seq, ev.journal, ev.t_wall_ns,
+                         self.rows.width, ev.journal_offset or 0)
 
     def _add_frame(self, trial: OpenTrial, h: dict, parts: list[bytes]) -> None:
         """A frame message's frames that come after the trial's start, into its buffer."""
@@ -270,7 +271,8 @@ class Recorder:
     def _trial_start(self, ev: TrialStart) -> Path | None:
         out = None
         if self.trial is not None:
-            out = self._end(self.trial, _whole(ev, "frame_seq", ev.frame_seq),
+            last = ev.frame_seq if ev.frame_seq is not None else self.trial.buffer.last_seq
+            out = self._end(self.trial, last,
                             f"its trial_stop never reached the recorder; ended at the start "
                             f"of {ev.trial!r}")
         try:
@@ -288,7 +290,7 @@ class Recorder:
             return None
         trial, self.trial = self.trial, None
         last = ev.frame_seq if ev.frame_seq is not None else trial.buffer.last_seq
-        return self._end(trial, _whole(ev, "frame_seq", last), ev.reason)
+        return self._end(trial, last, ev.reason)
 
     def _landmark(self, ev: LandmarkCaptured) -> Path | None:
         return self.saver.submit(SaveLandmark(ev))
@@ -434,11 +436,3 @@ def replay_journal(rec: Recorder, journal: str | Path) -> list[Path]:
                                      "without closing it)")
     return [p for p in rec.saved[before:] if p.suffix == ".xlsx"]
 
-
-def _whole(ev: AnyEvent, key: str, value: object) -> int:
-    """A whole number of an event (from 0 to 2**63 - 1); raises :class:`BusError` naming the
-    event and key (a forged ``t_wall_ns = 1e30`` never reaches a clock conversion)."""
-    if type(value) is not int or not 0 <= value <= MAX_WHOLE:
-        raise BusError(f"message {ev.seq!r}: {key} {value!r} is not a whole number from 0 to "
-                       f"2**63-1")
-    return value
