@@ -131,7 +131,7 @@ class Dashboard:
 
         lab = config or default_config()
         self.joint_names = [j.name for j in lab.joints]
-        self.lab = {"type": "lab", "name": lab.name, "joints": [j.name for j in lab.joints],
+        self.lab = {"type": "lab", "name": lab.name, "joints": self.joint_names,
                     "components": list(COMPONENTS), "landmarks": list(lab.virtual_markers)}
 
         self.bus, self.angles_endpoint, self.control = bus, angles, control
