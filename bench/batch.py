@@ -53,7 +53,8 @@ configure_compiler()   # before the kernels are imported (as the mocaplab comman
 from mocaplab.processing.analysis.pipeline import Layout, process_subject  # noqa: E402
 from mocaplab.processing.analysis.stats import population, subject_stats  # noqa: E402
 from mocaplab.processing.batch.plots import plot_population  # noqa: E402
-from mocaplab.processing.batch.runner import discover, read_job, run_batch  # noqa: E402
+from mocaplab.processing.batch.runner import run_batch  # noqa: E402
+from mocaplab.processing.batch.subject import discover, read_job  # noqa: E402
 from mocaplab.processing.config import default_config  # noqa: E402
 from mocaplab.processing.formats.books import write_kinematics_workbook, write_subject_workbook  # noqa: E402
 from mocaplab.processing.formats.results import join_csv, write_csv_part, write_population  # noqa: E402

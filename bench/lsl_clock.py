@@ -1,5 +1,5 @@
 """The LSL stamps' error against the device's frame times: the clock mapping of ``--lsl``
-(:class:`mocaplab.acquisition.services.lsl.ClockMap`) applied to a live stream.
+(:class:`mocaplab.acquisition.services.lsl.outlets.ClockMap`) applied to a live stream.
 
 The simulator serves over TCP in this process; the daemon's reader takes each frame's arrival
 time on the monotonic clock (LSL's ``local_clock()``), and the mapping turns device times into
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
-from mocaplab.acquisition.services.lsl import ClockMap
+from mocaplab.acquisition.services.daemon.service import Daemon, DaemonSettings
+from mocaplab.acquisition.services.lsl.outlets import ClockMap
 from mocaplab.acquisition.tracker.backend import TrackerSettings
 from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.simulators.device import Device, DeviceSettings

@@ -29,7 +29,7 @@ from mocaplab.acquisition.bus.messages import TOPIC_EVENT
 from mocaplab.acquisition.bus.schema import TrialStart, TrialStop, event_of
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
-from mocaplab.processing.batch.runner import discover, read_job
+from mocaplab.processing.batch.subject import discover, read_job
 from mocaplab.processing.config import default_config
 
 

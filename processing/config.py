@@ -242,6 +242,11 @@ class LabConfig:
         known = set(self.marker_names) | {b.name for b in self.bodies}
         return tuple(dict.fromkeys(n for n in names if n not in known))
 
+    @property
+    def markers_by_body(self) -> dict[str, tuple[str, ...]]:
+        """Each rigid body's name -> its markers, in the tracker's order."""
+        return {b.name: b.markers for b in self.bodies}
+
     def body(self, name: str) -> Body:
         for b in self.bodies:
             if b.name == name:

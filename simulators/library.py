@@ -76,7 +76,7 @@ def build_library(folder: Path, config_path: Path | None, rate_hz: float | None,
     batch's layouts), as scenes named ``"<subject>/<trial>"`` (subjects in file order, trials in
     sheet or file-name order). A subject that cannot
     be read is passed over with a warning (``warn(text)``), as the batch does."""
-    from mocaplab.processing.batch.runner import discover, read_job
+    from mocaplab.processing.batch.subject import discover, read_job
     from mocaplab.processing.config import load_config
 
     config = load_config(config_path)

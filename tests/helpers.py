@@ -31,7 +31,7 @@ def write_rows_workbook(path: Path, sheets: dict[str, list[list]]) -> Path:
 def loop_daemon(journal_dir: Path, *, tracker_cls=None, **settings):
     """An acquisition daemon tracking the simulator's device (its tools preloaded) over loop://,
     polling, on ephemeral loopback ports; started, not yet waited for."""
-    from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.services.daemon.service import Daemon, DaemonSettings
     from mocaplab.acquisition.tracker.driver import Tracker
 
     tracker_cls = tracker_cls or Tracker
@@ -69,7 +69,7 @@ def running_recorder(daemon, out_dir: Path, recorder_cls=None, **kw):
     """A recorder of ``daemon``'s bus running in a thread of this process, yielded once its
     subscription receives; stopped on exit. ``rec.saved_count(n)`` waits until ``n`` trials are
     saved, ``rec.landmark_saved`` is set when a landmark is."""
-    from mocaplab.acquisition.services.recorder import Recorder
+    from mocaplab.acquisition.services.recorder.service import Recorder
     from mocaplab.processing.config import default_config
 
     saved = threading.Condition()
@@ -159,8 +159,8 @@ def frames_of(parts: list[bytes]) -> dict:
 def journal_frames_of_trial(journal: Path, subject: str) -> list:
     """The frames a daemon journaled between the start and stop events of ``subject``'s trial
     (the ground truth of what the tracker delivered)."""
+    from mocaplab.acquisition.bus.journal import read_journal
     from mocaplab.acquisition.bus.messages import TOPIC_FRAME, header_of
-    from mocaplab.acquisition.services.journal import read_journal
 
     events, frames = [], {}
     for parts in read_journal(journal):
@@ -246,8 +246,8 @@ class DashboardChain:
     def __init__(self, tmp_path, **dashboard) -> None:
         self.daemon = loop_daemon(tmp_path / "journal")
         assert self.daemon.wait_ready(10)
-        from mocaplab.acquisition.services.dashboard import Dashboard
-        from mocaplab.acquisition.services.monitor import Monitor
+        from mocaplab.acquisition.services.dashboard.service import Dashboard
+        from mocaplab.acquisition.services.monitor.service import Monitor
         from mocaplab.processing.config import default_config
 
         self.monitor = Monitor(self.daemon.publisher.endpoint, default_config(),

@@ -40,9 +40,9 @@ def main() -> None:
 
     from mocaplab.acquisition.bus.messages import TOPIC_ANGLES, TOPIC_FRAME
     from mocaplab.acquisition.bus.sockets import Subscriber
-    from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
-    from mocaplab.acquisition.services.lsl import AngleStream, FrameStream
-    from mocaplab.acquisition.services.monitor import Monitor
+    from mocaplab.acquisition.services.daemon.service import Daemon, DaemonSettings
+    from mocaplab.acquisition.services.lsl.outlets import AngleStream, FrameStream
+    from mocaplab.acquisition.services.monitor.service import Monitor
     from mocaplab.acquisition.tracker.backend import TrackerSettings
     from mocaplab.acquisition.tracker.driver import Tracker
     from mocaplab.processing.config import default_config

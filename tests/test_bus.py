@@ -149,7 +149,7 @@ def test_a_frame_header_with_plates_that_are_not_plates_is_refused_in_one_line()
 def test_one_answer_to_is_this_loopback(host, loopback):
     """The bus, the dashboard and the simulator ask one function; a ZeroMQ endpoint's answer is
     its host's."""
-    from mocaplab.acquisition.services.webgate import PageGate
+    from mocaplab.acquisition.services.dashboard.gate import PageGate
     from mocaplab.shared.addresses import is_loopback_host
 
     assert is_loopback_host(host) is loopback

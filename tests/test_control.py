@@ -8,7 +8,7 @@ import pytest
 
 from mocaplab.acquisition.bus import schema
 from mocaplab.acquisition.bus.schema import RequestError
-from mocaplab.acquisition.services.trials import DISK, JOURNAL, TrialBook
+from mocaplab.acquisition.services.daemon.trials import DISK, JOURNAL, TrialBook
 
 
 @pytest.mark.parametrize("raw,match", [

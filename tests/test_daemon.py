@@ -7,6 +7,7 @@ import time
 import pytest
 import zmq
 
+from mocaplab.acquisition.bus.journal import read_journal
 from mocaplab.acquisition.bus.messages import (
     TOPIC_EVENT,
     TOPIC_FRAME,
@@ -16,7 +17,6 @@ from mocaplab.acquisition.bus.messages import (
 )
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.acquisition.protocol.frame import FrameBlock
-from mocaplab.acquisition.services.journal import read_journal
 from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.chain import Chain
 

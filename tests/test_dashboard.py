@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 
 from mocaplab.acquisition.bus.angles import decode_angles
 from mocaplab.acquisition.bus.schema import StartTrial
-from mocaplab.acquisition.services.dashboard import MAX_FEED_HZ, MessageError, check_control
+from mocaplab.acquisition.services.dashboard.service import MAX_FEED_HZ, MessageError, check_control
 from mocaplab.processing.config import default_config
 
 from helpers import DashboardChain as Running
@@ -323,7 +323,7 @@ def test_listening_on_every_address_accepts_the_address_the_browser_used(tmp_pat
         assert _http(port, "GET", f"/?token={token}", Origin=f"http://127.0.0.1:{port}")[0] == 200
     finally:
         r.close()
-    from mocaplab.acquisition.services.webgate import url_host
+    from mocaplab.acquisition.services.dashboard.gate import url_host
 
     assert url_host("::1") == "[::1]" and url_host("10.0.0.5") == "10.0.0.5"   # printed IPv6
 
@@ -361,7 +361,7 @@ def test_every_strike_is_told_to_the_browsers_though_angles_are_decimated():
     import asyncio
 
     from mocaplab.acquisition.bus.angles import encode_angles
-    from mocaplab.acquisition.services.dashboard import Dashboard
+    from mocaplab.acquisition.services.dashboard.service import Dashboard
 
     comps = ["flexion", "abduction", "rotation"]
     messages = [encode_angles(k, k, k / 100, k, ["RKnee"], comps, np.zeros((1, 3)),
@@ -394,7 +394,7 @@ def test_every_strike_is_told_to_the_browsers_though_angles_are_decimated():
 def test_the_cycle_band_of_the_labs_walking_trials_is_sent_when_there_are_results(tmp_path):
     """With --results and a [gait] lab, a browser is sent the population's mean and SD over the
     gait cycle (population.xlsx's cycles_<type>) to draw each last cycle against."""
-    from mocaplab.acquisition.services.dashboard import Dashboard
+    from mocaplab.acquisition.services.dashboard.service import Dashboard
     from mocaplab.processing.config import parse_config
     from mocaplab.processing.formats.xlsx import SheetWriter
 

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.services.saved import saved_cycles
+from mocaplab.acquisition.services.dashboard.saved import saved_cycles
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import Gait, default_config
 from mocaplab.processing.formats.books import write_kinematics_workbook

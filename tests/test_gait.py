@@ -346,8 +346,8 @@ def test_the_recorder_computes_a_gait_trial_as_the_batch_does(tmp_path):
     recorder once had a copy of the batch's pipeline that left the gait analysis out)."""
     from python_calamine import CalamineWorkbook
 
-    from mocaplab.acquisition.services.capture import OpenTrial
-    from mocaplab.acquisition.services.saving import TrialFiles
+    from mocaplab.acquisition.services.recorder.capture import OpenTrial
+    from mocaplab.acquisition.services.recorder.saving import TrialFiles
     from mocaplab.processing.batch.runner import run_batch
 
     s = walking_subject(noise_mm=0.3, gaps=True)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.services.gaitlive import LiveStrikes
+from mocaplab.acquisition.services.monitor.strikes import LiveStrikes
 from mocaplab.processing.numerics.gait import FOOT_STRIKE, detect_events
 
 from test_gait import RATE, walk
@@ -49,7 +49,7 @@ def test_the_monitor_publishes_the_strikes_of_a_walking_subject():
     stand in for heels here); the monitor's strikes are the batch rule's on the same points."""
     from mocaplab.acquisition.bus.angles import decode_angles
     from mocaplab.acquisition.bus.sockets import Subscriber
-    from mocaplab.acquisition.services.monitor import Monitor
+    from mocaplab.acquisition.services.monitor.service import Monitor
     from mocaplab.processing.config import default_config, parse_config
 
     from test_posing import frame_message
@@ -78,7 +78,7 @@ def test_the_monitor_publishes_the_strikes_of_a_walking_subject():
 def test_labelled_heels_off_the_bodies_give_live_strikes():
     """A gait lab's heels are no markers of its bodies; where the tracker labels them (QTM's
     named points), the monitor finds the strikes the batch finds on them."""
-    from mocaplab.acquisition.services.monitor import Monitor
+    from mocaplab.acquisition.services.monitor.service import Monitor
     from mocaplab.processing.config import default_config, parse_config
 
     from test_posing import frame_message

@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 from python_calamine import CalamineWorkbook
 
+from mocaplab.acquisition.bus import journal as journal_module
+from mocaplab.acquisition.bus.journal import JournalTail, JournalWriter, read_messages
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, encode_frame
 from mocaplab.acquisition.bus.schema import RequestError
-from mocaplab.acquisition.services import journal as journal_module
-from mocaplab.acquisition.services.journal import JournalTail, JournalWriter, read_messages
-from mocaplab.acquisition.services.saving import Saver, SaveTrial
-from mocaplab.acquisition.services.trials import TrialBook
+from mocaplab.acquisition.services.daemon.trials import TrialBook
+from mocaplab.acquisition.services.recorder.saving import Saver, SaveTrial
 from mocaplab.processing.cli import batch_command, export_command, sample_command
 from mocaplab.processing.formats.books import add_trial, write_subject_workbook
 from mocaplab.processing.formats.results import cycles_sheet

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mocaplab.acquisition.bus.journal import JournalTail, JournalWriter, read_journal
 from mocaplab.acquisition.bus.messages import decode_frame, encode_frame
-from mocaplab.acquisition.services.journal import JournalTail, JournalWriter, read_journal
 
 from helpers import same_frame, sample_frame
 
@@ -157,7 +157,7 @@ def test_not_a_journal(tmp_path):
 WRITER = r"""
 import sys, numpy as np
 from mocaplab.acquisition.bus.messages import encode_frame
-from mocaplab.acquisition.services.journal import JournalWriter
+from mocaplab.acquisition.bus.journal import JournalWriter
 from helpers import sample_frame
 w = JournalWriter(sys.argv[1], chunk_records=10, chunk_s=10.0)
 rng = np.random.default_rng(3)

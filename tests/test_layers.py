@@ -9,8 +9,10 @@ that breaks the architecture fails here at once), and what outside libraries it 
   configuration alone, ``analysis`` on the numerics and the data model (``records``), ``formats``
   on those, and the ``batch`` runner and the command line on everything of ``processing``;
 - in ``acquisition``, ``protocol`` (the Combined API and the frame type) imports nothing else of the
-  project, the ``tracker`` driver and the ``bus`` only the protocol, the ``services`` anything below
-  them and ``processing``;
+  project, the ``tracker`` driver the protocol, the ``bus`` (messages, schema, sockets, client, the
+  journal and the frame-row buffer) only the protocol; each
+  service (daemon, recorder, monitor, dashboard, lsl: one folder each) imports the bus, the
+  tracker, the protocol, ``processing`` and its own folder, never another service;
 - ``simulators`` may import ``processing`` and, of ``acquisition``, only ``protocol``;
 - no layer imports the demo, the chain launcher or the command dispatcher, which sit above them.
 """
@@ -25,6 +27,7 @@ PACKAGES = {"mocaplab.processing": ROOT / "processing", "mocaplab.acquisition": 
             "mocaplab.simulators": ROOT / "simulators"}
 ABOVE_THE_LAYERS = {"mocaplab.demo", "mocaplab.chain", "mocaplab.__main__"}
 
+SERVICES = ("daemon", "recorder", "monitor", "dashboard", "lsl")
 P = "mocaplab.processing"
 A = "mocaplab.acquisition"
 C = "mocaplab.shared"
@@ -47,7 +50,9 @@ ALLOWED = {
     f"{A}.protocol": {C, f"{A}.protocol"},
     f"{A}.tracker": {C, f"{A}.protocol", f"{A}.tracker"},
     f"{A}.bus": {C, f"{A}.protocol", f"{A}.bus"},
-    f"{A}.services": {C, P, f"{A}.protocol", f"{A}.tracker", f"{A}.bus", f"{A}.services"},
+    f"{A}.services": {C},                            # the package itself: a docstring
+    **{f"{A}.services.{s}": {C, P, f"{A}.protocol", f"{A}.tracker", f"{A}.bus", f"{A}.services.{s}"}
+       for s in SERVICES},
     f"{A}.cli": {C, P, A},
     "mocaplab.simulators": {C, P, f"{A}.protocol", "mocaplab.simulators"},
 }
@@ -128,6 +133,18 @@ def test_the_allow_list_refuses_what_it_should():
     assert not any("mocaplab.acquisition.tracker.driver".startswith(m) for m in sim)
     assert not any("mocaplab.acquisition.bus.messages".startswith(m) for m in ALLOWED[f"{P}.batch"])
     assert any("mocaplab.acquisition.protocol.codec".startswith(m) for m in sim)
+    # the monitor reaching into the recorder (a service importing another) is refused
+    monitor = ALLOWED[unit_of("mocaplab.acquisition.services.monitor.service")]
+    assert not any("mocaplab.acquisition.services.recorder.capture".startswith(m) for m in monitor)
+    assert any("mocaplab.acquisition.bus.rows".startswith(m) for m in monitor)
+
+
+def test_every_service_folder_is_a_unit():
+    """A new service folder is declared here (an undeclared one would fall to the services
+    package's unit, which allows nothing)."""
+    folders = {p.name for p in (ROOT / "acquisition" / "services").iterdir()
+               if p.is_dir() and (p / "__init__.py").is_file()}
+    assert folders == set(SERVICES)
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
@@ -140,8 +157,8 @@ def test_imports_inside_a_layer_are_relative(package):
 
 def test_the_resolver_sees_relative_imports():
     """The checks above are only as good as the resolution of ``from .. import``."""
-    f = ROOT / "acquisition" / "services" / "recorder.py"
-    names = imports("mocaplab.acquisition.services.recorder", f)
+    f = ROOT / "acquisition" / "services" / "recorder" / "service.py"
+    names = imports("mocaplab.acquisition.services.recorder.service", f)
     assert "mocaplab.acquisition.bus.messages" in names
 
 
@@ -157,7 +174,7 @@ def test_every_tracker_backend_is_what_the_daemon_depends_on():
     and each says what it is in the same shape."""
     import inspect
 
-    from mocaplab.acquisition.services.daemon import Daemon
+    from mocaplab.acquisition.services.daemon.service import Daemon
     from mocaplab.acquisition.tracker.backend import TrackerBackend, TrackerIdentity
     from mocaplab.acquisition.tracker.driver import Tracker
     from mocaplab.acquisition.tracker.qtm import QtmTracker
@@ -174,3 +191,52 @@ def test_every_tracker_backend_is_what_the_daemon_depends_on():
     assert ndi.identity() == TrackerIdentity("NDI", "Polaris Vega", "P9-01234",
                                              "Polaris Vega 009.000.003")
     assert qtm.identity().manufacturer == "Qualisys"
+
+
+def test_no_import_cycle():
+    """No module imports itself through others (imports at any depth, deferred ones included,
+    counted: a cycle is a design knot even where Python happens to resolve it)."""
+    modules = all_modules()
+    graph = {}
+    for name, path in modules.items():
+        targets = set()
+        for imported in imports(name, path):
+            # ``from pkg import mod`` names the module pkg.mod; a name inside a module is its module
+            while imported and imported not in modules:
+                imported = imported.rpartition(".")[0]
+            if imported and imported != name:
+                targets.add(imported)
+        graph[name] = targets
+    assert find_cycle(graph) is None, f"import cycle: {' -> '.join(find_cycle(graph) or [])}"
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A cycle of ``graph`` (as the path that closes it), or None: depth-first, three colours."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in state:
+                found = visit(nxt)
+                if found:
+                    return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state:
+            found = visit(node)
+            if found:
+                return found
+    return None
+
+
+def test_the_cycle_finder_finds_cycles():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None

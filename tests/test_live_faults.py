@@ -121,7 +121,7 @@ def test_full_disk_refuses_trials_and_keeps_the_journal(tmp_path):
         ctx.term()
     assert statuses == {"acquire": 0, "simulate": 0}
     journal = next(chain.journal_dir.glob("*.journal"))
-    from mocaplab.acquisition.services.journal import read_journal
+    from mocaplab.acquisition.bus.journal import read_journal
 
     journaled = {f.frame_number for p in read_journal(journal) if p[0] == b"frame."
                  for f in frames_of(p).values()}

@@ -8,7 +8,7 @@ import builtins
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.services.lsl import ClockMap, pylsl
+from mocaplab.acquisition.services.lsl.outlets import ClockMap, pylsl
 from mocaplab.shared.errors import ConfigError
 
 

@@ -8,8 +8,8 @@ import numpy as np
 from mocaplab.acquisition.bus.angles import decode_angles
 from mocaplab.acquisition.bus.messages import TOPIC_ANGLES
 from mocaplab.acquisition.bus.sockets import Subscriber
-from mocaplab.acquisition.services.monitor import Monitor
-from mocaplab.acquisition.services.recorder import Recorder
+from mocaplab.acquisition.services.monitor.service import Monitor
+from mocaplab.acquisition.services.recorder.service import Recorder
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config
 from mocaplab.processing.formats.workbook import read_subject_workbook

@@ -11,7 +11,7 @@ from mocaplab.acquisition.bus.angles import decode_angles, encode_angles
 from mocaplab.acquisition.bus.messages import TOPIC_FRAME, encode_frame, encode_frames, header_of
 from mocaplab.acquisition.bus.sockets import Received
 from mocaplab.acquisition.protocol.frame import BodyState, Frame, FrameBlock
-from mocaplab.acquisition.services.monitor import Monitor
+from mocaplab.acquisition.services.monitor.service import Monitor
 from mocaplab.processing.analysis.pipeline import Layout
 from mocaplab.processing.config import default_config
 from mocaplab.processing.numerics.preprocess import pose_from_three, reference_geometries

@@ -142,7 +142,7 @@ def test_bad_packets_are_refused_in_one_line_and_the_next_client_is_served(serve
 
 
 def qtm_daemon(url: str, tmp_path):
-    from mocaplab.acquisition.services.daemon import Daemon, DaemonSettings
+    from mocaplab.acquisition.services.daemon.service import Daemon, DaemonSettings
     from mocaplab.acquisition.tracker.backend import TrackerSettings
     from mocaplab.acquisition.tracker.registry import open_tracker
 

@@ -22,8 +22,8 @@ def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp
     (written before the session, as a lab does): each trial saved by the recorder's own saving,
     then the batch on the same folder. The recorder's workbook holds the walk's angles,
     moments and powers, its events and cycles, every cell the batch's."""
-    from mocaplab.acquisition.services.capture import OpenTrial
-    from mocaplab.acquisition.services.saving import TrialFiles
+    from mocaplab.acquisition.services.recorder.capture import OpenTrial
+    from mocaplab.acquisition.services.recorder.saving import TrialFiles
     from mocaplab.processing.batch.runner import run_batch
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
@@ -54,8 +54,8 @@ def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp
 def test_a_trial_without_kinematics_is_said_failed_with_its_reason(tmp_path):
     """A trial the batch could not compute (two frames) is saved, frames and all, but its
     kinematics are not: the save says why, naming the sheet, and writes no kinematics."""
-    from mocaplab.acquisition.services.capture import OpenTrial
-    from mocaplab.acquisition.services.saving import TrialFiles
+    from mocaplab.acquisition.services.recorder.capture import OpenTrial
+    from mocaplab.acquisition.services.recorder.saving import TrialFiles
     from mocaplab.processing.synthetic import make_subject
 
     trial = make_subject("K02", seed=4, activities=("squat",), duration_s=1.0).record.trials[1]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.bus.messages import TOPIC_FRAME
-from mocaplab.acquisition.services.recorder import Recorder
+from mocaplab.acquisition.services.recorder.service import Recorder
 from mocaplab.processing.config import default_config
 from mocaplab.processing.formats.workbook import read_subject_workbook
 

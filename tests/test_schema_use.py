@@ -75,7 +75,7 @@ def test_the_scan_finds_what_it_forbids(tmp_path):
 
 
 def _page() -> str:
-    return (ACQUISITION / "services" / "static" / "dashboard.js").read_text()
+    return (ACQUISITION / "services" / "dashboard" / "static" / "dashboard.js").read_text()
 
 
 def test_the_pages_requests_are_the_schemas():

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import zmq
 
+from mocaplab.acquisition.bus.journal import read_journal
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME, header_of
 from mocaplab.acquisition.protocol.frame import FrameBlock, FrameLayout
-from mocaplab.acquisition.services.journal import read_journal
-from mocaplab.acquisition.services.recorder import Recorder
+from mocaplab.acquisition.services.recorder.service import Recorder
 from mocaplab.chain import Chain
 from mocaplab.processing.config import default_config
 from mocaplab.processing.formats.workbook import read_subject_workbook
@@ -114,7 +114,7 @@ def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_pa
 
 
 def test_a_session_past_one_workbook_continues_in_the_next_and_the_batch_reads_it_whole(tmp_path):
-    from mocaplab.processing.batch.runner import discover, read_job
+    from mocaplab.processing.batch.subject import discover, read_job
     from mocaplab.processing.formats.books import add_trial_to_series, content_mb
     from mocaplab.processing.records import Trial
 
@@ -148,7 +148,7 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
     """Nothing is refused for its length: a trial that no workbook under the lab's limit can
     hold is saved as consecutive trials, each in a workbook the readers accept, together every
     frame once."""
-    from mocaplab.acquisition.services.capture import OpenTrial
+    from mocaplab.acquisition.services.recorder.capture import OpenTrial
     from mocaplab.processing.formats.books import content_mb
     from mocaplab.processing.formats.names import parts_of
     from mocaplab.processing.formats.workbook import read_subject_workbook as read

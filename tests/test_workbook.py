@@ -260,7 +260,7 @@ def test_a_far_cell_is_refused_before_the_reader_builds_the_sheet(tmp_path):
 def test_a_zip_bomb_is_refused_before_it_is_parsed(tmp_path):
     import zipfile
 
-    from mocaplab.processing.batch.runner import discover
+    from mocaplab.processing.batch.subject import discover
 
     bomb = tmp_path / "B1.xlsx"
     with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zf:

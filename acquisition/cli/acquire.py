@@ -51,7 +51,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
     from mocaplab.processing.config import load_config
 
     from ..bus.security import Curve, check_endpoint
-    from ..services.daemon import Daemon, DaemonSettings
+    from ..services.daemon.service import Daemon, DaemonSettings
     from ..tracker.backend import NdiSettings, QtmSettings, TrackerSettings
     from ..tracker.registry import open_tracker
 
@@ -64,7 +64,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
                 check_endpoint(endpoint, curve, args.insecure)
             config = load_config(args.config)
             if args.lsl is not None:
-                from ..services.lsl import pylsl
+                from ..services.lsl.outlets import pylsl
 
                 pylsl()
             names = [n for n in args.names.split(",") if n]
@@ -81,7 +81,7 @@ def acquire_command(argv: list[str] | None = None) -> int:
                 insecure=args.insecure, curve=curve, subjects_dir=args.subjects,
                 min_free_mb=args.min_free_mb, config=config))
             if args.lsl is not None:
-                from ..services.lsl import FrameStream
+                from ..services.lsl.outlets import FrameStream
 
                 daemon.frame_sinks.append(FrameStream(args.lsl, config, tracker))
             daemon.start()

@@ -57,8 +57,8 @@ def dashboard_command(argv: list[str] | None = None) -> int:
 
     from mocaplab.processing.config import load_config
 
-    from ..services.dashboard import Dashboard
-    from ..services.webgate import WILDCARD_HOSTS, url_host
+    from ..services.dashboard.gate import WILDCARD_HOSTS, url_host
+    from ..services.dashboard.service import Dashboard
 
     host, port = args.listen
     try:

@@ -56,14 +56,14 @@ def monitor_command(argv: list[str] | None = None) -> int:
     log_to_stderr(logging.INFO if args.no_view else logging.WARNING)
     from mocaplab.processing.config import load_config
 
-    from ..services.monitor import Monitor
+    from ..services.monitor.service import Monitor
 
     try:
         config = load_config(args.config)
         if args.convention:
             config = config.with_convention(args.convention)
         if args.lsl is not None:
-            from ..services.lsl import pylsl
+            from ..services.lsl.outlets import pylsl
 
             pylsl()                   # before any socket: a missing pylsl is one line
         monitor = Monitor(args.bus, config,
@@ -71,7 +71,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
                           control=None if args.control == "none" else args.control,
                           curve=client_curve(args))
         if args.lsl is not None:
-            from ..services.lsl import AngleStream
+            from ..services.lsl.outlets import AngleStream
 
             monitor.lsl = AngleStream(args.lsl, monitor.joint_names, monitor.components)
     except MocapError as exc:

@@ -22,7 +22,7 @@ def record_command(argv: list[str] | None = None) -> int:
     from mocaplab.processing.config import load_config
     from mocaplab.shared.version import __version__
 
-    from ..services.recorder import Recorder
+    from ..services.recorder.service import Recorder
 
     if args.from_journal is not None and not args.from_journal.is_file():
         print(f"mocaplab record: {args.from_journal}: no such journal file", file=sys.stderr)

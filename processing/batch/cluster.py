@@ -3,7 +3,7 @@ the machines of an existing one (docs/cluster.md).
 
 Workers need not see the client's files. The client reads each subject's input files and sends
 their bytes with the task; the worker writes them into a private temporary folder, runs the same
-:func:`~mocaplab.processing.batch.runner.run_subject` as the process pool, and sends back its outcome
+:func:`~mocaplab.processing.batch.subject.run_subject` as the process pool, and sends back its outcome
 and the bytes of the files it wrote; the client writes those into the batch's staging folder,
 and the batch settles them into ``OUT_DIR`` as it does for the pool. Paths in messages name the
 client's files, not the worker's copies.
@@ -216,7 +216,7 @@ def run_remote(job, files: list[tuple[str, bytes]], config: LabConfig, version: 
                client_version: str, reference=None):
     """On a worker: one subject from its files' bytes. Returns the outcome and the bytes of
     the files written (``{"workbook": ..., "csv_part": ...}``), paths named as on the client."""
-    from .runner import SubjectJob, SubjectOutcome, run_subject
+    from .subject import SubjectJob, SubjectOutcome, run_subject
 
     if client_version != __version__:
         return SubjectOutcome(job.label, None, source=job.paths[0],
@@ -287,7 +287,7 @@ def cluster_run(tasks, config: LabConfig, version: str, client, scheduler: str,
     """Outcomes as subjects finish on the cluster, their files written into each task's
     staging folder. Raises :class:`SchedulerLost` when the scheduler goes away."""
     distributed = _distributed()
-    from .runner import SubjectOutcome
+    from .subject import SubjectOutcome
 
     workers = max(1, len(client.scheduler_info().get("workers", {})))
     pending = list(tasks)

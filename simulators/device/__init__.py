@@ -19,10 +19,8 @@ import logging
 import re
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 
 from mocaplab.acquisition.protocol.codec import Command, encode_ascii_reply, encode_stream
-from mocaplab.processing.config import Pointer
 
 from ..scene import Scene
 from .codes import Code, Refused, refusal
@@ -31,6 +29,7 @@ from .parameters import HOLD, TRIAL, Parameters
 from .pointer import POINTER_PLATE, POINTER_TARGET
 from .ports import HANDLES_OFFERED, ROM_CAPACITY, Port, Ports
 from .replay import Replay
+from .settings import DeviceSettings, aurora_settings
 
 __all__ = ["HOLD", "HANDLES_OFFERED", "POINTER_PLATE", "POINTER_TARGET", "ROM_CAPACITY", "TRIAL",
            "Device", "DeviceSettings", "Port", "aurora_settings"]
@@ -39,27 +38,6 @@ log = logging.getLogger(__name__)
 
 # Commands a device answers before INIT.
 BEFORE_INIT = ("INIT", "COMM", "VER", "APIREV", "GET", "GETINFO", "RESET", "BEEP")
-
-
-@dataclass
-class DeviceSettings:
-    api_revision: str = "G.003.004"
-    serial_number: str = "P9-SIM01"
-    model: str = "Polaris Vega"
-    firmware: str = "009.000.003"  # not a freeze tag that makes public clients poll TX
-    speed: float = 1.0
-    loop: bool = True
-    bit_order: str = "first"
-    preloaded: bool = False   # every body's tool already in a port at power-up (wired tools)
-    pointer: Pointer = field(default_factory=Pointer)   # the lab file's [pointer]: name, tip
-    family: str = "polaris"   # "aurora": wired sensors, no user parameters (:mod:`..aurora`)
-
-
-def aurora_settings(**kw) -> DeviceSettings:
-    """An Aurora's identity (docs/aurora.md): its freeze tag, API revision and serial number."""
-    kw.setdefault("firmware", "Rev 015")
-    return DeviceSettings(api_revision="D.001.007", serial_number="SCU-SIM1", model="AURORA",
-                          family="aurora", **kw)
 
 
 class Device:

@@ -22,7 +22,7 @@ from .ports import HANDLES_OFFERED
 from .replay import Replay
 
 if TYPE_CHECKING:
-    from . import DeviceSettings
+    from .settings import DeviceSettings
 
 TRIAL = "Sim.Trial"
 HOLD = "Sim.Hold"

@@ -30,9 +30,9 @@ import msgspec
 from mocaplab.shared.addresses import LOOPBACK
 from mocaplab.shared.errors import MocapError
 
-from ..bus.angles import Angles, decode_angles
-from ..bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
-from ..bus.schema import (
+from ...bus.angles import Angles, decode_angles
+from ...bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
+from ...bus.schema import (
     BadMessage,
     ControlCommand,
     Refusal,
@@ -45,8 +45,8 @@ from ..bus.schema import (
     request_of,
     status_of,
 )
+from .gate import PageGate
 from .saved import cycle_bands_message, finite, saved_curves, saved_cycles
-from .webgate import PageGate
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +164,7 @@ class Dashboard:
         sock.linger = 0
         sock.rcvhwm = 1000
         if self.curve is not None:
-            from ..bus.security import secure
+            from ...bus.security import secure
 
             secure(sock, endpoint, self.curve, False, server=False)
         for t in topics:
@@ -302,7 +302,7 @@ class Dashboard:
             req = check_control(message)
             if self.control is None:
                 raise MessageError("this dashboard has no control socket (--control none)")
-            from ..bus.client import ControlTimeout, RequestRefused
+            from ...bus.client import ControlTimeout, RequestRefused
 
             try:
                 answer = await asyncio.to_thread(self._request, req)
@@ -319,7 +319,7 @@ class Dashboard:
 
     def _request(self, req: Request):
         """One request to the daemon (in a worker thread: the loop never waits on it)."""
-        from ..bus.client import DaemonClient
+        from ...bus.client import DaemonClient
 
         assert self.control is not None            # a dashboard without one offers no control
         return DaemonClient(self.requests, self.control, curve=self.curve,

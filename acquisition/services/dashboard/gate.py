@@ -16,7 +16,7 @@ WILDCARD_HOSTS = ("0.0.0.0", "::", "")
 _HOST_NAME = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}")
 _PAGE_REF = re.compile(rb'(="/static/[A-Za-z0-9_.-]+)"')
 
-PAGE_FILES = {           # what the page is made of, shipped in acquisition/services/static
+PAGE_FILES = {           # what the page is made of, shipped in acquisition/services/dashboard/static
     "/": ("index.html", "text/html; charset=utf-8"),
     "/static/dashboard.js": ("dashboard.js", "text/javascript; charset=utf-8"),
     "/static/dashboard.css": ("dashboard.css", "text/css; charset=utf-8"),

@@ -37,15 +37,15 @@ from mocaplab.processing.config import LabConfig, default_config
 from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
 from mocaplab.shared.errors import MocapError
 
-from ..bus import schema
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames
-from ..bus.security import Authenticator, Curve, secure
-from ..bus.sockets import Publisher
-from ..protocol.frame import FrameBlock
-from ..tracker.backend import Backoff, TrackerBackend
+from ...bus import schema
+from ...bus.journal import JournalWriter
+from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames
+from ...bus.security import Authenticator, Curve, secure
+from ...bus.sockets import Publisher
+from ...protocol.frame import FrameBlock
+from ...tracker.backend import Backoff, TrackerBackend
 from .commands import Commands, Parts, stop_event
 from .eventstream import EventStream
-from .journal import JournalWriter
 from .landmarks import SessionLandmarks, SubjectBooks
 from .subscribers import SubscriberReports
 from .trials import JOURNAL, TrialBook

@@ -22,8 +22,8 @@ from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_na
 from mocaplab.shared.errors import MocapError
 from mocaplab.shared.names import SUBJECT_SHEETS
 
-from ..bus.schema import CarriedLandmarks, RequestError
-from ..protocol.frame import Frame
+from ...bus.schema import CarriedLandmarks, RequestError
+from ...protocol.frame import Frame
 from .trials import check_no_clash
 
 log = logging.getLogger(__name__)

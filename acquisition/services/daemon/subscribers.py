@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 
-from ..bus.schema import Report, RequestError, SubscriberCounts
+from ...bus.schema import Report, RequestError, SubscriberCounts
 
 
 class SubscriberReports:

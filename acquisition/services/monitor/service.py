@@ -23,12 +23,12 @@ from mocaplab.processing.analysis.pipeline import Layout
 from mocaplab.processing.config import COMPONENTS, LabConfig
 from mocaplab.processing.numerics.kinematics import joint_angles_cm
 
-from ..bus.angles import encode_angles
-from ..bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError, decode_frames
-from ..bus.sockets import PeerWatch, Publisher, Received, Subscriber
-from .capture import FrameRows
-from .gaitlive import LiveStrikes
+from ...bus.angles import encode_angles
+from ...bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError, decode_frames
+from ...bus.rows import FrameRows
+from ...bus.sockets import PeerWatch, Publisher, Received, Subscriber
 from .posing import LivePosing
+from .strikes import LiveStrikes
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,8 @@ class Monitor:
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_STATUS), context=context,
                                      curve=curve,      # this client's keys, for a keyed daemon
                                      decode_frames=False)
-        self.rows = FrameRows(config)   # a frame message straight to the lab's marker row
+        # a frame message straight to the lab's marker row
+        self.rows = FrameRows(config.marker_names + config.point_names, config.markers_by_body)
         # bodies posed from any three of their markers, as the tracker poses a tool
         self.posing = LivePosing(self.layout, tol_mm=config.preprocessing.rigidity_tol_mm)
         self.reduced: tuple[str, ...] = ()      # the last frame's bodies posed from fewer
@@ -80,7 +81,7 @@ class Monitor:
         self.warnings: deque[str] = deque(maxlen=5)
         self.reporter = None
         if control:
-            from ..bus.client import Reporter
+            from ...bus.client import Reporter
 
             self.reporter = Reporter(self.subscriber.context, control, "monitor", curve=curve)
 

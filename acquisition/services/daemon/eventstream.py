@@ -10,7 +10,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 
-from ..bus.schema import AnyEvent, EventsPage
+from ...bus.schema import AnyEvent, EventsPage
 
 
 class EventStream:

@@ -20,7 +20,7 @@ import numpy as np
 
 from mocaplab.shared.errors import ConfigError
 
-from ..tracker.backend import TrackerBackend, TrackerIdentity
+from ...tracker.backend import TrackerBackend, TrackerIdentity
 
 STREAM_TYPE_FRAMES = "MoCap"        # exactly: resolvers match on it (some bridges write "Mocap")
 STREAM_TYPE_ANGLES = "Angles"

@@ -28,7 +28,7 @@ from mocaplab.processing.formats.workbook import check_subject_id
 from mocaplab.processing.records import Trial
 from mocaplab.shared.errors import MocapError
 
-from ..bus.schema import LandmarkCaptured
+from ...bus.schema import LandmarkCaptured
 from .capture import OpenTrial
 
 log = logging.getLogger(__name__)

@@ -21,8 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ..bus import schema
-from ..bus.schema import (
+from ...bus import schema
+from ...bus.schema import (
     ControlReply,
     Digitize,
     Digitized,

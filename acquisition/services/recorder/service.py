@@ -35,8 +35,9 @@ from mocaplab.processing.formats.workbook import check_subject_id
 from mocaplab.shared.errors import MocapError
 from mocaplab.shared.names import TRIAL_NAME_RULE, is_trial_name
 
-from ..bus.client import ControlTimeout, DaemonClient, Reporter, RequestRefused
-from ..bus.messages import (
+from ...bus.client import ControlTimeout, DaemonClient, Reporter, RequestRefused
+from ...bus.journal import JournalTail, journal_event, read_messages
+from ...bus.messages import (
     TOPIC_EVENT,
     TOPIC_FRAME,
     TOPIC_STATUS,
@@ -44,7 +45,8 @@ from ..bus.messages import (
     decode_frames,
     frame_count,
 )
-from ..bus.schema import (
+from ...bus.rows import FrameRows
+from ...bus.schema import (
     AnyEvent,
     BadMessage,
     LandmarkCaptured,
@@ -53,16 +55,8 @@ from ..bus.schema import (
     event_of,
     status_of,
 )
-from ..bus.sockets import PeerWatch, Received, Subscriber
-from .capture import (
-    FrameRows,
-    OpenTrial,
-    fill_from_journal,
-    journal_event,
-    trial_in_journal,
-    whole_trial,
-)
-from .journal import JournalTail, read_messages
+from ...bus.sockets import PeerWatch, Received, Subscriber
+from .capture import OpenTrial, fill_from_journal, trial_in_journal, whole_trial
 from .saving import FolderLock, SaveLandmark, Saver, SaveTrial, TrialFiles
 
 log = logging.getLogger(__name__)
@@ -85,7 +79,7 @@ class Recorder:
         self.lock = FolderLock(self.out_dir)   # one recorder a folder
         self.config = config
         self.curve = curve              # this client's CURVE keys, for a keyed daemon
-        self.rows = FrameRows(config)
+        self.rows = FrameRows(config.marker_names + config.point_names, config.markers_by_body)
         self.subscriber = Subscriber(bus, (TOPIC_FRAME, TOPIC_EVENT, TOPIC_STATUS),
                                      context=context, curve=curve, hwm=RECEIVE_HWM,
                                      decode_frames=False)

@@ -13,7 +13,7 @@ import numpy as np
 
 from mocaplab.shared.names import case_clash
 
-from ..bus.schema import RequestError
+from ...bus.schema import RequestError
 
 # What can refuse new trials; each cause's reason is set and cleared on its own.
 DISK = "disk"          # too little room for the journal

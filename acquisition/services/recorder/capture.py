@@ -8,68 +8,19 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import InitVar, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from mocaplab.processing.config import LabConfig
 from mocaplab.processing.records import Trial
 from mocaplab.shared.errors import MocapError
 
-from ..bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
-from ..bus.schema import AnyEvent, BadMessage, TrialRef, TrialStart, event_of
-from ..protocol.frame import FrameBlock
-from .journal import read_messages
+from ...bus.journal import journal_event, read_messages
+from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
+from ...bus.rows import FrameRows
+from ...bus.schema import TrialRef, TrialStart
+from ...protocol.frame import FrameBlock
 
 log = logging.getLogger(__name__)
-
-
-class FrameRows:
-    """Frame blocks to rows of the lab's markers and points (``config.marker_names``, then
-    ``config.point_names``, x y z each), NaN where not seen: each body's markers by the lab's
-    body of that name, virtual markers and points by name. The mapping is worked out once per
-    layout of bodies in the messages."""
-
-    def __init__(self, config: LabConfig) -> None:
-        self.config = config
-        self.names = config.marker_names + config.point_names
-        self.col = {m: i for i, m in enumerate(self.names)}
-        self.width = 3 * len(self.col)
-        self._plans: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-
-    def _plan(self, bodies: tuple[tuple[str, int], ...], virtual: tuple[str, ...]
-              ) -> tuple[np.ndarray, np.ndarray]:
-        key = (bodies, virtual)
-        plan = self._plans.get(key)
-        if plan is None:
-            src: list[int] = []
-            dst: list[int] = []
-            at = 0
-            for name, n in bodies:
-                try:
-                    markers = self.config.body(name).markers[:n]
-                except KeyError:
-                    markers = ()
-                for i, m in enumerate(markers):
-                    src += [3 * (at + i) + a for a in range(3)]
-                    dst += [3 * self.col[m] + a for a in range(3)]
-                at += n
-            for i, v in enumerate(virtual):
-                if v in self.col:
-                    src += [3 * (at + i) + a for a in range(3)]
-                    dst += [3 * self.col[v] + a for a in range(3)]
-            if len(self._plans) > 64:
-                self._plans.clear()
-            plan = self._plans[key] = (np.array(src, dtype=np.intp), np.array(dst, dtype=np.intp))
-        return plan
-
-    def rows(self, block: FrameBlock) -> np.ndarray:
-        """The rows ``(n, 3 * markers)`` of a block's frames."""
-        lay = block.layout
-        src, dst = self._plan(tuple(zip(lay.names, lay.n_markers)), lay.virtual)
-        out = np.full((len(block), self.width), np.nan)
-        out[:, dst] = block.marker_values()[:, src]
-        return out
 
 
 class TrialBuffer:
@@ -195,17 +146,6 @@ def fill_from_journal(trial: OpenTrial, last_seq: int,
         log.error("%s of %s: %d frame(s) neither on the bus nor in the journal", trial.name,
                   trial.subject, len(missing))
     return found
-
-
-def journal_event(journal: str | Path, header: dict) -> AnyEvent | None:
-    """The event a journal's ``event.`` record states; None for one this reader does not know,
-    and for one that is not what it must be (logged, naming the journal: a damaged or forged
-    record is passed over, never fatal)."""
-    try:
-        return event_of(header)
-    except BadMessage as exc:
-        log.error("%s: %s", journal, exc)
-        return None
 
 
 def trial_in_journal(journal: str, current: TrialRef, events: list, open_trial: Callable,

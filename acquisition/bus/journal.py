@@ -14,6 +14,7 @@ it is the torn tail of a crash.
 from __future__ import annotations
 
 import collections
+import logging
 import os
 import re
 import struct
@@ -24,7 +25,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..bus.messages import BusError, header_of
+from .messages import BusError, header_of
+from .schema import AnyEvent, BadMessage, event_of
+
+log = logging.getLogger(__name__)
 
 JOURNAL_MAGIC = b"MOCAPLAB-JOURNAL 1\n"
 _REC = struct.Struct("<II")
@@ -331,3 +335,14 @@ def read_messages(path: str | Path, tail: JournalTail | None = None, *, start: i
                 tail.skipped.append((offset, end, str(exc)))
             continue
         yield parts, header
+
+
+def journal_event(journal: str | Path, header: dict) -> AnyEvent | None:
+    """The event a journal's ``event.`` record states; None for one this reader does not know,
+    and for one that is not what it must be (logged, naming the journal: a damaged or forged
+    record is passed over, never fatal)."""
+    try:
+        return event_of(header)
+    except BadMessage as exc:
+        log.error("%s: %s", journal, exc)
+        return None

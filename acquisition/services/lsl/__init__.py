@@ -1,0 +1,1 @@
+"""Lab Streaming Layer outlets for the daemon's frames and the monitor's angles."""
