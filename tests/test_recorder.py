@@ -50,7 +50,7 @@ def test_every_delivered_frame_reaches_the_workbook(daemon, tmp_path, recorder_c
     body = [f.body("Pelvis").markers_mm for f in expected]
     np.testing.assert_allclose(trial.markers[:, cols], np.array(body), atol=1e-9, equal_nan=True)
     if recorder_cls is LossyRecorder:
-        assert rec.from_journal > 0
+        assert rec.finisher.from_journal > 0
     assert (tmp_path / "out" / "S07_kinematics.xlsx").is_file()
 
 

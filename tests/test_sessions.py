@@ -40,9 +40,15 @@ class OverflowingRecorder(Recorder):
             return None
         return super().handle(msg)
 
-    def finish(self, trial, last_seq, reason=None):
-        assert self.release.wait(60), "the test never released the saver"
-        return super().finish(trial, last_seq, reason)
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        finish = self.finisher.finish
+
+        def slow_finish(trial, last_seq, reason=None):
+            assert self.release.wait(60), "the test never released the saver"
+            return finish(trial, last_seq, reason)
+
+        self.finisher.finish = slow_finish
 
 
 def journal_trials(journal) -> dict[str, list[int]]:
@@ -80,7 +86,7 @@ def test_lost_events_and_a_busy_saver_lose_no_trial(daemon, tmp_path):
         assert (t.frame[0], t.frame[-1]) == (replies[t.name]["first_frame"],
                                              replies[t.name]["last_frame"])
         assert f"stop_reason_{t.name}" not in book.meta      # each ended by its own stop
-    assert rec.from_journal > 0
+    assert rec.finisher.from_journal > 0
     kinematics = tmp_path / "out" / "B1_kinematics.xlsx"
     from python_calamine import CalamineWorkbook
 
@@ -158,7 +164,7 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
     cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, max_workbook_mb=limit))
     rec = Recorder("tcp://127.0.0.1:1", tmp_path, cfg, kinematics=False)
     try:
-        trial = OpenTrial("L1", "long01", 0, None, 0, rec.rows.width)
+        trial = OpenTrial("L1", "long01", 0, None, 0, rec.intake.rows.width)
         rng = np.random.default_rng(3)
         n = 2500                                   # 2,500 rows x 140 columns: over 2 MB
         stamps = FrameBlock(FrameLayout((), (), ()), np.zeros((n, 6), dtype=np.int64),
@@ -167,8 +173,8 @@ def test_a_trial_longer_than_one_workbook_is_saved_in_consecutive_segments(tmp_p
         stamps.ints[:, 1] = 10**9 + np.arange(n) * 2_500_000
         stamps.floats[:, 0] = np.arange(n) / 400.0
         trial.buffer.append(np.arange(1, n + 1), stamps,
-                            rng.uniform(-900, 900, (n, rec.rows.width)))
-        rec.finish(trial, n)
+                            rng.uniform(-900, 900, (n, rec.intake.rows.width)))
+        rec.finisher.finish(trial, n)
     finally:
         rec.close()
     books = parts_of(tmp_path / "L1.xlsx")        # L1.xlsx, L1.2.xlsx... in order

@@ -84,13 +84,12 @@ def _rebuild(recorder, journal: Path) -> int:
     """``--from-journal``: every trial of ``journal`` rebuilt; 1 when none was, or when the
     journal is damaged (what was lost is said)."""
     try:
-        written = recorder.replay(journal)
+        written, damage = recorder.replay(journal)
     except (MocapError, OSError, ValueError) as exc:
         print(f"mocaplab record: {journal}: {exc}", file=sys.stderr)
         return 1
     finally:
         recorder.close()
-    damage = recorder.journal_damage
     print(f"{len(written)} trial(s) rebuilt from {journal}", flush=True)
     if damage.damaged:
         print(f"mocaplab record: {journal} is damaged: {len(damage.skipped)} range(s) passed "
