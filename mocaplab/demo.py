@@ -315,7 +315,6 @@ def demo_command(argv: list[str] | None = None) -> int:
 
 def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int:
     from mocaplab.chain import Chain
-    from mocaplab.processing.cli import batch_command
     from mocaplab.processing.config import default_config
 
     t0 = time.monotonic()
@@ -331,7 +330,37 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
     chain = Chain(out, args={"simulate": ["--cohort", str(out / "source"),
                                           "--speed", f"{args.speed:g}"]},
                   parts=Chain.PARTS + (("dashboard",) if args.web else ()))
-    status, session, angles = 1, None, None
+    status = 1
+    keep: tuple[str, ...] = ()
+    try:
+        status = _session(chain, records, config, args, say, interrupted)
+    finally:
+        keep = ("dashboard",) if args.web and not interrupted.is_set() else ()
+        exits = chain.stop(keep=keep)           # with --web the page stays up (below)
+    left = [f"{part} (pid {c.pid})" for part, c in chain.children.items()
+            if part not in keep and c.proc.poll() is None]
+    unclean = {part: code for part, code in exits.items() if code != 0}
+    say("every process stopped" + (f"; not cleanly: {unclean}" if unclean else " cleanly")
+        + (f"; STILL RUNNING: {', '.join(left)}" if left else ""))
+    if status != 0 or left:
+        say(f"logs in {out / 'logs'}")
+        _end_dashboard(chain, keep, say)
+        return status or 1
+    batch = _batch(out, say)
+    say(f"done in {time.monotonic() - t0:.0f} s")
+    if keep:
+        say(f"the dashboard stays up on {chain.page} (the session's last state and saved trials); "
+            f"press Ctrl-C to end it")
+        interrupted.wait()
+        _end_dashboard(chain, keep, say)
+    return 1 if batch or unclean else 0
+
+
+def _session(chain, records, config, args, say, interrupted: threading.Event) -> int:
+    """Start the chain and record every subject as a lab would (register, digitise, each
+    trial), then wait for the recorder's saves: 0, 1 when a trial has no kinematics or the
+    session failed, 130 when interrupted."""
+    session, angles = None, None
     try:
         chain.start()
         say(f"{', '.join(chain.children)} running: "
@@ -346,24 +375,8 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
         for record in records:
             if interrupted.is_set():
                 break
-            sid = record.subject_id
-            _register(out / "recordings", record)
-            say(f"{sid}: registered ({', '.join(f'{k} {v}' for k, v in record.info.items() if k != 'id')})")
-            session.sim("Sim.Trial", f"{sid}/static")
-            got = session.digitise(sid)
-            say(f"{sid}: {got} of {len(config.virtual_markers)} landmarks digitised")
-            for trial in record.trials:
-                if interrupted.is_set():
-                    break
-                rate = sample_rate_hz(trial.time_s)
-                pose = {m: trial.markers[0, i] for i, m in enumerate(trial.marker_names)}
-                session.record(sid, trial.name, len(trial.frame), rate, angles, pose)
-        recorder = chain.children["record"]
-        failed = []
-        for sid, trial in session.recorded:
-            done = recorder.wait_announcement(("saved", "failed"), 120, subject=sid, trial=trial)
-            if done["event"] == "failed":
-                failed.append(f"{trial} of {sid} ({done.get('reason')})")
+            _subject(session, record, config, angles, chain.recordings, say, interrupted)
+        failed = _saves(chain.children["record"], session.recorded)
         say(f"the recorder saved {len(session.recorded)} trials and each subject's kinematics"
             if not failed else f"the recorder saved {len(session.recorded)} trials; no "
             f"kinematics for {'; '.join(failed)}")
@@ -372,29 +385,52 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
                          for k, v in sorted(st.dropped.subscribers.items()))
         say(f"daemon: {st.frames} frames, {st.skipped} skipped, {st.reconnects} "
             f"reconnects; bus messages lost by {lost or 'no subscriber reporting'}")
-        status = 130 if interrupted.is_set() else 1 if failed else 0
+        return 130 if interrupted.is_set() else 1 if failed else 0
     except MocapError as exc:
         say(f"demo failed: {exc}")
+        return 1
     finally:
         if angles is not None:
             angles.close()
         if session is not None:
             session.close()
-        keep = ("dashboard",) if args.web and not interrupted.is_set() else ()
-        exits = chain.stop(keep=keep)           # with --web the page stays up (below)
-    left = [f"{part} (pid {c.pid})" for part, c in chain.children.items()
-            if part not in keep and c.proc.poll() is None]
-    unclean = {part: code for part, code in exits.items() if code != 0}
-    say("every process stopped" + (f"; not cleanly: {unclean}" if unclean else " cleanly")
-        + (f"; STILL RUNNING: {', '.join(left)}" if left else ""))
-    if status != 0 or left:
-        say(f"logs in {out / 'logs'}")
-        _end_dashboard(chain, keep, say)
-        return status or 1
+
+
+def _subject(session: Operator, record, config, angles: AngleWatch, recordings: Path, say,
+             interrupted: threading.Event) -> None:
+    """One subject's session: registered, its landmarks digitised, each trial recorded."""
+    sid = record.subject_id
+    _register(recordings, record)
+    say(f"{sid}: registered ({', '.join(f'{k} {v}' for k, v in record.info.items() if k != 'id')})")
+    session.sim("Sim.Trial", f"{sid}/static")
+    got = session.digitise(sid)
+    say(f"{sid}: {got} of {len(config.virtual_markers)} landmarks digitised")
+    for trial in record.trials:
+        if interrupted.is_set():
+            break
+        rate = sample_rate_hz(trial.time_s)
+        pose = {m: trial.markers[0, i] for i, m in enumerate(trial.marker_names)}
+        session.record(sid, trial.name, len(trial.frame), rate, angles, pose)
+
+
+def _saves(recorder, recorded: list[tuple[str, str]]) -> list[str]:
+    """Wait for the recorder to announce each recorded trial; those it saved without
+    kinematics, with why."""
+    failed = []
+    for sid, trial in recorded:
+        done = recorder.wait_announcement(("saved", "failed"), 120, subject=sid, trial=trial)
+        if done["event"] == "failed":
+            failed.append(f"{trial} of {sid} ({done.get('reason')})")
+    return failed
+
+
+def _batch(out: Path, say) -> int:
+    """The batch over the recordings, and where everything is; the batch's exit status."""
+    from mocaplab.processing.cli.batch import batch_command
+
     say("batch kinematics over the recordings:")
-    batch = batch_command([str(out / "recordings"), "--out", str(out / "results"),
-                           "--jobs", "2"])
-    say(f"done in {time.monotonic() - t0:.0f} s")
+    status = batch_command([str(out / "recordings"), "--out", str(out / "results"),
+                            "--jobs", "2"])
     print(f"\nrecorded workbooks:   {out / 'recordings'}/<subject>.xlsx\n"
           f"live kinematics:      {out / 'recordings'}/<subject>_kinematics.xlsx\n"
           f"population results:   {out / 'results' / 'population.xlsx'}, "
@@ -402,12 +438,7 @@ def _run(args, activities: tuple[str, ...], interrupted: threading.Event) -> int
           f"plots:                {out / 'results' / 'plots'}\n"
           f"journal and logs:     {out / 'journal'}, {out / 'logs'}\n"
           f"synthetic source:     {out / 'source'}")
-    if keep:
-        say(f"the dashboard stays up on {chain.page} (the session's last state and saved trials); "
-            f"press Ctrl-C to end it")
-        interrupted.wait()
-        _end_dashboard(chain, keep, say)
-    return 1 if batch or unclean else 0
+    return status
 
 
 def _end_dashboard(chain, keep: tuple[str, ...], say) -> None:

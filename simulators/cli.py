@@ -14,6 +14,7 @@ from mocaplab.shared.cli import (
     fail,
     frame_rate,
     host_port,
+    lab_option,
     parse_or_status,
     positive_float,
 )
@@ -95,7 +96,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="every trial of every subject workbook (and subject folder of C3D "
                         "trials, DIR/<subject>/<trial>.c3d) in DIR, switched with "
                         "SET Sim.Trial=<subject>/<trial> (starts on the first)")
-    p.add_argument("--config", type=Path, metavar="LAB.toml", help="lab configuration")
+    lab_option(p, "lab configuration")
     p.add_argument("--listen", type=host_port, default=None, metavar="HOST:PORT",
                    help="TCP address (default 127.0.0.1:8765; with --protocol qtm, 127.0.0.1:22223)")
     p.add_argument("--protocol", choices=("ndi", "qtm"), default="ndi",

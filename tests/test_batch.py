@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 
-from mocaplab.processing.cli import batch_command, lab_command, sample_command
+from mocaplab.processing.cli.batch import batch_command
+from mocaplab.processing.cli.lab import lab_command
+from mocaplab.processing.cli.sample import sample_command
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.seedfiles import write_seed_files
 from mocaplab.processing.synthetic import make_subject

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from python_calamine import CalamineWorkbook
 
-from mocaplab.processing.cli import batch_command
+from mocaplab.processing.cli.batch import batch_command
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.synthetic import make_subject
 

@@ -214,7 +214,7 @@ def test_a_stopped_feed_is_shown_plainly(page):
 
 
 def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
-    from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.cli.batch import batch_command
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 

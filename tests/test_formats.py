@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from python_calamine import CalamineWorkbook
 
-from mocaplab.processing.cli import batch_command, export_command
+from mocaplab.processing.cli.batch import batch_command
+from mocaplab.processing.cli.export import export_command
 from mocaplab.processing.errors import C3DError, DataFileError
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.formats.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
@@ -393,7 +394,7 @@ def test_an_exported_c3d_exports_under_its_subjects_name(tmp_path, capsys):
     exports_S07_squat01.trc, named after its folder; its subject is in the file
     (SUBJECTS:NAMES), so it is S07_squat01.trc. A subject workbook asked for MOT says where the
     angles are; a note common to every trial is printed once."""
-    from mocaplab.processing.cli import export_command
+    from mocaplab.processing.cli.export import export_command
 
     subject = make_subject("S07", seed=3, duration_s=1.0, activities=("squat", "gait"))
     write_subject_workbook(tmp_path / "S07.xlsx", subject.record)

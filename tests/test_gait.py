@@ -153,7 +153,7 @@ def test_the_gait_section_of_a_lab_file():
 def test_a_missing_gait_point_is_one_line_and_the_kinematics_are_written(tmp_path):
     from python_calamine import CalamineWorkbook
 
-    from mocaplab.processing.cli import batch_command
+    from mocaplab.processing.cli.batch import batch_command
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
@@ -261,7 +261,8 @@ def test_gait_in_the_batchs_workbooks_population_plots_and_exported_c3d(tmp_path
     import ezc3d
     from python_calamine import CalamineWorkbook
 
-    from mocaplab.processing.cli import batch_command, export_command
+    from mocaplab.processing.cli.batch import batch_command
+    from mocaplab.processing.cli.export import export_command
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 

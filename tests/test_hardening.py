@@ -24,7 +24,9 @@ from mocaplab.acquisition.bus.messages import TOPIC_EVENT, encode_frame
 from mocaplab.acquisition.bus.schema import RequestError
 from mocaplab.acquisition.services.daemon.trials import TrialBook
 from mocaplab.acquisition.services.recorder.saving import Saver, SaveTrial
-from mocaplab.processing.cli import batch_command, export_command, sample_command
+from mocaplab.processing.cli.batch import batch_command
+from mocaplab.processing.cli.export import export_command
+from mocaplab.processing.cli.sample import sample_command
 from mocaplab.processing.formats.books import add_trial, write_subject_workbook
 from mocaplab.processing.formats.results import cycles_sheet
 from mocaplab.processing.formats.xlsxpatch import numeric_sheet_xml, text_sheet, write_workbook

@@ -92,7 +92,7 @@ def test_installed_package_imports_from_another_folder(site, tmp_path):
         assert Path(out[name]).is_relative_to(site), (name, out[name])
     assert out["processing"] is out["acquisition"] is out["simulators"] is None
     assert out["lab"] == "paper"
-    assert "mocaplab.processing.cli:batch_command" in out["commands"]
+    assert "mocaplab.processing.cli.batch:batch_command" in out["commands"]
 
 
 def test_commands_work_from_the_repository_root_after_a_plain_install(site, source):

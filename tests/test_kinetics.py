@@ -14,7 +14,9 @@ from scipy.optimize import brentq
 
 from mocaplab.processing.analysis.kinetics import KineticsError, kinetic_plates
 from mocaplab.processing.analysis.pipeline import Layout, process_subject, process_trial
-from mocaplab.processing.cli import batch_command, export_command, sample_command
+from mocaplab.processing.cli.batch import batch_command
+from mocaplab.processing.cli.export import export_command
+from mocaplab.processing.cli.sample import sample_command
 from mocaplab.processing.config import Gait, default_config, parse_config
 from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject, write_c3d
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G

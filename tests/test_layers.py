@@ -240,3 +240,31 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_the_cycle_finder_finds_cycles():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+
+
+COMMAND_MODULES = sorted([*(ROOT / "acquisition" / "cli").glob("*.py"), *(ROOT / "processing" / "cli").glob("*.py"),
+                          ROOT / "simulators" / "cli.py", ROOT / "mocaplab" / "demo.py",
+                          ROOT / "mocaplab" / "__main__.py"])
+MAX_COMMAND_FUNCTION = 60
+
+
+def longest_functions(path: Path) -> list[tuple[int, str]]:
+    return sorted(((n.end_lineno - n.lineno + 1, n.name)
+                   for n in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+                   if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)), reverse=True)
+
+
+@pytest.mark.parametrize("path", COMMAND_MODULES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_function_of_a_command_is_longer_than_a_screen(path):
+    """The commands follow one shape: a parser, then small steps (open, serve, summarise), each
+    under 60 lines; a command's module holds one command (two for trial and status)."""
+    long = [(n, name) for n, name in longest_functions(path) if n > MAX_COMMAND_FUNCTION]
+    assert not long, f"{path}: {long}"
+    commands = [name for _, name in longest_functions(path) if name.endswith("_command")]
+    assert len(commands) <= (2 if path.name == "trial.py" else 1), commands
+
+
+def test_the_length_rule_sees_a_long_function(tmp_path):
+    f = tmp_path / "long.py"
+    f.write_text("def f():\n" + "    x = 1\n" * 70)
+    assert longest_functions(f)[0] == (71, "f")

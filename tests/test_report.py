@@ -15,7 +15,8 @@ import pytest
 
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.batch.report import PAGES_WITH_KINETICS, PAGES_WITHOUT_KINETICS
-from mocaplab.processing.cli import reference_command, report_command
+from mocaplab.processing.cli.reference import reference_command
+from mocaplab.processing.cli.report import report_command
 from mocaplab.processing.config import Gait, default_config
 from mocaplab.processing.formats.books import write_kinematics_workbook
 from mocaplab.processing.synthetic import make_subject

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from mocaplab.processing.analysis.pipeline import process_subject
-from mocaplab.processing.cli import batch_command, reference_command
+from mocaplab.processing.cli.batch import batch_command
+from mocaplab.processing.cli.reference import reference_command
 from mocaplab.processing.config import Gait, default_config
 from mocaplab.processing.formats.books import write_kinematics_workbook
 from mocaplab.processing.formats.reference import (

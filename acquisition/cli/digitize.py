@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import sys
 
-from mocaplab.shared.addresses import CONTROL_ENDPOINT
 from mocaplab.shared.cli import command_parser, fail, parse_or_status
 from mocaplab.shared.errors import MocapError
 
-from .options import client_curve, client_keys_options, endpoint
+from .options import client_curve, client_keys_options, control_option
 
 
 def digitize_command(argv: list[str] | None = None) -> int:
@@ -21,8 +20,7 @@ def digitize_command(argv: list[str] | None = None) -> int:
     p.add_argument("--subject", required=True, help="the subject whose landmark it is")
     p.add_argument("--landmark", required=True, metavar="NAME",
                    help="the landmark (a virtual marker of the lab file, such as VRASIS)")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint, metavar="ENDPOINT",
-                   help="the daemon's control socket")
+    control_option(p)
     p.add_argument("--simulator", metavar="tcp://HOST:PORT",
                    help="first move the simulator's pointer onto the landmark (no hardware)")
     client_keys_options(p)

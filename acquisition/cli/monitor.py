@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
-from mocaplab.shared.addresses import ANGLES_ENDPOINT, BUS_ENDPOINT, CONTROL_ENDPOINT
+from mocaplab.shared.addresses import ANGLES_ENDPOINT
 from mocaplab.shared.cli import (
     add_json_events,
     announce,
     command_parser,
     fail,
+    lab_option,
     log_to_stderr,
     parse_or_status,
 )
@@ -19,10 +19,11 @@ from mocaplab.shared.processes import settle_gc, stop_on_signals
 
 from .options import (
     bind_endpoint_or_none,
+    bus_option,
     client_curve,
     client_keys_options,
-    endpoint,
-    endpoint_or_none,
+    control_of,
+    control_option,
     lsl_name,
 )
 
@@ -33,16 +34,13 @@ def monitor_command(argv: list[str] | None = None) -> int:
         "Subscribe to the daemon's frames, compute every joint's angles with the batch stage's "
         "functions and lab configuration, publish them on the angles. topic and show them live. "
         "Ctrl-C stops."))
-    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
-                   help="the daemon's bus")
+    bus_option(p)
     p.add_argument("--publish", default=ANGLES_ENDPOINT, type=bind_endpoint_or_none, metavar="ENDPOINT",
                    help="where to publish angles. messages ('none' to publish nothing)")
-    p.add_argument("--config", type=Path, metavar="LAB.toml",
-                   help="lab configuration (default: the paper's lab)")
+    lab_option(p)
     p.add_argument("--convention", metavar="NAME", help="angle convention, over the lab file")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint_or_none, metavar="ENDPOINT",
-                   help="the daemon's control socket, told once a second what this monitor "
-                        "lost on the bus; 'none' to tell nothing")
+    control_option(p, "the daemon's control socket, told once a second what this monitor "
+                        "lost on the bus; 'none' to tell nothing", optional=True)
     p.add_argument("--no-view", action="store_true", help="publish only, no terminal view")
     p.add_argument("--lsl", nargs="?", const="mocaplab-angles", type=lsl_name, metavar="NAME",
                    help="also publish the angles as a Lab Streaming Layer stream of type Angles "
@@ -68,7 +66,7 @@ def monitor_command(argv: list[str] | None = None) -> int:
             pylsl()                   # before any socket: a missing pylsl is one line
         monitor = Monitor(args.bus, config,
                           publish=None if args.publish == "none" else args.publish,
-                          control=None if args.control == "none" else args.control,
+                          control=control_of(args),
                           curve=client_curve(args))
         if args.lsl is not None:
             from ..services.lsl.outlets import AngleStream

@@ -1,4 +1,6 @@
-"""Options and helpers the live commands share: a tracker's live settings, a client's CURVE keys."""
+"""The option groups the live commands share (the bus, the control socket, a client's or the
+daemon's CURVE keys) and the argparse types behind them; the lab file's option is every layer's
+(:func:`mocaplab.shared.cli.lab_option`)."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import logging
 import re
 from pathlib import Path
 
+from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
 from mocaplab.shared.cli import add_json_events, log_to_stderr, parse_or_status
 
 
@@ -20,6 +23,33 @@ def live_args(parser: argparse.ArgumentParser, argv: list[str] | None):
     return args
 
 
+def bus_option(p: argparse.ArgumentParser, help: str = "the daemon's bus", *,
+               bind: bool = False) -> None:
+    """``--bus ENDPOINT``: the daemon's bus, to connect to (or, ``bind``, to publish on)."""
+    p.add_argument("--bus", default=BUS_ENDPOINT, type=bind_endpoint if bind else endpoint,
+                   metavar="ENDPOINT", help=help)
+
+
+def control_option(p: argparse.ArgumentParser, help: str = "the daemon's control socket", *,
+                   bind: bool = False, optional: bool = False) -> None:
+    """``--control ENDPOINT``: the daemon's control socket, to ask (or, ``bind``, to answer
+    on); ``optional``: ``none`` goes without it (:func:`control_of`)."""
+    kind = bind_endpoint if bind else endpoint_or_none if optional else endpoint
+    p.add_argument("--control", default=CONTROL_ENDPOINT, type=kind, metavar="ENDPOINT",
+                   help=f"{help} (default: {CONTROL_ENDPOINT})")
+
+
+def control_of(args: argparse.Namespace) -> str | None:
+    """The control endpoint an optional ``--control`` gave; None for ``none``."""
+    return None if args.control == "none" else args.control
+
+
+def server_keys_option(p: argparse.ArgumentParser) -> None:
+    """``--keys DIR``: the daemon's own CURVE keys (``mocaplab keys``)."""
+    p.add_argument("--keys", type=Path, metavar="DIR",
+                   help="CURVE keys from 'mocaplab keys' (needed off loopback)")
+
+
 def client_keys_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keys", type=Path, metavar="DIR",
                    help="CURVE keys of a keyed daemon: DIR holds server.key and this client's "
@@ -28,7 +58,8 @@ def client_keys_options(p: argparse.ArgumentParser) -> None:
                    help="this client's name in --keys (default: client)")
 
 
-def client_curve(args):
+def client_curve(args: argparse.Namespace):
+    """This client's CURVE keys from ``--keys`` and ``--client``; None without ``--keys``."""
     from ..bus.security import Curve
 
     return None if args.keys is None else Curve.client(args.keys, args.client)

@@ -6,12 +6,18 @@ import sys
 import time
 from pathlib import Path
 
-from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
-from mocaplab.shared.cli import announce, command_parser, fail
+from mocaplab.shared.cli import announce, command_parser, fail, lab_option
 from mocaplab.shared.errors import MocapError
 from mocaplab.shared.processes import settle_gc, stop_on_signals
 
-from .options import client_curve, client_keys_options, endpoint, endpoint_or_none, live_args
+from .options import (
+    bus_option,
+    client_curve,
+    client_keys_options,
+    control_of,
+    control_option,
+    live_args,
+)
 
 
 def record_command(argv: list[str] | None = None) -> int:
@@ -34,7 +40,7 @@ def record_command(argv: list[str] | None = None) -> int:
         recorder = Recorder(args.bus, args.out, config, kinematics=not args.no_kinematics,
                             curve=curve, c3d=args.c3d,
                             version=__version__,
-                            control=None if args.control == "none" or not live else args.control,
+                            control=control_of(args) if live else None,
                             on_saved=lambda subject, trial, frames, path, error: _saved(
                                 args.json_events, subject, trial, frames, path, error),
                             on_landmark=lambda subject, landmark, path: _landmark(
@@ -62,13 +68,10 @@ def _parser():
         "that subject's kinematics (OUT/<subject>_kinematics.xlsx). Ctrl-C stops."))
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="the recordings folder: <subject>.xlsx, <subject>_kinematics.xlsx")
-    p.add_argument("--bus", default=BUS_ENDPOINT, type=endpoint, metavar="ENDPOINT",
-                   help="the daemon's bus")
-    p.add_argument("--config", type=Path, metavar="LAB.toml",
-                   help="lab configuration (default: the paper's lab)")
-    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint_or_none, metavar="ENDPOINT",
-                   help="the daemon's control socket, asked at start whether a trial is already "
-                        "recording (then rebuilt from the journal); 'none' to skip")
+    bus_option(p)
+    lab_option(p)
+    control_option(p, "the daemon's control socket, asked at start whether a trial is already "
+                        "recording (then rebuilt from the journal); 'none' to skip", optional=True)
     p.add_argument("--no-kinematics", action="store_true",
                    help="save the trials only, not their kinematics")
     p.add_argument("--c3d", action="store_true",

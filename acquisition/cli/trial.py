@@ -12,11 +12,10 @@ from typing import TYPE_CHECKING, Any
 
 import msgspec
 
-from mocaplab.shared.addresses import CONTROL_ENDPOINT
 from mocaplab.shared.cli import HelpFormatter, command_parser, fail, parse_or_status
 from mocaplab.shared.errors import MocapError
 
-from .options import client_curve, client_keys_options, endpoint
+from .options import client_curve, client_keys_options, control_option
 
 if TYPE_CHECKING:
     from ..bus.client import DaemonClient
@@ -25,8 +24,7 @@ TIMEOUT_S = 10.0     # a start or stop is answered in milliseconds; a stop waits
 
 
 def _client_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--control", default=CONTROL_ENDPOINT, type=endpoint, metavar="ENDPOINT",
-                   help=f"the daemon's control socket (default: {CONTROL_ENDPOINT})")
+    control_option(p)
     client_keys_options(p)
     p.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
 

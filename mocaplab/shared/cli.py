@@ -8,6 +8,7 @@ import json
 import logging
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from .errors import ConfigError, MocapError, one_line
 from .processes import Terminated
@@ -128,6 +129,25 @@ def run_command(prog: str, body: Callable[[], int], *, status: int = 2) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def run_parsed(parser: argparse.ArgumentParser, argv: list[str] | None,
+               body: Callable[[argparse.Namespace], int], *, status: int = 2) -> int:
+    """Parse ``argv`` (bad usage: its exit status) and run ``body(args)`` as
+    :func:`run_command` does."""
+    args = parse_or_status(parser, argv)
+    if isinstance(args, int):
+        return args
+    return run_command(parser.prog, lambda: body(args), status=status)
+
+
+LAB_HELP = "lab configuration (default: the paper's lab; see 'mocaplab lab')"
+
+
+def lab_option(parser: argparse.ArgumentParser, help: str = LAB_HELP) -> None:
+    """The ``--config LAB.toml`` option every command that reads a lab file takes: the same
+    name, metavar and default (the paper's lab) in every layer."""
+    parser.add_argument("--config", type=Path, metavar="LAB.toml", help=help)
 
 
 def add_json_events(parser: argparse.ArgumentParser) -> None:

@@ -6,18 +6,29 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from ...bus.journal import JournalTail, journal_event, read_messages
 from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, frame_count
+from ...bus.schema import AnyEvent
+from .capture import OpenTrial
 
-if TYPE_CHECKING:
-    from .service import Recorder
+
+class Intake(Protocol):
+    """What a replay feeds: the recorder's public intake of live messages."""
+
+    @property
+    def saved(self) -> list[Path]: ...
+    @property
+    def open_trial(self) -> OpenTrial | None: ...
+    def take_frames(self, header: dict, parts: list[bytes]) -> None: ...
+    def take_event(self, ev: AnyEvent) -> Path | None: ...
+    def end_open_trial(self, last_seq: int | None, reason: str) -> Path | None: ...
 
 log = logging.getLogger(__name__)
 
 
-def replay_journal(rec: Recorder, journal: str | Path) -> tuple[list[Path], JournalTail]:
+def replay_journal(rec: Intake, journal: str | Path) -> tuple[list[Path], JournalTail]:
     """The workbooks written from ``journal`` and what was passed over in it (damage, a torn
     tail). A trial the journal ends inside (the daemon died) is saved with the frames it has."""
     before = len(rec.saved)
