@@ -19,8 +19,8 @@ from mocaplab.shared.processes import configure_compiler  # noqa: E402
 
 configure_compiler()   # before the kernels are imported (as the mocaplab command does)
 
-from mocaplab.processing.errors import DataFileError
 from mocaplab.processing.formats.c3d import read_c3d
+from mocaplab.shared.errors import DataFileError
 
 
 def base_file(path: Path) -> bytes:

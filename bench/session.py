@@ -24,13 +24,14 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from mocaplab.acquisition.bus.client import DaemonClient, RequestRefused
+from mocaplab.acquisition.bus.client import DaemonClient
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT
 from mocaplab.acquisition.bus.schema import TrialStart, TrialStop, event_of
 from mocaplab.acquisition.bus.sockets import Subscriber
 from mocaplab.chain import Chain
 from mocaplab.processing.batch.subject import discover, read_job
 from mocaplab.processing.config import default_config
+from mocaplab.shared.errors import RequestRefused
 
 
 def peak_rss_mb(pid: int) -> float:

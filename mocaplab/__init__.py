@@ -30,7 +30,7 @@ from mocaplab.shared.version import __version__  # noqa: E402
 _PUBLIC = {
     "MocapError": "mocaplab.shared.errors",
     "ConfigError": "mocaplab.shared.errors",
-    "DataFileError": "mocaplab.processing.errors",
+    "DataFileError": "mocaplab.shared.errors",
     "LabConfig": "mocaplab.processing.config",
     "default_config": "mocaplab.processing.config",
     "load_config": "mocaplab.processing.config",
@@ -57,14 +57,13 @@ if TYPE_CHECKING:                      # what a type checker and an editor see o
     from mocaplab.processing.analysis.pipeline import SubjectResult, TrialResult, process_subject
     from mocaplab.processing.batch.runner import run_batch
     from mocaplab.processing.config import LabConfig, default_config, load_config
-    from mocaplab.processing.errors import DataFileError
     from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject, write_c3d
     from mocaplab.processing.formats.workbook import read_subject_workbook
     from mocaplab.processing.numerics.angles import rotation_from_angles
     from mocaplab.processing.numerics.signal import derivatives, lowpass
     from mocaplab.processing.records import SubjectRecord, Trial
     from mocaplab.processing.synthetic import make_subject
-    from mocaplab.shared.errors import ConfigError, MocapError
+    from mocaplab.shared.errors import ConfigError, DataFileError, MocapError
     from mocaplab.shared.processes import configure_compiler
 
 

@@ -16,9 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from mocaplab.shared.errors import ConfigError
 from mocaplab.shared.names import is_trial_type
-
-from .errors import ConfigError
 
 CARDAN_SEQUENCES = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
 CONVENTIONS = ("paper",) + tuple(f"cardan:{s}" for s in CARDAN_SEQUENCES)

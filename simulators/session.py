@@ -8,7 +8,7 @@ pseudo-terminal and in-memory tests (it is a ``loop://`` peer).
 from __future__ import annotations
 
 from mocaplab.acquisition.protocol.codec import MAX_COMMAND, CommandDecoder
-from mocaplab.acquisition.protocol.errors import ProtocolError
+from mocaplab.shared.errors import ProtocolError
 
 from .device import Device
 from .device.codes import Code, refusal

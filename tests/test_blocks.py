@@ -9,13 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.bus.messages import (
-    TOPIC_FRAME,
-    BusError,
-    decode_frames,
-    encode_frames,
-    header_of,
-)
+from mocaplab.acquisition.bus.messages import TOPIC_FRAME, decode_frames, encode_frames, header_of
 from mocaplab.acquisition.bus.sockets import Publisher, Subscriber
 from mocaplab.acquisition.protocol.frame import FrameBlock
 from mocaplab.acquisition.protocol.tracking import (
@@ -28,6 +22,7 @@ from mocaplab.acquisition.protocol.tracking import (
     encode_bx,
 )
 from mocaplab.acquisition.tracker.frames import FrameMaker, Stamps, ToolSlot
+from mocaplab.shared.errors import BusError
 
 from helpers import same_frame, sample_frame
 
@@ -134,7 +129,7 @@ def test_a_garbled_reply_among_many_is_named():
     rng = np.random.default_rng(1)
     bodies = [encode_bx(random_reply(rng, i, 3, 0), options) for i in range(5)]
     bodies[3] = bodies[3][:-3]
-    from mocaplab.acquisition.protocol.errors import ProtocolError
+    from mocaplab.shared.errors import ProtocolError
 
     with pytest.raises(ProtocolError, match="reply 4 of 5"):
         bx_groups(bodies, options)

@@ -23,7 +23,7 @@ from mocaplab.acquisition.protocol.codec import (
     parse_command,
 )
 from mocaplab.acquisition.protocol.crc import crc16
-from mocaplab.acquisition.protocol.errors import ProtocolError
+from mocaplab.shared.errors import ProtocolError
 
 # docs/combined-api.md section 2.1: quoted in public sources, and derived.
 QUOTED = {

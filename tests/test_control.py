@@ -7,8 +7,8 @@ import json
 import pytest
 
 from mocaplab.acquisition.bus import schema
-from mocaplab.acquisition.bus.schema import RequestError
 from mocaplab.acquisition.services.daemon.trials import DISK, JOURNAL, TrialBook
+from mocaplab.shared.errors import BadMessage, RequestError
 
 
 @pytest.mark.parametrize("raw,match", [
@@ -76,7 +76,7 @@ def test_replies_and_refusals_are_read_as_their_types():
     assert json.loads(schema.encode_reply(schema.Done())) == {"ok": True}
     refused = schema.decode_reply(schema.encode_refusal("no trial\nis recording"), schema.TrialStopped)
     assert refused == schema.Refusal("no trial is recording")
-    with pytest.raises(schema.BadMessage):                 # a reply that is not a TrialStopped
+    with pytest.raises(BadMessage):                 # a reply that is not a TrialStopped
         schema.decode_reply(b'{"ok": true, "subject": "S01"}', schema.TrialStopped)
 
 
@@ -89,7 +89,7 @@ def test_events_are_published_and_read_back_as_their_types():
     assert schema.event_of(header) == out
     assert schema.event_of({**header, "event": "a_newer_daemons_event"}) is None
     assert schema.event_of({**header, "added_by_a_newer_daemon": 1}) == out
-    with pytest.raises(schema.BadMessage, match="trial_start"):
+    with pytest.raises(BadMessage, match="trial_start"):
         schema.event_of({**header, "t_wall_ns": "soon"})
     assert schema.event_payload(out) == header
 
@@ -106,7 +106,7 @@ def test_the_status_is_declared_whole():
     assert header["v"] == 2 and header["seq"] == 7
     assert schema.status_of(header) == status
     assert schema.decode_reply(schema.encode_reply(status), schema.Status) == status
-    with pytest.raises(schema.BadMessage):
+    with pytest.raises(BadMessage):
         schema.status_of({"link": "up"})
 
 
@@ -159,5 +159,5 @@ def test_an_event_whose_numbers_no_daemon_writes_is_refused_as_it_is_read(key, v
     good = {"event": "trial_start", "subject": "S01", "trial": "gait01", "seq": 3,
             "frame_seq": 10, "journal_offset": 0, "t_wall_ns": 1_700_000_000_000_000_000}
     assert schema.event_of(good).t_wall_ns == 1_700_000_000_000_000_000
-    with pytest.raises(schema.BadMessage, match=key):
+    with pytest.raises(BadMessage, match=key):
         schema.event_of({**good, key: value})

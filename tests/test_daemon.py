@@ -405,8 +405,8 @@ def test_curve_keys_authenticate_not_only_encrypt(tmp_path):
     random key pair received frames and had start_trial accepted. Now only the client keys in
     keys/authorized are admitted; one added later is admitted within a second, a revoked one is
     refused; the recorder records against a keyed daemon with its own keys."""
-    from mocaplab.acquisition.bus.client import ControlTimeout
     from mocaplab.acquisition.bus.security import Curve, add_client, make_keys, revoke_client
+    from mocaplab.shared.errors import ControlTimeout
 
     from helpers import loop_daemon, running_recorder
     from helpers import request_to as ask

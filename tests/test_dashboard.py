@@ -14,8 +14,9 @@ from websockets.sync.client import connect
 
 from mocaplab.acquisition.bus.angles import decode_angles
 from mocaplab.acquisition.bus.schema import StartTrial
-from mocaplab.acquisition.services.dashboard.service import MAX_FEED_HZ, MessageError, check_control
+from mocaplab.acquisition.services.dashboard.service import MAX_FEED_HZ, check_control
 from mocaplab.processing.config import default_config
+from mocaplab.shared.errors import MessageError
 
 from helpers import DashboardChain as Running
 

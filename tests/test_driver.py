@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from mocaplab.acquisition.protocol.errors import DeviceError, ProtocolError
 from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.acquisition.tracker.transport import LoopTransport
 from mocaplab.processing.config import default_config
 from mocaplab.processing.synthetic import make_subject
+from mocaplab.shared.errors import DeviceError, ProtocolError
 from mocaplab.simulators.device import Device
 from mocaplab.simulators.library import build_scene
 from mocaplab.simulators.scene import scene_from_markers
@@ -410,7 +410,7 @@ def test_silence_times_out_after_retries(scene):
 
     tracker = Tracker(LoopTransport(Silent()), tracker_settings(
         timeout_s=0.05, init_timeout_s=0.05, retries=2, break_reply_s=0.05))
-    from mocaplab.acquisition.tracker.transport import TransportTimeout
+    from mocaplab.shared.errors import TransportTimeout
 
     with pytest.raises(TransportTimeout):
         tracker.connect()

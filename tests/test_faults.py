@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.protocol.codec import ReplyDecoder, encode_command
-from mocaplab.acquisition.protocol.errors import ProtocolError
 from mocaplab.acquisition.tracker.driver import Tracker
 from mocaplab.acquisition.tracker.transport import TcpTransport
+from mocaplab.shared.errors import ProtocolError
 from mocaplab.simulators.device import Device, DeviceSettings
 from mocaplab.simulators.faults import Faults
 from mocaplab.simulators.library import build_scene

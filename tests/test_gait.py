@@ -11,13 +11,13 @@ from scipy.interpolate import CubicSpline
 from mocaplab.processing.numerics.gait import (
     FOOT_OFF,
     FOOT_STRIKE,
-    GaitError,
     cycles,
     detect_events,
     file_events,
     progression,
 )
 from mocaplab.processing.records import MarkedEvent
+from mocaplab.shared.errors import GaitError
 
 RATE, STRIDE, SPEED = 100.0, 1.1, 1200.0          # Hz, s, mm/s
 OFF_PCT = 62.0
@@ -133,7 +133,7 @@ def test_a_trials_own_events_are_taken_at_their_rows():
 
 def test_the_gait_section_of_a_lab_file():
     from mocaplab.processing.config import default_config, parse_config
-    from mocaplab.processing.errors import ConfigError
+    from mocaplab.shared.errors import ConfigError
 
     base = default_config()
     assert base.gait is None                         # absent: no gait analysis

@@ -83,9 +83,9 @@ def test_a_tracker_without_tools_is_reported_by_the_simulator_and_the_daemon(tmp
 def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon):
     """The operator captured VRASIS, then VLASIS without moving the pointer: VLASIS was saved at
     VRASIS's coordinates. Now it is refused with the distance; pointed at, it is taken."""
-    from mocaplab.acquisition.bus.schema import RequestError
     from mocaplab.acquisition.services.daemon.landmarks import Capture, check_plausible
     from mocaplab.processing.config import Pointer
+    from mocaplab.shared.errors import RequestError
 
     device = daemon.tracker.transport.peer.device
     device.replay.aim("VRASIS")

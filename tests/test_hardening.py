@@ -21,7 +21,6 @@ from python_calamine import CalamineWorkbook
 from mocaplab.acquisition.bus import journal as journal_module
 from mocaplab.acquisition.bus.journal import JournalTail, JournalWriter, read_messages
 from mocaplab.acquisition.bus.messages import TOPIC_EVENT, encode_frame
-from mocaplab.acquisition.bus.schema import RequestError
 from mocaplab.acquisition.services.daemon.trials import TrialBook
 from mocaplab.acquisition.services.recorder.saving import Saver, SaveTrial
 from mocaplab.processing.cli.batch import batch_command
@@ -31,7 +30,7 @@ from mocaplab.processing.formats.books import add_trial, write_subject_workbook
 from mocaplab.processing.formats.results import cycles_sheet
 from mocaplab.processing.formats.xlsxpatch import numeric_sheet_xml, text_sheet, write_workbook
 from mocaplab.processing.synthetic import make_subject
-from mocaplab.shared.errors import one_line
+from mocaplab.shared.errors import RequestError, one_line
 from mocaplab.shared.names import MAX_TRIAL_TYPE, case_clash, is_trial_name
 
 from helpers import encode_json, sample_frame
@@ -131,7 +130,7 @@ def test_a_workbook_refuses_a_trial_that_differs_from_one_of_its_own_only_in_cas
     trial = s.record.trials[0]
     import dataclasses
 
-    from mocaplab.processing.errors import WorkbookError
+    from mocaplab.shared.errors import WorkbookError
 
     with pytest.raises(WorkbookError, match="equals but for case"):
         add_trial(path, dataclasses.replace(trial, name=trial.name.upper()), subject={"id": "S01"},

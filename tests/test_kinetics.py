@@ -12,7 +12,7 @@ from plate_files import channels, corners, plate_c3d
 from python_calamine import CalamineWorkbook
 from scipy.optimize import brentq
 
-from mocaplab.processing.analysis.kinetics import KineticsError, kinetic_plates
+from mocaplab.processing.analysis.kinetics import kinetic_plates
 from mocaplab.processing.analysis.pipeline import Layout, process_subject, process_trial
 from mocaplab.processing.cli.batch import batch_command
 from mocaplab.processing.cli.export import export_command
@@ -21,6 +21,7 @@ from mocaplab.processing.config import Gait, default_config, parse_config
 from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject, write_c3d
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
 from mocaplab.processing.synthetic import make_subject, stance_load
+from mocaplab.shared.errors import KineticsError
 
 pytestmark = pytest.mark.processes       # C3D files are read in a reader process
 

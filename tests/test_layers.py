@@ -268,3 +268,20 @@ def test_the_length_rule_sees_a_long_function(tmp_path):
     f = tmp_path / "long.py"
     f.write_text("def f():\n" + "    x = 1\n" * 70)
     assert longest_functions(f)[0] == (71, "f")
+
+
+def test_the_whole_exception_tree_is_in_one_module():
+    """Every public exception class of the package is declared in mocaplab/shared/errors.py
+    (the tree is read in one place); a private one (a module's own signal, ``_Name``) or a
+    ValueError that never leaves its module may live where it is used."""
+    tree_module = ROOT / "mocaplab" / "shared" / "errors.py"
+    tree = {n.name for n in ast.parse(tree_module.read_text()).body if isinstance(n, ast.ClassDef)}
+    assert {"MocapError", "ConfigError", "DataFileError", "BusError", "DeviceError"} <= tree
+    for name, path in all_modules().items():
+        if path == tree_module:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                bases = {b.id for b in node.bases if isinstance(b, ast.Name)}
+                assert not bases & (tree | {"Exception"}), \
+                    f"{path}: exception {node.name} belongs in mocaplab/shared/errors.py"

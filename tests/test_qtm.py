@@ -285,7 +285,8 @@ def _connect_refused(scene_class, match: str):
     """The QtmLost of connecting the tracker to a QTM server whose scene is ``scene_class``
     (a QtmScene that answers wrongly), its message matching ``match``."""
     from mocaplab.acquisition.tracker.backend import TrackerSettings
-    from mocaplab.acquisition.tracker.qtm import QtmLost, QtmTracker
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+    from mocaplab.shared.errors import QtmLost
 
     scene = build_scene(None, None, None, 100.0)[0]
     server = QtmServer(scene, list(default_config().body_markers), port=0)

@@ -21,7 +21,6 @@ from mocaplab.processing.formats.reference import (
     GPS_VARIABLES,
     MIN_SUBJECTS,
     Reference,
-    ReferencePopulationError,
     build_reference,
     import_normative,
     overall_gps,
@@ -32,6 +31,7 @@ from mocaplab.processing.formats.reference import (
 )
 from mocaplab.processing.numerics.scores import gps, gvs, leave_one_out
 from mocaplab.processing.synthetic import make_subject
+from mocaplab.shared.errors import ReferencePopulationError
 
 X = np.linspace(0, 1, 101)
 

@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from mocaplab.acquisition.protocol.crc import crc16
-from mocaplab.acquisition.protocol.errors import DeviceError, ProtocolError
 from mocaplab.acquisition.protocol.frame import matrix_to_quaternion, quaternion_to_matrix
 from mocaplab.acquisition.protocol.replies import (
     ToolInfo,
@@ -38,6 +37,7 @@ from mocaplab.acquisition.protocol.tracking import (
     parse_bx,
     parse_tx,
 )
+from mocaplab.shared.errors import DeviceError, ProtocolError
 
 GOLDEN_BX_BODY = bytes.fromhex("0101010000803f000000000000000000000000000020410000a04100007ac4cd"
                                "cccc3d31000000d20400000000")

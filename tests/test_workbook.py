@@ -8,7 +8,6 @@ from openpyxl import load_workbook
 
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config
-from mocaplab.processing.errors import TrialError, WorkbookError
 from mocaplab.processing.formats.books import trial_table, write_subject_workbook
 from mocaplab.processing.formats.seedfiles import NDI_SENTINEL, write_seed_files
 from mocaplab.processing.formats.workbook import (
@@ -21,6 +20,7 @@ from mocaplab.processing.formats.workbook import (
 from mocaplab.processing.formats.xlsx import safe_text
 from mocaplab.processing.records import trial_type
 from mocaplab.processing.synthetic import make_subject
+from mocaplab.shared.errors import TrialError, WorkbookError
 
 from helpers import write_rows_workbook
 

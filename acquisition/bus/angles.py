@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .messages import BUS_SCHEMA, TOPIC_ANGLES, BusError, buffer_array, header_of
+from mocaplab.shared.errors import BusError
+
+from .messages import BUS_SCHEMA, TOPIC_ANGLES, buffer_array, header_of
 
 _F8 = np.dtype("<f8")
 _I8 = np.dtype("<i8")

@@ -12,10 +12,9 @@ import os
 import socket
 import time
 
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BadMessage, ControlTimeout, RequestRefused
 
 from . import schema
-from .messages import BusError
 from .schema import (
     Digitize,
     Digitized,
@@ -39,13 +38,6 @@ from .schema import (
 
 log = logging.getLogger(__name__)
 
-
-class ControlTimeout(BusError, TimeoutError):
-    """No reply from the daemon's control socket within the client's timeout."""
-
-
-class RequestRefused(MocapError):
-    """The daemon refused a request; the message is its one-line reason."""
 
 
 def exchange(context, endpoint: str, raw: bytes, *, timeout_s: float = 5.0, curve=None) -> bytes:
@@ -84,7 +76,7 @@ class DaemonClient:
 
     def call(self, request: Request, timeout_s: float | None = None):
         """The typed reply to ``request`` (:data:`.schema.REPLY_OF`); raises :class:`RequestRefused`
-        with the daemon's reason, :class:`ControlTimeout`, or :class:`.schema.BadMessage`."""
+        with the daemon's reason, :class:`ControlTimeout`, or :class:`.BadMessage`."""
         raw = exchange(self.context, self.endpoint, schema.encode_request(request),
                        timeout_s=self.timeout_s if timeout_s is None else timeout_s,
                        curve=self.curve)
@@ -131,7 +123,7 @@ class DaemonClient:
         while after < upto:
             try:
                 page = self.events(after)
-            except (RequestRefused, ControlTimeout, schema.BadMessage) as exc:
+            except (RequestRefused, ControlTimeout, BadMessage) as exc:
                 log.error("asking the daemon for events after %d: %s", after, exc)
                 break
             got = [e for e in page.events if e.seq is not None and after < e.seq <= upto]

@@ -25,8 +25,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .messages import BusError, header_of
-from .schema import AnyEvent, BadMessage, event_of
+from mocaplab.shared.errors import BadMessage, BusError
+
+from .messages import header_of
+from .schema import AnyEvent, event_of
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BusError
 
 from ..protocol.frame import (
     FRAME_INTS,
@@ -40,9 +40,6 @@ TOPICS = (TOPIC_FRAME, TOPIC_STATUS, TOPIC_ANGLES, TOPIC_EVENT)
 _F8 = np.dtype("<f8")
 _I8 = np.dtype("<i8")
 
-
-class BusError(MocapError):
-    """A frame-bus message that cannot be sent or decoded, or a bus socket that cannot be set up."""
 
 
 def encode_frames(block: FrameBlock, seq: int) -> list[bytes]:

@@ -23,7 +23,7 @@ from typing import Annotated, Any, TypeVar
 
 import msgspec
 
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BadMessage, RequestError
 from mocaplab.shared.names import (
     SUBJECT_ID_RULE,
     TRIAL_NAME_RULE,
@@ -63,9 +63,6 @@ class EventName(enum.StrEnum):
     TRIAL_FAILED = "trial_failed"
     LANDMARK = "landmark"
 
-
-class RequestError(MocapError, ValueError):
-    """A request that cannot be carried out; the message says why, in one line."""
 
 
 # --- the rules a type cannot state --------------------------------------------------------
@@ -495,9 +492,6 @@ REPLY_OF: dict[type[Request], type[ControlReply]] = {
     Events: EventsPage, Saved: Done, SessionRequest: SessionState,
 }
 
-
-class BadMessage(MocapError, ValueError):
-    """A reply, event or status that does not hold what its declaration says."""
 
 
 def encode_reply(reply: ControlReply) -> bytes:

@@ -13,8 +13,7 @@ from pathlib import Path
 import zmq
 
 from mocaplab.shared.addresses import is_loopback
-
-from .messages import BusError
+from mocaplab.shared.errors import BusError
 
 log = logging.getLogger(__name__)
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import zmq
 
 from mocaplab.shared.addresses import BUS_ENDPOINT
+from mocaplab.shared.errors import BusError
 
 from ..protocol.frame import Frame, FrameBlock
 from .messages import (
@@ -25,7 +26,6 @@ from .messages import (
     TOPIC_FRAME,
     TOPIC_STATUS,
     TOPICS,
-    BusError,
     decode_frames,
     encode_frame,
     encode_frames,

@@ -38,7 +38,9 @@ def digitize_command(argv: list[str] | None = None) -> int:
             print(f"mocaplab digitize: the simulator did not move its pointer: {exc}",
                   file=sys.stderr)
             return 1
-    from ..bus.client import DaemonClient, RequestRefused
+    from mocaplab.shared.errors import RequestRefused
+
+    from ..bus.client import DaemonClient
 
     ctx = zmq.Context()
     try:

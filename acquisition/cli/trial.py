@@ -34,8 +34,9 @@ def _ask(prog: str, args, call: Callable[[DaemonClient], Any]) -> tuple[int, Any
     failure already reported (a refusal or no answer 1, bad keys 2)."""
     import zmq
 
-    from ..bus.client import ControlTimeout, DaemonClient, RequestRefused
-    from ..bus.schema import RequestError
+    from mocaplab.shared.errors import ControlTimeout, RequestError, RequestRefused
+
+    from ..bus.client import DaemonClient
 
     context = zmq.Context()
     try:

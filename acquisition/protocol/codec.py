@@ -13,8 +13,9 @@ import re
 import struct
 from dataclasses import dataclass
 
+from mocaplab.shared.errors import ProtocolError
+
 from .crc import crc16, crc_hex
-from .errors import ProtocolError
 
 CR = 0x0D
 SHORT_START = b"\xc4\xa5"   # 0xA5C4: u16 length, header CRC, body, body CRC

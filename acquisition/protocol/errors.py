@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from enum import IntEnum
 
-from mocaplab.shared.errors import MocapError
-
 
 class Code(IntEnum):
     """The device error codes that the driver and the simulator act on, by name (the full table
@@ -124,25 +122,3 @@ def error_meaning(code: int) -> str:
     return DEVICE_ERRORS.get(code, "unknown error code")
 
 
-class ProtocolError(MocapError):
-    """Bytes that are not a valid Combined API message; ``offset`` is the byte at fault."""
-
-    def __init__(self, message: str, *, offset: int | None = None) -> None:
-        super().__init__(message if offset is None else f"byte {offset}: {message}")
-        self.offset = offset
-        self.reason = message
-
-
-class DeviceError(MocapError):
-    """The device answered ``ERRORxx``: ``code`` and its documented ``meaning``."""
-
-    def __init__(self, code: int, command: str = "") -> None:
-        self.code = code
-        self.meaning = error_meaning(code)
-        self.command = command
-        where = f" to {command!r}" if command else ""
-        super().__init__(f"device error {code:02X}{where}: {self.meaning}")
-
-
-class DeviceReset(MocapError):
-    """The device sent ``RESET`` in place of a reply: it rebooted or was reset."""

@@ -9,7 +9,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from .errors import DeviceError, ProtocolError
+from mocaplab.shared.errors import DeviceError, ProtocolError
+
+from .errors import error_meaning
 
 HEX = "0123456789ABCDEFabcdef"
 
@@ -35,7 +37,8 @@ def _hex(text: str, pos: int, width: int, what: str) -> int:
 def check_reply(text: str, command: str = "") -> str:
     """``text`` unless it is ``ERRORxx`` (raises :class:`DeviceError`)."""
     if text.startswith("ERROR"):
-        raise DeviceError(_hex(text, 5, 2, "error code"), command)
+        code = _hex(text, 5, 2, "error code")
+        raise DeviceError(code, command, error_meaning(code))
     return text
 
 

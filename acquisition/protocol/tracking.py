@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ProtocolError
+from mocaplab.shared.errors import ProtocolError
 
 OPT_TRANSFORM = 0x0001
 OPT_TOOL_INFO = 0x0002

@@ -15,10 +15,11 @@ import threading
 import time
 from dataclasses import dataclass
 
+from mocaplab.shared.errors import DeviceReset, ProtocolError, TransportError, TransportTimeout
+
 from ..protocol.codec import AsciiReply, Reply, ReplyDecoder, StreamedReply, encode_command
-from ..protocol.errors import Code, DeviceReset, ProtocolError, error_reply
+from ..protocol.errors import Code, error_reply
 from ..protocol.replies import check_reply
-from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
 

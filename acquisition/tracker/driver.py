@@ -17,8 +17,10 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 
+from mocaplab.shared.errors import DeviceError, DeviceReset, ProtocolError, TransportError, TransportTimeout
+
 from ..protocol.codec import AsciiReply, BinaryReply, StreamedReply
-from ..protocol.errors import Code, DeviceError, DeviceReset, ProtocolError
+from ..protocol.errors import Code
 from ..protocol.frame import Frame, FrameBlock
 from ..protocol.replies import (
     ApiRevision,
@@ -34,7 +36,6 @@ from .backend import Backoff, TrackerIdentity, TrackerSettings
 from .channel import CommandChannel
 from .frames import FrameMaker, Numbering, Stamps, ToolSlot
 from .sensors import SensorGroups
-from .transport import TransportError, TransportTimeout
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +123,9 @@ class Tracker(CommandChannel):
              **kw) -> "Tracker":
         """A tracker on the transport ``url`` names, able to reopen it after a lost link; with
         ``wait``, one that does not answer yet is opened by the first :meth:`connect`."""
-        from .transport import ConnectError, open_transport
+        from mocaplab.shared.errors import ConnectError
+
+        from .transport import open_transport
 
         try:
             transport = open_transport(url)

@@ -25,7 +25,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from mocaplab.shared.addresses import QTM_PORT
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import ConnectError, MocapError, QtmLost
 
 from ..protocol.frame import (
     FRAME_INTS,
@@ -39,7 +39,6 @@ from ..protocol.frame import (
 from .backend import TrackerIdentity, TrackerSettings
 from .channel import TrackerStats
 from .frames import ToolSlot
-from .transport import ConnectError
 
 log = logging.getLogger(__name__)
 
@@ -48,9 +47,6 @@ READ_WAIT_S = 1.0
 QUEUE_FRAMES = 100_000           # frames the reader may fall behind before the oldest go
 MAX_PARAMETERS = 1024 * 1024     # QTM's parameters of a large lab are a few hundred kB
 
-
-class QtmLost(MocapError):
-    """QTM stopped answering or sending frames."""
 
 
 def qtm_address(url: str) -> tuple[str, int]:

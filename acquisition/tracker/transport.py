@@ -20,24 +20,12 @@ from typing import Protocol
 from urllib.parse import urlsplit
 
 from mocaplab.shared.addresses import TRACKER_PORT
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import ConnectError, TransportError
 
 DEFAULT_TCP_PORT = TRACKER_PORT
 # HOST:PORT with no scheme, the usual slip for tcp://HOST:PORT (no serial device is named so)
 HOST_PORT_RE = re.compile(r"(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9][A-Za-z0-9.-]*):[0-9]{1,5}")
 
-
-class TransportError(MocapError):
-    """The link to the tracker failed (open, read, write, lost connection)."""
-
-
-class ConnectError(TransportError):
-    """The tracker's address is right but nothing answers there yet (a refused connection, a
-    serial device that is not plugged in): what a daemon started before its tracker waits out."""
-
-
-class TransportTimeout(TransportError, TimeoutError):
-    """No (complete) reply within the timeout."""
 
 
 class Transport(Protocol):

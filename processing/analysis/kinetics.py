@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocaplab.shared.errors import KineticsError
+
 from ..config import COMPONENTS, RESOLUTIONS, Kinetics, LabConfig
-from ..errors import MocapError
 from ..numerics import kernels
 from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
 from ..numerics.dynamics import DE_LEVA_1996, G
@@ -28,9 +29,6 @@ EVENT_REACH_S = 0.2      # a contact's events are looked for this far outside it
 AXIS = {"x": 0, "y": 1, "z": 2}
 NO_POINTS = np.empty((0, 0, 3))   # no extra points (the kernels' second points array)
 
-
-class KineticsError(MocapError, ValueError):
-    """A trial's kinetics cannot be computed; the message says why in one line."""
 
 
 @dataclass

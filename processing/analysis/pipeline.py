@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocaplab.shared.errors import GaitError, MocapError, TrialError
+
 from ..config import COMPONENTS, LabConfig
-from ..errors import MocapError, TrialError
 from ..numerics.anthropometry import SideIndex, anthropometry
 from ..numerics.gait import (
     UNIT_AXES,
-    GaitError,
     GaitResult,
     analyse,
     file_events,

@@ -30,7 +30,7 @@ import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
-from mocaplab.shared.errors import ConfigError, MocapError
+from mocaplab.shared.errors import ConfigError, SchedulerLost
 from mocaplab.shared.version import __version__
 
 from ..config import LabConfig
@@ -43,9 +43,6 @@ IN_FLIGHT_PER_WORKER = 2      # subjects sent ahead per worker: inputs are read 
 SCHEDULER_CONNECT_TIMEOUT_S = 10       # to reach the scheduler, and to reach it again after a drop
 START_TIMEOUT_S = 120        # for a local cluster's scheduler and workers to be up
 
-
-class SchedulerLost(MocapError):
-    """The cluster's scheduler went away mid-batch."""
 
 
 def check_scheduler(value: str) -> str:

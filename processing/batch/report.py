@@ -16,17 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.shared.errors import ReferencePopulationError
+
 from ..formats.names import kinematics_subject
-from ..formats.reference import (
-    SIDES,
-    Reference,
-    ReferencePopulationError,
-    cycle_rows,
-    number,
-    of_trial_type,
-    score,
-    subject_cycles,
-)
+from ..formats.reference import SIDES, Reference, cycle_rows, number, of_trial_type, score, subject_cycles
 from ..formats.workbook import read_kinematics_workbook, read_sheet_rows
 from ..formats.xlsx import atomic_path
 from .charts import Bars, Panel, Series, draw_pdf, layout_bars, layout_grid, table_prims, to_svg

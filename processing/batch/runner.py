@@ -17,11 +17,11 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
+from mocaplab.shared.errors import MocapError, WorkbookError
 from mocaplab.shared.processes import die_with_parent
 
 from ..analysis.stats import population
 from ..config import LabConfig
-from ..errors import MocapError, WorkbookError
 from ..formats.names import (
     KINETICS_CSV,
     POPULATION,

@@ -11,13 +11,13 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mocaplab.shared.errors import DataFileError, MocapError, WorkbookError
 from mocaplab.shared.names import case_clash
 from mocaplab.shared.processes import keep_freed_memory
 
 from ..analysis.pipeline import process_subject
 from ..analysis.stats import SubjectStats, subject_stats
 from ..config import LabConfig
-from ..errors import DataFileError, MocapError, WorkbookError
 from ..formats.books import write_kinematics_workbook
 from ..formats.c3d import read_c3d_subject
 from ..formats.names import (

@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from mocaplab.shared.errors import MocapError, TrialError
+
 from ..analysis.pipeline import (
     Layout,
     anthropometry_of,
@@ -22,7 +24,6 @@ from ..analysis.pipeline import (
     subject_trial,
 )
 from ..config import LabConfig
-from ..errors import MocapError, TrialError
 from ..formats.books import add_trial_kinematics, part_for
 from ..formats.names import kinematics_workbook
 from ..formats.results import trial_columns

@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.shared.errors import WorkbookError
 from mocaplab.shared.names import SUBJECT_SHEETS, TRIAL_NAME_RULE, case_clash, is_trial_name
 
 from ..analysis.pipeline import CURVE_POINTS, SubjectResult, TrialResult, trial_summary
 from ..config import COMPONENTS, LabConfig
-from ..errors import WorkbookError
 from ..records import SubjectRecord, Trial
 from .loads import plate_header, plate_meta, plate_table
 from .names import part_number, part_path, parts_of

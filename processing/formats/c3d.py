@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.shared.errors import C3DError, DataFileError, TrialError
 from mocaplab.shared.names import TRIAL_NAME_RULE, is_subject_id, is_trial_name
 from mocaplab.shared.rates import rate_problem
 
-from ..errors import C3DError, DataFileError, TrialError
 from ..records import ForcePlate, MarkedEvent, SubjectRecord, Trial
 from .c3dparams import UNIT_MM
 from .c3dparams import listed as _list_with_continuations

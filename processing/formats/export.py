@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mocaplab.shared.errors import DataFileError, WorkbookError
 from mocaplab.shared.names import is_trial_name
 
 from ..config import COMPONENTS, LabConfig, default_config
-from ..errors import DataFileError, WorkbookError
 from ..records import MarkedEvent, Trial
 from .c3d import read_c3d, trial_rate, write_c3d
 from .names import kinematics_subject, kinematics_workbook
@@ -124,9 +124,10 @@ def _external_loads(path: Path, subject: str, trial: Trial, config: LabConfig, o
     """The trial's ground reactions per foot (docs/kinetics.md) as OpenSim's external loads:
     ``<subject>_<trial>_grf.mot`` (N, m, N m, lab axes; zero where a foot bears no assigned
     load) and the ExternalLoads setup ``_grf.xml`` that reads it."""
+    from mocaplab.shared.errors import MocapError
+
     from ..analysis.kinetics import kinetic_plates
     from ..analysis.pipeline import Layout, process_trial
-    from ..errors import MocapError
 
     if config.kinetics is None or not (trial.plates or trial.plate_errors):
         done.failures.append(f"{path}: holds no force plates (or lab {config.name!r} has no "

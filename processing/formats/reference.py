@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from mocaplab.shared.errors import DataFileError, ReferencePopulationError
 from mocaplab.shared.names import trial_type as type_of_trial
 
 from ..analysis.stats import SPATIOTEMPORAL, mean_sd_n
-from ..errors import DataFileError
 from ..numerics.gait import cadence_steps_per_min
 from ..numerics.scores import gps, gvs, leave_one_out
 from .names import kinematics_subject
@@ -42,9 +42,6 @@ GPS_VARIABLES = ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation", "{S}Hip_f
                  "{S}Hip_abduction", "{S}Hip_rotation", "{S}Knee_flexion", "{S}Ankle_flexion",
                  "{S}Foot_progression")
 
-
-class ReferencePopulationError(DataFileError):
-    """A reference file, or the results it is built from, cannot be used."""
 
 
 def side_variables(templates: tuple[str, ...], side: str) -> list[str]:

@@ -175,7 +175,7 @@ def read_bands(path: str | Path, sheet: str, curves: list[str], *, max_mb: float
                ) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
     """The mean and SD over the percent axis of each of ``curves`` that a band sheet of
     ``population.xlsx`` holds; None when the sheet is not there. Raises
-    :class:`~mocaplab.processing.errors.WorkbookError` for a file that cannot be read."""
+    :class:`~mocaplab.shared.errors.WorkbookError` for a file that cannot be read."""
     from .workbook import read_sheet_rows
 
     rows = read_sheet_rows(path, [sheet], max_mb=max_mb).get(sheet)

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import WorkbookError
+from mocaplab.shared.errors import WorkbookError
+
 from ..records import SubjectRecord, trial_type
 from .books import trial_table
 from .xlsx import atomic_path

@@ -2,7 +2,7 @@
 
 Reading uses python-calamine (measured several times faster than openpyxl's read-only mode, see
 ``bench/readers.py``); writing lives in :mod:`.xlsx`. A reader never raises anything but
-:class:`~mocaplab.processing.errors.WorkbookError`, whose message names the file, sheet and cell.
+:class:`~mocaplab.shared.errors.WorkbookError`, whose message names the file, sheet and cell.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 from openpyxl.utils import get_column_letter
 from python_calamine import CalamineError, CalamineWorkbook
 
+from mocaplab.shared.errors import TrialError, WorkbookError
 from mocaplab.shared.names import (
     KINEMATICS_SHEETS,
     SUBJECT_ID_RULE,
@@ -28,7 +29,6 @@ from mocaplab.shared.names import (
 )
 
 from ..config import COMPONENTS
-from ..errors import TrialError, WorkbookError
 from ..records import SubjectRecord, Trial
 from .loads import sheet_plates
 from .names import KINEMATICS_SUFFIX

@@ -10,9 +10,9 @@ hostile or broken file from costing more than its share, before the reader sees 
   XML, streamed) is at most :data:`CELLS_PER_MB` cells per MB of that limit: one value at
   ``XFD1048576`` would otherwise make the reader allocate some 550 GB and abort the process.
 
-Every refusal is a :class:`~mocaplab.processing.errors.WorkbookError` naming the file, and the
+Every refusal is a :class:`~mocaplab.shared.errors.WorkbookError` naming the file, and the
 sheet where there is one; a sheet too large is a
-:class:`~mocaplab.processing.errors.TrialError`, so a subject's other trials are still read.
+:class:`~mocaplab.shared.errors.TrialError`, so a subject's other trials are still read.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
-from ..errors import TrialError, WorkbookError
+from mocaplab.shared.errors import TrialError, WorkbookError
 
 MAX_RATIO = 1000          # compression ratio refused for a part over RATIO_FROM_BYTES
 RATIO_FROM_BYTES = 10_000_000

@@ -37,7 +37,8 @@ import orjson
 from isal import isal_zlib
 from openpyxl.utils import get_column_letter
 
-from ..errors import WorkbookError
+from mocaplab.shared.errors import WorkbookError
+
 from .xlsx import atomic_path, cell
 
 MAIN_NS = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"

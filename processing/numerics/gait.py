@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import find_peaks
 
-from ..errors import MocapError
+from mocaplab.shared.errors import GaitError
+
 from .signal import resample_between
 
 FOOT_STRIKE, FOOT_OFF = "foot_strike", "foot_off"
@@ -28,9 +29,6 @@ MIN_TRAVEL_MM = 300.0            # a pelvis that moves less is not walking over 
 PROMINENCE = 0.3                 # of the signal's 5-95 % range: a stride's excursion, not noise
 MIN_STRIDE_S = 0.5               # two strikes of one foot are at least this far apart
 
-
-class GaitError(MocapError, ValueError):
-    """The trajectories cannot give gait events (no progression, no data)."""
 
 
 @dataclass(frozen=True)

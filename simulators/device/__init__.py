@@ -21,9 +21,10 @@ import time
 from collections.abc import Callable, Mapping
 
 from mocaplab.acquisition.protocol.codec import Command, encode_ascii_reply, encode_stream
+from mocaplab.shared.errors import Refused
 
 from ..scene import Scene
-from .codes import Code, Refused, refusal
+from .codes import Code, refusal
 from .mode import Mode
 from .parameters import HOLD, TRIAL, Parameters
 from .pointer import POINTER_PLATE, POINTER_TARGET

@@ -8,17 +8,10 @@ import re
 
 from mocaplab.acquisition.protocol.codec import encode_ascii_reply
 from mocaplab.acquisition.protocol.errors import Code, error_reply
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import Refused
 
 __all__ = ["Code", "Refused", "hex_field", "refusal"]
 
-
-class Refused(MocapError):
-    """A command the device answers with ``ERROR<code>``."""
-
-    def __init__(self, code: int) -> None:
-        super().__init__(code)
-        self.code = code
 
 
 def refusal(code: int) -> bytes:

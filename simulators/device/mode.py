@@ -5,7 +5,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .codes import Code, Refused
+from mocaplab.shared.errors import Refused
+
+from .codes import Code
 
 
 @dataclass

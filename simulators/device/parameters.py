@@ -14,8 +14,9 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from mocaplab.acquisition.protocol.replies import encode_get
+from mocaplab.shared.errors import Refused
 
-from .codes import Code, Refused
+from .codes import Code
 from .mode import Mode
 from .pointer import POINTER_TARGET
 from .ports import HANDLES_OFFERED

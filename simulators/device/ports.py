@@ -23,10 +23,11 @@ from mocaplab.acquisition.protocol.replies import (
     encode_phinf,
     encode_phsr,
 )
+from mocaplab.shared.errors import Refused
 
 from ..aurora import CHANNELS_PER_PORT
 from ..tools import check_rom, make_rom, rom_geometry, rom_name
-from .codes import Code, Refused, hex_field
+from .codes import Code, hex_field
 from .mode import Mode
 from .pointer import POINTER_PLATE
 

@@ -36,9 +36,10 @@ from mocaplab.acquisition.protocol.tracking import (
     encode_bx,
     encode_tx,
 )
+from mocaplab.shared.errors import Refused
 
 from ..scene import Scene
-from .codes import Code, Refused, refusal
+from .codes import Code, refusal
 from .mode import Mode
 from .pointer import pointer_tool
 from .ports import Ports

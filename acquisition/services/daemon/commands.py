@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from mocaplab.shared.errors import RequestError
+
 from ...bus import schema
 from ...bus.schema import (
     ControlReply,
@@ -32,7 +34,6 @@ from ...bus.schema import (
     NextTrial,
     Report,
     Request,
-    RequestError,
     Saved,
     SessionRequest,
     SessionState,

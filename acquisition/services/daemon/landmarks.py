@@ -19,10 +19,10 @@ import numpy as np
 from mocaplab.processing.config import LabConfig, Pointer
 from mocaplab.processing.formats.names import parts_of, subject_workbook
 from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import MocapError, RequestError
 from mocaplab.shared.names import SUBJECT_SHEETS
 
-from ...bus.schema import CarriedLandmarks, RequestError
+from ...bus.schema import CarriedLandmarks
 from ...protocol.frame import Frame
 from .trials import check_no_clash
 

@@ -35,11 +35,11 @@ import zmq
 
 from mocaplab.processing.config import LabConfig, default_config
 from mocaplab.shared.addresses import BUS_ENDPOINT, CONTROL_ENDPOINT
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BusError, MocapError
 
 from ...bus import schema
 from ...bus.journal import JournalWriter
-from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, BusError, encode_frames
+from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, encode_frames
 from ...bus.security import Authenticator, Curve, secure
 from ...bus.sockets import Publisher
 from ...protocol.frame import FrameBlock

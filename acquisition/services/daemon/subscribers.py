@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import threading
 
-from ...bus.schema import Report, RequestError, SubscriberCounts
+from mocaplab.shared.errors import RequestError
+
+from ...bus.schema import Report, SubscriberCounts
 
 
 class SubscriberReports:

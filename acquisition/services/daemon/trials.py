@@ -11,9 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocaplab.shared.errors import RequestError
 from mocaplab.shared.names import case_clash
-
-from ...bus.schema import RequestError
 
 # What can refuse new trials; each cause's reason is set and cleared on its own.
 DISK = "disk"          # too little room for the journal

@@ -26,9 +26,9 @@ def cycle_bands_message(results, trial_type: str, joints: list[str]) -> dict | N
     """The ``cycle_bands`` message: the population's mean and SD over the gait cycle of each
     joint's flexion for ``trial_type`` (``population.xlsx``'s ``cycles_<type>``), or None when
     there is none."""
-    from mocaplab.processing.errors import MocapError
     from mocaplab.processing.formats.names import POPULATION
     from mocaplab.processing.formats.results import cycles_sheet, read_bands
+    from mocaplab.shared.errors import MocapError
 
     try:
         bands = read_bands(Path(results) / POPULATION, cycles_sheet(trial_type),
@@ -48,11 +48,11 @@ def saved_curves(recordings, subject: str, trial: str, results=None) -> dict | N
     trial type from ``<results>/population.xlsx`` when given; None until the recorder has
     written the trial's sheet (or when it cannot be read)."""
     from mocaplab.processing.analysis.pipeline import normalise_time
-    from mocaplab.processing.errors import MocapError
     from mocaplab.processing.formats.names import POPULATION, kinematics_workbook
     from mocaplab.processing.formats.results import curves_sheet, read_bands
     from mocaplab.processing.formats.workbook import read_kinematics_workbook
     from mocaplab.processing.records import trial_type
+    from mocaplab.shared.errors import MocapError
 
     book = Path(recordings) / kinematics_workbook(subject)
     if not book.is_file():
@@ -90,17 +90,10 @@ def saved_cycles(recordings, subject: str, trial: str, reference) -> dict | None
     own distribution (docs/scores.md), as ``mocaplab report`` computes them for a subject. None
     for a trial of another type than the reference's, or until its cycles are written; a
     trial the reference cannot score gets its curves and the one-line reason."""
-    from mocaplab.processing.errors import MocapError
     from mocaplab.processing.formats.names import kinematics_workbook
-    from mocaplab.processing.formats.reference import (
-        SIDES,
-        ReferencePopulationError,
-        cycle_rows,
-        of_trial_type,
-        score,
-        side_means,
-    )
+    from mocaplab.processing.formats.reference import SIDES, cycle_rows, of_trial_type, score, side_means
     from mocaplab.processing.formats.workbook import read_sheet_rows
+    from mocaplab.shared.errors import MocapError, ReferencePopulationError
 
     if not of_trial_type(trial, reference.trial_type):
         return None

@@ -28,16 +28,14 @@ from dataclasses import dataclass, field
 import msgspec
 
 from mocaplab.shared.addresses import LOOPBACK
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BadMessage, BusError, MessageError, RequestError
 
 from ...bus.angles import Angles, decode_angles
-from ...bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, BusError, header_of
+from ...bus.messages import TOPIC_ANGLES, TOPIC_EVENT, TOPIC_STATUS, header_of
 from ...bus.schema import (
-    BadMessage,
     ControlCommand,
     Refusal,
     Request,
-    RequestError,
     TrialSaved,
     command_of,
     event_of,
@@ -58,9 +56,6 @@ BROWSER_COMMANDS = frozenset({ControlCommand.STATUS, ControlCommand.START_TRIAL,
                               ControlCommand.DIGITIZE, ControlCommand.SESSION, ControlCommand.NEXT_TRIAL})
 CONTROL_TIMEOUT_S = 5.0
 
-
-class MessageError(MocapError, ValueError):
-    """A browser message the dashboard refuses; the text says why, in one line."""
 
 
 def check_control(message: object) -> Request:
@@ -302,7 +297,7 @@ class Dashboard:
             req = check_control(message)
             if self.control is None:
                 raise MessageError("this dashboard has no control socket (--control none)")
-            from ...bus.client import ControlTimeout, RequestRefused
+            from mocaplab.shared.errors import ControlTimeout, RequestRefused
 
             try:
                 answer = await asyncio.to_thread(self._request, req)

@@ -22,9 +22,10 @@ import numpy as np
 from mocaplab.processing.analysis.pipeline import Layout
 from mocaplab.processing.config import COMPONENTS, LabConfig
 from mocaplab.processing.numerics.kinematics import joint_angles_cm
+from mocaplab.shared.errors import BusError
 
 from ...bus.angles import encode_angles
-from ...bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, BusError, decode_frames
+from ...bus.messages import TOPIC_ANGLES, TOPIC_FRAME, TOPIC_STATUS, decode_frames
 from ...bus.rows import FrameRows
 from ...bus.sockets import PeerWatch, Publisher, Received, Subscriber
 from .posing import LivePosing

@@ -9,8 +9,9 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
-from ...bus.client import ControlTimeout, DaemonClient, RequestRefused
-from ...bus.schema import BadMessage
+from mocaplab.shared.errors import BadMessage, ControlTimeout, RequestRefused
+
+from ...bus.client import DaemonClient
 from .capture import OpenTrial, fill_from_journal, whole_trial
 from .intake import TrialIntake
 from .saving import SaveLandmark, SaveTrial, TrialFiles

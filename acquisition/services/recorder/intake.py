@@ -7,10 +7,10 @@ from __future__ import annotations
 import logging
 
 from mocaplab.processing.formats.workbook import check_subject_id
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BusError, MocapError
 from mocaplab.shared.names import TRIAL_NAME_RULE, is_trial_name
 
-from ...bus.messages import BusError, decode_frames, frame_count
+from ...bus.messages import decode_frames, frame_count
 from ...bus.rows import FrameRows
 from ...bus.schema import AnyEvent, TrialRef, TrialStart, TrialStop
 from .capture import OpenTrial, trial_in_journal

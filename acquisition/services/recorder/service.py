@@ -36,21 +36,13 @@ from pathlib import Path
 from typing import Any
 
 from mocaplab.processing.config import LabConfig
-from mocaplab.shared.errors import MocapError
+from mocaplab.shared.errors import BadMessage, ControlTimeout, MocapError, RequestRefused
 
-from ...bus.client import ControlTimeout, DaemonClient, Reporter, RequestRefused
+from ...bus.client import DaemonClient, Reporter
 from ...bus.journal import JournalTail
 from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, TOPIC_STATUS
 from ...bus.rows import FrameRows
-from ...bus.schema import (
-    AnyEvent,
-    BadMessage,
-    LandmarkCaptured,
-    TrialStart,
-    TrialStop,
-    event_of,
-    status_of,
-)
+from ...bus.schema import AnyEvent, LandmarkCaptured, TrialStart, TrialStop, event_of, status_of
 from ...bus.sockets import PeerWatch, Received, Subscriber
 from .capture import OpenTrial
 from .finishing import Finisher, OnLandmark, OnSaved
