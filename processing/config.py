@@ -11,13 +11,13 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 
 from mocaplab.shared.errors import ConfigError
-from mocaplab.shared.names import is_trial_type
+from mocaplab.shared.names import TRIAL_NAME_RULE, TRIAL_TYPE_RULE, is_trial_name, is_trial_type
 
 CARDAN_SEQUENCES = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
 CONVENTIONS = ("paper",) + tuple(f"cardan:{s}" for s in CARDAN_SEQUENCES)
@@ -31,6 +31,32 @@ DEFAULT_LAB = "paper.toml"
 
 MIN_CUTOFF_HZ = 0.01   # a filter's lowest cut-off: a 100 s period, far below any movement
 MAX_LAB_NAME = 64
+RESOLUTIONS = ("distal", "proximal", "joint")
+GAIT_EVENTS = ("file", "detect")
+AXIS_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
+UP_AXES = ("auto",) + AXIS_CHOICES
+GAIT_SIDES = ("L", "R")
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What a lab-file setting takes, declared beside its field (:func:`setting`) and checked by
+    the one loader (:func:`read_settings`): a number's range (``low_open``: above ``low``, not
+    at it), a word's choices, an even whole number, a name's pattern, a vector's bound."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    choices: tuple[str, ...] = ()
+    even: bool = False
+    pattern: re.Pattern | None = None
+    what: str = ""                       # what a value matching ``pattern`` is, for the error
+    bound: float = 1000.0                # a vector's components, within +-bound
+
+
+def setting(default: Any, **rule: Any) -> Any:
+    """A lab-file setting: its default and its :class:`Rule`, declared once on the field."""
+    return field(default=default, metadata={"rule": Rule(**rule)})
 
 
 @dataclass(frozen=True)
@@ -75,26 +101,35 @@ class Anthropometry:
 
 @dataclass(frozen=True)
 class Preprocessing:
-    max_gap_s: float = 0.2
-    rigidity_tol_mm: float = 5.0
-    error_points: bool = True
+    """``[preprocessing]``: gap filling and error points."""
+
+    max_gap_s: float = setting(0.2, low=0.0, high=MAX_GAP_S)
+    rigidity_tol_mm: float = setting(5.0, low=0.001, high=1000.0)
+    error_points: bool = setting(True)
 
 
 @dataclass(frozen=True)
 class Filter:
-    enabled: bool = False
-    cutoff_hz: float = 6.0
-    order: int = 4
+    """``[filter]``: the zero-lag low-pass on marker coordinates; a trial whose frame rate is
+    too low for the cut-off is left unfiltered, and says so (numerics.signal.cutoff_problem)."""
+
+    enabled: bool = setting(False)
+    cutoff_hz: float = setting(6.0, low=MIN_CUTOFF_HZ, high=1000.0)
+    order: int = setting(4, low=2, high=MAX_FILTER_ORDER, even=True)
 
 
 @dataclass(frozen=True)
 class Derivatives:
-    method: str = "spline"
+    """``[derivatives]``: how angles are differentiated."""
+
+    method: str = setting("spline", choices=DERIVATIVE_METHODS)
 
 
 @dataclass(frozen=True)
 class Limits:
-    max_workbook_mb: float = 500.0
+    """``[limits]``: the largest workbook read or written."""
+
+    max_workbook_mb: float = setting(500.0, low=1.0, high=100_000.0)
 
 
 @dataclass(frozen=True)
@@ -102,12 +137,14 @@ class Pointer:
     """The digitising pointer: its tool name, its tip in the tool's frame (mm), and the still
     window a capture is averaged over, refused if the tip moves more than the tolerance."""
 
-    name: str = "Pointer"
-    tip_mm: tuple[float, float, float] = (0.0, -150.0, 0.0)
-    still_s: float = 0.5
-    tolerance_mm: float = 1.0
-    min_separation_mm: float = 10.0    # a capture closer to another landmark of its body is refused
-    max_reach_mm: float = 1000.0       # ... and one farther from its body's origin
+    name: str = setting("Pointer", pattern=NAME_RE, what="a valid tool name")
+    tip_mm: tuple[float, float, float] = setting((0.0, -150.0, 0.0))
+    still_s: float = setting(0.5, low=0.01, high=10.0)
+    tolerance_mm: float = setting(1.0, low=0.001, high=100.0)
+    # a capture closer to another landmark of its body is refused, and one farther from its
+    # body's origin
+    min_separation_mm: float = setting(10.0, low=0.0, high=1000.0)
+    max_reach_mm: float = setting(1000.0, low=1.0, high=5000.0)
 
 
 @dataclass(frozen=True)
@@ -135,16 +172,17 @@ class Gait:
     and the points event detection reads (docs/gait.md)."""
 
     trial_types: tuple[str, ...] = ("gait",)
-    events: str = "file"                         # "file" (the trial's own, else detect) or "detect"
+    # "file" (the trial's own, else detect) or "detect"
+    events: str = setting("file", choices=GAIT_EVENTS)
     heel: tuple[tuple[str, str], ...] = (("L", "LHEE"), ("R", "RHEE"))
     toe: tuple[tuple[str, str], ...] = (("L", "LTOE"), ("R", "RTOE"))
     pelvis: tuple[str, ...] = ("LASI", "RASI", "LPSI", "RPSI")   # markers, or one body's name
     # segment angles against the lab and the progression (docs/gait.md): the lab's vertical,
     # the pelvis body, each side's foot body and the foot body's forward axis
-    vertical: str = "+y"
+    vertical: str = setting("+y", choices=AXIS_CHOICES)
     pelvis_body: str | None = None
     feet: tuple[tuple[str, str], ...] = ()
-    foot_forward: str = "-z"
+    foot_forward: str = setting("-z", choices=AXIS_CHOICES)
 
     def segment_variables(self) -> tuple[str, ...]:
         """The segment angles' curve names, in their order."""
@@ -174,28 +212,23 @@ class Kinetics:
 
     segments: tuple[Segment, ...]
     feet: tuple[tuple[str, str], ...]          # (side, foot segment)
-    threshold_n: float = 20.0
-    event_threshold_n: float = 10.0
-    contact_height_mm: float = 80.0
-    contact_speed_mm_s: float = 500.0
-    cutoff_hz: float = 6.0
-    resolution: str = "distal"
-    up: str = "auto"
+    threshold_n: float = setting(20.0, low=1.0, high=1000.0)
+    event_threshold_n: float = setting(10.0, low=0.1, high=1000.0)
+    contact_height_mm: float = setting(80.0, low=1.0, high=1000.0)
+    contact_speed_mm_s: float = setting(500.0, low=1.0, high=10_000.0)
+    cutoff_hz: float = setting(6.0, low=MIN_CUTOFF_HZ, high=1000.0)
+    resolution: str = setting("distal", choices=RESOLUTIONS)
+    up: str = setting("auto", choices=UP_AXES)
     assign: tuple[tuple[str, tuple[str, ...]], ...] = ()   # (trial, side per plate)
 
     def segment(self, name: str) -> Segment:
         return next(s for s in self.segments if s.name == name)
 
 
-RESOLUTIONS = ("distal", "proximal", "joint")
 # the rows of the segment table (numerics.dynamics.DE_LEVA_1996 holds their numbers)
 SEGMENT_ROWS = ("male_thigh", "male_shank", "male_foot", "female_thigh", "female_shank",
                 "female_foot")
-GAIT_EVENTS = ("file", "detect")
 PELVIS_ANGLES = ("tilt", "obliquity", "rotation")
-AXIS_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
-UP_AXES = ("auto",) + AXIS_CHOICES
-GAIT_SIDES = ("L", "R")
 
 
 @dataclass(frozen=True)
@@ -338,52 +371,60 @@ class _TableReader:
                 f" (known: {', '.join(sorted(self.used))})" if self.used else ""))
 
 
+def read_settings(r: _TableReader, cls: type, base: Any) -> dict[str, Any]:
+    """Every field of ``cls`` declared with a :func:`setting`, read from ``r`` by its type and
+    checked by its rule; a key the file does not give keeps ``base``'s value. The one loader of
+    the lab file's settings: each error names the file and the key."""
+    hints = get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for f in fields(cls):
+        rule: Rule | None = f.metadata.get("rule")
+        if rule is None:
+            continue                       # read by its section's own code (tables, lists)
+        kind, current = hints[f.name], getattr(base, f.name)
+        if kind is float:
+            value: Any = r.number(f.name, current, rule.low, rule.high, low_open=rule.low_open)
+        elif kind is int:
+            value = r.get(f.name, int, current)
+            if not (rule.low <= value <= rule.high and (value % 2 == 0 or not rule.even)):
+                even = "an even number" if rule.even else "a whole number"
+                raise r.fail(f.name, f"must be {even} from {rule.low:g} to {rule.high:g}, got "
+                                     f"{value!r}")
+        elif kind is bool:
+            value = r.get(f.name, bool, current)
+        elif kind is str:
+            value = r.get(f.name, str, current)
+            if rule.choices and value not in rule.choices:
+                raise r.fail(f.name, f"{value!r} is not one of {', '.join(rule.choices)}")
+            if rule.pattern is not None and not rule.pattern.fullmatch(value):
+                raise r.fail(f.name, f"{value!r} is not {rule.what}")
+        else:                              # a point or offset: three numbers
+            value = r.vector(f.name, current, bound=rule.bound)
+        out[f.name] = value
+    return out
+
+
+def read_section(r: _TableReader, key: str, cls: type, base: Any) -> Any:
+    """The section ``[key]`` of settings only: ``base`` with what the file gives."""
+    s_r = r.sub(key)
+    out = replace(base, **read_settings(s_r, cls, base))
+    s_r.finish()
+    return out
+
+
 def _settings(r: _TableReader, base: LabConfig) -> dict[str, Any]:
-    pre_r = r.sub("preprocessing")
-    pre = Preprocessing(
-        max_gap_s=pre_r.number("max_gap_s", base.preprocessing.max_gap_s, 0.0, MAX_GAP_S),
-        rigidity_tol_mm=pre_r.number("rigidity_tol_mm", base.preprocessing.rigidity_tol_mm,
-                                     0.001, 1000.0),
-        error_points=pre_r.get("error_points", bool, base.preprocessing.error_points),
-    )
-    pre_r.finish()
-    f_r = r.sub("filter")
-    filt = Filter(
-        enabled=f_r.get("enabled", bool, base.filter.enabled),
-        cutoff_hz=f_r.number("cutoff_hz", base.filter.cutoff_hz, MIN_CUTOFF_HZ, 1000.0),
-        order=f_r.get("order", int, base.filter.order),
-    )
-    if not (2 <= filt.order <= MAX_FILTER_ORDER and filt.order % 2 == 0):
-        raise f_r.fail("order", f"must be an even number from 2 to {MAX_FILTER_ORDER} (forward "
-                                f"and backward passes of half that order), got {filt.order!r}")
-    f_r.finish()
-    d_r = r.sub("derivatives")
-    der = Derivatives(method=d_r.get("method", str, base.derivatives.method))
-    if der.method not in DERIVATIVE_METHODS:
-        raise d_r.fail("method", f"{der.method!r} is not one of {', '.join(DERIVATIVE_METHODS)}")
-    d_r.finish()
-    l_r = r.sub("limits")
-    lim = Limits(max_workbook_mb=l_r.number("max_workbook_mb", base.limits.max_workbook_mb,
-                                            1.0, 100_000.0))
-    l_r.finish()
     convention = r.get("convention", str, base.convention)
     try:
         check_convention(convention, "convention")
     except ConfigError as exc:
         raise ConfigError(f"{r.source}: {exc}") from None
-    p_r = r.sub("pointer")
-    name = p_r.get("name", str, base.pointer.name)
-    if not NAME_RE.fullmatch(name):
-        raise p_r.fail("name", f"{name!r} is not a valid tool name")
-    ptr = Pointer(name=name, tip_mm=p_r.vector("tip_mm", base.pointer.tip_mm),
-                  still_s=p_r.number("still_s", base.pointer.still_s, 0.01, 10.0),
-                  tolerance_mm=p_r.number("tolerance_mm", base.pointer.tolerance_mm, 0.001, 100.0),
-                  min_separation_mm=p_r.number("min_separation_mm",
-                                               base.pointer.min_separation_mm, 0.0, 1000.0),
-                  max_reach_mm=p_r.number("max_reach_mm", base.pointer.max_reach_mm, 1.0, 5000.0))
-    p_r.finish()
-    return dict(convention=convention, preprocessing=pre, filter=filt, derivatives=der, limits=lim,
-                pointer=ptr, gait=_gait(r, base.gait), session=_session(r, base.session))
+    return dict(convention=convention,
+                preprocessing=read_section(r, "preprocessing", Preprocessing, base.preprocessing),
+                filter=read_section(r, "filter", Filter, base.filter),
+                derivatives=read_section(r, "derivatives", Derivatives, base.derivatives),
+                limits=read_section(r, "limits", Limits, base.limits),
+                pointer=read_section(r, "pointer", Pointer, base.pointer),
+                gait=_gait(r, base.gait), session=_session(r, base.session))
 
 
 def _points(reader: _TableReader, key: str) -> tuple[str, ...]:
@@ -445,30 +486,18 @@ def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
             raise k_r.fail("feet", f"foot segment {seg!r} is not in [kinetics.segments]")
         feet.append((side, seg))
     d = default or Kinetics((), ())
-    resolution = k_r.get("resolution", str, d.resolution)
-    if resolution not in RESOLUTIONS:
-        raise k_r.fail("resolution", f"{resolution!r} is not one of {', '.join(RESOLUTIONS)}")
-    up = k_r.get("up", str, d.up)
-    if up not in UP_AXES:
-        raise k_r.fail("up", f"{up!r} is not one of {', '.join(UP_AXES)}")
     assign = []
     a_r = k_r.sub("assign")
     for trial in list(a_r.table):
         sides = a_r.get(trial, list, None)
-        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]{0,63}", trial):
-            raise a_r.fail(trial, "is not a trial name")
+        if not is_trial_name(trial):
+            raise a_r.fail(trial, f"is not a trial name ({TRIAL_NAME_RULE})")
         if not sides or any(s not in (*GAIT_SIDES, "none") for s in sides):
             raise a_r.fail(trial, "must list, per plate in the file's order, L, R or none")
         assign.append((trial, tuple(sides)))
     a_r.finish()
-    out = Kinetics(
-        segments=tuple(segments), feet=tuple(feet),
-        threshold_n=k_r.number("threshold_n", d.threshold_n, 1.0, 1000.0),
-        event_threshold_n=k_r.number("event_threshold_n", d.event_threshold_n, 0.1, 1000.0),
-        contact_height_mm=k_r.number("contact_height_mm", d.contact_height_mm, 1.0, 1000.0),
-        contact_speed_mm_s=k_r.number("contact_speed_mm_s", d.contact_speed_mm_s, 1.0, 10_000.0),
-        cutoff_hz=k_r.number("cutoff_hz", d.cutoff_hz, MIN_CUTOFF_HZ, 1000.0),
-        resolution=resolution, up=up, assign=tuple(assign))
+    out = replace(d, segments=tuple(segments), feet=tuple(feet), assign=tuple(assign),
+                  **read_settings(k_r, Kinetics, d))
     k_r.finish()
     _check_chains(k_r, out, bodies, joints)
     return out
@@ -513,8 +542,7 @@ def _session(r: _TableReader, base: TrialProtocol) -> TrialProtocol:
         t_r = _TableReader(s_r.source, item, f"{s_r.key(where)}.")
         kind = t_r.get("type", str, None)
         if not is_trial_type(kind):
-            raise t_r.fail("type", f"{kind!r} is not a trial type (a trial name without its "
-                                   f"number, at most 29 characters, e.g. gait)")
+            raise t_r.fail("type", f"{kind!r} is not a trial type ({TRIAL_TYPE_RULE})")
         count = t_r.get("count", int, 1)
         if not 1 <= count <= MAX_SESSION_COUNT:
             raise t_r.fail("count", f"must be a whole number from 1 to {MAX_SESSION_COUNT}, "
@@ -536,12 +564,8 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
     default = base or Gait()
     types = g_r.names("trial_types", default=list(default.trial_types))
     for t in types:
-        if not re.fullmatch(r"[A-Za-z][A-Za-z_-]*", t):
-            raise g_r.fail("trial_types", f"{t!r} is not a trial type (a trial name without its "
-                                          f"number, e.g. gait)")
-    events = g_r.get("events", str, default.events)
-    if events not in GAIT_EVENTS:
-        raise g_r.fail("events", f"{events!r} is not one of {', '.join(GAIT_EVENTS)}")
+        if not is_trial_type(t):
+            raise g_r.fail("trial_types", f"{t!r} is not a trial type ({TRIAL_TYPE_RULE})")
 
     def sides(key: str, fallback: tuple[tuple[str, str], ...]) -> tuple[tuple[str, str], ...]:
         if key not in g_r.table:
@@ -564,11 +588,6 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
     pelvis = (raw,) if isinstance(raw, str) else tuple(raw)
     if not pelvis or any(not isinstance(m, str) or not NAME_RE.fullmatch(m) for m in pelvis):
         raise g_r.fail("pelvis", "must be a body's name or a list of marker names")
-    vertical = g_r.get("vertical", str, default.vertical)
-    forward = g_r.get("foot_forward", str, default.foot_forward)
-    for key, value in (("vertical", vertical), ("foot_forward", forward)):
-        if value not in AXIS_CHOICES:
-            raise g_r.fail(key, f"{value!r} is not one of {', '.join(AXIS_CHOICES)}")
     pelvis_body, feet = default.pelvis_body, default.feet
     if "segments" in g_r.table:
         s_r = g_r.sub("segments")
@@ -581,9 +600,10 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
         s_r.finish()
     else:
         g_r.used.add("segments")
+    out = replace(default, trial_types=tuple(types), heel=heel, toe=toe, pelvis=pelvis,
+                  pelvis_body=pelvis_body, feet=feet, **read_settings(g_r, Gait, default))
     g_r.finish()
-    return Gait(trial_types=tuple(types), events=events, heel=heel, toe=toe, pelvis=pelvis,
-                vertical=vertical, pelvis_body=pelvis_body, feet=feet, foot_forward=forward)
+    return out
 
 
 def _marker_set(r: _TableReader) -> dict[str, Any]:

@@ -7,17 +7,25 @@ for cell, the one ``mocaplab batch`` writes for the same recordings."""
 import dataclasses
 
 import numpy as np
+import pytest
 
 from mocaplab.processing.config import default_config, parse_config
 
 from helpers import assert_same_workbooks, workbook_cells
 
 
-def gait_lab():
-    return parse_config('[gait]\npelvis = "Pelvis"\n', source="lab.toml", base=default_config())
+def gait_lab(extra: str = ""):
+    return parse_config('[gait]\npelvis = "Pelvis"\n' + extra, source="lab.toml",
+                        base=default_config())
 
 
-def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp_path):
+# filters the frames' 100 Hz rate is too low for (at most 40 % of it): the settings sheet says,
+# per trial, that they were left out; the plates' own rate takes the kinetics' filter
+TOO_HIGH = "[filter]\nenabled = true\ncutoff_hz = 45.0\n[kinetics]\ncutoff_hz = 45.0\n"
+
+
+@pytest.mark.parametrize("extra", ["", TOO_HIGH], ids=["the paper's filters", "cut-offs above 40 %"])
+def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp_path, extra):
     """A subject with force plates under its walk and a body mass in its ``subject`` sheet
     (written before the session, as a lab does): each trial saved by the recorder's own saving,
     then the batch on the same folder. The recorder's workbook holds the walk's angles,
@@ -28,7 +36,7 @@ def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp
     from mocaplab.processing.formats.books import write_subject_workbook
     from mocaplab.processing.synthetic import make_subject
 
-    lab = gait_lab()
+    lab = gait_lab(extra)
     subject = make_subject("K01", seed=3, activities=("gait", "squat"), duration_s=4.0,
                            plates=True)
     assert subject.record.info["mass_kg"] > 0
@@ -49,6 +57,14 @@ def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp
     assert len(moments) == 18, header                       # six joints' moments, in the book
     assert all(isinstance(row[c], float) for row in walk[1:] for c in moments[:1])
     assert len(workbook_cells(batch)["gait_cycles"]) > 1
+    settings = {row[0]: row[1] for row in workbook_cells(batch)["settings"][1:]}
+    skipped = {k for k in settings if k.startswith(("filter_", "kinetics_filter_"))}
+    if extra:
+        assert skipped == {f"filter_{t.name}" for t in subject.record.trials} | {"kinetics_filter_gait01"}
+        assert settings["kinetics_filter_gait01"] == (
+            "unfiltered markers: cut-off 45 Hz is above 40% of the 100 Hz rate of the frames")
+    else:
+        assert not skipped
 
 
 def test_a_trial_without_kinematics_is_said_failed_with_its_reason(tmp_path):

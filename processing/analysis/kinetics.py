@@ -21,7 +21,7 @@ from ..numerics.dynamics import DE_LEVA_1996, G
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
 from ..numerics.plates import frame_samples
 from ..numerics.preprocess import fill_gaps
-from ..numerics.signal import lowpass, sample_rate_hz
+from ..numerics.signal import cutoff_problem, lowpass, sample_rate_hz
 from ..records import ForcePlate, Trial
 
 FORCE_PLATE = "force_plate"
@@ -48,6 +48,8 @@ class KineticsResult:
     # per gait cycle whose stance is a contact (kinetic_cycles), its curves (k, 101, joints,
     # 4): the three moment components, then the power
     cycle_curves: np.ndarray | None = None
+    # the kinetics filters a rate left out (the markers', a plate's): why, one line each
+    unfiltered: list[str] = field(default_factory=list)
 
     def columns(self) -> list[str]:
         cols = [f"{j}_moment_{c}" for j in self.moments for c in COMPONENTS]
@@ -184,7 +186,7 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
             np.ascontiguousarray(geometry.cop_poly, dtype=np.float64)
         for a, b in _windows(normal, k.threshold_n, int(np.ceil(WINDOW_S * rate)), n):
             f_win, m_win = p.force[a * spf:b * spf], p.moment[a * spf:b * spf]
-            if k.cutoff_hz < arate / 2.5:       # the six channels side by side, in one pass
+            if cutoff_problem(k.cutoff_hz, arate) is None:   # the six channels side by side
                 both = np.empty((len(f_win), 6))
                 both[:, :3], both[:, 3:] = f_win, m_win
                 both = lowpass(both, arate, cutoff_hz=k.cutoff_hz)
@@ -376,7 +378,12 @@ class TrialPlates:
         them (:class:`_Places`)."""
         plan = self.plan
         cut = self.k.cutoff_hz
-        filtered = cut < self.rate / 2.5
+        problem = cutoff_problem(cut, self.rate)
+        filtered = problem is None
+        self.unfiltered = [] if filtered else [f"markers: {problem} of the frames"]
+        self.unfiltered += [f"force plate {fp.plate.number}: {why} of its samples"
+                            for fp in self.plates
+                            if (why := cutoff_problem(cut, fp.plate.rate_hz)) is not None]
         own = np.empty((self.n, len(plan.stacked.index) if filtered else len(plan.raw_take), 3))
         into = plan.raw_into if filtered else np.arange(len(plan.raw_take))
         markers = np.ascontiguousarray(self.trial.markers, dtype=np.float64)
@@ -450,7 +457,8 @@ class TrialPlates:
             np.ascontiguousarray(trial.time_s, dtype=np.float64), self._points, self._extra,
             at.ends, at.counts, at.frames, plan.body, plan.above, table, self.ground,
             -G * self.up, plan.resolution, plan.order, plan.signs, mass, moment, power)
-        result = KineticsResult(contacts=self.contacts, sides=self.sides)
+        result = KineticsResult(contacts=self.contacts, sides=self.sides,
+                                unfiltered=list(self.unfiltered))
         for i, j in enumerate(plan.joints):
             result.moments[j.name] = moment[:, i]
             result.powers[j.name] = power[:, i]

@@ -26,7 +26,7 @@ from ..numerics.gait import (
 from ..numerics.kinematics import JointIndex, joint_kinematics
 from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
 from ..numerics.rigid import technical_frame
-from ..numerics.signal import resample_between
+from ..numerics.signal import cutoff_problem, resample_between, sample_rate_hz
 from ..records import SubjectRecord, Trial, trial_type
 from .kinetics import KineticsResult, contact_warnings, kinetic_cycles, kinetic_plates
 
@@ -49,6 +49,9 @@ class TrialResult:
     gait: GaitResult | None = None      # a gait trial's events, cycles and per-cycle curves
     kinetics: KineticsResult | None = None   # a trial with force plates: moments and powers
     kinetics_warnings: list[str] = field(default_factory=list)   # contacts left out
+    # the filters the lab asks for that this trial's rates left out: setting -> why, one line
+    # (the settings sheet says so: formats.results.trial_settings_rows)
+    unfiltered: dict[str, str] = field(default_factory=dict)
 
     @property
     def trial_type(self) -> str:
@@ -144,12 +147,13 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
     """Preprocess and compute one trial; returns the result and the clean markers."""
     _check_columns(trial, config, path)
     raw = trial.select(layout.names)
+    cutoff = config.filter.cutoff_hz if config.filter.enabled else None
+    skipped = None if cutoff is None else cutoff_problem(cutoff, sample_rate_hz(trial.time_s))
     pre = preprocess(raw, trial.time_s, layout.bodies,
                      max_gap_s=config.preprocessing.max_gap_s,
                      rigidity_tol_mm=config.preprocessing.rigidity_tol_mm,
                      error_points=config.preprocessing.error_points, known_local=known_local,
-                     filter_cutoff_hz=config.filter.cutoff_hz if config.filter.enabled else None,
-                     filter_order=config.filter.order)
+                     filter_cutoff_hz=None if skipped else cutoff, filter_order=config.filter.order)
     for b in config.bodies:
         for m in b.frame:
             j = layout.names.index(m)
@@ -176,6 +180,8 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
             for j, method, a, b in fill_runs(pre.method, pre.error_point, trial.frame)]
     result = TrialResult(trial.name, trial.frame, trial.time_s, kin.angles_deg, kin.velocity_dps,
                          kin.acceleration_dps2, quality, runs)
+    if skipped:
+        result.unfiltered["filter"] = f"none: {skipped} of the frames"
     return result, pre.markers
 
 
@@ -331,6 +337,8 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
                                            max_gap_s=config.preprocessing.max_gap_s))
     if plates is not None:
         tr.kinetics_warnings = contact_warnings(plates.contacts, trial)
+        if plates.unfiltered:
+            tr.unfiltered["kinetics_filter"] = "unfiltered " + "; ".join(plates.unfiltered)
     if config.gait is not None and trial.trial_type.lower() in {
             t.lower() for t in config.gait.trial_types}:
         try:

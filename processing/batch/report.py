@@ -361,7 +361,7 @@ def result_report(path: str | Path, result, config, version: str, ref: Reference
     """The report of a subject the batch has just computed and written to ``path``, from its
     result in memory: the same tables, not read back."""
     from ..formats.books import table_headers, trial_rows
-    from ..formats.results import settings_rows, trial_columns, trial_matrix
+    from ..formats.results import settings_rows, trial_columns, trial_matrix, trial_settings_rows
     from ..formats.workbook import KinematicsTrial
 
     headers = table_headers(config, result.joints)
@@ -371,7 +371,9 @@ def result_report(path: str | Path, result, config, version: str, ref: Reference
             if key in rows:
                 rows[key] += values
     sheets = {k: [headers[k], *v] for k, v in rows.items() if k in headers}
-    sheets["settings"] = [["key", "value"], *map(list, settings_rows(config, version))]
+    settings = settings_rows(config, version) + [
+        row for tr in result.trials for row in trial_settings_rows(tr)]
+    sheets["settings"] = [["key", "value"], *map(list, settings)]
     trials = [KinematicsTrial(tr.name, tr.time_s, tuple(trial_columns(result.joints, tr)[1:]),
                               trial_matrix(tr)[:, 1:]) for tr in result.trials
               if tr.kinetics is not None]

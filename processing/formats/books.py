@@ -31,7 +31,7 @@ from ..config import COMPONENTS, LabConfig
 from ..records import SubjectRecord, Trial
 from .loads import plate_header, plate_meta, plate_table
 from .names import part_number, part_path, parts_of
-from .results import settings_rows, trial_columns, trial_matrix
+from .results import settings_rows, trial_columns, trial_matrix, trial_settings_rows
 from .workbook import SCHEMA_VERSION, XYZ, key_values, read_sheet_rows, sheet_names
 from .xlsxpatch import MAX_ROWS, numeric_sheet_xml, rows_sheet_xml, set_sheets, text_sheet, write_workbook
 
@@ -267,7 +267,7 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
     anthro = None if anthropometry is None else \
         [[*row, anthropometry_trial] for row in anthropometry]
     if path.exists():
-        old = read_sheet_rows(path, [*headers, "warnings"], max_mb=max_mb)
+        old = read_sheet_rows(path, [*headers, "warnings", "settings"], max_mb=max_mb)
         if tr.name in sheet_names(path, max_mb=max_mb):
             raise WorkbookError(f"already holds the kinematics of {tr.name!r}", path=str(path))
         tables = {name: _table_rows(old.get(name), len(h)) + new_rows[name]
@@ -283,6 +283,11 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
         if warnings:
             sheets["warnings"] = rows_sheet_xml("warnings", ["warning"],
                                                 [[m] for m in said + warnings])
+        own = trial_settings_rows(tr)
+        if own:                         # what this trial had otherwise than the lab asks
+            base = settings_rows(config, version)
+            earlier = [tuple(r) for r in _table_rows(old.get("settings"), 2)][len(base):]
+            sheets["settings"] = text_sheet("settings", ["key", "value"], base + earlier + own)[1]
         set_sheets(path, sheets, before="summary")
         return
     first = SubjectResult(tr.name, {}, joints, trials=[tr], anthropometry=anthropometry or [],
@@ -357,7 +362,8 @@ def kinematics_tables(result: SubjectResult, config: LabConfig, version: str
         ("fills", headers["fills"], rows("fills")),
         *gait,
         *((("scores", SCORES_HEADER, result.scores),) if result.scores else ()),
-        ("settings", ["key", "value"], settings_rows(config, version)),
+        ("settings", ["key", "value"], settings_rows(config, version)
+         + [row for tr in result.trials for row in trial_settings_rows(tr)]),
         *((("warnings", ["warning"], [(m,) for m in result.warnings]),)
           if result.warnings else ()),
     ]

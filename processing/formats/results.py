@@ -12,6 +12,7 @@ import numpy as np
 from ..analysis.pipeline import SubjectResult, TrialResult
 from ..analysis.stats import Population, percent_axis
 from ..config import COMPONENTS, LabConfig
+from ..numerics.signal import MAX_CUTOFF_FRACTION
 from .xlsx import SheetWriter, atomic_path
 
 CSV_HEADER = "subject,trial,frame,time_s,joint,component,angle,velocity,acceleration\n"
@@ -21,11 +22,15 @@ _NAN_FIELD = re.compile(r"(?<=,)nan(?=[,\n])")
 
 
 def settings_rows(config: LabConfig, version: str) -> list[tuple[str, object]]:
-    """What was used: convention, signs, filter, differentiation, gap limits, lab, version."""
+    """What was used: convention, signs, filter, differentiation, gap limits, lab, version. A
+    filter is applied where a trial's rate allows it (at most 40 % of the rate,
+    :func:`~mocaplab.processing.numerics.signal.cutoff_problem`); the trials it was not are
+    each named by a row of their own (:func:`trial_settings_rows`)."""
     f = config.filter
+    rule = f"where at most {MAX_CUTOFF_FRACTION:.0%} of a trial's frame rate, else see filter_<trial>"
     rows: list[tuple[str, object]] = [
         ("convention", config.convention),
-        ("filter", f"butterworth zero-lag order {f.order} cutoff {f.cutoff_hz:g} Hz"
+        ("filter", f"butterworth zero-lag order {f.order} cutoff {f.cutoff_hz:g} Hz, {rule}"
          if f.enabled else "none"),
         ("differentiation", config.derivatives.method),
         ("max_gap_s", config.preprocessing.max_gap_s),
@@ -42,11 +47,19 @@ def settings_rows(config: LabConfig, version: str) -> list[tuple[str, object]]:
     if k is not None:              # docs/kinetics.md section 5
         rows += [("kinetics_threshold_n", k.threshold_n),
                  ("kinetics_filter", f"butterworth zero-lag order 4 cutoff {k.cutoff_hz:g} Hz, "
-                                     f"markers and forces"),
+                                     f"markers and forces, where at most "
+                                     f"{MAX_CUTOFF_FRACTION:.0%} of their rate, else see "
+                                     f"kinetics_filter_<trial>"),
                  ("kinetics_resolution", k.resolution), ("kinetics_up", k.up),
                  ("kinetics_table", "de Leva 1996 " + " ".join(
                      f"{s.name}={s.table}" for s in k.segments))]
     return rows
+
+
+def trial_settings_rows(tr: TrialResult) -> list[tuple[str, object]]:
+    """The settings a trial had otherwise than the lab asks: each filter its rate left out,
+    ``<setting>_<trial>`` and why."""
+    return [(f"{key}_{tr.name}", why) for key, why in tr.unfiltered.items()]
 
 
 def trial_columns(joints: tuple[str, ...], tr: TrialResult | None = None) -> list[str]:
