@@ -382,14 +382,15 @@ def read_settings(r: _TableReader, cls: type, base: Any) -> dict[str, Any]:
         if rule is None:
             continue                       # read by its section's own code (tables, lists)
         kind, current = hints[f.name], getattr(base, f.name)
+        low = -math.inf if rule.low is None else rule.low
+        high = math.inf if rule.high is None else rule.high
         if kind is float:
-            value: Any = r.number(f.name, current, rule.low, rule.high, low_open=rule.low_open)
+            value: Any = r.number(f.name, current, low, high, low_open=rule.low_open)
         elif kind is int:
             value = r.get(f.name, int, current)
-            if not (rule.low <= value <= rule.high and (value % 2 == 0 or not rule.even)):
+            if not (low <= value <= high and (value % 2 == 0 or not rule.even)):
                 even = "an even number" if rule.even else "a whole number"
-                raise r.fail(f.name, f"must be {even} from {rule.low:g} to {rule.high:g}, got "
-                                     f"{value!r}")
+                raise r.fail(f.name, f"must be {even} from {low:g} to {high:g}, got {value!r}")
         elif kind is bool:
             value = r.get(f.name, bool, current)
         elif kind is str:

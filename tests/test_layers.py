@@ -277,7 +277,7 @@ def test_the_whole_exception_tree_is_in_one_module():
     tree_module = ROOT / "mocaplab" / "shared" / "errors.py"
     tree = {n.name for n in ast.parse(tree_module.read_text()).body if isinstance(n, ast.ClassDef)}
     assert {"MocapError", "ConfigError", "DataFileError", "BusError", "DeviceError"} <= tree
-    for name, path in all_modules().items():
+    for path in all_modules().values():
         if path == tree_module:
             continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
