@@ -128,8 +128,9 @@ def _resolve(m, ref, body, convention, resolution, signs):
 
     out = np.empty_like(m)
     kernels.resolve_moments(m[:, None], ref[:, None].copy(), body[:, None].copy(),
-                            RESOLUTIONS.index(resolution), component_axes(convention),
-                            np.array([signs], dtype=float), out[:, None])
+                            kernels.MomentAxes(RESOLUTIONS.index(resolution),
+                                               component_axes(convention),
+                                               np.array([signs], dtype=float)), out[:, None])
     return out
 
 

@@ -184,11 +184,15 @@ def _kernel_inputs(ends_of):
     ends = np.array([[p, p] for p in ends_of], dtype=np.intp)
     rows = [DE_LEVA_1996[f"male_{s}"] for s in ("foot", "shank", "thigh")] * 2
     table = np.array([[r.mass * 75.0, r.com, *r.radii] for r in rows])
-    return (t, points, np.empty((len(t), 0, 3)), ends, np.ones(12, dtype=np.intp), frames,
-            np.arange(6, dtype=np.intp), np.array([1, 2, 6, 4, 5, 6], dtype=np.intp), table,
+    from mocaplab.processing.numerics import kernels
+
+    return (kernels.Samples(t, points, np.empty((len(t), 0, 3))),
+            kernels.Legs(ends, np.ones(12, dtype=np.intp), frames, np.arange(6, dtype=np.intp),
+                         np.array([1, 2, 6, 4, 5, 6], dtype=np.intp), table),
             ground * np.array([1.0, 1000.0, 1000.0])[:, None],        # N, mm, N mm
-            np.array([0.0, 0.0, -G]), 0, np.array([0, 2, 1], dtype=np.intp),
-            np.ones((6, 3)), 75.0, np.empty((len(t), 6, 3)), np.empty((len(t), 6)))
+            np.array([0.0, 0.0, -G]), 75.0,
+            kernels.MomentAxes(0, np.array([0, 2, 1], dtype=np.intp), np.ones((6, 3))),
+            kernels.LegLoads(np.empty((len(t), 6, 3)), np.empty((len(t), 6))))
 
 
 def test_a_segment_of_no_length_gives_nan_not_an_exception():
@@ -198,7 +202,7 @@ def test_a_segment_of_no_length_gives_nan_not_an_exception():
     ends[6] = ends[0]                      # the first foot's toe is its heel
     args = _kernel_inputs(ends)
     kernels.leg_kinetics(*args)
-    moment = args[-2]
+    moment = args[-1].moment
     assert np.isnan(moment[:, 0]).all() and np.isfinite(moment[:, 3:]).all()
 
 
@@ -236,11 +240,12 @@ def test_the_compiled_legs_equal_the_numpy_statement_of_the_method(gap, apart):
     for resolution in range(3):
         moment, power = np.empty((n, 6, 3)), np.empty((n, 6))
         first = 24 if apart else points.shape[1]        # the ends from 24 on
-        kernels.leg_kinetics(t, np.ascontiguousarray(points[:, :first]),
-                             np.ascontiguousarray(points[:, first:]), ends, counts, frames,
-                             body, above, table,
+        kernels.leg_kinetics(kernels.Samples(t, np.ascontiguousarray(points[:, :first]),
+                                             np.ascontiguousarray(points[:, first:])),
+                             kernels.Legs(ends, counts, frames, body, above, table),
                              ground * np.array([1.0, 1000.0, 1000.0])[:, None],   # N, mm, N mm
-                             gravity, resolution, order, signs, mass, moment, power)
+                             gravity, mass, kernels.MomentAxes(resolution, order, signs),
+                             kernels.LegLoads(moment, power))
         rot = [technical_frame(*(points[:, m] for m in f)) for f in frames]
         omega, alpha = zip(*(angular_velocity(r, t) for r in rot))
         ends_m = [np.mean([points[:, m] for m in g], axis=0) / 1000.0 for g in groups]

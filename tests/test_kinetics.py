@@ -521,4 +521,4 @@ def test_the_heel_and_toe_are_gap_filled_and_a_missing_point_refused_for_its_tri
     assert again.plan is kept
     other = replace(lab, kinetics=replace(lab.kinetics, resolution="proximal"))
     assert kinetic_plates(trial, clean, layout.names, other, where="S05",
-                        max_gap_s=0.2).plan.resolution == 1 and kept.resolution == 0
+                        max_gap_s=0.2).plan.axes.kind == 1 and kept.axes.kind == 0

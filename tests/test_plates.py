@@ -102,8 +102,9 @@ def test_the_compiled_plate_frames_are_the_centre_of_pressure_of_each_frames_sam
         f[40:47] = np.nan
         rows, first = len(f) // PER_FRAME, 3
         out = [np.full((rows + 5, 3), 7.0) for _ in range(4)]
-        kernels.plate_frames(f, m, PER_FRAME, g.axes, g.centre,
-                             poly if kind == 3 else np.empty(0), 50.0, first, *out)
+        kernels.plate_frames(f, m, PER_FRAME,
+                             kernels.PlateFrame(g.axes, g.centre, poly if kind == 3 else np.empty(0)),
+                             50.0, first, kernels.PlateLoads(*out))
         with np.errstate(invalid="ignore"):
             cop, free = centre_of_pressure(g, frame_samples(f, PER_FRAME),
                                            frame_samples(m, PER_FRAME), threshold_n=50.0)

@@ -98,7 +98,7 @@ def test_spline_derivatives_are_scipys_on_uneven_times(n):
 @pytest.mark.parametrize("rows", [1, 7, 8, 13, 39])
 @pytest.mark.parametrize("n", [4, 9, 500])
 def test_the_row_spline_slopes_are_the_column_ones_to_the_last_bit(rows, n):
-    """kernels.spline_slopes_rows (eight rows' eliminations interleaved, the last eight
+    """kernels._slopes_rows (eight rows' eliminations interleaved, the last eight
     overlapping) against kernels.spline_derivatives on the same values by columns, which
     test_spline_derivatives_are_scipys_on_uneven_times checks against SciPy: fewer rows than
     eight, exactly eight, and counts that are not multiples of eight."""
@@ -110,7 +110,7 @@ def test_the_row_spline_slopes_are_the_column_ones_to_the_last_bit(rows, n):
     want = np.empty_like(y)
     kernels.spline_derivatives(t, y, want, np.empty((0, rows)))
     got = np.full((rows, n), np.nan)
-    kernels.spline_slopes_rows(t, np.ascontiguousarray(y.T), got)
+    kernels._slopes_rows(kernels._spline_rows(t), np.ascontiguousarray(y.T), got)
     np.testing.assert_array_equal(got, want.T)
 
 

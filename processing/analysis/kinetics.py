@@ -194,8 +194,9 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
             # the contacts are the measured force's; inside one, the filtered load's point is
             # taken down to a near-zero load (the filter smooths the contact's first frames)
             kernels.plate_frames(np.asarray(f_win, dtype=np.float64),
-                                 np.asarray(m_win, dtype=np.float64), spf, geometry.axes,
-                                 geometry.centre, poly, MIN_LOAD_N, a, force, moment, cop, free)
+                                 np.asarray(m_win, dtype=np.float64), spf,
+                                 kernels.PlateFrame(geometry.axes, geometry.centre, poly),
+                                 MIN_LOAD_N, a, kernels.PlateLoads(force, moment, cop, free))
         out.append(FramePlate(p, measured, force, cop, free))
     return out
 
@@ -248,9 +249,7 @@ class _Plan:
     direct: _Places                  # in the clean markers, then the trial's own (unfiltered)
     body: np.ndarray                 # each segment's body, and the body above it
     above: np.ndarray
-    order: np.ndarray
-    signs: np.ndarray
-    resolution: int
+    axes: kernels.MomentAxes         # the frame each joint's moment is resolved in
     joints: tuple
     tables: dict[bool, np.ndarray]   # female? -> the segments' table rows (mass as a fraction)
 
@@ -311,9 +310,9 @@ def _make_plan(config: LabConfig, names: tuple[str, ...], marker_names: tuple[st
         intp([bodies.index(seg.body) for seg in segs]),
         intp([bodies.index(b) for chain in chain_list
               for b in (chain.segments[1].body, chain.segments[2].body, chain.pelvis)]),
-        component_axes(config.convention),
-        np.array([j.signs for j in joints], dtype=np.float64),
-        RESOLUTIONS.index(k.resolution), joints, tables)
+        kernels.MomentAxes(RESOLUTIONS.index(k.resolution), component_axes(config.convention),
+                           np.array([j.signs for j in joints], dtype=np.float64)),
+        joints, tables)
 
 
 _PLANS: dict[tuple, tuple[LabConfig, _Plan]] = {}
@@ -454,9 +453,10 @@ class TrialPlates:
         moment, power = np.empty((n, nq, 3)), np.empty((n, nq))
         at = self._at
         kernels.leg_kinetics(
-            np.ascontiguousarray(trial.time_s, dtype=np.float64), self._points, self._extra,
-            at.ends, at.counts, at.frames, plan.body, plan.above, table, self.ground,
-            -G * self.up, plan.resolution, plan.order, plan.signs, mass, moment, power)
+            kernels.Samples(np.ascontiguousarray(trial.time_s, dtype=np.float64), self._points,
+                            self._extra),
+            kernels.Legs(at.ends, at.counts, at.frames, plan.body, plan.above, table),
+            self.ground, -G * self.up, mass, plan.axes, kernels.LegLoads(moment, power))
         result = KineticsResult(contacts=self.contacts, sides=self.sides,
                                 unfiltered=list(self.unfiltered))
         for i, j in enumerate(plan.joints):

@@ -67,11 +67,11 @@ def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[st
     hx, hy = geometry.half_sizes
     axes = geometry.axes
     normal = np.ascontiguousarray(axes[:, 2] if axes[:, 2] @ up > 0 else -axes[:, 2])
+    outline = kernels.PlateOutline(axes, geometry.centre, normal, float(hx), float(hy))
     on: list[str] = []
     for side, points in feet.items():
-        inside, outside = kernels.foot_over_plate(points, speeds[side], start, end, axes,
-                                                  geometry.centre, normal, hx, hy, height_mm,
-                                                  speed_mm_s)
+        inside, outside = kernels.foot_over_plate(points, speeds[side], start, end, outline,
+                                                  height_mm, speed_mm_s)
         if inside:
             if outside:
                 return None, PARTLY_OFF

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
 from .signal import derivatives
 
 G = 9.80665                               # standard gravity, m/s^2
@@ -116,8 +115,15 @@ def chains_dynamics(mass: np.ndarray, com: np.ndarray, com_acceleration: np.ndar
                     inertia: np.ndarray, omega: np.ndarray, alpha: np.ndarray,
                     joint: np.ndarray, ground: np.ndarray, omega_above: np.ndarray, *,
                     gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Newton-Euler over ``S`` chains of ``G`` segments each, distal first, in one compiled pass
-    (:func:`kernels.newton_euler`).
+    """Newton-Euler over ``S`` chains of ``G`` segments each, distal first, written in numpy:
+    the statement of the method that :func:`mocaplab.processing.numerics.kernels.leg_kinetics`
+    compiles (the test oracle of that pass). For each segment, its distal load ``(F_d, p_d, M_d)`` given,
+
+        F = m (a_c - g) - F_d
+        M = I alpha + omega x (I omega) - M_d - (p_d - c) x F_d - (j - c) x F
+        P = M . (omega - omega_above)
+
+    and the next segment's distal load is ``(-F, j, -M)``, at the joint ``j``.
 
     ``mass`` ``(S, G)`` kg; ``com``, ``com_acceleration``, ``omega``, ``alpha`` ``(n, S, G, 3)``;
     ``inertia`` ``(n, S, G, 3, 3)``; ``joint`` ``(n, S, G, 3)`` each segment's proximal joint;
@@ -125,13 +131,18 @@ def chains_dynamics(mass: np.ndarray, com: np.ndarray, com_acceleration: np.ndar
     application and the free moment; ``omega_above`` ``(n, S, G, 3)`` the angular velocity of the
     body above each segment (for the power). Returns the force and moment ``(n, S, G, 3)`` each
     segment's proximal neighbour puts on it at its joint, and the joint power ``(n, S, G)``."""
-    def c(a: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(a, dtype=np.float64)
-
     n, ns, ng = com.shape[:3]
     force, moment, power = np.empty((n, ns, ng, 3)), np.empty((n, ns, ng, 3)), np.empty((n, ns, ng))
-    kernels.newton_euler(c(mass), c(com), c(com_acceleration), c(inertia), c(omega), c(alpha),
-                         c(joint), c(ground), c(omega_above), c(gravity), force, moment, power)
+    f_d, p_d, m_d = ground[:, :, 0], ground[:, :, 1], ground[:, :, 2]
+    for g in range(ng):
+        c, w, tensor = com[:, :, g], omega[:, :, g], inertia[:, :, g]
+        f = np.asarray(mass)[None, :, g, None] * (com_acceleration[:, :, g] - gravity) - f_d
+        spin = np.einsum("nsij,nsj->nsi", tensor, alpha[:, :, g]) \
+            + np.cross(w, np.einsum("nsij,nsj->nsi", tensor, w))
+        m = spin - m_d - np.cross(p_d - c, f_d) - np.cross(joint[:, :, g] - c, f)
+        force[:, :, g], moment[:, :, g] = f, m
+        power[:, :, g] = np.sum(m * (w - omega_above[:, :, g]), axis=-1)
+        f_d, p_d, m_d = -f, joint[:, :, g], -m
     return force, moment, power
 
 

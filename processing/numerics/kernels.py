@@ -15,6 +15,8 @@ Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -27,6 +29,119 @@ SENTINEL_ABS = 1e10  # beyond this a coordinate is missing (NDI reports about -3
 # cap stops rotations that only stir the rounding noise of a zero singular value (3 markers).
 JACOBI_SWEEPS = 10
 BIGGEST = 1.7976931348623157e308   # the largest finite float64 (numpy.nan_to_num's infinity)
+
+
+# --- the kernels' arguments, grouped as what they are (numba compiles a NamedTuple's fields as a
+# struct's: reading one costs what reading a plain argument does) -----------------------------
+
+class AnglePlan(NamedTuple):
+    """A layout's joints for :func:`joint_angles`: body ``b``'s technical frame is markers
+    ``frames[b]`` (origin, x, plane); joint ``j`` is body ``moving[j]`` relative to body
+    ``reference[j]``, through the five entries ``A[entries[e]]`` of ``A = R_r^T R_b`` its
+    convention needs: the paper's closed forms (``paper``) or a Cardan sequence of the given
+    ``parity``; each component times ``signs[j]``."""
+
+    frames: np.ndarray
+    reference: np.ndarray
+    moving: np.ndarray
+    entries: np.ndarray
+    paper: bool
+    parity: float
+    signs: np.ndarray
+
+
+class Filling(NamedTuple):
+    """The arrays a fill writes: marker positions ``(n, k, 3)``, whether each sample is present
+    ``(n, k)`` and how it was had (its method code, ``(n, k)`` int8)."""
+
+    markers: np.ndarray
+    present: np.ndarray
+    method: np.ndarray
+
+
+class BodyShape(NamedTuple):
+    """A rigid body's geometry for a fill: ``geom`` ``(len(idx), 3)`` the body-frame positions
+    of markers ``idx`` (NaN where unknown), the first ``n_phys`` of them physical markers, the
+    rest virtual."""
+
+    idx: np.ndarray
+    n_phys: int
+    geom: np.ndarray
+
+
+class Samples(NamedTuple):
+    """A trial's points: ``t`` ``(n,)`` s, ``points`` ``(n, P, 3)`` mm, and ``extra``
+    ``(n, X, 3)`` mm, where a place from ``P`` on lies (points the first array does not hold)."""
+
+    t: np.ndarray
+    points: np.ndarray
+    extra: np.ndarray
+
+
+class Legs(NamedTuple):
+    """``S`` legs of three segments (foot, shank, thigh; ``Q = 3 S``, side by side, foot
+    first). Segment ``q`` runs from the mean of places ``ends[q, :counts[q]]`` (proximal) to
+    that of ``ends[Q + q, :counts[Q + q]]`` (distal); its row of ``table`` ``(Q, 5)`` is its mass
+    (kg), centre of mass (fraction from the proximal end) and three radii of gyration
+    (sagittal, transverse, long: fractions of its length). Body ``b``'s technical frame is
+    places ``frames[b]`` (origin, x, plane); segment ``q`` is carried by body ``body[q]``, and
+    its joint's reference is body ``above[q]``."""
+
+    ends: np.ndarray
+    counts: np.ndarray
+    frames: np.ndarray
+    body: np.ndarray
+    above: np.ndarray
+    table: np.ndarray
+
+
+class MomentAxes(NamedTuple):
+    """The axes a joint moment is resolved along: ``kind`` 0 the moving (distal) body's, 1 the
+    reference (proximal) body's, 2 the joint's own; ``order`` the axes of the flexion,
+    abduction and rotation components; ``signs`` ``(Q, 3)`` each joint's."""
+
+    kind: int
+    order: np.ndarray
+    signs: np.ndarray
+
+
+class LegLoads(NamedTuple):
+    """What the legs' inverse dynamics write: each joint's internal moment ``(n, Q, 3)`` N m/kg
+    and power ``(n, Q)`` W/kg."""
+
+    moment: np.ndarray
+    power: np.ndarray
+
+
+class PlateFrame(NamedTuple):
+    """A force plate in the lab: its axes (columns ``(3, 3)``: x, y, and z into the plate), the
+    centre of its surface ``(3,)`` mm and a type 3 plate's 12 centre-of-pressure correction
+    coefficients (empty for the others)."""
+
+    axes: np.ndarray
+    centre: np.ndarray
+    poly: np.ndarray
+
+
+class PlateLoads(NamedTuple):
+    """A plate's load per frame ``(n, 3)``: force N and moment N mm (lab axes), centre of
+    pressure mm and free moment N mm."""
+
+    force: np.ndarray
+    moment: np.ndarray
+    cop: np.ndarray
+    free: np.ndarray
+
+
+class PlateOutline(NamedTuple):
+    """A plate's surface for a foot to stand on: its axes (columns), the centre of its surface,
+    the normal pointing up, and its half-widths along its x and y axes (mm)."""
+
+    axes: np.ndarray
+    centre: np.ndarray
+    normal: np.ndarray
+    half_x: float
+    half_y: float
 
 
 @njit(cache=True, nogil=True)
@@ -194,24 +309,32 @@ def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _jacobi(ai0, ai1, ai2, aj0, aj1, aj2, vi0, vi1, vi2, vj0, vj1, vj2):  # noqa: ANN001, ANN202
-    """One Hestenes rotation making columns ``a_i`` and ``a_j`` orthogonal (the same rotation
-    applied to ``v_i``, ``v_j``); the first element says whether a rotation was needed."""
+def _jacobi(ai, aj, vi, vj):  # noqa: ANN001, ANN202
+    """One Hestenes rotation making columns ``a_i`` and ``a_j`` (3 each) orthogonal, the same
+    rotation applied to ``v_i``, ``v_j``: with ``alpha = |a_i|^2``, ``beta = |a_j|^2``,
+    ``gamma = a_i . a_j``, ``zeta = (beta - alpha) / (2 gamma)``, ``t = sign(zeta) / (|zeta| +
+    sqrt(1 + zeta^2))``, ``c = 1 / sqrt(1 + t^2)``, ``s = c t``: ``a_i' = c a_i - s a_j``,
+    ``a_j' = s a_i + c a_j`` (Golub and Van Loan, one-sided Jacobi). Returns whether a rotation
+    was needed, and the four columns."""
+    ai0, ai1, ai2 = ai
+    aj0, aj1, aj2 = aj
+    vi0, vi1, vi2 = vi
+    vj0, vj1, vj2 = vj
     alpha = ai0 * ai0 + ai1 * ai1 + ai2 * ai2
     beta = aj0 * aj0 + aj1 * aj1 + aj2 * aj2
     gamma = ai0 * aj0 + ai1 * aj1 + ai2 * aj2
     # Orthogonal to rounding, or one column null (three markers): a rotation would be < 1e-13.
     if (not abs(gamma) > 1e-15 * np.sqrt(alpha * beta) or alpha < 1e-26 * beta
             or beta < 1e-26 * alpha):
-        return False, ai0, ai1, ai2, aj0, aj1, aj2, vi0, vi1, vi2, vj0, vj1, vj2
+        return False, ai, aj, vi, vj
     zeta = (beta - alpha) / (2.0 * gamma)
     t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
     c = 1.0 / np.sqrt(1.0 + t * t)
     s = c * t
-    return (True, c * ai0 - s * aj0, c * ai1 - s * aj1, c * ai2 - s * aj2,
-            s * ai0 + c * aj0, s * ai1 + c * aj1, s * ai2 + c * aj2,
-            c * vi0 - s * vj0, c * vi1 - s * vj1, c * vi2 - s * vj2,
-            s * vi0 + c * vj0, s * vi1 + c * vj1, s * vi2 + c * vj2)
+    return (True, (c * ai0 - s * aj0, c * ai1 - s * aj1, c * ai2 - s * aj2),
+            (s * ai0 + c * aj0, s * ai1 + c * aj1, s * ai2 + c * aj2),
+            (c * vi0 - s * vj0, c * vi1 - s * vj1, c * vi2 - s * vj2),
+            (s * vi0 + c * vj0, s * vi1 + c * vj1, s * vi2 + c * vj2))
 
 
 @njit(cache=True, nogil=True)
@@ -289,12 +412,12 @@ def kabsch(p: np.ndarray, q: np.ndarray, count: int, rot: np.ndarray, trans: np.
     a12 = h10 * v02 + h11 * v12 + h12 * v22
     a22 = h20 * v02 + h21 * v12 + h22 * v22
     for _ in range(JACOBI_SWEEPS):
-        r01, a00, a10, a20, a01, a11, a21, v00, v10, v20, v01, v11, v21 = _jacobi(
-            a00, a10, a20, a01, a11, a21, v00, v10, v20, v01, v11, v21)
-        r02, a00, a10, a20, a02, a12, a22, v00, v10, v20, v02, v12, v22 = _jacobi(
-            a00, a10, a20, a02, a12, a22, v00, v10, v20, v02, v12, v22)
-        r12, a01, a11, a21, a02, a12, a22, v01, v11, v21, v02, v12, v22 = _jacobi(
-            a01, a11, a21, a02, a12, a22, v01, v11, v21, v02, v12, v22)
+        r01, (a00, a10, a20), (a01, a11, a21), (v00, v10, v20), (v01, v11, v21) = _jacobi(
+            (a00, a10, a20), (a01, a11, a21), (v00, v10, v20), (v01, v11, v21))
+        r02, (a00, a10, a20), (a02, a12, a22), (v00, v10, v20), (v02, v12, v22) = _jacobi(
+            (a00, a10, a20), (a02, a12, a22), (v00, v10, v20), (v02, v12, v22))
+        r12, (a01, a11, a21), (a02, a12, a22), (v01, v11, v21), (v02, v12, v22) = _jacobi(
+            (a01, a11, a21), (a02, a12, a22), (v01, v11, v21), (v02, v12, v22))
         if not (r01 or r02 or r12):
             break
     v[0, 0], v[1, 0], v[2, 0] = v00, v10, v20
@@ -374,21 +497,23 @@ def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, tra
 
 
 @njit(cache=True, nogil=True)
-def rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, idx: np.ndarray,
-               n_phys: int, geom: np.ndarray, tol_mm: float, rms_out: np.ndarray, column: int,
+def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarray, column: int,
                code: int, frames: np.ndarray) -> np.ndarray:
-    """Rebuild one body's absent markers by rigid fit of ``geom`` ``(len(idx), 3)`` (body-frame
-    positions of markers ``idx``, the first ``n_phys`` physical; NaN if unknown) onto the
-    present physical markers, in each of ``frames`` where three or more of them remain.
-    Returns the frames among them that still have a marker to rebuild (too few markers, or on
-    a line): the only ones a later pass need look at.
+    """Rebuild one body's absent markers by the rigid fit (:func:`kabsch`, ``q ~ R p + t``) of
+    its ``geom`` onto its present physical markers, ``x = R g + t``, in each of ``frames`` where
+    three or more of them remain. Returns the frames among them that still have a marker to
+    rebuild (too few markers, or on a line): the only ones a later pass need look at.
 
     A fit whose residual exceeds ``tol_mm`` with more than three markers is refitted without the
-    marker farthest from its fitted place. Rebuilt samples are written into ``markers`` and
-    marked in ``present`` and ``method`` (as ``code``); ``rms_out[:, column]`` gets the fit's
-    residual in each frame rebuilt. Frames are independent: a frame's fill reads only its own
-    present markers.
+    marker farthest from its fitted place. Rebuilt samples are written into ``fill`` (their
+    method ``code``); ``rms_out[:, column]`` gets the fit's residual in each frame rebuilt.
+    Frames are independent: a frame's fill reads only its own present markers. In numpy, per
+    frame: ``R, t = rigid_fit(geom[seen], markers[f, idx[seen]])`` then ``to_lab(R, t,
+    geom[absent])`` (:mod:`mocaplab.processing.numerics.rigid`); its test oracle is ground truth,
+    a marker of a synthetic rigid motion hidden over a long gap and rebuilt exactly.
     """
+    markers, present, method = fill
+    idx, n_phys, geom = body
     m = len(idx)
     usable = np.empty(m, dtype=np.bool_)
     for t in range(m):
@@ -505,18 +630,17 @@ def _axis_dot(r, i, m, j):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True)
-def joint_angles(markers: np.ndarray, frames: np.ndarray, reference: np.ndarray,
-                 moving: np.ndarray, entries: np.ndarray, paper: bool, parity: float,
-                 signs: np.ndarray, out: np.ndarray) -> None:
-    """Joint angles of every frame, in degrees, into ``out`` ``(n, J, 3)``.
-
-    Body ``b``'s technical frame comes from markers ``frames[b]`` (origin, x, plane) as in
-    :func:`mocaplab.processing.numerics.rigid.technical_axes`; joint ``j`` is body ``moving[j]`` relative
-    to body ``reference[j]``, through the five entries ``A[entries[e]]`` of ``A = R_r^T R_b`` its
-    convention needs (:mod:`mocaplab.processing.numerics.angles`): the paper's closed forms (``paper``),
-    or a Cardan sequence of the given ``parity``. Each component is multiplied by
-    ``signs[j]``; NaN where a frame is undefined or the paper's angles have no answer.
-    """
+def joint_angles(markers: np.ndarray, plan: AnglePlan, out: np.ndarray) -> None:
+    """Joint angles of every frame, in degrees, into ``out`` ``(n, J, 3)``: each body's axes as
+    :func:`mocaplab.processing.numerics.rigid.technical_axes` makes them, ``A = R_r^T R_b`` per
+    joint, and its angles by :mod:`mocaplab.processing.numerics.angles`: the paper's
+    ``flexion = 2 asin(A32 / sqrt(2 (1 + A33)))``, ``abduction = atan2(-A12, A22)`` (folded into
+    (-90, 90]), ``rotation = 2 asin(A31 / sqrt(2 (1 + A33)))``, or a Cardan sequence's
+    (docs/kinematics.md section 5); NaN where a frame is undefined or the paper's angles have no
+    answer. Its oracles: the same formulas in numpy (the tests' ``reference_angles``, on
+    :func:`.rigid.technical_frame`'s rotations), and rotations made from known angles by
+    :func:`.angles.rotation_from_angles`, whose angles it gives back."""
+    frames, reference, moving, entries, paper, parity, signs = plan
     nb = frames.shape[0]
     axes = np.empty((nb, 12))   # origin, then axes x, y, z of body b, in lab coordinates
     deg = 180.0 / np.pi
@@ -642,13 +766,6 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
     d, e, f = 6.0 / (hl * hl), 2.0 / hl, 4.0 / hl
     for k in range(c):
         second[n - 1, k] = -d * (y[n - 1, k] - y[n - 2, k]) + e * slope[n - 2, k] + f * slope[n - 1, k]
-
-
-@njit(cache=True, nogil=True)
-def spline_slopes_rows(t: np.ndarray, y: np.ndarray, slope: np.ndarray) -> None:
-    """:func:`spline_derivatives`' slopes of each row of ``y`` ``(c, n)`` (time along the
-    rows, n >= 4) into ``slope``, by :func:`_slopes_rows`."""
-    _slopes_rows(_spline_rows(t), y, slope)
 
 
 @njit(cache=True, nogil=True)
@@ -918,16 +1035,20 @@ def point_speeds(points: np.ndarray, t: np.ndarray, weights: np.ndarray, out: np
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _segment_load(m, tensor, com, acc, w, a, joint, w_above, gravity, distal
-                  ):  # noqa: ANN001, ANN202
-    """Newton-Euler of one segment at one frame (SI units), in scalars: from its mass, inertia
-    tensor about its centre of mass ``tensor`` (9, row-major), centre of mass ``com`` and its
-    acceleration ``acc``, angular velocity ``w`` and acceleration ``a``, its proximal joint
-    ``joint`` and the angular velocity of the body above it ``w_above`` (each 3), and its
-    distal load ``distal`` (force, point of application, moment: 9), the force and moment its
-    proximal neighbour puts on it at ``joint`` (6), the joint's power, the moment dotted with
-    the angular velocity relative to ``w_above``, and the next segment's distal load: those
-    two reversed, at the joint (9)."""
+def _segment_load(segment, motion, gravity, distal):  # noqa: ANN001, ANN202
+    """Newton-Euler of one segment at one frame (SI units), in scalars: ``segment`` its mass,
+    inertia tensor about its centre of mass (9, row-major), centre of mass and that one's
+    acceleration; ``motion`` its angular velocity ``w`` and acceleration ``a``, its proximal
+    joint and the angular velocity of the body above it (each 3); ``distal`` its distal load
+    (force, point of application, moment: 9). Returns the force and moment its proximal
+    neighbour puts on it at the joint (6),
+
+        F = m (acc - g) - F_d;  M = I a + w x (I w) - M_d - (p_d - com) x F_d - (joint - com) x F
+
+    the joint's power ``M . (w - w_above)``, and the next segment's distal load: those two
+    reversed, at the joint (9)."""
+    m, tensor, com, acc = segment
+    w, a, joint, w_above = motion
     fd0, fd1, fd2, pd0, pd1, pd2, md0, md1, md2 = distal
     t00, t01, t02, t10, t11, t12, t20, t21, t22 = tensor
     w0, w1, w2 = w
@@ -956,38 +1077,6 @@ def _segment_load(m, tensor, com, acc, w, a, joint, w_above, gravity, distal
 def _triple(a, i):  # noqa: ANN001, ANN202
     """``a[i:i + 3]`` as a tuple (no array view)."""
     return a[i], a[i + 1], a[i + 2]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def newton_euler(mass: np.ndarray, com: np.ndarray, acc: np.ndarray, inertia: np.ndarray,
-                 omega: np.ndarray, alpha: np.ndarray, joint: np.ndarray, ground: np.ndarray,
-                 above: np.ndarray, gravity: np.ndarray, force: np.ndarray, moment: np.ndarray,
-                 power: np.ndarray) -> None:
-    """Bottom-up Newton-Euler over ``S`` chains of ``G`` segments, distal first
-    (:mod:`mocaplab.processing.numerics.dynamics` states the equations), every frame.
-
-    ``mass`` ``(S, G)`` kg; per frame ``(n, S, G, ...)``: each segment's centre of mass and its
-    acceleration, inertia tensor ``(3, 3)`` about it in the lab, angular velocity and
-    acceleration, its proximal joint, and the angular velocity of the body above it; ``ground``
-    ``(n, S, 3, 3)`` the ground's force on each chain's first segment, its point of application
-    and the free moment; ``gravity`` ``(3,)``. Writes the proximal neighbour's force and moment
-    on each segment at its joint into ``force`` and ``moment`` ``(n, S, G, 3)``, and the joint's
-    power into ``power`` ``(n, S, G)``. SI units; NaN propagates."""
-    down = _triple(gravity, 0)
-    for f in range(com.shape[0]):
-        for s in range(com.shape[1]):
-            gr = ground[f, s].reshape(9)
-            distal = (gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8])
-            for g in range(com.shape[2]):
-                t = inertia[f, s, g].reshape(9)
-                fo, mo, power[f, s, g], distal = _segment_load(
-                    mass[s, g], (t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]),
-                    _triple(com[f, s, g], 0), _triple(acc[f, s, g], 0),
-                    _triple(omega[f, s, g], 0), _triple(alpha[f, s, g], 0),
-                    _triple(joint[f, s, g], 0), _triple(above[f, s, g], 0), down, distal)
-                for k in range(3):
-                    force[f, s, g, k] = fo[k]
-                    moment[f, s, g, k] = mo[k]
 
 
 @njit(cache=True, nogil=True)
@@ -1042,11 +1131,9 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
-                    resolution: int, order: np.ndarray, signs: np.ndarray, out: np.ndarray
-                    ) -> None:
+                    axes: MomentAxes, out: np.ndarray) -> None:
     """:func:`leg_kinetics`' resolution (:func:`_resolve_rows`) of joint moments ``(n, J, 3)``
-    given the joints' reference and moving bodies' rotations ``(n, J, 3, 3)`` and ``signs``
-    ``(J, 3)``, into ``out``."""
+    given the joints' reference and moving bodies' rotations ``(n, J, 3, 3)``, into ``out``."""
     n = moment.shape[0]
     rows = np.empty((18, n))                # the two rotations, row-major, as rows along time
     lab = np.empty((3, n))
@@ -1057,32 +1144,33 @@ def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
                 rows[9 + e, f] = r_body[f, j, e // 3, e % 3]
             for k in range(3):
                 lab[k, f] = moment[f, j, k]
-        _resolve_rows(lab, rows, 0, 9, resolution, order, signs[j], 1.0, out[:, j])
+        _resolve_rows(lab, rows, (0, 9), axes, j, 1.0, out[:, j])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def leg_kinetics(t: np.ndarray, points: np.ndarray, extra: np.ndarray, ends: np.ndarray,
-                 counts: np.ndarray,
-                 frames: np.ndarray, body: np.ndarray, above: np.ndarray, table: np.ndarray,
-                 ground: np.ndarray, gravity: np.ndarray, resolution: int, order: np.ndarray,
-                 signs: np.ndarray, body_mass: float, moment: np.ndarray, power: np.ndarray
-                 ) -> None:
-    """The inverse dynamics of ``S`` legs of three segments (foot, shank, thigh) from their
-    points, in one compiled pass per stage (:mod:`mocaplab.processing.analysis.kinetics`
-    documents each step; the equations are :func:`newton_euler`'s).
+def leg_kinetics(samples: Samples, legs: Legs, ground: np.ndarray, gravity: np.ndarray,
+                 body_mass: float, axes: MomentAxes, out: LegLoads) -> None:
+    """The inverse dynamics of the :class:`Legs` from their points, in one compiled pass per
+    stage: the bodies' rotations ``R`` from their technical frames, the segments' ends and
+    centres of mass ``c`` (mm to m), their spline derivatives (``omega`` from the skew part of
+    ``dR/dt R^T``, ``alpha`` its derivative, ``a_c`` the velocity's), each segment's inertia
+    about its centre of mass from its radii of gyration (de Leva), and Newton-Euler distal
+    first, per segment (:func:`_segment_load`)
 
-    ``points`` ``(n, P, 3)`` mm, and ``extra`` ``(n, X, 3)``: a place from ``P`` on in
-    ``ends`` is in ``extra`` (``frames`` are all in ``points``). Segment ``q`` (``Q = 3 S``,
-    side by side, foot first) runs from the mean of points ``ends[q, :counts[q]]`` (proximal)
-    to that of ``ends[Q + q, :counts[Q + q]]`` (distal); its row of ``table`` is its mass (kg), centre of
-    mass (fraction from the proximal end) and its three radii of gyration, sagittal, transverse
-    and long (fractions of its length). Body ``b``'s technical frame is markers ``frames[b]``
-    (origin, x, plane); segment ``q`` is carried by body ``body[q]``, the body above it (its
-    joint's reference) is ``above[q]``. ``ground`` ``(n, S, 3, 3)`` is each foot's ground
-    reaction (N), its point (mm) and free moment (N mm), as the plates give them.
-    ``resolution``: 0 the distal body's axes, 1 the proximal body's, 2 the joint's; ``order``
-    the axes of the flexion, abduction and rotation components; ``signs`` ``(Q, 3)``. Writes
-    each joint's internal moment ``(n, Q, 3)`` N m/kg and power ``(n, Q)`` W/kg."""
+        F = m (a_c - g) - F_d;  M = I alpha + omega x (I omega) - M_d - (p_d - c) x F_d - (j - c) x F
+
+    the joint's moment resolved along ``axes`` (:func:`_resolve_rows`) and its power
+    ``M . (omega - omega_above)``, both per kg of ``body_mass``, into ``out``.
+
+    ``ground`` ``(n, S, 3, 3)`` is each foot's ground reaction (N), its point (mm) and free
+    moment (N mm), as the plates give them; ``gravity`` ``(3,)`` m/s^2. The numpy statement of
+    the same method, and the test oracle of this pass, is
+    :func:`mocaplab.processing.numerics.dynamics.leg_dynamics` with :func:`.rigid.technical_frame`
+    and :func:`.signal.derivatives` (:mod:`mocaplab.processing.analysis.kinetics` documents
+    each step)."""
+    t, points, extra = samples
+    ends, counts, frames, body, above, table = legs
+    moment, power = out
     n = points.shape[0]
     nb = frames.shape[0]
     nq = body.shape[0]
@@ -1173,25 +1261,29 @@ def leg_kinetics(t: np.ndarray, points: np.ndarray, extra: np.ndarray, ends: np.
                         given[3 * i + k, f] = gr[i, k] / 1000.0
         # the joints are where the segments meet: the ankle at the shank's distal end, the
         # knee at the thigh's, the hip at the thigh's proximal end
-        _segment_rows(table[q], ends_m, 3 * q, 3 * (nq + q), 3 * (nq + q + 1) if g < 2 else 3 * q,
-                      values, 9 * nb + 3 * q, accel, 3 * nb + 3 * q, rates, 3 * body[q],
-                      3 * above[q], down, body_mass, given, found)
+        # rows of the segment's proximal end, distal end, joint, centre of mass (in ``values``
+        # and its acceleration in ``accel``), its body's rates and the body above's
+        at = (3 * q, 3 * (nq + q), 3 * (nq + q + 1) if g < 2 else 3 * q, 9 * nb + 3 * q,
+              3 * nb + 3 * q, 3 * body[q], 3 * above[q])
+        _segment_rows(table[q], (ends_m, values, accel, rates), at, down, body_mass, given, found)
         given, found = found, given
         for f in range(n):
             power[f, q] = given[12, f]
-        _resolve_rows(given[9:12], values, 9 * above[q], 9 * body[q], resolution, order,
-                      signs[q], scale_kg, moment[:, q])
+        _resolve_rows(given[9:12], values, (9 * above[q], 9 * body[q]), axes, q, scale_kg,
+                      moment[:, q])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _segment_rows(row, ends_m, ip, idd, ij, values, ic, accel, ia, rates, iw, iu, down,
-                  body_mass, given, found):  # noqa: ANN001, ANN202
-    """:func:`leg_kinetics`' Newton-Euler of one segment at every frame: its table ``row``; its
-    proximal and distal ends and its joint, rows ``ip``, ``idd``, ``ij`` of ``ends_m``; its
-    centre of mass, rows ``ic`` of ``values`` and ``ia`` of ``accel`` (its acceleration); its
-    body's angular velocity and acceleration, rows ``iw`` of ``rates`` and ``accel``, and the
-    body above's, rows ``iu`` of ``rates``; its distal load, rows 0-8 of ``given``. Writes
-    :func:`_segment_load`'s next distal load, moment and power (per kg) into ``found``."""
+def _segment_rows(row, rows, at, down, body_mass, given, found):  # noqa: ANN001, ANN202
+    """:func:`leg_kinetics`' Newton-Euler of one segment at every frame: its table ``row``;
+    ``rows`` the stage arrays ``(ends_m, values, accel, rates)``; ``at`` the rows in them of its
+    proximal and distal ends and its joint (of ``ends_m``), its centre of mass (of ``values``)
+    and that one's acceleration (of ``accel``), its body's angular velocity (of ``rates``, its
+    acceleration the same rows of ``accel``) and the body above's (of ``rates``); its distal
+    load, rows 0-8 of ``given``. Writes :func:`_segment_load`'s next distal load, moment and
+    power (per kg) into ``found``."""
+    ends_m, values, accel, rates = rows
+    ip, idd, ij, ic, ia, iw, iu = at
     m, radial, along = row[0], 0.5 * (row[2] + row[3]), row[4]
     for f in range(ends_m.shape[1]):
         lx = ends_m[ip, f] - ends_m[idd, f]
@@ -1209,13 +1301,13 @@ def _segment_rows(row, ends_m, ip, idd, ij, values, ic, accel, ia, rates, iw, iu
         t02 = m * (tt * (0.0 - e0 * e2) + aa * (e0 * e2))
         t12 = m * (tt * (0.0 - e1 * e2) + aa * (e1 * e2))
         _, mo, p, up = _segment_load(
-            m, (t00, t01, t02, t01, t11, t12, t02, t12, t22),
-            (values[ic, f], values[ic + 1, f], values[ic + 2, f]),
-            (accel[ia, f], accel[ia + 1, f], accel[ia + 2, f]),
-            (rates[iw, f], rates[iw + 1, f], rates[iw + 2, f]),
-            (accel[iw, f], accel[iw + 1, f], accel[iw + 2, f]),
-            (ends_m[ij, f], ends_m[ij + 1, f], ends_m[ij + 2, f]),
-            (rates[iu, f], rates[iu + 1, f], rates[iu + 2, f]), down,
+            (m, (t00, t01, t02, t01, t11, t12, t02, t12, t22),
+             (values[ic, f], values[ic + 1, f], values[ic + 2, f]),
+             (accel[ia, f], accel[ia + 1, f], accel[ia + 2, f])),
+            ((rates[iw, f], rates[iw + 1, f], rates[iw + 2, f]),
+             (accel[iw, f], accel[iw + 1, f], accel[iw + 2, f]),
+             (ends_m[ij, f], ends_m[ij + 1, f], ends_m[ij + 2, f]),
+             (rates[iu, f], rates[iu + 1, f], rates[iu + 2, f])), down,
             (given[0, f], given[1, f], given[2, f], given[3, f], given[4, f], given[5, f],
              given[6, f], given[7, f], given[8, f]))
         (found[0, f], found[1, f], found[2, f], found[3, f], found[4, f], found[5, f],
@@ -1240,14 +1332,15 @@ def _row_slopes(t, rows, y, finite):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _resolve_rows(lab, values, fa, fb, resolution, order, signs, scale, out
-                  ):  # noqa: ANN001, ANN202
-    """The components of each frame's moment ``lab`` ``(3, n)`` (rows along time) along a
-    joint's axes, into ``out`` ``(n, 3)``, times ``signs`` and ``scale``: the reference body's
-    (``resolution`` 1) or the moving body's (0) axes ``order``, whose rotations are the
-    row-major 9 rows of ``values`` from ``fa`` and from ``fb`` (columns the axes), or the
-    joint's own (2): the reference's first, the floating axis perpendicular to both, the moving
-    body's third."""
+def _resolve_rows(lab, values, bodies, axes, q, scale, out):  # noqa: ANN001, ANN202
+    """The components of each frame's moment ``lab`` ``(3, n)`` (rows along time) along joint
+    ``q``'s :class:`MomentAxes`, into ``out`` ``(n, 3)``, times its signs and ``scale``: the
+    rotations of the reference and the moving body are the row-major 9 rows of ``values`` from
+    ``bodies = (fa, fb)`` (columns the axes); ``axes.kind`` 1 takes the reference's axes, 0 the
+    moving body's, 2 the joint's own: the reference's first, the floating axis perpendicular to
+    both, the moving body's third (``M . e`` for each axis ``e``)."""
+    fa, fb = bodies
+    resolution, order, signs = axes.kind, axes.order, axes.signs[q]
     n = lab.shape[1]
     res = np.empty((3, n))
     o0, o2 = order[0], order[2]
@@ -1291,17 +1384,19 @@ def foot_results(ground: np.ndarray, loaded: np.ndarray, body_mass: float, grf: 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, axes: np.ndarray,
-                 centre: np.ndarray, poly: np.ndarray, threshold: float, first: int,
-                 force_out: np.ndarray, moment_out: np.ndarray, cop_out: np.ndarray,
-                 free_out: np.ndarray) -> None:
+def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, plate: PlateFrame,
+                 threshold: float, first: int, out: PlateLoads) -> None:
     """A plate's load per frame from its analog samples ``force`` and ``moment`` ``(m, 3)``
     (lab axes, N and N mm), a frame's value the sample at its instant, every ``step``-th: into
-    rows ``first`` on of ``force_out`` and ``moment_out``, and the centre of pressure and free
-    moment of :func:`mocaplab.processing.numerics.plates.centre_of_pressure` into ``cop_out``
-    and ``free_out`` ``(n, 3)``, 0 where the load normal to the plate is below ``threshold``
-    or a value is not finite. ``poly`` is a type 3 plate's 12 correction coefficients, or
-    empty."""
+    rows ``first`` on of ``out``'s force and moment, and the centre of pressure and free moment
+    in the plate's axes, ``x = -M_y / F_z``, ``y = M_x / F_z`` (a type 3 plate's polynomial
+    correction applied), ``T_z = M_z - (x F_y - y F_x)``, back in the lab into ``out``'s cop
+    and free; 0 where the load normal to the plate is below ``threshold`` or a value is not
+    finite. The numpy statement, and the test oracle, is
+    :func:`mocaplab.processing.numerics.plates.centre_of_pressure` of
+    :func:`~mocaplab.processing.numerics.plates.frame_samples`."""
+    axes, centre, poly = plate
+    force_out, moment_out, cop_out, free_out = out
     kistler = poly.shape[0] == 12
     for i in range((force.shape[0] + step - 1) // step):
         s, r = i * step, first + i
@@ -1339,13 +1434,14 @@ def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, axes: np.ndar
 
 @njit(cache=True, nogil=True)
 def foot_over_plate(points: np.ndarray, speeds: np.ndarray, start: int, end: int,
-                    axes: np.ndarray, centre: np.ndarray, normal: np.ndarray, half_x: float,
-                    half_y: float, height: float, speed: float) -> tuple[bool, bool]:
-    """Whether any of a foot's points ``(n, k, 3)`` in frames ``[start, end)`` is low (at most
-    ``height`` above the plate's surface, the plate's ``normal`` pointing up) and slow (its
-    ``speeds`` ``(n, k)`` at most ``speed``) inside the plate's outline (``half_x`` and
-    ``half_y`` from ``centre`` along the plate's axes, the columns of ``axes``), and whether any
-    is low and slow outside it. A point not seen (NaN) is never low."""
+                    plate: PlateOutline, height: float, speed: float) -> tuple[bool, bool]:
+    """Whether any of a foot's points ``(n, k, 3)`` in frames ``[start, end)`` is low (its
+    height ``(p - centre) . normal`` at most ``height``) and slow (its ``speeds`` ``(n, k)`` at
+    most ``speed``) inside the plate's outline (``|x| <= half_x`` and ``|y| <= half_y`` along the
+    plate's axes), and whether any is low and slow outside it. A point not seen (NaN) is never
+    low. Numpy statement: ``low = (h <= height) & (speeds <= speed)``, ``inside = low &
+    (abs(x) <= half_x) & (abs(y) <= half_y)``, ``outside = low & ~inside``, each ``.any()``."""
+    axes, centre, normal, half_x, half_y = plate
     inside = outside = False
     for f in range(start, end):
         for j in range(points.shape[1]):

@@ -48,16 +48,17 @@ def _unwrap_cardan(out: np.ndarray, convention: str) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _angle_plan(bodies: tuple[BodyIndex, ...], joints: tuple[JointIndex, ...], convention: str
-                ) -> tuple:
-    """The arguments of :func:`kernels.joint_angles` for a layout and convention."""
+                ) -> kernels.AnglePlan:
+    """The :class:`kernels.AnglePlan` of a layout and convention."""
     check_convention(convention, "convention")
     seq = convention.split(":", 1)[1] if convention != "paper" else ""
     entries = PAPER_ENTRIES if not seq else cardan_entries(seq)
-    return (np.array([b.frame for b in bodies], dtype=np.intp).reshape(-1, 3),
-            np.array([j.reference for j in joints], dtype=np.intp),
-            np.array([j.moving for j in joints], dtype=np.intp),
-            np.array(entries, dtype=np.intp), not seq, cardan_parity(seq) if seq else 1.0,
-            np.array([j.signs for j in joints], dtype=np.float64).reshape(-1, 3))
+    return kernels.AnglePlan(
+        np.array([b.frame for b in bodies], dtype=np.intp).reshape(-1, 3),
+        np.array([j.reference for j in joints], dtype=np.intp),
+        np.array([j.moving for j in joints], dtype=np.intp),
+        np.array(entries, dtype=np.intp), not seq, cardan_parity(seq) if seq else 1.0,
+        np.array([j.signs for j in joints], dtype=np.float64).reshape(-1, 3))
 
 
 def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[JointIndex], *,
@@ -71,7 +72,7 @@ def joint_angles_cm(markers: np.ndarray, bodies: list[BodyIndex], joints: list[J
     plan = _angle_plan(tuple(bodies), tuple(joints), convention)
     m = np.ascontiguousarray(markers, dtype=np.float64)
     out = np.empty((m.shape[0], len(joints), 3))       # time first in memory: a view of it
-    kernels.joint_angles(m, *plan, out)  # type: ignore[call-arg]  # component-major; numba's Dispatcher is untyped
+    kernels.joint_angles(m, plan, out)
     cm = out.transpose(1, 2, 0)
     return _unwrap_cardan(cm, convention) if unwrap else cm
 

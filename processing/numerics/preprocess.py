@@ -271,9 +271,10 @@ def _rigid_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, bo
     """Rebuild a body's missing markers by rigid fit wherever three physical markers remain,
     among ``frames`` (:func:`kernels.rigid_fill`); returns the frames still missing some."""
     idx = np.asarray(list(body.markers) + list(body.virtual), dtype=np.intp)
-    return kernels.rigid_fill(markers, present, method, idx, len(body.markers),
-                              np.ascontiguousarray(geom, dtype=np.float64), float(tol_mm), rms_out,
-                              body_col, RIGID_FIT, frames)
+    return kernels.rigid_fill(kernels.Filling(markers, present, method),
+                              kernels.BodyShape(idx, len(body.markers),
+                                                np.ascontiguousarray(geom, dtype=np.float64)),
+                              float(tol_mm), rms_out, body_col, RIGID_FIT, frames)
 
 
 def pose_from_three(markers: np.ndarray, bodies: list[BodyIndex],
