@@ -15,15 +15,15 @@ Each piece of the daemon's state has one owner: the trial book (:mod:`.trials`) 
 recording, the event stream (:mod:`.eventstream`) the events posted and published, the
 subscribers' reports their counts; the command handlers get those, never the daemon.
 
-The stream lock keeps the publisher, the journal and the trial boundaries in one order: events
-go out before the next frame, so a trial holds exactly the frames published between its events.
+The stream (:mod:`.stream`) keeps the publisher, the journal and the trial boundaries in one
+order under its lock: events go out before the next frame, so a trial holds exactly the frames
+published between its events.
 
 Trial start and stop are events on the bus and in the journal, in sequence with the frames.
 """
 
 from __future__ import annotations
 
-import collections
 import logging
 import queue
 import threading
@@ -39,16 +39,16 @@ from mocaplab.shared.errors import BusError, MocapError
 
 from ...bus import schema
 from ...bus.journal import JournalWriter
-from ...bus.messages import TOPIC_EVENT, TOPIC_FRAME, encode_frames
+from ...bus.messages import TOPIC_EVENT
 from ...bus.security import Authenticator, Curve, secure
 from ...bus.sockets import Publisher
-from ...protocol.frame import FrameBlock
 from ...tracker.backend import Backoff, TrackerBackend
 from .commands import Commands, Parts, stop_event
 from .eventstream import EventStream
 from .landmarks import SessionLandmarks, SubjectBooks
+from .stream import RecentFrames, Stream
 from .subscribers import SubscriberReports
-from .trials import JOURNAL, TrialBook
+from .trials import TrialBook
 
 log = logging.getLogger(__name__)
 
@@ -67,39 +67,6 @@ class DaemonSettings:
     # landmarks sheets give a subject's landmarks when this session has digitised none
 
 
-def give_sinks(sinks: list, frames: list) -> None:
-    """Each frame to each sink; a sink that fails is dropped from ``sinks`` (and said), never
-    the stream."""
-    for sink in tuple(sinks):
-        try:
-            for frame in frames:
-                sink(frame)
-        except Exception as exc:  # a sink's failure must not stop the stream
-            sinks.remove(sink)    # (a copy is iterated: the next sink still runs)
-            log.error("frame sink %s failed and is dropped: %s", sink, exc)
-
-
-class RecentFrames:
-    """The last frames, for digitisation: the still window and a second more (``span_ns``), as
-    the blocks they came in (arrays: nothing for the garbage collector to walk)."""
-
-    def __init__(self, span_ns: int) -> None:
-        self.span_ns = span_ns
-        self.blocks: collections.deque = collections.deque(maxlen=20_000)
-
-    def add(self, block: FrameBlock) -> None:
-        self.blocks.append(block)
-        newest = int(block.t_host_ns[-1])
-        while newest - int(self.blocks[0].t_host_ns[-1]) > self.span_ns:
-            self.blocks.popleft()
-
-    def since(self, since_ns: int) -> list:
-        """The frames received since ``since_ns`` (host monotonic clock), for a landmark's
-        capture (from any thread: the blocks are copied first)."""
-        return [f for block in list(self.blocks) if int(block.t_host_ns[-1]) >= since_ns
-                for f in block.frames() if f.t_host_ns >= since_ns]
-
-
 class Daemon:
     """Run with :meth:`start`; :meth:`stop` (or a ``shutdown`` request) ends it cleanly."""
 
@@ -109,22 +76,14 @@ class Daemon:
         self.tracker = tracker
         self.settings = settings or DaemonSettings()
         self.context = zmq.Context()
-        self._stream_lock = threading.Lock()   # publisher, journal and boundaries, in order
-        self._stream_closed = False            # the journal is closed: nothing more goes out
+        self.stream: Stream | None = None      # what goes out, in order: set by start()
         self.stopping = threading.Event()
         # events out in stream order, before the next frame; kept as published
         self.events = EventStream(
             gone=lambda: self.stopping.is_set() and not self._alive("daemon-stream"))
         self.trials = TrialBook()
-        self._trial_open = False               # stream lock: between trial_start and stop
-        self._trial_first: int | None = None   # stream lock: the open trial's first frame
-        self.counters = {"frames": 0, "journal_errors": 0}
         self.frame_sinks: list = []            # callables given each frame after it is out
         self.link = "connecting"
-        self.last_frame: int | None = None
-        self.publisher: Publisher | None = None
-        self.journal: JournalWriter | None = None
-        self.journal_path: Path | None = None
         self.control_endpoint = ""
         self.authenticator: Authenticator | None = None
         self._threads: list[threading.Thread] = []
@@ -140,18 +99,31 @@ class Daemon:
             landmarks=self.landmarks, reports=self.reports, recent=self.recent,
             config=self.config, settings=self.settings, stopping=self.stopping))
 
+    @property
+    def publisher(self) -> Publisher | None:
+        return self.stream.publisher if self.stream is not None else None
+
+    @property
+    def journal(self) -> JournalWriter | None:
+        return self.stream.journal if self.stream is not None else None
+
+    @property
+    def journal_path(self) -> Path | None:
+        return self.stream.journal_path if self.stream is not None else None
+
     # --- life cycle -------------------------------------------------------------------------
 
     def start(self) -> "Daemon":
         s = self.settings
         s.journal_dir.mkdir(parents=True, exist_ok=True)
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-        self.journal_path = s.journal_dir / f"{stamp}-{time.time_ns() % 1_000_000:06d}.journal"
-        self.journal = JournalWriter(self.journal_path, background=True)  # fsync off the stream
+        journal_path = s.journal_dir / f"{stamp}-{time.time_ns() % 1_000_000:06d}.journal"
+        journal = JournalWriter(journal_path, background=True)  # fsync off the stream
         if s.curve is not None and s.curve.authorized is not None:
             self.authenticator = Authenticator(self.context, s.curve)   # before any bind
-        self.publisher = Publisher(s.bus, context=self.context, curve=s.curve,
-                                   insecure=s.insecure)
+        publisher = Publisher(s.bus, context=self.context, curve=s.curve, insecure=s.insecure)
+        self.stream = Stream(publisher, journal, journal_path, trials=self.trials,
+                             events=self.events, recent=self.recent, frame_sinks=self.frame_sinks)
         control = self.context.socket(zmq.ROUTER)
         control.linger = 0
         try:
@@ -159,8 +131,8 @@ class Daemon:
             control.bind(s.control)
         except (zmq.ZMQError, BusError) as exc:
             control.close()
-            self.publisher.close()
-            self.journal.close()
+            publisher.close()
+            journal.close()
             if self.authenticator is not None:
                 self.authenticator.stop()
             raise BusError(f"cannot bind the control socket {s.control}: {exc}") from None
@@ -171,8 +143,8 @@ class Daemon:
             t = threading.Thread(target=target, name=name, args=args)
             self._threads.append(t)
             t.start()
-        log.info("bus %s, control %s, journal %s", self.publisher.endpoint,
-                 self.control_endpoint, self.journal_path)
+        log.info("bus %s, control %s, journal %s", publisher.endpoint, self.control_endpoint,
+                 journal_path)
         return self
 
     def wait_ready(self, timeout_s: float) -> bool:
@@ -214,6 +186,10 @@ class Daemon:
     # --- threads ----------------------------------------------------------------------------
 
     def _read(self) -> None:
+        """The reader: the tracker's frames into the stream, the tracker waited for (and taken
+        up again) however long it is gone."""
+        stream = self.stream
+        assert stream is not None
         backoff = Backoff(*self.tracker.settings.backoff_s)
         while not self.stopping.is_set():
             try:
@@ -236,122 +212,39 @@ class Daemon:
                 self.stopping.wait(backoff.failed())
                 continue
             self._ready.set()
-            with self._stream_lock:
-                if self._stream_closed:
-                    break
-                self._emit_events()              # posted before these frames: out before them
-                for block in blocks:
-                    self._frames(block)
-
-    def _emit(self, parts: list[bytes], *, flush: bool = False) -> None:
-        """Journal (and with ``flush`` write it to disk), then publish. The journal reaches the
-        disk in fsynced chunks, written by the journal's own thread so that the stream never
-        waits for the disk; a SIGKILL can lose the chunks not yet on disk (at most 200 records
-        or 0.25 s each, normally the last one) after subscribers saw them; with ``flush``
-        (events) nothing published before is lost."""
-        assert self.journal is not None and self.publisher is not None
-        try:
-            self.journal.append(parts)
-            if flush:
-                self.journal.flush()
-        except OSError as exc:
-            self.counters["journal_errors"] += 1
-            reason = f"cannot write the journal {self.journal_path}: {exc}"
-            self.trials.refuse(JOURNAL, reason)
-            log.error("%s", reason)
-        self.publisher.send(parts)
+            if not stream.take(blocks):
+                break
 
     def _keep_stream(self) -> None:
         """The stream keeper: events posted while no frame comes, a status every period; at
         the end, once the reader has exited, what is left, and the journal closed, flushed."""
-        pub = self.publisher
-        assert pub is not None and self.journal is not None
+        stream = self.stream
+        assert stream is not None
         try:
             next_status = time.monotonic()
             while not self.stopping.is_set():
                 self.events.posted.wait(max(0.0, min(0.05, next_status - time.monotonic())))
                 self.events.posted.clear()
-                with self._stream_lock:
-                    self._emit_events()
-                    if time.monotonic() >= next_status:
-                        pub.status(self.status())
-                        next_status = time.monotonic() + self.settings.status_period_s
+                due = time.monotonic() >= next_status
+                stream.tick(self.status if due else None)
+                if due:
+                    next_status = time.monotonic() + self.settings.status_period_s
             reader = self._thread("daemon-reader")
             if reader is not None:
                 reader.join(self.STOP_JOIN_S)
         finally:
-            with self._stream_lock:
-                self._stream_closed = True
-                try:
-                    self._emit_events()
-                finally:
-                    self.journal.close()
-
-    def _frames(self, block: FrameBlock) -> None:
-        """Frames read together out as one message (under the stream lock): split where a
-        scheduled stop falls inside them, the stop published between the two parts."""
-        due = self.trials.due(block.frame_number) if self._trial_open else None
-        if due is not None:                     # the scheduled stop: before the first past it
-            first_past, trial = due
-            if first_past:
-                self._frames_out(block.rows(slice(0, first_past)))
-            self._emit_event(stop_event(trial), None)
-            block = block.rows(slice(first_past, None))
-        self._frames_out(block)
-
-    def _frames_out(self, block: FrameBlock) -> None:
-        """Journaled and published, then given to the frame sinks."""
-        pub = self.publisher
-        assert pub is not None
-        n = len(block)
-        self.counters["frames"] += n
-        self.last_frame = int(block.frame_number[-1])
-        self.recent.add(block)
-        if self._trial_open and self._trial_first is None:
-            self._trial_first = int(block.frame_number[0])
-        self._emit(encode_frames(block, pub.next_seq(TOPIC_FRAME, n)))
-        if self.frame_sinks:                     # LSL: after the bus, never in its way
-            give_sinks(self.frame_sinks, block.frames())
-
-    def _emit_events(self) -> None:
-        """Events go out in sequence with the frames: each names the last frame published
-        before it (``frame_seq``, ``after_frame``) and the journal that holds them. A trial holds
-        exactly the frames published between its start and stop events, so its boundaries are
-        decided here, in stream order: ``trial_stop`` carries the trial's ``first_frame`` and
-        ``last_frame`` (None when it holds no frame), and so does the reply to ``stop_trial``."""
-        for event, waiter in self.events.waiting():
-            self._emit_event(event, waiter)
-
-    def _emit_event(self, event: schema.AnyEvent, waiter) -> None:
-        pub = self.publisher
-        assert pub is not None
-        assert self.journal is not None
-        stamps: dict = {}
-        if isinstance(event, schema.TrialStart):
-            self._trial_open, self._trial_first = True, None
-        elif isinstance(event, schema.TrialStop):
-            held = self._trial_first is not None
-            stamps = {"first_frame": self._trial_first,
-                      "last_frame": self.last_frame if held else None}
-            self._trial_open, self._trial_first = False, None
-        seq = pub.next_seq(TOPIC_EVENT)
-        out = schema.published(event, v=schema.EVENTS_VERSION, seq=seq,
-                               frame_seq=pub.seq[TOPIC_FRAME], after_frame=self.last_frame,
-                               journal=str(self.journal_path),
-                               journal_offset=self.journal.size, **stamps)
-        # flushed: a trial's frames are on disk before anyone hears of its end
-        self._emit([TOPIC_EVENT, schema.encode_event(out)], flush=True)
-        self.events.published(out, waiter)
+            stream.close()
 
     def status(self) -> schema.Status:
         """The daemon's state: what ``status`` answers, and the stream publishes every period."""
         st = self.tracker.stats
         trial = self.trials.current
+        stream = self.stream
         pub = self.publisher
         return schema.Status(
             link="recovering" if self.tracker.recovering else self.link,
-            rate_hz=self.tracker.rate_hz, frames=self.counters["frames"],
-            last_frame=self.last_frame, skipped=st.skipped, repeated=st.repeated,
+            rate_hz=self.tracker.rate_hz, frames=stream.frames if stream else 0,
+            last_frame=stream.last_frame if stream else None, skipped=st.skipped, repeated=st.repeated,
             crc_errors=st.crc_errors, timeouts=st.timeouts, reconnects=st.reconnects,
             dropped=schema.Dropped(publisher=pub.dropped if pub else 0,
                                    subscribers=self.reports.by_class()),
