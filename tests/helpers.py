@@ -323,3 +323,19 @@ def tracker_settings(**fields):
     own = {k: v for k, v in fields.items() if k in ndi}
     return TrackerSettings(**{k: v for k, v in fields.items() if k not in ndi},
                            ndi=NdiSettings(**own))
+
+
+def decode_frame(parts: list[bytes], header: dict | None = None) -> tuple[int, Frame]:
+    """``(seq, Frame)`` of a one-frame ``frame.`` message (the tests' reading of what the
+    daemon's bus and journal carry: the product decodes whole blocks)."""
+    from mocaplab.acquisition.bus.messages import decode_frames
+
+    seq, block = decode_frames(parts, header)
+    assert len(block) == 1, f"frame message {seq} holds {len(block)} frames, not one"
+    return seq, block.frames()[0]
+
+
+def to_local(rotation: np.ndarray, origin: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Lab points ``(n, k, 3)`` into body coordinates ``R^T (p - o)``: the inverse of
+    ``rigid.to_lab``, which the product needs only one way."""
+    return np.einsum("nji,nkj->nki", rotation, points - origin[:, None, :])

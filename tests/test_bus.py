@@ -7,13 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocaplab.acquisition.bus.messages import TOPIC_FRAME, TOPIC_STATUS, decode_frame, encode_frame
+from mocaplab.acquisition.bus.messages import TOPIC_FRAME, TOPIC_STATUS, encode_frame
 from mocaplab.acquisition.bus.security import Curve, make_keys
 from mocaplab.acquisition.bus.sockets import Publisher, Subscriber
 from mocaplab.shared.addresses import is_loopback
 from mocaplab.shared.errors import BusError
 
-from helpers import same_frame, sample_frame, subscribed
+from helpers import decode_frame, same_frame, sample_frame, subscribed
 
 
 @settings(max_examples=50, deadline=None)

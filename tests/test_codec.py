@@ -18,7 +18,6 @@ from mocaplab.acquisition.protocol.codec import (
     encode_ascii_reply,
     encode_binary_reply,
     encode_command,
-    encode_long_reply,
     encode_stream,
     parse_command,
 )
@@ -228,3 +227,13 @@ def test_fast_crc_equals_bitwise_definition(blob):
 
     assert crc16(blob) == crc16_reference(blob)
     assert crc16(bytearray(blob)) == crc16_reference(blob)
+
+
+def encode_long_reply(body: bytes) -> bytes:
+    """A reply in the long form (``C8 A5``, a 32-bit length, the body, no CRCs), which a device
+    may send and the decoder must take; the simulator never sends one."""
+    import struct
+
+    from mocaplab.acquisition.protocol.codec import LONG_START
+
+    return LONG_START + struct.pack("<I", len(body)) + body

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from mocaplab.acquisition.bus.journal import JournalTail, JournalWriter, read_journal
-from mocaplab.acquisition.bus.messages import decode_frame, encode_frame
+from mocaplab.acquisition.bus.messages import encode_frame
 
-from helpers import same_frame, sample_frame
+from helpers import decode_frame, same_frame, sample_frame
 
 
 def test_round_trip(tmp_path):

@@ -285,3 +285,31 @@ def test_the_whole_exception_tree_is_in_one_module():
                 bases = {b.id for b in node.bases if isinstance(b, ast.Name)}
                 assert not bases & (tree | {"Exception"}), \
                     f"{path}: exception {node.name} belongs in mocaplab/shared/errors.py"
+
+
+# public names the package itself does not call, on purpose: the Dask workers' preload hook,
+# what the benchmarks drive (a reply's refusal, the general BX parser, a C3D's plates alone), and
+# the numpy statements the tests hold the compiled kinetics to (the commands are entry points)
+CALLED_FROM_OUTSIDE = {"dask_setup", "is_refusal", "parse_bx", "read_c3d_plates", "inertia_tensor",
+                       "angular_velocity"}
+
+
+def test_no_code_is_there_for_the_tests_alone():
+    """A public function or class of the package is used by the package (or is a command, or
+    listed above with its reason): code only the tests call moves to the tests or goes."""
+    import collections
+    import re
+
+    texts = {path: path.read_text(encoding="utf-8") for path in all_modules().values()}
+    words = collections.Counter(re.findall(r"\w+", "\n".join(texts.values())
+                                           + (ROOT / "pyproject.toml").read_text()))
+    idle = []
+    for path, text in texts.items():
+        for node in ast.parse(text).body:
+            if isinstance(node, ast.FunctionDef | ast.ClassDef) and not node.name.startswith("_"):
+                name = node.name
+                if name.endswith("_command") or name in CALLED_FROM_OUTSIDE:
+                    continue
+                if words[name] <= 1:
+                    idle.append(f"{path.relative_to(ROOT)}: {name}")
+    assert not idle, idle

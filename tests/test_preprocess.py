@@ -151,7 +151,9 @@ def test_reference_geometry_is_the_median_of_each_markers_body_frame_offsets():
     """Against numpy's own nanmedian of the offsets along the technical axes, frames where a
     frame marker or the marker itself is missing left out."""
     from mocaplab.processing.numerics.preprocess import clean, reference_geometry
-    from mocaplab.processing.numerics.rigid import technical_frame, to_local
+    from mocaplab.processing.numerics.rigid import technical_frame
+
+    from helpers import to_local
 
     t, truth = moving_plate(n=9000)
     rng = np.random.default_rng(3)

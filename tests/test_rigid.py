@@ -5,7 +5,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from mocaplab.processing.numerics.rigid import rigid_fit, technical_frame, to_lab, to_local
+from mocaplab.processing.numerics.rigid import rigid_fit, technical_frame, to_lab
+
+from helpers import to_local
 
 
 def test_technical_frame_hand_worked():

@@ -17,13 +17,10 @@ from mocaplab.acquisition.protocol.replies import (
     encode_phsr,
     parse_apirev,
     parse_get,
-    parse_getinfo,
     parse_phinf,
     parse_phrq,
     parse_phsr,
-    parse_sflist,
     parse_ver,
-    warning_code,
 )
 from mocaplab.acquisition.protocol.tracking import (
     HANDLE_DISABLED,
@@ -185,13 +182,9 @@ def test_setup_replies():
     assert ver["NDI S/N"] == "P9-00001" and ver["type"].startswith("Polaris Vega")
     assert parse_get("Param.Tracking.Frame Frequency=60\nDevice.Type.0=PS") == {
         "Param.Tracking.Frame Frequency": "60", "Device.Type.0": "PS"}
-    gi = parse_getinfo("Param.Tracking.Frame Frequency=60;Int;RW;20;400;;Frame rate in Hz")
-    assert gi["Param.Tracking.Frame Frequency"].maximum == "400"
-    assert parse_sflist("00000003", 0x00) == 3 and parse_sflist("6", 0x02) == 6
     with pytest.raises(DeviceError) as err:
         check_reply("ERROR0C", "BX:0801")
     assert err.value.code == 0x0C and "current mode" in err.value.meaning
-    assert warning_code("WARNING02") == 2 and warning_code("OKAY") is None
 
 
 def test_quaternion_matrix_round_trip():
@@ -204,9 +197,7 @@ def test_quaternion_matrix_round_trip():
     assert np.isnan(quaternion_to_matrix(np.full(4, np.nan))).all()
 
 
-def test_get_and_getinfo_errors_name_the_line():
+def test_get_errors_name_the_line():
     with pytest.raises(ProtocolError, match="GET line 'broken' has no '='") as err:
         parse_get("a=1\nbroken")
     assert err.value.offset == 4
-    with pytest.raises(ProtocolError, match="3 of 7 fields"):
-        parse_getinfo("x=1;Int;RW")

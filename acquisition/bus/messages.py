@@ -212,14 +212,6 @@ def decode_frames(parts: list[bytes], header: dict | None = None) -> tuple[int, 
     return int(header["seq"]), FrameBlock(lay, ints, floats, strays)
 
 
-def decode_frame(parts: list[bytes], header: dict | None = None) -> tuple[int, Frame]:
-    """``(seq, Frame)`` of a one-frame ``frame.`` message."""
-    seq, block = decode_frames(parts, header)
-    if len(block) != 1:
-        raise BusError(f"frame message {seq} holds {len(block)} frames, not one")
-    return seq, block.frames()[0]
-
-
 def _decode_frame_v1(parts: list[bytes], header: dict) -> tuple[int, FrameBlock]:
     """A schema-1 ``frame.`` message (one frame, its bodies' states in the header)."""
     if len(parts) != 6:

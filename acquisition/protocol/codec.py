@@ -194,11 +194,6 @@ def encode_binary_reply(body: bytes) -> bytes:
     return head + struct.pack("<H", crc16(head)) + body + struct.pack("<H", crc16(body))
 
 
-def encode_long_reply(body: bytes) -> bytes:
-    """``C8 A5`` and a 32-bit length, then the body (the long form has no CRCs)."""
-    return LONG_START + struct.pack("<I", len(body)) + body
-
-
 def encode_stream(stream_id: str, packet: bytes) -> bytes:
     """Wrap an encoded reply as a streamed packet of ``stream_id``."""
     ident = stream_id.encode("ascii")

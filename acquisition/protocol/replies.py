@@ -42,15 +42,6 @@ def check_reply(text: str, command: str = "") -> str:
     return text
 
 
-def warning_code(text: str) -> int | None:
-    """The xx of ``WARNINGxx``, or None for ``OKAY``."""
-    if text.startswith("WARNING"):
-        return _hex(text, 7, 2, "warning code")
-    if text == "OKAY":
-        return None
-    raise ProtocolError(f"expected OKAY or WARNINGxx, got {text[:20]!r}", offset=0)
-
-
 def parse_phsr(text: str) -> list[tuple[int, int]]:
     """``[(handle, port status)]`` from ``nn`` then ``hh sss`` per handle."""
     n = _hex(text, 0, 2, "handle count")
@@ -192,49 +183,3 @@ def parse_get(text: str) -> dict[str, str]:
 
 def encode_get(values: dict[str, str]) -> str:
     return "\n".join(f"{k}={v}" for k, v in values.items())
-
-
-@dataclass(frozen=True)
-class ParameterInfo:
-    """One GETINFO line: ``name=value;type;attribute;min;max;enumeration;description``."""
-
-    value: str
-    type: str
-    attribute: str
-    minimum: str
-    maximum: str
-    enumeration: str
-    description: str
-
-    def encode(self, name: str) -> str:
-        return (f"{name}={self.value};{self.type};{self.attribute};{self.minimum};{self.maximum};"
-                f"{self.enumeration};{self.description}")
-
-
-def parse_getinfo(text: str) -> dict[str, ParameterInfo]:
-    out: dict[str, ParameterInfo] = {}
-    for name, rest, pos in _assignments(text, "GETINFO"):
-        parts = rest.split(";", 6)
-        if len(parts) != 7:
-            raise ProtocolError(f"GETINFO line for {name!r} has {len(parts)} of 7 fields",
-                                offset=pos)
-        out[name] = ParameterInfo(*parts)
-    return out
-
-
-def parse_sflist(text: str, option: int) -> int | list[str]:
-    """SFLIST: option 00 feature bits (8 hex), 01/02/04 a count, 03 the volume descriptors."""
-    if option == 0x00:
-        return _hex(text, 0, 8, "feature bits")
-    if option in (0x01, 0x02, 0x04):
-        if not text or any(ch not in HEX for ch in text):
-            raise ProtocolError(f"SFLIST count {text!r} is not hex", offset=0)
-        return int(text, 16)
-    if option == 0x03:
-        n = _hex(text, 0, 1, "volume count")
-        vols = [text[1 + 74 * i:1 + 74 * (i + 1)] for i in range(n)]
-        if any(len(v) < 74 for v in vols):
-            raise ProtocolError(f"{n} volumes need {1 + 74 * n} characters, got {len(text)}",
-                                offset=len(text))
-        return vols
-    raise ProtocolError(f"SFLIST option {option:02X} is not known")

@@ -72,11 +72,6 @@ def technical_frame(origin: np.ndarray, x_point: np.ndarray, plane_point: np.nda
     return np.stack([np.moveaxis(a, 0, -1) for a in axes], axis=-1)
 
 
-def to_local(rotation: np.ndarray, origin: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Lab points ``(n, k, 3)`` into body coordinates ``R^T (p - o)``."""
-    return np.einsum("nji,nkj->nki", rotation, points - origin[:, None, :])
-
-
 def to_lab(rotation: np.ndarray, origin: np.ndarray, local: np.ndarray) -> np.ndarray:
     """Body coordinates ``(k, 3)`` or ``(n, k, 3)`` into lab points ``R g + o``, shape (n, k, 3)."""
     if local.ndim == 2:

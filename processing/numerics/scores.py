@@ -36,9 +36,3 @@ def leave_one_out(curves: np.ndarray) -> np.ndarray:
     n = c.shape[0]
     others = (c.sum(axis=0)[None] - c) / (n - 1)
     return gvs(c, others)
-
-
-def z_score(value: np.ndarray, distribution: np.ndarray) -> np.ndarray:
-    """``value`` as a z against a distribution along axis 0 (mean, sample SD)."""
-    d = np.asarray(distribution, dtype=float)
-    return (np.asarray(value, dtype=float) - d.mean(axis=0)) / d.std(axis=0, ddof=1)
