@@ -80,6 +80,17 @@ def test_a_tracker_without_tools_is_reported_by_the_simulator_and_the_daemon(tmp
         assert sim.stop(30) == 0
 
 
+def aimed(daemon, device, landmark: str) -> None:
+    """The simulated pointer onto ``landmark``, and the first frame the device made after it
+    published: frames already on their way (at the old spot) are out before a capture starts."""
+    from helpers import receive
+
+    device.replay.aim(landmark)
+    made = device.replay.frame_number()
+    receive(daemon.publisher.endpoint, context=daemon.context,
+            until=lambda m: m.frame.frame_number > made)
+
+
 def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon):
     """The operator captured VRASIS, then VLASIS without moving the pointer: VLASIS was saved at
     VRASIS's coordinates. Now it is refused with the distance; pointed at, it is taken."""
@@ -88,7 +99,7 @@ def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon)
     from mocaplab.shared.errors import RequestError
 
     device = daemon.tracker.transport.peer.device
-    device.replay.aim("VRASIS")
+    aimed(daemon, device, "VRASIS")
     first = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VRASIS"})
     assert first["ok"], first
     same = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})
@@ -97,8 +108,9 @@ def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon)
     assert gap < 1.0                                    # the same spot, to the pointer's noise
     again = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VRASIS"})
     assert again["ok"]                                  # the same landmark again replaces it
-    device.replay.aim("VLASIS")
-    assert request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})["ok"]
+    aimed(daemon, device, "VLASIS")
+    taken = request(daemon, {"cmd": "digitize", "subject": "G3", "landmark": "VLASIS"})
+    assert taken["ok"], taken
     far = Capture("VRASIS", "Pelvis", (900.0, 600.0, 0.0), 10, 0.1)
     with pytest.raises(RequestError, match="1082 mm from the origin of Pelvis"):
         check_plausible(far, {}, Pointer(max_reach_mm=1000.0))
