@@ -21,7 +21,7 @@ from ..numerics.dynamics import DE_LEVA_1996, G
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
 from ..numerics.plates import frame_samples
 from ..numerics.preprocess import fill_gaps
-from ..numerics.signal import cutoff_problem, lowpass, sample_rate_hz
+from ..numerics.signal import cutoff_applies, cutoff_problem, lowpass, sample_rate_hz
 from ..records import ForcePlate, Trial
 
 FORCE_PLATE = "force_plate"
@@ -184,9 +184,12 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
         cop, free = np.zeros((n, 3)), np.zeros((n, 3))
         poly = np.empty(0) if geometry.kind != 3 or geometry.cop_poly is None else \
             np.ascontiguousarray(geometry.cop_poly, dtype=np.float64)
+        frame = kernels.PlateFrame(geometry.axes, geometry.centre, poly)
+        loads = kernels.PlateLoads(force, moment, cop, free)
+        filtered = cutoff_applies(k.cutoff_hz, arate)
         for a, b in _windows(normal, k.threshold_n, int(np.ceil(WINDOW_S * rate)), n):
             f_win, m_win = p.force[a * spf:b * spf], p.moment[a * spf:b * spf]
-            if cutoff_problem(k.cutoff_hz, arate) is None:   # the six channels side by side
+            if filtered:                        # the six channels side by side, in one pass
                 both = np.empty((len(f_win), 6))
                 both[:, :3], both[:, 3:] = f_win, m_win
                 both = lowpass(both, arate, cutoff_hz=k.cutoff_hz)
@@ -194,9 +197,8 @@ def _frame_plates(trial: Trial, k: Kinetics, n: int, rate: float) -> list[FrameP
             # the contacts are the measured force's; inside one, the filtered load's point is
             # taken down to a near-zero load (the filter smooths the contact's first frames)
             kernels.plate_frames(np.asarray(f_win, dtype=np.float64),
-                                 np.asarray(m_win, dtype=np.float64), spf,
-                                 kernels.PlateFrame(geometry.axes, geometry.centre, poly),
-                                 MIN_LOAD_N, a, kernels.PlateLoads(force, moment, cop, free))
+                                 np.asarray(m_win, dtype=np.float64), spf, frame, MIN_LOAD_N, a,
+                                 loads)
         out.append(FramePlate(p, measured, force, cop, free))
     return out
 

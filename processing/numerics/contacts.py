@@ -61,13 +61,17 @@ def loaded_runs(normal_force: np.ndarray, threshold_n: float) -> list[tuple[int,
     return list(zip(starts[:runs].tolist(), ends[:runs].tolist()))
 
 
-def _judge(geometry: PlateGeometry, feet: dict[str, np.ndarray], speeds: dict[str, np.ndarray],
-           start: int, end: int, up: np.ndarray, height_mm: float, speed_mm_s: float
-           ) -> tuple[str | None, str]:
+def _outline(geometry: PlateGeometry, up: np.ndarray) -> kernels.PlateOutline:
+    """The plate's surface for :func:`kernels.foot_over_plate`, its normal pointing ``up``."""
     hx, hy = geometry.half_sizes
     axes = geometry.axes
     normal = np.ascontiguousarray(axes[:, 2] if axes[:, 2] @ up > 0 else -axes[:, 2])
-    outline = kernels.PlateOutline(axes, geometry.centre, normal, float(hx), float(hy))
+    return kernels.PlateOutline(axes, geometry.centre, normal, float(hx), float(hy))
+
+
+def _judge(outline: kernels.PlateOutline, feet: dict[str, np.ndarray],
+           speeds: dict[str, np.ndarray], start: int, end: int, height_mm: float,
+           speed_mm_s: float) -> tuple[str | None, str]:
     on: list[str] = []
     for side, points in feet.items():
         inside, outside = kernels.foot_over_plate(points, speeds[side], start, end, outline,
@@ -122,6 +126,7 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
     speeds = {side: point_speeds(p, time_s, weights=weights) for side, p in feet.items()}
     out: list[Contact] = []
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):
+        outline = _outline(geometry, up)
         for start, end in loaded_runs(fn, threshold_n):
             if by_hand and k in by_hand:
                 side = by_hand[k]
@@ -135,7 +140,7 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
             if end == n:
                 out.append(Contact(k, start, end, None, CUT_AT_END))
                 continue
-            judged, reason = _judge(geometry, feet, speeds, start, end, up, height_mm, speed_mm_s)
+            judged, reason = _judge(outline, feet, speeds, start, end, height_mm, speed_mm_s)
             out.append(Contact(k, start, end, judged, reason))
     return out
 

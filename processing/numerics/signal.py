@@ -70,12 +70,18 @@ def _butterworth(n_pass: int, wn: float) -> tuple[np.ndarray, np.ndarray]:
 MAX_CUTOFF_FRACTION = 0.4   # a low-pass cut-off at most this fraction of the sampling rate
 
 
+def cutoff_applies(cutoff_hz: float, rate_hz: float) -> bool:
+    """Whether a low-pass at ``cutoff_hz`` is applied to samples at ``rate_hz``: the one rate
+    rule (:func:`cutoff_problem` says why not)."""
+    return cutoff_hz <= MAX_CUTOFF_FRACTION * rate_hz
+
+
 def cutoff_problem(cutoff_hz: float, rate_hz: float) -> str | None:
     """Why a low-pass at ``cutoff_hz`` is not applied to samples at ``rate_hz`` (None when it
     is): the one rate rule of every filter mocaplab runs (the markers', the kinetics' markers
     and the force plates'). Above :data:`MAX_CUTOFF_FRACTION` of the rate a zero-lag
     Butterworth's pre-warped cut-off nears Nyquist, where it no longer low-passes."""
-    if cutoff_hz <= MAX_CUTOFF_FRACTION * rate_hz:
+    if cutoff_applies(cutoff_hz, rate_hz):
         return None
     return (f"cut-off {cutoff_hz:g} Hz is above {MAX_CUTOFF_FRACTION:.0%} of the {rate_hz:g} Hz "
             f"rate")
