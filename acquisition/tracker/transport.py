@@ -103,15 +103,18 @@ class TcpTransport:
         self.sock.setblocking(False)
 
     def write(self, data: bytes) -> None:
+        if self.sock.fileno() < 0:
+            raise TransportError(f"{self.where}: the link is closed")
         try:
             self.sock.setblocking(True)
             self.sock.sendall(data)
+            self.sock.setblocking(False)
         except OSError as exc:
             raise TransportError(f"{self.where}: write failed: {exc.strerror or exc}") from None
-        finally:
-            self.sock.setblocking(False)
 
     def read(self, timeout_s: float) -> bytes:
+        if self.sock.fileno() < 0:
+            raise TransportError(f"{self.where}: the link is closed")
         try:
             ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
             if not ready:

@@ -201,9 +201,11 @@ class Daemon:
                         log.warning("tracker: answering")
                     self.link = "up"
                 blocks = self.tracker.read_blocks()
-            except MocapError as exc:
+            except Exception as exc:  # noqa: BLE001 - the daemon never gives up on its tracker
                 if self.stopping.is_set():
                     break                        # interrupted by stop(): not a failure
+                if not isinstance(exc, MocapError):
+                    exc = MocapError(f"{type(exc).__name__}: {exc}")   # said, then retried
                 # a tracker never reached is waited for; one that was there and went is down
                 self.link = "waiting" if self.tracker.waiting else "down"
                 if backoff.failures % 30 == 0:
