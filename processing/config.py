@@ -548,8 +548,12 @@ def _session(r: _TableReader, base: TrialProtocol) -> TrialProtocol:
         if not 1 <= count <= MAX_SESSION_COUNT:
             raise t_r.fail("count", f"must be a whole number from 1 to {MAX_SESSION_COUNT}, "
                                     f"got {count!r}")
-        if any(kind == k for k, _ in steps):
-            raise t_r.fail("type", f"{kind!r} is listed twice; give each trial type once")
+        twice = next((k for k, _ in steps if k.casefold() == kind.casefold()), None)
+        if twice is not None:
+            same = "listed twice" if twice == kind else f"the same as {twice!r} but for case"
+            raise t_r.fail("type", f"{kind!r} is {same}; give each trial type once (a "
+                                   f"workbook's sheets and a population's are one per type, "
+                                   f"whatever the case)")
         t_r.finish()
         steps.append((kind, count))
     s_r.finish()
@@ -564,6 +568,9 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
     g_r = r.sub("gait")
     default = base or Gait()
     types = g_r.names("trial_types", default=list(default.trial_types))
+    if not types:
+        raise g_r.fail("trial_types", "must list at least one trial type (no [gait] section: no "
+                                      "gait analysis)")
     for t in types:
         if not is_trial_type(t):
             raise g_r.fail("trial_types", f"{t!r} is not a trial type ({TRIAL_TYPE_RULE})")
@@ -750,6 +757,10 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
     gait = settings["gait"]
     if gait is not None:
         names = {b.name for b in marker_set["bodies"]}
+        given = table.get("gait", {}).get("pelvis") if isinstance(table.get("gait"), dict) else None
+        if isinstance(given, str) and given not in names:
+            raise ConfigError(f"{source}: gait.pelvis: body {given!r} is not defined in [bodies] "
+                              f"(one name is a body; a list names the markers whose mean it is)")
         for key, body in (("pelvis", gait.pelvis_body), *gait.feet):
             if body is not None and body not in names:
                 raise ConfigError(f"{source}: gait.segments.{key}: body {body!r} is not "

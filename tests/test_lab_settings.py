@@ -105,3 +105,23 @@ def test_trial_types_follow_the_one_rule(text, key):
     with pytest.raises(ConfigError, match=rf"lab\.toml: {re.escape(key)}: .*") as err:
         lab.parse_config(text, source="lab.toml", base=lab.default_config())
     assert TRIAL_TYPE_RULE in str(err.value)
+
+
+@pytest.mark.parametrize("text,key,why", [
+    ("[gait]\ntrial_types = []\n", "gait.trial_types", "at least one"),
+    ('[gait]\npelvis = "Nobody"\n', "gait.pelvis", "'Nobody' is not defined in [bodies]"),
+    ('[session]\ntrials = [{ type = "gait" }, { type = "GAIT" }]\n', "session.trials[1].type",
+     "the same as 'gait' but for case"),
+], ids=["no gait trial type", "a pelvis body the lab has not", "gait and GAIT"])
+def test_gait_and_session_keys_that_cannot_work_are_refused(text, key, why):
+    """Issue 39, item 22: each passed ``lab --check`` and failed later (no gait trial ever, a
+    pelvis of no body, a protocol that never finishes)."""
+    with pytest.raises(ConfigError, match=rf"lab\.toml: {re.escape(key)}: .*{re.escape(why)}"):
+        lab.parse_config(text, source="lab.toml", base=lab.default_config())
+
+
+def test_a_pelvis_of_markers_or_of_a_body_is_taken():
+    base = lab.default_config()
+    assert lab.parse_config('[gait]\npelvis = "Pelvis"\n', source="l", base=base).gait.pelvis == ("Pelvis",)
+    assert lab.parse_config('[gait]\npelvis = ["LASI", "RASI"]\n', source="l",
+                            base=base).gait.pelvis == ("LASI", "RASI")
