@@ -57,3 +57,14 @@ def test_every_allowed_repeat_is_still_a_repeat():
     """The allow-list does not outlive the repeats it excuses."""
     defs = _definitions()
     assert [n for n in ALLOWED if len(defs.get(n, ())) < 2] == []
+
+
+def test_a_case_clash_names_what_clashes():
+    """Issue 39, item 25: ``LOOP01`` beside ``loop05`` used to be said to differ only in case
+    from ``loop05``; it is its trial type that does."""
+    from mocaplab.shared.names import case_clash, clash_reason
+
+    assert case_clash("LOOP01", ["loop05"]) == "loop05"
+    assert clash_reason("LOOP01", "loop05") == (
+        "is of trial type 'LOOP', which differs only in case from the type 'loop' of 'loop05'")
+    assert clash_reason("GAIT01", "gait01") == "differs only in case from 'gait01'"

@@ -64,3 +64,12 @@ def case_clash(name: str, existing: Iterable[str]) -> str | None:
         if other_kind != kind and other_kind.casefold() == kind.casefold():
             return other
     return None
+
+
+def clash_reason(name: str, other: str) -> str:
+    """What ``name`` clashes with in ``other`` (:func:`case_clash`'s answer), one phrase: the
+    name itself but for case, or its trial type but for case."""
+    if name.casefold() == other.casefold():
+        return f"differs only in case from {other!r}"
+    return (f"is of trial type {trial_type(name)!r}, which differs only in case from the type "
+            f"{trial_type(other)!r} of {other!r}")

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mocaplab.shared.errors import DataFileError, MocapError, WorkbookError
-from mocaplab.shared.names import case_clash
+from mocaplab.shared.names import case_clash, clash_reason
 from mocaplab.shared.processes import keep_freed_memory
 
 from ..analysis.pipeline import process_subject
@@ -168,8 +168,7 @@ def read_job(job: SubjectJob, config: LabConfig) -> SubjectRecord:
             kept.append(trial)
         else:
             record.trial_errors.append((trial.name, f"{record.sources[0]}: trial {trial.name!r} "
-                                                    f"differs only in case from {other!r}; "
-                                                    f"left out"))
+                                                    f"{clash_reason(trial.name, other)}; left out"))
     record.trials = kept
     return record
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocaplab.shared.errors import RequestError
-from mocaplab.shared.names import case_clash
+from mocaplab.shared.names import case_clash, clash_reason
 
 # What can refuse new trials; each cause's reason is set and cleared on its own.
 DISK = "disk"          # too little room for the journal
@@ -31,8 +31,8 @@ def check_no_clash(name: str, existing: Iterable[str], subject: str, where: str)
     trial type does): one workbook sheet, and one population sheet, for spreadsheet programs."""
     other = case_clash(name, existing)
     if other is not None:
-        raise RequestError(f"trial {name!r} of subject {subject!r} differs only in case from "
-                           f"{other!r} recorded {where}; spreadsheets take them for one name")
+        raise RequestError(f"trial {name!r} of subject {subject!r} {clash_reason(name, other)}, "
+                           f"recorded {where}; spreadsheets take them for one name")
 
 
 class TrialBook:
