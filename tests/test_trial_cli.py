@@ -2,6 +2,7 @@
 ``mocaplab status`` against the real processes, and ``next_trial`` continuing a session from
 what the subject's workbook already holds."""
 
+import json
 import subprocess
 import sys
 
@@ -73,11 +74,15 @@ def test_trials_from_the_command_line(tmp_path):
         second = _mocaplab("trial", "next", "S01", *control)
         assert second.returncode == 0 and second.stdout.strip() == "recording S01 squat01"
         status = _mocaplab("status", "--subject", "S01", *control)
-        lines = status.stdout.splitlines()
-        assert status.returncode == 0 and lines[0].startswith("link up at ")
+        lines = status.stdout.splitlines()         # one line, the protocol in it (issue 39, 24)
+        assert status.returncode == 0 and len(lines) == 1 and lines[0].startswith("link up at ")
         assert "recording S01 squat01" in lines[0]
-        assert lines[1] == ("S01: 2 of 10 trials of the protocol done (static, squat01); "
-                            "next squat02")
+        assert lines[0].endswith("; S01: 2 of 10 trials of the protocol done (static, squat01), "
+                                 "next squat02")
+        as_json = _mocaplab("status", "--subject", "S01", "--json", *control)
+        doc = json.loads(as_json.stdout)           # one document: fails on two
+        assert doc["ok"] and doc["link"] == "up" and doc["trial"]["trial"] == "squat01"
+        assert doc["session"]["next"] == "squat02"
         assert _mocaplab("trial", "stop", *control).returncode == 0
         again = _mocaplab("trial", "start", "S01", "static", *control)
         assert again.returncode == 1 and "refused" in again.stderr and "already recorded" in again.stderr

@@ -29,9 +29,10 @@ def _client_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
 
 
-def _ask(prog: str, args, call: Callable[[DaemonClient], Any]) -> tuple[int, Any]:
-    """``call(client)``'s typed reply, printed as JSON with ``--json``, or the exit status of a
-    failure already reported (a refusal or no answer 1, bad keys 2)."""
+def _ask(prog: str, args, call: Callable[[DaemonClient], Any], *, echo: bool = True
+         ) -> tuple[int, Any]:
+    """``call(client)``'s typed reply, printed as JSON with ``--json`` (and ``echo``), or the exit
+    status of a failure already reported (a refusal or no answer 1, bad keys 2)."""
     import zmq
 
     from mocaplab.shared.errors import ControlTimeout, RequestError, RequestRefused
@@ -55,7 +56,7 @@ def _ask(prog: str, args, call: Callable[[DaemonClient], Any]) -> tuple[int, Any
         return fail(prog, exc, 2), None
     finally:
         context.destroy(linger=0)
-    if args.json:
+    if args.json and echo:
         print(json.dumps({"ok": True, **msgspec.to_builtins(answer)}))
     return 0, answer
 
@@ -122,15 +123,20 @@ def status_command(argv: list[str] | None = None) -> int:
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
-    status, st = _ask("mocaplab status", args, lambda c: c.status())
+    status, st = _ask("mocaplab status", args, lambda c: c.status(), echo=False)
     if status != 0:
         return status
     session = None
     if args.subject is not None:
-        status, session = _ask("mocaplab status", args, lambda c: c.session(args.subject))
+        status, session = _ask("mocaplab status", args, lambda c: c.session(args.subject),
+                               echo=False)
         if status != 0:
             return status
-    if args.json:
+    if args.json:           # one document: the status, with the subject's session in it
+        doc = {"ok": True, **msgspec.to_builtins(st)}
+        if session is not None:
+            doc["session"] = msgspec.to_builtins(session)
+        print(json.dumps(doc))
         return 0
     losses = ", ".join(f"{k} lost {v.lost} of {v.received + v.lost}"
                        for k, v in sorted(st.dropped.subscribers.items()))
@@ -140,10 +146,10 @@ def status_command(argv: list[str] | None = None) -> int:
                else "no trial recording")
             + (f"; refusing new trials: {st.refusing}" if st.refusing else "")
             + (f"; {losses}" if losses else ""))
-    print(line)
     if session is not None:
         done = [t.name for t in session.trials if t.done]
-        print(f"{session.subject}: {len(done)} of {len(session.trials)} trials of the "
-              f"protocol done" + (f" ({', '.join(done)})" if done else "")
-              + (f"; next {session.next}" if session.next else "; protocol complete"))
+        line += (f"; {session.subject}: {len(done)} of {len(session.trials)} trials of the "
+                 f"protocol done" + (f" ({', '.join(done)})" if done else "")
+                 + (f", next {session.next}" if session.next else ", protocol complete"))
+    print(line)
     return 0
