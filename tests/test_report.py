@@ -99,3 +99,24 @@ def test_the_pdf_report_renders_page_by_page(reported, tmp_path):
         ink = (img[..., :3].mean(axis=2) < 0.9).mean()      # the share of the page drawn on
         assert ink > 0.01, f"{p.name} is blank"
         assert np.unique(img.reshape(-1, img.shape[-1]), axis=0).shape[0] > 10
+
+
+@pytest.mark.parametrize("where", ["a file", "below a file", "below a missing folder"])
+def test_an_output_that_cannot_be_a_folder_is_one_line_and_status_2(reported, tmp_path, capsys,
+                                                                    where):
+    """Issue 39, item 12: ``report --out FILE`` (or ``FILE/sub``) and ``reference build --out
+    FILE/r.json`` (or a missing parent) said so in a traceback; now in one line, exit 2."""
+    root = reported.parent
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    out = {"a file": blocker, "below a file": blocker / "sub",
+           "below a missing folder": tmp_path / "missing" / "sub"}[where]
+    book, ref = root / "P01_kinematics.xlsx", root / "ref.json"
+    if where != "below a missing folder":          # a missing folder is made for a report
+        assert report_command([str(book), "--reference", str(ref), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "cannot make the report folder" in err, err
+    target = out / "r.json" if where != "a file" else blocker / "r.json"
+    assert reference_command(["build", str(root / "typical"), "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot write the reference" in err and "Traceback" not in err, err

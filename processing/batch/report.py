@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.shared.errors import ReferencePopulationError
+from mocaplab.shared.errors import DataFileError, ReferencePopulationError
 
 from ..formats.names import kinematics_subject
 from ..formats.reference import SIDES, Reference, cycle_rows, number, of_trial_type, score, subject_cycles
@@ -266,7 +266,11 @@ def _sections(data: ReportData) -> dict[str, tuple[list[str], list[list[Any]]]]:
 def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple[Path, Path]:
     """``OUT/<subject>_report.html`` and ``OUT/<subject>_report.pdf``."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:                 # a file where the folder is, or in its path
+        raise DataFileError(f"cannot make the report folder here "
+                            f"({getattr(exc, 'strerror', None) or exc})", path=str(out)) from None
     sections = _sections(data)
     bars = map_figure(data)
     bars_size = (A4[0] - 2 * MARGIN, 300.0)

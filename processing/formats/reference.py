@@ -336,8 +336,15 @@ def write_reference(path: str | Path, ref: Reference) -> None:
     try:
         tmp.write_text(json.dumps(doc, allow_nan=False, indent=1), encoding="utf-8")
         os.replace(tmp, path)
+    except OSError as exc:                 # no such folder, a file where a folder is, no room
+        raise ReferencePopulationError(f"cannot write the reference "
+                                       f"({getattr(exc, 'strerror', None) or exc})",
+                                       path=str(path)) from None
     finally:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass                            # its folder is not there: nor is it
 
 
 class _Doc:
