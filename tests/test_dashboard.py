@@ -421,3 +421,31 @@ def test_the_cycle_band_of_the_labs_walking_trials_is_sent_when_there_are_result
     assert list(got["bands"]) == ["RKnee_flexion"]
     np.testing.assert_allclose(got["bands"]["RKnee_flexion"]["mean"], np.round(mean, 3))
     assert kept[tmp_path / "none"] is None
+
+
+def test_two_host_or_origin_headers_are_refused_in_one_line(tmp_path):
+    """Issue 39, item 14: a request with two ``Host`` headers was answered 500 with a traceback
+    in the log; it is a 400 of one line, and the dashboard serves on."""
+    import http.client
+
+    r = Running(tmp_path)
+    try:
+        port = r.dash.address[1]
+        for name, values in (("Host", (f"127.0.0.1:{port}", "evil.example")),
+                             ("Origin", (f"http://127.0.0.1:{port}", "http://evil.example"))):
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+            try:
+                conn.putrequest("GET", "/", skip_host=name == "Host")
+                if name == "Origin":
+                    conn.putheader("Host", f"127.0.0.1:{port}")
+                for v in values:
+                    conn.putheader(name, v)
+                conn.endheaders()
+                resp = conn.getresponse()
+                body = resp.read()
+            finally:
+                conn.close()
+            assert resp.status == 400 and body.count(b"\n") == 1, (name, resp.status, body)
+        assert _http(port, "GET", "/")[0] == 200            # and it serves on
+    finally:
+        r.close()

@@ -58,11 +58,15 @@ class PageGate:
         if self.token is not None and not self.has_token(query):
             return connection.respond(403, "a token is needed (printed when the dashboard "
                                            "started)\n")
-        host = request.headers.get("Host")
+        hosts, given = request.headers.get_all("Host"), request.headers.get_all("Origin")
+        if len(hosts) > 1 or len(given) > 1:      # which one would count? neither
+            return connection.respond(400, "a request with more than one Host or Origin header "
+                                           "is refused\n")
+        host = hosts[0] if hosts else None
         origins = self.origins(host)
         if host is None or f"http://{host}" not in origins:
             return connection.respond(403, "a request for another host name is refused\n")
-        origin = request.headers.get("Origin")
+        origin = given[0] if given else None
         if origin is not None and origin not in origins:
             return connection.respond(403, "a request from another site is refused\n")
         if path in PAGE_FILES:
