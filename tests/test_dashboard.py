@@ -449,3 +449,25 @@ def test_two_host_or_origin_headers_are_refused_in_one_line(tmp_path):
         assert _http(port, "GET", "/")[0] == 200            # and it serves on
     finally:
         r.close()
+
+
+def test_every_message_to_the_page_is_strict_json():
+    """Issue 39, item 21: a saved walk's ``gvs_deg``/``gps`` of 1e308 squared went out as
+    ``Infinity``, which a browser's ``JSON.parse`` refuses; a non-finite number is null. Parsed
+    here as strictly as a browser does (Python's own reader would take ``Infinity``)."""
+    import json
+    import math
+
+    from mocaplab.acquisition.services.dashboard.service import page_json
+
+    def strict(text: str):
+        def refuse(name):
+            raise ValueError(f"{name} is not JSON")
+        return json.loads(text, parse_constant=refuse)
+
+    message = {"type": "cycles", "gps": 1e308 * 10, "gvs_deg": [1.0, float("nan"), -math.inf],
+               "bands": [{"mean": [0.5, float("inf")]}], "n": 3, "name": "gait01"}
+    got = strict(page_json(message))
+    assert got == {"type": "cycles", "gps": None, "gvs_deg": [1.0, None, None],
+                   "bands": [{"mean": [0.5, None]}], "n": 3, "name": "gait01"}
+    assert strict(page_json({"a": [1.5, 2]})) == {"a": [1.5, 2]}

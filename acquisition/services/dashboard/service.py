@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -74,6 +75,25 @@ def check_control(message: object) -> Request:
         raise MessageError(f"command {command_of(request).value!r} is not offered to the browser "
                            f"(it offers {', '.join(sorted(BROWSER_COMMANDS))})")
     return request
+
+
+def page_json(message: object) -> str:
+    """``message`` as JSON a browser's ``JSON.parse`` takes: a non-finite number (a saved walk's
+    score of 1e308 squared, a NaN) becomes null, never ``Infinity`` or ``NaN``."""
+    try:
+        return json.dumps(message, allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(message), allow_nan=False)
+
+
+def _finite(value: object) -> object:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def _reply_json(answer) -> dict:
@@ -262,21 +282,21 @@ class Dashboard:
             if angles is not None and self.latest.frame > sent:
                 message = angles_message(angles)      # at the browser's rate, not the bus's
                 sent = message["frame"]
-                await ws.send(json.dumps(message))     # waits while a slow browser catches up
+                await ws.send(page_json(message))     # waits while a slow browser catches up
             await asyncio.sleep(period)
 
     async def _send_queue(self, ws, queue: asyncio.Queue) -> None:
         while True:
-            await ws.send(json.dumps(await queue.get()))
+            await ws.send(page_json(await queue.get()))
 
     async def _send_status(self, ws) -> None:
         while True:
-            await ws.send(json.dumps(self.status_message()))
+            await ws.send(page_json(self.status_message()))
             await asyncio.sleep(STATUS_PERIOD_S)
 
     async def _receive(self, ws) -> None:
         async for raw in ws:
-            await ws.send(json.dumps(await self.answer(raw)))
+            await ws.send(page_json(await self.answer(raw)))
 
     async def answer(self, raw) -> dict:
         """The reply to one browser message: ``reply`` with the daemon's answer, or ``error``."""
