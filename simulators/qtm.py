@@ -28,6 +28,7 @@ first. The frame counter runs on from client to client, as QTM's does.
 from __future__ import annotations
 
 import logging
+import math
 import socket
 import struct
 import threading
@@ -271,13 +272,18 @@ class _Client:
             if spec == "allframes":
                 return 1
             if spec.startswith("frequencydivisor:"):
-                return max(1, int(spec.split(":", 1)[1]))
-            if spec.startswith("frequency:"):
-                return max(1, int(round(rate / float(spec.split(":", 1)[1]))))
+                divisor = int(spec.split(":", 1)[1])
+                if divisor >= 1:
+                    return divisor
+            elif spec.startswith("frequency:"):
+                hz = float(spec.split(":", 1)[1])
+                if math.isfinite(hz) and 0 < hz <= rate:
+                    return max(1, int(round(rate / hz)))
         except ValueError:
             pass
-        self.send(text_packet(ERROR, f"Parse error: {spec!r} is not AllFrames, Frequency:n or "
-                                     f"FrequencyDivisor:n"))
+        self.send(text_packet(ERROR, f"Parse error: {spec!r} is not AllFrames, Frequency:n (above "
+                                     f"0, at most the {rate:g} Hz of the capture) or "
+                                     f"FrequencyDivisor:n (n at least 1)"))
         return None
 
     def _push(self) -> None:

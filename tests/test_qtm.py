@@ -136,6 +136,16 @@ def test_bad_packets_are_refused_in_one_line_and_the_next_client_is_served(serve
     assert [k for k, _ in replies] == [0, 0, 0, 0]
     assert replies[0][1].startswith(b"Version NOT supported: 0.9")
     assert all(b"\n" not in text for _, text in replies)
+    # a frequency of 0 killed the client's thread (a division by zero); -1, a divisor of 0 or -5
+    # were taken (issue 39, item 13): each an error packet of one line, the client served on
+    bad = ["Frequency:0", "Frequency:-1", "Frequency:nan", "FrequencyDivisor:0",
+           "FrequencyDivisor:-5"]
+    replies = raw_reply(server.address, command("Version 1.19")
+                        + b"".join(command(f"StreamFrames {b} 3D") for b in bad)
+                        + command("GetCurrentFrame 3D"))
+    assert [k for k, _ in replies[1:len(bad) + 1]] == [0] * len(bad), replies
+    assert all(t.startswith(b"Parse error: ") and b"\n" not in t for _, t in replies[1:len(bad) + 1])
+    assert replies[-1][0] == 3                  # the frame asked for after them: data
     # and a client after them is served as ever
     xml, packets = asyncio.run(stream(server.address, 5, components=("3d",)))
     assert len(packets) == 5 and b"The_3D" in xml
