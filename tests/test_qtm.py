@@ -679,3 +679,45 @@ def test_a_packet_short_of_a_labelled_point_leaves_the_plates_in_place():
     np.testing.assert_array_equal(values[3:], [1.0, 2.0, 3.0])
     want = np.array([s[:6] for s in samples]) * [1, 1, 1, 1000, 1000, 1000]
     np.testing.assert_array_equal(block.plate_values()[0], want.ravel())
+
+
+@pytest.mark.parametrize("claim", [0, 4, 2_000_000_000], ids=["size 0", "below the header", "2 GB"])
+def test_a_packet_claiming_an_impossible_size_drops_the_link_and_the_next_one_is_served(claim):
+    """Issue 39, items 4 and 17: a QTM server whose packet header claims 0 (or below 8) bytes
+    made Qualisys's client parse the same header for ever, the daemon's event loop at full CPU;
+    a claim of 2 GB was buffered without bound. Every packet is framed by mocaplab first: the
+    link is lost, in one line, and the same tracker connects to a real QTM on that address
+    next."""
+    import threading
+
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+    from mocaplab.shared.errors import MocapError
+
+    bad = socket.create_server(("127.0.0.1", 0))
+    host, port = bad.getsockname()[:2]
+
+    def serve_once():
+        conn, _ = bad.accept()
+        with conn:
+            conn.sendall(struct.pack("<II", claim, 1) + b"\0" * 64)
+            conn.recv(1024)                                 # until the client drops it
+    server_thread = threading.Thread(target=serve_once, daemon=True)
+    server_thread.start()
+    tracker = QtmTracker(f"qtm://{host}:{port}", TrackerSettings())
+    try:
+        with pytest.raises(MocapError) as refused:
+            tracker.connect()
+        assert "\n" not in str(refused.value)
+        server_thread.join(10)
+        assert not server_thread.is_alive()                 # the client hung up on it
+        bad.close()
+        scene = build_scene(None, None, None, 100.0)[0]
+        good = QtmServer(scene, list(default_config().body_markers), host, port).start()
+        try:
+            tracker.connect()                               # the client's loop is not stuck
+            assert tracker.rate_hz == 100.0
+        finally:
+            good.stop()
+    finally:
+        tracker.close()

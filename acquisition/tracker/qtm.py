@@ -46,6 +46,89 @@ QTM_CONNECT_TIMEOUT_S = 5.0
 READ_WAIT_S = 1.0
 QUEUE_FRAMES = 100_000           # frames the reader may fall behind before the oldest go
 MAX_PARAMETERS = 1024 * 1024     # QTM's parameters of a large lab are a few hundred kB
+MAX_PACKET = 4 * 1024 * 1024     # a packet claiming more is no QTM's (a frame is kilobytes)
+PACKET_HEADER = 8                # u32 size (the header included), u32 type; little-endian
+
+
+class PacketFraming:
+    """Every QTM packet's header checked as the bytes arrive, before Qualisys's client parses
+    anything: a size below the header (whose packet would never end: the client's parser
+    loops on it for ever) or above :data:`MAX_PACKET` (buffered without bound) is why the link
+    is lost, one line."""
+
+    def __init__(self) -> None:
+        self.left = 0                # bytes of the current packet still to come
+        self.head = b""              # a header split between two reads
+
+    def problem(self, data: bytes) -> str | None:
+        at, n = 0, len(data)
+        while at < n:
+            if self.left:
+                take = min(self.left, n - at)
+                self.left -= take
+                at += take
+                continue
+            need = PACKET_HEADER - len(self.head)
+            self.head += data[at:at + need]
+            at += need
+            if len(self.head) < PACKET_HEADER:
+                break
+            size = int.from_bytes(self.head[:4], "little")
+            self.head = b""
+            if not PACKET_HEADER <= size <= MAX_PACKET:
+                return (f"a packet whose header claims {size:,} bytes (QTM's are "
+                        f"{PACKET_HEADER} to {MAX_PACKET:,})")
+            self.left = size - PACKET_HEADER
+        return None
+
+
+async def framed_connect(host: str, port: int, *, on_disconnect, timeout: float,
+                         version: str = "1.25"):
+    """``qtm_rt.connect`` with :class:`PacketFraming` in front of the client's parser: the
+    same connection object, or None when QTM does not answer."""
+    from qtm_rt.protocol import QRTCommandException, QTMProtocol
+    from qtm_rt.qrt import QRTConnection
+
+    class Framed(QTMProtocol):
+        def __init__(self, **kw) -> None:
+            super().__init__(**kw)
+            self._framing = PacketFraming()
+            self._refused: str | None = None
+
+        def send_command(self, *args, **kw):
+            if self._refused:                          # the link is being dropped: no reply
+                raise QRTCommandException(self._refused)
+            return super().send_command(*args, **kw)
+
+        def data_received(self, data: bytes) -> None:
+            if self._refused:
+                return
+            problem = self._framing.problem(data)
+            if problem is not None:
+                self._refused = f"QTM at {host}:{port} sent {problem}; the link is dropped"
+                log.error("%s", self._refused)
+                for waiting in self.request_queue:          # what waits for a reply: none comes
+                    if not waiting.done():
+                        waiting.set_exception(QRTCommandException(self._refused))
+                self.transport.close()
+                return
+            super().data_received(data)
+
+    loop = asyncio.get_running_loop()
+    try:
+        _, protocol = await loop.create_connection(
+            lambda: Framed(loop=loop, on_event=None, on_disconnect=on_disconnect), host, port)
+    except OSError:
+        return None
+    try:
+        await asyncio.wait_for(protocol.set_version(version), timeout)
+    except (QRTCommandException, TypeError, asyncio.TimeoutError):
+        if protocol.transport is not None:
+            protocol.transport.close()
+        if protocol._refused:
+            raise QtmLost(protocol._refused) from None
+        return None
+    return QRTConnection(protocol, timeout=timeout)
 
 
 
@@ -165,11 +248,9 @@ class QtmTracker:
                 self._ready.notify()
 
     async def _connect(self):
-        import qtm_rt
-
         self._generation += 1
         gen = self._generation
-        conn = await qtm_rt.connect(self.host, self.port, version="1.25",
+        conn = await framed_connect(self.host, self.port,
                                     on_disconnect=lambda _exc: self._on_disconnect(gen),
                                     timeout=QTM_CONNECT_TIMEOUT_S)
         if conn is None:
