@@ -721,3 +721,22 @@ def test_a_packet_claiming_an_impossible_size_drops_the_link_and_the_next_one_is
             good.stop()
     finally:
         tracker.close()
+
+
+def test_frame_numbers_that_go_back_are_a_new_count_not_repeats():
+    """Issue 39, item 5: QTM starting a new measurement (or a relay renumbering) sends smaller
+    frame numbers; they were dropped as repeated for ever while the link said up. A number
+    below the last is a new count: delivered, the first of it flagged as a gap; only the same
+    number again is a repeat."""
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+
+    tracker = QtmTracker("qtm://127.0.0.1:22223", TrackerSettings())
+    tracker._points, tracker._marker_index, tracker.plates = [], [], ()
+    numbers = [10, 11, 12, 3, 4, 4, 5]
+    packets = [(n, n * 10_000, 0, 0, [], [], []) for n in numbers]
+    block = tracker._block(packets)
+    frames = block.frames()
+    assert [f.frame_number for f in frames] == [10, 11, 12, 3, 4, 5]
+    assert [f.gap for f in frames] == [False, False, False, True, False, False]
+    assert tracker.stats.repeated == 1 and tracker.stats.frames == 6

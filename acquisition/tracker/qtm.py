@@ -336,14 +336,21 @@ class QtmTracker:
         return [block] if block is not None else []
 
     def _block(self, packets) -> FrameBlock | None:
-        keep = []
+        keep, restarts = [], []
         for p in packets:
             number = p[0]
-            if self._last_frame is not None and number <= self._last_frame:
+            last = self._last_frame
+            if last is not None and number == last:
                 self.stats.repeated += 1
                 continue
-            if self._last_frame is not None and number > self._last_frame + 1:
-                self.stats.skipped += number - self._last_frame - 1
+            if last is not None and number < last:
+                # a new count (QTM started a new measurement, a relay renumbered, the link was
+                # made again): a gap, and its frames delivered
+                log.warning("QTM at %s:%d: the frame number went from %d to %d: a new count",
+                            self.host, self.port, last, number)
+                restarts.append(len(keep))
+            elif last is not None and number > last + 1:
+                self.stats.skipped += number - last - 1
             self._last_frame = number
             keep.append(p)
         if not keep:
@@ -396,6 +403,7 @@ class QtmTracker:
         if self._gap:
             ints[0, 4] = 1
             self._gap = False
+        ints[restarts, 4] = 1
         return FrameBlock(layout, ints, floats, np.empty((0, 3)))
 
     def _plate_samples(self, out: np.ndarray, forces) -> None:
