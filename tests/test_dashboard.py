@@ -471,3 +471,50 @@ def test_every_message_to_the_page_is_strict_json():
     assert got == {"type": "cycles", "gps": None, "gvs_deg": [1.0, None, None],
                    "bands": [{"mean": [0.5, None]}], "n": 3, "name": "gait01"}
     assert strict(page_json({"a": [1.5, 2]})) == {"a": [1.5, 2]}
+
+
+def test_angles_after_a_tracker_restart_reach_the_browser():
+    """Issue 39, item 2: after a tracker restart (its frames numbered from 0 again) the dashboard
+    dropped every frame at or below the highest seen before, showing "the feed has stopped" for
+    minutes while angles flowed. A new count is just the newest angles."""
+    import asyncio
+
+    from mocaplab.acquisition.bus.angles import encode_angles
+    from mocaplab.acquisition.services.dashboard.service import Dashboard
+
+    comps = ["flexion", "abduction", "rotation"]
+    numbers = [500, 501, 502, 0, 1, 2]                      # the tracker restarted after 502
+    messages = [encode_angles(k, k, k / 100, k, ["RKnee"], comps, np.full((1, 3), float(k)))
+                for k in numbers]
+
+    class Feed:
+        async def recv_multipart(self):
+            if not messages:
+                await asyncio.sleep(3600)
+            return messages.pop(0)
+
+    class Browser:
+        def __init__(self):
+            self.frames: list[int] = []
+
+        async def send(self, text):
+            self.frames.append(json.loads(text)["frame"])
+            if self.frames[-1] == numbers[-1]:
+                raise asyncio.CancelledError
+
+    async def run():
+        dash = Dashboard(bus="tcp://127.0.0.1:9", angles="tcp://127.0.0.1:9", control=None)
+        browser = Browser()
+        feed = asyncio.create_task(dash._listen_angles(Feed()))
+        sender = asyncio.create_task(dash._send_angles(browser))
+        try:
+            await asyncio.wait_for(asyncio.gather(sender, return_exceptions=True), 10)
+        finally:
+            feed.cancel()
+            await asyncio.gather(feed, return_exceptions=True)
+            dash.requests.term()
+            dash.context.term()
+        return browser.frames
+
+    frames = asyncio.run(run())
+    assert frames[-1] == 2, frames

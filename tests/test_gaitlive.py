@@ -122,3 +122,21 @@ def assert_the_batchs(found, batch) -> None:
     for side, _frame, t in found:
         if t >= first - 0.05:
             assert any(e.side == side and abs(e.time_s - t) <= 0.05 for e in batch), (side, t)
+
+
+def test_strikes_go_on_after_the_device_clock_starts_again():
+    """Issue 39, item 2 for the monitor: a tracker that rebooted counts its frames and its clock
+    from 0 again; its times are older than the last ones seen, so the windows, the direction
+    and the last strike's time held on to the old count and no strike came until the new
+    clock passed the old one. A clock that goes back is a new count: strikes go on."""
+    t, pelvis, heel, toe, truth = walk((1, 0, 0), seconds=12.0)
+    live = LiveStrikes()
+    for i in range(len(t)):                                  # a first walk, 12 s...
+        live(i, float(t[i]) + 100.0, pelvis[i], {s: heel[s][i] for s in heel})
+    found = []
+    for i in range(len(t)):                                  # ...then the tracker restarted
+        found += live(i, float(t[i]), pelvis[i], {s: heel[s][i] for s in heel})
+    batch = [e for e in detect_events(t, pelvis, heel, toe) if e.event == FOOT_STRIKE]
+    late = [e for e in batch if LiveStrikes.WINDOW_S + 0.5 < e.time_s < t[-1] - 0.5]
+    assert late and all(any(s.side == e.side and abs(s.t_device_s - e.time_s) <= 0.05
+                            for s in found) for e in late)

@@ -117,7 +117,9 @@ class Latest:
     """What the subscriptions brought last, shared by every browser."""
 
     angles: Angles | None = None         # the newest angles (made a feed message when sent)
-    frame: int = -1
+    # how many angles messages came: what a browser's feed compares, not their frame numbers,
+    # which start again when the tracker does (a reboot, a new connection, a new measurement)
+    received: int = 0
     status: dict = field(default_factory=dict)
     daemon_at: float | None = None       # monotonic s of the last message from the daemon
     angles_at: float | None = None       # ... from the monitor
@@ -214,10 +216,8 @@ class Dashboard:
             self.latest.angles_at = time.monotonic()
             for side, frame, t in angles.strikes:     # every one, not decimated like the angles
                 self._broadcast({"type": "strike", "side": side, "frame": frame, "t_device_s": t})
-            frame = int(angles.frame[-1])
-            if frame <= self.latest.frame:
-                continue                      # never an older frame after a newer one
-            self.latest.angles, self.latest.frame = angles, frame
+            self.latest.angles = angles       # one publisher, in order: the newest is the last
+            self.latest.received += 1
             self.latest.changed.set()
             self.latest.changed = asyncio.Event()
 
@@ -273,15 +273,15 @@ class Dashboard:
                 "monitor_silent_s": silent(self.latest.angles_at), "clients": self.clients}
 
     async def _send_angles(self, ws) -> None:
-        sent = -1
+        sent = 0                                      # the messages received when it last sent
         period = 1.0 / MAX_FEED_HZ
         while True:
-            if self.latest.frame <= sent:
+            if self.latest.received == sent:
                 await self.latest.changed.wait()
             angles = self.latest.angles
-            if angles is not None and self.latest.frame > sent:
+            if angles is not None and self.latest.received != sent:
+                sent = self.latest.received
                 message = angles_message(angles)      # at the browser's rate, not the bus's
-                sent = message["frame"]
                 await ws.send(page_json(message))     # waits while a slow browser catches up
             await asyncio.sleep(period)
 

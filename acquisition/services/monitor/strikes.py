@@ -47,6 +47,13 @@ class LiveStrikes:
     REFRESH_S = 0.1       # how often the direction and the range are worked out again
 
     def __init__(self, sides: tuple[str, ...] = ("L", "R")) -> None:
+        self._start(sides)
+
+    def _start(self, sides) -> None:
+        """Everything learnt so far forgotten: at start, and when the device's clock starts
+        again (a tracker rebooted or reconnected: a new count, whose times are not comparable
+        with the old ones)."""
+        self._t: float | None = None
         self.sides = {s: _Side() for s in sides}
         self._pelvis: deque[tuple[float, np.ndarray]] = deque()
         self._lead: dict[str, deque[tuple[float, float]]] = {s: deque() for s in sides}
@@ -70,6 +77,9 @@ class LiveStrikes:
 
     def __call__(self, frame: int, t: float, pelvis: np.ndarray,
                  heels: dict[str, np.ndarray]) -> list[Strike]:
+        if self._t is not None and t < self._t:
+            self._start(tuple(self.sides))    # the device's clock went back: a new count
+        self._t = t
         if np.isfinite(pelvis).all():
             self._pelvis.append((t, np.asarray(pelvis, dtype=float)))
         while self._pelvis and self._pelvis[0][0] < t - self.WINDOW_S:
