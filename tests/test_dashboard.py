@@ -518,3 +518,20 @@ def test_angles_after_a_tracker_restart_reach_the_browser():
 
     frames = asyncio.run(run())
     assert frames[-1] == 2, frames
+
+
+def test_a_band_with_a_text_cell_is_left_out_and_the_others_are_sent(tmp_path):
+    """Issue 39, item 7: one text cell in ``population.xlsx``'s ``cycles_<type>`` raised inside
+    the feed and closed every browser's WebSocket (1011); the band it is in is left out, with
+    its reason in the log, and the others are read."""
+    from helpers import write_rows_workbook
+    from mocaplab.acquisition.services.dashboard.saved import cycle_bands_message
+    from mocaplab.processing.formats.results import band_columns
+
+    cols = [c for j in ("RKnee", "LKnee") for c in band_columns(f"{j}_flexion")]
+    rows = [["percent", *cols]] + [[float(p), *[float(p) / 10] * len(cols)] for p in range(101)]
+    rows[40][1] = "n/a"                                     # RKnee's mean, row 41
+    write_rows_workbook(tmp_path / "population.xlsx", {"cycles_gait": rows})
+    message = cycle_bands_message(tmp_path, "gait", ["RKnee", "LKnee"])
+    assert message is not None and set(message["bands"]) == {"LKnee_flexion"}
+    assert message["bands"]["LKnee_flexion"]["mean"][50] == 5.0

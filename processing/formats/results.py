@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import io
+import logging
 import re
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from ..analysis.stats import Population, percent_axis
 from ..config import COMPONENTS, LabConfig
 from ..numerics.signal import MAX_CUTOFF_FRACTION
 from .xlsx import SheetWriter, atomic_path
+
+log = logging.getLogger(__name__)
 
 CSV_HEADER = "subject,trial,frame,time_s,joint,component,angle,velocity,acceleration\n"
 KINETICS_CSV_HEADER = "subject,trial,frame,time_s,joint,quantity,value\n"
@@ -195,13 +198,29 @@ def read_bands(path: str | Path, sheet: str, curves: list[str], *, max_mb: float
     if not rows:
         return None
     header = [str(h) for h in rows[0]]
-    table = np.array([[np.nan if v in ("", None) else v for v in r] for r in rows[1:]],
-                     dtype=float)
     out = {}
     for curve in curves:
         mean, sd, _ = band_columns(curve)
         if mean in header and sd in header:
-            out[curve] = (table[:, header.index(mean)], table[:, header.index(sd)])
+            try:
+                out[curve] = (_numbers(rows, header.index(mean)), _numbers(rows, header.index(sd)))
+            except ValueError as exc:      # a band that cannot be read is left out, said why
+                log.warning("%s: sheet %r: the band of %s is left out: %s", path, sheet, curve,
+                            exc)
+    return out
+
+
+def _numbers(rows: list, col: int) -> np.ndarray:
+    """Column ``col`` of a sheet's data rows as numbers (a blank NaN); raises ``ValueError``
+    naming the first cell that holds text."""
+    out = np.full(len(rows) - 1, np.nan)
+    for i, row in enumerate(rows[1:]):
+        v = row[col] if col < len(row) else None
+        if v in ("", None):
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ValueError(f"row {i + 2}, column {col + 1} holds {str(v)[:40]!r}, not a number")
+        out[i] = v
     return out
 
 
