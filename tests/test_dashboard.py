@@ -524,9 +524,10 @@ def test_a_band_with_a_text_cell_is_left_out_and_the_others_are_sent(tmp_path):
     """Issue 39, item 7: one text cell in ``population.xlsx``'s ``cycles_<type>`` raised inside
     the feed and closed every browser's WebSocket (1011); the band it is in is left out, with
     its reason in the log, and the others are read."""
-    from helpers import write_rows_workbook
     from mocaplab.acquisition.services.dashboard.saved import cycle_bands_message
     from mocaplab.processing.formats.results import band_columns
+
+    from helpers import write_rows_workbook
 
     cols = [c for j in ("RKnee", "LKnee") for c in band_columns(f"{j}_flexion")]
     rows = [["percent", *cols]] + [[float(p), *[float(p) / 10] * len(cols)] for p in range(101)]

@@ -120,3 +120,29 @@ def test_an_output_that_cannot_be_a_folder_is_one_line_and_status_2(reported, tm
     assert reference_command(["build", str(root / "typical"), "--out", str(target)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot write the reference" in err and "Traceback" not in err, err
+
+
+def test_text_from_a_workbook_cannot_escape_its_place_in_the_report(reported, tmp_path):
+    """Issue 39, items 19 and 20: control characters (BEL, ESC from ``_x0007_`` cells) reached
+    the report's HTML raw and a right-to-left override was kept; a workbook named
+    ``S1\\n_kinematics.xlsx`` gave ``S1\\n_report.html``. Every text the report shows is on one
+    line with no bidi control, and a subject that is no subject id gets no report files."""
+    from mocaplab.processing.batch.report import report_data, write_report
+    from mocaplab.processing.formats.reference import read_reference
+    from mocaplab.shared.errors import DataFileError
+
+    root = reported.parent
+    ref = read_reference(root / "ref.json")
+    data = report_data(root / "P01_kinematics.xlsx", ref)
+    data.settings.append(["note", "ring\x07 escape\x1b[31m \u202eevil\u2066"])
+    html_path, pdf_path = write_report(data, ref, tmp_path / "out")
+    page = html_path.read_text(encoding="utf-8")
+    assert not any(c in page for c in "\x07\x1b\u202e\u2066")
+    assert "ring\\x07 escape\\x1b[31m \\u202eevil\\u2066" in page
+    assert pdf_path.stat().st_size > 0
+    odd = tmp_path / "S1\n_kinematics.xlsx"
+    shutil.copy(root / "P01_kinematics.xlsx", odd)
+    data = report_data(odd, ref)
+    with pytest.raises(DataFileError, match="is not a subject id"):
+        write_report(data, ref, tmp_path / "odd")
+    assert not (tmp_path / "odd").exists() or not any((tmp_path / "odd").iterdir())

@@ -175,3 +175,14 @@ def one_line(text: object) -> str:
     """``text`` on one line: line breaks, tabs and other control characters as their Python
     escapes (a folder named ``S01\\nX`` is shown as ``S01\\nX``, not as two lines of a log)."""
     return _UNPRINTABLE.sub(lambda m: repr(m.group())[1:-1], str(text))
+
+
+# bidirectional embeddings, overrides and isolates: shown, they reorder what follows them
+_BIDI = re.compile("[\u202a-\u202e\u2066-\u2069]")
+
+
+def shown(text: object) -> str:
+    """``text`` as a page or a report shows what a file or a browser said: on one line
+    (:func:`one_line`: control characters as their escapes) and with no bidirectional control
+    left to reorder what follows (as its ``\\u`` escape)."""
+    return _BIDI.sub(lambda m: f"\\u{ord(m.group()):04x}", one_line(text))

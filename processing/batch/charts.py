@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocaplab.shared.errors import shown
+
 FONT = "Helvetica"
 Prim = tuple
 
@@ -213,7 +215,7 @@ def to_svg(prims: list[Prim], width: float, height: float) -> str:
             weight = ' font-weight="bold"' if bold else ""
             turn = f' transform="rotate({-rot} {x:.1f} {y:.1f})"' if rot else ""
             parts.append(f'<text x="{x:.1f}" y="{y:.1f}" font-size="{size}" '
-                         f'text-anchor="{anchor}"{weight}{turn}>{html.escape(s)}</text>')
+                         f'text-anchor="{anchor}"{weight}{turn}>{html.escape(shown(s))}</text>')
     parts.append("</svg>")
     return "".join(parts)
 
@@ -265,6 +267,7 @@ def draw_pdf(canvas, prims: list[Prim], x0: float, top: float) -> None:
                 canvas.rect(x0 + x, fy(y + h), w, h, stroke=1, fill=0)
         elif kind == "text":
             _, x, y, s, size, anchor, bold, rot = p
+            s = shown(s)
             canvas.setFillColor(black)
             canvas.setFont(f"{FONT}-Bold" if bold else FONT, size)
             draw = {"start": canvas.drawString, "middle": canvas.drawCentredString,

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from mocaplab.shared.errors import DataFileError, ReferencePopulationError
+from mocaplab.shared.errors import DataFileError, ReferencePopulationError, shown
+from mocaplab.shared.names import SUBJECT_ID_RULE, is_subject_id
 
 from ..formats.names import kinematics_subject
 from ..formats.reference import SIDES, Reference, cycle_rows, number, of_trial_type, score, subject_cycles
@@ -232,8 +233,8 @@ def _fmt(v: Any) -> str:
 
 
 def _table(header: list[str], rows: list[list[Any]]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in r) + "</tr>"
+    head = "".join(f"<th>{_html(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{_html(_fmt(v))}</td>" for v in r) + "</tr>"
                    for r in rows)
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
@@ -263,9 +264,17 @@ def _sections(data: ReportData) -> dict[str, tuple[list[str], list[list[Any]]]]:
     }
 
 
+def _html(text: object) -> str:
+    """Text of a workbook, as the page shows it: escaped, on one line, no bidi control."""
+    return html.escape(shown(text))
+
+
 def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple[Path, Path]:
     """``OUT/<subject>_report.html`` and ``OUT/<subject>_report.pdf``."""
     out = Path(out_dir)
+    if not is_subject_id(data.subject):    # the name checked is the name the files get
+        raise DataFileError(f"subject {data.subject!r} is not a subject id ({SUBJECT_ID_RULE}); "
+                            f"no report is written for it", path=str(out))
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:                 # a file where the folder is, or in its path
@@ -280,7 +289,7 @@ def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple
         figures.append(("kinetics", _grid_svg(kinetics_figure(data))))
     titles = {"map": "Movement Analysis Profile and Gait Profile Score",
               "kinematics": "Kinematics", "kinetics": "Kinetics"}
-    parts = [f"<h1>Gait report: {html.escape(data.subject)}</h1>",
+    parts = [f"<h1>Gait report: {_html(data.subject)}</h1>",
              "<h2>Subject and session</h2>", _table(*sections["subject"]),
              "<h2>Spatio-temporal parameters against the reference</h2>",
              _table(*sections["spatiotemporal"])]
@@ -294,7 +303,7 @@ def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple
                        ("settings", "Settings")):
         parts += [f"<h2>{title}</h2>", _table(*sections[key])]
     page = ("<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>Gait report {html.escape(data.subject)}</title><style>{CSS}</style></head>"
+            f"<title>Gait report {_html(data.subject)}</title><style>{CSS}</style></head>"
             f"<body>{''.join(parts)}</body></html>")
     html_path = out / f"{data.subject}_report.html"
     with atomic_path(html_path, ".html") as tmp:
@@ -311,7 +320,7 @@ def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bar
     from reportlab.pdfgen.canvas import Canvas
 
     c = Canvas(str(path), pagesize=A4, pageCompression=1)
-    c.setTitle(f"Gait report {data.subject}")
+    c.setTitle(f"Gait report {shown(data.subject)}")
     c.setCreator("mocaplab")
     top = A4[1] - MARGIN
     _table_page(c, f"Gait report: {data.subject}", sections,
