@@ -46,14 +46,14 @@ QTM_CONNECT_TIMEOUT_S = 5.0
 READ_WAIT_S = 1.0
 QUEUE_FRAMES = 100_000           # frames the reader may fall behind before the oldest go
 MAX_PARAMETERS = 1024 * 1024     # QTM's parameters of a large lab are a few hundred kB
-MAX_PACKET = 4 * 1024 * 1024     # a packet claiming more is no QTM's (a frame is kilobytes)
+PACKET_CAP = 4 * 1024 * 1024     # a packet claiming more is no QTM's (a frame is kilobytes)
 PACKET_HEADER = 8                # u32 size (the header included), u32 type; little-endian
 
 
 class PacketFraming:
     """Every QTM packet's header checked as the bytes arrive, before Qualisys's client parses
     anything: a size below the header (whose packet would never end: the client's parser
-    loops on it for ever) or above :data:`MAX_PACKET` (buffered without bound) is why the link
+    loops on it for ever) or above :data:`PACKET_CAP` (buffered without bound) is why the link
     is lost, one line."""
 
     def __init__(self) -> None:
@@ -75,9 +75,9 @@ class PacketFraming:
                 break
             size = int.from_bytes(self.head[:4], "little")
             self.head = b""
-            if not PACKET_HEADER <= size <= MAX_PACKET:
+            if not PACKET_HEADER <= size <= PACKET_CAP:
                 return (f"a packet whose header claims {size:,} bytes (QTM's are "
-                        f"{PACKET_HEADER} to {MAX_PACKET:,})")
+                        f"{PACKET_HEADER} to {PACKET_CAP:,})")
             self.left = size - PACKET_HEADER
         return None
 
@@ -336,7 +336,8 @@ class QtmTracker:
         return [block] if block is not None else []
 
     def _block(self, packets) -> FrameBlock | None:
-        keep, restarts = [], []
+        keep: list = []
+        restarts: list[int] = []
         for p in packets:
             number = p[0]
             last = self._last_frame
