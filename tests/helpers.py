@@ -339,3 +339,15 @@ def to_local(rotation: np.ndarray, origin: np.ndarray, points: np.ndarray) -> np
     """Lab points ``(n, k, 3)`` into body coordinates ``R^T (p - o)``: the inverse of
     ``rigid.to_lab``, which the product needs only one way."""
     return np.einsum("nji,nkj->nki", rotation, points - origin[:, None, :])
+
+
+def wait_for(condition, what: str, timeout_s: float = 30.0):
+    """Poll ``condition`` (a process's state, a log line, a file) until it holds, and return
+    what it gave; fail naming ``what``. Waiting on the state itself, never on a fixed sleep."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = condition()
+        if got:
+            return got
+        time.sleep(0.01)
+    raise AssertionError(f"not {what} within {timeout_s:g} s")

@@ -9,7 +9,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -19,11 +18,18 @@ from mocaplab.processing.cli.batch import batch_command
 from mocaplab.processing.formats.books import write_subject_workbook
 from mocaplab.processing.synthetic import make_subject
 
+from helpers import wait_for as wait_briefly
+
 distributed = pytest.importorskip("distributed")
 
 pytestmark = pytest.mark.processes
 BIN = Path(sys.executable).parent
 WAIT_S = 90.0
+
+
+def wait_for(condition, what: str):
+    """:func:`helpers.wait_for` with the cluster's longer wait (a worker starts slowly)."""
+    return wait_briefly(condition, what, WAIT_S)
 
 
 def book(path: Path) -> dict:
@@ -60,15 +66,6 @@ def pooled(tmp_path_factory):
     return src, out
 
 
-def wait_for(condition, what: str, timeout_s: float = WAIT_S):
-    """Poll ``condition`` (a log line, a file) until it holds; fail naming ``what``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = condition()
-        if got:
-            return got
-        time.sleep(0.01)
-    raise AssertionError(f"{what} within {timeout_s:g} s")
 
 
 class DaskCluster:

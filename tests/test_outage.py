@@ -11,23 +11,13 @@ on the daemon's own state (its link), never on the clock."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
-from helpers import tracker_settings
+from helpers import tracker_settings, wait_for
 
 WINDOW_S = 0.3
 
 
-def wait_for(condition, what: str, timeout_s: float = 30.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = condition()
-        if got:
-            return got
-        time.sleep(0.01)
-    raise AssertionError(f"not {what} within {timeout_s:g} s")
 
 
 @pytest.mark.parametrize("outage", ["within the window", "past the window", "past it, rebooted"])
