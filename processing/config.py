@@ -507,8 +507,20 @@ def _kinetics(r: _TableReader, base: Kinetics | None, bodies: tuple[Body, ...],
 def _check_chains(k_r: _TableReader, k: Kinetics, bodies: tuple[Body, ...],
                   joints: tuple[Joint, ...]) -> None:
     """Each foot's chain must climb the lab's joints: a joint moves each segment's body, and
-    its reference is the next segment's body (or, at the top, a body of no segment)."""
-    by_body = {s.body: s for s in k.segments}
+    its reference is the next segment's body (or, at the top, a body of no segment); the chain
+    is three segments (foot, shank, thigh), each on a body of its own and of some length."""
+    if not k.feet:
+        raise k_r.fail("feet", "names no foot (each side's foot segment, e.g. { L = \"LFoot\" })")
+    by_body: dict[str, Segment] = {}
+    for one in k.segments:
+        other = by_body.setdefault(one.body, one)
+        if other is not one:
+            raise k_r.fail("segments", f"segments {other.name!r} and {one.name!r} are both "
+                                       f"carried by body {one.body!r}: each segment needs a body "
+                                       f"of its own")
+        if set(one.proximal) == set(one.distal):
+            raise k_r.fail("segments", f"segment {one.name!r} runs from {list(one.proximal)} to "
+                                       f"the same points: it has no length")
     for side, foot in k.feet:
         seg: Segment | None = k.segment(foot)
         seen = set()
@@ -521,6 +533,10 @@ def _check_chains(k_r: _TableReader, k: Kinetics, bodies: tuple[Body, ...],
                 raise k_r.fail("segments", f"no joint of the lab moves body {seg.body!r} "
                                            f"(segment {seg.name!r}, side {side})")
             seg = by_body.get(joint.reference)
+        if len(seen) != 3:
+            raise k_r.fail("segments", f"the chain from {foot!r} (side {side}) has {len(seen)} "
+                                       f"segment(s); the kinetics take three: foot, shank and "
+                                       f"thigh, each moved by a joint of the lab")
 
 
 MAX_SESSION_COUNT = 99   # a step's trials, numbered 01 to 99

@@ -125,3 +125,39 @@ def test_a_pelvis_of_markers_or_of_a_body_is_taken():
     assert lab.parse_config('[gait]\npelvis = "Pelvis"\n', source="l", base=base).gait.pelvis == ("Pelvis",)
     assert lab.parse_config('[gait]\npelvis = ["LASI", "RASI"]\n', source="l",
                             base=base).gait.pelvis == ("LASI", "RASI")
+
+
+def _kinetics_lab(change: str) -> str:
+    """The paper lab's [kinetics] with one thing changed (a TOML fragment over it)."""
+    from importlib import resources
+
+    text = resources.files("mocaplab.processing").joinpath("labs", "paper.toml").read_text()
+    kinetics = text[text.index("[kinetics]"):]
+    head = kinetics[:kinetics.index("[kinetics.segments")]
+    segments = kinetics[len(head):]
+    return {"feet": head.replace('feet = { L = "LFoot", R = "RFoot" }', "feet = {}") + segments,
+            "shared body": head + segments.replace('body = "RShank"', 'body = "RThigh"', 1),
+            "no length": head + segments.replace('distal = ["VRLAnkle", "VRMAnkle"]',
+                                                 'distal = ["VRMKnee", "VRLKnee"]', 1),
+            "foot on the thigh": head.replace('feet = { L = "LFoot", R = "RFoot" }',
+                                              'feet = { L = "LFoot", R = "RThigh" }') + segments,
+            }[change]
+
+
+@pytest.mark.parametrize("change,why", [
+    ("feet", "kinetics.feet: names no foot"),
+    ("shared body", "'RShank' and 'RThigh' are both carried by body 'RThigh'"),
+    ("no length", "segment 'RShank' runs from"),
+    ("foot on the thigh", "the chain from 'RThigh' (side R) has 1 segment(s)"),
+])
+def test_kinetics_chains_that_cannot_be_solved_are_refused_at_load(change, why):
+    """Issue 39, item 11: segments on each other's bodies (moments off by 7.8 N m/kg), a segment
+    of no length (every value blank), ``feet = {}`` and a foot on the thigh's body all passed
+    ``lab --check``; each is refused naming the segment."""
+    text = 'name = "k"\n' + _kinetics_lab(change)
+    with pytest.raises(ConfigError, match=re.escape(why)):
+        lab.parse_config(text, source="lab.toml", base=lab.default_config())
+
+
+def test_the_paper_labs_kinetics_still_load():
+    assert lab.default_config().kinetics is not None
