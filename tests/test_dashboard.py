@@ -536,3 +536,26 @@ def test_a_band_with_a_text_cell_is_left_out_and_the_others_are_sent(tmp_path):
     message = cycle_bands_message(tmp_path, "gait", ["RKnee", "LKnee"])
     assert message is not None and set(message["bands"]) == {"LKnee_flexion"}
     assert message["bands"]["LKnee_flexion"]["mean"][50] == 5.0
+
+
+def test_the_dashboard_stops_at_once_with_a_browser_keeping_its_connection(tmp_path):
+    """Issue 39, item 23: with a browser holding a keep-alive connection (the page fetched, the
+    connection left open), SIGINT took the dashboard 10 s, the handshake timeout of that idle
+    connection. It closes every connection and ends, in half a second (asserted here: within 5 s,
+    where it took 10)."""
+    import http.client
+
+    r = Running(tmp_path)
+    port = r.dash.address[1]
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        conn.request("GET", "/")
+        resp = conn.getresponse()
+        assert resp.status == 200 and resp.read()
+        serving = r.threads[-1]
+        r.loop.call_soon_threadsafe(r.stop.set)
+        serving.join(5.0)
+        assert not serving.is_alive(), "the dashboard still serving 5 s after it was stopped"
+    finally:
+        conn.close()
+        r.close()

@@ -359,6 +359,29 @@ class Dashboard:
             self._queues.discard(queue)
             self.clients -= 1
 
+    STOP_S = 0.5    # how long open feeds are given to close before every connection is cut
+
+    async def _close(self, server) -> None:
+        """Stop serving at once: the open feeds are told (1001) and given :data:`STOP_S`; a
+        connection that never became a feed (a browser's idle keep-alive after the page) is cut
+        now, where the server would have waited out its handshake timeout (10 s)."""
+        from websockets.protocol import State
+
+        server.close(close_connections=True)
+        for conn in list(getattr(server, "all_connections", ())):
+            if conn.protocol.state is not State.OPEN:
+                conn.transport.abort()
+        try:
+            await asyncio.wait_for(asyncio.shield(server.wait_closed()), self.STOP_S)
+        except TimeoutError:
+            # what is left waits for a request that will not come (an idle keep-alive
+            # connection's handshake): its handler is ended, its connection cut
+            for conn in list(getattr(server, "all_connections", ())):
+                conn.transport.abort()
+            for task in list(getattr(server, "handler_tasks", ())):
+                task.cancel()
+            await asyncio.wait_for(server.wait_closed(), self.STOP_S)
+
     async def serve(self, stop: asyncio.Event) -> None:
         from websockets.asyncio.server import serve
 
@@ -369,13 +392,16 @@ class Dashboard:
         listeners = [asyncio.create_task(self._listen_bus(bus)),
                      asyncio.create_task(self._listen_angles(angles))]
         try:
-            async with serve(self._handler, self.host, self.port, max_size=MAX_MESSAGE,
-                             process_request=self.gate.allowed, compression=None,
-                             server_header=None) as server:
+            server = await serve(self._handler, self.host, self.port, max_size=MAX_MESSAGE,
+                                 process_request=self.gate.allowed, compression=None,
+                                 server_header=None)
+            try:
                 sock = next(iter(server.sockets))
                 self.address = sock.getsockname()[:2]
                 self.ready.set()
                 await stop.wait()
+            finally:
+                await self._close(server)
         finally:
             for t in [*listeners, *self._tasks]:
                 t.cancel()
