@@ -61,3 +61,51 @@ def test_a_tracker_away_for_any_time_is_tracked_again(tmp_path, outage):
         for s in (server, replacement):
             if s is not None:
                 s.stop()
+
+
+def test_a_tracker_that_connects_then_fails_is_tried_ever_less_often(tmp_path):
+    """Issue 39, item 16: a QTM server whose packets cannot be parsed took every connection and
+    failed it at once; the back-off started again at each successful connect, so the daemon
+    reconnected three times a second and logged each. It starts again only once frames come:
+    the waits between attempts double up to the longest."""
+    import threading
+
+    from mocaplab.acquisition.services.daemon.service import Daemon, DaemonSettings
+    from mocaplab.acquisition.tracker.backend import TrackerSettings, TrackerStats
+    from mocaplab.shared.errors import TransportError
+
+    class Flaky:                                   # connects, then its first read fails
+        settings = TrackerSettings(backoff_s=(0.01, 0.08))
+        stats = TrackerStats()
+        rate_hz, waiting, recovering, slots = 100.0, False, False, {}
+
+        def connect(self): pass
+        def load_tools(self): pass
+        def start(self): pass
+        def read_blocks(self, **_): raise TransportError("a packet that is not QTM's")
+        def interrupt(self): pass
+        def close(self): pass
+        def set_landmarks(self, _): pass
+        def identity(self): return None
+
+    class Waits(threading.Event):                  # the daemon's stop event, noting each wait
+        def __init__(self):
+            super().__init__()
+            self.waits: list[float] = []
+
+        def wait(self, timeout=None):
+            if threading.current_thread().name == "daemon-reader" and timeout is not None:
+                self.waits.append(timeout)
+                if len(self.waits) >= 6:
+                    self.set()
+            return super().wait(timeout)
+
+    daemon = Daemon(Flaky(), DaemonSettings(bus="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
+                                            journal_dir=tmp_path / "journal"))
+    daemon.stopping = Waits()
+    daemon.start()
+    try:
+        wait_for(lambda: len(daemon.stopping.waits) >= 6, "six attempts", 30)
+    finally:
+        daemon.stop()
+    assert daemon.stopping.waits[:5] == [0.01, 0.02, 0.04, 0.08, 0.08]

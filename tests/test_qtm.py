@@ -740,3 +740,36 @@ def test_frame_numbers_that_go_back_are_a_new_count_not_repeats():
     assert [f.frame_number for f in frames] == [10, 11, 12, 3, 4, 5]
     assert [f.gap for f in frames] == [False, False, False, True, False, False]
     assert tracker.stats.repeated == 1 and tracker.stats.frames == 6
+
+
+def test_a_packet_the_client_cannot_parse_is_counted_and_said_once(caplog):
+    """Issue 39, item 16: a QTM server whose packets Qualisys's client cannot parse (here a
+    packet type there is none of) flooded the log with a traceback each; now the link is
+    dropped, the packet counted, and said in one line, no traceback."""
+    import logging
+    import threading
+
+    from mocaplab.acquisition.tracker.backend import TrackerSettings
+    from mocaplab.acquisition.tracker.qtm import QtmTracker
+    from mocaplab.shared.errors import MocapError
+
+    bad = socket.create_server(("127.0.0.1", 0))
+    host, port = bad.getsockname()[:2]
+
+    def serve_once():
+        conn, _ = bad.accept()
+        with conn:
+            conn.sendall(struct.pack("<II", 12, 99) + b"\0" * 4)   # type 99: no such packet
+            conn.recv(1024)
+    threading.Thread(target=serve_once, daemon=True).start()
+    tracker = QtmTracker(f"qtm://{host}:{port}", TrackerSettings())
+    try:
+        with caplog.at_level(logging.ERROR), pytest.raises(MocapError):
+            tracker.connect()
+    finally:
+        tracker.close()
+        bad.close()
+    assert tracker.stats.crc_errors == 1
+    said = [r for r in caplog.records if "cannot parse" in r.getMessage()]
+    assert len(said) == 1 and "\n" not in said[0].getMessage()
+    assert not any(r.exc_info for r in caplog.records)

@@ -83,7 +83,7 @@ class PacketFraming:
 
 
 async def framed_connect(host: str, port: int, *, on_disconnect, timeout: float,
-                         version: str = "1.25"):
+                         on_malformed=None, version: str = "1.25"):
     """``qtm_rt.connect`` with :class:`PacketFraming` in front of the client's parser: the
     same connection object, or None when QTM does not answer."""
     from qtm_rt.protocol import QRTCommandException, QTMProtocol
@@ -112,7 +112,13 @@ async def framed_connect(host: str, port: int, *, on_disconnect, timeout: float,
                         waiting.set_exception(QRTCommandException(self._refused))
                 self.transport.close()
                 return
-            super().data_received(data)
+            try:
+                super().data_received(data)
+            except Exception as exc:  # noqa: BLE001 - a packet Qualisys's client cannot parse
+                self._refused = f"QTM at {host}:{port} sent a packet its client cannot parse"
+                if on_malformed is not None:
+                    on_malformed(exc)          # counted, and said once and every thousandth time
+                self.transport.close()         # the stream's framing is lost with it
 
     loop = asyncio.get_running_loop()
     try:
@@ -241,6 +247,15 @@ class QtmTracker:
                                 bodies, forces))
             self._ready.notify()
 
+    def _malformed(self, exc: Exception) -> None:
+        """A packet Qualisys's client could not parse (the link is dropped with it): counted
+        with the corrupted packets, logged the first time and every thousandth."""
+        self.stats.crc_errors += 1
+        if self.stats.crc_errors == 1 or self.stats.crc_errors % 1000 == 0:
+            log.error("QTM at %s:%d: a packet its client cannot parse (%s: %s); the link is "
+                      "dropped (%d so far)", self.host, self.port, type(exc).__name__, exc,
+                      self.stats.crc_errors)
+
     def _on_disconnect(self, generation: int) -> None:
         with self._ready:
             if generation == self._generation:      # not an old connection's late word
@@ -252,6 +267,7 @@ class QtmTracker:
         gen = self._generation
         conn = await framed_connect(self.host, self.port,
                                     on_disconnect=lambda _exc: self._on_disconnect(gen),
+                                    on_malformed=self._malformed,
                                     timeout=QTM_CONNECT_TIMEOUT_S)
         if conn is None:
             raise ConnectError(f"QTM at {self.host}:{self.port} does not answer")

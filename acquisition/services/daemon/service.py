@@ -197,10 +197,12 @@ class Daemon:
                     self.tracker.connect()
                     self.tracker.load_tools()
                     self.tracker.start()
-                    if backoff.succeeded():
-                        log.warning("tracker: answering")
                     self.link = "up"
                 blocks = self.tracker.read_blocks()
+                # the back-off starts again only once frames come: a tracker that takes the
+                # connection and then fails is tried ever less often, not three times a second
+                if blocks and backoff.failures and backoff.succeeded():
+                    log.warning("tracker: answering, frames coming")
             except Exception as exc:  # noqa: BLE001 - the daemon never gives up on its tracker
                 if self.stopping.is_set():
                     break                        # interrupted by stop(): not a failure
