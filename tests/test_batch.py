@@ -190,3 +190,20 @@ def test_a_far_cell_costs_one_trial_not_the_batch(tmp_path):
     failures = load_workbook(out / "population.xlsx", read_only=True)["failures"]
     rows = [r for r in failures.iter_rows(values_only=True)][1:]
     assert [(r[0], r[1]) for r in rows] == [("F9", "squat01")] and "stray cell" in rows[0][2]
+
+
+def test_a_failure_of_a_subject_whose_name_holds_a_line_break_is_one_row(tmp_path):
+    """Issue 39, residue of the last round: a failure's subject cell held a raw newline, two
+    rows in the table and in population.xlsx; every cell of a failure is one line."""
+    from mocaplab.processing.batch.runner import run_batch
+    from mocaplab.processing.config import default_config
+    from mocaplab.processing.formats.workbook import read_sheet_rows
+
+    src = tmp_path / "in"
+    src.mkdir()
+    (src / "S0\n1.xlsx").write_bytes(b"not a workbook")
+    report = run_batch(src, tmp_path / "out", default_config(), jobs=1, plots=False, version="t")
+    assert report.failures and all("\n" not in cell for row in report.failures for cell in row)
+    assert report.failures[0][0] == "S0\\n1"
+    rows = read_sheet_rows(tmp_path / "out" / "population.xlsx", ["failures"])["failures"]
+    assert all("\n" not in str(cell) for row in rows for cell in row)

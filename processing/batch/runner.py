@@ -17,7 +17,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
-from mocaplab.shared.errors import MocapError, WorkbookError
+from mocaplab.shared.errors import MocapError, WorkbookError, one_line
 from mocaplab.shared.processes import die_with_parent
 
 from ..analysis.stats import population
@@ -48,10 +48,10 @@ class BatchReport:
     def failures(self) -> list[tuple[str, str, str]]:
         rows = []
         for o in self.outcomes:
-            sid = o.subject_id or o.label
+            sid = one_line(o.subject_id or o.label)    # a folder's name may hold a line break
             if o.fatal:
-                rows.append((sid, "", o.fatal))
-            rows += [(sid, trial, msg) for trial, msg in o.failures]
+                rows.append((sid, "", one_line(o.fatal)))
+            rows += [(sid, one_line(trial), one_line(msg)) for trial, msg in o.failures]
         return rows
 
     @property
