@@ -161,6 +161,12 @@ def _bad_channel_count(c):
      "force plate 1: FORCE_PLATFORM:CHANNEL entry 6 is analog channel 9; the file has 6"),
     (2, [], 950.0, "force plates: ANALOG:RATE 950 Hz is not a whole multiple of POINT:RATE "
                    "100 Hz"),
+    # issue 39, item 3: a count stored as a float looped over 1e9 plates, memory without bound
+    (2, [lambda c: c.add_parameter("FORCE_PLATFORM", "USED", np.array([1e9]))], None,
+     "force plates: FORCE_PLATFORM:USED 1e+09 is not a count of plates the file's 6 analog "
+     "channel(s) can hold (at most 1, 6 channels a plate)"),
+    (2, [lambda c: c.add_parameter("FORCE_PLATFORM", "USED", np.array([1.5]))], None,
+     "force plates: FORCE_PLATFORM:USED 1.5 is not a count"),
 ])
 def test_a_bad_plate_is_a_one_line_refusal_and_the_markers_still_read(tmp_path, rng, plate_kind,
                                                                          extra, analog_rate,

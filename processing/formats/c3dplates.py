@@ -197,18 +197,29 @@ def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
     return geometry, samples, (labels, tuple(written)), units
 
 
+MIN_PLATE_CHANNELS = 6     # a plate's channels: six (types 1, 2, 4), or eight (type 3)
+
+
 def read_plates(params: Any, raw: np.ndarray, *, unsigned: bool, integer: bool,
                 samples_per_frame: int, rate_hz: float, length_mm: float, path: Path
                 ) -> tuple[tuple[ForcePlate, ...], tuple[str, ...]]:
     """The plates of ``FORCE_PLATFORM`` from the file's analog samples as stored, ``raw``
     ``(samples, channels)``, and the one-line refusal of each plate that cannot be read."""
     used = scalar(params, "FORCE_PLATFORM", "USED")
-    count = int(used) if used is not None and math.isfinite(used) else 0
-    if count <= 0:
+    if used is None or (math.isfinite(used) and used <= 0):
         return (), ()
-    types = value(params, "FORCE_PLATFORM", "TYPE")
-    kinds = [int(t) for t in np.asarray(types).ravel()] if isinstance(types, np.ndarray) else []
     analogs = _Analogs(params, raw, unsigned)
+    most = analogs.count // MIN_PLATE_CHANNELS           # what the analog channels can hold
+    if not math.isfinite(used) or used != int(used) or used > most:
+        # a count is checked before anything loops over it (1e9 plates grew memory without
+        # bound and lost the whole batch)
+        return (), (f"{path}: force plates: FORCE_PLATFORM:USED {used:g} is not a count of "
+                    f"plates the file's {analogs.count} analog channel(s) can hold (at most "
+                    f"{most}, {MIN_PLATE_CHANNELS} channels a plate)",)
+    count = int(used)
+    types = value(params, "FORCE_PLATFORM", "TYPE")
+    kinds = [int(t) for t in np.asarray(types).ravel() if np.isfinite(t)] \
+        if isinstance(types, np.ndarray) else []
     plates: list[ForcePlate] = []
     problems: list[str] = []
     for k in range(count):
