@@ -199,7 +199,7 @@ def test_the_daemon_reads_qtm_as_it_reads_an_ndi_tracker(served, tmp_path):
         server.stop()
         status_where(daemon.publisher.endpoint, lambda h: h.get("link") != "up",
                      context=daemon.context)               # the daemon saw QTM go
-        last = daemon.tracker._last_frame                  # no old frame comes after this
+        last = daemon.tracker.numbering.last               # no old frame comes after this
         again = QtmServer(scene, list(default_config().body_markers), host, port,
                           first_frame=last + 1000).start()
         try:

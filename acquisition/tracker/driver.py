@@ -111,7 +111,6 @@ class Tracker(CommandChannel):
         self.use_tx = bool(self.settings.ndi.use_tx)
         self.streaming = False
         self.recovering = False                # inside recover(): the link is being rebuilt
-        self._stale = False                    # the transport was closed by a failed recovery
         self._linked = False                   # a link was made once (connect succeeded)
         self.numbering = Numbering(self.stats)  # the frame numbers delivered so far
         self._gap = False
@@ -154,9 +153,13 @@ class Tracker(CommandChannel):
     def connect(self) -> None:
         """Reset, initialise and identify the tracker (first opening its transport, if it was
         not there yet: :meth:`open` with ``wait``)."""
-        if (self.transport is None or self._stale) and self.opener is not None:
-            self.transport = self.opener()     # never reached yet, or closed by a recovery
-            self._stale = False
+        # taken up again by its caller (a daemon whose tracker was away past the recovery
+        # window): a reconnect like a recovery's, on a transport opened anew
+        again = self._linked and not self.recovering
+        if self.opener is not None and (self.transport is None or again):
+            if self.transport is not None:
+                self.transport.close()
+            self.transport = self.opener()     # never reached yet, or lost for good
         t = self.transport
         if t.is_serial:
             t.set_baudrate(9600)
@@ -192,15 +195,17 @@ class Tracker(CommandChannel):
         if self.settings.ndi.use_tx is None:
             tag = self.version.get("Freeze Tag", "")
             self.use_tx = any(tag.startswith(p.strip()) for p in TX_FIRMWARE)
-        if self._linked and not self.recovering:
-            # taken up again by its caller (a daemon whose tracker was away past the recovery
-            # window): a reconnect like a recovery's, the next frame flagged as a gap
-            self.stats.reconnects += 1
-            self._gap = True
-            self.numbering.recovered = True
-            self.tracking = self.streaming = False
-            log.warning("tracker answering again (%d reconnects so far)", self.stats.reconnects)
+        if again:
+            self.tracking = self.streaming = False     # INIT above stopped it
+            self._reconnected("answering again")
         self._linked = True
+
+    def _reconnected(self, how: str) -> None:
+        """A link made again (by a recovery, or by the caller): counted, the next frame a gap."""
+        self.stats.reconnects += 1
+        self._gap = True
+        self.numbering.recovered = True
+        log.warning("tracker %s (%d reconnects so far)", how, self.stats.reconnects)
 
     def _handles(self, which: str) -> list[tuple[int, int]]:
         return parse_phsr(self.text("PHSR", which))
@@ -319,9 +324,7 @@ class Tracker(CommandChannel):
             try:
                 if self.opener is not None:
                     self.transport.close()
-                    self._stale = True             # closed: the next connect opens anew
                     self.transport = self.opener()
-                    self._stale = False
                 self._resync()
                 self.tracking = self.streaming = False
                 self.connect()
@@ -335,10 +338,7 @@ class Tracker(CommandChannel):
                                          f"{self.settings.reconnect_s:g} s: {exc}") from exc
                 log.warning("recovery attempt failed (%s); next in %.1f s", exc, wait)
                 self.sleep(wait)
-        self.stats.reconnects += 1
-        self._gap = True
-        self.numbering.recovered = True
-        log.warning("tracker recovered (%d reconnects so far)", self.stats.reconnects)
+        self._reconnected("recovered")
 
     def read_frame(self, *, timeout_s: float | None = None) -> Frame:
         """The next new frame (:meth:`read_blocks`, a frame at a time)."""

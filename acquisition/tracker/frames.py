@@ -63,11 +63,13 @@ class Numbering:
         self.stats = stats                # repeated, skipped and frames are counted there
         self.last: int | None = None      # the last frame number delivered
         self.recovered = False            # a recovery since the last frame delivered
+        self.restarts: list[int] = []     # where, in the numbers last given, a new count began
 
     def new(self, numbers: np.ndarray) -> np.ndarray:
         """Which replies of these frame ``numbers`` (-1: a reply without one, always new) are
-        frames never delivered."""
+        frames never delivered; :attr:`restarts` then says which of them begin a new count."""
         keep = np.ones(len(numbers), dtype=bool)
+        self.restarts = []
         last = self.last
         for i, number in enumerate(numbers.tolist()):
             if number < 0:
@@ -82,6 +84,7 @@ class Numbering:
                 else:
                     log.warning("frame counter went from %d to %d%s: a new count", last, number,
                                 " after the recovery" if self.recovered else "")
+                    self.restarts.append(i)
             last = number
             self.recovered = False
         self.last = last

@@ -38,7 +38,7 @@ from ..protocol.frame import (
 )
 from .backend import TrackerIdentity, TrackerSettings
 from .channel import TrackerStats
-from .frames import ToolSlot
+from .frames import Numbering, ToolSlot
 
 log = logging.getLogger(__name__)
 
@@ -105,20 +105,24 @@ async def framed_connect(host: str, port: int, *, on_disconnect, timeout: float,
                 return
             problem = self._framing.problem(data)
             if problem is not None:
-                self._refused = f"QTM at {host}:{port} sent {problem}; the link is dropped"
-                log.error("%s", self._refused)
-                for waiting in self.request_queue:          # what waits for a reply: none comes
-                    if not waiting.done():
-                        waiting.set_exception(QRTCommandException(self._refused))
-                self.transport.close()
+                log.error("QTM at %s:%d sent %s; the link is dropped", host, port, problem)
+                self._drop(f"QTM at {host}:{port} sent {problem}; the link is dropped")
                 return
             try:
                 super().data_received(data)
             except Exception as exc:  # noqa: BLE001 - a packet Qualisys's client cannot parse
-                self._refused = f"QTM at {host}:{port} sent a packet its client cannot parse"
                 if on_malformed is not None:
                     on_malformed(exc)          # counted, and said once and every thousandth time
-                self.transport.close()         # the stream's framing is lost with it
+                self._drop(f"QTM at {host}:{port} sent a packet its client cannot parse")
+
+        def _drop(self, reason: str) -> None:
+            """The link dropped for ``reason``: what waits for a reply is told (none comes),
+            and the stream, whose framing is lost, closed."""
+            self._refused = reason
+            for waiting in self.request_queue:
+                if not waiting.done():
+                    waiting.set_exception(QRTCommandException(reason))
+            self.transport.close()
 
     loop = asyncio.get_running_loop()
     try:
@@ -186,7 +190,7 @@ class QtmTracker:
         self._ready = threading.Condition()
         self._lost: str | None = None
         self._interrupted = threading.Event()
-        self._last_frame: int | None = None
+        self.numbering = Numbering(self.stats)   # the frame numbers delivered so far
         self._gap = False
         self._labels: list[str] = []
         self._bodies: list[str] = []
@@ -352,27 +356,14 @@ class QtmTracker:
         return [block] if block is not None else []
 
     def _block(self, packets) -> FrameBlock | None:
-        keep: list = []
-        restarts: list[int] = []
-        for p in packets:
-            number = p[0]
-            last = self._last_frame
-            if last is not None and number == last:
-                self.stats.repeated += 1
-                continue
-            if last is not None and number < last:
-                # a new count (QTM started a new measurement, a relay renumbered, the link was
-                # made again): a gap, and its frames delivered
-                log.warning("QTM at %s:%d: the frame number went from %d to %d: a new count",
-                            self.host, self.port, last, number)
-                restarts.append(len(keep))
-            elif last is not None and number > last + 1:
-                self.stats.skipped += number - last - 1
-            self._last_frame = number
-            keep.append(p)
+        # the rule of every tracker (frames.Numbering): the same number again is a repeat; one
+        # below the last is a new count (a new measurement, a relay renumbering, a new link),
+        # delivered, its first frame flagged as a gap
+        fresh = self.numbering.new(np.array([p[0] for p in packets], dtype=np.int64))
+        restarts = [int(fresh[:i].sum()) for i in self.numbering.restarts]
+        keep = [p for p, new in zip(packets, fresh) if new]
         if not keep:
             return None
-        self.stats.frames += len(keep)
         names = tuple(s.name for s in self.slots.values())
         counts = tuple(s.n_markers or 0 for s in self.slots.values())
         marks = self.settings.landmarks
