@@ -4,6 +4,8 @@ another program would write it."""
 
 from __future__ import annotations
 
+import struct
+
 import ezc3d
 import numpy as np
 
@@ -111,4 +113,35 @@ def plate_c3d(path, plates, *, rate=RATE, analog_rate=RATE * PER_FRAME, frames=F
     for fn in extra or ():
         fn(c)
     c.write(str(path))
+    return path
+
+
+def patch_parameter(path, group, name, values):
+    """Overwrite a parameter's numbers in place, as a hostile or broken writer would store them
+    (ezc3d refuses to write most such values). Found by walking the parameter section's records
+    (an Intel file, as ezc3d writes it), independently of mocaplab's own reader."""
+    raw = bytearray(path.read_bytes())
+    at = (raw[0] - 1) * 512 + 4
+    groups, hit = {}, None
+    while True:
+        n, ident = struct.unpack_from("bb", raw, at)
+        if n == 0:
+            break
+        label = raw[at + 2:at + 2 + abs(n)].decode()
+        (offset,) = struct.unpack_from("<h", raw, at + 2 + abs(n))
+        body = at + 4 + abs(n)
+        if ident < 0:
+            groups[-ident] = label
+        elif (groups.get(ident), label) == (group, name):
+            code, ndims = struct.unpack_from("bB", raw, body)
+            hit = (code, body + 2 + ndims)
+        if offset <= 0:
+            break
+        at = at + 2 + abs(n) + offset
+    assert hit is not None, f"{group}:{name} is not in {path}"
+    code, first = hit
+    fmt = {1: "<b", 2: "<h", 4: "<f"}[code]
+    for i, v in enumerate(values):
+        struct.pack_into(fmt, raw, first + i * struct.calcsize(fmt), v)
+    path.write_bytes(bytes(raw))
     return path

@@ -16,7 +16,9 @@ from python_calamine import CalamineWorkbook
 from mocaplab.processing.cli.batch import batch_command
 from mocaplab.processing.cli.export import export_command
 from mocaplab.processing.formats.books import write_subject_workbook
-from mocaplab.processing.formats.c3d import DEC, MIPS, _floats, _load_isolated, read_c3d, write_c3d
+from mocaplab.processing.formats.c3d import _load_isolated, read_c3d, write_c3d
+from mocaplab.processing.formats.c3dsection import DEC, MIPS
+from mocaplab.processing.formats.c3dsection import floats as _floats
 from mocaplab.processing.records import MarkedEvent, Trial
 from mocaplab.processing.synthetic import make_subject
 from mocaplab.shared.errors import C3DError, DataFileError

@@ -5,6 +5,8 @@ extraction agrees; bad plates are one-line refusals and the trial's markers stil
 from __future__ import annotations
 
 import struct
+import subprocess
+import sys
 
 import ezc3d
 import numpy as np
@@ -19,10 +21,12 @@ from plate_files import (
     int_parameter,
     known_load,
     moment_about,
+    patch_parameter,
     plate_c3d,
 )
 
 from mocaplab.processing.formats.c3d import read_c3d, read_c3d_plates, write_c3d
+from mocaplab.shared.errors import C3DError
 from mocaplab.processing.formats.c3dplates import PlateProblem, _Analogs
 from mocaplab.processing.numerics.plates import centre_of_pressure, frame_samples
 
@@ -206,3 +210,92 @@ def test_an_exported_c3d_keeps_its_plates_and_their_analog_channels(tmp_path, rn
         np.testing.assert_allclose(a.force, b.force, rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(a.moment, b.moment, rtol=1e-6, atol=1e-3)
         np.testing.assert_allclose(a.geometry.corners, b.geometry.corners, atol=1e-4)
+
+
+def _ezc3d_fails(path):
+    """Whether ezc3d itself fails on the file (in a process of its own: it may crash)."""
+    run = subprocess.run([sys.executable, "-c", "import ezc3d, sys; ezc3d.c3d(sys.argv[1])",
+                          str(path)], capture_output=True, text=True, timeout=60)
+    return run.returncode != 0
+
+
+# issue 39, item 18: counts and rates that ezc3d trusts to size what it allocates; before, each
+# lost the whole trial with ezc3d's internals as the message ("vector::_M_default_append")
+@pytest.mark.parametrize("group, name, values, plate_message", [
+    ("ANALOG", "RATE", [float("nan")], "ANALOG:RATE nan is not a rate"),
+    ("ANALOG", "RATE", [-1000.0], "ANALOG:RATE -1000 is not a rate"),
+    ("ANALOG", "USED", [-6], "ANALOG:USED -6 is not a count of channels"),
+    ("ANALOG", "USED", [32767], "ANALOG:USED 32767 channels do not fit the header's 60 analog "
+                               "samples a frame"),
+], ids=["rate-nan", "rate-negative", "used-negative", "used-32767"])
+def test_analog_claims_ezc3d_chokes_on_refuse_the_plates_and_the_markers_still_read(
+        tmp_path, rng, group, name, values, plate_message):
+    plates, *_ = kinds_case(rng)
+    points = rng.normal(500.0, 100.0, (FRAMES, 3, 3))
+    good = plate_c3d(tmp_path / "good.c3d", [plates[1]], labels=("HEEL", "TOE", "ANK"),
+                     points=points)
+    path = tmp_path / "walk01.c3d"
+    path.write_bytes(good.read_bytes())
+    patch_parameter(path, group, name, values)
+    assert _ezc3d_fails(path)                              # what the file did before
+    _, trial = read_c3d(path)
+    assert trial.plates == () and trial.plate_errors == (f"{path}: force plates: {plate_message}",)
+    np.testing.assert_allclose(trial.markers, points, rtol=1e-6)   # read by the header's layout
+    assert read_c3d_plates(path)[1] == trial.plate_errors
+
+
+@pytest.mark.parametrize("how, message", [
+    (("POINT", "USED", [32767]), "POINT:USED 32767 is not a count of the points the header's "
+                                 "frames hold (1)"),
+    (("POINT", "USED", [-1]), "POINT:USED -1 is not a count of the points the header's frames "
+                              "hold (1)"),
+    (("POINT", "RATE", [float("nan")]), "point rate (POINT:RATE): nan Hz is outside the frame "
+                                        "rates mocaplab takes (0.1 to 100,000 Hz)"),
+    ("first byte 0", "not a valid C3D file: its parameters start at block 0 (its first byte; "
+                     "the header is block 1)"),
+], ids=["points-32767", "points-negative", "point-rate-nan", "first-byte-0"])
+def test_point_claims_ezc3d_chokes_on_refuse_the_trial_naming_the_parameter(tmp_path, rng, how,
+                                                                          message):
+    plates, *_ = kinds_case(rng)
+    path = plate_c3d(tmp_path / "walk01.c3d", [plates[1]])
+    if how == "first byte 0":
+        path.write_bytes(b"\0" + path.read_bytes()[1:])
+    else:
+        patch_parameter(path, *how)
+        assert _ezc3d_fails(path)
+    with pytest.raises(C3DError) as err:
+        read_c3d(path)
+    assert str(err.value) == f"{path}: {message}"
+
+
+def test_a_patched_parameter_is_what_ezc3d_reads(tmp_path, rng):
+    """The tests' patcher changes the parameter it names and nothing else."""
+    plates, *_ = kinds_case(rng)
+    path = plate_c3d(tmp_path / "walk01.c3d", [plates[1]])
+    patch_parameter(path, "FORCE_PLATFORM", "ORIGIN", [7.0, 8.0, 9.0])
+    c = ezc3d.c3d(str(path))
+    assert c["parameters"]["FORCE_PLATFORM"]["ORIGIN"]["value"].ravel().tolist() == [7, 8, 9]
+    assert c["parameters"]["ANALOG"]["RATE"]["value"].tolist() == [RATE * PER_FRAME]
+
+
+def test_mocaplabs_parameter_reader_agrees_with_ezc3d(tmp_path, rng):
+    """Every number ezc3d reads from a file's parameter section, mocaplab's own reader (the one
+    that checks the counts before ezc3d sees them) reads the same, in the same shape."""
+    from mocaplab.processing.formats.c3dsection import read_section
+
+    plates, *_ = kinds_case(rng)
+    path = plate_c3d(tmp_path / "walk01.c3d", plates, labels=("HEEL", "TOE"),
+                     points=rng.normal(0, 100, (FRAMES, 2, 3)), mass_kg=64.5)
+    raw = path.read_bytes()
+    ours = read_section(raw, (raw[0] - 1) * 512)
+    compared = 0
+    for group, params in ezc3d.c3d(str(path))["parameters"].items():
+        for name, p in params.items():
+            v = p.get("value") if isinstance(p, dict) else None
+            if name == "__METADATA__" or not isinstance(v, np.ndarray) or not v.size:
+                continue
+            np.testing.assert_allclose(ours[group][name]["value"], v, rtol=1e-7,
+                                       err_msg=f"{group}:{name}")
+            compared += 1
+    assert compared >= 20
+    assert [s.strip() for s in ours["POINT"]["LABELS"]["value"]] == ["HEEL", "TOE"]

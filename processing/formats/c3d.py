@@ -21,8 +21,10 @@ import json
 import math
 import os
 import select
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -41,13 +43,13 @@ from .c3dparams import scalar as _scalar
 from .c3dparams import strings as _strings
 from .c3dparams import value as _value
 from .c3dplates import PlateProblem, analog_shape, check_rates, read_plates
+from .c3dsection import BLOCK, Screen, SectionProblem, floats, processor, read_section, screen, words
 from .workbook import check_subject_id
 from .xlsx import regular_file_size
 
 C3D_MAGIC = 0x50
 WORDS_16 = 65535
 NOT_MARKERS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
-INTEL, DEC, MIPS = 1, 2, 3
 READ_TIMEOUT_S = 10.0     # plus a second per MB of file (ezc3d reads about 30 MB/s)
 READER_BASE_BYTES = 1 << 30       # the reader's address space: 1 GB, plus
 READER_BYTES_PER_BYTE = 24        # this many bytes per byte of the file read
@@ -59,9 +61,19 @@ def _ezc3d():
     return ezc3d
 
 
-def _load(path: str) -> dict[str, Any]:
+def _load(path: str, patches: list[tuple[int, bytes]] = ()) -> dict[str, Any]:
     """What this module needs of a C3D file as ezc3d reads it, as plain picklable data (runs in
-    the reader process, :func:`_load_isolated`)."""
+    the reader process, :func:`_load_isolated`); ``patches`` (byte, bytes) are applied to a
+    private copy that ezc3d reads instead (:class:`.c3dsection.Screen`)."""
+    if patches:
+        with tempfile.TemporaryDirectory(prefix="mocaplab-c3d-") as tmp:
+            copy = os.path.join(tmp, "patched.c3d")
+            shutil.copyfile(path, copy)
+            with open(copy, "r+b") as fh:
+                for at, raw in patches:
+                    fh.seek(at)
+                    fh.write(raw)
+            return _load(copy)
     c = _ezc3d().c3d(path)
     params = {g: {k: {"type": v["type"], "value": v["value"]} for k, v in group.items()
                   if k != "__METADATA__"} for g, group in c["parameters"].items()}
@@ -87,14 +99,16 @@ def _serve() -> None:
     _, hard = resource.getrlimit(resource.RLIMIT_AS)
     for line in sys.stdin.buffer:
         try:
-            path = json.loads(line)
+            ask = json.loads(line)
+            path = ask["path"]
+            patches = [(int(at), bytes.fromhex(raw)) for at, raw in ask["patches"]]
             # what a file of this size needs at most (ezc3d holds about 12 times a file's size,
             # the arrays sent back 4 times): a few bytes that claim billions of points must
             # fail here, not take the machine's memory
             cap = READER_BASE_BYTES + READER_BYTES_PER_BYTE * os.path.getsize(path)
             resource.setrlimit(resource.RLIMIT_AS, (cap if hard == resource.RLIM_INFINITY
                                                     else min(cap, hard), hard))
-            c = _load(path)
+            c = _load(path, patches)
         except Exception as exc:  # ezc3d's own refusals travel back as text
             c = {"error": str(exc) or type(exc).__name__}
             if isinstance(exc, MemoryError) or "bad_alloc" in c["error"]:
@@ -157,13 +171,15 @@ class _ReaderProcess:
                 if pipe is not None:
                     pipe.close()
 
-    def read(self, path: Path, timeout_s: float) -> dict[str, Any]:
+    def read(self, path: Path, timeout_s: float, patches: list[tuple[int, bytes]]
+             ) -> dict[str, Any]:
         with self.lock:
             proc = self.proc if self.proc is not None and self.proc.poll() is None else self._start()
             deadline = time.monotonic() + timeout_s
             assert proc.stdin is not None                      # started with a pipe
             try:
-                proc.stdin.write(json.dumps(str(path)).encode() + b"\n")
+                ask = {"path": str(path), "patches": [[at, raw.hex()] for at, raw in patches]}
+                proc.stdin.write(json.dumps(ask).encode() + b"\n")
                 proc.stdin.flush()
                 head = json.loads(self._take(None, deadline))
                 if "error" in head:
@@ -187,12 +203,13 @@ _READER = _ReaderProcess()
 atexit.register(_READER.stop)
 
 
-def _load_isolated(path: Path, timeout_s: float) -> dict[str, Any]:
+def _load_isolated(path: Path, timeout_s: float, patches: list[tuple[int, bytes]] = ()
+                   ) -> dict[str, Any]:
     """:func:`_load` in a reader process of its own: ezc3d (C++) can crash outright on a
     malformed file (mutated files make ezc3d 1.7 segfault), which must cost the reader, never
     the batch, the recorder or the simulator. A crash, or a read that hangs past ``timeout_s``,
     is a refusal naming the file; the next read starts a new reader."""
-    got = _READER.read(path, timeout_s)
+    got = _READER.read(path, timeout_s, list(patches))
     if "error" in got:
         reason = got["error"].split(". If you want")[0].replace(": iostream error", "")
         raise _fail(path, f"not a readable C3D file ({reason})")
@@ -210,30 +227,10 @@ def _trial_field(params: Any, name: str) -> int | None:
     v = _value(params, "TRIAL", name)
     if v is None:
         return None
-    words = np.asarray(v, dtype=np.int64).ravel()
-    if words.size < 2:
+    pair = np.asarray(v, dtype=np.int64).ravel()
+    if pair.size < 2:
         return None
-    return int(words[0] & 0xFFFF) + (int(words[1] & 0xFFFF) << 16)
-
-
-def _processor(parameter_section: bytes) -> int:
-    """The processor type the parameter section's fourth byte names (83 + 1, 2 or 3)."""
-    kind = parameter_section[3] - 83 if len(parameter_section) >= 4 else INTEL
-    return kind if kind in (INTEL, DEC, MIPS) else INTEL
-
-
-def _words(raw: bytes, processor: int) -> np.ndarray:
-    return np.frombuffer(raw, ">i2" if processor == MIPS else "<i2")
-
-
-def _floats(raw: bytes, processor: int) -> np.ndarray:
-    """IEEE or DEC (VAX F) single floats as float64."""
-    if processor == MIPS:
-        return np.frombuffer(raw, ">f4").astype(float)
-    if processor == DEC:                # the two 16-bit halves swapped, an exponent bias of 2 more
-        b = np.frombuffer(raw, np.uint8).reshape(-1, 4)[:, [2, 3, 0, 1]]
-        return np.ascontiguousarray(b).view("<f4").ravel().astype(float) / 4.0
-    return np.frombuffer(raw, "<f4").astype(float)
+    return int(pair[0] & 0xFFFF) + (int(pair[1] & 0xFFFF) << 16)
 
 
 class _Layout:
@@ -242,22 +239,23 @@ class _Layout:
 
     def __init__(self, path: Path, head: bytes, size: int) -> None:
         self.path = path
-        param_block = head[0]
+        self.param_start = (head[0] - 1) * BLOCK
         try:
             with path.open("rb") as fh:
-                fh.seek(max(0, (param_block - 1) * 512))
+                fh.seek(self.param_start)
                 section = fh.read(4)
         except OSError as exc:
             raise _fail(path, f"cannot read: {exc}") from None
-        self.processor = _processor(section)
-        w = _words(head[:24], self.processor)
+        self.processor = processor(section)
+        w = words(head[:24], self.processor)
         self.points = int(w[1]) & 0xFFFF
         self.analog_per_frame = int(w[2]) & 0xFFFF
         self.first = int(w[3]) & 0xFFFF
         self.last = int(w[4]) & 0xFFFF
-        self.scale = float(_floats(head[12:16], self.processor)[0])
+        self.scale = float(floats(head[12:16], self.processor)[0])
         self.data_start = int(w[8]) & 0xFFFF
-        self.rate = float(_floats(head[20:24], self.processor)[0])
+        self.rate = float(floats(head[20:24], self.processor)[0])
+        self.rate_bytes = head[20:24]
         self.size = size
 
     @property
@@ -298,13 +296,39 @@ def _open(path: Path, max_mb: float):
     if size > max_mb * 1e6:
         raise _fail(path, f"file is {size / 1e6:.0f} MB, above the limit of {max_mb:g} MB "
                           f"(limits.max_workbook_mb)")
-    if len(head) < 512 or head[1] != C3D_MAGIC or head[0] < 2:
+    if len(head) < 512 or head[1] != C3D_MAGIC:
         shown = f"0x{head[1]:02x}" if len(head) > 1 else "missing"
         raise _fail(path, f"not a C3D file (its second byte is {shown}; a C3D file's is 0x50)")
+    if head[0] < 2:
+        raise _fail(path, f"not a valid C3D file: its parameters start at block {head[0]} "
+                          f"(its first byte; the header is block 1)")
     layout = _Layout(path, head, size)
     if layout.last >= layout.first and layout.points:   # before any reader trusts the header
         layout.check_length(layout.last - layout.first + 1)
-    return _load_isolated(path, timeout_s=READ_TIMEOUT_S + size / 1e6), layout
+    found = _screen(layout)
+    if found.trial:
+        raise _fail(path, found.trial)
+    patches = [(layout.param_start + at, raw) for at, raw in found.patches]
+    c = _load_isolated(path, timeout_s=READ_TIMEOUT_S + size / 1e6, patches=patches)
+    c["analog_problem"] = found.analog
+    return c, layout
+
+
+def _screen(layout: _Layout) -> Screen:
+    """The parameter section's counts and rates checked before ezc3d trusts them
+    (:func:`.c3dsection.screen`); a section mocaplab cannot follow is left to ezc3d."""
+    end = (layout.data_start - 1) * BLOCK
+    if end <= layout.param_start:
+        end = layout.param_start + 255 * BLOCK          # the most a section's byte 2 can say
+    try:
+        with layout.path.open("rb") as fh:
+            fh.seek(layout.param_start)
+            section = fh.read(end - layout.param_start)
+        params = read_section(section, 0, layout.processor)
+    except (OSError, SectionProblem):
+        return Screen()
+    return screen(params, points=layout.points, analog_words=layout.analog_per_frame,
+                  rate_bytes=layout.rate_bytes)
 
 
 def _data_section(layout: _Layout, n_frames: int) -> np.ndarray:
@@ -316,8 +340,8 @@ def _data_section(layout: _Layout, n_frames: int) -> np.ndarray:
         fh.seek(start)
         raw = fh.read(n_frames * layout.frame_bytes)
     if layout.word == 4:
-        return _floats(raw, layout.processor).reshape(n_frames, per)
-    return _words(raw, layout.processor).reshape(n_frames, per)
+        return floats(raw, layout.processor).reshape(n_frames, per)
+    return words(raw, layout.processor).reshape(n_frames, per)
 
 
 def _points_from_data(layout: _Layout, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -478,7 +502,8 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     if n == 0 or points.shape[2] == 0:
         raise _fail(path, "holds no frames")
     layout.check_length(n)
-    if n > points.shape[2] or _analog_rate_disagrees(params, layout, rate):
+    if n > points.shape[2] or c["analog_problem"] or _analog_rate_disagrees(params, layout,
+                                                                            rate):
         xyz, invalid = _points_from_data(layout, n)
         xyz, invalid = xyz[:, columns], invalid[:, columns]
     else:
@@ -492,7 +517,8 @@ def read_c3d(path: str | Path, *, max_mb: float = 500.0) -> tuple[dict[str, Any]
     markers[invalid] = np.nan
     frame = first + np.arange(n, dtype=np.int64)
     time_s = (frame - 1) / rate
-    plates, plate_errors = _plates(params, layout, n, factor, path, rate)
+    plates, plate_errors = _plates(params, layout, n, factor, path, rate,
+                                   analog_problem=c["analog_problem"])
     return subject_info(params), Trial(name, frame, time_s, tuple(names), markers,
                                        notes=tuple(notes), events=_events(params),
                                        plates=plates, plate_errors=plate_errors)
@@ -524,13 +550,17 @@ def _analog_rate_disagrees(params: Any, layout: _Layout, point_rate: float) -> b
 
 
 def _plates(params: Any, layout: _Layout, n_frames: int, length_mm: float, path: Path,
-            point_rate: float | None) -> tuple[tuple[ForcePlate, ...], tuple[str, ...]]:
+            point_rate: float | None, *, analog_problem: str | None
+            ) -> tuple[tuple[ForcePlate, ...], tuple[str, ...]]:
     """The file's force plates (:mod:`.c3dplates`) and the refusal of each that cannot be read;
-    ``point_rate`` None reads plates at the analog rate without checking it against points."""
+    ``point_rate`` None reads plates at the analog rate without checking it against points;
+    ``analog_problem`` is why the analog channels cannot be read at all (the screen's)."""
     used = _scalar(params, "FORCE_PLATFORM", "USED")
     if not used or not math.isfinite(used) or used < 1:
         return (), ()
     try:
+        if analog_problem:
+            raise PlateProblem(analog_problem)
         channels, per_frame = analog_shape(params, layout.analog_per_frame, path)
         if channels == 0:
             raise PlateProblem("the file holds no analog channels (ANALOG:USED)")
@@ -554,7 +584,8 @@ def read_c3d_plates(path: str | Path, *, max_mb: float = 500.0
     params = c["params"]
     _, n = _frame_range(params, layout, 1)
     layout.check_length(n)
-    return _plates(params, layout, n, _unit_factor(params, path), path, None)
+    return _plates(params, layout, n, _unit_factor(params, path), path, None,
+                   analog_problem=c["analog_problem"])
 
 
 def read_c3d_subject(folder: str | Path, paths: list[str], *, max_mb: float = 500.0
