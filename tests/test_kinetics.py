@@ -97,7 +97,7 @@ def standing_leg_points():
     return labels, np.tile(np.array(pts), (FRAMES, 1, 1))
 
 
-def standing_trial(tmp_path, *, mass=MASS, centre=(50.0, 0.0, 0.0), name="stand01"):
+def standing_trial(tmp_path, *, mass=MASS, centre=(50.0, 0.0, 0.0), name="stand01", extra=None):
     m = FRAMES * 10
     load = np.zeros(m)
     load[LOADED.start * 10:LOADED.stop * 10] = 1.0         # loaded from frame 5 to 24
@@ -112,7 +112,7 @@ def standing_trial(tmp_path, *, mass=MASS, centre=(50.0, 0.0, 0.0), name="stand0
     folder = tmp_path / "S01"
     folder.mkdir(parents=True, exist_ok=True)
     return plate_c3d(folder / f"{name}.c3d", [plate], labels=labels, points=pts, frames=FRAMES,
-                     mass_kg=mass)
+                     mass_kg=mass, extra=extra)
 
 
 def statics(joint):
@@ -202,6 +202,46 @@ def test_the_batch_writes_moments_powers_and_ground_reactions_in_the_trial_sheet
     assert not [h for h in header if "moment" in h]
 
 
+@pytest.mark.parametrize("bad, message", [
+    ("TYPE", "its type (FORCE_PLATFORM:TYPE entry 1) is nan, not a whole number"),
+    ("CHANNEL", "FORCE_PLATFORM:CHANNEL entry 6 is inf, not a whole number"),
+    ("CHANNEL3", "FORCE_PLATFORM:CHANNEL has 3 dimensions (a plate's channels by the plates: "
+                 "two)"),
+])
+def test_a_plate_parameter_that_is_no_number_costs_that_trials_kinetics_alone(tmp_path, capsys,
+                                                                             bad, message):
+    # issue 39, item 6: a NaN TYPE or CHANNEL raised out of the reader, losing the whole subject
+    # (the standing trial's angles too), and export printed a 40-line traceback
+    values = {"TYPE": np.array([np.nan]),
+              "CHANNEL": np.array([[1.0], [2.0], [3.0], [4.0], [5.0], [np.inf]]),
+              "CHANNEL3": np.arange(1.0, 7.0).reshape(6, 1, 1)}[bad]
+    name = bad.rstrip("3")
+    good = standing_trial(tmp_path / "in")
+    broken = standing_trial(tmp_path / "in", name="stand02", extra=[
+        lambda c: c.add_parameter("FORCE_PLATFORM", name, values)])
+    lab = tmp_path / "leg.toml"
+    lab.write_text(LEG_LAB)
+    code = batch_command([str(good.parent.parent), "--out", str(tmp_path / "out"), "--quiet",
+                          "--no-plots", "--jobs", "1", "--config", str(lab)])
+    assert code == 1                              # a trial's kinetics failed, said in the table
+    book = CalamineWorkbook.from_path(str(tmp_path / "out" / "S01_kinematics.xlsx"))
+    assert {"stand01", "stand02"} <= set(book.sheet_names)
+    rows = book.get_sheet_by_name("stand01").to_python()
+    row = dict(zip(rows[0], rows[1 + 10]))
+    assert row["RKnee_moment_flexion"] == pytest.approx(statics("knee") / MASS, rel=1e-5)
+    population = CalamineWorkbook.from_path(str(tmp_path / "out" / "population.xlsx"))
+    failures = population.get_sheet_by_name("failures").to_python()
+    said = [r for r in failures[1:] if r[1] == "stand02"]
+    assert len(said) == 1 and said[0][2].endswith(f"{broken}: force plate 1: {message}")
+    capsys.readouterr()
+    assert export_command([str(broken), "--to", "trc,mot", "--out", str(tmp_path / "x"),
+                           "--config", str(lab)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"mocaplab export: {broken}: no external loads: kinetics: force plate 1: "
+                   f"{message}"]
+    assert (tmp_path / "x" / "S01_stand02.trc").is_file()        # the markers are exported
+
+
 def walking_with_plates(cutoff_hz=None):
     subject = make_subject("S02", seed=3, activities=("gait",), duration_s=6.0, plates=True,
                            noise_mm=0.0, gaps=False)
@@ -230,6 +270,66 @@ def test_a_walk_over_two_plates_puts_each_load_on_its_foot():
                                    vertical, rtol=1e-9, atol=1e-6)
         outside = np.setdiff1d(np.arange(len(trial.frame)), rows)
         assert (k.grf[c.side][outside] == 0).all()
+
+
+def _replan(trial, number, corners_of):
+    """The trial with plate ``number``'s corners replaced (its load, in lab axes, unchanged)."""
+    from mocaplab.processing.numerics.plates import PlateGeometry
+
+    plates = [replace(p, geometry=PlateGeometry(p.geometry.kind, corners_of(p.geometry),
+                                                p.geometry.origin))
+              if p.number == number else p for p in trial.plates]
+    return replace(trial, plates=tuple(plates))
+
+
+def _tilted(g, degrees=30.0):
+    a = np.radians(degrees)
+    x = g.axes[:, 0]                                     # about the plate's own x axis
+    k = np.array([[0, -x[2], x[1]], [x[2], 0, -x[0]], [-x[1], x[0], 0]])
+    r = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+    return (g.corners - g.centre) @ r.T + g.centre
+
+
+# issue 39, item 8: a plate that does not lie in the floor (mirrored corners, a tilted surface)
+# decided the lab's vertical with the others, turning the other leg's kinetics wrong; now it
+# never decides it, its load is left out by name, and the other plates' kinetics are as before
+@pytest.mark.parametrize("how, number, reason", [
+    ("mirrored", 2, "its corners are numbered the wrong way round (mirrored): its z axis points "
+                    "up, where a plate's points down into the floor"),
+    ("tilted", 2, "its surface is 30 degrees off the lab's floor (at most 10)"),
+    ("tilted", 1, "its surface is 30 degrees off the lab's floor (at most 10)"),
+], ids=["mirrored", "tilted", "first-tilted"])
+def test_a_plate_out_of_the_floor_is_refused_and_the_others_kinetics_unchanged(how, number,
+                                                                               reason):
+    subject, result = walking_with_plates(cutoff_hz=1000.0)
+    trial = subject.record.trials[-1]
+    fix = (lambda g: g.corners[[0, 3, 2, 1]]) if how == "mirrored" else _tilted
+    subject.record.trials[-1] = _replan(trial, number, fix)
+    lab = replace(default_config(), gait=Gait(pelvis=("Pelvis",)))
+    lab = replace(lab, kinetics=replace(lab.kinetics, cutoff_hz=1000.0))
+    again = process_subject(subject.record, lab, path="S02")
+    before, after = result.trials[-1].kinetics, again.trials[-1].kinetics
+    sides = {1: "R", 2: "L"}
+    kept, lost = sides[3 - number], sides[number]
+    assert sorted((c.plate, c.side, c.reason) for c in after.contacts) == sorted(
+        [(number - 1, None, f"the plate is refused: {reason}"), (2 - number, kept, "")],
+        key=str)
+    for joint in ("Ankle", "Knee", "Hip"):
+        np.testing.assert_allclose(after.moments[kept + joint], before.moments[kept + joint],
+                                   atol=1e-9)
+    np.testing.assert_allclose(after.grf[kept], before.grf[kept], atol=1e-9)
+    assert (after.grf[lost] == 0).all()
+    said = [w for w in again.warnings if f"force plate {number}" in w]
+    assert len(said) == 1 and reason in said[0]
+
+
+def test_collinear_corners_are_refused_by_name():
+    from mocaplab.processing.numerics.plates import corner_problem
+
+    line = np.array([[0.0, 0, 0], [300.0, 0, 0], [600.0, 0, 0], [900.0, 0, 0]])
+    # before: their normal was NaN, so every comparison was false and the corners passed
+    assert corner_problem(line) == "they are collinear (corners 2, 1 and 4 make no corner of a plate)"
+    assert corner_problem(corners()) is None
 
 
 def lab_vertical(trial):

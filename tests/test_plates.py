@@ -142,6 +142,12 @@ def test_analog_samples_are_scaled_offset_and_saturation_refused():
     a = _Analogs(params, np.array([[np.nan, 1.0]]), unsigned=False)
     with pytest.raises(PlateProblem, match=r"analog channel 1 \(Fx\): 1 sample\(s\) not a number"):
         a.take([0, 1], integer=False)
+    # issue 39, item 10: the check runs on the scaled values too (a finite scale can overflow)
+    a = _Analogs(params, np.array([[1.0, 1.0], [1.0, 1e308]]), unsigned=False)
+    with pytest.raises(PlateProblem, match=r"analog channel 2 \(Fz\): scaled by ANALOG:SCALE 2 "
+                                           r"and ANALOG:GEN_SCALE 3, 1 sample\(s\) are not "
+                                           r"finite, the first at sample 2"):
+        a.take([0, 1], integer=False)
 
 
 def _set(group, name, value):
@@ -299,3 +305,67 @@ def test_mocaplabs_parameter_reader_agrees_with_ezc3d(tmp_path, rng):
             compared += 1
     assert compared >= 20
     assert [s.strip() for s in ours["POINT"]["LABELS"]["value"]] == ["HEEL", "TOE"]
+
+
+def _one_huge_sample(plates):
+    kind, c, origin, ch, cal = plates[1]
+    ch = ch.copy()
+    ch[37, 2] = 1e30                                 # one Fz sample of 1e30 N
+    return kind, c, origin, ch, cal
+
+
+# issue 39, items 9 and 10: a scale or origin beyond any plate wrote moments up to 6e38 N m/kg
+# as results (exit 0); a NaN or inf scale passed the raw samples' check and silently dropped
+# the plate. Patched after writing: ezc3d divides what it writes by the scale it is given.
+@pytest.mark.parametrize("kind, patch, message", [
+    (2, ("ANALOG", "SCALE", [float("nan")] * 6),
+     "analog channel 1 (ch1): ANALOG:SCALE entry 1 is nan, not a finite number"),
+    (2, ("ANALOG", "GEN_SCALE", [float("inf")]),
+     "analog channel 1 (ch1): ANALOG:GEN_SCALE is inf, not a finite number"),
+    # the first sample's force is (0, -25, -600) N, 600.5 N, times the scale
+    (2, ("ANALOG", "SCALE", [1e30] * 6), "its force reaches 6.01e+32 N at sample 1, beyond any "
+                                         "plate's range (20 kN)"),
+    (2, ("ANALOG", "GEN_SCALE", [1e38]), "its force reaches 6.01e+40 N at sample 1"),
+    (2, ("FORCE_PLATFORM", "ORIGIN", [0.0, 0.0, 1e12]),
+     "FORCE_PLATFORM:ORIGIN is 1e+12 mm from the surface centre, farther than the plate is "
+     "across (721.11 mm)"),
+    (4, "cal x 1e30", "its force reaches"),
+    (2, "one sample", "its force reaches 1e+30 N at sample 38, beyond any plate's range (20 kN)"),
+    (2, "moment", "its moment about its centre reaches 5.12e+06 N mm at sample 1, beyond any "
+                  "plate's range (5 kN m)"),
+], ids=["scale-nan", "gen-scale-inf", "scale-1e30", "gen-scale-1e38", "origin-1e12",
+        "calibration-1e30", "fz-1e30", "moment-5.1kNm"])
+def test_a_load_no_plate_measures_is_refused_naming_why(tmp_path, rng, kind, patch, message):
+    plates, *_ = kinds_case(rng)
+    plate = plates[kind - 1]
+    if patch == "cal x 1e30":
+        plate = plate[:4] + (plate[4] * 1e30,)
+    elif patch == "one sample":
+        plate = _one_huge_sample(plates)
+    elif patch == "moment":                      # 6.4 kN at the centre, 0.8 m off it: 5.12 kN m
+        ch = np.zeros((FRAMES * PER_FRAME, 6))
+        ch[:, 2], ch[:, 4] = 6400.0, 6400.0 * 800.0
+        plate = (2, plate[1], np.array([0.0, 0.0, -1.0]), ch, None)
+    path = plate_c3d(tmp_path / "walk01.c3d", [plate])
+    if isinstance(patch, tuple):
+        patch_parameter(path, *patch)
+    _, trial = read_c3d(path)
+    assert trial.plates == ()
+    assert len(trial.plate_errors) == 1 and "\n" not in trial.plate_errors[0]
+    assert trial.plate_errors[0].startswith(f"{path}: force plate 1: {message}")
+
+
+def test_a_workbook_plates_load_no_plate_measures_is_refused_and_the_trial_read():
+    from mocaplab.processing.formats.loads import QUANTITIES, sheet_plates
+
+    header = [f"FP1_{q}_s0" for q in QUANTITIES]
+    values = np.tile([10.0, 0.0, 700.0, 0.0, 0.0, 0.0], (5, 1))
+    meta = {"plates_walk01": '[{"number": 1, "rate_hz": 100, "samples_per_frame": 1, '
+                             '"corners_mm": [200,300,0, -200,300,0, -200,-300,0, 200,-300,0]}]'}
+    plates, problems = sheet_plates("walk01", header, values, meta)
+    assert len(plates) == 1 and problems == ()
+    values[3, 2] = 1e30
+    plates, problems = sheet_plates("walk01", header, values, meta)
+    assert plates == () and problems == (
+        "force plate 1 (columns FP1_...): its force reaches 1e+30 N at sample 4, beyond any "
+        "plate's range (20 kN)",)

@@ -19,7 +19,7 @@ from ..numerics import kernels
 from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
 from ..numerics.dynamics import DE_LEVA_1996, G
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
-from ..numerics.plates import frame_samples
+from ..numerics.plates import MAX_TILT_DEG, frame_samples, level_problem
 from ..numerics.preprocess import fill_gaps
 from ..numerics.signal import cutoff_applies, cutoff_problem, lowpass, sample_rate_hz
 from ..records import ForcePlate, Trial
@@ -118,21 +118,37 @@ def body_mass(info: dict, where: str) -> float:
     return mass
 
 
-def lab_up(k: Kinetics, trial: Trial, feet_points: list[np.ndarray]) -> np.ndarray:
-    """The lab's vertical: the lab file's, or the plates' normal on the side the feet's points
-    (each side's ``(n, k, 3)``) are, on average."""
+def lab_vertical(k: Kinetics, trial: Trial, feet_points: list[np.ndarray]
+                 ) -> tuple[np.ndarray, dict[int, str]]:
+    """The lab's vertical and the plates refused for not lying in its floor (their index in
+    ``trial.plates`` and why: :func:`.plates.level_problem`).
+
+    The vertical is the lab file's, or (``up = "auto"``) the normal most plates share within
+    :data:`.plates.MAX_TILT_DEG`, on the side the feet's points (each side's ``(n, k, 3)``) are on
+    average: a plate whose normal disagrees with the others' never decides it."""
+    normals = [p.geometry.axes[:, 2] for p in trial.plates]
     if k.up != "auto":
-        return np.array(UNIT_AXES[k.up], dtype=float)
-    normal = sum(p.geometry.axes[:, 2] for p in trial.plates) / len(trial.plates)
-    normal = np.ascontiguousarray(normal / np.linalg.norm(normal), dtype=np.float64)
-    centre = sum(p.geometry.centre for p in trial.plates) / len(trial.plates)
-    total, seen = 0.0, 0
-    for points in feet_points:
-        _, height, count = kernels.along_sums(
-            np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), normal)
-        total, seen = total + height, seen + count
-    above = total / seen - centre @ normal if seen else np.nan
-    return normal if not above < 0 else -normal
+        up = np.array(UNIT_AXES[k.up], dtype=float)
+    else:
+        near = np.cos(np.radians(MAX_TILT_DEG))
+        agree = [[j for j, m in enumerate(normals) if abs(float(n @ m)) >= near]
+                 for n in normals]
+        # the largest group; between groups as large, the one nearer a lab axis (a lab's
+        # vertical is one of its axes, and a plate laid level is level in it)
+        group = max(agree, key=lambda g: (len(g), float(np.abs(normals[g[0]]).max())))
+        ref = normals[group[0]]
+        normal = sum(normals[j] * np.sign(normals[j] @ ref) for j in group)
+        normal = np.ascontiguousarray(normal / np.linalg.norm(normal), dtype=np.float64)
+        centre = sum(trial.plates[j].geometry.centre for j in group) / len(group)
+        total, seen = 0.0, 0
+        for points in feet_points:
+            _, height, count = kernels.along_sums(
+                np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3), normal)
+            total, seen = total + height, seen + count
+        above = total / seen - centre @ normal if seen else np.nan
+        up = normal if not above < 0 else -normal
+    refused = {j: why for j, n in enumerate(normals) if (why := level_problem(n, up))}
+    return up, refused
 
 
 @dataclass(frozen=True)
@@ -357,14 +373,15 @@ class TrialPlates:
         for chain, (ends, counts) in zip(plan.chains, self._at.feet):
             feet[chain.side] = points = np.empty((n, len(counts), 3))
             kernels.group_means(self._points, self._extra, ends, counts, 1.0, points)
-        self.up = lab_up(k, trial, list(feet.values()))
+        self.up, refused = lab_vertical(k, trial, list(feet.values()))
         by_hand = dict(k.assign).get(trial.name)
         hand = dict(enumerate(by_hand)) if by_hand else None
         contacts = assign_contacts([fp.plate.geometry for fp in self.plates],
                                    [fp.measured @ self.up for fp in self.plates], feet,
                                    trial.time_s, up=self.up, threshold_n=k.threshold_n,
                                    height_mm=k.contact_height_mm,
-                                   speed_mm_s=k.contact_speed_mm_s, by_hand=hand)
+                                   speed_mm_s=k.contact_speed_mm_s, by_hand=hand,
+                                   refused=refused)
         self.chains, self.sides = plan.chains, plan.sides
         self.ground = np.zeros((n, len(self.sides), 3, 3))    # each foot's, N, mm, N mm
         self.loads, self.contacts = foot_loads(

@@ -17,7 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from ..numerics.plates import CHANNELS, COP_POLY_TERMS, PlateGeometry, corner_problem, plate_load
+from ..numerics.plates import (
+    CHANNELS,
+    COP_POLY_TERMS,
+    PlateGeometry,
+    corner_problem,
+    load_problem,
+    origin_problem,
+    plate_load,
+)
 from ..records import ForcePlate
 from .c3dparams import UNIT_MM, listed, scalar, value
 
@@ -45,6 +53,14 @@ def _flat(v: np.ndarray) -> np.ndarray:
     return np.asarray(v, dtype=float).ravel(order="F")
 
 
+def _whole(v: float, what: str) -> int:
+    """A count or number a parameter stores, refused unless it is a whole number (a NaN or an
+    inf in TYPE or CHANNEL lost the subject to a ValueError)."""
+    if not (math.isfinite(v) and v == int(v)):
+        raise PlateProblem(f"{what} is {v:g}, not a whole number")
+    return int(v)
+
+
 class _Analogs:
     """The file's analog channels: how many, their names, units and scaling."""
 
@@ -57,8 +73,8 @@ class _Analogs:
         offset = value(params, "ANALOG", "OFFSET")
         self.scale = self._per_channel(scale, 1.0)
         self.offset = self._per_channel(offset, 0.0)
-        self.general = scalar(params, "ANALOG", "GEN_SCALE")
-        self.general = 1.0 if self.general is None else self.general
+        general = scalar(params, "ANALOG", "GEN_SCALE")
+        self.general = 1.0 if general is None else general
         self.limits = INT_LIMITS[unsigned]
 
     def _per_channel(self, v: Any, default: float) -> np.ndarray:
@@ -72,10 +88,20 @@ class _Analogs:
         label = self.labels[c] if c < len(self.labels) and self.labels[c] else "unlabelled"
         return f"analog channel {c + 1} ({label})"
 
+    def _scaling(self, c: int) -> None:
+        """Refuse a channel's scale or offset that is no finite number, naming the parameter."""
+        for what, v in (("ANALOG:GEN_SCALE", self.general),
+                        (f"ANALOG:SCALE entry {c + 1}", self.scale[c]),
+                        (f"ANALOG:OFFSET entry {c + 1}", self.offset[c])):
+            if not math.isfinite(v):
+                raise PlateProblem(f"{self.name(c)}: {what} is {v:g}, not a finite number")
+
     def take(self, channels: list[int], integer: bool) -> np.ndarray:
-        """The channels' samples scaled, refusing one that is missing or saturated."""
+        """The channels' samples scaled, refusing one that is missing or saturated, or whose
+        scaling is no number or makes one that is not finite (checked on the scaled values)."""
         out = np.empty((self.raw.shape[0], len(channels)))
         for k, c in enumerate(channels):
+            self._scaling(c)
             col = self.raw[:, c]
             bad = ~np.isfinite(col)
             what = "not a number"
@@ -86,7 +112,14 @@ class _Analogs:
                 first = int(np.flatnonzero(bad)[0])
                 raise PlateProblem(f"{self.name(c)}: {int(bad.sum()):,} sample(s) {what}, the "
                                    f"first at sample {first + 1:,}")
-            out[:, k] = (col - self.offset[c]) * self.scale[c] * self.general
+            with np.errstate(over="ignore", invalid="ignore"):
+                out[:, k] = (col - self.offset[c]) * self.scale[c] * self.general
+            bad = ~np.isfinite(out[:, k])
+            if bad.any():
+                raise PlateProblem(f"{self.name(c)}: scaled by ANALOG:SCALE "
+                                   f"{self.scale[c]:g} and ANALOG:GEN_SCALE {self.general:g}, "
+                                   f"{int(bad.sum()):,} sample(s) are not finite, the first "
+                                   f"at sample {int(np.flatnonzero(bad)[0]) + 1:,}")
         return out
 
 
@@ -137,8 +170,9 @@ def _geometry(params: Any, k: int, kind: int, length_mm: float) -> PlateGeometry
         o = np.zeros(3)
     else:
         o = _flat(origin)[3 * k:3 * (k + 1)] * length_mm
-    if not np.isfinite(o).all():
-        raise PlateProblem(f"FORCE_PLATFORM:ORIGIN is not finite ({o.tolist()})")
+    problem = origin_problem(c, o)
+    if problem:
+        raise PlateProblem(f"FORCE_PLATFORM:ORIGIN {problem}")
     cal = None
     if kind == 4:
         m = _array(params, "CAL_MATRIX")
@@ -165,6 +199,9 @@ def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
     table = _array(params, "CHANNEL")
     if table is None:
         raise PlateProblem("has no FORCE_PLATFORM:CHANNEL")
+    if table.ndim > 2:
+        raise PlateProblem(f"FORCE_PLATFORM:CHANNEL has {table.ndim} dimensions (a plate's "
+                           f"channels by the plates: two)")
     table = table.reshape(-1, 1) if table.ndim == 1 else table
     if table.shape[1] <= k:
         raise PlateProblem(f"has no column in FORCE_PLATFORM:CHANNEL (it lists "
@@ -172,7 +209,8 @@ def _plate(params: Any, k: int, kind: int, analogs: _Analogs, integer: bool,
     if table.shape[0] < need:
         raise PlateProblem(f"is type {kind}, which reads {need} channels, but "
                            f"FORCE_PLATFORM:CHANNEL lists {table.shape[0]}")
-    numbers = [int(v) for v in table[:need, k]]
+    numbers = [_whole(float(v), f"FORCE_PLATFORM:CHANNEL entry {j + 1}")
+               for j, v in enumerate(table[:need, k])]
     for j, n in enumerate(numbers):
         if not 1 <= n <= analogs.count:
             raise PlateProblem(f"FORCE_PLATFORM:CHANNEL entry {j + 1} is analog channel {n}; "
@@ -218,17 +256,20 @@ def read_plates(params: Any, raw: np.ndarray, *, unsigned: bool, integer: bool,
                     f"{most}, {MIN_PLATE_CHANNELS} channels a plate)",)
     count = int(used)
     types = value(params, "FORCE_PLATFORM", "TYPE")
-    kinds = [int(t) for t in np.asarray(types).ravel() if np.isfinite(t)] \
-        if isinstance(types, np.ndarray) else []
+    kinds = _flat(types).tolist() if isinstance(types, np.ndarray) else []
     plates: list[ForcePlate] = []
     problems: list[str] = []
     for k in range(count):
         try:
             if k >= len(kinds):
                 raise PlateProblem(f"has no type (FORCE_PLATFORM:TYPE lists {len(kinds)})")
-            geometry, samples, (labels, written), units = _plate(params, k, kinds[k], analogs,
+            kind = _whole(kinds[k], f"its type (FORCE_PLATFORM:TYPE entry {k + 1})")
+            geometry, samples, (labels, written), units = _plate(params, k, kind, analogs,
                                                                  integer, length_mm)
             force, moment = plate_load(geometry, samples, **units)
+            problem = load_problem(force, moment)
+            if problem:
+                raise PlateProblem(problem)
         except PlateProblem as exc:
             problems.append(f"{path}: force plate {k + 1} {exc}" if str(exc).startswith(
                 ("is ", "has ")) else f"{path}: force plate {k + 1}: {exc}")

@@ -139,7 +139,8 @@ def _external_loads(path: Path, subject: str, trial: Trial, config: LabConfig, o
         plates = kinetic_plates(trial, clean, layout.names, config, where=str(path),
                               max_gap_s=config.preprocessing.max_gap_s)
     except (MocapError, ValueError) as exc:
-        done.failures.append(f"{path}: no external loads: {exc}")
+        said = str(exc).replace(f"{path}: ", "")          # the file is named once, first
+        done.failures.append(f"{path}: no external loads: {said}")
         return
     if plates is None:
         done.failures.append(f"{path}: no external loads: the trial has no force plates the "

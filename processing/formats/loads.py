@@ -21,7 +21,7 @@ import re
 
 import numpy as np
 
-from ..numerics.plates import PlateGeometry
+from ..numerics.plates import PlateGeometry, load_problem
 from ..records import ForcePlate, Trial
 
 QUANTITIES = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
@@ -67,16 +67,18 @@ def plate_meta(trial: Trial) -> dict[str, str]:
 
 
 def sheet_plates(name: str, header: list[str], values: np.ndarray, meta: dict
-                 ) -> tuple[ForcePlate, ...]:
-    """The plates of a trial sheet's ``FP`` columns, placed by ``meta``; raises ``ValueError``
-    naming the column or key at fault."""
+                 ) -> tuple[tuple[ForcePlate, ...], tuple[str, ...]]:
+    """The plates of a trial sheet's ``FP`` columns, placed by ``meta``, and the one-line
+    refusal of each whose load no plate measures (:func:`.plates.load_problem`: that plate's
+    kinetics are refused, the trial is read); raises ``ValueError`` naming the column or key
+    at fault."""
     cols = {}
     for c, h in enumerate(header):
         m = COLUMN_RE.fullmatch(h)
         if m:
             cols[(int(m["plate"]), int(m["sample"]), m["q"])] = c
     if not cols:
-        return ()
+        return (), ()
     key = META_PREFIX + name
     try:
         specs = json.loads(str(meta[key]))
@@ -85,7 +87,7 @@ def sheet_plates(name: str, header: list[str], values: np.ndarray, meta: dict
                          f"placing its plates") from None
     except ValueError as exc:
         raise ValueError(f"meta {key!r} is not JSON ({exc})") from None
-    plates = []
+    plates, problems = [], []
     for s in specs if isinstance(specs, list) else [{}]:
         try:
             number, rate = int(s["number"]), float(s["rate_hz"])
@@ -105,5 +107,9 @@ def sheet_plates(name: str, header: list[str], values: np.ndarray, meta: dict
                     raise ValueError(f"plate {number} has no column FP{number}_{q}_s{j}")
                 idx.append(column)
         load = values[:, idx].reshape(-1, 6)
+        problem = load_problem(load[:, :3], load[:, 3:])
+        if problem:
+            problems.append(f"force plate {number} (columns FP{number}_...): {problem}")
+            continue
         plates.append(lab_plate(number, corners, rate, per, load[:, :3], load[:, 3:]))
-    return tuple(plates)
+    return tuple(plates), tuple(problems)

@@ -212,11 +212,12 @@ def parse_trial(name: str, rows: list[list[Any]], *, path: str,
     cols = [[seen[f"{m}_{ax}"] for ax in XYZ] for m in markers]
     data = values[:, np.asarray(cols, dtype=int)] if markers else np.empty((n, 0, 3))
     try:
-        plates = sheet_plates(name, header, values, meta or {})
+        plates, problems = sheet_plates(name, header, values, meta or {})
     except ValueError as exc:
         raise TrialError(str(exc), path=path, sheet=name) from None
     return Trial(name=name, frame=frames.astype(np.int64), time_s=t, marker_names=tuple(markers),
-                 markers=data, notes=tuple(notes), plates=plates)
+                 markers=data, notes=tuple(notes), plates=plates,
+                 plate_errors=tuple(f"{path} sheet {name!r}: {p}" for p in problems))
 
 
 def _landmarks(rows: list[list[Any]], *, path: Path) -> dict[str, tuple[str, np.ndarray]]:

@@ -114,12 +114,15 @@ def point_speeds(points: np.ndarray, time_s: np.ndarray, *, weights: np.ndarray 
 def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndarray],
                     feet: dict[str, np.ndarray], time_s: np.ndarray, *, up: np.ndarray,
                     threshold_n: float, height_mm: float, speed_mm_s: float,
-                    by_hand: dict[int, str] | None = None) -> list[Contact]:
+                    by_hand: dict[int, str] | None = None,
+                    refused: dict[int, str] | None = None) -> list[Contact]:
     """Every contact of every plate, assigned to a foot or left out with its reason.
 
     ``feet`` maps a side to its points ``(n, k, 3)`` (heel, toe, joint centres...); ``up`` is the
     lab's vertical; ``by_hand`` maps a plate's index in ``geometries`` to the side the lab file
-    gives it ("none": never applied), which replaces the rule for that plate."""
+    gives it ("none": never applied), which replaces the rule for that plate; ``refused`` maps
+    a plate's index to why it cannot be used: its every contact is left out with that reason,
+    whatever the lab file assigns."""
     n = len(normal_forces[0]) if normal_forces else 0
     feet = {side: np.ascontiguousarray(p, dtype=np.float64) for side, p in feet.items()}
     weights = gradient_weights(time_s)
@@ -128,6 +131,9 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):
         outline = _outline(geometry, up)
         for start, end in loaded_runs(fn, threshold_n):
+            if refused and k in refused:
+                out.append(Contact(k, start, end, None, f"the plate is refused: {refused[k]}"))
+                continue
             if by_hand and k in by_hand:
                 side = by_hand[k]
                 out.append(Contact(k, start, end, None if side == "none" else side,

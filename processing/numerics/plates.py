@@ -87,13 +87,69 @@ def corner_problem(corners: np.ndarray) -> str | None:
     if sides.min() < 50.0 or sides.max() > 10_000.0:
         return (f"its sides are {', '.join(f'{s:.6g}' for s in sides)} mm (a plate's are 50 mm "
                 f"to 10 m)")
+    x, y = c[0] - c[1], c[0] - c[3]
+    if np.linalg.norm(np.cross(x, y)) < 0.1 * np.linalg.norm(x) * np.linalg.norm(y):
+        return "they are collinear (corners 2, 1 and 4 make no corner of a plate)"
     normal = plate_axes(c)[:, 2]
     off = np.abs((c - c.mean(axis=0)) @ normal)
-    if off.max() > 0.05 * sides.min():
+    if not off.max() <= 0.05 * sides.min():           # NaN fails this too
         return f"they are not in one plane (a corner {off.max():.3g} mm off it)"
     d1, d2 = np.linalg.norm(c[0] - c[2]), np.linalg.norm(c[1] - c[3])
     if abs(d1 - d2) > 0.1 * max(d1, d2):
         return f"they are not a rectangle (diagonals {d1:.4g} and {d2:.4g} mm)"
+    return None
+
+
+MAX_TILT_DEG = 10.0       # a plate's surface normal, at most this far from the lab's vertical
+
+
+def level_problem(normal: np.ndarray, up: np.ndarray) -> str | None:
+    """Why a plate whose z axis is ``normal`` does not lie in a floor whose vertical is ``up``,
+    or None. A plate's z points down into the floor (C3D, and every public test file): a z
+    that points up is corners numbered the other way round, which also swaps the plate's x and
+    y, so every channel would be read along the wrong axis."""
+    cos = float(np.clip(np.dot(normal, up), -1.0, 1.0))
+    if cos >= np.cos(np.radians(MAX_TILT_DEG)):
+        return ("its corners are numbered the wrong way round (mirrored): its z axis points "
+                "up, where a plate's points down into the floor")
+    tilt = float(np.degrees(np.arccos(-cos)))
+    if tilt > MAX_TILT_DEG:
+        return (f"its surface is {tilt:.0f} degrees off the lab's floor (at most "
+                f"{MAX_TILT_DEG:g})")
+    return None
+
+
+MAX_FORCE_N = 20_000.0          # beyond any plate's range (an AMTI OR6-7 or a Kistler 9281
+MAX_MOMENT_NMM = 5_000_000.0    # reads 20 kN at most): 20 kN, and 5 kN m about its centre
+
+
+def origin_problem(corners: np.ndarray, origin: np.ndarray) -> str | None:
+    """Why a plate's sensor ``origin`` (mm, from the surface centre) is not its sensor's, or
+    None: it is finite and no farther from the surface centre than the plate is across."""
+    o = np.asarray(origin, dtype=float)
+    if not np.isfinite(o).all():
+        return f"is not finite ({o.tolist()})"
+    across = float(np.linalg.norm(corners[0] - corners[2]))
+    if np.linalg.norm(o) > across:
+        return (f"is {np.linalg.norm(o):.6g} mm from the surface centre, farther than the plate "
+                f"is across ({across:.6g} mm)")
+    return None
+
+
+def load_problem(force: np.ndarray, moment: np.ndarray) -> str | None:
+    """Why a plate's load (force N, moment about its surface centre N mm, per sample) is no
+    load a force plate measures, or None: finite, the force at most :data:`MAX_FORCE_N` and
+    the moment :data:`MAX_MOMENT_NMM` (a scale of 1e30 gave moments of 6e38 N m/kg)."""
+    for what, values, limit, unit, said in (
+            ("force", force, MAX_FORCE_N, "N", f"{MAX_FORCE_N / 1e3:g} kN"),
+            ("moment about its centre", moment, MAX_MOMENT_NMM, "N mm",
+             f"{MAX_MOMENT_NMM / 1e6:g} kN m")):
+        size = np.linalg.norm(values, axis=1) if len(values) else np.zeros(0)
+        bad = ~(size <= limit)                      # NaN is beyond every limit too
+        if bad.any():
+            first = int(np.flatnonzero(bad)[0])
+            return (f"its {what} reaches {size[first]:.3g} {unit} at sample {first + 1:,}, "
+                    f"beyond any plate's range ({said})")
     return None
 
 
