@@ -176,8 +176,10 @@ def test_the_driver_gives_the_lab_bodies_with_the_sensors_as_markers(aurora, sce
         tracker.load_tools()
         assert sorted(s.name for s in tracker.slots.values()) == sorted(NAMES)
         tracker.start()
-        # BX float32, TX's 0.01 mm
-        assert check_frames(tracker.read_blocks(), device, sensors, 0.005 if tx else 2e-4) >= 1
+        # BX float32 (2.4e-4 mm apart at 3 m); TX's 0.01 mm, half of it, and the float32 the
+        # positions pass through on the way (0.00506 mm was seen once at -2948 mm)
+        assert check_frames(tracker.read_blocks(), device, sensors,
+                            0.005 + 2.5e-4 if tx else 2e-4) >= 1
     finally:
         tracker.close()
 

@@ -494,6 +494,58 @@ def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_pa
     _wait(lambda: not left(), "the cluster's scratch folder to go", 10)
 
 
+def _scheduler_child(pid: int) -> str | None:
+    """The scratch folder of the local cluster whose scheduler ``pid`` started, once it runs."""
+    for child in _children_of(pid):
+        try:
+            cmd = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"distributed.cli.dask_scheduler" in cmd:
+            return str(Path(cmd[cmd.index(b"--scheduler-file") + 1].decode()).parent)
+    return None
+
+
+def _of(scratch: str) -> list[str]:
+    return [p for p in _cluster_processes() if scratch.encode() in
+            Path(f"/proc/{p}/cmdline").read_bytes()] if Path("/proc").is_dir() else []
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("moment, how", [
+    ("scheduler started", signal.SIGINT),
+    ("scheduler up", signal.SIGTERM),
+    ("subject finished", signal.SIGTERM),
+], ids=["Ctrl-C-as-the-scheduler-starts", "SIGTERM-as-workers-join", "SIGTERM-running"])
+def test_a_signal_at_any_moment_of_a_local_cluster_ends_it_in_one_line(tmp_path, busy_cohort,
+                                                                       moment, how):
+    """Issue 39, item 15: a signal while the cluster started left the scheduler and workers
+    running and their scratch folder behind; after start-up SIGINT and SIGTERM printed Dask's
+    32-line CancelledError traceback. Each moment is waited for, never slept to."""
+    pytest.importorskip("distributed")
+    batch, out = _busy_batch(tmp_path, busy_cohort, "--scheduler", "local")
+    scratch = None
+    try:
+        _wait(lambda: _scheduler_child(batch.pid), "the cluster's scheduler to start")
+        scratch = _scheduler_child(batch.pid)
+        if moment == "scheduler up":
+            _wait(lambda: (Path(scratch) / "scheduler.json").exists(), "the scheduler's address")
+        elif moment == "subject finished":
+            _wait(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
+        batch.send_signal(how)
+        _, err = batch.communicate(timeout=60)
+    finally:
+        if batch.poll() is None:
+            batch.kill()
+            batch.communicate()
+    assert batch.returncode == {signal.SIGTERM: 143, signal.SIGINT: 130}[how]
+    assert err.strip() == {signal.SIGTERM: "mocaplab batch: terminated",
+                           signal.SIGINT: "mocaplab batch: interrupted"}[how]
+    _wait(lambda: not _of(scratch), "the cluster's processes to go", 20)
+    _wait(lambda: not Path(scratch).exists(), "the cluster's scratch folder to go", 10)
+    assert not (out / ".staging").exists()
+
+
 # -- small -------------------------------------------------------------------------------------------
 
 @pytest.mark.processes

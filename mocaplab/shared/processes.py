@@ -32,6 +32,24 @@ def sigterm_interrupts() -> Iterator[None]:
 
 
 @contextmanager
+def signals_deferred() -> Iterator[None]:
+    """While the block runs, SIGINT and SIGTERM wait; when it ends, the first one that came is
+    delivered under the handlers that were there before. For a step that makes something the
+    caller must clean up (a Dask client, which a signal in its constructor would leave half made
+    and unnamed), so the step either does not begin or is done and held."""
+    got: list[int] = []
+    previous = {sig: signal.signal(sig, lambda n, _frame: got.append(n))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if got:
+            signal.raise_signal(got[0])
+
+
+@contextmanager
 def stop_on_signals() -> Iterator[threading.Event]:
     """An event that SIGINT and SIGTERM set while the block runs (handlers restored after)."""
     stop = threading.Event()

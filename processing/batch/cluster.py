@@ -31,6 +31,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from mocaplab.shared.errors import ConfigError, SchedulerLost
+from mocaplab.shared.processes import signals_deferred
 from mocaplab.shared.version import __version__
 
 from ..config import LabConfig
@@ -131,6 +132,9 @@ class LocalCluster:
         except OSError as exc:
             self.close()
             raise ConfigError(f"--scheduler local: cannot start Dask ({exc})") from None
+        except BaseException:        # Ctrl-C or SIGTERM between two starts: none is left
+            self.close()
+            raise
 
     def _start(self, cmd: list[str], out, env) -> None:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env,
@@ -170,26 +174,38 @@ def open_client(scheduler: str, workers: int, log: Path, reaper: Reaper | None =
     distributed = _distributed()
     # Dask's own log lines go where the batch's go (batch.log), not onto the terminal
     ours = logging.getLogger("mocaplab.processing")
-    theirs = logging.getLogger("distributed")
-    theirs.handlers = list(ours.handlers)
-    theirs.propagate = False
-    cluster = None
-    if scheduler == "local":
-        cluster = LocalCluster(workers, log, reaper)
-        scheduler = cluster.address(START_TIMEOUT_S)
-    else:
-        probe_scheduler(scheduler)
+    for name in ["distributed"] + [n for n in logging.root.manager.loggerDict
+                                   if n.startswith("distributed.")]:
+        theirs = logging.getLogger(name)       # Dask gives some of its loggers handlers of
+        if name == "distributed" or theirs.handlers:       # their own (distributed.client)
+            theirs.handlers = list(ours.handlers)
+            theirs.propagate = name != "distributed"
+    cluster = client = None
     try:
-        client = distributed.Client(scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S)
+        # a signal at any moment of the start (the cluster's processes half started, the
+        # scheduler not yet up, the workers not yet joined) closes what was started
+        if scheduler == "local":
+            cluster = LocalCluster(workers, log, reaper)
+            scheduler = cluster.address(START_TIMEOUT_S)
+        else:
+            probe_scheduler(scheduler)
+        with signals_deferred():       # at most the connect timeout
+            client = distributed.Client(scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S)
         if cluster is not None:
             client.wait_for_workers(workers, timeout=START_TIMEOUT_S)
         return client, cluster
+    except ConfigError:
+        if cluster is not None:
+            cluster.close()
+        raise
     except Exception as exc:     # noqa: BLE001 - OSError, TimeoutError, whatever Dask raises
         if cluster is not None:
             cluster.close()
         raise ConfigError(f"--scheduler {scheduler}: cannot use the scheduler "
                           f"({type(exc).__name__}: {_one_line(exc)[:200]})") from None
     except BaseException:
+        if client is not None:      # before its scheduler goes: it would try to reconnect
+            close_client(client, None)
         if cluster is not None:
             cluster.close()
         raise
