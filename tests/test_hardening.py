@@ -7,6 +7,7 @@ import http.server
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -102,6 +103,22 @@ def test_a_kinematics_sheet_named_like_a_path_is_refused_by_export(tmp_path):
     out = tmp_path / "a" / "b"
     assert export_command([str(book), "--to", "mot", "--out", str(out)]) == 2
     assert not list(tmp_path.rglob("escaped*"))
+
+
+@pytest.mark.parametrize("cell", ["12.5", "inf", True])
+def test_export_refuses_a_text_cell_in_a_kinematics_column_naming_it(tmp_path, capsys, cell):
+    """A residue of the last hardening round: a text "12.5" in a number column was exported as the
+    number, without a word."""
+    book = tmp_path / "S01_kinematics.xlsx"
+    rows = [[k / 100.0, float(k)] for k in range(5)]
+    rows[3][1] = cell
+    write_workbook(book, [text_sheet("settings", ["key", "value"], [["lab", "x"]]),
+                          text_sheet("walk01", ["time_s", "RKnee_flexion"], rows)])
+    assert export_command([str(book), "--to", "mot", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"mocaplab export: {book}, sheet 'walk01', cell B5: {cell!r} is not a number "
+                   f"(a text cell in a column of numbers)")
+    assert not (tmp_path / "out" / "S01_walk01.mot").exists()
 
 
 def test_trial_names_that_clash_in_a_spreadsheet_are_refused():
@@ -357,18 +374,44 @@ def test_a_scheduler_that_never_answers_or_is_no_scheduler_is_one_line(tmp_path,
 
     web = http.server.HTTPServer(("127.0.0.1", 0), Quiet)
     threading.Thread(target=web.serve_forever, daemon=True).start()
+    # a server that answers at once with a frame count of 2**61, as Dask's framing reads it:
+    # the refusal quoted numpy's "Unable to allocate 3.07 EiB"
+    claims = socket.socket()
+    claims.bind(("127.0.0.1", 0))
+    claims.listen(4)
+
+    def answer() -> None:
+        while True:
+            try:
+                conn, _ = claims.accept()
+            except OSError:
+                return
+            conn.sendall(struct.pack("<Q", 2 ** 61) + bytes(64))
+
+    answering = threading.Thread(target=answer, daemon=True)
+    answering.start()
+    claimed = f"tcp://127.0.0.1:{claims.getsockname()[1]}"
+    said = {}
     try:
         for address in (f"tcp://127.0.0.1:{silent.getsockname()[1]}",
-                        f"tcp://127.0.0.1:{web.server_address[1]}", "tls://127.0.0.1:8786"):
+                        f"tcp://127.0.0.1:{web.server_address[1]}", "tls://127.0.0.1:8786",
+                        claimed):
             t0 = time.monotonic()
             assert batch_command([str(src), "--out", str(tmp_path / "o"), "--quiet",
                                   "--scheduler", address]) == 2
             err = capsys.readouterr().err
             assert err.count("\n") == 1 and "Traceback" not in err, err
             assert time.monotonic() - t0 < 30
+            said[address] = err.strip()
     finally:
         web.shutdown()
         silent.close()
+        claims.shutdown(socket.SHUT_RDWR)              # wakes its accept()
+        claims.close()
+        answering.join(10)
+    assert said[claimed] == (
+        f"mocaplab batch: configuration error: --scheduler {claimed}: something answers there, "
+        f"but not in Dask's protocol: no Dask scheduler listens at that address")
 
 
 def _cluster_processes() -> list[str]:

@@ -16,12 +16,14 @@ local cluster's scheduler allows one death per task; an existing scheduler decid
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -81,12 +83,30 @@ def probe_scheduler(address: str, timeout_s: float | None = None) -> None:
                           f"{timeout_s:g} s (something that is none, or nothing, listens "
                           f"there)") from None
     except Exception as exc:        # noqa: BLE001 - whatever a wrong server makes Dask raise
-        raise ConfigError(f"--scheduler {address}: not a Dask scheduler, or unreachable "
+        if not _unreachable(exc):   # what it sent is no Dask message: never Dask's (or
+            # numpy's) words for it ("Unable to allocate 3.07 EiB" for a length it claimed)
+            raise ConfigError(f"--scheduler {address}: something answers there, but not in "
+                              f"Dask's protocol: no Dask scheduler listens at that "
+                              f"address") from None
+        raise ConfigError(f"--scheduler {address}: cannot be reached "
                           f"({type(exc).__name__}: {_one_line(exc)[:200]})") from None
     if not isinstance(info, dict) or info.get("type") != "Scheduler":
         kind = info.get("type") if isinstance(info, dict) else type(info).__name__
         raise ConfigError(f"--scheduler {address}: answers, but as {kind!r}, not as a Dask "
                           f"scheduler")
+
+
+def _unreachable(exc: BaseException) -> bool:
+    """Whether ``exc`` (or what caused it) says nothing could be reached, rather than that
+    something answered in another protocol."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, (ConnectionRefusedError, socket.gaierror)) or (
+                isinstance(seen, OSError) and seen.errno in (errno.ENETUNREACH,
+                                                             errno.EHOSTUNREACH)):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def _distributed():

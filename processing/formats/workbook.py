@@ -417,6 +417,10 @@ class KinematicsTrial:
         return [i for i, c in enumerate(self.columns) if c.endswith(ends) and "_moment_" not in c]
 
 
+_IS_NUMBER = np.frompyfunc(lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+                           1, 1)
+
+
 def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
                              ) -> tuple[str, list[KinematicsTrial]]:
     """The subject id (from the file name, ``<subject>_kinematics.xlsx``) and the trial sheets of
@@ -453,13 +457,15 @@ def read_kinematics_workbook(path: str | Path, *, max_mb: float = 500.0
                 if any(v not in ("", None) for v in r)]
         grid = np.array(body, dtype=object).reshape(len(body), len(header))
         grid[(grid == "") | (grid == None)] = np.nan  # noqa: E711 - elementwise
-        try:
-            values = grid.astype(float)
-        except (TypeError, ValueError):
-            r, c = next((r, c) for r in range(grid.shape[0]) for c in range(grid.shape[1])
-                        if not isinstance(grid[r, c], (int, float)))
-            raise WorkbookError(f"{grid[r, c]!r} is not a number", path=str(path), sheet=sheet,
-                                cell=cell_name(r + 1, c)) from None
+        # a number is a number cell: numpy would read a text "12.5" (or "inf") as one, and
+        # export would write it without a word
+        text = ~_IS_NUMBER(grid).astype(bool) if grid.size else np.zeros(grid.shape, bool)
+        if text.any():
+            r, c = np.argwhere(text)[0]
+            raise WorkbookError(f"{grid[r, c]!r} is not a number (a text cell in a column of "
+                                f"numbers)", path=str(path), sheet=sheet,
+                                cell=cell_name(int(r) + 1, int(c)))
+        values = grid.astype(float)
         if len(values) == 0 or not np.isfinite(values[:, 0]).all():
             raise WorkbookError("time_s must be given in every row", path=str(path), sheet=sheet)
         trials.append(KinematicsTrial(sheet, values[:, 0], tuple(header[1:]), values[:, 1:]))
