@@ -26,9 +26,9 @@ from plate_files import (
 )
 
 from mocaplab.processing.formats.c3d import read_c3d, read_c3d_plates, write_c3d
-from mocaplab.shared.errors import C3DError
 from mocaplab.processing.formats.c3dplates import PlateProblem, _Analogs
 from mocaplab.processing.numerics.plates import centre_of_pressure, frame_samples
+from mocaplab.shared.errors import C3DError
 
 pytestmark = pytest.mark.processes       # C3D files are read in a reader process
 
@@ -287,13 +287,13 @@ def test_a_patched_parameter_is_what_ezc3d_reads(tmp_path, rng):
 def test_mocaplabs_parameter_reader_agrees_with_ezc3d(tmp_path, rng):
     """Every number ezc3d reads from a file's parameter section, mocaplab's own reader (the one
     that checks the counts before ezc3d sees them) reads the same, in the same shape."""
-    from mocaplab.processing.formats.c3dsection import read_section
+    from mocaplab.processing.formats.c3dsection import read_parameters
 
     plates, *_ = kinds_case(rng)
     path = plate_c3d(tmp_path / "walk01.c3d", plates, labels=("HEEL", "TOE"),
                      points=rng.normal(0, 100, (FRAMES, 2, 3)), mass_kg=64.5)
     raw = path.read_bytes()
-    ours = read_section(raw, (raw[0] - 1) * 512)
+    ours = read_parameters(raw, (raw[0] - 1) * 512)
     compared = 0
     for group, params in ezc3d.c3d(str(path))["parameters"].items():
         for name, p in params.items():
@@ -369,3 +369,18 @@ def test_a_workbook_plates_load_no_plate_measures_is_refused_and_the_trial_read(
     assert plates == () and problems == (
         "force plate 1 (columns FP1_...): its force reaches 1e+30 N at sample 4, beyond any "
         "plate's range (20 kN)",)
+
+
+def test_an_event_count_that_is_no_count_reads_the_events_the_file_holds(tmp_path, rng):
+    """EVENT:USED stored as NaN raised a ValueError out of the reader (the subject lost)."""
+    plates, *_ = kinds_case(rng)
+
+    def events(c):
+        c.add_parameter("EVENT", "USED", np.array([np.nan]))
+        c.add_parameter("EVENT", "TIMES", np.array([[0.0, 0.0], [0.01, 0.05]]))
+        c.add_parameter("EVENT", "LABELS", ["Foot Strike", "Foot Off"])
+
+    path = plate_c3d(tmp_path / "walk01.c3d", [plates[1]], extra=[events])
+    _, trial = read_c3d(path)
+    assert [(e.label, round(e.time_s, 6)) for e in trial.events] == [("Foot Strike", 0.01),
+                                                                      ("Foot Off", 0.05)]

@@ -27,6 +27,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,7 @@ from .c3dparams import scalar as _scalar
 from .c3dparams import strings as _strings
 from .c3dparams import value as _value
 from .c3dplates import PlateProblem, analog_shape, check_rates, read_plates
-from .c3dsection import BLOCK, Screen, SectionProblem, floats, processor, read_section, screen, words
+from .c3dsection import BLOCK, Screen, SectionProblem, floats, processor, read_parameters, screen, words
 from .workbook import check_subject_id
 from .xlsx import regular_file_size
 
@@ -61,7 +62,7 @@ def _ezc3d():
     return ezc3d
 
 
-def _load(path: str, patches: list[tuple[int, bytes]] = ()) -> dict[str, Any]:
+def _load(path: str, patches: Sequence[tuple[int, bytes]] = ()) -> dict[str, Any]:
     """What this module needs of a C3D file as ezc3d reads it, as plain picklable data (runs in
     the reader process, :func:`_load_isolated`); ``patches`` (byte, bytes) are applied to a
     private copy that ezc3d reads instead (:class:`.c3dsection.Screen`)."""
@@ -203,7 +204,7 @@ _READER = _ReaderProcess()
 atexit.register(_READER.stop)
 
 
-def _load_isolated(path: Path, timeout_s: float, patches: list[tuple[int, bytes]] = ()
+def _load_isolated(path: Path, timeout_s: float, patches: Sequence[tuple[int, bytes]] = ()
                    ) -> dict[str, Any]:
     """:func:`_load` in a reader process of its own: ezc3d (C++) can crash outright on a
     malformed file (mutated files make ezc3d 1.7 segfault), which must cost the reader, never
@@ -324,7 +325,7 @@ def _screen(layout: _Layout) -> Screen:
         with layout.path.open("rb") as fh:
             fh.seek(layout.param_start)
             section = fh.read(end - layout.param_start)
-        params = read_section(section, 0, layout.processor)
+        params = read_parameters(section, 0, layout.processor)
     except (OSError, SectionProblem):
         return Screen()
     return screen(params, points=layout.points, analog_words=layout.analog_per_frame,
@@ -366,6 +367,8 @@ def _analogs_from_data(layout: _Layout, n_frames: int, channels: int, unsigned: 
 def _marker_columns(params: Any, n_points: int, path: Path) -> tuple[list[int], list[str], list[str]]:
     """The indices and names of the points that are markers, and notes on the others."""
     used = _scalar(params, "POINT", "USED")
+    if used is not None and not (math.isfinite(used) and used == int(used) and used >= 0):
+        raise _fail(path, f"POINT:USED {used:g} is not a count of points")
     used = n_points if used is None else int(used)
     if used == 0 or n_points == 0:
         raise _fail(path, "holds no points (POINT:USED is 0)")
@@ -424,7 +427,8 @@ def _events(params: Any) -> tuple[MarkedEvent, ...]:
     if t.ndim != 2 or t.shape[0] != 2:
         return ()
     used = _scalar(params, "EVENT", "USED")
-    n = t.shape[1] if used is None else min(int(used), t.shape[1])
+    # a count is a count: a NaN, negative or too large one reads the events TIMES holds
+    n = t.shape[1] if used is None or not 0 <= used <= t.shape[1] else int(used)
     labels = _strings(params, "EVENT", "LABELS")
     contexts = _strings(params, "EVENT", "CONTEXTS")
     out = []

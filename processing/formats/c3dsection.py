@@ -66,10 +66,10 @@ def _value(kind: int, code: int, dims: list[int], raw: bytes) -> Any:
     return flat.reshape(dims or [1], order="F") if flat.size else flat
 
 
-def read_section(data: bytes, start: int, kind: int | None = None) -> dict[str, dict[str, Any]]:
+def read_parameters(data: bytes, start: int, kind: int | None = None) -> dict[str, dict[str, Any]]:
     """The parameters of the section at byte ``start`` of ``data`` (a file's bytes),
-    ``{group: {name: {"type": code, "value": value, "offset": the value's first byte}}}``; raises :class:`SectionProblem` naming
-    the byte at fault."""
+    ``{group: {name: {"type": code, "value": value, "offset": the value's first byte}}}``;
+    raises :class:`SectionProblem` naming the byte at fault."""
     head = data[start:start + 4]
     if len(head) < 4:
         raise SectionProblem(f"the parameter section at byte {start:,} is past the file's end")
