@@ -120,7 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE",
                    help="inject a fault (repeatable): delay=S, jitter=S, corrupt=N, drop=N, "
                         "truncate=N, disconnect=N, accept_after=S, reboot=N, occlusion=P, "
-                        "noise=MM, seed=K (see simulators/faults.py)")
+                        "noise=MM, seed=K (docs/live.md, 'Injectable faults')")
     add_json_events(p)
     return p
 

@@ -510,3 +510,49 @@ def test_a_landmark_capture_does_not_hold_the_control_socket(tmp_path):
     finally:
         slow.close()
         d.stop()
+
+
+class Silenced(Tracker):
+    """A tracker that stops delivering frames while ``quiet`` is set (its link stays up: the
+    driver calls it down only after its timeout)."""
+
+    quiet = None
+
+    def read_blocks(self):
+        import threading
+
+        if Silenced.quiet is None:
+            Silenced.quiet = threading.Event()
+        if Silenced.quiet.is_set():
+            time.sleep(0.01)                 # the device's silence, as the driver waits it out
+            return []
+        return super().read_blocks()
+
+
+def test_a_trial_does_not_start_in_a_silence_the_link_has_not_yet_called_down(tmp_path):
+    """Issue 41, item 6: a trial started while the tracker had been silent for 4 s (the link is
+    called down only after 5 s), so it began with a gap of seconds."""
+    import threading
+
+    Silenced.quiet = threading.Event()
+    daemon = loop_daemon(tmp_path / "journal", tracker_cls=Silenced)
+    try:
+        assert daemon.wait_ready(10)
+        Silenced.quiet.set()
+        recent = daemon.recent
+        # waited on the daemon's own clock of its last frame, not slept
+        deadline = time.monotonic() + 30
+        while not (recent.silent_for() or 0) > 1.2:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert daemon.status().link == "up"
+        reply = request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait01"})
+        assert reply == {"ok": False, "error": "no frame has come from the tracker in the last "
+                                               "1 s: a trial starts while frames come"}
+        Silenced.quiet.clear()
+        while not (recent.silent_for() or 9) < 0.5:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait01"})["ok"]
+    finally:
+        daemon.stop()

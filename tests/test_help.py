@@ -48,3 +48,14 @@ def test_every_option_has_help_with_its_default(command):
             if action.option_strings and action.default not in (None, False, "", [], ()):
                 shown = "default" in action.help or f"(default: {action.default})" in " ".join(text.split())
                 assert shown, f"{p.prog} {name}: its default {action.default!r} is not in the help"
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=[c.name for c in COMMANDS])
+def test_no_help_names_a_source_file(command):
+    """Issue 41, item 6: ``simulate --help`` sent its reader to simulators/faults.py; a help
+    text says what it means, or names a document."""
+    import re
+
+    for p in parsers_of(command):
+        text = p.format_help()
+        assert not re.search(r"\b[\w/]+\.py\b", text), (command.name, text)

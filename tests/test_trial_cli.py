@@ -90,3 +90,22 @@ def test_trials_from_the_command_line(tmp_path):
         assert nothing.returncode == 1 and '"ok": false' in nothing.stdout
         usage = _mocaplab("trial", "start", "S01", *control)
         assert usage.returncode == 2
+
+
+@pytest.mark.parametrize("argv", [["status"], ["trial", "start", "S1", "gait01"]])
+def test_no_daemon_is_said_from_the_connection_not_a_reply_timeout(argv, capsys):
+    """Issue 41, item 6: with no daemon, trial and status waited the reply's 10 s to say so;
+    now a connection nothing accepts is said after the 1 s a loopback connect never needs."""
+    import socket
+
+    from mocaplab.acquisition.cli.trial import status_command, trial_command
+
+    spare = socket.socket()
+    spare.bind(("127.0.0.1", 0))
+    port = spare.getsockname()[1]
+    spare.close()                               # a port where nothing listens
+    command = status_command if argv[0] == "status" else trial_command
+    assert command(argv[1:] + ["--control", f"tcp://127.0.0.1:{port}"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"no daemon accepted a connection at tcp://127.0.0.1:{port} within "
+                        f"1 s (is mocaplab acquire running, on that --control?)"), err

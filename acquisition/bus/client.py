@@ -40,11 +40,13 @@ log = logging.getLogger(__name__)
 
 
 
-def exchange(context, endpoint: str, raw: bytes, *, timeout_s: float = 5.0, curve=None) -> bytes:
+def exchange(context, endpoint: str, raw: bytes, *, timeout_s: float = 5.0, curve=None,
+             connect_s: float | None = None) -> bytes:
     """Send one request's bytes to a daemon's control socket and return the reply's bytes.
 
     ``context`` is a ``zmq.Context``. Raises :class:`ControlTimeout` when no reply comes within
-    ``timeout_s``.
+    ``timeout_s``, or, with ``connect_s``, at once when no daemon accepted the connection
+    within ``connect_s`` (a command a person types: "no daemon" in 2 s, not 10).
     """
     import zmq
 
@@ -55,7 +57,13 @@ def exchange(context, endpoint: str, raw: bytes, *, timeout_s: float = 5.0, curv
             from .security import secure
 
             secure(sock, endpoint, curve, False, server=False)
+        if connect_s is not None:
+            sock.immediate = True              # writable only once a connection is made
         sock.connect(endpoint)
+        if connect_s is not None and not sock.poll(int(connect_s * 1000), zmq.POLLOUT):
+            keys = " (or it refused these keys)" if curve is not None else ""
+            raise ControlTimeout(f"no daemon accepted a connection at {endpoint} within "
+                                 f"{connect_s:g} s{keys}")
         sock.send(raw)
         if not sock.poll(int(timeout_s * 1000)):
             raise ControlTimeout(f"no reply from the daemon at {endpoint} within {timeout_s:g} s")
@@ -68,18 +76,20 @@ class DaemonClient:
     """One daemon's control socket, one request at a time, each its own REQ socket (so a
     request that timed out leaves nothing behind). ``context`` is a ``zmq.Context``."""
 
-    def __init__(self, context, endpoint: str, *, curve=None, timeout_s: float = 5.0) -> None:
+    def __init__(self, context, endpoint: str, *, curve=None, timeout_s: float = 5.0,
+                 connect_s: float | None = None) -> None:
         self.context = context
         self.endpoint = endpoint
         self.curve = curve
         self.timeout_s = timeout_s
+        self.connect_s = connect_s
 
     def call(self, request: Request, timeout_s: float | None = None):
         """The typed reply to ``request`` (:data:`.schema.REPLY_OF`); raises :class:`RequestRefused`
         with the daemon's reason, :class:`ControlTimeout`, or :class:`.BadMessage`."""
         raw = exchange(self.context, self.endpoint, schema.encode_request(request),
                        timeout_s=self.timeout_s if timeout_s is None else timeout_s,
-                       curve=self.curve)
+                       curve=self.curve, connect_s=self.connect_s)
         answer = schema.decode_reply(raw, schema.REPLY_OF[type(request)])
         if isinstance(answer, schema.Refusal):
             raise RequestRefused(answer.error)

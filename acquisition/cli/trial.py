@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     from ..bus.client import DaemonClient
 
 TIMEOUT_S = 10.0     # a start or stop is answered in milliseconds; a stop waits for its event
+CONNECT_S = 1.0      # for a daemon to accept the connection (loopback: a millisecond)
 
 
 def _client_options(p: argparse.ArgumentParser) -> None:
@@ -42,7 +43,7 @@ def _ask(prog: str, args, call: Callable[[DaemonClient], Any], *, echo: bool = T
     context = zmq.Context()
     try:
         answer = call(DaemonClient(context, args.control, curve=client_curve(args),
-                                   timeout_s=TIMEOUT_S))
+                                   timeout_s=TIMEOUT_S, connect_s=CONNECT_S))
     except ControlTimeout as exc:
         print(f"{prog}: {exc} (is mocaplab acquire running, on that --control?)", file=sys.stderr)
         return 1, None

@@ -163,6 +163,15 @@ def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
                     setattr(o, attr, str(target))
 
 
+def input_folder(in_dir: str | Path) -> Path:
+    """``in_dir`` as a path, refused (:class:`WorkbookError`) unless it is a folder: checked
+    before anything is made or drawn."""
+    src = Path(in_dir)
+    if not src.is_dir():
+        raise WorkbookError("input folder does not exist or is not a folder", path=str(src))
+    return src
+
+
 def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, jobs: int = 1,
               version: str = "", plots: bool = True,
               progress: Callable[[SubjectOutcome, int, int], None] | None = None,
@@ -207,9 +216,7 @@ def run_batch(in_dir: str | Path, out_dir: str | Path, config: LabConfig, *, job
         into ``out_dir``).
     """
     t0 = time.perf_counter()
-    src, out = Path(in_dir), Path(out_dir)
-    if not src.is_dir():
-        raise WorkbookError("input folder does not exist or is not a folder", path=str(src))
+    src, out = input_folder(in_dir), Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     found = discover(src, max_mb=config.limits.max_workbook_mb)
     if not found:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -15,6 +16,7 @@ from mocaplab.shared.processes import sigterm_interrupts
 from mocaplab.shared.version import __version__
 
 from ..config import CONVENTIONS, LabConfig, check_convention, load_config
+from ..formats.names import KINEMATICS_SUFFIX
 
 TABLE_ALL_SUBJECTS = 40  # above this many subjects the final table lists only the failures
 
@@ -56,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _body(args: argparse.Namespace) -> int:
-    from ..batch.runner import run_batch
+    from ..batch.runner import input_folder, run_batch
 
     reference = None
     if args.reference is not None:
@@ -70,6 +72,7 @@ def _body(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.convention:
         config = config.with_convention(check_convention(args.convention, "--convention"))
+    input_folder(args.in_dir)          # a missing folder makes no OUT_DIR and draws no bar
     args.out.mkdir(parents=True, exist_ok=True)
     with _batch_log(args.out, config, args.jobs), sigterm_interrupts():
         console, progress, tick = _progress(args.quiet)
@@ -124,6 +127,11 @@ def _progress(quiet: bool):
     return console, progress, tick
 
 
+RESULT_FILES = (("population statistics", "population.xlsx"), ("tidy table", "results.csv"),
+                ("kinetics table", "kinetics.csv"), ("plots", "plots"),
+                ("gait reports", "reports"), ("log", "batch.log"), ("Dask's log", "dask.log"))
+
+
 def _summary(console, report, *, plots: bool) -> None:
     """The subjects' table (up to :data:`TABLE_ALL_SUBJECTS` of them), the failures' table, the
     totals, and where the results are."""
@@ -139,7 +147,11 @@ def _summary(console, report, *, plots: bool) -> None:
                           str(o.frames), "failed" if o.fatal else "partly failed" if o.failures
                           else "ok")
         console.print(table)
-    if report.failures:
+    if report.failures and console.quiet:        # --quiet: no tables, each failure a line
+        for subject, trial, error in report.failures:
+            where = f"{subject}, {trial}" if trial else subject
+            print(f"mocaplab batch: failed: {where}: {error}", file=sys.stderr)
+    elif report.failures:
         table = Table(title="failures")
         for col in ("subject", "trial", "error"):
             table.add_column(col, overflow="fold")
@@ -150,8 +162,12 @@ def _summary(console, report, *, plots: bool) -> None:
     console.print(f"{len(report.outcomes)} subject(s): {len(ok)} succeeded, "
                   f"{len(report.outcomes) - len(ok)} with failures; {frames} frames in "
                   f"{report.seconds:.1f} s")
-    print(f"results: {report.out_dir.resolve()}")
-    print(f"  population statistics: {(report.out_dir / 'population.xlsx').resolve()}")
-    print(f"  tidy table: {(report.out_dir / 'results.csv').resolve()}")
-    if plots:
-        print(f"  plots: {(report.out_dir / 'plots').resolve()}")
+    out = report.out_dir.resolve()
+    print(f"results: {out}")
+    books = len(list(out.glob(f"*{KINEMATICS_SUFFIX}.xlsx")))
+    if books:
+        print(f"  subjects' kinematics: {books} workbook(s) <subject>{KINEMATICS_SUFFIX}.xlsx "
+              f"in {out}")
+    for what, name in RESULT_FILES:          # what this batch wrote, and only that
+        if (out / name).exists() and (plots or name != "plots"):
+            print(f"  {what}: {out / name}")

@@ -87,6 +87,8 @@ class Commands:
     """The control commands of one daemon."""
 
     STOP_REPLY_S = 5.0      # how long stop_trial waits for its event to be published
+    FRESH_S = 1.0           # a trial starts only if a frame went out this recently (or two
+    #                         frame periods, for a tracker slower than 2 Hz)
 
     def __init__(self, parts: Parts) -> None:
         self.p = parts
@@ -144,6 +146,14 @@ class Commands:
         if link != "up":
             raise RequestError(f"the tracker link is {link}: a trial starts once it is tracking "
                                f"(mocaplab status says link up)")
+        silent = p.recent.silent_for()
+        rate = p.status().rate_hz
+        fresh = max(self.FRESH_S, 2.0 / rate) if rate else self.FRESH_S   # two frames at least
+        if silent is None or silent > fresh:
+            # the link is called down only after the tracker's timeout (5 s): a trial started
+            # in that silence would begin with a gap of seconds
+            raise RequestError(f"no frame has come from the tracker in the last {fresh:g} s: "
+                               f"a trial starts while frames come")
         self._check_disk()
         p.books.check_not_recorded(subject, name)
         trial = p.trials.start(subject, name, wall_ns=time.time_ns())

@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import logging
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -52,6 +53,14 @@ class RecentFrames:
         newest = int(block.t_host_ns[-1])
         while newest - int(self.blocks[0].t_host_ns[-1]) > self.span_ns:
             self.blocks.popleft()
+
+    def silent_for(self) -> float | None:
+        """Seconds since the newest frame was received (host monotonic clock; None before the
+        first)."""
+        blocks = self.blocks
+        if not blocks:
+            return None
+        return (time.monotonic_ns() - int(blocks[-1].t_host_ns[-1])) / 1e9
 
     def since(self, since_ns: int) -> list:
         """The frames received since ``since_ns`` (host monotonic clock), for a landmark's
