@@ -12,7 +12,8 @@ import sys
 from importlib import metadata
 
 from mocaplab import __version__
-from mocaplab.shared.processes import Terminated, configure_compiler, sigterm_interrupts
+from mocaplab.shared.cli import run_command
+from mocaplab.shared.processes import configure_compiler, sigterm_interrupts
 
 COMMAND_GROUP = "mocaplab.commands"
 
@@ -53,16 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM unwinds as Ctrl-C does from here on, so a signal at any moment (even while the
     # command's modules load, before it has started anything) ends in one line, not a
     # traceback; a command that handles signals itself sets its own handlers for its loop
-    try:
-        with sigterm_interrupts():
-            configure_compiler()   # before the command loads the kernels (shared/processes.py)
-            return int(entry.load()(rest))
-    except Terminated:
-        print(f"mocaplab {name}: terminated", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print(f"mocaplab {name}: interrupted", file=sys.stderr)
-        return 130
+
+    def run() -> int:
+        configure_compiler()       # before the command loads the kernels (shared/processes.py)
+        return int(entry.load()(rest))
+
+    with sigterm_interrupts():
+        return run_command(f"mocaplab {name}", run)
 
 
 if __name__ == "__main__":

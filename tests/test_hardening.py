@@ -505,38 +505,6 @@ def test_a_killed_pool_batch_leaves_no_process_or_scratch_folder(tmp_path, busy_
     _wait(lambda: not (out / ".staging").exists(), "the staging folder to go", 10)
 
 
-@pytest.mark.processes
-@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "Ctrl-C"])
-def test_a_killed_local_cluster_batch_leaves_no_process_or_scratch_folder(tmp_path, busy_cohort,
-                                                                          how):
-    """SIGTERM to ``batch --scheduler local`` left the scheduler and both workers running,
-    with their scratch folders; Ctrl-C ends it in one line. (SIGTERM takes Ctrl-C's path, as
-    :class:`~mocaplab.shared.processes.Terminated`, which the pool's test shows; SIGKILL the reaper's.)"""
-    pytest.importorskip("distributed")
-    before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*"))
-    batch, out = _busy_batch(tmp_path, busy_cohort, "--scheduler", "local")
-    try:
-        _wait(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
-        assert _cluster_processes()
-        batch.send_signal(how)
-        _, err = batch.communicate(timeout=60)
-    finally:
-        if batch.poll() is None:
-            batch.kill()
-            batch.communicate()
-    assert batch.returncode == {signal.SIGTERM: 143, signal.SIGKILL: -9, signal.SIGINT: 130}[how]
-    if how == signal.SIGINT:
-        assert err.strip() == "mocaplab batch: interrupted"
-    _wait(lambda: not _cluster_processes(), "the cluster's processes to go", 20)
-    _wait(lambda: not (out / ".staging").exists(), "the staging folder to go", 10)
-
-    def left() -> set:
-        return set(Path(os.environ.get("TMPDIR", "/tmp")).glob("mocaplab-dask-*")) - before
-
-    # the reaper removes its folders one after the other: the cluster's may go after .staging
-    _wait(lambda: not left(), "the cluster's scratch folder to go", 10)
-
-
 def _scheduler_child(pid: int) -> str | None:
     """The scratch folder of the local cluster whose scheduler ``pid`` started, once it runs."""
     for child in _children_of(pid):
@@ -559,11 +527,15 @@ def _of(scratch: str) -> list[str]:
     ("scheduler started", signal.SIGINT),
     ("scheduler up", signal.SIGTERM),
     ("subject finished", signal.SIGTERM),
-], ids=["Ctrl-C-as-the-scheduler-starts", "SIGTERM-as-workers-join", "SIGTERM-running"])
+    ("subject finished", signal.SIGINT),
+    ("subject finished", signal.SIGKILL),
+], ids=["Ctrl-C-as-the-scheduler-starts", "SIGTERM-as-workers-join", "SIGTERM-running",
+        "Ctrl-C-running", "SIGKILL-running"])
 def test_a_signal_at_any_moment_of_a_local_cluster_ends_it_in_one_line(tmp_path, busy_cohort,
                                                                        moment, how):
-    """Issue 39, item 15: a signal while the cluster started left the scheduler and workers
-    running and their scratch folder behind; after start-up SIGINT and SIGTERM printed Dask's
+    """SIGTERM to ``batch --scheduler local`` left the scheduler and both workers running, with
+    their scratch folders (SIGKILL: the reaper's clean-up). Issue 39, item 15: a signal while
+    the cluster started left them too, and after start-up SIGINT and SIGTERM printed Dask's
     32-line CancelledError traceback. Each moment is waited for, never slept to."""
     pytest.importorskip("distributed")
     batch, out = _busy_batch(tmp_path, busy_cohort, "--scheduler", "local")
@@ -581,12 +553,14 @@ def test_a_signal_at_any_moment_of_a_local_cluster_ends_it_in_one_line(tmp_path,
         if batch.poll() is None:
             batch.kill()
             batch.communicate()
-    assert batch.returncode == {signal.SIGTERM: 143, signal.SIGINT: 130}[how]
-    assert err.strip() == {signal.SIGTERM: "mocaplab batch: terminated",
-                           signal.SIGINT: "mocaplab batch: interrupted"}[how]
+    assert batch.returncode == {signal.SIGTERM: 143, signal.SIGKILL: -9, signal.SIGINT: 130}[how]
+    if how != signal.SIGKILL:
+        assert err.strip() == {signal.SIGTERM: "mocaplab batch: terminated",
+                               signal.SIGINT: "mocaplab batch: interrupted"}[how]
     _wait(lambda: not _of(scratch), "the cluster's processes to go", 20)
+    # the reaper (SIGKILL) removes its folders one after the other: the cluster's may go last
     _wait(lambda: not Path(scratch).exists(), "the cluster's scratch folder to go", 10)
-    assert not (out / ".staging").exists()
+    _wait(lambda: not (out / ".staging").exists(), "the staging folder to go", 10)
 
 
 # -- small -------------------------------------------------------------------------------------------
