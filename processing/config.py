@@ -582,11 +582,14 @@ def _gait(r: _TableReader, base: Gait | None) -> Gait | None:
         r.used.add("gait")
         return base
     g_r = r.sub("gait")
+    if not g_r.get("enabled", bool, True):       # the default lab's gait analysis, turned off
+        g_r.finish()
+        return None
     default = base or Gait()
     types = g_r.names("trial_types", default=list(default.trial_types))
     if not types:
-        raise g_r.fail("trial_types", "must list at least one trial type (no [gait] section: no "
-                                      "gait analysis)")
+        raise g_r.fail("trial_types", "must list at least one trial type (enabled = false turns "
+                                      "gait analysis off)")
     for t in types:
         if not is_trial_type(t):
             raise g_r.fail("trial_types", f"{t!r} is not a trial type ({TRIAL_TYPE_RULE})")
@@ -765,8 +768,12 @@ def parse_config(text: str, *, source: str, base: LabConfig | None = None) -> La
         marker_set = dict(bodies=base.bodies, virtual_markers=base.virtual_markers,
                           joints=base.joints, anthropometry=base.anthropometry)
     settings_base = base or LabConfig(name=name, bodies=(), virtual_markers={}, joints=())
-    settings = _settings(r, settings_base)
     own_set = "bodies" in table or base is None
+    if own_set and base is not None:
+        # [gait] and [kinetics] name the marker set's bodies and points: a lab of its own
+        # marker set states its own (the default lab's would name bodies it may not have)
+        settings_base = replace(settings_base, gait=None)
+    settings = _settings(r, settings_base)
     kinetics_base = None if own_set or base is None else base.kinetics
     settings["kinetics"] = _kinetics(r, kinetics_base, marker_set["bodies"], marker_set["joints"],
                                      settings["gait"])

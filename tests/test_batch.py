@@ -70,7 +70,7 @@ def test_exit_status_and_outputs(cohort):
     assert (out / "population.xlsx").is_file() and (out / "results.csv").is_file()
     assert {p.name for p in (out / "plots").iterdir()} == {
         "peak_flexion.png", "flexion_squat.png", "flexion_gait.png", "bands_squat.png",
-        "bands_gait.png"}
+        "bands_gait.png", "cycles_gait.png"}          # the default lab's [gait]: gait cycles
     assert not (out / ".staging").exists()
     assert not list(out.glob(".*.xlsx")), "temporary files left behind"
 

@@ -136,7 +136,15 @@ def test_the_gait_section_of_a_lab_file():
     from mocaplab.shared.errors import ConfigError
 
     base = default_config()
-    assert base.gait is None                         # absent: no gait analysis
+    # the paper's lab analyses its gait trials (issue 41: the README's gait recipes need no lab
+    # file); a lab of its own marker set states its own [gait], and enabled = false turns it off
+    assert base.gait.trial_types == ("gait",) and base.gait.pelvis == ("Pelvis",)
+    assert base.gait.pelvis_body == "Pelvis" and dict(base.gait.feet) == {"L": "LFoot",
+                                                                          "R": "RFoot"}
+    assert parse_config("[gait]\nenabled = false\n", source="lab.toml", base=base).gait is None
+    with pytest.raises(ConfigError, match=r"lab.toml: gait.trial_types: must list at least one "
+                                          r"trial type \(enabled = false turns gait analysis off\)"):
+        parse_config("[gait]\ntrial_types = []\n", source="lab.toml", base=base)
     lab = parse_config('[gait]\ntrial_types = ["gait", "walk"]\nevents = "detect"\n'
                        'heel = { L = "LHEEL", R = "RHEEL" }\npelvis = "Pelvis"\n',
                        source="lab.toml", base=base)

@@ -155,12 +155,13 @@ def test_a_workbook_refuses_a_trial_that_differs_from_one_of_its_own_only_in_cas
 
 
 def test_trial_types_that_differ_in_case_share_one_population_sheet(tmp_path):
-    """``curves_GAIT`` beside ``curves_gait`` became ``curves_gait1``."""
+    """``curves_GAIT`` beside ``curves_gait`` became ``curves_gait1`` (a squat named as a type
+    the default lab does not analyse as gait)."""
     import dataclasses
 
     src = tmp_path / "in"
     src.mkdir()
-    for sid, name in (("S01", "gait01"), ("S02", "GAIT01")):
+    for sid, name in (("S01", "hop01"), ("S02", "HOP01")):
         s = make_subject(sid, seed=len(name) + int(sid[-1]), duration_s=1.5,
                          activities=("squat",))
         s.record.trials[:] = [dataclasses.replace(t, name=name) if t.name != "static" else t
@@ -169,7 +170,7 @@ def test_trial_types_that_differ_in_case_share_one_population_sheet(tmp_path):
     assert batch_command([str(src), "--out", str(tmp_path / "out"), "--quiet", "--no-plots",
                           "--jobs", "1"]) == 0
     sheets = CalamineWorkbook.from_path(str(tmp_path / "out" / "population.xlsx")).sheet_names
-    assert [s for s in sheets if s.startswith("curves_")] == ["curves_gait"], sheets
+    assert [s for s in sheets if s.startswith("curves_")] == ["curves_hop"], sheets
 
 
 # -- one bad character ---------------------------------------------------------------------------

@@ -12,6 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from mocaplab.shared.cli import OneLineFormatter, command_parser, lab_option, positive_int, run_parsed
+from mocaplab.shared.errors import ConfigError
 from mocaplab.shared.processes import sigterm_interrupts
 from mocaplab.shared.version import __version__
 
@@ -70,6 +71,8 @@ def _body(args: argparse.Namespace) -> int:
 
         check_scheduler(args.scheduler)
     config = load_config(args.config)
+    if reference is not None:
+        _check_scorable(config, reference.trial_type, args.reference)
     if args.convention:
         config = config.with_convention(check_convention(args.convention, "--convention"))
     input_folder(args.in_dir)          # a missing folder makes no OUT_DIR and draws no bar
@@ -82,6 +85,18 @@ def _body(args: argparse.Namespace) -> int:
                                scheduler=args.scheduler)
         _summary(console, report, plots=not args.no_plots)
         return report.exit_status
+
+
+def _check_scorable(config: LabConfig, trial_type: str, where: Path) -> None:
+    """Refuse ``--reference`` at once, naming the section, when the lab finds no cycle of the
+    reference's trial type (every subject would fail 'no complete gait cycle to score')."""
+    g = config.gait
+    if g is None:
+        raise ConfigError(f"--reference {where}: lab {config.name!r} has no [gait] section, so "
+                          f"no {trial_type} cycle would be found to score; add one (docs/gait.md)")
+    if trial_type.lower() not in {t.lower() for t in g.trial_types}:
+        raise ConfigError(f"--reference {where}: its trial type {trial_type!r} is not among the "
+                          f"lab's gait.trial_types {list(g.trial_types)}")
 
 
 @contextmanager

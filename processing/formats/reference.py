@@ -190,8 +190,10 @@ def build_reference(workbooks: list[Path], *, trial_type: str, lab: str,
         raise ReferencePopulationError(f"subject {dupes[0]!r} comes twice; a reference counts each "
                              f"subject once")
     if len(subjects) < MIN_SUBJECTS:
-        raise ReferencePopulationError(f"{len(subjects)} subject(s) with {trial_type} cycles; a reference "
-                             f"needs at least {MIN_SUBJECTS}")
+        raise ReferencePopulationError(
+            f"{len(subjects)} subject(s) with {trial_type} cycles; a reference needs at least "
+            f"{MIN_SUBJECTS} (a batch finds cycles only where its lab has a [gait] section "
+            f"listing {trial_type!r} in gait.trial_types, docs/gait.md)")
     ref = Reference(lab, trial_type.lower(), tuple(gps_variables), tuple(ids))
     for side in SIDES:
         for v in ref.scored(side):
