@@ -165,6 +165,24 @@ def test_a_reference_built_from_batch_results_scores_a_subject(results, tmp_path
                                                                    "T06_report.pdf"]
 
 
+def test_a_reference_with_a_lab_that_finds_no_cycle_is_refused_at_once(results, tmp_path,
+                                                                       capsys):
+    """Issue 41, item 1: a batch whose lab had no [gait] failed every subject with 'no complete
+    gait cycle to score', never naming the section that was missing."""
+    ref_path = tmp_path / "ref.json"
+    assert reference_command(["build", str(results / "typical"), "--out", str(ref_path)]) == 0
+    off = tmp_path / "off.toml"
+    off.write_text("[gait]\nenabled = false\n")
+    capsys.readouterr()
+    out = tmp_path / "out"
+    assert batch_command([str(results / "typical"), "--out", str(out), "--config", str(off),
+                          "--reference", str(ref_path)]) == 2
+    assert capsys.readouterr().err == (
+        f"mocaplab batch: configuration error: --reference {ref_path}: lab 'paper' has no [gait] "
+        f"section, so no gait cycle would be found to score; add one (docs/gait.md)\n")
+    assert not out.exists()
+
+
 def test_a_reference_refuses_too_few_subjects_and_another_labs_layout(results, tmp_path):
     books = sorted((results / "typical").iterdir())
     with pytest.raises(ReferencePopulationError, match=f"needs at least {MIN_SUBJECTS}"):
