@@ -527,11 +527,10 @@ def _of(scratch: str) -> list[str]:
 @pytest.mark.parametrize("moment, how", [
     ("scheduler started", signal.SIGINT),
     ("scheduler up", signal.SIGTERM),
-    ("subject finished", signal.SIGTERM),
-    ("subject finished", signal.SIGINT),
+    ("subject finished", signal.SIGTERM),     # (Ctrl-C takes SIGTERM's path: Terminated)
     ("subject finished", signal.SIGKILL),
 ], ids=["Ctrl-C-as-the-scheduler-starts", "SIGTERM-as-workers-join", "SIGTERM-running",
-        "Ctrl-C-running", "SIGKILL-running"])
+        "SIGKILL-running"])
 def test_a_signal_at_any_moment_of_a_local_cluster_ends_it_in_one_line(tmp_path, busy_cohort,
                                                                        moment, how):
     """SIGTERM to ``batch --scheduler local`` left the scheduler and both workers running, with

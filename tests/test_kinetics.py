@@ -268,8 +268,26 @@ def test_a_walk_over_two_plates_puts_each_load_on_its_foot():
         up = lab_vertical(trial)
         np.testing.assert_allclose(k.grf[c.side][rows] @ up * subject.record.info["mass_kg"],
                                    vertical, rtol=1e-9, atol=1e-6)
-        outside = np.setdiff1d(np.arange(len(trial.frame)), rows)
-        assert (k.grf[c.side][outside] == 0).all()
+    # off the contacts: no load in swing (zero), and an unknown one where the foot stands on
+    # the floor off the plates (blank, issue 41, item 5), by the walk's own stance phases
+    t = trial.time_s
+    for side in ("L", "R"):
+        on = np.zeros(len(t), dtype=bool)
+        for c in k.contacts:
+            if c.side == side:
+                on[c.start:c.end] = True
+        strikes = sorted(w for s_, e, w in walk.events if s_ == side and e == "foot_strike")
+        stance_mid = np.zeros(len(t), dtype=bool)
+        swing_mid = np.zeros(len(t), dtype=bool)
+        for w in strikes:
+            stance_mid |= (t > w + 0.08) & (t < w + stance - 0.08)
+            swing_mid |= (t > w + stance + 0.08) & (t < w + walk.stride_s - 0.08)
+        grf = k.grf[side]
+        assert (stance_mid & ~on).any() and (swing_mid & ~on).any()
+        assert np.isnan(grf[stance_mid & ~on]).all()
+        assert np.isnan(k.moments[f"{side}Knee"][stance_mid & ~on]).all()
+        assert (grf[swing_mid & ~on] == 0).all()
+        assert np.isfinite(k.moments[f"{side}Knee"][swing_mid | on]).all()
 
 
 def _replan(trial, number, corners_of):
@@ -318,7 +336,10 @@ def test_a_plate_out_of_the_floor_is_refused_and_the_others_kinetics_unchanged(h
         np.testing.assert_allclose(after.moments[kept + joint], before.moments[kept + joint],
                                    atol=1e-9)
     np.testing.assert_allclose(after.grf[kept], before.grf[kept], atol=1e-9)
-    assert (after.grf[lost] == 0).all()
+    # no load applied to the other foot; on the refused plate it is unknown, so blank
+    assert not np.nan_to_num(after.grf[lost]).any()
+    refused = next(c for c in after.contacts if c.side is None)
+    assert np.isnan(after.grf[lost][refused.start + 2:refused.end - 2]).all()
     said = [w for w in again.warnings if f"force plate {number}" in w]
     assert len(said) == 1 and reason in said[0]
 
@@ -561,6 +582,7 @@ def test_a_moving_leg_over_a_plate_has_the_closed_form_moments_and_powers_end_to
     lab = parse_config(SWING_LAB, source="leg.toml")
     expected, free = swing_closed_form()
     inner = np.arange(SWING_N)[20:-20]                       # the spline's end knots aside
+    contact_end = 270                                        # the load's last frame + 1
     for markers, tol, tol_power in (("computed", 1e-6, 1e-6), ("as stored", 1e-4, 1e-3)):
         record = read_c3d_subject(path.parent, [str(path)])
         trial = record.trials[0]
@@ -570,6 +592,13 @@ def test_a_moving_leg_over_a_plate_has_the_closed_form_moments_and_powers_end_to
         result = process_subject(record, lab, path=str(path.parent))
         assert result.failures == [], result.failures
         k = result.trials[0].kinetics
+        # the foot lingers low and slow beside the plate for a few frames after its load ends:
+        # standing, by the rule, where no plate measures it, so its kinetics are blank there
+        # (issue 41, item 5); everywhere else the closed form's
+        blank = np.flatnonzero(np.isnan(k.moments["RAnkle"][:, 0]))
+        assert len(blank) <= 10 and (blank >= contact_end).all(), blank
+        known = np.setdiff1d(np.arange(SWING_N), blank)
+        inner = np.intersect1d(np.arange(SWING_N)[20:-20], known)
         for joint, name in (("ankle", "RAnkle"), ("knee", "RKnee"), ("hip", "RHip")):
             moment, power, phi = (v[inner] for v in expected[joint])
             got = k.moments[name][inner] * MASS

@@ -55,7 +55,10 @@ def test_a_trial_saved_with_plates_and_a_body_mass_has_the_batchs_kinematics(tmp
     header = walk[0]
     moments = [c for c, h in enumerate(header) if "_moment_" in str(h)]
     assert len(moments) == 18, header                       # six joints' moments, in the book
-    assert all(isinstance(row[c], float) for row in walk[1:] for c in moments[:1])
+    # a number where the foot's load is known, blank where it stands off the plates
+    values = [row[moments[0]] for row in walk[1:]]
+    assert all(isinstance(v, float) or v in ("", None) for v in values)
+    assert sum(isinstance(v, float) for v in values) > len(values) // 2
     assert len(workbook_cells(batch)["gait_cycles"]) > 1
     settings = {row[0]: row[1] for row in workbook_cells(batch)["settings"][1:]}
     skipped = {k for k in settings if k.startswith(("filter_", "kinetics_filter_"))}

@@ -16,7 +16,16 @@ from mocaplab.shared.errors import KineticsError
 
 from ..config import COMPONENTS, RESOLUTIONS, Kinetics, LabConfig
 from ..numerics import kernels
-from ..numerics.contacts import Contact, assign_contacts, foot_loads, loaded_runs
+from ..numerics.contacts import (
+    Contact,
+    assign_contacts,
+    foot_loads,
+    gradient_weights,
+    loaded_runs,
+    over_unloaded,
+    point_speeds,
+    standing,
+)
 from ..numerics.dynamics import DE_LEVA_1996, G
 from ..numerics.gait import FOOT_OFF, FOOT_STRIKE, UNIT_AXES, GaitEvent
 from ..numerics.plates import MAX_TILT_DEG, frame_samples, level_problem
@@ -376,17 +385,44 @@ class TrialPlates:
         self.up, refused = lab_vertical(k, trial, list(feet.values()))
         by_hand = dict(k.assign).get(trial.name)
         hand = dict(enumerate(by_hand)) if by_hand else None
+        weights = gradient_weights(trial.time_s)
+        speeds = {side: point_speeds(p, trial.time_s, weights=weights)
+                  for side, p in feet.items()}
         contacts = assign_contacts([fp.plate.geometry for fp in self.plates],
                                    [fp.measured @ self.up for fp in self.plates], feet,
                                    trial.time_s, up=self.up, threshold_n=k.threshold_n,
                                    height_mm=k.contact_height_mm,
                                    speed_mm_s=k.contact_speed_mm_s, by_hand=hand,
-                                   refused=refused)
+                                   refused=refused, speeds=speeds)
         self.chains, self.sides = plan.chains, plan.sides
         self.ground = np.zeros((n, len(self.sides), 3, 3))    # each foot's, N, mm, N mm
         self.loads, self.contacts = foot_loads(
             contacts, [fp.force for fp in self.plates], [fp.cop for fp in self.plates],
             [fp.free for fp in self.plates], self.sides, n, up=self.up, out=self.ground)
+        self.unknown = self._unknown(feet, speeds, refused)
+
+    def _unknown(self, feet: dict[str, np.ndarray], speeds: dict[str, np.ndarray],
+                 refused: dict[int, str]) -> dict[str, np.ndarray]:
+        """Each side's frames ``(n,)`` whose foot's load is unknown: it stands on the floor
+        (low and slow, :func:`.contacts.standing`) but bears no load a plate measured, and is
+        not over a plate that measures it bears none; off the plates, or on a plate whose
+        contact is left out. Its side's kinetics there are blank, never a swing's."""
+        k, up = self.k, self.up
+        read = [j for j in range(len(self.plates)) if j not in refused] or \
+            list(range(len(self.plates)))
+        floor = float(np.mean([self.plates[j].plate.geometry.centre @ up for j in read]))
+        out = {}
+        for side in self.sides:
+            points = feet[side]
+            unknown = standing(points, speeds[side], up, floor, height_mm=k.contact_height_mm,
+                               speed_mm_s=k.contact_speed_mm_s) & ~self.loads[side].loaded
+            for j in read:
+                fp = self.plates[j]
+                unknown &= ~over_unloaded(points, fp.plate.geometry, up, fp.measured @ up,
+                                          threshold_n=k.threshold_n,
+                                          height_mm=k.contact_height_mm)
+            out[side] = unknown
+        return out
 
     def _gather(self, clean: np.ndarray, max_gap_s: float) -> None:
         """Every point the chains read (the segments' ends and their bodies' frame markers),
@@ -487,7 +523,12 @@ class TrialPlates:
                              np.column_stack([self.loads[side].loaded for side in self.sides]),
                              mass, grf, cop)
         for i, side in enumerate(self.sides):
+            grf[self.unknown[side], i] = np.nan
             result.grf[side], result.cop[side] = grf[:, i], cop[:, i]
+        for j in result.moments:
+            unknown = self.unknown[result.joint_sides[j]]
+            result.moments[j][unknown] = np.nan
+            result.powers[j][unknown] = np.nan
         return result
 
 

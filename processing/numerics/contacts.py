@@ -115,18 +115,21 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
                     feet: dict[str, np.ndarray], time_s: np.ndarray, *, up: np.ndarray,
                     threshold_n: float, height_mm: float, speed_mm_s: float,
                     by_hand: dict[int, str] | None = None,
-                    refused: dict[int, str] | None = None) -> list[Contact]:
+                    refused: dict[int, str] | None = None,
+                    speeds: dict[str, np.ndarray] | None = None) -> list[Contact]:
     """Every contact of every plate, assigned to a foot or left out with its reason.
 
     ``feet`` maps a side to its points ``(n, k, 3)`` (heel, toe, joint centres...); ``up`` is the
     lab's vertical; ``by_hand`` maps a plate's index in ``geometries`` to the side the lab file
     gives it ("none": never applied), which replaces the rule for that plate; ``refused`` maps
     a plate's index to why it cannot be used: its every contact is left out with that reason,
-    whatever the lab file assigns."""
+    whatever the lab file assigns; ``speeds`` the feet's points' (:func:`point_speeds`), when
+    the caller has them."""
     n = len(normal_forces[0]) if normal_forces else 0
     feet = {side: np.ascontiguousarray(p, dtype=np.float64) for side, p in feet.items()}
-    weights = gradient_weights(time_s)
-    speeds = {side: point_speeds(p, time_s, weights=weights) for side, p in feet.items()}
+    if speeds is None:
+        weights = gradient_weights(time_s)
+        speeds = {side: point_speeds(p, time_s, weights=weights) for side, p in feet.items()}
     out: list[Contact] = []
     for k, (geometry, fn) in enumerate(zip(geometries, normal_forces)):
         outline = _outline(geometry, up)
@@ -149,6 +152,32 @@ def assign_contacts(geometries: list[PlateGeometry], normal_forces: list[np.ndar
             judged, reason = _judge(outline, feet, speeds, start, end, height_mm, speed_mm_s)
             out.append(Contact(k, start, end, judged, reason))
     return out
+
+
+def standing(points: np.ndarray, speeds: np.ndarray, up: np.ndarray, floor_mm: float, *,
+             height_mm: float, speed_mm_s: float) -> np.ndarray:
+    """The frames ``(n,)`` at which a foot stands on the floor anywhere, on a plate or off
+    one: one of its points ``(n, k, 3)`` is lower than ``height_mm`` above the floor (the
+    height ``floor_mm`` along ``up``) and slower than ``speed_mm_s`` (``speeds`` ``(n, k)``);
+    the rule of a foot standing on a plate (the module's doc), without the plate's outline."""
+    with np.errstate(invalid="ignore"):
+        low = points @ up - floor_mm < height_mm
+        slow = speeds < speed_mm_s
+    return (low & slow).any(axis=1)
+
+
+def over_unloaded(points: np.ndarray, geometry: PlateGeometry, up: np.ndarray,
+                  normal_force: np.ndarray, *, threshold_n: float, height_mm: float
+                  ) -> np.ndarray:
+    """The frames ``(n,)`` at which one of a foot's points ``(n, k, 3)`` is over the plate,
+    inside its outline and lower than ``height_mm`` above it, while the plate is unloaded
+    (``normal_force`` below the threshold): the plate measures that the foot bears nothing."""
+    o = _outline(geometry, up)
+    rel = points - o.centre
+    with np.errstate(invalid="ignore"):
+        inside = ((np.abs(rel @ o.axes[:, 0]) <= o.half_x) & (np.abs(rel @ o.axes[:, 1]) <= o.half_y)
+                  & (rel @ o.normal < height_mm)).any(axis=1)
+    return inside & (np.abs(normal_force) < threshold_n)
 
 
 def reaction_sign(force: np.ndarray, up: np.ndarray) -> float:
