@@ -336,6 +336,15 @@ def _joint_rotation(angles: np.ndarray, convention: str) -> np.ndarray:
     same = np.sum((rot[1:] - rot[:-1]) ** 2, axis=(1, 2))
     flipped = np.sum((half @ rot[1:] - rot[:-1]) ** 2, axis=(1, 2))
     parity = np.concatenate([[0], np.cumsum(flipped < same) % 2]).astype(bool)
+    # which of the two the trial follows is anchored where the joint is least flexed: there
+    # the one nearer the mounting (the segment below its joint, pointing down), never the
+    # half turn; whichever the first frame gave turned a whole leg upwards, 1.6 m above the
+    # other foot, in two subjects of the default cohort (issue 41, item 2), and a first frame
+    # near 90 degrees of flexion, where the two are alike, a shank on the stairs
+    anchor = int(np.argmin(np.abs(angles[:, 0])))
+    mine = half @ rot[anchor] if parity[anchor] else rot[anchor]
+    if np.sum((half @ mine - np.eye(3)) ** 2) < np.sum((mine - np.eye(3)) ** 2):
+        parity = ~parity
     rot[parity] = half @ rot[parity]
     return rot
 
