@@ -175,6 +175,7 @@ class Chain:
             if "dashboard" in self.parts:
                 dash = self._spawn("dashboard", ["--bus", self.bus, "--angles", self.angles,
                                                  "--control", self.control,
+                                                 "--recordings", str(self.recordings),
                                                  "--listen", "127.0.0.1:0"])
                 ready = dash.wait_announcement("ready", t)
                 self.page, self.feed = ready["page"], ready["feed"]

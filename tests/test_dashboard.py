@@ -342,16 +342,36 @@ def test_bad_endpoints_are_refused_at_start(capsys):
 
 @pytest.mark.processes
 def test_the_live_chain_with_its_dashboard_as_processes(tmp_path):
+    """The chain ``demo --web`` runs: the feed, and (issue 41, item 4) each trial the recorder
+    saves shown to the browser, as the chain's dashboard reads the recordings (it had no
+    ``--recordings``, so the demo's page never showed a saved trial)."""
     from mocaplab.chain import Chain
 
-    chain = Chain(tmp_path, parts=("simulate", "acquire", "monitor", "dashboard"))
+    from helpers import request_to
+
+    chain = Chain(tmp_path, parts=("simulate", "acquire", "record", "monitor", "dashboard"))
     with chain:
         assert chain.page.startswith("http://127.0.0.1:") and chain.feed.endswith("/ws")
         with connect(chain.feed) as ws:
             got = messages(ws, lambda g: len(of("angles", g)) >= 10 and any(
                 m["daemon"].get("link") for m in of("status", g)))
+            import zmq
+
+            context = zmq.Context()
+            try:
+                assert request_to(context, chain.control, {"cmd": "start_trial",
+                                                           "subject": "W1",
+                                                           "trial": "squat01"})["ok"]
+                messages(ws, lambda g: len(of("angles", g)) >= 20)    # a trial of frames
+                assert request_to(context, chain.control, {"cmd": "stop_trial"})["ok"]
+            finally:
+                context.destroy(linger=0)
+            saved = messages(ws, lambda g: of("trial_curves", g), timeout_s=60)
         assert [m for m in of("status", got) if m["daemon"]][-1]["daemon"]["link"] == "up"
         assert of("lab", got)[0]["joints"] == [j.name for j in default_config().joints]
+        curves = of("trial_curves", saved)[0]
+        assert (curves["subject"], curves["trial"]) == ("W1", "squat01")
+        assert (tmp_path / "recordings" / "W1_kinematics.xlsx").is_file()
         statuses = chain.stop()
     assert statuses and all(status == 0 for status in statuses.values()), statuses
 
