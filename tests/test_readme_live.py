@@ -19,7 +19,7 @@ pytestmark = pytest.mark.processes
 def readme_blocks() -> list[list[str]]:
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     start = text.index("Try the live side without hardware.")
-    blocks = re.findall(r"```sh\n(.*?)```", text[start:], re.S)[:2]
+    blocks = re.findall(r"```sh\n(.*?)```", text[start:], re.S)[:3]
     return [[line.split("  #")[0].strip() for line in b.splitlines() if line.strip()]
             for b in blocks]
 
@@ -35,7 +35,7 @@ def wait_for(proc_log: Path, what: str, timeout_s: float) -> None:
 
 
 def test_the_readmes_live_chain_records_a_trial(tmp_path):
-    chain, trials = readme_blocks()
+    chain, landmarks, trials = readme_blocks()
     assert [c.split()[1] for c in chain] == ["simulate", "acquire", "record", "monitor"]
     assert all(c.startswith(".venv/bin/mocaplab ") for c in chain + trials)
     (tmp_path / ".venv").symlink_to(Path(sys.prefix))      # the venv these tests run in
@@ -52,6 +52,11 @@ def test_the_readmes_live_chain_records_a_trial(tmp_path):
                 wait_for(log, ready, 60)
         # the daemon is tracking once it has said so; then the operator's lines, as written
         wait_for(tmp_path / "acquire.log", "tools:", 60)
+        (marks,) = landmarks                     # the landmarks first, as the README says
+        digitised = subprocess.run(["bash", "-c", marks], cwd=tmp_path, capture_output=True,
+                                   text=True, timeout=300)
+        assert digitised.returncode == 0, digitised.stderr
+        wait_for(tmp_path / "record.log", "VLMAnkle", 60)
         first, stop, second = (subprocess.run(["bash", "-c", line], cwd=tmp_path,
                                               capture_output=True, text=True, timeout=60)
                                for line in trials[:3])
@@ -68,6 +73,7 @@ def test_the_readmes_live_chain_records_a_trial(tmp_path):
         book = read_subject_workbook(tmp_path / "recordings" / "S01.xlsx")
         assert [t.name for t in book.trials] == ["static", "squat01"]
         assert all(len(t.frame) > 0 for t in book.trials)
+        assert len(book.landmarks) == 12 and first.stderr == ""     # nothing missing
     finally:
         for p in reversed(procs):
             if p.poll() is None:

@@ -68,6 +68,11 @@ def test_trials_from_the_command_line(tmp_path):
         control = ["--control", chain.control]
         first = _mocaplab("trial", "next", "S01", *control)
         assert first.returncode == 0 and first.stdout.strip() == "recording S01 static", first
+        # no landmark digitised yet: said, not refused (issue 41, item 4)
+        assert first.stderr.strip() == (
+            "mocaplab trial next: warning: S01 lacks 12 landmark(s) the lab needs (VLASIS, "
+            "VLLAnkle, VLLKnee, VLMAnkle, ...): this trial's kinematics wait for them; digitise "
+            "them (mocaplab digitize)"), first.stderr
         stop = _mocaplab("trial", "stop", *control)
         assert stop.returncode == 0 and stop.stdout.startswith("stopped S01 static: frames ")
         chain.children["record"].wait_announcement("saved", 60, subject="S01", trial="static")

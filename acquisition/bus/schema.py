@@ -361,12 +361,15 @@ class Status(ControlReply, frozen=True):
 
 
 class TrialStarted(ControlReply, frozen=True):
-    """``start_trial`` and ``next_trial``: the trial now recording and the landmarks its frames
-    carry."""
+    """``start_trial`` and ``next_trial``: the trial now recording, the landmarks its frames
+    carry, and those of the lab's virtual markers the subject has not had digitised (its
+    kinematics need them: said, not refused, since a trial recorded before them is processed
+    once they are digitised)."""
 
     subject: str
     trial: str
     landmarks: list[str]
+    missing: list[str] = []
 
 
 class TrialStopped(ControlReply, frozen=True):

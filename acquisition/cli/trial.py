@@ -110,6 +110,11 @@ def trial_command(argv: list[str] | None = None) -> int:
                   else f"stopped {who}: {_frames(answer)}")
         else:
             print(f"recording {who}")
+            if answer.missing:
+                named = ", ".join(answer.missing[:4]) + (", ..." if len(answer.missing) > 4 else "")
+                print(f"{prog}: warning: {answer.subject} lacks {len(answer.missing)} landmark(s) "
+                      f"the lab needs ({named}): this trial's kinematics wait for them; digitise "
+                      f"them (mocaplab digitize)", file=sys.stderr)
     return status
 
 

@@ -160,7 +160,9 @@ class Commands:
         marks = p.landmarks.use(trial.subject)
         p.events.post(TrialStart(subject=trial.subject, trial=trial.name,
                                  t_wall_ns=trial.started_wall_ns))
-        return TrialStarted(subject=trial.subject, trial=trial.name, landmarks=sorted(marks))
+        needed = set(p.config.virtual_markers) if p.config is not None else set()
+        return TrialStarted(subject=trial.subject, trial=trial.name, landmarks=sorted(marks),
+                            missing=sorted(needed - set(marks)))
 
     def stop_trial(self, req: StopTrial) -> TrialStopped:
         p = self.p
