@@ -606,6 +606,15 @@ def test_cohort_trials_switch_on_request(tmp_path):
     with pytest.raises(DeviceError) as err:
         tracker.text("SET", "Sim.Trial=C3/static")
     assert err.value.code == 0x36
+    # a trial type alone (issue 41, item 4: mocaplab trial --simulator): the shown subject's
+    # trial of that type, else the first subject's; a type the cohort lacks is refused
+    tracker.text("SET", "Sim.Trial=static")
+    assert tracker.text("GET", "Sim.Trial") == "Sim.Trial=B2/static"
+    tracker.text("SET", "Sim.Trial=SQUAT")
+    assert tracker.text("GET", "Sim.Trial") == "Sim.Trial=B2/squat01"
+    with pytest.raises(DeviceError) as err:
+        tracker.text("SET", "Sim.Trial=gait")
+    assert err.value.code == 0x36
     # Held: the subject stands still on the new trial's first frame while the frames go on,
     # then plays on from there.
     tracker.text("SET", "Sim.Hold=1")

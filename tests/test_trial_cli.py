@@ -114,3 +114,32 @@ def test_no_daemon_is_said_from_the_connection_not_a_reply_timeout(argv, capsys)
     err = capsys.readouterr().err.strip()
     assert err.endswith(f"no daemon accepted a connection at tcp://127.0.0.1:{port} within "
                         f"1 s (is mocaplab acquire running, on that --control?)"), err
+
+
+@pytest.mark.processes
+def test_a_trial_replays_its_own_activity_with_the_simulator_option(tmp_path):
+    """Issue 41, item 4: the README's live recipe recorded the simulator's gait trial as the
+    static, the squats and the stairs. With ``--simulator``, a trial first switches a cohort
+    simulator to a trial of its type; a type the cohort lacks is said, and the trial recorded."""
+    from mocaplab.acquisition.tracker.driver import Tracker
+    from mocaplab.processing.formats.books import write_subject_workbook
+    from mocaplab.processing.synthetic import make_subject
+
+    cohort = tmp_path / "cohort"
+    cohort.mkdir()
+    write_subject_workbook(cohort / "A1.xlsx", make_subject(
+        "A1", seed=3, activities=("squat",), duration_s=1.0, static_s=0.5).record)
+    with Chain(tmp_path, parts=("simulate", "acquire"),
+               args={"simulate": ["--cohort", str(cohort)]}) as chain:
+        control = ["--control", chain.control, "--simulator", chain.tracker_url]
+        squat = _mocaplab("trial", "start", "S01", "squat01", *control)
+        assert squat.returncode == 0 and squat.stdout.strip() == "recording S01 squat01"
+        assert Tracker.one_command(chain.tracker_url, "GET", "Sim.Trial") == \
+            "Sim.Trial=A1/squat01"
+        assert _mocaplab("trial", "stop", "--control", chain.control).returncode == 0
+        walk = _mocaplab("trial", "start", "S01", "gait01", *control)
+        assert walk.returncode == 0 and walk.stdout.strip() == "recording S01 gait01"
+        assert "warning: the simulator replays on as it was (no 'gait' trial in its cohort" \
+            in walk.stderr
+        assert Tracker.one_command(chain.tracker_url, "GET", "Sim.Trial") == \
+            "Sim.Trial=A1/squat01"

@@ -93,10 +93,17 @@ def trial_command(argv: list[str] | None = None) -> int:
                      help="instead, the next number of this trial type (gait: gait04 after gait03)")
     for parser in (start, stop, nxt):
         _client_options(parser)
+    for parser in (start, nxt):
+        parser.add_argument("--simulator", metavar="tcp://HOST:PORT",
+                            help="first switch the simulator (simulate --cohort) to a trial of "
+                                 "this trial's type, so that a squat replays a squat (no "
+                                 "hardware; default: the simulator is left as it is)")
     args = parse_or_status(p, argv)
     if isinstance(args, int):
         return args
     prog = f"mocaplab trial {args.action}"
+    if getattr(args, "simulator", None):
+        _replay_type(prog, args)
     if args.action == "start":
         status, answer = _ask(prog, args, lambda c: c.start_trial(args.subject, args.trial))
     elif args.action == "stop":
@@ -116,6 +123,29 @@ def trial_command(argv: list[str] | None = None) -> int:
                       f"the lab needs ({named}): this trial's kinematics wait for them; digitise "
                       f"them (mocaplab digitize)", file=sys.stderr)
     return status
+
+
+def _replay_type(prog: str, args) -> None:
+    """Switch the simulator to a trial of the type about to be recorded (``SET Sim.Trial=
+    <type>``); a simulator without one replays on, said in a line."""
+    from mocaplab.shared.names import trial_type
+
+    from ..tracker.driver import Tracker
+
+    if args.action == "start":
+        kind: str | None = trial_type(args.trial)
+    elif args.type:
+        kind = args.type
+    else:                                    # the protocol's next trial, as the daemon names it
+        status, state = _ask(prog, args, lambda c: c.session(args.subject), echo=False)
+        kind = trial_type(state.next) if status == 0 and state.next else None
+    if kind is None:
+        return
+    try:
+        Tracker.one_command(args.simulator, "SET", f"Sim.Trial={kind}")
+    except MocapError as exc:
+        print(f"{prog}: warning: the simulator replays on as it was (no {kind!r} trial in its "
+              f"cohort, or it did not answer: {exc})", file=sys.stderr)
 
 
 def status_command(argv: list[str] | None = None) -> int:

@@ -3,9 +3,10 @@
 :class:`Parameters` is one part of the :class:`~mocaplab.simulators.device.Device`; it owns the
 device's identity and the fault asked for, and reads the mode and the replay it reports on. Besides
 the tracker's own parameters it serves the simulator's ``Sim.*`` parameters: ``Sim.Trial`` (the
-trial replayed), ``Sim.Hold`` (the subject holds still), ``Sim.Pointer.Target`` (the landmark
-the pointer's tip rests on) and ``Sim.Fault`` (``disconnect`` or ``reboot``: the fault fires after
-the next tracking frame served, so a test can make it happen at a known moment).
+trial replayed, by name, or a type alone: a trial of that type), ``Sim.Hold`` (the subject holds
+still), ``Sim.Pointer.Target`` (the landmark the pointer's tip rests on) and ``Sim.Fault``
+(``disconnect`` or ``reboot``: the fault fires after the next tracking frame served, so a test
+can make it happen at a known moment).
 """
 
 from __future__ import annotations
@@ -159,9 +160,13 @@ class Parameters:
             # The pointer goes to a landmark and holds still there.
             self.replay.aim(None if value == "none" else value)
         elif name == TRIAL:
-            if value not in self.replay.library:
+            # a trial of the library by name, or (a name without "/") the one to replay for a
+            # trial type: what `mocaplab trial --simulator` asks, so a squat replays a squat
+            trial = value if value in self.replay.library or "/" in value else \
+                self.replay.of_type(value)
+            if trial not in self.replay.library:
                 raise Refused(Code.VALUE_OUT_OF_RANGE)
-            self.replay.switch(value)
+            self.replay.switch(trial)
         elif name == FAULT:
             if value != "none" and value not in FAULTS_ON_DEMAND:
                 raise Refused(Code.VALUE_OUT_OF_RANGE)

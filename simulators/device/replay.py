@@ -37,6 +37,7 @@ from mocaplab.acquisition.protocol.tracking import (
     encode_tx,
 )
 from mocaplab.shared.errors import Refused
+from mocaplab.shared.names import trial_type
 
 from ..scene import Scene
 from .codes import Code, refusal
@@ -97,6 +98,15 @@ class Replay:
         self.origin = self._count()
         self.held = 0 if self.held is not None else None
         self.pointer_target = None
+
+    def of_type(self, kind: str) -> str | None:
+        """The library's trial of type ``kind`` (``squat``: a ``squat01``) to replay for it:
+        the shown subject's first such trial, else the first subject's; None if none is."""
+        subject = self.trial.split("/", 1)[0] if "/" in self.trial else None
+        found = sorted(n for n in self.library
+                       if trial_type(n.rsplit("/", 1)[-1]).lower() == kind.lower())
+        mine = [n for n in found if subject is not None and n.startswith(f"{subject}/")]
+        return (mine or found or [None])[0]
 
     def aim(self, landmark: str | None) -> None:
         """The pointer's tip onto ``landmark`` of the scene (held still there), or away."""
