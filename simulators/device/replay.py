@@ -106,7 +106,7 @@ class Replay:
         found = sorted(n for n in self.library
                        if trial_type(n.rsplit("/", 1)[-1]).lower() == kind.lower())
         mine = [n for n in found if subject is not None and n.startswith(f"{subject}/")]
-        return (mine or found or [None])[0]
+        return (mine or found)[0] if found else None
 
     def aim(self, landmark: str | None) -> None:
         """The pointer's tip onto ``landmark`` of the scene (held still there), or away."""
