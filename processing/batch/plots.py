@@ -39,11 +39,25 @@ def _save(plt, fig, path: Path) -> Path:
     return path
 
 
+def _margins(fig, *, left: float = 0.75, right: float = 0.2, bottom: float = 0.55,
+             top: float = 0.65, wgap: float = 0.75, hgap: float = 0.65) -> None:
+    """Fixed margins and gaps, in inches (room for the tick labels, an axis label, the axes'
+    titles and the figure's title): what constrained layout found, without its cost (it
+    took 40 % of drawing a batch's plots, each figure laid out by a solver)."""
+    width, height = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_gridspec().get_geometry() if fig.axes else (1, 1)
+    axes_w = (width - left - right - wgap * (cols - 1)) / cols
+    axes_h = (height - bottom - top - hgap * (rows - 1)) / rows
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=wgap / axes_w, hspace=hgap / axes_h)
+
+
 def _joint_grid(plt, n_joints: int):
     """A figure with one axes per joint, the spare axes hidden."""
     rows, cols = _grid(n_joints)
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
-                             sharex=True, constrained_layout=True)
+                             sharex=True)
+    _margins(fig)
     for ax in list(axes.flat)[n_joints:]:
         ax.set_visible(False)
     for ax in list(axes.flat)[:n_joints]:
@@ -110,8 +124,8 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
         joints = pop.kinetic_joints
         mean, sd = pop.kinetics_mean[t], pop.kinetics_sd[t]
         n_subjects = int(np.nanmax(pop.kinetics_n[t])) if pop.kinetics_n[t].size else 0
-        fig, axes = plt.subplots(2, len(joints), figsize=(2.6 * len(joints), 5.2), squeeze=False,
-                                 constrained_layout=True)
+        fig, axes = plt.subplots(2, len(joints), figsize=(2.6 * len(joints), 5.2), squeeze=False)
+        _margins(fig, left=0.85, wgap=0.45)
         for j, joint in enumerate(joints):
             for row, (q, label) in enumerate(((0, "flexion moment (N m/kg)"),
                                               (3, "power (W/kg)"))):
@@ -128,8 +142,8 @@ def plot_population(pop: Population, out_dir: str | Path) -> list[Path]:
         written.append(_save(plt, fig, out / f"kinetics_{t}.png"))
 
     if pop.trial_types:
-        fig, ax = plt.subplots(figsize=(min(14, max(6, 2 + 0.45 * nj * len(pop.trial_types))), 4.5),
-                               constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(min(14, max(6, 2 + 0.45 * nj * len(pop.trial_types))), 4.5))
+        _margins(fig, top=0.45)
         width = 0.8 / len(pop.trial_types)
         idx = np.arange(nj)
         by_type: dict[str, dict[str, tuple]] = {}
