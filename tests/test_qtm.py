@@ -40,7 +40,8 @@ async def stream(address, count: int, components=("3d", "6d"),
         done = asyncio.Event()
 
         def on_packet(p):
-            got.append(p)
+            if len(got) < count:        # packets still come until the stop is answered
+                got.append(p)
             if len(got) >= count:
                 done.set()
 
