@@ -29,7 +29,7 @@ def demo(tmp_path_factory):
     the Ctrl-C sent. ``proc.page_served`` says whether the page answered."""
     out = tmp_path_factory.mktemp("demo") / "run"
     popen = subprocess.Popen([sys.executable, "-m", "mocaplab", "demo", "--out", str(out),
-                              "--subjects", "1", "--activities", "squat", "--seconds", "2.5",
+                              "--subjects", "1", "--activities", "gait", "--seconds", "2.5",
                               "--web"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     head, page, served = [], None, False
     try:
@@ -55,10 +55,13 @@ def test_demo_runs_and_leaves_no_process(demo):
     out, proc = demo
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "every process stopped cleanly" in proc.stdout
+    # a walk over NDI carries no heel or toe marker: the default lab's gait analysis is said
+    # skipped, never a failure (it once made the README's demo end with every subject failed)
+    assert "1 subject(s): 1 succeeded, 0 with failures" in proc.stdout + proc.stderr
     pids = [int(p) for p in re.findall(r"pid (\d+)", proc.stdout)]
     assert len(pids) == 5                                      # the four and the dashboard
     trials = re.findall(r"frames (\d+)-(\d+), live angles on (\d+) of them", proc.stdout)
-    assert len(trials) == 2                                     # static and squat01
+    assert len(trials) == 2                                     # static and gait01
     for first, last, live in trials:                            # the monitor had every frame's
         assert int(live) == int(last) - int(first) + 1
     for pid in pids:
@@ -77,7 +80,7 @@ def test_recorded_trial_equals_the_replayed_original(demo):
     cfg = default_config()
     source = read_subject_workbook(out / "source" / "S01.xlsx")
     recorded = read_subject_workbook(out / "recordings" / "S01.xlsx")
-    assert [t.name for t in recorded.trials] == ["static", "squat01"]
+    assert [t.name for t in recorded.trials] == ["static", "gait01"]
     for name, (body, xyz) in source.landmarks.items():
         got_body, got = recorded.landmarks[name]
         assert got_body == body
@@ -111,7 +114,7 @@ def test_live_kinematics_equal_the_batch(demo):
     out, _ = demo
     live = out / "recordings" / "S01_kinematics.xlsx"
     assert_same_workbooks(live, out / "results" / "S01_kinematics.xlsx")
-    assert "squat01" in workbook_cells(live)
+    assert "gait01" in workbook_cells(live)
     source = read_subject_workbook(out / "source" / "S01.xlsx")
     recorded = read_subject_workbook(out / "recordings" / "S01.xlsx")
     assert recorded.info == source.info and source.info["mass_kg"] > 0

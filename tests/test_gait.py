@@ -158,7 +158,11 @@ def test_the_gait_section_of_a_lab_file():
             parse_config(f"[gait]\n{text}\n", source="lab.toml", base=base)
 
 
-def test_a_missing_gait_point_is_one_line_and_the_kinematics_are_written(tmp_path):
+def test_a_missing_gait_point_is_one_warning_and_the_kinematics_are_written(tmp_path):
+    """A gait trial that holds no heel marker at all (a live NDI trial streams no marker of no
+    body) keeps its angles and says, in one warning naming the key, that it has no gait
+    analysis (issue 41: the default lab analyses gait, so a failure made every such trial,
+    and the README's demo, fail)."""
     from python_calamine import CalamineWorkbook
 
     from mocaplab.processing.cli.batch import batch_command
@@ -170,12 +174,16 @@ def test_a_missing_gait_point_is_one_line_and_the_kinematics_are_written(tmp_pat
     write_subject_workbook(tmp_path / "in" / "G1.xlsx", s.record)
     (tmp_path / "lab.toml").write_text('[gait]\npelvis = "Pelvis"\nheel = { L = "LHEEL", R = "RHEE" }\n')
     assert batch_command([str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--config",
-                          str(tmp_path / "lab.toml"), "--quiet", "--no-plots", "--jobs", "1"]) == 1
+                          str(tmp_path / "lab.toml"), "--quiet", "--no-plots", "--jobs", "1"]) == 0
     wb = CalamineWorkbook.from_path(str(tmp_path / "out" / "G1_kinematics.xlsx"))
     assert "gait01" in wb.sheet_names and "events" in wb.sheet_names
+    said = [r for r in wb.get_sheet_by_name("warnings").to_python()[1:]
+            if "no gait analysis" in " ".join(map(str, r))]
+    assert len(said) == 1 and "gait.heel.L: marker 'LHEEL' is not in the trial" in \
+        " ".join(map(str, said[0]))
     failures = CalamineWorkbook.from_path(str(tmp_path / "out" / "population.xlsx")) \
         .get_sheet_by_name("failures").to_python()
-    assert failures[1][:2] == ["G1", "gait01"] and "gait.heel.L: marker 'LHEEL'" in failures[1][2]
+    assert failures[1:] == []
 
 
 # --- against the synthetic subject that walks -----------------------------------------------

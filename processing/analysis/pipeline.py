@@ -49,6 +49,7 @@ class TrialResult:
     gait: GaitResult | None = None      # a gait trial's events, cycles and per-cycle curves
     kinetics: KineticsResult | None = None   # a trial with force plates: moments and powers
     kinetics_warnings: list[str] = field(default_factory=list)   # contacts left out
+    gait_warnings: list[str] = field(default_factory=list)       # gait analysis not done
     # the filters the lab asks for that this trial's rates left out: setting -> why, one line
     # (the settings sheet says so: formats.results.trial_settings_rows)
     unfiltered: dict[str, str] = field(default_factory=dict)
@@ -185,6 +186,22 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
     return result, pre.markers
 
 
+def gait_points_lacking(trial: Trial, layout: Layout, config: LabConfig) -> str | None:
+    """Which ``[gait]`` point the trial does not hold at all (``gait.heel.L: marker 'LHEE' is
+    not in the trial``), or None."""
+    g = config.gait
+    assert g is not None
+    held = set(layout.names) | set(trial.marker_names)
+    bodies = {b.name: b for b in config.bodies}
+    pelvis = bodies[g.pelvis[0]].markers if len(g.pelvis) == 1 and g.pelvis[0] in bodies \
+        else g.pelvis
+    for key, marker in ([("pelvis", m) for m in pelvis] + [(f"heel.{s_}", m) for s_, m in g.heel]
+                        + [(f"toe.{s_}", m) for s_, m in g.toe]):
+        if marker not in held:
+            return f"gait.{key}: marker {marker!r} is not in the trial"
+    return None
+
+
 def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, config: LabConfig,
             *, path: str, plate_events: list | None = None) -> GaitResult:
     """The gait analysis of a trial (docs/gait.md) from the lab's ``[gait]`` points: body and
@@ -263,7 +280,7 @@ def subject_trial(record: SubjectRecord, trial: Trial, config: LabConfig, layout
         out.failures.append(f"{path}: sheet {trial.name!r}: cannot compute kinematics ({exc})")
         return out
     out.result, out.clean, out.failures = tr, markers, failures
-    out.warnings.extend(tr.kinetics_warnings)
+    out.warnings.extend(tr.kinetics_warnings + tr.gait_warnings)
     return out
 
 
@@ -341,11 +358,18 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
             tr.unfiltered["kinetics_filter"] = "unfiltered " + "; ".join(plates.unfiltered)
     if config.gait is not None and trial.trial_type.lower() in {
             t.lower() for t in config.gait.trial_types}:
-        try:
-            tr.gait = gait_of(trial, tr, markers, layout, config, path=path,
-                              plate_events=plates.events() if plates is not None else None)
-        except MocapError as exc:
-            failures.append(str(exc))
+        lacking = gait_points_lacking(trial, layout, config)
+        if lacking:
+            # the points are not recorded at all (a live NDI trial streams no marker of no
+            # body): the angles stand, over the trial as without [gait], and it is said
+            tr.gait_warnings.append(
+                f"{path}: sheet {trial.name!r}: no gait analysis: {lacking} (docs/gait.md)")
+        else:
+            try:
+                tr.gait = gait_of(trial, tr, markers, layout, config, path=path,
+                                  plate_events=plates.events() if plates is not None else None)
+            except MocapError as exc:
+                failures.append(str(exc))
     if plates is not None:
         tr.kinetics = kinetics(lambda: plates.dynamics(info or {}))
         if tr.kinetics is not None and tr.gait is not None:

@@ -288,7 +288,13 @@ def add_trial_kinematics(path: str | Path, tr: TrialResult, *, joints: tuple[str
             base = settings_rows(config, version)
             earlier = [tuple(r) for r in _table_rows(old.get("settings"), 2)][len(base):]
             sheets["settings"] = text_sheet("settings", ["key", "value"], base + earlier + own)[1]
+        # a first warnings sheet goes last, where the batch writes it (the others before
+        # summary); an existing one is replaced where it is
+        last = {"warnings": sheets.pop("warnings")} if warnings and old.get("warnings") is None \
+            else {}
         set_sheets(path, sheets, before="summary")
+        if last:
+            set_sheets(path, last)
         return
     first = SubjectResult(tr.name, {}, joints, trials=[tr], anthropometry=anthropometry or [],
                           anthropometry_trial=anthropometry_trial, warnings=list(warnings))
