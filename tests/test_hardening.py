@@ -527,8 +527,8 @@ def _of(scratch: str) -> list[str]:
 @pytest.mark.parametrize("moment, how", [
     ("scheduler started", signal.SIGINT),
     ("scheduler up", signal.SIGTERM),
-    ("subject finished", signal.SIGTERM),     # (Ctrl-C takes SIGTERM's path: Terminated)
-    ("subject finished", signal.SIGKILL),
+    ("subject running", signal.SIGTERM),      # (Ctrl-C takes SIGTERM's path: Terminated)
+    ("subject running", signal.SIGKILL),
 ], ids=["Ctrl-C-as-the-scheduler-starts", "SIGTERM-as-workers-join", "SIGTERM-running",
         "SIGKILL-running"])
 def test_a_signal_at_any_moment_of_a_local_cluster_ends_it_in_one_line(tmp_path, busy_cohort,
@@ -545,8 +545,9 @@ def test_a_signal_at_any_moment_of_a_local_cluster_ends_it_in_one_line(tmp_path,
         scratch = _scheduler_child(batch.pid)
         if moment == "scheduler up":
             _wait(lambda: (Path(scratch) / "scheduler.json").exists(), "the scheduler's address")
-        elif moment == "subject finished":
-            _wait(lambda: list(out.glob(".staging/*/*_kinematics.xlsx")), "a subject finished")
+        elif moment == "subject running":           # a worker has a subject's files
+            _wait(lambda: list(Path(scratch).glob("worker*/**/mocaplab-*/in")), "a subject "
+                  "on a worker")
         batch.send_signal(how)
         _, err = batch.communicate(timeout=60)
     finally:
