@@ -186,6 +186,26 @@ def test_digitize_command_against_simulator_and_daemon_processes(tmp_path, capsy
         assert digitize_command(["--subject", "../x", "--landmark", "VRASIS", "--control",
                                  chain.control]) == 1
         assert "not a valid subject id" in capsys.readouterr().err
+        # several landmarks at a real tracker: each after Enter, once the pointer rests on it
+        # (here the simulator's pointer is put there first, as an operator would hold it)
+        import io
+
+        from mocaplab.acquisition.tracker.driver import Tracker
+
+        Tracker.one_command(chain.tracker_url, "SET", "Sim.Pointer.Target=VLASIS")
+        twice = ["--subject", "S01", "--landmark", "VLASIS", "--landmark", "VLASIS",
+                 "--control", chain.control]
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr("sys.stdin", io.StringIO("\n\n"))
+            assert digitize_command(twice) == 0
+        said = capsys.readouterr()
+        assert said.err.count("VLASIS: place the pointer's tip on it, hold it still, press "
+                              "Enter") == 2
+        assert said.out.count("VLASIS of S01") == 2
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr("sys.stdin", io.StringIO(""))            # no operator: stops, says so
+            assert digitize_command(twice) == 1
+        assert "no more input; stopped" in capsys.readouterr().err
 
 
 def _next_frame(daemon, after_ns):
