@@ -23,14 +23,23 @@ def batch_blocks() -> list[str]:
     return [b.strip() for b in re.findall(r"```sh\n(.*?)```", part, re.S)]
 
 
-def test_the_readmes_batch_recipes_work_as_written(tmp_path):
-    blocks = batch_blocks()
-    assert len(blocks) == 3, blocks
-    (tmp_path / ".venv").symlink_to(Path(sys.prefix))        # the venv these tests run in
+def run_blocks(blocks: list[str], folder: Path) -> None:
+    """Each block in ``folder`` as a newcomer types it, the virtual environment at ``.venv``."""
+    (folder / ".venv").symlink_to(Path(sys.prefix))          # the venv these tests run in
     for block in blocks:
-        run = subprocess.run(["bash", "-c", block], cwd=tmp_path, capture_output=True,
+        run = subprocess.run(["bash", "-c", block], cwd=folder, capture_output=True,
                              text=True, timeout=600)
         assert run.returncode == 0, (block, run.stderr[-3000:])
+
+
+def test_the_readme_has_its_three_batch_recipes():
+    blocks = batch_blocks()
+    assert len(blocks) == 3, blocks
+    assert [b.split()[1] for b in blocks] == ["sample", "reference", "sample"]
+
+
+def test_the_readmes_batch_reference_and_report_recipes_work_as_written(tmp_path):
+    run_blocks(batch_blocks()[:2], tmp_path)
     # the batch: every subject's kinematics and the population, with its gait cycles (the
     # default lab analyses its gait trials)
     results = tmp_path / "results"
@@ -46,6 +55,10 @@ def test_the_readmes_batch_recipes_work_as_written(tmp_path):
     scores = CalamineWorkbook.from_path(str(tmp_path / "scored" / "population.xlsx"))
     rows = scores.get_sheet_by_name("scores").to_python()
     assert {r[0] for r in rows[1:]} == {f"S{i:03d}" for i in range(1, 9)}
+
+
+def test_the_readmes_force_plate_recipe_works_as_written(tmp_path):
+    run_blocks(batch_blocks()[2:], tmp_path)
     # the plates: moments and powers per gait cycle, and the kinetics table
     c3d = tmp_path / "results-c3d"
     header = CalamineWorkbook.from_path(str(c3d / "population.xlsx")).get_sheet_by_name(
