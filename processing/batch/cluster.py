@@ -205,7 +205,12 @@ def open_client(scheduler: str, workers: int, log: Path, reaper: Reaper | None =
         # a signal at any moment of the start (the cluster's processes half started, the
         # scheduler not yet up, the workers not yet joined) closes what was started
         if scheduler == "local":
-            cluster = LocalCluster(workers, log, reaper)
+            # its processes started and held before a signal is taken: one between a fork and
+            # its record, or between the cluster's making and its name here, left a process
+            # nobody killed (seen once in the suite, Ctrl-C as the cluster started); starting
+            # them takes milliseconds, the waiting for them comes after
+            with signals_deferred():
+                cluster = LocalCluster(workers, log, reaper)
             scheduler = cluster.address(START_TIMEOUT_S)
         else:
             probe_scheduler(scheduler)
