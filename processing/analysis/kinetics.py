@@ -388,8 +388,8 @@ class TrialPlates:
         weights = gradient_weights(trial.time_s)
         speeds = {side: point_speeds(p, trial.time_s, weights=weights)
                   for side, p in feet.items()}
-        contacts = assign_contacts([fp.plate.geometry for fp in self.plates],
-                                   [fp.measured @ self.up for fp in self.plates], feet,
+        normals = [fp.measured @ self.up for fp in self.plates]   # each plate's, measured
+        contacts = assign_contacts([fp.plate.geometry for fp in self.plates], normals, feet,
                                    trial.time_s, up=self.up, threshold_n=k.threshold_n,
                                    height_mm=k.contact_height_mm,
                                    speed_mm_s=k.contact_speed_mm_s, by_hand=hand,
@@ -399,10 +399,10 @@ class TrialPlates:
         self.loads, self.contacts = foot_loads(
             contacts, [fp.force for fp in self.plates], [fp.cop for fp in self.plates],
             [fp.free for fp in self.plates], self.sides, n, up=self.up, out=self.ground)
-        self.unknown = self._unknown(feet, speeds, refused)
+        self.unknown = self._unknown(feet, speeds, normals, refused)
 
     def _unknown(self, feet: dict[str, np.ndarray], speeds: dict[str, np.ndarray],
-                 refused: dict[int, str]) -> dict[str, np.ndarray]:
+                 normals: list[np.ndarray], refused: dict[int, str]) -> dict[str, np.ndarray]:
         """Each side's frames ``(n,)`` whose foot's load is unknown: it stands on the floor
         (low and slow, :func:`.contacts.standing`) but bears no load a plate measured, and is
         not over a plate that measures it bears none; off the plates, or on a plate whose
@@ -417,8 +417,7 @@ class TrialPlates:
             unknown = standing(points, speeds[side], up, floor, height_mm=k.contact_height_mm,
                                speed_mm_s=k.contact_speed_mm_s) & ~self.loads[side].loaded
             for j in read:
-                fp = self.plates[j]
-                unknown &= ~over_unloaded(points, fp.plate.geometry, up, fp.measured @ up,
+                unknown &= ~over_unloaded(points, self.plates[j].plate.geometry, up, normals[j],
                                           threshold_n=k.threshold_n,
                                           height_mm=k.contact_height_mm)
             out[side] = unknown

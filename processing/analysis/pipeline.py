@@ -186,16 +186,25 @@ def process_trial(trial: Trial, config: LabConfig, layout: Layout, *, path: str,
     return result, pre.markers
 
 
+def _pelvis_markers(config: LabConfig) -> tuple[str, ...]:
+    """The markers whose mean is the ``[gait]`` pelvis centre: a body's markers, when
+    ``gait.pelvis`` names one body, else the markers it lists."""
+    g = config.gait
+    assert g is not None
+    bodies = {b.name: b for b in config.bodies}
+    if len(g.pelvis) == 1 and g.pelvis[0] in bodies:
+        return tuple(bodies[g.pelvis[0]].markers)
+    return tuple(g.pelvis)
+
+
 def gait_points_lacking(trial: Trial, layout: Layout, config: LabConfig) -> str | None:
     """Which ``[gait]`` point the trial does not hold at all (``gait.heel.L: marker 'LHEE' is
     not in the trial``), or None."""
     g = config.gait
     assert g is not None
     held = set(layout.names) | set(trial.marker_names)
-    bodies = {b.name: b for b in config.bodies}
-    pelvis = bodies[g.pelvis[0]].markers if len(g.pelvis) == 1 and g.pelvis[0] in bodies \
-        else g.pelvis
-    for key, marker in ([("pelvis", m) for m in pelvis] + [(f"heel.{s_}", m) for s_, m in g.heel]
+    for key, marker in ([("pelvis", m) for m in _pelvis_markers(config)]
+                        + [(f"heel.{s_}", m) for s_, m in g.heel]
                         + [(f"toe.{s_}", m) for s_, m in g.toe]):
         if marker not in held:
             return f"gait.{key}: marker {marker!r} is not in the trial"
@@ -220,12 +229,7 @@ def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, co
         raise TrialError(f"gait.{key}: marker {marker!r} is not in the trial", path=path,
                          sheet=trial.name)
 
-    bodies = {b.name: b for b in config.bodies}
-    if len(g.pelvis) == 1 and g.pelvis[0] in bodies:
-        members = bodies[g.pelvis[0]].markers
-    else:
-        members = g.pelvis
-    pelvis = np.mean([point("pelvis", m) for m in members], axis=0)
+    pelvis = np.mean([point("pelvis", m) for m in _pelvis_markers(config)], axis=0)
     heel = {side: point(f"heel.{side}", m) for side, m in g.heel}
     toe = {side: point(f"toe.{side}", m) for side, m in g.toe}
     own = file_events(trial.time_s, trial.events) if g.events == "file" else None

@@ -142,12 +142,13 @@ class Commands:
 
     def _start(self, subject: str, name: str) -> TrialStarted:
         p = self.p
-        link = p.status().link
+        status = p.status()
+        link = status.link
         if link != "up":
             raise RequestError(f"the tracker link is {link}: a trial starts once it is tracking "
                                f"(mocaplab status says link up)")
         silent = p.recent.silent_for()
-        rate = p.status().rate_hz
+        rate = status.rate_hz
         fresh = max(self.FRESH_S, 2.0 / rate) if rate else self.FRESH_S   # two frames at least
         if silent is None or silent > fresh:
             # the link is called down only after the tracker's timeout (5 s): a trial started
