@@ -362,7 +362,10 @@ def test_the_live_chain_with_its_dashboard_as_processes(tmp_path):
                 assert request_to(context, chain.control, {"cmd": "start_trial",
                                                            "subject": "W1",
                                                            "trial": "squat01"})["ok"]
-                messages(ws, lambda g: len(of("angles", g)) >= 20)    # a trial of frames
+                # a trial of 4 s or more (the feed sends 60 angles a second at most): longer
+                # than the replayed walk's 1.5 s gap of a frame-defining marker, so that the
+                # trial has kinematics wherever in the replay it falls
+                messages(ws, lambda g: len(of("angles", g)) >= 240, timeout_s=60)
                 assert request_to(context, chain.control, {"cmd": "stop_trial"})["ok"]
             finally:
                 context.destroy(linger=0)
