@@ -3,7 +3,9 @@ with marker noise and occlusions, through the batch's own pipeline.
 
 Prints the timing error of every detected foot strike and foot off against the generator's true
 event (in ms, and in frames at the trial's rate), the events missed away from the trials' edges,
-any event with no true event within a frame (invented), and the stride time and speed errors.
+any event with no true event within 0.1 s (invented), and the stride time and speed errors.
+The walkers' feet touch down and leave when the published curves say; the coordinate method
+finds strikes early and offs late by a few frames, as on people (docs/gait.md).
 
     python bench/gait.py [--subjects 20] [--seconds 10] [--noise 0.3] [--rate 100]
 """
@@ -21,6 +23,8 @@ configure_compiler()   # before the kernels are imported (as the mocaplab comman
 from mocaplab.processing.analysis.pipeline import process_subject
 from mocaplab.processing.config import default_config, parse_config
 from mocaplab.processing.synthetic import make_subject
+
+NEAR_S = 0.1            # a detected event this near a true one of its side and kind is that one
 
 
 def main() -> None:
@@ -44,12 +48,12 @@ def main() -> None:
         for e in g.events:
             near = [w for side, kind, w in walk.events if side == e.side and kind == e.event]
             best = min(near, key=lambda w: abs(w - e.time_s))
-            if abs(best - e.time_s) > 1.0 / args.rate:
+            if abs(best - e.time_s) > NEAR_S:
                 invented += 1
             errors[e.event].append(e.time_s - best)
         for side, kind, w in walk.events:
             if walk.stride_s / 4 < w < t_end - walk.stride_s / 4 and not any(
-                    e.side == side and e.event == kind and abs(e.time_s - w) <= 1 / args.rate
+                    e.side == side and e.event == kind and abs(e.time_s - w) <= NEAR_S
                     for e in g.events):
                 missed += 1
         for side in ("L", "R"):
@@ -67,7 +71,7 @@ def main() -> None:
         print(f"  {kind:11}: {len(e)} events, |error| mean {ms.mean():.2f} ms, p95 "
               f"{np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms ({ms.max() / frame_ms:.2f} "
               f"frame), signed mean {np.mean(e) * 1000:+.2f} ms")
-    print(f"  missed away from the edges: {missed}; invented (no true event within a frame): "
+    print(f"  missed away from the edges: {missed}; invented (no true event within 0.1 s): "
           f"{invented}")
     print(f"  mean stride time error {np.mean(np.abs(stride_err)) * 100:.3f} % (max "
           f"{np.max(np.abs(stride_err)) * 100:.3f} %), speed {np.mean(np.abs(speed_err)) * 100:.3f} "

@@ -86,7 +86,7 @@ def activity_motion(activity: str, time_s: np.ndarray, *, rng: np.random.Generat
             for seg in ("Hip", "Knee", "Ankle"):
                 angles[side + seg] = np.column_stack([peaks[seg] * s, 4.0 * s, 3.0 * s])
         s = 0.5 * (1 - np.cos(2 * np.pi * t / period))
-        rot = elementary("x", 25.0 * s)
+        rot = elementary("x", -25.0 * s)        # the trunk leans forward: anterior tilt
         origin = np.column_stack([np.zeros(n), 950.0 - 380.0 * s, 60.0 * s])
         return Motion(t, angles, rot, origin)
     if activity == "stairs":
@@ -130,9 +130,6 @@ GAIT_POINTS = ("LHEE", "RHEE", "LTOE", "RTOE")     # markers of no body: the fee
 HEEL_MM = np.array([0.0, -50.0, 60.0])    # from the ankle centre, standing: below and behind
 TOE_MM = np.array([0.0, -50.0, -150.0])   # below and ahead (the subject faces -Z)
 ANKLE_HEIGHT_MM = 80.0
-REACH = 0.985                             # the stance leg's hip-ankle distance, of its length
-SWING_SHAPE = 1.15                        # Beta(a, a) profile of the swing foot's travel
-SOFTMIN_MM = 15.0                         # how smoothly the hips pass from one leg's reach to the other's
 
 
 @dataclass(frozen=True)
@@ -146,76 +143,114 @@ class Walk:
     stance: float                                  # foot off, fraction of the cycle
 
 
-def walking_motion(time_s: np.ndarray, body: "Segments", *, rng: np.random.Generator,
-                   scale: float = 1.0) -> tuple[Motion, Walk]:
-    """A gait trial that walks (paper convention): the pelvis travels forward (-Z) at a constant
-    speed, each foot stays flat and still on the floor through its stance and swings to its next
-    place, and the hip, knee and ankle angles are what the legs need for that (planar inverse
-    kinematics of thigh and shank). The foot strikes and foot offs are known exactly: a foot
-    lands, and leaves, with its velocity changing at once (a swing travel of Beta(1.15, 1.15)
-    shape), so a heel or toe is furthest ahead of (behind) the pelvis exactly then."""
-    from scipy.special import betainc
+# the walker's joint angles (paper order: flexion, abduction, rotation): the sagittal curves and
+# the hip's adduction as published; the published knee ab/adduction and the hips' and knees'
+# rotations are mostly the cross-talk of a misplaced knee axis, and the paper's angles are not
+# Plug-in Gait's outside the sagittal plane, so they are left at zero
+WALK_CURVES = {
+    "Hip": ("hip_flexion", "hip_adduction", None),
+    "Knee": ("knee_flexion", None, None),
+    "Ankle": ("ankle_dorsiflexion", None, None)}
+PELVIS_CURVES = ("pelvis_tilt", "pelvis_obliquity", "pelvis_rotation")
+NORMAL_FOOT_OFF = 0.60        # the published curves' foot off, of the cycle
+SPREAD_SD = 0.25              # a subject's deviation from the mean: SDs of each harmonic's weight
+SPREAD_MAX = 0.35             # ... clipped, so a subject stays within 0.85 SD of the mean
+SOLE_MM = ANKLE_HEIGHT_MM + HEEL_MM[1]     # the heel and toe markers' height on the floor
+
+
+def _smoothstep(x: np.ndarray, a: float, b: float) -> np.ndarray:
+    u = np.clip((x - a) / (b - a), 0.0, 1.0)
+    return u * u * (3 - 2 * u)
+
+
+def walking_motion(time_s: np.ndarray, body: "Segments", *, rng: np.random.Generator
+                   ) -> tuple[Motion, Walk]:
+    """A gait trial that walks like people (paper convention): each joint's angles are the
+    published normative curves (:mod:`.normative`, Schwartz et al. 2008, free speed) plus a
+    subject's smooth deviation within 0.85 SD, over a stride of 1.0 to 1.2 s whose stance (foot
+    off at 59.5 to 62 % of the cycle) warps the published phase smoothly. The pelvis tilts,
+    rises and falls and turns as published, and travels so that the foot in stance stays on the
+    floor: its heel, rolling to its toe, is still while it carries the body alone, and the
+    body's height keeps the lower of its heel and toe on the floor (both feet weighted in double
+    support). The speed and stride length follow from the legs' motion and the subject's size.
+    Each foot strikes at 0 % and comes off at the stance's end: the walk's true events."""
+    from .normative import curve
 
     t = np.asarray(time_s, dtype=float)
     n = len(t)
     stride = float(rng.uniform(1.0, 1.2))
-    speed = float(rng.uniform(1000.0, 1250.0)) * scale
-    stance = float(rng.uniform(0.60, 0.64))
+    stance = float(rng.uniform(0.595, 0.62))
     first = float(rng.uniform(0.15, 0.35))
-    lead = speed * stance * stride / 2          # the foot lands this far ahead of the hip
-    l1, l2 = body.femur, body.tibia
-    reach = REACH * (l1 + l2)
-    hip_f = speed * t                           # the hips' forward position (mm)
-    feet: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    warp = (NORMAL_FOOT_OFF - stance) / np.sin(2 * np.pi * stance)
+    curves = {name: (curve(name), np.clip(SPREAD_SD * rng.standard_normal(3), -SPREAD_MAX,
+                                          SPREAD_MAX))
+              for names in (*WALK_CURVES.values(), PELVIS_CURVES) for name in names if name}
+
+    def value(name: str, psi: np.ndarray) -> np.ndarray:
+        c, z = curves[name]
+        dev = z[0] + z[1] * np.cos(2 * np.pi * psi) + z[2] * np.sin(2 * np.pi * psi)
+        return c.at(psi, dev)
+
+    angles: dict[str, np.ndarray] = {}
+    phases: dict[str, np.ndarray] = {}
     events = []
     for side, shift in (("R", 0.0), ("L", 0.5)):
         t0 = first + shift * stride
-        k = np.floor((t - t0) / stride).astype(int)
-        strike = t0 + k * stride
-        phase = (t - strike) / stride
-        place = speed * strike + lead           # where the foot stands from this strike
-        swing = phase >= stance
-        s = np.clip((phase - stance) / (1 - stance), 0, 1)
-        f = np.where(swing, place + speed * stride * betainc(SWING_SHAPE, SWING_SHAPE, s), place)
-        h = ANKLE_HEIGHT_MM + np.where(swing, 60.0 * np.sin(np.pi * s), 0.0)
-        feet[side] = (f, h)
+        phi = ((t - t0) / stride) % 1.0
+        phases[side] = phi
+        psi = phi + warp * np.sin(2 * np.pi * phi)          # the published phase
+        for joint, names in WALK_CURVES.items():
+            flex, add, rot = (value(m, psi) if m else np.zeros(n) for m in names)
+            angles[side + joint] = np.column_stack([flex, -add, rot])
+        if side == "R":
+            tilt, obliquity, turn = (value(m, psi) for m in PELVIS_CURVES)
         for j in range(int(np.floor((t[0] - t0) / stride)) - 1, int((t[-1] - t0) / stride) + 2):
             for kind, when in (("foot_strike", t0 + j * stride),
                                ("foot_off", t0 + (j + stance) * stride)):
                 if t[0] <= when <= t[-1]:
                     events.append((side, kind, float(when)))
-    # the hips as high as both legs reach (the stance leg at REACH of its length), by a smooth
-    # minimum (never above the plain one, so both feet are always in reach)
-    tops = np.array([h + np.sqrt(np.maximum(reach ** 2 - (f - hip_f) ** 2, 0.0))
-                     for f, h in feet.values()])
-    low = tops.min(axis=0)
-    height = low - SOFTMIN_MM * np.log(np.exp(-(tops - low) / SOFTMIN_MM).sum(axis=0))
-    angles: dict[str, np.ndarray] = {}
-    for side, (f, h) in feet.items():
-        down, ahead = height - h, f - hip_f
-        d2 = down ** 2 + ahead ** 2
-        knee = np.degrees(np.arccos(np.clip((d2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2), -1, 1)))
-        kr = np.radians(knee)
-        hip = np.degrees(np.arctan2(ahead, down) + np.arctan2(l2 * np.sin(kr), l1 + l2 * np.cos(kr)))
-        zero = np.zeros(n)
-        angles[f"{side}Hip"] = np.column_stack([hip, zero, zero])
-        angles[f"{side}Knee"] = np.column_stack([knee, zero, zero])
-        angles[f"{side}Ankle"] = np.column_stack([knee - hip, zero, zero])   # the foot stays flat
-    # pose_chain puts each hip 50 mm below and 100 mm ahead of the pelvis plate's origin
-    origin = np.column_stack([np.zeros(n), height + 50.0, 100.0 - hip_f])
-    rot = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    # the progression frame is the walk's: x right, y up, z back; tilt anterior is -x
+    rot = (elementary("x", -tilt) @ elementary("z", obliquity) @ elementary("y", turn))
+    still = Motion(t, angles, rot, np.zeros((n, 3)))
+    poses, _ = pose_chain(still, body)
+    points = foot_points(poses, np.eye(3))
+    up = np.zeros((n, 3))
+    weights = np.zeros(n)
+    height = np.zeros(n)
+    for side, phi in phases.items():
+        heel, toe = points[f"{side}HEE"], points[f"{side}TOE"]
+        roll = _smoothstep(phi, 0.15, 0.45)[:, None]          # the heel rolls onto the toe
+        still = ((1 - roll) * np.gradient(heel, t, axis=0)
+                 + roll * np.gradient(toe, t, axis=0))         # what the body moves against
+        w = np.where(phi < stance, np.sin(np.pi * np.minimum(phi / stance, 1.0)) ** 2, 0.0)
+        up += w[:, None] * still
+        height += w * (SOLE_MM - np.minimum(heel[:, 1], toe[:, 1]))
+        weights += w
+    velocity = -up / weights[:, None]
+    velocity[:, 0] -= velocity[:, 0].mean()         # sway from side to side, no drift sideways
+    origin = np.concatenate([np.zeros((1, 3)), np.cumsum(
+        0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t)[:, None], axis=0)])
+    origin[:, 1] = height / weights
+    whole = int((t[-1] - t[0]) / stride)                      # strides inside the trial
+    if whole:          # the motion repeats each stride: its travel over whole strides
+        speed = float((origin[0, 2] - np.interp(t[0] + whole * stride, t, origin[:, 2]))
+                      / (whole * stride))
+    else:
+        speed = float(-np.mean(velocity[:, 2]))
     motion = Motion(t, angles, rot, origin)
     return motion, Walk(tuple(sorted(events, key=lambda e: e[2])), stride, speed, stance)
 
 
-def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
+def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]], neutral: np.ndarray
+                ) -> dict[str, np.ndarray]:
     """The heel and toe markers ``(n, 3)`` of each foot (:data:`GAIT_POINTS`), fixed on the
-    foot plate where the standing foot has them below, behind and ahead of its ankle."""
+    foot plate where the foot at zero joint angles (its plate turned ``neutral`` in the lab)
+    has them below, behind and ahead of its ankle."""
     out = {}
     for side in ("L", "R"):
         r, o = poses[f"{side}Foot"]
         ankle_in_plate = -np.array([-25.0, -30.0, -70.0])     # pose_chain's plate offset
-        ref = r[0]
+        ref = neutral
         for name, offset in ((f"{side}HEE", HEEL_MM), (f"{side}TOE", TOE_MM)):
             local = ankle_in_plate + ref.T @ offset
             out[name] = o + r @ local
@@ -258,18 +293,26 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
     first = next((s for s in strikes["R"] if s > t[0] + 0.1 and s + stance < t[-1] - 0.1), None)
     if first is None:
         return ()
-    left = next((s for s in strikes["L"] if s > first and s + stance < t[-1] - 0.1), None)
-    plates = []
     weight = mass_kg * 9.80665
-    for number, (side, strike) in enumerate((("R", first), ("L", left)), start=1):
-        if strike is None:
-            continue
+
+    def spot(side: str, strike: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         i = int(np.searchsorted(t, strike + 0.5 * stance))        # mid-stance: the foot still
         ankle = 0.5 * (virt[f"V{side}LAnkle"][i] + virt[f"V{side}MAnkle"][i])
         floor = ankle - ANKLE_HEIGHT_MM * up
         heel = floor + fwd * (-HEEL_MM[2])                      # the walk's forward is -Z
         toe = floor + fwd * (-TOE_MM[2])
-        centre = 0.5 * (heel + toe)
+        return heel, toe, 0.5 * (heel + toe)
+
+    # the left plate is the next one along the walkway, whole: the first left stance whose
+    # plate does not overlap the right one (a short step lands on the right plate's end)
+    right_centre = spot("R", first)[2]
+    left = next((s for s in strikes["L"] if s > first and s + stance < t[-1] - 0.1
+                 and (spot("L", s)[2] - right_centre) @ fwd >= PLATE_SIZE_MM[1] + 10.0), None)
+    plates = []
+    for number, (side, strike) in enumerate((("R", first), ("L", left)), start=1):
+        if strike is None:
+            continue
+        heel, toe, centre = spot(side, strike)
         # corners in the C3D order for plate axes x = lat, y = -fwd, z = down
         w, length = PLATE_SIZE_MM
         quad = [(w / 2, length / 2), (-w / 2, length / 2), (-w / 2, -length / 2),
@@ -505,7 +548,7 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
         t = np.arange(n) / rate_hz
         walking = activity == "gait" and convention == "paper"
         if walking:
-            motion, subject.walks[trial_name] = walking_motion(t, body, rng=rng, scale=scale)
+            motion, subject.walks[trial_name] = walking_motion(t, body, rng=rng)
         else:
             motion = activity_motion(activity, t, rng=rng, scale=scale)
         poses, virt = pose_chain(motion, body, convention=convention, lab_rotation=g,
@@ -516,7 +559,7 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
             m = add_occlusions(m, cfg, rng, rate_hz=rate_hz)
         columns = names
         if walking:        # the heel and toe markers gait events are found from (no body's)
-            points = foot_points(poses)
+            points = foot_points(poses, g)
             extra = np.stack([points[p] for p in GAIT_POINTS], axis=1)
             if noise_mm > 0:
                 extra = extra + rng.normal(0.0, noise_mm, extra.shape)

@@ -49,18 +49,18 @@ def walk(direction, seconds=5.3, first_strike=0.23):
     return t, pelvis, heel, toe, truth
 
 
-def check(events, truth, t, *, missing=()):
-    """Every detected event is a true one within a frame; every true event away from the edges
-    (a quarter stride) and from ``missing`` spans is detected."""
+def check(events, truth, t, *, missing=(), within=1 / RATE):
+    """Every detected event is a true one ``within`` seconds (a frame); every true event away
+    from the edges (a quarter stride) and from ``missing`` spans is detected."""
     for e in events:
-        near = [w for s, k, w in truth if s == e.side and k == e.event and abs(w - e.time_s) <= 1 / RATE]
+        near = [w for s, k, w in truth if s == e.side and k == e.event and abs(w - e.time_s) <= within]
         assert near, f"invented {e}"
     for side, kind, when in truth:
         if when - t[0] < STRIDE / 4 or t[-1] - when < STRIDE / 4:
             continue
         if any(a <= when <= b for a, b in missing):
             continue
-        assert any(e.side == side and e.event == kind and abs(e.time_s - when) <= 1 / RATE
+        assert any(e.side == side and e.event == kind and abs(e.time_s - when) <= within
                    for e in events), f"missed {side} {kind} at {when:.3f} s"
 
 
@@ -202,8 +202,36 @@ def gait_lab(events="file"):
                         base=default_config())
 
 
+# The walker's feet strike and leave the floor when the published curves say (0 % and the
+# stance's end); the coordinate method finds each foot strike 2 to 3 % of a cycle early and
+# each foot off as late (the heel is furthest ahead of the pelvis just before it lands, the toe
+# furthest behind just after it leaves), as Zeni et al. found on people: within 45 ms
+CONTACT_S = 0.045
+
+
+def coordinate_extrema(trial, direction_of=None):
+    """The coordinate method's events computed here, independently: the frames where each heel
+    is furthest ahead of the pelvis plate's centre along the walk (strikes) and each toe
+    furthest behind it (offs), by scipy's peak finder."""
+    from scipy.signal import find_peaks
+
+    names = list(trial.marker_names)
+    pelvis = trial.markers[:, [names.index(m) for m in ("PA", "PB", "PC", "PD")]].mean(axis=1)
+    walk = pelvis[-1] - pelvis[0]
+    up = np.array([0.0, 1.0, 0.0])
+    walk = walk - (walk @ up) * up
+    walk /= np.linalg.norm(walk)
+    out = []
+    for side in ("L", "R"):
+        for kind, marker, sign in ((FOOT_STRIKE, "HEE", 1.0), (FOOT_OFF, "TOE", -1.0)):
+            ahead = sign * (trial.markers[:, names.index(side + marker)] - pelvis) @ walk
+            peaks, _ = find_peaks(ahead, prominence=200.0)
+            out += [(side, kind, float(trial.time_s[i])) for i in peaks]
+    return out
+
+
 @pytest.mark.parametrize("noise, gaps", [(0.0, False), (0.3, True)])
-def test_the_walking_subjects_events_are_found_within_a_frame(noise, gaps):
+def test_the_walking_subjects_events_are_the_coordinate_extrema_near_its_contacts(noise, gaps):
     from mocaplab.processing.analysis.pipeline import process_subject
 
     s = walking_subject(noise_mm=noise, gaps=gaps)
@@ -212,7 +240,10 @@ def test_the_walking_subjects_events_are_found_within_a_frame(noise, gaps):
     assert not result.failures
     (tr,) = [t for t in result.trials if t.name == "gait01"]
     assert tr.gait.source == "detected"
-    check(tr.gait.events, list(walk.events), tr.time_s)
+    check(tr.gait.events, list(walk.events), tr.time_s, within=CONTACT_S)
+    if noise == 0.0:
+        check(tr.gait.events, coordinate_extrema(s.record.trials[-1]), tr.time_s,
+              within=1.5 / RATE)           # the nearest frame either side
 
 
 def test_the_walking_subjects_strides_and_curves():
@@ -233,15 +264,17 @@ def test_the_walking_subjects_strides_and_curves():
         assert length == pytest.approx(walk.speed_mm_s * walk.stride_s, rel=0.01)
         assert np.mean([c.speed_m_s for c in mine]) == pytest.approx(walk.speed_mm_s / 1000,
                                                                     rel=0.01)
-        assert np.mean([c.foot_off_pct for c in mine]) == pytest.approx(100 * walk.stance, abs=1.0)
+        # the coordinate method: foot off late, strike early (CONTACT_S)
+        assert np.mean([c.foot_off_pct for c in mine]) == pytest.approx(100 * walk.stance, abs=6.0)
     # the curves are the generator's joint motion over each cycle
     truth = s.truth["gait01"]
     for i, c in enumerate(g.cycles):
         expected = resample_between(tr.time_s, truth, c.start_s, c.end_s, 101)
         np.testing.assert_allclose(g.curves[i], expected, atol=1e-6)
-    # double support: twice the stance beyond half the cycle
+    # double support: twice the stance beyond half the cycle (of the events found: each
+    # double support is longer by the strike's earliness and the off's lateness, the stance too)
     ds = np.nanmean([tm.double_support_pct for tm in g.timings])
-    assert ds == pytest.approx(2 * (100 * walk.stance - 50), abs=2.0)
+    assert ds == pytest.approx(2 * (np.mean([c.foot_off_pct for c in g.cycles]) - 50), abs=2.0)
 
 
 @pytest.mark.processes              # the C3D is read in a reader process
@@ -267,7 +300,7 @@ def test_a_trials_own_c3d_events_are_used_with_file_and_passed_over_with_detect(
     assert detected.source == "detected"
     shift = read.time_s[0] - trial.time_s[0]                 # the C3D's clock starts at frame 1
     check(detected.events, [(side, k, w + shift) for side, k, w in s.walks["gait01"].events],
-          read.time_s)
+          read.time_s, within=CONTACT_S)
 
 
 @pytest.mark.processes              # a batch of two subjects, and C3D read back
@@ -299,7 +332,8 @@ def test_gait_in_the_batchs_workbooks_population_plots_and_exported_c3d(tmp_path
     truth = subjects["W1"].walks["gait01"].events
     for row in events[1:]:
         assert row[0] == "gait01" and row[5] == "detected"
-        assert any(s == row[1] and k == row[2] and abs(w - row[4]) <= 0.01 for s, k, w in truth)
+        assert any(s == row[1] and k == row[2] and abs(w - row[4]) <= CONTACT_S
+                   for s, k, w in truth)
     cycles = book.get_sheet_by_name("gait_cycles").to_python()
     assert cycles[0][:3] == ["trial", "side", "cycle"] and len(cycles) > 8
     curves = book.get_sheet_by_name("cycle_curves").to_python()
@@ -422,10 +456,18 @@ def test_a_walks_segment_angles_go_in_the_cycle_curves():
     assert g.segment_names == ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation",
                                "LFoot_progression", "RFoot_progression")
     assert g.segment_curves.shape == (len(g.cycles), 101, 5)
-    # the walker's pelvis moves with the progression, and its lab leans by the subject's tilt:
-    # its rotation and obliquity stay near 0; each foot is straight on its own cycles
+    # the walker's pelvis tilts, rises and turns as the published walkers' do (its lab leans
+    # by the subject's floor tilt, which the progression frame takes out): each cycle's curves
+    # inside their mean +- 2 SD at every 2 %, read on each cycle's own side; each foot's
+    # progression on its own cycles only
+    from mocaplab.processing.normative import curve as normal
+
     for i, c in enumerate(g.cycles):
         curve = g.segment_curves[i]
-        assert np.nanmax(np.abs(curve[:, 2])) < 1.0 and np.nanmax(np.abs(curve[:, 1])) < 1.0
+        for k, name in enumerate(("pelvis_tilt", "pelvis_obliquity", "pelvis_rotation")):
+            n = normal(name)
+            z = (curve[::2, k] - n.mean) / n.sd
+            assert np.abs(z).max() < 2.0, (name, c.side, np.abs(z).max())
         own, other = (4, 3) if c.side == "R" else (3, 4)
-        assert np.nanmax(np.abs(curve[:, own])) < 3.0 and np.isnan(curve[:, other]).all()
+        # in stance (in early swing the foot points steeply down, and its heading swings)
+        assert np.nanmax(np.abs(curve[:55, own])) < 10.0 and np.isnan(curve[:, other]).all()

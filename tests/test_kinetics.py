@@ -339,7 +339,9 @@ def test_a_plate_out_of_the_floor_is_refused_and_the_others_kinetics_unchanged(h
     # no load applied to the other foot; on the refused plate it is unknown, so blank
     assert not np.nan_to_num(after.grf[lost]).any()
     refused = next(c for c in after.contacts if c.side is None)
-    assert np.isnan(after.grf[lost][refused.start + 2:refused.end - 2]).all()
+    # (its middle half, where the foot stands still: a heel lands moving, a toe leaves so)
+    quarter = (refused.end - refused.start) // 4
+    assert np.isnan(after.grf[lost][refused.start + quarter:refused.end - quarter]).all()
     said = [w for w in again.warnings if f"force plate {number}" in w]
     assert len(said) == 1 and reason in said[0]
 

@@ -43,7 +43,8 @@ ALLOWED = {
     f"{P}.analysis": {C, f"{P}.config", f"{P}.errors", f"{P}.records", f"{P}.numerics", f"{P}.analysis"},
     f"{P}.formats": {C, f"{P}.config", f"{P}.errors", f"{P}.records", f"{P}.numerics", f"{P}.analysis",
                      f"{P}.formats"},
-    f"{P}.synthetic": {C, f"{P}.config", f"{P}.records", f"{P}.numerics"},
+    f"{P}.normative": {C},                            # published data, read
+    f"{P}.synthetic": {C, f"{P}.config", f"{P}.records", f"{P}.numerics", f"{P}.normative"},
     f"{P}.batch": {C, P},
     f"{P}.cli": {C, P},
     A: {C},

@@ -24,6 +24,7 @@ from ..numerics.gait import (
     segment_cycles,
 )
 from ..numerics.kinematics import JointIndex, joint_kinematics
+from ..numerics.posture import segment_problems
 from ..numerics.preprocess import LEFT_MISSING, RIGID_FIT, SPLINE, BodyIndex, fill_gaps, fill_runs, preprocess
 from ..numerics.rigid import technical_frame
 from ..numerics.signal import cutoff_problem, resample_between, sample_rate_hz
@@ -323,6 +324,7 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
             continue
         result.trials.append(done.result)
         clean[trial.name] = done.clean
+        result.warnings.extend(posture_warnings(trial.name, done.clean, layout, config, path))
         if gives_anthropometry(trial.name, config, have_one=source is not None):
             source = trial.name
     if source is not None:
@@ -379,6 +381,34 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
         if tr.kinetics is not None and tr.gait is not None:
             kinetics(lambda: kinetic_cycles(tr.kinetics, tr.gait, trial.time_s))
     return tr, markers, failures
+
+
+def posture_warnings(name: str, clean: np.ndarray, layout: Layout, config: LabConfig,
+                     path: str) -> list[str]:
+    """The plausibility check of the legs (:mod:`..numerics.posture`) on one trial's clean
+    markers, over the lab's kinetics segments: the static trial's middle frame as a standing
+    one, a walk's every frame for a segment pointing up, every trial's lengths. One warning
+    line each."""
+    if config.kinetics is None:
+        return []
+    index = {m: j for j, m in enumerate(layout.names)}
+
+    def end(points: tuple[str, ...]) -> np.ndarray | None:
+        cols = [index[p] for p in points if p in index]
+        return clean[:, cols].mean(axis=1) if cols and len(cols) == len(points) else None
+
+    ends = {}
+    for seg in config.kinetics.segments:
+        prox, dist = end(seg.proximal), end(seg.distal)
+        if prox is not None and dist is not None:
+            ends[seg.name] = (seg.table, prox, dist)
+    up = np.asarray(UNIT_AXES[config.gait.vertical if config.gait else "+y"], float)
+    standing = name == config.anthropometry.static_trial
+    walking = config.gait is not None and trial_type(name).lower() in {
+        t.lower() for t in config.gait.trial_types}
+    return [f"{path}: sheet {name!r}: implausible leg: {line} (docs/kinematics.md, "
+            f"Plausibility)" for line in segment_problems(ends, up, standing=standing,
+                                                           upright=walking)]
 
 
 def gives_anthropometry(name: str, config: LabConfig, *, have_one: bool) -> bool:
