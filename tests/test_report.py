@@ -9,6 +9,7 @@ import json
 import shutil
 import subprocess
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,12 @@ from mocaplab.processing.formats.books import write_kinematics_workbook
 from mocaplab.processing.synthetic import make_subject
 
 pytestmark = pytest.mark.processes          # Chromium, its driver and pdftoppm are processes
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "report"
+# every chart text's size as the browser draws it: its font size times its SVG's scale
+TEXT_PX = ("return [...document.querySelectorAll('figure svg')].flatMap(svg => {"
+           "const k = svg.getBoundingClientRect().width / svg.viewBox.baseVal.width;"
+           "return [...svg.querySelectorAll('text')].map(t => "
+           "parseFloat(t.getAttribute('font-size')) * k)})")
 LAB = replace(default_config(), gait=Gait(pelvis=("Pelvis",), pelvis_body="Pelvis",
                                            feet=(("L", "LFoot"), ("R", "RFoot"))))
 
@@ -74,6 +81,27 @@ def test_the_html_report_opens_offline_in_chromium_with_every_figure(reported, t
         assert all(f[3] > 200 for f in figures)                 # each drawn, not collapsed
         tables = driver.execute_script("return document.querySelectorAll('table').length")
         assert tables == 6      # subject, spatio-temporal, scores, events, quality, settings
+        # read at its natural size: at a wide and a narrow window the charts fill the page's
+        # width, no text of theirs is under 11 px, and nothing runs off the side
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        for width in (1400, 800):
+            driver.set_window_size(width, 2400)
+            sizes = driver.execute_script(TEXT_PX)
+            assert len(sizes) > 100 and min(sizes) >= 11.0, (width, min(sizes))
+            fill = driver.execute_script(
+                "const body = document.body.getBoundingClientRect().width;"
+                "return [...document.querySelectorAll('figure svg')].map(s => "
+                "s.getBoundingClientRect().width / body)")
+            assert min(fill) > 0.85, (width, fill)
+            assert driver.execute_script(
+                "return document.documentElement.scrollWidth <= window.innerWidth")
+            driver.save_screenshot(str(ARTIFACTS / f"report-{width}.png"))
+        text = driver.execute_script("return document.body.innerText")
+        for plain in ("Cadence (steps/min)", "Hip flexion (deg)", "GVS, Gait Variable Score",
+                      "GPS, Gait Profile Score", "MAP, Movement Analysis Profile", "z: how many",
+                      "n = 6", "flexor (at the ankle dorsiflexor) moments positive"):
+            assert plain in text, plain
+        assert "cadence_steps_per_min" not in text and "LHip_flexion" not in text
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         assert not errors, errors
         requests = [json.loads(e["message"])["message"] for e in driver.get_log("performance")]
@@ -96,9 +124,13 @@ def test_the_pdf_report_renders_page_by_page(reported, tmp_path):
 
     for p in pages:
         img = imread(p)
-        ink = (img[..., :3].mean(axis=2) < 0.9).mean()      # the share of the page drawn on
+        dark = img[..., :3].mean(axis=2) < 0.9
+        ink = dark.mean()                                    # the share of the page drawn on
         assert ink > 0.01, f"{p.name} is blank"
         assert np.unique(img.reshape(-1, img.shape[-1]), axis=0).shape[0] > 10
+        # no page more than half empty: its drawing runs past the middle of the page
+        rows = np.flatnonzero(dark.any(axis=1))
+        assert rows[-1] > 0.5 * dark.shape[0], f"{p.name} ends at {rows[-1] / dark.shape[0]:.0%}"
 
 
 @pytest.mark.parametrize("where", ["a file", "below a file", "below a missing folder"])

@@ -20,6 +20,29 @@ FONT = "Helvetica"
 Prim = tuple
 
 
+@dataclass(frozen=True)
+class Style:
+    """Text sizes and margins of a medium, in its units: points on the PDF's page, CSS pixels
+    on the HTML's (where the chart is laid out at the width it is shown at, so that its
+    smallest text is 12 px at an 800 px window and larger on wider ones)."""
+
+    title: float
+    tick: float
+    label: float
+    heading: float
+    left: float
+    right: float
+    top: float
+    bottom: float
+    bar_bottom: float
+
+
+PRINT = Style(title=8.0, tick=6.5, label=6.5, heading=9.5, left=34.0, right=9.0, top=13.0,
+              bottom=23.0, bar_bottom=70.0)
+SCREEN = Style(title=14.0, tick=12.0, label=12.0, heading=16.0, left=54.0, right=16.0, top=24.0,
+               bottom=38.0, bar_bottom=118.0)
+
+
 @dataclass
 class Series:
     x: np.ndarray
@@ -39,6 +62,7 @@ class Panel:
     xlabel: str = ""
     ylabel: str = ""
     xlim: tuple[float, float] = (0.0, 100.0)
+    ylim: tuple[float, float] | None = None       # fixed, widened only to hold what is drawn
 
 
 @dataclass
@@ -68,11 +92,21 @@ def nice_ticks(lo: float, hi: float, count: int = 5) -> list[float]:
 
 
 def _range(panel: Panel) -> tuple[float, float]:
+    """The y range: the panel's fixed one, widened to the next round tick where a curve or the
+    band leaves it (nothing drawn is cut off); without one, the data's, padded."""
     values = [s.y for s in panel.series]
     if panel.band is not None:
         values += [panel.band[1], panel.band[2]]
     finite = np.concatenate([np.asarray(v, float)[np.isfinite(v)] for v in values]) \
         if values else np.empty(0)
+    if panel.ylim is not None:
+        lo, hi = panel.ylim
+        if finite.size and (finite.min() < lo or finite.max() > hi):
+            step = nice_ticks(lo, hi, 5)
+            step_size = step[1] - step[0] if len(step) > 1 else 1.0
+            lo = min(lo, math.floor(float(finite.min()) / step_size) * step_size)
+            hi = max(hi, math.ceil(float(finite.max()) / step_size) * step_size)
+        return float(lo), float(hi)
     if not finite.size:
         return -1.0, 1.0
     lo, hi = float(finite.min()), float(finite.max())
@@ -86,9 +120,11 @@ def _label(v: float) -> str:
     return f"{v:g}" if abs(v) >= 1e-9 else "0"
 
 
-def layout_panel(panel: Panel, x0: float, y0: float, w: float, h: float) -> list[Prim]:
-    """A panel's primitives in the box ``(x0, y0, w, h)``, points, origin top left."""
-    left, right, top, bottom = 30.0, 4.0, 12.0, 20.0
+def layout_panel(panel: Panel, x0: float, y0: float, w: float, h: float,
+                 style: Style = PRINT) -> list[Prim]:
+    """A panel's primitives in the box ``(x0, y0, w, h)``, origin top left."""
+    st = style
+    left, right, top, bottom = st.left, st.right, st.top, st.bottom
     px, py, pw, ph = x0 + left, y0 + top, w - left - right, h - top - bottom
     lo, hi = _range(panel)
     xa, xb = panel.xlim
@@ -99,7 +135,8 @@ def layout_panel(panel: Panel, x0: float, y0: float, w: float, h: float) -> list
     def sy(v):
         return py + (1.0 - (np.asarray(v, float) - lo) / (hi - lo)) * ph
 
-    out: list[Prim] = [("text", x0 + w / 2, y0 + 8.0, panel.title, 7.0, "middle", True, 0)]
+    out: list[Prim] = [("text", x0 + w / 2, y0 + st.title, panel.title, st.title, "middle", True,
+                        0)]
     if panel.band is not None:
         bx, blo, bhi = panel.band
         ok = np.isfinite(blo) & np.isfinite(bhi)
@@ -129,24 +166,29 @@ def layout_panel(panel: Panel, x0: float, y0: float, w: float, h: float) -> list
     for t in nice_ticks(lo, hi, 5):
         ty = float(sy(t))
         out += [("line", px - 2.5, ty, px, ty, "#000000", 0.4, False),
-                ("text", px - 3.5, ty + 2.2, _label(t), 5.5, "end", False, 0)]
+                ("text", px - 3.5, ty + 0.38 * st.tick, _label(t), st.tick, "end", False, 0)]
     for t in nice_ticks(xa, xb, 5):
         x = float(sx(t))
         out += [("line", x, py + ph, x, py + ph + 2.5, "#000000", 0.4, False),
-                ("text", x, py + ph + 9.0, _label(t), 5.5, "middle", False, 0)]
+                ("text", x, py + ph + 3.0 + st.tick, _label(t), st.tick, "middle", False, 0)]
     if panel.xlabel:
-        out.append(("text", px + pw / 2, py + ph + 17.0, panel.xlabel, 5.5, "middle", False, 0))
+        out.append(("text", px + pw / 2, py + ph + 4.5 + 2 * st.label, panel.xlabel, st.label,
+                    "middle", False, 0))
     if panel.ylabel:
-        out.append(("text", x0 + 6.0, py + ph / 2, panel.ylabel, 5.5, "middle", False, 90))
+        out.append(("text", x0 + st.label, py + ph / 2, panel.ylabel, st.label, "middle", False,
+                    90))
     return out
 
 
-def layout_bars(bars: Bars, x0: float, y0: float, w: float, h: float) -> list[Prim]:
-    left, right, top, bottom = 30.0, 6.0, 14.0, 58.0
+def layout_bars(bars: Bars, x0: float, y0: float, w: float, h: float,
+                style: Style = PRINT) -> list[Prim]:
+    st = style
+    left, right, top, bottom = st.left, st.right, st.top + 4.0, st.bar_bottom
     px, py, pw, ph = x0 + left, y0 + top, w - left - right, h - top - bottom
     values = [v for vals, _, _ in bars.groups for v in vals if math.isfinite(v)]
     hi = max(values + [1e-9]) * 1.1
-    out: list[Prim] = [("text", x0 + w / 2, y0 + 9.0, bars.title, 7.5, "middle", True, 0)]
+    out: list[Prim] = [("text", x0 + w / 2, y0 + st.title, bars.title, st.title, "middle", True,
+                        0)]
     n, k = len(bars.labels), len(bars.groups)
     slot = pw / max(n, 1)
     width = 0.8 * slot / max(k, 1)
@@ -160,29 +202,33 @@ def layout_bars(bars: Bars, x0: float, y0: float, w: float, h: float) -> list[Pr
     for t in nice_ticks(0.0, hi, 5):
         y = py + (1 - t / hi) * ph
         out += [("line", px - 2.5, y, px, y, "#000000", 0.4, False),
-                ("text", px - 3.5, y + 2.2, _label(t), 5.5, "end", False, 0)]
+                ("text", px - 3.5, y + 0.38 * st.tick, _label(t), st.tick, "end", False, 0)]
     for i, label in enumerate(bars.labels):
-        out.append(("text", px + (i + 0.5) * slot, py + ph + 6.0, label, 5.5, "end", False, 40))
+        out.append(("text", px + (i + 0.5) * slot, py + ph + 4.0 + st.tick, label, st.tick,
+                    "end", False, 40))
     for g, (_, colour, legend) in enumerate(bars.groups):
-        lx = px + pw - 70.0
-        ly = py + 6.0 + 9.0 * g
-        out += [("rect", lx, ly - 5.0, 6.0, 6.0, colour),
-                ("text", lx + 9.0, ly, legend, 6.0, "start", False, 0)]
+        lx = px + pw - 7.0 * st.label
+        ly = py + 1.2 * st.label * (g + 1)
+        out += [("rect", lx, ly - 0.8 * st.label, 0.8 * st.label, 0.8 * st.label, colour),
+                ("text", lx + 1.2 * st.label, ly, legend, st.label, "start", False, 0)]
     if bars.ylabel:
-        out.append(("text", x0 + 6.0, py + ph / 2, bars.ylabel, 6.0, "middle", False, 90))
+        out.append(("text", x0 + st.label, py + ph / 2, bars.ylabel, st.label, "middle", False,
+                    90))
     return out
 
 
-def layout_grid(title: str, cells: list[list[Panel | None]], width: float, height: float
-                ) -> list[Prim]:
+def layout_grid(title: str, cells: list[list[Panel | None]], width: float, height: float,
+                style: Style = PRINT) -> list[Prim]:
     """A figure: its title, then a grid of panels (None: an empty cell)."""
-    out: list[Prim] = [("text", width / 2, 12.0, title, 8.0, "middle", True, 0)]
+    head = 1.6 * style.heading
+    out: list[Prim] = [("text", width / 2, style.heading, title, style.heading, "middle", True,
+                        0)]
     rows, cols = len(cells), max(len(r) for r in cells)
-    cw, ch = width / cols, (height - 18.0) / rows
+    cw, ch = width / cols, (height - head) / rows
     for r, row in enumerate(cells):
         for c, panel in enumerate(row):
             if panel is not None:
-                out += layout_panel(panel, c * cw, 18.0 + r * ch, cw, ch)
+                out += layout_panel(panel, c * cw, head + r * ch, cw, ch, style)
     return out
 
 
@@ -190,8 +236,10 @@ def layout_grid(title: str, cells: list[list[Panel | None]], width: float, heigh
 
 def to_svg(prims: list[Prim], width: float, height: float) -> str:
     """The primitives as one inline SVG element (text as text, the browser's sans-serif)."""
+    # no width or height of its own: it fills its figure's width (the page's CSS), and its text
+    # grows with it
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width:.0f} {height:.0f}" '
-             f'width="{width:.0f}" height="{height:.0f}" font-family="sans-serif">']
+             f'font-family="sans-serif" role="img">']
     for p in prims:
         kind = p[0]
         if kind == "polyline":
@@ -282,8 +330,20 @@ def draw_pdf(canvas, prims: list[Prim], x0: float, top: float) -> None:
             canvas.restoreState()
 
 
+def paragraph_prims(text: str, x0: float, y0: float, width: float, size: float = 7.5,
+                    bold: bool = False) -> tuple[list[Prim], float]:
+    """A paragraph's lines (wrapped at the width, Helvetica's mean letter about half its size)
+    and the height they take."""
+    import textwrap
+
+    line = size * 1.4
+    lines = textwrap.wrap(text, width=max(20, int(width / (0.5 * size))))
+    return ([("text", x0, y0 + (i + 1) * line, t, size, "start", bold, 0)
+             for i, t in enumerate(lines)], line * len(lines) + 0.4 * line)
+
+
 def table_prims(title: str, header: list[str], rows: list[list[str]], x0: float, y0: float,
-                width: float, size: float = 6.0) -> tuple[list[Prim], float]:
+                width: float, size: float = 7.5) -> tuple[list[Prim], float]:
     """A table's primitives and the height it takes: column widths by their longest text."""
     line = size * 1.45
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
@@ -292,8 +352,8 @@ def table_prims(title: str, header: list[str], rows: list[list[str]], x0: float,
     xs = [x0]
     for w in widths[:-1]:
         xs.append(xs[-1] + w / total * width)
-    out: list[Prim] = [("text", x0, y0 + 9.0, title, 8.0, "start", True, 0)]
-    y = y0 + 14.0
+    out: list[Prim] = [("text", x0, y0 + 11.0, title, 9.5, "start", True, 0)]
+    y = y0 + 16.0
     out.append(("rect", x0, y, width, line, "#eeeeee"))
     for x, h in zip(xs, header):
         out.append(("text", x + 2.0, y + line - 2.6, h, size, "start", True, 0))

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import html
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,43 +22,38 @@ from ..formats.names import kinematics_subject
 from ..formats.reference import SIDES, Reference, cycle_rows, number, of_trial_type, score, subject_cycles
 from ..formats.workbook import read_kinematics_workbook, read_sheet_rows
 from ..formats.xlsx import atomic_path
-from .charts import Bars, Panel, Series, draw_pdf, layout_bars, layout_grid, table_prims, to_svg
+from .charts import (
+    PRINT,
+    SCREEN,
+    Bars,
+    draw_pdf,
+    layout_bars,
+    layout_grid,
+    paragraph_prims,
+    table_prims,
+    to_svg,
+)
+from .content import ReportData
+from .figures import (
+    A4,
+    KINETIC_JOINTS,
+    MARGIN,
+    SCREEN_WIDTH,
+    SIGNS,
+    grid_svg,
+    kinematics_figure,
+    kinetics_figure,
+    legend,
+    map_figure,
+)
+from .labels import PLAIN_SIDES, parameter_name, score_name
 
-COLOURS = {"L": "#d62728", "R": "#2ca02c"}      # left red, right green, as gait reports draw them
-SIDE_NAMES = {"L": "left", "R": "right"}
-# the kinematic grid: a row per level, a column per plane (sagittal, coronal, transverse)
-GRID = (("Pelvis", ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation")),
-        ("Hip", ("{S}Hip_flexion", "{S}Hip_abduction", "{S}Hip_rotation")),
-        ("Knee", ("{S}Knee_flexion", "{S}Knee_abduction", "{S}Knee_rotation")),
-        ("Ankle", ("{S}Ankle_flexion", "{S}Ankle_abduction", "{S}Ankle_rotation")),
-        ("Foot", (None, None, "{S}Foot_progression")))
-PLANES = ("sagittal", "coronal", "transverse")
-KINETIC_JOINTS = ("Hip", "Knee", "Ankle")
-# the PDF: the tables of the subject, its spatio-temporal parameters and scores; the MAP; the
-# kinematics; the kinetics where there are; events, data quality and settings
+# the PDF: the tables of the subject and its spatio-temporal parameters with the legend; the MAP
+# and the scores; the kinematics; the kinetics where there are; events, data quality, settings
 PAGES_WITHOUT_KINETICS = 4
 PAGES_WITH_KINETICS = 5
 PAGE_ROWS = {"subject": 16, "spatiotemporal": 14, "scores": 21, "events": 24, "quality": 16,
              "settings": 24}
-
-
-@dataclass
-class ReportData:
-    """What the report shows of one subject, read from its kinematics workbook."""
-
-    subject: str
-    source: str
-    trial_type: str
-    info: dict = field(default_factory=dict)
-    settings: list[list[Any]] = field(default_factory=list)
-    cycles: list[list[Any]] = field(default_factory=list)         # gait_cycles rows
-    events: list[list[Any]] = field(default_factory=list)         # events rows
-    quality: list[list[Any]] = field(default_factory=list)        # quality rows
-    curves: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)   # (k, 101)
-    kinetics: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
-    scores: list[tuple[str, str, float, float]] = field(default_factory=list)
-    spatio: list[tuple[str, str, float, float, float, float]] = field(default_factory=list)
-    foot_off: dict[str, float] = field(default_factory=dict)
 
 
 def _rows(sheet: list[list[Any]] | None) -> tuple[list[str], list[list[Any]]]:
@@ -139,91 +133,6 @@ def _kinetic_cycles(path: Path, data: ReportData, max_mb: float, trials: list | 
     return {k: np.stack(v) for k, v in out.items()}
 
 
-# -- figures ------------------------------------------------------------------------------------
-
-A4 = (595.0, 842.0)                        # points
-MARGIN = 36.0
-
-
-def _band(ref: Reference, template: str) -> tuple[np.ndarray, np.ndarray] | None:
-    found = [ref.curves.get((template.replace("{S}", s), s)) for s in SIDES]
-    got = [g for g in found if g is not None]
-    if not got:
-        return None
-    return np.mean([g[0] for g in got], axis=0), np.mean([g[1] for g in got], axis=0)
-
-
-def _lines(curves: np.ndarray | None, side: str) -> list[Series]:
-    x = np.arange(101, dtype=float)
-    return [] if curves is None else [Series(x, c, COLOURS[side]) for c in curves]
-
-
-def _offs(data: ReportData) -> list[tuple[float, str]]:
-    return [(pct, COLOURS[side]) for side, pct in data.foot_off.items()]
-
-
-def kinematics_figure(data: ReportData, ref: Reference) -> tuple[str, list, float, float]:
-    """The kinematic grid: a row per level, a column per plane."""
-    x = np.arange(101, dtype=float)
-    cells = []
-    for r, (_, templates) in enumerate(GRID):
-        row: list[Panel | None] = []
-        for c, template in enumerate(templates):
-            if template is None:
-                row.append(None)
-                continue
-            band = _band(ref, template)
-            series = [s for side in SIDES
-                      for s in _lines(data.curves.get((template.replace("{S}", side), side)), side)]
-            row.append(Panel(f"{template.replace('{S}', '').replace('_', ' ')} ({PLANES[c]})",
-                             series, None if band is None else (x, band[0] - band[1],
-                                                                band[0] + band[1]),
-                             _offs(data), "% gait cycle" if r >= len(GRID) - 2 else "",
-                             "degrees" if c == 0 else ""))
-        cells.append(row)
-    title = (f"{data.subject}: kinematics over the gait cycle (left red, right green, reference "
-             f"mean +- 1 SD grey, foot off dashed)")
-    w, h = A4[0] - 2 * MARGIN, A4[1] - 2 * MARGIN
-    return title, cells, w, h
-
-
-def kinetics_figure(data: ReportData) -> tuple[str, list, float, float]:
-    cells = []
-    for q, unit, what in (("moment_flexion", "N m/kg", "flexion moment"),
-                          ("power", "W/kg", "power")):
-        cells.append([Panel(f"{joint} {what}",
-                            [s for side in SIDES
-                             for s in _lines(data.kinetics.get((f"{joint}_{q}", side)), side)],
-                            None, _offs(data), "% gait cycle", unit)
-                      for joint in KINETIC_JOINTS])
-    title = (f"{data.subject}: kinetics on the cycles a force plate measured (internal moments, "
-             f"left red, right green)")
-    return title, cells, A4[0] - 2 * MARGIN, 420.0
-
-
-def map_figure(data: ReportData) -> Bars:
-    """The Movement Analysis Profile: each variable's GVS per side, then the GPS."""
-    by = {(s, v): g for s, v, g, _ in data.scores}
-    names = [v[1:] if v[:1] == "L" else v for s, v, _, _ in data.scores
-             if s == "L" and v != "GPS"]
-
-    def value(side: str, name: str) -> float:
-        return by.get((side, name), by.get((side, side + name), math.nan))
-
-    overall = by.get(("both", "GPS_overall"), math.nan)
-    labels = [n.replace("_", " ") for n in names] + ["GPS", "GPS overall"]
-    groups = [([value(side, n) for n in names] + [by.get((side, "GPS"), math.nan), math.nan],
-               COLOURS[side], SIDE_NAMES[side]) for side in SIDES]
-    groups.append(([math.nan] * (len(names) + 1) + [overall], "#666666", "overall"))
-    return Bars(f"Movement Analysis Profile: GVS per variable (degrees), GPS {overall:.2f} deg "
-                f"overall", labels, groups, "degrees")
-
-
-def _grid_svg(figure: tuple[str, list, float, float]) -> str:
-    title, cells, w, h = figure
-    return to_svg(layout_grid(title, cells, w, h), w, h)
-
-
 # -- the documents ------------------------------------------------------------------------------
 
 def _fmt(v: Any) -> str:
@@ -239,9 +148,12 @@ def _table(header: list[str], rows: list[list[Any]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-CSS = """body{font-family:sans-serif;margin:2em;max-width:60em}table{border-collapse:collapse;
-font-size:0.85em;margin:0.5em 0}td,th{border:1px solid #bbb;padding:2px 6px;text-align:left}
-th{background:#eee}figure{margin:1em 0}svg{max-width:100%;height:auto}h2{margin-top:1.5em}"""
+CSS = """body{font-family:sans-serif;font-size:16px;margin:1em auto;padding:0 1em;
+max-width:1140px}table{border-collapse:collapse;font-size:0.85em;margin:0.5em 0}
+td,th{border:1px solid #bbb;padding:2px 6px;text-align:left}th{background:#eee}
+figure{margin:1em 0}svg{display:block;width:100%;height:auto}figcaption{font-size:0.9em;
+margin:0.3em 0}h2{margin-top:1.5em}.legend{font-size:0.9em;max-width:60em}
+.legend p{margin:0.3em 0}"""
 
 
 def _sections(data: ReportData) -> dict[str, tuple[list[str], list[list[Any]]]]:
@@ -249,18 +161,22 @@ def _sections(data: ReportData) -> dict[str, tuple[list[str], list[list[Any]]]]:
     quality = [r for r in data.quality if any(number(v) > 0 for v in r[2:])]
     info = [[k, v] for k, v in sorted(data.info.items()) if not isinstance(v, (dict, list))]
     return {
-        "subject": (["key", "value"], [["subject", data.subject], *info,
+        "subject": (["Key", "Value"], [["subject", data.subject], *info,
                                        ["trial type", data.trial_type],
                                        ["trials", ", ".join(trials)],
                                        ["cycles", f"{sum(r[1] == 'L' for r in data.cycles)} left, "
                                                   f"{sum(r[1] == 'R' for r in data.cycles)} right"]]),
-        "spatiotemporal": (["parameter", "side", "subject", "reference mean", "reference SD", "z"],
-                           [list(r) for r in data.spatio]),
-        "scores": (["side", "variable", "GVS (deg)", "z"], [list(r) for r in data.scores]),
-        "events": (["trial", "side", "event", "frame", "time_s", "source"], data.events),
-        "quality": (["trial", "marker", "missing", "error points", "rigid fit", "spline",
-                     "left missing"], quality),
-        "settings": (["key", "value"], data.settings),
+        "spatiotemporal": (["Parameter", "Side", "Subject", "Reference mean", "Reference SD",
+                            "z"],
+                           [[parameter_name(p), PLAIN_SIDES.get(side, side), *rest]
+                            for p, side, *rest in data.spatio]),
+        "scores": (["Side", "Variable", "GVS (deg)", "z"],
+                   [[PLAIN_SIDES.get(side, side), score_name(v), g, z]
+                    for side, v, g, z in data.scores]),
+        "events": (["Trial", "Side", "Event", "Frame", "Time (s)", "Source"], data.events),
+        "quality": (["Trial", "Marker", "Missing", "Error points", "Rigid fit", "Spline",
+                     "Left missing"], quality),
+        "settings": (["Key", "Value"], data.settings),
     }
 
 
@@ -281,22 +197,33 @@ def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple
         raise DataFileError(f"cannot make the report folder here "
                             f"({getattr(exc, 'strerror', None) or exc})", path=str(out)) from None
     sections = _sections(data)
-    bars = map_figure(data)
-    bars_size = (A4[0] - 2 * MARGIN, 300.0)
-    figures = [("map", to_svg(layout_bars(bars, 0, 0, *bars_size), *bars_size)),
-               ("kinematics", _grid_svg(kinematics_figure(data, ref)))]
+    bars = map_figure(data, ref)
+    bars_screen = (SCREEN_WIDTH, 460.0)
+    figures = [("map", to_svg(layout_bars(bars, 0, 0, *bars_screen, SCREEN), *bars_screen)),
+               ("kinematics", grid_svg(kinematics_figure(data, ref, SCREEN), SCREEN))]
     if data.kinetics:
-        figures.append(("kinetics", _grid_svg(kinetics_figure(data))))
+        figures.append(("kinetics", grid_svg(kinetics_figure(data, SCREEN), SCREEN)))
     titles = {"map": "Movement Analysis Profile and Gait Profile Score",
               "kinematics": "Kinematics", "kinetics": "Kinetics"}
+    captions = {
+        "map": "Left red, right green, both sides grey.",
+        "kinematics": (f"Every cycle of the subject, left red and right green, over the "
+                       f"reference's mean +- 1 SD in grey (n = {len(ref.subjects)}); each side's "
+                       f"mean foot off dashed. Each panel's range is fixed (docs/report.md)."),
+        "kinetics": ("The cycles whose foot strike a force plate measured, left red and right "
+                     "green, over the published normal mean +- 1 SD in grey (Schwartz et al. "
+                     "2008, typically developing children at free speed). " + SIGNS)}
     parts = [f"<h1>Gait report: {_html(data.subject)}</h1>",
              "<h2>Subject and session</h2>", _table(*sections["subject"]),
              "<h2>Spatio-temporal parameters against the reference</h2>",
              _table(*sections["spatiotemporal"])]
     for name, svg in figures:
         parts += [f"<h2>{titles[name]}</h2>",
-                  f'<figure id="figure-{name}" data-figure="{name}">{svg}</figure>']
+                  f'<figure id="figure-{name}" data-figure="{name}">{svg}'
+                  f"<figcaption>{_html(captions[name])}</figcaption></figure>"]
         if name == "map":
+            parts.append('<div class="legend">' + "".join(
+                f"<p>{_html(t)}</p>" for t in legend(ref)) + "</div>")
             parts.append(_table(*sections["scores"]))
     for key, title in (("events", "Gait events and their sources"),
                        ("quality", "Data quality: samples missing, removed or filled"),
@@ -310,12 +237,11 @@ def write_report(data: ReportData, ref: Reference, out_dir: str | Path) -> tuple
         tmp.write_text(page, encoding="utf-8")
     pdf_path = out / f"{data.subject}_report.pdf"
     with atomic_path(pdf_path, ".pdf") as tmp:
-        _pdf(tmp, data, ref, sections, bars, bars_size)
+        _pdf(tmp, data, ref, sections, bars)
     return html_path, pdf_path
 
 
-def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bars,
-         bars_size: tuple[float, float]) -> None:
+def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bars) -> None:
     """The PDF's pages (docs/report.md), drawn with ReportLab."""
     from reportlab.pdfgen.canvas import Canvas
 
@@ -323,25 +249,33 @@ def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bar
     c.setTitle(f"Gait report {shown(data.subject)}")
     c.setCreator("mocaplab")
     top = A4[1] - MARGIN
-    _table_page(c, f"Gait report: {data.subject}", sections,
-                ("subject", "spatiotemporal", "scores"))
-    draw_pdf(c, layout_bars(bars, 0, 0, *bars_size), MARGIN, top)
+    width = A4[0] - 2 * MARGIN
+    _table_page(c, f"Gait report: {data.subject}", sections, ("subject", "spatiotemporal"),
+                notes=["What the scores mean", *legend(ref)])
+    prims = layout_bars(bars, 0, 0, width, 380.0, PRINT)
+    table, _ = table_prims("Scores", sections["scores"][0],
+                           [[_fmt(v) for v in r] for r in sections["scores"][1]
+                            [:PAGE_ROWS["scores"]]], 0.0, 392.0, width)
+    draw_pdf(c, prims + table, MARGIN, top)
     c.showPage()
     title, cells, w, h = kinematics_figure(data, ref)
     draw_pdf(c, layout_grid(title, cells, w, h), MARGIN, top)
     c.showPage()
     if data.kinetics:
         title, cells, w, h = kinetics_figure(data)
-        draw_pdf(c, layout_grid(title, cells, w, h), MARGIN, top)
+        prims = layout_grid(title, cells, w, h)
+        text, _ = paragraph_prims(SIGNS, 0.0, h + 8.0, width)
+        draw_pdf(c, prims + text, MARGIN, top)
         c.showPage()
     _table_page(c, f"{data.subject}: events, data quality and settings", sections,
                 ("events", "quality", "settings"))
     c.save()
 
 
-def _table_page(c, title: str, sections: dict, keys: tuple[str, ...]) -> None:
+def _table_page(c, title: str, sections: dict, keys: tuple[str, ...],
+                notes: list[str] | None = None) -> None:
     """An A4 page of tables, each cut at :data:`PAGE_ROWS` rows with a line saying how many
-    more the HTML holds."""
+    more the HTML holds, then ``notes`` (a heading and its paragraphs)."""
     width = A4[0] - 2 * MARGIN
     prims = [("text", 0.0, 14.0, title, 13.0, "start", True, 0)]
     y = 28.0
@@ -356,6 +290,13 @@ def _table_page(c, title: str, sections: dict, keys: tuple[str, ...]) -> None:
                                     0.0, y, width)
         prims += table
         y += height
+    if notes:
+        prims.append(("text", 0.0, y + 16.0, notes[0], 9.5, "start", True, 0))
+        y += 20.0
+        for text in notes[1:]:
+            lines, height = paragraph_prims(text, 0.0, y, width, 8.0)
+            prims += lines
+            y += height
     draw_pdf(c, prims, MARGIN, A4[1] - MARGIN)
     c.showPage()
 
