@@ -75,6 +75,16 @@ def until(driver, script: str, what: str, timeout_s: float = 30.0):
                          f"(page state {driver.execute_script('return JSON.stringify(window.mocaplab)')})")
 
 
+def press(driver, selector: str, timeout_s: float = 30.0) -> None:
+    """Press the page's button ``selector`` once it is enabled, as its click handler sees a
+    press. (Selenium's pointer click lands where the button was when it was found: under a
+    loaded machine the page could re-lay itself out in between and the press fell on the next
+    button, or on a button still disabled by an older reply.)"""
+    until(driver, f"(b => b && !b.disabled)(document.querySelector({selector!r}))",
+          f"{selector} enabled", timeout_s)
+    driver.execute_script(f"document.querySelector({selector!r}).click()")
+
+
 def test_the_page_draws_every_joint_live(page):
     driver, _ = page
     until(driver, "window.mocaplab && window.mocaplab.frames > 60 && window.mocaplab.draws > 10",
@@ -159,19 +169,19 @@ def test_a_trial_started_and_stopped_on_the_page_is_saved_by_the_recorder(page, 
     with running_recorder(chain.daemon, tmp_path / "recordings") as recorder:
         driver.find_element("id", "subject").send_keys("P1")
         driver.find_element("id", "trial").send_keys("walk01")
-        driver.find_element("id", "start").click()
+        press(driver, "#start")
         until(driver,
               "document.getElementById('trial-state').textContent === 'recording P1 / walk01'",
               "the trial shown recording")
         start = driver.execute_script("return window.mocaplab.lastFrame")
         until(driver, f"window.mocaplab.lastFrame > {start} + 30", "frames of the trial")
-        driver.find_element("id", "stop").click()
+        press(driver, "#stop")
         until(driver, "document.getElementById('trial-state').textContent === "
                       "'no trial recording'", "the trial shown stopped")
         recorder.saved_count(1)
     (trial,) = read_subject_workbook(tmp_path / "recordings" / "P1.xlsx").trials
     assert trial.name == "walk01" and len(trial.frame) > 30
-    driver.find_element("id", "stop").click()               # the daemon's refusal, said
+    press(driver, "#stop")               # the daemon's refusal, said
     until(driver, "document.getElementById('reply').textContent.includes('no trial is recording')",
           "the daemon's refusal shown")
 
@@ -181,7 +191,7 @@ def test_a_hostile_name_is_refused_and_shown_as_text(page):
     until(driver, "window.mocaplab && window.mocaplab.connected", "the feed open")
     driver.find_element("id", "subject").send_keys("<img src=x onerror=window.pwned=1>")
     driver.find_element("id", "trial").send_keys("walk01")
-    driver.find_element("id", "start").click()
+    press(driver, "#start")
     text = until(driver, "document.getElementById('reply').textContent.includes('refused') && "
                          "document.getElementById('reply').textContent", "the refusal shown")
     assert "<img src=x onerror=window.pwned=1>" in text and "not a valid subject id" in text
@@ -198,7 +208,7 @@ def test_the_landmark_list_and_its_capture_buttons(page):
     assert driver.find_element("id", "landmark-progress").text == f"0 of {len(names)}"
     buttons = driver.find_elements("css selector", "#landmarks li button")
     assert len(buttons) == len(names)
-    buttons[0].click()                     # no subject typed: refused, said in plain words
+    press(driver, "#landmarks li button")  # no subject typed: refused, said in plain words
     until(driver, "document.getElementById('reply').textContent.includes('not a valid subject')",
           "the capture refused without a subject")
 
@@ -234,12 +244,12 @@ def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
               "the feed open")
         driver.find_element("id", "subject").send_keys("P2")
         driver.find_element("id", "trial").send_keys("gait01")
-        driver.find_element("id", "start").click()
+        press(driver, "#start")
         until(driver, "document.getElementById('trial-state').textContent.startsWith('recording')",
               "the trial recording")
         start = driver.execute_script("return window.mocaplab.lastFrame")
         until(driver, f"window.mocaplab.lastFrame > {start} + 60", "frames of the trial")
-        driver.find_element("id", "stop").click()
+        press(driver, "#stop")
         recorder.saved_count(1)
         until(driver, "window.mocaplab.savedTrial === 'gait01'", "the saved trial shown", 60)
         joints = driver.execute_script(
@@ -265,12 +275,12 @@ def test_the_session_protocol_and_landmarks_come_from_the_daemon(page):
     items = driver.execute_script("return [...document.querySelectorAll('#protocol li')].map(li => li.dataset.trial)")
     assert items[:2] == ["static", "squat01"] and len(items) == 10
     assert "P5: 0 of 10 done, next static" in driver.find_element("id", "protocol-progress").text
-    driver.find_element("id", "next").click()
+    press(driver, "#next")
     until(driver, "document.getElementById('trial-state').textContent === 'recording P5 / static'",
           "the protocol's first trial recording")
     until(driver, "document.getElementById('protocol-progress').textContent.includes('next squat01')",
           "the protocol moved on")
-    driver.find_element("id", "stop").click()
+    press(driver, "#stop")
     until(driver, "document.getElementById('trial-state').textContent === 'no trial recording'",
           "the trial stopped")
     device = chain.daemon.tracker.transport.peer.device
