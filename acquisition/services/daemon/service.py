@@ -151,7 +151,9 @@ class Daemon:
         """True once the tracker delivers frames."""
         return self._ready.wait(timeout_s)
 
-    STOP_JOIN_S = 1.5    # each thread is given this long to end once asked to
+    # each thread is given this long to end once asked to: it ends within 0.1 s on an idle
+    # machine; 1.5 s was too short for a QTM reader on a machine loaded by four test workers
+    STOP_JOIN_S = 5.0
 
     def stop(self) -> None:
         """Stop tracking and close everything, whatever the state (tracking, recovering a lost
