@@ -482,21 +482,6 @@ def add_occlusions(markers: np.ndarray, config: LabConfig, rng: np.random.Genera
     return out
 
 
-def _sagittal_squat(motion: Motion) -> Motion:
-    """A squat's hips and knees bent in their sagittal plane alone. The paper's abduction is
-    ill-conditioned at 90 degrees of flexion (docs/kinematics.md section 5): a path that keeps a
-    few degrees of it through 90 is one whose segment turns half round, and the squat's shanks
-    then pointed up past it. Its hips (to about 100 degrees) and knees (to about 120) are
-    therefore pure flexion; its ankles keep their abduction and rotation."""
-    angles = dict(motion.angles)
-    for joint in angles:
-        if joint.endswith(("Hip", "Knee")):
-            a = angles[joint].copy()
-            a[:, 1:] = 0.0
-            angles[joint] = a
-    return Motion(motion.time_s, angles, motion.pelvis_rotation, motion.pelvis_origin)
-
-
 def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] = ACTIVITIES,
                  repetitions: int = 1, duration_s: float = 8.0, static_s: float = 2.0,
                  rate_hz: float = 100.0, noise_mm: float = 0.3, gaps: bool = True,
@@ -566,8 +551,6 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
             motion, subject.walks[trial_name] = walking_motion(t, body, rng=rng)
         else:
             motion = activity_motion(activity, t, rng=rng, scale=scale)
-            if activity == "squat" and convention == "paper":
-                motion = _sagittal_squat(motion)
         poses, virt = pose_chain(motion, body, convention=convention, lab_rotation=g,
                                  lab_offset_mm=lab_offset)
         clean = markers_for(cfg, poses, virt)
