@@ -247,6 +247,9 @@ def test_workbook_to_c3d_to_batch_gives_the_workbook_kinematics(tmp_path, subjec
     failures = wb.get_sheet_by_name("failures").to_python()
     text = "\n".join(" | ".join(map(str, r)) for r in failures)
     assert "broken.c3d" in text and "Bad" in text and "walk01.c3d" in text
+    # each named for what is wrong with it: a text file's second byte, a header cut short
+    assert "second byte is 0x6f" in text and "102 bytes, shorter than a C3D header's 512" in text
+    assert "second byte is 0x50" not in text
     subjects = wb.get_sheet_by_name("subjects").to_python()
     row = dict(zip(subjects[0], next(r for r in subjects if r[0] == "S07")))
     assert row["mass_kg"] == subject.record.info["mass_kg"]

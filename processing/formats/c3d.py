@@ -297,9 +297,11 @@ def _open(path: Path, max_mb: float):
     if size > max_mb * 1e6:
         raise _fail(path, f"file is {size / 1e6:.0f} MB, above the limit of {max_mb:g} MB "
                           f"(limits.max_workbook_mb)")
-    if len(head) < 512 or head[1] != C3D_MAGIC:
-        shown = f"0x{head[1]:02x}" if len(head) > 1 else "missing"
-        raise _fail(path, f"not a C3D file (its second byte is {shown}; a C3D file's is 0x50)")
+    if len(head) > 1 and head[1] != C3D_MAGIC:
+        raise _fail(path, f"not a C3D file (its second byte is 0x{head[1]:02x}; a C3D file's "
+                          f"is 0x50)")
+    if len(head) < 512:
+        raise _fail(path, f"not a C3D file: {len(head)} bytes, shorter than a C3D header's 512")
     if head[0] < 2:
         raise _fail(path, f"not a valid C3D file: its parameters start at block {head[0]} "
                           f"(its first byte; the header is block 1)")
