@@ -258,6 +258,13 @@ def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]], neutral: np.nda
 
 
 PLATE_SIZE_MM = (400.0, 600.0)           # across and along the walk
+# the centre of pressure's way from heel to toe over the stance (0 to 1): quickly to the
+# midfoot, under the forefoot from 85 % of the stance to the foot off, as on people
+COP_END = 0.85
+
+
+def COP_ROLL(tau: np.ndarray) -> np.ndarray:  # noqa: N802 (a shape, named as the constants)
+    return 1.0 - (1.0 - np.minimum(tau / COP_END, 1.0)) ** 2
 PLATE_DEPTH_MM = 40.0                     # the sensor below the surface (C3D ORIGIN z)
 ANALOG_PER_FRAME = 10
 
@@ -322,7 +329,7 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
         tau = (ta - strike) / stance
         vertical, shear, free = stance_load(tau, weight)
         reaction = vertical[:, None] * up + shear[:, None] * fwd
-        cop = heel + np.clip(tau, 0, 1)[:, None] * (toe - heel)
+        cop = heel + COP_ROLL(np.clip(tau, 0, 1))[:, None] * (toe - heel)
         load = -reaction                                         # the foot's push on the plate
         moment_c = np.cross(cop - centre, load) - (1000.0 * free)[:, None] * up
         axes = geometry.axes
