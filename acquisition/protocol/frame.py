@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 VISIBLE = "visible"
 MISSING = "missing"
@@ -33,6 +32,8 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     """Quaternions ``(..., 4)`` ``(q0, qx, qy, qz)`` with q0 >= 0 of rotation matrices."""
+    from scipy.spatial.transform import Rotation  # here: the frames' readers never need it
+
     r = np.asarray(r, dtype=float)
     xyzw = Rotation.from_matrix(r.reshape(-1, 3, 3)).as_quat()
     q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)

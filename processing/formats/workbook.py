@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from openpyxl.utils import get_column_letter
 from python_calamine import CalamineError, CalamineWorkbook
 
 from mocaplab.shared.errors import TrialError, WorkbookError
@@ -52,7 +51,10 @@ def check_subject_id(subject_id: Any, *, where: str) -> str:
 
 
 def cell_name(row: int, col: int) -> str:
-    """A1-style name of a 0-based (row, column)."""
+    """A1-style name of a 0-based (row, column). (openpyxl is imported here, not with the
+    module: the reader is calamine's, and openpyxl costs a live process 0.17 s to import.)"""
+    from openpyxl.utils import get_column_letter
+
     return f"{get_column_letter(col + 1)}{row + 1}"
 
 

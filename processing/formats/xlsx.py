@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from openpyxl import Workbook
 
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r", "\n")
 ILLEGAL_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ufffe\uffff\ud800-\udfff]")
@@ -92,6 +91,8 @@ class SheetWriter:
     """Rows appended to a write-only workbook, every value passed through :func:`cell`."""
 
     def __init__(self) -> None:
+        from openpyxl import Workbook  # here: a process that only reads never pays for it
+
         self.workbook = Workbook(write_only=True)
 
     def sheet(self, title: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:

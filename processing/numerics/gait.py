@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from mocaplab.shared.errors import GaitError
 
@@ -87,6 +86,8 @@ def _runs(ok: np.ndarray) -> list[tuple[int, int]]:
 
 def extrema(signal: np.ndarray, rate_hz: float, *, maxima: bool) -> np.ndarray:
     """Rows of the stride extrema of ``signal`` (maxima, or minima), NaN samples splitting it."""
+    from scipy.signal import find_peaks  # here: importing scipy.signal costs a live process 1.3 s
+
     ok = np.isfinite(signal)
     if ok.sum() < 3:
         return np.empty(0, dtype=np.int64)

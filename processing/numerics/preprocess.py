@@ -11,7 +11,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from . import kernels
 from .kernels import SENTINEL_ABS
@@ -324,6 +323,8 @@ def _spline_fill(markers: np.ndarray, present: np.ndarray, method: np.ndarray, t
     change the fill by less than 1e-30 of the data's scale, and a long trial costs no more per
     gap than a short one.
     """
+    from scipy.interpolate import CubicSpline  # here: the live monitor never fills a gap
+
     if markers_with_gaps is None:
         markers_with_gaps = np.flatnonzero(~present.all(axis=0))
     gaps = kernels.fillable_gaps(present, np.asarray(markers_with_gaps, dtype=np.intp),

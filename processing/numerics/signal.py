@@ -9,7 +9,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import butter, sosfilt_zi
 
 from mocaplab.shared.rates import rate_problem
 
@@ -63,6 +62,8 @@ def sample_rate_hz(time_s: np.ndarray) -> float:
 def _butterworth(n_pass: int, wn: float) -> tuple[np.ndarray, np.ndarray]:
     """A low-pass Butterworth's sections and their steady state for a unit step (one design
     per cut-off and rate, kept: a batch filters thousands of columns with the same few)."""
+    from scipy.signal import butter, sosfilt_zi  # here: it costs a process 1.3 s to import
+
     sos = butter(n_pass, wn, btype="low", output="sos")
     return sos, np.ascontiguousarray(sosfilt_zi(sos))
 
