@@ -639,7 +639,9 @@ def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: 
                 for _ in range(100):                      # until the daemon's link is up
                     answer = control_request(ctx, chain.control, {
                         "cmd": "start_trial", "subject": subject, "trial": trial}, timeout_s=10)
-                    if answer["ok"] or "link" not in answer.get("error", ""):
+                    error = answer.get("error", "")
+                    # the daemon has QTM again, but its frames may not have come yet
+                    if answer["ok"] or ("link" not in error and "no frame has come" not in error):
                         break
                     frames(chain.bus, 1, context=ctx)
                 assert answer["ok"], answer

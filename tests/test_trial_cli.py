@@ -62,6 +62,19 @@ def _mocaplab(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=60)
 
 
+def _some_frames(chain, count: int = 5) -> None:
+    """Frames published after this call: the trial just started holds them."""
+    import zmq
+
+    from helpers import frames
+
+    context = zmq.Context()
+    try:
+        frames(chain.bus, count, context=context)
+    finally:
+        context.term()
+
+
 @pytest.mark.processes
 def test_trials_from_the_command_line(tmp_path):
     with Chain(tmp_path, parts=("simulate", "acquire", "record")) as chain:
@@ -73,6 +86,7 @@ def test_trials_from_the_command_line(tmp_path):
             "mocaplab trial next: warning: S01 lacks 12 landmark(s) the lab needs (VLASIS, "
             "VLLAnkle, VLLKnee, VLMAnkle, ...): this trial's kinematics wait for them; digitise "
             "them (mocaplab digitize)"), first.stderr
+        _some_frames(chain)       # a trial stopped at once on a loaded machine held no frame
         stop = _mocaplab("trial", "stop", *control)
         assert stop.returncode == 0 and stop.stdout.startswith("stopped S01 static: frames ")
         chain.children["record"].wait_announcement("saved", 60, subject="S01", trial="static")
