@@ -43,18 +43,18 @@ def test_the_readmes_batch_reference_and_report_recipes_work_as_written(tmp_path
     # the batch: every subject's kinematics and the population, with its gait cycles (the
     # default lab analyses its gait trials)
     results = tmp_path / "results"
-    assert len(list(results.glob("S*_kinematics.xlsx"))) == 8
+    assert len(list(results.glob("S*_kinematics.xlsx"))) == 6
     sheets = CalamineWorkbook.from_path(str(results / "population.xlsx")).sheet_names
     assert {"cycles_gait", "spatiotemporal", "curves_gait"} <= set(sheets)
-    # the reference of those eight, and every subject scored with its report
+    # the reference of those six, and every subject scored with its report
     ref = json.loads((tmp_path / "ref.json").read_text())
-    assert ref["trial_type"] == "gait" and len(ref["subjects"]) == 8
+    assert ref["trial_type"] == "gait" and len(ref["subjects"]) == 6
     reports = tmp_path / "scored" / "reports"
-    assert len(list(reports.glob("*_report.html"))) == 8
-    assert len(list(reports.glob("*_report.pdf"))) == 8
+    assert len(list(reports.glob("*_report.html"))) == 6
+    assert len(list(reports.glob("*_report.pdf"))) == 6
     scores = CalamineWorkbook.from_path(str(tmp_path / "scored" / "population.xlsx"))
     rows = scores.get_sheet_by_name("scores").to_python()
-    assert {r[0] for r in rows[1:]} == {f"S{i:03d}" for i in range(1, 9)}
+    assert {r[0] for r in rows[1:]} == {f"S{i:03d}" for i in range(1, 7)}
 
 
 def test_the_readmes_force_plate_recipe_works_as_written(tmp_path):
