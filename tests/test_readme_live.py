@@ -1,6 +1,7 @@
 """The README's live-chain lines, run as a newcomer types them: each in a shell of its own from a
-folder with the virtual environment at ``.venv``, on the default loopback ports; a trial recorded
-with ``mocaplab trial`` ends in the recorder's workbook."""
+folder with the virtual environment at ``.venv``, on the default loopback ports; the simulator
+replays a cohort, each trial its own type; a trial recorded with ``mocaplab trial`` ends in the
+recorder's workbook."""
 
 import re
 import signal
@@ -19,7 +20,7 @@ pytestmark = pytest.mark.processes
 def readme_blocks() -> list[list[str]]:
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     start = text.index("Try the live side without hardware.")
-    blocks = re.findall(r"```sh\n(.*?)```", text[start:], re.S)[:3]
+    blocks = re.findall(r"```sh\n(.*?)```", text[start:], re.S)[:4]
     return [[line.split("  #")[0].strip() for line in b.splitlines() if line.strip()]
             for b in blocks]
 
@@ -35,10 +36,14 @@ def wait_for(proc_log: Path, what: str, timeout_s: float) -> None:
 
 
 def test_the_readmes_live_chain_records_a_trial(tmp_path):
-    chain, landmarks, trials = readme_blocks()
+    cohort, chain, landmarks, trials = readme_blocks()
     assert [c.split()[1] for c in chain] == ["simulate", "acquire", "record", "monitor"]
-    assert all(c.startswith(".venv/bin/mocaplab ") for c in chain + trials)
+    assert all(c.startswith(".venv/bin/mocaplab ") for c in cohort + chain + trials)
     (tmp_path / ".venv").symlink_to(Path(sys.prefix))      # the venv these tests run in
+    (make,) = cohort
+    made = subprocess.run(["bash", "-c", make], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert made.returncode == 0, made.stderr
     procs = []
     try:
         for command, ready in zip(chain, ("simulating", "bus tcp://", "recording from", None)):
@@ -63,6 +68,12 @@ def test_the_readmes_live_chain_records_a_trial(tmp_path):
         assert first.returncode == 0 and first.stdout.strip() == "recording S01 static", first
         assert stop.returncode == 0 and stop.stdout.startswith("stopped S01 static: frames ")
         assert second.returncode == 0 and second.stdout.strip() == "recording S01 squat01"
+        assert first.stderr == "" and second.stderr == ""     # the cohort has both types
+        # each trial replays its own type: the simulator is on the cohort's squat
+        from mocaplab.acquisition.tracker.driver import Tracker
+
+        assert Tracker.one_command("tcp://127.0.0.1:8765", "GET", "Sim.Trial") == \
+            "Sim.Trial=S001/squat01"
         assert subprocess.run(["bash", "-c", trials[1]], cwd=tmp_path, timeout=60).returncode == 0
         status = subprocess.run(["bash", "-c", trials[4]], cwd=tmp_path, capture_output=True,
                                 text=True, timeout=60)

@@ -204,6 +204,8 @@ def _check_library(library: Mapping[str, Scene], scene: Scene, trial: str) -> No
                 [len(g) for g in scene.geometry]:
             raise ValueError(f"trial {name!r} has other bodies ({', '.join(other.names)}) "
                              f"than {trial!r} ({', '.join(scene.names)})")
-        if other.rate_hz != scene.rate_hz:
+        # the same rate, to the rounding of the trials' own clocks (a rate read from a trial's
+        # times is 100.00000000000001 Hz in one and 99.99999999999999 in the next)
+        if abs(other.rate_hz - scene.rate_hz) > 1e-6 * scene.rate_hz:
             raise ValueError(f"trial {name!r} runs at {other.rate_hz:g} Hz, {trial!r} at "
                              f"{scene.rate_hz:g} Hz: give one --rate")
