@@ -248,7 +248,9 @@ def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
         until(driver, "document.getElementById('trial-state').textContent.startsWith('recording')",
               "the trial recording")
         start = driver.execute_script("return window.mocaplab.lastFrame")
-        until(driver, f"window.mocaplab.lastFrame > {start} + 60", "frames of the trial")
+        # longer than the built-in walk's 1.5 s gap of a frame-defining marker (RFA): a trial
+        # inside it has no kinematics, so no curves to show
+        until(driver, f"window.mocaplab.lastFrame > {start} + 250", "frames of the trial")
         press(driver, "#stop")
         recorder.saved_count(1)
         until(driver, "window.mocaplab.savedTrial === 'gait01'", "the saved trial shown", 60)
