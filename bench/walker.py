@@ -55,10 +55,11 @@ def main() -> None:
             worst[name].append(max(zs))
         cc = tr.kinetics.cycle_curves if tr.kinetics is not None else None
         if cc is not None:
+            order = list(tr.kinetics.moments)          # the curves' joints, in the kinetics' order
             for c in range(cc.shape[0]):
                 for joint, name in POWERS:
                     for side in ("L", "R"):
-                        p = cc[c, :, result.joints.index(side + joint), 3]
+                        p = cc[c, :, order.index(side + joint), 3]
                         if np.isfinite(p).any():
                             peaks[name].append(float(np.nanmax(p)))
     print(f"{args.seeds} walkers, {args.seconds:g} s each, 0.3 mm noise and occlusions; "

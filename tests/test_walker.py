@@ -112,3 +112,30 @@ def test_a_segment_no_person_has_is_named_by_its_length():
     up = np.array([0.0, 1.0, 0.0])
     (line,) = segment_problems(_ends(-900.0, length_mm=900.0), up, standing=True)
     assert "is 900 mm long, outside a person's 250 to 650 mm" in line
+
+
+def test_the_walkers_push_off_and_knee_powers_are_a_persons():
+    """Over 20 walkers across two force plates (the batch's kinetics on the cycles a plate
+    measured): the ankle's push-off power peaks at 2.5 to 4.5 W/kg, and the knee's generation
+    peak lies inside the published mean +- 2 SD (Schwartz et al. 2008). (The hip's does not
+    yet: docs/gait.md.)"""
+    lab = default_config()
+    ankle, knee = [], []
+    for seed in range(20):
+        s = make_subject(f"K{seed:03d}", seed=seed, activities=("gait",), duration_s=6.0,
+                         plates=True)
+        (tr,) = [t for t in process_subject(s.record, lab).trials if t.name == "gait01"]
+        k = tr.kinetics
+        order = list(k.moments)                 # the cycle curves' joints, in this order
+        for c in range(k.cycle_curves.shape[0]):
+            for side in ("L", "R"):
+                p = k.cycle_curves[c, :, order.index(side + "Ankle"), 3]
+                if np.isfinite(p).any():
+                    ankle.append(float(np.nanmax(p[40:70])))    # push-off: 40 to 70 %
+                    knee.append(float(np.nanmax(k.cycle_curves[c, :, order.index(side + "Knee"),
+                                                               3])))
+    assert len(ankle) >= 30
+    assert 2.5 <= min(ankle) and max(ankle) <= 4.5, (min(ankle), max(ankle))
+    n = curve("knee_power")
+    i = int(np.argmax(n.mean))
+    assert max(knee) <= n.mean[i] + 2 * n.sd[i], (max(knee), n.mean[i], n.sd[i])
