@@ -55,7 +55,8 @@ class KineticsResult:
     sides: tuple[str, ...] = ()
     joint_sides: dict[str, str] = field(default_factory=dict)
     # per gait cycle whose stance is a contact (kinetic_cycles), its curves (k, 101, joints,
-    # 4): the three moment components, then the power
+    # 4): the three moment components, then the power; the joints in the order of ``moments``
+    # (the kinetics chain's, not the lab's joint order)
     cycle_curves: np.ndarray | None = None
     # the kinetics filters a rate left out (the markers', a plate's): why, one line each
     unfiltered: list[str] = field(default_factory=list)
