@@ -258,15 +258,16 @@ def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]], neutral: np.nda
 
 
 PLATE_SIZE_MM = (400.0, 600.0)           # across and along the walk
-# the centre of pressure's way from heel to toe over the stance (0 to 1): quickly to the
-# midfoot, under the forefoot from 85 % of the stance to the foot off, as on people
-COP_END = 0.85
-
-
-def COP_ROLL(tau: np.ndarray) -> np.ndarray:  # noqa: N802 (a shape, named as the constants)
-    return 1.0 - (1.0 - np.minimum(tau / COP_END, 1.0)) ** 2
 PLATE_DEPTH_MM = 40.0                     # the sensor below the surface (C3D ORIGIN z)
 ANALOG_PER_FRAME = 10
+COP_END = 0.85                            # of the stance: the centre of pressure at the forefoot
+
+
+def cop_roll(tau: np.ndarray) -> np.ndarray:
+    """The centre of pressure's way from heel (0) to toe (1) over the stance ``tau`` (0 to 1):
+    quickly to the midfoot, then under the forefoot from :data:`COP_END` to the foot off, as
+    on people."""
+    return 1.0 - (1.0 - np.minimum(tau / COP_END, 1.0)) ** 2
 
 
 def stance_load(tau: np.ndarray, weight_n: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -329,7 +330,7 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
         tau = (ta - strike) / stance
         vertical, shear, free = stance_load(tau, weight)
         reaction = vertical[:, None] * up + shear[:, None] * fwd
-        cop = heel + COP_ROLL(np.clip(tau, 0, 1))[:, None] * (toe - heel)
+        cop = heel + cop_roll(np.clip(tau, 0, 1))[:, None] * (toe - heel)
         load = -reaction                                         # the foot's push on the plate
         moment_c = np.cross(cop - centre, load) - (1000.0 * free)[:, None] * up
         axes = geometry.axes
