@@ -20,7 +20,8 @@ from mocaplab.processing.cli.sample import sample_command
 from mocaplab.processing.config import Gait, default_config, parse_config
 from mocaplab.processing.formats.c3d import read_c3d, read_c3d_subject, write_c3d
 from mocaplab.processing.numerics.dynamics import DE_LEVA_1996, G
-from mocaplab.processing.synthetic import make_subject, stance_load
+from mocaplab.processing.synthetic import make_subject
+from mocaplab.processing.walker import stance_load
 from mocaplab.shared.errors import KineticsError
 
 pytestmark = pytest.mark.processes       # C3D files are read in a reader process

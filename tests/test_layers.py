@@ -44,7 +44,10 @@ ALLOWED = {
     f"{P}.formats": {C, f"{P}.config", f"{P}.errors", f"{P}.records", f"{P}.numerics", f"{P}.analysis",
                      f"{P}.formats"},
     f"{P}.normative": {C},                            # published data, read
-    f"{P}.synthetic": {C, f"{P}.config", f"{P}.records", f"{P}.numerics", f"{P}.normative"},
+    f"{P}.body": {C, f"{P}.config", f"{P}.numerics"},
+    f"{P}.walker": {C, f"{P}.records", f"{P}.numerics", f"{P}.normative", f"{P}.body"},
+    f"{P}.synthetic": {C, f"{P}.config", f"{P}.records", f"{P}.numerics", f"{P}.body",
+                       f"{P}.walker"},
     f"{P}.batch": {C, P},
     f"{P}.cli": {C, P},
     A: {C},

@@ -7,17 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mocaplab.processing.analysis.pipeline import Layout, process_subject
+from mocaplab.processing.body import JOINT_SEGMENTS, Motion, Segments, markers_for, pose_chain
 from mocaplab.processing.config import parse_config
 from mocaplab.processing.records import SubjectRecord, Trial
-from mocaplab.processing.synthetic import (
-    JOINT_SEGMENTS,
-    Motion,
-    Segments,
-    activity_motion,
-    make_subject,
-    markers_for,
-    pose_chain,
-)
+from mocaplab.processing.synthetic import activity_motion, make_subject
 
 from reference_angles import body_frames
 
