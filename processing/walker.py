@@ -159,7 +159,9 @@ def cop_roll(tau: np.ndarray) -> np.ndarray:
 def stance_load(tau: np.ndarray, weight_n: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A foot's ground reaction over its stance, ``tau`` 0 to 1 (0 outside): vertical (the
     double hump of walking, 1.1 body weights at 25 and 75 %, 0.75 at mid-stance), braking then
-    propulsive shear (0.2 body weights) and a free moment (N m) about the vertical."""
+    propulsive shear (0.2 body weights) and a free moment (N m) about the vertical. The plates
+    of :func:`walking_plates` take its vertical and free moment, and the shear that points the
+    reaction at the hips."""
     on = (tau > 0) & (tau < 1)
     t = np.where(on, tau, 0.0)
     vertical = weight_n * (1.153 * np.sin(np.pi * t) + 0.403 * np.sin(3 * np.pi * t)) * on
@@ -188,6 +190,7 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
     if first is None:
         return ()
     weight = mass_kg * 9.80665
+    pelvis = 0.5 * (virt["VRgtrochanter"] + virt["VLgtrochanter"])       # the hips, per frame
 
     def spot(side: str, strike: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         i = int(np.searchsorted(t, strike + 0.5 * stance))        # mid-stance: the foot still
@@ -214,9 +217,14 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
         corners = np.array([centre + a * lat - b * fwd for a, b in quad])
         geometry = PlateGeometry(2, corners, np.array([0.0, 0.0, PLATE_DEPTH_MM]))
         tau = (ta - strike) / stance
-        vertical, shear, free = stance_load(tau, weight)
-        reaction = vertical[:, None] * up + shear[:, None] * fwd
+        vertical, _, free = stance_load(tau, weight)
         cop = heel + cop_roll(np.clip(tau, 0, 1))[:, None] * (toe - heel)
+        # the reaction points from the centre of pressure at the hips, as a walker's does at
+        # its centre of mass (its shear is what that direction needs, braking then propulsive)
+        hips = np.column_stack([np.interp(ta, t, c) for c in pelvis.T])
+        to_hips = hips - cop
+        shear = vertical * (to_hips @ fwd) / np.maximum(to_hips @ up, 1.0)
+        reaction = vertical[:, None] * up + shear[:, None] * fwd
         load = -reaction                                         # the foot's push on the plate
         moment_c = np.cross(cop - centre, load) - (1000.0 * free)[:, None] * up
         axes = geometry.axes
