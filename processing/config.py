@@ -184,6 +184,11 @@ class Gait:
     feet: tuple[tuple[str, str], ...] = ()
     foot_forward: str = setting("-z", choices=AXIS_CHOICES)
 
+    def analyses(self, trial_type: str) -> bool:
+        """Whether trials of ``trial_type`` are gait trials of this lab (``trial_types``, any
+        case)."""
+        return trial_type.lower() in {t.lower() for t in self.trial_types}
+
     def segment_variables(self) -> tuple[str, ...]:
         """The segment angles' curve names, in their order."""
         out: tuple[str, ...] = ()

@@ -362,8 +362,7 @@ def trial_kinematics(trial: Trial, config: LabConfig, layout: Layout, *, path: s
         tr.kinetics_warnings = contact_warnings(plates.contacts, trial)
         if plates.unfiltered:
             tr.unfiltered["kinetics_filter"] = "unfiltered " + "; ".join(plates.unfiltered)
-    if config.gait is not None and trial.trial_type.lower() in {
-            t.lower() for t in config.gait.trial_types}:
+    if config.gait is not None and config.gait.analyses(trial.trial_type):
         lacking = gait_points_lacking(trial, layout, config)
         if lacking:
             # the points are not recorded at all (a live NDI trial streams no marker of no
@@ -404,8 +403,7 @@ def posture_warnings(name: str, clean: np.ndarray, layout: Layout, config: LabCo
             ends[seg.name] = (seg.table, prox, dist)
     up = np.asarray(UNIT_AXES[config.gait.vertical if config.gait else "+y"], float)
     standing = name == config.anthropometry.static_trial
-    walking = config.gait is not None and trial_type(name).lower() in {
-        t.lower() for t in config.gait.trial_types}
+    walking = config.gait is not None and config.gait.analyses(trial_type(name))
     return [f"{path}: sheet {name!r}: implausible leg: {line} (docs/kinematics.md, "
             f"Plausibility)" for line in segment_problems(ends, up, standing=standing,
                                                            upright=walking)]

@@ -94,7 +94,7 @@ def _check_scorable(config: LabConfig, trial_type: str, where: Path) -> None:
     if g is None:
         raise ConfigError(f"--reference {where}: lab {config.name!r} has no [gait] section, so "
                           f"no {trial_type} cycle would be found to score; add one (docs/gait.md)")
-    if trial_type.lower() not in {t.lower() for t in g.trial_types}:
+    if not g.analyses(trial_type):
         raise ConfigError(f"--reference {where}: its trial type {trial_type!r} is not among the "
                           f"lab's gait.trial_types {list(g.trial_types)}")
 
