@@ -216,23 +216,20 @@ def gait_of(trial: Trial, tr: TrialResult, clean: np.ndarray, layout: Layout, co
             *, path: str, plate_events: list | None = None) -> GaitResult:
     """The gait analysis of a trial (docs/gait.md) from the lab's ``[gait]`` points: body and
     virtual markers as preprocessed, other markers of the trial gap-filled by the same spline.
-    Raises :class:`TrialError` naming the key of a point the trial lacks."""
+    The trial holds every point (:func:`gait_points_lacking` says which it does not)."""
     g = config.gait
     assert g is not None
     pos = {m: i for i, m in enumerate(layout.names)}
 
-    def point(key: str, marker: str) -> np.ndarray:
+    def point(marker: str) -> np.ndarray:
         if marker in pos:
             return clean[:, pos[marker]]
-        if marker in trial.marker_names:
-            return fill_gaps(trial.select((marker,)), trial.time_s,
-                             max_gap_s=config.preprocessing.max_gap_s)[:, 0]
-        raise TrialError(f"gait.{key}: marker {marker!r} is not in the trial", path=path,
-                         sheet=trial.name)
+        return fill_gaps(trial.select((marker,)), trial.time_s,
+                         max_gap_s=config.preprocessing.max_gap_s)[:, 0]
 
-    pelvis = np.mean([point("pelvis", m) for m in _pelvis_markers(config)], axis=0)
-    heel = {side: point(f"heel.{side}", m) for side, m in g.heel}
-    toe = {side: point(f"toe.{side}", m) for side, m in g.toe}
+    pelvis = np.mean([point(m) for m in _pelvis_markers(config)], axis=0)
+    heel = {side: point(m) for side, m in g.heel}
+    toe = {side: point(m) for side, m in g.toe}
     own = file_events(trial.time_s, trial.events) if g.events == "file" else None
     try:
         result = analyse(trial.time_s, tr.angles, pelvis, heel, toe, own_events=own,
