@@ -44,11 +44,6 @@ def _document() -> dict:
     return json.loads(text.read_text(encoding="utf-8"))
 
 
-def source() -> str:
-    """The citation of the normative data."""
-    return str(_document()["source"])
-
-
 @lru_cache(maxsize=None)
 def curve(name: str) -> NormalCurve:
     """The published curve ``name`` (e.g. ``knee_flexion``, ``ankle_power``)."""

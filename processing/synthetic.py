@@ -16,6 +16,8 @@ from .records import SubjectRecord, Trial
 from .walker import GAIT_POINTS, Walk, foot_points, walking_motion, walking_plates
 
 ACTIVITIES = ("squat", "stairs", "gait")
+
+
 @dataclass
 class SyntheticSubject:
     """A generated subject and its ground truth (angles per trial in the generation convention)."""
@@ -26,7 +28,7 @@ class SyntheticSubject:
     hip_offset_mm: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     femur_length_mm: float = 0.0
     tibia_length_mm: float = 0.0
-    walks: dict[str, "Walk"] = field(default_factory=dict)   # gait trials' true events
+    walks: dict[str, Walk] = field(default_factory=dict)   # gait trials' true events
 
 
 def _smooth_cycle(phase: np.ndarray, harmonics: tuple[tuple[float, float, float], ...]
@@ -225,7 +227,7 @@ def make_subject(subject_id: str, *, seed: int = 0, activities: tuple[str, ...] 
                 extra = extra + rng.normal(0.0, noise_mm, extra.shape)
             m = np.concatenate([m, extra], axis=1)
             columns = names + GAIT_POINTS
-        on_plates = walking_plates(t, subject.walks[trial_name], poses, virt, g,
+        on_plates = walking_plates(t, subject.walks[trial_name], virt, g,
                                    record.info["mass_kg"]) if walking and plates else ()
         record.trials.append(Trial(trial_name, np.arange(n, dtype=np.int64), t, columns, m,
                                    plates=on_plates))

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .body import Motion, Segments, pose_chain
+from .normative import curve
 from .numerics.angles import elementary
 
 GAIT_POINTS = ("LHEE", "RHEE", "LTOE", "RTOE")     # markers of no body: the feet's heel and toe
@@ -49,7 +50,7 @@ def _smoothstep(x: np.ndarray, a: float, b: float) -> np.ndarray:
     return u * u * (3 - 2 * u)
 
 
-def walking_motion(time_s: np.ndarray, body: "Segments", *, rng: np.random.Generator
+def walking_motion(time_s: np.ndarray, body: Segments, *, rng: np.random.Generator
                    ) -> tuple[Motion, Walk]:
     """A gait trial that walks like people (paper convention): each joint's angles are the
     published normative curves (:mod:`.normative`, Schwartz et al. 2008, free speed) plus a
@@ -60,8 +61,6 @@ def walking_motion(time_s: np.ndarray, body: "Segments", *, rng: np.random.Gener
     body's height keeps the lower of its heel and toe on the floor (both feet weighted in double
     support). The speed and stride length follow from the legs' motion and the subject's size.
     Each foot strikes at 0 % and comes off at the stance's end: the walk's true events."""
-    from .normative import curve
-
     t = np.asarray(time_s, dtype=float)
     n = len(t)
     stride = float(rng.uniform(1.0, 1.2))
@@ -100,19 +99,19 @@ def walking_motion(time_s: np.ndarray, body: "Segments", *, rng: np.random.Gener
     still = Motion(t, angles, rot, np.zeros((n, 3)))
     poses, _ = pose_chain(still, body)
     points = foot_points(poses, np.eye(3))
-    up = np.zeros((n, 3))
+    pushed = np.zeros((n, 3))          # the feet's velocities the body moves against, weighted
     weights = np.zeros(n)
     height = np.zeros(n)
     for side, phi in phases.items():
         heel, toe = points[f"{side}HEE"], points[f"{side}TOE"]
         roll = _smoothstep(phi, 0.15, 0.45)[:, None]          # the heel rolls onto the toe
-        still = ((1 - roll) * np.gradient(heel, t, axis=0)
-                 + roll * np.gradient(toe, t, axis=0))         # what the body moves against
+        contact = ((1 - roll) * np.gradient(heel, t, axis=0)
+                   + roll * np.gradient(toe, t, axis=0))       # the rolling contact's velocity
         w = np.where(phi < stance, np.sin(np.pi * np.minimum(phi / stance, 1.0)) ** 2, 0.0)
-        up += w[:, None] * still
+        pushed += w[:, None] * contact
         height += w * (SOLE_MM - np.minimum(heel[:, 1], toe[:, 1]))
         weights += w
-    velocity = -up / weights[:, None]
+    velocity = -pushed / weights[:, None]
     velocity[:, 0] -= velocity[:, 0].mean()         # sway from side to side, no drift sideways
     origin = np.concatenate([np.zeros((1, 3)), np.cumsum(
         0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t)[:, None], axis=0)])
@@ -136,9 +135,8 @@ def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]], neutral: np.nda
     for side in ("L", "R"):
         r, o = poses[f"{side}Foot"]
         ankle_in_plate = -np.array([-25.0, -30.0, -70.0])     # pose_chain's plate offset
-        ref = neutral
         for name, offset in ((f"{side}HEE", HEEL_MM), (f"{side}TOE", TOE_MM)):
-            local = ankle_in_plate + ref.T @ offset
+            local = ankle_in_plate + neutral.T @ offset
             out[name] = o + r @ local
     return out
 
@@ -156,26 +154,25 @@ def cop_roll(tau: np.ndarray) -> np.ndarray:
     return 1.0 - (1.0 - np.minimum(tau / COP_END, 1.0)) ** 2
 
 
-def stance_load(tau: np.ndarray, weight_n: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A foot's ground reaction over its stance, ``tau`` 0 to 1 (0 outside): vertical (the
-    double hump of walking, 1.1 body weights at 25 and 75 %, 0.75 at mid-stance), braking then
-    propulsive shear (0.2 body weights) and a free moment (N m) about the vertical. The plates
-    of :func:`walking_plates` take its vertical and free moment, and the shear that points the
+def stance_load(tau: np.ndarray, weight_n: float) -> tuple[np.ndarray, np.ndarray]:
+    """A foot's vertical ground reaction over its stance, ``tau`` 0 to 1 (0 outside: the
+    double hump of walking, 1.1 body weights at 25 and 75 %, 0.75 at mid-stance), and its free
+    moment (N m) about the vertical. :func:`walking_plates` adds the shear that points the
     reaction at the hips."""
     on = (tau > 0) & (tau < 1)
     t = np.where(on, tau, 0.0)
     vertical = weight_n * (1.153 * np.sin(np.pi * t) + 0.403 * np.sin(3 * np.pi * t)) * on
-    shear = -0.2 * weight_n * np.sin(2 * np.pi * t) * on
     free = 3.0 * np.sin(2 * np.pi * t) * on
-    return vertical, shear, free
+    return vertical, free
 
 
-def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g: np.ndarray,
+def walking_plates(time_s: np.ndarray, walk: Walk, virt: dict, g: np.ndarray,
                    mass_kg: float, *, per_frame: int = ANALOG_PER_FRAME) -> tuple:
     """Two force plates in the walkway of a gait trial, under the first right stance wholly
-    inside the trial and the left stance after it, recording :func:`stance_load` for each foot
-    at ``per_frame`` times the frame rate (type 2, the C3D manual's ORIGIN, in the lab's
-    tilted floor: the load on each plate is exactly the reaction on its foot, reversed)."""
+    inside the trial and the next left one wholly past it, recording each foot's
+    :func:`stance_load` with the shear that points the reaction at the hips, at ``per_frame``
+    times the frame rate (type 2, the C3D manual's ORIGIN, in the lab's tilted floor: the load
+    on each plate is exactly the reaction on its foot, reversed)."""
     from .numerics.plates import PlateGeometry, plate_load
     from .records import ForcePlate
 
@@ -190,7 +187,9 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
     if first is None:
         return ()
     weight = mass_kg * 9.80665
-    pelvis = 0.5 * (virt["VRgtrochanter"] + virt["VLgtrochanter"])       # the hips, per frame
+    # the hips, at each analog sample
+    hips = np.column_stack([np.interp(ta, t, c) for c in
+                            (0.5 * (virt["VRgtrochanter"] + virt["VLgtrochanter"])).T])
 
     def spot(side: str, strike: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         i = int(np.searchsorted(t, strike + 0.5 * stance))        # mid-stance: the foot still
@@ -217,11 +216,10 @@ def walking_plates(time_s: np.ndarray, walk: "Walk", poses: dict, virt: dict, g:
         corners = np.array([centre + a * lat - b * fwd for a, b in quad])
         geometry = PlateGeometry(2, corners, np.array([0.0, 0.0, PLATE_DEPTH_MM]))
         tau = (ta - strike) / stance
-        vertical, _, free = stance_load(tau, weight)
+        vertical, free = stance_load(tau, weight)
         cop = heel + cop_roll(np.clip(tau, 0, 1))[:, None] * (toe - heel)
         # the reaction points from the centre of pressure at the hips, as a walker's does at
         # its centre of mass (its shear is what that direction needs, braking then propulsive)
-        hips = np.column_stack([np.interp(ta, t, c) for c in pelvis.T])
         to_hips = hips - cop
         shear = vertical * (to_hips @ fwd) / np.maximum(to_hips @ up, 1.0)
         reaction = vertical[:, None] * up + shear[:, None] * fwd

@@ -265,7 +265,7 @@ def test_a_walk_over_two_plates_puts_each_load_on_its_foot():
         strike = min((w for s, e, w in walk.events if s == c.side and e == "foot_strike"),
                      key=lambda w: abs(w - trial.time_s[c.start]))
         rows = np.arange(c.start, c.end)
-        vertical, _, _ = stance_load((trial.time_s[rows] - strike) / stance, weight)
+        vertical, _ = stance_load((trial.time_s[rows] - strike) / stance, weight)
         up = lab_vertical(trial)
         np.testing.assert_allclose(k.grf[c.side][rows] @ up * subject.record.info["mass_kg"],
                                    vertical, rtol=1e-9, atol=1e-6)

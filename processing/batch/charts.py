@@ -330,15 +330,15 @@ def draw_pdf(canvas, prims: list[Prim], x0: float, top: float) -> None:
             canvas.restoreState()
 
 
-def paragraph_prims(text: str, x0: float, y0: float, width: float, size: float = 7.5,
-                    bold: bool = False) -> tuple[list[Prim], float]:
+def paragraph_prims(text: str, x0: float, y0: float, width: float, size: float = 7.5
+                    ) -> tuple[list[Prim], float]:
     """A paragraph's lines (wrapped at the width, Helvetica's mean letter about half its size)
     and the height they take."""
     import textwrap
 
     line = size * 1.4
     lines = textwrap.wrap(text, width=max(20, int(width / (0.5 * size))))
-    return ([("text", x0, y0 + (i + 1) * line, t, size, "start", bold, 0)
+    return ([("text", x0, y0 + (i + 1) * line, t, size, "start", False, 0)
              for i, t in enumerate(lines)], line * len(lines) + 0.4 * line)
 
 

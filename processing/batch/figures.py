@@ -22,7 +22,6 @@ GRID = (("Pelvis", ("Pelvis_tilt", "Pelvis_obliquity", "Pelvis_rotation")),
         ("Knee", ("{S}Knee_flexion", "{S}Knee_abduction", "{S}Knee_rotation")),
         ("Ankle", ("{S}Ankle_flexion", "{S}Ankle_abduction", "{S}Ankle_rotation")),
         ("Foot", (None, None, "{S}Foot_progression")))
-PLANES = ("sagittal", "coronal", "transverse")
 KINETIC_JOINTS = ("Hip", "Knee", "Ankle")
 A4 = (595.0, 842.0)                        # points
 MARGIN = 36.0

@@ -51,18 +51,18 @@ KINETIC_RANGES = {
 }
 
 
-def _split(variable: str) -> tuple[str, str, str]:
-    """``LHip_flexion`` -> side ``L``, ``Hip``, ``flexion``; ``Pelvis_tilt`` -> ``""``, ..."""
+def _split(variable: str) -> tuple[str, str]:
+    """``LHip_flexion`` -> ``Hip``, ``flexion`` (its side left off); ``Pelvis_tilt`` ->
+    ``Pelvis``, ``tilt``."""
     name, _, component = variable.partition("_")
-    side = ""
     if name[:1] in ("L", "R") and name[1:2].isupper():
-        side, name = name[0], name[1:]
-    return side, name, component
+        name = name[1:]
+    return name, component
 
 
 def angle_name(variable: str, *, unit: bool = True) -> str:
     """``LHip_flexion`` -> ``Hip flexion (deg)`` (the side is said beside it)."""
-    _, name, component = _split(variable)
+    name, component = _split(variable)
     plain = ANGLES.get((name, component))
     if plain is None:                       # a lab's own joint: its name, spaced
         plain = " ".join(p for p in re.split(r"_+", f"{name}_{component}") if p).capitalize()
