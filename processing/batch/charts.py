@@ -35,12 +35,13 @@ class Style:
     top: float
     bottom: float
     bar_bottom: float
+    line: float                 # a curve's stroke
 
 
 PRINT = Style(title=8.0, tick=6.5, label=6.5, heading=9.5, left=34.0, right=9.0, top=13.0,
-              bottom=23.0, bar_bottom=70.0)
+              bottom=23.0, bar_bottom=70.0, line=0.8)
 SCREEN = Style(title=14.0, tick=12.0, label=12.0, heading=16.0, left=54.0, right=16.0, top=24.0,
-               bottom=38.0, bar_bottom=118.0)
+               bottom=38.0, bar_bottom=118.0, line=1.3)
 
 
 @dataclass

@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from ..formats.reference import SIDES, Reference
+from ..normative import curve
 from .charts import PRINT, SCREEN, Bars, Panel, Series, Style, layout_grid, to_svg
 from .content import ReportData
 from .labels import KINETIC_RANGES, angle_name, angle_range
@@ -47,7 +48,7 @@ def _band(ref: Reference, template: str) -> tuple[np.ndarray, np.ndarray] | None
     return np.mean([g[0] for g in got], axis=0), np.mean([g[1] for g in got], axis=0)
 
 
-def _lines(curves: np.ndarray | None, side: str, width: float = 0.8) -> list[Series]:
+def _lines(curves: np.ndarray | None, side: str, width: float) -> list[Series]:
     x = np.arange(101, dtype=float)
     return [] if curves is None else [Series(x, c, COLOURS[side], width) for c in curves]
 
@@ -61,7 +62,6 @@ def kinematics_figure(data: ReportData, ref: Reference, style: Style = PRINT
     """The kinematic grid: a row per level, a column per plane, each panel over its fixed
     range (:mod:`.labels`)."""
     x = np.arange(101, dtype=float)
-    line = 0.8 if style is PRINT else 1.3
     cells = []
     for r, (_, templates) in enumerate(GRID):
         row: list[Panel | None] = []
@@ -71,7 +71,7 @@ def kinematics_figure(data: ReportData, ref: Reference, style: Style = PRINT
                 continue
             band = _band(ref, template)
             series = [s for side in SIDES for s in
-                      _lines(data.curves.get((template.replace("{S}", side), side)), side, line)]
+                      _lines(data.curves.get((template.replace("{S}", side), side)), side, style.line)]
             row.append(Panel(angle_name(template.replace("{S}", ""), unit=False),
                              series, None if band is None else (x, band[0] - band[1],
                                                                 band[0] + band[1]),
@@ -89,8 +89,6 @@ def kinematics_figure(data: ReportData, ref: Reference, style: Style = PRINT
 
 
 def _normal_band(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from ..normative import curve
-
     key, sign = NORMAL_KINETICS[name]
     c = curve(key)
     low, high = sign * (c.mean - c.sd), sign * (c.mean + c.sd)
@@ -100,12 +98,11 @@ def _normal_band(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def kinetics_figure(data: ReportData, style: Style = PRINT) -> tuple[str, list, float, float]:
     """Each joint's flexion moment and power over the cycles a force plate measured, over the
     published normative band (Schwartz et al. 2008, in mocaplab's signs)."""
-    line = 0.8 if style is PRINT else 1.3
     cells = []
     for q, what, unit in KINETIC_PANELS:
         cells.append([Panel(f"{joint} {what}",
                             [s for side in SIDES for s in
-                             _lines(data.kinetics.get((f"{joint}_{q}", side)), side, line)],
+                             _lines(data.kinetics.get((f"{joint}_{q}", side)), side, style.line)],
                             _normal_band(f"{joint}_{q}"), _offs(data), "% gait cycle", unit,
                             ylim=KINETIC_RANGES[f"{joint}_{q}"])
                       for joint in KINETIC_JOINTS])

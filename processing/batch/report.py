@@ -253,9 +253,7 @@ def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bar
     _table_page(c, f"Gait report: {data.subject}", sections, ("subject", "spatiotemporal"),
                 notes=["What the scores mean", *legend(ref)])
     prims = layout_bars(bars, 0, 0, width, 380.0, PRINT)
-    table, _ = table_prims("Scores", sections["scores"][0],
-                           [[_fmt(v) for v in r] for r in sections["scores"][1]
-                            [:PAGE_ROWS["scores"]]], 0.0, 392.0, width)
+    table, _ = _page_table(sections, "scores", 392.0, width)
     draw_pdf(c, prims + table, MARGIN, top)
     c.showPage()
     title, cells, w, h = kinematics_figure(data, ref)
@@ -272,6 +270,17 @@ def _pdf(path: Path, data: ReportData, ref: Reference, sections: dict, bars: Bar
     c.save()
 
 
+def _page_table(sections: dict, key: str, y: float, width: float) -> tuple[list, float]:
+    """Table ``key`` at ``y`` on a PDF page, cut at :data:`PAGE_ROWS` rows with a line saying
+    how many more the HTML holds, and the height it takes."""
+    header, rows = sections[key]
+    shown = rows[:PAGE_ROWS[key]]
+    name = key.replace("spatiotemporal", "spatio-temporal").capitalize()
+    if len(rows) > len(shown):
+        name += f" (the first {len(shown)} of {len(rows)}; all in the HTML report)"
+    return table_prims(name, header, [[_fmt(v) for v in r] for r in shown], 0.0, y, width)
+
+
 def _table_page(c, title: str, sections: dict, keys: tuple[str, ...],
                 notes: list[str] | None = None) -> None:
     """An A4 page of tables, each cut at :data:`PAGE_ROWS` rows with a line saying how many
@@ -280,14 +289,7 @@ def _table_page(c, title: str, sections: dict, keys: tuple[str, ...],
     prims = [("text", 0.0, 14.0, title, 13.0, "start", True, 0)]
     y = 28.0
     for key in keys:
-        header, rows = sections[key]
-        shown = rows[:PAGE_ROWS[key]]
-        more = len(rows) - len(shown)
-        name = key.replace("spatiotemporal", "spatio-temporal").capitalize()
-        if more:
-            name += f" (the first {len(shown)} of {len(rows)}; all in the HTML report)"
-        table, height = table_prims(name, header, [[_fmt(v) for v in r] for r in shown],
-                                    0.0, y, width)
+        table, height = _page_table(sections, key, y, width)
         prims += table
         y += height
     if notes:
