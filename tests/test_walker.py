@@ -83,6 +83,15 @@ def test_a_leg_turned_upside_down_is_named_in_the_subjects_warnings():
                for w in said)
     assert any("sheet 'gait01'" in w and "points up" in w for w in said)
     assert all(w.startswith("B01.xlsx: sheet ") for w in said)
+    # the per-trial step the recorder shares with the batch says it too, of its one trial
+    from mocaplab.processing.analysis.pipeline import Layout, known_local, subject_trial
+
+    lab = default_config()
+    layout = Layout.from_config(lab)
+    known = known_local(s.record, lab, layout, [])
+    done = subject_trial(s.record, s.record.trials[0], lab, layout, known=known, path="B01.xlsx")
+    assert [w for w in done.warnings if "implausible" in w] == \
+        [w for w in said if "sheet 'static'" in w]
 
 
 def _ends(rise_mm, length_mm=400.0, n=5):

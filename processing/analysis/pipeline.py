@@ -283,6 +283,7 @@ def subject_trial(record: SubjectRecord, trial: Trial, config: LabConfig, layout
         return out
     out.result, out.clean, out.failures = tr, markers, failures
     out.warnings.extend(tr.kinetics_warnings + tr.gait_warnings)
+    out.warnings.extend(posture_warnings(trial.name, markers, layout, config, path))
     return out
 
 
@@ -321,7 +322,6 @@ def process_subject(record: SubjectRecord, config: LabConfig, *, path: str = "")
             continue
         result.trials.append(done.result)
         clean[trial.name] = done.clean
-        result.warnings.extend(posture_warnings(trial.name, done.clean, layout, config, path))
         if gives_anthropometry(trial.name, config, have_one=source is not None):
             source = trial.name
     if source is not None:
