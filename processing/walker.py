@@ -42,6 +42,7 @@ PELVIS_CURVES = ("pelvis_tilt", "pelvis_obliquity", "pelvis_rotation")
 NORMAL_FOOT_OFF = 0.60        # the published curves' foot off, of the cycle
 SPREAD_SD = 0.25              # a subject's deviation from the mean: SDs of each harmonic's weight
 SPREAD_MAX = 0.35             # ... clipped, so a subject stays within 0.85 SD of the mean
+STRIDE_UNITS = (3.55, 3.9)    # the stride time in units of sqrt(leg length / g)
 SOLE_MM = ANKLE_HEIGHT_MM + HEEL_MM[1]     # the heel and toe markers' height on the floor
 
 
@@ -54,8 +55,9 @@ def walking_motion(time_s: np.ndarray, body: Segments, *, rng: np.random.Generat
                    ) -> tuple[Motion, Walk]:
     """A gait trial that walks like people (paper convention): each joint's angles are the
     published normative curves (:mod:`.normative`, Schwartz et al. 2008, free speed) plus a
-    subject's smooth deviation within 0.85 SD, over a stride of 1.0 to 1.2 s whose stance (foot
-    off at 59.5 to 62 % of the cycle) warps the published phase smoothly. The pelvis tilts,
+    subject's smooth deviation within 0.85 SD, over a stride of 3.55 to 3.9 sqrt(leg / g) (1.0
+    to 1.25 s) whose stance (foot off at 59.5 to 62 % of the cycle) warps the published phase
+    smoothly. The pelvis tilts,
     rises and falls and turns as published, and travels so that the foot in stance stays on the
     floor: its heel, rolling to its toe, is still while it carries the body alone, and the
     body's height keeps the lower of its heel and toe on the floor (both feet weighted in double
@@ -63,7 +65,10 @@ def walking_motion(time_s: np.ndarray, body: Segments, *, rng: np.random.Generat
     Each foot strikes at 0 % and comes off at the stance's end: the walk's true events."""
     t = np.asarray(time_s, dtype=float)
     n = len(t)
-    stride = float(rng.uniform(1.0, 1.2))
+    # dynamically similar walkers (Hof 1996): the stride in units of sqrt(leg / g), so a
+    # tall subject strides longer and every leg swings with like mass-normalised moments
+    leg_m = (body.femur + body.tibia + ANKLE_HEIGHT_MM) / 1000.0
+    stride = float(rng.uniform(*STRIDE_UNITS)) * float(np.sqrt(leg_m / 9.80665))
     stance = float(rng.uniform(0.595, 0.62))
     first = float(rng.uniform(0.15, 0.35))
     warp = (NORMAL_FOOT_OFF - stance) / np.sin(2 * np.pi * stance)
@@ -86,7 +91,8 @@ def walking_motion(time_s: np.ndarray, body: Segments, *, rng: np.random.Generat
         psi = phi + warp * np.sin(2 * np.pi * phi)          # the published phase
         for joint, names in WALK_CURVES.items():
             flex, add, rot = (value(m, psi) if m else np.zeros(n) for m in names)
-            angles[side + joint] = np.column_stack([flex, -add, rot])
+            # right-handed about the back-pointing z: the right foot goes out, the left in
+            angles[side + joint] = np.column_stack([flex, add if side == "L" else -add, rot])
         if side == "R":
             tilt, obliquity, turn = (value(m, psi) for m in PELVIS_CURVES)
         for j in range(int(np.floor((t[0] - t0) / stride)) - 1, int((t[-1] - t0) / stride) + 2):
@@ -144,6 +150,7 @@ def foot_points(poses: dict[str, tuple[np.ndarray, np.ndarray]], neutral: np.nda
 PLATE_SIZE_MM = (400.0, 600.0)           # across and along the walk
 PLATE_DEPTH_MM = 40.0                     # the sensor below the surface (C3D ORIGIN z)
 ANALOG_PER_FRAME = 10
+VPP_MM = 150.0                            # the reaction's aim above the hips
 COP_END = 0.85                            # of the stance: the centre of pressure at the forefoot
 
 
@@ -158,7 +165,7 @@ def stance_load(tau: np.ndarray, weight_n: float) -> tuple[np.ndarray, np.ndarra
     """A foot's vertical ground reaction over its stance, ``tau`` 0 to 1 (0 outside: the
     double hump of walking, 1.1 body weights at 25 and 75 %, 0.75 at mid-stance), and its free
     moment (N m) about the vertical. :func:`walking_plates` adds the shear that points the
-    reaction at the hips."""
+    reaction at a point above the hips."""
     on = (tau > 0) & (tau < 1)
     t = np.where(on, tau, 0.0)
     vertical = weight_n * (1.153 * np.sin(np.pi * t) + 0.403 * np.sin(3 * np.pi * t)) * on
@@ -170,7 +177,7 @@ def walking_plates(time_s: np.ndarray, walk: Walk, virt: dict, g: np.ndarray,
                    mass_kg: float, *, per_frame: int = ANALOG_PER_FRAME) -> tuple:
     """Two force plates in the walkway of a gait trial, under the first right stance wholly
     inside the trial and the next left one wholly past it, recording each foot's
-    :func:`stance_load` with the shear that points the reaction at the hips, at ``per_frame``
+    :func:`stance_load` with the shear that points the reaction above the hips, at ``per_frame``
     times the frame rate (type 2, the C3D manual's ORIGIN, in the lab's tilted floor: the load
     on each plate is exactly the reaction on its foot, reversed)."""
     from .numerics.plates import PlateGeometry, plate_load
@@ -218,10 +225,13 @@ def walking_plates(time_s: np.ndarray, walk: Walk, virt: dict, g: np.ndarray,
         tau = (ta - strike) / stance
         vertical, free = stance_load(tau, weight)
         cop = heel + cop_roll(np.clip(tau, 0, 1))[:, None] * (toe - heel)
-        # the reaction points from the centre of pressure at the hips, as a walker's does at
-        # its centre of mass (its shear is what that direction needs, braking then propulsive)
-        to_hips = hips - cop
-        shear = vertical * (to_hips @ fwd) / np.maximum(to_hips @ up, 1.0)
+        # along the walk, the reaction points from the centre of pressure at a point above the
+        # hips, as a walker's does at its virtual pivot (Maus et al. 2010): the hips' extensor
+        # moment in the loading response, their flexor moment in late stance; its shear is what
+        # that direction needs, braking then propulsive (the few per cent of body weight of
+        # lateral shear are left out)
+        to_aim = hips + VPP_MM * up - cop
+        shear = vertical * (to_aim @ fwd) / np.maximum(to_aim @ up, 1.0)
         reaction = vertical[:, None] * up + shear[:, None] * fwd
         load = -reaction                                         # the foot's push on the plate
         moment_c = np.cross(cop - centre, load) - (1000.0 * free)[:, None] * up

@@ -421,7 +421,9 @@ def test_a_sample_cohort_of_c3d_trials_has_kinetics_in_its_gait_trials(tmp_path)
     assert len(kin) == 1 + 101 and kin[0][first:first + 3] == [
         "LAnkle_moment_flexion_mean", "LAnkle_moment_flexion_sd", "LAnkle_moment_flexion_n"]
     n_col = kin[0].index("RKnee_power_n")
-    assert {r[n_col] for r in kin[1:]} == {1}                # one subject
+    # one subject, up to the cycle's end: its next strike lands off the plates, where the
+    # foot's load is unknown and its moments blank (docs/kinetics.md)
+    assert {r[n_col] for r in kin[1:98]} == {1}
     assert (out / "plots" / "kinetics_gait.png").stat().st_size > 10_000
 
 

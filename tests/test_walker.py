@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 from mocaplab.processing.analysis.pipeline import process_subject
+from mocaplab.processing.body import PLATES, Segments, pose_chain
 from mocaplab.processing.config import default_config
 from mocaplab.processing.normative import curve
 from mocaplab.processing.numerics.posture import segment_problems
 from mocaplab.processing.synthetic import make_subject
+from mocaplab.processing.walker import walking_motion
 
 SAGITTAL = (("Hip", "hip_flexion"), ("Knee", "knee_flexion"), ("Ankle", "ankle_dorsiflexion"))
 
@@ -123,13 +125,32 @@ def test_a_segment_no_person_has_is_named_by_its_length():
     assert "is 900 mm long, outside a person's 250 to 650 mm" in line
 
 
-def test_the_walkers_push_off_and_knee_powers_are_a_persons():
+def test_the_legs_mirror_each_other_in_the_pelvis():
+    """Each leg's ankle, seen in the pelvis and half a stride apart, is the other's mirror
+    image: the published adduction turns the right leg and the left one each inward (one
+    convention for both legs, right-handed about the lab's back-pointing axis, would carry both
+    feet to the same side, up to 15 cm apart from their mirror in the loading response)."""
+    t = np.arange(0.0, 4.0, 0.01)
+    motion, walk = walking_motion(t, Segments.from_height(170.0), rng=np.random.default_rng(4))
+    poses, virt = pose_chain(motion, Segments.from_height(170.0))
+    rp, op = poses["Pelvis"]
+    centre_x = PLATES["Pelvis"][0] / 2
+    lateral = {side: np.einsum("nij,ni->nj", rp, 0.5 * (virt[f"V{side}LAnkle"]
+                                                         + virt[f"V{side}MAnkle"]) - op)[:, 0]
+               - centre_x for side in ("L", "R")}
+    inside = t + walk.stride_s / 2 <= t[-1]
+    left_same_phase = np.interp(t[inside] + walk.stride_s / 2, t, lateral["L"])
+    assert np.max(np.abs(lateral["R"][inside] + left_same_phase)) < 2.0      # mm
+    assert np.ptp(lateral["R"]) > 20.0          # the leg does swing in and out
+
+
+def test_the_walkers_joint_powers_are_a_persons():
     """Over 20 walkers across two force plates (the batch's kinetics on the cycles a plate
-    measured): the ankle's push-off power peaks at 2.5 to 4.5 W/kg, and the knee's generation
-    peak lies inside the published mean +- 2 SD (Schwartz et al. 2008). (The hip's does not
-    yet: docs/gait.md.)"""
+    measured): the ankle's push-off power peaks at 2.5 to 4.5 W/kg, and the knee's and the hip's
+    generation peaks lie inside the published mean +- 2 SD at the published peak (Schwartz et
+    al. 2008)."""
     lab = default_config()
-    ankle, knee = [], []
+    ankle, knee, hip = [], [], []
     for seed in range(20):
         s = make_subject(f"K{seed:03d}", seed=seed, activities=("gait",), duration_s=6.0,
                          plates=True)
@@ -141,10 +162,14 @@ def test_the_walkers_push_off_and_knee_powers_are_a_persons():
                 p = k.cycle_curves[c, :, order.index(side + "Ankle"), 3]
                 if np.isfinite(p).any():
                     ankle.append(float(np.nanmax(p[40:70])))    # push-off: 40 to 70 %
-                    knee.append(float(np.nanmax(k.cycle_curves[c, :, order.index(side + "Knee"),
-                                                               3])))
+                    for joint, peaks in (("Knee", knee), ("Hip", hip)):
+                        peaks.append(float(np.nanmax(
+                            k.cycle_curves[c, :, order.index(side + joint), 3])))
     assert len(ankle) >= 30
     assert 2.5 <= min(ankle) and max(ankle) <= 4.5, (min(ankle), max(ankle))
-    n = curve("knee_power")
-    i = int(np.argmax(n.mean))
-    assert max(knee) <= n.mean[i] + 2 * n.sd[i], (max(knee), n.mean[i], n.sd[i])
+    for name, peaks in (("knee_power", knee), ("hip_power", hip)):
+        n = curve(name)
+        i = int(np.argmax(n.mean))
+        low, high = n.mean[i] - 2 * n.sd[i], n.mean[i] + 2 * n.sd[i]
+        assert low <= min(peaks) and max(peaks) <= high, (name, min(peaks), max(peaks), low,
+                                                          high)
