@@ -2,6 +2,7 @@
 tracker address without its scheme, a trial started while the link is not tracking, a tracker
 with no tools, a second recorder on a folder, names that are not the lab's."""
 
+import numpy as np
 import pytest
 
 from mocaplab.chain import Child
@@ -114,3 +115,36 @@ def test_a_landmark_captured_where_another_is_or_out_of_reach_is_refused(daemon)
     far = Capture("VRASIS", "Pelvis", (900.0, 600.0, 0.0), 10, 0.1)
     with pytest.raises(RequestError, match="1082 mm from the origin of Pelvis"):
         check_plausible(far, {}, Pointer(max_reach_mm=1000.0))
+
+
+def _pointer_frames(tips_mm: list[tuple[float, float, float]]):
+    """Frames of a pointer (identity rotation, its tip at -150 mm along y) over a still carrier
+    at the origin, the tip at each of ``tips_mm`` in turn."""
+    from mocaplab.acquisition.protocol.frame import BodyState, Frame
+
+    one = np.array([1.0, 0.0, 0.0, 0.0])
+    carrier = BodyState("RShank", 2, "visible", one, np.zeros(3), 0.1, 0, np.empty((0, 3)))
+    return [Frame(i, i / 60, i, i, (BodyState("Pointer", 1, "visible", one,
+                                              np.array(tip) + [0.0, 150.0, 0.0], 0.1, 0,
+                                              np.empty((0, 3))), carrier))
+            for i, tip in enumerate(tips_mm)]
+
+
+def test_a_capture_leaves_out_the_frames_before_the_tip_came_to_rest():
+    """Frames already on their way when the capture was asked show the pointer on the last
+    landmark (66 mm away, as the README's live test once met on a loaded machine): the rest
+    that follows is the capture, averaged over its own frames; a rest shorter than half the
+    window is refused, with how far the tip moved."""
+    from mocaplab.acquisition.services.daemon.landmarks import capture
+    from mocaplab.processing.config import Pointer
+    from mocaplab.shared.errors import NotStill
+
+    pointer = Pointer()
+    rest = [(10.0, 20.0 + 0.2 * (i % 2), 30.0) for i in range(20)]
+    got = capture(_pointer_frames([(76.0, 20.0, 30.0)] * 8 + rest), pointer, "VRMAnkle",
+                  "RShank")
+    assert got.frames == 20
+    assert np.allclose(got.xyz_mm, (10.0, 20.1, 30.0)) and got.spread_mm == pytest.approx(0.1)
+    with pytest.raises(NotStill, match=r"moved 3\d\.\d\d mm relative to RShank"):
+        capture(_pointer_frames([(76.0, 20.0, 30.0)] * 21 + rest), pointer, "VRMAnkle",
+                "RShank")

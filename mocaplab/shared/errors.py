@@ -19,6 +19,7 @@ single line and an exit status, a service logs it and lives on. Bad argument val
     ├── BusError                         a bus message or socket
     │   └── ControlTimeout
     ├── RequestError, RequestRefused, BadMessage      control requests and replies
+    │   └── NotStill (a RequestError)    a landmark's capture the pointer did not rest for
     ├── MessageError                     a browser's message to the dashboard
     └── Refused                          the simulated device's ERRORxx answer
 """
@@ -148,6 +149,11 @@ class RequestRefused(MocapError):
 
 class RequestError(MocapError, ValueError):
     """A request that cannot be carried out; the message says why, in one line."""
+
+
+class NotStill(RequestError):
+    """A landmark's capture in which the pointer's tip did not rest for half the window: a
+    longer window may still give it."""
 
 
 class BadMessage(MocapError, ValueError):

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from mocaplab.shared.errors import RequestError
+from mocaplab.shared.errors import NotStill, RequestError
 
 from ...bus import schema
 from ...bus.schema import (
@@ -272,7 +272,16 @@ class Commands:
                 pointer = p.config.pointer
                 t_start = time.monotonic_ns()
                 p.stopping.wait(pointer.still_s)
-                got = capture(p.recent.since(t_start), pointer, landmark, carrier)
+                # a tip that came to rest late is given up to a second window to rest in
+                give_up = time.monotonic() + pointer.still_s
+                while True:
+                    try:
+                        got = capture(p.recent.since(t_start), pointer, landmark, carrier)
+                        break
+                    except NotStill:
+                        if time.monotonic() >= give_up or p.stopping.is_set():
+                            raise
+                        p.stopping.wait(0.05)
                 check_plausible(got, p.landmarks.of(subject), pointer)
                 p.landmarks.add(subject, got)
                 p.events.post(LandmarkCaptured(

@@ -1,9 +1,12 @@
 """Landmarks for the daemon: the pointer's capture of one, and the landmarks and trial names a
 subject's workbook already holds.
 
-A capture is the pointer's tip expressed in its carrying body's frame, averaged over the still
-window; it is refused when the two bodies were not both seen in at least three frames, or when
-the tip moved relative to the body by more than the lab's tolerance (docs/live.md).
+A capture is the pointer's tip expressed in its carrying body's frame, averaged over the part
+of the still window in which the tip rested: the frames before it came to rest (a pointer still
+moving onto the landmark, or frames already on their way when the capture was asked) are left
+out, as long as the rest holds at least half the window's frames. It is refused when the two
+bodies were not both seen in at least three frames, or when the tip did not rest relative to
+the body within the lab's tolerance (docs/live.md).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 from mocaplab.processing.config import LabConfig, Pointer
 from mocaplab.processing.formats.names import parts_of, subject_workbook
 from mocaplab.processing.formats.workbook import read_subject_workbook, sheet_names
-from mocaplab.shared.errors import MocapError, RequestError
+from mocaplab.shared.errors import MocapError, NotStill, RequestError
 from mocaplab.shared.names import SUBJECT_SHEETS
 
 from ...bus.schema import CarriedLandmarks
@@ -52,9 +55,22 @@ def carrier_of(config: LabConfig, landmark: object) -> str:
     return carrier
 
 
+def resting_part(pts: np.ndarray, tolerance_mm: float) -> int:
+    """Where the longest run of points ``(n, 3)`` ending at the last begins whose every point
+    lies within ``tolerance_mm`` of their mean."""
+    start = len(pts) - 1
+    while start > 0:
+        part = pts[start - 1:]
+        if np.max(np.linalg.norm(part - part.mean(axis=0), axis=1)) > tolerance_mm:
+            break
+        start -= 1
+    return start
+
+
 def capture(window: Iterable[Frame], pointer: Pointer, landmark: str, carrier: str) -> Capture:
-    """The landmark's capture from the frames of the still window (raises
-    :class:`RequestError` when the window cannot give one)."""
+    """The landmark's capture from the frames of the still window, averaged over the part in
+    which the tip rested (raises :class:`NotStill` when that is less than half the window's
+    frames, :class:`RequestError` when the bodies were not seen)."""
     tip_local = np.asarray(pointer.tip_mm, dtype=float)
     local = []
     for f in window:
@@ -68,11 +84,13 @@ def capture(window: Iterable[Frame], pointer: Pointer, landmark: str, carrier: s
     if len(local) < 3:
         raise RequestError(f"the pointer ({pointer.name}) and {carrier} were not both visible "
                            f"during the {pointer.still_s:g} s window")
-    pts = np.array(local)
+    every = np.array(local)
+    pts = every[resting_part(every, pointer.tolerance_mm):]
+    if len(pts) < max(3, (len(every) + 1) // 2):
+        moved = float(np.max(np.linalg.norm(every - every.mean(axis=0), axis=1)))
+        raise NotStill(f"the pointer moved {moved:.2f} mm relative to {carrier} during the "
+                       f"capture (tolerance {pointer.tolerance_mm:g} mm); hold it still")
     spread = float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
-    if spread > pointer.tolerance_mm:
-        raise RequestError(f"the pointer moved {spread:.2f} mm relative to {carrier} during "
-                           f"the capture (tolerance {pointer.tolerance_mm:g} mm); hold it still")
     x, y, z = (float(v) for v in pts.mean(axis=0))
     return Capture(landmark, carrier, (x, y, z), len(pts), spread)
 

@@ -90,7 +90,7 @@ class Daemon:
         self._ready = threading.Event()
         self._closed = False
         self.config = self.settings.config or default_config()
-        self.recent = RecentFrames(int((self.config.pointer.still_s + 1.0) * 1e9))
+        self.recent = RecentFrames(int((2 * self.config.pointer.still_s + 1.0) * 1e9))
         self.books = SubjectBooks(self.settings, self.config)
         self.landmarks = SessionLandmarks(self.books, tracker.set_landmarks)
         self.reports = SubscriberReports()

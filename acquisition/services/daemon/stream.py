@@ -41,7 +41,7 @@ def give_sinks(sinks: list, frames: list) -> None:
 
 
 class RecentFrames:
-    """The last frames, for digitisation: the still window and a second more (``span_ns``), as
+    """The last frames, for digitisation: two still windows and a second more (``span_ns``), as
     the blocks they came in (arrays: nothing for the garbage collector to walk)."""
 
     def __init__(self, span_ns: int) -> None:
