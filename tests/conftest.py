@@ -80,8 +80,21 @@ def _tracked_init(self, *args, **kwargs):
 zmq.Context.__init__ = _tracked_init
 LEAK_GRACE_S = 5.0    # a thread that is ending is given this long to end
 # Threads a library starts once for the life of the process, not for one piece of work (Dask
-# distributed's offload executor, which its clients use and no client owns).
+# distributed's offload executor, which its clients use and no client owns; pyzmq's garbage
+# collector of zero-copy sends, a thread and a context of its own, started by the first such
+# send in the process, whichever test makes it)
 PROCESS_THREADS = ("Dask-Offload",)
+
+
+def _process_wide(thread: threading.Thread) -> bool:
+    return thread.name.startswith(PROCESS_THREADS) or type(thread).__name__ == \
+        "GarbageCollectorThread"
+
+
+def _zmq_gc_context():
+    from zmq.utils.garbage import gc
+
+    return getattr(gc, "_context", None)
 
 
 def _open_sockets() -> set:
@@ -97,12 +110,13 @@ def no_leaks():
     sockets_before = _open_sockets()
     yield
     new_threads = [t for t in threading.enumerate() if t not in threads_before
-                   and not t.name.startswith(PROCESS_THREADS)]
+                   and not _process_wide(t)]
     for t in new_threads:
         t.join(LEAK_GRACE_S)          # waits on the thread's end, returns at once if it ended
     leaked = [t for t in new_threads if t.is_alive()]
     assert not leaked, f"test leaked threads: {leaked}"
-    contexts = [c for c in _CONTEXTS if not c.closed and c not in contexts_before]
+    contexts = [c for c in _CONTEXTS if not c.closed and c not in contexts_before
+                and c is not _zmq_gc_context()]
     assert not contexts, f"test left {len(contexts)} ZeroMQ context(s) open"
     sockets = _open_sockets() - sockets_before
     assert not sockets, f"test left ZeroMQ sockets open: {[s.type for s in sockets]}"

@@ -149,7 +149,9 @@ def test_ndicapy_finds_and_reads_the_aurora_sensors(scenes, tmp_path):
 
 
 def check_frames(blocks, device, sensors, atol: float) -> int:
-    """Every frame's lab bodies carry the sensors' positions as their markers; the count."""
+    """Every frame's lab bodies carry the sensors' positions as their markers, to ``atol`` and
+    the float32 they pass through (half a float32 step: 2.4e-4 mm past 4,096 mm, where
+    -4097.4019 once came for -4097.4021); the count."""
     n = 0
     for block in blocks:
         assert block.layout.names == KNEE
@@ -157,7 +159,7 @@ def check_frames(blocks, device, sensors, atol: float) -> int:
             k = device.replay.frame_index(f.frame_number)
             xyz = np.concatenate([b.markers_mm for b in f.bodies])
             np.testing.assert_array_equal(np.isnan(xyz), np.isnan(sensors.translation_mm[k]))
-            np.testing.assert_allclose(xyz, sensors.translation_mm[k], atol=atol, rtol=0)
+            np.testing.assert_allclose(xyz, sensors.translation_mm[k], atol=atol, rtol=2.0**-24)
             assert not any(b.visible for b in f.bodies)     # no 6-DOF sensor poses them
             n += 1
     return n

@@ -54,7 +54,9 @@ def record_a_trial(control: str, recorder: Child, name: str) -> dict:
         assert time.monotonic() < deadline
         time.sleep(0.05)
     assert ask(control, {"cmd": "stop_trial"})["ok"]
-    return recorder.wait_announcement("saved", WAIT_S, trial=name)
+    # saved, or saved without kinematics if its frames fell in the built-in walk's gap of a
+    # frame-defining marker (RFA): its frames are in the workbook either way
+    return recorder.wait_announcement(("saved", "failed"), WAIT_S, trial=name)
 
 
 def stop_all(*children: Child) -> dict[str, int]:
