@@ -142,3 +142,12 @@ def pytest_runtest_protocol(item, nextitem):
     finally:
         for (owner, name), value in zip(patched, saved):
             setattr(owner, name, value)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The modules that start processes first, each test of them a second to a minute of a
+    worker's time, and the fast in-process modules after them: the parallel workers start the
+    long tests early and share out the short ones at the end, instead of one worker finishing
+    a long test alone while the others wait. Within a module the order is as written."""
+    slow = {item.module for item in items if item.get_closest_marker("processes") is not None}
+    items.sort(key=lambda item: item.module not in slow)

@@ -127,16 +127,16 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
     # The pool's manager thread is left to see its workers gone and close its pipes now: were it
     # still closing them when the interpreter exits, the exit's wake-up of that thread could
     # write to a pipe just closed ("Exception ignored ... Bad file descriptor" after Ctrl-C).
-    # On a loaded machine 2 s were not always enough (seen once in the suite): wait longer,
-    # and if the thread is still closing, take its wake-up off the exit's list (CPython 3.11
-    # checks the pipe is open, then writes, without a lock between the two)
+    # On a loaded machine neither 2 s nor 10 s were always enough (each seen once in the
+    # suite), so its wake-up is taken off the exit's list whatever the thread's state (CPython
+    # 3.11 checks the pipe is open, then writes, without a lock between the two): a killed
+    # pool's thread needs no wake-up, its workers' ends wake it
     manager = getattr(pool, "_executor_manager_thread", None)
     if manager is not None:
-        manager.join(timeout=10.0)
-        if manager.is_alive():
-            import concurrent.futures.process as futures_process
+        import concurrent.futures.process as futures_process
 
-            getattr(futures_process, "_threads_wakeups", {}).pop(manager, None)
+        getattr(futures_process, "_threads_wakeups", {}).pop(manager, None)
+        manager.join(timeout=10.0)
 
 
 def _settle(outcomes: list[SubjectOutcome], out: Path) -> None:
