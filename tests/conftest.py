@@ -144,10 +144,24 @@ def pytest_runtest_protocol(item, nextitem):
             setattr(owner, name, value)
 
 
-def pytest_collection_modifyitems(session, config, items):
-    """The modules that start processes first, each test of them a second to a minute of a
-    worker's time, and the fast in-process modules after them: the parallel workers start the
-    long tests early and share out the short ones at the end, instead of one worker finishing
-    a long test alone while the others wait. Within a module the order is as written."""
-    slow = {item.module for item in items if item.get_closest_marker("processes") is not None}
-    items.sort(key=lambda item: item.module not in slow)
+
+def pytest_collection_modifyitems(config, items):
+    """The tests that use one of their module's module-wide fixtures are one group for the
+    parallel workers (``--dist loadgroup``, pyproject.toml): the fixture is set up once, on the
+    worker that runs them all, not again on each worker that ran one of them (the demo's, a
+    whole demo, was set up twice; the local Dask cluster's four times). Other tests are shared
+    out one at a time."""
+    for item in items:
+        module = item.nodeid.split("::")[0]
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(d.scope == "module" and d.baseid == module for ds in defs for d in ds):
+            item.add_marker(pytest.mark.xdist_group(module))
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: two workers a core. Many tests wait on real time (a replay at its frame
+    rate, a tracker's outage, a browser's page) with their core idle; more workers fill it. On
+    a 2-core machine the suite took 362 to 374 s with two workers, 311 s with three, 290 s with
+    four (the README's Tests)."""
+    return 2 * (os.cpu_count() or 1)

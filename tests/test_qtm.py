@@ -616,7 +616,7 @@ def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: 
 
     from mocaplab.chain import Chain
 
-    from helpers import frames
+    from helpers import frames, receive
     from helpers import request_to as control_request
 
     names = list(default_config().body_markers)
@@ -634,7 +634,10 @@ def record_from_qtm(run, subject: str, measurements, *, next_first, whole_pass: 
                     server.stop()
                     server = QtmServer(scene, names, host, port, first_frame=first).start()
                     firsts.append(first)
-                    frames(chain.bus, 1, context=ctx)     # the daemon has QTM again
+                    # the daemon has QTM again: a frame of the new measurement (the last of
+                    # the old one may still be on their way, on a loaded machine)
+                    receive(chain.bus, context=ctx,
+                            until=lambda m, first=first: m.frame.frame_number >= first)
                 answer = {}
                 for _ in range(100):                      # until the daemon's link is up
                     answer = control_request(ctx, chain.control, {
