@@ -98,7 +98,8 @@ def _zmq_gc_context():
 
 
 def _open_sockets() -> set:
-    return {s for c in list(_CONTEXTS) if not c.closed for s in list(c._sockets) if not s.closed}
+    return {s for c in list(_CONTEXTS) if not c.closed and c is not _zmq_gc_context()
+            for s in list(c._sockets) if not s.closed}
 
 
 @pytest.fixture(autouse=True)
