@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from mocaplab.shared.errors import NotStill, RequestError
+from mocaplab.shared.errors import RequestError
 
 from ...bus import schema
 from ...bus.schema import (
@@ -52,7 +52,13 @@ from ...bus.schema import (
     TrialStopped,
 )
 from .eventstream import EventStream
-from .landmarks import SessionLandmarks, SubjectBooks, capture, carrier_of, check_plausible
+from .landmarks import (
+    SessionLandmarks,
+    SubjectBooks,
+    capture_at_rest,
+    carrier_of,
+    check_plausible,
+)
 from .subscribers import SubscriberReports
 from .trials import DISK, ActiveTrial, TrialBook
 
@@ -270,18 +276,8 @@ class Commands:
         def job() -> Digitized:
             try:
                 pointer = p.config.pointer
-                t_start = time.monotonic_ns()
-                p.stopping.wait(pointer.still_s)
-                # a tip that came to rest late is given up to a second window to rest in
-                give_up = time.monotonic() + pointer.still_s
-                while True:
-                    try:
-                        got = capture(p.recent.since(t_start), pointer, landmark, carrier)
-                        break
-                    except NotStill:
-                        if time.monotonic() >= give_up or p.stopping.is_set():
-                            raise
-                        p.stopping.wait(0.05)
+                got = capture_at_rest(p.recent.since, time.monotonic_ns(), p.stopping, pointer,
+                                      landmark, carrier)
                 check_plausible(got, p.landmarks.of(subject), pointer)
                 p.landmarks.add(subject, got)
                 p.events.post(LandmarkCaptured(

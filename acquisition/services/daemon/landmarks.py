@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,13 +56,20 @@ def carrier_of(config: LabConfig, landmark: object) -> str:
     return carrier
 
 
+def _spread(pts: np.ndarray) -> float:
+    """How far the farthest of the points ``(n, 3)`` lies from their mean."""
+    return float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
+
+
 def resting_part(pts: np.ndarray, tolerance_mm: float) -> int:
     """Where the longest run of points ``(n, 3)`` ending at the last begins whose every point
-    lies within ``tolerance_mm`` of their mean."""
+    lies within ``tolerance_mm`` of their mean (0 at once for a window all at rest, the usual
+    capture, without trying each shorter run first)."""
+    if _spread(pts) <= tolerance_mm:
+        return 0
     start = len(pts) - 1
     while start > 0:
-        part = pts[start - 1:]
-        if np.max(np.linalg.norm(part - part.mean(axis=0), axis=1)) > tolerance_mm:
+        if _spread(pts[start - 1:]) > tolerance_mm:
             break
         start -= 1
     return start
@@ -87,12 +95,27 @@ def capture(window: Iterable[Frame], pointer: Pointer, landmark: str, carrier: s
     every = np.array(local)
     pts = every[resting_part(every, pointer.tolerance_mm):]
     if len(pts) < max(3, (len(every) + 1) // 2):
-        moved = float(np.max(np.linalg.norm(every - every.mean(axis=0), axis=1)))
-        raise NotStill(f"the pointer moved {moved:.2f} mm relative to {carrier} during the "
+        raise NotStill(f"the pointer moved {_spread(every):.2f} mm relative to {carrier} during the "
                        f"capture (tolerance {pointer.tolerance_mm:g} mm); hold it still")
-    spread = float(np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
     x, y, z = (float(v) for v in pts.mean(axis=0))
-    return Capture(landmark, carrier, (x, y, z), len(pts), spread)
+    return Capture(landmark, carrier, (x, y, z), len(pts), _spread(pts))
+
+
+def capture_at_rest(frames_since: Callable[[int], Iterable[Frame]], since_ns: int,
+                    stopping: threading.Event, pointer: Pointer, landmark: str, carrier: str
+                    ) -> Capture:
+    """The capture of the frames received from ``since_ns`` (host monotonic clock), once the
+    still window is over; a tip that came to rest late (:class:`NotStill`) is given up to one
+    window more to rest in. ``stopping`` set ends the wait."""
+    stopping.wait(pointer.still_s)
+    give_up = time.monotonic() + pointer.still_s
+    while True:
+        try:
+            return capture(frames_since(since_ns), pointer, landmark, carrier)
+        except NotStill:
+            if time.monotonic() >= give_up or stopping.is_set():
+                raise
+            stopping.wait(0.05)
 
 
 def check_plausible(captured: Capture, others: Landmarks, pointer: Pointer) -> None:
