@@ -351,3 +351,11 @@ def wait_for(condition, what: str, timeout_s: float = 30.0):
             return got
         time.sleep(0.01)
     raise AssertionError(f"not {what} within {timeout_s:g} s")
+
+
+def trial_written(recorder, timeout_s: float, **match) -> dict:
+    """A recorder process's announcement (``--json-events``) that a trial is in its workbook:
+    ``saved``, or ``failed`` when it has no kinematics (a short trial of the simulator's
+    built-in walk can fall in its gap of a frame-defining marker, RFA); its frames are written
+    either way."""
+    return recorder.wait_announcement(("saved", "failed"), timeout_s, **match)

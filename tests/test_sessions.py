@@ -19,7 +19,7 @@ from mocaplab.processing.config import default_config
 from mocaplab.processing.formats.workbook import read_subject_workbook
 
 from helpers import control_request as request
-from helpers import frames, frames_of, running_recorder
+from helpers import frames, frames_of, running_recorder, trial_written
 from helpers import request_to as control_request
 
 
@@ -103,9 +103,7 @@ def test_a_daemon_killed_mid_trial_leaves_the_trial_saved_with_its_reason(tmp_pa
             assert answer["ok"]
             seen = frames(chain.bus, 60, context=ctx)
             os.kill(chain.children["acquire"].pid, signal.SIGKILL)
-            # saved (without kinematics if its frames fell in the built-in walk's RFA gap)
-            saved = chain.children["record"].wait_announcement(("saved", "failed"), 60,
-                                                               subject="K9", trial="run01")
+            saved = trial_written(chain.children["record"], 60, subject="K9", trial="run01")
     finally:
         ctx.term()
     book = read_subject_workbook(saved["path"])

@@ -15,6 +15,7 @@ from mocaplab.chain import Child
 from mocaplab.shared.addresses import LOOPBACK_ANY
 
 from helpers import request_to as request
+from helpers import trial_written
 
 pytestmark = pytest.mark.processes
 
@@ -54,9 +55,7 @@ def record_a_trial(control: str, recorder: Child, name: str) -> dict:
         assert time.monotonic() < deadline
         time.sleep(0.05)
     assert ask(control, {"cmd": "stop_trial"})["ok"]
-    # saved, or saved without kinematics if its frames fell in the built-in walk's gap of a
-    # frame-defining marker (RFA): its frames are in the workbook either way
-    return recorder.wait_announcement(("saved", "failed"), WAIT_S, trial=name)
+    return trial_written(recorder, WAIT_S, trial=name)
 
 
 def stop_all(*children: Child) -> dict[str, int]:

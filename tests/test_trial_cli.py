@@ -12,7 +12,7 @@ import pytest
 from mocaplab.chain import Chain
 
 from helpers import control_request as request
-from helpers import loop_daemon
+from helpers import loop_daemon, trial_written
 
 
 def _workbook_with(folder, subject, names):
@@ -89,10 +89,7 @@ def test_trials_from_the_command_line(tmp_path):
         _some_frames(chain)       # a trial stopped at once on a loaded machine held no frame
         stop = _mocaplab("trial", "stop", *control)
         assert stop.returncode == 0 and stop.stdout.startswith("stopped S01 static: frames ")
-        # saved, or saved without kinematics when its few frames fell in the built-in walk's
-        # gap of a frame-defining marker (RFA): the frames are in the workbook either way
-        chain.children["record"].wait_announcement(("saved", "failed"), 60, subject="S01",
-                                                   trial="static")
+        trial_written(chain.children["record"], 60, subject="S01", trial="static")
         second = _mocaplab("trial", "next", "S01", *control)
         assert second.returncode == 0 and second.stdout.strip() == "recording S01 squat01"
         status = _mocaplab("status", "--subject", "S01", *control)
