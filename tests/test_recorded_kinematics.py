@@ -102,7 +102,7 @@ def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon,
     from mocaplab.processing.analysis.pipeline import MIN_FRAMES
 
     from helpers import control_request as request
-    from helpers import frames, receive, running_recorder
+    from helpers import frames, running_recorder
 
     events = Subscriber(daemon.publisher.endpoint, (TOPIC_EVENT, b"status."), context=daemon.context)
     ended = ("trial_saved", "trial_failed")
@@ -112,12 +112,7 @@ def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon,
             assert request(daemon, {"cmd": "start_trial", "subject": "F01", "trial": "squat01"})["ok"]
             start = events.receive_until(lambda m: m.header.get("event") == "trial_start", 30)
             assert start is not None
-            # the trial's first frame (device frame numbers skip on a loaded machine: a stop at
-            # after_frame + 1 could come before any frame of the trial, which then had none)
-            (first,) = receive(daemon.publisher.endpoint, context=daemon.context,
-                               until=lambda m: m.frame.frame_number > start.header["after_frame"])
-            assert request(daemon, {"cmd": "stop_trial",
-                                    "at_frame": first.frame.frame_number})["ok"]
+            assert request(daemon, {"cmd": "stop_trial", "at_frame": start.header["after_frame"] + 1})["ok"]
             said = events.receive_until(lambda m: m.header.get("event") in ended, 30)
             assert said is not None and said.header["event"] == "trial_failed", said
             assert "sheet 'squat01'" in said.header["reason"] and "frame(s)" in said.header["reason"]
