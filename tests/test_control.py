@@ -138,6 +138,26 @@ def test_a_scheduled_stop_falls_before_the_first_frame_past_it():
     assert book.current is None
 
 
+def test_a_trial_cut_at_a_frame_past_ends_at_its_last_frame_not_above():
+    """The stream's record of an open trial's frames: a stop at a frame already past ends the
+    trial at the last frame numbered at most it (skipped numbers and a tracker's restart of
+    its numbering included), and the bus sequence number of that frame."""
+    import numpy as np
+
+    from mocaplab.acquisition.services.daemon.stream import TrialFrames
+
+    held = TrialFrames(after_seq=100)            # frames 101, 102, ... on the bus
+    assert held.cut(None) == (100, None, None) and held.cut(5) == (100, None, None)
+    held.add(np.array([10, 11, 13]))             # 12 skipped
+    held.add(np.array([14, 15]))
+    held.add(np.array([1, 2]))                   # the tracker restarted its numbering
+    assert held.cut(None) == (107, 10, 2)
+    assert held.cut(12) == (102, 10, 11)         # 13 is past 12: the trial ends at 11
+    assert held.cut(14) == (104, 10, 14)
+    assert held.cut(9) == (100, None, None)      # before its first frame: it holds none
+    assert held.cut(99) == (107, 10, 2)
+
+
 def test_refusals_are_kept_by_cause():
     book = TrialBook()
     book.refuse(DISK, "only 5 MB free for the journal in /data")

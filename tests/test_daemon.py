@@ -1,6 +1,7 @@
 """The acquisition daemon against the simulator's device: frames on the bus and in the journal,
 trials as events, every control mistake refused with a reason."""
 
+import dataclasses
 import json
 import time
 
@@ -296,7 +297,8 @@ def test_sigint_stops_the_daemon_cleanly_in_every_state(tmp_path, state):
 
 def test_a_stop_at_a_frame_ends_the_trial_exactly_there(daemon):
     """``stop_trial`` with ``at_frame``: the trial holds every frame up to that number and none
-    after it, however late the request is answered; a frame already past stops at once; a bad
+    after it, however late the request is answered; a frame already past stops at once, the
+    trial ending at that frame all the same (before its first frame: it holds none); a bad
     number is refused."""
     bus = daemon.publisher.endpoint
     assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait01"})["ok"]
@@ -326,19 +328,33 @@ def test_a_stop_at_a_frame_ends_the_trial_exactly_there(daemon):
         refused = request(daemon, {"cmd": "stop_trial", "at_frame": bad})
         assert not refused["ok"]
     assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait03"})["ok"]
-    frames(bus, 5, context=daemon.context)
-    past = request(daemon, {"cmd": "stop_trial", "at_frame": 0})     # long past: now
-    assert past["ok"] and past["scheduled"] is False and past["last_frame"] is not None
+    got = [f.frame_number for f in frames(bus, 5, context=daemon.context)]
+    past = request(daemon, {"cmd": "stop_trial", "at_frame": got[2]})   # passed: now, cut there
+    assert past["ok"] and past["scheduled"] is False
+    assert past["first_frame"] <= got[0] and past["last_frame"] == got[2]
+    assert request(daemon, {"cmd": "start_trial", "subject": "T1", "trial": "gait04"})["ok"]
+    frames(bus, 2, context=daemon.context)
+    before = request(daemon, {"cmd": "stop_trial", "at_frame": 0})   # before the trial began
+    assert before["ok"] and before["scheduled"] is False
+    assert before["first_frame"] is None and before["last_frame"] is None
 
 
 class TenAtATime(Tracker):
-    """A tracker whose frames come ten at a time, as from a fast tracker's stream."""
+    """A tracker whose frames come ten at a time, numbered one after another, as from a fast
+    tracker's stream (renumbered: a simulator polled slowly on a loaded machine skips numbers,
+    which could put a block's end exactly where the test means to stop inside one)."""
+
+    number = 0
 
     def read_blocks(self, **kw):
         got = []
         while len(got) < 10:
             got += [f for block in super().read_blocks(**kw) for f in block.frames()]
-        return FrameBlock.of(got)
+        renumbered = []
+        for f in got:
+            self.number += 1
+            renumbered.append(dataclasses.replace(f, frame_number=self.number))
+        return FrameBlock.of(renumbered)
 
 
 def test_a_stop_inside_a_block_of_frames_splits_it_there(tmp_path):

@@ -93,18 +93,19 @@ def test_a_trial_without_kinematics_is_said_failed_with_its_reason(tmp_path):
 
 
 def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon, tmp_path):
-    """Live: a trial of a frame or two (stopped at the frame after the one its start event
-    follows, so it holds fewer than the kinematics' minimum however late the stop is answered:
-    a stop already past ends it at once) is saved, but the daemon publishes ``trial_failed``
-    with the batch's reason, not ``trial_saved``; the next trial, whole, is ``trial_saved``."""
-    from mocaplab.acquisition.bus.messages import TOPIC_EVENT
+    """Live: a trial of one frame (stopped at its first frame, which has passed when the stop
+    comes: the trial ends there all the same) is saved, but the daemon publishes
+    ``trial_failed`` with the batch's reason, not ``trial_saved``; the next trial, whole, is
+    ``trial_saved``; one stopped before its first frame writes nothing and is ``trial_failed``
+    of 0 frames."""
+    from mocaplab.acquisition.bus.messages import TOPIC_EVENT, TOPIC_FRAME
     from mocaplab.acquisition.bus.sockets import Subscriber
-    from mocaplab.processing.analysis.pipeline import MIN_FRAMES
 
     from helpers import control_request as request
     from helpers import frames, running_recorder
 
-    events = Subscriber(daemon.publisher.endpoint, (TOPIC_EVENT, b"status."), context=daemon.context)
+    events = Subscriber(daemon.publisher.endpoint, (TOPIC_EVENT, TOPIC_FRAME, b"status."),
+                        context=daemon.context)
     ended = ("trial_saved", "trial_failed")
     try:
         assert events.receive(timeout_s=10) is not None                     # subscribed
@@ -112,11 +113,14 @@ def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon,
             assert request(daemon, {"cmd": "start_trial", "subject": "F01", "trial": "squat01"})["ok"]
             start = events.receive_until(lambda m: m.header.get("event") == "trial_start", 30)
             assert start is not None
-            assert request(daemon, {"cmd": "stop_trial", "at_frame": start.header["after_frame"] + 1})["ok"]
+            first = events.receive_until(lambda m: m.topic == TOPIC_FRAME, 30)
+            at = first.frame.frame_number                   # published: the stop comes after
+            stopped = request(daemon, {"cmd": "stop_trial", "at_frame": at})
+            assert stopped["ok"] and stopped["first_frame"] == stopped["last_frame"] == at
             said = events.receive_until(lambda m: m.header.get("event") in ended, 30)
             assert said is not None and said.header["event"] == "trial_failed", said
             assert "sheet 'squat01'" in said.header["reason"] and "frame(s)" in said.header["reason"]
-            assert said.header["frames"] < MIN_FRAMES
+            assert said.header["frames"] == 1
             rec.saved_count(1)
             assert request(daemon, {"cmd": "start_trial", "subject": "F01", "trial": "squat02"})["ok"]
             frames(daemon.publisher.endpoint, 30, context=daemon.context)
@@ -124,7 +128,16 @@ def test_a_live_trial_without_kinematics_is_announced_failed_never_saved(daemon,
             said = events.receive_until(lambda m: m.header.get("event") in ended, 30)
             assert said is not None and said.header["event"] == "trial_saved", said
             assert said.header["trial"] == "squat02"
+            # stopped before its first frame: nothing to write, and said so to whoever waits
+            assert request(daemon, {"cmd": "start_trial", "subject": "F01", "trial": "squat03"})["ok"]
+            empty = request(daemon, {"cmd": "stop_trial", "at_frame": 0})
+            assert empty["ok"] and empty["last_frame"] is None
+            said = events.receive_until(lambda m: m.header.get("event") in ended, 30)
+            assert said is not None and said.header["event"] == "trial_failed", said
+            assert said.header["trial"] == "squat03" and said.header["frames"] == 0
+            assert said.header["reason"] == "holds no frame; nothing written"
     finally:
         events.close()
+    assert "squat03" not in workbook_cells(tmp_path / "out" / "F01.xlsx")
     assert "squat01" in workbook_cells(tmp_path / "out" / "F01.xlsx")
     assert list(workbook_cells(tmp_path / "out" / "F01_kinematics.xlsx"))[0] == "squat02"

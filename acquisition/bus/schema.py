@@ -208,7 +208,8 @@ class Events(Request, frozen=True, tag=ControlCommand.EVENTS.value):
 
 class Saved(Request, frozen=True, tag=ControlCommand.SAVED.value):
     """A recorder's word that trial ``trial`` of ``subject`` is in its workbooks, its
-    ``frames`` with it; ``kinematics_error`` says why its kinematics could not be had."""
+    ``frames`` with it; ``kinematics_error`` says why its kinematics could not be had (or, with
+    ``frames`` 0, why nothing was written)."""
 
     subject: str
     trial: str
@@ -442,11 +443,14 @@ class TrialStart(BusEvent, frozen=True, tag=EventName.TRIAL_START.value):
 
 class TrialStop(BusEvent, frozen=True, tag=EventName.TRIAL_STOP.value):
     """A trial ended: by a stop request, or with why (``reason``); its first and last frames
-    (None when it held none)."""
+    (None when it held none). ``at_frame``: the stop asked for the last frame numbered at most
+    that and came when it had passed; the trial ends there, and ``frame_seq`` and
+    ``after_frame`` name its last frame, not the last one published before the event."""
 
     trial: str
     t_wall_ns: Whole
     reason: str | None = None
+    at_frame: Whole | None = None
     first_frame: int | None = None
     last_frame: int | None = None
 
@@ -459,7 +463,8 @@ class TrialSaved(BusEvent, frozen=True, tag=EventName.TRIAL_SAVED.value):
 
 
 class TrialFailed(BusEvent, frozen=True, tag=EventName.TRIAL_FAILED.value):
-    """A recorder has the trial's frames in its workbooks but no kinematics, and why."""
+    """A recorder has the trial's frames in its workbooks but no kinematics, and why; or, with
+    ``frames`` 0, the trial held no frame and nothing was written."""
 
     trial: str
     frames: int

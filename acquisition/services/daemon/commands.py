@@ -67,10 +67,12 @@ log = logging.getLogger(__name__)
 Job = Callable[[], ControlReply]             # the slow part of a request, run off the control thread
 
 
-def stop_event(trial: ActiveTrial, reason: str | None = None) -> TrialStop:
-    """The ``trial_stop`` event of ``trial`` (with why it ended, if not by a stop request)."""
+def stop_event(trial: ActiveTrial, reason: str | None = None, *,
+               at_frame: int | None = None) -> TrialStop:
+    """The ``trial_stop`` event of ``trial`` (with why it ended, if not by a stop request; with
+    the frame it ends at, for a stop at a frame already past)."""
     return TrialStop(subject=trial.subject, trial=trial.name, t_wall_ns=time.time_ns(),
-                     reason=reason)
+                     reason=reason, at_frame=at_frame)
 
 
 @dataclass(frozen=True)
@@ -180,7 +182,8 @@ class Commands:
                                     at_frame=req.at_frame)
         else:
             trial = p.trials.stop()
-        emitted = p.events.post(stop_event(trial), wait_s=self.STOP_REPLY_S)
+        emitted = p.events.post(stop_event(trial, at_frame=req.at_frame),
+                                wait_s=self.STOP_REPLY_S)
         first = last = None
         if isinstance(emitted, TrialStop):
             first, last = emitted.first_frame, emitted.last_frame

@@ -3,7 +3,7 @@ journaled, then published, under one lock, so events go out before the next fram
 holds exactly the frames published between its start and stop events.
 
 :class:`Stream` is the one owner of what goes out: the publisher, the journal, whether a trial
-is open and its first frame, the last frame, the frame counters, and the recent frames kept for
+is open and the frame numbers it holds, the last frame, the frame counters, and the recent frames kept for
 digitising. The reader thread hands it each block read; the stream keeper its idle ticks; the
 daemon reads its figures for the status."""
 
@@ -15,6 +15,8 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 from ...bus import schema
 from ...bus.journal import JournalWriter
@@ -69,6 +71,32 @@ class RecentFrames:
                 for f in block.frames() if f.t_host_ns >= since_ns]
 
 
+class TrialFrames:
+    """The device numbers of the frames an open trial holds, in the order published (8 bytes a
+    frame, in chunks), after bus sequence number ``after_seq``: where a stop at a frame already
+    past cuts it."""
+
+    def __init__(self, after_seq: int) -> None:
+        self.after_seq = after_seq
+        self._chunks: list[np.ndarray] = []
+
+    def add(self, numbers: np.ndarray) -> None:
+        self._chunks.append(np.array(numbers, dtype=np.int64))
+
+    def cut(self, at_frame: int | None) -> tuple[int, int | None, int | None]:
+        """Where the trial ends when its last frame is numbered at most ``at_frame`` (None: all
+        it holds): the bus sequence number of its last frame (``after_seq`` when it holds none),
+        its first and last device numbers (None when none)."""
+        numbers = np.concatenate(self._chunks) if self._chunks else np.empty(0, dtype=np.int64)
+        held = len(numbers)
+        if at_frame is not None:
+            past = np.flatnonzero(numbers > at_frame)
+            held = int(past[0]) if len(past) else held
+        if not held:
+            return self.after_seq, None, None
+        return self.after_seq + held, int(numbers[0]), int(numbers[held - 1])
+
+
 class Stream:
     """What goes out, in order (see the module's doc). ``frame_sinks`` are given each frame
     after it is out (LSL); ``recent`` keeps the last frames."""
@@ -85,8 +113,7 @@ class Stream:
         self.frame_sinks = frame_sinks
         self._lock = threading.Lock()
         self._closed = False                  # the journal is closed: nothing more goes out
-        self._trial_open = False              # between trial_start and trial_stop
-        self._trial_first: int | None = None  # the open trial's first frame
+        self._trial: TrialFrames | None = None    # between trial_start and trial_stop
         self.last_frame: int | None = None
         self.frames = 0
         self.journal_errors = 0
@@ -139,7 +166,7 @@ class Stream:
     def _frames(self, block: FrameBlock) -> None:
         """Frames read together out as one message: split where a scheduled stop falls inside
         them, the stop published between the two parts."""
-        due = self.trials.due(block.frame_number) if self._trial_open else None
+        due = self.trials.due(block.frame_number) if self._trial is not None else None
         if due is not None:                     # the scheduled stop: before the first past it
             first_past, trial = due
             if first_past:
@@ -154,8 +181,8 @@ class Stream:
         self.frames += n
         self.last_frame = int(block.frame_number[-1])
         self.recent.add(block)
-        if self._trial_open and self._trial_first is None:
-            self._trial_first = int(block.frame_number[0])
+        if self._trial is not None:
+            self._trial.add(block.frame_number)
         self._emit(encode_frames(block, self.publisher.next_seq(TOPIC_FRAME, n)))
         if self.frame_sinks:                     # LSL: after the bus, never in its way
             give_sinks(self.frame_sinks, block.frames())
@@ -165,23 +192,28 @@ class Stream:
         before it (``frame_seq``, ``after_frame``) and the journal that holds them. A trial holds
         exactly the frames published between its start and stop events, so its boundaries are
         decided here, in stream order: ``trial_stop`` carries the trial's ``first_frame`` and
-        ``last_frame`` (None when it holds no frame), and so does the reply to ``stop_trial``."""
+        ``last_frame`` (None when it holds no frame), and so does the reply to ``stop_trial``.
+        A stop at a frame already past (``at_frame``) ends the trial there: its ``frame_seq``
+        and ``after_frame`` are the trial's last frame, not the last published."""
         for event, waiter in self.events.waiting():
             self._event_out(event, waiter)
 
     def _event_out(self, event: schema.AnyEvent, waiter) -> None:
         pub = self.publisher
-        stamps: dict = {}
+        stamps = {"frame_seq": pub.seq[TOPIC_FRAME], "after_frame": self.last_frame}
         if isinstance(event, schema.TrialStart):
-            self._trial_open, self._trial_first = True, None
+            self._trial = TrialFrames(pub.seq[TOPIC_FRAME])
         elif isinstance(event, schema.TrialStop):
-            held = self._trial_first is not None
-            stamps = {"first_frame": self._trial_first,
-                      "last_frame": self.last_frame if held else None}
-            self._trial_open, self._trial_first = False, None
+            if self._trial is not None:
+                end_seq, first, last = self._trial.cut(event.at_frame)
+                if event.at_frame is not None:
+                    stamps = {"frame_seq": end_seq, "after_frame": last}
+            else:
+                first = last = None
+            stamps.update(first_frame=first, last_frame=last)
+            self._trial = None
         seq = pub.next_seq(TOPIC_EVENT)
         out = schema.published(event, v=schema.EVENTS_VERSION, seq=seq,
-                               frame_seq=pub.seq[TOPIC_FRAME], after_frame=self.last_frame,
                                journal=str(self.journal_path),
                                journal_offset=self.journal.size, **stamps)
         # flushed: a trial's frames are on disk before anyone hears of its end

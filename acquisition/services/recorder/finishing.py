@@ -22,10 +22,13 @@ log = logging.getLogger(__name__)
 OnSaved = Callable[[str, str, int, Path, "str | None"], None]
 OnLandmark = Callable[[str, str, Path], None]        # called (subject, landmark, workbook)
 
+NO_FRAME = "holds no frame; nothing written"         # a trial stopped before its first frame
+
 
 class Finisher:
     """``saved`` the workbooks written, in order; ``from_journal`` how many frames the bus lost
-    were found in the journal. ``announce_to``, when set, is told of each save."""
+    were found in the journal. ``announce_to``, when set, is told of each save, and of each trial
+    that held no frame (a ``trial_failed`` of 0 frames)."""
 
     ANNOUNCE_TIMEOUT_S = 2.0   # a save is told to the daemon; a daemon that is gone costs this
 
@@ -55,7 +58,8 @@ class Finisher:
         rows = self.intake.rows
         whole = whole_trial(trial, last_seq, rows.names, len(self.files.config.marker_names))
         if whole is None:
-            log.error("%s of %s has no frame; nothing written", trial.name, trial.subject)
+            log.error("%s of %s %s", trial.name, trial.subject, NO_FRAME)
+            self._announce(trial, 0, NO_FRAME)
             return None
         saved = self.files.save_trial(trial, whole, reason)
         written = saved.workbooks
@@ -63,15 +67,20 @@ class Finisher:
             self.saved.append(path)
             log.info("saved %s of %s in %s (%d frames from the journal so far)", trial.name,
                      trial.subject, path, self.from_journal)
-        if written and self.announce_to is not None:
-            # announced on the bus: trial_saved, or trial_failed with why it has no kinematics
-            try:
-                self.announce_to.saved(trial.subject, trial.name, len(whole.frame),
-                                       saved.kinematics_error, timeout_s=self.ANNOUNCE_TIMEOUT_S)
-            except (RequestRefused, ControlTimeout, BadMessage) as exc:
-                log.error("the save of %s of %s not announced: %s", trial.name, trial.subject,
-                          exc)
+        if written:
+            self._announce(trial, len(whole.frame), saved.kinematics_error)
         if written and self.on_saved is not None:
             self.on_saved(trial.subject, trial.name, len(whole.frame), written[0],
                           saved.kinematics_error)
         return written[0] if written else None
+
+    def _announce(self, trial: OpenTrial, frames: int, error: str | None) -> None:
+        """Said on the bus: trial_saved, or trial_failed with why it has no kinematics (or, no
+        frame, why nothing was written)."""
+        if self.announce_to is None:
+            return
+        try:
+            self.announce_to.saved(trial.subject, trial.name, frames, error,
+                                   timeout_s=self.ANNOUNCE_TIMEOUT_S)
+        except (RequestRefused, ControlTimeout, BadMessage) as exc:
+            log.error("the save of %s of %s not announced: %s", trial.name, trial.subject, exc)
