@@ -19,6 +19,13 @@ from pathlib import Path
 _ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _ROOT]
 
+# The suite starts hundreds of Python processes (daemons, recorders, every command a test runs).
+# An environment that sets PYTHONDONTWRITEBYTECODE (this team's machines do) makes each of them
+# compile the project's modules from source again, 0.2 s of a core apiece: the suite writes
+# the bytecode (``__pycache__``, ignored by git) once, for its workers and all they start.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
+
 from mocaplab.shared.processes import configure_compiler  # noqa: E402
 
 configure_compiler()     # as the mocaplab command does, before the kernels are imported
