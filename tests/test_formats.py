@@ -412,3 +412,20 @@ def test_an_exported_c3d_exports_under_its_subjects_name(tmp_path, capsys):
     assert export_command([str(tmp_path / "S07.xlsx"), "--to", "mot", "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err.strip()
     assert "S07_kinematics.xlsx --to mot" in err and "\n" not in err
+
+
+def test_the_tidy_tables_lines_are_what_savetxt_writes():
+    """results.csv and kinetics.csv are formatted in one operation per block: character for
+    character numpy's ``savetxt`` of the same rows (frame numbers, NaN, signs, rounding)."""
+    import io
+
+    from mocaplab.processing.formats.results import _lines
+
+    rng = np.random.default_rng(5)
+    block = np.column_stack([np.arange(7.0), rng.normal(0, 100, (7, 3)), rng.normal(0, 1e-7, 7)])
+    block[2, 1], block[4, 3] = np.nan, -0.0
+    fmt = "S01,gait01,%d,%.6f,RKnee,flexion,%.5f,%.4f,%.6g"
+    want = io.StringIO()
+    np.savetxt(want, block, fmt=fmt)
+    assert _lines(fmt, block) == want.getvalue()
+    assert _lines(fmt, block[:0]) == ""

@@ -87,6 +87,12 @@ def trial_matrix(tr: TrialResult) -> np.ndarray:
     return np.column_stack(parts)
 
 
+def _lines(fmt: str, block: np.ndarray) -> str:
+    """``block``'s rows as lines of ``fmt``: what ``np.savetxt`` writes, character for
+    character, formatted in one operation rather than row by row (three times faster)."""
+    return ((fmt + "\n") * len(block)) % tuple(block.ravel().tolist())
+
+
 def csv_rows(result: SubjectResult) -> str:
     """The subject's part of ``results.csv`` (no header); missing values are empty fields.
 
@@ -99,8 +105,8 @@ def csv_rows(result: SubjectResult) -> str:
             for c, comp in enumerate(COMPONENTS):
                 block = np.column_stack([tr.frame, tr.time_s, tr.angles[:, j, c],
                                          tr.velocity[:, j, c], tr.acceleration[:, j, c]])
-                np.savetxt(buf, block, fmt=f"{result.subject_id},{tr.name},%d,%.6f,{joint},{comp},"
-                                           f"%.6f,%.5f,%.4f")
+                buf.write(_lines(f"{result.subject_id},{tr.name},%d,%.6f,{joint},{comp},"
+                                 f"%.6f,%.5f,%.4f", block))
     return _NAN_FIELD.sub("", buf.getvalue())
 
 
@@ -116,8 +122,8 @@ def kinetics_csv_rows(result: SubjectResult) -> str:
             values = np.column_stack([moment, k.powers[joint]])
             for q, quantity in enumerate(KINETIC_QUANTITIES):
                 block = np.column_stack([tr.frame, tr.time_s, values[:, q]])
-                np.savetxt(buf, block, fmt=f"{result.subject_id},{tr.name},%d,%.6f,{joint},"
-                                           f"{quantity},%.6g")
+                buf.write(_lines(f"{result.subject_id},{tr.name},%d,%.6f,{joint},"
+                                 f"{quantity},%.6g", block))
     return _NAN_FIELD.sub("", buf.getvalue())
 
 
