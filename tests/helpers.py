@@ -8,6 +8,7 @@ import contextlib
 import json
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -255,6 +256,15 @@ class DashboardChain:
         self.stop_monitor = threading.Event()
         self.threads = [threading.Thread(target=self.monitor.run, args=(self.stop_monitor,))]
         self.loop = asyncio.new_event_loop()
+        # the dashboard's blocking work (control requests, saved trials) runs in the loop's
+        # executor: its threads started here, at once, so that a chain shared by a module's
+        # tests never starts one inside a test, which the leak check would take for the test's
+        self.executor = ThreadPoolExecutor(max_workers=4, thread_name_prefix="dashboard-chain")
+        started = threading.Barrier(5)
+        for _ in range(4):
+            self.executor.submit(started.wait)
+        started.wait(10)
+        self.loop.set_default_executor(self.executor)
         self.dash = Dashboard(bus=self.daemon.publisher.endpoint,
                               angles=self.monitor.publisher.endpoint,
                               control=self.daemon.control_endpoint, port=0, **dashboard)
@@ -279,6 +289,7 @@ class DashboardChain:
         for t in self.threads:
             t.join(30)
         self.loop.close()
+        self.executor.shutdown(wait=True)
         self.monitor.close()
         self.daemon.stop()
 

@@ -29,16 +29,50 @@ if CHROMIUM is None or DRIVER is None:
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "dashboard"
 
 
-@pytest.fixture
-def page(tmp_path, request):
-    """The page open in headless Chromium. Afterwards its screenshot is kept in
-    ``test-artifacts/dashboard/<test>.png``, and the browser must have logged no error."""
-    with open_page(tmp_path, request.node.name) as opened:
+@pytest.fixture(scope="module")
+def shared_page(tmp_path_factory):
+    """One chain and one browser for the tests that leave the chain running as they found it
+    (each opens the page afresh): a chain and a Chromium started for each cost a core about
+    5 s apiece."""
+    with open_page(tmp_path_factory.mktemp("page")) as opened:
         yield opened
 
 
+@pytest.fixture
+def page(shared_page, request):
+    """The page opened afresh in the shared headless Chromium. Afterwards its screenshot is
+    kept in ``test-artifacts/dashboard/<test>.png``, and the browser must have logged no
+    error."""
+    driver, chain = shared_page
+    driver.execute_script("localStorage.clear(); sessionStorage.clear()")   # what it remembers
+    driver.get(chain_url(chain))
+    yield driver, chain
+    check_page(driver, request.node.name)
+
+
+@pytest.fixture
+def own_page(tmp_path, request):
+    """The page on a chain of its own, for a test that stops part of it."""
+    with open_page(tmp_path) as opened:
+        yield opened
+        check_page(opened[0], request.node.name)
+
+
+def chain_url(chain) -> str:
+    host, port = chain.dash.address
+    return f"http://{host}:{port}/"
+
+
+def check_page(driver, name: str) -> None:
+    """The page's screenshot kept; no error in the browser's log since the last look."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    driver.save_screenshot(str(ARTIFACTS / f"{name}.png"))
+    errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    assert not errors, f"the page logged errors: {errors}"
+
+
 @contextlib.contextmanager
-def open_page(tmp_path, name: str, **dashboard):
+def open_page(tmp_path, **dashboard):
     from selenium.webdriver.chrome.options import Options
     from selenium.webdriver.chrome.service import Service
 
@@ -51,13 +85,8 @@ def open_page(tmp_path, name: str, **dashboard):
     options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(DRIVER), options=options)
     try:
-        host, port = chain.dash.address
-        driver.get(f"http://{host}:{port}/")
+        driver.get(chain_url(chain))
         yield driver, chain
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        driver.save_screenshot(str(ARTIFACTS / f"{name}.png"))
-        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
-        assert not errors, f"the page logged errors: {errors}"
     finally:
         driver.quit()
         chain.close()
@@ -70,7 +99,7 @@ def until(driver, script: str, what: str, timeout_s: float = 30.0):
         value = driver.execute_script(f"return {script};")
         if value:
             return value
-        time.sleep(0.05)
+        time.sleep(0.1)       # each look is a round trip through the driver to the page
     raise AssertionError(f"{what} within {timeout_s:g} s "
                          f"(page state {driver.execute_script('return JSON.stringify(window.mocaplab)')})")
 
@@ -110,6 +139,22 @@ def test_the_page_draws_every_joint_live(page):
         "return [...document.querySelectorAll('.chart')].map(c => [c.plot.scales.x.min, "
         "c.plot.scales.x.max])")
     assert len({tuple(a) for a in axes}) == 1 and abs(axes[0][1] - axes[0][0] - 10) < 1e-6
+
+
+def test_the_landmark_list_and_its_capture_buttons(page):
+    """Before any trial on the shared chain (the tests run in the file's order): the daemon has
+    no subject yet, so the count is the lab's alone."""
+    driver, _ = page
+    until(driver, "window.mocaplab && window.mocaplab.lab", "the lab received")
+    names = driver.execute_script(
+        "return [...document.querySelectorAll('#landmarks li')].map(li => li.dataset.landmark)")
+    assert names == list(default_config().virtual_markers)
+    assert driver.find_element("id", "landmark-progress").text == f"0 of {len(names)}"
+    buttons = driver.find_elements("css selector", "#landmarks li button")
+    assert len(buttons) == len(names)
+    press(driver, "#landmarks li button")  # no subject typed: refused, said in plain words
+    until(driver, "document.getElementById('reply').textContent.includes('not a valid subject')",
+          "the capture refused without a subject")
 
 
 def test_the_walking_panel_shows_cadence_and_step_time_from_the_strikes(page):
@@ -199,22 +244,8 @@ def test_a_hostile_name_is_refused_and_shown_as_text(page):
     assert driver.execute_script("return window.pwned === undefined")
 
 
-def test_the_landmark_list_and_its_capture_buttons(page):
-    driver, _ = page
-    until(driver, "window.mocaplab && window.mocaplab.lab", "the lab received")
-    names = driver.execute_script(
-        "return [...document.querySelectorAll('#landmarks li')].map(li => li.dataset.landmark)")
-    assert names == list(default_config().virtual_markers)
-    assert driver.find_element("id", "landmark-progress").text == f"0 of {len(names)}"
-    buttons = driver.find_elements("css selector", "#landmarks li button")
-    assert len(buttons) == len(names)
-    press(driver, "#landmarks li button")  # no subject typed: refused, said in plain words
-    until(driver, "document.getElementById('reply').textContent.includes('not a valid subject')",
-          "the capture refused without a subject")
-
-
-def test_a_stopped_feed_is_shown_plainly(page):
-    driver, chain = page
+def test_a_stopped_feed_is_shown_plainly(own_page):
+    driver, chain = own_page
     until(driver, "window.mocaplab && window.mocaplab.frames > 20", "angles arriving")
     assert not driver.find_element("id", "stopped").is_displayed()
     chain.stop_monitor.set()                   # the monitor stops: no more angles
@@ -236,8 +267,7 @@ def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
     assert batch_command([str(cohort), "--out", str(tmp_path / "results"), "--quiet",
                           "--no-plots", "--jobs", "1"]) == 0
     recordings = tmp_path / "recordings"
-    with open_page(tmp_path, "test_a_saved_trial_is_shown_beside_the_populations_band",
-                   recordings=recordings, results=tmp_path / "results") as (driver, chain), \
+    with open_page(tmp_path, recordings=recordings, results=tmp_path / "results") as (driver, chain), \
             running_recorder(chain.daemon, recordings,
                              control=chain.daemon.control_endpoint) as recorder:
         until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
@@ -260,6 +290,7 @@ def test_a_saved_trial_is_shown_beside_the_populations_band(tmp_path):
         assert "population mean +- SD of gait" in driver.find_element("id", "saved-bands").text
         assert driver.execute_script("return document.querySelectorAll('#saved-charts canvas').length") \
             == len(joints)
+        check_page(driver, "test_a_saved_trial_is_shown_beside_the_populations_band")
 
 
 def test_the_session_protocol_and_landmarks_come_from_the_daemon(page):

@@ -94,13 +94,12 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 @pytest.mark.skipif(CHROMIUM is None or shutil.which("chromedriver") is None,
                     reason="needs Debian's chromium and chromium-driver (.ci/run installs them)")
 def test_the_page_shows_a_saved_walk_against_the_reference_with_its_gps(scored, tmp_path):
-    from test_dashboard_page import open_page, until
+    from test_dashboard_page import check_page, open_page, until
 
     from helpers import control_request
 
     root, ref, result = scored
-    with open_page(tmp_path, "test_the_page_shows_a_saved_walk_against_the_reference",
-                   recordings=root / "recordings", reference=ref) as (driver, chain):
+    with open_page(tmp_path, recordings=root / "recordings", reference=ref) as (driver, chain):
         until(driver, "window.mocaplab && window.mocaplab.connected && window.mocaplab.lab",
               "the feed open")
         # the recorder's word that the walk is saved: the daemon publishes trial_saved
@@ -119,3 +118,4 @@ def test_the_page_shows_a_saved_walk_against_the_reference_with_its_gps(scored, 
         assert driver.execute_script(
             "return document.querySelectorAll('#scored-charts canvas').length") == len(charts)
         driver.execute_script("document.getElementById('scored').scrollIntoView()")  # the shot
+        check_page(driver, "test_the_page_shows_a_saved_walk_against_the_reference")
