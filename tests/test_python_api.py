@@ -5,6 +5,7 @@ import ast
 import contextlib
 import inspect
 import io
+import os
 import re
 import subprocess
 import sys
@@ -121,3 +122,35 @@ def test_the_option_is_set_before_numba_is_imported_by_a_command():
             "d.main(['lab'])\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.stdout.startswith("in time"), done.stdout[:200] + done.stderr
+
+
+@pytest.mark.processes
+def test_processes_starting_together_compile_a_kernel_once(tmp_path):
+    """On a cold cache, two processes calling the same kernel at the same moment: one compiles
+    it, the other waits for that compile and loads what it saved (numba's own counts of each
+    process's cache misses and hits). Without the kernel's lock both would compile it."""
+    script = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from mocaplab.processing.numerics import kernels\n"
+        "print('ready', flush=True)\n"
+        "sys.stdin.readline()\n"
+        "kernels.median_step(np.arange(5.0))\n"
+        "d = kernels.median_step\n"
+        "print(sum(d._cache_misses.values()), sum(d._cache_hits.values()), flush=True)\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    procs = [subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    try:
+        for p in procs:
+            assert p.stdout.readline().strip() == "ready"
+        for p in procs:                      # both go at once: the compile takes a second
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        counts = sorted(tuple(int(n) for n in p.stdout.readline().split()) for p in procs)
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+    assert counts == [(0, 1), (1, 0)]
+    assert list(tmp_path.rglob("kernels.median_step-*.nbi.lock"))

@@ -5,9 +5,10 @@ Each function makes one pass over a trial's frames, reading each frame's markers
 the time-first ``(n, k, 3)`` array and writing what it finds into long rows. Written as numpy
 expressions, every arithmetic step would be a pass over the whole trial in memory; compiled, a
 frame is read once while it is in cache (docs/batch.md, "Speed", gives the figures). They are plain
-functions of arrays, compiled by numba on first use and cached beside this file, without
-fast-math: every operation rounds as numpy's would, but for a frame's unit axes, scaled by one
-reciprocal instead of three divisions (within an ulp). The inverse dynamics' loops divide as numpy
+functions of arrays, compiled by numba on first use and cached beside this file (one process
+compiles a kernel while others starting with it wait, then load it: mocaplab.shared.compiling),
+without fast-math: every operation rounds as numpy's would, but for a frame's unit axes, scaled by
+one reciprocal instead of three divisions (within an ulp). The inverse dynamics' loops divide as numpy
 does (``error_model="numpy"``): a segment of no length gives NaN, not an exception.
 
 Arrays must be C-contiguous float64 (``markers``) and the index arrays ``intp``.
@@ -18,7 +19,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from mocaplab.shared.compiling import kernel
 
 # The loops over frames are vectorised by LLVM as far as its overlap checks allow; the commands
 # that run them raise that limit first, by an explicit call (:mod:`.compiler`).
@@ -144,7 +146,7 @@ class PlateOutline(NamedTuple):
     half_y: float
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent: np.ndarray,
                first: np.ndarray, second: np.ndarray, sq_dist: np.ndarray) -> None:
     """Copy ``markers`` ``(n, k, 3)`` into ``out`` with every missing sample NaN, mark
@@ -182,7 +184,7 @@ def clean_copy(markers: np.ndarray, out: np.ndarray, missing: np.ndarray, absent
             sq_dist[p, f] = dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def inconsistent_frames(sq_dist: np.ndarray, ref: np.ndarray, tol_mm: float,
                         out: np.ndarray) -> int:
     """Mark in ``out`` ``(n,)`` the frames where some pair's distance (``sqrt(sq_dist[p])``)
@@ -213,7 +215,7 @@ def inconsistent_frames(sq_dist: np.ndarray, ref: np.ndarray, tol_mm: float,
     return count
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _frame_axes(markers, f, origin, x_point, plane_point):  # noqa: ANN001, ANN202
     """The origin and the unit axes x, y, z of the technical frame of markers ``origin``,
     ``x_point``, ``plane_point`` in frame ``f``, as twelve numbers after a flag that is False
@@ -251,7 +253,7 @@ def _frame_axes(markers, f, origin, x_point, plane_point):  # noqa: ANN001, ANN2
             x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _store_axes(axes, b, frame):  # noqa: ANN001, ANN202
     """Row ``b`` of ``axes`` ``(B, 12)`` from a :func:`_frame_axes` result; its flag."""
     ok, o0, o1, o2, x0, x1, x2, y0, y1, y2, z0, z1, z2 = frame
@@ -262,7 +264,7 @@ def _store_axes(axes, b, frame):  # noqa: ANN001, ANN202
     return ok
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
                   target_body: np.ndarray, axes_of: np.ndarray, out: np.ndarray,
                   counts: np.ndarray) -> None:
@@ -308,7 +310,7 @@ def local_offsets(markers: np.ndarray, frames: np.ndarray, targets: np.ndarray,
             counts[t] = c + 1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _jacobi(ai, aj, vi, vj):  # noqa: ANN001, ANN202
     """One Hestenes rotation making columns ``a_i`` and ``a_j`` (3 each) orthogonal, the same
     rotation applied to ``v_i``, ``v_j``: with ``alpha = |a_i|^2``, ``beta = |a_j|^2``,
@@ -337,7 +339,7 @@ def _jacobi(ai, aj, vi, vj):  # noqa: ANN001, ANN202
             (s * vi0 + c * vj0, s * vi1 + c * vj1, s * vi2 + c * vj2))
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def kabsch(p: np.ndarray, q: np.ndarray, count: int, rot: np.ndarray, trans: np.ndarray,
            v: np.ndarray, warm: bool) -> float:
     """Least-squares proper rotation and translation taking the first ``count`` rows of ``p``
@@ -483,7 +485,7 @@ def kabsch(p: np.ndarray, q: np.ndarray, count: int, rot: np.ndarray, trans: np.
     return np.sqrt(total / count)
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, trans: np.ndarray,
                rms: np.ndarray) -> None:
     """:func:`kabsch` of ``reference`` ``(m, 3)`` onto every frame of ``observed`` ``(n, m, 3)``,
@@ -496,7 +498,7 @@ def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, tra
         warm = rms[f] == rms[f]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarray, column: int,
                code: int, frames: np.ndarray) -> np.ndarray:
     """Rebuild one body's absent markers by the rigid fit (:func:`kabsch`, ``q ~ R p + t``) of
@@ -583,7 +585,7 @@ def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarra
     return left[:n_left]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach: int
                   ) -> np.ndarray:
     """The interior gaps of at most ``max_gap`` samples in the given ``columns`` of ``present``
@@ -622,14 +624,14 @@ def fillable_gaps(present: np.ndarray, columns: np.ndarray, max_gap: int, reach:
     return out
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _axis_dot(r, i, m, j):  # noqa: ANN001, ANN202
     """``A_ij = e_r,i . e_m,j`` of two rows of :func:`_frame_axes`."""
     return (r[3 + 3 * i] * m[3 + 3 * j] + r[4 + 3 * i] * m[4 + 3 * j]
             + r[5 + 3 * i] * m[5 + 3 * j])
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def joint_angles(markers: np.ndarray, plan: AnglePlan, out: np.ndarray) -> None:
     """Joint angles of every frame, in degrees, into ``out`` ``(n, J, 3)``: each body's axes as
     :func:`mocaplab.processing.numerics.rigid.technical_axes` makes them, ``A = R_r^T R_b`` per
@@ -681,7 +683,7 @@ def joint_angles(markers: np.ndarray, plan: AnglePlan, out: np.ndarray) -> None:
             out[f, j, 2] = third * deg * signs[j, 2]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _spline_rows(t):  # noqa: ANN001, ANN202
     """What :func:`spline_derivatives`' elimination needs of the times alone (n >= 4): each
     row's weights ``a`` and ``b`` of the differences around it, the multiple ``w`` of the row
@@ -724,7 +726,7 @@ def _spline_rows(t):  # noqa: ANN001, ANN202
     return a, b, w, inv, right
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
                        ) -> None:
     """First and second derivatives at the knots of the not-a-knot cubic spline through each
@@ -768,7 +770,7 @@ def spline_derivatives(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: 
         second[n - 1, k] = -d * (y[n - 1, k] - y[n - 2, k]) + e * slope[n - 2, k] + f * slope[n - 1, k]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
     """:func:`spline_derivatives`' slopes, equal to the last bit, given its coefficients
     ``rows`` (:func:`_spline_rows`): the layout of :func:`leg_kinetics`, whose other passes
@@ -825,7 +827,7 @@ def _slopes_rows(rows, y, slope):  # noqa: ANN001, ANN202
             p7 = s7[i] = (s7[i] - ri * p7) * ii
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _end_slopes(rows, y, slope, k0, k1, i):  # noqa: ANN001, ANN202
     """:func:`_slopes_rows`' forward sweep at the first knot (``i`` 0) or the last (n - 1) of
     rows ``k0`` to ``k1`` of ``y``: the not-a-knot rows, which start and close a chain."""
@@ -840,7 +842,7 @@ def _end_slopes(rows, y, slope, k0, k1, i):  # noqa: ANN001, ANN202
                                - w[n - 1] * slope[k, n - 2]) * inv[n - 1]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def sos_filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, pad: int, out: np.ndarray
                  ) -> None:
     """``scipy.signal.sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=pad)`` of each column
@@ -888,7 +890,7 @@ def sos_filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, pad: int, out: 
             out[i, k] = ext[pad + i, k]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def gather_points(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: np.ndarray
                   ) -> None:
     """``out[:, into[j]] = points[:, take[j]]`` for every ``j``: points of ``(n, k, 3)`` arrays
@@ -902,7 +904,7 @@ def gather_points(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: n
             dst[i, 2] = src[t, 2]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def gather_clean(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: np.ndarray
                  ) -> int:
     """:func:`gather_points` of raw markers, each missing sample (as :func:`clean_copy`
@@ -920,7 +922,7 @@ def gather_clean(points: np.ndarray, take: np.ndarray, out: np.ndarray, into: np
     return missing
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def loaded_runs(normal: np.ndarray, threshold: float, starts: np.ndarray, ends: np.ndarray
                 ) -> int:
     """The runs ``[starts[r], ends[r])`` of samples whose magnitude is at least ``threshold``
@@ -942,7 +944,7 @@ def loaded_runs(normal: np.ndarray, threshold: float, starts: np.ndarray, ends: 
     return runs
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def along_sums(vectors: np.ndarray, axis: np.ndarray) -> tuple[float, float, int]:
     """Of the components of ``vectors`` ``(n, 3)`` along ``axis`` ``(3,)``: their sum with NaN
     taken as 0 and an infinity as the largest finite number (as ``numpy.nan_to_num``), the sum
@@ -962,7 +964,7 @@ def along_sums(vectors: np.ndarray, axis: np.ndarray) -> tuple[float, float, int
     return total, finite, seen
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def group_means(points: np.ndarray, extra: np.ndarray, ends: np.ndarray, counts: np.ndarray,
                 unit: float, out: np.ndarray) -> None:
     """``out[:, e]`` ``(n, E, 3)``: the mean of points ``ends[e, :counts[e]]``, times
@@ -981,7 +983,7 @@ def group_means(points: np.ndarray, extra: np.ndarray, ends: np.ndarray, counts:
             out[f, e, 0], out[f, e, 1], out[f, e, 2] = s0 * scale, s1 * scale, s2 * scale
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def median_step(t: np.ndarray) -> float:
     """``numpy.median(numpy.diff(t))`` (n >= 2): NaN where a step is NaN, as numpy's."""
     d = np.empty(t.shape[0] - 1)
@@ -992,7 +994,7 @@ def median_step(t: np.ndarray) -> float:
     return np.median(d)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def gradient_weights(t: np.ndarray, out: np.ndarray) -> None:
     """``numpy.gradient``'s weights (second-order central on uneven times) of the samples
     before, at and after each inner time of ``t``, into rows 1 to n-2 of ``out`` ``(n, 3)``
@@ -1005,7 +1007,7 @@ def gradient_weights(t: np.ndarray, out: np.ndarray) -> None:
         out[f, 2] = hs / (hd * (hd + hs))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def point_speeds(points: np.ndarray, t: np.ndarray, weights: np.ndarray, out: np.ndarray
                  ) -> None:
     """Each point's speed ``out`` ``(n, k)`` from ``points`` ``(n, k, 3)`` at times ``t``,
@@ -1034,7 +1036,7 @@ def point_speeds(points: np.ndarray, t: np.ndarray, weights: np.ndarray, out: np
 
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@kernel(nogil=True, error_model="numpy", inline="always")
 def _segment_load(segment, motion, gravity, distal):  # noqa: ANN001, ANN202
     """Newton-Euler of one segment at one frame (SI units), in scalars: ``segment`` its mass,
     inertia tensor about its centre of mass (9, row-major), centre of mass and that one's
@@ -1073,13 +1075,13 @@ def _segment_load(segment, motion, gravity, distal):  # noqa: ANN001, ANN202
     return (f0, f1, f2), (m0, m1, m2), power, above
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _triple(a, i):  # noqa: ANN001, ANN202
     """``a[i:i + 3]`` as a tuple (no array view)."""
     return a[i], a[i + 1], a[i + 2]
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second: np.ndarray
                         ) -> None:
     """:func:`spline_derivatives` of each run of finite samples of each column of ``y``
@@ -1129,7 +1131,7 @@ def derivatives_by_runs(t: np.ndarray, y: np.ndarray, slope: np.ndarray, second:
             i = j
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
                     axes: MomentAxes, out: np.ndarray) -> None:
     """:func:`leg_kinetics`' resolution (:func:`_resolve_rows`) of joint moments ``(n, J, 3)``
@@ -1147,7 +1149,7 @@ def resolve_moments(moment: np.ndarray, r_ref: np.ndarray, r_body: np.ndarray,
         _resolve_rows(lab, rows, (0, 9), axes, j, 1.0, out[:, j])
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def leg_kinetics(samples: Samples, legs: Legs, ground: np.ndarray, gravity: np.ndarray,
                  body_mass: float, axes: MomentAxes, out: LegLoads) -> None:
     """The inverse dynamics of the :class:`Legs` from their points, in one compiled pass per
@@ -1273,7 +1275,7 @@ def leg_kinetics(samples: Samples, legs: Legs, ground: np.ndarray, gravity: np.n
                       moment[:, q])
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def _segment_rows(row, rows, at, down, body_mass, given, found):  # noqa: ANN001, ANN202
     """:func:`leg_kinetics`' Newton-Euler of one segment at every frame: its table ``row``;
     ``rows`` the stage arrays ``(ends_m, values, accel, rates)``; ``at`` the rows in them of its
@@ -1316,7 +1318,7 @@ def _segment_rows(row, rows, at, down, body_mass, given, found):  # noqa: ANN001
         found[12, f] = p / body_mass
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def _row_slopes(t, rows, y, finite):  # noqa: ANN001, ANN202
     """:func:`leg_kinetics`' slopes of the rows of ``y`` ``(c, n)``: all at once (the times'
     coefficients ``rows``) where ``finite`` says every value is, else by runs as
@@ -1331,7 +1333,7 @@ def _row_slopes(t, rows, y, finite):  # noqa: ANN001, ANN202
     return np.ascontiguousarray(out.T)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def _resolve_rows(lab, values, bodies, axes, q, scale, out):  # noqa: ANN001, ANN202
     """The components of each frame's moment ``lab`` ``(3, n)`` (rows along time) along joint
     ``q``'s :class:`MomentAxes`, into ``out`` ``(n, 3)``, times its signs and ``scale``: the
@@ -1369,7 +1371,7 @@ def _resolve_rows(lab, values, bodies, axes, q, scale, out):  # noqa: ANN001, AN
             out[f, k] = res[k, f] * signs[k] * scale
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def foot_results(ground: np.ndarray, loaded: np.ndarray, body_mass: float, grf: np.ndarray,
                  cop: np.ndarray) -> None:
     """Each foot's ground reaction per kg ``grf`` and centre of pressure ``cop`` ``(n, S, 3)``
@@ -1383,7 +1385,7 @@ def foot_results(ground: np.ndarray, loaded: np.ndarray, body_mass: float, grf: 
                 cop[f, s, k] = ground[f, s, 1, k] if on else np.nan
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, plate: PlateFrame,
                  threshold: float, first: int, out: PlateLoads) -> None:
     """A plate's load per frame from its analog samples ``force`` and ``moment`` ``(m, 3)``
@@ -1432,7 +1434,7 @@ def plate_frames(force: np.ndarray, moment: np.ndarray, step: int, plate: PlateF
             free_out[r, k] = w if np.isfinite(w) else 0.0
 
 
-@njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def foot_over_plate(points: np.ndarray, speeds: np.ndarray, start: int, end: int,
                     plate: PlateOutline, height: float, speed: float) -> tuple[bool, bool]:
     """Whether any of a foot's points ``(n, k, 3)`` in frames ``[start, end)`` is low (its
