@@ -546,9 +546,10 @@ def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarra
             left[n_left] = f
             n_left += 1
             continue
-        for c in range(count):
-            p[c] = geom[cols[c]]
-            q[c] = markers[f, idx[cols[c]]]
+        for c in range(count):          # element by element: a row assigned from an array
+            for i in range(3):            # compiles numba's shape-mismatch error, 2.7 s
+                p[c, i] = geom[cols[c], i]
+                q[c, i] = markers[f, idx[cols[c]], i]
         rms = kabsch(p, q, count, rot, trans, work, warm)
         warm = rms == rms
         if rms > tol_mm and count > 3:
@@ -564,8 +565,9 @@ def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarra
                     far = e
                     worst = c
             for c in range(worst, count - 1):
-                p[c] = p[c + 1]
-                q[c] = q[c + 1]
+                for i in range(3):
+                    p[c, i] = p[c + 1, i]
+                    q[c, i] = q[c + 1, i]
             count -= 1
             rms = kabsch(p, q, count, rot, trans, work, warm)
             warm = rms == rms
