@@ -492,7 +492,7 @@ def rigid_fits(reference: np.ndarray, observed: np.ndarray, rot: np.ndarray, tra
     into ``rot`` ``(n, 3, 3)``, ``trans`` ``(n, 3)`` and ``rms`` ``(n,)``."""
     m = reference.shape[0]
     work = np.empty((3, 3))
-    warm = False
+    warm = np.bool_(False)     # not the literal False: kabsch would be compiled for it too
     for f in range(observed.shape[0]):
         rms[f] = kabsch(reference, observed[f], m, rot[f], trans[f], work, warm)
         warm = rms[f] == rms[f]
@@ -526,7 +526,9 @@ def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarra
     rot = np.empty((3, 3))
     trans = np.empty(3)
     work = np.empty((3, 3))
-    warm = False
+    # not the literals False and 0: numba types a call with literal arguments first, and
+    # kabsch would be compiled for them as well (2 s)
+    warm = np.bool_(False)
     left = np.empty(len(frames), dtype=np.intp)
     n_left = 0
     for f in frames:
@@ -537,7 +539,7 @@ def rigid_fill(fill: Filling, body: BodyShape, tol_mm: float, rms_out: np.ndarra
                 break
         if not needed:
             continue
-        count = 0
+        count = np.intp(0)
         for t in range(n_phys):
             if usable[t] and present[f, idx[t]]:
                 cols[count] = t
