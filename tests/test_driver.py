@@ -34,6 +34,10 @@ class FakeClock:
     def sleep(self, dt: float) -> None:
         self.t += dt
 
+    def ns(self) -> int:
+        """The same time as the driver's monotonic clock (the pacing of its polls reads it)."""
+        return round(self.t * 1e9)
+
 
 @pytest.fixture(scope="module")
 def scene():
@@ -62,7 +66,7 @@ def preloaded_tracker(scene, **device_kw):
     clock = FakeClock()
     device = Device(scene, clock=clock, settings=DeviceSettings(preloaded=True), **device_kw)
     tracker = Tracker(LoopTransport(Session(device)), tracker_settings(stream=False),
-                      sleep=clock.sleep)
+                      sleep=clock.sleep, monotonic_ns=clock.ns)
     tracker.connect()
     tracker.load_tools()
     return tracker, device, clock
@@ -75,7 +79,7 @@ def loop_tracker(scene, roms, *, split=None, **settings):
     counts = {n: len(g) for n, g in zip(scene.names, scene.geometry)}
     settings.setdefault("stream", False)  # pushes come from the servers, not from loop://
     tracker = Tracker(transport, tracker_settings(tools=roms, marker_counts=counts, **settings),
-                      sleep=clock.sleep)
+                      sleep=clock.sleep, monotonic_ns=clock.ns)
     return tracker, device, clock
 
 
@@ -107,6 +111,43 @@ def test_polling_drops_repeats_and_times_frames_by_the_device(scene, roms):
     assert numbers == sorted(set(numbers))        # repeats dropped, order kept
     assert tracker.stats.repeated > 0              # it polled faster than the frame rate
     tracker.close()
+
+
+def test_polls_are_paced_by_the_frames_and_skip_none(scene):
+    """Polling on a fake clock: each poll aimed just after the next frame exists
+    (acquisition/tracker/pacing.py). Over 500 frames at 100 Hz none is skipped, few polls are
+    answered with an old frame (a poll every quarter period, the rule before, had three for
+    each new frame), and every frame is fetched inside the same tenth of a period after it
+    appeared, the phase never drifting; a host stalled for a while is back on schedule."""
+    tracker, device, clock = preloaded_tracker(scene)
+    tracker.start()
+    first = tracker.read_frame().frame_number
+    got = [tracker.read_frame() for _ in range(500)]
+    assert [f.frame_number for f in got] == list(range(first + 1, first + 501))
+    assert tracker.stats.skipped == 0 and tracker.stats.repeated <= 100
+    phase = np.array([f.t_host_ns / 1e9 - f.frame_number / 100.0 for f in got])
+    assert phase.max() - phase.min() <= 0.1 / 100.0 + 1e-9
+    clock.t += 0.0437                    # the host busy 4.37 periods: frames n+1 to n+4 came,
+    before = tracker.stats.repeated      # and the next poll gets the newest, n+4
+    after = [tracker.read_frame() for _ in range(50)]
+    assert tracker.stats.skipped == 3 and tracker.stats.repeated - before <= 12
+    phase = np.array([f.t_host_ns / 1e9 - f.frame_number / 100.0 for f in after[10:]])
+    assert phase.max() - phase.min() <= 0.1 / 100.0 + 1e-9
+
+
+def test_frames_faster_than_the_declared_rate_turn_the_pacing_off(scene):
+    """A device whose frames come faster than the rate it declares (here 100 Hz said to be 50):
+    the first poll on schedule that finds a frame skipped turns the pacing off, and the driver
+    polls as before it, keeping up: one frame lost, none after; a rebuilt link paces again."""
+    tracker, device, clock = preloaded_tracker(scene)
+    tracker.start()
+    tracker.rate_hz = 50.0                       # what a misstating device would say
+    first = tracker.read_frame().frame_number
+    got = [tracker.read_frame().frame_number for _ in range(100)]
+    assert tracker.pacing.off and tracker.stats.skipped == 1
+    assert got[-1] - first == 101 and len(set(got)) == 100
+    tracker.pacing.reset()
+    assert not tracker.pacing.off
 
 
 def test_skipped_frames_are_counted(scene, roms):

@@ -35,6 +35,7 @@ from ..protocol.tracking import encode_bx, parse_tx
 from .backend import Backoff, TrackerIdentity, TrackerSettings
 from .channel import CommandChannel
 from .frames import FrameMaker, Numbering, Stamps, ToolSlot
+from .pacing import PollPacing
 from .sensors import SensorGroups
 
 log = logging.getLogger(__name__)
@@ -113,6 +114,7 @@ class Tracker(CommandChannel):
         self.recovering = False                # inside recover(): the link is being rebuilt
         self._linked = False                   # a link was made once (connect succeeded)
         self.numbering = Numbering(self.stats)  # the frame numbers delivered so far
+        self.pacing = PollPacing()             # when the next BX poll goes (polling only)
         self._gap = False
         self._pending: collections.deque[Frame] = collections.deque()  # read, not yet given
         self._bx = FrameMaker(self.settings.ndi.reply_options)     # BX bodies to frames
@@ -310,6 +312,7 @@ class Tracker(CommandChannel):
         for ``reconnect_s``."""
         log.warning("tracker lost (%s); recovering", reason)
         self.recovering = True
+        self.pacing.reset()
         try:
             self._recover(reason)
         finally:
@@ -349,9 +352,9 @@ class Tracker(CommandChannel):
 
     def read_blocks(self, *, timeout_s: float | None = None) -> list[FrameBlock]:
         """The next new frames, as many as have come (at least one; usually one block, a new
-        one where the bodies change): polls faster than the frame rate, drops repeated frame
-        numbers and counts skipped ones; a lost link or a reset device is recovered on the
-        way."""
+        one where the bodies change): polls paced by the frames (:mod:`.pacing`), drops
+        repeated frame numbers and counts skipped ones; a lost link or a reset device is
+        recovered on the way."""
         while True:
             try:
                 return self._read_blocks(timeout_s)
@@ -369,20 +372,29 @@ class Tracker(CommandChannel):
     def _read_blocks(self, timeout_s: float | None) -> list[FrameBlock]:
         """Frames never delivered before (:class:`.frames.Numbering` decides which)."""
         deadline = time.monotonic() + (self.settings.timeout_s if timeout_s is None else timeout_s)
+        pacing = self.pacing
         while True:
+            if not self.streaming:
+                wait = pacing.wait_s(self.monotonic_ns())
+                if wait > 0:
+                    self.sleep(wait)
+            sent_ns = self.monotonic_ns()
             maker, bodies = self.poll()
             groups = maker.groups(bodies)
             # the landmarks read once: a set swapped meanwhile applies from the next frames on
             marks = self.settings.landmarks
+            skipped = self.stats.skipped
             keep = self.numbering.new(maker.numbers(groups, len(bodies), self.slots,
                                                     tuple(marks)))
             if keep.any():
+                if not self.streaming:
+                    pacing.found(sent_ns, self.rate_hz, self.stats.skipped > skipped)
                 break
             if time.monotonic() > deadline:
                 raise TransportTimeout(f"frame {self.numbering.last} repeated for longer than the "
                                        f"timeout")
             if not self.streaming:
-                self.sleep(0.25 / self.rate_hz)
+                pacing.too_early(self.monotonic_ns(), self.rate_hz)
         gap, self._gap = self._gap, False
         stamps = Stamps(self.monotonic_ns(), self.wall_ns(), self.rate_hz, gap)
         blocks = maker.blocks(groups, len(bodies), self.slots, marks, stamps,
