@@ -12,7 +12,7 @@ each a separate process.
    ``mocaplab simulate``, plus frame / rate, on the shared monotonic clock) to the arrival of the
    monitor's ``angles.`` message for that frame, in stages.
 
-    python bench/live.py [--seconds 60] [--rates 400 1000 2000 4000]
+    python bench/live.py [--seconds 60] [--rates 400 1000 2000 4000] [--latency-rates 400 4000]
 
 Targets: 4,000 Hz sustained for 60 s (ten times the fastest Combined API tracker), each trial
 saved within 30 s of its stop; at 400 Hz latency p50 under 1.5 ms and p99 within 2 ms of the
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -155,6 +156,7 @@ def latency(rate: float, seconds: float) -> None:
         stages = []
         # the machine's floor measured meanwhile, in a process of its own
         floor = subprocess.Popen([sys.executable, __file__, "--floor", str(rate), str(seconds)])
+        cpu0 = {name: cpu_s(child.pid) for name, child in chain.children.items()}
         try:
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
@@ -176,6 +178,8 @@ def latency(rate: float, seconds: float) -> None:
                             device, read = frame_at.pop(n)
                             stages.append(((read - device) / 1e6, (bus_at.pop(n) - read) / 1e6,
                                            (now - read) / 1e6))
+            cost = {name: (cpu_s(chain.children[name].pid) - used) / seconds
+                    for name, used in cpu0.items()}
         finally:
             floor.wait()
             sub.sock.close(linger=0)
@@ -194,6 +198,14 @@ def latency(rate: float, seconds: float) -> None:
     print(f"  simulator pacing, TCP, driver parse:    {pct(s[:, 0])}")
     print(f"  daemon journal, publish, bus:           {pct(s[:, 1])}")
     print(f"  monitor receive, compute, publish, bus: {pct(monitor)}")
+    print("  CPU of each process meanwhile (share of one core, user and system): "
+          + ", ".join(f"{name} {100 * share:.1f} %" for name, share in cost.items()))
+
+
+def cpu_s(pid: int) -> float:
+    """The CPU seconds (user and system) process ``pid`` has used so far (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def machine_floor(rate: float, seconds: float) -> None:
@@ -223,6 +235,8 @@ def main() -> None:
     p.add_argument("--rates", type=float, nargs="*", default=[400, 1000, 2000, 4000],
                    help="rates to sustain (none: latency only)")
     p.add_argument("--latency-seconds", type=float, default=20.0)
+    p.add_argument("--latency-rates", type=float, nargs="*", default=[400],
+                   help="rates at which to measure the latency and each process's CPU")
     args = p.parse_args()
     best = 0.0
     for r in sorted(args.rates):
@@ -232,7 +246,8 @@ def main() -> None:
     if args.rates:
         print(f"highest rate sustained (every frame, at the rate asked for): {best:,.0f} Hz "
               f"(target 4,000)")
-    latency(400, args.latency_seconds)
+    for r in args.latency_rates:
+        latency(r, args.latency_seconds)
 
 
 if __name__ == "__main__":
