@@ -171,5 +171,5 @@ def pytest_xdist_auto_num_workers(config):
     """``-n auto``: two workers a core. Many tests wait on real time (a replay at its frame
     rate, a tracker's outage, a browser's page) with their core idle; more workers fill it. On
     a 2-core machine the suite took 362 to 374 s with two workers, 311 s with three, 290 s with
-    four (the README's Tests)."""
+    four, and 329 s with six (measured 2026-12-24 and 25)."""
     return 2 * (os.cpu_count() or 1)

@@ -3,7 +3,8 @@
 A tracker answers BX with its newest frame, so a poll sent before the next frame exists is
 answered with the one already delivered: wasted on the link, on the device and in the driver.
 Polled a quarter period apart (the rule before this module), the simulator's 100 Hz tracker was
-asked 3.8 times for each new frame. The pacing aims each poll just after the next frame exists:
+asked 3.8 times for each new frame over loop://, 4.2 times over TCP. The pacing aims each poll
+just after the next frame exists:
 
 - after a poll that brought its frame only when asked for again (the poll before came too
   early), the frame appeared between those two polls, a tenth of a period apart: the schedule
@@ -60,12 +61,12 @@ class PollPacing:
         if self.off or (skipped and on_time):
             self.off, self.due_ns, self._retried = True, None, False
             return
-        if due is None or (not self._retried and sent_ns - due > RETRY * period):
-            self.due_ns = sent_ns + round((1.0 - LEAD_UNKNOWN) * period)
-        elif self._retried:
+        if self._retried:
             self.due_ns = sent_ns + round((1.0 - LEAD_RETRIED) * period)
-        else:
+        elif due is not None and on_time:
             self.due_ns = due + round((1.0 - LEAD_FOUND) * period)
+        else:                                   # the first frame, or a stalled host
+            self.due_ns = sent_ns + round((1.0 - LEAD_UNKNOWN) * period)
         self._retried = False
 
     def too_early(self, now_ns: int, rate_hz: float) -> None:
