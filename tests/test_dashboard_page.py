@@ -44,7 +44,6 @@ def page(shared_page, request):
     kept in ``test-artifacts/dashboard/<test>.png``, and the browser must have logged no
     error."""
     driver, chain = shared_page
-    driver.execute_script("localStorage.clear(); sessionStorage.clear()")   # what it remembers
     driver.get(chain_url(chain))
     yield driver, chain
     check_page(driver, request.node.name)
